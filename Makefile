@@ -1,0 +1,30 @@
+# One command to set up and run each job; the virtual environment is created on first use.
+PYTHON ?= python3
+VENV ?= .venv
+PY := $(VENV)/bin/python
+export ECO_TORCHRL_DATA ?= $(abspath ../shared/data/ngsim)
+
+.PHONY: install train evaluate test bench clean
+
+$(VENV)/.installed: pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(VENV)/bin/pip install -q torch==2.13.0
+	$(VENV)/bin/pip install -q -e '.[dev]'
+	touch $@
+
+install: $(VENV)/.installed
+
+train: install        ## train on the embedded synthetic events (no data needed)
+	$(PY) train.py $(ARGS)
+
+evaluate: install     ## human + IDM rows (add ARGS="data=ngsim" for the paper's test events)
+	$(PY) evaluate.py $(ARGS)
+
+test: install
+	$(PY) -m pytest -q $(ARGS)
+
+bench: install
+	$(PY) -m eco_torchrl.bench all
+
+clean:
+	rm -rf $(VENV) outputs/* multirun

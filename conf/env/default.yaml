@@ -1,0 +1,8 @@
+dt: 0.1
+a_min: -2.0       # m/s^2 action bound (Zhu et al. 2020 code; its comments say +-3)
+a_max: 2.0
+v_min: 0.01       # m/s speed floor
+fuel_a_min: -1.5  # m/s^2 VT-Micro validity clip (cubic terms explode outside)
+fuel_a_max: 3.0
+num_envs: 64      # events stepped as one batch in training
+eval_batch: 1024  # batch for evaluation (walks every event exactly once)

@@ -1,0 +1,139 @@
+"""Structured (typed) configs. Hydra validates every YAML file and command-line override
+against these dataclasses, so an unknown key or a wrong type fails before anything runs."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Optional
+
+from hydra.core.config_store import ConfigStore
+
+CONF_DIR = str(Path(__file__).resolve().parent.parent / "conf")
+
+
+@dataclass
+class DataConfig:
+    source: str = "synthetic"  # synthetic | ngsim
+    dir: Optional[str] = None  # ngsim only; default ${oc.env:ECO_TORCHRL_DATA,...}
+    split: str = "random"  # paper | random
+    train_ratio: float = 0.7
+    split_seed: int = 0
+    val_fraction: float = 0.1  # of the training events, for model selection
+    min_length: int = 20  # steps; shorter events are an error
+    n_events: int = 600  # synthetic only
+    synthetic_seed: int = 0  # synthetic only
+
+
+@dataclass
+class RewardConfig:
+    w_ttc: float = 1.0
+    w_headway: float = 1.0
+    w_fuel: float = 1.0
+    w_jerk: float = 1.0
+    ttc_threshold: float = 4.0  # s
+    ttc_eps: float = 0.01  # s, TTC floor inside ln()
+    headway_mu: float = 0.4226
+    headway_sigma: float = 0.5436  # paper; 0.43659 in Zhu et al. (2020) code
+    fuel_scale: float = 1.0  # F_fuel = -fuel_rate[mL/s] / fuel_scale
+    jerk_scale: float = 3600.0  # F_jerk = -jerk^2 / jerk_scale
+    collision_penalty: float = 100.0
+
+
+@dataclass
+class EnvConfig:
+    dt: float = 0.1
+    a_min: float = -2.0  # m/s^2, action bound (Zhu et al. 2020 code)
+    a_max: float = 2.0
+    v_min: float = 0.01  # m/s, speed floor
+    fuel_a_min: float = -1.5  # m/s^2, VT-Micro validity clip
+    fuel_a_max: float = 3.0
+    num_envs: int = 64  # training batch of events
+    eval_batch: int = 1024  # evaluation batch (walks every event once)
+
+
+@dataclass
+class IDMConfig:
+    v0: float = 35.8446
+    T: float = 1.0542
+    a: float = 0.8632
+    b: float = 0.1965
+    delta: float = 1.4654
+    s0: float = 1.4038
+
+
+@dataclass
+class AgentConfig:
+    actor_hidden: list = field(default_factory=lambda: [64, 64])
+    critic_hidden: list = field(default_factory=lambda: [64, 64])
+    lr_actor: float = 1e-4
+    lr_critic: float = 1e-3
+    gamma: float = 0.99
+    tau: float = 0.005
+    batch_size: int = 256
+    buffer_size: int = 200_000
+    frames_per_batch: int = 640
+    updates_per_batch: int = 16
+    warmup_frames: int = 5_000
+    noise: str = "ou"  # ou | gaussian
+    sigma_init: float = 0.6
+    sigma_end: float = 0.05
+    anneal_frac: float = 0.6  # of the frame budget
+    obs_norm: bool = True
+    grad_clip: float = 10.0
+
+
+@dataclass
+class LoggerConfig:
+    backend: str = "wandb"  # wandb | csv | none
+    project: str = "eco_torchrl"
+    mode: str = "offline"
+    progress: bool = True
+
+
+@dataclass
+class TrainConfig:
+    data: DataConfig = field(default_factory=DataConfig)
+    reward: RewardConfig = field(default_factory=RewardConfig)
+    env: EnvConfig = field(default_factory=EnvConfig)
+    idm: IDMConfig = field(default_factory=IDMConfig)
+    agent: AgentConfig = field(default_factory=AgentConfig)
+    logger: LoggerConfig = field(default_factory=LoggerConfig)
+    seed: int = 0
+    episodes: int = 3000
+    eval_interval: int = 500  # episodes between validation evaluations + checkpoints
+    resume: Optional[str] = None
+    threads: int = 0  # torch threads, 0 = torch default
+    name: str = "ecofollower"
+
+
+@dataclass
+class EvalConfig:
+    data: DataConfig = field(default_factory=DataConfig)
+    reward: RewardConfig = field(default_factory=RewardConfig)
+    env: EnvConfig = field(default_factory=EnvConfig)
+    idm: IDMConfig = field(default_factory=IDMConfig)
+    policy: str = "all"  # human | idm | all | checkpoint
+    checkpoint: Optional[str] = None
+    split: str = "test"
+    seed: int = 0
+
+
+def register() -> None:
+    cs = ConfigStore.instance()
+    cs.store(name="train_schema", node=TrainConfig)
+    cs.store(name="eval_schema", node=EvalConfig)
+
+
+register()
+
+
+def compose(config_name: str = "evaluate", overrides: list[str] | None = None):
+    """Compose a config from ``conf/`` outside a Hydra app (module CLIs, tests)."""
+    from hydra import compose as _compose
+    from hydra import initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        return _compose(config_name=config_name, overrides=list(overrides or []))

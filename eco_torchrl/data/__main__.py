@@ -1,0 +1,73 @@
+"""python -m eco_torchrl.data stats [hydra overrides, e.g. data=ngsim]
+python -m eco_torchrl.data extract <ngsim.csv> <out.npy> [--min-duration 15] [--v-min 5] [--rel-max 2.5]
+
+``stats`` prints the dataset statistics the paper quotes (medians over all
+time steps of lead speed, follower speed and gap) for every split.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+import numpy as np
+import torch
+
+from .events import DataError, EventSet
+
+
+def stats(es: EventSet) -> dict[str, float]:
+    td = es.td
+    mask = torch.arange(td["v"].shape[1])[None, :] < es.length[:, None]
+    out = {"events": len(es), "steps": int(mask.sum()),
+           "length_min_s": float(es.length.min()) / 10, "length_max_s": float(es.length.max()) / 10}
+    for key, label in (("v_lead", "lead_speed"), ("v", "follower_speed"), ("gap", "gap"), ("rel", "rel_speed")):
+        x = td[key][mask]
+        out[f"{label}_median"] = float(torch.quantile(x, 0.5))
+        out[f"{label}_mean"] = float(x.mean())
+        out[f"{label}_max"] = float(x.max())
+    return out
+
+
+def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] not in ("stats", "extract"):
+        print(__doc__)
+        return 2
+    cmd, rest = argv[0], argv[1:]
+    try:
+        if cmd == "stats":
+            from ..config import compose
+            from .splits import build_splits
+
+            cfg = compose("evaluate", rest)
+            sp = build_splits(cfg.data)
+            print(f"[eco_torchrl] {sp.describe()}")
+            print(f"{'split':6s} {'events':>6s} {'steps':>7s} {'len s':>11s} {'lead med':>9s} {'foll med':>9s} {'gap med':>8s} {'gap max':>8s}")
+            for name in ("train", "val", "test"):
+                s = stats(sp.get(name))
+                print(f"{name:6s} {s['events']:6d} {s['steps']:7d} {s['length_min_s']:5.1f}-{s['length_max_s']:<5.1f}"
+                      f" {s['lead_speed_median']:9.2f} {s['follower_speed_median']:9.2f} {s['gap_median']:8.2f} {s['gap_max']:8.2f}")
+        else:
+            from .extract import extract_csv
+
+            p = argparse.ArgumentParser(prog="python -m eco_torchrl.data extract")
+            p.add_argument("csv")
+            p.add_argument("out")
+            p.add_argument("--min-duration", type=float, default=15.0)
+            p.add_argument("--v-min", type=float, default=5.0)
+            p.add_argument("--rel-max", type=float, default=2.5)
+            a = p.parse_args(rest)
+            es = extract_csv(a.csv, min_duration=a.min_duration, v_min=a.v_min, rel_max=a.rel_max)
+            arr = np.empty(len(es), dtype=object)
+            arr[:] = es.arrays()
+            np.save(a.out, arr, allow_pickle=True)
+            print(f"[eco_torchrl] {len(es)} events ({es.n_steps} steps) from {a.csv} -> {a.out}")
+    except DataError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,79 @@
+"""Train / validation / test splits chosen by config."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from .events import DataError, EventSet, concat
+from .loaders import load_ngsim_dir
+from .synthetic import generate
+
+
+@dataclass
+class Splits:
+    train: EventSet
+    val: EventSet
+    test: EventSet
+    data: str  # which data: "ngsim:<dir>" or "synthetic(...)"
+    split: str  # "paper" or "random(ratio=..,seed=..)"
+
+    def get(self, name: str) -> EventSet:
+        if name not in ("train", "val", "test"):
+            raise DataError(f"unknown split '{name}' (choose train, val or test)")
+        return getattr(self, name)
+
+    def describe(self) -> str:
+        return (
+            f"data={self.data} split={self.split}: "
+            f"train {len(self.train)} / val {len(self.val)} / test {len(self.test)} events"
+        )
+
+
+def _perm(n: int, seed: int) -> torch.Tensor:
+    g = torch.Generator().manual_seed(int(seed))
+    return torch.randperm(n, generator=g)
+
+
+def _split_off(es: EventSet, frac: float, seed: int, what: str) -> tuple[EventSet, EventSet]:
+    """(rest, part) with ``part`` a seeded random ``frac`` of ``es``."""
+    if not 0.0 <= frac < 1.0:
+        raise DataError(f"{what} must be in [0, 1), got {frac}")
+    n = len(es)
+    k = int(round(frac * n))
+    if frac > 0 and k == 0:
+        k = 1
+    if n - k < 1:
+        raise DataError(f"{what}={frac} leaves an empty split of {n} events from {es.source}")
+    p = _perm(n, seed)
+    part = es.subset(p[:k]) if k else None
+    return es.subset(p[k:]), part
+
+
+def build_splits(cfg) -> Splits:
+    """``cfg`` is the ``data`` config node (see ``eco_torchrl.config.DataConfig``)."""
+    if cfg.source == "ngsim":
+        pools = load_ngsim_dir(cfg.dir, cfg.min_length)
+        if cfg.split == "paper":
+            test, train_all, split = pools["test"], pools["train"], "paper"
+        elif cfg.split == "random":
+            everything = concat([pools["test"], pools["train"]], source=pools["test"].source)
+            train_all, test = _split_off(everything, 1.0 - cfg.train_ratio, cfg.split_seed, "data.train_ratio")
+            split = f"random(ratio={cfg.train_ratio},seed={cfg.split_seed})"
+        else:
+            raise DataError(f"unknown data.split '{cfg.split}' (choose paper or random)")
+    elif cfg.source == "synthetic":
+        if cfg.split != "random":
+            raise DataError(f"data.split={cfg.split} needs the real data (data=ngsim); synthetic events only have split=random")
+        everything = generate(cfg.n_events, cfg.synthetic_seed)
+        train_all, test = _split_off(everything, 1.0 - cfg.train_ratio, cfg.split_seed, "data.train_ratio")
+        split = f"random(ratio={cfg.train_ratio},seed={cfg.split_seed})"
+    else:
+        raise DataError(f"unknown data.source '{cfg.source}' (choose ngsim or synthetic)")
+    if test is None or len(test) == 0:
+        raise DataError(f"empty test split ({split})")
+    train, val = _split_off(train_all, cfg.val_fraction, cfg.split_seed + 1, "data.val_fraction")
+    if val is None:
+        raise DataError("data.val_fraction=0 gives an empty validation split; model selection needs one")
+    return Splits(train, val, test, test.source, split)

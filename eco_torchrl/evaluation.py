@@ -1,0 +1,103 @@
+"""Evaluation: trajectories of every model on the same events, Table-1 metrics, metrics.json + table.md."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import torch
+
+from .data import EventSet
+from .physics import IDMParams, idm_acceleration, simulate
+from .physics.metrics import compare_to_reference, trajectory_metrics
+
+PAPER_TABLE1 = {  # Zhong et al., medians on the 403 test events
+    "EcoFollower (paper)": {"ttc_median": 11.399, "jerk_median": 0.377, "headway_median": 1.393, "fuel_median": 0.86},
+    "IDM (paper)": {"ttc_median": 14.788, "jerk_median": 1.187, "headway_median": 0.503, "fuel_median": 0.87},
+    "ground truth (paper)": {"ttc_median": 4.625, "jerk_median": 0.676, "headway_median": 1.476, "fuel_median": 0.96},
+}
+
+
+def human_trajectories(es: EventSet, dt: float = 0.1) -> dict[str, torch.Tensor]:
+    td = es.td
+    return {"v": td["v"], "gap": td["gap"], "rel": td["rel"], "accel": es.human_accel(dt), "length": es.length}
+
+
+def idm_trajectories(es: EventSet, p: IDMParams, env_cfg) -> dict[str, torch.Tensor]:
+    """IDM simulated with the pure batched simulator (the env runs the same update)."""
+    td = es.td
+    out = simulate(
+        td["gap"][:, 0],
+        td["v"][:, 0],
+        td["v_lead"],
+        es.length,
+        lambda v, g, r: idm_acceleration(v, g, r, p),
+        dt=env_cfg.dt,
+        v_min=env_cfg.v_min,
+        a_min=env_cfg.a_min,
+        a_max=env_cfg.a_max,
+    )
+    out["length"] = es.length
+    return out
+
+
+def metrics_of(traj: dict[str, torch.Tensor], env_cfg) -> dict[str, float]:
+    return trajectory_metrics(
+        traj["v"], traj["gap"], traj["rel"], traj["accel"], traj["length"],
+        dt=env_cfg.dt, fuel_a_min=env_cfg.fuel_a_min, fuel_a_max=env_cfg.fuel_a_max,
+    )
+
+
+def evaluate_trajectories(trajs: dict[str, dict], env_cfg, es: EventSet, data: str, split: str) -> dict:
+    """``trajs`` maps model name -> trajectories on ``es``; must include ``human``."""
+    models = {name: metrics_of(t, env_cfg) for name, t in trajs.items()}
+    models = compare_to_reference(models, "human")
+    return {"data": data, "split": split, "n_events": len(es), "n_steps": es.n_steps, "models": models}
+
+
+COLUMNS = [
+    ("ttc_median", "TTC med (s)", 3),
+    ("headway_median", "headway med (s)", 3),
+    ("headway_mean", "headway mean (s)", 3),
+    ("jerk_median", "jerk med (m/s^3)", 3),
+    ("jerk_mean", "jerk mean (m/s^3)", 3),
+    ("fuel_median", "fuel med (mL/s)", 3),
+    ("fuel_mean", "fuel mean (mL/s)", 3),
+    ("fuel_per_km_ml", "fuel (mL/km)", 1),
+    ("fuel_saving_vs_human_pct", "fuel saving vs human (%)", 2),
+    ("distance_gap_vs_human_pct", "distance vs human (%)", 2),
+    ("collisions", "collisions", 0),
+]
+
+
+def _fmt(x, nd):
+    if x is None:
+        return "-"
+    if isinstance(x, float) and not math.isfinite(x):
+        return str(x)
+    return f"{x:.{nd}f}" if nd else f"{int(x)}"
+
+
+def markdown_table(result: dict, with_paper: bool = True) -> str:
+    head = "| model | " + " | ".join(c[1] for c in COLUMNS) + " |"
+    lines = [
+        f"Data: {result['data']}, split: {result['split']}, {result['n_events']} events, {result.get('n_steps', '?')} steps.",
+        "",
+        head,
+        "|" + "---|" * (len(COLUMNS) + 1),
+    ]
+    for name, m in result["models"].items():
+        lines.append(f"| {name} | " + " | ".join(_fmt(m.get(k), nd) for k, _, nd in COLUMNS) + " |")
+    if with_paper:
+        for name, m in PAPER_TABLE1.items():
+            lines.append(f"| {name} | " + " | ".join(_fmt(m.get(k), nd) for k, _, nd in COLUMNS) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def write_outputs(run_dir: str | Path, result: dict) -> Path:
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "metrics.json").write_text(json.dumps(result, indent=2, allow_nan=True))
+    (run_dir / "table.md").write_text(markdown_table(result))
+    return run_dir / "metrics.json"

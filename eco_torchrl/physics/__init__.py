@@ -1,0 +1,31 @@
+"""Pure tensor functions: VT-Micro fuel, safety/comfort indicators, reward terms, IDM, kinematics."""
+
+from .fuel import vt_micro_fuel_rate
+from .idm import IDMParams, idm_acceleration, simulate
+from .kinematics import step_kinematics
+from .indicators import (
+    f_fuel,
+    f_headway,
+    f_jerk,
+    f_ttc,
+    jerk,
+    lognormal_pdf,
+    time_headway,
+    ttc,
+)
+
+__all__ = [
+    "vt_micro_fuel_rate",
+    "IDMParams",
+    "idm_acceleration",
+    "simulate",
+    "step_kinematics",
+    "ttc",
+    "time_headway",
+    "jerk",
+    "lognormal_pdf",
+    "f_ttc",
+    "f_headway",
+    "f_jerk",
+    "f_fuel",
+]

@@ -1,0 +1,21 @@
+"""The paper's state update, shared by the environment and the IDM simulator."""
+
+from __future__ import annotations
+
+import torch
+
+
+def step_kinematics(
+    v: torch.Tensor,
+    gap: torch.Tensor,
+    rel: torch.Tensor,
+    a: torch.Tensor,
+    v_lead_next: torch.Tensor,
+    dt: float = 0.1,
+    v_min: float = 0.0,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """One step: v' = max(v + a dt, v_min); rel' = v_lead' - v'; gap' = gap + dt (rel + rel') / 2."""
+    v_next = (v + a * dt).clamp_min(v_min)
+    rel_next = v_lead_next - v_next
+    gap_next = gap + 0.5 * dt * (rel + rel_next)
+    return v_next, gap_next, rel_next

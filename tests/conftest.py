@@ -1,0 +1,38 @@
+import os
+from pathlib import Path
+
+import pytest
+import torch
+
+ROOT = Path(__file__).resolve().parent.parent
+DATA_DIR = Path(os.environ.get("ECO_TORCHRL_DATA") or (ROOT.parent / "shared" / "data" / "ngsim"))
+
+torch.set_flush_denormal(True)
+
+
+def _have_data() -> bool:
+    return (DATA_DIR / "zhu2020_testSet.mat").is_file()
+
+
+needs_data = pytest.mark.skipif(not _have_data(), reason=f"real NGSIM data not found at {DATA_DIR} (set ECO_TORCHRL_DATA)")
+
+
+@pytest.fixture(scope="session")
+def data_dir() -> Path:
+    if not _have_data():
+        pytest.skip(f"real NGSIM data not found at {DATA_DIR}")
+    return DATA_DIR
+
+
+@pytest.fixture(scope="session")
+def ngsim_pools(data_dir):
+    from eco_torchrl.data import load_ngsim_dir
+
+    return load_ngsim_dir(data_dir)
+
+
+@pytest.fixture(scope="session")
+def synthetic_events():
+    from eco_torchrl.data import generate_synthetic
+
+    return generate_synthetic(60, seed=3)

@@ -1,0 +1,48 @@
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from conftest import DATA_DIR, ROOT, needs_data
+
+
+def _run(script, *args, env_extra=None, check=True):
+    env = dict(os.environ, **(env_extra or {}))
+    p = subprocess.run([sys.executable, script, *args], cwd=ROOT, capture_output=True, text=True, env=env, timeout=600)
+    if check and p.returncode != 0:
+        raise AssertionError(f"{script} {args} failed:\n{p.stdout}\n{p.stderr}")
+    return p
+
+
+def test_evaluate_synthetic(tmp_path):
+    p = _run("evaluate.py", f"hydra.run.dir={tmp_path}")
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert m["data"].startswith("synthetic") and "synthetic" in p.stdout
+    assert set(m["models"]) >= {"human", "idm"}
+    for k in ("ttc_median", "headway_median", "jerk_median", "fuel_median", "fuel_mean", "headway_mean",
+              "jerk_mean", "collisions", "fuel_saving_vs_human_pct", "fuel_per_km_ml", "distance_gap_vs_human_pct"):
+        assert k in m["models"]["idm"], k
+    assert (tmp_path / "table.md").read_text().startswith("Data: synthetic")
+
+
+@needs_data
+def test_evaluate_paper_split(tmp_path):
+    _run("evaluate.py", "data=ngsim", "policy=human", f"hydra.run.dir={tmp_path}", env_extra={"ECO_TORCHRL_DATA": str(DATA_DIR)})
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert m["n_events"] == 403 and m["split"] == "paper" and list(m["models"]) == ["human"]
+    h = m["models"]["human"]
+    assert round(h["headway_median"], 3) == 1.476 and round(h["ttc_median"], 3) == 4.625
+    assert h["fuel_saving_vs_human_pct"] == 0.0
+
+
+def test_evaluate_missing_data_is_a_clear_error(tmp_path):
+    p = _run("evaluate.py", "data=ngsim", f"data.dir={tmp_path / 'nowhere'}", f"hydra.run.dir={tmp_path}", check=False)
+    assert p.returncode != 0
+    assert "ECO_TORCHRL_DATA" in p.stderr and "data=synthetic" in p.stderr
+
+
+def test_evaluate_bad_override(tmp_path):
+    p = _run("evaluate.py", "reward.w_fuel=abc", f"hydra.run.dir={tmp_path}", check=False)
+    assert p.returncode != 0 and "w_fuel" in p.stderr

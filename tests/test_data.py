@@ -1,0 +1,205 @@
+import numpy as np
+import pandas as pd
+import pytest
+import scipy.io
+import torch
+
+from eco_torchrl.config import compose
+from eco_torchrl.data import DataError, build_splits, from_arrays, generate_synthetic, load_ngsim_dir
+from eco_torchrl.data.__main__ import stats
+from eco_torchrl.data.extract import extract_csv
+from eco_torchrl.data.loaders import POOL_FILES, load_mat, load_npy
+from eco_torchrl.evaluation import human_trajectories, metrics_of
+
+
+def _ngsim_cfg(data_dir, *extra):
+    return compose("evaluate", ["data=ngsim", f"data.dir={data_dir}", *extra])
+
+
+# ---------------------------------------------------------------- real files
+def test_real_counts(ngsim_pools, data_dir):
+    assert len(ngsim_pools["test"]) == 403
+    assert len(ngsim_pools["train"]) == 290
+    assert ngsim_pools["test"].n_steps == 98276
+    sp = build_splits(_ngsim_cfg(data_dir).data)
+    assert len(sp.test) == 403 and len(sp.train) + len(sp.val) == 290
+    assert not set(sp.train.names) & set(sp.val.names)
+    rnd = build_splits(_ngsim_cfg(data_dir, "data.split=random").data)
+    assert len(rnd.train) + len(rnd.val) + len(rnd.test) == 693
+    assert len(rnd.test) == round(0.3 * 693)
+
+
+def test_duplicates_removed(data_dir):
+    a, _ = load_npy(data_dir / POOL_FILES[0])
+    b, _ = load_npy(data_dir / POOL_FILES[1])
+    m, _ = load_mat(data_dir / "zhu2020_testSet.mat")
+    assert len(a) + len(b) == 403 and len(m) == 403  # 806 events in the files, 693 unique
+
+
+def test_paper_statistics(ngsim_pools):
+    s = stats(ngsim_pools["test"])
+    assert round(s["lead_speed_median"], 2) == 8.14
+    assert round(s["follower_speed_median"], 2) == 8.07
+    assert round(s["gap_median"], 2) == 12.12
+    assert round(s["gap_max"], 2) == 61.06
+
+
+def test_human_row_reproduces_paper_ground_truth(ngsim_pools):
+    cfg = compose("evaluate")
+    m = metrics_of(human_trajectories(ngsim_pools["test"]), cfg.env)
+    assert round(m["headway_median"], 3) == 1.476
+    assert round(m["ttc_median"], 3) == 4.625
+    assert m["ttc_signed_median"] < 0
+    assert m["collisions"] == 0
+
+
+def test_data_convention_in_real_files(ngsim_pools):
+    td = ngsim_pools["test"].td
+    e = 0
+    L = int(td["length"][e])
+    g, r = td["gap"][e, :L], td["rel"][e, :L]
+    assert torch.allclose(g[1:], g[:-1] + 0.1 * r[1:], atol=2e-4)
+
+
+# ---------------------------------------------------------------- bad input
+def test_missing_dir_message(tmp_path):
+    with pytest.raises(DataError, match="ECO_TORCHRL_DATA") as e:
+        load_ngsim_dir(tmp_path / "nope")
+    assert "data=synthetic" in str(e.value) and "nope" in str(e.value)
+
+
+def _good_dir(tmp_path, test_events, pool_events):
+    scipy.io.savemat(tmp_path / "zhu2020_testSet.mat", {"validationData": np.array([[e] for e in test_events] + [[None]], dtype=object)[:-1]})
+    for f, evs in zip(POOL_FILES, pool_events):
+        arr = np.empty(len(evs), dtype=object)
+        arr[:] = evs
+        np.save(tmp_path / f, arr, allow_pickle=True)
+    return tmp_path
+
+
+def _ev(T=50, v=8.0, gap=12.0):
+    t = np.arange(T)
+    return np.stack([np.full(T, gap), np.full(T, v) + 0.01 * t, np.zeros(T), np.full(T, v) + 0.01 * t], 1)
+
+
+def test_small_dir_loads_and_dedups(tmp_path):
+    a, b, c = _ev(50, 8), _ev(60, 9), _ev(70, 10)
+    d = _good_dir(tmp_path, [a, b], [[a, c], [c]])
+    pools = load_ngsim_dir(d)
+    assert len(pools["test"]) == 2 and len(pools["train"]) == 1
+    assert pools["train"].names == ["transfollower_test_NGSIM.npy[1]"]
+
+
+def test_corrupt_files(tmp_path):
+    d = _good_dir(tmp_path, [_ev()], [[_ev(60)], [_ev(70)]])
+    (d / POOL_FILES[1]).write_bytes(b"this is not numpy")
+    with pytest.raises(DataError, match="transfollower_val_NGSIM.npy: unreadable"):
+        load_ngsim_dir(d)
+    (d / "zhu2020_testSet.mat").write_bytes(b"garbage" * 20)
+    with pytest.raises(DataError, match="zhu2020_testSet.mat: unreadable"):
+        load_ngsim_dir(d)
+
+
+def test_missing_key(tmp_path):
+    scipy.io.savemat(tmp_path / "x.mat", {"other": np.zeros(3)})
+    with pytest.raises(DataError, match="key 'validationData' not found"):
+        load_mat(tmp_path / "x.mat")
+
+
+@pytest.mark.parametrize(
+    "mutate,match",
+    [
+        (lambda e: e[:, :3], r"expected a \(T, 4\) array"),
+        (lambda e: e.reshape(-1), r"expected a \(T, 4\) array"),
+        (lambda e: np.where(np.arange(e.size).reshape(e.shape) == 41, np.nan, e), "NaN or inf at step 10, column v"),
+        (lambda e: np.where(np.arange(e.size).reshape(e.shape) == 3, np.inf, e), "NaN or inf at step 0, column v_lead"),
+        (lambda e: e * np.array([1, -1, 1, 1]), "negative v"),
+        (lambda e: e[:5], "shorter than the configured minimum 20"),
+    ],
+)
+def test_bad_events_name_the_event(tmp_path, mutate, match):
+    good = _ev()
+    bad = mutate(_ev())
+    d = _good_dir(tmp_path, [good], [[_ev(60), bad], [_ev(70)]])
+    with pytest.raises(DataError, match=match) as e:
+        load_ngsim_dir(d, min_length=20)
+    assert "transfollower_test_NGSIM.npy[1]" in str(e.value)
+
+
+def test_empty_split():
+    cfg = compose("evaluate", ["data.n_events=1"])
+    with pytest.raises(DataError, match="empty"):
+        build_splits(cfg.data)
+    with pytest.raises(DataError, match="needs the real data"):
+        build_splits(compose("evaluate", ["data.split=paper"]).data)
+
+
+def test_config_rejects_unknown_keys_and_types():
+    with pytest.raises(Exception, match="nonexistent"):
+        compose("evaluate", ["data.nonexistent=1"])
+    with pytest.raises(Exception, match="w_fuel"):
+        compose("evaluate", ["reward.w_fuel=abc"])
+
+
+# ---------------------------------------------------------------- synthetic
+def test_synthetic_deterministic_and_plausible():
+    a, b, c = generate_synthetic(40, seed=1), generate_synthetic(40, seed=1), generate_synthetic(40, seed=2)
+    assert all(torch.equal(a.td[k], b.td[k]) for k in ("gap", "v", "rel", "v_lead", "length"))
+    assert not torch.equal(a.td["v_lead"], c.td["v_lead"])
+    s = stats(generate_synthetic(200, seed=0))
+    assert 6 < s["lead_speed_median"] < 11 and 6 < s["follower_speed_median"] < 11
+    assert 8 < s["gap_median"] < 20
+    td = a.td
+    mask = torch.arange(td["gap"].shape[1])[None] < td["length"][:, None]
+    assert (td["gap"][mask] > 0).all()
+    assert (a.length >= 150).all()
+    L = int(td["length"][0])
+    assert torch.allclose(td["gap"][0, 1:L], td["gap"][0, : L - 1] + 0.1 * td["rel"][0, 1:L], atol=1e-9)
+    assert a.source.startswith("synthetic")
+
+
+# ---------------------------------------------------------------- NGSIM CSV extractor
+def _csv(tmp_path):
+    ft = 1 / 0.3048
+    rows = []
+    # leader 1, follower 2 in lane 3 for 20 s; then follower 2 gets leader 4 for 10 s (too short)
+    for k in range(300):
+        f = 100 + k
+        y1 = (50 + 10 * k * 0.1) * ft
+        rows.append(dict(Vehicle_ID=1, Frame_ID=f, Local_Y=y1, v_Length=4.5 * ft, v_Vel=10 * ft, Lane_ID=3, Preceding=0))
+        pre = 1 if k < 200 else 4
+        rows.append(dict(Vehicle_ID=2, Frame_ID=f, Local_Y=(30 + 10 * k * 0.1) * ft, v_Length=4.0 * ft, v_Vel=10 * ft, Lane_ID=3, Preceding=pre))
+        rows.append(dict(Vehicle_ID=4, Frame_ID=f, Local_Y=(45 + 10 * k * 0.1) * ft, v_Length=4.0 * ft, v_Vel=10 * ft, Lane_ID=3, Preceding=1))
+        # vehicle 5 follows 1 too slowly (filtered: |rel| > 2.5)
+        rows.append(dict(Vehicle_ID=5, Frame_ID=f, Local_Y=(10 + 5 * k * 0.1) * ft, v_Length=4.0 * ft, v_Vel=5 * ft, Lane_ID=3, Preceding=1))
+    p = tmp_path / "ngsim.csv"
+    pd.DataFrame(rows).to_csv(p, index=False)
+    return p
+
+
+def test_extractor(tmp_path):
+    es = extract_csv(_csv(tmp_path))
+    assert len(es) == 2  # (2 follows 1 for 20 s) and (4 follows 1 for 30 s)
+    names = sorted(es.names)
+    assert names == ["veh2_lead1_frame100", "veh4_lead1_frame100"]
+    i = es.names.index("veh2_lead1_frame100")
+    assert int(es.length[i]) == 200
+    assert es.td["gap"][i, 0].item() == pytest.approx(50 - 4.5 - 30, abs=1e-9)
+    assert es.td["v"][i, 0].item() == pytest.approx(10.0)
+    assert es.td["rel"][i].abs().max().item() < 1e-9
+    short = extract_csv(_csv(tmp_path), min_duration=25.0)
+    assert len(short) == 1
+
+
+def test_extractor_errors(tmp_path):
+    p = tmp_path / "bad.csv"
+    pd.DataFrame({"Vehicle_ID": [1]}).to_csv(p, index=False)
+    with pytest.raises(DataError, match="missing NGSIM columns"):
+        extract_csv(p)
+
+
+def test_from_arrays_pads_with_last_row():
+    es = from_arrays([_ev(30), _ev(40)], ["a", "b"], "unit")
+    assert es.td["v"].shape == (2, 40)
+    assert es.td["v"][0, 35] == es.td["v"][0, 29]
+    assert [a.shape for a in es.arrays()] == [(30, 4), (40, 4)]

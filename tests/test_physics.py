@@ -1,0 +1,134 @@
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from eco_torchrl.physics import (
+    IDMParams,
+    f_fuel,
+    f_headway,
+    f_jerk,
+    f_ttc,
+    idm_acceleration,
+    jerk,
+    simulate,
+    step_kinematics,
+    time_headway,
+    ttc,
+    vt_micro_fuel_rate,
+)
+from eco_torchrl.physics.fuel import VT_MICRO_NEG, VT_MICRO_POS
+from eco_torchrl.physics.metrics import compare_to_reference, trajectory_metrics
+
+
+def _vt_by_hand(v_ms, a_ms2):
+    v, a = v_ms * 3.6, a_ms2 * 3.6
+    K = VT_MICRO_POS if a >= 0 else VT_MICRO_NEG
+    return 1000 * math.exp(sum(K[i][j] * v**i * a**j for i in range(4) for j in range(4)))
+
+
+def test_vt_micro_idle_value():
+    # exp(-7.73452) L/s at standstill
+    assert vt_micro_fuel_rate(torch.tensor(0.0), torch.tensor(0.0)).item() == pytest.approx(1000 * math.exp(-7.73452), rel=1e-6)
+    assert 1000 * math.exp(-7.73452) == pytest.approx(0.43746, rel=1e-4)
+
+
+@pytest.mark.parametrize("v,a", [(10.0, 0.0), (10.0, 1.0), (8.0, -1.0), (20.0, 2.5), (3.0, -0.4), (15.0, 0.3)])
+def test_vt_micro_matches_hand_sum(v, a):
+    got = vt_micro_fuel_rate(torch.tensor([v], dtype=torch.float64), torch.tensor([a], dtype=torch.float64)).item()
+    assert got == pytest.approx(_vt_by_hand(v, a), rel=1e-10)
+
+
+def test_vt_micro_clips_acceleration():
+    v = torch.full((3,), 12.0, dtype=torch.float64)
+    f = vt_micro_fuel_rate(v, torch.tensor([-5.0, -1.5, 4.0], dtype=torch.float64))
+    assert f[0] == f[1]
+    assert f[2].item() == pytest.approx(_vt_by_hand(12.0, 3.0))
+    # cruising at 36 km/h burns more than idling, accelerating more than cruising
+    assert _vt_by_hand(10, 0) > _vt_by_hand(0, 0) and _vt_by_hand(10, 1) > _vt_by_hand(10, 0)
+
+
+def test_ttc_and_f_ttc():
+    t = ttc(torch.tensor([10.0, 10.0, 10.0]), torch.tensor([-2.0, 0.0, 1.0]))
+    assert t[0] == 5.0 and math.isinf(t[1]) and t[2] == -10.0
+    f = f_ttc(torch.tensor([2.0, 4.0, 5.0, -1.0, 0.0]))
+    assert f[0].item() == pytest.approx(math.log(0.5))
+    assert f[1] == 0 and f[2] == 0 and f[3] == 0
+    assert torch.isfinite(f).all() and f[4].item() == pytest.approx(math.log(0.01 / 4))
+
+
+def test_headway_and_lognormal():
+    from scipy.stats import lognorm
+
+    h = time_headway(torch.tensor([15.0, 0.0]), torch.tensor([10.0, 0.0]))
+    assert h[0] == 1.5
+    x = torch.tensor([0.5, 1.135, 1.5, 3.0], dtype=torch.float64)
+    got = f_headway(x, 0.4226, 0.5436)
+    ref = lognorm.pdf(x.numpy(), s=0.5436, scale=math.exp(0.4226))
+    np.testing.assert_allclose(got.numpy(), ref, rtol=1e-10)
+    assert f_headway(torch.tensor([0.0, -1.0])).tolist() == [-1.0, -1.0]
+
+
+def test_jerk_terms():
+    j = jerk(torch.tensor(1.0), torch.tensor(0.5), 0.1)
+    assert j.item() == pytest.approx(5.0)
+    assert f_jerk(j).item() == pytest.approx(-25 / 3600)
+    assert f_fuel(torch.tensor(2.0), scale=4.0).item() == -0.5
+
+
+def test_step_kinematics_trapezoid():
+    v, g, r = step_kinematics(torch.tensor(10.0), torch.tensor(20.0), torch.tensor(1.0), torch.tensor(2.0), torch.tensor(12.0), 0.1)
+    assert v.item() == pytest.approx(10.2)
+    assert r.item() == pytest.approx(1.8)
+    assert g.item() == pytest.approx(20.0 + 0.05 * (1.0 + 1.8))
+    v, _, _ = step_kinematics(torch.tensor(0.05), torch.tensor(5.0), torch.tensor(0.0), torch.tensor(-2.0), torch.tensor(0.0), 0.1, v_min=0.01)
+    assert v.item() == pytest.approx(0.01)
+
+
+def test_idm_acceleration_by_hand():
+    p = IDMParams()
+    v, gap, rel = 10.0, 15.0, -1.0
+    s_star = p.s0 + v * p.T + v * 1.0 / (2 * math.sqrt(p.a * p.b))
+    ref = p.a * (1 - (v / p.v0) ** p.delta - (s_star / gap) ** 2)
+    got = idm_acceleration(torch.tensor(v), torch.tensor(gap), torch.tensor(rel), p).item()
+    assert got == pytest.approx(ref, rel=1e-6)
+    # empty road, standing start: full acceleration
+    assert idm_acceleration(torch.tensor(0.0), torch.tensor(1e6), torch.tensor(0.0), p).item() == pytest.approx(p.a, rel=1e-6)
+    with pytest.raises(ValueError, match="T"):
+        IDMParams(T=0.0)
+
+
+def test_idm_simulation_reaches_equilibrium_and_counts_collisions():
+    p = IDMParams()
+    T = 3000
+    v_lead = torch.full((2, T), 10.0, dtype=torch.float64)
+    length = torch.tensor([T, T // 2])
+    out = simulate(torch.tensor([30.0, 30.0]), torch.tensor([10.0, 10.0]), v_lead, length,
+                   lambda v, g, r: idm_acceleration(v, g, r, p))
+    # steady state gap s_e with a*(1-(v/v0)^d-(s*/s)^2)=0, s* = s0 + vT
+    s_e = (p.s0 + 10 * p.T) / math.sqrt(1 - (10 / p.v0) ** p.delta)
+    assert out["gap"][0, -1].item() == pytest.approx(s_e, rel=1e-3)
+    assert out["v"][1, T // 2:].eq(out["v"][1, T // 2 - 1]).all()  # frozen past its length
+    assert not out["collided"].any()
+    crash = simulate(torch.tensor([5.0]), torch.tensor([10.0]), v_lead[:1, :100], torch.tensor([100]),
+                     lambda v, g, r: torch.full_like(v, 2.0))
+    assert crash["collided"].tolist() == [True]
+
+
+def test_trajectory_metrics_by_hand():
+    # one event, 4 states at constant 10 m/s and constant gap 15 m, rel 0
+    v = torch.full((1, 4), 10.0)
+    gap = torch.full((1, 4), 15.0)
+    rel = torch.zeros(1, 4)
+    acc = torch.zeros(1, 4)
+    m = trajectory_metrics(v, gap, rel, acc, torch.tensor([4]))
+    assert m["headway_median"] == pytest.approx(1.5)
+    assert m["jerk_median"] == 0.0
+    assert m["fuel_mean"] == pytest.approx(_vt_by_hand(10, 0))
+    assert m["distance_km"] == pytest.approx(3 * 0.1 * 10 / 1000)
+    assert m["n_steps"] == 4 and m["collisions"] == 0
+    m2 = dict(m, fuel_total_l=m["fuel_total_l"] * 0.9, distance_km=m["distance_km"], fuel_per_km_ml=m["fuel_per_km_ml"] * 0.9)
+    c = compare_to_reference({"human": m, "x": m2})
+    assert c["x"]["fuel_saving_vs_human_pct"] == pytest.approx(10.0)
+    assert c["human"]["fuel_saving_vs_human_pct"] == 0.0
