@@ -8,7 +8,7 @@ from pathlib import Path
 from omegaconf import DictConfig
 
 from .data import DataError, build_splits
-from .evaluation import evaluate_trajectories, human_trajectories, idm_trajectories, markdown_table, write_outputs
+from .evaluation import evaluate_trajectories, markdown_table, model_trajectories, write_outputs
 from .physics import IDMParams
 
 
@@ -33,9 +33,8 @@ def run_evaluation(cfg: DictConfig) -> dict:
     wanted = {"all": ["human", "idm"], "human": ["human"], "idm": ["idm"], "checkpoint": ["human", "idm"]}
     if cfg.policy not in wanted:
         fail(f"unknown policy '{cfg.policy}' (choose human, idm, all or checkpoint)")
-    trajs = {"human": human_trajectories(es, cfg.env.dt)}
-    if "idm" in wanted[cfg.policy]:
-        trajs["idm"] = idm_trajectories(es, IDMParams(**cfg.idm), cfg.env)
+    # every model is driven through the same batched env; the human row replays the recorded accelerations
+    trajs = {name: model_trajectories(name, es, cfg.env, cfg.reward, IDMParams(**cfg.idm)) for name in ["human", *wanted[cfg.policy][1:]]}
     result = evaluate_trajectories(trajs, cfg.env, es, splits.data, splits.split)
     if cfg.policy == "human":
         result["models"] = {"human": result["models"]["human"]}

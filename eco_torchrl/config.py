@@ -46,6 +46,7 @@ class EnvConfig:
     a_min: float = -2.0  # m/s^2, action bound (Zhu et al. 2020 code)
     a_max: float = 2.0
     v_min: float = 0.01  # m/s, speed floor
+    gap_update: str = "trapezoid"  # trapezoid (paper) | forward (the data files' convention)
     fuel_a_min: float = -1.5  # m/s^2, VT-Micro validity clip
     fuel_a_max: float = 3.0
     num_envs: int = 64  # training batch of events

@@ -37,6 +37,7 @@ def idm_trajectories(es: EventSet, p: IDMParams, env_cfg) -> dict[str, torch.Ten
         v_min=env_cfg.v_min,
         a_min=env_cfg.a_min,
         a_max=env_cfg.a_max,
+        gap_update=env_cfg.gap_update,
     )
     out["length"] = es.length
     return out
@@ -101,3 +102,47 @@ def write_outputs(run_dir: str | Path, result: dict) -> Path:
     (run_dir / "metrics.json").write_text(json.dumps(result, indent=2, allow_nan=True))
     (run_dir / "table.md").write_text(markdown_table(result))
     return run_dir / "metrics.json"
+
+
+@torch.no_grad()
+def env_trajectories(es: EventSet, policy, env_cfg, reward_cfg=None, batch: int | None = None, env=None) -> dict[str, torch.Tensor]:
+    """Drive ``policy`` (a TensorDict module) through the batched env over every event of ``es`` once."""
+    from .env import CarFollowingEnv
+
+    if env is None:
+        B = int(batch or env_cfg.eval_batch)
+        env = CarFollowingEnv(es, reward_cfg, env_cfg, batch_size=min(B, len(es)), mode="eval", record=True)
+    td = env.reset()
+    max_steps = int(es.length.max()) * (len(es) // env.batch_size[0] + 2)
+    for _ in range(max_steps):
+        if env.all_done:
+            break
+        td = policy(td)
+        _, td = env.step_and_maybe_reset(td)
+    else:
+        raise RuntimeError("evaluation did not finish every event")
+    rec = env.recorded
+    return {k: rec[k] for k in ("v", "gap", "rel", "accel", "length")}
+
+
+def replay_env_cfg(env_cfg):
+    """Env settings under which replaying the recorded accelerations reproduces the recorded data:
+    no action clamp, no speed floor, and the data files' gap convention (gap' = gap + dt*rel')."""
+    from omegaconf import OmegaConf
+
+    c = OmegaConf.to_container(env_cfg, resolve=True) if not isinstance(env_cfg, dict) else dict(env_cfg)
+    c.update(a_min=-100.0, a_max=100.0, v_min=0.0, gap_update="forward")
+    return OmegaConf.create(c)
+
+
+def model_trajectories(name: str, es: EventSet, env_cfg, reward_cfg=None, idm: IDMParams | None = None, policy=None):
+    """Trajectories of a named model driven through the batched env."""
+    from .env import human_policy, idm_policy
+
+    if name == "human":
+        return env_trajectories(es, human_policy(es, env_cfg.dt), replay_env_cfg(env_cfg), reward_cfg)
+    if name == "idm":
+        return env_trajectories(es, idm_policy(idm or IDMParams()), env_cfg, reward_cfg)
+    if policy is None:
+        raise ValueError(f"model '{name}' needs a policy module")
+    return env_trajectories(es, policy, env_cfg, reward_cfg)

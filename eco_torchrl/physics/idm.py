@@ -49,6 +49,7 @@ def simulate(
     v_min: float = 0.0,
     a_min: float = -float("inf"),
     a_max: float = float("inf"),
+    gap_update: str = "trapezoid",
 ) -> dict[str, torch.Tensor]:
     """Drive N followers against recorded lead speeds ``v_lead`` [N, T] with ``accel_fn(v, gap, rel)``.
 
@@ -69,7 +70,7 @@ def simulate(
     for t in range(T - 1):
         alive = (t + 1) < length
         a = accel_fn(v, gap, rel).clamp(a_min, a_max)
-        vn, gn, rn = step_kinematics(v, gap, rel, a, v_lead[:, t + 1], dt, v_min)
+        vn, gn, rn = step_kinematics(v, gap, rel, a, v_lead[:, t + 1], dt, v_min, gap_update)
         A[:, t] = torch.where(alive, a, torch.zeros_like(a))
         v = torch.where(alive, vn, v)
         gap = torch.where(alive, gn, gap)

@@ -13,9 +13,19 @@ def step_kinematics(
     v_lead_next: torch.Tensor,
     dt: float = 0.1,
     v_min: float = 0.0,
+    gap_update: str = "trapezoid",
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """One step: v' = max(v + a dt, v_min); rel' = v_lead' - v'; gap' = gap + dt (rel + rel') / 2."""
+    """One step: v' = max(v + a dt, v_min); rel' = v_lead' - v'; gap' from rel and rel'.
+
+    ``gap_update="trapezoid"`` (the paper): gap' = gap + dt (rel + rel') / 2.
+    ``gap_update="forward"`` (the convention the NGSIM files follow): gap' = gap + dt rel'.
+    """
     v_next = (v + a * dt).clamp_min(v_min)
     rel_next = v_lead_next - v_next
-    gap_next = gap + 0.5 * dt * (rel + rel_next)
+    if gap_update == "trapezoid":
+        gap_next = gap + 0.5 * dt * (rel + rel_next)
+    elif gap_update == "forward":
+        gap_next = gap + dt * rel_next
+    else:
+        raise ValueError(f"gap_update must be 'trapezoid' or 'forward', got {gap_update!r}")
     return v_next, gap_next, rel_next

@@ -1,0 +1,203 @@
+"""A TensorDict-native batched car-following environment: B events advance in one tensor step."""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+from ..data import DataError, EventSet
+from ..physics import step_kinematics, time_headway, ttc, vt_micro_fuel_rate
+from .reward import RewardParams, reward
+
+INDICATORS = ("fuel", "jerk", "ttc", "headway")
+
+
+class CarFollowingEnv(EnvBase):
+    """The follower of B car-following events; the lead replays its recorded speed.
+
+    Observation ``observation`` = (follower speed, gap, relative speed), float32 [B, 3];
+    also ``event`` and ``t`` (which event and step each slot is at) and the per-step
+    indicators ``fuel`` (mL/s, at (v_t, a_t)), ``jerk`` (m/s^3), ``ttc``, ``headway``
+    (s, of the new state) and ``collision``.  Action: acceleration [B, 1], clamped to
+    ``[a_min, a_max]``.  Collision (gap < 0) is ``terminated``; the end of the
+    recorded event is ``truncated``.
+
+    ``mode="train"``: each reset slot draws a random event (seeded, see ``set_seed``).
+    ``mode="eval"``: slots walk every event exactly once in order; slots left
+    without an event idle (``active`` False) until ``all_done``; with
+    ``record=True`` the trajectories are written to ``self.recorded``.
+    """
+
+    def __init__(self, events: EventSet, reward_cfg=None, env_cfg=None, batch_size: int = 64, mode: str = "train",
+                 seed: int = 0, record: bool = False, device="cpu", dtype=torch.float32):
+        super().__init__(device=device, batch_size=torch.Size([batch_size]), allow_done_after_reset=False)
+        if mode not in ("train", "eval"):
+            raise ValueError(f"mode must be 'train' or 'eval', got {mode!r}")
+        if len(events) == 0:
+            raise DataError("CarFollowingEnv needs at least one event")
+        if batch_size < 1:
+            raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+        self.events = events
+        self.mode = mode
+        self.record = record
+        self.p = RewardParams.from_cfg(reward_cfg) if reward_cfg is not None else RewardParams()
+        g = (lambda k, d: float(env_cfg[k]) if env_cfg is not None else d)
+        self.dt, self.a_min, self.a_max = g("dt", 0.1), g("a_min", -2.0), g("a_max", 2.0)
+        self.v_min, self.fuel_a_min, self.fuel_a_max = g("v_min", 0.01), g("fuel_a_min", -1.5), g("fuel_a_max", 3.0)
+        self.gap_update = str(env_cfg["gap_update"]) if env_cfg is not None else "trapezoid"
+        if self.gap_update not in ("trapezoid", "forward"):
+            raise ValueError(f"env.gap_update must be 'trapezoid' or 'forward', got {self.gap_update!r}")
+        if not self.a_min < self.a_max:
+            raise ValueError(f"env.a_min ({self.a_min}) must be < env.a_max ({self.a_max})")
+        self._dtype = dtype
+        td = events.td
+        self.N, self.T = td["v"].shape
+        if int(events.length.min()) < 2:
+            raise DataError("every event needs at least 2 steps")
+        self.v_lead = td["v_lead"].to(device, dtype)
+        self._v_lead_flat = self.v_lead.reshape(-1)
+        self.length = events.length.to(device)
+        self.init_state = torch.stack([td["v"][:, 0], td["gap"][:, 0], td["rel"][:, 0]], -1).to(device, dtype)
+        self.init_accel = events.human_accel(self.dt)[:, 0].to(device, dtype)
+        B = batch_size
+        z = lambda dt_=dtype: torch.zeros(B, device=device, dtype=dt_)  # noqa: E731
+        self._ev, self._t = z(torch.long), z(torch.long)
+        self._v, self._gap, self._rel, self._a_prev = z(), z(), z(), z()
+        self.active = torch.ones(B, dtype=torch.bool, device=device)
+        self._next_event = 0
+        self._rng = torch.Generator(device="cpu")
+        self._make_specs(B)
+        self.set_seed(seed)
+        if record:
+            self.reset_recorder()
+
+    # ------------------------------------------------------------------ specs
+    def _make_specs(self, B: int) -> None:
+        f = dict(device=self.device, dtype=self._dtype)
+        self.observation_spec = Composite(
+            observation=Unbounded((B, 3), **f),
+            event=Unbounded((B,), device=self.device, dtype=torch.long),
+            t=Unbounded((B,), device=self.device, dtype=torch.long),
+            collision=Categorical(2, (B, 1), device=self.device, dtype=torch.bool),
+            **{k: Unbounded((B, 1), **f) for k in INDICATORS},
+            shape=(B,),
+        )
+        self.action_spec = Bounded(low=self.a_min, high=self.a_max, shape=(B, 1), **f)
+        self.reward_spec = Unbounded((B, 1), **f)
+        self.done_spec = Composite(
+            done=Categorical(2, (B, 1), device=self.device, dtype=torch.bool),
+            terminated=Categorical(2, (B, 1), device=self.device, dtype=torch.bool),
+            truncated=Categorical(2, (B, 1), device=self.device, dtype=torch.bool),
+            shape=(B,),
+        )
+
+    def _set_seed(self, seed: int | None) -> None:
+        self._rng.manual_seed(int(seed) if seed is not None else torch.seed())
+
+    # ------------------------------------------------------------------ eval bookkeeping
+    @property
+    def all_done(self) -> bool:
+        """Eval mode: every event has been driven to its end (or to a collision)."""
+        return self._next_event >= self.N and not bool(self.active.any())
+
+    def reset_recorder(self) -> None:
+        shape = (self.N, self.T)
+        f = dict(device=self.device, dtype=self._dtype)
+        self.recorded = {k: torch.zeros(shape, **f) for k in ("v", "gap", "rel", "accel")}
+        self.recorded["length"] = torch.zeros(self.N, dtype=torch.long, device=self.device)
+        self._next_event = 0
+
+    # ------------------------------------------------------------------ reset
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        B = self.batch_size[0]
+        mask = None
+        if tensordict is not None and "_reset" in tensordict.keys():
+            mask = tensordict.get("_reset").reshape(B)
+        idx = torch.arange(B, device=self.device) if mask is None else mask.nonzero().squeeze(-1)
+        k = idx.numel()
+        if k:
+            if self.mode == "train":
+                ev = torch.randint(0, self.N, (k,), generator=self._rng).to(self.device)
+                act = torch.ones(k, dtype=torch.bool, device=self.device)
+            else:
+                if mask is None:  # a full reset starts a new pass over the events
+                    self._next_event = 0
+                    if self.record:
+                        self.reset_recorder()
+                start = self._next_event
+                n_new = max(0, min(k, self.N - start))
+                ev = torch.zeros(k, dtype=torch.long, device=self.device)
+                ev[:n_new] = torch.arange(start, start + n_new, device=self.device)
+                act = torch.arange(k, device=self.device) < n_new
+                self._next_event = start + n_new
+            s = self.init_state[ev]
+            self._ev[idx], self._t[idx] = ev, 0
+            self._v[idx], self._gap[idx], self._rel[idx] = s[:, 0], s[:, 1], s[:, 2]
+            self._a_prev[idx] = self.init_accel[ev]
+            self.active[idx] = act
+            if self.record and self.mode == "eval":
+                e = ev[act]
+                for key, col in (("v", 0), ("gap", 1), ("rel", 2)):
+                    self.recorded[key][e, 0] = s[act, col]
+                self.recorded["length"][e] = 1
+        zeros1 = torch.zeros(B, 1, device=self.device, dtype=self._dtype)
+        false1 = torch.zeros(B, 1, device=self.device, dtype=torch.bool)
+        return TensorDict(
+            {
+                "observation": torch.stack([self._v, self._gap, self._rel], -1),
+                "event": self._ev.clone(),
+                "t": self._t.clone(),
+                "fuel": zeros1, "jerk": zeros1.clone(),
+                "ttc": ttc(self._gap, self._rel).unsqueeze(-1),
+                "headway": time_headway(self._gap, self._v).unsqueeze(-1),
+                "collision": false1,
+                "done": false1.clone(), "terminated": false1.clone(), "truncated": false1.clone(),
+            },
+            batch_size=self.batch_size,
+            device=self.device,
+        )
+
+    # ------------------------------------------------------------------ step
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        a = tensordict.get("action").reshape(-1).to(self._dtype).clamp(self.a_min, self.a_max)
+        v, gap, rel, ev = self._v, self._gap, self._rel, self._ev
+        t1 = self._t + 1
+        vl_next = self._v_lead_flat.index_select(0, ev * self.T + t1)
+        v_n, gap_n, rel_n = step_kinematics(v, gap, rel, a, vl_next, self.dt, self.v_min, self.gap_update)
+        fuel = vt_micro_fuel_rate(v, a, self.fuel_a_min, self.fuel_a_max)
+        jerk = (a - self._a_prev) / self.dt
+        ttc_n = ttc(gap_n, rel_n)
+        h_n = time_headway(gap_n, v_n)
+        collision = gap_n < 0
+        r = reward(ttc_n, h_n, jerk, fuel, collision, self.p)
+        truncated = (t1 >= self.length.index_select(0, ev) - 1) & ~collision
+        if self.record and self.mode == "eval":
+            m = self.active
+            e, tt = ev[m], t1[m]
+            rec = self.recorded
+            rec["accel"][e, tt - 1] = a[m]
+            rec["v"][e, tt], rec["gap"][e, tt], rec["rel"][e, tt] = v_n[m], gap_n[m], rel_n[m]
+            rec["length"][e] = tt + 1
+        if self.mode == "eval":
+            self.active = self.active & ~(truncated | collision)
+        self._v, self._gap, self._rel, self._a_prev, self._t = v_n, gap_n, rel_n, a, t1
+        return TensorDict(
+            {
+                "observation": torch.stack([v_n, gap_n, rel_n], -1),
+                "event": ev.clone(),
+                "t": t1,
+                "fuel": fuel.unsqueeze(-1),
+                "jerk": jerk.unsqueeze(-1),
+                "ttc": ttc_n.unsqueeze(-1),
+                "headway": h_n.unsqueeze(-1),
+                "collision": collision.unsqueeze(-1),
+                "reward": r.unsqueeze(-1),
+                "done": (collision | truncated).unsqueeze(-1),
+                "terminated": collision.unsqueeze(-1),
+                "truncated": truncated.unsqueeze(-1),
+            },
+            batch_size=self.batch_size,
+            device=self.device,
+        )

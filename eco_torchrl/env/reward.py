@@ -1,0 +1,46 @@
+"""The EcoFollower reward: w_ttc*F_ttc + w_headway*F_headway + w_fuel*F_fuel + w_jerk*F_jerk - penalty*collision."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from ..physics import f_fuel, f_headway, f_jerk, f_ttc
+
+
+@dataclass(frozen=True)
+class RewardParams:
+    w_ttc: float = 1.0
+    w_headway: float = 1.0
+    w_fuel: float = 1.0
+    w_jerk: float = 1.0
+    ttc_threshold: float = 4.0
+    ttc_eps: float = 0.01
+    headway_mu: float = 0.4226
+    headway_sigma: float = 0.5436
+    fuel_scale: float = 1.0
+    jerk_scale: float = 3600.0
+    collision_penalty: float = 100.0
+
+    @classmethod
+    def from_cfg(cls, cfg) -> "RewardParams":
+        p = cls(**{k: float(cfg[k]) for k in cls.__dataclass_fields__})
+        if p.headway_sigma <= 0 or p.fuel_scale <= 0 or p.jerk_scale <= 0 or p.ttc_threshold <= 0:
+            raise ValueError(f"reward: headway_sigma, fuel_scale, jerk_scale and ttc_threshold must be > 0 ({p})")
+        return p
+
+
+def reward_terms(ttc_s, headway_s, jerk_ms3, fuel_ml_s, p: RewardParams) -> dict[str, torch.Tensor]:
+    return {
+        "F_ttc": f_ttc(ttc_s, p.ttc_threshold, p.ttc_eps),
+        "F_headway": f_headway(headway_s, p.headway_mu, p.headway_sigma),
+        "F_jerk": f_jerk(jerk_ms3, p.jerk_scale),
+        "F_fuel": f_fuel(fuel_ml_s, p.fuel_scale),
+    }
+
+
+def reward(ttc_s, headway_s, jerk_ms3, fuel_ml_s, collision, p: RewardParams) -> torch.Tensor:
+    t = reward_terms(ttc_s, headway_s, jerk_ms3, fuel_ml_s, p)
+    r = p.w_ttc * t["F_ttc"] + p.w_headway * t["F_headway"] + p.w_fuel * t["F_fuel"] + p.w_jerk * t["F_jerk"]
+    return r - p.collision_penalty * collision.to(r.dtype)
