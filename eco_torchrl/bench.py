@@ -10,10 +10,12 @@ Defaults to data=ngsim when the real data is found, else the synthetic events.
 
 from __future__ import annotations
 
+import math
 import os
 import sys
 import time
 
+import numpy as np
 import torch
 
 
@@ -49,6 +51,105 @@ def bench_idm(overrides: list[str]) -> dict:
     return {"idm_metrics_s": best}
 
 
+class PerEventLoop:
+    """A per-event Python environment in the style of the authors' earlier code:
+    one event, numpy/Python scalars, the same update, reward and VT-Micro fuel."""
+
+    def __init__(self, event: np.ndarray, reward_p, dt=0.1, a_min=-2.0, a_max=2.0, v_min=0.01):
+        from .physics.fuel import A_MAX, A_MIN, VT_MICRO_NEG, VT_MICRO_POS
+
+        self.ev, self.p, self.dt, self.a_min, self.a_max, self.v_min = event, reward_p, dt, a_min, a_max, v_min
+        self.K = (np.array(VT_MICRO_POS), np.array(VT_MICRO_NEG))
+        self.fa = (A_MIN, A_MAX)
+
+    def reset(self):
+        self.t = 0
+        self.gap, self.v, self.rel = float(self.ev[0, 0]), float(self.ev[0, 1]), float(self.ev[0, 2])
+        self.a_prev = 0.0
+        return np.array([self.v, self.gap, self.rel])
+
+    def fuel(self, v, a):
+        a = min(max(a, self.fa[0]), self.fa[1]) * 3.6
+        v = v * 3.6
+        K = self.K[0] if a >= 0 else self.K[1]
+        return 1000.0 * math.exp(np.array([1, v, v * v, v**3]) @ K @ np.array([1, a, a * a, a**3]))
+
+    def step(self, a):
+        p, dt = self.p, self.dt
+        a = min(max(a, self.a_min), self.a_max)
+        fuel = self.fuel(self.v, a)
+        v = max(self.v + a * dt, self.v_min)
+        rel = self.ev[self.t + 1, 3] - v
+        gap = self.gap + 0.5 * dt * (self.rel + rel)
+        ttc = -gap / rel if rel != 0 else math.inf
+        f_ttc = math.log(max(ttc, p.ttc_eps) / p.ttc_threshold) if 0 <= ttc <= p.ttc_threshold else 0.0
+        h = gap / max(v, 1e-6)
+        f_h = (math.exp(-((math.log(h) - p.headway_mu) ** 2) / (2 * p.headway_sigma**2))
+               / (h * p.headway_sigma * math.sqrt(2 * math.pi))) if h > 0 else -1.0
+        jerk = (a - self.a_prev) / dt
+        collision = gap < 0
+        r = (p.w_ttc * f_ttc + p.w_headway * f_h - p.w_fuel * fuel / p.fuel_scale
+             - p.w_jerk * jerk * jerk / p.jerk_scale - p.collision_penalty * collision)
+        self.v, self.gap, self.rel, self.a_prev, self.t = v, gap, rel, a, self.t + 1
+        done = collision or self.t >= len(self.ev) - 1
+        return np.array([v, gap, rel]), r, done
+
+
+def bench_env(overrides: list[str]) -> dict:
+    from tensordict import TensorDict  # noqa: F401
+
+    from .data import build_splits
+    from .env import CarFollowingEnv, RewardParams
+
+    cfg = _cfg("evaluate", overrides)
+    es = build_splits(cfg.data).train
+    rp = RewardParams.from_cfg(cfg.reward)
+    print(f"data: {es.source} (train split, {len(es)} events); torch threads {torch.get_num_threads()}")
+
+    # (a) per-event Python loop, random actions
+    rng = np.random.default_rng(0)
+    arrays = es.arrays()
+    n, t0, k = 0, time.perf_counter(), 0
+    while time.perf_counter() - t0 < 2.0:
+        env = PerEventLoop(arrays[k % len(arrays)], rp)
+        env.reset()
+        done = False
+        while not done:
+            _, _, done = env.step(float(rng.uniform(-2, 2)))
+            n += 1
+        k += 1
+    ref_rate = n / (time.perf_counter() - t0)
+    rows = [("per-event Python loop", 1, ref_rate, float("nan"))]
+
+    # (b) the batched env through TorchRL's step API (step_and_maybe_reset) and env.rollout
+    for B in (1, 64, 1024, 8192, 65536):
+        env = CarFollowingEnv(es, cfg.reward, cfg.env, batch_size=B, mode="train", seed=0)
+        steps = max(20, min(2000, int(2e6 // B)))
+        actions = torch.rand(steps, B, 1) * 4 - 2
+        td = env.reset()
+        for i in range(5):
+            td["action"] = actions[i]
+            _, td = env.step_and_maybe_reset(td)
+        t0 = time.perf_counter()
+        for i in range(steps):
+            td["action"] = actions[i]
+            _, td = env.step_and_maybe_reset(td)
+        step_rate = steps * B / (time.perf_counter() - t0)
+        rsteps = max(10, steps // 4)
+        t0 = time.perf_counter()
+        env.rollout(rsteps, break_when_any_done=False)  # random actions from the action spec
+        roll_rate = rsteps * B / (time.perf_counter() - t0)
+        rows.append(("CarFollowingEnv", B, step_rate, roll_rate))
+    print(f"{'implementation':24s} {'B':>6s} {'step API veh-steps/s':>22s} {'rollout veh-steps/s':>20s} {'speedup':>8s}")
+    for name, B, r1, r2 in rows:
+        r2s = f"{r2:20,.0f}" if r2 == r2 else f"{'-':>20s}"
+        print(f"{name:24s} {B:6d} {r1:22,.0f} {r2s} {r1 / ref_rate:7.1f}x")
+    best = max(rows[1:], key=lambda r: r[2])
+    ratio = best[2] / ref_rate
+    print(f"env speedup vs per-event loop: {ratio:.1f}x")
+    return {"env_speedup": ratio, "best_B": best[1]}
+
+
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv:
@@ -56,14 +157,7 @@ def main(argv=None) -> int:
         return 2
     what, rest = argv[0], argv[1:]
     torch.set_flush_denormal(True)
-    table = {"idm": bench_idm}
-    try:
-        from . import bench_env  # noqa: F401
-
-        table["env"] = bench_env.bench_env
-        table["train"] = bench_env.bench_train
-    except ImportError:
-        pass
+    table = {"idm": bench_idm, "env": bench_env}
     if what == "all":
         for k in table:
             print(f"=== bench {k}")

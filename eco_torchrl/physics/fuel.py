@@ -36,23 +36,19 @@ MS_TO_KMH = 3.6
 _coef_cache: dict = {}
 
 
-def _coefs(dtype: torch.dtype, device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
+def _coefs(dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    """[4, 8]: columns 0-3 the a >= 0 matrix, 4-7 the a < 0 matrix."""
     key = (dtype, device)
     if key not in _coef_cache:
-        _coef_cache[key] = (
-            torch.tensor(VT_MICRO_POS, dtype=dtype, device=device),
-            torch.tensor(VT_MICRO_NEG, dtype=dtype, device=device),
-        )
+        _coef_cache[key] = torch.cat(
+            [torch.tensor(VT_MICRO_POS, dtype=torch.float64), torch.tensor(VT_MICRO_NEG, dtype=torch.float64)], dim=1
+        ).to(device=device, dtype=dtype)
     return _coef_cache[key]
 
 
-def _poly(K: torch.Tensor, v: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
-    # Horner in a for each power of v, then Horner in v.
-    out = None
-    for i in (3, 2, 1, 0):
-        row = ((K[i, 3] * a + K[i, 2]) * a + K[i, 1]) * a + K[i, 0]
-        out = row if out is None else out * v + row
-    return out
+def _powers(x: torch.Tensor) -> torch.Tensor:
+    x2 = x * x
+    return torch.stack([torch.ones_like(x), x, x2, x2 * x], dim=-1)
 
 
 def vt_micro_fuel_rate(
@@ -64,12 +60,13 @@ def vt_micro_fuel_rate(
 ) -> torch.Tensor:
     """Fuel rate in mL/s for speed ``v`` (m/s) and acceleration ``a`` (m/s^2), elementwise."""
     v = torch.as_tensor(v)
-    a = torch.as_tensor(a, dtype=v.dtype, device=v.device)
     if not v.is_floating_point():
         v = v.double()
-        a = a.double()
+    a = torch.as_tensor(a, dtype=v.dtype, device=v.device)
+    v, a = torch.broadcast_tensors(v, a)
     a = a.clamp(a_min, a_max) * MS_TO_KMH
     v = v.clamp(0.0, v_max) * MS_TO_KMH
-    pos, neg = _coefs(v.dtype, v.device)
-    expo = torch.where(a >= 0, _poly(pos, v, a), _poly(neg, v, a))
+    vk = _powers(v) @ _coefs(v.dtype, v.device)  # [..., 8]: sum_i K_ij v^i for both matrices
+    pa = _powers(a)
+    expo = torch.where(a >= 0, (vk[..., :4] * pa).sum(-1), (vk[..., 4:] * pa).sum(-1))
     return torch.exp(expo) * 1000.0

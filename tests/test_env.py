@@ -1,0 +1,260 @@
+import math
+
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModule
+from torchrl.envs.utils import check_env_specs
+
+from eco_torchrl.config import compose
+from eco_torchrl.data import from_arrays, generate_synthetic
+from eco_torchrl.env import CarFollowingEnv, human_policy, idm_policy
+from eco_torchrl.evaluation import env_trajectories, human_trajectories, idm_trajectories, metrics_of, replay_env_cfg
+from eco_torchrl.physics import IDMParams
+
+CFG = compose("evaluate")
+MU, SIGMA = 0.4226, 0.5436
+L_POS = [[-7.73452, 0.22946, -0.00561, 9.773e-05], [0.02799, 0.0068, -0.00077221, 8.38e-06],
+         [-0.0002228, -4.402e-05, 7.90e-07, 8.17e-07], [1.09e-06, 4.80e-08, 3.27e-08, -7.79e-09]]
+M_NEG = [[-7.73452, -0.01799, -0.00427, 0.00018829], [0.02804, 0.00772, 0.00083744, -3.387e-05],
+         [-0.00021988, -5.219e-05, -7.44e-06, 2.77e-07], [1.08e-06, 2.47e-07, 4.87e-08, 3.79e-10]]
+
+
+# ------------------------------------------------------------ an independent per-event reference (numpy scalars)
+def ref_fuel(v, a):
+    a = min(max(a, -1.5), 3.0) * 3.6
+    v = min(max(v, 0.0), 40.0) * 3.6
+    K = L_POS if a >= 0 else M_NEG
+    return 1000 * math.exp(sum(K[i][j] * v**i * a**j for i in range(4) for j in range(4)))
+
+
+def ref_reward(gap, v, rel, a, a_prev, w_fuel=1.0):
+    ttc = -gap / rel if rel != 0 else math.inf
+    f_ttc = math.log(max(ttc, 0.01) / 4) if 0 <= ttc <= 4 else 0.0
+    h = gap / max(v, 1e-6)
+    f_h = (math.exp(-((math.log(h) - MU) ** 2) / (2 * SIGMA**2)) / (h * SIGMA * math.sqrt(2 * math.pi))) if h > 0 else -1.0
+    j = (a - a_prev) / 0.1
+    return f_ttc + f_h + w_fuel * (-ref_fuel(v_prev_for_fuel[0], a)) + (-(j**2) / 3600) - (100.0 if gap < 0 else 0.0)
+
+
+v_prev_for_fuel = [0.0]
+
+
+def reference_event(ev: np.ndarray, actions, a_init, a_min=-2.0, a_max=2.0, v_min=0.01):
+    """One event, one step at a time. ``actions(v, gap, rel, t)`` -> acceleration."""
+    v, gap, rel = ev[0, 1], ev[0, 0], ev[0, 2]
+    a_prev = a_init
+    traj, rewards = [(v, gap, rel)], []
+    for t in range(len(ev) - 1):
+        a = min(max(actions(v, gap, rel, t), a_min), a_max)
+        v_prev_for_fuel[0] = v
+        v_n = max(v + 0.1 * a, v_min)
+        rel_n = ev[t + 1, 3] - v_n
+        gap_n = gap + 0.05 * (rel + rel_n)
+        rewards.append(ref_reward(gap_n, v_n, rel_n, a, a_prev))
+        v, gap, rel, a_prev = v_n, gap_n, rel_n, a
+        traj.append((v, gap, rel))
+        if gap < 0:
+            break
+    return np.array(traj), np.array(rewards)
+
+
+def _table_policy(table: torch.Tensor) -> TensorDictModule:
+    class P(torch.nn.Module):
+        def forward(self, event, t):
+            return table[event, t.clamp_max(table.shape[1] - 1)].unsqueeze(-1)
+
+    return TensorDictModule(P(), in_keys=["event", "t"], out_keys=["action"])
+
+
+@pytest.fixture(scope="module")
+def small():
+    return generate_synthetic(10, seed=5)
+
+
+# ------------------------------------------------------------ specs
+@pytest.mark.parametrize("mode", ["train", "eval"])
+def test_check_env_specs(small, mode):
+    env = CarFollowingEnv(small, CFG.reward, CFG.env, batch_size=4, mode=mode)
+    check_env_specs(env)
+
+
+# ------------------------------------------------------------ equivalence with the reference loop
+@pytest.mark.parametrize("B", [3, 10, 16])
+def test_random_actions_match_reference(small, B):
+    g = torch.Generator().manual_seed(0)
+    table = (torch.rand(10, small.td["v"].shape[1], generator=g, dtype=torch.float64) * 5 - 1.5)  # biased: collisions
+    env = CarFollowingEnv(small, CFG.reward, CFG.env, batch_size=B, mode="eval", record=True, dtype=torch.float64)
+    rec = env_trajectories(small, _table_policy(table), CFG.env, env=env)
+    arrays = small.arrays()
+    n_coll = 0
+    for e, ev in enumerate(arrays):
+        traj, _ = reference_event(ev, lambda v, g_, r, t: float(table[e, t]), float(small.human_accel()[e, 0]))
+        L = len(traj)
+        n_coll += traj[-1, 1] < 0
+        assert int(rec["length"][e]) == L
+        np.testing.assert_allclose(rec["v"][e, :L].numpy(), traj[:, 0], rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(rec["gap"][e, :L].numpy(), traj[:, 1], rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(rec["rel"][e, :L].numpy(), traj[:, 2], rtol=1e-9, atol=1e-9)
+    assert n_coll > 0  # the biased actions must produce collisions for this test to mean anything
+
+
+def test_idm_and_rewards_match_reference(small):
+    p = IDMParams()
+
+    def idm(v, gap, rel, t):
+        s_star = p.s0 + max(0.0, v * p.T - v * rel / (2 * math.sqrt(p.a * p.b)))
+        return p.a * (1 - (v / p.v0) ** p.delta - (s_star / max(gap, 0.1)) ** 2)
+
+    N = len(small)
+    env = CarFollowingEnv(small, CFG.reward, CFG.env, batch_size=N, mode="eval", dtype=torch.float64)
+    td = env.rollout(int(small.length.max()), idm_policy(p), break_when_any_done=False)
+    for e, ev in enumerate(small.arrays()):
+        traj, rewards = reference_event(ev, idm, float(small.human_accel()[e, 0]))
+        L = len(traj)
+        assert L == len(ev)
+        np.testing.assert_allclose(td["next", "observation"][e, : L - 1].numpy(), traj[1:], rtol=1e-9, atol=1e-8)
+        np.testing.assert_allclose(td["next", "reward"][e, : L - 1, 0].numpy(), rewards, rtol=1e-7, atol=1e-9)
+        assert td["next", "truncated"][e, L - 2].item() and not td["next", "terminated"][e, : L - 1].any()
+    # the pure batched IDM simulator is the same model
+    sim = idm_trajectories(small, p, CFG.env)
+    rec = env_trajectories(small, idm_policy(p), CFG.env)
+    valid = torch.arange(sim["v"].shape[1])[None] < small.length[:, None]
+    assert torch.allclose(sim["v"].float()[valid], rec["v"][valid], atol=1e-4)
+
+
+# ------------------------------------------------------------ reward terms and weights
+def _one_step(reward_overrides=(), action=1.0):
+    ev = np.array([[20.0, 10.0, 0.0, 10.0], [20.0, 10.0, 0.0, 10.0], [20.0, 10.0, 0.0, 10.0]])
+    es = from_arrays([ev], ["hand"], "unit")
+    cfg = compose("evaluate", list(reward_overrides))
+    env = CarFollowingEnv(es, cfg.reward, cfg.env, batch_size=1, mode="eval", dtype=torch.float64)
+    td = env.reset()
+    td["action"] = torch.tensor([[action]], dtype=torch.float64)
+    return env.step(td)["next"]
+
+
+def test_reward_by_hand():
+    nxt = _one_step()
+    v, rel = 10.1, -0.1
+    gap = 20 + 0.05 * (0.0 - 0.1)
+    h = gap / v
+    f_h = math.exp(-((math.log(h) - MU) ** 2) / (2 * SIGMA**2)) / (h * SIGMA * math.sqrt(2 * math.pi))
+    fuel = ref_fuel(10.0, 1.0)
+    jerk = (1.0 - 0.0) / 0.1  # recorded initial acceleration is 0
+    expected = 0.0 + f_h - fuel - jerk**2 / 3600
+    assert nxt["reward"].item() == pytest.approx(expected, rel=1e-9)
+    assert nxt["fuel"].item() == pytest.approx(fuel) and nxt["jerk"].item() == pytest.approx(10.0)
+    assert nxt["ttc"].item() == pytest.approx(gap / 0.1) and nxt["headway"].item() == pytest.approx(h)
+
+
+def test_w_fuel_override_changes_reward_by_fuel_term():
+    r1 = _one_step()["reward"].item()
+    n2 = _one_step(["reward.w_fuel=2"])
+    assert n2["reward"].item() == pytest.approx(r1 - n2["fuel"].item(), rel=1e-12)
+    assert _one_step(["reward.w_fuel=0"])["reward"].item() == pytest.approx(r1 + n2["fuel"].item(), rel=1e-12)
+
+
+def test_action_is_clamped():
+    nxt = _one_step(action=7.0)
+    assert nxt["observation"][0, 0].item() == pytest.approx(10.0 + 0.1 * 2.0)
+    nxt = _one_step(action=-7.0)
+    assert nxt["observation"][0, 0].item() == pytest.approx(10.0 - 0.1 * 2.0)
+
+
+# ------------------------------------------------------------ done flags
+def test_truncation_vs_termination():
+    T = 30
+    calm = np.stack([np.full(T, 30.0), np.full(T, 10.0), np.zeros(T), np.full(T, 10.0)], 1)
+    close = np.stack([np.full(T, 0.5), np.full(T, 10.0), np.zeros(T), np.full(T, 10.0)], 1)
+    es = from_arrays([calm, close], ["calm", "close"], "unit")
+    env = CarFollowingEnv(es, CFG.reward, CFG.env, batch_size=2, mode="eval")
+    pol = TensorDictModule(lambda obs: torch.full_like(obs[..., :1], 2.0), in_keys=["observation"], out_keys=["action"])
+    td = env.rollout(T - 1, lambda td: td.set("action", torch.tensor([[0.0], [2.0]])), break_when_any_done=False)
+    del pol
+    # calm: truncated exactly at its last step, never terminated
+    assert td["next", "truncated"][0, T - 2].item() and not td["next", "truncated"][0, : T - 2].any()
+    assert not td["next", "terminated"][0].any()
+    # close + accelerate: collision -> terminated, not truncated, penalty
+    k = int(td["next", "terminated"][1, :, 0].float().argmax())
+    assert td["next", "terminated"][1, k].item() and not td["next", "truncated"][1, k].item()
+    assert td["next", "collision"][1, k].item() and td["next", "reward"][1, k].item() < -90
+    assert td["next", "done"][1, k].item()
+
+
+# ------------------------------------------------------------ resets and seeding
+def test_partial_reset_only_changes_masked_rows(small):
+    env = CarFollowingEnv(small, CFG.reward, CFG.env, batch_size=6, mode="train", seed=1)
+    td = env.reset()
+    for _ in range(5):
+        td = env.step(td.set("action", torch.zeros(6, 1)))
+        td = td["next"].clone()
+    before = td.clone()
+    mask = torch.tensor([True, False, True, False, False, False]).unsqueeze(-1)
+    out = env.reset(td.set("_reset", mask))
+    keep = ~mask.squeeze(-1)
+    assert torch.equal(out["observation"][keep], before["observation"][keep])
+    assert torch.equal(out["t"][keep], before["t"][keep]) and (out["t"][keep] == 5).all()
+    assert (out["t"][mask.squeeze(-1)] == 0).all()
+    ev = out["event"][mask.squeeze(-1)]
+    assert torch.allclose(out["observation"][mask.squeeze(-1)], env.init_state[ev])
+
+
+def test_seed_determines_event_draws(small):
+    def draws(seed):
+        env = CarFollowingEnv(small, CFG.reward, CFG.env, batch_size=32, mode="train", seed=seed)
+        return env.reset()["event"]
+
+    assert torch.equal(draws(3), draws(3)) and not torch.equal(draws(3), draws(4))
+
+
+@pytest.mark.parametrize("B", [1, 4, 10, 64])
+def test_eval_walks_every_event_exactly_once(small, B):
+    env = CarFollowingEnv(small, CFG.reward, CFG.env, batch_size=B, mode="eval", record=True)
+    rec = env_trajectories(small, idm_policy(), CFG.env, env=env)
+    assert torch.equal(rec["length"], small.length)
+    assert env.all_done
+    # a second pass restarts cleanly
+    rec2 = env_trajectories(small, idm_policy(), CFG.env, env=env)
+    assert torch.equal(rec2["v"], rec["v"])
+
+
+# ------------------------------------------------------------ numerics at the edges
+def test_near_zero_speed_long_and_short_events():
+    T = 5000
+    lead = np.concatenate([np.linspace(3, 0, 100), np.zeros(T - 100)])
+    stop = np.stack([np.full(T, 5.0), lead, lead - lead, lead], 1)
+    tiny = np.array([[10.0, 5.0, 0.0, 5.0], [10.0, 5.0, 0.0, 5.0]])
+    es = from_arrays([stop, tiny], ["stop", "tiny"], "unit")
+    env = CarFollowingEnv(es, CFG.reward, CFG.env, batch_size=2, mode="eval", record=True)
+    brake = TensorDictModule(lambda obs: torch.full_like(obs[..., :1], -2.0), in_keys=["observation"], out_keys=["action"])
+    rec = env_trajectories(es, brake, CFG.env, env=env)
+    assert rec["length"].tolist() == [T, 2]
+    assert rec["v"][0, 200:T].min().item() == pytest.approx(0.01)
+    train_env = CarFollowingEnv(es, CFG.reward, CFG.env, batch_size=8, mode="train")
+    td = train_env.rollout(300, brake, break_when_any_done=False)
+    for k in ("observation", "reward", "fuel", "jerk", "headway"):
+        assert torch.isfinite(td["next", k]).all(), k
+    tiny_rows = td["event"] == 1
+    assert tiny_rows.any() and td["next", "truncated"][tiny_rows].all()  # a 2-step event ends after every step
+
+
+# ------------------------------------------------------------ human replay reproduces the data
+def _check_replay(es):
+    rep = env_trajectories(es, human_policy(es), replay_env_cfg(CFG.env))
+    m_env = metrics_of(rep, CFG.env)
+    m_data = metrics_of(human_trajectories(es), CFG.env)
+    assert torch.equal(rep["length"], es.length)
+    for k in ("ttc_median", "headway_median", "jerk_median", "fuel_median", "fuel_mean", "headway_mean", "distance_km"):
+        assert m_env[k] == pytest.approx(m_data[k], rel=2e-5), k
+    return m_env
+
+
+def test_human_replay_reproduces_synthetic_data(synthetic_events):
+    _check_replay(synthetic_events)
+
+
+def test_human_replay_reproduces_paper_ground_truth(ngsim_pools):
+    m = _check_replay(ngsim_pools["test"])
+    assert round(m["headway_median"], 3) == 1.476 and round(m["ttc_median"], 3) == 4.625
