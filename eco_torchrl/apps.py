@@ -30,15 +30,123 @@ def run_evaluation(cfg: DictConfig) -> dict:
     except DataError as e:
         fail(str(e))
     print(f"[eco_torchrl] {splits.describe()}; evaluating on '{cfg.split}' ({len(es)} events)")
-    wanted = {"all": ["human", "idm"], "human": ["human"], "idm": ["idm"], "checkpoint": ["human", "idm"]}
+    wanted = {"all": ["human", "idm"], "human": ["human"], "idm": ["idm"], "checkpoint": ["ecofollower"]}
     if cfg.policy not in wanted:
         fail(f"unknown policy '{cfg.policy}' (choose human, idm, all or checkpoint)")
+    models = wanted[cfg.policy]
+    if cfg.checkpoint and "ecofollower" not in models:
+        models = ["human", "idm", "ecofollower"]
+    if "ecofollower" in models and not cfg.checkpoint:
+        fail("policy=checkpoint needs checkpoint=<run dir or .pt file>")
     # every model is driven through the same batched env; the human row replays the recorded accelerations
-    trajs = {name: model_trajectories(name, es, cfg.env, cfg.reward, IDMParams(**cfg.idm)) for name in ["human", *wanted[cfg.policy][1:]]}
+    trajs = {name: model_trajectories(name, es, cfg.env, cfg.reward, IDMParams(**cfg.idm))
+             for name in dict.fromkeys(["human", *models]) if name != "ecofollower"}
+    if "ecofollower" in models:
+        from .training import TrainingError, evaluate_policy, load_actor
+
+        try:
+            actor, loc, scale, tcfg = load_actor(cfg.checkpoint)
+        except TrainingError as e:
+            fail(str(e))
+        if (tcfg.env.a_min, tcfg.env.a_max) != (cfg.env.a_min, cfg.env.a_max):
+            print(f"[eco_torchrl] note: the policy was trained with action bounds [{tcfg.env.a_min}, {tcfg.env.a_max}]")
+        trajs["ecofollower"] = evaluate_policy(actor, es, cfg.env, cfg.reward, loc, scale)
     result = evaluate_trajectories(trajs, cfg.env, es, splits.data, splits.split)
-    if cfg.policy == "human":
-        result["models"] = {"human": result["models"]["human"]}
+    keep = ["human", *[m for m in models if m != "human"]] if cfg.policy != "human" else ["human"]
+    result["models"] = {k: result["models"][k] for k in keep}
+    if cfg.checkpoint:
+        result["checkpoint"] = str(cfg.checkpoint)
     path = write_outputs(run_dir(), result)
     print(markdown_table(result))
     print(f"[eco_torchrl] wrote {path} and table.md")
+    return result
+
+
+def make_logger(lcfg, out: Path, name: str, config: dict):
+    from torchrl.record.loggers import get_logger
+
+    if lcfg.backend == "none":
+        return None
+    if lcfg.backend == "csv":
+        return get_logger("csv", logger_name=str(out / "logs"), experiment_name=name)
+    if lcfg.backend == "wandb":
+        import os
+
+        os.environ.setdefault("WANDB_SILENT", "true")
+        if lcfg.mode == "offline":
+            os.environ["WANDB_MODE"] = "offline"
+        return get_logger(
+            "wandb", logger_name=str(out), experiment_name=name,
+            wandb_kwargs={"offline": lcfg.mode == "offline", "mode": lcfg.mode, "project": lcfg.project,
+                          "config": config, "log_env_packages": False},
+        )
+    fail(f"unknown logger.backend '{lcfg.backend}' (choose wandb, csv or none)")
+
+
+def run_training(cfg: DictConfig) -> dict:
+    import json
+
+    import torch
+    from omegaconf import OmegaConf
+
+    from .evaluation import evaluate_trajectories, model_trajectories
+    from .training import Trainer, TrainingError, evaluate_policy, load_actor
+
+    torch.set_flush_denormal(True)  # denormals slow CPU updates 5-7x (stack notes)
+    out = run_dir()
+    resume = cfg.resume
+    if resume:
+        last = Path(resume) / "last.pt"
+        if not last.is_file():
+            fail(f"resume={resume}: no last.pt there (a run dir written by train.py is expected)")
+        saved = OmegaConf.create(torch.load(last, weights_only=False)["config"])
+        saved.episodes = cfg.episodes  # the budget may be extended on resume
+        cfg, out = saved, Path(resume)
+        print(f"[eco_torchrl] resuming {last} (its own config; episodes={cfg.episodes})")
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    try:
+        splits = build_splits(cfg.data)
+    except DataError as e:
+        fail(str(e))
+    print(f"[eco_torchrl] {splits.describe()}")
+    if not resume:
+        (out / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
+    config = OmegaConf.to_container(cfg, resolve=True)
+    logger = make_logger(cfg.logger, out, cfg.name, config)
+    try:
+        trainer = Trainer(cfg, splits, out, logger)
+    except ValueError as e:
+        fail(f"bad config: {e}")
+    if resume:
+        trainer.load(Path(resume) / "last.pt")
+    try:
+        P = trainer.train(progress_bar=cfg.logger.progress)
+    except TrainingError as e:
+        fail(str(e))
+    except KeyboardInterrupt:
+        trainer.save("last", with_buffer=True)
+        trainer.write_curves()
+        print(f"\n[eco_torchrl] interrupted at episode {trainer.progress.episodes}; resume with resume={out}")
+        raise SystemExit(130)
+    best = out / "best.pt"
+    actor, loc, scale, _ = load_actor(best if best.is_file() else out / "last.pt")
+    es = splits.test
+    trajs = {name: model_trajectories(name, es, cfg.env, cfg.reward, IDMParams(**cfg.idm)) for name in ("human", "idm")}
+    trajs["ecofollower"] = evaluate_policy(actor, es, cfg.env, cfg.reward, loc, scale)
+    result = evaluate_trajectories(trajs, cfg.env, es, splits.data, splits.split)
+    result["training"] = {
+        "seed": cfg.seed, "episodes": P.episodes, "frames": P.frames, "updates": P.updates,
+        "train_collisions": P.collisions, "best_episode": P.best_episode, "selected_by": "validation",
+        "n_train_events": len(splits.train), "n_val_events": len(splits.val),
+        "validation": P.val_log,
+    }
+    write_outputs(out, result)
+    if logger is not None:
+        for k, v in result["models"]["ecofollower"].items():
+            if isinstance(v, (int, float)):
+                logger.log_scalar(f"test/{k}", float(v), step=P.frames)
+    print(markdown_table(result))
+    print(f"[eco_torchrl] run dir: {out} (metrics.json, table.md, training_curve.png, best.pt, last.pt)")
+    del json
     return result

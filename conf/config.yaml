@@ -1,0 +1,24 @@
+# python train.py [data=ngsim] [reward.w_fuel=2] [seed=1] [logger=csv|none] [resume=<run dir>]
+defaults:
+  - train_schema
+  - data: synthetic
+  - reward: default
+  - env: default
+  - idm: ngsim_ga
+  - agent: ddpg
+  - logger: wandb
+  - _self_
+
+seed: 0
+episodes: 3000        # training budget, as the paper
+eval_interval: 250    # episodes between validation runs + checkpoints
+resume: null          # a previous run dir: continue from its last.pt
+threads: 0            # torch threads (0: torch default)
+name: ecofollower
+
+hydra:
+  run:
+    dir: outputs/train/${now:%Y-%m-%d_%H-%M-%S}
+  sweep:
+    dir: outputs/multirun/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra.job.num}

@@ -1,0 +1,4 @@
+backend: csv
+project: eco_torchrl
+mode: offline
+progress: true

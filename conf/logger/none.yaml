@@ -1,0 +1,4 @@
+backend: none
+project: eco_torchrl
+mode: offline
+progress: true

@@ -1,0 +1,142 @@
+"""End-to-end training on the synthetic events through the real code path (train.py, evaluate.py)."""
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+import torch
+
+from conftest import ROOT
+
+FAST = [
+    "data.n_events=80", "episodes=40", "eval_interval=20", "agent.warmup_frames=1000", "agent.frames_per_batch=320",
+    "agent.updates_per_batch=8", "agent.batch_size=64", "env.num_envs=32", "logger=csv", "logger.progress=false",
+    "threads=1",
+]
+
+
+def _train(run_dir, *extra, check=True, **kw):
+    p = subprocess.run([sys.executable, "train.py", *FAST, f"hydra.run.dir={run_dir}", *extra],
+                       cwd=ROOT, capture_output=True, text=True, timeout=600, **kw)
+    if check and p.returncode != 0:
+        raise AssertionError(f"train.py failed:\n{p.stdout[-3000:]}\n{p.stderr[-3000:]}")
+    return p
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    d = tmp_path_factory.mktemp("run")
+    p = _train(d)
+    return d, p
+
+
+def test_train_writes_outputs(run):
+    d, p = run
+    for f in ("metrics.json", "table.md", "training_curve.png", "best.pt", "last.pt", "episodes.csv", "config.yaml", "validation.json"):
+        assert (d / f).is_file(), f
+    assert (d / "replay_buffer").is_dir()
+    m = json.loads((d / "metrics.json").read_text())
+    assert m["data"].startswith("synthetic") and "synthetic" in p.stdout
+    assert set(m["models"]) == {"human", "idm", "ecofollower"}
+    eco = m["models"]["ecofollower"]
+    assert all(math.isfinite(eco[k]) for k in ("fuel_mean", "headway_median", "jerk_median", "fuel_per_km_ml"))
+    assert m["training"]["episodes"] >= 40 and m["training"]["updates"] > 0
+    assert len(m["training"]["validation"]) >= 2
+    assert "ecofollower" in (d / "table.md").read_text()
+    assert (d / "logs").is_dir()  # csv logger
+
+
+def test_checkpoint_has_finite_networks(run):
+    d, _ = run
+    s = torch.load(d / "last.pt", weights_only=False)
+    assert all(torch.isfinite(v).all() for v in s["actor"].values())
+    assert s["progress"]["frames"] > 0
+
+
+def test_same_seed_same_metrics(run, tmp_path):
+    d, _ = run
+    _train(tmp_path)
+    a = json.loads((d / "metrics.json").read_text())
+    b = json.loads((tmp_path / "metrics.json").read_text())
+    assert a == b
+
+
+def test_resume_continues(run, tmp_path):
+    import shutil
+
+    d, _ = run
+    r = tmp_path / "copy"
+    shutil.copytree(d, r)
+    p = _train(tmp_path / "hydra", f"resume={r}", "episodes=60")
+    assert "resuming" in p.stdout
+    m = json.loads((r / "metrics.json").read_text())
+    assert m["training"]["episodes"] >= 60
+    first = json.loads((d / "metrics.json").read_text())["training"]
+    assert m["training"]["frames"] > first["frames"] and m["training"]["updates"] > first["updates"]
+
+
+def test_evaluate_checkpoint(run, tmp_path):
+    d, _ = run
+    p = subprocess.run([sys.executable, "evaluate.py", f"checkpoint={d}", "data.n_events=80", f"hydra.run.dir={tmp_path}"],
+                       cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert set(m["models"]) == {"human", "idm", "ecofollower"}
+    # the same policy on the same events gives the training run's test row
+    ref = json.loads((d / "metrics.json").read_text())["models"]["ecofollower"]
+    assert m["models"]["ecofollower"]["fuel_mean"] == pytest.approx(ref["fuel_mean"], rel=1e-9)
+
+
+def test_sigkill_loses_at_most_one_interval(tmp_path):
+    d = tmp_path / "killed"
+    env = dict(os.environ)
+    proc = subprocess.Popen([sys.executable, "train.py", *FAST, "episodes=100000", "eval_interval=10", f"hydra.run.dir={d}"],
+                            cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+    try:
+        deadline = time.time() + 300
+        while time.time() < deadline:
+            if (d / "last.pt").is_file() and (d / "validation.json").is_file():
+                if len(json.loads((d / "validation.json").read_text() or "[]")) >= 2:
+                    break
+            time.sleep(0.5)
+        else:
+            pytest.fail("no checkpoint written in time")
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    s = torch.load(d / "last.pt", weights_only=False)
+    done = s["progress"]["episodes"]
+    assert done >= 10
+    p = _train(tmp_path / "hydra", f"resume={d}", f"episodes={done + 10}")
+    m = json.loads((d / "metrics.json").read_text())
+    assert m["training"]["episodes"] >= done + 10, p.stdout
+
+
+def test_nan_stops_with_clear_error(tmp_path):
+    from eco_torchrl.config import compose
+    from eco_torchrl.data import build_splits
+    from eco_torchrl.training import Trainer, TrainingError
+
+    cfg = compose("config", [*FAST, "logger=none"])
+    tr = Trainer(cfg, build_splits(cfg.data), tmp_path)
+    tr.train(progress_bar=False)
+    assert (tmp_path / "last.pt").is_file()
+    good = (tmp_path / "last.pt").read_bytes()
+    bad = tr.buffer.sample()
+    bad["next", "reward"] = torch.full_like(bad["next", "reward"], float("nan"))
+    tr.buffer.sample = lambda *a, **k: bad
+    with pytest.raises(TrainingError, match="non-finite loss"):
+        tr._update()
+    assert (tmp_path / "last.pt").read_bytes() == good
+
+
+def test_bad_config_is_rejected(tmp_path):
+    p = _train(tmp_path, "agent.noise=brown", check=False)
+    assert p.returncode != 0 and "noise" in p.stderr
+    p = _train(tmp_path, "agent.nonsense=1", check=False)
+    assert p.returncode != 0 and "nonsense" in p.stderr

@@ -1,0 +1,16 @@
+"""Train EcoFollower (DDPG): python train.py [data=ngsim] [reward.w_fuel=2] [seed=1] [resume=<run dir>]"""
+
+import hydra
+from omegaconf import DictConfig
+
+import eco_torchrl.config  # noqa: F401  (registers the typed config schema)
+from eco_torchrl.apps import run_training
+
+
+@hydra.main(config_path="conf", config_name="config", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    run_training(cfg)
+
+
+if __name__ == "__main__":
+    main()
