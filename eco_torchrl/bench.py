@@ -85,7 +85,7 @@ class PerEventLoop:
         f_ttc = math.log(max(ttc, p.ttc_eps) / p.ttc_threshold) if 0 <= ttc <= p.ttc_threshold else 0.0
         h = gap / max(v, 1e-6)
         f_h = (math.exp(-((math.log(h) - p.headway_mu) ** 2) / (2 * p.headway_sigma**2))
-               / (h * p.headway_sigma * math.sqrt(2 * math.pi))) if h > 0 else -1.0
+               / (h * p.headway_sigma * math.sqrt(2 * math.pi))) if 0 < h <= p.headway_max else -1.0
         jerk = (a - self.a_prev) / dt
         collision = gap < 0
         r = (p.w_ttc * f_ttc + p.w_headway * f_h - p.w_fuel * fuel / p.fuel_scale
@@ -150,6 +150,55 @@ def bench_env(overrides: list[str]) -> dict:
     return {"env_speedup": ratio, "best_B": best[1]}
 
 
+def bench_train(overrides: list[str]) -> dict:
+    """DDPG update cost vs batch size and width, collector frames/s, and the projected wall time of
+    the configured training budget (episodes x mean event length frames, updates_per_batch per batch)."""
+    from .data import build_splits
+    from torchrl.collectors import Collector
+
+    from .training import REPLAY_KEYS, Trainer
+
+    cfg = _cfg("config", ["logger=none", *overrides])
+    sp = build_splits(cfg.data)
+    import tempfile
+
+    print(f"data: {sp.data}; torch threads {torch.get_num_threads()}")
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for width in (64, 256):
+            for bs in (128, 256, 512):
+                c = _cfg("config", ["logger=none", f"agent.actor_hidden=[{width},{width}]",
+                                    f"agent.critic_hidden=[{width},{width}]", f"agent.batch_size={bs}", *overrides])
+                tr = Trainer(c, sp, tmp)
+                col = Collector(tr.env, tr.policy, frames_per_batch=c.agent.frames_per_batch, total_frames=-1)
+                it = iter(col)
+                for _ in range(4):
+                    tr.buffer.extend(next(it).reshape(-1).select(*REPLAY_KEYS))
+                t0 = time.perf_counter()
+                nb = 20
+                for _ in range(nb):
+                    next(it)
+                fps = nb * c.agent.frames_per_batch / (time.perf_counter() - t0)
+                col.shutdown()
+                for _ in range(10):
+                    tr._update()
+                n = 100
+                t0 = time.perf_counter()
+                for _ in range(n):
+                    tr._update()
+                ups = n / (time.perf_counter() - t0)
+                rows.append((width, bs, ups, fps))
+    mean_len = float(sp.train.length.float().mean()) - 1
+    frames = cfg.episodes * mean_len
+    upd = frames / cfg.agent.frames_per_batch * cfg.agent.updates_per_batch
+    print(f"budget: {cfg.episodes} episodes x {mean_len:.0f} frames = {frames:,.0f} frames, "
+          f"{upd:,.0f} updates (updates_per_batch={cfg.agent.updates_per_batch} per {cfg.agent.frames_per_batch} frames)")
+    print(f"{'width':>5s} {'batch':>5s} {'updates/s':>10s} {'collect frames/s':>17s} {'projected train s':>18s}")
+    for w, bs, ups, fps in rows:
+        print(f"{w:5d} {bs:5d} {ups:10.0f} {fps:17,.0f} {frames / fps + upd / ups:18.0f}")
+    return {"rows": rows}
+
+
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv:
@@ -157,7 +206,7 @@ def main(argv=None) -> int:
         return 2
     what, rest = argv[0], argv[1:]
     torch.set_flush_denormal(True)
-    table = {"idm": bench_idm, "env": bench_env}
+    table = {"idm": bench_idm, "env": bench_env, "train": bench_train}
     if what == "all":
         for k in table:
             print(f"=== bench {k}")

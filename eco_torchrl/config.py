@@ -35,7 +35,8 @@ class RewardConfig:
     ttc_eps: float = 0.01  # s, TTC floor inside ln()
     headway_mu: float = 0.4226
     headway_sigma: float = 0.5436  # paper; 0.43659 in Zhu et al. (2020) code
-    fuel_scale: float = 1.0  # F_fuel = -fuel_rate[mL/s] / fuel_scale
+    headway_max: float = 4.0  # s; F_headway = -1 above it (falling-behind penalty; inf = paper)
+    fuel_scale: float = 5.0  # F_fuel = -fuel_rate[mL/s] / fuel_scale (1 = paper)
     jerk_scale: float = 3600.0  # F_jerk = -jerk^2 / jerk_scale
     collision_penalty: float = 100.0
 
@@ -102,7 +103,8 @@ class TrainConfig:
     logger: LoggerConfig = field(default_factory=LoggerConfig)
     seed: int = 0
     episodes: int = 3000
-    eval_interval: int = 500  # episodes between validation evaluations + checkpoints
+    eval_interval: int = 250  # episodes between validation evaluations + checkpoints
+    select_headway_tol: float = 0.1  # model selection: median headway within 10 % of the validation humans'
     resume: Optional[str] = None
     threads: int = 0  # torch threads, 0 = torch default
     name: str = "ecofollower"

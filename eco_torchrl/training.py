@@ -115,9 +115,14 @@ def evaluate_policy(actor, es: EventSet, env_cfg, reward_cfg, loc=None, scale=No
         return env_trajectories(es, actor, env_cfg, env=env)
 
 
-def validation_score(m: dict) -> float:
-    """Model selection on the validation events: lower fuel per km, collisions ruled out."""
-    return -m["fuel_per_km_ml"] - 1000.0 * m["collisions"] - 100.0 * max(0.0, -m["distance_gap_vs_human_pct"] - 1.0)
+def validation_score(m: dict, human: dict, headway_tol: float = 0.1) -> float:
+    """Model selection on the validation events (never the test set): the lowest fuel per km
+    among policies with no collision, no more than 1 % distance lag behind the human drivers and a
+    median headway within ``headway_tol`` of theirs; each violated constraint costs far more than
+    any fuel difference."""
+    lag = max(0.0, -m["distance_gap_vs_human_pct"] - 1.0)
+    off = max(0.0, abs(m["headway_median"] / human["headway_median"] - 1.0) - headway_tol)
+    return -m["fuel_per_km_ml"] - 1000.0 * m["collisions"] - 100.0 * lag - 1000.0 * off
 
 
 # ---------------------------------------------------------------- state
@@ -239,7 +244,7 @@ class Trainer:
             self._val_human = metrics_of(model_trajectories("human", es, self.cfg.env, self.cfg.reward), self.cfg.env)
         m = metrics_of(self.policy_trajectories(es), self.cfg.env)
         m = compare_to_reference({"human": self._val_human, "ecofollower": m})["ecofollower"]
-        m["score"] = validation_score(m)
+        m["score"] = validation_score(m, self._val_human, self.cfg.select_headway_tol)
         return m
 
     def policy_trajectories(self, es: EventSet) -> dict:

@@ -13,7 +13,7 @@ from eco_torchrl.env import CarFollowingEnv, human_policy, idm_policy
 from eco_torchrl.evaluation import env_trajectories, human_trajectories, idm_trajectories, metrics_of, replay_env_cfg
 from eco_torchrl.physics import IDMParams
 
-CFG = compose("evaluate")
+CFG = compose("evaluate", ["reward=paper"])  # the reference loop below implements the paper's reward
 MU, SIGMA = 0.4226, 0.5436
 L_POS = [[-7.73452, 0.22946, -0.00561, 9.773e-05], [0.02799, 0.0068, -0.00077221, 8.38e-06],
          [-0.0002228, -4.402e-05, 7.90e-07, 8.17e-07], [1.09e-06, 4.80e-08, 3.27e-08, -7.79e-09]]
@@ -128,7 +128,7 @@ def test_idm_and_rewards_match_reference(small):
 def _one_step(reward_overrides=(), action=1.0):
     ev = np.array([[20.0, 10.0, 0.0, 10.0], [20.0, 10.0, 0.0, 10.0], [20.0, 10.0, 0.0, 10.0]])
     es = from_arrays([ev], ["hand"], "unit")
-    cfg = compose("evaluate", list(reward_overrides))
+    cfg = compose("evaluate", ["reward=paper", *reward_overrides])
     env = CarFollowingEnv(es, cfg.reward, cfg.env, batch_size=1, mode="eval", dtype=torch.float64)
     td = env.reset()
     td["action"] = torch.tensor([[action]], dtype=torch.float64)

@@ -132,3 +132,10 @@ def test_trajectory_metrics_by_hand():
     c = compare_to_reference({"human": m, "x": m2})
     assert c["x"]["fuel_saving_vs_human_pct"] == pytest.approx(10.0)
     assert c["human"]["fuel_saving_vs_human_pct"] == 0.0
+
+
+def test_headway_max_penalty():
+    h = torch.tensor([1.0, 3.9, 4.1, 0.0], dtype=torch.float64)
+    got = f_headway(h, 0.4226, 0.5436, h_max=4.0)
+    assert got[2] == -1.0 and got[3] == -1.0 and got[0] > 0 and got[1] > 0
+    assert torch.equal(f_headway(h[:2]), f_headway(h[:2], h_max=4.0))

@@ -1,3 +1,4 @@
+# Defaults of eco_torchrl (see conf/reward/paper.yaml for the paper's exact reward and README for why).
 # r = w_ttc*F_ttc + w_headway*F_headway + w_fuel*F_fuel + w_jerk*F_jerk - collision_penalty*collision
 w_ttc: 1.0
 w_headway: 1.0
@@ -7,6 +8,7 @@ ttc_threshold: 4.0      # F_ttc = ln(TTC/4) for 0 <= TTC <= 4, else 0
 ttc_eps: 0.01           # TTC floor inside the log
 headway_mu: 0.4226      # F_headway = lognormal pdf(h; mu, sigma), -1 for h <= 0
 headway_sigma: 0.5436   # paper (0.43659 in Zhu et al. 2020 code)
-fuel_scale: 1.0         # F_fuel = -VT-Micro fuel rate [mL/s] / fuel_scale
+headway_max: 4.0        # F_headway = -1 above this headway (s): falling-behind penalty (.inf = the paper)
+fuel_scale: 5.0         # F_fuel = -VT-Micro fuel rate [mL/s] / fuel_scale
 jerk_scale: 3600.0      # F_jerk = -jerk^2 / 3600
 collision_penalty: 100.0

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
@@ -19,6 +20,7 @@ class RewardParams:
     ttc_eps: float = 0.01
     headway_mu: float = 0.4226
     headway_sigma: float = 0.5436
+    headway_max: float = math.inf
     fuel_scale: float = 1.0
     jerk_scale: float = 3600.0
     collision_penalty: float = 100.0
@@ -26,6 +28,8 @@ class RewardParams:
     @classmethod
     def from_cfg(cls, cfg) -> "RewardParams":
         p = cls(**{k: float(cfg[k]) for k in cls.__dataclass_fields__})
+        if p.headway_max <= 0:
+            raise ValueError(f"reward.headway_max must be > 0 (use .inf to disable), got {p.headway_max}")
         if p.headway_sigma <= 0 or p.fuel_scale <= 0 or p.jerk_scale <= 0 or p.ttc_threshold <= 0:
             raise ValueError(f"reward: headway_sigma, fuel_scale, jerk_scale and ttc_threshold must be > 0 ({p})")
         return p
@@ -34,7 +38,7 @@ class RewardParams:
 def reward_terms(ttc_s, headway_s, jerk_ms3, fuel_ml_s, p: RewardParams) -> dict[str, torch.Tensor]:
     return {
         "F_ttc": f_ttc(ttc_s, p.ttc_threshold, p.ttc_eps),
-        "F_headway": f_headway(headway_s, p.headway_mu, p.headway_sigma),
+        "F_headway": f_headway(headway_s, p.headway_mu, p.headway_sigma, p.headway_max),
         "F_jerk": f_jerk(jerk_ms3, p.jerk_scale),
         "F_fuel": f_fuel(fuel_ml_s, p.fuel_scale),
     }

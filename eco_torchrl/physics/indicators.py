@@ -48,9 +48,13 @@ def f_ttc(ttc_s: torch.Tensor, threshold: float = 4.0, eps: float = 1e-2) -> tor
     return torch.where(inside, val, torch.zeros_like(val))
 
 
-def f_headway(h: torch.Tensor, mu: float = LOGNORMAL_MU, sigma: float = LOGNORMAL_SIGMA) -> torch.Tensor:
-    """Log-normal pdf of the time headway; -1 when h <= 0."""
-    return torch.where(h > 0, lognormal_pdf(h, mu, sigma), torch.full_like(h, -1.0))
+def f_headway(
+    h: torch.Tensor, mu: float = LOGNORMAL_MU, sigma: float = LOGNORMAL_SIGMA, h_max: float = math.inf
+) -> torch.Tensor:
+    """Log-normal pdf of the time headway; -1 when h <= 0 (paper) or h > ``h_max`` (an optional
+    falling-behind penalty; the paper's pdf alone gives no reason to close a large gap)."""
+    ok = (h > 0) & (h <= h_max)
+    return torch.where(ok, lognormal_pdf(h, mu, sigma), torch.full_like(h, -1.0))
 
 
 def f_jerk(jerk_ms3: torch.Tensor, scale: float = 3600.0) -> torch.Tensor:
