@@ -12,7 +12,7 @@ defaults:
 seed: 0
 episodes: 3000        # training budget, as the paper
 eval_interval: 250    # episodes between validation runs + checkpoints
-select_headway_tol: 0.1  # best.pt: lowest validation fuel/km with 0 collisions, <= 1 % lag, headway within 10 % of the humans'
+select_max_lag_pct: 1.0  # best.pt: highest validation reward/step with 0 collisions and <= 1 % distance lag
 resume: null          # a previous run dir: continue from its last.pt
 threads: 0            # torch threads (0: torch default)
 name: ecofollower

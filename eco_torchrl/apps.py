@@ -84,8 +84,6 @@ def make_logger(lcfg, out: Path, name: str, config: dict):
 
 
 def run_training(cfg: DictConfig) -> dict:
-    import json
-
     import torch
     from omegaconf import OmegaConf
 
@@ -146,7 +144,8 @@ def run_training(cfg: DictConfig) -> dict:
         for k, v in result["models"]["ecofollower"].items():
             if isinstance(v, (int, float)):
                 logger.log_scalar(f"test/{k}", float(v), step=P.frames)
+    if logger is not None and hasattr(getattr(logger, "experiment", None), "finish"):
+        logger.experiment.finish()  # close the wandb run (offline: ready for `wandb sync`)
     print(markdown_table(result))
     print(f"[eco_torchrl] run dir: {out} (metrics.json, table.md, training_curve.png, best.pt, last.pt)")
-    del json
     return result

@@ -9,6 +9,9 @@ from typing import Optional
 
 from hydra.core.config_store import ConfigStore
 
+from .env.reward import RewardParams as RewardConfig
+from .physics.idm import IDMParams as IDMConfig
+
 CONF_DIR = str(Path(__file__).resolve().parent.parent / "conf")
 
 
@@ -26,22 +29,6 @@ class DataConfig:
 
 
 @dataclass
-class RewardConfig:
-    w_ttc: float = 1.0
-    w_headway: float = 1.0
-    w_fuel: float = 1.0
-    w_jerk: float = 1.0
-    ttc_threshold: float = 4.0  # s
-    ttc_eps: float = 0.01  # s, TTC floor inside ln()
-    headway_mu: float = 0.4226
-    headway_sigma: float = 0.5436  # paper; 0.43659 in Zhu et al. (2020) code
-    headway_max: float = 4.0  # s; F_headway = -1 above it (falling-behind penalty; inf = paper)
-    fuel_scale: float = 5.0  # F_fuel = -fuel_rate[mL/s] / fuel_scale (1 = paper)
-    jerk_scale: float = 3600.0  # F_jerk = -jerk^2 / jerk_scale
-    collision_penalty: float = 100.0
-
-
-@dataclass
 class EnvConfig:
     dt: float = 0.1
     a_min: float = -2.0  # m/s^2, action bound (Zhu et al. 2020 code)
@@ -55,16 +42,6 @@ class EnvConfig:
 
 
 @dataclass
-class IDMConfig:
-    v0: float = 35.8446
-    T: float = 1.0542
-    a: float = 0.8632
-    b: float = 0.1965
-    delta: float = 1.4654
-    s0: float = 1.4038
-
-
-@dataclass
 class AgentConfig:
     actor_hidden: list = field(default_factory=lambda: [64, 64])
     critic_hidden: list = field(default_factory=lambda: [64, 64])
@@ -75,8 +52,8 @@ class AgentConfig:
     batch_size: int = 256
     buffer_size: int = 200_000
     frames_per_batch: int = 640
-    updates_per_batch: int = 16
-    warmup_frames: int = 5_000
+    updates_per_batch: int = 32
+    warmup_frames: int = 5_120
     noise: str = "ou"  # ou | gaussian
     sigma_init: float = 0.6
     sigma_end: float = 0.05
@@ -104,7 +81,7 @@ class TrainConfig:
     seed: int = 0
     episodes: int = 3000
     eval_interval: int = 250  # episodes between validation evaluations + checkpoints
-    select_headway_tol: float = 0.1  # model selection: median headway within 10 % of the validation humans'
+    select_max_lag_pct: float = 1.0  # model selection: at most 1 % less distance than the validation humans
     resume: Optional[str] = None
     threads: int = 0  # torch threads, 0 = torch default
     name: str = "ecofollower"

@@ -121,8 +121,14 @@ def env_trajectories(es: EventSet, policy, env_cfg, reward_cfg=None, batch: int 
         _, td = env.step_and_maybe_reset(td)
     else:
         raise RuntimeError("evaluation did not finish every event")
-    rec = env.recorded
-    return {k: rec[k] for k in ("v", "gap", "rel", "accel", "length")}
+    return dict(env.recorded)
+
+
+def reward_per_step(traj: dict[str, torch.Tensor]) -> float:
+    """Mean env reward over all steps of recorded trajectories (the agent's own objective)."""
+    idx = torch.arange(traj["reward"].shape[1], device=traj["reward"].device)[None, :]
+    mask = idx < (traj["length"][:, None] - 1)
+    return float(traj["reward"][mask].double().mean())
 
 
 def replay_env_cfg(env_cfg):

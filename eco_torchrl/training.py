@@ -27,7 +27,7 @@ from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
 
 from .data import EventSet, Splits
 from .env import CarFollowingEnv
-from .evaluation import env_trajectories, metrics_of
+from .evaluation import env_trajectories, metrics_of, reward_per_step
 
 REPLAY_KEYS = (
     "observation", "action", ("next", "observation"), ("next", "reward"),
@@ -115,14 +115,12 @@ def evaluate_policy(actor, es: EventSet, env_cfg, reward_cfg, loc=None, scale=No
         return env_trajectories(es, actor, env_cfg, env=env)
 
 
-def validation_score(m: dict, human: dict, headway_tol: float = 0.1) -> float:
-    """Model selection on the validation events (never the test set): the lowest fuel per km
-    among policies with no collision, no more than 1 % distance lag behind the human drivers and a
-    median headway within ``headway_tol`` of theirs; each violated constraint costs far more than
-    any fuel difference."""
-    lag = max(0.0, -m["distance_gap_vs_human_pct"] - 1.0)
-    off = max(0.0, abs(m["headway_median"] / human["headway_median"] - 1.0) - headway_tol)
-    return -m["fuel_per_km_ml"] - 1000.0 * m["collisions"] - 100.0 * lag - 1000.0 * off
+def validation_score(m: dict, max_lag_pct: float = 1.0) -> float:
+    """Model selection on the validation events (never the test set): the policy's own objective,
+    the mean reward per step, among policies with no collision and at most ``max_lag_pct`` % less
+    distance than the human drivers (each violation costs more than any reward difference)."""
+    lag = max(0.0, -m["distance_gap_vs_human_pct"] - max_lag_pct)
+    return m["reward_per_step"] - 100.0 * m["collisions"] - 10.0 * lag
 
 
 # ---------------------------------------------------------------- state
@@ -242,9 +240,11 @@ class Trainer:
         es = self.splits.val
         if not hasattr(self, "_val_human"):
             self._val_human = metrics_of(model_trajectories("human", es, self.cfg.env, self.cfg.reward), self.cfg.env)
-        m = metrics_of(self.policy_trajectories(es), self.cfg.env)
+        traj = self.policy_trajectories(es)
+        m = metrics_of(traj, self.cfg.env)
         m = compare_to_reference({"human": self._val_human, "ecofollower": m})["ecofollower"]
-        m["score"] = validation_score(m, self._val_human, self.cfg.select_headway_tol)
+        m["reward_per_step"] = reward_per_step(traj)
+        m["score"] = validation_score(m, self.cfg.select_max_lag_pct)
         return m
 
     def policy_trajectories(self, es: EventSet) -> dict:
@@ -347,7 +347,7 @@ class Trainer:
             if not math.isfinite(float(m[k])):
                 raise TrainingError(f"non-finite validation metric {k}; last good checkpoint kept in {self.run_dir}")
         P.val_log.append({"episode": P.episodes, "frames": P.frames, **{k: m[k] for k in (
-            "score", "fuel_mean", "fuel_per_km_ml", "fuel_saving_vs_human_pct", "headway_median",
+            "score", "reward_per_step", "fuel_mean", "fuel_per_km_ml", "fuel_saving_vs_human_pct", "headway_median",
             "jerk_median", "collisions", "distance_gap_vs_human_pct")}})
         self._log({f"val/{k}": v for k, v in P.val_log[-1].items() if k not in ("episode", "frames")}, P.frames)
         improved = m["score"] > P.best_score

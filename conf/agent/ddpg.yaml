@@ -8,8 +8,8 @@ tau: 0.005
 batch_size: 256
 buffer_size: 200000
 frames_per_batch: 640     # = env.num_envs x 10 steps
-updates_per_batch: 16     # update-to-data ratio 16/640
-warmup_frames: 5000       # random actions before learning
+updates_per_batch: 32     # update-to-data ratio 32/640 = 0.05
+warmup_frames: 5120       # random actions before learning (a multiple of frames_per_batch)
 noise: ou                 # ou | gaussian
 sigma_init: 0.6           # m/s^2
 sigma_end: 0.05

@@ -105,7 +105,7 @@ class CarFollowingEnv(EnvBase):
     def reset_recorder(self) -> None:
         shape = (self.N, self.T)
         f = dict(device=self.device, dtype=self._dtype)
-        self.recorded = {k: torch.zeros(shape, **f) for k in ("v", "gap", "rel", "accel")}
+        self.recorded = {k: torch.zeros(shape, **f) for k in ("v", "gap", "rel", "accel", "reward")}
         self.recorded["length"] = torch.zeros(self.N, dtype=torch.long, device=self.device)
         self._next_event = 0
 
@@ -178,6 +178,7 @@ class CarFollowingEnv(EnvBase):
             e, tt = ev[m], t1[m]
             rec = self.recorded
             rec["accel"][e, tt - 1] = a[m]
+            rec["reward"][e, tt - 1] = r[m]
             rec["v"][e, tt], rec["gap"][e, tt], rec["rel"][e, tt] = v_n[m], gap_n[m], rel_n[m]
             rec["length"][e] = tt + 1
         if self.mode == "eval":

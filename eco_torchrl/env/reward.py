@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import torch
@@ -10,19 +9,25 @@ import torch
 from ..physics import f_fuel, f_headway, f_jerk, f_ttc
 
 
-@dataclass(frozen=True)
+@dataclass
 class RewardParams:
+    """Every weight and constant of the reward; also the typed schema of the ``reward`` config group.
+
+    Defaults are eco_torchrl's (``conf/reward/default.yaml``); the paper's printed reward is
+    ``conf/reward/paper.yaml`` (sigma 0.5436, fuel_scale 1, headway_max inf).
+    """
+
     w_ttc: float = 1.0
     w_headway: float = 1.0
     w_fuel: float = 1.0
     w_jerk: float = 1.0
-    ttc_threshold: float = 4.0
-    ttc_eps: float = 0.01
+    ttc_threshold: float = 4.0  # s: F_ttc = ln(TTC/4) for 0 <= TTC <= 4
+    ttc_eps: float = 0.01  # s: TTC floor inside the log
     headway_mu: float = 0.4226
-    headway_sigma: float = 0.5436
-    headway_max: float = math.inf
-    fuel_scale: float = 1.0
-    jerk_scale: float = 3600.0
+    headway_sigma: float = 0.43659  # Zhu et al. (2020) code; the paper prints 0.5436
+    headway_max: float = 4.0  # s: F_headway = -1 above it (falling-behind penalty; inf = paper)
+    fuel_scale: float = 5.0  # F_fuel = -fuel_rate[mL/s] / fuel_scale (1 = paper)
+    jerk_scale: float = 3600.0  # F_jerk = -jerk^2 / jerk_scale
     collision_penalty: float = 100.0
 
     @classmethod

@@ -12,8 +12,10 @@ import torch
 from .kinematics import step_kinematics
 
 
-@dataclass(frozen=True)
+@dataclass
 class IDMParams:
+    """IDM parameters; also the typed schema of the ``idm`` config group (validated on construction)."""
+
     v0: float = 35.8446  # desired speed, m/s
     T: float = 1.0542  # desired time headway, s
     a: float = 0.8632  # max acceleration, m/s^2
