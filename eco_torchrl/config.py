@@ -71,14 +71,20 @@ class LoggerConfig:
 
 
 @dataclass
-class TrainConfig:
+class _Common:
+    """What every app shares: the events, the reward, the simulator and the IDM baseline."""
+
     data: DataConfig = field(default_factory=DataConfig)
     reward: RewardConfig = field(default_factory=RewardConfig)
     env: EnvConfig = field(default_factory=EnvConfig)
     idm: IDMConfig = field(default_factory=IDMConfig)
+    seed: int = 0
+
+
+@dataclass
+class TrainConfig(_Common):
     agent: AgentConfig = field(default_factory=AgentConfig)
     logger: LoggerConfig = field(default_factory=LoggerConfig)
-    seed: int = 0
     episodes: int = 3000
     eval_interval: int = 250  # episodes between validation evaluations + checkpoints
     select_max_lag_pct: float = 1.0  # model selection: at most 1 % less distance than the validation humans
@@ -88,15 +94,10 @@ class TrainConfig:
 
 
 @dataclass
-class EvalConfig:
-    data: DataConfig = field(default_factory=DataConfig)
-    reward: RewardConfig = field(default_factory=RewardConfig)
-    env: EnvConfig = field(default_factory=EnvConfig)
-    idm: IDMConfig = field(default_factory=IDMConfig)
+class EvalConfig(_Common):
     policy: str = "all"  # human | idm | all | checkpoint
     checkpoint: Optional[str] = None
     split: str = "test"
-    seed: int = 0
 
 
 def register() -> None:
