@@ -122,24 +122,30 @@ def bench_env(overrides: list[str]) -> dict:
     rows = [("per-event Python loop", 1, ref_rate, float("nan"))]
 
     # (b) the batched env through TorchRL's step API (step_and_maybe_reset) and env.rollout
-    for B in (1, 64, 1024, 8192, 65536):
-        env = CarFollowingEnv(es, cfg.reward, cfg.env, batch_size=B, mode="train", seed=0)
+    for B, comp in ((1, False), (64, False), (1024, False), (8192, False), (65536, False), (65536, True)):
+        kw = {"compile": {"warmup": 3}} if comp else {}
+        env = CarFollowingEnv(es, cfg.reward, cfg.env, batch_size=B, mode="train", seed=0, **kw)
         steps = max(20, min(2000, int(2e6 // B)))
         actions = torch.rand(steps, B, 1) * 4 - 2
         td = env.reset()
-        for i in range(5):
-            td["action"] = actions[i]
+        t_warm = time.perf_counter()
+        for i in range(12 if comp else 5):  # compiling (and its recompiles) happen here
+            td["action"] = actions[i % steps]
             _, td = env.step_and_maybe_reset(td)
+        if comp:
+            print(f"  (torch.compile of step_and_maybe_reset at B={B}: {time.perf_counter() - t_warm:.1f} s, not timed)")
         t0 = time.perf_counter()
         for i in range(steps):
             td["action"] = actions[i]
             _, td = env.step_and_maybe_reset(td)
         step_rate = steps * B / (time.perf_counter() - t0)
-        rsteps = max(10, steps // 4)
-        t0 = time.perf_counter()
-        env.rollout(rsteps, break_when_any_done=False)  # random actions from the action spec
-        roll_rate = rsteps * B / (time.perf_counter() - t0)
-        rows.append(("CarFollowingEnv", B, step_rate, roll_rate))
+        roll_rate = float("nan")
+        if not comp:  # env.rollout does not go through the compiled step_and_maybe_reset
+            rsteps = max(10, steps // 4)
+            t0 = time.perf_counter()
+            env.rollout(rsteps, break_when_any_done=False)  # random actions from the action spec
+            roll_rate = rsteps * B / (time.perf_counter() - t0)
+        rows.append(("CarFollowingEnv" + (" +compile" if comp else ""), B, step_rate, roll_rate))
     print(f"{'implementation':24s} {'B':>6s} {'step API veh-steps/s':>22s} {'rollout veh-steps/s':>20s} {'speedup':>8s}")
     for name, B, r1, r2 in rows:
         r2s = f"{r2:20,.0f}" if r2 == r2 else f"{'-':>20s}"

@@ -14,6 +14,18 @@ from .reward import RewardParams, reward
 INDICATORS = ("fuel", "jerk", "ttc", "headway")
 
 
+def transition(v, gap, rel, a, a_prev, v_lead_next, dt, v_min, gap_update, fuel_a_min, fuel_a_max, p: RewardParams):
+    """The env's physics for one step, a pure function: new state, indicators and reward."""
+    v_n, gap_n, rel_n = step_kinematics(v, gap, rel, a, v_lead_next, dt, v_min, gap_update)
+    fuel = vt_micro_fuel_rate(v, a, fuel_a_min, fuel_a_max)
+    jerk = (a - a_prev) / dt
+    ttc_n = ttc(gap_n, rel_n)
+    h_n = time_headway(gap_n, v_n)
+    collision = gap_n < 0
+    r = reward(ttc_n, h_n, jerk, fuel, collision, p)
+    return v_n, gap_n, rel_n, fuel, jerk, ttc_n, h_n, collision, r
+
+
 class CarFollowingEnv(EnvBase):
     """The follower of B car-following events; the lead replays its recorded speed.
 
@@ -23,6 +35,9 @@ class CarFollowingEnv(EnvBase):
     (s, of the new state) and ``collision``.  Action: acceleration [B, 1], clamped to
     ``[a_min, a_max]``.  Collision (gap < 0) is ``terminated``; the end of the
     recorded event is ``truncated``.
+
+    TorchRL's ``compile={"warmup": 5}`` constructor argument compiles ``step_and_maybe_reset``
+    (``python -m eco_torchrl.bench env`` measures it: faster only for large batches).
 
     ``mode="train"``: each reset slot draws a random event (seeded, see ``set_seed``).
     ``mode="eval"``: slots walk every event exactly once in order; slots left
@@ -165,13 +180,10 @@ class CarFollowingEnv(EnvBase):
         v, gap, rel, ev = self._v, self._gap, self._rel, self._ev
         t1 = self._t + 1
         vl_next = self._v_lead_flat.index_select(0, ev * self.T + t1)
-        v_n, gap_n, rel_n = step_kinematics(v, gap, rel, a, vl_next, self.dt, self.v_min, self.gap_update)
-        fuel = vt_micro_fuel_rate(v, a, self.fuel_a_min, self.fuel_a_max)
-        jerk = (a - self._a_prev) / self.dt
-        ttc_n = ttc(gap_n, rel_n)
-        h_n = time_headway(gap_n, v_n)
-        collision = gap_n < 0
-        r = reward(ttc_n, h_n, jerk, fuel, collision, self.p)
+        v_n, gap_n, rel_n, fuel, jerk, ttc_n, h_n, collision, r = transition(
+            v, gap, rel, a, self._a_prev, vl_next,
+            self.dt, self.v_min, self.gap_update, self.fuel_a_min, self.fuel_a_max, self.p,
+        )
         truncated = (t1 >= self.length.index_select(0, ev) - 1) & ~collision
         if self.record and self.mode == "eval":
             m = self.active
