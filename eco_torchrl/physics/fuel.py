@@ -33,22 +33,15 @@ A_MAX = 3.0  # m/s^2
 V_MAX = 40.0  # m/s
 MS_TO_KMH = 3.6
 
-_coef_cache: dict = {}
-
-
-def _coefs(dtype: torch.dtype, device: torch.device) -> torch.Tensor:
-    """[4, 8]: columns 0-3 the a >= 0 matrix, 4-7 the a < 0 matrix."""
-    key = (dtype, device)
-    if key not in _coef_cache:
-        _coef_cache[key] = torch.cat(
-            [torch.tensor(VT_MICRO_POS, dtype=torch.float64), torch.tensor(VT_MICRO_NEG, dtype=torch.float64)], dim=1
-        ).to(device=device, dtype=dtype)
-    return _coef_cache[key]
-
-
-def _powers(x: torch.Tensor) -> torch.Tensor:
-    x2 = x * x
-    return torch.stack([torch.ones_like(x), x, x2, x2 * x], dim=-1)
+def _poly(K, v: torch.Tensor, a: torch.Tensor, a2: torch.Tensor, a3: torch.Tensor) -> torch.Tensor:
+    """sum_ij K_ij v^i a^j by Horner in v; in-place on fresh temporaries (this is the env's hottest
+    function: ~3x faster than a [B,4] @ [4,8] matmul at B = 65k, see bench env)."""
+    out = None
+    for i in (3, 2, 1, 0):
+        row = a3 * K[i][3]
+        row.add_(a2, alpha=K[i][2]).add_(a, alpha=K[i][1]).add_(K[i][0])
+        out = row if out is None else out.mul_(v).add_(row)
+    return out
 
 
 def vt_micro_fuel_rate(
@@ -66,7 +59,7 @@ def vt_micro_fuel_rate(
     v, a = torch.broadcast_tensors(v, a)
     a = a.clamp(a_min, a_max) * MS_TO_KMH
     v = v.clamp(0.0, v_max) * MS_TO_KMH
-    vk = _powers(v) @ _coefs(v.dtype, v.device)  # [..., 8]: sum_i K_ij v^i for both matrices
-    pa = _powers(a)
-    expo = torch.where(a >= 0, (vk[..., :4] * pa).sum(-1), (vk[..., 4:] * pa).sum(-1))
-    return torch.exp(expo) * 1000.0
+    a2 = a * a
+    a3 = a2 * a
+    expo = torch.where(a >= 0, _poly(VT_MICRO_POS, v, a, a2, a3), _poly(VT_MICRO_NEG, v, a, a2, a3))
+    return torch.exp(expo).mul_(1000.0)

@@ -19,8 +19,7 @@ def ttc(gap: torch.Tensor, rel: torch.Tensor) -> torch.Tensor:
 
     Positive when the follower closes in (rel < 0), negative when it falls back.
     """
-    safe = torch.where(rel == 0, torch.ones_like(rel), rel)
-    return torch.where(rel == 0, torch.full_like(gap, math.inf), -gap / safe)
+    return (-gap / rel).masked_fill_(rel == 0, math.inf)
 
 
 def time_headway(gap: torch.Tensor, v: torch.Tensor, v_eps: float = 1e-6) -> torch.Tensor:
@@ -33,19 +32,21 @@ def jerk(a: torch.Tensor, a_prev: torch.Tensor, dt: float = 0.1) -> torch.Tensor
     return (a - a_prev) / dt
 
 
-def lognormal_pdf(x: torch.Tensor, mu: float, sigma: float) -> torch.Tensor:
-    """Log-normal density; 0 for x <= 0."""
+def _lognormal_pdf_pos(x: torch.Tensor, mu: float, sigma: float) -> torch.Tensor:
     xs = x.clamp_min(1e-12)
     z = (torch.log(xs) - mu) / sigma
-    pdf = torch.exp(-0.5 * z * z) / (xs * sigma * math.sqrt(2 * math.pi))
-    return torch.where(x > 0, pdf, torch.zeros_like(pdf))
+    return torch.exp(-0.5 * z * z) / (xs * sigma * math.sqrt(2 * math.pi))
+
+
+def lognormal_pdf(x: torch.Tensor, mu: float, sigma: float) -> torch.Tensor:
+    """Log-normal density; 0 for x <= 0."""
+    return _lognormal_pdf_pos(x, mu, sigma).masked_fill_(~(x > 0), 0.0)
 
 
 def f_ttc(ttc_s: torch.Tensor, threshold: float = 4.0, eps: float = 1e-2) -> torch.Tensor:
     """ln(TTC / threshold) for 0 <= TTC <= threshold, else 0 (TTC floored at ``eps`` to stay finite)."""
-    inside = (ttc_s >= 0) & (ttc_s <= threshold)
-    val = torch.log(ttc_s.clamp(eps, threshold) / threshold)
-    return torch.where(inside, val, torch.zeros_like(val))
+    outside = (ttc_s < 0) | (ttc_s > threshold) | ttc_s.isnan()
+    return torch.log(ttc_s.clamp(eps, threshold) / threshold).masked_fill_(outside, 0.0)
 
 
 def f_headway(
@@ -53,8 +54,8 @@ def f_headway(
 ) -> torch.Tensor:
     """Log-normal pdf of the time headway; -1 when h <= 0 (paper) or h > ``h_max`` (an optional
     falling-behind penalty; the paper's pdf alone gives no reason to close a large gap)."""
-    ok = (h > 0) & (h <= h_max)
-    return torch.where(ok, lognormal_pdf(h, mu, sigma), torch.full_like(h, -1.0))
+    bad = ~((h > 0) & (h <= h_max))
+    return _lognormal_pdf_pos(h, mu, sigma).masked_fill_(bad, -1.0)
 
 
 def f_jerk(jerk_ms3: torch.Tensor, scale: float = 3600.0) -> torch.Tensor:
