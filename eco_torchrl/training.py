@@ -8,6 +8,7 @@ import json
 import math
 import os
 import random
+import shutil
 import sys
 import time
 from dataclasses import dataclass, field
@@ -202,21 +203,17 @@ class Trainer:
         }
 
     def save(self, name: str, with_buffer: bool = False) -> Path:
+        """Write ``<name>.pt`` atomically. With ``with_buffer`` the replay buffer is dumped to
+        ``replay_buffer/`` first: a kill in between leaves last.pt one interval older than the
+        buffer (harmless on resume), never a torn checkpoint."""
+        if with_buffer:
+            bdir, tmp = self.run_dir / "replay_buffer", self.run_dir / "replay_buffer.tmp"
+            shutil.rmtree(tmp, ignore_errors=True)
+            self.buffer.dumps(tmp)
+            shutil.rmtree(bdir, ignore_errors=True)
+            os.replace(tmp, bdir)
         path = self.run_dir / f"{name}.pt"
         _atomic_save(self.state_dict(), path)
-        if with_buffer:
-            bdir = self.run_dir / "replay_buffer"
-            tmp = self.run_dir / "replay_buffer.tmp"
-            if tmp.exists():
-                import shutil
-
-                shutil.rmtree(tmp)
-            self.buffer.dumps(tmp)
-            if bdir.exists():
-                import shutil
-
-                shutil.rmtree(bdir)
-            os.replace(tmp, bdir)
         return path
 
     def load(self, path: Path, with_buffer: bool = True) -> None:
