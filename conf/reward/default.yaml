@@ -6,8 +6,9 @@ w_fuel: 1.0
 w_jerk: 1.0
 ttc_threshold: 4.0      # F_ttc = ln(TTC/4) for 0 <= TTC <= 4, else 0
 ttc_eps: 0.01           # TTC floor inside the log
-headway_mu: 0.4226      # F_headway = lognormal pdf(h; mu, sigma), -1 for h <= 0
-headway_sigma: 0.43659  # Zhu et al. (2020) code (the paper prints 0.5436)
+headway_mu: 0.4579      # F_headway = lognormal pdf(h; mu, sigma), -1 for h <= 0; mu, sigma fitted to the
+                        # training humans' headways (python -m eco_torchrl.data stats data=ngsim); paper 0.4226
+headway_sigma: 0.43659  # Zhu et al. (2020) code; the training-events fit gives 0.4365 (the paper prints 0.5436)
 headway_max: 4.0        # F_headway = -1 above this headway (s): falling-behind penalty (.inf = the paper)
 fuel_scale: 5.0         # F_fuel = -VT-Micro fuel rate [mL/s] / fuel_scale
 jerk_scale: 3600.0      # F_jerk = -jerk^2 / 3600

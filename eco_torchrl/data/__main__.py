@@ -2,7 +2,9 @@
 python -m eco_torchrl.data extract <ngsim.csv> <out.npy> [--min-duration 15] [--v-min 5] [--rel-max 2.5]
 
 ``stats`` prints the dataset statistics the paper quotes (medians over all
-time steps of lead speed, follower speed and gap) for every split.
+time steps of lead speed, follower speed and gap) for every split, and the
+maximum-likelihood lognormal fit of the human time headways (the reward's
+headway_mu / headway_sigma).
 """
 
 from __future__ import annotations
@@ -21,6 +23,10 @@ def stats(es: EventSet) -> dict[str, float]:
     mask = torch.arange(td["v"].shape[1])[None, :] < es.length[:, None]
     out = {"events": len(es), "steps": int(mask.sum()),
            "length_min_s": float(es.length.min()) / 10, "length_max_s": float(es.length.max()) / 10}
+    log_h = torch.log(td["gap"][mask] / td["v"][mask].clamp_min(1e-6))
+    out["headway_median"] = float(torch.quantile(torch.exp(log_h), 0.5))
+    out["headway_lognormal_mu"] = float(log_h.mean())  # maximum-likelihood lognormal fit
+    out["headway_lognormal_sigma"] = float(log_h.std(correction=0))
     for key, label in (("v_lead", "lead_speed"), ("v", "follower_speed"), ("gap", "gap"), ("rel", "rel_speed")):
         x = td[key][mask]
         out[f"{label}_median"] = float(torch.quantile(x, 0.5))
@@ -43,11 +49,13 @@ def main(argv=None) -> int:
             cfg = compose("evaluate", rest)
             sp = build_splits(cfg.data)
             print(f"[eco_torchrl] {sp.describe()}")
-            print(f"{'split':6s} {'events':>6s} {'steps':>7s} {'len s':>11s} {'lead med':>9s} {'foll med':>9s} {'gap med':>8s} {'gap max':>8s}")
+            print(f"{'split':6s} {'events':>6s} {'steps':>7s} {'len s':>11s} {'lead med':>9s} {'foll med':>9s} {'gap med':>8s} {'gap max':>8s}"
+                  f" {'hw med':>7s} {'hw ln-mu':>8s} {'hw ln-sd':>8s}")
             for name in ("train", "val", "test"):
                 s = stats(sp.get(name))
                 print(f"{name:6s} {s['events']:6d} {s['steps']:7d} {s['length_min_s']:5.1f}-{s['length_max_s']:<5.1f}"
-                      f" {s['lead_speed_median']:9.2f} {s['follower_speed_median']:9.2f} {s['gap_median']:8.2f} {s['gap_max']:8.2f}")
+                      f" {s['lead_speed_median']:9.2f} {s['follower_speed_median']:9.2f} {s['gap_median']:8.2f} {s['gap_max']:8.2f}"
+                      f" {s['headway_median']:7.3f} {s['headway_lognormal_mu']:8.4f} {s['headway_lognormal_sigma']:8.4f}")
         else:
             from .extract import extract_csv
 

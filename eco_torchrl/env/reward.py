@@ -14,7 +14,7 @@ class RewardParams:
     """Every weight and constant of the reward; also the typed schema of the ``reward`` config group.
 
     Defaults are eco_torchrl's (``conf/reward/default.yaml``); the paper's printed reward is
-    ``conf/reward/paper.yaml`` (sigma 0.5436, fuel_scale 1, headway_max inf).
+    ``conf/reward/paper.yaml`` (mu 0.4226, sigma 0.5436, fuel_scale 1, headway_max inf).
     """
 
     w_ttc: float = 1.0
@@ -23,7 +23,7 @@ class RewardParams:
     w_jerk: float = 1.0
     ttc_threshold: float = 4.0  # s: F_ttc = ln(TTC/4) for 0 <= TTC <= 4
     ttc_eps: float = 0.01  # s: TTC floor inside the log
-    headway_mu: float = 0.4226
+    headway_mu: float = 0.4579  # fitted to the paper split's training humans; the paper uses 0.4226
     headway_sigma: float = 0.43659  # Zhu et al. (2020) code; the paper prints 0.5436
     headway_max: float = 4.0  # s: F_headway = -1 above it (falling-behind penalty; inf = paper)
     fuel_scale: float = 5.0  # F_fuel = -fuel_rate[mL/s] / fuel_scale (1 = paper)
