@@ -96,8 +96,6 @@ class PerEventLoop:
 
 
 def bench_env(overrides: list[str]) -> dict:
-    from tensordict import TensorDict  # noqa: F401
-
     from .data import build_splits
     from .env import CarFollowingEnv, RewardParams
 

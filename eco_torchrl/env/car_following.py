@@ -78,7 +78,7 @@ class CarFollowingEnv(EnvBase):
         self.init_accel = events.human_accel(self.dt)[:, 0].to(device, dtype)
         B = batch_size
         z = lambda dt_=dtype: torch.zeros(B, device=device, dtype=dt_)  # noqa: E731
-        self._ev, self._t = z(torch.long), z(torch.long)
+        self._ev, self._t, self._len = z(torch.long), z(torch.long), z(torch.long)
         self._v, self._gap, self._rel, self._a_prev = z(), z(), z(), z()
         self.active = torch.ones(B, dtype=torch.bool, device=device)
         self._next_event = 0
@@ -148,7 +148,7 @@ class CarFollowingEnv(EnvBase):
                 act = torch.arange(k, device=self.device) < n_new
                 self._next_event = start + n_new
             s = self.init_state[ev]
-            self._ev[idx], self._t[idx] = ev, 0
+            self._ev[idx], self._t[idx], self._len[idx] = ev, 0, self.length[ev]
             self._v[idx], self._gap[idx], self._rel[idx] = s[:, 0], s[:, 1], s[:, 2]
             self._a_prev[idx] = self.init_accel[ev]
             self.active[idx] = act
@@ -184,7 +184,7 @@ class CarFollowingEnv(EnvBase):
             v, gap, rel, a, self._a_prev, vl_next,
             self.dt, self.v_min, self.gap_update, self.fuel_a_min, self.fuel_a_max, self.p,
         )
-        truncated = (t1 >= self.length.index_select(0, ev) - 1) & ~collision
+        truncated = (t1 >= self._len - 1) & ~collision
         if self.record and self.mode == "eval":
             m = self.active
             e, tt = ev[m], t1[m]
