@@ -17,8 +17,9 @@ CONF_DIR = str(Path(__file__).resolve().parent.parent / "conf")
 
 @dataclass
 class DataConfig:
-    source: str = "synthetic"  # synthetic | ngsim
+    source: str = "synthetic"  # synthetic | ngsim | files
     dir: Optional[str] = None  # ngsim only; default ${oc.env:ECO_TORCHRL_DATA,...}
+    files: list = field(default_factory=list)  # files only: .npy (object array of (T,4)) or .mat paths
     split: str = "random"  # paper | random
     train_ratio: float = 0.7
     split_seed: int = 0

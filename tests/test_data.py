@@ -203,3 +203,23 @@ def test_from_arrays_pads_with_last_row():
     assert es.td["v"].shape == (2, 40)
     assert es.td["v"][0, 35] == es.td["v"][0, 29]
     assert [a.shape for a in es.arrays()] == [(30, 4), (40, 4)]
+
+
+def test_extracted_events_train_as_data_files(tmp_path):
+    from eco_torchrl.data.__main__ import main as data_main
+    from eco_torchrl.data.loaders import load_files
+
+    out = tmp_path / "events.npy"
+    assert data_main(["extract", str(_csv(tmp_path)), str(out)]) == 0
+    es = load_files([out, out], min_length=20)  # the second copy is deduplicated away
+    assert len(es) == 2 and es.source.startswith("files:")
+    more = tmp_path / "more.npy"
+    arr = np.empty(10, dtype=object)
+    arr[:] = generate_synthetic(10, seed=9).arrays()
+    np.save(more, arr, allow_pickle=True)
+    sp = build_splits(compose("evaluate", ["data=files", f"data.files=[{out},{more}]"]).data)
+    assert len(sp.train) + len(sp.val) + len(sp.test) == 12
+    with pytest.raises(DataError, match="needs data.files"):
+        build_splits(compose("evaluate", ["data=files"]).data)
+    with pytest.raises(DataError, match="unsupported file type"):
+        build_splits(compose("evaluate", ["data=files", f"data.files=[{tmp_path / 'x.txt'}]"]).data)

@@ -113,3 +113,26 @@ def load_ngsim_dir(path=None, min_length: int = 2) -> dict[str, EventSet]:
         "test": from_arrays(test_a, test_n, src, min_length),
         "train": from_arrays(train_a, train_n, src, min_length),
     }
+
+
+def load_files(paths: list, min_length: int = 2) -> EventSet:
+    """Events from any .npy (object array of (T, 4) arrays, e.g. written by
+    ``python -m eco_torchrl.data extract``) or .mat files, exact duplicates removed."""
+    if not paths:
+        raise DataError("data.source=files needs data.files=[path, ...]")
+    arrays, names = [], []
+    for p in paths:
+        p = Path(p).expanduser().resolve()
+        if p.suffix == ".mat":
+            a, n = load_mat(p)
+        elif p.suffix == ".npy":
+            a, n = load_npy(p)
+        else:
+            raise DataError(f"{p}: unsupported file type (expected .npy or .mat)")
+        arrays += a
+        names += n
+    from .events import validate_event
+
+    arrays = [validate_event(a, n, min_length) for a, n in zip(arrays, names)]
+    arrays, names, _ = dedup(arrays, names)
+    return from_arrays(arrays, names, "files:" + ",".join(str(Path(p)) for p in paths), min_length)

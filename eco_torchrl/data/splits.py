@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import torch
 
 from .events import DataError, EventSet, concat
-from .loaders import load_ngsim_dir
+from .loaders import load_files, load_ngsim_dir
 from .synthetic import generate
 
 
@@ -69,8 +69,14 @@ def build_splits(cfg) -> Splits:
         everything = generate(cfg.n_events, cfg.synthetic_seed)
         train_all, test = _split_off(everything, 1.0 - cfg.train_ratio, cfg.split_seed, "data.train_ratio")
         split = f"random(ratio={cfg.train_ratio},seed={cfg.split_seed})"
+    elif cfg.source == "files":
+        if cfg.split != "random":
+            raise DataError(f"data.split={cfg.split}: data.source=files only has split=random")
+        everything = load_files(list(cfg.files), cfg.min_length)
+        train_all, test = _split_off(everything, 1.0 - cfg.train_ratio, cfg.split_seed, "data.train_ratio")
+        split = f"random(ratio={cfg.train_ratio},seed={cfg.split_seed})"
     else:
-        raise DataError(f"unknown data.source '{cfg.source}' (choose ngsim or synthetic)")
+        raise DataError(f"unknown data.source '{cfg.source}' (choose ngsim, synthetic or files)")
     if test is None or len(test) == 0:
         raise DataError(f"empty test split ({split})")
     train, val = _split_off(train_all, cfg.val_fraction, cfg.split_seed + 1, "data.val_fraction")
