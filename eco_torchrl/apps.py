@@ -23,6 +23,24 @@ def fail(msg: str) -> None:
     raise SystemExit(2)
 
 
+def compare_models(cfg: DictConfig, splits, es, baselines: list[str], checkpoint=None) -> dict:
+    """Drive the baselines (and the policy in ``checkpoint``, as ``ecofollower``) through the same
+    batched env over ``es``; the result has metrics.json's shape. The human row replays the
+    recorded accelerations."""
+    trajs = {name: model_trajectories(name, es, cfg.env, cfg.reward, IDMParams(**cfg.idm)) for name in baselines}
+    if checkpoint:
+        from .training import TrainingError, evaluate_policy, load_actor
+
+        try:
+            actor, loc, scale, tcfg = load_actor(checkpoint)
+        except TrainingError as e:
+            fail(str(e))
+        if (tcfg.env.a_min, tcfg.env.a_max) != (cfg.env.a_min, cfg.env.a_max):
+            print(f"[eco_torchrl] note: the policy was trained with action bounds [{tcfg.env.a_min}, {tcfg.env.a_max}]")
+        trajs["ecofollower"] = evaluate_policy(actor, es, cfg.env, cfg.reward, loc, scale)
+    return evaluate_trajectories(trajs, cfg.env, es, splits.data, splits.split)
+
+
 def run_evaluation(cfg: DictConfig) -> dict:
     try:
         splits = build_splits(cfg.data)
@@ -30,30 +48,13 @@ def run_evaluation(cfg: DictConfig) -> dict:
     except DataError as e:
         fail(str(e))
     print(f"[eco_torchrl] {splits.describe()}; evaluating on '{cfg.split}' ({len(es)} events)")
-    wanted = {"all": ["human", "idm"], "human": ["human"], "idm": ["idm"], "checkpoint": ["ecofollower"]}
-    if cfg.policy not in wanted:
+    # the human row is always there: every saving is relative to it
+    baselines = {"all": ["human", "idm"], "human": ["human"], "idm": ["human", "idm"], "checkpoint": ["human", "idm"]}
+    if cfg.policy not in baselines:
         fail(f"unknown policy '{cfg.policy}' (choose human, idm, all or checkpoint)")
-    models = wanted[cfg.policy]
-    if cfg.checkpoint and "ecofollower" not in models:
-        models = ["human", "idm", "ecofollower"]
-    if "ecofollower" in models and not cfg.checkpoint:
+    if cfg.policy == "checkpoint" and not cfg.checkpoint:
         fail("policy=checkpoint needs checkpoint=<run dir or .pt file>")
-    # every model is driven through the same batched env; the human row replays the recorded accelerations
-    trajs = {name: model_trajectories(name, es, cfg.env, cfg.reward, IDMParams(**cfg.idm))
-             for name in dict.fromkeys(["human", *models]) if name != "ecofollower"}
-    if "ecofollower" in models:
-        from .training import TrainingError, evaluate_policy, load_actor
-
-        try:
-            actor, loc, scale, tcfg = load_actor(cfg.checkpoint)
-        except TrainingError as e:
-            fail(str(e))
-        if (tcfg.env.a_min, tcfg.env.a_max) != (cfg.env.a_min, cfg.env.a_max):
-            print(f"[eco_torchrl] note: the policy was trained with action bounds [{tcfg.env.a_min}, {tcfg.env.a_max}]")
-        trajs["ecofollower"] = evaluate_policy(actor, es, cfg.env, cfg.reward, loc, scale)
-    result = evaluate_trajectories(trajs, cfg.env, es, splits.data, splits.split)
-    keep = ["human", *[m for m in models if m != "human"]] if cfg.policy != "human" else ["human"]
-    result["models"] = {k: result["models"][k] for k in keep}
+    result = compare_models(cfg, splits, es, baselines[cfg.policy], cfg.checkpoint)
     if cfg.checkpoint:
         result["checkpoint"] = str(cfg.checkpoint)
     path = write_outputs(run_dir(), result)
@@ -87,8 +88,7 @@ def run_training(cfg: DictConfig) -> dict:
     import torch
     from omegaconf import OmegaConf
 
-    from .evaluation import evaluate_trajectories, model_trajectories
-    from .training import Trainer, TrainingError, evaluate_policy, load_actor
+    from .training import Trainer, TrainingError
 
     torch.set_flush_denormal(True)  # denormals slow CPU updates 5-7x (stack notes)
     out = run_dir()
@@ -128,11 +128,7 @@ def run_training(cfg: DictConfig) -> dict:
         print(f"\n[eco_torchrl] interrupted at episode {trainer.progress.episodes}; resume with resume={out}")
         raise SystemExit(130)
     best = out / "best.pt"
-    actor, loc, scale, _ = load_actor(best if best.is_file() else out / "last.pt")
-    es = splits.test
-    trajs = {name: model_trajectories(name, es, cfg.env, cfg.reward, IDMParams(**cfg.idm)) for name in ("human", "idm")}
-    trajs["ecofollower"] = evaluate_policy(actor, es, cfg.env, cfg.reward, loc, scale)
-    result = evaluate_trajectories(trajs, cfg.env, es, splits.data, splits.split)
+    result = compare_models(cfg, splits, splits.test, ["human", "idm"], best if best.is_file() else out / "last.pt")
     result["training"] = {
         "seed": cfg.seed, "episodes": P.episodes, "frames": P.frames, "updates": P.updates,
         "train_collisions": P.collisions, "best_episode": P.best_episode, "selected_by": "validation",

@@ -10,7 +10,7 @@ import torch
 
 from .data import EventSet
 from .physics import IDMParams, idm_acceleration, simulate
-from .physics.metrics import compare_to_reference, trajectory_metrics
+from .physics.metrics import compare_to_reference, step_masks, trajectory_metrics
 
 PAPER_TABLE1 = {  # Zhong et al., medians on the 403 test events
     "EcoFollower (paper)": {"ttc_median": 11.399, "jerk_median": 0.377, "headway_median": 1.393, "fuel_median": 0.86},
@@ -80,7 +80,7 @@ def _fmt(x, nd):
     return f"{x:.{nd}f}" if nd else f"{int(x)}"
 
 
-def markdown_table(result: dict, with_paper: bool = True) -> str:
+def markdown_table(result: dict) -> str:
     head = "| model | " + " | ".join(c[1] for c in COLUMNS) + " |"
     lines = [
         f"Data: {result['data']}, split: {result['split']}, {result['n_events']} events, {result.get('n_steps', '?')} steps.",
@@ -90,9 +90,8 @@ def markdown_table(result: dict, with_paper: bool = True) -> str:
     ]
     for name, m in result["models"].items():
         lines.append(f"| {name} | " + " | ".join(_fmt(m.get(k), nd) for k, _, nd in COLUMNS) + " |")
-    if with_paper:
-        for name, m in PAPER_TABLE1.items():
-            lines.append(f"| {name} | " + " | ".join(_fmt(m.get(k), nd) for k, _, nd in COLUMNS) + " |")
+    for name, m in PAPER_TABLE1.items():
+        lines.append(f"| {name} | " + " | ".join(_fmt(m.get(k), nd) for k, _, nd in COLUMNS) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -105,13 +104,14 @@ def write_outputs(run_dir: str | Path, result: dict) -> Path:
 
 
 @torch.no_grad()
-def env_trajectories(es: EventSet, policy, env_cfg, reward_cfg=None, batch: int | None = None, env=None) -> dict[str, torch.Tensor]:
-    """Drive ``policy`` (a TensorDict module) through the batched env over every event of ``es`` once."""
+def env_trajectories(es: EventSet, policy, env_cfg, reward_cfg=None, env=None) -> dict[str, torch.Tensor]:
+    """Drive ``policy`` (a TensorDict module) through the batched env over every event of ``es`` once
+    (``env``: an eval-mode env with ``record=True``, possibly transformed; default: built here)."""
     from .env import CarFollowingEnv
 
     if env is None:
-        B = int(batch or env_cfg.eval_batch)
-        env = CarFollowingEnv(es, reward_cfg, env_cfg, batch_size=min(B, len(es)), mode="eval", record=True)
+        B = min(int(env_cfg.eval_batch), len(es))
+        env = CarFollowingEnv(es, reward_cfg, env_cfg, batch_size=B, mode="eval", record=True)
     td = env.reset()
     max_steps = int(es.length.max()) * (len(es) // env.batch_size[0] + 2)
     for _ in range(max_steps):
@@ -126,9 +126,8 @@ def env_trajectories(es: EventSet, policy, env_cfg, reward_cfg=None, batch: int 
 
 def reward_per_step(traj: dict[str, torch.Tensor]) -> float:
     """Mean env reward over all steps of recorded trajectories (the agent's own objective)."""
-    idx = torch.arange(traj["reward"].shape[1], device=traj["reward"].device)[None, :]
-    mask = idx < (traj["length"][:, None] - 1)
-    return float(traj["reward"][mask].double().mean())
+    _, step_mask, _ = step_masks(traj["length"], traj["reward"].shape[1])
+    return float(traj["reward"][step_mask].double().mean())
 
 
 def replay_env_cfg(env_cfg):
@@ -141,14 +140,13 @@ def replay_env_cfg(env_cfg):
     return OmegaConf.create(c)
 
 
-def model_trajectories(name: str, es: EventSet, env_cfg, reward_cfg=None, idm: IDMParams | None = None, policy=None):
-    """Trajectories of a named model driven through the batched env."""
+def model_trajectories(name: str, es: EventSet, env_cfg, reward_cfg=None, idm: IDMParams | None = None):
+    """Trajectories of a baseline (``human`` replay or ``idm``) driven through the batched env.
+    A trained policy goes through ``training.evaluate_policy`` (it needs its observation transform)."""
     from .env import human_policy, idm_policy
 
     if name == "human":
         return env_trajectories(es, human_policy(es, env_cfg.dt), replay_env_cfg(env_cfg), reward_cfg)
     if name == "idm":
         return env_trajectories(es, idm_policy(idm or IDMParams()), env_cfg, reward_cfg)
-    if policy is None:
-        raise ValueError(f"model '{name}' needs a policy module")
-    return env_trajectories(es, policy, env_cfg, reward_cfg)
+    raise ValueError(f"unknown baseline '{name}' (human or idm)")

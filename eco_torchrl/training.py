@@ -182,8 +182,10 @@ class Trainer:
         self.explore = make_exploration(cfg, spec, int(a.anneal_frac * self.frame_budget))
         self.policy = TensorDictSequential(self.actor, self.explore)
         self.loss, self.target_updater = make_loss(cfg, self.actor, self.critic)
-        self.opt_actor = torch.optim.Adam(self.loss.actor_network_params.flatten_keys().values(), lr=a.lr_actor)
-        self.opt_critic = torch.optim.Adam(self.loss.value_network_params.flatten_keys().values(), lr=a.lr_critic)
+        self._actor_params = list(self.loss.actor_network_params.flatten_keys().values())
+        self._critic_params = list(self.loss.value_network_params.flatten_keys().values())
+        self.opt_actor = torch.optim.Adam(self._actor_params, lr=a.lr_actor)
+        self.opt_critic = torch.optim.Adam(self._critic_params, lr=a.lr_critic)
         self.buffer = make_buffer(cfg)
         self.progress = Progress(next_eval=cfg.eval_interval)
 
@@ -329,8 +331,8 @@ class Trainer:
         self.opt_critic.zero_grad(set_to_none=True)
         (la + lv).backward()
         if a.grad_clip > 0:
-            torch.nn.utils.clip_grad_norm_(self.loss.actor_network_params.flatten_keys().values(), a.grad_clip)
-            torch.nn.utils.clip_grad_norm_(self.loss.value_network_params.flatten_keys().values(), a.grad_clip)
+            torch.nn.utils.clip_grad_norm_(self._actor_params, a.grad_clip)
+            torch.nn.utils.clip_grad_norm_(self._critic_params, a.grad_clip)
         self.opt_actor.step()
         self.opt_critic.step()
         self.target_updater.step()

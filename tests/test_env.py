@@ -3,7 +3,6 @@ import math
 import numpy as np
 import pytest
 import torch
-from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 from torchrl.envs.utils import check_env_specs
 
@@ -137,7 +136,7 @@ def _one_step(reward_overrides=(), action=1.0):
 
 def test_reward_by_hand():
     nxt = _one_step()
-    v, rel = 10.1, -0.1
+    v = 10.1
     gap = 20 + 0.05 * (0.0 - 0.1)
     h = gap / v
     f_h = math.exp(-((math.log(h) - MU) ** 2) / (2 * SIGMA**2)) / (h * SIGMA * math.sqrt(2 * math.pi))
@@ -170,9 +169,7 @@ def test_truncation_vs_termination():
     close = np.stack([np.full(T, 0.5), np.full(T, 10.0), np.zeros(T), np.full(T, 10.0)], 1)
     es = from_arrays([calm, close], ["calm", "close"], "unit")
     env = CarFollowingEnv(es, CFG.reward, CFG.env, batch_size=2, mode="eval")
-    pol = TensorDictModule(lambda obs: torch.full_like(obs[..., :1], 2.0), in_keys=["observation"], out_keys=["action"])
     td = env.rollout(T - 1, lambda td: td.set("action", torch.tensor([[0.0], [2.0]])), break_when_any_done=False)
-    del pol
     # calm: truncated exactly at its last step, never terminated
     assert td["next", "truncated"][0, T - 2].item() and not td["next", "truncated"][0, : T - 2].any()
     assert not td["next", "terminated"][0].any()

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -29,7 +29,6 @@ class EventSet:
     td: TensorDict
     names: list[str]
     source: str
-    meta: dict = field(default_factory=dict)
 
     def __len__(self) -> int:
         return self.td.batch_size[0]
@@ -49,7 +48,7 @@ class EventSet:
         td = self.td[idx]
         tmax = int(td["length"].max())
         td = td.apply(lambda x: x[:, :tmax] if x.ndim == 2 else x, batch_size=td.batch_size)
-        return EventSet(td, [self.names[i] for i in idx.tolist()], self.source, dict(self.meta))
+        return EventSet(td, [self.names[i] for i in idx.tolist()], self.source)
 
     def arrays(self) -> list[np.ndarray]:
         """Back to a list of (T, 4) float64 arrays."""
@@ -88,7 +87,7 @@ def validate_event(arr, where: str, min_length: int = 2) -> np.ndarray:
     return arr
 
 
-def from_arrays(arrays, names, source: str, min_length: int = 2, meta: dict | None = None) -> EventSet:
+def from_arrays(arrays, names, source: str, min_length: int = 2) -> EventSet:
     """Validate every event first, then pack them (nothing half-loaded)."""
     arrays = list(arrays)
     names = list(names)
@@ -109,7 +108,7 @@ def from_arrays(arrays, names, source: str, min_length: int = 2, meta: dict | No
     )
     td["length"] = torch.from_numpy(lengths).long()
     td["event_id"] = torch.arange(N)
-    return EventSet(td, names, source, meta or {})
+    return EventSet(td, names, source)
 
 
 def concat(sets: list[EventSet], source: str | None = None) -> EventSet:

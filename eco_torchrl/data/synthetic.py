@@ -58,4 +58,4 @@ def generate(n_events: int = 600, seed: int = 0, dt: float = 0.1, min_s: float =
         gap = gap + dt * (v_lead[:, k + 1] - v)
     arrays = [out[i, : L[i]] for i in range(N)]
     names = [f"synthetic[{i}]" for i in range(N)]
-    return from_arrays(arrays, names, f"synthetic(n={N},seed={seed})", min_length=2, meta={"seed": seed})
+    return from_arrays(arrays, names, f"synthetic(n={N},seed={seed})", min_length=2)

@@ -19,7 +19,8 @@ def _median(x: torch.Tensor) -> float:
     return float(torch.quantile(x.double(), 0.5)) if x.numel() else float("nan")
 
 
-def _masks(length: torch.Tensor, T: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def step_masks(length: torch.Tensor, T: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """[N, T] masks of the valid states (t < L), steps (t < L-1) and jerk steps (1 <= t < L-1)."""
     idx = torch.arange(T, device=length.device)[None, :]
     L = length[:, None]
     return idx < L, idx < L - 1, (idx >= 1) & (idx < L - 1)
@@ -37,7 +38,7 @@ def trajectory_metrics(
 ) -> dict[str, float]:
     """Metrics of N trajectories ([N, T] padded tensors, ``length`` [N])."""
     v, gap, rel, accel = (x.double() for x in (v, gap, rel, accel))
-    state_m, step_m, jerk_m = _masks(length, v.shape[1])
+    state_m, step_m, jerk_m = step_masks(length, v.shape[1])
     fuel_kw = {}
     if fuel_a_min is not None:
         fuel_kw["a_min"] = fuel_a_min
