@@ -20,7 +20,7 @@ needs_data = pytest.mark.skipif(not _have_data(), reason=f"real NGSIM data not f
 @pytest.fixture(scope="session")
 def data_dir() -> Path:
     if not _have_data():
-        pytest.skip(f"real NGSIM data not found at {DATA_DIR}")
+        pytest.skip(f"real NGSIM data not found at {DATA_DIR} (set ECO_TORCHRL_DATA)")
     return DATA_DIR
 
 
