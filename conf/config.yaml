@@ -5,6 +5,7 @@ defaults:
   - reward: default
   - env: default
   - idm: ngsim_ga
+  - safety: default
   - agent: ddpg
   - logger: wandb
   - _self_

@@ -27,7 +27,11 @@ def compare_models(cfg: DictConfig, splits, es, baselines: list[str], checkpoint
     """Drive the baselines (and the policy in ``checkpoint``, as ``ecofollower``) through the same
     batched env over ``es``; the result has metrics.json's shape. The human row replays the
     recorded accelerations."""
-    trajs = {name: model_trajectories(name, es, cfg.env, cfg.reward, IDMParams(**cfg.idm)) for name in baselines}
+    from .env.safety import safety_params
+
+    safety = safety_params(cfg.get("safety"))
+    trajs = {name: model_trajectories(name, es, cfg.env, cfg.reward, IDMParams(**cfg.idm), safety=safety)
+             for name in baselines}
     if checkpoint:
         from .training import TrainingError, evaluate_policy, load_actor
 
@@ -37,7 +41,7 @@ def compare_models(cfg: DictConfig, splits, es, baselines: list[str], checkpoint
             fail(str(e))
         if (tcfg.env.a_min, tcfg.env.a_max) != (cfg.env.a_min, cfg.env.a_max):
             print(f"[eco_torchrl] note: the policy was trained with action bounds [{tcfg.env.a_min}, {tcfg.env.a_max}]")
-        trajs["ecofollower"] = evaluate_policy(actor, es, cfg.env, cfg.reward, loc, scale)
+        trajs["ecofollower"] = evaluate_policy(actor, es, cfg.env, cfg.reward, loc, scale, safety=safety)
     return evaluate_trajectories(trajs, cfg.env, es, splits.data, splits.split)
 
 

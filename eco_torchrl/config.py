@@ -11,6 +11,7 @@ from hydra.core.config_store import ConfigStore
 
 from .env.reward import RewardParams as RewardConfig
 from .physics.idm import IDMParams as IDMConfig
+from .physics.safety import SafetyParams as SafetyConfig
 
 CONF_DIR = str(Path(__file__).resolve().parent.parent / "conf")
 
@@ -34,6 +35,7 @@ class EnvConfig:
     dt: float = 0.1
     a_min: float = -2.0  # m/s^2, action bound (Zhu et al. 2020 code)
     a_max: float = 2.0
+    a_emergency: float = -8.0  # m/s^2, full braking, only behind the safety filter (conf/env/default.yaml)
     v_min: float = 0.01  # m/s, speed floor
     gap_update: str = "trapezoid"  # trapezoid (paper) | forward (the data files' convention)
     fuel_a_min: float = -1.5  # m/s^2, VT-Micro validity clip
@@ -79,6 +81,7 @@ class _Common:
     reward: RewardConfig = field(default_factory=RewardConfig)
     env: EnvConfig = field(default_factory=EnvConfig)
     idm: IDMConfig = field(default_factory=IDMConfig)
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
     seed: int = 0
 
 

@@ -103,15 +103,24 @@ def write_outputs(run_dir: str | Path, result: dict) -> Path:
     return run_dir / "metrics.json"
 
 
-@torch.no_grad()
-def env_trajectories(es: EventSet, policy, env_cfg, reward_cfg=None, env=None) -> dict[str, torch.Tensor]:
-    """Drive ``policy`` (a TensorDict module) through the batched env over every event of ``es`` once
-    (``env``: an eval-mode env with ``record=True``, possibly transformed; default: built here)."""
+def eval_env(es: EventSet, env_cfg, reward_cfg=None, shielded: bool = False):
+    """An eval-mode env that walks every event of ``es`` once and records the trajectories."""
     from .env import CarFollowingEnv
 
+    B = min(int(env_cfg.eval_batch), len(es))
+    return CarFollowingEnv(es, reward_cfg, env_cfg, batch_size=B, mode="eval", record=True, shielded=shielded)
+
+
+@torch.no_grad()
+def env_trajectories(es: EventSet, policy, env_cfg, reward_cfg=None, env=None, safety=None) -> dict[str, torch.Tensor]:
+    """Drive ``policy`` (a TensorDict module) through the batched env over every event of ``es`` once
+    (``env``: an eval-mode env with ``record=True``, possibly transformed; default: built here).
+    ``safety`` (SafetyParams or None): put the policy behind the safety filter."""
+    from .env.safety import shield
+
     if env is None:
-        B = min(int(env_cfg.eval_batch), len(es))
-        env = CarFollowingEnv(es, reward_cfg, env_cfg, batch_size=B, mode="eval", record=True)
+        env = eval_env(es, env_cfg, reward_cfg, shielded=safety is not None)
+    policy = shield(policy, safety, env_cfg)
     td = env.reset()
     max_steps = int(es.length.max()) * (len(es) // env.batch_size[0] + 2)
     for _ in range(max_steps):
@@ -140,13 +149,14 @@ def replay_env_cfg(env_cfg):
     return OmegaConf.create(c)
 
 
-def model_trajectories(name: str, es: EventSet, env_cfg, reward_cfg=None, idm: IDMParams | None = None):
+def model_trajectories(name: str, es: EventSet, env_cfg, reward_cfg=None, idm: IDMParams | None = None, safety=None):
     """Trajectories of a baseline (``human`` replay or ``idm``) driven through the batched env.
-    A trained policy goes through ``training.evaluate_policy`` (it needs its observation transform)."""
+    A trained policy goes through ``training.evaluate_policy`` (it needs its observation transform).
+    ``safety``: the safety layer for controlled models (the human replay is the record, never filtered)."""
     from .env import human_policy, idm_policy
 
     if name == "human":
         return env_trajectories(es, human_policy(es, env_cfg.dt), replay_env_cfg(env_cfg), reward_cfg)
     if name == "idm":
-        return env_trajectories(es, idm_policy(idm or IDMParams()), env_cfg, reward_cfg)
+        return env_trajectories(es, idm_policy(idm or IDMParams()), env_cfg, reward_cfg, safety=safety)
     raise ValueError(f"unknown baseline '{name}' (human or idm)")

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
-from tensordict.nn import TensorDictModule, TensorDictSequential
+from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequential
 from torch import nn
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
@@ -28,7 +28,8 @@ from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
 
 from .data import EventSet, Splits
 from .env import CarFollowingEnv
-from .evaluation import env_trajectories, metrics_of, reward_per_step
+from .env.safety import safety_params, shield
+from .evaluation import env_trajectories, eval_env, metrics_of, reward_per_step
 
 REPLAY_KEYS = (
     "observation", "action", ("next", "observation"), ("next", "reward"),
@@ -54,7 +55,8 @@ def obs_norm(loc: torch.Tensor, scale: torch.Tensor) -> ObservationNorm:
 
 
 def make_train_env(es: EventSet, cfg: DictConfig, loc, scale, seed: int) -> TransformedEnv:
-    base = CarFollowingEnv(es, cfg.reward, cfg.env, batch_size=cfg.env.num_envs, mode="train", seed=seed)
+    base = CarFollowingEnv(es, cfg.reward, cfg.env, batch_size=cfg.env.num_envs, mode="train", seed=seed,
+                           shielded=safety_params(cfg.get("safety")) is not None)
     transforms = [InitTracker(), StepCounter(), RewardSum()]
     if cfg.agent.obs_norm:
         transforms.append(obs_norm(loc, scale))
@@ -95,6 +97,24 @@ def exploration_scale(module) -> float:
     return float(module.sigma)
 
 
+class WarmupRandom(TensorDictModuleBase):
+    """Uniform random actions in the spec while ``active``, else ``policy``. Used for the warm-up
+    behind the safety filter: the collector's own ``init_random_frames`` would bypass it."""
+
+    in_keys = ["observation"]
+    out_keys = ["action"]
+
+    def __init__(self, policy, action_spec):
+        super().__init__()
+        self.policy, self.spec, self.active = policy, action_spec, True
+
+    def forward(self, td):
+        if not self.active:
+            return self.policy(td)
+        td.set("action", self.spec.rand(td.batch_size))
+        return td
+
+
 def make_loss(cfg: DictConfig, actor, critic) -> tuple[DDPGLoss, SoftUpdate]:
     loss = DDPGLoss(actor, critic, delay_actor=True, delay_value=True)
     loss.make_value_estimator(ValueEstimators.TD0, gamma=cfg.agent.gamma)
@@ -107,13 +127,13 @@ def make_buffer(cfg: DictConfig) -> TensorDictReplayBuffer:
 
 # ---------------------------------------------------------------- evaluation of a policy
 @torch.no_grad()
-def evaluate_policy(actor, es: EventSet, env_cfg, reward_cfg, loc=None, scale=None) -> dict:
+def evaluate_policy(actor, es: EventSet, env_cfg, reward_cfg, loc=None, scale=None, safety=None) -> dict:
     """Deterministic policy over every event of ``es`` through the eval env (+ the training obs transform
-    when ``loc``/``scale`` are given)."""
-    base = CarFollowingEnv(es, reward_cfg, env_cfg, batch_size=min(env_cfg.eval_batch, len(es)), mode="eval", record=True)
+    when ``loc``/``scale`` are given), behind the safety filter when ``safety`` is given."""
+    base = eval_env(es, env_cfg, reward_cfg, shielded=safety is not None)
     env = TransformedEnv(base, obs_norm(loc, scale)) if loc is not None else base
     with set_exploration_type(ExplorationType.DETERMINISTIC):
-        return env_trajectories(es, actor, env_cfg, env=env)
+        return env_trajectories(es, actor, env_cfg, env=env, safety=safety)
 
 
 def validation_score(m: dict, max_lag_pct: float = 1.0) -> float:
@@ -180,7 +200,12 @@ class Trainer:
             td = self.env.fake_tensordict()
             self.critic(self.actor(td))
         self.explore = make_exploration(cfg, spec, int(a.anneal_frac * self.frame_budget))
+        self.safety = safety_params(cfg.get("safety"))
         self.policy = TensorDictSequential(self.actor, self.explore)
+        self._warmup = None
+        if self.safety is not None:  # random warm-up actions go through the filter too
+            self._warmup = WarmupRandom(self.policy, spec)
+            self.policy = shield(self._warmup, self.safety, cfg.env)
         self.loss, self.target_updater = make_loss(cfg, self.actor, self.critic)
         self._actor_params = list(self.loss.actor_network_params.flatten_keys().values())
         self._critic_params = list(self.loss.value_network_params.flatten_keys().values())
@@ -248,7 +273,7 @@ class Trainer:
 
     def policy_trajectories(self, es: EventSet) -> dict:
         norm = (self.loc, self.scale) if self.cfg.agent.obs_norm else (None, None)
-        return evaluate_policy(self.actor, es, self.cfg.env, self.cfg.reward, *norm)
+        return evaluate_policy(self.actor, es, self.cfg.env, self.cfg.reward, *norm, safety=self.safety)
 
     def _log(self, values: dict, step: int) -> None:
         if self.logger is not None:
@@ -262,6 +287,8 @@ class Trainer:
         if P.episodes >= cfg.episodes:
             return P
         warm = max(0, a.warmup_frames - P.frames)
+        if self._warmup is not None:
+            self._warmup.active, warm = warm > 0, 0
         collector = Collector(
             self.env, self.policy, frames_per_batch=a.frames_per_batch, total_frames=-1,
             init_random_frames=warm if warm > 0 else None,
@@ -279,7 +306,9 @@ class Trainer:
                 n = batch.numel()
                 P.frames += n
                 self._record_episodes(batch, bar)
-                self.buffer.extend(batch.reshape(-1).select(*REPLAY_KEYS))
+                self.buffer.extend(self._replay_batch(batch))
+                if self._warmup is not None:
+                    self._warmup.active = P.frames < -(-a.warmup_frames // a.frames_per_batch) * a.frames_per_batch
                 if P.frames >= a.warmup_frames:
                     for _ in range(a.updates_per_batch):
                         loss_a, loss_v = self._update()
@@ -315,6 +344,22 @@ class Trainer:
             self._log({"episode/reward_per_step": r / max(1, s), "episode/length": s}, P.episodes)
         if bar is not None:
             bar.update(min(P.episodes, self.cfg.episodes) - bar.n)
+
+    def _replay_batch(self, batch):
+        """What the replay buffer stores. Behind the safety filter: the applied action (or the actor's
+        own, ``safety.buffer_action=policy``), and the intervention penalty ``safety.penalty``."""
+        flat = batch.reshape(-1)
+        if self.safety is None or "action_policy" not in flat.keys():
+            return flat.select(*REPLAY_KEYS)
+        out = flat.select(*REPLAY_KEYS).clone(False)
+        if self.safety.penalty > 0:
+            out.set(("next", "reward"), out.get(("next", "reward"))
+                    - self.safety.penalty * (flat.get("action_policy") - flat.get("action")).abs())
+        if self.safety.buffer_action == "policy":
+            out.set("action", flat.get("action_policy"))
+        elif self.safety.buffer_action != "applied":
+            raise ValueError(f"safety.buffer_action must be 'applied' or 'policy', got {self.safety.buffer_action!r}")
+        return out
 
     def _update(self) -> tuple[float, float]:
         a = self.cfg.agent

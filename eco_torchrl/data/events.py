@@ -9,6 +9,11 @@ import torch
 from tensordict import TensorDict
 
 COLUMNS = ("gap", "v", "rel", "v_lead")  # the (T, 4) column order of the NGSIM files
+DATA_DT = 0.1  # s, the sampling step of every event file
+# A lead-position jump: where the recorded gap departs from the data convention
+# gap[t] = gap[t-1] + dt * rel[t] by more than this (m), the leader changed (a cut-in makes
+# the gap drop, a cut-out makes it grow). NGSIM's residual is below 2e-4 m.
+LEAD_JUMP_MIN = 1.0
 
 
 class DataError(ValueError):
@@ -21,7 +26,9 @@ class EventSet:
 
     ``td`` has batch size [N] and keys ``gap``, ``v``, ``rel``, ``v_lead`` ([N, T_max],
     float64, padded with each event's last row), ``length`` ([N], int64) and
-    ``event_id`` ([N], int64: position in ``names``).  ``names`` are stable
+    ``event_id`` ([N], int64: position in ``names``) and ``lead_jump`` ([N, T_max]: the jump of
+    the gap at step t that the lead's speed does not explain, a cut-in or cut-out; 0 elsewhere,
+    see ``LEAD_JUMP_MIN``).  ``names`` are stable
     human-readable ids such as ``zhu2020_testSet.mat[17]``; ``source`` says
     which data it is (``ngsim:<dir>`` or ``synthetic(seed=..)``).
     """
@@ -40,6 +47,15 @@ class EventSet:
     @property
     def n_steps(self) -> int:
         return int(self.length.sum())
+
+    def valid_mask(self, T: int | None = None) -> torch.Tensor:
+        """[N, T] mask of the recorded states (t < length)."""
+        T = self.td["v"].shape[1] if T is None else T
+        return torch.arange(T)[None, :] < self.length[:, None]
+
+    @property
+    def has_lead_jumps(self) -> bool:
+        return bool((self.td["lead_jump"] != 0).any())
 
     def subset(self, idx) -> "EventSet":
         idx = torch.as_tensor(idx, dtype=torch.long)
@@ -108,7 +124,16 @@ def from_arrays(arrays, names, source: str, min_length: int = 2) -> EventSet:
     )
     td["length"] = torch.from_numpy(lengths).long()
     td["event_id"] = torch.arange(N)
+    td["lead_jump"] = lead_jumps(td["gap"], td["rel"], td["length"])
     return EventSet(td, names, source)
+
+
+def lead_jumps(gap: torch.Tensor, rel: torch.Tensor, length: torch.Tensor, dt: float = DATA_DT) -> torch.Tensor:
+    """[N, T]: gap[t] - gap[t-1] - dt rel[t] where it exceeds ``LEAD_JUMP_MIN`` in size (t < length), else 0."""
+    res = torch.zeros_like(gap)
+    res[:, 1:] = gap[:, 1:] - gap[:, :-1] - dt * rel[:, 1:]
+    keep = (res.abs() > LEAD_JUMP_MIN) & (torch.arange(gap.shape[1])[None, :] < length[:, None])
+    return res.masked_fill_(~keep, 0.0)
 
 
 def concat(sets: list[EventSet], source: str | None = None) -> EventSet:

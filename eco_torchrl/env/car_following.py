@@ -14,9 +14,13 @@ from .reward import RewardParams, reward
 INDICATORS = ("fuel", "jerk", "ttc", "headway")
 
 
-def transition(v, gap, rel, a, a_prev, v_lead_next, dt, v_min, gap_update, fuel_a_min, fuel_a_max, p: RewardParams):
-    """The env's physics for one step, a pure function: new state, indicators and reward."""
+def transition(v, gap, rel, a, a_prev, v_lead_next, dt, v_min, gap_update, fuel_a_min, fuel_a_max, p: RewardParams,
+               lead_jump=None):
+    """The env's physics for one step, a pure function: new state, indicators and reward.
+    ``lead_jump``: a gap change the lead's speed does not explain (a cut-in or cut-out), or None."""
     v_n, gap_n, rel_n = step_kinematics(v, gap, rel, a, v_lead_next, dt, v_min, gap_update)
+    if lead_jump is not None:
+        gap_n = gap_n + lead_jump
     fuel = vt_micro_fuel_rate(v, a, fuel_a_min, fuel_a_max)
     jerk = (a - a_prev) / dt
     ttc_n = ttc(gap_n, rel_n)
@@ -29,12 +33,18 @@ def transition(v, gap, rel, a, a_prev, v_lead_next, dt, v_min, gap_update, fuel_
 class CarFollowingEnv(EnvBase):
     """The follower of B car-following events; the lead replays its recorded speed.
 
-    Observation ``observation`` = (follower speed, gap, relative speed), float32 [B, 3];
-    also ``event`` and ``t`` (which event and step each slot is at) and the per-step
+    Observation ``observation`` = (follower speed, gap, relative speed), float32 [B, 3]
+    (``state`` holds the same, never normalised: what a safety filter reads); also ``event`` and ``t`` (which event and step each slot is at) and the per-step
     indicators ``fuel`` (mL/s, at (v_t, a_t)), ``jerk`` (m/s^3), ``ttc``, ``headway``
     (s, of the new state) and ``collision``.  Action: acceleration [B, 1], clamped to
     ``[a_min, a_max]``.  Collision (gap < 0) is ``terminated``; the end of the
     recorded event is ``truncated``.
+
+    ``shielded=True`` pairs the env with a safety filter (``eco_torchrl.env.safety``): the action
+    may then go down to ``env.a_emergency`` (emergency braking) and the speed floor is 0 (a
+    shielded follower can stop and hold), and the filter's flags ``shield_active`` and
+    ``emergency_brake`` are recorded.  A recorded gap jump of the event (``lead_jump``: a cut-in
+    or cut-out) is added to the simulated gap at its step.
 
     TorchRL's ``compile={"warmup": 5}`` constructor argument compiles ``step_and_maybe_reset``
     (``python -m eco_torchrl.bench env`` measures it: faster only for large batches).
@@ -46,7 +56,7 @@ class CarFollowingEnv(EnvBase):
     """
 
     def __init__(self, events: EventSet, reward_cfg=None, env_cfg=None, batch_size: int = 64, mode: str = "train",
-                 seed: int = 0, record: bool = False, device="cpu", dtype=torch.float32):
+                 seed: int = 0, record: bool = False, device="cpu", dtype=torch.float32, shielded: bool = False):
         super().__init__(device=device, batch_size=torch.Size([batch_size]), allow_done_after_reset=False)
         if mode not in ("train", "eval"):
             raise ValueError(f"mode must be 'train' or 'eval', got {mode!r}")
@@ -58,14 +68,19 @@ class CarFollowingEnv(EnvBase):
         self.mode = mode
         self.record = record
         self.p = RewardParams.from_cfg(reward_cfg) if reward_cfg is not None else RewardParams()
-        g = (lambda k, d: float(env_cfg[k]) if env_cfg is not None else d)
+        g = (lambda k, d: float(env_cfg.get(k, d)) if env_cfg is not None else d)
         self.dt, self.a_min, self.a_max = g("dt", 0.1), g("a_min", -2.0), g("a_max", 2.0)
+        self.a_emergency = g("a_emergency", -8.0)
+        self.shielded = bool(shielded)
         self.v_min, self.fuel_a_min, self.fuel_a_max = g("v_min", 0.01), g("fuel_a_min", -1.5), g("fuel_a_max", 3.0)
         self.gap_update = str(env_cfg["gap_update"]) if env_cfg is not None else "trapezoid"
         if self.gap_update not in ("trapezoid", "forward"):
             raise ValueError(f"env.gap_update must be 'trapezoid' or 'forward', got {self.gap_update!r}")
         if not self.a_min < self.a_max:
             raise ValueError(f"env.a_min ({self.a_min}) must be < env.a_max ({self.a_max})")
+        # what the env applies: the policy's bounds, or down to the emergency bound behind a filter
+        self._a_lo = min(self.a_emergency, self.a_min) if self.shielded else self.a_min
+        self._v_floor = 0.0 if self.shielded else self.v_min
         self._dtype = dtype
         td = events.td
         self.N, self.T = td["v"].shape
@@ -73,6 +88,7 @@ class CarFollowingEnv(EnvBase):
             raise DataError("every event needs at least 2 steps")
         self.v_lead = td["v_lead"].to(device, dtype)
         self._v_lead_flat = self.v_lead.reshape(-1)
+        self._jump_flat = td["lead_jump"].to(device, dtype).reshape(-1) if events.has_lead_jumps else None
         self.length = events.length.to(device)
         self.init_state = torch.stack([td["v"][:, 0], td["gap"][:, 0], td["rel"][:, 0]], -1).to(device, dtype)
         self.init_accel = events.human_accel(self.dt)[:, 0].to(device, dtype)
@@ -93,6 +109,7 @@ class CarFollowingEnv(EnvBase):
         f = dict(device=self.device, dtype=self._dtype)
         self.observation_spec = Composite(
             observation=Unbounded((B, 3), **f),
+            state=Unbounded((B, 3), **f),
             event=Unbounded((B,), device=self.device, dtype=torch.long),
             t=Unbounded((B,), device=self.device, dtype=torch.long),
             collision=Categorical(2, (B, 1), device=self.device, dtype=torch.bool),
@@ -121,6 +138,9 @@ class CarFollowingEnv(EnvBase):
         shape = (self.N, self.T)
         f = dict(device=self.device, dtype=self._dtype)
         self.recorded = {k: torch.zeros(shape, **f) for k in ("v", "gap", "rel", "accel", "reward")}
+        if self.shielded:
+            for k in ("shield_active", "emergency_brake"):
+                self.recorded[k] = torch.zeros(shape, dtype=torch.bool, device=self.device)
         self.recorded["length"] = torch.zeros(self.N, dtype=torch.long, device=self.device)
         self._next_event = 0
 
@@ -159,9 +179,11 @@ class CarFollowingEnv(EnvBase):
                 self.recorded["length"][e] = 1
         zeros1 = torch.zeros(B, 1, device=self.device, dtype=self._dtype)
         false1 = torch.zeros(B, 1, device=self.device, dtype=torch.bool)
+        obs = torch.stack([self._v, self._gap, self._rel], -1)
         return TensorDict(
             {
-                "observation": torch.stack([self._v, self._gap, self._rel], -1),
+                "observation": obs,
+                "state": obs.clone(),
                 "event": self._ev.clone(),
                 "t": self._t.clone(),
                 "fuel": zeros1, "jerk": zeros1.clone(),
@@ -176,13 +198,14 @@ class CarFollowingEnv(EnvBase):
 
     # ------------------------------------------------------------------ step
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        a = tensordict.get("action").reshape(-1).to(self._dtype).clamp(self.a_min, self.a_max)
+        a = tensordict.get("action").reshape(-1).to(self._dtype).clamp(self._a_lo, self.a_max)
         v, gap, rel, ev = self._v, self._gap, self._rel, self._ev
         t1 = self._t + 1
         vl_next = self._v_lead_flat.index_select(0, ev * self.T + t1)
+        jump = None if self._jump_flat is None else self._jump_flat.index_select(0, ev * self.T + t1)
         v_n, gap_n, rel_n, fuel, jerk, ttc_n, h_n, collision, r = transition(
             v, gap, rel, a, self._a_prev, vl_next,
-            self.dt, self.v_min, self.gap_update, self.fuel_a_min, self.fuel_a_max, self.p,
+            self.dt, self._v_floor, self.gap_update, self.fuel_a_min, self.fuel_a_max, self.p, jump,
         )
         truncated = (t1 >= self._len - 1) & ~collision
         if self.record and self.mode == "eval":
@@ -193,12 +216,18 @@ class CarFollowingEnv(EnvBase):
             rec["reward"][e, tt - 1] = r[m]
             rec["v"][e, tt], rec["gap"][e, tt], rec["rel"][e, tt] = v_n[m], gap_n[m], rel_n[m]
             rec["length"][e] = tt + 1
+            if self.shielded:
+                for k in ("shield_active", "emergency_brake"):
+                    if k in tensordict.keys():
+                        rec[k][e, tt - 1] = tensordict.get(k).reshape(-1)[m]
         if self.mode == "eval":
             self.active = self.active & ~(truncated | collision)
         self._v, self._gap, self._rel, self._a_prev, self._t = v_n, gap_n, rel_n, a, t1
+        obs = torch.stack([v_n, gap_n, rel_n], -1)
         return TensorDict(
             {
-                "observation": torch.stack([v_n, gap_n, rel_n], -1),
+                "observation": obs,
+                "state": obs.clone(),
                 "event": ev.clone(),
                 "t": t1,
                 "fuel": fuel.unsqueeze(-1),

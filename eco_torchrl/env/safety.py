@@ -1,0 +1,62 @@
+"""The safety layer as a TensorDict module that wraps any policy (RL actor, IDM, MPC, a checkpoint).
+
+``shield(policy, safety, env_cfg)`` returns ``TensorDictSequential(policy, SafetyFilter)``: the
+policy writes ``action``; the filter reads the raw state (``state`` = v, gap, rel, never
+normalised), keeps the policy's command as ``action_policy``, and writes the applied ``action``
+with the flags ``shield_active`` (the filter lowered the command) and ``emergency_brake`` (it
+braked below ``env.a_min``).  The env must be built with ``shielded=True`` so that it accepts
+actions down to ``env.a_emergency`` (see ``CarFollowingEnv``).  The rule is
+``eco_torchrl.physics.safety``.
+"""
+
+from __future__ import annotations
+
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase, TensorDictSequential
+
+from ..physics.safety import SafetyParams, filter_accel
+
+
+class SafetyFilter(TensorDictModuleBase):
+    in_keys = ["state", "action"]
+    out_keys = ["action", "action_policy", "shield_active", "emergency_brake"]
+
+    def __init__(self, p: SafetyParams, a_min: float, a_max: float, a_emergency: float, dt: float = 0.1,
+                 gap_update: str = "trapezoid"):
+        super().__init__()
+        if not a_emergency <= a_min:
+            raise ValueError(f"env.a_emergency ({a_emergency}) must be <= env.a_min ({a_min})")
+        self.p, self.a_min, self.a_max, self.a_emergency = p, a_min, a_max, a_emergency
+        self.dt, self.gap_update = dt, gap_update
+
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        s = td.get("state")
+        a_pol = td.get("action")
+        a, active, emergency = filter_accel(
+            a_pol[..., 0], s[..., 0], s[..., 1], s[..., 2], self.p, self.a_min, self.a_max, self.a_emergency,
+            self.dt, self.gap_update,
+        )
+        td.set("action_policy", a_pol)
+        td.set("action", a.unsqueeze(-1).to(a_pol.dtype))
+        td.set("shield_active", active.unsqueeze(-1))
+        td.set("emergency_brake", emergency.unsqueeze(-1))
+        return td
+
+
+def safety_params(cfg) -> SafetyParams | None:
+    """The ``safety`` config node as SafetyParams, or None when the layer is off (or absent)."""
+    if cfg is None or not bool(cfg.get("enabled", False)):
+        return None
+    return SafetyParams(**{k: cfg[k] for k in SafetyParams.__dataclass_fields__ if k in cfg})
+
+
+def make_filter(p: SafetyParams, env_cfg) -> SafetyFilter:
+    return SafetyFilter(p, float(env_cfg.a_min), float(env_cfg.a_max), float(env_cfg.get("a_emergency", -8.0)),
+                        float(env_cfg.dt), str(env_cfg.gap_update))
+
+
+def shield(policy, p: SafetyParams | None, env_cfg):
+    """``policy`` behind the safety filter (unchanged when ``p`` is None)."""
+    if p is None:
+        return policy
+    return TensorDictSequential(policy, make_filter(p, env_cfg))
