@@ -1,0 +1,20 @@
+# python -m eco_torchrl.sumo {idm,policy} [data=ngsim] [sumo.step_method=both|euler|ballistic] [checkpoint=<run>]
+defaults:
+  - sumo_schema
+  - data: synthetic
+  - reward: default
+  - env: default
+  - idm: ngsim_ga
+  - safety: default
+  - _self_
+
+mode: idm
+checkpoint: null
+split: test
+out: null         # run dir; default outputs/sumo/<time>
+threads: 1
+sumo:
+  step_method: both  # idm: both | euler | ballistic; policy: ballistic (default) | euler
+  road_length: 10000.0
+  use_libsumo: true
+  progress_every: 100
