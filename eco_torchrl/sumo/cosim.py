@@ -86,24 +86,28 @@ class SumoError(RuntimeError):
 
 
 # --------------------------------------------------------------------------- SUMO installation
-def _sumo_home() -> Optional[str]:
-    """SUMO_HOME, else the one of the ``eclipse-sumo`` wheel (engineer E's ``sumo.sumo_home`` is the
-    shared helper; this private copy keeps cosim.py independent of it)."""
-    if os.environ.get("SUMO_HOME"):
-        return os.environ["SUMO_HOME"]
+def _sumo_homes() -> list[str]:
+    """Where SUMO's binaries may be: the ``eclipse-sumo`` wheel, then SUMO_HOME (engineer E's
+    ``sumo.sumo_home`` is the shared helper; this private copy keeps cosim.py independent of it).
+    The wheel comes first: importing libsumo sets SUMO_HOME to the ``sumo_data`` package, which
+    has no binaries."""
+    homes = []
     try:
         import sumo
 
-        return sumo.SUMO_HOME
-    except ImportError:
-        return None
+        homes.append(sumo.SUMO_HOME)
+    except (ImportError, AttributeError):
+        pass
+    if os.environ.get("SUMO_HOME"):
+        homes.append(os.environ["SUMO_HOME"])
+    return homes
 
 
 def sumo_tool(name: str) -> str:
-    home = _sumo_home()
-    cand = Path(home, "bin", name) if home else None
-    if cand is not None and cand.is_file():
-        return str(cand)
+    for home in _sumo_homes():
+        cand = Path(home, "bin", name)
+        if cand.is_file():
+            return str(cand)
     found = shutil.which(name)
     if found:
         return found

@@ -1,0 +1,146 @@
+"""SUMO co-simulation (eco_torchrl.sumo.cosim) on tiny hand-made events; skipped without SUMO."""
+
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+pytest.importorskip("libsumo", reason="SUMO (libsumo) not installed: pip install '.[sumo]'")
+
+from conftest import ROOT  # noqa: E402
+from omegaconf import OmegaConf  # noqa: E402
+
+from eco_torchrl.config import compose  # noqa: E402
+from eco_torchrl.data import from_arrays  # noqa: E402
+from eco_torchrl.env import idm_policy  # noqa: E402
+from eco_torchrl.evaluation import env_trajectories, idm_trajectories  # noqa: E402
+from eco_torchrl.physics import IDMParams  # noqa: E402
+from eco_torchrl.sumo import cosim  # noqa: E402
+
+try:
+    cosim.sumo_tool("netconvert")
+except cosim.SumoError as e:  # pragma: no cover - a partial SUMO install
+    pytest.skip(f"SUMO tools missing: {e}", allow_module_level=True)
+
+CFG = compose("sumo", ["data=synthetic"])
+P = IDMParams(**CFG.idm)
+DT = 0.1
+
+
+def _event(T: int, v_lead_fn, gap0: float, v0: float) -> np.ndarray:
+    """A (T, 4) event under the data convention gap[t+1] = gap[t] + dt rel[t+1]; the follower's
+    recorded speed is a smooth ramp (only t = 0 matters to the simulators)."""
+    t = np.arange(T) * DT
+    vl = v_lead_fn(t)
+    v = v0 + 0.2 * np.sin(t / 3.0)
+    rel = vl - v
+    gap = gap0 + DT * np.concatenate([[0.0], np.cumsum(rel[1:])])
+    return np.stack([gap, v, rel, vl], -1)
+
+
+@pytest.fixture(scope="module")
+def smooth():
+    """Three smooth events of different lengths: a slow wave, a braking lead, a steady lead."""
+    arrs = [
+        _event(120, lambda t: 9.0 + 1.5 * np.sin(2 * np.pi * t / 9.0), 14.0, 8.5),
+        _event(80, lambda t: np.maximum(11.0 - 0.6 * t, 4.0), 20.0, 10.0),
+        _event(60, lambda t: np.full_like(t, 7.0), 10.0, 7.0),
+    ]
+    return from_arrays(arrs, [f"smooth[{i}]" for i in range(3)], "handmade")
+
+
+@pytest.mark.parametrize("method", cosim.STEP_METHODS)
+def test_leader_speed_is_imposed_and_lengths_kept(smooth, method):
+    tr = cosim.cosimulate(smooth, CFG.env, P, method)
+    assert torch.equal(tr["length"], smooth.length)
+    assert cosim._lead_err(tr) < 1e-9
+    # the initial state is the record
+    assert torch.allclose(tr["gap"][:, 0], smooth.td["gap"][:, 0], atol=1e-9)
+    assert torch.allclose(tr["v"][:, 0], smooth.td["v"][:, 0], atol=1e-12)
+
+
+@pytest.mark.parametrize("method", cosim.STEP_METHODS)
+def test_sumo_idm_matches_project_idm_with_the_matching_update(smooth, method):
+    """SUMO's IDM == the project's IDM to 1e-9 m under the matching gap update (ballistic <->
+    trapezoid, Euler <-> forward); under the other update they differ by centimetres."""
+    tr = cosim.cosimulate(smooth, CFG.env, P, method)
+    match = cosim.MATCHING_GAP_UPDATE[method]
+    other = "forward" if match == "trapezoid" else "trapezoid"
+    same = cosim.trajectory_deviation(tr, idm_trajectories(smooth, P, OmegaConf.merge(CFG.env, {"gap_update": match})))
+    diff = cosim.trajectory_deviation(tr, idm_trajectories(smooth, P, OmegaConf.merge(CFG.env, {"gap_update": other})))
+    assert same["gap_abs_max"] < 1e-9 and same["speed_abs_max"] < 1e-9
+    assert diff["gap_abs_max"] > 1e-3
+
+
+def test_policy_command_is_applied(smooth):
+    """A constant command a moves the follower's speed by exactly a*dt per step (speedMode 0), and
+    the speed floor holds when the command would make it negative."""
+    def accel(a):
+        return lambda s: torch.full((s.shape[0],), a, dtype=torch.float64)
+
+    tr = cosim.cosimulate(smooth, CFG.env, P, "ballistic", controller=accel(0.5))
+    dv = tr["v"][:, 1:] - tr["v"][:, :-1]
+    valid = torch.arange(dv.shape[1])[None, :] < (tr["length"] - 1)[:, None]
+    assert torch.allclose(dv[valid], torch.full_like(dv[valid], 0.5 * DT), atol=1e-9)
+    assert torch.all(tr["accel"][valid] == 0.5)
+    tr = cosim.cosimulate(smooth, CFG.env, P, "euler", controller=accel(-8.0), v_floor=0.0)
+    assert float(tr["v"].min()) == 0.0 and bool((tr["v"][:, 5] == 0).all())
+
+
+def test_policy_in_sumo_equals_policy_in_env(smooth):
+    """A TensorDict policy (IDM on ``observation``) behind the safety filter, in SUMO (ballistic)
+    and in the env (trapezoid): the same trajectories up to the env's float32."""
+    from eco_torchrl.env.safety import safety_params
+
+    safety = safety_params(CFG.safety)
+    env_traj = env_trajectories(smooth, idm_policy(P), CFG.env, CFG.reward, safety=safety)
+    control = cosim.policy_controller(idm_policy(P), None, None, safety, CFG.env)
+    tr = cosim.cosimulate(smooth, CFG.env, P, "ballistic", controller=control, v_floor=0.0)
+    d = cosim.trajectory_deviation(tr, env_traj)
+    assert d["gap_abs_max"] < 1e-3 and d["speed_abs_max"] < 1e-4
+    assert torch.equal(tr["length"], env_traj["length"])
+
+
+def test_deviation_of_identical_trajectories_is_zero(smooth):
+    tr = idm_trajectories(smooth, P, CFG.env)
+    d = cosim.trajectory_deviation(tr, tr)
+    assert d["gap_abs_max"] == 0 and d["speed_abs_max"] == 0 and d["n_states"] == smooth.n_steps
+
+
+def test_vtype_carries_the_project_idm():
+    vt = cosim.follower_vtype(P, CFG.env)
+    assert vt["carFollowModel"] == "IDM"
+    assert math.isclose(float(vt["tau"]), P.T) and math.isclose(float(vt["minGap"]), P.s0)
+    assert math.isclose(float(vt["desiredMaxSpeed"]), P.v0) and math.isclose(float(vt["emergencyDecel"]), -CFG.env.a_min)
+
+
+def _cli(*args):
+    return subprocess.run([sys.executable, "-m", "eco_torchrl.sumo", *args], cwd=ROOT, capture_output=True,
+                          text=True, timeout=300)
+
+
+def test_cli_idm_writes_metrics(tmp_path):
+    p = _cli("idm", "data=synthetic", "data.n_events=20", "sumo.step_method=ballistic", f"out={tmp_path}")
+    assert p.returncode == 0, p.stderr
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert {"human", "idm", "idm (SUMO, ballistic)"} <= set(m["models"])
+    dev = m["deviation"]["SUMO ballistic vs project IDM, gap_update=trapezoid"]
+    assert dev["gap_abs_max"] < 1e-6
+    assert (tmp_path / "table.md").is_file() and (tmp_path / "timing.json").is_file()
+
+
+@pytest.mark.parametrize("args,key", [
+    (["drive"], "mode"),
+    (["idm", "sumo.step_method=rk4"], "sumo.step_method"),
+    (["policy"], "checkpoint"),
+    (["idm", "sumo.nope=1"], ""),
+])
+def test_cli_bad_input_is_one_line_exit_2(args, key, tmp_path):
+    p = _cli(*args, "data=synthetic", "data.n_events=20", f"out={tmp_path}")
+    assert p.returncode == 2, p.stderr
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"error: {key}"), p.stderr
