@@ -18,3 +18,4 @@ sumo:
   road_length: 10000.0
   use_libsumo: true
   progress_every: 100
+  emergency_decel: null  # m/s^2 SUMO emergencyDecel of the IDM follower; null: -env.a_min (the project clamp); SUMO default 9

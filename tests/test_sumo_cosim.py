@@ -86,9 +86,9 @@ def test_policy_command_is_applied(smooth):
     dv = tr["v"][:, 1:] - tr["v"][:, :-1]
     valid = torch.arange(dv.shape[1])[None, :] < (tr["length"] - 1)[:, None]
     assert torch.allclose(dv[valid], torch.full_like(dv[valid], 0.5 * DT), atol=1e-9)
-    assert torch.all(tr["accel"][valid] == 0.5)
+    assert torch.all(tr["accel"][:, :-1][valid] == 0.5)
     tr = cosim.cosimulate(smooth, CFG.env, P, "euler", controller=accel(-8.0), v_floor=0.0)
-    assert float(tr["v"].min()) == 0.0 and bool((tr["v"][:, 5] == 0).all())
+    assert float(tr["v"].min()) == 0.0 and bool((tr["v"][:, 15:50] == 0).all())
 
 
 def test_policy_in_sumo_equals_policy_in_env(smooth):
@@ -118,14 +118,20 @@ def test_vtype_carries_the_project_idm():
     assert math.isclose(float(vt["desiredMaxSpeed"]), P.v0) and math.isclose(float(vt["emergencyDecel"]), -CFG.env.a_min)
 
 
-def _cli(*args):
-    return subprocess.run([sys.executable, "-m", "eco_torchrl.sumo", *args], cwd=ROOT, capture_output=True,
-                          text=True, timeout=300)
+def _cli(capsys, *args) -> tuple[int, str]:
+    """``python -m eco_torchrl.sumo *args``, in-process (a subprocess spends 15 s importing torch here)."""
+    from eco_torchrl.sumo.__main__ import main
+
+    try:
+        rc = main(list(args))
+    except SystemExit as e:
+        rc = e.code
+    return rc, capsys.readouterr().err
 
 
-def test_cli_idm_writes_metrics(tmp_path):
-    p = _cli("idm", "data=synthetic", "data.n_events=20", "sumo.step_method=ballistic", f"out={tmp_path}")
-    assert p.returncode == 0, p.stderr
+def test_cli_idm_writes_metrics(tmp_path, capsys):
+    rc, err = _cli(capsys, "idm", "data=synthetic", "data.n_events=20", "sumo.step_method=ballistic", f"out={tmp_path}")
+    assert rc == 0, err
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert {"human", "idm", "idm (SUMO, ballistic)"} <= set(m["models"])
     dev = m["deviation"]["SUMO ballistic vs project IDM, gap_update=trapezoid"]
@@ -137,10 +143,20 @@ def test_cli_idm_writes_metrics(tmp_path):
     (["drive"], "mode"),
     (["idm", "sumo.step_method=rk4"], "sumo.step_method"),
     (["policy"], "checkpoint"),
+    (["policy", "checkpoint=/nonexistent/run"], "checkpoint"),
     (["idm", "sumo.nope=1"], ""),
+    (["idm", "sumo.road_length=abc"], ""),
 ])
-def test_cli_bad_input_is_one_line_exit_2(args, key, tmp_path):
-    p = _cli(*args, "data=synthetic", "data.n_events=20", f"out={tmp_path}")
-    assert p.returncode == 2, p.stderr
-    lines = p.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith(f"error: {key}"), p.stderr
+def test_cli_bad_input_is_one_line_exit_2(args, key, tmp_path, capsys):
+    rc, err = _cli(capsys, *args, "data=synthetic", "data.n_events=20", f"out={tmp_path}")
+    assert rc == 2, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"error: {key}"), err
+    assert not (tmp_path / "metrics.json").exists()
+
+
+def test_cli_subprocess_smoke():
+    """The module runs as ``python -m eco_torchrl.sumo`` (usage, no work)."""
+    p = subprocess.run([sys.executable, "-m", "eco_torchrl.sumo", "--help"], cwd=ROOT, capture_output=True,
+                       text=True, timeout=120)
+    assert p.returncode == 0 and "eco_torchrl.sumo idm" in p.stdout

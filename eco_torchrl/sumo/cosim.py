@@ -66,6 +66,7 @@ class SumoOptions:
     road_length: float = 10000.0  # m, longer than any event's distance (events <= 50.3 s)
     use_libsumo: bool = True  # False: TraCI over a socket (slower; for debugging)
     progress_every: int = 100  # steps between progress lines (0: quiet)
+    emergency_decel: Optional[float] = None  # m/s^2, IDM follower's SUMO emergencyDecel; None: -env.a_min (SUMO's passenger default: 9)
 
 
 @dataclass
@@ -139,8 +140,10 @@ def sumo_version() -> str:
 
 
 # --------------------------------------------------------------------------- scenario files
-def follower_vtype(p: IDMParams, env_cfg) -> dict[str, str]:
-    """SUMO vType attributes of an IDM follower with the project's IDM parameters."""
+def follower_vtype(p: IDMParams, env_cfg, emergency_decel: Optional[float] = None) -> dict[str, str]:
+    """SUMO vType attributes of an IDM follower with the project's IDM parameters
+    (``emergency_decel``: SUMO's braking bound, default -env.a_min, the project's action clamp)."""
+    e_decel = -float(env_cfg.a_min) if emergency_decel is None else float(emergency_decel)
     return {
         "carFollowModel": "IDM",
         "accel": repr(float(p.a)),
@@ -149,7 +152,7 @@ def follower_vtype(p: IDMParams, env_cfg) -> dict[str, str]:
         "minGap": repr(float(p.s0)),
         "delta": repr(float(p.delta)),
         "stepping": repr(float(env_cfg.dt)),  # IDM iterations per step = max(1, int(dt/stepping + .5)) = 1
-        "emergencyDecel": repr(-float(env_cfg.a_min)),  # SUMO never brakes harder: the project's action clamp
+        "emergencyDecel": repr(e_decel),  # SUMO never brakes harder: by default the project's action clamp
         "desiredMaxSpeed": repr(float(p.v0)),  # IDM's v0 (SUMO >= 1.15); speedFactor 1 keeps it exact
         "maxSpeed": repr(ROAD_SPEED),
         "speedFactor": "1",
@@ -231,7 +234,8 @@ Controller = Callable[[torch.Tensor], torch.Tensor]  # raw state [B, 3] (v, gap,
 @torch.no_grad()
 def cosimulate(es: EventSet, env_cfg, idm: IDMParams, step_method: str = "ballistic",
                controller: Optional[Controller] = None, v_floor: float = 0.0, road_length: float = 10000.0,
-               use_libsumo: bool = True, progress_every: int = 0, log=print) -> dict[str, torch.Tensor]:
+               use_libsumo: bool = True, progress_every: int = 0, log=print,
+               emergency_decel: Optional[float] = None) -> dict[str, torch.Tensor]:
     """Drive every event of ``es`` in one SUMO simulation; returns trajectories in the env's form
     (``v, gap, rel, accel`` [N, T] float64, accel[:, t] applied from t to t+1, ``length`` [N]) and
     ``lead_speed_err`` [N, T] (realised - recorded leader speed).
@@ -249,7 +253,7 @@ def cosimulate(es: EventSet, env_cfg, idm: IDMParams, step_method: str = "ballis
     out = {k: torch.zeros(N, T, dtype=torch.float64) for k in ("v", "gap", "rel", "accel", "lead_speed_err")}
     out_len = torch.ones(N, dtype=torch.long)
     with tempfile.TemporaryDirectory(prefix="eco_sumo_") as tmp:
-        net, routes = write_scenario(Path(tmp), es, follower_vtype(idm, env_cfg), road_length)
+        net, routes = write_scenario(Path(tmp), es, follower_vtype(idm, env_cfg, emergency_decel), road_length)
         with sumo_simulation(net, routes, dt, step_method, use_libsumo) as S:
             from traci import constants as tc
 
@@ -413,7 +417,7 @@ def run_idm_check(cfg) -> dict:
     for m in _methods(cfg, allow_both=True):
         t0 = time.perf_counter()
         tr = cosimulate(es, cfg.env, p, m, road_length=cfg.sumo.road_length, use_libsumo=cfg.sumo.use_libsumo,
-                        progress_every=cfg.sumo.progress_every)
+                        progress_every=cfg.sumo.progress_every, emergency_decel=cfg.sumo.emergency_decel)
         timing[f"idm_sumo_{m}_s"] = round(time.perf_counter() - t0, 2)
         trajs[f"idm (SUMO, {m})"] = tr
         lead_err[m] = _lead_err(tr)
@@ -421,7 +425,8 @@ def run_idm_check(cfg) -> dict:
             deviation[f"SUMO {m} vs project IDM, gap_update={gu}"] = trajectory_deviation(tr, pt)
     result = evaluate_trajectories(trajs, cfg.env, es, splits.data, splits.split)
     result.update(mode="idm", sumo_version=sumo_version(), deviation=deviation, lead_speed_abs_max=lead_err,
-                  matching_gap_update=MATCHING_GAP_UPDATE)
+                  matching_gap_update=MATCHING_GAP_UPDATE,
+                  sumo_follower_vtype=follower_vtype(p, cfg.env, cfg.sumo.emergency_decel))
     return _finish(cfg, result, timing)
 
 
