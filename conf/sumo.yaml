@@ -14,7 +14,7 @@ split: test
 out: null         # run dir; default outputs/sumo/<time>
 threads: 1
 sumo:
-  step_method: both  # idm: both | euler | ballistic; policy: ballistic (default) | euler
+  step_method: both  # both | euler | ballistic (ballistic reproduces the env's trapezoid gap update)
   road_length: 10000.0
   use_libsumo: true
   progress_every: 100

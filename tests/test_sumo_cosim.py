@@ -160,3 +160,27 @@ def test_cli_subprocess_smoke():
     p = subprocess.run([sys.executable, "-m", "eco_torchrl.sumo", "--help"], cwd=ROOT, capture_output=True,
                        text=True, timeout=120)
     assert p.returncode == 0 and "eco_torchrl.sumo idm" in p.stdout
+
+
+def test_shielded_constant_policy_in_sumo_equals_env(smooth):
+    """A policy that always commands +2 m/s^2 needs the safety filter on every event; in SUMO the
+    filter acts at the same steps as in the env and the trajectories agree."""
+    from tensordict.nn import TensorDictModule
+
+    from eco_torchrl.env.safety import safety_params
+
+    class Full(torch.nn.Module):
+        def forward(self, obs):
+            return torch.full_like(obs[..., :1], 2.0)
+
+    policy = TensorDictModule(Full(), in_keys=["observation"], out_keys=["action"])
+    safety = safety_params(CFG.safety)
+    env_traj = env_trajectories(smooth, policy, CFG.env, CFG.reward, safety=safety)
+    tr = cosim.cosimulate(smooth, CFG.env, P, "ballistic", v_floor=0.0,
+                          controller=cosim.policy_controller(policy, None, None, safety, CFG.env))
+    counts = cosim.shield_counts(tr)
+    assert counts["shield_active"] > 20 and counts == cosim.shield_counts(env_traj)
+    d = cosim.trajectory_deviation(tr, env_traj)
+    assert d["gap_abs_max"] < 1e-3 and d["speed_abs_max"] < 1e-4
+    valid = torch.arange(tr["gap"].shape[1])[None, :] < tr["length"][:, None]
+    assert float(tr["gap"][valid].min()) > 0

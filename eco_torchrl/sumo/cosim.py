@@ -228,7 +228,9 @@ def sumo_simulation(net: Path, routes: Path, dt: float, step_method: str, use_li
 
 
 # --------------------------------------------------------------------------- the co-simulation
-Controller = Callable[[torch.Tensor], torch.Tensor]  # raw state [B, 3] (v, gap, rel) -> acceleration [B]
+# raw state [B, 3] (v, gap, rel) -> acceleration [B], or (acceleration, {flag: bool [B]}) (the safety filter's flags)
+Controller = Callable[[torch.Tensor], torch.Tensor]
+FLAGS = ("shield_active", "emergency_brake")
 
 
 @torch.no_grad()
@@ -285,7 +287,12 @@ def cosimulate(es: EventSet, env_cfg, idm: IDMParams, step_method: str = "ballis
                 idx = torch.tensor(active, dtype=torch.long)
                 if controller is not None:
                     state = torch.stack([v, gap, vl - v], -1)
-                    a_cmd = controller(state).double().reshape(-1)
+                    a_cmd = controller(state)
+                    if isinstance(a_cmd, tuple):
+                        a_cmd, flags = a_cmd
+                        for k, f in flags.items():
+                            out.setdefault(k, torch.zeros(N, T, dtype=torch.bool))[idx, t] = f.reshape(-1)
+                    a_cmd = a_cmd.double().reshape(-1)
                     v_cmd = (v + a_cmd * dt).clamp_min(v_floor)
                     for k, i in enumerate(active):
                         S.vehicle.setSpeed(ids[i][1], float(v_cmd[k]))
@@ -353,7 +360,10 @@ def policy_controller(actor, loc, scale, safety, env_cfg) -> Controller:
             td = norm(td)
         with set_exploration_type(ExplorationType.DETERMINISTIC):
             td = policy(td)
-        return td.get("action").reshape(-1)
+        a = td.get("action").reshape(-1)
+        if safety is None:
+            return a
+        return a, {k: td.get(k).reshape(-1) for k in FLAGS}
 
     return control
 
@@ -430,6 +440,13 @@ def run_idm_check(cfg) -> dict:
     return _finish(cfg, result, timing)
 
 
+def shield_counts(tr: dict) -> dict[str, int]:
+    """Steps (t < length - 1) at which the safety filter lowered the command / braked below env.a_min."""
+    T = tr["v"].shape[1]
+    mask = torch.arange(T)[None, :] < (tr["length"] - 1)[:, None]
+    return {k: int(tr[k][:, :T][mask].sum()) for k in FLAGS if k in tr}
+
+
 def _lead_err(tr: dict) -> float:
     T = tr["v"].shape[1]
     mask = torch.arange(T)[None, :] < tr["length"][:, None]
@@ -441,12 +458,12 @@ def run_policy_check(cfg) -> dict:
     same policy in the project's env, on the same events."""
     from ..apps import fail
     from ..env.safety import safety_params
-    from ..evaluation import evaluate_trajectories, human_trajectories, idm_trajectories
+    from ..evaluation import evaluate_trajectories, human_trajectories
     from ..training import TrainingError, evaluate_policy, load_actor
 
     if not cfg.checkpoint:
         fail("checkpoint: policy mode needs checkpoint=<run dir or .pt file>")
-    methods = _methods(cfg, allow_both=False) if str(cfg.sumo.step_method) != "both" else ["ballistic"]
+    methods = _methods(cfg, allow_both=True)
     try:
         actor, loc, scale, _ = load_actor(cfg.checkpoint)
     except TrainingError as e:
@@ -456,8 +473,8 @@ def run_policy_check(cfg) -> dict:
     t0 = time.perf_counter()
     env_traj = evaluate_policy(actor, es, cfg.env, cfg.reward, loc, scale, safety=safety)
     timing = {"policy_env_s": round(time.perf_counter() - t0, 2)}
-    trajs = {"human": human_trajectories(es, cfg.env.dt), "idm": idm_trajectories(es, IDMParams(**cfg.idm), cfg.env),
-             "ecofollower (env)": env_traj}
+    trajs = {"human": human_trajectories(es, cfg.env.dt), "ecofollower (env)": env_traj}
+    interventions = {"ecofollower (env)": shield_counts(env_traj)}
     control = policy_controller(actor, loc, scale, safety, cfg.env)
     v_floor = 0.0 if safety is not None else float(cfg.env.v_min)  # the env's floor, shielded or not
     deviation, lead_err = {}, {}
@@ -470,9 +487,11 @@ def run_policy_check(cfg) -> dict:
         trajs[f"ecofollower (SUMO, {m})"] = tr
         lead_err[m] = _lead_err(tr)
         deviation[f"policy: SUMO {m} vs env (gap_update={cfg.env.gap_update})"] = trajectory_deviation(tr, env_traj)
+        interventions[f"ecofollower (SUMO, {m})"] = shield_counts(tr)
     result = evaluate_trajectories(trajs, cfg.env, es, splits.data, splits.split)
     result.update(mode="policy", checkpoint=str(cfg.checkpoint), safety=safety is not None,
-                  sumo_version=sumo_version(), deviation=deviation, lead_speed_abs_max=lead_err)
+                  sumo_version=sumo_version(), deviation=deviation, lead_speed_abs_max=lead_err,
+                  shield_steps=interventions if safety is not None else None)
     return _finish(cfg, result, timing)
 
 
@@ -483,6 +502,10 @@ def _finish(cfg, result: dict, timing: dict) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     table = markdown_table(result) + "\nTrajectory deviation (follower, over every state of every event):\n\n"
     table += deviation_table(result["deviation"])
+    if result.get("shield_steps"):
+        table += "\nSafety filter, steps with an intervention (lowered command / emergency braking below env.a_min): " + \
+            ", ".join(f"{k}: {v.get('shield_active', 0)} / {v.get('emergency_brake', 0)}"
+                      for k, v in result["shield_steps"].items()) + "\n"
     table += "\nLeader speed, realised in SUMO - recorded, max |error| (m/s): " + ", ".join(
         f"{m}: {e:.2e}" for m, e in result["lead_speed_abs_max"].items()) + "\n"
     (out / "metrics.json").write_text(json.dumps(result, indent=2, allow_nan=True))
