@@ -23,7 +23,7 @@ def fail(msg: str) -> None:
     raise SystemExit(2)
 
 
-def compare_models(cfg: DictConfig, splits, es, baselines: list[str], checkpoint=None) -> dict:
+def compare_models(cfg: DictConfig, splits, es, baselines: list[str], checkpoint=None, subset: str = "test") -> dict:
     """Drive the baselines (and the policy in ``checkpoint``, as ``ecofollower``) through the same
     batched env over ``es``; the result has metrics.json's shape. The human row replays the
     recorded accelerations."""
@@ -42,7 +42,9 @@ def compare_models(cfg: DictConfig, splits, es, baselines: list[str], checkpoint
         if (tcfg.env.a_min, tcfg.env.a_max) != (cfg.env.a_min, cfg.env.a_max):
             print(f"[eco_torchrl] note: the policy was trained with action bounds [{tcfg.env.a_min}, {tcfg.env.a_max}]")
         trajs["ecofollower"] = evaluate_policy(actor, es, cfg.env, cfg.reward, loc, scale, safety=safety)
-    return evaluate_trajectories(trajs, cfg.env, es, splits.data, splits.split)
+    paper = splits.split == "paper" and subset == "test" and splits.data.startswith("ngsim")
+    return evaluate_trajectories(trajs, cfg.env, es, splits.data, splits.split, paper_reference=paper,
+                                 safety=safety is not None)
 
 
 def run_evaluation(cfg: DictConfig) -> dict:
@@ -58,7 +60,7 @@ def run_evaluation(cfg: DictConfig) -> dict:
         fail(f"unknown policy '{cfg.policy}' (choose human, idm, all or checkpoint)")
     if cfg.policy == "checkpoint" and not cfg.checkpoint:
         fail("policy=checkpoint needs checkpoint=<run dir or .pt file>")
-    result = compare_models(cfg, splits, es, baselines[cfg.policy], cfg.checkpoint)
+    result = compare_models(cfg, splits, es, baselines[cfg.policy], cfg.checkpoint, subset=cfg.split)
     if cfg.checkpoint:
         result["checkpoint"] = str(cfg.checkpoint)
     path = write_outputs(run_dir(), result)

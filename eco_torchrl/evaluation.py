@@ -10,7 +10,7 @@ import torch
 
 from .data import EventSet
 from .physics import IDMParams, idm_acceleration, simulate
-from .physics.metrics import compare_to_reference, step_masks, trajectory_metrics
+from .physics.metrics import compare_to_reference, public, step_masks, trajectory_metrics
 
 PAPER_TABLE1 = {  # Zhong et al., medians on the 403 test events
     "EcoFollower (paper)": {"ttc_median": 11.399, "jerk_median": 0.377, "headway_median": 1.393, "fuel_median": 0.86},
@@ -43,18 +43,27 @@ def idm_trajectories(es: EventSet, p: IDMParams, env_cfg) -> dict[str, torch.Ten
     return out
 
 
-def metrics_of(traj: dict[str, torch.Tensor], env_cfg) -> dict[str, float]:
+def metrics_of(traj: dict[str, torch.Tensor], env_cfg) -> dict:
+    """Table-1 metrics of recorded trajectories (with the safety filter's counts when recorded)."""
     return trajectory_metrics(
         traj["v"], traj["gap"], traj["rel"], traj["accel"], traj["length"],
         dt=env_cfg.dt, fuel_a_min=env_cfg.fuel_a_min, fuel_a_max=env_cfg.fuel_a_max,
+        shield_active=traj.get("shield_active"), emergency_brake=traj.get("emergency_brake"),
     )
 
 
-def evaluate_trajectories(trajs: dict[str, dict], env_cfg, es: EventSet, data: str, split: str) -> dict:
-    """``trajs`` maps model name -> trajectories on ``es``; must include ``human``."""
+def evaluate_trajectories(trajs: dict[str, dict], env_cfg, es: EventSet, data: str, split: str,
+                          paper_reference: bool = False, safety: bool | None = None) -> dict:
+    """``trajs`` maps model name -> trajectories on ``es``; must include ``human``.
+    ``paper_reference``: the events are the paper's 403 test events (table.md then quotes the
+    paper's rows); ``safety``: whether the controlled models ran behind the safety filter."""
     models = {name: metrics_of(t, env_cfg) for name, t in trajs.items()}
-    models = compare_to_reference(models, "human")
-    return {"data": data, "split": split, "n_events": len(es), "n_steps": es.n_steps, "models": models}
+    models = {k: public(m) for k, m in compare_to_reference(models, "human").items()}
+    out = {"data": data, "split": split, "n_events": len(es), "n_steps": es.n_steps, "models": models,
+           "paper_reference": bool(paper_reference)}
+    if safety is not None:
+        out["safety"] = bool(safety)
+    return out
 
 
 COLUMNS = [
@@ -67,8 +76,12 @@ COLUMNS = [
     ("fuel_mean", "fuel mean (mL/s)", 3),
     ("fuel_per_km_ml", "fuel (mL/km)", 1),
     ("fuel_saving_vs_human_pct", "fuel saving vs human (%)", 2),
+    ("fuel_per_km_saving_vs_human_pct", "fuel/km saving (%)", 2),
     ("distance_gap_vs_human_pct", "distance vs human (%)", 2),
     ("collisions", "collisions", 0),
+    ("events_compared", "events compared", 0),
+    ("shield_active_frac", "shield active (%)", 3),
+    ("emergency_brake_steps", "emergency steps", 0),
 ]
 
 
@@ -82,16 +95,29 @@ def _fmt(x, nd):
 
 def markdown_table(result: dict) -> str:
     head = "| model | " + " | ".join(c[1] for c in COLUMNS) + " |"
+    shield = {True: " Controlled models ran behind the safety filter.", False: " No safety filter."}
     lines = [
-        f"Data: {result['data']}, split: {result['split']}, {result['n_events']} events, {result.get('n_steps', '?')} steps.",
+        f"Data: {result['data']}, split: {result['split']}, {result['n_events']} events, {result.get('n_steps', '?')} steps."
+        + shield.get(result.get("safety"), ""),
         "",
         head,
         "|" + "---|" * (len(COLUMNS) + 1),
     ]
+    crashed = []
     for name, m in result["models"].items():
-        lines.append(f"| {name} | " + " | ".join(_fmt(m.get(k), nd) for k, _, nd in COLUMNS) + " |")
-    for name, m in PAPER_TABLE1.items():
-        lines.append(f"| {name} | " + " | ".join(_fmt(m.get(k), nd) for k, _, nd in COLUMNS) + " |")
+        label = name
+        if m.get("collisions", 0):
+            label = f"{name} (COLLIDED)"
+            crashed.append(name)
+        row = {k: (100.0 * m[k] if k == "shield_active_frac" and k in m else m.get(k)) for k, _, _ in COLUMNS}
+        lines.append(f"| {label} | " + " | ".join(_fmt(row[k], nd) for k, _, nd in COLUMNS) + " |")
+    if result.get("paper_reference"):
+        for name, m in PAPER_TABLE1.items():
+            lines.append(f"| {name} | " + " | ".join(_fmt(m.get(k), nd) for k, _, nd in COLUMNS) + " |")
+    if crashed:
+        lines += ["", f"COLLIDED: {', '.join(crashed)} had collisions. Every saving compares only the events "
+                  "that the model and the human both completed ('events compared'); the raw fuel of the "
+                  "collided events is left out of the savings, never counted as one."]
     return "\n".join(lines) + "\n"
 
 

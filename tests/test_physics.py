@@ -128,10 +128,12 @@ def test_trajectory_metrics_by_hand():
     assert m["fuel_mean"] == pytest.approx(_vt_by_hand(10, 0))
     assert m["distance_km"] == pytest.approx(3 * 0.1 * 10 / 1000)
     assert m["n_steps"] == 4 and m["collisions"] == 0
-    m2 = dict(m, fuel_total_l=m["fuel_total_l"] * 0.9, distance_km=m["distance_km"], fuel_per_km_ml=m["fuel_per_km_ml"] * 0.9)
+    pe = m["_per_event"]
+    m2 = dict(m, _per_event=dict(pe, fuel_ml=pe["fuel_ml"] * 0.9))
     c = compare_to_reference({"human": m, "x": m2})
     assert c["x"]["fuel_saving_vs_human_pct"] == pytest.approx(10.0)
-    assert c["human"]["fuel_saving_vs_human_pct"] == 0.0
+    assert c["x"]["fuel_per_km_saving_vs_human_pct"] == pytest.approx(10.0)
+    assert c["human"]["fuel_saving_vs_human_pct"] == 0.0 and c["x"]["events_compared"] == 1
 
 
 def test_headway_max_penalty():

@@ -1,10 +1,17 @@
 """Table-1 metrics over padded trajectories, pooled over all valid time steps of all events.
 
 Which steps (an event of L recorded states, t = 0..L-1):
-- TTC and time headway: every state t = 0..L-1.
+- TTC and time headway: every *moving* state (follower speed >= ``MOVING_SPEED``), so that a
+  follower standing still does not give an infinite headway; the approach TTC and the
+  TTC-under-4-s share take every state.
 - fuel rate: every step t = 0..L-2, VT-Micro at (v_t, a_t), a_t applied from t to t+1.
 - jerk: every step t = 1..L-2, |a_t - a_{t-1}| / dt.
 - distance: trapezoid of speeds over t = 0..L-1.
+- safety-filter counts (when recorded): every step t = 0..L-2.
+
+Savings against a reference (the human drivers) compare total fuel over the events that
+*both* completed without a collision (``events_compared``): a collided episode ends early and
+would otherwise count as a saving.  The raw totals over all events keep their own keys.
 """
 
 from __future__ import annotations
@@ -13,6 +20,8 @@ import torch
 
 from .fuel import vt_micro_fuel_rate
 from .indicators import time_headway, ttc
+
+MOVING_SPEED = 1.0  # m/s: headway and TTC statistics take the states at or above it
 
 
 def _median(x: torch.Tensor) -> float:
@@ -35,8 +44,14 @@ def trajectory_metrics(
     dt: float = 0.1,
     fuel_a_min: float | None = None,
     fuel_a_max: float | None = None,
-) -> dict[str, float]:
-    """Metrics of N trajectories ([N, T] padded tensors, ``length`` [N])."""
+    shield_active: torch.Tensor | None = None,
+    emergency_brake: torch.Tensor | None = None,
+    moving_speed: float = MOVING_SPEED,
+) -> dict:
+    """Metrics of N trajectories ([N, T] padded tensors, ``length`` [N]).
+
+    The private key ``_per_event`` holds per-event totals (fuel mL, distance m, collided) that
+    ``compare_to_reference`` needs; ``public`` strips it for output."""
     v, gap, rel, accel = (x.double() for x in (v, gap, rel, accel))
     state_m, step_m, jerk_m = step_masks(length, v.shape[1])
     fuel_kw = {}
@@ -46,18 +61,23 @@ def trajectory_metrics(
         fuel_kw["a_max"] = fuel_a_max
 
     g, r, vv = gap[state_m], rel[state_m], v[state_m]
+    moving = vv >= moving_speed
     ttc_s = ttc(g, r)
-    ttc_finite = ttc_s[torch.isfinite(ttc_s)]
+    ttc_finite = ttc_s[torch.isfinite(ttc_s) & moving]
     ttc_app = ttc_s[(r < 0)]
-    h = time_headway(g, vv)
-    fuel = vt_micro_fuel_rate(v, accel, **fuel_kw)[step_m]
+    h = time_headway(g[moving], vv[moving])
+    fuel_full = vt_micro_fuel_rate(v, accel, **fuel_kw).masked_fill_(~step_m, 0.0)
+    fuel = fuel_full[step_m]
     jerk_prev = torch.zeros_like(accel)
     jerk_prev[:, 1:] = accel[:, :-1]
     jerk_abs = ((accel - jerk_prev).abs() / dt)[jerk_m]
-    dist = (0.5 * dt * (v[:, :-1] + v[:, 1:]))[step_m[:, :-1]].sum()
+    seg = (0.5 * dt * (v[:, :-1] + v[:, 1:])).masked_fill_(~step_m[:, :-1], 0.0)
+    dist_ev = seg.sum(1)
+    dist = dist_ev.sum()
+    fuel_ev = fuel_full.sum(1) * dt
     fuel_total_ml = fuel.sum() * dt
     collided = ((gap < 0) & state_m).any(dim=1)
-    return {
+    out = {
         "n_events": int(length.numel()),
         "n_steps": int(state_m.sum()),
         "ttc_median": abs(_median(ttc_finite)),
@@ -76,17 +96,47 @@ def trajectory_metrics(
         "fuel_per_km_ml": float(fuel_total_ml / (dist / 1000.0)) if dist > 0 else float("nan"),
         "gap_min": float(g.min()),
         "collisions": int(collided.sum()),
+        "moving_frac": float(moving.double().mean()),
+        "_per_event": {"fuel_ml": fuel_ev, "distance_m": dist_ev, "collided": collided},
     }
+    if shield_active is not None:
+        out["shield_active_frac"] = float(shield_active[step_m].double().mean())
+    if emergency_brake is not None:
+        out["emergency_brake_steps"] = int(emergency_brake[step_m].sum())
+    return out
+
+
+def public(m: dict) -> dict:
+    """A metrics dict without its private (``_``) keys, for metrics.json."""
+    return {k: v for k, v in m.items() if not k.startswith("_")}
+
+
+def _pct(a, b) -> float:
+    """100 (a / b - 1), nan when b is not positive."""
+    return 100.0 * (float(a) / float(b) - 1.0) if float(b) > 0 else float("nan")
+
+
+def _saving(a, b) -> float:
+    """100 (1 - a / b), nan when b is not positive."""
+    return 100.0 * (1.0 - float(a) / float(b)) if float(b) > 0 else float("nan")
 
 
 def compare_to_reference(models: dict[str, dict], ref: str = "human") -> dict[str, dict]:
-    """Add savings relative to ``ref`` (same events, same steps): fuel, fuel per km, distance."""
-    base = models[ref]
+    """Add savings relative to ``ref`` over the events that both completed without a collision
+    (same events, same steps): fuel, fuel per km, distance, and ``events_compared``."""
+    base = models[ref]["_per_event"]
     out = {}
     for name, m in models.items():
         m = dict(m)
-        m["fuel_saving_vs_human_pct"] = 100.0 * (1.0 - m["fuel_total_l"] / base["fuel_total_l"])
-        m["fuel_per_km_saving_vs_human_pct"] = 100.0 * (1.0 - m["fuel_per_km_ml"] / base["fuel_per_km_ml"])
-        m["distance_gap_vs_human_pct"] = 100.0 * (m["distance_km"] / base["distance_km"] - 1.0)
+        e = m["_per_event"]
+        if e["fuel_ml"].shape != base["fuel_ml"].shape:
+            raise ValueError(f"model '{name}' was evaluated on other events than '{ref}'")
+        ok = ~(e["collided"] | base["collided"])
+        f, fb = e["fuel_ml"][ok].sum(), base["fuel_ml"][ok].sum()
+        d, db = e["distance_m"][ok].sum(), base["distance_m"][ok].sum()
+        m["events_compared"] = int(ok.sum())
+        m["fuel_saving_vs_human_pct"] = _saving(f, fb)
+        m["fuel_per_km_saving_vs_human_pct"] = _saving(f / d, fb / db) if float(d) > 0 else float("nan")
+        m["distance_gap_vs_human_pct"] = _pct(d, db)
         out[name] = m
     return out

@@ -83,19 +83,18 @@ def _eps(b: float, p: SafetyParams, dt: float) -> float:
     return 0.5 * p.leader_decel * dt * dt + 0.125 * b * dt * dt
 
 
-def safety_margin(v, gap, rel, p: SafetyParams, a_emergency: float, dt: float = 0.1, gap_update: str = "trapezoid"):
-    """Signed margin (m) of the safe-distance rule: >= 0 iff the state is safe."""
-    b = follower_decel(a_emergency, p)
-    v_lead = (v + rel).clamp_min(0.0)
-    return (gap + braking_distance(v_lead, p.leader_decel, dt, gap_update)
-            - p.standstill_gap - p.reaction_time * v - braking_distance(v, b, dt, gap_update) - _eps(b, p, dt))
-
-
 def required_gap(v, v_lead, p: SafetyParams, a_emergency: float, dt: float = 0.1, gap_update: str = "trapezoid"):
-    """The smallest safe gap (m) at follower speed ``v`` and leader speed ``v_lead``."""
+    """The smallest safe gap (m) at follower speed ``v`` and leader speed ``v_lead``, never below 0
+    (RSS's [.]_+: behind a much faster leader any non-negative gap is safe)."""
     b = follower_decel(a_emergency, p)
-    return (p.standstill_gap + p.reaction_time * v + braking_distance(v, b, dt, gap_update)
-            - braking_distance(v_lead, p.leader_decel, dt, gap_update) + _eps(b, p, dt))
+    d = (p.standstill_gap + p.reaction_time * v + braking_distance(v, b, dt, gap_update)
+         - braking_distance(v_lead, p.leader_decel, dt, gap_update) + _eps(b, p, dt))
+    return d.clamp_min(0.0) if hasattr(d, "clamp_min") else d
+
+
+def safety_margin(v, gap, rel, p: SafetyParams, a_emergency: float, dt: float = 0.1, gap_update: str = "trapezoid"):
+    """Signed margin (m) of the safe-distance rule, gap - required_gap: >= 0 iff the state is safe."""
+    return gap - required_gap(v, (v + rel).clamp_min(0.0), p, a_emergency, dt, gap_update)
 
 
 def safe_accel_cap(v, gap, rel, p: SafetyParams, a_emergency: float, dt: float = 0.1,
