@@ -17,7 +17,7 @@ from omegaconf import OmegaConf  # noqa: E402
 from eco_torchrl.config import compose  # noqa: E402
 from eco_torchrl.data import from_arrays  # noqa: E402
 from eco_torchrl.env import idm_policy  # noqa: E402
-from eco_torchrl.evaluation import env_trajectories, idm_trajectories  # noqa: E402
+from eco_torchrl.evaluation import env_trajectories, idm_trajectories, metrics_of  # noqa: E402
 from eco_torchrl.physics import IDMParams  # noqa: E402
 from eco_torchrl.sumo import cosim  # noqa: E402
 
@@ -178,9 +178,29 @@ def test_shielded_constant_policy_in_sumo_equals_env(smooth):
     env_traj = env_trajectories(smooth, policy, CFG.env, CFG.reward, safety=safety)
     tr = cosim.cosimulate(smooth, CFG.env, P, "ballistic", v_floor=0.0,
                           controller=cosim.policy_controller(policy, None, None, safety, CFG.env))
-    counts = cosim.shield_counts(tr)
-    assert counts["shield_active"] > 20 and counts == cosim.shield_counts(env_traj)
+    m_sumo, m_env = metrics_of(tr, CFG.env), metrics_of(env_traj, CFG.env)
+    assert m_sumo["shield_active_frac"] > 0.05
+    for k in ("shield_active_frac", "emergency_brake_steps"):
+        assert m_sumo[k] == m_env[k], k
     d = cosim.trajectory_deviation(tr, env_traj)
     assert d["gap_abs_max"] < 1e-3 and d["speed_abs_max"] < 1e-4
     valid = torch.arange(tr["gap"].shape[1])[None, :] < tr["length"][:, None]
     assert float(tr["gap"][valid].min()) > 0
+
+
+def test_traci_backend_gives_the_same_trajectories(smooth):
+    """TraCI (a SUMO process over a socket) and libsumo (in-process) run the same scenario."""
+    pytest.importorskip("traci", reason="traci not installed")
+    one = smooth.subset([0])
+    a = cosim.cosimulate(one, CFG.env, P, "ballistic", use_libsumo=True)
+    b = cosim.cosimulate(one, CFG.env, P, "ballistic", use_libsumo=False)
+    assert cosim.trajectory_deviation(a, b)["gap_abs_max"] == 0.0
+
+
+def test_lead_jumps_are_refused():
+    arr = _event(60, lambda t: np.full_like(t, 8.0), 15.0, 8.0)
+    arr[30:, 0] -= 6.0  # a cut-in: the gap drops by 6 m at step 30
+    es = from_arrays([arr], ["cut_in"], "handmade")
+    assert es.has_lead_jumps
+    with pytest.raises(cosim.SumoError, match="lead jumps"):
+        cosim.cosimulate(es, CFG.env, P, "ballistic")

@@ -433,18 +433,17 @@ def run_idm_check(cfg) -> dict:
         lead_err[m] = _lead_err(tr)
         for gu, pt in project.items():
             deviation[f"SUMO {m} vs project IDM, gap_update={gu}"] = trajectory_deviation(tr, pt)
-    result = evaluate_trajectories(trajs, cfg.env, es, splits.data, splits.split)
+    result = evaluate_trajectories(trajs, cfg.env, es, splits.data, splits.split, paper_reference=_paper(splits),
+                                   safety=False)
     result.update(mode="idm", sumo_version=sumo_version(), deviation=deviation, lead_speed_abs_max=lead_err,
                   matching_gap_update=MATCHING_GAP_UPDATE,
                   sumo_follower_vtype=follower_vtype(p, cfg.env, cfg.sumo.emergency_decel))
     return _finish(cfg, result, timing)
 
 
-def shield_counts(tr: dict) -> dict[str, int]:
-    """Steps (t < length - 1) at which the safety filter lowered the command / braked below env.a_min."""
-    T = tr["v"].shape[1]
-    mask = torch.arange(T)[None, :] < (tr["length"] - 1)[:, None]
-    return {k: int(tr[k][:, :T][mask].sum()) for k in FLAGS if k in tr}
+def _paper(splits) -> bool:
+    """The events are the paper's 403 test events (table.md then quotes the paper's rows)."""
+    return splits.split == "paper" and splits.data.startswith("ngsim")
 
 
 def _lead_err(tr: dict) -> float:
@@ -474,7 +473,6 @@ def run_policy_check(cfg) -> dict:
     env_traj = evaluate_policy(actor, es, cfg.env, cfg.reward, loc, scale, safety=safety)
     timing = {"policy_env_s": round(time.perf_counter() - t0, 2)}
     trajs = {"human": human_trajectories(es, cfg.env.dt), "ecofollower (env)": env_traj}
-    interventions = {"ecofollower (env)": shield_counts(env_traj)}
     control = policy_controller(actor, loc, scale, safety, cfg.env)
     v_floor = 0.0 if safety is not None else float(cfg.env.v_min)  # the env's floor, shielded or not
     deviation, lead_err = {}, {}
@@ -487,11 +485,10 @@ def run_policy_check(cfg) -> dict:
         trajs[f"ecofollower (SUMO, {m})"] = tr
         lead_err[m] = _lead_err(tr)
         deviation[f"policy: SUMO {m} vs env (gap_update={cfg.env.gap_update})"] = trajectory_deviation(tr, env_traj)
-        interventions[f"ecofollower (SUMO, {m})"] = shield_counts(tr)
-    result = evaluate_trajectories(trajs, cfg.env, es, splits.data, splits.split)
+    result = evaluate_trajectories(trajs, cfg.env, es, splits.data, splits.split, paper_reference=_paper(splits),
+                                   safety=safety is not None)
     result.update(mode="policy", checkpoint=str(cfg.checkpoint), safety=safety is not None,
-                  sumo_version=sumo_version(), deviation=deviation, lead_speed_abs_max=lead_err,
-                  shield_steps=interventions if safety is not None else None)
+                  sumo_version=sumo_version(), deviation=deviation, lead_speed_abs_max=lead_err)
     return _finish(cfg, result, timing)
 
 
@@ -502,10 +499,6 @@ def _finish(cfg, result: dict, timing: dict) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     table = markdown_table(result) + "\nTrajectory deviation (follower, over every state of every event):\n\n"
     table += deviation_table(result["deviation"])
-    if result.get("shield_steps"):
-        table += "\nSafety filter, steps with an intervention (lowered command / emergency braking below env.a_min): " + \
-            ", ".join(f"{k}: {v.get('shield_active', 0)} / {v.get('emergency_brake', 0)}"
-                      for k, v in result["shield_steps"].items()) + "\n"
     table += "\nLeader speed, realised in SUMO - recorded, max |error| (m/s): " + ", ".join(
         f"{m}: {e:.2e}" for m, e in result["lead_speed_abs_max"].items()) + "\n"
     (out / "metrics.json").write_text(json.dumps(result, indent=2, allow_nan=True))
