@@ -252,6 +252,7 @@ def cosimulate(es: EventSet, env_cfg, idm: IDMParams, step_method: str = "ballis
     N, T = es.td["v"].shape
     length = es.length.clone()
     v_lead = es.td["v_lead"].double()
+    v_lead_rows = v_lead.tolist()  # python floats: indexing a tensor per vehicle and step is slow
     out = {k: torch.zeros(N, T, dtype=torch.float64) for k in ("v", "gap", "rel", "accel", "lead_speed_err")}
     out_len = torch.ones(N, dtype=torch.long)
     with tempfile.TemporaryDirectory(prefix="eco_sumo_") as tmp:
@@ -294,10 +295,10 @@ def cosimulate(es: EventSet, env_cfg, idm: IDMParams, step_method: str = "ballis
                             out.setdefault(k, torch.zeros(N, T, dtype=torch.bool))[idx, t] = f.reshape(-1)
                     a_cmd = a_cmd.double().reshape(-1)
                     v_cmd = (v + a_cmd * dt).clamp_min(v_floor)
-                    for k, i in enumerate(active):
-                        S.vehicle.setSpeed(ids[i][1], float(v_cmd[k]))
+                    for i, vc in zip(active, v_cmd.tolist()):
+                        S.vehicle.setSpeed(ids[i][1], vc)
                 for i in active:
-                    S.vehicle.setSpeed(ids[i][0], float(v_lead[i, t + 1]))
+                    S.vehicle.setSpeed(ids[i][0], v_lead_rows[i][t + 1])
                 S.simulationStep()
                 v_n, gap_n, vl_n = read(active)
                 a = a_cmd if controller is not None else (v_n - v) / dt
@@ -305,10 +306,10 @@ def cosimulate(es: EventSet, env_cfg, idm: IDMParams, step_method: str = "ballis
                 out["v"][idx, t + 1], out["gap"][idx, t + 1], out["rel"][idx, t + 1] = v_n, gap_n, vl_n - v_n
                 out["lead_speed_err"][idx, t + 1] = vl_n - v_lead[idx, t + 1]
                 out_len[idx] = t + 2
-                ended = ((t + 2) >= length[idx]) | (gap_n < 0)
+                ended = (((t + 2) >= length[idx]) | (gap_n < 0)).tolist()
                 keep = []
                 for k, i in enumerate(active):
-                    if bool(ended[k]):
+                    if ended[k]:
                         for vid in ids[i]:
                             S.vehicle.unsubscribe(vid)
                             S.vehicle.remove(vid)
@@ -394,7 +395,7 @@ def _prepare(cfg):
     except DataError as e:
         fail(str(e))
     print(f"[eco_torchrl.sumo] {splits.describe()}; '{cfg.split}': {len(es)} events, {es.n_steps} steps; "
-          f"SUMO {sumo_version()}")
+          f"{sumo_version()}")
     return splits, es
 
 
