@@ -204,3 +204,13 @@ def test_lead_jumps_are_refused():
     assert es.has_lead_jumps
     with pytest.raises(cosim.SumoError, match="lead jumps"):
         cosim.cosimulate(es, CFG.env, P, "ballistic")
+
+
+def test_cli_is_deterministic(tmp_path, capsys):
+    """Two runs of the same command write the same metrics.json (SUMO has no randomness here)."""
+    outs = []
+    for k in range(2):
+        rc, err = _cli(capsys, "idm", "data=synthetic", "data.n_events=10", "sumo.step_method=euler", f"out={tmp_path / str(k)}")
+        assert rc == 0, err
+        outs.append((tmp_path / str(k) / "metrics.json").read_text())
+    assert outs[0] == outs[1]

@@ -465,9 +465,11 @@ def run_policy_check(cfg) -> dict:
         fail("checkpoint: policy mode needs checkpoint=<run dir or .pt file>")
     methods = _methods(cfg, allow_both=True)
     try:
-        actor, loc, scale, _ = load_actor(cfg.checkpoint)
+        actor, loc, scale, tcfg = load_actor(cfg.checkpoint)
     except TrainingError as e:
         fail(f"checkpoint: {e}")
+    if (tcfg.env.a_min, tcfg.env.a_max) != (cfg.env.a_min, cfg.env.a_max):
+        print(f"[eco_torchrl.sumo] note: the policy was trained with action bounds [{tcfg.env.a_min}, {tcfg.env.a_max}]")
     splits, es = _prepare(cfg)
     safety = safety_params(cfg.get("safety"))
     t0 = time.perf_counter()
