@@ -258,7 +258,7 @@ def cosimulate(es: EventSet, env_cfg, idm: IDMParams, step_method: str = "ballis
     with tempfile.TemporaryDirectory(prefix="eco_sumo_") as tmp:
         net, routes = write_scenario(Path(tmp), es, follower_vtype(idm, env_cfg, emergency_decel), road_length)
         with sumo_simulation(net, routes, dt, step_method, use_libsumo) as S:
-            from traci import constants as tc
+            tc = S.constants  # libsumo re-exports traci.constants
 
             S.simulationStep()  # inserts every pair at its recorded initial state (t = 0)
             ids = [(f"l{i}", f"f{i}") for i in range(N)]
