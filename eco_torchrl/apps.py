@@ -7,7 +7,8 @@ from pathlib import Path
 
 from omegaconf import DictConfig
 
-from .data import DataError, build_splits
+from .config import ConfigError, validate
+from .data import DataError, build_splits, load_all
 from .evaluation import evaluate_trajectories, markdown_table, model_trajectories, write_outputs
 from .physics import IDMParams
 
@@ -21,6 +22,27 @@ def run_dir() -> Path:
 def fail(msg: str) -> None:
     print(f"error: {msg}", file=sys.stderr)
     raise SystemExit(2)
+
+
+def checked(cfg: DictConfig) -> DictConfig:
+    """``cfg`` after ``config.validate``; a bad value ends the app with ``error: <key>: <why>`` (exit 2)."""
+    try:
+        validate(cfg)
+    except ConfigError as e:
+        fail(str(e))
+    return cfg
+
+
+def cli_overrides() -> list[str]:
+    """The overrides the user gave on the command line (none outside a Hydra app)."""
+    from hydra.core.hydra_config import HydraConfig
+
+    return list(HydraConfig.get().overrides.task) if HydraConfig.initialized() else []
+
+
+def override_key(o: str) -> str:
+    """``data.n_events`` of ``+data.n_events=80``, ``data`` of ``data=ngsim``, ``x`` of ``~x``."""
+    return o.lstrip("+~").split("=", 1)[0].split("@", 1)[0]
 
 
 def compare_models(cfg: DictConfig, splits, es, baselines: list[str], checkpoint=None) -> dict:
@@ -46,18 +68,15 @@ def compare_models(cfg: DictConfig, splits, es, baselines: list[str], checkpoint
 
 
 def run_evaluation(cfg: DictConfig) -> dict:
-    try:
-        splits = build_splits(cfg.data)
+    checked(cfg)
+    try:  # split=all: every event of the data, no split made (a file of one event works)
+        splits = load_all(cfg.data) if cfg.split == "all" else build_splits(cfg.data)
         es = splits.get(cfg.split)
     except DataError as e:
         fail(str(e))
     print(f"[eco_torchrl] {splits.describe()}; evaluating on '{cfg.split}' ({len(es)} events)")
-    # the human row is always there: every saving is relative to it
+    # the human row is always there: every saving is relative to it (policy is checked by config.validate)
     baselines = {"all": ["human", "idm"], "human": ["human"], "idm": ["human", "idm"], "checkpoint": ["human", "idm"]}
-    if cfg.policy not in baselines:
-        fail(f"unknown policy '{cfg.policy}' (choose human, idm, all or checkpoint)")
-    if cfg.policy == "checkpoint" and not cfg.checkpoint:
-        fail("policy=checkpoint needs checkpoint=<run dir or .pt file>")
     result = compare_models(cfg, splits, es, baselines[cfg.policy], cfg.checkpoint)
     if cfg.checkpoint:
         result["checkpoint"] = str(cfg.checkpoint)
@@ -94,16 +113,28 @@ def run_training(cfg: DictConfig) -> dict:
 
     from .training import Trainer, TrainingError
 
+    from .training import load_checkpoint
+
     torch.set_flush_denormal(True)  # denormals slow CPU updates 5-7x (stack notes)
+    checked(cfg)
     out = run_dir()
     resume = cfg.resume
     if resume:
         last = Path(resume) / "last.pt"
         if not last.is_file():
             fail(f"resume={resume}: no last.pt there (a run dir written by train.py is expected)")
-        saved = OmegaConf.create(torch.load(last, weights_only=False)["config"])
-        saved.episodes = cfg.episodes  # the budget may be extended on resume
-        cfg, out = saved, Path(resume)
+        given = cli_overrides()
+        ignored = [o for o in given if override_key(o) not in ("resume", "episodes") and not o.startswith("hydra")]
+        if ignored:
+            fail(f"resume: a resumed run keeps its own config; only episodes=N may be given with resume=, "
+                 f"not {' '.join(ignored)}")
+        try:
+            saved = OmegaConf.create(load_checkpoint(last)["config"])
+        except TrainingError as e:
+            fail(str(e))
+        if any(override_key(o) == "episodes" for o in given):
+            saved.episodes = cfg.episodes  # the budget may be extended on resume; else the run's own
+        cfg, out = checked(saved), Path(resume)
         print(f"[eco_torchrl] resuming {last} (its own config; episodes={cfg.episodes})")
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
@@ -121,7 +152,10 @@ def run_training(cfg: DictConfig) -> dict:
     except ValueError as e:
         fail(f"bad config: {e}")
     if resume:
-        trainer.load(Path(resume) / "last.pt")
+        try:
+            trainer.load(Path(resume) / "last.pt")
+        except TrainingError as e:
+            fail(str(e))
     try:
         P = trainer.train(progress_bar=cfg.logger.progress)
     except TrainingError as e:

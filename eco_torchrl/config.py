@@ -1,16 +1,33 @@
-"""Structured (typed) configs. Hydra validates every YAML file and command-line override
-against these dataclasses, so an unknown key or a wrong type fails before anything runs."""
+"""Structured (typed) configs and their value checks.
+
+Hydra checks every YAML file and command-line override against the dataclasses below, so an
+unknown key or a wrong type fails before anything runs. ``validate(cfg)`` then checks the
+*values* (dt > 0, a_min < a_max, a choice among the allowed ones, ...), declared per group with
+``add_checks``; every app and tool calls it first and turns a ``ConfigError`` into the one line
+``error: <key>: <why>`` (exit code 2, see ``apps.checked``).
+
+Adding checks for a new group (e.g. ``mpc``), next to its dataclass::
+
+    add_checks("mpc", number("horizon", gt=0, integer=True), one_of("solver", "osqp", "ipopt"),
+               number("q_gap", ge=0), number("v_ref", le="v_max"))
+
+A group (or a key) absent from the config is skipped, so train-only or optional groups need no
+special case. A bound given as a string names a sibling key of the same group.
+"""
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Optional
+from typing import Any, Callable, Optional
 
 from hydra.core.config_store import ConfigStore
 
 from .env.reward import RewardParams as RewardConfig
+from .data.splits import EVAL_SPLITS, SOURCES, SPLITS
 from .physics.idm import IDMParams as IDMConfig
+from .physics.idm import ParamError
 from .physics.safety import SafetyParams as SafetyConfig
 
 CONF_DIR = str(Path(__file__).resolve().parent.parent / "conf")
@@ -20,8 +37,8 @@ CONF_DIR = str(Path(__file__).resolve().parent.parent / "conf")
 class DataConfig:
     source: str = "synthetic"  # synthetic | ngsim | files
     dir: Optional[str] = None  # ngsim only; default ${oc.env:ECO_TORCHRL_DATA,...}
-    files: list = field(default_factory=list)  # files only: .npy (object array of (T,4)) or .mat paths
-    split: str = "random"  # paper | random
+    files: list = field(default_factory=list)  # files only: .npz (values + offsets), .npy (pickled) or .mat paths
+    split: str = "random"  # paper | random (how train/val/test are made; evaluate's split=all takes every event)
     train_ratio: float = 0.7
     split_seed: int = 0
     val_fraction: float = 0.1  # of the training events, for model selection
@@ -101,7 +118,7 @@ class TrainConfig(_Common):
 class EvalConfig(_Common):
     policy: str = "all"  # human | idm | all | checkpoint
     checkpoint: Optional[str] = None
-    split: str = "test"
+    split: str = "test"  # train | val | test | all (every event of the data, no split made)
 
 
 def register() -> None:
@@ -111,6 +128,194 @@ def register() -> None:
 
 
 register()
+
+
+# ---------------------------------------------------------------- value checks
+class ConfigError(ValueError):
+    """A config value that cannot run; ``str(e)`` is ``<key>: <why>``."""
+
+    def __init__(self, key: str, why: str):
+        super().__init__(f"{key}: {why}")
+        self.key, self.why = key, why
+
+
+@dataclass(frozen=True)
+class Check:
+    """One key of a group: ``test(value, group node, group path)`` returns why the value is bad, or
+    None. A check with ``key=""`` gets the whole group node and may raise ``ConfigError`` itself."""
+
+    key: str
+    test: Callable[[Any, Any, str], Optional[str]]
+
+
+CHECKS: dict[str, list[Check]] = {}  # group path ("" = the top level) -> its checks, in order
+
+
+def add_checks(group: str, *checks: Check) -> None:
+    """Register checks for ``group`` (a dotted path, "" for top-level keys)."""
+    CHECKS.setdefault(group, []).extend(checks)
+
+
+def _full(group: str, key: str) -> str:
+    return f"{group}.{key}" if group else key
+
+
+def _is_number(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool)
+
+
+def number(key: str, gt=None, ge=None, lt=None, le=None, finite: bool = True, integer: bool = False,
+           optional: bool = False) -> Check:
+    """A number with bounds; a bound may be a number or the name of a sibling key (a string)."""
+
+    def test(v, node, group):
+        if v is None:
+            return None if optional else "must be set"
+        if integer and not (isinstance(v, int) and not isinstance(v, bool)):
+            return f"must be an integer, got {v!r}"
+        if not _is_number(v):
+            return f"must be a number, got {v!r}"
+        if math.isnan(v) or (finite and math.isinf(v)):
+            return f"must be a finite number, got {v}"
+        for op, bound, ok in ((">", gt, lambda a, b: a > b), (">=", ge, lambda a, b: a >= b),
+                              ("<", lt, lambda a, b: a < b), ("<=", le, lambda a, b: a <= b)):
+            if bound is None:
+                continue
+            if isinstance(bound, str):
+                b = node.get(bound) if bound in node else None
+                if not _is_number(b):
+                    continue  # the sibling's own check reports it
+                what = f"{_full(group, bound)} ({b})"
+            else:
+                b, what = bound, f"{bound}"
+            if not ok(v, b):
+                return f"must be {op} {what}, got {v}"
+        return None
+
+    return Check(key, test)
+
+
+def one_of(key: str, *choices, optional: bool = False) -> Check:
+    def test(v, node, group):
+        if v is None and optional:
+            return None
+        if v not in choices:
+            return f"must be one of {', '.join(map(str, choices))}; got {v!r}"
+        return None
+
+    return Check(key, test)
+
+
+def flag(key: str) -> Check:
+    return Check(key, lambda v, node, group: None if isinstance(v, bool) else f"must be true or false, got {v!r}")
+
+
+def text(key: str, optional: bool = False) -> Check:
+    def test(v, node, group):
+        if v is None:
+            return None if optional else "must be set"
+        if not isinstance(v, str) or not v.strip():
+            return f"must be a non-empty string, got {v!r}"
+        return None
+
+    return Check(key, test)
+
+
+def int_list(key: str, ge: int = 1) -> Check:
+    def test(v, node, group):
+        items = list(v) if v is not None and not isinstance(v, str) else None
+        if items is None or not all(isinstance(x, int) and not isinstance(x, bool) and x >= ge for x in items):
+            return f"must be a list of integers >= {ge}, got {v!r}"
+        return None
+
+    return Check(key, test)
+
+
+def rule(key: str, ok: Callable[[Any, Any], bool], why: str) -> Check:
+    """A custom check: ``ok(value, group node)``; ``why`` is formatted with ``value``."""
+    return Check(key, lambda v, node, group: None if ok(v, node) else why.format(value=v))
+
+
+def _idm_params(node, _node, group):
+    try:
+        IDMConfig(**{k: node[k] for k in IDMConfig.__dataclass_fields__ if k in node})
+    except ParamError as e:  # the checks live with the model (physics/idm.py)
+        raise ConfigError(_full(group, e.key), e.why) from None
+    except TypeError as e:
+        raise ConfigError(group, str(e)) from None
+    return None
+
+
+def _data_split(v, node, group):
+    if node.get("source") != "ngsim" and v != "random":
+        return f"{v} needs the real data (data=ngsim); data.source={node.get('source')} only has split=random"
+    return None
+
+
+_SEED = dict(ge=0, le=2**32 - 1, integer=True)
+add_checks("data",
+           one_of("source", *SOURCES), one_of("split", *SPLITS), Check("split", _data_split),
+           Check("files", lambda v, n, g: None if v is not None and not isinstance(v, str)
+                 and all(isinstance(f, str) and f for f in v) else f"must be a list of file paths, got {v!r}"),
+           text("dir", optional=True),
+           number("train_ratio", gt=0, lt=1), number("val_fraction", gt=0, lt=1),
+           number("split_seed", **_SEED), number("min_length", ge=2, integer=True),
+           number("n_events", ge=1, integer=True), number("synthetic_seed", **_SEED))
+add_checks("reward",
+           *(number(k, ge=0) for k in ("w_ttc", "w_headway", "w_fuel", "w_jerk", "collision_penalty")),
+           number("ttc_threshold", gt=0), number("ttc_eps", gt=0), number("headway_mu"),
+           number("headway_sigma", gt=0), number("headway_max", gt=0, finite=False),
+           number("fuel_scale", gt=0), number("jerk_scale", gt=0))
+add_checks("env",
+           number("dt", gt=0), number("a_max"), number("a_min", lt="a_max"), number("a_emergency", le="a_min"),
+           number("v_min", ge=0), number("fuel_a_max"), number("fuel_a_min", lt="fuel_a_max"),
+           one_of("gap_update", "trapezoid", "forward"),
+           number("num_envs", ge=1, integer=True), number("eval_batch", ge=1, integer=True))
+add_checks("idm", *(number(k) for k in IDMConfig.__dataclass_fields__), Check("", _idm_params))
+add_checks("safety",
+           flag("enabled"), number("leader_decel", gt=0), number("reaction_time", ge=0),
+           number("standstill_gap", ge=0), one_of("buffer_action", "applied", "policy"), number("penalty", ge=0))
+add_checks("agent",
+           int_list("actor_hidden"), int_list("critic_hidden"), number("lr_actor", gt=0), number("lr_critic", gt=0),
+           number("gamma", ge=0, lt=1), number("tau", gt=0, le=1),
+           number("batch_size", ge=1, integer=True), number("buffer_size", ge="batch_size", integer=True),
+           number("frames_per_batch", ge=1, integer=True), number("updates_per_batch", ge=1, integer=True),
+           number("warmup_frames", ge=0, integer=True), one_of("noise", "ou", "gaussian"),
+           number("sigma_init", gt=0), number("sigma_end", ge=0, le="sigma_init"), number("anneal_frac", ge=0, le=1),
+           flag("obs_norm"), number("grad_clip", ge=0))
+add_checks("logger",
+           one_of("backend", "wandb", "csv", "none"), text("project"), one_of("mode", "offline", "online", "disabled"),
+           flag("progress"))
+add_checks("",
+           number("seed", **_SEED), number("episodes", ge=1, integer=True), number("eval_interval", ge=1, integer=True),
+           number("select_max_lag_pct", ge=0), text("resume", optional=True), number("threads", ge=0, integer=True),
+           text("name"), one_of("split", *EVAL_SPLITS), one_of("policy", "human", "idm", "all", "checkpoint"),
+           text("checkpoint", optional=True),
+           rule("policy", lambda v, n: v != "checkpoint" or bool(n.get("checkpoint")),
+                "policy=checkpoint needs checkpoint=<run dir or .pt file>"))
+
+
+def validate(cfg) -> None:
+    """Check every registered key that ``cfg`` holds; raise ``ConfigError`` on the first bad one."""
+    from omegaconf import OmegaConf
+    from omegaconf.errors import OmegaConfBaseException
+
+    for group, checks in CHECKS.items():
+        node = cfg if not group else OmegaConf.select(cfg, group, default=None)
+        if node is None:
+            continue
+        for c in checks:
+            try:
+                if not c.key:
+                    c.test(node, node, group)
+                    continue
+                if c.key not in node:
+                    continue
+                why = c.test(node[c.key], node, group)
+            except OmegaConfBaseException as e:  # e.g. a missing value (???) or a failed interpolation
+                raise ConfigError(_full(group, c.key) if c.key else group, str(e).splitlines()[0]) from None
+            if why:
+                raise ConfigError(_full(group, c.key), why)
 
 
 def compose(config_name: str = "evaluate", overrides: list[str] | None = None):

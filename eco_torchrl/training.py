@@ -159,14 +159,21 @@ class Progress:
 
 
 def _rng_state(env: CarFollowingEnv) -> dict:
-    return {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate(),
-            "env": env._rng.get_state()}
+    """Every RNG state as plain data (tensors, lists, numbers, strings): loadable with weights_only."""
+    kind, keys, pos, has_gauss, gauss = np.random.get_state()
+    version, internal, gauss_next = random.getstate()
+    return {"torch": torch.get_rng_state(), "env": env._rng.get_state(),
+            "numpy": {"kind": str(kind), "keys": torch.from_numpy(keys.astype(np.int64)), "pos": int(pos),
+                      "has_gauss": int(has_gauss), "cached_gaussian": float(gauss)},
+            "python": {"version": version, "internal": list(internal), "gauss_next": gauss_next}}
 
 
 def _set_rng_state(s: dict, env: CarFollowingEnv) -> None:
     torch.set_rng_state(s["torch"])
-    np.random.set_state(s["numpy"])
-    random.setstate(s["python"])
+    n = s["numpy"]
+    np.random.set_state((n["kind"], n["keys"].numpy().astype(np.uint32), n["pos"], n["has_gauss"], n["cached_gaussian"]))
+    p = s["python"]
+    random.setstate((p["version"], tuple(p["internal"]), p["gauss_next"]))
     env._rng.set_state(s["env"])
 
 
@@ -174,6 +181,59 @@ def _atomic_save(obj, path: Path) -> None:
     tmp = path.with_suffix(path.suffix + ".tmp")
     torch.save(obj, tmp)
     os.replace(tmp, path)
+
+
+# Checkpoints hold plain data only (tensors, dict/list/tuple, str, int, float, bool, None) and are
+# read with torch.load(weights_only=True): a checkpoint from elsewhere cannot run code.
+def load_checkpoint(path: str | Path) -> dict:
+    """The state saved by ``Trainer.save``; a file that is not plain data (a pickled object, which
+    could run code) or not a checkpoint at all is a ``TrainingError`` naming the file."""
+    path = Path(path)
+    if not path.is_file():
+        raise TrainingError(f"checkpoint not found: {path}")
+    try:
+        s = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:
+        if "weights_only" in str(e) or "Unsupported global" in str(e) or "Weights only load failed" in str(e):
+            glob = next((ln.strip() for ln in str(e).splitlines() if "Unsupported global" in ln), "")
+            raise TrainingError(f"{path}: refused: the checkpoint holds pickled objects, not just tensors and plain "
+                                f"data, and loading those could run code from the file ({glob or type(e).__name__}). "
+                                f"eco_torchrl checkpoints never hold any: load only checkpoints written by train.py") from None
+        raise TrainingError(f"{path}: unreadable checkpoint ({type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''})") from None
+    if not isinstance(s, dict) or not isinstance(s.get("config"), dict):
+        raise TrainingError(f"{path}: not an eco_torchrl checkpoint (no saved config)")
+    return s
+
+
+BUFFER_FILES = (".json", ".memmap")  # what TorchRL's replay buffer dump holds once eco_torchrl has tidied it
+
+
+def check_buffer_dir(bdir: Path) -> None:
+    """Refuse a replay_buffer/ dir holding anything but JSON metadata and raw memmap arrays: TorchRL's
+    loader unpickles ``prefetch.pkl`` and tensordict's pickle sidecars (code from the file) if present."""
+    for f in sorted(Path(bdir).rglob("*")):
+        if f.is_file() and f.suffix not in BUFFER_FILES:
+            if f.name == "prefetch.pkl" and _empty_prefetch_state(f):
+                continue  # written by runs before this check: TorchRL's empty prefetch state, plain data
+            raise TrainingError(f"{f}: refused: a replay buffer holds only .json and .memmap files; "
+                                f"this file could run code when loaded (pickle)")
+
+
+def _empty_prefetch_state(f: Path) -> bool:
+    """Whether ``f`` unpickles to plain data without importing anything (checked by a restricted
+    unpickler, so nothing in the file runs)."""
+    import io
+    import pickle
+
+    class _Plain(pickle.Unpickler):
+        def find_class(self, module, name):
+            raise pickle.UnpicklingError(f"{module}.{name}")
+
+    try:
+        obj = _Plain(io.BytesIO(f.read_bytes())).load()
+    except Exception:
+        return False
+    return isinstance(obj, dict) and not obj.get("queue")
 
 
 def seed_everything(seed: int) -> None:
@@ -222,7 +282,7 @@ class Trainer:
             "explore": self.explore.state_dict(),
             "opt_actor": self.opt_actor.state_dict(),
             "opt_critic": self.opt_critic.state_dict(),
-            "progress": self.progress.__dict__,
+            "progress": {k: [list(e) for e in v] if k == "episode_log" else v for k, v in self.progress.__dict__.items()},
             "rng": _rng_state(self.base_env),
             "obs_loc": self.loc, "obs_scale": self.scale,
             "config": OmegaConf.to_container(self.cfg, resolve=True),
@@ -237,6 +297,7 @@ class Trainer:
             bdir, tmp = self.run_dir / "replay_buffer", self.run_dir / "replay_buffer.tmp"
             shutil.rmtree(tmp, ignore_errors=True)
             self.buffer.dumps(tmp)
+            (tmp / "prefetch.pkl").unlink(missing_ok=True)  # a pickle (of no prefetch state here): never written
             shutil.rmtree(bdir, ignore_errors=True)
             os.replace(tmp, bdir)
         path = self.run_dir / f"{name}.pt"
@@ -244,7 +305,7 @@ class Trainer:
         return path
 
     def load(self, path: Path, with_buffer: bool = True) -> None:
-        s = torch.load(path, weights_only=False)
+        s = load_checkpoint(path)
         self.loss.load_state_dict(s["loss"])
         self.explore.load_state_dict(s["explore"])
         self.opt_actor.load_state_dict(s["opt_actor"])
@@ -254,6 +315,7 @@ class Trainer:
         _set_rng_state(s["rng"], self.base_env)
         bdir = Path(path).parent / "replay_buffer"
         if with_buffer and bdir.exists():
+            check_buffer_dir(bdir)
             self.buffer.loads(bdir)
 
     # -------------------------------------------------- evaluation + model selection
@@ -449,20 +511,19 @@ def load_actor(path: str | Path):
     path = Path(path)
     if path.is_dir():
         path = path / "best.pt"
-    if not path.is_file():
-        raise TrainingError(f"checkpoint not found: {path}")
-    try:
-        s = torch.load(path, weights_only=False)
-    except Exception as e:
-        raise TrainingError(f"{path}: unreadable checkpoint ({type(e).__name__}: {e})") from None
+    s = load_checkpoint(path)
     tcfg = OmegaConf.create(s["config"])
     from torchrl.data import Bounded
 
-    spec = Bounded(low=tcfg.env.a_min, high=tcfg.env.a_max, shape=(1,))
-    actor = make_actor(tcfg, spec)
-    with torch.no_grad():
-        actor(_fake_obs())
-    actor.load_state_dict(s["actor"])
+    try:
+        spec = Bounded(low=tcfg.env.a_min, high=tcfg.env.a_max, shape=(1,))
+        actor = make_actor(tcfg, spec)
+        with torch.no_grad():
+            actor(_fake_obs())
+        actor.load_state_dict(s["actor"])
+    except Exception as e:  # a missing key, networks of another shape
+        msg = str(e).strip().splitlines()[0] if str(e).strip() else ""
+        raise TrainingError(f"{path}: not a policy checkpoint of eco_torchrl ({type(e).__name__}: {msg})") from None
     if not tcfg.agent.obs_norm:
         return actor, None, None, tcfg
     return actor, s["obs_loc"], s["obs_scale"], tcfg

@@ -1,4 +1,4 @@
-"""Train / validation / test splits chosen by config."""
+"""Train / validation / test splits chosen by config, and every event at once (``split=all``)."""
 
 from __future__ import annotations
 
@@ -10,6 +10,10 @@ from .events import DataError, EventSet, concat
 from .loaders import load_files, load_ngsim_dir
 from .synthetic import generate
 
+SOURCES = ("synthetic", "ngsim", "files")  # data.source
+SPLITS = ("paper", "random")  # data.split: how train / val / test are made
+EVAL_SPLITS = ("train", "val", "test", "all")  # which events an evaluation walks (all: no split made)
+
 
 @dataclass
 class Splits:
@@ -20,8 +24,10 @@ class Splits:
     split: str  # "paper" or "random(ratio=..,seed=..)"
 
     def get(self, name: str) -> EventSet:
-        if name not in ("train", "val", "test"):
-            raise DataError(f"unknown split '{name}' (choose train, val or test)")
+        if name == "all":
+            return concat([self.train, self.val, self.test], source=self.data)
+        if name not in EVAL_SPLITS:
+            raise DataError(f"unknown split '{name}' (choose {', '.join(EVAL_SPLITS)})")
         return getattr(self, name)
 
     def describe(self) -> str:
@@ -51,8 +57,42 @@ def _split_off(es: EventSet, frac: float, seed: int, what: str) -> tuple[EventSe
     return es.subset(p[k:]), part
 
 
+@dataclass
+class AllEvents:
+    """Every event of the configured data, no split made (``split=all``): a file of one event works."""
+
+    events: EventSet
+    data: str
+    split: str = "all"
+
+    def get(self, name: str = "all") -> EventSet:
+        if name != "all":
+            raise DataError(f"split '{name}' needs build_splits (AllEvents only holds split=all)")
+        return self.events
+
+    def describe(self) -> str:
+        return f"data={self.data} split=all: {len(self.events)} events"
+
+
+def load_all(cfg) -> AllEvents:
+    """Every event of the ``data`` config node: both NGSIM pools (the 693 unique events, whatever
+    data.split says), all ``data.n_events`` synthetic events, or every event of ``data.files``."""
+    if cfg.source == "ngsim":
+        pools = load_ngsim_dir(cfg.dir, cfg.min_length)
+        es = concat([pools["test"], pools["train"]], source=pools["test"].source)
+    elif cfg.source == "synthetic":
+        es = generate(cfg.n_events, cfg.synthetic_seed)
+    elif cfg.source == "files":
+        es = load_files(list(cfg.files), cfg.min_length)
+    else:
+        raise DataError(f"unknown data.source '{cfg.source}' (choose {', '.join(SOURCES)})")
+    return AllEvents(es, es.source)
+
+
 def build_splits(cfg) -> Splits:
     """``cfg`` is the ``data`` config node (see ``eco_torchrl.config.DataConfig``)."""
+    if not 0.0 < cfg.train_ratio < 1.0:
+        raise DataError(f"data.train_ratio must be in (0, 1), got {cfg.train_ratio}")
     if cfg.source == "ngsim":
         pools = load_ngsim_dir(cfg.dir, cfg.min_length)
         if cfg.split == "paper":

@@ -12,6 +12,14 @@ import torch
 from .kinematics import step_kinematics
 
 
+class ParamError(ValueError):
+    """A bad IDM parameter: ``key`` names it, ``why`` says what is wrong."""
+
+    def __init__(self, key: str, why: str):
+        super().__init__(f"IDM parameter {key} {why}")
+        self.key, self.why = key, why
+
+
 @dataclass
 class IDMParams:
     """IDM parameters; also the typed schema of the ``idm`` config group (validated on construction)."""
@@ -26,9 +34,9 @@ class IDMParams:
     def __post_init__(self):
         for name in ("v0", "T", "a", "b", "delta"):
             if not getattr(self, name) > 0:
-                raise ValueError(f"IDM parameter {name} must be > 0, got {getattr(self, name)}")
-        if self.s0 < 0:
-            raise ValueError(f"IDM parameter s0 must be >= 0, got {self.s0}")
+                raise ParamError(name, f"must be > 0, got {getattr(self, name)}")
+        if not self.s0 >= 0:
+            raise ParamError("s0", f"must be >= 0, got {self.s0}")
 
 
 def idm_acceleration(
