@@ -72,9 +72,9 @@ def _pickle_note(path: Path) -> None:
     if path in _PICKLE_NOTED:
         return
     _PICKLE_NOTED.add(path)
-    print(f"[eco_torchrl] note: {path.name} is a numpy object array: loading it needs pickle, which can run "
-          f"code from the file; load only files you trust (the pickle-free format is .npz: "
-          f"python -m eco_torchrl.data convert {path.name} {path.stem}.npz)", file=sys.stderr)
+    print(f"[eco_torchrl] note: {path.name}: a numpy object array, loaded with pickle (which can run code "
+          f"from the file: load only files you trust; `python -m eco_torchrl.data convert` writes pickle-free .npz)",
+          file=sys.stderr)
 
 
 def load_npy(path: str | os.PathLike) -> tuple[list[np.ndarray], list[str]]:

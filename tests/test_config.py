@@ -1,0 +1,171 @@
+"""Config value checks (eco_torchrl.config.validate): one place, one line `error: <key>: <why>`, exit 2."""
+
+import copy
+import functools
+import subprocess
+import sys
+
+import pytest
+import yaml
+from omegaconf import OmegaConf
+
+from conftest import ROOT
+from eco_torchrl.config import CHECKS, ConfigError, add_checks, compose, number, one_of, validate
+
+
+@pytest.mark.parametrize("name,overrides", [
+    ("evaluate", []), ("config", []), ("evaluate", ["data=ngsim"]), ("evaluate", ["data=files", "data.files=[a.npz]"]),
+    ("evaluate", ["reward=paper", "safety=none", "split=all"]), ("config", ["logger=csv"]), ("config", ["logger=none"]),
+    ("evaluate", ["policy=checkpoint", "checkpoint=outputs/x"]), ("evaluate", ["env.gap_update=forward"]),
+])
+def test_shipped_configs_are_valid(name, overrides):
+    validate(compose(name, overrides))
+
+
+BAD = [  # (config, override, key in the message, part of the reason)
+    ("evaluate", "env.dt=0", "env.dt", "> 0"),
+    ("evaluate", "env.dt=inf", "env.dt", "finite"),
+    ("evaluate", "env.dt=nan", "env.dt", "finite"),
+    ("evaluate", "reward.headway_sigma=-1", "reward.headway_sigma", "> 0"),
+    ("evaluate", "reward.w_fuel=-1", "reward.w_fuel", ">= 0"),
+    ("evaluate", "reward.headway_max=0", "reward.headway_max", "> 0"),
+    ("evaluate", "data.train_ratio=1.5", "data.train_ratio", "got 1.5"),
+    ("evaluate", "data.train_ratio=0", "data.train_ratio", "> 0"),
+    ("evaluate", "data.val_fraction=1", "data.val_fraction", "< 1"),
+    ("evaluate", "data.source=csv", "data.source", "synthetic, ngsim, files"),
+    ("evaluate", "data.split=paper", "data.split", "needs the real data"),
+    ("evaluate", "data.min_length=1", "data.min_length", ">= 2"),
+    ("evaluate", "data.n_events=0", "data.n_events", ">= 1"),
+    ("evaluate", "data.split_seed=-1", "data.split_seed", ">= 0"),
+    ("evaluate", "env.a_min=3", "env.a_min", "< env.a_max (2.0)"),
+    ("evaluate", "env.a_emergency=-1", "env.a_emergency", "<= env.a_min (-2.0)"),
+    ("evaluate", "env.v_min=-0.1", "env.v_min", ">= 0"),
+    ("evaluate", "env.fuel_a_min=4", "env.fuel_a_min", "< env.fuel_a_max (3.0)"),
+    ("evaluate", "env.gap_update=euler", "env.gap_update", "trapezoid, forward"),
+    ("evaluate", "env.num_envs=0", "env.num_envs", ">= 1"),
+    ("evaluate", "env.eval_batch=0", "env.eval_batch", ">= 1"),
+    ("evaluate", "idm.T=0", "idm.T", "must be > 0"),
+    ("evaluate", "idm.s0=-1", "idm.s0", "must be >= 0"),
+    ("evaluate", "safety.leader_decel=0", "safety.leader_decel", "> 0"),
+    ("evaluate", "safety.reaction_time=-0.1", "safety.reaction_time", ">= 0"),
+    ("evaluate", "safety.standstill_gap=-1", "safety.standstill_gap", ">= 0"),
+    ("evaluate", "safety.buffer_action=both", "safety.buffer_action", "applied, policy"),
+    ("evaluate", "safety.penalty=-1", "safety.penalty", ">= 0"),
+    ("evaluate", "split=everything", "split", "train, val, test, all"),
+    ("evaluate", "policy=mpc", "policy", "human, idm, all, checkpoint"),
+    ("evaluate", "policy=checkpoint", "policy", "needs checkpoint="),
+    ("evaluate", "seed=-1", "seed", ">= 0"),
+    ("config", "episodes=0", "episodes", ">= 1"),
+    ("config", "eval_interval=0", "eval_interval", ">= 1"),
+    ("config", "threads=-1", "threads", ">= 0"),
+    ("config", "select_max_lag_pct=-1", "select_max_lag_pct", ">= 0"),
+    ("config", "agent.batch_size=0", "agent.batch_size", ">= 1"),
+    ("config", "agent.buffer_size=100", "agent.buffer_size", ">= agent.batch_size (256)"),
+    ("config", "agent.gamma=1", "agent.gamma", "< 1"),
+    ("config", "agent.tau=0", "agent.tau", "> 0"),
+    ("config", "agent.lr_actor=0", "agent.lr_actor", "> 0"),
+    ("config", "agent.noise=brown", "agent.noise", "ou, gaussian"),
+    ("config", "agent.sigma_end=1", "agent.sigma_end", "<= agent.sigma_init (0.6)"),
+    ("config", "agent.anneal_frac=2", "agent.anneal_frac", "<= 1"),
+    ("config", "agent.updates_per_batch=0", "agent.updates_per_batch", ">= 1"),
+    ("config", "agent.actor_hidden=[64,0]", "agent.actor_hidden", "integers >= 1"),
+    ("config", "logger.backend=tensorboard", "logger.backend", "wandb, csv, none"),
+    ("config", "logger.mode=sometimes", "logger.mode", "offline"),
+    ("config", "name=''", "name", "non-empty"),
+]
+
+
+@functools.cache
+def _base(name):
+    return compose(name)
+
+
+def _with(name, override):
+    """``compose(name, [override])``, faster: the override set on a copy of the composed (typed) config."""
+    k, v = override.split("=", 1)
+    cfg = copy.deepcopy(_base(name))
+    OmegaConf.update(cfg, k, yaml.safe_load(v), merge=False)
+    return cfg
+
+
+@pytest.mark.parametrize("name,override,key,why", BAD, ids=[b[1] for b in BAD])
+def test_bad_value_names_its_key(name, override, key, why):
+    with pytest.raises(ConfigError) as e:
+        validate(_with(name, override))
+    assert e.value.key == key and why in e.value.why, str(e.value)
+    assert str(e.value).startswith(f"{key}: ") and "\n" not in str(e.value)
+
+
+def test_every_schema_key_has_a_check():
+    """A new key in a shipped group without a check would go unvalidated."""
+    for name in ("config", "evaluate"):
+        cfg = compose(name)
+        for group in ("data", "reward", "env", "idm", "safety", "agent", "logger", ""):
+            node = cfg if not group else cfg.get(group)
+            if node is None:
+                continue
+            checked = {c.key for c in CHECKS.get(group, [])}
+            keys = {k for k in node if not OmegaConf.is_dict(node[k])} if group else \
+                {k for k in node if not OmegaConf.is_dict(node[k]) and k != "hydra"}
+            assert keys <= checked, (group, keys - checked)
+
+
+def test_new_groups_register_checks_and_absent_groups_are_skipped():
+    try:
+        add_checks("mpc_test", number("horizon", gt=0, integer=True), one_of("solver", "osqp", "ipopt"),
+                   number("q_min", le="q_max"))
+        validate(OmegaConf.create({"seed": 0}))  # group absent: skipped
+        validate(OmegaConf.create({"mpc_test": {"horizon": 10, "solver": "osqp", "q_min": 0, "q_max": 1}}))
+        for bad, key in (({"horizon": 0}, "mpc_test.horizon"), ({"horizon": 1.5}, "mpc_test.horizon"),
+                         ({"solver": "cplex"}, "mpc_test.solver"), ({"q_min": 2, "q_max": 1}, "mpc_test.q_min")):
+            with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
+                validate(OmegaConf.create({"mpc_test": bad}))
+    finally:
+        CHECKS.pop("mpc_test", None)
+
+
+def run_app(script: str, *args: str) -> int:
+    """Run train.py / evaluate.py in this process (no interpreter start-up); returns the exit code."""
+    import runpy
+
+    from hydra.core.global_hydra import GlobalHydra
+
+    GlobalHydra.instance().clear()
+    argv = sys.argv
+    sys.argv = [script, *args]
+    try:
+        runpy.run_path(str(ROOT / script), run_name="__main__")
+    except SystemExit as e:
+        return e.code if isinstance(e.code, int) else 1
+    finally:
+        sys.argv = argv
+        GlobalHydra.instance().clear()
+    return 0
+
+
+def test_the_issue_cases_give_one_line_and_exit_2(tmp_path, capsys):
+    """The issue's three cases end in a one-line error, not a traceback."""
+    for script, override, line in (
+        ("evaluate.py", "env.dt=0", "error: env.dt: must be > 0, got 0.0"),
+        ("evaluate.py", "reward.headway_sigma=-1", "error: reward.headway_sigma: must be > 0, got -1.0"),
+        ("train.py", "data.train_ratio=1.5", "error: data.train_ratio: must be < 1, got 1.5"),
+    ):
+        assert run_app(script, override, f"hydra.run.dir={tmp_path}") == 2, override
+        assert capsys.readouterr().err.strip().splitlines() == [line]
+    assert not (tmp_path / "metrics.json").exists()
+
+
+def test_exit_code_from_the_shell(tmp_path):
+    p = subprocess.run([sys.executable, "evaluate.py", "env.a_min=3", f"hydra.run.dir={tmp_path}"], cwd=ROOT,
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 2 and p.stderr.strip() == "error: env.a_min: must be < env.a_max (2.0), got 3.0"
+
+
+def test_data_tool_validates_too(capsys):
+    from eco_torchrl.data.__main__ import main
+
+    assert main(["stats", "env.dt=0"]) == 2
+    assert capsys.readouterr().err.strip() == "error: env.dt: must be > 0, got 0.0"
+    assert main(["stats", "data.nonsense=1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: ") and "nonsense" in err and "\n" not in err
