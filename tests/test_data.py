@@ -4,6 +4,7 @@ import pytest
 import scipy.io
 import torch
 
+from conftest import needs_data
 from eco_torchrl.config import compose
 from eco_torchrl.data import DataError, build_splits, from_arrays, generate_synthetic, load_ngsim_dir
 from eco_torchrl.data.__main__ import stats
@@ -209,7 +210,7 @@ def test_extracted_events_train_as_data_files(tmp_path):
     from eco_torchrl.data.__main__ import main as data_main
     from eco_torchrl.data.loaders import load_files
 
-    out = tmp_path / "events.npy"
+    out = tmp_path / "events.npz"
     assert data_main(["extract", str(_csv(tmp_path)), str(out)]) == 0
     es = load_files([out, out], min_length=20)  # the second copy is deduplicated away
     assert len(es) == 2 and es.source.startswith("files:")
@@ -223,3 +224,128 @@ def test_extracted_events_train_as_data_files(tmp_path):
         build_splits(compose("evaluate", ["data=files"]).data)
     with pytest.raises(DataError, match="unsupported file type"):
         build_splits(compose("evaluate", ["data=files", f"data.files=[{tmp_path / 'x.txt'}]"]).data)
+
+
+# ---------------------------------------------------------------- the pickle-free .npz event format
+def test_npz_round_trip_extract_to_data_files(tmp_path, capsys, monkeypatch):
+    from eco_torchrl.data import load_all, load_npz
+    from eco_torchrl.data.__main__ import main as data_main
+
+    csv = _csv(tmp_path)
+    ref = extract_csv(csv)
+    out = tmp_path / "events.npz"
+    assert data_main(["extract", str(csv), str(out)]) == 0
+    with np.load(out, allow_pickle=False) as z:  # exactly the spec
+        assert sorted(z.files) == ["names", "offsets", "values"]
+        assert z["values"].dtype == np.float64 and z["values"].shape == (ref.n_steps, 4)
+        assert z["offsets"].dtype == np.int64 and z["offsets"].tolist() == [0, *np.cumsum(ref.length.tolist())]
+        assert z["names"].dtype.kind == "U" and list(z["names"]) == ref.names
+    arrays, names = load_npz(out)
+    assert all(np.array_equal(a, b) for a, b in zip(arrays, ref.arrays()))
+    assert names == [f"events.npz[{i}:{n}]" for i, n in enumerate(ref.names)]
+    es = load_all(compose("evaluate", ["data=files", f"data.files=[{out}]", "split=all"]).data).get("all")
+    assert len(es) == 2 and torch.equal(es.td["v"], ref.td["v"])
+    assert "pickle" not in capsys.readouterr().err  # no note for the pickle-free format
+    # a .npy output is refused; without an output name, <csv stem>.npz in the current directory
+    assert data_main(["extract", str(csv), str(tmp_path / "out.npy")]) == 2
+    assert "pickle-free .npz" in capsys.readouterr().err
+    monkeypatch.chdir(tmp_path / "..")
+    assert data_main(["extract", str(csv)]) == 0
+    assert len(load_npz(tmp_path / ".." / "ngsim.npz")[0]) == 2
+
+
+def test_save_events_without_names_and_convert(tmp_path, capsys):
+    from eco_torchrl.data import load_npz, save_events
+    from eco_torchrl.data.__main__ import main as data_main
+
+    ev = generate_synthetic(3, seed=4).arrays()
+    p = save_events(tmp_path / "a.npz", ev)
+    with np.load(p, allow_pickle=False) as z:
+        assert "names" not in z.files
+    arrays, names = load_npz(p)
+    assert names == ["a.npz[0]", "a.npz[1]", "a.npz[2]"] and all(np.array_equal(x, y) for x, y in zip(arrays, ev))
+    with pytest.raises(DataError, match="name the file"):
+        save_events(tmp_path / "a.npy", ev)
+    obj = np.empty(3, dtype=object)
+    obj[:] = ev
+    np.save(tmp_path / "old.npy", obj, allow_pickle=True)
+    assert data_main(["convert", str(tmp_path / "old.npy"), str(tmp_path / "new.npz")]) == 0
+    assert all(np.array_equal(x, y) for x, y in zip(load_npz(tmp_path / "new.npz")[0], ev))
+
+
+def test_loading_npy_object_array_prints_the_pickle_note(tmp_path, capsys):
+    ev = generate_synthetic(2, seed=4).arrays()
+    obj = np.empty(2, dtype=object)
+    obj[:] = ev
+    np.save(tmp_path / "obj.npy", obj, allow_pickle=True)
+    arrays, _ = load_npy(tmp_path / "obj.npy")
+    err = capsys.readouterr().err
+    assert "obj.npy" in err and "pickle" in err and len(arrays) == 2
+    np.save(tmp_path / "plain.npy", ev[0])  # one event as a plain float array: no pickle, no note
+    arrays, _ = load_npy(tmp_path / "plain.npy")
+    assert len(arrays) == 1 and "pickle" not in capsys.readouterr().err
+
+
+def _npz(path, **arrays):
+    np.savez(path, **arrays)
+    return path
+
+
+@pytest.mark.parametrize("content,match", [
+    (dict(offsets=np.array([0, 30])), r"missing key\(s\) \['values'\]"),
+    (dict(values=np.zeros((30, 4))), r"missing key\(s\) \['offsets'\]"),
+    (dict(values=np.zeros((30, 3)), offsets=np.array([0, 30])), "values must be a numeric"),
+    (dict(values=np.zeros((30, 4)), offsets=np.array([0.0, 30.0])), "offsets must be an integer"),
+    (dict(values=np.zeros((30, 4)), offsets=np.array([[0, 30]])), "offsets must be an integer"),
+    (dict(values=np.zeros((30, 4)), offsets=np.array([0])), "offsets must be an integer"),
+    (dict(values=np.zeros((30, 4)), offsets=np.array([0, 20])), "bad offsets"),
+    (dict(values=np.zeros((30, 4)), offsets=np.array([1, 30])), "bad offsets"),
+    (dict(values=np.zeros((30, 4)), offsets=np.array([0, 20, 10, 30])), "bad offsets"),
+    (dict(values=np.zeros((30, 4)), offsets=np.array([0, 30]), names=np.array(["a", "b"])), "names must be"),
+    (dict(values=np.zeros((30, 4)), offsets=np.array([0, 30]), names=np.array([1])), "names must be"),
+])
+def test_malformed_npz_is_a_clear_error(tmp_path, content, match):
+    from eco_torchrl.data import load_files
+
+    p = _npz(tmp_path / "bad.npz", **content)
+    with pytest.raises(DataError, match=match) as e:
+        load_files([p])
+    assert str(p) in str(e.value)
+
+
+def test_npz_never_unpickles(tmp_path):
+    from eco_torchrl.data import load_npz
+
+    obj = np.empty(1, dtype=object)
+    obj[0] = np.zeros((30, 4))
+    p = _npz(tmp_path / "pickled.npz", values=obj, offsets=np.array([0, 30]))
+    with pytest.raises(DataError, match="pickled.npz: unreadable .npz event file.*allow_pickle"):
+        load_npz(p)
+    (tmp_path / "junk.npz").write_bytes(b"not a zip")
+    with pytest.raises(DataError, match="junk.npz: unreadable"):
+        load_npz(tmp_path / "junk.npz")
+
+
+# ---------------------------------------------------------------- split=all
+def test_split_all_takes_every_event(tmp_path):
+    from eco_torchrl.data import load_all, save_events
+
+    one = save_events(tmp_path / "one.npz", generate_synthetic(1, seed=2).arrays())
+    cfg = compose("evaluate", ["data=files", f"data.files=[{one}]", "split=all"])
+    with pytest.raises(DataError):
+        build_splits(cfg.data)  # one event cannot be split...
+    a = load_all(cfg.data)  # ...but it can be evaluated
+    assert len(a.get("all")) == 1 and a.split == "all" and a.data.startswith("files:")
+    syn = compose("evaluate", ["data.n_events=30"]).data
+    sp = build_splits(syn)
+    everything = load_all(syn).get("all")
+    assert len(everything) == 30 == len(sp.get("all"))
+    assert sorted(everything.names) == sorted(sp.get("all").names)
+
+
+@needs_data
+def test_split_all_ngsim(data_dir):
+    from eco_torchrl.data import load_all
+
+    for split in ("paper", "random"):
+        assert len(load_all(_ngsim_cfg(data_dir, f"data.split={split}").data).get("all")) == 693
