@@ -20,14 +20,16 @@ import torch
 
 
 def _cfg(name: str, overrides: list[str]):
-    from .config import compose
+    from .config import compose, validate
     from .data.loaders import ENV_VAR
 
     if not any(o.startswith("data=") for o in overrides):
         d = os.environ.get(ENV_VAR) or "../shared/data/ngsim"
         if os.path.isfile(os.path.join(d, "zhu2020_testSet.mat")):
             overrides = ["data=ngsim", *overrides]
-    return compose(name, overrides)
+    cfg = compose(name, overrides)
+    validate(cfg)  # a bad value: ConfigError, one line from main
+    return cfg
 
 
 def bench_idm(overrides: list[str]) -> dict:
@@ -209,17 +211,21 @@ def main(argv=None) -> int:
         print(__doc__)
         return 2
     what, rest = argv[0], argv[1:]
+    from .config import ConfigError
+
     torch.set_flush_denormal(True)
     table = {"idm": bench_idm, "env": bench_env, "train": bench_train}
-    if what == "all":
-        for k in table:
-            print(f"=== bench {k}")
-            table[k](rest)
-        return 0
-    if what not in table:
+    if what != "all" and what not in table:
         print(f"unknown benchmark '{what}' (choose {', '.join(table)} or all)")
         return 2
-    table[what](rest)
+    try:
+        for k in table if what == "all" else [what]:
+            if what == "all":
+                print(f"=== bench {k}")
+            table[k](rest)
+    except ConfigError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     return 0
 
 

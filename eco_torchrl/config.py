@@ -257,6 +257,8 @@ add_checks("data",
            one_of("source", *SOURCES), one_of("split", *SPLITS), Check("split", _data_split),
            Check("files", lambda v, n, g: None if v is not None and not isinstance(v, str)
                  and all(isinstance(f, str) and f for f in v) else f"must be a list of file paths, got {v!r}"),
+           rule("files", lambda v, n: n.get("source") != "files" or len(v) > 0,
+                "data.source=files needs data.files=[path, ...] (.npz, .npy or .mat)"),
            text("dir", optional=True),
            number("train_ratio", gt=0, lt=1), number("val_fraction", gt=0, lt=1),
            number("split_seed", **_SEED), number("min_length", ge=2, integer=True),

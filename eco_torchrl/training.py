@@ -170,10 +170,13 @@ def _rng_state(env: CarFollowingEnv) -> dict:
 
 def _set_rng_state(s: dict, env: CarFollowingEnv) -> None:
     torch.set_rng_state(s["torch"])
-    n = s["numpy"]
-    np.random.set_state((n["kind"], n["keys"].numpy().astype(np.uint32), n["pos"], n["has_gauss"], n["cached_gaussian"]))
-    p = s["python"]
-    random.setstate((p["version"], tuple(p["internal"]), p["gauss_next"]))
+    n, p = s["numpy"], s["python"]
+    if isinstance(n, dict):
+        n = (n["kind"], n["keys"].numpy().astype(np.uint32), n["pos"], n["has_gauss"], n["cached_gaussian"])
+    np.random.set_state(n)  # (a tuple: a checkpoint written before the states became plain data)
+    if isinstance(p, dict):
+        p = (p["version"], tuple(p["internal"]), p["gauss_next"])
+    random.setstate(p)
     env._rng.set_state(s["env"])
 
 
@@ -182,6 +185,11 @@ def _atomic_save(obj, path: Path) -> None:
     torch.save(obj, tmp)
     os.replace(tmp, path)
 
+
+# What rebuilding a numpy array needs (no code of the file runs): checkpoints written before the
+# RNG state became plain data hold numpy's RNG keys as an array.
+_NUMPY_ARRAY_GLOBALS = [getattr(np, "_core", getattr(np, "core", None)).multiarray._reconstruct, np.ndarray, np.dtype,
+                        type(np.dtype(np.uint32))]
 
 # Checkpoints hold plain data only (tensors, dict/list/tuple, str, int, float, bool, None) and are
 # read with torch.load(weights_only=True): a checkpoint from elsewhere cannot run code.
@@ -192,7 +200,8 @@ def load_checkpoint(path: str | Path) -> dict:
     if not path.is_file():
         raise TrainingError(f"checkpoint not found: {path}")
     try:
-        s = torch.load(path, map_location="cpu", weights_only=True)
+        with torch.serialization.safe_globals(_NUMPY_ARRAY_GLOBALS):
+            s = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:
         if "weights_only" in str(e) or "Unsupported global" in str(e) or "Weights only load failed" in str(e):
             glob = next((ln.strip() for ln in str(e).splitlines() if "Unsupported global" in ln), "")

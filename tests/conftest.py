@@ -1,4 +1,5 @@
 import os
+import sys
 from pathlib import Path
 
 import pytest
@@ -36,3 +37,22 @@ def synthetic_events():
     from eco_torchrl.data import generate_synthetic
 
     return generate_synthetic(60, seed=3)
+
+
+def run_app(script: str, *args: str) -> int:
+    """Run train.py / evaluate.py in this process (no interpreter start-up); returns the exit code."""
+    import runpy
+
+    from hydra.core.global_hydra import GlobalHydra
+
+    GlobalHydra.instance().clear()
+    argv = sys.argv
+    sys.argv = [script, *args]
+    try:
+        runpy.run_path(str(ROOT / script), run_name="__main__")
+    except SystemExit as e:
+        return e.code if isinstance(e.code, int) else 1
+    finally:
+        sys.argv = argv
+        GlobalHydra.instance().clear()
+    return 0

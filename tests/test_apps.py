@@ -45,3 +45,19 @@ def test_evaluate_missing_data_is_a_clear_error(tmp_path):
 def test_evaluate_bad_override(tmp_path):
     p = _run("evaluate.py", "reward.w_fuel=abc", f"hydra.run.dir={tmp_path}", check=False)
     assert p.returncode != 0 and "w_fuel" in p.stderr
+
+
+def test_evaluate_every_event_of_a_one_event_file(tmp_path, capsys):
+    """split=all: no split is made, so a file of one event (or four) is evaluated whole."""
+    from conftest import run_app
+    from eco_torchrl.data import generate_synthetic, save_events
+
+    ev = generate_synthetic(4, seed=7).arrays()
+    for n in (1, 4):
+        f = save_events(tmp_path / f"e{n}.npz", ev[:n])
+        out = tmp_path / f"run{n}"
+        assert run_app("evaluate.py", "data=files", f"data.files=[{f}]", "split=all", f"hydra.run.dir={out}") == 0
+        m = json.loads((out / "metrics.json").read_text())
+        assert m["split"] == "all" and m["n_events"] == n and m["data"] == f"files:{f}"
+        assert m["n_steps"] == sum(len(e) for e in ev[:n]) and set(m["models"]) == {"human", "idm"}
+    assert "split=all: 4 events" in capsys.readouterr().out

@@ -9,7 +9,7 @@ import pytest
 import yaml
 from omegaconf import OmegaConf
 
-from conftest import ROOT
+from conftest import ROOT, run_app
 from eco_torchrl.config import CHECKS, ConfigError, add_checks, compose, number, one_of, validate
 
 
@@ -35,6 +35,7 @@ BAD = [  # (config, override, key in the message, part of the reason)
     ("evaluate", "data.source=csv", "data.source", "synthetic, ngsim, files"),
     ("evaluate", "data.split=paper", "data.split", "needs the real data"),
     ("evaluate", "data.min_length=1", "data.min_length", ">= 2"),
+    ("evaluate", "data.source=files", "data.files", "needs data.files"),
     ("evaluate", "data.n_events=0", "data.n_events", ">= 1"),
     ("evaluate", "data.split_seed=-1", "data.split_seed", ">= 0"),
     ("evaluate", "env.a_min=3", "env.a_min", "< env.a_max (2.0)"),
@@ -122,25 +123,6 @@ def test_new_groups_register_checks_and_absent_groups_are_skipped():
                 validate(OmegaConf.create({"mpc_test": bad}))
     finally:
         CHECKS.pop("mpc_test", None)
-
-
-def run_app(script: str, *args: str) -> int:
-    """Run train.py / evaluate.py in this process (no interpreter start-up); returns the exit code."""
-    import runpy
-
-    from hydra.core.global_hydra import GlobalHydra
-
-    GlobalHydra.instance().clear()
-    argv = sys.argv
-    sys.argv = [script, *args]
-    try:
-        runpy.run_path(str(ROOT / script), run_name="__main__")
-    except SystemExit as e:
-        return e.code if isinstance(e.code, int) else 1
-    finally:
-        sys.argv = argv
-        GlobalHydra.instance().clear()
-    return 0
 
 
 def test_the_issue_cases_give_one_line_and_exit_2(tmp_path, capsys):

@@ -11,7 +11,7 @@ import time
 import pytest
 import torch
 
-from conftest import ROOT
+from conftest import ROOT, run_app
 
 FAST = [
     "data.n_events=80", "episodes=40", "eval_interval=20", "agent.warmup_frames=1000", "agent.frames_per_batch=320",
@@ -25,6 +25,15 @@ def _train(run_dir, *extra, check=True, **kw):
                        cwd=ROOT, capture_output=True, text=True, timeout=600, **kw)
     if check and p.returncode != 0:
         raise AssertionError(f"train.py failed:\n{p.stdout[-3000:]}\n{p.stderr[-3000:]}")
+    return p
+
+
+def _resume(run_dir, *extra, check=True):
+    """``train.py resume=<run_dir>``: nothing else may be given but episodes= (and hydra.*)."""
+    p = subprocess.run([sys.executable, "train.py", f"resume={run_dir}", *extra], cwd=ROOT, capture_output=True,
+                       text=True, timeout=600)
+    if check and p.returncode != 0:
+        raise AssertionError(f"train.py resume failed:\n{p.stdout[-3000:]}\n{p.stderr[-3000:]}")
     return p
 
 
@@ -53,9 +62,65 @@ def test_train_writes_outputs(run):
 
 def test_checkpoint_has_finite_networks(run):
     d, _ = run
-    s = torch.load(d / "last.pt", weights_only=False)
+    s = torch.load(d / "last.pt", weights_only=True)
     assert all(torch.isfinite(v).all() for v in s["actor"].values())
     assert s["progress"]["frames"] > 0
+
+
+def test_checkpoints_are_plain_data(run):
+    """weights_only=True loads them: tensors, dicts, lists, strings, numbers only (numpy RNG state included)."""
+    d, _ = run
+    for f in ("last.pt", "best.pt"):
+        s = torch.load(d / f, weights_only=True)
+        assert isinstance(s["config"], dict) and s["config"]["episodes"] == 40
+        assert isinstance(s["rng"]["numpy"]["keys"], torch.Tensor)
+    bfiles = [f for f in (d / "replay_buffer").rglob("*") if f.is_file()]
+    assert bfiles and all(f.suffix in (".json", ".memmap") for f in bfiles), bfiles  # no pickle
+
+
+class _Evil:
+    """Unpickling it creates the file ``marker`` (what a hostile checkpoint could do)."""
+
+    def __init__(self, marker):
+        self.marker = str(marker)
+
+    def __reduce__(self):
+        return (open, (self.marker, "w"))
+
+
+def test_pickled_checkpoint_is_refused(run, tmp_path, capsys):
+    from eco_torchrl.training import TrainingError, check_buffer_dir, load_actor
+
+    d, _ = run
+    marker = tmp_path / "code_ran"
+    s = torch.load(d / "best.pt", weights_only=True)
+    s["extra"] = _Evil(marker)
+    bad = tmp_path / "bad.pt"
+    torch.save(s, bad)
+    with pytest.raises(TrainingError, match="bad.pt: refused: the checkpoint holds pickled objects"):
+        load_actor(bad)
+    assert run_app("evaluate.py", f"checkpoint={bad}", "data.n_events=20", f"hydra.run.dir={tmp_path / 'ev'}") == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"error: {bad}: refused") and "open" in err[0]
+    assert not marker.exists()
+    # the replay buffer: only .json/.memmap, or TorchRL's empty prefetch state (older runs)
+    buf = tmp_path / "replay_buffer"
+    (buf / "storage").mkdir(parents=True)
+    (buf / "storage" / "meta.json").write_text("{}")
+    with open(buf / "prefetch.pkl", "wb") as f:
+        import pickle
+
+        pickle.dump({"version": 1, "capacity": 0, "queue": ()}, f)
+    check_buffer_dir(buf)
+    with open(buf / "prefetch.pkl", "wb") as f:
+        pickle.dump({"version": 1, "queue": [_Evil(marker)]}, f)
+    with pytest.raises(TrainingError, match="prefetch.pkl: refused"):
+        check_buffer_dir(buf)
+    (buf / "prefetch.pkl").unlink()
+    (buf / "storage" / "other.pickle").write_bytes(b"x")
+    with pytest.raises(TrainingError, match="other.pickle: refused"):
+        check_buffer_dir(buf)
+    assert not marker.exists()
 
 
 def test_same_seed_same_metrics(run, tmp_path):
@@ -72,12 +137,29 @@ def test_resume_continues(run, tmp_path):
     d, _ = run
     r = tmp_path / "copy"
     shutil.copytree(d, r)
-    p = _train(tmp_path / "hydra", f"resume={r}", "episodes=60")
+    p = _resume(r, "episodes=60", f"hydra.run.dir={tmp_path / 'hydra'}")
     assert "resuming" in p.stdout
     m = json.loads((r / "metrics.json").read_text())
     assert m["training"]["episodes"] >= 60
     first = json.loads((d / "metrics.json").read_text())["training"]
     assert m["training"]["frames"] > first["frames"] and m["training"]["updates"] > first["updates"]
+
+
+def test_resume_keeps_the_runs_budget_and_refuses_other_overrides(run, tmp_path):
+    import shutil
+
+    d, _ = run
+    r = tmp_path / "copy"
+    shutil.copytree(d, r)
+    p = _resume(r, "data.n_events=80", "agent.lr_actor=0.1", f"hydra.run.dir={tmp_path / 'h0'}", check=False)
+    assert p.returncode == 2
+    assert p.stderr.strip().splitlines() == [
+        "error: resume: a resumed run keeps its own config; only episodes=N may be given with resume=, "
+        "not data.n_events=80 agent.lr_actor=0.1"]
+    p = _resume(r, f"hydra.run.dir={tmp_path / 'hydra'}")  # no episodes=: the run's own 40, not the default 3000
+    assert "episodes=40" in p.stdout
+    m = json.loads((r / "metrics.json").read_text())
+    assert m["training"]["episodes"] == json.loads((d / "metrics.json").read_text())["training"]["episodes"]
 
 
 def test_evaluate_checkpoint(run, tmp_path):
@@ -109,10 +191,10 @@ def test_sigkill_loses_at_most_one_interval(tmp_path):
     finally:
         proc.send_signal(signal.SIGKILL)
         proc.wait()
-    s = torch.load(d / "last.pt", weights_only=False)
+    s = torch.load(d / "last.pt", weights_only=True)
     done = s["progress"]["episodes"]
     assert done >= 10
-    p = _train(tmp_path / "hydra", f"resume={d}", f"episodes={done + 10}")
+    p = _resume(d, f"episodes={done + 10}", f"hydra.run.dir={tmp_path / 'hydra'}")
     m = json.loads((d / "metrics.json").read_text())
     assert m["training"]["episodes"] >= done + 10, p.stdout
 
@@ -140,3 +222,25 @@ def test_bad_config_is_rejected(tmp_path):
     assert p.returncode != 0 and "noise" in p.stderr
     p = _train(tmp_path, "agent.nonsense=1", check=False)
     assert p.returncode != 0 and "nonsense" in p.stderr
+
+
+def test_numpy_arrays_load_but_objects_do_not(tmp_path):
+    """Checkpoints from before the RNG state became plain data hold numpy arrays: they still load
+    (rebuilding an array runs no code of the file); any other object is refused."""
+    import numpy as np
+
+    from eco_torchrl.training import TrainingError, load_checkpoint
+
+    torch.save({"config": {"seed": 0}, "rng": {"numpy": np.random.get_state()}}, tmp_path / "old.pt")
+    s = load_checkpoint(tmp_path / "old.pt")
+    assert np.array_equal(s["rng"]["numpy"][1], np.random.get_state()[1])
+    torch.save({"config": {"seed": 0}, "x": _Evil(tmp_path / "ran")}, tmp_path / "evil.pt")
+    with pytest.raises(TrainingError, match="evil.pt: refused"):
+        load_checkpoint(tmp_path / "evil.pt")
+    assert not (tmp_path / "ran").exists()
+    torch.save([1, 2], tmp_path / "list.pt")
+    with pytest.raises(TrainingError, match="not an eco_torchrl checkpoint"):
+        load_checkpoint(tmp_path / "list.pt")
+    (tmp_path / "junk.pt").write_bytes(b"junk")
+    with pytest.raises(TrainingError, match="junk.pt: unreadable checkpoint"):
+        load_checkpoint(tmp_path / "junk.pt")
