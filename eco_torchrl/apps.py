@@ -111,9 +111,7 @@ def run_training(cfg: DictConfig) -> dict:
     import torch
     from omegaconf import OmegaConf
 
-    from .training import Trainer, TrainingError
-
-    from .training import load_checkpoint
+    from .training import Trainer, TrainingError, load_checkpoint
 
     torch.set_flush_denormal(True)  # denormals slow CPU updates 5-7x (stack notes)
     checked(cfg)
