@@ -122,7 +122,7 @@ def run_training(cfg: DictConfig) -> dict:
         if not last.is_file():
             fail(f"resume={resume}: no last.pt there (a run dir written by train.py is expected)")
         given = cli_overrides()
-        ignored = [o for o in given if override_key(o) not in ("resume", "episodes") and not o.startswith("hydra")]
+        ignored = [o for o in given if override_key(o).split(".")[0] not in ("resume", "episodes", "hydra")]
         if ignored:
             fail(f"resume: a resumed run keeps its own config; only episodes=N may be given with resume=, "
                  f"not {' '.join(ignored)}")

@@ -189,6 +189,9 @@ def number(key: str, gt=None, ge=None, lt=None, le=None, finite: bool = True, in
             else:
                 b, what = bound, f"{bound}"
             if not ok(v, b):
+                lo, hi = (gt, "(") if gt is not None else (ge, "["), (lt, ")") if lt is not None else (le, "]")
+                if _is_number(lo[0]) and _is_number(hi[0]):  # both bounds numbers: say the interval
+                    return f"must be in {lo[1]}{lo[0]}, {hi[0]}{hi[1]}, got {v}"
                 return f"must be {op} {what}, got {v}"
         return None
 

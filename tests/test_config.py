@@ -30,8 +30,8 @@ BAD = [  # (config, override, key in the message, part of the reason)
     ("evaluate", "reward.w_fuel=-1", "reward.w_fuel", ">= 0"),
     ("evaluate", "reward.headway_max=0", "reward.headway_max", "> 0"),
     ("evaluate", "data.train_ratio=1.5", "data.train_ratio", "got 1.5"),
-    ("evaluate", "data.train_ratio=0", "data.train_ratio", "> 0"),
-    ("evaluate", "data.val_fraction=1", "data.val_fraction", "< 1"),
+    ("evaluate", "data.train_ratio=0", "data.train_ratio", "in (0, 1), got 0"),
+    ("evaluate", "data.val_fraction=1", "data.val_fraction", "in (0, 1), got 1"),
     ("evaluate", "data.source=csv", "data.source", "synthetic, ngsim, files"),
     ("evaluate", "data.split=paper", "data.split", "needs the real data"),
     ("evaluate", "data.min_length=1", "data.min_length", ">= 2"),
@@ -62,12 +62,12 @@ BAD = [  # (config, override, key in the message, part of the reason)
     ("config", "select_max_lag_pct=-1", "select_max_lag_pct", ">= 0"),
     ("config", "agent.batch_size=0", "agent.batch_size", ">= 1"),
     ("config", "agent.buffer_size=100", "agent.buffer_size", ">= agent.batch_size (256)"),
-    ("config", "agent.gamma=1", "agent.gamma", "< 1"),
-    ("config", "agent.tau=0", "agent.tau", "> 0"),
+    ("config", "agent.gamma=1", "agent.gamma", "in [0, 1), got 1"),
+    ("config", "agent.tau=0", "agent.tau", "in (0, 1], got 0"),
     ("config", "agent.lr_actor=0", "agent.lr_actor", "> 0"),
     ("config", "agent.noise=brown", "agent.noise", "ou, gaussian"),
     ("config", "agent.sigma_end=1", "agent.sigma_end", "<= agent.sigma_init (0.6)"),
-    ("config", "agent.anneal_frac=2", "agent.anneal_frac", "<= 1"),
+    ("config", "agent.anneal_frac=2", "agent.anneal_frac", "in [0, 1], got 2"),
     ("config", "agent.updates_per_batch=0", "agent.updates_per_batch", ">= 1"),
     ("config", "agent.actor_hidden=[64,0]", "agent.actor_hidden", "integers >= 1"),
     ("config", "logger.backend=tensorboard", "logger.backend", "wandb, csv, none"),
@@ -130,7 +130,7 @@ def test_the_issue_cases_give_one_line_and_exit_2(tmp_path, capsys):
     for script, override, line in (
         ("evaluate.py", "env.dt=0", "error: env.dt: must be > 0, got 0.0"),
         ("evaluate.py", "reward.headway_sigma=-1", "error: reward.headway_sigma: must be > 0, got -1.0"),
-        ("train.py", "data.train_ratio=1.5", "error: data.train_ratio: must be < 1, got 1.5"),
+        ("train.py", "data.train_ratio=1.5", "error: data.train_ratio: must be in (0, 1), got 1.5"),
     ):
         assert run_app(script, override, f"hydra.run.dir={tmp_path}") == 2, override
         assert capsys.readouterr().err.strip().splitlines() == [line]

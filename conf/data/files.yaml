@@ -1,6 +1,7 @@
-# Your own events: .npy object arrays of (T, 4) [gap, v, rel, v_lead] (as written by
-# `python -m eco_torchrl.data extract`) or MATLAB cells; a seeded random split.
-#   python train.py data=files 'data.files=[/path/a.npy,/path/b.npy]'
+# Your own events, (T, 4) [gap, v, rel, v_lead] each: .npz (pickle-free: values + offsets, as written
+# by `python -m eco_torchrl.data extract`), .npy object arrays (need pickle) or MATLAB cells; a seeded
+# random split (evaluate.py split=all: every event, no split).
+#   python train.py data=files 'data.files=[/path/a.npz,/path/b.npz]'
 source: files
 files: []
 split: random
