@@ -29,6 +29,8 @@ def compare_models(cfg: DictConfig, splits, es, baselines: list[str], checkpoint
     recorded accelerations."""
     from .env.safety import safety_params
 
+    from .fuel_report import add_fuel_models, resolve_fuel_models
+
     safety = safety_params(cfg.get("safety"))
     trajs = {name: model_trajectories(name, es, cfg.env, cfg.reward, IDMParams(**cfg.idm), safety=safety)
              for name in baselines}
@@ -42,10 +44,19 @@ def compare_models(cfg: DictConfig, splits, es, baselines: list[str], checkpoint
         if (tcfg.env.a_min, tcfg.env.a_max) != (cfg.env.a_min, cfg.env.a_max):
             print(f"[eco_torchrl] note: the policy was trained with action bounds [{tcfg.env.a_min}, {tcfg.env.a_max}]")
         trajs["ecofollower"] = evaluate_policy(actor, es, cfg.env, cfg.reward, loc, scale, safety=safety)
-    return evaluate_trajectories(trajs, cfg.env, es, splits.data, splits.split)
+    result = evaluate_trajectories(trajs, cfg.env, es, splits.data, splits.split)
+    return add_fuel_models(result, trajs, resolve_fuel_models(cfg.get("fuel_models")), cfg.env)
+
+
+def check_fuel_config(cfg: DictConfig) -> None:
+    from .fuel_report import config_error
+
+    if (err := config_error(cfg)) is not None:
+        fail(err)
 
 
 def run_evaluation(cfg: DictConfig) -> dict:
+    check_fuel_config(cfg)
     try:
         splits = build_splits(cfg.data)
         es = splits.get(cfg.split)
@@ -105,6 +116,7 @@ def run_training(cfg: DictConfig) -> dict:
         saved.episodes = cfg.episodes  # the budget may be extended on resume
         cfg, out = saved, Path(resume)
         print(f"[eco_torchrl] resuming {last} (its own config; episodes={cfg.episodes})")
+    check_fuel_config(cfg)
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     try:

@@ -83,6 +83,9 @@ class _Common:
     idm: IDMConfig = field(default_factory=IDMConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     seed: int = 0
+    # fuel models of the test table's fuel columns (eco_torchrl/fuel_report.py); null: vt_micro, plus
+    # hbefa3, hbefa4, phemlight, phemlight5 when SUMO is installed (pip install -e '.[sumo]')
+    fuel_models: Optional[list] = None
 
 
 @dataclass

@@ -92,7 +92,9 @@ def markdown_table(result: dict) -> str:
         lines.append(f"| {name} | " + " | ".join(_fmt(m.get(k), nd) for k, _, nd in COLUMNS) + " |")
     for name, m in PAPER_TABLE1.items():
         lines.append(f"| {name} | " + " | ".join(_fmt(m.get(k), nd) for k, _, nd in COLUMNS) + " |")
-    return "\n".join(lines) + "\n"
+    from .fuel_report import markdown_fuel_tables
+
+    return "\n".join(lines) + "\n" + markdown_fuel_tables(result)
 
 
 def write_outputs(run_dir: str | Path, result: dict) -> Path:

@@ -13,3 +13,4 @@ headway_max: 4.0        # F_headway = -1 above this headway (s): falling-behind 
 fuel_scale: 5.0         # F_fuel = -VT-Micro fuel rate [mL/s] / fuel_scale
 jerk_scale: 3600.0      # F_jerk = -jerk^2 / 3600
 collision_penalty: 100.0
+fuel_model: vt_micro      # fuel model of F_fuel: vt_micro | phemlight5 (SUMO's data; its rate is rescaled to VT-Micro's human mean)

@@ -8,7 +8,8 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from ..data import DataError, EventSet
-from ..physics import step_kinematics, time_headway, ttc, vt_micro_fuel_rate
+from ..physics import step_kinematics, time_headway, ttc
+from ..physics.fuel_models import fuel_rate
 from .reward import RewardParams, reward
 
 INDICATORS = ("fuel", "jerk", "ttc", "headway")
@@ -21,7 +22,7 @@ def transition(v, gap, rel, a, a_prev, v_lead_next, dt, v_min, gap_update, fuel_
     v_n, gap_n, rel_n = step_kinematics(v, gap, rel, a, v_lead_next, dt, v_min, gap_update)
     if lead_jump is not None:
         gap_n = gap_n + lead_jump
-    fuel = vt_micro_fuel_rate(v, a, fuel_a_min, fuel_a_max)
+    fuel = fuel_rate(p.fuel_model, v, a, fuel_a_min, fuel_a_max)  # the reward's model (default VT-Micro)
     jerk = (a - a_prev) / dt
     ttc_n = ttc(gap_n, rel_n)
     h_n = time_headway(gap_n, v_n)
@@ -35,7 +36,7 @@ class CarFollowingEnv(EnvBase):
 
     Observation ``observation`` = (follower speed, gap, relative speed), float32 [B, 3]
     (``state`` holds the same, never normalised: what a safety filter reads); also ``event`` and ``t`` (which event and step each slot is at) and the per-step
-    indicators ``fuel`` (mL/s, at (v_t, a_t)), ``jerk`` (m/s^3), ``ttc``, ``headway``
+    indicators ``fuel`` (of ``reward.fuel_model``, its native unit: VT-Micro mL/s, PHEMlight5 g/s; at (v_t, a_t)), ``jerk`` (m/s^3), ``ttc``, ``headway``
     (s, of the new state) and ``collision``.  Action: acceleration [B, 1], clamped to
     ``[a_min, a_max]``.  Collision (gap < 0) is ``terminated``; the end of the
     recorded event is ``truncated``.

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import torch
 
 from ..physics import f_fuel, f_headway, f_jerk, f_ttc
+from ..physics.fuel_models import reward_scale_factor
 
 
 @dataclass
@@ -29,15 +30,26 @@ class RewardParams:
     fuel_scale: float = 5.0  # F_fuel = -fuel_rate[mL/s] / fuel_scale (1 = paper)
     jerk_scale: float = 3600.0  # F_jerk = -jerk^2 / jerk_scale
     collision_penalty: float = 100.0
+    # the fuel model of F_fuel (physics/fuel_models.py: vt_micro | phemlight5); its rate is divided
+    # by fuel_scale x the model's human-mean ratio to VT-Micro, so F_fuel keeps VT-Micro's mean
+    fuel_model: str = "vt_micro"
 
     @classmethod
     def from_cfg(cls, cfg) -> "RewardParams":
-        p = cls(**{k: float(cfg[k]) for k in cls.__dataclass_fields__})
+        d = cls()
+        p = cls(**{k: (str if k == "fuel_model" else float)(cfg.get(k, getattr(d, k))) for k in cls.__dataclass_fields__})
+        p.fuel_scale_effective  # an unknown or unusable fuel model fails here  # noqa: B018
         if p.headway_max <= 0:
             raise ValueError(f"reward.headway_max must be > 0 (use .inf to disable), got {p.headway_max}")
         if p.headway_sigma <= 0 or p.fuel_scale <= 0 or p.jerk_scale <= 0 or p.ttc_threshold <= 0:
             raise ValueError(f"reward: headway_sigma, fuel_scale, jerk_scale and ttc_threshold must be > 0 ({p})")
         return p
+
+    @property
+    def fuel_scale_effective(self) -> float:
+        """F_fuel = -rate / fuel_scale_effective, rate in the fuel model's native unit (VT-Micro: mL/s,
+        so exactly ``fuel_scale``; PHEMlight5: g/s, ``fuel_scale`` x its human-mean ratio)."""
+        return self.fuel_scale * reward_scale_factor(self.fuel_model)
 
 
 def reward_terms(ttc_s, headway_s, jerk_ms3, fuel_ml_s, p: RewardParams) -> dict[str, torch.Tensor]:
@@ -45,7 +57,7 @@ def reward_terms(ttc_s, headway_s, jerk_ms3, fuel_ml_s, p: RewardParams) -> dict
         "F_ttc": f_ttc(ttc_s, p.ttc_threshold, p.ttc_eps),
         "F_headway": f_headway(headway_s, p.headway_mu, p.headway_sigma, p.headway_max),
         "F_jerk": f_jerk(jerk_ms3, p.jerk_scale),
-        "F_fuel": f_fuel(fuel_ml_s, p.fuel_scale),
+        "F_fuel": f_fuel(fuel_ml_s, p.fuel_scale_effective),
     }
 
 

@@ -1,0 +1,74 @@
+"""SUMO's emission models on (speed, acceleration) steps, through SUMO's own ``emissionsDrivingCycle``.
+
+``fuel_rates(v, a, emission_class)`` writes the steps as one SUMO timeline (``time;speed;accel``,
+m/s and m/s^2, no slope) and returns SUMO's fuel rate of every row in **mg/s**.  Facts this relies
+on (SUMO 1.28, checked in tests/test_fuel_models.py):
+
+- The acceleration column is given, so ``--compute-a`` (which assumes 1 s rows) is not used, and
+  every row is computed on its own: the rows of many events can go into one file, in any order.
+- SUMO's rates are per row; the sums it prints count each row as 1 s.  Callers integrate
+  rate x dt themselves (``eco_torchrl.fuel_report``).
+- PHEMlight / PHEMlight5 classes need ``--phemlight-path`` ending in ``/`` (SUMO's own data dir).
+- HBEFA and PHEMlight give zero fuel while coasting (a below the engine-drag deceleration).
+"""
+
+from __future__ import annotations
+
+import subprocess
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from . import have_sumo, sumo_home
+
+
+class SumoError(RuntimeError):
+    """SUMO is missing, or emissionsDrivingCycle failed."""
+
+
+def driving_cycle_binary() -> Path:
+    home = sumo_home()
+    if not have_sumo():
+        raise SumoError("SUMO is not installed: pip install -e '.[sumo]' (or set SUMO_HOME)")
+    for name in ("emissionsDrivingCycle", "emissionsDrivingCycle.exe"):
+        if (home / "bin" / name).is_file():
+            return home / "bin" / name
+    raise SumoError(f"no emissionsDrivingCycle under {home / 'bin'}")
+
+
+def fuel_rates(v, a, emission_class: str, workdir: str | Path | None = None) -> np.ndarray:
+    """SUMO's fuel rate (mg/s) at each (v, a) row (1-D arrays of equal length), for the SUMO emission
+    class ``emission_class`` (e.g. ``HBEFA4/PC_petrol_Euro-4``, ``PHEMlight5/PC_EU4_G``)."""
+    v = np.asarray(v, dtype=np.float64).ravel()
+    a = np.asarray(a, dtype=np.float64).ravel()
+    if v.shape != a.shape:
+        raise ValueError(f"v and a differ in length ({v.size} vs {a.size})")
+    if v.size == 0:
+        return np.zeros(0)
+    binary = driving_cycle_binary()
+    family = emission_class.split("/", 1)[0]
+    with tempfile.TemporaryDirectory(dir=workdir) as tmp:
+        tl, out = Path(tmp) / "timeline.csv", Path(tmp) / "out.csv"
+        # time = row index: with the acceleration given, SUMO reads it only to label the output rows
+        np.savetxt(tl, np.column_stack([np.arange(v.size), v, a]), fmt=("%d", "%.9g", "%.9g"), delimiter=";")
+        cmd = [str(binary), "-t", str(tl), "-e", emission_class, "-o", str(out), "--precision", "6", "-W"]
+        if family in ("PHEMlight", "PHEMlight5"):
+            cmd += ["--phemlight-path", str(sumo_home() / "data" / "emissions" / family) + "/"]
+        p = subprocess.run(cmd, capture_output=True, text=True, env=_env())
+        if p.returncode != 0 or not out.is_file():
+            msg = (p.stderr or p.stdout).strip().splitlines()
+            raise SumoError(f"emissionsDrivingCycle -e {emission_class} failed: {msg[-1] if msg else p.returncode}")
+        # columns: time;speed;accel;slope;CO;CO2;HC;PM;NOx;fuel;electricity (mg/s, fuel as mass)
+        import pandas as pd
+
+        res = pd.read_csv(out, sep=";", header=None).to_numpy(dtype=np.float64)
+    if res.shape != (v.size, 11):
+        raise SumoError(f"emissionsDrivingCycle -e {emission_class}: expected {v.size} rows of 11 columns, got {res.shape}")
+    return res[:, 9]
+
+
+def _env() -> dict:
+    import os
+
+    return dict(os.environ, SUMO_HOME=str(sumo_home()))
