@@ -88,9 +88,9 @@ def _steps(traj, dt: float):
     return v, acc, step_m, seg.sum(1), collided
 
 
-def per_event_fuel_g(trajs: dict[str, dict], names: list[str], env_cfg, progress: bool = True) -> dict:
+def per_event_fuel_g(trajs: dict[str, dict], names: list[str], env_cfg, progress: bool = True) -> tuple[dict, dict]:
     """{row: {model: per-event fuel [N] in grams}} and {row: (distance_m [N], collided [N])}."""
-    from .sumo.emissions import fuel_rates
+    from .sumo.emissions import fuel_rates_many
 
     dt = float(env_cfg.dt)
     steps = {row: _steps(t, dt) for row, t in trajs.items()}
@@ -100,22 +100,21 @@ def per_event_fuel_g(trajs: dict[str, dict], names: list[str], env_cfg, progress
         if m.torch_rate is not None:
             for row, (v, acc, step_m, _, _) in steps.items():
                 r = m.torch_rate(v, acc, float(env_cfg.fuel_a_min), float(env_cfg.fuel_a_max)).double()
-                out[row][name] = (r.masked_fill(~step_m, 0.0).sum(1) * dt * m.grams)
-            continue
-        # one SUMO run per class over the steps of every row
+                out[row][name] = r.masked_fill(~step_m, 0.0).sum(1) * dt * m.grams
+    sumo_only = [n for n in names if fuel_model(n).torch_rate is None]
+    if sumo_only:  # SUMO: the steps of every row in one timeline, one run per class
         flat_v = torch.cat([v[s] for v, _, s, _, _ in steps.values()]).numpy()
         flat_a = torch.cat([a[s] for _, a, s, _, _ in steps.values()]).numpy()
-        if progress:
-            print(f"[eco_torchrl] SUMO emissionsDrivingCycle -e {m.sumo_class}: {flat_v.size:,} steps of {len(steps)} rows",
-                  flush=True)
-        rates = torch.from_numpy(fuel_rates(flat_v, flat_a, m.sumo_class))
-        i = 0
-        for row, (v, _, step_m, _, _) in steps.items():
-            k = int(step_m.sum())
-            full = torch.zeros_like(v)
-            full[step_m] = rates[i:i + k]
-            i += k
-            out[row][name] = full.sum(1) * dt * m.grams
+        rates = fuel_rates_many(flat_v, flat_a, [fuel_model(n).sumo_class for n in sumo_only], progress=progress)
+        for name in sumo_only:
+            m = fuel_model(name)
+            r_all, i = torch.from_numpy(rates[m.sumo_class]), 0
+            for row, (v, _, step_m, _, _) in steps.items():
+                k = int(step_m.sum())
+                full = torch.zeros_like(v)
+                full[step_m] = r_all[i:i + k]
+                i += k
+                out[row][name] = full.sum(1) * dt * m.grams
     return out, {row: (s[3], s[4]) for row, s in steps.items()}
 
 

@@ -40,31 +40,47 @@ def driving_cycle_binary() -> Path:
 def fuel_rates(v, a, emission_class: str, workdir: str | Path | None = None) -> np.ndarray:
     """SUMO's fuel rate (mg/s) at each (v, a) row (1-D arrays of equal length), for the SUMO emission
     class ``emission_class`` (e.g. ``HBEFA4/PC_petrol_Euro-4``, ``PHEMlight5/PC_EU4_G``)."""
+    return fuel_rates_many(v, a, [emission_class], workdir)[emission_class]
+
+
+def fuel_rates_many(v, a, classes, workdir: str | Path | None = None, progress: bool = False) -> dict[str, np.ndarray]:
+    """``fuel_rates`` for several classes: one timeline file, one emissionsDrivingCycle run per class."""
     v = np.asarray(v, dtype=np.float64).ravel()
     a = np.asarray(a, dtype=np.float64).ravel()
     if v.shape != a.shape:
         raise ValueError(f"v and a differ in length ({v.size} vs {a.size})")
     if v.size == 0:
-        return np.zeros(0)
+        return {c: np.zeros(0) for c in classes}
     binary = driving_cycle_binary()
-    family = emission_class.split("/", 1)[0]
+    out_rates = {}
     with tempfile.TemporaryDirectory(dir=workdir) as tmp:
         tl, out = Path(tmp) / "timeline.csv", Path(tmp) / "out.csv"
         # time = row index: with the acceleration given, SUMO reads it only to label the output rows
-        np.savetxt(tl, np.column_stack([np.arange(v.size), v, a]), fmt=("%d", "%.9g", "%.9g"), delimiter=";")
-        cmd = [str(binary), "-t", str(tl), "-e", emission_class, "-o", str(out), "--precision", "6", "-W"]
-        if family in ("PHEMlight", "PHEMlight5"):
-            cmd += ["--phemlight-path", str(sumo_home() / "data" / "emissions" / family) + "/"]
-        p = subprocess.run(cmd, capture_output=True, text=True, env=_env())
-        if p.returncode != 0 or not out.is_file():
-            msg = (p.stderr or p.stdout).strip().splitlines()
-            raise SumoError(f"emissionsDrivingCycle -e {emission_class} failed: {msg[-1] if msg else p.returncode}")
-        # columns: time;speed;accel;slope;CO;CO2;HC;PM;NOx;fuel;electricity (mg/s, fuel as mass)
-        import pandas as pd
+        with open(tl, "w") as f:
+            f.write("".join(f"{i};{x!r};{y!r}\n" for i, x, y in zip(range(v.size), v.tolist(), a.tolist())))
+        for c in classes:
+            if progress:
+                print(f"[eco_torchrl] SUMO emissionsDrivingCycle -e {c}: {v.size:,} steps", flush=True)
+            out_rates[c] = _run(binary, tl, out, c, v.size)
+    return out_rates
 
-        res = pd.read_csv(out, sep=";", header=None).to_numpy(dtype=np.float64)
-    if res.shape != (v.size, 11):
-        raise SumoError(f"emissionsDrivingCycle -e {emission_class}: expected {v.size} rows of 11 columns, got {res.shape}")
+
+def _run(binary: Path, tl: Path, out: Path, emission_class: str, n: int) -> np.ndarray:
+    import pandas as pd
+
+    family = emission_class.split("/", 1)[0]
+    cmd = [str(binary), "-t", str(tl), "-e", emission_class, "-o", str(out), "--precision", "6", "-W"]
+    if family in ("PHEMlight", "PHEMlight5"):
+        cmd += ["--phemlight-path", str(sumo_home() / "data" / "emissions" / family) + "/"]
+    out.unlink(missing_ok=True)
+    p = subprocess.run(cmd, capture_output=True, text=True, env=_env())
+    if p.returncode != 0 or not out.is_file():
+        msg = (p.stderr or p.stdout).strip().splitlines()
+        raise SumoError(f"emissionsDrivingCycle -e {emission_class} failed: {msg[-1] if msg else p.returncode}")
+    # columns: time;speed;accel;slope;CO;CO2;HC;PM;NOx;fuel;electricity (mg/s, fuel as mass)
+    res = pd.read_csv(out, sep=";", header=None).to_numpy(dtype=np.float64)
+    if res.shape != (n, 11):
+        raise SumoError(f"emissionsDrivingCycle -e {emission_class}: expected {n} rows of 11 columns, got {res.shape}")
     return res[:, 9]
 
 
