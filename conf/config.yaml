@@ -16,6 +16,7 @@ eval_interval: 250    # episodes between validation runs + checkpoints
 select_max_lag_pct: 1.0  # best.pt: highest validation reward/step with 0 collisions and <= 1 % distance lag
 resume: null          # a previous run dir: continue from its last.pt
 threads: 0            # torch threads (0: torch default)
+fuel_models: null     # test-table fuel models, e.g. [vt_micro,hbefa4,phemlight5]; null: vt_micro (+ hbefa3, hbefa4, phemlight, phemlight5 with SUMO)
 name: ecofollower
 
 hydra:

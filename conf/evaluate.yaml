@@ -12,6 +12,7 @@ policy: all
 checkpoint: null
 split: test
 seed: 0
+fuel_models: null     # test-table fuel models, e.g. [vt_micro,hbefa4,phemlight5]; null: vt_micro (+ hbefa3, hbefa4, phemlight, phemlight5 with SUMO)
 
 hydra:
   run:
