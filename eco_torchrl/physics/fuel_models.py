@@ -59,7 +59,10 @@ def sumo_home() -> Path | None:
     env = os.environ.get("SUMO_HOME")
     if env and (Path(env) / "data" / "emissions").is_dir():
         return Path(env)
-    spec = importlib.util.find_spec("sumo")
+    try:
+        spec = importlib.util.find_spec("sumo")
+    except (ImportError, ValueError):
+        spec = None
     if spec is not None and spec.origin:
         home = Path(spec.origin).parent
         if (home / "data" / "emissions").is_dir():

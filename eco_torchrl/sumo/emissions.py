@@ -54,28 +54,39 @@ def fuel_rates_many(v, a, classes, workdir: str | Path | None = None, progress: 
     binary = driving_cycle_binary()
     out_rates = {}
     with tempfile.TemporaryDirectory(dir=workdir) as tmp:
-        tl, out = Path(tmp) / "timeline.csv", Path(tmp) / "out.csv"
+        tl = Path(tmp) / "timeline.csv"
         # time = row index: with the acceleration given, SUMO reads it only to label the output rows
         with open(tl, "w") as f:
             f.write("".join(f"{i};{x!r};{y!r}\n" for i, x, y in zip(range(v.size), v.tolist(), a.tolist())))
-        for c in classes:
-            if progress:
-                print(f"[eco_torchrl] SUMO emissionsDrivingCycle -e {c}: {v.size:,} steps", flush=True)
-            out_rates[c] = _run(binary, tl, out, c, v.size)
+        if progress:
+            print(f"[eco_torchrl] SUMO emissionsDrivingCycle -e {', '.join(classes)}: {v.size:,} steps", flush=True)
+        # the classes run side by side (one process each), then are read in order
+        procs = {c: _start(binary, tl, Path(tmp) / f"out{i}.csv", c) for i, c in enumerate(classes)}
+        try:
+            for i, (c, p) in enumerate(procs.items()):
+                out_rates[c] = _collect(p, Path(tmp) / f"out{i}.csv", c, v.size)
+        finally:  # a failed class (or Ctrl-C) leaves no SUMO process behind
+            for p in procs.values():
+                if p.poll() is None:
+                    p.kill()
+                    p.wait()
     return out_rates
 
 
-def _run(binary: Path, tl: Path, out: Path, emission_class: str, n: int) -> np.ndarray:
-    import pandas as pd
-
+def _start(binary: Path, tl: Path, out: Path, emission_class: str) -> subprocess.Popen:
     family = emission_class.split("/", 1)[0]
     cmd = [str(binary), "-t", str(tl), "-e", emission_class, "-o", str(out), "--precision", "6", "-W"]
     if family in ("PHEMlight", "PHEMlight5"):
         cmd += ["--phemlight-path", str(sumo_home() / "data" / "emissions" / family) + "/"]
-    out.unlink(missing_ok=True)
-    p = subprocess.run(cmd, capture_output=True, text=True, env=_env())
+    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_env())
+
+
+def _collect(p: subprocess.Popen, out: Path, emission_class: str, n: int) -> np.ndarray:
+    import pandas as pd
+
+    stdout, stderr = p.communicate()
     if p.returncode != 0 or not out.is_file():
-        msg = (p.stderr or p.stdout).strip().splitlines()
+        msg = (stderr or stdout).strip().splitlines()
         raise SumoError(f"emissionsDrivingCycle -e {emission_class} failed: {msg[-1] if msg else p.returncode}")
     # columns: time;speed;accel;slope;CO;CO2;HC;PM;NOx;fuel;electricity (mg/s, fuel as mass)
     res = pd.read_csv(out, sep=";", header=None).to_numpy(dtype=np.float64)
