@@ -280,6 +280,29 @@ add_checks("env",
            one_of("gap_update", "trapezoid", "forward"),
            number("num_envs", ge=1, integer=True), number("eval_batch", ge=1, integer=True))
 add_checks("idm", *(number(k) for k in IDMConfig.__dataclass_fields__), Check("", _idm_params))
+def _fuel_model_names(v, node, group):
+    from .physics.fuel_models import FuelModelError, fuel_model
+
+    if v is None:
+        return None
+    if isinstance(v, str) or not all(isinstance(n, str) for n in v):
+        return f"must be a list of fuel model names, got {v!r}"
+    try:
+        for n in v:
+            fuel_model(n)
+    except FuelModelError as e:
+        return str(e)
+    return None
+
+
+def _reward_fuel_model(v, node, group):
+    from .physics.fuel_models import REWARD_FUEL_MODELS
+
+    return None if v in REWARD_FUEL_MODELS else f"must be one of {', '.join(REWARD_FUEL_MODELS)}, got {v!r}"
+
+
+add_checks("reward", Check("fuel_model", _reward_fuel_model))
+add_checks("", Check("fuel_models", _fuel_model_names))
 add_checks("safety",
            flag("enabled"), number("leader_decel", gt=0), number("reaction_time", ge=0),
            number("standstill_gap", ge=0), one_of("buffer_action", "applied", "policy"), number("penalty", ge=0))
