@@ -42,6 +42,13 @@ def compare_models(cfg: DictConfig, splits, es, baselines: list[str], checkpoint
         if (tcfg.env.a_min, tcfg.env.a_max) != (cfg.env.a_min, cfg.env.a_max):
             print(f"[eco_torchrl] note: the policy was trained with action bounds [{tcfg.env.a_min}, {tcfg.env.a_max}]")
         trajs["ecofollower"] = evaluate_policy(actor, es, cfg.env, cfg.reward, loc, scale, safety=safety)
+    if cfg.get("oracle"):  # a fuel-optimal oracle run (python -m eco_torchrl.oracle), replayed through the env
+        from .oracle.trajectories import OracleFileError, oracle_trajectories
+
+        try:
+            trajs["oracle"] = oracle_trajectories(cfg.oracle, es, cfg.env, cfg.reward)
+        except OracleFileError as e:
+            fail(f"oracle: {e}")
     return evaluate_trajectories(trajs, cfg.env, es, splits.data, splits.split)
 
 

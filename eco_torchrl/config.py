@@ -10,6 +10,7 @@ from typing import Optional
 from hydra.core.config_store import ConfigStore
 
 from .env.reward import RewardParams as RewardConfig
+from .oracle.problem import OracleParams as OracleConfig
 from .physics.idm import IDMParams as IDMConfig
 from .physics.safety import SafetyParams as SafetyConfig
 
@@ -101,13 +102,22 @@ class TrainConfig(_Common):
 class EvalConfig(_Common):
     policy: str = "all"  # human | idm | all | checkpoint
     checkpoint: Optional[str] = None
+    oracle: Optional[str] = None  # an oracle run dir (python -m eco_torchrl.oracle): adds its row
     split: str = "test"
+
+
+@dataclass
+class OracleAppConfig(_Common):
+    oracle: OracleConfig = field(default_factory=OracleConfig)
+    split: str = "test"
+    threads: int = 1
 
 
 def register() -> None:
     cs = ConfigStore.instance()
     cs.store(name="train_schema", node=TrainConfig)
     cs.store(name="eval_schema", node=EvalConfig)
+    cs.store(name="oracle_schema", node=OracleAppConfig)
 
 
 register()

@@ -53,8 +53,18 @@ def metrics_of(traj: dict[str, torch.Tensor], env_cfg) -> dict[str, float]:
 def evaluate_trajectories(trajs: dict[str, dict], env_cfg, es: EventSet, data: str, split: str) -> dict:
     """``trajs`` maps model name -> trajectories on ``es``; must include ``human``."""
     models = {name: metrics_of(t, env_cfg) for name, t in trajs.items()}
-    models = compare_to_reference(models, "human")
+    models = with_oracle_share(compare_to_reference(models, "human"))
     return {"data": data, "split": split, "n_events": len(es), "n_steps": es.n_steps, "models": models}
+
+
+def with_oracle_share(models: dict[str, dict]) -> dict[str, dict]:
+    """With an ``oracle`` row: every row's fuel_saving_share_of_oracle = its fuel saving vs the
+    humans divided by the oracle's (same events, same steps)."""
+    if "oracle" not in models:
+        return models
+    ref = models["oracle"]["fuel_saving_vs_human_pct"]
+    return {k: {**m, "fuel_saving_share_of_oracle": m["fuel_saving_vs_human_pct"] / ref if ref else float("nan")}
+            for k, m in models.items()}
 
 
 COLUMNS = [
@@ -68,6 +78,7 @@ COLUMNS = [
     ("fuel_per_km_ml", "fuel (mL/km)", 1),
     ("fuel_saving_vs_human_pct", "fuel saving vs human (%)", 2),
     ("distance_gap_vs_human_pct", "distance vs human (%)", 2),
+    ("fuel_saving_share_of_oracle", "share of oracle saving", 3),
     ("collisions", "collisions", 0),
 ]
 
@@ -81,17 +92,19 @@ def _fmt(x, nd):
 
 
 def markdown_table(result: dict) -> str:
-    head = "| model | " + " | ".join(c[1] for c in COLUMNS) + " |"
+    has_share = any("fuel_saving_share_of_oracle" in m for m in result["models"].values())
+    cols = [c for c in COLUMNS if has_share or c[0] != "fuel_saving_share_of_oracle"]
+    head = "| model | " + " | ".join(c[1] for c in cols) + " |"
     lines = [
         f"Data: {result['data']}, split: {result['split']}, {result['n_events']} events, {result.get('n_steps', '?')} steps.",
         "",
         head,
-        "|" + "---|" * (len(COLUMNS) + 1),
+        "|" + "---|" * (len(cols) + 1),
     ]
     for name, m in result["models"].items():
-        lines.append(f"| {name} | " + " | ".join(_fmt(m.get(k), nd) for k, _, nd in COLUMNS) + " |")
+        lines.append(f"| {name} | " + " | ".join(_fmt(m.get(k), nd) for k, _, nd in cols) + " |")
     for name, m in PAPER_TABLE1.items():
-        lines.append(f"| {name} | " + " | ".join(_fmt(m.get(k), nd) for k, _, nd in COLUMNS) + " |")
+        lines.append(f"| {name} | " + " | ".join(_fmt(m.get(k), nd) for k, _, nd in cols) + " |")
     return "\n".join(lines) + "\n"
 
 

@@ -34,6 +34,11 @@ def idm_policy(p: IDMParams = IDMParams()) -> TensorDictModule:
     return TensorDictModule(_IDM(p), in_keys=["observation"], out_keys=["action"])
 
 
+def replay_policy(accel: torch.Tensor, dtype=torch.float32) -> TensorDictModule:
+    """Replays a fixed acceleration plan ``accel`` [N, T] (a_t of event n at step t) of the env's events."""
+    return TensorDictModule(_Replay(accel.to(dtype)), in_keys=["event", "t"], out_keys=["action"])
+
+
 def human_policy(events: EventSet, dt: float = 0.1, dtype=torch.float32) -> TensorDictModule:
     """Replays the recorded follower acceleration (v_{t+1}-v_t)/dt of the env's own events."""
-    return TensorDictModule(_Replay(events.human_accel(dt).to(dtype)), in_keys=["event", "t"], out_keys=["action"])
+    return replay_policy(events.human_accel(dt), dtype)

@@ -12,15 +12,17 @@ def step_kinematics(
     a: torch.Tensor,
     v_lead_next: torch.Tensor,
     dt: float = 0.1,
-    v_min: float = 0.0,
+    v_min: float | None = 0.0,
     gap_update: str = "trapezoid",
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """One step: v' = max(v + a dt, v_min); rel' = v_lead' - v'; gap' from rel and rel'.
 
     ``gap_update="trapezoid"`` (the paper): gap' = gap + dt (rel + rel') / 2.
     ``gap_update="forward"`` (the convention the NGSIM files follow): gap' = gap + dt rel'.
+    ``v_min=None``: no floor; then only + - * are used, so the same update also runs on CasADi
+    symbols (the oracle's NLP, which enforces v' >= v_min as a constraint instead).
     """
-    v_next = (v + a * dt).clamp_min(v_min)
+    v_next = v + a * dt if v_min is None else (v + a * dt).clamp_min(v_min)
     rel_next = v_lead_next - v_next
     if gap_update == "trapezoid":
         gap_next = gap + 0.5 * dt * (rel + rel_next)

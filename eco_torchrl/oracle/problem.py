@@ -1,0 +1,261 @@
+"""The fuel-optimal follower problem (the oracle), shared by the IPOPT and the torch solver.
+
+For one event of L recorded states (t = 0..L-1) with the lead's whole trajectory known, choose
+a_0..a_{L-2} minimising  sum_t VT-Micro(v_t, clip(a_t, fuel_a_min, fuel_a_max)) dt  subject to
+
+- the env's update (``physics.step_kinematics``, with the event's lead jumps added to the gap)
+  and its speed floor: v_{t+1} = v_t + a_t dt >= v_min (so the env's max(., v_min) never acts);
+- the action bounds env.a_min <= a_t <= env.a_max;
+- a jerk bound |a_t - a_{t-1}| <= jerk_max dt for t = 1..L-2 (the steps the jerk metric reads);
+- no collision (gap_t >= 0) and the gap rule gap_t >= g_req(v_t, v_lead_t) for t = 1..L-1:
+  ``gap_rule=safety``: the safety layer's ``physics.safety.required_gap`` (cfg.safety's params);
+  ``gap_rule=headway``: s0 + h_min v;
+- the end position: the follower's distance (the metrics' trapezoid of speeds) at least the
+  human's minus ``end_margin_m``, so that falling behind cannot save fuel.
+
+Feasibility: a recorded state can already break the gap rule (human gaps go down to 0.07 m,
+cut-ins), and a human who ends closer than the rule allows makes the end position and the rule
+incompatible.  The gap rule therefore carries a slack s_t >= 0 with an exact L1 penalty
+(``slack_penalty`` mL per m and step, far above the fuel value of a metre of gap): the slack is
+zero wherever the rule can be met, and the relaxation is reported per event.  Collision,
+bounds, jerk and end position stay hard.
+
+Smooth model for the solvers only: clip(a, fuel_a_min, .) becomes a softplus of width
+``fuel_blend`` and VT-Micro's switch of polynomials at a = 0 (a small jump) a tanh blend of the
+two exponents of the same width.  (The usual relaxation u >= a, u >= fuel_a_min is not valid
+here: VT-Micro *decreases* in a below about -1.25 m/s^2 at I-80 speeds, see
+``non_monotone_region``; a solver would then pick u > a and under-count fuel.)  The reported fuel is always the exact env/metrics value, from replaying
+the oracle's accelerations through the env.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from ..physics.fuel import MS_TO_KMH, VT_MICRO_NEG, VT_MICRO_POS, vt_micro_fuel_rate
+from ..physics.kinematics import step_kinematics
+from ..physics.metrics import step_masks
+from ..physics.safety import SafetyParams, required_gap
+
+
+@dataclass
+class OracleParams:
+    """The ``oracle`` config node (conf/oracle.yaml)."""
+
+    gap_rule: str = "safety"  # safety (physics.safety.required_gap) | headway (s0 + h_min v)
+    s0: float = 2.0  # m, headway rule only
+    h_min: float = 1.0  # s, headway rule only
+    jerk_max: float = 2.5  # m/s^3
+    end_margin_m: float = 0.0  # m the follower may end behind the human
+    slack_penalty: float = 100.0  # mL per m and step of gap-rule relaxation
+    fuel_blend: float = 0.05  # m/s^2, tanh width between VT-Micro's a>=0 and a<0 polynomials (solvers only)
+    solver: str = "ipopt"  # ipopt | torch
+    n_jobs: int = 2  # IPOPT: joblib processes
+    max_iter: int = 3000  # IPOPT iterations per event
+    tol: float = 1e-8  # IPOPT tolerance
+    compare_events: int = 20  # solve the first k events with the other solver too and report the difference
+    torch_outer: int = 10  # torch solver: augmented-Lagrangian rounds
+    torch_inner: int = 300  # L-BFGS iterations per round
+    torch_rho: float = 100.0  # initial penalty weight
+    check_tol: float = 1e-3  # constraint tolerance of the replay check (the env runs in float32)
+
+    def validate(self) -> None:
+        if self.gap_rule not in ("safety", "headway"):
+            raise ValueError(f"gap_rule: must be 'safety' or 'headway', got {self.gap_rule!r}")
+        if self.solver not in ("ipopt", "torch"):
+            raise ValueError(f"solver: must be 'ipopt' or 'torch', got {self.solver!r}")
+        for k in ("jerk_max", "slack_penalty", "fuel_blend", "tol", "torch_rho", "check_tol"):
+            if not getattr(self, k) > 0:
+                raise ValueError(f"{k}: must be > 0, got {getattr(self, k)}")
+        for k in ("s0", "h_min", "end_margin_m"):
+            if getattr(self, k) < 0:
+                raise ValueError(f"{k}: must be >= 0, got {getattr(self, k)}")
+        for k in ("n_jobs", "max_iter", "torch_outer", "torch_inner"):
+            if getattr(self, k) < 1:
+                raise ValueError(f"{k}: must be >= 1, got {getattr(self, k)}")
+        if self.compare_events < 0:
+            raise ValueError(f"compare_events: must be >= 0, got {self.compare_events}")
+
+    @classmethod
+    def from_cfg(cls, cfg) -> "OracleParams":
+        p = cls(**{k: cfg[k] for k in cls.__dataclass_fields__ if k in cfg})
+        p.validate()
+        return p
+
+
+@dataclass
+class Rules:
+    """Everything a solution is held to: the env's settings, the gap rule, the oracle's bounds."""
+
+    dt: float
+    a_min: float
+    a_max: float
+    v_min: float
+    gap_update: str
+    fuel_a_min: float
+    fuel_a_max: float
+    a_emergency: float
+    safety: SafetyParams
+    p: OracleParams
+
+    @classmethod
+    def from_cfg(cls, env_cfg, safety_cfg, p: OracleParams) -> "Rules":
+        sp = SafetyParams(**{k: safety_cfg[k] for k in SafetyParams.__dataclass_fields__ if k in safety_cfg}) \
+            if safety_cfg is not None else SafetyParams()
+        return cls(float(env_cfg.dt), float(env_cfg.a_min), float(env_cfg.a_max), float(env_cfg.v_min),
+                   str(env_cfg.gap_update), float(env_cfg.fuel_a_min), float(env_cfg.fuel_a_max),
+                   float(env_cfg.get("a_emergency", -8.0)), sp, p)
+
+    def required_gap(self, v, v_lead):
+        """The gap rule's smallest gap (m); only + - * /, so it runs on tensors and CasADi symbols."""
+        if self.p.gap_rule == "headway":
+            return self.p.s0 + self.p.h_min * v
+        return required_gap(v, v_lead, self.safety, self.a_emergency, self.dt, self.gap_update)
+
+    def gap_step(self, v, rel, a, v_lead_next):
+        """Gap increment of one env step (without lead jumps): ``step_kinematics`` from gap 0, no floor."""
+        _, dgap, _ = step_kinematics(v, 0.0 * v, rel, a, v_lead_next, self.dt, None, self.gap_update)
+        return dgap
+
+
+def _poly(K, V, A):
+    """sum_ij K_ij V^i A^j by Horner (plain + and *: tensors or CasADi symbols)."""
+    out = 0.0
+    for i in (3, 2, 1, 0):
+        row = ((K[i][3] * A + K[i][2]) * A + K[i][1]) * A + K[i][0]
+        out = out * V + row
+    return out
+
+
+class TorchOps:
+    exp, tanh = staticmethod(torch.exp), staticmethod(torch.tanh)
+
+    @staticmethod
+    def softplus(x):
+        return torch.nn.functional.softplus(x)
+
+
+class CasadiOps:
+    @staticmethod
+    def exp(x):
+        import casadi as ca
+
+        return ca.exp(x)
+
+    @staticmethod
+    def tanh(x):
+        import casadi as ca
+
+        return ca.tanh(x)
+
+    @staticmethod
+    def softplus(x):  # log(1 + e^x) without overflow
+        import casadi as ca
+
+        return ca.fmax(x, 0) + ca.log1p(ca.exp(-ca.fabs(x)))
+
+
+def smooth_fuel_rate(v, a, a_lo: float, width: float, ops=TorchOps):
+    """VT-Micro (mL/s) at clip(a, a_lo, .) made smooth for the solvers: the clip becomes
+    a_lo + width softplus((a - a_lo)/width) and the a>=0 / a<0 polynomials are blended by
+    tanh(u/width).  ``ops``: TorchOps or CasadiOps.  The caller keeps a <= fuel_a_max."""
+    u = a_lo + width * ops.softplus((a - a_lo) / width)
+    V, A = v * MS_TO_KMH, u * MS_TO_KMH
+    s = 0.5 * (1.0 + ops.tanh(u / width))
+    return 1000.0 * ops.exp(s * _poly(VT_MICRO_POS, V, A) + (1.0 - s) * _poly(VT_MICRO_NEG, V, A))
+
+
+def non_monotone_region(a_lo: float, a_hi: float, v_lo: float = 4.0, v_hi: float = 40.0) -> dict:
+    """Where the exact VT-Micro *decreases* in a on the clip range (grid 0.5 m/s x 0.005 m/s^2,
+    the switch at a = 0 left out): the largest such a < 0 and the smallest a > 0 over the speeds.
+    (On I-80 speeds the model falls with a below about -1.25 m/s^2, so the usual u >= a
+    relaxation of the clip would be wrong: the solvers use a smooth clip instead.)"""
+    v = torch.arange(v_lo, v_hi + 1e-9, 0.5, dtype=torch.float64)[:, None]
+    a = torch.arange(a_lo, a_hi + 1e-9, 0.005, dtype=torch.float64)[None, :].expand(v.shape[0], -1)
+    f = vt_micro_fuel_rate(v, a, a_lo, max(a_hi, 0.0))
+    dec = (f[:, 1:] < f[:, :-1]) & ((a[:, :-1] > 0.01) | (a[:, 1:] < -0.01))
+    am = a[:, :-1][dec]
+    neg, pos = am[am < 0], am[am > 0]
+    return {"decreasing_up_to_a": float(neg.max() + 0.005) if neg.numel() else None,
+            "decreasing_from_a": float(pos.min()) if pos.numel() else None}
+
+
+@dataclass
+class EventProblem:
+    """One event's data, numpy float64 (what a joblib worker receives)."""
+
+    index: int
+    name: str
+    v0: float
+    gap0: float
+    v_lead: np.ndarray  # [L]
+    jump: np.ndarray  # [L], lead jump added to the gap at step t
+    a_init: float  # the recorded a_{-1} (the env's a_prev at t = 0; the jerk metric ignores t = 0)
+    human_dist: float  # m, trapezoid of the recorded speeds
+    human_accel: np.ndarray  # [L-1], a feasible-ish starting point
+
+    @property
+    def L(self) -> int:
+        return len(self.v_lead)
+
+
+def event_problems(es, dt: float) -> list[EventProblem]:
+    td = es.td
+    acc = es.human_accel(dt)
+    out = []
+    for i, L in enumerate(es.length.tolist()):
+        v = td["v"][i, :L].double().numpy()
+        out.append(EventProblem(
+            i, es.names[i], float(v[0]), float(td["gap"][i, 0]), td["v_lead"][i, :L].double().numpy().copy(),
+            td["lead_jump"][i, :L].double().numpy().copy(), float(acc[i, 0]),
+            float((0.5 * dt * (v[:-1] + v[1:])).sum()), acc[i, : L - 1].double().numpy().copy(),
+        ))
+    return out
+
+
+def human_distance(es, dt: float) -> torch.Tensor:
+    """[N] m: the metrics' trapezoid of the recorded speeds."""
+    v = es.td["v"].double()
+    _, step_m, _ = step_masks(es.length, v.shape[1])
+    return (0.5 * dt * (v[:, :-1] + v[:, 1:]) * step_m[:, :-1]).sum(1)
+
+
+@torch.no_grad()
+def check_trajectories(traj: dict, plan_accel: torch.Tensor, es, rules: Rules) -> dict[str, torch.Tensor]:
+    """Per-event constraint check of a trajectory the env produced (``env.recorded``) from the plan
+    ``plan_accel`` [N, T]: each entry [N] is the largest violation (0 = met), in the constraint's
+    unit.  ``gap_rule_m`` is the relaxation the rule needed (allowed, reported); the others are hard."""
+    v, gap, acc = (traj[k].double() for k in ("v", "gap", "accel"))
+    length = traj["length"]
+    T = v.shape[1]
+    state_m, step_m, jerk_m = step_masks(length, T)
+    later = state_m.clone()
+    later[:, 0] = False  # the initial state is the record's
+    vl = es.td["v_lead"][:, :T].double()
+    plan = plan_accel[:, :T].double()
+    z = torch.zeros_like(v)
+
+    def worst(x, m):
+        return torch.where(m, x, z).clamp_min(0).amax(1)
+
+    jerk = torch.zeros_like(acc)
+    jerk[:, 1:] = (acc[:, 1:] - acc[:, :-1]).abs() / rules.dt
+    dist = (0.5 * rules.dt * (v[:, :-1] + v[:, 1:]) * step_m[:, :-1]).sum(1)
+    return {
+        "accel_bounds": worst(torch.maximum(rules.a_min - plan, plan - rules.a_max), step_m),
+        "replay_deviation": worst((plan - acc).abs(), step_m),  # the env clamped or floored the plan
+        "speed_floor": worst(rules.v_min - v, later),
+        "jerk": worst(jerk - rules.p.jerk_max, jerk_m),
+        "collision": worst(-gap, later),
+        "gap_rule_m": worst(rules.required_gap(v, vl) - gap, later),
+        "end_position_m": (human_distance(es, rules.dt)[: len(dist)] - rules.p.end_margin_m - dist).clamp_min(0),
+    }
+
+
+def exact_fuel_ml(v: np.ndarray, a: np.ndarray, rules: Rules) -> float:
+    """Exact VT-Micro fuel (mL) of a plan, as the metrics count it."""
+    f = vt_micro_fuel_rate(torch.as_tensor(v[:-1]), torch.as_tensor(a), rules.fuel_a_min, rules.fuel_a_max)
+    return float(f.sum()) * rules.dt

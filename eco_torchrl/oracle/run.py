@@ -1,0 +1,210 @@
+"""``python -m eco_torchrl.oracle``: solve, replay through the env, check, write the run dir."""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import torch
+
+from ..physics.fuel import vt_micro_fuel_rate
+from ..physics.metrics import step_masks
+from . import trajectories as tj
+from .problem import OracleParams, Rules, check_trajectories, event_problems, non_monotone_region
+
+HARD = ("accel_bounds", "replay_deviation", "speed_floor", "jerk", "collision", "end_position_m")
+# what a per-event result depends on (not n_jobs, compare_events, check_tol): the resume key
+_SOLVER_KEYS = {"ipopt": ("max_iter", "tol"), "torch": ("torch_outer", "torch_inner", "torch_rho")}
+_PROBLEM_KEYS = ("gap_rule", "s0", "h_min", "jerk_max", "end_margin_m", "slack_penalty", "fuel_blend")
+
+
+def fingerprint(rules: Rules, solver: str) -> str:
+    d = {k: v for k, v in asdict(rules).items() if k != "p"}
+    d.update({k: getattr(rules.p, k) for k in _PROBLEM_KEYS + _SOLVER_KEYS[solver]})
+    d["solver"] = solver
+    return json.dumps(d, sort_keys=True, default=str)
+
+
+def event_fuel_ml(traj: dict, rules: Rules) -> torch.Tensor:
+    """[N] exact fuel (mL) of each event of a replayed trajectory, as the metrics count it."""
+    _, step_m, _ = step_masks(traj["length"], traj["v"].shape[1])
+    f = vt_micro_fuel_rate(traj["v"].double(), traj["accel"].double(), rules.fuel_a_min, rules.fuel_a_max)
+    return (f * step_m).sum(1) * rules.dt
+
+
+def _pad(results: list[dict], N: int, T: int) -> torch.Tensor:
+    A = torch.zeros(N, T, dtype=torch.float64)
+    for r in results:
+        a = torch.as_tensor(r["accel"], dtype=torch.float64)
+        A[r["index"], : a.numel()] = a
+    return A
+
+
+def solve_ipopt(problems, rules: Rules, n_jobs: int, cache: Path | None, log=print) -> list[dict]:
+    """IPOPT over the events (joblib); per-event results go to ``cache`` as they finish, and an
+    interrupted run started again on the same run dir reuses them."""
+    from .casadi_solver import solve_events
+
+    key = fingerprint(rules, "ipopt")
+    done: dict[int, dict] = {}
+    if cache is not None:
+        cache.mkdir(parents=True, exist_ok=True)
+        for f in cache.glob("*.pt"):
+            r = torch.load(f, weights_only=True)
+            if r.get("key") == key and r["index"] < len(problems) and r["name"] == problems[r["index"]].name:
+                done[r["index"]] = r
+        if done:
+            log(f"[oracle] resuming: {len(done)} of {len(problems)} events already solved in {cache}")
+    todo = [pb for pb in problems if pb.index not in done]
+    t0, n = time.perf_counter(), [len(done), 0]
+
+    def on_result(r):
+        if cache is not None:
+            rr = dict(r, key=key, accel=torch.as_tensor(r["accel"]))
+            tmp = cache / f"{r['index']:05d}.tmp"
+            torch.save(rr, tmp)
+            tmp.replace(cache / f"{r['index']:05d}.pt")
+        n[0] += 1
+        n[1] += not r["converged"]
+        if n[0] % 20 == 0 or n[0] == len(problems):
+            el = time.perf_counter() - t0
+            log(f"[oracle] ipopt {n[0]}/{len(problems)} events, {el:.1f} s, not converged {n[1]}")
+
+    new = solve_events(todo, rules, n_jobs, on_result) if todo else []
+    return sorted(list(done.values()) + new, key=lambda r: r["index"])
+
+
+def solve(es, rules: Rules, solver: str, n_jobs: int, cache: Path | None = None, log=print) -> dict:
+    """Plan ``accel`` [N, T], per-event ``converged``/``iterations``/``status``/``relaxed_max_m``, time."""
+    t0 = time.perf_counter()
+    N, T = es.td["v"].shape
+    if solver == "ipopt":
+        res = solve_ipopt(event_problems(es, rules.dt), rules, n_jobs, cache, log)
+        out = {"accel": _pad(res, N, T), "converged": torch.tensor([r["converged"] for r in res]),
+               "iterations": [r["iterations"] for r in res], "status": [r["status"] for r in res],
+               "relaxed_max_m": torch.tensor([max(r["relaxed_max_m"], 0.0) for r in res]),
+               "relaxed_steps": [r["relaxed_steps"] for r in res]}
+    else:
+        from .torch_solver import solve_batch
+
+        r = solve_batch(es, rules, log=log)
+        conv = r["max_violation"] <= rules.p.check_tol
+        out = {"accel": r["accel"], "converged": conv, "iterations": [rules.p.torch_outer * rules.p.torch_inner] * N,
+               "status": ["feasible" if c else "violated" for c in conv.tolist()],
+               "relaxed_max_m": r["relaxed_max_m"], "relaxed_steps": None}
+    out["solve_s"] = time.perf_counter() - t0
+    return out
+
+
+def summarize_checks(chk: dict[str, torch.Tensor], tol: float) -> dict:
+    return {k: {"events_violated": int((x > tol).sum()), "max": float(x.max())} for k, x in chk.items()}
+
+
+def compare_solvers(es, rules: Rules, main: dict, main_solver: str, k: int, env_cfg, log=print) -> dict:
+    """Solve the first ``k`` events with the other solver; both replayed through the env."""
+    sub = es.subset(range(k))
+    other = "torch" if main_solver == "ipopt" else "ipopt"
+    o = solve(sub, rules, other, 1, None, log=None)
+    T = sub.td["v"].shape[1]
+    tr_main = tj.replay(sub, main["accel"][:k, :T], env_cfg)
+    tr_other = tj.replay(sub, o["accel"], env_cfg)
+    f_main, f_other = event_fuel_ml(tr_main, rules), event_fuel_ml(tr_other, rules)
+    fi, ft = (f_main, f_other) if main_solver == "ipopt" else (f_other, f_main)
+    d = 100.0 * (ft / fi - 1.0)
+    ci = check_trajectories(tr_main if main_solver == "ipopt" else tr_other,
+                            main["accel"][:k, :T] if main_solver == "ipopt" else o["accel"], sub, rules)
+    ct = check_trajectories(tr_other if main_solver == "ipopt" else tr_main,
+                            o["accel"] if main_solver == "ipopt" else main["accel"][:k, :T], sub, rules)
+    hard = lambda c: float(torch.stack([c[h] for h in HARD]).max())  # noqa: E731
+    res = {
+        "events": k, "other_solver": other, "other_solve_s": round(o["solve_s"], 3),
+        "fuel_torch_vs_ipopt_pct_mean": float(d.mean()), "fuel_torch_vs_ipopt_pct_max": float(d.max()),
+        "fuel_torch_vs_ipopt_pct_min": float(d.min()),
+        "fuel_total_torch_vs_ipopt_pct": float(100.0 * (ft.sum() / fi.sum() - 1.0)),
+        "ipopt_max_hard_violation": hard(ci), "torch_max_hard_violation": hard(ct),
+        "ipopt_relaxed_max_m": float(ci["gap_rule_m"].max()), "torch_relaxed_max_m": float(ct["gap_rule_m"].max()),
+        "per_event_fuel_torch_vs_ipopt_pct": [round(float(x), 3) for x in d],
+    }
+    log(f"[oracle] solver check on {k} events: torch fuel vs IPOPT {res['fuel_torch_vs_ipopt_pct_mean']:+.2f} % "
+        f"mean (min {res['fuel_torch_vs_ipopt_pct_min']:+.2f}, max {res['fuel_torch_vs_ipopt_pct_max']:+.2f}), "
+        f"total {res['fuel_total_torch_vs_ipopt_pct']:+.2f} %; hard violations ipopt "
+        f"{res['ipopt_max_hard_violation']:.1e}, torch {res['torch_max_hard_violation']:.1e}")
+    return res
+
+
+def run(cfg, out: Path, log=print) -> dict:
+    from omegaconf import OmegaConf
+
+    from ..apps import fail
+    from ..data import DataError, build_splits
+    from ..env.safety import safety_params
+    from ..evaluation import evaluate_trajectories, markdown_table, model_trajectories, write_outputs
+    from ..physics import IDMParams
+
+    if cfg.threads:
+        torch.set_num_threads(int(cfg.threads))
+    try:
+        p = OracleParams.from_cfg(cfg.oracle)
+    except ValueError as e:
+        fail(f"oracle.{e}")
+    if cfg.env.a_max > cfg.env.fuel_a_max:
+        fail(f"oracle: env.a_max ({cfg.env.a_max}) above env.fuel_a_max ({cfg.env.fuel_a_max}) is not supported")
+    try:
+        splits = build_splits(cfg.data)
+        es = splits.get(cfg.split)
+    except DataError as e:
+        fail(str(e))
+    rules = Rules.from_cfg(cfg.env, cfg.safety, p)
+    log(f"[oracle] {splits.describe()}; solving '{cfg.split}' ({len(es)} events, {es.n_steps} steps) with "
+        f"{p.solver}, gap rule {p.gap_rule}, jerk <= {p.jerk_max} m/s^3, n_jobs {p.n_jobs}")
+    sol = solve(es, rules, p.solver, p.n_jobs, out / "events", log)
+    traj = tj.replay(es, sol["accel"], cfg.env, cfg.reward)
+    chk = check_trajectories(traj, sol["accel"], es, rules)
+    fuel_ml = event_fuel_ml(traj, rules)
+    safety = safety_params(cfg.get("safety"))
+    trajs = {name: model_trajectories(name, es, cfg.env, cfg.reward, IDMParams(**cfg.idm), safety=safety)
+             for name in ("human", "idm")}
+    trajs["oracle"] = traj
+    result = evaluate_trajectories(trajs, cfg.env, es, splits.data, f"{splits.split}/{cfg.split}")
+    hard_viol = torch.stack([chk[h] for h in HARD]).amax(0)
+    relaxed = chk["gap_rule_m"]
+    block = {
+        "solver": p.solver, "params": asdict(p), "rules": {k: v for k, v in asdict(rules).items() if k != "p"},
+        "n_events": len(es), "n_converged": int(sol["converged"].sum()),
+        "not_converged": [es.names[i] for i in (~sol["converged"]).nonzero().flatten().tolist()],
+        "iterations_median": float(torch.tensor(sol["iterations"], dtype=torch.float64).median()),
+        "iterations_max": int(max(sol["iterations"])),
+        "events_relaxed": int((relaxed > 1e-3).sum()), "relaxed_max_m": float(relaxed.max()),
+        "events_hard_violated": int((hard_viol > p.check_tol).sum()), "check_tol": p.check_tol,
+        "checks": summarize_checks(chk, p.check_tol),
+        "vt_micro_non_monotone": non_monotone_region(rules.fuel_a_min, rules.a_max),
+        "per_event": [
+            {"name": es.names[i], "converged": bool(sol["converged"][i]), "status": sol["status"][i],
+             "iterations": int(sol["iterations"][i]), "fuel_ml": round(float(fuel_ml[i]), 4),
+             "relaxed_max_m": round(float(relaxed[i]), 4), "hard_violation": float(hard_viol[i])}
+            for i in range(len(es))
+        ],
+    }
+    if p.compare_events:
+        block["solver_check"] = compare_solvers(es, rules, sol, p.solver, min(p.compare_events, len(es)), cfg.env, log)
+        timing_other = block["solver_check"].pop("other_solve_s")
+    result["oracle"] = block
+    tj.save(out / tj.FILE, names=es.names, data=splits.data, split=f"{splits.split}/{cfg.split}",
+            accel=sol["accel"], length=es.length, converged=sol["converged"], env_cfg=cfg.env,
+            config_yaml=OmegaConf.to_yaml(cfg, resolve=True))
+    path = write_outputs(out, result)
+    timing = {"solver": p.solver, "n_jobs": p.n_jobs, "events": len(es), "solve_s": round(sol["solve_s"], 3)}
+    if p.compare_events:
+        timing[f"{block['solver_check']['other_solver']}_on_{block['solver_check']['events']}_events_s"] = timing_other
+    (out / "timing.json").write_text(json.dumps(timing, indent=2))  # timings stay out of metrics.json
+    log(markdown_table(result))
+    m = result["models"]["oracle"]
+    log(f"[oracle] solved {len(es)} events in {sol['solve_s']:.1f} s ({p.solver}, n_jobs {p.n_jobs}); converged "
+        f"{block['n_converged']}/{len(es)}; events with a hard violation > {p.check_tol}: {block['events_hard_violated']}; "
+        f"gap rule relaxed in {block['events_relaxed']} events (max {block['relaxed_max_m']:.3f} m)")
+    log(f"[oracle] fuel saving vs human {m['fuel_saving_vs_human_pct']:.2f} %, {m['fuel_per_km_ml']:.1f} mL/km, "
+        f"distance vs human {m['distance_gap_vs_human_pct']:+.2f} %")
+    log(f"[oracle] wrote {path}, table.md, timing.json and {out / tj.FILE}")
+    return result

@@ -1,0 +1,91 @@
+"""The oracle for all events at once: an augmented Lagrangian with L-BFGS over the differentiable
+torch simulator (the same ``step_kinematics`` gap update and a smooth VT-Micro, see ``problem``).
+
+Decision variable: the padded plan a [N, T-1], minimised by L-BFGS (strong Wolfe line search)
+in each augmented-Lagrangian round.  v and gap follow from a by cumulative sums of the env's update (no speed floor: it is
+a constraint, as in the NLP).  Hard constraints (action bounds, speed floor, jerk, collision, end position) get
+multipliers and a quadratic penalty; the gap rule keeps the NLP's exact L1 penalty (its slack).
+"""
+
+from __future__ import annotations
+
+import time
+
+import torch
+
+from .problem import Rules, human_distance, smooth_fuel_rate
+
+
+def _simulate(a, v0, gap0, vl, jump, rules: Rules):
+    dt = rules.dt
+    v = torch.cat([v0[:, None], v0[:, None] + dt * torch.cumsum(a, 1)], 1)
+    rel = vl - v
+    dg = rules.gap_step(v[:, :-1], rel[:, :-1], a, vl[:, 1:]) + jump[:, 1:]
+    gap = torch.cat([gap0[:, None], gap0[:, None] + torch.cumsum(dg, 1)], 1)
+    return v, gap
+
+
+def solve_batch(es, rules: Rules, a_init: torch.Tensor | None = None, log=print) -> dict:
+    """Solve every event of ``es``; returns ``accel`` [N, T] (0 past each event's last step), the
+    per-event largest hard-constraint violation of the solver's own model, the relaxation and time."""
+    p, dt = rules.p, rules.dt
+    t0 = time.perf_counter()
+    td = es.td
+    f = dict(dtype=torch.float64)
+    vl, jump = td["v_lead"].to(**f), td["lead_jump"].to(**f)
+    N, T = vl.shape
+    L = es.length
+    idx = torch.arange(T - 1)[None, :]
+    step_m = (idx < (L[:, None] - 1)).to(**f)  # a_t, t = 0..L-2
+    state_m = step_m  # states 1..L-1 (aligned with v[:, 1:])
+    jerk_m = ((idx[:, 1:] < (L[:, None] - 1))).to(**f)  # a_t - a_{t-1}, t = 1..L-2
+    v0, gap0 = td["v"][:, 0].to(**f), td["gap"][:, 0].to(**f)
+    d_req = human_distance(es, dt) - p.end_margin_m
+    if a_init is None:  # constant speed: on 20 test events it ends nearer IPOPT than the human's or IDM's plan
+        a_init = torch.zeros(N, T - 1)
+    a = (a_init.to(**f).clamp(rules.a_min, rules.a_max) * step_m).requires_grad_(True)
+    lam = None
+    rho = p.torch_rho
+    J = p.jerk_max * dt
+
+    def terms(a):
+        v, gap = _simulate(a, v0, gap0, vl, jump, rules)
+        fuel = (smooth_fuel_rate(v[:, :-1], a, rules.fuel_a_min, p.fuel_blend) * step_m).sum(1) * dt
+        relax = ((rules.required_gap(v[:, 1:], vl[:, 1:]) - gap[:, 1:]).clamp_min(0) * state_m)
+        da = a[:, 1:] - a[:, :-1]
+        dist = (0.5 * dt * (v[:, :-1] + v[:, 1:]) * step_m).sum(1)
+        cons = torch.cat([
+            (rules.a_min - a) * step_m, (a - rules.a_max) * step_m, (rules.v_min - v[:, 1:]) * state_m, (da - J) * jerk_m, (-da - J) * jerk_m,
+            -gap[:, 1:] * state_m, (d_req - dist)[:, None],
+        ], 1)
+        return fuel, relax, cons
+
+    for k in range(p.torch_outer):
+        opt = torch.optim.LBFGS([a], lr=1.0, max_iter=p.torch_inner, history_size=20,
+                                tolerance_grad=1e-9, tolerance_change=1e-12, line_search_fn="strong_wolfe")
+
+        def closure():
+            nonlocal lam
+            opt.zero_grad()
+            fuel, relax, cons = terms(a)
+            if lam is None:
+                lam = torch.zeros_like(cons).detach()
+            pen = 0.5 * rho * (cons + lam / rho).clamp_min(0).pow(2) - 0.5 * lam.pow(2) / rho
+            loss = fuel.sum() + p.slack_penalty * relax.sum() + pen.sum()
+            loss.backward()
+            return loss
+
+        opt.step(closure)
+        with torch.no_grad():
+            fuel, relax, cons = terms(a)
+            lam = (lam + rho * cons).clamp_min(0)
+            viol = cons.clamp_min(0).amax(1)
+            rho = min(rho * 2.0, 1e4)
+        if log:
+            log(f"  torch solver round {k + 1}/{p.torch_outer}: fuel {float(fuel.sum()) / 1000:.3f} L, "
+                f"max violation {float(viol.max()):.2e}, relaxed events {int((relax.amax(1) > 1e-6).sum())}, "
+                f"{time.perf_counter() - t0:.1f} s")
+    out = torch.zeros(N, T, **f)
+    out[:, : T - 1] = a.detach().clamp(rules.a_min, rules.a_max) * step_m
+    return {"accel": out, "max_violation": viol, "relaxed_max_m": relax.amax(1), "objective_fuel_ml": fuel,
+            "solve_s": time.perf_counter() - t0}
