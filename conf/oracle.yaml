@@ -25,9 +25,10 @@ oracle:
   max_iter: 3000
   tol: 1.0e-8
   compare_events: 20  # solve the first k events with the other solver too, report the difference (0: off)
-  torch_outer: 10
-  torch_inner: 300
+  torch_outer: 6
+  torch_inner: 200
   torch_rho: 100.0
+  torch_coarse: 10 # torch: a first stage with the plan linear between knots this many steps apart (1: off)
   check_tol: 1.0e-3 # tolerance of the constraint check on the env replay (float32)
 
 hydra:

@@ -57,9 +57,10 @@ class OracleParams:
     max_iter: int = 3000  # IPOPT iterations per event
     tol: float = 1e-8  # IPOPT tolerance
     compare_events: int = 20  # solve the first k events with the other solver too and report the difference
-    torch_outer: int = 10  # torch solver: augmented-Lagrangian rounds
-    torch_inner: int = 300  # L-BFGS iterations per round
+    torch_outer: int = 6  # torch solver: augmented-Lagrangian rounds
+    torch_inner: int = 200  # L-BFGS iterations per round
     torch_rho: float = 100.0  # initial penalty weight
+    torch_coarse: int = 10  # first stage: plan linear between knots this many steps apart (1: no coarse stage)
     check_tol: float = 1e-3  # constraint tolerance of the replay check (the env runs in float32)
 
     def validate(self) -> None:
@@ -73,7 +74,7 @@ class OracleParams:
         for k in ("s0", "h_min", "end_margin_m"):
             if getattr(self, k) < 0:
                 raise ValueError(f"{k}: must be >= 0, got {getattr(self, k)}")
-        for k in ("n_jobs", "max_iter", "torch_outer", "torch_inner"):
+        for k in ("n_jobs", "max_iter", "torch_outer", "torch_inner", "torch_coarse"):
             if getattr(self, k) < 1:
                 raise ValueError(f"{k}: must be >= 1, got {getattr(self, k)}")
         if self.compare_events < 0:

@@ -16,7 +16,7 @@ from .problem import OracleParams, Rules, check_trajectories, event_problems, no
 
 HARD = ("accel_bounds", "replay_deviation", "speed_floor", "jerk", "collision", "end_position_m")
 # what a per-event result depends on (not n_jobs, compare_events, check_tol): the resume key
-_SOLVER_KEYS = {"ipopt": ("max_iter", "tol"), "torch": ("torch_outer", "torch_inner", "torch_rho")}
+_SOLVER_KEYS = {"ipopt": ("max_iter", "tol"), "torch": ("torch_outer", "torch_inner", "torch_rho", "torch_coarse")}
 _PROBLEM_KEYS = ("gap_rule", "s0", "h_min", "jerk_max", "end_margin_m", "slack_penalty", "fuel_blend")
 
 
@@ -91,7 +91,7 @@ def solve(es, rules: Rules, solver: str, n_jobs: int, cache: Path | None = None,
 
         r = solve_batch(es, rules, log=log)
         conv = r["max_violation"] <= rules.p.check_tol
-        out = {"accel": r["accel"], "converged": conv, "iterations": [rules.p.torch_outer * rules.p.torch_inner] * N,
+        out = {"accel": r["accel"], "converged": conv, "iterations": [rules.p.torch_outer * rules.p.torch_inner * (1 + (rules.p.torch_coarse > 1))] * N,
                "status": ["feasible" if c else "violated" for c in conv.tolist()],
                "relaxed_max_m": r["relaxed_max_m"], "relaxed_steps": None}
     out["solve_s"] = time.perf_counter() - t0

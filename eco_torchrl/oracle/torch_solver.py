@@ -43,7 +43,7 @@ def solve_batch(es, rules: Rules, a_init: torch.Tensor | None = None, log=print)
     d_req = human_distance(es, dt) - p.end_margin_m
     if a_init is None:  # constant speed: on 20 test events it ends nearer IPOPT than the human's or IDM's plan
         a_init = torch.zeros(N, T - 1)
-    a = (a_init.to(**f).clamp(rules.a_min, rules.a_max) * step_m).requires_grad_(True)
+    a0 = a_init.to(**f).clamp(rules.a_min, rules.a_max) * step_m
     lam = None
     rho = p.torch_rho
     J = p.jerk_max * dt
@@ -55,37 +55,55 @@ def solve_batch(es, rules: Rules, a_init: torch.Tensor | None = None, log=print)
         da = a[:, 1:] - a[:, :-1]
         dist = (0.5 * dt * (v[:, :-1] + v[:, 1:]) * step_m).sum(1)
         cons = torch.cat([
-            (rules.a_min - a) * step_m, (a - rules.a_max) * step_m, (rules.v_min - v[:, 1:]) * state_m, (da - J) * jerk_m, (-da - J) * jerk_m,
-            -gap[:, 1:] * state_m, (d_req - dist)[:, None],
+            (rules.a_min - a) * step_m, (a - rules.a_max) * step_m, (rules.v_min - v[:, 1:]) * state_m,
+            (da - J) * jerk_m, (-da - J) * jerk_m, -gap[:, 1:] * state_m, (d_req - dist)[:, None],
         ], 1)
         return fuel, relax, cons
 
-    for k in range(p.torch_outer):
-        opt = torch.optim.LBFGS([a], lr=1.0, max_iter=p.torch_inner, history_size=20,
-                                tolerance_grad=1e-9, tolerance_change=1e-12, line_search_fn="strong_wolfe")
+    # coarse to fine: first the plan linear between knots every ``torch_coarse`` steps (few, well
+    # conditioned variables), then every step from there; the multipliers carry over
+    K = max(2, -(-(T - 1) // p.torch_coarse) + 1)
+    stages = [("coarse", K)] if p.torch_coarse > 1 else []
+    stages.append(("fine", T - 1))
+    z = None
+    for stage, K in stages:
+        if z is None:  # knots: the initial plan sampled at the knot times
+            pos = torch.linspace(0, T - 2, K).round().long() if K < T - 1 else torch.arange(T - 1)
+            z = a0[:, pos].clone().requires_grad_(True)
+        else:
+            z = expand(z).detach().requires_grad_(True)
 
-        def closure():
-            nonlocal lam
-            opt.zero_grad()
-            fuel, relax, cons = terms(a)
-            if lam is None:
-                lam = torch.zeros_like(cons).detach()
-            pen = 0.5 * rho * (cons + lam / rho).clamp_min(0).pow(2) - 0.5 * lam.pow(2) / rho
-            loss = fuel.sum() + p.slack_penalty * relax.sum() + pen.sum()
-            loss.backward()
-            return loss
+        def expand(z, K=K):
+            if K == T - 1:
+                return z
+            return torch.nn.functional.interpolate(z[:, None], size=T - 1, mode="linear", align_corners=True)[:, 0]
 
-        opt.step(closure)
-        with torch.no_grad():
-            fuel, relax, cons = terms(a)
-            lam = (lam + rho * cons).clamp_min(0)
-            viol = cons.clamp_min(0).amax(1)
-            rho = min(rho * 2.0, 1e4)
-        if log:
-            log(f"  torch solver round {k + 1}/{p.torch_outer}: fuel {float(fuel.sum()) / 1000:.3f} L, "
-                f"max violation {float(viol.max()):.2e}, relaxed events {int((relax.amax(1) > 1e-6).sum())}, "
-                f"{time.perf_counter() - t0:.1f} s")
+        for k in range(p.torch_outer):
+            opt = torch.optim.LBFGS([z], lr=1.0, max_iter=p.torch_inner, history_size=20,
+                                    tolerance_grad=1e-9, tolerance_change=1e-12, line_search_fn="strong_wolfe")
+
+            def closure():
+                nonlocal lam
+                opt.zero_grad()
+                fuel, relax, cons = terms(expand(z) * step_m)
+                if lam is None:
+                    lam = torch.zeros_like(cons).detach()
+                pen = 0.5 * rho * (cons + lam / rho).clamp_min(0).pow(2) - 0.5 * lam.pow(2) / rho
+                loss = fuel.sum() + p.slack_penalty * relax.sum() + pen.sum()
+                loss.backward()
+                return loss
+
+            opt.step(closure)
+            with torch.no_grad():
+                fuel, relax, cons = terms(expand(z) * step_m)
+                lam = (lam + rho * cons).clamp_min(0)
+                viol = cons.clamp_min(0).amax(1)
+                rho = min(rho * 2.0, 1e4)
+            if log:
+                log(f"  torch solver {stage} round {k + 1}/{p.torch_outer}: fuel {float(fuel.sum()) / 1000:.3f} L, "
+                    f"max violation {float(viol.max()):.2e}, relaxed events {int((relax.amax(1) > 1e-6).sum())}, "
+                    f"{time.perf_counter() - t0:.1f} s")
     out = torch.zeros(N, T, **f)
-    out[:, : T - 1] = a.detach().clamp(rules.a_min, rules.a_max) * step_m
+    out[:, : T - 1] = (expand(z).detach() * step_m).clamp(rules.a_min, rules.a_max)
     return {"accel": out, "max_violation": viol, "relaxed_max_m": relax.amax(1), "objective_fuel_ml": fuel,
             "solve_s": time.perf_counter() - t0}
