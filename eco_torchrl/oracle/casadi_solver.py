@@ -69,7 +69,10 @@ def solve_event(pb: EventProblem, rules: Rules, a0: np.ndarray | None = None) ->
     opti.set_initial(s, np.maximum(rules.required_gap(v0[1:], pb.v_lead[1:]) - g0[1:], 0.0))
     opti.solver("ipopt", {"print_time": False},
                 {"print_level": 0, "sb": "yes", "max_iter": int(p.max_iter), "tol": float(p.tol)})
-    opti.solve_limited()
+    try:
+        opti.solve_limited()
+    except RuntimeError:  # IPOPT gave up (e.g. infeasible): reported per event, never hidden
+        pass
     st = opti.stats()
     val = opti.debug.value
     acc = np.asarray(val(a), dtype=np.float64).reshape(-1)

@@ -47,6 +47,7 @@ def solve_ipopt(problems, rules: Rules, n_jobs: int, cache: Path | None, log=pri
     interrupted run started again on the same run dir reuses them."""
     from .casadi_solver import solve_events
 
+    log = log or (lambda *_: None)
     key = fingerprint(rules, "ipopt")
     done: dict[int, dict] = {}
     if cache is not None:

@@ -1,0 +1,216 @@
+"""The fuel-optimal oracle: optimality on a brute-force grid, its constraints, monotonicity in them,
+the two solvers, and the apps (python -m eco_torchrl.oracle, evaluate.py oracle=<dir>)."""
+
+import json
+import numpy as np
+import pytest
+import torch
+
+pytest.importorskip("casadi", reason="the oracle needs casadi (pip install -e '.[oracle]')")
+
+from omegaconf import OmegaConf  # noqa: E402
+
+from eco_torchrl.data.events import from_arrays  # noqa: E402
+from eco_torchrl.oracle import trajectories as tj  # noqa: E402
+from eco_torchrl.oracle.casadi_solver import rollout, solve_event  # noqa: E402
+from eco_torchrl.oracle.problem import (  # noqa: E402
+    OracleParams, Rules, check_trajectories, event_problems, exact_fuel_ml, non_monotone_region)
+from eco_torchrl.oracle.run import HARD, solve  # noqa: E402
+from eco_torchrl.physics import vt_micro_fuel_rate  # noqa: E402
+from eco_torchrl.physics.safety import SafetyParams  # noqa: E402
+
+ENV = OmegaConf.create({"dt": 0.1, "a_min": -2.0, "a_max": 2.0, "a_emergency": -8.0, "v_min": 0.01,
+                        "gap_update": "trapezoid", "fuel_a_min": -1.5, "fuel_a_max": 3.0, "eval_batch": 64})
+SAFETY = OmegaConf.create({k: getattr(SafetyParams(), k) for k in ("leader_decel", "reaction_time", "standstill_gap")})
+
+
+def event(v_lead, v, gap0, dt=0.1):
+    """A (T, 4) event [gap, v, rel, v_lead] under the data's convention gap' = gap + dt rel'."""
+    v_lead, v = np.asarray(v_lead, float), np.asarray(v, float)
+    rel = v_lead - v
+    gap = gap0 + np.concatenate([[0.0], np.cumsum(dt * rel[1:])])
+    return np.stack([gap, v, rel, v_lead], 1)
+
+
+def events(*arrs):
+    return from_arrays(list(arrs), [f"hand[{i}]" for i in range(len(arrs))], "hand-made")
+
+
+def rules(**kw):
+    return Rules.from_cfg(ENV, SAFETY, OracleParams(n_jobs=1, **kw))
+
+
+def brute_force(pb, r: Rules, grid: np.ndarray):
+    """Every acceleration sequence on ``grid``: the lowest exact fuel among those meeting every rule."""
+    n = pb.L - 1
+    A = torch.cartesian_prod(*[torch.as_tensor(grid)] * n).double()
+    dt = r.dt
+    v = torch.cat([torch.full((len(A), 1), pb.v0), pb.v0 + dt * torch.cumsum(A, 1)], 1)
+    vl = torch.as_tensor(pb.v_lead)
+    dg = r.gap_step(v[:, :-1], vl[:-1] - v[:, :-1], A, vl[1:]) + torch.as_tensor(pb.jump[1:])
+    gap = pb.gap0 + torch.cat([torch.zeros(len(A), 1), torch.cumsum(dg, 1)], 1)
+    dist = (0.5 * dt * (v[:, :-1] + v[:, 1:])).sum(1)
+    ok = ((A[:, 1:] - A[:, :-1]).abs() <= r.p.jerk_max * dt + 1e-9).all(1)
+    ok &= (v[:, 1:] >= r.v_min).all(1) & (gap[:, 1:] >= r.required_gap(v[:, 1:], vl[1:])).all(1)
+    ok &= dist >= pb.human_dist - r.p.end_margin_m - 1e-9
+    fuel = (vt_micro_fuel_rate(v[:, :-1], A, r.fuel_a_min, r.fuel_a_max)).sum(1) * dt
+    fuel[~ok] = float("inf")
+    i = int(fuel.argmin())
+    return float(fuel[i]), A[i].numpy()
+
+
+@pytest.mark.parametrize("gap_rule,gap0", [("safety", 7.4), ("headway", 6.6)])
+def test_oracle_matches_brute_force_grid(gap_rule, gap0):
+    # 4 states, 3 accelerations on a 0.02 m/s^2 grid over [-2, 0.4] (121^3 = 1.8M sequences): a
+    # slowing lead close ahead, so that the gap rule binds at the end
+    es = events(event([10.0, 9.7, 9.4, 9.1], [11.0, 10.85, 10.7, 10.55], gap0))
+    r = rules(gap_rule=gap_rule, h_min=0.4, s0=2.0, jerk_max=6.0)
+    pb = event_problems(es, r.dt)[0]
+    res = solve_event(pb, r)
+    assert res["converged"] and res["relaxed_max_m"] < 1e-6
+    best, a_best = brute_force(pb, r, np.round(np.arange(-2.0, 0.4001, 0.02), 10))
+    assert np.isfinite(best)
+    v, g = rollout(pb, res["accel"], r)
+    assert float((g[1:] - r.required_gap(v[1:], pb.v_lead[1:])).min()) < 1e-3  # the rule is active
+    f = exact_fuel_ml(v, res["accel"], r)
+    # the same optimum: within 0.1 % either way (grid step 0.02; the NLP's smooth fuel model)
+    assert abs(f / best - 1) < 1e-3, (f, best, res["accel"], a_best)
+
+
+def _replayed(es, r, solver="ipopt"):
+    sol = solve(es, r, solver, 1, None, log=None)
+    traj = tj.replay(es, sol["accel"], ENV)
+    return sol, traj, check_trajectories(traj, sol["accel"], es, r)
+
+
+def test_oracle_meets_its_constraints_and_reports_relaxation():
+    t = np.arange(150) * 0.1
+    lead = 9 + 2 * np.sin(t / 2.0)  # stop-and-go-ish lead
+    human = np.concatenate([np.full(10, lead[0]), lead[:-10]])  # the lead's speed 1 s later
+    ok = event(lead, human, 20.0)
+    tight = event(lead[:60], human[:60], 0.5)  # starts 0.5 m behind: breaks the rule
+    es = events(ok, tight)
+    r = rules()
+    sol, traj, chk = _replayed(es, r)
+    assert bool(sol["converged"].all())
+    for k in HARD:
+        assert float(chk[k].max()) <= r.p.check_tol, (k, chk[k])
+    assert float(chk["gap_rule_m"][0]) <= r.p.check_tol  # feasible event: never relaxed
+    assert float(chk["gap_rule_m"][1]) > 1.0 and float(sol["relaxed_max_m"][1]) > 1.0  # reported, not hidden
+    assert float(traj["gap"][1, 1 : int(es.length[1])].min()) > 0  # and still no collision
+
+
+def _fuel(es, r):
+    return float(sum(solve_event(pb, r)["objective_fuel_ml"] for pb in event_problems(es, r.dt)))
+
+
+def test_tightening_a_constraint_never_lowers_fuel():
+    t = np.arange(80) * 0.1
+    lead = 10 + 1.5 * np.sin(t / 1.5)
+    es = events(event(lead, np.full(80, 10.0), 14.0))
+    base = dict(gap_rule="headway", s0=2.0)
+    f_h = [_fuel(es, rules(h_min=h, **base)) for h in (0.8, 1.0, 1.2)]
+    f_j = [_fuel(es, rules(h_min=1.0, jerk_max=j, **base)) for j in (4.0, 1.0, 0.3)]
+    assert f_h[0] <= f_h[1] + 1e-6 <= f_h[2] + 2e-6, f_h
+    assert f_j[0] <= f_j[1] + 1e-6 <= f_j[2] + 2e-6, f_j
+    assert f_h[2] > f_h[0] and f_j[2] > f_j[0]  # the knobs act on this event
+    # safety rule: a longer response time is a tighter rule
+    f_r = []
+    for tau in (0.1, 0.6):
+        s = OmegaConf.merge(SAFETY, {"reaction_time": tau})
+        f_r.append(_fuel(es, Rules.from_cfg(ENV, s, OracleParams(n_jobs=1))))
+    assert f_r[0] <= f_r[1] + 1e-6, f_r
+
+
+def test_torch_solver_feasible_and_not_below_ipopt():
+    t = np.arange(60) * 0.1
+    lead = 9 + 1.5 * np.sin(t / 1.0)
+    es = events(event(lead, np.full(60, 9.0), 15.0), event(lead[:50] + 1, np.full(50, 9.5), 25.0))
+    r = rules(torch_outer=3, torch_inner=60)
+    _, tr_i, _ = _replayed(es, r, "ipopt")
+    sol_t, tr_t, chk_t = _replayed(es, r, "torch")
+    from eco_torchrl.oracle.run import event_fuel_ml
+
+    fi, ft = event_fuel_ml(tr_i, r), event_fuel_ml(tr_t, r)
+    print("torch vs ipopt fuel", (ft / fi).tolist())
+    assert bool((ft >= fi * (1 - 1e-3)).all()), (fi, ft)  # IPOPT finds the lower fuel
+    assert bool((ft <= fi * 1.15).all()), (fi, ft)  # and the batched solver comes near it
+    for k in HARD:
+        assert float(chk_t[k].max()) <= 0.05, (k, chk_t[k])
+
+
+def test_vt_micro_is_not_monotone_on_the_clip_range():
+    # the reason the solvers clip with a softplus instead of the u >= a relaxation
+    reg = non_monotone_region(-1.5, 2.0, 4.0, 25.0)
+    assert reg["decreasing_up_to_a"] is not None and -1.4 < reg["decreasing_up_to_a"] < -1.0
+    assert reg["decreasing_from_a"] is None  # increasing for a > 0 at I-80 speeds
+
+
+def _files(tmp_path, n=10, T=60, seed=0):
+    """n small hand-made events in a .npy file (data=files): a wavy lead, a human 1 s behind it."""
+    rng = np.random.default_rng(seed)
+    arrs = []
+    for _ in range(n):
+        t = np.arange(T) * 0.1
+        lead = 8 + rng.uniform(0.5, 2) * np.sin(t / rng.uniform(0.8, 2.0) + rng.uniform(0, 3))
+        human = np.concatenate([np.full(10, lead[0]), lead[:-10]])
+        arrs.append(event(lead, human, rng.uniform(12, 25)))
+    f = tmp_path / f"events{n}.npy"
+    a = np.empty(n, dtype=object)
+    a[:] = arrs
+    np.save(f, a, allow_pickle=True)
+    return ["data=files", f"data.files=[{f}]"]
+
+
+def test_oracle_app_and_evaluate_row(tmp_path, capsys):
+    from eco_torchrl.apps import compare_models
+    from eco_torchrl.config import compose
+    from eco_torchrl.data import build_splits
+    from eco_torchrl.oracle.run import run
+
+    data = _files(tmp_path)
+    od = tmp_path / "oracle"
+    cfg = compose("oracle", [*data, "oracle.n_jobs=1", "oracle.compare_events=1", "oracle.torch_outer=2",
+                             "oracle.torch_inner=30"])
+    m = run(cfg, od)
+    assert set(m["models"]) == {"human", "idm", "oracle"} and "converged" in capsys.readouterr().out
+    assert json.loads((od / "metrics.json").read_text())["models"] == json.loads(json.dumps(m["models"]))
+    o = m["oracle"]
+    assert o["n_events"] == m["n_events"] == 3 and len(o["per_event"]) == 3 and o["n_converged"] == 3
+    assert o["events_hard_violated"] == 0 and o["solver_check"]["events"] == 1
+    assert m["models"]["oracle"]["fuel_saving_share_of_oracle"] == 1.0
+    assert m["models"]["oracle"]["fuel_saving_vs_human_pct"] > m["models"]["idm"]["fuel_saving_vs_human_pct"]
+    d = torch.load(od / tj.FILE, weights_only=True)
+    assert d["accel"].shape[0] == 3 and d["names"] == build_splits(cfg.data).test.names
+    # resume: a second run on the same run dir reuses every per-event IPOPT result
+    run(compose("oracle", [*data, "oracle.n_jobs=1", "oracle.compare_events=0"]), od)
+    assert "resuming: 3 of 3" in capsys.readouterr().out
+    # evaluate.py oracle=<dir>: the row replayed through the evaluation's own env, a share on every row
+    ecfg = compose("evaluate", [*data, f"oracle={od}"])
+    splits = build_splits(ecfg.data)
+    e = compare_models(ecfg, splits, splits.test, ["human", "idm"])
+    assert e["models"]["oracle"]["fuel_total_l"] == pytest.approx(m["models"]["oracle"]["fuel_total_l"])
+    idm = e["models"]["idm"]
+    assert idm["fuel_saving_share_of_oracle"] == pytest.approx(
+        idm["fuel_saving_vs_human_pct"] / e["models"]["oracle"]["fuel_saving_vs_human_pct"])
+    from eco_torchrl.evaluation import markdown_table
+
+    assert "share of oracle saving" in markdown_table(e)
+    # other events, or no oracle run there: one clear line, exit code 2
+    for bad in ([*_files(tmp_path, n=12), f"oracle={od}"], [*data, f"oracle={tmp_path / 'nowhere'}"]):
+        ecfg = compose("evaluate", bad)
+        splits = build_splits(ecfg.data)
+        with pytest.raises(SystemExit) as ex:
+            compare_models(ecfg, splits, splits.test, ["human"])
+        err = capsys.readouterr().err.strip()
+        assert ex.value.code == 2 and err.startswith("error: oracle: ") and "\n" not in err, err
+
+
+def test_oracle_app_bad_config(tmp_path, capsys):
+    from eco_torchrl.config import compose
+    from eco_torchrl.oracle.run import run
+
+    with pytest.raises(SystemExit) as ex:
+        run(compose("oracle", [*_files(tmp_path, n=4), "oracle.gap_rule=nope"]), tmp_path)
+    assert ex.value.code == 2
+    assert capsys.readouterr().err.strip() == "error: oracle.gap_rule: must be 'safety' or 'headway', got 'nope'"
