@@ -3,7 +3,8 @@
     python -m eco_torchrl.bench idm   [hydra overrides]   IDM simulation + all metrics on the test split
     python -m eco_torchrl.bench env   [hydra overrides]   env vehicle-steps/s vs a per-event Python loop
     python -m eco_torchrl.bench train [hydra overrides]   DDPG updates/s and frames/s, projected training time
-    python -m eco_torchrl.bench all
+    python -m eco_torchrl.bench oracle [--events N] [hydra overrides]   oracle solve time: IPOPT (oracle.n_jobs) and torch
+    python -m eco_torchrl.bench all     (idm, env, train; the oracle bench takes minutes, run it on its own)
 
 Defaults to data=ngsim when the real data is found, else the synthetic events.
 """
@@ -203,6 +204,39 @@ def bench_train(overrides: list[str]) -> dict:
     return {"rows": rows}
 
 
+def bench_oracle(overrides: list[str]) -> dict:
+    """Solve time of the oracle on the test split (or its first N events): IPOPT with oracle.n_jobs
+    processes, and the batched torch solver, with the torch solver's fuel relative to IPOPT's."""
+    from .data import build_splits
+    from .oracle.problem import OracleParams, Rules
+    from .oracle.run import event_fuel_ml, solve
+    from .oracle.trajectories import replay
+
+    n = None
+    if "--events" in overrides:
+        i = overrides.index("--events")
+        n, overrides = int(overrides[i + 1]), overrides[:i] + overrides[i + 2:]
+    cfg = _cfg("oracle", overrides)
+    torch.set_num_threads(int(cfg.threads) or 1)
+    es = build_splits(cfg.data).test
+    es = es.subset(range(min(n, len(es)))) if n else es
+    p = OracleParams.from_cfg(cfg.oracle)
+    rules = Rules.from_cfg(cfg.env, cfg.safety, p)
+    print(f"data: {es.source}, {len(es)} test events, {es.n_steps} steps")
+    out = {}
+    fuel = {}
+    for solver, jobs in (("ipopt", p.n_jobs), ("torch", 1)):
+        r = solve(es, rules, solver, jobs, None, log=None)
+        fuel[solver] = event_fuel_ml(replay(es, r["accel"], cfg.env), rules)
+        out[f"{solver}_s"] = r["solve_s"]
+        print(f"{solver:5s}: {r['solve_s']:8.1f} s ({jobs} process{'es' if jobs > 1 else ''}), "
+              f"converged/feasible {int(r['converged'].sum())}/{len(es)}, fuel {float(fuel[solver].sum()) / 1000:.4f} L")
+    d = 100 * (fuel["torch"] / fuel["ipopt"] - 1)
+    print(f"torch fuel vs IPOPT: {float(d.mean()):+.2f} % mean per event (min {float(d.min()):+.2f}, max "
+          f"{float(d.max()):+.2f}); torch / IPOPT time {out['torch_s'] / out['ipopt_s']:.2f}x")
+    return out
+
+
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv:
@@ -210,9 +244,9 @@ def main(argv=None) -> int:
         return 2
     what, rest = argv[0], argv[1:]
     torch.set_flush_denormal(True)
-    table = {"idm": bench_idm, "env": bench_env, "train": bench_train}
+    table = {"idm": bench_idm, "env": bench_env, "train": bench_train, "oracle": bench_oracle}
     if what == "all":
-        for k in table:
+        for k in ("idm", "env", "train"):
             print(f"=== bench {k}")
             table[k](rest)
         return 0

@@ -14,6 +14,10 @@ from ..physics.metrics import step_masks
 from . import trajectories as tj
 from .problem import OracleParams, Rules, check_trajectories, event_problems, non_monotone_region
 
+def say(msg: str) -> None:
+    print(msg, flush=True)  # progress shows at once in a log file too
+
+
 HARD = ("accel_bounds", "replay_deviation", "speed_floor", "jerk", "collision", "end_position_m")
 # what a per-event result depends on (not n_jobs, compare_events, check_tol): the resume key
 _SOLVER_KEYS = {"ipopt": ("max_iter", "tol"), "torch": ("torch_outer", "torch_inner", "torch_rho", "torch_coarse")}
@@ -42,7 +46,7 @@ def _pad(results: list[dict], N: int, T: int) -> torch.Tensor:
     return A
 
 
-def solve_ipopt(problems, rules: Rules, n_jobs: int, cache: Path | None, log=print) -> list[dict]:
+def solve_ipopt(problems, rules: Rules, n_jobs: int, cache: Path | None, log=say) -> list[dict]:
     """IPOPT over the events (joblib); per-event results go to ``cache`` as they finish, and an
     interrupted run started again on the same run dir reuses them."""
     from .casadi_solver import solve_events
@@ -77,7 +81,7 @@ def solve_ipopt(problems, rules: Rules, n_jobs: int, cache: Path | None, log=pri
     return sorted(list(done.values()) + new, key=lambda r: r["index"])
 
 
-def solve(es, rules: Rules, solver: str, n_jobs: int, cache: Path | None = None, log=print) -> dict:
+def solve(es, rules: Rules, solver: str, n_jobs: int, cache: Path | None = None, log=say) -> dict:
     """Plan ``accel`` [N, T], per-event ``converged``/``iterations``/``status``/``relaxed_max_m``, time."""
     t0 = time.perf_counter()
     N, T = es.td["v"].shape
@@ -103,7 +107,7 @@ def summarize_checks(chk: dict[str, torch.Tensor], tol: float) -> dict:
     return {k: {"events_violated": int((x > tol).sum()), "max": float(x.max())} for k, x in chk.items()}
 
 
-def compare_solvers(es, rules: Rules, main: dict, main_solver: str, k: int, env_cfg, log=print) -> dict:
+def compare_solvers(es, rules: Rules, main: dict, main_solver: str, k: int, env_cfg, log=say) -> dict:
     """Solve the first ``k`` events with the other solver; both replayed through the env."""
     sub = es.subset(range(k))
     other = "torch" if main_solver == "ipopt" else "ipopt"
@@ -135,7 +139,7 @@ def compare_solvers(es, rules: Rules, main: dict, main_solver: str, k: int, env_
     return res
 
 
-def run(cfg, out: Path, log=print) -> dict:
+def run(cfg, out: Path, log=say) -> dict:
     from omegaconf import OmegaConf
 
     from ..apps import fail

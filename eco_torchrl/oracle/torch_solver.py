@@ -25,7 +25,7 @@ def _simulate(a, v0, gap0, vl, jump, rules: Rules):
     return v, gap
 
 
-def solve_batch(es, rules: Rules, a_init: torch.Tensor | None = None, log=print) -> dict:
+def solve_batch(es, rules: Rules, a_init: torch.Tensor | None = None, log=None) -> dict:
     """Solve every event of ``es``; returns ``accel`` [N, T] (0 past each event's last step), the
     per-event largest hard-constraint violation of the solver's own model, the relaxation and time."""
     p, dt = rules.p, rules.dt
