@@ -164,7 +164,12 @@ def run(cfg, out: Path, log=say) -> dict:
     rules = Rules.from_cfg(cfg.env, cfg.safety, p)
     log(f"[oracle] {splits.describe()}; solving '{cfg.split}' ({len(es)} events, {es.n_steps} steps) with "
         f"{p.solver}, gap rule {p.gap_rule}, jerk <= {p.jerk_max} m/s^3, n_jobs {p.n_jobs}")
-    sol = solve(es, rules, p.solver, p.n_jobs, out / "events", log)
+    try:
+        sol = solve(es, rules, p.solver, p.n_jobs, out / "events", log)
+    except KeyboardInterrupt:
+        log(f"\n[oracle] interrupted; the events solved so far are in {out / 'events'}: continue with "
+            f"the same command and hydra.run.dir={out}")
+        raise SystemExit(130) from None
     traj = tj.replay(es, sol["accel"], cfg.env, cfg.reward)
     chk = check_trajectories(traj, sol["accel"], es, rules)
     fuel_ml = event_fuel_ml(traj, rules)
