@@ -1,7 +1,7 @@
 """The oracle's NLP per event, solved with IPOPT through CasADi; events in parallel with joblib.
 
-Multiple shooting: a, s (gap-rule slack), v and gap are all variables, tied by the env's update as equality constraints, so the
-Jacobian stays sparse (see ``problem`` for the constraints).
+Multiple shooting: a, s (gap-rule slack), v and gap are all variables, tied by the env's update
+as equality constraints, so the Jacobian stays sparse (see ``problem`` for the constraints).
 """
 
 from __future__ import annotations

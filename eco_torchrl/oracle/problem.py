@@ -23,9 +23,10 @@ bounds, jerk and end position stay hard.
 Smooth model for the solvers only: clip(a, fuel_a_min, .) becomes a softplus of width
 ``fuel_blend`` and VT-Micro's switch of polynomials at a = 0 (a small jump) a tanh blend of the
 two exponents of the same width.  (The usual relaxation u >= a, u >= fuel_a_min is not valid
-here: VT-Micro *decreases* in a below about -1.25 m/s^2 at I-80 speeds, see
-``non_monotone_region``; a solver would then pick u > a and under-count fuel.)  The reported fuel is always the exact env/metrics value, from replaying
-the oracle's accelerations through the env.
+here: VT-Micro *decreases* in a below about -1.1 to -1.4 m/s^2 (by speed), see
+``non_monotone_region``; a solver would then pick u > a and under-count fuel.)  The reported
+fuel is always the exact env/metrics value, from replaying the oracle's accelerations through
+the env.
 """
 
 from __future__ import annotations
@@ -172,7 +173,7 @@ def smooth_fuel_rate(v, a, a_lo: float, width: float, ops=TorchOps):
 def non_monotone_region(a_lo: float, a_hi: float, v_lo: float = 4.0, v_hi: float = 40.0) -> dict:
     """Where the exact VT-Micro *decreases* in a on the clip range (grid 0.5 m/s x 0.005 m/s^2,
     the switch at a = 0 left out): the largest such a < 0 and the smallest a > 0 over the speeds.
-    (On I-80 speeds the model falls with a below about -1.25 m/s^2, so the usual u >= a
+    (At I-80 speeds the model falls with a below about -1.25 m/s^2, so the usual u >= a
     relaxation of the clip would be wrong: the solvers use a smooth clip instead.)"""
     v = torch.arange(v_lo, v_hi + 1e-9, 0.5, dtype=torch.float64)[:, None]
     a = torch.arange(a_lo, a_hi + 1e-9, 0.005, dtype=torch.float64)[None, :].expand(v.shape[0], -1)

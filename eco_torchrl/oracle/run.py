@@ -96,7 +96,8 @@ def solve(es, rules: Rules, solver: str, n_jobs: int, cache: Path | None = None,
 
         r = solve_batch(es, rules, log=log)
         conv = r["max_violation"] <= rules.p.check_tol
-        out = {"accel": r["accel"], "converged": conv, "iterations": [rules.p.torch_outer * rules.p.torch_inner * (1 + (rules.p.torch_coarse > 1))] * N,
+        iters = rules.p.torch_outer * rules.p.torch_inner * (1 + (rules.p.torch_coarse > 1))  # at most
+        out = {"accel": r["accel"], "converged": conv, "iterations": [iters] * N,
                "status": ["feasible" if c else "violated" for c in conv.tolist()],
                "relaxed_max_m": r["relaxed_max_m"], "relaxed_steps": None}
     out["solve_s"] = time.perf_counter() - t0
@@ -108,28 +109,27 @@ def summarize_checks(chk: dict[str, torch.Tensor], tol: float) -> dict:
 
 
 def compare_solvers(es, rules: Rules, main: dict, main_solver: str, k: int, env_cfg, log=say) -> dict:
-    """Solve the first ``k`` events with the other solver; both replayed through the env."""
+    """Solve the first ``k`` events with the other solver too; both plans replayed through the env."""
     sub = es.subset(range(k))
+    T = sub.td["v"].shape[1]
     other = "torch" if main_solver == "ipopt" else "ipopt"
     o = solve(sub, rules, other, 1, None, log=None)
-    T = sub.td["v"].shape[1]
-    tr_main = tj.replay(sub, main["accel"][:k, :T], env_cfg)
-    tr_other = tj.replay(sub, o["accel"], env_cfg)
-    f_main, f_other = event_fuel_ml(tr_main, rules), event_fuel_ml(tr_other, rules)
-    fi, ft = (f_main, f_other) if main_solver == "ipopt" else (f_other, f_main)
-    d = 100.0 * (ft / fi - 1.0)
-    ci = check_trajectories(tr_main if main_solver == "ipopt" else tr_other,
-                            main["accel"][:k, :T] if main_solver == "ipopt" else o["accel"], sub, rules)
-    ct = check_trajectories(tr_other if main_solver == "ipopt" else tr_main,
-                            o["accel"] if main_solver == "ipopt" else main["accel"][:k, :T], sub, rules)
-    hard = lambda c: float(torch.stack([c[h] for h in HARD]).max())  # noqa: E731
+    plans = {main_solver: main["accel"][:k, :T], other: o["accel"]}
+    fuel, hard, relaxed = {}, {}, {}
+    for name, plan in plans.items():
+        tr = tj.replay(sub, plan, env_cfg)
+        chk = check_trajectories(tr, plan, sub, rules)
+        fuel[name] = event_fuel_ml(tr, rules)
+        hard[name] = float(torch.stack([chk[h] for h in HARD]).max())
+        relaxed[name] = float(chk["gap_rule_m"].max())
+    d = 100.0 * (fuel["torch"] / fuel["ipopt"] - 1.0)
     res = {
         "events": k, "other_solver": other, "other_solve_s": round(o["solve_s"], 3),
         "fuel_torch_vs_ipopt_pct_mean": float(d.mean()), "fuel_torch_vs_ipopt_pct_max": float(d.max()),
         "fuel_torch_vs_ipopt_pct_min": float(d.min()),
-        "fuel_total_torch_vs_ipopt_pct": float(100.0 * (ft.sum() / fi.sum() - 1.0)),
-        "ipopt_max_hard_violation": hard(ci), "torch_max_hard_violation": hard(ct),
-        "ipopt_relaxed_max_m": float(ci["gap_rule_m"].max()), "torch_relaxed_max_m": float(ct["gap_rule_m"].max()),
+        "fuel_total_torch_vs_ipopt_pct": float(100.0 * (fuel["torch"].sum() / fuel["ipopt"].sum() - 1.0)),
+        "ipopt_max_hard_violation": hard["ipopt"], "torch_max_hard_violation": hard["torch"],
+        "ipopt_relaxed_max_m": relaxed["ipopt"], "torch_relaxed_max_m": relaxed["torch"],
         "per_event_fuel_torch_vs_ipopt_pct": [round(float(x), 3) for x in d],
     }
     log(f"[oracle] solver check on {k} events: torch fuel vs IPOPT {res['fuel_torch_vs_ipopt_pct_mean']:+.2f} % "
@@ -212,7 +212,8 @@ def run(cfg, out: Path, log=say) -> dict:
     log(markdown_table(result))
     m = result["models"]["oracle"]
     log(f"[oracle] solved {len(es)} events in {sol['solve_s']:.1f} s ({p.solver}, n_jobs {p.n_jobs}); converged "
-        f"{block['n_converged']}/{len(es)}; events with a hard violation > {p.check_tol}: {block['events_hard_violated']}; "
+        f"{block['n_converged']}/{len(es)}; events with a hard violation > {p.check_tol}: "
+        f"{block['events_hard_violated']}; "
         f"gap rule relaxed in {block['events_relaxed']} events (max {block['relaxed_max_m']:.3f} m)")
     log(f"[oracle] fuel saving vs human {m['fuel_saving_vs_human_pct']:.2f} %, {m['fuel_per_km_ml']:.1f} mL/km, "
         f"distance vs human {m['distance_gap_vs_human_pct']:+.2f} %")

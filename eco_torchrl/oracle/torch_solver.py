@@ -1,10 +1,13 @@
 """The oracle for all events at once: an augmented Lagrangian with L-BFGS over the differentiable
 torch simulator (the same ``step_kinematics`` gap update and a smooth VT-Micro, see ``problem``).
 
-Decision variable: the padded plan a [N, T-1], minimised by L-BFGS (strong Wolfe line search)
-in each augmented-Lagrangian round.  v and gap follow from a by cumulative sums of the env's update (no speed floor: it is
-a constraint, as in the NLP).  Hard constraints (action bounds, speed floor, jerk, collision, end position) get
-multipliers and a quadratic penalty; the gap rule keeps the NLP's exact L1 penalty (its slack).
+Decision variable: the padded plan a [N, T-1], minimised by L-BFGS (strong Wolfe line search) in
+each augmented-Lagrangian round, coarse to fine: first linear between knots ``torch_coarse``
+steps apart, then every step.  v and gap follow from a by cumulative sums of the env's update
+(no speed floor: it is a constraint, as in the NLP).  Hard constraints (action bounds, speed
+floor, jerk, collision, end position) get multipliers and a quadratic penalty; the gap rule keeps
+the NLP's exact L1 penalty (its slack).  Single shooting with a quasi-Newton method: it finds feasible
+plans but stops short of IPOPT's optimum (see the solver check in metrics.json).
 """
 
 from __future__ import annotations

@@ -39,7 +39,8 @@ def load(path) -> dict:
     if p.is_dir():
         p = p / FILE
     if not p.is_file():
-        raise OracleFileError(f"{path}: no {FILE} there (a run dir written by python -m eco_torchrl.oracle is expected)")
+        raise OracleFileError(f"{path}: no {FILE} there "
+                              "(a run dir written by python -m eco_torchrl.oracle is expected)")
     try:
         d = torch.load(p, weights_only=True)
     except Exception as e:  # noqa: BLE001 - any unreadable file is the same user error
