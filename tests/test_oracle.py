@@ -185,6 +185,7 @@ def test_oracle_app_and_evaluate_row(tmp_path, capsys):
     # resume: a second run on the same run dir reuses every per-event IPOPT result
     run(compose("oracle", [*data, "oracle.n_jobs=1", "oracle.compare_events=0"]), od)
     assert "resuming: 3 of 3" in capsys.readouterr().out
+    assert json.loads((od / "timing.json").read_text())["events_reused"] == 3
     # evaluate.py oracle=<dir>: the row replayed through the evaluation's own env, a share on every row
     ecfg = compose("evaluate", [*data, f"oracle={od}"])
     splits = build_splits(ecfg.data)

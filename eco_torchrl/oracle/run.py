@@ -88,6 +88,8 @@ def solve(es, rules: Rules, solver: str, n_jobs: int, cache: Path | None = None,
     if solver == "ipopt":
         res = solve_ipopt(event_problems(es, rules.dt), rules, n_jobs, cache, log)
         out = {"accel": _pad(res, N, T), "converged": torch.tensor([r["converged"] for r in res]),
+               "events_reused": sum("key" in r for r in res),  # loaded from events/ (new ones carry no key)
+               "event_solve_s_sum": float(sum(float(r["solve_s"]) for r in res)),
                "iterations": [r["iterations"] for r in res], "status": [r["status"] for r in res],
                "relaxed_max_m": torch.tensor([max(r["relaxed_max_m"], 0.0) for r in res]),
                "relaxed_steps": [r["relaxed_steps"] for r in res]}
@@ -206,6 +208,8 @@ def run(cfg, out: Path, log=say) -> dict:
             config_yaml=OmegaConf.to_yaml(cfg, resolve=True))
     path = write_outputs(out, result)
     timing = {"solver": p.solver, "n_jobs": p.n_jobs, "events": len(es), "solve_s": round(sol["solve_s"], 3)}
+    if "events_reused" in sol:  # a resumed run: the wall time covers the new events only
+        timing.update(events_reused=sol["events_reused"], sum_of_event_solve_s=round(sol["event_solve_s_sum"], 3))
     if p.compare_events:
         timing[f"{block['solver_check']['other_solver']}_on_{block['solver_check']['events']}_events_s"] = timing_other
     (out / "timing.json").write_text(json.dumps(timing, indent=2))  # timings stay out of metrics.json
