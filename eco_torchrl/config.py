@@ -26,6 +26,7 @@ from hydra.core.config_store import ConfigStore
 
 from .env.reward import RewardParams as RewardConfig
 from .data.splits import EVAL_SPLITS, SOURCES, SPLITS
+from .oracle.problem import OracleParams as OracleConfig
 from .physics.idm import IDMParams as IDMConfig
 from .physics.idm import ParamError
 from .physics.safety import SafetyParams as SafetyConfig
@@ -122,12 +123,21 @@ class EvalConfig(_Common):
     policy: str = "all"  # human | idm | all | checkpoint
     checkpoint: Optional[str] = None
     split: str = "test"  # train | val | test | all (every event of the data, no split made)
+    oracle: Optional[str] = None  # an oracle run dir (python -m eco_torchrl.oracle): adds its row
+
+
+@dataclass
+class OracleAppConfig(_Common):
+    oracle: OracleConfig = field(default_factory=OracleConfig)
+    split: str = "test"
+    threads: int = 1
 
 
 def register() -> None:
     cs = ConfigStore.instance()
     cs.store(name="train_schema", node=TrainConfig)
     cs.store(name="eval_schema", node=EvalConfig)
+    cs.store(name="oracle_schema", node=OracleAppConfig)
 
 
 register()

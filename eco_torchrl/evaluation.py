@@ -58,12 +58,22 @@ def evaluate_trajectories(trajs: dict[str, dict], env_cfg, es: EventSet, data: s
     ``paper_reference``: the events are the paper's 403 test events (table.md then quotes the
     paper's rows); ``safety``: whether the controlled models ran behind the safety filter."""
     models = {name: metrics_of(t, env_cfg) for name, t in trajs.items()}
-    models = {k: public(m) for k, m in compare_to_reference(models, "human").items()}
+    models = with_oracle_share({k: public(m) for k, m in compare_to_reference(models, "human").items()})
     out = {"data": data, "split": split, "n_events": len(es), "n_steps": es.n_steps, "models": models,
            "paper_reference": bool(paper_reference)}
     if safety is not None:
         out["safety"] = bool(safety)
     return out
+
+
+def with_oracle_share(models: dict[str, dict]) -> dict[str, dict]:
+    """With an ``oracle`` row: every row's fuel_saving_share_of_oracle = its fuel saving vs the
+    humans divided by the oracle's (same events, same steps)."""
+    if "oracle" not in models:
+        return models
+    ref = models["oracle"]["fuel_saving_vs_human_pct"]
+    return {k: {**m, "fuel_saving_share_of_oracle": m["fuel_saving_vs_human_pct"] / ref if ref else float("nan")}
+            for k, m in models.items()}
 
 
 COLUMNS = [
@@ -78,6 +88,7 @@ COLUMNS = [
     ("fuel_saving_vs_human_pct", "fuel saving vs human (%)", 2),
     ("fuel_per_km_saving_vs_human_pct", "fuel/km saving (%)", 2),
     ("distance_gap_vs_human_pct", "distance vs human (%)", 2),
+    ("fuel_saving_share_of_oracle", "share of oracle saving", 3),
     ("collisions", "collisions", 0),
     ("events_compared", "events compared", 0),
     ("shield_active_frac", "shield active (%)", 3),
@@ -94,14 +105,16 @@ def _fmt(x, nd):
 
 
 def markdown_table(result: dict) -> str:
-    head = "| model | " + " | ".join(c[1] for c in COLUMNS) + " |"
+    has_share = any("fuel_saving_share_of_oracle" in m for m in result["models"].values())
+    cols = [c for c in COLUMNS if has_share or c[0] != "fuel_saving_share_of_oracle"]
+    head = "| model | " + " | ".join(c[1] for c in cols) + " |"
     shield = {True: " Controlled models ran behind the safety filter.", False: " No safety filter."}
     lines = [
         f"Data: {result['data']}, split: {result['split']}, {result['n_events']} events, {result.get('n_steps', '?')} steps."
         + shield.get(result.get("safety"), ""),
         "",
         head,
-        "|" + "---|" * (len(COLUMNS) + 1),
+        "|" + "---|" * (len(cols) + 1),
     ]
     crashed = []
     for name, m in result["models"].items():
@@ -109,11 +122,11 @@ def markdown_table(result: dict) -> str:
         if m.get("collisions", 0):
             label = f"{name} (COLLIDED)"
             crashed.append(name)
-        row = {k: (100.0 * m[k] if k == "shield_active_frac" and k in m else m.get(k)) for k, _, _ in COLUMNS}
-        lines.append(f"| {label} | " + " | ".join(_fmt(row[k], nd) for k, _, nd in COLUMNS) + " |")
+        row = {k: (100.0 * m[k] if k == "shield_active_frac" and k in m else m.get(k)) for k, _, _ in cols}
+        lines.append(f"| {label} | " + " | ".join(_fmt(row[k], nd) for k, _, nd in cols) + " |")
     if result.get("paper_reference"):
         for name, m in PAPER_TABLE1.items():
-            lines.append(f"| {name} | " + " | ".join(_fmt(m.get(k), nd) for k, _, nd in COLUMNS) + " |")
+            lines.append(f"| {name} | " + " | ".join(_fmt(m.get(k), nd) for k, _, nd in cols) + " |")
     if crashed:
         lines += ["", f"COLLIDED: {', '.join(crashed)} had collisions. Every saving compares only the events "
                   "that the model and the human both completed ('events compared'); the raw fuel of the "
