@@ -203,8 +203,8 @@ def test_oracle_app_and_evaluate_row(tmp_path, capsys):
         splits = build_splits(ecfg.data)
         with pytest.raises(SystemExit) as ex:
             compare_models(ecfg, splits, splits.test, ["human"])
-        err = capsys.readouterr().err.strip()
-        assert ex.value.code == 2 and err.startswith("error: oracle: ") and "\n" not in err, err
+        err = [ln for ln in capsys.readouterr().err.strip().splitlines() if not ln.startswith("[eco_torchrl] note:")]
+        assert ex.value.code == 2 and len(err) == 1 and err[0].startswith("error: oracle: "), err
 
 
 def test_oracle_app_bad_config(tmp_path, capsys):
