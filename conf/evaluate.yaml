@@ -1,4 +1,4 @@
-# python evaluate.py [data=ngsim] [policy=human|idm|all|checkpoint] [checkpoint=<path>]
+# python evaluate.py [data=ngsim] [policy=human|idm|all|checkpoint|mpc] [mpc=eco] [checkpoint=<path>]
 defaults:
   - eval_schema
   - data: synthetic
@@ -6,6 +6,7 @@ defaults:
   - env: default
   - idm: ngsim_ga
   - safety: default
+  - mpc: default
   - _self_
 
 policy: all

@@ -31,7 +31,19 @@ def compare_models(cfg: DictConfig, splits, es, baselines: list[str], checkpoint
 
     safety = safety_params(cfg.get("safety"))
     trajs = {name: model_trajectories(name, es, cfg.env, cfg.reward, IDMParams(**cfg.idm), safety=safety)
-             for name in baselines}
+             for name in baselines if name != "mpc"}
+    extra = {}
+    if "mpc" in baselines:
+        from .control.mpc import MPCParams, mpc_policy
+        from .evaluation import env_trajectories
+
+        try:
+            pol = mpc_policy(MPCParams.from_cfg(cfg.mpc), cfg.env, es)
+        except ValueError as e:
+            fail(str(e))
+        pol.progress_every = 100
+        trajs[cfg.mpc.name] = env_trajectories(es, pol, cfg.env, cfg.reward, safety=safety)
+        extra[cfg.mpc.name] = pol.summary(trajs[cfg.mpc.name]["length"])
     if checkpoint:
         from .training import TrainingError, evaluate_policy, load_actor
 
@@ -42,7 +54,10 @@ def compare_models(cfg: DictConfig, splits, es, baselines: list[str], checkpoint
         if (tcfg.env.a_min, tcfg.env.a_max) != (cfg.env.a_min, cfg.env.a_max):
             print(f"[eco_torchrl] note: the policy was trained with action bounds [{tcfg.env.a_min}, {tcfg.env.a_max}]")
         trajs["ecofollower"] = evaluate_policy(actor, es, cfg.env, cfg.reward, loc, scale, safety=safety)
-    return evaluate_trajectories(trajs, cfg.env, es, splits.data, splits.split)
+    result = evaluate_trajectories(trajs, cfg.env, es, splits.data, splits.split)
+    for name, counts in extra.items():
+        result["models"][name].update(counts)
+    return result
 
 
 def run_evaluation(cfg: DictConfig) -> dict:
@@ -53,9 +68,10 @@ def run_evaluation(cfg: DictConfig) -> dict:
         fail(str(e))
     print(f"[eco_torchrl] {splits.describe()}; evaluating on '{cfg.split}' ({len(es)} events)")
     # the human row is always there: every saving is relative to it
-    baselines = {"all": ["human", "idm"], "human": ["human"], "idm": ["human", "idm"], "checkpoint": ["human", "idm"]}
+    baselines = {"all": ["human", "idm"], "human": ["human"], "idm": ["human", "idm"], "checkpoint": ["human", "idm"],
+                 "mpc": ["human", "idm", "mpc"]}
     if cfg.policy not in baselines:
-        fail(f"unknown policy '{cfg.policy}' (choose human, idm, all or checkpoint)")
+        fail(f"unknown policy '{cfg.policy}' (choose human, idm, all, checkpoint or mpc)")
     if cfg.policy == "checkpoint" and not cfg.checkpoint:
         fail("policy=checkpoint needs checkpoint=<run dir or .pt file>")
     result = compare_models(cfg, splits, es, baselines[cfg.policy], cfg.checkpoint)

@@ -9,6 +9,7 @@ from typing import Optional
 
 from hydra.core.config_store import ConfigStore
 
+from .control.mpc import MPCParams as MPCConfig
 from .env.reward import RewardParams as RewardConfig
 from .physics.idm import IDMParams as IDMConfig
 from .physics.safety import SafetyParams as SafetyConfig
@@ -99,8 +100,9 @@ class TrainConfig(_Common):
 
 @dataclass
 class EvalConfig(_Common):
-    policy: str = "all"  # human | idm | all | checkpoint
+    policy: str = "all"  # human | idm | all | checkpoint | mpc
     checkpoint: Optional[str] = None
+    mpc: MPCConfig = field(default_factory=MPCConfig)
     split: str = "test"
 
 
