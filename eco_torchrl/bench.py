@@ -3,6 +3,7 @@
     python -m eco_torchrl.bench idm   [hydra overrides]   IDM simulation + all metrics on the test split
     python -m eco_torchrl.bench env   [hydra overrides]   env vehicle-steps/s vs a per-event Python loop
     python -m eco_torchrl.bench train [hydra overrides]   DDPG updates/s and frames/s, projected training time
+    python -m eco_torchrl.bench mpc   [hydra overrides]   MPC time per env step: one batched QP vs a per-event loop
     python -m eco_torchrl.bench all
 
 Defaults to data=ngsim when the real data is found, else the synthetic events.
@@ -203,6 +204,49 @@ def bench_train(overrides: list[str]) -> dict:
     return {"rows": rows}
 
 
+def bench_mpc(overrides: list[str]) -> dict:
+    """Wall time per env step of the MPC (``mpc=eco`` for the eco variant) on the test split, all
+    events in one batch: the block-diagonal OSQP problem, against the same QP solved event by event
+    (one warm-started OSQP problem, updated and solved per event) on the same states."""
+    from .control.mpc import BatchedMPC, MPCParams, mpc_policy
+    from .data import build_splits
+    from .evaluation import eval_env
+
+    cfg = _cfg("evaluate", [*overrides])
+    es = build_splits(cfg.data).test
+    p = MPCParams.from_cfg(cfg.mpc)
+    env = eval_env(es, cfg.env, cfg.reward)
+    B = env.batch_size[0]
+    pol = mpc_policy(p, cfg.env)
+    n_steps, states = 100, []
+    td = env.reset()
+    pol(td.clone())  # set-up (sparse matrices, OSQP factorisation) not timed
+    pol.mpc.stats.update(steps=0, iterations=0, solve_s=0.0)
+    t0 = time.perf_counter()
+    for _ in range(n_steps):
+        states.append(td["state"].double().numpy().copy())
+        td = pol(td)
+        _, td = env.step_and_maybe_reset(td)
+    batched = (time.perf_counter() - t0) / n_steps
+    st = pol.mpc.stats
+    one = BatchedMPC(p, float(cfg.env.a_min), float(cfg.env.a_max), float(cfg.env.dt))
+    s0 = states[0]
+    one.solve(s0[:1, 0], s0[:1, 1], s0[:1, 2])
+    k = 10
+    t0 = time.perf_counter()
+    for s in states[:k]:
+        for i in range(B):
+            one.solve(s[i:i + 1, 0], s[i:i + 1, 1], s[i:i + 1, 2])
+    loop = (time.perf_counter() - t0) / k
+    print(f"data: {es.source}, {len(es)} test events in one batch (B = {B}); {p.name}, horizon {p.horizon}")
+    print(f"batched block-diagonal OSQP: {batched * 1e3:.1f} ms per env step over {n_steps} steps "
+          f"(OSQP {st['solve_s'] / n_steps * 1e3:.1f} ms, {st['iterations'] / n_steps:.0f} iterations per step)")
+    print(f"per-event OSQP loop:         {loop * 1e3:.1f} ms per env step over {k} steps "
+          f"({loop / B * 1e6:.0f} us per event)")
+    print(f"batched vs per-event loop: {loop / batched:.1f}x")
+    return {"mpc_step_s": batched, "mpc_loop_step_s": loop}
+
+
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv:
@@ -210,7 +254,7 @@ def main(argv=None) -> int:
         return 2
     what, rest = argv[0], argv[1:]
     torch.set_flush_denormal(True)
-    table = {"idm": bench_idm, "env": bench_env, "train": bench_train}
+    table = {"idm": bench_idm, "env": bench_env, "train": bench_train, "mpc": bench_mpc}
     if what == "all":
         for k in table:
             print(f"=== bench {k}")

@@ -233,7 +233,7 @@ class BatchedMPC:
         else:
             kw = {"Px": self._pdata(B, pdiag)} if pdiag is not None else {}
             self.solver.update(q=q.ravel(), l=lo.ravel(), u=hi.ravel(), **kw)
-        res = self.solver.solve()
+        res = self.solver.solve(raise_error=False)
         self.stats["solve_s"] += time.perf_counter() - t0
         self.stats["iterations"] += int(res.info.iter)
         x = None if res.x is None else np.asarray(res.x).reshape(B, self.blk.nz)
