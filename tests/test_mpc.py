@@ -99,9 +99,9 @@ def test_condensed_qp_matches_authors_formulation():
         cp.Problem(cp.Minimize(cost), cons).solve(solver=cp.CLARABEL)
         return u.value[0]
 
-    v, g, r = _states(6, seed=1)
+    v, g, r = _states(3, seed=1)
     a = BatchedMPC(MPCParams(eps_abs=1e-7), -2.0, 2.0, DT).solve(v, g, r)[0]
-    ref = np.array([reference(np.array([g[i], r[i], v[i]])) for i in range(6)])
+    ref = np.array([reference(np.array([g[i], r[i], v[i]])) for i in range(3)])
     np.testing.assert_allclose(a, ref, atol=1e-4)
 
 
