@@ -30,20 +30,23 @@ def compare_models(cfg: DictConfig, splits, es, baselines: list[str], checkpoint
     from .env.safety import safety_params
 
     safety = safety_params(cfg.get("safety"))
+    mpc = None
+    if "mpc" in baselines:  # built first: a bad mpc config fails before anything runs
+        from .control.mpc import MPCParams, mpc_policy
+
+        try:
+            mpc = mpc_policy(MPCParams.from_cfg(cfg.mpc), cfg.env, es)
+        except ValueError as e:
+            fail(str(e))
+        mpc.progress_every = 100
     trajs = {name: model_trajectories(name, es, cfg.env, cfg.reward, IDMParams(**cfg.idm), safety=safety)
              for name in baselines if name != "mpc"}
     extra = {}
-    if "mpc" in baselines:
-        from .control.mpc import MPCParams, mpc_policy
+    if mpc is not None:
         from .evaluation import env_trajectories
 
-        try:
-            pol = mpc_policy(MPCParams.from_cfg(cfg.mpc), cfg.env, es)
-        except ValueError as e:
-            fail(str(e))
-        pol.progress_every = 100
-        trajs[cfg.mpc.name] = env_trajectories(es, pol, cfg.env, cfg.reward, safety=safety)
-        extra[cfg.mpc.name] = pol.summary(trajs[cfg.mpc.name]["length"])
+        trajs[cfg.mpc.name] = env_trajectories(es, mpc, cfg.env, cfg.reward, safety=safety)
+        extra[cfg.mpc.name] = mpc.summary(trajs[cfg.mpc.name]["length"])
     if checkpoint:
         from .training import TrainingError, evaluate_policy, load_actor
 

@@ -142,6 +142,17 @@ def test_bad_mpc_config_is_one_line_error():
     assert cfg.mpc.name == "mpc_eco" and cfg.mpc.w_fuel > 0 and cfg.mpc.horizon == 10
 
 
+def test_bad_mpc_override_fails_with_one_line(tmp_path, monkeypatch, capsys):
+    from eco_torchrl import apps
+
+    cfg = compose("evaluate", ["policy=mpc", "mpc.horizon=1", "data.n_events=20"])
+    monkeypatch.setattr(apps, "run_dir", lambda: tmp_path)
+    with pytest.raises(SystemExit) as e:
+        apps.run_evaluation(cfg)
+    assert e.value.code == 2
+    assert capsys.readouterr().err.strip().splitlines()[-1] == "error: mpc.horizon: must be >= 2, got 1"
+
+
 def test_evaluate_policy_mpc_writes_mpc_row(tmp_path, monkeypatch):
     from eco_torchrl import apps
 

@@ -85,8 +85,8 @@ def fit_fuel_surrogate(v_max: float = 22.0, a_min: float = -2.0, a_max: float = 
                       float(np.sqrt((res**2).mean())), v_max, a_min, a_max, basis)
     c = s.coeffs(v)
     if (c[:, 2] < 0).any() or (c[:, 3] < 0).any():
-        raise ValueError(f"fuel surrogate not convex in a on [0, {v_max}] m/s (c2 or c3 < 0): "
-                         "lower mpc.fuel_deg or mpc.fuel_v_max")
+        raise ValueError(f"mpc.fuel_deg: the fuel surrogate is not convex in a on [0, {v_max}] m/s "
+                         "(c2 or c3 < 0); lower mpc.fuel_deg or mpc.fuel_v_max")
     return s
 
 

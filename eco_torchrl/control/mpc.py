@@ -182,6 +182,10 @@ class BatchedMPC:
 
     def __init__(self, p: MPCParams, a_min: float, a_max: float, dt: float):
         p.check()
+        try:
+            import osqp  # noqa: F401
+        except ImportError:
+            raise ValueError("mpc: needs the osqp package (pip install -e '.[mpc]')") from None
         self.blk = _Blocks(p, a_min, a_max, dt)
         self.p = p
         self._B = None
