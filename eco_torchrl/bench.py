@@ -207,7 +207,7 @@ def bench_train(overrides: list[str]) -> dict:
 def bench_mpc(overrides: list[str]) -> dict:
     """Wall time per env step of the MPC (``mpc=eco`` for the eco variant) on the test split, all
     events in one batch: the block-diagonal OSQP problem, against the same QP solved event by event
-    (one warm-started OSQP problem, updated and solved per event) on the same states."""
+    (one OSQP problem per event, updated, warm-started and solved in a loop) on the same states."""
     from .control.mpc import BatchedMPC, MPCParams, mpc_policy
     from .data import build_splits
     from .evaluation import eval_env
@@ -229,19 +229,20 @@ def bench_mpc(overrides: list[str]) -> dict:
         _, td = env.step_and_maybe_reset(td)
     batched = (time.perf_counter() - t0) / n_steps
     st = pol.mpc.stats
-    one = BatchedMPC(p, float(cfg.env.a_min), float(cfg.env.a_max), float(cfg.env.dt))
-    s0 = states[0]
-    one.solve(s0[:1, 0], s0[:1, 1], s0[:1, 2])
+    # one OSQP problem per event, each warm-started from its own event's previous step
+    ones = [BatchedMPC(p, float(cfg.env.a_min), float(cfg.env.a_max), float(cfg.env.dt)) for _ in range(B)]
+    for i, one in enumerate(ones):  # set-up not timed
+        one.solve(states[0][i:i + 1, 0], states[0][i:i + 1, 1], states[0][i:i + 1, 2])
     k = 10
     t0 = time.perf_counter()
-    for s in states[:k]:
-        for i in range(B):
+    for s in states[1:k + 1]:
+        for i, one in enumerate(ones):
             one.solve(s[i:i + 1, 0], s[i:i + 1, 1], s[i:i + 1, 2])
     loop = (time.perf_counter() - t0) / k
     print(f"data: {es.source}, {len(es)} test events in one batch (B = {B}); {p.name}, horizon {p.horizon}")
     print(f"batched block-diagonal OSQP: {batched * 1e3:.1f} ms per env step over {n_steps} steps "
           f"(OSQP {st['solve_s'] / n_steps * 1e3:.1f} ms, {st['iterations'] / n_steps:.0f} iterations per step)")
-    print(f"per-event OSQP loop:         {loop * 1e3:.1f} ms per env step over {k} steps "
+    print(f"per-event OSQP loop:         {loop * 1e3:.1f} ms per env step over steps 1-{k} "
           f"({loop / B * 1e6:.0f} us per event)")
     print(f"batched vs per-event loop: {loop / batched:.1f}x")
     return {"mpc_step_s": batched, "mpc_loop_step_s": loop}
