@@ -118,7 +118,9 @@ def markdown_table(result: dict) -> str:
         lines += ["", f"COLLIDED: {', '.join(crashed)} had collisions. Every saving compares only the events "
                   "that the model and the human both completed ('events compared'); the raw fuel of the "
                   "collided events is left out of the savings, never counted as one."]
-    return "\n".join(lines) + "\n"
+    from .fuel_report import markdown_fuel_tables
+
+    return "\n".join(lines) + "\n" + markdown_fuel_tables(result)
 
 
 def write_outputs(run_dir: str | Path, result: dict) -> Path:
