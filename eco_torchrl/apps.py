@@ -54,8 +54,23 @@ def compare_models(cfg: DictConfig, splits, es, baselines: list[str], checkpoint
     from .fuel_report import add_fuel_models, resolve_fuel_models
 
     safety = safety_params(cfg.get("safety"))
+    mpc = None
+    if "mpc" in baselines:  # built first: a bad mpc config fails before anything runs
+        from .control.mpc import MPCParams, mpc_policy
+
+        try:
+            mpc = mpc_policy(MPCParams.from_cfg(cfg.mpc), cfg.env, es)
+        except ValueError as e:
+            fail(str(e))
+        mpc.progress_every = 100
     trajs = {name: model_trajectories(name, es, cfg.env, cfg.reward, IDMParams(**cfg.idm), safety=safety)
-             for name in baselines}
+             for name in baselines if name != "mpc"}
+    extra = {}
+    if mpc is not None:
+        from .evaluation import env_trajectories
+
+        trajs[cfg.mpc.name] = env_trajectories(es, mpc, cfg.env, cfg.reward, safety=safety)
+        extra[cfg.mpc.name] = mpc.summary(trajs[cfg.mpc.name]["length"])
     if checkpoint:
         from .training import TrainingError, evaluate_policy, load_actor
 
@@ -76,6 +91,8 @@ def compare_models(cfg: DictConfig, splits, es, baselines: list[str], checkpoint
     paper = splits.split == "paper" and subset == "test" and splits.data.startswith("ngsim")
     result = evaluate_trajectories(trajs, cfg.env, es, splits.data, splits.split, paper_reference=paper,
                                    safety=safety is not None)
+    for name, counts in extra.items():
+        result["models"][name].update(counts)
     return add_fuel_models(result, trajs, resolve_fuel_models(cfg.get("fuel_models")), cfg.env)
 
 
@@ -96,7 +113,8 @@ def run_evaluation(cfg: DictConfig) -> dict:
         fail(str(e))
     print(f"[eco_torchrl] {splits.describe()}; evaluating on '{cfg.split}' ({len(es)} events)")
     # the human row is always there: every saving is relative to it (policy is checked by config.validate)
-    baselines = {"all": ["human", "idm"], "human": ["human"], "idm": ["human", "idm"], "checkpoint": ["human", "idm"]}
+    baselines = {"all": ["human", "idm"], "human": ["human"], "idm": ["human", "idm"], "checkpoint": ["human", "idm"],
+                 "mpc": ["human", "idm", "mpc"]}
     result = compare_models(cfg, splits, es, baselines[cfg.policy], cfg.checkpoint, subset=cfg.split)
     if cfg.checkpoint:
         result["checkpoint"] = str(cfg.checkpoint)

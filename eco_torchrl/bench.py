@@ -4,7 +4,8 @@
     python -m eco_torchrl.bench env   [hydra overrides]   env vehicle-steps/s vs a per-event Python loop
     python -m eco_torchrl.bench train [hydra overrides]   DDPG updates/s and frames/s, projected training time
     python -m eco_torchrl.bench oracle [--events N] [hydra overrides]   oracle solve time: IPOPT (oracle.n_jobs) and torch
-    python -m eco_torchrl.bench all     (idm, env, train; the oracle bench takes minutes, run it on its own)
+    python -m eco_torchrl.bench mpc   [hydra overrides]   MPC time per env step: one batched QP vs a per-event loop
+    python -m eco_torchrl.bench all     (idm, env, train, mpc; the oracle bench takes minutes, run it on its own)
 
 Defaults to data=ngsim when the real data is found, else the synthetic events.
 """
@@ -237,6 +238,48 @@ def bench_oracle(overrides: list[str]) -> dict:
     print(f"torch fuel vs IPOPT: {float(d.mean()):+.2f} % mean per event (min {float(d.min()):+.2f}, max "
           f"{float(d.max()):+.2f}); torch / IPOPT time {out['torch_s'] / out['ipopt_s']:.2f}x")
     return out
+def bench_mpc(overrides: list[str]) -> dict:
+    """Wall time per env step of the MPC (``mpc=eco`` for the eco variant) on the test split, all
+    events in one batch: the block-diagonal OSQP problem, against the same QP solved event by event
+    (one OSQP problem per event, updated, warm-started and solved in a loop) on the same states."""
+    from .control.mpc import BatchedMPC, MPCParams, mpc_policy
+    from .data import build_splits
+    from .evaluation import eval_env
+
+    cfg = _cfg("evaluate", [*overrides])
+    es = build_splits(cfg.data).test
+    p = MPCParams.from_cfg(cfg.mpc)
+    env = eval_env(es, cfg.env, cfg.reward)
+    B = env.batch_size[0]
+    pol = mpc_policy(p, cfg.env)
+    n_steps, states = 100, []
+    td = env.reset()
+    pol(td.clone())  # set-up (sparse matrices, OSQP factorisation) not timed
+    pol.mpc.stats.update(steps=0, iterations=0, solve_s=0.0)
+    t0 = time.perf_counter()
+    for _ in range(n_steps):
+        states.append(td["state"].double().numpy().copy())
+        td = pol(td)
+        _, td = env.step_and_maybe_reset(td)
+    batched = (time.perf_counter() - t0) / n_steps
+    st = pol.mpc.stats
+    # one OSQP problem per event, each warm-started from its own event's previous step
+    ones = [BatchedMPC(p, float(cfg.env.a_min), float(cfg.env.a_max), float(cfg.env.dt)) for _ in range(B)]
+    for i, one in enumerate(ones):  # set-up not timed
+        one.solve(states[0][i:i + 1, 0], states[0][i:i + 1, 1], states[0][i:i + 1, 2])
+    k = 10
+    t0 = time.perf_counter()
+    for s in states[1:k + 1]:
+        for i, one in enumerate(ones):
+            one.solve(s[i:i + 1, 0], s[i:i + 1, 1], s[i:i + 1, 2])
+    loop = (time.perf_counter() - t0) / k
+    print(f"data: {es.source}, {len(es)} test events in one batch (B = {B}); {p.name}, horizon {p.horizon}")
+    print(f"batched block-diagonal OSQP: {batched * 1e3:.1f} ms per env step over {n_steps} steps "
+          f"(OSQP {st['solve_s'] / n_steps * 1e3:.1f} ms, {st['iterations'] / n_steps:.0f} iterations per step)")
+    print(f"per-event OSQP loop:         {loop * 1e3:.1f} ms per env step over steps 1-{k} "
+          f"({loop / B * 1e6:.0f} us per event)")
+    print(f"batched vs per-event loop: {loop / batched:.1f}x")
+    return {"mpc_step_s": batched, "mpc_loop_step_s": loop}
 
 
 def main(argv=None) -> int:
@@ -248,7 +291,7 @@ def main(argv=None) -> int:
     from .config import ConfigError
 
     torch.set_flush_denormal(True)
-    table = {"idm": bench_idm, "env": bench_env, "train": bench_train, "oracle": bench_oracle}
+    table = {"idm": bench_idm, "env": bench_env, "train": bench_train, "mpc": bench_mpc, "oracle": bench_oracle}
     if what != "all" and what not in table:
         print(f"unknown benchmark '{what}' (choose {', '.join(table)} or all)")
         return 2

@@ -24,6 +24,7 @@ from typing import Any, Callable, Optional
 
 from hydra.core.config_store import ConfigStore
 
+from .control.mpc import MPCParams as MPCConfig
 from .env.reward import RewardParams as RewardConfig
 from .data.splits import EVAL_SPLITS, SOURCES, SPLITS
 from .oracle.problem import OracleParams as OracleConfig
@@ -120,8 +121,9 @@ class TrainConfig(_Common):
 
 @dataclass
 class EvalConfig(_Common):
-    policy: str = "all"  # human | idm | all | checkpoint
+    policy: str = "all"  # human | idm | all | checkpoint | mpc
     checkpoint: Optional[str] = None
+    mpc: MPCConfig = field(default_factory=MPCConfig)
     split: str = "test"  # train | val | test | all (every event of the data, no split made)
     oracle: Optional[str] = None  # an oracle run dir (python -m eco_torchrl.oracle): adds its row
 
@@ -262,6 +264,15 @@ def _idm_params(node, _node, group):
     return None
 
 
+def _mpc_params(node, _node, group):
+    try:
+        MPCConfig.from_cfg(node)  # the checks live with the controller (control/mpc.py)
+    except ValueError as e:
+        key, _, why = str(e).partition(": ")
+        raise ConfigError(key, why) from None
+    return None
+
+
 def _data_split(v, node, group):
     if node.get("source") != "ngsim" and v != "random":
         return f"{v} needs the real data (data=ngsim); data.source={node.get('source')} only has split=random"
@@ -316,6 +327,10 @@ add_checks("", Check("fuel_models", _fuel_model_names))
 add_checks("safety",
            flag("enabled"), number("leader_decel", gt=0), number("reaction_time", ge=0),
            number("standstill_gap", ge=0), one_of("buffer_action", "applied", "policy"), number("penalty", ge=0))
+add_checks("mpc", text("name"), flag("jerk_prev"), flag("polish"),
+           *(number(k, integer=k in ("horizon", "fuel_deg", "max_iter")) for k, f in MPCConfig.__dataclass_fields__.items()
+             if f.type in ("int", "float", int, float)),
+           Check("", _mpc_params))  # types here, bounds with the controller (like idm)
 add_checks("agent",
            int_list("actor_hidden"), int_list("critic_hidden"), number("lr_actor", gt=0), number("lr_critic", gt=0),
            number("gamma", ge=0, lt=1), number("tau", gt=0, le=1),
@@ -330,7 +345,7 @@ add_checks("logger",
 add_checks("",
            number("seed", **_SEED), number("episodes", ge=1, integer=True), number("eval_interval", ge=1, integer=True),
            number("select_max_lag_pct", ge=0), text("resume", optional=True), number("threads", ge=0, integer=True),
-           text("name"), one_of("split", *EVAL_SPLITS), one_of("policy", "human", "idm", "all", "checkpoint"),
+           text("name"), one_of("split", *EVAL_SPLITS), one_of("policy", "human", "idm", "all", "checkpoint", "mpc"),
            text("checkpoint", optional=True),
            rule("policy", lambda v, n: v != "checkpoint" or bool(n.get("checkpoint")),
                 "policy=checkpoint needs checkpoint=<run dir or .pt file>"))

@@ -53,7 +53,7 @@ BAD = [  # (config, override, key in the message, part of the reason)
     ("evaluate", "safety.buffer_action=both", "safety.buffer_action", "applied, policy"),
     ("evaluate", "safety.penalty=-1", "safety.penalty", ">= 0"),
     ("evaluate", "split=everything", "split", "train, val, test, all"),
-    ("evaluate", "policy=mpc", "policy", "human, idm, all, checkpoint"),
+    ("evaluate", "policy=lqr", "policy", "human, idm, all, checkpoint"),
     ("evaluate", "policy=checkpoint", "policy", "needs checkpoint="),
     ("evaluate", "seed=-1", "seed", "in [0, 4294967295], got -1"),
     ("config", "episodes=0", "episodes", ">= 1"),
@@ -101,7 +101,7 @@ def test_every_schema_key_has_a_check():
     """A new key in a shipped group without a check would go unvalidated."""
     for name in ("config", "evaluate"):
         cfg = compose(name)
-        for group in ("data", "reward", "env", "idm", "safety", "agent", "logger", ""):
+        for group in ("data", "reward", "env", "idm", "safety", "agent", "logger", "mpc", ""):
             node = cfg if not group else cfg.get(group)
             if node is None:
                 continue
