@@ -323,7 +323,9 @@ def _reward_fuel_model(v, node, group):
 
 
 add_checks("reward", Check("fuel_model", _reward_fuel_model))
-add_checks("", Check("fuel_models", _fuel_model_names))
+add_checks("", Check("fuel_models", _fuel_model_names),
+           Check("oracle", lambda v, n, g: None if v is None or (isinstance(v, str) and v) or hasattr(v, "keys")
+                 else f"must be an oracle run dir (python -m eco_torchrl.oracle), got {v!r}"))
 add_checks("safety",
            flag("enabled"), number("leader_decel", gt=0), number("reaction_time", ge=0),
            number("standstill_gap", ge=0), one_of("buffer_action", "applied", "policy"), number("penalty", ge=0))
