@@ -11,6 +11,7 @@ defaults:
 policy: all
 checkpoint: null
 split: test
+idm_extra: []   # more IDM rows, e.g. [calibrated_ngsim] (python -m eco_torchrl.calibrate)
 seed: 0
 
 hydra:

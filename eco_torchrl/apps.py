@@ -32,6 +32,14 @@ def compare_models(cfg: DictConfig, splits, es, baselines: list[str], checkpoint
     safety = safety_params(cfg.get("safety"))
     trajs = {name: model_trajectories(name, es, cfg.env, cfg.reward, IDMParams(**cfg.idm), safety=safety)
              for name in baselines}
+    for name in cfg.get("idm_extra") or []:  # e.g. the IDM calibrated here (python -m eco_torchrl.calibrate)
+        from .calibrate import load_idm
+
+        try:
+            p = load_idm(str(name))
+        except ValueError as e:
+            fail(f"idm_extra: {e}")
+        trajs[f"idm:{name}"] = model_trajectories("idm", es, cfg.env, cfg.reward, p, safety=safety)
     if checkpoint:
         from .training import TrainingError, evaluate_policy, load_actor
 

@@ -102,6 +102,7 @@ class EvalConfig(_Common):
     policy: str = "all"  # human | idm | all | checkpoint
     checkpoint: Optional[str] = None
     split: str = "test"
+    idm_extra: list = field(default_factory=list)  # more IDM rows 'idm:<name>' (conf/idm/<name>.yaml or a .yaml path)
 
 
 def register() -> None:
