@@ -1,10 +1,24 @@
 """python -m eco_torchrl.data stats [hydra overrides, e.g. data=ngsim]
 python -m eco_torchrl.data extract <ngsim.csv> <out.npy> [--min-duration 15] [--v-min 5] [--rel-max 2.5]
+python -m eco_torchrl.data compare [hydra overrides, default data=synthetic]
+python -m eco_torchrl.data fit-synthetic [--generations 25] [--population 12] [--runs 120] [--seed 0] [--out DIR]
 
 ``stats`` prints the dataset statistics the paper quotes (medians over all
 time steps of lead speed, follower speed and gap) for every split, and the
 maximum-likelihood lognormal fit of the human time headways (the reward's
 headway_mu / headway_sigma).
+
+``compare`` prints, for speed, lead speed, gap, time headway, relative speed, acceleration
+and jerk, the two-sample Kolmogorov-Smirnov statistic and the Wasserstein-1 distance of the
+configured events (all splits) against the real *training* events (data=ngsim, split paper,
+from $ECO_TORCHRL_DATA), beside the same distances of the real test events, the reference
+for how far two real samples are apart. It needs the real data: without it, it says so and
+exits 2.
+
+``fit-synthetic`` fits the synthetic generator's parameters (``data.synthetic.SynthParams``)
+to the real training events by CMA-ES over the summed KS statistics; it prints the fitted
+values (paste them as SynthParams' defaults) and the distances before and after, and writes
+``metrics.json`` to ``outputs/fit_synthetic/<time>/`` (or --out).
 """
 
 from __future__ import annotations
@@ -35,9 +49,94 @@ def stats(es: EventSet) -> dict[str, float]:
     return out
 
 
+def _real_splits():
+    from ..config import compose
+    from .splits import build_splits
+
+    try:
+        return build_splits(compose("evaluate", ["data=ngsim", "data.split=paper"]).data)
+    except DataError as e:
+        raise DataError(f"data.dir: this command compares with the real NGSIM training events, which are missing: {e}") from None
+
+
+def _table(rows: dict[str, dict], ref: dict[str, dict], label: str) -> str:
+    from .synthetic import QUANTITIES
+
+    lines = [f"{'quantity':11s} | {label + ' vs real train':>28s} | {'real test vs real train':>24s}",
+             f"{'':11s} | {'KS':>12s} {'W1':>15s} | {'KS':>10s} {'W1':>13s}"]
+    for q in QUANTITIES:
+        lines.append(f"{q:11s} | {rows[q]['ks']:12.4f} {rows[q]['w1']:15.4f} | {ref[q]['ks']:10.4f} {ref[q]['w1']:13.4f}")
+    lines.append(f"{'sum KS':11s} | {sum(r['ks'] for r in rows.values()):12.4f} {'':15s} |"
+                 f" {sum(r['ks'] for r in ref.values()):10.4f}")
+    return "\n".join(lines)
+
+
+def compare(overrides: list[str]) -> dict:
+    from ..config import compose
+    from .splits import build_splits
+    from .synthetic import distances, distributions
+
+    cfg = compose("evaluate", overrides)
+    sp = build_splits(cfg.data)
+    real = _real_splits()
+    train = distributions(real.train.arrays())
+    mine = distributions(sp.train.arrays() + sp.val.arrays() + sp.test.arrays())
+    ref = distances(distributions(real.test.arrays()), train)
+    d = distances(mine, train)
+    print(f"[eco_torchrl] {sp.data} ({len(sp.train) + len(sp.val) + len(sp.test)} events) against the real training events"
+          f" ({real.data}, {len(real.train)} events); units of W1: m/s, m, s, m/s^2, m/s^3")
+    print(_table(d, ref, "data"))
+    return {"data": d, "real_test": ref}
+
+
+def fit_synthetic(rest: list[str]) -> dict:
+    import json
+    import time
+    from pathlib import Path
+
+    from .synthetic import SynthParams, distances, distributions, fit, generate, params_dict
+
+    p = argparse.ArgumentParser(prog="python -m eco_torchrl.data fit-synthetic")
+    p.add_argument("--generations", type=int, default=25)
+    p.add_argument("--population", type=int, default=12)
+    p.add_argument("--runs", type=int, default=120, help="runs simulated per candidate")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default=None)
+    a = p.parse_args(rest)
+    for k in ("generations", "population", "runs"):
+        if getattr(a, k) < (4 if k == "population" else 1):
+            raise DataError(f"--{k}: must be >= {4 if k == 'population' else 1}, got {getattr(a, k)}")
+    torch.set_num_threads(1)
+    real = _real_splits()
+    print(f"[fit-synthetic] fitting the generator to the real training events ({real.data}, {len(real.train)} events)")
+    t0 = time.perf_counter()
+    start = SynthParams()
+    fitted, history = fit(real.train.arrays(), a.generations, a.population, a.runs, a.seed, start=start)
+    fit_s = time.perf_counter() - t0
+    train = distributions(real.train.arrays())
+    before = distances(distributions(generate(600, 0, params=start).arrays()), train)
+    after = distances(distributions(generate(600, 0, params=fitted).arrays()), train)
+    ref = distances(distributions(real.test.arrays()), train)
+    print("[fit-synthetic] before (600 events, seed 0, the starting parameters):")
+    print(_table(before, ref, "synthetic"))
+    print("[fit-synthetic] after:")
+    print(_table(after, ref, "synthetic"))
+    print(f"[fit-synthetic] fitted in {fit_s:.0f} s; paste as SynthParams' defaults:")
+    for k, v in params_dict(fitted).items():
+        print(f"    {k}: float = {v}")
+    out = Path(a.out) if a.out else Path("outputs/fit_synthetic") / time.strftime("%Y-%m-%d_%H-%M-%S")
+    out.mkdir(parents=True, exist_ok=True)
+    cmd = "python -m eco_torchrl.data fit-synthetic " + " ".join(rest)
+    res = {"command": cmd.strip(), "real": real.data, "start": params_dict(start), "fitted": params_dict(fitted),
+           "before": before, "after": after, "real_test": ref, "fit_seconds": fit_s, "history": history}
+    (out / "metrics.json").write_text(json.dumps(res, indent=2))
+    print(f"[fit-synthetic] wrote {out / 'metrics.json'}")
+    return res
+
+
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    if not argv or argv[0] not in ("stats", "extract"):
+    if not argv or argv[0] not in ("stats", "extract", "compare", "fit-synthetic"):
         print(__doc__)
         return 2
     cmd, rest = argv[0], argv[1:]
@@ -56,6 +155,10 @@ def main(argv=None) -> int:
                 print(f"{name:6s} {s['events']:6d} {s['steps']:7d} {s['length_min_s']:5.1f}-{s['length_max_s']:<5.1f}"
                       f" {s['lead_speed_median']:9.2f} {s['follower_speed_median']:9.2f} {s['gap_median']:8.2f} {s['gap_max']:8.2f}"
                       f" {s['headway_median']:7.3f} {s['headway_lognormal_mu']:8.4f} {s['headway_lognormal_sigma']:8.4f}")
+        elif cmd == "compare":
+            compare(rest)
+        elif cmd == "fit-synthetic":
+            fit_synthetic(rest)
         else:
             from .extract import extract_csv
 
