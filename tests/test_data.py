@@ -4,6 +4,7 @@ import pytest
 import scipy.io
 import torch
 
+from conftest import needs_data
 from eco_torchrl.config import compose
 from eco_torchrl.data import DataError, build_splits, from_arrays, generate_synthetic, load_ngsim_dir
 from eco_torchrl.data.__main__ import stats
@@ -223,3 +224,77 @@ def test_extracted_events_train_as_data_files(tmp_path):
         build_splits(compose("evaluate", ["data=files"]).data)
     with pytest.raises(DataError, match="unsupported file type"):
         build_splits(compose("evaluate", ["data=files", f"data.files=[{tmp_path / 'x.txt'}]"]).data)
+
+
+# ---------------------------------------------------------------- synthetic vs real
+def test_synthetic_mimics_the_extraction_filters():
+    from eco_torchrl.data.synthetic import REL_MAX, V_MIN
+
+    es = generate_synthetic(30, seed=4)
+    m = es.valid_mask()
+    td = es.td
+    assert (td["v"][m] >= V_MIN).all() and (td["rel"][m].abs() <= REL_MAX).all() and (td["gap"][m] > 0).all()
+    assert (es.length > 150).all() and (es.length <= 501).all()
+    assert torch.equal(td["rel"], td["v_lead"] - td["v"])
+    assert not es.has_lead_jumps
+
+
+def test_synthetic_parameters_change_the_drivers():
+    from dataclasses import replace
+
+    from eco_torchrl.data.synthetic import SynthParams, distributions
+
+    base = SynthParams()
+    near = distributions(generate_synthetic(30, seed=4, params=replace(base, headway=1.0)).arrays())
+    far = distributions(generate_synthetic(30, seed=4, params=replace(base, headway=2.0)).arrays())
+    assert np.median(far["headway"]) > np.median(near["headway"]) + 0.4
+    calm = distributions(generate_synthetic(30, seed=4, params=replace(base, follower_acc_sd=0.0, lead_acc_sd=0.05)).arrays())
+    assert np.std(calm["jerk"]) < 0.5 * np.std(near["jerk"])
+
+
+def test_distances_by_hand():
+    from eco_torchrl.data.synthetic import QUANTITIES, distances, distributions
+
+    x = [np.stack([np.linspace(10, 20, 50), np.linspace(8, 9, 50), np.zeros(50), np.linspace(8, 9, 50)], -1)]
+    a = distributions(x)
+    assert a["accel"] == pytest.approx(np.full(49, (1 / 49) / 0.1))  # 1 m/s over 49 steps
+    b = {k: v + 1.0 for k, v in a.items()}
+    d = distances(a, b)
+    assert set(d) == set(QUANTITIES)
+    assert all(d[k]["w1"] == pytest.approx(1.0) for k in QUANTITIES)
+    assert all(distances(a, a)[k]["ks"] == 0 for k in QUANTITIES)
+
+
+@needs_data
+def test_compare_prints_distances_beside_the_real_reference(capsys):
+    from eco_torchrl.data.__main__ import main
+
+    assert main(["compare", "data.n_events=40"]) == 0
+    out = capsys.readouterr().out
+    for q in ("speed", "gap", "headway", "accel", "jerk"):
+        assert f"\n{q} " in out
+    assert "real test vs real train" in out and "261 events" in out
+
+
+def test_compare_without_the_real_data_says_so(tmp_path, monkeypatch, capsys):
+    from eco_torchrl.data.__main__ import main
+
+    monkeypatch.setenv("ECO_TORCHRL_DATA", str(tmp_path / "none"))
+    assert main(["compare", "data.n_events=20"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: data.dir: this command compares with the real NGSIM training events, which are missing")
+
+
+@needs_data
+def test_fit_synthetic_moves_a_bad_start_towards_the_real_events(ngsim_pools):
+    pytest.importorskip("cmaes", reason="fit-synthetic needs the cmaes package (pip install '.[calibrate]')")
+    from dataclasses import replace
+
+    from eco_torchrl.data.synthetic import FIT_BOUNDS, SynthParams, fit
+
+    real = ngsim_pools["train"].arrays()[:60]
+    fitted, hist = fit(real, generations=2, population=6, runs=15, start=replace(SynthParams(), lead_speed=13.0),
+                       log=lambda *_: None)
+    assert len(hist) == 2 and hist[-1]["best"] < 2.0
+    assert all(FIT_BOUNDS[k][0] <= v <= FIT_BOUNDS[k][1] for k, v in vars(fitted).items())
+    assert fitted.lead_speed < 13.0

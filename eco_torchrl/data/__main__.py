@@ -94,7 +94,7 @@ def fit_synthetic(rest: list[str]) -> dict:
     import time
     from pathlib import Path
 
-    from .synthetic import SynthParams, distances, distributions, fit, generate, params_dict
+    from .synthetic import HAND_START, SynthParams, distances, distributions, fit, generate, params_dict
 
     p = argparse.ArgumentParser(prog="python -m eco_torchrl.data fit-synthetic")
     p.add_argument("--generations", type=int, default=25)
@@ -102,6 +102,7 @@ def fit_synthetic(rest: list[str]) -> dict:
     p.add_argument("--runs", type=int, default=120, help="runs simulated per candidate")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default=None)
+    p.add_argument("--from-defaults", action="store_true", help="start from SynthParams' defaults, not HAND_START")
     a = p.parse_args(rest)
     for k in ("generations", "population", "runs"):
         if getattr(a, k) < (4 if k == "population" else 1):
@@ -110,7 +111,7 @@ def fit_synthetic(rest: list[str]) -> dict:
     real = _real_splits()
     print(f"[fit-synthetic] fitting the generator to the real training events ({real.data}, {len(real.train)} events)")
     t0 = time.perf_counter()
-    start = SynthParams()
+    start = SynthParams() if a.from_defaults else HAND_START
     fitted, history = fit(real.train.arrays(), a.generations, a.population, a.runs, a.seed, start=start)
     fit_s = time.perf_counter() - t0
     train = distributions(real.train.arrays())

@@ -54,23 +54,31 @@ class SynthParams:
     """Generator parameters. Defaults fitted on the real training events with
     ``python -m eco_torchrl.data fit-synthetic`` (see that command's docstring)."""
 
-    lead_speed: float = 8.5  # m/s, median of the per-run base speed
-    lead_speed_sd: float = 0.25  # log-sd of the base speed across runs
-    wave_amp: float = 2.5  # m/s, mean stop-and-go wave amplitude
-    wave_period: float = 120.0  # s, mean wave period
-    lead_acc_sd: float = 0.7  # m/s^2, leader acceleration fluctuation
-    acc_period: float = 2.5  # s, period of the acceleration fluctuation
-    headway: float = 1.3  # s, median desired time headway
-    headway_sd: float = 0.3  # log-sd of the desired time headway across drivers
-    reaction_time: float = 0.8  # s
-    gap_error: float = 0.05  # coefficient of variation of the gap estimate
-    rel_error: float = 0.01  # 1/s, inverse-TTC estimation error
-    follower_acc_sd: float = 0.5  # m/s^2
-    extra_length_s: float = 9.0  # s, mean event length beyond 15 s
+    # Fitted on the real training events (261, data=ngsim split=paper) by
+    #   python -m eco_torchrl.data fit-synthetic --generations 25 --population 12 --runs 120
+    # from the hand-set start HAND_START (summed KS 1.149 -> 0.432 against the real training events).
+    lead_speed: float = 7.7216  # m/s, median of the per-run base speed
+    lead_speed_sd: float = 0.124  # log-sd of the base speed across runs
+    wave_amp: float = 0.8754  # m/s, mean stop-and-go wave amplitude
+    wave_period: float = 214.249  # s, mean wave period
+    lead_acc_sd: float = 1.0643  # m/s^2, leader acceleration fluctuation
+    acc_period: float = 2.4049  # s, period of the acceleration fluctuation
+    headway: float = 1.2086  # s, median desired time headway
+    headway_sd: float = 0.5605  # log-sd of the desired time headway across drivers
+    reaction_time: float = 0.2386  # s
+    gap_error: float = 0.1661  # coefficient of variation of the gap estimate
+    rel_error: float = 0.0214  # 1/s, inverse-TTC estimation error
+    follower_acc_sd: float = 0.5677  # m/s^2
+    extra_length_s: float = 8.5407  # s, mean event length beyond 15 s
 
     def vector(self) -> np.ndarray:
         return np.array([getattr(self, f.name) for f in fields(self)])
 
+
+# where fit-synthetic starts (hand-set, of NGSIM's order; the fit reproduces from here)
+HAND_START = SynthParams(lead_speed=8.5, lead_speed_sd=0.25, wave_amp=2.5, wave_period=120.0, lead_acc_sd=0.7,
+                         acc_period=2.5, headway=1.3, headway_sd=0.3, reaction_time=0.8, gap_error=0.05,
+                         rel_error=0.01, follower_acc_sd=0.5, extra_length_s=9.0)
 
 # search box of fit-synthetic, per parameter
 FIT_BOUNDS = {
