@@ -267,13 +267,16 @@ def test_distances_by_hand():
 
 @needs_data
 def test_compare_prints_distances_beside_the_real_reference(capsys):
-    from eco_torchrl.data.__main__ import main
+    from eco_torchrl.data.__main__ import compare, main
 
     assert main(["compare", "data.n_events=40"]) == 0
     out = capsys.readouterr().out
     for q in ("speed", "gap", "headway", "accel", "jerk"):
         assert f"\n{q} " in out
     assert "real test vs real train" in out and "261 events" in out
+    # the fitted generator defaults: summed KS 0.48 on 100 events (the hand-set HAND_START: 1.15 on 600)
+    d = compare(["data.n_events=100"])["data"]
+    assert sum(v["ks"] for v in d.values()) < 0.6 and d["gap"]["ks"] < 0.1 and d["headway"]["ks"] < 0.1
 
 
 def test_compare_without_the_real_data_says_so(tmp_path, monkeypatch, capsys):
