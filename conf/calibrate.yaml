@@ -15,8 +15,8 @@ calibrate:
   generations: 60     # cmaes
   population: 16      # cmaes: candidates per generation, evaluated as one batch
   sigma: 0.2          # cmaes: initial step, share of each bound's width
-  iterations: 150     # gradient: Adam steps
-  lr: 0.05            # gradient
+  iterations: 60      # gradient: Adam steps
+  lr: 0.1             # gradient: Adam learning rate
   w_speed: 1.0        # weight of the speed NRMSE beside the gap NRMSE
   collision_penalty: 10.0  # per share of collided events
   bounds:

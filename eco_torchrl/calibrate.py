@@ -60,8 +60,8 @@ class CalibrateOptions:
     generations: int = 60  # cmaes
     population: int = 16  # cmaes candidates per generation (one batch)
     sigma: float = 0.2  # cmaes initial step, as a share of each bound's width
-    iterations: int = 150  # gradient: Adam steps
-    lr: float = 0.05  # gradient: Adam learning rate on the unconstrained parameters
+    iterations: int = 60  # gradient: Adam steps
+    lr: float = 0.1  # gradient: Adam learning rate on the unconstrained parameters
     w_speed: float = 1.0
     collision_penalty: float = 10.0
     bounds: Dict[str, List[float]] = field(default_factory=lambda: {k: list(v) for k, v in DEFAULT_BOUNDS.items()})
@@ -297,7 +297,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         cfg = compose("calibrate", argv)
     except Exception as e:  # Hydra / OmegaConf: unknown key, wrong type
-        print(f"error: {str(e).splitlines()[0]}", file=sys.stderr)
+        cause = e.__cause__ or e
+        key = getattr(cause, "full_key", None)
+        msg = str(cause).splitlines()[0]
+        print(f"error: {key}: {msg}" if key else f"error: {msg}", file=sys.stderr)
         return 2
     try:
         run(cfg, argv)

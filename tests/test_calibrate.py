@@ -93,6 +93,8 @@ def test_bad_config_fails_with_one_line(tmp_path, capsys):
     assert capsys.readouterr().err.strip() == "error: calibrate.method: unknown 'genetic' (choose cmaes or gradient)"
     assert main(["calibrate.bounds.s0=[3,1]"]) == 2
     assert capsys.readouterr().err.startswith("error: calibrate.bounds.s0:")
+    assert main(["calibrate.nope=1"]) == 2
+    assert capsys.readouterr().err.strip() == "error: calibrate.nope: Key 'nope' not in 'CalibrateOptions'"
     from types import SimpleNamespace
 
     from eco_torchrl.calibrate import _bounds

@@ -178,6 +178,9 @@ def main(argv=None) -> int:
     except DataError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    except ImportError as e:
+        print(f"error: {cmd}: {e} (pip install '.[calibrate]')", file=sys.stderr)
+        return 2
     return 0
 
 

@@ -243,8 +243,10 @@ def distances(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> dict[str, d
 def fit(real_train: list[np.ndarray], generations: int = 30, population: int = 12, runs: int = 150, seed: int = 0,
         start: SynthParams | None = None, log=print) -> tuple[SynthParams, list[dict]]:
     """CMA-ES over ``SynthParams`` (within FIT_BOUNDS) minimising the summed KS statistics of
-    ``distributions`` against ``real_train``. A generation simulates all candidates' runs as one
-    batch with common random numbers (the same seed every generation)."""
+    ``distributions`` against ``real_train``, plus 0.5 x the share of runs that yield no event
+    (keeps the generator efficient; fewer than 1 in 5 runs yielding an event scores the worst,
+    len(QUANTITIES)). A generation simulates all candidates' runs as one batch with common
+    random numbers (the same seed every generation)."""
     from cmaes import CMA
 
     real = distributions(real_train)
