@@ -117,3 +117,23 @@ def test_evaluate_adds_the_extra_idm_row(tmp_path, capsys):
     with pytest.raises(SystemExit) as e:
         compare_models(compose("evaluate", ["data.n_events=30", "idm_extra=[nope]"]), sp, sp.test, ["human"])
     assert e.value.code == 2 and capsys.readouterr().err.startswith("error: idm_extra: no IDM config 'nope'")
+
+
+def test_simulate_broadcasts_over_a_population_and_is_differentiable():
+    g = torch.Generator().manual_seed(1)
+    N, T = 5, 80
+    v_lead = 8 + torch.rand(N, T, generator=g, dtype=torch.float64).cumsum(-1) * 0.01
+    length = torch.tensor([80, 60, 40, 80, 20])
+    P = torch.stack([IDMParams().tensor(dtype=torch.float64), IDMParams(T=1.8, delta=4.0).tensor(dtype=torch.float64)])
+    P.requires_grad_(True)
+    gap0, v0 = torch.full((N,), 15.0, dtype=torch.float64), v_lead[:, 0].clone()
+    kw = dict(dt=0.1, v_min=0.01, a_min=-2.0, a_max=2.0)
+    pop = simulate(gap0.expand(2, N), v0.expand(2, N), v_lead, length,
+                   lambda v, s, r: idm_acceleration(v, s, r, P[:, None, :]), **kw)
+    assert pop["gap"].shape == (2, N, T) and pop["collided"].shape == (2, N)
+    for k in range(2):
+        one = simulate(gap0, v0, v_lead, length, lambda v, s, r: idm_acceleration(v, s, r, IDMParams.from_tensor(P[k])), **kw)
+        assert torch.allclose(pop["gap"][k], one["gap"], rtol=0, atol=1e-12)
+    assert (pop["gap"][:, 4, 20:] == pop["gap"][:, 4, 19:20]).all()  # padded past the event's length
+    pop["gap"].sum().backward()
+    assert torch.isfinite(P.grad).all() and P.grad[:, 1].abs().min() > 0  # d gap / d T

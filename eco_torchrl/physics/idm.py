@@ -45,7 +45,8 @@ class IDMParams:
 
     @classmethod
     def from_tensor(cls, x) -> "IDMParams":
-        return cls(**{n: float(v) for n, v in zip(PARAM_NAMES, x)})
+        vals = x.detach().tolist() if isinstance(x, torch.Tensor) else list(x)
+        return cls(**{n: float(v) for n, v in zip(PARAM_NAMES, vals, strict=True)})
 
 
 def idm_acceleration(
