@@ -126,6 +126,7 @@ class EvalConfig(_Common):
     mpc: MPCConfig = field(default_factory=MPCConfig)
     split: str = "test"  # train | val | test | all (every event of the data, no split made)
     oracle: Optional[str] = None  # an oracle run dir (python -m eco_torchrl.oracle): adds its row
+    idm_extra: list = field(default_factory=list)  # more IDM rows 'idm:<name>' (conf/idm/<name>.yaml or a .yaml path)
 
 
 @dataclass
