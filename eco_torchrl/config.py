@@ -325,6 +325,8 @@ def _reward_fuel_model(v, node, group):
 
 add_checks("reward", Check("fuel_model", _reward_fuel_model))
 add_checks("", Check("fuel_models", _fuel_model_names),
+           Check("idm_extra", lambda v, n, g: None if not isinstance(v, str) and all(isinstance(x, str) and x for x in v)
+                 else f"must be a list of conf/idm names or .yaml paths, got {v!r}"),
            Check("oracle", lambda v, n, g: None if v is None or (isinstance(v, str) and v) or hasattr(v, "keys")
                  else f"must be an oracle run dir (python -m eco_torchrl.oracle), got {v!r}"))
 add_checks("safety",
