@@ -1,0 +1,252 @@
+"""The stress suite: scenario families through the batched env, collisions and their avoidability,
+``stress.json`` / ``table.md``.  The CLI is ``python -m eco_torchrl.stress`` (see ``__main__``)."""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+import torch
+from hydra.core.config_store import ConfigStore
+from omegaconf import OmegaConf
+
+from ..config import EnvConfig, IDMConfig, RewardConfig, SafetyConfig
+from ..data import EventSet
+from ..physics import IDMParams, ttc
+from ..physics.avoidability import classify_collisions
+from ..physics.metrics import step_masks
+from .scenarios import FAMILIES, build_events, sample
+
+DEFINITIONS = {
+    "collision": "an event whose simulated gap went below 0 (the episode ends there)",
+    "avoidable_collision": (
+        "a collision at step k is avoidable when a follower that brakes at env.a_emergency on every step "
+        "(speed floor 0), from the model's own state at t0 = the last lead jump (cut-in/out) at or before k, "
+        "else the event start, keeps gap >= 0 to the event's end against the same lead"),
+    "gap_min": "smallest gap over all recorded states (m; negative: a collision)",
+    "ttc_min": "smallest TTC = -gap/rel over the closing-in states with gap >= 0 (s)",
+    "shield_active_frac": "share of steps on which the safety filter lowered the command (null: no safety layer)",
+    "emergency_brake_frac": "share of steps braked below env.a_min by the filter (null: no safety layer)",
+    "fuel_per_km_ml": "VT-Micro fuel over the follower's distance, all steps of the family (mL/km)",
+}
+
+
+# ------------------------------------------------------------------ config
+@dataclass
+class FalsifyConfig:
+    method: str = "cmaes"  # cmaes (the cmaes package) | random
+    generations: int = 12
+    popsize: int = 64  # scenarios per generation, run as one env batch
+    sigma: float = 0.3  # CMA-ES initial step size in the unit cube
+    families: list = field(default_factory=lambda: list(FAMILIES))
+    worst: int = 5  # worst cases written per family
+
+
+@dataclass
+class StressConfig:
+    reward: RewardConfig = field(default_factory=RewardConfig)
+    env: EnvConfig = field(default_factory=EnvConfig)
+    idm: IDMConfig = field(default_factory=IDMConfig)
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
+    seed: int = 0
+    policy: str = "idm"  # idm | checkpoint (implied by checkpoint=)
+    checkpoint: Optional[str] = None
+    mode: str = "run"  # run | falsify
+    n_per_family: int = 1500
+    families: list = field(default_factory=lambda: list(FAMILIES))
+    threads: int = 1
+    out: Optional[str] = None  # run dir; default outputs/stress/<time>
+    falsify: FalsifyConfig = field(default_factory=FalsifyConfig)
+
+
+ConfigStore.instance().store(name="stress_schema", node=StressConfig)
+
+
+# ------------------------------------------------------------------ policies
+@dataclass
+class Policy:
+    """What drives the follower: ``idm`` or a trained ``checkpoint``."""
+
+    name: str
+    idm: Optional[IDMParams] = None
+    actor: object = None
+    loc: object = None
+    scale: object = None
+    checkpoint: Optional[str] = None
+
+    @classmethod
+    def from_cfg(cls, cfg) -> "Policy":
+        if cfg.policy == "idm":
+            return cls("idm", idm=IDMParams(**cfg.idm))
+        from ..training import load_actor
+
+        actor, loc, scale, _ = load_actor(cfg.checkpoint)  # TrainingError on a bad path
+        return cls("checkpoint", actor=actor, loc=loc, scale=scale, checkpoint=str(cfg.checkpoint))
+
+    def trajectories(self, es: EventSet, env_cfg, reward_cfg, safety) -> dict[str, torch.Tensor]:
+        """Every event of ``es`` once, in one env batch (``safety``: SafetyParams or None)."""
+        from ..evaluation import model_trajectories
+
+        c = OmegaConf.create(OmegaConf.to_container(env_cfg, resolve=True))
+        c.eval_batch = len(es)
+        if self.name == "idm":
+            return model_trajectories("idm", es, c, reward_cfg, self.idm, safety=safety)
+        from ..training import evaluate_policy
+
+        return evaluate_policy(self.actor, es, c, reward_cfg, self.loc, self.scale, safety=safety)
+
+
+# ------------------------------------------------------------------ per-family summary
+def classify(traj: dict, es: EventSet, env_cfg) -> dict[str, torch.Tensor]:
+    return classify_collisions(traj["v"], traj["gap"], traj["rel"], traj["length"], es.td["v_lead"],
+                               es.td["lead_jump"], float(env_cfg.a_emergency), float(env_cfg.dt),
+                               str(env_cfg.gap_update))
+
+
+def summarise(traj: dict, es: EventSet, env_cfg) -> tuple[dict, dict]:
+    """(the family's stress.json entry, the per-scenario classification)."""
+    from ..evaluation import metrics_of
+
+    cls = classify(traj, es, env_cfg)
+    m = metrics_of(traj, env_cfg)
+    state_m, step_m, _ = step_masks(traj["length"], traj["v"].shape[1])
+    g, r = traj["gap"][state_m].double(), traj["rel"][state_m].double()
+    closing = (r < 0) & (g >= 0)
+    ttc_min = float(ttc(g[closing], r[closing]).min()) if bool(closing.any()) else math.inf
+
+    def frac(key):
+        return float(traj[key][step_m].double().mean()) if key in traj else None
+
+    n_col, n_av = int(cls["collided"].sum()), int(cls["avoidable"].sum())
+    entry = {
+        "scenarios": len(es), "steps": m["n_steps"],
+        "collisions": n_col, "avoidable_collisions": n_av, "unavoidable_collisions": n_col - n_av,
+        "gap_min": m["gap_min"], "ttc_min": ttc_min,
+        "shield_active_frac": frac("shield_active"), "emergency_brake_frac": frac("emergency_brake"),
+        "fuel_per_km_ml": m["fuel_per_km_ml"], "fuel_mean": m["fuel_mean"], "distance_km": m["distance_km"],
+        "headway_median": m["headway_median"],
+    }
+    av = cls["avoidable"].nonzero().squeeze(-1).tolist()
+    entry["avoidable_examples"] = [
+        {"scenario": es.names[i], "step": int(cls["step"][i]), "t0": int(cls["t0"][i]),
+         "brake_gap_min": float(cls["brake_gap_min"][i])} for i in av[:5]]
+    return entry, cls
+
+
+# ------------------------------------------------------------------ event files
+def save_events(path: Path, arrays: list[np.ndarray], names: list[str]) -> Path:
+    """Pickle-free event file that ``data=files`` reads: ``values`` float64 [sum T_i, 4],
+    ``offsets`` int64 [N+1], ``names`` unicode [N]."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    offsets = np.concatenate([[0], np.cumsum([len(a) for a in arrays])]).astype(np.int64)
+    values = np.concatenate([np.asarray(a, dtype=np.float64) for a in arrays], axis=0)
+    np.savez(path, values=values, offsets=offsets, names=np.array([str(n) for n in names], dtype=str))
+    return path
+
+
+def load_events(path: Path) -> tuple[list[np.ndarray], list[str]]:
+    """Read back what ``save_events`` wrote (no pickle)."""
+    with np.load(path, allow_pickle=False) as z:
+        values, offsets, names = z["values"], z["offsets"], z["names"]
+    return [values[offsets[i]:offsets[i + 1]] for i in range(len(names))], [str(n) for n in names]
+
+
+# ------------------------------------------------------------------ the run
+def family_seed(seed: int, name: str) -> list[int]:
+    return [int(seed), list(FAMILIES).index(name)]
+
+
+def _fmt(x, nd=2):
+    if x is None:
+        return "-"
+    if isinstance(x, float) and not math.isfinite(x):
+        return str(x)
+    return f"{x:.{nd}f}" if isinstance(x, float) else str(x)
+
+
+TABLE = [("scenarios", "scenarios", 0), ("collisions", "collisions", 0), ("avoidable_collisions", "avoidable", 0),
+         ("gap_min", "gap min (m)", 2), ("ttc_min", "TTC min (s)", 2), ("shield_active_frac", "shield active", 4),
+         ("emergency_brake_frac", "emergency brake", 4), ("fuel_per_km_ml", "fuel (mL/km)", 1)]
+
+
+def markdown_table(result: dict) -> str:
+    lines = [f"Stress suite: policy {result['policy']}, safety {'on' if result['safety'] else 'off'}, "
+             f"seed {result['seed']}, {result['total']['scenarios']} scenarios.", "",
+             "| family | " + " | ".join(c[1] for c in TABLE) + " |", "|" + "---|" * (len(TABLE) + 1)]
+    rows = list(result["families"].items()) + [("**total**", result["total"])]
+    for name, m in rows:
+        lines.append(f"| {name} | " + " | ".join(_fmt(m.get(k), nd) for k, _, nd in TABLE) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def totals(fams: dict) -> dict:
+    t = {k: sum(f[k] for f in fams.values()) for k in ("scenarios", "collisions", "avoidable_collisions",
+                                                        "unavoidable_collisions", "steps")}
+    t["gap_min"] = min((f["gap_min"] for f in fams.values()), default=math.inf)
+    t["ttc_min"] = min((f["ttc_min"] for f in fams.values()), default=math.inf)
+    dist = sum(f["distance_km"] for f in fams.values())
+    fuel_ml = sum(f["fuel_per_km_ml"] * f["distance_km"] for f in fams.values() if f["distance_km"] > 0)
+    t["fuel_per_km_ml"] = fuel_ml / dist if dist > 0 else math.nan
+    for k in ("shield_active_frac", "emergency_brake_frac"):
+        vals = [(f[k], f["steps"] - f["scenarios"]) for f in fams.values()]
+        t[k] = None if any(v is None for v, _ in vals) else sum(v * w for v, w in vals) / max(1, sum(w for _, w in vals))
+    return t
+
+
+def header(cfg, policy: Policy, safety) -> dict:
+    return {"policy": policy.name, "checkpoint": policy.checkpoint, "safety": safety is not None,
+            "safety_params": OmegaConf.to_container(cfg.safety, resolve=True) if safety is not None else None,
+            "seed": int(cfg.seed), "n_per_family": int(cfg.n_per_family), "definitions": DEFINITIONS}
+
+
+def write_result(out: Path, result: dict) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    text = json.dumps(result, indent=2, allow_nan=True)
+    for name in ("stress.json", "metrics.json"):
+        tmp = out / (name + ".tmp")
+        tmp.write_text(text)
+        tmp.replace(out / name)
+
+
+def run_suite(cfg, policy: Policy, safety, out: Path, log=print) -> dict:
+    """Every configured family, ``cfg.n_per_family`` random scenarios each, one env batch per family.
+    ``stress.json`` is rewritten after each family (``complete`` false until the last)."""
+    result = header(cfg, policy, safety)
+    result["families"] = {}
+    coll_arrays, coll_names = [], []
+    t_all = time.perf_counter()
+    for name in cfg.families:
+        fam = FAMILIES[name]
+        t0 = time.perf_counter()
+        seed = family_seed(cfg.seed, name)
+        es = build_events(fam, sample(fam, int(cfg.n_per_family), seed), float(cfg.env.dt),
+                          float(cfg.env.a_emergency), seed + [1])
+        traj = policy.trajectories(es, cfg.env, cfg.reward, safety)
+        entry, cls = summarise(traj, es, cfg.env)
+        result["families"][name] = entry
+        result["total"] = totals(result["families"])
+        result["complete"] = False
+        write_result(out, result)
+        av = cls["avoidable"].nonzero().squeeze(-1).tolist()
+        arrays = es.arrays()
+        coll_arrays += [arrays[i] for i in av]
+        coll_names += [es.names[i] for i in av]
+        dt = time.perf_counter() - t0
+        log(f"[stress] {name:12s} {len(es):6d} scenarios: {entry['collisions']:5d} collisions "
+            f"({entry['avoidable_collisions']} avoidable), gap min {entry['gap_min']:.2f} m, "
+            f"{entry['fuel_per_km_ml']:.1f} mL/km  [{dt:.1f} s, {entry['steps'] / dt:,.0f} vehicle-steps/s]")
+    result["complete"] = True
+    write_result(out, result)
+    (out / "table.md").write_text(markdown_table(result))
+    if coll_arrays:
+        save_events(out / "avoidable_collisions.npz", coll_arrays, coll_names)
+    dt = time.perf_counter() - t_all
+    log(f"[stress] {result['total']['scenarios']} scenarios in {dt:.1f} s "
+        f"({result['total']['scenarios'] / dt:,.0f} scenarios/s)")
+    return result
