@@ -100,6 +100,9 @@ def _follower(P, vl0):
 
 
 FOLLOWER = (Param("dv0", -2.0, 2.0), Param("h0", 0.8, 3.0), Param("g_extra", 1.0, 5.0))
+# cut-ins: the jump is relative to the ghost's gap, so start near the headways the models hold
+# (IDM T = 1.05 s, the RL policy ~1.4 s): the merging car then lands about gap_new ahead
+FOLLOWER_CUT_IN = (Param("dv0", -2.0, 2.0), Param("h0", 0.8, 1.6), Param("g_extra", 1.0, 5.0))
 
 
 def _const(x, n, K):
@@ -228,7 +231,7 @@ FAMILIES: dict[str, Family] = {f.name: f for f in (
            " then may brake", 60.0,
            (Param("v", 3.0, V_LEAD_MAX), Param("t_cut", 2.0, 30.0), Param("gap_new", 2.0, 15.0),
             Param("dv_new", -5.0, 2.0), Param("t_hold", 0.0, 10.0), Param("after_frac", 0.0, 1.0),
-            Param("decel_after", 0.1, 4.0)) + FOLLOWER,
+            Param("decel_after", 0.1, 4.0)) + FOLLOWER_CUT_IN,
            _cut_in),
     Family("cut_out", "the leader leaves the lane: the gap jumps up 3-60 m to a slower or stopped car", 60.0,
            (Param("v", 3.0, V_LEAD_MAX), Param("t_cut", 2.0, 30.0), Param("jump", 3.0, 60.0),

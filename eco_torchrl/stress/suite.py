@@ -28,6 +28,8 @@ DEFINITIONS = {
         "a collision at step k is avoidable when a follower that brakes at env.a_emergency on every step "
         "(speed floor 0), from the model's own state at t0 = the last lead jump (cut-in/out) at or before k, "
         "else the event start, keeps gap >= 0 to the event's end against the same lead"),
+    "collisions_at_cut_in": ("collisions on the very step of a cut-in: the merging car lands at or behind "
+                             "the follower's front (unavoidable by construction)"),
     "gap_min": "smallest gap over all recorded states (m; negative: a collision)",
     "ttc_min": "smallest TTC = -gap/rel over the closing-in states with gap >= 0 (s)",
     "shield_active_frac": "share of steps on which the safety filter lowered the command (null: no safety layer)",
@@ -123,9 +125,12 @@ def summarise(traj: dict, es: EventSet, env_cfg) -> tuple[dict, dict]:
         return float(traj[key][step_m].double().mean()) if key in traj else None
 
     n_col, n_av = int(cls["collided"].sum()), int(cls["avoidable"].sum())
+    k = cls["step"].clamp_min(0)
+    at_jump = cls["collided"] & (es.td["lead_jump"].gather(1, k[:, None]).squeeze(1) < 0)
     entry = {
         "scenarios": len(es), "steps": m["n_steps"],
         "collisions": n_col, "avoidable_collisions": n_av, "unavoidable_collisions": n_col - n_av,
+        "collisions_at_cut_in": int(at_jump.sum()),
         "gap_min": m["gap_min"], "ttc_min": ttc_min,
         "shield_active_frac": frac("shield_active"), "emergency_brake_frac": frac("emergency_brake"),
         "fuel_per_km_ml": m["fuel_per_km_ml"], "fuel_mean": m["fuel_mean"], "distance_km": m["distance_km"],
@@ -171,6 +176,7 @@ def _fmt(x, nd=2):
 
 
 TABLE = [("scenarios", "scenarios", 0), ("collisions", "collisions", 0), ("avoidable_collisions", "avoidable", 0),
+         ("collisions_at_cut_in", "at the cut-in step", 0),
          ("gap_min", "gap min (m)", 2), ("ttc_min", "TTC min (s)", 2), ("shield_active_frac", "shield active", 4),
          ("emergency_brake_frac", "emergency brake", 4), ("fuel_per_km_ml", "fuel (mL/km)", 1)]
 
@@ -187,7 +193,7 @@ def markdown_table(result: dict) -> str:
 
 def totals(fams: dict) -> dict:
     t = {k: sum(f[k] for f in fams.values()) for k in ("scenarios", "collisions", "avoidable_collisions",
-                                                        "unavoidable_collisions", "steps")}
+                                                        "unavoidable_collisions", "collisions_at_cut_in", "steps")}
     t["gap_min"] = min((f["gap_min"] for f in fams.values()), default=math.inf)
     t["ttc_min"] = min((f["ttc_min"] for f in fams.values()), default=math.inf)
     dist = sum(f["distance_km"] for f in fams.values())
