@@ -17,7 +17,7 @@ threads: 1             # torch threads
 out: null              # run dir (default outputs/stress/<time>)
 falsify:
   method: cmaes        # cmaes (the cmaes package) | random
-  generations: 12
+  generations: 8
   popsize: 64          # candidates per generation, one env batch
   sigma: 0.3           # CMA-ES initial step in the unit parameter cube
   families: [stop_and_go, hard_brake, cut_in, cut_out, speed_range, long, noise, initial_gap]

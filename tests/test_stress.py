@@ -58,7 +58,7 @@ def run_idm(cfg, arrays, safety):
     es = from_arrays(arrays, [f"e{i}" for i in range(len(arrays))], "test")
     traj = model_trajectories("idm", es, cfg.env, cfg.reward, IDMParams(**cfg.idm),
                               safety=safety_params(cfg.safety) if safety else None)
-    cls = classify_collisions(traj["v"], traj["gap"], traj["rel"], traj["length"], es.td["v_lead"],
+    cls = classify_collisions(traj["v"], traj["gap"], traj["rel"], traj["length"], es.length, es.td["v_lead"],
                               es.td["lead_jump"], cfg.env.a_emergency, cfg.env.dt, cfg.env.gap_update)
     return traj, cls
 
@@ -101,6 +101,25 @@ def test_emergency_brake_min_gap_matches_the_braking_distance():
     g2 = emergency_brake_min_gap(torch.tensor([10.0]), torch.tensor([10.0]), torch.tensor([-10.0]), torch.tensor([5]),
                                  vl, jumps, torch.tensor([T]), -8.0)
     assert torch.allclose(g, g2)
+
+
+def test_the_braking_follower_runs_to_the_event_end_not_to_the_crash():
+    # a policy that crashes at step 2 (recorded length 3) into a stopped car 5 m ahead of a follower at
+    # 20 m/s: full braking needs 25 m, so it would crash too, only later (step ~3-4): unavoidable
+    T = 50
+    z = torch.zeros(1, T)
+    v, gap, rel = z.clone(), z.clone(), z.clone()
+    v[0, :3] = torch.tensor([20.0, 20.0, 20.0])
+    gap[0, :3] = torch.tensor([5.0, 3.0, -1.0])
+    rel[0, :3] = -v[0, :3]
+    cls = classify_collisions(v, gap, rel, torch.tensor([3]), torch.tensor([T]), torch.zeros(1, T, dtype=torch.float64),
+                              torch.zeros(1, T), -8.0)
+    assert bool(cls["collided"][0]) and not bool(cls["avoidable"][0]) and int(cls["step"][0]) == 2
+    # with a 30 m gap full braking stops in time: avoidable
+    gap[0, :3] = torch.tensor([30.0, 28.0, -1.0])
+    cls = classify_collisions(v, gap, rel, torch.tensor([3]), torch.tensor([T]), torch.zeros(1, T, dtype=torch.float64),
+                              torch.zeros(1, T), -8.0)
+    assert bool(cls["avoidable"][0]) and float(cls["brake_gap_min"][0]) > 4.0
 
 
 def test_collision_step_and_last_exogenous_change():

@@ -56,10 +56,11 @@ def emergency_brake_min_gap(v0, gap0, rel0, t0, v_lead, lead_jump, length, a_eme
     return gmin
 
 
-def classify_collisions(v, gap, rel, length, v_lead, lead_jump, a_emergency: float, dt: float = 0.1,
+def classify_collisions(v, gap, rel, length, event_length, v_lead, lead_jump, a_emergency: float, dt: float = 0.1,
                         gap_update: str = "trapezoid") -> dict[str, torch.Tensor]:
-    """Collisions of recorded trajectories ([N, T] padded ``v``, ``gap``, ``rel``; ``length`` [N]) and
-    whether each was avoidable (module docstring).  Returns [N] tensors ``collided``, ``avoidable``,
+    """Collisions of recorded trajectories ([N, T] padded ``v``, ``gap``, ``rel``; ``length`` [N], the
+    recorded states, which end at a collision) and whether each was avoidable (module docstring): the
+    braking follower runs to ``event_length`` [N], the events' own lengths.  Returns [N] tensors ``collided``, ``avoidable``,
     ``step`` (collision step or -1), ``t0`` (its last exogenous change) and ``brake_gap_min`` (the
     emergency-braking follower's smallest gap; +inf where there was no collision)."""
     k = first_collision_step(gap, length)
@@ -70,7 +71,7 @@ def classify_collisions(v, gap, rel, length, v_lead, lead_jump, a_emergency: flo
     if idx.numel():
         t0 = last_exogenous_step(lead_jump[idx], k[idx])
         s = lambda x: x[idx].gather(1, t0[:, None]).squeeze(1)  # noqa: E731
-        brake[idx] = emergency_brake_min_gap(s(v), s(gap), s(rel), t0, v_lead[idx], lead_jump[idx], length[idx],
+        brake[idx] = emergency_brake_min_gap(s(v), s(gap), s(rel), t0, v_lead[idx], lead_jump[idx], event_length[idx],
                                              a_emergency, dt, gap_update)
         t0_all[idx] = t0
     return {"collided": collided, "avoidable": collided & (brake >= 0), "step": k, "t0": t0_all,

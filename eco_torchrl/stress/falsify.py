@@ -36,7 +36,7 @@ def objective(traj: dict, es, env_cfg) -> tuple[np.ndarray, dict]:
     t0 = last_exogenous_step(es.td["lead_jump"], k)
     s = lambda x: x.gather(1, t0[:, None]).squeeze(1)  # noqa: E731
     brake = emergency_brake_min_gap(s(traj["v"]), s(gap), s(traj["rel"]), t0, es.td["v_lead"], es.td["lead_jump"],
-                                    length, float(env_cfg.a_emergency), float(env_cfg.dt), str(env_cfg.gap_update))
+                                    es.length, float(env_cfg.a_emergency), float(env_cfg.dt), str(env_cfg.gap_update))
     g_k = gap.gather(1, k[:, None]).squeeze(1).double()
     score = torch.where(brake >= 0, g_k, torch.full_like(g_k, UNAVOIDABLE))
     return score.numpy(), {"collided": collided.numpy(), "avoidable": (collided & (brake >= 0)).numpy()}

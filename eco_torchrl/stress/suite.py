@@ -42,7 +42,7 @@ DEFINITIONS = {
 @dataclass
 class FalsifyConfig:
     method: str = "cmaes"  # cmaes (the cmaes package) | random
-    generations: int = 12
+    generations: int = 8
     popsize: int = 64  # scenarios per generation, run as one env batch
     sigma: float = 0.3  # CMA-ES initial step size in the unit cube
     families: list = field(default_factory=lambda: list(FAMILIES))
@@ -105,7 +105,7 @@ class Policy:
 
 # ------------------------------------------------------------------ per-family summary
 def classify(traj: dict, es: EventSet, env_cfg) -> dict[str, torch.Tensor]:
-    return classify_collisions(traj["v"], traj["gap"], traj["rel"], traj["length"], es.td["v_lead"],
+    return classify_collisions(traj["v"], traj["gap"], traj["rel"], traj["length"], es.length, es.td["v_lead"],
                                es.td["lead_jump"], float(env_cfg.a_emergency), float(env_cfg.dt),
                                str(env_cfg.gap_update))
 
