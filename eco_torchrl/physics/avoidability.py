@@ -60,7 +60,8 @@ def classify_collisions(v, gap, rel, length, event_length, v_lead, lead_jump, a_
                         gap_update: str = "trapezoid") -> dict[str, torch.Tensor]:
     """Collisions of recorded trajectories ([N, T] padded ``v``, ``gap``, ``rel``; ``length`` [N], the
     recorded states, which end at a collision) and whether each was avoidable (module docstring): the
-    braking follower runs to ``event_length`` [N], the events' own lengths.  Returns [N] tensors ``collided``, ``avoidable``,
+    braking follower runs to ``event_length`` [N], the events' own lengths.  Returns [N] tensors
+    ``collided``, ``avoidable``,
     ``step`` (collision step or -1), ``t0`` (its last exogenous change) and ``brake_gap_min`` (the
     emergency-braking follower's smallest gap; +inf where there was no collision)."""
     k = first_collision_step(gap, length)

@@ -112,7 +112,8 @@ def run_falsify(cfg, policy: Policy, safety, out: Path, log=print) -> dict:
         all_arrays += arrays
         all_names += names
         result["families"][name] = {
-            "evaluated": r["evaluated"], "collisions": r["collisions"], "avoidable_collisions": r["avoidable_collisions"],
+            "evaluated": r["evaluated"], "collisions": r["collisions"],
+            "avoidable_collisions": r["avoidable_collisions"],
             "worst_score": cases[0]["score"] if cases else None, "file": str(path), "worst": cases}
         result["total"] = {k: sum(f[k] for f in result["families"].values())
                            for k in ("evaluated", "collisions", "avoidable_collisions")}

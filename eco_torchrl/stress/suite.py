@@ -201,7 +201,8 @@ def totals(fams: dict) -> dict:
     t["fuel_per_km_ml"] = fuel_ml / dist if dist > 0 else math.nan
     for k in ("shield_active_frac", "emergency_brake_frac"):
         vals = [(f[k], f["steps"] - f["scenarios"]) for f in fams.values()]
-        t[k] = None if any(v is None for v, _ in vals) else sum(v * w for v, w in vals) / max(1, sum(w for _, w in vals))
+        t[k] = (None if any(v is None for v, _ in vals)
+                else sum(v * w for v, w in vals) / max(1, sum(w for _, w in vals)))
     return t
 
 
