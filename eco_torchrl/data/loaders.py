@@ -118,6 +118,7 @@ def save_events(path: str | os.PathLike, arrays, names=None) -> Path:
         if len(names) != len(arrays):
             raise DataError(f"{path}: {len(names)} names for {len(arrays)} events")
         out["names"] = np.array(names, dtype=np.str_)
+    path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
     with open(tmp, "wb") as f:
         np.savez_compressed(f, **out)
