@@ -165,7 +165,8 @@ def test_event_file_round_trip(tmp_path):
         assert z["offsets"].dtype == np.int64 and z["offsets"].tolist()[-1] == z["values"].shape[0]
         assert z["names"].dtype.kind == "U"
     arrays, names = load_events(path)
-    assert names == es.names and all(np.array_equal(a, b) for a, b in zip(arrays, es.arrays()))
+    assert [n.split(":", 1)[1][:-1] for n in names] == es.names  # labels "cases.npz[i:<name>]"
+    assert all(np.array_equal(a, b) for a, b in zip(arrays, es.arrays()))
     back = from_arrays(arrays, names, "files")
     assert torch.equal(back.td["lead_jump"], es.td["lead_jump"])
 
@@ -218,5 +219,5 @@ def test_falsify_finds_and_reproduces_avoidable_collisions(tmp_path):
     worst = f["worst"][0]
     assert worst["avoidable_collision"] and worst["score"] < 0 and worst["reproduced"]
     arrays, names = load_events(out / "worst_cases" / "hard_brake.npz")
-    assert len(arrays) == 2 and names[0] == worst["name"]
+    assert len(arrays) == 2 and names[0] == f"hard_brake.npz[0:{worst['name']}]"
     assert (out / "worst_cases.npz").is_file() and "hard_brake" in (out / "summary.md").read_text()
