@@ -55,19 +55,22 @@ _PHEM5_CONSTANTS = dict(
 
 def sumo_home() -> Path | None:
     """SUMO's installation directory: ``$SUMO_HOME``, else the ``eclipse-sumo`` package's
-    ``sumo.SUMO_HOME`` (``pip install -e '.[sumo]'``); None when neither is there."""
+    ``sumo.SUMO_HOME`` (``pip install -e '.[sumo]'``); None when neither is there. A directory
+    with SUMO's binaries wins over one with only its data (importing libsumo points SUMO_HOME at
+    the ``sumo_data`` package, which has no binaries)."""
+    homes = []
     env = os.environ.get("SUMO_HOME")
-    if env and (Path(env) / "data" / "emissions").is_dir():
-        return Path(env)
+    if env:
+        homes.append(Path(env))
     try:
         spec = importlib.util.find_spec("sumo")
     except (ImportError, ValueError):
         spec = None
     if spec is not None and spec.origin:
-        home = Path(spec.origin).parent
-        if (home / "data" / "emissions").is_dir():
-            return home
-    return None
+        homes.append(Path(spec.origin).parent)
+    homes = [h for h in homes if (h / "data" / "emissions").is_dir()]
+    with_bin = [h for h in homes if (h / "bin").is_dir()]
+    return (with_bin or homes or [None])[0]
 
 
 def _interp(x: torch.Tensor, xp: torch.Tensor, fp: torch.Tensor) -> torch.Tensor:
