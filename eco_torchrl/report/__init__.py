@@ -1,0 +1,202 @@
+"""Summarise runs: python -m eco_torchrl.report <dir> [<dir> ...] [--model ecofollower] [--out summary.md]
+
+Finds every metrics.json under the given directories (single runs or Hydra multirun
+sweeps), prints one row per run (with its command-line overrides) and the mean, std,
+min and max over runs of each metric; groups the runs by setting (their overrides minus
+``seed=``) with mean, std and n over seeds; lists every job dir without a metrics.json as
+FAILED/UNFINISHED; writes summary.md, summary.csv and the trade-off plots
+tradeoff_{jerk,headway,ttc}.png (into the first dir, or beside --out).
+
+``python -m eco_torchrl.report figures <run dir | data overrides>``: the paper's figures
+(see ``eco_torchrl.report.figures``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import statistics
+import sys
+from pathlib import Path
+
+KEYS = [
+    ("fuel_saving_vs_human_pct", "fuel saving %"),
+    ("fuel_per_km_saving_vs_human_pct", "fuel/km saving %"),
+    ("distance_gap_vs_human_pct", "distance vs human %"),
+    ("fuel_mean", "fuel mean mL/s"),
+    ("fuel_median", "fuel med mL/s"),
+    ("headway_median", "headway med s"),
+    ("jerk_median", "jerk med m/s^3"),
+    ("ttc_median", "TTC med s"),
+    ("collisions", "collisions"),
+]
+REFERENCE_MODELS = ("human", "idm", "oracle", "mpc", "mpc_eco")  # + every "idm:<name>" row
+
+
+def _override_list(run: Path) -> list[str]:
+    f = run / ".hydra" / "overrides.yaml"
+    if not f.is_file():
+        return []
+    lines = [ln.strip()[2:] for ln in f.read_text().splitlines() if ln.strip().startswith("- ")]
+    return [ln for ln in lines if not ln.startswith("hydra.")]
+
+
+def _overrides(run: Path) -> str:
+    return " ".join(_override_list(run))
+
+
+def setting_of(overrides: list[str]) -> str:
+    """The setting of a run: its overrides minus ``seed=`` (what varies across seeds of one setting)."""
+    from ..apps import override_key
+
+    return " ".join(sorted(o for o in overrides if override_key(o) != "seed")) or "(defaults)"
+
+
+def _num(x) -> float:
+    return float(x) if isinstance(x, (int, float)) and x is not None else math.nan
+
+
+def collect(dirs: list[Path], model: str) -> list[dict]:
+    rows = []
+    for d in dirs:
+        for f in sorted(Path(d).rglob("metrics.json")):
+            m = json.loads(f.read_text())
+            if model not in m.get("models", {}):
+                continue
+            rows.append({"run": str(f.parent), "overrides": _overrides(f.parent), "data": m["data"],
+                         "n_events": m["n_events"], **m["models"][model]})
+    return rows
+
+
+def reference_points(dirs: list[Path]) -> dict[str, list[dict]]:
+    """model name -> its metrics in every run that has it (human, idm, oracle, mpc, idm:<name>)."""
+    out: dict[str, list[dict]] = {}
+    for d in dirs:
+        for f in sorted(Path(d).rglob("metrics.json")):
+            for name, m in json.loads(f.read_text()).get("models", {}).items():
+                if name in REFERENCE_MODELS or name.startswith("idm:"):
+                    out.setdefault(name, []).append(m)
+    return out
+
+
+def unfinished_jobs(dirs: list[Path]) -> list[dict]:
+    """Job dirs with no metrics.json: every dir with a .hydra/ folder, and every numbered subdir of a
+    multirun (it has multirun.yaml) -- a crashed, killed or still-running job, never dropped."""
+    seen, out = set(), []
+    for d in dirs:
+        d = Path(d)
+        cands = {h.parent for h in d.rglob(".hydra") if h.is_dir()}
+        for mr in d.rglob("multirun.yaml"):
+            cands |= {p for p in mr.parent.iterdir() if p.is_dir() and p.name.isdigit()}
+        if (d / ".hydra").is_dir():
+            cands.add(d)
+        for job in sorted(cands):
+            if job in seen or (job / "metrics.json").is_file():
+                continue
+            seen.add(job)
+            has = [n for n in ("last.pt", "best.pt", "episodes.csv") if (job / n).exists()]
+            note = f"has {', '.join(has)}" if has else "no outputs"
+            if "last.pt" in has:
+                note += f"; resume with resume={job}"
+            out.append({"run": str(job), "overrides": _overrides(job), "status": "FAILED/UNFINISHED", "note": note})
+    return out
+
+
+def group(rows: list[dict]) -> list[dict]:
+    """Rows grouped by setting: mean, std (0 for one run) and n of every KEYS metric over seeds."""
+    by: dict[str, list[dict]] = {}
+    for r in rows:
+        by.setdefault(setting_of(r["overrides"].split()), []).append(r)
+    out = []
+    for s, rs in by.items():
+        g = {"setting": s, "n": len(rs)}
+        for k, _ in KEYS:
+            xs = [_num(r.get(k)) for r in rs]
+            g[f"{k}_mean"] = statistics.fmean(xs)
+            g[f"{k}_std"] = statistics.stdev(xs) if len(xs) > 1 else 0.0
+        out.append(g)
+    return out
+
+
+def render(rows: list[dict], model: str) -> str:
+    head = "| run | overrides | " + " | ".join(k[1] for k in KEYS) + " |"
+    out = [f"{len(rows)} runs, model `{model}`", "", head, "|" + "---|" * (len(KEYS) + 2)]
+    for r in rows:
+        out.append(f"| {Path(r['run']).name} | {r['overrides']} | " + " | ".join(f"{_num(r.get(k)):.3f}" for k, _ in KEYS) + " |")
+    if len(rows) > 1:
+        for name, fn in (("mean", statistics.mean), ("std", statistics.stdev), ("min", min), ("max", max)):
+            out.append(f"| **{name}** | | " + " | ".join(f"{fn([_num(r.get(k)) for r in rows]):.3f}" for k, _ in KEYS) + " |")
+    return "\n".join(out) + "\n"
+
+
+def render_groups(groups: list[dict], refs: dict[str, list[dict]], failed: list[dict], model: str) -> str:
+    head = "| setting | n | " + " | ".join(k[1] for k in KEYS) + " |"
+    out = [f"## By setting (model `{model}`; mean ± std over seeds, n runs)", "", head, "|" + "---|" * (len(KEYS) + 2)]
+    for i, g in enumerate(groups):
+        out.append(f"| S{i + 1}: {g['setting']} | {g['n']} | "
+                   + " | ".join(f"{g[k + '_mean']:.3f} ± {g[k + '_std']:.3f}" for k, _ in KEYS) + " |")
+    if refs:
+        out += ["", "## Reference rows (mean ± std over the runs that have them)", "",
+                "| model | n | " + " | ".join(k[1] for k in KEYS) + " |", "|" + "---|" * (len(KEYS) + 2)]
+        for name, ms in refs.items():
+            gs = group([{"overrides": "", **m} for m in ms])[0]
+            out.append(f"| {name} | {gs['n']} | "
+                       + " | ".join(f"{gs[k + '_mean']:.3f} ± {gs[k + '_std']:.3f}" for k, _ in KEYS) + " |")
+    if failed:
+        out += ["", f"## FAILED/UNFINISHED jobs ({len(failed)}: no metrics.json)", "", "| run | overrides | note |",
+                "|---|---|---|"]
+        out += [f"| {f['run']} | {f['overrides']} | {f['note']} |" for f in failed]
+    return "\n".join(out) + "\n"
+
+
+def write_csv(path: Path, groups: list[dict], refs: dict[str, list[dict]], failed: list[dict]) -> None:
+    cols = ["setting", "kind", "status", "n"] + [f"{k}_{s}" for k, _ in KEYS for s in ("mean", "std")]
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=cols, extrasaction="ignore")
+        w.writeheader()
+        for g in groups:
+            w.writerow({**g, "kind": "setting", "status": "ok"})
+        for name, ms in refs.items():
+            w.writerow({**group([{"overrides": "", **m} for m in ms])[0], "setting": name, "kind": "reference",
+                        "status": "ok"})
+        for fj in failed:
+            w.writerow({"setting": setting_of(fj["overrides"].split()), "kind": fj["run"], "status": fj["status"],
+                        "n": 0})
+
+
+def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] == "figures":
+        from .figures import main as figures_main
+
+        return figures_main(argv[1:])
+    ap = argparse.ArgumentParser(prog="python -m eco_torchrl.report", description=__doc__.splitlines()[0])
+    ap.add_argument("dirs", nargs="+", type=Path)
+    ap.add_argument("--model", default="ecofollower")
+    ap.add_argument("--out", type=Path, help="summary.md path (summary.csv and the plots go beside it)")
+    a = ap.parse_args(argv)
+    from ..apps import fail
+
+    missing = [d for d in a.dirs if not d.exists()]
+    if missing:
+        fail(f"dirs: not found: {', '.join(map(str, missing))}")
+    rows = collect(a.dirs, a.model)
+    failed = unfinished_jobs(a.dirs)
+    if not rows and not failed:
+        fail(f"dirs: no metrics.json with model '{a.model}' under {', '.join(map(str, a.dirs))}")
+    groups, refs = group(rows), reference_points(a.dirs)
+    text = (render(rows, a.model) if rows else f"0 runs with model `{a.model}`\n") + "\n" + render_groups(groups, refs, failed, a.model)
+    out = a.out or (a.dirs[0] / "summary.md")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    write_csv(out.with_suffix(".csv"), groups, refs, failed)
+    if groups:
+        from .tradeoff import plot_tradeoffs
+
+        pngs = plot_tradeoffs(groups, refs, out.parent)
+        text += "\n" + "\n".join(f"![{p.stem}]({p.name})" for p in pngs) + "\n"
+    out.write_text(text)
+    print(text)
+    print(f"[eco_torchrl] wrote {out}, {out.with_suffix('.csv')}" + (" and the trade-off plots" if groups else ""))
+    return 0

@@ -1,0 +1,244 @@
+"""The paper's figures from one command:
+
+    python -m eco_torchrl.report figures <run dir> [--out DIR] [--split test] [--seed 0]
+    python -m eco_torchrl.report figures data=ngsim [checkpoint=<train run>] [other evaluate overrides]
+
+A run dir (train or evaluate: it has config.yaml or .hydra/config.yaml) reuses its config; a
+train dir (best.pt / last.pt) is the EcoFollower policy. Otherwise the arguments are overrides
+of the evaluate config: the models are the humans and IDM, plus EcoFollower with checkpoint=.
+Every trajectory is re-run through the project's env (the safety config group as configured)
+and Table 1 is a fresh evaluation of them. Writes <out>/fig1_data.png, fig2_ttc.png,
+fig3_training_curve.png (train runs), fig4_jerk.png, fig4_headway.png, fig5_fuel.png,
+fig6_event.png and report.md (default out: <run dir>/figures, or ./figures).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..physics import time_headway, ttc, vt_micro_fuel_rate
+from ..physics.metrics import MOVING_SPEED, step_masks
+
+# indicator -> (axis label with unit, histogram range clip as percentiles of the pooled samples)
+INDICATORS = {
+    "ttc": ("TTC while closing in (s)", (0, 95)),
+    "jerk": ("|jerk| (m/s³)", (0, 99)),
+    "headway": ("time headway (s)", (0, 99)),
+    "fuel": ("fuel rate (mL/s)", (0, 99.5)),
+}
+FIGS = {"ttc": "fig2_ttc.png", "jerk": "fig4_jerk.png", "headway": "fig4_headway.png", "fuel": "fig5_fuel.png"}
+
+
+def indicator_series(traj: dict, env_cfg) -> dict[str, torch.Tensor]:
+    """[N, T] series of the four indicators, NaN where metrics.py leaves the step out (TTC and
+    headway: moving states; TTC: closing in, finite; fuel: steps t < L-1; jerk: 1 <= t < L-1)."""
+    v, gap, rel, a = (traj[k].double() for k in ("v", "gap", "rel", "accel"))
+    state_m, step_m, jerk_m = step_masks(traj["length"], v.shape[1])
+    moving = state_m & (v >= MOVING_SPEED)
+    nan = torch.full_like(v, float("nan"))
+    t = ttc(gap, rel)
+    kw = {k: env_cfg[f"fuel_{k}"] for k in ("a_min", "a_max") if env_cfg.get(f"fuel_{k}") is not None}
+    a_prev = torch.zeros_like(a)
+    a_prev[:, 1:] = a[:, :-1]
+    return {
+        "ttc": torch.where(moving & torch.isfinite(t) & (t > 0), t, nan),
+        "headway": torch.where(moving, time_headway(gap, v), nan),
+        "jerk": torch.where(jerk_m, ((a - a_prev) / env_cfg.dt).abs(), nan),
+        "fuel": torch.where(step_m, vt_micro_fuel_rate(v, a, **kw), nan),
+    }
+
+
+def _samples(x: torch.Tensor) -> np.ndarray:
+    x = x.numpy().ravel()
+    return x[np.isfinite(x)]
+
+
+def shared_bins(samples: list[np.ndarray], clip: tuple[float, float], n: int = 60) -> np.ndarray:
+    """One set of bin edges for every model: over the pooled samples, clipped to the percentiles."""
+    pooled = np.concatenate([s for s in samples if s.size]) if any(s.size for s in samples) else np.zeros(1)
+    lo, hi = np.percentile(pooled, clip)
+    if not hi > lo:
+        hi = lo + 1.0
+    return np.linspace(lo, hi, n + 1)
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_distribution(series: dict[str, dict], key: str, path: Path) -> None:
+    plt = _plt()
+    label, clip = INDICATORS[key]
+    samples = {m: _samples(s[key]) for m, s in series.items()}
+    bins = shared_bins(list(samples.values()), clip)
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for m, x in samples.items():
+        med = np.median(x) if x.size else float("nan")
+        ax.hist(np.clip(x, bins[0], bins[-1]), bins=bins, density=True, histtype="step", lw=1.5,
+                label=f"{m} (median {med:.3f}, n={x.size})")
+    ax.set_xlabel(label)
+    ax.set_ylabel("density (1/unit of x)")
+    ax.set_title(f"{label}: same bins for every model; values beyond the range are in the edge bins", fontsize=9)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_data(es, event: int, path: Path, dt: float) -> None:
+    """Fig. 1: distributions of speed, gap, relative speed and headway over the set; one event."""
+    plt = _plt()
+    td = es.td
+    state_m, _, _ = step_masks(es.length, td["v"].shape[1])
+    v, gap, rel = (td[k][state_m].numpy() for k in ("v", "gap", "rel"))
+    mv = v >= MOVING_SPEED
+    h = time_headway(torch.as_tensor(gap[mv]), torch.as_tensor(v[mv])).numpy()
+    fig, axs = plt.subplots(2, 3, figsize=(13, 7))
+    for ax, x, lab in zip(axs[0], (v, gap, rel), ("follower speed (m/s)", "gap (m)", "relative speed v_lead − v (m/s)")):
+        ax.hist(x, bins=60, color="C0")
+        ax.set_xlabel(lab)
+        ax.set_ylabel("states")
+    axs[1, 0].hist(np.clip(h, 0, np.percentile(h, 99)) if h.size else h, bins=60, color="C0")
+    axs[1, 0].set_xlabel(f"time headway (s), moving states (v ≥ {MOVING_SPEED} m/s)")
+    axs[1, 0].set_ylabel("states")
+    L = int(es.length[event])
+    t = np.arange(L) * dt
+    axs[1, 1].plot(t, td["v"][event, :L].numpy(), label="follower")
+    axs[1, 1].plot(t, td["v_lead"][event, :L].numpy(), label="lead")
+    axs[1, 1].set_xlabel("time (s)")
+    axs[1, 1].set_ylabel("speed (m/s)")
+    axs[1, 1].legend(fontsize=8)
+    axs[1, 1].set_title(f"event {es.names[event]}", fontsize=9)
+    axs[1, 2].plot(t, td["gap"][event, :L].numpy(), color="C2")
+    axs[1, 2].set_xlabel("time (s)")
+    axs[1, 2].set_ylabel("gap (m)")
+    fig.suptitle(f"{len(es)} events, {es.n_steps} states ({es.source})", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_event(series: dict[str, dict], trajs: dict[str, dict], event: int, name: str, path: Path, dt: float) -> None:
+    """Fig. 6: the four indicators over time on one event, every model."""
+    plt = _plt()
+    fig, axs = plt.subplots(4, 1, figsize=(9, 10), sharex=True)
+    for m, s in series.items():
+        L = int(trajs[m]["length"][event])
+        t = np.arange(L) * dt
+        for ax, key in zip(axs, ("ttc", "headway", "jerk", "fuel")):
+            ax.plot(t, s[key][event, :L].numpy(), lw=1, label=m)
+    for ax, key in zip(axs, ("ttc", "headway", "jerk", "fuel")):
+        ax.set_ylabel(INDICATORS[key][0])
+    axs[0].set_yscale("log")
+    axs[0].legend(fontsize=8)
+    axs[0].set_title(f"event {name} (gaps in TTC/headway: not closing in / standing)", fontsize=9)
+    axs[-1].set_xlabel("time (s)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _training_curve(run: Path, path: Path) -> bool:
+    import csv
+
+    from ..training import plot_training_curve
+
+    f = run / "episodes.csv"
+    if not f.is_file():
+        return False
+    with open(f) as fh:
+        rows = [(int(r["episode"]), int(r["frames"]), float(r["reward_per_step"]), int(r["length"]),
+                 int(r["collision"])) for r in csv.DictReader(fh)]
+    plot_training_curve(rows, path)
+    return path.is_file()
+
+
+def resolve(target: list[str]):
+    """(cfg, run dir or None, checkpoint or None) of a run dir or of evaluate overrides."""
+    from omegaconf import OmegaConf
+
+    from ..apps import checked
+    from ..config import compose
+
+    if len(target) == 1 and "=" not in target[0]:
+        run = Path(target[0])
+        cf = next((p for p in (run / "config.yaml", run / ".hydra" / "config.yaml") if p.is_file()), None)
+        if cf is None:
+            from ..apps import fail
+
+            fail(f"target: {run}: no config.yaml or .hydra/config.yaml (a train or evaluate run dir is expected)")
+        cfg = OmegaConf.load(cf)
+        ckpt = run if any((run / n).is_file() for n in ("best.pt", "last.pt")) else cfg.get("checkpoint")
+        return cfg, run, ckpt
+    cfg = checked(compose("evaluate", target))
+    return cfg, None, cfg.get("checkpoint")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m eco_torchrl.report figures", description=__doc__.splitlines()[0])
+    ap.add_argument("target", nargs="+", help="a run dir, or evaluate overrides such as data=ngsim checkpoint=<run>")
+    ap.add_argument("--out", type=Path)
+    ap.add_argument("--split", default=None, help="events to use (default: the config's split, else test)")
+    ap.add_argument("--seed", type=int, default=0, help="seed of the choice of the one event (Fig. 1, 6)")
+    a = ap.parse_args(argv)
+    from ..apps import fail
+    from ..data import DataError, build_splits
+    from ..env.safety import safety_params
+    from ..evaluation import evaluate_trajectories, markdown_table, model_trajectories
+    from ..physics import IDMParams
+
+    cfg, run, ckpt = resolve(a.target)
+    out = a.out or ((run / "figures") if run is not None else Path("figures"))
+    out.mkdir(parents=True, exist_ok=True)
+    split = a.split or cfg.get("split") or "test"
+    try:
+        splits = build_splits(cfg.data)
+        es = splits.get(split)
+    except DataError as e:
+        fail(f"data: {e}")
+    safety = safety_params(cfg.get("safety"))
+    print(f"[eco_torchrl] {splits.describe()}; figures on '{split}' ({len(es)} events) -> {out}")
+    trajs = {"human": model_trajectories("human", es, cfg.env, cfg.reward)}
+    trajs["idm"] = model_trajectories("idm", es, cfg.env, cfg.reward, IDMParams(**cfg.idm), safety=safety)
+    if ckpt:
+        from ..training import TrainingError, evaluate_policy, load_actor
+
+        try:
+            actor, loc, scale, _ = load_actor(ckpt)
+        except TrainingError as e:
+            fail(f"checkpoint: {e}")
+        trajs["ecofollower"] = evaluate_policy(actor, es, cfg.env, cfg.reward, loc, scale, safety=safety)
+    print(f"[eco_torchrl] trajectories of {', '.join(trajs)} done; plotting")
+    result = evaluate_trajectories(trajs, cfg.env, es, splits.data, splits.split,
+                                   paper_reference=splits.split == "paper" and split == "test", safety=safety is not None)
+    series = {m: indicator_series(t, cfg.env) for m, t in trajs.items()}
+    event = int(np.random.default_rng(a.seed).integers(len(es)))
+    written = {}
+    plot_data(es, event, out / "fig1_data.png", cfg.env.dt)
+    written["Fig. 1: data statistics and one random event"] = "fig1_data.png"
+    for key, fname in FIGS.items():
+        plot_distribution(series, key, out / fname)
+        written[f"Fig. {fname[3]}: distribution of {INDICATORS[key][0]}"] = fname
+    if run is not None and _training_curve(run, out / "fig3_training_curve.png"):
+        written["Fig. 3: training curve"] = "fig3_training_curve.png"
+    plot_event(series, trajs, event, es.names[event], out / "fig6_event.png", cfg.env.dt)
+    written[f"Fig. 6: the four indicators over time on event {es.names[event]}"] = "fig6_event.png"
+    lines = [f"# Figures: {run if run is not None else ' '.join(a.target)}", "",
+             f"Models: {', '.join(trajs)}; {len(es)} '{split}' events; one event chosen with seed {a.seed}.", "",
+             "## Table 1", "", markdown_table(result)]
+    if "Fig. 3: training curve" not in written:
+        lines += ["(Fig. 3 needs a train run dir with episodes.csv; none here.)", ""]
+    for cap, fname in sorted(written.items(), key=lambda kv: kv[1]):
+        lines += [f"## {cap}", "", f"![{cap}]({fname})", ""]
+    (out / "report.md").write_text("\n".join(lines))
+    print(f"[eco_torchrl] wrote {len(written)} figures and {out / 'report.md'}")
+    return 0

@@ -1,0 +1,70 @@
+"""Trade-off plots across settings: fuel saving vs jerk, headway and TTC, error bars over seeds,
+the Pareto front marked, the reference rows (human, IDM, oracle, MPC) as their own markers.
+
+Which way is better: fuel saving larger; jerk smaller (comfort); headway and TTC larger (safer).
+Headway "larger is safer" rather than "closer to the human's 1.476 s": the humans' median is a
+description, not a target, and a larger headway only costs road capacity, which the distance
+column already measures. The front is taken over the settings and the reference points together.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+AXES = {  # plot name -> (metric, axis label, smaller is better)
+    "jerk": ("jerk_median", "median |jerk| (m/s³)", True),
+    "headway": ("headway_median", "median time headway (s)", False),
+    "ttc": ("ttc_median", "median |TTC| (s)", False),
+}
+Y = ("fuel_saving_vs_human_pct", "fuel saving vs human (%)")
+
+
+def pareto_front(points: list[tuple[float, float]], x_smaller_better: bool) -> list[int]:
+    """Indices of the non-dominated points (y larger is better; x as given), NaNs never on it."""
+    def better_eq(a, b):
+        xa, xb = (a[0], b[0]) if x_smaller_better else (-a[0], -b[0])
+        return xa <= xb and a[1] >= b[1]
+
+    ok = [i for i, p in enumerate(points) if p[0] == p[0] and p[1] == p[1]]
+    return [i for i in ok if not any(j != i and better_eq(points[j], points[i]) and points[j] != points[i] for j in ok)]
+
+
+def plot_tradeoffs(groups: list[dict], refs: dict[str, list[dict]], out_dir: Path) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from . import group
+
+    ref_groups = {name: group([{"overrides": "", **m} for m in ms])[0] for name, ms in refs.items()}
+    paths = []
+    for name, (key, label, smaller) in AXES.items():
+        fig, ax = plt.subplots(figsize=(7, 5))
+        pts, labels = [], []
+        for i, g in enumerate(groups):
+            x, y = g[f"{key}_mean"], g[f"{Y[0]}_mean"]
+            ax.errorbar(x, y, xerr=g[f"{key}_std"], yerr=g[f"{Y[0]}_std"], fmt="o", color="C0", capsize=3)
+            ax.annotate(f"S{i + 1}", (x, y), textcoords="offset points", xytext=(4, 4), fontsize=8)
+            pts.append((x, y))
+            labels.append(f"S{i + 1}")
+        for j, (rname, g) in enumerate(ref_groups.items()):
+            x, y = g[f"{key}_mean"], g[f"{Y[0]}_mean"]
+            ax.errorbar(x, y, xerr=g[f"{key}_std"], yerr=g[f"{Y[0]}_std"], fmt="s", color=f"C{j + 1}",
+                        capsize=3, label=rname)
+            pts.append((x, y))
+        front = sorted(pareto_front(pts, smaller), key=lambda i: pts[i][0])
+        if front:
+            ax.plot([pts[i][0] for i in front], [pts[i][1] for i in front], "k--", lw=1, label="Pareto front",
+                    zorder=0)
+        ax.set_xlabel(label + (" (smaller is better)" if smaller else " (larger is safer)"))
+        ax.set_ylabel(Y[1])
+        ax.set_title(f"fuel saving vs {name}; S<i> = settings in summary.md order, error bars: std over seeds")
+        ax.title.set_fontsize(9)
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        p = Path(out_dir) / f"tradeoff_{name}.png"
+        fig.savefig(p, dpi=110)
+        plt.close(fig)
+        paths.append(p)
+    return paths
