@@ -1,16 +1,29 @@
+import csv
 import json
 
-from eco_torchrl.report import main
+import pytest
+
+from eco_torchrl.report import group, main, setting_of
+from eco_torchrl.report.tradeoff import pareto_front
+
+MKEYS = ("fuel_per_km_saving_vs_human_pct", "distance_gap_vs_human_pct", "fuel_mean", "fuel_median",
+         "headway_median", "jerk_median", "ttc_median")
 
 
-def _run(d, name, saving, overrides=()):
+def _metrics(saving, jerk=1.0):
+    m = {k: 1.0 for k in MKEYS}
+    m.update(fuel_saving_vs_human_pct=saving, jerk_median=jerk, collisions=0)
+    return m
+
+
+def _run(d, name, saving, overrides=(), jerk=1.0, refs=False):
     r = d / name
     (r / ".hydra").mkdir(parents=True)
     (r / ".hydra" / "overrides.yaml").write_text("".join(f"- {o}\n" for o in overrides))
-    m = {k: 1.0 for k in ("fuel_per_km_saving_vs_human_pct", "distance_gap_vs_human_pct", "fuel_mean", "fuel_median",
-                           "headway_median", "jerk_median", "ttc_median")}
-    m.update(fuel_saving_vs_human_pct=saving, collisions=0)
-    (r / "metrics.json").write_text(json.dumps({"data": "synthetic", "n_events": 3, "models": {"ecofollower": m}}))
+    models = {"ecofollower": _metrics(saving, jerk)}
+    if refs:
+        models.update(human=_metrics(0.0, 2.0), idm=_metrics(5.0, 0.5))
+    (r / "metrics.json").write_text(json.dumps({"data": "synthetic", "n_events": 3, "models": models}))
 
 
 def test_report_aggregates(tmp_path, capsys):
@@ -22,3 +35,92 @@ def test_report_aggregates(tmp_path, capsys):
     assert "2 runs" in text and "seed=1" in text
     mean_row = [ln for ln in text.splitlines() if ln.startswith("| **mean**")][0]
     assert "15.000" in mean_row
+
+
+def test_setting_drops_seed_only():
+    assert setting_of(["seed=3", "reward.w_fuel=2", "+data.n_events=9"]) == "+data.n_events=9 reward.w_fuel=2"
+    assert setting_of(["seed=3"]) == "(defaults)"
+
+
+def test_multirun_grouped_failed_listed_plots_written(tmp_path):
+    mr = tmp_path / "multirun"
+    mr.mkdir()
+    (mr / "multirun.yaml").write_text("hydra: {}\n")
+    _run(mr, "0", 10.0, ["reward.w_fuel=1", "seed=0"], jerk=1.0, refs=True)
+    _run(mr, "1", 14.0, ["reward.w_fuel=1", "seed=1"], jerk=1.2, refs=True)
+    _run(mr, "2", 30.0, ["reward.w_fuel=4", "seed=0"], jerk=3.0, refs=True)
+    (mr / "3" / ".hydra").mkdir(parents=True)  # crashed: overrides, no metrics.json
+    (mr / "3" / ".hydra" / "overrides.yaml").write_text("- reward.w_fuel=4\n- seed=1\n")
+    (mr / "3" / "last.pt").write_bytes(b"")
+    (mr / "4").mkdir()  # never started: not even .hydra
+    assert main([str(mr)]) == 0
+    text = (mr / "summary.md").read_text()
+    assert "FAILED/UNFINISHED jobs (2" in text and "reward.w_fuel=4 seed=1" in text and "resume=" in text
+    rows = list(csv.DictReader((mr / "summary.csv").read_text().splitlines()))
+    s = {r["setting"]: r for r in rows if r["kind"] != "job"}
+    g1 = s["reward.w_fuel=1"]
+    assert g1["n"] == "2" and float(g1["fuel_saving_vs_human_pct_mean"]) == pytest.approx(12.0)
+    assert float(g1["fuel_saving_vs_human_pct_std"]) == pytest.approx(2.8284271, rel=1e-6)
+    assert s["reward.w_fuel=4"]["n"] == "1" and s["human"]["kind"] == "reference" and s["idm"]["n"] == "3"
+    assert sum(r["status"] == "FAILED/UNFINISHED" for r in rows) == 2
+    for name in ("jerk", "headway", "ttc"):
+        assert (mr / f"tradeoff_{name}.png").stat().st_size > 1000
+
+
+def test_only_failed_jobs_still_reported(tmp_path):
+    (tmp_path / "0" / ".hydra").mkdir(parents=True)
+    assert main([str(tmp_path)]) == 0
+    assert "FAILED/UNFINISHED" in (tmp_path / "summary.md").read_text()
+
+
+def test_missing_dir_is_one_line_error(tmp_path, capsys):
+    with pytest.raises(SystemExit) as e:
+        main([str(tmp_path / "nope")])
+    assert e.value.code == 2 and capsys.readouterr().err.startswith("error: dirs:")
+
+
+def test_pareto_front():
+    pts = [(1.0, 10.0), (2.0, 20.0), (2.0, 5.0), (0.5, 1.0), (float("nan"), 99.0)]
+    assert pareto_front(pts, x_smaller_better=True) == [0, 1, 3]
+    assert pareto_front(pts, x_smaller_better=False) == [1]
+
+
+def test_group_std_zero_for_one_run():
+    g = group([{"overrides": "seed=0", **_metrics(7.0)}])[0]
+    assert g["n"] == 1 and g["fuel_saving_vs_human_pct_std"] == 0.0
+
+
+def test_figures_on_synthetic(tmp_path):
+    from eco_torchrl.report.figures import FIGS
+
+    out = tmp_path / "fig"
+    assert main(["figures", "data=synthetic", "data.n_events=30", "--out", str(out)]) == 0
+    for f in ["fig1_data.png", "fig6_event.png", *FIGS.values()]:
+        assert (out / f).stat().st_size > 1000, f
+    rep = (out / "report.md").read_text()
+    assert "| human |" in rep and "| idm |" in rep and "![" in rep and "fig6_event.png" in rep
+
+
+def test_figures_shared_bins_and_masks():
+    import torch
+    from omegaconf import OmegaConf
+
+    from eco_torchrl.report.figures import indicator_series, shared_bins
+
+    np = pytest.importorskip("numpy")
+    b = shared_bins([np.array([0.0, 1.0]), np.array([2.0, 10.0])], (0, 100), n=10)
+    assert b[0] == 0.0 and b[-1] == 10.0 and len(b) == 11
+    traj = {"v": torch.tensor([[0.5, 5.0, 5.0, 9.0]]), "gap": torch.tensor([[10.0, 10.0, 10.0, 10.0]]),
+            "rel": torch.tensor([[-1.0, -2.0, 1.0, 0.0]]), "accel": torch.tensor([[0.0, 1.0, 0.0, 0.0]]),
+            "length": torch.tensor([3])}
+    s = indicator_series(traj, OmegaConf.create({"dt": 0.1}))
+    assert torch.isnan(s["ttc"][0, 0]) and s["ttc"][0, 1] == 5.0 and torch.isnan(s["ttc"][0, 2])  # standing; falling back
+    assert torch.isnan(s["headway"][0, 3]) and s["headway"][0, 1] == 2.0  # past the event's end
+    assert torch.isnan(s["jerk"][0, 0]) and s["jerk"][0, 1] == pytest.approx(10.0) and torch.isnan(s["jerk"][0, 2])
+    assert torch.isfinite(s["fuel"][0, :2]).all() and torch.isnan(s["fuel"][0, 2])
+
+
+def test_figures_bad_run_dir(tmp_path, capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["figures", str(tmp_path)])
+    assert e.value.code == 2 and capsys.readouterr().err.startswith("error: target:")

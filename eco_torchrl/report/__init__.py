@@ -152,7 +152,7 @@ def render_groups(groups: list[dict], refs: dict[str, list[dict]], failed: list[
 
 
 def write_csv(path: Path, groups: list[dict], refs: dict[str, list[dict]], failed: list[dict]) -> None:
-    cols = ["setting", "kind", "status", "n"] + [f"{k}_{s}" for k, _ in KEYS for s in ("mean", "std")]
+    cols = ["setting", "kind", "status", "n", "run"] + [f"{k}_{s}" for k, _ in KEYS for s in ("mean", "std")]
     with open(path, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=cols, extrasaction="ignore")
         w.writeheader()
@@ -162,8 +162,8 @@ def write_csv(path: Path, groups: list[dict], refs: dict[str, list[dict]], faile
             w.writerow({**group([{"overrides": "", **m} for m in ms])[0], "setting": name, "kind": "reference",
                         "status": "ok"})
         for fj in failed:
-            w.writerow({"setting": setting_of(fj["overrides"].split()), "kind": fj["run"], "status": fj["status"],
-                        "n": 0})
+            w.writerow({"setting": setting_of(fj["overrides"].split()), "kind": "job", "status": fj["status"],
+                        "n": 0, "run": fj["run"]})
 
 
 def main(argv=None) -> int:
