@@ -23,9 +23,10 @@ import torch
 from ..physics import time_headway, ttc, vt_micro_fuel_rate
 from ..physics.metrics import MOVING_SPEED, step_masks
 
-# indicator -> (axis label with unit, histogram range clip as percentiles of the pooled samples)
+# indicator -> (axis label with unit, histogram range clip as percentiles of the pooled samples);
+# TTC spans decades: log-spaced bins on a log axis
 INDICATORS = {
-    "ttc": ("TTC while closing in (s)", (0, 95)),
+    "ttc": ("TTC while closing in (s)", (0.5, 99)),
     "jerk": ("|jerk| (m/s³)", (0, 99)),
     "headway": ("time headway (s)", (0, 99)),
     "fuel": ("fuel rate (mL/s)", (0, 99.5)),
@@ -57,12 +58,19 @@ def _samples(x: torch.Tensor) -> np.ndarray:
     return x[np.isfinite(x)]
 
 
-def shared_bins(samples: list[np.ndarray], clip: tuple[float, float], n: int = 60) -> np.ndarray:
-    """One set of bin edges for every model: over the pooled samples, clipped to the percentiles."""
+LOG_BINS = {"ttc"}
+
+
+def shared_bins(samples: list[np.ndarray], clip: tuple[float, float], n: int = 60, log: bool = False) -> np.ndarray:
+    """One set of bin edges for every model: over the pooled samples, clipped to the percentiles
+    (``log``: log-spaced, for positive samples)."""
     pooled = np.concatenate([s for s in samples if s.size]) if any(s.size for s in samples) else np.zeros(1)
     lo, hi = np.percentile(pooled, clip)
     if not hi > lo:
         hi = lo + 1.0
+    if log:
+        lo = max(lo, 1e-3)
+        return np.geomspace(lo, max(hi, 10 * lo), n + 1)
     return np.linspace(lo, hi, n + 1)
 
 
@@ -79,13 +87,15 @@ def plot_distribution(series: dict[str, dict], key: str, path: Path) -> None:
     plt = _plt()
     label, clip = INDICATORS[key]
     samples = {m: _samples(s[key]) for m, s in series.items()}
-    bins = shared_bins(list(samples.values()), clip)
+    bins = shared_bins(list(samples.values()), clip, log=key in LOG_BINS)
     fig, ax = plt.subplots(figsize=(7, 4))
     for m, x in samples.items():
         med = np.median(x) if x.size else float("nan")
         ax.hist(np.clip(x, bins[0], bins[-1]), bins=bins, density=True, histtype="step", lw=1.5,
                 label=f"{m} (median {med:.3f}, n={x.size})")
-    ax.set_xlabel(label)
+    if key in LOG_BINS:
+        ax.set_xscale("log")
+    ax.set_xlabel(label + (", log scale" if key in LOG_BINS else ""))
     ax.set_ylabel("density (1/unit of x)")
     ax.set_title(f"{label}: same bins for every model; values beyond the range are in the edge bins", fontsize=9)
     ax.legend(fontsize=8)
