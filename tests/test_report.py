@@ -39,7 +39,7 @@ def test_report_aggregates(tmp_path, capsys):
 
 def test_setting_drops_seed_only():
     assert setting_of(["seed=3", "reward.w_fuel=2", "+data.n_events=9"]) == "+data.n_events=9 reward.w_fuel=2"
-    assert setting_of(["seed=3"]) == "(defaults)"
+    assert setting_of(["seed=3", "threads=1", "logger=none", "logger.progress=false"]) == "(defaults)"
 
 
 def test_multirun_grouped_failed_listed_plots_written(tmp_path):
@@ -63,6 +63,8 @@ def test_multirun_grouped_failed_listed_plots_written(tmp_path):
     assert float(g1["fuel_saving_vs_human_pct_std"]) == pytest.approx(2.8284271, rel=1e-6)
     assert s["reward.w_fuel=4"]["n"] == "1" and s["human"]["kind"] == "reference" and s["idm"]["n"] == "3"
     assert sum(r["status"] == "FAILED/UNFINISHED" for r in rows) == 2
+    # S1 (w_fuel=1): saving 12, jerk 1.1; S2 (w_fuel=4): 30, 3.0; idm: 5, 0.5; human: 0, 2.0 (dominated)
+    assert "Pareto front, fuel saving vs jerk: idm, S1, S2" in text
     for name in ("jerk", "headway", "ttc"):
         assert (mr / f"tradeoff_{name}.png").stat().st_size > 1000
 

@@ -47,11 +47,16 @@ def _overrides(run: Path) -> str:
     return " ".join(_override_list(run))
 
 
+NOT_A_SETTING = ("seed", "threads", "logger", "name", "resume")  # seeds, and what does not change results
+
+
 def setting_of(overrides: list[str]) -> str:
-    """The setting of a run: its overrides minus ``seed=`` (what varies across seeds of one setting)."""
+    """The setting of a run: its overrides minus ``seed=`` (what varies across seeds of one setting)
+    and minus the bookkeeping ones (threads, logger.*, name, resume)."""
     from ..apps import override_key
 
-    return " ".join(sorted(o for o in overrides if override_key(o) != "seed")) or "(defaults)"
+    keep = [o for o in overrides if override_key(o).split(".")[0] not in NOT_A_SETTING]
+    return " ".join(sorted(keep)) or "(defaults)"
 
 
 def _num(x) -> float:
@@ -194,8 +199,10 @@ def main(argv=None) -> int:
     if groups:
         from .tradeoff import plot_tradeoffs
 
-        pngs = plot_tradeoffs(groups, refs, out.parent)
-        text += "\n" + "\n".join(f"![{p.stem}]({p.name})" for p in pngs) + "\n"
+        pngs, fronts = plot_tradeoffs(groups, refs, out.parent)
+        text += ("\n## Trade-offs (fuel saving larger; jerk smaller; headway and TTC larger)\n\n"
+                 + "\n".join(f"- Pareto front, fuel saving vs {k}: {', '.join(v)}" for k, v in fronts.items())
+                 + "\n\n" + "\n".join(f"![{p.stem}]({p.name})" for p in pngs) + "\n")
     out.write_text(text)
     print(text)
     print(f"[eco_torchrl] wrote {out}, {out.with_suffix('.csv')}" + (" and the trade-off plots" if groups else ""))

@@ -29,7 +29,9 @@ def pareto_front(points: list[tuple[float, float]], x_smaller_better: bool) -> l
     return [i for i in ok if not any(j != i and better_eq(points[j], points[i]) and points[j] != points[i] for j in ok)]
 
 
-def plot_tradeoffs(groups: list[dict], refs: dict[str, list[dict]], out_dir: Path) -> list[Path]:
+def plot_tradeoffs(groups: list[dict], refs: dict[str, list[dict]], out_dir: Path) -> tuple[list[Path], dict[str, list[str]]]:
+    """Writes tradeoff_{jerk,headway,ttc}.png; returns the paths and, per plot, the points on the
+    Pareto front (``S<i>`` for the i-th setting, else the reference row's name)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -38,7 +40,7 @@ def plot_tradeoffs(groups: list[dict], refs: dict[str, list[dict]], out_dir: Pat
     from . import group
 
     ref_groups = {name: group([{"overrides": "", **m} for m in ms])[0] for name, ms in refs.items()}
-    paths = []
+    paths, fronts = [], {}
     for name, (key, label, smaller) in AXES.items():
         fig, ax = plt.subplots(figsize=(7, 5))
         pts, labels = [], []
@@ -53,10 +55,12 @@ def plot_tradeoffs(groups: list[dict], refs: dict[str, list[dict]], out_dir: Pat
             ax.errorbar(x, y, xerr=g[f"{key}_std"], yerr=g[f"{Y[0]}_std"], fmt="s", color=f"C{j + 1}",
                         capsize=3, label=rname)
             pts.append((x, y))
+            labels.append(rname)
         front = sorted(pareto_front(pts, smaller), key=lambda i: pts[i][0])
         if front:
-            ax.plot([pts[i][0] for i in front], [pts[i][1] for i in front], "k--", lw=1, label="Pareto front",
-                    zorder=0)
+            ax.plot([pts[i][0] for i in front], [pts[i][1] for i in front], "k--", lw=1, marker="o", ms=13,
+                    mfc="none", label="Pareto front", zorder=0)
+        fronts[name] = [labels[i] for i in front]
         ax.set_xlabel(label + (" (smaller is better)" if smaller else " (larger is safer)"))
         ax.set_ylabel(Y[1])
         ax.set_title(f"fuel saving vs {name}; S<i> = settings in summary.md order, error bars: std over seeds")
@@ -67,4 +71,4 @@ def plot_tradeoffs(groups: list[dict], refs: dict[str, list[dict]], out_dir: Pat
         fig.savefig(p, dpi=110)
         plt.close(fig)
         paths.append(p)
-    return paths
+    return paths, fronts
