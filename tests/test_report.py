@@ -126,3 +126,10 @@ def test_figures_bad_run_dir(tmp_path, capsys):
     with pytest.raises(SystemExit) as e:
         main(["figures", str(tmp_path)])
     assert e.value.code == 2 and capsys.readouterr().err.startswith("error: target:")
+
+
+@pytest.mark.parametrize("bad, key", [(["data=nosuch"], "error: target:"), (["data.n_events=-1"], "error: data.n_events")])
+def test_figures_bad_overrides(bad, key, capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["figures", *bad])
+    assert e.value.code == 2 and capsys.readouterr().err.startswith(key)

@@ -189,7 +189,16 @@ def resolve(target: list[str]):
         cfg = OmegaConf.load(cf)
         ckpt = run if any((run / n).is_file() for n in ("best.pt", "last.pt")) else cfg.get("checkpoint")
         return cfg, run, ckpt
-    cfg = checked(compose("evaluate", target))
+    from hydra.errors import HydraException
+    from omegaconf.errors import OmegaConfBaseException
+
+    try:
+        cfg = compose("evaluate", target)
+    except (HydraException, OmegaConfBaseException) as e:  # an unknown key or group option
+        from ..apps import fail
+
+        fail(f"target: {str(e).splitlines()[0]}")
+    cfg = checked(cfg)
     return cfg, None, cfg.get("checkpoint")
 
 
