@@ -1,6 +1,6 @@
 """The paper's figures from one command:
 
-    python -m eco_torchrl.report figures <run dir> [--out DIR] [--split test] [--seed 0]
+    python -m eco_torchrl.report figures <run dir> [--out DIR] [--split test] [--seed 0] [--threads N]
     python -m eco_torchrl.report figures data=ngsim [checkpoint=<train run>] [other evaluate overrides]
 
 A run dir (train or evaluate: it has config.yaml or .hydra/config.yaml) reuses its config; a
@@ -208,7 +208,10 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path)
     ap.add_argument("--split", default=None, help="events to use (default: the config's split, else test)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the choice of the one event (Fig. 1, 6)")
+    ap.add_argument("--threads", type=int, default=0, help="torch threads (0: torch default)")
     a = ap.parse_args(argv)
+    if a.threads:
+        torch.set_num_threads(a.threads)
     from ..apps import fail
     from ..data import DataError, build_splits
     from ..env.safety import safety_params
