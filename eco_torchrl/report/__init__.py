@@ -192,7 +192,10 @@ def main(argv=None) -> int:
     if not rows and not failed:
         fail(f"dirs: no metrics.json with model '{a.model}' under {', '.join(map(str, a.dirs))}")
     groups, refs = group(rows), reference_points(a.dirs)
+    n_json = sum(1 for d in a.dirs for _ in Path(d).rglob("metrics.json"))
     text = (render(rows, a.model) if rows else f"0 runs with model `{a.model}`\n") + "\n" + render_groups(groups, refs, failed, a.model)
+    if n_json > len(rows):
+        text += f"\n{n_json - len(rows)} finished run(s) have no `{a.model}` row (baseline-only evaluations): reference rows only.\n"
     out = a.out or (a.dirs[0] / "summary.md")
     out.parent.mkdir(parents=True, exist_ok=True)
     write_csv(out.with_suffix(".csv"), groups, refs, failed)
