@@ -8,8 +8,9 @@ from eco_torchrl.apps import run_training
 
 
 @hydra.main(config_path="conf", config_name="config", version_base="1.3")
-def main(cfg: DictConfig) -> None:
-    run_training(cfg)
+def main(cfg: DictConfig) -> float:
+    """Returns the validation score of best.pt (never a test number): the objective of an Optuna sweep."""
+    return float(run_training(cfg)["training"]["best_val_score"])
 
 
 if __name__ == "__main__":

@@ -1,0 +1,11 @@
+# Reward-weight ablation of w_jerk (w_fuel=1) x 3 seeds (15 runs), through joblib:
+#   python train.py -m --config-dir sweeps --config-name reward_ablation_jerk
+defaults:
+  - reward_ablation
+  - _self_
+
+hydra:
+  sweeper:
+    params:
+      reward.w_fuel: 1
+      reward.w_jerk: 0,0.5,1,2,4
