@@ -1,0 +1,142 @@
+"""Hydra sweeps (sweeps/*.yaml) end to end on real launchers: joblib and a local Ray instance, each a
+2-job sweep with the short budget of test_training.FAST on synthetic events; the SLURM and Optuna
+configs compose without a cluster; eco_torchrl.sweeps picks the best run on validation."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+from conftest import ROOT
+
+from test_training import FAST
+
+SYNTH = ["data.source=synthetic", "data.split=random"]  # the sweep configs name the real data; tests use synthetic
+
+
+def _sweep(d, name, *extra, timeout=300):
+    p = subprocess.run([sys.executable, "train.py", "-m", "--config-dir", "sweeps", "--config-name", name, *SYNTH, *FAST,
+                        f"hydra.sweep.dir={d}", *extra], cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+    assert p.returncode == 0, f"sweep {name} failed:\n{p.stdout[-3000:]}\n{p.stderr[-3000:]}"
+    return p
+
+
+def _compose(name, *extra, what="hydra", key="hydra.launcher"):
+    p = subprocess.run([sys.executable, "train.py", "--config-dir", "sweeps", "--config-name", name, "--cfg", what,
+                        "-p", key, *extra], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr[-3000:]
+    return p.stdout
+
+
+def _check_jobs(d, n):
+    from eco_torchrl.report import collect, render
+
+    jobs = sorted(p for p in d.iterdir() if p.is_dir() and p.name.isdigit())
+    assert [p.name for p in jobs] == [str(i) for i in range(n)]
+    for j in jobs:
+        m = json.loads((j / "metrics.json").read_text())
+        assert "ecofollower" in m["models"] and m["training"]["episodes"] >= 40
+    rows = collect([d], "ecofollower")
+    assert len(rows) == n
+    text = render(rows, "ecofollower")
+    assert f"{n} runs" in text and "**mean**" in text
+    return rows
+
+
+def test_joblib_sweep(tmp_path):
+    pytest.importorskip("hydra_plugins.hydra_joblib_launcher", reason="hydra-joblib-launcher not installed (pip install -e '.[sweeps]')")
+    p = _sweep(tmp_path, "reward_ablation", "reward.w_fuel=0,1", "seed=0")
+    assert "Joblib.Parallel(n_jobs=2" in p.stdout + p.stderr  # really the joblib launcher, 2 processes
+    rows = _check_jobs(tmp_path, 2)
+    assert {r["overrides"].split()[0] for r in rows} == {"reward.w_fuel=0", "reward.w_fuel=1"}
+    # the best run by validation score (train.py's return value, stored in metrics.json)
+    from eco_torchrl.sweeps import best_run, val_score
+
+    row, score, n = best_run(tmp_path)
+    assert n == 2 and score == max(val_score(tmp_path / s) for s in ("0", "1"))
+    q = subprocess.run([sys.executable, "-m", "eco_torchrl.sweeps", "best", str(tmp_path)], cwd=ROOT,
+                       capture_output=True, text=True, timeout=120)
+    assert q.returncode == 0 and row["run"] in q.stdout and "1 runs" in q.stdout, q.stderr
+
+
+def test_ray_sweep(tmp_path):
+    pytest.importorskip("hydra_plugins.hydra_ray_launcher", reason="hydra-ray-launcher not installed (pip install -e '.[ray]')")
+    pytest.importorskip("ray", reason="ray not installed (pip install -e '.[ray]')")
+    p = _sweep(tmp_path, "ray", "seed=0,1")
+    assert "Ray" in p.stdout + p.stderr
+    rows = _check_jobs(tmp_path, 2)
+    assert {r["overrides"].split()[0] for r in rows} >= {"seed=0", "seed=1"}
+
+
+def _composed(name, *overrides):
+    """The sweep config ``name`` composed as train.py -m --config-dir sweeps would, hydra node included."""
+    from hydra import compose, initialize_config_dir
+    from hydra.core.hydra_config import HydraConfig
+
+    import eco_torchrl.config  # noqa: F401  (the typed schema)
+
+    with initialize_config_dir(config_dir=str(ROOT / "sweeps"), version_base="1.3"):
+        cfg = compose(name, overrides=[f"hydra.searchpath=[file://{ROOT / 'conf'}]", *overrides], return_hydra_config=True)
+    HydraConfig.instance().set_config(cfg)  # for ${hydra:...} in the job config
+    return cfg
+
+
+def _job(cfg):
+    from omegaconf import OmegaConf, open_dict
+
+    job = cfg.copy()
+    with open_dict(job):
+        del job["hydra"]
+    return OmegaConf.create(OmegaConf.to_container(job, resolve=True))
+
+
+def test_slurm_config_composes():
+    pytest.importorskip("hydra_plugins.hydra_submitit_launcher", reason="hydra-submitit-launcher not installed (pip install -e '.[sweeps]')")
+    from eco_torchrl.config import validate
+
+    c = _composed("slurm", "hydra.launcher.partition=cpu", "hydra.launcher.cpus_per_task=8", "hydra.launcher.mem_gb=16")
+    L = c.hydra.launcher
+    assert L._target_.endswith("SlurmLauncher")
+    assert (L.partition, L.cpus_per_task, L.mem_gb, L.timeout_min, L.gpus_per_node) == ("cpu", 8, 16, 720, 0)
+    assert c.threads == 8  # torch threads follow the CPUs SLURM gives each job
+    assert str(c.hydra.sweeper.params.seed) == "0,1,2,3,4"
+    validate(_job(c))
+
+
+def test_optuna_config_composes():
+    pytest.importorskip("hydra_plugins.hydra_optuna_sweeper", reason="hydra-optuna-sweeper not installed (pip install -e '.[sweeps]')")
+    c = _composed("optuna")
+    S = c.hydra.sweeper
+    assert S._target_.endswith("OptunaSweeper") and S.direction == "maximize" and S.sampler.seed == 0
+    assert set(S.params) == {"agent.lr_actor", "agent.lr_critic", "agent.tau", "agent.sigma_init", "agent.batch_size"}
+
+
+def test_optuna_objective_is_validation_score(tmp_path):
+    """One Optuna trial end to end: the value Optuna maximises is the run's validation score (not a test number)."""
+    pytest.importorskip("hydra_plugins.hydra_optuna_sweeper", reason="hydra-optuna-sweeper not installed (pip install -e '.[sweeps]')")
+    import yaml
+
+    _sweep(tmp_path, "optuna", "hydra.sweeper.n_trials=1")
+    best = yaml.safe_load((tmp_path / "optimization_results.yaml").read_text())
+    m = json.loads((tmp_path / "0" / "metrics.json").read_text())
+    assert best["best_value"] == pytest.approx(m["training"]["best_val_score"])
+    assert max(v["score"] for v in m["training"]["validation"]) == pytest.approx(best["best_value"])
+    assert set(best["best_params"]) == {"agent.lr_actor", "agent.lr_critic", "agent.tau", "agent.sigma_init", "agent.batch_size"}
+
+
+@pytest.mark.parametrize("name", ["seeds", "fuel_weight", "reward_ablation", "reward_ablation_ttc", "reward_ablation_headway",
+                                  "reward_ablation_jerk", "split_ratio", "algo", "ray"])
+def test_sweep_configs_compose(name):
+    """Every local sweep composes into a valid training config with its sweep parameters."""
+    if name != "seeds" and name != "fuel_weight":
+        pytest.importorskip("hydra_plugins.hydra_joblib_launcher", reason="hydra-joblib-launcher not installed (pip install -e '.[sweeps]')")
+    if name == "ray":
+        pytest.importorskip("hydra_plugins.hydra_ray_launcher", reason="hydra-ray-launcher not installed (pip install -e '.[ray]')")
+    from eco_torchrl.config import validate
+
+    c = _composed(name)
+    assert c.hydra.sweeper.params and c.data.source == "ngsim"
+    validate(_job(c))
+    if name.startswith("reward_ablation_"):
+        w = name.split("_")[-1]
+        assert str(c.hydra.sweeper.params[f"reward.w_{w}"]) == "0,0.5,1,2,4" and str(c.hydra.sweeper.params["reward.w_fuel"]) == "1"
