@@ -10,7 +10,8 @@ from eco_torchrl.apps import run_training
 @hydra.main(config_path="conf", config_name="config", version_base="1.3")
 def main(cfg: DictConfig) -> float:
     """Returns the validation score of best.pt (never a test number): the objective of an Optuna sweep."""
-    return float(run_training(cfg)["training"]["best_val_score"])
+    score = run_training(cfg)["training"]["best_val_score"]
+    return float("-inf") if score is None else float(score)
 
 
 if __name__ == "__main__":

@@ -215,7 +215,8 @@ def run_training(cfg: DictConfig) -> dict:
     result["training"] = {
         "seed": cfg.seed, "episodes": P.episodes, "frames": P.frames, "updates": P.updates,
         "train_collisions": P.collisions, "best_episode": P.best_episode, "selected_by": "validation",
-        "best_val_score": P.best_score,  # validation score of best.pt: the objective of sweeps/optuna.yaml
+        # validation score of best.pt (null before any validation): the objective of sweeps/optuna.yaml
+        "best_val_score": P.best_score if P.best_episode >= 0 else None,
         "n_train_events": len(splits.train), "n_val_events": len(splits.val),
         "validation": P.val_log,
     }

@@ -14,8 +14,8 @@ from test_training import FAST
 SYNTH = ["data.source=synthetic", "data.split=random"]  # the sweep configs name the real data; tests use synthetic
 
 
-def _sweep(d, name, *extra, timeout=300):
-    p = subprocess.run([sys.executable, "train.py", "-m", "--config-dir", "sweeps", "--config-name", name, *SYNTH, *FAST,
+def _sweep(d, name, *extra, timeout=300, fast=FAST):
+    p = subprocess.run([sys.executable, "train.py", "-m", "--config-dir", "sweeps", "--config-name", name, *SYNTH, *fast,
                         f"hydra.sweep.dir={d}", *extra], cwd=ROOT, capture_output=True, text=True, timeout=timeout)
     assert p.returncode == 0, f"sweep {name} failed:\n{p.stdout[-3000:]}\n{p.stderr[-3000:]}"
     return p
@@ -116,7 +116,8 @@ def test_optuna_objective_is_validation_score(tmp_path):
     pytest.importorskip("hydra_plugins.hydra_optuna_sweeper", reason="hydra-optuna-sweeper not installed (pip install -e '.[sweeps]')")
     import yaml
 
-    _sweep(tmp_path, "optuna", "hydra.sweeper.n_trials=1")
+    # FAST without agent.batch_size: a key given on the command line is fixed, not searched
+    _sweep(tmp_path, "optuna", "hydra.sweeper.n_trials=1", fast=[o for o in FAST if not o.startswith("agent.batch_size=")])
     best = yaml.safe_load((tmp_path / "optimization_results.yaml").read_text())
     m = json.loads((tmp_path / "0" / "metrics.json").read_text())
     assert best["best_value"] == pytest.approx(m["training"]["best_val_score"])
