@@ -21,13 +21,6 @@ def _sweep(d, name, *extra, timeout=300, fast=FAST):
     return p
 
 
-def _compose(name, *extra, what="hydra", key="hydra.launcher"):
-    p = subprocess.run([sys.executable, "train.py", "--config-dir", "sweeps", "--config-name", name, "--cfg", what,
-                        "-p", key, *extra], cwd=ROOT, capture_output=True, text=True, timeout=120)
-    assert p.returncode == 0, p.stderr[-3000:]
-    return p.stdout
-
-
 def _check_jobs(d, n):
     from eco_torchrl.report import collect, render
 
@@ -63,7 +56,7 @@ def test_ray_sweep(tmp_path):
     pytest.importorskip("hydra_plugins.hydra_ray_launcher", reason="hydra-ray-launcher not installed (pip install -e '.[ray]')")
     pytest.importorskip("ray", reason="ray not installed (pip install -e '.[ray]')")
     p = _sweep(tmp_path, "ray", "seed=0,1")
-    assert "Ray" in p.stdout + p.stderr
+    assert "(_run_job pid=" in p.stdout + p.stderr  # the jobs' output came back through Ray workers
     rows = _check_jobs(tmp_path, 2)
     assert {r["overrides"].split()[0] for r in rows} >= {"seed=0", "seed=1"}
 
@@ -141,3 +134,11 @@ def test_sweep_configs_compose(name):
     if name.startswith("reward_ablation_"):
         w = name.split("_")[-1]
         assert str(c.hydra.sweeper.params[f"reward.w_{w}"]) == "0,0.5,1,2,4" and str(c.hydra.sweeper.params["reward.w_fuel"]) == "1"
+
+
+def test_sweeps_best_bad_dir(tmp_path):
+    """No scored run (or no directory): one error line, exit 2."""
+    for d in (tmp_path, tmp_path / "missing"):
+        q = subprocess.run([sys.executable, "-m", "eco_torchrl.sweeps", "best", str(d)], cwd=ROOT,
+                           capture_output=True, text=True, timeout=120)
+        assert q.returncode == 2 and q.stderr.startswith("error: dir: ") and len(q.stderr.splitlines()) == 1, q.stderr
