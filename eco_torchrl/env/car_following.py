@@ -35,8 +35,10 @@ class CarFollowingEnv(EnvBase):
     """The follower of B car-following events; the lead replays its recorded speed.
 
     Observation ``observation`` = (follower speed, gap, relative speed), float32 [B, 3]
-    (``state`` holds the same, never normalised: what a safety filter reads); also ``event`` and ``t`` (which event and step each slot is at) and the per-step
-    indicators ``fuel`` (of ``reward.fuel_model``, its native unit: VT-Micro mL/s, PHEMlight5 g/s; at (v_t, a_t)), ``jerk`` (m/s^3), ``ttc``, ``headway``
+    (``state`` holds the same, never normalised: what a safety filter reads); also ``event``
+    and ``t`` (which event and step each slot is at) and the per-step indicators ``fuel`` (of
+    ``reward.fuel_model``, in its native unit: VT-Micro mL/s, PHEMlight5 g/s; at (v_t, a_t)),
+    ``jerk`` (m/s^3), ``ttc``, ``headway``
     (s, of the new state) and ``collision``.  Action: acceleration [B, 1], clamped to
     ``[a_min, a_max]``.  Collision (gap < 0) is ``terminated``; the end of the
     recorded event is ``truncated``.
@@ -202,8 +204,9 @@ class CarFollowingEnv(EnvBase):
         a = tensordict.get("action").reshape(-1).to(self._dtype).clamp(self._a_lo, self.a_max)
         v, gap, rel, ev = self._v, self._gap, self._rel, self._ev
         t1 = self._t + 1
-        vl_next = self._v_lead_flat.index_select(0, ev * self.T + t1)
-        jump = None if self._jump_flat is None else self._jump_flat.index_select(0, ev * self.T + t1)
+        flat = ev * self.T + t1
+        vl_next = self._v_lead_flat.index_select(0, flat)
+        jump = None if self._jump_flat is None else self._jump_flat.index_select(0, flat)
         v_n, gap_n, rel_n, fuel, jerk, ttc_n, h_n, collision, r = transition(
             v, gap, rel, a, self._a_prev, vl_next,
             self.dt, self._v_floor, self.gap_update, self.fuel_a_min, self.fuel_a_max, self.p, jump,

@@ -33,8 +33,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import shutil
 import subprocess
 import sys
 import tempfile
@@ -82,37 +80,8 @@ class SumoAppConfig(_Common):
 ConfigStore.instance().store(name="sumo_schema", node=SumoAppConfig)
 
 
-class SumoError(RuntimeError):
-    """SUMO is missing, a tool failed, or a scenario is not supported; the message says which."""
-
-
-# --------------------------------------------------------------------------- SUMO installation
-def _sumo_homes() -> list[str]:
-    """Where SUMO's binaries may be: the ``eclipse-sumo`` wheel, then SUMO_HOME (engineer E's
-    ``sumo.sumo_home`` is the shared helper; this private copy keeps cosim.py independent of it).
-    The wheel comes first: importing libsumo sets SUMO_HOME to the ``sumo_data`` package, which
-    has no binaries."""
-    homes = []
-    try:
-        import sumo
-
-        homes.append(sumo.SUMO_HOME)
-    except (ImportError, AttributeError):
-        pass
-    if os.environ.get("SUMO_HOME"):
-        homes.append(os.environ["SUMO_HOME"])
-    return homes
-
-
-def sumo_tool(name: str) -> str:
-    for home in _sumo_homes():
-        cand = Path(home, "bin", name)
-        if cand.is_file():
-            return str(cand)
-    found = shutil.which(name)
-    if found:
-        return found
-    raise SumoError(f"SUMO tool '{name}' not found (pip install '.[sumo]' or set SUMO_HOME)")
+# SUMO's binaries and its error: one home, the package (eco_torchrl/sumo/__init__.py)
+from . import SumoError, sumo_tool  # noqa: E402
 
 
 def sumo_backend(use_libsumo: bool = True):
@@ -187,7 +156,7 @@ def write_scenario(workdir: Path, es: EventSet, follower_type: dict[str, str], r
     (workdir / "roads.nod.xml").write_text("\n".join(nodes) + "\n")
     (workdir / "roads.edg.xml").write_text("\n".join(edges) + "\n")
     net = workdir / "roads.net.xml"
-    cmd = [sumo_tool("netconvert"), "--node-files", str(workdir / "roads.nod.xml"),
+    cmd = [str(sumo_tool("netconvert")), "--node-files", str(workdir / "roads.nod.xml"),
            "--edge-files", str(workdir / "roads.edg.xml"), "--no-internal-links", "true",
            "--no-turnarounds", "true", "-o", str(net), "--no-warnings", "true"]
     r = subprocess.run(cmd, capture_output=True, text=True)
@@ -216,7 +185,7 @@ def sumo_simulation(net: Path, routes: Path, dt: float, step_method: str, use_li
     if step_method not in STEP_METHODS:
         raise SumoError(f"sumo.step_method must be one of {STEP_METHODS}, got {step_method!r}")
     S = sumo_backend(use_libsumo)
-    args = [sumo_tool("sumo"), "-n", str(net), "-r", str(routes), "--step-length", repr(float(dt)),
+    args = [str(sumo_tool("sumo")), "-n", str(net), "-r", str(routes), "--step-length", repr(float(dt)),
             "--step-method.ballistic", "true" if step_method == "ballistic" else "false",
             "--begin", "0", "--seed", "0", "--time-to-teleport", "-1", "--collision.action", "none",
             "--no-step-log", "true", "--no-warnings", "true", "--duration-log.disable", "true"]

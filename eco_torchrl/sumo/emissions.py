@@ -20,21 +20,13 @@ from pathlib import Path
 
 import numpy as np
 
-from . import have_sumo, sumo_home
-
-
-class SumoError(RuntimeError):
-    """SUMO is missing, or emissionsDrivingCycle failed."""
+from . import SumoError, have_sumo, sumo_home, sumo_tool
 
 
 def driving_cycle_binary() -> Path:
-    home = sumo_home()
     if not have_sumo():
         raise SumoError("SUMO is not installed: pip install -e '.[sumo]' (or set SUMO_HOME)")
-    for name in ("emissionsDrivingCycle", "emissionsDrivingCycle.exe"):
-        if (home / "bin" / name).is_file():
-            return home / "bin" / name
-    raise SumoError(f"no emissionsDrivingCycle under {home / 'bin'}")
+    return sumo_tool("emissionsDrivingCycle")
 
 
 def fuel_rates(v, a, emission_class: str, workdir: str | Path | None = None) -> np.ndarray:
