@@ -93,15 +93,22 @@ class LoggerConfig:
 
 
 @dataclass
-class _Common:
-    """What every app shares: the events, the reward, the simulator and the IDM baseline."""
+class Simulation:
+    """What every tool that drives followers shares: the reward, the simulator, the IDM baseline
+    and the safety layer (the stress suite builds its own events on top of it)."""
 
-    data: DataConfig = field(default_factory=DataConfig)
     reward: RewardConfig = field(default_factory=RewardConfig)
     env: EnvConfig = field(default_factory=EnvConfig)
     idm: IDMConfig = field(default_factory=IDMConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     seed: int = 0
+
+
+@dataclass
+class _Common(Simulation):
+    """What every app on recorded events shares: the events, and ``Simulation``."""
+
+    data: DataConfig = field(default_factory=DataConfig)
     # fuel models of the test table's fuel columns (eco_torchrl/fuel_report.py); null: vt_micro, plus
     # hbefa3, hbefa4, phemlight, phemlight5 when SUMO is installed (pip install -e '.[sumo]')
     fuel_models: Optional[list] = None

@@ -15,7 +15,7 @@ import torch
 from hydra.core.config_store import ConfigStore
 from omegaconf import OmegaConf
 
-from ..config import EnvConfig, IDMConfig, RewardConfig, SafetyConfig
+from ..config import Simulation
 from ..data import EventSet
 from ..physics import IDMParams, ttc
 from ..physics.avoidability import classify_collisions
@@ -50,12 +50,7 @@ class FalsifyConfig:
 
 
 @dataclass
-class StressConfig:
-    reward: RewardConfig = field(default_factory=RewardConfig)
-    env: EnvConfig = field(default_factory=EnvConfig)
-    idm: IDMConfig = field(default_factory=IDMConfig)
-    safety: SafetyConfig = field(default_factory=SafetyConfig)
-    seed: int = 0
+class StressConfig(Simulation):
     policy: str = "idm"  # idm | checkpoint (implied by checkpoint=)
     checkpoint: Optional[str] = None
     mode: str = "run"  # run | falsify
