@@ -80,15 +80,16 @@ def compare_models(cfg: DictConfig, splits, es, baselines: list[str], checkpoint
             fail(f"idm_extra: {e}")
         trajs[f"idm:{name}"] = model_trajectories("idm", es, cfg.env, cfg.reward, p, safety=safety)
     if checkpoint:
-        from .training import TrainingError, evaluate_policy, load_actor
+        from .checkpoint import TrainingError
+        from .evaluation import load_policy
 
         try:
-            actor, loc, scale, tcfg = load_actor(checkpoint)
+            policy, tcfg = load_policy(checkpoint)
         except TrainingError as e:
             fail(str(e))
         if (tcfg.env.a_min, tcfg.env.a_max) != (cfg.env.a_min, cfg.env.a_max):
             print(f"[eco_torchrl] note: the policy was trained with action bounds [{tcfg.env.a_min}, {tcfg.env.a_max}]")
-        trajs["ecofollower"] = evaluate_policy(actor, es, cfg.env, cfg.reward, loc, scale, safety=safety)
+        trajs["ecofollower"] = model_trajectories("ecofollower", es, cfg.env, cfg.reward, safety=safety, policy=policy)
     if cfg.get("oracle"):  # a fuel-optimal oracle run (python -m eco_torchrl.oracle), replayed through the env
         from .oracle.trajectories import OracleFileError, oracle_trajectories
 
@@ -157,7 +158,8 @@ def run_training(cfg: DictConfig) -> dict:
     import torch
     from omegaconf import OmegaConf
 
-    from .training import Trainer, TrainingError, load_checkpoint
+    from .checkpoint import TrainingError, load_checkpoint
+    from .training import Trainer
 
     torch.set_flush_denormal(True)  # denormals slow CPU updates 5-7x (stack notes)
     checked(cfg)
@@ -213,10 +215,11 @@ def run_training(cfg: DictConfig) -> dict:
     best = out / "best.pt"
     result = compare_models(cfg, splits, splits.test, ["human", "idm"], best if best.is_file() else out / "last.pt")
     result["training"] = {
-        "seed": cfg.seed, "episodes": P.episodes, "frames": P.frames, "updates": P.updates,
+        "algo": cfg.agent.algo, "seed": cfg.seed, "episodes": P.episodes, "frames": P.frames, "updates": P.updates,
         "train_collisions": P.collisions, "best_episode": P.best_episode, "selected_by": "validation",
         # validation score of best.pt (null before any validation): the objective of sweeps/optuna.yaml
         "best_val_score": P.best_score if P.best_episode >= 0 else None,
+        "stopped_early": P.stopped_early, "wall_s": {k: round(v, 2) for k, v in trainer.timing.items()},
         "n_train_events": len(splits.train), "n_val_events": len(splits.val),
         "validation": P.val_log,
     }

@@ -2,7 +2,7 @@
 
     python -m eco_torchrl.bench idm   [hydra overrides]   IDM simulation + all metrics on the test split
     python -m eco_torchrl.bench env   [hydra overrides]   env vehicle-steps/s vs a per-event Python loop
-    python -m eco_torchrl.bench train [hydra overrides]   DDPG updates/s and frames/s, projected training time
+    python -m eco_torchrl.bench train [hydra overrides]   update vs plain torch (ratio, last line), a training run's wall split
     python -m eco_torchrl.bench oracle [--events N] [hydra overrides]   oracle solve time: IPOPT (oracle.n_jobs) and torch
     python -m eco_torchrl.bench mpc   [hydra overrides]   MPC time per env step: one batched QP vs a per-event loop
     python -m eco_torchrl.bench all     (idm, env, train, mpc; the oracle bench takes minutes, run it on its own)
@@ -158,53 +158,112 @@ def bench_env(overrides: list[str]) -> dict:
     return {"env_speedup": ratio, "best_B": best[1]}
 
 
+def plain_torch_update(obs_dim: int, act_dim: int, hidden: list, batch: int, a_max: float, lr_actor: float,
+                       lr_critic: float, gamma: float, tau: float):
+    """The reference: a plain-torch DDPG update of the same networks and batch (critic step, actor
+    step, Adam, Polyak averaging), on a batch drawn from a plain tensor store like the buffer's."""
+    import copy
+
+    from torch import nn
+
+    def mlp(i, o):
+        layers, w = [], i
+        for h in hidden:
+            layers += [nn.Linear(w, h), nn.ReLU()]
+            w = h
+        return nn.Sequential(*layers, nn.Linear(w, o))
+
+    actor, critic = mlp(obs_dim, act_dim), mlp(obs_dim + act_dim, 1)
+    actor_t, critic_t = copy.deepcopy(actor), copy.deepcopy(critic)
+    opt_a, opt_c = torch.optim.Adam(actor.parameters(), lr_actor), torch.optim.Adam(critic.parameters(), lr_critic)
+    n = 100_000
+    store = [torch.randn(n, obs_dim), torch.rand(n, act_dim), torch.randn(n, 1), torch.randn(n, obs_dim),
+             torch.zeros(n, 1)]
+
+    def update():
+        idx = torch.randint(0, n, (batch,))
+        o, a, r, o2, d = (x[idx] for x in store)
+        with torch.no_grad():
+            y = r + gamma * (1 - d) * critic_t(torch.cat([o2, a_max * torch.tanh(actor_t(o2))], -1))
+        lq = (critic(torch.cat([o, a], -1)) - y).pow(2).mean()
+        opt_c.zero_grad()
+        lq.backward()
+        opt_c.step()
+        la = -critic(torch.cat([o, a_max * torch.tanh(actor(o))], -1)).mean()
+        opt_a.zero_grad()
+        la.backward()
+        opt_a.step()
+        with torch.no_grad():
+            for net, tgt in ((actor, actor_t), (critic, critic_t)):
+                for p, pt in zip(net.parameters(), tgt.parameters()):
+                    pt.lerp_(p, tau)
+
+    return update
+
+
+def _rate(fn, n: int, warm: int = 20) -> float:
+    for _ in range(warm):
+        fn()
+    t0 = time.perf_counter()
+    for _ in range(n):
+        fn()
+    return n / (time.perf_counter() - t0)
+
+
 def bench_train(overrides: list[str]) -> dict:
-    """DDPG update cost vs batch size and width, collector frames/s, and the projected wall time of
-    the configured training budget (episodes x mean event length frames, updates_per_batch per batch)."""
-    from .data import build_splits
-    from torchrl.collectors import Collector
-
-    from .training import REPLAY_KEYS, Trainer
-
-    cfg = _cfg("config", ["logger=none", *overrides])
-    sp = build_splits(cfg.data)
+    """The project's update (TorchRL loss, compiled, fused Adam, target update) against a plain-torch
+    update of the same networks and batch, measured in this run; then a training run of the
+    configured budget (``episodes=N`` to shorten it) with the split of its wall time."""
     import tempfile
 
-    print(f"data: {sp.data}; torch threads {torch.get_num_threads()}")
-    rows = []
+    from .data import build_splits
+    from .training import Trainer
+
+    cfg = _cfg("config", ["logger=none", *overrides])
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    a = cfg.agent
+    t_data = time.perf_counter()
+    sp = build_splits(cfg.data)
+    t_data = time.perf_counter() - t_data
+    print(f"data: {sp.data}; torch threads {torch.get_num_threads()}; agent {a.algo}, "
+          f"{list(a.actor_hidden)}/{list(a.critic_hidden)}, batch {a.batch_size}, compile={a.compile}")
     with tempfile.TemporaryDirectory() as tmp:
-        for width in (64, 256):
-            for bs in (128, 256, 512):
-                c = _cfg("config", ["logger=none", f"agent.actor_hidden=[{width},{width}]",
-                                    f"agent.critic_hidden=[{width},{width}]", f"agent.batch_size={bs}", *overrides])
-                tr = Trainer(c, sp, tmp)
-                col = Collector(tr.env, tr.policy, frames_per_batch=c.agent.frames_per_batch, total_frames=-1)
-                it = iter(col)
-                for _ in range(4):
-                    tr.buffer.extend(next(it).reshape(-1).select(*REPLAY_KEYS))
-                t0 = time.perf_counter()
-                nb = 20
-                for _ in range(nb):
-                    next(it)
-                fps = nb * c.agent.frames_per_batch / (time.perf_counter() - t0)
-                col.shutdown()
-                for _ in range(10):
-                    tr._update()
-                n = 100
-                t0 = time.perf_counter()
-                for _ in range(n):
-                    tr._update()
-                ups = n / (time.perf_counter() - t0)
-                rows.append((width, bs, ups, fps))
-    mean_len = float(sp.train.length.float().mean()) - 1
-    frames = cfg.episodes * mean_len
-    upd = frames / cfg.agent.frames_per_batch * cfg.agent.updates_per_batch
-    print(f"budget: {cfg.episodes} episodes x {mean_len:.0f} frames = {frames:,.0f} frames, "
-          f"{upd:,.0f} updates (updates_per_batch={cfg.agent.updates_per_batch} per {cfg.agent.frames_per_batch} frames)")
-    print(f"{'width':>5s} {'batch':>5s} {'updates/s':>10s} {'collect frames/s':>17s} {'projected train s':>18s}")
-    for w, bs, ups, fps in rows:
-        print(f"{w:5d} {bs:5d} {ups:10.0f} {fps:17,.0f} {frames / fps + upd / ups:18.0f}")
-    return {"rows": rows}
+        tr = Trainer(cfg, sp, tmp)
+        t0 = time.perf_counter()
+        col = iter(__import__("torchrl.collectors", fromlist=["Collector"]).Collector(
+            tr.env, tr.policy, frames_per_batch=a.frames_per_batch, total_frames=-1))
+        for _ in range(max(1, -(-a.batch_size * 4 // a.frames_per_batch))):
+            tr.buffer.extend(tr._replay_batch(next(col)))
+        t_first = time.perf_counter()
+        tr.update()  # compiles (once per process)
+        t_first = time.perf_counter() - t_first
+        n = 400
+        ups = _rate(tr.update, n)
+        obs_dim = tr.env.observation_spec["observation"].shape[-1]
+        ref = plain_torch_update(obs_dim, tr.action_spec.shape[-1], list(a.actor_hidden), a.batch_size,
+                                 float(cfg.env.a_max), a.lr_actor, a.lr_critic, a.gamma, a.tau)
+        ref_ups = _rate(ref, n)
+        print(f"first update (torch.compile): {t_first:.1f} s")
+        print(f"project update: {ups:8.0f} updates/s ({1e3 / ups:.2f} ms)")
+        print(f"plain torch:    {ref_ups:8.0f} updates/s ({1e3 / ref_ups:.2f} ms)")
+    episodes = int(cfg.episodes)
+    print(f"training run: {episodes} episodes on {sp.data} ...", flush=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        tr = Trainer(cfg, sp, tmp)
+        P = tr.train(progress_bar=False)
+        wall = time.perf_counter() - t0 + t_data
+    tm = dict(tr.timing, data=t_data)
+    other = wall - sum(tm.values())
+    print(f"training wall {wall:.1f} s ({P.episodes} episodes, {P.frames:,} frames, {P.updates:,} updates): "
+          + ", ".join(f"{k} {v:.1f} s" for k, v in (("data load", tm["data"]), ("start-up", tm["startup"]),
+                                                    ("collector/env", tm["collect"]), ("updates", tm["update"]),
+                                                    ("validation", tm["validate"]), ("checkpoints", tm["checkpoint"]),
+                                                    ("other", other))))
+    print(f"update throughput vs plain torch: {ups / ref_ups:.2f}")
+    return {"updates_per_s": ups, "plain_updates_per_s": ref_ups, "ratio": ups / ref_ups, "train_wall_s": wall,
+            "timing": tm}
 
 
 def bench_oracle(overrides: list[str]) -> dict:

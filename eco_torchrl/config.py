@@ -65,10 +65,13 @@ class EnvConfig:
 
 @dataclass
 class AgentConfig:
+    algo: str = "ddpg"  # ddpg (the paper's) | td3 | sac  (conf/agent/<algo>.yaml)
     actor_hidden: list = field(default_factory=lambda: [64, 64])
     critic_hidden: list = field(default_factory=lambda: [64, 64])
     lr_actor: float = 1e-4
     lr_critic: float = 1e-3
+    lr_schedule: str = "constant"  # constant | linear | cosine: both learning rates, over the frame budget
+    lr_end: float = 0.0  # final learning rate / initial one (linear, cosine)
     gamma: float = 0.99
     tau: float = 0.005
     batch_size: int = 256
@@ -76,12 +79,20 @@ class AgentConfig:
     frames_per_batch: int = 640
     updates_per_batch: int = 32
     warmup_frames: int = 5_120
-    noise: str = "ou"  # ou | gaussian
-    sigma_init: float = 0.6
-    sigma_end: float = 0.05
+    noise: str = "ou"  # ou | gaussian (ddpg, td3; sac explores with its own stochastic actor)
+    sigma_init: float = 1.096  # m/s^2: standard deviation of the noise (ou: of its stationary law)
+    sigma_end: float = 0.0913  # m/s^2, after anneal_frac of the frame budget
+    ou_corr_time: float = 66.6  # s: correlation time of the OU noise
     anneal_frac: float = 0.6  # of the frame budget
     obs_norm: bool = True
     grad_clip: float = 10.0
+    compile: bool = True  # torch.compile the loss (falls back to eager, with a warning, where it fails)
+    policy_delay: int = 2  # td3: critic updates per actor (and target) update
+    policy_noise: float = 0.2  # td3: target policy smoothing noise, in units of the action range
+    noise_clip: float = 0.5  # td3
+    alpha_init: float = 1.0  # sac: initial entropy temperature
+    lr_alpha: float = 3e-4  # sac
+    target_entropy: Optional[float] = None  # sac: null = -action dim ("auto")
 
 
 @dataclass
@@ -123,6 +134,7 @@ class TrainConfig(_Common):
     select_max_lag_pct: float = 1.0  # model selection: at most 1 % less distance than the validation humans
     resume: Optional[str] = None
     threads: int = 0  # torch threads, 0 = torch default
+    early_stop: int = 0  # stop after this many validations without a better score (0: off, run the budget)
     name: str = "ecofollower"
 
 
@@ -350,13 +362,18 @@ add_checks("agent",
            number("frames_per_batch", ge=1, integer=True), number("updates_per_batch", ge=1, integer=True),
            number("warmup_frames", ge=0, integer=True), one_of("noise", "ou", "gaussian"),
            number("sigma_init", gt=0), number("sigma_end", ge=0, le="sigma_init"), number("anneal_frac", ge=0, le=1),
-           flag("obs_norm"), number("grad_clip", ge=0))
+           flag("obs_norm"), number("grad_clip", ge=0), one_of("algo", "ddpg", "td3", "sac"),
+           one_of("lr_schedule", "constant", "linear", "cosine"), number("lr_end", ge=0, le=1),
+           number("ou_corr_time", gt=0), flag("compile"), number("policy_delay", ge=1, integer=True),
+           number("policy_noise", ge=0), number("noise_clip", ge=0), number("alpha_init", gt=0),
+           number("lr_alpha", gt=0), number("target_entropy", optional=True))
 add_checks("logger",
            one_of("backend", "wandb", "csv", "none"), text("project"), one_of("mode", "offline", "online", "disabled"),
            flag("progress"))
 add_checks("",
            number("seed", **_SEED), number("episodes", ge=1, integer=True), number("eval_interval", ge=1, integer=True),
            number("select_max_lag_pct", ge=0), text("resume", optional=True), number("threads", ge=0, integer=True),
+           number("early_stop", ge=0, integer=True),
            text("name"), one_of("split", *EVAL_SPLITS), one_of("policy", "human", "idm", "all", "checkpoint", "mpc"),
            text("checkpoint", optional=True),
            rule("policy", lambda v, n: v != "checkpoint" or bool(n.get("checkpoint")),

@@ -12,6 +12,8 @@ from .data import EventSet
 from .physics import IDMParams, idm_acceleration, simulate
 from .physics.metrics import compare_to_reference, public, step_masks, trajectory_metrics
 
+OBS_FIELDS = ("v", "gap", "rel")  # the observation: follower speed, gap, relative speed (the env's)
+
 PAPER_TABLE1 = {  # Zhong et al., medians on the 403 test events
     "EcoFollower (paper)": {"ttc_median": 11.399, "jerk_median": 0.377, "headway_median": 1.393, "fuel_median": 0.86},
     "IDM (paper)": {"ttc_median": 14.788, "jerk_median": 1.187, "headway_median": 0.503, "fuel_median": 0.87},
@@ -190,14 +192,56 @@ def replay_env_cfg(env_cfg):
     return OmegaConf.create(c)
 
 
-def model_trajectories(name: str, es: EventSet, env_cfg, reward_cfg=None, idm: IDMParams | None = None, safety=None):
-    """Trajectories of a baseline (``human`` replay or ``idm``) driven through the batched env.
-    A trained policy goes through ``training.evaluate_policy`` (it needs its observation transform).
-    ``safety``: the safety layer for controlled models (the human replay is the record, never filtered)."""
+def model_trajectories(name: str, es: EventSet, env_cfg, reward_cfg=None, idm: IDMParams | None = None, safety=None,
+                       policy=None):
+    """Trajectories of a model driven through the batched env: the ``human`` replay, ``idm``, or any
+    other name with ``policy`` (a TensorDict module from raw observation to action, e.g. the policy
+    of ``load_policy``; run deterministically). ``safety``: the safety layer for controlled models
+    (the human replay is the record, never filtered)."""
     from .env import human_policy, idm_policy
 
+    if policy is not None:
+        return evaluate_policy(policy, es, env_cfg, reward_cfg, safety=safety)
     if name == "human":
         return env_trajectories(es, human_policy(es, env_cfg.dt), replay_env_cfg(env_cfg), reward_cfg)
     if name == "idm":
         return env_trajectories(es, idm_policy(idm or IDMParams()), env_cfg, reward_cfg, safety=safety)
-    raise ValueError(f"unknown baseline '{name}' (human or idm)")
+    raise ValueError(f"unknown baseline '{name}' (human or idm; a trained model needs policy=)")
+
+
+@torch.no_grad()
+def evaluate_policy(policy, es: EventSet, env_cfg, reward_cfg=None, safety=None) -> dict:
+    """A policy (raw observation -> action) run deterministically over every event of ``es``,
+    behind the safety filter when ``safety`` is given."""
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        return env_trajectories(es, policy, env_cfg, reward_cfg, safety=safety)
+
+
+def load_policy(path: str | Path):
+    """(policy, training config) from a checkpoint written by train.py (a run dir means its
+    best.pt): the policy is one TensorDict module, the training observation normalisation and the
+    actor (``builders.make_policy``). A bad file is a ``TrainingError`` naming it."""
+    from omegaconf import OmegaConf
+    from tensordict import TensorDict
+
+    from .builders import action_spec_of, make_actor, make_policy
+    from .checkpoint import TrainingError, load_checkpoint
+
+    path = Path(path)
+    if path.is_dir():
+        path = path / "best.pt"
+    s = load_checkpoint(path)
+    tcfg = OmegaConf.create(s["config"])
+    try:
+        actor = make_actor(tcfg.agent if "algo" in tcfg.agent else OmegaConf.merge(tcfg.agent, {"algo": "ddpg"}),
+                           len(OBS_FIELDS), action_spec_of(tcfg.env))
+        with torch.no_grad():
+            actor(TensorDict({"observation": torch.zeros(1, len(OBS_FIELDS))}, [1]))
+        actor.load_state_dict(s["actor"])
+    except Exception as e:  # a missing key, networks of another shape
+        msg = str(e).strip().splitlines()[0] if str(e).strip() else ""
+        raise TrainingError(f"{path}: not a policy checkpoint of eco_torchrl ({type(e).__name__}: {msg})") from None
+    norm = (s["obs_loc"], s["obs_scale"]) if tcfg.agent.obs_norm else (None, None)
+    return make_policy(actor, *norm), tcfg

@@ -16,7 +16,7 @@ from conftest import ROOT, run_app
 FAST = [
     "data.n_events=80", "episodes=40", "eval_interval=20", "agent.warmup_frames=1000", "agent.frames_per_batch=320",
     "agent.updates_per_batch=8", "agent.batch_size=64", "env.num_envs=32", "logger=csv", "logger.progress=false",
-    "threads=1",
+    "threads=1", "agent.compile=false",  # compilation (the default) is tested in test_agents.py
 ]
 
 
@@ -89,7 +89,8 @@ class _Evil:
 
 
 def test_pickled_checkpoint_is_refused(run, tmp_path, capsys):
-    from eco_torchrl.training import TrainingError, check_buffer_dir, load_actor
+    from eco_torchrl.checkpoint import TrainingError, check_buffer_dir
+    from eco_torchrl.evaluation import load_policy
 
     d, _ = run
     marker = tmp_path / "code_ran"
@@ -98,7 +99,7 @@ def test_pickled_checkpoint_is_refused(run, tmp_path, capsys):
     bad = tmp_path / "bad.pt"
     torch.save(s, bad)
     with pytest.raises(TrainingError, match="bad.pt: refused: the checkpoint holds pickled objects"):
-        load_actor(bad)
+        load_policy(bad)
     assert run_app("evaluate.py", f"checkpoint={bad}", "data.n_events=20", f"hydra.run.dir={tmp_path / 'ev'}") == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith(f"error: {bad}: refused") and "open" in err[0]
@@ -213,7 +214,7 @@ def test_nan_stops_with_clear_error(tmp_path):
     bad["next", "reward"] = torch.full_like(bad["next", "reward"], float("nan"))
     tr.buffer.sample = lambda *a, **k: bad
     with pytest.raises(TrainingError, match="non-finite loss"):
-        tr._update()
+        tr.update()
     assert (tmp_path / "last.pt").read_bytes() == good
 
 

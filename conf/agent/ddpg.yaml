@@ -1,8 +1,11 @@
-# DDPG (TorchRL DDPGLoss + SoftUpdate); sizes chosen with `python -m eco_torchrl.bench train`
+# DDPG (TorchRL DDPGLoss + SoftUpdate), the paper's algorithm; sizes chosen with `python -m eco_torchrl.bench train`
+algo: ddpg
 actor_hidden: [64, 64]
 critic_hidden: [64, 64]
 lr_actor: 1.0e-4
 lr_critic: 1.0e-3
+lr_schedule: constant     # constant | linear | cosine (both learning rates, over the frame budget)
+lr_end: 0.0               # final / initial learning rate when annealed
 gamma: 0.99
 tau: 0.005
 batch_size: 256
@@ -11,8 +14,11 @@ frames_per_batch: 640     # = env.num_envs x 10 steps
 updates_per_batch: 32     # update-to-data ratio 32/640 = 0.05
 warmup_frames: 5120       # random actions before learning (a multiple of frames_per_batch)
 noise: ou                 # ou | gaussian
-sigma_init: 0.6           # m/s^2
-sigma_end: 0.05
+sigma_init: 1.096         # m/s^2, standard deviation of the noise's stationary law (see ou_corr_time)
+sigma_end: 0.0913         # m/s^2, after anneal_frac of the budget
+ou_corr_time: 66.6        # s; the OU noise starts at 0 each episode, so within a 23 s event it reaches
+                          # only ~0.5-0.8 of sigma: train/noise_std logs the spread really added
 anneal_frac: 0.6          # of the frame budget
 obs_norm: true            # ObservationNorm with the training events' mean/std
 grad_clip: 10.0
+compile: true             # torch.compile the loss (eager fallback with a warning)

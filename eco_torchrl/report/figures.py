@@ -232,13 +232,14 @@ def main(argv=None) -> int:
     trajs = {"human": model_trajectories("human", es, cfg.env, cfg.reward)}
     trajs["idm"] = model_trajectories("idm", es, cfg.env, cfg.reward, IDMParams(**cfg.idm), safety=safety)
     if ckpt:
-        from ..training import TrainingError, evaluate_policy, load_actor
+        from ..checkpoint import TrainingError
+        from ..evaluation import load_policy
 
         try:
-            actor, loc, scale, _ = load_actor(ckpt)
+            policy, _ = load_policy(ckpt)
         except TrainingError as e:
             fail(f"checkpoint: {e}")
-        trajs["ecofollower"] = evaluate_policy(actor, es, cfg.env, cfg.reward, loc, scale, safety=safety)
+        trajs["ecofollower"] = model_trajectories("ecofollower", es, cfg.env, cfg.reward, safety=safety, policy=policy)
     print(f"[eco_torchrl] trajectories of {', '.join(trajs)} done; plotting")
     result = evaluate_trajectories(trajs, cfg.env, es, splits.data, splits.split,
                                    paper_reference=splits.split == "paper" and split == "test", safety=safety is not None)

@@ -71,19 +71,17 @@ class Policy:
 
     name: str
     idm: Optional[IDMParams] = None
-    actor: object = None
-    loc: object = None
-    scale: object = None
+    policy: object = None  # a trained policy (evaluation.load_policy)
     checkpoint: Optional[str] = None
 
     @classmethod
     def from_cfg(cls, cfg) -> "Policy":
         if cfg.policy == "idm":
             return cls("idm", idm=IDMParams(**cfg.idm))
-        from ..training import load_actor
+        from ..evaluation import load_policy
 
-        actor, loc, scale, _ = load_actor(cfg.checkpoint)  # TrainingError on a bad path
-        return cls("checkpoint", actor=actor, loc=loc, scale=scale, checkpoint=str(cfg.checkpoint))
+        policy, _ = load_policy(cfg.checkpoint)  # TrainingError on a bad path
+        return cls("checkpoint", policy=policy, checkpoint=str(cfg.checkpoint))
 
     def trajectories(self, es: EventSet, env_cfg, reward_cfg, safety) -> dict[str, torch.Tensor]:
         """Every event of ``es`` once, in one env batch (``safety``: SafetyParams or None)."""
@@ -91,11 +89,7 @@ class Policy:
 
         c = OmegaConf.create(OmegaConf.to_container(env_cfg, resolve=True))
         c.eval_batch = len(es)
-        if self.name == "idm":
-            return model_trajectories("idm", es, c, reward_cfg, self.idm, safety=safety)
-        from ..training import evaluate_policy
-
-        return evaluate_policy(self.actor, es, c, reward_cfg, self.loc, self.scale, safety=safety)
+        return model_trajectories(self.name, es, c, reward_cfg, self.idm, safety=safety, policy=self.policy)
 
 
 # ------------------------------------------------------------------ per-family summary

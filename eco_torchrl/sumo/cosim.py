@@ -311,23 +311,18 @@ def trajectory_deviation(a: dict, b: dict) -> dict[str, float]:
     return out
 
 
-def policy_controller(actor, loc, scale, safety, env_cfg) -> Controller:
-    """A trained actor as a controller of raw states: the training observation normalisation, then
-    the actor, behind the safety filter when ``safety`` is given (the filter reads the raw state)."""
+def policy_controller(policy, safety, env_cfg) -> Controller:
+    """A trained policy (raw observation -> action, ``evaluation.load_policy``) as a controller of raw
+    states, behind the safety filter when ``safety`` is given (the filter reads the raw state)."""
     from tensordict import TensorDict
     from torchrl.envs.utils import ExplorationType, set_exploration_type
 
     from ..env.safety import shield
-    from ..training import obs_norm
-
-    policy = shield(actor, safety, env_cfg)
-    norm = obs_norm(loc, scale) if loc is not None else None
+    policy = shield(policy, safety, env_cfg)
 
     def control(state: torch.Tensor) -> torch.Tensor:
         s = state.to(torch.float32)
         td = TensorDict({"observation": s.clone(), "state": s}, batch_size=[s.shape[0]])
-        if norm is not None:
-            td = norm(td)
         with set_exploration_type(ExplorationType.DETERMINISTIC):
             td = policy(td)
         a = td.get("action").reshape(-1)
@@ -428,13 +423,14 @@ def run_policy_check(cfg) -> dict:
     from ..apps import fail
     from ..env.safety import safety_params
     from ..evaluation import evaluate_trajectories, human_trajectories
-    from ..training import TrainingError, evaluate_policy, load_actor
+    from ..checkpoint import TrainingError
+    from ..evaluation import evaluate_policy, load_policy
 
     if not cfg.checkpoint:
         fail("checkpoint: policy mode needs checkpoint=<run dir or .pt file>")
     methods = _methods(cfg, allow_both=True)
     try:
-        actor, loc, scale, tcfg = load_actor(cfg.checkpoint)
+        policy, tcfg = load_policy(cfg.checkpoint)
     except TrainingError as e:
         fail(f"checkpoint: {e}")
     if (tcfg.env.a_min, tcfg.env.a_max) != (cfg.env.a_min, cfg.env.a_max):
@@ -442,10 +438,10 @@ def run_policy_check(cfg) -> dict:
     splits, es = _prepare(cfg)
     safety = safety_params(cfg.get("safety"))
     t0 = time.perf_counter()
-    env_traj = evaluate_policy(actor, es, cfg.env, cfg.reward, loc, scale, safety=safety)
+    env_traj = evaluate_policy(policy, es, cfg.env, cfg.reward, safety=safety)
     timing = {"policy_env_s": round(time.perf_counter() - t0, 2)}
     trajs = {"human": human_trajectories(es, cfg.env.dt), "ecofollower (env)": env_traj}
-    control = policy_controller(actor, loc, scale, safety, cfg.env)
+    control = policy_controller(policy, safety, cfg.env)
     v_floor = 0.0 if safety is not None else float(cfg.env.v_min)  # the env's floor, shielded or not
     deviation, lead_err = {}, {}
     for m in methods:

@@ -1,0 +1,342 @@
+"""Every builder of a training run, flat, in the style of TorchRL's sota-implementations: the
+training env, the actor and critic networks, the exploration module, the agent (networks + TorchRL
+loss + target updater + optimiser) of each algorithm, the replay buffer, the collector, and the
+exported policy (observation normalisation + actor). ``make_agent`` is the one place that
+changes between DDPG, TD3 and SAC."""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass
+
+import torch
+from tensordict.nn import InteractionType, TensorDictModule, TensorDictModuleBase, TensorDictSequential
+from tensordict.nn.distributions import NormalParamExtractor
+from torch import nn
+from torchrl.collectors import Collector
+from torchrl.data import Bounded, LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.envs import Compose, InitTracker, ObservationNorm, RewardSum, StepCounter, TransformedEnv
+from torchrl.modules import (MLP, AdditiveGaussianModule, OrnsteinUhlenbeckProcessModule, ProbabilisticActor,
+                             TanhModule, TanhNormal, ValueOperator)
+from torchrl.objectives import DDPGLoss, SACLoss, TD3Loss, ValueEstimators
+
+from .data import EventSet
+from .env import CarFollowingEnv
+from .env.safety import shield
+
+ALGOS = ("ddpg", "td3", "sac")
+NOISES = ("ou", "gaussian")
+LR_SCHEDULES = ("constant", "linear", "cosine")
+REPLAY_KEYS = (
+    "observation", "action", ("next", "observation"), ("next", "reward"),
+    ("next", "done"), ("next", "terminated"), ("next", "truncated"),
+)
+OBS_KEY = "observation"
+
+
+# ---------------------------------------------------------------- env and observation normalisation
+def obs_stats(es: EventSet) -> tuple[torch.Tensor, torch.Tensor]:
+    """Mean and std of the observation (v, gap, rel) over every recorded step of ``es`` (the training events)."""
+    td, mask = es.td, es.valid_mask()
+    x = torch.stack([td["v"][mask], td["gap"][mask], td["rel"][mask]], -1).float()
+    return x.mean(0), x.std(0).clamp_min(1e-3)
+
+
+def obs_norm(loc: torch.Tensor, scale: torch.Tensor) -> ObservationNorm:
+    return ObservationNorm(loc=loc.clone(), scale=scale.clone(), in_keys=[OBS_KEY], standard_normal=True)
+
+
+def make_train_env(es: EventSet, cfg, loc, scale, seed: int, shielded: bool) -> TransformedEnv:
+    base = CarFollowingEnv(es, cfg.reward, cfg.env, batch_size=cfg.env.num_envs, mode="train", seed=seed,
+                           shielded=shielded)
+    transforms = [InitTracker(), StepCounter(), RewardSum()]
+    if cfg.agent.obs_norm:
+        transforms.append(obs_norm(loc, scale))
+    return TransformedEnv(base, Compose(*transforms))
+
+
+def action_spec_of(env_cfg) -> Bounded:
+    """The (unbatched) action spec: one acceleration in [a_min, a_max] m/s^2."""
+    return Bounded(low=float(env_cfg.a_min), high=float(env_cfg.a_max), shape=(1,))
+
+
+# ---------------------------------------------------------------- networks
+def make_actor(agent_cfg, obs_dim: int, action_spec) -> TensorDictSequential:
+    """The deterministic actor: observation -> tanh-bounded acceleration (DDPG and TD3; SAC's
+    actor is ``make_sac_actor``, whose deterministic mode has the same interface)."""
+    if agent_cfg.algo == "sac":
+        return make_sac_actor(agent_cfg, obs_dim, action_spec)
+    net = MLP(in_features=obs_dim, out_features=action_spec.shape[-1], num_cells=list(agent_cfg.actor_hidden),
+              activation_class=nn.ReLU)
+    return TensorDictSequential(
+        TensorDictModule(net, in_keys=[OBS_KEY], out_keys=["param"]),
+        TanhModule(in_keys=["param"], out_keys=["action"], spec=action_spec),
+    )
+
+
+def make_sac_actor(agent_cfg, obs_dim: int, action_spec) -> ProbabilisticActor:
+    """SAC's tanh-normal actor; its deterministic mode (evaluation) is tanh of the mean."""
+    net = nn.Sequential(
+        MLP(in_features=obs_dim, out_features=2 * action_spec.shape[-1], num_cells=list(agent_cfg.actor_hidden),
+            activation_class=nn.ReLU),
+        NormalParamExtractor(scale_mapping="biased_softplus_1.0", scale_lb=1e-4),
+    )
+    return ProbabilisticActor(
+        TensorDictModule(net, in_keys=[OBS_KEY], out_keys=["loc", "scale"]),
+        in_keys=["loc", "scale"], spec=action_spec, distribution_class=TanhNormal,
+        distribution_kwargs={"low": action_spec.space.low, "high": action_spec.space.high},
+        default_interaction_type=InteractionType.RANDOM, return_log_prob=False,
+    )
+
+
+def make_critic(agent_cfg, obs_dim: int, action_dim: int) -> ValueOperator:
+    net = MLP(in_features=obs_dim + action_dim, out_features=1, num_cells=list(agent_cfg.critic_hidden),
+              activation_class=nn.ReLU)
+    return ValueOperator(net, in_keys=[OBS_KEY, "action"])
+
+
+# ---------------------------------------------------------------- exploration
+def ou_process_params(std: float, corr_time: float, dt: float) -> dict:
+    """TorchRL's OU module in the units of the config: a process with stationary standard
+    deviation ``std`` (m/s^2) and correlation time ``corr_time`` (s), stepped every ``dt`` s.
+    TorchRL steps x' = x + theta*(mu - x)*dt + sigma*sqrt(dt)*N(0, 1): with rho = exp(-dt/corr_time),
+    theta = (1 - rho)/dt and sigma = std*sqrt(1 - rho^2)/sqrt(dt) give exactly that process."""
+    rho = math.exp(-dt / corr_time)
+    return {"theta": (1.0 - rho) / dt, "sigma": std * math.sqrt(1.0 - rho * rho) / math.sqrt(dt), "dt": dt}
+
+
+def ou_spread(std: float, corr_time: float, dt: float, steps: int) -> float:
+    """Standard deviation of that OU noise ``steps`` steps after an episode start (TorchRL starts it at 0)."""
+    rho = math.exp(-dt / corr_time)
+    return std * math.sqrt(1.0 - rho ** (2 * steps))
+
+
+def make_exploration(agent_cfg, action_spec, anneal_frames: int, dt: float):
+    """Exploration noise added to the actor's action, annealed from ``sigma_init`` to ``sigma_end``
+    (both m/s^2: the noise's standard deviation) over ``anneal_frames`` frames. SAC explores with
+    its own stochastic actor: None."""
+    a = agent_cfg
+    if a.algo == "sac":
+        return None
+    if a.noise == "ou":
+        return OrnsteinUhlenbeckProcessModule(
+            spec=action_spec, **ou_process_params(a.sigma_init, a.ou_corr_time, dt), eps_init=1.0,
+            eps_end=a.sigma_end / a.sigma_init, annealing_num_steps=max(1, anneal_frames), safe=True,
+        )
+    if a.noise == "gaussian":
+        return AdditiveGaussianModule(
+            spec=action_spec, sigma_init=a.sigma_init, sigma_end=a.sigma_end,
+            annealing_num_steps=max(1, anneal_frames), safe=True,
+        )
+    raise ValueError(f"agent.noise must be one of {NOISES}, got {a.noise!r}")
+
+
+def exploration_std(module, batch=None) -> float:
+    """The noise really added: the standard deviation of the OU state times its annealing factor
+    over the collected ``batch`` (the OU noise starts at 0 at each episode start, so this is below
+    ``sigma`` early in episodes); the Gaussian's current sigma; nan without an exploration module."""
+    if module is None:
+        return float("nan")
+    if isinstance(module, OrnsteinUhlenbeckProcessModule):
+        if batch is not None and "_ou_prev_noise" in batch.keys():
+            return float(module.eps) * float(batch.get("_ou_prev_noise").float().std())
+        return float("nan")
+    return float(module.sigma)
+
+
+class WarmupRandom(TensorDictModuleBase):
+    """Uniform random actions in the spec while ``active``, else ``policy``. Used for the warm-up
+    behind the safety filter: the collector's own ``init_random_frames`` would bypass it."""
+
+    in_keys = [OBS_KEY]
+    out_keys = ["action"]
+
+    def __init__(self, policy, action_spec):
+        super().__init__()
+        self.policy, self.spec, self.active = policy, action_spec, True
+
+    def forward(self, td):
+        if not self.active:
+            return self.policy(td)
+        td.set("action", self.spec.rand(td.batch_size))
+        return td
+
+
+# ---------------------------------------------------------------- the agent
+@dataclass
+class Agent:
+    """What an algorithm is made of. ``actor`` is the deterministic policy (evaluation, export),
+    ``explore`` the exploration noise module (None for SAC), ``collect_policy`` what the collector
+    runs (actor + noise, or SAC's sampling actor), ``loss`` TorchRL's loss module (``loss_fn`` the
+    callable that computes it: compiled or not), ``optimizer`` one Adam over every group
+    (actor / critic / alpha) with one learning rate each, ``actor_delay`` the updates between
+    actor (and target) steps (TD3's delayed policy updates)."""
+
+    algo: str
+    actor: TensorDictModuleBase
+    critic: TensorDictModuleBase
+    explore: TensorDictModuleBase | None
+    collect_policy: TensorDictModuleBase
+    loss: torch.nn.Module
+    loss_fn: object
+    target_updater: "PolyakUpdate"
+    optimizer: torch.optim.Optimizer
+    base_lrs: list
+    groups: list  # param group names, in optimizer order
+    actor_delay: int = 1
+
+    def critic_keys(self) -> tuple[str, ...]:
+        return {"ddpg": ("loss_value",), "td3": ("loss_qvalue",), "sac": ("loss_qvalue", "loss_alpha")}[self.algo]
+
+
+def _params(td_params) -> list:
+    return list(td_params.flatten_keys().values())
+
+
+def make_loss(agent_cfg, actor, critic, action_spec):
+    a = agent_cfg
+    if a.algo == "ddpg":
+        loss = DDPGLoss(actor, critic, delay_actor=True, delay_value=True)
+        groups = {"actor": loss.actor_network_params, "critic": loss.value_network_params}
+    elif a.algo == "td3":
+        loss = TD3Loss(actor, critic, action_spec=action_spec, num_qvalue_nets=2, policy_noise=a.policy_noise,
+                       noise_clip=a.noise_clip, loss_function="l2", delay_actor=True, delay_qvalue=True)
+        groups = {"actor": loss.actor_network_params, "critic": loss.qvalue_network_params}
+    elif a.algo == "sac":
+        loss = SACLoss(actor, critic, num_qvalue_nets=2, loss_function="l2", alpha_init=a.alpha_init,
+                       target_entropy="auto" if a.target_entropy is None else a.target_entropy,
+                       action_spec=action_spec, delay_qvalue=True)
+        groups = {"actor": loss.actor_network_params, "critic": loss.qvalue_network_params}
+    else:
+        raise ValueError(f"agent.algo must be one of {ALGOS}, got {a.algo!r}")
+    loss.make_value_estimator(ValueEstimators.TD0, gamma=a.gamma)
+    return loss, groups
+
+
+def make_agent(cfg, env, action_spec, frame_budget: int, safety=None) -> Agent:
+    """Networks, exploration, TorchRL loss, target updater and optimiser of ``cfg.agent.algo``;
+    the collection policy goes behind the safety filter when ``safety`` is given (warm-up too)."""
+    a = cfg.agent
+    obs_dim = env.observation_spec[OBS_KEY].shape[-1]
+    actor = make_actor(a, obs_dim, action_spec)
+    critic = make_critic(a, obs_dim, action_spec.shape[-1])
+    with torch.no_grad():  # materialise shapes
+        td = env.fake_tensordict()
+        critic(actor(td))
+    explore = make_exploration(a, action_spec, int(a.anneal_frac * frame_budget), float(cfg.env.dt))
+    policy = actor if explore is None else TensorDictSequential(actor, explore)
+    loss, groups = make_loss(a, actor, critic, action_spec)
+    lrs = {"actor": a.lr_actor, "critic": a.lr_critic}
+    param_groups = [{"params": _params(p), "lr": lrs[k]} for k, p in groups.items()]
+    names = list(groups)
+    if a.algo == "sac":
+        param_groups.append({"params": [loss.log_alpha], "lr": a.lr_alpha})
+        names.append("alpha")
+    optimizer = torch.optim.Adam(param_groups, **_adam_kwargs())
+    return Agent(algo=a.algo, actor=actor, critic=critic, explore=explore, collect_policy=policy, loss=loss,
+                 loss_fn=compile_loss(loss) if a.compile else loss,
+                 target_updater=PolyakUpdate(loss, a.tau), optimizer=optimizer,
+                 base_lrs=[g["lr"] for g in param_groups], groups=names,
+                 actor_delay=int(a.policy_delay) if a.algo == "td3" else 1)
+
+
+def _adam_kwargs() -> dict:
+    """Fused Adam (one kernel over every tensor) where this torch build has it for CPU tensors."""
+    try:
+        torch.optim.Adam([torch.zeros(1, requires_grad=True)], fused=True)
+        return {"fused": True}
+    except (RuntimeError, ValueError, TypeError):
+        return {"foreach": True}
+
+
+class PolyakUpdate:
+    """The target networks' Polyak averaging, target <- (1 - tau) target + tau source, as TorchRL's
+    ``SoftUpdate`` (which it replaces: one ``torch._foreach_lerp_`` over every tensor instead of a
+    tensordict walk; 0.05 ms instead of 0.9 ms per update on this CPU, ``bench train``). Pairs
+    every parameter of ``target_<name>_params`` in the loss with ``<name>_params`` (TorchRL's rule)."""
+
+    def __init__(self, loss, tau: float):
+        self.loss, self.tau = loss, float(tau)
+        for k in getattr(loss, "_has_update_associated", {}):  # as TorchRL's updaters register themselves
+            loss._has_update_associated[k] = True
+        self.refresh()
+
+    def refresh(self) -> None:
+        """Re-read the tensors (after loading a state dict that may have replaced them)."""
+        src, tgt = [], []
+        for name in [n for n in self.loss._modules if n.startswith("target_") and n.endswith("_params")]:
+            source = dict(getattr(self.loss, name[len("target_"):]).flatten_keys().items())
+            for key, t in getattr(self.loss, name).flatten_keys().items():
+                if source[key].requires_grad:  # parameters only (buffers such as the action bounds stay)
+                    src.append(source[key].data)
+                    tgt.append(t.data)
+        if not tgt:
+            raise ValueError("the loss has no target parameters to average")
+        self.sources, self.targets = src, tgt
+
+    @torch.no_grad()
+    def step(self) -> None:
+        torch._foreach_lerp_(self.targets, self.sources, self.tau)
+
+
+def compile_loss(loss):
+    """``torch.compile`` of the loss module's forward (TorchRL's tensordict calls become one graph):
+    falls back to the eager module, with a warning, where compilation fails (no C++ compiler)."""
+    _ = loss.in_keys  # resolve the lazily built keys first: else the second call recompiles
+    compiled = torch.compile(loss, dynamic=False)
+    state = {"fn": None}
+
+    def run(td):
+        if state["fn"] is None:
+            try:
+                out = compiled(td)
+                state["fn"] = compiled
+                return out
+            except Exception as e:  # noqa: BLE001 - any compiler failure: run eager
+                warnings.warn(f"torch.compile of the loss failed ({type(e).__name__}); running it eagerly",
+                              RuntimeWarning, stacklevel=2)
+                state["fn"] = loss
+        return state["fn"](td)
+
+    return run
+
+
+def lr_factor(schedule: str, frac: float, end: float) -> float:
+    """Learning-rate multiplier at fraction ``frac`` of the frame budget: constant, or annealed
+    (linearly or by a half cosine) from 1 to ``end``."""
+    frac = min(max(frac, 0.0), 1.0)
+    if schedule == "constant":
+        return 1.0
+    if schedule == "linear":
+        return 1.0 + (end - 1.0) * frac
+    if schedule == "cosine":
+        return end + (1.0 - end) * 0.5 * (1.0 + math.cos(math.pi * frac))
+    raise ValueError(f"agent.lr_schedule must be one of {LR_SCHEDULES}, got {schedule!r}")
+
+
+# ---------------------------------------------------------------- data flow
+def make_buffer(agent_cfg) -> TensorDictReplayBuffer:
+    """Uniform replay (with replacement); the batch size is given to each ``sample`` call."""
+    return TensorDictReplayBuffer(storage=LazyTensorStorage(agent_cfg.buffer_size))
+
+
+def make_collector(env, policy, agent_cfg, init_random_frames: int) -> Collector:
+    return Collector(env, policy, frames_per_batch=agent_cfg.frames_per_batch, total_frames=-1,
+                     init_random_frames=init_random_frames if init_random_frames > 0 else None)
+
+
+def make_collect_policy(agent: Agent, action_spec, safety, env_cfg):
+    """The collector's policy: behind the safety filter (random warm-up actions too) when ``safety``
+    is given, else the agent's own; returns (policy, warm-up switch or None)."""
+    if safety is None:
+        return agent.collect_policy, None
+    warm = WarmupRandom(agent.collect_policy, action_spec)
+    return shield(warm, safety, env_cfg), warm
+
+
+def make_policy(actor, loc=None, scale=None) -> TensorDictModuleBase:
+    """The exported policy: raw observation -> action (the training env's normalisation, then the actor)."""
+    if loc is None:
+        return actor
+    return TensorDictSequential(obs_norm(loc, scale), actor)

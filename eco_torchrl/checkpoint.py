@@ -1,0 +1,158 @@
+"""Checkpoints: plain-data state files (read with ``torch.load(weights_only=True)``, so a file from
+elsewhere cannot run code), atomic writes, every RNG state, and the checks on a replay-buffer dump.
+``Checkpointer`` saves and restores a training run (agent, optimiser, exploration, progress,
+RNGs, observation statistics, replay buffer)."""
+
+from __future__ import annotations
+
+import os
+import random
+import shutil
+from pathlib import Path
+
+import numpy as np
+import torch
+
+
+class TrainingError(RuntimeError):
+    """Training cannot go on (NaN/inf in losses or actions, bad checkpoint)."""
+
+
+def rng_state(env) -> dict:
+    """Every RNG state as plain data (tensors, lists, numbers, strings): loadable with weights_only."""
+    kind, keys, pos, has_gauss, gauss = np.random.get_state()
+    version, internal, gauss_next = random.getstate()
+    return {"torch": torch.get_rng_state(), "env": env.rng_state() if hasattr(env, "rng_state") else env._rng.get_state(),
+            "numpy": {"kind": str(kind), "keys": torch.from_numpy(keys.astype(np.int64)), "pos": int(pos),
+                      "has_gauss": int(has_gauss), "cached_gaussian": float(gauss)},
+            "python": {"version": version, "internal": list(internal), "gauss_next": gauss_next}}
+
+
+def set_rng_state(s: dict, env) -> None:
+    torch.set_rng_state(s["torch"])
+    n, p = s["numpy"], s["python"]
+    if isinstance(n, dict):
+        n = (n["kind"], n["keys"].numpy().astype(np.uint32), n["pos"], n["has_gauss"], n["cached_gaussian"])
+    np.random.set_state(n)  # (a tuple: a checkpoint written before the states became plain data)
+    if isinstance(p, dict):
+        p = (p["version"], tuple(p["internal"]), p["gauss_next"])
+    random.setstate(p)
+    if hasattr(env, "set_rng_state"):
+        env.set_rng_state(s["env"])
+    else:
+        env._rng.set_state(s["env"])
+
+
+def atomic_save(obj, path: Path) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+# What rebuilding a numpy array needs (no code of the file runs): checkpoints written before the
+# RNG state became plain data hold numpy's RNG keys as an array.
+_NUMPY_ARRAY_GLOBALS = [getattr(np, "_core", getattr(np, "core", None)).multiarray._reconstruct, np.ndarray, np.dtype,
+                        type(np.dtype(np.uint32))]
+
+# Checkpoints hold plain data only (tensors, dict/list/tuple, str, int, float, bool, None) and are
+# read with torch.load(weights_only=True): a checkpoint from elsewhere cannot run code.
+def load_checkpoint(path: str | Path) -> dict:
+    """The state saved by ``Trainer.save``; a file that is not plain data (a pickled object, which
+    could run code) or not a checkpoint at all is a ``TrainingError`` naming the file."""
+    path = Path(path)
+    if not path.is_file():
+        raise TrainingError(f"checkpoint not found: {path}")
+    try:
+        with torch.serialization.safe_globals(_NUMPY_ARRAY_GLOBALS):
+            s = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:
+        if "weights_only" in str(e) or "Unsupported global" in str(e) or "Weights only load failed" in str(e):
+            glob = next((ln.strip() for ln in str(e).splitlines() if "Unsupported global" in ln), "")
+            raise TrainingError(f"{path}: refused: the checkpoint holds pickled objects, not just tensors and plain "
+                                f"data, and loading those could run code from the file ({glob or type(e).__name__}). "
+                                f"eco_torchrl checkpoints never hold any: load only checkpoints written by train.py") from None
+        raise TrainingError(f"{path}: unreadable checkpoint ({type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''})") from None
+    if not isinstance(s, dict) or not isinstance(s.get("config"), dict):
+        raise TrainingError(f"{path}: not an eco_torchrl checkpoint (no saved config)")
+    return s
+
+
+BUFFER_FILES = (".json", ".memmap")  # what TorchRL's replay buffer dump holds once eco_torchrl has tidied it
+
+
+def check_buffer_dir(bdir: Path) -> None:
+    """Refuse a replay_buffer/ dir holding anything but JSON metadata and raw memmap arrays: TorchRL's
+    loader unpickles ``prefetch.pkl`` and tensordict's pickle sidecars (code from the file) if present."""
+    for f in sorted(Path(bdir).rglob("*")):
+        if f.is_file() and f.suffix not in BUFFER_FILES:
+            if f.name == "prefetch.pkl" and _empty_prefetch_state(f):
+                continue  # written by runs before this check: TorchRL's empty prefetch state, plain data
+            raise TrainingError(f"{f}: refused: a replay buffer holds only .json and .memmap files; "
+                                f"this file could run code when loaded (pickle)")
+
+
+def _empty_prefetch_state(f: Path) -> bool:
+    """Whether ``f`` unpickles to plain data without importing anything (checked by a restricted
+    unpickler, so nothing in the file runs)."""
+    import io
+    import pickle
+
+    class _Plain(pickle.Unpickler):
+        def find_class(self, module, name):
+            raise pickle.UnpicklingError(f"{module}.{name}")
+
+    try:
+        obj = _Plain(io.BytesIO(f.read_bytes())).load()
+    except Exception:
+        return False
+    return isinstance(obj, dict) and not obj.get("queue")
+
+
+
+
+class Checkpointer:
+    """Saves and restores a training run in ``run_dir``: ``<name>.pt`` (plain data) and, with the
+    last checkpoint, the replay buffer in ``replay_buffer/``."""
+
+    def __init__(self, run_dir: Path, agent, buffer, env, extra: dict):
+        self.run_dir, self.agent, self.buffer, self.env, self.extra = Path(run_dir), agent, buffer, env, extra
+
+    def state(self, progress: dict) -> dict:
+        ag = self.agent
+        return {"algo": ag.algo, "loss": ag.loss.state_dict(), "actor": ag.actor.state_dict(),
+                "explore": ag.explore.state_dict() if ag.explore is not None else {},
+                "optimizer": ag.optimizer.state_dict(), "progress": progress, "rng": rng_state(self.env),
+                **self.extra}
+
+    def save(self, name: str, progress: dict, with_buffer: bool = False) -> Path:
+        """Write ``<name>.pt`` atomically. With ``with_buffer`` the replay buffer is dumped to
+        ``replay_buffer/`` first: a kill in between leaves last.pt one interval older than the
+        buffer (harmless on resume), never a torn checkpoint."""
+        if with_buffer:
+            bdir, tmp = self.run_dir / "replay_buffer", self.run_dir / "replay_buffer.tmp"
+            shutil.rmtree(tmp, ignore_errors=True)
+            self.buffer.dumps(tmp)
+            (tmp / "prefetch.pkl").unlink(missing_ok=True)  # a pickle (of no prefetch state here): never written
+            shutil.rmtree(bdir, ignore_errors=True)
+            os.replace(tmp, bdir)
+        path = self.run_dir / f"{name}.pt"
+        atomic_save(self.state(progress), path)
+        return path
+
+    def load(self, path: Path, with_buffer: bool = True) -> dict:
+        """Restore the agent, optimiser, exploration, RNGs (and the buffer); returns the checkpoint."""
+        s = load_checkpoint(path)
+        ag = self.agent
+        if s.get("algo", "ddpg") != ag.algo or "optimizer" not in s:
+            raise TrainingError(f"{path}: a checkpoint of agent {s.get('algo', 'ddpg')!r} written by an older "
+                                f"trainer (or another algorithm): cannot resume it as {ag.algo!r}")
+        ag.loss.load_state_dict(s["loss"])
+        if ag.explore is not None:
+            ag.explore.load_state_dict(s["explore"])
+        ag.optimizer.load_state_dict(s["optimizer"])
+        set_rng_state(s["rng"], self.env)
+        bdir = Path(path).parent / "replay_buffer"
+        if with_buffer and bdir.exists():
+            check_buffer_dir(bdir)
+            self.buffer.loads(bdir)
+        return s

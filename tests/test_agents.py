@@ -1,0 +1,195 @@
+"""The training engine: DDPG / TD3 / SAC through one Trainer (train, resume, evaluate), the
+exploration noise in the config's units, the Polyak update, the compiled loss, the learning-rate
+schedule and early stopping."""
+
+import json
+import math
+import shutil
+import subprocess
+import sys
+
+import pytest
+import torch
+from omegaconf import OmegaConf
+
+from conftest import ROOT
+from test_training import FAST, _resume, _train
+
+
+def _agent_cfg(**kw):
+    from eco_torchrl.config import AgentConfig
+
+    return OmegaConf.merge(OmegaConf.structured(AgentConfig), kw)
+
+
+# ------------------------------------------------------------------ exploration noise
+def test_ou_noise_has_the_configured_spread_and_correlation_time():
+    """sigma_init is the stationary std (m/s^2) and ou_corr_time the correlation time (s) of the
+    noise TorchRL's OU module really adds; ou_spread gives its std k steps after an episode start."""
+    from tensordict import TensorDict
+
+    from eco_torchrl.builders import action_spec_of, make_exploration, ou_spread
+
+    torch.manual_seed(0)
+    std, tau, dt, B = 0.5, 1.0, 0.1, 20000
+    spec = action_spec_of(OmegaConf.create({"a_min": -100.0, "a_max": 100.0}))
+    ou = make_exploration(_agent_cfg(sigma_init=std, sigma_end=std, ou_corr_time=tau), spec, 1, dt)
+    td = TensorDict({"action": torch.zeros(B, 1), "is_init": torch.ones(B, 1, dtype=torch.bool)}, [B])
+    xs = []
+    for k in range(80):
+        td["action"] = torch.zeros(B, 1)
+        td = ou(td)
+        td["is_init"] = torch.zeros(B, 1, dtype=torch.bool)
+        xs.append(td["action"].squeeze(-1).clone())
+    assert float(xs[4].std()) == pytest.approx(ou_spread(std, tau, dt, 5), rel=0.03)
+    assert float(xs[-1].std()) == pytest.approx(std, rel=0.03)  # 8 correlation times: stationary
+    rho = float(torch.corrcoef(torch.stack([xs[-2], xs[-1]]))[0, 1])
+    assert rho == pytest.approx(math.exp(-dt / tau), abs=0.01)
+
+
+def test_lr_schedules():
+    from eco_torchrl.builders import lr_factor
+
+    assert lr_factor("constant", 0.7, 0.0) == 1.0
+    assert lr_factor("linear", 0.0, 0.1) == 1.0 and lr_factor("linear", 1.0, 0.1) == pytest.approx(0.1)
+    assert lr_factor("linear", 0.5, 0.0) == pytest.approx(0.5)
+    assert lr_factor("cosine", 0.5, 0.0) == pytest.approx(0.5) and lr_factor("cosine", 1.0, 0.2) == pytest.approx(0.2)
+    assert lr_factor("linear", 3.0, 0.0) == 0.0  # past the budget (a resumed, extended run)
+    with pytest.raises(ValueError, match="lr_schedule"):
+        lr_factor("step", 0.5, 0.0)
+
+
+# ------------------------------------------------------------------ the update
+def _trainer(tmp_path, *extra):
+    from eco_torchrl.config import compose
+    from eco_torchrl.data import build_splits
+    from eco_torchrl.training import Trainer
+
+    cfg = compose("config", [*FAST, "logger=none", "data.n_events=40", *extra])
+    return Trainer(cfg, build_splits(cfg.data), tmp_path)
+
+
+def _fill(tr, batches=2):
+    from eco_torchrl.builders import make_collector
+
+    it = iter(make_collector(tr.env, tr.policy, tr.cfg.agent, 0))
+    for _ in range(batches):
+        tr.buffer.extend(tr._replay_batch(next(it)))
+
+
+def test_polyak_update_equals_torchrls_soft_update(tmp_path):
+    from torchrl.objectives import SoftUpdate
+
+    for algo in ("ddpg", "td3", "sac"):
+        tr = _trainer(tmp_path, f"agent={algo}")
+        loss = tr.agent.loss
+        theirs = SoftUpdate(loss, eps=1.0 - tr.cfg.agent.tau)  # (its constructor copies sources into targets)
+        with torch.no_grad():  # targets away from the sources
+            for name in [n for n in loss._modules if n.startswith("target_")]:
+                getattr(loss, name).apply(lambda t: t.add_(torch.randn_like(t)))
+        before = {n: getattr(loss, n).clone() for n in loss._modules if n.startswith("target_")}
+        tr.agent.target_updater.step()
+        mine = {n: getattr(loss, n).clone() for n in before}
+        for n, t in before.items():
+            getattr(loss, n).update_(t)
+        theirs.step()
+        flat = lambda td: torch.cat([x.detach().flatten() for x in td.values(True, True)])  # noqa: E731
+        for n in before:
+            assert (flat(mine[n]) - flat(getattr(loss, n))).abs().max() < 1e-7, (algo, n)
+            assert (flat(mine[n]) - flat(before[n])).abs().max() > 0, (algo, n)
+
+
+def test_td3_steps_its_actor_every_policy_delay_updates(tmp_path):
+    tr = _trainer(tmp_path, "agent=td3", "agent.policy_delay=3")
+    _fill(tr)
+    actor = lambda: torch.cat([p.detach().flatten().clone() for p in tr.agent.actor.parameters()])  # noqa: E731
+    critic = lambda: torch.cat([p.detach().flatten().clone() for p in tr.agent.loss.qvalue_network_params.values(True, True)])  # noqa: E731
+    moved = []
+    for _ in range(6):
+        a0, c0 = actor(), critic()
+        tr.update()
+        moved.append((not torch.equal(a0, actor()), not torch.equal(c0, critic())))
+    assert moved == [(True, True), (False, True), (False, True)] * 2
+
+
+def test_compiled_loss_matches_the_eager_loss(tmp_path):
+    """agent.compile (the default) changes the speed, not the losses or their gradients."""
+    tr = _trainer(tmp_path, "agent.compile=true")
+    _fill(tr)
+    sample = tr.buffer.sample(64)
+    eager, compiled = tr.agent.loss, tr.agent.loss_fn
+    grads = []
+    for fn in (eager, compiled):
+        tr.agent.optimizer.zero_grad(set_to_none=True)
+        out = fn(sample.clone())
+        (out["loss_actor"] + out["loss_value"]).backward()
+        grads.append((float(out["loss_actor"]), float(out["loss_value"]),
+                      [p.grad.clone() for g in tr.agent.optimizer.param_groups for p in g["params"]]))
+    (la0, lv0, g0), (la1, lv1, g1) = grads
+    assert la1 == pytest.approx(la0, rel=1e-5) and lv1 == pytest.approx(lv0, rel=1e-5)
+    assert all(torch.allclose(a, b, rtol=1e-4, atol=1e-6) for a, b in zip(g0, g1))
+
+
+def test_critic_bias_is_zero_for_a_critic_that_predicts_the_return(tmp_path):
+    """Validator.critic_bias: Q(s, a) minus the discounted return, bootstrapped at the event end.
+    With gamma = 0 and a critic that outputs the step's reward, the bias is 0."""
+    tr = _trainer(tmp_path)
+    v = tr.validator
+    N, T = 3, 6
+    L = torch.tensor([6, 4, 2])
+    traj = {"v": torch.rand(N, T), "gap": torch.rand(N, T) + 5, "rel": torch.zeros(N, T), "accel": torch.rand(N, T),
+            "reward": torch.rand(N, T), "length": L}
+    v.gamma = 0.0
+    lookup = {}
+    for i in range(N):
+        for t in range(T):
+            lookup[(round(float(traj["accel"][i, t]), 6))] = float(traj["reward"][i, t])
+    v.q_values = lambda obs, act: torch.tensor([lookup.get(round(float(x), 6), 0.0) for x in act.reshape(-1)])
+    bias, ret = v.critic_bias(traj, None)
+    assert bias == pytest.approx(0.0, abs=1e-6)
+    mask = torch.arange(T)[None] < (L - 1)[:, None]
+    assert ret == pytest.approx(float(traj["reward"][mask].mean()), rel=1e-6)
+
+
+# ------------------------------------------------------------------ algorithms end to end
+@pytest.mark.parametrize("algo", ["td3", "sac"])
+def test_algo_trains_resumes_and_evaluates(algo, tmp_path):
+    d = tmp_path / algo
+    _train(d, f"agent={algo}")
+    m = json.loads((d / "metrics.json").read_text())
+    assert m["training"]["algo"] == algo and m["training"]["updates"] > 0
+    eco = m["models"]["ecofollower"]
+    assert all(math.isfinite(eco[k]) for k in ("fuel_mean", "headway_median", "jerk_median"))
+    val = m["training"]["validation"]
+    assert all(math.isfinite(r["q_bias"]) for r in val)
+    s = torch.load(d / "last.pt", weights_only=True)
+    assert s["algo"] == algo
+    r = tmp_path / "resumed"
+    shutil.copytree(d, r)
+    _resume(r, "episodes=60", f"hydra.run.dir={tmp_path / 'h'}")
+    m2 = json.loads((r / "metrics.json").read_text())
+    assert m2["training"]["episodes"] >= 60 and m2["training"]["updates"] > m["training"]["updates"]
+    p = subprocess.run([sys.executable, "evaluate.py", f"checkpoint={d}", "data.n_events=80", f"hydra.run.dir={tmp_path / 'ev'}"],
+                       cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr[-2000:]
+    ev = json.loads((tmp_path / "ev" / "metrics.json").read_text())["models"]["ecofollower"]
+    assert ev["fuel_mean"] == pytest.approx(eco["fuel_mean"], rel=1e-9)  # the same deterministic policy
+
+
+def test_early_stop_stops_at_the_plateau(tmp_path):
+    _train(tmp_path, "episodes=100000", "eval_interval=10", "early_stop=2", "agent.lr_actor=1e-12",
+           "agent.lr_critic=1e-12")
+    m = json.loads((tmp_path / "metrics.json").read_text())["training"]
+    assert m["stopped_early"] is True and m["episodes"] < 1000
+    val = [r["score"] for r in m["validation"]]
+    assert max(val[-2:]) <= max(val[:-2])  # the last two validations did not beat the best
+
+
+def test_resume_refuses_a_checkpoint_of_another_algorithm(tmp_path):
+    d = tmp_path / "ddpg"
+    _train(d)
+    s = torch.load(d / "last.pt", weights_only=True)
+    s["algo"] = "sac"
+    torch.save(s, d / "last.pt")
+    p = _resume(d, f"hydra.run.dir={tmp_path / 'h'}", check=False)
+    assert p.returncode == 2 and "cannot resume it as 'ddpg'" in p.stderr
