@@ -24,13 +24,13 @@ from typing import Any, Callable, Optional
 
 from hydra.core.config_store import ConfigStore
 
-from .control.mpc import MPCParams as MPCConfig
-from .env.reward import RewardParams as RewardConfig
-from .data.splits import EVAL_SPLITS, SOURCES, SPLITS
-from .oracle.problem import OracleParams as OracleConfig
-from .physics.idm import IDMParams as IDMConfig
-from .physics.idm import ParamError
-from .physics.safety import SafetyParams as SafetyConfig
+from .params import EVAL_SPLITS, SOURCES, SPLITS
+from .params import IDMParams as IDMConfig
+from .params import MPCParams as MPCConfig
+from .params import OracleParams as OracleConfig
+from .params import ParamError
+from .params import SafetyParams as SafetyConfig
+from .physics.reward import RewardParams as RewardConfig
 
 CONF_DIR = str(Path(__file__).resolve().parent.parent / "conf")
 

@@ -37,64 +37,13 @@ to a safe action (a_min when closing in, else 0), counted in ``mpc_solver_failur
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
 
 import numpy as np
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-
-@dataclass
-class MPCParams:
-    name: str = "mpc"  # the row name in metrics.json / table.md
-    horizon: int = 10  # steps of env.dt
-    headway: float = 1.2  # s, desired time gap h
-    standstill: float = 0.0  # m, d0
-    gap_scale: float = 10.0  # m, normalises the spacing error
-    rel_scale: float = 8.0  # m/s, normalises the relative speed
-    jerk_scale: float = 60.0  # m/s^3, normalises the jerk
-    w_gap: float = 1.0
-    w_rel: float = 1.0
-    w_jerk: float = 1.0
-    jerk_prev: bool = False  # also penalise u_0 - a_prev (not in Zhu et al.)
-    v_max: float = 41.0  # m/s
-    gap_min: float = 0.0  # m, soft lower bound of the predicted spacing
-    slack_l1: float = 10.0
-    slack_l2: float = 1.0
-    w_fuel: float = 0.0  # > 0: the eco variant
-    fuel_v_max: float = 22.0  # m/s, top of the surrogate's fit grid
-    fuel_deg: int = 3  # degree in v of the surrogate's coefficients
-    eps_abs: float = 1e-4  # OSQP tolerances (eps_rel 0: see conf/mpc/default.yaml)
-    eps_rel: float = 0.0
-    max_iter: int = 10000
-    polish: bool = True  # OSQP solution polishing
-
-    def check(self) -> None:
-        """ValueError 'mpc.<key>: why' for a value the controller cannot use."""
-        bad = None
-        if self.horizon < 2:
-            bad = ("horizon", f"must be >= 2, got {self.horizon}")
-        for k in ("headway", "gap_scale", "rel_scale", "jerk_scale", "v_max", "fuel_v_max", "eps_abs"):
-            if not getattr(self, k) > 0:
-                bad = (k, f"must be > 0, got {getattr(self, k)}")
-        for k in ("w_gap", "w_rel", "w_jerk", "w_fuel", "slack_l1", "standstill", "gap_min", "eps_rel"):
-            if not getattr(self, k) >= 0:
-                bad = (k, f"must be >= 0, got {getattr(self, k)}")
-        if not self.slack_l2 > 0:
-            bad = ("slack_l2", f"must be > 0, got {self.slack_l2}")
-        if self.max_iter < 1:
-            bad = ("max_iter", f"must be >= 1, got {self.max_iter}")
-        if not 0 <= self.fuel_deg <= 5:
-            bad = ("fuel_deg", f"must be in 0..5, got {self.fuel_deg}")
-        if bad:
-            raise ValueError(f"mpc.{bad[0]}: {bad[1]}")
-
-    @classmethod
-    def from_cfg(cls, cfg) -> "MPCParams":
-        p = cls(**{k: cfg[k] for k in cls.__dataclass_fields__ if k in cfg})
-        p.check()
-        return p
+from ..params import MPCParams  # noqa: F401  (its home; re-exported)
 
 
 class _Blocks:

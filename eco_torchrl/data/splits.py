@@ -6,13 +6,11 @@ from dataclasses import dataclass
 
 import torch
 
+from ..params import EVAL_SPLITS, SOURCES, SPLITS  # noqa: F401  (their home; re-exported)
 from .events import DataError, EventSet, concat
 from .loaders import load_files, load_ngsim_dir
 from .synthetic import generate
 
-SOURCES = ("synthetic", "ngsim", "files")  # data.source
-SPLITS = ("paper", "random")  # data.split: how train / val / test are made
-EVAL_SPLITS = ("train", "val", "test", "all")  # which events an evaluation walks (all: no split made)
 
 
 @dataclass

@@ -10,7 +10,7 @@ from torchrl.envs import EnvBase
 from ..data import DataError, EventSet
 from ..physics import step_kinematics, time_headway, ttc
 from ..physics.fuel_models import fuel_rate
-from .reward import RewardParams, reward
+from ..physics.reward import RewardParams, reward
 
 INDICATORS = ("fuel", "jerk", "ttc", "headway")
 

@@ -36,56 +36,11 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from ..params import OracleParams  # noqa: F401  (its home; re-exported)
 from ..physics.fuel import MS_TO_KMH, VT_MICRO_NEG, VT_MICRO_POS, vt_micro_fuel_rate
 from ..physics.kinematics import step_kinematics
 from ..physics.metrics import step_masks
 from ..physics.safety import SafetyParams, required_gap
-
-
-@dataclass
-class OracleParams:
-    """The ``oracle`` config node (conf/oracle.yaml)."""
-
-    gap_rule: str = "safety"  # safety (physics.safety.required_gap) | headway (s0 + h_min v)
-    s0: float = 2.0  # m, headway rule only
-    h_min: float = 1.0  # s, headway rule only
-    jerk_max: float = 2.5  # m/s^3
-    end_margin_m: float = 0.0  # m the follower may end behind the human
-    slack_penalty: float = 100.0  # mL per m and step of gap-rule relaxation
-    fuel_blend: float = 0.05  # m/s^2, tanh width between VT-Micro's a>=0 and a<0 polynomials (solvers only)
-    solver: str = "ipopt"  # ipopt | torch
-    n_jobs: int = 2  # IPOPT: joblib processes
-    max_iter: int = 3000  # IPOPT iterations per event
-    tol: float = 1e-8  # IPOPT tolerance
-    compare_events: int = 20  # solve the first k events with the other solver too and report the difference
-    torch_outer: int = 6  # torch solver: augmented-Lagrangian rounds
-    torch_inner: int = 200  # L-BFGS iterations per round
-    torch_rho: float = 100.0  # initial penalty weight
-    torch_coarse: int = 10  # first stage: plan linear between knots this many steps apart (1: no coarse stage)
-    check_tol: float = 1e-3  # constraint tolerance of the replay check (the env runs in float32)
-
-    def validate(self) -> None:
-        if self.gap_rule not in ("safety", "headway"):
-            raise ValueError(f"gap_rule: must be 'safety' or 'headway', got {self.gap_rule!r}")
-        if self.solver not in ("ipopt", "torch"):
-            raise ValueError(f"solver: must be 'ipopt' or 'torch', got {self.solver!r}")
-        for k in ("jerk_max", "slack_penalty", "fuel_blend", "tol", "torch_rho", "check_tol"):
-            if not getattr(self, k) > 0:
-                raise ValueError(f"{k}: must be > 0, got {getattr(self, k)}")
-        for k in ("s0", "h_min", "end_margin_m"):
-            if getattr(self, k) < 0:
-                raise ValueError(f"{k}: must be >= 0, got {getattr(self, k)}")
-        for k in ("n_jobs", "max_iter", "torch_outer", "torch_inner", "torch_coarse"):
-            if getattr(self, k) < 1:
-                raise ValueError(f"{k}: must be >= 1, got {getattr(self, k)}")
-        if self.compare_events < 0:
-            raise ValueError(f"compare_events: must be >= 0, got {self.compare_events}")
-
-    @classmethod
-    def from_cfg(cls, cfg) -> "OracleParams":
-        p = cls(**{k: cfg[k] for k in cls.__dataclass_fields__ if k in cfg})
-        p.validate()
-        return p
 
 
 @dataclass

@@ -11,50 +11,10 @@ accepts initial states with leading dimensions ([P, N]) against one set of recor
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import torch
 
+from ..params import PARAM_NAMES, IDMParams, ParamError  # noqa: F401  (their home; re-exported)
 from .kinematics import step_kinematics
-
-
-class ParamError(ValueError):
-    """A bad IDM parameter: ``key`` names it, ``why`` says what is wrong."""
-
-    def __init__(self, key: str, why: str):
-        super().__init__(f"IDM parameter {key} {why}")
-        self.key, self.why = key, why
-
-
-PARAM_NAMES = ("v0", "T", "a", "b", "delta", "s0")  # the order of a parameter tensor's last dim
-
-
-@dataclass
-class IDMParams:
-    """IDM parameters; also the typed schema of the ``idm`` config group (validated on construction)."""
-
-    v0: float = 35.8446  # desired speed, m/s
-    T: float = 1.0542  # desired time headway, s
-    a: float = 0.8632  # max acceleration, m/s^2
-    b: float = 0.1965  # comfortable deceleration, m/s^2
-    delta: float = 1.4654  # acceleration exponent
-    s0: float = 1.4038  # jam distance, m
-
-    def __post_init__(self):
-        for name in ("v0", "T", "a", "b", "delta"):
-            if not getattr(self, name) > 0:
-                raise ParamError(name, f"must be > 0, got {getattr(self, name)}")
-        if not self.s0 >= 0:
-            raise ParamError("s0", f"must be >= 0, got {self.s0}")
-
-    def tensor(self, **kw) -> torch.Tensor:
-        """The parameters as a [6] tensor in ``PARAM_NAMES`` order."""
-        return torch.tensor([getattr(self, n) for n in PARAM_NAMES], **kw)
-
-    @classmethod
-    def from_tensor(cls, x) -> "IDMParams":
-        vals = x.detach().tolist() if isinstance(x, torch.Tensor) else list(x)
-        return cls(**{n: float(v) for n, v in zip(PARAM_NAMES, vals, strict=True)})
 
 
 def idm_acceleration(

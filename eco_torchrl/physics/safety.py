@@ -31,32 +31,10 @@ cap is -inf and the filter brakes at the emergency bound.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import torch
 
-
-@dataclass
-class SafetyParams:
-    """The safety layer; also the typed schema of the ``safety`` config group."""
-
-    enabled: bool = True
-    # Assumed hardest braking of the leader (m/s^2, > 0): a passenger car's full braking on dry
-    # asphalt, mu*g with mu ~ 0.8 (Treiber & Kesting 2013, "Traffic Flow Dynamics", ch. 15);
-    # the same figure as env.a_emergency: the leader can brake as hard as the follower can.
-    leader_decel: float = 8.0
-    # Follower response time tau (s): sensing-to-brake latency of an automated controller. RSS
-    # leaves rho as a parameter; 0.2-0.5 s is the usual range for automated vehicles. The
-    # filter's invariance holds for any tau >= 0; tau adds a margin of tau*v.
-    reaction_time: float = 0.3
-    # Standstill gap s0 (m): the jam distance of the IDM as published (Treiber, Hennecke &
-    # Helbing 2000: s0 = 2 m); SUMO's default minGap is 2.5 m.
-    standstill_gap: float = 2.0
-    # How the filter enters DDPG (see README, "Safety layer"): the replay buffer stores the
-    # action the env applied (``applied``) or the policy's own (``policy``)...
-    buffer_action: str = "applied"
-    # ...and each intervention costs ``penalty`` x (a_policy - a_applied) [m/s^2] of reward.
-    penalty: float = 0.0
+from ..params import SafetyParams  # noqa: F401  (its home; re-exported)
 
 
 def _w(gap_update: str) -> float:

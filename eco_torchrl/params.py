@@ -1,0 +1,183 @@
+"""The plain parameter dataclasses: the bottom of the package.
+
+Each is also the typed schema of its config group (``config.py``): ``idm``, ``safety``, ``mpc``,
+``oracle``, and the names ``data.source`` / ``data.split`` / ``split`` may take. This module imports
+nothing from eco_torchrl and neither torch nor torchrl at import time, so the Hydra schema, the
+physics and every layer above can import it (``tests/test_layers.py``). The modules that use them
+re-export them under their old names (``physics.idm.IDMParams``, ``control.mpc.MPCParams``, ...).
+The reward's parameters need the fuel-model registry and live with it in ``physics/reward.py``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+SOURCES = ("synthetic", "ngsim", "files")  # data.source
+SPLITS = ("paper", "random")  # data.split: how train / val / test are made
+EVAL_SPLITS = ("train", "val", "test", "all")  # which events an evaluation walks (all: no split made)
+
+
+# ---------------------------------------------------------------- IDM (physics/idm.py)
+class ParamError(ValueError):
+    """A bad IDM parameter: ``key`` names it, ``why`` says what is wrong."""
+
+    def __init__(self, key: str, why: str):
+        super().__init__(f"IDM parameter {key} {why}")
+        self.key, self.why = key, why
+
+
+PARAM_NAMES = ("v0", "T", "a", "b", "delta", "s0")  # the order of a parameter tensor's last dim
+
+
+@dataclass
+class IDMParams:
+    """IDM parameters; also the typed schema of the ``idm`` config group (validated on construction)."""
+
+    v0: float = 35.8446  # desired speed, m/s
+    T: float = 1.0542  # desired time headway, s
+    a: float = 0.8632  # max acceleration, m/s^2
+    b: float = 0.1965  # comfortable deceleration, m/s^2
+    delta: float = 1.4654  # acceleration exponent
+    s0: float = 1.4038  # jam distance, m
+
+    def __post_init__(self):
+        for name in ("v0", "T", "a", "b", "delta"):
+            if not getattr(self, name) > 0:
+                raise ParamError(name, f"must be > 0, got {getattr(self, name)}")
+        if not self.s0 >= 0:
+            raise ParamError("s0", f"must be >= 0, got {self.s0}")
+
+    def tensor(self, **kw):
+        """The parameters as a [6] tensor in ``PARAM_NAMES`` order."""
+        import torch
+
+        return torch.tensor([getattr(self, n) for n in PARAM_NAMES], **kw)
+
+    @classmethod
+    def from_tensor(cls, x) -> "IDMParams":
+        vals = x.detach().tolist() if hasattr(x, "detach") else list(x)  # a tensor or a sequence
+        return cls(**{n: float(v) for n, v in zip(PARAM_NAMES, vals, strict=True)})
+
+
+# ---------------------------------------------------------------- safety layer (physics/safety.py)
+@dataclass
+class SafetyParams:
+    """The safety layer; also the typed schema of the ``safety`` config group."""
+
+    enabled: bool = True
+    # Assumed hardest braking of the leader (m/s^2, > 0): a passenger car's full braking on dry
+    # asphalt, mu*g with mu ~ 0.8 (Treiber & Kesting 2013, "Traffic Flow Dynamics", ch. 15);
+    # the same figure as env.a_emergency: the leader can brake as hard as the follower can.
+    leader_decel: float = 8.0
+    # Follower response time tau (s): sensing-to-brake latency of an automated controller. RSS
+    # leaves rho as a parameter; 0.2-0.5 s is the usual range for automated vehicles. The
+    # filter's invariance holds for any tau >= 0; tau adds a margin of tau*v.
+    reaction_time: float = 0.3
+    # Standstill gap s0 (m): the jam distance of the IDM as published (Treiber, Hennecke &
+    # Helbing 2000: s0 = 2 m); SUMO's default minGap is 2.5 m.
+    standstill_gap: float = 2.0
+    # How the filter enters DDPG (see README, "Safety layer"): the replay buffer stores the
+    # action the env applied (``applied``) or the policy's own (``policy``)...
+    buffer_action: str = "applied"
+    # ...and each intervention costs ``penalty`` x (a_policy - a_applied) [m/s^2] of reward.
+    penalty: float = 0.0
+
+
+# ---------------------------------------------------------------- MPC (control/mpc.py)
+@dataclass
+class MPCParams:
+    name: str = "mpc"  # the row name in metrics.json / table.md
+    horizon: int = 10  # steps of env.dt
+    headway: float = 1.2  # s, desired time gap h
+    standstill: float = 0.0  # m, d0
+    gap_scale: float = 10.0  # m, normalises the spacing error
+    rel_scale: float = 8.0  # m/s, normalises the relative speed
+    jerk_scale: float = 60.0  # m/s^3, normalises the jerk
+    w_gap: float = 1.0
+    w_rel: float = 1.0
+    w_jerk: float = 1.0
+    jerk_prev: bool = False  # also penalise u_0 - a_prev (not in Zhu et al.)
+    v_max: float = 41.0  # m/s
+    gap_min: float = 0.0  # m, soft lower bound of the predicted spacing
+    slack_l1: float = 10.0
+    slack_l2: float = 1.0
+    w_fuel: float = 0.0  # > 0: the eco variant
+    fuel_v_max: float = 22.0  # m/s, top of the surrogate's fit grid
+    fuel_deg: int = 3  # degree in v of the surrogate's coefficients
+    eps_abs: float = 1e-4  # OSQP tolerances (eps_rel 0: see conf/mpc/default.yaml)
+    eps_rel: float = 0.0
+    max_iter: int = 10000
+    polish: bool = True  # OSQP solution polishing
+
+    def check(self) -> None:
+        """ValueError 'mpc.<key>: why' for a value the controller cannot use."""
+        bad = None
+        if self.horizon < 2:
+            bad = ("horizon", f"must be >= 2, got {self.horizon}")
+        for k in ("headway", "gap_scale", "rel_scale", "jerk_scale", "v_max", "fuel_v_max", "eps_abs"):
+            if not getattr(self, k) > 0:
+                bad = (k, f"must be > 0, got {getattr(self, k)}")
+        for k in ("w_gap", "w_rel", "w_jerk", "w_fuel", "slack_l1", "standstill", "gap_min", "eps_rel"):
+            if not getattr(self, k) >= 0:
+                bad = (k, f"must be >= 0, got {getattr(self, k)}")
+        if not self.slack_l2 > 0:
+            bad = ("slack_l2", f"must be > 0, got {self.slack_l2}")
+        if self.max_iter < 1:
+            bad = ("max_iter", f"must be >= 1, got {self.max_iter}")
+        if not 0 <= self.fuel_deg <= 5:
+            bad = ("fuel_deg", f"must be in 0..5, got {self.fuel_deg}")
+        if bad:
+            raise ValueError(f"mpc.{bad[0]}: {bad[1]}")
+
+    @classmethod
+    def from_cfg(cls, cfg) -> "MPCParams":
+        p = cls(**{k: cfg[k] for k in cls.__dataclass_fields__ if k in cfg})
+        p.check()
+        return p
+
+
+# ---------------------------------------------------------------- oracle (oracle/problem.py)
+@dataclass
+class OracleParams:
+    """The ``oracle`` config node (conf/oracle.yaml)."""
+
+    gap_rule: str = "safety"  # safety (physics.safety.required_gap) | headway (s0 + h_min v)
+    s0: float = 2.0  # m, headway rule only
+    h_min: float = 1.0  # s, headway rule only
+    jerk_max: float = 2.5  # m/s^3
+    end_margin_m: float = 0.0  # m the follower may end behind the human
+    slack_penalty: float = 100.0  # mL per m and step of gap-rule relaxation
+    fuel_blend: float = 0.05  # m/s^2, tanh width between VT-Micro's a>=0 and a<0 polynomials (solvers only)
+    solver: str = "ipopt"  # ipopt | torch
+    n_jobs: int = 2  # IPOPT: joblib processes
+    max_iter: int = 3000  # IPOPT iterations per event
+    tol: float = 1e-8  # IPOPT tolerance
+    compare_events: int = 20  # solve the first k events with the other solver too and report the difference
+    torch_outer: int = 6  # torch solver: augmented-Lagrangian rounds
+    torch_inner: int = 200  # L-BFGS iterations per round
+    torch_rho: float = 100.0  # initial penalty weight
+    torch_coarse: int = 10  # first stage: plan linear between knots this many steps apart (1: no coarse stage)
+    check_tol: float = 1e-3  # constraint tolerance of the replay check (the env runs in float32)
+
+    def validate(self) -> None:
+        if self.gap_rule not in ("safety", "headway"):
+            raise ValueError(f"gap_rule: must be 'safety' or 'headway', got {self.gap_rule!r}")
+        if self.solver not in ("ipopt", "torch"):
+            raise ValueError(f"solver: must be 'ipopt' or 'torch', got {self.solver!r}")
+        for k in ("jerk_max", "slack_penalty", "fuel_blend", "tol", "torch_rho", "check_tol"):
+            if not getattr(self, k) > 0:
+                raise ValueError(f"{k}: must be > 0, got {getattr(self, k)}")
+        for k in ("s0", "h_min", "end_margin_m"):
+            if getattr(self, k) < 0:
+                raise ValueError(f"{k}: must be >= 0, got {getattr(self, k)}")
+        for k in ("n_jobs", "max_iter", "torch_outer", "torch_inner", "torch_coarse"):
+            if getattr(self, k) < 1:
+                raise ValueError(f"{k}: must be >= 1, got {getattr(self, k)}")
+        if self.compare_events < 0:
+            raise ValueError(f"compare_events: must be >= 0, got {self.compare_events}")
+
+    @classmethod
+    def from_cfg(cls, cfg) -> "OracleParams":
+        p = cls(**{k: cfg[k] for k in cls.__dataclass_fields__ if k in cfg})
+        p.validate()
+        return p

@@ -1,0 +1,70 @@
+"""The EcoFollower reward, a pure tensor function: w_ttc*F_ttc + w_headway*F_headway + w_fuel*F_fuel + w_jerk*F_jerk - penalty*collision.
+
+``RewardParams`` is also the typed schema of the ``reward`` config group; it lives here, beside the
+fuel-model registry its ``fuel_model`` names, so the schema (config.py) needs no env (torchrl)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from .indicators import f_fuel, f_headway, f_jerk, f_ttc
+from .fuel_models import reward_scale_factor
+
+
+@dataclass
+class RewardParams:
+    """Every weight and constant of the reward; also the typed schema of the ``reward`` config group.
+
+    Defaults are eco_torchrl's (``conf/reward/default.yaml``); the paper's printed reward is
+    ``conf/reward/paper.yaml`` (mu 0.4226, sigma 0.5436, fuel_scale 1, headway_max inf).
+    """
+
+    w_ttc: float = 1.0
+    w_headway: float = 1.0
+    w_fuel: float = 1.0
+    w_jerk: float = 1.0
+    ttc_threshold: float = 4.0  # s: F_ttc = ln(TTC/4) for 0 <= TTC <= 4
+    ttc_eps: float = 0.01  # s: TTC floor inside the log
+    headway_mu: float = 0.4579  # fitted to the paper split's training humans; the paper uses 0.4226
+    headway_sigma: float = 0.43659  # Zhu et al. (2020) code; the paper prints 0.5436
+    headway_max: float = 4.0  # s: F_headway = -1 above it (falling-behind penalty; inf = paper)
+    fuel_scale: float = 5.0  # F_fuel = -fuel_rate[mL/s] / fuel_scale (1 = paper)
+    jerk_scale: float = 3600.0  # F_jerk = -jerk^2 / jerk_scale
+    collision_penalty: float = 100.0
+    # the fuel model of F_fuel (physics/fuel_models.py: vt_micro | phemlight5); its rate is divided
+    # by fuel_scale x the model's human-mean ratio to VT-Micro, so F_fuel keeps VT-Micro's mean
+    fuel_model: str = "vt_micro"
+
+    @classmethod
+    def from_cfg(cls, cfg) -> "RewardParams":
+        d = cls()
+        p = cls(**{k: (str if k == "fuel_model" else float)(cfg.get(k, getattr(d, k))) for k in cls.__dataclass_fields__})
+        p.fuel_scale_effective  # an unknown or unusable fuel model fails here  # noqa: B018
+        if p.headway_max <= 0:
+            raise ValueError(f"reward.headway_max must be > 0 (use .inf to disable), got {p.headway_max}")
+        if p.headway_sigma <= 0 or p.fuel_scale <= 0 or p.jerk_scale <= 0 or p.ttc_threshold <= 0:
+            raise ValueError(f"reward: headway_sigma, fuel_scale, jerk_scale and ttc_threshold must be > 0 ({p})")
+        return p
+
+    @property
+    def fuel_scale_effective(self) -> float:
+        """F_fuel = -rate / fuel_scale_effective, rate in the fuel model's native unit (VT-Micro: mL/s,
+        so exactly ``fuel_scale``; PHEMlight5: g/s, ``fuel_scale`` x its human-mean ratio)."""
+        return self.fuel_scale * reward_scale_factor(self.fuel_model)
+
+
+def reward_terms(ttc_s, headway_s, jerk_ms3, fuel_ml_s, p: RewardParams) -> dict[str, torch.Tensor]:
+    return {
+        "F_ttc": f_ttc(ttc_s, p.ttc_threshold, p.ttc_eps),
+        "F_headway": f_headway(headway_s, p.headway_mu, p.headway_sigma, p.headway_max),
+        "F_jerk": f_jerk(jerk_ms3, p.jerk_scale),
+        "F_fuel": f_fuel(fuel_ml_s, p.fuel_scale_effective),
+    }
+
+
+def reward(ttc_s, headway_s, jerk_ms3, fuel_ml_s, collision, p: RewardParams) -> torch.Tensor:
+    t = reward_terms(ttc_s, headway_s, jerk_ms3, fuel_ml_s, p)
+    r = p.w_ttc * t["F_ttc"] + p.w_headway * t["F_headway"] + p.w_fuel * t["F_fuel"] + p.w_jerk * t["F_jerk"]
+    return r - p.collision_penalty * collision.to(r.dtype)
