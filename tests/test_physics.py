@@ -141,3 +141,21 @@ def test_headway_max_penalty():
     got = f_headway(h, 0.4226, 0.5436, h_max=4.0)
     assert got[2] == -1.0 and got[3] == -1.0 and got[0] > 0 and got[1] > 0
     assert torch.equal(f_headway(h[:2]), f_headway(h[:2], h_max=4.0))
+
+
+def test_valid_mask_and_step_masks_by_hand():
+    from eco_torchrl.data import from_arrays
+    from eco_torchrl.physics import valid_mask
+    from eco_torchrl.physics.metrics import step_masks
+
+    length = torch.tensor([3, 1, 5, 0])
+    m = valid_mask(length, 5)
+    expect = torch.tensor([[t < L for t in range(5)] for L in length.tolist()])
+    assert m.dtype == torch.bool and m.shape == (4, 5) and torch.equal(m, expect)
+    state, step, jerk = step_masks(length, 5)
+    assert torch.equal(state, expect)
+    assert torch.equal(step, torch.tensor([[t < L - 1 for t in range(5)] for L in length.tolist()]))
+    assert torch.equal(jerk, torch.tensor([[1 <= t < L - 1 for t in range(5)] for L in length.tolist()]))
+    # EventSet.valid_mask is the same function over the events' lengths
+    es = from_arrays([np.ones((L, 4)) * [10.0, 1.0, 0.0, 1.0] for L in (4, 7)], ["a", "b"], "test")
+    assert torch.equal(es.valid_mask(), valid_mask(es.length, 7)) and es.valid_mask().sum() == 11

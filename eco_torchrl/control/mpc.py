@@ -44,6 +44,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
 from ..params import MPCParams  # noqa: F401  (its home; re-exported)
+from ..physics.metrics import valid_mask
 
 
 class _Blocks:
@@ -259,7 +260,7 @@ class MPCPolicy(TensorDictModuleBase):
         out = {"mpc_env_steps": st["steps"], "mpc_iterations_mean": st["iterations"] / max(st["steps"], 1)}
         if self.flags is not None and length is not None:
             T = self.flags["failed"].shape[1]
-            step_mask = torch.arange(T)[None, :] < (length[:, None] - 1)
+            step_mask = valid_mask(length - 1, T)
             out["mpc_solver_failures"] = int(self.flags["failed"][step_mask].sum())
             out["mpc_gap_slack_steps"] = int(self.flags["slack"][step_mask].sum())
         else:

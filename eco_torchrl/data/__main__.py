@@ -39,7 +39,7 @@ from .loaders import save_events
 
 def stats(es: EventSet) -> dict[str, float]:
     td = es.td
-    mask = torch.arange(td["v"].shape[1])[None, :] < es.length[:, None]
+    mask = es.valid_mask()
     out = {"events": len(es), "steps": int(mask.sum()),
            "length_min_s": float(es.length.min()) / 10, "length_max_s": float(es.length.max()) / 10}
     log_h = torch.log(td["gap"][mask] / td["v"][mask].clamp_min(1e-6))

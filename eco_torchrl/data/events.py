@@ -8,6 +8,8 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 
+from ..physics.metrics import valid_mask
+
 COLUMNS = ("gap", "v", "rel", "v_lead")  # the (T, 4) column order of the NGSIM files
 DATA_DT = 0.1  # s, the sampling step of every event file
 # A lead-position jump: where the recorded gap departs from the data convention
@@ -51,7 +53,7 @@ class EventSet:
     def valid_mask(self, T: int | None = None) -> torch.Tensor:
         """[N, T] mask of the recorded states (t < length)."""
         T = self.td["v"].shape[1] if T is None else T
-        return torch.arange(T)[None, :] < self.length[:, None]
+        return valid_mask(self.length, T)
 
     @property
     def has_lead_jumps(self) -> bool:
@@ -79,8 +81,7 @@ class EventSet:
         v = self.td["v"]
         a = torch.zeros_like(v)
         a[:, :-1] = (v[:, 1:] - v[:, :-1]) / dt
-        idx = torch.arange(v.shape[1])[None, :]
-        return torch.where(idx < (self.length[:, None] - 1), a, torch.zeros_like(a))
+        return torch.where(valid_mask(self.length - 1, v.shape[1]), a, torch.zeros_like(a))
 
 
 def validate_event(arr, where: str, min_length: int = 2) -> np.ndarray:
@@ -132,7 +133,7 @@ def lead_jumps(gap: torch.Tensor, rel: torch.Tensor, length: torch.Tensor, dt: f
     """[N, T]: gap[t] - gap[t-1] - dt rel[t] where it exceeds ``LEAD_JUMP_MIN`` in size (t < length), else 0."""
     res = torch.zeros_like(gap)
     res[:, 1:] = gap[:, 1:] - gap[:, :-1] - dt * rel[:, 1:]
-    keep = (res.abs() > LEAD_JUMP_MIN) & (torch.arange(gap.shape[1])[None, :] < length[:, None])
+    keep = (res.abs() > LEAD_JUMP_MIN) & valid_mask(length, gap.shape[1])
     return res.masked_fill_(~keep, 0.0)
 
 

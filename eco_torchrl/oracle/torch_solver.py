@@ -16,6 +16,7 @@ import time
 
 import torch
 
+from ..physics.metrics import valid_mask
 from .problem import Rules, human_distance, smooth_fuel_rate
 
 
@@ -38,10 +39,9 @@ def solve_batch(es, rules: Rules, a_init: torch.Tensor | None = None, log=None) 
     vl, jump = td["v_lead"].to(**f), td["lead_jump"].to(**f)
     N, T = vl.shape
     L = es.length
-    idx = torch.arange(T - 1)[None, :]
-    step_m = (idx < (L[:, None] - 1)).to(**f)  # a_t, t = 0..L-2
+    step_m = valid_mask(L - 1, T - 1).to(**f)  # a_t, t = 0..L-2
     state_m = step_m  # states 1..L-1 (aligned with v[:, 1:])
-    jerk_m = ((idx[:, 1:] < (L[:, None] - 1))).to(**f)  # a_t - a_{t-1}, t = 1..L-2
+    jerk_m = step_m[:, 1:]  # a_t - a_{t-1}, t = 1..L-2
     v0, gap0 = td["v"][:, 0].to(**f), td["gap"][:, 0].to(**f)
     d_req = human_distance(es, dt) - p.end_margin_m
     if a_init is None:  # constant speed: on 20 test events it ends nearer IPOPT than the human's or IDM's plan

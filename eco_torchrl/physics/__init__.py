@@ -3,6 +3,7 @@
 from .fuel import vt_micro_fuel_rate
 from .idm import IDMParams, idm_acceleration, simulate
 from .kinematics import step_kinematics
+from .metrics import valid_mask
 from .indicators import (
     f_fuel,
     f_headway,
@@ -20,6 +21,7 @@ __all__ = [
     "idm_acceleration",
     "simulate",
     "step_kinematics",
+    "valid_mask",
     "ttc",
     "time_headway",
     "jerk",

@@ -16,13 +16,14 @@ from __future__ import annotations
 import torch
 
 from .kinematics import step_kinematics
+from .metrics import valid_mask
 
 
 def first_collision_step(gap: torch.Tensor, length: torch.Tensor) -> torch.Tensor:
     """[N] long: the first recorded step with gap < 0 (t < length), or -1 where there is none."""
     T = gap.shape[1]
     idx = torch.arange(T, device=gap.device)[None, :]
-    hit = (gap < 0) & (idx < length[:, None])
+    hit = (gap < 0) & valid_mask(length, T)
     k = torch.where(hit, idx.expand_as(gap), torch.full_like(idx.expand_as(gap), T)).min(dim=1).values
     return torch.where(k < T, k, torch.full_like(k, -1))
 

@@ -15,6 +15,7 @@ import torch
 
 from ..params import PARAM_NAMES, IDMParams, ParamError  # noqa: F401  (their home; re-exported)
 from .kinematics import step_kinematics
+from .metrics import valid_mask
 
 
 def idm_acceleration(
@@ -71,7 +72,5 @@ def simulate(
         V.append(v), G.append(gap), R.append(rel)
     A.append(torch.zeros_like(v))
     V, G, R, A = (torch.stack(x, dim=-1) for x in (V, G, R, A))
-    idx = torch.arange(T, device=v_lead.device)
-    valid = idx[None, :] < length[:, None]
-    collided = ((G < 0) & valid).any(dim=-1)
+    collided = ((G < 0) & valid_mask(length, T)).any(dim=-1)
     return {"v": V, "gap": G, "rel": R, "accel": A, "collided": collided}

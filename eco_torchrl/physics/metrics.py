@@ -28,11 +28,16 @@ def _median(x: torch.Tensor) -> float:
     return float(torch.quantile(x.double(), 0.5)) if x.numel() else float("nan")
 
 
+def valid_mask(length: torch.Tensor, T: int) -> torch.Tensor:
+    """[N, T] bool: t < length[n], the recorded states of events padded to T steps (the one home
+    of this mask; ``valid_mask(length - 1, T)`` is the mask of the steps, i.e. the actions)."""
+    return torch.arange(T, device=length.device)[None, :] < length[:, None]
+
+
 def step_masks(length: torch.Tensor, T: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """[N, T] masks of the valid states (t < L), steps (t < L-1) and jerk steps (1 <= t < L-1)."""
-    idx = torch.arange(T, device=length.device)[None, :]
-    L = length[:, None]
-    return idx < L, idx < L - 1, (idx >= 1) & (idx < L - 1)
+    step = valid_mask(length - 1, T)
+    return valid_mask(length, T), step, step & (torch.arange(T, device=length.device) >= 1)[None, :]
 
 
 def trajectory_metrics(

@@ -18,6 +18,7 @@ import torch
 
 from ..data import from_arrays
 from ..physics.avoidability import emergency_brake_min_gap, first_collision_step, last_exogenous_step
+from ..physics.metrics import valid_mask
 from .scenarios import FAMILIES, build_arrays
 from .suite import Policy, classify, family_seed, header, load_events, save_events, write_result
 
@@ -30,7 +31,7 @@ def objective(traj: dict, es, env_cfg) -> tuple[np.ndarray, dict]:
     T = gap.shape[1]
     k = first_collision_step(gap, length)
     collided = k >= 0
-    valid = torch.arange(T)[None, :] < length[:, None]
+    valid = valid_mask(length, T)
     k_min = gap.masked_fill(~valid, float("inf")).argmin(dim=1)
     k = torch.where(collided, k, k_min)
     t0 = last_exogenous_step(es.td["lead_jump"], k)

@@ -48,6 +48,7 @@ from hydra.core.config_store import ConfigStore
 from ..config import _Common
 from ..data import EventSet
 from ..physics import IDMParams
+from ..physics.metrics import valid_mask
 
 STEP_METHODS = ("euler", "ballistic")
 # the project's gap update that each SUMO position update reproduces (see the module docstring)
@@ -300,7 +301,7 @@ def trajectory_deviation(a: dict, b: dict) -> dict[str, float]:
     """|a - b| of the follower's gap and speed over every state both trajectories reached."""
     L = torch.minimum(a["length"], b["length"])
     T = min(a["v"].shape[1], b["v"].shape[1])
-    mask = torch.arange(T)[None, :] < L[:, None]
+    mask = valid_mask(L, T)
     out = {}
     for key, name in (("gap", "gap"), ("v", "speed")):
         e = (a[key][:, :T].double() - b[key][:, :T].double()).abs()[mask]
@@ -418,7 +419,7 @@ def _paper(splits) -> bool:
 
 def _lead_err(tr: dict) -> float:
     T = tr["v"].shape[1]
-    mask = torch.arange(T)[None, :] < tr["length"][:, None]
+    mask = valid_mask(tr["length"], T)
     return float(tr["lead_speed_err"].abs()[mask].max())
 
 
