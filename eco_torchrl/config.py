@@ -24,7 +24,7 @@ from typing import Any, Callable, Optional
 
 from hydra.core.config_store import ConfigStore
 
-from .params import EVAL_SPLITS, SOURCES, SPLITS
+from .params import EVAL_SPLITS, SOURCES, SPLITS, EnvConfig
 from .params import IDMParams as IDMConfig
 from .params import MPCParams as MPCConfig
 from .params import OracleParams as OracleConfig
@@ -47,20 +47,6 @@ class DataConfig:
     min_length: int = 20  # steps; shorter events are an error
     n_events: int = 600  # synthetic only
     synthetic_seed: int = 0  # synthetic only
-
-
-@dataclass
-class EnvConfig:
-    dt: float = 0.1
-    a_min: float = -2.0  # m/s^2, action bound (Zhu et al. 2020 code)
-    a_max: float = 2.0
-    a_emergency: float = -8.0  # m/s^2, full braking, only behind the safety filter (conf/env/default.yaml)
-    v_min: float = 0.01  # m/s, speed floor
-    gap_update: str = "trapezoid"  # trapezoid (paper) | forward (the data files' convention)
-    fuel_a_min: float = -1.5  # m/s^2, VT-Micro validity clip
-    fuel_a_max: float = 3.0
-    num_envs: int = 64  # training batch of events
-    eval_batch: int = 1024  # evaluation batch (walks every event once)
 
 
 @dataclass

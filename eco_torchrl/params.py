@@ -181,3 +181,40 @@ class OracleParams:
         p = cls(**{k: cfg[k] for k in cls.__dataclass_fields__ if k in cfg})
         p.validate()
         return p
+
+
+# ---------------------------------------------------------------- the simulator (env/car_following.py)
+@dataclass
+class EnvConfig:
+    """The ``env`` config group: the one home of the simulator's settings and their defaults.
+
+    ``conf/env/default.yaml`` selects the group and sets nothing; ``CarFollowingEnv``, the safety
+    filter and the oracle's rules read a (possibly partial) ``env`` node through ``merged``.
+    """
+
+    dt: float = 0.1  # s, NGSIM's sampling interval and the simulation step
+    a_min: float = -2.0  # m/s^2, action bound (Zhu et al. 2020 code; its comments say +-3)
+    a_max: float = 2.0
+    # m/s^2: full braking on dry asphalt, mu*g with mu ~ 0.8 (Treiber & Kesting 2013, "Traffic Flow
+    # Dynamics", ch. 15; SUMO's passenger emergencyDecel is 9). Only the safety filter brakes below
+    # a_min; the policy acts within [a_min, a_max].
+    a_emergency: float = -8.0
+    v_min: float = 0.01  # m/s, speed floor (0 behind the safety filter: a shielded follower may stop)
+    # trapezoid (paper): gap' = gap + dt*(rel+rel')/2; forward: gap' = gap + dt*rel' (the data files' convention)
+    gap_update: str = "trapezoid"
+    fuel_a_min: float = -1.5  # m/s^2, VT-Micro validity clip (its cubic terms explode outside)
+    fuel_a_max: float = 3.0
+    num_envs: int = 64  # events stepped as one batch in training
+    eval_batch: int = 1024  # batch of an evaluation (walks every event exactly once)
+
+    @classmethod
+    def merged(cls, cfg=None) -> "EnvConfig":
+        """These defaults overridden by the keys ``cfg`` sets (a mapping or DictConfig, maybe partial),
+        each cast to its field's type; ValueError ``env.<key>: ...`` for a key that is not a field."""
+        if cfg is None or isinstance(cfg, cls):
+            return cfg if cfg is not None else cls()
+        unknown = sorted(set(cfg.keys()) - set(cls.__dataclass_fields__))
+        if unknown:
+            raise ValueError(f"env.{unknown[0]}: not a setting of the env (choose {', '.join(cls.__dataclass_fields__)})")
+        cast = {"float": float, "int": int, "str": str}
+        return cls(**{k: cast[f.type](cfg[k]) for k, f in cls.__dataclass_fields__.items() if k in cfg})

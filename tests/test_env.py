@@ -206,6 +206,19 @@ def test_seed_determines_event_draws(small):
     assert torch.equal(draws(3), draws(3)) and not torch.equal(draws(3), draws(4))
 
 
+def test_rng_state_restores_the_event_draws(small):
+    env = CarFollowingEnv(small, CFG.reward, CFG.env, batch_size=32, mode="train", seed=5)
+    env.reset()
+    state = env.rng_state()
+    first, second = env.reset()["event"], env.reset()["event"]
+    assert not torch.equal(first, second)  # the draws move on...
+    env.set_rng_state(state)
+    assert torch.equal(env.reset()["event"], first) and torch.equal(env.reset()["event"], second)  # ...and come back
+    other = CarFollowingEnv(small, CFG.reward, CFG.env, batch_size=32, mode="train", seed=9)
+    other.set_rng_state(state)  # a fresh env (a resumed run) continues the same sequence
+    assert torch.equal(other.reset()["event"], first)
+
+
 @pytest.mark.parametrize("B", [1, 4, 10, 64])
 def test_eval_walks_every_event_exactly_once(small, B):
     env = CarFollowingEnv(small, CFG.reward, CFG.env, batch_size=B, mode="eval", record=True)
@@ -255,3 +268,42 @@ def test_human_replay_reproduces_synthetic_data(synthetic_events):
 def test_human_replay_reproduces_paper_ground_truth(ngsim_pools):
     m = _check_replay(ngsim_pools["test"])
     assert round(m["headway_median"], 3) == 1.476 and round(m["ttc_median"], 3) == 4.625
+
+
+# ------------------------------------------------------------ the env's config and widths
+def test_env_fills_a_partial_config_from_the_dataclass(small):
+    from eco_torchrl.params import EnvConfig
+
+    full = CarFollowingEnv(small, CFG.reward, CFG.env, batch_size=2)
+    part = CarFollowingEnv(small, CFG.reward, {"a_max": 3.0}, batch_size=2)
+    none = CarFollowingEnv(small, CFG.reward, None)
+    d = EnvConfig()
+    for k in ("dt", "a_min", "a_emergency", "v_min", "gap_update", "fuel_a_min", "fuel_a_max"):
+        assert getattr(part, k) == getattr(full, k) == getattr(none, k) == getattr(d, k), k
+    assert part.a_max == 3.0 and none.a_max == d.a_max and part.action_spec.high.max().item() == 3.0
+    assert none.batch_size[0] == d.num_envs  # batch_size None: env.num_envs
+    with pytest.raises(ValueError, match="env.a_maxx"):
+        CarFollowingEnv(small, CFG.reward, {"a_maxx": 3.0})
+
+
+def test_env_yaml_sets_nothing_the_dataclass_owns():
+    from dataclasses import asdict
+
+    from omegaconf import OmegaConf
+
+    from eco_torchrl.config import CONF_DIR
+    from eco_torchrl.params import EnvConfig
+
+    assert not OmegaConf.load(f"{CONF_DIR}/env/default.yaml")  # comments only: EnvConfig is the one home
+    assert OmegaConf.to_container(compose("config").env) == asdict(EnvConfig())
+
+
+def test_observation_width_and_columns_come_from_the_env(small):
+    env = CarFollowingEnv(small, CFG.reward, CFG.env, batch_size=len(small), mode="eval")
+    assert env.obs_dim == CarFollowingEnv.OBS_DIM == len(CarFollowingEnv.OBS_KEYS)
+    assert env.observation_spec_unbatched["observation"].shape == (env.obs_dim,)
+    assert env.action_dim == CarFollowingEnv.ACTION_DIM == env.action_spec_unbatched.shape[-1]
+    td = env.reset()
+    assert td["observation"].shape[-1] == env.obs_dim
+    for i, key in enumerate(CarFollowingEnv.OBS_KEYS):  # the columns are the events' own, in OBS_KEYS order
+        assert torch.allclose(td["observation"][:, i], small.td[key][:, 0].float()), key

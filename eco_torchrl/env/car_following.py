@@ -8,6 +8,7 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from ..data import DataError, EventSet
+from ..params import EnvConfig
 from ..physics import step_kinematics, time_headway, ttc
 from ..physics.fuel_models import fuel_rate
 from ..physics.reward import RewardParams, reward
@@ -34,7 +35,8 @@ def transition(v, gap, rel, a, a_prev, v_lead_next, dt, v_min, gap_update, fuel_
 class CarFollowingEnv(EnvBase):
     """The follower of B car-following events; the lead replays its recorded speed.
 
-    Observation ``observation`` = (follower speed, gap, relative speed), float32 [B, 3]
+    Observation ``observation`` = (follower speed, gap, relative speed), float32 [B, 3]: the columns
+    ``OBS_KEYS``, ``OBS_DIM`` wide (``env.obs_dim`` reads it from the spec, ``ACTION_DIM`` the action's)
     (``state`` holds the same, never normalised: what a safety filter reads); also ``event``
     and ``t`` (which event and step each slot is at) and the per-step indicators ``fuel`` (of
     ``reward.fuel_model``, in its native unit: VT-Micro mL/s, PHEMlight5 g/s; at (v_t, a_t)),
@@ -52,14 +54,26 @@ class CarFollowingEnv(EnvBase):
     TorchRL's ``compile={"warmup": 5}`` constructor argument compiles ``step_and_maybe_reset``
     (``python -m eco_torchrl.bench env`` measures it: faster only for large batches).
 
-    ``mode="train"``: each reset slot draws a random event (seeded, see ``set_seed``).
+    ``env_cfg``: the ``env`` config node, maybe partial: what it leaves out is ``EnvConfig``'s
+    default (``eco_torchrl/params.py``, the one home of those numbers); ``batch_size`` None takes
+    its ``num_envs``.
+
+    ``mode="train"``: each reset slot draws a random event (seeded, see ``set_seed``; ``rng_state``
+    and ``set_rng_state`` save and restore the draw, e.g. in a checkpoint).
     ``mode="eval"``: slots walk every event exactly once in order; slots left
     without an event idle (``active`` False) until ``all_done``; with
     ``record=True`` the trajectories are written to ``self.recorded``.
     """
 
-    def __init__(self, events: EventSet, reward_cfg=None, env_cfg=None, batch_size: int = 64, mode: str = "train",
-                 seed: int = 0, record: bool = False, device="cpu", dtype=torch.float32, shielded: bool = False):
+    OBS_KEYS = ("v", "gap", "rel")  # the columns of ``observation`` and ``state``, in order
+    OBS_DIM = len(OBS_KEYS)
+    ACTION_DIM = 1  # the acceleration
+
+    def __init__(self, events: EventSet, reward_cfg=None, env_cfg=None, batch_size: int | None = None,
+                 mode: str = "train", seed: int = 0, record: bool = False, device="cpu", dtype=torch.float32,
+                 shielded: bool = False):
+        e = EnvConfig.merged(env_cfg)
+        batch_size = e.num_envs if batch_size is None else batch_size
         super().__init__(device=device, batch_size=torch.Size([batch_size]), allow_done_after_reset=False)
         if mode not in ("train", "eval"):
             raise ValueError(f"mode must be 'train' or 'eval', got {mode!r}")
@@ -71,12 +85,10 @@ class CarFollowingEnv(EnvBase):
         self.mode = mode
         self.record = record
         self.p = RewardParams.from_cfg(reward_cfg) if reward_cfg is not None else RewardParams()
-        g = (lambda k, d: float(env_cfg.get(k, d)) if env_cfg is not None else d)
-        self.dt, self.a_min, self.a_max = g("dt", 0.1), g("a_min", -2.0), g("a_max", 2.0)
-        self.a_emergency = g("a_emergency", -8.0)
+        self.cfg = e
+        self.dt, self.a_min, self.a_max, self.a_emergency = e.dt, e.a_min, e.a_max, e.a_emergency
         self.shielded = bool(shielded)
-        self.v_min, self.fuel_a_min, self.fuel_a_max = g("v_min", 0.01), g("fuel_a_min", -1.5), g("fuel_a_max", 3.0)
-        self.gap_update = str(env_cfg["gap_update"]) if env_cfg is not None else "trapezoid"
+        self.v_min, self.fuel_a_min, self.fuel_a_max, self.gap_update = e.v_min, e.fuel_a_min, e.fuel_a_max, e.gap_update
         if self.gap_update not in ("trapezoid", "forward"):
             raise ValueError(f"env.gap_update must be 'trapezoid' or 'forward', got {self.gap_update!r}")
         if not self.a_min < self.a_max:
@@ -93,7 +105,7 @@ class CarFollowingEnv(EnvBase):
         self._v_lead_flat = self.v_lead.reshape(-1)
         self._jump_flat = td["lead_jump"].to(device, dtype).reshape(-1) if events.has_lead_jumps else None
         self.length = events.length.to(device)
-        self.init_state = torch.stack([td["v"][:, 0], td["gap"][:, 0], td["rel"][:, 0]], -1).to(device, dtype)
+        self.init_state = torch.stack([td[k][:, 0] for k in self.OBS_KEYS], -1).to(device, dtype)
         self.init_accel = events.human_accel(self.dt)[:, 0].to(device, dtype)
         B = batch_size
         z = lambda dt_=dtype: torch.zeros(B, device=device, dtype=dt_)  # noqa: E731
@@ -111,15 +123,15 @@ class CarFollowingEnv(EnvBase):
     def _make_specs(self, B: int) -> None:
         f = dict(device=self.device, dtype=self._dtype)
         self.observation_spec = Composite(
-            observation=Unbounded((B, 3), **f),
-            state=Unbounded((B, 3), **f),
+            observation=Unbounded((B, self.OBS_DIM), **f),
+            state=Unbounded((B, self.OBS_DIM), **f),
             event=Unbounded((B,), device=self.device, dtype=torch.long),
             t=Unbounded((B,), device=self.device, dtype=torch.long),
             collision=Categorical(2, (B, 1), device=self.device, dtype=torch.bool),
             **{k: Unbounded((B, 1), **f) for k in INDICATORS},
             shape=(B,),
         )
-        self.action_spec = Bounded(low=self.a_min, high=self.a_max, shape=(B, 1), **f)
+        self.action_spec = Bounded(low=self.a_min, high=self.a_max, shape=(B, self.ACTION_DIM), **f)
         self.reward_spec = Unbounded((B, 1), **f)
         self.done_spec = Composite(
             done=Categorical(2, (B, 1), device=self.device, dtype=torch.bool),
@@ -130,6 +142,23 @@ class CarFollowingEnv(EnvBase):
 
     def _set_seed(self, seed: int | None) -> None:
         self._rng.manual_seed(int(seed) if seed is not None else torch.seed())
+
+    @property
+    def obs_dim(self) -> int:
+        """Width of ``observation`` (its spec's last dim): a network's input, ``+ action_dim`` a critic's."""
+        return self.observation_spec["observation"].shape[-1]
+
+    @property
+    def action_dim(self) -> int:
+        return self.action_spec.shape[-1]
+
+    def rng_state(self) -> torch.Tensor:
+        """The state of the generator that draws the train-mode events (a CPU byte tensor)."""
+        return self._rng.get_state()
+
+    def set_rng_state(self, state: torch.Tensor) -> None:
+        """Restore ``rng_state()``: the following resets draw the same events as they did after it."""
+        self._rng.set_state(state)
 
     # ------------------------------------------------------------------ eval bookkeeping
     @property

@@ -14,6 +14,7 @@ from __future__ import annotations
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase, TensorDictSequential
 
+from ..params import EnvConfig
 from ..physics.safety import SafetyParams, filter_accel
 
 
@@ -51,8 +52,8 @@ def safety_params(cfg) -> SafetyParams | None:
 
 
 def make_filter(p: SafetyParams, env_cfg) -> SafetyFilter:
-    return SafetyFilter(p, float(env_cfg.a_min), float(env_cfg.a_max), float(env_cfg.get("a_emergency", -8.0)),
-                        float(env_cfg.dt), str(env_cfg.gap_update))
+    e = EnvConfig.merged(env_cfg)
+    return SafetyFilter(p, e.a_min, e.a_max, e.a_emergency, e.dt, e.gap_update)
 
 
 def shield(policy, p: SafetyParams | None, env_cfg):

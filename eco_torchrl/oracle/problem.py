@@ -36,7 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from ..params import OracleParams  # noqa: F401  (its home; re-exported)
+from ..params import EnvConfig, OracleParams
 from ..physics.fuel import MS_TO_KMH, VT_MICRO_NEG, VT_MICRO_POS, vt_micro_fuel_rate
 from ..physics.kinematics import step_kinematics
 from ..physics.metrics import step_masks
@@ -62,9 +62,8 @@ class Rules:
     def from_cfg(cls, env_cfg, safety_cfg, p: OracleParams) -> "Rules":
         sp = SafetyParams(**{k: safety_cfg[k] for k in SafetyParams.__dataclass_fields__ if k in safety_cfg}) \
             if safety_cfg is not None else SafetyParams()
-        return cls(float(env_cfg.dt), float(env_cfg.a_min), float(env_cfg.a_max), float(env_cfg.v_min),
-                   str(env_cfg.gap_update), float(env_cfg.fuel_a_min), float(env_cfg.fuel_a_max),
-                   float(env_cfg.get("a_emergency", -8.0)), sp, p)
+        e = EnvConfig.merged(env_cfg)
+        return cls(e.dt, e.a_min, e.a_max, e.v_min, e.gap_update, e.fuel_a_min, e.fuel_a_max, e.a_emergency, sp, p)
 
     def required_gap(self, v, v_lead):
         """The gap rule's smallest gap (m); only + - * /, so it runs on tensors and CasADi symbols."""
