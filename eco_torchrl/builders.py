@@ -185,13 +185,28 @@ class Agent:
     base_lrs: list
     groups: list  # param group names, in optimizer order
     actor_delay: int = 1
+    export: str = "online"  # which actor is validated first, selected and exported: online | target
+
+    def has_target_actor(self) -> bool:
+        return "target_actor_network_params" in self.loss._modules
+
+    def target_actor(self):
+        """A context in which ``actor`` holds the Polyak-averaged target weights (DDPG, TD3)."""
+        return self.loss.target_actor_network_params.to_module(self.actor)
+
+    def export_state(self) -> dict:
+        """The weights of the exported actor (``export``), as ``actor.state_dict()``."""
+        if self.export == "target" and self.has_target_actor():
+            with self.target_actor():
+                return {k: v.detach().clone() for k, v in self.actor.state_dict().items()}
+        return self.actor.state_dict()
 
     def critic_keys(self) -> tuple[str, ...]:
         return {"ddpg": ("loss_value",), "td3": ("loss_qvalue",), "sac": ("loss_qvalue", "loss_alpha")}[self.algo]
 
 
 def _params(td_params) -> list:
-    return list(td_params.flatten_keys().values())
+    return [t for t in td_params.flatten_keys().values() if t.requires_grad]  # parameters, not buffers
 
 
 def make_loss(agent_cfg, actor, critic, action_spec):
@@ -238,7 +253,7 @@ def make_agent(cfg, env, action_spec, frame_budget: int, safety=None) -> Agent:
                  loss_fn=compile_loss(loss) if a.compile else loss,
                  target_updater=PolyakUpdate(loss, a.tau), optimizer=optimizer,
                  base_lrs=[g["lr"] for g in param_groups], groups=names,
-                 actor_delay=int(a.policy_delay) if a.algo == "td3" else 1)
+                 actor_delay=int(a.policy_delay) if a.algo == "td3" else 1, export=a.export_actor)
 
 
 def _adam_kwargs() -> dict:

@@ -22,7 +22,7 @@ def rng_state(env) -> dict:
     """Every RNG state as plain data (tensors, lists, numbers, strings): loadable with weights_only."""
     kind, keys, pos, has_gauss, gauss = np.random.get_state()
     version, internal, gauss_next = random.getstate()
-    return {"torch": torch.get_rng_state(), "env": env.rng_state() if hasattr(env, "rng_state") else env._rng.get_state(),
+    return {"torch": torch.get_rng_state(), "env": env.rng_state(),
             "numpy": {"kind": str(kind), "keys": torch.from_numpy(keys.astype(np.int64)), "pos": int(pos),
                       "has_gauss": int(has_gauss), "cached_gaussian": float(gauss)},
             "python": {"version": version, "internal": list(internal), "gauss_next": gauss_next}}
@@ -37,10 +37,7 @@ def set_rng_state(s: dict, env) -> None:
     if isinstance(p, dict):
         p = (p["version"], tuple(p["internal"]), p["gauss_next"])
     random.setstate(p)
-    if hasattr(env, "set_rng_state"):
-        env.set_rng_state(s["env"])
-    else:
-        env._rng.set_state(s["env"])
+    env.set_rng_state(s["env"])
 
 
 def atomic_save(obj, path: Path) -> None:
@@ -119,7 +116,7 @@ class Checkpointer:
 
     def state(self, progress: dict) -> dict:
         ag = self.agent
-        return {"algo": ag.algo, "loss": ag.loss.state_dict(), "actor": ag.actor.state_dict(),
+        return {"algo": ag.algo, "loss": ag.loss.state_dict(), "actor": ag.export_state(),
                 "explore": ag.explore.state_dict() if ag.explore is not None else {},
                 "optimizer": ag.optimizer.state_dict(), "progress": progress, "rng": rng_state(self.env),
                 **self.extra}

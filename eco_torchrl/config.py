@@ -72,6 +72,8 @@ class AgentConfig:
     anneal_frac: float = 0.6  # of the frame budget
     obs_norm: bool = True
     grad_clip: float = 10.0
+    export_actor: str = "online"  # online | target: the actor validated, selected and saved as the policy
+    validate_both: bool = False  # also validate the other actor (online / Polyak-averaged target): a diagnostic
     compile: bool = True  # torch.compile the loss (falls back to eager, with a warning, where it fails)
     policy_delay: int = 2  # td3: critic updates per actor (and target) update
     policy_noise: float = 0.2  # td3: target policy smoothing noise, in units of the action range
@@ -350,7 +352,8 @@ add_checks("agent",
            number("sigma_init", gt=0), number("sigma_end", ge=0, le="sigma_init"), number("anneal_frac", ge=0, le=1),
            flag("obs_norm"), number("grad_clip", ge=0), one_of("algo", "ddpg", "td3", "sac"),
            one_of("lr_schedule", "constant", "linear", "cosine"), number("lr_end", ge=0, le=1),
-           number("ou_corr_time", gt=0), flag("compile"), number("policy_delay", ge=1, integer=True),
+           number("ou_corr_time", gt=0), flag("compile"), one_of("export_actor", "online", "target"),
+           flag("validate_both"), number("policy_delay", ge=1, integer=True),
            number("policy_noise", ge=0), number("noise_clip", ge=0), number("alpha_init", gt=0),
            number("lr_alpha", gt=0), number("target_entropy", optional=True))
 add_checks("logger",

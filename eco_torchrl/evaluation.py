@@ -12,8 +12,6 @@ from .data import EventSet
 from .physics import IDMParams, idm_acceleration, simulate
 from .physics.metrics import compare_to_reference, public, step_masks, trajectory_metrics
 
-OBS_FIELDS = ("v", "gap", "rel")  # the observation: follower speed, gap, relative speed (the env's)
-
 PAPER_TABLE1 = {  # Zhong et al., medians on the 403 test events
     "EcoFollower (paper)": {"ttc_median": 11.399, "jerk_median": 0.377, "headway_median": 1.393, "fuel_median": 0.86},
     "IDM (paper)": {"ttc_median": 14.788, "jerk_median": 1.187, "headway_median": 0.503, "fuel_median": 0.87},
@@ -228,6 +226,7 @@ def load_policy(path: str | Path):
 
     from .builders import action_spec_of, make_actor, make_policy
     from .checkpoint import TrainingError, load_checkpoint
+    from .env import CarFollowingEnv
 
     path = Path(path)
     if path.is_dir():
@@ -236,9 +235,9 @@ def load_policy(path: str | Path):
     tcfg = OmegaConf.create(s["config"])
     try:
         actor = make_actor(tcfg.agent if "algo" in tcfg.agent else OmegaConf.merge(tcfg.agent, {"algo": "ddpg"}),
-                           len(OBS_FIELDS), action_spec_of(tcfg.env))
+                           CarFollowingEnv.OBS_DIM, action_spec_of(tcfg.env))
         with torch.no_grad():
-            actor(TensorDict({"observation": torch.zeros(1, len(OBS_FIELDS))}, [1]))
+            actor(TensorDict({"observation": torch.zeros(1, CarFollowingEnv.OBS_DIM)}, [1]))
         actor.load_state_dict(s["actor"])
     except Exception as e:  # a missing key, networks of another shape
         msg = str(e).strip().splitlines()[0] if str(e).strip() else ""

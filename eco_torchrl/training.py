@@ -75,16 +75,34 @@ class Validator:
         self.human = metrics_of(model_trajectories("human", es, cfg.env, cfg.reward), cfg.env)
 
     def __call__(self) -> dict:
-        policy = make_policy(self.agent.actor, self.loc, self.scale)
-        traj = evaluate_policy(policy, self.es, self.cfg.env, self.cfg.reward, safety=self.safety)
+        """The exported actor's rows (``agent.export_actor``: the online actor, or its Polyak-averaged
+        target copy), with the other one's score, reward and fuel saving beside them
+        (``agent.validate_both``, or when the target actor is exported)."""
+        ag = self.agent
+        online = self.evaluate()
+        online["q_bias"], online["q_return"] = self.critic_bias(online.pop("traj"))
+        if not ag.has_target_actor() or not (self.cfg.agent.validate_both or ag.export == "target"):
+            return online
+        with ag.target_actor():
+            target = self.evaluate()
+        target.pop("traj")
+        main, other, tag = (target, online, "online") if ag.export == "target" else (online, target, "target")
+        main.update({f"{tag}_{k}": other[k] for k in ("score", "reward_per_step", "fuel_saving_vs_human_pct")})
+        if ag.export == "target":
+            main["q_bias"], main["q_return"] = online["q_bias"], online["q_return"]
+        return main
+
+    def evaluate(self) -> dict:
+        traj = evaluate_policy(make_policy(self.agent.actor, self.loc, self.scale), self.es, self.cfg.env,
+                               self.cfg.reward, safety=self.safety)
         m = compare_to_reference({"human": self.human, "policy": metrics_of(traj, self.cfg.env)})["policy"]
         m["reward_per_step"] = reward_per_step(traj)
         m["score"] = validation_score(m, self.cfg.select_max_lag_pct)
-        m["q_bias"], m["q_return"] = self.critic_bias(traj, policy)
+        m["traj"] = traj
         return m
 
     @torch.no_grad()
-    def critic_bias(self, traj: dict, policy) -> tuple[float, float]:
+    def critic_bias(self, traj: dict) -> tuple[float, float]:
         """(mean of Q(s_t, a_t) - G_t, mean G_t) over every validation step, where G_t is the
         discounted return of the recorded rewards plus gamma^k Q(s_end, pi(s_end)) at the end."""
         from tensordict import TensorDict
@@ -277,7 +295,8 @@ class Trainer:
         for k in ("fuel_per_km_ml", "fuel_mean", "collisions"):
             if not math.isfinite(float(m[k])):
                 raise TrainingError(f"non-finite validation metric {k}; last good checkpoint kept in {self.run_dir}")
-        P.val_log.append({"episode": P.episodes, "frames": P.frames, **{k: m[k] for k in VAL_KEYS}})
+        P.val_log.append({"episode": P.episodes, "frames": P.frames, **{k: m[k] for k in VAL_KEYS},
+                          **{k: v for k, v in m.items() if k.startswith(("target_", "online_"))}})
         self._log({f"val/{k}": v for k, v in P.val_log[-1].items() if k not in ("episode", "frames")}, P.frames)
         improved = m["score"] > P.best_score
         if improved:

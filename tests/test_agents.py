@@ -123,11 +123,13 @@ def test_compiled_loss_matches_the_eager_loss(tmp_path):
         tr.agent.optimizer.zero_grad(set_to_none=True)
         out = fn(sample.clone())
         (out["loss_actor"] + out["loss_value"]).backward()
-        grads.append((float(out["loss_actor"]), float(out["loss_value"]),
-                      [p.grad.clone() for g in tr.agent.optimizer.param_groups for p in g["params"]]))
+        grads.append((out["loss_actor"].detach().item(), out["loss_value"].detach().item(),
+                      [None if p.grad is None else p.grad.clone() for g in tr.agent.optimizer.param_groups
+                       for p in g["params"]]))
     (la0, lv0, g0), (la1, lv1, g1) = grads
     assert la1 == pytest.approx(la0, rel=1e-5) and lv1 == pytest.approx(lv0, rel=1e-5)
-    assert all(torch.allclose(a, b, rtol=1e-4, atol=1e-6) for a, b in zip(g0, g1))
+    assert [a is None for a in g0] == [b is None for b in g1] and sum(a is not None for a in g0) > 0
+    assert all(torch.allclose(a, b, rtol=1e-4, atol=1e-6) for a, b in zip(g0, g1) if a is not None)
 
 
 def test_critic_bias_is_zero_for_a_critic_that_predicts_the_return(tmp_path):
@@ -145,7 +147,7 @@ def test_critic_bias_is_zero_for_a_critic_that_predicts_the_return(tmp_path):
         for t in range(T):
             lookup[(round(float(traj["accel"][i, t]), 6))] = float(traj["reward"][i, t])
     v.q_values = lambda obs, act: torch.tensor([lookup.get(round(float(x), 6), 0.0) for x in act.reshape(-1)])
-    bias, ret = v.critic_bias(traj, None)
+    bias, ret = v.critic_bias(traj)
     assert bias == pytest.approx(0.0, abs=1e-6)
     mask = torch.arange(T)[None] < (L - 1)[:, None]
     assert ret == pytest.approx(float(traj["reward"][mask].mean()), rel=1e-6)
@@ -193,3 +195,16 @@ def test_resume_refuses_a_checkpoint_of_another_algorithm(tmp_path):
     torch.save(s, d / "last.pt")
     p = _resume(d, f"hydra.run.dir={tmp_path / 'h'}", check=False)
     assert p.returncode == 2 and "cannot resume it as 'ddpg'" in p.stderr
+
+
+def test_agent_yaml_files_match_the_schema():
+    """conf/agent/ddpg.yaml repeats no value that could drift from AgentConfig (the one source of
+    the defaults); td3/sac change only their own keys."""
+    from eco_torchrl.config import AgentConfig, compose
+
+    ref = OmegaConf.to_container(OmegaConf.structured(AgentConfig))
+    assert OmegaConf.to_container(compose("config", []).agent) == ref
+    for algo, own in {"td3": {"algo", "policy_delay", "policy_noise", "noise_clip"},
+                      "sac": {"algo", "lr_actor", "lr_critic", "alpha_init", "lr_alpha", "target_entropy"}}.items():
+        c = OmegaConf.to_container(compose("config", [f"agent={algo}"]).agent)
+        assert c["algo"] == algo and {k for k in c if c[k] != ref[k]} <= own

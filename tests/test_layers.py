@@ -23,6 +23,7 @@ LAYERS: list[tuple[str, tuple[str, ...]]] = [
     ("controllers", ("eco_torchrl.control", "eco_torchrl.oracle", "eco_torchrl.oracle.problem",
                      "eco_torchrl.oracle.casadi_solver", "eco_torchrl.oracle.torch_solver",
                      "eco_torchrl.sumo", "eco_torchrl.sumo.emissions", "eco_torchrl.stress.scenarios")),
+    ("agents", ("eco_torchrl.builders", "eco_torchrl.checkpoint")),  # make_* builders, checkpoints
     ("evaluation", ("eco_torchrl.evaluation", "eco_torchrl.fuel_report", "eco_torchrl.oracle.trajectories")),
     ("training", ("eco_torchrl.training",)),
     ("tools", ("eco_torchrl.apps", "eco_torchrl.calibrate", "eco_torchrl.bench", "eco_torchrl.report",

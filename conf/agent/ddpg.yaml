@@ -22,3 +22,5 @@ anneal_frac: 0.6          # of the frame budget
 obs_norm: true            # ObservationNorm with the training events' mean/std
 grad_clip: 10.0
 compile: true             # torch.compile the loss (eager fallback with a warning)
+export_actor: online      # online | target: the policy validated, selected and saved (target: the Polyak-averaged copy)
+validate_both: false      # also validate the other actor at each validation (a diagnostic)
