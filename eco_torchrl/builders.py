@@ -6,14 +6,17 @@ changes between DDPG, TD3 and SAC."""
 
 from __future__ import annotations
 
+import contextlib
 import math
 import warnings
 from dataclasses import dataclass
 
 import torch
+from tensordict import TensorDict
 from tensordict.nn import InteractionType, TensorDictModule, TensorDictModuleBase, TensorDictSequential
 from tensordict.nn.distributions import NormalParamExtractor
 from torch import nn
+from torch.optim.swa_utils import AveragedModel
 from torchrl.collectors import Collector
 from torchrl.data import Bounded, LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs import Compose, InitTracker, ObservationNorm, RewardSum, StepCounter, TransformedEnv
@@ -185,21 +188,26 @@ class Agent:
     base_lrs: list
     groups: list  # param group names, in optimizer order
     actor_delay: int = 1
-    export: str = "online"  # which actor is validated first, selected and exported: online | target
+    export: str = "online"  # the actor validated, selected and saved: online | target | swa
+    swa: object = None  # torch.optim.swa_utils.AveragedModel of the actor (export=swa)
 
     def has_target_actor(self) -> bool:
         return "target_actor_network_params" in self.loss._modules
 
-    def target_actor(self):
-        """A context in which ``actor`` holds the Polyak-averaged target weights (DDPG, TD3)."""
-        return self.loss.target_actor_network_params.to_module(self.actor)
+    def exported(self):
+        """A context in which ``actor`` holds the exported weights: its own (online), the
+        Polyak-averaged target copy (target: DDPG, TD3), or the equal-weight average of the actor
+        since ``swa_start`` (swa; the online weights until the first average)."""
+        if self.export == "target" and self.has_target_actor():
+            return self.loss.target_actor_network_params.to_module(self.actor)
+        if self.export == "swa" and self.swa is not None and int(self.swa.n_averaged) > 0:
+            return TensorDict.from_module(self.swa.module).to_module(self.actor)
+        return contextlib.nullcontext()
 
     def export_state(self) -> dict:
-        """The weights of the exported actor (``export``), as ``actor.state_dict()``."""
-        if self.export == "target" and self.has_target_actor():
-            with self.target_actor():
-                return {k: v.detach().clone() for k, v in self.actor.state_dict().items()}
-        return self.actor.state_dict()
+        """The weights of the exported actor, as ``actor.state_dict()``."""
+        with self.exported():
+            return {k: v.detach().clone() for k, v in self.actor.state_dict().items()}
 
     def critic_keys(self) -> tuple[str, ...]:
         return {"ddpg": ("loss_value",), "td3": ("loss_qvalue",), "sac": ("loss_qvalue", "loss_alpha")}[self.algo]
@@ -253,7 +261,8 @@ def make_agent(cfg, env, action_spec, frame_budget: int, safety=None) -> Agent:
                  loss_fn=compile_loss(loss) if a.compile else loss,
                  target_updater=PolyakUpdate(loss, a.tau), optimizer=optimizer,
                  base_lrs=[g["lr"] for g in param_groups], groups=names,
-                 actor_delay=int(a.policy_delay) if a.algo == "td3" else 1, export=a.export_actor)
+                 actor_delay=int(a.policy_delay) if a.algo == "td3" else 1, export=a.export_actor,
+                 swa=AveragedModel(actor) if a.export_actor == "swa" else None)
 
 
 def _adam_kwargs() -> dict:

@@ -118,6 +118,7 @@ class Checkpointer:
         ag = self.agent
         return {"algo": ag.algo, "loss": ag.loss.state_dict(), "actor": ag.export_state(),
                 "explore": ag.explore.state_dict() if ag.explore is not None else {},
+                "swa": ag.swa.state_dict() if ag.swa is not None else {},
                 "optimizer": ag.optimizer.state_dict(), "progress": progress, "rng": rng_state(self.env),
                 **self.extra}
 
@@ -146,6 +147,8 @@ class Checkpointer:
         ag.loss.load_state_dict(s["loss"])
         if ag.explore is not None:
             ag.explore.load_state_dict(s["explore"])
+        if ag.swa is not None:
+            ag.swa.load_state_dict(s["swa"])
         ag.optimizer.load_state_dict(s["optimizer"])
         set_rng_state(s["rng"], self.env)
         bdir = Path(path).parent / "replay_buffer"

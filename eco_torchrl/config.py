@@ -62,7 +62,7 @@ class AgentConfig:
     tau: float = 0.005
     batch_size: int = 256
     buffer_size: int = 200_000
-    frames_per_batch: int = 640
+    frames_per_batch: int = 1280  # = env.num_envs x 10 steps
     updates_per_batch: int = 32
     warmup_frames: int = 5_120
     noise: str = "ou"  # ou | gaussian (ddpg, td3; sac explores with its own stochastic actor)
@@ -72,8 +72,10 @@ class AgentConfig:
     anneal_frac: float = 0.6  # of the frame budget
     obs_norm: bool = True
     grad_clip: float = 10.0
-    export_actor: str = "online"  # online | target: the actor validated, selected and saved as the policy
-    validate_both: bool = False  # also validate the other actor (online / Polyak-averaged target): a diagnostic
+    export_actor: str = "swa"  # online | target | swa: the actor validated, selected and saved as the policy
+    swa_start: float = 0.5  # swa: average the actor from this fraction of the frame budget on
+    swa_every: int = 8  # swa: updates between two additions to the average
+    validate_both: bool = False  # also validate the online (or target) actor beside the exported one: a diagnostic
     compile: bool = True  # torch.compile the loss (falls back to eager, with a warning, where it fails)
     policy_delay: int = 2  # td3: critic updates per actor (and target) update
     policy_noise: float = 0.2  # td3: target policy smoothing noise, in units of the action range
@@ -352,7 +354,8 @@ add_checks("agent",
            number("sigma_init", gt=0), number("sigma_end", ge=0, le="sigma_init"), number("anneal_frac", ge=0, le=1),
            flag("obs_norm"), number("grad_clip", ge=0), one_of("algo", "ddpg", "td3", "sac"),
            one_of("lr_schedule", "constant", "linear", "cosine"), number("lr_end", ge=0, le=1),
-           number("ou_corr_time", gt=0), flag("compile"), one_of("export_actor", "online", "target"),
+           number("ou_corr_time", gt=0), flag("compile"), one_of("export_actor", "online", "target", "swa"),
+           number("swa_start", ge=0, le=1), number("swa_every", ge=1, integer=True),
            flag("validate_both"), number("policy_delay", ge=1, integer=True),
            number("policy_noise", ge=0), number("noise_clip", ge=0), number("alpha_init", gt=0),
            number("lr_alpha", gt=0), number("target_entropy", optional=True))

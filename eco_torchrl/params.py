@@ -204,7 +204,7 @@ class EnvConfig:
     gap_update: str = "trapezoid"
     fuel_a_min: float = -1.5  # m/s^2, VT-Micro validity clip (its cubic terms explode outside)
     fuel_a_max: float = 3.0
-    num_envs: int = 64  # events stepped as one batch in training
+    num_envs: int = 128  # events stepped as one batch in training (chosen on validation: docs/training.md)
     eval_batch: int = 1024  # batch of an evaluation (walks every event exactly once)
 
     @classmethod

@@ -75,21 +75,23 @@ class Validator:
         self.human = metrics_of(model_trajectories("human", es, cfg.env, cfg.reward), cfg.env)
 
     def __call__(self) -> dict:
-        """The exported actor's rows (``agent.export_actor``: the online actor, or its Polyak-averaged
-        target copy), with the other one's score, reward and fuel saving beside them
-        (``agent.validate_both``, or when the target actor is exported)."""
+        """The exported actor's rows (``agent.export_actor``), with its critic bias; with
+        ``agent.validate_both`` also the score, reward and fuel saving of the online actor (or, when
+        the online actor is exported, of its Polyak-averaged target copy)."""
         ag = self.agent
-        online = self.evaluate()
-        online["q_bias"], online["q_return"] = self.critic_bias(online.pop("traj"))
-        if not ag.has_target_actor() or not (self.cfg.agent.validate_both or ag.export == "target"):
-            return online
-        with ag.target_actor():
-            target = self.evaluate()
-        target.pop("traj")
-        main, other, tag = (target, online, "online") if ag.export == "target" else (online, target, "target")
+        with ag.exported():
+            main = self.evaluate()
+            main["q_bias"], main["q_return"] = self.critic_bias(main.pop("traj"))
+        if not self.cfg.agent.validate_both:
+            return main
+        if ag.export != "online":
+            other, tag = self.evaluate(), "online"
+        elif ag.has_target_actor():
+            with ag.loss.target_actor_network_params.to_module(ag.actor):
+                other, tag = self.evaluate(), "target"
+        else:
+            return main
         main.update({f"{tag}_{k}": other[k] for k in ("score", "reward_per_step", "fuel_saving_vs_human_pct")})
-        if ag.export == "target":
-            main["q_bias"], main["q_return"] = online["q_bias"], online["q_return"]
         return main
 
     def evaluate(self) -> dict:
@@ -279,6 +281,8 @@ class Trainer:
         ag.optimizer.step()
         if step_actor:
             ag.target_updater.step()
+            if ag.swa is not None and P.frames >= a.swa_start * self.frame_budget and P.updates % a.swa_every == 0:
+                ag.swa.update_parameters(ag.actor)
         P.updates += 1
         return {k: out.get(k).detach() for k in keys}
 

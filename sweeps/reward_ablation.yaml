@@ -15,6 +15,7 @@ data:
 logger:
   backend: csv
 threads: 1   # one torch thread per job: n_jobs jobs share the cores
+fuel_models: [vt_micro]   # the test table's fuel columns (null: every SUMO model too, slower)
 
 hydra:
   launcher:

@@ -1,4 +1,4 @@
-# Reward-weight ablation of w_headway (w_fuel=1) x 3 seeds (15 runs), through joblib:
+# Reward-weight ablation of w_headway (w_fuel=1) x 3 seeds (12 runs), through joblib:
 #   python train.py -m --config-dir sweeps --config-name reward_ablation_headway
 defaults:
   - reward_ablation
@@ -8,4 +8,4 @@ hydra:
   sweeper:
     params:
       reward.w_fuel: 1
-      reward.w_headway: 0,0.5,1,2,4
+      reward.w_headway: 0,0.5,2,4     # 1 is reward_ablation's w_fuel=1 point (the defaults)

@@ -119,7 +119,7 @@ def test_optuna_objective_is_validation_score(tmp_path):
 
 
 @pytest.mark.parametrize("name", ["seeds", "fuel_weight", "reward_ablation", "reward_ablation_ttc", "reward_ablation_headway",
-                                  "reward_ablation_jerk", "split_ratio", "algo", "ray"])
+                                  "reward_ablation_jerk", "split_ratio", "algo", "agents", "ray"])
 def test_sweep_configs_compose(name):
     """Every local sweep composes into a valid training config with its sweep parameters."""
     if name != "seeds" and name != "fuel_weight":
@@ -133,7 +133,7 @@ def test_sweep_configs_compose(name):
     validate(_job(c))
     if name.startswith("reward_ablation_"):
         w = name.split("_")[-1]
-        assert str(c.hydra.sweeper.params[f"reward.w_{w}"]) == "0,0.5,1,2,4" and str(c.hydra.sweeper.params["reward.w_fuel"]) == "1"
+        assert str(c.hydra.sweeper.params[f"reward.w_{w}"]) == "0,0.5,2,4" and str(c.hydra.sweeper.params["reward.w_fuel"]) == "1"
 
 
 def test_sweeps_best_bad_dir(tmp_path):

@@ -10,8 +10,8 @@ gamma: 0.99
 tau: 0.005
 batch_size: 256
 buffer_size: 200000
-frames_per_batch: 640     # = env.num_envs x 10 steps
-updates_per_batch: 32     # update-to-data ratio 32/640 = 0.05
+frames_per_batch: 1280    # = env.num_envs (128) x 10 steps
+updates_per_batch: 32     # update-to-data ratio 32/1280 = 0.025 (docs/training.md)
 warmup_frames: 5120       # random actions before learning (a multiple of frames_per_batch)
 noise: ou                 # ou | gaussian
 sigma_init: 1.096         # m/s^2, standard deviation of the noise's stationary law (see ou_corr_time)
@@ -22,5 +22,8 @@ anneal_frac: 0.6          # of the frame budget
 obs_norm: true            # ObservationNorm with the training events' mean/std
 grad_clip: 10.0
 compile: true             # torch.compile the loss (eager fallback with a warning)
-export_actor: online      # online | target: the policy validated, selected and saved (target: the Polyak-averaged copy)
+export_actor: swa         # online | target | swa: the policy validated, selected and saved
+                          # (target: the Polyak-averaged copy; swa: the actor averaged since swa_start)
+swa_start: 0.5            # swa: from this fraction of the frame budget
+swa_every: 8              # swa: updates between two additions to the average
 validate_both: false      # also validate the other actor at each validation (a diagnostic)

@@ -32,6 +32,13 @@ KEYS = [
     ("ttc_median", "TTC med s"),
     ("collisions", "collisions"),
 ]
+TRAIN_KEYS = [  # from metrics.json["training"] (validation events only)
+    ("val_best", "val score best"),
+    ("val_final", "val score final"),
+    ("val_decay", "final - best"),
+    ("best_episode", "best episode"),
+    ("train_wall_s", "train wall s"),
+]
 REFERENCE_MODELS = ("human", "idm", "oracle", "mpc", "mpc_eco")  # + every "idm:<name>" row
 
 
@@ -71,8 +78,19 @@ def collect(dirs: list[Path], model: str) -> list[dict]:
             if model not in m.get("models", {}):
                 continue
             rows.append({"run": str(f.parent), "overrides": _overrides(f.parent), "data": m["data"],
-                         "n_events": m["n_events"], **m["models"][model]})
+                         "n_events": m["n_events"], **m["models"][model], **training_stats(m.get("training"))})
     return rows
+
+
+def training_stats(t: dict | None) -> dict:
+    """The learning curve in numbers: the best and the final validation score, their difference
+    (late decay < 0), the episode of best.pt and the training wall time (s, the trainer's parts)."""
+    if not t or not t.get("validation"):
+        return {}
+    best, final = t.get("best_val_score"), t["validation"][-1]["score"]
+    wall = t.get("wall_s")
+    return {"val_best": best, "val_final": final, "val_decay": None if best is None else final - best,
+            "best_episode": t.get("best_episode"), "train_wall_s": sum(wall.values()) if wall else None}
 
 
 def reference_points(dirs: list[Path]) -> dict[str, list[dict]]:
@@ -117,8 +135,10 @@ def group(rows: list[dict]) -> list[dict]:
     out = []
     for s, rs in by.items():
         g = {"setting": s, "n": len(rs)}
-        for k, _ in KEYS:
+        for k, _ in KEYS + TRAIN_KEYS:
             xs = [_num(r.get(k)) for r in rs]
+            if k in dict(TRAIN_KEYS):  # absent for baseline-only runs
+                xs = [x for x in xs if math.isfinite(x)] or [math.nan]
             g[f"{k}_mean"] = statistics.fmean(xs)
             g[f"{k}_std"] = statistics.stdev(xs) if len(xs) > 1 else 0.0
         out.append(g)
@@ -142,6 +162,13 @@ def render_groups(groups: list[dict], refs: dict[str, list[dict]], failed: list[
     for i, g in enumerate(groups):
         out.append(f"| S{i + 1}: {g['setting']} | {g['n']} | "
                    + " | ".join(f"{g[k + '_mean']:.3f} ± {g[k + '_std']:.3f}" for k, _ in KEYS) + " |")
+    if any(math.isfinite(g["val_best_mean"]) for g in groups):
+        out += ["", "## Training, by setting (validation events; mean ± std over seeds)", "",
+                "| setting | n | " + " | ".join(k[1] for k in TRAIN_KEYS) + " |", "|" + "---|" * (len(TRAIN_KEYS) + 2)]
+        for i, g in enumerate(groups):
+            out.append(f"| S{i + 1} | {g['n']} | "
+                       + " | ".join(f"{g[k + '_mean']:.4f} ± {g[k + '_std']:.4f}" if k.startswith("val")
+                                    else f"{g[k + '_mean']:.0f} ± {g[k + '_std']:.0f}" for k, _ in TRAIN_KEYS) + " |")
     if refs:
         out += ["", "## Reference rows (mean ± std over the runs that have them)", "",
                 "| model | n | " + " | ".join(k[1] for k in KEYS) + " |", "|" + "---|" * (len(KEYS) + 2)]
@@ -157,7 +184,7 @@ def render_groups(groups: list[dict], refs: dict[str, list[dict]], failed: list[
 
 
 def write_csv(path: Path, groups: list[dict], refs: dict[str, list[dict]], failed: list[dict]) -> None:
-    cols = ["setting", "kind", "status", "n", "run"] + [f"{k}_{s}" for k, _ in KEYS for s in ("mean", "std")]
+    cols = ["setting", "kind", "status", "n", "run"] + [f"{k}_{s}" for k, _ in KEYS + TRAIN_KEYS for s in ("mean", "std")]
     with open(path, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=cols, extrasaction="ignore")
         w.writeheader()
