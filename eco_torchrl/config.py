@@ -80,8 +80,8 @@ class AgentConfig:
     policy_delay: int = 2  # td3: critic updates per actor (and target) update
     policy_noise: float = 0.2  # td3: target policy smoothing noise, in units of the action range
     noise_clip: float = 0.5  # td3
-    alpha_init: float = 1.0  # sac: initial entropy temperature
-    lr_alpha: float = 3e-4  # sac
+    alpha_init: float = 0.1  # sac: initial entropy temperature
+    lr_alpha: float = 3e-3  # sac
     target_entropy: Optional[float] = None  # sac: null = -action dim ("auto")
 
 

@@ -342,11 +342,15 @@ class Trainer:
         ret = batch["next", "episode_reward"].squeeze(-1)[done]
         steps = batch["next", "step_count"].squeeze(-1)[done]
         coll = batch["next", "collision"].squeeze(-1)[done]
+        rps = []
         for r, s, c in zip(ret.tolist(), steps.tolist(), coll.tolist()):
             P.episodes += 1
             P.collisions += int(c)
             P.episode_log.append((P.episodes, P.frames, r / max(1, s), int(s), int(c)))
-            self._log({"episode/reward_per_step": r / max(1, s), "episode/length": s}, P.episodes)
+            rps.append(r / max(1, s))
+        # one logger call per batch: the mean over the episodes that ended in it (episodes.csv has each)
+        self._log({"episode/reward_per_step": sum(rps) / len(rps), "episode/length": float(steps.float().mean())},
+                  P.episodes)
         if bar is not None:
             bar.update(min(P.episodes, self.cfg.episodes) - bar.n)
 
@@ -376,7 +380,6 @@ class Trainer:
 
     def _log(self, values: dict, step: int) -> None:
         if self.logger is not None:
-            for k, v in values.items():
-                v = float(v) if v is not None else None
-                if v is not None and math.isfinite(v):
-                    self.logger.log_scalar(k, v, step=step)
+            finite = {k: float(v) for k, v in values.items() if v is not None and math.isfinite(float(v))}
+            if finite:
+                self.logger.log_metrics(finite, step=step)  # one call (wandb: one payload)

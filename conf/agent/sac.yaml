@@ -7,6 +7,6 @@ defaults:
 algo: sac
 lr_actor: 3.0e-4
 lr_critic: 1.0e-3
-alpha_init: 1.0
-lr_alpha: 3.0e-4
+alpha_init: 0.1           # entropy temperature; the reward is ~0.4 per step, so TorchRL's sota 1.0 would
+lr_alpha: 3.0e-3          # swamp it, and 17k updates (not sota's 1M) need a faster temperature step
 target_entropy: null      # null: -(action dim), TorchRL's "auto"
