@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import sys
 from pathlib import Path
 
@@ -219,11 +221,13 @@ def run_training(cfg: DictConfig) -> dict:
         "train_collisions": P.collisions, "best_episode": P.best_episode, "selected_by": "validation",
         # validation score of best.pt (null before any validation): the objective of sweeps/optuna.yaml
         "best_val_score": P.best_score if P.best_episode >= 0 else None,
-        "stopped_early": P.stopped_early, "wall_s": {k: round(v, 2) for k, v in trainer.timing.items()},
+        "stopped_early": P.stopped_early,
         "n_train_events": len(splits.train), "n_val_events": len(splits.val),
         "validation": P.val_log,
     }
     write_outputs(out, result)
+    # wall times go beside metrics.json, which stays identical for the same config and seed
+    (out / "timing.json").write_text(json.dumps({k: round(v, 2) for k, v in trainer.timing.items()}, indent=1))
     if logger is not None:
         for k, v in result["models"]["ecofollower"].items():
             if isinstance(v, (int, float)):

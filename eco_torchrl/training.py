@@ -18,7 +18,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from .builders import (REPLAY_KEYS, action_spec_of, exploration_std, lr_factor, make_agent, make_buffer,
+from .builders import (REPLAY_KEYS, action_spec_of, clip_grad_norms_, exploration_std, lr_factor, make_agent, make_buffer,
                        make_collect_policy, make_collector, make_policy, make_train_env, obs_stats)
 from .checkpoint import Checkpointer, TrainingError, check_buffer_dir, load_checkpoint  # noqa: F401 (re-exports)
 from .data import EventSet, Splits
@@ -275,9 +275,8 @@ class Trainer:
             g["lr"] = lr * f
         ag.optimizer.zero_grad(set_to_none=True)  # a group without gradients (TD3's actor) is not stepped
         total.backward()  # only the losses: DDPGLoss' pred_value is not detached (see the stack notes)
-        if a.grad_clip > 0:
-            for g in ag.optimizer.param_groups:
-                torch.nn.utils.clip_grad_norm_(g["params"], a.grad_clip, foreach=True)
+        if a.grad_clip > 0:  # each network by its own norm, as torch.nn.utils.clip_grad_norm_
+            clip_grad_norms_([g["params"] for g in ag.optimizer.param_groups], a.grad_clip)
         ag.optimizer.step()
         if step_actor:
             ag.target_updater.step()

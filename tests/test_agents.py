@@ -208,3 +208,24 @@ def test_agent_yaml_files_match_the_schema():
                       "sac": {"algo", "lr_actor", "lr_critic", "alpha_init", "lr_alpha", "target_entropy"}}.items():
         c = OmegaConf.to_container(compose("config", [f"agent={algo}"]).agent)
         assert c["algo"] == algo and {k for k in c if c[k] != ref[k]} <= own
+
+
+def test_grad_clipping_equals_torchs_per_network():
+    from eco_torchrl.builders import clip_grad_norms_
+
+    torch.manual_seed(0)
+    nets = [torch.nn.Linear(3, 5), torch.nn.Linear(4, 2), torch.nn.Linear(2, 2)]
+    grads = [[torch.randn_like(p) * s for p in n.parameters()] for n, s in zip(nets, (10.0, 0.01, 3.0))]
+    ref = []
+    for n, gs in zip(nets, grads):
+        for p, g in zip(n.parameters(), gs):
+            p.grad = g.clone()
+        torch.nn.utils.clip_grad_norm_(list(n.parameters()), 1.0)
+        ref.append([p.grad.clone() for p in n.parameters()])
+    for n, gs in zip(nets, grads):
+        for p, g in zip(n.parameters(), gs):
+            p.grad = g.clone()
+    clip_grad_norms_([list(n.parameters()) for n in nets], 1.0)
+    for n, r in zip(nets, ref):
+        assert all(torch.allclose(p.grad, q, rtol=1e-6, atol=1e-7) for p, q in zip(n.parameters(), r))
+    assert not torch.allclose(ref[0][0], grads[0][0]) and torch.allclose(ref[1][0], grads[1][0])  # clipped / not

@@ -66,7 +66,7 @@ BAD = [  # (config, override, key in the message, part of the reason)
     ("config", "agent.tau=0", "agent.tau", "in (0, 1], got 0"),
     ("config", "agent.lr_actor=0", "agent.lr_actor", "> 0"),
     ("config", "agent.noise=brown", "agent.noise", "ou, gaussian"),
-    ("config", "agent.sigma_end=1", "agent.sigma_end", "<= agent.sigma_init (0.6)"),
+    ("config", "agent.sigma_end=2", "agent.sigma_end", "<= agent.sigma_init (1.096)"),
     ("config", "agent.anneal_frac=2", "agent.anneal_frac", "in [0, 1], got 2"),
     ("config", "agent.updates_per_batch=0", "agent.updates_per_batch", ">= 1"),
     ("config", "agent.actor_hidden=[64,0]", "agent.actor_hidden", "integers >= 1"),

@@ -78,17 +78,19 @@ def collect(dirs: list[Path], model: str) -> list[dict]:
             if model not in m.get("models", {}):
                 continue
             rows.append({"run": str(f.parent), "overrides": _overrides(f.parent), "data": m["data"],
-                         "n_events": m["n_events"], **m["models"][model], **training_stats(m.get("training"))})
+                         "n_events": m["n_events"], **m["models"][model],
+                         **training_stats(m.get("training"), f.parent / "timing.json")})
     return rows
 
 
-def training_stats(t: dict | None) -> dict:
+def training_stats(t: dict | None, timing: Path | None = None) -> dict:
     """The learning curve in numbers: the best and the final validation score, their difference
-    (late decay < 0), the episode of best.pt and the training wall time (s, the trainer's parts)."""
+    (late decay < 0), the episode of best.pt and the training wall time (s, the trainer's parts,
+    from the run's timing.json)."""
     if not t or not t.get("validation"):
         return {}
     best, final = t.get("best_val_score"), t["validation"][-1]["score"]
-    wall = t.get("wall_s")
+    wall = json.loads(timing.read_text()) if timing is not None and timing.is_file() else t.get("wall_s")
     return {"val_best": best, "val_final": final, "val_decay": None if best is None else final - best,
             "best_episode": t.get("best_episode"), "train_wall_s": sum(wall.values()) if wall else None}
 
