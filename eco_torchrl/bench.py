@@ -212,8 +212,9 @@ def _rate(fn, n: int, warm: int = 20) -> float:
 
 def bench_train(overrides: list[str]) -> dict:
     """The project's update (TorchRL loss, compiled, fused Adam, target update) against a plain-torch
-    update of the same networks and batch, measured in this run; then a training run of the
-    configured budget (``episodes=N`` to shorten it) with the split of its wall time."""
+    update of the same networks and batch, measured in this run; then the training command itself
+    (``python train.py <overrides>``, ``episodes=N`` to shorten it) with the split of its wall time
+    from its timing.json."""
     import tempfile
 
     from .data import build_splits
@@ -247,20 +248,33 @@ def bench_train(overrides: list[str]) -> dict:
         print(f"first update (torch.compile): {t_first:.1f} s")
         print(f"project update: {ups:8.0f} updates/s ({1e3 / ups:.2f} ms)")
         print(f"plain torch:    {ref_ups:8.0f} updates/s ({1e3 / ref_ups:.2f} ms)")
-    episodes = int(cfg.episodes)
-    print(f"training run: {episodes} episodes on {sp.data} ...", flush=True)
+    # the real command, as a user runs it (imports, data, wandb offline, final test evaluation included)
+    import json
+    import subprocess
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    data = [o for o in overrides if o.startswith("data=")] or (["data=ngsim"] if sp.data.startswith("ngsim") else [])
+    rest = [o for o in overrides if not o.startswith("data=")]
     with tempfile.TemporaryDirectory() as tmp:
+        cmd = [sys.executable, "train.py", *data, *rest, "logger.progress=false", f"hydra.run.dir={tmp}"]
+        print(f"training run: python {' '.join(cmd[1:-1])} ...", flush=True)
         t0 = time.perf_counter()
-        tr = Trainer(cfg, sp, tmp)
-        P = tr.train(progress_bar=False)
-        wall = time.perf_counter() - t0 + t_data
-    tm = dict(tr.timing, data=t_data)
+        p = subprocess.run(cmd, cwd=root, capture_output=True, text=True)
+        wall = time.perf_counter() - t0
+        if p.returncode != 0:
+            raise RuntimeError(f"the training run failed:\n{p.stderr[-2000:]}")
+        tm = json.loads((Path(tmp) / "timing.json").read_text())
+        tr_info = json.loads((Path(tmp) / "metrics.json").read_text())["training"]
     other = wall - sum(tm.values())
-    print(f"training wall {wall:.1f} s ({P.episodes} episodes, {P.frames:,} frames, {P.updates:,} updates): "
-          + ", ".join(f"{k} {v:.1f} s" for k, v in (("data load", tm["data"]), ("start-up", tm["startup"]),
-                                                    ("collector/env", tm["collect"]), ("updates", tm["update"]),
+    print(f"training run wall {wall:.1f} s ({tr_info['episodes']} episodes, {tr_info['frames']:,} frames, "
+          f"{tr_info['updates']:,} updates): "
+          + ", ".join(f"{k} {v:.1f} s" for k, v in (("start-up", tm["startup"]), ("collector/env", tm["collect"]),
+                                                    ("updates (incl. compile)", tm["update"]),
                                                     ("validation", tm["validate"]), ("checkpoints", tm["checkpoint"]),
-                                                    ("other", other))))
+                                                    ("imports, data, logger, final test evaluation", other))))
+    if not rest or all(o.startswith(("threads=", "agent.compile=")) for o in rest):
+        print(f"default run wall: {wall:.1f} s (goal <= 150 s)")
     print(f"update throughput vs plain torch: {ups / ref_ups:.2f}")
     return {"updates_per_s": ups, "plain_updates_per_s": ref_ups, "ratio": ups / ref_ups, "train_wall_s": wall,
             "timing": tm}
