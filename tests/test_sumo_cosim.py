@@ -98,7 +98,7 @@ def test_policy_in_sumo_equals_policy_in_env(smooth):
 
     safety = safety_params(CFG.safety)
     env_traj = env_trajectories(smooth, idm_policy(P), CFG.env, CFG.reward, safety=safety)
-    control = cosim.policy_controller(idm_policy(P), None, None, safety, CFG.env)
+    control = cosim.policy_controller(idm_policy(P), safety, CFG.env)
     tr = cosim.cosimulate(smooth, CFG.env, P, "ballistic", controller=control, v_floor=0.0)
     d = cosim.trajectory_deviation(tr, env_traj)
     assert d["gap_abs_max"] < 1e-3 and d["speed_abs_max"] < 1e-4
@@ -177,7 +177,7 @@ def test_shielded_constant_policy_in_sumo_equals_env(smooth):
     safety = safety_params(CFG.safety)
     env_traj = env_trajectories(smooth, policy, CFG.env, CFG.reward, safety=safety)
     tr = cosim.cosimulate(smooth, CFG.env, P, "ballistic", v_floor=0.0,
-                          controller=cosim.policy_controller(policy, None, None, safety, CFG.env))
+                          controller=cosim.policy_controller(policy, safety, CFG.env))
     m_sumo, m_env = metrics_of(tr, CFG.env), metrics_of(env_traj, CFG.env)
     assert m_sumo["shield_active_frac"] > 0.05
     for k in ("shield_active_frac", "emergency_brake_steps"):

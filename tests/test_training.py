@@ -210,7 +210,7 @@ def test_nan_stops_with_clear_error(tmp_path):
     tr.train(progress_bar=False)
     assert (tmp_path / "last.pt").is_file()
     good = (tmp_path / "last.pt").read_bytes()
-    bad = tr.buffer.sample()
+    bad = tr.buffer.sample(tr.cfg.agent.batch_size)
     bad["next", "reward"] = torch.full_like(bad["next", "reward"], float("nan"))
     tr.buffer.sample = lambda *a, **k: bad
     with pytest.raises(TrainingError, match="non-finite loss"):
