@@ -133,3 +133,27 @@ def test_figures_bad_overrides(bad, key, capsys):
     with pytest.raises(SystemExit) as e:
         main(["figures", *bad])
     assert e.value.code == 2 and capsys.readouterr().err.startswith(key)
+
+
+def test_short_labels_drop_what_every_setting_shares():
+    from eco_torchrl.report.tradeoff import short_labels
+
+    assert short_labels(["data=ngsim reward.w_fuel=0", "data=ngsim reward.w_fuel=2", "data=ngsim"]) == [
+        "w_fuel=0", "w_fuel=2", "defaults"]
+    assert short_labels(["reward.w_fuel=1 reward.w_ttc=0", "reward.w_fuel=0"]) == ["w_fuel=1 w_ttc=0", "w_fuel=0"]
+
+
+def test_training_rows_give_best_final_and_decay(tmp_path):
+    """A training run's metrics.json carries its validation curve: the report gives the best and
+    the final validation score, their difference, and the wall time from timing.json."""
+    for seed, (best, final) in enumerate([(0.40, 0.38), (0.41, 0.41)]):
+        _run(tmp_path, str(seed), 10.0, [f"seed={seed}"])
+        f = tmp_path / str(seed) / "metrics.json"
+        m = json.loads(f.read_text())
+        m["training"] = {"best_val_score": best, "best_episode": 500,
+                         "validation": [{"score": best}, {"score": final}]}
+        f.write_text(json.dumps(m))
+        (tmp_path / str(seed) / "timing.json").write_text(json.dumps({"update": 100.0, "collect": 20.0 + seed}))
+    assert main([str(tmp_path)]) == 0
+    row = [ln for ln in (tmp_path / "summary.md").read_text().split("## Training")[1].splitlines() if ln.startswith("| S1")][0]
+    assert "0.4050 ± 0.0071" in row and "0.3950 ± 0.0212" in row and "-0.0100 ± 0.0141" in row and "120 ± 1" in row

@@ -29,6 +29,14 @@ def pareto_front(points: list[tuple[float, float]], x_smaller_better: bool) -> l
     return [i for i in ok if not any(j != i and better_eq(points[j], points[i]) and points[j] != points[i] for j in ok)]
 
 
+def short_labels(settings: list[str]) -> list[str]:
+    """Plot labels of settings: the overrides not shared by all of them, without the group prefix
+    (``reward.w_fuel=2`` -> ``w_fuel=2``); ``defaults`` for a setting with none left."""
+    tokens = [set(s.split()) for s in settings]
+    common = set.intersection(*tokens) if tokens else set()
+    return [" ".join(sorted(t.split(".")[-1] for t in ts - common)) or "defaults" for ts in tokens]
+
+
 def plot_tradeoffs(groups: list[dict], refs: dict[str, list[dict]], out_dir: Path) -> tuple[list[Path], dict[str, list[str]]]:
     """Writes tradeoff_{jerk,headway,ttc}.png; returns the paths and, per plot, the points on the
     Pareto front (``S<i>`` for the i-th setting, else the reference row's name)."""
@@ -40,6 +48,7 @@ def plot_tradeoffs(groups: list[dict], refs: dict[str, list[dict]], out_dir: Pat
     from . import group
 
     ref_groups = {name: group([{"overrides": "", **m} for m in ms])[0] for name, ms in refs.items()}
+    short = short_labels([g["setting"] for g in groups])
     paths, fronts = [], {}
     for name, (key, label, smaller) in AXES.items():
         fig, ax = plt.subplots(figsize=(7, 5))
@@ -47,7 +56,8 @@ def plot_tradeoffs(groups: list[dict], refs: dict[str, list[dict]], out_dir: Pat
         for i, g in enumerate(groups):
             x, y = g[f"{key}_mean"], g[f"{Y[0]}_mean"]
             ax.errorbar(x, y, xerr=g[f"{key}_std"], yerr=g[f"{Y[0]}_std"], fmt="o", color="C0", capsize=3)
-            ax.annotate(f"S{i + 1}", (x, y), textcoords="offset points", xytext=(4, 4), fontsize=8)
+            ax.annotate(f"S{i + 1} {short[i]} (n={g['n']})", (x, y), textcoords="offset points", xytext=(4, 4),
+                        fontsize=7)
             pts.append((x, y))
             labels.append(f"S{i + 1}")
         for j, (rname, g) in enumerate(ref_groups.items()):
@@ -63,7 +73,7 @@ def plot_tradeoffs(groups: list[dict], refs: dict[str, list[dict]], out_dir: Pat
         fronts[name] = [labels[i] for i in front]
         ax.set_xlabel(label + (" (smaller is better)" if smaller else " (larger is safer)"))
         ax.set_ylabel(Y[1])
-        ax.set_title(f"fuel saving vs {name}; S<i> = settings in summary.md order, error bars: std over seeds")
+        ax.set_title(f"fuel saving vs {name}; S<i> = settings in summary.md order, n seeds, error bars: std over seeds")
         ax.title.set_fontsize(9)
         ax.legend(fontsize=8)
         fig.tight_layout()
