@@ -13,6 +13,7 @@ defaults:
 seed: 0
 episodes: 3000        # training budget, as the paper
 eval_interval: 250    # episodes between validation runs + checkpoints
+early_stop: 0         # stop after N validations without a better score (0: off, the whole budget)
 select_max_lag_pct: 1.0  # best.pt: highest validation reward/step with 0 collisions and <= 1 % distance lag
 resume: null          # a previous run dir: continue from its last.pt
 threads: 0            # torch threads (0: torch default)
