@@ -114,6 +114,8 @@ def test_td3_steps_its_actor_every_policy_delay_updates(tmp_path):
 
 def test_compiled_loss_matches_the_eager_loss(tmp_path):
     """agent.compile (the default) changes the speed, not the losses or their gradients."""
+    if not (shutil.which("cc") or shutil.which("gcc") or shutil.which("g++")):
+        pytest.skip("torch.compile on CPU needs a C++ compiler (none on PATH); training falls back to eager")
     tr = _trainer(tmp_path, "agent.compile=true")
     _fill(tr)
     sample = tr.buffer.sample(64)
