@@ -270,6 +270,7 @@ def bench_train(overrides: list[str]) -> dict:
     print(f"training run wall {wall:.1f} s ({tr_info['episodes']} episodes, {tr_info['frames']:,} frames, "
           f"{tr_info['updates']:,} updates): "
           + ", ".join(f"{k} {v:.1f} s" for k, v in (("start-up", tm["startup"]), ("collector/env", tm["collect"]),
+                                                    ("episode records, buffer extend, logging", tm.get("extend_log", 0.0)),
                                                     ("updates (incl. compile)", tm["update"]),
                                                     ("validation", tm["validate"]), ("checkpoints", tm["checkpoint"]),
                                                     ("imports, data, logger, final test evaluation", other))))

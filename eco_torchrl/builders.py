@@ -11,6 +11,7 @@ import math
 import warnings
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 from tensordict import TensorDict
 from tensordict.nn import InteractionType, TensorDictModule, TensorDictModuleBase, TensorDictSequential
@@ -133,6 +134,24 @@ def make_exploration(agent_cfg, action_spec, anneal_frames: int, dt: float):
             annealing_num_steps=max(1, anneal_frames), safe=True,
         )
     raise ValueError(f"agent.noise must be one of {NOISES}, got {a.noise!r}")
+
+
+def anneal_exploration_(module, frames: int) -> None:
+    """``module.step(frames)``, fast: TorchRL's OU module anneals its factor with ``frames``
+    tensor steps in a Python loop (47 ms per 1,280-frame batch on this CPU, a seventh of a
+    training run); this does the same float32 arithmetic (eps <- max(eps_end, eps - (eps_init -
+    eps_end) / annealing_num_steps), ``frames`` times) on numpy scalars, bit for bit (a test)."""
+    if not isinstance(module, OrnsteinUhlenbeckProcessModule):
+        if module is not None:
+            module.step(frames)
+        return
+    eps, end = np.float32(module.eps.item()), np.float32(module.eps_end.item())
+    d = np.float32(np.float32(module.eps_init.item()) - end) / np.float32(module.annealing_num_steps)
+    for _ in range(int(frames)):
+        if eps <= end:
+            break
+        eps = max(end, np.float32(eps - d))
+    module.eps.data.fill_(float(eps))
 
 
 def exploration_std(module, batch=None) -> float:

@@ -18,7 +18,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from .builders import (REPLAY_KEYS, action_spec_of, clip_grad_norms_, exploration_std, lr_factor, make_agent, make_buffer,
+from .builders import (REPLAY_KEYS, action_spec_of, anneal_exploration_, clip_grad_norms_, exploration_std, lr_factor, make_agent, make_buffer,
                        make_collect_policy, make_collector, make_policy, make_train_env, obs_stats)
 from .checkpoint import Checkpointer, TrainingError, check_buffer_dir, load_checkpoint  # noqa: F401 (re-exports)
 from .data import EventSet, Splits
@@ -191,7 +191,8 @@ class Trainer:
         self.cfg, self.splits, self.run_dir, self.logger = cfg, splits, Path(run_dir), logger
         a = cfg.agent
         seed_everything(cfg.seed)
-        self.timing = {"startup": 0.0, "collect": 0.0, "update": 0.0, "validate": 0.0, "checkpoint": 0.0}
+        self.timing = {"startup": 0.0, "collect": 0.0, "extend_log": 0.0, "update": 0.0, "validate": 0.0,
+                       "checkpoint": 0.0}
         t0 = time.perf_counter()
         self.safety = safety_params(cfg.get("safety"))
         self.loc, self.scale = obs_stats(splits.train)
@@ -226,19 +227,21 @@ class Trainer:
             t = time.perf_counter()
             for batch in collector:                                        # collect
                 self.timing["collect"] += time.perf_counter() - t
+                t = time.perf_counter()
                 P.frames += batch.numel()
                 self._record_episodes(batch, bar)
                 self.buffer.extend(self._replay_batch(batch))              # extend
                 if self._warmup is not None:
                     self._warmup.active = P.frames < -(-a.warmup_frames // a.frames_per_batch) * a.frames_per_batch
+                self.timing["extend_log"] += time.perf_counter() - t
                 t = time.perf_counter()
                 if P.frames >= a.warmup_frames:                            # update
                     batches = self.buffer.sample(a.batch_size * a.updates_per_batch).reshape(a.updates_per_batch, -1)
                     for i in range(a.updates_per_batch):
                         losses = self.update(batches[i])
                 self.timing["update"] += time.perf_counter() - t
-                if self.agent.explore is not None:
-                    self.agent.explore.step(batch.numel())
+                t = time.perf_counter()
+                anneal_exploration_(self.agent.explore, batch.numel())
                 fps = (P.frames - f0) / max(1e-9, time.perf_counter() - t_start)
                 self._log({**{f"train/{k}": v for k, v in losses.items()}, "train/fps": fps,             # log
                            "train/noise_std": exploration_std(self.agent.explore, batch),
@@ -246,6 +249,7 @@ class Trainer:
                            "train/episodes": P.episodes}, P.frames)
                 if bar is not None:
                     bar.set_postfix(frames=P.frames, upd=P.updates, fps=f"{fps:,.0f}", coll=P.collisions, refresh=False)
+                self.timing["extend_log"] += time.perf_counter() - t
                 if P.episodes >= P.next_eval or P.episodes >= cfg.episodes:
                     self.evaluate_and_checkpoint()                         # evaluate
                 if P.episodes >= cfg.episodes or P.stopped_early:

@@ -231,3 +231,18 @@ def test_grad_clipping_equals_torchs_per_network():
     for n, r in zip(nets, ref):
         assert all(torch.allclose(p.grad, q, rtol=1e-6, atol=1e-7) for p, q in zip(n.parameters(), r))
     assert not torch.allclose(ref[0][0], grads[0][0]) and torch.allclose(ref[1][0], grads[1][0])  # clipped / not
+
+
+def test_fast_annealing_is_torchrls_step_bit_for_bit():
+    from torchrl.modules import OrnsteinUhlenbeckProcessModule
+
+    from eco_torchrl.builders import action_spec_of, anneal_exploration_
+
+    spec = action_spec_of(OmegaConf.create({"a_min": -2.0, "a_max": 2.0}))
+    mine, ref = (OrnsteinUhlenbeckProcessModule(spec=spec, eps_init=1.0, eps_end=0.0833, annealing_num_steps=7777)
+                 for _ in range(2))
+    for n in (1280, 1280, 333, 5000, 1280, 1):  # through the end of the annealing and past it
+        anneal_exploration_(mine, n)
+        ref.step(n)
+        assert mine.eps.item() == ref.eps.item(), n
+    assert ref.eps.item() == pytest.approx(0.0833)

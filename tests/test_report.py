@@ -157,3 +157,15 @@ def test_training_rows_give_best_final_and_decay(tmp_path):
     assert main([str(tmp_path)]) == 0
     row = [ln for ln in (tmp_path / "summary.md").read_text().split("## Training")[1].splitlines() if ln.startswith("| S1")][0]
     assert "0.4050 ± 0.0071" in row and "0.3950 ± 0.0212" in row and "-0.0100 ± 0.0141" in row and "120 ± 1" in row
+
+
+def test_a_setting_that_lags_is_kept_off_the_pareto_front(tmp_path):
+    _run(tmp_path, "0", 20.0, ["reward.w_fuel=1", "seed=0"], jerk=1.0, refs=True)
+    _run(tmp_path, "1", 60.0, ["reward.w_fuel=9", "seed=0"], jerk=0.1)  # saves more, smoother ... by lagging
+    f = tmp_path / "1" / "metrics.json"
+    m = json.loads(f.read_text())
+    m["models"]["ecofollower"]["distance_gap_vs_human_pct"] = -20.0
+    f.write_text(json.dumps(m))
+    assert main([str(tmp_path)]) == 0
+    text = (tmp_path / "summary.md").read_text()
+    assert "Pareto front, fuel saving vs jerk: idm, S1" in text  # S2 (w_fuel=9) dominates but lags

@@ -17,6 +17,7 @@ AXES = {  # plot name -> (metric, axis label, smaller is better)
     "ttc": ("ttc_median", "median |TTC| (s)", False),
 }
 Y = ("fuel_saving_vs_human_pct", "fuel saving vs human (%)")
+MAX_LAG_PCT = 1.0  # a setting more than 1 % of distance behind the humans saves fuel by lagging (select_max_lag_pct)
 
 
 def pareto_front(points: list[tuple[float, float]], x_smaller_better: bool) -> list[int]:
@@ -39,7 +40,9 @@ def short_labels(settings: list[str]) -> list[str]:
 
 def plot_tradeoffs(groups: list[dict], refs: dict[str, list[dict]], out_dir: Path) -> tuple[list[Path], dict[str, list[str]]]:
     """Writes tradeoff_{jerk,headway,ttc}.png; returns the paths and, per plot, the points on the
-    Pareto front (``S<i>`` for the i-th setting, else the reference row's name)."""
+    Pareto front (``S<i>`` for the i-th setting, else the reference row's name). A setting whose
+    mean distance is more than ``MAX_LAG_PCT`` % behind the humans' is drawn as a red cross and
+    kept off the front: its saving is partly lagging."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -53,13 +56,20 @@ def plot_tradeoffs(groups: list[dict], refs: dict[str, list[dict]], out_dir: Pat
     for name, (key, label, smaller) in AXES.items():
         fig, ax = plt.subplots(figsize=(7, 5))
         pts, labels = [], []
+        lagging = []
         for i, g in enumerate(groups):
             x, y = g[f"{key}_mean"], g[f"{Y[0]}_mean"]
-            ax.errorbar(x, y, xerr=g[f"{key}_std"], yerr=g[f"{Y[0]}_std"], fmt="o", color="C0", capsize=3)
-            ax.annotate(f"S{i + 1} {short[i]} (n={g['n']})", (x, y), textcoords="offset points", xytext=(4, 4),
-                        fontsize=7)
-            pts.append((x, y))
+            lag = g.get("distance_gap_vs_human_pct_mean", 0.0) < -MAX_LAG_PCT
+            ax.errorbar(x, y, xerr=g[f"{key}_std"], yerr=g[f"{Y[0]}_std"], fmt="x" if lag else "o",
+                        color="C3" if lag else "C0", capsize=3,
+                        label=f"more than {MAX_LAG_PCT:g} % behind the humans (not on the front)"
+                        if lag and not any(lagging) else None)
+            ax.annotate(f"S{i + 1} {short[i]} (n={g['n']})"
+                        + (f", {g['distance_gap_vs_human_pct_mean']:+.0f} % distance" if lag else ""),
+                        (x, y), textcoords="offset points", xytext=(4, 4), fontsize=7)
+            pts.append((x, y) if not lag else (float("nan"), float("nan")))  # never on the front
             labels.append(f"S{i + 1}")
+            lagging.append(lag)
         for j, (rname, g) in enumerate(ref_groups.items()):
             x, y = g[f"{key}_mean"], g[f"{Y[0]}_mean"]
             ax.errorbar(x, y, xerr=g[f"{key}_std"], yerr=g[f"{Y[0]}_std"], fmt="s", color=f"C{j + 1}",
