@@ -141,6 +141,7 @@ def test_short_labels_drop_what_every_setting_shares():
     assert short_labels(["data=ngsim reward.w_fuel=0", "data=ngsim reward.w_fuel=2", "data=ngsim"]) == [
         "w_fuel=0", "w_fuel=2", "defaults"]
     assert short_labels(["reward.w_fuel=1 reward.w_ttc=0", "reward.w_fuel=0"]) == ["w_fuel=1 w_ttc=0", "w_fuel=0"]
+    assert short_labels(["reward.w_fuel=1 reward.w_headway=0.5", "a=1"]) == ["w_fuel=1 w_headway=0.5", "a=1"]
 
 
 def test_training_rows_give_best_final_and_decay(tmp_path):

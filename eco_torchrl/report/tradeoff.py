@@ -35,7 +35,11 @@ def short_labels(settings: list[str]) -> list[str]:
     (``reward.w_fuel=2`` -> ``w_fuel=2``); ``defaults`` for a setting with none left."""
     tokens = [set(s.split()) for s in settings]
     common = set.intersection(*tokens) if tokens else set()
-    return [" ".join(sorted(t.split(".")[-1] for t in ts - common)) or "defaults" for ts in tokens]
+    def short(t: str) -> str:
+        key, eq, value = t.partition("=")
+        return key.split(".")[-1] + eq + value
+
+    return [" ".join(sorted(short(t) for t in ts - common)) or "defaults" for ts in tokens]
 
 
 def plot_tradeoffs(groups: list[dict], refs: dict[str, list[dict]], out_dir: Path) -> tuple[list[Path], dict[str, list[str]]]:
