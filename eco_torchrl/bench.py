@@ -217,6 +217,7 @@ def bench_train(overrides: list[str]) -> dict:
     from its timing.json."""
     import tempfile
 
+    from .builders import make_collector
     from .data import build_splits
     from .training import Trainer
 
@@ -231,9 +232,7 @@ def bench_train(overrides: list[str]) -> dict:
           f"{list(a.actor_hidden)}/{list(a.critic_hidden)}, batch {a.batch_size}, compile={a.compile}")
     with tempfile.TemporaryDirectory() as tmp:
         tr = Trainer(cfg, sp, tmp)
-        t0 = time.perf_counter()
-        col = iter(__import__("torchrl.collectors", fromlist=["Collector"]).Collector(
-            tr.env, tr.policy, frames_per_batch=a.frames_per_batch, total_frames=-1))
+        col = iter(make_collector(tr.env, tr.policy, a, 0))
         for _ in range(max(1, -(-a.batch_size * 4 // a.frames_per_batch))):
             tr.buffer.extend(tr._replay_batch(next(col)))
         t_first = time.perf_counter()

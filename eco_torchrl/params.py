@@ -84,8 +84,19 @@ class SafetyParams:
 
 
 # ---------------------------------------------------------------- MPC (control/mpc.py)
+class FromConfig:
+    """``from_cfg(node)``: the dataclass from a config node (keys it does not have are ignored,
+    missing ones keep their defaults), then its own ``check()`` (ValueError on a bad value)."""
+
+    @classmethod
+    def from_cfg(cls, cfg):
+        p = cls(**{k: cfg[k] for k in cls.__dataclass_fields__ if k in cfg})
+        p.check()
+        return p
+
+
 @dataclass
-class MPCParams:
+class MPCParams(FromConfig):
     name: str = "mpc"  # the row name in metrics.json / table.md
     horizon: int = 10  # steps of env.dt
     headway: float = 1.2  # s, desired time gap h
@@ -129,16 +140,10 @@ class MPCParams:
         if bad:
             raise ValueError(f"mpc.{bad[0]}: {bad[1]}")
 
-    @classmethod
-    def from_cfg(cls, cfg) -> "MPCParams":
-        p = cls(**{k: cfg[k] for k in cls.__dataclass_fields__ if k in cfg})
-        p.check()
-        return p
-
 
 # ---------------------------------------------------------------- oracle (oracle/problem.py)
 @dataclass
-class OracleParams:
+class OracleParams(FromConfig):
     """The ``oracle`` config node (conf/oracle.yaml)."""
 
     gap_rule: str = "safety"  # safety (physics.safety.required_gap) | headway (s0 + h_min v)
@@ -159,7 +164,7 @@ class OracleParams:
     torch_coarse: int = 10  # first stage: plan linear between knots this many steps apart (1: no coarse stage)
     check_tol: float = 1e-3  # constraint tolerance of the replay check (the env runs in float32)
 
-    def validate(self) -> None:
+    def check(self) -> None:
         if self.gap_rule not in ("safety", "headway"):
             raise ValueError(f"gap_rule: must be 'safety' or 'headway', got {self.gap_rule!r}")
         if self.solver not in ("ipopt", "torch"):
@@ -175,12 +180,6 @@ class OracleParams:
                 raise ValueError(f"{k}: must be >= 1, got {getattr(self, k)}")
         if self.compare_events < 0:
             raise ValueError(f"compare_events: must be >= 0, got {self.compare_events}")
-
-    @classmethod
-    def from_cfg(cls, cfg) -> "OracleParams":
-        p = cls(**{k: cfg[k] for k in cls.__dataclass_fields__ if k in cfg})
-        p.validate()
-        return p
 
 
 # ---------------------------------------------------------------- the simulator (env/car_following.py)
