@@ -37,6 +37,7 @@ REPLAY_KEYS = (
     ("next", "done"), ("next", "terminated"), ("next", "truncated"),
 )
 OBS_KEY = "observation"
+CRITIC_LOSSES = {"ddpg": ("loss_value",), "td3": ("loss_qvalue",), "sac": ("loss_qvalue", "loss_alpha")}
 
 
 # ---------------------------------------------------------------- env and observation normalisation
@@ -229,7 +230,8 @@ class Agent:
             return {k: v.detach().clone() for k, v in self.actor.state_dict().items()}
 
     def critic_keys(self) -> tuple[str, ...]:
-        return {"ddpg": ("loss_value",), "td3": ("loss_qvalue",), "sac": ("loss_qvalue", "loss_alpha")}[self.algo]
+        """The losses stepped on every update (the actor's joins every ``actor_delay``)."""
+        return CRITIC_LOSSES[self.algo]
 
 
 def _params(td_params) -> list:
