@@ -354,7 +354,9 @@ def compile_loss(loss):
     def run(td):
         if state["fn"] is None:
             try:
-                out = compiled(td)
+                with warnings.catch_warnings():  # tensordict's own deprecation note on a torch.compile config flag
+                    warnings.filterwarnings("ignore", message=".*inline_inbuilt_nn_modules", category=FutureWarning)
+                    out = compiled(td)
                 state["fn"] = compiled
                 return out
             except Exception as e:  # noqa: BLE001 - any compiler failure: run eager
