@@ -115,8 +115,28 @@ class _Common(Simulation):
     fuel_models: Optional[list] = None
 
 
+# the stress generators' families (eco_torchrl/stress/scenarios.py: FAMILIES; config cannot import it)
+STRESS_FAMILIES = ("stop_and_go", "hard_brake", "cut_in", "cut_out", "speed_range", "long", "noise", "initial_gap",
+                   "pull_away")
+
+
+@dataclass
+class ValStressConfig:
+    """Validation scenarios from the stress generators (training.Validator), seeded apart from the
+    stress suite's evaluation seeds (0, 1, 2, ...): each validation also drives ``n_per_family``
+    scenarios of every family and counts stalled scenarios and avoidable collisions, each of which
+    costs ``penalty`` in the selection score.  0 scenarios: off (NGSIM validation events only)."""
+
+    n_per_family: int = 0
+    seed: int = 1000
+    families: list = field(default_factory=lambda: list(STRESS_FAMILIES))
+    penalty: float = 100.0
+    max_s: float = 120.0  # s: each scenario cut to this duration (the 10-minute family costs 5x the others)
+
+
 @dataclass
 class TrainConfig(_Common):
+    val_stress: ValStressConfig = field(default_factory=ValStressConfig)
     agent: AgentConfig = field(default_factory=AgentConfig)
     logger: LoggerConfig = field(default_factory=LoggerConfig)
     episodes: int = 3000
@@ -304,12 +324,16 @@ add_checks("reward",
            *(number(k, ge=0) for k in ("w_ttc", "w_headway", "w_fuel", "w_jerk", "collision_penalty")),
            number("ttc_threshold", gt=0), number("ttc_eps", gt=0), number("headway_mu"),
            number("headway_sigma", gt=0), number("headway_max", gt=0, finite=False),
-           number("fuel_scale", gt=0), number("jerk_scale", gt=0))
+           number("fuel_scale", gt=0), number("jerk_scale", gt=0),
+           number("w_far", ge=0), number("far_gap0", ge=0), number("far_scale", gt=0),
+           rule("w_far", lambda v, n: not v or math.isfinite(float(n.get("headway_max"))),
+                "reward.w_far > 0 needs a finite reward.headway_max (the catch-up term measures the gap beyond it)"))
 add_checks("env",
            number("dt", gt=0), number("a_max"), number("a_min", lt="a_max"), number("a_emergency", le="a_min"),
            number("v_min", ge=0), number("fuel_a_max"), number("fuel_a_min", lt="fuel_a_max"),
            one_of("gap_update", "trapezoid", "forward"),
-           number("num_envs", ge=1, integer=True), number("eval_batch", ge=1, integer=True))
+           number("num_envs", ge=1, integer=True), number("eval_batch", ge=1, integer=True),
+           number("far_start_prob", ge=0, le=1), number("far_start_gap", ge=0))
 add_checks("idm", *(number(k) for k in IDMConfig.__dataclass_fields__), Check("", _idm_params))
 def _fuel_model_names(v, node, group):
     from .physics.fuel_models import FuelModelError, fuel_model
@@ -359,6 +383,12 @@ add_checks("agent",
            flag("validate_both"), number("policy_delay", ge=1, integer=True),
            number("policy_noise", ge=0), number("noise_clip", ge=0), number("alpha_init", gt=0),
            number("lr_alpha", gt=0), number("target_entropy", optional=True))
+add_checks("val_stress",
+           number("n_per_family", ge=0, integer=True), number("seed", **_SEED), number("penalty", ge=0),
+           number("max_s", gt=0),
+           Check("families", lambda v, n, g: None if not isinstance(v, str) and len(v) > 0
+                 and all(f in STRESS_FAMILIES for f in v) else f"must be a non-empty list of {list(STRESS_FAMILIES)}, "
+                 f"got {v!r}"))
 add_checks("logger",
            one_of("backend", "wandb", "csv", "none"), text("project"), one_of("mode", "offline", "online", "disabled"),
            flag("progress"))

@@ -10,7 +10,8 @@ import torch
 
 from .data import EventSet
 from .physics import IDMParams, idm_acceleration, simulate
-from .physics.metrics import compare_to_reference, public, step_masks, trajectory_metrics
+from .physics.metrics import (STALL_MARGIN, STALL_MIN_S, STALL_SPEED, compare_to_reference, public, step_masks,
+                              trajectory_metrics)
 
 PAPER_TABLE1 = {  # Zhong et al., medians on the 403 test events
     "EcoFollower (paper)": {"ttc_median": 11.399, "jerk_median": 0.377, "headway_median": 1.393, "fuel_median": 0.86},
@@ -49,6 +50,7 @@ def metrics_of(traj: dict[str, torch.Tensor], env_cfg) -> dict:
         traj["v"], traj["gap"], traj["rel"], traj["accel"], traj["length"],
         dt=env_cfg.dt, fuel_a_min=env_cfg.fuel_a_min, fuel_a_max=env_cfg.fuel_a_max,
         shield_active=traj.get("shield_active"), emergency_brake=traj.get("emergency_brake"),
+        a_emergency=env_cfg.a_emergency, gap_update=env_cfg.gap_update,
     )
 
 
@@ -88,6 +90,9 @@ COLUMNS = [
     ("fuel_saving_vs_human_pct", "fuel saving vs human (%)", 2),
     ("fuel_per_km_saving_vs_human_pct", "fuel/km saving (%)", 2),
     ("distance_gap_vs_human_pct", "distance vs human (%)", 2),
+    ("distance_gap_vs_leader_pct", "distance vs leader (%)", 2),
+    ("stall_frac", "stall share (%)", 3),
+    ("stalled_events", "stalled events", 0),
     ("fuel_saving_share_of_oracle", "share of oracle saving", 3),
     ("collisions", "collisions", 0),
     ("events_compared", "events compared", 0),
@@ -116,13 +121,16 @@ def markdown_table(result: dict) -> str:
         head,
         "|" + "---|" * (len(cols) + 1),
     ]
-    crashed = []
+    crashed, stalled = [], []
     for name, m in result["models"].items():
         label = name
         if m.get("collisions", 0):
             label = f"{name} (COLLIDED)"
             crashed.append(name)
-        row = {k: (100.0 * m[k] if k == "shield_active_frac" and k in m else m.get(k)) for k, _, _ in cols}
+        if m.get("stalled_events", 0):
+            label = f"{label} (STALLED)"
+            stalled.append(name)
+        row = {k: (100.0 * m[k] if k in ("shield_active_frac", "stall_frac") and k in m else m.get(k)) for k, _, _ in cols}
         lines.append(f"| {label} | " + " | ".join(_fmt(row[k], nd) for k, _, nd in cols) + " |")
     if result.get("paper_reference"):
         for name, m in PAPER_TABLE1.items():
@@ -131,6 +139,10 @@ def markdown_table(result: dict) -> str:
         lines += ["", f"COLLIDED: {', '.join(crashed)} had collisions. Every saving compares only the events "
                   "that the model and the human both completed ('events compared'); the raw fuel of the "
                   "collided events is left out of the savings, never counted as one."]
+    if stalled:
+        lines += ["", f"STALLED: {', '.join(stalled)} stood still in a free lane for at least "
+                  f"{STALL_MIN_S:g} s in some events (below {STALL_SPEED:g} m/s while the leader moved and the gap "
+                  f"exceeded the safety rule's by {STALL_MARGIN:g} m): its fuel saving is partly not driving."]
     from .fuel_report import markdown_fuel_tables
 
     return "\n".join(lines) + "\n" + markdown_fuel_tables(result)

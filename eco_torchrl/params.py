@@ -203,6 +203,11 @@ class EnvConfig:
     gap_update: str = "trapezoid"
     fuel_a_min: float = -1.5  # m/s^2, VT-Micro validity clip (its cubic terms explode outside)
     fuel_a_max: float = 3.0
+    # train-mode resets only: this share of the episodes starts the follower far behind, gap +
+    # U(0, far_start_gap) m and speed x U(0, 1) (from rest to the recorded speed), so that training
+    # sees the states of a leader that pulled away (0: every episode starts at the record's state)
+    far_start_prob: float = 0.0
+    far_start_gap: float = 150.0  # m
     num_envs: int = 128  # events stepped as one batch in training (chosen on validation: docs/training.md)
     eval_batch: int = 1024  # batch of an evaluation (walks every event exactly once)
 

@@ -24,7 +24,7 @@ from .checkpoint import Checkpointer, TrainingError, check_buffer_dir, load_chec
 from .data import EventSet, Splits
 from .env.safety import safety_params
 from .evaluation import evaluate_policy, metrics_of, model_trajectories, reward_per_step
-from .physics.metrics import compare_to_reference
+from .physics.metrics import compare_to_reference, step_masks
 
 
 def seed_everything(seed: int) -> None:
@@ -33,12 +33,16 @@ def seed_everything(seed: int) -> None:
     torch.manual_seed(seed)
 
 
-def validation_score(m: dict, max_lag_pct: float = 1.0) -> float:
+def validation_score(m: dict, max_lag_pct: float = 1.0, stress_penalty: float = 100.0) -> float:
     """Model selection on the validation events (never the test set): the policy's own objective,
-    the mean reward per step, among policies with no collision and at most ``max_lag_pct`` % less
-    distance than the human drivers (each violation costs more than any reward difference)."""
+    the mean reward per step, among policies with no collision, no stalled event and at most
+    ``max_lag_pct`` % less distance than the human drivers (each violation costs more than any reward
+    difference), and, with validation stress scenarios (``val_stress``), none of them stalled or
+    collided avoidably (``stress_penalty`` each)."""
     lag = max(0.0, -m["distance_gap_vs_human_pct"] - max_lag_pct)
-    return m["reward_per_step"] - 100.0 * m["collisions"] - 10.0 * lag
+    stress = m.get("stress_stalled", 0) + m.get("stress_avoidable_collisions", 0)
+    return (m["reward_per_step"] - 100.0 * (m["collisions"] + m.get("stalled_events", 0)) - 10.0 * lag
+            - stress_penalty * stress)
 
 
 @dataclass
@@ -61,7 +65,59 @@ class Progress:
 
 # ---------------------------------------------------------------- validation
 VAL_KEYS = ("score", "reward_per_step", "fuel_mean", "fuel_per_km_ml", "fuel_saving_vs_human_pct", "headway_median",
-            "jerk_median", "collisions", "distance_gap_vs_human_pct", "q_bias", "q_return")
+            "jerk_median", "collisions", "distance_gap_vs_human_pct", "stall_frac", "stalled_events",
+            "distance_gap_vs_leader_pct", "q_bias", "q_return")
+STRESS_VAL_KEYS = ("stress_stalled", "stress_avoidable_collisions", "stress_collisions", "stress_stall_frac",
+                   "stress_fuel_per_km_ml", "stress_emergency_brake_frac", "stress_distance_gap_vs_leader_pct",
+                   "stress_stalled_by_family")
+
+
+class StressValidation:
+    """The validation scenarios of ``val_stress``: ``n_per_family`` scenarios of each family, seeded
+    ``[val_stress.seed, family index]`` (the stress suite evaluates seeds 0, 1, 2, ...: these are never
+    among them), driven as one env batch; stalled scenarios, avoidable collisions, fuel per km."""
+
+    def __init__(self, vcfg, env_cfg, reward_cfg, safety):
+        from .data import from_arrays
+        from .stress.scenarios import FAMILIES, build_arrays, check_families, sample
+
+        self.env_cfg, self.reward_cfg, self.safety = env_cfg, reward_cfg, safety
+        names = check_families(vcfg.families)
+        steps = int(round(float(vcfg.max_s) / float(env_cfg.dt))) + 1
+        arrays, self.family = [], []
+        for name in names:
+            fam = FAMILIES[name]
+            seed = [int(vcfg.seed), list(FAMILIES).index(name)]
+            arrs = build_arrays(fam, sample(fam, int(vcfg.n_per_family), seed), float(env_cfg.dt),
+                                float(env_cfg.a_emergency), seed + [1])
+            arrays += [a[:steps] for a in arrs]
+            self.family += [name] * len(arrs)
+        self.es = from_arrays(arrays, [f"val_stress:{f}[{i}]" for i, f in enumerate(self.family)],
+                              f"val_stress(seed={int(vcfg.seed)})")
+        c = OmegaConf.create(OmegaConf.to_container(env_cfg, resolve=True))
+        c.eval_batch = len(self.es)
+        self.env_cfg = c
+
+    def __call__(self, policy) -> dict:
+        from .physics.avoidability import classify_collisions
+
+        traj = evaluate_policy(policy, self.es, self.env_cfg, self.reward_cfg, safety=self.safety)
+        m = metrics_of(traj, self.env_cfg)
+        e = self.env_cfg
+        cls = classify_collisions(traj["v"], traj["gap"], traj["rel"], traj["length"], self.es.length,
+                                  self.es.td["v_lead"], self.es.td["lead_jump"], float(e.a_emergency), float(e.dt),
+                                  str(e.gap_update))
+        stalled = m["_per_event"]["stalled"]
+        by_fam = {}
+        for f, st in zip(self.family, stalled.tolist()):
+            by_fam[f] = by_fam.get(f, 0) + int(st)
+        _, step_m, _ = step_masks(traj["length"], traj["v"].shape[1])
+        eb = float(traj["emergency_brake"][step_m].double().mean()) if "emergency_brake" in traj else None
+        return {"stress_stalled": int(stalled.sum()), "stress_avoidable_collisions": int(cls["avoidable"].sum()),
+                "stress_collisions": int(cls["collided"].sum()), "stress_stall_frac": m["stall_frac"],
+                "stress_fuel_per_km_ml": m["fuel_per_km_ml"], "stress_emergency_brake_frac": eb,
+                "stress_distance_gap_vs_leader_pct": m["distance_gap_vs_leader_pct"],
+                "stress_stalled_by_family": by_fam}
 
 
 class Validator:
@@ -73,6 +129,9 @@ class Validator:
         self.es, self.cfg, self.safety, self.agent, self.gamma = es, cfg, safety, agent, gamma
         self.loc, self.scale = (loc, scale) if cfg.agent.obs_norm else (None, None)
         self.human = metrics_of(model_trajectories("human", es, cfg.env, cfg.reward), cfg.env)
+        vs = cfg.get("val_stress")
+        self.stress = StressValidation(vs, cfg.env, cfg.reward, safety) if vs is not None and vs.n_per_family else None
+        self.stress_penalty = float(vs.penalty) if vs is not None else 100.0
 
     def __call__(self) -> dict:
         """The exported actor's rows (``agent.export_actor``), with its critic bias; with
@@ -95,11 +154,13 @@ class Validator:
         return main
 
     def evaluate(self) -> dict:
-        traj = evaluate_policy(make_policy(self.agent.actor, self.loc, self.scale), self.es, self.cfg.env,
-                               self.cfg.reward, safety=self.safety)
+        policy = make_policy(self.agent.actor, self.loc, self.scale)
+        traj = evaluate_policy(policy, self.es, self.cfg.env, self.cfg.reward, safety=self.safety)
         m = compare_to_reference({"human": self.human, "policy": metrics_of(traj, self.cfg.env)})["policy"]
         m["reward_per_step"] = reward_per_step(traj)
-        m["score"] = validation_score(m, self.cfg.select_max_lag_pct)
+        if self.stress is not None:
+            m.update(self.stress(policy))
+        m["score"] = validation_score(m, self.cfg.select_max_lag_pct, self.stress_penalty)
         m["traj"] = traj
         return m
 
@@ -109,7 +170,8 @@ class Validator:
         discounted return of the recorded rewards plus gamma^k Q(s_end, pi(s_end)) at the end."""
         from tensordict import TensorDict
 
-        v, gap, rel, a, r, L = (traj[k] for k in ("v", "gap", "rel", "accel", "reward", "length"))
+        # the critic is trained on the applied command (the replay buffer's ``action``), not the realised one
+        v, gap, rel, a, r, L = (traj[k] for k in ("v", "gap", "rel", "accel_cmd", "reward", "length"))
         N, T = v.shape
         obs = torch.stack([v, gap, rel], -1).float()
         if self.loc is not None:
@@ -303,8 +365,10 @@ class Trainer:
             if not math.isfinite(float(m[k])):
                 raise TrainingError(f"non-finite validation metric {k}; last good checkpoint kept in {self.run_dir}")
         P.val_log.append({"episode": P.episodes, "frames": P.frames, **{k: m[k] for k in VAL_KEYS},
+                          **{k: m[k] for k in STRESS_VAL_KEYS if k in m},
                           **{k: v for k, v in m.items() if k.startswith(("target_", "online_"))}})
-        self._log({f"val/{k}": v for k, v in P.val_log[-1].items() if k not in ("episode", "frames")}, P.frames)
+        self._log({f"val/{k}": v for k, v in P.val_log[-1].items()
+                   if k not in ("episode", "frames") and not isinstance(v, dict)}, P.frames)
         improved = m["score"] > P.best_score
         if improved:
             P.best_score, P.best_episode, P.stale_evals = m["score"], P.episodes, 0

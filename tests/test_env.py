@@ -49,6 +49,7 @@ def reference_event(ev: np.ndarray, actions, a_init, a_min=-2.0, a_max=2.0, v_mi
         a = min(max(actions(v, gap, rel, t), a_min), a_max)
         v_prev_for_fuel[0] = v
         v_n = max(v + 0.1 * a, v_min)
+        a = a if v + 0.1 * a >= v_min else (v_n - v) / 0.1  # the acceleration the car realised
         rel_n = ev[t + 1, 3] - v_n
         gap_n = gap + 0.05 * (rel + rel_n)
         rewards.append(ref_reward(gap_n, v_n, rel_n, a, a_prev))
@@ -307,3 +308,85 @@ def test_observation_width_and_columns_come_from_the_env(small):
     assert td["observation"].shape[-1] == env.obs_dim
     for i, key in enumerate(CarFollowingEnv.OBS_KEYS):  # the columns are the events' own, in OBS_KEYS order
         assert torch.allclose(td["observation"][:, i], small.td[key][:, 0].float()), key
+
+
+# ------------------------------------------------------------ the realised acceleration (issue 15)
+def _standing(shielded: bool):
+    """A follower at rest 30 m behind a stopped leader, told to brake at -2 m/s^2 for 20 steps."""
+    T = 21
+    v0 = 0.0 if shielded else 0.01  # at the floor (0 behind the filter, env.v_min without it)
+    ev = np.stack([np.full(T, 30.0), np.full(T, v0), np.full(T, -v0), np.zeros(T)], 1)
+    es = from_arrays([ev], ["standing"], "unit")
+    env = CarFollowingEnv(es, CFG.reward, CFG.env, batch_size=1, mode="eval", record=True, dtype=torch.float64,
+                          shielded=shielded)
+    brake = TensorDictModule(lambda obs: torch.full_like(obs[..., :1], -2.0), in_keys=["observation"],
+                             out_keys=["action"])
+    return env, env_trajectories(es, brake, CFG.env, env=env)
+
+
+@pytest.mark.parametrize("shielded", [False, True])
+def test_at_the_speed_floor_the_recorded_acceleration_is_zero_and_idle_fuel_counts(shielded):
+    env, rec = _standing(shielded)
+    L = int(rec["length"][0])
+    assert L == 21
+    floor = 0.0 if shielded else 0.01
+    assert torch.all(rec["v"][0, :L] <= floor + 1e-12)
+    # the car does not move: it realises no acceleration, whatever it is told
+    assert torch.all(rec["accel"][0, : L - 1] == 0.0)
+    assert torch.all(rec["accel_cmd"][0, : L - 1] == -2.0)
+    m = metrics_of(rec, CFG.env)
+    from eco_torchrl.physics import vt_micro_fuel_rate
+
+    f = lambda a: float(vt_micro_fuel_rate(torch.tensor([floor], dtype=torch.float64),  # noqa: E731
+                                           torch.tensor([a], dtype=torch.float64)))
+    # VT-Micro's rate at rest with a = -2 would be lower (0.41 vs 0.44 mL/s): the idle rate is what counts
+    assert f(-2.0) < f(0.0) - 0.02
+    assert m["fuel_mean"] == pytest.approx(f(0.0), rel=1e-12)
+    assert m["jerk_median"] == 0.0 and m["jerk_mean"] == 0.0
+    if shielded:
+        assert m["emergency_brake_steps"] == 0
+
+
+def test_reward_reads_the_realised_acceleration():
+    """At the floor the reward's fuel and jerk terms are those of standing still (a = 0)."""
+    from eco_torchrl.physics.reward import RewardParams, reward_terms
+
+    env, rec = _standing(True)
+    p = RewardParams.from_cfg(CFG.reward)
+    from eco_torchrl.physics import vt_micro_fuel_rate
+
+    z = torch.zeros(1, dtype=torch.float64)
+    f = reward_terms(torch.tensor([math.inf], dtype=torch.float64), torch.tensor([math.inf], dtype=torch.float64),
+                     z, vt_micro_fuel_rate(z, z), p)
+    r_stand = float(sum(f.values()))
+    assert torch.allclose(rec["reward"][0, 1:20], torch.full((19,), r_stand, dtype=torch.float64))
+
+
+def test_realised_acceleration_is_the_command_off_the_floor(small):
+    """Off the floor the realised acceleration is the command bit for bit (so metrics of ordinary driving
+    do not move); the env's step output carries it as ``accel``."""
+    g = torch.Generator().manual_seed(1)
+    table = torch.rand(10, small.td["v"].shape[1], generator=g) * 2 - 1
+    env = CarFollowingEnv(small, CFG.reward, CFG.env, batch_size=10, mode="eval", record=True)
+    rec = env_trajectories(small, _table_policy(table), CFG.env, env=env)
+    off = rec["v"][:, 1:] > 0.011
+    step = torch.arange(rec["v"].shape[1] - 1)[None] < (rec["length"] - 1)[:, None]
+    m = off & step
+    assert m.sum() > 100
+    assert torch.equal(rec["accel"][:, :-1][m], rec["accel_cmd"][:, :-1][m])
+
+
+def test_far_starts_move_train_resets_behind_and_only_when_asked(small):
+    base = CarFollowingEnv(small, CFG.reward, CFG.env, batch_size=64, mode="train", seed=3)
+    cfg = dict(CFG.env, far_start_prob=1.0, far_start_gap=100.0)
+    far = CarFollowingEnv(small, CFG.reward, cfg, batch_size=64, mode="train", seed=3)
+    a, b = base.reset(), far.reset()
+    assert torch.equal(a["event"], b["event"])  # the same events are drawn first
+    s0 = base.init_state[a["event"]]
+    sa, sb = a["observation"], b["observation"]
+    assert torch.equal(sa, s0)
+    assert torch.all(sb[:, 1] >= s0[:, 1]) and float((sb[:, 1] - s0[:, 1]).max()) > 50  # further behind
+    assert torch.all(sb[:, 0] <= s0[:, 0] + 1e-6) and torch.all(sb[:, 0] >= 0)  # from rest to the record's speed
+    assert torch.allclose(sb[:, 0] + sb[:, 2], s0[:, 0] + s0[:, 2], atol=1e-5)  # the same leader
+    ev = CarFollowingEnv(small, CFG.reward, cfg, batch_size=10, mode="eval")
+    assert torch.equal(ev.reset()["observation"], ev.init_state[:10])  # evaluation starts at the record

@@ -159,3 +159,90 @@ def test_valid_mask_and_step_masks_by_hand():
     # EventSet.valid_mask is the same function over the events' lengths
     es = from_arrays([np.ones((L, 4)) * [10.0, 1.0, 0.0, 1.0] for L in (4, 7)], ["a", "b"], "test")
     assert torch.equal(es.valid_mask(), valid_mask(es.length, 7)) and es.valid_mask().sum() == 11
+
+
+# ------------------------------------------------------------ issue 15: realised motion, stalls, catch-up
+def test_realised_accel_by_hand():
+    from eco_torchrl.physics import realised_accel, step_kinematics
+
+    v = torch.tensor([0.0, 0.1, 5.0, 0.3])
+    a = torch.tensor([-2.0, -2.0, -2.0, 1.5])
+    v_n, _, _ = step_kinematics(v, torch.full_like(v, 20.0), torch.zeros_like(v), a, torch.zeros_like(v), 0.1, 0.0)
+    r = realised_accel(v, a, v_n, 0.1)
+    assert r[0] == 0.0  # held at the floor
+    assert r[1] == pytest.approx(-1.0)  # stopped within the step: -0.1 m/s in 0.1 s
+    assert r[2] == a[2] and r[3] == a[3]  # off the floor: the command, bit for bit
+
+
+def test_idm_simulation_records_the_realised_acceleration():
+    from eco_torchrl.physics import IDMParams, idm_acceleration, simulate
+
+    T = 50
+    v_lead = torch.zeros(1, T, dtype=torch.float64)  # a stopped leader 1 m ahead (< s0): IDM wants to brake
+    out = simulate(torch.tensor([1.0], dtype=torch.float64), torch.tensor([0.0], dtype=torch.float64), v_lead,
+                   torch.tensor([T]), lambda v, g, r: idm_acceleration(v, g, r, IDMParams()), v_min=0.0,
+                   a_min=-2.0, a_max=2.0)
+    assert float(idm_acceleration(torch.tensor(0.0), torch.tensor(1.0), torch.tensor(0.0))) < 0
+    assert torch.all(out["accel"][0, : T - 1] == 0.0) and torch.all(out["v"] == 0.0)
+
+
+def test_stall_states_and_stalled_events_by_hand():
+    from eco_torchrl.physics.metrics import STALL_MIN_S, run_lengths, stall_metrics, stall_states
+
+    assert run_lengths(torch.tensor([[1, 1, 0, 1, 1, 1, 0]], dtype=torch.bool)).tolist() == [[1, 2, 0, 1, 2, 3, 0]]
+    T, dt = 120, 0.1
+    t = torch.arange(T, dtype=torch.float64)
+    vl = torch.full((3, T), 10.0, dtype=torch.float64)
+    v = torch.zeros(3, T, dtype=torch.float64)
+    v[1] = 10.0  # follows at the leader's speed: never a stall
+    v[2, 80:] = 10.0  # stands 8 s, then drives
+    gap = 30.0 + 0.1 * torch.cumsum(vl - v, 1)
+    rel = vl - v
+    st = stall_states(v, gap, rel)
+    assert st[0].all() and not st[1].any() and st[2, :80].all() and not st[2, 80:].any()
+    # a car queued 5 m behind a leader that starts to creep is not stalled (the rule's gap + margin)
+    assert not stall_states(torch.zeros(1), torch.tensor([5.0]), torch.tensor([1.5])).any()
+    # a stopped leader never makes a stall
+    assert not stall_states(torch.zeros(1), torch.tensor([50.0]), torch.tensor([0.0])).any()
+    m = stall_metrics(v, gap, rel, torch.tensor([T, T, T]))
+    assert m["stalled_events"] == 2 and m["stall_longest_s"] == pytest.approx(T * dt)
+    assert m["_per_event"]["stalled"].tolist() == [True, False, True]
+    assert m["stall_frac"] == pytest.approx((T + 80) / (3 * T))
+    short = stall_metrics(v[2:, :40], gap[2:, :40], rel[2:, :40], torch.tensor([40]))  # a 4 s stall
+    assert 4.0 < STALL_MIN_S and short["stalled_events"] == 0 and short["stall_s"] == pytest.approx(4.0)
+    # distance vs the leader: the standing car loses all of it, the follower none
+    assert stall_metrics(v[1:2], gap[1:2], rel[1:2], torch.tensor([T]))["distance_gap_vs_leader_pct"] == pytest.approx(0.0)
+    assert stall_metrics(v[:1], gap[:1], rel[:1], torch.tensor([T]))["distance_gap_vs_leader_pct"] == pytest.approx(-100.0)
+    del t
+
+
+def test_far_term_pays_for_catching_up():
+    from eco_torchrl.physics.indicators import f_far
+
+    h_max = 4.0
+    # inside the headway band and queued behind a stopped leader: nothing
+    assert float(f_far(torch.tensor(30.0), torch.tensor(10.0), h_max)) == 0.0
+    assert float(f_far(torch.tensor(8.0), torch.tensor(0.0), h_max)) == 0.0
+    # beyond it the penalty grows with the gap and shrinks with the speed: closing in always pays
+    gaps = torch.tensor([60.0, 100.0, 200.0, 1000.0, 8000.0])
+    f = f_far(gaps, torch.zeros(5), h_max)
+    assert torch.all(f[1:] < f[:-1]) and float(f[0]) < 0
+    assert float(f_far(torch.tensor(100.0), torch.tensor(10.0), h_max)) > float(f_far(torch.tensor(100.0), torch.tensor(0.0), h_max))
+    assert float(f_far(torch.tensor(1010.0), torch.tensor(0.0), h_max, 10.0, 50.0)) == pytest.approx(-math.log(21.0))
+    assert torch.all(f_far(gaps, torch.zeros(5), math.inf) == 0)  # the paper's reward: no band, no term
+
+
+def test_reward_without_far_weight_is_unchanged():
+    from eco_torchrl.physics.reward import RewardParams, reward
+
+    x = torch.tensor([2.0, 5.0])
+    p0, p1 = RewardParams(), RewardParams(w_far=1.0)
+    args = (x, torch.tensor([1.5, 9.0]), x, x, torch.tensor([False, False]))
+    gap, v = torch.tensor([15.0, 200.0]), torch.tensor([10.0, 2.0])
+    assert torch.equal(reward(*args, p0), reward(*args, p0, gap=gap, v=v))
+    r1 = reward(*args, p1, gap=gap, v=v)
+    assert r1[0] == reward(*args, p0)[0] and r1[1] < reward(*args, p0)[1]
+    with pytest.raises(ValueError, match="gap and speed"):
+        reward(*args, p1)
+    with pytest.raises(ValueError, match="headway_max"):
+        RewardParams.from_cfg({"w_far": 1.0, "headway_max": math.inf})

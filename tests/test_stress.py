@@ -221,3 +221,52 @@ def test_falsify_finds_and_reproduces_avoidable_collisions(tmp_path):
     arrays, names = load_events(out / "worst_cases" / "hard_brake.npz")
     assert len(arrays) == 2 and names[0] == f"hard_brake.npz[0:{worst['name']}]"
     assert (out / "worst_cases.npz").is_file() and "hard_brake" in (out / "summary.md").read_text()
+
+
+# ------------------------------------------------------------ stalls (issue 15)
+def test_family_lists_agree():
+    """config.py cannot import the generators: its copy of the family names is checked here."""
+    from eco_torchrl.config import STRESS_FAMILIES
+    from eco_torchrl.stress.scenarios import SUITE_FAMILIES
+
+    assert STRESS_FAMILIES == tuple(FAMILIES)
+    assert list(SUITE_FAMILIES) == list(compose("stress").families) and "pull_away" not in SUITE_FAMILIES
+
+
+def test_pull_away_starts_the_follower_slow_behind_a_leader_that_leaves():
+    fam = FAMILIES["pull_away"]
+    arr = np.stack(build_arrays(fam, sample(fam, 50, 0), DT, -8.0, 0))
+    assert np.all(arr[:, 0, 1] <= 3.0) and np.all(arr[:, 0, 0] >= 3.0)  # slow follower, 3-100 m behind
+    assert np.all(arr[:, -1, 3] >= 5.0 - 1e-9)  # every leader ends at cruise speed
+
+
+def test_stalls_are_counted_per_family_and_in_the_total():
+    """A follower that brakes to a standstill behind a leader that pulls away stalls in every scenario;
+    the IDM follows every leader and never does."""
+    from tensordict.nn import TensorDictModule
+
+    from eco_torchrl.stress.suite import summarise, totals
+
+    cfg = compose("stress")
+    fam = FAMILIES["pull_away"]
+    es = build_events(fam, sample(fam, 20, [7, 8]), DT, -8.0, [7, 8, 1])
+    safety = safety_params(cfg.safety)
+    from omegaconf import OmegaConf
+
+    env = OmegaConf.merge(cfg.env, {"eval_batch": len(es)})
+    idm = model_trajectories("idm", es, env, cfg.reward, IDMParams(**cfg.idm), safety=safety)
+    stop = TensorDictModule(lambda obs: torch.full_like(obs[..., :1], -2.0), in_keys=["observation"],
+                            out_keys=["action"])
+    stand = model_trajectories("stand", es, env, cfg.reward, safety=safety, policy=stop)
+    e_idm, _ = summarise(idm, es, cfg.env)
+    e_stand, _ = summarise(stand, es, cfg.env)
+    assert e_idm["stalled_scenarios"] == 0 and e_idm["stall_frac"] < 0.005  # a start-up from rest: < 0.5 s
+    assert e_stand["stalled_scenarios"] == 20 and e_stand["stall_frac"] > 0.5
+    assert e_stand["distance_gap_vs_leader_pct"] < -80 < e_idm["distance_gap_vs_leader_pct"]
+    assert len(e_stand["stalled_examples"]) == 5
+    # no metric may read the command: standing still under a -2 command is not emergency braking
+    assert e_stand["emergency_brake_frac"] == 0.0
+    t = totals({"a": e_idm, "b": e_stand})
+    assert t["stalled_scenarios"] == 20
+    assert t["stall_frac"] == pytest.approx((e_stand["stall_frac"] * e_stand["steps"] + e_idm["stall_frac"] * e_idm["steps"])
+                                            / (e_idm["steps"] + e_stand["steps"]))

@@ -86,9 +86,12 @@ def test_policy_command_is_applied(smooth):
     dv = tr["v"][:, 1:] - tr["v"][:, :-1]
     valid = torch.arange(dv.shape[1])[None, :] < (tr["length"] - 1)[:, None]
     assert torch.allclose(dv[valid], torch.full_like(dv[valid], 0.5 * DT), atol=1e-9)
-    assert torch.all(tr["accel"][:, :-1][valid] == 0.5)
+    assert torch.all(tr["accel_cmd"][:, :-1][valid] == 0.5)
+    assert torch.allclose(tr["accel"][:, :-1][valid], torch.full_like(dv[valid], 0.5), atol=1e-8)
     tr = cosim.cosimulate(smooth, CFG.env, P, "euler", controller=accel(-8.0), v_floor=0.0)
     assert float(tr["v"].min()) == 0.0 and bool((tr["v"][:, 15:50] == 0).all())
+    # held at the floor the car realises 0, whatever it is told: what the metrics read
+    assert bool((tr["accel"][:, 15:49] == 0).all()) and bool((tr["accel_cmd"][:, 15:49] == -8.0).all())
 
 
 def test_policy_in_sumo_equals_policy_in_env(smooth):

@@ -245,3 +245,21 @@ def test_numpy_arrays_load_but_objects_do_not(tmp_path):
     (tmp_path / "junk.pt").write_bytes(b"junk")
     with pytest.raises(TrainingError, match="junk.pt: unreadable checkpoint"):
         load_checkpoint(tmp_path / "junk.pt")
+
+
+def test_validation_score_counts_stalls_like_collisions():
+    from eco_torchrl.training import validation_score
+
+    m = {"reward_per_step": 0.4, "collisions": 0, "distance_gap_vs_human_pct": 0.0}
+    assert validation_score(m) == pytest.approx(0.4)
+    assert validation_score({**m, "stalled_events": 1}) == pytest.approx(0.4 - 100)
+    assert validation_score({**m, "stress_stalled": 2, "stress_avoidable_collisions": 1}, 1.0, 10.0) == pytest.approx(0.4 - 30)
+
+
+def test_validation_stress_scenarios_are_in_every_validation_row(tmp_path):
+    _train(tmp_path, "episodes=20", "val_stress.n_per_family=2", "val_stress.max_s=20", "reward.w_far=1",
+           "env.far_start_prob=0.5")
+    rows = json.loads((tmp_path / "validation.json").read_text())
+    assert rows and all("stress_stalled" in r and "stalled_events" in r for r in rows)
+    fams = rows[0]["stress_stalled_by_family"]
+    assert sum(fams.values()) == rows[0]["stress_stalled"] and "pull_away" in fams

@@ -9,7 +9,7 @@ from torchrl.envs import EnvBase
 
 from ..data import DataError, EventSet
 from ..params import EnvConfig
-from ..physics import step_kinematics, time_headway, ttc
+from ..physics import realised_accel, step_kinematics, time_headway, ttc
 from ..physics.fuel_models import fuel_rate
 from ..physics.reward import RewardParams, reward
 
@@ -18,18 +18,22 @@ INDICATORS = ("fuel", "jerk", "ttc", "headway")
 
 def transition(v, gap, rel, a, a_prev, v_lead_next, dt, v_min, gap_update, fuel_a_min, fuel_a_max, p: RewardParams,
                lead_jump=None):
-    """The env's physics for one step, a pure function: new state, indicators and reward.
-    ``lead_jump``: a gap change the lead's speed does not explain (a cut-in or cut-out), or None."""
+    """The env's physics for one step, a pure function: new state, the realised acceleration,
+    indicators and reward.  ``a`` is the command; ``a_real`` what the car did (``realised_accel``: the
+    command unless the speed floor bound), and fuel, jerk (against ``a_prev``, the previous realised
+    acceleration) and the reward read ``a_real``.  ``lead_jump``: a gap change the lead's speed does not
+    explain (a cut-in or cut-out), or None."""
     v_n, gap_n, rel_n = step_kinematics(v, gap, rel, a, v_lead_next, dt, v_min, gap_update)
+    a_real = realised_accel(v, a, v_n, dt)
     if lead_jump is not None:
         gap_n = gap_n + lead_jump
-    fuel = fuel_rate(p.fuel_model, v, a, fuel_a_min, fuel_a_max)  # the reward's model (default VT-Micro)
-    jerk = (a - a_prev) / dt
+    fuel = fuel_rate(p.fuel_model, v, a_real, fuel_a_min, fuel_a_max)  # the reward's model (default VT-Micro)
+    jerk = (a_real - a_prev) / dt
     ttc_n = ttc(gap_n, rel_n)
     h_n = time_headway(gap_n, v_n)
     collision = gap_n < 0
-    r = reward(ttc_n, h_n, jerk, fuel, collision, p)
-    return v_n, gap_n, rel_n, fuel, jerk, ttc_n, h_n, collision, r
+    r = reward(ttc_n, h_n, jerk, fuel, collision, p, gap=gap_n, v=v_n)
+    return v_n, gap_n, rel_n, a_real, fuel, jerk, ttc_n, h_n, collision, r
 
 
 class CarFollowingEnv(EnvBase):
@@ -40,9 +44,12 @@ class CarFollowingEnv(EnvBase):
     (``state`` holds the same, never normalised: what a safety filter reads); also ``event``
     and ``t`` (which event and step each slot is at) and the per-step indicators ``fuel`` (of
     ``reward.fuel_model``, in its native unit: VT-Micro mL/s, PHEMlight5 g/s; at (v_t, a_t)),
-    ``jerk`` (m/s^3), ``ttc``, ``headway``
+    ``jerk`` (m/s^3, of the realised accelerations), ``ttc``, ``headway``
     (s, of the new state) and ``collision``.  Action: acceleration [B, 1], clamped to
-    ``[a_min, a_max]``.  Collision (gap < 0) is ``terminated``; the end of the
+    ``[a_min, a_max]``; ``accel`` is the acceleration the car realised over the step (the command
+    unless the speed floor bound: 0 for a car held at standstill), and everything the env rewards,
+    records (``recorded["accel"]``; the command is ``recorded["accel_cmd"]``) and reports reads it.
+    Collision (gap < 0) is ``terminated``; the end of the
     recorded event is ``truncated``.
 
     ``shielded=True`` pairs the env with a safety filter (``eco_torchrl.env.safety``): the action
@@ -128,7 +135,7 @@ class CarFollowingEnv(EnvBase):
             event=Unbounded((B,), device=self.device, dtype=torch.long),
             t=Unbounded((B,), device=self.device, dtype=torch.long),
             collision=Categorical(2, (B, 1), device=self.device, dtype=torch.bool),
-            **{k: Unbounded((B, 1), **f) for k in INDICATORS},
+            **{k: Unbounded((B, 1), **f) for k in ("accel",) + INDICATORS},
             shape=(B,),
         )
         self.action_spec = Bounded(low=self.a_min, high=self.a_max, shape=(B, self.ACTION_DIM), **f)
@@ -169,7 +176,7 @@ class CarFollowingEnv(EnvBase):
     def reset_recorder(self) -> None:
         shape = (self.N, self.T)
         f = dict(device=self.device, dtype=self._dtype)
-        self.recorded = {k: torch.zeros(shape, **f) for k in ("v", "gap", "rel", "accel", "reward")}
+        self.recorded = {k: torch.zeros(shape, **f) for k in ("v", "gap", "rel", "accel", "accel_cmd", "reward")}
         if self.shielded:
             for k in ("shield_active", "emergency_brake"):
                 self.recorded[k] = torch.zeros(shape, dtype=torch.bool, device=self.device)
@@ -200,9 +207,12 @@ class CarFollowingEnv(EnvBase):
                 act = torch.arange(k, device=self.device) < n_new
                 self._next_event = start + n_new
             s = self.init_state[ev]
+            a0 = self.init_accel[ev]
+            if self.mode == "train" and self.cfg.far_start_prob > 0:
+                s, a0 = self._far_start(s, a0)
             self._ev[idx], self._t[idx], self._len[idx] = ev, 0, self.length[ev]
             self._v[idx], self._gap[idx], self._rel[idx] = s[:, 0], s[:, 1], s[:, 2]
-            self._a_prev[idx] = self.init_accel[ev]
+            self._a_prev[idx] = a0
             self.active[idx] = act
             if self.record and self.mode == "eval":
                 e = ev[act]
@@ -218,7 +228,7 @@ class CarFollowingEnv(EnvBase):
                 "state": obs.clone(),
                 "event": self._ev.clone(),
                 "t": self._t.clone(),
-                "fuel": zeros1, "jerk": zeros1.clone(),
+                "accel": zeros1.clone(), "fuel": zeros1, "jerk": zeros1.clone(),
                 "ttc": ttc(self._gap, self._rel).unsqueeze(-1),
                 "headway": time_headway(self._gap, self._v).unsqueeze(-1),
                 "collision": false1,
@@ -228,6 +238,17 @@ class CarFollowingEnv(EnvBase):
             device=self.device,
         )
 
+    def _far_start(self, s: torch.Tensor, a0: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``env.far_start_prob`` of the starts moved far behind: gap + U(0, far_start_gap), speed x U(0, 1),
+        previous acceleration 0 (draws from the env's own generator, so ``rng_state`` covers them)."""
+        k = s.shape[0]
+        u = torch.rand(k, 3, generator=self._rng).to(self.device, self._dtype)
+        far = u[:, 0] < self.cfg.far_start_prob
+        v = torch.where(far, s[:, 0] * u[:, 1], s[:, 0])
+        gap = torch.where(far, s[:, 1] + self.cfg.far_start_gap * u[:, 2], s[:, 1])
+        rel = s[:, 2] + (s[:, 0] - v)  # the same leader
+        return torch.stack([v, gap, rel], -1), torch.where(far, torch.zeros_like(a0), a0)
+
     # ------------------------------------------------------------------ step
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         a = tensordict.get("action").reshape(-1).to(self._dtype).clamp(self._a_lo, self.a_max)
@@ -236,7 +257,7 @@ class CarFollowingEnv(EnvBase):
         flat = ev * self.T + t1
         vl_next = self._v_lead_flat.index_select(0, flat)
         jump = None if self._jump_flat is None else self._jump_flat.index_select(0, flat)
-        v_n, gap_n, rel_n, fuel, jerk, ttc_n, h_n, collision, r = transition(
+        v_n, gap_n, rel_n, a_real, fuel, jerk, ttc_n, h_n, collision, r = transition(
             v, gap, rel, a, self._a_prev, vl_next,
             self.dt, self._v_floor, self.gap_update, self.fuel_a_min, self.fuel_a_max, self.p, jump,
         )
@@ -245,17 +266,19 @@ class CarFollowingEnv(EnvBase):
             m = self.active
             e, tt = ev[m], t1[m]
             rec = self.recorded
-            rec["accel"][e, tt - 1] = a[m]
+            rec["accel"][e, tt - 1] = a_real[m]
+            rec["accel_cmd"][e, tt - 1] = a[m]
             rec["reward"][e, tt - 1] = r[m]
             rec["v"][e, tt], rec["gap"][e, tt], rec["rel"][e, tt] = v_n[m], gap_n[m], rel_n[m]
             rec["length"][e] = tt + 1
             if self.shielded:
-                for k in ("shield_active", "emergency_brake"):
-                    if k in tensordict.keys():
-                        rec[k][e, tt - 1] = tensordict.get(k).reshape(-1)[m]
+                if "shield_active" in tensordict.keys():
+                    rec["shield_active"][e, tt - 1] = tensordict.get("shield_active").reshape(-1)[m]
+                # emergency braking is what the car did: realised below a_min (the filter's flag is the command's)
+                rec["emergency_brake"][e, tt - 1] = a_real[m] < self.a_min
         if self.mode == "eval":
             self.active = self.active & ~(truncated | collision)
-        self._v, self._gap, self._rel, self._a_prev, self._t = v_n, gap_n, rel_n, a, t1
+        self._v, self._gap, self._rel, self._a_prev, self._t = v_n, gap_n, rel_n, a_real, t1
         obs = torch.stack([v_n, gap_n, rel_n], -1)
         return TensorDict(
             {
@@ -263,6 +286,7 @@ class CarFollowingEnv(EnvBase):
                 "state": obs.clone(),
                 "event": ev.clone(),
                 "t": t1,
+                "accel": a_real.unsqueeze(-1),
                 "fuel": fuel.unsqueeze(-1),
                 "jerk": jerk.unsqueeze(-1),
                 "ttc": ttc_n.unsqueeze(-1),

@@ -2,7 +2,7 @@
 
 from .fuel import vt_micro_fuel_rate
 from .idm import IDMParams, idm_acceleration, simulate
-from .kinematics import step_kinematics
+from .kinematics import realised_accel, step_kinematics
 from .metrics import valid_mask
 from .indicators import (
     f_fuel,
@@ -21,6 +21,7 @@ __all__ = [
     "idm_acceleration",
     "simulate",
     "step_kinematics",
+    "realised_accel",
     "valid_mask",
     "ttc",
     "time_headway",

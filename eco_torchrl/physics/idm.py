@@ -14,7 +14,7 @@ from __future__ import annotations
 import torch
 
 from ..params import PARAM_NAMES, IDMParams, ParamError  # noqa: F401  (their home; re-exported)
-from .kinematics import step_kinematics
+from .kinematics import realised_accel, step_kinematics
 from .metrics import valid_mask
 
 
@@ -51,7 +51,7 @@ def simulate(
     All events advance together (a loop over time, none over vehicles).  ``gap0`` and ``v0``
     are [N] or carry leading batch dimensions, e.g. [P, N] for P parameter sets on the same
     events.  Returns padded trajectories ``v, gap, rel, accel`` [..., N, T] (accel[..., t] is
-    applied between t and t+1) and ``collided`` [..., N] (gap < 0 at some step < length).
+    the acceleration realised between t and t+1: ``realised_accel``, 0 at the speed floor) and ``collided`` [..., N] (gap < 0 at some step < length).
     Steps past an event's length are filled with the last valid values.  Differentiable
     (autograd) through ``accel_fn`` wherever the clamps are not active.
     """
@@ -65,7 +65,7 @@ def simulate(
         alive = (t + 1) < length
         a = accel_fn(v, gap, rel).clamp(a_min, a_max)
         vn, gn, rn = step_kinematics(v, gap, rel, a, v_lead[:, t + 1], dt, v_min, gap_update)
-        A.append(torch.where(alive, a, torch.zeros_like(a)))
+        A.append(torch.where(alive, realised_accel(v, a, vn, dt), torch.zeros_like(a)))
         v = torch.where(alive, vn, v)
         gap = torch.where(alive, gn, gap)
         rel = torch.where(alive, rn, rel)

@@ -66,3 +66,17 @@ def f_jerk(jerk_ms3: torch.Tensor, scale: float = 3600.0) -> torch.Tensor:
 def f_fuel(fuel_ml_s: torch.Tensor, scale: float = 1.0) -> torch.Tensor:
     """-fuel_rate / scale (fuel rate in mL/s)."""
     return -fuel_ml_s / scale
+
+
+def f_far(gap: torch.Tensor, v: torch.Tensor, h_max: float, gap0: float = 10.0, scale: float = 50.0) -> torch.Tensor:
+    """The catch-up term: -log(1 + excess / ``scale``), ``excess`` = the gap beyond what ``h_max``
+    allows at the follower's speed, ``[gap - gap0 - h_max v]_+`` (m; ``gap0`` a standstill allowance, so
+    a car queued behind a stopped leader pays nothing).  0 within the headway band; beyond it the
+    penalty keeps growing with the distance to make up, so falling further behind always costs more
+    and standing still while the leader drives away is never the cheapest state (the flat -1 of
+    ``f_headway`` beyond ``h_max`` alone gives no reason to close a large gap).  Logarithmic, so it
+    stays bounded in size (a 1 km excess at scale 50 m: -3.0) with a gradient everywhere."""
+    if not math.isfinite(h_max):
+        return torch.zeros_like(gap)
+    excess = (gap - gap0 - h_max * v.clamp_min(0.0)).clamp_min(0.0)
+    return -torch.log1p(excess / scale)

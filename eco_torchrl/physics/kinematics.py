@@ -31,3 +31,12 @@ def step_kinematics(
     else:
         raise ValueError(f"gap_update must be 'trapezoid' or 'forward', got {gap_update!r}")
     return v_next, gap_next, rel_next
+
+
+def realised_accel(v: torch.Tensor, a: torch.Tensor, v_next: torch.Tensor, dt: float = 0.1) -> torch.Tensor:
+    """The acceleration the car realised over a step from ``v`` with command ``a`` to ``v_next``:
+    the command itself where the speed floor did not bind (bit for bit), else ``(v_next - v) / dt``
+    (0 for a car held at the floor: commanding -2 m/s^2 at a standstill moves nothing, so it
+    burns, jerks and brakes nothing either). Every recorded, rewarded and reported acceleration
+    is this one; the command is kept beside it (``accel_cmd``)."""
+    return torch.where(v_next > v + a * dt, (v_next - v) / dt, a)

@@ -8,6 +8,10 @@ Which steps (an event of L recorded states, t = 0..L-1):
 - jerk: every step t = 1..L-2, |a_t - a_{t-1}| / dt.
 - distance: trapezoid of speeds over t = 0..L-1.
 - safety-filter counts (when recorded): every step t = 0..L-2.
+- stalls: every state (see ``STALL_SPEED``); the distance vs the leader: trapezoid of the leader's
+  speeds (v + rel) over t = 0..L-1 against the follower's.
+- acceleration: the *realised* one (``physics.realised_accel``: 0 for a car held at the speed
+  floor), which is what the env and the simulators record as ``accel``.
 
 Savings against a reference (the human drivers) compare total fuel over the events that
 *both* completed without a collision (``events_compared``): a collided episode ends early and
@@ -18,10 +22,22 @@ from __future__ import annotations
 
 import torch
 
+from ..params import SafetyParams
 from .fuel import vt_micro_fuel_rate
 from .indicators import time_headway, ttc
+from .safety import required_gap
 
 MOVING_SPEED = 1.0  # m/s: headway and TTC statistics take the states at or above it
+
+# Stalls: a car that stops in a free lane.  A *stall state* is one at (near) standstill
+# (v < STALL_SPEED) while the leader moves (v_lead >= STALL_LEAD_SPEED) and the gap exceeds the
+# safety rule's required gap (physics/safety.py, default SafetyParams, at env.a_emergency) by more
+# than STALL_MARGIN: nothing forces a stop there.  An event is *stalled* when one stall lasts at
+# least STALL_MIN_S.  A stall is never "unavoidable": every one counts against the model.
+STALL_SPEED = 0.5  # m/s: (near) standstill
+STALL_LEAD_SPEED = 1.0  # m/s: the leader is moving
+STALL_MARGIN = 10.0  # m of free road beyond the safe-distance rule's gap
+STALL_MIN_S = 5.0  # s: a stall this long makes the event stalled (a driver's start-up delay is 1-2 s)
 
 
 def _median(x: torch.Tensor) -> float:
@@ -40,6 +56,50 @@ def step_masks(length: torch.Tensor, T: int) -> tuple[torch.Tensor, torch.Tensor
     return valid_mask(length, T), step, step & (torch.arange(T, device=length.device) >= 1)[None, :]
 
 
+def run_lengths(mask: torch.Tensor) -> torch.Tensor:
+    """[..., T] long: the length of the run of True values that ends at each step (0 where False)."""
+    c = mask.long().cumsum(-1)
+    reset = torch.where(mask, torch.zeros_like(c), c).cummax(-1).values
+    return c - reset
+
+
+def stall_states(v: torch.Tensor, gap: torch.Tensor, rel: torch.Tensor, a_emergency: float = -8.0, dt: float = 0.1,
+                 gap_update: str = "trapezoid", margin: float = STALL_MARGIN) -> torch.Tensor:
+    """Bool, the shape of ``v``: the stall states (see ``STALL_SPEED`` above): near standstill, the leader
+    moving, and more than ``margin`` m of gap beyond the safe-distance rule's."""
+    v_lead = v + rel
+    need = required_gap(v.clamp_min(0.0), v_lead.clamp_min(0.0), SafetyParams(), a_emergency, dt, gap_update)
+    return (v < STALL_SPEED) & (v_lead >= STALL_LEAD_SPEED) & (gap > need + margin)
+
+
+def stall_metrics(v, gap, rel, length, dt: float = 0.1, a_emergency: float = -8.0, gap_update: str = "trapezoid",
+                  min_s: float = STALL_MIN_S) -> dict:
+    """Stalls of N padded trajectories: ``stall_frac`` (share of the recorded states), ``stall_s`` (total
+    time, s), ``stall_longest_s``, ``stalled_events`` (a stall of at least ``min_s``), and the distance
+    lost to the leader (``distance_gap_vs_leader_pct`` = 100 (follower distance / leader distance - 1),
+    pooled; ``distance_lost_to_leader_km``, ``distance_lead_km``).  ``_per_event``: ``stalled`` [N] bool."""
+    state_m = valid_mask(length, v.shape[-1])
+    st = stall_states(v, gap, rel, a_emergency, dt, gap_update) & state_m
+    runs = run_lengths(st)
+    longest = runs.amax(-1) if runs.numel() else torch.zeros(v.shape[:-1], dtype=torch.long)
+    stalled = longest.double() * dt >= min_s - 1e-9
+    step_m = valid_mask(length - 1, v.shape[-1])[..., :-1]
+    vl = v + rel
+    d_f = (0.5 * dt * (v[..., :-1] + v[..., 1:])).masked_fill(~step_m, 0.0).sum()
+    d_l = (0.5 * dt * (vl[..., :-1] + vl[..., 1:])).masked_fill(~step_m, 0.0).sum()
+    n_states = int(state_m.sum())
+    return {
+        "stall_frac": float(st.sum()) / max(1, n_states),
+        "stall_s": float(st.sum()) * dt,
+        "stall_longest_s": float(longest.max()) * dt if longest.numel() else 0.0,
+        "stalled_events": int(stalled.sum()),
+        "distance_gap_vs_leader_pct": _pct(d_f, d_l),
+        "distance_lost_to_leader_km": float(d_l - d_f) / 1000.0,
+        "distance_lead_km": float(d_l) / 1000.0,
+        "_per_event": {"stalled": stalled},
+    }
+
+
 def trajectory_metrics(
     v: torch.Tensor,
     gap: torch.Tensor,
@@ -52,6 +112,8 @@ def trajectory_metrics(
     shield_active: torch.Tensor | None = None,
     emergency_brake: torch.Tensor | None = None,
     moving_speed: float = MOVING_SPEED,
+    a_emergency: float = -8.0,
+    gap_update: str = "trapezoid",
 ) -> dict:
     """Metrics of N trajectories ([N, T] padded tensors, ``length`` [N]).
 
@@ -104,6 +166,9 @@ def trajectory_metrics(
         "moving_frac": float(moving.double().mean()),
         "_per_event": {"fuel_ml": fuel_ev, "distance_m": dist_ev, "collided": collided},
     }
+    stalls = stall_metrics(v, gap, rel, length, dt, a_emergency, gap_update)
+    out["_per_event"].update(stalls.pop("_per_event"))
+    out.update(stalls)
     if shield_active is not None:
         out["shield_active_frac"] = float(shield_active[step_m].double().mean())
     if emergency_brake is not None:

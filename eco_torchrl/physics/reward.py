@@ -1,15 +1,17 @@
-"""The EcoFollower reward, a pure tensor function: w_ttc*F_ttc + w_headway*F_headway + w_fuel*F_fuel + w_jerk*F_jerk - penalty*collision.
+"""The EcoFollower reward, a pure tensor function: w_ttc*F_ttc + w_headway*F_headway + w_fuel*F_fuel + w_jerk*F_jerk
+[+ w_far*F_far, the catch-up term, off unless w_far > 0] - penalty*collision.
 
 ``RewardParams`` is also the typed schema of the ``reward`` config group; it lives here, beside the
 fuel-model registry its ``fuel_model`` names, so the schema (config.py) needs no env (torchrl)."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
 
-from .indicators import f_fuel, f_headway, f_jerk, f_ttc
+from .indicators import f_far, f_fuel, f_headway, f_jerk, f_ttc
 from .fuel_models import reward_scale_factor
 
 
@@ -33,6 +35,11 @@ class RewardParams:
     fuel_scale: float = 5.0  # F_fuel = -fuel_rate[mL/s] / fuel_scale (1 = paper)
     jerk_scale: float = 3600.0  # F_jerk = -jerk^2 / jerk_scale
     collision_penalty: float = 100.0
+    # the catch-up term (indicators.f_far): w_far x -log(1 + [gap - far_gap0 - headway_max v]_+ / far_scale),
+    # a reason to close a gap beyond the headway band (0: off, the flat -1 beyond headway_max only)
+    w_far: float = 0.0
+    far_gap0: float = 10.0  # m: standstill allowance (a car queued behind a stopped leader pays nothing)
+    far_scale: float = 50.0  # m
     # the fuel model of F_fuel (physics/fuel_models.py: vt_micro | phemlight5); its rate is divided
     # by fuel_scale x the model's human-mean ratio to VT-Micro, so F_fuel keeps VT-Micro's mean
     fuel_model: str = "vt_micro"
@@ -44,6 +51,10 @@ class RewardParams:
         p.fuel_scale_effective  # an unknown or unusable fuel model fails here  # noqa: B018
         if p.headway_max <= 0:
             raise ValueError(f"reward.headway_max must be > 0 (use .inf to disable), got {p.headway_max}")
+        if p.w_far and not math.isfinite(p.headway_max):
+            raise ValueError("reward.w_far needs a finite reward.headway_max (the far term measures the gap beyond it)")
+        if p.far_scale <= 0 or p.far_gap0 < 0:
+            raise ValueError(f"reward.far_scale must be > 0 and reward.far_gap0 >= 0, got {p.far_scale}, {p.far_gap0}")
         if p.headway_sigma <= 0 or p.fuel_scale <= 0 or p.jerk_scale <= 0 or p.ttc_threshold <= 0:
             raise ValueError(f"reward: headway_sigma, fuel_scale, jerk_scale and ttc_threshold must be > 0 ({p})")
         return p
@@ -55,16 +66,25 @@ class RewardParams:
         return self.fuel_scale * reward_scale_factor(self.fuel_model)
 
 
-def reward_terms(ttc_s, headway_s, jerk_ms3, fuel_ml_s, p: RewardParams) -> dict[str, torch.Tensor]:
-    return {
+def reward_terms(ttc_s, headway_s, jerk_ms3, fuel_ml_s, p: RewardParams, gap=None, v=None) -> dict[str, torch.Tensor]:
+    """The reward's terms; ``F_far`` (the catch-up term) needs the new state's ``gap`` and ``v``."""
+    t = {
         "F_ttc": f_ttc(ttc_s, p.ttc_threshold, p.ttc_eps),
         "F_headway": f_headway(headway_s, p.headway_mu, p.headway_sigma, p.headway_max),
         "F_jerk": f_jerk(jerk_ms3, p.jerk_scale),
         "F_fuel": f_fuel(fuel_ml_s, p.fuel_scale_effective),
     }
+    if p.w_far:
+        if gap is None or v is None:
+            raise ValueError("reward.w_far > 0: the reward needs the state's gap and speed")
+        t["F_far"] = f_far(gap, v, p.headway_max, p.far_gap0, p.far_scale)
+    return t
 
 
-def reward(ttc_s, headway_s, jerk_ms3, fuel_ml_s, collision, p: RewardParams) -> torch.Tensor:
-    t = reward_terms(ttc_s, headway_s, jerk_ms3, fuel_ml_s, p)
+def reward(ttc_s, headway_s, jerk_ms3, fuel_ml_s, collision, p: RewardParams, gap=None, v=None) -> torch.Tensor:
+    """The step reward of the new state (``gap``, ``v``: needed only by the catch-up term, w_far > 0)."""
+    t = reward_terms(ttc_s, headway_s, jerk_ms3, fuel_ml_s, p, gap, v)
     r = p.w_ttc * t["F_ttc"] + p.w_headway * t["F_headway"] + p.w_fuel * t["F_fuel"] + p.w_jerk * t["F_jerk"]
+    if p.w_far:
+        r = r + p.w_far * t["F_far"]
     return r - p.collision_penalty * collision.to(r.dtype)

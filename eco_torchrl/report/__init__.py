@@ -31,12 +31,16 @@ KEYS = [
     ("jerk_median", "jerk med m/s^3"),
     ("ttc_median", "TTC med s"),
     ("collisions", "collisions"),
+    ("stalled_events", "stalled events"),
+    ("stall_frac", "stall share"),
+    ("distance_gap_vs_leader_pct", "distance vs leader %"),
 ]
 TRAIN_KEYS = [  # from metrics.json["training"] (validation events only)
     ("val_best", "val score best"),
     ("val_final", "val score final"),
     ("val_decay", "final - best"),
     ("best_episode", "best episode"),
+    ("val_stress_stalled", "val stress stalled (best)"),
     ("train_wall_s", "train wall s"),
 ]
 REFERENCE_MODELS = ("human", "idm", "oracle", "mpc", "mpc_eco")  # + every "idm:<name>" row
@@ -91,8 +95,10 @@ def training_stats(t: dict | None, timing: Path | None = None) -> dict:
         return {}
     best, final = t.get("best_val_score"), t["validation"][-1]["score"]
     wall = json.loads(timing.read_text()) if timing is not None and timing.is_file() else t.get("wall_s")
+    at_best = [v for v in t["validation"] if v.get("episode") == t.get("best_episode")]
     return {"val_best": best, "val_final": final, "val_decay": None if best is None else final - best,
-            "best_episode": t.get("best_episode"), "train_wall_s": sum(wall.values()) if wall else None}
+            "best_episode": t.get("best_episode"), "train_wall_s": sum(wall.values()) if wall else None,
+            "val_stress_stalled": at_best[0].get("stress_stalled") if at_best else None}
 
 
 def reference_points(dirs: list[Path]) -> dict[str, list[dict]]:

@@ -219,6 +219,16 @@ def _initial_gap(P, n, T, ctx):
     return vl, np.zeros((n, T)), P["v0"], P["gap0"]
 
 
+def _pull_away(P, n, T, ctx):
+    """The follower at or near rest, the leader pulls away to a cruise (a green light, a queue that
+    dissolves, a leader that speeds off): nothing forces the follower to stay behind."""
+    vl0 = P["v_lead0"]
+    dur = np.stack([P["t_start"], np.full(n, 1e6)], 1)
+    tg = np.stack([vl0, P["v_high"]], 1)
+    vl = lead_speed(vl0, _ends(dur, ctx.dt), tg, np.stack([np.ones(n), P["up"]], 1), _const(1.0, n, 2), T, ctx)
+    return vl, np.zeros((n, T)), P["v0"], P["gap0"]
+
+
 FAMILIES: dict[str, Family] = {f.name: f for f in (
     Family("stop_and_go", "stop-and-go waves with full stops (braking 0.3-3 m/s^2, stops up to 30 s)", 120.0,
            (Param("v_high", 3.0, 20.0), Param("decel", 0.3, 3.0), Param("accel", 0.3, 2.5),
@@ -260,7 +270,15 @@ FAMILIES: dict[str, Family] = {f.name: f for f in (
            (Param("v0", 0.0, 30.0), Param("gap0", 0.5, 150.0, log=True), Param("dv_lead", -5.0, 5.0),
             Param("t_cruise", 0.0, 20.0), Param("end_frac", 0.0, 1.0), Param("decel", 0.5, 4.0)),
            _initial_gap),
+    Family("pull_away", "the follower at 0-3 m/s, 3-100 m behind (log-uniform) a leader at 0-5 m/s that after"
+           " 0-10 s pulls away at 0.3-3 m/s^2 to 5-30 m/s", 60.0,
+           (Param("v0", 0.0, 3.0), Param("gap0", 3.0, 100.0, log=True), Param("v_lead0", 0.0, 5.0),
+            Param("t_start", 0.0, 10.0), Param("up", 0.3, A_LEAD_MAX), Param("v_high", 5.0, 30.0)),
+           _pull_away),
 )}
+# the stress suite's 8 families (12,000 scenarios at its default 1,500 each); ``pull_away`` (issue 15's
+# probe) runs with ``families=[pull_away]`` and in the validation scenarios (training.Validator)
+SUITE_FAMILIES: tuple[str, ...] = tuple(n for n in FAMILIES if n != "pull_away")
 
 
 def check_families(names) -> list[str]:

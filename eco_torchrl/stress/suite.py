@@ -20,7 +20,7 @@ from ..data import EventSet
 from ..physics import IDMParams, ttc
 from ..physics.avoidability import classify_collisions
 from ..physics.metrics import step_masks
-from .scenarios import FAMILIES, build_events, sample
+from .scenarios import FAMILIES, SUITE_FAMILIES, build_events, sample
 
 DEFINITIONS = {
     "collision": "an event whose simulated gap went below 0 (the episode ends there)",
@@ -35,6 +35,12 @@ DEFINITIONS = {
     "shield_active_frac": "share of steps on which the safety filter lowered the command (null: no safety layer)",
     "emergency_brake_frac": "share of steps braked below env.a_min by the filter (null: no safety layer)",
     "fuel_per_km_ml": "VT-Micro fuel over the follower's distance, all steps of the family (mL/km)",
+    "stall_frac": ("share of the recorded states that are stall states: follower below 0.5 m/s while the leader "
+                   "moves (>= 1 m/s) and the gap exceeds the safety rule's by more than 10 m (physics/metrics.py)"),
+    "stalled_scenarios": ("scenarios with a stall lasting at least 5 s: a car that stops in a free lane; never "
+                          "unavoidable, every one counts against the model like an avoidable collision"),
+    "stall_longest_s": "the longest single stall (s)",
+    "distance_gap_vs_leader_pct": "100 (follower distance / leader distance - 1): the distance lost to the leader",
 }
 
 
@@ -45,7 +51,7 @@ class FalsifyConfig:
     generations: int = 8
     popsize: int = 64  # scenarios per generation, run as one env batch
     sigma: float = 0.3  # CMA-ES initial step size in the unit cube
-    families: list = field(default_factory=lambda: list(FAMILIES))
+    families: list = field(default_factory=lambda: list(SUITE_FAMILIES))
     worst: int = 5  # worst cases written per family
 
 
@@ -55,7 +61,7 @@ class StressConfig(Simulation):
     checkpoint: Optional[str] = None
     mode: str = "run"  # run | falsify
     n_per_family: int = 1500
-    families: list = field(default_factory=lambda: list(FAMILIES))
+    families: list = field(default_factory=lambda: list(SUITE_FAMILIES))
     threads: int = 1
     out: Optional[str] = None  # run dir; default outputs/stress/<time>
     falsify: FalsifyConfig = field(default_factory=FalsifyConfig)
@@ -124,11 +130,17 @@ def summarise(traj: dict, es: EventSet, env_cfg) -> tuple[dict, dict]:
         "shield_active_frac": frac("shield_active"), "emergency_brake_frac": frac("emergency_brake"),
         "fuel_per_km_ml": m["fuel_per_km_ml"], "fuel_mean": m["fuel_mean"], "distance_km": m["distance_km"],
         "headway_median": m["headway_median"],
+        "stall_frac": m["stall_frac"], "stalled_scenarios": m["stalled_events"], "stall_longest_s": m["stall_longest_s"],
+        "distance_gap_vs_leader_pct": m["distance_gap_vs_leader_pct"],
+        "distance_lead_km": m["distance_lead_km"],
     }
     av = cls["avoidable"].nonzero().squeeze(-1).tolist()
     entry["avoidable_examples"] = [
         {"scenario": es.names[i], "step": int(cls["step"][i]), "t0": int(cls["t0"][i]),
          "brake_gap_min": float(cls["brake_gap_min"][i])} for i in av[:5]]
+    stalled = m["_per_event"]["stalled"].nonzero().squeeze(-1).tolist()
+    entry["stalled_examples"] = [es.names[i] for i in stalled[:5]]
+    cls["stalled"] = m["_per_event"]["stalled"]
     return entry, cls
 
 
@@ -154,7 +166,9 @@ def _fmt(x, nd=2):
 TABLE = [("scenarios", "scenarios", 0), ("collisions", "collisions", 0), ("avoidable_collisions", "avoidable", 0),
          ("collisions_at_cut_in", "at the cut-in step", 0),
          ("gap_min", "gap min (m)", 2), ("ttc_min", "TTC min (s)", 2), ("shield_active_frac", "shield active", 4),
-         ("emergency_brake_frac", "emergency brake", 4), ("fuel_per_km_ml", "fuel (mL/km)", 1)]
+         ("emergency_brake_frac", "emergency brake", 4), ("fuel_per_km_ml", "fuel (mL/km)", 1),
+         ("stalled_scenarios", "stalled", 0), ("stall_frac", "stall share", 4),
+         ("distance_gap_vs_leader_pct", "distance vs leader (%)", 2)]
 
 
 def markdown_table(result: dict) -> str:
@@ -169,12 +183,18 @@ def markdown_table(result: dict) -> str:
 
 def totals(fams: dict) -> dict:
     t = {k: sum(f[k] for f in fams.values()) for k in ("scenarios", "collisions", "avoidable_collisions",
-                                                        "unavoidable_collisions", "collisions_at_cut_in", "steps")}
+                                                        "unavoidable_collisions", "collisions_at_cut_in", "steps",
+                                                        "stalled_scenarios")}
+    t["stall_frac"] = sum(f["stall_frac"] * f["steps"] for f in fams.values()) / max(1, t["steps"])
+    t["stall_longest_s"] = max((f["stall_longest_s"] for f in fams.values()), default=0.0)
+    lead = sum(f["distance_lead_km"] for f in fams.values())
     t["gap_min"] = min((f["gap_min"] for f in fams.values()), default=math.inf)
     t["ttc_min"] = min((f["ttc_min"] for f in fams.values()), default=math.inf)
     dist = sum(f["distance_km"] for f in fams.values())
     fuel_ml = sum(f["fuel_per_km_ml"] * f["distance_km"] for f in fams.values() if f["distance_km"] > 0)
     t["fuel_per_km_ml"] = fuel_ml / dist if dist > 0 else math.nan
+    t["distance_km"], t["distance_lead_km"] = dist, lead
+    t["distance_gap_vs_leader_pct"] = 100.0 * (dist / lead - 1.0) if lead > 0 else math.nan
     for k in ("shield_active_frac", "emergency_brake_frac"):
         vals = [(f[k], f["steps"] - f["scenarios"]) for f in fams.values()]
         t[k] = (None if any(v is None for v, _ in vals)
@@ -222,7 +242,8 @@ def run_suite(cfg, policy: Policy, safety, out: Path, log=print) -> dict:
         coll_names += [es.names[i] for i in av]
         dt = time.perf_counter() - t0
         log(f"[stress] {name:12s} {len(es):6d} scenarios: {entry['collisions']:5d} collisions "
-            f"({entry['avoidable_collisions']} avoidable), gap min {entry['gap_min']:.2f} m, "
+            f"({entry['avoidable_collisions']} avoidable), {entry['stalled_scenarios']} stalled, "
+            f"gap min {entry['gap_min']:.2f} m, "
             f"{entry['fuel_per_km_ml']:.1f} mL/km  [{dt:.1f} s, {entry['steps'] / dt:,.0f} vehicle-steps/s]")
     result["complete"] = True
     write_result(out, result)
@@ -230,6 +251,10 @@ def run_suite(cfg, policy: Policy, safety, out: Path, log=print) -> dict:
     if coll_arrays:
         save_events(out / "avoidable_collisions.npz", coll_arrays, coll_names)
     dt = time.perf_counter() - t_all
+    t = result["total"]
+    log(f"[stress] total: {t['collisions']} collisions ({t['avoidable_collisions']} avoidable), "
+        f"{t['stalled_scenarios']} stalled scenarios (stall share {t['stall_frac']:.4f}), "
+        f"{t['fuel_per_km_ml']:.1f} mL/km, distance vs leader {t['distance_gap_vs_leader_pct']:+.2f} %")
     log(f"[stress] {result['total']['scenarios']} scenarios in {dt:.1f} s "
         f"({result['total']['scenarios'] / dt:,.0f} scenarios/s)")
     return result

@@ -213,8 +213,8 @@ def cosimulate(es: EventSet, env_cfg, idm: IDMParams, step_method: str = "ballis
     ``lead_speed_err`` [N, T] (realised - recorded leader speed).
 
     ``controller=None``: SUMO's IDM drives the follower (accel = (v' - v)/dt as SUMO realised it).
-    Else the follower gets setSpeed(max(v + a dt, ``v_floor``)) with a = controller(state) (the
-    commanded acceleration is recorded, as the env records its action).  As in the env, an event
+    Else the follower gets setSpeed(max(v + a dt, ``v_floor``)) with a = controller(state); ``accel`` is
+    the realised (v' - v)/dt, as the env records it, and ``accel_cmd`` the command.  As in the env, an event
     ends at its last recorded step or at a collision (gap < 0)."""
     if es.has_lead_jumps:
         raise SumoError("events with lead jumps (cut-ins/cut-outs) are not supported in SUMO co-simulation")
@@ -223,7 +223,7 @@ def cosimulate(es: EventSet, env_cfg, idm: IDMParams, step_method: str = "ballis
     length = es.length.clone()
     v_lead = es.td["v_lead"].double()
     v_lead_rows = v_lead.tolist()  # python floats: indexing a tensor per vehicle and step is slow
-    out = {k: torch.zeros(N, T, dtype=torch.float64) for k in ("v", "gap", "rel", "accel", "lead_speed_err")}
+    out = {k: torch.zeros(N, T, dtype=torch.float64) for k in ("v", "gap", "rel", "accel", "accel_cmd", "lead_speed_err")}
     out_len = torch.ones(N, dtype=torch.long)
     with tempfile.TemporaryDirectory(prefix="eco_sumo_") as tmp:
         net, routes = write_scenario(Path(tmp), es, follower_vtype(idm, env_cfg, emergency_decel), road_length)
@@ -271,8 +271,11 @@ def cosimulate(es: EventSet, env_cfg, idm: IDMParams, step_method: str = "ballis
                     S.vehicle.setSpeed(ids[i][0], v_lead_rows[i][t + 1])
                 S.simulationStep()
                 v_n, gap_n, vl_n = read(active)
-                a = a_cmd if controller is not None else (v_n - v) / dt
-                out["accel"][idx, t] = a
+                if controller is not None:
+                    out["accel_cmd"][idx, t] = a_cmd
+                    if "emergency_brake" in out:  # what the car did: realised below a_min
+                        out["emergency_brake"][idx, t] = (v_n - v) / dt < float(env_cfg.a_min) - 1e-6
+                out["accel"][idx, t] = (v_n - v) / dt
                 out["v"][idx, t + 1], out["gap"][idx, t + 1], out["rel"][idx, t + 1] = v_n, gap_n, vl_n - v_n
                 out["lead_speed_err"][idx, t + 1] = vl_n - v_lead[idx, t + 1]
                 out_len[idx] = t + 2
