@@ -218,3 +218,41 @@ def test_evaluate_fuel_models_table(sumo, tmp_path):
     assert idm["fuel_models"]["vt_micro"]["fuel_total_g"] == pytest.approx(idm["fuel_total_l"] * PETROL_DENSITY_G_PER_L)
     assert idm["fuel_models"]["vt_micro"]["saving_vs_human_pct"] == pytest.approx(idm["fuel_saving_vs_human_pct"])
     assert "HBEFA4 PC_petrol_Euro-4" in (tmp_path / "table.md").read_text()
+
+
+@pytest.mark.parametrize("with_sumo", [False, True])
+def test_no_fuel_model_reads_a_command_that_did_not_happen(with_sumo, request):
+    """A follower held at a standstill behind the filter burns the same under every fuel model whether
+    it is told to brake at -2 m/s^2 or to hold (a = 0): the models read the realised acceleration
+    (0), never the command. (HBEFA4 and the PHEMlight models burn nothing while decelerating, so a
+    command read as motion would look like an 88 % saving.)"""
+    import numpy as np
+    from tensordict.nn import TensorDictModule
+
+    from eco_torchrl.config import compose
+    from eco_torchrl.data import from_arrays
+    from eco_torchrl.env.safety import safety_params
+    from eco_torchrl.evaluation import env_trajectories
+    from eco_torchrl.fuel_report import per_event_fuel_g
+
+    if with_sumo:
+        request.getfixturevalue("sumo")
+    names = ["vt_micro", "hbefa3", "hbefa4", "phemlight", "phemlight5"] if with_sumo else ["vt_micro"]
+    cfg = compose("evaluate", [])
+    T = 40
+    ev = np.stack([np.full(T, 30.0), np.zeros(T), np.zeros(T), np.zeros(T)], 1)  # at rest, 30 m behind a stopped car
+    es = from_arrays([ev], ["standing"], "unit")
+
+    def told(a):
+        return TensorDictModule(lambda obs: torch.full_like(obs[..., :1], a), in_keys=["observation"],
+                                out_keys=["action"])
+
+    safety = safety_params(cfg.safety)
+    brake = env_trajectories(es, told(-2.0), cfg.env, cfg.reward, safety=safety)
+    hold = env_trajectories(es, told(0.0), cfg.env, cfg.reward, safety=safety)
+    assert torch.all(brake["accel_cmd"][0, : T - 1] == -2.0) and torch.all(brake["v"] == 0)
+    fb, _ = per_event_fuel_g({"brake": brake}, names, cfg.env, progress=False)
+    fh, _ = per_event_fuel_g({"hold": hold}, names, cfg.env, progress=False)
+    for n in names:
+        assert float(fh["hold"][n][0]) > 0, n  # idling burns fuel under every model
+        assert float(fb["brake"][n][0]) == pytest.approx(float(fh["hold"][n][0]), rel=1e-9), n

@@ -41,6 +41,8 @@ DEFINITIONS = {
                           "unavoidable, every one counts against the model like an avoidable collision"),
     "stall_longest_s": "the longest single stall (s)",
     "distance_gap_vs_leader_pct": "100 (follower distance / leader distance - 1): the distance lost to the leader",
+    "pull_away_probe": ("the model's own command (no filter, deterministic) at fixed states behind a leader that "
+                        "drives away (v m/s, gap m, rel m/s): it should accelerate"),
 }
 
 
@@ -96,6 +98,32 @@ class Policy:
         c = OmegaConf.create(OmegaConf.to_container(env_cfg, resolve=True))
         c.eval_batch = len(es)
         return model_trajectories(self.name, es, c, reward_cfg, self.idm, safety=safety, policy=self.policy)
+
+
+    @torch.no_grad()
+    def command(self, states: torch.Tensor) -> torch.Tensor:
+        """The model's own command (no safety filter) at raw states [K, 3] = (v, gap, rel), deterministic."""
+        from tensordict import TensorDict
+        from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+        from ..env import idm_policy
+
+        module = self.policy if self.policy is not None else idm_policy(self.idm or IDMParams())
+        td = TensorDict({"observation": states.float(), "state": states.float()}, [states.shape[0]])
+        with set_exploration_type(ExplorationType.DETERMINISTIC):
+            return module(td).get("action").reshape(-1)
+
+
+# the pull-away probe: (v, gap, rel) states behind a leader that drives away; a follower that does not
+# accelerate here stalls (issue 15: the default policy of that release braked in the first three)
+PROBE_STATES = ((0.0, 60.0, 15.0), (10.0, 60.0, 5.0), (20.0, 150.0, 5.0), (0.0, 20.0, 5.0), (0.0, 200.0, 25.0),
+                (5.0, 100.0, 0.0))
+
+
+def probe(policy: Policy) -> list[dict]:
+    """The model's command at each of ``PROBE_STATES``."""
+    a = policy.command(torch.tensor(PROBE_STATES, dtype=torch.float32))
+    return [{"v": v, "gap": g, "rel": r, "accel": float(x)} for (v, g, r), x in zip(PROBE_STATES, a.tolist())]
 
 
 # ------------------------------------------------------------------ per-family summary
@@ -221,6 +249,9 @@ def run_suite(cfg, policy: Policy, safety, out: Path, log=print) -> dict:
     """Every configured family, ``cfg.n_per_family`` random scenarios each, one env batch per family.
     ``stress.json`` is rewritten after each family (``complete`` false until the last)."""
     result = header(cfg, policy, safety)
+    result["pull_away_probe"] = probe(policy)
+    log("[stress] pull-away probe, command (m/s^2) at (v m/s, gap m, rel m/s): "
+        + ", ".join(f"({p['v']:g}, {p['gap']:g}, {p['rel']:g}) {p['accel']:+.2f}" for p in result["pull_away_probe"]))
     result["families"] = {}
     coll_arrays, coll_names = [], []
     t_all = time.perf_counter()
