@@ -125,9 +125,10 @@ class ValStressConfig:
     """Validation scenarios from the stress generators (training.Validator), seeded apart from the
     stress suite's evaluation seeds (0, 1, 2, ...): each validation also drives ``n_per_family``
     scenarios of every family and counts stalled scenarios and avoidable collisions, each of which
-    costs ``penalty`` in the selection score.  0 scenarios: off (NGSIM validation events only)."""
+    costs ``penalty`` in the selection score.  ``n_per_family=0``: off (the NGSIM validation events only).
+    ``seed``: never one of the stress suite's evaluation seeds (``python -m eco_torchrl.stress seed=...``)."""
 
-    n_per_family: int = 0
+    n_per_family: int = 16  # 9 families x 16 = 144 scenarios (default chosen in issue 15; 0: off)
     seed: int = 1000
     families: list = field(default_factory=lambda: list(STRESS_FAMILIES))
     penalty: float = 100.0
@@ -327,7 +328,7 @@ add_checks("reward",
            number("fuel_scale", gt=0), number("jerk_scale", gt=0),
            number("w_far", ge=0), number("far_gap0", ge=0), number("far_scale", gt=0),
            rule("w_far", lambda v, n: not v or math.isfinite(float(n.get("headway_max"))),
-                "reward.w_far > 0 needs a finite reward.headway_max (the catch-up term measures the gap beyond it)"))
+                "reward.w_far > 0 needs a finite reward.headway_max (the catch-up term measures the gap beyond it): with headway_max=.inf set reward.w_far=0"))
 add_checks("env",
            number("dt", gt=0), number("a_max"), number("a_min", lt="a_max"), number("a_emergency", le="a_min"),
            number("v_min", ge=0), number("fuel_a_max"), number("fuel_a_min", lt="fuel_a_max"),

@@ -236,7 +236,7 @@ def test_reward_without_far_weight_is_unchanged():
     from eco_torchrl.physics.reward import RewardParams, reward
 
     x = torch.tensor([2.0, 5.0])
-    p0, p1 = RewardParams(), RewardParams(w_far=1.0)
+    p0, p1 = RewardParams(w_far=0.0), RewardParams(w_far=1.0)
     args = (x, torch.tensor([1.5, 9.0]), x, x, torch.tensor([False, False]))
     gap, v = torch.tensor([15.0, 200.0]), torch.tensor([10.0, 2.0])
     assert torch.equal(reward(*args, p0), reward(*args, p0, gap=gap, v=v))

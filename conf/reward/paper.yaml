@@ -14,6 +14,6 @@ fuel_scale: 1.0         # F_fuel = -VT-Micro fuel rate [mL/s] / fuel_scale
 jerk_scale: 3600.0      # F_jerk = -jerk^2 / 3600
 collision_penalty: 100.0
 fuel_model: vt_micro      # fuel model of F_fuel: vt_micro | phemlight5 (SUMO's data; its rate is rescaled to VT-Micro's human mean)
-w_far: 0.0              # catch-up term: w_far * -log(1 + [gap - far_gap0 - headway_max*v]_+ / far_scale) (0: off)
+w_far: 0.0              # no catch-up term in the paper (eco_torchrl: w_far * -log(1 + [gap - far_gap0 - headway_max*v]_+ / far_scale))
 far_gap0: 10.0          # m, standstill allowance of the catch-up term
 far_scale: 50.0         # m

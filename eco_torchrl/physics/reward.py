@@ -36,8 +36,9 @@ class RewardParams:
     jerk_scale: float = 3600.0  # F_jerk = -jerk^2 / jerk_scale
     collision_penalty: float = 100.0
     # the catch-up term (indicators.f_far): w_far x -log(1 + [gap - far_gap0 - headway_max v]_+ / far_scale),
-    # a reason to close a gap beyond the headway band (0: off, the flat -1 beyond headway_max only)
-    w_far: float = 0.0
+    # a reason to close a gap beyond the headway band (0: off, the flat -1 beyond headway_max only; the
+    # default 2 was chosen on the validation events and validation stress scenarios: README, issue 15)
+    w_far: float = 2.0
     far_gap0: float = 10.0  # m: standstill allowance (a car queued behind a stopped leader pays nothing)
     far_scale: float = 50.0  # m
     # the fuel model of F_fuel (physics/fuel_models.py: vt_micro | phemlight5); its rate is divided
@@ -52,7 +53,8 @@ class RewardParams:
         if p.headway_max <= 0:
             raise ValueError(f"reward.headway_max must be > 0 (use .inf to disable), got {p.headway_max}")
         if p.w_far and not math.isfinite(p.headway_max):
-            raise ValueError("reward.w_far needs a finite reward.headway_max (the far term measures the gap beyond it)")
+            raise ValueError("reward.w_far > 0 needs a finite reward.headway_max (the catch-up term measures the gap "
+                             "beyond it): with headway_max=.inf set reward.w_far=0")
         if p.far_scale <= 0 or p.far_gap0 < 0:
             raise ValueError(f"reward.far_scale must be > 0 and reward.far_gap0 >= 0, got {p.far_scale}, {p.far_gap0}")
         if p.headway_sigma <= 0 or p.fuel_scale <= 0 or p.jerk_scale <= 0 or p.ttc_threshold <= 0:
