@@ -20,7 +20,7 @@ from torch import nn
 from torch.optim.swa_utils import AveragedModel
 from torchrl.collectors import Collector
 from torchrl.data import Bounded, LazyTensorStorage, TensorDictReplayBuffer
-from torchrl.envs import Compose, InitTracker, ObservationNorm, RewardSum, StepCounter, TransformedEnv
+from torchrl.envs import Compose, InitTracker, ObservationNorm, RewardSum, StepCounter, Transform, TransformedEnv
 from torchrl.modules import (MLP, AdditiveGaussianModule, OrnsteinUhlenbeckProcessModule, ProbabilisticActor,
                              TanhModule, TanhNormal, ValueOperator)
 from torchrl.objectives import DDPGLoss, SACLoss, TD3Loss, ValueEstimators
@@ -52,12 +52,46 @@ def obs_norm(loc: torch.Tensor, scale: torch.Tensor) -> ObservationNorm:
     return ObservationNorm(loc=loc.clone(), scale=scale.clone(), in_keys=[OBS_KEY], standard_normal=True)
 
 
+def observe(obs: torch.Tensor, gap_max: float) -> torch.Tensor:
+    """What the actor and critic see of a raw observation [..., 3] = (v, gap, rel): the gap capped at
+    ``gap_max`` (``agent.obs_gap_max``: a range-limited gap sensor; inf: unchanged). The one home of
+    this rule: ``GapRange`` applies it in the training env and in every exported policy."""
+    if gap_max == math.inf:
+        return obs
+    return torch.cat([obs[..., :1], obs[..., 1:2].clamp_max(gap_max), obs[..., 2:]], -1)
+
+
+class GapRange(Transform):
+    """``observe`` as a TorchRL transform on ``observation`` (before the normalisation): in the training
+    env, and first in the exported policy (``make_policy``), so that a checkpoint carries its own range.
+    The env's ``state`` (what the safety filter reads), the reward and every metric keep the true gap."""
+
+    def __init__(self, gap_max: float, in_keys=(OBS_KEY,)):
+        super().__init__(in_keys=list(in_keys), out_keys=list(in_keys))
+        self.gap_max = float(gap_max)
+
+    def _apply_transform(self, obs: torch.Tensor) -> torch.Tensor:
+        return observe(obs, self.gap_max)
+
+    def _reset(self, tensordict, tensordict_reset):
+        return self._call(tensordict_reset)
+
+
+def obs_transforms(agent_cfg, loc, scale) -> list[Transform]:
+    """The observation pipeline of the learned policy: the gap range, then the normalisation."""
+    out = []
+    gap_max = float(agent_cfg.get("obs_gap_max", math.inf))  # checkpoints from before issue 15: no range
+    if gap_max < math.inf:
+        out.append(GapRange(gap_max))
+    if agent_cfg.obs_norm and loc is not None:
+        out.append(obs_norm(loc, scale))
+    return out
+
+
 def make_train_env(es: EventSet, cfg, loc, scale, seed: int, shielded: bool) -> TransformedEnv:
     base = CarFollowingEnv(es, cfg.reward, cfg.env, batch_size=cfg.env.num_envs, mode="train", seed=seed,
                            shielded=shielded)
-    transforms = [InitTracker(), StepCounter(), RewardSum()]
-    if cfg.agent.obs_norm:
-        transforms.append(obs_norm(loc, scale))
+    transforms = [InitTracker(), StepCounter(), RewardSum(), *obs_transforms(cfg.agent, loc, scale)]
     return TransformedEnv(base, Compose(*transforms))
 
 
@@ -401,8 +435,8 @@ def make_collect_policy(agent: Agent, action_spec, safety, env_cfg):
     return shield(warm, safety, env_cfg), warm
 
 
-def make_policy(actor, loc=None, scale=None) -> TensorDictModuleBase:
-    """The exported policy: raw observation -> action (the training env's normalisation, then the actor)."""
-    if loc is None:
-        return actor
-    return TensorDictSequential(obs_norm(loc, scale), actor)
+def make_policy(actor, loc=None, scale=None, gap_max: float = math.inf) -> TensorDictModuleBase:
+    """The exported policy: raw observation -> action (the training env's observation pipeline, the gap
+    range and the normalisation, then the actor)."""
+    pre = ([GapRange(gap_max)] if gap_max < math.inf else []) + ([obs_norm(loc, scale)] if loc is not None else [])
+    return TensorDictSequential(*pre, actor) if pre else actor

@@ -71,6 +71,10 @@ class AgentConfig:
     ou_corr_time: float = 66.6  # s: correlation time of the OU noise
     anneal_frac: float = 0.6  # of the frame budget
     obs_norm: bool = True
+    # m: the gap the actor and critic observe is capped here (a range-limited gap sensor, builders.GapRange):
+    # beyond it every gap looks the same, so the policy never extrapolates in gap (the training events never
+    # exceed 88 m). The safety filter, the reward and every metric keep the true gap. .inf: no cap.
+    obs_gap_max: float = 100.0
     grad_clip: float = 10.0
     export_actor: str = "swa"  # online | target | swa: the actor validated, selected and saved as the policy
     swa_start: float = 0.5  # swa: average the actor from this fraction of the frame budget on
@@ -377,7 +381,7 @@ add_checks("agent",
            number("frames_per_batch", ge=1, integer=True), number("updates_per_batch", ge=1, integer=True),
            number("warmup_frames", ge=0, integer=True), one_of("noise", "ou", "gaussian"),
            number("sigma_init", gt=0), number("sigma_end", ge=0, le="sigma_init"), number("anneal_frac", ge=0, le=1),
-           flag("obs_norm"), number("grad_clip", ge=0), one_of("algo", "ddpg", "td3", "sac"),
+           flag("obs_norm"), number("obs_gap_max", gt=0, finite=False), number("grad_clip", ge=0), one_of("algo", "ddpg", "td3", "sac"),
            one_of("lr_schedule", "constant", "linear", "cosine"), number("lr_end", ge=0, le=1),
            number("ou_corr_time", gt=0), flag("compile"), one_of("export_actor", "online", "target", "swa"),
            number("swa_start", ge=0, le=1), number("swa_every", ge=1, integer=True),

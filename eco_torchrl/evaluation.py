@@ -231,8 +231,9 @@ def evaluate_policy(policy, es: EventSet, env_cfg, reward_cfg=None, safety=None)
 
 def load_policy(path: str | Path):
     """(policy, training config) from a checkpoint written by train.py (a run dir means its
-    best.pt): the policy is one TensorDict module, the training observation normalisation and the
-    actor (``builders.make_policy``). A bad file is a ``TrainingError`` naming it."""
+    best.pt): the policy is one TensorDict module, the training observation pipeline (the gap range of
+    ``agent.obs_gap_max``, none for checkpoints from before it, and the normalisation) and the actor
+    (``builders.make_policy``). A bad file is a ``TrainingError`` naming it."""
     from omegaconf import OmegaConf
     from tensordict import TensorDict
 
@@ -255,4 +256,4 @@ def load_policy(path: str | Path):
         msg = str(e).strip().splitlines()[0] if str(e).strip() else ""
         raise TrainingError(f"{path}: not a policy checkpoint of eco_torchrl ({type(e).__name__}: {msg})") from None
     norm = (s["obs_loc"], s["obs_scale"]) if tcfg.agent.obs_norm else (None, None)
-    return make_policy(actor, *norm), tcfg
+    return make_policy(actor, *norm, gap_max=float(tcfg.agent.get("obs_gap_max", math.inf))), tcfg

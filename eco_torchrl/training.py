@@ -19,7 +19,7 @@ from omegaconf import DictConfig, OmegaConf
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from .builders import (REPLAY_KEYS, action_spec_of, anneal_exploration_, clip_grad_norms_, exploration_std, lr_factor, make_agent, make_buffer,
-                       make_collect_policy, make_collector, make_policy, make_train_env, obs_stats)
+                       make_collect_policy, make_collector, make_policy, make_train_env, obs_stats, observe)
 from .checkpoint import Checkpointer, TrainingError, check_buffer_dir, load_checkpoint  # noqa: F401 (re-exports)
 from .data import EventSet, Splits
 from .env.safety import safety_params
@@ -128,6 +128,7 @@ class Validator:
     def __init__(self, es: EventSet, cfg: DictConfig, safety, agent, loc, scale, gamma: float):
         self.es, self.cfg, self.safety, self.agent, self.gamma = es, cfg, safety, agent, gamma
         self.loc, self.scale = (loc, scale) if cfg.agent.obs_norm else (None, None)
+        self.gap_max = float(cfg.agent.get("obs_gap_max", math.inf))
         self.human = metrics_of(model_trajectories("human", es, cfg.env, cfg.reward), cfg.env)
         vs = cfg.get("val_stress")
         self.stress = StressValidation(vs, cfg.env, cfg.reward, safety) if vs is not None and vs.n_per_family else None
@@ -154,7 +155,7 @@ class Validator:
         return main
 
     def evaluate(self) -> dict:
-        policy = make_policy(self.agent.actor, self.loc, self.scale)
+        policy = make_policy(self.agent.actor, self.loc, self.scale, self.gap_max)
         traj = evaluate_policy(policy, self.es, self.cfg.env, self.cfg.reward, safety=self.safety)
         m = compare_to_reference({"human": self.human, "policy": metrics_of(traj, self.cfg.env)})["policy"]
         m["reward_per_step"] = reward_per_step(traj)
@@ -171,9 +172,10 @@ class Validator:
         from tensordict import TensorDict
 
         # the critic is trained on the applied command (the replay buffer's ``action``), not the realised one
-        v, gap, rel, a, r, L = (traj[k] for k in ("v", "gap", "rel", "accel_cmd", "reward", "length"))
+        v, gap, rel, r, L = (traj[k] for k in ("v", "gap", "rel", "reward", "length"))
+        a = traj["accel_cmd"] if "accel_cmd" in traj else traj["accel"]
         N, T = v.shape
-        obs = torch.stack([v, gap, rel], -1).float()
+        obs = observe(torch.stack([v, gap, rel], -1).float(), self.gap_max)  # what the critic was trained on
         if self.loc is not None:
             obs = (obs - self.loc) / self.scale
         q = self.q_values(obs.reshape(-1, obs.shape[-1]), a.reshape(-1, 1).float()).reshape(N, T)

@@ -20,6 +20,8 @@ ou_corr_time: 66.6        # s; the OU noise starts at 0 each episode, so within 
                           # only ~0.5-0.8 of sigma: train/noise_std logs the spread really added
 anneal_frac: 0.6          # of the frame budget
 obs_norm: true            # ObservationNorm with the training events' mean/std
+obs_gap_max: 100.0        # m: the observed gap is capped here (a range-limited sensor; the training events never
+                          # exceed 88 m, so the policy never extrapolates in gap; .inf: no cap)
 grad_clip: 10.0
 compile: true             # torch.compile the loss (eager fallback with a warning)
 export_actor: swa         # online | target | swa: the policy validated, selected and saved
