@@ -144,9 +144,8 @@ def group(rows: list[dict]) -> list[dict]:
     for s, rs in by.items():
         g = {"setting": s, "n": len(rs)}
         for k, _ in KEYS + TRAIN_KEYS:
-            xs = [_num(r.get(k)) for r in rs]
-            if k in dict(TRAIN_KEYS):  # absent for baseline-only runs
-                xs = [x for x in xs if math.isfinite(x)] or [math.nan]
+            # absent for baseline-only runs (TRAIN_KEYS) and in runs from before a metric existed (stalls)
+            xs = [x for x in (_num(r.get(k)) for r in rs) if math.isfinite(x)] or [math.nan]
             g[f"{k}_mean"] = statistics.fmean(xs)
             g[f"{k}_std"] = statistics.stdev(xs) if len(xs) > 1 else 0.0
         out.append(g)
@@ -159,8 +158,12 @@ def render(rows: list[dict], model: str) -> str:
     for r in rows:
         out.append(f"| {Path(r['run']).name} | {r['overrides']} | " + " | ".join(f"{_num(r.get(k)):.3f}" for k, _ in KEYS) + " |")
     if len(rows) > 1:
+        def stat(fn, k):  # over the runs that have the metric (runs from before it existed lack it)
+            xs = [x for x in (_num(r.get(k)) for r in rows) if math.isfinite(x)]
+            return fn(xs) if len(xs) > (1 if fn is statistics.stdev else 0) else math.nan
+
         for name, fn in (("mean", statistics.mean), ("std", statistics.stdev), ("min", min), ("max", max)):
-            out.append(f"| **{name}** | | " + " | ".join(f"{fn([_num(r.get(k)) for r in rows]):.3f}" for k, _ in KEYS) + " |")
+            out.append(f"| **{name}** | | " + " | ".join(f"{stat(fn, k):.3f}" for k, _ in KEYS) + " |")
     return "\n".join(out) + "\n"
 
 
