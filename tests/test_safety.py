@@ -143,7 +143,7 @@ def test_safety_none_reproduces_the_golden_training_run(tmp_path):
     the safety layer (commit acfcb96); it was regenerated (tests/golden/make_golden.py) when the
     synthetic set and then the training engine's numerics (fused Adam, batched sampling) changed, and
     when the env began to record and reward the realised acceleration and the default reward gained
-    the catch-up term w_far = 2 (issue 15)."""
+    the catch-up term w_far = 2 and the observed-gap range agent.obs_gap_max = 100 m (issue 15)."""
     gold = json.loads((ROOT / "tests" / "golden" / "train_fast_seed0.json").read_text())
     args = gold["command"].split()[2:]
     p = subprocess.run([sys.executable, "train.py", *args, "safety=none", f"hydra.run.dir={tmp_path}"], cwd=ROOT,
