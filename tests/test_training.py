@@ -263,3 +263,28 @@ def test_validation_stress_scenarios_are_in_every_validation_row(tmp_path):
     assert rows and all("stress_stalled" in r and "stalled_events" in r for r in rows)
     fams = rows[0]["stress_stalled_by_family"]
     assert sum(fams.values()) == rows[0]["stress_stalled"] and "pull_away" in fams
+
+
+def test_checkpoint_carries_its_gap_range(run, tmp_path):
+    """The exported policy caps the observed gap at the checkpoint's agent.obs_gap_max (the critic and
+    actor were trained so); a checkpoint from before the key loads without a cap."""
+    from tensordict import TensorDict
+
+    from eco_torchrl.builders import GapRange, observe
+    from eco_torchrl.evaluation import load_policy
+
+    d, _ = run
+    policy, tcfg = load_policy(d)
+    assert float(tcfg.agent.obs_gap_max) == 100.0
+    assert isinstance(policy.module[0], GapRange) and policy.module[0].gap_max == 100.0
+    x = torch.tensor([[5.0, 150.0, 3.0], [5.0, 100.0, 3.0], [5.0, 40.0, 3.0]])
+    assert torch.equal(observe(x, 100.0), torch.tensor([[5.0, 100.0, 3.0], [5.0, 100.0, 3.0], [5.0, 40.0, 3.0]]))
+    a = policy(TensorDict({"observation": x}, [3])).get("action")
+    assert a[0] == a[1] and a[1] != a[2]  # beyond the range every gap looks the same
+    s = torch.load(d / "best.pt", weights_only=True)
+    del s["config"]["agent"]["obs_gap_max"]
+    torch.save(s, tmp_path / "old.pt")
+    old, _ = load_policy(tmp_path / "old.pt")
+    assert not any(isinstance(m, GapRange) for m in old.module)
+    b = old(TensorDict({"observation": x}, [3])).get("action")
+    assert b[0] != b[1]
