@@ -77,21 +77,23 @@ class GapRange(Transform):
         return self._call(tensordict_reset)
 
 
-def obs_transforms(agent_cfg, loc, scale) -> list[Transform]:
-    """The observation pipeline of the learned policy: the gap range, then the normalisation."""
-    out = []
-    gap_max = float(agent_cfg.get("obs_gap_max", math.inf))  # checkpoints from before issue 15: no range
-    if gap_max < math.inf:
-        out.append(GapRange(gap_max))
-    if agent_cfg.obs_norm and loc is not None:
-        out.append(obs_norm(loc, scale))
-    return out
+def gap_range_of(agent_cfg) -> float:
+    """``agent.obs_gap_max`` (inf for checkpoints from before it existed: no range)."""
+    return float(agent_cfg.get("obs_gap_max", math.inf))
+
+
+def obs_transforms(gap_max: float = math.inf, loc=None, scale=None) -> list[Transform]:
+    """The observation pipeline of the learned policy, in the training env and in the exported policy:
+    the gap range (when finite), then the normalisation (when ``loc`` is given)."""
+    return (([GapRange(gap_max)] if gap_max < math.inf else [])
+            + ([obs_norm(loc, scale)] if loc is not None else []))
 
 
 def make_train_env(es: EventSet, cfg, loc, scale, seed: int, shielded: bool) -> TransformedEnv:
     base = CarFollowingEnv(es, cfg.reward, cfg.env, batch_size=cfg.env.num_envs, mode="train", seed=seed,
                            shielded=shielded)
-    transforms = [InitTracker(), StepCounter(), RewardSum(), *obs_transforms(cfg.agent, loc, scale)]
+    norm = (loc, scale) if cfg.agent.obs_norm else (None, None)
+    transforms = [InitTracker(), StepCounter(), RewardSum(), *obs_transforms(gap_range_of(cfg.agent), *norm)]
     return TransformedEnv(base, Compose(*transforms))
 
 
@@ -438,5 +440,5 @@ def make_collect_policy(agent: Agent, action_spec, safety, env_cfg):
 def make_policy(actor, loc=None, scale=None, gap_max: float = math.inf) -> TensorDictModuleBase:
     """The exported policy: raw observation -> action (the training env's observation pipeline, the gap
     range and the normalisation, then the actor)."""
-    pre = ([GapRange(gap_max)] if gap_max < math.inf else []) + ([obs_norm(loc, scale)] if loc is not None else [])
+    pre = obs_transforms(gap_max, loc, scale)
     return TensorDictSequential(*pre, actor) if pre else actor

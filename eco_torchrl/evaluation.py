@@ -237,7 +237,7 @@ def load_policy(path: str | Path):
     from omegaconf import OmegaConf
     from tensordict import TensorDict
 
-    from .builders import action_spec_of, make_actor, make_policy
+    from .builders import action_spec_of, gap_range_of, make_actor, make_policy
     from .checkpoint import TrainingError, load_checkpoint
     from .env import CarFollowingEnv
 
@@ -256,4 +256,4 @@ def load_policy(path: str | Path):
         msg = str(e).strip().splitlines()[0] if str(e).strip() else ""
         raise TrainingError(f"{path}: not a policy checkpoint of eco_torchrl ({type(e).__name__}: {msg})") from None
     norm = (s["obs_loc"], s["obs_scale"]) if tcfg.agent.obs_norm else (None, None)
-    return make_policy(actor, *norm, gap_max=float(tcfg.agent.get("obs_gap_max", math.inf))), tcfg
+    return make_policy(actor, *norm, gap_max=gap_range_of(tcfg.agent)), tcfg

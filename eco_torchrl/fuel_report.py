@@ -29,7 +29,7 @@ import numpy as np
 import torch
 
 from .physics.fuel_models import FUEL_MODELS, FuelModelError, fuel_model
-from .physics.metrics import step_masks
+from .physics.metrics import event_distance, step_masks
 
 SUMO_DEFAULTS = ["hbefa3", "hbefa4", "phemlight", "phemlight5"]
 LABELS = {"vt_micro": "VT-Micro", "hbefa3": "HBEFA3 PC_G_EU4", "hbefa4": "HBEFA4 PC_petrol_Euro-4",
@@ -83,9 +83,8 @@ def _steps(traj, dt: float):
     """Flat (v_t, a_t) over the steps t = 0..L-2, the step mask, per-event distance (m), collided."""
     v, acc, gap = traj["v"].double(), traj["accel"].double(), traj["gap"].double()
     state_m, step_m, _ = step_masks(traj["length"], v.shape[1])
-    seg = (0.5 * dt * (v[:, :-1] + v[:, 1:])).masked_fill(~step_m[:, :-1], 0.0)
     collided = ((gap < 0) & state_m).any(dim=1)
-    return v, acc, step_m, seg.sum(1), collided
+    return v, acc, step_m, event_distance(v, traj["length"], dt), collided
 
 
 def per_event_fuel_g(trajs: dict[str, dict], names: list[str], env_cfg, progress: bool = True) -> tuple[dict, dict]:

@@ -19,7 +19,7 @@ from omegaconf import DictConfig, OmegaConf
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from .builders import (REPLAY_KEYS, action_spec_of, anneal_exploration_, clip_grad_norms_, exploration_std, lr_factor, make_agent, make_buffer,
-                       make_collect_policy, make_collector, make_policy, make_train_env, obs_stats, observe)
+                       gap_range_of, make_collect_policy, make_collector, make_policy, make_train_env, obs_stats, observe)
 from .checkpoint import Checkpointer, TrainingError, check_buffer_dir, load_checkpoint  # noqa: F401 (re-exports)
 from .data import EventSet, Splits
 from .env.safety import safety_params
@@ -128,7 +128,7 @@ class Validator:
     def __init__(self, es: EventSet, cfg: DictConfig, safety, agent, loc, scale, gamma: float):
         self.es, self.cfg, self.safety, self.agent, self.gamma = es, cfg, safety, agent, gamma
         self.loc, self.scale = (loc, scale) if cfg.agent.obs_norm else (None, None)
-        self.gap_max = float(cfg.agent.get("obs_gap_max", math.inf))
+        self.gap_max = gap_range_of(cfg.agent)
         self.human = metrics_of(model_trajectories("human", es, cfg.env, cfg.reward), cfg.env)
         vs = cfg.get("val_stress")
         self.stress = StressValidation(vs, cfg.env, cfg.reward, safety) if vs is not None and vs.n_per_family else None

@@ -210,9 +210,13 @@ def test_stall_states_and_stalled_events_by_hand():
     assert m["stall_frac"] == pytest.approx((T + 80) / (3 * T))
     short = stall_metrics(v[2:, :40], gap[2:, :40], rel[2:, :40], torch.tensor([40]))  # a 4 s stall
     assert 4.0 < STALL_MIN_S and short["stalled_events"] == 0 and short["stall_s"] == pytest.approx(4.0)
-    # distance vs the leader: the standing car loses all of it, the follower none
-    assert stall_metrics(v[1:2], gap[1:2], rel[1:2], torch.tensor([T]))["distance_gap_vs_leader_pct"] == pytest.approx(0.0)
-    assert stall_metrics(v[:1], gap[:1], rel[:1], torch.tensor([T]))["distance_gap_vs_leader_pct"] == pytest.approx(-100.0)
+    # distance vs the leader (a trajectory metric): the standing car loses all of it, the follower none
+    def vs_leader(i):
+        return trajectory_metrics(v[i:i + 1], gap[i:i + 1], rel[i:i + 1], torch.zeros(1, T, dtype=torch.float64),
+                                  torch.tensor([T]))["distance_gap_vs_leader_pct"]
+
+    assert vs_leader(1) == pytest.approx(0.0)
+    assert vs_leader(0) == pytest.approx(-100.0)
     del t
 
 

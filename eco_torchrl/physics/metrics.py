@@ -72,30 +72,27 @@ def stall_states(v: torch.Tensor, gap: torch.Tensor, rel: torch.Tensor, a_emerge
     return (v < STALL_SPEED) & (v_lead >= STALL_LEAD_SPEED) & (gap > need + margin)
 
 
+def event_distance(speed: torch.Tensor, length: torch.Tensor, dt: float = 0.1) -> torch.Tensor:
+    """[N] m: the trapezoid of each event's speeds [N, T] over its recorded states (the one home of the
+    distance rule: the follower's, the leader's, every fuel model's per km)."""
+    step_m = valid_mask(length - 1, speed.shape[-1])[..., :-1]
+    return (0.5 * dt * (speed[..., :-1] + speed[..., 1:])).masked_fill(~step_m, 0.0).sum(-1)
+
+
 def stall_metrics(v, gap, rel, length, dt: float = 0.1, a_emergency: float = -8.0, gap_update: str = "trapezoid",
                   min_s: float = STALL_MIN_S) -> dict:
     """Stalls of N padded trajectories: ``stall_frac`` (share of the recorded states), ``stall_s`` (total
-    time, s), ``stall_longest_s``, ``stalled_events`` (a stall of at least ``min_s``), and the distance
-    lost to the leader (``distance_gap_vs_leader_pct`` = 100 (follower distance / leader distance - 1),
-    pooled; ``distance_lost_to_leader_km``, ``distance_lead_km``).  ``_per_event``: ``stalled`` [N] bool."""
+    time, s), ``stall_longest_s`` and ``stalled_events`` (a stall of at least ``min_s``).
+    ``_per_event``: ``stalled`` [N] bool."""
     state_m = valid_mask(length, v.shape[-1])
     st = stall_states(v, gap, rel, a_emergency, dt, gap_update) & state_m
-    runs = run_lengths(st)
-    longest = runs.amax(-1) if runs.numel() else torch.zeros(v.shape[:-1], dtype=torch.long)
+    longest = run_lengths(st).amax(-1) if st.numel() else torch.zeros(v.shape[:-1], dtype=torch.long)
     stalled = longest.double() * dt >= min_s - 1e-9
-    step_m = valid_mask(length - 1, v.shape[-1])[..., :-1]
-    vl = v + rel
-    d_f = (0.5 * dt * (v[..., :-1] + v[..., 1:])).masked_fill(~step_m, 0.0).sum()
-    d_l = (0.5 * dt * (vl[..., :-1] + vl[..., 1:])).masked_fill(~step_m, 0.0).sum()
-    n_states = int(state_m.sum())
     return {
-        "stall_frac": float(st.sum()) / max(1, n_states),
+        "stall_frac": float(st.sum()) / max(1, int(state_m.sum())),
         "stall_s": float(st.sum()) * dt,
         "stall_longest_s": float(longest.max()) * dt if longest.numel() else 0.0,
         "stalled_events": int(stalled.sum()),
-        "distance_gap_vs_leader_pct": _pct(d_f, d_l),
-        "distance_lost_to_leader_km": float(d_l - d_f) / 1000.0,
-        "distance_lead_km": float(d_l) / 1000.0,
         "_per_event": {"stalled": stalled},
     }
 
@@ -138,9 +135,9 @@ def trajectory_metrics(
     jerk_prev = torch.zeros_like(accel)
     jerk_prev[:, 1:] = accel[:, :-1]
     jerk_abs = ((accel - jerk_prev).abs() / dt)[jerk_m]
-    seg = (0.5 * dt * (v[:, :-1] + v[:, 1:])).masked_fill_(~step_m[:, :-1], 0.0)
-    dist_ev = seg.sum(1)
+    dist_ev = event_distance(v, length, dt)
     dist = dist_ev.sum()
+    dist_lead = event_distance(v + rel, length, dt).sum()  # the leader's progress
     fuel_ev = fuel_full.sum(1) * dt
     fuel_total_ml = fuel.sum() * dt
     collided = ((gap < 0) & state_m).any(dim=1)
@@ -164,6 +161,10 @@ def trajectory_metrics(
         "gap_min": float(g.min()),
         "collisions": int(collided.sum()),
         "moving_frac": float(moving.double().mean()),
+        # the distance lost against the leader's progress: 100 (follower / leader distance - 1), pooled
+        "distance_gap_vs_leader_pct": _pct(dist, dist_lead),
+        "distance_lost_to_leader_km": float(dist_lead - dist) / 1000.0,
+        "distance_lead_km": float(dist_lead) / 1000.0,
         "_per_event": {"fuel_ml": fuel_ev, "distance_m": dist_ev, "collided": collided},
     }
     stalls = stall_metrics(v, gap, rel, length, dt, a_emergency, gap_update)
