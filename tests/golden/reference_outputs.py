@@ -1,0 +1,79 @@
+"""The README's commands, shortened, and the metrics.json each writes: the check that a restructuring
+changes no number (``tests/test_reference_outputs.py`` reruns them and compares every value).
+
+    python tests/golden/reference_outputs.py      # regenerate tests/golden/reference/*.json (say why in the commit)
+
+Each command runs in a fresh process, as a user runs it, on the embedded synthetic events. Values that
+name the temporary run dir are replaced by ``<run>``; wall times live in timing.json, never here.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+REFERENCE = Path(__file__).resolve().parent / "reference"
+FAST = ("data.n_events=80 episodes=40 eval_interval=20 agent.warmup_frames=1000 agent.frames_per_batch=320 "
+        "agent.updates_per_batch=8 agent.batch_size=64 env.num_envs=32 logger=none logger.progress=false threads=1 "
+        "agent.compile=false val_stress.n_per_family=4 fuel_models=[vt_micro,phemlight5]").split()
+
+# name -> (argv after the interpreter with {run} and {train} placeholders, the file it writes)
+COMMANDS: dict[str, tuple[list[str], str]] = {
+    "train": (["train.py", *FAST, "hydra.run.dir={run}"], "metrics.json"),
+    "evaluate_checkpoint": (["evaluate.py", "policy=checkpoint", "checkpoint={train}", "data.n_events=80",
+                             "fuel_models=[vt_micro,phemlight5]", "hydra.run.dir={run}"], "metrics.json"),
+    "evaluate_baselines": (["evaluate.py", "data.n_events=120", "data.split_seed=3", "fuel_models=[vt_micro]",
+                            "hydra.run.dir={run}"], "metrics.json"),
+    "stress_checkpoint": (["-m", "eco_torchrl.stress", "checkpoint={train}", "n_per_family=12", "out={run}"],
+                          "stress.json"),
+    "stress_idm": (["-m", "eco_torchrl.stress", "n_per_family=12", "families=[cut_in,pull_away,long]",
+                    "safety=none", "out={run}"], "stress.json"),
+}
+
+
+def _scrub(x, run_dirs: list[str]):
+    if isinstance(x, dict):
+        return {k: _scrub(v, run_dirs) for k, v in x.items()}
+    if isinstance(x, list):
+        return [_scrub(v, run_dirs) for v in x]
+    if isinstance(x, str):
+        for d in run_dirs:
+            x = x.replace(d, "<run>")
+        return x
+    return x
+
+
+def produce(names=None) -> dict[str, dict]:
+    """Run the commands (``train`` first: the others read its checkpoint); {name: scrubbed output}."""
+    names = list(COMMANDS) if names is None else list(names)
+    out = {}
+    env = {**os.environ, "ECO_TORCHRL_DATA": "/nonexistent"}  # the embedded synthetic set, on every machine
+    with tempfile.TemporaryDirectory() as tmp:
+        train = str(Path(tmp) / "train")
+        dirs = [train]
+        for name in ["train"] + [n for n in names if n != "train"]:
+            argv, file = COMMANDS[name]
+            run = str(Path(tmp) / name)
+            dirs.append(run)
+            args = [a.format(run=run, train=train) for a in argv]
+            p = subprocess.run([sys.executable, *args], cwd=ROOT, capture_output=True, text=True, timeout=900, env=env)
+            if p.returncode != 0:
+                raise RuntimeError(f"{name} failed ({' '.join(args)}):\n{p.stdout[-2000:]}\n{p.stderr[-3000:]}")
+            if name in names:
+                out[name] = _scrub(json.loads((Path(run) / file).read_text()), dirs + [tmp])
+    return out
+
+
+if __name__ == "__main__":
+    REFERENCE.mkdir(exist_ok=True)
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True,
+                            text=True).stdout.strip()
+    for name, result in produce().items():
+        (REFERENCE / f"{name}.json").write_text(json.dumps({"commit": commit, "output": result}, indent=1,
+                                                           allow_nan=True) + "\n")
+        print(f"wrote {REFERENCE / name}.json")
