@@ -20,7 +20,8 @@ train: install        ## train on the embedded synthetic events (no data needed)
 evaluate: install     ## human + IDM rows (add ARGS="data=ngsim" for the paper's test events)
 	$(PY) evaluate.py $(ARGS)
 
-test: install
+test: install         ## the linter, then every test (ARGS="-m 'not slow'": the quick ones)
+	$(VENV)/bin/ruff check .
 	$(PY) -m pytest -q $(ARGS)
 
 bench: install

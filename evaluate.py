@@ -3,8 +3,8 @@
 import hydra
 from omegaconf import DictConfig
 
-import eco_torchrl.config  # noqa: F401  (registers the typed config schema)
-from eco_torchrl.apps import run_evaluation
+import eco_torchrl.apps.config  # noqa: F401  (registers the typed config schema)
+from eco_torchrl.apps.evaluate import run_evaluation
 
 
 @hydra.main(config_path="conf", config_name="evaluate", version_base="1.3")

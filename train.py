@@ -3,8 +3,8 @@
 import hydra
 from omegaconf import DictConfig
 
-import eco_torchrl.config  # noqa: F401  (registers the typed config schema)
-from eco_torchrl.apps import run_training
+import eco_torchrl.apps.config  # noqa: F401  (registers the typed config schema)
+from eco_torchrl.apps.train import run_training
 
 
 @hydra.main(config_path="conf", config_name="config", version_base="1.3")

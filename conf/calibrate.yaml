@@ -27,5 +27,4 @@ calibrate:
     delta: [1.0, 8.0]
     s0: [0.1, 6.0]
   out: null           # default conf/idm/calibrated_<data.source>.yaml
-  run_dir: null       # default outputs/calibrate/<time>
   threads: 1

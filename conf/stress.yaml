@@ -14,7 +14,6 @@ n_per_family: 1500     # random scenarios per family (8 families: 12,000 in all)
 families: [stop_and_go, hard_brake, cut_in, cut_out, speed_range, long, noise, initial_gap]  # + pull_away (issue 15's probe)
 seed: 0
 threads: 1             # torch threads
-out: null              # run dir (default outputs/stress/<time>)
 falsify:
   method: cmaes        # cmaes (the cmaes package) | random
   generations: 8

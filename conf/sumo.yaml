@@ -11,7 +11,6 @@ defaults:
 mode: idm
 checkpoint: null
 split: test
-out: null         # run dir; default outputs/sumo/<time>
 threads: 1
 sumo:
   step_method: both  # both | euler | ballistic (ballistic reproduces the env's trapezoid gap update)

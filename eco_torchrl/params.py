@@ -1,24 +1,56 @@
-"""The plain parameter dataclasses: the bottom of the package.
+"""The typed settings of every part: the bottom of the package.
 
-Each is also the typed schema of its config group (``config.py``): ``idm``, ``safety``, ``mpc``,
-``oracle``, and the names ``data.source`` / ``data.split`` / ``split`` may take. This module imports
-nothing from eco_torchrl and neither torch nor torchrl at import time, so the Hydra schema, the
-physics and every layer above can import it (``tests/test_layers.py``). The modules that use them
-re-export them under their old names (``physics.idm.IDMParams``, ``control.mpc.MPCParams``, ...).
-The reward's parameters need the fuel-model registry and live with it in ``physics/reward.py``.
+One dataclass per config group (``idm``, ``safety``, ``mpc``, ``oracle``, ``env``, ``data``, ``agent``,
+``logger``, ``val_stress``, ``sumo``, ``falsify``, ``calibrate``), with its defaults (the one home of
+each default: the YAML files of ``conf/`` select groups and set nothing a dataclass already says),
+and the names a choice may take. The apps compose the Hydra config from these (``apps/config.py``),
+convert it once and pass these objects down; the library never sees a DictConfig. This module
+imports nothing from eco_torchrl and neither torch nor Hydra at import time. The reward's parameters
+need the fuel-model registry and live with it in ``physics/reward.py``.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Dict, List, Optional
 
 SOURCES = ("synthetic", "ngsim", "files")  # data.source
 SPLITS = ("paper", "random")  # data.split: how train / val / test are made
 EVAL_SPLITS = ("train", "val", "test", "all")  # which events an evaluation walks (all: no split made)
+# the names every choice may take: the one list each, read by the config checks and by the code that branches
+EVAL_POLICIES = ("human", "idm", "all", "checkpoint", "mpc")  # evaluate.py policy=
+ALGOS = ("ddpg", "td3", "sac")  # agent.algo
+NOISES = ("ou", "gaussian")  # agent.noise
+LR_SCHEDULES = ("constant", "linear", "cosine")  # agent.lr_schedule
+EXPORT_ACTORS = ("online", "target", "swa")  # agent.export_actor
+LOGGER_BACKENDS = ("wandb", "csv", "none")  # logger.backend
+LOGGER_MODES = ("offline", "online", "disabled")  # logger.mode
+GAP_UPDATES = ("trapezoid", "forward")  # env.gap_update
+BUFFER_ACTIONS = ("applied", "policy")  # safety.buffer_action
+ORACLE_GAP_RULES = ("safety", "headway")  # oracle.gap_rule
+ORACLE_SOLVERS = ("ipopt", "torch")  # oracle.solver
+STRESS_POLICIES = ("idm", "checkpoint")  # python -m eco_torchrl.stress policy=
+STRESS_MODES = ("run", "falsify")  # python -m eco_torchrl.stress mode=
+FALSIFY_METHODS = ("cmaes", "random")  # falsify.method
+SUMO_MODES = ("idm", "policy")  # python -m eco_torchrl.sumo <mode>
+SUMO_STEP_METHODS = ("euler", "ballistic")  # sumo.step_method (and both)
+CALIBRATE_METHODS = ("cmaes", "gradient")  # calibrate.method
+
+
+def override_key(o: str) -> str:
+    """The config key a Hydra override sets: ``data.n_events`` of ``+data.n_events=80``, ``data`` of
+    ``data=ngsim``, ``x`` of ``~x``."""
+    return o.lstrip("+~").split("=", 1)[0].split("@", 1)[0]
+
+
+class EcoError(Exception):
+    """The base of every error the library raises on bad input (a config value, a data file, a
+    checkpoint, a missing tool): ``str(e)`` says what and why, and the apps print it as
+    ``error: <key>: <why>`` and exit with code 2 (``apps.common.reported``). The library never exits."""
 
 
 # ---------------------------------------------------------------- IDM (physics/idm.py)
-class ParamError(ValueError):
+class ParamError(EcoError, ValueError):
     """A bad IDM parameter: ``key`` names it, ``why`` says what is wrong."""
 
     def __init__(self, key: str, why: str):
@@ -49,7 +81,7 @@ class IDMParams:
 
     def tensor(self, **kw):
         """The parameters as a [6] tensor in ``PARAM_NAMES`` order."""
-        import torch
+        import torch  # lazy: params.py imports no torch (the Hydra schema loads without it)
 
         return torch.tensor([getattr(self, n) for n in PARAM_NAMES], **kw)
 
@@ -165,10 +197,10 @@ class OracleParams(FromConfig):
     check_tol: float = 1e-3  # constraint tolerance of the replay check (the env runs in float32)
 
     def check(self) -> None:
-        if self.gap_rule not in ("safety", "headway"):
-            raise ValueError(f"gap_rule: must be 'safety' or 'headway', got {self.gap_rule!r}")
-        if self.solver not in ("ipopt", "torch"):
-            raise ValueError(f"solver: must be 'ipopt' or 'torch', got {self.solver!r}")
+        if self.gap_rule not in ORACLE_GAP_RULES:
+            raise ValueError(f"gap_rule: must be one of {', '.join(ORACLE_GAP_RULES)}; got {self.gap_rule!r}")
+        if self.solver not in ORACLE_SOLVERS:
+            raise ValueError(f"solver: must be one of {', '.join(ORACLE_SOLVERS)}; got {self.solver!r}")
         for k in ("jerk_max", "slack_penalty", "fuel_blend", "tol", "torch_rho", "check_tol"):
             if not getattr(self, k) > 0:
                 raise ValueError(f"{k}: must be > 0, got {getattr(self, k)}")
@@ -222,3 +254,143 @@ class EnvConfig:
             raise ValueError(f"env.{unknown[0]}: not a setting of the env (choose {', '.join(cls.__dataclass_fields__)})")
         cast = {"float": float, "int": int, "str": str}
         return cls(**{k: cast[f.type](cfg[k]) for k, f in cls.__dataclass_fields__.items() if k in cfg})
+
+
+# ---------------------------------------------------------------- the data, the agent, the logger (config groups)
+@dataclass
+class DataConfig:
+    source: str = "synthetic"  # synthetic | ngsim | files
+    dir: Optional[str] = None  # ngsim only; default ${oc.env:ECO_TORCHRL_DATA,...}
+    files: list = field(default_factory=list)  # files only: .npz (values + offsets), .npy (pickled) or .mat paths
+    split: str = "random"  # paper | random (how train/val/test are made; evaluate's split=all takes every event)
+    train_ratio: float = 0.7
+    split_seed: int = 0
+    val_fraction: float = 0.1  # of the training events, for model selection
+    min_length: int = 20  # steps; shorter events are an error
+    n_events: int = 600  # synthetic only
+    synthetic_seed: int = 0  # synthetic only
+
+
+@dataclass
+class AgentConfig:
+    algo: str = "ddpg"  # ddpg (the paper's) | td3 | sac  (conf/agent/<algo>.yaml)
+    actor_hidden: list = field(default_factory=lambda: [64, 64])
+    critic_hidden: list = field(default_factory=lambda: [64, 64])
+    lr_actor: float = 1e-4
+    lr_critic: float = 1e-3
+    lr_schedule: str = "constant"  # constant | linear | cosine: both learning rates, over the frame budget
+    lr_end: float = 0.0  # final learning rate / initial one (linear, cosine)
+    gamma: float = 0.99
+    tau: float = 0.005
+    batch_size: int = 256
+    buffer_size: int = 200_000
+    frames_per_batch: int = 1280  # = env.num_envs x 10 steps
+    updates_per_batch: int = 32
+    warmup_frames: int = 5_120
+    noise: str = "ou"  # ou | gaussian (ddpg, td3; sac explores with its own stochastic actor)
+    sigma_init: float = 1.096  # m/s^2: standard deviation of the noise (ou: of its stationary law)
+    sigma_end: float = 0.0913  # m/s^2, after anneal_frac of the frame budget
+    ou_corr_time: float = 66.6  # s: correlation time of the OU noise
+    anneal_frac: float = 0.6  # of the frame budget
+    obs_norm: bool = True
+    # m: the gap the actor and critic observe is capped here (a range-limited gap sensor, builders.GapRange):
+    # beyond it every gap looks the same, so the policy never extrapolates in gap (the training events never
+    # exceed 88 m). The safety filter, the reward and every metric keep the true gap. .inf: no cap.
+    obs_gap_max: float = 100.0
+    grad_clip: float = 10.0
+    export_actor: str = "swa"  # online | target | swa: the actor validated, selected and saved as the policy
+    swa_start: float = 0.5  # swa: average the actor from this fraction of the frame budget on
+    swa_every: int = 8  # swa: updates between two additions to the average
+    validate_both: bool = False  # also validate the online (or target) actor beside the exported one: a diagnostic
+    compile: bool = True  # torch.compile the loss (falls back to eager, with a warning, where it fails)
+    policy_delay: int = 2  # td3: critic updates per actor (and target) update
+    policy_noise: float = 0.2  # td3: target policy smoothing noise, in units of the action range
+    noise_clip: float = 0.5  # td3
+    alpha_init: float = 0.1  # sac: initial entropy temperature
+    lr_alpha: float = 3e-3  # sac
+    target_entropy: Optional[float] = None  # sac: null = -action dim ("auto")
+
+
+@dataclass
+class LoggerConfig:
+    backend: str = "wandb"  # wandb | csv | none
+    project: str = "eco_torchrl"
+    mode: str = "offline"
+    progress: bool = True
+
+
+# the stress generators' families, by name (data/scenarios.py builds each one and checks this list)
+STRESS_FAMILIES = ("stop_and_go", "hard_brake", "cut_in", "cut_out", "speed_range", "long", "noise", "initial_gap",
+                   "pull_away")
+SUITE_FAMILIES = STRESS_FAMILIES[:-1]  # the stress suite's default: every family but pull_away (12,000 scenarios)
+
+
+@dataclass
+class ValStressConfig:
+    """Validation scenarios from the stress generators (training.Validator), seeded apart from the
+    stress suite's evaluation seeds (0, 1, 2, ...): each validation also drives ``n_per_family``
+    scenarios of every family and counts stalled scenarios and avoidable collisions, each of which
+    costs ``penalty`` in the selection score.  ``n_per_family=0``: off (the NGSIM validation events only).
+    ``seed``: never one of the stress suite's evaluation seeds (``python -m eco_torchrl.stress seed=...``)."""
+
+    n_per_family: int = 16  # 9 families x 16 = 144 scenarios (default chosen in issue 15; 0: off)
+    seed: int = 1000
+    families: list = field(default_factory=lambda: list(STRESS_FAMILIES))
+    penalty: float = 100.0
+    max_s: float = 120.0  # s: each scenario cut to this duration (the 10-minute family costs 5x the others)
+
+
+
+
+# ---------------------------------------------------------------- the tools' own groups
+@dataclass
+class SumoOptions:
+    step_method: str = "both"  # euler | ballistic | both (idm); policy: euler | ballistic
+    road_length: float = 10000.0  # m, longer than any event's distance (events <= 50.3 s)
+    use_libsumo: bool = True  # False: TraCI over a socket (slower; for debugging)
+    progress_every: int = 100  # steps between progress lines (0: quiet)
+    emergency_decel: Optional[float] = None  # m/s^2, IDM follower's SUMO emergencyDecel; None: -env.a_min (SUMO's passenger default: 9)
+
+
+@dataclass
+class FalsifyConfig:
+    method: str = "cmaes"  # cmaes (the cmaes package) | random
+    generations: int = 8
+    popsize: int = 64  # scenarios per generation, run as one env batch
+    sigma: float = 0.3  # CMA-ES initial step size in the unit cube
+    families: list = field(default_factory=lambda: list(SUITE_FAMILIES))
+    worst: int = 5  # worst cases written per family
+
+
+DEFAULT_BOUNDS = {  # search box, per parameter [lo, hi]
+    "v0": [10.0, 45.0], "T": [0.3, 3.0], "a": [0.1, 4.0], "b": [0.1, 5.0], "delta": [1.0, 8.0], "s0": [0.1, 6.0],
+}
+
+
+@dataclass
+class CalibrateOptions(FromConfig):
+    method: str = "cmaes"  # cmaes | gradient
+    generations: int = 60  # cmaes
+    population: int = 16  # cmaes candidates per generation (one batch)
+    sigma: float = 0.2  # cmaes initial step, as a share of each bound's width
+    iterations: int = 60  # gradient: Adam steps
+    lr: float = 0.1  # gradient: Adam learning rate on the unconstrained parameters
+    w_speed: float = 1.0
+    collision_penalty: float = 10.0
+    bounds: Dict[str, List[float]] = field(default_factory=lambda: {k: list(v) for k, v in DEFAULT_BOUNDS.items()})
+    out: Optional[str] = None  # default conf/idm/calibrated_<data.source>.yaml
+    threads: int = 1
+
+    def check(self) -> None:
+        """ValueError 'calibrate.<key>: why' for a search box or a population the fit cannot use."""
+        b = dict(self.bounds)
+        if set(b) != set(PARAM_NAMES):
+            raise ValueError(f"calibrate.bounds: needs exactly the keys {', '.join(PARAM_NAMES)}, got {', '.join(b)}")
+        for k in PARAM_NAMES:
+            if len(b[k]) != 2 or not b[k][0] < b[k][1]:
+                raise ValueError(f"calibrate.bounds.{k}: must be [lo, hi] with lo < hi, got {list(b[k])}")
+            floor = 0.0 if k == "s0" else 1e-6
+            if b[k][0] < floor:
+                raise ValueError(f"calibrate.bounds.{k}: lower bound {b[k][0]} must be >= {floor}")
+        if self.method == "cmaes" and self.population < 4:
+            raise ValueError(f"calibrate.population: CMA-ES needs >= 4 candidates, got {self.population}")

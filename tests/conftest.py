@@ -56,3 +56,11 @@ def run_app(script: str, *args: str) -> int:
         sys.argv = argv
         GlobalHydra.instance().clear()
     return 0
+
+
+def typed_config(name: str = "evaluate", overrides=()):
+    """A tool's config as the apps pass it down: composed, checked and converted to its dataclasses."""
+    from eco_torchrl.apps.common import checked, typed
+    from eco_torchrl.apps.config import compose
+
+    return typed(checked(compose(name, list(overrides))))

@@ -12,12 +12,12 @@ import pytest
 import torch
 from omegaconf import OmegaConf
 
-from conftest import ROOT
+from conftest import ROOT, typed_config
 from test_training import FAST, _resume, _train
 
 
 def _agent_cfg(**kw):
-    from eco_torchrl.config import AgentConfig
+    from eco_torchrl.params import AgentConfig
 
     return OmegaConf.merge(OmegaConf.structured(AgentConfig), kw)
 
@@ -28,7 +28,7 @@ def test_ou_noise_has_the_configured_spread_and_correlation_time():
     noise TorchRL's OU module really adds; ou_spread gives its std k steps after an episode start."""
     from tensordict import TensorDict
 
-    from eco_torchrl.builders import action_spec_of, make_exploration, ou_spread
+    from eco_torchrl.rl.builders import action_spec_of, make_exploration, ou_spread
 
     torch.manual_seed(0)
     std, tau, dt, B = 0.5, 1.0, 0.1, 20000
@@ -48,7 +48,7 @@ def test_ou_noise_has_the_configured_spread_and_correlation_time():
 
 
 def test_lr_schedules():
-    from eco_torchrl.builders import lr_factor
+    from eco_torchrl.rl.builders import lr_factor
 
     assert lr_factor("constant", 0.7, 0.0) == 1.0
     assert lr_factor("linear", 0.0, 0.1) == 1.0 and lr_factor("linear", 1.0, 0.1) == pytest.approx(0.1)
@@ -61,20 +61,20 @@ def test_lr_schedules():
 
 # ------------------------------------------------------------------ the update
 def _trainer(tmp_path, *extra):
-    from eco_torchrl.config import compose
+    from eco_torchrl.apps.config import compose
     from eco_torchrl.data import build_splits
-    from eco_torchrl.training import Trainer
+    from eco_torchrl.rl.trainer import Trainer
 
-    cfg = compose("config", [*FAST, "logger=none", "data.n_events=40", *extra])
+    cfg = typed_config("config", [*FAST, "logger=none", "data.n_events=40", *extra])
     return Trainer(cfg, build_splits(cfg.data), tmp_path)
 
 
 def _fill(tr, batches=2):
-    from eco_torchrl.builders import make_collector
+    from eco_torchrl.rl.builders import make_collector
 
     it = iter(make_collector(tr.env, tr.policy, tr.cfg.agent, 0))
     for _ in range(batches):
-        tr.buffer.extend(tr._replay_batch(next(it)))
+        tr.buffer.extend(tr.replay_batch(next(it)))
 
 
 def test_polyak_update_equals_torchrls_soft_update(tmp_path):
@@ -202,7 +202,8 @@ def test_resume_refuses_a_checkpoint_of_another_algorithm(tmp_path):
 def test_agent_yaml_files_match_the_schema():
     """conf/agent/ddpg.yaml repeats no value that could drift from AgentConfig (the one source of
     the defaults); td3/sac change only their own keys."""
-    from eco_torchrl.config import AgentConfig, compose
+    from eco_torchrl.params import AgentConfig
+    from eco_torchrl.apps.config import compose
 
     ref = OmegaConf.to_container(OmegaConf.structured(AgentConfig))
     assert OmegaConf.to_container(compose("config", []).agent) == ref
@@ -213,7 +214,7 @@ def test_agent_yaml_files_match_the_schema():
 
 
 def test_grad_clipping_equals_torchs_per_network():
-    from eco_torchrl.builders import clip_grad_norms_
+    from eco_torchrl.rl.builders import clip_grad_norms_
 
     torch.manual_seed(0)
     nets = [torch.nn.Linear(3, 5), torch.nn.Linear(4, 2), torch.nn.Linear(2, 2)]
@@ -236,7 +237,7 @@ def test_grad_clipping_equals_torchs_per_network():
 def test_fast_annealing_is_torchrls_step_bit_for_bit():
     from torchrl.modules import OrnsteinUhlenbeckProcessModule
 
-    from eco_torchrl.builders import action_spec_of, anneal_exploration_
+    from eco_torchrl.rl.builders import action_spec_of, anneal_exploration_
 
     spec = action_spec_of(OmegaConf.create({"a_min": -2.0, "a_max": 2.0}))
     mine, ref = (OrnsteinUhlenbeckProcessModule(spec=spec, eps_init=1.0, eps_end=0.0833, annealing_num_steps=7777)

@@ -6,13 +6,15 @@ from pathlib import Path
 import pytest
 import torch
 
-from eco_torchrl.calibrate import CalibrationError, event_errors, load_idm, main, objective, run
-from eco_torchrl.config import compose
+from eco_torchrl.control.calibration import CalibrationError, event_errors, objective
+from eco_torchrl.apps.calibrate import load_idm, main, run
+from eco_torchrl.params import CalibrateOptions
+from conftest import typed_config
 from eco_torchrl.data import from_arrays
 from eco_torchrl.physics.idm import IDMParams, idm_acceleration, simulate
 
 ROOT = Path(__file__).resolve().parent.parent
-ENV = compose("calibrate", []).env
+ENV = typed_config("calibrate").env
 
 
 def _idm_events(p: IDMParams, n=6, T=150, seed=0):
@@ -46,9 +48,8 @@ def test_collision_is_penalised():
 
 
 def _cfg(tmp_path, *extra):
-    return compose("calibrate", ["data.n_events=24", "calibrate.generations=3", "calibrate.population=8",
-                                 "calibrate.iterations=6", f"calibrate.out={tmp_path / 'fit.yaml'}",
-                                 f"calibrate.run_dir={tmp_path / 'run'}", *extra])
+    return typed_config("calibrate", ["data.n_events=24", "calibrate.generations=3", "calibrate.population=8",
+                                      "calibrate.iterations=6", f"calibrate.out={tmp_path / 'fit.yaml'}", *extra])
 
 
 @pytest.mark.parametrize("method", ["cmaes", "gradient"])
@@ -57,31 +58,31 @@ def test_both_methods_improve_on_the_start_and_write_outputs(tmp_path, method):
         pytest.importorskip("cmaes", reason="calibrate.method=cmaes needs the cmaes package (pip install '.[calibrate]')")
     # start far from the literature parameters so that there is something to gain
     cfg = _cfg(tmp_path, f"calibrate.method={method}", "idm.T=2.2", "idm.a=0.4")
-    r = run(cfg, log=lambda *_: None)
+    r = run(cfg, tmp_path / "run", log=lambda *_: None)
     assert r["errors"]["train"]["objective"] < r["literature_errors"]["train"]["objective"] - 1e-3
     m = json.loads((tmp_path / "run" / "metrics.json").read_text())
     assert m["method"] == method and set(m["errors"]) == {"train", "val", "test"} and m["fit_seconds"] > 0
     p = load_idm(str(tmp_path / "fit.yaml"))
     assert p.T == pytest.approx(m["params"]["T"], rel=1e-5)
     assert "python -m eco_torchrl.calibrate" in (tmp_path / "fit.yaml").read_text()
-    lo, hi = cfg.calibrate.bounds.T
+    lo, hi = cfg.calibrate.bounds["T"]
     assert lo <= p.T <= hi
 
 
 def test_cmaes_is_seeded(tmp_path):
     pytest.importorskip("cmaes", reason="calibrate.method=cmaes needs the cmaes package (pip install '.[calibrate]')")
-    a = run(_cfg(tmp_path / "a"), log=lambda *_: None)["params"]
-    b = run(_cfg(tmp_path / "b"), log=lambda *_: None)["params"]
+    a = run(_cfg(tmp_path / "a"), tmp_path / "a" / "run", log=lambda *_: None)["params"]
+    b = run(_cfg(tmp_path / "b"), tmp_path / "b" / "run", log=lambda *_: None)["params"]
     assert a == b
 
 
 def test_gradient_recovers_a_known_driver():
     """Events made by an IDM driver: the gradient method moves towards its parameters."""
-    from eco_torchrl.calibrate import fit_gradient
+    from eco_torchrl.control.calibration import fit_gradient
 
     truth = IDMParams(T=1.5, a=1.2, s0=2.0)
     es = _idm_events(truth, n=4, T=100)
-    opts = compose("calibrate", ["calibrate.iterations=25", "calibrate.lr=0.1"]).calibrate
+    opts = typed_config("calibrate", ["calibrate.iterations=25", "calibrate.lr=0.1"]).calibrate
     start = IDMParams(T=1.0, a=1.2, s0=2.0).tensor(dtype=torch.float64)
     best, hist = fit_gradient(es, ENV, opts, start, log=lambda *_: None)
     assert hist[-1]["objective"] < 0.3 * hist[0]["objective"]
@@ -90,32 +91,30 @@ def test_gradient_recovers_a_known_driver():
 
 def test_bad_config_fails_with_one_line(tmp_path, capsys):
     assert main(["calibrate.method=genetic"]) == 2
-    assert capsys.readouterr().err.strip() == "error: calibrate.method: unknown 'genetic' (choose cmaes or gradient)"
+    assert capsys.readouterr().err.strip() == "error: calibrate.method: must be one of cmaes, gradient; got 'genetic'"
     assert main(["calibrate.bounds.s0=[3,1]"]) == 2
     assert capsys.readouterr().err.startswith("error: calibrate.bounds.s0:")
     assert main(["calibrate.nope=1"]) == 2
     assert capsys.readouterr().err.strip() == "error: calibrate.nope: Key 'nope' not in 'CalibrateOptions'"
-    from types import SimpleNamespace
-
-    from eco_torchrl.calibrate import _bounds
+    from eco_torchrl.control.calibration import _bounds
 
     with pytest.raises(CalibrationError, match="calibrate.bounds: needs exactly the keys"):
-        _bounds(SimpleNamespace(bounds={"v0": [1, 2]}))
+        _bounds(CalibrateOptions(bounds={"v0": [1, 2]}))
 
 
 def test_evaluate_adds_the_extra_idm_row(tmp_path, capsys):
-    from eco_torchrl.apps import compare_models
+    from eco_torchrl.apps.evaluate import compare_models
     from eco_torchrl.data import build_splits
 
     (tmp_path / "mine.yaml").write_text("v0: 30\nT: 1.4\na: 1.0\nb: 1.5\ndelta: 4\ns0: 2\n")
     mine = str(tmp_path / "mine.yaml")
-    cfg = compose("evaluate", ["data.n_events=30", f"idm_extra=[{mine}]"])
+    cfg = typed_config("evaluate", ["data.n_events=30", f"idm_extra=[{mine}]"])
     sp = build_splits(cfg.data)
     m = compare_models(cfg, sp, sp.test, ["human", "idm"])
     assert set(m["models"]) == {"human", "idm", f"idm:{mine}"}
     assert m["models"]["idm"]["fuel_total_l"] != m["models"][f"idm:{mine}"]["fuel_total_l"]
     with pytest.raises(SystemExit) as e:
-        compare_models(compose("evaluate", ["data.n_events=30", "idm_extra=[nope]"]), sp, sp.test, ["human"])
+        compare_models(typed_config("evaluate", ["data.n_events=30", "idm_extra=[nope]"]), sp, sp.test, ["human"])
     assert e.value.code == 2 and capsys.readouterr().err.startswith("error: idm_extra: no IDM config 'nope'")
 
 

@@ -10,7 +10,7 @@ import yaml
 from omegaconf import OmegaConf
 
 from conftest import ROOT, run_app
-from eco_torchrl.config import CHECKS, ConfigError, add_checks, compose, number, one_of, validate
+from eco_torchrl.apps.config import CHECKS, ConfigError, add_checks, compose, number, one_of, validate
 
 
 @pytest.mark.parametrize("name,overrides", [
@@ -97,18 +97,26 @@ def test_bad_value_names_its_key(name, override, key, why):
     assert str(e.value).startswith(f"{key}: ") and "\n" not in str(e.value)
 
 
-def test_every_schema_key_has_a_check():
-    """A new key in a shipped group without a check would go unvalidated."""
-    for name in ("config", "evaluate"):
-        cfg = compose(name)
-        for group in ("data", "reward", "env", "idm", "safety", "agent", "logger", "mpc", ""):
-            node = cfg if not group else cfg.get(group)
-            if node is None:
-                continue
-            checked = {c.key for c in CHECKS.get(group, [])}
-            keys = {k for k in node if not OmegaConf.is_dict(node[k])} if group else \
-                {k for k in node if not OmegaConf.is_dict(node[k]) and k != "hydra"}
-            assert keys <= checked, (group, keys - checked)
+TOOLS = ("config", "evaluate", "oracle", "stress", "sumo", "calibrate")  # conf/<tool>.yaml: every tool's schema
+
+
+def _groups(node, path=""):
+    """(group path, its node) of ``node`` and of every group below it."""
+    yield path, node
+    for k in node:
+        if OmegaConf.is_dict(node[k]) and k != "hydra" and not (path == "calibrate" and k == "bounds"):
+            yield from _groups(node[k], f"{path}.{k}" if path else k)
+
+
+@pytest.mark.parametrize("name", TOOLS)
+def test_every_schema_key_of_every_tool_has_a_check(name):
+    """A key of a shipped config without a check (for that tool's schema) would go unvalidated."""
+    cfg = compose(name)
+    schema = OmegaConf.get_type(cfg)
+    for group, node in _groups(cfg):
+        checked = {c.key for s, c in CHECKS.get(group, []) if s is None or s is schema}
+        keys = {k for k in node if not OmegaConf.is_dict(node[k]) or (group == "calibrate" and k == "bounds")}
+        assert keys <= checked, (name, group, keys - checked)
 
 
 def test_new_groups_register_checks_and_absent_groups_are_skipped():
@@ -144,7 +152,7 @@ def test_exit_code_from_the_shell(tmp_path):
 
 
 def test_data_tool_validates_too(capsys):
-    from eco_torchrl.data.__main__ import main
+    from eco_torchrl.apps.data import main
 
     assert main(["stats", "env.dt=0"]) == 2
     assert capsys.readouterr().err.strip() == "error: env.dt: must be > 0, got 0.0"

@@ -5,12 +5,12 @@ import scipy.io
 import torch
 
 from conftest import needs_data
-from eco_torchrl.config import compose
+from eco_torchrl.apps.config import compose
 from eco_torchrl.data import DataError, build_splits, from_arrays, generate_synthetic, load_ngsim_dir
-from eco_torchrl.data.__main__ import stats
+from eco_torchrl.apps.data import stats
 from eco_torchrl.data.extract import extract_csv
 from eco_torchrl.data.loaders import POOL_FILES, load_mat, load_npy
-from eco_torchrl.evaluation import human_trajectories, metrics_of
+from eco_torchrl.env.rollout import human_trajectories, metrics_of
 
 
 def _ngsim_cfg(data_dir, *extra):
@@ -207,7 +207,7 @@ def test_from_arrays_pads_with_last_row():
 
 
 def test_extracted_events_train_as_data_files(tmp_path):
-    from eco_torchrl.data.__main__ import main as data_main
+    from eco_torchrl.apps.data import main as data_main
     from eco_torchrl.data.loaders import load_files
 
     out = tmp_path / "events.npz"
@@ -229,7 +229,7 @@ def test_extracted_events_train_as_data_files(tmp_path):
 # ---------------------------------------------------------------- the pickle-free .npz event format
 def test_npz_round_trip_extract_to_data_files(tmp_path, capsys, monkeypatch):
     from eco_torchrl.data import load_all, load_npz
-    from eco_torchrl.data.__main__ import main as data_main
+    from eco_torchrl.apps.data import main as data_main
 
     csv = _csv(tmp_path)
     ref = extract_csv(csv)
@@ -256,7 +256,7 @@ def test_npz_round_trip_extract_to_data_files(tmp_path, capsys, monkeypatch):
 
 def test_save_events_without_names_and_convert(tmp_path, capsys):
     from eco_torchrl.data import load_npz, save_events
-    from eco_torchrl.data.__main__ import main as data_main
+    from eco_torchrl.apps.data import main as data_main
 
     ev = generate_synthetic(3, seed=4).arrays()
     p = save_events(tmp_path / "a.npz", ev)
@@ -392,7 +392,7 @@ def test_distances_by_hand():
 
 @needs_data
 def test_compare_prints_distances_beside_the_real_reference(capsys):
-    from eco_torchrl.data.__main__ import compare, main
+    from eco_torchrl.apps.data import compare, main
 
     assert main(["compare", "data.n_events=40"]) == 0
     out = capsys.readouterr().out
@@ -405,7 +405,7 @@ def test_compare_prints_distances_beside_the_real_reference(capsys):
 
 
 def test_compare_without_the_real_data_says_so(tmp_path, monkeypatch, capsys):
-    from eco_torchrl.data.__main__ import main
+    from eco_torchrl.apps.data import main
 
     monkeypatch.setenv("ECO_TORCHRL_DATA", str(tmp_path / "none"))
     assert main(["compare", "data.n_events=20"]) == 2

@@ -6,10 +6,10 @@ import torch
 from tensordict.nn import TensorDictModule
 from torchrl.envs.utils import check_env_specs
 
-from eco_torchrl.config import compose
+from eco_torchrl.apps.config import compose
 from eco_torchrl.data import from_arrays, generate_synthetic
 from eco_torchrl.env import CarFollowingEnv, human_policy, idm_policy
-from eco_torchrl.evaluation import env_trajectories, human_trajectories, idm_trajectories, metrics_of, replay_env_cfg
+from eco_torchrl.env.rollout import env_trajectories, human_trajectories, idm_trajectories, metrics_of, replay_env_cfg
 from eco_torchrl.physics import IDMParams
 
 CFG = compose("evaluate", ["reward=paper"])  # the reference loop below implements the paper's reward
@@ -292,7 +292,7 @@ def test_env_yaml_sets_nothing_the_dataclass_owns():
 
     from omegaconf import OmegaConf
 
-    from eco_torchrl.config import CONF_DIR
+    from eco_torchrl.apps.config import CONF_DIR
     from eco_torchrl.params import EnvConfig
 
     assert not OmegaConf.load(f"{CONF_DIR}/env/default.yaml")  # comments only: EnvConfig is the one home

@@ -47,7 +47,7 @@ def test_registry_names():
 
 
 def test_resolve_fuel_models_checks_names():
-    from eco_torchrl.fuel_report import resolve_fuel_models
+    from eco_torchrl.evaluation.fuel import resolve_fuel_models
 
     assert resolve_fuel_models(["vt_micro"]) == ["vt_micro"]
     assert resolve_fuel_models(None)[0] == "vt_micro"
@@ -60,7 +60,7 @@ def test_resolve_fuel_models_checks_names():
 def test_vt_micro_entry_is_vt_micro_and_reward_scale_unchanged():
     v, a = torch.linspace(0, 30, 50), torch.linspace(-3, 3, 50)
     assert torch.equal(fuel_rate("vt_micro", v, a, -1.5, 3.0), vt_micro_fuel_rate(v, a, -1.5, 3.0))
-    from eco_torchrl.env import RewardParams
+    from eco_torchrl.physics.reward import RewardParams
 
     p = RewardParams()
     assert p.fuel_model == "vt_micro" and p.fuel_scale_effective == p.fuel_scale == 5.0  # exactly: the golden run
@@ -82,7 +82,7 @@ def _env_cfg():
 
 
 def test_fuel_model_metrics_units_and_collided_events():
-    from eco_torchrl.fuel_report import fuel_model_metrics
+    from eco_torchrl.evaluation.fuel import fuel_model_metrics
 
     T = 6
     human = _trajs(torch.full((3, T), 10.0), torch.zeros(3, T), [6, 6, 4])
@@ -105,7 +105,7 @@ def test_fuel_model_metrics_units_and_collided_events():
 
 # ---------------------------------------------------------------- with SUMO
 def test_phemlight5_matches_sumo_on_a_grid(sumo):
-    from eco_torchrl.fuel_report import grid_check
+    from eco_torchrl.evaluation.fuel import grid_check
 
     assert grid_check(["phemlight5"]) < 0.01
 
@@ -138,7 +138,7 @@ def test_sumo_rows_are_independent(sumo):
 
 
 def test_fuel_model_metrics_with_sumo(sumo):
-    from eco_torchrl.fuel_report import fuel_model_metrics
+    from eco_torchrl.evaluation.fuel import fuel_model_metrics
     from eco_torchrl.sumo.emissions import fuel_rates
 
     v = torch.tensor([[10.0, 11.0, 12.0, 12.0], [5.0, 5.0, 4.0, 0.0]])
@@ -171,9 +171,9 @@ def test_env_reward_under_phemlight5(sumo, synthetic_events):
 @needs_data
 def test_reward_balance_constants_are_the_training_humans(data_dir):
     """FuelModel.human_mean_rate is what `python -m eco_torchrl.fuel_report calibrate data=ngsim` measures."""
-    from eco_torchrl.config import compose
+    from eco_torchrl.apps.config import compose
     from eco_torchrl.data import build_splits
-    from eco_torchrl.fuel_report import human_mean_rates
+    from eco_torchrl.evaluation.fuel import human_mean_rates
 
     names = ["vt_micro"] + (["phemlight5"] if sumo_home() is not None else [])
     sp = build_splits(compose("evaluate", ["data=ngsim", f"data.dir={data_dir}"]).data)
@@ -194,8 +194,8 @@ def _run(*args):
 @pytest.mark.parametrize("arg, key", [("fuel_models=[vt_micro,copert]", "fuel_models"),
                                       ("reward.fuel_model=hbefa3", "reward.fuel_model")])
 def test_bad_fuel_config_is_one_error_line(capsys, arg, key):
-    from eco_torchrl.apps import check_fuel_config
-    from eco_torchrl.config import compose
+    from eco_torchrl.apps.evaluate import check_fuel_config
+    from eco_torchrl.apps.config import compose
 
     with pytest.raises(SystemExit) as e:
         check_fuel_config(compose("config", [arg]))
@@ -229,11 +229,11 @@ def test_no_fuel_model_reads_a_command_that_did_not_happen(with_sumo, request):
     import numpy as np
     from tensordict.nn import TensorDictModule
 
-    from eco_torchrl.config import compose
+    from eco_torchrl.apps.config import compose
     from eco_torchrl.data import from_arrays
     from eco_torchrl.env.safety import safety_params
-    from eco_torchrl.evaluation import env_trajectories
-    from eco_torchrl.fuel_report import per_event_fuel_g
+    from eco_torchrl.env.rollout import env_trajectories
+    from eco_torchrl.evaluation.fuel import per_event_fuel_g
 
     if with_sumo:
         request.getfixturevalue("sumo")

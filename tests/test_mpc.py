@@ -8,11 +8,11 @@ import torch
 
 pytest.importorskip("osqp", reason="the MPC needs osqp (pip install -e '.[mpc]')")
 
-from eco_torchrl.config import compose  # noqa: E402
+from eco_torchrl.apps.config import compose  # noqa: E402
 from eco_torchrl.control.fuel_surrogate import fit_fuel_surrogate  # noqa: E402
 from eco_torchrl.control.mpc import BatchedMPC, MPCParams, mpc_policy  # noqa: E402
 from eco_torchrl.data.events import from_arrays  # noqa: E402
-from eco_torchrl.evaluation import env_trajectories, metrics_of  # noqa: E402
+from eco_torchrl.env.rollout import env_trajectories, metrics_of  # noqa: E402
 from eco_torchrl.physics.fuel import vt_micro_fuel_rate  # noqa: E402
 
 DT = 0.1
@@ -143,7 +143,7 @@ def test_bad_mpc_config_is_one_line_error():
 
 
 def test_bad_mpc_override_fails_with_one_line(tmp_path, monkeypatch, capsys):
-    from eco_torchrl import apps
+    from eco_torchrl.apps import evaluate as apps
 
     cfg = compose("evaluate", ["policy=mpc", "mpc.horizon=1", "data.n_events=20"])
     monkeypatch.setattr(apps, "run_dir", lambda: tmp_path)
@@ -154,7 +154,7 @@ def test_bad_mpc_override_fails_with_one_line(tmp_path, monkeypatch, capsys):
 
 
 def test_evaluate_policy_mpc_writes_mpc_row(tmp_path, monkeypatch):
-    from eco_torchrl import apps
+    from eco_torchrl.apps import evaluate as apps
 
     cfg = compose("evaluate", ["policy=mpc", "data.n_events=20", "env.eval_batch=64"])
     monkeypatch.setattr(apps, "run_dir", lambda: tmp_path)

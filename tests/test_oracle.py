@@ -11,11 +11,11 @@ pytest.importorskip("casadi", reason="the oracle needs casadi (pip install -e '.
 from omegaconf import OmegaConf  # noqa: E402
 
 from eco_torchrl.data.events import from_arrays  # noqa: E402
-from eco_torchrl.oracle import trajectories as tj  # noqa: E402
-from eco_torchrl.oracle.casadi_solver import rollout, solve_event  # noqa: E402
-from eco_torchrl.oracle.problem import (  # noqa: E402
+from eco_torchrl.control.oracle import trajectories as tj  # noqa: E402
+from eco_torchrl.control.oracle.casadi_solver import rollout, solve_event  # noqa: E402
+from eco_torchrl.control.oracle.problem import (  # noqa: E402
     OracleParams, Rules, check_trajectories, event_problems, exact_fuel_ml, non_monotone_region)
-from eco_torchrl.oracle.run import HARD, solve  # noqa: E402
+from eco_torchrl.control.oracle.solve import HARD, solve  # noqa: E402
 from eco_torchrl.physics import vt_micro_fuel_rate  # noqa: E402
 from eco_torchrl.physics.safety import SafetyParams  # noqa: E402
 
@@ -129,7 +129,7 @@ def test_torch_solver_feasible_and_not_below_ipopt():
     r = rules(torch_outer=3, torch_inner=60)
     _, tr_i, _ = _replayed(es, r, "ipopt")
     sol_t, tr_t, chk_t = _replayed(es, r, "torch")
-    from eco_torchrl.oracle.run import event_fuel_ml
+    from eco_torchrl.control.oracle.solve import event_fuel_ml
 
     fi, ft = event_fuel_ml(tr_i, r), event_fuel_ml(tr_t, r)
     print("torch vs ipopt fuel", (ft / fi).tolist())
@@ -163,10 +163,10 @@ def _files(tmp_path, n=10, T=60, seed=0):
 
 
 def test_oracle_app_and_evaluate_row(tmp_path, capsys):
-    from eco_torchrl.apps import compare_models
-    from eco_torchrl.config import compose
+    from eco_torchrl.apps.evaluate import compare_models
+    from eco_torchrl.apps.config import compose
     from eco_torchrl.data import build_splits
-    from eco_torchrl.oracle.run import run
+    from eco_torchrl.apps.oracle import run
 
     data = _files(tmp_path)
     od = tmp_path / "oracle"
@@ -194,7 +194,7 @@ def test_oracle_app_and_evaluate_row(tmp_path, capsys):
     idm = e["models"]["idm"]
     assert idm["fuel_saving_share_of_oracle"] == pytest.approx(
         idm["fuel_saving_vs_human_pct"] / e["models"]["oracle"]["fuel_saving_vs_human_pct"])
-    from eco_torchrl.evaluation import markdown_table
+    from eco_torchrl.evaluation.results import markdown_table
 
     assert "share of oracle saving" in markdown_table(e)
     # other events, or no oracle run there: one clear line, exit code 2
@@ -208,10 +208,10 @@ def test_oracle_app_and_evaluate_row(tmp_path, capsys):
 
 
 def test_oracle_app_bad_config(tmp_path, capsys):
-    from eco_torchrl.config import compose
-    from eco_torchrl.oracle.run import run
+    from eco_torchrl.apps.config import compose
+    from eco_torchrl.apps.oracle import run
 
     with pytest.raises(SystemExit) as ex:
         run(compose("oracle", [*_files(tmp_path, n=4), "oracle.gap_rule=nope"]), tmp_path)
     assert ex.value.code == 2
-    assert capsys.readouterr().err.strip() == "error: oracle.gap_rule: must be 'safety' or 'headway', got 'nope'"
+    assert capsys.readouterr().err.strip() == "error: oracle.gap_rule: must be one of safety, headway; got 'nope'"

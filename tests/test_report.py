@@ -3,7 +3,8 @@ import json
 
 import pytest
 
-from eco_torchrl.report import group, main, setting_of
+from eco_torchrl.report.runs import group, setting_of
+from eco_torchrl.apps.report import main
 from eco_torchrl.report.tradeoff import pareto_front
 
 MKEYS = ("fuel_per_km_saving_vs_human_pct", "distance_gap_vs_human_pct", "fuel_mean", "fuel_median",
@@ -76,9 +77,7 @@ def test_only_failed_jobs_still_reported(tmp_path):
 
 
 def test_missing_dir_is_one_line_error(tmp_path, capsys):
-    with pytest.raises(SystemExit) as e:
-        main([str(tmp_path / "nope")])
-    assert e.value.code == 2 and capsys.readouterr().err.startswith("error: dirs:")
+    assert main([str(tmp_path / "nope")]) == 2 and capsys.readouterr().err.startswith("error: dirs:")
 
 
 def test_pareto_front():
@@ -123,16 +122,12 @@ def test_figures_shared_bins_and_masks():
 
 
 def test_figures_bad_run_dir(tmp_path, capsys):
-    with pytest.raises(SystemExit) as e:
-        main(["figures", str(tmp_path)])
-    assert e.value.code == 2 and capsys.readouterr().err.startswith("error: target:")
+    assert main(["figures", str(tmp_path)]) == 2 and capsys.readouterr().err.startswith("error: target:")
 
 
 @pytest.mark.parametrize("bad, key", [(["data=nosuch"], "error: target:"), (["data.n_events=-1"], "error: data.n_events")])
 def test_figures_bad_overrides(bad, key, capsys):
-    with pytest.raises(SystemExit) as e:
-        main(["figures", *bad])
-    assert e.value.code == 2 and capsys.readouterr().err.startswith(key)
+    assert main(["figures", *bad]) == 2 and capsys.readouterr().err.startswith(key)
 
 
 def test_short_labels_drop_what_every_setting_shares():

@@ -15,7 +15,8 @@ from torch import nn
 
 from conftest import ROOT
 from eco_torchrl.data import from_arrays
-from eco_torchrl.evaluation import env_trajectories, evaluate_trajectories, markdown_table, metrics_of, model_trajectories
+from eco_torchrl.env.rollout import env_trajectories, metrics_of, model_trajectories
+from eco_torchrl.evaluation.results import evaluate_trajectories, markdown_table
 from eco_torchrl.physics import step_kinematics
 from eco_torchrl.physics.metrics import compare_to_reference
 from eco_torchrl.physics.safety import SafetyParams, filter_accel, required_gap, safe_accel_cap, safety_margin

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 import torch
 
-from eco_torchrl.config import compose
+from eco_torchrl.apps.config import compose
 from eco_torchrl.data import from_arrays
 from eco_torchrl.env.safety import safety_params
-from eco_torchrl.evaluation import model_trajectories
+from eco_torchrl.env.rollout import model_trajectories
 from eco_torchrl.physics import IDMParams
 from eco_torchrl.physics.avoidability import (
     classify_collisions,
@@ -17,9 +17,10 @@ from eco_torchrl.physics.avoidability import (
     first_collision_step,
     last_exogenous_step,
 )
-from eco_torchrl.stress import FAMILIES, build_arrays, build_events, load_events, sample, save_events
-from eco_torchrl.stress.__main__ import main
-from eco_torchrl.stress.scenarios import A_LEAD_MAX, V_LEAD_MAX
+from eco_torchrl.data.scenarios import FAMILIES, build_arrays, build_events, sample
+from eco_torchrl.data.loaders import load_npz as load_events, save_events
+from eco_torchrl.apps.stress import main
+from eco_torchrl.data.scenarios import A_LEAD_MAX, V_LEAD_MAX
 
 torch.set_num_threads(1)
 DT = 0.1
@@ -49,7 +50,7 @@ def braking_lead(v, decel, t_brake_s, T):
 
 @pytest.fixture(scope="module")
 def cfg():
-    import eco_torchrl.stress.suite  # noqa: F401  (registers the schema)
+    import eco_torchrl.apps.config  # noqa: F401  (registers the schema)
 
     return compose("stress")
 
@@ -183,16 +184,14 @@ def test_event_file_round_trip(tmp_path):
     (["n_per_family=many"], "n_per_family"),
 ])
 def test_bad_config_is_one_error_line(args, key, capsys, tmp_path):
-    with pytest.raises(SystemExit) as e:
-        main(args + [f"out={tmp_path}"])
-    assert e.value.code == 2
+    assert main(args + [f"hydra.run.dir={tmp_path}"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith(f"error: {key}: "), err
 
 
 def test_run_writes_stress_json(tmp_path, capsys):
     out = tmp_path / "run"
-    assert main(["n_per_family=4", "families=[hard_brake,cut_in]", "safety=none", f"out={out}"]) == 0
+    assert main(["n_per_family=4", "families=[hard_brake,cut_in]", "safety=none", f"hydra.run.dir={out}"]) == 0
     r = json.loads((out / "stress.json").read_text())
     assert r["complete"] and json.loads((out / "metrics.json").read_text()) == r
     for fam in ("hard_brake", "cut_in"):
@@ -212,7 +211,7 @@ def test_falsify_finds_and_reproduces_avoidable_collisions(tmp_path):
     out = tmp_path / "fals"
     # the calibrated IDM without the safety layer (braking at most 2 m/s^2) against hard braking
     assert main(["mode=falsify", "safety=none", "falsify.families=[hard_brake]", "falsify.generations=2",
-                 "falsify.popsize=6", "falsify.worst=2", f"out={out}"]) == 0
+                 "falsify.popsize=6", "falsify.worst=2", f"hydra.run.dir={out}"]) == 0
     r = json.loads((out / "stress.json").read_text())
     f = r["families"]["hard_brake"]
     assert f["evaluated"] == 12 and f["avoidable_collisions"] >= 1
@@ -226,8 +225,8 @@ def test_falsify_finds_and_reproduces_avoidable_collisions(tmp_path):
 # ------------------------------------------------------------ stalls (issue 15)
 def test_family_lists_agree():
     """config.py cannot import the generators: its copy of the family names is checked here."""
-    from eco_torchrl.config import STRESS_FAMILIES
-    from eco_torchrl.stress.scenarios import SUITE_FAMILIES
+    from eco_torchrl.params import STRESS_FAMILIES
+    from eco_torchrl.params import SUITE_FAMILIES
 
     assert STRESS_FAMILIES == tuple(FAMILIES)
     assert list(SUITE_FAMILIES) == list(compose("stress").families) and "pull_away" not in SUITE_FAMILIES

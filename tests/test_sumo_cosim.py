@@ -14,10 +14,10 @@ pytest.importorskip("libsumo", reason="SUMO (libsumo) not installed: pip install
 from conftest import ROOT  # noqa: E402
 from omegaconf import OmegaConf  # noqa: E402
 
-from eco_torchrl.config import compose  # noqa: E402
+from eco_torchrl.apps.config import compose  # noqa: E402
 from eco_torchrl.data import from_arrays  # noqa: E402
 from eco_torchrl.env import idm_policy  # noqa: E402
-from eco_torchrl.evaluation import env_trajectories, idm_trajectories, metrics_of  # noqa: E402
+from eco_torchrl.env.rollout import env_trajectories, idm_trajectories, metrics_of  # noqa: E402
 from eco_torchrl.physics import IDMParams  # noqa: E402
 from eco_torchrl.sumo import cosim  # noqa: E402
 
@@ -57,7 +57,7 @@ def smooth():
 def test_leader_speed_is_imposed_and_lengths_kept(smooth, method):
     tr = cosim.cosimulate(smooth, CFG.env, P, method)
     assert torch.equal(tr["length"], smooth.length)
-    assert cosim._lead_err(tr) < 1e-9
+    assert cosim.lead_speed_error(tr) < 1e-9
     # the initial state is the record
     assert torch.allclose(tr["gap"][:, 0], smooth.td["gap"][:, 0], atol=1e-9)
     assert torch.allclose(tr["v"][:, 0], smooth.td["v"][:, 0], atol=1e-12)
@@ -123,7 +123,7 @@ def test_vtype_carries_the_project_idm():
 
 def _cli(capsys, *args) -> tuple[int, str]:
     """``python -m eco_torchrl.sumo *args``, in-process (a subprocess spends 15 s importing torch here)."""
-    from eco_torchrl.sumo.__main__ import main
+    from eco_torchrl.apps.sumo import main
 
     try:
         rc = main(list(args))
@@ -133,7 +133,7 @@ def _cli(capsys, *args) -> tuple[int, str]:
 
 
 def test_cli_idm_writes_metrics(tmp_path, capsys):
-    rc, err = _cli(capsys, "idm", "data=synthetic", "data.n_events=20", "sumo.step_method=ballistic", f"out={tmp_path}")
+    rc, err = _cli(capsys, "idm", "data=synthetic", "data.n_events=20", "sumo.step_method=ballistic", f"hydra.run.dir={tmp_path}")
     assert rc == 0, err
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert {"human", "idm", "idm (SUMO, ballistic)"} <= set(m["models"])
@@ -151,7 +151,7 @@ def test_cli_idm_writes_metrics(tmp_path, capsys):
     (["idm", "sumo.road_length=abc"], ""),
 ])
 def test_cli_bad_input_is_one_line_exit_2(args, key, tmp_path, capsys):
-    rc, err = _cli(capsys, *args, "data=synthetic", "data.n_events=20", f"out={tmp_path}")
+    rc, err = _cli(capsys, *args, "data=synthetic", "data.n_events=20", f"hydra.run.dir={tmp_path}")
     assert rc == 2, err
     lines = err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith(f"error: {key}"), err
@@ -213,7 +213,7 @@ def test_cli_is_deterministic(tmp_path, capsys):
     """Two runs of the same command write the same metrics.json (SUMO has no randomness here)."""
     outs = []
     for k in range(2):
-        rc, err = _cli(capsys, "idm", "data=synthetic", "data.n_events=10", "sumo.step_method=euler", f"out={tmp_path / str(k)}")
+        rc, err = _cli(capsys, "idm", "data=synthetic", "data.n_events=10", "sumo.step_method=euler", f"hydra.run.dir={tmp_path / str(k)}")
         assert rc == 0, err
         outs.append((tmp_path / str(k) / "metrics.json").read_text())
     assert outs[0] == outs[1]

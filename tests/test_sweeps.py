@@ -22,7 +22,7 @@ def _sweep(d, name, *extra, timeout=300, fast=FAST):
 
 
 def _check_jobs(d, n):
-    from eco_torchrl.report import collect, render
+    from eco_torchrl.report.runs import collect, render
 
     jobs = sorted(p for p in d.iterdir() if p.is_dir() and p.name.isdigit())
     assert [p.name for p in jobs] == [str(i) for i in range(n)]
@@ -43,7 +43,7 @@ def test_joblib_sweep(tmp_path):
     rows = _check_jobs(tmp_path, 2)
     assert {r["overrides"].split()[0] for r in rows} == {"reward.w_fuel=0", "reward.w_fuel=1"}
     # the best run by validation score (train.py's return value, stored in metrics.json)
-    from eco_torchrl.sweeps import best_run, val_score
+    from eco_torchrl.apps.sweeps import best_run, val_score
 
     row, score, n = best_run(tmp_path)
     assert n == 2 and score == max(val_score(tmp_path / s) for s in ("0", "1"))
@@ -66,7 +66,7 @@ def _composed(name, *overrides):
     from hydra import compose, initialize_config_dir
     from hydra.core.hydra_config import HydraConfig
 
-    import eco_torchrl.config  # noqa: F401  (the typed schema)
+    import eco_torchrl.apps.config  # noqa: F401  (the typed schema)
 
     with initialize_config_dir(config_dir=str(ROOT / "sweeps"), version_base="1.3"):
         cfg = compose(name, overrides=[f"hydra.searchpath=[file://{ROOT / 'conf'}]", *overrides], return_hydra_config=True)
@@ -85,7 +85,7 @@ def _job(cfg):
 
 def test_slurm_config_composes():
     pytest.importorskip("hydra_plugins.hydra_submitit_launcher", reason="hydra-submitit-launcher not installed (pip install -e '.[sweeps]')")
-    from eco_torchrl.config import validate
+    from eco_torchrl.apps.config import validate
 
     c = _composed("slurm", "hydra.launcher.partition=cpu", "hydra.launcher.cpus_per_task=8", "hydra.launcher.mem_gb=16")
     L = c.hydra.launcher
@@ -126,7 +126,7 @@ def test_sweep_configs_compose(name):
         pytest.importorskip("hydra_plugins.hydra_joblib_launcher", reason="hydra-joblib-launcher not installed (pip install -e '.[sweeps]')")
     if name == "ray":
         pytest.importorskip("hydra_plugins.hydra_ray_launcher", reason="hydra-ray-launcher not installed (pip install -e '.[ray]')")
-    from eco_torchrl.config import validate
+    from eco_torchrl.apps.config import validate
 
     c = _composed(name)
     assert c.hydra.sweeper.params and c.data.source == "ngsim"

@@ -11,7 +11,7 @@ import time
 import pytest
 import torch
 
-from conftest import ROOT, run_app
+from conftest import ROOT, typed_config, run_app
 
 FAST = [
     "data.n_events=80", "episodes=40", "eval_interval=20", "agent.warmup_frames=1000", "agent.frames_per_batch=320",
@@ -89,8 +89,8 @@ class _Evil:
 
 
 def test_pickled_checkpoint_is_refused(run, tmp_path, capsys):
-    from eco_torchrl.checkpoint import TrainingError, check_buffer_dir
-    from eco_torchrl.evaluation import load_policy
+    from eco_torchrl.rl.checkpoint import TrainingError, check_buffer_dir
+    from eco_torchrl.rl.policy import load_policy
 
     d, _ = run
     marker = tmp_path / "code_ran"
@@ -200,12 +200,55 @@ def test_sigkill_loses_at_most_one_interval(tmp_path):
     assert m["training"]["episodes"] >= done + 10, p.stdout
 
 
-def test_nan_stops_with_clear_error(tmp_path):
-    from eco_torchrl.config import compose
-    from eco_torchrl.data import build_splits
-    from eco_torchrl.training import Trainer, TrainingError
+def _sigterm_mid_run(run_dir, *extra):
+    """Start the FAST run, SIGTERM it once its first validation has written last.pt, wait for its exit."""
+    proc = subprocess.Popen([sys.executable, "train.py", *FAST, f"hydra.run.dir={run_dir}", *extra], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    deadline = time.time() + 300
+    while not (run_dir / "last.pt").is_file():
+        assert proc.poll() is None and time.time() < deadline, "no checkpoint written in time"
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGTERM)
+    out, _ = proc.communicate(timeout=300)
+    return proc.returncode, out
 
-    cfg = compose("config", [*FAST, "logger=none"])
+
+@pytest.mark.slow
+def test_sigterm_saves_and_the_same_command_resumes_to_the_uninterrupted_result(run, tmp_path):
+    """SIGTERM (what SLURM, Ray and submitit send) mid-run: last.pt at the end of the batch, exit 143; the
+    same command started again in its run dir (a requeued job) resumes it, and the result equals the
+    uninterrupted run's to the last digit (metrics.json, the validation log, the episode log)."""
+    d, _ = run
+    k = tmp_path / "term"
+    rc, out = _sigterm_mid_run(k)
+    assert rc == 128 + signal.SIGTERM, out[-3000:]
+    assert "SIGTERM" in out and "last.pt saved" in out and not (k / "metrics.json").exists()
+    stopped = torch.load(k / "last.pt", weights_only=True)["progress"]["episodes"]
+    assert 20 <= stopped < 40  # mid-run: after the first validation, before the budget
+    p = _train(k)  # the same command, the same run dir
+    assert "resuming" in p.stdout
+    assert json.loads((k / "metrics.json").read_text()) == json.loads((d / "metrics.json").read_text())
+    assert (k / "episodes.csv").read_text() == (d / "episodes.csv").read_text()
+
+
+def test_a_run_dir_of_another_unfinished_run_is_refused(run, tmp_path):
+    import shutil
+
+    d, _ = run
+    r = tmp_path / "copy"
+    shutil.copytree(d, r)
+    (r / "metrics.json").unlink()  # an unfinished run of FAST
+    p = _train(r, "seed=5", check=False)
+    assert p.returncode == 2 and "holds an unfinished run of another config" in p.stderr
+
+
+def test_nan_stops_with_clear_error(tmp_path):
+    from eco_torchrl.apps.config import compose
+    from eco_torchrl.data import build_splits
+    from eco_torchrl.rl.trainer import Trainer
+    from eco_torchrl.rl.checkpoint import TrainingError
+
+    cfg = typed_config("config", [*FAST, "logger=none"])
     tr = Trainer(cfg, build_splits(cfg.data), tmp_path)
     tr.train(progress_bar=False)
     assert (tmp_path / "last.pt").is_file()
@@ -230,7 +273,7 @@ def test_numpy_arrays_load_but_objects_do_not(tmp_path):
     (rebuilding an array runs no code of the file); any other object is refused."""
     import numpy as np
 
-    from eco_torchrl.training import TrainingError, load_checkpoint
+    from eco_torchrl.rl.checkpoint import TrainingError, load_checkpoint
 
     torch.save({"config": {"seed": 0}, "rng": {"numpy": np.random.get_state()}}, tmp_path / "old.pt")
     s = load_checkpoint(tmp_path / "old.pt")
@@ -248,7 +291,7 @@ def test_numpy_arrays_load_but_objects_do_not(tmp_path):
 
 
 def test_validation_score_counts_stalls_like_collisions():
-    from eco_torchrl.training import validation_score
+    from eco_torchrl.rl.validator import validation_score
 
     m = {"reward_per_step": 0.4, "collisions": 0, "distance_gap_vs_human_pct": 0.0}
     assert validation_score(m) == pytest.approx(0.4)
@@ -270,8 +313,8 @@ def test_checkpoint_carries_its_gap_range(run, tmp_path):
     actor were trained so); a checkpoint from before the key loads without a cap."""
     from tensordict import TensorDict
 
-    from eco_torchrl.builders import GapRange, observe
-    from eco_torchrl.evaluation import load_policy
+    from eco_torchrl.rl.builders import GapRange, observe
+    from eco_torchrl.rl.policy import load_policy
 
     d, _ = run
     policy, tcfg = load_policy(d)

@@ -40,18 +40,19 @@ import time
 
 import numpy as np
 import torch
+from scipy import sparse
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
 from ..params import MPCParams  # noqa: F401  (its home; re-exported)
 from ..physics.metrics import valid_mask
+from .fuel_surrogate import fit_fuel_surrogate
 
 
 class _Blocks:
     """The condensed per-event QP: fixed matrices and the state-dependent vectors."""
 
     def __init__(self, p: MPCParams, a_min: float, a_max: float, dt: float):
-        from .fuel_surrogate import fit_fuel_surrogate
 
         N, Ts, h = p.horizon, dt, p.headway
         self.p, self.N, self.dt, self.a_min, self.a_max = p, N, dt, a_min, a_max
@@ -133,7 +134,7 @@ class BatchedMPC:
     def __init__(self, p: MPCParams, a_min: float, a_max: float, dt: float):
         p.check()
         try:
-            import osqp  # noqa: F401
+            import osqp  # noqa: F401  # optional: the mpc extra (osqp)
         except ImportError:
             raise ValueError("mpc: needs the osqp package (pip install -e '.[mpc]')") from None
         self.blk = _Blocks(p, a_min, a_max, dt)
@@ -142,8 +143,7 @@ class BatchedMPC:
         self.stats = {"steps": 0, "block_solves": 0, "failures": 0, "slack_steps": 0, "iterations": 0, "solve_s": 0.0}
 
     def _setup(self, B: int, q, lo, hi, pdiag):
-        import osqp
-        from scipy import sparse
+        import osqp  # optional: the mpc extra (osqp)
 
         blk = self.blk
         nz = blk.nz

@@ -8,6 +8,7 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 
+from ..params import EcoError
 from ..physics.metrics import valid_mask
 
 COLUMNS = ("gap", "v", "rel", "v_lead")  # the (T, 4) column order of the NGSIM files
@@ -18,7 +19,7 @@ DATA_DT = 0.1  # s, the sampling step of every event file
 LEAD_JUMP_MIN = 1.0
 
 
-class DataError(ValueError):
+class DataError(EcoError, ValueError):
     """Bad or missing car-following data; the message names the file, event or key."""
 
 

@@ -16,8 +16,9 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import scipy.io
 
-from .events import DataError, EventSet, from_arrays
+from .events import DataError, EventSet, from_arrays, validate_event
 
 ENV_VAR = "ECO_TORCHRL_DATA"
 PAPER_TEST_FILE = "zhu2020_testSet.mat"
@@ -47,7 +48,6 @@ def resolve_data_dir(path: str | os.PathLike | None) -> Path:
 
 def load_mat(path: str | os.PathLike, key: str = PAPER_TEST_KEY) -> tuple[list[np.ndarray], list[str]]:
     """A MATLAB v5 file whose ``key`` is an (N, 1) cell of (T, 4) arrays."""
-    import scipy.io
 
     path = Path(path)
     if not path.is_file():
@@ -195,7 +195,6 @@ def load_ngsim_dir(path=None, min_length: int = 2) -> dict[str, EventSet]:
         pool_a += a
         pool_n += n
     # validate before dedup so a corrupt event is reported even if it duplicates one
-    from .events import validate_event
 
     pool_a = [validate_event(a, n, min_length) for a, n in zip(pool_a, pool_n)]
     train_a, train_n, _ = dedup(pool_a, pool_n, seen)
@@ -221,7 +220,6 @@ def load_files(paths: list, min_length: int = 2) -> EventSet:
         a, n = LOADERS[p.suffix](p)
         arrays += a
         names += n
-    from .events import validate_event
 
     arrays = [validate_event(a, n, min_length) for a, n in zip(arrays, names)]
     arrays, names, _ = dedup(arrays, names)

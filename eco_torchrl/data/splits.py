@@ -12,7 +12,6 @@ from .loaders import load_files, load_ngsim_dir
 from .synthetic import generate
 
 
-
 @dataclass
 class Splits:
     train: EventSet

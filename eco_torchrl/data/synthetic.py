@@ -234,7 +234,7 @@ def distributions(arrays: list[np.ndarray], dt: float = 0.1) -> dict[str, np.nda
 def distances(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> dict[str, dict[str, float]]:
     """Per quantity: two-sample Kolmogorov-Smirnov statistic and Wasserstein-1 distance (in the
     quantity's unit)."""
-    from scipy.stats import ks_2samp, wasserstein_distance
+    from scipy.stats import ks_2samp, wasserstein_distance  # lazy: scipy.stats takes a second to import
 
     return {k: {"ks": float(ks_2samp(a[k], b[k]).statistic), "w1": float(wasserstein_distance(a[k], b[k]))}
             for k in QUANTITIES}
@@ -247,7 +247,7 @@ def fit(real_train: list[np.ndarray], generations: int = 30, population: int = 1
     (keeps the generator efficient; fewer than 1 in 5 runs yielding an event scores the worst,
     len(QUANTITIES)). A generation simulates all candidates' runs as one batch with common
     random numbers (the same seed every generation)."""
-    from cmaes import CMA
+    from cmaes import CMA  # optional: the calibrate/stress extra (cmaes)
 
     real = distributions(real_train)
     lo = np.array([FIT_BOUNDS[n][0] for n in NAMES])

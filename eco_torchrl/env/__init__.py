@@ -1,7 +1,8 @@
-"""The batched car-following environment, its reward and the non-learned policies."""
+"""The batched car-following environment (``car_following``), the non-learned policies (``policies``),
+the safety filter as a TensorDict module (``safety``) and the rollouts of every model through the env
+(``rollout``)."""
 
 from .car_following import CarFollowingEnv
 from .policies import human_policy, idm_policy
-from .reward import RewardParams, reward, reward_terms
 
-__all__ = ["CarFollowingEnv", "human_policy", "idm_policy", "RewardParams", "reward", "reward_terms"]
+__all__ = ["CarFollowingEnv", "human_policy", "idm_policy"]

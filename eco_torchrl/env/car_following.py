@@ -167,6 +167,18 @@ class CarFollowingEnv(EnvBase):
         """Restore ``rng_state()``: the following resets draw the same events as they did after it."""
         self._rng.set_state(state)
 
+    _DYNAMIC = ("_ev", "_t", "_len", "_v", "_gap", "_rel", "_a_prev", "active")
+
+    def dynamic_state(self) -> dict:
+        """The episodes in flight (each slot's event, step, state and last acceleration) as plain tensors:
+        with ``rng_state`` what a resumed training run needs to continue exactly."""
+        return {**{k.lstrip("_"): getattr(self, k).clone() for k in self._DYNAMIC}, "next_event": self._next_event}
+
+    def set_dynamic_state(self, s: dict) -> None:
+        for k in self._DYNAMIC:
+            getattr(self, k).copy_(s[k.lstrip("_")])
+        self._next_event = int(s["next_event"])
+
     # ------------------------------------------------------------------ eval bookkeeping
     @property
     def all_done(self) -> bool:

@@ -44,11 +44,14 @@ class SafetyFilter(TensorDictModuleBase):
         return td
 
 
-def safety_params(cfg) -> SafetyParams | None:
-    """The ``safety`` config node as SafetyParams, or None when the layer is off (or absent)."""
-    if cfg is None or not bool(cfg.get("enabled", False)):
+def safety_params(p) -> SafetyParams | None:
+    """The safety settings (``SafetyParams``, or a mapping of its fields) as the filter's parameters, or
+    None when the layer is off (``enabled: false``, ``safety=none``) or absent."""
+    if p is None:
         return None
-    return SafetyParams(**{k: cfg[k] for k in SafetyParams.__dataclass_fields__ if k in cfg})
+    if not isinstance(p, SafetyParams):
+        p = SafetyParams(**{k: p[k] for k in SafetyParams.__dataclass_fields__ if k in p})
+    return p if p.enabled else None
 
 
 def make_filter(p: SafetyParams, env_cfg) -> SafetyFilter:

@@ -2,8 +2,6 @@
 
 from .fuel import vt_micro_fuel_rate
 from .idm import IDMParams, idm_acceleration, simulate
-from .kinematics import realised_accel, step_kinematics
-from .metrics import valid_mask
 from .indicators import (
     f_fuel,
     f_headway,
@@ -14,6 +12,8 @@ from .indicators import (
     time_headway,
     ttc,
 )
+from .kinematics import realised_accel, step_kinematics
+from .metrics import valid_mask
 
 __all__ = [
     "vt_micro_fuel_rate",

@@ -37,6 +37,7 @@ from typing import Callable
 
 import torch
 
+from ..params import EcoError
 from .fuel import A_MAX, A_MIN, vt_micro_fuel_rate
 
 # Average petrol density (g/L): the value SUMO uses to turn PHEMlight's gasoline mass into volume
@@ -188,7 +189,7 @@ def phemlight5(emission_class: str = "PC_EU4_G") -> Phemlight5:
     return Phemlight5(home / "data" / "emissions" / "PHEMlight5", emission_class)
 
 
-class FuelModelError(ValueError):
+class FuelModelError(EcoError, ValueError):
     """An unknown fuel model, or one whose data (SUMO) is not installed."""
 
 

@@ -11,8 +11,8 @@ from dataclasses import dataclass
 
 import torch
 
-from .indicators import f_far, f_fuel, f_headway, f_jerk, f_ttc
 from .fuel_models import reward_scale_factor
+from .indicators import f_far, f_fuel, f_headway, f_jerk, f_ttc
 
 
 @dataclass
@@ -47,8 +47,10 @@ class RewardParams:
 
     @classmethod
     def from_cfg(cls, cfg) -> "RewardParams":
+        """Checked parameters from a ``RewardParams`` or a mapping of (some of) its fields."""
         d = cls()
-        p = cls(**{k: (str if k == "fuel_model" else float)(cfg.get(k, getattr(d, k))) for k in cls.__dataclass_fields__})
+        get = (lambda k, default: getattr(cfg, k)) if isinstance(cfg, cls) else cfg.get
+        p = cls(**{k: (str if k == "fuel_model" else float)(get(k, getattr(d, k))) for k in cls.__dataclass_fields__})
         p.fuel_scale_effective  # an unknown or unusable fuel model fails here  # noqa: B018
         if p.headway_max <= 0:
             raise ValueError(f"reward.headway_max must be > 0 (use .inf to disable), got {p.headway_max}")

@@ -1,3 +1,3 @@
-from . import main
+from ..apps.report import main
 
 raise SystemExit(main())

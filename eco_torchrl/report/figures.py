@@ -1,27 +1,19 @@
-"""The paper's figures from one command:
-
-    python -m eco_torchrl.report figures <run dir> [--out DIR] [--split test] [--seed 0] [--threads N]
-    python -m eco_torchrl.report figures data=ngsim [checkpoint=<train run>] [other evaluate overrides]
-
-A run dir (train or evaluate: it has config.yaml or .hydra/config.yaml) reuses its config; a
-train dir (best.pt / last.pt) is the EcoFollower policy. Otherwise the arguments are overrides
-of the evaluate config: the models are the humans and IDM, plus EcoFollower with checkpoint=.
-Every trajectory is re-run through the project's env (the safety config group as configured)
-and Table 1 is a fresh evaluation of them. Writes <out>/fig1_data.png, fig2_ttc.png,
-fig3_training_curve.png (train runs), fig4_jerk.png, fig4_headway.png, fig5_fuel.png,
-fig6_event.png and report.md (default out: <run dir>/figures, or ./figures).
-"""
+"""The paper's figures from trajectories: the data statistics and one event (Fig. 1), the indicator
+distributions of every model (Fig. 2, 4, 5), the training curve (Fig. 3) and the four indicators over one
+event (Fig. 6). The command is ``python -m eco_torchrl.report figures`` (``apps/figures.py``)."""
 
 from __future__ import annotations
 
-import argparse
+import csv
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from ..params import EnvConfig
 from ..physics import time_headway, ttc, vt_micro_fuel_rate
 from ..physics.metrics import MOVING_SPEED, step_masks
+from ..rl.trainer import plot_training_curve
 
 # indicator -> (axis label with unit, histogram range clip as percentiles of the pooled samples);
 # TTC spans decades: log-spaced bins on a log axis
@@ -42,13 +34,14 @@ def indicator_series(traj: dict, env_cfg) -> dict[str, torch.Tensor]:
     moving = state_m & (v >= MOVING_SPEED)
     nan = torch.full_like(v, float("nan"))
     t = ttc(gap, rel)
-    kw = {k: env_cfg[f"fuel_{k}"] for k in ("a_min", "a_max") if env_cfg.get(f"fuel_{k}") is not None}
+    e = EnvConfig.merged(env_cfg)
+    kw = {"a_min": e.fuel_a_min, "a_max": e.fuel_a_max}
     a_prev = torch.zeros_like(a)
     a_prev[:, 1:] = a[:, :-1]
     return {
         "ttc": torch.where(moving & torch.isfinite(t) & (t > 0), t, nan),
         "headway": torch.where(moving, time_headway(gap, v), nan),
-        "jerk": torch.where(jerk_m, ((a - a_prev) / env_cfg.dt).abs(), nan),
+        "jerk": torch.where(jerk_m, ((a - a_prev) / e.dt).abs(), nan),
         "fuel": torch.where(step_m, vt_micro_fuel_rate(v, a, **kw), nan),
     }
 
@@ -75,10 +68,10 @@ def shared_bins(samples: list[np.ndarray], clip: tuple[float, float], n: int = 6
 
 
 def _plt():
-    import matplotlib
+    import matplotlib  # lazy: matplotlib and its Agg backend only when a figure is drawn
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # lazy: matplotlib and its Agg backend only when a figure is drawn
 
     return plt
 
@@ -157,10 +150,7 @@ def plot_event(series: dict[str, dict], trajs: dict[str, dict], event: int, name
     plt.close(fig)
 
 
-def _training_curve(run: Path, path: Path) -> bool:
-    import csv
-
-    from ..training import plot_training_curve
+def training_curve(run: Path, path: Path) -> bool:
 
     f = run / "episodes.csv"
     if not f.is_file():
@@ -170,98 +160,3 @@ def _training_curve(run: Path, path: Path) -> bool:
                  int(r["collision"])) for r in csv.DictReader(fh)]
     plot_training_curve(rows, path)
     return path.is_file()
-
-
-def resolve(target: list[str]):
-    """(cfg, run dir or None, checkpoint or None) of a run dir or of evaluate overrides."""
-    from omegaconf import OmegaConf
-
-    from ..apps import checked
-    from ..config import compose
-
-    if len(target) == 1 and "=" not in target[0]:
-        run = Path(target[0])
-        cf = next((p for p in (run / "config.yaml", run / ".hydra" / "config.yaml") if p.is_file()), None)
-        if cf is None:
-            from ..apps import fail
-
-            fail(f"target: {run}: no config.yaml or .hydra/config.yaml (a train or evaluate run dir is expected)")
-        cfg = OmegaConf.load(cf)
-        ckpt = run if any((run / n).is_file() for n in ("best.pt", "last.pt")) else cfg.get("checkpoint")
-        return cfg, run, ckpt
-    from hydra.errors import HydraException
-    from omegaconf.errors import OmegaConfBaseException
-
-    try:
-        cfg = compose("evaluate", target)
-    except (HydraException, OmegaConfBaseException) as e:  # an unknown key or group option
-        from ..apps import fail
-
-        fail(f"target: {str(e).splitlines()[0]}")
-    cfg = checked(cfg)
-    return cfg, None, cfg.get("checkpoint")
-
-
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m eco_torchrl.report figures", description=__doc__.splitlines()[0])
-    ap.add_argument("target", nargs="+", help="a run dir, or evaluate overrides such as data=ngsim checkpoint=<run>")
-    ap.add_argument("--out", type=Path)
-    ap.add_argument("--split", default=None, help="events to use (default: the config's split, else test)")
-    ap.add_argument("--seed", type=int, default=0, help="seed of the choice of the one event (Fig. 1, 6)")
-    ap.add_argument("--threads", type=int, default=0, help="torch threads (0: torch default)")
-    a = ap.parse_args(argv)
-    if a.threads:
-        torch.set_num_threads(a.threads)
-    from ..apps import fail
-    from ..data import DataError, build_splits
-    from ..env.safety import safety_params
-    from ..evaluation import evaluate_trajectories, markdown_table, model_trajectories
-    from ..physics import IDMParams
-
-    cfg, run, ckpt = resolve(a.target)
-    out = a.out or ((run / "figures") if run is not None else Path("figures"))
-    out.mkdir(parents=True, exist_ok=True)
-    split = a.split or cfg.get("split") or "test"
-    try:
-        splits = build_splits(cfg.data)
-        es = splits.get(split)
-    except DataError as e:
-        fail(f"data: {e}")
-    safety = safety_params(cfg.get("safety"))
-    print(f"[eco_torchrl] {splits.describe()}; figures on '{split}' ({len(es)} events) -> {out}")
-    trajs = {"human": model_trajectories("human", es, cfg.env, cfg.reward)}
-    trajs["idm"] = model_trajectories("idm", es, cfg.env, cfg.reward, IDMParams(**cfg.idm), safety=safety)
-    if ckpt:
-        from ..checkpoint import TrainingError
-        from ..evaluation import load_policy
-
-        try:
-            policy, _ = load_policy(ckpt)
-        except TrainingError as e:
-            fail(f"checkpoint: {e}")
-        trajs["ecofollower"] = model_trajectories("ecofollower", es, cfg.env, cfg.reward, safety=safety, policy=policy)
-    print(f"[eco_torchrl] trajectories of {', '.join(trajs)} done; plotting")
-    result = evaluate_trajectories(trajs, cfg.env, es, splits.data, splits.split,
-                                   paper_reference=splits.split == "paper" and split == "test", safety=safety is not None)
-    series = {m: indicator_series(t, cfg.env) for m, t in trajs.items()}
-    event = int(np.random.default_rng(a.seed).integers(len(es)))
-    written = {}
-    plot_data(es, event, out / "fig1_data.png", cfg.env.dt)
-    written["Fig. 1: data statistics and one random event"] = "fig1_data.png"
-    for key, fname in FIGS.items():
-        plot_distribution(series, key, out / fname)
-        written[f"Fig. {fname[3]}: distribution of {INDICATORS[key][0]}"] = fname
-    if run is not None and _training_curve(run, out / "fig3_training_curve.png"):
-        written["Fig. 3: training curve"] = "fig3_training_curve.png"
-    plot_event(series, trajs, event, es.names[event], out / "fig6_event.png", cfg.env.dt)
-    written[f"Fig. 6: the four indicators over time on event {es.names[event]}"] = "fig6_event.png"
-    lines = [f"# Figures: {run if run is not None else ' '.join(a.target)}", "",
-             f"Models: {', '.join(trajs)}; {len(es)} '{split}' events; one event chosen with seed {a.seed}.", "",
-             "## Table 1", "", markdown_table(result)]
-    if "Fig. 3: training curve" not in written:
-        lines += ["(Fig. 3 needs a train run dir with episodes.csv; none here.)", ""]
-    for cap, fname in sorted(written.items(), key=lambda kv: kv[1]):
-        lines += [f"## {cap}", "", f"![{cap}]({fname})", ""]
-    (out / "report.md").write_text("\n".join(lines))
-    print(f"[eco_torchrl] wrote {len(written)} figures and {out / 'report.md'}")
-    return 0

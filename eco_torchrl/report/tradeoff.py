@@ -11,6 +11,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from .runs import group
+
 AXES = {  # plot name -> (metric, axis label, smaller is better)
     "jerk": ("jerk_median", "median |jerk| (m/s³)", True),
     "headway": ("headway_median", "median time headway (s)", False),
@@ -47,12 +49,11 @@ def plot_tradeoffs(groups: list[dict], refs: dict[str, list[dict]], out_dir: Pat
     Pareto front (``S<i>`` for the i-th setting, else the reference row's name). A setting whose
     mean distance is more than ``MAX_LAG_PCT`` % behind the humans' is drawn as a red cross and
     kept off the front: its saving is partly lagging."""
-    import matplotlib
+    import matplotlib  # lazy: matplotlib and its Agg backend only when a figure is drawn
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # lazy: matplotlib and its Agg backend only when a figure is drawn
 
-    from . import group
 
     ref_groups = {name: group([{"overrides": "", **m} for m in ms])[0] for name, ms in refs.items()}
     short = short_labels([g["setting"] for g in groups])

@@ -1,7 +1,3 @@
-"""Stress suite: seeded scenario families, collision avoidability, falsification (``python -m eco_torchrl.stress``)."""
-
-from .scenarios import FAMILIES, build_arrays, build_events, sample
-from .suite import Policy, StressConfig, load_events, run_suite, save_events, summarise
-
-__all__ = ["FAMILIES", "build_arrays", "build_events", "sample", "Policy", "StressConfig", "load_events",
-           "run_suite", "save_events", "summarise"]
+"""The stress suite (``suite``: scenario families through the batched env, collisions, their
+avoidability, stalls, stress.json) and the search for avoidable collisions (``falsify``). The scenario
+generators are data (``data/scenarios.py``); the command is ``python -m eco_torchrl.stress``."""

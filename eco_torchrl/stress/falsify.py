@@ -17,10 +17,15 @@ import numpy as np
 import torch
 
 from ..data import from_arrays
-from ..physics.avoidability import emergency_brake_min_gap, first_collision_step, last_exogenous_step
+from ..data.loaders import load_npz, save_events
+from ..data.scenarios import FAMILIES, build_arrays
+from ..physics.avoidability import (
+    emergency_brake_min_gap,
+    first_collision_step,
+    last_exogenous_step,
+)
 from ..physics.metrics import valid_mask
-from .scenarios import FAMILIES, build_arrays
-from .suite import Policy, classify, family_seed, header, load_events, save_events, write_result
+from .suite import Policy, classify, family_seed, header, write_result
 
 UNAVOIDABLE = 100.0  # score of a scenario whose critical state full braking cannot save
 
@@ -45,7 +50,7 @@ def objective(traj: dict, es, env_cfg) -> tuple[np.ndarray, dict]:
 
 def _optimizer(method: str, dim: int, popsize: int, sigma: float, seed: int):
     if method == "cmaes":
-        from cmaes import CMA
+        from cmaes import CMA  # optional: the calibrate/stress extra (cmaes)
 
         return CMA(mean=np.full(dim, 0.5), sigma=sigma, bounds=np.tile([0.0, 1.0], (dim, 1)), seed=seed,
                    population_size=popsize)
@@ -84,7 +89,7 @@ def falsify_family(name: str, cfg, policy: Policy, safety, log=print) -> dict:
 def reproduce(path: Path, cfg, policy: Policy, safety) -> list[bool]:
     """Reload a written case file through ``from_arrays`` and run it again: did each avoidable
     collision happen again (and still count as avoidable)?"""
-    arrays, names = load_events(path)
+    arrays, names = load_npz(path)
     es = from_arrays(arrays, names, f"files:{path.name}")
     traj = policy.trajectories(es, cfg.env, cfg.reward, safety)
     return classify(traj, es, cfg.env)["avoidable"].tolist()

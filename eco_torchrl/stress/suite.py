@@ -3,24 +3,28 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional
 
-import numpy as np
 import torch
-from hydra.core.config_store import ConfigStore
-from omegaconf import OmegaConf
+from tensordict import TensorDict
+from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from ..config import Simulation
 from ..data import EventSet
+from ..data.loaders import save_events
+from ..data.scenarios import FAMILIES, build_events, sample
+from ..env import idm_policy
+from ..env.rollout import metrics_of, model_trajectories
+from ..params import EnvConfig
 from ..physics import IDMParams, ttc
 from ..physics.avoidability import classify_collisions
 from ..physics.metrics import step_masks
-from .scenarios import FAMILIES, SUITE_FAMILIES, build_events, sample
+from ..rl.policy import load_policy
 
 DEFINITIONS = {
     "collision": "an event whose simulated gap went below 0 (the episode ends there)",
@@ -46,30 +50,9 @@ DEFINITIONS = {
 }
 
 
-# ------------------------------------------------------------------ config
-@dataclass
-class FalsifyConfig:
-    method: str = "cmaes"  # cmaes (the cmaes package) | random
-    generations: int = 8
-    popsize: int = 64  # scenarios per generation, run as one env batch
-    sigma: float = 0.3  # CMA-ES initial step size in the unit cube
-    families: list = field(default_factory=lambda: list(SUITE_FAMILIES))
-    worst: int = 5  # worst cases written per family
 
 
-@dataclass
-class StressConfig(Simulation):
-    policy: str = "idm"  # idm | checkpoint (implied by checkpoint=)
-    checkpoint: Optional[str] = None
-    mode: str = "run"  # run | falsify
-    n_per_family: int = 1500
-    families: list = field(default_factory=lambda: list(SUITE_FAMILIES))
-    threads: int = 1
-    out: Optional[str] = None  # run dir; default outputs/stress/<time>
-    falsify: FalsifyConfig = field(default_factory=FalsifyConfig)
 
-
-ConfigStore.instance().store(name="stress_schema", node=StressConfig)
 
 
 # ------------------------------------------------------------------ policies
@@ -83,31 +66,19 @@ class Policy:
     checkpoint: Optional[str] = None
 
     @classmethod
-    def from_cfg(cls, cfg) -> "Policy":
-        if cfg.policy == "idm":
-            return cls("idm", idm=IDMParams(**cfg.idm))
-        from ..evaluation import load_policy
-
-        policy, _ = load_policy(cfg.checkpoint)  # TrainingError on a bad path
-        return cls("checkpoint", policy=policy, checkpoint=str(cfg.checkpoint))
+    def of_checkpoint(cls, path) -> "Policy":
+        """The trained policy in ``path`` (a run dir or a .pt file; ``TrainingError`` on a bad one)."""
+        policy, _ = load_policy(path)
+        return cls("checkpoint", policy=policy, checkpoint=str(path))
 
     def trajectories(self, es: EventSet, env_cfg, reward_cfg, safety) -> dict[str, torch.Tensor]:
         """Every event of ``es`` once, in one env batch (``safety``: SafetyParams or None)."""
-        from ..evaluation import model_trajectories
-
-        c = OmegaConf.create(OmegaConf.to_container(env_cfg, resolve=True))
-        c.eval_batch = len(es)
-        return model_trajectories(self.name, es, c, reward_cfg, self.idm, safety=safety, policy=self.policy)
-
+        one_batch = dataclasses.replace(EnvConfig.merged(env_cfg), eval_batch=len(es))
+        return model_trajectories(self.name, es, one_batch, reward_cfg, self.idm, safety=safety, policy=self.policy)
 
     @torch.no_grad()
     def command(self, states: torch.Tensor) -> torch.Tensor:
         """The model's own command (no safety filter) at raw states [K, 3] = (v, gap, rel), deterministic."""
-        from tensordict import TensorDict
-        from torchrl.envs.utils import ExplorationType, set_exploration_type
-
-        from ..env import idm_policy
-
         module = self.policy if self.policy is not None else idm_policy(self.idm or IDMParams())
         td = TensorDict({"observation": states.float(), "state": states.float()}, [states.shape[0]])
         with set_exploration_type(ExplorationType.DETERMINISTIC):
@@ -135,8 +106,6 @@ def classify(traj: dict, es: EventSet, env_cfg) -> dict[str, torch.Tensor]:
 
 def summarise(traj: dict, es: EventSet, env_cfg) -> tuple[dict, dict]:
     """(the family's stress.json entry, the per-scenario classification)."""
-    from ..evaluation import metrics_of
-
     cls = classify(traj, es, env_cfg)
     m = metrics_of(traj, env_cfg)
     state_m, step_m, _ = step_masks(traj["length"], traj["v"].shape[1])
@@ -170,12 +139,6 @@ def summarise(traj: dict, es: EventSet, env_cfg) -> tuple[dict, dict]:
     entry["stalled_examples"] = [es.names[i] for i in stalled[:5]]
     cls["stalled"] = m["_per_event"]["stalled"]
     return entry, cls
-
-
-# ------------------------------------------------------------------ event files
-# the pickle-free .npz event format of ``data=files`` (one home: eco_torchrl/data/loaders.py)
-from ..data.loaders import load_npz as load_events  # noqa: E402
-from ..data.loaders import save_events  # noqa: E402
 
 
 # ------------------------------------------------------------------ the run
@@ -232,7 +195,7 @@ def totals(fams: dict) -> dict:
 
 def header(cfg, policy: Policy, safety) -> dict:
     return {"policy": policy.name, "checkpoint": policy.checkpoint, "safety": safety is not None,
-            "safety_params": OmegaConf.to_container(cfg.safety, resolve=True) if safety is not None else None,
+            "safety_params": dataclasses.asdict(safety) if safety is not None else None,
             "seed": int(cfg.seed), "n_per_family": int(cfg.n_per_family), "definitions": DEFINITIONS}
 
 

@@ -8,10 +8,11 @@ from __future__ import annotations
 import shutil
 from pathlib import Path
 
+from ..params import EcoError
 from ..physics.fuel_models import sumo_home
 
 
-class SumoError(RuntimeError):
+class SumoError(EcoError, RuntimeError):
     """SUMO is missing, a tool failed, or a scenario is not supported; the message says which."""
 
 

@@ -20,37 +20,30 @@ single-lane road per event, all events side by side in one network and one SUMO 
   files' convention, env ``gap_update=forward``) or gap' = gap + dt (rel + rel')/2 (the paper's
   trapezoid, env ``gap_update=trapezoid``).
 
-Command line (Hydra-style overrides on ``conf/sumo.yaml``, composed with ``config.compose``)::
-
-    python -m eco_torchrl.sumo idm data=ngsim [sumo.step_method=both|euler|ballistic]
-    python -m eco_torchrl.sumo policy data=ngsim checkpoint=<run dir or .pt> [safety=none]
-
-Each run writes ``outputs/sumo/<time>/`` (or ``out=<dir>``): ``metrics.json``, ``table.md``
-and ``timing.json`` (wall times, kept out of metrics.json so that it is deterministic).
+The command is ``python -m eco_torchrl.sumo`` (``apps/sumo.py``).
 """
 
 from __future__ import annotations
 
-import json
 import math
 import subprocess
-import sys
 import tempfile
 import time
 from contextlib import contextmanager
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Optional
 
 import torch
-from hydra.core.config_store import ConfigStore
+from tensordict import TensorDict
+from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from ..config import _Common
 from ..data import EventSet
+from ..env.safety import shield
+from ..params import SUMO_STEP_METHODS as STEP_METHODS
 from ..physics import IDMParams
 from ..physics.metrics import valid_mask
+from . import SumoError, sumo_tool
 
-STEP_METHODS = ("euler", "ballistic")
 # the project's gap update that each SUMO position update reproduces (see the module docstring)
 MATCHING_GAP_UPDATE = {"euler": "forward", "ballistic": "trapezoid"}
 VEH_LENGTH = 5.0  # m, SUMO's passenger default; the gap is bumper to bumper, so any length works
@@ -59,43 +52,21 @@ START_POS = 20.0  # m, follower's initial front-bumper position
 LANE_SPACING = 10.0  # m between the parallel roads (SUMO draws them; no interaction between edges)
 
 
-@dataclass
-class SumoOptions:
-    step_method: str = "both"  # euler | ballistic | both (idm); policy: euler | ballistic
-    road_length: float = 10000.0  # m, longer than any event's distance (events <= 50.3 s)
-    use_libsumo: bool = True  # False: TraCI over a socket (slower; for debugging)
-    progress_every: int = 100  # steps between progress lines (0: quiet)
-    emergency_decel: Optional[float] = None  # m/s^2, IDM follower's SUMO emergencyDecel; None: -env.a_min (SUMO's passenger default: 9)
 
 
-@dataclass
-class SumoAppConfig(_Common):
-    mode: str = "idm"  # idm | policy (also the first positional argument of the command)
-    checkpoint: Optional[str] = None  # policy mode: a run dir (best.pt) or a .pt file
-    split: str = "test"
-    out: Optional[str] = None  # run dir; default outputs/sumo/<time>
-    threads: int = 1
-    sumo: SumoOptions = field(default_factory=SumoOptions)
-
-
-ConfigStore.instance().store(name="sumo_schema", node=SumoAppConfig)
-
-
-# SUMO's binaries and its error: one home, the package (eco_torchrl/sumo/__init__.py)
-from . import SumoError, sumo_tool  # noqa: E402
 
 
 def sumo_backend(use_libsumo: bool = True):
     """The libsumo module (in-process, fast) or traci (a SUMO process over a socket)."""
     if use_libsumo:
         try:
-            import libsumo
+            import libsumo  # optional: the sumo extra
 
             return libsumo
         except ImportError:
             pass
     try:
-        import traci
+        import traci  # optional: the sumo extra
 
         return traci
     except ImportError:
@@ -318,10 +289,6 @@ def trajectory_deviation(a: dict, b: dict) -> dict[str, float]:
 def policy_controller(policy, safety, env_cfg) -> Controller:
     """A trained policy (raw observation -> action, ``evaluation.load_policy``) as a controller of raw
     states, behind the safety filter when ``safety`` is given (the filter reads the raw state)."""
-    from tensordict import TensorDict
-    from torchrl.envs.utils import ExplorationType, set_exploration_type
-
-    from ..env.safety import shield
     policy = shield(policy, safety, env_cfg)
 
     def control(state: torch.Tensor) -> torch.Tensor:
@@ -351,133 +318,8 @@ def deviation_table(rows: dict[str, dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _prepare(cfg):
-    from ..apps import fail
-    from ..data import DataError, build_splits
-
-    if cfg.threads:
-        torch.set_num_threads(int(cfg.threads))
-    try:
-        splits = build_splits(cfg.data)
-        es = splits.get(cfg.split)
-    except DataError as e:
-        fail(str(e))
-    print(f"[eco_torchrl.sumo] {splits.describe()}; '{cfg.split}': {len(es)} events, {es.n_steps} steps; "
-          f"{sumo_version()}")
-    return splits, es
-
-
-def _methods(cfg, allow_both: bool) -> list[str]:
-    from ..apps import fail
-
-    m = str(cfg.sumo.step_method)
-    if m == "both" and allow_both:
-        return list(STEP_METHODS)
-    if m not in STEP_METHODS:
-        fail(f"sumo.step_method: must be {'both, ' if allow_both else ''}euler or ballistic, got '{m}'")
-    return [m]
-
-
-def run_idm_check(cfg) -> dict:
-    """SUMO's IDM follower against the project's IDM (``evaluation.idm_trajectories``, float64,
-    no safety layer) on the same events, for each SUMO position update and both project gap updates."""
-    from omegaconf import OmegaConf
-
-    from ..evaluation import evaluate_trajectories, human_trajectories, idm_trajectories
-
-    splits, es = _prepare(cfg)
-    p = IDMParams(**cfg.idm)
-    project = {}
-    for gu in ("trapezoid", "forward"):
-        ecfg = OmegaConf.merge(cfg.env, {"gap_update": gu})
-        project[gu] = idm_trajectories(es, p, ecfg)
-    trajs = {"human": human_trajectories(es, cfg.env.dt), "idm": project[str(cfg.env.gap_update)]}
-    deviation, lead_err, timing = {}, {}, {}
-    for m in _methods(cfg, allow_both=True):
-        t0 = time.perf_counter()
-        tr = cosimulate(es, cfg.env, p, m, road_length=cfg.sumo.road_length, use_libsumo=cfg.sumo.use_libsumo,
-                        progress_every=cfg.sumo.progress_every, emergency_decel=cfg.sumo.emergency_decel)
-        timing[f"idm_sumo_{m}_s"] = round(time.perf_counter() - t0, 2)
-        trajs[f"idm (SUMO, {m})"] = tr
-        lead_err[m] = _lead_err(tr)
-        for gu, pt in project.items():
-            deviation[f"SUMO {m} vs project IDM, gap_update={gu}"] = trajectory_deviation(tr, pt)
-    result = evaluate_trajectories(trajs, cfg.env, es, splits.data, splits.split, paper_reference=_paper(splits),
-                                   safety=False)
-    result.update(mode="idm", sumo_version=sumo_version(), deviation=deviation, lead_speed_abs_max=lead_err,
-                  matching_gap_update=MATCHING_GAP_UPDATE,
-                  sumo_follower_vtype=follower_vtype(p, cfg.env, cfg.sumo.emergency_decel))
-    return _finish(cfg, result, timing)
-
-
-def _paper(splits) -> bool:
-    """The events are the paper's 403 test events (table.md then quotes the paper's rows)."""
-    return splits.split == "paper" and splits.data.startswith("ngsim")
-
-
-def _lead_err(tr: dict) -> float:
+def lead_speed_error(tr: dict) -> float:
+    """max |realised - recorded| leader speed over every state of a co-simulation (m/s)."""
     T = tr["v"].shape[1]
     mask = valid_mask(tr["length"], T)
     return float(tr["lead_speed_err"].abs()[mask].max())
-
-
-def run_policy_check(cfg) -> dict:
-    """A trained policy (behind the safety filter unless ``safety=none``) inside SUMO against the
-    same policy in the project's env, on the same events."""
-    from ..apps import fail
-    from ..env.safety import safety_params
-    from ..evaluation import evaluate_trajectories, human_trajectories
-    from ..checkpoint import TrainingError
-    from ..evaluation import evaluate_policy, load_policy
-
-    if not cfg.checkpoint:
-        fail("checkpoint: policy mode needs checkpoint=<run dir or .pt file>")
-    methods = _methods(cfg, allow_both=True)
-    try:
-        policy, tcfg = load_policy(cfg.checkpoint)
-    except TrainingError as e:
-        fail(f"checkpoint: {e}")
-    if (tcfg.env.a_min, tcfg.env.a_max) != (cfg.env.a_min, cfg.env.a_max):
-        print(f"[eco_torchrl.sumo] note: the policy was trained with action bounds [{tcfg.env.a_min}, {tcfg.env.a_max}]")
-    splits, es = _prepare(cfg)
-    safety = safety_params(cfg.get("safety"))
-    t0 = time.perf_counter()
-    env_traj = evaluate_policy(policy, es, cfg.env, cfg.reward, safety=safety)
-    timing = {"policy_env_s": round(time.perf_counter() - t0, 2)}
-    trajs = {"human": human_trajectories(es, cfg.env.dt), "ecofollower (env)": env_traj}
-    control = policy_controller(policy, safety, cfg.env)
-    v_floor = 0.0 if safety is not None else float(cfg.env.v_min)  # the env's floor, shielded or not
-    deviation, lead_err = {}, {}
-    for m in methods:
-        t0 = time.perf_counter()
-        tr = cosimulate(es, cfg.env, IDMParams(**cfg.idm), m, controller=control, v_floor=v_floor,
-                        road_length=cfg.sumo.road_length, use_libsumo=cfg.sumo.use_libsumo,
-                        progress_every=cfg.sumo.progress_every)
-        timing[f"policy_sumo_{m}_s"] = round(time.perf_counter() - t0, 2)
-        trajs[f"ecofollower (SUMO, {m})"] = tr
-        lead_err[m] = _lead_err(tr)
-        deviation[f"policy: SUMO {m} vs env (gap_update={cfg.env.gap_update})"] = trajectory_deviation(tr, env_traj)
-    result = evaluate_trajectories(trajs, cfg.env, es, splits.data, splits.split, paper_reference=_paper(splits),
-                                   safety=safety is not None)
-    result.update(mode="policy", checkpoint=str(cfg.checkpoint), safety=safety is not None,
-                  sumo_version=sumo_version(), deviation=deviation, lead_speed_abs_max=lead_err)
-    return _finish(cfg, result, timing)
-
-
-def _finish(cfg, result: dict, timing: dict) -> dict:
-    from ..evaluation import markdown_table
-
-    out = Path(cfg.out) if cfg.out else Path("outputs/sumo") / time.strftime("%Y-%m-%d_%H-%M-%S")
-    out.mkdir(parents=True, exist_ok=True)
-    table = markdown_table(result) + "\nTrajectory deviation (follower, over every state of every event):\n\n"
-    table += deviation_table(result["deviation"])
-    table += "\nLeader speed, realised in SUMO - recorded, max |error| (m/s): " + ", ".join(
-        f"{m}: {e:.2e}" for m, e in result["lead_speed_abs_max"].items()) + "\n"
-    (out / "metrics.json").write_text(json.dumps(result, indent=2, allow_nan=True))
-    (out / "table.md").write_text(table)
-    (out / "timing.json").write_text(json.dumps(timing, indent=2))
-    print(table)
-    print(f"[eco_torchrl.sumo] wall times (s): {timing}")
-    print(f"[eco_torchrl.sumo] wrote {out / 'metrics.json'}, table.md, timing.json")
-    sys.stdout.flush()
-    return result

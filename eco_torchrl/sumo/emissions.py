@@ -14,11 +14,13 @@ on (SUMO 1.28, checked in tests/test_fuel_models.py):
 
 from __future__ import annotations
 
+import os
 import subprocess
 import tempfile
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 
 from . import SumoError, have_sumo, sumo_home, sumo_tool
 
@@ -74,7 +76,6 @@ def _start(binary: Path, tl: Path, out: Path, emission_class: str) -> subprocess
 
 
 def _collect(p: subprocess.Popen, out: Path, emission_class: str, n: int) -> np.ndarray:
-    import pandas as pd
 
     stdout, stderr = p.communicate()
     if p.returncode != 0 or not out.is_file():
@@ -88,6 +89,5 @@ def _collect(p: subprocess.Popen, out: Path, emission_class: str, n: int) -> np.
 
 
 def _env() -> dict:
-    import os
 
     return dict(os.environ, SUMO_HOME=str(sumo_home()))

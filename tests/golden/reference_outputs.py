@@ -29,10 +29,10 @@ COMMANDS: dict[str, tuple[list[str], str]] = {
                              "fuel_models=[vt_micro,phemlight5]", "hydra.run.dir={run}"], "metrics.json"),
     "evaluate_baselines": (["evaluate.py", "data.n_events=120", "data.split_seed=3", "fuel_models=[vt_micro]",
                             "hydra.run.dir={run}"], "metrics.json"),
-    "stress_checkpoint": (["-m", "eco_torchrl.stress", "checkpoint={train}", "n_per_family=12", "out={run}"],
+    "stress_checkpoint": (["-m", "eco_torchrl.stress", "checkpoint={train}", "n_per_family=12", "hydra.run.dir={run}"],
                           "stress.json"),
     "stress_idm": (["-m", "eco_torchrl.stress", "n_per_family=12", "families=[cut_in,pull_away,long]",
-                    "safety=none", "out={run}"], "stress.json"),
+                    "safety=none", "hydra.run.dir={run}"], "stress.json"),
 }
 
 

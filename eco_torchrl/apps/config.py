@@ -1,10 +1,11 @@
-"""Structured (typed) configs and their value checks.
+"""The Hydra schema of every tool, its value checks, and the one conversion to typed settings.
 
 Hydra checks every YAML file and command-line override against the dataclasses below, so an
 unknown key or a wrong type fails before anything runs. ``validate(cfg)`` then checks the
 *values* (dt > 0, a_min < a_max, a choice among the allowed ones, ...), declared per group with
 ``add_checks``; every app and tool calls it first and turns a ``ConfigError`` into the one line
-``error: <key>: <why>`` (exit code 2, see ``apps.checked``).
+``error: <key>: <why>`` (exit code 2, ``apps.common.checked``). ``typed(cfg)`` then converts the
+checked config once into its dataclasses (``params.py``), which is all the library below ever sees.
 
 Adding checks for a new group (e.g. ``mpc``), next to its dataclass::
 
@@ -22,79 +23,55 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Optional
 
+from hydra import compose as _compose
+from hydra import initialize_config_dir
 from hydra.core.config_store import ConfigStore
+from hydra.core.global_hydra import GlobalHydra
+from omegaconf import OmegaConf
+from omegaconf.errors import OmegaConfBaseException
 
-from .params import EVAL_SPLITS, SOURCES, SPLITS, EnvConfig
-from .params import IDMParams as IDMConfig
-from .params import MPCParams as MPCConfig
-from .params import OracleParams as OracleConfig
-from .params import ParamError
-from .params import SafetyParams as SafetyConfig
-from .physics.reward import RewardParams as RewardConfig
+from ..params import (
+    ALGOS,
+    BUFFER_ACTIONS,
+    CALIBRATE_METHODS,
+    EVAL_POLICIES,
+    EVAL_SPLITS,
+    EXPORT_ACTORS,
+    FALSIFY_METHODS,
+    GAP_UPDATES,
+    LOGGER_BACKENDS,
+    LOGGER_MODES,
+    LR_SCHEDULES,
+    NOISES,
+    ORACLE_GAP_RULES,
+    ORACLE_SOLVERS,
+    SOURCES,
+    SPLITS,
+    STRESS_FAMILIES,
+    STRESS_MODES,
+    STRESS_POLICIES,
+    SUITE_FAMILIES,
+    SUMO_MODES,
+    SUMO_STEP_METHODS,
+    AgentConfig,
+    CalibrateOptions,
+    DataConfig,
+    EcoError,
+    EnvConfig,
+    FalsifyConfig,
+    IDMParams,
+    LoggerConfig,
+    MPCParams,
+    OracleParams,
+    ParamError,
+    SafetyParams,
+    SumoOptions,
+    ValStressConfig,
+)
+from ..physics.fuel_models import REWARD_FUEL_MODELS, FuelModelError, fuel_model
+from ..physics.reward import RewardParams
 
-CONF_DIR = str(Path(__file__).resolve().parent.parent / "conf")
-
-
-@dataclass
-class DataConfig:
-    source: str = "synthetic"  # synthetic | ngsim | files
-    dir: Optional[str] = None  # ngsim only; default ${oc.env:ECO_TORCHRL_DATA,...}
-    files: list = field(default_factory=list)  # files only: .npz (values + offsets), .npy (pickled) or .mat paths
-    split: str = "random"  # paper | random (how train/val/test are made; evaluate's split=all takes every event)
-    train_ratio: float = 0.7
-    split_seed: int = 0
-    val_fraction: float = 0.1  # of the training events, for model selection
-    min_length: int = 20  # steps; shorter events are an error
-    n_events: int = 600  # synthetic only
-    synthetic_seed: int = 0  # synthetic only
-
-
-@dataclass
-class AgentConfig:
-    algo: str = "ddpg"  # ddpg (the paper's) | td3 | sac  (conf/agent/<algo>.yaml)
-    actor_hidden: list = field(default_factory=lambda: [64, 64])
-    critic_hidden: list = field(default_factory=lambda: [64, 64])
-    lr_actor: float = 1e-4
-    lr_critic: float = 1e-3
-    lr_schedule: str = "constant"  # constant | linear | cosine: both learning rates, over the frame budget
-    lr_end: float = 0.0  # final learning rate / initial one (linear, cosine)
-    gamma: float = 0.99
-    tau: float = 0.005
-    batch_size: int = 256
-    buffer_size: int = 200_000
-    frames_per_batch: int = 1280  # = env.num_envs x 10 steps
-    updates_per_batch: int = 32
-    warmup_frames: int = 5_120
-    noise: str = "ou"  # ou | gaussian (ddpg, td3; sac explores with its own stochastic actor)
-    sigma_init: float = 1.096  # m/s^2: standard deviation of the noise (ou: of its stationary law)
-    sigma_end: float = 0.0913  # m/s^2, after anneal_frac of the frame budget
-    ou_corr_time: float = 66.6  # s: correlation time of the OU noise
-    anneal_frac: float = 0.6  # of the frame budget
-    obs_norm: bool = True
-    # m: the gap the actor and critic observe is capped here (a range-limited gap sensor, builders.GapRange):
-    # beyond it every gap looks the same, so the policy never extrapolates in gap (the training events never
-    # exceed 88 m). The safety filter, the reward and every metric keep the true gap. .inf: no cap.
-    obs_gap_max: float = 100.0
-    grad_clip: float = 10.0
-    export_actor: str = "swa"  # online | target | swa: the actor validated, selected and saved as the policy
-    swa_start: float = 0.5  # swa: average the actor from this fraction of the frame budget on
-    swa_every: int = 8  # swa: updates between two additions to the average
-    validate_both: bool = False  # also validate the online (or target) actor beside the exported one: a diagnostic
-    compile: bool = True  # torch.compile the loss (falls back to eager, with a warning, where it fails)
-    policy_delay: int = 2  # td3: critic updates per actor (and target) update
-    policy_noise: float = 0.2  # td3: target policy smoothing noise, in units of the action range
-    noise_clip: float = 0.5  # td3
-    alpha_init: float = 0.1  # sac: initial entropy temperature
-    lr_alpha: float = 3e-3  # sac
-    target_entropy: Optional[float] = None  # sac: null = -action dim ("auto")
-
-
-@dataclass
-class LoggerConfig:
-    backend: str = "wandb"  # wandb | csv | none
-    project: str = "eco_torchrl"
-    mode: str = "offline"
-    progress: bool = True
+CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")
 
 
 @dataclass
@@ -102,10 +79,10 @@ class Simulation:
     """What every tool that drives followers shares: the reward, the simulator, the IDM baseline
     and the safety layer (the stress suite builds its own events on top of it)."""
 
-    reward: RewardConfig = field(default_factory=RewardConfig)
+    reward: RewardParams = field(default_factory=RewardParams)
     env: EnvConfig = field(default_factory=EnvConfig)
-    idm: IDMConfig = field(default_factory=IDMConfig)
-    safety: SafetyConfig = field(default_factory=SafetyConfig)
+    idm: IDMParams = field(default_factory=IDMParams)
+    safety: SafetyParams = field(default_factory=SafetyParams)
     seed: int = 0
 
 
@@ -117,26 +94,6 @@ class _Common(Simulation):
     # fuel models of the test table's fuel columns (eco_torchrl/fuel_report.py); null: vt_micro, plus
     # hbefa3, hbefa4, phemlight, phemlight5 when SUMO is installed (pip install -e '.[sumo]')
     fuel_models: Optional[list] = None
-
-
-# the stress generators' families (eco_torchrl/stress/scenarios.py: FAMILIES; config cannot import it)
-STRESS_FAMILIES = ("stop_and_go", "hard_brake", "cut_in", "cut_out", "speed_range", "long", "noise", "initial_gap",
-                   "pull_away")
-
-
-@dataclass
-class ValStressConfig:
-    """Validation scenarios from the stress generators (training.Validator), seeded apart from the
-    stress suite's evaluation seeds (0, 1, 2, ...): each validation also drives ``n_per_family``
-    scenarios of every family and counts stalled scenarios and avoidable collisions, each of which
-    costs ``penalty`` in the selection score.  ``n_per_family=0``: off (the NGSIM validation events only).
-    ``seed``: never one of the stress suite's evaluation seeds (``python -m eco_torchrl.stress seed=...``)."""
-
-    n_per_family: int = 16  # 9 families x 16 = 144 scenarios (default chosen in issue 15; 0: off)
-    seed: int = 1000
-    families: list = field(default_factory=lambda: list(STRESS_FAMILIES))
-    penalty: float = 100.0
-    max_s: float = 120.0  # s: each scenario cut to this duration (the 10-minute family costs 5x the others)
 
 
 @dataclass
@@ -157,7 +114,7 @@ class TrainConfig(_Common):
 class EvalConfig(_Common):
     policy: str = "all"  # human | idm | all | checkpoint | mpc
     checkpoint: Optional[str] = None
-    mpc: MPCConfig = field(default_factory=MPCConfig)
+    mpc: MPCParams = field(default_factory=MPCParams)
     split: str = "test"  # train | val | test | all (every event of the data, no split made)
     oracle: Optional[str] = None  # an oracle run dir (python -m eco_torchrl.oracle): adds its row
     idm_extra: list = field(default_factory=list)  # more IDM rows 'idm:<name>' (conf/idm/<name>.yaml or a .yaml path)
@@ -165,23 +122,53 @@ class EvalConfig(_Common):
 
 @dataclass
 class OracleAppConfig(_Common):
-    oracle: OracleConfig = field(default_factory=OracleConfig)
+    oracle: OracleParams = field(default_factory=OracleParams)
     split: str = "test"
     threads: int = 1
 
 
+@dataclass
+class SumoAppConfig(_Common):
+    mode: str = "idm"  # idm | policy (also the first positional argument of the command)
+    checkpoint: Optional[str] = None  # policy mode: a run dir (best.pt) or a .pt file
+    split: str = "test"
+    threads: int = 1
+    sumo: SumoOptions = field(default_factory=SumoOptions)
+
+
+
+
+@dataclass
+class StressConfig(Simulation):
+    policy: str = "idm"  # idm | checkpoint (implied by checkpoint=)
+    checkpoint: Optional[str] = None
+    mode: str = "run"  # run | falsify
+    n_per_family: int = 1500
+    families: list = field(default_factory=lambda: list(SUITE_FAMILIES))
+    threads: int = 1
+    falsify: FalsifyConfig = field(default_factory=FalsifyConfig)
+
+@dataclass
+class CalibrateConfig(_Common):
+    calibrate: CalibrateOptions = field(default_factory=CalibrateOptions)
+
+
+SCHEMAS = {"train_schema": TrainConfig, "eval_schema": EvalConfig, "oracle_schema": OracleAppConfig,
+           "stress_schema": StressConfig, "sumo_schema": SumoAppConfig, "calibrate_schema": CalibrateConfig}
+
+
 def register() -> None:
+    """The one registration of every tool's schema (conf/<tool>.yaml names it in its defaults)."""
     cs = ConfigStore.instance()
-    cs.store(name="train_schema", node=TrainConfig)
-    cs.store(name="eval_schema", node=EvalConfig)
-    cs.store(name="oracle_schema", node=OracleAppConfig)
+    for name, node in SCHEMAS.items():
+        cs.store(name=name, node=node)
 
 
 register()
 
 
 # ---------------------------------------------------------------- value checks
-class ConfigError(ValueError):
+class ConfigError(EcoError, ValueError):
     """A config value that cannot run; ``str(e)`` is ``<key>: <why>``."""
 
     def __init__(self, key: str, why: str):
@@ -198,12 +185,14 @@ class Check:
     test: Callable[[Any, Any, str], Optional[str]]
 
 
-CHECKS: dict[str, list[Check]] = {}  # group path ("" = the top level) -> its checks, in order
+# group path ("" = the top level) -> its checks, in order, each with the schema it is for (None: every one)
+CHECKS: dict[str, list[tuple[Optional[type], Check]]] = {}
 
 
-def add_checks(group: str, *checks: Check) -> None:
-    """Register checks for ``group`` (a dotted path, "" for top-level keys)."""
-    CHECKS.setdefault(group, []).extend(checks)
+def add_checks(group: str, *checks: Check, schema: Optional[type] = None) -> None:
+    """Register checks for ``group`` (a dotted path, "" for top-level keys); ``schema``: only for the
+    configs of that tool (e.g. ``StressConfig``: its ``mode`` is not the SUMO tool's)."""
+    CHECKS.setdefault(group, []).extend((schema, c) for c in checks)
 
 
 def _full(group: str, key: str) -> str:
@@ -291,20 +280,27 @@ def rule(key: str, ok: Callable[[Any, Any], bool], why: str) -> Check:
 
 def _idm_params(node, _node, group):
     try:
-        IDMConfig(**{k: node[k] for k in IDMConfig.__dataclass_fields__ if k in node})
-    except ParamError as e:  # the checks live with the model (physics/idm.py)
+        IDMParams(**{k: node[k] for k in IDMParams.__dataclass_fields__ if k in node})
+    except ParamError as e:  # the checks live with the model (params.IDMParams)
         raise ConfigError(_full(group, e.key), e.why) from None
     except TypeError as e:
         raise ConfigError(group, str(e)) from None
     return None
 
 
-def _mpc_params(node, _node, group):
+def _dataclass_check(cls, node, group):
+    """The bounds that live with a dataclass (its ``check()``: ValueError ``[<group>.]<key>: <why>``)."""
     try:
-        MPCConfig.from_cfg(node)  # the checks live with the controller (control/mpc.py)
+        cls.from_cfg(node)
     except ValueError as e:
-        key, _, why = str(e).partition(": ")
-        raise ConfigError(key, why) from None
+        key, _, why = str(e).removeprefix(f"{group}.").partition(": ")
+        raise ConfigError(_full(group, key), why) from None
+    return None
+
+
+def _families(v):
+    if isinstance(v, str) or not len(v) or not all(f in STRESS_FAMILIES for f in v):
+        return f"must be a non-empty list of {list(STRESS_FAMILIES)}, got {v!r}"
     return None
 
 
@@ -336,12 +332,11 @@ add_checks("reward",
 add_checks("env",
            number("dt", gt=0), number("a_max"), number("a_min", lt="a_max"), number("a_emergency", le="a_min"),
            number("v_min", ge=0), number("fuel_a_max"), number("fuel_a_min", lt="fuel_a_max"),
-           one_of("gap_update", "trapezoid", "forward"),
+           one_of("gap_update", *GAP_UPDATES),
            number("num_envs", ge=1, integer=True), number("eval_batch", ge=1, integer=True),
            number("far_start_prob", ge=0, le=1), number("far_start_gap", ge=0))
-add_checks("idm", *(number(k) for k in IDMConfig.__dataclass_fields__), Check("", _idm_params))
+add_checks("idm", *(number(k) for k in IDMParams.__dataclass_fields__), Check("", _idm_params))
 def _fuel_model_names(v, node, group):
-    from .physics.fuel_models import FuelModelError, fuel_model
 
     if v is None:
         return None
@@ -356,7 +351,6 @@ def _fuel_model_names(v, node, group):
 
 
 def _reward_fuel_model(v, node, group):
-    from .physics.fuel_models import REWARD_FUEL_MODELS
 
     return None if v in REWARD_FUEL_MODELS else f"must be one of {', '.join(REWARD_FUEL_MODELS)}, got {v!r}"
 
@@ -369,21 +363,21 @@ add_checks("", Check("fuel_models", _fuel_model_names),
                  else f"must be an oracle run dir (python -m eco_torchrl.oracle), got {v!r}"))
 add_checks("safety",
            flag("enabled"), number("leader_decel", gt=0), number("reaction_time", ge=0),
-           number("standstill_gap", ge=0), one_of("buffer_action", "applied", "policy"), number("penalty", ge=0))
+           number("standstill_gap", ge=0), one_of("buffer_action", *BUFFER_ACTIONS), number("penalty", ge=0))
 add_checks("mpc", text("name"), flag("jerk_prev"), flag("polish"),
-           *(number(k, integer=k in ("horizon", "fuel_deg", "max_iter")) for k, f in MPCConfig.__dataclass_fields__.items()
+           *(number(k, integer=k in ("horizon", "fuel_deg", "max_iter")) for k, f in MPCParams.__dataclass_fields__.items()
              if f.type in ("int", "float", int, float)),
-           Check("", _mpc_params))  # types here, bounds with the controller (like idm)
+           Check("", lambda node, _n, group: _dataclass_check(MPCParams, node, group)))  # types here, bounds with the controller (like idm)
 add_checks("agent",
            int_list("actor_hidden"), int_list("critic_hidden"), number("lr_actor", gt=0), number("lr_critic", gt=0),
            number("gamma", ge=0, lt=1), number("tau", gt=0, le=1),
            number("batch_size", ge=1, integer=True), number("buffer_size", ge="batch_size", integer=True),
            number("frames_per_batch", ge=1, integer=True), number("updates_per_batch", ge=1, integer=True),
-           number("warmup_frames", ge=0, integer=True), one_of("noise", "ou", "gaussian"),
+           number("warmup_frames", ge=0, integer=True), one_of("noise", *NOISES),
            number("sigma_init", gt=0), number("sigma_end", ge=0, le="sigma_init"), number("anneal_frac", ge=0, le=1),
-           flag("obs_norm"), number("obs_gap_max", gt=0, finite=False), number("grad_clip", ge=0), one_of("algo", "ddpg", "td3", "sac"),
-           one_of("lr_schedule", "constant", "linear", "cosine"), number("lr_end", ge=0, le=1),
-           number("ou_corr_time", gt=0), flag("compile"), one_of("export_actor", "online", "target", "swa"),
+           flag("obs_norm"), number("obs_gap_max", gt=0, finite=False), number("grad_clip", ge=0), one_of("algo", *ALGOS),
+           one_of("lr_schedule", *LR_SCHEDULES), number("lr_end", ge=0, le=1),
+           number("ou_corr_time", gt=0), flag("compile"), one_of("export_actor", *EXPORT_ACTORS),
            number("swa_start", ge=0, le=1), number("swa_every", ge=1, integer=True),
            flag("validate_both"), number("policy_delay", ge=1, integer=True),
            number("policy_noise", ge=0), number("noise_clip", ge=0), number("alpha_init", gt=0),
@@ -391,32 +385,60 @@ add_checks("agent",
 add_checks("val_stress",
            number("n_per_family", ge=0, integer=True), number("seed", **_SEED), number("penalty", ge=0),
            number("max_s", gt=0),
-           Check("families", lambda v, n, g: None if not isinstance(v, str) and len(v) > 0
-                 and all(f in STRESS_FAMILIES for f in v) else f"must be a non-empty list of {list(STRESS_FAMILIES)}, "
-                 f"got {v!r}"))
+           Check("families", lambda v, n, g: _families(v)))
 add_checks("logger",
-           one_of("backend", "wandb", "csv", "none"), text("project"), one_of("mode", "offline", "online", "disabled"),
+           one_of("backend", *LOGGER_BACKENDS), text("project"), one_of("mode", *LOGGER_MODES),
            flag("progress"))
 add_checks("",
            number("seed", **_SEED), number("episodes", ge=1, integer=True), number("eval_interval", ge=1, integer=True),
            number("select_max_lag_pct", ge=0), text("resume", optional=True), number("threads", ge=0, integer=True),
            number("early_stop", ge=0, integer=True),
-           text("name"), one_of("split", *EVAL_SPLITS), one_of("policy", "human", "idm", "all", "checkpoint", "mpc"),
-           text("checkpoint", optional=True),
+           text("name"), one_of("split", *EVAL_SPLITS), text("checkpoint", optional=True))
+add_checks("", one_of("policy", *EVAL_POLICIES),
            rule("policy", lambda v, n: v != "checkpoint" or bool(n.get("checkpoint")),
-                "policy=checkpoint needs checkpoint=<run dir or .pt file>"))
+                "policy=checkpoint needs checkpoint=<run dir or .pt file>"), schema=EvalConfig)
+# the oracle (its own bounds live with its dataclass, like idm's and mpc's)
+add_checks("oracle", *(number(k, integer=f.type in ("int", int)) for k, f in OracleParams.__dataclass_fields__.items()
+                       if f.type in ("int", "float", int, float)),
+           one_of("gap_rule", *ORACLE_GAP_RULES), one_of("solver", *ORACLE_SOLVERS),
+           Check("", lambda node, _n, group: _dataclass_check(OracleParams, node, group)), schema=OracleAppConfig)
+add_checks("", rule("env", lambda v, n: not float(v.a_max) > float(v.fuel_a_max),
+                    "the oracle needs env.a_max <= env.fuel_a_max (VT-Micro's validity range)"), schema=OracleAppConfig)
+# the stress suite
+add_checks("", one_of("policy", *STRESS_POLICIES), one_of("mode", *STRESS_MODES),
+           number("n_per_family", ge=1, integer=True),
+           Check("families", lambda v, n, g: _families(v)),
+           rule("checkpoint", lambda v, n: n.get("policy") != "checkpoint" or bool(v),
+                "policy=checkpoint needs checkpoint=<run dir or .pt file>"), schema=StressConfig)
+add_checks("falsify", one_of("method", *FALSIFY_METHODS), number("generations", ge=1, integer=True),
+           number("popsize", ge=2, integer=True), number("sigma", gt=0), number("worst", ge=1, integer=True),
+           Check("families", lambda v, n, g: _families(v)), schema=StressConfig)
+# the SUMO co-simulation
+add_checks("", one_of("mode", *SUMO_MODES),
+           rule("checkpoint", lambda v, n: n.get("mode") != "policy" or bool(v),
+                "policy mode needs checkpoint=<run dir or .pt file>"), schema=SumoAppConfig)
+add_checks("sumo", one_of("step_method", *SUMO_STEP_METHODS, "both"), number("road_length", gt=0), flag("use_libsumo"),
+           number("progress_every", ge=0, integer=True), number("emergency_decel", gt=0, optional=True),
+           schema=SumoAppConfig)
+# the IDM calibration
+add_checks("calibrate", one_of("method", *CALIBRATE_METHODS),
+           *(number(k, ge=1, integer=True) for k in ("generations", "population", "iterations", "threads")), number("sigma", gt=0), number("lr", gt=0),
+           number("w_speed", ge=0), number("collision_penalty", ge=0), text("out", optional=True),
+           Check("bounds", lambda v, n, g: None if hasattr(v, "keys") else f"must be a mapping of [lo, hi] per parameter, got {v!r}"),
+           Check("", lambda node, _n, group: _dataclass_check(CalibrateOptions, node, group)), schema=CalibrateConfig)
 
 
 def validate(cfg) -> None:
     """Check every registered key that ``cfg`` holds; raise ``ConfigError`` on the first bad one."""
-    from omegaconf import OmegaConf
-    from omegaconf.errors import OmegaConfBaseException
 
+    schema = OmegaConf.get_type(cfg)  # the tool's dataclass (a plain dict for a config read back from a file)
     for group, checks in CHECKS.items():
         node = cfg if not group else OmegaConf.select(cfg, group, default=None)
         if node is None:
             continue
-        for c in checks:
+        for for_schema, c in checks:
+            if for_schema is not None and schema is not for_schema and schema in SCHEMAS.values():
+                continue
             try:
                 if not c.key:
                     c.test(node, node, group)
@@ -432,9 +454,6 @@ def validate(cfg) -> None:
 
 def compose(config_name: str = "evaluate", overrides: list[str] | None = None):
     """Compose a config from ``conf/`` outside a Hydra app (module CLIs, tests)."""
-    from hydra import compose as _compose
-    from hydra import initialize_config_dir
-    from hydra.core.global_hydra import GlobalHydra
 
     GlobalHydra.instance().clear()
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):

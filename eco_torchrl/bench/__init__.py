@@ -12,36 +12,49 @@ Defaults to data=ngsim when the real data is found, else the synthetic events.
 
 from __future__ import annotations
 
+import copy
+import json
 import math
 import os
+import subprocess
 import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
+from torch import nn
+
+from ..apps.common import checked, reported, tool, typed
+from ..apps.config import compose
+from ..control.mpc import BatchedMPC, mpc_policy
+from ..control.oracle.problem import Rules
+from ..control.oracle.solve import event_fuel_ml, solve
+from ..control.oracle.trajectories import replay
+from ..data import build_splits
+from ..data.loaders import ENV_VAR
+from ..env import CarFollowingEnv
+from ..env.rollout import eval_env, idm_trajectories, metrics_of
+from ..physics.fuel import A_MAX, A_MIN, VT_MICRO_NEG, VT_MICRO_POS
+from ..physics.reward import RewardParams
+from ..rl.builders import make_collector
+from ..rl.trainer import Trainer
 
 
 def _cfg(name: str, overrides: list[str]):
-    from .config import compose, validate
-    from .data.loaders import ENV_VAR
-
     if not any(o.startswith("data=") for o in overrides):
         d = os.environ.get(ENV_VAR) or "../shared/data/ngsim"
         if os.path.isfile(os.path.join(d, "zhu2020_testSet.mat")):
             overrides = ["data=ngsim", *overrides]
-    cfg = compose(name, overrides)
-    validate(cfg)  # a bad value: ConfigError, one line from main
-    return cfg
+    with reported():
+        return typed(checked(compose(name, overrides)))  # a bad value: one error line, exit 2
 
 
 def bench_idm(overrides: list[str]) -> dict:
-    from .data import build_splits
-    from .evaluation import idm_trajectories, metrics_of
-    from .physics import IDMParams
-
     cfg = _cfg("evaluate", overrides)
     es = build_splits(cfg.data).test
-    p = IDMParams(**cfg.idm)
+    p = cfg.idm
     idm_trajectories(es, p, cfg.env)  # warm-up
     times = []
     for _ in range(5):
@@ -60,7 +73,6 @@ class PerEventLoop:
     one event, numpy/Python scalars, the same update, reward and VT-Micro fuel."""
 
     def __init__(self, event: np.ndarray, reward_p, dt=0.1, a_min=-2.0, a_max=2.0, v_min=0.01):
-        from .physics.fuel import A_MAX, A_MIN, VT_MICRO_NEG, VT_MICRO_POS
 
         self.ev, self.p, self.dt, self.a_min, self.a_max, self.v_min = event, reward_p, dt, a_min, a_max, v_min
         self.K = (np.array(VT_MICRO_POS), np.array(VT_MICRO_NEG))
@@ -100,9 +112,6 @@ class PerEventLoop:
 
 
 def bench_env(overrides: list[str]) -> dict:
-    from .data import build_splits
-    from .env import CarFollowingEnv, RewardParams
-
     cfg = _cfg("evaluate", overrides)
     es = build_splits(cfg.data).train
     rp = RewardParams.from_cfg(cfg.reward)
@@ -162,9 +171,7 @@ def plain_torch_update(obs_dim: int, act_dim: int, hidden: list, batch: int, a_m
                        lr_critic: float, gamma: float, tau: float):
     """The reference: a plain-torch DDPG update of the same networks and batch (critic step, actor
     step, Adam, Polyak averaging), on a batch drawn from a plain tensor store like the buffer's."""
-    import copy
 
-    from torch import nn
 
     def mlp(i, o):
         layers, w = [], i
@@ -215,12 +222,6 @@ def bench_train(overrides: list[str]) -> dict:
     update of the same networks and batch, measured in this run; then the training command itself
     (``python train.py <overrides>``, ``episodes=N`` to shorten it) with the split of its wall time
     from its timing.json."""
-    import tempfile
-
-    from .builders import make_collector
-    from .data import build_splits
-    from .training import Trainer
-
     cfg = _cfg("config", ["logger=none", *overrides])
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
@@ -234,7 +235,7 @@ def bench_train(overrides: list[str]) -> dict:
         tr = Trainer(cfg, sp, tmp)
         col = iter(make_collector(tr.env, tr.policy, a, 0))
         for _ in range(max(1, -(-a.batch_size * 4 // a.frames_per_batch))):
-            tr.buffer.extend(tr._replay_batch(next(col)))
+            tr.buffer.extend(tr.replay_batch(next(col)))
         t_first = time.perf_counter()
         tr.update()  # compiles (once per process)
         t_first = time.perf_counter() - t_first
@@ -248,11 +249,7 @@ def bench_train(overrides: list[str]) -> dict:
         print(f"project update: {ups:8.0f} updates/s ({1e3 / ups:.2f} ms)")
         print(f"plain torch:    {ref_ups:8.0f} updates/s ({1e3 / ref_ups:.2f} ms)")
     # the real command, as a user runs it (imports, data, wandb offline, final test evaluation included)
-    import json
-    import subprocess
-    from pathlib import Path
-
-    root = Path(__file__).resolve().parent.parent
+    root = Path(__file__).resolve().parents[2]
     data = [o for o in overrides if o.startswith("data=")] or (["data=ngsim"] if sp.data.startswith("ngsim") else [])
     rest = [o for o in overrides if not o.startswith("data=")]
     with tempfile.TemporaryDirectory() as tmp:
@@ -283,11 +280,6 @@ def bench_train(overrides: list[str]) -> dict:
 def bench_oracle(overrides: list[str]) -> dict:
     """Solve time of the oracle on the test split (or its first N events): IPOPT with oracle.n_jobs
     processes, and the batched torch solver, with the torch solver's fuel relative to IPOPT's."""
-    from .data import build_splits
-    from .oracle.problem import OracleParams, Rules
-    from .oracle.run import event_fuel_ml, solve
-    from .oracle.trajectories import replay
-
     n = None
     if "--events" in overrides:
         i = overrides.index("--events")
@@ -296,7 +288,7 @@ def bench_oracle(overrides: list[str]) -> dict:
     torch.set_num_threads(int(cfg.threads) or 1)
     es = build_splits(cfg.data).test
     es = es.subset(range(min(n, len(es)))) if n else es
-    p = OracleParams.from_cfg(cfg.oracle)
+    p = cfg.oracle
     rules = Rules.from_cfg(cfg.env, cfg.safety, p)
     print(f"data: {es.source}, {len(es)} test events, {es.n_steps} steps")
     out = {}
@@ -315,13 +307,9 @@ def bench_mpc(overrides: list[str]) -> dict:
     """Wall time per env step of the MPC (``mpc=eco`` for the eco variant) on the test split, all
     events in one batch: the block-diagonal OSQP problem, against the same QP solved event by event
     (one OSQP problem per event, updated, warm-started and solved in a loop) on the same states."""
-    from .control.mpc import BatchedMPC, MPCParams, mpc_policy
-    from .data import build_splits
-    from .evaluation import eval_env
-
     cfg = _cfg("evaluate", [*overrides])
     es = build_splits(cfg.data).test
-    p = MPCParams.from_cfg(cfg.mpc)
+    p = cfg.mpc
     env = eval_env(es, cfg.env, cfg.reward)
     B = env.batch_size[0]
     pol = mpc_policy(p, cfg.env)
@@ -355,29 +343,21 @@ def bench_mpc(overrides: list[str]) -> dict:
     return {"mpc_step_s": batched, "mpc_loop_step_s": loop}
 
 
+@tool
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv:
         print(__doc__)
         return 2
     what, rest = argv[0], argv[1:]
-    from .config import ConfigError
-
     torch.set_flush_denormal(True)
     table = {"idm": bench_idm, "env": bench_env, "train": bench_train, "mpc": bench_mpc, "oracle": bench_oracle}
     if what != "all" and what not in table:
         print(f"unknown benchmark '{what}' (choose {', '.join(table)} or all)")
         return 2
-    try:
-        for k in [k for k in table if k != "oracle"] if what == "all" else [what]:  # oracle takes minutes
-            if what == "all":
-                print(f"=== bench {k}")
-            table[k](rest)
-    except ConfigError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    for k in [k for k in table if k != "oracle"] if what == "all" else [what]:  # oracle takes minutes
+        if what == "all":
+            print(f"=== bench {k}")
+        table[k](rest)
     return 0
 
-
-if __name__ == "__main__":
-    raise SystemExit(main())

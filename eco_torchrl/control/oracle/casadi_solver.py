@@ -9,6 +9,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
+import torch
 
 from .problem import CasadiOps, EventProblem, Rules, exact_fuel_ml, smooth_fuel_rate
 
@@ -37,7 +38,7 @@ def rollout(pb: EventProblem, a: np.ndarray, rules: Rules) -> tuple[np.ndarray, 
 
 def solve_event(pb: EventProblem, rules: Rules, a0: np.ndarray | None = None) -> dict:
     """Solve one event; returns the plan ``accel`` [L-1] and IPOPT's report."""
-    import casadi as ca
+    import casadi as ca  # optional: the oracle extra (casadi)
 
     p, dt = rules.p, rules.dt
     t0 = time.perf_counter()
@@ -89,7 +90,6 @@ def solve_event(pb: EventProblem, rules: Rules, a0: np.ndarray | None = None) ->
 
 
 def _worker(pb: EventProblem, rules: Rules) -> dict:
-    import torch
 
     torch.set_num_threads(1)
     return solve_event(pb, rules)
@@ -102,7 +102,7 @@ def solve_events(problems: list[EventProblem], rules: Rules, n_jobs: int = 1, on
     if n_jobs == 1:
         gen = (_worker(pb, rules) for pb in problems)
     else:
-        from joblib import Parallel, delayed
+        from joblib import Parallel, delayed  # optional: the oracle extra (joblib)
 
         gen = Parallel(n_jobs=n_jobs, return_as="generator_unordered")(delayed(_worker)(pb, rules) for pb in problems)
     for r in gen:

@@ -5,7 +5,9 @@ RNGs, observation statistics, replay buffer)."""
 
 from __future__ import annotations
 
+import io
 import os
+import pickle
 import random
 import shutil
 from pathlib import Path
@@ -13,8 +15,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ..params import EcoError
 
-class TrainingError(RuntimeError):
+
+class TrainingError(EcoError, RuntimeError):
     """Training cannot go on (NaN/inf in losses or actions, bad checkpoint)."""
 
 
@@ -91,8 +95,6 @@ def check_buffer_dir(bdir: Path) -> None:
 def _empty_prefetch_state(f: Path) -> bool:
     """Whether ``f`` unpickles to plain data without importing anything (checked by a restricted
     unpickler, so nothing in the file runs)."""
-    import io
-    import pickle
 
     class _Plain(pickle.Unpickler):
         def find_class(self, module, name):
@@ -114,15 +116,15 @@ class Checkpointer:
     def __init__(self, run_dir: Path, agent, buffer, env, extra: dict):
         self.run_dir, self.agent, self.buffer, self.env, self.extra = Path(run_dir), agent, buffer, env, extra
 
-    def state(self, progress: dict) -> dict:
+    def state(self, progress: dict, rollout: dict | None = None) -> dict:
         ag = self.agent
-        return {"algo": ag.algo, "loss": ag.loss.state_dict(), "actor": ag.export_state(),
+        return {"algo": ag.algo, "rollout": rollout or {}, "loss": ag.loss.state_dict(), "actor": ag.export_state(),
                 "explore": ag.explore.state_dict() if ag.explore is not None else {},
                 "swa": ag.swa.state_dict() if ag.swa is not None else {},
                 "optimizer": ag.optimizer.state_dict(), "progress": progress, "rng": rng_state(self.env),
                 **self.extra}
 
-    def save(self, name: str, progress: dict, with_buffer: bool = False) -> Path:
+    def save(self, name: str, progress: dict, with_buffer: bool = False, rollout: dict | None = None) -> Path:
         """Write ``<name>.pt`` atomically. With ``with_buffer`` the replay buffer is dumped to
         ``replay_buffer/`` first: a kill in between leaves last.pt one interval older than the
         buffer (harmless on resume), never a torn checkpoint."""
@@ -134,7 +136,7 @@ class Checkpointer:
             shutil.rmtree(bdir, ignore_errors=True)
             os.replace(tmp, bdir)
         path = self.run_dir / f"{name}.pt"
-        atomic_save(self.state(progress), path)
+        atomic_save(self.state(progress, rollout), path)
         return path
 
     def load(self, path: Path, with_buffer: bool = True) -> dict:

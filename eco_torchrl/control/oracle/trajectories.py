@@ -11,16 +11,21 @@ from pathlib import Path
 
 import torch
 
+from ...env.policies import replay_policy
+from ...env.rollout import env_trajectories
+from ...params import EcoError, EnvConfig
+
 FILE = "oracle_trajectories.pt"
 ENV_KEYS = ("dt", "a_min", "a_max", "v_min", "gap_update", "fuel_a_min", "fuel_a_max")
 
 
-class OracleFileError(ValueError):
+class OracleFileError(EcoError, ValueError):
     """A bad or mismatched oracle file; the message says what (apps print it as ``error: oracle: ...``)."""
 
 
 def env_settings(env_cfg) -> dict:
-    return {k: (str(env_cfg[k]) if k == "gap_update" else float(env_cfg[k])) for k in ENV_KEYS}
+    e = EnvConfig.merged(env_cfg)
+    return {k: (str(getattr(e, k)) if k == "gap_update" else float(getattr(e, k))) for k in ENV_KEYS}
 
 
 def save(path: Path, *, names, data: str, split: str, accel: torch.Tensor, length: torch.Tensor,
@@ -72,8 +77,6 @@ def check_matches(d: dict, es, env_cfg, where: str = "") -> None:
 def replay(es, accel: torch.Tensor, env_cfg, reward_cfg=None) -> dict[str, torch.Tensor]:
     """Drive the plan through the batched env (its own update, bounds and speed floor; no safety
     filter: the oracle keeps the gap rule itself, and the check reports where it was relaxed)."""
-    from ..env.policies import replay_policy
-    from ..evaluation import env_trajectories
 
     return env_trajectories(es, replay_policy(accel), env_cfg, reward_cfg)
 

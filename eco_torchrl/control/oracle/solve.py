@@ -1,4 +1,5 @@
-"""``python -m eco_torchrl.oracle``: solve, replay through the env, check, write the run dir."""
+"""The oracle's plans for a set of events: solved by IPOPT per event (resumable from a cache of
+per-event results) or by torch for all at once, checked against its rules, compared across solvers."""
 
 from __future__ import annotations
 
@@ -9,10 +10,12 @@ from pathlib import Path
 
 import torch
 
-from ..physics.fuel import vt_micro_fuel_rate
-from ..physics.metrics import step_masks
+from ...physics.fuel import vt_micro_fuel_rate
+from ...physics.metrics import step_masks
 from . import trajectories as tj
-from .problem import OracleParams, Rules, check_trajectories, event_problems, non_monotone_region
+from .problem import Rules, check_trajectories, event_problems
+from .torch_solver import solve_batch
+
 
 def say(msg: str) -> None:
     print(msg, flush=True)  # progress shows at once in a log file too
@@ -49,7 +52,7 @@ def _pad(results: list[dict], N: int, T: int) -> torch.Tensor:
 def solve_ipopt(problems, rules: Rules, n_jobs: int, cache: Path | None, log=say) -> list[dict]:
     """IPOPT over the events (joblib); per-event results go to ``cache`` as they finish, and an
     interrupted run started again on the same run dir reuses them."""
-    from .casadi_solver import solve_events
+    from .casadi_solver import solve_events  # optional: the oracle extra (casadi)
 
     log = log or (lambda *_: None)
     key = fingerprint(rules, "ipopt")
@@ -94,7 +97,6 @@ def solve(es, rules: Rules, solver: str, n_jobs: int, cache: Path | None = None,
                "relaxed_max_m": torch.tensor([max(r["relaxed_max_m"], 0.0) for r in res]),
                "relaxed_steps": [r["relaxed_steps"] for r in res]}
     else:
-        from .torch_solver import solve_batch
 
         r = solve_batch(es, rules, log=log)
         conv = r["max_violation"] <= rules.p.check_tol
@@ -139,87 +141,3 @@ def compare_solvers(es, rules: Rules, main: dict, main_solver: str, k: int, env_
         f"total {res['fuel_total_torch_vs_ipopt_pct']:+.2f} %; hard violations ipopt "
         f"{res['ipopt_max_hard_violation']:.1e}, torch {res['torch_max_hard_violation']:.1e}")
     return res
-
-
-def run(cfg, out: Path, log=say) -> dict:
-    from omegaconf import OmegaConf
-
-    from ..apps import fail
-    from ..data import DataError, build_splits
-    from ..env.safety import safety_params
-    from ..evaluation import evaluate_trajectories, markdown_table, model_trajectories, write_outputs
-    from ..physics import IDMParams
-
-    if cfg.threads:
-        torch.set_num_threads(int(cfg.threads))
-    try:
-        p = OracleParams.from_cfg(cfg.oracle)
-    except ValueError as e:
-        fail(f"oracle.{e}")
-    if cfg.env.a_max > cfg.env.fuel_a_max:
-        fail(f"oracle: env.a_max ({cfg.env.a_max}) above env.fuel_a_max ({cfg.env.fuel_a_max}) is not supported")
-    try:
-        splits = build_splits(cfg.data)
-        es = splits.get(cfg.split)
-    except DataError as e:
-        fail(str(e))
-    rules = Rules.from_cfg(cfg.env, cfg.safety, p)
-    log(f"[oracle] {splits.describe()}; solving '{cfg.split}' ({len(es)} events, {es.n_steps} steps) with "
-        f"{p.solver}, gap rule {p.gap_rule}, jerk <= {p.jerk_max} m/s^3, n_jobs {p.n_jobs}")
-    try:
-        sol = solve(es, rules, p.solver, p.n_jobs, out / "events", log)
-    except KeyboardInterrupt:
-        log(f"\n[oracle] interrupted; the events solved so far are in {out / 'events'}: continue with "
-            f"the same command and hydra.run.dir={out}")
-        raise SystemExit(130) from None
-    traj = tj.replay(es, sol["accel"], cfg.env, cfg.reward)
-    chk = check_trajectories(traj, sol["accel"], es, rules)
-    fuel_ml = event_fuel_ml(traj, rules)
-    safety = safety_params(cfg.get("safety"))
-    trajs = {name: model_trajectories(name, es, cfg.env, cfg.reward, IDMParams(**cfg.idm), safety=safety)
-             for name in ("human", "idm")}
-    trajs["oracle"] = traj
-    result = evaluate_trajectories(trajs, cfg.env, es, splits.data, f"{splits.split}/{cfg.split}")
-    hard_viol = torch.stack([chk[h] for h in HARD]).amax(0)
-    relaxed = chk["gap_rule_m"]
-    block = {
-        "solver": p.solver, "params": asdict(p), "rules": {k: v for k, v in asdict(rules).items() if k != "p"},
-        "n_events": len(es), "n_converged": int(sol["converged"].sum()),
-        "not_converged": [es.names[i] for i in (~sol["converged"]).nonzero().flatten().tolist()],
-        "iterations_median": float(torch.tensor(sol["iterations"], dtype=torch.float64).median()),
-        "iterations_max": int(max(sol["iterations"])),
-        "events_relaxed": int((relaxed > 1e-3).sum()), "relaxed_max_m": float(relaxed.max()),
-        "events_hard_violated": int((hard_viol > p.check_tol).sum()), "check_tol": p.check_tol,
-        "checks": summarize_checks(chk, p.check_tol),
-        "vt_micro_non_monotone": non_monotone_region(rules.fuel_a_min, rules.a_max),
-        "per_event": [
-            {"name": es.names[i], "converged": bool(sol["converged"][i]), "status": sol["status"][i],
-             "iterations": int(sol["iterations"][i]), "fuel_ml": round(float(fuel_ml[i]), 4),
-             "relaxed_max_m": round(float(relaxed[i]), 4), "hard_violation": float(hard_viol[i])}
-            for i in range(len(es))
-        ],
-    }
-    if p.compare_events:
-        block["solver_check"] = compare_solvers(es, rules, sol, p.solver, min(p.compare_events, len(es)), cfg.env, log)
-        timing_other = block["solver_check"].pop("other_solve_s")
-    result["oracle"] = block
-    tj.save(out / tj.FILE, names=es.names, data=splits.data, split=f"{splits.split}/{cfg.split}",
-            accel=sol["accel"], length=es.length, converged=sol["converged"], env_cfg=cfg.env,
-            config_yaml=OmegaConf.to_yaml(cfg, resolve=True))
-    path = write_outputs(out, result)
-    timing = {"solver": p.solver, "n_jobs": p.n_jobs, "events": len(es), "solve_s": round(sol["solve_s"], 3)}
-    if "events_reused" in sol:  # a resumed run: the wall time covers the new events only
-        timing.update(events_reused=sol["events_reused"], sum_of_event_solve_s=round(sol["event_solve_s_sum"], 3))
-    if p.compare_events:
-        timing[f"{block['solver_check']['other_solver']}_on_{block['solver_check']['events']}_events_s"] = timing_other
-    (out / "timing.json").write_text(json.dumps(timing, indent=2))  # timings stay out of metrics.json
-    log(markdown_table(result))
-    m = result["models"]["oracle"]
-    log(f"[oracle] solved {len(es)} events in {sol['solve_s']:.1f} s ({p.solver}, n_jobs {p.n_jobs}); converged "
-        f"{block['n_converged']}/{len(es)}; events with a hard violation > {p.check_tol}: "
-        f"{block['events_hard_violated']}; "
-        f"gap rule relaxed in {block['events_relaxed']} events (max {block['relaxed_max_m']:.3f} m)")
-    log(f"[oracle] fuel saving vs human {m['fuel_saving_vs_human_pct']:.2f} %, {m['fuel_per_km_ml']:.1f} mL/km, "
-        f"distance vs human {m['distance_gap_vs_human_pct']:+.2f} %")
-    log(f"[oracle] wrote {path}, table.md, timing.json and {out / tj.FILE}")
-    return result

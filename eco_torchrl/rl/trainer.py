@@ -1,6 +1,6 @@
 """The training loop: collect, extend, update, log, validate, over the builders of ``builders``
-(env, agent, buffer, collector), with a ``Validator`` (validation rows, score, best tracking),
-the ``Checkpointer`` (checkpoint.py) and the ``RunWriter`` (episodes.csv, validation.json, Fig. 3)."""
+(env, agent, buffer, collector), with a ``Validator`` (validator.py: validation rows, score), the
+``Checkpointer`` (checkpoint.py) and the ``RunWriter`` (episodes.csv, validation.json, Fig. 3)."""
 
 from __future__ import annotations
 
@@ -15,34 +15,33 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from omegaconf import DictConfig, OmegaConf
-from torchrl.envs.utils import ExplorationType, set_exploration_type
+from tensordict import TensorDict
+from tqdm import tqdm
 
-from .builders import (REPLAY_KEYS, action_spec_of, anneal_exploration_, clip_grad_norms_, exploration_std, lr_factor, make_agent, make_buffer,
-                       gap_range_of, make_collect_policy, make_collector, make_policy, make_train_env, obs_stats, observe)
-from .checkpoint import Checkpointer, TrainingError, check_buffer_dir, load_checkpoint  # noqa: F401 (re-exports)
-from .data import EventSet, Splits
-from .env.safety import safety_params
-from .evaluation import evaluate_policy, metrics_of, model_trajectories, reward_per_step
-from .physics.metrics import compare_to_reference, step_masks
+from ..data import Splits
+from ..env.safety import safety_params
+from .builders import (
+    REPLAY_KEYS,
+    action_spec_of,
+    anneal_exploration_,
+    clip_grad_norms_,
+    exploration_std,
+    lr_factor,
+    make_agent,
+    make_buffer,
+    make_collect_policy,
+    make_collector,
+    make_train_env,
+    obs_stats,
+)
+from .checkpoint import Checkpointer, TrainingError, set_rng_state
+from .validator import STRESS_VAL_KEYS, VAL_KEYS, Validator
 
 
 def seed_everything(seed: int) -> None:
     random.seed(seed)
     np.random.seed(seed)
     torch.manual_seed(seed)
-
-
-def validation_score(m: dict, max_lag_pct: float = 1.0, stress_penalty: float = 100.0) -> float:
-    """Model selection on the validation events (never the test set): the policy's own objective,
-    the mean reward per step, among policies with no collision, no stalled event and at most
-    ``max_lag_pct`` % less distance than the human drivers (each violation costs more than any reward
-    difference), and, with validation stress scenarios (``val_stress``), none of them stalled or
-    collided avoidably (``stress_penalty`` each)."""
-    lag = max(0.0, -m["distance_gap_vs_human_pct"] - max_lag_pct)
-    stress = m.get("stress_stalled", 0) + m.get("stress_avoidable_collisions", 0)
-    return (m["reward_per_step"] - 100.0 * (m["collisions"] + m.get("stalled_events", 0)) - 10.0 * lag
-            - stress_penalty * stress)
 
 
 @dataclass
@@ -63,148 +62,6 @@ class Progress:
         return {k: [list(e) for e in v] if k == "episode_log" else v for k, v in asdict(self).items()}
 
 
-# ---------------------------------------------------------------- validation
-VAL_KEYS = ("score", "reward_per_step", "fuel_mean", "fuel_per_km_ml", "fuel_saving_vs_human_pct", "headway_median",
-            "jerk_median", "collisions", "distance_gap_vs_human_pct", "stall_frac", "stalled_events",
-            "distance_gap_vs_leader_pct", "q_bias", "q_return")
-STRESS_VAL_KEYS = ("stress_stalled", "stress_avoidable_collisions", "stress_collisions", "stress_stall_frac",
-                   "stress_fuel_per_km_ml", "stress_emergency_brake_frac", "stress_distance_gap_vs_leader_pct",
-                   "stress_stalled_by_family")
-
-
-class StressValidation:
-    """The validation scenarios of ``val_stress``: ``n_per_family`` scenarios of each family, seeded
-    ``[val_stress.seed, family index]`` (the stress suite evaluates seeds 0, 1, 2, ...: these are never
-    among them), driven as one env batch; stalled scenarios, avoidable collisions, fuel per km."""
-
-    def __init__(self, vcfg, env_cfg, reward_cfg, safety):
-        from .data import from_arrays
-        from .stress.scenarios import FAMILIES, build_arrays, check_families, sample
-
-        self.env_cfg, self.reward_cfg, self.safety = env_cfg, reward_cfg, safety
-        names = check_families(vcfg.families)
-        steps = int(round(float(vcfg.max_s) / float(env_cfg.dt))) + 1
-        arrays, self.family = [], []
-        for name in names:
-            fam = FAMILIES[name]
-            seed = [int(vcfg.seed), list(FAMILIES).index(name)]
-            arrs = build_arrays(fam, sample(fam, int(vcfg.n_per_family), seed), float(env_cfg.dt),
-                                float(env_cfg.a_emergency), seed + [1])
-            arrays += [a[:steps] for a in arrs]
-            self.family += [name] * len(arrs)
-        self.es = from_arrays(arrays, [f"val_stress:{f}[{i}]" for i, f in enumerate(self.family)],
-                              f"val_stress(seed={int(vcfg.seed)})")
-        c = OmegaConf.create(OmegaConf.to_container(env_cfg, resolve=True))
-        c.eval_batch = len(self.es)
-        self.env_cfg = c
-
-    def __call__(self, policy) -> dict:
-        from .physics.avoidability import classify_collisions
-
-        traj = evaluate_policy(policy, self.es, self.env_cfg, self.reward_cfg, safety=self.safety)
-        m = metrics_of(traj, self.env_cfg)
-        e = self.env_cfg
-        cls = classify_collisions(traj["v"], traj["gap"], traj["rel"], traj["length"], self.es.length,
-                                  self.es.td["v_lead"], self.es.td["lead_jump"], float(e.a_emergency), float(e.dt),
-                                  str(e.gap_update))
-        stalled = m["_per_event"]["stalled"]
-        by_fam = {}
-        for f, st in zip(self.family, stalled.tolist()):
-            by_fam[f] = by_fam.get(f, 0) + int(st)
-        _, step_m, _ = step_masks(traj["length"], traj["v"].shape[1])
-        eb = float(traj["emergency_brake"][step_m].double().mean()) if "emergency_brake" in traj else None
-        return {"stress_stalled": int(stalled.sum()), "stress_avoidable_collisions": int(cls["avoidable"].sum()),
-                "stress_collisions": int(cls["collided"].sum()), "stress_stall_frac": m["stall_frac"],
-                "stress_fuel_per_km_ml": m["fuel_per_km_ml"], "stress_emergency_brake_frac": eb,
-                "stress_distance_gap_vs_leader_pct": m["distance_gap_vs_leader_pct"],
-                "stress_stalled_by_family": by_fam}
-
-
-class Validator:
-    """The deterministic policy on the validation events: Table-1 metrics against the validation
-    humans, the reward per step, the selection score, and the critic's bias (mean Q(s, a) minus
-    the discounted return that followed, bootstrapped at the event end as in training)."""
-
-    def __init__(self, es: EventSet, cfg: DictConfig, safety, agent, loc, scale, gamma: float):
-        self.es, self.cfg, self.safety, self.agent, self.gamma = es, cfg, safety, agent, gamma
-        self.loc, self.scale = (loc, scale) if cfg.agent.obs_norm else (None, None)
-        self.gap_max = gap_range_of(cfg.agent)
-        self.human = metrics_of(model_trajectories("human", es, cfg.env, cfg.reward), cfg.env)
-        vs = cfg.get("val_stress")
-        self.stress = StressValidation(vs, cfg.env, cfg.reward, safety) if vs is not None and vs.n_per_family else None
-        self.stress_penalty = float(vs.penalty) if vs is not None else 100.0
-
-    def __call__(self) -> dict:
-        """The exported actor's rows (``agent.export_actor``), with its critic bias; with
-        ``agent.validate_both`` also the score, reward and fuel saving of the online actor (or, when
-        the online actor is exported, of its Polyak-averaged target copy)."""
-        ag = self.agent
-        with ag.exported():
-            main = self.evaluate()
-            main["q_bias"], main["q_return"] = self.critic_bias(main.pop("traj"))
-        if not self.cfg.agent.validate_both:
-            return main
-        if ag.export != "online":
-            other, tag = self.evaluate(), "online"
-        elif ag.has_target_actor():
-            with ag.loss.target_actor_network_params.to_module(ag.actor):
-                other, tag = self.evaluate(), "target"
-        else:
-            return main
-        main.update({f"{tag}_{k}": other[k] for k in ("score", "reward_per_step", "fuel_saving_vs_human_pct")})
-        return main
-
-    def evaluate(self) -> dict:
-        policy = make_policy(self.agent.actor, self.loc, self.scale, self.gap_max)
-        traj = evaluate_policy(policy, self.es, self.cfg.env, self.cfg.reward, safety=self.safety)
-        m = compare_to_reference({"human": self.human, "policy": metrics_of(traj, self.cfg.env)})["policy"]
-        m["reward_per_step"] = reward_per_step(traj)
-        if self.stress is not None:
-            m.update(self.stress(policy))
-        m["score"] = validation_score(m, self.cfg.select_max_lag_pct, self.stress_penalty)
-        m["traj"] = traj
-        return m
-
-    @torch.no_grad()
-    def critic_bias(self, traj: dict) -> tuple[float, float]:
-        """(mean of Q(s_t, a_t) - G_t, mean G_t) over every validation step, where G_t is the
-        discounted return of the recorded rewards plus gamma^k Q(s_end, pi(s_end)) at the end."""
-        from tensordict import TensorDict
-
-        # the critic is trained on the applied command (the replay buffer's ``action``), not the realised one
-        v, gap, rel, r, L = (traj[k] for k in ("v", "gap", "rel", "reward", "length"))
-        a = traj["accel_cmd"] if "accel_cmd" in traj else traj["accel"]
-        N, T = v.shape
-        obs = observe(torch.stack([v, gap, rel], -1).float(), self.gap_max)  # what the critic was trained on
-        if self.loc is not None:
-            obs = (obs - self.loc) / self.scale
-        q = self.q_values(obs.reshape(-1, obs.shape[-1]), a.reshape(-1, 1).float()).reshape(N, T)
-        last = (L - 1).clamp_min(0)
-        s_end = obs[torch.arange(N), last]
-        with set_exploration_type(ExplorationType.DETERMINISTIC):
-            a_end = self.agent.actor(TensorDict({"observation": s_end}, [N])).get("action")
-        g = self.q_values(s_end, a_end)  # bootstrap at the event end (truncation, as the training target)
-        G = torch.zeros(N, T)
-        for t in range(T - 2, -1, -1):
-            step = t <= L - 2
-            g = torch.where(step, r[:, t].float() + self.gamma * g, g)
-            G[:, t] = g
-        mask = torch.arange(T)[None] < (L - 1)[:, None]
-        return float((q - G)[mask].mean()), float(G[mask].mean())
-
-    def q_values(self, obs, act) -> torch.Tensor:
-        from tensordict import TensorDict
-
-        loss = self.agent.loss
-        if self.agent.algo == "ddpg":
-            net, params = loss.value_network, loss.value_network_params
-        else:  # the first of the twin critics
-            net, params = loss.qvalue_network, loss.qvalue_network_params[0]
-        td = TensorDict({"observation": obs, "action": act}, [obs.shape[0]])
-        with params.to_module(net):
-            return net(td).get("state_action_value").squeeze(-1)
-
-
 # ---------------------------------------------------------------- outputs
 class RunWriter:
     """episodes.csv, validation.json and training_curve.png (the paper's Fig. 3) of a run dir."""
@@ -223,10 +80,10 @@ class RunWriter:
 
 def plot_training_curve(episode_log, path: Path, window: int = 50) -> None:
     """The paper's Fig. 3: rolling mean reward per step per episode, cumulative collisions."""
-    import matplotlib
+    import matplotlib  # lazy: matplotlib and its Agg backend only when a figure is drawn
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # lazy: matplotlib and its Agg backend only when a figure is drawn
 
     if not episode_log:
         return
@@ -251,14 +108,16 @@ def plot_training_curve(episode_log, path: Path, window: int = 50) -> None:
 
 # ---------------------------------------------------------------- the trainer
 class Trainer:
-    def __init__(self, cfg: DictConfig, splits: Splits, run_dir: Path, logger=None):
+    def __init__(self, cfg, splits: Splits, run_dir: Path, logger=None, config: dict | None = None):
+        """``cfg``: the typed training config (``apps/config.py: TrainConfig``); ``config``: the same as
+        plain data, saved in every checkpoint (default: ``cfg`` as a dict)."""
         self.cfg, self.splits, self.run_dir, self.logger = cfg, splits, Path(run_dir), logger
         a = cfg.agent
         seed_everything(cfg.seed)
         self.timing = {"startup": 0.0, "collect": 0.0, "extend_log": 0.0, "update": 0.0, "validate": 0.0,
                        "checkpoint": 0.0}
         t0 = time.perf_counter()
-        self.safety = safety_params(cfg.get("safety"))
+        self.safety = safety_params(cfg.safety)
         self.loc, self.scale = obs_stats(splits.train)
         self.env = make_train_env(splits.train, cfg, self.loc, self.scale, seed=cfg.seed, shielded=self.safety is not None)
         self.base_env = self.env.base_env
@@ -270,9 +129,11 @@ class Trainer:
         self.progress = Progress(next_eval=cfg.eval_interval)
         self.validator = Validator(splits.val, cfg, self.safety, self.agent, self.loc, self.scale, a.gamma)
         self.checkpointer = Checkpointer(self.run_dir, self.agent, self.buffer, self.base_env, extra={
-            "obs_loc": self.loc, "obs_scale": self.scale, "config": OmegaConf.to_container(cfg, resolve=True),
+            "obs_loc": self.loc, "obs_scale": self.scale, "config": config if config is not None else asdict(cfg),
             "data": splits.data, "split": splits.split})
         self.writer = RunWriter(self.run_dir)
+        self.stop_requested = False  # set by a signal handler (apps/train.py): stop at the end of the batch
+        self._collector, self._resumed = None, None
         self.timing["startup"] += time.perf_counter() - t0
 
     # the loop ------------------------------------------------------------------
@@ -283,7 +144,10 @@ class Trainer:
         warm = max(0, a.warmup_frames - P.frames)
         if self._warmup is not None:  # behind the filter the warm-up is the policy's own switch
             self._warmup.active, warm = warm > 0, 0
-        collector = make_collector(self.env, self.policy, a, warm)
+        collector = self._collector = make_collector(self.env, self.policy, a, warm)
+        if self._resumed is not None:  # continue the episodes in flight exactly where the checkpoint left them
+            self._restore_rollout(collector, self._resumed)
+            self._resumed = None
         bar = self._bar(progress_bar)
         t_start, f0 = time.perf_counter(), P.frames
         losses = {}
@@ -294,7 +158,7 @@ class Trainer:
                 t = time.perf_counter()
                 P.frames += batch.numel()
                 self._record_episodes(batch, bar)
-                self.buffer.extend(self._replay_batch(batch))              # extend
+                self.buffer.extend(self.replay_batch(batch))              # extend
                 if self._warmup is not None:
                     self._warmup.active = P.frames < -(-a.warmup_frames // a.frames_per_batch) * a.frames_per_batch
                 self.timing["extend_log"] += time.perf_counter() - t
@@ -317,6 +181,9 @@ class Trainer:
                 if P.episodes >= P.next_eval or P.episodes >= cfg.episodes:
                     self.evaluate_and_checkpoint()                         # evaluate
                 if P.episodes >= cfg.episodes or P.stopped_early:
+                    break
+                if self.stop_requested:  # a signal (apps/train.py): save everything at this batch boundary
+                    self.save("last", with_buffer=True)
                     break
                 t = time.perf_counter()
         finally:
@@ -376,7 +243,7 @@ class Trainer:
             P.best_score, P.best_episode, P.stale_evals = m["score"], P.episodes, 0
         else:
             P.stale_evals += 1
-        patience = cfg.get("early_stop", 0) or 0
+        patience = cfg.early_stop
         if patience and P.stale_evals >= patience:
             P.stopped_early = True
             print(f"[eco_torchrl] early stop at episode {P.episodes}: no better validation score in {patience} "
@@ -391,13 +258,34 @@ class Trainer:
         self.timing["checkpoint"] += time.perf_counter() - t
 
     def save(self, name: str, with_buffer: bool = False) -> Path:
-        return self.checkpointer.save(name, self.progress.state(), with_buffer=with_buffer)
+        """``<name>.pt``; ``last`` also holds the rollout in flight (the env's episodes and the collector's
+        carried step), so that a resumed run continues exactly (at a batch boundary, where it is saved)."""
+        rollout = self.rollout_state() if name == "last" else None
+        return self.checkpointer.save(name, self.progress.state(), with_buffer=with_buffer, rollout=rollout)
 
     def load(self, path: Path, with_buffer: bool = True) -> None:
         s = self.checkpointer.load(path, with_buffer=with_buffer)
         self.agent.target_updater.refresh()
         self.progress = Progress(**s["progress"])
         self.loc, self.scale = s["obs_loc"], s["obs_scale"]
+        self._resumed = s  # its rollout and RNG states are put back once train() has built its collector
+
+    def rollout_state(self) -> dict | None:
+        """The episodes in flight: the env's per-slot state and the collector's carried tensordict."""
+        if self._collector is None:
+            return None
+        carrier = self._collector._carrier  # TorchRL keeps the next step's input here (no public accessor)
+        return {"env": self.base_env.dynamic_state(), "carrier": carrier.clone().to_dict()}
+
+    def _restore_rollout(self, collector, s: dict) -> None:
+
+
+        r = s.get("rollout")
+        if r:
+            self.base_env.set_dynamic_state(r["env"])
+            saved = TensorDict(r["carrier"], batch_size=collector._carrier.batch_size)
+            collector._carrier.update(saved)
+        set_rng_state(s["rng"], self.base_env)  # building the collector reset the env and drew from the RNGs
 
     def write_curves(self) -> None:
         self.writer.write(self.progress)
@@ -423,7 +311,7 @@ class Trainer:
         if bar is not None:
             bar.update(min(P.episodes, self.cfg.episodes) - bar.n)
 
-    def _replay_batch(self, batch):
+    def replay_batch(self, batch):
         """What the replay buffer stores. Behind the safety filter: the applied action (or the actor's
         own, ``safety.buffer_action=policy``), and the intervention penalty ``safety.penalty``."""
         flat = batch.reshape(-1)
@@ -442,7 +330,6 @@ class Trainer:
     def _bar(self, progress_bar: bool):
         if not progress_bar:
             return None
-        from tqdm import tqdm
 
         return tqdm(total=self.cfg.episodes, initial=self.progress.episodes, desc="episodes", unit="ep",
                     dynamic_ncols=True, mininterval=1.0 if sys.stderr.isatty() else 15.0)

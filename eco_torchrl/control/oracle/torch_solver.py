@@ -16,7 +16,7 @@ import time
 
 import torch
 
-from ..physics.metrics import valid_mask
+from ...physics.metrics import valid_mask
 from .problem import Rules, human_distance, smooth_fuel_rate
 
 

@@ -36,11 +36,11 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from ..params import EnvConfig, OracleParams
-from ..physics.fuel import MS_TO_KMH, VT_MICRO_NEG, VT_MICRO_POS, vt_micro_fuel_rate
-from ..physics.kinematics import step_kinematics
-from ..physics.metrics import step_masks
-from ..physics.safety import SafetyParams, required_gap
+from ...params import EnvConfig, OracleParams
+from ...physics.fuel import MS_TO_KMH, VT_MICRO_NEG, VT_MICRO_POS, vt_micro_fuel_rate
+from ...physics.kinematics import step_kinematics
+from ...physics.metrics import step_masks
+from ...physics.safety import SafetyParams, required_gap
 
 
 @dataclass
@@ -59,9 +59,12 @@ class Rules:
     p: OracleParams
 
     @classmethod
-    def from_cfg(cls, env_cfg, safety_cfg, p: OracleParams) -> "Rules":
-        sp = SafetyParams(**{k: safety_cfg[k] for k in SafetyParams.__dataclass_fields__ if k in safety_cfg}) \
-            if safety_cfg is not None else SafetyParams()
+    def from_cfg(cls, env_cfg, safety: SafetyParams | None, p: OracleParams) -> "Rules":
+        """The rules of ``env_cfg`` (EnvConfig or a mapping of its fields); the gap rule's safety
+        parameters are ``safety``'s even where the layer is off (default: SafetyParams())."""
+        if safety is not None and not isinstance(safety, SafetyParams):  # a mapping of its fields
+            safety = SafetyParams(**{k: safety[k] for k in SafetyParams.__dataclass_fields__ if k in safety})
+        sp = safety if safety is not None else SafetyParams()
         e = EnvConfig.merged(env_cfg)
         return cls(e.dt, e.a_min, e.a_max, e.v_min, e.gap_update, e.fuel_a_min, e.fuel_a_max, e.a_emergency, sp, p)
 
@@ -97,19 +100,19 @@ class TorchOps:
 class CasadiOps:
     @staticmethod
     def exp(x):
-        import casadi as ca
+        import casadi as ca  # optional: the oracle extra (casadi)
 
         return ca.exp(x)
 
     @staticmethod
     def tanh(x):
-        import casadi as ca
+        import casadi as ca  # optional: the oracle extra (casadi)
 
         return ca.tanh(x)
 
     @staticmethod
     def softplus(x):  # log(1 + e^x) without overflow
-        import casadi as ca
+        import casadi as ca  # optional: the oracle extra (casadi)
 
         return ca.fmax(x, 0) + ca.log1p(ca.exp(-ca.fabs(x)))
 

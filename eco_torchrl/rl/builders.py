@@ -14,24 +14,42 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 from tensordict import TensorDict
-from tensordict.nn import InteractionType, TensorDictModule, TensorDictModuleBase, TensorDictSequential
+from tensordict.nn import (
+    InteractionType,
+    TensorDictModule,
+    TensorDictModuleBase,
+    TensorDictSequential,
+)
 from tensordict.nn.distributions import NormalParamExtractor
 from torch import nn
 from torch.optim.swa_utils import AveragedModel
 from torchrl.collectors import Collector
 from torchrl.data import Bounded, LazyTensorStorage, TensorDictReplayBuffer
-from torchrl.envs import Compose, InitTracker, ObservationNorm, RewardSum, StepCounter, Transform, TransformedEnv
-from torchrl.modules import (MLP, AdditiveGaussianModule, OrnsteinUhlenbeckProcessModule, ProbabilisticActor,
-                             TanhModule, TanhNormal, ValueOperator)
+from torchrl.envs import (
+    Compose,
+    InitTracker,
+    ObservationNorm,
+    RewardSum,
+    StepCounter,
+    Transform,
+    TransformedEnv,
+)
+from torchrl.modules import (
+    MLP,
+    AdditiveGaussianModule,
+    OrnsteinUhlenbeckProcessModule,
+    ProbabilisticActor,
+    TanhModule,
+    TanhNormal,
+    ValueOperator,
+)
 from torchrl.objectives import DDPGLoss, SACLoss, TD3Loss, ValueEstimators
 
-from .data import EventSet
-from .env import CarFollowingEnv
-from .env.safety import shield
+from ..data import EventSet
+from ..env import CarFollowingEnv
+from ..env.safety import shield
+from ..params import ALGOS, LR_SCHEDULES, NOISES
 
-ALGOS = ("ddpg", "td3", "sac")
-NOISES = ("ou", "gaussian")
-LR_SCHEDULES = ("constant", "linear", "cosine")
 REPLAY_KEYS = (
     "observation", "action", ("next", "observation"), ("next", "reward"),
     ("next", "done"), ("next", "terminated"), ("next", "truncated"),
@@ -77,11 +95,6 @@ class GapRange(Transform):
         return self._call(tensordict_reset)
 
 
-def gap_range_of(agent_cfg) -> float:
-    """``agent.obs_gap_max`` (inf for checkpoints from before it existed: no range)."""
-    return float(agent_cfg.get("obs_gap_max", math.inf))
-
-
 def obs_transforms(gap_max: float = math.inf, loc=None, scale=None) -> list[Transform]:
     """The observation pipeline of the learned policy, in the training env and in the exported policy:
     the gap range (when finite), then the normalisation (when ``loc`` is given)."""
@@ -93,7 +106,7 @@ def make_train_env(es: EventSet, cfg, loc, scale, seed: int, shielded: bool) -> 
     base = CarFollowingEnv(es, cfg.reward, cfg.env, batch_size=cfg.env.num_envs, mode="train", seed=seed,
                            shielded=shielded)
     norm = (loc, scale) if cfg.agent.obs_norm else (None, None)
-    transforms = [InitTracker(), StepCounter(), RewardSum(), *obs_transforms(gap_range_of(cfg.agent), *norm)]
+    transforms = [InitTracker(), StepCounter(), RewardSum(), *obs_transforms(float(cfg.agent.obs_gap_max), *norm)]
     return TransformedEnv(base, Compose(*transforms))
 
 
@@ -294,9 +307,9 @@ def make_loss(agent_cfg, actor, critic, action_spec):
     return loss, groups
 
 
-def make_agent(cfg, env, action_spec, frame_budget: int, safety=None) -> Agent:
+def make_agent(cfg, env, action_spec, frame_budget: int) -> Agent:
     """Networks, exploration, TorchRL loss, target updater and optimiser of ``cfg.agent.algo``;
-    the collection policy goes behind the safety filter when ``safety`` is given (warm-up too)."""
+    (``make_collect_policy`` puts the collection policy behind the safety filter)."""
     a = cfg.agent
     obs_dim = env.observation_spec[OBS_KEY].shape[-1]
     actor = make_actor(a, obs_dim, action_spec)

@@ -19,8 +19,8 @@ from typing import Callable
 
 import numpy as np
 
-from ..data import EventSet, from_arrays
-from ..data.events import LEAD_JUMP_MIN
+from ..params import STRESS_FAMILIES
+from .events import LEAD_JUMP_MIN, EventSet, from_arrays
 
 V_LEAD_MAX = 35.0  # m/s: the issue's speed range, 0-35 m/s (126 km/h)
 A_LEAD_MAX = 3.0  # m/s^2: the issue's bound on the lead's acceleration
@@ -276,9 +276,9 @@ FAMILIES: dict[str, Family] = {f.name: f for f in (
             Param("t_start", 0.0, 10.0), Param("up", 0.3, A_LEAD_MAX), Param("v_high", 5.0, 30.0)),
            _pull_away),
 )}
-# the stress suite's 8 families (12,000 scenarios at its default 1,500 each); ``pull_away`` (issue 15's
-# probe) runs with ``families=[pull_away]`` and in the validation scenarios (training.Validator)
-SUITE_FAMILIES: tuple[str, ...] = tuple(n for n in FAMILIES if n != "pull_away")
+# the names are declared once, in params.py (the config checks use them); every one is built here
+if tuple(FAMILIES) != STRESS_FAMILIES:
+    raise ImportError(f"params.STRESS_FAMILIES {STRESS_FAMILIES} must name the families built here: {tuple(FAMILIES)}")
 
 
 def check_families(names) -> list[str]:

@@ -1,0 +1,81 @@
+"""``python evaluate.py``: every model on the same events (the humans, IDM, a checkpoint, the MPC, an
+oracle run, extra IDM rows), metrics.json and table.md in the run dir."""
+
+from __future__ import annotations
+
+from ..control.mpc import mpc_policy
+from ..control.oracle.trajectories import oracle_trajectories
+from ..data import build_splits, load_all
+from ..env.rollout import env_trajectories, model_trajectories
+from ..env.safety import safety_params
+from ..evaluation.fuel import add_fuel_models, config_error, resolve_fuel_models
+from ..evaluation.results import (
+    evaluate_trajectories,
+    is_paper_reference,
+    markdown_table,
+    write_outputs,
+)
+from ..rl.policy import load_policy
+from .calibrate import load_idm
+from .common import checked, fail, reported, run_dir, typed
+
+# the rows of each evaluate.py policy= (the human row is always there: every saving is relative to it)
+BASELINES = {"all": ["human", "idm"], "human": ["human"], "idm": ["human", "idm"], "checkpoint": ["human", "idm"],
+             "mpc": ["human", "idm", "mpc"]}
+
+
+def check_fuel_config(cfg) -> None:
+    if (err := config_error(cfg.fuel_models, cfg.reward.fuel_model)) is not None:
+        fail(err)
+
+
+def compare_models(cfg, splits, es, baselines: list[str], checkpoint=None, subset: str = "test") -> dict:
+    """Drive the baselines (and the policy in ``checkpoint``, as ``ecofollower``) through the same batched
+    env over ``es``; the result has metrics.json's shape. ``cfg``: the typed config of train.py or
+    evaluate.py. The human row replays the recorded accelerations."""
+    safety = safety_params(cfg.safety)
+    mpc = None
+    if "mpc" in baselines:  # built first: a bad mpc config fails before anything runs
+        mpc = mpc_policy(cfg.mpc, cfg.env, es)
+        mpc.progress_every = 100
+    trajs = {name: model_trajectories(name, es, cfg.env, cfg.reward, cfg.idm, safety=safety)
+             for name in baselines if name != "mpc"}
+    extra = {}
+    if mpc is not None:
+        trajs[cfg.mpc.name] = env_trajectories(es, mpc, cfg.env, cfg.reward, safety=safety)
+        extra[cfg.mpc.name] = mpc.summary(trajs[cfg.mpc.name]["length"])
+    for name in getattr(cfg, "idm_extra", None) or []:  # e.g. the IDM calibrated here (python -m eco_torchrl.calibrate)
+        with reported("idm_extra"):
+            p = load_idm(str(name))
+        trajs[f"idm:{name}"] = model_trajectories("idm", es, cfg.env, cfg.reward, p, safety=safety)
+    if checkpoint:
+        with reported():
+            policy, trained = load_policy(checkpoint)
+        if (trained.env.a_min, trained.env.a_max) != (cfg.env.a_min, cfg.env.a_max):
+            print(f"[eco_torchrl] note: the policy was trained with action bounds [{trained.env.a_min}, {trained.env.a_max}]")
+        trajs["ecofollower"] = model_trajectories("ecofollower", es, cfg.env, cfg.reward, safety=safety, policy=policy)
+    if getattr(cfg, "oracle", None):  # a fuel-optimal oracle run (python -m eco_torchrl.oracle), replayed through the env
+        with reported("oracle"):
+            trajs["oracle"] = oracle_trajectories(cfg.oracle, es, cfg.env, cfg.reward)
+    result = evaluate_trajectories(trajs, cfg.env, es, splits.data, splits.split,
+                                   paper_reference=is_paper_reference(splits.split, splits.data, subset),
+                                   safety=safety is not None)
+    for name, counts in extra.items():
+        result["models"][name].update(counts)
+    return add_fuel_models(result, trajs, resolve_fuel_models(cfg.fuel_models), cfg.env)
+
+
+def run_evaluation(cfg) -> dict:
+    cfg = typed(checked(cfg))
+    check_fuel_config(cfg)
+    with reported():  # split=all: every event of the data, no split made (a file of one event works)
+        splits = load_all(cfg.data) if cfg.split == "all" else build_splits(cfg.data)
+        es = splits.get(cfg.split)
+    print(f"[eco_torchrl] {splits.describe()}; evaluating on '{cfg.split}' ({len(es)} events)")
+    result = compare_models(cfg, splits, es, BASELINES[cfg.policy], cfg.checkpoint, subset=cfg.split)
+    if cfg.checkpoint:
+        result["checkpoint"] = str(cfg.checkpoint)
+    path = write_outputs(run_dir(), result)
+    print(markdown_table(result))
+    print(f"[eco_torchrl] wrote {path} and table.md")
+    return result

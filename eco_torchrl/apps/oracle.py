@@ -1,0 +1,110 @@
+"""python -m eco_torchrl.oracle [data=ngsim] [split=test] [oracle.solver=ipopt|torch] [oracle.gap_rule=safety|headway] ...
+
+Writes ``hydra.run.dir`` (default outputs/oracle/<time>/): oracle_trajectories.pt (read by
+``evaluate.py oracle=<run dir>``), metrics.json (human, IDM and oracle rows; the ``oracle`` block:
+convergence, iterations, checks), table.md, timing.json and events/ (per-event IPOPT results; the same
+run dir resumes with ``hydra.run.dir=<run dir>``).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict
+from pathlib import Path
+
+import hydra
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+from ..control.oracle import trajectories as tj
+from ..control.oracle.problem import Rules, check_trajectories, non_monotone_region
+from ..control.oracle.solve import (
+    HARD,
+    compare_solvers,
+    event_fuel_ml,
+    say,
+    solve,
+    summarize_checks,
+)
+from ..data import build_splits
+from ..env.rollout import model_trajectories
+from ..env.safety import safety_params
+from ..evaluation.results import evaluate_trajectories, markdown_table, write_outputs
+from .common import EXIT_INTERRUPTED, checked, reported, run_dir, typed
+from .config import CONF_DIR
+
+
+def run(raw: DictConfig, out: Path, log=say) -> dict:
+    """Solve, replay through the env, check, write the run dir ``out``. ``raw``: the composed config."""
+    cfg = typed(checked(raw))
+    if cfg.threads:
+        torch.set_num_threads(int(cfg.threads))
+    p = cfg.oracle
+    with reported():
+        splits = build_splits(cfg.data)
+        es = splits.get(cfg.split)
+    rules = Rules.from_cfg(cfg.env, cfg.safety, p)
+    log(f"[oracle] {splits.describe()}; solving '{cfg.split}' ({len(es)} events, {es.n_steps} steps) with "
+        f"{p.solver}, gap rule {p.gap_rule}, jerk <= {p.jerk_max} m/s^3, n_jobs {p.n_jobs}")
+    try:
+        sol = solve(es, rules, p.solver, p.n_jobs, out / "events", log)
+    except KeyboardInterrupt:
+        log(f"\n[oracle] interrupted; the events solved so far are in {out / 'events'}: continue with "
+            f"the same command and hydra.run.dir={out}")
+        raise SystemExit(EXIT_INTERRUPTED) from None
+    traj = tj.replay(es, sol["accel"], cfg.env, cfg.reward)
+    chk = check_trajectories(traj, sol["accel"], es, rules)
+    fuel_ml = event_fuel_ml(traj, rules)
+    safety = safety_params(cfg.safety)
+    trajs = {name: model_trajectories(name, es, cfg.env, cfg.reward, cfg.idm, safety=safety)
+             for name in ("human", "idm")}
+    trajs["oracle"] = traj
+    result = evaluate_trajectories(trajs, cfg.env, es, splits.data, f"{splits.split}/{cfg.split}")
+    hard_viol = torch.stack([chk[h] for h in HARD]).amax(0)
+    relaxed = chk["gap_rule_m"]
+    block = {
+        "solver": p.solver, "params": asdict(p), "rules": {k: v for k, v in asdict(rules).items() if k != "p"},
+        "n_events": len(es), "n_converged": int(sol["converged"].sum()),
+        "not_converged": [es.names[i] for i in (~sol["converged"]).nonzero().flatten().tolist()],
+        "iterations_median": float(torch.tensor(sol["iterations"], dtype=torch.float64).median()),
+        "iterations_max": int(max(sol["iterations"])),
+        "events_relaxed": int((relaxed > 1e-3).sum()), "relaxed_max_m": float(relaxed.max()),
+        "events_hard_violated": int((hard_viol > p.check_tol).sum()), "check_tol": p.check_tol,
+        "checks": summarize_checks(chk, p.check_tol),
+        "vt_micro_non_monotone": non_monotone_region(rules.fuel_a_min, rules.a_max),
+        "per_event": [
+            {"name": es.names[i], "converged": bool(sol["converged"][i]), "status": sol["status"][i],
+             "iterations": int(sol["iterations"][i]), "fuel_ml": round(float(fuel_ml[i]), 4),
+             "relaxed_max_m": round(float(relaxed[i]), 4), "hard_violation": float(hard_viol[i])}
+            for i in range(len(es))
+        ],
+    }
+    if p.compare_events:
+        block["solver_check"] = compare_solvers(es, rules, sol, p.solver, min(p.compare_events, len(es)), cfg.env, log)
+        timing_other = block["solver_check"].pop("other_solve_s")
+    result["oracle"] = block
+    tj.save(out / tj.FILE, names=es.names, data=splits.data, split=f"{splits.split}/{cfg.split}",
+            accel=sol["accel"], length=es.length, converged=sol["converged"], env_cfg=cfg.env,
+            config_yaml=OmegaConf.to_yaml(raw, resolve=True))
+    path = write_outputs(out, result)
+    timing = {"solver": p.solver, "n_jobs": p.n_jobs, "events": len(es), "solve_s": round(sol["solve_s"], 3)}
+    if "events_reused" in sol:  # a resumed run: the wall time covers the new events only
+        timing.update(events_reused=sol["events_reused"], sum_of_event_solve_s=round(sol["event_solve_s_sum"], 3))
+    if p.compare_events:
+        timing[f"{block['solver_check']['other_solver']}_on_{block['solver_check']['events']}_events_s"] = timing_other
+    (out / "timing.json").write_text(json.dumps(timing, indent=2))  # timings stay out of metrics.json
+    log(markdown_table(result))
+    m = result["models"]["oracle"]
+    log(f"[oracle] solved {len(es)} events in {sol['solve_s']:.1f} s ({p.solver}, n_jobs {p.n_jobs}); converged "
+        f"{block['n_converged']}/{len(es)}; events with a hard violation > {p.check_tol}: "
+        f"{block['events_hard_violated']}; "
+        f"gap rule relaxed in {block['events_relaxed']} events (max {block['relaxed_max_m']:.3f} m)")
+    log(f"[oracle] fuel saving vs human {m['fuel_saving_vs_human_pct']:.2f} %, {m['fuel_per_km_ml']:.1f} mL/km, "
+        f"distance vs human {m['distance_gap_vs_human_pct']:+.2f} %")
+    log(f"[oracle] wrote {path}, table.md, timing.json and {out / tj.FILE}")
+    return result
+
+
+@hydra.main(config_path=CONF_DIR, config_name="oracle", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    run(cfg, run_dir())

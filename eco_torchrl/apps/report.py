@@ -1,0 +1,67 @@
+"""Summarise runs: python -m eco_torchrl.report <dir> [<dir> ...] [--model ecofollower] [--out summary.md]
+
+Finds every metrics.json under the given directories (single runs or Hydra multirun
+sweeps), prints one row per run (with its command-line overrides) and the mean, std,
+min and max over runs of each metric; groups the runs by setting (their overrides minus
+``seed=``) with mean, std and n over seeds; lists every job dir without a metrics.json as
+FAILED/UNFINISHED; writes summary.md, summary.csv and the trade-off plots
+tradeoff_{jerk,headway,ttc}.png (into the first dir, or beside --out).
+
+``python -m eco_torchrl.report figures <run dir | data overrides>``: the paper's figures
+(see ``eco_torchrl.report.figures``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from ..report.runs import (
+    collect,
+    group,
+    reference_points,
+    render,
+    render_groups,
+    unfinished_jobs,
+    write_csv,
+)
+from ..report.tradeoff import plot_tradeoffs
+from .common import fail, tool
+from .figures import main as figures_main
+
+
+@tool
+def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] == "figures":
+        return figures_main(argv[1:])
+    ap = argparse.ArgumentParser(prog="python -m eco_torchrl.report", description=__doc__.splitlines()[0])
+    ap.add_argument("dirs", nargs="+", type=Path)
+    ap.add_argument("--model", default="ecofollower")
+    ap.add_argument("--out", type=Path, help="summary.md path (summary.csv and the plots go beside it)")
+    a = ap.parse_args(argv)
+    missing = [d for d in a.dirs if not d.exists()]
+    if missing:
+        fail(f"dirs: not found: {', '.join(map(str, missing))}")
+    rows = collect(a.dirs, a.model)
+    failed = unfinished_jobs(a.dirs)
+    if not rows and not failed:
+        fail(f"dirs: no metrics.json with model '{a.model}' under {', '.join(map(str, a.dirs))}")
+    groups, refs = group(rows), reference_points(a.dirs)
+    n_json = sum(1 for d in a.dirs for _ in Path(d).rglob("metrics.json"))
+    text = (render(rows, a.model) if rows else f"0 runs with model `{a.model}`\n") + "\n" + render_groups(groups, refs, failed, a.model)
+    if n_json > len(rows):
+        text += f"\n{n_json - len(rows)} finished run(s) have no `{a.model}` row (baseline-only evaluations): reference rows only.\n"
+    out = a.out or (a.dirs[0] / "summary.md")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    write_csv(out.with_suffix(".csv"), groups, refs, failed)
+    if groups:
+        pngs, fronts = plot_tradeoffs(groups, refs, out.parent)
+        text += ("\n## Trade-offs (fuel saving larger; jerk smaller; headway and TTC larger)\n\n"
+                 + "\n".join(f"- Pareto front, fuel saving vs {k}: {', '.join(v)}" for k, v in fronts.items())
+                 + "\n\n" + "\n".join(f"![{p.stem}]({p.name})" for p in pngs) + "\n")
+    out.write_text(text)
+    print(text)
+    print(f"[eco_torchrl] wrote {out}, {out.with_suffix('.csv')}" + (" and the trade-off plots" if groups else ""))
+    return 0

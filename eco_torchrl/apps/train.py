@@ -1,0 +1,174 @@
+"""``python train.py``: one training run into its run dir (config.yaml, checkpoints, episodes.csv,
+validation.json, training_curve.png, metrics.json with the test rows, timing.json).
+
+Preemption: SIGINT, SIGTERM (what SLURM, Ray and submitit send before a kill) and, under submitit,
+SIGUSR2 stop the run at the end of the current batch; ``last.pt`` then holds the whole state (networks,
+optimiser, buffer, RNGs, the env's episodes in flight), so that ``resume=<run dir>`` continues exactly
+as if nothing had happened. A run started again in the same run dir (a requeued submitit job) resumes
+by itself."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+from pathlib import Path
+
+import torch
+from omegaconf import OmegaConf
+from torchrl.record.loggers import get_logger
+
+from ..data import build_splits
+from ..evaluation.results import markdown_table, write_outputs
+from ..rl.checkpoint import load_checkpoint
+from ..rl.trainer import Trainer
+from .common import checked, cli_overrides, fail, override_key, reported, run_dir, typed
+from .config import TrainConfig
+from .evaluate import check_fuel_config, compare_models
+
+STOP_SIGNALS = tuple(s for s in (signal.SIGINT, signal.SIGTERM, getattr(signal, "SIGUSR2", None)) if s is not None)
+
+
+def make_logger(lcfg, out: Path, name: str, config: dict):
+
+    if lcfg.backend == "none":
+        return None
+    if lcfg.backend == "csv":
+        return get_logger("csv", logger_name=str(out / "logs"), experiment_name=name)
+    os.environ.setdefault("WANDB_SILENT", "true")  # wandb (the choices are checked by config.validate)
+    if lcfg.mode == "offline":
+        os.environ["WANDB_MODE"] = "offline"
+    return get_logger(
+        "wandb", logger_name=str(out), experiment_name=name,
+        wandb_kwargs={"offline": lcfg.mode == "offline", "mode": lcfg.mode, "project": lcfg.project,
+                      "config": config, "log_env_packages": False},
+    )
+
+
+class StopOnSignal:
+    """While active, SIGINT / SIGTERM / SIGUSR2 ask ``trainer`` to stop at the end of its batch (a
+    second signal: at once, without saving). On exit the previous handlers are back; ``signum`` is the
+    signal that stopped the run (None: none)."""
+
+    def __init__(self, trainer: Trainer):
+        self.trainer, self.signum, self.previous = trainer, None, {}
+
+    def _handle(self, signum, frame):
+        if self.signum is not None:  # the second one: stop now (last.pt of the last validation stays)
+            raise KeyboardInterrupt
+        self.signum = signum
+        self.trainer.stop_requested = True
+        print(f"\n[eco_torchrl] {signal.Signals(signum).name}: stopping at the end of this batch, saving last.pt",
+              flush=True)
+
+    def __enter__(self):
+        for s in STOP_SIGNALS:
+            try:
+                self.previous[s] = signal.signal(s, self._handle)
+            except ValueError:  # not the main thread (e.g. a launcher's worker thread): no handler
+                pass
+        return self
+
+    def __exit__(self, *exc):
+        for s, h in self.previous.items():
+            signal.signal(s, h)
+        return False
+
+
+def _resume_config(cfg, resume: str):
+    """The saved config of the run in ``resume`` (only episodes= may change it)."""
+    last = Path(resume) / "last.pt"
+    if not last.is_file():
+        fail(f"resume={resume}: no last.pt there (a run dir written by train.py is expected)")
+    given = cli_overrides()
+    ignored = [o for o in given if override_key(o).split(".")[0] not in ("resume", "episodes", "hydra")]
+    if ignored:
+        fail(f"resume: a resumed run keeps its own config; only episodes=N may be given with resume=, "
+             f"not {' '.join(ignored)}")
+    with reported():
+        saved = OmegaConf.merge(OmegaConf.structured(TrainConfig), load_checkpoint(last)["config"])
+    if any(override_key(o) == "episodes" for o in given):
+        saved.episodes = cfg.episodes  # the budget may be extended on resume; else the run's own
+    return checked(saved)
+
+
+def _unfinished_run(out: Path, cfg) -> bool:
+    """``out`` holds a run of this very config that stopped before its end (no metrics.json): a
+    requeued job, started again in its own run dir, then resumes it."""
+    last = out / "last.pt"
+    if not last.is_file() or (out / "metrics.json").is_file():
+        return False
+    with reported():
+        saved = load_checkpoint(last)["config"]
+    mine = OmegaConf.to_container(cfg, resolve=True)
+    if {k: v for k, v in saved.items() if k != "resume"} != {k: v for k, v in mine.items() if k != "resume"}:
+        fail(f"hydra.run.dir: {out} holds an unfinished run of another config (its last.pt): continue it with "
+             f"resume={out}, or train into another run dir")
+    return True
+
+
+def run_training(cfg) -> dict:
+    torch.set_flush_denormal(True)  # denormals slow CPU updates 5-7x (stack notes)
+    checked(cfg)
+    out = run_dir()
+    resume = cfg.resume
+    if resume:
+        cfg, out = _resume_config(cfg, resume), Path(resume)
+    elif _unfinished_run(out, cfg):
+        resume = str(out)
+        print(f"[eco_torchrl] {out} holds this run, stopped at its last.pt: resuming it")
+    if resume:
+        print(f"[eco_torchrl] resuming {Path(resume) / 'last.pt'} (its own config; episodes={cfg.episodes})")
+    tc = typed(cfg)
+    check_fuel_config(tc)
+    if tc.threads:
+        torch.set_num_threads(tc.threads)
+    with reported():
+        splits = build_splits(tc.data)
+    print(f"[eco_torchrl] {splits.describe()}")
+    if not resume:
+        (out / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
+    config = OmegaConf.to_container(cfg, resolve=True)
+    logger = make_logger(tc.logger, out, tc.name, config)
+    trainer = Trainer(tc, splits, out, logger, config=config)
+    with reported():
+        if resume:
+            trainer.load(Path(resume) / "last.pt")
+        with StopOnSignal(trainer) as stop:
+            try:
+                P = trainer.train(progress_bar=tc.logger.progress)
+            except KeyboardInterrupt:  # a second signal: stop now, keep the last validation's last.pt
+                print(f"\n[eco_torchrl] stopped at episode {trainer.progress.episodes} without saving; resume with "
+                      f"resume={out} (from the last validation)")
+                raise SystemExit(130) from None
+    if stop.signum is not None:  # the trainer saved last.pt at the end of its batch
+        trainer.write_curves()
+        print(f"[eco_torchrl] {signal.Signals(stop.signum).name} at episode {P.episodes}: last.pt saved; continue with "
+              f"resume={out} (or start the same command in the same run dir)", flush=True)
+        previous = stop.previous.get(stop.signum)
+        if stop.signum != signal.SIGINT and callable(previous):
+            previous(stop.signum, None)  # e.g. submitit's SIGUSR2 handler: requeue the job
+        raise SystemExit(128 + stop.signum)
+    best = out / "best.pt"
+    result = compare_models(tc, splits, splits.test, ["human", "idm"], best if best.is_file() else out / "last.pt")
+    result["training"] = {
+        "algo": tc.agent.algo, "seed": tc.seed, "episodes": P.episodes, "frames": P.frames, "updates": P.updates,
+        "train_collisions": P.collisions, "best_episode": P.best_episode, "selected_by": "validation",
+        # validation score of best.pt (null before any validation): the objective of sweeps/optuna.yaml
+        "best_val_score": P.best_score if P.best_episode >= 0 else None,
+        "stopped_early": P.stopped_early,
+        "n_train_events": len(splits.train), "n_val_events": len(splits.val),
+        "validation": P.val_log,
+    }
+    write_outputs(out, result)
+    # wall times go beside metrics.json, which stays identical for the same config and seed
+    (out / "timing.json").write_text(json.dumps({k: round(v, 2) for k, v in trainer.timing.items()}, indent=1))
+    if logger is not None:
+        for k, v in result["models"]["ecofollower"].items():
+            if isinstance(v, (int, float)):
+                logger.log_scalar(f"test/{k}", float(v), step=P.frames)
+    if logger is not None and hasattr(getattr(logger, "experiment", None), "finish"):
+        logger.experiment.finish()  # close the wandb run (offline: ready for `wandb sync`)
+    print(markdown_table(result))
+    print(f"[eco_torchrl] run dir: {out} (metrics.json, table.md, training_curve.png, best.pt, last.pt)")
+    return result

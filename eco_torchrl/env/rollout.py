@@ -1,0 +1,115 @@
+"""Rollouts: every model driven through the batched env over the same events (the human replay, IDM,
+any TensorDict policy, behind the safety filter or not), and the Table-1 metrics of a trajectory.
+
+A trajectory is a dict of [N, T] tensors (``v, gap, rel, accel`` (realised), ``accel_cmd``, ``reward``,
+the safety filter's flags, ...) and ``length`` [N], as ``CarFollowingEnv.recorded`` holds them."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import torch
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from ..data import EventSet
+from ..params import EnvConfig
+from ..physics import IDMParams, idm_acceleration, simulate
+from ..physics.metrics import step_masks, trajectory_metrics
+from .car_following import CarFollowingEnv
+from .policies import human_policy, idm_policy
+from .safety import shield
+
+
+def human_trajectories(es: EventSet, dt: float = 0.1) -> dict[str, torch.Tensor]:
+    td = es.td
+    return {"v": td["v"], "gap": td["gap"], "rel": td["rel"], "accel": es.human_accel(dt), "length": es.length}
+
+
+def idm_trajectories(es: EventSet, p: IDMParams, env_cfg) -> dict[str, torch.Tensor]:
+    """IDM simulated with the pure batched simulator (the env runs the same update)."""
+    td = es.td
+    out = simulate(
+        td["gap"][:, 0],
+        td["v"][:, 0],
+        td["v_lead"],
+        es.length,
+        lambda v, g, r: idm_acceleration(v, g, r, p),
+        dt=env_cfg.dt,
+        v_min=env_cfg.v_min,
+        a_min=env_cfg.a_min,
+        a_max=env_cfg.a_max,
+        gap_update=env_cfg.gap_update,
+    )
+    out["length"] = es.length
+    return out
+
+
+def metrics_of(traj: dict[str, torch.Tensor], env_cfg) -> dict:
+    """Table-1 metrics of recorded trajectories (with the safety filter's counts when recorded)."""
+    return trajectory_metrics(
+        traj["v"], traj["gap"], traj["rel"], traj["accel"], traj["length"],
+        dt=env_cfg.dt, fuel_a_min=env_cfg.fuel_a_min, fuel_a_max=env_cfg.fuel_a_max,
+        shield_active=traj.get("shield_active"), emergency_brake=traj.get("emergency_brake"),
+        a_emergency=env_cfg.a_emergency, gap_update=env_cfg.gap_update,
+    )
+
+
+def eval_env(es: EventSet, env_cfg, reward_cfg=None, shielded: bool = False):
+    """An eval-mode env that walks every event of ``es`` once and records the trajectories."""
+    B = min(int(env_cfg.eval_batch), len(es))
+    return CarFollowingEnv(es, reward_cfg, env_cfg, batch_size=B, mode="eval", record=True, shielded=shielded)
+
+
+@torch.no_grad()
+def env_trajectories(es: EventSet, policy, env_cfg, reward_cfg=None, env=None, safety=None) -> dict[str, torch.Tensor]:
+    """Drive ``policy`` (a TensorDict module) through the batched env over every event of ``es`` once
+    (``env``: an eval-mode env with ``record=True``, possibly transformed; default: built here).
+    ``safety`` (SafetyParams or None): put the policy behind the safety filter."""
+    if env is None:
+        env = eval_env(es, env_cfg, reward_cfg, shielded=safety is not None)
+    policy = shield(policy, safety, env_cfg)
+    td = env.reset()
+    max_steps = int(es.length.max()) * (len(es) // env.batch_size[0] + 2)
+    for _ in range(max_steps):
+        if env.all_done:
+            break
+        td = policy(td)
+        _, td = env.step_and_maybe_reset(td)
+    else:
+        raise RuntimeError("evaluation did not finish every event")
+    return dict(env.recorded)
+
+
+def reward_per_step(traj: dict[str, torch.Tensor]) -> float:
+    """Mean env reward over all steps of recorded trajectories (the agent's own objective)."""
+    _, step_mask, _ = step_masks(traj["length"], traj["reward"].shape[1])
+    return float(traj["reward"][step_mask].double().mean())
+
+
+def replay_env_cfg(env_cfg) -> EnvConfig:
+    """Env settings under which replaying the recorded accelerations reproduces the recorded data:
+    no action clamp, no speed floor, and the data files' gap convention (gap' = gap + dt*rel')."""
+    return dataclasses.replace(EnvConfig.merged(env_cfg), a_min=-100.0, a_max=100.0, v_min=0.0, gap_update="forward")
+
+
+def model_trajectories(name: str, es: EventSet, env_cfg, reward_cfg=None, idm: IDMParams | None = None, safety=None,
+                       policy=None):
+    """Trajectories of a model driven through the batched env: the ``human`` replay, ``idm``, or any
+    other name with ``policy`` (a TensorDict module from raw observation to action, e.g. the policy
+    of ``load_policy``; run deterministically). ``safety``: the safety layer for controlled models
+    (the human replay is the record, never filtered)."""
+    if policy is not None:
+        return evaluate_policy(policy, es, env_cfg, reward_cfg, safety=safety)
+    if name == "human":
+        return env_trajectories(es, human_policy(es, env_cfg.dt), replay_env_cfg(env_cfg), reward_cfg)
+    if name == "idm":
+        return env_trajectories(es, idm_policy(idm or IDMParams()), env_cfg, reward_cfg, safety=safety)
+    raise ValueError(f"unknown baseline '{name}' (human or idm; a trained model needs policy=)")
+
+
+@torch.no_grad()
+def evaluate_policy(policy, es: EventSet, env_cfg, reward_cfg=None, safety=None) -> dict:
+    """A policy (raw observation -> action) run deterministically over every event of ``es``,
+    behind the safety filter when ``safety`` is given."""
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        return env_trajectories(es, policy, env_cfg, reward_cfg, safety=safety)

@@ -1,0 +1,199 @@
+"""Runs and sweeps summarised: every metrics.json under some directories (single runs or Hydra multirun
+sweeps), one row per run with its command-line overrides, the runs grouped by setting (their overrides
+minus ``seed=``) with mean, std and n over seeds, the job dirs with no metrics.json, summary.md and
+summary.csv. The command is ``python -m eco_torchrl.report`` (``apps/report.py``)."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import statistics
+from pathlib import Path
+
+from ..params import override_key
+
+KEYS = [
+    ("fuel_saving_vs_human_pct", "fuel saving %"),
+    ("fuel_per_km_saving_vs_human_pct", "fuel/km saving %"),
+    ("distance_gap_vs_human_pct", "distance vs human %"),
+    ("fuel_mean", "fuel mean mL/s"),
+    ("fuel_median", "fuel med mL/s"),
+    ("headway_median", "headway med s"),
+    ("jerk_median", "jerk med m/s^3"),
+    ("ttc_median", "TTC med s"),
+    ("collisions", "collisions"),
+    ("stalled_events", "stalled events"),
+    ("stall_frac", "stall share"),
+    ("distance_gap_vs_leader_pct", "distance vs leader %"),
+]
+TRAIN_KEYS = [  # from metrics.json["training"] (validation events only)
+    ("val_best", "val score best"),
+    ("val_final", "val score final"),
+    ("val_decay", "final - best"),
+    ("best_episode", "best episode"),
+    ("val_stress_stalled", "val stress stalled (best)"),
+    ("train_wall_s", "train wall s"),
+]
+REFERENCE_MODELS = ("human", "idm", "oracle", "mpc", "mpc_eco")  # + every "idm:<name>" row
+
+
+def _override_list(run: Path) -> list[str]:
+    f = run / ".hydra" / "overrides.yaml"
+    if not f.is_file():
+        return []
+    lines = [ln.strip()[2:] for ln in f.read_text().splitlines() if ln.strip().startswith("- ")]
+    return [ln for ln in lines if not ln.startswith("hydra.")]
+
+
+def _overrides(run: Path) -> str:
+    return " ".join(_override_list(run))
+
+
+NOT_A_SETTING = ("seed", "threads", "logger", "name", "resume")  # seeds, and what does not change results
+
+
+def setting_of(overrides: list[str]) -> str:
+    """The setting of a run: its overrides minus ``seed=`` (what varies across seeds of one setting)
+    and minus the bookkeeping ones (threads, logger.*, name, resume)."""
+    keep = [o for o in overrides if override_key(o).split(".")[0] not in NOT_A_SETTING]
+    return " ".join(sorted(keep)) or "(defaults)"
+
+
+def _num(x) -> float:
+    return float(x) if isinstance(x, (int, float)) and x is not None else math.nan
+
+
+def collect(dirs: list[Path], model: str) -> list[dict]:
+    rows = []
+    for d in dirs:
+        for f in sorted(Path(d).rglob("metrics.json")):
+            m = json.loads(f.read_text())
+            if model not in m.get("models", {}):
+                continue
+            rows.append({"run": str(f.parent), "overrides": _overrides(f.parent), "data": m["data"],
+                         "n_events": m["n_events"], **m["models"][model],
+                         **training_stats(m.get("training"), f.parent / "timing.json")})
+    return rows
+
+
+def training_stats(t: dict | None, timing: Path | None = None) -> dict:
+    """The learning curve in numbers: the best and the final validation score, their difference
+    (late decay < 0), the episode of best.pt and the training wall time (s, the trainer's parts,
+    from the run's timing.json)."""
+    if not t or not t.get("validation"):
+        return {}
+    best, final = t.get("best_val_score"), t["validation"][-1]["score"]
+    wall = json.loads(timing.read_text()) if timing is not None and timing.is_file() else t.get("wall_s")
+    at_best = [v for v in t["validation"] if v.get("episode") == t.get("best_episode")]
+    return {"val_best": best, "val_final": final, "val_decay": None if best is None else final - best,
+            "best_episode": t.get("best_episode"), "train_wall_s": sum(wall.values()) if wall else None,
+            "val_stress_stalled": at_best[0].get("stress_stalled") if at_best else None}
+
+
+def reference_points(dirs: list[Path]) -> dict[str, list[dict]]:
+    """model name -> its metrics in every run that has it (human, idm, oracle, mpc, idm:<name>)."""
+    out: dict[str, list[dict]] = {}
+    for d in dirs:
+        for f in sorted(Path(d).rglob("metrics.json")):
+            for name, m in json.loads(f.read_text()).get("models", {}).items():
+                if name in REFERENCE_MODELS or name.startswith("idm:"):
+                    out.setdefault(name, []).append(m)
+    return out
+
+
+def unfinished_jobs(dirs: list[Path]) -> list[dict]:
+    """Job dirs with no metrics.json: every dir with a .hydra/ folder, and every numbered subdir of a
+    multirun (it has multirun.yaml) -- a crashed, killed or still-running job, never dropped."""
+    seen, out = set(), []
+    for d in dirs:
+        d = Path(d)
+        cands = {h.parent for h in d.rglob(".hydra") if h.is_dir()}
+        for mr in d.rglob("multirun.yaml"):
+            cands |= {p for p in mr.parent.iterdir() if p.is_dir() and p.name.isdigit()}
+        if (d / ".hydra").is_dir():
+            cands.add(d)
+        for job in sorted(cands):
+            if job in seen or (job / "metrics.json").is_file():
+                continue
+            seen.add(job)
+            has = [n for n in ("last.pt", "best.pt", "episodes.csv") if (job / n).exists()]
+            note = f"has {', '.join(has)}" if has else "no outputs"
+            if "last.pt" in has:
+                note += f"; resume with resume={job}"
+            out.append({"run": str(job), "overrides": _overrides(job), "status": "FAILED/UNFINISHED", "note": note})
+    return out
+
+
+def group(rows: list[dict]) -> list[dict]:
+    """Rows grouped by setting: mean, std (0 for one run) and n of every KEYS metric over seeds."""
+    by: dict[str, list[dict]] = {}
+    for r in rows:
+        by.setdefault(setting_of(r["overrides"].split()), []).append(r)
+    out = []
+    for s, rs in by.items():
+        g = {"setting": s, "n": len(rs)}
+        for k, _ in KEYS + TRAIN_KEYS:
+            # absent for baseline-only runs (TRAIN_KEYS) and in runs from before a metric existed (stalls)
+            xs = [x for x in (_num(r.get(k)) for r in rs) if math.isfinite(x)] or [math.nan]
+            g[f"{k}_mean"] = statistics.fmean(xs)
+            g[f"{k}_std"] = statistics.stdev(xs) if len(xs) > 1 else 0.0
+        out.append(g)
+    return out
+
+
+def render(rows: list[dict], model: str) -> str:
+    head = "| run | overrides | " + " | ".join(k[1] for k in KEYS) + " |"
+    out = [f"{len(rows)} runs, model `{model}`", "", head, "|" + "---|" * (len(KEYS) + 2)]
+    for r in rows:
+        out.append(f"| {Path(r['run']).name} | {r['overrides']} | " + " | ".join(f"{_num(r.get(k)):.3f}" for k, _ in KEYS) + " |")
+    if len(rows) > 1:
+        def stat(fn, k):  # over the runs that have the metric (runs from before it existed lack it)
+            xs = [x for x in (_num(r.get(k)) for r in rows) if math.isfinite(x)]
+            return fn(xs) if len(xs) > (1 if fn is statistics.stdev else 0) else math.nan
+
+        for name, fn in (("mean", statistics.mean), ("std", statistics.stdev), ("min", min), ("max", max)):
+            out.append(f"| **{name}** | | " + " | ".join(f"{stat(fn, k):.3f}" for k, _ in KEYS) + " |")
+    return "\n".join(out) + "\n"
+
+
+def render_groups(groups: list[dict], refs: dict[str, list[dict]], failed: list[dict], model: str) -> str:
+    head = "| setting | n | " + " | ".join(k[1] for k in KEYS) + " |"
+    out = [f"## By setting (model `{model}`; mean ± std over seeds, n runs)", "", head, "|" + "---|" * (len(KEYS) + 2)]
+    for i, g in enumerate(groups):
+        out.append(f"| S{i + 1}: {g['setting']} | {g['n']} | "
+                   + " | ".join(f"{g[k + '_mean']:.3f} ± {g[k + '_std']:.3f}" for k, _ in KEYS) + " |")
+    if any(math.isfinite(g["val_best_mean"]) for g in groups):
+        out += ["", "## Training, by setting (validation events; mean ± std over seeds)", "",
+                "| setting | n | " + " | ".join(k[1] for k in TRAIN_KEYS) + " |", "|" + "---|" * (len(TRAIN_KEYS) + 2)]
+        for i, g in enumerate(groups):
+            out.append(f"| S{i + 1} | {g['n']} | "
+                       + " | ".join(f"{g[k + '_mean']:.4f} ± {g[k + '_std']:.4f}" if k.startswith("val")
+                                    else f"{g[k + '_mean']:.0f} ± {g[k + '_std']:.0f}" for k, _ in TRAIN_KEYS) + " |")
+    if refs:
+        out += ["", "## Reference rows (mean ± std over the runs that have them)", "",
+                "| model | n | " + " | ".join(k[1] for k in KEYS) + " |", "|" + "---|" * (len(KEYS) + 2)]
+        for name, ms in refs.items():
+            gs = group([{"overrides": "", **m} for m in ms])[0]
+            out.append(f"| {name} | {gs['n']} | "
+                       + " | ".join(f"{gs[k + '_mean']:.3f} ± {gs[k + '_std']:.3f}" for k, _ in KEYS) + " |")
+    if failed:
+        out += ["", f"## FAILED/UNFINISHED jobs ({len(failed)}: no metrics.json)", "", "| run | overrides | note |",
+                "|---|---|---|"]
+        out += [f"| {f['run']} | {f['overrides']} | {f['note']} |" for f in failed]
+    return "\n".join(out) + "\n"
+
+
+def write_csv(path: Path, groups: list[dict], refs: dict[str, list[dict]], failed: list[dict]) -> None:
+    cols = ["setting", "kind", "status", "n", "run"] + [f"{k}_{s}" for k, _ in KEYS + TRAIN_KEYS for s in ("mean", "std")]
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=cols, extrasaction="ignore")
+        w.writeheader()
+        for g in groups:
+            w.writerow({**g, "kind": "setting", "status": "ok"})
+        for name, ms in refs.items():
+            w.writerow({**group([{"overrides": "", **m} for m in ms])[0], "setting": name, "kind": "reference",
+                        "status": "ok"})
+        for fj in failed:
+            w.writerow({"setting": setting_of(fj["overrides"].split()), "kind": "job", "status": fj["status"],
+                        "n": 0, "run": fj["run"]})

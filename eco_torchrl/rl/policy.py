@@ -1,0 +1,56 @@
+"""A trained policy from its checkpoint: the exported actor behind the observation pipeline it was
+trained with, and the typed settings it was trained under."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from pathlib import Path
+
+import torch
+from tensordict import TensorDict
+
+from ..env import CarFollowingEnv
+from ..params import AgentConfig, EnvConfig
+from .builders import action_spec_of, make_actor, make_policy
+from .checkpoint import TrainingError, load_checkpoint
+
+
+@dataclass
+class TrainedWith:
+    """What a checkpoint says about its training: the agent and env settings, and the file."""
+
+    agent: AgentConfig
+    env: EnvConfig
+    path: Path
+
+
+def _typed(cls, saved: dict, **defaults):
+    known = {f.name for f in fields(cls)}
+    return cls(**{**defaults, **{k: v for k, v in (saved or {}).items() if k in known}})
+
+
+def load_policy(path: str | Path) -> tuple[torch.nn.Module, TrainedWith]:
+    """(policy, what it was trained with) from a checkpoint written by train.py (a run dir means its
+    best.pt). The policy is one TensorDict module from the raw observation to the action: the training
+    observation pipeline (the gap range of ``agent.obs_gap_max``, none for checkpoints from before it
+    existed, and the normalisation) and the actor (``builders.make_policy``). A bad file is a
+    ``TrainingError`` naming it."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / "best.pt"
+    s = load_checkpoint(path)
+    saved = s["config"]
+    try:
+        # checkpoints from before the algorithm choice are DDPG's; from before the gap range: no range
+        agent = _typed(AgentConfig, saved.get("agent"), algo="ddpg", obs_gap_max=math.inf)
+        env = _typed(EnvConfig, saved.get("env"))
+        actor = make_actor(agent, CarFollowingEnv.OBS_DIM, action_spec_of(env))
+        with torch.no_grad():
+            actor(TensorDict({"observation": torch.zeros(1, CarFollowingEnv.OBS_DIM)}, [1]))
+        actor.load_state_dict(s["actor"])
+    except Exception as e:  # a missing key, networks of another shape
+        msg = str(e).strip().splitlines()[0] if str(e).strip() else ""
+        raise TrainingError(f"{path}: not a policy checkpoint of eco_torchrl ({type(e).__name__}: {msg})") from None
+    norm = (s["obs_loc"], s["obs_scale"]) if agent.obs_norm else (None, None)
+    return make_policy(actor, *norm, gap_max=float(agent.obs_gap_max)), TrainedWith(agent, env, path)

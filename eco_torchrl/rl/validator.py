@@ -1,0 +1,169 @@
+"""Validation and model selection: the deterministic policy on the validation events (Table-1 rows
+against the validation humans, the reward per step, the critic's bias) and on the validation stress
+scenarios (``val_stress``), and the score that picks best.pt."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import torch
+from tensordict import TensorDict
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from ..data import EventSet, from_arrays
+from ..data.scenarios import FAMILIES, build_arrays, check_families, sample
+from ..env.rollout import (
+    evaluate_policy,
+    metrics_of,
+    model_trajectories,
+    reward_per_step,
+)
+from ..params import EnvConfig
+from ..physics.avoidability import classify_collisions
+from ..physics.metrics import compare_to_reference, step_masks
+from .builders import make_policy, observe
+
+
+def validation_score(m: dict, max_lag_pct: float = 1.0, stress_penalty: float = 100.0) -> float:
+    """Model selection on the validation events (never the test set): the policy's own objective,
+    the mean reward per step, among policies with no collision, no stalled event and at most
+    ``max_lag_pct`` % less distance than the human drivers (each violation costs more than any reward
+    difference), and, with validation stress scenarios (``val_stress``), none of them stalled or
+    collided avoidably (``stress_penalty`` each)."""
+    lag = max(0.0, -m["distance_gap_vs_human_pct"] - max_lag_pct)
+    stress = m.get("stress_stalled", 0) + m.get("stress_avoidable_collisions", 0)
+    return (m["reward_per_step"] - 100.0 * (m["collisions"] + m.get("stalled_events", 0)) - 10.0 * lag
+            - stress_penalty * stress)
+
+
+# ---------------------------------------------------------------- validation
+VAL_KEYS = ("score", "reward_per_step", "fuel_mean", "fuel_per_km_ml", "fuel_saving_vs_human_pct", "headway_median",
+            "jerk_median", "collisions", "distance_gap_vs_human_pct", "stall_frac", "stalled_events",
+            "distance_gap_vs_leader_pct", "q_bias", "q_return")
+STRESS_VAL_KEYS = ("stress_stalled", "stress_avoidable_collisions", "stress_collisions", "stress_stall_frac",
+                   "stress_fuel_per_km_ml", "stress_emergency_brake_frac", "stress_distance_gap_vs_leader_pct",
+                   "stress_stalled_by_family")
+
+
+class StressValidation:
+    """The validation scenarios of ``val_stress``: ``n_per_family`` scenarios of each family, seeded
+    ``[val_stress.seed, family index]`` (the stress suite evaluates seeds 0, 1, 2, ...: these are never
+    among them), driven as one env batch; stalled scenarios, avoidable collisions, fuel per km."""
+
+    def __init__(self, vcfg, env_cfg, reward_cfg, safety):
+        self.env_cfg, self.reward_cfg, self.safety = env_cfg, reward_cfg, safety
+        names = check_families(vcfg.families)
+        steps = int(round(float(vcfg.max_s) / float(env_cfg.dt))) + 1
+        arrays, self.family = [], []
+        for name in names:
+            fam = FAMILIES[name]
+            seed = [int(vcfg.seed), list(FAMILIES).index(name)]
+            arrs = build_arrays(fam, sample(fam, int(vcfg.n_per_family), seed), float(env_cfg.dt),
+                                float(env_cfg.a_emergency), seed + [1])
+            arrays += [a[:steps] for a in arrs]
+            self.family += [name] * len(arrs)
+        self.es = from_arrays(arrays, [f"val_stress:{f}[{i}]" for i, f in enumerate(self.family)],
+                              f"val_stress(seed={int(vcfg.seed)})")
+        self.env_cfg = dataclasses.replace(EnvConfig.merged(env_cfg), eval_batch=len(self.es))  # one env batch
+
+    def __call__(self, policy) -> dict:
+        traj = evaluate_policy(policy, self.es, self.env_cfg, self.reward_cfg, safety=self.safety)
+        m = metrics_of(traj, self.env_cfg)
+        e = self.env_cfg
+        cls = classify_collisions(traj["v"], traj["gap"], traj["rel"], traj["length"], self.es.length,
+                                  self.es.td["v_lead"], self.es.td["lead_jump"], float(e.a_emergency), float(e.dt),
+                                  str(e.gap_update))
+        stalled = m["_per_event"]["stalled"]
+        by_fam = {}
+        for f, st in zip(self.family, stalled.tolist()):
+            by_fam[f] = by_fam.get(f, 0) + int(st)
+        _, step_m, _ = step_masks(traj["length"], traj["v"].shape[1])
+        eb = float(traj["emergency_brake"][step_m].double().mean()) if "emergency_brake" in traj else None
+        return {"stress_stalled": int(stalled.sum()), "stress_avoidable_collisions": int(cls["avoidable"].sum()),
+                "stress_collisions": int(cls["collided"].sum()), "stress_stall_frac": m["stall_frac"],
+                "stress_fuel_per_km_ml": m["fuel_per_km_ml"], "stress_emergency_brake_frac": eb,
+                "stress_distance_gap_vs_leader_pct": m["distance_gap_vs_leader_pct"],
+                "stress_stalled_by_family": by_fam}
+
+
+class Validator:
+    """The deterministic policy on the validation events: Table-1 metrics against the validation
+    humans, the reward per step, the selection score, and the critic's bias (mean Q(s, a) minus
+    the discounted return that followed, bootstrapped at the event end as in training)."""
+
+    def __init__(self, es: EventSet, cfg, safety, agent, loc, scale, gamma: float):
+        """``cfg``: the typed training config (its ``agent``, ``env``, ``reward``, ``val_stress`` and
+        ``select_max_lag_pct``)."""
+        self.es, self.cfg, self.safety, self.agent, self.gamma = es, cfg, safety, agent, gamma
+        self.loc, self.scale = (loc, scale) if cfg.agent.obs_norm else (None, None)
+        self.gap_max = float(cfg.agent.obs_gap_max)
+        self.human = metrics_of(model_trajectories("human", es, cfg.env, cfg.reward), cfg.env)
+        vs = cfg.val_stress
+        self.stress = StressValidation(vs, cfg.env, cfg.reward, safety) if vs is not None and vs.n_per_family else None
+        self.stress_penalty = float(vs.penalty) if vs is not None else 100.0
+
+    def __call__(self) -> dict:
+        """The exported actor's rows (``agent.export_actor``), with its critic bias; with
+        ``agent.validate_both`` also the score, reward and fuel saving of the online actor (or, when
+        the online actor is exported, of its Polyak-averaged target copy)."""
+        ag = self.agent
+        with ag.exported():
+            main = self.evaluate()
+            main["q_bias"], main["q_return"] = self.critic_bias(main.pop("traj"))
+        if not self.cfg.agent.validate_both:
+            return main
+        if ag.export != "online":
+            other, tag = self.evaluate(), "online"
+        elif ag.has_target_actor():
+            with ag.loss.target_actor_network_params.to_module(ag.actor):
+                other, tag = self.evaluate(), "target"
+        else:
+            return main
+        main.update({f"{tag}_{k}": other[k] for k in ("score", "reward_per_step", "fuel_saving_vs_human_pct")})
+        return main
+
+    def evaluate(self) -> dict:
+        policy = make_policy(self.agent.actor, self.loc, self.scale, self.gap_max)
+        traj = evaluate_policy(policy, self.es, self.cfg.env, self.cfg.reward, safety=self.safety)
+        m = compare_to_reference({"human": self.human, "policy": metrics_of(traj, self.cfg.env)})["policy"]
+        m["reward_per_step"] = reward_per_step(traj)
+        if self.stress is not None:
+            m.update(self.stress(policy))
+        m["score"] = validation_score(m, self.cfg.select_max_lag_pct, self.stress_penalty)
+        m["traj"] = traj
+        return m
+
+    @torch.no_grad()
+    def critic_bias(self, traj: dict) -> tuple[float, float]:
+        """(mean of Q(s_t, a_t) - G_t, mean G_t) over every validation step, where G_t is the
+        discounted return of the recorded rewards plus gamma^k Q(s_end, pi(s_end)) at the end."""
+        # the critic is trained on the applied command (the replay buffer's ``action``), not the realised one
+        v, gap, rel, r, L = (traj[k] for k in ("v", "gap", "rel", "reward", "length"))
+        a = traj["accel_cmd"] if "accel_cmd" in traj else traj["accel"]
+        N, T = v.shape
+        obs = observe(torch.stack([v, gap, rel], -1).float(), self.gap_max)  # what the critic was trained on
+        if self.loc is not None:
+            obs = (obs - self.loc) / self.scale
+        q = self.q_values(obs.reshape(-1, obs.shape[-1]), a.reshape(-1, 1).float()).reshape(N, T)
+        last = (L - 1).clamp_min(0)
+        s_end = obs[torch.arange(N), last]
+        with set_exploration_type(ExplorationType.DETERMINISTIC):
+            a_end = self.agent.actor(TensorDict({"observation": s_end}, [N])).get("action")
+        g = self.q_values(s_end, a_end)  # bootstrap at the event end (truncation, as the training target)
+        G = torch.zeros(N, T)
+        for t in range(T - 2, -1, -1):
+            step = t <= L - 2
+            g = torch.where(step, r[:, t].float() + self.gamma * g, g)
+            G[:, t] = g
+        mask = torch.arange(T)[None] < (L - 1)[:, None]
+        return float((q - G)[mask].mean()), float(G[mask].mean())
+
+    def q_values(self, obs, act) -> torch.Tensor:
+        loss = self.agent.loss
+        if self.agent.algo == "ddpg":
+            net, params = loss.value_network, loss.value_network_params
+        else:  # the first of the twin critics
+            net, params = loss.qvalue_network, loss.qvalue_network_params[0]
+        td = TensorDict({"observation": obs, "action": act}, [obs.shape[0]])
+        with params.to_module(net):
+            return net(td).get("state_action_value").squeeze(-1)
