@@ -10,9 +10,8 @@ import sys
 
 import pytest
 import torch
-from omegaconf import OmegaConf
-
 from conftest import ROOT, typed_config
+from omegaconf import OmegaConf
 from test_training import FAST, _resume, _train
 
 
@@ -36,7 +35,7 @@ def test_ou_noise_has_the_configured_spread_and_correlation_time():
     ou = make_exploration(_agent_cfg(sigma_init=std, sigma_end=std, ou_corr_time=tau), spec, 1, dt)
     td = TensorDict({"action": torch.zeros(B, 1), "is_init": torch.ones(B, 1, dtype=torch.bool)}, [B])
     xs = []
-    for k in range(80):
+    for _ in range(80):
         td["action"] = torch.zeros(B, 1)
         td = ou(td)
         td["is_init"] = torch.zeros(B, 1, dtype=torch.bool)
@@ -61,7 +60,6 @@ def test_lr_schedules():
 
 # ------------------------------------------------------------------ the update
 def _trainer(tmp_path, *extra):
-    from eco_torchrl.apps.config import compose
     from eco_torchrl.data import build_splits
     from eco_torchrl.rl.trainer import Trainer
 
@@ -202,8 +200,8 @@ def test_resume_refuses_a_checkpoint_of_another_algorithm(tmp_path):
 def test_agent_yaml_files_match_the_schema():
     """conf/agent/ddpg.yaml repeats no value that could drift from AgentConfig (the one source of
     the defaults); td3/sac change only their own keys."""
-    from eco_torchrl.params import AgentConfig
     from eco_torchrl.apps.config import compose
+    from eco_torchrl.params import AgentConfig
 
     ref = OmegaConf.to_container(OmegaConf.structured(AgentConfig))
     assert OmegaConf.to_container(compose("config", []).agent) == ref

@@ -3,7 +3,6 @@ import os
 import subprocess
 import sys
 
-
 from conftest import DATA_DIR, ROOT, needs_data
 
 
@@ -50,6 +49,7 @@ def test_evaluate_bad_override(tmp_path):
 def test_evaluate_every_event_of_a_one_event_file(tmp_path, capsys):
     """split=all: no split is made, so a file of one event (or four) is evaluated whole."""
     from conftest import run_app
+
     from eco_torchrl.data import generate_synthetic, save_events
 
     ev = generate_synthetic(4, seed=7).arrays()

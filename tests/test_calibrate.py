@@ -5,12 +5,12 @@ from pathlib import Path
 
 import pytest
 import torch
-
-from eco_torchrl.control.calibration import CalibrationError, event_errors, objective
-from eco_torchrl.apps.calibrate import load_idm, main, run
-from eco_torchrl.params import CalibrateOptions
 from conftest import typed_config
+
+from eco_torchrl.apps.calibrate import load_idm, main, run
+from eco_torchrl.control.calibration import CalibrationError, event_errors, objective
 from eco_torchrl.data import from_arrays
+from eco_torchrl.params import CalibrateOptions
 from eco_torchrl.physics.idm import IDMParams, idm_acceleration, simulate
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -131,7 +131,7 @@ def test_simulate_broadcasts_over_a_population_and_is_differentiable():
                    lambda v, s, r: idm_acceleration(v, s, r, P[:, None, :]), **kw)
     assert pop["gap"].shape == (2, N, T) and pop["collided"].shape == (2, N)
     for k in range(2):
-        one = simulate(gap0, v0, v_lead, length, lambda v, s, r: idm_acceleration(v, s, r, IDMParams.from_tensor(P[k])), **kw)
+        one = simulate(gap0, v0, v_lead, length, lambda v, s, r, k=k: idm_acceleration(v, s, r, IDMParams.from_tensor(P[k])), **kw)
         assert torch.allclose(pop["gap"][k], one["gap"], rtol=0, atol=1e-12)
     assert (pop["gap"][:, 4, 20:] == pop["gap"][:, 4, 19:20]).all()  # padded past the event's length
     pop["gap"].sum().backward()

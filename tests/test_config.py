@@ -7,9 +7,9 @@ import sys
 
 import pytest
 import yaml
+from conftest import ROOT, run_app
 from omegaconf import OmegaConf
 
-from conftest import ROOT, run_app
 from eco_torchrl.apps.config import CHECKS, ConfigError, add_checks, compose, number, one_of, validate
 
 

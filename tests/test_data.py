@@ -3,11 +3,11 @@ import pandas as pd
 import pytest
 import scipy.io
 import torch
-
 from conftest import needs_data
+
 from eco_torchrl.apps.config import compose
-from eco_torchrl.data import DataError, build_splits, from_arrays, generate_synthetic, load_ngsim_dir
 from eco_torchrl.apps.data import stats
+from eco_torchrl.data import DataError, build_splits, from_arrays, generate_synthetic, load_ngsim_dir
 from eco_torchrl.data.extract import extract_csv
 from eco_torchrl.data.loaders import POOL_FILES, load_mat, load_npy
 from eco_torchrl.env.rollout import human_trajectories, metrics_of
@@ -228,8 +228,8 @@ def test_extracted_events_train_as_data_files(tmp_path):
 
 # ---------------------------------------------------------------- the pickle-free .npz event format
 def test_npz_round_trip_extract_to_data_files(tmp_path, capsys, monkeypatch):
-    from eco_torchrl.data import load_all, load_npz
     from eco_torchrl.apps.data import main as data_main
+    from eco_torchrl.data import load_all, load_npz
 
     csv = _csv(tmp_path)
     ref = extract_csv(csv)
@@ -255,8 +255,8 @@ def test_npz_round_trip_extract_to_data_files(tmp_path, capsys, monkeypatch):
 
 
 def test_save_events_without_names_and_convert(tmp_path, capsys):
-    from eco_torchrl.data import load_npz, save_events
     from eco_torchrl.apps.data import main as data_main
+    from eco_torchrl.data import load_npz, save_events
 
     ev = generate_synthetic(3, seed=4).arrays()
     p = save_events(tmp_path / "a.npz", ev)

@@ -90,7 +90,7 @@ def test_random_actions_match_reference(small, B):
     arrays = small.arrays()
     n_coll = 0
     for e, ev in enumerate(arrays):
-        traj, _ = reference_event(ev, lambda v, g_, r, t: float(table[e, t]), float(small.human_accel()[e, 0]))
+        traj, _ = reference_event(ev, lambda v, g_, r, t, e=e: float(table[e, t]), float(small.human_accel()[e, 0]))
         L = len(traj)
         n_coll += traj[-1, 1] < 0
         assert int(rec["length"][e]) == L

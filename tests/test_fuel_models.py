@@ -6,9 +6,9 @@ import math
 
 import pytest
 import torch
+from conftest import needs_data
 from omegaconf import OmegaConf
 
-from conftest import needs_data
 from eco_torchrl.physics import vt_micro_fuel_rate
 from eco_torchrl.physics.fuel_models import (
     FUEL_MODELS,
@@ -194,8 +194,8 @@ def _run(*args):
 @pytest.mark.parametrize("arg, key", [("fuel_models=[vt_micro,copert]", "fuel_models"),
                                       ("reward.fuel_model=hbefa3", "reward.fuel_model")])
 def test_bad_fuel_config_is_one_error_line(capsys, arg, key):
-    from eco_torchrl.apps.evaluate import check_fuel_config
     from eco_torchrl.apps.config import compose
+    from eco_torchrl.apps.evaluate import check_fuel_config
 
     with pytest.raises(SystemExit) as e:
         check_fuel_config(compose("config", [arg]))
@@ -231,8 +231,8 @@ def test_no_fuel_model_reads_a_command_that_did_not_happen(with_sumo, request):
 
     from eco_torchrl.apps.config import compose
     from eco_torchrl.data import from_arrays
-    from eco_torchrl.env.safety import safety_params
     from eco_torchrl.env.rollout import env_trajectories
+    from eco_torchrl.env.safety import safety_params
     from eco_torchrl.evaluation.fuel import per_event_fuel_g
 
     if with_sumo:

@@ -2,6 +2,7 @@
 the two solvers, and the apps (python -m eco_torchrl.oracle, evaluate.py oracle=<dir>)."""
 
 import json
+
 import numpy as np
 import pytest
 import torch
@@ -10,12 +11,18 @@ pytest.importorskip("casadi", reason="the oracle needs casadi (pip install -e '.
 
 from omegaconf import OmegaConf  # noqa: E402
 
-from eco_torchrl.data.events import from_arrays  # noqa: E402
 from eco_torchrl.control.oracle import trajectories as tj  # noqa: E402
 from eco_torchrl.control.oracle.casadi_solver import rollout, solve_event  # noqa: E402
 from eco_torchrl.control.oracle.problem import (  # noqa: E402
-    OracleParams, Rules, check_trajectories, event_problems, exact_fuel_ml, non_monotone_region)
+    OracleParams,
+    Rules,
+    check_trajectories,
+    event_problems,
+    exact_fuel_ml,
+    non_monotone_region,
+)
 from eco_torchrl.control.oracle.solve import HARD, solve  # noqa: E402
+from eco_torchrl.data.events import from_arrays  # noqa: E402
 from eco_torchrl.physics import vt_micro_fuel_rate  # noqa: E402
 from eco_torchrl.physics.safety import SafetyParams  # noqa: E402
 
@@ -163,10 +170,10 @@ def _files(tmp_path, n=10, T=60, seed=0):
 
 
 def test_oracle_app_and_evaluate_row(tmp_path, capsys):
-    from eco_torchrl.apps.evaluate import compare_models
     from eco_torchrl.apps.config import compose
-    from eco_torchrl.data import build_splits
+    from eco_torchrl.apps.evaluate import compare_models
     from eco_torchrl.apps.oracle import run
+    from eco_torchrl.data import build_splits
 
     data = _files(tmp_path)
     od = tmp_path / "oracle"

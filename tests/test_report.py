@@ -3,8 +3,8 @@ import json
 
 import pytest
 
-from eco_torchrl.report.runs import group, setting_of
 from eco_torchrl.apps.report import main
+from eco_torchrl.report.runs import group, setting_of
 from eco_torchrl.report.tradeoff import pareto_front
 
 MKEYS = ("fuel_per_km_saving_vs_human_pct", "distance_gap_vs_human_pct", "fuel_mean", "fuel_median",

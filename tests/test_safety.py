@@ -9,11 +9,11 @@ import sys
 import numpy as np
 import pytest
 import torch
+from conftest import ROOT
 from omegaconf import OmegaConf
 from tensordict.nn import TensorDictModule
 from torch import nn
 
-from conftest import ROOT
 from eco_torchrl.data import from_arrays
 from eco_torchrl.env.rollout import env_trajectories, metrics_of, model_trajectories
 from eco_torchrl.evaluation.results import evaluate_trajectories, markdown_table

@@ -7,9 +7,13 @@ import pytest
 import torch
 
 from eco_torchrl.apps.config import compose
+from eco_torchrl.apps.stress import main
 from eco_torchrl.data import from_arrays
-from eco_torchrl.env.safety import safety_params
+from eco_torchrl.data.loaders import load_npz as load_events
+from eco_torchrl.data.loaders import save_events
+from eco_torchrl.data.scenarios import A_LEAD_MAX, FAMILIES, V_LEAD_MAX, build_arrays, build_events, sample
 from eco_torchrl.env.rollout import model_trajectories
+from eco_torchrl.env.safety import safety_params
 from eco_torchrl.physics import IDMParams
 from eco_torchrl.physics.avoidability import (
     classify_collisions,
@@ -17,10 +21,6 @@ from eco_torchrl.physics.avoidability import (
     first_collision_step,
     last_exogenous_step,
 )
-from eco_torchrl.data.scenarios import FAMILIES, build_arrays, build_events, sample
-from eco_torchrl.data.loaders import load_npz as load_events, save_events
-from eco_torchrl.apps.stress import main
-from eco_torchrl.data.scenarios import A_LEAD_MAX, V_LEAD_MAX
 
 torch.set_num_threads(1)
 DT = 0.1
@@ -225,8 +225,7 @@ def test_falsify_finds_and_reproduces_avoidable_collisions(tmp_path):
 # ------------------------------------------------------------ stalls (issue 15)
 def test_family_lists_agree():
     """config.py cannot import the generators: its copy of the family names is checked here."""
-    from eco_torchrl.params import STRESS_FAMILIES
-    from eco_torchrl.params import SUITE_FAMILIES
+    from eco_torchrl.params import STRESS_FAMILIES, SUITE_FAMILIES
 
     assert STRESS_FAMILIES == tuple(FAMILIES)
     assert list(SUITE_FAMILIES) == list(compose("stress").families) and "pull_away" not in SUITE_FAMILIES

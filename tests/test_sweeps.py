@@ -8,7 +8,6 @@ import sys
 
 import pytest
 from conftest import ROOT
-
 from test_training import FAST
 
 SYNTH = ["data.source=synthetic", "data.split=random"]  # the sweep configs name the real data; tests use synthetic

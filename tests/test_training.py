@@ -10,8 +10,7 @@ import time
 
 import pytest
 import torch
-
-from conftest import ROOT, typed_config, run_app
+from conftest import ROOT, run_app, typed_config
 
 FAST = [
     "data.n_events=80", "episodes=40", "eval_interval=20", "agent.warmup_frames=1000", "agent.frames_per_batch=320",
@@ -243,10 +242,9 @@ def test_a_run_dir_of_another_unfinished_run_is_refused(run, tmp_path):
 
 
 def test_nan_stops_with_clear_error(tmp_path):
-    from eco_torchrl.apps.config import compose
     from eco_torchrl.data import build_splits
-    from eco_torchrl.rl.trainer import Trainer
     from eco_torchrl.rl.checkpoint import TrainingError
+    from eco_torchrl.rl.trainer import Trainer
 
     cfg = typed_config("config", [*FAST, "logger=none"])
     tr = Trainer(cfg, build_splits(cfg.data), tmp_path)

@@ -139,7 +139,7 @@ def simulate_runs(theta: np.ndarray, rng: np.random.Generator, dt: float = 0.1) 
         i0 = (k - n_lag).clamp_min(0)
         i1 = (k - n_lag - 1).clamp_min(0)
 
-        def lagged(X):
+        def lagged(X, i0=i0, i1=i1):
             return (1 - frac) * X[i0, cols] + frac * X[i1, cols]
 
         v_d, g_d, a_d = lagged(V), lagged(G), lagged(A)

@@ -29,6 +29,13 @@ def _simulate(a, v0, gap0, vl, jump, rules: Rules):
     return v, gap
 
 
+def _expand(z: torch.Tensor, K: int, T: int) -> torch.Tensor:
+    """A plan of ``K`` knots [N, K] (linear between them) at every one of the T - 1 steps [N, T - 1]."""
+    if K == T - 1:
+        return z
+    return torch.nn.functional.interpolate(z[:, None], size=T - 1, mode="linear", align_corners=True)[:, 0]
+
+
 def solve_batch(es, rules: Rules, a_init: torch.Tensor | None = None, log=None) -> dict:
     """Solve every event of ``es``; returns ``accel`` [N, T] (0 past each event's last step), the
     per-event largest hard-constraint violation of the solver's own model, the relaxation and time."""
@@ -68,27 +75,23 @@ def solve_batch(es, rules: Rules, a_init: torch.Tensor | None = None, log=None) 
     K = max(2, -(-(T - 1) // p.torch_coarse) + 1)
     stages = [("coarse", K)] if p.torch_coarse > 1 else []
     stages.append(("fine", T - 1))
-    z = None
+    z, K_prev = None, None
     for stage, K in stages:
         if z is None:  # knots: the initial plan sampled at the knot times
             pos = torch.linspace(0, T - 2, K).round().long() if K < T - 1 else torch.arange(T - 1)
             z = a0[:, pos].clone().requires_grad_(True)
-        else:
-            z = expand(z).detach().requires_grad_(True)
-
-        def expand(z, K=K):
-            if K == T - 1:
-                return z
-            return torch.nn.functional.interpolate(z[:, None], size=T - 1, mode="linear", align_corners=True)[:, 0]
+        else:  # the previous stage's plan, every step
+            z = _expand(z, K_prev, T).detach().requires_grad_(True)
+        K_prev = K
 
         for k in range(p.torch_outer):
             opt = torch.optim.LBFGS([z], lr=1.0, max_iter=p.torch_inner, history_size=20,
                                     tolerance_grad=1e-9, tolerance_change=1e-12, line_search_fn="strong_wolfe")
 
-            def closure():
+            def closure(opt=opt, z=z, K=K, rho=rho):
                 nonlocal lam
                 opt.zero_grad()
-                fuel, relax, cons = terms(expand(z) * step_m)
+                fuel, relax, cons = terms(_expand(z, K, T) * step_m)
                 if lam is None:
                     lam = torch.zeros_like(cons).detach()
                 pen = 0.5 * rho * (cons + lam / rho).clamp_min(0).pow(2) - 0.5 * lam.pow(2) / rho
@@ -98,7 +101,7 @@ def solve_batch(es, rules: Rules, a_init: torch.Tensor | None = None, log=None) 
 
             opt.step(closure)
             with torch.no_grad():
-                fuel, relax, cons = terms(expand(z) * step_m)
+                fuel, relax, cons = terms(_expand(z, K, T) * step_m)
                 lam = (lam + rho * cons).clamp_min(0)
                 viol = cons.clamp_min(0).amax(1)
                 rho = min(rho * 2.0, 1e4)
@@ -107,6 +110,6 @@ def solve_batch(es, rules: Rules, a_init: torch.Tensor | None = None, log=None) 
                     f"max violation {float(viol.max()):.2e}, relaxed events {int((relax.amax(1) > 1e-6).sum())}, "
                     f"{time.perf_counter() - t0:.1f} s")
     out = torch.zeros(N, T, **f)
-    out[:, : T - 1] = (expand(z).detach() * step_m).clamp(rules.a_min, rules.a_max)
+    out[:, : T - 1] = (_expand(z, K, T).detach() * step_m).clamp(rules.a_min, rules.a_max)
     return {"accel": out, "max_violation": viol, "relaxed_max_m": relax.amax(1), "objective_fuel_ml": fuel,
             "solve_s": time.perf_counter() - t0}
