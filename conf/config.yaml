@@ -1,4 +1,5 @@
 # python train.py [data=ngsim] [reward.w_fuel=2] [seed=1] [logger=csv|none] [resume=<run dir>]
+# Every default lives in its dataclass (eco_torchrl/params.py and eco_torchrl/apps/config.py: TrainConfig); this file sets only what differs from it.
 defaults:
   - train_schema
   - data: synthetic
@@ -10,15 +11,6 @@ defaults:
   - logger: wandb
   - _self_
 
-seed: 0
-episodes: 3000        # training budget, as the paper
-eval_interval: 250    # episodes between validation runs + checkpoints
-early_stop: 0         # stop after N validations without a better score (0: off, the whole budget)
-select_max_lag_pct: 1.0  # best.pt: highest validation reward/step with 0 collisions and <= 1 % distance lag
-resume: null          # a previous run dir: continue from its last.pt
-threads: 0            # torch threads (0: torch default)
-fuel_models: null     # test-table fuel models, e.g. [vt_micro,hbefa4,phemlight5]; null: vt_micro (+ hbefa3, hbefa4, phemlight, phemlight5 with SUMO)
-name: ecofollower
 
 hydra:
   run:

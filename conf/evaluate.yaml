@@ -1,4 +1,5 @@
 # python evaluate.py [data=ngsim] [policy=human|idm|all|checkpoint|mpc] [mpc=eco] [checkpoint=<path>]
+# Every default lives in its dataclass (eco_torchrl/params.py and eco_torchrl/apps/config.py: EvalConfig); this file sets only what differs from it.
 defaults:
   - eval_schema
   - data: synthetic
@@ -9,12 +10,6 @@ defaults:
   - mpc: default
   - _self_
 
-policy: all
-checkpoint: null
-split: test
-idm_extra: []   # more IDM rows, e.g. [calibrated_ngsim] (python -m eco_torchrl.calibrate)
-seed: 0
-fuel_models: null     # test-table fuel models, e.g. [vt_micro,hbefa4,phemlight5]; null: vt_micro (+ hbefa3, hbefa4, phemlight, phemlight5 with SUMO)
 
 hydra:
   run:

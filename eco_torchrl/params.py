@@ -129,28 +129,31 @@ class FromConfig:
 
 @dataclass
 class MPCParams(FromConfig):
+    # "theirs": the MPC of Zhu et al. (2020), whose settings these defaults reproduce
     name: str = "mpc"  # the row name in metrics.json / table.md
-    horizon: int = 10  # steps of env.dt
-    headway: float = 1.2  # s, desired time gap h
+    horizon: int = 10  # steps of env.dt (0.1 s): N = 10 (theirs)
+    headway: float = 1.2  # s, desired time gap h: desired spacing = h v + standstill (theirs: hdw = 1.2, d0 = 0)
     standstill: float = 0.0  # m, d0
-    gap_scale: float = 10.0  # m, normalises the spacing error
-    rel_scale: float = 8.0  # m/s, normalises the relative speed
-    jerk_scale: float = 60.0  # m/s^3, normalises the jerk
-    w_gap: float = 1.0
+    gap_scale: float = 10.0  # m, normalises the spacing error (theirs: xr_max = 10)
+    rel_scale: float = 8.0  # m/s, normalises the relative speed (theirs: vr_max = 8)
+    jerk_scale: float = 60.0  # m/s^3, normalises the jerk (theirs: jerk_max = 60; a normaliser, not a bound)
+    w_gap: float = 1.0  # weights (theirs: all 1)
     w_rel: float = 1.0
     w_jerk: float = 1.0
-    jerk_prev: bool = False  # also penalise u_0 - a_prev (not in Zhu et al.)
-    v_max: float = 41.0  # m/s
-    gap_min: float = 0.0  # m, soft lower bound of the predicted spacing
-    slack_l1: float = 10.0
-    slack_l2: float = 1.0
-    w_fuel: float = 0.0  # > 0: the eco variant
-    fuel_v_max: float = 22.0  # m/s, top of the surrogate's fit grid
-    fuel_deg: int = 3  # degree in v of the surrogate's coefficients
-    eps_abs: float = 1e-4  # OSQP tolerances (eps_rel 0: see conf/mpc/default.yaml)
+    jerk_prev: bool = False  # also penalise u_0 - a_prev, the jump from the last applied acceleration (not theirs)
+    v_max: float = 41.0  # m/s, speed bound over the horizon (theirs)
+    gap_min: float = 0.0  # m, predicted spacing >= gap_min (theirs: xr >= 0), soft here (see slack_*)
+    slack_l1: float = 10.0  # exact-penalty cost of the spacing slack: per m ...
+    slack_l2: float = 1.0  # ... and per m^2
+    w_fuel: float = 0.0  # > 0: the eco variant (conf/mpc/eco.yaml)
+    fuel_v_max: float = 22.0  # m/s, top of the fuel surrogate's fit grid (the training events' top speed: 21.2)
+    fuel_deg: int = 3  # polynomial degree in v of the surrogate's coefficients
+    # OSQP tolerances. eps_rel = 0: a relative tolerance scales with |q| (the slack cost) and, over the
+    # Hessian's smallest eigenvalue (0.007), left errors of 0.05 m/s^2 in u
+    eps_abs: float = 1e-4
     eps_rel: float = 0.0
     max_iter: int = 10000
-    polish: bool = True  # OSQP solution polishing
+    polish: bool = True  # OSQP polishing (an active-set refinement): the solution exact to ~1e-6 m/s^2
 
     def check(self) -> None:
         """ValueError 'mpc.<key>: why' for a value the controller cannot use."""
@@ -179,9 +182,9 @@ class OracleParams(FromConfig):
     """The ``oracle`` config node (conf/oracle.yaml)."""
 
     gap_rule: str = "safety"  # safety (physics.safety.required_gap) | headway (s0 + h_min v)
-    s0: float = 2.0  # m, headway rule only
+    s0: float = 2.0  # m, headway rule only: IDM jam distance (Treiber et al. 2000), as safety.standstill_gap
     h_min: float = 1.0  # s, headway rule only
-    jerk_max: float = 2.5  # m/s^3
+    jerk_max: float = 2.5  # m/s^3: ISO 15622 (ACC) comfort limit on the rate of change of acceleration
     end_margin_m: float = 0.0  # m the follower may end behind the human
     slack_penalty: float = 100.0  # mL per m and step of gap-rule relaxation
     fuel_blend: float = 0.05  # m/s^2, tanh width between VT-Micro's a>=0 and a<0 polynomials (solvers only)
@@ -273,6 +276,10 @@ class DataConfig:
 
 @dataclass
 class AgentConfig:
+    """The ``agent`` group: DDPG's defaults (TorchRL DDPGLoss + SoftUpdate, the paper's algorithm; the
+    network and batch sizes chosen with ``python -m eco_torchrl.bench train``, docs/training.md);
+    conf/agent/td3.yaml and sac.yaml set what those algorithms change."""
+
     algo: str = "ddpg"  # ddpg (the paper's) | td3 | sac  (conf/agent/<algo>.yaml)
     actor_hidden: list = field(default_factory=lambda: [64, 64])
     critic_hidden: list = field(default_factory=lambda: [64, 64])
@@ -284,13 +291,15 @@ class AgentConfig:
     tau: float = 0.005
     batch_size: int = 256
     buffer_size: int = 200_000
-    frames_per_batch: int = 1280  # = env.num_envs x 10 steps
-    updates_per_batch: int = 32
+    frames_per_batch: int = 1280  # = env.num_envs (128) x 10 steps
+    updates_per_batch: int = 32  # update-to-data ratio 32/1280 = 0.025 (docs/training.md)
     warmup_frames: int = 5_120
     noise: str = "ou"  # ou | gaussian (ddpg, td3; sac explores with its own stochastic actor)
     sigma_init: float = 1.096  # m/s^2: standard deviation of the noise (ou: of its stationary law)
     sigma_end: float = 0.0913  # m/s^2, after anneal_frac of the frame budget
-    ou_corr_time: float = 66.6  # s: correlation time of the OU noise
+    # s: correlation time of the OU noise; it starts at 0 each episode, so within a 23 s event it reaches only
+    # ~0.5-0.8 of sigma (train/noise_std logs the spread really added)
+    ou_corr_time: float = 66.6
     anneal_frac: float = 0.6  # of the frame budget
     obs_norm: bool = True
     # m: the gap the actor and critic observe is capped here (a range-limited gap sensor, builders.GapRange):

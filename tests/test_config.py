@@ -4,6 +4,7 @@ import copy
 import functools
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 import yaml
@@ -159,3 +160,44 @@ def test_data_tool_validates_too(capsys):
     assert main(["stats", "data.nonsense=1"]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("error: ") and "nonsense" in err and "\n" not in err
+
+
+def test_each_default_lives_in_its_dataclass_only():
+    """The YAML files of conf/ select groups and set only what differs from the dataclass defaults
+    (params.py, physics/reward.py, apps/config.py): a value written twice could drift."""
+    import math
+
+    from eco_torchrl import params as P
+    from eco_torchrl.apps import config as C
+    from eco_torchrl.apps.config import CONF_DIR
+    from eco_torchrl.physics.reward import RewardParams
+
+    groups = {"agent": P.AgentConfig, "safety": P.SafetyParams, "reward": RewardParams, "idm": P.IDMParams,
+              "logger": P.LoggerConfig, "data": P.DataConfig, "mpc": P.MPCParams, "env": P.EnvConfig}
+    tools = {"config": C.TrainConfig, "evaluate": C.EvalConfig, "oracle": C.OracleAppConfig, "stress": C.StressConfig,
+             "sumo": C.SumoAppConfig, "calibrate": C.CalibrateConfig}
+
+    def same(a, b):
+        if isinstance(a, dict) or isinstance(b, dict):
+            return False  # a block: its keys are compared one by one
+        num = (int, float)
+        if isinstance(a, num) and isinstance(b, num) and not isinstance(a, bool) and not isinstance(b, bool):
+            return float(a) == float(b) or (math.isinf(a) and a == b)
+        return a == b
+
+    def repeated(node, default, path):
+        for k, v in node.items():
+            if k in ("defaults", "hydra") or k not in default:
+                continue
+            if isinstance(v, dict) and isinstance(default[k], dict):
+                yield from repeated(v, default[k], f"{path}.{k}")
+            elif same(v, default[k]):
+                yield f"{path}.{k}"
+
+    bad = []
+    files = [(f, groups[f.parent.name]) for f in Path(CONF_DIR).glob("*/*.yaml") if f.parent.name in groups]
+    files += [(Path(CONF_DIR) / f"{n}.yaml", cls) for n, cls in tools.items()]
+    for f, cls in files:
+        node = OmegaConf.to_container(OmegaConf.load(f) or OmegaConf.create({}))
+        bad += list(repeated(node, OmegaConf.to_container(OmegaConf.structured(cls)), f.name))
+    assert not bad, bad

@@ -2,10 +2,5 @@
 # by `python -m eco_torchrl.data extract`), .npy object arrays (need pickle) or MATLAB cells; a seeded
 # random split (evaluate.py split=all: every event, no split).
 #   python train.py data=files 'data.files=[/path/a.npz,/path/b.npz]'
+# Every default lives in its dataclass (eco_torchrl/params.py: DataConfig); this file sets only what differs from it.
 source: files
-files: []
-split: random
-train_ratio: 0.7
-split_seed: 0
-val_fraction: 0.1
-min_length: 20

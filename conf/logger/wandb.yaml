@@ -1,4 +1,1 @@
-backend: wandb
-project: eco_torchrl
-mode: offline   # no network; upload later with `wandb sync <run dir>/wandb/offline-run-*`
-progress: true
+# Every default lives in its dataclass (eco_torchrl/params.py: LoggerConfig); this file sets only what differs from it.

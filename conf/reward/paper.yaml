@@ -1,19 +1,9 @@
 # The paper's reward as published (fuel rate in mL/s unscaled, no falling-behind penalty).
 # Trained with it, DDPG learns to stop when the gap is large: see README.
 # r = w_ttc*F_ttc + w_headway*F_headway + w_fuel*F_fuel + w_jerk*F_jerk - collision_penalty*collision
-w_ttc: 1.0
-w_headway: 1.0
-w_fuel: 1.0
-w_jerk: 1.0
-ttc_threshold: 4.0      # F_ttc = ln(TTC/4) for 0 <= TTC <= 4, else 0
-ttc_eps: 0.01           # TTC floor inside the log
+# Every default lives in its dataclass (eco_torchrl/physics/reward.py: RewardParams); this file sets only what differs from it.
 headway_mu: 0.4226      # F_headway = lognormal pdf(h; mu, sigma), -1 for h <= 0
 headway_sigma: 0.5436   # paper (0.43659 in Zhu et al. 2020 code)
 headway_max: .inf
 fuel_scale: 1.0         # F_fuel = -VT-Micro fuel rate [mL/s] / fuel_scale
-jerk_scale: 3600.0      # F_jerk = -jerk^2 / 3600
-collision_penalty: 100.0
-fuel_model: vt_micro      # fuel model of F_fuel: vt_micro | phemlight5 (SUMO's data; its rate is rescaled to VT-Micro's human mean)
 w_far: 0.0              # no catch-up term in the paper (eco_torchrl: w_far * -log(1 + [gap - far_gap0 - headway_max*v]_+ / far_scale))
-far_gap0: 10.0          # m, standstill allowance of the catch-up term
-far_scale: 50.0         # m

@@ -1,8 +1,4 @@
 # No safety layer: the policy's action, clamped to [env.a_min, env.a_max], is applied as is
 # (the behaviour before the safety layer existed).
+# Every default lives in its dataclass (eco_torchrl/params.py: SafetyParams); this file sets only what differs from it.
 enabled: false
-leader_decel: 8.0
-reaction_time: 0.3
-standstill_gap: 2.0
-buffer_action: applied
-penalty: 0.0
