@@ -342,7 +342,7 @@ class ValStressConfig:
     costs ``penalty`` in the selection score.  ``n_per_family=0``: off (the NGSIM validation events only).
     ``seed``: never one of the stress suite's evaluation seeds (``python -m eco_torchrl.stress seed=...``)."""
 
-    n_per_family: int = 16  # 9 families x 16 = 144 scenarios (default chosen in issue 15; 0: off)
+    n_per_family: int = 16  # 9 families x 16 = 144 scenarios (the default, chosen on validation: docs/catch_up.md; 0: off)
     seed: int = 1000
     families: list = field(default_factory=lambda: list(STRESS_FAMILIES))
     penalty: float = 100.0

@@ -21,3 +21,7 @@ hydra:
     array_parallelism: 16    # jobs of the array running at once
     submitit_folder: ${hydra.sweep.dir}/.submitit/%j   # sbatch scripts and logs
     setup: []                # shell lines run before each job, e.g. ["source .venv/bin/activate"]
+    # preemption and time-outs: submitit signals the job (SIGUSR2, then SLURM's SIGTERM), train.py saves
+    # last.pt at the end of its batch, submitit requeues the job, and the requeued train.py finds its
+    # unfinished run in its own run dir and resumes it exactly (README, "Preemption")
+    max_num_timeout: 3       # requeues after a time-out (preemptions requeue without a limit)

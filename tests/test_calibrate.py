@@ -10,8 +10,8 @@ from conftest import typed_config
 from eco_torchrl.apps.calibrate import load_idm, main, run
 from eco_torchrl.control.calibration import CalibrationError, event_errors, objective
 from eco_torchrl.data import from_arrays
-from eco_torchrl.params import CalibrateOptions
-from eco_torchrl.physics.idm import IDMParams, idm_acceleration, simulate
+from eco_torchrl.params import CalibrateOptions, IDMParams
+from eco_torchrl.physics.idm import idm_acceleration, simulate
 
 ROOT = Path(__file__).resolve().parent.parent
 ENV = typed_config("calibrate").env

@@ -10,9 +10,10 @@ pytest.importorskip("osqp", reason="the MPC needs osqp (pip install -e '.[mpc]')
 
 from eco_torchrl.apps.config import compose  # noqa: E402
 from eco_torchrl.control.fuel_surrogate import fit_fuel_surrogate  # noqa: E402
-from eco_torchrl.control.mpc import BatchedMPC, MPCParams, mpc_policy  # noqa: E402
+from eco_torchrl.control.mpc import BatchedMPC, mpc_policy  # noqa: E402
 from eco_torchrl.data.events import from_arrays  # noqa: E402
 from eco_torchrl.env.rollout import env_trajectories, metrics_of  # noqa: E402
+from eco_torchrl.params import MPCParams  # noqa: E402
 from eco_torchrl.physics.fuel import vt_micro_fuel_rate  # noqa: E402
 
 DT = 0.1

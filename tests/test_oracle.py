@@ -23,8 +23,8 @@ from eco_torchrl.control.oracle.problem import (  # noqa: E402
 )
 from eco_torchrl.control.oracle.solve import HARD, solve  # noqa: E402
 from eco_torchrl.data.events import from_arrays  # noqa: E402
+from eco_torchrl.params import SafetyParams  # noqa: E402
 from eco_torchrl.physics import vt_micro_fuel_rate  # noqa: E402
-from eco_torchrl.physics.safety import SafetyParams  # noqa: E402
 
 ENV = OmegaConf.create({"dt": 0.1, "a_min": -2.0, "a_max": 2.0, "a_emergency": -8.0, "v_min": 0.01,
                         "gap_update": "trapezoid", "fuel_a_min": -1.5, "fuel_a_max": 3.0, "eval_batch": 64})

@@ -17,9 +17,10 @@ from torch import nn
 from eco_torchrl.data import from_arrays
 from eco_torchrl.env.rollout import env_trajectories, metrics_of, model_trajectories
 from eco_torchrl.evaluation.results import evaluate_trajectories, markdown_table
+from eco_torchrl.params import SafetyParams
 from eco_torchrl.physics import step_kinematics
 from eco_torchrl.physics.metrics import compare_to_reference
-from eco_torchrl.physics.safety import SafetyParams, filter_accel, required_gap, safe_accel_cap, safety_margin
+from eco_torchrl.physics.safety import filter_accel, required_gap, safe_accel_cap, safety_margin
 
 ENV = OmegaConf.create(dict(dt=0.1, a_min=-2.0, a_max=2.0, a_emergency=-8.0, v_min=0.01, gap_update="trapezoid",
                             fuel_a_min=-1.5, fuel_a_max=3.0, num_envs=4, eval_batch=64))

@@ -268,3 +268,16 @@ def test_stalls_are_counted_per_family_and_in_the_total():
     assert t["stalled_scenarios"] == 20
     assert t["stall_frac"] == pytest.approx((e_stand["stall_frac"] * e_stand["steps"] + e_idm["stall_frac"] * e_idm["steps"])
                                             / (e_idm["steps"] + e_stand["steps"]))
+
+
+def test_the_run_dir_is_hydra_run_dir_and_other_hydra_overrides_are_errors(tmp_path, capsys):
+    """Every tool takes its run dir as hydra.run.dir=<dir>; an override it does not use is an error."""
+    out = tmp_path / "here"
+    assert main(["n_per_family=2", "families=[cut_in]", "safety=none", f"hydra.run.dir={out}"]) == 0
+    assert (out / "stress.json").is_file() and (out / "config.yaml").is_file()
+    capsys.readouterr()
+    assert main(["n_per_family=2", "hydra.job.chdir=true"]) == 2
+    assert capsys.readouterr().err.strip() == ("error: hydra.job.chdir: not used by python -m eco_torchrl.stress "
+                                               "(it takes hydra.run.dir=<dir> only)")
+    assert main(["n_per_family=2", f"out={tmp_path}"]) == 2  # the old key: unknown, never ignored
+    assert capsys.readouterr().err.startswith("error: out: ")

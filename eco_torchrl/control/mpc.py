@@ -44,7 +44,7 @@ from scipy import sparse
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-from ..params import MPCParams  # noqa: F401  (its home; re-exported)
+from ..params import MPCParams
 from ..physics.metrics import valid_mask
 from .fuel_surrogate import fit_fuel_surrogate
 

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import torch
 
-from ..params import EVAL_SPLITS, SOURCES, SPLITS  # noqa: F401  (their home; re-exported)
+from ..params import EVAL_SPLITS, SOURCES
 from .events import DataError, EventSet, concat
 from .loaders import load_files, load_ngsim_dir
 from .synthetic import generate

@@ -14,8 +14,8 @@ from __future__ import annotations
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase, TensorDictSequential
 
-from ..params import EnvConfig
-from ..physics.safety import SafetyParams, filter_accel
+from ..params import EnvConfig, SafetyParams
+from ..physics.safety import filter_accel
 
 
 class SafetyFilter(TensorDictModuleBase):

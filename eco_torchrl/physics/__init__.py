@@ -1,7 +1,9 @@
-"""Pure tensor functions: VT-Micro fuel, safety/comfort indicators, reward terms, IDM, kinematics."""
+"""Pure tensor functions: VT-Micro fuel, safety/comfort indicators, reward terms, IDM, kinematics
+(``IDMParams`` lives in ``params.py``, with every typed setting)."""
 
+from ..params import IDMParams
 from .fuel import vt_micro_fuel_rate
-from .idm import IDMParams, idm_acceleration, simulate
+from .idm import idm_acceleration, simulate
 from .indicators import (
     f_fuel,
     f_headway,

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import torch
 
-from ..params import PARAM_NAMES, IDMParams, ParamError  # noqa: F401  (their home; re-exported)
+from ..params import PARAM_NAMES, IDMParams
 from .kinematics import realised_accel, step_kinematics
 from .metrics import valid_mask
 

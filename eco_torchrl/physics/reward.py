@@ -37,7 +37,7 @@ class RewardParams:
     collision_penalty: float = 100.0
     # the catch-up term (indicators.f_far): w_far x -log(1 + [gap - far_gap0 - headway_max v]_+ / far_scale),
     # a reason to close a gap beyond the headway band (0: off, the flat -1 beyond headway_max only; the
-    # default 2 was chosen on the validation events and validation stress scenarios: README, issue 15)
+    # default 2 was chosen on the validation events and validation stress scenarios: docs/catch_up.md)
     w_far: float = 2.0
     far_gap0: float = 10.0  # m: standstill allowance (a car queued behind a stopped leader pays nothing)
     far_scale: float = 50.0  # m

@@ -34,7 +34,7 @@ import math
 
 import torch
 
-from ..params import SafetyParams  # noqa: F401  (its home; re-exported)
+from ..params import SafetyParams
 
 
 def _w(gap_update: str) -> float:

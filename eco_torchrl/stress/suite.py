@@ -86,7 +86,7 @@ class Policy:
 
 
 # the pull-away probe: (v, gap, rel) states behind a leader that drives away; a follower that does not
-# accelerate here stalls (issue 15: the default policy of that release braked in the first three)
+# accelerate here stalls (a policy trained without the catch-up term braked in the first three: docs/catch_up.md)
 PROBE_STATES = ((0.0, 60.0, 15.0), (10.0, 60.0, 5.0), (20.0, 150.0, 5.0), (0.0, 20.0, 5.0), (0.0, 200.0, 25.0),
                 (5.0, 100.0, 0.0))
 

@@ -36,11 +36,11 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from ...params import EnvConfig, OracleParams
+from ...params import EnvConfig, OracleParams, SafetyParams
 from ...physics.fuel import MS_TO_KMH, VT_MICRO_NEG, VT_MICRO_POS, vt_micro_fuel_rate
 from ...physics.kinematics import step_kinematics
 from ...physics.metrics import step_masks
-from ...physics.safety import SafetyParams, required_gap
+from ...physics.safety import required_gap
 
 
 @dataclass
