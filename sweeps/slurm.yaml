@@ -1,7 +1,7 @@
 # The seeds sweep as a SLURM job array (hydra-submitit-launcher); every job is one train.py run.
 #   python train.py -m --config-dir sweeps --config-name slurm hydra.launcher.partition=<partition>
 # Print the composed launcher config without a cluster:
-#   python train.py -m --config-dir sweeps --config-name slurm --cfg hydra -p hydra.launcher
+#   python train.py --config-dir sweeps --config-name slurm --cfg hydra -p hydra.launcher
 # Any sweep runs on SLURM with the override hydra/launcher=submitit_slurm plus these keys.
 defaults:
   - seeds
