@@ -1,5 +1,5 @@
 # python -m eco_torchrl.calibrate [data=ngsim] [calibrate.method=cmaes|gradient] [calibrate.out=<path>]
-# Fits the IDM on the training events; see eco_torchrl/calibrate.py for the objective.
+# Fits the IDM on the training events; see eco_torchrl/control/calibration.py for the objective.
 # Every default lives in its dataclass (eco_torchrl/params.py and eco_torchrl/apps/config.py: CalibrateConfig); this file sets only what differs from it.
 defaults:
   - calibrate_schema

@@ -176,7 +176,7 @@ class MPCParams(FromConfig):
             raise ValueError(f"mpc.{bad[0]}: {bad[1]}")
 
 
-# ---------------------------------------------------------------- oracle (oracle/problem.py)
+# ---------------------------------------------------------------- oracle (control/oracle/problem.py)
 @dataclass
 class OracleParams(FromConfig):
     """The ``oracle`` config node (conf/oracle.yaml)."""
@@ -336,7 +336,7 @@ SUITE_FAMILIES = STRESS_FAMILIES[:-1]  # the stress suite's default: every famil
 
 @dataclass
 class ValStressConfig:
-    """Validation scenarios from the stress generators (training.Validator), seeded apart from the
+    """Validation scenarios from the stress generators (rl/validator.py), seeded apart from the
     stress suite's evaluation seeds (0, 1, 2, ...): each validation also drives ``n_per_family``
     scenarios of every family and counts stalled scenarios and avoidable collisions, each of which
     costs ``penalty`` in the selection score.  ``n_per_family=0``: off (the NGSIM validation events only).

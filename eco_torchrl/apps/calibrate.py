@@ -1,21 +1,8 @@
 """IDM calibrated on the training events: python -m eco_torchrl.calibrate [data=ngsim] [calibrate.method=cmaes|gradient]
 
 Fits the six IDM parameters (v0, T, a, b, delta, s0) on ``splits.train`` of any data config
-and reports the same objective on val and test. Every candidate drives every training event
-through ``physics.idm.simulate``, the update the env uses (``step_kinematics`` with the
-config's ``env.dt``, ``env.a_min``/``env.a_max``, ``env.v_min`` and ``env.gap_update``), from
-the recorded initial state against the recorded lead speeds. A whole population of P
-candidates x N events is one [P, N] tensor batch (a loop over time only).
-
-Objective (lower is better), averaged over the N training events i:
-
-    J = mean_i [ RMSE(gap_i) / RMS(gap_obs_i) + w_speed * RMSE(v_i) / RMS(v_obs_i) ]
-        + collision_penalty * (share of events whose simulated gap went below 0)
-
-RMSE and RMS run over each event's recorded states. The gap term is the spacing-based
-normalised RMSE that Punzo et al. recommend for car-following calibration; the speed term
-keeps the speed profile honest; both are dimensionless. ``collision_penalty`` (default 10)
-makes any collided event cost far more than the fit gains.
+and reports the same objective on val and test: the gap and speed NRMSE of the IDM driven through the
+env's update over every event, plus a collision penalty (``eco_torchrl/control/calibration.py``).
 
 Methods:
 - ``calibrate.method=cmaes`` (default): CMA-ES from the ``cmaes`` package over the
@@ -27,7 +14,7 @@ Methods:
   bounds; the collision penalty is piecewise constant (no gradient: the gap term drives the
   fit away from collisions). The reported errors always use the env's hard clamp.
 
-Both start from the config's ``idm`` (the literature parameters, ``conf/idm/ngsim_ga.yaml``).
+Both start from the config's ``idm`` (the GA calibration of Zhu et al., ``params.IDMParams``' defaults).
 Output: ``conf/idm/calibrated_<data.source>.yaml`` (or ``calibrate.out=<path>``), selectable
 with ``idm=calibrated_<source>`` or as an extra row with ``python evaluate.py
 'idm_extra=[calibrated_<source>]'``; and the run dir ``outputs/calibrate/<time>/`` (or

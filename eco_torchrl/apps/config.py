@@ -91,7 +91,7 @@ class _Common(Simulation):
     """What every app on recorded events shares: the events, and ``Simulation``."""
 
     data: DataConfig = field(default_factory=DataConfig)
-    # fuel models of the test table's fuel columns (eco_torchrl/fuel_report.py); null: vt_micro, plus
+    # fuel models of the test table's fuel columns (eco_torchrl/evaluation/fuel.py); null: vt_micro, plus
     # hbefa3, hbefa4, phemlight, phemlight5 when SUMO is installed (pip install -e '.[sumo]')
     fuel_models: Optional[list] = None
 

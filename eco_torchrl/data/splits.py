@@ -87,7 +87,7 @@ def load_all(cfg) -> AllEvents:
 
 
 def build_splits(cfg) -> Splits:
-    """``cfg`` is the ``data`` config node (see ``eco_torchrl.config.DataConfig``)."""
+    """``cfg`` is the ``data`` config node (see ``eco_torchrl.params.DataConfig``)."""
     if not 0.0 < cfg.train_ratio < 1.0:
         raise DataError(f"data.train_ratio must be in (0, 1), got {cfg.train_ratio}")
     if cfg.source == "ngsim":

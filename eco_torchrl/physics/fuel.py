@@ -9,7 +9,7 @@ the range of the data it was fitted on; outside it the cubic terms explode
 cruise).  The acceleration is therefore clipped to [A_MIN, A_MAX] m/s^2 before
 evaluating (defaults: -1.5 .. 3.0 m/s^2), and speed to [0, V_MAX].  Inside that range the
 model is *not* monotone in a: it decreases below about -1.1 to -1.4 m/s^2 (by speed) and at the
-switch a = 0 (``eco_torchrl.oracle.problem.non_monotone_region`` measures it).
+switch a = 0 (``eco_torchrl.control.oracle.problem.non_monotone_region`` measures it).
 """
 
 from __future__ import annotations

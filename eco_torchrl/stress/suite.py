@@ -1,5 +1,5 @@
 """The stress suite: scenario families through the batched env, collisions and their avoidability,
-``stress.json`` / ``table.md``.  The CLI is ``python -m eco_torchrl.stress`` (see ``__main__``)."""
+``stress.json`` / ``table.md``.  The CLI is ``python -m eco_torchrl.stress`` (``apps/stress.py``)."""
 
 from __future__ import annotations
 
@@ -62,7 +62,7 @@ class Policy:
 
     name: str
     idm: Optional[IDMParams] = None
-    policy: object = None  # a trained policy (evaluation.load_policy)
+    policy: object = None  # a trained policy (rl.policy.load_policy)
     checkpoint: Optional[str] = None
 
     @classmethod

@@ -287,7 +287,7 @@ def trajectory_deviation(a: dict, b: dict) -> dict[str, float]:
 
 
 def policy_controller(policy, safety, env_cfg) -> Controller:
-    """A trained policy (raw observation -> action, ``evaluation.load_policy``) as a controller of raw
+    """A trained policy (raw observation -> action, ``rl.policy.load_policy``) as a controller of raw
     states, behind the safety filter when ``safety`` is given (the filter reads the raw state)."""
     policy = shield(policy, safety, env_cfg)
 

@@ -7,7 +7,7 @@ on (SUMO 1.28, checked in tests/test_fuel_models.py):
 - The acceleration column is given, so ``--compute-a`` (which assumes 1 s rows) is not used, and
   every row is computed on its own: the rows of many events can go into one file, in any order.
 - SUMO's rates are per row; the sums it prints count each row as 1 s.  Callers integrate
-  rate x dt themselves (``eco_torchrl.fuel_report``).
+  rate x dt themselves (``eco_torchrl.evaluation.fuel``).
 - PHEMlight / PHEMlight5 classes need ``--phemlight-path`` ending in ``/`` (SUMO's own data dir).
 - HBEFA and PHEMlight give zero fuel while coasting (a below the engine-drag deceleration).
 """
