@@ -110,6 +110,7 @@ def test_td3_steps_its_actor_every_policy_delay_updates(tmp_path):
     assert moved == [(True, True), (False, True), (False, True)] * 2
 
 
+@pytest.mark.slow
 def test_compiled_loss_matches_the_eager_loss(tmp_path):
     """agent.compile (the default) changes the speed, not the losses or their gradients."""
     if not (shutil.which("cc") or shutil.which("gcc") or shutil.which("g++")):
@@ -154,6 +155,7 @@ def test_critic_bias_is_zero_for_a_critic_that_predicts_the_return(tmp_path):
 
 
 # ------------------------------------------------------------------ algorithms end to end
+@pytest.mark.slow
 @pytest.mark.parametrize("algo", ["td3", "sac"])
 def test_algo_trains_resumes_and_evaluates(algo, tmp_path):
     d = tmp_path / algo
@@ -178,6 +180,7 @@ def test_algo_trains_resumes_and_evaluates(algo, tmp_path):
     assert ev["fuel_mean"] == pytest.approx(eco["fuel_mean"], rel=1e-9)  # the same deterministic policy
 
 
+@pytest.mark.slow
 def test_early_stop_stops_at_the_plateau(tmp_path):
     _train(tmp_path, "episodes=100000", "eval_interval=10", "early_stop=2", "agent.lr_actor=1e-12",
            "agent.lr_critic=1e-12")
@@ -187,6 +190,7 @@ def test_early_stop_stops_at_the_plateau(tmp_path):
     assert max(val[-2:]) <= max(val[:-2])  # the last two validations did not beat the best
 
 
+@pytest.mark.slow
 def test_resume_refuses_a_checkpoint_of_another_algorithm(tmp_path):
     d = tmp_path / "ddpg"
     _train(d)

@@ -3,6 +3,7 @@ import os
 import subprocess
 import sys
 
+import pytest
 from conftest import DATA_DIR, ROOT, needs_data
 
 
@@ -14,6 +15,7 @@ def _run(script, *args, env_extra=None, check=True):
     return p
 
 
+@pytest.mark.slow
 def test_evaluate_synthetic(tmp_path):
     p = _run("evaluate.py", f"hydra.run.dir={tmp_path}")
     m = json.loads((tmp_path / "metrics.json").read_text())
@@ -25,6 +27,7 @@ def test_evaluate_synthetic(tmp_path):
     assert (tmp_path / "table.md").read_text().startswith("Data: synthetic")
 
 
+@pytest.mark.slow
 @needs_data
 def test_evaluate_paper_split(tmp_path):
     _run("evaluate.py", "data=ngsim", "policy=human", f"hydra.run.dir={tmp_path}", env_extra={"ECO_TORCHRL_DATA": str(DATA_DIR)})
@@ -35,12 +38,14 @@ def test_evaluate_paper_split(tmp_path):
     assert h["fuel_saving_vs_human_pct"] == 0.0
 
 
+@pytest.mark.slow
 def test_evaluate_missing_data_is_a_clear_error(tmp_path):
     p = _run("evaluate.py", "data=ngsim", f"data.dir={tmp_path / 'nowhere'}", f"hydra.run.dir={tmp_path}", check=False)
     assert p.returncode != 0
     assert "ECO_TORCHRL_DATA" in p.stderr and "data=synthetic" in p.stderr
 
 
+@pytest.mark.slow
 def test_evaluate_bad_override(tmp_path):
     p = _run("evaluate.py", "reward.w_fuel=abc", f"hydra.run.dir={tmp_path}", check=False)
     assert p.returncode != 0 and "w_fuel" in p.stderr

@@ -146,6 +146,7 @@ def test_the_issue_cases_give_one_line_and_exit_2(tmp_path, capsys):
     assert not (tmp_path / "metrics.json").exists()
 
 
+@pytest.mark.slow
 def test_exit_code_from_the_shell(tmp_path):
     p = subprocess.run([sys.executable, "evaluate.py", "env.a_min=3", f"hydra.run.dir={tmp_path}"], cwd=ROOT,
                        capture_output=True, text=True, timeout=300)

@@ -204,6 +204,7 @@ def test_bad_fuel_config_is_one_error_line(capsys, arg, key):
     assert len(err) == 1 and err[0].startswith(f"error: {key}: "), err
 
 
+@pytest.mark.slow
 def test_evaluate_fuel_models_table(sumo, tmp_path):
     p = _run("data.n_events=40", "policy=idm", "fuel_models=[vt_micro,hbefa4,phemlight5]", f"hydra.run.dir={tmp_path}")
     assert p.returncode == 0, p.stderr

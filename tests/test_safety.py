@@ -139,6 +139,7 @@ def test_cut_in_is_a_lead_jump_and_the_filter_reacts():
     assert safe["shield_active"][0, 100:110].any()
 
 
+@pytest.mark.slow
 def test_safety_none_reproduces_the_golden_training_run(tmp_path):
     """A short training run with safety=none gives the recorded metrics to 1e-12
     (tests/golden/train_fast_seed0.json). It showed that safety=none is the behaviour from before

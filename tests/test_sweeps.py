@@ -35,6 +35,7 @@ def _check_jobs(d, n):
     return rows
 
 
+@pytest.mark.slow
 def test_joblib_sweep(tmp_path):
     pytest.importorskip("hydra_plugins.hydra_joblib_launcher", reason="hydra-joblib-launcher not installed (pip install -e '.[sweeps]')")
     p = _sweep(tmp_path, "reward_ablation", "reward.w_fuel=0,1", "seed=0")
@@ -51,6 +52,7 @@ def test_joblib_sweep(tmp_path):
     assert q.returncode == 0 and row["run"] in q.stdout and "1 runs" in q.stdout, q.stderr
 
 
+@pytest.mark.slow
 def test_ray_sweep(tmp_path):
     pytest.importorskip("hydra_plugins.hydra_ray_launcher", reason="hydra-ray-launcher not installed (pip install -e '.[ray]')")
     pytest.importorskip("ray", reason="ray not installed (pip install -e '.[ray]')")
@@ -103,6 +105,7 @@ def test_optuna_config_composes():
     assert set(S.params) == {"agent.lr_actor", "agent.lr_critic", "agent.tau", "agent.sigma_init", "agent.batch_size"}
 
 
+@pytest.mark.slow
 def test_optuna_objective_is_validation_score(tmp_path):
     """One Optuna trial end to end: the value Optuna maximises is the run's validation score (not a test number)."""
     pytest.importorskip("hydra_plugins.hydra_optuna_sweeper", reason="hydra-optuna-sweeper not installed (pip install -e '.[sweeps]')")

@@ -43,6 +43,7 @@ def run(tmp_path_factory):
     return d, p
 
 
+@pytest.mark.slow
 def test_train_writes_outputs(run):
     d, p = run
     for f in ("metrics.json", "table.md", "training_curve.png", "best.pt", "last.pt", "episodes.csv", "config.yaml", "validation.json"):
@@ -59,6 +60,7 @@ def test_train_writes_outputs(run):
     assert (d / "logs").is_dir()  # csv logger
 
 
+@pytest.mark.slow
 def test_checkpoint_has_finite_networks(run):
     d, _ = run
     s = torch.load(d / "last.pt", weights_only=True)
@@ -66,6 +68,7 @@ def test_checkpoint_has_finite_networks(run):
     assert s["progress"]["frames"] > 0
 
 
+@pytest.mark.slow
 def test_checkpoints_are_plain_data(run):
     """weights_only=True loads them: tensors, dicts, lists, strings, numbers only (numpy RNG state included)."""
     d, _ = run
@@ -87,6 +90,7 @@ class _Evil:
         return (open, (self.marker, "w"))
 
 
+@pytest.mark.slow
 def test_pickled_checkpoint_is_refused(run, tmp_path, capsys):
     from eco_torchrl.rl.checkpoint import TrainingError, check_buffer_dir
     from eco_torchrl.rl.policy import load_policy
@@ -123,6 +127,7 @@ def test_pickled_checkpoint_is_refused(run, tmp_path, capsys):
     assert not marker.exists()
 
 
+@pytest.mark.slow
 def test_same_seed_same_metrics(run, tmp_path):
     d, _ = run
     _train(tmp_path)
@@ -131,6 +136,7 @@ def test_same_seed_same_metrics(run, tmp_path):
     assert a == b
 
 
+@pytest.mark.slow
 def test_resume_continues(run, tmp_path):
     import shutil
 
@@ -145,6 +151,7 @@ def test_resume_continues(run, tmp_path):
     assert m["training"]["frames"] > first["frames"] and m["training"]["updates"] > first["updates"]
 
 
+@pytest.mark.slow
 def test_resume_keeps_the_runs_budget_and_refuses_other_overrides(run, tmp_path):
     import shutil
 
@@ -162,6 +169,7 @@ def test_resume_keeps_the_runs_budget_and_refuses_other_overrides(run, tmp_path)
     assert m["training"]["episodes"] == json.loads((d / "metrics.json").read_text())["training"]["episodes"]
 
 
+@pytest.mark.slow
 def test_evaluate_checkpoint(run, tmp_path):
     d, _ = run
     p = subprocess.run([sys.executable, "evaluate.py", f"checkpoint={d}", "data.n_events=80", f"hydra.run.dir={tmp_path}"],
@@ -174,6 +182,7 @@ def test_evaluate_checkpoint(run, tmp_path):
     assert m["models"]["ecofollower"]["fuel_mean"] == pytest.approx(ref["fuel_mean"], rel=1e-9)
 
 
+@pytest.mark.slow
 def test_sigkill_loses_at_most_one_interval(tmp_path):
     d = tmp_path / "killed"
     env = dict(os.environ)
@@ -230,6 +239,7 @@ def test_sigterm_saves_and_the_same_command_resumes_to_the_uninterrupted_result(
     assert (k / "episodes.csv").read_text() == (d / "episodes.csv").read_text()
 
 
+@pytest.mark.slow
 def test_a_run_dir_of_another_unfinished_run_is_refused(run, tmp_path):
     import shutil
 
@@ -241,6 +251,7 @@ def test_a_run_dir_of_another_unfinished_run_is_refused(run, tmp_path):
     assert p.returncode == 2 and "holds an unfinished run of another config" in p.stderr
 
 
+@pytest.mark.slow
 def test_nan_stops_with_clear_error(tmp_path):
     from eco_torchrl.data import build_splits
     from eco_torchrl.rl.checkpoint import TrainingError
@@ -259,6 +270,7 @@ def test_nan_stops_with_clear_error(tmp_path):
     assert (tmp_path / "last.pt").read_bytes() == good
 
 
+@pytest.mark.slow
 def test_bad_config_is_rejected(tmp_path):
     p = _train(tmp_path, "agent.noise=brown", check=False)
     assert p.returncode != 0 and "noise" in p.stderr
@@ -297,6 +309,7 @@ def test_validation_score_counts_stalls_like_collisions():
     assert validation_score({**m, "stress_stalled": 2, "stress_avoidable_collisions": 1}, 1.0, 10.0) == pytest.approx(0.4 - 30)
 
 
+@pytest.mark.slow
 def test_validation_stress_scenarios_are_in_every_validation_row(tmp_path):
     _train(tmp_path, "episodes=20", "val_stress.n_per_family=2", "val_stress.max_s=20", "reward.w_far=1",
            "env.far_start_prob=0.5")
@@ -306,6 +319,7 @@ def test_validation_stress_scenarios_are_in_every_validation_row(tmp_path):
     assert sum(fams.values()) == rows[0]["stress_stalled"] and "pull_away" in fams
 
 
+@pytest.mark.slow
 def test_checkpoint_carries_its_gap_range(run, tmp_path):
     """The exported policy caps the observed gap at the checkpoint's agent.obs_gap_max (the critic and
     actor were trained so); a checkpoint from before the key loads without a cap."""
