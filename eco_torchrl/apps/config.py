@@ -337,7 +337,6 @@ add_checks("env",
            number("far_start_prob", ge=0, le=1), number("far_start_gap", ge=0))
 add_checks("idm", *(number(k) for k in IDMParams.__dataclass_fields__), Check("", _idm_params))
 def _fuel_model_names(v, node, group):
-
     if v is None:
         return None
     if isinstance(v, str) or not all(isinstance(n, str) for n in v):
@@ -351,7 +350,6 @@ def _fuel_model_names(v, node, group):
 
 
 def _reward_fuel_model(v, node, group):
-
     return None if v in REWARD_FUEL_MODELS else f"must be one of {', '.join(REWARD_FUEL_MODELS)}, got {v!r}"
 
 

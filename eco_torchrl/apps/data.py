@@ -72,7 +72,6 @@ def stats(es: EventSet) -> dict[str, float]:
 
 
 def _real_splits():
-
     try:
         return build_splits(typed(compose("evaluate", ["data=ngsim", "data.split=paper"])).data)
     except DataError as e:
@@ -80,7 +79,6 @@ def _real_splits():
 
 
 def _table(rows: dict[str, dict], ref: dict[str, dict], label: str) -> str:
-
     lines = [f"{'quantity':11s} | {label + ' vs real train':>28s} | {'real test vs real train':>24s}",
              f"{'':11s} | {'KS':>12s} {'W1':>15s} | {'KS':>10s} {'W1':>13s}"]
     for q in QUANTITIES:
@@ -91,7 +89,6 @@ def _table(rows: dict[str, dict], ref: dict[str, dict], label: str) -> str:
 
 
 def compare(overrides: list[str]) -> dict:
-
     cfg = typed(checked(compose("evaluate", overrides)))
     sp = build_splits(cfg.data)
     real = _real_splits()
@@ -106,7 +103,6 @@ def compare(overrides: list[str]) -> dict:
 
 
 def fit_synthetic(rest: list[str]) -> dict:
-
     p = argparse.ArgumentParser(prog="python -m eco_torchrl.data fit-synthetic")
     p.add_argument("--generations", type=int, default=25)
     p.add_argument("--population", type=int, default=12)

@@ -30,7 +30,6 @@ STOP_SIGNALS = tuple(s for s in (signal.SIGINT, signal.SIGTERM, getattr(signal, 
 
 
 def make_logger(lcfg, out: Path, name: str, config: dict):
-
     if lcfg.backend == "none":
         return None
     if lcfg.backend == "csv":

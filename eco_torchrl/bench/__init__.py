@@ -73,7 +73,6 @@ class PerEventLoop:
     one event, numpy/Python scalars, the same update, reward and VT-Micro fuel."""
 
     def __init__(self, event: np.ndarray, reward_p, dt=0.1, a_min=-2.0, a_max=2.0, v_min=0.01):
-
         self.ev, self.p, self.dt, self.a_min, self.a_max, self.v_min = event, reward_p, dt, a_min, a_max, v_min
         self.K = (np.array(VT_MICRO_POS), np.array(VT_MICRO_NEG))
         self.fa = (A_MIN, A_MAX)

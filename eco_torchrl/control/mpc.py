@@ -53,7 +53,6 @@ class _Blocks:
     """The condensed per-event QP: fixed matrices and the state-dependent vectors."""
 
     def __init__(self, p: MPCParams, a_min: float, a_max: float, dt: float):
-
         N, Ts, h = p.horizon, dt, p.headway
         self.p, self.N, self.dt, self.a_min, self.a_max = p, N, dt, a_min, a_max
         self.eco = p.w_fuel > 0

@@ -151,7 +151,6 @@ def plot_event(series: dict[str, dict], trajs: dict[str, dict], event: int, name
 
 
 def training_curve(run: Path, path: Path) -> bool:
-
     f = run / "episodes.csv"
     if not f.is_file():
         return False

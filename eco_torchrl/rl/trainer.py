@@ -279,7 +279,6 @@ class Trainer:
 
     def _restore_rollout(self, collector, s: dict) -> None:
 
-
         r = s.get("rollout")
         if r:
             self.base_env.set_dynamic_state(r["env"])

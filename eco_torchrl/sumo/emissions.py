@@ -76,7 +76,6 @@ def _start(binary: Path, tl: Path, out: Path, emission_class: str) -> subprocess
 
 
 def _collect(p: subprocess.Popen, out: Path, emission_class: str, n: int) -> np.ndarray:
-
     stdout, stderr = p.communicate()
     if p.returncode != 0 or not out.is_file():
         msg = (stderr or stdout).strip().splitlines()
@@ -89,5 +88,4 @@ def _collect(p: subprocess.Popen, out: Path, emission_class: str, n: int) -> np.
 
 
 def _env() -> dict:
-
     return dict(os.environ, SUMO_HOME=str(sumo_home()))

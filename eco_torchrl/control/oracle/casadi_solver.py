@@ -90,7 +90,6 @@ def solve_event(pb: EventProblem, rules: Rules, a0: np.ndarray | None = None) ->
 
 
 def _worker(pb: EventProblem, rules: Rules) -> dict:
-
     torch.set_num_threads(1)
     return solve_event(pb, rules)
 
