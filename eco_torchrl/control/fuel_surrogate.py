@@ -88,19 +88,3 @@ def fit_fuel_surrogate(v_max: float = 22.0, a_min: float = -2.0, a_max: float = 
         raise ValueError(f"mpc.fuel_deg: the fuel surrogate is not convex in a on [0, {v_max}] m/s "
                          "(c2 or c3 < 0); lower mpc.fuel_deg or mpc.fuel_v_max")
     return s
-
-
-def main() -> int:
-    """Print both fits' quality on the default region (the numbers quoted in the docs)."""
-    for basis in ("quadratic", "plus"):
-        s = fit_fuel_surrogate(basis=basis)
-        print(s.describe())
-    s = fit_fuel_surrogate()
-    for v in (0.0, 5.0, 10.0, 15.0, 20.0):
-        c = s.coeffs(v)
-        print(f"  v = {v:4.1f} m/s: c0 {c[0]:.3f}, c1 {c[1]:.3f}, c2 {c[2]:.3f}, c3 {c[3]:.3f}")
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
