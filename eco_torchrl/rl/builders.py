@@ -188,8 +188,8 @@ def make_exploration(agent_cfg, action_spec, anneal_frames: int, dt: float):
 
 def anneal_exploration_(module, frames: int) -> None:
     """``module.step(frames)``, fast: TorchRL's OU module anneals its factor with ``frames``
-    tensor steps in a Python loop (47 ms per 1,280-frame batch on this CPU, a seventh of a
-    training run); this does the same float32 arithmetic (eps <- max(eps_end, eps - (eps_init -
+    tensor steps in a Python loop (a large share of a training run's wall time, docs/training.md);
+    this does the same float32 arithmetic (eps <- max(eps_end, eps - (eps_init -
     eps_end) / annealing_num_steps), ``frames`` times) on numpy scalars, bit for bit (a test)."""
     if not isinstance(module, OrnsteinUhlenbeckProcessModule):
         if module is not None:
@@ -347,7 +347,7 @@ def _adam_kwargs() -> dict:
 class PolyakUpdate:
     """The target networks' Polyak averaging, target <- (1 - tau) target + tau source, as TorchRL's
     ``SoftUpdate`` (which it replaces: one ``torch._foreach_lerp_`` over every tensor instead of a
-    tensordict walk; 0.05 ms instead of 0.9 ms per update on this CPU, ``bench train``). Pairs
+    tensordict walk: much cheaper per update, ``python -m eco_torchrl.bench train``). Pairs
     every parameter of ``target_<name>_params`` in the loss with ``<name>_params`` (TorchRL's rule)."""
 
     def __init__(self, loss, tau: float):
@@ -377,8 +377,8 @@ class PolyakUpdate:
 def clip_grad_norms_(groups: list, max_norm: float) -> None:
     """``torch.nn.utils.clip_grad_norm_(params, max_norm)`` for each list of parameters in
     ``groups`` (each clipped by its own total norm, the same rule and epsilon), computed with
-    one ``_foreach_norm`` over every gradient: one call instead of one per group, which
-    measured 0.31 against 0.76 ms per update for actor + critic on this CPU."""
+    one ``_foreach_norm`` over every gradient: one call instead of one per group (the update is
+    mostly per-call overhead, docs/training.md)."""
     grads = [[p.grad for p in ps if p.grad is not None] for ps in groups]
     flat = [g for gs in grads for g in gs]
     if not flat:
