@@ -110,11 +110,11 @@ def test_evaluate_adds_the_extra_idm_row(tmp_path, capsys):
     mine = str(tmp_path / "mine.yaml")
     cfg = typed_config("evaluate", ["data.n_events=30", f"idm_extra=[{mine}]"])
     sp = build_splits(cfg.data)
-    m = compare_models(cfg, sp, sp.test, ["human", "idm"])
+    m = compare_models(cfg, sp, sp.test, ["human", "idm"], idm_extra=cfg.idm_extra)
     assert set(m["models"]) == {"human", "idm", f"idm:{mine}"}
     assert m["models"]["idm"]["fuel_total_l"] != m["models"][f"idm:{mine}"]["fuel_total_l"]
     with pytest.raises(SystemExit) as e:
-        compare_models(typed_config("evaluate", ["data.n_events=30", "idm_extra=[nope]"]), sp, sp.test, ["human"])
+        compare_models(typed_config("evaluate", ["data.n_events=30"]), sp, sp.test, ["human"], idm_extra=["nope"])
     assert e.value.code == 2 and capsys.readouterr().err.startswith("error: idm_extra: no IDM config 'nope'")
 
 

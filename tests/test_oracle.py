@@ -196,7 +196,7 @@ def test_oracle_app_and_evaluate_row(tmp_path, capsys):
     # evaluate.py oracle=<dir>: the row replayed through the evaluation's own env, a share on every row
     ecfg = compose("evaluate", [*data, f"oracle={od}"])
     splits = build_splits(ecfg.data)
-    e = compare_models(ecfg, splits, splits.test, ["human", "idm"])
+    e = compare_models(ecfg, splits, splits.test, ["human", "idm"], oracle=ecfg.oracle)
     assert e["models"]["oracle"]["fuel_total_l"] == pytest.approx(m["models"]["oracle"]["fuel_total_l"])
     idm = e["models"]["idm"]
     assert idm["fuel_saving_share_of_oracle"] == pytest.approx(
@@ -209,7 +209,7 @@ def test_oracle_app_and_evaluate_row(tmp_path, capsys):
         ecfg = compose("evaluate", bad)
         splits = build_splits(ecfg.data)
         with pytest.raises(SystemExit) as ex:
-            compare_models(ecfg, splits, splits.test, ["human"])
+            compare_models(ecfg, splits, splits.test, ["human"], oracle=ecfg.oracle)
         err = [ln for ln in capsys.readouterr().err.strip().splitlines() if not ln.startswith("[eco_torchrl] note:")]
         assert ex.value.code == 2 and len(err) == 1 and err[0].startswith("error: oracle: "), err
 

@@ -5,7 +5,6 @@ exit code 2, the checked and typed config, and the command-line overrides. No to
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import functools
 import sys
 import time
@@ -86,14 +85,6 @@ def typed(cfg):
     """The checked config as its dataclasses (``params.py``, ``apps/config.py``): the one conversion; below
     the apps nothing reads a DictConfig."""
     return OmegaConf.to_object(cfg)
-
-
-def plain(cfg) -> dict:
-    """A config (DictConfig or dataclasses) as plain data (what checkpoints and config.yaml hold)."""
-
-    if dataclasses.is_dataclass(cfg):
-        return dataclasses.asdict(cfg)
-    return OmegaConf.to_container(cfg, resolve=True)
 
 
 def run_dir() -> Path:

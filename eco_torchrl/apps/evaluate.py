@@ -29,10 +29,12 @@ def check_fuel_config(cfg) -> None:
         fail(err)
 
 
-def compare_models(cfg, splits, es, baselines: list[str], checkpoint=None, subset: str = "test") -> dict:
-    """Drive the baselines (and the policy in ``checkpoint``, as ``ecofollower``) through the same batched
-    env over ``es``; the result has metrics.json's shape. ``cfg``: the typed config of train.py or
-    evaluate.py. The human row replays the recorded accelerations."""
+def compare_models(cfg, splits, es, baselines: list[str], checkpoint=None, subset: str = "test",
+                   idm_extra=(), oracle: str | None = None) -> dict:
+    """Drive the baselines (``mpc`` among them: ``cfg.mpc``), the IDM of each ``idm_extra`` config (a
+    conf/idm name or a .yaml path), the policy in ``checkpoint`` (as ``ecofollower``) and the ``oracle``
+    run's plans through the same batched env over ``es``; the result has metrics.json's shape. ``cfg``: the
+    typed config of train.py or evaluate.py. The human row replays the recorded accelerations."""
     safety = safety_params(cfg.safety)
     mpc = None
     if "mpc" in baselines:  # built first: a bad mpc config fails before anything runs
@@ -44,7 +46,7 @@ def compare_models(cfg, splits, es, baselines: list[str], checkpoint=None, subse
     if mpc is not None:
         trajs[cfg.mpc.name] = env_trajectories(es, mpc, cfg.env, cfg.reward, safety=safety)
         extra[cfg.mpc.name] = mpc.summary(trajs[cfg.mpc.name]["length"])
-    for name in getattr(cfg, "idm_extra", None) or []:  # e.g. the IDM calibrated here (python -m eco_torchrl.calibrate)
+    for name in idm_extra:  # e.g. the IDM calibrated here (python -m eco_torchrl.calibrate)
         with reported("idm_extra"):
             p = load_idm(str(name))
         trajs[f"idm:{name}"] = model_trajectories("idm", es, cfg.env, cfg.reward, p, safety=safety)
@@ -54,9 +56,9 @@ def compare_models(cfg, splits, es, baselines: list[str], checkpoint=None, subse
         if (trained.env.a_min, trained.env.a_max) != (cfg.env.a_min, cfg.env.a_max):
             print(f"[eco_torchrl] note: the policy was trained with action bounds [{trained.env.a_min}, {trained.env.a_max}]")
         trajs["ecofollower"] = model_trajectories("ecofollower", es, cfg.env, cfg.reward, safety=safety, policy=policy)
-    if getattr(cfg, "oracle", None):  # a fuel-optimal oracle run (python -m eco_torchrl.oracle), replayed through the env
+    if oracle:  # a fuel-optimal oracle run (python -m eco_torchrl.oracle), replayed through the env
         with reported("oracle"):
-            trajs["oracle"] = oracle_trajectories(cfg.oracle, es, cfg.env, cfg.reward)
+            trajs["oracle"] = oracle_trajectories(oracle, es, cfg.env, cfg.reward)
     result = evaluate_trajectories(trajs, cfg.env, es, splits.data, splits.split,
                                    paper_reference=is_paper_reference(splits.split, splits.data, subset),
                                    safety=safety is not None)
@@ -72,7 +74,8 @@ def run_evaluation(cfg) -> dict:
         splits = load_all(cfg.data) if cfg.split == "all" else build_splits(cfg.data)
         es = splits.get(cfg.split)
     print(f"[eco_torchrl] {splits.describe()}; evaluating on '{cfg.split}' ({len(es)} events)")
-    result = compare_models(cfg, splits, es, BASELINES[cfg.policy], cfg.checkpoint, subset=cfg.split)
+    result = compare_models(cfg, splits, es, BASELINES[cfg.policy], cfg.checkpoint, subset=cfg.split,
+                            idm_extra=cfg.idm_extra, oracle=cfg.oracle)
     if cfg.checkpoint:
         result["checkpoint"] = str(cfg.checkpoint)
     path = write_outputs(run_dir(), result)

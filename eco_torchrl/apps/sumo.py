@@ -45,8 +45,6 @@ from ..sumo.cosim import (
 )
 from .common import EXIT_INTERRUPTED, compose_tool, fail, reported, tool, typed
 
-USAGE = __doc__.strip().splitlines()[0]
-
 
 def _prepare(cfg):
     if cfg.threads:

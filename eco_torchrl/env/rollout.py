@@ -80,6 +80,12 @@ def env_trajectories(es: EventSet, policy, env_cfg, reward_cfg=None, env=None, s
     return dict(env.recorded)
 
 
+def one_batch(env_cfg, n: int) -> EnvConfig:
+    """``env_cfg`` (EnvConfig or a mapping of its fields) with an evaluation batch of ``n`` events: every
+    event of a set of n driven in one env batch."""
+    return dataclasses.replace(EnvConfig.merged(env_cfg), eval_batch=int(n))
+
+
 def reward_per_step(traj: dict[str, torch.Tensor]) -> float:
     """Mean env reward over all steps of recorded trajectories (the agent's own objective)."""
     _, step_mask, _ = step_masks(traj["length"], traj["reward"].shape[1])

@@ -44,7 +44,7 @@ def load_policy(path: str | Path) -> tuple[torch.nn.Module, TrainedWith]:
     try:
         # checkpoints from before the algorithm choice are DDPG's; from before the gap range: no range
         agent = _typed(AgentConfig, saved.get("agent"), algo="ddpg", obs_gap_max=math.inf)
-        env = _typed(EnvConfig, saved.get("env"))
+        env = EnvConfig.merged(saved.get("env") or {})
         actor = make_actor(agent, CarFollowingEnv.OBS_DIM, action_spec_of(env))
         with torch.no_grad():
             actor(TensorDict({"observation": torch.zeros(1, CarFollowingEnv.OBS_DIM)}, [1]))

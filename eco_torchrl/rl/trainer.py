@@ -278,7 +278,6 @@ class Trainer:
         return {"env": self.base_env.dynamic_state(), "carrier": carrier.clone().to_dict()}
 
     def _restore_rollout(self, collector, s: dict) -> None:
-
         r = s.get("rollout")
         if r:
             self.base_env.set_dynamic_state(r["env"])

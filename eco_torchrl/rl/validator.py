@@ -4,8 +4,6 @@ scenarios (``val_stress``), and the score that picks best.pt."""
 
 from __future__ import annotations
 
-import dataclasses
-
 import torch
 from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
@@ -16,9 +14,9 @@ from ..env.rollout import (
     evaluate_policy,
     metrics_of,
     model_trajectories,
+    one_batch,
     reward_per_step,
 )
-from ..params import EnvConfig
 from ..physics.avoidability import classify_collisions
 from ..physics.metrics import compare_to_reference, step_masks
 from .builders import make_policy, observe
@@ -64,7 +62,7 @@ class StressValidation:
             self.family += [name] * len(arrs)
         self.es = from_arrays(arrays, [f"val_stress:{f}[{i}]" for i, f in enumerate(self.family)],
                               f"val_stress(seed={int(vcfg.seed)})")
-        self.env_cfg = dataclasses.replace(EnvConfig.merged(env_cfg), eval_batch=len(self.es))  # one env batch
+        self.env_cfg = one_batch(env_cfg, len(self.es))
 
     def __call__(self, policy) -> dict:
         traj = evaluate_policy(policy, self.es, self.env_cfg, self.reward_cfg, safety=self.safety)

@@ -19,8 +19,7 @@ from ..data import EventSet
 from ..data.loaders import save_events
 from ..data.scenarios import FAMILIES, build_events, sample
 from ..env import idm_policy
-from ..env.rollout import metrics_of, model_trajectories
-from ..params import EnvConfig
+from ..env.rollout import metrics_of, model_trajectories, one_batch
 from ..physics import IDMParams, ttc
 from ..physics.avoidability import classify_collisions
 from ..physics.metrics import step_masks
@@ -73,8 +72,7 @@ class Policy:
 
     def trajectories(self, es: EventSet, env_cfg, reward_cfg, safety) -> dict[str, torch.Tensor]:
         """Every event of ``es`` once, in one env batch (``safety``: SafetyParams or None)."""
-        one_batch = dataclasses.replace(EnvConfig.merged(env_cfg), eval_batch=len(es))
-        return model_trajectories(self.name, es, one_batch, reward_cfg, self.idm, safety=safety, policy=self.policy)
+        return model_trajectories(self.name, es, one_batch(env_cfg, len(es)), reward_cfg, self.idm, safety=safety, policy=self.policy)
 
     @torch.no_grad()
     def command(self, states: torch.Tensor) -> torch.Tensor:
