@@ -1,6 +1,6 @@
 """What every tool shares: the run dir, the one mapping from an error to ``error: <key>: <why>`` and
-exit code 2, the checked and typed config, and the command-line overrides. No torch here: a tool's
-``--help`` and its config errors come at once."""
+exit code 2, the checked and typed config, and the command-line overrides. No torchrl here: a tool's
+``--help`` and its config errors come before the RL stack is imported."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ from omegaconf import OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 from ..params import EcoError, override_key
-from .config import ConfigError, compose, validate
+from .config import compose, validate
 
 EXIT_BAD_INPUT = 2  # a bad config value, data file, checkpoint, or a missing optional tool
 EXIT_INTERRUPTED = 130  # SIGINT / SIGTERM: what was done is saved (each tool says where)
@@ -48,7 +48,6 @@ def _hydra_error_line(e: Exception) -> str:
 def reported(key: str | None = None):
     """Inside it, an error of the library (``params.EcoError``: bad config, data, checkpoint, missing
     tool) or of Hydra's composition ends the tool with ``error: [<key>: ]<why>`` and exit code 2."""
-
     try:
         yield
     except EcoError as e:
@@ -74,10 +73,8 @@ def tool(main):
 
 def checked(cfg):
     """``cfg`` after ``config.validate``; a bad value ends the app with ``error: <key>: <why>`` (exit 2)."""
-    try:
+    with reported():
         validate(cfg)
-    except ConfigError as e:
-        fail(str(e))
     return cfg
 
 
@@ -89,13 +86,11 @@ def typed(cfg):
 
 def run_dir() -> Path:
     """The run dir of a Hydra app (``hydra.run.dir``)."""
-
     return Path(HydraConfig.get().runtime.output_dir)
 
 
 def cli_overrides() -> list[str]:
     """The overrides the user gave on the command line (none outside a Hydra app)."""
-
     return list(HydraConfig.get().overrides.task) if HydraConfig.initialized() else []
 
 

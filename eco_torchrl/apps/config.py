@@ -428,7 +428,6 @@ add_checks("calibrate", one_of("method", *CALIBRATE_METHODS),
 
 def validate(cfg) -> None:
     """Check every registered key that ``cfg`` holds; raise ``ConfigError`` on the first bad one."""
-
     schema = OmegaConf.get_type(cfg)  # the tool's dataclass (a plain dict for a config read back from a file)
     for group, checks in CHECKS.items():
         node = cfg if not group else OmegaConf.select(cfg, group, default=None)
@@ -452,7 +451,6 @@ def validate(cfg) -> None:
 
 def compose(config_name: str = "evaluate", overrides: list[str] | None = None):
     """Compose a config from ``conf/`` outside a Hydra app (module CLIs, tests)."""
-
     GlobalHydra.instance().clear()
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
         return _compose(config_name=config_name, overrides=list(overrides or []))

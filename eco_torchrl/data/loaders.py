@@ -48,7 +48,6 @@ def resolve_data_dir(path: str | os.PathLike | None) -> Path:
 
 def load_mat(path: str | os.PathLike, key: str = PAPER_TEST_KEY) -> tuple[list[np.ndarray], list[str]]:
     """A MATLAB v5 file whose ``key`` is an (N, 1) cell of (T, 4) arrays."""
-
     path = Path(path)
     if not path.is_file():
         raise DataError(f"{path}: file not found")

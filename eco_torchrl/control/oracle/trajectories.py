@@ -77,7 +77,6 @@ def check_matches(d: dict, es, env_cfg, where: str = "") -> None:
 def replay(es, accel: torch.Tensor, env_cfg, reward_cfg=None) -> dict[str, torch.Tensor]:
     """Drive the plan through the batched env (its own update, bounds and speed floor; no safety
     filter: the oracle keeps the gap rule itself, and the check reports where it was relaxed)."""
-
     return env_trajectories(es, replay_policy(accel), env_cfg, reward_cfg)
 
 
