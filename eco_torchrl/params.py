@@ -35,6 +35,9 @@ FALSIFY_METHODS = ("cmaes", "random")  # falsify.method
 SUMO_MODES = ("idm", "policy")  # python -m eco_torchrl.sumo <mode>
 SUMO_STEP_METHODS = ("euler", "ballistic")  # sumo.step_method (and both)
 CALIBRATE_METHODS = ("cmaes", "gradient")  # calibrate.method
+# env.obs: what the actor sees (physics/observation.py defines each); the base state always first
+OBS_BASE = ("v", "gap", "rel")
+OBS_FEATURES = OBS_BASE + ("accel", "lead_accel", "lead_speed_past")
 
 
 def override_key(o: str) -> str:
@@ -243,6 +246,11 @@ class EnvConfig:
     # sees the states of a leader that pulled away (0: every episode starts at the record's state)
     far_start_prob: float = 0.0
     far_start_gap: float = 150.0  # m
+    # what the actor observes (physics/observation.py): the base state v, gap, rel, then any of accel (the
+    # last applied acceleration), lead_accel (the leader's, over the last step), lead_speed_past (the
+    # leader's speeds over the last obs_past steps). Checkpoints carry it; evaluations take it from there.
+    obs: list = field(default_factory=lambda: list(OBS_BASE))
+    obs_past: int = 5  # steps of lead_speed_past
     num_envs: int = 128  # events stepped as one batch in training (chosen on validation: docs/training.md)
     eval_batch: int = 1024  # batch of an evaluation (walks every event exactly once)
 
@@ -255,11 +263,63 @@ class EnvConfig:
         unknown = sorted(set(cfg.keys()) - set(cls.__dataclass_fields__))
         if unknown:
             raise ValueError(f"env.{unknown[0]}: not a setting of the env (choose {', '.join(cls.__dataclass_fields__)})")
-        cast = {"float": float, "int": int, "str": str}
+        cast = {"float": float, "int": int, "str": str, "list": lambda x: [str(n) for n in x]}
         return cls(**{k: cast[f.type](cfg[k]) for k, f in cls.__dataclass_fields__.items() if k in cfg})
 
 
 # ---------------------------------------------------------------- the data, the agent, the logger (config groups)
+# the stress generators' families, by name (data/scenarios.py builds each one and checks this list)
+STRESS_FAMILIES = ("stop_and_go", "hard_brake", "cut_in", "cut_out", "speed_range", "long", "noise", "initial_gap",
+                   "pull_away")
+SUITE_FAMILIES = STRESS_FAMILIES[:-1]  # the stress suite's default: every family but pull_away (12,000 scenarios)
+# Seeds of the stress generators, by use: a scenario generated for training never is one of validation or
+# evaluation (the config checks hold every seed to its range; tests/test_mixture.py checks the scenarios).
+SEED_RANGES = {"evaluation": (0, 1000), "validation": (1000, 2000), "training": (2000, 2**31)}
+MIXTURE_KINDS = ("data", "synthetic", "stress")
+
+
+def seed_in(use: str, seed: int, key: str) -> int:
+    """``seed`` if it lies in ``SEED_RANGES[use]`` (evaluation and validation may share theirs: a
+    validation-seed stress suite is how variants are compared), else ValueError naming ``key``."""
+    allowed = [SEED_RANGES[use]] + ([SEED_RANGES["validation"]] if use == "evaluation" else [])
+    if not any(lo <= int(seed) < hi for lo, hi in allowed):
+        ranges = " or ".join(f"[{lo}, {hi})" for lo, hi in allowed)
+        raise ValueError(f"{key}: a {use} seed must be in {ranges} (training, validation and evaluation scenarios "
+                         f"never share a seed: params.SEED_RANGES), got {seed}")
+    return int(seed)
+
+
+@dataclass
+class MixtureComponent:
+    """One part of a training mixture (``data.mixture``): where its events come from and its share of the
+    training episodes. ``kind``: ``data`` (the configured data's training events), ``synthetic`` (``n``
+    events of the embedded HDM generator) or ``stress`` (``n`` scenarios of each of ``families``, cut to
+    ``max_s``). ``seed``: the generator's, in the training range (>= 2000, ``SEED_RANGES``)."""
+
+    kind: str = "data"
+    weight: float = 1.0  # share of the resets drawn from this component (the weights are normalised)
+    n: int = 200  # synthetic: events; stress: scenarios per family
+    seed: int = 2000  # synthetic, stress
+    families: list = field(default_factory=lambda: list(SUITE_FAMILIES))  # stress only
+    max_s: float = 120.0  # stress: each scenario cut to this duration (s)
+
+    def check(self, where: str) -> None:
+        if self.kind not in MIXTURE_KINDS:
+            raise ValueError(f"{where}.kind: must be one of {', '.join(MIXTURE_KINDS)}, got {self.kind!r}")
+        if not self.weight > 0:
+            raise ValueError(f"{where}.weight: must be > 0, got {self.weight}")
+        if self.kind != "data":
+            if self.n < 1:
+                raise ValueError(f"{where}.n: must be >= 1, got {self.n}")
+            seed_in("training", self.seed, f"{where}.seed")
+        if self.kind == "stress":
+            bad = [f for f in self.families if f not in STRESS_FAMILIES]
+            if bad or not self.families:
+                raise ValueError(f"{where}.families: choose from {', '.join(STRESS_FAMILIES)}, got {list(self.families)}")
+            if not self.max_s > 1:
+                raise ValueError(f"{where}.max_s: must be > 1 s, got {self.max_s}")
+
+
 @dataclass
 class DataConfig:
     source: str = "synthetic"  # synthetic | ngsim | files
@@ -272,6 +332,10 @@ class DataConfig:
     min_length: int = 20  # steps; shorter events are an error
     n_events: int = 600  # synthetic only
     synthetic_seed: int = 0  # synthetic only
+    # the training distribution: empty = the training events alone (uniform); else each reset draws a
+    # component with its weight, then one of its events uniformly (data/mixture.py). Validation and test
+    # stay the configured data's.
+    mixture: List[MixtureComponent] = field(default_factory=list)
 
 
 @dataclass
@@ -328,10 +392,6 @@ class LoggerConfig:
     progress: bool = True
 
 
-# the stress generators' families, by name (data/scenarios.py builds each one and checks this list)
-STRESS_FAMILIES = ("stop_and_go", "hard_brake", "cut_in", "cut_out", "speed_range", "long", "noise", "initial_gap",
-                   "pull_away")
-SUITE_FAMILIES = STRESS_FAMILIES[:-1]  # the stress suite's default: every family but pull_away (12,000 scenarios)
 
 
 @dataclass
@@ -349,6 +409,18 @@ class ValStressConfig:
     max_s: float = 120.0  # s: each scenario cut to this duration (the 10-minute family costs 5x the others)
 
 
+
+
+@dataclass
+class GeneralizationConfig:
+    """The generalization report (stress/generalization.py): the policy beside IDM on ``n_per_family``
+    scenarios of each stress family at ``seed`` (an evaluation seed: never one training or validation
+    scenarios use), on the synthetic set's test split (``synthetic``) and on the data's test events."""
+
+    n_per_family: int = 200  # 8 families x 200 = 1,600 scenarios per model (the stress suite: 1,500 each)
+    seed: int = 0
+    families: list = field(default_factory=lambda: list(SUITE_FAMILIES))
+    synthetic: bool = True
 
 
 # ---------------------------------------------------------------- the tools' own groups

@@ -14,12 +14,15 @@ spec.loader.exec_module(ref)
 
 
 def _diff(a, b, path="", out=None):
-    """Every place where ``a`` (now) and ``b`` (recorded) differ; floats to 1e-12 relative."""
+    """Every place where ``a`` (now) and ``b`` (recorded) differ; floats to 1e-12 relative. A key only
+    ``a`` has is a new output (a feature added since the recording), not a moved number."""
     out = [] if out is None else out
     if isinstance(b, dict) and isinstance(a, dict):
         for k in sorted(set(a) | set(b)):
-            if k not in a or k not in b:
-                out.append(f"{path}.{k}: {'missing now' if k not in a else 'new'}")
+            if k not in a:
+                out.append(f"{path}.{k}: missing now")
+            elif k not in b:
+                continue
             else:
                 _diff(a[k], b[k], f"{path}.{k}", out)
     elif isinstance(b, list) and isinstance(a, list) and len(a) == len(b):
@@ -47,3 +50,4 @@ def test_readme_commands_write_the_recorded_outputs():
 def test_diff_sees_a_changed_number():
     assert _diff({"a": [1.0, {"b": 2.0}]}, {"a": [1.0, {"b": 2.0 + 1e-9}]}) == [".a[1].b: 2.0 now, 2.000000001 recorded"]
     assert _diff({"a": 1}, {"a": 1, "c": 2}) == [".c: missing now"]
+    assert _diff({"a": 1, "c": 2}, {"a": 1}) == []  # a new output

@@ -18,6 +18,7 @@ from eco_torchrl.apps.config import compose  # noqa: E402
 from eco_torchrl.data import from_arrays  # noqa: E402
 from eco_torchrl.env import idm_policy  # noqa: E402
 from eco_torchrl.env.rollout import env_trajectories, idm_trajectories, metrics_of  # noqa: E402
+from eco_torchrl.params import EnvConfig  # noqa: E402
 from eco_torchrl.physics import IDMParams  # noqa: E402
 from eco_torchrl.sumo import cosim  # noqa: E402
 
@@ -80,7 +81,7 @@ def test_policy_command_is_applied(smooth):
     """A constant command a moves the follower's speed by exactly a*dt per step (speedMode 0), and
     the speed floor holds when the command would make it negative."""
     def accel(a):
-        return lambda s: torch.full((s.shape[0],), a, dtype=torch.float64)
+        return lambda s, *_: torch.full((s.shape[0],), a, dtype=torch.float64)
 
     tr = cosim.cosimulate(smooth, CFG.env, P, "ballistic", controller=accel(0.5))
     dv = tr["v"][:, 1:] - tr["v"][:, :-1]
@@ -106,6 +107,33 @@ def test_policy_in_sumo_equals_policy_in_env(smooth):
     d = cosim.trajectory_deviation(tr, env_traj)
     assert d["gap_abs_max"] < 1e-3 and d["speed_abs_max"] < 1e-4
     assert torch.equal(tr["length"], env_traj["length"])
+
+
+def test_a_policy_of_a_richer_observation_sees_the_same_features_in_sumo(smooth):
+    """A policy that reads the last acceleration, the leader's and its past speeds (env.obs): SUMO's
+    co-simulation builds the same observation as the env, so the trajectories agree as for IDM."""
+    import dataclasses
+
+    from tensordict.nn import TensorDictModule
+
+    from eco_torchrl.env.safety import safety_params
+
+    obs = ("v", "gap", "rel", "accel", "lead_accel", "lead_speed_past")
+
+    class Net(torch.nn.Module):
+        def forward(self, o):  # IDM, plus a share of the leader's acceleration and of its speed 2 steps ago
+            base = idm_policy(P).module(o[..., :3]).squeeze(-1)
+            return (base + 0.3 * o[..., 4] - 0.1 * o[..., 3] + 0.01 * (o[..., 6] - o[..., 0])).unsqueeze(-1)
+
+    policy = TensorDictModule(Net(), in_keys=["observation"], out_keys=["action"])
+    policy.obs_spec = (obs, 2)
+    safety = safety_params(CFG.safety)
+    env_cfg = dataclasses.replace(EnvConfig.merged(CFG.env), obs=list(obs), obs_past=2)
+    env_traj = env_trajectories(smooth, policy, env_cfg, CFG.reward, safety=safety)
+    tr = cosim.cosimulate(smooth, CFG.env, P, "ballistic", controller=cosim.policy_controller(policy, safety, CFG.env),
+                          v_floor=0.0)
+    d = cosim.trajectory_deviation(tr, env_traj)
+    assert d["gap_abs_max"] < 1e-3 and d["speed_abs_max"] < 1e-4
 
 
 def test_deviation_of_identical_trajectories_is_zero(smooth):

@@ -59,16 +59,20 @@ from ..params import (
     EcoError,
     EnvConfig,
     FalsifyConfig,
+    GeneralizationConfig,
     IDMParams,
     LoggerConfig,
+    MixtureComponent,
     MPCParams,
     OracleParams,
     ParamError,
     SafetyParams,
     SumoOptions,
     ValStressConfig,
+    seed_in,
 )
 from ..physics.fuel_models import REWARD_FUEL_MODELS, FuelModelError, fuel_model
+from ..physics.observation import check_obs
 from ..physics.reward import RewardParams
 
 CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")
@@ -99,6 +103,8 @@ class _Common(Simulation):
 @dataclass
 class TrainConfig(_Common):
     val_stress: ValStressConfig = field(default_factory=ValStressConfig)
+    generalization: bool = True  # the generalization report after training (metrics.json, table.md)
+    generalization_suite: GeneralizationConfig = field(default_factory=GeneralizationConfig)
     agent: AgentConfig = field(default_factory=AgentConfig)
     logger: LoggerConfig = field(default_factory=LoggerConfig)
     episodes: int = 3000
@@ -118,6 +124,8 @@ class EvalConfig(_Common):
     split: str = "test"  # train | val | test | all (every event of the data, no split made)
     oracle: Optional[str] = None  # an oracle run dir (python -m eco_torchrl.oracle): adds its row
     idm_extra: list = field(default_factory=list)  # more IDM rows 'idm:<name>' (conf/idm/<name>.yaml or a .yaml path)
+    generalization: bool = False  # also the generalization report of the checkpoint (stress families, synthetic set)
+    generalization_suite: GeneralizationConfig = field(default_factory=GeneralizationConfig)
 
 
 @dataclass
@@ -146,6 +154,9 @@ class StressConfig(Simulation):
     n_per_family: int = 1500
     families: list = field(default_factory=lambda: list(SUITE_FAMILIES))
     threads: int = 1
+    # a checkpoint's run also drives IDM (behind the same filter) over the same scenarios into <run dir>/idm and
+    # writes the generalization block (the policy against IDM, per family) to stress.json and table.md
+    generalization: bool = True
     falsify: FalsifyConfig = field(default_factory=FalsifyConfig)
 
 @dataclass
@@ -311,6 +322,43 @@ def _data_split(v, node, group):
 
 
 _SEED = dict(ge=0, le=2**32 - 1, integer=True)
+
+
+def _seed_range(use: str):
+    """A check that the seed lies in ``params.SEED_RANGES[use]``."""
+    def test(v, node, group):
+        try:
+            seed_in(use, int(v), "seed")
+        except ValueError as e:
+            return str(e).partition(": ")[2]
+        return None
+    return test
+
+
+def _mixture(v, node, group):
+    if isinstance(v, str) or not hasattr(v, "__len__"):
+        return f"must be a list of components ({{kind: data|synthetic|stress, weight: ...}}), got {v!r}"
+    for i, c in enumerate(v):
+        try:
+            known = MixtureComponent.__dataclass_fields__
+            bad = [k for k in c.keys() if k not in known]
+            if bad:
+                return f"[{i}].{bad[0]}: not a setting of a component (choose {', '.join(known)})"
+            MixtureComponent(**{k: c[k] for k in c.keys()}).check(f"[{i}]")
+        except ValueError as e:
+            return str(e)
+    return None
+
+
+def _obs(v, node, group):
+    if isinstance(v, str) or not hasattr(v, "__len__"):
+        return f"must be a list of features, got {v!r}"
+    try:
+        check_obs(list(v), int(node.get("obs_past", 0)))
+    except ValueError as e:
+        key, _, why = str(e).removeprefix("env.").partition(": ")
+        raise ConfigError(_full(group, key), why) from None
+    return None
 add_checks("data",
            one_of("source", *SOURCES), one_of("split", *SPLITS), Check("split", _data_split),
            Check("files", lambda v, n, g: None if v is not None and not isinstance(v, str)
@@ -320,13 +368,15 @@ add_checks("data",
            text("dir", optional=True),
            number("train_ratio", gt=0, lt=1), number("val_fraction", gt=0, lt=1),
            number("split_seed", **_SEED), number("min_length", ge=2, integer=True),
-           number("n_events", ge=1, integer=True), number("synthetic_seed", **_SEED))
+           number("n_events", ge=1, integer=True), number("synthetic_seed", **_SEED),
+           Check("mixture", _mixture))
 add_checks("reward",
            *(number(k, ge=0) for k in ("w_ttc", "w_headway", "w_fuel", "w_jerk", "collision_penalty")),
            number("ttc_threshold", gt=0), number("ttc_eps", gt=0), number("headway_mu"),
            number("headway_sigma", gt=0), number("headway_max", gt=0, finite=False),
            number("fuel_scale", gt=0), number("jerk_scale", gt=0),
            number("w_far", ge=0), number("far_gap0", ge=0), number("far_scale", gt=0),
+           number("w_brake", ge=0), number("brake_bound"),
            rule("w_far", lambda v, n: not v or math.isfinite(float(n.get("headway_max"))),
                 "reward.w_far > 0 needs a finite reward.headway_max (the catch-up term measures the gap beyond it): with headway_max=.inf set reward.w_far=0"))
 add_checks("env",
@@ -334,7 +384,8 @@ add_checks("env",
            number("v_min", ge=0), number("fuel_a_max"), number("fuel_a_min", lt="fuel_a_max"),
            one_of("gap_update", *GAP_UPDATES),
            number("num_envs", ge=1, integer=True), number("eval_batch", ge=1, integer=True),
-           number("far_start_prob", ge=0, le=1), number("far_start_gap", ge=0))
+           number("far_start_prob", ge=0, le=1), number("far_start_gap", ge=0),
+           number("obs_past", ge=0, integer=True), Check("obs", _obs))
 add_checks("idm", *(number(k) for k in IDMParams.__dataclass_fields__), Check("", _idm_params))
 def _fuel_model_names(v, node, group):
     if v is None:
@@ -381,7 +432,8 @@ add_checks("agent",
            number("policy_noise", ge=0), number("noise_clip", ge=0), number("alpha_init", gt=0),
            number("lr_alpha", gt=0), number("target_entropy", optional=True))
 add_checks("val_stress",
-           number("n_per_family", ge=0, integer=True), number("seed", **_SEED), number("penalty", ge=0),
+           number("n_per_family", ge=0, integer=True), number("seed", **_SEED), Check("seed", _seed_range("validation")),
+           number("penalty", ge=0),
            number("max_s", gt=0),
            Check("families", lambda v, n, g: _families(v)))
 add_checks("logger",
@@ -405,9 +457,14 @@ add_checks("", rule("env", lambda v, n: not float(v.a_max) > float(v.fuel_a_max)
 # the stress suite
 add_checks("", one_of("policy", *STRESS_POLICIES), one_of("mode", *STRESS_MODES),
            number("n_per_family", ge=1, integer=True),
-           Check("families", lambda v, n, g: _families(v)),
+           Check("families", lambda v, n, g: _families(v)), Check("seed", _seed_range("evaluation")),
+           flag("generalization"),
            rule("checkpoint", lambda v, n: n.get("policy") != "checkpoint" or bool(v),
                 "policy=checkpoint needs checkpoint=<run dir or .pt file>"), schema=StressConfig)
+add_checks("generalization_suite", number("n_per_family", ge=1, integer=True), Check("seed", _seed_range("evaluation")),
+           Check("families", lambda v, n, g: _families(v)), flag("synthetic"))
+add_checks("", flag("generalization"), schema=TrainConfig)
+add_checks("", flag("generalization"), schema=EvalConfig)
 add_checks("falsify", one_of("method", *FALSIFY_METHODS), number("generations", ge=1, integer=True),
            number("popsize", ge=2, integer=True), number("sigma", gt=0), number("worst", ge=1, integer=True),
            Check("families", lambda v, n, g: _families(v)), schema=StressConfig)

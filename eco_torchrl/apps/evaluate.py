@@ -15,7 +15,10 @@ from ..evaluation.results import (
     markdown_table,
     write_outputs,
 )
+from ..params import DataConfig
 from ..rl.policy import load_policy
+from ..stress import generalization as gen
+from ..stress.suite import Policy
 from .calibrate import load_idm
 from .common import checked, fail, reported, run_dir, typed
 
@@ -67,6 +70,23 @@ def compare_models(cfg, splits, es, baselines: list[str], checkpoint=None, subse
     return add_fuel_models(result, trajs, resolve_fuel_models(cfg.fuel_models), cfg.env)
 
 
+def generalization(cfg, checkpoint, data_label: str, es) -> dict:
+    """The generalization block of the policy in ``checkpoint`` (as ``ecofollower``) against IDM
+    (``cfg.idm``), behind ``cfg.safety``: the stress families of ``cfg.generalization_suite``, the
+    embedded synthetic set's test split (unless the data is that set) and ``es`` (named ``data_label``)."""
+    g = cfg.generalization_suite
+    extra = {}
+    if g.synthetic and cfg.data.source != "synthetic":
+        extra["synthetic test"] = build_splits(DataConfig()).test
+    extra[data_label] = es
+    with reported("checkpoint"):
+        policy = Policy.of_checkpoint(checkpoint)
+    with reported("generalization_suite"):
+        sets = gen.scenario_sets(g, cfg.env, extra)
+    return gen.report({"ecofollower": policy}, Policy("idm", idm=cfg.idm), sets, cfg.env, cfg.reward,
+                      safety_params(cfg.safety), g)
+
+
 def run_evaluation(cfg) -> dict:
     cfg = typed(checked(cfg))
     check_fuel_config(cfg)
@@ -78,7 +98,11 @@ def run_evaluation(cfg) -> dict:
                             idm_extra=cfg.idm_extra, oracle=cfg.oracle)
     if cfg.checkpoint:
         result["checkpoint"] = str(cfg.checkpoint)
-    path = write_outputs(run_dir(), result)
+    if cfg.generalization:
+        if not cfg.checkpoint:
+            fail("generalization=true needs checkpoint=<run dir or .pt file> (the policy it reports on)")
+        result["generalization"] = generalization(cfg, cfg.checkpoint, f"{cfg.data.source} {cfg.split}", es)
+    path = write_outputs(run_dir(), result, gen.markdown(result["generalization"]) if "generalization" in result else "")
     print(markdown_table(result))
     print(f"[eco_torchrl] wrote {path} and table.md")
     return result

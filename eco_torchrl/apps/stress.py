@@ -14,7 +14,9 @@ safety groups.  Families: stop_and_go, hard_brake, cut_in, cut_out, speed_range,
 events), noise, initial_gap, and pull_away (not in the default list) (``eco_torchrl/data/scenarios.py``).
 
 Writes to ``hydra.run.dir`` (default ``outputs/stress/<time>/``): ``stress.json`` (= ``metrics.json``),
-``table.md``, ``config.yaml``, ``avoidable_collisions.npz`` (if any).  ``mode=falsify`` writes
+``table.md``, ``config.yaml``, ``avoidable_collisions.npz`` (if any). A checkpoint's run also drives IDM
+over the same scenarios (``idm/``) and adds the generalization block (the policy against IDM, per family;
+``generalization=false``: not).  ``mode=falsify`` writes
 ``stress.json`` with the search's findings, ``summary.md``, and the worst cases as event files
 ``worst_cases/<family>.npz`` and ``worst_cases.npz``, which ``python evaluate.py data=files
 'data.files=[<file>]'`` reads.  A bad key or value prints ``error: <key>: <why>`` and exits 2.
@@ -28,8 +30,9 @@ import torch
 from omegaconf import OmegaConf
 
 from ..env.safety import safety_params
+from ..stress import generalization as gen
 from ..stress.falsify import run_falsify, summary_table
-from ..stress.suite import Policy, markdown_table, run_suite
+from ..stress.suite import Policy, markdown_table, run_suite, write_result
 from .common import EXIT_INTERRUPTED, compose_tool, fail, reported, tool, typed
 
 
@@ -70,6 +73,14 @@ def main(argv=None) -> int:
             print(f"[stress] {len(cfg.families)} families x {cfg.n_per_family} scenarios; {what}; out {out}")
             result = run_suite(cfg, policy, safety, out)
             print(markdown_table(result))
+            if cfg.generalization and cfg.policy == "checkpoint":
+                print(f"[stress] generalization: IDM over the same scenarios into {out / 'idm'}")
+                baseline = run_suite(cfg, Policy("idm", idm=cfg.idm), safety, out / "idm")
+                result["generalization"] = gen.from_suites(result, baseline)
+                write_result(out, result)
+                md = gen.markdown(result["generalization"])
+                (out / "table.md").write_text(markdown_table(result) + "\n" + md)
+                print(md)
         else:
             print(f"[stress] falsify ({cfg.falsify.method}) {list(cfg.falsify.families)}; {what}; out {out}")
             result = run_falsify(cfg, policy, safety, out)

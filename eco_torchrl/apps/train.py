@@ -22,9 +22,10 @@ from ..data import build_splits
 from ..evaluation.results import markdown_table, write_outputs
 from ..rl.checkpoint import load_checkpoint
 from ..rl.trainer import Trainer
+from ..stress import generalization as gen
 from .common import checked, cli_overrides, fail, override_key, reported, run_dir, typed
 from .config import TrainConfig
-from .evaluate import check_fuel_config, compare_models
+from .evaluate import check_fuel_config, compare_models, generalization
 
 STOP_SIGNALS = tuple(s for s in (signal.SIGINT, signal.SIGTERM, getattr(signal, "SIGUSR2", None)) if s is not None)
 
@@ -149,7 +150,8 @@ def run_training(cfg) -> dict:
             previous(stop.signum, None)  # e.g. submitit's SIGUSR2 handler: requeue the job
         raise SystemExit(128 + stop.signum)
     best = out / "best.pt"
-    result = compare_models(tc, splits, splits.test, ["human", "idm"], best if best.is_file() else out / "last.pt")
+    policy = best if best.is_file() else out / "last.pt"
+    result = compare_models(tc, splits, splits.test, ["human", "idm"], policy)
     result["training"] = {
         "algo": tc.agent.algo, "seed": tc.seed, "episodes": P.episodes, "frames": P.frames, "updates": P.updates,
         "train_collisions": P.collisions, "best_episode": P.best_episode, "selected_by": "validation",
@@ -159,7 +161,11 @@ def run_training(cfg) -> dict:
         "n_train_events": len(splits.train), "n_val_events": len(splits.val),
         "validation": P.val_log,
     }
-    write_outputs(out, result)
+    if trainer.mixture is not None:
+        result["training"]["mixture"] = trainer.mixture.describe()
+    if tc.generalization:
+        result["generalization"] = generalization(tc, policy, f"{tc.data.source} test", splits.test)
+    write_outputs(out, result, gen.markdown(result["generalization"]) if "generalization" in result else "")
     # wall times go beside metrics.json, which stays identical for the same config and seed
     (out / "timing.json").write_text(json.dumps({k: round(v, 2) for k, v in trainer.timing.items()}, indent=1))
     if logger is not None:

@@ -11,6 +11,7 @@ from ..data import DataError, EventSet
 from ..params import EnvConfig
 from ..physics import realised_accel, step_kinematics, time_headway, ttc
 from ..physics.fuel_models import fuel_rate
+from ..physics.observation import check_obs, lead_history, obs_width, observation
 from ..physics.reward import RewardParams, reward
 
 INDICATORS = ("fuel", "jerk", "ttc", "headway")
@@ -32,16 +33,17 @@ def transition(v, gap, rel, a, a_prev, v_lead_next, dt, v_min, gap_update, fuel_
     ttc_n = ttc(gap_n, rel_n)
     h_n = time_headway(gap_n, v_n)
     collision = gap_n < 0
-    r = reward(ttc_n, h_n, jerk, fuel, collision, p, gap=gap_n, v=v_n)
+    r = reward(ttc_n, h_n, jerk, fuel, collision, p, gap=gap_n, v=v_n, accel=a_real)
     return v_n, gap_n, rel_n, a_real, fuel, jerk, ttc_n, h_n, collision, r
 
 
 class CarFollowingEnv(EnvBase):
     """The follower of B car-following events; the lead replays its recorded speed.
 
-    Observation ``observation`` = (follower speed, gap, relative speed), float32 [B, 3]: the columns
-    ``OBS_KEYS``, ``OBS_DIM`` wide (``env.obs_dim`` reads it from the spec, ``ACTION_DIM`` the action's)
-    (``state`` holds the same, never normalised: what a safety filter reads); also ``event``
+    Observation ``observation``: the features of ``env.obs`` (``physics/observation.py``), by default
+    (follower speed, gap, relative speed), float32 [B, 3]: the columns ``OBS_KEYS``, ``OBS_DIM`` wide
+    (``env.obs_dim`` reads the width from the spec, ``ACTION_DIM`` the action's); ``state`` holds
+    (v, gap, rel), never normalised: what a safety filter reads; also ``event``
     and ``t`` (which event and step each slot is at) and the per-step indicators ``fuel`` (of
     ``reward.fuel_model``, in its native unit: VT-Micro mL/s, PHEMlight5 g/s; at (v_t, a_t)),
     ``jerk`` (m/s^3, of the realised accelerations), ``ttc``, ``headway``
@@ -65,7 +67,8 @@ class CarFollowingEnv(EnvBase):
     default (``eco_torchrl/params.py``, the one home of those numbers); ``batch_size`` None takes
     its ``num_envs``.
 
-    ``mode="train"``: each reset slot draws a random event (seeded, see ``set_seed``; ``rng_state``
+    ``mode="train"``: each reset slot draws a random event (uniformly, or with ``weights`` [N], each
+    event's chance: a training mixture, ``data/mixture.py``; seeded, see ``set_seed``; ``rng_state``
     and ``set_rng_state`` save and restore the draw, e.g. in a checkpoint).
     ``mode="eval"``: slots walk every event exactly once in order; slots left
     without an event idle (``active`` False) until ``all_done``; with
@@ -78,7 +81,7 @@ class CarFollowingEnv(EnvBase):
 
     def __init__(self, events: EventSet, reward_cfg=None, env_cfg=None, batch_size: int | None = None,
                  mode: str = "train", seed: int = 0, record: bool = False, device="cpu", dtype=torch.float32,
-                 shielded: bool = False):
+                 shielded: bool = False, weights: torch.Tensor | None = None):
         e = EnvConfig.merged(env_cfg)
         batch_size = e.num_envs if batch_size is None else batch_size
         super().__init__(device=device, batch_size=torch.Size([batch_size]), allow_done_after_reset=False)
@@ -114,6 +117,10 @@ class CarFollowingEnv(EnvBase):
         self.length = events.length.to(device)
         self.init_state = torch.stack([td[k][:, 0] for k in self.OBS_KEYS], -1).to(device, dtype)
         self.init_accel = events.human_accel(self.dt)[:, 0].to(device, dtype)
+        self.obs_names = check_obs(e.obs, e.obs_past)
+        self.obs_past = int(e.obs_past)
+        self._obs_width = obs_width(self.obs_names, self.obs_past)
+        self._lead_h = torch.arange(lead_history(self.obs_names, self.obs_past) + 1, device=device)  # j of v_lead[t-j]
         B = batch_size
         z = lambda dt_=dtype: torch.zeros(B, device=device, dtype=dt_)  # noqa: E731
         self._ev, self._t, self._len = z(torch.long), z(torch.long), z(torch.long)
@@ -121,6 +128,12 @@ class CarFollowingEnv(EnvBase):
         self.active = torch.ones(B, dtype=torch.bool, device=device)
         self._next_event = 0
         self._rng = torch.Generator(device="cpu")
+        self._weights = None
+        if weights is not None:
+            w = torch.as_tensor(weights, dtype=torch.float64).reshape(-1)
+            if w.numel() != self.N or not bool((w >= 0).all()) or not float(w.sum()) > 0:
+                raise DataError(f"weights: one non-negative weight per event ({self.N}), not all 0; got {w.numel()}")
+            self._weights = w / w.sum()
         self._make_specs(B)
         self.set_seed(seed)
         if record:
@@ -130,7 +143,7 @@ class CarFollowingEnv(EnvBase):
     def _make_specs(self, B: int) -> None:
         f = dict(device=self.device, dtype=self._dtype)
         self.observation_spec = Composite(
-            observation=Unbounded((B, self.OBS_DIM), **f),
+            observation=Unbounded((B, self._obs_width), **f),
             state=Unbounded((B, self.OBS_DIM), **f),
             event=Unbounded((B,), device=self.device, dtype=torch.long),
             t=Unbounded((B,), device=self.device, dtype=torch.long),
@@ -205,7 +218,10 @@ class CarFollowingEnv(EnvBase):
         k = idx.numel()
         if k:
             if self.mode == "train":
-                ev = torch.randint(0, self.N, (k,), generator=self._rng).to(self.device)
+                if self._weights is None:
+                    ev = torch.randint(0, self.N, (k,), generator=self._rng).to(self.device)
+                else:  # a mixture: each event with its weight
+                    ev = torch.multinomial(self._weights, k, replacement=True, generator=self._rng).to(self.device)
                 act = torch.ones(k, dtype=torch.bool, device=self.device)
             else:
                 if mask is None:  # a full reset starts a new pass over the events
@@ -233,11 +249,11 @@ class CarFollowingEnv(EnvBase):
                 self.recorded["length"][e] = 1
         zeros1 = torch.zeros(B, 1, device=self.device, dtype=self._dtype)
         false1 = torch.zeros(B, 1, device=self.device, dtype=torch.bool)
-        obs = torch.stack([self._v, self._gap, self._rel], -1)
+        state = torch.stack([self._v, self._gap, self._rel], -1)
         return TensorDict(
             {
-                "observation": obs,
-                "state": obs.clone(),
+                "observation": self._observe(state, self._a_prev, self._ev, self._t),
+                "state": state,
                 "event": self._ev.clone(),
                 "t": self._t.clone(),
                 "accel": zeros1.clone(), "fuel": zeros1, "jerk": zeros1.clone(),
@@ -260,6 +276,14 @@ class CarFollowingEnv(EnvBase):
         gap = torch.where(far, s[:, 1] + self.cfg.far_start_gap * u[:, 2], s[:, 1])
         rel = s[:, 2] + (s[:, 0] - v)  # the same leader
         return torch.stack([v, gap, rel], -1), torch.where(far, torch.zeros_like(a0), a0)
+
+    def _observe(self, state: torch.Tensor, a_prev: torch.Tensor, ev: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        """``env.obs`` at each slot's step ``t`` (the base state alone: a copy of ``state``)."""
+        if self.obs_names == self.OBS_KEYS:
+            return state.clone()
+        flat = ev[:, None] * self.T + (t[:, None] - self._lead_h).clamp_min(0)
+        lead = self._v_lead_flat[flat]  # [B, H + 1]: v_lead[t - j]
+        return observation(self.obs_names, self.obs_past, state[:, 0], state[:, 1], state[:, 2], a_prev, lead, self.dt)
 
     # ------------------------------------------------------------------ step
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -291,11 +315,11 @@ class CarFollowingEnv(EnvBase):
         if self.mode == "eval":
             self.active = self.active & ~(truncated | collision)
         self._v, self._gap, self._rel, self._a_prev, self._t = v_n, gap_n, rel_n, a_real, t1
-        obs = torch.stack([v_n, gap_n, rel_n], -1)
+        state = torch.stack([v_n, gap_n, rel_n], -1)
         return TensorDict(
             {
-                "observation": obs,
-                "state": obs.clone(),
+                "observation": self._observe(state, a_real, ev, t1),
+                "state": state,
                 "event": ev.clone(),
                 "t": t1,
                 "accel": a_real.unsqueeze(-1),

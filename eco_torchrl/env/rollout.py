@@ -113,9 +113,19 @@ def model_trajectories(name: str, es: EventSet, env_cfg, reward_cfg=None, idm: I
     raise ValueError(f"unknown baseline '{name}' (human or idm; a trained model needs policy=)")
 
 
+def observed_by(policy, env_cfg) -> EnvConfig:
+    """``env_cfg`` with the observation ``policy`` was trained on (its ``obs_spec``: ``env.obs`` and
+    ``env.obs_past``, carried by every checkpoint); unchanged for a module without one (IDM, a replay)."""
+    e = EnvConfig.merged(env_cfg)
+    spec = getattr(policy, "obs_spec", None)
+    if spec is None:
+        return e
+    return dataclasses.replace(e, obs=list(spec[0]), obs_past=int(spec[1]))
+
+
 @torch.no_grad()
 def evaluate_policy(policy, es: EventSet, env_cfg, reward_cfg=None, safety=None) -> dict:
     """A policy (raw observation -> action) run deterministically over every event of ``es``,
-    behind the safety filter when ``safety`` is given."""
+    behind the safety filter when ``safety`` is given, in an env that observes what it was trained on."""
     with set_exploration_type(ExplorationType.DETERMINISTIC):
-        return env_trajectories(es, policy, env_cfg, reward_cfg, safety=safety)
+        return env_trajectories(es, policy, observed_by(policy, env_cfg), reward_cfg, safety=safety)

@@ -123,9 +123,10 @@ def markdown_table(result: dict) -> str:
     return "\n".join(lines) + "\n" + markdown_fuel_tables(result)
 
 
-def write_outputs(run_dir: str | Path, result: dict) -> Path:
+def write_outputs(run_dir: str | Path, result: dict, extra_md: str = "") -> Path:
+    """metrics.json and table.md (the rows, then ``extra_md``: e.g. the generalization table) in ``run_dir``."""
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "metrics.json").write_text(json.dumps(result, indent=2, allow_nan=True))
-    (run_dir / "table.md").write_text(markdown_table(result))
+    (run_dir / "table.md").write_text(markdown_table(result) + (f"\n{extra_md}" if extra_md else ""))
     return run_dir / "metrics.json"

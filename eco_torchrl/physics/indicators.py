@@ -80,3 +80,11 @@ def f_far(gap: torch.Tensor, v: torch.Tensor, h_max: float, gap0: float = 10.0, 
         return torch.zeros_like(gap)
     excess = (gap - gap0 - h_max * v.clamp_min(0.0)).clamp_min(0.0)
     return -torch.log1p(excess / scale)
+
+
+def f_brake(accel: torch.Tensor, bound: float = -2.0) -> torch.Tensor:
+    """The comfort term on hard braking: -([bound - a]_+)^2, ``a`` the realised acceleration (m/s^2),
+    ``bound`` the comfort bound (``env.a_min``, the policy's own lowest command): 0 for any braking the
+    policy commands itself, and growing with the square of the braking the safety filter adds below it
+    (-36 for a full -8 m/s^2 stop behind a -2 bound), so a policy pays for needing the filter."""
+    return -((bound - accel).clamp_min(0.0) ** 2)

@@ -153,6 +153,8 @@ def trajectory_metrics(
         "headway_mean": float(h.mean()),
         "jerk_median": _median(jerk_abs),
         "jerk_mean": float(jerk_abs.mean()),
+        "jerk_p95": float(torch.quantile(jerk_abs, 0.95)) if jerk_abs.numel() else float("nan"),
+        "accel_min": float(accel[step_m].min()) if bool(step_m.any()) else float("nan"),  # the hardest braking
         "fuel_median": _median(fuel),
         "fuel_mean": float(fuel.mean()),
         "fuel_total_l": float(fuel_total_ml / 1000.0),

@@ -1,5 +1,6 @@
 """The EcoFollower reward, a pure tensor function: w_ttc*F_ttc + w_headway*F_headway + w_fuel*F_fuel + w_jerk*F_jerk
-[+ w_far*F_far, the catch-up term, off unless w_far > 0] - penalty*collision.
+[+ w_far*F_far, the catch-up term] [+ w_brake*F_brake, the comfort term on braking below the comfort
+bound, off unless w_brake > 0] - penalty*collision.
 
 ``RewardParams`` is also the typed schema of the ``reward`` config group; it lives here, beside the
 fuel-model registry its ``fuel_model`` names, so the schema (config.py) needs no env (torchrl)."""
@@ -12,7 +13,7 @@ from dataclasses import dataclass
 import torch
 
 from .fuel_models import reward_scale_factor
-from .indicators import f_far, f_fuel, f_headway, f_jerk, f_ttc
+from .indicators import f_brake, f_far, f_fuel, f_headway, f_jerk, f_ttc
 
 
 @dataclass
@@ -41,6 +42,10 @@ class RewardParams:
     w_far: float = 2.0
     far_gap0: float = 10.0  # m: standstill allowance (a car queued behind a stopped leader pays nothing)
     far_scale: float = 50.0  # m
+    # the comfort term (indicators.f_brake): w_brake x -([brake_bound - a]_+)^2 on the realised acceleration, i.e.
+    # on the emergency braking the safety filter adds below the comfort bound (0: off)
+    w_brake: float = 0.0
+    brake_bound: float = -2.0  # m/s^2: the comfort bound, env.a_min's default
     # the fuel model of F_fuel (physics/fuel_models.py: vt_micro | phemlight5); its rate is divided
     # by fuel_scale x the model's human-mean ratio to VT-Micro, so F_fuel keeps VT-Micro's mean
     fuel_model: str = "vt_micro"
@@ -57,6 +62,8 @@ class RewardParams:
         if p.w_far and not math.isfinite(p.headway_max):
             raise ValueError("reward.w_far > 0 needs a finite reward.headway_max (the catch-up term measures the gap "
                              "beyond it): with headway_max=.inf set reward.w_far=0")
+        if p.w_brake < 0:
+            raise ValueError(f"reward.w_brake must be >= 0 (a cost on hard braking), got {p.w_brake}")
         if p.far_scale <= 0 or p.far_gap0 < 0:
             raise ValueError(f"reward.far_scale must be > 0 and reward.far_gap0 >= 0, got {p.far_scale}, {p.far_gap0}")
         if p.headway_sigma <= 0 or p.fuel_scale <= 0 or p.jerk_scale <= 0 or p.ttc_threshold <= 0:
@@ -70,8 +77,10 @@ class RewardParams:
         return self.fuel_scale * reward_scale_factor(self.fuel_model)
 
 
-def reward_terms(ttc_s, headway_s, jerk_ms3, fuel_ml_s, p: RewardParams, gap=None, v=None) -> dict[str, torch.Tensor]:
-    """The reward's terms; ``F_far`` (the catch-up term) needs the new state's ``gap`` and ``v``."""
+def reward_terms(ttc_s, headway_s, jerk_ms3, fuel_ml_s, p: RewardParams, gap=None, v=None,
+                 accel=None) -> dict[str, torch.Tensor]:
+    """The reward's terms; ``F_far`` (the catch-up term) needs the new state's ``gap`` and ``v``,
+    ``F_brake`` (the comfort term) the realised acceleration ``accel``."""
     t = {
         "F_ttc": f_ttc(ttc_s, p.ttc_threshold, p.ttc_eps),
         "F_headway": f_headway(headway_s, p.headway_mu, p.headway_sigma, p.headway_max),
@@ -82,13 +91,21 @@ def reward_terms(ttc_s, headway_s, jerk_ms3, fuel_ml_s, p: RewardParams, gap=Non
         if gap is None or v is None:
             raise ValueError("reward.w_far > 0: the reward needs the state's gap and speed")
         t["F_far"] = f_far(gap, v, p.headway_max, p.far_gap0, p.far_scale)
+    if p.w_brake:
+        if accel is None:
+            raise ValueError("reward.w_brake > 0: the reward needs the realised acceleration")
+        t["F_brake"] = f_brake(accel, p.brake_bound)
     return t
 
 
-def reward(ttc_s, headway_s, jerk_ms3, fuel_ml_s, collision, p: RewardParams, gap=None, v=None) -> torch.Tensor:
-    """The step reward of the new state (``gap``, ``v``: needed only by the catch-up term, w_far > 0)."""
-    t = reward_terms(ttc_s, headway_s, jerk_ms3, fuel_ml_s, p, gap, v)
+def reward(ttc_s, headway_s, jerk_ms3, fuel_ml_s, collision, p: RewardParams, gap=None, v=None,
+           accel=None) -> torch.Tensor:
+    """The step reward of the new state (``gap``, ``v``: needed only by the catch-up term, w_far > 0;
+    ``accel``, the realised acceleration, only by the comfort term, w_brake > 0)."""
+    t = reward_terms(ttc_s, headway_s, jerk_ms3, fuel_ml_s, p, gap, v, accel)
     r = p.w_ttc * t["F_ttc"] + p.w_headway * t["F_headway"] + p.w_fuel * t["F_fuel"] + p.w_jerk * t["F_jerk"]
     if p.w_far:
         r = r + p.w_far * t["F_far"]
+    if p.w_brake:
+        r = r + p.w_brake * t["F_brake"]
     return r - p.collision_penalty * collision.to(r.dtype)

@@ -48,7 +48,8 @@ from torchrl.objectives import DDPGLoss, SACLoss, TD3Loss, ValueEstimators
 from ..data import EventSet
 from ..env import CarFollowingEnv
 from ..env.safety import shield
-from ..params import ALGOS, LR_SCHEDULES, NOISES
+from ..params import ALGOS, LR_SCHEDULES, NOISES, OBS_BASE, EnvConfig
+from ..physics.observation import check_obs, trajectory_observation
 
 REPLAY_KEYS = (
     "observation", "action", ("next", "observation"), ("next", "reward"),
@@ -59,10 +60,21 @@ CRITIC_LOSSES = {"ddpg": ("loss_value",), "td3": ("loss_qvalue",), "sac": ("loss
 
 
 # ---------------------------------------------------------------- env and observation normalisation
-def obs_stats(es: EventSet) -> tuple[torch.Tensor, torch.Tensor]:
-    """Mean and std of the observation (v, gap, rel) over every recorded step of ``es`` (the training events)."""
-    td, mask = es.td, es.valid_mask()
-    x = torch.stack([td["v"][mask], td["gap"][mask], td["rel"][mask]], -1).float()
+def record_observation(es: EventSet, env_cfg=None) -> torch.Tensor:
+    """The observation of ``env.obs`` at every recorded step of ``es`` [N, T, width]: the human drivers'
+    own states, accelerations and leaders (the env's convention: the first step's previous acceleration
+    is the record's first)."""
+    e = EnvConfig.merged(env_cfg)
+    td = es.td
+    acc = es.human_accel(e.dt)
+    return trajectory_observation(check_obs(e.obs, e.obs_past), e.obs_past, td["v"], td["gap"], td["rel"], acc,
+                                  acc[:, 0], td["v_lead"], e.dt)
+
+
+def obs_stats(es: EventSet, env_cfg=None) -> tuple[torch.Tensor, torch.Tensor]:
+    """Mean and std of each observation column (``env.obs``, by default v, gap, rel) over every recorded
+    step of ``es`` (the training events)."""
+    x = record_observation(es, env_cfg)[es.valid_mask()].float()
     return x.mean(0), x.std(0).clamp_min(1e-3)
 
 
@@ -102,9 +114,10 @@ def obs_transforms(gap_max: float = math.inf, loc=None, scale=None) -> list[Tran
             + ([obs_norm(loc, scale)] if loc is not None else []))
 
 
-def make_train_env(es: EventSet, cfg, loc, scale, seed: int, shielded: bool) -> TransformedEnv:
+def make_train_env(es: EventSet, cfg, loc, scale, seed: int, shielded: bool, weights=None) -> TransformedEnv:
+    """The training env: ``weights`` [N] the chance of each event at a reset (a mixture; None: uniform)."""
     base = CarFollowingEnv(es, cfg.reward, cfg.env, batch_size=cfg.env.num_envs, mode="train", seed=seed,
-                           shielded=shielded)
+                           shielded=shielded, weights=weights)
     norm = (loc, scale) if cfg.agent.obs_norm else (None, None)
     transforms = [InitTracker(), StepCounter(), RewardSum(), *obs_transforms(float(cfg.agent.obs_gap_max), *norm)]
     return TransformedEnv(base, Compose(*transforms))
@@ -450,8 +463,11 @@ def make_collect_policy(agent: Agent, action_spec, safety, env_cfg):
     return shield(warm, safety, env_cfg), warm
 
 
-def make_policy(actor, loc=None, scale=None, gap_max: float = math.inf) -> TensorDictModuleBase:
+def make_policy(actor, loc=None, scale=None, gap_max: float = math.inf, obs=(OBS_BASE, 0)) -> TensorDictModuleBase:
     """The exported policy: raw observation -> action (the training env's observation pipeline, the gap
-    range and the normalisation, then the actor)."""
-    pre = obs_transforms(gap_max, loc, scale)
-    return TensorDictSequential(*pre, actor) if pre else actor
+    range and the normalisation, then the actor). ``obs`` = (``env.obs``, ``env.obs_past``), what the raw
+    observation holds: kept as ``policy.obs_spec``, so that every evaluation builds its env with it
+    (``env.rollout.observed_by``)."""
+    policy = TensorDictSequential(*obs_transforms(gap_max, loc, scale), actor)
+    policy.obs_spec = (check_obs(*obs), int(obs[1]))
+    return policy

@@ -10,8 +10,8 @@ from pathlib import Path
 import torch
 from tensordict import TensorDict
 
-from ..env import CarFollowingEnv
 from ..params import AgentConfig, EnvConfig
+from ..physics.observation import check_obs, obs_width
 from .builders import action_spec_of, make_actor, make_policy
 from .checkpoint import TrainingError, load_checkpoint
 
@@ -45,12 +45,14 @@ def load_policy(path: str | Path) -> tuple[torch.nn.Module, TrainedWith]:
         # checkpoints from before the algorithm choice are DDPG's; from before the gap range: no range
         agent = _typed(AgentConfig, saved.get("agent"), algo="ddpg", obs_gap_max=math.inf)
         env = EnvConfig.merged(saved.get("env") or {})
-        actor = make_actor(agent, CarFollowingEnv.OBS_DIM, action_spec_of(env))
+        obs = (check_obs(env.obs, env.obs_past), int(env.obs_past))  # checkpoints from before env.obs: (v, gap, rel)
+        width = obs_width(*obs)
+        actor = make_actor(agent, width, action_spec_of(env))
         with torch.no_grad():
-            actor(TensorDict({"observation": torch.zeros(1, CarFollowingEnv.OBS_DIM)}, [1]))
+            actor(TensorDict({"observation": torch.zeros(1, width)}, [1]))
         actor.load_state_dict(s["actor"])
     except Exception as e:  # a missing key, networks of another shape
         msg = str(e).strip().splitlines()[0] if str(e).strip() else ""
         raise TrainingError(f"{path}: not a policy checkpoint of eco_torchrl ({type(e).__name__}: {msg})") from None
     norm = (s["obs_loc"], s["obs_scale"]) if agent.obs_norm else (None, None)
-    return make_policy(actor, *norm, gap_max=float(agent.obs_gap_max)), TrainedWith(agent, env, path)
+    return make_policy(actor, *norm, gap_max=float(agent.obs_gap_max), obs=obs), TrainedWith(agent, env, path)

@@ -19,6 +19,7 @@ from tensordict import TensorDict
 from tqdm import tqdm
 
 from ..data import Splits
+from ..data.mixture import build_mixture
 from ..env.safety import safety_params
 from .builders import (
     REPLAY_KEYS,
@@ -118,11 +119,21 @@ class Trainer:
                        "checkpoint": 0.0}
         t0 = time.perf_counter()
         self.safety = safety_params(cfg.safety)
-        self.loc, self.scale = obs_stats(splits.train)
-        self.env = make_train_env(splits.train, cfg, self.loc, self.scale, seed=cfg.seed, shielded=self.safety is not None)
+        # the normalisation is the data's training events' (a mixture changes what is seen, not the units)
+        self.loc, self.scale = obs_stats(splits.train, cfg.env)
+        train, weights, self.mixture = splits.train, None, None
+        if cfg.data.mixture:
+            self.mixture = build_mixture(cfg.data.mixture, splits.train, float(cfg.env.dt), float(cfg.env.a_emergency))
+            train, weights = self.mixture.events, self.mixture.weights
+            print(f"[eco_torchrl] training mixture: {self.mixture.describe()}")
+        self.env = make_train_env(train, cfg, self.loc, self.scale, seed=cfg.seed, shielded=self.safety is not None,
+                                  weights=weights)
         self.base_env = self.env.base_env
         self.action_spec = action_spec_of(cfg.env)
-        self.frame_budget = int(cfg.episodes * (float(splits.train.length.float().mean()) - 1))
+        # the expected episode length under the training distribution (uniform, or the mixture's weights)
+        mean_steps = (float(train.length.float().mean()) - 1 if weights is None
+                      else float((weights * (train.length.double() - 1)).sum()))
+        self.frame_budget = int(cfg.episodes * mean_steps)
         self.agent = make_agent(cfg, self.env, self.action_spec, self.frame_budget)
         self.policy, self._warmup = make_collect_policy(self.agent, self.action_spec, self.safety, cfg.env)
         self.buffer = make_buffer(a)

@@ -19,6 +19,7 @@ from ..env.rollout import (
 )
 from ..physics.avoidability import classify_collisions
 from ..physics.metrics import compare_to_reference, step_masks
+from ..physics.observation import trajectory_observation
 from .builders import make_policy, observe
 
 
@@ -40,7 +41,7 @@ VAL_KEYS = ("score", "reward_per_step", "fuel_mean", "fuel_per_km_ml", "fuel_sav
             "distance_gap_vs_leader_pct", "q_bias", "q_return")
 STRESS_VAL_KEYS = ("stress_stalled", "stress_avoidable_collisions", "stress_collisions", "stress_stall_frac",
                    "stress_fuel_per_km_ml", "stress_emergency_brake_frac", "stress_distance_gap_vs_leader_pct",
-                   "stress_stalled_by_family")
+                   "stress_stalled_by_family", "stress_by_family")
 
 
 class StressValidation:
@@ -63,6 +64,8 @@ class StressValidation:
         self.es = from_arrays(arrays, [f"val_stress:{f}[{i}]" for i, f in enumerate(self.family)],
                               f"val_stress(seed={int(vcfg.seed)})")
         self.env_cfg = one_batch(env_cfg, len(self.es))
+        fam = list(self.family)
+        self.index = {f: torch.tensor([i for i, x in enumerate(fam) if x == f]) for f in names}
 
     def __call__(self, policy) -> dict:
         traj = evaluate_policy(policy, self.es, self.env_cfg, self.reward_cfg, safety=self.safety)
@@ -81,7 +84,20 @@ class StressValidation:
                 "stress_collisions": int(cls["collided"].sum()), "stress_stall_frac": m["stall_frac"],
                 "stress_fuel_per_km_ml": m["fuel_per_km_ml"], "stress_emergency_brake_frac": eb,
                 "stress_distance_gap_vs_leader_pct": m["distance_gap_vs_leader_pct"],
-                "stress_stalled_by_family": by_fam}
+                "stress_stalled_by_family": by_fam, "stress_by_family": self.by_family(traj, cls, step_m)}
+
+    def by_family(self, traj: dict, cls: dict, step_m: torch.Tensor) -> dict:
+        """Each family's validation row: fuel per km, the emergency-brake share, avoidable collisions."""
+        out = {}
+        for f, idx in self.index.items():
+            sub = {k: v[idx] for k, v in traj.items()}
+            m = metrics_of(sub, self.env_cfg)
+            steps = step_m[idx]
+            out[f] = {"fuel_per_km_ml": m["fuel_per_km_ml"], "stalled": m["stalled_events"],
+                      "avoidable_collisions": int(cls["avoidable"][idx].sum()),
+                      "emergency_brake_frac": (float(sub["emergency_brake"][steps].double().mean())
+                                               if "emergency_brake" in sub else None)}
+        return out
 
 
 class Validator:
@@ -121,7 +137,8 @@ class Validator:
         return main
 
     def evaluate(self) -> dict:
-        policy = make_policy(self.agent.actor, self.loc, self.scale, self.gap_max)
+        e = self.cfg.env
+        policy = make_policy(self.agent.actor, self.loc, self.scale, self.gap_max, obs=(e.obs, e.obs_past))
         traj = evaluate_policy(policy, self.es, self.cfg.env, self.cfg.reward, safety=self.safety)
         m = compare_to_reference({"human": self.human, "policy": metrics_of(traj, self.cfg.env)})["policy"]
         m["reward_per_step"] = reward_per_step(traj)
@@ -139,7 +156,10 @@ class Validator:
         v, gap, rel, r, L = (traj[k] for k in ("v", "gap", "rel", "reward", "length"))
         a = traj["accel_cmd"] if "accel_cmd" in traj else traj["accel"]
         N, T = v.shape
-        obs = observe(torch.stack([v, gap, rel], -1).float(), self.gap_max)  # what the critic was trained on
+        e, es = self.cfg.env, self.es
+        raw = trajectory_observation(e.obs, e.obs_past, v, gap, rel, traj["accel"], es.human_accel(e.dt)[:, 0],
+                                     es.td["v_lead"], e.dt)
+        obs = observe(raw.float(), self.gap_max)  # what the critic was trained on
         if self.loc is not None:
             obs = (obs - self.loc) / self.scale
         q = self.q_values(obs.reshape(-1, obs.shape[-1]), a.reshape(-1, 1).float()).reshape(N, T)

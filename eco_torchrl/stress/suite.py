@@ -20,9 +20,11 @@ from ..data.loaders import save_events
 from ..data.scenarios import FAMILIES, build_events, sample
 from ..env import idm_policy
 from ..env.rollout import metrics_of, model_trajectories, one_batch
+from ..params import OBS_BASE, EnvConfig
 from ..physics import IDMParams, ttc
 from ..physics.avoidability import classify_collisions
 from ..physics.metrics import step_masks
+from ..physics.observation import lead_history, observation
 from ..rl.policy import load_policy
 
 DEFINITIONS = {
@@ -38,6 +40,9 @@ DEFINITIONS = {
     "shield_active_frac": "share of steps on which the safety filter lowered the command (null: no safety layer)",
     "emergency_brake_frac": "share of steps braked below env.a_min by the filter (null: no safety layer)",
     "fuel_per_km_ml": "VT-Micro fuel over the follower's distance, all steps of the family (mL/km)",
+    "jerk_median": "median |a_t - a_{t-1}| / dt over every step, of the realised accelerations (m/s^3)",
+    "jerk_p95": "95th percentile of the same (m/s^3)",
+    "accel_min": "the hardest braking: the lowest realised acceleration of any step (m/s^2)",
     "stall_frac": ("share of the recorded states that are stall states: follower below 0.5 m/s while the leader "
                    "moves (>= 1 m/s) and the gap exceeds the safety rule's by more than 10 m (physics/metrics.py)"),
     "stalled_scenarios": ("scenarios with a stall lasting at least 5 s: a car that stops in a free lane; never "
@@ -76,9 +81,14 @@ class Policy:
 
     @torch.no_grad()
     def command(self, states: torch.Tensor) -> torch.Tensor:
-        """The model's own command (no safety filter) at raw states [K, 3] = (v, gap, rel), deterministic."""
+        """The model's own command (no safety filter) at raw states [K, 3] = (v, gap, rel), deterministic,
+        in a steady context: no acceleration over the last step, a leader that held its speed."""
         module = self.policy if self.policy is not None else idm_policy(self.idm or IDMParams())
-        td = TensorDict({"observation": states.float(), "state": states.float()}, [states.shape[0]])
+        s = states.float()
+        names, past = getattr(module, "obs_spec", (OBS_BASE, 0))
+        lead = (s[:, 0] + s[:, 2])[:, None].expand(-1, lead_history(names, past) + 1)
+        obs = observation(names, past, s[:, 0], s[:, 1], s[:, 2], torch.zeros_like(s[:, 0]), lead, EnvConfig.dt)
+        td = TensorDict({"observation": obs, "state": s}, [states.shape[0]])
         with set_exploration_type(ExplorationType.DETERMINISTIC):
             return module(td).get("action").reshape(-1)
 
@@ -124,7 +134,8 @@ def summarise(traj: dict, es: EventSet, env_cfg) -> tuple[dict, dict]:
         "gap_min": m["gap_min"], "ttc_min": ttc_min,
         "shield_active_frac": frac("shield_active"), "emergency_brake_frac": frac("emergency_brake"),
         "fuel_per_km_ml": m["fuel_per_km_ml"], "fuel_mean": m["fuel_mean"], "distance_km": m["distance_km"],
-        "headway_median": m["headway_median"],
+        "headway_median": m["headway_median"], "jerk_median": m["jerk_median"], "jerk_p95": m["jerk_p95"],
+        "accel_min": m["accel_min"],
         "stall_frac": m["stall_frac"], "stalled_scenarios": m["stalled_events"], "stall_longest_s": m["stall_longest_s"],
         "distance_gap_vs_leader_pct": m["distance_gap_vs_leader_pct"],
         "distance_lead_km": m["distance_lead_km"],
@@ -206,6 +217,13 @@ def write_result(out: Path, result: dict) -> None:
         tmp.replace(out / name)
 
 
+def family_events(name: str, n: int, seed: int, env_cfg) -> EventSet:
+    """``n`` scenarios of family ``name`` at suite seed ``seed`` (seeded ``[seed, family index]``)."""
+    fam = FAMILIES[name]
+    s = family_seed(seed, name)
+    return build_events(fam, sample(fam, int(n), s), float(env_cfg.dt), float(env_cfg.a_emergency), s + [1])
+
+
 def run_suite(cfg, policy: Policy, safety, out: Path, log=print) -> dict:
     """Every configured family, ``cfg.n_per_family`` random scenarios each, one env batch per family.
     ``stress.json`` is rewritten after each family (``complete`` false until the last)."""
@@ -217,11 +235,8 @@ def run_suite(cfg, policy: Policy, safety, out: Path, log=print) -> dict:
     coll_arrays, coll_names = [], []
     t_all = time.perf_counter()
     for name in cfg.families:
-        fam = FAMILIES[name]
         t0 = time.perf_counter()
-        seed = family_seed(cfg.seed, name)
-        es = build_events(fam, sample(fam, int(cfg.n_per_family), seed), float(cfg.env.dt),
-                          float(cfg.env.a_emergency), seed + [1])
+        es = family_events(name, cfg.n_per_family, cfg.seed, cfg.env)
         traj = policy.trajectories(es, cfg.env, cfg.reward, safety)
         entry, cls = summarise(traj, es, cfg.env)
         result["families"][name] = entry

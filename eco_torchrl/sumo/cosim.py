@@ -39,9 +39,11 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from ..data import EventSet
 from ..env.safety import shield
+from ..params import OBS_BASE
 from ..params import SUMO_STEP_METHODS as STEP_METHODS
 from ..physics import IDMParams
 from ..physics.metrics import valid_mask
+from ..physics.observation import lead_history, observation
 from . import SumoError, sumo_tool
 
 # the project's gap update that each SUMO position update reproduces (see the module docstring)
@@ -169,8 +171,10 @@ def sumo_simulation(net: Path, routes: Path, dt: float, step_method: str, use_li
 
 
 # --------------------------------------------------------------------------- the co-simulation
-# raw state [B, 3] (v, gap, rel) -> acceleration [B], or (acceleration, {flag: bool [B]}) (the safety filter's flags)
-Controller = Callable[[torch.Tensor], torch.Tensor]
+# (raw state [B, 3] (v, gap, rel), the last realised acceleration [B], the leader's speeds v_lead[t - j],
+# j = 0..H [B, H + 1]) -> acceleration [B], or (acceleration, {flag: bool [B]}) (the safety filter's flags);
+# H = the controller's ``lead_history`` attribute (0 if it has none)
+Controller = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
 FLAGS = ("shield_active", "emergency_brake")
 
 
@@ -196,6 +200,8 @@ def cosimulate(es: EventSet, env_cfg, idm: IDMParams, step_method: str = "ballis
     v_lead_rows = v_lead.tolist()  # python floats: indexing a tensor per vehicle and step is slow
     out = {k: torch.zeros(N, T, dtype=torch.float64) for k in ("v", "gap", "rel", "accel", "accel_cmd", "lead_speed_err")}
     out_len = torch.ones(N, dtype=torch.long)
+    a0 = es.human_accel(dt)[:, 0].double()  # the acceleration before the first step, as in the env
+    past = torch.arange(int(getattr(controller, "lead_history", 0)) + 1)
     with tempfile.TemporaryDirectory(prefix="eco_sumo_") as tmp:
         net, routes = write_scenario(Path(tmp), es, follower_vtype(idm, env_cfg, emergency_decel), road_length)
         with sumo_simulation(net, routes, dt, step_method, use_libsumo) as S:
@@ -229,7 +235,10 @@ def cosimulate(es: EventSet, env_cfg, idm: IDMParams, step_method: str = "ballis
                 idx = torch.tensor(active, dtype=torch.long)
                 if controller is not None:
                     state = torch.stack([v, gap, vl - v], -1)
-                    a_cmd = controller(state)
+                    a_prev = a0[idx] if t == 0 else out["accel"][idx, t - 1]
+                    steps = (t - past).clamp_min(0)[None]
+                    lead = out["v"][idx[:, None], steps] + out["rel"][idx[:, None], steps]  # as SUMO realised it
+                    a_cmd = controller(state, a_prev, lead)
                     if isinstance(a_cmd, tuple):
                         a_cmd, flags = a_cmd
                         for k, f in flags.items():
@@ -288,12 +297,16 @@ def trajectory_deviation(a: dict, b: dict) -> dict[str, float]:
 
 def policy_controller(policy, safety, env_cfg) -> Controller:
     """A trained policy (raw observation -> action, ``rl.policy.load_policy``) as a controller of raw
-    states, behind the safety filter when ``safety`` is given (the filter reads the raw state)."""
+    states, behind the safety filter when ``safety`` is given (the filter reads the raw state); it
+    observes what it was trained on (its ``obs_spec``, ``physics/observation.py``)."""
+    names, past = getattr(policy, "obs_spec", (OBS_BASE, 0))
+    dt = float(env_cfg.dt)
     policy = shield(policy, safety, env_cfg)
 
-    def control(state: torch.Tensor) -> torch.Tensor:
+    def control(state: torch.Tensor, a_prev: torch.Tensor, lead: torch.Tensor) -> torch.Tensor:
         s = state.to(torch.float32)
-        td = TensorDict({"observation": s.clone(), "state": s}, batch_size=[s.shape[0]])
+        obs = observation(names, past, s[:, 0], s[:, 1], s[:, 2], a_prev.to(s.dtype), lead.to(s.dtype), dt)
+        td = TensorDict({"observation": obs, "state": s}, batch_size=[s.shape[0]])
         with set_exploration_type(ExplorationType.DETERMINISTIC):
             td = policy(td)
         a = td.get("action").reshape(-1)
@@ -301,6 +314,7 @@ def policy_controller(policy, safety, env_cfg) -> Controller:
             return a
         return a, {k: td.get(k).reshape(-1) for k in FLAGS}
 
+    control.lead_history = lead_history(names, past)
     return control
 
 

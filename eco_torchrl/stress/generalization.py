@@ -1,0 +1,164 @@
+"""The generalization report: a trained policy beside IDM on traffic it was not trained on.
+
+Every controlled model drives, behind the same safety layer as IDM, the same event sets: each stress
+family (``n_per_family`` scenarios at an evaluation seed, never a training one: ``params.SEED_RANGES``),
+the embedded synthetic set's test split and the configured data's test events. Per set it reports the
+fuel per km and its ratio to IDM's, the emergency-brake and filter-active shares, jerk (median, p95),
+the hardest braking, the smallest TTC, collisions and avoidable collisions, and whether the set meets
+the goals (``GOALS``). It is the ``generalization`` block of metrics.json (train.py, ``evaluate.py
+generalization=true``) and of stress.json (``python -m eco_torchrl.stress``), and a table in table.md.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+from ..data import EventSet
+from ..params import GeneralizationConfig, seed_in
+from .suite import Policy, family_events, summarise, totals
+
+BASELINE = "idm"
+STRESS_ALL = "stress (all)"
+# per set, for every controlled model (the goals of a policy that generalizes: as economical as IDM, no more
+# emergency braking than IDM needs, nothing avoidable)
+GOALS = {
+    "fuel_per_km_vs_idm": ("<=", 1.02, "fuel per km at most 2 % above IDM's"),
+    "emergency_brake_frac": ("<=", "max(1.5 x IDM's, 0.001)", "emergency-brake share at most 1.5x IDM's (or 0.1 %)"),
+    "avoidable_collisions": ("==", 0, "no avoidable collision"),
+}
+DEFINITIONS = {
+    "fuel_per_km_vs_idm": "fuel per km of the model / that of IDM behind the same filter on the same events",
+    "emergency_brake_vs_idm": "emergency-brake share of the model / IDM's (inf when IDM's is 0 and the model's not)",
+    "emergency_brake_frac": "share of steps on which the car braked below env.a_min (only the filter can)",
+    "shield_active_frac": "share of steps on which the safety filter lowered the command",
+    "jerk_median": "median |jerk| of the realised accelerations (m/s^3)", "jerk_p95": "95th percentile of |jerk|",
+    "accel_min": "the hardest braking of any step (m/s^2)", "ttc_min": "the smallest TTC of any closing-in state (s)",
+    "meets_goals": "the set meets every goal of GOALS (IDM's own rows: null)",
+}
+ROW_KEYS = ("scenarios", "fuel_per_km_ml", "fuel_per_km_vs_idm", "emergency_brake_frac", "emergency_brake_vs_idm",
+            "shield_active_frac", "jerk_median", "jerk_p95", "accel_min", "ttc_min", "collisions",
+            "avoidable_collisions", "stalled_scenarios", "distance_gap_vs_leader_pct")
+
+
+def scenario_sets(g: GeneralizationConfig, env_cfg, extra: dict[str, EventSet] | None = None,
+                  log=print) -> dict[str, EventSet]:
+    """The stress families of ``g`` (``g.n_per_family`` each at evaluation seed ``g.seed``), then ``extra``
+    (e.g. ``synthetic test`` and the data's test events), by name."""
+    seed_in("evaluation", g.seed, "generalization_suite.seed")
+    sets = {name: family_events(name, g.n_per_family, g.seed, env_cfg) for name in g.families}
+    sets.update(extra or {})
+    log(f"[generalization] {len(sets)} sets: " + ", ".join(f"{k} ({len(v)})" for k, v in sets.items()))
+    return sets
+
+
+def _ratio(a, b):
+    if a is None or b is None:
+        return None
+    if b == 0:
+        return 1.0 if a == 0 else math.inf
+    return a / b
+
+
+def _row(entry: dict) -> dict:
+    return {k: entry.get(k) for k in ROW_KEYS}
+
+
+def drive(policy: Policy, sets: dict[str, EventSet], env_cfg, reward_cfg, safety, families=(),
+          log=print) -> dict[str, dict]:
+    """The stress-suite entry of ``policy`` on every set, with the pooled ``stress (all)`` row of the
+    sets named in ``families``."""
+    rows, fams = {}, {}
+    t0 = time.perf_counter()
+    for name, es in sets.items():
+        entry, _ = summarise(policy.trajectories(es, env_cfg, reward_cfg, safety), es, env_cfg)
+        rows[name] = _row(entry)
+        if name in families:
+            fams[name] = entry
+    if fams:
+        rows[STRESS_ALL] = _row(totals(fams))
+    log(f"[generalization] {policy.name}: {sum(len(es) for es in sets.values())} events in "
+        f"{time.perf_counter() - t0:.1f} s")
+    return rows
+
+
+def meets(row: dict, base: dict) -> bool:
+    ok_fuel = row["fuel_per_km_vs_idm"] is not None and row["fuel_per_km_vs_idm"] <= GOALS["fuel_per_km_vs_idm"][1]
+    eb, eb_idm = row["emergency_brake_frac"], base["emergency_brake_frac"]
+    ok_eb = eb is None or eb <= max(1.5 * (eb_idm or 0.0), 0.001)
+    return bool(ok_fuel and ok_eb and row["avoidable_collisions"] == 0)
+
+
+def compare(rows: dict[str, dict[str, dict]], baseline: str = BASELINE) -> dict[str, dict[str, dict]]:
+    """``rows`` (model -> set -> row) with each model's ratios to ``baseline`` on the same set and its
+    ``meets_goals``."""
+    base = rows[baseline]
+    out = {}
+    for model, by_set in rows.items():
+        out[model] = {}
+        for name, r in by_set.items():
+            b = base[name]
+            r = dict(r)
+            r["fuel_per_km_vs_idm"] = _ratio(r["fuel_per_km_ml"], b["fuel_per_km_ml"])
+            r["emergency_brake_vs_idm"] = _ratio(r["emergency_brake_frac"], b["emergency_brake_frac"])
+            r["meets_goals"] = None if model == baseline else meets(r, b)
+            out[model][name] = r
+    return out
+
+
+def report(policies: dict[str, Policy], idm: Policy, sets: dict[str, EventSet], env_cfg, reward_cfg, safety,
+           g: GeneralizationConfig, log=print) -> dict:
+    """The ``generalization`` block: every policy and IDM on every set, compared with IDM."""
+    rows = {BASELINE: drive(idm, sets, env_cfg, reward_cfg, safety, g.families, log)}
+    for name, p in policies.items():
+        rows[name] = drive(p, sets, env_cfg, reward_cfg, safety, g.families, log)
+    return block(compare(rows), g, safety is not None)
+
+
+def from_suites(result: dict, idm_result: dict, name: str = "ecofollower") -> dict:
+    """The generalization block of two stress-suite results over the same scenarios (``run_suite`` of the
+    policy and of IDM): per family and pooled."""
+    def rows(r):
+        return {**{f: _row(e) for f, e in r["families"].items()}, STRESS_ALL: _row(r["total"])}
+
+    g = GeneralizationConfig(n_per_family=result["n_per_family"], seed=result["seed"],
+                             families=list(result["families"]), synthetic=False)
+    return block(compare({BASELINE: rows(idm_result), name: rows(result)}), g, result["safety"])
+
+
+def block(rows: dict, g: GeneralizationConfig, safety: bool) -> dict:
+    models = [m for m in rows if m != BASELINE]
+    return {"seed": int(g.seed), "n_per_family": int(g.n_per_family), "families": list(g.families),
+            "safety": bool(safety), "baseline": BASELINE, "goals": {k: f"{op} {v}" for k, (op, v, _) in GOALS.items()},
+            "definitions": DEFINITIONS, "rows": rows,
+            "meets_goals": {m: all(r["meets_goals"] for r in rows[m].values()) for m in models}}
+
+
+def _fmt(x, nd):
+    if x is None:
+        return "-"
+    if isinstance(x, bool):
+        return "yes" if x else "**no**"
+    if isinstance(x, float) and not math.isfinite(x):
+        return str(x)
+    return f"{x:.{nd}f}" if isinstance(x, float) else str(x)
+
+
+TABLE = [("fuel_per_km_ml", "fuel (mL/km)", 1), ("fuel_per_km_vs_idm", "fuel / IDM's", 3),
+         ("emergency_brake_frac", "emergency brake", 4), ("shield_active_frac", "filter active", 3),
+         ("jerk_median", "jerk med", 3), ("jerk_p95", "jerk p95", 2), ("accel_min", "hardest brake (m/s^2)", 2),
+         ("ttc_min", "TTC min (s)", 2), ("collisions", "collisions", 0), ("avoidable_collisions", "avoidable", 0),
+         ("stalled_scenarios", "stalled", 0), ("meets_goals", "meets goals", 0)]
+
+
+def markdown(b: dict) -> str:
+    lines = [f"Generalization: {b['n_per_family']} scenarios per stress family at seed {b['seed']}, "
+             f"safety {'on' if b['safety'] else 'off'}; goals per set: fuel per km <= 1.02x IDM's, emergency-brake "
+             "share <= max(1.5x IDM's, 0.001), 0 avoidable collisions.", "",
+             "| set | model | " + " | ".join(c[1] for c in TABLE) + " |", "|" + "---|" * (len(TABLE) + 2)]
+    sets = list(next(iter(b["rows"].values())))
+    for s in sets:
+        for model, by_set in b["rows"].items():
+            r = by_set[s]
+            lines.append(f"| {s} | {model} | " + " | ".join(_fmt(r.get(k), nd) for k, _, nd in TABLE) + " |")
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,135 @@
+"""Beyond I-80: the observation as config, training mixtures, seed ranges, the generalization report."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from eco_torchrl.data.mixture import build_mixture, stress_component
+from eco_torchrl.env import CarFollowingEnv, human_policy
+from eco_torchrl.env.rollout import replay_env_cfg
+from eco_torchrl.params import SEED_RANGES, EnvConfig, MixtureComponent, seed_in
+from eco_torchrl.physics.observation import check_obs, obs_width
+
+ALL_FEATURES = ["v", "gap", "rel", "accel", "lead_accel", "lead_speed_past"]
+
+
+def _numpy_observation(arr: np.ndarray, t: int, past: int, dt: float) -> list[float]:
+    """The observation at step t of one event array [T, 4] = (gap, v, rel, v_lead), computed here from the
+    definitions: the human's last acceleration (the first one at t = 0), the leader's backward difference,
+    its past speeds clamped at the start."""
+    gap, v, rel, vl = (arr[:, k] for k in range(4))
+    acc = np.diff(v) / dt
+    a_prev = acc[0] if t == 0 else acc[t - 1]
+    lead_acc = 0.0 if t == 0 else (vl[t] - vl[t - 1]) / dt
+    return [v[t], gap[t], rel[t], a_prev, lead_acc] + [vl[max(t - j, 0)] for j in range(1, past + 1)]
+
+
+def test_every_observation_feature_matches_an_independent_computation(synthetic_events):
+    es = synthetic_events.subset(range(6))
+    past, dt = 3, 0.1
+    cfg = dataclasses.replace(replay_env_cfg(EnvConfig()), obs=ALL_FEATURES, obs_past=past)
+    env = CarFollowingEnv(es, None, cfg, batch_size=len(es), mode="eval", record=True)
+    assert env.obs_dim == obs_width(ALL_FEATURES, past) == 5 + past
+    policy = human_policy(es, dt)
+    td = env.reset()
+    arrays = es.arrays()
+    checked = 0
+    while not env.all_done:
+        obs, ev, t, active = td["observation"], td["event"], td["t"], env.active.clone()
+        for b in range(len(es)):
+            if active[b]:
+                want = _numpy_observation(arrays[int(ev[b])], int(t[b]), past, dt)
+                assert obs[b].tolist() == pytest.approx(want, abs=2e-3), (int(ev[b]), int(t[b]))
+                checked += 1
+        td = policy(td)
+        _, td = env.step_and_maybe_reset(td)
+    assert checked >= int(es.length.sum()) - len(es)
+
+
+def test_the_default_observation_is_the_base_state(synthetic_events):
+    env = CarFollowingEnv(synthetic_events.subset(range(4)), batch_size=4, mode="eval")
+    td = env.reset()
+    assert torch.equal(td["observation"], td["state"]) and env.obs_dim == 3
+
+
+@pytest.mark.parametrize("obs,past,why", [
+    (["gap", "v", "rel"], 0, "must start with"), (["v", "gap", "rel", "brake"], 0, "unknown feature"),
+    (["v", "gap", "rel", "accel", "accel"], 0, "twice"), (["v", "gap", "rel", "lead_speed_past"], 0, "obs_past")])
+def test_a_bad_observation_is_refused(obs, past, why):
+    with pytest.raises(ValueError, match=why):
+        check_obs(obs, past)
+
+
+def test_the_mixture_draws_each_component_with_its_weight(synthetic_events):
+    train = synthetic_events.subset(range(50))
+    comps = [MixtureComponent(kind="data", weight=0.6),
+             MixtureComponent(kind="stress", weight=0.3, n=4, families=["stop_and_go", "cut_in"], max_s=20),
+             MixtureComponent(kind="synthetic", weight=0.1, n=30, seed=2001)]
+    mix = build_mixture(comps, train, 0.1, -8.0)
+    assert len(mix.events) == 50 + 8 + 30 and mix.weights.sum().item() == pytest.approx(1.0)
+    env = CarFollowingEnv(mix.events, batch_size=256, mode="train", seed=3, weights=mix.weights)
+    counts = torch.zeros(3)
+    for _ in range(40):
+        td = env.reset()
+        counts += torch.bincount(mix.component[td["event"]], minlength=3)
+    n = counts.sum()
+    for i, w in enumerate((0.6, 0.3, 0.1)):
+        assert abs(counts[i] / n - w) < 4 * (w * (1 - w) / n) ** 0.5, (i, counts)
+    # within a component every event is as likely as any other
+    w_data = mix.weights[mix.component == 0]
+    assert torch.allclose(w_data, w_data[0].expand_as(w_data))
+
+
+def test_training_validation_and_evaluation_seeds_never_overlap():
+    (e_lo, e_hi), (v_lo, v_hi), (t_lo, _) = (SEED_RANGES[k] for k in ("evaluation", "validation", "training"))
+    assert e_hi <= v_lo and v_hi <= t_lo
+    with pytest.raises(ValueError, match="training seed"):
+        MixtureComponent(kind="stress", seed=0).check("data.mixture[0]")
+    with pytest.raises(ValueError, match="training seed"):
+        MixtureComponent(kind="synthetic", seed=1000).check("data.mixture[0]")
+    with pytest.raises(ValueError, match="evaluation seed"):
+        seed_in("evaluation", 2000, "seed")
+    assert seed_in("evaluation", 1000, "seed") == 1000  # a validation-seed suite compares variants
+    # the scenarios themselves: the training component's share none with the suite's or validation's
+    from eco_torchrl.data.loaders import event_key
+    from eco_torchrl.stress.suite import family_events
+
+    train = stress_component(MixtureComponent(kind="stress", n=50, seed=t_lo, max_s=1e9), 0.1, -8.0)
+    keys = {event_key(a) for a in train.arrays()}
+    for seed in (0, 1, v_lo):
+        for fam in MixtureComponent().families:
+            assert not keys & {event_key(a) for a in family_events(fam, 50, seed, EnvConfig()).arrays()}
+
+
+@pytest.mark.parametrize("override,why", [
+    ("val_stress.seed=3", "validation seed"), ("data.mixture=[{kind: stress, seed: 5}]", "training seed"),
+    ("env.obs=[v,rel,gap]", "must start with"), ("reward.w_brake=-1", "w_brake")])
+def test_the_config_refuses_a_seed_or_feature_out_of_place(override, why):
+    from eco_torchrl.apps.config import ConfigError, compose, validate
+
+    with pytest.raises(ConfigError, match=why):
+        validate(compose("config", [override]))
+
+
+def test_the_comfort_term_costs_only_braking_below_the_bound():
+    from eco_torchrl.physics.indicators import f_brake
+
+    a = torch.tensor([1.0, -1.0, -2.0, -3.0, -8.0])
+    assert f_brake(a, -2.0).tolist() == [0.0, 0.0, 0.0, -1.0, -36.0]
+
+
+def test_the_generalization_block_compares_with_idm_and_checks_the_goals():
+    from eco_torchrl.params import GeneralizationConfig
+    from eco_torchrl.stress.generalization import block, compare
+
+    base = {"fuel_per_km_ml": 100.0, "emergency_brake_frac": 0.002, "avoidable_collisions": 0}
+    rows = {"idm": {"a": dict(base), "b": dict(base)},
+            "p": {"a": {**base, "fuel_per_km_ml": 101.0, "emergency_brake_frac": 0.0029},
+                  "b": {**base, "fuel_per_km_ml": 103.0}}}
+    rows = {m: {s: {k: r.get(k) for k in r} for s, r in by.items()} for m, by in rows.items()}
+    c = compare(rows)
+    assert c["p"]["a"]["fuel_per_km_vs_idm"] == pytest.approx(1.01) and c["p"]["a"]["meets_goals"]
+    assert not c["p"]["b"]["meets_goals"] and c["idm"]["a"]["meets_goals"] is None
+    assert block(c, GeneralizationConfig(), True)["meets_goals"] == {"p": False}
