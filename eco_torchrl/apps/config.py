@@ -157,6 +157,7 @@ class StressConfig(Simulation):
     # a checkpoint's run also drives IDM (behind the same filter) over the same scenarios into <run dir>/idm and
     # writes the generalization block (the policy against IDM, per family) to stress.json and table.md
     generalization: bool = True
+    compare: list = field(default_factory=list)  # more checkpoints in the generalization block, over the same scenarios
     falsify: FalsifyConfig = field(default_factory=FalsifyConfig)
 
 @dataclass
@@ -459,6 +460,10 @@ add_checks("", one_of("policy", *STRESS_POLICIES), one_of("mode", *STRESS_MODES)
            number("n_per_family", ge=1, integer=True),
            Check("families", lambda v, n, g: _families(v)), Check("seed", _seed_range("evaluation")),
            flag("generalization"),
+           Check("compare", lambda v, n, g: None if not isinstance(v, str) and all(isinstance(x, str) and x for x in v)
+                 else f"must be a list of run dirs or .pt files, got {v!r}"),
+           rule("compare", lambda v, n: not v or n.get("policy") == "checkpoint" or bool(n.get("checkpoint")),
+                "compare=[...] needs checkpoint=<run dir> (the first policy of the comparison)"),
            rule("checkpoint", lambda v, n: n.get("policy") != "checkpoint" or bool(v),
                 "policy=checkpoint needs checkpoint=<run dir or .pt file>"), schema=StressConfig)
 add_checks("generalization_suite", number("n_per_family", ge=1, integer=True), Check("seed", _seed_range("evaluation")),

@@ -9,12 +9,14 @@ of the evaluate config: the models are the humans and IDM, plus EcoFollower with
 Every trajectory is re-run through the project's env (the safety config group as configured)
 and Table 1 is a fresh evaluation of them. Writes <out>/fig1_data.png, fig2_ttc.png,
 fig3_training_curve.png (train runs), fig4_jerk.png, fig4_headway.png, fig5_fuel.png,
-fig6_event.png and report.md (default out: <run dir>/figures, or ./figures).
+fig6_event.png, fig7_generalization.png (a run whose metrics.json has the generalization block:
+train.py, evaluate.py generalization=true) and report.md (default out: <run dir>/figures, or ./figures).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 from pathlib import Path
 
 import numpy as np
@@ -38,6 +40,7 @@ from ..report.figures import (
     plot_data,
     plot_distribution,
     plot_event,
+    plot_generalization,
     training_curve,
 )
 from ..rl.policy import load_policy
@@ -68,6 +71,14 @@ def resolve(target: list[str]):
         fail(f"target: {str(e).splitlines()[0]}")
     cfg = checked(cfg)
     return cfg, None, cfg.get("checkpoint")
+
+
+def saved_generalization(run: Path | None) -> dict | None:
+    """The generalization block of a run dir's metrics.json (train.py; evaluate.py generalization=true)."""
+    f = run / "metrics.json" if run is not None else None
+    if f is None or not f.is_file():
+        return None
+    return json.loads(f.read_text()).get("generalization")
 
 
 @tool
@@ -113,6 +124,10 @@ def main(argv=None) -> int:
         written["Fig. 3: training curve"] = "fig3_training_curve.png"
     plot_event(series, trajs, event, es.names[event], out / "fig6_event.png", cfg.env.dt)
     written[f"Fig. 6: the four indicators over time on event {es.names[event]}"] = "fig6_event.png"
+    block = saved_generalization(run)
+    if block is not None:
+        plot_generalization(block, out / "fig7_generalization.png")
+        written["Fig. 7: generalization, the policy against IDM per stress family"] = "fig7_generalization.png"
     lines = [f"# Figures: {run if run is not None else ' '.join(a.target)}", "",
              f"Models: {', '.join(trajs)}; {len(es)} '{split}' events; one event chosen with seed {a.seed}.", "",
              "## Table 1", "", markdown_table(result)]

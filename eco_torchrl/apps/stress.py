@@ -6,6 +6,7 @@ Usage (from the repository root):
     python -m eco_torchrl.stress safety=none                      # IDM alone
     python -m eco_torchrl.stress checkpoint=outputs/train/<run>   # a trained policy (best.pt), safety on
     python -m eco_torchrl.stress checkpoint=<run> safety=none n_per_family=200 'families=[cut_in,hard_brake]' hydra.run.dir=<dir>
+    python -m eco_torchrl.stress checkpoint=<run> 'compare=[<run 2>,<run 3>]' seed=1001   # several policies, IDM once
     python -m eco_torchrl.stress mode=falsify [checkpoint=<run>] falsify.generations=20 falsify.method=random
     python -m eco_torchrl.stress --help
 
@@ -25,11 +26,13 @@ over the same scenarios (``idm/``) and adds the generalization block (the policy
 from __future__ import annotations
 
 import sys
+from pathlib import Path
 
 import torch
 from omegaconf import OmegaConf
 
 from ..env.safety import safety_params
+from ..report.figures import plot_generalization
 from ..stress import generalization as gen
 from ..stress.falsify import run_falsify, summary_table
 from ..stress.suite import Policy, markdown_table, run_suite, write_result
@@ -49,6 +52,13 @@ def load_config(argv: list[str]):
         except ImportError:
             fail("falsify.method: cmaes needs the cmaes package (pip install 'eco_torchrl[stress]'), or use random")
     return cfg, out, raw
+
+
+def run_name(path) -> str:
+    """A checkpoint's name in the generalization block: its run dir's last two path parts."""
+    p = Path(path)
+    p = p.parent if p.suffix == ".pt" else p
+    return "/".join(p.parts[-2:])
 
 
 @tool
@@ -74,12 +84,19 @@ def main(argv=None) -> int:
             result = run_suite(cfg, policy, safety, out)
             print(markdown_table(result))
             if cfg.generalization and cfg.policy == "checkpoint":
+                results = {run_name(cfg.checkpoint): result}
+                for k, ckpt in enumerate(cfg.compare):  # more policies over the same scenarios
+                    print(f"[stress] compare: {ckpt} into {out / 'compare' / str(k)}")
+                    with reported("compare"):
+                        other = Policy.of_checkpoint(ckpt)
+                    results[run_name(ckpt)] = run_suite(cfg, other, safety, out / "compare" / str(k))
                 print(f"[stress] generalization: IDM over the same scenarios into {out / 'idm'}")
                 baseline = run_suite(cfg, Policy("idm", idm=cfg.idm), safety, out / "idm")
-                result["generalization"] = gen.from_suites(result, baseline)
+                result["generalization"] = gen.from_suites(results, baseline)
                 write_result(out, result)
                 md = gen.markdown(result["generalization"])
                 (out / "table.md").write_text(markdown_table(result) + "\n" + md)
+                plot_generalization(result["generalization"], out / "generalization.png")
                 print(md)
         else:
             print(f"[stress] falsify ({cfg.falsify.method}) {list(cfg.falsify.families)}; {what}; out {out}")

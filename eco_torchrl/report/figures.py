@@ -159,3 +159,34 @@ def training_curve(run: Path, path: Path) -> bool:
                  int(r["collision"])) for r in csv.DictReader(fh)]
     plot_training_curve(rows, path)
     return path.is_file()
+
+
+def plot_generalization(block: dict, path: Path) -> None:
+    """The generalization block (stress/generalization.py) as a figure: per set, each model's fuel per km
+    relative to IDM's (the goal line at 1.02) and its emergency-brake share beside IDM's."""
+    plt = _plt()
+    rows = block["rows"]
+    models = list(rows)
+    sets = list(rows[block["baseline"]])
+    x = np.arange(len(sets))
+    w = 0.8 / len(models)
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(max(7, 0.9 * len(sets) + 2), 7), sharex=True)
+    for i, m in enumerate(models):
+        ratio = [rows[m][s]["fuel_per_km_vs_idm"] or np.nan for s in sets]
+        eb = [rows[m][s]["emergency_brake_frac"] or 0.0 for s in sets]
+        a1.bar(x + (i - (len(models) - 1) / 2) * w, ratio, w, label=m)
+        a2.bar(x + (i - (len(models) - 1) / 2) * w, eb, w, label=m)
+    a1.axhline(1.02, color="k", ls="--", lw=1, label="goal: 1.02x IDM")
+    lo = min(0.9, np.nanmin([rows[m][s]["fuel_per_km_vs_idm"] or 1 for m in models for s in sets]) - 0.02)
+    a1.set_ylim(lo, None)
+    a1.set_ylabel("fuel per km / IDM's")
+    a2.set_ylabel("share of steps braked below a_min")
+    a2.set_xticks(x)
+    a2.set_xticklabels(sets, rotation=30, ha="right")
+    a1.set_title(f"Generalization: {block['n_per_family']} scenarios per stress family (seed {block['seed']}), "
+                 f"safety {'on' if block['safety'] else 'off'}", fontsize=9)
+    a1.legend(fontsize=8)
+    a2.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -115,15 +115,16 @@ def report(policies: dict[str, Policy], idm: Policy, sets: dict[str, EventSet], 
     return block(compare(rows), g, safety is not None)
 
 
-def from_suites(result: dict, idm_result: dict, name: str = "ecofollower") -> dict:
-    """The generalization block of two stress-suite results over the same scenarios (``run_suite`` of the
-    policy and of IDM): per family and pooled."""
+def from_suites(results: dict[str, dict], idm_result: dict) -> dict:
+    """The generalization block of stress-suite results over the same scenarios (``run_suite`` of each
+    policy, by name, and of IDM): per family and pooled."""
     def rows(r):
         return {**{f: _row(e) for f, e in r["families"].items()}, STRESS_ALL: _row(r["total"])}
 
-    g = GeneralizationConfig(n_per_family=result["n_per_family"], seed=result["seed"],
-                             families=list(result["families"]), synthetic=False)
-    return block(compare({BASELINE: rows(idm_result), name: rows(result)}), g, result["safety"])
+    g = GeneralizationConfig(n_per_family=idm_result["n_per_family"], seed=idm_result["seed"],
+                             families=list(idm_result["families"]), synthetic=False)
+    return block(compare({BASELINE: rows(idm_result), **{k: rows(r) for k, r in results.items()}}), g,
+                 idm_result["safety"])
 
 
 def block(rows: dict, g: GeneralizationConfig, safety: bool) -> dict:
