@@ -148,7 +148,9 @@ def test_safety_none_reproduces_the_golden_training_run(tmp_path):
     when the env began to record and reward the realised acceleration and the default reward gained
     the catch-up term w_far = 2 and the observed-gap range agent.obs_gap_max = 100 m (issue 15)."""
     gold = json.loads((ROOT / "tests" / "golden" / "train_fast_seed0.json").read_text())
-    args = gold["command"].split()[2:]
+    from test_training import GEN_FAST
+
+    args = gold["command"].split()[2:] + GEN_FAST  # the generalization report (a new output) kept small
     p = subprocess.run([sys.executable, "train.py", *args, "safety=none", f"hydra.run.dir={tmp_path}"], cwd=ROOT,
                        capture_output=True, text=True, timeout=600)
     assert p.returncode == 0, p.stderr[-3000:]

@@ -12,10 +12,13 @@ import pytest
 import torch
 from conftest import ROOT, run_app, typed_config
 
+# the generalization report after training, small (its full size is the default: docs/generalization.md)
+GEN_FAST = ["generalization_suite.n_per_family=2", "generalization_suite.families=[stop_and_go,cut_in]"]
 FAST = [
     "data.n_events=80", "episodes=40", "eval_interval=20", "agent.warmup_frames=1000", "agent.frames_per_batch=320",
     "agent.updates_per_batch=8", "agent.batch_size=64", "env.num_envs=32", "logger=csv", "logger.progress=false",
     "threads=1", "agent.compile=false",  # compilation (the default) is tested in test_agents.py
+    *GEN_FAST,
 ]
 
 
@@ -343,3 +346,53 @@ def test_checkpoint_carries_its_gap_range(run, tmp_path):
     assert not any(isinstance(m, GapRange) for m in old.module)
     b = old(TensorDict({"observation": x}, [3])).get("action")
     assert b[0] != b[1]
+
+
+@pytest.mark.slow
+def test_every_training_run_reports_its_generalization(run):
+    d, _ = run
+    g = json.loads((d / "metrics.json").read_text())["generalization"]
+    assert set(g["rows"]) == {"idm", "ecofollower"} and g["seed"] == 0
+    assert set(g["rows"]["ecofollower"]) == {"stop_and_go", "cut_in", "stress (all)", "synthetic test"}
+    r = g["rows"]["ecofollower"]["stop_and_go"]
+    assert r["fuel_per_km_vs_idm"] == pytest.approx(r["fuel_per_km_ml"] / g["rows"]["idm"]["stop_and_go"]["fuel_per_km_ml"])
+    assert "Generalization:" in (d / "table.md").read_text()
+
+
+@pytest.mark.slow
+def test_a_richer_observation_trains_and_its_checkpoint_carries_it(tmp_path):
+    """env.obs with the last and the leader's acceleration: the checkpoint carries it, load_policy
+    builds the wider actor, and every evaluation (here evaluate.py, whose own env.obs is the default)
+    drives it in an env that observes what it was trained on. A checkpoint from before env.obs (its env
+    config without the key) is the 3-feature policy it always was."""
+    from eco_torchrl.rl.policy import load_policy
+
+    _train(tmp_path / "rich", "env.obs=[v,gap,rel,accel,lead_accel]", "data.mixture=[{kind: data, weight: 0.5}, "
+           "{kind: stress, weight: 0.5, n: 4, families: [stop_and_go, cut_in], max_s: 20, seed: 2000}]")
+    policy, trained = load_policy(tmp_path / "rich")
+    assert trained.env.obs == ["v", "gap", "rel", "accel", "lead_accel"] and policy.obs_spec[0][3:] == ("accel", "lead_accel")
+    m = json.loads((tmp_path / "rich" / "metrics.json").read_text())
+    assert "stress(stop_and_go+cut_in" in m["training"]["mixture"]
+    assert run_app("evaluate.py", "policy=checkpoint", f"checkpoint={tmp_path / 'rich'}", "data.n_events=80",
+                   f"hydra.run.dir={tmp_path / 'ev'}") == 0
+    ev = json.loads((tmp_path / "ev" / "metrics.json").read_text())
+    assert ev["models"]["ecofollower"]["fuel_mean"] == pytest.approx(m["models"]["ecofollower"]["fuel_mean"], rel=1e-6)
+
+
+@pytest.mark.slow
+def test_a_checkpoint_from_before_the_observation_key_loads_as_the_3_feature_policy(run, tmp_path):
+    from eco_torchrl.data import generate_synthetic
+    from eco_torchrl.env.rollout import evaluate_policy
+    from eco_torchrl.rl.policy import load_policy
+
+    d, _ = run
+    s = torch.load(d / "best.pt", weights_only=True)
+    for k in ("obs", "obs_past"):
+        del s["config"]["env"][k]
+    torch.save(s, tmp_path / "old.pt")
+    new, _ = load_policy(d)
+    old, trained = load_policy(tmp_path / "old.pt")
+    assert old.obs_spec == (("v", "gap", "rel"), 5) and trained.env.obs == ["v", "gap", "rel"]
+    es = generate_synthetic(12, 5)
+    a, b = (evaluate_policy(p, es, trained.env) for p in (new, old))
+    assert all(torch.equal(a[k], b[k]) for k in ("v", "gap", "accel"))

@@ -20,7 +20,8 @@ ROOT = Path(__file__).resolve().parents[2]
 REFERENCE = Path(__file__).resolve().parent / "reference"
 FAST = ("data.n_events=80 episodes=40 eval_interval=20 agent.warmup_frames=1000 agent.frames_per_batch=320 "
         "agent.updates_per_batch=8 agent.batch_size=64 env.num_envs=32 logger=none logger.progress=false threads=1 "
-        "agent.compile=false val_stress.n_per_family=4 fuel_models=[vt_micro,phemlight5]").split()
+        "agent.compile=false val_stress.n_per_family=4 fuel_models=[vt_micro,phemlight5] "
+        "generalization_suite.n_per_family=2 generalization_suite.families=[stop_and_go,cut_in]").split()
 
 # name -> (argv after the interpreter with {run} and {train} placeholders, the file it writes)
 COMMANDS: dict[str, tuple[list[str], str]] = {
