@@ -320,6 +320,8 @@ def test_validation_stress_scenarios_are_in_every_validation_row(tmp_path):
     assert rows and all("stress_stalled" in r and "stalled_events" in r for r in rows)
     fams = rows[0]["stress_stalled_by_family"]
     assert sum(fams.values()) == rows[0]["stress_stalled"] and "pull_away" in fams
+    by = rows[0]["stress_by_family"]  # each family's row, beside IDM's on the same validation scenarios
+    assert set(by) == set(fams) and all(r["fuel_per_km_vs_idm"] > 0 and "emergency_brake_idm" in r for r in by.values())
 
 
 @pytest.mark.slow

@@ -4,7 +4,8 @@ Finds every metrics.json under the given directories (single runs or Hydra multi
 sweeps), prints one row per run (with its command-line overrides) and the mean, std,
 min and max over runs of each metric; groups the runs by setting (their overrides minus
 ``seed=``) with mean, std and n over seeds; lists every job dir without a metrics.json as
-FAILED/UNFINISHED; writes summary.md, summary.csv and the trade-off plots
+FAILED/UNFINISHED; the generalization blocks per setting (the policy against IDM per stress family);
+writes summary.md, summary.csv and the trade-off plots
 tradeoff_{jerk,headway,ttc}.png (into the first dir, or beside --out).
 
 ``python -m eco_torchrl.report figures <run dir | data overrides>``: the paper's figures
@@ -19,9 +20,11 @@ from pathlib import Path
 
 from ..report.runs import (
     collect,
+    generalization_groups,
     group,
     reference_points,
     render,
+    render_generalization,
     render_groups,
     unfinished_jobs,
     write_csv,
@@ -51,6 +54,7 @@ def main(argv=None) -> int:
     groups, refs = group(rows), reference_points(a.dirs)
     n_json = sum(1 for d in a.dirs for _ in Path(d).rglob("metrics.json"))
     text = (render(rows, a.model) if rows else f"0 runs with model `{a.model}`\n") + "\n" + render_groups(groups, refs, failed, a.model)
+    text += render_generalization(generalization_groups(a.dirs, a.model))
     if n_json > len(rows):
         text += f"\n{n_json - len(rows)} finished run(s) have no `{a.model}` row (baseline-only evaluations): reference rows only.\n"
     out = a.out or (a.dirs[0] / "summary.md")

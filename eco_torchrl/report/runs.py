@@ -197,3 +197,46 @@ def write_csv(path: Path, groups: list[dict], refs: dict[str, list[dict]], faile
         for fj in failed:
             w.writerow({"setting": setting_of(fj["overrides"].split()), "kind": "job", "status": fj["status"],
                         "n": 0, "run": fj["run"]})
+
+
+def generalization_groups(dirs: list[Path], model: str = "ecofollower") -> dict[str, dict[str, dict]]:
+    """setting -> set -> the generalization rows of ``model`` over that setting's runs (metrics.json's
+    ``generalization`` block, stress/generalization.py): the mean and std over runs of its fuel per km
+    relative to IDM's and of its emergency-brake share, IDM's share, the avoidable collisions summed and
+    the number of runs that meet the set's goals, ``n`` runs."""
+    by: dict[str, list[dict]] = {}
+    for d in dirs:
+        for f in sorted(Path(d).rglob("metrics.json")):
+            g = json.loads(f.read_text()).get("generalization")
+            if g and model in g["rows"]:
+                by.setdefault(setting_of(_override_list(f.parent)), []).append(g)
+    out = {}
+    for setting, blocks in by.items():
+        sets = list(blocks[0]["rows"][model])
+        out[setting] = {}
+        for s in sets:
+            rows = [b["rows"][model][s] for b in blocks if s in b["rows"][model]]
+            idm = [b["rows"][b["baseline"]][s] for b in blocks if s in b["rows"][model]]
+            ratio = [_num(r["fuel_per_km_vs_idm"]) for r in rows]
+            eb = [_num(r["emergency_brake_frac"]) for r in rows]
+            out[setting][s] = {
+                "n": len(rows), "fuel_vs_idm_mean": statistics.fmean(ratio),
+                "fuel_vs_idm_std": statistics.stdev(ratio) if len(ratio) > 1 else 0.0,
+                "emergency_mean": statistics.fmean(eb), "emergency_idm": statistics.fmean(_num(r["emergency_brake_frac"]) for r in idm),
+                "avoidable": sum(int(r["avoidable_collisions"] or 0) for r in rows),
+                "meets_goals": sum(bool(r["meets_goals"]) for r in rows)}
+    return out
+
+
+def render_generalization(groups: dict[str, dict[str, dict]]) -> str:
+    if not groups:
+        return ""
+    lines = ["## Generalization (the policy against IDM behind the same filter, per set; mean +- std over runs)", "",
+             "| setting | set | n | fuel / IDM's | emergency brake | IDM's | avoidable | runs meeting the goals |",
+             "|---|---|---|---|---|---|---|---|"]
+    for setting, sets in groups.items():
+        for s, r in sets.items():
+            lines.append(f"| {setting} | {s} | {r['n']} | {r['fuel_vs_idm_mean']:.3f} +- {r['fuel_vs_idm_std']:.3f} | "
+                         f"{r['emergency_mean']:.4f} | {r['emergency_idm']:.4f} | {r['avoidable']} | "
+                         f"{r['meets_goals']}/{r['n']} |")
+    return "\n".join(lines) + "\n"

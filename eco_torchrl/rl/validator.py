@@ -49,7 +49,9 @@ class StressValidation:
     ``[val_stress.seed, family index]`` (the stress suite evaluates seeds 0, 1, 2, ...: these are never
     among them), driven as one env batch; stalled scenarios, avoidable collisions, fuel per km."""
 
-    def __init__(self, vcfg, env_cfg, reward_cfg, safety):
+    def __init__(self, vcfg, env_cfg, reward_cfg, safety, idm=None):
+        """``idm`` (IDMParams or None): drive IDM once over the same scenarios, so that each family's row
+        also says how the policy compares with it (``fuel_per_km_vs_idm``, ``emergency_brake_idm``)."""
         self.env_cfg, self.reward_cfg, self.safety = env_cfg, reward_cfg, safety
         names = check_families(vcfg.families)
         steps = int(round(float(vcfg.max_s) / float(env_cfg.dt))) + 1
@@ -66,14 +68,21 @@ class StressValidation:
         self.env_cfg = one_batch(env_cfg, len(self.es))
         fam = list(self.family)
         self.index = {f: torch.tensor([i for i, x in enumerate(fam) if x == f]) for f in names}
+        self.idm_rows = None
+        if idm is not None:
+            traj = model_trajectories("idm", self.es, self.env_cfg, reward_cfg, idm, safety=safety)
+            self.idm_rows = self.by_family(traj, self.classify(traj), step_masks(traj["length"], traj["v"].shape[1])[1])
+
+    def classify(self, traj: dict) -> dict:
+        e = self.env_cfg
+        return classify_collisions(traj["v"], traj["gap"], traj["rel"], traj["length"], self.es.length,
+                                   self.es.td["v_lead"], self.es.td["lead_jump"], float(e.a_emergency), float(e.dt),
+                                   str(e.gap_update))
 
     def __call__(self, policy) -> dict:
         traj = evaluate_policy(policy, self.es, self.env_cfg, self.reward_cfg, safety=self.safety)
         m = metrics_of(traj, self.env_cfg)
-        e = self.env_cfg
-        cls = classify_collisions(traj["v"], traj["gap"], traj["rel"], traj["length"], self.es.length,
-                                  self.es.td["v_lead"], self.es.td["lead_jump"], float(e.a_emergency), float(e.dt),
-                                  str(e.gap_update))
+        cls = self.classify(traj)
         stalled = m["_per_event"]["stalled"]
         by_fam = {}
         for f, st in zip(self.family, stalled.tolist()):
@@ -87,7 +96,8 @@ class StressValidation:
                 "stress_stalled_by_family": by_fam, "stress_by_family": self.by_family(traj, cls, step_m)}
 
     def by_family(self, traj: dict, cls: dict, step_m: torch.Tensor) -> dict:
-        """Each family's validation row: fuel per km, the emergency-brake share, avoidable collisions."""
+        """Each family's validation row: fuel per km, the emergency-brake share, avoidable collisions (and
+        IDM's fuel ratio and emergency share on the same scenarios, when it was driven)."""
         out = {}
         for f, idx in self.index.items():
             sub = {k: v[idx] for k, v in traj.items()}
@@ -97,6 +107,10 @@ class StressValidation:
                       "avoidable_collisions": int(cls["avoidable"][idx].sum()),
                       "emergency_brake_frac": (float(sub["emergency_brake"][steps].double().mean())
                                                if "emergency_brake" in sub else None)}
+            if self.idm_rows is not None:
+                b = self.idm_rows[f]
+                out[f]["fuel_per_km_vs_idm"] = out[f]["fuel_per_km_ml"] / b["fuel_per_km_ml"]
+                out[f]["emergency_brake_idm"] = b["emergency_brake_frac"]
         return out
 
 
@@ -113,7 +127,8 @@ class Validator:
         self.gap_max = float(cfg.agent.obs_gap_max)
         self.human = metrics_of(model_trajectories("human", es, cfg.env, cfg.reward), cfg.env)
         vs = cfg.val_stress
-        self.stress = StressValidation(vs, cfg.env, cfg.reward, safety) if vs is not None and vs.n_per_family else None
+        self.stress = (StressValidation(vs, cfg.env, cfg.reward, safety, idm=cfg.idm)
+                       if vs is not None and vs.n_per_family else None)
         self.stress_penalty = float(vs.penalty) if vs is not None else 100.0
 
     def __call__(self) -> dict:
