@@ -22,6 +22,7 @@ from ..data import build_splits
 from ..evaluation.results import markdown_table, write_outputs
 from ..rl.checkpoint import load_checkpoint
 from ..rl.trainer import Trainer
+from ..rl.validator import SCORE_RULE
 from ..stress import generalization as gen
 from .common import checked, cli_overrides, fail, override_key, reported, run_dir, typed
 from .config import TrainConfig
@@ -155,6 +156,7 @@ def run_training(cfg) -> dict:
     result["training"] = {
         "algo": tc.agent.algo, "seed": tc.seed, "episodes": P.episodes, "frames": P.frames, "updates": P.updates,
         "train_collisions": P.collisions, "best_episode": P.best_episode, "selected_by": "validation",
+        "selection_score": SCORE_RULE,
         # validation score of best.pt (null before any validation): the objective of sweeps/optuna.yaml
         "best_val_score": P.best_score if P.best_episode >= 0 else None,
         "stopped_early": P.stopped_early,

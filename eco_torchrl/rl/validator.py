@@ -22,6 +22,11 @@ from ..physics.metrics import compare_to_reference, step_masks
 from ..physics.observation import trajectory_observation
 from .builders import make_policy, observe
 
+SCORE_RULE = ("reward per step on the data's validation events - 100 x (collisions + stalled events) - 10 x (% distance "
+              "lag beyond select_max_lag_pct) - val_stress.penalty x (stalled + avoidably collided validation stress "
+              "scenarios); the per-family validation stress rows (fuel per km against IDM's, emergency braking) are "
+              "reported beside it, not scored")
+
 
 def validation_score(m: dict, max_lag_pct: float = 1.0, stress_penalty: float = 100.0) -> float:
     """Model selection on the validation events (never the test set): the policy's own objective,
