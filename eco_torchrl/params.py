@@ -23,6 +23,7 @@ ALGOS = ("ddpg", "td3", "sac")  # agent.algo
 NOISES = ("ou", "gaussian")  # agent.noise
 LR_SCHEDULES = ("constant", "linear", "cosine")  # agent.lr_schedule
 EXPORT_ACTORS = ("online", "target", "swa")  # agent.export_actor
+OBS_NORM_ON = ("data", "mixture")  # agent.obs_norm_on
 LOGGER_BACKENDS = ("wandb", "csv", "none")  # logger.backend
 LOGGER_MODES = ("offline", "online", "disabled")  # logger.mode
 GAP_UPDATES = ("trapezoid", "forward")  # env.gap_update
@@ -366,6 +367,9 @@ class AgentConfig:
     ou_corr_time: float = 66.6
     anneal_frac: float = 0.6  # of the frame budget
     obs_norm: bool = True
+    # the events the normalisation statistics come from: data (the data's training events) | mixture (every
+    # event of data.mixture: speeds and gaps the data never reaches get their own scale)
+    obs_norm_on: str = "data"
     # m: the gap the actor and critic observe is capped here (a range-limited gap sensor, builders.GapRange):
     # beyond it every gap looks the same, so the policy never extrapolates in gap (the training events never
     # exceed 88 m). The safety filter, the reward and every metric keep the true gap. .inf: no cap.

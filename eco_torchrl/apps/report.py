@@ -49,12 +49,13 @@ def main(argv=None) -> int:
         fail(f"dirs: not found: {', '.join(map(str, missing))}")
     rows = collect(a.dirs, a.model)
     failed = unfinished_jobs(a.dirs)
-    if not rows and not failed:
+    gen = generalization_groups(a.dirs, a.model)
+    if not rows and not failed and not gen:
         fail(f"dirs: no metrics.json with model '{a.model}' under {', '.join(map(str, a.dirs))}")
     groups, refs = group(rows), reference_points(a.dirs)
     n_json = sum(1 for d in a.dirs for _ in Path(d).rglob("metrics.json"))
     text = (render(rows, a.model) if rows else f"0 runs with model `{a.model}`\n") + "\n" + render_groups(groups, refs, failed, a.model)
-    text += render_generalization(generalization_groups(a.dirs, a.model))
+    text += render_generalization(gen)
     if n_json > len(rows):
         text += f"\n{n_json - len(rows)} finished run(s) have no `{a.model}` row (baseline-only evaluations): reference rows only.\n"
     out = a.out or (a.dirs[0] / "summary.md")

@@ -201,22 +201,28 @@ def write_csv(path: Path, groups: list[dict], refs: dict[str, list[dict]], faile
 
 def generalization_groups(dirs: list[Path], model: str = "ecofollower") -> dict[str, dict[str, dict]]:
     """setting -> set -> the generalization rows of ``model`` over that setting's runs (metrics.json's
-    ``generalization`` block, stress/generalization.py): the mean and std over runs of its fuel per km
+    ``generalization`` block, stress/generalization.py; a stress run's block with several policies,
+    ``compare=[...]``, groups them by their run dir's parent): the mean and std over runs of its fuel per km
     relative to IDM's and of its emergency-brake share, IDM's share, the avoidable collisions summed and
     the number of runs that meet the set's goals, ``n`` runs."""
-    by: dict[str, list[dict]] = {}
+    by: dict[str, list[tuple[dict, str]]] = {}
     for d in dirs:
         for f in sorted(Path(d).rglob("metrics.json")):
             g = json.loads(f.read_text()).get("generalization")
-            if g and model in g["rows"]:
-                by.setdefault(setting_of(_override_list(f.parent)), []).append(g)
+            for name in (g or {}).get("rows", {}):
+                if name == g["baseline"]:
+                    continue
+                # a run's own policy: the run's setting; a stress comparison's (``compare=[...]``, named
+                # <variant>/<seed>): its variant
+                setting = setting_of(_override_list(f.parent)) if name == model else name.rsplit("/", 1)[0]
+                by.setdefault(setting, []).append((g, name))
     out = {}
     for setting, blocks in by.items():
-        sets = list(blocks[0]["rows"][model])
+        sets = list(blocks[0][0]["rows"][blocks[0][1]])
         out[setting] = {}
         for s in sets:
-            rows = [b["rows"][model][s] for b in blocks if s in b["rows"][model]]
-            idm = [b["rows"][b["baseline"]][s] for b in blocks if s in b["rows"][model]]
+            rows = [b["rows"][m][s] for b, m in blocks if s in b["rows"][m]]
+            idm = [b["rows"][b["baseline"]][s] for b, m in blocks if s in b["rows"][m]]
             ratio = [_num(r["fuel_per_km_vs_idm"]) for r in rows]
             eb = [_num(r["emergency_brake_frac"]) for r in rows]
             out[setting][s] = {

@@ -119,13 +119,13 @@ class Trainer:
                        "checkpoint": 0.0}
         t0 = time.perf_counter()
         self.safety = safety_params(cfg.safety)
-        # the normalisation is the data's training events' (a mixture changes what is seen, not the units)
-        self.loc, self.scale = obs_stats(splits.train, cfg.env)
         train, weights, self.mixture = splits.train, None, None
         if cfg.data.mixture:
             self.mixture = build_mixture(cfg.data.mixture, splits.train, float(cfg.env.dt), float(cfg.env.a_emergency))
             train, weights = self.mixture.events, self.mixture.weights
             print(f"[eco_torchrl] training mixture: {self.mixture.describe()}")
+        # the normalisation: the data's training events' (default), or every event of the mixture
+        self.loc, self.scale = obs_stats(train if a.obs_norm_on == "mixture" else splits.train, cfg.env)
         self.env = make_train_env(train, cfg, self.loc, self.scale, seed=cfg.seed, shielded=self.safety is not None,
                                   weights=weights)
         self.base_env = self.env.base_env
