@@ -133,3 +133,10 @@ def test_the_generalization_block_compares_with_idm_and_checks_the_goals():
     assert c["p"]["a"]["fuel_per_km_vs_idm"] == pytest.approx(1.01) and c["p"]["a"]["meets_goals"]
     assert not c["p"]["b"]["meets_goals"] and c["idm"]["a"]["meets_goals"] is None
     assert block(c, GeneralizationConfig(), True)["meets_goals"] == {"p": False}
+
+
+def test_evaluate_generalization_needs_a_checkpoint_before_anything_runs():
+    from eco_torchrl.apps.config import ConfigError, compose, validate
+
+    with pytest.raises(ConfigError, match="generalization=true needs checkpoint"):
+        validate(compose("evaluate", ["generalization=true"]))

@@ -99,8 +99,6 @@ def run_evaluation(cfg) -> dict:
     if cfg.checkpoint:
         result["checkpoint"] = str(cfg.checkpoint)
     if cfg.generalization:
-        if not cfg.checkpoint:
-            fail("generalization=true needs checkpoint=<run dir or .pt file> (the policy it reports on)")
         result["generalization"] = generalization(cfg, cfg.checkpoint, f"{cfg.data.source} {cfg.split}", es)
     path = write_outputs(run_dir(), result, gen.markdown(result["generalization"]) if "generalization" in result else "")
     print(markdown_table(result))

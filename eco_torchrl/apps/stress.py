@@ -89,7 +89,9 @@ def main(argv=None) -> int:
                     print(f"[stress] compare: {ckpt} into {out / 'compare' / str(k)}")
                     with reported("compare"):
                         other = Policy.of_checkpoint(ckpt)
-                    results[run_name(ckpt)] = run_suite(cfg, other, safety, out / "compare" / str(k))
+                    name = run_name(ckpt)
+                    name = name if name not in results else f"{name} ({k + 1})"  # two runs of one name
+                    results[name] = run_suite(cfg, other, safety, out / "compare" / str(k))
                 print(f"[stress] generalization: IDM over the same scenarios into {out / 'idm'}")
                 baseline = run_suite(cfg, Policy("idm", idm=cfg.idm), safety, out / "idm")
                 result["generalization"] = gen.from_suites(results, baseline)
