@@ -135,8 +135,9 @@ def test_the_generalization_block_compares_with_idm_and_checks_the_goals():
     assert block(c, GeneralizationConfig(), True)["meets_goals"] == {"p": False}
 
 
-def test_evaluate_generalization_needs_a_checkpoint_before_anything_runs():
-    from eco_torchrl.apps.config import ConfigError, compose, validate
+def test_evaluate_generalization_needs_a_checkpoint_before_anything_runs(tmp_path, capsys):
+    from conftest import run_app
 
-    with pytest.raises(ConfigError, match="generalization=true needs checkpoint"):
-        validate(compose("evaluate", ["generalization=true"]))
+    assert run_app("evaluate.py", "generalization=true", f"hydra.run.dir={tmp_path}") == 2
+    assert "generalization=true needs checkpoint" in capsys.readouterr().err
+    assert not (tmp_path / "metrics.json").exists()

@@ -470,10 +470,7 @@ add_checks("", one_of("policy", *STRESS_POLICIES), one_of("mode", *STRESS_MODES)
 add_checks("generalization_suite", number("n_per_family", ge=1, integer=True), Check("seed", _seed_range("evaluation")),
            Check("families", lambda v, n, g: _families(v)), flag("synthetic"))
 add_checks("", flag("generalization"), schema=TrainConfig)
-add_checks("", flag("generalization"),
-           rule("generalization", lambda v, n: not v or bool(n.get("checkpoint")),
-                "generalization=true needs checkpoint=<run dir or .pt file> (the policy it reports on)"),
-           schema=EvalConfig)
+add_checks("", flag("generalization"), schema=EvalConfig)
 add_checks("falsify", one_of("method", *FALSIFY_METHODS), number("generations", ge=1, integer=True),
            number("popsize", ge=2, integer=True), number("sigma", gt=0), number("worst", ge=1, integer=True),
            Check("families", lambda v, n, g: _families(v)), schema=StressConfig)

@@ -90,6 +90,8 @@ def generalization(cfg, checkpoint, data_label: str, es) -> dict:
 def run_evaluation(cfg) -> dict:
     cfg = typed(checked(cfg))
     check_fuel_config(cfg)
+    if cfg.generalization and not cfg.checkpoint:  # before anything runs
+        fail("generalization=true needs checkpoint=<run dir or .pt file> (the policy it reports on)")
     with reported():  # split=all: every event of the data, no split made (a file of one event works)
         splits = load_all(cfg.data) if cfg.split == "all" else build_splits(cfg.data)
         es = splits.get(cfg.split)
