@@ -9,8 +9,8 @@ from dataclasses import dataclass
 import torch
 
 from ..params import MixtureComponent
-from .events import EventSet, concat, from_arrays
-from .scenarios import FAMILIES, build_arrays, sample
+from .events import EventSet, concat
+from .scenarios import scenario_set
 from .synthetic import generate
 
 
@@ -32,17 +32,8 @@ class Mixture:
 
 
 def stress_component(c: MixtureComponent, dt: float, a_emergency: float) -> EventSet:
-    """``c.n`` scenarios of each of ``c.families``, seeded ``[c.seed, family index]`` (as the stress suite
-    and the validation scenarios, in the training seed range), each cut to ``c.max_s``."""
-    steps = int(round(float(c.max_s) / dt)) + 1
-    arrays, names = [], []
-    for name in c.families:
-        fam = FAMILIES[name]
-        seed = [int(c.seed), list(FAMILIES).index(name)]
-        arrs = build_arrays(fam, sample(fam, int(c.n), seed), dt, a_emergency, seed + [1])
-        arrays += [a[:steps] for a in arrs]
-        names += [f"train_stress:{name}[{i}]" for i in range(len(arrs))]
-    return from_arrays(arrays, names, f"train_stress(seed={int(c.seed)})")
+    """``c.n`` scenarios of each of ``c.families`` at ``c.seed`` (a training seed), each cut to ``c.max_s``."""
+    return scenario_set(c.families, c.n, c.seed, dt, a_emergency, c.max_s, tag="train_stress")[0]
 
 
 def build_mixture(components, train: EventSet, dt: float, a_emergency: float) -> Mixture:

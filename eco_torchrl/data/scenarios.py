@@ -319,3 +319,19 @@ def build_events(fam: Family, theta: np.ndarray, dt: float, a_emergency: float, 
 def sample(fam: Family, n: int, seed) -> np.ndarray:
     """Uniform random parameters theta [n, d] (seeded)."""
     return np.random.default_rng(seed).random((n, fam.dim))
+
+
+def scenario_set(families, n: int, seed: int, dt: float, a_emergency: float, max_s: float | None = None,
+                 tag: str = "stress") -> tuple[EventSet, list[str]]:
+    """``n`` scenarios of each of ``families`` at ``seed`` (each family seeded ``[seed, family index]``, as
+    the stress suite), each cut to ``max_s`` seconds (None: whole), as one event set named ``tag``; and
+    the family of each event. The validation scenarios and a mixture's stress component."""
+    steps = None if max_s is None else int(round(float(max_s) / dt)) + 1
+    arrays, family = [], []
+    for name in check_families(families):
+        fam = FAMILIES[name]
+        s = [int(seed), list(FAMILIES).index(name)]
+        arrays += [a[:steps] for a in build_arrays(fam, sample(fam, int(n), s), dt, a_emergency, s + [1])]
+        family += [name] * int(n)
+    names = [f"{tag}:{f}[{i}]" for i, f in enumerate(family)]
+    return from_arrays(arrays, names, f"{tag}(seed={int(seed)})"), family

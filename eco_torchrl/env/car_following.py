@@ -118,6 +118,7 @@ class CarFollowingEnv(EnvBase):
         self.init_state = torch.stack([td[k][:, 0] for k in self.OBS_KEYS], -1).to(device, dtype)
         self.init_accel = events.human_accel(self.dt)[:, 0].to(device, dtype)
         self.obs_names = check_obs(e.obs, e.obs_past)
+        self._base_obs = self.obs_names == self.OBS_KEYS  # the observation is the state itself
         self.obs_past = int(e.obs_past)
         self._obs_width = obs_width(self.obs_names, self.obs_past)
         self._lead_h = torch.arange(lead_history(self.obs_names, self.obs_past) + 1, device=device)  # j of v_lead[t-j]
@@ -279,7 +280,7 @@ class CarFollowingEnv(EnvBase):
 
     def _observe(self, state: torch.Tensor, a_prev: torch.Tensor, ev: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
         """``env.obs`` at each slot's step ``t`` (the base state alone: a copy of ``state``)."""
-        if self.obs_names == self.OBS_KEYS:
+        if self._base_obs:
             return state.clone()
         flat = ev[:, None] * self.T + (t[:, None] - self._lead_h).clamp_min(0)
         lead = self._v_lead_flat[flat]  # [B, H + 1]: v_lead[t - j]

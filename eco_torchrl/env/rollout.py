@@ -14,6 +14,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from ..data import EventSet
 from ..params import EnvConfig
 from ..physics import IDMParams, idm_acceleration, simulate
+from ..physics.avoidability import classify_collisions
 from ..physics.metrics import step_masks, trajectory_metrics
 from .car_following import CarFollowingEnv
 from .policies import human_policy, idm_policy
@@ -52,6 +53,14 @@ def metrics_of(traj: dict[str, torch.Tensor], env_cfg) -> dict:
         shield_active=traj.get("shield_active"), emergency_brake=traj.get("emergency_brake"),
         a_emergency=env_cfg.a_emergency, gap_update=env_cfg.gap_update,
     )
+
+
+def classify(traj: dict[str, torch.Tensor], es: EventSet, env_cfg) -> dict[str, torch.Tensor]:
+    """Each event's collision and whether it was avoidable (``physics/avoidability.py``), of trajectories
+    driven over ``es``."""
+    return classify_collisions(traj["v"], traj["gap"], traj["rel"], traj["length"], es.length, es.td["v_lead"],
+                               es.td["lead_jump"], float(env_cfg.a_emergency), float(env_cfg.dt),
+                               str(env_cfg.gap_update))
 
 
 def eval_env(es: EventSet, env_cfg, reward_cfg=None, shielded: bool = False):

@@ -8,16 +8,16 @@ import torch
 from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from ..data import EventSet, from_arrays
-from ..data.scenarios import FAMILIES, build_arrays, check_families, sample
+from ..data import EventSet
+from ..data.scenarios import scenario_set
 from ..env.rollout import (
+    classify,
     evaluate_policy,
     metrics_of,
     model_trajectories,
     one_batch,
     reward_per_step,
 )
-from ..physics.avoidability import classify_collisions
 from ..physics.metrics import compare_to_reference, step_masks
 from ..physics.observation import trajectory_observation
 from .builders import make_policy, observe
@@ -58,31 +58,17 @@ class StressValidation:
         """``idm`` (IDMParams or None): drive IDM once over the same scenarios, so that each family's row
         also says how the policy compares with it (``fuel_per_km_vs_idm``, ``emergency_brake_idm``)."""
         self.env_cfg, self.reward_cfg, self.safety = env_cfg, reward_cfg, safety
-        names = check_families(vcfg.families)
-        steps = int(round(float(vcfg.max_s) / float(env_cfg.dt))) + 1
-        arrays, self.family = [], []
-        for name in names:
-            fam = FAMILIES[name]
-            seed = [int(vcfg.seed), list(FAMILIES).index(name)]
-            arrs = build_arrays(fam, sample(fam, int(vcfg.n_per_family), seed), float(env_cfg.dt),
-                                float(env_cfg.a_emergency), seed + [1])
-            arrays += [a[:steps] for a in arrs]
-            self.family += [name] * len(arrs)
-        self.es = from_arrays(arrays, [f"val_stress:{f}[{i}]" for i, f in enumerate(self.family)],
-                              f"val_stress(seed={int(vcfg.seed)})")
+        self.es, self.family = scenario_set(vcfg.families, vcfg.n_per_family, vcfg.seed, float(env_cfg.dt),
+                                            float(env_cfg.a_emergency), vcfg.max_s, tag="val_stress")
         self.env_cfg = one_batch(env_cfg, len(self.es))
-        fam = list(self.family)
-        self.index = {f: torch.tensor([i for i, x in enumerate(fam) if x == f]) for f in names}
+        self.index = {f: torch.tensor([i for i, x in enumerate(self.family) if x == f]) for f in dict.fromkeys(self.family)}
         self.idm_rows = None
         if idm is not None:
             traj = model_trajectories("idm", self.es, self.env_cfg, reward_cfg, idm, safety=safety)
             self.idm_rows = self.by_family(traj, self.classify(traj), step_masks(traj["length"], traj["v"].shape[1])[1])
 
     def classify(self, traj: dict) -> dict:
-        e = self.env_cfg
-        return classify_collisions(traj["v"], traj["gap"], traj["rel"], traj["length"], self.es.length,
-                                   self.es.td["v_lead"], self.es.td["lead_jump"], float(e.a_emergency), float(e.dt),
-                                   str(e.gap_update))
+        return classify(traj, self.es, self.env_cfg)
 
     def __call__(self, policy) -> dict:
         traj = evaluate_policy(policy, self.es, self.env_cfg, self.reward_cfg, safety=self.safety)

@@ -19,13 +19,14 @@ import torch
 from ..data import from_arrays
 from ..data.loaders import load_npz, save_events
 from ..data.scenarios import FAMILIES, build_arrays
+from ..env.rollout import classify
 from ..physics.avoidability import (
     emergency_brake_min_gap,
     first_collision_step,
     last_exogenous_step,
 )
 from ..physics.metrics import valid_mask
-from .suite import Policy, classify, family_seed, header, write_result
+from .suite import Policy, family_seed, header, write_result
 
 UNAVOIDABLE = 100.0  # score of a scenario whose critical state full braking cannot save
 

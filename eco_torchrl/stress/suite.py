@@ -19,10 +19,9 @@ from ..data import EventSet
 from ..data.loaders import save_events
 from ..data.scenarios import FAMILIES, build_events, sample
 from ..env import idm_policy
-from ..env.rollout import metrics_of, model_trajectories, one_batch
+from ..env.rollout import classify, metrics_of, model_trajectories, one_batch
 from ..params import OBS_BASE, EnvConfig
 from ..physics import IDMParams, ttc
-from ..physics.avoidability import classify_collisions
 from ..physics.metrics import step_masks
 from ..physics.observation import lead_history, observation
 from ..rl.policy import load_policy
@@ -106,12 +105,6 @@ def probe(policy: Policy) -> list[dict]:
 
 
 # ------------------------------------------------------------------ per-family summary
-def classify(traj: dict, es: EventSet, env_cfg) -> dict[str, torch.Tensor]:
-    return classify_collisions(traj["v"], traj["gap"], traj["rel"], traj["length"], es.length, es.td["v_lead"],
-                               es.td["lead_jump"], float(env_cfg.a_emergency), float(env_cfg.dt),
-                               str(env_cfg.gap_update))
-
-
 def summarise(traj: dict, es: EventSet, env_cfg) -> tuple[dict, dict]:
     """(the family's stress.json entry, the per-scenario classification)."""
     cls = classify(traj, es, env_cfg)
