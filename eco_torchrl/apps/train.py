@@ -137,9 +137,9 @@ def run_training(cfg) -> dict:
             trainer.load(Path(resume) / "last.pt")
         with StopOnSignal(trainer) as stop:
             try:
-                P = trainer.train(progress_bar=tc.logger.progress)
+                P = trainer.train(progress_bar=tc.logger.progress)[0]
             except KeyboardInterrupt:  # a second signal: stop now, keep the last validation's last.pt
-                print(f"\n[eco_torchrl] stopped at episode {trainer.progress.episodes} without saving; resume with "
+                print(f"\n[eco_torchrl] stopped at episode {trainer.progress[0].episodes} without saving; resume with "
                       f"resume={out} (from the last validation)")
                 raise SystemExit(130) from None
     if stop.signum is not None:  # the trainer saved last.pt at the end of its batch

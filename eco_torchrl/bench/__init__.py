@@ -232,7 +232,7 @@ def bench_train(overrides: list[str]) -> dict:
           f"{list(a.actor_hidden)}/{list(a.critic_hidden)}, batch {a.batch_size}, compile={a.compile}")
     with tempfile.TemporaryDirectory() as tmp:
         tr = Trainer(cfg, sp, tmp)
-        col = iter(make_collector(tr.env, tr.policy, a, 0))
+        col = iter(make_collector(tr.env, tr.policy, a))
         for _ in range(max(1, -(-a.batch_size * 4 // a.frames_per_batch))):
             tr.buffer.extend(tr.replay_batch(next(col)))
         t_first = time.perf_counter()

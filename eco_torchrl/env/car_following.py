@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
@@ -35,6 +37,29 @@ def transition(v, gap, rel, a, a_prev, v_lead_next, dt, v_min, gap_update, fuel_
     collision = gap_n < 0
     r = reward(ttc_n, h_n, jerk, fuel, collision, p, gap=gap_n, v=v_n, accel=a_real)
     return v_n, gap_n, rel_n, a_real, fuel, jerk, ttc_n, h_n, collision, r
+
+
+MEMBER_WEIGHTS = ("w_ttc", "w_headway", "w_fuel", "w_jerk", "w_far", "w_brake")  # what a population's members may vary
+
+
+def member_reward_params(rewards: list, member_of: torch.Tensor, device) -> RewardParams:
+    """One ``RewardParams`` for a population's slots: each ``w_*`` weight that differs between the members
+    a tensor over the slots (``member_of``: each slot's member), the rest as they are (they must agree)."""
+    ps = [RewardParams.from_cfg(r) for r in rewards]
+    if len(ps) != int(member_of.max()) + 1:
+        raise ValueError(f"member_rewards: one per member ({int(member_of.max()) + 1}), got {len(ps)}")
+    first = ps[0]
+    other = [k for k in RewardParams.__dataclass_fields__ if k not in MEMBER_WEIGHTS
+             and any(getattr(p, k) != getattr(first, k) for p in ps)]
+    if other:
+        raise ValueError(f"member_rewards: members may differ only in {', '.join(MEMBER_WEIGHTS)}; "
+                         f"{other[0]} differs")
+    out = dataclasses.replace(first)
+    for k in MEMBER_WEIGHTS:
+        vals = [getattr(p, k) for p in ps]
+        if len(set(vals)) > 1:
+            setattr(out, k, torch.tensor(vals, dtype=torch.float32, device=device)[member_of])
+    return out
 
 
 class CarFollowingEnv(EnvBase):
@@ -73,6 +98,13 @@ class CarFollowingEnv(EnvBase):
     ``mode="eval"``: slots walk every event exactly once in order; slots left
     without an event idle (``active`` False) until ``all_done``; with
     ``record=True`` the trajectories are written to ``self.recorded``.
+
+    ``members=P`` (a population, ``rl/population.py``): P members of ``batch_size`` slots each, one env
+    batch of P x batch_size slots, member-major (slot s is member s // batch_size's). Each member has its
+    own reward weights (``member_rewards``: one ``RewardParams`` each; only the ``w_*`` weights may
+    differ), its own event draws (``set_member_seeds``: one generator each, so a member's draws do not
+    depend on the others) and, in eval mode, walks every event itself: ``recorded`` then holds
+    P x N rows, member p's events at rows p*N .. p*N + N - 1.  ``members=1`` is the plain env.
     """
 
     OBS_KEYS = ("v", "gap", "rel")  # the columns of ``observation`` and ``state``, in order
@@ -81,10 +113,14 @@ class CarFollowingEnv(EnvBase):
 
     def __init__(self, events: EventSet, reward_cfg=None, env_cfg=None, batch_size: int | None = None,
                  mode: str = "train", seed: int = 0, record: bool = False, device="cpu", dtype=torch.float32,
-                 shielded: bool = False, weights: torch.Tensor | None = None):
+                 shielded: bool = False, weights: torch.Tensor | None = None, members: int = 1,
+                 member_rewards: list | None = None):
         e = EnvConfig.merged(env_cfg)
         batch_size = e.num_envs if batch_size is None else batch_size
-        super().__init__(device=device, batch_size=torch.Size([batch_size]), allow_done_after_reset=False)
+        if int(members) < 1:
+            raise ValueError(f"members must be >= 1, got {members}")
+        self.members, self.per_member = int(members), int(batch_size)
+        super().__init__(device=device, batch_size=torch.Size([batch_size * self.members]), allow_done_after_reset=False)
         if mode not in ("train", "eval"):
             raise ValueError(f"mode must be 'train' or 'eval', got {mode!r}")
         if len(events) == 0:
@@ -95,6 +131,9 @@ class CarFollowingEnv(EnvBase):
         self.mode = mode
         self.record = record
         self.p = RewardParams.from_cfg(reward_cfg) if reward_cfg is not None else RewardParams()
+        self.member_of = torch.arange(batch_size * self.members, device=device) // batch_size  # each slot's member
+        if member_rewards is not None:
+            self.p = member_reward_params(member_rewards, self.member_of, device)
         self.cfg = e
         self.dt, self.a_min, self.a_max, self.a_emergency = e.dt, e.a_min, e.a_max, e.a_emergency
         self.shielded = bool(shielded)
@@ -122,13 +161,14 @@ class CarFollowingEnv(EnvBase):
         self.obs_past = int(e.obs_past)
         self._obs_width = obs_width(self.obs_names, self.obs_past)
         self._lead_h = torch.arange(lead_history(self.obs_names, self.obs_past) + 1, device=device)  # j of v_lead[t-j]
-        B = batch_size
+        B = batch_size * self.members
         z = lambda dt_=dtype: torch.zeros(B, device=device, dtype=dt_)  # noqa: E731
         self._ev, self._t, self._len = z(torch.long), z(torch.long), z(torch.long)
         self._v, self._gap, self._rel, self._a_prev = z(), z(), z(), z()
         self.active = torch.ones(B, dtype=torch.bool, device=device)
-        self._next_event = 0
-        self._rng = torch.Generator(device="cpu")
+        self._next = [0] * self.members  # eval mode: each member's next event
+        self._rngs = [torch.Generator(device="cpu") for _ in range(self.members)]
+        self._rng = self._rngs[0]
         self._weights = None
         if weights is not None:
             w = torch.as_tensor(weights, dtype=torch.float64).reshape(-1)
@@ -164,6 +204,14 @@ class CarFollowingEnv(EnvBase):
     def _set_seed(self, seed: int | None) -> None:
         self._rng.manual_seed(int(seed) if seed is not None else torch.seed())
 
+    def set_member_seeds(self, seeds) -> None:
+        """One seed per member: member p's event draws come from its own generator, seeded ``seeds[p]``
+        (a population of one: the same as ``set_seed(seeds[0])``)."""
+        if len(seeds) != self.members:
+            raise ValueError(f"set_member_seeds: {self.members} seeds expected, got {len(seeds)}")
+        for g, s in zip(self._rngs, seeds):
+            g.manual_seed(int(s))
+
     @property
     def obs_dim(self) -> int:
         """Width of ``observation`` (its spec's last dim): a network's input, ``+ action_dim`` a critic's."""
@@ -173,41 +221,56 @@ class CarFollowingEnv(EnvBase):
     def action_dim(self) -> int:
         return self.action_spec.shape[-1]
 
-    def rng_state(self) -> torch.Tensor:
-        """The state of the generator that draws the train-mode events (a CPU byte tensor)."""
-        return self._rng.get_state()
+    def rng_state(self, member: int | None = None):
+        """The state of the generator that draws the train-mode events (a CPU byte tensor; of a population:
+        a list, one per member, or member ``member``'s)."""
+        if member is not None:
+            return self._rngs[member].get_state()
+        return self._rng.get_state() if self.members == 1 else [g.get_state() for g in self._rngs]
 
-    def set_rng_state(self, state: torch.Tensor) -> None:
+    def set_rng_state(self, state, member: int | None = None) -> None:
         """Restore ``rng_state()``: the following resets draw the same events as they did after it."""
-        self._rng.set_state(state)
+        if member is not None:
+            self._rngs[member].set_state(state)
+        elif isinstance(state, (list, tuple)):
+            for g, st in zip(self._rngs, state, strict=True):
+                g.set_state(st)
+        else:
+            self._rng.set_state(state)
 
     _DYNAMIC = ("_ev", "_t", "_len", "_v", "_gap", "_rel", "_a_prev", "active")
 
     def dynamic_state(self) -> dict:
         """The episodes in flight (each slot's event, step, state and last acceleration) as plain tensors:
         with ``rng_state`` what a resumed training run needs to continue exactly."""
-        return {**{k.lstrip("_"): getattr(self, k).clone() for k in self._DYNAMIC}, "next_event": self._next_event}
+        return {**{k.lstrip("_"): getattr(self, k).clone() for k in self._DYNAMIC},
+                "next_event": self._next[0] if self.members == 1 else list(self._next)}
 
     def set_dynamic_state(self, s: dict) -> None:
         for k in self._DYNAMIC:
             getattr(self, k).copy_(s[k.lstrip("_")])
-        self._next_event = int(s["next_event"])
+        n = s["next_event"]
+        self._next = [int(x) for x in n] if isinstance(n, (list, tuple)) else [int(n)]
+
+    def member_slots(self, p: int) -> slice:
+        """The slots of member ``p``."""
+        return slice(p * self.per_member, (p + 1) * self.per_member)
 
     # ------------------------------------------------------------------ eval bookkeeping
     @property
     def all_done(self) -> bool:
         """Eval mode: every event has been driven to its end (or to a collision)."""
-        return self._next_event >= self.N and not bool(self.active.any())
+        return min(self._next) >= self.N and not bool(self.active.any())
 
     def reset_recorder(self) -> None:
-        shape = (self.N, self.T)
+        shape = (self.N * self.members, self.T)
         f = dict(device=self.device, dtype=self._dtype)
         self.recorded = {k: torch.zeros(shape, **f) for k in ("v", "gap", "rel", "accel", "accel_cmd", "reward")}
         if self.shielded:
             for k in ("shield_active", "emergency_brake"):
                 self.recorded[k] = torch.zeros(shape, dtype=torch.bool, device=self.device)
-        self.recorded["length"] = torch.zeros(self.N, dtype=torch.long, device=self.device)
-        self._next_event = 0
+        self.recorded["length"] = torch.zeros(self.N * self.members, dtype=torch.long, device=self.device)
+        self._next = [0] * self.members
 
     # ------------------------------------------------------------------ reset
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
@@ -218,33 +281,37 @@ class CarFollowingEnv(EnvBase):
         idx = torch.arange(B, device=self.device) if mask is None else mask.nonzero().squeeze(-1)
         k = idx.numel()
         if k:
+            # the reset slots of each member (idx is sorted, so member-major): (member, its slot count)
+            counts = [k] if self.members == 1 else torch.bincount(self.member_of[idx], minlength=self.members).tolist()
+            u = None
             if self.mode == "train":
-                if self._weights is None:
-                    ev = torch.randint(0, self.N, (k,), generator=self._rng).to(self.device)
-                else:  # a mixture: each event with its weight
-                    ev = torch.multinomial(self._weights, k, replacement=True, generator=self._rng).to(self.device)
+                ev, u = self._draw(counts)
                 act = torch.ones(k, dtype=torch.bool, device=self.device)
             else:
                 if mask is None:  # a full reset starts a new pass over the events
-                    self._next_event = 0
+                    self._next = [0] * self.members
                     if self.record:
                         self.reset_recorder()
-                start = self._next_event
-                n_new = max(0, min(k, self.N - start))
-                ev = torch.zeros(k, dtype=torch.long, device=self.device)
-                ev[:n_new] = torch.arange(start, start + n_new, device=self.device)
-                act = torch.arange(k, device=self.device) < n_new
-                self._next_event = start + n_new
+                evs, acts = [], []
+                for p, c in enumerate(counts):
+                    start = self._next[p]
+                    n_new = max(0, min(c, self.N - start))
+                    e = torch.zeros(c, dtype=torch.long, device=self.device)
+                    e[:n_new] = torch.arange(start, start + n_new, device=self.device)
+                    evs.append(e)
+                    acts.append(torch.arange(c, device=self.device) < n_new)
+                    self._next[p] = start + n_new
+                ev, act = (evs[0], acts[0]) if len(evs) == 1 else (torch.cat(evs), torch.cat(acts))
             s = self.init_state[ev]
             a0 = self.init_accel[ev]
-            if self.mode == "train" and self.cfg.far_start_prob > 0:
-                s, a0 = self._far_start(s, a0)
+            if u is not None:
+                s, a0 = self._far_start(s, a0, u)
             self._ev[idx], self._t[idx], self._len[idx] = ev, 0, self.length[ev]
             self._v[idx], self._gap[idx], self._rel[idx] = s[:, 0], s[:, 1], s[:, 2]
             self._a_prev[idx] = a0
             self.active[idx] = act
             if self.record and self.mode == "eval":
-                e = ev[act]
+                e = self._row(ev, idx)[act]
                 for key, col in (("v", 0), ("gap", 1), ("rel", 2)):
                     self.recorded[key][e, 0] = s[act, col]
                 self.recorded["length"][e] = 1
@@ -267,11 +334,31 @@ class CarFollowingEnv(EnvBase):
             device=self.device,
         )
 
-    def _far_start(self, s: torch.Tensor, a0: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def _draw(self, counts: list) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """Train mode: each member's ``counts[p]`` new events (uniform, or a mixture's weights) and, with
+        ``env.far_start_prob``, their far-start draws, from member p's own generator (events first)."""
+        far = self.cfg.far_start_prob > 0
+        evs, us = [], []
+        for g, c in zip(self._rngs, counts):
+            if not c:
+                continue
+            if self._weights is None:
+                evs.append(torch.randint(0, self.N, (c,), generator=g))
+            else:  # a mixture: each event with its weight
+                evs.append(torch.multinomial(self._weights, c, replacement=True, generator=g))
+            if far:
+                us.append(torch.rand(c, 3, generator=g))
+        ev = (evs[0] if len(evs) == 1 else torch.cat(evs)).to(self.device)
+        u = None if not far else (us[0] if len(us) == 1 else torch.cat(us)).to(self.device, self._dtype)
+        return ev, u
+
+    def _row(self, ev: torch.Tensor, slots: torch.Tensor) -> torch.Tensor:
+        """The ``recorded`` row of event ``ev`` driven in ``slots``: its member's block."""
+        return ev if self.members == 1 else ev + self.member_of[slots] * self.N
+
+    def _far_start(self, s: torch.Tensor, a0: torch.Tensor, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``env.far_start_prob`` of the starts moved far behind: gap + U(0, far_start_gap), speed x U(0, 1),
-        previous acceleration 0 (draws from the env's own generator, so ``rng_state`` covers them)."""
-        k = s.shape[0]
-        u = torch.rand(k, 3, generator=self._rng).to(self.device, self._dtype)
+        previous acceleration 0 (``u``: draws from the member's own generator, so ``rng_state`` covers them)."""
         far = u[:, 0] < self.cfg.far_start_prob
         v = torch.where(far, s[:, 0] * u[:, 1], s[:, 0])
         gap = torch.where(far, s[:, 1] + self.cfg.far_start_gap * u[:, 2], s[:, 1])
@@ -301,7 +388,7 @@ class CarFollowingEnv(EnvBase):
         truncated = (t1 >= self._len - 1) & ~collision
         if self.record and self.mode == "eval":
             m = self.active
-            e, tt = ev[m], t1[m]
+            e, tt = ev[m] if self.members == 1 else (ev + self.member_of * self.N)[m], t1[m]
             rec = self.recorded
             rec["accel"][e, tt - 1] = a_real[m]
             rec["accel_cmd"][e, tt - 1] = a[m]

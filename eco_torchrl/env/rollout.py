@@ -63,19 +63,33 @@ def classify(traj: dict[str, torch.Tensor], es: EventSet, env_cfg) -> dict[str, 
                                str(env_cfg.gap_update))
 
 
-def eval_env(es: EventSet, env_cfg, reward_cfg=None, shielded: bool = False):
-    """An eval-mode env that walks every event of ``es`` once and records the trajectories."""
+def eval_env(es: EventSet, env_cfg, reward_cfg=None, shielded: bool = False, members: int = 1,
+             member_rewards: list | None = None):
+    """An eval-mode env that walks every event of ``es`` once (per member of a population) and records
+    the trajectories."""
     B = min(int(env_cfg.eval_batch), len(es))
-    return CarFollowingEnv(es, reward_cfg, env_cfg, batch_size=B, mode="eval", record=True, shielded=shielded)
+    return CarFollowingEnv(es, reward_cfg, env_cfg, batch_size=B, mode="eval", record=True, shielded=shielded,
+                           members=members, member_rewards=member_rewards)
+
+
+def member_trajectories(traj: dict[str, torch.Tensor], members: int) -> list[dict[str, torch.Tensor]]:
+    """A population's trajectories (P x N rows, member-major) as one dict of [N, T] per member."""
+    if members == 1:
+        return [traj]
+    return [{k: v.chunk(members)[p] for k, v in traj.items()} for p in range(members)]
 
 
 @torch.no_grad()
-def env_trajectories(es: EventSet, policy, env_cfg, reward_cfg=None, env=None, safety=None) -> dict[str, torch.Tensor]:
+def env_trajectories(es: EventSet, policy, env_cfg, reward_cfg=None, env=None, safety=None,
+                     member_rewards: list | None = None) -> dict[str, torch.Tensor]:
     """Drive ``policy`` (a TensorDict module) through the batched env over every event of ``es`` once
     (``env``: an eval-mode env with ``record=True``, possibly transformed; default: built here).
-    ``safety`` (SafetyParams or None): put the policy behind the safety filter."""
+    ``safety`` (SafetyParams or None): put the policy behind the safety filter. A population's policy
+    (``policy.members`` P > 1) drives every event once per member, each member under its own reward
+    (``member_rewards``): P x N rows, member-major (``member_trajectories`` splits them)."""
     if env is None:
-        env = eval_env(es, env_cfg, reward_cfg, shielded=safety is not None)
+        env = eval_env(es, env_cfg, reward_cfg, shielded=safety is not None, members=getattr(policy, "members", 1),
+                       member_rewards=member_rewards)
     policy = shield(policy, safety, env_cfg)
     td = env.reset()
     max_steps = int(es.length.max()) * (len(es) // env.batch_size[0] + 2)
@@ -133,8 +147,10 @@ def observed_by(policy, env_cfg) -> EnvConfig:
 
 
 @torch.no_grad()
-def evaluate_policy(policy, es: EventSet, env_cfg, reward_cfg=None, safety=None) -> dict:
+def evaluate_policy(policy, es: EventSet, env_cfg, reward_cfg=None, safety=None, member_rewards=None) -> dict:
     """A policy (raw observation -> action) run deterministically over every event of ``es``,
-    behind the safety filter when ``safety`` is given, in an env that observes what it was trained on."""
+    behind the safety filter when ``safety`` is given, in an env that observes what it was trained on
+    (a population's: every member over every event, ``env_trajectories``)."""
     with set_exploration_type(ExplorationType.DETERMINISTIC):
-        return env_trajectories(es, policy, observed_by(policy, env_cfg), reward_cfg, safety=safety)
+        return env_trajectories(es, policy, observed_by(policy, env_cfg), reward_cfg, safety=safety,
+                                member_rewards=member_rewards)

@@ -77,6 +77,12 @@ class RewardParams:
         return self.fuel_scale * reward_scale_factor(self.fuel_model)
 
 
+def _on(w) -> bool:
+    """Whether an optional term is computed: its weight is not 0 (a population's per-slot weights: for
+    any member; a member whose weight is 0 adds 0 x the term, which leaves its reward bit for bit)."""
+    return bool((w != 0).any()) if isinstance(w, torch.Tensor) else bool(w)
+
+
 def reward_terms(ttc_s, headway_s, jerk_ms3, fuel_ml_s, p: RewardParams, gap=None, v=None,
                  accel=None) -> dict[str, torch.Tensor]:
     """The reward's terms; ``F_far`` (the catch-up term) needs the new state's ``gap`` and ``v``,
@@ -87,11 +93,11 @@ def reward_terms(ttc_s, headway_s, jerk_ms3, fuel_ml_s, p: RewardParams, gap=Non
         "F_jerk": f_jerk(jerk_ms3, p.jerk_scale),
         "F_fuel": f_fuel(fuel_ml_s, p.fuel_scale_effective),
     }
-    if p.w_far:
+    if _on(p.w_far):
         if gap is None or v is None:
             raise ValueError("reward.w_far > 0: the reward needs the state's gap and speed")
         t["F_far"] = f_far(gap, v, p.headway_max, p.far_gap0, p.far_scale)
-    if p.w_brake:
+    if _on(p.w_brake):
         if accel is None:
             raise ValueError("reward.w_brake > 0: the reward needs the realised acceleration")
         t["F_brake"] = f_brake(accel, p.brake_bound)
@@ -104,8 +110,8 @@ def reward(ttc_s, headway_s, jerk_ms3, fuel_ml_s, collision, p: RewardParams, ga
     ``accel``, the realised acceleration, only by the comfort term, w_brake > 0)."""
     t = reward_terms(ttc_s, headway_s, jerk_ms3, fuel_ml_s, p, gap, v, accel)
     r = p.w_ttc * t["F_ttc"] + p.w_headway * t["F_headway"] + p.w_fuel * t["F_fuel"] + p.w_jerk * t["F_jerk"]
-    if p.w_far:
+    if _on(p.w_far):
         r = r + p.w_far * t["F_far"]
-    if p.w_brake:
+    if _on(p.w_brake):
         r = r + p.w_brake * t["F_brake"]
     return r - p.collision_penalty * collision.to(r.dtype)

@@ -24,7 +24,7 @@ from tensordict.nn.distributions import NormalParamExtractor
 from torch import nn
 from torch.optim.swa_utils import AveragedModel
 from torchrl.collectors import Collector
-from torchrl.data import Bounded, LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.data import Bounded
 from torchrl.envs import (
     Compose,
     InitTracker,
@@ -35,8 +35,6 @@ from torchrl.envs import (
     TransformedEnv,
 )
 from torchrl.modules import (
-    MLP,
-    AdditiveGaussianModule,
     OrnsteinUhlenbeckProcessModule,
     ProbabilisticActor,
     TanhModule,
@@ -50,6 +48,16 @@ from ..env import CarFollowingEnv
 from ..env.safety import shield
 from ..params import ALGOS, LR_SCHEDULES, NOISES, OBS_BASE, EnvConfig
 from ..physics.observation import check_obs, trajectory_observation
+from .population import (
+    MemberGaussian,
+    MemberOU,
+    MemberReplay,
+    MembersPolicy,
+    MemberStreams,
+    MemberWarmup,
+    StackedMLP,
+    member_axis,
+)
 
 REPLAY_KEYS = (
     "observation", "action", ("next", "observation"), ("next", "reward"),
@@ -114,10 +122,12 @@ def obs_transforms(gap_max: float = math.inf, loc=None, scale=None) -> list[Tran
             + ([obs_norm(loc, scale)] if loc is not None else []))
 
 
-def make_train_env(es: EventSet, cfg, loc, scale, seed: int, shielded: bool, weights=None) -> TransformedEnv:
-    """The training env: ``weights`` [N] the chance of each event at a reset (a mixture; None: uniform)."""
+def make_train_env(es: EventSet, cfg, loc, scale, seed: int, shielded: bool, weights=None, members: int = 1,
+                   member_rewards: list | None = None) -> TransformedEnv:
+    """The training env: ``weights`` [N] the chance of each event at a reset (a mixture; None: uniform);
+    ``members``: a population's (``env.num_envs`` slots each, each member under its ``member_rewards``)."""
     base = CarFollowingEnv(es, cfg.reward, cfg.env, batch_size=cfg.env.num_envs, mode="train", seed=seed,
-                           shielded=shielded, weights=weights)
+                           shielded=shielded, weights=weights, members=members, member_rewards=member_rewards)
     norm = (loc, scale) if cfg.agent.obs_norm else (None, None)
     transforms = [InitTracker(), StepCounter(), RewardSum(), *obs_transforms(float(cfg.agent.obs_gap_max), *norm)]
     return TransformedEnv(base, Compose(*transforms))
@@ -129,24 +139,23 @@ def action_spec_of(env_cfg) -> Bounded:
 
 
 # ---------------------------------------------------------------- networks
-def make_actor(agent_cfg, obs_dim: int, action_spec) -> TensorDictSequential:
-    """The deterministic actor: observation -> tanh-bounded acceleration (DDPG and TD3; SAC's
-    actor is ``make_sac_actor``, whose deterministic mode has the same interface)."""
+def make_actor(agent_cfg, obs_dim: int, action_spec, members: int = 1) -> TensorDictSequential:
+    """The deterministic actor of ``members`` stacked members (``population.StackedMLP``; input [P, ...]):
+    observation -> tanh-bounded acceleration (DDPG and TD3; SAC's actor is ``make_sac_actor``, whose
+    deterministic mode has the same interface)."""
     if agent_cfg.algo == "sac":
-        return make_sac_actor(agent_cfg, obs_dim, action_spec)
-    net = MLP(in_features=obs_dim, out_features=action_spec.shape[-1], num_cells=list(agent_cfg.actor_hidden),
-              activation_class=nn.ReLU)
+        return make_sac_actor(agent_cfg, obs_dim, action_spec, members)
+    net = StackedMLP(members, obs_dim, action_spec.shape[-1], list(agent_cfg.actor_hidden))
     return TensorDictSequential(
         TensorDictModule(net, in_keys=[OBS_KEY], out_keys=["param"]),
         TanhModule(in_keys=["param"], out_keys=["action"], spec=action_spec),
     )
 
 
-def make_sac_actor(agent_cfg, obs_dim: int, action_spec) -> ProbabilisticActor:
+def make_sac_actor(agent_cfg, obs_dim: int, action_spec, members: int = 1) -> ProbabilisticActor:
     """SAC's tanh-normal actor; its deterministic mode (evaluation) is tanh of the mean."""
     net = nn.Sequential(
-        MLP(in_features=obs_dim, out_features=2 * action_spec.shape[-1], num_cells=list(agent_cfg.actor_hidden),
-            activation_class=nn.ReLU),
+        StackedMLP(members, obs_dim, 2 * action_spec.shape[-1], list(agent_cfg.actor_hidden)),
         NormalParamExtractor(scale_mapping="biased_softplus_1.0", scale_lb=1e-4),
     )
     return ProbabilisticActor(
@@ -157,10 +166,14 @@ def make_sac_actor(agent_cfg, obs_dim: int, action_spec) -> ProbabilisticActor:
     )
 
 
-def make_critic(agent_cfg, obs_dim: int, action_dim: int) -> ValueOperator:
-    net = MLP(in_features=obs_dim + action_dim, out_features=1, num_cells=list(agent_cfg.critic_hidden),
-              activation_class=nn.ReLU)
+def make_critic(agent_cfg, obs_dim: int, action_dim: int, members: int = 1) -> ValueOperator:
+    net = StackedMLP(members, obs_dim + action_dim, 1, list(agent_cfg.critic_hidden))
     return ValueOperator(net, in_keys=[OBS_KEY, "action"])
+
+
+def stacked_nets(module) -> list:
+    """The ``StackedMLP`` networks inside a module, in order."""
+    return [m for m in module.modules() if isinstance(m, StackedMLP)]
 
 
 # ---------------------------------------------------------------- exploration
@@ -179,22 +192,24 @@ def ou_spread(std: float, corr_time: float, dt: float, steps: int) -> float:
     return std * math.sqrt(1.0 - rho ** (2 * steps))
 
 
-def make_exploration(agent_cfg, action_spec, anneal_frames: int, dt: float):
+def make_exploration(agent_cfg, action_spec, anneal_frames: int, dt: float, streams: MemberStreams | None = None):
     """Exploration noise added to the actor's action, annealed from ``sigma_init`` to ``sigma_end``
-    (both m/s^2: the noise's standard deviation) over ``anneal_frames`` frames. SAC explores with
-    its own stochastic actor: None."""
+    (both m/s^2: the noise's standard deviation) over ``anneal_frames`` frames, each member's from its
+    own stream (``streams``; default: a population of one). SAC explores with its own stochastic actor:
+    None."""
     a = agent_cfg
+    streams = streams or MemberStreams()
     if a.algo == "sac":
         return None
     if a.noise == "ou":
-        return OrnsteinUhlenbeckProcessModule(
+        return MemberOU(
             spec=action_spec, **ou_process_params(a.sigma_init, a.ou_corr_time, dt), eps_init=1.0,
-            eps_end=a.sigma_end / a.sigma_init, annealing_num_steps=max(1, anneal_frames), safe=True,
+            eps_end=a.sigma_end / a.sigma_init, annealing_num_steps=max(1, anneal_frames), safe=True, streams=streams,
         )
     if a.noise == "gaussian":
-        return AdditiveGaussianModule(
+        return MemberGaussian(
             spec=action_spec, sigma_init=a.sigma_init, sigma_end=a.sigma_end,
-            annealing_num_steps=max(1, anneal_frames), safe=True,
+            annealing_num_steps=max(1, anneal_frames), safe=True, streams=streams,
         )
     raise ValueError(f"agent.noise must be one of {NOISES}, got {a.noise!r}")
 
@@ -204,7 +219,7 @@ def anneal_exploration_(module, frames: int) -> None:
     tensor steps in a Python loop (a large share of a training run's wall time, docs/training.md);
     this does the same float32 arithmetic (eps <- max(eps_end, eps - (eps_init -
     eps_end) / annealing_num_steps), ``frames`` times) on numpy scalars, bit for bit (a test)."""
-    if not isinstance(module, OrnsteinUhlenbeckProcessModule):
+    if not isinstance(module, OrnsteinUhlenbeckProcessModule):  # (MemberOU is one)
         if module is not None:
             module.step(frames)
         return
@@ -228,24 +243,6 @@ def exploration_std(module, batch=None) -> float:
             return float(module.eps) * float(batch.get("_ou_prev_noise").float().std())
         return float("nan")
     return float(module.sigma)
-
-
-class WarmupRandom(TensorDictModuleBase):
-    """Uniform random actions in the spec while ``active``, else ``policy``. Used for the warm-up
-    behind the safety filter: the collector's own ``init_random_frames`` would bypass it."""
-
-    in_keys = [OBS_KEY]
-    out_keys = ["action"]
-
-    def __init__(self, policy, action_spec):
-        super().__init__()
-        self.policy, self.spec, self.active = policy, action_spec, True
-
-    def forward(self, td):
-        if not self.active:
-            return self.policy(td)
-        td.set("action", self.spec.rand(td.batch_size))
-        return td
 
 
 # ---------------------------------------------------------------- the agent
@@ -272,6 +269,10 @@ class Agent:
     actor_delay: int = 1
     export: str = "online"  # the actor validated, selected and saved: online | target | swa
     swa: object = None  # torch.optim.swa_utils.AveragedModel of the actor (export=swa)
+    members: int = 1  # the population's size P: every network stacked P times (population.py)
+    streams: MemberStreams | None = None  # each member's random stream
+    clip_groups: list = None  # per network: [(parameter, member axis)] (per-member gradient clipping)
+    member_axes: list = None  # the member axis of each optimiser parameter, in the optimiser's order
 
     def has_target_actor(self) -> bool:
         return "target_actor_network_params" in self.loss._modules
@@ -301,18 +302,21 @@ def _params(td_params) -> list:
 
 
 def make_loss(agent_cfg, actor, critic, action_spec):
+    """TorchRL's loss of ``agent.algo`` with ``reduction="none"`` (each member's mean is taken by the
+    trainer, ``population.member_losses``)."""
     a = agent_cfg
     if a.algo == "ddpg":
-        loss = DDPGLoss(actor, critic, delay_actor=True, delay_value=True)
+        loss = DDPGLoss(actor, critic, delay_actor=True, delay_value=True, reduction="none")
         groups = {"actor": loss.actor_network_params, "critic": loss.value_network_params}
     elif a.algo == "td3":
         loss = TD3Loss(actor, critic, action_spec=action_spec, num_qvalue_nets=2, policy_noise=a.policy_noise,
-                       noise_clip=a.noise_clip, loss_function="l2", delay_actor=True, delay_qvalue=True)
+                       noise_clip=a.noise_clip, loss_function="l2", delay_actor=True, delay_qvalue=True,
+                       reduction="none")
         groups = {"actor": loss.actor_network_params, "critic": loss.qvalue_network_params}
     elif a.algo == "sac":
         loss = SACLoss(actor, critic, num_qvalue_nets=2, loss_function="l2", alpha_init=a.alpha_init,
                        target_entropy="auto" if a.target_entropy is None else a.target_entropy,
-                       action_spec=action_spec, delay_qvalue=True)
+                       action_spec=action_spec, delay_qvalue=True, reduction="none")
         groups = {"actor": loss.actor_network_params, "critic": loss.qvalue_network_params}
     else:
         raise ValueError(f"agent.algo must be one of {ALGOS}, got {a.algo!r}")
@@ -320,32 +324,56 @@ def make_loss(agent_cfg, actor, critic, action_spec):
     return loss, groups
 
 
-def make_agent(cfg, env, action_spec, frame_budget: int) -> Agent:
-    """Networks, exploration, TorchRL loss, target updater and optimiser of ``cfg.agent.algo``;
-    (``make_collect_policy`` puts the collection policy behind the safety filter)."""
+def make_agent(cfg, env, action_spec, frame_budget: int, seeds: list | None = None) -> Agent:
+    """Networks, exploration, TorchRL loss, target updater and optimiser of ``cfg.agent.algo`` for a
+    population of ``len(seeds)`` members (default: one, initialised from the global generator as it
+    stands); ``make_collect_policy`` puts the collection policy behind the safety filter.
+
+    Member p's networks are initialised under ``torch.manual_seed(seeds[p])``, actor then critic, as a
+    lone run of that seed initialises its own; its random stream then continues from there."""
     a = cfg.agent
+    P = 1 if seeds is None else len(seeds)
+    if a.algo == "sac" and P > 1:
+        raise ValueError("agent.algo=sac: SAC's temperature (log_alpha) is one parameter of TorchRL's SACLoss, "
+                         "shared by every member: a population of SAC runs would couple them (train SAC runs alone)")
     obs_dim = env.observation_spec[OBS_KEY].shape[-1]
-    actor = make_actor(a, obs_dim, action_spec)
-    critic = make_critic(a, obs_dim, action_spec.shape[-1])
-    with torch.no_grad():  # materialise shapes
-        td = env.fake_tensordict()
-        critic(actor(td))
-    explore = make_exploration(a, action_spec, int(a.anneal_frac * frame_budget), float(cfg.env.dt))
-    policy = actor if explore is None else TensorDictSequential(actor, explore)
+    actor = make_actor(a, obs_dim, action_spec, P)
+    critic = make_critic(a, obs_dim, action_spec.shape[-1], P)
+    nets = stacked_nets(actor) + stacked_nets(critic)
+    states = None
+    if P == 1:
+        for n in nets:
+            n.init_member_(0)
+    else:
+        states = []
+        with torch.random.fork_rng(devices=[]):
+            for p, seed in enumerate(seeds):
+                torch.manual_seed(int(seed))
+                for n in nets:
+                    n.init_member_(p)
+                states.append(torch.get_rng_state())
+    streams = MemberStreams(states)
+    explore = make_exploration(a, action_spec, int(a.anneal_frac * frame_budget), float(cfg.env.dt), streams)
+    policy = MembersPolicy(actor, P) if explore is None else TensorDictSequential(MembersPolicy(actor, P), explore)
     loss, groups = make_loss(a, actor, critic, action_spec)
     lrs = {"actor": a.lr_actor, "critic": a.lr_critic}
-    param_groups = [{"params": _params(p), "lr": lrs[k]} for k, p in groups.items()]
+    named = {k: [(t, member_axis(str(key))) for key, t in p.flatten_keys(".").items() if t.requires_grad]
+             for k, p in groups.items()}
+    param_groups = [{"params": [t for t, _ in named[k]], "lr": lrs[k]} for k in groups]
     names = list(groups)
     if a.algo == "sac":
         param_groups.append({"params": [loss.log_alpha], "lr": a.lr_alpha})
         names.append("alpha")
     optimizer = torch.optim.Adam(param_groups, **_adam_kwargs())
-    return Agent(algo=a.algo, actor=actor, critic=critic, explore=explore, collect_policy=policy, loss=loss,
+    axes = [ax for k in groups for _, ax in named[k]] + ([None] if a.algo == "sac" else [])
+    return Agent(algo=a.algo, actor=actor, critic=critic, explore=explore,
+                 collect_policy=policy, loss=loss,
                  loss_fn=compile_loss(loss) if a.compile else loss,
                  target_updater=PolyakUpdate(loss, a.tau), optimizer=optimizer,
                  base_lrs=[g["lr"] for g in param_groups], groups=names,
                  actor_delay=int(a.policy_delay) if a.algo == "td3" else 1, export=a.export_actor,
-                 swa=AveragedModel(actor) if a.export_actor == "swa" else None)
+                 swa=AveragedModel(actor) if a.export_actor == "swa" else None, members=P, streams=streams,
+                 clip_groups=[named[k] for k in groups], member_axes=axes)
 
 
 def _adam_kwargs() -> dict:
@@ -387,25 +415,6 @@ class PolyakUpdate:
         torch._foreach_lerp_(self.targets, self.sources, self.tau)
 
 
-def clip_grad_norms_(groups: list, max_norm: float) -> None:
-    """``torch.nn.utils.clip_grad_norm_(params, max_norm)`` for each list of parameters in
-    ``groups`` (each clipped by its own total norm, the same rule and epsilon), computed with
-    one ``_foreach_norm`` over every gradient: one call instead of one per group (the update is
-    mostly per-call overhead, docs/training.md)."""
-    grads = [[p.grad for p in ps if p.grad is not None] for ps in groups]
-    flat = [g for gs in grads for g in gs]
-    if not flat:
-        return
-    norms, i, coefs = torch._foreach_norm(flat), 0, []
-    for gs in grads:
-        coefs.append(torch.linalg.vector_norm(torch.stack(norms[i:i + len(gs)])) if gs else torch.zeros(()))
-        i += len(gs)
-    coef = (max_norm / (torch.stack(coefs) + 1e-6)).clamp(max=1.0)
-    for k, gs in enumerate(grads):
-        if gs:
-            torch._foreach_mul_(gs, coef[k])
-
-
 def compile_loss(loss):
     """``torch.compile`` of the loss module's forward (TorchRL's tensordict calls become one graph):
     falls back to the eager module, with a warning, where compilation fails (no C++ compiler)."""
@@ -444,30 +453,32 @@ def lr_factor(schedule: str, frac: float, end: float) -> float:
 
 
 # ---------------------------------------------------------------- data flow
-def make_buffer(agent_cfg) -> TensorDictReplayBuffer:
-    """Uniform replay (with replacement); the batch size is given to each ``sample`` call."""
-    return TensorDictReplayBuffer(storage=LazyTensorStorage(agent_cfg.buffer_size))
+def make_buffer(agent_cfg, streams: MemberStreams | None = None) -> MemberReplay:
+    """Uniform replay (with replacement) of each member's own transitions; the batch size is given to
+    each ``sample`` call."""
+    return MemberReplay(agent_cfg.buffer_size, streams or MemberStreams())
 
 
-def make_collector(env, policy, agent_cfg, init_random_frames: int) -> Collector:
-    return Collector(env, policy, frames_per_batch=agent_cfg.frames_per_batch, total_frames=-1,
-                     init_random_frames=init_random_frames if init_random_frames > 0 else None)
+def make_collector(env, policy, agent_cfg) -> Collector:
+    return Collector(env, policy, frames_per_batch=agent_cfg.frames_per_batch * env.members, total_frames=-1)
 
 
 def make_collect_policy(agent: Agent, action_spec, safety, env_cfg):
-    """The collector's policy: behind the safety filter (random warm-up actions too) when ``safety``
-    is given, else the agent's own; returns (policy, warm-up switch or None)."""
-    if safety is None:
-        return agent.collect_policy, None
-    warm = WarmupRandom(agent.collect_policy, action_spec)
-    return shield(warm, safety, env_cfg), warm
+    """The collector's policy: uniform random warm-up actions (each member's from its own stream; the
+    collector's ``init_random_frames`` would draw them for the whole batch, and bypass the filter), then
+    the agent's own, behind the safety filter when ``safety`` is given; returns (policy, warm-up switch)."""
+    warm = MemberWarmup(agent.collect_policy, action_spec, agent.streams)
+    return (warm if safety is None else shield(warm, safety, env_cfg)), warm
 
 
-def make_policy(actor, loc=None, scale=None, gap_max: float = math.inf, obs=(OBS_BASE, 0)) -> TensorDictModuleBase:
+def make_policy(actor, loc=None, scale=None, gap_max: float = math.inf, obs=(OBS_BASE, 0),
+                members: int = 1) -> TensorDictModuleBase:
     """The exported policy: raw observation -> action (the training env's observation pipeline, the gap
-    range and the normalisation, then the actor). ``obs`` = (``env.obs``, ``env.obs_past``), what the raw
-    observation holds: kept as ``policy.obs_spec``, so that every evaluation builds its env with it
-    (``env.rollout.observed_by``)."""
-    policy = TensorDictSequential(*obs_transforms(gap_max, loc, scale), actor)
+    range and the normalisation, then the actor, of ``members`` stacked members: on a flat batch of
+    member-major slots, as a population's env has them). ``obs`` = (``env.obs``, ``env.obs_past``), what
+    the raw observation holds: kept as ``policy.obs_spec``, so that every evaluation builds its env with it
+    (``env.rollout.observed_by``); ``policy.members`` is the population's size."""
+    policy = TensorDictSequential(*obs_transforms(gap_max, loc, scale), MembersPolicy(actor, members))
+    policy.members = int(members)
     policy.obs_spec = (check_obs(*obs), int(obs[1]))
     return policy

@@ -118,13 +118,17 @@ class Checkpointer:
 
     def state(self, progress: dict, rollout: dict | None = None) -> dict:
         ag = self.agent
+        rng = rng_state(self.env)
+        if getattr(ag, "members", 1) > 1:  # each member's own stream (a population of one's is the global one)
+            rng["streams"] = ag.streams.states()
         return {"algo": ag.algo, "rollout": rollout or {}, "loss": ag.loss.state_dict(), "actor": ag.export_state(),
                 "explore": ag.explore.state_dict() if ag.explore is not None else {},
                 "swa": ag.swa.state_dict() if ag.swa is not None else {},
-                "optimizer": ag.optimizer.state_dict(), "progress": progress, "rng": rng_state(self.env),
+                "optimizer": ag.optimizer.state_dict(), "progress": progress, "rng": rng,
                 **self.extra}
 
-    def save(self, name: str, progress: dict, with_buffer: bool = False, rollout: dict | None = None) -> Path:
+    def save(self, name: str, progress: dict, with_buffer: bool = False, rollout: dict | None = None,
+             extra: dict | None = None) -> Path:
         """Write ``<name>.pt`` atomically. With ``with_buffer`` the replay buffer is dumped to
         ``replay_buffer/`` first: a kill in between leaves last.pt one interval older than the
         buffer (harmless on resume), never a torn checkpoint."""
@@ -136,7 +140,7 @@ class Checkpointer:
             shutil.rmtree(bdir, ignore_errors=True)
             os.replace(tmp, bdir)
         path = self.run_dir / f"{name}.pt"
-        atomic_save(self.state(progress, rollout), path)
+        atomic_save({**self.state(progress, rollout), **(extra or {})}, path)
         return path
 
     def load(self, path: Path, with_buffer: bool = True) -> dict:

@@ -14,6 +14,7 @@ from ..params import AgentConfig, EnvConfig
 from ..physics.observation import check_obs, obs_width
 from .builders import action_spec_of, make_actor, make_policy
 from .checkpoint import TrainingError, load_checkpoint
+from .population import lone_actor_state
 
 
 @dataclass
@@ -49,8 +50,8 @@ def load_policy(path: str | Path) -> tuple[torch.nn.Module, TrainedWith]:
         width = obs_width(*obs)
         actor = make_actor(agent, width, action_spec_of(env))
         with torch.no_grad():
-            actor(TensorDict({"observation": torch.zeros(1, width)}, [1]))
-        actor.load_state_dict(s["actor"])
+            actor(TensorDict({"observation": torch.zeros(1, 1, width)}, [1, 1]))
+        actor.load_state_dict(lone_actor_state(s["actor"]))  # (checkpoints from before populations: [out, in])
     except Exception as e:  # a missing key, networks of another shape
         msg = str(e).strip().splitlines()[0] if str(e).strip() else ""
         raise TrainingError(f"{path}: not a policy checkpoint of eco_torchrl ({type(e).__name__}: {msg})") from None

@@ -4,6 +4,7 @@
 
 from __future__ import annotations
 
+import copy
 import csv
 import json
 import math
@@ -25,7 +26,6 @@ from .builders import (
     REPLAY_KEYS,
     action_spec_of,
     anneal_exploration_,
-    clip_grad_norms_,
     exploration_std,
     lr_factor,
     make_agent,
@@ -35,7 +35,8 @@ from .builders import (
     make_train_env,
     obs_stats,
 )
-from .checkpoint import Checkpointer, TrainingError, set_rng_state
+from .checkpoint import Checkpointer, TrainingError, atomic_save, set_rng_state
+from .population import clip_member_grads_, member_losses, member_state
 from .validator import STRESS_VAL_KEYS, VAL_KEYS, Validator
 
 
@@ -108,13 +109,52 @@ def plot_training_curve(episode_log, path: Path, window: int = 50) -> None:
 
 
 # ---------------------------------------------------------------- the trainer
+@dataclass
+class Member:
+    """One member of a population: one training run (its seed, its reward, its run dir, its config as
+    plain data for its checkpoints, its logger)."""
+
+    seed: int
+    reward: object
+    run_dir: Path
+    config: dict
+    logger: object = None
+
+
+@dataclass
+class Pending:
+    """A member's validation, asked for at a batch boundary and run with the other members' (the state
+    it validates is cut then: what a lone run would validate and save at that batch)."""
+
+    member: int
+    snapshot: tuple  # Validator.agent_snapshot
+    state: dict  # the member's checkpoint at that batch (best.pt, if it is the best)
+    progress: Progress  # its progress at that batch
+    final: bool  # its episode budget was reached: it trains no more
+
+
 class Trainer:
-    def __init__(self, cfg, splits: Splits, run_dir: Path, logger=None, config: dict | None = None):
-        """``cfg``: the typed training config (``apps/config.py: TrainConfig``); ``config``: the same as
-        plain data, saved in every checkpoint (default: ``cfg`` as a dict)."""
-        self.cfg, self.splits, self.run_dir, self.logger = cfg, splits, Path(run_dir), logger
+    """The training loop of a population of members (``members``; default: one, the run of ``cfg``): every
+    member has its own networks, seed, reward, replay data, clipping, optimiser state, target networks,
+    SWA average, validation, best.pt, early stop and checkpoints (``population.py``); the env steps every
+    member's events in one batch, one update steps every member, and the members due for validation are
+    validated in one batch. ``run_dir``: the population's own dir (its last.pt and replay buffer, which
+    a resume reads); a population of one keeps everything in it."""
+
+    def __init__(self, cfg, splits: Splits, run_dir: Path, logger=None, config: dict | None = None,
+                 members: list | None = None):
+        """``cfg``: the typed training config (``apps/config.py: TrainConfig``) the members share (apart from
+        their seeds and reward weights); ``config``: the same as plain data, saved in every checkpoint
+        (default: ``cfg`` as a dict)."""
+        self.cfg, self.splits, self.run_dir = cfg, splits, Path(run_dir)
+        self.members = members or [Member(cfg.seed, cfg.reward, self.run_dir,
+                                          config if config is not None else asdict(cfg), logger)]
+        self.logger = self.members[0].logger if len(self.members) == 1 else None
+        n = self.P = len(self.members)
         a = cfg.agent
-        seed_everything(cfg.seed)
+        if n > 1 and a.validate_both:
+            raise ValueError("agent.validate_both is a diagnostic of a run alone, not of a population member")
+        seed_everything(self.members[0].seed)
         self.timing = {"startup": 0.0, "collect": 0.0, "extend_log": 0.0, "update": 0.0, "validate": 0.0,
                        "checkpoint": 0.0}
         t0 = time.perf_counter()
@@ -126,158 +166,250 @@ class Trainer:
             print(f"[eco_torchrl] training mixture: {self.mixture.describe()}")
         # the normalisation: the data's training events' (default), or every event of the mixture
         self.loc, self.scale = obs_stats(train if a.obs_norm_on == "mixture" else splits.train, cfg.env)
-        self.env = make_train_env(train, cfg, self.loc, self.scale, seed=cfg.seed, shielded=self.safety is not None,
-                                  weights=weights)
+        rewards = [m.reward for m in self.members]
+        self.env = make_train_env(train, cfg, self.loc, self.scale, seed=self.members[0].seed,
+                                  shielded=self.safety is not None, weights=weights, members=n,
+                                  member_rewards=rewards if n > 1 else None)
         self.base_env = self.env.base_env
+        if n > 1:
+            self.base_env.set_member_seeds([m.seed for m in self.members])
         self.action_spec = action_spec_of(cfg.env)
         # the expected episode length under the training distribution (uniform, or the mixture's weights)
         mean_steps = (float(train.length.float().mean()) - 1 if weights is None
                       else float((weights * (train.length.double() - 1)).sum()))
         self.frame_budget = int(cfg.episodes * mean_steps)
-        self.agent = make_agent(cfg, self.env, self.action_spec, self.frame_budget)
+        self.agent = make_agent(cfg, self.env, self.action_spec, self.frame_budget,
+                                [m.seed for m in self.members] if n > 1 else None)
         self.policy, self._warmup = make_collect_policy(self.agent, self.action_spec, self.safety, cfg.env)
-        self.buffer = make_buffer(a)
-        self.progress = Progress(next_eval=cfg.eval_interval)
-        self.validator = Validator(splits.val, cfg, self.safety, self.agent, self.loc, self.scale, a.gamma)
+        self.buffer = make_buffer(a, self.agent.streams)
+        self.progress = [Progress(next_eval=cfg.eval_interval) for _ in range(n)]
+        self.done = [False] * n  # trains no more (budget reached or stopped early, validated)
+        self.pending: list[Pending] = []
+        self.validator = Validator(splits.val, cfg, self.safety, self.agent, self.loc, self.scale, a.gamma, rewards)
+        extra = {"obs_loc": self.loc, "obs_scale": self.scale, "data": splits.data, "split": splits.split}
         self.checkpointer = Checkpointer(self.run_dir, self.agent, self.buffer, self.base_env, extra={
-            "obs_loc": self.loc, "obs_scale": self.scale, "config": config if config is not None else asdict(cfg),
-            "data": splits.data, "split": splits.split})
-        self.writer = RunWriter(self.run_dir)
+            **extra, "config": self.members[0].config})
+        self.writers = [RunWriter(m.run_dir) for m in self.members]
         self.stop_requested = False  # set by a signal handler (apps/train.py): stop at the end of the batch
         self._collector, self._resumed = None, None
         self.timing["startup"] += time.perf_counter() - t0
 
     # the loop ------------------------------------------------------------------
-    def train(self, progress_bar: bool = True) -> Progress:
-        cfg, a, P = self.cfg, self.cfg.agent, self.progress
-        if P.episodes >= cfg.episodes or P.stopped_early:
-            return P
-        warm = max(0, a.warmup_frames - P.frames)
-        if self._warmup is not None:  # behind the filter the warm-up is the policy's own switch
-            self._warmup.active, warm = warm > 0, 0
-        collector = self._collector = make_collector(self.env, self.policy, a, warm)
+    def train(self, progress_bar: bool = True) -> list[Progress]:
+        cfg, a = self.cfg, self.cfg.agent
+        if all(self.done) or all(p.episodes >= cfg.episodes or p.stopped_early for p in self.progress):
+            return self.progress
+        frames0 = self.progress[0].frames
+        self._warmup.active = frames0 < a.warmup_frames
+        collector = self._collector = make_collector(self.env, self.policy, a)
         if self._resumed is not None:  # continue the episodes in flight exactly where the checkpoint left them
             self._restore_rollout(collector, self._resumed)
             self._resumed = None
         bar = self._bar(progress_bar)
-        t_start, f0 = time.perf_counter(), P.frames
-        losses = {}
+        t_start, f0 = time.perf_counter(), frames0
+        losses, frames = {}, frames0
         try:
             t = time.perf_counter()
             for batch in collector:                                        # collect
                 self.timing["collect"] += time.perf_counter() - t
                 t = time.perf_counter()
-                P.frames += batch.numel()
+                frames += batch.numel() // self.P
+                for p, P in enumerate(self.progress):
+                    if not self.done[p] and not self._frozen(p):
+                        P.frames = frames
                 self._record_episodes(batch, bar)
                 self.buffer.extend(self.replay_batch(batch))              # extend
-                if self._warmup is not None:
-                    self._warmup.active = P.frames < -(-a.warmup_frames // a.frames_per_batch) * a.frames_per_batch
+                self._warmup.active = frames < -(-a.warmup_frames // a.frames_per_batch) * a.frames_per_batch
                 self.timing["extend_log"] += time.perf_counter() - t
                 t = time.perf_counter()
-                if P.frames >= a.warmup_frames:                            # update
-                    batches = self.buffer.sample(a.batch_size * a.updates_per_batch).reshape(a.updates_per_batch, -1)
+                if frames >= a.warmup_frames:                              # update
+                    batches = self.buffer.sample(a.batch_size * a.updates_per_batch)
+                    batches = batches.reshape(self.P, a.updates_per_batch, a.batch_size)
                     for i in range(a.updates_per_batch):
-                        losses = self.update(batches[i])
+                        losses = self.update(batches[:, i])
                 self.timing["update"] += time.perf_counter() - t
                 t = time.perf_counter()
-                anneal_exploration_(self.agent.explore, batch.numel())
-                fps = (P.frames - f0) / max(1e-9, time.perf_counter() - t_start)
-                self._log({**{f"train/{k}": v for k, v in losses.items()}, "train/fps": fps,             # log
-                           "train/noise_std": exploration_std(self.agent.explore, batch),
-                           "train/lr_factor": self._lr_factor(), "train/cumulative_collisions": P.collisions,
-                           "train/episodes": P.episodes}, P.frames)
+                anneal_exploration_(self.agent.explore, batch.numel() // self.P)
+                fps = (frames - f0) / max(1e-9, time.perf_counter() - t_start)
+                for p, m in enumerate(self.members):                       # log
+                    if m.logger is not None and not self.done[p]:
+                        self._log(p, {**{f"train/{k}": v[p] for k, v in losses.items()}, "train/fps": fps,
+                                      "train/noise_std": exploration_std(self.agent.explore, batch),
+                                      "train/lr_factor": self._lr_factor(),
+                                      "train/cumulative_collisions": self.progress[p].collisions,
+                                      "train/episodes": self.progress[p].episodes}, frames)
                 if bar is not None:
-                    bar.set_postfix(frames=P.frames, upd=P.updates, fps=f"{fps:,.0f}", coll=P.collisions, refresh=False)
+                    bar.set_postfix(frames=frames, upd=self.progress[0].updates, fps=f"{fps:,.0f}",
+                                    coll=sum(P.collisions for P in self.progress), refresh=False)
                 self.timing["extend_log"] += time.perf_counter() - t
-                if P.episodes >= P.next_eval or P.episodes >= cfg.episodes:
-                    self.evaluate_and_checkpoint()                         # evaluate
-                if P.episodes >= cfg.episodes or P.stopped_early:
+                self._ask_validation()                                     # evaluate
+                if all(self.done):
                     break
                 if self.stop_requested:  # a signal (apps/train.py): save everything at this batch boundary
-                    self.save("last", with_buffer=True)
+                    self.flush_validation()
+                    self.save_last()
                     break
                 t = time.perf_counter()
         finally:
             collector.shutdown()
             if bar is not None:
                 bar.close()
-        return P
+        return self.progress
 
     def update(self, sample=None) -> dict:
-        """One gradient step of every loss on one batch (default: sampled now; the loop draws the
-        batches of all ``updates_per_batch`` steps at once: the same uniform draws, one gather),
-        the actor and the target networks every ``actor_delay`` steps (TD3's delayed policy updates)."""
-        ag, a, P = self.agent, self.cfg.agent, self.progress
-        out = ag.loss_fn(self.buffer.sample(a.batch_size) if sample is None else sample)
-        step_actor = P.updates % ag.actor_delay == 0
+        """One gradient step of every loss of every member on one batch [P, batch] (default: sampled
+        now; the loop draws the batches of all ``updates_per_batch`` steps at once: the same uniform
+        draws, one gather), the actor and the target networks every ``actor_delay`` steps (TD3's delayed
+        policy updates). Each member's loss is its own mean (``population.member_losses``), so the sum
+        gives each member its own gradient; clipping is per member and network. Returns each loss per
+        member [P]."""
+        ag, a = self.agent, self.cfg.agent
+        updates = max(P.updates for P in self.progress) if self.P > 1 else self.progress[0].updates
+        out = ag.loss_fn(self.buffer.sample(a.batch_size).reshape(self.P, a.batch_size) if sample is None else sample)
+        step_actor = updates % ag.actor_delay == 0
         keys = ag.critic_keys() + (("loss_actor",) if step_actor else ())
-        total = sum(out.get(k) for k in keys)
+        per = member_losses(out, keys)
+        total = sum(v.sum() for v in per.values())
         if not torch.isfinite(total):
-            raise TrainingError(f"non-finite loss at update {P.updates} "
-                                f"({', '.join(f'{k} {out.get(k).item()}' for k in keys)}); "
+            raise TrainingError(f"non-finite loss at update {updates} "
+                                f"({', '.join(f'{k} {per[k].tolist()}' for k in keys)}); "
                                 f"last good checkpoint kept in {self.run_dir}")
         f = self._lr_factor()
         for g, lr in zip(ag.optimizer.param_groups, ag.base_lrs):
             g["lr"] = lr * f
         ag.optimizer.zero_grad(set_to_none=True)  # a group without gradients (TD3's actor) is not stepped
         total.backward()  # only the losses: DDPGLoss' pred_value is not detached (see the stack notes)
-        if a.grad_clip > 0:  # each network by its own norm, as torch.nn.utils.clip_grad_norm_
-            clip_grad_norms_([g["params"] for g in ag.optimizer.param_groups], a.grad_clip)
+        if a.grad_clip > 0:  # each network of each member by its own norm, as torch.nn.utils.clip_grad_norm_
+            clip_member_grads_(ag.clip_groups, a.grad_clip, self.P)
         ag.optimizer.step()
+        frames = self.progress[0].frames if self.P == 1 else max(P.frames for P in self.progress)
         if step_actor:
             ag.target_updater.step()
-            if ag.swa is not None and P.frames >= a.swa_start * self.frame_budget and P.updates % a.swa_every == 0:
+            if ag.swa is not None and frames >= a.swa_start * self.frame_budget and updates % a.swa_every == 0:
                 ag.swa.update_parameters(ag.actor)
-        P.updates += 1
-        return {k: out.get(k).detach() for k in keys}
+        for p, P in enumerate(self.progress):
+            if not self.done[p] and not self._frozen(p):
+                P.updates += 1
+        return {k: v.detach() for k, v in per.items()}
 
     def _lr_factor(self) -> float:
         a = self.cfg.agent
-        return lr_factor(a.lr_schedule, self.progress.frames / max(1, self.frame_budget), a.lr_end)
+        frames = max(P.frames for P in self.progress)
+        return lr_factor(a.lr_schedule, frames / max(1, self.frame_budget), a.lr_end)
 
     # validation, checkpoints ------------------------------------------------------
-    def evaluate_and_checkpoint(self) -> None:
-        P, cfg = self.progress, self.cfg
+    def _frozen(self, p: int) -> bool:
+        """Member p has reached its budget and waits for its last validation: its counts stand still."""
+        return any(x.member == p and x.final for x in self.pending)
+
+    def _ask_validation(self) -> None:
+        """Cut a snapshot of each member due for validation (its episodes reached the next validation, or
+        its budget); validate them together once every member still training has one (a population of
+        one: at once)."""
+        cfg = self.cfg
+        for p, P in enumerate(self.progress):
+            if self.done[p] or self._frozen(p) or any(x.member == p for x in self.pending):
+                continue
+            if P.episodes >= P.next_eval or P.episodes >= cfg.episodes:
+                t = time.perf_counter()
+                self.pending.append(Pending(p, self.validator.agent_snapshot(p),
+                                            self.member_state(p, P.state()), Progress(**copy.deepcopy(P.state())),
+                                            P.episodes >= cfg.episodes))
+                self.timing["checkpoint"] += time.perf_counter() - t
+        waiting = {x.member for x in self.pending}
+        if self.pending and all(self.done[p] or p in waiting for p in range(self.P)):
+            self.flush_validation()
+
+    def flush_validation(self) -> None:
+        """Validate every pending snapshot in one batch; per member, as a lone run does at its validation:
+        the validation row, the best score and best.pt, early stop, last.pt, the curves."""
+        if not self.pending:
+            return
+        pend, self.pending = self.pending, []
         t = time.perf_counter()
-        m = self.validator()
+        rows = self.validator([x.snapshot for x in pend])
         self.timing["validate"] += time.perf_counter() - t
-        for k in ("fuel_per_km_ml", "fuel_mean", "collisions"):
-            if not math.isfinite(float(m[k])):
-                raise TrainingError(f"non-finite validation metric {k}; last good checkpoint kept in {self.run_dir}")
-        P.val_log.append({"episode": P.episodes, "frames": P.frames, **{k: m[k] for k in VAL_KEYS},
-                          **{k: m[k] for k in STRESS_VAL_KEYS if k in m},
-                          **{k: v for k, v in m.items() if k.startswith(("target_", "online_"))}})
-        self._log({f"val/{k}": v for k, v in P.val_log[-1].items()
-                   if k not in ("episode", "frames") and not isinstance(v, dict)}, P.frames)
-        improved = m["score"] > P.best_score
-        if improved:
-            P.best_score, P.best_episode, P.stale_evals = m["score"], P.episodes, 0
-        else:
-            P.stale_evals += 1
-        patience = cfg.early_stop
-        if patience and P.stale_evals >= patience:
-            P.stopped_early = True
-            print(f"[eco_torchrl] early stop at episode {P.episodes}: no better validation score in {patience} "
-                  f"validations (best {P.best_score:.4f} at episode {P.best_episode})")
-        while P.next_eval <= P.episodes:
-            P.next_eval += cfg.eval_interval
         t = time.perf_counter()
-        if improved:
-            self.save("best")
-        self.save("last", with_buffer=True)
-        self.writer.write(P)
+        for x, m in zip(pend, rows):
+            p, cfg = x.member, self.cfg
+            for k in ("fuel_per_km_ml", "fuel_mean", "collisions"):
+                if not math.isfinite(float(m[k])):
+                    raise TrainingError(f"non-finite validation metric {k}; last good checkpoint kept in "
+                                        f"{self.members[p].run_dir}")
+            live, S = self.progress[p], x.progress  # S: the member at its validation's batch
+            S.val_log.append({"episode": S.episodes, "frames": S.frames, **{k: m[k] for k in VAL_KEYS},
+                              **{k: m[k] for k in STRESS_VAL_KEYS if k in m},
+                              **{k: v for k, v in m.items() if k.startswith(("target_", "online_"))}})
+            self._log(p, {f"val/{k}": v for k, v in S.val_log[-1].items()
+                          if k not in ("episode", "frames") and not isinstance(v, dict)}, S.frames)
+            improved = m["score"] > S.best_score
+            if improved:
+                S.best_score, S.best_episode, S.stale_evals = m["score"], S.episodes, 0
+            else:
+                S.stale_evals += 1
+            if cfg.early_stop and S.stale_evals >= cfg.early_stop:
+                S.stopped_early = True
+                print(f"[eco_torchrl] {self._name(p)}early stop at episode {S.episodes}: no better validation score "
+                      f"in {cfg.early_stop} validations (best {S.best_score:.4f} at episode {S.best_episode})")
+            while S.next_eval <= S.episodes:
+                S.next_eval += cfg.eval_interval
+            if x.final or S.stopped_early:  # the member ends where its validation was asked
+                self.progress[p], self.done[p] = S, True
+            else:  # the member trained on since: its counts and episode log go on, the validation's results join
+                for k in ("val_log", "best_score", "best_episode", "stale_evals", "next_eval"):
+                    setattr(live, k, getattr(S, k))
+                while live.next_eval <= live.episodes and live.next_eval <= S.episodes:
+                    live.next_eval += cfg.eval_interval
+            state = {**x.state, "progress": S.state()}
+            if improved:
+                atomic_save(state, self.members[p].run_dir / "best.pt")
+            if self.P > 1:  # the member's own last.pt (what evaluate.py and a lone resume read)
+                atomic_save({**state, "rollout": {}}, self.members[p].run_dir / "last.pt")
+            self.writers[p].write(self.progress[p])
+        self.save_last()
         self.timing["checkpoint"] += time.perf_counter() - t
 
+    def member_state(self, p: int, progress: dict) -> dict:
+        """Member p's checkpoint as a lone run writes it (its slices of the stacked state; no rollout)."""
+        st = self.checkpointer.state(progress)
+        if self.P == 1:
+            return st
+        ag = self.agent
+        st["loss"] = member_state(st["loss"], p, self.P)
+        st["actor"] = member_state(st["actor"], p, self.P)
+        st["swa"] = member_state(st["swa"], p, self.P) if st["swa"] else {}
+        st["optimizer"] = member_optimizer_state(st["optimizer"], ag.member_axes, p, self.P)
+        st["rng"] = {**st["rng"], "torch": ag.streams.gens[p].get_state(), "env": self.base_env.rng_state(p)}
+        st["rng"].pop("streams", None)
+        st["config"] = self.members[p].config
+        return st
+
+    def save_last(self) -> Path:
+        """``last.pt`` of the population in its run dir, with the replay buffer and the rollout in flight
+        (the env's episodes and the collector's carried step), so that a resumed run continues exactly (at
+        a batch boundary, where it is saved); a population's also holds every member's progress."""
+        extra = {} if self.P == 1 else {"members": [{"progress": P.state(), "done": d, "run_dir": str(m.run_dir),
+                                                      "config": m.config}
+                                                     for P, d, m in zip(self.progress, self.done, self.members)]}
+        return self.checkpointer.save("last", self.progress[0].state(), with_buffer=True,
+                                      rollout=self.rollout_state(), extra=extra)
+
     def save(self, name: str, with_buffer: bool = False) -> Path:
-        """``<name>.pt``; ``last`` also holds the rollout in flight (the env's episodes and the collector's
-        carried step), so that a resumed run continues exactly (at a batch boundary, where it is saved)."""
-        rollout = self.rollout_state() if name == "last" else None
-        return self.checkpointer.save(name, self.progress.state(), with_buffer=with_buffer, rollout=rollout)
+        """A population of one's ``<name>.pt`` (``last``: ``save_last``)."""
+        if name == "last":
+            return self.save_last()
+        return self.checkpointer.save(name, self.progress[0].state(), with_buffer=with_buffer)
 
     def load(self, path: Path, with_buffer: bool = True) -> None:
         s = self.checkpointer.load(path, with_buffer=with_buffer)
         self.agent.target_updater.refresh()
-        self.progress = Progress(**s["progress"])
+        if "members" in s:
+            if len(s["members"]) != self.P:
+                raise TrainingError(f"{path}: a population of {len(s['members'])} members, not {self.P}")
+            self.progress = [Progress(**m["progress"]) for m in s["members"]]
+            self.done = [bool(m["done"]) for m in s["members"]]
+        else:
+            self.progress = [Progress(**s["progress"])]
         self.loc, self.scale = s["obs_loc"], s["obs_scale"]
         self._resumed = s  # its rollout and RNG states are put back once train() has built its collector
 
@@ -295,35 +427,43 @@ class Trainer:
             saved = TensorDict(r["carrier"], batch_size=collector._carrier.batch_size)
             collector._carrier.update(saved)
         set_rng_state(s["rng"], self.base_env)  # building the collector reset the env and drew from the RNGs
+        if "streams" in s["rng"]:
+            self.agent.streams.set_states(s["rng"]["streams"])
 
     def write_curves(self) -> None:
-        self.writer.write(self.progress)
+        for w, P in zip(self.writers, self.progress):
+            w.write(P)
 
     # bookkeeping -------------------------------------------------------------------
     def _record_episodes(self, batch, bar) -> None:
-        P = self.progress
-        done = batch["next", "done"].squeeze(-1)
-        if not done.any():
+        done_all = batch["next", "done"].squeeze(-1).reshape(self.P, -1)
+        if not done_all.any():
             return
-        ret = batch["next", "episode_reward"].squeeze(-1)[done]
-        steps = batch["next", "step_count"].squeeze(-1)[done]
-        coll = batch["next", "collision"].squeeze(-1)[done]
-        rps = []
-        for r, s, c in zip(ret.tolist(), steps.tolist(), coll.tolist()):
-            P.episodes += 1
-            P.collisions += int(c)
-            P.episode_log.append((P.episodes, P.frames, r / max(1, s), int(s), int(c)))
-            rps.append(r / max(1, s))
-        # one logger call per batch: the mean over the episodes that ended in it (episodes.csv has each)
-        self._log({"episode/reward_per_step": sum(rps) / len(rps), "episode/length": float(steps.float().mean())},
-                  P.episodes)
+        ret_all = batch["next", "episode_reward"].squeeze(-1).reshape(self.P, -1)
+        steps_all = batch["next", "step_count"].squeeze(-1).reshape(self.P, -1)
+        coll_all = batch["next", "collision"].squeeze(-1).reshape(self.P, -1)
+        for p, P in enumerate(self.progress):
+            done = done_all[p]
+            if self.done[p] or self._frozen(p) or not done.any():
+                continue
+            ret, steps, coll = ret_all[p][done], steps_all[p][done], coll_all[p][done]
+            rps = []
+            for r, s_, c in zip(ret.tolist(), steps.tolist(), coll.tolist()):
+                P.episodes += 1
+                P.collisions += int(c)
+                P.episode_log.append((P.episodes, P.frames, r / max(1, s_), int(s_), int(c)))
+                rps.append(r / max(1, s_))
+            # one logger call per batch: the mean over the episodes that ended in it (episodes.csv has each)
+            self._log(p, {"episode/reward_per_step": sum(rps) / len(rps), "episode/length": float(steps.float().mean())},
+                      P.episodes)
         if bar is not None:
-            bar.update(min(P.episodes, self.cfg.episodes) - bar.n)
+            bar.update(min(min(P.episodes for P in self.progress), self.cfg.episodes) - bar.n)
 
     def replay_batch(self, batch):
-        """What the replay buffer stores. Behind the safety filter: the applied action (or the actor's
-        own, ``safety.buffer_action=policy``), and the intervention penalty ``safety.penalty``."""
-        flat = batch.reshape(-1)
+        """What the replay buffer stores, [P, n] (member p's transitions in row p). Behind the safety filter:
+        the applied action (or the actor's own, ``safety.buffer_action=policy``), and the intervention
+        penalty ``safety.penalty``."""
+        flat = batch.reshape(self.P, -1)
         if self.safety is None or "action_policy" not in flat.keys():
             return flat.select(*REPLAY_KEYS)
         out = flat.select(*REPLAY_KEYS).clone(False)
@@ -336,15 +476,29 @@ class Trainer:
             raise ValueError(f"safety.buffer_action must be 'applied' or 'policy', got {self.safety.buffer_action!r}")
         return out
 
+    def _name(self, p: int) -> str:
+        return "" if self.P == 1 else f"member {p} ({self.members[p].run_dir}): "
+
     def _bar(self, progress_bar: bool):
         if not progress_bar:
             return None
 
-        return tqdm(total=self.cfg.episodes, initial=self.progress.episodes, desc="episodes", unit="ep",
-                    dynamic_ncols=True, mininterval=1.0 if sys.stderr.isatty() else 15.0)
+        return tqdm(total=self.cfg.episodes, initial=min(P.episodes for P in self.progress), desc="episodes",
+                    unit="ep", dynamic_ncols=True, mininterval=1.0 if sys.stderr.isatty() else 15.0)
 
-    def _log(self, values: dict, step: int) -> None:
-        if self.logger is not None:
+    def _log(self, p: int, values: dict, step: int) -> None:
+        logger = self.members[p].logger
+        if logger is not None:
             finite = {k: float(v) for k, v in values.items() if v is not None and math.isfinite(float(v))}
             if finite:
-                self.logger.log_metrics(finite, step=step)  # one call (wandb: one payload)
+                logger.log_metrics(finite, step=step)  # one call (wandb: one payload)
+
+
+def member_optimizer_state(sd: dict, axes: list, p: int, members: int) -> dict:
+    """Member p's slice of a stacked optimiser's ``state_dict`` (``axes``: each parameter's member axis)."""
+    state = {}
+    for i, st in sd["state"].items():
+        ax = axes[int(i)]
+        state[i] = {k: (v.narrow(ax, p, 1).clone() if ax is not None and torch.is_tensor(v) and v.ndim else v)
+                    for k, v in st.items()}
+    return {"state": state, "param_groups": sd["param_groups"]}

@@ -4,6 +4,8 @@ scenarios (``val_stress``), and the score that picks best.pt."""
 
 from __future__ import annotations
 
+import contextlib
+
 import torch
 from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
@@ -13,14 +15,16 @@ from ..data.scenarios import scenario_set
 from ..env.rollout import (
     classify,
     evaluate_policy,
+    member_trajectories,
     metrics_of,
     model_trajectories,
     one_batch,
     reward_per_step,
 )
 from ..physics.metrics import compare_to_reference, step_masks
-from ..physics.observation import trajectory_observation
-from .builders import make_policy, observe
+from ..physics.observation import check_obs, obs_width, trajectory_observation
+from .builders import action_spec_of, make_actor, make_critic, make_policy, observe
+from .population import member_state, stacked_state
 
 SCORE_RULE = ("reward per step on the data's validation events - 100 x (collisions + stalled events) - 10 x (% distance "
               "lag beyond select_max_lag_pct) - val_stress.penalty x (stalled + avoidably collided validation stress "
@@ -70,8 +74,13 @@ class StressValidation:
     def classify(self, traj: dict) -> dict:
         return classify(traj, self.es, self.env_cfg)
 
-    def __call__(self, policy) -> dict:
-        traj = evaluate_policy(policy, self.es, self.env_cfg, self.reward_cfg, safety=self.safety)
+    def __call__(self, policy, member_rewards=None) -> list[dict]:
+        """The rows of each member of ``policy`` (a population's: ``policy.members``), in member order."""
+        traj = evaluate_policy(policy, self.es, self.env_cfg, self.reward_cfg, safety=self.safety,
+                               member_rewards=member_rewards)
+        return [self.rows(t) for t in member_trajectories(traj, getattr(policy, "members", 1))]
+
+    def rows(self, traj: dict) -> dict:
         m = metrics_of(traj, self.env_cfg)
         cls = self.classify(traj)
         stalled = m["_per_event"]["stalled"]
@@ -106,14 +115,16 @@ class StressValidation:
 
 
 class Validator:
-    """The deterministic policy on the validation events: Table-1 metrics against the validation
-    humans, the reward per step, the selection score, and the critic's bias (mean Q(s, a) minus
-    the discounted return that followed, bootstrapped at the event end as in training)."""
+    """The deterministic policies of a population's members on the validation events, in one env batch:
+    Table-1 metrics against the validation humans, the reward per step (each member's own reward), the
+    selection score, and the critic's bias (mean Q(s, a) minus the discounted return that followed,
+    bootstrapped at the event end as in training)."""
 
-    def __init__(self, es: EventSet, cfg, safety, agent, loc, scale, gamma: float):
+    def __init__(self, es: EventSet, cfg, safety, agent, loc, scale, gamma: float, rewards: list | None = None):
         """``cfg``: the typed training config (its ``agent``, ``env``, ``reward``, ``val_stress`` and
-        ``select_max_lag_pct``)."""
+        ``select_max_lag_pct``); ``rewards``: each member's reward (default: ``cfg.reward``, one member)."""
         self.es, self.cfg, self.safety, self.agent, self.gamma = es, cfg, safety, agent, gamma
+        self.rewards = list(rewards) if rewards is not None else [cfg.reward]
         self.loc, self.scale = (loc, scale) if cfg.agent.obs_norm else (None, None)
         self.gap_max = float(cfg.agent.obs_gap_max)
         self.human = metrics_of(model_trajectories("human", es, cfg.env, cfg.reward), cfg.env)
@@ -121,73 +132,109 @@ class Validator:
         self.stress = (StressValidation(vs, cfg.env, cfg.reward, safety, idm=cfg.idm)
                        if vs is not None and vs.n_per_family else None)
         self.stress_penalty = float(vs.penalty) if vs is not None else 100.0
+        self._nets = {}
 
-    def __call__(self) -> dict:
-        """The exported actor's rows (``agent.export_actor``), with its critic bias; with
-        ``agent.validate_both`` also the score, reward and fuel saving of the online actor (or, when
-        the online actor is exported, of its Polyak-averaged target copy)."""
-        ag = self.agent
-        with ag.exported():
-            main = self.evaluate()
-            main["q_bias"], main["q_return"] = self.critic_bias(main.pop("traj"))
+    def __call__(self, snapshots: list | None = None) -> list[dict]:
+        """The rows of each snapshot (member index, its exported actor's state, its critic's state; default:
+        every member of the agent as it stands, with its exported actor, ``agent.export_actor``), in one
+        batch; with ``agent.validate_both`` (a population of one) also the score, reward and fuel saving of
+        the online actor (or, when the online actor is exported, of its Polyak-averaged target copy)."""
+        snapshots = snapshots if snapshots is not None else [self.agent_snapshot(p) for p in range(self.agent.members)]
+        actor, critic = self._stacked(snapshots)
+        rewards = [self.rewards[p] for p, _, _ in snapshots]
+        rows = self.evaluate(actor, rewards)
+        for m, q in zip(rows, self.critic_bias([m.pop("traj") for m in rows], actor, critic)):
+            m["q_bias"], m["q_return"] = q
         if not self.cfg.agent.validate_both:
-            return main
+            return rows
+        ag = self.agent
         if ag.export != "online":
-            other, tag = self.evaluate(), "online"
+            ctx, tag = contextlib.nullcontext(), "online"
         elif ag.has_target_actor():
-            with ag.loss.target_actor_network_params.to_module(ag.actor):
-                other, tag = self.evaluate(), "target"
+            ctx, tag = ag.loss.target_actor_network_params.to_module(ag.actor), "target"
         else:
-            return main
-        main.update({f"{tag}_{k}": other[k] for k in ("score", "reward_per_step", "fuel_saving_vs_human_pct")})
-        return main
+            return rows
+        with ctx:
+            other = self.evaluate(ag.actor, rewards)
+        for m, o in zip(rows, other):
+            m.update({f"{tag}_{k}": o[k] for k in ("score", "reward_per_step", "fuel_saving_vs_human_pct")})
+        return rows
 
-    def evaluate(self) -> dict:
-        e = self.cfg.env
-        policy = make_policy(self.agent.actor, self.loc, self.scale, self.gap_max, obs=(e.obs, e.obs_past))
-        traj = evaluate_policy(policy, self.es, self.cfg.env, self.cfg.reward, safety=self.safety)
-        m = compare_to_reference({"human": self.human, "policy": metrics_of(traj, self.cfg.env)})["policy"]
-        m["reward_per_step"] = reward_per_step(traj)
-        if self.stress is not None:
-            m.update(self.stress(policy))
-        m["score"] = validation_score(m, self.cfg.select_max_lag_pct, self.stress_penalty)
-        m["traj"] = traj
-        return m
+    def agent_snapshot(self, p: int) -> tuple:
+        """(p, member p's exported actor state, its critic's state) of the agent as it stands."""
+        ag = self.agent
+        return (p, member_state(ag.export_state(), p, ag.members), member_state(critic_state(ag), p, ag.members))
+
+    def _stacked(self, snapshots: list):
+        k = len(snapshots)
+        if k not in self._nets:  # one pair of k-member networks per population size met
+            a, e, spec = self.cfg.agent, self.cfg.env, action_spec_of(self.cfg.env)
+            width = obs_width(check_obs(e.obs, e.obs_past), int(e.obs_past))
+            self._nets[k] = (make_actor(a, width, spec, k), make_critic(a, width, spec.shape[-1], k))
+        actor, critic = self._nets[k]
+        actor.load_state_dict(stacked_state([s for _, s, _ in snapshots]))
+        critic.load_state_dict(stacked_state([c for _, _, c in snapshots]))
+        return actor, critic
+
+    def evaluate(self, actor, rewards: list) -> list[dict]:
+        e, k = self.cfg.env, len(rewards)
+        policy = make_policy(actor, self.loc, self.scale, self.gap_max, obs=(e.obs, e.obs_past), members=k)
+        traj = evaluate_policy(policy, self.es, e, rewards[0], safety=self.safety,
+                               member_rewards=rewards if k > 1 else None)
+        stress = self.stress(policy, rewards if k > 1 else None) if self.stress is not None else [None] * k
+        rows = []
+        for t, st in zip(member_trajectories(traj, k), stress):
+            m = compare_to_reference({"human": self.human, "policy": metrics_of(t, e)})["policy"]
+            m["reward_per_step"] = reward_per_step(t)
+            if st is not None:
+                m.update(st)
+            m["score"] = validation_score(m, self.cfg.select_max_lag_pct, self.stress_penalty)
+            m["traj"] = t
+            rows.append(m)
+        return rows
 
     @torch.no_grad()
-    def critic_bias(self, traj: dict) -> tuple[float, float]:
-        """(mean of Q(s_t, a_t) - G_t, mean G_t) over every validation step, where G_t is the
-        discounted return of the recorded rewards plus gamma^k Q(s_end, pi(s_end)) at the end."""
+    def critic_bias(self, trajs: list, actor, critic) -> list[tuple[float, float]]:
+        """For each member's trajectories: (mean of Q(s_t, a_t) - G_t, mean G_t) over every validation step,
+        where G_t is the discounted return of the recorded rewards plus gamma^k Q(s_end, pi(s_end)) at the
+        end (all members' critics in one batch)."""
         # the critic is trained on the applied command (the replay buffer's ``action``), not the realised one
-        v, gap, rel, r, L = (traj[k] for k in ("v", "gap", "rel", "reward", "length"))
-        a = traj["accel_cmd"] if "accel_cmd" in traj else traj["accel"]
-        N, T = v.shape
-        e, es = self.cfg.env, self.es
-        raw = trajectory_observation(e.obs, e.obs_past, v, gap, rel, traj["accel"], es.human_accel(e.dt)[:, 0],
-                                     es.td["v_lead"], e.dt)
+        e, es, k = self.cfg.env, self.es, len(trajs)
+        stack = lambda key: torch.stack([t[key] for t in trajs])  # noqa: E731  [k, N, T]
+        v, gap, rel, r, acc = stack("v"), stack("gap"), stack("rel"), stack("reward"), stack("accel")
+        a = stack("accel_cmd") if "accel_cmd" in trajs[0] else acc
+        L = torch.stack([t["length"] for t in trajs])  # [k, N]
+        _, N, T = v.shape
+        a0 = es.human_accel(e.dt)[:, 0]
+        raw = torch.stack([trajectory_observation(e.obs, e.obs_past, v[i], gap[i], rel[i], acc[i], a0, es.td["v_lead"],
+                                                  e.dt) for i in range(k)])
         obs = observe(raw.float(), self.gap_max)  # what the critic was trained on
         if self.loc is not None:
             obs = (obs - self.loc) / self.scale
-        q = self.q_values(obs.reshape(-1, obs.shape[-1]), a.reshape(-1, 1).float()).reshape(N, T)
+        q = self.q_values(critic, obs.reshape(k, N * T, -1), a.reshape(k, N * T, 1).float()).reshape(k, N, T)
         last = (L - 1).clamp_min(0)
-        s_end = obs[torch.arange(N), last]
+        s_end = obs[torch.arange(k)[:, None], torch.arange(N)[None], last]  # [k, N, d]
         with set_exploration_type(ExplorationType.DETERMINISTIC):
-            a_end = self.agent.actor(TensorDict({"observation": s_end}, [N])).get("action")
-        g = self.q_values(s_end, a_end)  # bootstrap at the event end (truncation, as the training target)
-        G = torch.zeros(N, T)
+            a_end = actor(TensorDict({"observation": s_end}, [k, N])).get("action")
+        g = self.q_values(critic, s_end, a_end)  # bootstrap at the event end (truncation, as the training target)
+        G = torch.zeros(k, N, T)
         for t in range(T - 2, -1, -1):
             step = t <= L - 2
-            g = torch.where(step, r[:, t].float() + self.gamma * g, g)
-            G[:, t] = g
-        mask = torch.arange(T)[None] < (L - 1)[:, None]
-        return float((q - G)[mask].mean()), float(G[mask].mean())
+            g = torch.where(step, r[..., t].float() + self.gamma * g, g)
+            G[..., t] = g
+        mask = torch.arange(T)[None, None] < (L - 1)[..., None]
+        return [(float((q[i] - G[i])[mask[i]].mean()), float(G[i][mask[i]].mean())) for i in range(k)]
 
-    def q_values(self, obs, act) -> torch.Tensor:
-        loss = self.agent.loss
-        if self.agent.algo == "ddpg":
-            net, params = loss.value_network, loss.value_network_params
-        else:  # the first of the twin critics
-            net, params = loss.qvalue_network, loss.qvalue_network_params[0]
-        td = TensorDict({"observation": obs, "action": act}, [obs.shape[0]])
-        with params.to_module(net):
-            return net(td).get("state_action_value").squeeze(-1)
+    @staticmethod
+    def q_values(critic, obs, act) -> torch.Tensor:
+        """Q of a stacked critic ([k, M, d] observations and actions -> [k, M])."""
+        td = TensorDict({"observation": obs, "action": act}, list(obs.shape[:-1]))
+        return critic(td).get("state_action_value").squeeze(-1)
+
+
+def critic_state(agent) -> dict:
+    """The critic's state (``make_critic``'s keys) as the loss holds it: DDPG's value network, the first
+    of TD3's and SAC's twin critics."""
+    loss = agent.loss
+    params = loss.value_network_params if agent.algo == "ddpg" else loss.qvalue_network_params[0]
+    return {k: v.detach().clone() for k, v in params.flatten_keys(".").items()}
