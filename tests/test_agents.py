@@ -123,8 +123,8 @@ def test_compiled_loss_matches_the_eager_loss(tmp_path):
     for fn in (eager, compiled):
         tr.agent.optimizer.zero_grad(set_to_none=True)
         out = fn(sample.clone())
-        (out["loss_actor"] + out["loss_value"]).backward()
-        grads.append((out["loss_actor"].detach().item(), out["loss_value"].detach().item(),
+        (out["loss_actor"].mean() + out["loss_value"].mean()).backward()  # reduction="none": [members, n]
+        grads.append((out["loss_actor"].detach().mean().item(), out["loss_value"].detach().mean().item(),
                       [None if p.grad is None else p.grad.clone() for g in tr.agent.optimizer.param_groups
                        for p in g["params"]]))
     (la0, lv0, g0), (la1, lv1, g1) = grads
@@ -147,8 +147,10 @@ def test_critic_bias_is_zero_for_a_critic_that_predicts_the_return(tmp_path):
     for i in range(N):
         for t in range(T):
             lookup[(round(float(traj["accel"][i, t]), 6))] = float(traj["reward"][i, t])
-    v.q_values = lambda obs, act: torch.tensor([lookup.get(round(float(x), 6), 0.0) for x in act.reshape(-1)])
-    bias, ret = v.critic_bias(traj)
+    v.q_values = lambda critic, obs, act: torch.tensor(
+        [lookup.get(round(float(x), 6), 0.0) for x in act.reshape(-1)]).reshape(act.shape[:-1])
+    actor, critic = v._stacked([v.agent_snapshot(0)])
+    [(bias, ret)] = v.critic_bias([traj], actor, critic)
     assert bias == pytest.approx(0.0, abs=1e-6)
     mask = torch.arange(T)[None] < (L - 1)[:, None]
     assert ret == pytest.approx(float(traj["reward"][mask].mean()), rel=1e-6)
@@ -216,7 +218,7 @@ def test_agent_yaml_files_match_the_schema():
 
 
 def test_grad_clipping_equals_torchs_per_network():
-    from eco_torchrl.rl.builders import clip_grad_norms_
+    from eco_torchrl.rl.population import clip_member_grads_
 
     torch.manual_seed(0)
     nets = [torch.nn.Linear(3, 5), torch.nn.Linear(4, 2), torch.nn.Linear(2, 2)]
@@ -230,10 +232,36 @@ def test_grad_clipping_equals_torchs_per_network():
     for n, gs in zip(nets, grads):
         for p, g in zip(n.parameters(), gs):
             p.grad = g.clone()
-    clip_grad_norms_([list(n.parameters()) for n in nets], 1.0)
+    clip_member_grads_([[(p, 0) for p in n.parameters()] for n in nets], 1.0, 1)
     for n, r in zip(nets, ref):
         assert all(torch.allclose(p.grad, q, rtol=1e-6, atol=1e-7) for p, q in zip(n.parameters(), r))
     assert not torch.allclose(ref[0][0], grads[0][0]) and torch.allclose(ref[1][0], grads[1][0])  # clipped / not
+
+
+def test_grad_clipping_is_per_member():
+    """Stacked parameters of 3 members (TD3's twin layout too: member axis 1): each member's slice is
+    clipped by its own norm, exactly as torch's clip_grad_norm_ clips that member's network alone."""
+    from eco_torchrl.rl.population import clip_member_grads_
+
+    torch.manual_seed(1)
+    P = 3
+    for ax in (0, 1):
+        shape_w, shape_b = ((P, 5, 3), (P, 5)) if ax == 0 else ((2, P, 5, 3), (2, P, 5))
+        w, b = torch.zeros(shape_w, requires_grad=True), torch.zeros(shape_b, requires_grad=True)
+        scale = torch.tensor([10.0, 0.01, 3.0]).reshape([P if i == ax else 1 for i in range(len(shape_w))])
+        w.grad = torch.randn(shape_w) * scale
+        b.grad = torch.randn(shape_b) * scale.reshape([P if i == ax else 1 for i in range(len(shape_b))])
+        before = (w.grad.clone(), b.grad.clone())
+        clip_member_grads_([[(w, ax), (b, ax)]], 1.0, P)
+        for m in range(P):
+            gw, gb = before[0].select(ax, m).clone(), before[1].select(ax, m).clone()
+            pw, pb = torch.zeros_like(gw, requires_grad=True), torch.zeros_like(gb, requires_grad=True)
+            pw.grad, pb.grad = gw, gb
+            torch.nn.utils.clip_grad_norm_([pw, pb], 1.0)
+            assert torch.allclose(w.grad.select(ax, m), pw.grad, rtol=1e-6, atol=1e-7)
+            assert torch.allclose(b.grad.select(ax, m), pb.grad, rtol=1e-6, atol=1e-7)
+        assert not torch.allclose(w.grad.select(ax, 0), before[0].select(ax, 0))  # member 0 clipped
+        assert torch.equal(w.grad.select(ax, 1), before[0].select(ax, 1))  # member 1 (small) untouched
 
 
 def test_fast_annealing_is_torchrls_step_bit_for_bit():

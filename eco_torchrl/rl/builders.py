@@ -316,7 +316,7 @@ def make_loss(agent_cfg, actor, critic, action_spec):
     elif a.algo == "sac":
         loss = SACLoss(actor, critic, num_qvalue_nets=2, loss_function="l2", alpha_init=a.alpha_init,
                        target_entropy="auto" if a.target_entropy is None else a.target_entropy,
-                       action_spec=action_spec, delay_qvalue=True, reduction="none")
+                       action_spec=action_spec, delay_qvalue=True, reduction="none", scalar_output_mode="exclude")
         groups = {"actor": loss.actor_network_params, "critic": loss.qvalue_network_params}
     else:
         raise ValueError(f"agent.algo must be one of {ALGOS}, got {a.algo!r}")

@@ -1,0 +1,113 @@
+"""Populations (rl/population.py, the Trainer): a member of a population is the same experiment as a
+run alone, the members are independent, and a stopped population resumes exactly."""
+
+import dataclasses
+
+import pytest
+import torch
+from conftest import typed_config
+
+from eco_torchrl.data import build_splits
+from eco_torchrl.rl.checkpoint import load_checkpoint
+from eco_torchrl.rl.trainer import Member, Trainer
+
+# small and quick: 8 slots per member, 4 updates per 80 frames, no validation before the end
+FAST = ["data.n_events=40", "env.num_envs=8", "agent.frames_per_batch=80", "agent.updates_per_batch=4",
+        "agent.batch_size=32", "agent.warmup_frames=160", "episodes=12", "eval_interval=1000", "logger=none",
+        "logger.progress=false", "val_stress.n_per_family=0", "agent.compile=false", "threads=1"]
+
+
+def _cfg(*extra):
+    return typed_config("config", [*FAST, *extra])
+
+
+def _population(tmp_path, seeds, w_fuel, name, *extra):
+    cfg = _cfg(*extra)
+    members = []
+    for i, (s, w) in enumerate(zip(seeds, w_fuel)):
+        d = tmp_path / name / str(i)
+        d.mkdir(parents=True)
+        members.append(Member(s, dataclasses.replace(cfg.reward, w_fuel=w), d, {"seed": s}))
+    tr = Trainer(cfg, build_splits(cfg.data), tmp_path / name, members=members if len(members) > 1 else None)
+    if len(members) == 1:  # a run alone: its own config and run dir
+        tr.members[0] = dataclasses.replace(tr.members[0], run_dir=members[0].run_dir)
+        tr.writers[0].run_dir = members[0].run_dir
+    return tr
+
+
+def _loss_state(run_dir):
+    s = load_checkpoint(run_dir / "last.pt")
+    return s["loss"], s["progress"]
+
+
+def _alone(tmp_path, seed, w, name, *extra):
+    cfg = _cfg(f"seed={seed}", f"reward.w_fuel={w}", *extra)
+    d = tmp_path / name
+    d.mkdir()
+    tr = Trainer(cfg, build_splits(cfg.data), d)
+    tr.train(progress_bar=False)
+    return d
+
+
+def _close(a: dict, b: dict):
+    for k, v in a.items():
+        if torch.is_tensor(v) and v.is_floating_point():
+            assert torch.allclose(v, b[k], rtol=1e-4, atol=1e-5), k  # float tolerance: batched kernels
+
+
+def test_a_member_is_the_same_run_as_alone_and_members_are_independent(tmp_path):
+    """Member 2 of a population of 4 (seed 7, w_fuel 2) ends with the networks, target networks and
+    progress of the same run alone, to float tolerance, over its whole training (> 100 updates; the
+    members differ in seed and w_fuel). Changing member 0's seed and member 3's weight leaves members 1
+    and 2 unchanged."""
+    pop = _population(tmp_path, [5, 6, 7, 8], [1.0, 0.5, 2.0, 4.0], "a")
+    pop.train(progress_bar=False)
+    alone = _alone(tmp_path, 7, 2.0, "alone")
+    (la, pa), (lm, pm) = _loss_state(alone), _loss_state(tmp_path / "a" / "2")
+    assert pm["updates"] == pa["updates"] >= 100 and pm["episodes"] == pa["episodes"]
+    assert [e[:2] for e in pm["episode_log"]] == [e[:2] for e in pa["episode_log"]]
+    _close(la, lm)
+    other = _population(tmp_path, [9, 6, 7, 8], [1.0, 0.5, 2.0, 0.0], "b")
+    other.train(progress_bar=False)
+    for m in ("1", "2"):
+        _close(_loss_state(tmp_path / "a" / m)[0], _loss_state(tmp_path / "b" / m)[0])
+    l0a, l0b = _loss_state(tmp_path / "a" / "0")[0], _loss_state(tmp_path / "b" / "0")[0]
+    key = next(k for k in l0a if k.endswith("weight"))
+    assert not torch.allclose(l0a[key], l0b[key])  # member 0 did change
+
+
+def test_a_stopped_population_resumes_exactly(tmp_path):
+    """A stop (what SIGTERM asks) at a batch boundary saves the population's last.pt (every member, the
+    buffer, the episodes in flight, every stream); a new trainer resumed from it ends where the run that
+    was never stopped ends."""
+    full = _population(tmp_path, [5, 6], [1.0, 2.0], "full")
+    full.train(progress_bar=False)
+    part = _population(tmp_path, [5, 6], [1.0, 2.0], "part")
+    n = {"batches": 0}
+    real = part._ask_validation
+
+    def stop_after_a_few():
+        real()
+        n["batches"] += 1
+        if n["batches"] == 12:
+            part.stop_requested = True
+
+    part._ask_validation = stop_after_a_few
+    part.train(progress_bar=False)
+    assert n["batches"] == 12 and (tmp_path / "part" / "last.pt").is_file()
+    again = _population(tmp_path, [5, 6], [1.0, 2.0], "part2")
+    again.members = [dataclasses.replace(m, run_dir=tmp_path / "part" / str(i)) for i, m in enumerate(again.members)]
+    again.writers = part.writers
+    again.run_dir = again.checkpointer.run_dir = tmp_path / "part"
+    again.load(tmp_path / "part" / "last.pt")
+    again.train(progress_bar=False)
+    for m in ("0", "1"):
+        lf, pf = _loss_state(tmp_path / "full" / m)
+        lp, pp = _loss_state(tmp_path / "part" / m)
+        assert pf["updates"] == pp["updates"] and pf["episodes"] == pp["episodes"]
+        _close(lf, lp)
+
+
+def test_sac_populations_are_refused(tmp_path):
+    with pytest.raises(ValueError, match="log_alpha"):
+        _population(tmp_path, [5, 6], [1.0, 2.0], "sac", "agent=sac")
