@@ -19,15 +19,17 @@ from omegaconf import OmegaConf
 from torchrl.record.loggers import get_logger
 
 from ..data import build_splits
+from ..env.car_following import MEMBER_WEIGHTS
 from ..evaluation.results import markdown_table, write_outputs
 from ..rl.checkpoint import load_checkpoint
-from ..rl.trainer import Trainer
+from ..rl.trainer import Member, Trainer
 from ..rl.validator import SCORE_RULE
 from ..stress import generalization as gen
 from .common import checked, cli_overrides, fail, override_key, reported, run_dir, typed
 from .config import TrainConfig
 from .evaluate import check_fuel_config, compare_models, generalization
 
+POPULATION_KEYS = ("seed", "name")  # besides the reward weights: what a population's members may vary
 STOP_SIGNALS = tuple(s for s in (signal.SIGINT, signal.SIGTERM, getattr(signal, "SIGUSR2", None)) if s is not None)
 
 
@@ -150,6 +152,12 @@ def run_training(cfg) -> dict:
         if stop.signum != signal.SIGINT and callable(previous):
             previous(stop.signum, None)  # e.g. submitit's SIGUSR2 handler: requeue the job
         raise SystemExit(128 + stop.signum)
+    return finish_run(tc, splits, out, P, trainer.timing, trainer.mixture, logger)
+
+
+def finish_run(tc, splits, out: Path, P, timing: dict, mixture, logger, population: int = 1) -> dict:
+    """The end of a run (alone or a population's member): the test rows of best.pt beside the humans and
+    IDM, the training block, the generalization report, metrics.json, table.md, timing.json."""
     best = out / "best.pt"
     policy = best if best.is_file() else out / "last.pt"
     result = compare_models(tc, splits, splits.test, ["human", "idm"], policy)
@@ -163,13 +171,16 @@ def run_training(cfg) -> dict:
         "n_train_events": len(splits.train), "n_val_events": len(splits.val),
         "validation": P.val_log,
     }
-    if trainer.mixture is not None:
-        result["training"]["mixture"] = trainer.mixture.describe()
+    if mixture is not None:
+        result["training"]["mixture"] = mixture.describe()
     if tc.generalization:
         result["generalization"] = generalization(tc, policy, f"{tc.data.source} test", splits.test)
     write_outputs(out, result, gen.markdown(result["generalization"]) if "generalization" in result else "")
-    # wall times go beside metrics.json, which stays identical for the same config and seed
-    (out / "timing.json").write_text(json.dumps({k: round(v, 2) for k, v in trainer.timing.items()}, indent=1))
+    # wall times go beside metrics.json, which stays identical for the same config and seed (a population's
+    # member: the population's wall times, shared by its members)
+    (out / "timing.json").write_text(json.dumps({**{k: round(v, 2) for k, v in timing.items()},
+                                                 **({"population": population} if population > 1 else {})},
+                                                indent=1))
     if logger is not None:
         for k, v in result["models"]["ecofollower"].items():
             if isinstance(v, (int, float)):
@@ -179,3 +190,62 @@ def run_training(cfg) -> dict:
     print(markdown_table(result))
     print(f"[eco_torchrl] run dir: {out} (metrics.json, table.md, training_curve.png, best.pt, last.pt)")
     return result
+
+
+def population_key(cfg) -> str:
+    """What a population's members must share: the config without the keys a member may vary (the seed,
+    the reward weights ``MEMBER_WEIGHTS``, the run's name) and without hydra's own node."""
+    c = OmegaConf.to_container(cfg, resolve=True)
+    c.pop("hydra", None)
+    for k in POPULATION_KEYS:
+        c.pop(k, None)
+    for w in MEMBER_WEIGHTS:
+        c.get("reward", {}).pop(w, None)
+    return json.dumps(c, sort_keys=True, default=str)
+
+
+def run_population(cfgs: list, dirs: list, group_dir: Path) -> list[dict]:
+    """Train the runs of ``cfgs`` (configs that differ only in the seed and the reward weights:
+    ``population_key``) as one population, each into its run dir of ``dirs`` exactly as a run alone writes
+    it (config.yaml, checkpoints, episodes.csv, validation.json, training_curve.png, metrics.json, table.md,
+    timing.json); ``group_dir`` holds the population's last.pt and replay buffer (a started population
+    resumes from it). Returns each run's result."""
+    torch.set_flush_denormal(True)
+    cfgs = [checked(c) for c in cfgs]
+    keys = {population_key(c) for c in cfgs}
+    if len(keys) > 1:
+        fail("a population's runs may differ only in seed and reward weights "
+             f"({', '.join(MEMBER_WEIGHTS)}); these differ in more")
+    tcs = [typed(c) for c in cfgs]
+    for tc in tcs:
+        check_fuel_config(tc)
+    tc0 = tcs[0]
+    if tc0.threads:
+        torch.set_num_threads(tc0.threads)
+    with reported():
+        splits = build_splits(tc0.data)
+    print(f"[eco_torchrl] {splits.describe()}")
+    group_dir = Path(group_dir)
+    group_dir.mkdir(parents=True, exist_ok=True)
+    members = []
+    for cfg, tc, d in zip(cfgs, tcs, dirs):
+        d = Path(d)
+        d.mkdir(parents=True, exist_ok=True)
+        (d / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
+        config = OmegaConf.to_container(cfg, resolve=True)
+        members.append(Member(tc.seed, tc.reward, d, config, make_logger(tc.logger, d, tc.name, config)))
+    trainer = Trainer(tc0, splits, group_dir, members=members)
+    resume = (group_dir / "last.pt").is_file()
+    with reported():
+        if resume:
+            print(f"[eco_torchrl] resuming the population in {group_dir} (its last.pt)")
+            trainer.load(group_dir / "last.pt")
+        with StopOnSignal(trainer) as stop:
+            progress = trainer.train(progress_bar=tc0.logger.progress)
+    if stop.signum is not None:
+        trainer.write_curves()
+        print(f"[eco_torchrl] {signal.Signals(stop.signum).name}: every member saved in {group_dir}/last.pt; "
+              f"run the same command again to resume", flush=True)
+        raise SystemExit(128 + stop.signum)
+    return [finish_run(tc, splits, m.run_dir, P, trainer.timing, trainer.mixture, m.logger, population=len(members))
+            for tc, m, P in zip(tcs, members, progress)]

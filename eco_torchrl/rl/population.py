@@ -10,8 +10,9 @@ are unchanged (Adam, the Polyak update and the SWA average are elementwise, so o
 tensors is P of them, bit for bit). Written here, and why:
 
 - ``StackedLinear`` / ``StackedMLP``: TorchRL's ``MLP`` holds one network; ``torch.baddbmm`` over the
-  stacked weights gives each member exactly what ``nn.Linear`` (``addmm``) gives it alone (checked bit
-  for bit, tests/test_population.py).
+  stacked weights gives each member what ``nn.Linear`` (``addmm``) gives it alone (bit for bit from 7
+  rows of input on; MKL takes another path for 1-6 rows: float-level differences). A population of one
+  runs ``nn.Linear``'s own kernel.
 - ``MemberStreams``: one random stream per member. TorchRL's exploration modules, ``spec.rand`` and the
   replay sampler draw from the global generator over the whole batch, so a member's draws would depend
   on the population; here each member's draws come from its own generator, in the order a lone run
@@ -51,7 +52,10 @@ class StackedLinear(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         P, shape = x.shape[0], x.shape
-        y = torch.baddbmm(self.bias.unsqueeze(1), x.reshape(P, -1, shape[-1]), self.weight.transpose(1, 2))
+        if self.weight.shape[0] == 1:  # one member: nn.Linear's own kernel (addmm), so a lone run is what it was
+            y = nn.functional.linear(x.reshape(-1, shape[-1]), self.weight[0], self.bias[0])
+        else:
+            y = torch.baddbmm(self.bias.unsqueeze(1), x.reshape(P, -1, shape[-1]), self.weight.transpose(1, 2))
         return y.reshape(*shape[:-1], self.weight.shape[1])
 
 

@@ -1,0 +1,1 @@
+"""eco_torchrl's Hydra launcher plugin: ``hydra/launcher=population`` (population_launcher.py)."""
