@@ -5,7 +5,8 @@
     python -m eco_torchrl.bench train [hydra overrides]   update vs plain torch (ratio, last line), a training run's wall split
     python -m eco_torchrl.bench oracle [--events N] [hydra overrides]   oracle solve time: IPOPT (oracle.n_jobs) and torch
     python -m eco_torchrl.bench mpc   [hydra overrides]   MPC time per env step: one batched QP vs a per-event loop
-    python -m eco_torchrl.bench all     (idm, env, train, mpc; the oracle bench takes minutes, run it on its own)
+    python -m eco_torchrl.bench population [--members P] [hydra overrides]   a population of 15 vs one member alone
+    python -m eco_torchrl.bench all     (idm, env, train, mpc; the oracle and population benches take minutes, run them alone)
 
 Defaults to data=ngsim when the real data is found, else the synthetic events.
 """
@@ -13,6 +14,7 @@ Defaults to data=ngsim when the real data is found, else the synthetic events.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import json
 import math
 import os
@@ -276,6 +278,59 @@ def bench_train(overrides: list[str]) -> dict:
             "timing": tm}
 
 
+POPULATION_WEIGHTS = (0.0, 0.5, 1.0, 2.0, 4.0)  # sweeps/reward_ablation.yaml's reward.w_fuel (x seeds 0, 1, 2)
+
+
+def bench_population(overrides: list[str]) -> dict:
+    """A population of 15 (sweeps/reward_ablation.yaml's settings: w_fuel 0, 0.5, 1, 2, 4 x seeds 0-2) against
+    one of its members alone (seed 0, w_fuel 1), on the same reduced budget (``episodes=300
+    eval_interval=100`` unless given), in this run, with the same threads: the wall time of training
+    (collection, updates, validation, checkpoints; not the start-up, the first update, which compiles the
+    loss, or the final test evaluation: each run pays those once, whatever its budget). Last line: ``sweep throughput vs separate runs: <P x wall alone / wall of the
+    population>``. ``--members P``: another population size (its members cycle through those settings)."""
+    from ..rl.trainer import Member  # lazy: only this benchmark builds members
+
+    P = 15
+    if "--members" in overrides:
+        i = overrides.index("--members")
+        P = int(overrides[i + 1])
+        overrides = overrides[:i] + overrides[i + 2:]
+    given = {o.split("=")[0] for o in overrides}
+    budget = [o for o in ("episodes=300", "eval_interval=100") if o.split("=")[0] not in given]
+    cfg = _cfg("config", ["logger=none", "logger.progress=false", *budget, *overrides])
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    sp = build_splits(cfg.data)
+    print(f"data: {sp.data}; torch threads {torch.get_num_threads()}; {cfg.episodes} episodes per member, "
+          f"validation every {cfg.eval_interval}; agent {cfg.agent.algo}, compile={cfg.agent.compile}")
+    walls, rows = {}, {}
+    for n in (1, P):
+        with tempfile.TemporaryDirectory() as tmp:
+            members = []
+            for p in range(n):
+                w = POPULATION_WEIGHTS[p % len(POPULATION_WEIGHTS)] if n > 1 else 1.0
+                seed = p // len(POPULATION_WEIGHTS) if n > 1 else 0
+                d = Path(tmp) / str(p)
+                d.mkdir()
+                members.append(Member(seed, dataclasses.replace(cfg.reward, w_fuel=w), d, {"seed": seed}))
+            t0 = time.perf_counter()
+            tr = Trainer(cfg, sp, tmp, members=members)
+            startup = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            progress = tr.train(progress_bar=False)
+            walls[n] = time.perf_counter() - t0 - tr.timing.get("first_update", 0.0)  # not torch.compile's first call
+            rows[n] = {"startup_s": startup, "train_s": walls[n], **{k: round(v, 2) for k, v in tr.timing.items()},
+                       "updates": progress[0].updates, "frames": progress[0].frames}
+        print(f"P = {n:3d}: start-up {startup:5.1f} s, first update {tr.timing.get('first_update', 0):.1f} s, "
+              f"training {walls[n]:7.1f} s ("
+              + ", ".join(f"{k} {tr.timing[k]:.1f} s" for k in ("collect", "update", "validate", "checkpoint"))
+              + f"), {rows[n]['updates']:,} updates per member", flush=True)
+    ratio = P * walls[1] / walls[P]
+    print(f"per member: {walls[P] / P:.1f} s in the population, {walls[1]:.1f} s alone")
+    print(f"sweep throughput vs separate runs: {ratio:.2f}")
+    return {"members": P, "walls": walls, "rows": rows, "ratio": ratio}
+
+
 def bench_oracle(overrides: list[str]) -> dict:
     """Solve time of the oracle on the test split (or its first N events): IPOPT with oracle.n_jobs
     processes, and the batched torch solver, with the torch solver's fuel relative to IPOPT's."""
@@ -350,11 +405,12 @@ def main(argv=None) -> int:
         return 2
     what, rest = argv[0], argv[1:]
     torch.set_flush_denormal(True)
-    table = {"idm": bench_idm, "env": bench_env, "train": bench_train, "mpc": bench_mpc, "oracle": bench_oracle}
+    table = {"idm": bench_idm, "env": bench_env, "train": bench_train, "mpc": bench_mpc, "oracle": bench_oracle,
+             "population": bench_population}
     if what != "all" and what not in table:
         print(f"unknown benchmark '{what}' (choose {', '.join(table)} or all)")
         return 2
-    for k in [k for k in table if k != "oracle"] if what == "all" else [what]:  # oracle takes minutes
+    for k in [k for k in table if k not in ("oracle", "population")] if what == "all" else [what]:  # minutes each
         if what == "all":
             print(f"=== bench {k}")
         table[k](rest)

@@ -226,7 +226,10 @@ class Trainer:
                     batches = self.buffer.sample(a.batch_size * a.updates_per_batch)
                     batches = batches.reshape(self.P, a.updates_per_batch, a.batch_size)
                     for i in range(a.updates_per_batch):
+                        t1 = time.perf_counter()
                         losses = self.update(batches[:, i])
+                        if "first_update" not in self.timing:  # torch.compile's (part of "update")
+                            self.timing["first_update"] = time.perf_counter() - t1
                 self.timing["update"] += time.perf_counter() - t
                 t = time.perf_counter()
                 anneal_exploration_(self.agent.explore, batch.numel() // self.P)

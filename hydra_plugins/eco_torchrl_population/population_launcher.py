@@ -15,8 +15,8 @@ and skips the finished ones."""
 
 import copy
 import json
-import shutil
 import logging
+import shutil
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
