@@ -165,3 +165,43 @@ def test_a_setting_that_lags_is_kept_off_the_pareto_front(tmp_path):
     assert main([str(tmp_path)]) == 0
     text = (tmp_path / "summary.md").read_text()
     assert "Pareto front, fuel saving vs jerk: idm, S1" in text  # S2 (w_fuel=9) dominates but lags
+
+
+def _seeded(d, name, saving, seed, setting):
+    _run(d, name, saving, [f"seed={seed}", *setting])
+    m = json.loads((d / name / "metrics.json").read_text())
+    m["training"] = {"seed": seed}
+    (d / name / "metrics.json").write_text(json.dumps(m))
+
+
+def test_t_interval_matches_student_t():
+    """The 95 % interval is Student's t: known quantiles, and the half-width of a textbook sample."""
+    from eco_torchrl.report.runs import ci95, t975
+
+    scipy_stats = pytest.importorskip("scipy.stats")
+    for df in (1, 2, 4, 9, 10, 11, 14, 29, 100):
+        assert t975(df) == pytest.approx(float(scipy_stats.t.ppf(0.975, df)), abs=2e-3)
+    m, h = ci95([1.0, 2.0, 3.0, 4.0, 5.0])  # sd 1.5811, n 5: 2.776 * 1.5811 / sqrt(5) = 1.963
+    assert m == 3.0 and h == pytest.approx(1.963, abs=1e-3)
+    assert ci95([2.0])[1] != ci95([2.0])[1]  # one seed: no interval (nan)
+
+
+def test_report_intervals_and_paired_compare(tmp_path):
+    """Each setting gets its t-interval; --compare pairs the runs by seed: A - B is 2 on every seed here
+    (a constant shift with seed noise that cancels in pairs), so the paired interval is [2, 2] and
+    resolved, although the unpaired intervals overlap."""
+    noise = [0.0, 10.0, -7.0, 4.0, 1.0]
+    for s, e in enumerate(noise):
+        _seeded(tmp_path, f"a{s}", 12.0 + e, s, ["reward.w_fuel=2"])
+        _seeded(tmp_path, f"b{s}", 10.0 + e, s, ["reward.w_fuel=1"])
+    out = tmp_path / "summary.md"
+    assert main([str(tmp_path), "--out", str(out), "--compare", "reward.w_fuel=2", "reward.w_fuel=1"]) == 0
+    text = out.read_text()
+    assert "95 % Student-t" in text
+    row = [ln for ln in text.splitlines() if ln.startswith("| fuel saving % |")][0]
+    assert "| 5 | 2.000 | [2.000, 2.000] | yes |" in row
+    with open(out.with_suffix(".csv")) as f:
+        rows = list(csv.DictReader(f))
+    a = next(r for r in rows if r["setting"] == "reward.w_fuel=2")
+    assert float(a["fuel_saving_vs_human_pct_ci95"]) > 2.0  # the unpaired interval is wider than the shift
+    assert main([str(tmp_path), "--out", str(out), "--compare", "S1", "reward.w_fuel=9"]) == 2  # one error line

@@ -3,7 +3,8 @@
 Finds every metrics.json under the given directories (single runs or Hydra multirun
 sweeps), prints one row per run (with its command-line overrides) and the mean, std,
 min and max over runs of each metric; groups the runs by setting (their overrides minus
-``seed=``) with mean, std and n over seeds; lists every job dir without a metrics.json as
+``seed=``) with the mean and its 95 % Student-t confidence interval over seeds and n;
+``--compare A B``: the paired difference of two settings (runs paired by seed) with its interval; lists every job dir without a metrics.json as
 FAILED/UNFINISHED; the generalization blocks per setting (the policy against IDM per stress family);
 writes summary.md, summary.csv and the trade-off plots
 tradeoff_{jerk,headway,ttc}.png (into the first dir, or beside --out).
@@ -20,10 +21,12 @@ from pathlib import Path
 
 from ..report.runs import (
     collect,
+    find_setting,
     generalization_groups,
     group,
     reference_points,
     render,
+    render_compare,
     render_generalization,
     render_groups,
     unfinished_jobs,
@@ -43,6 +46,8 @@ def main(argv=None) -> int:
     ap.add_argument("dirs", nargs="+", type=Path)
     ap.add_argument("--model", default="ecofollower")
     ap.add_argument("--out", type=Path, help="summary.md path (summary.csv and the plots go beside it)")
+    ap.add_argument("--compare", nargs=2, metavar=("A", "B"),
+                    help="a paired comparison of two settings (their labels S<i> or their overrides): A - B per seed")
     a = ap.parse_args(argv)
     missing = [d for d in a.dirs if not d.exists()]
     if missing:
@@ -56,6 +61,13 @@ def main(argv=None) -> int:
     n_json = sum(1 for d in a.dirs for _ in Path(d).rglob("metrics.json"))
     text = (render(rows, a.model) if rows else f"0 runs with model `{a.model}`\n") + "\n" + render_groups(groups, refs, failed, a.model)
     text += render_generalization(gen)
+    if a.compare:
+        try:
+            sa, sb = (find_setting(groups, x) for x in a.compare)
+        except KeyError as e:
+            fail(f"compare: no setting {e} (the settings: "
+                 + "; ".join(f"S{i + 1} {g['setting']}" for i, g in enumerate(groups)) + ")")
+        text += "\n" + render_compare(sa, sb, a.model)
     if n_json > len(rows):
         text += f"\n{n_json - len(rows)} finished run(s) have no `{a.model}` row (baseline-only evaluations): reference rows only.\n"
     out = a.out or (a.dirs[0] / "summary.md")

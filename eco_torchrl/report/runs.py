@@ -60,6 +60,44 @@ def setting_of(overrides: list[str]) -> str:
     return " ".join(sorted(keep)) or "(defaults)"
 
 
+# Student's t 0.975 quantiles for 1-30 degrees of freedom; beyond, the Cornish-Fisher expansion (within 1e-4)
+_T975 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160, 2.145, 2.131,
+         2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056, 2.052, 2.048, 2.045, 2.042)
+
+
+def t975(df: int) -> float:
+    """The 0.975 quantile of Student's t with ``df`` degrees of freedom (a two-sided 95 % interval)."""
+    if df < 1:
+        return math.nan
+    if df <= len(_T975):
+        return _T975[df - 1]
+    z = 1.959964
+    return (z + (z ** 3 + z) / (4 * df) + (5 * z ** 5 + 16 * z ** 3 + 3 * z) / (96 * df ** 2)
+            + (3 * z ** 7 + 19 * z ** 5 + 17 * z ** 3 - 15 * z) / (384 * df ** 3))
+
+
+def ci95(xs: list) -> tuple[float, float]:
+    """(mean, half-width of the 95 % Student-t confidence interval of the mean) over seeds; nan for n < 2."""
+    xs = [x for x in xs if math.isfinite(x)]
+    if not xs:
+        return math.nan, math.nan
+    m = statistics.fmean(xs)
+    if len(xs) < 2:
+        return m, math.nan
+    return m, t975(len(xs) - 1) * statistics.stdev(xs) / math.sqrt(len(xs))
+
+
+def paired(a: list[dict], b: list[dict], key: str) -> dict:
+    """The paired difference A - B of a metric over the seeds both settings ran (runs paired by seed):
+    its mean, 95 % t-interval and the number of pairs."""
+    sa = {r.get("seed"): _num(r.get(key)) for r in a if r.get("seed") is not None}
+    sb = {r.get("seed"): _num(r.get(key)) for r in b if r.get("seed") is not None}
+    seeds = sorted(set(sa) & set(sb))
+    d = [sa[s] - sb[s] for s in seeds if math.isfinite(sa[s]) and math.isfinite(sb[s])]
+    m, h = ci95(d)
+    return {"mean": m, "ci95": h, "n": len(d), "lo": m - h, "hi": m + h, "seeds": seeds}
+
+
 def _num(x) -> float:
     return float(x) if isinstance(x, (int, float)) and x is not None else math.nan
 
@@ -72,6 +110,7 @@ def collect(dirs: list[Path], model: str) -> list[dict]:
             if model not in m.get("models", {}):
                 continue
             rows.append({"run": str(f.parent), "overrides": _overrides(f.parent), "data": m["data"],
+                         "seed": (m.get("training") or {}).get("seed"),
                          "n_events": m["n_events"], **m["models"][model],
                          **training_stats(m.get("training"), f.parent / "timing.json")})
     return rows
@@ -136,8 +175,9 @@ def group(rows: list[dict]) -> list[dict]:
         for k, _ in KEYS + TRAIN_KEYS:
             # absent for baseline-only runs (TRAIN_KEYS) and in runs from before a metric existed (stalls)
             xs = [x for x in (_num(r.get(k)) for r in rs) if math.isfinite(x)] or [math.nan]
-            g[f"{k}_mean"] = statistics.fmean(xs)
+            g[f"{k}_mean"], g[f"{k}_ci95"] = ci95(xs)
             g[f"{k}_std"] = statistics.stdev(xs) if len(xs) > 1 else 0.0
+        g["rows"] = rs
         out.append(g)
     return out
 
@@ -159,10 +199,11 @@ def render(rows: list[dict], model: str) -> str:
 
 def render_groups(groups: list[dict], refs: dict[str, list[dict]], failed: list[dict], model: str) -> str:
     head = "| setting | n | " + " | ".join(k[1] for k in KEYS) + " |"
-    out = [f"## By setting (model `{model}`; mean ± std over seeds, n runs)", "", head, "|" + "---|" * (len(KEYS) + 2)]
+    out = [f"## By setting (model `{model}`; mean ± half-width of its 95 % Student-t confidence interval over "
+           f"seeds, n runs; n = 1: no interval)", "", head, "|" + "---|" * (len(KEYS) + 2)]
     for i, g in enumerate(groups):
         out.append(f"| S{i + 1}: {g['setting']} | {g['n']} | "
-                   + " | ".join(f"{g[k + '_mean']:.3f} ± {g[k + '_std']:.3f}" for k, _ in KEYS) + " |")
+                   + " | ".join(_pm(g[k + "_mean"], g[k + "_ci95"]) for k, _ in KEYS) + " |")
     if any(math.isfinite(g["val_best_mean"]) for g in groups):
         out += ["", "## Training, by setting (validation events; mean ± std over seeds)", "",
                 "| setting | n | " + " | ".join(k[1] for k in TRAIN_KEYS) + " |", "|" + "---|" * (len(TRAIN_KEYS) + 2)]
@@ -184,8 +225,41 @@ def render_groups(groups: list[dict], refs: dict[str, list[dict]], failed: list[
     return "\n".join(out) + "\n"
 
 
+def _pm(m: float, h: float) -> str:
+    return f"{m:.3f}" if not math.isfinite(h) else f"{m:.3f} ± {h:.3f}"
+
+
+def find_setting(groups: list[dict], name: str) -> dict:
+    """A setting by its label in the table (``S3``), its overrides, or overrides only it has
+    (``reward.w_fuel=2``)."""
+    if name.upper().startswith("S") and name[1:].isdigit() and 1 <= int(name[1:]) <= len(groups):
+        return groups[int(name[1:]) - 1]
+    for g in groups:
+        if sorted(g["setting"].split()) == sorted(name.split()):
+            return g
+    hits = [g for g in groups if set(name.split()) <= set(g["setting"].split())]
+    if len(hits) == 1:
+        return hits[0]
+    raise KeyError(name)
+
+
+def render_compare(a: dict, b: dict, model: str) -> str:
+    """The paired comparison of two settings: per metric, the mean of A - B over the seeds both ran, with
+    its 95 % Student-t interval (the interval excludes 0: the difference is resolved at that level)."""
+    out = [f"## Paired comparison (model `{model}`): A = {a['setting']}, B = {b['setting']}", "",
+           "Runs paired by seed; A - B per seed, its mean and the 95 % Student-t confidence interval over the pairs.",
+           "", "| metric | n pairs | A - B | 95 % CI | resolved |", "|---|---|---|---|---|"]
+    for k, label in KEYS:
+        d = paired(a["rows"], b["rows"], k)
+        ok = "" if not math.isfinite(d["ci95"]) else ("yes" if d["lo"] > 0 or d["hi"] < 0 else "no")
+        ci = "" if not math.isfinite(d["ci95"]) else f"[{d['lo']:.3f}, {d['hi']:.3f}]"
+        out.append(f"| {label} | {d['n']} | {d['mean']:.3f} | {ci} | {ok} |")
+    return "\n".join(out) + "\n"
+
+
 def write_csv(path: Path, groups: list[dict], refs: dict[str, list[dict]], failed: list[dict]) -> None:
-    cols = ["setting", "kind", "status", "n", "run"] + [f"{k}_{s}" for k, _ in KEYS + TRAIN_KEYS for s in ("mean", "std")]
+    cols = ["setting", "kind", "status", "n", "run"] + [f"{k}_{s}" for k, _ in KEYS + TRAIN_KEYS
+                                                        for s in ("mean", "std", "ci95")]
     with open(path, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=cols, extrasaction="ignore")
         w.writeheader()
