@@ -116,10 +116,9 @@ def test_sac_populations_are_refused(tmp_path):
 def test_launcher_groups_jobs_that_differ_in_seed_and_reward_weights_only():
     """The population launcher's grouping: jobs of one config apart from seed and reward weights share a
     group (split at max_size); another agent or network width is a group of its own."""
-    from hydra_plugins.eco_torchrl_population.population_launcher import group_jobs
-
     from eco_torchrl.apps.config import compose
     from eco_torchrl.apps.train import population_key
+    from hydra_plugins.eco_torchrl_population.population_launcher import group_jobs
 
     jobs = [["seed=0"], ["seed=1", "reward.w_fuel=2"], ["reward.w_jerk=0"], ["agent=td3"], ["agent=td3", "seed=4"],
             ["agent.actor_hidden=[32,32]"], ["seed=2", "reward.w_ttc=4", "reward.w_headway=0"], ["data.split_seed=3"]]
