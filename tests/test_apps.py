@@ -66,3 +66,45 @@ def test_evaluate_every_event_of_a_one_event_file(tmp_path, capsys):
         assert m["split"] == "all" and m["n_events"] == n and m["data"] == f"files:{f}"
         assert m["n_steps"] == sum(len(e) for e in ev[:n]) and set(m["models"]) == {"human", "idm"}
     assert "split=all: 4 events" in capsys.readouterr().out
+
+
+# ------------------------------------------------------------------ the pretrained policy
+def _readme_row(seed: int, saving: float) -> bool:
+    """The README's per-seed table has this seed's row with this saving."""
+    text = (ROOT / "README.md").read_text()
+    return any(ln.startswith(f"  | {seed} | {saving:.2f} % |") or ln.startswith(f"| {seed} | {saving:.2f} % |")
+               for ln in text.splitlines())
+
+
+@pytest.mark.slow
+@needs_data
+def test_pretrained_policy_gives_the_readme_row(tmp_path):
+    """``evaluate.py data=ngsim checkpoint=pretrained`` on a fresh clone: the shipped policy (a JSON file,
+    no pickle) gives the test row it was shipped with, and that row is the README's for its seed."""
+    from eco_torchrl.rl.policy import PRETRAINED
+
+    about = json.loads(PRETRAINED.read_text())["about"]
+    _run("evaluate.py", "data=ngsim", "checkpoint=pretrained", "fuel_models=[vt_micro]", f"hydra.run.dir={tmp_path}",
+         env_extra={"ECO_TORCHRL_DATA": str(DATA_DIR)})
+    row = json.loads((tmp_path / "metrics.json").read_text())["models"]["ecofollower"]
+    for k, v in about["test_row"].items():
+        assert row[k] == pytest.approx(v, rel=1e-9, abs=1e-12), k
+    assert _readme_row(about["seed"], about["test_row"]["fuel_saving_vs_human_pct"])
+
+
+def test_pretrained_policy_loads_without_pickle_and_bad_files_are_refused(tmp_path):
+    import torch
+    from tensordict import TensorDict
+
+    from eco_torchrl.rl.checkpoint import TrainingError
+    from eco_torchrl.rl.policy import PRETRAINED, load_policy
+
+    assert PRETRAINED.stat().st_size < 200_000 and b"\x80" not in PRETRAINED.read_bytes()[:2]  # JSON, small
+    policy, trained = load_policy("pretrained")
+    td = policy(TensorDict({"observation": torch.tensor([[20.0, 30.0, 0.0], [5.0, 8.0, -2.0]])}, [2]))
+    a = td.get("action")
+    assert a.shape == (2, 1) and bool((a.abs() <= trained.env.a_max + 1e-6).all())
+    bad = tmp_path / "x.json"
+    bad.write_text(json.dumps({"format": "something else"}))
+    with pytest.raises(TrainingError, match="not an eco_torchrl policy file"):
+        load_policy(bad)

@@ -10,12 +10,14 @@ writes summary.md, summary.csv and the trade-off plots
 tradeoff_{jerk,headway,ttc}.png (into the first dir, or beside --out).
 
 ``python -m eco_torchrl.report figures <run dir | data overrides>``: the paper's figures
-(see ``eco_torchrl.report.figures``).
+(see ``eco_torchrl.report.figures``). ``python -m eco_torchrl.report pretrained <run dir>``: the run's
+best.pt as the package's pickle-free policy (``checkpoint=pretrained``).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
@@ -33,8 +35,29 @@ from ..report.runs import (
     write_csv,
 )
 from ..report.tradeoff import plot_tradeoffs
-from .common import fail, tool
+from ..rl.policy import PRETRAINED, save_pretrained
+from .common import fail, reported, tool
 from .figures import main as figures_main
+
+
+def pretrained_main(argv: list) -> int:
+    """``report pretrained <run dir> [--out F]``: the run's best.pt as the package's pickle-free policy file
+    (``checkpoint=pretrained``), with its test row of metrics.json as the numbers it gives."""
+    ap = argparse.ArgumentParser(prog="python -m eco_torchrl.report pretrained")
+    ap.add_argument("run", type=Path)
+    ap.add_argument("--out", type=Path, default=PRETRAINED)
+    a = ap.parse_args(argv)
+    m = a.run / "metrics.json"
+    if not m.is_file():
+        fail(f"run: {a.run} has no metrics.json (a finished training run dir is expected)")
+    result = json.loads(m.read_text())
+    row = result["models"]["ecofollower"]
+    about = {"run": str(a.run), "data": result.get("data"), "seed": result.get("training", {}).get("seed"),
+             "test_row": {k: v for k, v in row.items() if isinstance(v, (int, float))}}
+    with reported("run"):
+        out = save_pretrained(a.run, a.out, about)
+    print(f"[eco_torchrl] wrote {out} ({out.stat().st_size / 1e3:.0f} kB): python evaluate.py checkpoint=pretrained")
+    return 0
 
 
 @tool
@@ -42,6 +65,8 @@ def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] == "figures":
         return figures_main(argv[1:])
+    if argv and argv[0] == "pretrained":
+        return pretrained_main(argv[1:])
     ap = argparse.ArgumentParser(prog="python -m eco_torchrl.report", description=__doc__.splitlines()[0])
     ap.add_argument("dirs", nargs="+", type=Path)
     ap.add_argument("--model", default="ecofollower")
