@@ -19,6 +19,7 @@ SPLITS = ("paper", "random")  # data.split: how train / val / test are made
 EVAL_SPLITS = ("train", "val", "test", "all")  # which events an evaluation walks (all: no split made)
 # the names every choice may take: the one list each, read by the config checks and by the code that branches
 EVAL_POLICIES = ("human", "idm", "all", "checkpoint", "mpc")  # evaluate.py policy=
+DEVICES = ("cpu", "cuda", "auto")  # device= of training and evaluation (auto: cuda where there is one)
 ALGOS = ("ddpg", "td3", "sac")  # agent.algo
 NOISES = ("ou", "gaussian")  # agent.noise
 LR_SCHEDULES = ("constant", "linear", "cosine")  # agent.lr_schedule
@@ -54,6 +55,24 @@ class EcoError(Exception):
 
 
 # ---------------------------------------------------------------- IDM (physics/idm.py)
+class DeviceError(EcoError, ValueError):
+    """A device that is not there (device=cuda without a GPU)."""
+
+
+def resolve_device(name: str) -> str:
+    """``device=cpu|cuda|auto`` as a torch device name: auto is cuda where torch sees a GPU, else cpu."""
+    import torch  # lazy: params.py is read by every layer; torch only once a device is asked for
+
+    if name not in DEVICES:
+        raise DeviceError(f"device: must be one of {', '.join(DEVICES)}; got {name!r}")
+    if name == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    if name == "cuda" and not torch.cuda.is_available():
+        raise DeviceError("device: cuda asked for, but torch sees no GPU here (its build: "
+                         f"{torch.__version__}); use device=cpu or device=auto")
+    return name
+
+
 class ParamError(EcoError, ValueError):
     """A bad IDM parameter: ``key`` names it, ``why`` says what is wrong."""
 

@@ -127,3 +127,23 @@ def test_launcher_groups_jobs_that_differ_in_seed_and_reward_weights_only():
     assert group_jobs(keys, 3) == [[0, 1, 2], [6], [3, 4], [5], [7]]
     with pytest.raises(ValueError):
         group_jobs(keys, 0)
+
+
+def test_device_key(tmp_path, capsys):
+    """device=cpu|cuda|auto: auto is the cpu on a machine without a GPU (and trains there, the env, buffer
+    and networks on it); cuda without one is a clear error; anything else is refused by the config check."""
+    from eco_torchrl.params import DeviceError, resolve_device
+
+    assert resolve_device("cpu") == "cpu"
+    assert resolve_device("auto") == ("cuda" if torch.cuda.is_available() else "cpu")
+    if not torch.cuda.is_available():
+        with pytest.raises(DeviceError, match="no GPU"):
+            resolve_device("cuda")
+    with pytest.raises(Exception):
+        _cfg("device=tpu")
+    assert "device: must be one of cpu, cuda, auto; got 'tpu'" in capsys.readouterr().err
+    tr = _population(tmp_path, [5], [1.0], "auto", "device=auto", "episodes=2")
+    assert tr.device == resolve_device("auto") and tr.base_env.device.type == tr.device
+    assert next(tr.agent.actor.parameters()).device.type == tr.device
+    tr.train(progress_bar=False)
+    assert (tmp_path / "auto" / "0" / "best.pt").is_file()

@@ -34,6 +34,7 @@ from ..params import (
     ALGOS,
     BUFFER_ACTIONS,
     CALIBRATE_METHODS,
+    DEVICES,
     EVAL_POLICIES,
     EVAL_SPLITS,
     EXPORT_ACTORS,
@@ -113,6 +114,7 @@ class TrainConfig(_Common):
     select_max_lag_pct: float = 1.0  # model selection: at most 1 % less distance than the validation humans
     resume: Optional[str] = None
     threads: int = 0  # torch threads, 0 = torch default
+    device: str = "cpu"  # cpu | cuda | auto: env, replay buffer, networks and losses (validation runs on the cpu)
     early_stop: int = 0  # stop after this many validations without a better score (0: off, run the budget)
     name: str = "ecofollower"
 
@@ -127,6 +129,7 @@ class EvalConfig(_Common):
     idm_extra: list = field(default_factory=list)  # more IDM rows 'idm:<name>' (conf/idm/<name>.yaml or a .yaml path)
     generalization: bool = False  # also the generalization report of the checkpoint (stress families, synthetic set)
     generalization_suite: GeneralizationConfig = field(default_factory=GeneralizationConfig)
+    device: str = "cpu"  # cpu | cuda | auto: the checkpoint's policy and its env
 
 
 @dataclass
@@ -445,7 +448,7 @@ add_checks("",
            number("seed", **_SEED), number("episodes", ge=1, integer=True), number("eval_interval", ge=1, integer=True),
            number("select_max_lag_pct", ge=0), text("resume", optional=True), number("threads", ge=0, integer=True),
            number("early_stop", ge=0, integer=True),
-           text("name"), one_of("split", *EVAL_SPLITS), text("checkpoint", optional=True))
+           text("name"), one_of("split", *EVAL_SPLITS), text("checkpoint", optional=True), one_of("device", *DEVICES))
 add_checks("", one_of("policy", *EVAL_POLICIES),
            rule("policy", lambda v, n: v != "checkpoint" or bool(n.get("checkpoint")),
                 "policy=checkpoint needs checkpoint=<run dir or .pt file>"), schema=EvalConfig)

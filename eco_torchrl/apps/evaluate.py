@@ -15,7 +15,7 @@ from ..evaluation.results import (
     markdown_table,
     write_outputs,
 )
-from ..params import DataConfig
+from ..params import DataConfig, resolve_device
 from ..rl.policy import load_policy
 from ..stress import generalization as gen
 from ..stress.suite import Policy
@@ -56,6 +56,7 @@ def compare_models(cfg, splits, es, baselines: list[str], checkpoint=None, subse
     if checkpoint:
         with reported():
             policy, trained = load_policy(checkpoint)
+            policy.to(resolve_device(getattr(cfg, "device", "cpu")))  # its env runs where its weights are
         if (trained.env.a_min, trained.env.a_max) != (cfg.env.a_min, cfg.env.a_max):
             print(f"[eco_torchrl] note: the policy was trained with action bounds [{trained.env.a_min}, {trained.env.a_max}]")
         trajs["ecofollower"] = model_trajectories("ecofollower", es, cfg.env, cfg.reward, safety=safety, policy=policy)

@@ -64,12 +64,18 @@ def classify(traj: dict[str, torch.Tensor], es: EventSet, env_cfg) -> dict[str, 
 
 
 def eval_env(es: EventSet, env_cfg, reward_cfg=None, shielded: bool = False, members: int = 1,
-             member_rewards: list | None = None):
+             member_rewards: list | None = None, device="cpu"):
     """An eval-mode env that walks every event of ``es`` once (per member of a population) and records
     the trajectories."""
     B = min(int(env_cfg.eval_batch), len(es))
     return CarFollowingEnv(es, reward_cfg, env_cfg, batch_size=B, mode="eval", record=True, shielded=shielded,
-                           members=members, member_rewards=member_rewards)
+                           members=members, member_rewards=member_rewards, device=device)
+
+
+def policy_device(policy) -> torch.device:
+    """Where a policy's weights are (the cpu for one without any: IDM, a replay)."""
+    params = policy.parameters() if isinstance(policy, torch.nn.Module) else ()
+    return next(iter(params), torch.empty(0)).device
 
 
 def member_trajectories(traj: dict[str, torch.Tensor], members: int) -> list[dict[str, torch.Tensor]]:
@@ -87,9 +93,9 @@ def env_trajectories(es: EventSet, policy, env_cfg, reward_cfg=None, env=None, s
     ``safety`` (SafetyParams or None): put the policy behind the safety filter. A population's policy
     (``policy.members`` P > 1) drives every event once per member, each member under its own reward
     (``member_rewards``): P x N rows, member-major (``member_trajectories`` splits them)."""
-    if env is None:
+    if env is None:  # on the policy's device
         env = eval_env(es, env_cfg, reward_cfg, shielded=safety is not None, members=getattr(policy, "members", 1),
-                       member_rewards=member_rewards)
+                       member_rewards=member_rewards, device=policy_device(policy))
     policy = shield(policy, safety, env_cfg)
     td = env.reset()
     max_steps = int(es.length.max()) * (len(es) // env.batch_size[0] + 2)
@@ -100,7 +106,7 @@ def env_trajectories(es: EventSet, policy, env_cfg, reward_cfg=None, env=None, s
         _, td = env.step_and_maybe_reset(td)
     else:
         raise RuntimeError("evaluation did not finish every event")
-    return dict(env.recorded)
+    return {k: v.cpu() for k, v in env.recorded.items()}
 
 
 def one_batch(env_cfg, n: int) -> EnvConfig:

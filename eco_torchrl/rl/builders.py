@@ -123,11 +123,12 @@ def obs_transforms(gap_max: float = math.inf, loc=None, scale=None) -> list[Tran
 
 
 def make_train_env(es: EventSet, cfg, loc, scale, seed: int, shielded: bool, weights=None, members: int = 1,
-                   member_rewards: list | None = None) -> TransformedEnv:
+                   member_rewards: list | None = None, device="cpu") -> TransformedEnv:
     """The training env: ``weights`` [N] the chance of each event at a reset (a mixture; None: uniform);
     ``members``: a population's (``env.num_envs`` slots each, each member under its ``member_rewards``)."""
     base = CarFollowingEnv(es, cfg.reward, cfg.env, batch_size=cfg.env.num_envs, mode="train", seed=seed,
-                           shielded=shielded, weights=weights, members=members, member_rewards=member_rewards)
+                           shielded=shielded, weights=weights, members=members, member_rewards=member_rewards,
+                           device=device)
     norm = (loc, scale) if cfg.agent.obs_norm else (None, None)
     transforms = [InitTracker(), StepCounter(), RewardSum(), *obs_transforms(float(cfg.agent.obs_gap_max), *norm)]
     return TransformedEnv(base, Compose(*transforms))
@@ -324,7 +325,7 @@ def make_loss(agent_cfg, actor, critic, action_spec):
     return loss, groups
 
 
-def make_agent(cfg, env, action_spec, frame_budget: int, seeds: list | None = None) -> Agent:
+def make_agent(cfg, env, action_spec, frame_budget: int, seeds: list | None = None, device="cpu") -> Agent:
     """Networks, exploration, TorchRL loss, target updater and optimiser of ``cfg.agent.algo`` for a
     population of ``len(seeds)`` members (default: one, initialised from the global generator as it
     stands); ``make_collect_policy`` puts the collection policy behind the safety filter.
@@ -337,8 +338,8 @@ def make_agent(cfg, env, action_spec, frame_budget: int, seeds: list | None = No
         raise ValueError("agent.algo=sac: SAC's temperature (log_alpha) is one parameter of TorchRL's SACLoss, "
                          "shared by every member: a population of SAC runs would couple them (train SAC runs alone)")
     obs_dim = env.observation_spec[OBS_KEY].shape[-1]
-    actor = make_actor(a, obs_dim, action_spec, P)
-    critic = make_critic(a, obs_dim, action_spec.shape[-1], P)
+    actor = make_actor(a, obs_dim, action_spec, P).to(device)
+    critic = make_critic(a, obs_dim, action_spec.shape[-1], P).to(device)
     nets = stacked_nets(actor) + stacked_nets(critic)
     states = None
     if P == 1:
@@ -356,6 +357,7 @@ def make_agent(cfg, env, action_spec, frame_budget: int, seeds: list | None = No
     explore = make_exploration(a, action_spec, int(a.anneal_frac * frame_budget), float(cfg.env.dt), streams)
     policy = MembersPolicy(actor, P) if explore is None else TensorDictSequential(MembersPolicy(actor, P), explore)
     loss, groups = make_loss(a, actor, critic, action_spec)
+    loss.to(device)
     lrs = {"actor": a.lr_actor, "critic": a.lr_critic}
     named = {k: [(t, member_axis(str(key))) for key, t in p.flatten_keys(".").items() if t.requires_grad]
              for k, p in groups.items()}
@@ -453,10 +455,10 @@ def lr_factor(schedule: str, frac: float, end: float) -> float:
 
 
 # ---------------------------------------------------------------- data flow
-def make_buffer(agent_cfg, streams: MemberStreams | None = None) -> MemberReplay:
-    """Uniform replay (with replacement) of each member's own transitions; the batch size is given to
-    each ``sample`` call."""
-    return MemberReplay(agent_cfg.buffer_size, streams or MemberStreams())
+def make_buffer(agent_cfg, streams: MemberStreams | None = None, device="cpu") -> MemberReplay:
+    """Uniform replay (with replacement) of each member's own transitions (stored on ``device``); the batch
+    size is given to each ``sample`` call."""
+    return MemberReplay(agent_cfg.buffer_size, streams or MemberStreams(), device=device)
 
 
 def make_collector(env, policy, agent_cfg) -> Collector:

@@ -177,8 +177,8 @@ class MemberOU(OrnsteinUhlenbeckProcessModule):
             is_init = is_init.squeeze(-1)
         prev, steps = ou._make_noise_pair(tensordict, tensordict, is_init)
         prev = prev + ou.x0
-        z = torch.cat([torch.randn(c.shape, generator=g, dtype=c.dtype) for c, g in
-                       zip(_chunks(prev, len(self.streams)), self.streams.gens, strict=True)])
+        z = torch.cat([torch.randn(c.shape, generator=g, dtype=c.dtype) for c, g in  # (cpu generators)
+                       zip(_chunks(prev, len(self.streams)), self.streams.gens, strict=True)]).to(prev.device)
         noise = (prev + ou.theta * (ou.mu - prev) * ou.dt
                  + ou.current_sigma(expand_as_right(steps, prev)) * math.sqrt(ou.dt) * z)
         tensordict.set(ou.noise_key, noise - ou.x0)
@@ -195,11 +195,11 @@ class MemberGaussian(AdditiveGaussianModule):
         self.streams = streams
 
     def _add_noise(self, action: torch.Tensor) -> torch.Tensor:
-        mean = self.mean.expand(action.shape).to(action.dtype)
-        std = self.std.expand(action.shape).to(action.dtype)
-        noise = torch.cat([torch.normal(m, s, generator=g) for m, s, g in
+        mean = self.mean.expand(action.shape).to("cpu", action.dtype)
+        std = self.std.expand(action.shape).to("cpu", action.dtype)
+        noise = torch.cat([torch.normal(m, s, generator=g) for m, s, g in  # (cpu generators)
                            zip(_chunks(mean, len(self.streams)), _chunks(std, len(self.streams)), self.streams.gens,
-                               strict=True)])
+                               strict=True)]).to(action.device)
         return self.spec[self.action_key].project(action + noise * self.sigma)
 
 
@@ -222,7 +222,7 @@ class MemberWarmup(TensorDictModuleBase):
         shape = (*td.batch_size, *self.bounds.shape)
         parts = [torch.zeros((n, *shape[1:]), dtype=self.bounds.dtype).uniform_(generator=g) for n, g in
                  zip(_sizes(shape[0], len(self.streams)), self.streams.gens, strict=True)]
-        td.set("action", (torch.cat(parts) * (hi - lo) + lo).clamp(lo, hi))
+        td.set("action", (torch.cat(parts) * (hi - lo) + lo).clamp(lo, hi).to(td.device or "cpu"))
         return td
 
 

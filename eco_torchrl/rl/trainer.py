@@ -22,6 +22,7 @@ from tqdm import tqdm
 from ..data import Splits
 from ..data.mixture import build_mixture
 from ..env.safety import safety_params
+from ..params import resolve_device
 from .builders import (
     REPLAY_KEYS,
     action_spec_of,
@@ -167,7 +168,9 @@ class Trainer:
         # the normalisation: the data's training events' (default), or every event of the mixture
         self.loc, self.scale = obs_stats(train if a.obs_norm_on == "mixture" else splits.train, cfg.env)
         rewards = [m.reward for m in self.members]
-        self.env = make_train_env(train, cfg, self.loc, self.scale, seed=self.members[0].seed,
+        self.device = resolve_device(cfg.device)  # env, buffer, networks, losses (validation: on the cpu)
+        self.env = make_train_env(train, cfg, self.loc.to(self.device), self.scale.to(self.device),
+                                  seed=self.members[0].seed, device=self.device,
                                   shielded=self.safety is not None, weights=weights, members=n,
                                   member_rewards=rewards if n > 1 else None)
         self.base_env = self.env.base_env
@@ -179,9 +182,9 @@ class Trainer:
                       else float((weights * (train.length.double() - 1)).sum()))
         self.frame_budget = int(cfg.episodes * mean_steps)
         self.agent = make_agent(cfg, self.env, self.action_spec, self.frame_budget,
-                                [m.seed for m in self.members] if n > 1 else None)
+                                [m.seed for m in self.members] if n > 1 else None, device=self.device)
         self.policy, self._warmup = make_collect_policy(self.agent, self.action_spec, self.safety, cfg.env)
-        self.buffer = make_buffer(a, self.agent.streams)
+        self.buffer = make_buffer(a, self.agent.streams, device=self.device)
         self.progress = [Progress(next_eval=cfg.eval_interval) for _ in range(n)]
         self.done = [False] * n  # trains no more (budget reached or stopped early, validated)
         self.pending: list[Pending] = []
