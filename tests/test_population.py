@@ -139,9 +139,9 @@ def test_device_key(tmp_path, capsys):
     if not torch.cuda.is_available():
         with pytest.raises(DeviceError, match="no GPU"):
             resolve_device("cuda")
-    with pytest.raises(Exception):
+    with pytest.raises(SystemExit) as e:  # the apps' one error line and exit 2
         _cfg("device=tpu")
-    assert "device: must be one of cpu, cuda, auto; got 'tpu'" in capsys.readouterr().err
+    assert "device: must be one of cpu, cuda, auto; got 'tpu'" in str(e.value.args) + capsys.readouterr().err
     tr = _population(tmp_path, [5], [1.0], "auto", "device=auto", "episodes=2")
     assert tr.device == resolve_device("auto") and tr.base_env.device.type == tr.device
     assert next(tr.agent.actor.parameters()).device.type == tr.device
