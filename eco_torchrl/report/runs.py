@@ -50,7 +50,9 @@ def _overrides(run: Path) -> str:
     return " ".join(_override_list(run))
 
 
-NOT_A_SETTING = ("seed", "threads", "logger", "name", "resume")  # seeds, and what does not change results
+# seeds, and what does not change a run's policy or its test rows (fuel_models adds columns, generalization a block,
+# device where it ran)
+NOT_A_SETTING = ("seed", "threads", "logger", "name", "resume", "fuel_models", "generalization", "device")
 
 
 def setting_of(overrides: list[str]) -> str:

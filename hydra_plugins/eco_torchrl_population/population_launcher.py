@@ -35,6 +35,9 @@ log = logging.getLogger(__name__)
 class PopulationLauncherConf:
     _target_: str = "hydra_plugins.eco_torchrl_population.population_launcher.PopulationLauncher"
     max_size: int = 16  # the most members trained as one population (a larger group is split)
+    # the joblib launcher's key, accepted so that a sweep file that sets it runs unchanged; a population is one
+    # process, its groups run one after another (each with the sweep's threads)
+    n_jobs: int = 1
 
 
 ConfigStore.instance().store(group="hydra/launcher", name="population", node=PopulationLauncherConf,
@@ -53,7 +56,7 @@ def group_jobs(keys: Sequence[str], max_size: int) -> list[list[int]]:
 
 
 class PopulationLauncher(Launcher):
-    def __init__(self, max_size: int = 16) -> None:
+    def __init__(self, max_size: int = 16, n_jobs: int = 1) -> None:
         self.max_size = int(max_size)
         self.config = None
         self.hydra_context = None
