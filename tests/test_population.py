@@ -27,7 +27,9 @@ def _population(tmp_path, seeds, w_fuel, name, *extra):
     for i, (s, w) in enumerate(zip(seeds, w_fuel)):
         d = tmp_path / name / str(i)
         d.mkdir(parents=True)
-        members.append(Member(s, dataclasses.replace(cfg.reward, w_fuel=w), d, {"seed": s}))
+        reward = dataclasses.replace(cfg.reward, w_fuel=w)
+        config = {**dataclasses.asdict(cfg), "seed": s, "reward": dataclasses.asdict(reward)}  # as run_population's
+        members.append(Member(s, reward, d, config))
     tr = Trainer(cfg, build_splits(cfg.data), tmp_path / name, members=members if len(members) > 1 else None)
     if len(members) == 1:  # a run alone: its own config and run dir
         tr.members[0] = dataclasses.replace(tr.members[0], run_dir=members[0].run_dir)
@@ -147,3 +149,18 @@ def test_device_key(tmp_path, capsys):
     assert next(tr.agent.actor.parameters()).device.type == tr.device
     tr.train(progress_bar=False)
     assert (tmp_path / "auto" / "0" / "best.pt").is_file()
+
+
+@pytest.mark.parametrize("algo", ["td3"])
+def test_a_td3_population_trains_and_its_members_are_runs(tmp_path, algo):
+    """TD3's twin critics are stacked [2, P, ...]: the member axis is the second; a population of 2 trains,
+    clips per member, and each member's best.pt loads as a lone policy."""
+    from eco_torchrl.rl.policy import load_policy
+
+    pop = _population(tmp_path, [5, 6], [1.0, 2.0], "td3", f"agent={algo}", "episodes=4")
+    w = pop.agent.loss.qvalue_network_params.flatten_keys(".")
+    assert all(v.shape[:2] == (2, 2) for v in w.values() if v.requires_grad)
+    pop.train(progress_bar=False)
+    for m in ("0", "1"):
+        policy, trained = load_policy(tmp_path / "td3" / m)
+        assert trained.agent.algo == algo and load_checkpoint(tmp_path / "td3" / m / "last.pt")["progress"]["updates"] > 0

@@ -359,8 +359,9 @@ def make_agent(cfg, env, action_spec, frame_budget: int, seeds: list | None = No
     loss, groups = make_loss(a, actor, critic, action_spec)
     loss.to(device)
     lrs = {"actor": a.lr_actor, "critic": a.lr_critic}
-    named = {k: [(t, member_axis(str(key))) for key, t in p.flatten_keys(".").items() if t.requires_grad]
-             for k, p in groups.items()}
+    twin = "qvalue_network_params" if a.algo in ("td3", "sac") else None  # TorchRL stacks the twins in front
+    named = {k: [(t, member_axis(twin if k == "critic" and twin else str(key))) for key, t in
+                 p.flatten_keys(".").items() if t.requires_grad] for k, p in groups.items()}
     param_groups = [{"params": [t for t, _ in named[k]], "lr": lrs[k]} for k in groups]
     names = list(groups)
     if a.algo == "sac":
