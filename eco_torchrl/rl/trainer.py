@@ -400,12 +400,6 @@ class Trainer:
         return self.checkpointer.save("last", self.progress[0].state(), with_buffer=True,
                                       rollout=self.rollout_state(), extra=extra)
 
-    def save(self, name: str, with_buffer: bool = False) -> Path:
-        """A population of one's ``<name>.pt`` (``last``: ``save_last``)."""
-        if name == "last":
-            return self.save_last()
-        return self.checkpointer.save(name, self.progress[0].state(), with_buffer=with_buffer)
-
     def load(self, path: Path, with_buffer: bool = True) -> None:
         s = self.checkpointer.load(path, with_buffer=with_buffer)
         self.agent.target_updater.refresh()
