@@ -258,10 +258,6 @@ class MemberReplay:
         idx = torch.stack([torch.randint(0, size, (n,), generator=g) for g in self.streams.gens])
         return self.buffer.storage[(idx.to(self._cols.device), self._cols)]
 
-    def member(self, p: int) -> TensorDictBase:
-        """Member p's transitions, in storage order [len]."""
-        return self.buffer.storage[:len(self.buffer)][:, p]
-
     def dumps(self, path) -> None:
         self.buffer.dumps(path)
 
