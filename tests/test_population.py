@@ -123,10 +123,11 @@ def test_launcher_groups_jobs_that_differ_in_seed_and_reward_weights_only():
     from hydra_plugins.eco_torchrl_population.population_launcher import group_jobs
 
     jobs = [["seed=0"], ["seed=1", "reward.w_fuel=2"], ["reward.w_jerk=0"], ["agent=td3"], ["agent=td3", "seed=4"],
-            ["agent.actor_hidden=[32,32]"], ["seed=2", "reward.w_ttc=4", "reward.w_headway=0"], ["data.split_seed=3"]]
+            ["agent.actor_hidden=[32,32]"], ["seed=2", "reward.w_ttc=4", "reward.w_headway=0"], ["data.split_seed=3"],
+            ["agent=sac", "seed=0"], ["agent=sac", "seed=1"]]
     keys = [population_key(compose("config", j)) for j in jobs]
-    assert group_jobs(keys, 16) == [[0, 1, 2, 6], [3, 4], [5], [7]]
-    assert group_jobs(keys, 3) == [[0, 1, 2], [6], [3, 4], [5], [7]]
+    assert group_jobs(keys, 16) == [[0, 1, 2, 6], [3, 4], [5], [7], [8], [9]]  # SAC runs alone
+    assert group_jobs(keys, 3) == [[0, 1, 2], [6], [3, 4], [5], [7], [8], [9]]
     with pytest.raises(ValueError):
         group_jobs(keys, 0)
 

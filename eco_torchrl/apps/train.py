@@ -30,6 +30,7 @@ from .config import TrainConfig
 from .evaluate import check_fuel_config, compare_models, generalization
 
 POPULATION_KEYS = ("seed", "name")  # besides the reward weights: what a population's members may vary
+POPULATION_ALGOS = ("ddpg", "td3")  # SAC's temperature is one parameter of TorchRL's SACLoss: its runs train alone
 STOP_SIGNALS = tuple(s for s in (signal.SIGINT, signal.SIGTERM, getattr(signal, "SIGUSR2", None)) if s is not None)
 
 
@@ -194,9 +195,12 @@ def finish_run(tc, splits, out: Path, P, timing: dict, mixture, logger, populati
 
 def population_key(cfg) -> str:
     """What a population's members must share: the config without the keys a member may vary (the seed,
-    the reward weights ``MEMBER_WEIGHTS``, the run's name) and without hydra's own node."""
+    the reward weights ``MEMBER_WEIGHTS``, the run's name) and without hydra's own node; a run of an
+    algorithm that cannot form populations (SAC) has a key of its own."""
     c = OmegaConf.to_container(cfg, resolve=True)
     c.pop("hydra", None)
+    if c.get("agent", {}).get("algo") not in POPULATION_ALGOS:  # (SAC's shared temperature): a group of its own
+        return json.dumps(c, sort_keys=True, default=str)
     for k in POPULATION_KEYS:
         c.pop(k, None)
     for w in MEMBER_WEIGHTS:
