@@ -150,7 +150,6 @@ class Trainer:
         self.cfg, self.splits, self.run_dir = cfg, splits, Path(run_dir)
         self.members = members or [Member(cfg.seed, cfg.reward, self.run_dir,
                                           config if config is not None else asdict(cfg), logger)]
-        self.logger = self.members[0].logger if len(self.members) == 1 else None
         n = self.P = len(self.members)
         a = cfg.agent
         if n > 1 and a.validate_both:
@@ -202,7 +201,7 @@ class Trainer:
         cfg, a = self.cfg, self.cfg.agent
         if all(self.done) or all(p.episodes >= cfg.episodes or p.stopped_early for p in self.progress):
             return self.progress
-        frames0 = self.progress[0].frames
+        frames0 = max(P.frames for P in self.progress)  # (a member that finished stopped counting)
         self._warmup.active = frames0 < a.warmup_frames
         collector = self._collector = make_collector(self.env, self.policy, a)
         if self._resumed is not None:  # continue the episodes in flight exactly where the checkpoint left them
@@ -288,7 +287,7 @@ class Trainer:
         if a.grad_clip > 0:  # each network of each member by its own norm, as torch.nn.utils.clip_grad_norm_
             clip_member_grads_(ag.clip_groups, a.grad_clip, self.P)
         ag.optimizer.step()
-        frames = self.progress[0].frames if self.P == 1 else max(P.frames for P in self.progress)
+        frames = max(P.frames for P in self.progress)
         if step_actor:
             ag.target_updater.step()
             if ag.swa is not None and frames >= a.swa_start * self.frame_budget and updates % a.swa_every == 0:
@@ -364,8 +363,6 @@ class Trainer:
             else:  # the member trained on since: its counts and episode log go on, the validation's results join
                 for k in ("val_log", "best_score", "best_episode", "stale_evals", "next_eval"):
                     setattr(live, k, getattr(S, k))
-                while live.next_eval <= live.episodes and live.next_eval <= S.episodes:
-                    live.next_eval += cfg.eval_interval
             state = {**x.state, "progress": S.state()}
             if improved:
                 atomic_save(state, self.members[p].run_dir / "best.pt")
