@@ -88,7 +88,7 @@ def test_pretrained_policy_gives_the_readme_row(tmp_path):
          env_extra={"ECO_TORCHRL_DATA": str(DATA_DIR)})
     row = json.loads((tmp_path / "metrics.json").read_text())["models"]["ecofollower"]
     for k, v in about["test_row"].items():
-        assert row[k] == pytest.approx(v, rel=1e-9, abs=1e-12), k
+        assert row[k] == pytest.approx(v, rel=1e-6, abs=1e-9), k  # (sums over steps: another thread count reorders them)
     assert _readme_row(about["seed"], about["test_row"]["fuel_saving_vs_human_pct"])
 
 
