@@ -19,6 +19,9 @@ SPLITS = ("paper", "random")  # data.split: how train / val / test are made
 EVAL_SPLITS = ("train", "val", "test", "all")  # which events an evaluation walks (all: no split made)
 # the names every choice may take: the one list each, read by the config checks and by the code that branches
 EVAL_POLICIES = ("human", "idm", "all", "checkpoint", "mpc")  # evaluate.py policy=
+# the algorithms whose runs can form a population (SAC's temperature is one parameter of TorchRL's SACLoss,
+# shared by the whole batch: a SAC run trains alone)
+POPULATION_ALGOS = ("ddpg", "td3")
 DEVICES = ("cpu", "cuda", "auto")  # device= of training and evaluation (auto: cuda where there is one)
 ALGOS = ("ddpg", "td3", "sac")  # agent.algo
 NOISES = ("ou", "gaussian")  # agent.noise

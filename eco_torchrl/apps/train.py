@@ -21,6 +21,7 @@ from torchrl.record.loggers import get_logger
 from ..data import build_splits
 from ..env.car_following import MEMBER_WEIGHTS
 from ..evaluation.results import markdown_table, write_outputs
+from ..params import POPULATION_ALGOS
 from ..rl.checkpoint import load_checkpoint
 from ..rl.trainer import Member, Trainer
 from ..rl.validator import SCORE_RULE
@@ -30,7 +31,6 @@ from .config import TrainConfig
 from .evaluate import check_fuel_config, compare_models, generalization
 
 POPULATION_KEYS = ("seed", "name")  # besides the reward weights: what a population's members may vary
-POPULATION_ALGOS = ("ddpg", "td3")  # SAC's temperature is one parameter of TorchRL's SACLoss: its runs train alone
 STOP_SIGNALS = tuple(s for s in (signal.SIGINT, signal.SIGTERM, getattr(signal, "SIGUSR2", None)) if s is not None)
 
 

@@ -311,7 +311,7 @@ class CarFollowingEnv(EnvBase):
             self._a_prev[idx] = a0
             self.active[idx] = act
             if self.record and self.mode == "eval":
-                e = self._row(ev, idx)[act]
+                e = self._row(ev, self.member_of[idx])[act]
                 for key, col in (("v", 0), ("gap", 1), ("rel", 2)):
                     self.recorded[key][e, 0] = s[act, col]
                 self.recorded["length"][e] = 1
@@ -352,9 +352,9 @@ class CarFollowingEnv(EnvBase):
         u = None if not far else (us[0] if len(us) == 1 else torch.cat(us)).to(self.device, self._dtype)
         return ev, u
 
-    def _row(self, ev: torch.Tensor, slots: torch.Tensor) -> torch.Tensor:
-        """The ``recorded`` row of event ``ev`` driven in ``slots``: its member's block."""
-        return ev if self.members == 1 else ev + self.member_of[slots] * self.N
+    def _row(self, ev: torch.Tensor, member: torch.Tensor) -> torch.Tensor:
+        """The ``recorded`` row of event ``ev`` driven by ``member``: its member's block."""
+        return ev if self.members == 1 else ev + member * self.N
 
     def _far_start(self, s: torch.Tensor, a0: torch.Tensor, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``env.far_start_prob`` of the starts moved far behind: gap + U(0, far_start_gap), speed x U(0, 1),
@@ -388,7 +388,7 @@ class CarFollowingEnv(EnvBase):
         truncated = (t1 >= self._len - 1) & ~collision
         if self.record and self.mode == "eval":
             m = self.active
-            e, tt = ev[m] if self.members == 1 else (ev + self.member_of * self.N)[m], t1[m]
+            e, tt = self._row(ev, self.member_of)[m], t1[m]
             rec = self.recorded
             rec["accel"][e, tt - 1] = a_real[m]
             rec["accel_cmd"][e, tt - 1] = a[m]

@@ -46,7 +46,7 @@ from torchrl.objectives import DDPGLoss, SACLoss, TD3Loss, ValueEstimators
 from ..data import EventSet
 from ..env import CarFollowingEnv
 from ..env.safety import shield
-from ..params import ALGOS, LR_SCHEDULES, NOISES, OBS_BASE, EnvConfig
+from ..params import ALGOS, LR_SCHEDULES, NOISES, OBS_BASE, POPULATION_ALGOS, EnvConfig
 from ..physics.observation import check_obs, trajectory_observation
 from .population import (
     MemberGaussian,
@@ -334,7 +334,7 @@ def make_agent(cfg, env, action_spec, frame_budget: int, seeds: list | None = No
     lone run of that seed initialises its own; its random stream then continues from there."""
     a = cfg.agent
     P = 1 if seeds is None else len(seeds)
-    if a.algo == "sac" and P > 1:
+    if a.algo not in POPULATION_ALGOS and P > 1:
         raise ValueError("agent.algo=sac: SAC's temperature (log_alpha) is one parameter of TorchRL's SACLoss, "
                          "shared by every member: a population of SAC runs would couple them (train SAC runs alone)")
     obs_dim = env.observation_spec[OBS_KEY].shape[-1]

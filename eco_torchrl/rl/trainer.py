@@ -496,6 +496,6 @@ def member_optimizer_state(sd: dict, axes: list, p: int, members: int) -> dict:
     state = {}
     for i, st in sd["state"].items():
         ax = axes[int(i)]
-        state[i] = {k: (v.narrow(ax, p, 1).clone() if ax is not None and torch.is_tensor(v) and v.ndim else v)
-                    for k, v in st.items()}
+        state[i] = {k: (v.narrow(ax, p, 1).clone() if ax is not None and v.ndim else v.clone())
+                    if torch.is_tensor(v) else v for k, v in st.items()}  # (a copy: the state of this batch)
     return {"state": state, "param_groups": sd["param_groups"]}
