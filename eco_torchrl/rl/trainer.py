@@ -236,13 +236,14 @@ class Trainer:
                 t = time.perf_counter()
                 anneal_exploration_(self.agent.explore, batch.numel() // self.P)
                 fps = (frames - f0) / max(1e-9, time.perf_counter() - t_start)
-                for p, m in enumerate(self.members):                       # log
-                    if m.logger is not None and not self.done[p]:
-                        self._log(p, {**{f"train/{k}": v[p] for k, v in losses.items()}, "train/fps": fps,
-                                      "train/noise_std": exploration_std(self.agent.explore, batch),
-                                      "train/lr_factor": self._lr_factor(),
-                                      "train/cumulative_collisions": self.progress[p].collisions,
-                                      "train/episodes": self.progress[p].episodes}, frames)
+                if any(m.logger is not None for m in self.members):        # log
+                    shared = {"train/fps": fps, "train/noise_std": exploration_std(self.agent.explore, batch),
+                              "train/lr_factor": self._lr_factor()}
+                    for p, m in enumerate(self.members):
+                        if m.logger is not None and not self.done[p]:
+                            self._log(p, {**{f"train/{k}": v[p] for k, v in losses.items()}, **shared,
+                                          "train/cumulative_collisions": self.progress[p].collisions,
+                                          "train/episodes": self.progress[p].episodes}, frames)
                 if bar is not None:
                     bar.set_postfix(frames=frames, upd=self.progress[0].updates, fps=f"{fps:,.0f}",
                                     coll=sum(P.collisions for P in self.progress), refresh=False)
@@ -251,8 +252,10 @@ class Trainer:
                 if all(self.done):
                     break
                 if self.stop_requested:  # a signal (apps/train.py): save everything at this batch boundary
-                    self.flush_validation()
-                    self.save_last()
+                    if self.pending:
+                        self.flush_validation()  # (which saves last.pt)
+                    else:
+                        self.save_last()
                     break
                 t = time.perf_counter()
         finally:
@@ -269,7 +272,7 @@ class Trainer:
         gives each member its own gradient; clipping is per member and network. Returns each loss per
         member [P]."""
         ag, a = self.agent, self.cfg.agent
-        updates = max(P.updates for P in self.progress) if self.P > 1 else self.progress[0].updates
+        updates = max(P.updates for P in self.progress)  # (a finished member stopped counting)
         out = ag.loss_fn(self.buffer.sample(a.batch_size).reshape(self.P, a.batch_size) if sample is None else sample)
         step_actor = updates % ag.actor_delay == 0
         keys = ag.critic_keys() + (("loss_actor",) if step_actor else ())
