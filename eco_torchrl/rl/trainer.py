@@ -316,7 +316,7 @@ class Trainer:
         one: at once)."""
         cfg = self.cfg
         for p, P in enumerate(self.progress):
-            if self.done[p] or self._frozen(p) or any(x.member == p for x in self.pending):
+            if self.done[p] or any(x.member == p for x in self.pending):  # (a frozen member is pending)
                 continue
             if P.episodes >= P.next_eval or P.episodes >= cfg.episodes:
                 t = time.perf_counter()

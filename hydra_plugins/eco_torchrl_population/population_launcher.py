@@ -132,9 +132,6 @@ class PopulationLauncher(Launcher):
         ``overrides.yaml``."""
         out = d / str(sc.hydra.output_subdir)
         out.mkdir(parents=True, exist_ok=True)
-        task = OmegaConf.create(OmegaConf.to_container(sc, resolve=False))
-        with open_dict(task):
-            hydra_node = task.pop("hydra")
-        _save_config(task, "config.yaml", out)
-        _save_config(OmegaConf.create({"hydra": hydra_node}), "hydra.yaml", out)
+        _save_config(PopulationLauncher._task_cfg(sc), "config.yaml", out)
+        _save_config(OmegaConf.masked_copy(sc, "hydra"), "hydra.yaml", out)
         _save_config(OmegaConf.create(list(filter_overrides(overrides))), "overrides.yaml", out)
