@@ -2,6 +2,7 @@
 run alone, the members are independent, and a stopped population resumes exactly."""
 
 import dataclasses
+import math
 
 import pytest
 import torch
@@ -165,3 +166,68 @@ def test_a_td3_population_trains_and_its_members_are_runs(tmp_path, algo):
     for m in ("0", "1"):
         policy, trained = load_policy(tmp_path / "td3" / m)
         assert trained.agent.algo == algo and load_checkpoint(tmp_path / "td3" / m / "last.pt")["progress"]["updates"] > 0
+
+
+def _rows_close(a: dict, b: dict):
+    for s, ra in a["rows"]["ecofollower"].items():
+        for k, v in ra.items():
+            w = b["rows"]["ecofollower"][s][k]
+            if isinstance(v, float) and math.isfinite(v):
+                assert w == pytest.approx(v, rel=1e-4, abs=1e-6), (s, k)
+            else:
+                assert w == v, (s, k)
+
+
+def test_members_generalization_reports_are_made_in_one_batch_and_equal_each_alone(tmp_path):
+    """The generalization blocks of a population's members (one env batch per set, IDM once) are each
+    member's block alone (``evaluate.py generalization=true checkpoint=<member>``), to float rounding; the
+    IDM rows are the same for both; policies that cannot share a batch are refused, naming the file."""
+    from eco_torchrl.apps.evaluate import generalization, member_generalization
+    from eco_torchrl.rl.checkpoint import TrainingError
+    from eco_torchrl.rl.policy import load_policies
+
+    pop = _population(tmp_path, [5, 6], [1.0, 4.0], "g", "episodes=4")
+    pop.train(progress_bar=False)
+    cfg = dataclasses.replace(pop.cfg, generalization_suite=dataclasses.replace(
+        pop.cfg.generalization_suite, n_per_family=6, families=["hard_brake", "cut_in"], synthetic=False))
+    splits = build_splits(cfg.data)
+    dirs = [tmp_path / "g" / m for m in ("0", "1")]
+    together = member_generalization(cfg, dirs, [m.reward for m in pop.members], "synthetic test", splits.test)
+    for d, b in zip(dirs, together):
+        alone = generalization(cfg, d, "synthetic test", splits.test)
+        _rows_close(alone, b)
+        assert b["rows"]["idm"] == alone["rows"]["idm"] and b["meets_goals"] == alone["meets_goals"]
+    assert together[0]["rows"]["ecofollower"] != together[1]["rows"]["ecofollower"]  # two policies, two rows
+    other = _alone(tmp_path, 5, 1.0, "wide", "agent.actor_hidden=[16,16]", "episodes=2")
+    with pytest.raises(TrainingError, match="wide"):
+        load_policies([dirs[0], other])
+
+
+def test_the_population_launcher_writes_each_members_run_dir_as_a_run_alone(tmp_path):
+    """``train.py -m ... hydra/launcher=population``: one population of 2, each job's run dir has the test
+    rows of its own best.pt exactly as ``evaluate.py`` gives them (the humans and IDM driven once for both)
+    and its generalization block (both members in one batch) equal to its block alone to float rounding;
+    the group's last.pt and buffer are gone once it finished."""
+    import json
+
+    from conftest import run_app
+    from omegaconf import OmegaConf
+
+    from eco_torchrl.apps.evaluate import compare_models, generalization
+    from eco_torchrl.apps.figures import typed_saved
+
+    sweep = tmp_path / "sweep"
+    gen_suite = ["generalization_suite.n_per_family=4", "generalization_suite.families=[hard_brake]",
+                 "generalization_suite.synthetic=false"]
+    assert run_app("train.py", "-m", *FAST, "episodes=4", *gen_suite, "seed=5", "reward.w_fuel=1,4",
+                   "hydra/launcher=population", f"hydra.sweep.dir={sweep}") == 0
+    assert not (sweep / "population_0" / "last.pt").exists()
+    runs = sorted(p for p in sweep.iterdir() if p.name.isdigit())
+    assert len(runs) == 2
+    for run in runs:
+        m = json.loads((run / "metrics.json").read_text())
+        cfg = typed_saved(OmegaConf.load(run / "config.yaml"))
+        splits = build_splits(cfg.data)
+        alone = compare_models(cfg, splits, splits.test, ["human", "idm"], run / "best.pt")
+        assert m["models"] == json.loads(json.dumps(alone["models"]))  # exactly
+        _rows_close(generalization(cfg, run / "best.pt", "synthetic test", splits.test), m["generalization"])

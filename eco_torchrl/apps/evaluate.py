@@ -32,12 +32,11 @@ def check_fuel_config(cfg) -> None:
         fail(err)
 
 
-def compare_models(cfg, splits, es, baselines: list[str], checkpoint=None, subset: str = "test",
-                   idm_extra=(), oracle: str | None = None) -> dict:
-    """Drive the baselines (``mpc`` among them: ``cfg.mpc``), the IDM of each ``idm_extra`` config (a
-    conf/idm name or a .yaml path), the policy in ``checkpoint`` (as ``ecofollower``) and the ``oracle``
-    run's plans through the same batched env over ``es``; the result has metrics.json's shape. ``cfg``: the
-    typed config of train.py or evaluate.py. The human row replays the recorded accelerations."""
+def baseline_trajectories(cfg, es, baselines: list[str], idm_extra=()) -> tuple[dict, dict]:
+    """(trajectories by row name, the MPC's counts) of the baselines (``mpc`` among them: ``cfg.mpc``) and
+    the IDM of each ``idm_extra`` config (a conf/idm name or a .yaml path) over ``es``: what
+    ``compare_models`` drives besides the policy (a population's members share them: their rows do not
+    depend on the reward weights, only on the motion)."""
     safety = safety_params(cfg.safety)
     mpc = None
     if "mpc" in baselines:  # built first: a bad mpc config fails before anything runs
@@ -53,6 +52,19 @@ def compare_models(cfg, splits, es, baselines: list[str], checkpoint=None, subse
         with reported("idm_extra"):
             p = load_idm(str(name))
         trajs[f"idm:{name}"] = model_trajectories("idm", es, cfg.env, cfg.reward, p, safety=safety)
+    return trajs, extra
+
+
+def compare_models(cfg, splits, es, baselines: list[str], checkpoint=None, subset: str = "test",
+                   idm_extra=(), oracle: str | None = None, driven: tuple[dict, dict] | None = None) -> dict:
+    """Drive the baselines (``mpc`` among them: ``cfg.mpc``), the IDM of each ``idm_extra`` config (a
+    conf/idm name or a .yaml path), the policy in ``checkpoint`` (as ``ecofollower``) and the ``oracle``
+    run's plans through the same batched env over ``es``; the result has metrics.json's shape. ``cfg``: the
+    typed config of train.py or evaluate.py. The human row replays the recorded accelerations. ``driven``:
+    ``baseline_trajectories`` of the same baselines, already driven (not driven again)."""
+    safety = safety_params(cfg.safety)
+    trajs, extra = driven if driven is not None else baseline_trajectories(cfg, es, baselines, idm_extra)
+    trajs, extra = dict(trajs), {k: dict(v) for k, v in extra.items()}
     if checkpoint:
         with reported():
             policy, trained = load_policy(checkpoint)
@@ -75,17 +87,23 @@ def generalization(cfg, checkpoint, data_label: str, es) -> dict:
     """The generalization block of the policy in ``checkpoint`` (as ``ecofollower``) against IDM
     (``cfg.idm``), behind ``cfg.safety``: the stress families of ``cfg.generalization_suite``, the
     embedded synthetic set's test split (unless the data is that set) and ``es`` (named ``data_label``)."""
+    return member_generalization(cfg, [checkpoint], [cfg.reward], data_label, es)[0]
+
+
+def member_generalization(cfg, checkpoints: list, rewards: list, data_label: str, es) -> list[dict]:
+    """``generalization`` of each policy of ``checkpoints`` (a population's members, each with its reward
+    of ``rewards``), all driven in one env batch per set and IDM once: one block per checkpoint."""
     g = cfg.generalization_suite
     extra = {}
     if g.synthetic and cfg.data.source != "synthetic":
         extra["synthetic test"] = build_splits(DataConfig()).test
     extra[data_label] = es
     with reported("checkpoint"):
-        policy = Policy.of_checkpoint(checkpoint)
+        policy = Policy.of_checkpoints(list(checkpoints))
     with reported("generalization_suite"):
         sets = gen.scenario_sets(g, cfg.env, extra)
-    return gen.report({"ecofollower": policy}, Policy("idm", idm=cfg.idm), sets, cfg.env, cfg.reward,
-                      safety_params(cfg.safety), g)
+    return gen.member_reports("ecofollower", policy, Policy("idm", idm=cfg.idm), sets, cfg.env, list(rewards),
+                              safety_params(cfg.safety), g)
 
 
 def run_evaluation(cfg) -> dict:

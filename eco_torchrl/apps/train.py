@@ -28,8 +28,9 @@ from ..rl.validator import SCORE_RULE
 from ..stress import generalization as gen
 from .common import checked, cli_overrides, fail, override_key, reported, run_dir, typed
 from .config import TrainConfig
-from .evaluate import check_fuel_config, compare_models, generalization
+from .evaluate import baseline_trajectories, check_fuel_config, compare_models, generalization, member_generalization
 
+FINAL_BASELINES = ["human", "idm"]  # the rows beside the policy in a run's test table
 POPULATION_KEYS = ("seed", "name")  # besides the reward weights: what a population's members may vary
 STOP_SIGNALS = tuple(s for s in (signal.SIGINT, signal.SIGTERM, getattr(signal, "SIGUSR2", None)) if s is not None)
 
@@ -156,12 +157,20 @@ def run_training(cfg) -> dict:
     return finish_run(tc, splits, out, P, trainer.timing, trainer.mixture, logger)
 
 
-def finish_run(tc, splits, out: Path, P, timing: dict, mixture, logger, population: int = 1) -> dict:
-    """The end of a run (alone or a population's member): the test rows of best.pt beside the humans and
-    IDM, the training block, the generalization report, metrics.json, table.md, timing.json."""
+def selected(out: Path) -> Path:
+    """The checkpoint a run reports on: its best.pt (its last.pt before any validation)."""
     best = out / "best.pt"
-    policy = best if best.is_file() else out / "last.pt"
-    result = compare_models(tc, splits, splits.test, ["human", "idm"], policy)
+    return best if best.is_file() else out / "last.pt"
+
+
+def finish_run(tc, splits, out: Path, P, timing: dict, mixture, logger, population: int = 1,
+               generalized: dict | None = None, driven: tuple | None = None) -> dict:
+    """The end of a run (alone or a population's member): the test rows of best.pt beside the humans and
+    IDM (``driven``: their trajectories, already driven for a population), the training block, the
+    generalization report (``generalized``: already made, a population's member's), metrics.json, table.md,
+    timing.json."""
+    policy = selected(out)
+    result = compare_models(tc, splits, splits.test, FINAL_BASELINES, policy, driven=driven)
     result["training"] = {
         "algo": tc.agent.algo, "seed": tc.seed, "episodes": P.episodes, "frames": P.frames, "updates": P.updates,
         "train_collisions": P.collisions, "best_episode": P.best_episode, "selected_by": "validation",
@@ -174,7 +183,9 @@ def finish_run(tc, splits, out: Path, P, timing: dict, mixture, logger, populati
     }
     if mixture is not None:
         result["training"]["mixture"] = mixture.describe()
-    if tc.generalization:
+    if generalized is not None:
+        result["generalization"] = generalized
+    elif tc.generalization:
         result["generalization"] = generalization(tc, policy, f"{tc.data.source} test", splits.test)
     write_outputs(out, result, gen.markdown(result["generalization"]) if "generalization" in result else "")
     # wall times go beside metrics.json, which stays identical for the same config and seed (a population's
@@ -251,5 +262,12 @@ def run_population(cfgs: list, dirs: list, group_dir: Path) -> list[dict]:
         print(f"[eco_torchrl] {signal.Signals(stop.signum).name}: every member saved in {group_dir}/last.pt; "
               f"run the same command again to resume", flush=True)
         raise SystemExit(128 + stop.signum)
-    return [finish_run(tc, splits, m.run_dir, P, trainer.timing, trainer.mixture, m.logger, population=len(members))
-            for tc, m, P in zip(tcs, members, progress)]
+    driven = baseline_trajectories(tc0, splits.test, FINAL_BASELINES)  # the humans and IDM once for all members
+    blocks = [None] * len(members)
+    if tc0.generalization:  # every member's report in one batch (IDM driven once)
+        print(f"[eco_torchrl] the generalization reports of the {len(members)} members, in one batch", flush=True)
+        blocks = member_generalization(tc0, [selected(m.run_dir) for m in members], [tc.reward for tc in tcs],
+                                       f"{tc0.data.source} test", splits.test)
+    return [finish_run(tc, splits, m.run_dir, P, trainer.timing, trainer.mixture, m.logger, population=len(members),
+                       generalized=b, driven=driven)
+            for tc, m, P, b in zip(tcs, members, progress, blocks)]

@@ -128,13 +128,14 @@ def replay_env_cfg(env_cfg) -> EnvConfig:
 
 
 def model_trajectories(name: str, es: EventSet, env_cfg, reward_cfg=None, idm: IDMParams | None = None, safety=None,
-                       policy=None):
+                       policy=None, member_rewards: list | None = None):
     """Trajectories of a model driven through the batched env: the ``human`` replay, ``idm``, or any
     other name with ``policy`` (a TensorDict module from raw observation to action, e.g. the policy
-    of ``load_policy``; run deterministically). ``safety``: the safety layer for controlled models
-    (the human replay is the record, never filtered)."""
+    of ``load_policy``, or a population's of ``load_policies`` with its ``member_rewards``; run
+    deterministically). ``safety``: the safety layer for controlled models (the human replay is the
+    record, never filtered)."""
     if policy is not None:
-        return evaluate_policy(policy, es, env_cfg, reward_cfg, safety=safety)
+        return evaluate_policy(policy, es, env_cfg, reward_cfg, safety=safety, member_rewards=member_rewards)
     if name == "human":
         return env_trajectories(es, human_policy(es, env_cfg.dt), replay_env_cfg(env_cfg), reward_cfg)
     if name == "idm":

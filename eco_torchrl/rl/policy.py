@@ -15,7 +15,7 @@ from ..params import AgentConfig, EnvConfig
 from ..physics.observation import check_obs, obs_width
 from .builders import action_spec_of, make_actor, make_policy
 from .checkpoint import TrainingError, load_checkpoint
-from .population import lone_actor_state
+from .population import lone_actor_state, stacked_state
 
 
 @dataclass
@@ -69,13 +69,9 @@ def _load_json(path: Path) -> dict:
             "obs_scale": torch.tensor(doc["obs_scale"]), "about": doc.get("about", {})}
 
 
-def load_policy(path: str | Path) -> tuple[torch.nn.Module, TrainedWith]:
-    """(policy, what it was trained with) from a checkpoint written by train.py (a run dir means its
-    best.pt). The policy is one TensorDict module from the raw observation to the action: the training
-    observation pipeline (the gap range of ``agent.obs_gap_max``, none for checkpoints from before it
-    existed, and the normalisation) and the actor (``builders.make_policy``). A bad file is a
-    ``TrainingError`` naming it. ``pretrained`` is the policy shipped in the package (``PRETRAINED``);
-    a ``.json`` path, a file of ``save_pretrained``."""
+def _read(path) -> tuple[dict, AgentConfig, EnvConfig, tuple, Path]:
+    """(the checkpoint-shaped dict, its agent and env settings, its observation spec, its file) of a
+    policy path (``load_policy``'s)."""
     path = PRETRAINED if str(path) == "pretrained" else Path(path)
     if path.is_dir():
         path = path / "best.pt"
@@ -86,13 +82,66 @@ def load_policy(path: str | Path) -> tuple[torch.nn.Module, TrainedWith]:
         agent = _typed(AgentConfig, saved.get("agent"), algo="ddpg", obs_gap_max=math.inf)
         env = EnvConfig.merged(saved.get("env") or {})
         obs = (check_obs(env.obs, env.obs_past), int(env.obs_past))  # checkpoints from before env.obs: (v, gap, rel)
-        width = obs_width(*obs)
+    except Exception as e:
+        raise _not_a_policy(path, e) from None
+    return s, agent, env, obs, path
+
+
+def _not_a_policy(path, e) -> TrainingError:
+    msg = str(e).strip().splitlines()[0] if str(e).strip() else ""
+    return TrainingError(f"{path}: not a policy checkpoint of eco_torchrl ({type(e).__name__}: {msg})")
+
+
+def load_policy(path: str | Path) -> tuple[torch.nn.Module, TrainedWith]:
+    """(policy, what it was trained with) from a checkpoint written by train.py (a run dir means its
+    best.pt). The policy is one TensorDict module from the raw observation to the action: the training
+    observation pipeline (the gap range of ``agent.obs_gap_max``, none for checkpoints from before it
+    existed, and the normalisation) and the actor (``builders.make_policy``). A bad file is a
+    ``TrainingError`` naming it. ``pretrained`` is the policy shipped in the package (``PRETRAINED``);
+    a ``.json`` path, a file of ``save_pretrained``."""
+    policy, trained = load_policies([path])
+    return policy, trained[0]
+
+
+def load_policies(paths: list) -> tuple[torch.nn.Module, list[TrainedWith]]:
+    """The policies of ``paths`` (each as ``load_policy`` reads it) as one population policy of
+    ``len(paths)`` stacked members (``policy.members``; one path: exactly ``load_policy``'s), which drives
+    every event once per member in one env batch (``env.rollout.env_trajectories``). The policies must
+    share what the batch shares: the algorithm, the network widths, the observation and its pipeline (a
+    population's members do); else a ``TrainingError``."""
+    if not paths:
+        raise ValueError("load_policies needs at least one policy path")
+    read = [_read(p) for p in paths]
+    s0, agent, env, obs, path0 = read[0]
+    share = (agent.algo, list(agent.actor_hidden), agent.obs_norm, float(agent.obs_gap_max), obs)
+    for s, a, _, o, path in read[1:]:
+        if (a.algo, list(a.actor_hidden), a.obs_norm, float(a.obs_gap_max), o) != share or (
+                a.obs_norm and not (torch.equal(s["obs_loc"], s0["obs_loc"])
+                                    and torch.equal(s["obs_scale"], s0["obs_scale"]))):
+            raise TrainingError(f"{path}: cannot drive in one batch with {path0} (another algorithm, network "
+                                "width, observation or observation normalisation)")
+    k, width = len(read), obs_width(*obs)
+    try:
+        actor = make_actor(agent, width, action_spec_of(env), k)
+        with torch.no_grad():
+            actor(TensorDict({"observation": torch.zeros(k, 1, width)}, [k, 1]))
+        # (checkpoints from before populations hold [out, in] tensors)
+        actor.load_state_dict(stacked_state([lone_actor_state(s["actor"]) for s, *_ in read]))
+    except Exception as e:  # a missing key, networks of another shape
+        bad = next((r[-1] for r in read if not _loads(r, agent, width, env)), path0)
+        raise _not_a_policy(bad, e) from None
+    norm = (s0["obs_loc"], s0["obs_scale"]) if agent.obs_norm else (None, None)
+    policy = make_policy(actor, *norm, gap_max=float(agent.obs_gap_max), obs=obs, members=k)
+    return policy, [TrainedWith(a, e, path) for _, a, e, _, path in read]
+
+
+def _loads(read, agent, width, env) -> bool:
+    """Whether one read checkpoint's actor loads alone (to name the bad file of a failed stack)."""
+    try:
         actor = make_actor(agent, width, action_spec_of(env))
         with torch.no_grad():
             actor(TensorDict({"observation": torch.zeros(1, 1, width)}, [1, 1]))
-        actor.load_state_dict(lone_actor_state(s["actor"]))  # (checkpoints from before populations: [out, in])
-    except Exception as e:  # a missing key, networks of another shape
-        msg = str(e).strip().splitlines()[0] if str(e).strip() else ""
-        raise TrainingError(f"{path}: not a policy checkpoint of eco_torchrl ({type(e).__name__}: {msg})") from None
-    norm = (s["obs_loc"], s["obs_scale"]) if agent.obs_norm else (None, None)
-    return make_policy(actor, *norm, gap_max=float(agent.obs_gap_max), obs=obs), TrainedWith(agent, env, path)
+        actor.load_state_dict(lone_actor_state(read[0]["actor"]))
+        return True
+    except Exception:
+        return False

@@ -15,6 +15,7 @@ import math
 import time
 
 from ..data import EventSet
+from ..env.rollout import member_trajectories
 from ..params import GeneralizationConfig, seed_in
 from .suite import Policy, family_events, summarise, totals
 
@@ -68,17 +69,28 @@ def drive(policy: Policy, sets: dict[str, EventSet], env_cfg, reward_cfg, safety
           log=print) -> dict[str, dict]:
     """The stress-suite entry of ``policy`` on every set, with the pooled ``stress (all)`` row of the
     sets named in ``families``."""
-    rows, fams = {}, {}
+    return drive_members(policy, sets, env_cfg, reward_cfg, safety, families, log)[0]
+
+
+def drive_members(policy: Policy, sets: dict[str, EventSet], env_cfg, reward_cfg, safety, families=(),
+                  log=print, member_rewards: list | None = None) -> list[dict[str, dict]]:
+    """``drive`` for each member of a population's ``policy`` (``Policy.members``; one for any other),
+    all members in one env batch per set, each under its ``member_rewards``: one rows dict per member."""
+    P = policy.members
+    rows, fams = [{} for _ in range(P)], [{} for _ in range(P)]
     t0 = time.perf_counter()
     for name, es in sets.items():
-        entry, _ = summarise(policy.trajectories(es, env_cfg, reward_cfg, safety), es, env_cfg)
-        rows[name] = _row(entry)
-        if name in families:
-            fams[name] = entry
-    if fams:
-        rows[STRESS_ALL] = _row(totals(fams))
-    log(f"[generalization] {policy.name}: {sum(len(es) for es in sets.values())} events in "
-        f"{time.perf_counter() - t0:.1f} s")
+        traj = policy.trajectories(es, env_cfg, reward_cfg, safety, member_rewards=member_rewards)
+        for p, tp in enumerate(member_trajectories(traj, P)):
+            entry, _ = summarise(tp, es, env_cfg)
+            rows[p][name] = _row(entry)
+            if name in families:
+                fams[p][name] = entry
+    for r, f in zip(rows, fams):
+        if f:
+            r[STRESS_ALL] = _row(totals(f))
+    log(f"[generalization] {policy.name}{f' ({P} members)' if P > 1 else ''}: "
+        f"{sum(len(es) for es in sets.values()) * P} events in {time.perf_counter() - t0:.1f} s")
     return rows
 
 
@@ -106,13 +118,16 @@ def compare(rows: dict[str, dict[str, dict]], baseline: str = BASELINE) -> dict[
     return out
 
 
-def report(policies: dict[str, Policy], idm: Policy, sets: dict[str, EventSet], env_cfg, reward_cfg, safety,
-           g: GeneralizationConfig, log=print) -> dict:
-    """The ``generalization`` block: every policy and IDM on every set, compared with IDM."""
-    rows = {BASELINE: drive(idm, sets, env_cfg, reward_cfg, safety, g.families, log)}
-    for name, p in policies.items():
-        rows[name] = drive(p, sets, env_cfg, reward_cfg, safety, g.families, log)
-    return block(compare(rows), g, safety is not None)
+def member_reports(name: str, population: Policy, idm: Policy, sets: dict[str, EventSet], env_cfg,
+                   reward_cfgs: list, safety, g: GeneralizationConfig, log=print) -> list[dict]:
+    """The ``generalization`` block of every member of ``population`` (a trained policy, or a population's:
+    ``Policy.members``; each named ``name``, under its reward of ``reward_cfgs``) beside IDM on every set:
+    IDM is driven once and the members together, one env batch per set. A member's block is the block of
+    its policy alone, to float rounding (the stacked networks' batched matmul)."""
+    base = drive(idm, sets, env_cfg, reward_cfgs[0], safety, g.families, log)
+    rows = drive_members(population, sets, env_cfg, reward_cfgs[0], safety, g.families, log,
+                         member_rewards=list(reward_cfgs) if population.members > 1 else None)
+    return [block(compare({BASELINE: base, name: r}), g, safety is not None) for r in rows]
 
 
 def from_suites(results: dict[str, dict], idm_result: dict) -> dict:

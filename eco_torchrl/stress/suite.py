@@ -24,7 +24,7 @@ from ..params import OBS_BASE, EnvConfig
 from ..physics import IDMParams, ttc
 from ..physics.metrics import step_masks
 from ..physics.observation import lead_history, observation
-from ..rl.policy import load_policy
+from ..rl.policy import load_policies, load_policy
 
 DEFINITIONS = {
     "collision": "an event whose simulated gap went below 0 (the episode ends there)",
@@ -74,9 +74,24 @@ class Policy:
         policy, _ = load_policy(path)
         return cls("checkpoint", policy=policy, checkpoint=str(path))
 
-    def trajectories(self, es: EventSet, env_cfg, reward_cfg, safety) -> dict[str, torch.Tensor]:
-        """Every event of ``es`` once, in one env batch (``safety``: SafetyParams or None)."""
-        return model_trajectories(self.name, es, one_batch(env_cfg, len(es)), reward_cfg, self.idm, safety=safety, policy=self.policy)
+    @classmethod
+    def of_checkpoints(cls, paths: list) -> "Policy":
+        """The trained policies in ``paths`` as one population's (``rl.policy.load_policies``): each
+        drives every event, all in one env batch."""
+        policy, _ = load_policies(paths)
+        return cls("checkpoint", policy=policy, checkpoint=", ".join(map(str, paths)))
+
+    @property
+    def members(self) -> int:
+        """How many policies this one drives at once (a population's, ``rl.policy.load_policies``)."""
+        return int(getattr(self.policy, "members", 1))
+
+    def trajectories(self, es: EventSet, env_cfg, reward_cfg, safety,
+                     member_rewards: list | None = None) -> dict[str, torch.Tensor]:
+        """Every event of ``es`` once, in one env batch (``safety``: SafetyParams or None); a population's
+        policy: once per member, P x N rows member-major, each member under its ``member_rewards``."""
+        return model_trajectories(self.name, es, one_batch(env_cfg, len(es)), reward_cfg, self.idm, safety=safety,
+                                  policy=self.policy, member_rewards=member_rewards)
 
     @torch.no_grad()
     def command(self, states: torch.Tensor) -> torch.Tensor:
