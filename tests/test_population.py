@@ -231,3 +231,5 @@ def test_the_population_launcher_writes_each_members_run_dir_as_a_run_alone(tmp_
         alone = compare_models(cfg, splits, splits.test, ["human", "idm"], run / "best.pt")
         assert m["models"] == json.loads(json.dumps(alone["models"]))  # exactly
         _rows_close(generalization(cfg, run / "best.pt", "synthetic test", splits.test), m["generalization"])
+        timing = json.loads((run / "timing.json").read_text())
+        assert timing["population"] == 2 and timing["final_evaluation"] > 0

@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import os
 import signal
+import time
 from pathlib import Path
 
 import torch
@@ -169,6 +170,7 @@ def finish_run(tc, splits, out: Path, P, timing: dict, mixture, logger, populati
     IDM (``driven``: their trajectories, already driven for a population), the training block, the
     generalization report (``generalized``: already made, a population's member's), metrics.json, table.md,
     timing.json."""
+    t0 = time.perf_counter()
     policy = selected(out)
     result = compare_models(tc, splits, splits.test, FINAL_BASELINES, policy, driven=driven)
     result["training"] = {
@@ -188,11 +190,7 @@ def finish_run(tc, splits, out: Path, P, timing: dict, mixture, logger, populati
     elif tc.generalization:
         result["generalization"] = generalization(tc, policy, f"{tc.data.source} test", splits.test)
     write_outputs(out, result, gen.markdown(result["generalization"]) if "generalization" in result else "")
-    # wall times go beside metrics.json, which stays identical for the same config and seed (a population's
-    # member: the population's wall times, shared by its members)
-    (out / "timing.json").write_text(json.dumps({**{k: round(v, 2) for k, v in timing.items()},
-                                                 **({"population": population} if population > 1 else {})},
-                                                indent=1))
+    write_timing(out, timing, population, time.perf_counter() - t0)
     if logger is not None:
         for k, v in result["models"]["ecofollower"].items():
             if isinstance(v, (int, float)):
@@ -202,6 +200,17 @@ def finish_run(tc, splits, out: Path, P, timing: dict, mixture, logger, populati
     print(markdown_table(result))
     print(f"[eco_torchrl] run dir: {out} (metrics.json, table.md, training_curve.png, best.pt, last.pt)")
     return result
+
+
+def write_timing(out: Path, timing: dict, population: int, final_s: float) -> None:
+    """timing.json: the wall times, beside metrics.json (which stays identical for the same config and
+    seed): the trainer's parts (``params.WALL_PARTS``), and ``final_evaluation``, the test rows and the
+    generalization report after training. A population's member has the population's (shared by its
+    members) and its size."""
+    (out / "timing.json").write_text(json.dumps({**{k: round(v, 2) for k, v in timing.items()},
+                                                 "final_evaluation": round(final_s, 2),
+                                                 **({"population": population} if population > 1 else {})},
+                                                indent=1))
 
 
 def population_key(cfg) -> str:
@@ -262,12 +271,18 @@ def run_population(cfgs: list, dirs: list, group_dir: Path) -> list[dict]:
         print(f"[eco_torchrl] {signal.Signals(stop.signum).name}: every member saved in {group_dir}/last.pt; "
               f"run the same command again to resume", flush=True)
         raise SystemExit(128 + stop.signum)
+    t0 = time.perf_counter()
     driven = baseline_trajectories(tc0, splits.test, FINAL_BASELINES)  # the humans and IDM once for all members
     blocks = [None] * len(members)
     if tc0.generalization:  # every member's report in one batch (IDM driven once)
         print(f"[eco_torchrl] the generalization reports of the {len(members)} members, in one batch", flush=True)
         blocks = member_generalization(tc0, [selected(m.run_dir) for m in members], [tc.reward for tc in tcs],
                                        f"{tc0.data.source} test", splits.test)
-    return [finish_run(tc, splits, m.run_dir, P, trainer.timing, trainer.mixture, m.logger, population=len(members),
-                       generalized=b, driven=driven)
-            for tc, m, P, b in zip(tcs, members, progress, blocks)]
+    results = [finish_run(tc, splits, m.run_dir, P, trainer.timing, trainer.mixture, m.logger,
+                          population=len(members), generalized=b, driven=driven)
+               for tc, m, P, b in zip(tcs, members, progress, blocks)]
+    final_s = time.perf_counter() - t0
+    for m in members:  # the whole population's final evaluation
+        write_timing(m.run_dir, trainer.timing, len(members), final_s)
+    print(f"[eco_torchrl] the final evaluation of the {len(members)} members took {final_s:.0f} s", flush=True)
+    return results

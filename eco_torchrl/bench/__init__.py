@@ -38,6 +38,7 @@ from ..data import build_splits
 from ..data.loaders import ENV_VAR
 from ..env import CarFollowingEnv
 from ..env.rollout import eval_env, idm_trajectories, metrics_of
+from ..params import WALL_PARTS
 from ..physics.fuel import A_MAX, A_MIN, VT_MICRO_NEG, VT_MICRO_POS
 from ..physics.reward import RewardParams
 from ..rl.builders import make_collector
@@ -263,14 +264,15 @@ def bench_train(overrides: list[str]) -> dict:
             raise RuntimeError(f"the training run failed:\n{p.stderr[-2000:]}")
         tm = json.loads((Path(tmp) / "timing.json").read_text())
         tr_info = json.loads((Path(tmp) / "metrics.json").read_text())["training"]
-    other = wall - sum(tm.values())
+    other = wall - sum(tm.get(k, 0.0) for k in (*WALL_PARTS, "final_evaluation"))
     print(f"training run wall {wall:.1f} s ({tr_info['episodes']} episodes, {tr_info['frames']:,} frames, "
           f"{tr_info['updates']:,} updates): "
           + ", ".join(f"{k} {v:.1f} s" for k, v in (("start-up", tm["startup"]), ("collector/env", tm["collect"]),
                                                     ("episode records, buffer extend, logging", tm.get("extend_log", 0.0)),
                                                     ("updates (incl. compile)", tm["update"]),
                                                     ("validation", tm["validate"]), ("checkpoints", tm["checkpoint"]),
-                                                    ("imports, data, logger, final test evaluation", other))))
+                                                    ("final test evaluation", tm.get("final_evaluation", 0.0)),
+                                                    ("imports, data, logger", other))))
     if not rest or all(o.startswith(("threads=", "agent.compile=")) for o in rest):
         print(f"default run wall: {wall:.1f} s (goal <= 150 s)")
     print(f"update throughput vs plain torch: {ups / ref_ups:.2f}")

@@ -11,7 +11,7 @@ import math
 import statistics
 from pathlib import Path
 
-from ..params import override_key
+from ..params import WALL_PARTS, override_key
 
 KEYS = [
     ("fuel_saving_vs_human_pct", "fuel saving %"),
@@ -128,7 +128,8 @@ def training_stats(t: dict | None, timing: Path | None = None) -> dict:
     wall = json.loads(timing.read_text()) if timing is not None and timing.is_file() else t.get("wall_s")
     at_best = [v for v in t["validation"] if v.get("episode") == t.get("best_episode")]
     return {"val_best": best, "val_final": final, "val_decay": None if best is None else final - best,
-            "best_episode": t.get("best_episode"), "train_wall_s": sum(wall.values()) if wall else None,
+            "best_episode": t.get("best_episode"),
+            "train_wall_s": sum(wall.get(k, 0.0) for k in WALL_PARTS) if wall else None,
             "val_stress_stalled": at_best[0].get("stress_stalled") if at_best else None}
 
 

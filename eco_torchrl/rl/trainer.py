@@ -22,7 +22,7 @@ from tqdm import tqdm
 from ..data import Splits
 from ..data.mixture import build_mixture
 from ..env.safety import safety_params
-from ..params import resolve_device
+from ..params import WALL_PARTS, resolve_device
 from .builders import (
     REPLAY_KEYS,
     action_spec_of,
@@ -155,8 +155,7 @@ class Trainer:
         if n > 1 and a.validate_both:
             raise ValueError("agent.validate_both is a diagnostic of a run alone, not of a population member")
         seed_everything(self.members[0].seed)
-        self.timing = {"startup": 0.0, "collect": 0.0, "extend_log": 0.0, "update": 0.0, "validate": 0.0,
-                       "checkpoint": 0.0}
+        self.timing = dict.fromkeys(WALL_PARTS, 0.0)
         t0 = time.perf_counter()
         self.safety = safety_params(cfg.safety)
         train, weights, self.mixture = splits.train, None, None
