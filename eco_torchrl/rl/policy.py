@@ -107,41 +107,40 @@ def load_policies(paths: list) -> tuple[torch.nn.Module, list[TrainedWith]]:
     """The policies of ``paths`` (each as ``load_policy`` reads it) as one population policy of
     ``len(paths)`` stacked members (``policy.members``; one path: exactly ``load_policy``'s), which drives
     every event once per member in one env batch (``env.rollout.env_trajectories``). The policies must
-    share what the batch shares: the algorithm, the network widths, the observation and its pipeline (a
-    population's members do); else a ``TrainingError``."""
+    share what the batch shares: the algorithm, the network widths, the observation and its pipeline, the
+    action bounds (a population's members do); else a ``TrainingError`` (a bad file: one naming it)."""
     if not paths:
         raise ValueError("load_policies needs at least one policy path")
     read = [_read(p) for p in paths]
+    actors = []
+    for s, a, e, o, path in read:  # each alone first: a bad file is named
+        try:
+            actors.append(_actor(a, obs_width(*o), e, [s["actor"]]))
+        except Exception as ex:  # a missing key, networks of another shape
+            raise _not_a_policy(path, ex) from None
     s0, agent, env, obs, path0 = read[0]
-    share = (agent.algo, list(agent.actor_hidden), agent.obs_norm, float(agent.obs_gap_max), obs)
-    for s, a, _, o, path in read[1:]:
-        if (a.algo, list(a.actor_hidden), a.obs_norm, float(a.obs_gap_max), o) != share or (
+
+    def shared(a, e, o):
+        return (a.algo, list(a.actor_hidden), a.obs_norm, float(a.obs_gap_max), o, e.a_min, e.a_max)
+
+    for s, a, e, o, path in read[1:]:
+        if shared(a, e, o) != shared(agent, env, obs) or (
                 a.obs_norm and not (torch.equal(s["obs_loc"], s0["obs_loc"])
                                     and torch.equal(s["obs_scale"], s0["obs_scale"]))):
             raise TrainingError(f"{path}: cannot drive in one batch with {path0} (another algorithm, network "
-                                "width, observation or observation normalisation)")
-    k, width = len(read), obs_width(*obs)
-    try:
-        actor = make_actor(agent, width, action_spec_of(env), k)
-        with torch.no_grad():
-            actor(TensorDict({"observation": torch.zeros(k, 1, width)}, [k, 1]))
-        # (checkpoints from before populations hold [out, in] tensors)
-        actor.load_state_dict(stacked_state([lone_actor_state(s["actor"]) for s, *_ in read]))
-    except Exception as e:  # a missing key, networks of another shape
-        bad = next((r[-1] for r in read if not _loads(r, agent, width, env)), path0)
-        raise _not_a_policy(bad, e) from None
+                                "width, observation, observation normalisation or action bounds)")
+    actor = actors[0] if len(read) == 1 else _actor(agent, obs_width(*obs), env, [s["actor"] for s, *_ in read])
     norm = (s0["obs_loc"], s0["obs_scale"]) if agent.obs_norm else (None, None)
-    policy = make_policy(actor, *norm, gap_max=float(agent.obs_gap_max), obs=obs, members=k)
+    policy = make_policy(actor, *norm, gap_max=float(agent.obs_gap_max), obs=obs, members=len(read))
     return policy, [TrainedWith(a, e, path) for _, a, e, _, path in read]
 
 
-def _loads(read, agent, width, env) -> bool:
-    """Whether one read checkpoint's actor loads alone (to name the bad file of a failed stack)."""
-    try:
-        actor = make_actor(agent, width, action_spec_of(env))
-        with torch.no_grad():
-            actor(TensorDict({"observation": torch.zeros(1, 1, width)}, [1, 1]))
-        actor.load_state_dict(lone_actor_state(read[0]["actor"]))
-        return True
-    except Exception:
-        return False
+def _actor(agent: AgentConfig, width: int, env: EnvConfig, states: list):
+    """The actor of ``len(states)`` stacked members with the checkpoints' actor ``states`` (checkpoints
+    from before populations hold the lone network's [out, in] tensors)."""
+    k = len(states)
+    actor = make_actor(agent, width, action_spec_of(env), k)
+    with torch.no_grad():
+        actor(TensorDict({"observation": torch.zeros(k, 1, width)}, [k, 1]))
+    actor.load_state_dict(stacked_state([lone_actor_state(x) for x in states]))
+    return actor
