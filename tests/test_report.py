@@ -205,3 +205,21 @@ def test_report_intervals_and_paired_compare(tmp_path):
     a = next(r for r in rows if r["setting"] == "reward.w_fuel=2")
     assert float(a["fuel_saving_vs_human_pct_ci95"]) > 2.0  # the unpaired interval is wider than the shift
     assert main([str(tmp_path), "--out", str(out), "--compare", "S1", "reward.w_fuel=9"]) == 2  # one error line
+
+
+def test_report_against_pairs_every_setting_with_the_base(tmp_path):
+    """--against B: each other setting paired by seed against B in one table; a constant shift is resolved
+    (marked *), a shift that flips sign with the seed is not."""
+    noise = [0.0, 10.0, -7.0, 4.0, 1.0]
+    for s, e in enumerate(noise):
+        _seeded(tmp_path, f"a{s}", 12.0 + e, s, ["reward.w_fuel=2"])
+        _seeded(tmp_path, f"b{s}", 10.0 + e, s, ["reward.w_fuel=1"])
+        _seeded(tmp_path, f"c{s}", 10.0 + e + (1.0 if s % 2 else -1.0), s, ["reward.w_fuel=3"])
+    out = tmp_path / "summary.md"
+    assert main([str(tmp_path), "--out", str(out), "--against", "reward.w_fuel=1"]) == 0
+    text = out.read_text().split("## Paired against reward.w_fuel=1")[1]
+    rows = {ln.split("|")[1].strip().split(" ", 1)[1]: ln for ln in text.splitlines() if ln.startswith("| S")}
+    assert set(rows) == {"reward.w_fuel=2", "reward.w_fuel=3"}
+    assert "| 5 | +2.000* [2.000, 2.000] |" in rows["reward.w_fuel=2"]
+    assert "| 5 | -0.200 [" in rows["reward.w_fuel=3"]
+    assert main([str(tmp_path), "--out", str(out), "--against", "reward.w_fuel=7"]) == 2

@@ -4,7 +4,8 @@ Finds every metrics.json under the given directories (single runs or Hydra multi
 sweeps), prints one row per run (with its command-line overrides) and the mean, std,
 min and max over runs of each metric; groups the runs by setting (their overrides minus
 ``seed=``) with the mean and its 95 % Student-t confidence interval over seeds and n;
-``--compare A B``: the paired difference of two settings (runs paired by seed) with its interval; lists every job dir without a metrics.json as
+``--compare A B``: the paired difference of two settings (runs paired by seed) with its interval;
+``--against B``: every other setting paired against B (an ablation against its default); lists every job dir without a metrics.json as
 FAILED/UNFINISHED; the generalization blocks per setting (the policy against IDM per stress family);
 writes summary.md, summary.csv and the trade-off plots
 tradeoff_{jerk,headway,ttc}.png (into the first dir, or beside --out).
@@ -28,6 +29,7 @@ from ..report.runs import (
     group,
     reference_points,
     render,
+    render_against,
     render_compare,
     render_generalization,
     render_groups,
@@ -73,6 +75,8 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, help="summary.md path (summary.csv and the plots go beside it)")
     ap.add_argument("--compare", nargs=2, metavar=("A", "B"),
                     help="a paired comparison of two settings (their labels S<i> or their overrides): A - B per seed")
+    ap.add_argument("--against", metavar="B",
+                    help="every other setting paired by seed against setting B (an ablation against its default)")
     a = ap.parse_args(argv)
     missing = [d for d in a.dirs if not d.exists()]
     if missing:
@@ -86,13 +90,18 @@ def main(argv=None) -> int:
     n_json = sum(1 for d in a.dirs for _ in Path(d).rglob("metrics.json"))
     text = (render(rows, a.model) if rows else f"0 runs with model `{a.model}`\n") + "\n" + render_groups(groups, refs, failed, a.model)
     text += render_generalization(gen)
-    if a.compare:
+    def setting(key, name):
         try:
-            sa, sb = (find_setting(groups, x) for x in a.compare)
-        except KeyError as e:
-            fail(f"compare: no setting {e} (the settings: "
+            return find_setting(groups, name)
+        except KeyError:
+            fail(f"{key}: no setting '{name}' (the settings: "
                  + "; ".join(f"S{i + 1} {g['setting']}" for i, g in enumerate(groups)) + ")")
+
+    if a.compare:
+        sa, sb = (setting("compare", x) for x in a.compare)
         text += "\n" + render_compare(sa, sb, a.model)
+    if a.against:
+        text += "\n" + render_against(groups, setting("against", a.against), a.model)
     if n_json > len(rows):
         text += f"\n{n_json - len(rows)} finished run(s) have no `{a.model}` row (baseline-only evaluations): reference rows only.\n"
     out = a.out or (a.dirs[0] / "summary.md")

@@ -260,6 +260,35 @@ def render_compare(a: dict, b: dict, model: str) -> str:
     return "\n".join(out) + "\n"
 
 
+AGAINST_KEYS = ["fuel_saving_vs_human_pct", "fuel_per_km_saving_vs_human_pct", "distance_gap_vs_human_pct",
+                "headway_median", "jerk_median", "ttc_median"]
+
+
+def render_against(groups: list[dict], base: dict, model: str, keys=AGAINST_KEYS) -> str:
+    """Every other setting paired by seed against ``base`` (an ablation against its default): per setting
+    and metric, the mean of setting - base over the seeds both ran and its 95 % Student-t interval; a
+    difference whose interval excludes 0 is marked ``*`` (resolved)."""
+    labels = dict(KEYS)
+    out = [f"## Paired against {base['setting'] or '(no overrides)'} (model `{model}`)", "",
+           "Setting - base per seed, the mean over the seeds both ran and its 95 % Student-t interval; "
+           "`*`: the interval excludes 0.", "",
+           "| setting | n pairs | " + " | ".join(labels[k] for k in keys) + " |", "|" + "---|" * (len(keys) + 2)]
+    for i, g in enumerate(groups):
+        if g is base:
+            continue
+        cells, n = [], 0
+        for k in keys:
+            d = paired(g["rows"], base["rows"], k)
+            n = max(n, d["n"])
+            if not math.isfinite(d["ci95"]):
+                cells.append(f"{d['mean']:.3f}" if math.isfinite(d["mean"]) else "-")
+                continue
+            mark = "*" if d["lo"] > 0 or d["hi"] < 0 else ""
+            cells.append(f"{d['mean']:+.3f}{mark} [{d['lo']:.3f}, {d['hi']:.3f}]")
+        out.append(f"| S{i + 1} {g['setting']} | {n} | " + " | ".join(cells) + " |")
+    return "\n".join(out) + "\n"
+
+
 def write_csv(path: Path, groups: list[dict], refs: dict[str, list[dict]], failed: list[dict]) -> None:
     cols = ["setting", "kind", "status", "n", "run"] + [f"{k}_{s}" for k, _ in KEYS + TRAIN_KEYS
                                                         for s in ("mean", "std", "ci95")]
