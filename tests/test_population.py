@@ -233,3 +233,17 @@ def test_the_population_launcher_writes_each_members_run_dir_as_a_run_alone(tmp_
         _rows_close(generalization(cfg, run / "best.pt", "synthetic test", splits.test), m["generalization"])
         timing = json.loads((run / "timing.json").read_text())
         assert timing["population"] == 2 and timing["final_evaluation"] > 0
+
+
+def test_bench_population_prints_its_ratios_last(capsys):
+    """``python -m eco_torchrl.bench population``, shortened: a population of 2 against one member alone, the
+    training and the generalization reports timed in the same run; the issue's ratio is the last line."""
+    from eco_torchrl.bench import bench_population
+
+    r = bench_population([*FAST, "episodes=4", "generalization_suite.n_per_family=4",
+                          "generalization_suite.families=[hard_brake]", "generalization_suite.synthetic=false",
+                          "--members", "2"])
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert lines[-1] == f"sweep throughput vs separate runs: {r['ratio']:.2f}" and r["ratio"] > 0
+    assert lines[-2] == f"generalization reports vs one after another: {r['generalization_ratio']:.2f}"
+    assert r["rows"][2]["updates"] == r["rows"][1]["updates"] > 0

@@ -289,7 +289,11 @@ def bench_population(overrides: list[str]) -> dict:
     eval_interval=100`` unless given), in this run, with the same threads: the wall time of training
     (collection, updates, validation, checkpoints; not the start-up, the first update, which compiles the
     loss, or the final test evaluation: each run pays those once, whatever its budget). Last line: ``sweep throughput vs separate runs: <P x wall alone / wall of the
-    population>``. ``--members P``: another population size (its members cycle through those settings)."""
+    population>``. ``--members P``: another population size (its members cycle through those settings).
+    Before it, the members' generalization reports (``generalization_suite.n_per_family=50`` unless given)
+    made in one batch against one member's alone: ``generalization reports vs one after another: <P x
+    wall of one alone / wall of the P together>``."""
+    from ..apps.evaluate import generalization, member_generalization  # lazy: only this benchmark reports
     from ..rl.trainer import Member  # lazy: only this benchmark builds members
 
     P = 15
@@ -298,7 +302,8 @@ def bench_population(overrides: list[str]) -> dict:
         P = int(overrides[i + 1])
         overrides = overrides[:i] + overrides[i + 2:]
     given = {o.split("=")[0] for o in overrides}
-    budget = [o for o in ("episodes=300", "eval_interval=100") if o.split("=")[0] not in given]
+    budget = [o for o in ("episodes=300", "eval_interval=100", "generalization_suite.n_per_family=50")
+              if o.split("=")[0] not in given]
     cfg = _cfg("config", ["logger=none", "logger.progress=false", *budget, *overrides])
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
@@ -323,14 +328,26 @@ def bench_population(overrides: list[str]) -> dict:
             walls[n] = time.perf_counter() - t0 - tr.timing.get("first_update", 0.0)  # not torch.compile's first call
             rows[n] = {"startup_s": startup, "train_s": walls[n], **{k: round(v, 2) for k, v in tr.timing.items()},
                        "updates": progress[0].updates, "frames": progress[0].frames}
+            t0 = time.perf_counter()
+            label = f"{cfg.data.source} test"
+            if n == 1:
+                generalization(cfg, members[0].run_dir / "best.pt", label, sp.test)
+            else:
+                member_generalization(cfg, [m.run_dir / "best.pt" for m in members], [m.reward for m in members],
+                                      label, sp.test)
+            rows[n]["generalization_s"] = time.perf_counter() - t0
         print(f"P = {n:3d}: start-up {startup:5.1f} s, first update {tr.timing.get('first_update', 0):.1f} s, "
               f"training {walls[n]:7.1f} s ("
               + ", ".join(f"{k} {tr.timing[k]:.1f} s" for k in ("collect", "update", "validate", "checkpoint"))
               + f"), {rows[n]['updates']:,} updates per member", flush=True)
     ratio = P * walls[1] / walls[P]
+    g1, gP = rows[1]["generalization_s"], rows[P]["generalization_s"]
     print(f"per member: {walls[P] / P:.1f} s in the population, {walls[1]:.1f} s alone")
+    print(f"generalization reports ({cfg.generalization_suite.n_per_family} scenarios per family): one member "
+          f"alone {g1:.1f} s, the {P} together {gP:.1f} s")
+    print(f"generalization reports vs one after another: {P * g1 / gP:.2f}")
     print(f"sweep throughput vs separate runs: {ratio:.2f}")
-    return {"members": P, "walls": walls, "rows": rows, "ratio": ratio}
+    return {"members": P, "walls": walls, "rows": rows, "ratio": ratio, "generalization_ratio": P * g1 / gP}
 
 
 def bench_oracle(overrides: list[str]) -> dict:
