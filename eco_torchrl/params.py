@@ -21,10 +21,10 @@ EVAL_SPLITS = ("train", "val", "test", "all")  # which events an evaluation walk
 EVAL_POLICIES = ("human", "idm", "all", "checkpoint", "mpc")  # evaluate.py policy=
 # the algorithms whose runs can form a population (SAC's temperature is one parameter of TorchRL's SACLoss,
 # shared by the whole batch: a SAC run trains alone)
+POPULATION_ALGOS = ("ddpg", "td3")
 # the trainer's wall-time parts (timing.json; their sum is a run's training wall): first_update, a part of
 # update, and final_evaluation (the test rows and the generalization report after training) are beside them
 WALL_PARTS = ("startup", "collect", "extend_log", "update", "validate", "checkpoint")
-POPULATION_ALGOS = ("ddpg", "td3")
 DEVICES = ("cpu", "cuda", "auto")  # device= of training and evaluation (auto: cuda where there is one)
 ALGOS = ("ddpg", "td3", "sac")  # agent.algo
 NOISES = ("ou", "gaussian")  # agent.noise

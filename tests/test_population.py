@@ -169,6 +169,7 @@ def test_a_td3_population_trains_and_its_members_are_runs(tmp_path, algo):
 
 
 def _rows_close(a: dict, b: dict):
+    assert a["rows"]["ecofollower"].keys() == b["rows"]["ecofollower"].keys()
     for s, ra in a["rows"]["ecofollower"].items():
         for k, v in ra.items():
             w = b["rows"]["ecofollower"][s][k]
@@ -192,6 +193,7 @@ def test_members_generalization_reports_are_made_in_one_batch_and_equal_each_alo
         pop.cfg.generalization_suite, n_per_family=6, families=["hard_brake", "cut_in"], synthetic=False))
     splits = build_splits(cfg.data)
     dirs = [tmp_path / "g" / m for m in ("0", "1")]
+    # (each member under its own reward; the rows are of the motion only, so alone, with cfg.reward, they agree)
     together = member_generalization(cfg, dirs, [m.reward for m in pop.members], "synthetic test", splits.test)
     for d, b in zip(dirs, together):
         alone = generalization(cfg, d, "synthetic test", splits.test)
@@ -221,9 +223,11 @@ def test_the_population_launcher_writes_each_members_run_dir_as_a_run_alone(tmp_
                  "generalization_suite.synthetic=false"]
     assert run_app("train.py", "-m", *FAST, "episodes=4", *gen_suite, "seed=5", "reward.w_fuel=1,4",
                    "hydra/launcher=population", f"hydra.sweep.dir={sweep}") == 0
-    assert not (sweep / "population_0" / "last.pt").exists()
+    group = sweep / "population_0"
+    assert group.is_dir() and not (group / "last.pt").exists() and not any(group.glob("replay_buffer*"))
     runs = sorted(p for p in sweep.iterdir() if p.name.isdigit())
     assert len(runs) == 2
+    blocks = []
     for run in runs:
         m = json.loads((run / "metrics.json").read_text())
         cfg = typed_saved(OmegaConf.load(run / "config.yaml"))
@@ -233,6 +237,9 @@ def test_the_population_launcher_writes_each_members_run_dir_as_a_run_alone(tmp_
         _rows_close(generalization(cfg, run / "best.pt", "synthetic test", splits.test), m["generalization"])
         timing = json.loads((run / "timing.json").read_text())
         assert timing["population"] == 2 and timing["final_evaluation"] > 0
+        blocks.append(m["generalization"]["rows"])
+    assert blocks[0]["idm"] == blocks[1]["idm"] and blocks[0]["ecofollower"] != blocks[1]["ecofollower"]
+    assert json.loads((runs[0] / "timing.json").read_text()) == json.loads((runs[1] / "timing.json").read_text())
 
 
 def test_bench_population_prints_its_ratios_last(capsys):

@@ -64,6 +64,8 @@ def compare_models(cfg, splits, es, baselines: list[str], checkpoint=None, subse
     ``baseline_trajectories`` of the same baselines, already driven (not driven again)."""
     safety = safety_params(cfg.safety)
     trajs, extra = driven if driven is not None else baseline_trajectories(cfg, es, baselines, idm_extra)
+    if driven is not None and len(trajs) != len(baselines) + len(idm_extra):
+        raise ValueError(f"compare_models: driven holds {sorted(trajs)}, not the rows of {baselines} + {list(idm_extra)}")
     trajs, extra = dict(trajs), {k: dict(v) for k, v in extra.items()}
     if checkpoint:
         with reported():

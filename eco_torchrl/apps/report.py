@@ -62,6 +62,15 @@ def pretrained_main(argv: list) -> int:
     return 0
 
 
+def _setting(groups: list[dict], key: str, name: str) -> dict:
+    """The setting ``name`` of ``--<key>`` (``find_setting``); none: a clear error listing the settings."""
+    try:
+        return find_setting(groups, name)
+    except KeyError:
+        fail(f"{key}: no setting '{name}' (the settings: "
+             + "; ".join(f"S{i + 1} {g['setting']}" for i, g in enumerate(groups)) + ")")
+
+
 @tool
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -90,18 +99,11 @@ def main(argv=None) -> int:
     n_json = sum(1 for d in a.dirs for _ in Path(d).rglob("metrics.json"))
     text = (render(rows, a.model) if rows else f"0 runs with model `{a.model}`\n") + "\n" + render_groups(groups, refs, failed, a.model)
     text += render_generalization(gen)
-    def setting(key, name):
-        try:
-            return find_setting(groups, name)
-        except KeyError:
-            fail(f"{key}: no setting '{name}' (the settings: "
-                 + "; ".join(f"S{i + 1} {g['setting']}" for i, g in enumerate(groups)) + ")")
-
     if a.compare:
-        sa, sb = (setting("compare", x) for x in a.compare)
+        sa, sb = (_setting(groups, "compare", x) for x in a.compare)
         text += "\n" + render_compare(sa, sb, a.model)
     if a.against:
-        text += "\n" + render_against(groups, setting("against", a.against), a.model)
+        text += "\n" + render_against(groups, _setting(groups, "against", a.against), a.model)
     if n_json > len(rows):
         text += f"\n{n_json - len(rows)} finished run(s) have no `{a.model}` row (baseline-only evaluations): reference rows only.\n"
     out = a.out or (a.dirs[0] / "summary.md")

@@ -169,7 +169,7 @@ def finish_run(tc, splits, out: Path, P, timing: dict, mixture, logger, populati
     """The end of a run (alone or a population's member): the test rows of best.pt beside the humans and
     IDM (``driven``: their trajectories, already driven for a population), the training block, the
     generalization report (``generalized``: already made, a population's member's), metrics.json, table.md,
-    timing.json."""
+    timing.json (a run alone's; a population's is ``run_population``'s)."""
     t0 = time.perf_counter()
     policy = selected(out)
     result = compare_models(tc, splits, splits.test, FINAL_BASELINES, policy, driven=driven)
@@ -190,7 +190,8 @@ def finish_run(tc, splits, out: Path, P, timing: dict, mixture, logger, populati
     elif tc.generalization:
         result["generalization"] = generalization(tc, policy, f"{tc.data.source} test", splits.test)
     write_outputs(out, result, gen.markdown(result["generalization"]) if "generalization" in result else "")
-    write_timing(out, timing, population, time.perf_counter() - t0)
+    if population == 1:  # a population's members: run_population writes it, with the whole final evaluation
+        write_timing(out, timing, population, time.perf_counter() - t0)
     if logger is not None:
         for k, v in result["models"]["ecofollower"].items():
             if isinstance(v, (int, float)):

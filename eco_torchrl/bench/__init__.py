@@ -294,6 +294,7 @@ def bench_population(overrides: list[str]) -> dict:
     made in one batch against one member's alone: ``generalization reports vs one after another: <P x
     wall of one alone / wall of the P together>``."""
     from ..apps.evaluate import generalization, member_generalization  # lazy: only this benchmark reports
+    from ..apps.train import selected
     from ..rl.trainer import Member  # lazy: only this benchmark builds members
 
     P = 15
@@ -331,9 +332,9 @@ def bench_population(overrides: list[str]) -> dict:
             t0 = time.perf_counter()
             label = f"{cfg.data.source} test"
             if n == 1:
-                generalization(cfg, members[0].run_dir / "best.pt", label, sp.test)
+                generalization(cfg, selected(members[0].run_dir), label, sp.test)
             else:
-                member_generalization(cfg, [m.run_dir / "best.pt" for m in members], [m.reward for m in members],
+                member_generalization(cfg, [selected(m.run_dir) for m in members], [m.reward for m in members],
                                       label, sp.test)
             rows[n]["generalization_s"] = time.perf_counter() - t0
         print(f"P = {n:3d}: start-up {startup:5.1f} s, first update {tr.timing.get('first_update', 0):.1f} s, "

@@ -89,6 +89,11 @@ def ci95(xs: list) -> tuple[float, float]:
     return m, t975(len(xs) - 1) * statistics.stdev(xs) / math.sqrt(len(xs))
 
 
+def resolved(d: dict) -> bool:
+    """Whether a ``paired`` difference's 95 % interval excludes 0."""
+    return d["lo"] > 0 or d["hi"] < 0
+
+
 def paired(a: list[dict], b: list[dict], key: str) -> dict:
     """The paired difference A - B of a metric over the seeds both settings ran (runs paired by seed):
     its mean, 95 % t-interval and the number of pairs."""
@@ -254,7 +259,7 @@ def render_compare(a: dict, b: dict, model: str) -> str:
            "", "| metric | n pairs | A - B | 95 % CI | resolved |", "|---|---|---|---|---|"]
     for k, label in KEYS:
         d = paired(a["rows"], b["rows"], k)
-        ok = "" if not math.isfinite(d["ci95"]) else ("yes" if d["lo"] > 0 or d["hi"] < 0 else "no")
+        ok = "" if not math.isfinite(d["ci95"]) else ("yes" if resolved(d) else "no")
         ci = "" if not math.isfinite(d["ci95"]) else f"[{d['lo']:.3f}, {d['hi']:.3f}]"
         out.append(f"| {label} | {d['n']} | {d['mean']:.3f} | {ci} | {ok} |")
     return "\n".join(out) + "\n"
@@ -267,7 +272,8 @@ AGAINST_KEYS = ["fuel_saving_vs_human_pct", "fuel_per_km_saving_vs_human_pct", "
 def render_against(groups: list[dict], base: dict, model: str, keys=AGAINST_KEYS) -> str:
     """Every other setting paired by seed against ``base`` (an ablation against its default): per setting
     and metric, the mean of setting - base over the seeds both ran and its 95 % Student-t interval; a
-    difference whose interval excludes 0 is marked ``*`` (resolved)."""
+    difference whose interval excludes 0 is marked ``*`` (resolved). ``n pairs``: those of the first metric
+    (a metric with fewer finite pairs says its own n)."""
     labels = dict(KEYS)
     out = [f"## Paired against {base['setting'] or '(no overrides)'} (model `{model}`)", "",
            "Setting - base per seed, the mean over the seeds both ran and its 95 % Student-t interval; "
@@ -276,15 +282,15 @@ def render_against(groups: list[dict], base: dict, model: str, keys=AGAINST_KEYS
     for i, g in enumerate(groups):
         if g is base:
             continue
-        cells, n = [], 0
-        for k in keys:
-            d = paired(g["rows"], base["rows"], k)
-            n = max(n, d["n"])
+        ds = [paired(g["rows"], base["rows"], k) for k in keys]
+        n = ds[0]["n"]
+        cells = []
+        for d in ds:
+            own = "" if d["n"] == n else f" (n {d['n']})"
             if not math.isfinite(d["ci95"]):
-                cells.append(f"{d['mean']:.3f}" if math.isfinite(d["mean"]) else "-")
-                continue
-            mark = "*" if d["lo"] > 0 or d["hi"] < 0 else ""
-            cells.append(f"{d['mean']:+.3f}{mark} [{d['lo']:.3f}, {d['hi']:.3f}]")
+                cells.append(f"{d['mean']:+.3f}{own}" if math.isfinite(d["mean"]) else "-")
+            else:
+                cells.append(f"{d['mean']:+.3f}{'*' if resolved(d) else ''} [{d['lo']:.3f}, {d['hi']:.3f}]{own}")
         out.append(f"| S{i + 1} {g['setting']} | {n} | " + " | ".join(cells) + " |")
     return "\n".join(out) + "\n"
 

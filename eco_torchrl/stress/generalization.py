@@ -124,7 +124,9 @@ def member_reports(name: str, population: Policy, idm: Policy, sets: dict[str, E
     ``Policy.members``; each named ``name``, under its reward of ``reward_cfgs``) beside IDM on every set:
     IDM is driven once and the members together, one env batch per set. A member's block is the block of
     its policy alone, to float rounding (the stacked networks' batched matmul)."""
-    base = drive(idm, sets, env_cfg, reward_cfgs[0], safety, g.families, log)
+    if len(reward_cfgs) != population.members:
+        raise ValueError(f"member_reports: {population.members} reward configs expected, got {len(reward_cfgs)}")
+    base = drive(idm, sets, env_cfg, reward_cfgs[0], safety, g.families, log)  # (its rows: the motion's only)
     rows = drive_members(population, sets, env_cfg, reward_cfgs[0], safety, g.families, log,
                          member_rewards=list(reward_cfgs) if population.members > 1 else None)
     return [block(compare({BASELINE: base, name: r}), g, safety is not None) for r in rows]
