@@ -30,6 +30,8 @@ from torch import nn
 
 from ..apps.common import checked, reported, tool, typed
 from ..apps.config import compose
+from ..apps.evaluate import generalization, member_generalization
+from ..apps.train import selected
 from ..control.mpc import BatchedMPC, mpc_policy
 from ..control.oracle.problem import Rules
 from ..control.oracle.solve import event_fuel_ml, solve
@@ -293,8 +295,6 @@ def bench_population(overrides: list[str]) -> dict:
     Before it, the members' generalization reports (``generalization_suite.n_per_family=50`` unless given)
     made in one batch against one member's alone: ``generalization reports vs one after another: <P x
     wall of one alone / wall of the P together>``."""
-    from ..apps.evaluate import generalization, member_generalization  # lazy: only this benchmark reports
-    from ..apps.train import selected
     from ..rl.trainer import Member  # lazy: only this benchmark builds members
 
     P = 15
