@@ -66,7 +66,7 @@ def compare_models(cfg, splits, es, baselines: list[str], checkpoint=None, subse
     trajs, extra = driven if driven is not None else baseline_trajectories(cfg, es, baselines, idm_extra)
     if driven is not None and len(trajs) != len(baselines) + len(idm_extra):
         raise ValueError(f"compare_models: driven holds {sorted(trajs)}, not the rows of {baselines} + {list(idm_extra)}")
-    trajs, extra = dict(trajs), {k: dict(v) for k, v in extra.items()}
+    trajs = dict(trajs)  # (the policy's and the oracle's rows join a copy: driven ones are shared)
     if checkpoint:
         with reported():
             policy, trained = load_policy(checkpoint)

@@ -155,7 +155,10 @@ def run_training(cfg) -> dict:
         if stop.signum != signal.SIGINT and callable(previous):
             previous(stop.signum, None)  # e.g. submitit's SIGUSR2 handler: requeue the job
         raise SystemExit(128 + stop.signum)
-    return finish_run(tc, splits, out, P, trainer.timing, trainer.mixture, logger)
+    t0 = time.perf_counter()
+    result = finish_run(tc, splits, out, P, trainer.mixture, logger)
+    write_timing(out, trainer.timing, 1, time.perf_counter() - t0)
+    return result
 
 
 def selected(out: Path) -> Path:
@@ -164,13 +167,12 @@ def selected(out: Path) -> Path:
     return best if best.is_file() else out / "last.pt"
 
 
-def finish_run(tc, splits, out: Path, P, timing: dict, mixture, logger, population: int = 1,
-               generalized: dict | None = None, driven: tuple | None = None) -> dict:
+def finish_run(tc, splits, out: Path, P, mixture, logger, generalized: dict | None = None,
+               driven: tuple | None = None) -> dict:
     """The end of a run (alone or a population's member): the test rows of best.pt beside the humans and
     IDM (``driven``: their trajectories, already driven for a population), the training block, the
-    generalization report (``generalized``: already made, a population's member's), metrics.json, table.md,
-    timing.json (a run alone's; a population's is ``run_population``'s)."""
-    t0 = time.perf_counter()
+    generalization report (``generalized``: already made, a population's member's), metrics.json and
+    table.md (timing.json: the caller's, ``write_timing``)."""
     policy = selected(out)
     result = compare_models(tc, splits, splits.test, FINAL_BASELINES, policy, driven=driven)
     result["training"] = {
@@ -190,8 +192,6 @@ def finish_run(tc, splits, out: Path, P, timing: dict, mixture, logger, populati
     elif tc.generalization:
         result["generalization"] = generalization(tc, policy, f"{tc.data.source} test", splits.test)
     write_outputs(out, result, gen.markdown(result["generalization"]) if "generalization" in result else "")
-    if population == 1:  # a population's members: run_population writes it, with the whole final evaluation
-        write_timing(out, timing, population, time.perf_counter() - t0)
     if logger is not None:
         for k, v in result["models"]["ecofollower"].items():
             if isinstance(v, (int, float)):
@@ -279,8 +279,7 @@ def run_population(cfgs: list, dirs: list, group_dir: Path) -> list[dict]:
         print(f"[eco_torchrl] the generalization reports of the {len(members)} members, in one batch", flush=True)
         blocks = member_generalization(tc0, [selected(m.run_dir) for m in members], [tc.reward for tc in tcs],
                                        f"{tc0.data.source} test", splits.test)
-    results = [finish_run(tc, splits, m.run_dir, P, trainer.timing, trainer.mixture, m.logger,
-                          population=len(members), generalized=b, driven=driven)
+    results = [finish_run(tc, splits, m.run_dir, P, trainer.mixture, m.logger, generalized=b, driven=driven)
                for tc, m, P, b in zip(tcs, members, progress, blocks)]
     final_s = time.perf_counter() - t0
     for m in members:  # the whole population's final evaluation

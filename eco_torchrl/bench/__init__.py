@@ -30,7 +30,7 @@ from torch import nn
 
 from ..apps.common import checked, reported, tool, typed
 from ..apps.config import compose
-from ..apps.evaluate import generalization, member_generalization
+from ..apps.evaluate import member_generalization
 from ..apps.train import selected
 from ..control.mpc import BatchedMPC, mpc_policy
 from ..control.oracle.problem import Rules
@@ -329,13 +329,9 @@ def bench_population(overrides: list[str]) -> dict:
             walls[n] = time.perf_counter() - t0 - tr.timing.get("first_update", 0.0)  # not torch.compile's first call
             rows[n] = {"startup_s": startup, "train_s": walls[n], **{k: round(v, 2) for k, v in tr.timing.items()},
                        "updates": progress[0].updates, "frames": progress[0].frames}
-            t0 = time.perf_counter()
-            label = f"{cfg.data.source} test"
-            if n == 1:
-                generalization(cfg, selected(members[0].run_dir), label, sp.test)
-            else:
-                member_generalization(cfg, [selected(m.run_dir) for m in members], [m.reward for m in members],
-                                      label, sp.test)
+            t0 = time.perf_counter()  # (one member: exactly evaluate.py's report)
+            member_generalization(cfg, [selected(m.run_dir) for m in members], [m.reward for m in members],
+                                  f"{cfg.data.source} test", sp.test)
             rows[n]["generalization_s"] = time.perf_counter() - t0
         print(f"P = {n:3d}: start-up {startup:5.1f} s, first update {tr.timing.get('first_update', 0):.1f} s, "
               f"training {walls[n]:7.1f} s ("

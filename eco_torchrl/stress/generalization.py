@@ -128,7 +128,7 @@ def member_reports(name: str, population: Policy, idm: Policy, sets: dict[str, E
         raise ValueError(f"member_reports: {population.members} reward configs expected, got {len(reward_cfgs)}")
     base = drive(idm, sets, env_cfg, reward_cfgs[0], safety, g.families, log)  # (its rows: the motion's only)
     rows = drive_members(population, sets, env_cfg, reward_cfgs[0], safety, g.families, log,
-                         member_rewards=list(reward_cfgs) if population.members > 1 else None)
+                         member_rewards=list(reward_cfgs))
     return [block(compare({BASELINE: base, name: r}), g, safety is not None) for r in rows]
 
 

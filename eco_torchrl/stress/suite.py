@@ -24,7 +24,7 @@ from ..params import OBS_BASE, EnvConfig
 from ..physics import IDMParams, ttc
 from ..physics.metrics import step_masks
 from ..physics.observation import lead_history, observation
-from ..rl.policy import load_policies, load_policy
+from ..rl.policy import load_policies
 
 DEFINITIONS = {
     "collision": "an event whose simulated gap went below 0 (the episode ends there)",
@@ -71,8 +71,7 @@ class Policy:
     @classmethod
     def of_checkpoint(cls, path) -> "Policy":
         """The trained policy in ``path`` (a run dir or a .pt file; ``TrainingError`` on a bad one)."""
-        policy, _ = load_policy(path)
-        return cls("checkpoint", policy=policy, checkpoint=str(path))
+        return cls.of_checkpoints([path])
 
     @classmethod
     def of_checkpoints(cls, paths: list) -> "Policy":
