@@ -206,7 +206,10 @@ class Trainer:
         if self._resumed is not None:  # continue the episodes in flight exactly where the checkpoint left them
             self._restore_rollout(collector, self._resumed)
             self._resumed = None
-        bar = self._bar(progress_bar)
+        bar = None  # from the first update on: its rate (and ETA) then leaves out the warm-up and torch.compile
+        if progress_bar:
+            print("[eco_torchrl] warm-up frames, then the first update (compiling the loss); the progress bar "
+                  "starts after it", flush=True)
         t_start, f0 = time.perf_counter(), frames0
         losses, frames = {}, frames0
         try:
@@ -232,6 +235,8 @@ class Trainer:
                         if "first_update" not in self.timing:  # torch.compile's (part of "update")
                             self.timing["first_update"] = time.perf_counter() - t1
                 self.timing["update"] += time.perf_counter() - t
+                if progress_bar and bar is None and "first_update" in self.timing:
+                    bar = self._bar(progress_bar)
                 t = time.perf_counter()
                 anneal_exploration_(self.agent.explore, batch.numel() // self.P)
                 fps = (frames - f0) / max(1e-9, time.perf_counter() - t_start)
