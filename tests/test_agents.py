@@ -40,10 +40,10 @@ def test_ou_noise_has_the_configured_spread_and_correlation_time():
         td = ou(td)
         td["is_init"] = torch.zeros(B, 1, dtype=torch.bool)
         xs.append(td["action"].squeeze(-1).clone())
-    assert float(xs[4].std()) == pytest.approx(ou_spread(std, tau, dt, 5), rel=0.03)
+    assert float(xs[4].std()) == pytest.approx(ou_spread(std, tau, dt, 5), rel=0.03)  # 20,000 draws: the std's standard error is 0.5 %, this is 6 of them
     assert float(xs[-1].std()) == pytest.approx(std, rel=0.03)  # 8 correlation times: stationary
     rho = float(torch.corrcoef(torch.stack([xs[-2], xs[-1]]))[0, 1])
-    assert rho == pytest.approx(math.exp(-dt / tau), abs=0.01)
+    assert rho == pytest.approx(math.exp(-dt / tau), abs=0.01)  # 20,000 draws: standard error (1 - rho^2)/sqrt(B) = 0.0013, this is 8 of them
 
 
 def test_lr_schedules():
@@ -128,9 +128,9 @@ def test_compiled_loss_matches_the_eager_loss(tmp_path):
                       [None if p.grad is None else p.grad.clone() for g in tr.agent.optimizer.param_groups
                        for p in g["params"]]))
     (la0, lv0, g0), (la1, lv1, g1) = grads
-    assert la1 == pytest.approx(la0, rel=1e-5) and lv1 == pytest.approx(lv0, rel=1e-5)
+    assert la1 == pytest.approx(la0, rel=1e-5) and lv1 == pytest.approx(lv0, rel=1e-5)  # float32: compiled kernels fuse and reorder the eager ops
     assert [a is None for a in g0] == [b is None for b in g1] and sum(a is not None for a in g0) > 0
-    assert all(torch.allclose(a, b, rtol=1e-4, atol=1e-6) for a, b in zip(g0, g1) if a is not None)
+    assert all(torch.allclose(a, b, rtol=1e-4, atol=1e-6) for a, b in zip(g0, g1) if a is not None)  # float32 gradients, reductions reordered by fusion
 
 
 def test_critic_bias_is_zero_for_a_critic_that_predicts_the_return(tmp_path):
@@ -151,9 +151,9 @@ def test_critic_bias_is_zero_for_a_critic_that_predicts_the_return(tmp_path):
         [lookup.get(round(float(x), 6), 0.0) for x in act.reshape(-1)]).reshape(act.shape[:-1])
     actor, critic = v._stacked([v.agent_snapshot(0)])
     [(bias, ret)] = v.critic_bias([traj], actor, critic)
-    assert bias == pytest.approx(0.0, abs=1e-6)
+    assert bias == pytest.approx(0.0, abs=1e-6)  # float32 means of the same numbers
     mask = torch.arange(T)[None] < (L - 1)[:, None]
-    assert ret == pytest.approx(float(traj["reward"][mask].mean()), rel=1e-6)
+    assert ret == pytest.approx(float(traj["reward"][mask].mean()), rel=1e-6)  # a float32 mean against a float64 one
 
 
 # ------------------------------------------------------------------ algorithms end to end
@@ -234,7 +234,7 @@ def test_grad_clipping_equals_torchs_per_network():
             p.grad = g.clone()
     clip_member_grads_([[(p, 0) for p in n.parameters()] for n in nets], 1.0, 1)
     for n, r in zip(nets, ref):
-        assert all(torch.allclose(p.grad, q, rtol=1e-6, atol=1e-7) for p, q in zip(n.parameters(), r))
+        assert all(torch.allclose(p.grad, q, rtol=1e-6, atol=1e-7) for p, q in zip(n.parameters(), r))  # float32 norms of the same grads in another order
     assert not torch.allclose(ref[0][0], grads[0][0]) and torch.allclose(ref[1][0], grads[1][0])  # clipped / not
 
 
@@ -258,8 +258,8 @@ def test_grad_clipping_is_per_member():
             pw, pb = torch.zeros_like(gw, requires_grad=True), torch.zeros_like(gb, requires_grad=True)
             pw.grad, pb.grad = gw, gb
             torch.nn.utils.clip_grad_norm_([pw, pb], 1.0)
-            assert torch.allclose(w.grad.select(ax, m), pw.grad, rtol=1e-6, atol=1e-7)
-            assert torch.allclose(b.grad.select(ax, m), pb.grad, rtol=1e-6, atol=1e-7)
+            assert torch.allclose(w.grad.select(ax, m), pw.grad, rtol=1e-6, atol=1e-7)  # float32 norms in another order
+            assert torch.allclose(b.grad.select(ax, m), pb.grad, rtol=1e-6, atol=1e-7)  # (the same)
         assert not torch.allclose(w.grad.select(ax, 0), before[0].select(ax, 0))  # member 0 clipped
         assert torch.equal(w.grad.select(ax, 1), before[0].select(ax, 1))  # member 1 (small) untouched
 

@@ -36,7 +36,7 @@ def test_population_batch_equals_one_by_one():
     for k in range(2):
         one = event_errors(P[k:k + 1], es, ENV)
         for key in ("gap_rmse", "v_rmse"):
-            assert torch.allclose(batched[key][k], one[key][0], rtol=0, atol=1e-12)
+            assert torch.allclose(batched[key][k], one[key][0], rtol=0, atol=1e-12)  # float64 RMSEs; the batch only reorders their sums
     assert batched["gap_rmse"][0].max() < 1e-9  # the generating parameters reproduce the events exactly
     assert batched["gap_rmse"][1].min() > 0.1
 
@@ -63,7 +63,7 @@ def test_both_methods_improve_on_the_start_and_write_outputs(tmp_path, method):
     m = json.loads((tmp_path / "run" / "metrics.json").read_text())
     assert m["method"] == method and set(m["errors"]) == {"train", "val", "test"} and m["fit_seconds"] > 0
     p = load_idm(str(tmp_path / "fit.yaml"))
-    assert p.T == pytest.approx(m["params"]["T"], rel=1e-5)
+    assert p.T == pytest.approx(m["params"]["T"], rel=1e-5)  # the YAML file writes 6 significant digits
     assert "python -m eco_torchrl.calibrate" in (tmp_path / "fit.yaml").read_text()
     lo, hi = cfg.calibrate.bounds["T"]
     assert lo <= p.T <= hi
@@ -132,7 +132,7 @@ def test_simulate_broadcasts_over_a_population_and_is_differentiable():
     assert pop["gap"].shape == (2, N, T) and pop["collided"].shape == (2, N)
     for k in range(2):
         one = simulate(gap0, v0, v_lead, length, lambda v, s, r, k=k: idm_acceleration(v, s, r, IDMParams.from_tensor(P[k])), **kw)
-        assert torch.allclose(pop["gap"][k], one["gap"], rtol=0, atol=1e-12)
+        assert torch.allclose(pop["gap"][k], one["gap"], rtol=0, atol=1e-12)  # float64, 300 steps of u64-sized differences from the batch's vector lanes
     assert (pop["gap"][:, 4, 20:] == pop["gap"][:, 4, 19:20]).all()  # padded past the event's length
     pop["gap"].sum().backward()
     assert torch.isfinite(P.grad).all() and P.grad[:, 1].abs().min() > 0  # d gap / d T

@@ -59,7 +59,7 @@ def test_data_convention_in_real_files(ngsim_pools):
     e = 0
     L = int(td["length"][e])
     g, r = td["gap"][e, :L], td["rel"][e, :L]
-    assert torch.allclose(g[1:], g[:-1] + 0.1 * r[1:], atol=2e-4)
+    assert torch.allclose(g[1:], g[:-1] + 0.1 * r[1:], atol=2e-4)  # the files store float32 gaps of up to ~100 m: 100 x 2^-24 x 2 roundings
 
 
 # ---------------------------------------------------------------- bad input
@@ -155,7 +155,7 @@ def test_synthetic_deterministic_and_plausible():
     assert (td["gap"][mask] > 0).all()
     assert (a.length >= 150).all()
     L = int(td["length"][0])
-    assert torch.allclose(td["gap"][0, 1:L], td["gap"][0, : L - 1] + 0.1 * td["rel"][0, 1:L], atol=1e-9)
+    assert torch.allclose(td["gap"][0, 1:L], td["gap"][0, : L - 1] + 0.1 * td["rel"][0, 1:L], atol=1e-9)  # float64 integration of the same rule
     assert a.source.startswith("synthetic")
 
 
@@ -185,7 +185,7 @@ def test_extractor(tmp_path):
     assert names == ["veh2_lead1_frame100", "veh4_lead1_frame100"]
     i = es.names.index("veh2_lead1_frame100")
     assert int(es.length[i]) == 200
-    assert es.td["gap"][i, 0].item() == pytest.approx(50 - 4.5 - 30, abs=1e-9)
+    assert es.td["gap"][i, 0].item() == pytest.approx(50 - 4.5 - 30, abs=1e-9)  # float64 of CSV values
     assert es.td["v"][i, 0].item() == pytest.approx(10.0)
     assert es.td["rel"][i].abs().max().item() < 1e-9
     short = extract_csv(_csv(tmp_path), min_duration=25.0)

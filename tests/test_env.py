@@ -94,7 +94,7 @@ def test_random_actions_match_reference(small, B):
         L = len(traj)
         n_coll += traj[-1, 1] < 0
         assert int(rec["length"][e]) == L
-        np.testing.assert_allclose(rec["v"][e, :L].numpy(), traj[:, 0], rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(rec["v"][e, :L].numpy(), traj[:, 0], rtol=1e-9, atol=1e-9)  # the env in float64 vs the per-event float64 reference
         np.testing.assert_allclose(rec["gap"][e, :L].numpy(), traj[:, 1], rtol=1e-9, atol=1e-9)
         np.testing.assert_allclose(rec["rel"][e, :L].numpy(), traj[:, 2], rtol=1e-9, atol=1e-9)
     assert n_coll > 0  # the biased actions must produce collisions for this test to mean anything
@@ -114,14 +114,14 @@ def test_idm_and_rewards_match_reference(small):
         traj, rewards = reference_event(ev, idm, float(small.human_accel()[e, 0]))
         L = len(traj)
         assert L == len(ev)
-        np.testing.assert_allclose(td["next", "observation"][e, : L - 1].numpy(), traj[1:], rtol=1e-9, atol=1e-8)
-        np.testing.assert_allclose(td["next", "reward"][e, : L - 1, 0].numpy(), rewards, rtol=1e-7, atol=1e-9)
+        np.testing.assert_allclose(td["next", "observation"][e, : L - 1].numpy(), traj[1:], rtol=1e-9, atol=1e-8)  # float64 env vs float64 reference, reordered
+        np.testing.assert_allclose(td["next", "reward"][e, : L - 1, 0].numpy(), rewards, rtol=1e-7, atol=1e-9)  # the reward terms' exp/log in torch vs math: float64, amplified by ln(TTC/4) near TTC = 0
         assert td["next", "truncated"][e, L - 2].item() and not td["next", "terminated"][e, : L - 1].any()
     # the pure batched IDM simulator is the same model
     sim = idm_trajectories(small, p, CFG.env)
     rec = env_trajectories(small, idm_policy(p), CFG.env)
     valid = torch.arange(sim["v"].shape[1])[None] < small.length[:, None]
-    assert torch.allclose(sim["v"].float()[valid], rec["v"][valid], atol=1e-4)
+    assert torch.allclose(sim["v"].float()[valid], rec["v"][valid], atol=1e-4)  # float64 simulator vs the float32 env: 2 ulp x ~500 steps x ~15 m/s
 
 
 # ------------------------------------------------------------ reward terms and weights
@@ -144,7 +144,7 @@ def test_reward_by_hand():
     fuel = ref_fuel(10.0, 1.0)
     jerk = (1.0 - 0.0) / 0.1  # recorded initial acceleration is 0
     expected = 0.0 + f_h - fuel - jerk**2 / 3600
-    assert nxt["reward"].item() == pytest.approx(expected, rel=1e-9)
+    assert nxt["reward"].item() == pytest.approx(expected, rel=1e-9)  # float64 env step vs the formula by hand
     assert nxt["fuel"].item() == pytest.approx(fuel) and nxt["jerk"].item() == pytest.approx(10.0)
     assert nxt["ttc"].item() == pytest.approx(gap / 0.1) and nxt["headway"].item() == pytest.approx(h)
 
@@ -152,8 +152,8 @@ def test_reward_by_hand():
 def test_w_fuel_override_changes_reward_by_fuel_term():
     r1 = _one_step()["reward"].item()
     n2 = _one_step(["reward.w_fuel=2"])
-    assert n2["reward"].item() == pytest.approx(r1 - n2["fuel"].item(), rel=1e-12)
-    assert _one_step(["reward.w_fuel=0"])["reward"].item() == pytest.approx(r1 + n2["fuel"].item(), rel=1e-12)
+    assert n2["reward"].item() == pytest.approx(r1 - n2["fuel"].item(), rel=1e-12)  # a float64 env: u64-sized roundings
+    assert _one_step(["reward.w_fuel=0"])["reward"].item() == pytest.approx(r1 + n2["fuel"].item(), rel=1e-12)  # (the same)
 
 
 def test_action_is_clamped():
@@ -258,7 +258,7 @@ def _check_replay(es):
     m_data = metrics_of(human_trajectories(es), CFG.env)
     assert torch.equal(rep["length"], es.length)
     for k in ("ttc_median", "headway_median", "jerk_median", "fuel_median", "fuel_mean", "headway_mean", "distance_km"):
-        assert m_env[k] == pytest.approx(m_data[k], rel=2e-5), k
+        assert m_env[k] == pytest.approx(m_data[k], rel=2e-5), k  # the float32 env vs the float64 data: a median of float32 values, ~100 u32
     return m_env
 
 
@@ -341,7 +341,7 @@ def test_at_the_speed_floor_the_recorded_acceleration_is_zero_and_idle_fuel_coun
                                            torch.tensor([a], dtype=torch.float64)))
     # VT-Micro's rate at rest with a = -2 would be lower (0.41 vs 0.44 mL/s): the idle rate is what counts
     assert f(-2.0) < f(0.0) - 0.02
-    assert m["fuel_mean"] == pytest.approx(f(0.0), rel=1e-12)
+    assert m["fuel_mean"] == pytest.approx(f(0.0), rel=1e-12)  # float64 VT-Micro at the same point, summed: n x u64
     assert m["jerk_median"] == 0.0 and m["jerk_mean"] == 0.0
     if shielded:
         assert m["emergency_brake_steps"] == 0

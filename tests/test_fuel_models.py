@@ -151,7 +151,7 @@ def test_fuel_model_metrics_with_sumo(sumo):
     mg = fuel_rates(v[step].numpy(), a[step].numpy(), "HBEFA4/PC_petrol_Euro-4")
     assert res["human"]["hbefa4"]["fuel_total_g"] == pytest.approx(mg.sum() * 0.1 / 1000)  # rate x 0.1 s, not 1 s
     ph = fuel_rates(v[step].numpy(), a[step].numpy(), "PHEMlight5/PC_EU4_G")
-    assert res["human"]["phemlight5"]["fuel_total_g"] == pytest.approx(ph.sum() * 0.1 / 1000, rel=1e-4)
+    assert res["human"]["phemlight5"]["fuel_total_g"] == pytest.approx(ph.sum() * 0.1 / 1000, rel=1e-4)  # SUMO's per-step output is rounded to 6 significant digits
     assert math.isfinite(res["x"]["hbefa4"]["saving_vs_human_pct"])
 
 
@@ -178,7 +178,7 @@ def test_reward_balance_constants_are_the_training_humans(data_dir):
     names = ["vt_micro"] + (["phemlight5"] if sumo_home() is not None else [])
     sp = build_splits(compose("evaluate", ["data=ngsim", f"data.dir={data_dir}"]).data)
     for n, r in human_mean_rates(sp.train, names).items():
-        assert r == pytest.approx(FUEL_MODELS[n].human_mean_rate, rel=1e-5), n
+        assert r == pytest.approx(FUEL_MODELS[n].human_mean_rate, rel=1e-5), n  # the recorded constant has 6 significant digits
 
 
 # ---------------------------------------------------------------- the apps
@@ -256,4 +256,4 @@ def test_no_fuel_model_reads_a_command_that_did_not_happen(with_sumo, request):
     fh, _ = per_event_fuel_g({"hold": hold}, names, cfg.env, progress=False)
     for n in names:
         assert float(fh["hold"][n][0]) > 0, n  # idling burns fuel under every model
-        assert float(fb["brake"][n][0]) == pytest.approx(float(fh["hold"][n][0]), rel=1e-9), n
+        assert float(fb["brake"][n][0]) == pytest.approx(float(fh["hold"][n][0]), rel=1e-9), n  # float64 sums of the same idle rates

@@ -41,7 +41,7 @@ def test_every_observation_feature_matches_an_independent_computation(synthetic_
         for b in range(len(es)):
             if active[b]:
                 want = _numpy_observation(arrays[int(ev[b])], int(t[b]), past, dt)
-                assert obs[b].tolist() == pytest.approx(want, abs=2e-3), (int(ev[b]), int(t[b]))
+                assert obs[b].tolist() == pytest.approx(want, abs=2e-3), (int(ev[b]), int(t[b]))  # float32 obs vs a float64 numpy reference: 2^-24 x 100 m x a few steps
                 checked += 1
         td = policy(td)
         _, td = env.step_and_maybe_reset(td)

@@ -76,7 +76,7 @@ def test_batched_qp_equals_per_event_qps(w_fuel):
     a_batch = BatchedMPC(p, -2.0, 2.0, DT).solve(v, g, r)[0]
     single = BatchedMPC(p, -2.0, 2.0, DT)
     a_one = np.array([single.solve(v[i:i + 1], g[i:i + 1], r[i:i + 1])[0][0] for i in range(12)])
-    np.testing.assert_allclose(a_batch, a_one, atol=1e-4)
+    np.testing.assert_allclose(a_batch, a_one, atol=1e-4)  # OSQP's stopping tolerance eps_abs = 1e-7 on a 10-step QP, in m/s^2
 
 
 def test_condensed_qp_matches_authors_formulation():
@@ -103,7 +103,7 @@ def test_condensed_qp_matches_authors_formulation():
     v, g, r = _states(3, seed=1)
     a = BatchedMPC(MPCParams(eps_abs=1e-7), -2.0, 2.0, DT).solve(v, g, r)[0]
     ref = np.array([reference(np.array([g[i], r[i], v[i]])) for i in range(3)])
-    np.testing.assert_allclose(a, ref, atol=1e-4)
+    np.testing.assert_allclose(a, ref, atol=1e-4)  # OSQP (eps 1e-7) vs Clarabel: two solvers' stopping tolerances
 
 
 def test_solver_failure_falls_back_and_is_counted():
@@ -121,7 +121,7 @@ def test_infeasible_event_does_not_break_the_batch():
     a, failed, slack = m.solve(v, g, r)
     assert not failed.any()
     assert slack.tolist() == [True, False]
-    assert a[0] == pytest.approx(-2.0, abs=1e-6)
+    assert a[0] == pytest.approx(-2.0, abs=1e-6)  # an active bound, to OSQP's tolerance
 
 
 def test_fuel_surrogate_fit_is_convex_and_close():

@@ -30,14 +30,14 @@ def _vt_by_hand(v_ms, a_ms2):
 
 def test_vt_micro_idle_value():
     # exp(-7.73452) L/s at standstill
-    assert vt_micro_fuel_rate(torch.tensor(0.0), torch.tensor(0.0)).item() == pytest.approx(1000 * math.exp(-7.73452), rel=1e-6)
-    assert 1000 * math.exp(-7.73452) == pytest.approx(0.43746, rel=1e-4)
+    assert vt_micro_fuel_rate(torch.tensor(0.0), torch.tensor(0.0)).item() == pytest.approx(1000 * math.exp(-7.73452), rel=1e-6)  # float32 exp: a few u32
+    assert 1000 * math.exp(-7.73452) == pytest.approx(0.43746, rel=1e-4)  # the paper's 5 digits
 
 
 @pytest.mark.parametrize("v,a", [(10.0, 0.0), (10.0, 1.0), (8.0, -1.0), (20.0, 2.5), (3.0, -0.4), (15.0, 0.3)])
 def test_vt_micro_matches_hand_sum(v, a):
     got = vt_micro_fuel_rate(torch.tensor([v], dtype=torch.float64), torch.tensor([a], dtype=torch.float64)).item()
-    assert got == pytest.approx(_vt_by_hand(v, a), rel=1e-10)
+    assert got == pytest.approx(_vt_by_hand(v, a), rel=1e-10)  # float64 polynomial of 16 terms in another order, then exp
 
 
 def test_vt_micro_clips_acceleration():
@@ -66,7 +66,7 @@ def test_headway_and_lognormal():
     x = torch.tensor([0.5, 1.135, 1.5, 3.0], dtype=torch.float64)
     got = f_headway(x, 0.4226, 0.5436)
     ref = lognorm.pdf(x.numpy(), s=0.5436, scale=math.exp(0.4226))
-    np.testing.assert_allclose(got.numpy(), ref, rtol=1e-10)
+    np.testing.assert_allclose(got.numpy(), ref, rtol=1e-10)  # float64 torch vs scipy
     assert f_headway(torch.tensor([0.0, -1.0])).tolist() == [-1.0, -1.0]
 
 
@@ -92,9 +92,9 @@ def test_idm_acceleration_by_hand():
     s_star = p.s0 + v * p.T + v * 1.0 / (2 * math.sqrt(p.a * p.b))
     ref = p.a * (1 - (v / p.v0) ** p.delta - (s_star / gap) ** 2)
     got = idm_acceleration(torch.tensor(v), torch.tensor(gap), torch.tensor(rel), p).item()
-    assert got == pytest.approx(ref, rel=1e-6)
+    assert got == pytest.approx(ref, rel=1e-6)  # float32 pow/sqrt: a few u32
     # empty road, standing start: full acceleration
-    assert idm_acceleration(torch.tensor(0.0), torch.tensor(1e6), torch.tensor(0.0), p).item() == pytest.approx(p.a, rel=1e-6)
+    assert idm_acceleration(torch.tensor(0.0), torch.tensor(1e6), torch.tensor(0.0), p).item() == pytest.approx(p.a, rel=1e-6)  # float32
     with pytest.raises(ValueError, match="T"):
         IDMParams(T=0.0)
 
@@ -108,7 +108,7 @@ def test_idm_simulation_reaches_equilibrium_and_counts_collisions():
                    lambda v, g, r: idm_acceleration(v, g, r, p))
     # steady state gap s_e with a*(1-(v/v0)^d-(s*/s)^2)=0, s* = s0 + vT
     s_e = (p.s0 + 10 * p.T) / math.sqrt(1 - (10 / p.v0) ** p.delta)
-    assert out["gap"][0, -1].item() == pytest.approx(s_e, rel=1e-3)
+    assert out["gap"][0, -1].item() == pytest.approx(s_e, rel=1e-3)  # 300 s of relaxation towards s_e: the residual decays, not rounding
     assert out["v"][1, T // 2:].eq(out["v"][1, T // 2 - 1]).all()  # frozen past its length
     assert not out["collided"].any()
     crash = simulate(torch.tensor([5.0]), torch.tensor([10.0]), v_lead[:1, :100], torch.tensor([100]),

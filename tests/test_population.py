@@ -174,7 +174,7 @@ def _rows_close(a: dict, b: dict):
         for k, v in ra.items():
             w = b["rows"]["ecofollower"][s][k]
             if isinstance(v, float) and math.isfinite(v):
-                assert w == pytest.approx(v, rel=1e-4, abs=1e-6), (s, k)
+                assert w == pytest.approx(v, rel=1e-4, abs=1e-6), (s, k)  # float32 networks stacked vs alone: vmap reorders the matmuls' sums, the rollouts pass it on
             else:
                 assert w == v, (s, k)
 

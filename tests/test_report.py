@@ -61,7 +61,7 @@ def test_multirun_grouped_failed_listed_plots_written(tmp_path):
     s = {r["setting"]: r for r in rows if r["kind"] != "job"}
     g1 = s["reward.w_fuel=1"]
     assert g1["n"] == "2" and float(g1["fuel_saving_vs_human_pct_mean"]) == pytest.approx(12.0)
-    assert float(g1["fuel_saving_vs_human_pct_std"]) == pytest.approx(2.8284271, rel=1e-6)
+    assert float(g1["fuel_saving_vs_human_pct_std"]) == pytest.approx(2.8284271, rel=1e-6)  # a CSV number with 8 significant digits
     assert s["reward.w_fuel=4"]["n"] == "1" and s["human"]["kind"] == "reference" and s["idm"]["n"] == "3"
     assert sum(r["status"] == "FAILED/UNFINISHED" for r in rows) == 2
     # S1 (w_fuel=1): saving 12, jerk 1.1; S2 (w_fuel=4): 30, 3.0; idm: 5, 0.5; human: 0, 2.0 (dominated)
@@ -180,9 +180,9 @@ def test_t_interval_matches_student_t():
 
     scipy_stats = pytest.importorskip("scipy.stats")
     for df in (1, 2, 4, 9, 10, 11, 14, 29, 100):
-        assert t975(df) == pytest.approx(float(scipy_stats.t.ppf(0.975, df)), abs=2e-3)
+        assert t975(df) == pytest.approx(float(scipy_stats.t.ppf(0.975, df)), abs=2e-3)  # the table's interpolation between df
     m, h = ci95([1.0, 2.0, 3.0, 4.0, 5.0])  # sd 1.5811, n 5: 2.776 * 1.5811 / sqrt(5) = 1.963
-    assert m == 3.0 and h == pytest.approx(1.963, abs=1e-3)
+    assert m == 3.0 and h == pytest.approx(1.963, abs=1e-3)  # 3 decimals by hand
     assert ci95([2.0])[1] != ci95([2.0])[1]  # one seed: no interval (nan)
 
 

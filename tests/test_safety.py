@@ -6,6 +6,7 @@ import math
 import subprocess
 import sys
 
+import numerics
 import numpy as np
 import pytest
 import torch
@@ -140,24 +141,33 @@ def test_cut_in_is_a_lead_jump_and_the_filter_reacts():
 
 
 @pytest.mark.slow
-def test_safety_none_reproduces_the_golden_training_run(tmp_path):
-    """A short training run with safety=none gives the recorded metrics to 1e-12
-    (tests/golden/train_fast_seed0.json). It showed that safety=none is the behaviour from before
-    the safety layer (commit acfcb96); it was regenerated (tests/golden/make_golden.py) when the
-    synthetic set and then the training engine's numerics (fused Adam, batched sampling) changed, and
+@pytest.mark.parametrize("arith", ["this", "other"])
+def test_safety_none_reproduces_the_golden_training_run(tmp_path, arith):
+    """A short training run with safety=none gives the recorded metrics
+    (tests/golden/train_fast_seed0.json): every digit under the arithmetic that recorded them, the
+    float32 bound of its chain (the longest event plus the training's updates: ``tests/numerics.py``)
+    under any other, here another ATen kernel set and thread count (``arith="other"``); the counts
+    (collisions, steps, updates, best episode) exactly. It showed that safety=none is the behaviour
+    from before the safety layer (commit acfcb96); it was regenerated (tests/golden/make_golden.py) when
+    the synthetic set and then the training engine's numerics (fused Adam, batched sampling) changed, and
     when the env began to record and reward the realised acceleration and the default reward gained
     the catch-up term w_far = 2 and the observed-gap range agent.obs_gap_max = 100 m (issue 15)."""
     gold = json.loads((ROOT / "tests" / "golden" / "train_fast_seed0.json").read_text())
     from test_training import GEN_FAST
 
+    env = numerics.other_arithmetic_env() if arith == "other" else None
     args = gold["command"].split()[2:] + GEN_FAST  # the generalization report (a new output) kept small
     p = subprocess.run([sys.executable, "train.py", *args, "safety=none", f"hydra.run.dir={tmp_path}"], cwd=ROOT,
-                       capture_output=True, text=True, timeout=600)
+                       capture_output=True, text=True, timeout=600, env=env)
     assert p.returncode == 0, p.stderr[-3000:]
     m = json.loads((tmp_path / "metrics.json").read_text())
+    same = arith == "this" and numerics.same_arithmetic(gold.get("arithmetic"))
+    bad = []
     for model, keys in gold["models"].items():
-        for k, v in keys.items():
-            assert m["models"][model][k] == pytest.approx(v, rel=1e-12, abs=1e-15), (model, k)  # sums reordered
+        chain = numerics.longest_event_steps() + (0 if model in ("human", "idm") else gold["updates"])
+        tol = numerics.SAME_ARITHMETIC if same else numerics.float32_chain(chain)
+        bad += numerics.diff({k: m["models"][model][k] for k in keys}, keys, tol, model)
+    assert not bad, "\n".join(bad)
     assert m["training"]["best_episode"] == gold["best_episode"] and m["training"]["updates"] == gold["updates"]
     assert m["safety"] is False
 
@@ -180,7 +190,7 @@ def test_collided_event_is_excluded_from_every_saving():
     alone = compare_to_reference({"human": metrics_of(model_trajectories("human", es1, ENV), ENV),
                                   "crash": metrics_of(env_trajectories(es1, constant_policy(0.0), ENV), ENV)})["crash"]
     for k in ("fuel_saving_vs_human_pct", "fuel_per_km_saving_vs_human_pct", "distance_gap_vs_human_pct"):
-        assert c[k] == pytest.approx(alone[k], rel=1e-9), k
+        assert c[k] == pytest.approx(alone[k], rel=1e-9), k  # float64 sums over one event vs two
     # the raw totals keep their own keys and still include the crashed event
     assert cm["fuel_total_l"] > metrics_of(env_trajectories(es1, constant_policy(0.0), ENV), ENV)["fuel_total_l"]
     res = evaluate_trajectories({"human": human, "crash": crash}, ENV, es, "hand", "all")

@@ -60,8 +60,8 @@ def test_leader_speed_is_imposed_and_lengths_kept(smooth, method):
     assert torch.equal(tr["length"], smooth.length)
     assert cosim.lead_speed_error(tr) < 1e-9
     # the initial state is the record
-    assert torch.allclose(tr["gap"][:, 0], smooth.td["gap"][:, 0], atol=1e-9)
-    assert torch.allclose(tr["v"][:, 0], smooth.td["v"][:, 0], atol=1e-12)
+    assert torch.allclose(tr["gap"][:, 0], smooth.td["gap"][:, 0], atol=1e-9)  # SUMO's positions in float64 metres: the gap is a difference of two
+    assert torch.allclose(tr["v"][:, 0], smooth.td["v"][:, 0], atol=1e-12)  # float64 read back from SUMO
 
 
 @pytest.mark.parametrize("method", cosim.STEP_METHODS)
@@ -86,9 +86,9 @@ def test_policy_command_is_applied(smooth):
     tr = cosim.cosimulate(smooth, CFG.env, P, "ballistic", controller=accel(0.5))
     dv = tr["v"][:, 1:] - tr["v"][:, :-1]
     valid = torch.arange(dv.shape[1])[None, :] < (tr["length"] - 1)[:, None]
-    assert torch.allclose(dv[valid], torch.full_like(dv[valid], 0.5 * DT), atol=1e-9)
+    assert torch.allclose(dv[valid], torch.full_like(dv[valid], 0.5 * DT), atol=1e-9)  # SUMO's float64 speeds
     assert torch.all(tr["accel_cmd"][:, :-1][valid] == 0.5)
-    assert torch.allclose(tr["accel"][:, :-1][valid], torch.full_like(dv[valid], 0.5), atol=1e-8)
+    assert torch.allclose(tr["accel"][:, :-1][valid], torch.full_like(dv[valid], 0.5), atol=1e-8)  # SUMO's float64 speeds / dt
     tr = cosim.cosimulate(smooth, CFG.env, P, "euler", controller=accel(-8.0), v_floor=0.0)
     assert float(tr["v"].min()) == 0.0 and bool((tr["v"][:, 15:50] == 0).all())
     # held at the floor the car realises 0, whatever it is told: what the metrics read

@@ -182,7 +182,7 @@ def test_evaluate_checkpoint(run, tmp_path):
     assert set(m["models"]) == {"human", "idm", "ecofollower"}
     # the same policy on the same events gives the training run's test row
     ref = json.loads((d / "metrics.json").read_text())["models"]["ecofollower"]
-    assert m["models"]["ecofollower"]["fuel_mean"] == pytest.approx(ref["fuel_mean"], rel=1e-9)
+    assert m["models"]["ecofollower"]["fuel_mean"] == pytest.approx(ref["fuel_mean"], rel=1e-9)  # the same float32 policy on the same events and threads: bit-identical but for float64 sums
 
 
 @pytest.mark.slow
@@ -378,7 +378,7 @@ def test_a_richer_observation_trains_and_its_checkpoint_carries_it(tmp_path):
     assert run_app("evaluate.py", "policy=checkpoint", f"checkpoint={tmp_path / 'rich'}", "data.n_events=80",
                    f"hydra.run.dir={tmp_path / 'ev'}") == 0
     ev = json.loads((tmp_path / "ev" / "metrics.json").read_text())
-    assert ev["models"]["ecofollower"]["fuel_mean"] == pytest.approx(m["models"]["ecofollower"]["fuel_mean"], rel=1e-6)
+    assert ev["models"]["ecofollower"]["fuel_mean"] == pytest.approx(m["models"]["ecofollower"]["fuel_mean"], rel=1e-6)  # evaluate.py's threads (torch default) vs train.py's: float32 reductions reordered
 
 
 @pytest.mark.slow

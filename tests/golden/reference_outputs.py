@@ -4,7 +4,9 @@ changes no number (``tests/test_reference_outputs.py`` reruns them and compares 
     python tests/golden/reference_outputs.py      # regenerate tests/golden/reference/*.json (say why in the commit)
 
 Each command runs in a fresh process, as a user runs it, on the embedded synthetic events. Values that
-name the temporary run dir are replaced by ``<run>``; wall times live in timing.json, never here.
+name the temporary run dir are replaced by ``<run>``; wall times live in timing.json, never here. Each
+file records the arithmetic it was made under (``tests/numerics.py``): only a rerun under the same one
+is compared to every digit.
 """
 
 from __future__ import annotations
@@ -38,22 +40,36 @@ COMMANDS: dict[str, tuple[list[str], str]] = {
 
 
 def _scrub(x, run_dirs: list[str]):
+    """``x`` with every run dir (longest first) replaced by ``<run>`` and the temporary dir's own name
+    (in labels such as ``tmpab12/train``) by ``<tmp>``, in keys and values."""
     if isinstance(x, dict):
-        return {k: _scrub(v, run_dirs) for k, v in x.items()}
+        return {_scrub(k, run_dirs): _scrub(v, run_dirs) for k, v in x.items()}
     if isinstance(x, list):
         return [_scrub(v, run_dirs) for v in x]
     if isinstance(x, str):
-        for d in run_dirs:
+        for d in sorted(run_dirs, key=len, reverse=True):
             x = x.replace(d, "<run>")
-        return x
+        return x.replace(Path(run_dirs[-1]).name, "<tmp>")
     return x
 
 
-def produce(names=None) -> dict[str, dict]:
-    """Run the commands (``train`` first: the others read its checkpoint); {name: scrubbed output}."""
+def chain_steps(name: str, updates: int) -> int:
+    """The longest chain of dependent float32 steps behind a number of ``name``'s output: the longest
+    event any reference command drives (the stress suite's longest family, which the training's
+    validation stress scenarios and the stress commands include), plus the training's ``updates``
+    for every command that reads the trained checkpoint (``tests/numerics.py``)."""
+    from numerics import longest_event_steps
+
+    trained = name == "train" or any("{train}" in a for a in COMMANDS[name][0])
+    return longest_event_steps() + (updates if trained else 0)
+
+
+def produce(names=None, env: dict | None = None) -> dict[str, dict]:
+    """Run the commands (``train`` first: the others read its checkpoint) in ``env`` (default: this
+    process's); {name: scrubbed output}."""
     names = list(COMMANDS) if names is None else list(names)
     out = {}
-    env = {**os.environ, "ECO_TORCHRL_DATA": "/nonexistent"}  # the embedded synthetic set, on every machine
+    env = {**(os.environ if env is None else env), "ECO_TORCHRL_DATA": "/nonexistent"}  # the embedded synthetic set
     with tempfile.TemporaryDirectory() as tmp:
         train = str(Path(tmp) / "train")
         dirs = [train]
@@ -71,10 +87,13 @@ def produce(names=None) -> dict[str, dict]:
 
 
 if __name__ == "__main__":
+    sys.path.insert(0, str(ROOT / "tests"))
+    from numerics import arithmetic
+
     REFERENCE.mkdir(exist_ok=True)
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True,
                             text=True).stdout.strip()
     for name, result in produce().items():
-        (REFERENCE / f"{name}.json").write_text(json.dumps({"commit": commit, "output": result}, indent=1,
-                                                           allow_nan=True) + "\n")
+        record = {"commit": commit, "arithmetic": arithmetic(), "output": result}
+        (REFERENCE / f"{name}.json").write_text(json.dumps(record, indent=1, allow_nan=True) + "\n")
         print(f"wrote {REFERENCE / name}.json")
