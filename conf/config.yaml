@@ -7,6 +7,7 @@ defaults:
   - env: default
   - idm: ngsim_ga
   - safety: default
+  - platoon: default
   - agent: ddpg
   - logger: wandb
   - _self_

@@ -7,6 +7,7 @@ defaults:
   - env: default
   - idm: ngsim_ga
   - safety: default
+  - platoon: default
   - mpc: default
   - _self_
 

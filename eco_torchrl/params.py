@@ -120,6 +120,25 @@ class IDMParams:
         return cls(**{n: float(v) for n, v in zip(PARAM_NAMES, vals, strict=True)})
 
 
+# ---------------------------------------------------------------- the string behind (physics/platoon.py)
+@dataclass
+class PlatoonParams:
+    """The cars behind the controlled car; also the typed schema of the ``platoon`` config group."""
+
+    # the string behind the recorded leader, front to back: "av" (the evaluated model alone, the
+    # default: every number as without a string) or e.g. "av human*5" (five human drivers behind it)
+    pattern: str = "av"
+    # the human drivers' IDM: a conf/idm name or a .yaml path (default: the GA-calibrated IDM of Zhu et al.)
+    driver: str = "ngsim_ga"
+    # the hardest a human car brakes (m/s^2, > 0): full braking on dry asphalt, mu*g with mu ~ 0.8, the
+    # same physical limit as env.a_emergency (Treiber & Kesting 2013, ch. 15)
+    b_max: float = 8.0
+
+    def __post_init__(self):
+        if not self.b_max > 0:
+            raise ParamError("b_max", f"must be > 0, got {self.b_max}")
+
+
 # ---------------------------------------------------------------- safety layer (physics/safety.py)
 @dataclass
 class SafetyParams:

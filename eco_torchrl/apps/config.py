@@ -68,6 +68,7 @@ from ..params import (
     MPCParams,
     OracleParams,
     ParamError,
+    PlatoonParams,
     SafetyParams,
     SumoOptions,
     ValStressConfig,
@@ -75,6 +76,7 @@ from ..params import (
 )
 from ..physics.fuel_models import REWARD_FUEL_MODELS, FuelModelError, fuel_model
 from ..physics.observation import check_obs
+from ..physics.platoon import PatternError, humans_behind
 from ..physics.reward import RewardParams
 
 CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")
@@ -97,6 +99,7 @@ class _Common(Simulation):
     """What every app on recorded events shares: the events, and ``Simulation``."""
 
     data: DataConfig = field(default_factory=DataConfig)
+    platoon: PlatoonParams = field(default_factory=PlatoonParams)  # the cars behind the controlled one
     # fuel models of the test table's fuel columns (eco_torchrl/evaluation/fuel.py); null: vt_micro, plus
     # hbefa3, hbefa4, phemlight, phemlight5 when SUMO is installed (pip install -e '.[sumo]')
     fuel_models: Optional[list] = None
@@ -130,6 +133,7 @@ class EvalConfig(_Common):
     generalization: bool = False  # also the generalization report of the checkpoint (stress families, synthetic set)
     generalization_suite: GeneralizationConfig = field(default_factory=GeneralizationConfig)
     device: str = "cpu"  # cpu | cuda | auto: the checkpoint's policy and its env
+    save_trajectories: bool = False  # also trajectories.npz: every row's (and its string's) raw trajectories
 
 
 @dataclass
@@ -415,6 +419,15 @@ add_checks("", Check("fuel_models", _fuel_model_names),
                  else f"must be a list of conf/idm names or .yaml paths, got {v!r}"),
            Check("oracle", lambda v, n, g: None if v is None or (isinstance(v, str) and v) or hasattr(v, "keys")
                  else f"must be an oracle run dir (python -m eco_torchrl.oracle), got {v!r}"))
+def _pattern(v, node, group):
+    try:
+        humans_behind(v)
+    except PatternError as e:
+        return str(e)
+    return None
+
+
+add_checks("platoon", Check("pattern", _pattern), text("driver"), number("b_max", gt=0))
 add_checks("safety",
            flag("enabled"), number("leader_decel", gt=0), number("reaction_time", ge=0),
            number("standstill_gap", ge=0), one_of("buffer_action", *BUFFER_ACTIONS), number("penalty", ge=0))
@@ -473,7 +486,7 @@ add_checks("", one_of("policy", *STRESS_POLICIES), one_of("mode", *STRESS_MODES)
 add_checks("generalization_suite", number("n_per_family", ge=1, integer=True), Check("seed", _seed_range("evaluation")),
            Check("families", lambda v, n, g: _families(v)), flag("synthetic"))
 add_checks("", flag("generalization"), schema=TrainConfig)
-add_checks("", flag("generalization"), schema=EvalConfig)
+add_checks("", flag("generalization"), flag("save_trajectories"), schema=EvalConfig)
 add_checks("falsify", one_of("method", *FALSIFY_METHODS), number("generations", ge=1, integer=True),
            number("popsize", ge=2, integer=True), number("sigma", gt=0), number("worst", ge=1, integer=True),
            Check("families", lambda v, n, g: _families(v)), schema=StressConfig)

@@ -9,13 +9,16 @@ from ..data import build_splits, load_all
 from ..env.rollout import env_trajectories, model_trajectories
 from ..env.safety import safety_params
 from ..evaluation.fuel import add_fuel_models, config_error, resolve_fuel_models
+from ..evaluation.platoon import add_platoon, behind_trajectories
 from ..evaluation.results import (
     evaluate_trajectories,
     is_paper_reference,
     markdown_table,
     write_outputs,
 )
+from ..evaluation.trajectories import write_trajectories
 from ..params import DataConfig, resolve_device
+from ..physics.platoon import humans_behind
 from ..rl.policy import load_policy
 from ..stress import generalization as gen
 from ..stress.suite import Policy
@@ -56,12 +59,14 @@ def baseline_trajectories(cfg, es, baselines: list[str], idm_extra=()) -> tuple[
 
 
 def compare_models(cfg, splits, es, baselines: list[str], checkpoint=None, subset: str = "test",
-                   idm_extra=(), oracle: str | None = None, driven: tuple[dict, dict] | None = None) -> dict:
+                   idm_extra=(), oracle: str | None = None, driven: tuple[dict, dict] | None = None,
+                   trajectories_to=None) -> dict:
     """Drive the baselines (``mpc`` among them: ``cfg.mpc``), the IDM of each ``idm_extra`` config (a
     conf/idm name or a .yaml path), the policy in ``checkpoint`` (as ``ecofollower``) and the ``oracle``
     run's plans through the same batched env over ``es``; the result has metrics.json's shape. ``cfg``: the
     typed config of train.py or evaluate.py. The human row replays the recorded accelerations. ``driven``:
-    ``baseline_trajectories`` of the same baselines, already driven (not driven again)."""
+    ``baseline_trajectories`` of the same baselines, already driven (not driven again). ``trajectories_to``:
+    a path for ``trajectories.npz`` (every row's trajectories, and the string's: ``evaluation/trajectories.py``)."""
     safety = safety_params(cfg.safety)
     trajs, extra = driven if driven is not None else baseline_trajectories(cfg, es, baselines, idm_extra)
     if driven is not None and len(trajs) != len(baselines) + len(idm_extra):
@@ -82,7 +87,17 @@ def compare_models(cfg, splits, es, baselines: list[str], checkpoint=None, subse
                                    safety=safety is not None)
     for name, counts in extra.items():
         result["models"][name].update(counts)
-    return add_fuel_models(result, trajs, resolve_fuel_models(cfg.fuel_models), cfg.env)
+    names = resolve_fuel_models(cfg.fuel_models)
+    result = add_fuel_models(result, trajs, names, cfg.env)
+    behind = None
+    if humans_behind(cfg.platoon.pattern):  # the drivers behind every row (platoon.pattern='av human*5')
+        with reported("platoon.driver"):
+            driver = load_idm(cfg.platoon.driver)
+        behind = behind_trajectories(trajs, cfg.platoon, driver, cfg.env)
+        result = add_platoon(result, trajs, es, cfg.platoon, driver, cfg.env, names, behind=behind)
+    if trajectories_to is not None:
+        write_trajectories(trajectories_to, trajs, es, float(cfg.env.dt), behind)
+    return result
 
 
 def generalization(cfg, checkpoint, data_label: str, es) -> dict:
@@ -118,7 +133,8 @@ def run_evaluation(cfg) -> dict:
         es = splits.get(cfg.split)
     print(f"[eco_torchrl] {splits.describe()}; evaluating on '{cfg.split}' ({len(es)} events)")
     result = compare_models(cfg, splits, es, BASELINES[cfg.policy], cfg.checkpoint, subset=cfg.split,
-                            idm_extra=cfg.idm_extra, oracle=cfg.oracle)
+                            idm_extra=cfg.idm_extra, oracle=cfg.oracle,
+                            trajectories_to=run_dir() / "trajectories.npz" if cfg.save_trajectories else None)
     if cfg.checkpoint:
         result["checkpoint"] = str(cfg.checkpoint)
     if cfg.generalization:

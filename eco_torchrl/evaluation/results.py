@@ -18,6 +18,7 @@ from ..physics.metrics import (
     public,
 )
 from .fuel import markdown_fuel_tables
+from .platoon import markdown_platoon
 
 PAPER_TABLE1 = {  # Zhong et al., medians on the 403 test events
     "EcoFollower (paper)": {"ttc_median": 11.399, "jerk_median": 0.377, "headway_median": 1.393, "fuel_median": 0.86},
@@ -120,7 +121,7 @@ def markdown_table(result: dict) -> str:
         lines += ["", f"STALLED: {', '.join(stalled)} stood still in a free lane for at least "
                   f"{STALL_MIN_S:g} s in some events (below {STALL_SPEED:g} m/s while the leader moved and the gap "
                   f"exceeded the safety rule's by {STALL_MARGIN:g} m): its fuel saving is partly not driving."]
-    return "\n".join(lines) + "\n" + markdown_fuel_tables(result)
+    return "\n".join(lines) + "\n" + markdown_fuel_tables(result) + markdown_platoon(result)
 
 
 def write_outputs(run_dir: str | Path, result: dict, extra_md: str = "") -> Path:

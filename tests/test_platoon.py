@@ -1,0 +1,178 @@
+"""The string behind the controlled car (physics/platoon.py, evaluation/platoon.py): the drivers follow
+their model exactly, a string-stable and a string-unstable IDM behave as such, collisions are counted,
+the string's fuel is the sum of its positions, and ``platoon.pattern=av`` changes nothing."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+from conftest import run_app, typed_config
+
+from eco_torchrl.apps.config import ConfigError, compose, validate
+from eco_torchrl.evaluation.platoon import platoon_blocks
+from eco_torchrl.params import EnvConfig, IDMParams, PlatoonParams
+from eco_torchrl.physics.platoon import (
+    PatternError,
+    equilibrium_gap,
+    humans_behind,
+    parse_pattern,
+    simulate_behind,
+    string_stats,
+)
+
+UNSTABLE = IDMParams(a=0.3, b=3.0)  # conf/idm/string_unstable.yaml: amplifies a long wave (Treiber & Kesting ch. 15)
+
+
+def test_patterns_parse_and_bad_ones_say_why():
+    assert parse_pattern("av") == ["av"]
+    assert parse_pattern("av human*3") == ["av", "human", "human", "human"]
+    assert parse_pattern("human*2 av human") == ["human", "human", "av", "human"]
+    assert humans_behind("av human*5") == 5 and humans_behind("av") == 0
+    for bad, why in (("", "non-empty"), ("av truck", "'truck'"), ("av human*0", "n >= 1"), ("human*3", "no controlled")):
+        with pytest.raises(PatternError, match=why):
+            parse_pattern(bad)
+    with pytest.raises(PatternError, match="humans ahead"):
+        humans_behind("human*3 av human*6")
+    with pytest.raises(ConfigError, match="platoon.pattern"):
+        validate(compose("evaluate", ["platoon.pattern=av bus"]))
+    with pytest.raises(ConfigError, match="platoon.b_max"):
+        validate(compose("evaluate", ["platoon.b_max=0"]))
+
+
+def _by_hand(v_first: np.ndarray, L: int, k: int, p: IDMParams, b_max: float, dt: float = 0.1):
+    """The drivers' rule, one car and one step at a time in plain Python (trapezoid gap update)."""
+    T = len(v_first)
+    v = np.zeros((k, T))
+    g = np.zeros((k, T))
+    v0 = v_first[0]
+    for i in range(k):
+        v[i, 0] = v0
+        g[i, 0] = (p.s0 + v0 * p.T) / math.sqrt(max(1 - (v0 / p.v0) ** p.delta, 1e-3))
+    for t in range(L - 1):
+        for i in range(k):
+            ahead, ahead_next = (v_first[t], v_first[t + 1]) if i == 0 else (v[i - 1, t], v[i - 1, t + 1])
+            vi, gi = v[i, t], g[i, t]
+            s_star = p.s0 + max(0.0, vi * p.T + vi * (vi - ahead) / (2 * math.sqrt(p.a * p.b)))
+            a = p.a * (1 - (max(vi, 0.0) / p.v0) ** p.delta - (s_star / max(gi, 0.1)) ** 2)
+            a = max(a, -b_max)
+            v[i, t + 1] = max(vi + a * dt, 0.0)
+            g[i, t + 1] = gi + 0.5 * dt * ((ahead - vi) + (ahead_next - v[i, t + 1]))
+    return v, g
+
+
+def test_drivers_behind_follow_their_model_exactly():
+    rng = np.random.default_rng(0)
+    T, k = 300, 4
+    a = np.clip(rng.normal(0, 1.0, T), -3, 2)
+    v_first = np.maximum(12 + np.cumsum(a) * 0.1, 0.0)
+    p = IDMParams(a=1.2, b=1.5, T=1.2)
+    out = simulate_behind(torch.tensor(v_first)[None], torch.tensor([T]), k, PlatoonParams(b_max=4.0), p)
+    v, g = _by_hand(v_first, T, k, p, 4.0)
+    np.testing.assert_allclose(out["v"][0].numpy(), v, rtol=0, atol=1e-9)  # float64 both ways, in another order
+    np.testing.assert_allclose(out["gap"][0].numpy(), g, rtol=0, atol=1e-9)  # (the same)
+    # a shorter event: nothing moves past its length
+    short = simulate_behind(torch.tensor(v_first)[None], torch.tensor([100]), k, PlatoonParams(b_max=4.0), p)
+    assert torch.equal(short["v"][0, :, 100:], short["v"][0, :, 99:100].expand(-1, T - 100))
+    assert torch.all(short["accel"][0, :, 99:] == 0)
+
+
+def test_a_string_starts_in_its_steady_state():
+    p = IDMParams()
+    out = simulate_behind(torch.full((1, 200), 14.0, dtype=torch.float64), torch.tensor([200]), 3, PlatoonParams(), p)
+    s_e = float(equilibrium_gap(torch.tensor(14.0, dtype=torch.float64), p))
+    assert torch.allclose(out["gap"][0], torch.full_like(out["gap"][0], s_e), atol=1e-9)  # float64 equilibrium
+    assert torch.allclose(out["v"][0], torch.full_like(out["v"][0], 14.0), atol=1e-9)  # (the same)
+
+
+def _wave(T=6000, period=80.0, amp=0.5, v=15.0):
+    t = torch.arange(T, dtype=torch.float64) * 0.1
+    return (v + amp * torch.sin(2 * math.pi * t / period))[None]
+
+
+@pytest.mark.parametrize("driver,unstable", [(IDMParams(), False), (UNSTABLE, True)])
+def test_string_stable_and_unstable_drivers(driver, unstable):
+    vf = _wave()
+    L = torch.tensor([vf.shape[1]])
+    out = simulate_behind(vf, L, 6, PlatoonParams(), driver)
+    amp = (string_stats(vf, torch.zeros_like(vf), out, vf, L)["speed_std"] / vf.std())[1:]
+    assert (amp > 1).all() if unstable else (amp < 1).all()
+    assert bool((amp[1:] > amp[:-1]).all()) == unstable  # the wave grows (or decays) car after car
+
+
+def test_a_collision_behind_is_counted_and_the_car_stays():
+    T = 600
+    vf = torch.full((1, T), 25.0, dtype=torch.float64)
+    vf[0, 50:] = 0.0  # the car ahead stops at once (a crash ahead): no driver braking at 2 m/s^2 can stop
+    out = simulate_behind(vf, torch.tensor([T]), 3, PlatoonParams(b_max=2.0), IDMParams())
+    assert out["collided"][0, 0] and out["collided"].sum() >= 1
+    assert (out["v"][0, :, -1] == 0).all()  # every car still there, stopped
+    assert out["accel"][0].min() >= -2.0 - 1e-12  # never harder than b_max
+
+
+def _trajs():
+    from eco_torchrl.data import generate_synthetic
+    from eco_torchrl.env.rollout import model_trajectories
+
+    es = generate_synthetic(12, seed=1)
+    cfg = typed_config("evaluate")
+    return es, cfg, {n: model_trajectories(n, es, cfg.env, cfg.reward, cfg.idm) for n in ("human", "idm")}
+
+
+def test_string_fuel_is_the_sum_of_its_positions_and_the_baseline_saves_nothing():
+    es, cfg, trajs = _trajs()
+    b = platoon_blocks(trajs, es, PlatoonParams(pattern="av human*3"), IDMParams(), cfg.env, ["vt_micro"])
+    for row in ("human", "idm"):
+        s = b[row]["string"]["vt_micro"]
+        assert s["fuel_total_g"] == pytest.approx(sum(p["fuel_total_g"]["vt_micro"] for p in b[row]["positions"]),
+                                                  rel=1e-12)  # a float64 sum of 4 numbers
+        assert len(b[row]["positions"]) == 4 and b[row]["humans_behind"] == 3
+    h = b["human"]
+    assert h["string"]["vt_micro"]["saving_vs_baseline_pct"] == 0.0 and h["last_car_distance_vs_baseline_pct"] == 0.0
+    # the controlled car's own saving is the main table's
+    from eco_torchrl.evaluation.results import evaluate_trajectories
+
+    res = evaluate_trajectories(trajs, cfg.env, es, "synthetic", "all")
+    assert b["idm"]["string"]["vt_micro"]["own_saving_vs_baseline_pct"] == pytest.approx(
+        res["models"]["idm"]["fuel_saving_vs_human_pct"], rel=1e-9)  # float64 sums, VT-Micro in float64 vs the table's
+
+
+def test_pattern_av_changes_nothing_and_a_string_adds_its_block(tmp_path):
+    args = ["data.n_events=40", "fuel_models=[vt_micro]"]
+    assert run_app("evaluate.py", *args, f"hydra.run.dir={tmp_path / 'alone'}") == 0
+    assert run_app("evaluate.py", *args, "platoon.pattern=av", f"hydra.run.dir={tmp_path / 'av'}") == 0
+    assert run_app("evaluate.py", *args, "platoon.pattern=av human*4", f"hydra.run.dir={tmp_path / 'str'}") == 0
+    alone, av, string = (json.loads((tmp_path / d / "metrics.json").read_text()) for d in ("alone", "av", "str"))
+    assert alone == av  # same process, same arithmetic: every digit
+    assert "platoon" not in av["models"]["idm"]
+    for row in ("human", "idm"):
+        assert string["models"][row]["platoon"]["humans_behind"] == 4
+        assert {k: v for k, v in string["models"][row].items() if k != "platoon"} == alone["models"][row]
+    assert "string behind the recorded leader" in (tmp_path / "str" / "table.md").read_text()
+    assert run_app("evaluate.py", *args, "platoon.pattern=av human*2", "platoon.driver=nope",
+                   f"hydra.run.dir={tmp_path / 'bad'}") == 2
+
+
+def test_platoon_defaults_live_in_the_dataclass():
+    p = PlatoonParams()
+    assert p.pattern == "av" and p.b_max == -EnvConfig().a_emergency  # one physical braking limit
+
+
+def test_trajectories_npz_loads_without_pickle_and_holds_every_car(tmp_path):
+    assert run_app("evaluate.py", "data.n_events=40", "fuel_models=[vt_micro]", "platoon.pattern=av human*2",
+                   "save_trajectories=true", f"hydra.run.dir={tmp_path}") == 0
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    with np.load(tmp_path / "trajectories.npz", allow_pickle=False) as z:
+        assert list(z["models"]) == list(m["models"]) == ["human", "idm"]
+        N, T = z["leader/v"].shape
+        assert len(z["names"]) == N == m["n_events"] and z["human/v"].shape == (N, 3, T)
+        L = z["idm/length"]
+        for row in ("human", "idm"):
+            x, g = z[f"{row}/x"], z[f"{row}/gap"]
+            assert np.allclose(x[:, 1:], x[:, :-1] - g[:, 1:], atol=1e-3)  # float32 positions of a few km
+            assert np.allclose(z["leader/x"] - x[:, 0], g[:, 0], atol=1e-3)  # (the same)
+            assert np.abs(x[:, 0, 0]).max() < 1e-3  # every first car starts at 0
+        x = z["idm/x"]  # the idm row runs the default trapezoid gap update: its positions are its distance
+        assert m["models"]["idm"]["distance_km"] == pytest.approx(
+            float(sum(x[e, 0, L[e] - 1] for e in range(N))) / 1000, rel=1e-5)  # float32 positions summed
