@@ -176,3 +176,23 @@ def test_trajectories_npz_loads_without_pickle_and_holds_every_car(tmp_path):
         x = z["idm/x"]  # the idm row runs the default trapezoid gap update: its positions are its distance
         assert m["models"]["idm"]["distance_km"] == pytest.approx(
             float(sum(x[e, 0, L[e] - 1] for e in range(N))) / 1000, rel=1e-5)  # float32 positions summed
+
+
+def test_the_stress_suite_reports_the_string_behind_per_family(tmp_path):
+    from eco_torchrl.apps.stress import main
+
+    out = tmp_path / "run"
+    assert main(["n_per_family=4", "families=[hard_brake,cut_in]", "platoon.pattern=av human*3",
+                 f"hydra.run.dir={out}"]) == 0
+    r = json.loads((out / "stress.json").read_text())
+    assert r["platoon"]["pattern"] == "av human*3"
+    for fam in ("hard_brake", "cut_in"):
+        b = r["families"][fam]["platoon"]
+        assert b["humans_behind"] == 3 and len(b["collisions_by_position"]) == 3
+        assert b["accel_min_behind"] >= -8.0 - 1e-9 and b["behind_fuel_per_km_ml"] > 0  # braking within b_max
+    t = r["total"]["platoon"]
+    assert t["collisions_behind"] == sum(r["families"][f]["platoon"]["collisions_behind"] for f in r["families"])
+    assert t["gap_min_behind"] == min(r["families"][f]["platoon"]["gap_min_behind"] for f in r["families"])
+    assert "The string behind the model" in (out / "table.md").read_text()
+    assert main(["n_per_family=4", "families=[cut_in]", f"hydra.run.dir={tmp_path / 'alone'}"]) == 0
+    assert "platoon" not in json.loads((tmp_path / "alone" / "stress.json").read_text())["families"]["cut_in"]

@@ -91,6 +91,7 @@ class Simulation:
     env: EnvConfig = field(default_factory=EnvConfig)
     idm: IDMParams = field(default_factory=IDMParams)
     safety: SafetyParams = field(default_factory=SafetyParams)
+    platoon: PlatoonParams = field(default_factory=PlatoonParams)  # the cars behind the controlled one
     seed: int = 0
 
 
@@ -99,7 +100,6 @@ class _Common(Simulation):
     """What every app on recorded events shares: the events, and ``Simulation``."""
 
     data: DataConfig = field(default_factory=DataConfig)
-    platoon: PlatoonParams = field(default_factory=PlatoonParams)  # the cars behind the controlled one
     # fuel models of the test table's fuel columns (eco_torchrl/evaluation/fuel.py); null: vt_micro, plus
     # hbefa3, hbefa4, phemlight, phemlight5 when SUMO is installed (pip install -e '.[sumo]')
     fuel_models: Optional[list] = None

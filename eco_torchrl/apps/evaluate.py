@@ -119,8 +119,12 @@ def member_generalization(cfg, checkpoints: list, rewards: list, data_label: str
         policy = Policy.of_checkpoints(list(checkpoints))
     with reported("generalization_suite"):
         sets = gen.scenario_sets(g, cfg.env, extra)
+    string = None
+    if humans_behind(cfg.platoon.pattern):  # the drivers behind the policy and IDM in every set
+        with reported("platoon.driver"):
+            string = (cfg.platoon, load_idm(cfg.platoon.driver))
     return gen.member_reports("ecofollower", policy, Policy("idm", idm=cfg.idm), sets, cfg.env, list(rewards),
-                              safety_params(cfg.safety), g)
+                              safety_params(cfg.safety), g, string=string)
 
 
 def run_evaluation(cfg) -> dict:

@@ -32,10 +32,12 @@ import torch
 from omegaconf import OmegaConf
 
 from ..env.safety import safety_params
+from ..physics.platoon import humans_behind
 from ..report.figures import plot_generalization
 from ..stress import generalization as gen
 from ..stress.falsify import run_falsify, summary_table
 from ..stress.suite import Policy, markdown_table, run_suite, write_result
+from .calibrate import load_idm
 from .common import EXIT_INTERRUPTED, compose_tool, fail, reported, tool, typed
 
 
@@ -74,6 +76,10 @@ def main(argv=None) -> int:
     with reported("checkpoint"):
         policy = Policy.of_checkpoint(cfg.checkpoint) if cfg.policy == "checkpoint" else Policy("idm", idm=cfg.idm)
     safety = safety_params(cfg.safety)
+    string = None
+    if humans_behind(cfg.platoon.pattern):  # human drivers behind the model in every family
+        with reported("platoon.driver"):
+            string = (cfg.platoon, load_idm(cfg.platoon.driver))
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.yaml").write_text(OmegaConf.to_yaml(raw, resolve=True))
     what = f"policy {policy.name}{' ' + policy.checkpoint if policy.checkpoint else ''}, " \
@@ -81,7 +87,7 @@ def main(argv=None) -> int:
     try:
         if cfg.mode == "run":
             print(f"[stress] {len(cfg.families)} families x {cfg.n_per_family} scenarios; {what}; out {out}")
-            result = run_suite(cfg, policy, safety, out)
+            result = run_suite(cfg, policy, safety, out, string=string)
             print(markdown_table(result))
             if cfg.generalization and cfg.policy == "checkpoint":
                 results = {run_name(cfg.checkpoint): result}
@@ -91,9 +97,9 @@ def main(argv=None) -> int:
                         other = Policy.of_checkpoint(ckpt)
                     name = run_name(ckpt)
                     name = name if name not in results else f"{name} ({k + 1})"  # two runs of one name
-                    results[name] = run_suite(cfg, other, safety, out / "compare" / str(k))
+                    results[name] = run_suite(cfg, other, safety, out / "compare" / str(k), string=string)
                 print(f"[stress] generalization: IDM over the same scenarios into {out / 'idm'}")
-                baseline = run_suite(cfg, Policy("idm", idm=cfg.idm), safety, out / "idm")
+                baseline = run_suite(cfg, Policy("idm", idm=cfg.idm), safety, out / "idm", string=string)
                 result["generalization"] = gen.from_suites(results, baseline)
                 write_result(out, result)
                 md = gen.markdown(result["generalization"])

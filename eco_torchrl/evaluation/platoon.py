@@ -15,6 +15,7 @@ import math
 import torch
 
 from ..params import IDMParams, PlatoonParams
+from ..physics.fuel_models import fuel_model
 from ..physics.platoon import humans_behind, simulate_behind, string_stats
 from .fuel import LABELS, per_event_fuel_g
 
@@ -118,6 +119,36 @@ def add_platoon(result: dict, trajs: dict[str, dict], es, params: PlatoonParams,
         result["models"][row]["platoon"] = block
     result["platoon"] = {"pattern": params.pattern, "driver": params.driver, "b_max": params.b_max}
     return result
+
+
+HARD_BRAKE = 3.0  # m/s^2: "hard braking" of a car behind, about 0.3 g (the threshold naturalistic-driving studies use)
+
+
+def string_entry(traj: dict, behind: dict, v_lead, env_cfg) -> dict:
+    """The string behind one model over one set of events with no human baseline (a stress family): the
+    cars behind's VT-Micro fuel per km (mL/km), their share of steps braking harder than ``HARD_BRAKE``,
+    the last car's speed and acceleration amplification over the leader's, the smallest gap and TTC and
+    the hardest braking behind, and the collisions behind (per position and in all)."""
+    k = behind["v"].shape[1]
+    st = string_stats(traj["v"], traj["accel"], behind, v_lead, traj["length"], float(env_cfg.dt))
+    cars = {p: car for p, car in enumerate(_positions(traj, behind)) if p > 0}
+    fuel, dist = per_event_fuel_g(cars, ["vt_micro"], env_cfg, progress=False)
+    ml = sum(float(fuel[p]["vt_micro"].sum()) for p in cars) / fuel_model("vt_micro").grams  # g -> VT-Micro's mL
+    km = sum(float(dist[p][0].sum()) for p in cars) / 1000.0
+    step_m = torch.arange(behind["accel"].shape[-1])[None] < (traj["length"] - 1)[:, None]
+    hard = (behind["accel"] < -HARD_BRAKE) & step_m[:, None]
+    lead_v, lead_a = float(st["lead_speed_std"]), float(st["lead_accel_std"])
+    return {
+        "humans_behind": k,
+        "behind_fuel_per_km_ml": ml / km if km > 0 else float("nan"), "behind_distance_km": km,
+        "behind_hard_brake_frac": float(hard.sum()) / max(1, int(step_m.sum()) * k),
+        "speed_amplification_last": float(st["speed_std"][-1]) / lead_v if lead_v > 0 else float("nan"),
+        "accel_amplification_last": float(st["accel_std"][-1]) / lead_a if lead_a > 0 else float("nan"),
+        "gap_min_behind": float(st["gap_min"]), "ttc_min_behind": float(st["ttc_min"]),
+        "accel_min_behind": float(st["accel_min"]),
+        "collisions_behind": int(st["collisions"].sum()),
+        "collisions_by_position": [int(c) for c in st["collisions"]],
+    }
 
 
 def _f(x, nd):

@@ -36,6 +36,9 @@ DEFINITIONS = {
     "jerk_median": "median |jerk| of the realised accelerations (m/s^3)", "jerk_p95": "95th percentile of |jerk|",
     "accel_min": "the hardest braking of any step (m/s^2)", "ttc_min": "the smallest TTC of any closing-in state (s)",
     "meets_goals": "the set meets every goal of GOALS (IDM's own rows: null)",
+    "behind_fuel_per_km_vs_idm": "with platoon.pattern: the cars behind's fuel per km behind the model / behind IDM",
+    "behind_hard_brake_frac": "with platoon.pattern: share of the cars behind's steps braking below -3 m/s^2",
+    "collisions_behind": "with platoon.pattern: collisions of the cars behind",
 }
 ROW_KEYS = ("scenarios", "fuel_per_km_ml", "fuel_per_km_vs_idm", "emergency_brake_frac", "emergency_brake_vs_idm",
             "shield_active_frac", "jerk_median", "jerk_p95", "accel_min", "ttc_min", "collisions",
@@ -61,19 +64,25 @@ def _ratio(a, b):
     return a / b
 
 
+STRING_KEYS = ("behind_fuel_per_km_ml", "behind_hard_brake_frac", "collisions_behind")  # with platoon.pattern
+
+
 def _row(entry: dict) -> dict:
-    return {k: entry.get(k) for k in ROW_KEYS}
+    row = {k: entry.get(k) for k in ROW_KEYS}
+    if "platoon" in entry:  # the string behind the model (platoon.pattern): its fuel, hard braking, collisions
+        row.update({k: entry["platoon"].get(k) for k in STRING_KEYS})
+    return row
 
 
 def drive(policy: Policy, sets: dict[str, EventSet], env_cfg, reward_cfg, safety, families=(),
-          log=print) -> dict[str, dict]:
+          log=print, string: tuple | None = None) -> dict[str, dict]:
     """The stress-suite entry of ``policy`` on every set, with the pooled ``stress (all)`` row of the
-    sets named in ``families``."""
-    return drive_members(policy, sets, env_cfg, reward_cfg, safety, families, log)[0]
+    sets named in ``families``; ``string``: the drivers behind it (``suite.summarise``)."""
+    return drive_members(policy, sets, env_cfg, reward_cfg, safety, families, log, string=string)[0]
 
 
 def drive_members(policy: Policy, sets: dict[str, EventSet], env_cfg, reward_cfg, safety, families=(),
-                  log=print, member_rewards: list | None = None) -> list[dict[str, dict]]:
+                  log=print, member_rewards: list | None = None, string: tuple | None = None) -> list[dict[str, dict]]:
     """``drive`` for each member of a population's ``policy`` (``Policy.members``; one for any other),
     all members in one env batch per set, each under its ``member_rewards``: one rows dict per member."""
     P = policy.members
@@ -82,7 +91,7 @@ def drive_members(policy: Policy, sets: dict[str, EventSet], env_cfg, reward_cfg
     for name, es in sets.items():
         traj = policy.trajectories(es, env_cfg, reward_cfg, safety, member_rewards=member_rewards)
         for p, tp in enumerate(member_trajectories(traj, P)):
-            entry, _ = summarise(tp, es, env_cfg)
+            entry, _ = summarise(tp, es, env_cfg, string)
             rows[p][name] = _row(entry)
             if name in families:
                 fams[p][name] = entry
@@ -113,22 +122,24 @@ def compare(rows: dict[str, dict[str, dict]], baseline: str = BASELINE) -> dict[
             r = dict(r)
             r["fuel_per_km_vs_idm"] = _ratio(r["fuel_per_km_ml"], b["fuel_per_km_ml"])
             r["emergency_brake_vs_idm"] = _ratio(r["emergency_brake_frac"], b["emergency_brake_frac"])
+            if "behind_fuel_per_km_ml" in r:
+                r["behind_fuel_per_km_vs_idm"] = _ratio(r["behind_fuel_per_km_ml"], b.get("behind_fuel_per_km_ml"))
             r["meets_goals"] = None if model == baseline else meets(r, b)
             out[model][name] = r
     return out
 
 
 def member_reports(name: str, population: Policy, idm: Policy, sets: dict[str, EventSet], env_cfg,
-                   reward_cfgs: list, safety, g: GeneralizationConfig, log=print) -> list[dict]:
+                   reward_cfgs: list, safety, g: GeneralizationConfig, log=print, string: tuple | None = None) -> list[dict]:
     """The ``generalization`` block of every member of ``population`` (a trained policy, or a population's:
     ``Policy.members``; each named ``name``, under its reward of ``reward_cfgs``) beside IDM on every set:
     IDM is driven once and the members together, one env batch per set. A member's block is the block of
     its policy alone, to float rounding (the stacked networks' batched matmul)."""
     if len(reward_cfgs) != population.members:
         raise ValueError(f"member_reports: {population.members} reward configs expected, got {len(reward_cfgs)}")
-    base = drive(idm, sets, env_cfg, reward_cfgs[0], safety, g.families, log)  # (its rows: the motion's only)
+    base = drive(idm, sets, env_cfg, reward_cfgs[0], safety, g.families, log, string)  # (its rows: the motion's only)
     rows = drive_members(population, sets, env_cfg, reward_cfgs[0], safety, g.families, log,
-                         member_rewards=list(reward_cfgs))
+                         member_rewards=list(reward_cfgs), string=string)
     return [block(compare({BASELINE: base, name: r}), g, safety is not None) for r in rows]
 
 
@@ -169,14 +180,20 @@ TABLE = [("fuel_per_km_ml", "fuel (mL/km)", 1), ("fuel_per_km_vs_idm", "fuel / I
          ("stalled_scenarios", "stalled", 0), ("meets_goals", "meets goals", 0)]
 
 
+STRING_TABLE = [("behind_fuel_per_km_vs_idm", "fuel behind / behind IDM", 3),
+                ("behind_hard_brake_frac", "hard braking behind", 4), ("collisions_behind", "collisions behind", 0)]
+
+
 def markdown(b: dict) -> str:
+    first = next(iter(next(iter(b["rows"].values())).values()))
+    table = TABLE + (STRING_TABLE if "behind_fuel_per_km_vs_idm" in first or "collisions_behind" in first else [])
     lines = [f"Generalization: {b['n_per_family']} scenarios per stress family at seed {b['seed']}, "
              f"safety {'on' if b['safety'] else 'off'}; goals per set: fuel per km <= 1.02x IDM's, emergency-brake "
              "share <= max(1.5x IDM's, 0.001), 0 avoidable collisions.", "",
-             "| set | model | " + " | ".join(c[1] for c in TABLE) + " |", "|" + "---|" * (len(TABLE) + 2)]
+             "| set | model | " + " | ".join(c[1] for c in table) + " |", "|" + "---|" * (len(table) + 2)]
     sets = list(next(iter(b["rows"].values())))
     for s in sets:
         for model, by_set in b["rows"].items():
             r = by_set[s]
-            lines.append(f"| {s} | {model} | " + " | ".join(_fmt(r.get(k), nd) for k, _, nd in TABLE) + " |")
+            lines.append(f"| {s} | {model} | " + " | ".join(_fmt(r.get(k), nd) for k, _, nd in table) + " |")
     return "\n".join(lines) + "\n"

@@ -20,10 +20,12 @@ from ..data.loaders import save_events
 from ..data.scenarios import FAMILIES, build_events, sample
 from ..env import idm_policy
 from ..env.rollout import classify, metrics_of, model_trajectories, one_batch
+from ..evaluation.platoon import string_entry
 from ..params import OBS_BASE, EnvConfig
 from ..physics import IDMParams, ttc
 from ..physics.metrics import step_masks
 from ..physics.observation import lead_history, observation
+from ..physics.platoon import humans_behind, simulate_behind
 from ..rl.policy import load_policies
 
 DEFINITIONS = {
@@ -119,8 +121,9 @@ def probe(policy: Policy) -> list[dict]:
 
 
 # ------------------------------------------------------------------ per-family summary
-def summarise(traj: dict, es: EventSet, env_cfg) -> tuple[dict, dict]:
-    """(the family's stress.json entry, the per-scenario classification)."""
+def summarise(traj: dict, es: EventSet, env_cfg, string: tuple | None = None) -> tuple[dict, dict]:
+    """(the family's stress.json entry, the per-scenario classification). ``string``: (PlatoonParams, the
+    drivers' IDMParams) of a string behind the model: the entry's ``platoon`` block (``evaluation/platoon.py``)."""
     cls = classify(traj, es, env_cfg)
     m = metrics_of(traj, env_cfg)
     state_m, step_m, _ = step_masks(traj["length"], traj["v"].shape[1])
@@ -154,6 +157,11 @@ def summarise(traj: dict, es: EventSet, env_cfg) -> tuple[dict, dict]:
     stalled = m["_per_event"]["stalled"].nonzero().squeeze(-1).tolist()
     entry["stalled_examples"] = [es.names[i] for i in stalled[:5]]
     cls["stalled"] = m["_per_event"]["stalled"]
+    if string is not None and humans_behind(string[0].pattern):
+        k = humans_behind(string[0].pattern)
+        behind = simulate_behind(traj["v"], traj["length"], k, string[0], string[1], float(env_cfg.dt),
+                                 str(env_cfg.gap_update))
+        entry["platoon"] = string_entry(traj, behind, es.td["v_lead"], env_cfg)
     return entry, cls
 
 
@@ -178,6 +186,13 @@ TABLE = [("scenarios", "scenarios", 0), ("collisions", "collisions", 0), ("avoid
          ("distance_gap_vs_leader_pct", "distance vs leader (%)", 2)]
 
 
+STRING_TABLE = [("collisions_behind", "collisions behind", 0), ("behind_fuel_per_km_ml", "fuel behind (mL/km)", 1),
+                ("behind_hard_brake_frac", "hard braking behind (< -3 m/s^2)", 4),
+                ("speed_amplification_last", "speed ampl. last", 3), ("accel_amplification_last", "accel ampl. last", 3),
+                ("gap_min_behind", "gap min behind (m)", 2), ("ttc_min_behind", "TTC min behind (s)", 2),
+                ("accel_min_behind", "hardest braking behind (m/s^2)", 2)]
+
+
 def markdown_table(result: dict) -> str:
     lines = [f"Stress suite: policy {result['policy']}, safety {'on' if result['safety'] else 'off'}, "
              f"seed {result['seed']}, {result['total']['scenarios']} scenarios.", "",
@@ -185,6 +200,13 @@ def markdown_table(result: dict) -> str:
     rows = list(result["families"].items()) + [("**total**", result["total"])]
     for name, m in rows:
         lines.append(f"| {name} | " + " | ".join(_fmt(m.get(k), nd) for k, _, nd in TABLE) + " |")
+    strings = [(name, m["platoon"]) for name, m in rows if "platoon" in m]
+    if strings:
+        lines += ["", f"The string behind the model: {strings[0][1]['humans_behind']} human drivers "
+                  f"('{result.get('platoon', {}).get('pattern', '')}', IDM {result.get('platoon', {}).get('driver', '')}).",
+                  "", "| family | " + " | ".join(c[1] for c in STRING_TABLE) + " |", "|" + "---|" * (len(STRING_TABLE) + 1)]
+        for name, b in strings:
+            lines.append(f"| {name} | " + " | ".join(_fmt(b.get(k), nd) for k, _, nd in STRING_TABLE) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -206,6 +228,17 @@ def totals(fams: dict) -> dict:
         vals = [(f[k], f["steps"] - f["scenarios"]) for f in fams.values()]
         t[k] = (None if any(v is None for v, _ in vals)
                 else sum(v * w for v, w in vals) / max(1, sum(w for _, w in vals)))
+    strings = [f["platoon"] for f in fams.values() if "platoon" in f]
+    if strings and len(strings) == len(fams):  # the string behind, pooled over the families
+        w = [f["steps"] - f["scenarios"] for f in fams.values()]
+        km = sum(x["behind_distance_km"] for x in strings)
+        t["platoon"] = {"humans_behind": strings[0]["humans_behind"], "behind_distance_km": km,
+                        "behind_fuel_per_km_ml": sum(x["behind_fuel_per_km_ml"] * x["behind_distance_km"] for x in strings
+                                                     if x["behind_distance_km"] > 0) / km if km > 0 else math.nan,
+                        "collisions_behind": sum(s["collisions_behind"] for s in strings),
+                        "behind_hard_brake_frac": sum(s["behind_hard_brake_frac"] * x for s, x in zip(strings, w))
+                        / max(1, sum(w)),
+                        **{k: min(s[k] for s in strings) for k in ("gap_min_behind", "ttc_min_behind", "accel_min_behind")}}
     return t
 
 
@@ -231,10 +264,13 @@ def family_events(name: str, n: int, seed: int, env_cfg) -> EventSet:
     return build_events(fam, sample(fam, int(n), s), float(env_cfg.dt), float(env_cfg.a_emergency), s + [1])
 
 
-def run_suite(cfg, policy: Policy, safety, out: Path, log=print) -> dict:
+def run_suite(cfg, policy: Policy, safety, out: Path, log=print, string: tuple | None = None) -> dict:
     """Every configured family, ``cfg.n_per_family`` random scenarios each, one env batch per family.
-    ``stress.json`` is rewritten after each family (``complete`` false until the last)."""
+    ``stress.json`` is rewritten after each family (``complete`` false until the last). ``string``:
+    (PlatoonParams, the drivers' IDMParams): the cars behind the model in every family (``summarise``)."""
     result = header(cfg, policy, safety)
+    if string is not None and humans_behind(string[0].pattern):
+        result["platoon"] = {"pattern": string[0].pattern, "driver": string[0].driver, "b_max": string[0].b_max}
     result["pull_away_probe"] = probe(policy)
     log("[stress] pull-away probe, command (m/s^2) at (v m/s, gap m, rel m/s): "
         + ", ".join(f"({p['v']:g}, {p['gap']:g}, {p['rel']:g}) {p['accel']:+.2f}" for p in result["pull_away_probe"]))
@@ -245,7 +281,7 @@ def run_suite(cfg, policy: Policy, safety, out: Path, log=print) -> dict:
         t0 = time.perf_counter()
         es = family_events(name, cfg.n_per_family, cfg.seed, cfg.env)
         traj = policy.trajectories(es, cfg.env, cfg.reward, safety)
-        entry, cls = summarise(traj, es, cfg.env)
+        entry, cls = summarise(traj, es, cfg.env, string)
         result["families"][name] = entry
         result["total"] = totals(result["families"])
         result["complete"] = False
@@ -258,7 +294,9 @@ def run_suite(cfg, policy: Policy, safety, out: Path, log=print) -> dict:
         log(f"[stress] {name:12s} {len(es):6d} scenarios: {entry['collisions']:5d} collisions "
             f"({entry['avoidable_collisions']} avoidable), {entry['stalled_scenarios']} stalled, "
             f"gap min {entry['gap_min']:.2f} m, "
-            f"{entry['fuel_per_km_ml']:.1f} mL/km  [{dt:.1f} s, {entry['steps'] / dt:,.0f} vehicle-steps/s]")
+            f"{entry['fuel_per_km_ml']:.1f} mL/km  [{dt:.1f} s, {entry['steps'] / dt:,.0f} vehicle-steps/s]"
+            + (f"; behind: {entry['platoon']['collisions_behind']} collisions, "
+               f"{entry['platoon']['behind_fuel_per_km_ml']:.1f} mL/km" if "platoon" in entry else ""))
     result["complete"] = True
     write_result(out, result)
     (out / "table.md").write_text(markdown_table(result))
