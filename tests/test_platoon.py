@@ -196,3 +196,36 @@ def test_the_stress_suite_reports_the_string_behind_per_family(tmp_path):
     assert "The string behind the model" in (out / "table.md").read_text()
     assert main(["n_per_family=4", "families=[cut_in]", f"hydra.run.dir={tmp_path / 'alone'}"]) == 0
     assert "platoon" not in json.loads((tmp_path / "alone" / "stress.json").read_text())["families"]["cut_in"]
+
+
+def test_the_training_env_steps_the_drivers_behind_and_rewards_their_fuel():
+    """The env's own drivers (training: ``behind=``) are the post-hoc ones of the car's trajectory, and the
+    string term is w_fuel_behind x F_fuel of their mean fuel rate (float64 env: to u64-sized rounding)."""
+    from eco_torchrl.data import generate_synthetic
+    from eco_torchrl.env import CarFollowingEnv, idm_policy
+    from eco_torchrl.env.rollout import env_trajectories
+    from eco_torchrl.physics.fuel_models import fuel_rate
+    from eco_torchrl.physics.reward import RewardParams
+
+    es = generate_synthetic(6, seed=2)
+    cfg = typed_config("evaluate")
+    drv = IDMParams(a=1.0, b=1.5)
+    rec = {}
+    for w in (0.0, 1.5):
+        reward = RewardParams(w_fuel_behind=w)
+        env = CarFollowingEnv(es, reward, cfg.env, batch_size=len(es), mode="eval", record=True, dtype=torch.float64,
+                              behind=(3, drv, 8.0))
+        rec[w] = env_trajectories(es, idm_policy(IDMParams()), cfg.env, reward, env=env)
+    assert torch.equal(rec[0.0]["v"], rec[1.5]["v"])  # the drivers behind do not move the car
+    b = simulate_behind(rec[0.0]["v"], rec[0.0]["length"], 3, PlatoonParams(b_max=8.0), drv, 0.1, cfg.env.gap_update)
+    fuel = fuel_rate("vt_micro", b["v"], b["accel"], cfg.env.fuel_a_min, cfg.env.fuel_a_max).mean(1)
+    scale = RewardParams().fuel_scale_effective
+    T = rec[0.0]["v"].shape[1]
+    step = torch.arange(T)[None] < (rec[0.0]["length"] - 1)[:, None]
+    diff = (rec[1.5]["reward"] - rec[0.0]["reward"])[step]
+    assert torch.allclose(diff, (-1.5 * fuel / scale)[step], rtol=1e-9, atol=1e-12)  # float64 both ways
+    assert len(b["v"]) == len(es) and not b["collided"].any()
+
+
+def test_w_fuel_behind_without_drivers_is_a_config_error(tmp_path):
+    assert run_app("train.py", "reward.w_fuel_behind=1", "episodes=1", f"hydra.run.dir={tmp_path}") == 2

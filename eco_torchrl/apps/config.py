@@ -385,7 +385,7 @@ add_checks("reward",
            number("headway_sigma", gt=0), number("headway_max", gt=0, finite=False),
            number("fuel_scale", gt=0), number("jerk_scale", gt=0),
            number("w_far", ge=0), number("far_gap0", ge=0), number("far_scale", gt=0),
-           number("w_brake", ge=0), number("brake_bound"),
+           number("w_brake", ge=0), number("brake_bound"), number("w_fuel_behind", ge=0),
            rule("w_far", lambda v, n: not v or math.isfinite(float(n.get("headway_max"))),
                 "reward.w_far > 0 needs a finite reward.headway_max (the catch-up term measures the gap beyond it): with headway_max=.inf set reward.w_far=0"))
 add_checks("env",

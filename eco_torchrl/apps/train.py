@@ -23,10 +23,12 @@ from ..data import build_splits
 from ..env.car_following import MEMBER_WEIGHTS
 from ..evaluation.results import markdown_table, write_outputs
 from ..params import POPULATION_ALGOS
+from ..physics.platoon import humans_behind
 from ..rl.checkpoint import load_checkpoint
 from ..rl.trainer import Member, Trainer
 from ..rl.validator import SCORE_RULE
 from ..stress import generalization as gen
+from .calibrate import load_idm
 from .common import checked, cli_overrides, fail, override_key, reported, run_dir, typed
 from .config import TrainConfig
 from .evaluate import baseline_trajectories, check_fuel_config, compare_models, generalization, member_generalization
@@ -34,6 +36,18 @@ from .evaluate import baseline_trajectories, check_fuel_config, compare_models, 
 FINAL_BASELINES = ["human", "idm"]  # the rows beside the policy in a run's test table
 POPULATION_KEYS = ("seed", "name")  # besides the reward weights: what a population's members may vary
 STOP_SIGNALS = tuple(s for s in (signal.SIGINT, signal.SIGTERM, getattr(signal, "SIGUSR2", None)) if s is not None)
+
+
+def drivers_of(tc):
+    """The IDMParams of the human drivers behind the car in training (``platoon.driver``), or None when
+    ``platoon.pattern`` has none; a w_fuel_behind without them is a config error."""
+    if not humans_behind(tc.platoon.pattern):
+        if tc.reward.w_fuel_behind:
+            fail("reward.w_fuel_behind: the string term needs human drivers behind the car in training: "
+                 "platoon.pattern='av human*<n>'")
+        return None
+    with reported("platoon.driver"):
+        return load_idm(tc.platoon.driver)
 
 
 def make_logger(lcfg, out: Path, name: str, config: dict):
@@ -136,7 +150,7 @@ def run_training(cfg) -> dict:
         (out / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
     config = OmegaConf.to_container(cfg, resolve=True)
     logger = make_logger(tc.logger, out, tc.name, config)
-    trainer = Trainer(tc, splits, out, logger, config=config)
+    trainer = Trainer(tc, splits, out, logger, config=config, drivers=drivers_of(tc))
     with reported():
         if resume:
             trainer.load(Path(resume) / "last.pt")
@@ -259,7 +273,7 @@ def run_population(cfgs: list, dirs: list, group_dir: Path) -> list[dict]:
         (d / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
         config = OmegaConf.to_container(cfg, resolve=True)
         members.append(Member(tc.seed, tc.reward, d, config, make_logger(tc.logger, d, tc.name, config)))
-    trainer = Trainer(tc0, splits, group_dir, members=members)
+    trainer = Trainer(tc0, splits, group_dir, members=members, drivers=drivers_of(tc0))
     resume = (group_dir / "last.pt").is_file()
     with reported():
         if resume:

@@ -14,18 +14,21 @@ from ..params import EnvConfig
 from ..physics import realised_accel, step_kinematics, time_headway, ttc
 from ..physics.fuel_models import fuel_rate
 from ..physics.observation import check_obs, lead_history, obs_width, observation
+from ..physics.platoon import drivers_step, equilibrium_gap
 from ..physics.reward import RewardParams, reward
 
 INDICATORS = ("fuel", "jerk", "ttc", "headway")
 
 
 def transition(v, gap, rel, a, a_prev, v_lead_next, dt, v_min, gap_update, fuel_a_min, fuel_a_max, p: RewardParams,
-               lead_jump=None):
+               lead_jump=None, behind=None):
     """The env's physics for one step, a pure function: new state, the realised acceleration,
     indicators and reward.  ``a`` is the command; ``a_real`` what the car did (``realised_accel``: the
     command unless the speed floor bound), and fuel, jerk (against ``a_prev``, the previous realised
     acceleration) and the reward read ``a_real``.  ``lead_jump``: a gap change the lead's speed does not
-    explain (a cut-in or cut-out), or None."""
+    explain (a cut-in or cut-out), or None.  ``behind``: (v [B, K], gap [B, K], the drivers' IDMParams,
+    b_max) of human drivers behind the car (``physics/platoon.py``), stepped with it; their mean fuel rate
+    enters the reward's string term. Returns the car's step and the drivers' new (v, gap), or None."""
     v_n, gap_n, rel_n = step_kinematics(v, gap, rel, a, v_lead_next, dt, v_min, gap_update)
     a_real = realised_accel(v, a, v_n, dt)
     if lead_jump is not None:
@@ -35,11 +38,18 @@ def transition(v, gap, rel, a, a_prev, v_lead_next, dt, v_min, gap_update, fuel_
     ttc_n = ttc(gap_n, rel_n)
     h_n = time_headway(gap_n, v_n)
     collision = gap_n < 0
-    r = reward(ttc_n, h_n, jerk, fuel, collision, p, gap=gap_n, v=v_n, accel=a_real)
-    return v_n, gap_n, rel_n, a_real, fuel, jerk, ttc_n, h_n, collision, r
+    behind_n = fuel_behind = None
+    if behind is not None:
+        bv, bgap, driver, b_max = behind
+        ahead = torch.cat([v[:, None], bv[:, :-1]], dim=1)
+        bv_n, bgap_n, _, ba = drivers_step(bv, bgap, ahead, v_n, driver, b_max, dt, gap_update)
+        fuel_behind = fuel_rate(p.fuel_model, bv, ba, fuel_a_min, fuel_a_max).mean(1)
+        behind_n = (bv_n, bgap_n)
+    r = reward(ttc_n, h_n, jerk, fuel, collision, p, gap=gap_n, v=v_n, accel=a_real, fuel_behind=fuel_behind)
+    return v_n, gap_n, rel_n, a_real, fuel, jerk, ttc_n, h_n, collision, r, behind_n
 
 
-MEMBER_WEIGHTS = ("w_ttc", "w_headway", "w_fuel", "w_jerk", "w_far", "w_brake")  # what a population's members may vary
+MEMBER_WEIGHTS = ("w_ttc", "w_headway", "w_fuel", "w_jerk", "w_far", "w_brake", "w_fuel_behind")  # what a population's members may vary
 
 
 def member_reward_params(rewards: list, member_of: torch.Tensor, device) -> RewardParams:
@@ -114,7 +124,7 @@ class CarFollowingEnv(EnvBase):
     def __init__(self, events: EventSet, reward_cfg=None, env_cfg=None, batch_size: int | None = None,
                  mode: str = "train", seed: int = 0, record: bool = False, device="cpu", dtype=torch.float32,
                  shielded: bool = False, weights: torch.Tensor | None = None, members: int = 1,
-                 member_rewards: list | None = None):
+                 member_rewards: list | None = None, behind: tuple | None = None):
         e = EnvConfig.merged(env_cfg)
         batch_size = e.num_envs if batch_size is None else batch_size
         if int(members) < 1:
@@ -175,6 +185,12 @@ class CarFollowingEnv(EnvBase):
             if w.numel() != self.N or not bool((w >= 0).all()) or not float(w.sum()) > 0:
                 raise DataError(f"weights: one non-negative weight per event ({self.N}), not all 0; got {w.numel()}")
             self._weights = w / w.sum()
+        # human drivers behind every slot's car (``behind`` = (k, their IDMParams, b_max); physics/platoon.py)
+        self._behind = None
+        if behind is not None and int(behind[0]) > 0:
+            k, self._driver, self._b_max = int(behind[0]), behind[1], float(behind[2])
+            self._bv, self._bgap = torch.zeros(B, k, device=device, dtype=dtype), torch.zeros(B, k, device=device, dtype=dtype)
+            self._behind = k
         self._make_specs(B)
         self.set_seed(seed)
         if record:
@@ -239,15 +255,19 @@ class CarFollowingEnv(EnvBase):
             self._rng.set_state(state)
 
     _DYNAMIC = ("_ev", "_t", "_len", "_v", "_gap", "_rel", "_a_prev", "active")
+    _DYNAMIC_BEHIND = ("_bv", "_bgap")  # with drivers behind
+
+    def _dynamic_keys(self) -> tuple:
+        return self._DYNAMIC + (self._DYNAMIC_BEHIND if self._behind else ())
 
     def dynamic_state(self) -> dict:
-        """The episodes in flight (each slot's event, step, state and last acceleration) as plain tensors:
-        with ``rng_state`` what a resumed training run needs to continue exactly."""
-        return {**{k.lstrip("_"): getattr(self, k).clone() for k in self._DYNAMIC},
+        """The episodes in flight (each slot's event, step, state and last acceleration; the drivers behind)
+        as plain tensors: with ``rng_state`` what a resumed training run needs to continue exactly."""
+        return {**{k.lstrip("_"): getattr(self, k).clone() for k in self._dynamic_keys()},
                 "next_event": self._next[0] if self.members == 1 else list(self._next)}
 
     def set_dynamic_state(self, s: dict) -> None:
-        for k in self._DYNAMIC:
+        for k in self._dynamic_keys():
             getattr(self, k).copy_(s[k.lstrip("_")])
         n = s["next_event"]
         self._next = [int(x) for x in n] if isinstance(n, (list, tuple)) else [int(n)]
@@ -309,6 +329,9 @@ class CarFollowingEnv(EnvBase):
             self._ev[idx], self._t[idx], self._len[idx] = ev, 0, self.length[ev]
             self._v[idx], self._gap[idx], self._rel[idx] = s[:, 0], s[:, 1], s[:, 2]
             self._a_prev[idx] = a0
+            if self._behind:  # every driver at the car's speed and its model's equilibrium gap
+                self._bv[idx] = s[:, :1].expand(-1, self._behind)
+                self._bgap[idx] = equilibrium_gap(s[:, :1], self._driver).expand(-1, self._behind).to(self._dtype)
             self.active[idx] = act
             if self.record and self.mode == "eval":
                 e = self._row(ev, self.member_of[idx])[act]
@@ -381,10 +404,13 @@ class CarFollowingEnv(EnvBase):
         flat = ev * self.T + t1
         vl_next = self._v_lead_flat.index_select(0, flat)
         jump = None if self._jump_flat is None else self._jump_flat.index_select(0, flat)
-        v_n, gap_n, rel_n, a_real, fuel, jerk, ttc_n, h_n, collision, r = transition(
+        behind = (self._bv, self._bgap, self._driver, self._b_max) if self._behind else None
+        v_n, gap_n, rel_n, a_real, fuel, jerk, ttc_n, h_n, collision, r, behind_n = transition(
             v, gap, rel, a, self._a_prev, vl_next,
-            self.dt, self._v_floor, self.gap_update, self.fuel_a_min, self.fuel_a_max, self.p, jump,
+            self.dt, self._v_floor, self.gap_update, self.fuel_a_min, self.fuel_a_max, self.p, jump, behind,
         )
+        if behind_n is not None:
+            self._bv, self._bgap = behind_n
         truncated = (t1 >= self._len - 1) & ~collision
         if self.record and self.mode == "eval":
             m = self.active

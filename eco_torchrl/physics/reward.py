@@ -1,6 +1,7 @@
 """The EcoFollower reward, a pure tensor function: w_ttc*F_ttc + w_headway*F_headway + w_fuel*F_fuel + w_jerk*F_jerk
 [+ w_far*F_far, the catch-up term] [+ w_brake*F_brake, the comfort term on braking below the comfort
-bound, off unless w_brake > 0] - penalty*collision.
+bound, off unless w_brake > 0] [+ w_fuel_behind*F_fuel(the cars behind's mean fuel rate), the string term,
+off unless w_fuel_behind > 0] - penalty*collision.
 
 ``RewardParams`` is also the typed schema of the ``reward`` config group; it lives here, beside the
 fuel-model registry its ``fuel_model`` names, so the schema (config.py) needs no env (torchrl)."""
@@ -49,6 +50,9 @@ class RewardParams:
     # the fuel model of F_fuel (physics/fuel_models.py: vt_micro | phemlight5); its rate is divided
     # by fuel_scale x the model's human-mean ratio to VT-Micro, so F_fuel keeps VT-Micro's mean
     fuel_model: str = "vt_micro"
+    # the string term: w_fuel_behind x F_fuel of the mean fuel rate of the human drivers behind the car
+    # (platoon.pattern='av human*<n>' in training; on the own fuel term's scale; 0: off)
+    w_fuel_behind: float = 0.0
 
     @classmethod
     def from_cfg(cls, cfg) -> "RewardParams":
@@ -64,6 +68,8 @@ class RewardParams:
                              "beyond it): with headway_max=.inf set reward.w_far=0")
         if p.w_brake < 0:
             raise ValueError(f"reward.w_brake must be >= 0 (a cost on hard braking), got {p.w_brake}")
+        if p.w_fuel_behind < 0:
+            raise ValueError(f"reward.w_fuel_behind must be >= 0 (a cost on the fuel behind), got {p.w_fuel_behind}")
         if p.far_scale <= 0 or p.far_gap0 < 0:
             raise ValueError(f"reward.far_scale must be > 0 and reward.far_gap0 >= 0, got {p.far_scale}, {p.far_gap0}")
         if p.headway_sigma <= 0 or p.fuel_scale <= 0 or p.jerk_scale <= 0 or p.ttc_threshold <= 0:
@@ -84,9 +90,10 @@ def _on(w) -> bool:
 
 
 def reward_terms(ttc_s, headway_s, jerk_ms3, fuel_ml_s, p: RewardParams, gap=None, v=None,
-                 accel=None) -> dict[str, torch.Tensor]:
+                 accel=None, fuel_behind=None) -> dict[str, torch.Tensor]:
     """The reward's terms; ``F_far`` (the catch-up term) needs the new state's ``gap`` and ``v``,
-    ``F_brake`` (the comfort term) the realised acceleration ``accel``."""
+    ``F_brake`` (the comfort term) the realised acceleration ``accel``, ``F_fuel_behind`` (the string
+    term) the mean fuel rate of the drivers behind, ``fuel_behind``."""
     t = {
         "F_ttc": f_ttc(ttc_s, p.ttc_threshold, p.ttc_eps),
         "F_headway": f_headway(headway_s, p.headway_mu, p.headway_sigma, p.headway_max),
@@ -101,17 +108,22 @@ def reward_terms(ttc_s, headway_s, jerk_ms3, fuel_ml_s, p: RewardParams, gap=Non
         if accel is None:
             raise ValueError("reward.w_brake > 0: the reward needs the realised acceleration")
         t["F_brake"] = f_brake(accel, p.brake_bound)
+    if _on(p.w_fuel_behind) and fuel_behind is not None:  # (an env without drivers behind: no string term)
+        t["F_fuel_behind"] = f_fuel(fuel_behind, p.fuel_scale_effective)
     return t
 
 
 def reward(ttc_s, headway_s, jerk_ms3, fuel_ml_s, collision, p: RewardParams, gap=None, v=None,
-           accel=None) -> torch.Tensor:
+           accel=None, fuel_behind=None) -> torch.Tensor:
     """The step reward of the new state (``gap``, ``v``: needed only by the catch-up term, w_far > 0;
-    ``accel``, the realised acceleration, only by the comfort term, w_brake > 0)."""
-    t = reward_terms(ttc_s, headway_s, jerk_ms3, fuel_ml_s, p, gap, v, accel)
+    ``accel``, the realised acceleration, only by the comfort term, w_brake > 0; ``fuel_behind``, the
+    drivers behind's mean fuel rate, only by the string term, w_fuel_behind > 0)."""
+    t = reward_terms(ttc_s, headway_s, jerk_ms3, fuel_ml_s, p, gap, v, accel, fuel_behind)
     r = p.w_ttc * t["F_ttc"] + p.w_headway * t["F_headway"] + p.w_fuel * t["F_fuel"] + p.w_jerk * t["F_jerk"]
     if _on(p.w_far):
         r = r + p.w_far * t["F_far"]
     if _on(p.w_brake):
         r = r + p.w_brake * t["F_brake"]
+    if "F_fuel_behind" in t:
+        r = r + p.w_fuel_behind * t["F_fuel_behind"]
     return r - p.collision_penalty * collision.to(r.dtype)

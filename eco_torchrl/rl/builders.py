@@ -123,12 +123,13 @@ def obs_transforms(gap_max: float = math.inf, loc=None, scale=None) -> list[Tran
 
 
 def make_train_env(es: EventSet, cfg, loc, scale, seed: int, shielded: bool, weights=None, members: int = 1,
-                   member_rewards: list | None = None, device="cpu") -> TransformedEnv:
+                   member_rewards: list | None = None, device="cpu", behind: tuple | None = None) -> TransformedEnv:
     """The training env: ``weights`` [N] the chance of each event at a reset (a mixture; None: uniform);
-    ``members``: a population's (``env.num_envs`` slots each, each member under its ``member_rewards``)."""
+    ``members``: a population's (``env.num_envs`` slots each, each member under its ``member_rewards``);
+    ``behind``: (k, IDMParams, b_max) of human drivers behind every car (``CarFollowingEnv``)."""
     base = CarFollowingEnv(es, cfg.reward, cfg.env, batch_size=cfg.env.num_envs, mode="train", seed=seed,
                            shielded=shielded, weights=weights, members=members, member_rewards=member_rewards,
-                           device=device)
+                           device=device, behind=behind)
     norm = (loc, scale) if cfg.agent.obs_norm else (None, None)
     transforms = [InitTracker(), StepCounter(), RewardSum(), *obs_transforms(float(cfg.agent.obs_gap_max), *norm)]
     return TransformedEnv(base, Compose(*transforms))

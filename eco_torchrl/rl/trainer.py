@@ -23,6 +23,7 @@ from ..data import Splits
 from ..data.mixture import build_mixture
 from ..env.safety import safety_params
 from ..params import WALL_PARTS, resolve_device
+from ..physics.platoon import humans_behind
 from .builders import (
     REPLAY_KEYS,
     action_spec_of,
@@ -143,10 +144,11 @@ class Trainer:
     a resume reads); a population of one keeps everything in it."""
 
     def __init__(self, cfg, splits: Splits, run_dir: Path, logger=None, config: dict | None = None,
-                 members: list | None = None):
+                 members: list | None = None, drivers=None):
         """``cfg``: the typed training config (``apps/config.py: TrainConfig``) the members share (apart from
         their seeds and reward weights); ``config``: the same as plain data, saved in every checkpoint
-        (default: ``cfg`` as a dict)."""
+        (default: ``cfg`` as a dict); ``drivers``: the IDMParams of the human drivers behind the car when
+        ``cfg.platoon.pattern`` has them (the app resolves ``platoon.driver``)."""
         self.cfg, self.splits, self.run_dir = cfg, splits, Path(run_dir)
         self.members = members or [Member(cfg.seed, cfg.reward, self.run_dir,
                                           config if config is not None else asdict(cfg), logger)]
@@ -167,10 +169,14 @@ class Trainer:
         self.loc, self.scale = obs_stats(train if a.obs_norm_on == "mixture" else splits.train, cfg.env)
         rewards = [m.reward for m in self.members]
         self.device = resolve_device(cfg.device)  # env, buffer, networks, losses (validation: on the cpu)
+        k = humans_behind(cfg.platoon.pattern)
+        if k and drivers is None:
+            raise ValueError(f"platoon.pattern={cfg.platoon.pattern!r}: the drivers' IDMParams are needed (drivers=)")
         self.env = make_train_env(train, cfg, self.loc.to(self.device), self.scale.to(self.device),
                                   seed=self.members[0].seed, device=self.device,
                                   shielded=self.safety is not None, weights=weights, members=n,
-                                  member_rewards=rewards if n > 1 else None)
+                                  member_rewards=rewards if n > 1 else None,
+                                  behind=(k, drivers, cfg.platoon.b_max) if k else None)
         self.base_env = self.env.base_env
         if n > 1:
             self.base_env.set_member_seeds([m.seed for m in self.members])
