@@ -11,7 +11,7 @@ import torch
 from conftest import run_app, typed_config
 
 from eco_torchrl.apps.config import ConfigError, compose, validate
-from eco_torchrl.evaluation.platoon import platoon_blocks
+from eco_torchrl.evaluation.platoon import baseline_roles, drive_string, platoon_blocks, string_cars
 from eco_torchrl.params import EnvConfig, IDMParams, PlatoonParams
 from eco_torchrl.physics.platoon import (
     PatternError,
@@ -33,8 +33,10 @@ def test_patterns_parse_and_bad_ones_say_why():
     for bad, why in (("", "non-empty"), ("av truck", "'truck'"), ("av human*0", "n >= 1"), ("human*3", "no controlled")):
         with pytest.raises(PatternError, match=why):
             parse_pattern(bad)
-    with pytest.raises(PatternError, match="humans ahead"):
+    with pytest.raises(PatternError, match="led by one controlled car"):  # training and the stress suite
         humans_behind("human*3 av human*6")
+    assert baseline_roles(parse_pattern("av human av")) == ["av", "human", "human"]
+    assert baseline_roles(parse_pattern("human av")) == ["human", "human"]
     with pytest.raises(ConfigError, match="platoon.pattern"):
         validate(compose("evaluate", ["platoon.pattern=av bus"]))
     with pytest.raises(ConfigError, match="platoon.b_max"):
@@ -96,7 +98,9 @@ def test_string_stable_and_unstable_drivers(driver, unstable):
     vf = _wave()
     L = torch.tensor([vf.shape[1]])
     out = simulate_behind(vf, L, 6, PlatoonParams(), driver)
-    amp = (string_stats(vf, torch.zeros_like(vf), out, vf, L)["speed_std"] / vf.std())[1:]
+    cars = [{"v": vf, "accel": torch.zeros_like(vf), "gap": torch.ones_like(vf), "rel": torch.zeros_like(vf), "length": L}]
+    cars += [{k: out[k][:, i] for k in ("v", "accel", "gap", "rel")} | {"length": L} for i in range(6)]
+    amp = (string_stats(cars, vf, L, 1)["speed_std"] / vf.std())[1:]
     assert (amp > 1).all() if unstable else (amp < 1).all()
     assert bool((amp[1:] > amp[:-1]).all()) == unstable  # the wave grows (or decays) car after car
 
@@ -122,7 +126,9 @@ def _trajs():
 
 def test_string_fuel_is_the_sum_of_its_positions_and_the_baseline_saves_nothing():
     es, cfg, trajs = _trajs()
-    b = platoon_blocks(trajs, es, PlatoonParams(pattern="av human*3"), IDMParams(), cfg.env, ["vt_micro"])
+    pp = PlatoonParams(pattern="av human*3")
+    cars = string_cars(trajs, es, pp, IDMParams(), cfg.env, {})
+    b = platoon_blocks(cars, es, pp, cfg.env, ["vt_micro"])
     for row in ("human", "idm"):
         s = b[row]["string"]["vt_micro"]
         assert s["fuel_total_g"] == pytest.approx(sum(p["fuel_total_g"]["vt_micro"] for p in b[row]["positions"]),
@@ -149,6 +155,8 @@ def test_pattern_av_changes_nothing_and_a_string_adds_its_block(tmp_path):
     for row in ("human", "idm"):
         assert string["models"][row]["platoon"]["humans_behind"] == 4
         assert {k: v for k, v in string["models"][row].items() if k != "platoon"} == alone["models"][row]
+    for key in ("platoon", "human", "idm"):
+        assert key in string if key == "platoon" else key in string["models"]
     assert "string behind the recorded leader" in (tmp_path / "str" / "table.md").read_text()
     assert run_app("evaluate.py", *args, "platoon.pattern=av human*2", "platoon.driver=nope",
                    f"hydra.run.dir={tmp_path / 'bad'}") == 2
@@ -167,7 +175,7 @@ def test_trajectories_npz_loads_without_pickle_and_holds_every_car(tmp_path):
         assert list(z["models"]) == list(m["models"]) == ["human", "idm"]
         N, T = z["leader/v"].shape
         assert len(z["names"]) == N == m["n_events"] and z["human/v"].shape == (N, 3, T)
-        L = z["idm/length"]
+        L = z["idm/length"][:, 0]
         for row in ("human", "idm"):
             x, g = z[f"{row}/x"], z[f"{row}/gap"]
             assert np.allclose(x[:, 1:], x[:, :-1] - g[:, 1:], atol=1e-3)  # float32 positions of a few km
@@ -229,3 +237,35 @@ def test_the_training_env_steps_the_drivers_behind_and_rewards_their_fuel():
 
 def test_w_fuel_behind_without_drivers_is_a_config_error(tmp_path):
     assert run_app("train.py", "reward.w_fuel_behind=1", "episodes=1", f"hydra.run.dir={tmp_path}") == 2
+
+
+def _idm_drive(cfg, p=IDMParams()):
+    from eco_torchrl.env.rollout import model_trajectories
+
+    return lambda e: model_trajectories("idm", e, cfg.env, cfg.reward, p)
+
+
+def test_a_string_of_idm_cars_is_the_same_whatever_the_pattern_calls_them():
+    """A controlled car driven by the drivers' own IDM (no filter) inside a string is a human driver: the
+    chain of env drives and batched driver runs gives one string, to float32 (the env) vs float64."""
+    es, cfg, trajs = _trajs()
+    drv = IDMParams()
+    pp = PlatoonParams(pattern="human av human*2 av")
+    mixed = drive_string(parse_pattern(pp.pattern), es, pp, drv, cfg.env, drive=_idm_drive(cfg, drv))
+    humans = drive_string(["human"] * 5, es, pp, drv, cfg.env)
+    assert len(mixed) == len(humans) == 5
+    for p in range(5):
+        m = torch.arange(es.td["v"].shape[1])[None] < es.length[:, None]
+        assert torch.allclose(mixed[p]["v"][m], humans[p]["v"][m], atol=2e-3), p  # the env's float32 over 500 steps
+    # the first human starts at the recorded follower's state
+    assert torch.allclose(humans[0]["gap"][:, 0], es.td["gap"][:, 0]) and torch.allclose(humans[0]["v"][:, 0], es.td["v"][:, 0])
+
+
+def test_penetration_patterns_in_evaluate(tmp_path):
+    args = ["data.n_events=40", "fuel_models=[vt_micro]", "policy=idm"]
+    assert run_app("evaluate.py", *args, "platoon.pattern=av human av human", f"hydra.run.dir={tmp_path}") == 0
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    b = m["models"]["idm"]["platoon"]
+    assert b["cars"] == 4 and b["controlled"] == 2 and [q["role"] for q in b["positions"]] == ["av", "human", "av", "human"]
+    assert [q["role"] for q in m["models"]["human"]["platoon"]["positions"]] == ["av", "human", "human", "human"]
+    assert m["platoon"]["rows_without_string"] == []

@@ -76,7 +76,7 @@ from ..params import (
 )
 from ..physics.fuel_models import REWARD_FUEL_MODELS, FuelModelError, fuel_model
 from ..physics.observation import check_obs
-from ..physics.platoon import PatternError, humans_behind
+from ..physics.platoon import PatternError, parse_pattern
 from ..physics.reward import RewardParams
 
 CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")
@@ -421,7 +421,7 @@ add_checks("", Check("fuel_models", _fuel_model_names),
                  else f"must be an oracle run dir (python -m eco_torchrl.oracle), got {v!r}"))
 def _pattern(v, node, group):
     try:
-        humans_behind(v)
+        parse_pattern(v)
     except PatternError as e:
         return str(e)
     return None

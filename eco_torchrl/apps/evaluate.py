@@ -9,7 +9,7 @@ from ..data import build_splits, load_all
 from ..env.rollout import env_trajectories, model_trajectories
 from ..env.safety import safety_params
 from ..evaluation.fuel import add_fuel_models, config_error, resolve_fuel_models
-from ..evaluation.platoon import add_platoon, behind_trajectories
+from ..evaluation.platoon import add_platoon, string_cars
 from ..evaluation.results import (
     evaluate_trajectories,
     is_paper_reference,
@@ -18,7 +18,7 @@ from ..evaluation.results import (
 )
 from ..evaluation.trajectories import write_trajectories
 from ..params import DataConfig, resolve_device
-from ..physics.platoon import humans_behind
+from ..physics.platoon import humans_behind, parse_pattern
 from ..rl.policy import load_policy
 from ..stress import generalization as gen
 from ..stress.suite import Policy
@@ -72,6 +72,7 @@ def compare_models(cfg, splits, es, baselines: list[str], checkpoint=None, subse
     if driven is not None and len(trajs) != len(baselines) + len(idm_extra):
         raise ValueError(f"compare_models: driven holds {sorted(trajs)}, not the rows of {baselines} + {list(idm_extra)}")
     trajs = dict(trajs)  # (the policy's and the oracle's rows join a copy: driven ones are shared)
+    policy = None
     if checkpoint:
         with reported():
             policy, trained = load_policy(checkpoint)
@@ -89,15 +90,37 @@ def compare_models(cfg, splits, es, baselines: list[str], checkpoint=None, subse
         result["models"][name].update(counts)
     names = resolve_fuel_models(cfg.fuel_models)
     result = add_fuel_models(result, trajs, names, cfg.env)
-    behind = None
-    if humans_behind(cfg.platoon.pattern):  # the drivers behind every row (platoon.pattern='av human*5')
+    cars = None
+    if len(parse_pattern(cfg.platoon.pattern)) > 1:  # a string behind the leader (platoon.pattern='av human*5')
         with reported("platoon.driver"):
             driver = load_idm(cfg.platoon.driver)
-        behind = behind_trajectories(trajs, cfg.platoon, driver, cfg.env)
-        result = add_platoon(result, trajs, es, cfg.platoon, driver, cfg.env, names, behind=behind)
+        cars = string_cars(trajs, es, cfg.platoon, driver, cfg.env, model_drives(cfg, trajs, policy, safety))
+        result = add_platoon(result, cars, es, cfg.platoon, cfg.env, names)
     if trajectories_to is not None:
-        write_trajectories(trajectories_to, trajs, es, float(cfg.env.dt), behind)
+        write_trajectories(trajectories_to, trajs, es, float(cfg.env.dt), cars)
     return result
+
+
+def model_drives(cfg, trajs: dict, policy, safety) -> dict:
+    """Each row's model as a function of the events it drives (a controlled car inside a string drives
+    behind the car ahead of it: ``evaluation.platoon.drive_string``); None for a replay (the human row
+    is the baseline's, an oracle's plan is for the recorded leader only)."""
+    drives = {}
+    for row in trajs:
+        if row == "idm":
+            drives[row] = lambda e: model_trajectories("idm", e, cfg.env, cfg.reward, cfg.idm, safety=safety)
+        elif row.startswith("idm:"):
+            p = load_idm(row[4:])
+            drives[row] = lambda e, p=p: model_trajectories("idm", e, cfg.env, cfg.reward, p, safety=safety)
+        elif row == cfg.mpc.name:
+            drives[row] = lambda e: env_trajectories(e, mpc_policy(cfg.mpc, cfg.env, e), cfg.env, cfg.reward,
+                                                     safety=safety)
+        elif row == "ecofollower" and policy is not None:
+            drives[row] = lambda e: model_trajectories("ecofollower", e, cfg.env, cfg.reward, safety=safety,
+                                                       policy=policy)
+        else:
+            drives[row] = None
+    return drives
 
 
 def generalization(cfg, checkpoint, data_label: str, es) -> dict:

@@ -10,6 +10,8 @@ FAILED/UNFINISHED; the generalization blocks per setting (the policy against IDM
 writes summary.md, summary.csv and the trade-off plots
 tradeoff_{jerk,headway,ttc}.png (into the first dir, or beside --out).
 
+``python -m eco_torchrl.report strings <dirs>``: the string's saving against penetration (evaluations with
+``platoon.pattern``, e.g. ``sweeps/penetration.yaml``).
 ``python -m eco_torchrl.report figures <run dir | data overrides>``: the paper's figures
 (see ``eco_torchrl.report.figures``). ``python -m eco_torchrl.report pretrained <run dir>``: the run's
 best.pt as the package's pickle-free policy (``checkpoint=pretrained``).
@@ -36,6 +38,7 @@ from ..report.runs import (
     unfinished_jobs,
     write_csv,
 )
+from ..report.strings import collect_strings, render_strings, write_strings
 from ..report.tradeoff import plot_tradeoffs
 from ..rl.policy import PRETRAINED, save_pretrained
 from .common import fail, reported, tool
@@ -62,6 +65,22 @@ def pretrained_main(argv: list) -> int:
     return 0
 
 
+def strings_main(argv: list) -> int:
+    """``report strings <dirs> [--out DIR]``: the string's saving against penetration (``report/strings.py``)."""
+    ap = argparse.ArgumentParser(prog="python -m eco_torchrl.report strings")
+    ap.add_argument("dirs", nargs="+", type=Path)
+    ap.add_argument("--out", type=Path, help="where strings.md, strings.csv and strings.png go (default: the first dir)")
+    a = ap.parse_args(argv)
+    rows = collect_strings(a.dirs)
+    if not rows:
+        fail(f"dirs: no metrics.json with a platoon block under {', '.join(map(str, a.dirs))} "
+             "(evaluate.py 'platoon.pattern=av human*5', or sweeps/penetration.yaml)")
+    paths = write_strings(rows, a.out or a.dirs[0])
+    print(render_strings(rows))
+    print(f"[eco_torchrl] wrote {', '.join(map(str, paths))}")
+    return 0
+
+
 def _setting(groups: list[dict], key: str, name: str) -> dict:
     """The setting ``name`` of ``--<key>`` (``find_setting``); none: a clear error listing the settings."""
     try:
@@ -78,6 +97,8 @@ def main(argv=None) -> int:
         return figures_main(argv[1:])
     if argv and argv[0] == "pretrained":
         return pretrained_main(argv[1:])
+    if argv and argv[0] == "strings":
+        return strings_main(argv[1:])
     ap = argparse.ArgumentParser(prog="python -m eco_torchrl.report", description=__doc__.splitlines()[0])
     ap.add_argument("dirs", nargs="+", type=Path)
     ap.add_argument("--model", default="ecofollower")

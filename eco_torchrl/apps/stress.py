@@ -77,7 +77,9 @@ def main(argv=None) -> int:
         policy = Policy.of_checkpoint(cfg.checkpoint) if cfg.policy == "checkpoint" else Policy("idm", idm=cfg.idm)
     safety = safety_params(cfg.safety)
     string = None
-    if humans_behind(cfg.platoon.pattern):  # human drivers behind the model in every family
+    with reported("platoon.pattern"):
+        k = humans_behind(cfg.platoon.pattern)
+    if k:  # human drivers behind the model in every family
         with reported("platoon.driver"):
             string = (cfg.platoon, load_idm(cfg.platoon.driver))
     out.mkdir(parents=True, exist_ok=True)

@@ -41,7 +41,9 @@ STOP_SIGNALS = tuple(s for s in (signal.SIGINT, signal.SIGTERM, getattr(signal, 
 def drivers_of(tc):
     """The IDMParams of the human drivers behind the car in training (``platoon.driver``), or None when
     ``platoon.pattern`` has none; a w_fuel_behind without them is a config error."""
-    if not humans_behind(tc.platoon.pattern):
+    with reported("platoon.pattern"):
+        k = humans_behind(tc.platoon.pattern)
+    if not k:
         if tc.reward.w_fuel_behind:
             fail("reward.w_fuel_behind: the string term needs human drivers behind the car in training: "
                  "platoon.pattern='av human*<n>'")

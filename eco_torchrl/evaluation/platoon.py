@@ -1,104 +1,184 @@
-"""The ``platoon`` block of every model row: the human drivers behind it (``physics/platoon.py``), the
-fuel of each position and of the string under every fuel model, its saving against the same string
-behind the recorded human, and the string's oscillations and safety (docs/platoon.md).
+"""The ``platoon`` block of every model row: the string of cars behind the recorded leader
+(``platoon.pattern``: controlled cars and human drivers, ``physics/platoon.py``), the fuel of each
+position and of the string under every fuel model, its saving against the baseline string, and the
+string's oscillations and safety (docs/platoon.md).
 
-The baseline of a row's string is the ``human`` row's: the recorded follower with the same drivers
-behind it. Savings compare the events that neither the row's controlled car nor the recorded one
-ended in a collision (``events_compared``, as every saving of the main table); a collision behind
-is counted (``collisions_behind``, per position) and never removes an event.
+Driving a string (``drive_string``): front to back, a run of human drivers is one batched simulation
+behind the car ahead of it (``simulate_behind``); a controlled car is its model driven through the
+env over events whose leader is the car ahead (``following_events``; the recorded leader for the
+first position). The drivers react only to the car ahead, so each car is driven after the one ahead.
+
+The baseline of a row's string is the ``human`` row's: the recorded follower where the pattern puts a
+controlled car first, the human drivers' model at every other position. Savings compare the events
+that no controlled car of the row or of the baseline ended in a collision (``events_compared``, as every
+saving of the main table); a collision of a human driver is counted (``collisions_behind``) and never
+removes an event.
 """
 
 from __future__ import annotations
 
 import math
+from typing import Callable, Optional
 
 import torch
+from tensordict import TensorDict
 
+from ..data import EventSet
 from ..params import IDMParams, PlatoonParams
 from ..physics.fuel_models import fuel_model
-from ..physics.platoon import humans_behind, simulate_behind, string_stats
+from ..physics.platoon import equilibrium_gap, parse_pattern, runs, simulate_behind, string_stats
 from .fuel import LABELS, per_event_fuel_g
+
+HARD_BRAKE = 3.0  # m/s^2: "hard braking" of a car behind, about 0.3 g (the threshold naturalistic-driving studies use)
+
+Drive = Callable[[EventSet], dict]  # a controlled model: events -> its trajectory (``env.rollout``'s dict)
 
 
 def _saving(a: float, b: float) -> float:
     return 100.0 * (1.0 - a / b) if b > 0 else float("nan")
 
 
-def behind_trajectories(trajs: dict[str, dict], params: PlatoonParams, driver: IDMParams, env_cfg) -> dict[str, dict]:
-    """The drivers behind every row of ``trajs`` ({row: trajectory of the controlled car}), all rows' events
-    in one [rows x N, k] batch: {row: ``simulate_behind``'s dict}."""
-    k = humans_behind(params.pattern)
-    rows = list(trajs)
-    V = torch.cat([trajs[r]["v"] for r in rows])
-    L = torch.cat([trajs[r]["length"] for r in rows])
-    out = simulate_behind(V, L, k, params, driver, float(env_cfg.dt), str(env_cfg.gap_update))
-    n = [int(trajs[r]["length"].numel()) for r in rows]
-    split = {key: out[key].split(n) for key in out}
-    return {r: {key: split[key][i] for key in out} for i, r in enumerate(rows)}
+def following_events(es: EventSet, v_ahead: torch.Tensor, length: torch.Tensor, gap0: torch.Tensor) -> EventSet:
+    """``es`` with the car ahead (speeds ``v_ahead`` [N, T]) as the leader, over ``length`` [N] states: a
+    controlled car inside a string starts at that car's speed and ``gap0`` [N] behind it, with no
+    acceleration before (no recorded follower: its ``v``, ``gap``, ``rel`` rows hold that start), and no
+    gap jumps (the recorded cut-ins are the first position's)."""
+    N, T = v_ahead.shape
+    v0 = v_ahead[:, :1].double().expand(N, T)
+    td = TensorDict({"gap": gap0.double()[:, None].expand(N, T).clone(), "v": v0.clone(),
+                     "rel": (v_ahead.double() - v0).clone(), "v_lead": v_ahead.double().clone(),
+                     "length": length.clone(), "event_id": es.td["event_id"].clone(),
+                     "lead_jump": torch.zeros(N, T, dtype=torch.float64)}, batch_size=[N])
+    return EventSet(td, list(es.names), f"{es.source} (behind a car of the string)")
 
 
-def _positions(traj: dict, behind: dict) -> list[dict]:
-    """The string's cars as trajectories of their own (position 0: the controlled car)."""
-    cars = [{"v": traj["v"], "accel": traj["accel"], "gap": traj["gap"], "length": traj["length"]}]
-    for p in range(behind["v"].shape[1]):
-        cars.append({"v": behind["v"][:, p], "accel": behind["accel"][:, p], "gap": behind["gap"][:, p],
-                     "length": traj["length"]})
+def _car(v, accel, gap, rel, length) -> dict:
+    return {"v": v, "accel": accel, "gap": gap, "rel": rel, "length": length}
+
+
+def drive_string(roles: list[str], es: EventSet, params: PlatoonParams, driver: IDMParams, env_cfg,
+                 drive: Optional[Drive] = None, first: dict | None = None) -> list[dict]:
+    """The cars of a string (``roles``, front to back) behind the recorded leader of ``es``: one dict of
+    [N, T] ``v, accel, gap, rel`` and [N] ``length`` per position. ``first``: the first position's
+    trajectory when a controlled car leads and it is already driven; ``drive``: the controlled model for
+    every other controlled position (None: the pattern must need none). A controlled car's collision ends
+    its event there for every car behind it."""
+    dt, upd = float(env_cfg.dt), str(env_cfg.gap_update)
+    ahead, length = es.td["v_lead"].double(), es.length
+    cars: list[dict] = []
+    for role, n in runs(roles):
+        p = len(cars)
+        if role == "human":
+            start = (es.td["v"][:, 0], es.td["gap"][:, 0]) if p == 0 else None  # the recorded follower's start
+            b = simulate_behind(ahead, length, n, params, driver, dt, upd, start=start,
+                                lead_jump=es.td["lead_jump"] if p == 0 else None)
+            cars += [_car(b["v"][:, i], b["accel"][:, i], b["gap"][:, i], b["rel"][:, i], length) for i in range(n)]
+        else:
+            for _ in range(n):
+                if len(cars) == 0 and first is not None:
+                    tr = first
+                else:
+                    if drive is None:
+                        raise ValueError(f"drive_string: a controlled car at position {len(cars)} needs its model")
+                    ev = es if not cars else following_events(es, ahead, length, equilibrium_gap(ahead[:, 0], driver))
+                    tr = drive(ev)
+                length = tr["length"]
+                cars.append(_car(tr["v"].double(), tr["accel"].double(), tr["gap"].double(), tr["rel"].double(), length))
+        ahead = cars[-1]["v"]
     return cars
 
 
-def platoon_blocks(trajs: dict[str, dict], es, params: PlatoonParams, driver: IDMParams, env_cfg,
-                   fuel_names: list[str], ref: str = "human", progress: bool = False,
-                   behind: dict | None = None) -> dict[str, dict]:
-    """{row: platoon block} for every row of ``trajs`` (which must hold ``ref``, the recorded humans);
-    ``behind``: their ``behind_trajectories``, if already simulated."""
-    if ref not in trajs:
-        raise ValueError(f"platoon_blocks: the baseline row '{ref}' is missing (rows: {sorted(trajs)})")
-    behind = behind_trajectories(trajs, params, driver, env_cfg) if behind is None else behind
-    k = humans_behind(params.pattern)
-    names = list(dict.fromkeys(["vt_micro", *fuel_names]))
-    cars = {f"{row}#{p}": car for row in trajs for p, car in enumerate(_positions(trajs[row], behind[row]))}
-    fuel, dist = per_event_fuel_g(cars, names, env_cfg, progress=progress)  # {row#p: {model: [N] g}}
-    dt = float(env_cfg.dt)
-    lead = es.td["v_lead"]
-    c_ref = dist[f"{ref}#0"][1]
+def baseline_roles(roles: list[str]) -> list[str]:
+    """The human row's string: the recorded follower first where a controlled car leads, the drivers'
+    model at every other controlled position."""
+    return [r if (i == 0 and r == "av") else "human" for i, r in enumerate(roles)]
+
+
+def string_cars(trajs: dict[str, dict], es: EventSet, params: PlatoonParams, driver: IDMParams, env_cfg,
+                drives: dict[str, Optional[Drive]], ref: str = "human") -> dict[str, list[dict]]:
+    """Every row's string ({row: ``drive_string``'s cars}): ``trajs`` holds each row's car driven over
+    ``es`` (the first position), ``drives`` each row's model for the other controlled positions (None:
+    a replayed plan, e.g. the oracle's; such a row gets a string only where no other position is
+    controlled)."""
+    roles = parse_pattern(params.pattern)
     out = {}
-    for row, traj in trajs.items():
-        st = string_stats(traj["v"], traj["accel"], behind[row], lead, traj["length"], dt)
-        ok = ~(dist[f"{row}#0"][1] | c_ref)
+    for row, tr in trajs.items():
+        r = baseline_roles(roles) if row == ref else roles
+        controlled_later = "av" in r[1:] or (r[0] == "human" and "av" in r)
+        if controlled_later and drives.get(row) is None and row != ref:
+            continue
+        out[row] = drive_string(r, es, params, driver, env_cfg, drives.get(row), tr if r[0] == "av" else None)
+    return out
+
+
+def _collided(car: dict) -> torch.Tensor:
+    T = car["gap"].shape[1]
+    return ((car["gap"] < 0) & (torch.arange(T)[None] < car["length"][:, None])).any(1)
+
+
+def platoon_blocks(cars: dict[str, list[dict]], es: EventSet, params: PlatoonParams, env_cfg, fuel_names: list[str],
+                   ref: str = "human", progress: bool = False) -> dict[str, dict]:
+    """{row: platoon block} of every row's string (``string_cars``; it must hold ``ref``)."""
+    if ref not in cars:
+        raise ValueError(f"platoon_blocks: the baseline row '{ref}' is missing (rows: {sorted(cars)})")
+    roles = parse_pattern(params.pattern)
+    P = len(roles)
+    first_av = roles.index("av")
+    behind_p = list(range(first_av + 1, P))
+    names = list(dict.fromkeys(["vt_micro", *fuel_names]))
+    flat = {f"{row}#{p}": car for row, cs in cars.items() for p, car in enumerate(cs)}
+    fuel, dist = per_event_fuel_g(flat, names, env_cfg, progress=progress)  # {row#p: {model: [N] g}}
+    dt = float(env_cfg.dt)
+
+    def controlled_collided(row):
+        r = baseline_roles(roles) if row == ref else roles
+        c = torch.zeros(len(es), dtype=torch.bool)
+        for p, role in enumerate(r):
+            if role == "av":
+                c |= dist[f"{row}#{p}"][1]
+        return c
+
+    c_ref = controlled_collided(ref)
+    out = {}
+    for row, cs in cars.items():
+        own = baseline_roles(roles) if row == ref else roles
+        st = string_stats(cs, es.td["v_lead"], es.length, first_av + 1, dt)
+        ok = ~(controlled_collided(row) | c_ref)
         lead_v, lead_a = float(st["lead_speed_std"]), float(st["lead_accel_std"])
-        positions = []
-        for p in range(k + 1):
-            key = f"{row}#{p}"
-            positions.append({
-                "position": p, "role": "av" if p == 0 else "human",
-                "distance_km": float(dist[key][0].sum()) / 1000,
-                "fuel_total_g": {n: float(fuel[key][n].sum()) for n in names},
-                "speed_amplification": float(st["speed_std"][p]) / lead_v if lead_v > 0 else float("nan"),
-                "accel_amplification": float(st["accel_std"][p]) / lead_a if lead_a > 0 else float("nan"),
-                "collisions": 0 if p == 0 else int(st["collisions"][p - 1]),
-            })
-        string = {}
-        behind_p, all_p = range(1, k + 1), range(k + 1)
 
         def tot(r, ps, n, ok=ok):
             """Fuel (g) of row ``r``'s positions ``ps`` under model ``n`` over the compared events."""
             return sum(float(fuel[f"{r}#{p}"][n][ok].sum()) for p in ps)
 
+        positions = [{
+            "position": p, "role": own[p],
+            "distance_km": float(dist[f"{row}#{p}"][0].sum()) / 1000,
+            "fuel_total_g": {n: float(fuel[f"{row}#{p}"][n].sum()) for n in names},
+            "speed_amplification": float(st["speed_std"][p]) / lead_v if lead_v > 0 else float("nan"),
+            "accel_amplification": float(st["accel_std"][p]) / lead_a if lead_a > 0 else float("nan"),
+            "collisions": int(_collided(cs[p]).sum()),
+        } for p in range(P)]
+        humans = [p for p in range(P) if roles[p] == "human"]
+        string = {}
         for n in names:
-            km = sum(float(dist[f"{row}#{p}"][0].sum()) for p in all_p) / 1000
+            km = sum(q["distance_km"] for q in positions)
+            total = sum(q["fuel_total_g"][n] for q in positions)
             string[n] = {
-                "fuel_total_g": sum(positions[p]["fuel_total_g"][n] for p in all_p),
-                "fuel_per_km_g": sum(positions[p]["fuel_total_g"][n] for p in all_p) / km if km > 0 else float("nan"),
-                "saving_vs_baseline_pct": _saving(tot(row, all_p, n), tot(ref, all_p, n)),
-                "behind_saving_vs_baseline_pct": _saving(tot(row, behind_p, n), tot(ref, behind_p, n)) if k else float("nan"),
-                "own_saving_vs_baseline_pct": _saving(tot(row, [0], n), tot(ref, [0], n)),
+                "fuel_total_g": total, "fuel_per_km_g": total / km if km > 0 else float("nan"),
+                "saving_vs_baseline_pct": _saving(tot(row, range(P), n), tot(ref, range(P), n)),
+                "behind_saving_vs_baseline_pct": _saving(tot(row, behind_p, n), tot(ref, behind_p, n)) if behind_p
+                else float("nan"),
+                "humans_saving_vs_baseline_pct": _saving(tot(row, humans, n), tot(ref, humans, n)) if humans
+                else float("nan"),
+                "own_saving_vs_baseline_pct": _saving(tot(row, [first_av], n), tot(ref, [first_av], n)),
             }
-        d_last, d_last_ref = float(dist[f"{row}#{k}"][0][ok].sum()), float(dist[f"{ref}#{k}"][0][ok].sum())
+        last = P - 1
+        d_last = float(dist[f"{row}#{last}"][0][ok].sum())
+        d_last_ref = float(dist[f"{ref}#{last}"][0][ok].sum())
         out[row] = {
-            "pattern": params.pattern, "driver": params.driver, "humans_behind": k,
-            "events_compared": int(ok.sum()),
-            "string": string,
-            "positions": positions,
+            "pattern": params.pattern, "driver": params.driver, "cars": P, "controlled": roles.count("av"),
+            "humans_behind": len(behind_p), "events_compared": int(ok.sum()),
+            "string": string, "positions": positions,
             "last_car_distance_vs_baseline_pct": 100.0 * (d_last / d_last_ref - 1.0) if d_last_ref > 0 else float("nan"),
             "speed_amplification_last": positions[-1]["speed_amplification"],
             "accel_amplification_last": positions[-1]["accel_amplification"],
@@ -109,39 +189,37 @@ def platoon_blocks(trajs: dict[str, dict], es, params: PlatoonParams, driver: ID
     return out
 
 
-def add_platoon(result: dict, trajs: dict[str, dict], es, params: PlatoonParams, driver: IDMParams, env_cfg,
-                fuel_names: list[str], behind: dict | None = None) -> dict:
-    """Put ``platoon_blocks`` into ``result["models"][row]["platoon"]`` (metrics.json) when the pattern has
-    cars behind the controlled one (``"av"`` alone: nothing changes)."""
-    if humans_behind(params.pattern) == 0:
-        return result
-    for row, block in platoon_blocks(trajs, es, params, driver, env_cfg, fuel_names, behind=behind).items():
+def add_platoon(result: dict, cars: dict[str, list[dict]], es: EventSet, params: PlatoonParams, env_cfg,
+                fuel_names: list[str]) -> dict:
+    """Put ``platoon_blocks`` into ``result["models"][row]["platoon"]`` (metrics.json); rows without a
+    string (``string_cars``) are named in ``result["platoon"]["rows_without_string"]``."""
+    for row, block in platoon_blocks(cars, es, params, env_cfg, fuel_names).items():
         result["models"][row]["platoon"] = block
-    result["platoon"] = {"pattern": params.pattern, "driver": params.driver, "b_max": params.b_max}
+    result["platoon"] = {"pattern": params.pattern, "driver": params.driver, "b_max": params.b_max,
+                         "rows_without_string": [r for r in result["models"] if r not in cars]}
     return result
 
 
-HARD_BRAKE = 3.0  # m/s^2: "hard braking" of a car behind, about 0.3 g (the threshold naturalistic-driving studies use)
-
-
-def string_entry(traj: dict, behind: dict, v_lead, env_cfg) -> dict:
-    """The string behind one model over one set of events with no human baseline (a stress family): the
-    cars behind's VT-Micro fuel per km (mL/km), their share of steps braking harder than ``HARD_BRAKE``,
-    the last car's speed and acceleration amplification over the leader's, the smallest gap and TTC and
-    the hardest braking behind, and the collisions behind (per position and in all)."""
-    k = behind["v"].shape[1]
-    st = string_stats(traj["v"], traj["accel"], behind, v_lead, traj["length"], float(env_cfg.dt))
-    cars = {p: car for p, car in enumerate(_positions(traj, behind)) if p > 0}
-    fuel, dist = per_event_fuel_g(cars, ["vt_micro"], env_cfg, progress=False)
-    ml = sum(float(fuel[p]["vt_micro"].sum()) for p in cars) / fuel_model("vt_micro").grams  # g -> VT-Micro's mL
-    km = sum(float(dist[p][0].sum()) for p in cars) / 1000.0
-    step_m = torch.arange(behind["accel"].shape[-1])[None] < (traj["length"] - 1)[:, None]
-    hard = (behind["accel"] < -HARD_BRAKE) & step_m[:, None]
+def string_entry(cars: list[dict], es: EventSet, env_cfg, first_behind: int = 1) -> dict:
+    """The string behind one model over one set of events with no human baseline (a stress family):
+    the cars behind the first controlled car: their VT-Micro fuel per km (mL/km), their share of steps
+    braking harder than ``HARD_BRAKE``, the last car's speed and acceleration amplification over the
+    leader's, the smallest gap and TTC and the hardest braking behind, and the collisions behind
+    (``first_behind``: the position after the first controlled car)."""
+    st = string_stats(cars, es.td["v_lead"], es.length, first_behind, float(env_cfg.dt))
+    behind = {p: car for p, car in enumerate(cars) if p >= first_behind}
+    fuel, dist = per_event_fuel_g(behind, ["vt_micro"], env_cfg, progress=False)
+    ml = sum(float(fuel[p]["vt_micro"].sum()) for p in behind) / fuel_model("vt_micro").grams  # g -> VT-Micro's mL
+    km = sum(float(dist[p][0].sum()) for p in behind) / 1000.0
+    T = cars[0]["v"].shape[1]
+    steps = [torch.arange(T)[None] < (c["length"] - 1)[:, None] for c in behind.values()]
+    hard = sum(int(((c["accel"] < -HARD_BRAKE) & m).sum()) for c, m in zip(behind.values(), steps))
+    n_steps = sum(int(m.sum()) for m in steps)
     lead_v, lead_a = float(st["lead_speed_std"]), float(st["lead_accel_std"])
     return {
-        "humans_behind": k,
+        "humans_behind": len(behind),
         "behind_fuel_per_km_ml": ml / km if km > 0 else float("nan"), "behind_distance_km": km,
-        "behind_hard_brake_frac": float(hard.sum()) / max(1, int(step_m.sum()) * k),
+        "behind_hard_brake_frac": hard / max(1, n_steps),
         "speed_amplification_last": float(st["speed_std"][-1]) / lead_v if lead_v > 0 else float("nan"),
         "accel_amplification_last": float(st["accel_std"][-1]) / lead_a if lead_a > 0 else float("nan"),
         "gap_min_behind": float(st["gap_min"]), "ttc_min_behind": float(st["ttc_min"]),
@@ -156,14 +234,14 @@ def _f(x, nd):
 
 
 def markdown_platoon(result: dict) -> str:
-    """The string's table: per row, the saving of the string, of the cars behind and of the car itself
-    against the recorded human's string (VT-Micro), the last car's distance, the oscillations of the
-    last car over the leader's, and the safety behind."""
+    """The string's table: per row, the saving of the string, of the cars behind the first controlled
+    car and of that car itself against the baseline string (VT-Micro), the last car's distance, the
+    last car's oscillations over the leader's, and the safety behind."""
     rows = {n: m["platoon"] for n, m in result["models"].items() if "platoon" in m}
     if not rows:
         return ""
     first = next(iter(rows.values()))
-    lines = [f"\nThe string behind the recorded leader: '{first['pattern']}' (drivers behind: IDM {first['driver']}); "
+    lines = [f"\nThe string behind the recorded leader: '{first['pattern']}' (human drivers: IDM {first['driver']}); "
              "savings against the same string behind the recorded human, VT-Micro.", "",
              "| model | string saving | cars behind saving | own saving | last car distance vs baseline | "
              "speed ampl. last | accel ampl. last | min gap behind (m) | min TTC behind (s) | hardest braking behind "
@@ -176,6 +254,10 @@ def markdown_platoon(result: dict) -> str:
                      f"{_f(b['speed_amplification_last'], 3)} | {_f(b['accel_amplification_last'], 3)} | "
                      f"{_f(b['gap_min_behind'], 2)} | {_f(b['ttc_min_behind'], 2)} | {_f(b['accel_min_behind'], 2)} | "
                      f"{b['collisions_behind']} |")
+    missing = result.get("platoon", {}).get("rows_without_string") or []
+    if missing:
+        lines += ["", f"No string for {', '.join(missing)}: a replayed plan cannot drive a car behind another "
+                  "car of the string."]
     others = [n for n in first["string"] if n != "vt_micro"]
     if others:
         lines += ["", "String saving vs its baseline under each fuel model (cars behind in brackets):", "",

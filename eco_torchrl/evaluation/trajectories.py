@@ -7,7 +7,8 @@ Layout (N events, T steps, P = 1 + the cars behind; docs/config_and_files.md):
 - ``leader/v`` [N, T] (m/s) and ``leader/x`` [N, T] (m): the recorded leader;
 - per row ``<model>/v``, ``<model>/accel`` (the realised acceleration, applied from t to t+1), ``<model>/gap``
   (the net gap to the car ahead) and ``<model>/x`` [N, P, T] float32, position 0 the row's own car;
-  ``<model>/length`` [N] int64: each event's recorded states (a collision ends an event early).
+  ``<model>/length`` [N, P] int64: each car's recorded states (a controlled car's collision ends the event
+  there for it and every car behind it).
 
 Positions (m): the leader's is the trapezoid of its recorded speeds from the first car's initial gap, so
 that every row's own car starts at x = 0; each car is at its car ahead's x minus its gap (net gaps: the
@@ -30,30 +31,29 @@ def _x(v: torch.Tensor, dt: float) -> torch.Tensor:
     return x
 
 
-def trajectory_arrays(trajs: dict[str, dict], es, dt: float, behind: dict | None = None) -> dict[str, np.ndarray]:
+def trajectory_arrays(trajs: dict[str, dict], es, dt: float, cars: dict | None = None) -> dict[str, np.ndarray]:
     """The arrays of ``trajectories.npz`` (see the module doc) of ``trajs`` ({row: the trajectory of its car})
-    and ``behind`` ({row: ``physics.platoon.simulate_behind``'s dict}, or None: each car alone)."""
+    and ``cars`` ({row: its string's cars, ``evaluation.platoon.string_cars``}, or None: each car alone; a
+    row without a string: its car alone)."""
     out = {"names": np.asarray(es.names, dtype=np.str_), "dt": np.float64(dt),
            "models": np.asarray(list(trajs), dtype=np.str_)}
     lead_v = es.td["v_lead"].double()
     lead_x = es.td["gap"].double()[:, :1] + _x(lead_v, dt)  # every row's first car starts at x = 0, as recorded
     for row, tr in trajs.items():
-        v, a, g = (tr[k].double()[:, None] for k in ("v", "accel", "gap"))
-        if behind is not None:
-            b = behind[row]
-            v, a, g = (torch.cat([x, b[k].double()], dim=1) for x, k in ((v, "v"), (a, "accel"), (g, "gap")))
+        cs = cars[row] if cars is not None and row in cars else [tr]
+        v, a, g = (torch.stack([c[k].double() for c in cs], dim=1) for k in ("v", "accel", "gap"))
         x = lead_x[:, None] - g.cumsum(dim=1)  # each car at its car ahead's x minus its gap
         for k, arr in (("v", v), ("accel", a), ("gap", g), ("x", x)):
             out[f"{row}/{k}"] = arr.float().numpy()
-        out[f"{row}/length"] = tr["length"].numpy().astype(np.int64)
+        out[f"{row}/length"] = torch.stack([c["length"] for c in cs], dim=1).numpy().astype(np.int64)
     out["leader/v"] = lead_v.float().numpy()
     out["leader/x"] = lead_x.float().numpy()
     return out
 
 
-def write_trajectories(path: str | Path, trajs: dict[str, dict], es, dt: float, behind: dict | None = None) -> Path:
+def write_trajectories(path: str | Path, trajs: dict[str, dict], es, dt: float, cars: dict | None = None) -> Path:
     """Write ``trajectory_arrays`` to ``path`` (compressed .npz, no pickled objects)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    np.savez_compressed(path, **trajectory_arrays(trajs, es, dt, behind))
+    np.savez_compressed(path, **trajectory_arrays(trajs, es, dt, cars))
     return path

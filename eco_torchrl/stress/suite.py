@@ -20,12 +20,12 @@ from ..data.loaders import save_events
 from ..data.scenarios import FAMILIES, build_events, sample
 from ..env import idm_policy
 from ..env.rollout import classify, metrics_of, model_trajectories, one_batch
-from ..evaluation.platoon import string_entry
+from ..evaluation.platoon import drive_string, string_entry
 from ..params import OBS_BASE, EnvConfig
 from ..physics import IDMParams, ttc
 from ..physics.metrics import step_masks
 from ..physics.observation import lead_history, observation
-from ..physics.platoon import humans_behind, simulate_behind
+from ..physics.platoon import humans_behind, parse_pattern
 from ..rl.policy import load_policies
 
 DEFINITIONS = {
@@ -158,10 +158,8 @@ def summarise(traj: dict, es: EventSet, env_cfg, string: tuple | None = None) ->
     entry["stalled_examples"] = [es.names[i] for i in stalled[:5]]
     cls["stalled"] = m["_per_event"]["stalled"]
     if string is not None and humans_behind(string[0].pattern):
-        k = humans_behind(string[0].pattern)
-        behind = simulate_behind(traj["v"], traj["length"], k, string[0], string[1], float(env_cfg.dt),
-                                 str(env_cfg.gap_update))
-        entry["platoon"] = string_entry(traj, behind, es.td["v_lead"], env_cfg)
+        cars = drive_string(parse_pattern(string[0].pattern), es, string[0], string[1], env_cfg, first=traj)
+        entry["platoon"] = string_entry(cars, es, env_cfg)
     return entry, cls
 
 
