@@ -269,3 +269,19 @@ def test_penetration_patterns_in_evaluate(tmp_path):
     assert b["cars"] == 4 and b["controlled"] == 2 and [q["role"] for q in b["positions"]] == ["av", "human", "av", "human"]
     assert [q["role"] for q in m["models"]["human"]["platoon"]["positions"]] == ["av", "human", "human", "human"]
     assert m["platoon"]["rows_without_string"] == []
+
+
+def test_report_strings_tabulates_penetration_and_draws_the_string(tmp_path):
+    from eco_torchrl.apps.report import main as report
+
+    for i, pattern in enumerate(("av human*3", "av human av human")):
+        assert run_app("evaluate.py", "data.n_events=30", "fuel_models=[vt_micro]", "policy=idm", f"platoon.pattern={pattern}",
+                       "save_trajectories=true", f"hydra.run.dir={tmp_path / str(i)}") == 0
+    assert report(["strings", str(tmp_path)]) == 0
+    md = (tmp_path / "strings.md").read_text()
+    assert "| idm | `av human*3` | 1/4 |" in md and "| idm | `av human av human` | 2/4 |" in md
+    assert (tmp_path / "strings.png").stat().st_size > 0 and "| human |" not in md  # the baseline is no row
+    assert report(["strings", str(tmp_path / "0"), "--event", "2"]) == 0
+    assert (tmp_path / "0" / "time_space_2.png").is_file() and (tmp_path / "0" / "amplification.png").is_file()
+    assert report(["strings", str(tmp_path / "0"), "--event", "999"]) == 2
+    assert report(["strings", str(tmp_path / "none")]) == 2

@@ -38,7 +38,7 @@ from ..report.runs import (
     unfinished_jobs,
     write_csv,
 )
-from ..report.strings import collect_strings, render_strings, write_strings
+from ..report.strings import collect_strings, plot_amplification, plot_time_space, render_strings, write_strings
 from ..report.tradeoff import plot_tradeoffs
 from ..rl.policy import PRETRAINED, save_pretrained
 from .common import fail, reported, tool
@@ -70,7 +70,23 @@ def strings_main(argv: list) -> int:
     ap = argparse.ArgumentParser(prog="python -m eco_torchrl.report strings")
     ap.add_argument("dirs", nargs="+", type=Path)
     ap.add_argument("--out", type=Path, help="where strings.md, strings.csv and strings.png go (default: the first dir)")
+    ap.add_argument("--event", default=None, help="also a time-space diagram of this event (index or name) of "
+                    "each dir's trajectories.npz (evaluate.py save_trajectories=true), and the amplification plot")
     a = ap.parse_args(argv)
+    if a.event is not None:
+        for d in a.dirs:
+            npz, m = d / "trajectories.npz", d / "metrics.json"
+            if not npz.is_file() or not m.is_file():
+                fail(f"--event: {d} has no trajectories.npz and metrics.json (evaluate.py ... save_trajectories=true)")
+            ev = int(a.event) if str(a.event).isdigit() else str(a.event)
+            with reported("--event"):
+                try:
+                    p1 = plot_time_space(npz, (a.out or d) / f"time_space_{a.event}.png", ev)
+                except (ValueError, IndexError) as e:
+                    fail(f"--event: {a.event} is not an event of {npz} ({e})")
+            p2 = plot_amplification(m, (a.out or d) / "amplification.png")
+            print(f"[eco_torchrl] wrote {p1} and {p2}")
+        return 0
     rows = collect_strings(a.dirs)
     if not rows:
         fail(f"dirs: no metrics.json with a platoon block under {', '.join(map(str, a.dirs))} "

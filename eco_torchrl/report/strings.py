@@ -79,3 +79,67 @@ def write_strings(rows: list[dict], out: Path) -> list[Path]:
     fig.savefig(out / "strings.png", dpi=120)
     plt.close(fig)
     return [out / "strings.md", out / "strings.csv", out / "strings.png"]
+
+
+def plot_time_space(npz: Path, out: Path, event: int | str = 0, models: list[str] | None = None) -> Path:
+    """A time-space diagram of one event of ``trajectories.npz`` (``evaluate.py save_trajectories=true``):
+    every car of each model row's string (the recorded leader dashed), coloured by speed, one panel per
+    row (default: every row, the human-led baseline first)."""
+    import matplotlib  # lazy: matplotlib and its Agg backend only when a figure is drawn
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt  # lazy: (the same)
+    import numpy as np
+
+    with np.load(npz, allow_pickle=False) as z:
+        names = list(z["names"])
+        e = names.index(event) if isinstance(event, str) else int(event)
+        rows = list(models or z["models"])
+        dt = float(z["dt"])
+        data = {r: (z[f"{r}/x"][e], z[f"{r}/v"][e], z[f"{r}/length"][e]) for r in rows}
+        lead_x, lead_v = z["leader/x"][e], z["leader/v"][e]
+    fig, axes = plt.subplots(1, len(rows), figsize=(4.5 * len(rows), 4), sharey=True, squeeze=False)
+    vmax = max(float(lead_v.max()), max(float(v.max()) for _, v, _ in data.values()))
+    for ax, r in zip(axes[0], rows):
+        x, v, L = data[r]
+        n = int(L.min())
+        t = np.arange(n) * dt
+        ax.plot(t, lead_x[:n], "k--", lw=1, label="leader (recorded)")
+        for p in range(x.shape[0]):
+            sc = ax.scatter(t, x[p, :n], c=v[p, :n], s=1, cmap="viridis", vmin=0, vmax=vmax)
+        ax.set_title(f"{r} ({x.shape[0]} cars)")
+        ax.set_xlabel("time (s)")
+    axes[0][0].set_ylabel("position (m)")
+    axes[0][0].legend(loc="upper left")
+    fig.colorbar(sc, ax=axes[0].tolist(), label="speed (m/s)")
+    fig.suptitle(f"event {names[e]}")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return out
+
+
+def plot_amplification(metrics: Path, out: Path) -> Path:
+    """Each model row's speed amplification (std over the recorded leader's) at each position of its
+    string, from an evaluation's metrics.json with a platoon block: string stability at a glance."""
+    import matplotlib  # lazy: matplotlib and its Agg backend only when a figure is drawn
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt  # lazy: (the same)
+
+    r = json.loads(Path(metrics).read_text())
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for model, row in r["models"].items():
+        if "platoon" in row:
+            pos = row["platoon"]["positions"]
+            ax.plot([q["position"] for q in pos], [q["speed_amplification"] for q in pos], marker="o", label=model)
+    ax.axhline(1.0, color="0.5", lw=0.8)
+    ax.set_xlabel("position in the string (0: the first follower)")
+    ax.set_ylabel("speed std / the leader's")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return out
