@@ -7,4 +7,5 @@ defaults:
   - env: default
   - idm: ngsim_ga
   - safety: default
+  - platoon: default
   - _self_

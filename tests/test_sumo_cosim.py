@@ -245,3 +245,21 @@ def test_cli_is_deterministic(tmp_path, capsys):
         assert rc == 0, err
         outs.append((tmp_path / str(k) / "metrics.json").read_text())
     assert outs[0] == outs[1]
+
+
+@pytest.mark.parametrize("method", cosim.STEP_METHODS)
+def test_the_drivers_behind_in_sumo_are_the_envs(smooth, method):
+    """SUMO's IDM drivers behind the follower (platoon.pattern='av human*3' in SUMO) are the project's
+    drivers behind the same follower trajectory (physics/platoon.py) under the matching update: to
+    1e-9, float64 both ways (SUMO's positions are float64 metres)."""
+    from eco_torchrl.params import PlatoonParams
+    from eco_torchrl.physics.platoon import simulate_behind
+
+    drv = IDMParams(a=1.0, b=1.5, T=1.2)
+    tr = cosim.cosimulate(smooth, CFG.env, P, method, behind=(3, drv, 8.0))
+    b = simulate_behind(tr["v"], tr["length"], 3, PlatoonParams(b_max=8.0), drv, DT, cosim.MATCHING_GAP_UPDATE[method])
+    m = torch.arange(tr["v"].shape[1])[None, None] < tr["length"][:, None, None]
+    m = m.expand_as(b["v"])
+    assert (tr["behind_v"][m] - b["v"][m]).abs().max() < 1e-9
+    assert (tr["behind_gap"][m] - b["gap"][m]).abs().max() < 1e-9
+    assert tr["behind_gap"][m].min() > 0

@@ -30,6 +30,7 @@ from ..evaluation.results import (
     markdown_table,
 )
 from ..params import SUMO_STEP_METHODS
+from ..physics.platoon import humans_behind, simulate_behind
 from ..rl.policy import load_policy
 from ..sumo.cosim import (
     MATCHING_GAP_UPDATE,
@@ -43,6 +44,7 @@ from ..sumo.cosim import (
     sumo_version,
     trajectory_deviation,
 )
+from .calibrate import load_idm
 from .common import EXIT_INTERRUPTED, compose_tool, fail, reported, tool, typed
 
 
@@ -104,21 +106,48 @@ def run_policy_check(cfg, out: Path) -> dict:
     control = policy_controller(policy, safety, cfg.env)
     v_floor = 0.0 if safety is not None else float(cfg.env.v_min)  # the env's floor, shielded or not
     deviation, lead_err = {}, {}
+    with reported("platoon.pattern"):
+        k = humans_behind(cfg.platoon.pattern)
+    behind = None
+    if k:  # SUMO's IDM drivers behind the policy car, against the project's behind it
+        with reported("platoon.driver"):
+            behind = (k, load_idm(cfg.platoon.driver), float(cfg.platoon.b_max))
+        env_behind = simulate_behind(env_traj["v"], env_traj["length"], k, cfg.platoon, behind[1], float(cfg.env.dt),
+                                     str(cfg.env.gap_update))
     for m in methods:
         t0 = time.perf_counter()
         tr = cosimulate(es, cfg.env, cfg.idm, m, controller=control, v_floor=v_floor,
                         road_length=cfg.sumo.road_length, use_libsumo=cfg.sumo.use_libsumo,
-                        progress_every=cfg.sumo.progress_every)
+                        progress_every=cfg.sumo.progress_every, behind=behind)
         timing[f"policy_sumo_{m}_s"] = round(time.perf_counter() - t0, 2)
         trajs[f"ecofollower (SUMO, {m})"] = tr
         lead_err[m] = lead_speed_error(tr)
         deviation[f"policy: SUMO {m} vs env (gap_update={cfg.env.gap_update})"] = trajectory_deviation(tr, env_traj)
+        if k:
+            own = simulate_behind(tr["v"], tr["length"], k, cfg.platoon, behind[1], float(cfg.env.dt),
+                                  MATCHING_GAP_UPDATE[m])
+            deviation[f"{k} drivers behind: SUMO {m} vs the project's behind the SUMO car"] = behind_deviation(tr, own)
+            deviation[f"{k} drivers behind: SUMO {m} vs the env's string"] = behind_deviation(tr, env_behind)
     result = evaluate_trajectories(trajs, cfg.env, es, splits.data, splits.split,
                                    paper_reference=is_paper_reference(splits.split, splits.data, cfg.split),
                                    safety=safety is not None)
     result.update(mode="policy", checkpoint=str(cfg.checkpoint), safety=safety is not None,
                   sumo_version=sumo_version(), deviation=deviation, lead_speed_abs_max=lead_err)
     return _finish(out, result, timing)
+
+
+def behind_deviation(tr: dict, project: dict) -> dict:
+    """|SUMO - project| of the drivers' speeds and gaps over every state of the SUMO run."""
+    T = min(tr["behind_v"].shape[-1], project["v"].shape[-1])
+    m = (torch.arange(T)[None, None] < tr["length"][:, None, None]).expand(-1, tr["behind_v"].shape[1], -1)
+    out = {}
+    for key, name in (("gap", "gap"), ("v", "speed")):
+        e = (tr[f"behind_{key}"][..., :T] - project[key][..., :T].double()).abs()[m]
+        out[f"{name}_abs_median"] = float(e.median())
+        out[f"{name}_abs_p99"] = float(torch.quantile(e, 0.99))
+        out[f"{name}_abs_max"] = float(e.max())
+    out["n_states"] = int(m.sum())
+    return out
 
 
 def _finish(out: Path, result: dict, timing: dict) -> dict:

@@ -44,6 +44,7 @@ from ..params import SUMO_STEP_METHODS as STEP_METHODS
 from ..physics import IDMParams
 from ..physics.metrics import valid_mask
 from ..physics.observation import lead_history, observation
+from ..physics.platoon import equilibrium_gap
 from . import SumoError, sumo_tool
 
 # the project's gap update that each SUMO position update reproduces (see the module docstring)
@@ -115,9 +116,12 @@ def _attrs(d: dict[str, str]) -> str:
     return " ".join(f'{k}="{v}"' for k, v in d.items())
 
 
-def write_scenario(workdir: Path, es: EventSet, follower_type: dict[str, str], road_length: float) -> tuple[Path, Path]:
+def write_scenario(workdir: Path, es: EventSet, follower_type: dict[str, str], road_length: float,
+                   behind: tuple | None = None) -> tuple[Path, Path]:
     """Network (one straight road per event, via netconvert from plain XML) and routes (one
-    leader-follower pair per event, all departing at t=0 at their recorded initial state)."""
+    leader-follower pair per event, all departing at t=0 at their recorded initial state). ``behind``:
+    (k, the drivers' vType, their initial gaps [N]) of k SUMO IDM drivers behind every follower
+    (``b{i}_{j}``), at the follower's speed, each that gap behind the car ahead."""
     workdir = Path(workdir)
     N = len(es)
     nodes = ["<nodes>"] + [
@@ -139,15 +143,23 @@ def write_scenario(workdir: Path, es: EventSet, follower_type: dict[str, str], r
     td = es.td
     gap0, v0, vl0 = td["gap"][:, 0].tolist(), td["v"][:, 0].tolist(), td["v_lead"][:, 0].tolist()
     max_dist = float((td["v_lead"].max(dim=1).values * es.length * 0.1).max())
-    if START_POS + max(gap0) + VEH_LENGTH + max_dist * 1.2 > road_length:
+    if START_POS + max(gap0) + VEH_LENGTH + max_dist * 1.2 + (behind[0] * 100.0 if behind else 0.0) > road_length:
         raise SumoError(f"sumo.road_length={road_length} m is too short for these events (need > {max_dist * 1.2:.0f} m)")
+    k, gaps = (0, None) if behind is None else (int(behind[0]), behind[2].tolist())
+    start = START_POS + (k * (VEH_LENGTH + max(gaps)) if k else 0.0)  # room for the drivers behind
     rou = ["<routes>", f'  <vType id="lead" {_attrs(LEAD_VTYPE)}/>', f'  <vType id="follower" {_attrs(follower_type)}/>']
+    if k:
+        rou.append(f'  <vType id="driver" {_attrs(behind[1])}/>')
     for i in range(N):
         rou.append(f'  <route id="r{i}" edges="e{i}"/>')
         rou.append(f'  <vehicle id="l{i}" type="lead" route="r{i}" depart="0" departLane="0" '
-                   f'departPos="{START_POS + gap0[i] + VEH_LENGTH!r}" departSpeed="{vl0[i]!r}" insertionChecks="none"/>')
+                   f'departPos="{start + gap0[i] + VEH_LENGTH!r}" departSpeed="{vl0[i]!r}" insertionChecks="none"/>')
         rou.append(f'  <vehicle id="f{i}" type="follower" route="r{i}" depart="0" departLane="0" '
-                   f'departPos="{START_POS!r}" departSpeed="{v0[i]!r}" insertionChecks="none"/>')
+                   f'departPos="{start!r}" departSpeed="{v0[i]!r}" insertionChecks="none"/>')
+        for j in range(k):
+            rou.append(f'  <vehicle id="b{i}_{j}" type="driver" route="r{i}" depart="0" departLane="0" '
+                       f'departPos="{start - (j + 1) * (VEH_LENGTH + gaps[i])!r}" departSpeed="{v0[i]!r}" '
+                       'insertionChecks="none"/>')
     rou.append("</routes>")
     routes = workdir / "pairs.rou.xml"
     routes.write_text("\n".join(rou) + "\n")
@@ -182,7 +194,7 @@ FLAGS = ("shield_active", "emergency_brake")
 def cosimulate(es: EventSet, env_cfg, idm: IDMParams, step_method: str = "ballistic",
                controller: Optional[Controller] = None, v_floor: float = 0.0, road_length: float = 10000.0,
                use_libsumo: bool = True, progress_every: int = 0, log=print,
-               emergency_decel: Optional[float] = None) -> dict[str, torch.Tensor]:
+               emergency_decel: Optional[float] = None, behind: tuple | None = None) -> dict[str, torch.Tensor]:
     """Drive every event of ``es`` in one SUMO simulation; returns trajectories in the env's form
     (``v, gap, rel, accel`` [N, T] float64, accel[:, t] applied from t to t+1, ``length`` [N]) and
     ``lead_speed_err`` [N, T] (realised - recorded leader speed).
@@ -190,7 +202,10 @@ def cosimulate(es: EventSet, env_cfg, idm: IDMParams, step_method: str = "ballis
     ``controller=None``: SUMO's IDM drives the follower (accel = (v' - v)/dt as SUMO realised it).
     Else the follower gets setSpeed(max(v + a dt, ``v_floor``)) with a = controller(state); ``accel`` is
     the realised (v' - v)/dt, as the env records it, and ``accel_cmd`` the command.  As in the env, an event
-    ends at its last recorded step or at a collision (gap < 0)."""
+    ends at its last recorded step or at a collision (gap < 0).  ``behind``: (k, the drivers' IDMParams,
+    b_max) of k of SUMO's IDM drivers behind every follower (``physics/platoon.py``'s rules: the
+    follower's speed, the equilibrium gap, braking at most b_max): ``behind_v`` and ``behind_gap``
+    [N, k, T] in the result."""
     if es.has_lead_jumps:
         raise SumoError("events with lead jumps (cut-ins/cut-outs) are not supported in SUMO co-simulation")
     dt = float(env_cfg.dt)
@@ -202,8 +217,16 @@ def cosimulate(es: EventSet, env_cfg, idm: IDMParams, step_method: str = "ballis
     out_len = torch.ones(N, dtype=torch.long)
     a0 = es.human_accel(dt)[:, 0].double()  # the acceleration before the first step, as in the env
     past = torch.arange(int(getattr(controller, "lead_history", 0)) + 1)
+    k = 0 if behind is None else int(behind[0])
+    if k:
+        drv = behind[1]
+        gaps = equilibrium_gap(es.td["v"][:, 0].double(), drv)
+        out["behind_v"] = torch.zeros(N, k, T, dtype=torch.float64)
+        out["behind_gap"] = torch.zeros(N, k, T, dtype=torch.float64)
+        scenario_behind = (k, follower_vtype(drv, env_cfg, float(behind[2])), gaps)
     with tempfile.TemporaryDirectory(prefix="eco_sumo_") as tmp:
-        net, routes = write_scenario(Path(tmp), es, follower_vtype(idm, env_cfg, emergency_decel), road_length)
+        net, routes = write_scenario(Path(tmp), es, follower_vtype(idm, env_cfg, emergency_decel), road_length,
+                                     scenario_behind if k else None)
         with sumo_simulation(net, routes, dt, step_method, use_libsumo) as S:
             tc = S.constants  # libsumo re-exports traci.constants
 
@@ -217,6 +240,18 @@ def cosimulate(es: EventSet, env_cfg, idm: IDMParams, step_method: str = "ballis
                     S.vehicle.setSpeedMode(fi, 0)
                 for vid in (li, fi):
                     S.vehicle.subscribe(vid, [tc.VAR_SPEED, tc.VAR_LANEPOSITION])
+            for i in range(N):
+                for j in range(k):
+                    S.vehicle.setLaneChangeMode(f"b{i}_{j}", 0)
+                    S.vehicle.subscribe(f"b{i}_{j}", [tc.VAR_SPEED, tc.VAR_LANEPOSITION])
+
+            def read_behind(idx: list[int], t: int, xf: torch.Tensor) -> None:
+                res = S.vehicle.getAllSubscriptionResults()
+                st = torch.tensor([[[res[f"b{i}_{j}"][tc.VAR_SPEED], res[f"b{i}_{j}"][tc.VAR_LANEPOSITION]]
+                                    for j in range(k)] for i in idx], dtype=torch.float64).reshape(-1, k, 2)
+                x = torch.cat([xf[:, None], st[..., 1]], dim=1)
+                out["behind_v"][idx, :, t] = st[..., 0]
+                out["behind_gap"][idx, :, t] = x[:, :-1] - VEH_LENGTH - x[:, 1:]
 
             def read(idx: list[int]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
                 res = S.vehicle.getAllSubscriptionResults()
@@ -224,9 +259,12 @@ def cosimulate(es: EventSet, env_cfg, idm: IDMParams, step_method: str = "ballis
                                     res[ids[i][0]][tc.VAR_SPEED], res[ids[i][0]][tc.VAR_LANEPOSITION]] for i in idx],
                                   dtype=torch.float64).reshape(-1, 4)
                 v, xf, vl, xl = st.unbind(-1)
+                if k:
+                    read_behind(idx, step_now[0], xf)
                 return v, xl - VEH_LENGTH - xf, vl
 
             active = list(range(N))
+            step_now = [0]  # the step whose state ``read`` reads
             v, gap, vl = read(active)
             out["v"][:, 0], out["gap"][:, 0], out["rel"][:, 0] = v, gap, vl - v
             out["lead_speed_err"][:, 0] = vl - v_lead[:, 0]
@@ -241,8 +279,8 @@ def cosimulate(es: EventSet, env_cfg, idm: IDMParams, step_method: str = "ballis
                     a_cmd = controller(state, a_prev, lead)
                     if isinstance(a_cmd, tuple):
                         a_cmd, flags = a_cmd
-                        for k, f in flags.items():
-                            out.setdefault(k, torch.zeros(N, T, dtype=torch.bool))[idx, t] = f.reshape(-1)
+                        for key, f in flags.items():
+                            out.setdefault(key, torch.zeros(N, T, dtype=torch.bool))[idx, t] = f.reshape(-1)
                     a_cmd = a_cmd.double().reshape(-1)
                     v_cmd = (v + a_cmd * dt).clamp_min(v_floor)
                     for i, vc in zip(active, v_cmd.tolist()):
@@ -250,6 +288,7 @@ def cosimulate(es: EventSet, env_cfg, idm: IDMParams, step_method: str = "ballis
                 for i in active:
                     S.vehicle.setSpeed(ids[i][0], v_lead_rows[i][t + 1])
                 S.simulationStep()
+                step_now[0] = t + 1
                 v_n, gap_n, vl_n = read(active)
                 if controller is not None:
                     out["accel_cmd"][idx, t] = a_cmd
@@ -261,13 +300,13 @@ def cosimulate(es: EventSet, env_cfg, idm: IDMParams, step_method: str = "ballis
                 out_len[idx] = t + 2
                 ended = (((t + 2) >= length[idx]) | (gap_n < 0)).tolist()
                 keep = []
-                for k, i in enumerate(active):
-                    if ended[k]:
-                        for vid in ids[i]:
+                for k_, i in enumerate(active):
+                    if ended[k_]:
+                        for vid in ids[i] + tuple(f"b{i}_{j}" for j in range(k)):
                             S.vehicle.unsubscribe(vid)
                             S.vehicle.remove(vid)
                     else:
-                        keep.append(k)
+                        keep.append(k_)
                 if not keep:
                     break
                 active = [active[k] for k in keep]
