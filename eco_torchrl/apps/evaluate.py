@@ -143,7 +143,9 @@ def member_generalization(cfg, checkpoints: list, rewards: list, data_label: str
     with reported("generalization_suite"):
         sets = gen.scenario_sets(g, cfg.env, extra)
     string = None
-    if humans_behind(cfg.platoon.pattern):  # the drivers behind the policy and IDM in every set
+    with reported("platoon.pattern"):  # (the stress sets take strings led by one controlled car)
+        k = humans_behind(cfg.platoon.pattern)
+    if k:  # the drivers behind the policy and IDM in every set
         with reported("platoon.driver"):
             string = (cfg.platoon, load_idm(cfg.platoon.driver))
     return gen.member_reports("ecofollower", policy, Policy("idm", idm=cfg.idm), sets, cfg.env, list(rewards),

@@ -25,6 +25,8 @@ import sys
 from pathlib import Path
 
 from ..report.runs import (
+    AGAINST_KEYS,
+    STRING_KEYS,
     collect,
     find_setting,
     generalization_groups,
@@ -140,7 +142,9 @@ def main(argv=None) -> int:
         sa, sb = (_setting(groups, "compare", x) for x in a.compare)
         text += "\n" + render_compare(sa, sb, a.model)
     if a.against:
-        text += "\n" + render_against(groups, _setting(groups, "against", a.against), a.model)
+        strings = any("string_saving_pct" in r for r in rows)  # runs with a platoon block: its numbers too
+        keys = AGAINST_KEYS + [k for k, _ in STRING_KEYS] if strings else AGAINST_KEYS
+        text += "\n" + render_against(groups, _setting(groups, "against", a.against), a.model, keys)
     if n_json > len(rows):
         text += f"\n{n_json - len(rows)} finished run(s) have no `{a.model}` row (baseline-only evaluations): reference rows only.\n"
     out = a.out or (a.dirs[0] / "summary.md")

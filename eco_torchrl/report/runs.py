@@ -35,6 +35,12 @@ TRAIN_KEYS = [  # from metrics.json["training"] (validation events only)
     ("val_stress_stalled", "val stress stalled (best)"),
     ("train_wall_s", "train wall s"),
 ]
+STRING_KEYS = [  # from the row's platoon block (platoon.pattern; VT-Micro): the string behind the car
+    ("string_saving_pct", "string saving %"),
+    ("string_behind_saving_pct", "cars behind saving %"),
+    ("string_last_distance_pct", "last car distance vs baseline %"),
+    ("string_speed_ampl_last", "speed ampl. last"),
+]
 REFERENCE_MODELS = ("human", "idm", "oracle", "mpc", "mpc_eco")  # + every "idm:<name>" row
 
 
@@ -119,8 +125,19 @@ def collect(dirs: list[Path], model: str) -> list[dict]:
             rows.append({"run": str(f.parent), "overrides": _overrides(f.parent), "data": m["data"],
                          "seed": (m.get("training") or {}).get("seed"),
                          "n_events": m["n_events"], **m["models"][model],
-                         **training_stats(m.get("training"), f.parent / "timing.json")})
+                         **training_stats(m.get("training"), f.parent / "timing.json"),
+                         **string_columns(m["models"][model].get("platoon"))})
     return rows
+
+
+def string_columns(b: dict | None) -> dict:
+    """The ``STRING_KEYS`` of a row's platoon block (none without one)."""
+    if not b:
+        return {}
+    s = b["string"]["vt_micro"]
+    return {"string_saving_pct": s["saving_vs_baseline_pct"], "string_behind_saving_pct": s["behind_saving_vs_baseline_pct"],
+            "string_last_distance_pct": b["last_car_distance_vs_baseline_pct"],
+            "string_speed_ampl_last": b["speed_amplification_last"]}
 
 
 def training_stats(t: dict | None, timing: Path | None = None) -> dict:
@@ -180,8 +197,9 @@ def group(rows: list[dict]) -> list[dict]:
     out = []
     for s, rs in by.items():
         g = {"setting": s, "n": len(rs)}
-        for k, _ in KEYS + TRAIN_KEYS:
-            # absent for baseline-only runs (TRAIN_KEYS) and in runs from before a metric existed (stalls)
+        for k, _ in KEYS + TRAIN_KEYS + STRING_KEYS:
+            # absent for baseline-only runs (TRAIN_KEYS), runs without a string (STRING_KEYS) and in runs from
+            # before a metric existed (stalls)
             xs = [x for x in (_num(r.get(k)) for r in rs) if math.isfinite(x)] or [math.nan]
             g[f"{k}_mean"], g[f"{k}_ci95"] = ci95(xs)
             g[f"{k}_std"] = statistics.stdev(xs) if len(xs) > 1 else 0.0
@@ -274,7 +292,7 @@ def render_against(groups: list[dict], base: dict, model: str, keys=AGAINST_KEYS
     and metric, the mean of setting - base over the seeds both ran and its 95 % Student-t interval; a
     difference whose interval excludes 0 is marked ``*`` (resolved). ``n pairs``: those of the first metric
     (a metric with fewer finite pairs says its own n)."""
-    labels = dict(KEYS)
+    labels = dict(KEYS + STRING_KEYS)
     out = [f"## Paired against {base['setting'] or '(no overrides)'} (model `{model}`)", "",
            "Setting - base per seed, the mean over the seeds both ran and its 95 % Student-t interval; "
            "`*`: the interval excludes 0.", "",
