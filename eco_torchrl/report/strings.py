@@ -10,6 +10,8 @@ import json
 import math
 from pathlib import Path
 
+import numpy as np
+
 COLUMNS = ("pattern", "cars", "controlled", "penetration", "model", "string_saving_pct", "humans_saving_pct",
            "own_saving_pct", "last_car_distance_pct", "speed_amplification_last", "collisions_behind", "run")
 
@@ -89,7 +91,6 @@ def plot_time_space(npz: Path, out: Path, event: int | str = 0, models: list[str
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt  # lazy: (the same)
-    import numpy as np
 
     with np.load(npz, allow_pickle=False) as z:
         names = list(z["names"])
