@@ -223,3 +223,22 @@ def test_report_against_pairs_every_setting_with_the_base(tmp_path):
     assert "| 5 | +2.000* [2.000, 2.000] |" in rows["reward.w_fuel=2"]
     assert "| 5 | -0.200 [" in rows["reward.w_fuel=3"]
     assert main([str(tmp_path), "--out", str(out), "--against", "reward.w_fuel=7"]) == 2
+
+
+def test_evaluations_of_trained_runs_group_by_the_trained_setting_and_pair_by_its_seed(tmp_path):
+    """An evaluate.py run of ``checkpoint=<a training run>`` takes that run's overrides (its setting and seed),
+    so ``--against`` pairs evaluations (e.g. on the validation split, with a string behind) by seed."""
+    from eco_torchrl.report.runs import collect
+
+    train, ev = tmp_path / "train", tmp_path / "eval"
+    for i, (s, w) in enumerate([(0, 0), (1, 0), (0, 2), (1, 2)]):
+        _run(train, str(i), 0.0, [f"seed={s}", f"reward.w_fuel_behind={w}"])
+        _run(ev, str(i), 10.0 + w + s, [f"checkpoint={train / str(i)}", "split=val", "platoon.pattern=av\\ human*5"])
+    rows = collect([ev], "ecofollower")
+    assert sorted(r["seed"] for r in rows) == [0, 0, 1, 1]
+    assert {setting_of(r["overrides"].split()) for r in rows} == {
+        "platoon.pattern=av_human*5 reward.w_fuel_behind=0 split=val", "platoon.pattern=av_human*5 reward.w_fuel_behind=2 split=val"}
+    out = tmp_path / "summary.md"
+    assert main([str(ev), "--out", str(out), "--against", "reward.w_fuel_behind=0"]) == 0
+    line = [ln for ln in out.read_text().splitlines() if ln.startswith("| S2") or ln.startswith("| S1")]
+    assert any("| 2 | +2.000" in ln for ln in line)  # two pairs, each +2 points

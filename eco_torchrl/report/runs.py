@@ -49,11 +49,24 @@ def _override_list(run: Path) -> list[str]:
     if not f.is_file():
         return []
     lines = [ln.strip()[2:] for ln in f.read_text().splitlines() if ln.strip().startswith("- ")]
-    return [ln for ln in lines if not ln.startswith("hydra.")]
+    # one word per override (a run's setting is a space-separated string): a space inside a value, e.g.
+    # platoon.pattern=av human*5, is shown as "_"
+    return [ln.replace("\\ ", "_").replace(" ", "_") for ln in lines if not ln.startswith("hydra.")]
 
 
 def _overrides(run: Path) -> str:
-    return " ".join(_override_list(run))
+    """A run's command-line overrides; for an evaluation of a trained run (``checkpoint=<run dir>``), that
+    run's own overrides in place of ``checkpoint=`` (so that evaluations group by the trained setting and
+    pair by its seed)."""
+    out = []
+    for o in _override_list(run):
+        key, _, val = o.partition("=")
+        trained = Path(val)
+        if key == "checkpoint" and (trained / ".hydra" / "overrides.yaml").is_file():
+            out += _override_list(trained)
+        else:
+            out.append(o)
+    return " ".join(out)
 
 
 # seeds, and what does not change a run's policy or its test rows (fuel_models adds columns, generalization a block,
@@ -122,8 +135,11 @@ def collect(dirs: list[Path], model: str) -> list[dict]:
             m = json.loads(f.read_text())
             if model not in m.get("models", {}):
                 continue
-            rows.append({"run": str(f.parent), "overrides": _overrides(f.parent), "data": m["data"],
-                         "seed": (m.get("training") or {}).get("seed"),
+            ov = _overrides(f.parent)
+            seed = (m.get("training") or {}).get("seed")
+            if seed is None:  # an evaluation of a trained run: the seed among its overrides
+                seed = next((int(o.split("=", 1)[1]) for o in ov.split() if o.startswith("seed=")), None)
+            rows.append({"run": str(f.parent), "overrides": ov, "data": m["data"], "seed": seed,
                          "n_events": m["n_events"], **m["models"][model],
                          **training_stats(m.get("training"), f.parent / "timing.json"),
                          **string_columns(m["models"][model].get("platoon"))})
