@@ -28,6 +28,7 @@ from __future__ import annotations
 import math
 import os
 import platform
+import tempfile
 from typing import NamedTuple
 
 U32 = 2.0 ** -24  # unit roundoff of float32 (half an ulp at 1.0)
@@ -113,6 +114,9 @@ def other_arithmetic_env(base: dict | None = None) -> dict:
     if lower:
         env["ATEN_CPU_CAPABILITY"] = lower
     env["OMP_NUM_THREADS"] = "2" if torch.get_num_threads() == 1 else "1"
+    # kernels torch.compile builds under another kernel set stay out of this machine's shared cache: a stale
+    # entry of another ISA crashed a later compiled run here (Inductor's cache is per user, in /tmp)
+    env["TORCHINDUCTOR_CACHE_DIR"] = tempfile.mkdtemp(prefix="eco_inductor_other_")
     return env
 
 
