@@ -137,17 +137,14 @@ def run_policy_check(cfg, out: Path) -> dict:
 
 
 def behind_deviation(tr: dict, project: dict) -> dict:
-    """|SUMO - project| of the drivers' speeds and gaps over every state of the SUMO run."""
-    T = min(tr["behind_v"].shape[-1], project["v"].shape[-1])
-    m = (torch.arange(T)[None, None] < tr["length"][:, None, None]).expand(-1, tr["behind_v"].shape[1], -1)
-    out = {}
-    for key, name in (("gap", "gap"), ("v", "speed")):
-        e = (tr[f"behind_{key}"][..., :T] - project[key][..., :T].double()).abs()[m]
-        out[f"{name}_abs_median"] = float(e.median())
-        out[f"{name}_abs_p99"] = float(torch.quantile(e, 0.99))
-        out[f"{name}_abs_max"] = float(e.max())
-    out["n_states"] = int(m.sum())
-    return out
+    """``trajectory_deviation`` of the drivers behind (SUMO's ``behind_v``/``behind_gap`` against the
+    project's ``v``/``gap`` [N, k, T]), every driver as a row of its own."""
+    k = tr["behind_v"].shape[1]
+
+    def rows(v, gap):
+        return {"v": v.flatten(0, 1), "gap": gap.flatten(0, 1), "length": tr["length"].repeat_interleave(k)}
+
+    return trajectory_deviation(rows(tr["behind_v"], tr["behind_gap"]), rows(project["v"], project["gap"]))
 
 
 def _finish(out: Path, result: dict, timing: dict) -> dict:

@@ -111,11 +111,6 @@ def string_cars(trajs: dict[str, dict], es: EventSet, params: PlatoonParams, dri
     return out
 
 
-def _collided(car: dict) -> torch.Tensor:
-    T = car["gap"].shape[1]
-    return ((car["gap"] < 0) & (torch.arange(T)[None] < car["length"][:, None])).any(1)
-
-
 def platoon_blocks(cars: dict[str, list[dict]], es: EventSet, params: PlatoonParams, env_cfg, fuel_names: list[str],
                    ref: str = "human", progress: bool = False) -> dict[str, dict]:
     """{row: platoon block} of every row's string (``string_cars``; it must hold ``ref``)."""
@@ -156,7 +151,7 @@ def platoon_blocks(cars: dict[str, list[dict]], es: EventSet, params: PlatoonPar
             "fuel_total_g": {n: float(fuel[f"{row}#{p}"][n].sum()) for n in names},
             "speed_amplification": float(st["speed_std"][p]) / lead_v if lead_v > 0 else float("nan"),
             "accel_amplification": float(st["accel_std"][p]) / lead_a if lead_a > 0 else float("nan"),
-            "collisions": int(_collided(cs[p]).sum()),
+            "collisions": int(dist[f"{row}#{p}"][1].sum()),  # (per_event_fuel_g's collided flag)
         } for p in range(P)]
         humans = [p for p in range(P) if roles[p] == "human"]
         string = {}

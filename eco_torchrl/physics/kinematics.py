@@ -24,13 +24,16 @@ def step_kinematics(
     """
     v_next = v + a * dt if v_min is None else (v + a * dt).clamp_min(v_min)
     rel_next = v_lead_next - v_next
+    return v_next, gap_update_of(gap, rel, rel_next, dt, gap_update), rel_next
+
+
+def gap_update_of(gap, rel, rel_next, dt: float = 0.1, gap_update: str = "trapezoid"):
+    """The gap after a step from the relative speeds before and after it (``step_kinematics``' rule)."""
     if gap_update == "trapezoid":
-        gap_next = gap + 0.5 * dt * (rel + rel_next)
-    elif gap_update == "forward":
-        gap_next = gap + dt * rel_next
-    else:
-        raise ValueError(f"gap_update must be 'trapezoid' or 'forward', got {gap_update!r}")
-    return v_next, gap_next, rel_next
+        return gap + 0.5 * dt * (rel + rel_next)
+    if gap_update == "forward":
+        return gap + dt * rel_next
+    raise ValueError(f"gap_update must be 'trapezoid' or 'forward', got {gap_update!r}")
 
 
 def realised_accel(v: torch.Tensor, a: torch.Tensor, v_next: torch.Tensor, dt: float = 0.1) -> torch.Tensor:

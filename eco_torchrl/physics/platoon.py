@@ -27,7 +27,7 @@ import torch
 from ..params import EcoError, IDMParams, PlatoonParams
 from .idm import idm_acceleration
 from .indicators import ttc
-from .kinematics import realised_accel, step_kinematics
+from .kinematics import gap_update_of, realised_accel
 from .metrics import step_masks, valid_mask
 
 ROLES = ("av", "human")
@@ -88,10 +88,11 @@ def drivers_step(v: torch.Tensor, gap: torch.Tensor, v_ahead: torch.Tensor, v_ah
     """One step of K human drivers [N, K] behind a first car whose speed is ``v_ahead[:, 0]`` now and
     ``v_ahead_next_first`` [N] next; ``v_ahead`` [N, K]: each driver's car ahead now. Returns
     (v', gap', the command, the realised acceleration), all [N, K]."""
-    a = idm_acceleration(v, gap, v_ahead - v, p).clamp_min(-float(b_max))
-    v_next = (v + a * dt).clamp_min(0.0)
-    ahead_next = torch.cat([v_ahead_next_first[:, None], v_next[:, :-1]], dim=1)
-    v_n, gap_n, _ = step_kinematics(v, gap, v_ahead - v, a, ahead_next, dt, 0.0, gap_update)
+    rel = v_ahead - v
+    a = idm_acceleration(v, gap, rel, p).clamp_min(-float(b_max))
+    v_n = (v + a * dt).clamp_min(0.0)  # step_kinematics' speed update: every car's, before any car's gap
+    ahead_next = torch.cat([v_ahead_next_first[:, None], v_n[:, :-1]], dim=1)
+    gap_n = gap_update_of(gap, rel, ahead_next - v_n, dt, gap_update)
     return v_n, gap_n, a, realised_accel(v, a, v_n, dt)
 
 
