@@ -52,6 +52,13 @@ def load_idm(name: str) -> IDMParams:
         raise CalibrationError(f"{p}: {e}") from None
 
 
+def platoon_driver(platoon) -> IDMParams:
+    """The human drivers' IDM of a ``platoon`` config (``platoon.driver``: a conf/idm name or a .yaml path);
+    a bad one ends the app with ``error: platoon.driver: <why>``."""
+    with reported("platoon.driver"):
+        return load_idm(platoon.driver)
+
+
 def write_idm_yaml(path: Path, params: IDMParams, header: list[str]) -> Path:
     units = {"v0": "m/s", "T": "s", "a": "m/s^2", "b": "m/s^2", "delta": "", "s0": "m"}
     lines = [f"# {h}" for h in header]

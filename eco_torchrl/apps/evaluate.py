@@ -22,7 +22,7 @@ from ..physics.platoon import humans_behind, parse_pattern
 from ..rl.policy import load_policy
 from ..stress import generalization as gen
 from ..stress.suite import Policy
-from .calibrate import load_idm
+from .calibrate import load_idm, platoon_driver
 from .common import checked, fail, reported, run_dir, typed
 
 # the rows of each evaluate.py policy= (the human row is always there: every saving is relative to it)
@@ -92,8 +92,7 @@ def compare_models(cfg, splits, es, baselines: list[str], checkpoint=None, subse
     result = add_fuel_models(result, trajs, names, cfg.env)
     cars = None
     if len(parse_pattern(cfg.platoon.pattern)) > 1:  # a string behind the leader (platoon.pattern='av human*5')
-        with reported("platoon.driver"):
-            driver = load_idm(cfg.platoon.driver)
+        driver = platoon_driver(cfg.platoon)
         cars = string_cars(trajs, es, cfg.platoon, driver, cfg.env, model_drives(cfg, trajs, policy, safety))
         result = add_platoon(result, cars, es, cfg.platoon, cfg.env, names)
     if trajectories_to is not None:
@@ -146,8 +145,7 @@ def member_generalization(cfg, checkpoints: list, rewards: list, data_label: str
     with reported("platoon.pattern"):  # (the stress sets take strings led by one controlled car)
         k = humans_behind(cfg.platoon.pattern)
     if k:  # the drivers behind the policy and IDM in every set
-        with reported("platoon.driver"):
-            string = (cfg.platoon, load_idm(cfg.platoon.driver))
+        string = (cfg.platoon, platoon_driver(cfg.platoon))
     return gen.member_reports("ecofollower", policy, Policy("idm", idm=cfg.idm), sets, cfg.env, list(rewards),
                               safety_params(cfg.safety), g, string=string)
 

@@ -37,7 +37,7 @@ from ..report.figures import plot_generalization
 from ..stress import generalization as gen
 from ..stress.falsify import run_falsify, summary_table
 from ..stress.suite import Policy, markdown_table, run_suite, write_result
-from .calibrate import load_idm
+from .calibrate import platoon_driver
 from .common import EXIT_INTERRUPTED, compose_tool, fail, reported, tool, typed
 
 
@@ -80,8 +80,7 @@ def main(argv=None) -> int:
     with reported("platoon.pattern"):
         k = humans_behind(cfg.platoon.pattern)
     if k:  # human drivers behind the model in every family
-        with reported("platoon.driver"):
-            string = (cfg.platoon, load_idm(cfg.platoon.driver))
+        string = (cfg.platoon, platoon_driver(cfg.platoon))
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.yaml").write_text(OmegaConf.to_yaml(raw, resolve=True))
     what = f"policy {policy.name}{' ' + policy.checkpoint if policy.checkpoint else ''}, " \

@@ -44,7 +44,7 @@ from ..sumo.cosim import (
     sumo_version,
     trajectory_deviation,
 )
-from .calibrate import load_idm
+from .calibrate import platoon_driver
 from .common import EXIT_INTERRUPTED, compose_tool, fail, reported, tool, typed
 
 
@@ -110,8 +110,7 @@ def run_policy_check(cfg, out: Path) -> dict:
         k = humans_behind(cfg.platoon.pattern)
     behind = None
     if k:  # SUMO's IDM drivers behind the policy car, against the project's behind it
-        with reported("platoon.driver"):
-            behind = (k, load_idm(cfg.platoon.driver), float(cfg.platoon.b_max))
+        behind = (k, platoon_driver(cfg.platoon), float(cfg.platoon.b_max))
         env_behind = simulate_behind(env_traj["v"], env_traj["length"], k, cfg.platoon, behind[1], float(cfg.env.dt),
                                      str(cfg.env.gap_update))
     for m in methods:

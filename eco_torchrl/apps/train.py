@@ -28,7 +28,7 @@ from ..rl.checkpoint import load_checkpoint
 from ..rl.trainer import Member, Trainer
 from ..rl.validator import SCORE_RULE
 from ..stress import generalization as gen
-from .calibrate import load_idm
+from .calibrate import platoon_driver
 from .common import checked, cli_overrides, fail, override_key, reported, run_dir, typed
 from .config import TrainConfig
 from .evaluate import baseline_trajectories, check_fuel_config, compare_models, generalization, member_generalization
@@ -48,8 +48,7 @@ def drivers_of(tc):
             fail("reward.w_fuel_behind: the string term needs human drivers behind the car in training: "
                  "platoon.pattern='av human*<n>'")
         return None
-    with reported("platoon.driver"):
-        return load_idm(tc.platoon.driver)
+    return platoon_driver(tc.platoon)
 
 
 def make_logger(lcfg, out: Path, name: str, config: dict):
