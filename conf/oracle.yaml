@@ -7,6 +7,7 @@ defaults:
   - reward: default
   - env: default
   - idm: ngsim_ga
+  - platoon: default  # the drivers behind: the string's oracle (platoon.pattern='av human*5')
   - safety: default   # the gap rule's parameters (gap_rule=safety) and the IDM row's filter
   - _self_
 

@@ -130,6 +130,51 @@ def test_pickled_checkpoint_is_refused(run, tmp_path, capsys):
     assert not marker.exists()
 
 
+def test_a_kill_anywhere_in_a_buffer_save_leaves_a_whole_dump(tmp_path, monkeypatch):
+    """``Checkpointer.save`` puts the new replay-buffer dump in place by renames only, so a kill at any
+    point (simulated: ``os.replace`` fails at its k-th call) leaves a whole dump that ``load`` reads,
+    the old one or the new one, never a half-deleted directory (what a SIGKILL inside a recursive
+    delete left once: a ``replay_buffer/`` without its metadata)."""
+    from tensordict import TensorDict
+    from torchrl.data import LazyTensorStorage, ReplayBuffer
+
+    from eco_torchrl.rl import checkpoint as ck
+
+    def buffer(fill=None):
+        rb = ReplayBuffer(storage=LazyTensorStorage(16))
+        if fill is not None:
+            rb.extend(TensorDict({"x": torch.full((4,), float(fill))}, batch_size=[4]))
+        return rb
+
+    class Saver(ck.Checkpointer):
+        def state(self, progress, rollout=None):
+            return {"config": {}, "progress": progress}
+
+    Saver(tmp_path, None, buffer(1), None, {}).save("last", {"n": 1}, with_buffer=True)
+    real = os.replace
+    for k in (1, 2, 3):  # the old dump moved aside, the new one moved in, last.pt moved in
+        def killed(a, b, calls=[], k=k):  # noqa: B006 (the calls of this k, one list per definition)
+            calls.append(a)
+            if len(calls) == k:
+                raise KeyboardInterrupt("killed")
+            return real(a, b)
+
+        monkeypatch.setattr(ck.os, "replace", killed)
+        with pytest.raises(KeyboardInterrupt):
+            Saver(tmp_path, None, buffer(2), None, {}).save("last", {"n": 2}, with_buffer=True)
+        monkeypatch.setattr(ck.os, "replace", real)
+        d = ck.buffer_dir(tmp_path)
+        rb = buffer()
+        rb.loads(d)
+        assert len(rb) == 4 and rb[:]["x"].unique().tolist() == [1.0 if k < 3 else 2.0], (k, d)
+        Saver(tmp_path, None, buffer(1), None, {}).save("last", {"n": 1}, with_buffer=True)  # the next try: whole again
+        assert ck.buffer_dir(tmp_path) == tmp_path / ck.BUFFER_DIR
+        assert not (tmp_path / (ck.BUFFER_DIR + ".old")).exists()
+    (tmp_path / ck.BUFFER_DIR / "buffer_metadata.json").unlink()
+    with pytest.raises(ck.TrainingError, match="incomplete replay-buffer dump"):
+        ck.buffer_dir(tmp_path)
+
+
 @pytest.mark.slow
 def test_same_seed_same_metrics(run, tmp_path):
     d, _ = run

@@ -84,6 +84,14 @@ def typed(cfg):
     return OmegaConf.to_object(cfg)
 
 
+def every_kth(es, split: str, k: int):
+    """(events 0, k, 2k, ... of ``es``, their label): the ``every=k`` sample of an evaluated split, named
+    ``<split>[::k]`` (k = 1: ``es`` and ``split`` themselves)."""
+    if k == 1:
+        return es, split
+    return es.subset(list(range(0, len(es), k))), f"{split}[::{k}]"
+
+
 def run_dir() -> Path:
     """The run dir of a Hydra app (``hydra.run.dir``)."""
     return Path(HydraConfig.get().runtime.output_dir)

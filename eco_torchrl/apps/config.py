@@ -128,6 +128,7 @@ class EvalConfig(_Common):
     checkpoint: Optional[str] = None
     mpc: MPCParams = field(default_factory=MPCParams)
     split: str = "test"  # train | val | test | all (every event of the data, no split made)
+    every: int = 1  # keep events 0, k, 2k, ... of the split: a sample for a costly model (the string's oracle)
     oracle: Optional[str] = None  # an oracle run dir (python -m eco_torchrl.oracle): adds its row
     idm_extra: list = field(default_factory=list)  # more IDM rows 'idm:<name>' (conf/idm/<name>.yaml or a .yaml path)
     generalization: bool = False  # also the generalization report of the checkpoint (stress families, synthetic set)
@@ -140,6 +141,7 @@ class EvalConfig(_Common):
 class OracleAppConfig(_Common):
     oracle: OracleParams = field(default_factory=OracleParams)
     split: str = "test"
+    every: int = 1  # keep events 0, k, 2k, ... of the split (evaluate.py every=k reads the same sample)
     threads: int = 1
 
 
@@ -460,7 +462,7 @@ add_checks("logger",
 add_checks("",
            number("seed", **_SEED), number("episodes", ge=1, integer=True), number("eval_interval", ge=1, integer=True),
            number("select_max_lag_pct", ge=0), text("resume", optional=True), number("threads", ge=0, integer=True),
-           number("early_stop", ge=0, integer=True),
+           number("early_stop", ge=0, integer=True), number("every", ge=1, integer=True),
            text("name"), one_of("split", *EVAL_SPLITS), text("checkpoint", optional=True), one_of("device", *DEVICES))
 add_checks("", one_of("policy", *EVAL_POLICIES),
            rule("policy", lambda v, n: v != "checkpoint" or bool(n.get("checkpoint")),

@@ -9,7 +9,7 @@ from ..data import build_splits, load_all
 from ..env.rollout import env_trajectories, model_trajectories
 from ..env.safety import safety_params
 from ..evaluation.fuel import add_fuel_models, config_error, resolve_fuel_models
-from ..evaluation.platoon import add_platoon, string_cars
+from ..evaluation.platoon import add_platoon, string_cars, string_key
 from ..evaluation.results import (
     evaluate_trajectories,
     is_paper_reference,
@@ -23,7 +23,7 @@ from ..rl.policy import load_policy
 from ..stress import generalization as gen
 from ..stress.suite import Policy
 from .calibrate import load_idm, platoon_driver
-from .common import checked, fail, reported, run_dir, typed
+from .common import checked, every_kth, fail, reported, run_dir, typed
 
 # the rows of each evaluate.py policy= (the human row is always there: every saving is relative to it)
 BASELINES = {"all": ["human", "idm"], "human": ["human"], "idm": ["human", "idm"], "checkpoint": ["human", "idm"],
@@ -82,7 +82,7 @@ def compare_models(cfg, splits, es, baselines: list[str], checkpoint=None, subse
         trajs["ecofollower"] = model_trajectories("ecofollower", es, cfg.env, cfg.reward, safety=safety, policy=policy)
     if oracle:  # a fuel-optimal oracle run (python -m eco_torchrl.oracle), replayed through the env
         with reported("oracle"):
-            trajs["oracle"] = oracle_trajectories(oracle, es, cfg.env, cfg.reward)
+            trajs["oracle"] = oracle_trajectories(oracle, es, cfg.env, cfg.reward, string_key(cfg.platoon))
     result = evaluate_trajectories(trajs, cfg.env, es, splits.data, splits.split,
                                    paper_reference=is_paper_reference(splits.split, splits.data, subset),
                                    safety=safety is not None)
@@ -157,13 +157,15 @@ def run_evaluation(cfg) -> dict:
         fail("generalization=true needs checkpoint=<run dir or .pt file> (the policy it reports on)")
     with reported():  # split=all: every event of the data, no split made (a file of one event works)
         splits = load_all(cfg.data) if cfg.split == "all" else build_splits(cfg.data)
-        es = splits.get(cfg.split)
-    print(f"[eco_torchrl] {splits.describe()}; evaluating on '{cfg.split}' ({len(es)} events)")
-    result = compare_models(cfg, splits, es, BASELINES[cfg.policy], cfg.checkpoint, subset=cfg.split,
+        es, subset = every_kth(splits.get(cfg.split), cfg.split, cfg.every)
+    print(f"[eco_torchrl] {splits.describe()}; evaluating on '{subset}' ({len(es)} events)")
+    result = compare_models(cfg, splits, es, BASELINES[cfg.policy], cfg.checkpoint, subset=subset,
                             idm_extra=cfg.idm_extra, oracle=cfg.oracle,
                             trajectories_to=run_dir() / "trajectories.npz" if cfg.save_trajectories else None)
     if cfg.checkpoint:
         result["checkpoint"] = str(cfg.checkpoint)
+    if cfg.every > 1:
+        result["sample"] = {"every": cfg.every, "of_events": len(splits.get(cfg.split)), "label": subset}
     if cfg.generalization:
         result["generalization"] = generalization(cfg, cfg.checkpoint, f"{cfg.data.source} {cfg.split}", es)
     path = write_outputs(run_dir(), result, gen.markdown(result["generalization"]) if "generalization" in result else "")

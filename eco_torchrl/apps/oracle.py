@@ -1,4 +1,9 @@
-"""python -m eco_torchrl.oracle [data=ngsim] [split=test] [oracle.solver=ipopt|torch] [oracle.gap_rule=safety|headway] ...
+"""python -m eco_torchrl.oracle [data=ngsim] [split=test] [every=k] [oracle.solver=ipopt|torch] [oracle.gap_rule=safety|headway]
+[platoon.pattern='av human*5'] ...
+
+With drivers behind the controlled car (``platoon.pattern='av human*<k>'``), the string's oracle: the
+controlled car's plan minimising the fuel of the whole string (``casadi_solver.solve_string_event``),
+beside the car-alone optimum it starts from (row ``oracle_alone``).
 
 Writes ``hydra.run.dir`` (default outputs/oracle/<time>/): oracle_trajectories.pt (read by
 ``evaluate.py oracle=<run dir>``), metrics.json (human, IDM and oracle rows; the ``oracle`` block:
@@ -17,7 +22,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from ..control.oracle import trajectories as tj
-from ..control.oracle.problem import Rules, check_trajectories, non_monotone_region
+from ..control.oracle.problem import Behind, Rules, check_trajectories, non_monotone_region
 from ..control.oracle.solve import (
     HARD,
     compare_solvers,
@@ -29,8 +34,11 @@ from ..control.oracle.solve import (
 from ..data import build_splits
 from ..env.rollout import model_trajectories
 from ..env.safety import safety_params
+from ..evaluation.platoon import add_platoon, string_cars, string_key
 from ..evaluation.results import evaluate_trajectories, markdown_table, write_outputs
-from .common import EXIT_INTERRUPTED, checked, reported, run_dir, typed
+from ..physics.platoon import humans_behind
+from .calibrate import platoon_driver
+from .common import EXIT_INTERRUPTED, checked, every_kth, fail, reported, run_dir, typed
 from .config import CONF_DIR
 
 
@@ -42,10 +50,20 @@ def run(raw: DictConfig, out: Path, log=say) -> dict:
     p = cfg.oracle
     with reported():
         splits = build_splits(cfg.data)
-        es = splits.get(cfg.split)
-    rules = Rules.from_cfg(cfg.env, cfg.safety, p)
-    log(f"[oracle] {splits.describe()}; solving '{cfg.split}' ({len(es)} events, {es.n_steps} steps) with "
-        f"{p.solver}, gap rule {p.gap_rule}, jerk <= {p.jerk_max} m/s^3, n_jobs {p.n_jobs}")
+        es, subset = every_kth(splits.get(cfg.split), cfg.split, cfg.every)
+    with reported("platoon.pattern"):  # the string's oracle: 'av human*<k>'
+        k = humans_behind(cfg.platoon.pattern)
+    behind = None
+    if k:
+        if p.solver != "ipopt":
+            fail("oracle.solver: the string's oracle (platoon.pattern with drivers behind) is solved by ipopt only; "
+                 "the torch solver drives the car alone")
+        behind = Behind(k, platoon_driver(cfg.platoon), float(cfg.platoon.b_max))
+    rules = Rules.from_cfg(cfg.env, cfg.safety, p, behind)
+    log(f"[oracle] {splits.describe()}; solving '{subset}' ({len(es)} events, {es.n_steps} steps) with "
+        f"{p.solver}, gap rule {p.gap_rule}, jerk <= {p.jerk_max} m/s^3, n_jobs {p.n_jobs}"
+        + (f"; the string's oracle: the fuel of the car and of the {k} drivers behind it "
+           f"(IDM {cfg.platoon.driver})" if k else ""))
     try:
         sol = solve(es, rules, p.solver, p.n_jobs, out / "events", log)
     except KeyboardInterrupt:
@@ -59,7 +77,13 @@ def run(raw: DictConfig, out: Path, log=say) -> dict:
     trajs = {name: model_trajectories(name, es, cfg.env, cfg.reward, cfg.idm, safety=safety)
              for name in ("human", "idm")}
     trajs["oracle"] = traj
-    result = evaluate_trajectories(trajs, cfg.env, es, splits.data, f"{splits.split}/{cfg.split}")
+    if behind is not None:  # the car-alone optimum the string's NLP started from, beside it
+        trajs["oracle_alone"] = tj.replay(es, sol["accel_alone"], cfg.env, cfg.reward)
+    result = evaluate_trajectories(trajs, cfg.env, es, splits.data, f"{splits.split}/{subset}")
+    if behind is not None:
+        drives = {"idm": lambda e: model_trajectories("idm", e, cfg.env, cfg.reward, cfg.idm, safety=safety)}
+        cars = string_cars(trajs, es, cfg.platoon, behind.driver, cfg.env, drives)
+        result = add_platoon(result, cars, es, cfg.platoon, cfg.env, [])
     hard_viol = torch.stack([chk[h] for h in HARD]).amax(0)
     relaxed = chk["gap_rule_m"]
     block = {
@@ -79,13 +103,18 @@ def run(raw: DictConfig, out: Path, log=say) -> dict:
             for i in range(len(es))
         ],
     }
-    if p.compare_events:
-        block["solver_check"] = compare_solvers(es, rules, sol, p.solver, min(p.compare_events, len(es)), cfg.env, log)
+    if behind is not None:
+        block["string"] = string_key(cfg.platoon)
+        block["alone_converged"] = int(sol["alone_converged"].sum())
+    if p.compare_events:  # (the string's oracle: its car-alone stage)
+        main = sol if behind is None else {"accel": sol["accel_alone"]}
+        block["solver_check"] = compare_solvers(es, rules.alone(), main, p.solver, min(p.compare_events, len(es)),
+                                                cfg.env, log)
         timing_other = block["solver_check"].pop("other_solve_s")
     result["oracle"] = block
-    tj.save(out / tj.FILE, names=es.names, data=splits.data, split=f"{splits.split}/{cfg.split}",
+    tj.save(out / tj.FILE, names=es.names, data=splits.data, split=f"{splits.split}/{subset}",
             accel=sol["accel"], length=es.length, converged=sol["converged"], env_cfg=cfg.env,
-            config_yaml=OmegaConf.to_yaml(raw, resolve=True))
+            config_yaml=OmegaConf.to_yaml(raw, resolve=True), string=string_key(cfg.platoon))
     path = write_outputs(out, result)
     timing = {"solver": p.solver, "n_jobs": p.n_jobs, "events": len(es), "solve_s": round(sol["solve_s"], 3)}
     if "events_reused" in sol:  # a resumed run: the wall time covers the new events only
@@ -101,6 +130,11 @@ def run(raw: DictConfig, out: Path, log=say) -> dict:
         f"gap rule relaxed in {block['events_relaxed']} events (max {block['relaxed_max_m']:.3f} m)")
     log(f"[oracle] fuel saving vs human {m['fuel_saving_vs_human_pct']:.2f} %, {m['fuel_per_km_ml']:.1f} mL/km, "
         f"distance vs human {m['distance_gap_vs_human_pct']:+.2f} %")
+    if behind is not None:
+        for row in ("oracle", "oracle_alone", "idm"):
+            b = result["models"][row]["platoon"]["string"]["vt_micro"]
+            log(f"[oracle] {row}: the string saves {b['saving_vs_baseline_pct']:.2f} % (the cars behind "
+                f"{b['behind_saving_vs_baseline_pct']:.2f} %, the car itself {b['own_saving_vs_baseline_pct']:.2f} %)")
     log(f"[oracle] wrote {path}, table.md, timing.json and {out / tj.FILE}")
     return result
 

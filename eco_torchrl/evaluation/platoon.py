@@ -29,6 +29,7 @@ from ..physics.fuel_models import fuel_model
 from ..physics.platoon import equilibrium_gap, parse_pattern, runs, simulate_behind, string_stats
 from .fuel import LABELS, per_event_fuel_g
 
+ORACLE = "oracle"  # the oracle's row (evaluate.py oracle=<dir>): the string savings' shares are of its
 HARD_BRAKE = 3.0  # m/s^2: "hard braking" of a car behind, about 0.3 g (the threshold naturalistic-driving studies use)
 
 Drive = Callable[[EventSet], dict]  # a controlled model: events -> its trajectory (``env.rollout``'s dict)
@@ -50,6 +51,13 @@ def following_events(es: EventSet, v_ahead: torch.Tensor, length: torch.Tensor, 
                      "length": length.clone(), "event_id": es.td["event_id"].clone(),
                      "lead_jump": torch.zeros(N, T, dtype=torch.float64)}, batch_size=[N])
     return EventSet(td, list(es.names), f"{es.source} (behind a car of the string)")
+
+
+def string_key(params: PlatoonParams) -> dict | None:
+    """What a string's oracle is solved for, as its file records it (None: the car alone, ``av``)."""
+    if parse_pattern(params.pattern) == ["av"]:
+        return None
+    return {"pattern": " ".join(params.pattern.split()), "driver": str(params.driver), "b_max": float(params.b_max)}
 
 
 def _car(v, accel, gap, rel, length) -> dict:
@@ -181,6 +189,11 @@ def platoon_blocks(cars: dict[str, list[dict]], es: EventSet, params: PlatoonPar
             "accel_min_behind": float(st["accel_min"]),
             "collisions_behind": int(st["collisions"].sum()),
         }
+    if ORACLE in out:  # every row's share of the string saving the oracle row (the string's, or the car's) gets
+        best = out[ORACLE]["string"]["vt_micro"]["saving_vs_baseline_pct"]
+        for b in out.values():
+            s = b["string"]["vt_micro"]["saving_vs_baseline_pct"]
+            b["string_saving_share_of_oracle"] = s / best if best > 0 else float("nan")
     return out
 
 
@@ -238,13 +251,14 @@ def markdown_platoon(result: dict) -> str:
     first = next(iter(rows.values()))
     lines = [f"\nThe string behind the recorded leader: '{first['pattern']}' (human drivers: IDM {first['driver']}); "
              "savings against the same string behind the recorded human, VT-Micro.", "",
-             "| model | string saving | cars behind saving | own saving | last car distance vs baseline | "
+             "| model | string saving | share of oracle | cars behind saving | own saving | last car distance vs baseline | "
              "speed ampl. last | accel ampl. last | min gap behind (m) | min TTC behind (s) | hardest braking behind "
              "(m/s^2) | collisions behind |",
-             "|" + "---|" * 11]
+             "|" + "---|" * 12]
     for name, b in rows.items():
         s = b["string"]["vt_micro"]
-        lines.append(f"| {name} | {_f(s['saving_vs_baseline_pct'], 2)} % | {_f(s['behind_saving_vs_baseline_pct'], 2)} % | "
+        lines.append(f"| {name} | {_f(s['saving_vs_baseline_pct'], 2)} % | {_f(b.get('string_saving_share_of_oracle'), 3)} | "
+                     f"{_f(s['behind_saving_vs_baseline_pct'], 2)} % | "
                      f"{_f(s['own_saving_vs_baseline_pct'], 2)} % | {_f(b['last_car_distance_vs_baseline_pct'], 2)} % | "
                      f"{_f(b['speed_amplification_last'], 3)} | {_f(b['accel_amplification_last'], 3)} | "
                      f"{_f(b['gap_min_behind'], 2)} | {_f(b['ttc_min_behind'], 2)} | {_f(b['accel_min_behind'], 2)} | "

@@ -78,6 +78,7 @@ def load_checkpoint(path: str | Path) -> dict:
     return s
 
 
+BUFFER_DIR = "replay_buffer"  # in a run dir, beside last.pt
 BUFFER_FILES = (".json", ".memmap")  # what TorchRL's replay buffer dump holds once eco_torchrl has tidied it
 
 
@@ -90,6 +91,19 @@ def check_buffer_dir(bdir: Path) -> None:
                 continue  # written by runs before this check: TorchRL's empty prefetch state, plain data
             raise TrainingError(f"{f}: refused: a replay buffer holds only .json and .memmap files; "
                                 f"this file could run code when loaded (pickle)")
+
+
+def buffer_dir(run_dir: Path) -> Path | None:
+    """The whole replay-buffer dump in ``run_dir``: ``replay_buffer/`` or, where a kill fell between
+    ``Checkpointer.save``'s two renames, ``replay_buffer.old/``; None where there is none. A
+    ``replay_buffer.tmp/`` is never read (a dump the kill interrupted)."""
+    for d in (run_dir / BUFFER_DIR, run_dir / (BUFFER_DIR + ".old")):
+        if d.is_dir():
+            if not (d / "buffer_metadata.json").is_file():
+                raise TrainingError(f"{d}: an incomplete replay-buffer dump (no buffer_metadata.json): delete "
+                                    f"it to resume without the buffer")
+            return d
+    return None
 
 
 def _empty_prefetch_state(f: Path) -> bool:
@@ -129,16 +143,24 @@ class Checkpointer:
 
     def save(self, name: str, progress: dict, with_buffer: bool = False, rollout: dict | None = None,
              extra: dict | None = None) -> Path:
-        """Write ``<name>.pt`` atomically. With ``with_buffer`` the replay buffer is dumped to
-        ``replay_buffer/`` first: a kill in between leaves last.pt one interval older than the
-        buffer (harmless on resume), never a torn checkpoint."""
+        """Write ``<name>.pt`` atomically. With ``with_buffer`` the replay buffer is dumped first, to
+        ``replay_buffer.tmp/``, and put in place by renames only: the old dump becomes
+        ``replay_buffer.old/`` and the new one ``replay_buffer/`` (each one ``os.replace``), and only
+        then is the old one deleted. So ``replay_buffer/`` is always a whole dump, whenever the process
+        is killed; a kill between the two renames leaves only ``.old``, which ``load`` takes. A kill
+        before last.pt is written leaves last.pt one interval older than the buffer (harmless on
+        resume), never a torn checkpoint."""
         if with_buffer:
-            bdir, tmp = self.run_dir / "replay_buffer", self.run_dir / "replay_buffer.tmp"
+            bdir = self.run_dir / BUFFER_DIR
+            tmp, old = bdir.with_name(BUFFER_DIR + ".tmp"), bdir.with_name(BUFFER_DIR + ".old")
             shutil.rmtree(tmp, ignore_errors=True)
             self.buffer.dumps(tmp)
             (tmp / "prefetch.pkl").unlink(missing_ok=True)  # a pickle (of no prefetch state here): never written
-            shutil.rmtree(bdir, ignore_errors=True)
+            if bdir.exists():
+                shutil.rmtree(old, ignore_errors=True)
+                os.replace(bdir, old)
             os.replace(tmp, bdir)
+            shutil.rmtree(old, ignore_errors=True)
         path = self.run_dir / f"{name}.pt"
         atomic_save({**self.state(progress, rollout), **(extra or {})}, path)
         return path
@@ -157,8 +179,8 @@ class Checkpointer:
             ag.swa.load_state_dict(s["swa"])
         ag.optimizer.load_state_dict(s["optimizer"])
         set_rng_state(s["rng"], self.env)
-        bdir = Path(path).parent / "replay_buffer"
-        if with_buffer and bdir.exists():
+        bdir = buffer_dir(Path(path).parent)
+        if with_buffer and bdir is not None:
             check_buffer_dir(bdir)
             self.buffer.loads(bdir)
         return s

@@ -67,6 +67,7 @@ class PopulationLauncher(Launcher):
 
     def launch(self, job_overrides: Sequence[Sequence[str]], initial_job_idx: int) -> Sequence[JobReturn]:
         from eco_torchrl.apps.train import population_key, run_population
+        from eco_torchrl.rl.checkpoint import BUFFER_DIR
 
         setup_globals()
         configure_log(self.config.hydra.hydra_logging, self.config.hydra.verbose)
@@ -110,7 +111,8 @@ class PopulationLauncher(Launcher):
                 HydraConfig.instance().set_config(jobs[g[0]][1])
                 outs = run_population([task_cfgs[i] for i in g], dirs, group_dir)
                 (group_dir / "last.pt").unlink(missing_ok=True)  # finished: a rerun skips the group
-                shutil.rmtree(group_dir / "replay_buffer", ignore_errors=True)
+                for b in (BUFFER_DIR, BUFFER_DIR + ".old", BUFFER_DIR + ".tmp"):
+                    shutil.rmtree(group_dir / b, ignore_errors=True)
             for i, d, out in zip(g, dirs, outs):
                 overrides, sc = jobs[i]
                 score = out.get("training", {}).get("best_val_score")

@@ -11,6 +11,8 @@ import time
 import numpy as np
 import torch
 
+from ...params import PlatoonParams
+from ...physics.platoon import equilibrium_gap, simulate_behind
 from .problem import CasadiOps, EventProblem, Rules, exact_fuel_ml, smooth_fuel_rate
 
 
@@ -89,9 +91,104 @@ def solve_event(pb: EventProblem, rules: Rules, a0: np.ndarray | None = None) ->
     }
 
 
+def _behind_guess(pb: EventProblem, v_first: np.ndarray, rules: Rules) -> tuple[np.ndarray, np.ndarray]:
+    """The drivers' speeds and gaps [k, L] behind a first car with speeds ``v_first`` [L], exactly as
+    ``physics.platoon.simulate_behind`` drives them (the string NLP's starting point)."""
+    b = rules.behind
+    out = simulate_behind(torch.as_tensor(v_first, dtype=torch.float64)[None], torch.tensor([pb.L]), b.k,
+                          PlatoonParams(b_max=b.b_max), b.driver, rules.dt, rules.gap_update)
+    return out["v"][0].numpy(), out["gap"][0].numpy()
+
+
+def solve_string_event(pb: EventProblem, rules: Rules, a0: np.ndarray) -> dict:
+    """The string's oracle for one event: the controlled car's plan minimising the fuel of the whole
+    string, its own and that of the ``rules.behind.k`` drivers behind it, under the oracle's rules for
+    the controlled car; started from ``a0`` (the car-alone oracle's plan).
+
+    The drivers are part of the NLP: their speeds and gaps are variables tied by their IDM step (the
+    env's update, as ``physics.platoon.drivers_step``) as equality constraints, so the Jacobian stays
+    sparse. Smooth for the solver: IDM's max(0, .) in the desired gap is a softplus of the oracle's
+    ``fuel_blend`` width (in m), and the drivers' clamp at -b_max and at speed 0 are left out (they act
+    only in emergencies; the reported fuel is the exact replay's, with both, and so is every check).
+    Every driver's gap stays >= ``gap_eps``."""
+    import casadi as ca  # optional: the oracle extra (casadi)
+
+    p, dt, b = rules.p, rules.dt, rules.behind
+    t0 = time.perf_counter()
+    N, K, d = pb.L - 1, b.k, b.driver
+    opti = ca.Opti()
+    a, s = opti.variable(N), opti.variable(N)
+    v, g = opti.variable(N + 1), opti.variable(N + 1)
+    V, G = opti.variable(K, N + 1), opti.variable(K, N + 1)
+    vl, jump = ca.DM(pb.v_lead), ca.DM(pb.jump)
+    rel = vl - v
+    opti.subject_to(v[0] == pb.v0)
+    opti.subject_to(g[0] == pb.gap0)
+    opti.subject_to(v[1:] == v[:-1] + a * dt)
+    opti.subject_to(g[1:] == g[:-1] + rules.gap_step(v[:-1], rel[:-1], a, vl[1:]) + jump[1:])
+    opti.subject_to(opti.bounded(rules.a_min, a, rules.a_max))
+    opti.subject_to(v[1:] >= rules.v_min)
+    if N > 1:
+        opti.subject_to(opti.bounded(-p.jerk_max * dt, a[1:] - a[:-1], p.jerk_max * dt))
+    opti.subject_to(g[1:] >= 0)
+    opti.subject_to(s >= 0)
+    opti.subject_to(g[1:] + s >= rules.required_gap(v[1:], vl[1:]))
+    opti.subject_to(ca.sum1(0.5 * dt * (v[:-1] + v[1:])) >= pb.human_dist - p.end_margin_m)
+    fuel_ml = ca.sum1(smooth_fuel_rate(v[:-1], a, rules.fuel_a_min, p.fuel_blend, CasadiOps)) * dt
+    w = p.fuel_blend
+    behind_ml = 0
+    for j in range(K):
+        ahead = v.T if j == 0 else V[j - 1, :]  # [1, N + 1]
+        vj, gj = V[j, :], G[j, :]
+        r = ahead - vj
+        s_star = d.s0 + w * CasadiOps.softplus((vj * d.T - vj * r / (2.0 * (d.a * d.b) ** 0.5)) / w)
+        aj = d.a * (1.0 - (ca.fmax(vj, 0) / d.v0) ** d.delta - (s_star / gj) ** 2)[:, :-1]
+        opti.subject_to(vj[0] == pb.v0)
+        opti.subject_to(gj[0] == float(equilibrium_gap(torch.tensor(pb.v0, dtype=torch.float64), d)))
+        opti.subject_to(vj[1:] == vj[:-1] + aj * dt)
+        opti.subject_to(gj[1:] == gj[:-1] + rules.gap_step(vj[:-1], r[:-1], aj, ahead[1:]))
+        opti.subject_to(gj[1:] >= b.gap_eps)
+        behind_ml = behind_ml + ca.sum2(smooth_fuel_rate(vj[:-1], aj, rules.fuel_a_min, w, CasadiOps)) * dt
+    opti.minimize(fuel_ml + behind_ml + p.slack_penalty * ca.sum1(s))
+    v0, g0 = rollout(pb, a0, rules)
+    V0, G0 = _behind_guess(pb, v0, rules)
+    opti.set_initial(a, a0)
+    opti.set_initial(v, v0)
+    opti.set_initial(g, g0)
+    opti.set_initial(V, V0)
+    opti.set_initial(G, np.maximum(G0, b.gap_eps))
+    opti.set_initial(s, np.maximum(rules.required_gap(v0[1:], pb.v_lead[1:]) - g0[1:], 0.0))
+    opti.solver("ipopt", {"print_time": False},
+                {"print_level": 0, "sb": "yes", "max_iter": int(p.max_iter), "tol": float(p.tol)})
+    try:
+        opti.solve_limited()
+    except RuntimeError:  # IPOPT gave up (e.g. infeasible): reported per event, never hidden
+        pass
+    st = opti.stats()
+    val = opti.debug.value
+    acc = np.asarray(val(a), dtype=np.float64).reshape(-1)
+    slack = np.asarray(val(s), dtype=np.float64).reshape(-1)
+    vv = np.asarray(val(v), dtype=np.float64).reshape(-1)
+    return {
+        "index": pb.index, "name": pb.name, "accel": acc,
+        "converged": bool(st.get("success", False)), "status": str(st.get("return_status", "?")),
+        "iterations": int(st.get("iter_count", -1)),
+        "objective_fuel_ml": float(val(fuel_ml + behind_ml)), "exact_fuel_ml": exact_fuel_ml(vv, acc, rules),
+        "objective_behind_fuel_ml": float(val(behind_ml)),
+        "relaxed_max_m": float(slack.max()), "relaxed_steps": int((slack > 1e-6).sum()),
+        "solve_s": time.perf_counter() - t0,
+    }
+
+
 def _worker(pb: EventProblem, rules: Rules) -> dict:
     torch.set_num_threads(1)
-    return solve_event(pb, rules)
+    if rules.behind is None:
+        return solve_event(pb, rules)
+    alone = solve_event(pb, rules.alone())  # the string's NLP starts from the car-alone optimum
+    r = solve_string_event(pb, rules, alone["accel"])
+    r["solve_s"] += alone["solve_s"]
+    r["alone_converged"], r["alone_accel"] = alone["converged"], alone["accel"]
+    return r
 
 
 def solve_events(problems: list[EventProblem], rules: Rules, n_jobs: int = 1, on_result=None):

@@ -31,12 +31,13 @@ the env.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
 import torch
 
-from ...params import EnvConfig, OracleParams, SafetyParams
+from ...params import EnvConfig, IDMParams, OracleParams, SafetyParams
 from ...physics.fuel import MS_TO_KMH, VT_MICRO_NEG, VT_MICRO_POS, vt_micro_fuel_rate
 from ...physics.kinematics import step_kinematics
 from ...physics.metrics import step_masks
@@ -44,8 +45,22 @@ from ...physics.safety import required_gap
 
 
 @dataclass
+class Behind:
+    """The string's oracle: ``k`` human drivers behind the controlled car (``physics.platoon``'s rules:
+    IDM ``driver``, braking at most ``b_max``, all starting at the controlled car's initial speed and
+    the equilibrium gap), whose fuel joins the objective. Every one of their gaps is held at least
+    ``gap_eps`` (IDM's own floor of the gap, ``physics.idm``): the plan may make no car behind collide."""
+
+    k: int
+    driver: IDMParams
+    b_max: float
+    gap_eps: float = 0.1
+
+
+@dataclass
 class Rules:
-    """Everything a solution is held to: the env's settings, the gap rule, the oracle's bounds."""
+    """Everything a solution is held to: the env's settings, the gap rule, the oracle's bounds, and
+    (``behind``) the human drivers behind the controlled car whose fuel the string's oracle minimises too."""
 
     dt: float
     a_min: float
@@ -57,16 +72,23 @@ class Rules:
     a_emergency: float
     safety: SafetyParams
     p: OracleParams
+    behind: Behind | None = None
 
     @classmethod
-    def from_cfg(cls, env_cfg, safety: SafetyParams | None, p: OracleParams) -> "Rules":
+    def from_cfg(cls, env_cfg, safety: SafetyParams | None, p: OracleParams, behind: Behind | None = None) -> "Rules":
         """The rules of ``env_cfg`` (EnvConfig or a mapping of its fields); the gap rule's safety
-        parameters are ``safety``'s even where the layer is off (default: SafetyParams())."""
+        parameters are ``safety``'s even where the layer is off (default: SafetyParams()); ``behind``:
+        the string's oracle (None: the car alone)."""
         if safety is not None and not isinstance(safety, SafetyParams):  # a mapping of its fields
             safety = SafetyParams(**{k: safety[k] for k in SafetyParams.__dataclass_fields__ if k in safety})
         sp = safety if safety is not None else SafetyParams()
         e = EnvConfig.merged(env_cfg)
-        return cls(e.dt, e.a_min, e.a_max, e.v_min, e.gap_update, e.fuel_a_min, e.fuel_a_max, e.a_emergency, sp, p)
+        return cls(e.dt, e.a_min, e.a_max, e.v_min, e.gap_update, e.fuel_a_min, e.fuel_a_max, e.a_emergency, sp, p,
+                   behind)
+
+    def alone(self) -> "Rules":
+        """The same rules for the car alone (no drivers behind)."""
+        return dataclasses.replace(self, behind=None)
 
     def required_gap(self, v, v_lead):
         """The gap rule's smallest gap (m); only + - * /, so it runs on tensors and CasADi symbols."""

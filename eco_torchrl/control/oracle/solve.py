@@ -41,10 +41,10 @@ def event_fuel_ml(traj: dict, rules: Rules) -> torch.Tensor:
     return (f * step_m).sum(1) * rules.dt
 
 
-def _pad(results: list[dict], N: int, T: int) -> torch.Tensor:
+def _pad(results: list[dict], N: int, T: int, key: str = "accel") -> torch.Tensor:
     A = torch.zeros(N, T, dtype=torch.float64)
     for r in results:
-        a = torch.as_tensor(r["accel"], dtype=torch.float64)
+        a = torch.as_tensor(r[key], dtype=torch.float64)
         A[r["index"], : a.numel()] = a
     return A
 
@@ -70,7 +70,7 @@ def solve_ipopt(problems, rules: Rules, n_jobs: int, cache: Path | None, log=say
 
     def on_result(r):
         if cache is not None:
-            rr = dict(r, key=key, accel=torch.as_tensor(r["accel"]))
+            rr = dict(r, key=key, **{k: torch.as_tensor(x) for k, x in r.items() if k.endswith("accel")})
             tmp = cache / f"{r['index']:05d}.tmp"
             torch.save(rr, tmp)
             tmp.replace(cache / f"{r['index']:05d}.pt")
@@ -96,7 +96,13 @@ def solve(es, rules: Rules, solver: str, n_jobs: int, cache: Path | None = None,
                "iterations": [r["iterations"] for r in res], "status": [r["status"] for r in res],
                "relaxed_max_m": torch.tensor([max(r["relaxed_max_m"], 0.0) for r in res]),
                "relaxed_steps": [r["relaxed_steps"] for r in res]}
+        if rules.behind is not None:  # the string's oracle: also the car-alone optimum it started from
+            out["accel_alone"] = _pad(res, N, T, "alone_accel")
+            out["alone_converged"] = torch.tensor([r["alone_converged"] for r in res])
     else:
+        if rules.behind is not None:
+            raise ValueError("the string's oracle (drivers behind) is solved by IPOPT only: the torch solver "
+                             "drives the car alone")
 
         r = solve_batch(es, rules, log=log)
         conv = r["max_violation"] <= rules.p.check_tol

@@ -29,12 +29,13 @@ def env_settings(env_cfg) -> dict:
 
 
 def save(path: Path, *, names, data: str, split: str, accel: torch.Tensor, length: torch.Tensor,
-         converged: torch.Tensor, env_cfg, config_yaml: str) -> Path:
+         converged: torch.Tensor, env_cfg, config_yaml: str, string: dict | None = None) -> Path:
+    """``string``: the string's oracle's drivers ({"pattern", "driver", "b_max"}; None: the car alone)."""
     path = Path(path)
     tmp = path.with_suffix(".tmp")
     torch.save({"format": "eco_torchrl.oracle/1", "names": list(names), "data": data, "split": split,
                 "accel": accel.double().cpu(), "length": length.cpu(), "converged": converged.cpu(),
-                "env": env_settings(env_cfg), "config": config_yaml}, tmp)
+                "env": env_settings(env_cfg), "config": config_yaml, "string": string}, tmp)
     tmp.replace(path)  # atomic: never a half-written file
     return path
 
@@ -52,11 +53,19 @@ def load(path) -> dict:
         raise OracleFileError(f"{p}: unreadable ({type(e).__name__}: {e})") from None
     if not isinstance(d, dict) or d.get("format") != "eco_torchrl.oracle/1":
         raise OracleFileError(f"{p}: not an oracle trajectory file")
+    d.setdefault("string", None)  # (files of the car-alone oracle before strings)
     return d
 
 
-def check_matches(d: dict, es, env_cfg, where: str = "") -> None:
-    """The file must be for exactly these events (names and count) and the same env settings."""
+def check_matches(d: dict, es, env_cfg, where: str = "", string: dict | None = None) -> None:
+    """The file must be for exactly these events (names and count) and the same env settings; a string's
+    oracle only for the same string (``string``: this evaluation's {"pattern", "driver", "b_max"}; a
+    car-alone oracle is that car's plan, in any string)."""
+    mine_s = d.get("string")
+    if mine_s is not None and mine_s != string:
+        have = "no string (platoon.pattern=av)" if string is None else f"the string {string}"
+        raise OracleFileError(f"{where}the string's oracle for {mine_s}, this evaluation has {have}: "
+                              "evaluate with the same platoon settings")
     names = list(d["names"])
     if len(names) != len(es):
         raise OracleFileError(f"{where}solved for {len(names)} events ({d['data']}, {d['split']}), "
@@ -80,8 +89,9 @@ def replay(es, accel: torch.Tensor, env_cfg, reward_cfg=None) -> dict[str, torch
     return env_trajectories(es, replay_policy(accel), env_cfg, reward_cfg)
 
 
-def oracle_trajectories(path, es, env_cfg, reward_cfg=None) -> dict[str, torch.Tensor]:
-    """Load ``path`` (an oracle run dir or its file), check it is for ``es``, replay it."""
+def oracle_trajectories(path, es, env_cfg, reward_cfg=None, string: dict | None = None) -> dict[str, torch.Tensor]:
+    """Load ``path`` (an oracle run dir or its file), check it is for ``es`` (and ``string``:
+    ``check_matches``), replay it."""
     d = load(path)
-    check_matches(d, es, env_cfg, f"{path}: ")
+    check_matches(d, es, env_cfg, f"{path}: ", string)
     return replay(es, d["accel"], env_cfg, reward_cfg)
