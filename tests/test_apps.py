@@ -70,8 +70,8 @@ def test_evaluate_every_event_of_a_one_event_file(tmp_path, capsys):
 
 # ------------------------------------------------------------------ the pretrained policy
 def _readme_row(seed: int, saving: float) -> bool:
-    """The README's per-seed table has this seed's row with this saving."""
-    text = (ROOT / "README.md").read_text()
+    """The per-seed table of the results page (docs/results.md) has this seed's row with this saving."""
+    text = (ROOT / "docs" / "results.md").read_text()
     return any(ln.startswith(f"  | {seed} | {saving:.2f} % |") or ln.startswith(f"| {seed} | {saving:.2f} % |")
                for ln in text.splitlines())
 
@@ -80,7 +80,7 @@ def _readme_row(seed: int, saving: float) -> bool:
 @needs_data
 def test_pretrained_policy_gives_the_readme_row(tmp_path):
     """``evaluate.py data=ngsim checkpoint=pretrained`` on a fresh clone: the shipped policy (a JSON file,
-    no pickle) gives the test row it was shipped with, and that row is the README's for its seed."""
+    no pickle) gives the test row it was shipped with, and that row is the results page's for its seed."""
     from eco_torchrl.rl.policy import PRETRAINED
 
     about = json.loads(PRETRAINED.read_text())["about"]
@@ -108,3 +108,23 @@ def test_pretrained_policy_loads_without_pickle_and_bad_files_are_refused(tmp_pa
     bad.write_text(json.dumps({"format": "something else"}))
     with pytest.raises(TrainingError, match="not an eco_torchrl policy file"):
         load_policy(bad)
+
+
+def test_every_tool_answers_help_with_its_usage():
+    """``--help`` on each entry point (train.py, evaluate.py and every ``python -m eco_torchrl.<tool>``):
+    its usage on stdout and exit code 0; an unknown subcommand: exit code 2. The tools start at once,
+    in parallel (each is a new interpreter)."""
+    tools = {"train.py": "train", "evaluate.py": "evaluate"}
+    tools.update({f"-m eco_torchrl.{t}": t for t in ("bench", "data", "stress", "sumo", "report", "oracle",
+                                                      "calibrate", "sweeps", "fuel_report")})
+    procs = {cmd: subprocess.Popen([sys.executable, *cmd.split(), "--help"], cwd=ROOT, stdout=subprocess.PIPE,
+                                   stderr=subprocess.PIPE, text=True) for cmd in tools}
+    bad = {cmd: subprocess.Popen([sys.executable, *cmd.split(), "nonsense"], cwd=ROOT, stdout=subprocess.PIPE,
+                                 stderr=subprocess.PIPE, text=True) for cmd in ("-m eco_torchrl.bench", "-m eco_torchrl.data")}
+    for cmd, p in procs.items():
+        out, err = p.communicate(timeout=300)
+        assert p.returncode == 0, (cmd, err[-2000:])
+        assert "usage" in out.lower() or "python" in out or "powered by hydra" in out.lower(), (cmd, out[:500])
+    for cmd, p in bad.items():
+        out, err = p.communicate(timeout=300)
+        assert p.returncode == 2 and "error: unknown" in err, (cmd, out[-500:], err[-500:])

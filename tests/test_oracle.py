@@ -222,3 +222,107 @@ def test_oracle_app_bad_config(tmp_path, capsys):
         run(compose("oracle", [*_files(tmp_path, n=4), "oracle.gap_rule=nope"]), tmp_path)
     assert ex.value.code == 2
     assert capsys.readouterr().err.strip() == "error: oracle.gap_rule: must be one of safety, headway; got 'nope'"
+
+
+def _behind(v_first, length, k, driver, dt=0.1):
+    """[N] exact VT-Micro fuel (mL) of ``k`` drivers behind first cars with speeds ``v_first`` [N, T], their
+    distances [N, k] (m) and collisions [N]: ``simulate_behind``, the platoon block's own simulation."""
+    from eco_torchrl.params import PlatoonParams
+    from eco_torchrl.physics.metrics import step_masks
+    from eco_torchrl.physics.platoon import simulate_behind
+
+    b = simulate_behind(v_first, length, k, PlatoonParams(), driver, dt)
+    _, step_m, _ = step_masks(length, v_first.shape[1])
+    f = vt_micro_fuel_rate(b["v"], b["accel"], -1.5, 3.0) * step_m[:, None]
+    dist = (0.5 * dt * (b["v"][..., :-1] + b["v"][..., 1:]) * step_m[:, None, :-1]).sum(-1)
+    return f.sum((1, 2)) * dt, dist, b["collided"].any(1)
+
+
+def test_string_oracle_saves_the_strings_fuel_and_keeps_the_rules():
+    """The string's oracle (drivers behind in the NLP) against the car-alone optimum it starts from, both
+    replayed exactly (the env for the car, ``simulate_behind`` for the drivers): the car keeps every hard
+    rule, no driver collides or ends behind where it ends behind the recorded human, and the string burns
+    no more than behind the alone plan wherever that plan keeps the drivers' end rule too (it is then a
+    feasible point of the same NLP); a braking lead is where the drivers' fuel matters: there the
+    string's plan is strictly better. With slow drivers (string-unstable IDM) the end rule binds."""
+    from eco_torchrl.control.oracle.problem import Behind
+    from eco_torchrl.params import IDMParams
+
+    t = np.arange(200) * 0.1
+    wave = 10 + 3 * np.sin(t / 1.5)
+    stop = np.clip(14 - 2.5 * np.clip(t - 5, 0, 4), 4, None)  # a lead braking at 2.5 m/s^2 for 4 s
+    leads = (wave, stop)
+    es = events(*[event(lead, np.concatenate([np.full(10, lead[0]), lead[:-10]]), 25.0) for lead in leads])
+    for driver in (IDMParams(), IDMParams(a=0.3, b=3.0)):
+        r = Rules.from_cfg(ENV, SAFETY, OracleParams(n_jobs=1), Behind(3, driver, 8.0))
+        sol = solve(es, r, "ipopt", 1, None, log=None)
+        assert bool(sol["converged"].all()) and bool(sol["alone_converged"].all())
+        _, base_dist, _ = _behind(es.td["v"].double(), es.length, 3, driver)
+        fuel, keeps = {}, {}
+        for name, plan in (("string", sol["accel"]), ("alone", sol["accel_alone"])):
+            traj = tj.replay(es, plan, ENV)
+            chk = check_trajectories(traj, plan, es, r)
+            for k in HARD:
+                assert float(chk[k].max()) <= r.p.check_tol, (name, k, chk[k])
+            behind, dist, collided = _behind(traj["v"].double(), traj["length"], 3, driver)
+            assert not bool(collided.any())
+            keeps[name] = (dist >= base_dist - 1e-2).all(1)
+            own = torch.tensor([exact_fuel_ml(traj["v"][i, :L].double().numpy(),
+                                              traj["accel"][i, :L - 1].double().numpy(), r)
+                                for i, L in enumerate(traj["length"].tolist())], dtype=torch.float64)
+            fuel[name] = own + behind
+        assert bool(keeps["string"].all()), (driver, keeps)
+        ok = keeps["alone"]
+        assert bool((fuel["string"][ok] <= fuel["alone"][ok] * (1 + 1e-4)).all()), fuel  # (1e-4: the smooth model)
+        if driver == IDMParams():
+            assert bool(ok.all()) and float(fuel["string"].sum()) < float(fuel["alone"].sum())
+    with pytest.raises(ValueError, match="IPOPT only"):
+        solve(es, r, "torch", 1, None, log=None)
+
+
+def test_string_oracle_app_sample_and_evaluate(tmp_path, capsys):
+    """``python -m eco_torchrl.oracle platoon.pattern='av human*2' every=2``: the string's oracle on events
+    0, 2, ... with the car-alone optimum beside it, its file recording the string; ``evaluate.py every=2
+    oracle=<dir>`` with the same string gives every row its share of the oracle's string saving, and
+    with another string (or the torch solver for a string) one ``error:`` line and exit code 2."""
+    from conftest import run_app
+
+    from eco_torchrl.apps.config import compose
+    from eco_torchrl.apps.oracle import run
+    from eco_torchrl.data import build_splits
+
+    data = _files(tmp_path, n=20)
+    od = tmp_path / "oracle"
+    cfg = compose("oracle", [*data, "oracle.n_jobs=1", "oracle.compare_events=0", "every=2",
+                             "platoon.pattern=av human*2"])
+    m = run(cfg, od)
+    test = build_splits(cfg.data).test
+    assert m["n_events"] == len(range(0, len(test), 2)) and m["split"].endswith("test[::2]")
+    assert set(m["models"]) == {"human", "idm", "oracle", "oracle_alone"}
+    assert m["oracle"]["string"] == {"pattern": "av human*2", "driver": "ngsim_ga", "b_max": 8.0}
+    pl = {row: b["platoon"] for row, b in m["models"].items()}
+    assert pl["oracle"]["string_saving_share_of_oracle"] == 1.0 and pl["oracle"]["collisions_behind"] == 0
+    s = {row: b["string"]["vt_micro"]["saving_vs_baseline_pct"] for row, b in pl.items()}
+    assert s["oracle"] > s["idm"] and pl["oracle"]["last_car_distance_vs_baseline_pct"] >= -1e-3  # (its end rule)
+    assert m["oracle"]["behind_lag_max_m"] <= 1e-3
+    d = torch.load(od / tj.FILE, weights_only=True)
+    assert d["names"] == test.names[::2] and d["string"]["pattern"] == "av human*2"
+    capsys.readouterr()
+    ev_args = [*data, "every=2", f"oracle={od}", "fuel_models=[vt_micro]"]
+    assert run_app("evaluate.py", *ev_args, "platoon.pattern=av human*2", f"hydra.run.dir={tmp_path / 'ev'}") == 0
+    ev = json.loads((tmp_path / "ev" / "metrics.json").read_text())
+    assert ev["sample"] == {"every": 2, "of_events": len(test), "label": "test[::2]"}
+    e = {row: b["platoon"] for row, b in ev["models"].items()}
+    assert e["oracle"]["string"]["vt_micro"]["saving_vs_baseline_pct"] == pytest.approx(s["oracle"], abs=1e-6)
+    assert e["idm"]["string_saving_share_of_oracle"] == pytest.approx(s["idm"] / s["oracle"], rel=1e-6)
+    for bad in ("platoon.pattern=av human*3", "platoon.pattern=av"):
+        capsys.readouterr()
+        assert run_app("evaluate.py", *ev_args, bad, f"hydra.run.dir={tmp_path / 'bad'}") == 2
+        err = [ln for ln in capsys.readouterr().err.strip().splitlines() if not ln.startswith("[eco_torchrl] note:")]
+        assert len(err) == 1 and err[0].startswith("error: oracle: ") and "string" in err[0], err
+    with pytest.raises(SystemExit) as ex:
+        run(compose("oracle", [*data, "oracle.solver=torch", "platoon.pattern=av human*2"]), tmp_path / "t")
+    assert ex.value.code == 2 and "ipopt only" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as ex:
+        run(compose("oracle", [*data, "every=0"]), tmp_path / "z")
+    assert ex.value.code == 2 and capsys.readouterr().err.strip().startswith("error: every: ")

@@ -84,6 +84,21 @@ def typed(cfg):
     return OmegaConf.to_object(cfg)
 
 
+def subcommand(argv: list[str], doc: str, choices, what: str = "command"):
+    """A tool's first argument: ``(command, the rest)``, or the exit code where there is none to run:
+    0 after printing ``doc`` for ``-h``/``--help``, 2 after printing it (and, for an unknown one,
+    ``error: unknown <what> ...`` on stderr) otherwise."""
+    if argv[:1] in (["-h"], ["--help"]):
+        print(doc)
+        return 0
+    if not argv or argv[0] not in choices:
+        print(doc)
+        if argv:
+            print(f"error: unknown {what} {argv[0]!r} (choose {', '.join(choices)}; --help: the usage)", file=sys.stderr)
+        return 2
+    return argv[0], argv[1:]
+
+
 def every_kth(es, split: str, k: int):
     """(events 0, k, 2k, ... of ``es``, their label): the ``every=k`` sample of an evaluated split, named
     ``<split>[::k]`` (k = 1: ``es`` and ``split`` themselves)."""

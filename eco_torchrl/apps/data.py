@@ -50,7 +50,7 @@ from ..data.synthetic import (
     generate,
     params_dict,
 )
-from .common import checked, reported, tool, typed
+from .common import checked, reported, subcommand, tool, typed
 from .config import compose
 
 
@@ -145,10 +145,10 @@ def fit_synthetic(rest: list[str]) -> dict:
 @tool
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    if not argv or argv[0] not in ("stats", "extract", "convert", "compare", "fit-synthetic"):
-        print(__doc__)
-        return 2
-    cmd, rest = argv[0], argv[1:]
+    got = subcommand(argv, __doc__, ("stats", "extract", "convert", "compare", "fit-synthetic"))
+    if isinstance(got, int):
+        return got
+    cmd, rest = got
     try:
         with reported():
             if cmd == "stats":

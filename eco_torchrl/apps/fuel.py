@@ -14,16 +14,17 @@ from ..control.fuel_surrogate import fit_fuel_surrogate
 from ..data import build_splits
 from ..evaluation.fuel import grid_check, human_mean_rates
 from ..physics.fuel_models import FUEL_MODELS
-from .common import checked, reported, tool, typed
+from .common import checked, reported, subcommand, tool, typed
 from .config import compose
 
 
 @tool
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    if not argv or argv[0] not in ("calibrate", "grid", "surrogate"):
-        print(__doc__)
-        return 2
+    got = subcommand(argv, __doc__, ("calibrate", "grid", "surrogate"))
+    if isinstance(got, int):
+        return got
+    argv = [got[0], *got[1]]
     with reported():
         if argv[0] == "grid":
             return 0 if grid_check() < 0.01 else 1

@@ -106,6 +106,8 @@ def run(raw: DictConfig, out: Path, log=say) -> dict:
     if behind is not None:
         block["string"] = string_key(cfg.platoon)
         block["alone_converged"] = int(sol["alone_converged"].sum())
+        lag = sol["behind_lag_m"]  # the drivers' end-position rule's relaxation (the solver's model)
+        block["behind_lag_max_m"], block["events_behind_lag"] = float(lag.max()), int((lag > 1e-3).sum())
     if p.compare_events:  # (the string's oracle: its car-alone stage)
         main = sol if behind is None else {"accel": sol["accel_alone"]}
         block["solver_check"] = compare_solvers(es, rules.alone(), main, p.solver, min(p.compare_events, len(es)),

@@ -28,7 +28,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from ..apps.common import checked, reported, tool, typed
+from ..apps.common import checked, reported, subcommand, tool, typed
 from ..apps.config import compose
 from ..apps.evaluate import member_generalization
 from ..apps.train import selected
@@ -416,16 +416,13 @@ def bench_mpc(overrides: list[str]) -> dict:
 @tool
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    if not argv:
-        print(__doc__)
-        return 2
-    what, rest = argv[0], argv[1:]
-    torch.set_flush_denormal(True)
     table = {"idm": bench_idm, "env": bench_env, "train": bench_train, "mpc": bench_mpc, "oracle": bench_oracle,
              "population": bench_population}
-    if what != "all" and what not in table:
-        print(f"unknown benchmark '{what}' (choose {', '.join(table)} or all)")
-        return 2
+    got = subcommand(argv, __doc__, (*table, "all"), "benchmark")
+    if isinstance(got, int):
+        return got
+    what, rest = got
+    torch.set_flush_denormal(True)
     for k in [k for k in table if k not in ("oracle", "population")] if what == "all" else [what]:  # minutes each
         if what == "all":
             print(f"=== bench {k}")

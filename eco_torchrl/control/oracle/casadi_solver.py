@@ -107,10 +107,12 @@ def solve_string_event(pb: EventProblem, rules: Rules, a0: np.ndarray) -> dict:
 
     The drivers are part of the NLP: their speeds and gaps are variables tied by their IDM step (the
     env's update, as ``physics.platoon.drivers_step``) as equality constraints, so the Jacobian stays
-    sparse. Smooth for the solver: IDM's max(0, .) in the desired gap is a softplus of the oracle's
-    ``fuel_blend`` width (in m), and the drivers' clamp at -b_max and at speed 0 are left out (they act
+    sparse. Smooth for the solver: IDM's max(0, .) in the desired gap and in its free-road term's speed
+    are softplus functions of the oracle's ``fuel_blend`` width (in m and m/s), and the drivers' clamp at -b_max and at speed 0 are left out (they act
     only in emergencies; the reported fuel is the exact replay's, with both, and so is every check).
-    Every driver's gap stays >= ``gap_eps``."""
+    No driver collides (gap >= 0; IDM reads the gap floored at ``gap_eps``, smooth here), and each ends
+    no further back than it does behind the recorded human, with an exact L1 slack (``slack_penalty`` mL
+    per m, as the gap rule's) reported as ``behind_lag_max_m``."""
     import casadi as ca  # optional: the oracle extra (casadi)
 
     p, dt, b = rules.p, rules.dt, rules.behind
@@ -136,27 +138,34 @@ def solve_string_event(pb: EventProblem, rules: Rules, a0: np.ndarray) -> dict:
     opti.subject_to(ca.sum1(0.5 * dt * (v[:-1] + v[1:])) >= pb.human_dist - p.end_margin_m)
     fuel_ml = ca.sum1(smooth_fuel_rate(v[:-1], a, rules.fuel_a_min, p.fuel_blend, CasadiOps)) * dt
     w = p.fuel_blend
-    behind_ml = 0
+    behind_ml, lag = 0, opti.variable(K)
+    base_v, _ = _behind_guess(pb, pb.human_v, rules)  # the drivers behind the recorded human
+    base_dist = (0.5 * dt * (base_v[:, :-1] + base_v[:, 1:])).sum(1)
+    opti.subject_to(lag >= 0)
     for j in range(K):
         ahead = v.T if j == 0 else V[j - 1, :]  # [1, N + 1]
         vj, gj = V[j, :], G[j, :]
         r = ahead - vj
         s_star = d.s0 + w * CasadiOps.softplus((vj * d.T - vj * r / (2.0 * (d.a * d.b) ** 0.5)) / w)
-        aj = d.a * (1.0 - (ca.fmax(vj, 0) / d.v0) ** d.delta - (s_star / gj) ** 2)[:, :-1]
+        v_pos = 0.5 * (vj + ca.sqrt(vj ** 2 + w ** 2))  # max(v, 0) and max(gap, gap_eps), smooth and > 0:
+        g_pos = b.gap_eps + 0.5 * (gj - b.gap_eps + ca.sqrt((gj - b.gap_eps) ** 2 + w ** 2))  # (powers, 1/gap)
+        aj = d.a * (1.0 - (v_pos / d.v0) ** d.delta - (s_star / g_pos) ** 2)[:, :-1]
         opti.subject_to(vj[0] == pb.v0)
         opti.subject_to(gj[0] == float(equilibrium_gap(torch.tensor(pb.v0, dtype=torch.float64), d)))
         opti.subject_to(vj[1:] == vj[:-1] + aj * dt)
         opti.subject_to(gj[1:] == gj[:-1] + rules.gap_step(vj[:-1], r[:-1], aj, ahead[1:]))
-        opti.subject_to(gj[1:] >= b.gap_eps)
+        opti.subject_to(gj[1:] >= 0)
+        opti.subject_to(ca.sum2(0.5 * dt * (vj[:-1] + vj[1:])) + lag[j] >= float(base_dist[j]) - p.end_margin_m)
         behind_ml = behind_ml + ca.sum2(smooth_fuel_rate(vj[:-1], aj, rules.fuel_a_min, w, CasadiOps)) * dt
-    opti.minimize(fuel_ml + behind_ml + p.slack_penalty * ca.sum1(s))
+    opti.minimize(fuel_ml + behind_ml + p.slack_penalty * (ca.sum1(s) + ca.sum1(lag)))
     v0, g0 = rollout(pb, a0, rules)
     V0, G0 = _behind_guess(pb, v0, rules)
     opti.set_initial(a, a0)
     opti.set_initial(v, v0)
     opti.set_initial(g, g0)
     opti.set_initial(V, V0)
-    opti.set_initial(G, np.maximum(G0, b.gap_eps))
+    opti.set_initial(G, G0)
+    opti.set_initial(lag, np.maximum(base_dist - (0.5 * dt * (V0[:, :-1] + V0[:, 1:])).sum(1), 0.0))
     opti.set_initial(s, np.maximum(rules.required_gap(v0[1:], pb.v_lead[1:]) - g0[1:], 0.0))
     opti.solver("ipopt", {"print_time": False},
                 {"print_level": 0, "sb": "yes", "max_iter": int(p.max_iter), "tol": float(p.tol)})
@@ -175,6 +184,7 @@ def solve_string_event(pb: EventProblem, rules: Rules, a0: np.ndarray) -> dict:
         "iterations": int(st.get("iter_count", -1)),
         "objective_fuel_ml": float(val(fuel_ml + behind_ml)), "exact_fuel_ml": exact_fuel_ml(vv, acc, rules),
         "objective_behind_fuel_ml": float(val(behind_ml)),
+        "behind_lag_max_m": float(np.asarray(val(lag)).max()),  # the drivers' end-position rule, relaxed by
         "relaxed_max_m": float(slack.max()), "relaxed_steps": int((slack > 1e-6).sum()),
         "solve_s": time.perf_counter() - t0,
     }

@@ -49,7 +49,9 @@ class Behind:
     """The string's oracle: ``k`` human drivers behind the controlled car (``physics.platoon``'s rules:
     IDM ``driver``, braking at most ``b_max``, all starting at the controlled car's initial speed and
     the equilibrium gap), whose fuel joins the objective. Every one of their gaps is held at least
-    ``gap_eps`` (IDM's own floor of the gap, ``physics.idm``): the plan may make no car behind collide."""
+    ``gap_eps`` (IDM's own floor of the gap, ``physics.idm``): the plan may make no car behind collide.
+    Each driver ends no further back than it does behind the recorded human (the end-position rule,
+    for every car: a string that falls behind travels less and burns less)."""
 
     k: int
     driver: IDMParams
@@ -177,6 +179,7 @@ class EventProblem:
     a_init: float  # the recorded a_{-1} (the env's a_prev at t = 0; the jerk metric ignores t = 0)
     human_dist: float  # m, trapezoid of the recorded speeds
     human_accel: np.ndarray  # [L-1], a feasible-ish starting point
+    human_v: np.ndarray | None = None  # [L], the recorded speeds (the string's oracle: the baseline string)
 
     @property
     def L(self) -> int:
@@ -192,7 +195,7 @@ def event_problems(es, dt: float) -> list[EventProblem]:
         out.append(EventProblem(
             i, es.names[i], float(v[0]), float(td["gap"][i, 0]), td["v_lead"][i, :L].double().numpy().copy(),
             td["lead_jump"][i, :L].double().numpy().copy(), float(acc[i, 0]),
-            float((0.5 * dt * (v[:-1] + v[1:])).sum()), acc[i, : L - 1].double().numpy().copy(),
+            float((0.5 * dt * (v[:-1] + v[1:])).sum()), acc[i, : L - 1].double().numpy().copy(), v.copy(),
         ))
     return out
 

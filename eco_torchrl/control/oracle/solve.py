@@ -24,6 +24,7 @@ def say(msg: str) -> None:
 HARD = ("accel_bounds", "replay_deviation", "speed_floor", "jerk", "collision", "end_position_m")
 # what a per-event result depends on (not n_jobs, compare_events, check_tol): the resume key
 _SOLVER_KEYS = {"ipopt": ("max_iter", "tol"), "torch": ("torch_outer", "torch_inner", "torch_rho", "torch_coarse")}
+STRING_NLP_VERSION = 2  # casadi_solver.solve_string_event: raise it when its formulation changes
 _PROBLEM_KEYS = ("gap_rule", "s0", "h_min", "jerk_max", "end_margin_m", "slack_penalty", "fuel_blend")
 
 
@@ -31,6 +32,8 @@ def fingerprint(rules: Rules, solver: str) -> str:
     d = {k: v for k, v in asdict(rules).items() if k != "p"}
     d.update({k: getattr(rules.p, k) for k in _PROBLEM_KEYS + _SOLVER_KEYS[solver]})
     d["solver"] = solver
+    if rules.behind is not None:  # the string's NLP: its formulation's version (a per-event result of another is stale)
+        d["string_nlp"] = STRING_NLP_VERSION
     return json.dumps(d, sort_keys=True, default=str)
 
 
@@ -99,6 +102,7 @@ def solve(es, rules: Rules, solver: str, n_jobs: int, cache: Path | None = None,
         if rules.behind is not None:  # the string's oracle: also the car-alone optimum it started from
             out["accel_alone"] = _pad(res, N, T, "alone_accel")
             out["alone_converged"] = torch.tensor([r["alone_converged"] for r in res])
+            out["behind_lag_m"] = torch.tensor([max(r["behind_lag_max_m"], 0.0) for r in res])
     else:
         if rules.behind is not None:
             raise ValueError("the string's oracle (drivers behind) is solved by IPOPT only: the torch solver "

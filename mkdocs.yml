@@ -1,0 +1,57 @@
+# The documentation site: .venv/bin/mkdocs serve (http://127.0.0.1:8000) or mkdocs build --strict (site/);
+# make test builds it strictly, so that no page or link breaks. The front page is README.md (docs/_hooks).
+site_name: eco_torchrl
+site_description: Reinforcement-learning eco car-following on NGSIM I-80 with TorchRL
+docs_dir: docs
+site_dir: site
+theme:
+  name: material
+  features: [navigation.sections, navigation.top, search.highlight, content.code.copy]
+hooks:
+  - docs/_hooks/readme_index.py
+exclude_docs: |
+  _hooks/
+not_in_nav: |
+  figures/
+markdown_extensions:
+  - tables
+  - admonition
+  - toc:
+      permalink: true
+  - pymdownx.superfences
+validation:
+  omitted_files: warn
+  absolute_links: warn
+  unrecognized_links: warn
+  anchors: warn
+nav:
+  - Home: index.md
+  - Using it:
+      - Usage: usage.md
+      - Config and files: config_and_files.md
+      - Data: data.md
+      - Metric definitions: metrics.md
+      - The reward: reward.md
+  - Results:
+      - Table 1 and fuel models: results.md
+      - Safety layer: safety.md
+      - Stress suite: stress.md
+      - Honest motion: catch_up.md
+      - Beyond I-80: generalization.md
+      - The traffic behind: platoon.md
+  - Yardsticks:
+      - Oracle: oracle.md
+      - MPC: mpc.md
+      - IDM calibration and synthetic data: calibrate_synthetic.md
+      - SUMO fuel models: sumo_fuel.md
+      - SUMO co-simulation: sumo_cosim.md
+  - Training:
+      - Training engine: training.md
+      - Populations: population.md
+      - Sweeps: sweeps.md
+      - Reports and figures: report.md
+  - Engineering:
+      - Architecture: architecture.md
+      - Reliability: reliability.md
+      - Testing: testing.md
+      - Benchmarks: benchmarks.md
