@@ -40,6 +40,7 @@ STRING_KEYS = [  # from the row's platoon block (platoon.pattern; VT-Micro): the
     ("string_behind_saving_pct", "cars behind saving %"),
     ("string_last_distance_pct", "last car distance vs baseline %"),
     ("string_speed_ampl_last", "speed ampl. last"),
+    ("string_share_of_oracle", "share of the oracle's string saving"),  # (where evaluate.py had oracle=<dir>)
 ]
 REFERENCE_MODELS = ("human", "idm", "oracle", "mpc", "mpc_eco")  # + every "idm:<name>" row
 
@@ -153,7 +154,9 @@ def string_columns(b: dict | None) -> dict:
     s = b["string"]["vt_micro"]
     return {"string_saving_pct": s["saving_vs_baseline_pct"], "string_behind_saving_pct": s["behind_saving_vs_baseline_pct"],
             "string_last_distance_pct": b["last_car_distance_vs_baseline_pct"],
-            "string_speed_ampl_last": b["speed_amplification_last"]}
+            "string_speed_ampl_last": b["speed_amplification_last"],
+            **({"string_share_of_oracle": b["string_saving_share_of_oracle"]} if "string_saving_share_of_oracle" in b
+               else {})}
 
 
 def training_stats(t: dict | None, timing: Path | None = None) -> dict:

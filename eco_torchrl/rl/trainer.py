@@ -22,7 +22,7 @@ from tqdm import tqdm
 from ..data import Splits
 from ..data.mixture import build_mixture
 from ..env.safety import safety_params
-from ..params import WALL_PARTS, resolve_device
+from ..params import resolve_device
 from ..physics.platoon import humans_behind
 from .builders import (
     REPLAY_KEYS,
@@ -38,6 +38,7 @@ from .builders import (
     obs_stats,
 )
 from .checkpoint import Checkpointer, TrainingError, atomic_save, set_rng_state
+from .clock import Clock
 from .population import clip_member_grads_, member_losses, member_state
 from .validator import STRESS_VAL_KEYS, VAL_KEYS, Validator
 
@@ -73,13 +74,13 @@ class RunWriter:
     def __init__(self, run_dir: Path):
         self.run_dir = Path(run_dir)
 
-    def write(self, P: Progress) -> None:
+    def write(self, prog: Progress) -> None:
         with open(self.run_dir / "episodes.csv", "w", newline="") as f:
             w = csv.writer(f)
             w.writerow(["episode", "frames", "reward_per_step", "length", "collision"])
-            w.writerows(P.episode_log)
-        (self.run_dir / "validation.json").write_text(json.dumps(P.val_log, indent=2))
-        plot_training_curve(P.episode_log, self.run_dir / "training_curve.png")
+            w.writerows(prog.episode_log)
+        (self.run_dir / "validation.json").write_text(json.dumps(prog.val_log, indent=2))
+        plot_training_curve(prog.episode_log, self.run_dir / "training_curve.png")
 
 
 def plot_training_curve(episode_log, path: Path, window: int = 50) -> None:
@@ -152,12 +153,13 @@ class Trainer:
         self.cfg, self.splits, self.run_dir = cfg, splits, Path(run_dir)
         self.members = members or [Member(cfg.seed, cfg.reward, self.run_dir,
                                           config if config is not None else asdict(cfg), logger)]
-        n = self.P = len(self.members)
+        n = self.n_members = len(self.members)
         a = cfg.agent
         if n > 1 and a.validate_both:
             raise ValueError("agent.validate_both is a diagnostic of a run alone, not of a population member")
         seed_everything(self.members[0].seed)
-        self.timing = dict.fromkeys(WALL_PARTS, 0.0)
+        self.clock = Clock()
+        self.timing = self.clock.parts  # (timing.json)
         t0 = time.perf_counter()
         self.safety = safety_params(cfg.safety)
         train, weights, self.mixture = splits.train, None, None
@@ -203,87 +205,101 @@ class Trainer:
 
     # the loop ------------------------------------------------------------------
     def train(self, progress_bar: bool = True) -> list[Progress]:
-        cfg, a = self.cfg, self.cfg.agent
-        if all(self.done) or all(p.episodes >= cfg.episodes or p.stopped_early for p in self.progress):
+        """Collect a batch, put it in the replay buffer, update, log, validate, until every member's
+        budget (or early stop, or a stop signal at a batch boundary); returns each member's progress."""
+        if all(self.done) or all(prog.episodes >= self.cfg.episodes or prog.stopped_early for prog in self.progress):
             return self.progress
-        frames0 = max(P.frames for P in self.progress)  # (a member that finished stopped counting)
-        self._warmup.active = frames0 < a.warmup_frames
-        collector = self._collector = make_collector(self.env, self.policy, a)
+        frames = max(prog.frames for prog in self.progress)  # (a member that finished stopped counting)
+        self._warmup.active = frames < self.warmup_end
+        collector = self._collector = self._start_collector()
+        bar = _Bar(self, progress_bar)
+        try:
+            for batch in self.clock.timed(collector, "collect"):              # collect
+                with self.clock("extend_log"):                                 # extend
+                    frames += batch.numel() // self.n_members
+                    self._count_frames(frames)
+                    self._record_episodes(batch, bar)
+                    self.buffer.extend(self.replay_batch(batch))
+                    self._warmup.active = frames < self.warmup_end
+                with self.clock("update"):                                     # update
+                    losses = self.update_batch(frames)
+                with self.clock("extend_log"):                                 # log
+                    anneal_exploration_(self.agent.explore, batch.numel() // self.n_members)
+                    self._log_batch(batch, losses, frames, bar)
+                self._ask_validation()                                         # validate
+                if all(self.done) or self._stop_if_requested():
+                    break
+        finally:
+            collector.shutdown()
+            bar.close()
+        return self.progress
+
+    @property
+    def warmup_end(self) -> int:
+        """The frames of random warm-up actions: ``agent.warmup_frames`` rounded up to whole batches (the
+        actor takes over at a batch boundary)."""
+        a = self.cfg.agent
+        return math.ceil(a.warmup_frames / a.frames_per_batch) * a.frames_per_batch
+
+    def _start_collector(self):
+        collector = make_collector(self.env, self.policy, self.cfg.agent)
         if self._resumed is not None:  # continue the episodes in flight exactly where the checkpoint left them
             self._restore_rollout(collector, self._resumed)
             self._resumed = None
-        bar = None  # from the first update on: its rate (and ETA) then leaves out the warm-up and torch.compile
-        if progress_bar:
-            print("[eco_torchrl] warm-up frames, then the first update (compiling the loss); the progress bar "
-                  "starts after it", flush=True)
-        t_start, f0 = time.perf_counter(), frames0
-        losses, frames = {}, frames0
-        try:
+        return collector
+
+    def _count_frames(self, frames: int) -> None:
+        for p, prog in enumerate(self.progress):
+            if not self.done[p] and not self._frozen(p):
+                prog.frames = frames
+
+    def update_batch(self, frames: int) -> dict:
+        """The batch's ``updates_per_batch`` updates once the warm-up frames are in (none before): their
+        samples drawn at once (the same uniform draws, one gather). Returns the last update's losses."""
+        a, losses = self.cfg.agent, {}
+        if frames < a.warmup_frames:
+            return losses
+        samples = self.buffer.sample(a.batch_size * a.updates_per_batch)
+        samples = samples.reshape(self.n_members, a.updates_per_batch, a.batch_size)
+        for i in range(a.updates_per_batch):
             t = time.perf_counter()
-            for batch in collector:                                        # collect
-                self.timing["collect"] += time.perf_counter() - t
-                t = time.perf_counter()
-                frames += batch.numel() // self.P
-                for p, P in enumerate(self.progress):
-                    if not self.done[p] and not self._frozen(p):
-                        P.frames = frames
-                self._record_episodes(batch, bar)
-                self.buffer.extend(self.replay_batch(batch))              # extend
-                self._warmup.active = frames < -(-a.warmup_frames // a.frames_per_batch) * a.frames_per_batch
-                self.timing["extend_log"] += time.perf_counter() - t
-                t = time.perf_counter()
-                if frames >= a.warmup_frames:                              # update
-                    batches = self.buffer.sample(a.batch_size * a.updates_per_batch)
-                    batches = batches.reshape(self.P, a.updates_per_batch, a.batch_size)
-                    for i in range(a.updates_per_batch):
-                        t1 = time.perf_counter()
-                        losses = self.update(batches[:, i])
-                        if "first_update" not in self.timing:  # torch.compile's (part of "update")
-                            self.timing["first_update"] = time.perf_counter() - t1
-                self.timing["update"] += time.perf_counter() - t
-                if progress_bar and bar is None and "first_update" in self.timing:
-                    bar = self._bar(progress_bar)
-                t = time.perf_counter()
-                anneal_exploration_(self.agent.explore, batch.numel() // self.P)
-                fps = (frames - f0) / max(1e-9, time.perf_counter() - t_start)
-                if any(m.logger is not None for m in self.members):        # log
-                    shared = {"train/fps": fps, "train/noise_std": exploration_std(self.agent.explore, batch),
-                              "train/lr_factor": self._lr_factor()}
-                    for p, m in enumerate(self.members):
-                        if m.logger is not None and not self.done[p]:
-                            self._log(p, {**{f"train/{k}": v[p] for k, v in losses.items()}, **shared,
-                                          "train/cumulative_collisions": self.progress[p].collisions,
-                                          "train/episodes": self.progress[p].episodes}, frames)
-                if bar is not None:
-                    bar.set_postfix(frames=frames, upd=self.progress[0].updates, fps=f"{fps:,.0f}",
-                                    coll=sum(P.collisions for P in self.progress), refresh=False)
-                self.timing["extend_log"] += time.perf_counter() - t
-                self._ask_validation()                                     # evaluate
-                if all(self.done):
-                    break
-                if self.stop_requested:  # a signal (apps/train.py): save everything at this batch boundary
-                    if self.pending:
-                        self.flush_validation()  # (which saves last.pt)
-                    else:
-                        self.save_last()
-                    break
-                t = time.perf_counter()
-        finally:
-            collector.shutdown()
-            if bar is not None:
-                bar.close()
-        return self.progress
+            losses = self.update(samples[:, i])
+            self.clock.once("first_update", time.perf_counter() - t)  # torch.compile's (part of "update")
+        return losses
+
+    def _log_batch(self, batch, losses: dict, frames: int, bar: "_Bar") -> None:
+        """The batch's training scalars to each member's logger, and the progress bar's figures."""
+        fps = bar.fps(frames)
+        if any(m.logger is not None for m in self.members):
+            shared = {"train/fps": fps, "train/noise_std": exploration_std(self.agent.explore, batch),
+                      "train/lr_factor": self._lr_factor()}
+            for p, m in enumerate(self.members):
+                if m.logger is not None and not self.done[p]:
+                    self._log(p, {**{f"train/{k}": v[p] for k, v in losses.items()}, **shared,
+                                  "train/cumulative_collisions": self.progress[p].collisions,
+                                  "train/episodes": self.progress[p].episodes}, frames)
+        bar.show(frames, fps)
+
+    def _stop_if_requested(self) -> bool:
+        """After a stop signal (apps/train.py): everything saved at this batch boundary, and True."""
+        if not self.stop_requested:
+            return False
+        if self.pending:
+            self.flush_validation()  # (which saves last.pt)
+        else:
+            self.save_last()
+        return True
 
     def update(self, sample=None) -> dict:
-        """One gradient step of every loss of every member on one batch [P, batch] (default: sampled
+        """One gradient step of every loss of every member on one batch [members, batch] (default: sampled
         now; the loop draws the batches of all ``updates_per_batch`` steps at once: the same uniform
         draws, one gather), the actor and the target networks every ``actor_delay`` steps (TD3's delayed
         policy updates). Each member's loss is its own mean (``population.member_losses``), so the sum
         gives each member its own gradient; clipping is per member and network. Returns each loss per
-        member [P]."""
+        member [members]."""
         ag, a = self.agent, self.cfg.agent
-        updates = max(P.updates for P in self.progress)  # (a finished member stopped counting)
-        out = ag.loss_fn(self.buffer.sample(a.batch_size).reshape(self.P, a.batch_size) if sample is None else sample)
+        updates = max(prog.updates for prog in self.progress)  # (a finished member stopped counting)
+        out = ag.loss_fn(self.buffer.sample(a.batch_size).reshape(self.n_members, a.batch_size) if sample is None else sample)
         step_actor = updates % ag.actor_delay == 0
         keys = ag.critic_keys() + (("loss_actor",) if step_actor else ())
         per = member_losses(out, keys)
@@ -298,21 +314,21 @@ class Trainer:
         ag.optimizer.zero_grad(set_to_none=True)  # a group without gradients (TD3's actor) is not stepped
         total.backward()  # only the losses: DDPGLoss' pred_value is not detached (see the stack notes)
         if a.grad_clip > 0:  # each network of each member by its own norm, as torch.nn.utils.clip_grad_norm_
-            clip_member_grads_(ag.clip_groups, a.grad_clip, self.P)
+            clip_member_grads_(ag.clip_groups, a.grad_clip, self.n_members)
         ag.optimizer.step()
-        frames = max(P.frames for P in self.progress)
+        frames = max(prog.frames for prog in self.progress)
         if step_actor:
             ag.target_updater.step()
             if ag.swa is not None and frames >= a.swa_start * self.frame_budget and updates % a.swa_every == 0:
                 ag.swa.update_parameters(ag.actor)
-        for p, P in enumerate(self.progress):
+        for p, prog in enumerate(self.progress):
             if not self.done[p] and not self._frozen(p):
-                P.updates += 1
+                prog.updates += 1
         return {k: v.detach() for k, v in per.items()}
 
     def _lr_factor(self) -> float:
         a = self.cfg.agent
-        frames = max(P.frames for P in self.progress)
+        frames = max(prog.frames for prog in self.progress)
         return lr_factor(a.lr_schedule, frames / max(1, self.frame_budget), a.lr_end)
 
     # validation, checkpoints ------------------------------------------------------
@@ -325,17 +341,15 @@ class Trainer:
         its budget); validate them together once every member still training has one (a population of
         one: at once)."""
         cfg = self.cfg
-        for p, P in enumerate(self.progress):
+        for p, prog in enumerate(self.progress):
             if self.done[p] or any(x.member == p for x in self.pending):  # (a frozen member is pending)
                 continue
-            if P.episodes >= P.next_eval or P.episodes >= cfg.episodes:
-                t = time.perf_counter()
-                self.pending.append(Pending(p, self.validator.agent_snapshot(p),
-                                            self.member_state(p, P.state()), Progress(**copy.deepcopy(P.state())),
-                                            P.episodes >= cfg.episodes))
-                self.timing["checkpoint"] += time.perf_counter() - t
+            if prog.episodes >= prog.next_eval or prog.episodes >= cfg.episodes:
+                with self.clock("checkpoint"):
+                    self.pending.append(Pending(p, self.validator.agent_snapshot(p), self.member_state(p, prog.state()),
+                                                Progress(**copy.deepcopy(prog.state())), prog.episodes >= cfg.episodes))
         waiting = {x.member for x in self.pending}
-        if self.pending and all(self.done[p] or p in waiting for p in range(self.P)):
+        if self.pending and all(self.done[p] or p in waiting for p in range(self.n_members)):
             self.flush_validation()
 
     def flush_validation(self) -> None:
@@ -344,57 +358,60 @@ class Trainer:
         if not self.pending:
             return
         pend, self.pending = self.pending, []
-        t = time.perf_counter()
-        rows = self.validator([x.snapshot for x in pend])
-        self.timing["validate"] += time.perf_counter() - t
-        t = time.perf_counter()
+        with self.clock("validate"):
+            rows = self.validator([x.snapshot for x in pend])
+        with self.clock("checkpoint"):
+            self._record_validations(pend, rows)
+            self.save_last()
+
+    def _record_validations(self, pend: list[Pending], rows: list[dict]) -> None:
+        """Per validated member: its validation row, best score and best.pt, early stop, its last.pt
+        (a population's member), its curves."""
         for x, m in zip(pend, rows):
             p, cfg = x.member, self.cfg
             for k in ("fuel_per_km_ml", "fuel_mean", "collisions"):
                 if not math.isfinite(float(m[k])):
                     raise TrainingError(f"non-finite validation metric {k}; last good checkpoint kept in "
                                         f"{self.members[p].run_dir}")
-            live, S = self.progress[p], x.progress  # S: the member at its validation's batch
-            S.val_log.append({"episode": S.episodes, "frames": S.frames, **{k: m[k] for k in VAL_KEYS},
+            live, at_val = self.progress[p], x.progress  # at_val: the member at its validation's batch
+            at_val.val_log.append({"episode": at_val.episodes, "frames": at_val.frames, **{k: m[k] for k in VAL_KEYS},
                               **{k: m[k] for k in STRESS_VAL_KEYS if k in m},
                               **{k: v for k, v in m.items() if k.startswith(("target_", "online_"))}})
-            self._log(p, {f"val/{k}": v for k, v in S.val_log[-1].items()
-                          if k not in ("episode", "frames") and not isinstance(v, dict)}, S.frames)
-            improved = m["score"] > S.best_score
+            self._log(p, {f"val/{k}": v for k, v in at_val.val_log[-1].items()
+                          if k not in ("episode", "frames") and not isinstance(v, dict)}, at_val.frames)
+            improved = m["score"] > at_val.best_score
             if improved:
-                S.best_score, S.best_episode, S.stale_evals = m["score"], S.episodes, 0
+                at_val.best_score, at_val.best_episode, at_val.stale_evals = m["score"], at_val.episodes, 0
             else:
-                S.stale_evals += 1
-            if cfg.early_stop and S.stale_evals >= cfg.early_stop:
-                S.stopped_early = True
-                print(f"[eco_torchrl] {self._name(p)}early stop at episode {S.episodes}: no better validation score "
-                      f"in {cfg.early_stop} validations (best {S.best_score:.4f} at episode {S.best_episode})")
-            while S.next_eval <= S.episodes:
-                S.next_eval += cfg.eval_interval
-            if x.final or S.stopped_early:  # the member ends where its validation was asked
-                self.progress[p], self.done[p] = S, True
+                at_val.stale_evals += 1
+            if cfg.early_stop and at_val.stale_evals >= cfg.early_stop:
+                at_val.stopped_early = True
+                print(f"[eco_torchrl] {self._name(p)}early stop at episode {at_val.episodes}: no better validation score "
+                      f"in {cfg.early_stop} validations (best {at_val.best_score:.4f} at episode {at_val.best_episode})")
+            while at_val.next_eval <= at_val.episodes:
+                at_val.next_eval += cfg.eval_interval
+            if x.final or at_val.stopped_early:  # the member ends where its validation was asked
+                self.progress[p], self.done[p] = at_val, True
             else:  # the member trained on since: its counts and episode log go on, the validation's results join
                 for k in ("val_log", "best_score", "best_episode", "stale_evals", "next_eval"):
-                    setattr(live, k, getattr(S, k))
-            state = {**x.state, "progress": S.state()}
+                    setattr(live, k, getattr(at_val, k))
+            state = {**x.state, "progress": at_val.state()}
             if improved:
                 atomic_save(state, self.members[p].run_dir / "best.pt")
-            if self.P > 1:  # the member's own last.pt (what evaluate.py and a lone resume read)
+            if self.n_members > 1:  # the member's own last.pt (what evaluate.py and a lone resume read)
                 atomic_save({**state, "rollout": {}}, self.members[p].run_dir / "last.pt")
             self.writers[p].write(self.progress[p])
-        self.save_last()
-        self.timing["checkpoint"] += time.perf_counter() - t
 
     def member_state(self, p: int, progress: dict) -> dict:
         """Member p's checkpoint as a lone run writes it (its slices of the stacked state; no rollout)."""
         st = self.checkpointer.state(progress)
-        if self.P == 1:
+        if self.n_members == 1:
             return st
         ag = self.agent
-        st["loss"] = member_state(st["loss"], p, self.P)
-        st["actor"] = member_state(st["actor"], p, self.P)
-        st["swa"] = member_state(st["swa"], p, self.P) if st["swa"] else {}
-        st["optimizer"] = member_optimizer_state(st["optimizer"], ag.member_axes, p, self.P)
+        st["loss"] = member_state(st["loss"], p, self.n_members)
+        st["actor"] = member_state(st["actor"], p, self.n_members)
+        st["swa"] = member_state(st["swa"], p, self.n_members) if st["swa"] else {}
+        st["optimizer"] = member_optimizer_state(st["optimizer"], ag.member_axes, p, self.n_members)
         st["rng"] = {**st["rng"], "torch": ag.streams.gens[p].get_state(), "env": self.base_env.rng_state(p)}
         st["rng"].pop("streams", None)
         st["config"] = self.members[p].config
@@ -404,9 +421,9 @@ class Trainer:
         """``last.pt`` of the population in its run dir, with the replay buffer and the rollout in flight
         (the env's episodes and the collector's carried step), so that a resumed run continues exactly (at
         a batch boundary, where it is saved); a population's also holds every member's progress."""
-        extra = {} if self.P == 1 else {"members": [{"progress": P.state(), "done": d, "run_dir": str(m.run_dir),
+        extra = {} if self.n_members == 1 else {"members": [{"progress": prog.state(), "done": d, "run_dir": str(m.run_dir),
                                                       "config": m.config}
-                                                     for P, d, m in zip(self.progress, self.done, self.members)]}
+                                                     for prog, d, m in zip(self.progress, self.done, self.members)]}
         return self.checkpointer.save("last", self.progress[0].state(), with_buffer=True,
                                       rollout=self.rollout_state(), extra=extra)
 
@@ -414,8 +431,8 @@ class Trainer:
         s = self.checkpointer.load(path, with_buffer=with_buffer)
         self.agent.target_updater.refresh()
         if "members" in s:
-            if len(s["members"]) != self.P:
-                raise TrainingError(f"{path}: a population of {len(s['members'])} members, not {self.P}")
+            if len(s["members"]) != self.n_members:
+                raise TrainingError(f"{path}: a population of {len(s['members'])} members, not {self.n_members}")
             self.progress = [Progress(**m["progress"]) for m in s["members"]]
             self.done = [bool(m["done"]) for m in s["members"]]
         else:
@@ -441,39 +458,38 @@ class Trainer:
             self.agent.streams.set_states(s["rng"]["streams"])
 
     def write_curves(self) -> None:
-        for w, P in zip(self.writers, self.progress):
-            w.write(P)
+        for w, prog in zip(self.writers, self.progress):
+            w.write(prog)
 
     # bookkeeping -------------------------------------------------------------------
     def _record_episodes(self, batch, bar) -> None:
-        done_all = batch["next", "done"].squeeze(-1).reshape(self.P, -1)
+        done_all = batch["next", "done"].squeeze(-1).reshape(self.n_members, -1)
         if not done_all.any():
             return
-        ret_all = batch["next", "episode_reward"].squeeze(-1).reshape(self.P, -1)
-        steps_all = batch["next", "step_count"].squeeze(-1).reshape(self.P, -1)
-        coll_all = batch["next", "collision"].squeeze(-1).reshape(self.P, -1)
-        for p, P in enumerate(self.progress):
+        ret_all = batch["next", "episode_reward"].squeeze(-1).reshape(self.n_members, -1)
+        steps_all = batch["next", "step_count"].squeeze(-1).reshape(self.n_members, -1)
+        coll_all = batch["next", "collision"].squeeze(-1).reshape(self.n_members, -1)
+        for p, prog in enumerate(self.progress):
             done = done_all[p]
             if self.done[p] or self._frozen(p) or not done.any():
                 continue
             ret, steps, coll = ret_all[p][done], steps_all[p][done], coll_all[p][done]
             rps = []
             for r, s_, c in zip(ret.tolist(), steps.tolist(), coll.tolist()):
-                P.episodes += 1
-                P.collisions += int(c)
-                P.episode_log.append((P.episodes, P.frames, r / max(1, s_), int(s_), int(c)))
+                prog.episodes += 1
+                prog.collisions += int(c)
+                prog.episode_log.append((prog.episodes, prog.frames, r / max(1, s_), int(s_), int(c)))
                 rps.append(r / max(1, s_))
             # one logger call per batch: the mean over the episodes that ended in it (episodes.csv has each)
             self._log(p, {"episode/reward_per_step": sum(rps) / len(rps), "episode/length": float(steps.float().mean())},
-                      P.episodes)
-        if bar is not None:
-            bar.update(min(min(P.episodes for P in self.progress), self.cfg.episodes) - bar.n)
+                      prog.episodes)
+        bar.update(min(prog.episodes for prog in self.progress))
 
     def replay_batch(self, batch):
-        """What the replay buffer stores, [P, n] (member p's transitions in row p). Behind the safety filter:
+        """What the replay buffer stores, [members, n] (member p's transitions in row p). Behind the safety filter:
         the applied action (or the actor's own, ``safety.buffer_action=policy``), and the intervention
         penalty ``safety.penalty``."""
-        flat = batch.reshape(self.P, -1)
+        flat = batch.reshape(self.n_members, -1)
         if self.safety is None or "action_policy" not in flat.keys():
             return flat.select(*REPLAY_KEYS)
         out = flat.select(*REPLAY_KEYS).clone(False)
@@ -487,14 +503,7 @@ class Trainer:
         return out
 
     def _name(self, p: int) -> str:
-        return "" if self.P == 1 else f"member {p} ({self.members[p].run_dir}): "
-
-    def _bar(self, progress_bar: bool):
-        if not progress_bar:
-            return None
-
-        return tqdm(total=self.cfg.episodes, initial=min(P.episodes for P in self.progress), desc="episodes",
-                    unit="ep", dynamic_ncols=True, mininterval=1.0 if sys.stderr.isatty() else 15.0)
+        return "" if self.n_members == 1 else f"member {p} ({self.members[p].run_dir}): "
 
     def _log(self, p: int, values: dict, step: int) -> None:
         logger = self.members[p].logger
@@ -502,6 +511,38 @@ class Trainer:
             finite = {k: float(v) for k, v in values.items() if v is not None and math.isfinite(float(v))}
             if finite:
                 logger.log_metrics(finite, step=step)  # one call (wandb: one payload)
+
+
+class _Bar:
+    """The episodes' progress bar of ``Trainer.train``: shown from the first update on, so that its
+    rate (and ETA) leaves out the warm-up and torch.compile; and the frame rate of the run so far."""
+
+    def __init__(self, trainer: Trainer, enabled: bool):
+        self.trainer, self.enabled, self.bar = trainer, enabled, None
+        self.t0, self.f0 = time.perf_counter(), max(p.frames for p in trainer.progress)
+        if enabled:
+            print("[eco_torchrl] warm-up frames, then the first update (compiling the loss); the progress bar "
+                  "starts after it", flush=True)
+
+    def fps(self, frames: int) -> float:
+        return (frames - self.f0) / max(1e-9, time.perf_counter() - self.t0)
+
+    def update(self, episodes: int) -> None:
+        if self.bar is not None:
+            self.bar.update(min(episodes, self.trainer.cfg.episodes) - self.bar.n)
+
+    def show(self, frames: int, fps: float) -> None:
+        tr = self.trainer
+        if self.enabled and self.bar is None and "first_update" in tr.timing:
+            self.bar = tqdm(total=tr.cfg.episodes, initial=min(p.episodes for p in tr.progress), desc="episodes",
+                            unit="ep", dynamic_ncols=True, mininterval=1.0 if sys.stderr.isatty() else 15.0)
+        if self.bar is not None:
+            self.bar.set_postfix(frames=frames, upd=tr.progress[0].updates, fps=f"{fps:,.0f}",
+                                 coll=sum(p.collisions for p in tr.progress), refresh=False)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
 
 
 def member_optimizer_state(sd: dict, axes: list, p: int, members: int) -> dict:
