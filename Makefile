@@ -21,6 +21,7 @@ evaluate: install     ## human + IDM rows (add ARGS="data=ngsim" for the paper's
 	$(PY) evaluate.py $(ARGS)
 
 test: install         ## the linter, the docs site (strict: no broken page or link), then every test (ARGS="-m 'not slow'": the quick ones)
+	$(VENV)/bin/ruff format --check .
 	$(VENV)/bin/ruff check .
 	NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs build --strict --quiet
 	$(PY) -m pytest -q $(ARGS)

@@ -74,8 +74,10 @@ def resolve_device(name: str) -> str:
     if name == "auto":
         return "cuda" if torch.cuda.is_available() else "cpu"
     if name == "cuda" and not torch.cuda.is_available():
-        raise DeviceError("device: cuda asked for, but torch sees no GPU here (its build: "
-                         f"{torch.__version__}); use device=cpu or device=auto")
+        raise DeviceError(
+            "device: cuda asked for, but torch sees no GPU here (its build: "
+            f"{torch.__version__}); use device=cpu or device=auto"
+        )
     return name
 
 
@@ -307,15 +309,26 @@ class EnvConfig:
             return cfg if cfg is not None else cls()
         unknown = sorted(set(cfg.keys()) - set(cls.__dataclass_fields__))
         if unknown:
-            raise ValueError(f"env.{unknown[0]}: not a setting of the env (choose {', '.join(cls.__dataclass_fields__)})")
+            raise ValueError(
+                f"env.{unknown[0]}: not a setting of the env (choose {', '.join(cls.__dataclass_fields__)})"
+            )
         cast = {"float": float, "int": int, "str": str, "list": lambda x: [str(n) for n in x]}
         return cls(**{k: cast[f.type](cfg[k]) for k, f in cls.__dataclass_fields__.items() if k in cfg})
 
 
 # ---------------------------------------------------------------- the data, the agent, the logger (config groups)
 # the stress generators' families, by name (data/scenarios.py builds each one and checks this list)
-STRESS_FAMILIES = ("stop_and_go", "hard_brake", "cut_in", "cut_out", "speed_range", "long", "noise", "initial_gap",
-                   "pull_away")
+STRESS_FAMILIES = (
+    "stop_and_go",
+    "hard_brake",
+    "cut_in",
+    "cut_out",
+    "speed_range",
+    "long",
+    "noise",
+    "initial_gap",
+    "pull_away",
+)
 SUITE_FAMILIES = STRESS_FAMILIES[:-1]  # the stress suite's default: every family but pull_away (12,000 scenarios)
 # Seeds of the stress generators, by use: a scenario generated for training never is one of validation or
 # evaluation (the config checks hold every seed to its range; tests/test_mixture.py checks the scenarios).
@@ -329,8 +342,10 @@ def seed_in(use: str, seed: int, key: str) -> int:
     allowed = [SEED_RANGES[use]] + ([SEED_RANGES["validation"]] if use == "evaluation" else [])
     if not any(lo <= int(seed) < hi for lo, hi in allowed):
         ranges = " or ".join(f"[{lo}, {hi})" for lo, hi in allowed)
-        raise ValueError(f"{key}: a {use} seed must be in {ranges} (training, validation and evaluation scenarios "
-                         f"never share a seed: params.SEED_RANGES), got {seed}")
+        raise ValueError(
+            f"{key}: a {use} seed must be in {ranges} (training, validation and evaluation scenarios "
+            f"never share a seed: params.SEED_RANGES), got {seed}"
+        )
     return int(seed)
 
 
@@ -360,7 +375,9 @@ class MixtureComponent:
         if self.kind == "stress":
             bad = [f for f in self.families if f not in STRESS_FAMILIES]
             if bad or not self.families:
-                raise ValueError(f"{where}.families: choose from {', '.join(STRESS_FAMILIES)}, got {list(self.families)}")
+                raise ValueError(
+                    f"{where}.families: choose from {', '.join(STRESS_FAMILIES)}, got {list(self.families)}"
+                )
             if not self.max_s > 1:
                 raise ValueError(f"{where}.max_s: must be > 1 s, got {self.max_s}")
 
@@ -440,8 +457,6 @@ class LoggerConfig:
     progress: bool = True
 
 
-
-
 @dataclass
 class ValStressConfig:
     """Validation scenarios from the stress generators (rl/validator.py), seeded apart from the
@@ -450,13 +465,13 @@ class ValStressConfig:
     costs ``penalty`` in the selection score.  ``n_per_family=0``: off (the NGSIM validation events only).
     ``seed``: never one of the stress suite's evaluation seeds (``python -m eco_torchrl.stress seed=...``)."""
 
-    n_per_family: int = 16  # 9 families x 16 = 144 scenarios (the default, chosen on validation: docs/catch_up.md; 0: off)
+    n_per_family: int = (
+        16  # 9 families x 16 = 144 scenarios (the default, chosen on validation: docs/catch_up.md; 0: off)
+    )
     seed: int = 1000
     families: list = field(default_factory=lambda: list(STRESS_FAMILIES))
     penalty: float = 100.0
     max_s: float = 120.0  # s: each scenario cut to this duration (the 10-minute family costs 5x the others)
-
-
 
 
 @dataclass
@@ -478,7 +493,9 @@ class SumoOptions:
     road_length: float = 10000.0  # m, longer than any event's distance (events <= 50.3 s)
     use_libsumo: bool = True  # False: TraCI over a socket (slower; for debugging)
     progress_every: int = 100  # steps between progress lines (0: quiet)
-    emergency_decel: Optional[float] = None  # m/s^2, IDM follower's SUMO emergencyDecel; None: -env.a_min (SUMO's passenger default: 9)
+    emergency_decel: Optional[float] = (
+        None  # m/s^2, IDM follower's SUMO emergencyDecel; None: -env.a_min (SUMO's passenger default: 9)
+    )
 
 
 @dataclass
@@ -492,7 +509,12 @@ class FalsifyConfig:
 
 
 DEFAULT_BOUNDS = {  # search box, per parameter [lo, hi]
-    "v0": [10.0, 45.0], "T": [0.3, 3.0], "a": [0.1, 4.0], "b": [0.1, 5.0], "delta": [1.0, 8.0], "s0": [0.1, 6.0],
+    "v0": [10.0, 45.0],
+    "T": [0.3, 3.0],
+    "a": [0.1, 4.0],
+    "b": [0.1, 5.0],
+    "delta": [1.0, 8.0],
+    "s0": [0.1, 6.0],
 }
 
 

@@ -15,7 +15,9 @@ def _have_data() -> bool:
     return (DATA_DIR / "zhu2020_testSet.mat").is_file()
 
 
-needs_data = pytest.mark.skipif(not _have_data(), reason=f"real NGSIM data not found at {DATA_DIR} (set ECO_TORCHRL_DATA)")
+needs_data = pytest.mark.skipif(
+    not _have_data(), reason=f"real NGSIM data not found at {DATA_DIR} (set ECO_TORCHRL_DATA)"
+)
 
 
 @pytest.fixture(scope="session")

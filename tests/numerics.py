@@ -31,9 +31,9 @@ import platform
 import tempfile
 from typing import NamedTuple
 
-U32 = 2.0 ** -24  # unit roundoff of float32 (half an ulp at 1.0)
-ULP32 = 2.0 ** -23  # one float32 ulp at 1.0, relative
-U64 = 2.0 ** -53
+U32 = 2.0**-24  # unit roundoff of float32 (half an ulp at 1.0)
+ULP32 = 2.0**-23  # one float32 ulp at 1.0, relative
+U64 = 2.0**-53
 KERNEL_ULPS = 2  # two implementations of one transcendental function, each within 1 ulp: at most 2 ulp apart
 
 
@@ -90,11 +90,20 @@ def arithmetic() -> dict:
             cpu = next((ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name")), cpu)
     except OSError:
         pass
-    overrides = {k: os.environ[k] for k in ("ATEN_CPU_CAPABILITY", "MKL_CBWR", "MKL_ENABLE_INSTRUCTIONS",
-                                            "NPY_DISABLE_CPU_FEATURES") if k in os.environ}
-    return {"torch": torch.__version__, "numpy": numpy.__version__, "machine": platform.machine(), "cpu": cpu,
-            "cpu_capability": torch.backends.cpu.get_cpu_capability(), "threads": torch.get_num_threads(),
-            "overrides": overrides}
+    overrides = {
+        k: os.environ[k]
+        for k in ("ATEN_CPU_CAPABILITY", "MKL_CBWR", "MKL_ENABLE_INSTRUCTIONS", "NPY_DISABLE_CPU_FEATURES")
+        if k in os.environ
+    }
+    return {
+        "torch": torch.__version__,
+        "numpy": numpy.__version__,
+        "machine": platform.machine(),
+        "cpu": cpu,
+        "cpu_capability": torch.backends.cpu.get_cpu_capability(),
+        "threads": torch.get_num_threads(),
+        "overrides": overrides,
+    }
 
 
 def same_arithmetic(recorded: dict | None, now: dict | None = None) -> bool:

@@ -40,10 +40,14 @@ def test_ou_noise_has_the_configured_spread_and_correlation_time():
         td = ou(td)
         td["is_init"] = torch.zeros(B, 1, dtype=torch.bool)
         xs.append(td["action"].squeeze(-1).clone())
-    assert float(xs[4].std()) == pytest.approx(ou_spread(std, tau, dt, 5), rel=0.03)  # 20,000 draws: the std's standard error is 0.5 %, this is 6 of them
+    assert float(xs[4].std()) == pytest.approx(
+        ou_spread(std, tau, dt, 5), rel=0.03
+    )  # 20,000 draws: the std's standard error is 0.5 %, this is 6 of them
     assert float(xs[-1].std()) == pytest.approx(std, rel=0.03)  # 8 correlation times: stationary
     rho = float(torch.corrcoef(torch.stack([xs[-2], xs[-1]]))[0, 1])
-    assert rho == pytest.approx(math.exp(-dt / tau), abs=0.01)  # 20,000 draws: standard error (1 - rho^2)/sqrt(B) = 0.0013, this is 8 of them
+    assert rho == pytest.approx(
+        math.exp(-dt / tau), abs=0.01
+    )  # 20,000 draws: standard error (1 - rho^2)/sqrt(B) = 0.0013, this is 8 of them
 
 
 def test_lr_schedules():
@@ -101,7 +105,10 @@ def test_td3_steps_its_actor_every_policy_delay_updates(tmp_path):
     tr = _trainer(tmp_path, "agent=td3", "agent.policy_delay=3")
     _fill(tr)
     actor = lambda: torch.cat([p.detach().flatten().clone() for p in tr.agent.actor.parameters()])  # noqa: E731
-    critic = lambda: torch.cat([p.detach().flatten().clone() for p in tr.agent.loss.qvalue_network_params.values(True, True)])  # noqa: E731
+
+    def critic():
+        return torch.cat([p.detach().flatten().clone() for p in tr.agent.loss.qvalue_network_params.values(True, True)])
+
     moved = []
     for _ in range(6):
         a0, c0 = actor(), critic()
@@ -124,13 +131,25 @@ def test_compiled_loss_matches_the_eager_loss(tmp_path):
         tr.agent.optimizer.zero_grad(set_to_none=True)
         out = fn(sample.clone())
         (out["loss_actor"].mean() + out["loss_value"].mean()).backward()  # reduction="none": [members, n]
-        grads.append((out["loss_actor"].detach().mean().item(), out["loss_value"].detach().mean().item(),
-                      [None if p.grad is None else p.grad.clone() for g in tr.agent.optimizer.param_groups
-                       for p in g["params"]]))
+        grads.append(
+            (
+                out["loss_actor"].detach().mean().item(),
+                out["loss_value"].detach().mean().item(),
+                [
+                    None if p.grad is None else p.grad.clone()
+                    for g in tr.agent.optimizer.param_groups
+                    for p in g["params"]
+                ],
+            )
+        )
     (la0, lv0, g0), (la1, lv1, g1) = grads
-    assert la1 == pytest.approx(la0, rel=1e-5) and lv1 == pytest.approx(lv0, rel=1e-5)  # float32: compiled kernels fuse and reorder the eager ops
+    assert la1 == pytest.approx(la0, rel=1e-5) and lv1 == pytest.approx(
+        lv0, rel=1e-5
+    )  # float32: compiled kernels fuse and reorder the eager ops
     assert [a is None for a in g0] == [b is None for b in g1] and sum(a is not None for a in g0) > 0
-    assert all(torch.allclose(a, b, rtol=1e-4, atol=1e-6) for a, b in zip(g0, g1) if a is not None)  # float32 gradients, reductions reordered by fusion
+    assert all(
+        torch.allclose(a, b, rtol=1e-4, atol=1e-6) for a, b in zip(g0, g1) if a is not None
+    )  # float32 gradients, reductions reordered by fusion
 
 
 def test_critic_bias_is_zero_for_a_critic_that_predicts_the_return(tmp_path):
@@ -140,15 +159,22 @@ def test_critic_bias_is_zero_for_a_critic_that_predicts_the_return(tmp_path):
     v = tr.validator
     N, T = 3, 6
     L = torch.tensor([6, 4, 2])
-    traj = {"v": torch.rand(N, T), "gap": torch.rand(N, T) + 5, "rel": torch.zeros(N, T), "accel": torch.rand(N, T),
-            "reward": torch.rand(N, T), "length": L}
+    traj = {
+        "v": torch.rand(N, T),
+        "gap": torch.rand(N, T) + 5,
+        "rel": torch.zeros(N, T),
+        "accel": torch.rand(N, T),
+        "reward": torch.rand(N, T),
+        "length": L,
+    }
     v.gamma = 0.0
     lookup = {}
     for i in range(N):
         for t in range(T):
             lookup[(round(float(traj["accel"][i, t]), 6))] = float(traj["reward"][i, t])
     v.q_values = lambda critic, obs, act: torch.tensor(
-        [lookup.get(round(float(x), 6), 0.0) for x in act.reshape(-1)]).reshape(act.shape[:-1])
+        [lookup.get(round(float(x), 6), 0.0) for x in act.reshape(-1)]
+    ).reshape(act.shape[:-1])
     actor, critic = v._stacked([v.agent_snapshot(0)])
     [(bias, ret)] = v.critic_bias([traj], actor, critic)
     assert bias == pytest.approx(0.0, abs=1e-6)  # float32 means of the same numbers
@@ -175,8 +201,13 @@ def test_algo_trains_resumes_and_evaluates(algo, tmp_path):
     _resume(r, "episodes=60", f"hydra.run.dir={tmp_path / 'h'}")
     m2 = json.loads((r / "metrics.json").read_text())
     assert m2["training"]["episodes"] >= 60 and m2["training"]["updates"] > m["training"]["updates"]
-    p = subprocess.run([sys.executable, "evaluate.py", f"checkpoint={d}", "data.n_events=80", f"hydra.run.dir={tmp_path / 'ev'}"],
-                       cwd=ROOT, capture_output=True, text=True, timeout=600)
+    p = subprocess.run(
+        [sys.executable, "evaluate.py", f"checkpoint={d}", "data.n_events=80", f"hydra.run.dir={tmp_path / 'ev'}"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert p.returncode == 0, p.stderr[-2000:]
     ev = json.loads((tmp_path / "ev" / "metrics.json").read_text())["models"]["ecofollower"]
     assert ev["fuel_mean"] == pytest.approx(eco["fuel_mean"], rel=1e-9)  # the same deterministic policy
@@ -184,8 +215,9 @@ def test_algo_trains_resumes_and_evaluates(algo, tmp_path):
 
 @pytest.mark.slow
 def test_early_stop_stops_at_the_plateau(tmp_path):
-    _train(tmp_path, "episodes=100000", "eval_interval=10", "early_stop=2", "agent.lr_actor=1e-12",
-           "agent.lr_critic=1e-12")
+    _train(
+        tmp_path, "episodes=100000", "eval_interval=10", "early_stop=2", "agent.lr_actor=1e-12", "agent.lr_critic=1e-12"
+    )
     m = json.loads((tmp_path / "metrics.json").read_text())["training"]
     assert m["stopped_early"] is True and m["episodes"] < 1000
     val = [r["score"] for r in m["validation"]]
@@ -211,8 +243,10 @@ def test_agent_yaml_files_match_the_schema():
 
     ref = OmegaConf.to_container(OmegaConf.structured(AgentConfig))
     assert OmegaConf.to_container(compose("config", []).agent) == ref
-    for algo, own in {"td3": {"algo", "policy_delay", "policy_noise", "noise_clip"},
-                      "sac": {"algo", "lr_actor", "lr_critic", "alpha_init", "lr_alpha", "target_entropy"}}.items():
+    for algo, own in {
+        "td3": {"algo", "policy_delay", "policy_noise", "noise_clip"},
+        "sac": {"algo", "lr_actor", "lr_critic", "alpha_init", "lr_alpha", "target_entropy"},
+    }.items():
         c = OmegaConf.to_container(compose("config", [f"agent={algo}"]).agent)
         assert c["algo"] == algo and {k for k in c if c[k] != ref[k]} <= own
 
@@ -234,7 +268,9 @@ def test_grad_clipping_equals_torchs_per_network():
             p.grad = g.clone()
     clip_member_grads_([[(p, 0) for p in n.parameters()] for n in nets], 1.0, 1)
     for n, r in zip(nets, ref):
-        assert all(torch.allclose(p.grad, q, rtol=1e-6, atol=1e-7) for p, q in zip(n.parameters(), r))  # float32 norms of the same grads in another order
+        assert all(
+            torch.allclose(p.grad, q, rtol=1e-6, atol=1e-7) for p, q in zip(n.parameters(), r)
+        )  # float32 norms of the same grads in another order
     assert not torch.allclose(ref[0][0], grads[0][0]) and torch.allclose(ref[1][0], grads[1][0])  # clipped / not
 
 
@@ -270,8 +306,10 @@ def test_fast_annealing_is_torchrls_step_bit_for_bit():
     from eco_torchrl.rl.builders import action_spec_of, anneal_exploration_
 
     spec = action_spec_of(OmegaConf.create({"a_min": -2.0, "a_max": 2.0}))
-    mine, ref = (OrnsteinUhlenbeckProcessModule(spec=spec, eps_init=1.0, eps_end=0.0833, annealing_num_steps=7777)
-                 for _ in range(2))
+    mine, ref = (
+        OrnsteinUhlenbeckProcessModule(spec=spec, eps_init=1.0, eps_end=0.0833, annealing_num_steps=7777)
+        for _ in range(2)
+    )
     for n in (1280, 1280, 333, 5000, 1280, 1):  # through the end of the annealing and past it
         anneal_exploration_(mine, n)
         ref.step(n)

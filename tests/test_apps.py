@@ -21,8 +21,19 @@ def test_evaluate_synthetic(tmp_path):
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert m["data"].startswith("synthetic") and "synthetic" in p.stdout
     assert set(m["models"]) >= {"human", "idm"}
-    for k in ("ttc_median", "headway_median", "jerk_median", "fuel_median", "fuel_mean", "headway_mean",
-              "jerk_mean", "collisions", "fuel_saving_vs_human_pct", "fuel_per_km_ml", "distance_gap_vs_human_pct"):
+    for k in (
+        "ttc_median",
+        "headway_median",
+        "jerk_median",
+        "fuel_median",
+        "fuel_mean",
+        "headway_mean",
+        "jerk_mean",
+        "collisions",
+        "fuel_saving_vs_human_pct",
+        "fuel_per_km_ml",
+        "distance_gap_vs_human_pct",
+    ):
         assert k in m["models"]["idm"], k
     assert (tmp_path / "table.md").read_text().startswith("Data: synthetic")
 
@@ -30,7 +41,13 @@ def test_evaluate_synthetic(tmp_path):
 @pytest.mark.slow
 @needs_data
 def test_evaluate_paper_split(tmp_path):
-    _run("evaluate.py", "data=ngsim", "policy=human", f"hydra.run.dir={tmp_path}", env_extra={"ECO_TORCHRL_DATA": str(DATA_DIR)})
+    _run(
+        "evaluate.py",
+        "data=ngsim",
+        "policy=human",
+        f"hydra.run.dir={tmp_path}",
+        env_extra={"ECO_TORCHRL_DATA": str(DATA_DIR)},
+    )
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert m["n_events"] == 403 and m["split"] == "paper" and list(m["models"]) == ["human"]
     h = m["models"]["human"]
@@ -72,8 +89,10 @@ def test_evaluate_every_event_of_a_one_event_file(tmp_path, capsys):
 def _readme_row(seed: int, saving: float) -> bool:
     """The per-seed table of the results page (docs/results.md) has this seed's row with this saving."""
     text = (ROOT / "docs" / "results.md").read_text()
-    return any(ln.startswith(f"  | {seed} | {saving:.2f} % |") or ln.startswith(f"| {seed} | {saving:.2f} % |")
-               for ln in text.splitlines())
+    return any(
+        ln.startswith(f"  | {seed} | {saving:.2f} % |") or ln.startswith(f"| {seed} | {saving:.2f} % |")
+        for ln in text.splitlines()
+    )
 
 
 @pytest.mark.slow
@@ -84,11 +103,19 @@ def test_pretrained_policy_gives_the_readme_row(tmp_path):
     from eco_torchrl.rl.policy import PRETRAINED
 
     about = json.loads(PRETRAINED.read_text())["about"]
-    _run("evaluate.py", "data=ngsim", "checkpoint=pretrained", "fuel_models=[vt_micro]", f"hydra.run.dir={tmp_path}",
-         env_extra={"ECO_TORCHRL_DATA": str(DATA_DIR)})
+    _run(
+        "evaluate.py",
+        "data=ngsim",
+        "checkpoint=pretrained",
+        "fuel_models=[vt_micro]",
+        f"hydra.run.dir={tmp_path}",
+        env_extra={"ECO_TORCHRL_DATA": str(DATA_DIR)},
+    )
     row = json.loads((tmp_path / "metrics.json").read_text())["models"]["ecofollower"]
     for k, v in about["test_row"].items():
-        assert row[k] == pytest.approx(v, rel=1e-6, abs=1e-9), k  # (sums over steps: another thread count reorders them)
+        assert row[k] == pytest.approx(v, rel=1e-6, abs=1e-9), (
+            k
+        )  # (sums over steps: another thread count reorders them)
     assert _readme_row(about["seed"], about["test_row"]["fuel_saving_vs_human_pct"])
 
 
@@ -115,12 +142,32 @@ def test_every_tool_answers_help_with_its_usage():
     its usage on stdout and exit code 0; an unknown subcommand: exit code 2. The tools start at once,
     in parallel (each is a new interpreter)."""
     tools = {"train.py": "train", "evaluate.py": "evaluate"}
-    tools.update({f"-m eco_torchrl.{t}": t for t in ("bench", "data", "stress", "sumo", "report", "oracle",
-                                                      "calibrate", "sweeps", "fuel_report")})
-    procs = {cmd: subprocess.Popen([sys.executable, *cmd.split(), "--help"], cwd=ROOT, stdout=subprocess.PIPE,
-                                   stderr=subprocess.PIPE, text=True) for cmd in tools}
-    bad = {cmd: subprocess.Popen([sys.executable, *cmd.split(), "nonsense"], cwd=ROOT, stdout=subprocess.PIPE,
-                                 stderr=subprocess.PIPE, text=True) for cmd in ("-m eco_torchrl.bench", "-m eco_torchrl.data")}
+    tools.update(
+        {
+            f"-m eco_torchrl.{t}": t
+            for t in ("bench", "data", "stress", "sumo", "report", "oracle", "calibrate", "sweeps", "fuel_report")
+        }
+    )
+    procs = {
+        cmd: subprocess.Popen(
+            [sys.executable, *cmd.split(), "--help"],
+            cwd=ROOT,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for cmd in tools
+    }
+    bad = {
+        cmd: subprocess.Popen(
+            [sys.executable, *cmd.split(), "nonsense"],
+            cwd=ROOT,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for cmd in ("-m eco_torchrl.bench", "-m eco_torchrl.data")
+    }
     for cmd, p in procs.items():
         out, err = p.communicate(timeout=300)
         assert p.returncode == 0, (cmd, err[-2000:])

@@ -23,39 +23,67 @@ def _idm_events(p: IDMParams, n=6, T=150, seed=0):
     t = torch.arange(T, dtype=torch.float64) * 0.1
     v_lead = 9 + 2 * torch.sin(2 * torch.pi * t[None] / (8 + 4 * torch.rand(n, 1, generator=g, dtype=torch.float64)))
     gap0 = 12 + 4 * torch.rand(n, generator=g, dtype=torch.float64)
-    out = simulate(gap0, v_lead[:, 0].clone(), v_lead, torch.full((n,), T), lambda v, s, r: idm_acceleration(v, s, r, p),
-                   dt=ENV.dt, v_min=ENV.v_min, a_min=ENV.a_min, a_max=ENV.a_max, gap_update=ENV.gap_update)
+    out = simulate(
+        gap0,
+        v_lead[:, 0].clone(),
+        v_lead,
+        torch.full((n,), T),
+        lambda v, s, r: idm_acceleration(v, s, r, p),
+        dt=ENV.dt,
+        v_min=ENV.v_min,
+        a_min=ENV.a_min,
+        a_max=ENV.a_max,
+        gap_update=ENV.gap_update,
+    )
     arrs = [torch.stack([out["gap"][i], out["v"][i], out["rel"][i], v_lead[i]], -1).numpy() for i in range(n)]
     return from_arrays(arrs, [f"idm[{i}]" for i in range(n)], "idm-made", min_length=2)
 
 
 def test_population_batch_equals_one_by_one():
     es = _idm_events(IDMParams())
-    P = torch.stack([IDMParams().tensor(dtype=torch.float64), IDMParams(T=1.6, a=1.2, s0=2.5).tensor(dtype=torch.float64)])
+    P = torch.stack(
+        [IDMParams().tensor(dtype=torch.float64), IDMParams(T=1.6, a=1.2, s0=2.5).tensor(dtype=torch.float64)]
+    )
     batched = event_errors(P, es, ENV)
     for k in range(2):
-        one = event_errors(P[k:k + 1], es, ENV)
+        one = event_errors(P[k : k + 1], es, ENV)
         for key in ("gap_rmse", "v_rmse"):
-            assert torch.allclose(batched[key][k], one[key][0], rtol=0, atol=1e-12)  # float64 RMSEs; the batch only reorders their sums
+            assert torch.allclose(
+                batched[key][k], one[key][0], rtol=0, atol=1e-12
+            )  # float64 RMSEs; the batch only reorders their sums
     assert batched["gap_rmse"][0].max() < 1e-9  # the generating parameters reproduce the events exactly
     assert batched["gap_rmse"][1].min() > 0.1
 
 
 def test_collision_is_penalised():
-    err = {"gap_nrmse": torch.tensor([[0.1, 0.1]]), "v_nrmse": torch.tensor([[0.0, 0.0]]),
-           "collided": torch.tensor([[False, True]])}
+    err = {
+        "gap_nrmse": torch.tensor([[0.1, 0.1]]),
+        "v_nrmse": torch.tensor([[0.0, 0.0]]),
+        "collided": torch.tensor([[False, True]]),
+    }
     assert objective(err, 1.0, 10.0).item() == pytest.approx(0.1 + 5.0)
 
 
 def _cfg(tmp_path, *extra):
-    return typed_config("calibrate", ["data.n_events=24", "calibrate.generations=3", "calibrate.population=8",
-                                      "calibrate.iterations=6", f"calibrate.out={tmp_path / 'fit.yaml'}", *extra])
+    return typed_config(
+        "calibrate",
+        [
+            "data.n_events=24",
+            "calibrate.generations=3",
+            "calibrate.population=8",
+            "calibrate.iterations=6",
+            f"calibrate.out={tmp_path / 'fit.yaml'}",
+            *extra,
+        ],
+    )
 
 
 @pytest.mark.parametrize("method", ["cmaes", "gradient"])
 def test_both_methods_improve_on_the_start_and_write_outputs(tmp_path, method):
     if method == "cmaes":
-        pytest.importorskip("cmaes", reason="calibrate.method=cmaes needs the cmaes package (pip install '.[calibrate]')")
+        pytest.importorskip(
+            "cmaes", reason="calibrate.method=cmaes needs the cmaes package (pip install '.[calibrate]')"
+        )
     # start far from the literature parameters so that there is something to gain
     cfg = _cfg(tmp_path, f"calibrate.method={method}", "idm.T=2.2", "idm.a=0.4")
     r = run(cfg, tmp_path / "run", log=lambda *_: None)
@@ -127,12 +155,22 @@ def test_simulate_broadcasts_over_a_population_and_is_differentiable():
     P.requires_grad_(True)
     gap0, v0 = torch.full((N,), 15.0, dtype=torch.float64), v_lead[:, 0].clone()
     kw = dict(dt=0.1, v_min=0.01, a_min=-2.0, a_max=2.0)
-    pop = simulate(gap0.expand(2, N), v0.expand(2, N), v_lead, length,
-                   lambda v, s, r: idm_acceleration(v, s, r, P[:, None, :]), **kw)
+    pop = simulate(
+        gap0.expand(2, N),
+        v0.expand(2, N),
+        v_lead,
+        length,
+        lambda v, s, r: idm_acceleration(v, s, r, P[:, None, :]),
+        **kw,
+    )
     assert pop["gap"].shape == (2, N, T) and pop["collided"].shape == (2, N)
     for k in range(2):
-        one = simulate(gap0, v0, v_lead, length, lambda v, s, r, k=k: idm_acceleration(v, s, r, IDMParams.from_tensor(P[k])), **kw)
-        assert torch.allclose(pop["gap"][k], one["gap"], rtol=0, atol=1e-12)  # float64, 300 steps of u64-sized differences from the batch's vector lanes
+        one = simulate(
+            gap0, v0, v_lead, length, lambda v, s, r, k=k: idm_acceleration(v, s, r, IDMParams.from_tensor(P[k])), **kw
+        )
+        assert torch.allclose(
+            pop["gap"][k], one["gap"], rtol=0, atol=1e-12
+        )  # float64, 300 steps of u64-sized differences from the batch's vector lanes
     assert (pop["gap"][:, 4, 20:] == pop["gap"][:, 4, 19:20]).all()  # padded past the event's length
     pop["gap"].sum().backward()
     assert torch.isfinite(P.grad).all() and P.grad[:, 1].abs().min() > 0  # d gap / d T

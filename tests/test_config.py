@@ -14,11 +14,20 @@ from omegaconf import OmegaConf
 from eco_torchrl.apps.config import CHECKS, ConfigError, add_checks, compose, number, one_of, validate
 
 
-@pytest.mark.parametrize("name,overrides", [
-    ("evaluate", []), ("config", []), ("evaluate", ["data=ngsim"]), ("evaluate", ["data=files", "data.files=[a.npz]"]),
-    ("evaluate", ["reward=paper", "safety=none", "split=all"]), ("config", ["logger=csv"]), ("config", ["logger=none"]),
-    ("evaluate", ["policy=checkpoint", "checkpoint=outputs/x"]), ("evaluate", ["env.gap_update=forward"]),
-])
+@pytest.mark.parametrize(
+    "name,overrides",
+    [
+        ("evaluate", []),
+        ("config", []),
+        ("evaluate", ["data=ngsim"]),
+        ("evaluate", ["data=files", "data.files=[a.npz]"]),
+        ("evaluate", ["reward=paper", "safety=none", "split=all"]),
+        ("config", ["logger=csv"]),
+        ("config", ["logger=none"]),
+        ("evaluate", ["policy=checkpoint", "checkpoint=outputs/x"]),
+        ("evaluate", ["env.gap_update=forward"]),
+    ],
+)
 def test_shipped_configs_are_valid(name, overrides):
     validate(compose(name, overrides))
 
@@ -122,12 +131,20 @@ def test_every_schema_key_of_every_tool_has_a_check(name):
 
 def test_new_groups_register_checks_and_absent_groups_are_skipped():
     try:
-        add_checks("mpc_test", number("horizon", gt=0, integer=True), one_of("solver", "osqp", "ipopt"),
-                   number("q_min", le="q_max"))
+        add_checks(
+            "mpc_test",
+            number("horizon", gt=0, integer=True),
+            one_of("solver", "osqp", "ipopt"),
+            number("q_min", le="q_max"),
+        )
         validate(OmegaConf.create({"seed": 0}))  # group absent: skipped
         validate(OmegaConf.create({"mpc_test": {"horizon": 10, "solver": "osqp", "q_min": 0, "q_max": 1}}))
-        for bad, key in (({"horizon": 0}, "mpc_test.horizon"), ({"horizon": 1.5}, "mpc_test.horizon"),
-                         ({"solver": "cplex"}, "mpc_test.solver"), ({"q_min": 2, "q_max": 1}, "mpc_test.q_min")):
+        for bad, key in (
+            ({"horizon": 0}, "mpc_test.horizon"),
+            ({"horizon": 1.5}, "mpc_test.horizon"),
+            ({"solver": "cplex"}, "mpc_test.solver"),
+            ({"q_min": 2, "q_max": 1}, "mpc_test.q_min"),
+        ):
             with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
                 validate(OmegaConf.create({"mpc_test": bad}))
     finally:
@@ -148,8 +165,13 @@ def test_the_issue_cases_give_one_line_and_exit_2(tmp_path, capsys):
 
 @pytest.mark.slow
 def test_exit_code_from_the_shell(tmp_path):
-    p = subprocess.run([sys.executable, "evaluate.py", "env.a_min=3", f"hydra.run.dir={tmp_path}"], cwd=ROOT,
-                       capture_output=True, text=True, timeout=300)
+    p = subprocess.run(
+        [sys.executable, "evaluate.py", "env.a_min=3", f"hydra.run.dir={tmp_path}"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert p.returncode == 2 and p.stderr.strip() == "error: env.a_min: must be < env.a_max (2.0), got 3.0"
 
 
@@ -173,10 +195,24 @@ def test_each_default_lives_in_its_dataclass_only():
     from eco_torchrl.apps.config import CONF_DIR
     from eco_torchrl.physics.reward import RewardParams
 
-    groups = {"agent": P.AgentConfig, "safety": P.SafetyParams, "reward": RewardParams, "idm": P.IDMParams,
-              "logger": P.LoggerConfig, "data": P.DataConfig, "mpc": P.MPCParams, "env": P.EnvConfig}
-    tools = {"config": C.TrainConfig, "evaluate": C.EvalConfig, "oracle": C.OracleAppConfig, "stress": C.StressConfig,
-             "sumo": C.SumoAppConfig, "calibrate": C.CalibrateConfig}
+    groups = {
+        "agent": P.AgentConfig,
+        "safety": P.SafetyParams,
+        "reward": RewardParams,
+        "idm": P.IDMParams,
+        "logger": P.LoggerConfig,
+        "data": P.DataConfig,
+        "mpc": P.MPCParams,
+        "env": P.EnvConfig,
+    }
+    tools = {
+        "config": C.TrainConfig,
+        "evaluate": C.EvalConfig,
+        "oracle": C.OracleAppConfig,
+        "stress": C.StressConfig,
+        "sumo": C.SumoAppConfig,
+        "calibrate": C.CalibrateConfig,
+    }
 
     def same(a, b):
         if isinstance(a, dict) or isinstance(b, dict):

@@ -59,7 +59,9 @@ def test_data_convention_in_real_files(ngsim_pools):
     e = 0
     L = int(td["length"][e])
     g, r = td["gap"][e, :L], td["rel"][e, :L]
-    assert torch.allclose(g[1:], g[:-1] + 0.1 * r[1:], atol=2e-4)  # the files store float32 gaps of up to ~100 m: 100 x 2^-24 x 2 roundings
+    assert torch.allclose(
+        g[1:], g[:-1] + 0.1 * r[1:], atol=2e-4
+    )  # the files store float32 gaps of up to ~100 m: 100 x 2^-24 x 2 roundings
 
 
 # ---------------------------------------------------------------- bad input
@@ -70,7 +72,10 @@ def test_missing_dir_message(tmp_path):
 
 
 def _good_dir(tmp_path, test_events, pool_events):
-    scipy.io.savemat(tmp_path / "zhu2020_testSet.mat", {"validationData": np.array([[e] for e in test_events] + [[None]], dtype=object)[:-1]})
+    scipy.io.savemat(
+        tmp_path / "zhu2020_testSet.mat",
+        {"validationData": np.array([[e] for e in test_events] + [[None]], dtype=object)[:-1]},
+    )
     for f, evs in zip(POOL_FILES, pool_events):
         arr = np.empty(len(evs), dtype=object)
         arr[:] = evs
@@ -155,7 +160,9 @@ def test_synthetic_deterministic_and_plausible():
     assert (td["gap"][mask] > 0).all()
     assert (a.length >= 150).all()
     L = int(td["length"][0])
-    assert torch.allclose(td["gap"][0, 1:L], td["gap"][0, : L - 1] + 0.1 * td["rel"][0, 1:L], atol=1e-9)  # float64 integration of the same rule
+    assert torch.allclose(
+        td["gap"][0, 1:L], td["gap"][0, : L - 1] + 0.1 * td["rel"][0, 1:L], atol=1e-9
+    )  # float64 integration of the same rule
     assert a.source.startswith("synthetic")
 
 
@@ -167,12 +174,44 @@ def _csv(tmp_path):
     for k in range(300):
         f = 100 + k
         y1 = (50 + 10 * k * 0.1) * ft
-        rows.append(dict(Vehicle_ID=1, Frame_ID=f, Local_Y=y1, v_Length=4.5 * ft, v_Vel=10 * ft, Lane_ID=3, Preceding=0))
+        rows.append(
+            dict(Vehicle_ID=1, Frame_ID=f, Local_Y=y1, v_Length=4.5 * ft, v_Vel=10 * ft, Lane_ID=3, Preceding=0)
+        )
         pre = 1 if k < 200 else 4
-        rows.append(dict(Vehicle_ID=2, Frame_ID=f, Local_Y=(30 + 10 * k * 0.1) * ft, v_Length=4.0 * ft, v_Vel=10 * ft, Lane_ID=3, Preceding=pre))
-        rows.append(dict(Vehicle_ID=4, Frame_ID=f, Local_Y=(45 + 10 * k * 0.1) * ft, v_Length=4.0 * ft, v_Vel=10 * ft, Lane_ID=3, Preceding=1))
+        rows.append(
+            dict(
+                Vehicle_ID=2,
+                Frame_ID=f,
+                Local_Y=(30 + 10 * k * 0.1) * ft,
+                v_Length=4.0 * ft,
+                v_Vel=10 * ft,
+                Lane_ID=3,
+                Preceding=pre,
+            )
+        )
+        rows.append(
+            dict(
+                Vehicle_ID=4,
+                Frame_ID=f,
+                Local_Y=(45 + 10 * k * 0.1) * ft,
+                v_Length=4.0 * ft,
+                v_Vel=10 * ft,
+                Lane_ID=3,
+                Preceding=1,
+            )
+        )
         # vehicle 5 follows 1 too slowly (filtered: |rel| > 2.5)
-        rows.append(dict(Vehicle_ID=5, Frame_ID=f, Local_Y=(10 + 5 * k * 0.1) * ft, v_Length=4.0 * ft, v_Vel=5 * ft, Lane_ID=3, Preceding=1))
+        rows.append(
+            dict(
+                Vehicle_ID=5,
+                Frame_ID=f,
+                Local_Y=(10 + 5 * k * 0.1) * ft,
+                v_Length=4.0 * ft,
+                v_Vel=5 * ft,
+                Lane_ID=3,
+                Preceding=1,
+            )
+        )
     p = tmp_path / "ngsim.csv"
     pd.DataFrame(rows).to_csv(p, index=False)
     return p
@@ -291,19 +330,22 @@ def _npz(path, **arrays):
     return path
 
 
-@pytest.mark.parametrize("content,match", [
-    (dict(offsets=np.array([0, 30])), r"missing key\(s\) \['values'\]"),
-    (dict(values=np.zeros((30, 4))), r"missing key\(s\) \['offsets'\]"),
-    (dict(values=np.zeros((30, 3)), offsets=np.array([0, 30])), "values must be a numeric"),
-    (dict(values=np.zeros((30, 4)), offsets=np.array([0.0, 30.0])), "offsets must be an integer"),
-    (dict(values=np.zeros((30, 4)), offsets=np.array([[0, 30]])), "offsets must be an integer"),
-    (dict(values=np.zeros((30, 4)), offsets=np.array([0])), "offsets must be an integer"),
-    (dict(values=np.zeros((30, 4)), offsets=np.array([0, 20])), "bad offsets"),
-    (dict(values=np.zeros((30, 4)), offsets=np.array([1, 30])), "bad offsets"),
-    (dict(values=np.zeros((30, 4)), offsets=np.array([0, 20, 10, 30])), "bad offsets"),
-    (dict(values=np.zeros((30, 4)), offsets=np.array([0, 30]), names=np.array(["a", "b"])), "names must be"),
-    (dict(values=np.zeros((30, 4)), offsets=np.array([0, 30]), names=np.array([1])), "names must be"),
-])
+@pytest.mark.parametrize(
+    "content,match",
+    [
+        (dict(offsets=np.array([0, 30])), r"missing key\(s\) \['values'\]"),
+        (dict(values=np.zeros((30, 4))), r"missing key\(s\) \['offsets'\]"),
+        (dict(values=np.zeros((30, 3)), offsets=np.array([0, 30])), "values must be a numeric"),
+        (dict(values=np.zeros((30, 4)), offsets=np.array([0.0, 30.0])), "offsets must be an integer"),
+        (dict(values=np.zeros((30, 4)), offsets=np.array([[0, 30]])), "offsets must be an integer"),
+        (dict(values=np.zeros((30, 4)), offsets=np.array([0])), "offsets must be an integer"),
+        (dict(values=np.zeros((30, 4)), offsets=np.array([0, 20])), "bad offsets"),
+        (dict(values=np.zeros((30, 4)), offsets=np.array([1, 30])), "bad offsets"),
+        (dict(values=np.zeros((30, 4)), offsets=np.array([0, 20, 10, 30])), "bad offsets"),
+        (dict(values=np.zeros((30, 4)), offsets=np.array([0, 30]), names=np.array(["a", "b"])), "names must be"),
+        (dict(values=np.zeros((30, 4)), offsets=np.array([0, 30]), names=np.array([1])), "names must be"),
+    ],
+)
 def test_malformed_npz_is_a_clear_error(tmp_path, content, match):
     from eco_torchrl.data import load_files
 
@@ -373,7 +415,9 @@ def test_synthetic_parameters_change_the_drivers():
     near = distributions(generate_synthetic(30, seed=4, params=replace(base, headway=1.0)).arrays())
     far = distributions(generate_synthetic(30, seed=4, params=replace(base, headway=2.0)).arrays())
     assert np.median(far["headway"]) > np.median(near["headway"]) + 0.4
-    calm = distributions(generate_synthetic(30, seed=4, params=replace(base, follower_acc_sd=0.0, lead_acc_sd=0.05)).arrays())
+    calm = distributions(
+        generate_synthetic(30, seed=4, params=replace(base, follower_acc_sd=0.0, lead_acc_sd=0.05)).arrays()
+    )
     assert np.std(calm["jerk"]) < 0.5 * np.std(near["jerk"])
 
 
@@ -410,7 +454,9 @@ def test_compare_without_the_real_data_says_so(tmp_path, monkeypatch, capsys):
     monkeypatch.setenv("ECO_TORCHRL_DATA", str(tmp_path / "none"))
     assert main(["compare", "data.n_events=20"]) == 2
     err = capsys.readouterr().err
-    assert err.startswith("error: data.dir: this command compares with the real NGSIM training events, which are missing")
+    assert err.startswith(
+        "error: data.dir: this command compares with the real NGSIM training events, which are missing"
+    )
 
 
 @needs_data
@@ -421,8 +467,9 @@ def test_fit_synthetic_moves_a_bad_start_towards_the_real_events(ngsim_pools):
     from eco_torchrl.data.synthetic import FIT_BOUNDS, SynthParams, fit
 
     real = ngsim_pools["train"].arrays()[:60]
-    fitted, hist = fit(real, generations=2, population=6, runs=15, start=replace(SynthParams(), lead_speed=13.0),
-                       log=lambda *_: None)
+    fitted, hist = fit(
+        real, generations=2, population=6, runs=15, start=replace(SynthParams(), lead_speed=13.0), log=lambda *_: None
+    )
     assert len(hist) == 2 and hist[-1]["best"] < 2.0
     assert all(FIT_BOUNDS[k][0] <= v <= FIT_BOUNDS[k][1] for k, v in vars(fitted).items())
     assert fitted.lead_speed < 13.0

@@ -14,10 +14,18 @@ from eco_torchrl.physics import IDMParams
 
 CFG = compose("evaluate", ["reward=paper"])  # the reference loop below implements the paper's reward
 MU, SIGMA = 0.4226, 0.5436
-L_POS = [[-7.73452, 0.22946, -0.00561, 9.773e-05], [0.02799, 0.0068, -0.00077221, 8.38e-06],
-         [-0.0002228, -4.402e-05, 7.90e-07, 8.17e-07], [1.09e-06, 4.80e-08, 3.27e-08, -7.79e-09]]
-M_NEG = [[-7.73452, -0.01799, -0.00427, 0.00018829], [0.02804, 0.00772, 0.00083744, -3.387e-05],
-         [-0.00021988, -5.219e-05, -7.44e-06, 2.77e-07], [1.08e-06, 2.47e-07, 4.87e-08, 3.79e-10]]
+L_POS = [
+    [-7.73452, 0.22946, -0.00561, 9.773e-05],
+    [0.02799, 0.0068, -0.00077221, 8.38e-06],
+    [-0.0002228, -4.402e-05, 7.90e-07, 8.17e-07],
+    [1.09e-06, 4.80e-08, 3.27e-08, -7.79e-09],
+]
+M_NEG = [
+    [-7.73452, -0.01799, -0.00427, 0.00018829],
+    [0.02804, 0.00772, 0.00083744, -3.387e-05],
+    [-0.00021988, -5.219e-05, -7.44e-06, 2.77e-07],
+    [1.08e-06, 2.47e-07, 4.87e-08, 3.79e-10],
+]
 
 
 # ------------------------------------------------------------ an independent per-event reference (numpy scalars)
@@ -32,7 +40,11 @@ def ref_reward(gap, v, rel, a, a_prev, w_fuel=1.0):
     ttc = -gap / rel if rel != 0 else math.inf
     f_ttc = math.log(max(ttc, 0.01) / 4) if 0 <= ttc <= 4 else 0.0
     h = gap / max(v, 1e-6)
-    f_h = (math.exp(-((math.log(h) - MU) ** 2) / (2 * SIGMA**2)) / (h * SIGMA * math.sqrt(2 * math.pi))) if h > 0 else -1.0
+    f_h = (
+        (math.exp(-((math.log(h) - MU) ** 2) / (2 * SIGMA**2)) / (h * SIGMA * math.sqrt(2 * math.pi)))
+        if h > 0
+        else -1.0
+    )
     j = (a - a_prev) / 0.1
     return f_ttc + f_h + w_fuel * (-ref_fuel(v_prev_for_fuel[0], a)) + (-(j**2) / 3600) - (100.0 if gap < 0 else 0.0)
 
@@ -84,7 +96,7 @@ def test_check_env_specs(small, mode):
 @pytest.mark.parametrize("B", [3, 10, 16])
 def test_random_actions_match_reference(small, B):
     g = torch.Generator().manual_seed(0)
-    table = (torch.rand(10, small.td["v"].shape[1], generator=g, dtype=torch.float64) * 5 - 1.5)  # biased: collisions
+    table = torch.rand(10, small.td["v"].shape[1], generator=g, dtype=torch.float64) * 5 - 1.5  # biased: collisions
     env = CarFollowingEnv(small, CFG.reward, CFG.env, batch_size=B, mode="eval", record=True, dtype=torch.float64)
     rec = env_trajectories(small, _table_policy(table), CFG.env, env=env)
     arrays = small.arrays()
@@ -94,7 +106,9 @@ def test_random_actions_match_reference(small, B):
         L = len(traj)
         n_coll += traj[-1, 1] < 0
         assert int(rec["length"][e]) == L
-        np.testing.assert_allclose(rec["v"][e, :L].numpy(), traj[:, 0], rtol=1e-9, atol=1e-9)  # the env in float64 vs the per-event float64 reference
+        np.testing.assert_allclose(
+            rec["v"][e, :L].numpy(), traj[:, 0], rtol=1e-9, atol=1e-9
+        )  # the env in float64 vs the per-event float64 reference
         np.testing.assert_allclose(rec["gap"][e, :L].numpy(), traj[:, 1], rtol=1e-9, atol=1e-9)
         np.testing.assert_allclose(rec["rel"][e, :L].numpy(), traj[:, 2], rtol=1e-9, atol=1e-9)
     assert n_coll > 0  # the biased actions must produce collisions for this test to mean anything
@@ -114,14 +128,20 @@ def test_idm_and_rewards_match_reference(small):
         traj, rewards = reference_event(ev, idm, float(small.human_accel()[e, 0]))
         L = len(traj)
         assert L == len(ev)
-        np.testing.assert_allclose(td["next", "observation"][e, : L - 1].numpy(), traj[1:], rtol=1e-9, atol=1e-8)  # float64 env vs float64 reference, reordered
-        np.testing.assert_allclose(td["next", "reward"][e, : L - 1, 0].numpy(), rewards, rtol=1e-7, atol=1e-9)  # the reward terms' exp/log in torch vs math: float64, amplified by ln(TTC/4) near TTC = 0
+        np.testing.assert_allclose(
+            td["next", "observation"][e, : L - 1].numpy(), traj[1:], rtol=1e-9, atol=1e-8
+        )  # float64 env vs float64 reference, reordered
+        np.testing.assert_allclose(
+            td["next", "reward"][e, : L - 1, 0].numpy(), rewards, rtol=1e-7, atol=1e-9
+        )  # the reward terms' exp/log in torch vs math: float64, amplified by ln(TTC/4) near TTC = 0
         assert td["next", "truncated"][e, L - 2].item() and not td["next", "terminated"][e, : L - 1].any()
     # the pure batched IDM simulator is the same model
     sim = idm_trajectories(small, p, CFG.env)
     rec = env_trajectories(small, idm_policy(p), CFG.env)
     valid = torch.arange(sim["v"].shape[1])[None] < small.length[:, None]
-    assert torch.allclose(sim["v"].float()[valid], rec["v"][valid], atol=1e-4)  # float64 simulator vs the float32 env: 2 ulp x ~500 steps x ~15 m/s
+    assert torch.allclose(
+        sim["v"].float()[valid], rec["v"][valid], atol=1e-4
+    )  # float64 simulator vs the float32 env: 2 ulp x ~500 steps x ~15 m/s
 
 
 # ------------------------------------------------------------ reward terms and weights
@@ -153,7 +173,9 @@ def test_w_fuel_override_changes_reward_by_fuel_term():
     r1 = _one_step()["reward"].item()
     n2 = _one_step(["reward.w_fuel=2"])
     assert n2["reward"].item() == pytest.approx(r1 - n2["fuel"].item(), rel=1e-12)  # a float64 env: u64-sized roundings
-    assert _one_step(["reward.w_fuel=0"])["reward"].item() == pytest.approx(r1 + n2["fuel"].item(), rel=1e-12)  # (the same)
+    assert _one_step(["reward.w_fuel=0"])["reward"].item() == pytest.approx(
+        r1 + n2["fuel"].item(), rel=1e-12
+    )  # (the same)
 
 
 def test_action_is_clamped():
@@ -239,7 +261,9 @@ def test_near_zero_speed_long_and_short_events():
     tiny = np.array([[10.0, 5.0, 0.0, 5.0], [10.0, 5.0, 0.0, 5.0]])
     es = from_arrays([stop, tiny], ["stop", "tiny"], "unit")
     env = CarFollowingEnv(es, CFG.reward, CFG.env, batch_size=2, mode="eval", record=True)
-    brake = TensorDictModule(lambda obs: torch.full_like(obs[..., :1], -2.0), in_keys=["observation"], out_keys=["action"])
+    brake = TensorDictModule(
+        lambda obs: torch.full_like(obs[..., :1], -2.0), in_keys=["observation"], out_keys=["action"]
+    )
     rec = env_trajectories(es, brake, CFG.env, env=env)
     assert rec["length"].tolist() == [T, 2]
     assert rec["v"][0, 200:T].min().item() == pytest.approx(0.01)
@@ -258,7 +282,9 @@ def _check_replay(es):
     m_data = metrics_of(human_trajectories(es), CFG.env)
     assert torch.equal(rep["length"], es.length)
     for k in ("ttc_median", "headway_median", "jerk_median", "fuel_median", "fuel_mean", "headway_mean", "distance_km"):
-        assert m_env[k] == pytest.approx(m_data[k], rel=2e-5), k  # the float32 env vs the float64 data: a median of float32 values, ~100 u32
+        assert m_env[k] == pytest.approx(m_data[k], rel=2e-5), (
+            k
+        )  # the float32 env vs the float64 data: a median of float32 values, ~100 u32
     return m_env
 
 
@@ -317,10 +343,12 @@ def _standing(shielded: bool):
     v0 = 0.0 if shielded else 0.01  # at the floor (0 behind the filter, env.v_min without it)
     ev = np.stack([np.full(T, 30.0), np.full(T, v0), np.full(T, -v0), np.zeros(T)], 1)
     es = from_arrays([ev], ["standing"], "unit")
-    env = CarFollowingEnv(es, CFG.reward, CFG.env, batch_size=1, mode="eval", record=True, dtype=torch.float64,
-                          shielded=shielded)
-    brake = TensorDictModule(lambda obs: torch.full_like(obs[..., :1], -2.0), in_keys=["observation"],
-                             out_keys=["action"])
+    env = CarFollowingEnv(
+        es, CFG.reward, CFG.env, batch_size=1, mode="eval", record=True, dtype=torch.float64, shielded=shielded
+    )
+    brake = TensorDictModule(
+        lambda obs: torch.full_like(obs[..., :1], -2.0), in_keys=["observation"], out_keys=["action"]
+    )
     return env, env_trajectories(es, brake, CFG.env, env=env)
 
 
@@ -337,8 +365,14 @@ def test_at_the_speed_floor_the_recorded_acceleration_is_zero_and_idle_fuel_coun
     m = metrics_of(rec, CFG.env)
     from eco_torchrl.physics import vt_micro_fuel_rate
 
-    f = lambda a: float(vt_micro_fuel_rate(torch.tensor([floor], dtype=torch.float64),  # noqa: E731
-                                           torch.tensor([a], dtype=torch.float64)))
+    def f(a):
+        return float(
+            vt_micro_fuel_rate(
+                torch.tensor([floor], dtype=torch.float64),  # noqa: E731
+                torch.tensor([a], dtype=torch.float64),
+            )
+        )
+
     # VT-Micro's rate at rest with a = -2 would be lower (0.41 vs 0.44 mL/s): the idle rate is what counts
     assert f(-2.0) < f(0.0) - 0.02
     assert m["fuel_mean"] == pytest.approx(f(0.0), rel=1e-12)  # float64 VT-Micro at the same point, summed: n x u64
@@ -356,8 +390,13 @@ def test_reward_reads_the_realised_acceleration():
     from eco_torchrl.physics import vt_micro_fuel_rate
 
     z = torch.zeros(1, dtype=torch.float64)
-    f = reward_terms(torch.tensor([math.inf], dtype=torch.float64), torch.tensor([math.inf], dtype=torch.float64),
-                     z, vt_micro_fuel_rate(z, z), p)
+    f = reward_terms(
+        torch.tensor([math.inf], dtype=torch.float64),
+        torch.tensor([math.inf], dtype=torch.float64),
+        z,
+        vt_micro_fuel_rate(z, z),
+        p,
+    )
     r_stand = float(sum(f.values()))
     assert torch.allclose(rec["reward"][0, 1:20], torch.full((19,), r_stand, dtype=torch.float64))
 

@@ -20,7 +20,9 @@ from eco_torchrl.physics.fuel_models import (
     sumo_home,
 )
 
-SUMO_MISSING = "SUMO not installed: pip install -e '.[sumo]' (eclipse-sumo ships emissionsDrivingCycle and its emission data)"
+SUMO_MISSING = (
+    "SUMO not installed: pip install -e '.[sumo]' (eclipse-sumo ships emissionsDrivingCycle and its emission data)"
+)
 
 
 @pytest.fixture(scope="module")
@@ -51,8 +53,11 @@ def test_resolve_fuel_models_checks_names():
 
     assert resolve_fuel_models(["vt_micro"]) == ["vt_micro"]
     assert resolve_fuel_models(None)[0] == "vt_micro"
-    for bad, msg in ((["vt_micro", "nope"], "unknown fuel model 'nope'"), ([], "empty"),
-                     (["vt_micro", "vt_micro"], "duplicate")):
+    for bad, msg in (
+        (["vt_micro", "nope"], "unknown fuel model 'nope'"),
+        ([], "empty"),
+        (["vt_micro", "vt_micro"], "duplicate"),
+    ):
         with pytest.raises(FuelModelError, match=msg):
             resolve_fuel_models(bad)
 
@@ -73,8 +78,13 @@ def test_vt_micro_entry_is_vt_micro_and_reward_scale_unchanged():
 
 def _trajs(v, a, length, gap=None):
     v, a = torch.as_tensor(v, dtype=torch.float64), torch.as_tensor(a, dtype=torch.float64)
-    return {"v": v, "accel": a, "gap": torch.full_like(v, 10.0) if gap is None else gap,
-            "rel": torch.zeros_like(v), "length": torch.as_tensor(length)}
+    return {
+        "v": v,
+        "accel": a,
+        "gap": torch.full_like(v, 10.0) if gap is None else gap,
+        "rel": torch.zeros_like(v),
+        "length": torch.as_tensor(length),
+    }
 
 
 def _env_cfg():
@@ -116,8 +126,11 @@ def test_phemlight5_reads_sumo_files(sumo):
     m = phemlight5()
     veh = json.loads((sumo / "data/emissions/PHEMlight5/PC_EU4_G.PHEMLight.veh").read_text(encoding="utf-8-sig"))
     assert m.p_rated == veh["EngineData"]["ICEData"]["Prated"] and m.mass == veh["VehicleData"]["Mass"]
-    idle = [ln for ln in (sumo / "data/emissions/PHEMlight5/PC_EU4_G_FC.csv").read_text(encoding="utf-8-sig").splitlines()
-            if ln.startswith("idle")][0]
+    idle = [
+        ln
+        for ln in (sumo / "data/emissions/PHEMlight5/PC_EU4_G_FC.csv").read_text(encoding="utf-8-sig").splitlines()
+        if ln.startswith("idle")
+    ][0]
     rate = m(torch.tensor([0.0, 15.0, 15.0]), torch.tensor([0.0, -1.5, 0.0]))
     assert float(rate[0]) == pytest.approx(float(idle.split(",")[1]) * m.p_rated / 3600)
     assert float(rate[1]) == 0.0 and float(rate[2]) > 0  # no fuel while coasting
@@ -144,14 +157,17 @@ def test_fuel_model_metrics_with_sumo(sumo):
     v = torch.tensor([[10.0, 11.0, 12.0, 12.0], [5.0, 5.0, 4.0, 0.0]])
     a = torch.tensor([[1.0, 1.0, 0.0, 0.0], [0.0, -1.0, -4.0, 0.0]])
     human = _trajs(v, a, [4, 4])
-    res = fuel_model_metrics({"human": human, "x": _trajs(v * 0.9, a, [4, 4])}, ["hbefa4", "phemlight5"], _env_cfg(),
-                             progress=False)
+    res = fuel_model_metrics(
+        {"human": human, "x": _trajs(v * 0.9, a, [4, 4])}, ["hbefa4", "phemlight5"], _env_cfg(), progress=False
+    )
     step = torch.zeros(2, 4, dtype=torch.bool)
     step[:, :3] = True
     mg = fuel_rates(v[step].numpy(), a[step].numpy(), "HBEFA4/PC_petrol_Euro-4")
     assert res["human"]["hbefa4"]["fuel_total_g"] == pytest.approx(mg.sum() * 0.1 / 1000)  # rate x 0.1 s, not 1 s
     ph = fuel_rates(v[step].numpy(), a[step].numpy(), "PHEMlight5/PC_EU4_G")
-    assert res["human"]["phemlight5"]["fuel_total_g"] == pytest.approx(ph.sum() * 0.1 / 1000, rel=1e-4)  # SUMO's per-step output is rounded to 6 significant digits
+    assert res["human"]["phemlight5"]["fuel_total_g"] == pytest.approx(
+        ph.sum() * 0.1 / 1000, rel=1e-4
+    )  # SUMO's per-step output is rounded to 6 significant digits
     assert math.isfinite(res["x"]["hbefa4"]["saving_vs_human_pct"])
 
 
@@ -178,7 +194,9 @@ def test_reward_balance_constants_are_the_training_humans(data_dir):
     names = ["vt_micro"] + (["phemlight5"] if sumo_home() is not None else [])
     sp = build_splits(compose("evaluate", ["data=ngsim", f"data.dir={data_dir}"]).data)
     for n, r in human_mean_rates(sp.train, names).items():
-        assert r == pytest.approx(FUEL_MODELS[n].human_mean_rate, rel=1e-5), n  # the recorded constant has 6 significant digits
+        assert r == pytest.approx(FUEL_MODELS[n].human_mean_rate, rel=1e-5), (
+            n
+        )  # the recorded constant has 6 significant digits
 
 
 # ---------------------------------------------------------------- the apps
@@ -191,8 +209,9 @@ def _run(*args):
     return subprocess.run([sys.executable, "evaluate.py", *args], cwd=ROOT, capture_output=True, text=True, timeout=300)
 
 
-@pytest.mark.parametrize("arg, key", [("fuel_models=[vt_micro,copert]", "fuel_models"),
-                                      ("reward.fuel_model=hbefa3", "reward.fuel_model")])
+@pytest.mark.parametrize(
+    "arg, key", [("fuel_models=[vt_micro,copert]", "fuel_models"), ("reward.fuel_model=hbefa3", "reward.fuel_model")]
+)
 def test_bad_fuel_config_is_one_error_line(capsys, arg, key):
     from eco_torchrl.apps.config import compose
     from eco_torchrl.apps.evaluate import check_fuel_config
@@ -245,8 +264,9 @@ def test_no_fuel_model_reads_a_command_that_did_not_happen(with_sumo, request):
     es = from_arrays([ev], ["standing"], "unit")
 
     def told(a):
-        return TensorDictModule(lambda obs: torch.full_like(obs[..., :1], a), in_keys=["observation"],
-                                out_keys=["action"])
+        return TensorDictModule(
+            lambda obs: torch.full_like(obs[..., :1], a), in_keys=["observation"], out_keys=["action"]
+        )
 
     safety = safety_params(cfg.safety)
     brake = env_trajectories(es, told(-2.0), cfg.env, cfg.reward, safety=safety)
@@ -256,4 +276,6 @@ def test_no_fuel_model_reads_a_command_that_did_not_happen(with_sumo, request):
     fh, _ = per_event_fuel_g({"hold": hold}, names, cfg.env, progress=False)
     for n in names:
         assert float(fh["hold"][n][0]) > 0, n  # idling burns fuel under every model
-        assert float(fb["brake"][n][0]) == pytest.approx(float(fh["hold"][n][0]), rel=1e-9), n  # float64 sums of the same idle rates
+        assert float(fb["brake"][n][0]) == pytest.approx(float(fh["hold"][n][0]), rel=1e-9), (
+            n
+        )  # float64 sums of the same idle rates

@@ -41,7 +41,10 @@ def test_every_observation_feature_matches_an_independent_computation(synthetic_
         for b in range(len(es)):
             if active[b]:
                 want = _numpy_observation(arrays[int(ev[b])], int(t[b]), past, dt)
-                assert obs[b].tolist() == pytest.approx(want, abs=2e-3), (int(ev[b]), int(t[b]))  # float32 obs vs a float64 numpy reference: 2^-24 x 100 m x a few steps
+                assert obs[b].tolist() == pytest.approx(want, abs=2e-3), (
+                    int(ev[b]),
+                    int(t[b]),
+                )  # float32 obs vs a float64 numpy reference: 2^-24 x 100 m x a few steps
                 checked += 1
         td = policy(td)
         _, td = env.step_and_maybe_reset(td)
@@ -54,9 +57,15 @@ def test_the_default_observation_is_the_base_state(synthetic_events):
     assert torch.equal(td["observation"], td["state"]) and env.obs_dim == 3
 
 
-@pytest.mark.parametrize("obs,past,why", [
-    (["gap", "v", "rel"], 0, "must start with"), (["v", "gap", "rel", "brake"], 0, "unknown feature"),
-    (["v", "gap", "rel", "accel", "accel"], 0, "twice"), (["v", "gap", "rel", "lead_speed_past"], 0, "obs_past")])
+@pytest.mark.parametrize(
+    "obs,past,why",
+    [
+        (["gap", "v", "rel"], 0, "must start with"),
+        (["v", "gap", "rel", "brake"], 0, "unknown feature"),
+        (["v", "gap", "rel", "accel", "accel"], 0, "twice"),
+        (["v", "gap", "rel", "lead_speed_past"], 0, "obs_past"),
+    ],
+)
 def test_a_bad_observation_is_refused(obs, past, why):
     with pytest.raises(ValueError, match=why):
         check_obs(obs, past)
@@ -64,9 +73,11 @@ def test_a_bad_observation_is_refused(obs, past, why):
 
 def test_the_mixture_draws_each_component_with_its_weight(synthetic_events):
     train = synthetic_events.subset(range(50))
-    comps = [MixtureComponent(kind="data", weight=0.6),
-             MixtureComponent(kind="stress", weight=0.3, n=4, families=["stop_and_go", "cut_in"], max_s=20),
-             MixtureComponent(kind="synthetic", weight=0.1, n=30, seed=2001)]
+    comps = [
+        MixtureComponent(kind="data", weight=0.6),
+        MixtureComponent(kind="stress", weight=0.3, n=4, families=["stop_and_go", "cut_in"], max_s=20),
+        MixtureComponent(kind="synthetic", weight=0.1, n=30, seed=2001),
+    ]
     mix = build_mixture(comps, train, 0.1, -8.0)
     assert len(mix.events) == 50 + 8 + 30 and mix.weights.sum().item() == pytest.approx(1.0)
     env = CarFollowingEnv(mix.events, batch_size=256, mode="train", seed=3, weights=mix.weights)
@@ -103,9 +114,15 @@ def test_training_validation_and_evaluation_seeds_never_overlap():
             assert not keys & {event_key(a) for a in family_events(fam, 50, seed, EnvConfig()).arrays()}
 
 
-@pytest.mark.parametrize("override,why", [
-    ("val_stress.seed=3", "validation seed"), ("data.mixture=[{kind: stress, seed: 5}]", "training seed"),
-    ("env.obs=[v,rel,gap]", "must start with"), ("reward.w_brake=-1", "w_brake")])
+@pytest.mark.parametrize(
+    "override,why",
+    [
+        ("val_stress.seed=3", "validation seed"),
+        ("data.mixture=[{kind: stress, seed: 5}]", "training seed"),
+        ("env.obs=[v,rel,gap]", "must start with"),
+        ("reward.w_brake=-1", "w_brake"),
+    ],
+)
 def test_the_config_refuses_a_seed_or_feature_out_of_place(override, why):
     from eco_torchrl.apps.config import ConfigError, compose, validate
 
@@ -125,9 +142,13 @@ def test_the_generalization_block_compares_with_idm_and_checks_the_goals():
     from eco_torchrl.stress.generalization import block, compare
 
     base = {"fuel_per_km_ml": 100.0, "emergency_brake_frac": 0.002, "avoidable_collisions": 0}
-    rows = {"idm": {"a": dict(base), "b": dict(base)},
-            "p": {"a": {**base, "fuel_per_km_ml": 101.0, "emergency_brake_frac": 0.0029},
-                  "b": {**base, "fuel_per_km_ml": 103.0}}}
+    rows = {
+        "idm": {"a": dict(base), "b": dict(base)},
+        "p": {
+            "a": {**base, "fuel_per_km_ml": 101.0, "emergency_brake_frac": 0.0029},
+            "b": {**base, "fuel_per_km_ml": 103.0},
+        },
+    }
     rows = {m: {s: {k: r.get(k) for k in r} for s, r in by.items()} for m, by in rows.items()}
     c = compare(rows)
     assert c["p"]["a"]["fuel_per_km_vs_idm"] == pytest.approx(1.01) and c["p"]["a"]["meets_goals"]

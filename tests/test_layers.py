@@ -44,8 +44,13 @@ def imported(mod: str, path: Path) -> dict[str, bool]:
     """{eco_torchrl module or external top-level package: imported lazily (inside a function)} of ``mod``."""
     package = mod if path.name == "__init__.py" else mod.rpartition(".")[0]
     tree = ast.parse(path.read_text(), str(path))
-    top = {id(n) for n in tree.body} | {id(n) for t in tree.body if isinstance(t, (ast.If, ast.Try))
-                                         for n in ast.walk(t) if isinstance(n, (ast.Import, ast.ImportFrom))}
+    top = {id(n) for n in tree.body} | {
+        id(n)
+        for t in tree.body
+        if isinstance(t, (ast.If, ast.Try))
+        for n in ast.walk(t)
+        if isinstance(n, (ast.Import, ast.ImportFrom))
+    }
     out: dict[str, bool] = {}
 
     def add(name, node):
@@ -95,8 +100,13 @@ def test_no_module_imports_a_higher_layer():
 
 def test_nothing_below_the_apps_imports_hydra_or_omegaconf():
     apps = 1 + LAYERS.index("apps")
-    bad = [f"{mod} imports {t}" for mod, path in MODULES.items() if rank(mod) < apps
-           for t in imported(mod, path) if t in ("hydra", "omegaconf", "hydra_plugins")]
+    bad = [
+        f"{mod} imports {t}"
+        for mod, path in MODULES.items()
+        if rank(mod) < apps
+        for t in imported(mod, path)
+        if t in ("hydra", "omegaconf", "hydra_plugins")
+    ]
     assert not bad, "\n".join(bad)
 
 
@@ -115,19 +125,30 @@ def _lazy_lines(path: Path) -> dict[int, str]:
 def test_imports_are_at_the_top_unless_marked():
     """An import inside a function is there for a reason written on its line: an optional extra
     (``# optional: ...``) or a cost worth deferring (``# lazy: ...``); every other import is at the top."""
-    bad = [f"{path.relative_to(PKG)}:{n}: {line.strip()}" for path in MODULES.values()
-           for n, line in _lazy_lines(path).items() if "# optional" not in line and "# lazy:" not in line]
+    bad = [
+        f"{path.relative_to(PKG)}:{n}: {line.strip()}"
+        for path in MODULES.values()
+        for n, line in _lazy_lines(path).items()
+        if "# optional" not in line and "# lazy:" not in line
+    ]
     assert not bad, "\n".join(bad)
 
 
 def test_layer_check_sees_lazy_and_relative_imports(tmp_path):
     """The parser the layer test relies on: a function-level relative import is found, resolved and lazy."""
-    assert _lazy_lines(_write(tmp_path / "x.py", "def f():\n    import os  # lazy: why\n")) == {2: "    import os  # lazy: why"}
+    assert _lazy_lines(_write(tmp_path / "x.py", "def f():\n    import os  # lazy: why\n")) == {
+        2: "    import os  # lazy: why"
+    }
     f = tmp_path / "m.py"
     f.write_text("import torch\n\ndef g():\n    from ..rl import trainer\n    from . import idm\n")
     got = imported("eco_torchrl.physics.m", f)
-    assert got == {"torch": False, "eco_torchrl.rl": True, "eco_torchrl.rl.trainer": True, "eco_torchrl.physics": True,
-                   "eco_torchrl.physics.idm": True}
+    assert got == {
+        "torch": False,
+        "eco_torchrl.rl": True,
+        "eco_torchrl.rl.trainer": True,
+        "eco_torchrl.physics": True,
+        "eco_torchrl.physics.idm": True,
+    }
     assert rank("eco_torchrl.rl.trainer") > rank("eco_torchrl.env.rollout") > rank("eco_torchrl.params")
     assert rank("eco_torchrl.data.__main__") == rank("eco_torchrl.calibrate") == ENTRY > rank("eco_torchrl.apps.config")
 
@@ -138,8 +159,10 @@ def _write(path: Path, text: str) -> Path:
 
 
 def test_config_imports_without_torchrl():
-    code = ("import sys, eco_torchrl.apps.config; "
-            "print(' '.join(m for m in ('torchrl', 'tensordict') if m in sys.modules))")
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
-                       cwd=PKG.parent, check=True)
+    code = (
+        "import sys, eco_torchrl.apps.config; print(' '.join(m for m in ('torchrl', 'tensordict') if m in sys.modules))"
+    )
+    r = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=60, cwd=PKG.parent, check=True
+    )
     assert r.stdout.strip() == "", f"importing eco_torchrl.apps.config loaded {r.stdout.strip()}"

@@ -39,8 +39,11 @@ def env_cfg():
 
 @pytest.mark.parametrize("w_fuel", [0.0, 0.5])
 def test_mpc_respects_bounds_and_never_collides_on_braking_event(env_cfg, w_fuel):
-    es = from_arrays([braking_event(), braking_event(v0=20.0, v_end=1.0, decel=2.0, gap0=30.0, T=400)],
-                     ["brake", "hard brake"], "hand")
+    es = from_arrays(
+        [braking_event(), braking_event(v0=20.0, v_end=1.0, decel=2.0, gap0=30.0, T=400)],
+        ["brake", "hard brake"],
+        "hand",
+    )
     pol = mpc_policy(MPCParams(w_fuel=w_fuel), env_cfg, es)
     tr = env_trajectories(es, pol, env_cfg)
     m = metrics_of(tr, env_cfg)
@@ -75,8 +78,10 @@ def test_batched_qp_equals_per_event_qps(w_fuel):
     p = MPCParams(w_fuel=w_fuel, eps_abs=1e-7)
     a_batch = BatchedMPC(p, -2.0, 2.0, DT).solve(v, g, r)[0]
     single = BatchedMPC(p, -2.0, 2.0, DT)
-    a_one = np.array([single.solve(v[i:i + 1], g[i:i + 1], r[i:i + 1])[0][0] for i in range(12)])
-    np.testing.assert_allclose(a_batch, a_one, atol=1e-4)  # OSQP's stopping tolerance eps_abs = 1e-7 on a 10-step QP, in m/s^2
+    a_one = np.array([single.solve(v[i : i + 1], g[i : i + 1], r[i : i + 1])[0][0] for i in range(12)])
+    np.testing.assert_allclose(
+        a_batch, a_one, atol=1e-4
+    )  # OSQP's stopping tolerance eps_abs = 1e-7 on a 10-step QP, in m/s^2
 
 
 def test_condensed_qp_matches_authors_formulation():
@@ -94,8 +99,14 @@ def test_condensed_qp_matches_authors_formulation():
             cost += cp.square((x[0, k] - h * x[2, k]) / 10) + cp.square(x[1, k] / 8)
             if k >= 1:
                 cost += cp.square((u[k] - u[k - 1]) / DT / 60)
-            cons += [x[:, k + 1] == A @ x[:, k] + Bm * u[k], x[0, k] >= 0, x[2, k] >= 0, x[2, k] <= 41,
-                     u[k] >= -2, u[k] <= 2]
+            cons += [
+                x[:, k + 1] == A @ x[:, k] + Bm * u[k],
+                x[0, k] >= 0,
+                x[2, k] >= 0,
+                x[2, k] <= 41,
+                u[k] >= -2,
+                u[k] <= 2,
+            ]
         cost += cp.square((x[0, N] - h * x[2, N]) / 10) + cp.square(x[1, N] / 8)
         cp.Problem(cp.Minimize(cost), cons).solve(solver=cp.CLARABEL)
         return u.value[0]

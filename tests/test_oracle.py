@@ -26,8 +26,19 @@ from eco_torchrl.data.events import from_arrays  # noqa: E402
 from eco_torchrl.params import SafetyParams  # noqa: E402
 from eco_torchrl.physics import vt_micro_fuel_rate  # noqa: E402
 
-ENV = OmegaConf.create({"dt": 0.1, "a_min": -2.0, "a_max": 2.0, "a_emergency": -8.0, "v_min": 0.01,
-                        "gap_update": "trapezoid", "fuel_a_min": -1.5, "fuel_a_max": 3.0, "eval_batch": 64})
+ENV = OmegaConf.create(
+    {
+        "dt": 0.1,
+        "a_min": -2.0,
+        "a_max": 2.0,
+        "a_emergency": -8.0,
+        "v_min": 0.01,
+        "gap_update": "trapezoid",
+        "fuel_a_min": -1.5,
+        "fuel_a_max": 3.0,
+        "eval_batch": 64,
+    }
+)
 SAFETY = OmegaConf.create({k: getattr(SafetyParams(), k) for k in ("leader_decel", "reaction_time", "standstill_gap")})
 
 
@@ -177,8 +188,9 @@ def test_oracle_app_and_evaluate_row(tmp_path, capsys):
 
     data = _files(tmp_path)
     od = tmp_path / "oracle"
-    cfg = compose("oracle", [*data, "oracle.n_jobs=1", "oracle.compare_events=1", "oracle.torch_outer=2",
-                             "oracle.torch_inner=30"])
+    cfg = compose(
+        "oracle", [*data, "oracle.n_jobs=1", "oracle.compare_events=1", "oracle.torch_outer=2", "oracle.torch_inner=30"]
+    )
     m = run(cfg, od)
     assert set(m["models"]) == {"human", "idm", "oracle"} and "converged" in capsys.readouterr().out
     assert json.loads((od / "metrics.json").read_text())["models"] == json.loads(json.dumps(m["models"]))
@@ -200,7 +212,8 @@ def test_oracle_app_and_evaluate_row(tmp_path, capsys):
     assert e["models"]["oracle"]["fuel_total_l"] == pytest.approx(m["models"]["oracle"]["fuel_total_l"])
     idm = e["models"]["idm"]
     assert idm["fuel_saving_share_of_oracle"] == pytest.approx(
-        idm["fuel_saving_vs_human_pct"] / e["models"]["oracle"]["fuel_saving_vs_human_pct"])
+        idm["fuel_saving_vs_human_pct"] / e["models"]["oracle"]["fuel_saving_vs_human_pct"]
+    )
     from eco_torchrl.evaluation.results import markdown_table
 
     assert "share of oracle saving" in markdown_table(e)
@@ -267,9 +280,13 @@ def test_string_oracle_saves_the_strings_fuel_and_keeps_the_rules():
             behind, dist, collided = _behind(traj["v"].double(), traj["length"], 3, driver)
             assert not bool(collided.any())
             keeps[name] = (dist >= base_dist - 1e-2).all(1)
-            own = torch.tensor([exact_fuel_ml(traj["v"][i, :L].double().numpy(),
-                                              traj["accel"][i, :L - 1].double().numpy(), r)
-                                for i, L in enumerate(traj["length"].tolist())], dtype=torch.float64)
+            own = torch.tensor(
+                [
+                    exact_fuel_ml(traj["v"][i, :L].double().numpy(), traj["accel"][i, : L - 1].double().numpy(), r)
+                    for i, L in enumerate(traj["length"].tolist())
+                ],
+                dtype=torch.float64,
+            )
             fuel[name] = own + behind
         assert bool(keeps["string"].all()), (driver, keeps)
         ok = keeps["alone"]
@@ -293,8 +310,9 @@ def test_string_oracle_app_sample_and_evaluate(tmp_path, capsys):
 
     data = _files(tmp_path, n=20)
     od = tmp_path / "oracle"
-    cfg = compose("oracle", [*data, "oracle.n_jobs=1", "oracle.compare_events=0", "every=2",
-                             "platoon.pattern=av human*2"])
+    cfg = compose(
+        "oracle", [*data, "oracle.n_jobs=1", "oracle.compare_events=0", "every=2", "platoon.pattern=av human*2"]
+    )
     m = run(cfg, od)
     test = build_splits(cfg.data).test
     assert m["n_events"] == len(range(0, len(test), 2)) and m["split"].endswith("test[::2]")

@@ -30,14 +30,18 @@ def _vt_by_hand(v_ms, a_ms2):
 
 def test_vt_micro_idle_value():
     # exp(-7.73452) L/s at standstill
-    assert vt_micro_fuel_rate(torch.tensor(0.0), torch.tensor(0.0)).item() == pytest.approx(1000 * math.exp(-7.73452), rel=1e-6)  # float32 exp: a few u32
+    assert vt_micro_fuel_rate(torch.tensor(0.0), torch.tensor(0.0)).item() == pytest.approx(
+        1000 * math.exp(-7.73452), rel=1e-6
+    )  # float32 exp: a few u32
     assert 1000 * math.exp(-7.73452) == pytest.approx(0.43746, rel=1e-4)  # the paper's 5 digits
 
 
 @pytest.mark.parametrize("v,a", [(10.0, 0.0), (10.0, 1.0), (8.0, -1.0), (20.0, 2.5), (3.0, -0.4), (15.0, 0.3)])
 def test_vt_micro_matches_hand_sum(v, a):
     got = vt_micro_fuel_rate(torch.tensor([v], dtype=torch.float64), torch.tensor([a], dtype=torch.float64)).item()
-    assert got == pytest.approx(_vt_by_hand(v, a), rel=1e-10)  # float64 polynomial of 16 terms in another order, then exp
+    assert got == pytest.approx(
+        _vt_by_hand(v, a), rel=1e-10
+    )  # float64 polynomial of 16 terms in another order, then exp
 
 
 def test_vt_micro_clips_acceleration():
@@ -78,11 +82,15 @@ def test_jerk_terms():
 
 
 def test_step_kinematics_trapezoid():
-    v, g, r = step_kinematics(torch.tensor(10.0), torch.tensor(20.0), torch.tensor(1.0), torch.tensor(2.0), torch.tensor(12.0), 0.1)
+    v, g, r = step_kinematics(
+        torch.tensor(10.0), torch.tensor(20.0), torch.tensor(1.0), torch.tensor(2.0), torch.tensor(12.0), 0.1
+    )
     assert v.item() == pytest.approx(10.2)
     assert r.item() == pytest.approx(1.8)
     assert g.item() == pytest.approx(20.0 + 0.05 * (1.0 + 1.8))
-    v, _, _ = step_kinematics(torch.tensor(0.05), torch.tensor(5.0), torch.tensor(0.0), torch.tensor(-2.0), torch.tensor(0.0), 0.1, v_min=0.01)
+    v, _, _ = step_kinematics(
+        torch.tensor(0.05), torch.tensor(5.0), torch.tensor(0.0), torch.tensor(-2.0), torch.tensor(0.0), 0.1, v_min=0.01
+    )
     assert v.item() == pytest.approx(0.01)
 
 
@@ -94,7 +102,9 @@ def test_idm_acceleration_by_hand():
     got = idm_acceleration(torch.tensor(v), torch.tensor(gap), torch.tensor(rel), p).item()
     assert got == pytest.approx(ref, rel=1e-6)  # float32 pow/sqrt: a few u32
     # empty road, standing start: full acceleration
-    assert idm_acceleration(torch.tensor(0.0), torch.tensor(1e6), torch.tensor(0.0), p).item() == pytest.approx(p.a, rel=1e-6)  # float32
+    assert idm_acceleration(torch.tensor(0.0), torch.tensor(1e6), torch.tensor(0.0), p).item() == pytest.approx(
+        p.a, rel=1e-6
+    )  # float32
     with pytest.raises(ValueError, match="T"):
         IDMParams(T=0.0)
 
@@ -104,15 +114,27 @@ def test_idm_simulation_reaches_equilibrium_and_counts_collisions():
     T = 3000
     v_lead = torch.full((2, T), 10.0, dtype=torch.float64)
     length = torch.tensor([T, T // 2])
-    out = simulate(torch.tensor([30.0, 30.0]), torch.tensor([10.0, 10.0]), v_lead, length,
-                   lambda v, g, r: idm_acceleration(v, g, r, p))
+    out = simulate(
+        torch.tensor([30.0, 30.0]),
+        torch.tensor([10.0, 10.0]),
+        v_lead,
+        length,
+        lambda v, g, r: idm_acceleration(v, g, r, p),
+    )
     # steady state gap s_e with a*(1-(v/v0)^d-(s*/s)^2)=0, s* = s0 + vT
     s_e = (p.s0 + 10 * p.T) / math.sqrt(1 - (10 / p.v0) ** p.delta)
-    assert out["gap"][0, -1].item() == pytest.approx(s_e, rel=1e-3)  # 300 s of relaxation towards s_e: the residual decays, not rounding
-    assert out["v"][1, T // 2:].eq(out["v"][1, T // 2 - 1]).all()  # frozen past its length
+    assert out["gap"][0, -1].item() == pytest.approx(
+        s_e, rel=1e-3
+    )  # 300 s of relaxation towards s_e: the residual decays, not rounding
+    assert out["v"][1, T // 2 :].eq(out["v"][1, T // 2 - 1]).all()  # frozen past its length
     assert not out["collided"].any()
-    crash = simulate(torch.tensor([5.0]), torch.tensor([10.0]), v_lead[:1, :100], torch.tensor([100]),
-                     lambda v, g, r: torch.full_like(v, 2.0))
+    crash = simulate(
+        torch.tensor([5.0]),
+        torch.tensor([10.0]),
+        v_lead[:1, :100],
+        torch.tensor([100]),
+        lambda v, g, r: torch.full_like(v, 2.0),
+    )
     assert crash["collided"].tolist() == [True]
 
 
@@ -179,9 +201,16 @@ def test_idm_simulation_records_the_realised_acceleration():
 
     T = 50
     v_lead = torch.zeros(1, T, dtype=torch.float64)  # a stopped leader 1 m ahead (< s0): IDM wants to brake
-    out = simulate(torch.tensor([1.0], dtype=torch.float64), torch.tensor([0.0], dtype=torch.float64), v_lead,
-                   torch.tensor([T]), lambda v, g, r: idm_acceleration(v, g, r, IDMParams()), v_min=0.0,
-                   a_min=-2.0, a_max=2.0)
+    out = simulate(
+        torch.tensor([1.0], dtype=torch.float64),
+        torch.tensor([0.0], dtype=torch.float64),
+        v_lead,
+        torch.tensor([T]),
+        lambda v, g, r: idm_acceleration(v, g, r, IDMParams()),
+        v_min=0.0,
+        a_min=-2.0,
+        a_max=2.0,
+    )
     assert float(idm_acceleration(torch.tensor(0.0), torch.tensor(1.0), torch.tensor(0.0))) < 0
     assert torch.all(out["accel"][0, : T - 1] == 0.0) and torch.all(out["v"] == 0.0)
 
@@ -210,10 +239,12 @@ def test_stall_states_and_stalled_events_by_hand():
     assert m["stall_frac"] == pytest.approx((T + 80) / (3 * T))
     short = stall_metrics(v[2:, :40], gap[2:, :40], rel[2:, :40], torch.tensor([40]))  # a 4 s stall
     assert 4.0 < STALL_MIN_S and short["stalled_events"] == 0 and short["stall_s"] == pytest.approx(4.0)
+
     # distance vs the leader (a trajectory metric): the standing car loses all of it, the follower none
     def vs_leader(i):
-        return trajectory_metrics(v[i:i + 1], gap[i:i + 1], rel[i:i + 1], torch.zeros(1, T, dtype=torch.float64),
-                                  torch.tensor([T]))["distance_gap_vs_leader_pct"]
+        return trajectory_metrics(
+            v[i : i + 1], gap[i : i + 1], rel[i : i + 1], torch.zeros(1, T, dtype=torch.float64), torch.tensor([T])
+        )["distance_gap_vs_leader_pct"]
 
     assert vs_leader(1) == pytest.approx(0.0)
     assert vs_leader(0) == pytest.approx(-100.0)
@@ -231,7 +262,9 @@ def test_far_term_pays_for_catching_up():
     gaps = torch.tensor([60.0, 100.0, 200.0, 1000.0, 8000.0])
     f = f_far(gaps, torch.zeros(5), h_max)
     assert torch.all(f[1:] < f[:-1]) and float(f[0]) < 0
-    assert float(f_far(torch.tensor(100.0), torch.tensor(10.0), h_max)) > float(f_far(torch.tensor(100.0), torch.tensor(0.0), h_max))
+    assert float(f_far(torch.tensor(100.0), torch.tensor(10.0), h_max)) > float(
+        f_far(torch.tensor(100.0), torch.tensor(0.0), h_max)
+    )
     assert float(f_far(torch.tensor(1010.0), torch.tensor(0.0), h_max, 10.0, 50.0)) == pytest.approx(-math.log(21.0))
     assert torch.all(f_far(gaps, torch.zeros(5), math.inf) == 0)  # the paper's reward: no band, no term
 

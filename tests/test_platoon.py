@@ -30,7 +30,12 @@ def test_patterns_parse_and_bad_ones_say_why():
     assert parse_pattern("av human*3") == ["av", "human", "human", "human"]
     assert parse_pattern("human*2 av human") == ["human", "human", "av", "human"]
     assert humans_behind("av human*5") == 5 and humans_behind("av") == 0
-    for bad, why in (("", "non-empty"), ("av truck", "'truck'"), ("av human*0", "n >= 1"), ("human*3", "no controlled")):
+    for bad, why in (
+        ("", "non-empty"),
+        ("av truck", "'truck'"),
+        ("av human*0", "n >= 1"),
+        ("human*3", "no controlled"),
+    ):
         with pytest.raises(PatternError, match=why):
             parse_pattern(bad)
     with pytest.raises(PatternError, match="led by one controlled car"):  # training and the stress suite
@@ -98,7 +103,9 @@ def test_string_stable_and_unstable_drivers(driver, unstable):
     vf = _wave()
     L = torch.tensor([vf.shape[1]])
     out = simulate_behind(vf, L, 6, PlatoonParams(), driver)
-    cars = [{"v": vf, "accel": torch.zeros_like(vf), "gap": torch.ones_like(vf), "rel": torch.zeros_like(vf), "length": L}]
+    cars = [
+        {"v": vf, "accel": torch.zeros_like(vf), "gap": torch.ones_like(vf), "rel": torch.zeros_like(vf), "length": L}
+    ]
     cars += [{k: out[k][:, i] for k in ("v", "accel", "gap", "rel")} | {"length": L} for i in range(6)]
     amp = (string_stats(cars, vf, L, 1)["speed_std"] / vf.std())[1:]
     assert (amp > 1).all() if unstable else (amp < 1).all()
@@ -131,8 +138,9 @@ def test_string_fuel_is_the_sum_of_its_positions_and_the_baseline_saves_nothing(
     b = platoon_blocks(cars, es, pp, cfg.env, ["vt_micro"])
     for row in ("human", "idm"):
         s = b[row]["string"]["vt_micro"]
-        assert s["fuel_total_g"] == pytest.approx(sum(p["fuel_total_g"]["vt_micro"] for p in b[row]["positions"]),
-                                                  rel=1e-12)  # a float64 sum of 4 numbers
+        assert s["fuel_total_g"] == pytest.approx(
+            sum(p["fuel_total_g"]["vt_micro"] for p in b[row]["positions"]), rel=1e-12
+        )  # a float64 sum of 4 numbers
         assert len(b[row]["positions"]) == 4 and b[row]["humans_behind"] == 3
     h = b["human"]
     assert h["string"]["vt_micro"]["saving_vs_baseline_pct"] == 0.0 and h["last_car_distance_vs_baseline_pct"] == 0.0
@@ -141,7 +149,8 @@ def test_string_fuel_is_the_sum_of_its_positions_and_the_baseline_saves_nothing(
 
     res = evaluate_trajectories(trajs, cfg.env, es, "synthetic", "all")
     assert b["idm"]["string"]["vt_micro"]["own_saving_vs_baseline_pct"] == pytest.approx(
-        res["models"]["idm"]["fuel_saving_vs_human_pct"], rel=1e-9)  # float64 sums, VT-Micro in float64 vs the table's
+        res["models"]["idm"]["fuel_saving_vs_human_pct"], rel=1e-9
+    )  # float64 sums, VT-Micro in float64 vs the table's
 
 
 def test_pattern_av_changes_nothing_and_a_string_adds_its_block(tmp_path):
@@ -158,8 +167,16 @@ def test_pattern_av_changes_nothing_and_a_string_adds_its_block(tmp_path):
     for key in ("platoon", "human", "idm"):
         assert key in string if key == "platoon" else key in string["models"]
     assert "string behind the recorded leader" in (tmp_path / "str" / "table.md").read_text()
-    assert run_app("evaluate.py", *args, "platoon.pattern=av human*2", "platoon.driver=nope",
-                   f"hydra.run.dir={tmp_path / 'bad'}") == 2
+    assert (
+        run_app(
+            "evaluate.py",
+            *args,
+            "platoon.pattern=av human*2",
+            "platoon.driver=nope",
+            f"hydra.run.dir={tmp_path / 'bad'}",
+        )
+        == 2
+    )
 
 
 def test_platoon_defaults_live_in_the_dataclass():
@@ -168,8 +185,17 @@ def test_platoon_defaults_live_in_the_dataclass():
 
 
 def test_trajectories_npz_loads_without_pickle_and_holds_every_car(tmp_path):
-    assert run_app("evaluate.py", "data.n_events=40", "fuel_models=[vt_micro]", "platoon.pattern=av human*2",
-                   "save_trajectories=true", f"hydra.run.dir={tmp_path}") == 0
+    assert (
+        run_app(
+            "evaluate.py",
+            "data.n_events=40",
+            "fuel_models=[vt_micro]",
+            "platoon.pattern=av human*2",
+            "save_trajectories=true",
+            f"hydra.run.dir={tmp_path}",
+        )
+        == 0
+    )
     m = json.loads((tmp_path / "metrics.json").read_text())
     with np.load(tmp_path / "trajectories.npz", allow_pickle=False) as z:
         assert list(z["models"]) == list(m["models"]) == ["human", "idm"]
@@ -183,15 +209,18 @@ def test_trajectories_npz_loads_without_pickle_and_holds_every_car(tmp_path):
             assert np.abs(x[:, 0, 0]).max() < 1e-3  # every first car starts at 0
         x = z["idm/x"]  # the idm row runs the default trapezoid gap update: its positions are its distance
         assert m["models"]["idm"]["distance_km"] == pytest.approx(
-            float(sum(x[e, 0, L[e] - 1] for e in range(N))) / 1000, rel=1e-5)  # float32 positions summed
+            float(sum(x[e, 0, L[e] - 1] for e in range(N))) / 1000, rel=1e-5
+        )  # float32 positions summed
 
 
 def test_the_stress_suite_reports_the_string_behind_per_family(tmp_path):
     from eco_torchrl.apps.stress import main
 
     out = tmp_path / "run"
-    assert main(["n_per_family=4", "families=[hard_brake,cut_in]", "platoon.pattern=av human*3",
-                 f"hydra.run.dir={out}"]) == 0
+    assert (
+        main(["n_per_family=4", "families=[hard_brake,cut_in]", "platoon.pattern=av human*3", f"hydra.run.dir={out}"])
+        == 0
+    )
     r = json.loads((out / "stress.json").read_text())
     assert r["platoon"]["pattern"] == "av human*3"
     for fam in ("hard_brake", "cut_in"):
@@ -221,8 +250,9 @@ def test_the_training_env_steps_the_drivers_behind_and_rewards_their_fuel():
     rec = {}
     for w in (0.0, 1.5):
         reward = RewardParams(w_fuel_behind=w)
-        env = CarFollowingEnv(es, reward, cfg.env, batch_size=len(es), mode="eval", record=True, dtype=torch.float64,
-                              behind=(3, drv, 8.0))
+        env = CarFollowingEnv(
+            es, reward, cfg.env, batch_size=len(es), mode="eval", record=True, dtype=torch.float64, behind=(3, drv, 8.0)
+        )
         rec[w] = env_trajectories(es, idm_policy(IDMParams()), cfg.env, reward, env=env)
     assert torch.equal(rec[0.0]["v"], rec[1.5]["v"])  # the drivers behind do not move the car
     b = simulate_behind(rec[0.0]["v"], rec[0.0]["length"], 3, PlatoonParams(b_max=8.0), drv, 0.1, cfg.env.gap_update)
@@ -258,7 +288,9 @@ def test_a_string_of_idm_cars_is_the_same_whatever_the_pattern_calls_them():
         m = torch.arange(es.td["v"].shape[1])[None] < es.length[:, None]
         assert torch.allclose(mixed[p]["v"][m], humans[p]["v"][m], atol=2e-3), p  # the env's float32 over 500 steps
     # the first human starts at the recorded follower's state
-    assert torch.allclose(humans[0]["gap"][:, 0], es.td["gap"][:, 0]) and torch.allclose(humans[0]["v"][:, 0], es.td["v"][:, 0])
+    assert torch.allclose(humans[0]["gap"][:, 0], es.td["gap"][:, 0]) and torch.allclose(
+        humans[0]["v"][:, 0], es.td["v"][:, 0]
+    )
 
 
 def test_penetration_patterns_in_evaluate(tmp_path):
@@ -266,7 +298,11 @@ def test_penetration_patterns_in_evaluate(tmp_path):
     assert run_app("evaluate.py", *args, "platoon.pattern=av human av human", f"hydra.run.dir={tmp_path}") == 0
     m = json.loads((tmp_path / "metrics.json").read_text())
     b = m["models"]["idm"]["platoon"]
-    assert b["cars"] == 4 and b["controlled"] == 2 and [q["role"] for q in b["positions"]] == ["av", "human", "av", "human"]
+    assert (
+        b["cars"] == 4
+        and b["controlled"] == 2
+        and [q["role"] for q in b["positions"]] == ["av", "human", "av", "human"]
+    )
     assert [q["role"] for q in m["models"]["human"]["platoon"]["positions"]] == ["av", "human", "human", "human"]
     assert m["platoon"]["rows_without_string"] == []
 
@@ -275,8 +311,18 @@ def test_report_strings_tabulates_penetration_and_draws_the_string(tmp_path):
     from eco_torchrl.apps.report import main as report
 
     for i, pattern in enumerate(("av human*3", "av human av human")):
-        assert run_app("evaluate.py", "data.n_events=30", "fuel_models=[vt_micro]", "policy=idm", f"platoon.pattern={pattern}",
-                       "save_trajectories=true", f"hydra.run.dir={tmp_path / str(i)}") == 0
+        assert (
+            run_app(
+                "evaluate.py",
+                "data.n_events=30",
+                "fuel_models=[vt_micro]",
+                "policy=idm",
+                f"platoon.pattern={pattern}",
+                "save_trajectories=true",
+                f"hydra.run.dir={tmp_path / str(i)}",
+            )
+            == 0
+        )
     assert report(["strings", str(tmp_path)]) == 0
     md = (tmp_path / "strings.md").read_text()
     assert "| idm | `av human*3` | 1/4 |" in md and "| idm | `av human av human` | 2/4 |" in md

@@ -13,9 +13,21 @@ from eco_torchrl.rl.checkpoint import load_checkpoint
 from eco_torchrl.rl.trainer import Member, Trainer
 
 # small and quick: 8 slots per member, 4 updates per 80 frames, no validation before the end
-FAST = ["data.n_events=40", "env.num_envs=8", "agent.frames_per_batch=80", "agent.updates_per_batch=4",
-        "agent.batch_size=32", "agent.warmup_frames=160", "episodes=12", "eval_interval=1000", "logger=none",
-        "logger.progress=false", "val_stress.n_per_family=0", "agent.compile=false", "threads=1"]
+FAST = [
+    "data.n_events=40",
+    "env.num_envs=8",
+    "agent.frames_per_batch=80",
+    "agent.updates_per_batch=4",
+    "agent.batch_size=32",
+    "agent.warmup_frames=160",
+    "episodes=12",
+    "eval_interval=1000",
+    "logger=none",
+    "logger.progress=false",
+    "val_stress.n_per_family=0",
+    "agent.compile=false",
+    "threads=1",
+]
 
 
 def _cfg(*extra):
@@ -123,9 +135,18 @@ def test_launcher_groups_jobs_that_differ_in_seed_and_reward_weights_only():
     from eco_torchrl.apps.train import population_key
     from hydra_plugins.eco_torchrl_population.population_launcher import group_jobs
 
-    jobs = [["seed=0"], ["seed=1", "reward.w_fuel=2"], ["reward.w_jerk=0"], ["agent=td3"], ["agent=td3", "seed=4"],
-            ["agent.actor_hidden=[32,32]"], ["seed=2", "reward.w_ttc=4", "reward.w_headway=0"], ["data.split_seed=3"],
-            ["agent=sac", "seed=0"], ["agent=sac", "seed=1"]]
+    jobs = [
+        ["seed=0"],
+        ["seed=1", "reward.w_fuel=2"],
+        ["reward.w_jerk=0"],
+        ["agent=td3"],
+        ["agent=td3", "seed=4"],
+        ["agent.actor_hidden=[32,32]"],
+        ["seed=2", "reward.w_ttc=4", "reward.w_headway=0"],
+        ["data.split_seed=3"],
+        ["agent=sac", "seed=0"],
+        ["agent=sac", "seed=1"],
+    ]
     keys = [population_key(compose("config", j)) for j in jobs]
     assert group_jobs(keys, 16) == [[0, 1, 2, 6], [3, 4], [5], [7], [8], [9]]  # SAC runs alone
     assert group_jobs(keys, 3) == [[0, 1, 2], [6], [3, 4], [5], [7], [8], [9]]
@@ -165,7 +186,9 @@ def test_a_td3_population_trains_and_its_members_are_runs(tmp_path, algo):
     pop.train(progress_bar=False)
     for m in ("0", "1"):
         policy, trained = load_policy(tmp_path / "td3" / m)
-        assert trained.agent.algo == algo and load_checkpoint(tmp_path / "td3" / m / "last.pt")["progress"]["updates"] > 0
+        assert (
+            trained.agent.algo == algo and load_checkpoint(tmp_path / "td3" / m / "last.pt")["progress"]["updates"] > 0
+        )
 
 
 def _rows_close(a: dict, b: dict):
@@ -174,7 +197,10 @@ def _rows_close(a: dict, b: dict):
         for k, v in ra.items():
             w = b["rows"]["ecofollower"][s][k]
             if isinstance(v, float) and math.isfinite(v):
-                assert w == pytest.approx(v, rel=1e-4, abs=1e-6), (s, k)  # float32 networks stacked vs alone: vmap reorders the matmuls' sums, the rollouts pass it on
+                assert w == pytest.approx(v, rel=1e-4, abs=1e-6), (
+                    s,
+                    k,
+                )  # float32 networks stacked vs alone: vmap reorders the matmuls' sums, the rollouts pass it on
             else:
                 assert w == v, (s, k)
 
@@ -189,8 +215,12 @@ def test_members_generalization_reports_are_made_in_one_batch_and_equal_each_alo
 
     pop = _population(tmp_path, [5, 6], [1.0, 4.0], "g", "episodes=4")
     pop.train(progress_bar=False)
-    cfg = dataclasses.replace(pop.cfg, generalization_suite=dataclasses.replace(
-        pop.cfg.generalization_suite, n_per_family=6, families=["hard_brake", "cut_in"], synthetic=False))
+    cfg = dataclasses.replace(
+        pop.cfg,
+        generalization_suite=dataclasses.replace(
+            pop.cfg.generalization_suite, n_per_family=6, families=["hard_brake", "cut_in"], synthetic=False
+        ),
+    )
     splits = build_splits(cfg.data)
     dirs = [tmp_path / "g" / m for m in ("0", "1")]
     # (each member under its own reward; the rows are of the motion only, so alone, with cfg.reward, they agree)
@@ -219,10 +249,25 @@ def test_the_population_launcher_writes_each_members_run_dir_as_a_run_alone(tmp_
     from eco_torchrl.apps.figures import typed_saved
 
     sweep = tmp_path / "sweep"
-    gen_suite = ["generalization_suite.n_per_family=4", "generalization_suite.families=[hard_brake]",
-                 "generalization_suite.synthetic=false"]
-    assert run_app("train.py", "-m", *FAST, "episodes=4", *gen_suite, "seed=5", "reward.w_fuel=1,4",
-                   "hydra/launcher=population", f"hydra.sweep.dir={sweep}") == 0
+    gen_suite = [
+        "generalization_suite.n_per_family=4",
+        "generalization_suite.families=[hard_brake]",
+        "generalization_suite.synthetic=false",
+    ]
+    assert (
+        run_app(
+            "train.py",
+            "-m",
+            *FAST,
+            "episodes=4",
+            *gen_suite,
+            "seed=5",
+            "reward.w_fuel=1,4",
+            "hydra/launcher=population",
+            f"hydra.sweep.dir={sweep}",
+        )
+        == 0
+    )
     group = sweep / "population_0"
     assert group.is_dir() and not (group / "last.pt").exists() and not any(group.glob("replay_buffer*"))
     runs = sorted(p for p in sweep.iterdir() if p.name.isdigit())
@@ -247,9 +292,17 @@ def test_bench_population_prints_its_ratios_last(capsys):
     training and the generalization reports timed in the same run; the issue's ratio is the last line."""
     from eco_torchrl.bench import bench_population
 
-    r = bench_population([*FAST, "episodes=4", "generalization_suite.n_per_family=4",
-                          "generalization_suite.families=[hard_brake]", "generalization_suite.synthetic=false",
-                          "--members", "2"])
+    r = bench_population(
+        [
+            *FAST,
+            "episodes=4",
+            "generalization_suite.n_per_family=4",
+            "generalization_suite.families=[hard_brake]",
+            "generalization_suite.synthetic=false",
+            "--members",
+            "2",
+        ]
+    )
     lines = capsys.readouterr().out.strip().splitlines()
     assert lines[-1] == f"sweep throughput vs separate runs: {r['ratio']:.2f}" and r["ratio"] > 0
     assert lines[-2] == f"generalization reports vs one after another: {r['generalization_ratio']:.2f}"

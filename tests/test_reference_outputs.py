@@ -28,8 +28,11 @@ def _check(now: dict, same: bool):
     updates = _recorded("train")["output"]["training"]["updates"]
     for name in ref.COMMANDS:
         rec = _recorded(name)
-        tol = numerics.SAME_ARITHMETIC if same and numerics.same_arithmetic(rec.get("arithmetic")) else \
-            numerics.float32_chain(ref.chain_steps(name, updates))
+        tol = (
+            numerics.SAME_ARITHMETIC
+            if same and numerics.same_arithmetic(rec.get("arithmetic"))
+            else numerics.float32_chain(ref.chain_steps(name, updates))
+        )
         bad += [f"{name}{d}" for d in numerics.diff(now[name], rec["output"], tol)]
     assert not bad, "\n".join(bad[:40])
 
@@ -48,7 +51,8 @@ def test_readme_commands_under_another_arithmetic_stay_within_the_float32_bound(
 def test_diff_sees_a_changed_number():
     exact = numerics.SAME_ARITHMETIC
     assert numerics.diff({"a": [1.0, {"b": 2.0}]}, {"a": [1.0, {"b": 2.0 + 1e-9}]}, exact) == [
-        f".a[1].b: 2.0 now, 2.000000001 recorded ({exact.why})"]
+        f".a[1].b: 2.0 now, 2.000000001 recorded ({exact.why})"
+    ]
     assert numerics.diff({"a": 1}, {"a": 1, "c": 2}, exact) == [".c: missing now"]
     assert numerics.diff({"a": 1, "c": 2}, {"a": 1}, exact) == []  # a new output
     assert numerics.diff({"n": 3}, {"n": 4}, numerics.float32_chain(10**6)) == [".n: 3 now, 4 recorded"]  # counts exact

@@ -7,8 +7,15 @@ from eco_torchrl.apps.report import main
 from eco_torchrl.report.runs import group, setting_of
 from eco_torchrl.report.tradeoff import pareto_front
 
-MKEYS = ("fuel_per_km_saving_vs_human_pct", "distance_gap_vs_human_pct", "fuel_mean", "fuel_median",
-         "headway_median", "jerk_median", "ttc_median")
+MKEYS = (
+    "fuel_per_km_saving_vs_human_pct",
+    "distance_gap_vs_human_pct",
+    "fuel_mean",
+    "fuel_median",
+    "headway_median",
+    "jerk_median",
+    "ttc_median",
+)
 
 
 def _metrics(saving, jerk=1.0):
@@ -61,7 +68,9 @@ def test_multirun_grouped_failed_listed_plots_written(tmp_path):
     s = {r["setting"]: r for r in rows if r["kind"] != "job"}
     g1 = s["reward.w_fuel=1"]
     assert g1["n"] == "2" and float(g1["fuel_saving_vs_human_pct_mean"]) == pytest.approx(12.0)
-    assert float(g1["fuel_saving_vs_human_pct_std"]) == pytest.approx(2.8284271, rel=1e-6)  # a CSV number with 8 significant digits
+    assert float(g1["fuel_saving_vs_human_pct_std"]) == pytest.approx(
+        2.8284271, rel=1e-6
+    )  # a CSV number with 8 significant digits
     assert s["reward.w_fuel=4"]["n"] == "1" and s["human"]["kind"] == "reference" and s["idm"]["n"] == "3"
     assert sum(r["status"] == "FAILED/UNFINISHED" for r in rows) == 2
     # S1 (w_fuel=1): saving 12, jerk 1.1; S2 (w_fuel=4): 30, 3.0; idm: 5, 0.5; human: 0, 2.0 (dominated)
@@ -111,11 +120,17 @@ def test_figures_shared_bins_and_masks():
     np = pytest.importorskip("numpy")
     b = shared_bins([np.array([0.0, 1.0]), np.array([2.0, 10.0])], (0, 100), n=10)
     assert b[0] == 0.0 and b[-1] == 10.0 and len(b) == 11
-    traj = {"v": torch.tensor([[0.5, 5.0, 5.0, 9.0]]), "gap": torch.tensor([[10.0, 10.0, 10.0, 10.0]]),
-            "rel": torch.tensor([[-1.0, -2.0, 1.0, 0.0]]), "accel": torch.tensor([[0.0, 1.0, 0.0, 0.0]]),
-            "length": torch.tensor([3])}
+    traj = {
+        "v": torch.tensor([[0.5, 5.0, 5.0, 9.0]]),
+        "gap": torch.tensor([[10.0, 10.0, 10.0, 10.0]]),
+        "rel": torch.tensor([[-1.0, -2.0, 1.0, 0.0]]),
+        "accel": torch.tensor([[0.0, 1.0, 0.0, 0.0]]),
+        "length": torch.tensor([3]),
+    }
     s = indicator_series(traj, OmegaConf.create({"dt": 0.1}))
-    assert torch.isnan(s["ttc"][0, 0]) and s["ttc"][0, 1] == 5.0 and torch.isnan(s["ttc"][0, 2])  # standing; falling back
+    assert (
+        torch.isnan(s["ttc"][0, 0]) and s["ttc"][0, 1] == 5.0 and torch.isnan(s["ttc"][0, 2])
+    )  # standing; falling back
     assert torch.isnan(s["headway"][0, 3]) and s["headway"][0, 1] == 2.0  # past the event's end
     assert torch.isnan(s["jerk"][0, 0]) and s["jerk"][0, 1] == pytest.approx(10.0) and torch.isnan(s["jerk"][0, 2])
     assert torch.isfinite(s["fuel"][0, :2]).all() and torch.isnan(s["fuel"][0, 2])
@@ -125,7 +140,9 @@ def test_figures_bad_run_dir(tmp_path, capsys):
     assert main(["figures", str(tmp_path)]) == 2 and capsys.readouterr().err.startswith("error: target:")
 
 
-@pytest.mark.parametrize("bad, key", [(["data=nosuch"], "error: target:"), (["data.n_events=-1"], "error: data.n_events")])
+@pytest.mark.parametrize(
+    "bad, key", [(["data=nosuch"], "error: target:"), (["data.n_events=-1"], "error: data.n_events")]
+)
 def test_figures_bad_overrides(bad, key, capsys):
     assert main(["figures", *bad]) == 2 and capsys.readouterr().err.startswith(key)
 
@@ -134,7 +151,10 @@ def test_short_labels_drop_what_every_setting_shares():
     from eco_torchrl.report.tradeoff import short_labels
 
     assert short_labels(["data=ngsim reward.w_fuel=0", "data=ngsim reward.w_fuel=2", "data=ngsim"]) == [
-        "w_fuel=0", "w_fuel=2", "defaults"]
+        "w_fuel=0",
+        "w_fuel=2",
+        "defaults",
+    ]
     assert short_labels(["reward.w_fuel=1 reward.w_ttc=0", "reward.w_fuel=0"]) == ["w_fuel=1 w_ttc=0", "w_fuel=0"]
     assert short_labels(["reward.w_fuel=1 reward.w_headway=0.5", "a=1"]) == ["w_fuel=1 w_headway=0.5", "a=1"]
 
@@ -146,12 +166,13 @@ def test_training_rows_give_best_final_and_decay(tmp_path):
         _run(tmp_path, str(seed), 10.0, [f"seed={seed}"])
         f = tmp_path / str(seed) / "metrics.json"
         m = json.loads(f.read_text())
-        m["training"] = {"best_val_score": best, "best_episode": 500,
-                         "validation": [{"score": best}, {"score": final}]}
+        m["training"] = {"best_val_score": best, "best_episode": 500, "validation": [{"score": best}, {"score": final}]}
         f.write_text(json.dumps(m))
         (tmp_path / str(seed) / "timing.json").write_text(json.dumps({"update": 100.0, "collect": 20.0 + seed}))
     assert main([str(tmp_path)]) == 0
-    row = [ln for ln in (tmp_path / "summary.md").read_text().split("## Training")[1].splitlines() if ln.startswith("| S1")][0]
+    row = [
+        ln for ln in (tmp_path / "summary.md").read_text().split("## Training")[1].splitlines() if ln.startswith("| S1")
+    ][0]
     assert "0.4050 ± 0.0071" in row and "0.3950 ± 0.0212" in row and "-0.0100 ± 0.0141" in row and "120 ± 1" in row
 
 
@@ -180,7 +201,9 @@ def test_t_interval_matches_student_t():
 
     scipy_stats = pytest.importorskip("scipy.stats")
     for df in (1, 2, 4, 9, 10, 11, 14, 29, 100):
-        assert t975(df) == pytest.approx(float(scipy_stats.t.ppf(0.975, df)), abs=2e-3)  # the table's interpolation between df
+        assert t975(df) == pytest.approx(
+            float(scipy_stats.t.ppf(0.975, df)), abs=2e-3
+        )  # the table's interpolation between df
     m, h = ci95([1.0, 2.0, 3.0, 4.0, 5.0])  # sd 1.5811, n 5: 2.776 * 1.5811 / sqrt(5) = 1.963
     assert m == 3.0 and h == pytest.approx(1.963, abs=1e-3)  # 3 decimals by hand
     assert ci95([2.0])[1] != ci95([2.0])[1]  # one seed: no interval (nan)
@@ -237,7 +260,9 @@ def test_evaluations_of_trained_runs_group_by_the_trained_setting_and_pair_by_it
     rows = collect([ev], "ecofollower")
     assert sorted(r["seed"] for r in rows) == [0, 0, 1, 1]
     assert {setting_of(r["overrides"].split()) for r in rows} == {
-        "platoon.pattern=av_human*5 reward.w_fuel_behind=0 split=val", "platoon.pattern=av_human*5 reward.w_fuel_behind=2 split=val"}
+        "platoon.pattern=av_human*5 reward.w_fuel_behind=0 split=val",
+        "platoon.pattern=av_human*5 reward.w_fuel_behind=2 split=val",
+    }
     out = tmp_path / "summary.md"
     assert main([str(ev), "--out", str(out), "--against", "reward.w_fuel_behind=0"]) == 0
     line = [ln for ln in out.read_text().splitlines() if ln.startswith("| S2") or ln.startswith("| S1")]

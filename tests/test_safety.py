@@ -23,8 +23,20 @@ from eco_torchrl.physics import step_kinematics
 from eco_torchrl.physics.metrics import compare_to_reference
 from eco_torchrl.physics.safety import filter_accel, required_gap, safe_accel_cap, safety_margin
 
-ENV = OmegaConf.create(dict(dt=0.1, a_min=-2.0, a_max=2.0, a_emergency=-8.0, v_min=0.01, gap_update="trapezoid",
-                            fuel_a_min=-1.5, fuel_a_max=3.0, num_envs=4, eval_batch=64))
+ENV = OmegaConf.create(
+    dict(
+        dt=0.1,
+        a_min=-2.0,
+        a_max=2.0,
+        a_emergency=-8.0,
+        v_min=0.01,
+        gap_update="trapezoid",
+        fuel_a_min=-1.5,
+        fuel_a_max=3.0,
+        num_envs=4,
+        eval_batch=64,
+    )
+)
 DT = 0.1
 
 
@@ -73,7 +85,7 @@ def test_rule_is_invariant_under_worst_case_braking():
     rel = vl - v
     assert (safety_margin(v, gap, rel, p, -8.0) >= -1e-9).all()
     for _ in range(200):
-        a_cmd = (torch.rand(n, generator=g, dtype=torch.float64) * 4 - 2)  # anything in [a_min, a_max]
+        a_cmd = torch.rand(n, generator=g, dtype=torch.float64) * 4 - 2  # anything in [a_min, a_max]
         a, _, _ = filter_accel(a_cmd, v, gap, rel, p, -2.0, 2.0, -8.0)
         vl_next = (vl - p.leader_decel * DT).clamp_min(0.0)
         v, gap, rel = step_kinematics(v, gap, rel, a, vl_next, DT, 0.0)
@@ -157,8 +169,14 @@ def test_safety_none_reproduces_the_golden_training_run(tmp_path, arith):
 
     env = numerics.other_arithmetic_env() if arith == "other" else None
     args = gold["command"].split()[2:] + GEN_FAST  # the generalization report (a new output) kept small
-    p = subprocess.run([sys.executable, "train.py", *args, "safety=none", f"hydra.run.dir={tmp_path}"], cwd=ROOT,
-                       capture_output=True, text=True, timeout=600, env=env)
+    p = subprocess.run(
+        [sys.executable, "train.py", *args, "safety=none", f"hydra.run.dir={tmp_path}"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env=env,
+    )
     assert p.returncode == 0, p.stderr[-3000:]
     m = json.loads((tmp_path / "metrics.json").read_text())
     same = arith == "this" and numerics.same_arithmetic(gold.get("arithmetic"))
@@ -177,8 +195,11 @@ def test_collided_event_is_excluded_from_every_saving():
     """Two events; the model crashes in one (its episode ends early: little fuel). The saving
     covers only the other event, so a crash can never look like a saving."""
     T = 400
-    es = from_arrays([event_from_lead(braking_lead(), 15.0, 20.0), event_from_lead(np.full(T, 10.0), 10.0, 15.0)],
-                     ["brake", "cruise"], "hand")
+    es = from_arrays(
+        [event_from_lead(braking_lead(), 15.0, 20.0), event_from_lead(np.full(T, 10.0), 10.0, 15.0)],
+        ["brake", "cruise"],
+        "hand",
+    )
     human = model_trajectories("human", es, ENV)
     crash = env_trajectories(es, constant_policy(0.0), ENV)
     hm, cm = metrics_of(human, ENV), metrics_of(crash, ENV)
@@ -187,8 +208,12 @@ def test_collided_event_is_excluded_from_every_saving():
     assert c["events_compared"] == 1
     # the same numbers as evaluating the surviving event alone
     es1 = from_arrays([event_from_lead(np.full(T, 10.0), 10.0, 15.0)], ["cruise"], "hand")
-    alone = compare_to_reference({"human": metrics_of(model_trajectories("human", es1, ENV), ENV),
-                                  "crash": metrics_of(env_trajectories(es1, constant_policy(0.0), ENV), ENV)})["crash"]
+    alone = compare_to_reference(
+        {
+            "human": metrics_of(model_trajectories("human", es1, ENV), ENV),
+            "crash": metrics_of(env_trajectories(es1, constant_policy(0.0), ENV), ENV),
+        }
+    )["crash"]
     for k in ("fuel_saving_vs_human_pct", "fuel_per_km_saving_vs_human_pct", "distance_gap_vs_human_pct"):
         assert c[k] == pytest.approx(alone[k], rel=1e-9), k  # float64 sums over one event vs two
     # the raw totals keep their own keys and still include the crashed event
@@ -210,4 +235,6 @@ def test_paper_rows_only_on_the_paper_split():
     es = from_arrays([event_from_lead(np.full(100, 10.0), 10.0, 15.0)], ["e"], "hand")
     h = model_trajectories("human", es, ENV)
     assert "(paper)" not in markdown_table(evaluate_trajectories({"human": h}, ENV, es, "synthetic", "random"))
-    assert "(paper)" in markdown_table(evaluate_trajectories({"human": h}, ENV, es, "ngsim", "paper", paper_reference=True))
+    assert "(paper)" in markdown_table(
+        evaluate_trajectories({"human": h}, ENV, es, "ngsim", "paper", paper_reference=True)
+    )

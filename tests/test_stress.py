@@ -57,10 +57,21 @@ def cfg():
 
 def run_idm(cfg, arrays, safety):
     es = from_arrays(arrays, [f"e{i}" for i in range(len(arrays))], "test")
-    traj = model_trajectories("idm", es, cfg.env, cfg.reward, IDMParams(**cfg.idm),
-                              safety=safety_params(cfg.safety) if safety else None)
-    cls = classify_collisions(traj["v"], traj["gap"], traj["rel"], traj["length"], es.length, es.td["v_lead"],
-                              es.td["lead_jump"], cfg.env.a_emergency, cfg.env.dt, cfg.env.gap_update)
+    traj = model_trajectories(
+        "idm", es, cfg.env, cfg.reward, IDMParams(**cfg.idm), safety=safety_params(cfg.safety) if safety else None
+    )
+    cls = classify_collisions(
+        traj["v"],
+        traj["gap"],
+        traj["rel"],
+        traj["length"],
+        es.length,
+        es.td["v_lead"],
+        es.td["lead_jump"],
+        cfg.env.a_emergency,
+        cfg.env.dt,
+        cfg.env.gap_update,
+    )
     return traj, cls
 
 
@@ -93,14 +104,30 @@ def test_emergency_brake_min_gap_matches_the_braking_distance():
     # stopped leader 10 m ahead, follower at 10 m/s braking at 8 m/s^2: about 10^2 / 16 = 6.25 m to stop
     T = 40
     vl = torch.zeros(1, T, dtype=torch.float64)
-    g = emergency_brake_min_gap(torch.tensor([10.0]), torch.tensor([10.0]), torch.tensor([-10.0]), torch.tensor([0]),
-                                vl, torch.zeros(1, T), torch.tensor([T]), -8.0)
+    g = emergency_brake_min_gap(
+        torch.tensor([10.0]),
+        torch.tensor([10.0]),
+        torch.tensor([-10.0]),
+        torch.tensor([0]),
+        vl,
+        torch.zeros(1, T),
+        torch.tensor([T]),
+        -8.0,
+    )
     assert abs(float(g[0]) - (10.0 - 6.25)) < 8.0 * DT * DT
     # the same from t0 = 5 ignores the steps before it (a jump there of -5 m is applied only later)
     jumps = torch.zeros(1, T)
     jumps[0, 3] = -5.0
-    g2 = emergency_brake_min_gap(torch.tensor([10.0]), torch.tensor([10.0]), torch.tensor([-10.0]), torch.tensor([5]),
-                                 vl, jumps, torch.tensor([T]), -8.0)
+    g2 = emergency_brake_min_gap(
+        torch.tensor([10.0]),
+        torch.tensor([10.0]),
+        torch.tensor([-10.0]),
+        torch.tensor([5]),
+        vl,
+        jumps,
+        torch.tensor([T]),
+        -8.0,
+    )
     assert torch.allclose(g, g2)
 
 
@@ -113,13 +140,29 @@ def test_the_braking_follower_runs_to_the_event_end_not_to_the_crash():
     v[0, :3] = torch.tensor([20.0, 20.0, 20.0])
     gap[0, :3] = torch.tensor([5.0, 3.0, -1.0])
     rel[0, :3] = -v[0, :3]
-    cls = classify_collisions(v, gap, rel, torch.tensor([3]), torch.tensor([T]), torch.zeros(1, T, dtype=torch.float64),
-                              torch.zeros(1, T), -8.0)
+    cls = classify_collisions(
+        v,
+        gap,
+        rel,
+        torch.tensor([3]),
+        torch.tensor([T]),
+        torch.zeros(1, T, dtype=torch.float64),
+        torch.zeros(1, T),
+        -8.0,
+    )
     assert bool(cls["collided"][0]) and not bool(cls["avoidable"][0]) and int(cls["step"][0]) == 2
     # with a 30 m gap full braking stops in time: avoidable
     gap[0, :3] = torch.tensor([30.0, 28.0, -1.0])
-    cls = classify_collisions(v, gap, rel, torch.tensor([3]), torch.tensor([T]), torch.zeros(1, T, dtype=torch.float64),
-                              torch.zeros(1, T), -8.0)
+    cls = classify_collisions(
+        v,
+        gap,
+        rel,
+        torch.tensor([3]),
+        torch.tensor([T]),
+        torch.zeros(1, T, dtype=torch.float64),
+        torch.zeros(1, T),
+        -8.0,
+    )
     assert bool(cls["avoidable"][0]) and float(cls["brake_gap_min"][0]) > 4.0
 
 
@@ -172,17 +215,20 @@ def test_event_file_round_trip(tmp_path):
     assert torch.equal(back.td["lead_jump"], es.td["lead_jump"])
 
 
-@pytest.mark.parametrize("args,key", [
-    (["policy=mpc"], "policy"),
-    (["policy=checkpoint"], "checkpoint"),
-    (["checkpoint=/nonexistent/run"], "checkpoint"),
-    (["families=[cut_in,nope]"], "families"),
-    (["mode=fly"], "mode"),
-    (["n_per_family=0"], "n_per_family"),
-    (["falsify.method=bayes"], "falsify.method"),
-    (["bogus=1"], "bogus"),
-    (["n_per_family=many"], "n_per_family"),
-])
+@pytest.mark.parametrize(
+    "args,key",
+    [
+        (["policy=mpc"], "policy"),
+        (["policy=checkpoint"], "checkpoint"),
+        (["checkpoint=/nonexistent/run"], "checkpoint"),
+        (["families=[cut_in,nope]"], "families"),
+        (["mode=fly"], "mode"),
+        (["n_per_family=0"], "n_per_family"),
+        (["falsify.method=bayes"], "falsify.method"),
+        (["bogus=1"], "bogus"),
+        (["n_per_family=many"], "n_per_family"),
+    ],
+)
 def test_bad_config_is_one_error_line(args, key, capsys, tmp_path):
     assert main(args + [f"hydra.run.dir={tmp_path}"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
@@ -210,8 +256,20 @@ def test_falsify_finds_and_reproduces_avoidable_collisions(tmp_path):
     pytest.importorskip("cmaes", reason="falsify.method=cmaes needs the cmaes package")
     out = tmp_path / "fals"
     # the calibrated IDM without the safety layer (braking at most 2 m/s^2) against hard braking
-    assert main(["mode=falsify", "safety=none", "falsify.families=[hard_brake]", "falsify.generations=2",
-                 "falsify.popsize=6", "falsify.worst=2", f"hydra.run.dir={out}"]) == 0
+    assert (
+        main(
+            [
+                "mode=falsify",
+                "safety=none",
+                "falsify.families=[hard_brake]",
+                "falsify.generations=2",
+                "falsify.popsize=6",
+                "falsify.worst=2",
+                f"hydra.run.dir={out}",
+            ]
+        )
+        == 0
+    )
     r = json.loads((out / "stress.json").read_text())
     f = r["families"]["hard_brake"]
     assert f["evaluated"] == 12 and f["avoidable_collisions"] >= 1
@@ -253,8 +311,9 @@ def test_stalls_are_counted_per_family_and_in_the_total():
 
     env = OmegaConf.merge(cfg.env, {"eval_batch": len(es)})
     idm = model_trajectories("idm", es, env, cfg.reward, IDMParams(**cfg.idm), safety=safety)
-    stop = TensorDictModule(lambda obs: torch.full_like(obs[..., :1], -2.0), in_keys=["observation"],
-                            out_keys=["action"])
+    stop = TensorDictModule(
+        lambda obs: torch.full_like(obs[..., :1], -2.0), in_keys=["observation"], out_keys=["action"]
+    )
     stand = model_trajectories("stand", es, env, cfg.reward, safety=safety, policy=stop)
     e_idm, _ = summarise(idm, es, cfg.env)
     e_stand, _ = summarise(stand, es, cfg.env)
@@ -266,8 +325,10 @@ def test_stalls_are_counted_per_family_and_in_the_total():
     assert e_stand["emergency_brake_frac"] == 0.0
     t = totals({"a": e_idm, "b": e_stand})
     assert t["stalled_scenarios"] == 20
-    assert t["stall_frac"] == pytest.approx((e_stand["stall_frac"] * e_stand["steps"] + e_idm["stall_frac"] * e_idm["steps"])
-                                            / (e_idm["steps"] + e_stand["steps"]))
+    assert t["stall_frac"] == pytest.approx(
+        (e_stand["stall_frac"] * e_stand["steps"] + e_idm["stall_frac"] * e_idm["steps"])
+        / (e_idm["steps"] + e_stand["steps"])
+    )
 
 
 def test_the_run_dir_is_hydra_run_dir_and_other_hydra_overrides_are_errors(tmp_path, capsys):
@@ -277,7 +338,8 @@ def test_the_run_dir_is_hydra_run_dir_and_other_hydra_overrides_are_errors(tmp_p
     assert (out / "stress.json").is_file() and (out / "config.yaml").is_file()
     capsys.readouterr()
     assert main(["n_per_family=2", "hydra.job.chdir=true"]) == 2
-    assert capsys.readouterr().err.strip() == ("error: hydra.job.chdir: not used by python -m eco_torchrl.stress "
-                                               "(it takes hydra.run.dir=<dir> only)")
+    assert capsys.readouterr().err.strip() == (
+        "error: hydra.job.chdir: not used by python -m eco_torchrl.stress (it takes hydra.run.dir=<dir> only)"
+    )
     assert main(["n_per_family=2", f"out={tmp_path}"]) == 2  # the old key: unknown, never ignored
     assert capsys.readouterr().err.startswith("error: out: ")

@@ -60,7 +60,9 @@ def test_leader_speed_is_imposed_and_lengths_kept(smooth, method):
     assert torch.equal(tr["length"], smooth.length)
     assert cosim.lead_speed_error(tr) < 1e-9
     # the initial state is the record
-    assert torch.allclose(tr["gap"][:, 0], smooth.td["gap"][:, 0], atol=1e-9)  # SUMO's positions in float64 metres: the gap is a difference of two
+    assert torch.allclose(
+        tr["gap"][:, 0], smooth.td["gap"][:, 0], atol=1e-9
+    )  # SUMO's positions in float64 metres: the gap is a difference of two
     assert torch.allclose(tr["v"][:, 0], smooth.td["v"][:, 0], atol=1e-12)  # float64 read back from SUMO
 
 
@@ -80,6 +82,7 @@ def test_sumo_idm_matches_project_idm_with_the_matching_update(smooth, method):
 def test_policy_command_is_applied(smooth):
     """A constant command a moves the follower's speed by exactly a*dt per step (speedMode 0), and
     the speed floor holds when the command would make it negative."""
+
     def accel(a):
         return lambda s, *_: torch.full((s.shape[0],), a, dtype=torch.float64)
 
@@ -88,7 +91,9 @@ def test_policy_command_is_applied(smooth):
     valid = torch.arange(dv.shape[1])[None, :] < (tr["length"] - 1)[:, None]
     assert torch.allclose(dv[valid], torch.full_like(dv[valid], 0.5 * DT), atol=1e-9)  # SUMO's float64 speeds
     assert torch.all(tr["accel_cmd"][:, :-1][valid] == 0.5)
-    assert torch.allclose(tr["accel"][:, :-1][valid], torch.full_like(dv[valid], 0.5), atol=1e-8)  # SUMO's float64 speeds / dt
+    assert torch.allclose(
+        tr["accel"][:, :-1][valid], torch.full_like(dv[valid], 0.5), atol=1e-8
+    )  # SUMO's float64 speeds / dt
     tr = cosim.cosimulate(smooth, CFG.env, P, "euler", controller=accel(-8.0), v_floor=0.0)
     assert float(tr["v"].min()) == 0.0 and bool((tr["v"][:, 15:50] == 0).all())
     # held at the floor the car realises 0, whatever it is told: what the metrics read
@@ -130,8 +135,9 @@ def test_a_policy_of_a_richer_observation_sees_the_same_features_in_sumo(smooth)
     safety = safety_params(CFG.safety)
     env_cfg = dataclasses.replace(EnvConfig.merged(CFG.env), obs=list(obs), obs_past=2)
     env_traj = env_trajectories(smooth, policy, env_cfg, CFG.reward, safety=safety)
-    tr = cosim.cosimulate(smooth, CFG.env, P, "ballistic", controller=cosim.policy_controller(policy, safety, CFG.env),
-                          v_floor=0.0)
+    tr = cosim.cosimulate(
+        smooth, CFG.env, P, "ballistic", controller=cosim.policy_controller(policy, safety, CFG.env), v_floor=0.0
+    )
     d = cosim.trajectory_deviation(tr, env_traj)
     assert d["gap_abs_max"] < 1e-3 and d["speed_abs_max"] < 1e-4
 
@@ -146,7 +152,9 @@ def test_vtype_carries_the_project_idm():
     vt = cosim.follower_vtype(P, CFG.env)
     assert vt["carFollowModel"] == "IDM"
     assert math.isclose(float(vt["tau"]), P.T) and math.isclose(float(vt["minGap"]), P.s0)
-    assert math.isclose(float(vt["desiredMaxSpeed"]), P.v0) and math.isclose(float(vt["emergencyDecel"]), -CFG.env.a_min)
+    assert math.isclose(float(vt["desiredMaxSpeed"]), P.v0) and math.isclose(
+        float(vt["emergencyDecel"]), -CFG.env.a_min
+    )
 
 
 def _cli(capsys, *args) -> tuple[int, str]:
@@ -161,7 +169,9 @@ def _cli(capsys, *args) -> tuple[int, str]:
 
 
 def test_cli_idm_writes_metrics(tmp_path, capsys):
-    rc, err = _cli(capsys, "idm", "data=synthetic", "data.n_events=20", "sumo.step_method=ballistic", f"hydra.run.dir={tmp_path}")
+    rc, err = _cli(
+        capsys, "idm", "data=synthetic", "data.n_events=20", "sumo.step_method=ballistic", f"hydra.run.dir={tmp_path}"
+    )
     assert rc == 0, err
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert {"human", "idm", "idm (SUMO, ballistic)"} <= set(m["models"])
@@ -170,14 +180,17 @@ def test_cli_idm_writes_metrics(tmp_path, capsys):
     assert (tmp_path / "table.md").is_file() and (tmp_path / "timing.json").is_file()
 
 
-@pytest.mark.parametrize("args,key", [
-    (["drive"], "mode"),
-    (["idm", "sumo.step_method=rk4"], "sumo.step_method"),
-    (["policy"], "checkpoint"),
-    (["policy", "checkpoint=/nonexistent/run"], "checkpoint"),
-    (["idm", "sumo.nope=1"], ""),
-    (["idm", "sumo.road_length=abc"], ""),
-])
+@pytest.mark.parametrize(
+    "args,key",
+    [
+        (["drive"], "mode"),
+        (["idm", "sumo.step_method=rk4"], "sumo.step_method"),
+        (["policy"], "checkpoint"),
+        (["policy", "checkpoint=/nonexistent/run"], "checkpoint"),
+        (["idm", "sumo.nope=1"], ""),
+        (["idm", "sumo.road_length=abc"], ""),
+    ],
+)
 def test_cli_bad_input_is_one_line_exit_2(args, key, tmp_path, capsys):
     rc, err = _cli(capsys, *args, "data=synthetic", "data.n_events=20", f"hydra.run.dir={tmp_path}")
     assert rc == 2, err
@@ -188,8 +201,9 @@ def test_cli_bad_input_is_one_line_exit_2(args, key, tmp_path, capsys):
 
 def test_cli_subprocess_smoke():
     """The module runs as ``python -m eco_torchrl.sumo`` (usage, no work)."""
-    p = subprocess.run([sys.executable, "-m", "eco_torchrl.sumo", "--help"], cwd=ROOT, capture_output=True,
-                       text=True, timeout=120)
+    p = subprocess.run(
+        [sys.executable, "-m", "eco_torchrl.sumo", "--help"], cwd=ROOT, capture_output=True, text=True, timeout=120
+    )
     assert p.returncode == 0 and "eco_torchrl.sumo idm" in p.stdout
 
 
@@ -207,8 +221,9 @@ def test_shielded_constant_policy_in_sumo_equals_env(smooth):
     policy = TensorDictModule(Full(), in_keys=["observation"], out_keys=["action"])
     safety = safety_params(CFG.safety)
     env_traj = env_trajectories(smooth, policy, CFG.env, CFG.reward, safety=safety)
-    tr = cosim.cosimulate(smooth, CFG.env, P, "ballistic", v_floor=0.0,
-                          controller=cosim.policy_controller(policy, safety, CFG.env))
+    tr = cosim.cosimulate(
+        smooth, CFG.env, P, "ballistic", v_floor=0.0, controller=cosim.policy_controller(policy, safety, CFG.env)
+    )
     m_sumo, m_env = metrics_of(tr, CFG.env), metrics_of(env_traj, CFG.env)
     assert m_sumo["shield_active_frac"] > 0.05
     for k in ("shield_active_frac", "emergency_brake_steps"):
@@ -241,7 +256,14 @@ def test_cli_is_deterministic(tmp_path, capsys):
     """Two runs of the same command write the same metrics.json (SUMO has no randomness here)."""
     outs = []
     for k in range(2):
-        rc, err = _cli(capsys, "idm", "data=synthetic", "data.n_events=10", "sumo.step_method=euler", f"hydra.run.dir={tmp_path / str(k)}")
+        rc, err = _cli(
+            capsys,
+            "idm",
+            "data=synthetic",
+            "data.n_events=10",
+            "sumo.step_method=euler",
+            f"hydra.run.dir={tmp_path / str(k)}",
+        )
         assert rc == 0, err
         outs.append((tmp_path / str(k) / "metrics.json").read_text())
     assert outs[0] == outs[1]

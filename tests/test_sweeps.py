@@ -14,8 +14,25 @@ SYNTH = ["data.source=synthetic", "data.split=random"]  # the sweep configs name
 
 
 def _sweep(d, name, *extra, timeout=300, fast=FAST):
-    p = subprocess.run([sys.executable, "train.py", "-m", "--config-dir", "sweeps", "--config-name", name, *SYNTH, *fast,
-                        f"hydra.sweep.dir={d}", *extra], cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+    p = subprocess.run(
+        [
+            sys.executable,
+            "train.py",
+            "-m",
+            "--config-dir",
+            "sweeps",
+            "--config-name",
+            name,
+            *SYNTH,
+            *fast,
+            f"hydra.sweep.dir={d}",
+            *extra,
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
     assert p.returncode == 0, f"sweep {name} failed:\n{p.stdout[-3000:]}\n{p.stderr[-3000:]}"
     return p
 
@@ -37,7 +54,9 @@ def _check_jobs(d, n):
 
 @pytest.mark.slow
 def test_joblib_sweep(tmp_path):
-    pytest.importorskip("hydra_plugins.hydra_joblib_launcher", reason="hydra-joblib-launcher not installed (pip install -e '.[sweeps]')")
+    pytest.importorskip(
+        "hydra_plugins.hydra_joblib_launcher", reason="hydra-joblib-launcher not installed (pip install -e '.[sweeps]')"
+    )
     p = _sweep(tmp_path, "reward_ablation", "reward.w_fuel=0,1", "seed=0")
     assert "Joblib.Parallel(n_jobs=2" in p.stdout + p.stderr  # really the joblib launcher, 2 processes
     rows = _check_jobs(tmp_path, 2)
@@ -47,14 +66,21 @@ def test_joblib_sweep(tmp_path):
 
     row, score, n = best_run(tmp_path)
     assert n == 2 and score == max(val_score(tmp_path / s) for s in ("0", "1"))
-    q = subprocess.run([sys.executable, "-m", "eco_torchrl.sweeps", "best", str(tmp_path)], cwd=ROOT,
-                       capture_output=True, text=True, timeout=120)
+    q = subprocess.run(
+        [sys.executable, "-m", "eco_torchrl.sweeps", "best", str(tmp_path)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert q.returncode == 0 and row["run"] in q.stdout and "1 runs" in q.stdout, q.stderr
 
 
 @pytest.mark.slow
 def test_ray_sweep(tmp_path):
-    pytest.importorskip("hydra_plugins.hydra_ray_launcher", reason="hydra-ray-launcher not installed (pip install -e '.[ray]')")
+    pytest.importorskip(
+        "hydra_plugins.hydra_ray_launcher", reason="hydra-ray-launcher not installed (pip install -e '.[ray]')"
+    )
     pytest.importorskip("ray", reason="ray not installed (pip install -e '.[ray]')")
     p = _sweep(tmp_path, "ray", "seed=0,1")
     assert "(_run_job pid=" in p.stdout + p.stderr  # the jobs' output came back through Ray workers
@@ -70,7 +96,9 @@ def _composed(name, *overrides):
     import eco_torchrl.apps.config  # noqa: F401  (the typed schema)
 
     with initialize_config_dir(config_dir=str(ROOT / "sweeps"), version_base="1.3"):
-        cfg = compose(name, overrides=[f"hydra.searchpath=[file://{ROOT / 'conf'}]", *overrides], return_hydra_config=True)
+        cfg = compose(
+            name, overrides=[f"hydra.searchpath=[file://{ROOT / 'conf'}]", *overrides], return_hydra_config=True
+        )
     HydraConfig.instance().set_config(cfg)  # for ${hydra:...} in the job config
     return cfg
 
@@ -85,7 +113,10 @@ def _job(cfg):
 
 
 def test_slurm_config_composes():
-    pytest.importorskip("hydra_plugins.hydra_submitit_launcher", reason="hydra-submitit-launcher not installed (pip install -e '.[sweeps]')")
+    pytest.importorskip(
+        "hydra_plugins.hydra_submitit_launcher",
+        reason="hydra-submitit-launcher not installed (pip install -e '.[sweeps]')",
+    )
     from eco_torchrl.apps.config import validate
 
     c = _composed("slurm", "hydra.launcher.partition=cpu", "hydra.launcher.cpus_per_task=8", "hydra.launcher.mem_gb=16")
@@ -98,7 +129,9 @@ def test_slurm_config_composes():
 
 
 def test_optuna_config_composes():
-    pytest.importorskip("hydra_plugins.hydra_optuna_sweeper", reason="hydra-optuna-sweeper not installed (pip install -e '.[sweeps]')")
+    pytest.importorskip(
+        "hydra_plugins.hydra_optuna_sweeper", reason="hydra-optuna-sweeper not installed (pip install -e '.[sweeps]')"
+    )
     c = _composed("optuna")
     S = c.hydra.sweeper
     assert S._target_.endswith("OptunaSweeper") and S.direction == "maximize" and S.sampler.seed == 0
@@ -108,26 +141,54 @@ def test_optuna_config_composes():
 @pytest.mark.slow
 def test_optuna_objective_is_validation_score(tmp_path):
     """One Optuna trial end to end: the value Optuna maximises is the run's validation score (not a test number)."""
-    pytest.importorskip("hydra_plugins.hydra_optuna_sweeper", reason="hydra-optuna-sweeper not installed (pip install -e '.[sweeps]')")
+    pytest.importorskip(
+        "hydra_plugins.hydra_optuna_sweeper", reason="hydra-optuna-sweeper not installed (pip install -e '.[sweeps]')"
+    )
     import yaml
 
     # FAST without agent.batch_size: a key given on the command line is fixed, not searched
-    _sweep(tmp_path, "optuna", "hydra.sweeper.n_trials=1", fast=[o for o in FAST if not o.startswith("agent.batch_size=")])
+    _sweep(
+        tmp_path, "optuna", "hydra.sweeper.n_trials=1", fast=[o for o in FAST if not o.startswith("agent.batch_size=")]
+    )
     best = yaml.safe_load((tmp_path / "optimization_results.yaml").read_text())
     m = json.loads((tmp_path / "0" / "metrics.json").read_text())
     assert best["best_value"] == pytest.approx(m["training"]["best_val_score"])
     assert max(v["score"] for v in m["training"]["validation"]) == pytest.approx(best["best_value"])
-    assert set(best["best_params"]) == {"agent.lr_actor", "agent.lr_critic", "agent.tau", "agent.sigma_init", "agent.batch_size"}
+    assert set(best["best_params"]) == {
+        "agent.lr_actor",
+        "agent.lr_critic",
+        "agent.tau",
+        "agent.sigma_init",
+        "agent.batch_size",
+    }
 
 
-@pytest.mark.parametrize("name", ["seeds", "fuel_weight", "reward_ablation", "reward_ablation_ttc", "reward_ablation_headway",
-                                  "reward_ablation_jerk", "split_ratio", "algo", "agents", "ray"])
+@pytest.mark.parametrize(
+    "name",
+    [
+        "seeds",
+        "fuel_weight",
+        "reward_ablation",
+        "reward_ablation_ttc",
+        "reward_ablation_headway",
+        "reward_ablation_jerk",
+        "split_ratio",
+        "algo",
+        "agents",
+        "ray",
+    ],
+)
 def test_sweep_configs_compose(name):
     """Every local sweep composes into a valid training config with its sweep parameters."""
     if name != "seeds" and name != "fuel_weight":
-        pytest.importorskip("hydra_plugins.hydra_joblib_launcher", reason="hydra-joblib-launcher not installed (pip install -e '.[sweeps]')")
+        pytest.importorskip(
+            "hydra_plugins.hydra_joblib_launcher",
+            reason="hydra-joblib-launcher not installed (pip install -e '.[sweeps]')",
+        )
     if name == "ray":
-        pytest.importorskip("hydra_plugins.hydra_ray_launcher", reason="hydra-ray-launcher not installed (pip install -e '.[ray]')")
+        pytest.importorskip(
+            "hydra_plugins.hydra_ray_launcher", reason="hydra-ray-launcher not installed (pip install -e '.[ray]')"
+        )
     from eco_torchrl.apps.config import validate
 
     c = _composed(name)
@@ -135,12 +196,20 @@ def test_sweep_configs_compose(name):
     validate(_job(c))
     if name.startswith("reward_ablation_"):
         w = name.split("_")[-1]
-        assert str(c.hydra.sweeper.params[f"reward.w_{w}"]) == "0,0.5,2,4" and str(c.hydra.sweeper.params["reward.w_fuel"]) == "1"
+        assert (
+            str(c.hydra.sweeper.params[f"reward.w_{w}"]) == "0,0.5,2,4"
+            and str(c.hydra.sweeper.params["reward.w_fuel"]) == "1"
+        )
 
 
 def test_sweeps_best_bad_dir(tmp_path):
     """No scored run (or no directory): one error line, exit 2."""
     for d in (tmp_path, tmp_path / "missing"):
-        q = subprocess.run([sys.executable, "-m", "eco_torchrl.sweeps", "best", str(d)], cwd=ROOT,
-                           capture_output=True, text=True, timeout=120)
+        q = subprocess.run(
+            [sys.executable, "-m", "eco_torchrl.sweeps", "best", str(d)],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
         assert q.returncode == 2 and q.stderr.startswith("error: dir: ") and len(q.stderr.splitlines()) == 1, q.stderr

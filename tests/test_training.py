@@ -15,16 +15,31 @@ from conftest import ROOT, run_app, typed_config
 # the generalization report after training, small (its full size is the default: docs/generalization.md)
 GEN_FAST = ["generalization_suite.n_per_family=2", "generalization_suite.families=[stop_and_go,cut_in]"]
 FAST = [
-    "data.n_events=80", "episodes=40", "eval_interval=20", "agent.warmup_frames=1000", "agent.frames_per_batch=320",
-    "agent.updates_per_batch=8", "agent.batch_size=64", "env.num_envs=32", "logger=csv", "logger.progress=false",
-    "threads=1", "agent.compile=false",  # compilation (the default) is tested in test_agents.py
+    "data.n_events=80",
+    "episodes=40",
+    "eval_interval=20",
+    "agent.warmup_frames=1000",
+    "agent.frames_per_batch=320",
+    "agent.updates_per_batch=8",
+    "agent.batch_size=64",
+    "env.num_envs=32",
+    "logger=csv",
+    "logger.progress=false",
+    "threads=1",
+    "agent.compile=false",  # compilation (the default) is tested in test_agents.py
     *GEN_FAST,
 ]
 
 
 def _train(run_dir, *extra, check=True, **kw):
-    p = subprocess.run([sys.executable, "train.py", *FAST, f"hydra.run.dir={run_dir}", *extra],
-                       cwd=ROOT, capture_output=True, text=True, timeout=600, **kw)
+    p = subprocess.run(
+        [sys.executable, "train.py", *FAST, f"hydra.run.dir={run_dir}", *extra],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=600,
+        **kw,
+    )
     if check and p.returncode != 0:
         raise AssertionError(f"train.py failed:\n{p.stdout[-3000:]}\n{p.stderr[-3000:]}")
     return p
@@ -32,8 +47,9 @@ def _train(run_dir, *extra, check=True, **kw):
 
 def _resume(run_dir, *extra, check=True):
     """``train.py resume=<run_dir>``: nothing else may be given but episodes= (and hydra.*)."""
-    p = subprocess.run([sys.executable, "train.py", f"resume={run_dir}", *extra], cwd=ROOT, capture_output=True,
-                       text=True, timeout=600)
+    p = subprocess.run(
+        [sys.executable, "train.py", f"resume={run_dir}", *extra], cwd=ROOT, capture_output=True, text=True, timeout=600
+    )
     if check and p.returncode != 0:
         raise AssertionError(f"train.py resume failed:\n{p.stdout[-3000:]}\n{p.stderr[-3000:]}")
     return p
@@ -49,7 +65,16 @@ def run(tmp_path_factory):
 @pytest.mark.slow
 def test_train_writes_outputs(run):
     d, p = run
-    for f in ("metrics.json", "table.md", "training_curve.png", "best.pt", "last.pt", "episodes.csv", "config.yaml", "validation.json"):
+    for f in (
+        "metrics.json",
+        "table.md",
+        "training_curve.png",
+        "best.pt",
+        "last.pt",
+        "episodes.csv",
+        "config.yaml",
+        "validation.json",
+    ):
         assert (d / f).is_file(), f
     assert (d / "replay_buffer").is_dir()
     m = json.loads((d / "metrics.json").read_text())
@@ -153,6 +178,7 @@ def test_a_kill_anywhere_in_a_buffer_save_leaves_a_whole_dump(tmp_path, monkeypa
     Saver(tmp_path, None, buffer(1), None, {}).save("last", {"n": 1}, with_buffer=True)
     real = os.replace
     for k in (1, 2, 3):  # the old dump moved aside, the new one moved in, last.pt moved in
+
         def killed(a, b, calls=[], k=k):  # noqa: B006 (the calls of this k, one list per definition)
             calls.append(a)
             if len(calls) == k:
@@ -210,7 +236,8 @@ def test_resume_keeps_the_runs_budget_and_refuses_other_overrides(run, tmp_path)
     assert p.returncode == 2
     assert p.stderr.strip().splitlines() == [
         "error: resume: a resumed run keeps its own config; only episodes=N may be given with resume=, "
-        "not data.n_events=80 agent.lr_actor=0.1"]
+        "not data.n_events=80 agent.lr_actor=0.1"
+    ]
     p = _resume(r, f"hydra.run.dir={tmp_path / 'hydra'}")  # no episodes=: the run's own 40, not the default 3000
     assert "episodes=40" in p.stdout
     m = json.loads((r / "metrics.json").read_text())
@@ -220,22 +247,34 @@ def test_resume_keeps_the_runs_budget_and_refuses_other_overrides(run, tmp_path)
 @pytest.mark.slow
 def test_evaluate_checkpoint(run, tmp_path):
     d, _ = run
-    p = subprocess.run([sys.executable, "evaluate.py", f"checkpoint={d}", "data.n_events=80", f"hydra.run.dir={tmp_path}"],
-                       cwd=ROOT, capture_output=True, text=True, timeout=600)
+    p = subprocess.run(
+        [sys.executable, "evaluate.py", f"checkpoint={d}", "data.n_events=80", f"hydra.run.dir={tmp_path}"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert p.returncode == 0, p.stderr
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert set(m["models"]) == {"human", "idm", "ecofollower"}
     # the same policy on the same events gives the training run's test row
     ref = json.loads((d / "metrics.json").read_text())["models"]["ecofollower"]
-    assert m["models"]["ecofollower"]["fuel_mean"] == pytest.approx(ref["fuel_mean"], rel=1e-9)  # the same float32 policy on the same events and threads: bit-identical but for float64 sums
+    assert m["models"]["ecofollower"]["fuel_mean"] == pytest.approx(
+        ref["fuel_mean"], rel=1e-9
+    )  # the same float32 policy on the same events and threads: bit-identical but for float64 sums
 
 
 @pytest.mark.slow
 def test_sigkill_loses_at_most_one_interval(tmp_path):
     d = tmp_path / "killed"
     env = dict(os.environ)
-    proc = subprocess.Popen([sys.executable, "train.py", *FAST, "episodes=100000", "eval_interval=10", f"hydra.run.dir={d}"],
-                            cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+    proc = subprocess.Popen(
+        [sys.executable, "train.py", *FAST, "episodes=100000", "eval_interval=10", f"hydra.run.dir={d}"],
+        cwd=ROOT,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        env=env,
+    )
     try:
         deadline = time.time() + 300
         while time.time() < deadline:
@@ -258,8 +297,13 @@ def test_sigkill_loses_at_most_one_interval(tmp_path):
 
 def _sigterm_mid_run(run_dir, *extra):
     """Start the FAST run, SIGTERM it once its first validation has written last.pt, wait for its exit."""
-    proc = subprocess.Popen([sys.executable, "train.py", *FAST, f"hydra.run.dir={run_dir}", *extra], cwd=ROOT,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "train.py", *FAST, f"hydra.run.dir={run_dir}", *extra],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     deadline = time.time() + 300
     while not (run_dir / "last.pt").is_file():
         assert proc.poll() is None and time.time() < deadline, "no checkpoint written in time"
@@ -354,13 +398,21 @@ def test_validation_score_counts_stalls_like_collisions():
     m = {"reward_per_step": 0.4, "collisions": 0, "distance_gap_vs_human_pct": 0.0}
     assert validation_score(m) == pytest.approx(0.4)
     assert validation_score({**m, "stalled_events": 1}) == pytest.approx(0.4 - 100)
-    assert validation_score({**m, "stress_stalled": 2, "stress_avoidable_collisions": 1}, 1.0, 10.0) == pytest.approx(0.4 - 30)
+    assert validation_score({**m, "stress_stalled": 2, "stress_avoidable_collisions": 1}, 1.0, 10.0) == pytest.approx(
+        0.4 - 30
+    )
 
 
 @pytest.mark.slow
 def test_validation_stress_scenarios_are_in_every_validation_row(tmp_path):
-    _train(tmp_path, "episodes=20", "val_stress.n_per_family=2", "val_stress.max_s=20", "reward.w_far=1",
-           "env.far_start_prob=0.5")
+    _train(
+        tmp_path,
+        "episodes=20",
+        "val_stress.n_per_family=2",
+        "val_stress.max_s=20",
+        "reward.w_far=1",
+        "env.far_start_prob=0.5",
+    )
     rows = json.loads((tmp_path / "validation.json").read_text())
     assert rows and all("stress_stalled" in r and "stalled_events" in r for r in rows)
     fams = rows[0]["stress_stalled_by_family"]
@@ -402,7 +454,9 @@ def test_every_training_run_reports_its_generalization(run):
     assert set(g["rows"]) == {"idm", "ecofollower"} and g["seed"] == 0
     assert set(g["rows"]["ecofollower"]) == {"stop_and_go", "cut_in", "stress (all)", "synthetic test"}
     r = g["rows"]["ecofollower"]["stop_and_go"]
-    assert r["fuel_per_km_vs_idm"] == pytest.approx(r["fuel_per_km_ml"] / g["rows"]["idm"]["stop_and_go"]["fuel_per_km_ml"])
+    assert r["fuel_per_km_vs_idm"] == pytest.approx(
+        r["fuel_per_km_ml"] / g["rows"]["idm"]["stop_and_go"]["fuel_per_km_ml"]
+    )
     assert "Generalization:" in (d / "table.md").read_text()
 
 
@@ -414,16 +468,33 @@ def test_a_richer_observation_trains_and_its_checkpoint_carries_it(tmp_path):
     config without the key) is the 3-feature policy it always was."""
     from eco_torchrl.rl.policy import load_policy
 
-    _train(tmp_path / "rich", "env.obs=[v,gap,rel,accel,lead_accel]", "data.mixture=[{kind: data, weight: 0.5}, "
-           "{kind: stress, weight: 0.5, n: 4, families: [stop_and_go, cut_in], max_s: 20, seed: 2000}]")
+    _train(
+        tmp_path / "rich",
+        "env.obs=[v,gap,rel,accel,lead_accel]",
+        "data.mixture=[{kind: data, weight: 0.5}, "
+        "{kind: stress, weight: 0.5, n: 4, families: [stop_and_go, cut_in], max_s: 20, seed: 2000}]",
+    )
     policy, trained = load_policy(tmp_path / "rich")
-    assert trained.env.obs == ["v", "gap", "rel", "accel", "lead_accel"] and policy.obs_spec[0][3:] == ("accel", "lead_accel")
+    assert trained.env.obs == ["v", "gap", "rel", "accel", "lead_accel"] and policy.obs_spec[0][3:] == (
+        "accel",
+        "lead_accel",
+    )
     m = json.loads((tmp_path / "rich" / "metrics.json").read_text())
     assert "stress(stop_and_go+cut_in" in m["training"]["mixture"]
-    assert run_app("evaluate.py", "policy=checkpoint", f"checkpoint={tmp_path / 'rich'}", "data.n_events=80",
-                   f"hydra.run.dir={tmp_path / 'ev'}") == 0
+    assert (
+        run_app(
+            "evaluate.py",
+            "policy=checkpoint",
+            f"checkpoint={tmp_path / 'rich'}",
+            "data.n_events=80",
+            f"hydra.run.dir={tmp_path / 'ev'}",
+        )
+        == 0
+    )
     ev = json.loads((tmp_path / "ev" / "metrics.json").read_text())
-    assert ev["models"]["ecofollower"]["fuel_mean"] == pytest.approx(m["models"]["ecofollower"]["fuel_mean"], rel=1e-6)  # evaluate.py's threads (torch default) vs train.py's: float32 reductions reordered
+    assert ev["models"]["ecofollower"]["fuel_mean"] == pytest.approx(
+        m["models"]["ecofollower"]["fuel_mean"], rel=1e-6
+    )  # evaluate.py's threads (torch default) vs train.py's: float32 reductions reordered
 
 
 @pytest.mark.slow

@@ -78,8 +78,10 @@ def run(cfg, run_dir: Path, argv: list[str] | None = None, log=print) -> dict:
     torch.set_num_threads(int(opts.threads))
     torch.manual_seed(int(cfg.seed))
     splits = build_splits(cfg.data)
-    log(f"[calibrate] {splits.describe()}; fitting IDM on train ({len(splits.train)} events, {splits.train.n_steps} steps)"
-        f" with {opts.method}")
+    log(
+        f"[calibrate] {splits.describe()}; fitting IDM on train ({len(splits.train)} events, {splits.train.n_steps} steps)"
+        f" with {opts.method}"
+    )
     init = cfg.idm.tensor(dtype=torch.float64)
     t0 = time.perf_counter()
     if opts.method == "cmaes":
@@ -93,28 +95,45 @@ def run(cfg, run_dir: Path, argv: list[str] | None = None, log=print) -> dict:
     source = str(cfg.data.source)
     out = Path(opts.out) if opts.out else Path(CONF_DIR) / "idm" / f"calibrated_{source}.yaml"
     cmd = "python -m eco_torchrl.calibrate " + " ".join(argv or [])
-    write_idm_yaml(out, params, [
-        f"IDM calibrated here on the training events: {cmd.strip()}",
-        f"data: {splits.data}, split {splits.split}, train {len(splits.train)} events; method {opts.method};"
-        f" objective J train {errors['train']['objective']:.5f}, val {errors['val']['objective']:.5f}"
-        f" (J = mean gap NRMSE + {opts.w_speed:g} x speed NRMSE + {opts.collision_penalty:g} x collided share;"
-        " eco_torchrl/control/calibration.py)",
-    ])
+    write_idm_yaml(
+        out,
+        params,
+        [
+            f"IDM calibrated here on the training events: {cmd.strip()}",
+            f"data: {splits.data}, split {splits.split}, train {len(splits.train)} events; method {opts.method};"
+            f" objective J train {errors['train']['objective']:.5f}, val {errors['val']['objective']:.5f}"
+            f" (J = mean gap NRMSE + {opts.w_speed:g} x speed NRMSE + {opts.collision_penalty:g} x collided share;"
+            " eco_torchrl/control/calibration.py)",
+        ],
+    )
     rd = run_dir
     rd.mkdir(parents=True, exist_ok=True)
-    result = {"data": splits.data, "split": splits.split, "method": opts.method, "command": cmd.strip(),
-              "params": {k: getattr(params, k) for k in PARAM_NAMES}, "init_params": {k: getattr(cfg.idm, k) for k in PARAM_NAMES},
-              "errors": errors, "literature_errors": literature, "fit_seconds": fit_s,
-              "objective": {"w_speed": opts.w_speed, "collision_penalty": opts.collision_penalty},
-              "config_file": str(out), "history": history}
+    result = {
+        "data": splits.data,
+        "split": splits.split,
+        "method": opts.method,
+        "command": cmd.strip(),
+        "params": {k: getattr(params, k) for k in PARAM_NAMES},
+        "init_params": {k: getattr(cfg.idm, k) for k in PARAM_NAMES},
+        "errors": errors,
+        "literature_errors": literature,
+        "fit_seconds": fit_s,
+        "objective": {"w_speed": opts.w_speed, "collision_penalty": opts.collision_penalty},
+        "config_file": str(out),
+        "history": history,
+    }
     (rd / "metrics.json").write_text(json.dumps(result, indent=2))
     log("[calibrate] parameters: " + ", ".join(f"{k}={getattr(params, k):.4g}" for k in PARAM_NAMES))
     for name in ("train", "val", "test"):
         e, l_ = errors[name], literature[name]
-        log(f"[calibrate] {name:5s} J {e['objective']:.5f} (literature {l_['objective']:.5f}); gap RMSE {e['gap_rmse_m']:.3f} m,"
-            f" speed RMSE {e['v_rmse_ms']:.3f} m/s, collisions {e['collisions']}/{e['events']}")
-    log(f"[calibrate] fit took {fit_s:.1f} s; wrote {out} (select with idm={out.stem} or idm_extra=[{out.stem}])"
-        f" and {rd / 'metrics.json'}")
+        log(
+            f"[calibrate] {name:5s} J {e['objective']:.5f} (literature {l_['objective']:.5f}); gap RMSE {e['gap_rmse_m']:.3f} m,"
+            f" speed RMSE {e['v_rmse_ms']:.3f} m/s, collisions {e['collisions']}/{e['events']}"
+        )
+    log(
+        f"[calibrate] fit took {fit_s:.1f} s; wrote {out} (select with idm={out.stem} or idm_extra=[{out.stem}])"
+        f" and {rd / 'metrics.json'}"
+    )
     return result
 
 

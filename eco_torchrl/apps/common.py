@@ -94,7 +94,9 @@ def subcommand(argv: list[str], doc: str, choices, what: str = "command"):
     if not argv or argv[0] not in choices:
         print(doc)
         if argv:
-            print(f"error: unknown {what} {argv[0]!r} (choose {', '.join(choices)}; --help: the usage)", file=sys.stderr)
+            print(
+                f"error: unknown {what} {argv[0]!r} (choose {', '.join(choices)}; --help: the usage)", file=sys.stderr
+            )
         return 2
     return argv[0], argv[1:]
 

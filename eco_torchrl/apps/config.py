@@ -154,8 +154,6 @@ class SumoAppConfig(_Common):
     sumo: SumoOptions = field(default_factory=SumoOptions)
 
 
-
-
 @dataclass
 class StressConfig(Simulation):
     policy: str = "idm"  # idm | checkpoint (implied by checkpoint=)
@@ -170,13 +168,20 @@ class StressConfig(Simulation):
     compare: list = field(default_factory=list)  # more checkpoints in the generalization block, over the same scenarios
     falsify: FalsifyConfig = field(default_factory=FalsifyConfig)
 
+
 @dataclass
 class CalibrateConfig(_Common):
     calibrate: CalibrateOptions = field(default_factory=CalibrateOptions)
 
 
-SCHEMAS = {"train_schema": TrainConfig, "eval_schema": EvalConfig, "oracle_schema": OracleAppConfig,
-           "stress_schema": StressConfig, "sumo_schema": SumoAppConfig, "calibrate_schema": CalibrateConfig}
+SCHEMAS = {
+    "train_schema": TrainConfig,
+    "eval_schema": EvalConfig,
+    "oracle_schema": OracleAppConfig,
+    "stress_schema": StressConfig,
+    "sumo_schema": SumoAppConfig,
+    "calibrate_schema": CalibrateConfig,
+}
 
 
 def register() -> None:
@@ -225,8 +230,9 @@ def _is_number(x) -> bool:
     return isinstance(x, (int, float)) and not isinstance(x, bool)
 
 
-def number(key: str, gt=None, ge=None, lt=None, le=None, finite: bool = True, integer: bool = False,
-           optional: bool = False) -> Check:
+def number(
+    key: str, gt=None, ge=None, lt=None, le=None, finite: bool = True, integer: bool = False, optional: bool = False
+) -> Check:
     """A number with bounds; a bound may be a number or the name of a sibling key (a string)."""
 
     def test(v, node, group):
@@ -238,8 +244,12 @@ def number(key: str, gt=None, ge=None, lt=None, le=None, finite: bool = True, in
             return f"must be a number, got {v!r}"
         if math.isnan(v) or (finite and math.isinf(v)):
             return f"must be a finite number, got {v}"
-        for op, bound, ok in ((">", gt, lambda a, b: a > b), (">=", ge, lambda a, b: a >= b),
-                              ("<", lt, lambda a, b: a < b), ("<=", le, lambda a, b: a <= b)):
+        for op, bound, ok in (
+            (">", gt, lambda a, b: a > b),
+            (">=", ge, lambda a, b: a >= b),
+            ("<", lt, lambda a, b: a < b),
+            ("<=", le, lambda a, b: a <= b),
+        ):
             if bound is None:
                 continue
             if isinstance(bound, str):
@@ -337,12 +347,14 @@ _SEED = dict(ge=0, le=2**32 - 1, integer=True)
 
 def _seed_range(use: str):
     """A check that the seed lies in ``params.SEED_RANGES[use]``."""
+
     def test(v, node, group):
         try:
             seed_in(use, int(v), "seed")
         except ValueError as e:
             return str(e).partition(": ")[2]
         return None
+
     return test
 
 
@@ -370,34 +382,77 @@ def _obs(v, node, group):
         key, _, why = str(e).removeprefix("env.").partition(": ")
         raise ConfigError(_full(group, key), why) from None
     return None
-add_checks("data",
-           one_of("source", *SOURCES), one_of("split", *SPLITS), Check("split", _data_split),
-           Check("files", lambda v, n, g: None if v is not None and not isinstance(v, str)
-                 and all(isinstance(f, str) and f for f in v) else f"must be a list of file paths, got {v!r}"),
-           rule("files", lambda v, n: n.get("source") != "files" or len(v) > 0,
-                "data.source=files needs data.files=[path, ...] (.npz, .npy or .mat)"),
-           text("dir", optional=True),
-           number("train_ratio", gt=0, lt=1), number("val_fraction", gt=0, lt=1),
-           number("split_seed", **_SEED), number("min_length", ge=2, integer=True),
-           number("n_events", ge=1, integer=True), number("synthetic_seed", **_SEED),
-           Check("mixture", _mixture))
-add_checks("reward",
-           *(number(k, ge=0) for k in ("w_ttc", "w_headway", "w_fuel", "w_jerk", "collision_penalty")),
-           number("ttc_threshold", gt=0), number("ttc_eps", gt=0), number("headway_mu"),
-           number("headway_sigma", gt=0), number("headway_max", gt=0, finite=False),
-           number("fuel_scale", gt=0), number("jerk_scale", gt=0),
-           number("w_far", ge=0), number("far_gap0", ge=0), number("far_scale", gt=0),
-           number("w_brake", ge=0), number("brake_bound"), number("w_fuel_behind", ge=0),
-           rule("w_far", lambda v, n: not v or math.isfinite(float(n.get("headway_max"))),
-                "reward.w_far > 0 needs a finite reward.headway_max (the catch-up term measures the gap beyond it): with headway_max=.inf set reward.w_far=0"))
-add_checks("env",
-           number("dt", gt=0), number("a_max"), number("a_min", lt="a_max"), number("a_emergency", le="a_min"),
-           number("v_min", ge=0), number("fuel_a_max"), number("fuel_a_min", lt="fuel_a_max"),
-           one_of("gap_update", *GAP_UPDATES),
-           number("num_envs", ge=1, integer=True), number("eval_batch", ge=1, integer=True),
-           number("far_start_prob", ge=0, le=1), number("far_start_gap", ge=0),
-           number("obs_past", ge=0, integer=True), Check("obs", _obs))
+
+
+add_checks(
+    "data",
+    one_of("source", *SOURCES),
+    one_of("split", *SPLITS),
+    Check("split", _data_split),
+    Check(
+        "files",
+        lambda v, n, g: (
+            None
+            if v is not None and not isinstance(v, str) and all(isinstance(f, str) and f for f in v)
+            else f"must be a list of file paths, got {v!r}"
+        ),
+    ),
+    rule(
+        "files",
+        lambda v, n: n.get("source") != "files" or len(v) > 0,
+        "data.source=files needs data.files=[path, ...] (.npz, .npy or .mat)",
+    ),
+    text("dir", optional=True),
+    number("train_ratio", gt=0, lt=1),
+    number("val_fraction", gt=0, lt=1),
+    number("split_seed", **_SEED),
+    number("min_length", ge=2, integer=True),
+    number("n_events", ge=1, integer=True),
+    number("synthetic_seed", **_SEED),
+    Check("mixture", _mixture),
+)
+add_checks(
+    "reward",
+    *(number(k, ge=0) for k in ("w_ttc", "w_headway", "w_fuel", "w_jerk", "collision_penalty")),
+    number("ttc_threshold", gt=0),
+    number("ttc_eps", gt=0),
+    number("headway_mu"),
+    number("headway_sigma", gt=0),
+    number("headway_max", gt=0, finite=False),
+    number("fuel_scale", gt=0),
+    number("jerk_scale", gt=0),
+    number("w_far", ge=0),
+    number("far_gap0", ge=0),
+    number("far_scale", gt=0),
+    number("w_brake", ge=0),
+    number("brake_bound"),
+    number("w_fuel_behind", ge=0),
+    rule(
+        "w_far",
+        lambda v, n: not v or math.isfinite(float(n.get("headway_max"))),
+        "reward.w_far > 0 needs a finite reward.headway_max (the catch-up term measures the gap beyond it): with headway_max=.inf set reward.w_far=0",
+    ),
+)
+add_checks(
+    "env",
+    number("dt", gt=0),
+    number("a_max"),
+    number("a_min", lt="a_max"),
+    number("a_emergency", le="a_min"),
+    number("v_min", ge=0),
+    number("fuel_a_max"),
+    number("fuel_a_min", lt="fuel_a_max"),
+    one_of("gap_update", *GAP_UPDATES),
+    number("num_envs", ge=1, integer=True),
+    number("eval_batch", ge=1, integer=True),
+    number("far_start_prob", ge=0, le=1),
+    number("far_start_gap", ge=0),
+    number("obs_past", ge=0, integer=True),
+    Check("obs", _obs),
+)
 add_checks("idm", *(number(k) for k in IDMParams.__dataclass_fields__), Check("", _idm_params))
+
+
 def _fuel_model_names(v, node, group):
     if v is None:
         return None
@@ -416,11 +471,28 @@ def _reward_fuel_model(v, node, group):
 
 
 add_checks("reward", Check("fuel_model", _reward_fuel_model))
-add_checks("", Check("fuel_models", _fuel_model_names),
-           Check("idm_extra", lambda v, n, g: None if not isinstance(v, str) and all(isinstance(x, str) and x for x in v)
-                 else f"must be a list of conf/idm names or .yaml paths, got {v!r}"),
-           Check("oracle", lambda v, n, g: None if v is None or (isinstance(v, str) and v) or hasattr(v, "keys")
-                 else f"must be an oracle run dir (python -m eco_torchrl.oracle), got {v!r}"))
+add_checks(
+    "",
+    Check("fuel_models", _fuel_model_names),
+    Check(
+        "idm_extra",
+        lambda v, n, g: (
+            None
+            if not isinstance(v, str) and all(isinstance(x, str) and x for x in v)
+            else f"must be a list of conf/idm names or .yaml paths, got {v!r}"
+        ),
+    ),
+    Check(
+        "oracle",
+        lambda v, n, g: (
+            None
+            if v is None or (isinstance(v, str) and v) or hasattr(v, "keys")
+            else f"must be an oracle run dir (python -m eco_torchrl.oracle), got {v!r}"
+        ),
+    ),
+)
+
+
 def _pattern(v, node, group):
     try:
         parse_pattern(v)
@@ -430,81 +502,208 @@ def _pattern(v, node, group):
 
 
 add_checks("platoon", Check("pattern", _pattern), text("driver"), number("b_max", gt=0))
-add_checks("safety",
-           flag("enabled"), number("leader_decel", gt=0), number("reaction_time", ge=0),
-           number("standstill_gap", ge=0), one_of("buffer_action", *BUFFER_ACTIONS), number("penalty", ge=0))
-add_checks("mpc", text("name"), flag("jerk_prev"), flag("polish"),
-           *(number(k, integer=k in ("horizon", "fuel_deg", "max_iter")) for k, f in MPCParams.__dataclass_fields__.items()
-             if f.type in ("int", "float", int, float)),
-           Check("", lambda node, _n, group: _dataclass_check(MPCParams, node, group)))  # types here, bounds with the controller (like idm)
-add_checks("agent",
-           int_list("actor_hidden"), int_list("critic_hidden"), number("lr_actor", gt=0), number("lr_critic", gt=0),
-           number("gamma", ge=0, lt=1), number("tau", gt=0, le=1),
-           number("batch_size", ge=1, integer=True), number("buffer_size", ge="batch_size", integer=True),
-           number("frames_per_batch", ge=1, integer=True), number("updates_per_batch", ge=1, integer=True),
-           number("warmup_frames", ge=0, integer=True), one_of("noise", *NOISES),
-           number("sigma_init", gt=0), number("sigma_end", ge=0, le="sigma_init"), number("anneal_frac", ge=0, le=1),
-           flag("obs_norm"), one_of("obs_norm_on", *OBS_NORM_ON), number("obs_gap_max", gt=0, finite=False), number("grad_clip", ge=0), one_of("algo", *ALGOS),
-           one_of("lr_schedule", *LR_SCHEDULES), number("lr_end", ge=0, le=1),
-           number("ou_corr_time", gt=0), flag("compile"), one_of("export_actor", *EXPORT_ACTORS),
-           number("swa_start", ge=0, le=1), number("swa_every", ge=1, integer=True),
-           flag("validate_both"), number("policy_delay", ge=1, integer=True),
-           number("policy_noise", ge=0), number("noise_clip", ge=0), number("alpha_init", gt=0),
-           number("lr_alpha", gt=0), number("target_entropy", optional=True))
-add_checks("val_stress",
-           number("n_per_family", ge=0, integer=True), number("seed", **_SEED), Check("seed", _seed_range("validation")),
-           number("penalty", ge=0),
-           number("max_s", gt=0),
-           Check("families", lambda v, n, g: _families(v)))
-add_checks("logger",
-           one_of("backend", *LOGGER_BACKENDS), text("project"), one_of("mode", *LOGGER_MODES),
-           flag("progress"))
-add_checks("",
-           number("seed", **_SEED), number("episodes", ge=1, integer=True), number("eval_interval", ge=1, integer=True),
-           number("select_max_lag_pct", ge=0), text("resume", optional=True), number("threads", ge=0, integer=True),
-           number("early_stop", ge=0, integer=True), number("every", ge=1, integer=True),
-           text("name"), one_of("split", *EVAL_SPLITS), text("checkpoint", optional=True), one_of("device", *DEVICES))
-add_checks("", one_of("policy", *EVAL_POLICIES),
-           rule("policy", lambda v, n: v != "checkpoint" or bool(n.get("checkpoint")),
-                "policy=checkpoint needs checkpoint=<run dir or .pt file>"), schema=EvalConfig)
+add_checks(
+    "safety",
+    flag("enabled"),
+    number("leader_decel", gt=0),
+    number("reaction_time", ge=0),
+    number("standstill_gap", ge=0),
+    one_of("buffer_action", *BUFFER_ACTIONS),
+    number("penalty", ge=0),
+)
+add_checks(
+    "mpc",
+    text("name"),
+    flag("jerk_prev"),
+    flag("polish"),
+    *(
+        number(k, integer=k in ("horizon", "fuel_deg", "max_iter"))
+        for k, f in MPCParams.__dataclass_fields__.items()
+        if f.type in ("int", "float", int, float)
+    ),
+    Check("", lambda node, _n, group: _dataclass_check(MPCParams, node, group)),
+)  # types here, bounds with the controller (like idm)
+add_checks(
+    "agent",
+    int_list("actor_hidden"),
+    int_list("critic_hidden"),
+    number("lr_actor", gt=0),
+    number("lr_critic", gt=0),
+    number("gamma", ge=0, lt=1),
+    number("tau", gt=0, le=1),
+    number("batch_size", ge=1, integer=True),
+    number("buffer_size", ge="batch_size", integer=True),
+    number("frames_per_batch", ge=1, integer=True),
+    number("updates_per_batch", ge=1, integer=True),
+    number("warmup_frames", ge=0, integer=True),
+    one_of("noise", *NOISES),
+    number("sigma_init", gt=0),
+    number("sigma_end", ge=0, le="sigma_init"),
+    number("anneal_frac", ge=0, le=1),
+    flag("obs_norm"),
+    one_of("obs_norm_on", *OBS_NORM_ON),
+    number("obs_gap_max", gt=0, finite=False),
+    number("grad_clip", ge=0),
+    one_of("algo", *ALGOS),
+    one_of("lr_schedule", *LR_SCHEDULES),
+    number("lr_end", ge=0, le=1),
+    number("ou_corr_time", gt=0),
+    flag("compile"),
+    one_of("export_actor", *EXPORT_ACTORS),
+    number("swa_start", ge=0, le=1),
+    number("swa_every", ge=1, integer=True),
+    flag("validate_both"),
+    number("policy_delay", ge=1, integer=True),
+    number("policy_noise", ge=0),
+    number("noise_clip", ge=0),
+    number("alpha_init", gt=0),
+    number("lr_alpha", gt=0),
+    number("target_entropy", optional=True),
+)
+add_checks(
+    "val_stress",
+    number("n_per_family", ge=0, integer=True),
+    number("seed", **_SEED),
+    Check("seed", _seed_range("validation")),
+    number("penalty", ge=0),
+    number("max_s", gt=0),
+    Check("families", lambda v, n, g: _families(v)),
+)
+add_checks(
+    "logger", one_of("backend", *LOGGER_BACKENDS), text("project"), one_of("mode", *LOGGER_MODES), flag("progress")
+)
+add_checks(
+    "",
+    number("seed", **_SEED),
+    number("episodes", ge=1, integer=True),
+    number("eval_interval", ge=1, integer=True),
+    number("select_max_lag_pct", ge=0),
+    text("resume", optional=True),
+    number("threads", ge=0, integer=True),
+    number("early_stop", ge=0, integer=True),
+    number("every", ge=1, integer=True),
+    text("name"),
+    one_of("split", *EVAL_SPLITS),
+    text("checkpoint", optional=True),
+    one_of("device", *DEVICES),
+)
+add_checks(
+    "",
+    one_of("policy", *EVAL_POLICIES),
+    rule(
+        "policy",
+        lambda v, n: v != "checkpoint" or bool(n.get("checkpoint")),
+        "policy=checkpoint needs checkpoint=<run dir or .pt file>",
+    ),
+    schema=EvalConfig,
+)
 # the oracle (its own bounds live with its dataclass, like idm's and mpc's)
-add_checks("oracle", *(number(k, integer=f.type in ("int", int)) for k, f in OracleParams.__dataclass_fields__.items()
-                       if f.type in ("int", "float", int, float)),
-           one_of("gap_rule", *ORACLE_GAP_RULES), one_of("solver", *ORACLE_SOLVERS),
-           Check("", lambda node, _n, group: _dataclass_check(OracleParams, node, group)), schema=OracleAppConfig)
-add_checks("", rule("env", lambda v, n: not float(v.a_max) > float(v.fuel_a_max),
-                    "the oracle needs env.a_max <= env.fuel_a_max (VT-Micro's validity range)"), schema=OracleAppConfig)
+add_checks(
+    "oracle",
+    *(
+        number(k, integer=f.type in ("int", int))
+        for k, f in OracleParams.__dataclass_fields__.items()
+        if f.type in ("int", "float", int, float)
+    ),
+    one_of("gap_rule", *ORACLE_GAP_RULES),
+    one_of("solver", *ORACLE_SOLVERS),
+    Check("", lambda node, _n, group: _dataclass_check(OracleParams, node, group)),
+    schema=OracleAppConfig,
+)
+add_checks(
+    "",
+    rule(
+        "env",
+        lambda v, n: not float(v.a_max) > float(v.fuel_a_max),
+        "the oracle needs env.a_max <= env.fuel_a_max (VT-Micro's validity range)",
+    ),
+    schema=OracleAppConfig,
+)
 # the stress suite
-add_checks("", one_of("policy", *STRESS_POLICIES), one_of("mode", *STRESS_MODES),
-           number("n_per_family", ge=1, integer=True),
-           Check("families", lambda v, n, g: _families(v)), Check("seed", _seed_range("evaluation")),
-           flag("generalization"),
-           Check("compare", lambda v, n, g: None if not isinstance(v, str) and all(isinstance(x, str) and x for x in v)
-                 else f"must be a list of run dirs or .pt files, got {v!r}"),
-           rule("compare", lambda v, n: not v or n.get("policy") == "checkpoint" or bool(n.get("checkpoint")),
-                "compare=[...] needs checkpoint=<run dir> (the first policy of the comparison)"),
-           rule("checkpoint", lambda v, n: n.get("policy") != "checkpoint" or bool(v),
-                "policy=checkpoint needs checkpoint=<run dir or .pt file>"), schema=StressConfig)
-add_checks("generalization_suite", number("n_per_family", ge=1, integer=True), Check("seed", _seed_range("evaluation")),
-           Check("families", lambda v, n, g: _families(v)), flag("synthetic"))
+add_checks(
+    "",
+    one_of("policy", *STRESS_POLICIES),
+    one_of("mode", *STRESS_MODES),
+    number("n_per_family", ge=1, integer=True),
+    Check("families", lambda v, n, g: _families(v)),
+    Check("seed", _seed_range("evaluation")),
+    flag("generalization"),
+    Check(
+        "compare",
+        lambda v, n, g: (
+            None
+            if not isinstance(v, str) and all(isinstance(x, str) and x for x in v)
+            else f"must be a list of run dirs or .pt files, got {v!r}"
+        ),
+    ),
+    rule(
+        "compare",
+        lambda v, n: not v or n.get("policy") == "checkpoint" or bool(n.get("checkpoint")),
+        "compare=[...] needs checkpoint=<run dir> (the first policy of the comparison)",
+    ),
+    rule(
+        "checkpoint",
+        lambda v, n: n.get("policy") != "checkpoint" or bool(v),
+        "policy=checkpoint needs checkpoint=<run dir or .pt file>",
+    ),
+    schema=StressConfig,
+)
+add_checks(
+    "generalization_suite",
+    number("n_per_family", ge=1, integer=True),
+    Check("seed", _seed_range("evaluation")),
+    Check("families", lambda v, n, g: _families(v)),
+    flag("synthetic"),
+)
 add_checks("", flag("generalization"), schema=TrainConfig)
 add_checks("", flag("generalization"), flag("save_trajectories"), schema=EvalConfig)
-add_checks("falsify", one_of("method", *FALSIFY_METHODS), number("generations", ge=1, integer=True),
-           number("popsize", ge=2, integer=True), number("sigma", gt=0), number("worst", ge=1, integer=True),
-           Check("families", lambda v, n, g: _families(v)), schema=StressConfig)
+add_checks(
+    "falsify",
+    one_of("method", *FALSIFY_METHODS),
+    number("generations", ge=1, integer=True),
+    number("popsize", ge=2, integer=True),
+    number("sigma", gt=0),
+    number("worst", ge=1, integer=True),
+    Check("families", lambda v, n, g: _families(v)),
+    schema=StressConfig,
+)
 # the SUMO co-simulation
-add_checks("", one_of("mode", *SUMO_MODES),
-           rule("checkpoint", lambda v, n: n.get("mode") != "policy" or bool(v),
-                "policy mode needs checkpoint=<run dir or .pt file>"), schema=SumoAppConfig)
-add_checks("sumo", one_of("step_method", *SUMO_STEP_METHODS, "both"), number("road_length", gt=0), flag("use_libsumo"),
-           number("progress_every", ge=0, integer=True), number("emergency_decel", gt=0, optional=True),
-           schema=SumoAppConfig)
+add_checks(
+    "",
+    one_of("mode", *SUMO_MODES),
+    rule(
+        "checkpoint",
+        lambda v, n: n.get("mode") != "policy" or bool(v),
+        "policy mode needs checkpoint=<run dir or .pt file>",
+    ),
+    schema=SumoAppConfig,
+)
+add_checks(
+    "sumo",
+    one_of("step_method", *SUMO_STEP_METHODS, "both"),
+    number("road_length", gt=0),
+    flag("use_libsumo"),
+    number("progress_every", ge=0, integer=True),
+    number("emergency_decel", gt=0, optional=True),
+    schema=SumoAppConfig,
+)
 # the IDM calibration
-add_checks("calibrate", one_of("method", *CALIBRATE_METHODS),
-           *(number(k, ge=1, integer=True) for k in ("generations", "population", "iterations", "threads")), number("sigma", gt=0), number("lr", gt=0),
-           number("w_speed", ge=0), number("collision_penalty", ge=0), text("out", optional=True),
-           Check("bounds", lambda v, n, g: None if hasattr(v, "keys") else f"must be a mapping of [lo, hi] per parameter, got {v!r}"),
-           Check("", lambda node, _n, group: _dataclass_check(CalibrateOptions, node, group)), schema=CalibrateConfig)
+add_checks(
+    "calibrate",
+    one_of("method", *CALIBRATE_METHODS),
+    *(number(k, ge=1, integer=True) for k in ("generations", "population", "iterations", "threads")),
+    number("sigma", gt=0),
+    number("lr", gt=0),
+    number("w_speed", ge=0),
+    number("collision_penalty", ge=0),
+    text("out", optional=True),
+    Check(
+        "bounds",
+        lambda v, n, g: None if hasattr(v, "keys") else f"must be a mapping of [lo, hi] per parameter, got {v!r}",
+    ),
+    Check("", lambda node, _n, group: _dataclass_check(CalibrateOptions, node, group)),
+    schema=CalibrateConfig,
+)
 
 
 def validate(cfg) -> None:

@@ -57,8 +57,12 @@ from .config import compose
 def stats(es: EventSet) -> dict[str, float]:
     td = es.td
     mask = es.valid_mask()
-    out = {"events": len(es), "steps": int(mask.sum()),
-           "length_min_s": float(es.length.min()) / 10, "length_max_s": float(es.length.max()) / 10}
+    out = {
+        "events": len(es),
+        "steps": int(mask.sum()),
+        "length_min_s": float(es.length.min()) / 10,
+        "length_max_s": float(es.length.max()) / 10,
+    }
     log_h = torch.log(td["gap"][mask] / td["v"][mask].clamp_min(1e-6))
     out["headway_median"] = float(torch.quantile(torch.exp(log_h), 0.5))
     out["headway_lognormal_mu"] = float(log_h.mean())  # maximum-likelihood lognormal fit
@@ -75,16 +79,24 @@ def _real_splits():
     try:
         return build_splits(typed(compose("evaluate", ["data=ngsim", "data.split=paper"])).data)
     except DataError as e:
-        raise DataError(f"data.dir: this command compares with the real NGSIM training events, which are missing: {e}") from None
+        raise DataError(
+            f"data.dir: this command compares with the real NGSIM training events, which are missing: {e}"
+        ) from None
 
 
 def _table(rows: dict[str, dict], ref: dict[str, dict], label: str) -> str:
-    lines = [f"{'quantity':11s} | {label + ' vs real train':>28s} | {'real test vs real train':>24s}",
-             f"{'':11s} | {'KS':>12s} {'W1':>15s} | {'KS':>10s} {'W1':>13s}"]
+    lines = [
+        f"{'quantity':11s} | {label + ' vs real train':>28s} | {'real test vs real train':>24s}",
+        f"{'':11s} | {'KS':>12s} {'W1':>15s} | {'KS':>10s} {'W1':>13s}",
+    ]
     for q in QUANTITIES:
-        lines.append(f"{q:11s} | {rows[q]['ks']:12.4f} {rows[q]['w1']:15.4f} | {ref[q]['ks']:10.4f} {ref[q]['w1']:13.4f}")
-    lines.append(f"{'sum KS':11s} | {sum(r['ks'] for r in rows.values()):12.4f} {'':15s} |"
-                 f" {sum(r['ks'] for r in ref.values()):10.4f}")
+        lines.append(
+            f"{q:11s} | {rows[q]['ks']:12.4f} {rows[q]['w1']:15.4f} | {ref[q]['ks']:10.4f} {ref[q]['w1']:13.4f}"
+        )
+    lines.append(
+        f"{'sum KS':11s} | {sum(r['ks'] for r in rows.values()):12.4f} {'':15s} |"
+        f" {sum(r['ks'] for r in ref.values()):10.4f}"
+    )
     return "\n".join(lines)
 
 
@@ -96,8 +108,10 @@ def compare(overrides: list[str]) -> dict:
     mine = distributions(sp.train.arrays() + sp.val.arrays() + sp.test.arrays())
     ref = distances(distributions(real.test.arrays()), train)
     d = distances(mine, train)
-    print(f"[eco_torchrl] {sp.data} ({len(sp.train) + len(sp.val) + len(sp.test)} events) against the real training events"
-          f" ({real.data}, {len(real.train)} events); units of W1: m/s, m, s, m/s^2, m/s^3")
+    print(
+        f"[eco_torchrl] {sp.data} ({len(sp.train) + len(sp.val) + len(sp.test)} events) against the real training events"
+        f" ({real.data}, {len(real.train)} events); units of W1: m/s, m, s, m/s^2, m/s^3"
+    )
     print(_table(d, ref, "data"))
     return {"data": d, "real_test": ref}
 
@@ -135,8 +149,17 @@ def fit_synthetic(rest: list[str]) -> dict:
     out = Path(a.out) if a.out else Path("outputs/fit_synthetic") / time.strftime("%Y-%m-%d_%H-%M-%S")
     out.mkdir(parents=True, exist_ok=True)
     cmd = "python -m eco_torchrl.data fit-synthetic " + " ".join(rest)
-    res = {"command": cmd.strip(), "real": real.data, "start": params_dict(start), "fitted": params_dict(fitted),
-           "before": before, "after": after, "real_test": ref, "fit_seconds": fit_s, "history": history}
+    res = {
+        "command": cmd.strip(),
+        "real": real.data,
+        "start": params_dict(start),
+        "fitted": params_dict(fitted),
+        "before": before,
+        "after": after,
+        "real_test": ref,
+        "fit_seconds": fit_s,
+        "history": history,
+    }
     (out / "metrics.json").write_text(json.dumps(res, indent=2))
     print(f"[fit-synthetic] wrote {out / 'metrics.json'}")
     return res
@@ -156,13 +179,17 @@ def main(argv=None) -> int:
                 all_events = cfg.split == "all"
                 sp = load_all(cfg.data) if all_events else build_splits(cfg.data)
                 print(f"[eco_torchrl] {sp.describe()}")
-                print(f"{'split':6s} {'events':>6s} {'steps':>7s} {'len s':>11s} {'lead med':>9s} {'foll med':>9s} {'gap med':>8s} {'gap max':>8s}"
-                      f" {'hw med':>7s} {'hw ln-mu':>8s} {'hw ln-sd':>8s}")
+                print(
+                    f"{'split':6s} {'events':>6s} {'steps':>7s} {'len s':>11s} {'lead med':>9s} {'foll med':>9s} {'gap med':>8s} {'gap max':>8s}"
+                    f" {'hw med':>7s} {'hw ln-mu':>8s} {'hw ln-sd':>8s}"
+                )
                 for name in ("all",) if all_events else ("train", "val", "test"):
                     s = stats(sp.get(name))
-                    print(f"{name:6s} {s['events']:6d} {s['steps']:7d} {s['length_min_s']:5.1f}-{s['length_max_s']:<5.1f}"
-                          f" {s['lead_speed_median']:9.2f} {s['follower_speed_median']:9.2f} {s['gap_median']:8.2f} {s['gap_max']:8.2f}"
-                          f" {s['headway_median']:7.3f} {s['headway_lognormal_mu']:8.4f} {s['headway_lognormal_sigma']:8.4f}")
+                    print(
+                        f"{name:6s} {s['events']:6d} {s['steps']:7d} {s['length_min_s']:5.1f}-{s['length_max_s']:<5.1f}"
+                        f" {s['lead_speed_median']:9.2f} {s['follower_speed_median']:9.2f} {s['gap_median']:8.2f} {s['gap_max']:8.2f}"
+                        f" {s['headway_median']:7.3f} {s['headway_lognormal_mu']:8.4f} {s['headway_lognormal_sigma']:8.4f}"
+                    )
             elif cmd == "convert":
                 p = argparse.ArgumentParser(prog="python -m eco_torchrl.data convert")
                 p.add_argument("src")
@@ -185,7 +212,9 @@ def main(argv=None) -> int:
                 a = p.parse_args(rest)
                 out = Path(a.out) if a.out else Path(Path(a.csv).stem + ".npz")
                 if out.suffix != ".npz":
-                    raise DataError(f"{out}: the extractor writes the pickle-free .npz event format; name the output *.npz")
+                    raise DataError(
+                        f"{out}: the extractor writes the pickle-free .npz event format; name the output *.npz"
+                    )
                 es = extract_csv(a.csv, min_duration=a.min_duration, v_min=a.v_min, rel_max=a.rel_max)
                 save_events(out, es.arrays(), es.names)
                 a.out = out
@@ -194,4 +223,3 @@ def main(argv=None) -> int:
         print(f"error: {cmd}: {e} (pip install '.[calibrate]')", file=sys.stderr)
         return 2
     return 0
-

@@ -26,8 +26,13 @@ from .calibrate import load_idm, platoon_driver
 from .common import checked, every_kth, fail, reported, run_dir, typed
 
 # the rows of each evaluate.py policy= (the human row is always there: every saving is relative to it)
-BASELINES = {"all": ["human", "idm"], "human": ["human"], "idm": ["human", "idm"], "checkpoint": ["human", "idm"],
-             "mpc": ["human", "idm", "mpc"]}
+BASELINES = {
+    "all": ["human", "idm"],
+    "human": ["human"],
+    "idm": ["human", "idm"],
+    "checkpoint": ["human", "idm"],
+    "mpc": ["human", "idm", "mpc"],
+}
 
 
 def check_fuel_config(cfg) -> None:
@@ -45,8 +50,11 @@ def baseline_trajectories(cfg, es, baselines: list[str], idm_extra=()) -> tuple[
     if "mpc" in baselines:  # built first: a bad mpc config fails before anything runs
         mpc = mpc_policy(cfg.mpc, cfg.env, es)
         mpc.progress_every = 100
-    trajs = {name: model_trajectories(name, es, cfg.env, cfg.reward, cfg.idm, safety=safety)
-             for name in baselines if name != "mpc"}
+    trajs = {
+        name: model_trajectories(name, es, cfg.env, cfg.reward, cfg.idm, safety=safety)
+        for name in baselines
+        if name != "mpc"
+    }
     extra = {}
     if mpc is not None:
         trajs[cfg.mpc.name] = env_trajectories(es, mpc, cfg.env, cfg.reward, safety=safety)
@@ -58,9 +66,18 @@ def baseline_trajectories(cfg, es, baselines: list[str], idm_extra=()) -> tuple[
     return trajs, extra
 
 
-def compare_models(cfg, splits, es, baselines: list[str], checkpoint=None, subset: str = "test",
-                   idm_extra=(), oracle: str | None = None, driven: tuple[dict, dict] | None = None,
-                   trajectories_to=None) -> dict:
+def compare_models(
+    cfg,
+    splits,
+    es,
+    baselines: list[str],
+    checkpoint=None,
+    subset: str = "test",
+    idm_extra=(),
+    oracle: str | None = None,
+    driven: tuple[dict, dict] | None = None,
+    trajectories_to=None,
+) -> dict:
     """Drive the baselines (``mpc`` among them: ``cfg.mpc``), the IDM of each ``idm_extra`` config (a
     conf/idm name or a .yaml path), the policy in ``checkpoint`` (as ``ecofollower``) and the ``oracle``
     run's plans through the same batched env over ``es``; the result has metrics.json's shape. ``cfg``: the
@@ -70,7 +87,9 @@ def compare_models(cfg, splits, es, baselines: list[str], checkpoint=None, subse
     safety = safety_params(cfg.safety)
     trajs, extra = driven if driven is not None else baseline_trajectories(cfg, es, baselines, idm_extra)
     if driven is not None and len(trajs) != len(baselines) + len(idm_extra):
-        raise ValueError(f"compare_models: driven holds {sorted(trajs)}, not the rows of {baselines} + {list(idm_extra)}")
+        raise ValueError(
+            f"compare_models: driven holds {sorted(trajs)}, not the rows of {baselines} + {list(idm_extra)}"
+        )
     trajs = dict(trajs)  # (the policy's and the oracle's rows join a copy: driven ones are shared)
     policy = None
     if checkpoint:
@@ -78,14 +97,22 @@ def compare_models(cfg, splits, es, baselines: list[str], checkpoint=None, subse
             policy, trained = load_policy(checkpoint)
             policy.to(resolve_device(getattr(cfg, "device", "cpu")))  # its env runs where its weights are
         if (trained.env.a_min, trained.env.a_max) != (cfg.env.a_min, cfg.env.a_max):
-            print(f"[eco_torchrl] note: the policy was trained with action bounds [{trained.env.a_min}, {trained.env.a_max}]")
+            print(
+                f"[eco_torchrl] note: the policy was trained with action bounds [{trained.env.a_min}, {trained.env.a_max}]"
+            )
         trajs["ecofollower"] = model_trajectories("ecofollower", es, cfg.env, cfg.reward, safety=safety, policy=policy)
     if oracle:  # a fuel-optimal oracle run (python -m eco_torchrl.oracle), replayed through the env
         with reported("oracle"):
             trajs["oracle"] = oracle_trajectories(oracle, es, cfg.env, cfg.reward, string_key(cfg.platoon))
-    result = evaluate_trajectories(trajs, cfg.env, es, splits.data, splits.split,
-                                   paper_reference=is_paper_reference(splits.split, splits.data, subset),
-                                   safety=safety is not None)
+    result = evaluate_trajectories(
+        trajs,
+        cfg.env,
+        es,
+        splits.data,
+        splits.split,
+        paper_reference=is_paper_reference(splits.split, splits.data, subset),
+        safety=safety is not None,
+    )
     for name, counts in extra.items():
         result["models"][name].update(counts)
     names = resolve_fuel_models(cfg.fuel_models)
@@ -112,11 +139,13 @@ def model_drives(cfg, trajs: dict, policy, safety) -> dict:
             p = load_idm(row[4:])
             drives[row] = lambda e, p=p: model_trajectories("idm", e, cfg.env, cfg.reward, p, safety=safety)
         elif row == cfg.mpc.name:
-            drives[row] = lambda e: env_trajectories(e, mpc_policy(cfg.mpc, cfg.env, e), cfg.env, cfg.reward,
-                                                     safety=safety)
+            drives[row] = lambda e: env_trajectories(
+                e, mpc_policy(cfg.mpc, cfg.env, e), cfg.env, cfg.reward, safety=safety
+            )
         elif row == "ecofollower" and policy is not None:
-            drives[row] = lambda e: model_trajectories("ecofollower", e, cfg.env, cfg.reward, safety=safety,
-                                                       policy=policy)
+            drives[row] = lambda e: model_trajectories(
+                "ecofollower", e, cfg.env, cfg.reward, safety=safety, policy=policy
+            )
         else:
             drives[row] = None
     return drives
@@ -146,8 +175,17 @@ def member_generalization(cfg, checkpoints: list, rewards: list, data_label: str
         k = humans_behind(cfg.platoon.pattern)
     if k:  # the drivers behind the policy and IDM in every set
         string = (cfg.platoon, platoon_driver(cfg.platoon))
-    return gen.member_reports("ecofollower", policy, Policy("idm", idm=cfg.idm), sets, cfg.env, list(rewards),
-                              safety_params(cfg.safety), g, string=string)
+    return gen.member_reports(
+        "ecofollower",
+        policy,
+        Policy("idm", idm=cfg.idm),
+        sets,
+        cfg.env,
+        list(rewards),
+        safety_params(cfg.safety),
+        g,
+        string=string,
+    )
 
 
 def run_evaluation(cfg) -> dict:
@@ -159,16 +197,26 @@ def run_evaluation(cfg) -> dict:
         splits = load_all(cfg.data) if cfg.split == "all" else build_splits(cfg.data)
         es, subset = every_kth(splits.get(cfg.split), cfg.split, cfg.every)
     print(f"[eco_torchrl] {splits.describe()}; evaluating on '{subset}' ({len(es)} events)")
-    result = compare_models(cfg, splits, es, BASELINES[cfg.policy], cfg.checkpoint, subset=subset,
-                            idm_extra=cfg.idm_extra, oracle=cfg.oracle,
-                            trajectories_to=run_dir() / "trajectories.npz" if cfg.save_trajectories else None)
+    result = compare_models(
+        cfg,
+        splits,
+        es,
+        BASELINES[cfg.policy],
+        cfg.checkpoint,
+        subset=subset,
+        idm_extra=cfg.idm_extra,
+        oracle=cfg.oracle,
+        trajectories_to=run_dir() / "trajectories.npz" if cfg.save_trajectories else None,
+    )
     if cfg.checkpoint:
         result["checkpoint"] = str(cfg.checkpoint)
     if cfg.every > 1:
         result["sample"] = {"every": cfg.every, "of_events": len(splits.get(cfg.split)), "label": subset}
     if cfg.generalization:
         result["generalization"] = generalization(cfg, cfg.checkpoint, f"{cfg.data.source} {cfg.split}", es)
-    path = write_outputs(run_dir(), result, gen.markdown(result["generalization"]) if "generalization" in result else "")
+    path = write_outputs(
+        run_dir(), result, gen.markdown(result["generalization"]) if "generalization" in result else ""
+    )
     print(markdown_table(result))
     print(f"[eco_torchrl] wrote {path} and table.md")
     return result

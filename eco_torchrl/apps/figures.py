@@ -109,9 +109,15 @@ def main(argv=None) -> int:
             policy, _ = load_policy(ckpt)
         trajs["ecofollower"] = model_trajectories("ecofollower", es, cfg.env, cfg.reward, safety=safety, policy=policy)
     print(f"[eco_torchrl] trajectories of {', '.join(trajs)} done; plotting")
-    result = evaluate_trajectories(trajs, cfg.env, es, splits.data, splits.split,
-                                   paper_reference=is_paper_reference(splits.split, splits.data, split),
-                                   safety=safety is not None)
+    result = evaluate_trajectories(
+        trajs,
+        cfg.env,
+        es,
+        splits.data,
+        splits.split,
+        paper_reference=is_paper_reference(splits.split, splits.data, split),
+        safety=safety is not None,
+    )
     series = {m: indicator_series(t, cfg.env) for m, t in trajs.items()}
     event = int(np.random.default_rng(a.seed).integers(len(es)))
     written = {}
@@ -128,9 +134,15 @@ def main(argv=None) -> int:
     if block is not None:
         plot_generalization(block, out / "fig7_generalization.png")
         written["Fig. 7: generalization, the policy against IDM per stress family"] = "fig7_generalization.png"
-    lines = [f"# Figures: {run if run is not None else ' '.join(a.target)}", "",
-             f"Models: {', '.join(trajs)}; {len(es)} '{split}' events; one event chosen with seed {a.seed}.", "",
-             "## Table 1", "", markdown_table(result)]
+    lines = [
+        f"# Figures: {run if run is not None else ' '.join(a.target)}",
+        "",
+        f"Models: {', '.join(trajs)}; {len(es)} '{split}' events; one event chosen with seed {a.seed}.",
+        "",
+        "## Table 1",
+        "",
+        markdown_table(result),
+    ]
     if "Fig. 3: training curve" not in written:
         lines += ["(Fig. 3 needs a train run dir with episodes.csv; none here.)", ""]
     for cap, fname in sorted(written.items(), key=lambda kv: kv[1]):

@@ -37,8 +37,10 @@ def main(argv=None) -> int:
         r = human_mean_rates(sp.train, names, float(cfg.env.dt), float(cfg.env.fuel_a_min), float(cfg.env.fuel_a_max))
         for n in names:
             m = FUEL_MODELS[n]
-            print(f"  {n:12s} {r[n]:.7g} {m.unit}/s  ({r[n] * m.grams:.4f} g/s; ratio to vt_micro {r[n] / r['vt_micro']:.6f};"
-                  f" registry {m.human_mean_rate})")
+            print(
+                f"  {n:12s} {r[n]:.7g} {m.unit}/s  ({r[n] * m.grams:.4f} g/s; ratio to vt_micro {r[n] / r['vt_micro']:.6f};"
+                f" registry {m.human_mean_rate})"
+            )
     return 0
 
 

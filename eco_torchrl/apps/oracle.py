@@ -56,26 +56,36 @@ def run(raw: DictConfig, out: Path, log=say) -> dict:
     behind = None
     if k:
         if p.solver != "ipopt":
-            fail("oracle.solver: the string's oracle (platoon.pattern with drivers behind) is solved by ipopt only; "
-                 "the torch solver drives the car alone")
+            fail(
+                "oracle.solver: the string's oracle (platoon.pattern with drivers behind) is solved by ipopt only; "
+                "the torch solver drives the car alone"
+            )
         behind = Behind(k, platoon_driver(cfg.platoon), float(cfg.platoon.b_max))
     rules = Rules.from_cfg(cfg.env, cfg.safety, p, behind)
-    log(f"[oracle] {splits.describe()}; solving '{subset}' ({len(es)} events, {es.n_steps} steps) with "
+    log(
+        f"[oracle] {splits.describe()}; solving '{subset}' ({len(es)} events, {es.n_steps} steps) with "
         f"{p.solver}, gap rule {p.gap_rule}, jerk <= {p.jerk_max} m/s^3, n_jobs {p.n_jobs}"
-        + (f"; the string's oracle: the fuel of the car and of the {k} drivers behind it "
-           f"(IDM {cfg.platoon.driver})" if k else ""))
+        + (
+            f"; the string's oracle: the fuel of the car and of the {k} drivers behind it (IDM {cfg.platoon.driver})"
+            if k
+            else ""
+        )
+    )
     try:
         sol = solve(es, rules, p.solver, p.n_jobs, out / "events", log)
     except KeyboardInterrupt:
-        log(f"\n[oracle] interrupted; the events solved so far are in {out / 'events'}: continue with "
-            f"the same command and hydra.run.dir={out}")
+        log(
+            f"\n[oracle] interrupted; the events solved so far are in {out / 'events'}: continue with "
+            f"the same command and hydra.run.dir={out}"
+        )
         raise SystemExit(EXIT_INTERRUPTED) from None
     traj = tj.replay(es, sol["accel"], cfg.env, cfg.reward)
     chk = check_trajectories(traj, sol["accel"], es, rules)
     fuel_ml = event_fuel_ml(traj, rules)
     safety = safety_params(cfg.safety)
-    trajs = {name: model_trajectories(name, es, cfg.env, cfg.reward, cfg.idm, safety=safety)
-             for name in ("human", "idm")}
+    trajs = {
+        name: model_trajectories(name, es, cfg.env, cfg.reward, cfg.idm, safety=safety) for name in ("human", "idm")
+    }
     trajs["oracle"] = traj
     if behind is not None:  # the car-alone optimum the string's NLP started from, beside it
         trajs["oracle_alone"] = tj.replay(es, sol["accel_alone"], cfg.env, cfg.reward)
@@ -87,19 +97,30 @@ def run(raw: DictConfig, out: Path, log=say) -> dict:
     hard_viol = torch.stack([chk[h] for h in HARD]).amax(0)
     relaxed = chk["gap_rule_m"]
     block = {
-        "solver": p.solver, "params": asdict(p), "rules": {k: v for k, v in asdict(rules).items() if k != "p"},
-        "n_events": len(es), "n_converged": int(sol["converged"].sum()),
+        "solver": p.solver,
+        "params": asdict(p),
+        "rules": {k: v for k, v in asdict(rules).items() if k != "p"},
+        "n_events": len(es),
+        "n_converged": int(sol["converged"].sum()),
         "not_converged": [es.names[i] for i in (~sol["converged"]).nonzero().flatten().tolist()],
         "iterations_median": float(torch.tensor(sol["iterations"], dtype=torch.float64).median()),
         "iterations_max": int(max(sol["iterations"])),
-        "events_relaxed": int((relaxed > 1e-3).sum()), "relaxed_max_m": float(relaxed.max()),
-        "events_hard_violated": int((hard_viol > p.check_tol).sum()), "check_tol": p.check_tol,
+        "events_relaxed": int((relaxed > 1e-3).sum()),
+        "relaxed_max_m": float(relaxed.max()),
+        "events_hard_violated": int((hard_viol > p.check_tol).sum()),
+        "check_tol": p.check_tol,
         "checks": summarize_checks(chk, p.check_tol),
         "vt_micro_non_monotone": non_monotone_region(rules.fuel_a_min, rules.a_max),
         "per_event": [
-            {"name": es.names[i], "converged": bool(sol["converged"][i]), "status": sol["status"][i],
-             "iterations": int(sol["iterations"][i]), "fuel_ml": round(float(fuel_ml[i]), 4),
-             "relaxed_max_m": round(float(relaxed[i]), 4), "hard_violation": float(hard_viol[i])}
+            {
+                "name": es.names[i],
+                "converged": bool(sol["converged"][i]),
+                "status": sol["status"][i],
+                "iterations": int(sol["iterations"][i]),
+                "fuel_ml": round(float(fuel_ml[i]), 4),
+                "relaxed_max_m": round(float(relaxed[i]), 4),
+                "hard_violation": float(hard_viol[i]),
+            }
             for i in range(len(es))
         ],
     }
@@ -110,13 +131,23 @@ def run(raw: DictConfig, out: Path, log=say) -> dict:
         block["behind_lag_max_m"], block["events_behind_lag"] = float(lag.max()), int((lag > 1e-3).sum())
     if p.compare_events:  # (the string's oracle: its car-alone stage)
         main = sol if behind is None else {"accel": sol["accel_alone"]}
-        block["solver_check"] = compare_solvers(es, rules.alone(), main, p.solver, min(p.compare_events, len(es)),
-                                                cfg.env, log)
+        block["solver_check"] = compare_solvers(
+            es, rules.alone(), main, p.solver, min(p.compare_events, len(es)), cfg.env, log
+        )
         timing_other = block["solver_check"].pop("other_solve_s")
     result["oracle"] = block
-    tj.save(out / tj.FILE, names=es.names, data=splits.data, split=f"{splits.split}/{subset}",
-            accel=sol["accel"], length=es.length, converged=sol["converged"], env_cfg=cfg.env,
-            config_yaml=OmegaConf.to_yaml(raw, resolve=True), string=string_key(cfg.platoon))
+    tj.save(
+        out / tj.FILE,
+        names=es.names,
+        data=splits.data,
+        split=f"{splits.split}/{subset}",
+        accel=sol["accel"],
+        length=es.length,
+        converged=sol["converged"],
+        env_cfg=cfg.env,
+        config_yaml=OmegaConf.to_yaml(raw, resolve=True),
+        string=string_key(cfg.platoon),
+    )
     path = write_outputs(out, result)
     timing = {"solver": p.solver, "n_jobs": p.n_jobs, "events": len(es), "solve_s": round(sol["solve_s"], 3)}
     if "events_reused" in sol:  # a resumed run: the wall time covers the new events only
@@ -126,17 +157,23 @@ def run(raw: DictConfig, out: Path, log=say) -> dict:
     (out / "timing.json").write_text(json.dumps(timing, indent=2))  # timings stay out of metrics.json
     log(markdown_table(result))
     m = result["models"]["oracle"]
-    log(f"[oracle] solved {len(es)} events in {sol['solve_s']:.1f} s ({p.solver}, n_jobs {p.n_jobs}); converged "
+    log(
+        f"[oracle] solved {len(es)} events in {sol['solve_s']:.1f} s ({p.solver}, n_jobs {p.n_jobs}); converged "
         f"{block['n_converged']}/{len(es)}; events with a hard violation > {p.check_tol}: "
         f"{block['events_hard_violated']}; "
-        f"gap rule relaxed in {block['events_relaxed']} events (max {block['relaxed_max_m']:.3f} m)")
-    log(f"[oracle] fuel saving vs human {m['fuel_saving_vs_human_pct']:.2f} %, {m['fuel_per_km_ml']:.1f} mL/km, "
-        f"distance vs human {m['distance_gap_vs_human_pct']:+.2f} %")
+        f"gap rule relaxed in {block['events_relaxed']} events (max {block['relaxed_max_m']:.3f} m)"
+    )
+    log(
+        f"[oracle] fuel saving vs human {m['fuel_saving_vs_human_pct']:.2f} %, {m['fuel_per_km_ml']:.1f} mL/km, "
+        f"distance vs human {m['distance_gap_vs_human_pct']:+.2f} %"
+    )
     if behind is not None:
         for row in ("oracle", "oracle_alone", "idm"):
             b = result["models"][row]["platoon"]["string"]["vt_micro"]
-            log(f"[oracle] {row}: the string saves {b['saving_vs_baseline_pct']:.2f} % (the cars behind "
-                f"{b['behind_saving_vs_baseline_pct']:.2f} %, the car itself {b['own_saving_vs_baseline_pct']:.2f} %)")
+            log(
+                f"[oracle] {row}: the string saves {b['saving_vs_baseline_pct']:.2f} % (the cars behind "
+                f"{b['behind_saving_vs_baseline_pct']:.2f} %, the car itself {b['own_saving_vs_baseline_pct']:.2f} %)"
+            )
     log(f"[oracle] wrote {path}, table.md, timing.json and {out / tj.FILE}")
     return result
 

@@ -59,8 +59,12 @@ def pretrained_main(argv: list) -> int:
         fail(f"run: {a.run} has no metrics.json (a finished training run dir is expected)")
     result = json.loads(m.read_text())
     row = result["models"]["ecofollower"]
-    about = {"run": str(a.run), "data": result.get("data"), "seed": result.get("training", {}).get("seed"),
-             "test_row": {k: v for k, v in row.items() if isinstance(v, (int, float))}}
+    about = {
+        "run": str(a.run),
+        "data": result.get("data"),
+        "seed": result.get("training", {}).get("seed"),
+        "test_row": {k: v for k, v in row.items() if isinstance(v, (int, float))},
+    }
     with reported("run"):
         out = save_pretrained(a.run, a.out, about)
     print(f"[eco_torchrl] wrote {out} ({out.stat().st_size / 1e3:.0f} kB): python evaluate.py checkpoint=pretrained")
@@ -71,9 +75,15 @@ def strings_main(argv: list) -> int:
     """``report strings <dirs> [--out DIR]``: the string's saving against penetration (``report/strings.py``)."""
     ap = argparse.ArgumentParser(prog="python -m eco_torchrl.report strings")
     ap.add_argument("dirs", nargs="+", type=Path)
-    ap.add_argument("--out", type=Path, help="where strings.md, strings.csv and strings.png go (default: the first dir)")
-    ap.add_argument("--event", default=None, help="also a time-space diagram of this event (index or name) of "
-                    "each dir's trajectories.npz (evaluate.py save_trajectories=true), and the amplification plot")
+    ap.add_argument(
+        "--out", type=Path, help="where strings.md, strings.csv and strings.png go (default: the first dir)"
+    )
+    ap.add_argument(
+        "--event",
+        default=None,
+        help="also a time-space diagram of this event (index or name) of "
+        "each dir's trajectories.npz (evaluate.py save_trajectories=true), and the amplification plot",
+    )
     a = ap.parse_args(argv)
     if a.event is not None:
         for d in a.dirs:
@@ -91,8 +101,10 @@ def strings_main(argv: list) -> int:
         return 0
     rows = collect_strings(a.dirs)
     if not rows:
-        fail(f"dirs: no metrics.json with a platoon block under {', '.join(map(str, a.dirs))} "
-             "(evaluate.py 'platoon.pattern=av human*5', or sweeps/penetration.yaml)")
+        fail(
+            f"dirs: no metrics.json with a platoon block under {', '.join(map(str, a.dirs))} "
+            "(evaluate.py 'platoon.pattern=av human*5', or sweeps/penetration.yaml)"
+        )
     paths = write_strings(rows, a.out or a.dirs[0])
     print(render_strings(rows))
     print(f"[eco_torchrl] wrote {', '.join(map(str, paths))}")
@@ -104,8 +116,11 @@ def _setting(groups: list[dict], key: str, name: str) -> dict:
     try:
         return find_setting(groups, name)
     except KeyError:
-        fail(f"{key}: no setting '{name}' (the settings: "
-             + "; ".join(f"S{i + 1} {g['setting']}" for i, g in enumerate(groups)) + ")")
+        fail(
+            f"{key}: no setting '{name}' (the settings: "
+            + "; ".join(f"S{i + 1} {g['setting']}" for i, g in enumerate(groups))
+            + ")"
+        )
 
 
 @tool
@@ -121,10 +136,17 @@ def main(argv=None) -> int:
     ap.add_argument("dirs", nargs="+", type=Path)
     ap.add_argument("--model", default="ecofollower")
     ap.add_argument("--out", type=Path, help="summary.md path (summary.csv and the plots go beside it)")
-    ap.add_argument("--compare", nargs=2, metavar=("A", "B"),
-                    help="a paired comparison of two settings (their labels S<i> or their overrides): A - B per seed")
-    ap.add_argument("--against", metavar="B",
-                    help="every other setting paired by seed against setting B (an ablation against its default)")
+    ap.add_argument(
+        "--compare",
+        nargs=2,
+        metavar=("A", "B"),
+        help="a paired comparison of two settings (their labels S<i> or their overrides): A - B per seed",
+    )
+    ap.add_argument(
+        "--against",
+        metavar="B",
+        help="every other setting paired by seed against setting B (an ablation against its default)",
+    )
     a = ap.parse_args(argv)
     missing = [d for d in a.dirs if not d.exists()]
     if missing:
@@ -136,7 +158,11 @@ def main(argv=None) -> int:
         fail(f"dirs: no metrics.json with model '{a.model}' under {', '.join(map(str, a.dirs))}")
     groups, refs = group(rows), reference_points(a.dirs)
     n_json = sum(1 for d in a.dirs for _ in Path(d).rglob("metrics.json"))
-    text = (render(rows, a.model) if rows else f"0 runs with model `{a.model}`\n") + "\n" + render_groups(groups, refs, failed, a.model)
+    text = (
+        (render(rows, a.model) if rows else f"0 runs with model `{a.model}`\n")
+        + "\n"
+        + render_groups(groups, refs, failed, a.model)
+    )
     text += render_generalization(gen)
     if a.compare:
         sa, sb = (_setting(groups, "compare", x) for x in a.compare)
@@ -152,9 +178,13 @@ def main(argv=None) -> int:
     write_csv(out.with_suffix(".csv"), groups, refs, failed)
     if groups:
         pngs, fronts = plot_tradeoffs(groups, refs, out.parent)
-        text += ("\n## Trade-offs (fuel saving larger; jerk smaller; headway and TTC larger)\n\n"
-                 + "\n".join(f"- Pareto front, fuel saving vs {k}: {', '.join(v)}" for k, v in fronts.items())
-                 + "\n\n" + "\n".join(f"![{p.stem}]({p.name})" for p in pngs) + "\n")
+        text += (
+            "\n## Trade-offs (fuel saving larger; jerk smaller; headway and TTC larger)\n\n"
+            + "\n".join(f"- Pareto front, fuel saving vs {k}: {', '.join(v)}" for k, v in fronts.items())
+            + "\n\n"
+            + "\n".join(f"![{p.stem}]({p.name})" for p in pngs)
+            + "\n"
+        )
     out.write_text(text)
     print(text)
     print(f"[eco_torchrl] wrote {out}, {out.with_suffix('.csv')}" + (" and the trade-off plots" if groups else ""))

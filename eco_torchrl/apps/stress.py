@@ -83,8 +83,10 @@ def main(argv=None) -> int:
         string = (cfg.platoon, platoon_driver(cfg.platoon))
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.yaml").write_text(OmegaConf.to_yaml(raw, resolve=True))
-    what = f"policy {policy.name}{' ' + policy.checkpoint if policy.checkpoint else ''}, " \
-           f"safety {'on' if safety else 'off'}, seed {cfg.seed}"
+    what = (
+        f"policy {policy.name}{' ' + policy.checkpoint if policy.checkpoint else ''}, "
+        f"safety {'on' if safety else 'off'}, seed {cfg.seed}"
+    )
     try:
         if cfg.mode == "run":
             print(f"[stress] {len(cfg.families)} families x {cfg.n_per_family} scenarios; {what}; out {out}")

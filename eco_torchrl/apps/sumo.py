@@ -54,8 +54,9 @@ def _prepare(cfg):
     with reported():
         splits = build_splits(cfg.data)
         es = splits.get(cfg.split)
-    print(f"[eco_torchrl.sumo] {splits.describe()}; '{cfg.split}': {len(es)} events, {es.n_steps} steps; "
-          f"{sumo_version()}")
+    print(
+        f"[eco_torchrl.sumo] {splits.describe()}; '{cfg.split}': {len(es)} events, {es.n_steps} steps; {sumo_version()}"
+    )
     return splits, es
 
 
@@ -69,23 +70,45 @@ def run_idm_check(cfg, out: Path) -> dict:
     no safety layer) on the same events, for each SUMO position update and both project gap updates."""
     splits, es = _prepare(cfg)
     p = cfg.idm
-    project = {gu: idm_trajectories(es, p, dataclasses.replace(cfg.env, gap_update=gu)) for gu in ("trapezoid", "forward")}
+    project = {
+        gu: idm_trajectories(es, p, dataclasses.replace(cfg.env, gap_update=gu)) for gu in ("trapezoid", "forward")
+    }
     trajs = {"human": human_trajectories(es, cfg.env.dt), "idm": project[str(cfg.env.gap_update)]}
     deviation, lead_err, timing = {}, {}, {}
     for m in _methods(cfg):
         t0 = time.perf_counter()
-        tr = cosimulate(es, cfg.env, p, m, road_length=cfg.sumo.road_length, use_libsumo=cfg.sumo.use_libsumo,
-                        progress_every=cfg.sumo.progress_every, emergency_decel=cfg.sumo.emergency_decel)
+        tr = cosimulate(
+            es,
+            cfg.env,
+            p,
+            m,
+            road_length=cfg.sumo.road_length,
+            use_libsumo=cfg.sumo.use_libsumo,
+            progress_every=cfg.sumo.progress_every,
+            emergency_decel=cfg.sumo.emergency_decel,
+        )
         timing[f"idm_sumo_{m}_s"] = round(time.perf_counter() - t0, 2)
         trajs[f"idm (SUMO, {m})"] = tr
         lead_err[m] = lead_speed_error(tr)
         for gu, pt in project.items():
             deviation[f"SUMO {m} vs project IDM, gap_update={gu}"] = trajectory_deviation(tr, pt)
-    result = evaluate_trajectories(trajs, cfg.env, es, splits.data, splits.split,
-                                   paper_reference=is_paper_reference(splits.split, splits.data, cfg.split), safety=False)
-    result.update(mode="idm", sumo_version=sumo_version(), deviation=deviation, lead_speed_abs_max=lead_err,
-                  matching_gap_update=MATCHING_GAP_UPDATE,
-                  sumo_follower_vtype=follower_vtype(p, cfg.env, cfg.sumo.emergency_decel))
+    result = evaluate_trajectories(
+        trajs,
+        cfg.env,
+        es,
+        splits.data,
+        splits.split,
+        paper_reference=is_paper_reference(splits.split, splits.data, cfg.split),
+        safety=False,
+    )
+    result.update(
+        mode="idm",
+        sumo_version=sumo_version(),
+        deviation=deviation,
+        lead_speed_abs_max=lead_err,
+        matching_gap_update=MATCHING_GAP_UPDATE,
+        sumo_follower_vtype=follower_vtype(p, cfg.env, cfg.sumo.emergency_decel),
+    )
     return _finish(out, result, timing)
 
 
@@ -96,7 +119,9 @@ def run_policy_check(cfg, out: Path) -> dict:
     with reported("checkpoint"):
         policy, trained = load_policy(cfg.checkpoint)
     if (trained.env.a_min, trained.env.a_max) != (cfg.env.a_min, cfg.env.a_max):
-        print(f"[eco_torchrl.sumo] note: the policy was trained with action bounds [{trained.env.a_min}, {trained.env.a_max}]")
+        print(
+            f"[eco_torchrl.sumo] note: the policy was trained with action bounds [{trained.env.a_min}, {trained.env.a_max}]"
+        )
     splits, es = _prepare(cfg)
     safety = safety_params(cfg.safety)
     t0 = time.perf_counter()
@@ -111,27 +136,50 @@ def run_policy_check(cfg, out: Path) -> dict:
     behind = None
     if k:  # SUMO's IDM drivers behind the policy car, against the project's behind it
         behind = (k, platoon_driver(cfg.platoon), float(cfg.platoon.b_max))
-        env_behind = simulate_behind(env_traj["v"], env_traj["length"], k, cfg.platoon, behind[1], float(cfg.env.dt),
-                                     str(cfg.env.gap_update))
+        env_behind = simulate_behind(
+            env_traj["v"], env_traj["length"], k, cfg.platoon, behind[1], float(cfg.env.dt), str(cfg.env.gap_update)
+        )
     for m in methods:
         t0 = time.perf_counter()
-        tr = cosimulate(es, cfg.env, cfg.idm, m, controller=control, v_floor=v_floor,
-                        road_length=cfg.sumo.road_length, use_libsumo=cfg.sumo.use_libsumo,
-                        progress_every=cfg.sumo.progress_every, behind=behind)
+        tr = cosimulate(
+            es,
+            cfg.env,
+            cfg.idm,
+            m,
+            controller=control,
+            v_floor=v_floor,
+            road_length=cfg.sumo.road_length,
+            use_libsumo=cfg.sumo.use_libsumo,
+            progress_every=cfg.sumo.progress_every,
+            behind=behind,
+        )
         timing[f"policy_sumo_{m}_s"] = round(time.perf_counter() - t0, 2)
         trajs[f"ecofollower (SUMO, {m})"] = tr
         lead_err[m] = lead_speed_error(tr)
         deviation[f"policy: SUMO {m} vs env (gap_update={cfg.env.gap_update})"] = trajectory_deviation(tr, env_traj)
         if k:
-            own = simulate_behind(tr["v"], tr["length"], k, cfg.platoon, behind[1], float(cfg.env.dt),
-                                  MATCHING_GAP_UPDATE[m])
+            own = simulate_behind(
+                tr["v"], tr["length"], k, cfg.platoon, behind[1], float(cfg.env.dt), MATCHING_GAP_UPDATE[m]
+            )
             deviation[f"{k} drivers behind: SUMO {m} vs the project's behind the SUMO car"] = behind_deviation(tr, own)
             deviation[f"{k} drivers behind: SUMO {m} vs the env's string"] = behind_deviation(tr, env_behind)
-    result = evaluate_trajectories(trajs, cfg.env, es, splits.data, splits.split,
-                                   paper_reference=is_paper_reference(splits.split, splits.data, cfg.split),
-                                   safety=safety is not None)
-    result.update(mode="policy", checkpoint=str(cfg.checkpoint), safety=safety is not None,
-                  sumo_version=sumo_version(), deviation=deviation, lead_speed_abs_max=lead_err)
+    result = evaluate_trajectories(
+        trajs,
+        cfg.env,
+        es,
+        splits.data,
+        splits.split,
+        paper_reference=is_paper_reference(splits.split, splits.data, cfg.split),
+        safety=safety is not None,
+    )
+    result.update(
+        mode="policy",
+        checkpoint=str(cfg.checkpoint),
+        safety=safety is not None,
+        sumo_version=sumo_version(),
+        deviation=deviation,
+        lead_speed_abs_max=lead_err,
+    )
     return _finish(out, result, timing)
 
 
@@ -150,8 +198,11 @@ def _finish(out: Path, result: dict, timing: dict) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     table = markdown_table(result) + "\nTrajectory deviation (follower, over every state of every event):\n\n"
     table += deviation_table(result["deviation"])
-    table += "\nLeader speed, realised in SUMO - recorded, max |error| (m/s): " + ", ".join(
-        f"{m}: {e:.2e}" for m, e in result["lead_speed_abs_max"].items()) + "\n"
+    table += (
+        "\nLeader speed, realised in SUMO - recorded, max |error| (m/s): "
+        + ", ".join(f"{m}: {e:.2e}" for m, e in result["lead_speed_abs_max"].items())
+        + "\n"
+    )
     (out / "metrics.json").write_text(json.dumps(result, indent=2, allow_nan=True))
     (out / "table.md").write_text(table)
     (out / "timing.json").write_text(json.dumps(timing, indent=2))

@@ -26,8 +26,10 @@ def best_run(sweep_dir: Path, model: str = "ecofollower") -> tuple[dict, float, 
     rows = [(val_score(r["run"]), r) for r in collect([sweep_dir], model)]
     scored = [(s, r) for s, r in rows if math.isfinite(s)]
     if not scored:
-        raise ValueError(f"no run under {sweep_dir} has a finite training.best_val_score "
-                         f"({len(rows)} metrics.json with model '{model}')")
+        raise ValueError(
+            f"no run under {sweep_dir} has a finite training.best_val_score "
+            f"({len(rows)} metrics.json with model '{model}')"
+        )
     s, r = max(scored, key=lambda t: t[0])
     return r, s, len(scored)
 
@@ -47,10 +49,11 @@ def main(argv=None) -> int:
         row, score, n = best_run(a.dir, a.model)
     except ValueError as e:
         fail(f"dir: {e}")
-    text = (f"best of {n} runs by validation score: {row['run']} (score {score:.4f}; {row['overrides']})\n"
-            f"its test row:\n\n" + render([row], a.model))
+    text = (
+        f"best of {n} runs by validation score: {row['run']} (score {score:.4f}; {row['overrides']})\n"
+        f"its test row:\n\n" + render([row], a.model)
+    )
     print(text)
     if a.out:
         a.out.write_text(text)
     return 0
-

@@ -45,8 +45,10 @@ def drivers_of(tc):
         k = humans_behind(tc.platoon.pattern)
     if not k:
         if tc.reward.w_fuel_behind:
-            fail("reward.w_fuel_behind: the string term needs human drivers behind the car in training: "
-                 "platoon.pattern='av human*<n>'")
+            fail(
+                "reward.w_fuel_behind: the string term needs human drivers behind the car in training: "
+                "platoon.pattern='av human*<n>'"
+            )
         return None
     return platoon_driver(tc.platoon)
 
@@ -60,9 +62,16 @@ def make_logger(lcfg, out: Path, name: str, config: dict):
     if lcfg.mode == "offline":
         os.environ["WANDB_MODE"] = "offline"
     return get_logger(
-        "wandb", logger_name=str(out), experiment_name=name,
-        wandb_kwargs={"offline": lcfg.mode == "offline", "mode": lcfg.mode, "project": lcfg.project,
-                      "config": config, "log_env_packages": False},
+        "wandb",
+        logger_name=str(out),
+        experiment_name=name,
+        wandb_kwargs={
+            "offline": lcfg.mode == "offline",
+            "mode": lcfg.mode,
+            "project": lcfg.project,
+            "config": config,
+            "log_env_packages": False,
+        },
     )
 
 
@@ -79,8 +88,10 @@ class StopOnSignal:
             raise KeyboardInterrupt
         self.signum = signum
         self.trainer.stop_requested = True
-        print(f"\n[eco_torchrl] {signal.Signals(signum).name}: stopping at the end of this batch, saving last.pt",
-              flush=True)
+        print(
+            f"\n[eco_torchrl] {signal.Signals(signum).name}: stopping at the end of this batch, saving last.pt",
+            flush=True,
+        )
 
     def __enter__(self):
         for s in STOP_SIGNALS:
@@ -104,8 +115,10 @@ def _resume_config(cfg, resume: str):
     given = cli_overrides()
     ignored = [o for o in given if override_key(o).split(".")[0] not in ("resume", "episodes", "hydra")]
     if ignored:
-        fail(f"resume: a resumed run keeps its own config; only episodes=N may be given with resume=, "
-             f"not {' '.join(ignored)}")
+        fail(
+            f"resume: a resumed run keeps its own config; only episodes=N may be given with resume=, "
+            f"not {' '.join(ignored)}"
+        )
     with reported():
         saved = OmegaConf.merge(OmegaConf.structured(TrainConfig), load_checkpoint(last)["config"])
     if any(override_key(o) == "episodes" for o in given):
@@ -123,8 +136,10 @@ def _unfinished_run(out: Path, cfg) -> bool:
         saved = load_checkpoint(last)["config"]
     mine = OmegaConf.to_container(cfg, resolve=True)
     if {k: v for k, v in saved.items() if k != "resume"} != {k: v for k, v in mine.items() if k != "resume"}:
-        fail(f"hydra.run.dir: {out} holds an unfinished run of another config (its last.pt): continue it with "
-             f"resume={out}, or train into another run dir")
+        fail(
+            f"hydra.run.dir: {out} holds an unfinished run of another config (its last.pt): continue it with "
+            f"resume={out}, or train into another run dir"
+        )
     return True
 
 
@@ -159,13 +174,18 @@ def run_training(cfg) -> dict:
             try:
                 P = trainer.train(progress_bar=tc.logger.progress)[0]
             except KeyboardInterrupt:  # a second signal: stop now, keep the last validation's last.pt
-                print(f"\n[eco_torchrl] stopped at episode {trainer.progress[0].episodes} without saving; resume with "
-                      f"resume={out} (from the last validation)")
+                print(
+                    f"\n[eco_torchrl] stopped at episode {trainer.progress[0].episodes} without saving; resume with "
+                    f"resume={out} (from the last validation)"
+                )
                 raise SystemExit(130) from None
     if stop.signum is not None:  # the trainer saved last.pt at the end of its batch
         trainer.write_curves()
-        print(f"[eco_torchrl] {signal.Signals(stop.signum).name} at episode {P.episodes}: last.pt saved; continue with "
-              f"resume={out} (or start the same command in the same run dir)", flush=True)
+        print(
+            f"[eco_torchrl] {signal.Signals(stop.signum).name} at episode {P.episodes}: last.pt saved; continue with "
+            f"resume={out} (or start the same command in the same run dir)",
+            flush=True,
+        )
         previous = stop.previous.get(stop.signum)
         if stop.signum != signal.SIGINT and callable(previous):
             previous(stop.signum, None)  # e.g. submitit's SIGUSR2 handler: requeue the job
@@ -182,8 +202,9 @@ def selected(out: Path) -> Path:
     return best if best.is_file() else out / "last.pt"
 
 
-def finish_run(tc, splits, out: Path, P, mixture, logger, generalized: dict | None = None,
-               driven: tuple | None = None) -> dict:
+def finish_run(
+    tc, splits, out: Path, P, mixture, logger, generalized: dict | None = None, driven: tuple | None = None
+) -> dict:
     """The end of a run (alone or a population's member): the test rows of best.pt beside the humans and
     IDM (``driven``: their trajectories, already driven for a population), the training block, the
     generalization report (``generalized``: already made, a population's member's), metrics.json and
@@ -191,13 +212,20 @@ def finish_run(tc, splits, out: Path, P, mixture, logger, generalized: dict | No
     policy = selected(out)
     result = compare_models(tc, splits, splits.test, FINAL_BASELINES, policy, driven=driven)
     result["training"] = {
-        "algo": tc.agent.algo, "seed": tc.seed, "episodes": P.episodes, "frames": P.frames, "updates": P.updates,
-        "train_collisions": P.collisions, "best_episode": P.best_episode, "selected_by": "validation",
+        "algo": tc.agent.algo,
+        "seed": tc.seed,
+        "episodes": P.episodes,
+        "frames": P.frames,
+        "updates": P.updates,
+        "train_collisions": P.collisions,
+        "best_episode": P.best_episode,
+        "selected_by": "validation",
         "selection_score": SCORE_RULE,
         # validation score of best.pt (null before any validation): the objective of sweeps/optuna.yaml
         "best_val_score": P.best_score if P.best_episode >= 0 else None,
         "stopped_early": P.stopped_early,
-        "n_train_events": len(splits.train), "n_val_events": len(splits.val),
+        "n_train_events": len(splits.train),
+        "n_val_events": len(splits.val),
         "validation": P.val_log,
     }
     if mixture is not None:
@@ -223,10 +251,16 @@ def write_timing(out: Path, timing: dict, population: int, final_s: float) -> No
     seed): the trainer's parts (``params.WALL_PARTS``), and ``final_evaluation``, the test rows and the
     generalization report after training. A population's member has the population's (shared by its
     members) and its size."""
-    (out / "timing.json").write_text(json.dumps({**{k: round(v, 2) for k, v in timing.items()},
-                                                 "final_evaluation": round(final_s, 2),
-                                                 **({"population": population} if population > 1 else {})},
-                                                indent=1))
+    (out / "timing.json").write_text(
+        json.dumps(
+            {
+                **{k: round(v, 2) for k, v in timing.items()},
+                "final_evaluation": round(final_s, 2),
+                **({"population": population} if population > 1 else {}),
+            },
+            indent=1,
+        )
+    )
 
 
 def population_key(cfg) -> str:
@@ -254,8 +288,10 @@ def run_population(cfgs: list, dirs: list, group_dir: Path) -> list[dict]:
     cfgs = [checked(c) for c in cfgs]
     keys = {population_key(c) for c in cfgs}
     if len(keys) > 1:
-        fail("a population's runs may differ only in seed and reward weights "
-             f"({', '.join(MEMBER_WEIGHTS)}); these differ in more")
+        fail(
+            "a population's runs may differ only in seed and reward weights "
+            f"({', '.join(MEMBER_WEIGHTS)}); these differ in more"
+        )
     tcs = [typed(c) for c in cfgs]
     for tc in tcs:
         check_fuel_config(tc)
@@ -284,18 +320,28 @@ def run_population(cfgs: list, dirs: list, group_dir: Path) -> list[dict]:
             progress = trainer.train(progress_bar=tc0.logger.progress)
     if stop.signum is not None:
         trainer.write_curves()
-        print(f"[eco_torchrl] {signal.Signals(stop.signum).name}: every member saved in {group_dir}/last.pt; "
-              f"run the same command again to resume", flush=True)
+        print(
+            f"[eco_torchrl] {signal.Signals(stop.signum).name}: every member saved in {group_dir}/last.pt; "
+            f"run the same command again to resume",
+            flush=True,
+        )
         raise SystemExit(128 + stop.signum)
     t0 = time.perf_counter()
     driven = baseline_trajectories(tc0, splits.test, FINAL_BASELINES)  # the humans and IDM once for all members
     blocks = [None] * len(members)
     if tc0.generalization:  # every member's report in one batch (IDM driven once)
         print(f"[eco_torchrl] the generalization reports of the {len(members)} members, in one batch", flush=True)
-        blocks = member_generalization(tc0, [selected(m.run_dir) for m in members], [tc.reward for tc in tcs],
-                                       f"{tc0.data.source} test", splits.test)
-    results = [finish_run(tc, splits, m.run_dir, P, trainer.mixture, m.logger, generalized=b, driven=driven)
-               for tc, m, P, b in zip(tcs, members, progress, blocks)]
+        blocks = member_generalization(
+            tc0,
+            [selected(m.run_dir) for m in members],
+            [tc.reward for tc in tcs],
+            f"{tc0.data.source} test",
+            splits.test,
+        )
+    results = [
+        finish_run(tc, splits, m.run_dir, P, trainer.mixture, m.logger, generalized=b, driven=driven)
+        for tc, m, P, b in zip(tcs, members, progress, blocks)
+    ]
     final_s = time.perf_counter() - t0
     for m in members:  # the whole population's final evaluation
         write_timing(m.run_dir, trainer.timing, len(members), final_s)

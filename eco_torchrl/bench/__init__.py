@@ -104,12 +104,23 @@ class PerEventLoop:
         ttc = -gap / rel if rel != 0 else math.inf
         f_ttc = math.log(max(ttc, p.ttc_eps) / p.ttc_threshold) if 0 <= ttc <= p.ttc_threshold else 0.0
         h = gap / max(v, 1e-6)
-        f_h = (math.exp(-((math.log(h) - p.headway_mu) ** 2) / (2 * p.headway_sigma**2))
-               / (h * p.headway_sigma * math.sqrt(2 * math.pi))) if 0 < h <= p.headway_max else -1.0
+        f_h = (
+            (
+                math.exp(-((math.log(h) - p.headway_mu) ** 2) / (2 * p.headway_sigma**2))
+                / (h * p.headway_sigma * math.sqrt(2 * math.pi))
+            )
+            if 0 < h <= p.headway_max
+            else -1.0
+        )
         jerk = (a - self.a_prev) / dt
         collision = gap < 0
-        r = (p.w_ttc * f_ttc + p.w_headway * f_h - p.w_fuel * fuel / p.fuel_scale
-             - p.w_jerk * jerk * jerk / p.jerk_scale - p.collision_penalty * collision)
+        r = (
+            p.w_ttc * f_ttc
+            + p.w_headway * f_h
+            - p.w_fuel * fuel / p.fuel_scale
+            - p.w_jerk * jerk * jerk / p.jerk_scale
+            - p.collision_penalty * collision
+        )
         self.v, self.gap, self.rel, self.a_prev, self.t = v, gap, rel, a, self.t + 1
         done = collision or self.t >= len(self.ev) - 1
         return np.array([v, gap, rel]), r, done
@@ -148,7 +159,9 @@ def bench_env(overrides: list[str]) -> dict:
             td["action"] = actions[i % steps]
             _, td = env.step_and_maybe_reset(td)
         if comp:
-            print(f"  (torch.compile of step_and_maybe_reset at B={B}: {time.perf_counter() - t_warm:.1f} s, not timed)")
+            print(
+                f"  (torch.compile of step_and_maybe_reset at B={B}: {time.perf_counter() - t_warm:.1f} s, not timed)"
+            )
         t0 = time.perf_counter()
         for i in range(steps):
             td["action"] = actions[i]
@@ -161,7 +174,9 @@ def bench_env(overrides: list[str]) -> dict:
             env.rollout(rsteps, break_when_any_done=False)  # random actions from the action spec
             roll_rate = rsteps * B / (time.perf_counter() - t0)
         rows.append(("CarFollowingEnv" + (" +compile" if comp else ""), B, step_rate, roll_rate))
-    print(f"{'implementation':24s} {'B':>6s} {'step API veh-steps/s':>22s} {'rollout veh-steps/s':>20s} {'speedup':>8s}")
+    print(
+        f"{'implementation':24s} {'B':>6s} {'step API veh-steps/s':>22s} {'rollout veh-steps/s':>20s} {'speedup':>8s}"
+    )
     for name, B, r1, r2 in rows:
         r2s = f"{r2:20,.0f}" if r2 == r2 else f"{'-':>20s}"
         print(f"{name:24s} {B:6d} {r1:22,.0f} {r2s} {r1 / ref_rate:7.1f}x")
@@ -171,11 +186,19 @@ def bench_env(overrides: list[str]) -> dict:
     return {"env_speedup": ratio, "best_B": best[1]}
 
 
-def plain_torch_update(obs_dim: int, act_dim: int, hidden: list, batch: int, a_max: float, lr_actor: float,
-                       lr_critic: float, gamma: float, tau: float):
+def plain_torch_update(
+    obs_dim: int,
+    act_dim: int,
+    hidden: list,
+    batch: int,
+    a_max: float,
+    lr_actor: float,
+    lr_critic: float,
+    gamma: float,
+    tau: float,
+):
     """The reference: a plain-torch DDPG update of the same networks and batch (critic step, actor
     step, Adam, Polyak averaging), on a batch drawn from a plain tensor store like the buffer's."""
-
 
     def mlp(i, o):
         layers, w = [], i
@@ -188,8 +211,13 @@ def plain_torch_update(obs_dim: int, act_dim: int, hidden: list, batch: int, a_m
     actor_t, critic_t = copy.deepcopy(actor), copy.deepcopy(critic)
     opt_a, opt_c = torch.optim.Adam(actor.parameters(), lr_actor), torch.optim.Adam(critic.parameters(), lr_critic)
     n = 100_000
-    store = [torch.randn(n, obs_dim), torch.rand(n, act_dim), torch.randn(n, 1), torch.randn(n, obs_dim),
-             torch.zeros(n, 1)]
+    store = [
+        torch.randn(n, obs_dim),
+        torch.rand(n, act_dim),
+        torch.randn(n, 1),
+        torch.randn(n, obs_dim),
+        torch.zeros(n, 1),
+    ]
 
     def update():
         idx = torch.randint(0, n, (batch,))
@@ -233,8 +261,10 @@ def bench_train(overrides: list[str]) -> dict:
     t_data = time.perf_counter()
     sp = build_splits(cfg.data)
     t_data = time.perf_counter() - t_data
-    print(f"data: {sp.data}; torch threads {torch.get_num_threads()}; agent {a.algo}, "
-          f"{list(a.actor_hidden)}/{list(a.critic_hidden)}, batch {a.batch_size}, compile={a.compile}")
+    print(
+        f"data: {sp.data}; torch threads {torch.get_num_threads()}; agent {a.algo}, "
+        f"{list(a.actor_hidden)}/{list(a.critic_hidden)}, batch {a.batch_size}, compile={a.compile}"
+    )
     with tempfile.TemporaryDirectory() as tmp:
         tr = Trainer(cfg, sp, tmp)
         col = iter(make_collector(tr.env, tr.policy, a))
@@ -246,8 +276,17 @@ def bench_train(overrides: list[str]) -> dict:
         n = 400
         ups = _rate(tr.update, n)
         obs_dim = tr.env.observation_spec["observation"].shape[-1]
-        ref = plain_torch_update(obs_dim, tr.action_spec.shape[-1], list(a.actor_hidden), a.batch_size,
-                                 float(cfg.env.a_max), a.lr_actor, a.lr_critic, a.gamma, a.tau)
+        ref = plain_torch_update(
+            obs_dim,
+            tr.action_spec.shape[-1],
+            list(a.actor_hidden),
+            a.batch_size,
+            float(cfg.env.a_max),
+            a.lr_actor,
+            a.lr_critic,
+            a.gamma,
+            a.tau,
+        )
         ref_ups = _rate(ref, n)
         print(f"first update (torch.compile): {t_first:.1f} s")
         print(f"project update: {ups:8.0f} updates/s ({1e3 / ups:.2f} ms)")
@@ -267,19 +306,33 @@ def bench_train(overrides: list[str]) -> dict:
         tm = json.loads((Path(tmp) / "timing.json").read_text())
         tr_info = json.loads((Path(tmp) / "metrics.json").read_text())["training"]
     other = wall - sum(tm.get(k, 0.0) for k in (*WALL_PARTS, "final_evaluation"))
-    print(f"training run wall {wall:.1f} s ({tr_info['episodes']} episodes, {tr_info['frames']:,} frames, "
-          f"{tr_info['updates']:,} updates): "
-          + ", ".join(f"{k} {v:.1f} s" for k, v in (("start-up", tm["startup"]), ("collector/env", tm["collect"]),
-                                                    ("episode records, buffer extend, logging", tm.get("extend_log", 0.0)),
-                                                    ("updates (incl. compile)", tm["update"]),
-                                                    ("validation", tm["validate"]), ("checkpoints", tm["checkpoint"]),
-                                                    ("final test evaluation", tm.get("final_evaluation", 0.0)),
-                                                    ("imports, data, logger", other))))
+    print(
+        f"training run wall {wall:.1f} s ({tr_info['episodes']} episodes, {tr_info['frames']:,} frames, "
+        f"{tr_info['updates']:,} updates): "
+        + ", ".join(
+            f"{k} {v:.1f} s"
+            for k, v in (
+                ("start-up", tm["startup"]),
+                ("collector/env", tm["collect"]),
+                ("episode records, buffer extend, logging", tm.get("extend_log", 0.0)),
+                ("updates (incl. compile)", tm["update"]),
+                ("validation", tm["validate"]),
+                ("checkpoints", tm["checkpoint"]),
+                ("final test evaluation", tm.get("final_evaluation", 0.0)),
+                ("imports, data, logger", other),
+            )
+        )
+    )
     if not rest or all(o.startswith(("threads=", "agent.compile=")) for o in rest):
         print(f"default run wall: {wall:.1f} s (goal <= 150 s)")
     print(f"update throughput vs plain torch: {ups / ref_ups:.2f}")
-    return {"updates_per_s": ups, "plain_updates_per_s": ref_ups, "ratio": ups / ref_ups, "train_wall_s": wall,
-            "timing": tm}
+    return {
+        "updates_per_s": ups,
+        "plain_updates_per_s": ref_ups,
+        "ratio": ups / ref_ups,
+        "train_wall_s": wall,
+        "timing": tm,
+    }
 
 
 POPULATION_WEIGHTS = (0.0, 0.5, 1.0, 2.0, 4.0)  # sweeps/reward_ablation.yaml's reward.w_fuel (x seeds 0, 1, 2)
@@ -301,16 +354,21 @@ def bench_population(overrides: list[str]) -> dict:
     if "--members" in overrides:
         i = overrides.index("--members")
         P = int(overrides[i + 1])
-        overrides = overrides[:i] + overrides[i + 2:]
+        overrides = overrides[:i] + overrides[i + 2 :]
     given = {o.split("=")[0] for o in overrides}
-    budget = [o for o in ("episodes=300", "eval_interval=100", "generalization_suite.n_per_family=50")
-              if o.split("=")[0] not in given]
+    budget = [
+        o
+        for o in ("episodes=300", "eval_interval=100", "generalization_suite.n_per_family=50")
+        if o.split("=")[0] not in given
+    ]
     cfg = _cfg("config", ["logger=none", "logger.progress=false", *budget, *overrides])
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     sp = build_splits(cfg.data)
-    print(f"data: {sp.data}; torch threads {torch.get_num_threads()}; {cfg.episodes} episodes per member, "
-          f"validation every {cfg.eval_interval}; agent {cfg.agent.algo}, compile={cfg.agent.compile}")
+    print(
+        f"data: {sp.data}; torch threads {torch.get_num_threads()}; {cfg.episodes} episodes per member, "
+        f"validation every {cfg.eval_interval}; agent {cfg.agent.algo}, compile={cfg.agent.compile}"
+    )
     walls, rows = {}, {}
     for n in (1, P):
         with tempfile.TemporaryDirectory() as tmp:
@@ -327,21 +385,36 @@ def bench_population(overrides: list[str]) -> dict:
             t0 = time.perf_counter()
             progress = tr.train(progress_bar=False)
             walls[n] = time.perf_counter() - t0 - tr.timing.get("first_update", 0.0)  # not torch.compile's first call
-            rows[n] = {"startup_s": startup, "train_s": walls[n], **{k: round(v, 2) for k, v in tr.timing.items()},
-                       "updates": progress[0].updates, "frames": progress[0].frames}
+            rows[n] = {
+                "startup_s": startup,
+                "train_s": walls[n],
+                **{k: round(v, 2) for k, v in tr.timing.items()},
+                "updates": progress[0].updates,
+                "frames": progress[0].frames,
+            }
             t0 = time.perf_counter()  # (one member: exactly evaluate.py's report)
-            member_generalization(cfg, [selected(m.run_dir) for m in members], [m.reward for m in members],
-                                  f"{cfg.data.source} test", sp.test)
+            member_generalization(
+                cfg,
+                [selected(m.run_dir) for m in members],
+                [m.reward for m in members],
+                f"{cfg.data.source} test",
+                sp.test,
+            )
             rows[n]["generalization_s"] = time.perf_counter() - t0
-        print(f"P = {n:3d}: start-up {startup:5.1f} s, first update {tr.timing.get('first_update', 0):.1f} s, "
-              f"training {walls[n]:7.1f} s ("
-              + ", ".join(f"{k} {tr.timing[k]:.1f} s" for k in ("collect", "update", "validate", "checkpoint"))
-              + f"), {rows[n]['updates']:,} updates per member", flush=True)
+        print(
+            f"P = {n:3d}: start-up {startup:5.1f} s, first update {tr.timing.get('first_update', 0):.1f} s, "
+            f"training {walls[n]:7.1f} s ("
+            + ", ".join(f"{k} {tr.timing[k]:.1f} s" for k in ("collect", "update", "validate", "checkpoint"))
+            + f"), {rows[n]['updates']:,} updates per member",
+            flush=True,
+        )
     ratio = P * walls[1] / walls[P]
     g1, gP = rows[1]["generalization_s"], rows[P]["generalization_s"]
     print(f"per member: {walls[P] / P:.1f} s in the population, {walls[1]:.1f} s alone")
-    print(f"generalization reports ({cfg.generalization_suite.n_per_family} scenarios per family): one member "
-          f"alone {g1:.1f} s, the {P} together {gP:.1f} s")
+    print(
+        f"generalization reports ({cfg.generalization_suite.n_per_family} scenarios per family): one member "
+        f"alone {g1:.1f} s, the {P} together {gP:.1f} s"
+    )
     print(f"generalization reports vs one after another: {P * g1 / gP:.2f}")
     print(f"sweep throughput vs separate runs: {ratio:.2f}")
     return {"members": P, "walls": walls, "rows": rows, "ratio": ratio, "generalization_ratio": P * g1 / gP}
@@ -353,7 +426,7 @@ def bench_oracle(overrides: list[str]) -> dict:
     n = None
     if "--events" in overrides:
         i = overrides.index("--events")
-        n, overrides = int(overrides[i + 1]), overrides[:i] + overrides[i + 2:]
+        n, overrides = int(overrides[i + 1]), overrides[:i] + overrides[i + 2 :]
     cfg = _cfg("oracle", overrides)
     torch.set_num_threads(int(cfg.threads) or 1)
     es = build_splits(cfg.data).test
@@ -367,12 +440,18 @@ def bench_oracle(overrides: list[str]) -> dict:
         r = solve(es, rules, solver, jobs, None, log=None)
         fuel[solver] = event_fuel_ml(replay(es, r["accel"], cfg.env), rules)
         out[f"{solver}_s"] = r["solve_s"]
-        print(f"{solver:5s}: {r['solve_s']:8.1f} s ({jobs} process{'es' if jobs > 1 else ''}), "
-              f"converged/feasible {int(r['converged'].sum())}/{len(es)}, fuel {float(fuel[solver].sum()) / 1000:.4f} L")
+        print(
+            f"{solver:5s}: {r['solve_s']:8.1f} s ({jobs} process{'es' if jobs > 1 else ''}), "
+            f"converged/feasible {int(r['converged'].sum())}/{len(es)}, fuel {float(fuel[solver].sum()) / 1000:.4f} L"
+        )
     d = 100 * (fuel["torch"] / fuel["ipopt"] - 1)
-    print(f"torch fuel vs IPOPT: {float(d.mean()):+.2f} % mean per event (min {float(d.min()):+.2f}, max "
-          f"{float(d.max()):+.2f}); torch / IPOPT time {out['torch_s'] / out['ipopt_s']:.2f}x")
+    print(
+        f"torch fuel vs IPOPT: {float(d.mean()):+.2f} % mean per event (min {float(d.min()):+.2f}, max "
+        f"{float(d.max()):+.2f}); torch / IPOPT time {out['torch_s'] / out['ipopt_s']:.2f}x"
+    )
     return out
+
+
 def bench_mpc(overrides: list[str]) -> dict:
     """Wall time per env step of the MPC (``mpc=eco`` for the eco variant) on the test split, all
     events in one batch: the block-diagonal OSQP problem, against the same QP solved event by event
@@ -397,18 +476,22 @@ def bench_mpc(overrides: list[str]) -> dict:
     # one OSQP problem per event, each warm-started from its own event's previous step
     ones = [BatchedMPC(p, float(cfg.env.a_min), float(cfg.env.a_max), float(cfg.env.dt)) for _ in range(B)]
     for i, one in enumerate(ones):  # set-up not timed
-        one.solve(states[0][i:i + 1, 0], states[0][i:i + 1, 1], states[0][i:i + 1, 2])
+        one.solve(states[0][i : i + 1, 0], states[0][i : i + 1, 1], states[0][i : i + 1, 2])
     k = 10
     t0 = time.perf_counter()
-    for s in states[1:k + 1]:
+    for s in states[1 : k + 1]:
         for i, one in enumerate(ones):
-            one.solve(s[i:i + 1, 0], s[i:i + 1, 1], s[i:i + 1, 2])
+            one.solve(s[i : i + 1, 0], s[i : i + 1, 1], s[i : i + 1, 2])
     loop = (time.perf_counter() - t0) / k
     print(f"data: {es.source}, {len(es)} test events in one batch (B = {B}); {p.name}, horizon {p.horizon}")
-    print(f"batched block-diagonal OSQP: {batched * 1e3:.1f} ms per env step over {n_steps} steps "
-          f"(OSQP {st['solve_s'] / n_steps * 1e3:.1f} ms, {st['iterations'] / n_steps:.0f} iterations per step)")
-    print(f"per-event OSQP loop:         {loop * 1e3:.1f} ms per env step over steps 1-{k} "
-          f"({loop / B * 1e6:.0f} us per event)")
+    print(
+        f"batched block-diagonal OSQP: {batched * 1e3:.1f} ms per env step over {n_steps} steps "
+        f"(OSQP {st['solve_s'] / n_steps * 1e3:.1f} ms, {st['iterations'] / n_steps:.0f} iterations per step)"
+    )
+    print(
+        f"per-event OSQP loop:         {loop * 1e3:.1f} ms per env step over steps 1-{k} "
+        f"({loop / B * 1e6:.0f} us per event)"
+    )
     print(f"batched vs per-event loop: {loop / batched:.1f}x")
     return {"mpc_step_s": batched, "mpc_loop_step_s": loop}
 
@@ -416,8 +499,14 @@ def bench_mpc(overrides: list[str]) -> dict:
 @tool
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    table = {"idm": bench_idm, "env": bench_env, "train": bench_train, "mpc": bench_mpc, "oracle": bench_oracle,
-             "population": bench_population}
+    table = {
+        "idm": bench_idm,
+        "env": bench_env,
+        "train": bench_train,
+        "mpc": bench_mpc,
+        "oracle": bench_oracle,
+        "population": bench_population,
+    }
     got = subcommand(argv, __doc__, (*table, "all"), "benchmark")
     if isinstance(got, int):
         return got
@@ -428,4 +517,3 @@ def main(argv=None) -> int:
             print(f"=== bench {k}")
         table[k](rest)
     return 0
-

@@ -55,8 +55,18 @@ def event_errors(params: torch.Tensor, es, env_cfg, smooth: bool = False) -> dic
         fn, a_lo, a_hi = (lambda v, g, r: _soft_clamp(idm_acceleration(v, g, r, p), lo, hi)), -math.inf, math.inf
     else:
         fn, a_lo, a_hi = (lambda v, g, r: idm_acceleration(v, g, r, p)), float(env_cfg.a_min), float(env_cfg.a_max)
-    out = simulate(gap_obs[:, 0].expand(P, N), v_obs[:, 0].expand(P, N), v_lead, es.length, fn, dt=float(env_cfg.dt),
-                   v_min=float(env_cfg.v_min), a_min=a_lo, a_max=a_hi, gap_update=str(env_cfg.gap_update))
+    out = simulate(
+        gap_obs[:, 0].expand(P, N),
+        v_obs[:, 0].expand(P, N),
+        v_lead,
+        es.length,
+        fn,
+        dt=float(env_cfg.dt),
+        v_min=float(env_cfg.v_min),
+        a_min=a_lo,
+        a_max=a_hi,
+        gap_update=str(env_cfg.gap_update),
+    )
     mask = es.valid_mask(T).to(dtype)
     L = mask.sum(-1)
 
@@ -64,8 +74,13 @@ def event_errors(params: torch.Tensor, es, env_cfg, smooth: bool = False) -> dic
         return torch.sqrt((x.square() * mask).sum(-1) / L)
 
     gap_rmse, v_rmse = rms(out["gap"] - gap_obs), rms(out["v"] - v_obs)
-    return {"gap_rmse": gap_rmse, "v_rmse": v_rmse, "gap_nrmse": gap_rmse / rms(gap_obs), "v_nrmse": v_rmse / rms(v_obs),
-            "collided": out["collided"]}
+    return {
+        "gap_rmse": gap_rmse,
+        "v_rmse": v_rmse,
+        "gap_nrmse": gap_rmse / rms(gap_obs),
+        "v_nrmse": v_rmse / rms(v_obs),
+        "collided": out["collided"],
+    }
 
 
 def objective(err: dict[str, torch.Tensor], w_speed: float, collision_penalty: float) -> torch.Tensor:
@@ -79,9 +94,15 @@ def summary(params: torch.Tensor, es, env_cfg, opts) -> dict:
     with torch.no_grad():
         e = event_errors(params[None], es, env_cfg)
         J = objective(e, opts.w_speed, opts.collision_penalty)
-    return {"objective": float(J[0]), "gap_nrmse": float(e["gap_nrmse"].mean()), "v_nrmse": float(e["v_nrmse"].mean()),
-            "gap_rmse_m": float(e["gap_rmse"].mean()), "v_rmse_ms": float(e["v_rmse"].mean()),
-            "collisions": int(e["collided"].sum()), "events": len(es)}
+    return {
+        "objective": float(J[0]),
+        "gap_nrmse": float(e["gap_nrmse"].mean()),
+        "v_nrmse": float(e["v_nrmse"].mean()),
+        "gap_rmse_m": float(e["gap_rmse"].mean()),
+        "v_rmse_ms": float(e["v_rmse"].mean()),
+        "collisions": int(e["collided"].sum()),
+        "events": len(es),
+    }
 
 
 # ------------------------------------------------------------------ methods
@@ -102,8 +123,13 @@ def fit_cmaes(es, env_cfg, opts, init: torch.Tensor, seed: int, log=print) -> tu
 
     lo, hi = _bounds(opts)
     u0 = ((init - lo) / (hi - lo)).clamp(0.0, 1.0).numpy()
-    es_ = CMA(mean=u0, sigma=float(opts.sigma), bounds=np.array([[0.0, 1.0]] * len(PARAM_NAMES)), seed=int(seed),
-              population_size=int(opts.population))
+    es_ = CMA(
+        mean=u0,
+        sigma=float(opts.sigma),
+        bounds=np.array([[0.0, 1.0]] * len(PARAM_NAMES)),
+        seed=int(seed),
+        population_size=int(opts.population),
+    )
     best, best_J, history = init.clone(), math.inf, []
     for g in range(int(opts.generations)):
         us = [es_.ask() for _ in range(es_.population_size)]
@@ -116,7 +142,9 @@ def fit_cmaes(es, env_cfg, opts, init: torch.Tensor, seed: int, log=print) -> tu
         if float(J[k]) < best_J:
             best_J, best = float(J[k]), X[k].clone()
         history.append({"generation": g + 1, "best": best_J, "mean": float(J.mean())})
-        log(f"[calibrate] cmaes generation {g + 1}/{opts.generations}: best J {best_J:.5f}, population mean {float(J.mean()):.4f}")
+        log(
+            f"[calibrate] cmaes generation {g + 1}/{opts.generations}: best J {best_J:.5f}, population mean {float(J.mean()):.4f}"
+        )
     return best, history
 
 
@@ -131,7 +159,9 @@ def fit_gradient(es, env_cfg, opts, init: torch.Tensor, log=print) -> tuple[torc
         J = objective(event_errors(x[None], es, env_cfg, smooth=True), opts.w_speed, opts.collision_penalty)[0]
         Jv = float(J.detach())
         if not math.isfinite(Jv):
-            raise CalibrationError(f"calibrate.lr: the objective became {Jv} at iteration {it + 1}; lower the learning rate")
+            raise CalibrationError(
+                f"calibrate.lr: the objective became {Jv} at iteration {it + 1}; lower the learning rate"
+            )
         opt.zero_grad()
         J.backward()
         opt.step()

@@ -54,8 +54,10 @@ class FuelSurrogate:
         return c[..., 0] + c[..., 1] * a + c[..., 2] * ap + c[..., 3] * ap * ap
 
     def describe(self) -> str:
-        return (f"fuel surrogate ({self.basis}) on v in [0, {self.v_max:g}] m/s, a in [{self.a_min:g}, {self.a_max:g}] "
-                f"m/s^2: R^2 {self.r2:.5f}, max error {self.max_err:.3f} mL/s, RMSE {self.rmse:.3f} mL/s")
+        return (
+            f"fuel surrogate ({self.basis}) on v in [0, {self.v_max:g}] m/s, a in [{self.a_min:g}, {self.a_max:g}] "
+            f"m/s^2: R^2 {self.r2:.5f}, max error {self.max_err:.3f} mL/s, RMSE {self.rmse:.3f} mL/s"
+        )
 
 
 def _features(V: np.ndarray, A: np.ndarray, deg: int, basis: str) -> np.ndarray:
@@ -64,9 +66,17 @@ def _features(V: np.ndarray, A: np.ndarray, deg: int, basis: str) -> np.ndarray:
     return np.stack([V**i * t for t in terms for i in range(deg + 1)], -1)
 
 
-def fit_fuel_surrogate(v_max: float = 22.0, a_min: float = -2.0, a_max: float = 2.0, deg: int = 3,
-                       fuel_a_min: float = A_MIN, fuel_a_max: float = A_MAX, basis: str = "plus",
-                       n_v: int = 89, n_a: int = 81) -> FuelSurrogate:
+def fit_fuel_surrogate(
+    v_max: float = 22.0,
+    a_min: float = -2.0,
+    a_max: float = 2.0,
+    deg: int = 3,
+    fuel_a_min: float = A_MIN,
+    fuel_a_max: float = A_MAX,
+    basis: str = "plus",
+    n_v: int = 89,
+    n_a: int = 81,
+) -> FuelSurrogate:
     """Least-squares fit on a uniform (v, a) grid; raises ValueError if the fit is not convex in a."""
     if basis not in ("plus", "quadratic"):
         raise ValueError(f"basis must be 'plus' or 'quadratic', got {basis!r}")
@@ -77,14 +87,24 @@ def fit_fuel_surrogate(v_max: float = 22.0, a_min: float = -2.0, a_max: float = 
     X = _features(V, A, deg, basis).reshape(-1, 4 * (deg + 1))
     keep = np.ones(X.shape[1], dtype=bool)
     if basis == "quadratic":  # no a+ column
-        keep[2 * (deg + 1):3 * (deg + 1)] = False
+        keep[2 * (deg + 1) : 3 * (deg + 1)] = False
     theta = np.zeros(X.shape[1])
     theta[keep] = np.linalg.lstsq(X[:, keep], F.ravel(), rcond=None)[0]
     res = F.ravel() - X @ theta
-    s = FuelSurrogate(theta.reshape(4, deg + 1), float(1 - res.var() / F.var()), float(np.abs(res).max()),
-                      float(np.sqrt((res**2).mean())), v_max, a_min, a_max, basis)
+    s = FuelSurrogate(
+        theta.reshape(4, deg + 1),
+        float(1 - res.var() / F.var()),
+        float(np.abs(res).max()),
+        float(np.sqrt((res**2).mean())),
+        v_max,
+        a_min,
+        a_max,
+        basis,
+    )
     c = s.coeffs(v)
     if (c[:, 2] < 0).any() or (c[:, 3] < 0).any():
-        raise ValueError(f"mpc.fuel_deg: the fuel surrogate is not convex in a on [0, {v_max}] m/s "
-                         "(c2 or c3 < 0); lower mpc.fuel_deg or mpc.fuel_v_max")
+        raise ValueError(
+            f"mpc.fuel_deg: the fuel surrogate is not convex in a on [0, {v_max}] m/s "
+            "(c2 or c3 < 0); lower mpc.fuel_deg or mpc.fuel_v_max"
+        )
     return s

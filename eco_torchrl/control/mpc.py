@@ -62,9 +62,11 @@ class _Blocks:
         j = np.arange(N)[None, :]
         L = (j < k).astype(float)  # v_k = v0 + dt L_k u
         M = np.where(j < k, k - 1 - j + 0.5, 0.0)  # s_k = s0 + k dt r0 - dt^2 M_k u
-        Ge = -Ts**2 * M - h * Ts * L  # spacing error e_k = e0_k + Ge_k u
+        Ge = -(Ts**2) * M - h * Ts * L  # spacing error e_k = e0_k + Ge_k u
         Hr = -Ts * L  # r_k = r0 + Hr_k u
-        Cxe = np.concatenate([np.ones_like(k, dtype=float), k * Ts, -h * np.ones_like(k, dtype=float)], 1)  # e0 = Cxe (s0, r0, v0) - d0
+        Cxe = np.concatenate(
+            [np.ones_like(k, dtype=float), k * Ts, -h * np.ones_like(k, dtype=float)], 1
+        )  # e0 = Cxe (s0, r0, v0) - d0
         Cxr = np.tile([0.0, 1.0, 0.0], (N + 1, 1))
         D = np.zeros((N - 1 + int(p.jerk_prev), N))
         for i in range(1, N):
@@ -92,7 +94,7 @@ class _Blocks:
         rows = []
         Z = lambda r, c: np.zeros((r, c))  # noqa: E731
         rows.append(np.hstack([np.eye(N), Z(N, self.nz - N)]))
-        gap_rows = np.hstack([-Ts**2 * M[1:N], np.eye(self.ns), Z(self.ns, self.nz - N - self.ns)])
+        gap_rows = np.hstack([-(Ts**2) * M[1:N], np.eye(self.ns), Z(self.ns, self.nz - N - self.ns)])
         rows.append(gap_rows)
         rows.append(np.hstack([Z(self.ns, N), np.eye(self.ns), Z(self.ns, self.nz - N - self.ns)]))
         rows.append(np.hstack([Ts * L[1:N], Z(N - 1, self.nz - N)]))
@@ -109,18 +111,26 @@ class _Blocks:
         X = np.stack([s0, r0, v0], 1)
         q = np.zeros((B, self.nz))
         q[:, :N] = X @ self.Qx.T + self.q_c + a_prev[:, None] * self.q_aprev
-        q[:, N:N + ns] = p.slack_l1
+        q[:, N : N + ns] = p.slack_l1
         inf = np.inf
-        lo = [np.full((B, N), self.a_min), p.gap_min - s0[:, None] - self.kTs * r0[:, None],
-              np.zeros((B, ns)), np.broadcast_to(-v0[:, None], (B, N - 1))]
-        hi = [np.full((B, N), self.a_max), np.full((B, ns), inf), np.full((B, ns), inf),
-              np.broadcast_to(p.v_max - v0[:, None], (B, N - 1))]
+        lo = [
+            np.full((B, N), self.a_min),
+            p.gap_min - s0[:, None] - self.kTs * r0[:, None],
+            np.zeros((B, ns)),
+            np.broadcast_to(-v0[:, None], (B, N - 1)),
+        ]
+        hi = [
+            np.full((B, N), self.a_max),
+            np.full((B, ns), inf),
+            np.full((B, ns), inf),
+            np.broadcast_to(p.v_max - v0[:, None], (B, N - 1)),
+        ]
         pdiag = None
         if self.eco:
             c = self.fuel.coeffs(v0)  # [B, 4]
             w = p.w_fuel
             q[:, :N] += w * (c[:, 1:2] + self.fuel.dc0_dv(v0)[:, None] * self.dt * self.Lsum)
-            q[:, N + ns:] = w * c[:, 2:3]
+            q[:, N + ns :] = w * c[:, 2:3]
             pdiag = np.repeat(2 * w * c[:, 3:4], N, 1)
             lo += [np.zeros((B, N)), np.zeros((B, N))]
             hi += [np.full((B, N), inf), np.full((B, N), inf)]
@@ -155,16 +165,28 @@ class BatchedMPC:
         self._pdiag_pos = np.nonzero((pr == pc) & (pr >= blk.N + blk.ns))[0] if blk.eco else None
         off = (np.arange(B) * nz)[:, None]
         rows, cols = (pr[None, :] + off).ravel(), (pc[None, :] + off).ravel()
-        marker = sparse.coo_matrix((np.arange(1, rows.size + 1, dtype=float), (rows, cols)), shape=(B * nz, B * nz)).tocsc()
+        marker = sparse.coo_matrix(
+            (np.arange(1, rows.size + 1, dtype=float), (rows, cols)), shape=(B * nz, B * nz)
+        ).tocsc()
         self._perm = marker.data.astype(np.int64) - 1  # CSC slot -> (block, entry) in row-major order
         self._Pcsc = marker
         self._Pcsc.data = self._pdata(B, pdiag)
         A = sparse.kron(sparse.identity(B, format="csc"), sparse.csc_matrix(blk.A), format="csc")
         self.solver = osqp.OSQP()
-        self.solver.setup(P=self._Pcsc, q=q.ravel(), A=A, l=lo.ravel(), u=hi.ravel(), verbose=False,
-                          eps_abs=self.p.eps_abs, eps_rel=self.p.eps_rel, max_iter=self.p.max_iter,
-                          polishing=self.p.polish, warm_starting=True,
-                          adaptive_rho_interval=25)  # fixed: the default adapts on wall time (not deterministic)
+        self.solver.setup(
+            P=self._Pcsc,
+            q=q.ravel(),
+            A=A,
+            l=lo.ravel(),
+            u=hi.ravel(),
+            verbose=False,
+            eps_abs=self.p.eps_abs,
+            eps_rel=self.p.eps_rel,
+            max_iter=self.p.max_iter,
+            polishing=self.p.polish,
+            warm_starting=True,
+            adaptive_rho_interval=25,
+        )  # fixed: the default adapts on wall time (not deterministic)
         self._ok = (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
         self._B = B
 
@@ -193,7 +215,7 @@ class BatchedMPC:
         ok = res.info.status_val in self._ok and x is not None and bool(np.isfinite(x).all())
         if ok:
             a = np.clip(x[:, 0], self.blk.a_min, self.blk.a_max)
-            slack = x[:, self.blk.N:self.blk.N + self.blk.ns].max(1) > 1e-3
+            slack = x[:, self.blk.N : self.blk.N + self.blk.ns].max(1) > 1e-3
             failed = np.zeros(B, dtype=bool)
         else:  # safe fallback: brake when closing in, else hold the speed
             a = np.where(rel < 0, self.blk.a_min, 0.0)
@@ -216,8 +238,15 @@ class MPCPolicy(TensorDictModuleBase):
     in_keys = ["state", "t", "event"]
     out_keys = ["action"]
 
-    def __init__(self, p: MPCParams, a_min: float, a_max: float, dt: float = 0.1,
-                 n_events: int | None = None, T: int | None = None):
+    def __init__(
+        self,
+        p: MPCParams,
+        a_min: float,
+        a_max: float,
+        dt: float = 0.1,
+        n_events: int | None = None,
+        T: int | None = None,
+    ):
         super().__init__()
         self.p, self.dt = p, dt
         self.mpc = BatchedMPC(p, a_min, a_max, dt)
@@ -242,8 +271,11 @@ class MPCPolicy(TensorDictModuleBase):
         a, failed, slack = self.mpc.solve(v, sn[:, 1], sn[:, 2], a_prev)
         st = self.mpc.stats
         if self.progress_every and st["steps"] % self.progress_every == 0:
-            print(f"[eco_torchrl] {self.p.name}: env step {st['steps']}, {time.perf_counter() - self._t0:.1f} s, "
-                  f"{st['failures']} solver failures", flush=True)
+            print(
+                f"[eco_torchrl] {self.p.name}: env step {st['steps']}, {time.perf_counter() - self._t0:.1f} s, "
+                f"{st['failures']} solver failures",
+                flush=True,
+            )
         if self.flags is not None and "event" in td.keys():
             ev = td.get("event").reshape(-1).cpu()
             tt = torch.as_tensor(t).clamp_max(self.flags["failed"].shape[1] - 1)

@@ -118,7 +118,7 @@ def from_arrays(arrays, names, source: str, min_length: int = 2) -> EventSet:
     buf = np.empty((N, T, 4))
     for i, a in enumerate(checked):
         buf[i, : len(a)] = a
-        buf[i, len(a):] = a[-1]
+        buf[i, len(a) :] = a[-1]
     t = torch.from_numpy(buf)
     td = TensorDict(
         {k: t[..., j].contiguous() for j, k in enumerate(COLUMNS)},

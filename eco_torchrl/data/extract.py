@@ -34,7 +34,13 @@ def extract_events(
         raise DataError(f"{where}: missing NGSIM columns {missing}")
     d = df[list(REQUIRED)].drop_duplicates(["Vehicle_ID", "Frame_ID"])
     lead = d.drop(columns=["Preceding"]).rename(
-        columns={"Vehicle_ID": "Preceding", "Local_Y": "Y_lead", "v_Length": "len_lead", "v_Vel": "v_lead", "Lane_ID": "lane_lead"}
+        columns={
+            "Vehicle_ID": "Preceding",
+            "Local_Y": "Y_lead",
+            "v_Length": "len_lead",
+            "v_Vel": "v_lead",
+            "Lane_ID": "lane_lead",
+        }
     )[["Preceding", "Frame_ID", "Y_lead", "len_lead", "v_lead", "lane_lead"]]
     m = d[d["Preceding"] > 0].merge(lead, on=["Preceding", "Frame_ID"], how="inner")
     m = m[m["Lane_ID"] == m["lane_lead"]].sort_values(["Vehicle_ID", "Frame_ID"])

@@ -71,9 +71,11 @@ def _pickle_note(path: Path) -> None:
     if path in _PICKLE_NOTED:
         return
     _PICKLE_NOTED.add(path)
-    print(f"[eco_torchrl] note: {path.name}: a numpy object array, loaded with pickle (which can run code "
-          f"from the file: load only files you trust; `python -m eco_torchrl.data convert` writes pickle-free .npz)",
-          file=sys.stderr)
+    print(
+        f"[eco_torchrl] note: {path.name}: a numpy object array, loaded with pickle (which can run code "
+        f"from the file: load only files you trust; `python -m eco_torchrl.data convert` writes pickle-free .npz)",
+        file=sys.stderr,
+    )
 
 
 def load_npy(path: str | os.PathLike) -> tuple[list[np.ndarray], list[str]]:
@@ -110,8 +112,10 @@ def save_events(path: str | os.PathLike, arrays, names=None) -> Path:
     for i, a in enumerate(arrays):
         if a.ndim != 2 or a.shape[1] != 4:
             raise DataError(f"{path}: event {i} must be a (T, 4) array [gap, v, rel, v_lead], got shape {a.shape}")
-    out = {"values": np.concatenate(arrays, axis=0),
-           "offsets": np.concatenate([[0], np.cumsum([len(a) for a in arrays])]).astype(np.int64)}
+    out = {
+        "values": np.concatenate(arrays, axis=0),
+        "offsets": np.concatenate([[0], np.cumsum([len(a) for a in arrays])]).astype(np.int64),
+    }
     if names is not None:
         names = [str(n) for n in names]
         if len(names) != len(arrays):
@@ -135,8 +139,10 @@ def load_npz(path: str | os.PathLike) -> tuple[list[np.ndarray], list[str]]:
         with np.load(path, allow_pickle=False) as z:
             missing = [k for k in ("values", "offsets") if k not in z.files]
             if missing:
-                raise DataError(f"{path}: not an event file: missing key(s) {missing} (keys: {z.files}); "
-                                f"expected values [sum T_i, 4], offsets [N + 1] and optional names [N]")
+                raise DataError(
+                    f"{path}: not an event file: missing key(s) {missing} (keys: {z.files}); "
+                    f"expected values [sum T_i, 4], offsets [N + 1] and optional names [N]"
+                )
             values, offsets = z["values"], z["offsets"]
             names = z["names"] if "names" in z.files else None
     except DataError:
@@ -144,17 +150,23 @@ def load_npz(path: str | os.PathLike) -> tuple[list[np.ndarray], list[str]]:
     except Exception as e:  # a pickled array (object dtype), a corrupt zip, ...
         raise DataError(f"{path}: unreadable .npz event file ({type(e).__name__}: {e})") from None
     if values.ndim != 2 or values.shape[1] != 4 or values.dtype.kind not in "fiu":
-        raise DataError(f"{path}: values must be a numeric [sum T_i, 4] array [gap, v, rel, v_lead], "
-                        f"got {values.dtype} {values.shape}")
+        raise DataError(
+            f"{path}: values must be a numeric [sum T_i, 4] array [gap, v, rel, v_lead], "
+            f"got {values.dtype} {values.shape}"
+        )
     if offsets.ndim != 1 or offsets.dtype.kind not in "iu" or len(offsets) < 2:
-        raise DataError(f"{path}: offsets must be an integer [N + 1] array (N >= 1), got {offsets.dtype} {offsets.shape}")
+        raise DataError(
+            f"{path}: offsets must be an integer [N + 1] array (N >= 1), got {offsets.dtype} {offsets.shape}"
+        )
     if offsets[0] != 0 or offsets[-1] != len(values) or (np.diff(offsets) <= 0).any():
-        raise DataError(f"{path}: bad offsets: they must rise strictly from 0 to len(values) = {len(values)} "
-                        f"(got {offsets[0]} .. {offsets[-1]}, {int((np.diff(offsets) <= 0).sum())} non-increasing)")
+        raise DataError(
+            f"{path}: bad offsets: they must rise strictly from 0 to len(values) = {len(values)} "
+            f"(got {offsets[0]} .. {offsets[-1]}, {int((np.diff(offsets) <= 0).sum())} non-increasing)"
+        )
     n = len(offsets) - 1
     if names is not None and (names.shape != (n,) or names.dtype.kind != "U"):
         raise DataError(f"{path}: names must be a unicode string array [{n}], got {names.dtype} {names.shape}")
-    arrays = [values[offsets[i]:offsets[i + 1]].astype(np.float64) for i in range(n)]
+    arrays = [values[offsets[i] : offsets[i + 1]].astype(np.float64) for i in range(n)]
     labels = [f"{path.name}[{i}]" if names is None else f"{path.name}[{i}:{names[i]}]" for i in range(n)]
     return arrays, labels
 

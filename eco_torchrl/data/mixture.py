@@ -27,8 +27,10 @@ class Mixture:
 
     def describe(self) -> str:
         share = [float(self.weights[self.component == i].sum()) for i in range(len(self.labels))]
-        return ", ".join(f"{lab} {int((self.component == i).sum())} events x {s:.2f}"
-                         for i, (lab, s) in enumerate(zip(self.labels, share)))
+        return ", ".join(
+            f"{lab} {int((self.component == i).sum())} events x {s:.2f}"
+            for i, (lab, s) in enumerate(zip(self.labels, share))
+        )
 
 
 def stress_component(c: MixtureComponent, dt: float, a_emergency: float) -> EventSet:
@@ -53,7 +55,8 @@ def build_mixture(components, train: EventSet, dt: float, a_emergency: float) ->
             labels.append(f"stress({'+'.join(c.families)}, n={c.n}, seed={c.seed})")
     if not sets:
         raise ValueError("data.mixture: no component given")
-    w = torch.cat([torch.full((len(s),), float(c.weight) / len(s), dtype=torch.float64)
-                   for s, c in zip(sets, components)])
+    w = torch.cat(
+        [torch.full((len(s),), float(c.weight) / len(s), dtype=torch.float64) for s, c in zip(sets, components)]
+    )
     comp = torch.cat([torch.full((len(s),), i, dtype=torch.long) for i, s in enumerate(sets)])
     return Mixture(concat(sets, source="mixture"), w / w.sum(), comp, labels)

@@ -62,8 +62,9 @@ class Ctx:
 
 
 # ------------------------------------------------------------------ the lead-speed integrator
-def lead_speed(v_start, seg_end, targets, up, down, T: int, ctx: Ctx, noise_std=None, reset_step=None,
-               reset_v=None) -> np.ndarray:
+def lead_speed(
+    v_start, seg_end, targets, up, down, T: int, ctx: Ctx, noise_std=None, reset_step=None, reset_v=None
+) -> np.ndarray:
     """[n, T] lead speeds.  Segment k (steps up to ``seg_end[:, k]``) drives toward ``targets[:, k]``
     at most at ``up[:, k]`` / ``down[:, k]`` m/s^2, plus white acceleration noise of std
     ``noise_std`` [n]; acceleration clipped to [ctx.a_lo, A_LEAD_MAX], speed to [0, V_LEAD_MAX].
@@ -145,8 +146,7 @@ def _cut_in(P, n, T, ctx):
     dur = np.stack([t_cut, P["t_hold"], np.full(n, 1e6)], 1)
     tg = np.stack([P["v"], v_new, P["after_frac"] * v_new], 1)
     dec = np.stack([np.ones(n), np.ones(n), P["decel_after"]], 1)
-    vl = lead_speed(P["v"], _ends(dur, ctx.dt), tg, _const(A_LEAD_MAX, n, 3), dec, T, ctx,
-                    reset_step=tc, reset_v=v_new)
+    vl = lead_speed(P["v"], _ends(dur, ctx.dt), tg, _const(A_LEAD_MAX, n, 3), dec, T, ctx, reset_step=tc, reset_v=v_new)
     v0, g0 = _follower(P, vl[:, 0])
     jump = np.zeros((n, T))
     jump[np.arange(n), tc] = np.minimum(P["gap_new"] - g0, -MIN_JUMP)  # the ghost's gap drops to gap_new
@@ -158,8 +158,17 @@ def _cut_out(P, n, T, ctx):
     v_new = P["v_new_frac"] * P["v"]
     dur = np.stack([tc * ctx.dt, P["t_hold"], np.full(n, 1e6)], 1)
     tg = np.stack([P["v"], v_new, P["v"]], 1)  # the revealed car holds v_new, then drives off
-    vl = lead_speed(P["v"], _ends(dur, ctx.dt), tg, _const(P["accel_after"], n, 3), _const(1.0, n, 3), T, ctx,
-                    reset_step=tc, reset_v=v_new)
+    vl = lead_speed(
+        P["v"],
+        _ends(dur, ctx.dt),
+        tg,
+        _const(P["accel_after"], n, 3),
+        _const(1.0, n, 3),
+        T,
+        ctx,
+        reset_step=tc,
+        reset_v=v_new,
+    )
     v0, g0 = _follower(P, vl[:, 0])
     jump = np.zeros((n, T))
     jump[np.arange(n), tc] = np.maximum(P["jump"], MIN_JUMP)
@@ -205,8 +214,16 @@ def _noise(P, n, T, ctx):
     tg = np.clip(tg, 0.0, V_LEAD_MAX)
     dur = np.diff(np.concatenate([np.zeros((n, 1)), times, np.full((n, 1), 1e6)], 1), axis=1)
     # the steps run at the physical limits
-    vl = lead_speed(P["v"], _ends(dur, ctx.dt), tg, _const(A_LEAD_MAX, n, M + 1), _const(-ctx.a_lo, n, M + 1), T,
-                    ctx, noise_std=P["noise_std"])
+    vl = lead_speed(
+        P["v"],
+        _ends(dur, ctx.dt),
+        tg,
+        _const(A_LEAD_MAX, n, M + 1),
+        _const(-ctx.a_lo, n, M + 1),
+        T,
+        ctx,
+        noise_std=P["noise_std"],
+    )
     v0, g0 = _follower(P, vl[:, 0])
     return vl, np.zeros((n, T)), v0, g0
 
@@ -229,53 +246,127 @@ def _pull_away(P, n, T, ctx):
     return vl, np.zeros((n, T)), P["v0"], P["gap0"]
 
 
-FAMILIES: dict[str, Family] = {f.name: f for f in (
-    Family("stop_and_go", "stop-and-go waves with full stops (braking 0.3-3 m/s^2, stops up to 30 s)", 120.0,
-           (Param("v_high", 3.0, 20.0), Param("decel", 0.3, 3.0), Param("accel", 0.3, 2.5),
-            Param("stop_s", 0.0, 30.0), Param("cruise_s", 2.0, 30.0), Param("t_first", 0.0, 20.0)) + FOLLOWER,
-           _stop_and_go),
-    Family("hard_brake", "cruise at 5-35 m/s, then brake to a standstill at 2 m/s^2 up to the emergency bound", 60.0,
-           (Param("v", 5.0, V_LEAD_MAX), Param("t_brake", 1.0, 20.0), Param("decel_frac", 0.25, 1.0)) + FOLLOWER,
-           _hard_brake),
-    Family("cut_in", "a car merges in front: the gap drops to 2-15 m, the new leader 5 m/s slower to 2 m/s faster,"
-           " then may brake", 60.0,
-           (Param("v", 3.0, V_LEAD_MAX), Param("t_cut", 2.0, 30.0), Param("gap_new", 2.0, 15.0),
-            Param("dv_new", -5.0, 2.0), Param("t_hold", 0.0, 10.0), Param("after_frac", 0.0, 1.0),
-            Param("decel_after", 0.1, 4.0)) + FOLLOWER_CUT_IN,
-           _cut_in),
-    Family("cut_out", "the leader leaves the lane: the gap jumps up 3-60 m to a slower or stopped car", 60.0,
-           (Param("v", 3.0, V_LEAD_MAX), Param("t_cut", 2.0, 30.0), Param("jump", 3.0, 60.0),
-            Param("v_new_frac", 0.0, 1.0), Param("t_hold", 0.0, 20.0), Param("accel_after", 0.3, 2.5)) + FOLLOWER,
-           _cut_out),
-    Family("speed_range", "six speed targets anywhere in 0-35 m/s (up to 3 m/s^2, down to the emergency bound)",
-           120.0,
-           (Param("v_start", 0.0, V_LEAD_MAX),)
-           + tuple(Param(f"v{k}", 0.0, V_LEAD_MAX) for k in range(K_RANGE))
-           + tuple(Param(f"t{k}", 3.0, 25.0) for k in range(K_RANGE))
-           + tuple(Param(f"up{k}", 0.3, A_LEAD_MAX) for k in range(K_RANGE))
-           + tuple(Param(f"down{k}", 0.3, 8.0) for k in range(K_RANGE)) + FOLLOWER,
-           _speed_range),
-    Family("long", "10-minute events: 20 speed targets in 0-30 m/s", 600.0,
-           (Param("v_start", 0.0, 30.0), Param("up", 0.3, 2.5), Param("down", 0.3, 4.0))
-           + tuple(Param(f"v{k}", 0.0, 30.0) for k in range(K_LONG))
-           + tuple(Param(f"t{k}", 10.0, 60.0) for k in range(K_LONG)) + FOLLOWER,
-           _long),
-    Family("noise", "cruise 2-30 m/s with four speed steps of -6..+4 m/s (at the limits) and white"
-           " acceleration noise up to 2.5 m/s^2", 60.0,
-           (Param("v", 2.0, 30.0), Param("noise_std", 0.0, 2.5))
-           + tuple(Param(f"t_step{m}", 0.0, 60.0) for m in range(M_STEPS))
-           + tuple(Param(f"dv_step{m}", -6.0, 4.0) for m in range(M_STEPS)) + FOLLOWER,
-           _noise),
-    Family("initial_gap", "initial gaps of 0.5-150 m (log-uniform) at 0-30 m/s; the leader then slows", 60.0,
-           (Param("v0", 0.0, 30.0), Param("gap0", 0.5, 150.0, log=True), Param("dv_lead", -5.0, 5.0),
-            Param("t_cruise", 0.0, 20.0), Param("end_frac", 0.0, 1.0), Param("decel", 0.5, 4.0)),
-           _initial_gap),
-    Family("pull_away", "the follower at 0-3 m/s, 3-100 m behind (log-uniform) a leader at 0-5 m/s that after"
-           " 0-10 s pulls away at 0.3-3 m/s^2 to 5-30 m/s", 60.0,
-           (Param("v0", 0.0, 3.0), Param("gap0", 3.0, 100.0, log=True), Param("v_lead0", 0.0, 5.0),
-            Param("t_start", 0.0, 10.0), Param("up", 0.3, A_LEAD_MAX), Param("v_high", 5.0, 30.0)),
-           _pull_away),
-)}
+FAMILIES: dict[str, Family] = {
+    f.name: f
+    for f in (
+        Family(
+            "stop_and_go",
+            "stop-and-go waves with full stops (braking 0.3-3 m/s^2, stops up to 30 s)",
+            120.0,
+            (
+                Param("v_high", 3.0, 20.0),
+                Param("decel", 0.3, 3.0),
+                Param("accel", 0.3, 2.5),
+                Param("stop_s", 0.0, 30.0),
+                Param("cruise_s", 2.0, 30.0),
+                Param("t_first", 0.0, 20.0),
+            )
+            + FOLLOWER,
+            _stop_and_go,
+        ),
+        Family(
+            "hard_brake",
+            "cruise at 5-35 m/s, then brake to a standstill at 2 m/s^2 up to the emergency bound",
+            60.0,
+            (Param("v", 5.0, V_LEAD_MAX), Param("t_brake", 1.0, 20.0), Param("decel_frac", 0.25, 1.0)) + FOLLOWER,
+            _hard_brake,
+        ),
+        Family(
+            "cut_in",
+            "a car merges in front: the gap drops to 2-15 m, the new leader 5 m/s slower to 2 m/s faster,"
+            " then may brake",
+            60.0,
+            (
+                Param("v", 3.0, V_LEAD_MAX),
+                Param("t_cut", 2.0, 30.0),
+                Param("gap_new", 2.0, 15.0),
+                Param("dv_new", -5.0, 2.0),
+                Param("t_hold", 0.0, 10.0),
+                Param("after_frac", 0.0, 1.0),
+                Param("decel_after", 0.1, 4.0),
+            )
+            + FOLLOWER_CUT_IN,
+            _cut_in,
+        ),
+        Family(
+            "cut_out",
+            "the leader leaves the lane: the gap jumps up 3-60 m to a slower or stopped car",
+            60.0,
+            (
+                Param("v", 3.0, V_LEAD_MAX),
+                Param("t_cut", 2.0, 30.0),
+                Param("jump", 3.0, 60.0),
+                Param("v_new_frac", 0.0, 1.0),
+                Param("t_hold", 0.0, 20.0),
+                Param("accel_after", 0.3, 2.5),
+            )
+            + FOLLOWER,
+            _cut_out,
+        ),
+        Family(
+            "speed_range",
+            "six speed targets anywhere in 0-35 m/s (up to 3 m/s^2, down to the emergency bound)",
+            120.0,
+            (Param("v_start", 0.0, V_LEAD_MAX),)
+            + tuple(Param(f"v{k}", 0.0, V_LEAD_MAX) for k in range(K_RANGE))
+            + tuple(Param(f"t{k}", 3.0, 25.0) for k in range(K_RANGE))
+            + tuple(Param(f"up{k}", 0.3, A_LEAD_MAX) for k in range(K_RANGE))
+            + tuple(Param(f"down{k}", 0.3, 8.0) for k in range(K_RANGE))
+            + FOLLOWER,
+            _speed_range,
+        ),
+        Family(
+            "long",
+            "10-minute events: 20 speed targets in 0-30 m/s",
+            600.0,
+            (Param("v_start", 0.0, 30.0), Param("up", 0.3, 2.5), Param("down", 0.3, 4.0))
+            + tuple(Param(f"v{k}", 0.0, 30.0) for k in range(K_LONG))
+            + tuple(Param(f"t{k}", 10.0, 60.0) for k in range(K_LONG))
+            + FOLLOWER,
+            _long,
+        ),
+        Family(
+            "noise",
+            "cruise 2-30 m/s with four speed steps of -6..+4 m/s (at the limits) and white"
+            " acceleration noise up to 2.5 m/s^2",
+            60.0,
+            (Param("v", 2.0, 30.0), Param("noise_std", 0.0, 2.5))
+            + tuple(Param(f"t_step{m}", 0.0, 60.0) for m in range(M_STEPS))
+            + tuple(Param(f"dv_step{m}", -6.0, 4.0) for m in range(M_STEPS))
+            + FOLLOWER,
+            _noise,
+        ),
+        Family(
+            "initial_gap",
+            "initial gaps of 0.5-150 m (log-uniform) at 0-30 m/s; the leader then slows",
+            60.0,
+            (
+                Param("v0", 0.0, 30.0),
+                Param("gap0", 0.5, 150.0, log=True),
+                Param("dv_lead", -5.0, 5.0),
+                Param("t_cruise", 0.0, 20.0),
+                Param("end_frac", 0.0, 1.0),
+                Param("decel", 0.5, 4.0),
+            ),
+            _initial_gap,
+        ),
+        Family(
+            "pull_away",
+            "the follower at 0-3 m/s, 3-100 m behind (log-uniform) a leader at 0-5 m/s that after"
+            " 0-10 s pulls away at 0.3-3 m/s^2 to 5-30 m/s",
+            60.0,
+            (
+                Param("v0", 0.0, 3.0),
+                Param("gap0", 3.0, 100.0, log=True),
+                Param("v_lead0", 0.0, 5.0),
+                Param("t_start", 0.0, 10.0),
+                Param("up", 0.3, A_LEAD_MAX),
+                Param("v_high", 5.0, 30.0),
+            ),
+            _pull_away,
+        ),
+    )
+}
 # the names are declared once, in params.py (the config checks use them); every one is built here
 if tuple(FAMILIES) != STRESS_FAMILIES:
     raise ImportError(f"params.STRESS_FAMILIES {STRESS_FAMILIES} must name the families built here: {tuple(FAMILIES)}")
@@ -321,8 +412,9 @@ def sample(fam: Family, n: int, seed) -> np.ndarray:
     return np.random.default_rng(seed).random((n, fam.dim))
 
 
-def scenario_set(families, n: int, seed: int, dt: float, a_emergency: float, max_s: float | None = None,
-                 tag: str = "stress") -> tuple[EventSet, list[str]]:
+def scenario_set(
+    families, n: int, seed: int, dt: float, a_emergency: float, max_s: float | None = None, tag: str = "stress"
+) -> tuple[EventSet, list[str]]:
     """``n`` scenarios of each of ``families`` at ``seed`` (each family seeded ``[seed, family index]``, as
     the stress suite), each cut to ``max_s`` seconds (None: whole), as one event set named ``tag``; and
     the family of each event. The validation scenarios and a mixture's stress component."""

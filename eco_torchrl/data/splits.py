@@ -102,7 +102,9 @@ def build_splits(cfg) -> Splits:
             raise DataError(f"unknown data.split '{cfg.split}' (choose paper or random)")
     elif cfg.source == "synthetic":
         if cfg.split != "random":
-            raise DataError(f"data.split={cfg.split} needs the real data (data=ngsim); synthetic events only have split=random")
+            raise DataError(
+                f"data.split={cfg.split} needs the real data (data=ngsim); synthetic events only have split=random"
+            )
         everything = generate(cfg.n_events, cfg.synthetic_seed)
         train_all, test = _split_off(everything, 1.0 - cfg.train_ratio, cfg.split_seed, "data.train_ratio")
         split = f"random(ratio={cfg.train_ratio},seed={cfg.split_seed})"

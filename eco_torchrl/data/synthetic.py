@@ -76,15 +76,36 @@ class SynthParams:
 
 
 # where fit-synthetic starts (hand-set, of NGSIM's order; the fit reproduces from here)
-HAND_START = SynthParams(lead_speed=8.5, lead_speed_sd=0.25, wave_amp=2.5, wave_period=120.0, lead_acc_sd=0.7,
-                         acc_period=2.5, headway=1.3, headway_sd=0.3, reaction_time=0.8, gap_error=0.05,
-                         rel_error=0.01, follower_acc_sd=0.5, extra_length_s=9.0)
+HAND_START = SynthParams(
+    lead_speed=8.5,
+    lead_speed_sd=0.25,
+    wave_amp=2.5,
+    wave_period=120.0,
+    lead_acc_sd=0.7,
+    acc_period=2.5,
+    headway=1.3,
+    headway_sd=0.3,
+    reaction_time=0.8,
+    gap_error=0.05,
+    rel_error=0.01,
+    follower_acc_sd=0.5,
+    extra_length_s=9.0,
+)
 
 # search box of fit-synthetic, per parameter
 FIT_BOUNDS = {
-    "lead_speed": (5.0, 14.0), "lead_speed_sd": (0.0, 0.6), "wave_amp": (0.0, 6.0), "wave_period": (30.0, 300.0),
-    "lead_acc_sd": (0.05, 2.0), "acc_period": (1.0, 8.0), "headway": (0.5, 3.0), "headway_sd": (0.0, 0.8),
-    "reaction_time": (0.0, 2.0), "gap_error": (0.0, 0.3), "rel_error": (0.0, 0.05), "follower_acc_sd": (0.0, 2.0),
+    "lead_speed": (5.0, 14.0),
+    "lead_speed_sd": (0.0, 0.6),
+    "wave_amp": (0.0, 6.0),
+    "wave_period": (30.0, 300.0),
+    "lead_acc_sd": (0.05, 2.0),
+    "acc_period": (1.0, 8.0),
+    "headway": (0.5, 3.0),
+    "headway_sd": (0.0, 0.8),
+    "reaction_time": (0.0, 2.0),
+    "gap_error": (0.0, 0.3),
+    "rel_error": (0.0, 0.05),
+    "follower_acc_sd": (0.0, 2.0),
     "extra_length_s": (2.0, 20.0),
 }
 NAMES = tuple(f.name for f in fields(SynthParams))
@@ -164,16 +185,23 @@ def simulate_runs(theta: np.ndarray, rng: np.random.Generator, dt: float = 0.1) 
     return out
 
 
-def extract_windows(runs: dict[str, np.ndarray], extra_s: np.ndarray, rng: np.random.Generator, dt: float = 0.1,
-                    min_s: float = 15.0, max_s: float = 50.0) -> list[tuple[int, int, int]]:
+def extract_windows(
+    runs: dict[str, np.ndarray],
+    extra_s: np.ndarray,
+    rng: np.random.Generator,
+    dt: float = 0.1,
+    min_s: float = 15.0,
+    max_s: float = 50.0,
+) -> list[tuple[int, int, int]]:
     """(run, start, length) of one window per run that passes the extraction filters (runs with
     none are left out); the length is min_s + Exp(extra_s), at most max_s; the start is random
     among the valid ones after the warm-up."""
     M, R = runs["v"].shape
     ok = (runs["v"] >= V_MIN) & (np.abs(runs["rel"]) <= REL_MAX) & (runs["gap"] > 0)
     w0 = int(round(WARMUP_S / dt))
-    L = np.minimum(int(min_s / dt) + 1 + np.floor(rng.exponential(1.0, M) * extra_s / dt).astype(int),
-                   int(max_s / dt) + 1)
+    L = np.minimum(
+        int(min_s / dt) + 1 + np.floor(rng.exponential(1.0, M) * extra_s / dt).astype(int), int(max_s / dt) + 1
+    )
     L = np.minimum(L, R - w0)
     bad = np.concatenate([np.zeros((M, 1), int), np.cumsum(~ok, axis=1)], axis=1)  # [M, R+1]
     starts = np.arange(w0, R)[None, :]
@@ -189,11 +217,17 @@ def extract_windows(runs: dict[str, np.ndarray], extra_s: np.ndarray, rng: np.ra
 
 
 def window_arrays(runs, windows) -> list[np.ndarray]:
-    return [np.stack([runs[c][i, s:s + L] for c in ("gap", "v", "rel", "v_lead")], -1) for i, s, L in windows]
+    return [np.stack([runs[c][i, s : s + L] for c in ("gap", "v", "rel", "v_lead")], -1) for i, s, L in windows]
 
 
-def generate(n_events: int = 600, seed: int = 0, dt: float = 0.1, min_s: float = 15.0, max_s: float = 50.0,
-             params: SynthParams | None = None) -> EventSet:
+def generate(
+    n_events: int = 600,
+    seed: int = 0,
+    dt: float = 0.1,
+    min_s: float = 15.0,
+    max_s: float = 50.0,
+    params: SynthParams | None = None,
+) -> EventSet:
     """``n_events`` deterministic events (same ``seed``, same events), cut out of HDM runs."""
     if n_events < 1:
         raise ValueError(f"n_events must be >= 1, got {n_events}")
@@ -204,7 +238,9 @@ def generate(n_events: int = 600, seed: int = 0, dt: float = 0.1, min_s: float =
         M = max(32, int(1.3 * (n_events - len(arrays))) + 8)
         theta = np.broadcast_to(p.vector(), (M, len(NAMES)))
         runs = simulate_runs(theta, rng, dt)
-        arrays += window_arrays(runs, extract_windows(runs, theta[:, NAMES.index("extra_length_s")], rng, dt, min_s, max_s))
+        arrays += window_arrays(
+            runs, extract_windows(runs, theta[:, NAMES.index("extra_length_s")], rng, dt, min_s, max_s)
+        )
         if len(arrays) >= n_events:
             break
     else:
@@ -236,12 +272,21 @@ def distances(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> dict[str, d
     quantity's unit)."""
     from scipy.stats import ks_2samp, wasserstein_distance  # lazy: scipy.stats takes a second to import
 
-    return {k: {"ks": float(ks_2samp(a[k], b[k]).statistic), "w1": float(wasserstein_distance(a[k], b[k]))}
-            for k in QUANTITIES}
+    return {
+        k: {"ks": float(ks_2samp(a[k], b[k]).statistic), "w1": float(wasserstein_distance(a[k], b[k]))}
+        for k in QUANTITIES
+    }
 
 
-def fit(real_train: list[np.ndarray], generations: int = 30, population: int = 12, runs: int = 150, seed: int = 0,
-        start: SynthParams | None = None, log=print) -> tuple[SynthParams, list[dict]]:
+def fit(
+    real_train: list[np.ndarray],
+    generations: int = 30,
+    population: int = 12,
+    runs: int = 150,
+    seed: int = 0,
+    start: SynthParams | None = None,
+    log=print,
+) -> tuple[SynthParams, list[dict]]:
     """CMA-ES over ``SynthParams`` (within FIT_BOUNDS) minimising the summed KS statistics of
     ``distributions`` against ``real_train``, plus 0.5 x the share of runs that yield no event
     (keeps the generator efficient; fewer than 1 in 5 runs yielding an event scores the worst,
@@ -253,8 +298,13 @@ def fit(real_train: list[np.ndarray], generations: int = 30, population: int = 1
     lo = np.array([FIT_BOUNDS[n][0] for n in NAMES])
     hi = np.array([FIT_BOUNDS[n][1] for n in NAMES])
     x0 = ((start or SynthParams()).vector() - lo) / (hi - lo)
-    opt = CMA(mean=np.clip(x0, 0, 1), sigma=0.15, bounds=np.array([[0.0, 1.0]] * len(NAMES)), seed=seed,
-              population_size=population)
+    opt = CMA(
+        mean=np.clip(x0, 0, 1),
+        sigma=0.15,
+        bounds=np.array([[0.0, 1.0]] * len(NAMES)),
+        seed=seed,
+        population_size=population,
+    )
 
     def score(thetas: np.ndarray) -> np.ndarray:
         rng = np.random.default_rng(seed)  # common random numbers
@@ -279,7 +329,9 @@ def fit(real_train: list[np.ndarray], generations: int = 30, population: int = 1
         if J[k] < best:
             best, best_x = float(J[k]), us[k]
         history.append({"generation": gen + 1, "best": best, "mean": float(J.mean())})
-        log(f"[fit-synthetic] generation {gen + 1}/{generations}: best {best:.4f}, population mean {float(J.mean()):.4f}")
+        log(
+            f"[fit-synthetic] generation {gen + 1}/{generations}: best {best:.4f}, population mean {float(J.mean()):.4f}"
+        )
     theta = lo + (hi - lo) * best_x
     return SynthParams(**{n: float(round(v, 4)) for n, v in zip(NAMES, theta)}), history
 

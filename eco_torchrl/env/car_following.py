@@ -20,8 +20,22 @@ from ..physics.reward import RewardParams, reward
 INDICATORS = ("fuel", "jerk", "ttc", "headway")
 
 
-def transition(v, gap, rel, a, a_prev, v_lead_next, dt, v_min, gap_update, fuel_a_min, fuel_a_max, p: RewardParams,
-               lead_jump=None, behind=None):
+def transition(
+    v,
+    gap,
+    rel,
+    a,
+    a_prev,
+    v_lead_next,
+    dt,
+    v_min,
+    gap_update,
+    fuel_a_min,
+    fuel_a_max,
+    p: RewardParams,
+    lead_jump=None,
+    behind=None,
+):
     """The env's physics for one step, a pure function: new state, the realised acceleration,
     indicators and reward.  ``a`` is the command; ``a_real`` what the car did (``realised_accel``: the
     command unless the speed floor bound), and fuel, jerk (against ``a_prev``, the previous realised
@@ -49,7 +63,15 @@ def transition(v, gap, rel, a, a_prev, v_lead_next, dt, v_min, gap_update, fuel_
     return v_n, gap_n, rel_n, a_real, fuel, jerk, ttc_n, h_n, collision, r, behind_n
 
 
-MEMBER_WEIGHTS = ("w_ttc", "w_headway", "w_fuel", "w_jerk", "w_far", "w_brake", "w_fuel_behind")  # what a population's members may vary
+MEMBER_WEIGHTS = (
+    "w_ttc",
+    "w_headway",
+    "w_fuel",
+    "w_jerk",
+    "w_far",
+    "w_brake",
+    "w_fuel_behind",
+)  # what a population's members may vary
 
 
 def member_reward_params(rewards: list, member_of: torch.Tensor, device) -> RewardParams:
@@ -59,11 +81,13 @@ def member_reward_params(rewards: list, member_of: torch.Tensor, device) -> Rewa
     if len(ps) != int(member_of.max()) + 1:
         raise ValueError(f"member_rewards: one per member ({int(member_of.max()) + 1}), got {len(ps)}")
     first = ps[0]
-    other = [k for k in RewardParams.__dataclass_fields__ if k not in MEMBER_WEIGHTS
-             and any(getattr(p, k) != getattr(first, k) for p in ps)]
+    other = [
+        k
+        for k in RewardParams.__dataclass_fields__
+        if k not in MEMBER_WEIGHTS and any(getattr(p, k) != getattr(first, k) for p in ps)
+    ]
     if other:
-        raise ValueError(f"member_rewards: members may differ only in {', '.join(MEMBER_WEIGHTS)}; "
-                         f"{other[0]} differs")
+        raise ValueError(f"member_rewards: members may differ only in {', '.join(MEMBER_WEIGHTS)}; {other[0]} differs")
     out = dataclasses.replace(first)
     for k in MEMBER_WEIGHTS:
         vals = [getattr(p, k) for p in ps]
@@ -121,16 +145,31 @@ class CarFollowingEnv(EnvBase):
     OBS_DIM = len(OBS_KEYS)
     ACTION_DIM = 1  # the acceleration
 
-    def __init__(self, events: EventSet, reward_cfg=None, env_cfg=None, batch_size: int | None = None,
-                 mode: str = "train", seed: int = 0, record: bool = False, device="cpu", dtype=torch.float32,
-                 shielded: bool = False, weights: torch.Tensor | None = None, members: int = 1,
-                 member_rewards: list | None = None, behind: tuple | None = None):
+    def __init__(
+        self,
+        events: EventSet,
+        reward_cfg=None,
+        env_cfg=None,
+        batch_size: int | None = None,
+        mode: str = "train",
+        seed: int = 0,
+        record: bool = False,
+        device="cpu",
+        dtype=torch.float32,
+        shielded: bool = False,
+        weights: torch.Tensor | None = None,
+        members: int = 1,
+        member_rewards: list | None = None,
+        behind: tuple | None = None,
+    ):
         e = EnvConfig.merged(env_cfg)
         batch_size = e.num_envs if batch_size is None else batch_size
         if int(members) < 1:
             raise ValueError(f"members must be >= 1, got {members}")
         self.members, self.per_member = int(members), int(batch_size)
-        super().__init__(device=device, batch_size=torch.Size([batch_size * self.members]), allow_done_after_reset=False)
+        super().__init__(
+            device=device, batch_size=torch.Size([batch_size * self.members]), allow_done_after_reset=False
+        )
         if mode not in ("train", "eval"):
             raise ValueError(f"mode must be 'train' or 'eval', got {mode!r}")
         if len(events) == 0:
@@ -147,7 +186,12 @@ class CarFollowingEnv(EnvBase):
         self.cfg = e
         self.dt, self.a_min, self.a_max, self.a_emergency = e.dt, e.a_min, e.a_max, e.a_emergency
         self.shielded = bool(shielded)
-        self.v_min, self.fuel_a_min, self.fuel_a_max, self.gap_update = e.v_min, e.fuel_a_min, e.fuel_a_max, e.gap_update
+        self.v_min, self.fuel_a_min, self.fuel_a_max, self.gap_update = (
+            e.v_min,
+            e.fuel_a_min,
+            e.fuel_a_max,
+            e.gap_update,
+        )
         if self.gap_update not in ("trapezoid", "forward"):
             raise ValueError(f"env.gap_update must be 'trapezoid' or 'forward', got {self.gap_update!r}")
         if not self.a_min < self.a_max:
@@ -189,7 +233,10 @@ class CarFollowingEnv(EnvBase):
         self._behind = None
         if behind is not None and int(behind[0]) > 0:
             k, self._driver, self._b_max = int(behind[0]), behind[1], float(behind[2])
-            self._bv, self._bgap = torch.zeros(B, k, device=device, dtype=dtype), torch.zeros(B, k, device=device, dtype=dtype)
+            self._bv, self._bgap = (
+                torch.zeros(B, k, device=device, dtype=dtype),
+                torch.zeros(B, k, device=device, dtype=dtype),
+            )
             self._behind = k
         self._make_specs(B)
         self.set_seed(seed)
@@ -263,8 +310,10 @@ class CarFollowingEnv(EnvBase):
     def dynamic_state(self) -> dict:
         """The episodes in flight (each slot's event, step, state and last acceleration; the drivers behind)
         as plain tensors: with ``rng_state`` what a resumed training run needs to continue exactly."""
-        return {**{k.lstrip("_"): getattr(self, k).clone() for k in self._dynamic_keys()},
-                "next_event": self._next[0] if self.members == 1 else list(self._next)}
+        return {
+            **{k.lstrip("_"): getattr(self, k).clone() for k in self._dynamic_keys()},
+            "next_event": self._next[0] if self.members == 1 else list(self._next),
+        }
 
     def set_dynamic_state(self, s: dict) -> None:
         for k in self._dynamic_keys():
@@ -347,11 +396,15 @@ class CarFollowingEnv(EnvBase):
                 "state": state,
                 "event": self._ev.clone(),
                 "t": self._t.clone(),
-                "accel": zeros1.clone(), "fuel": zeros1, "jerk": zeros1.clone(),
+                "accel": zeros1.clone(),
+                "fuel": zeros1,
+                "jerk": zeros1.clone(),
                 "ttc": ttc(self._gap, self._rel).unsqueeze(-1),
                 "headway": time_headway(self._gap, self._v).unsqueeze(-1),
                 "collision": false1,
-                "done": false1.clone(), "terminated": false1.clone(), "truncated": false1.clone(),
+                "done": false1.clone(),
+                "terminated": false1.clone(),
+                "truncated": false1.clone(),
             },
             batch_size=self.batch_size,
             device=self.device,
@@ -406,8 +459,20 @@ class CarFollowingEnv(EnvBase):
         jump = None if self._jump_flat is None else self._jump_flat.index_select(0, flat)
         behind = (self._bv, self._bgap, self._driver, self._b_max) if self._behind else None
         v_n, gap_n, rel_n, a_real, fuel, jerk, ttc_n, h_n, collision, r, behind_n = transition(
-            v, gap, rel, a, self._a_prev, vl_next,
-            self.dt, self._v_floor, self.gap_update, self.fuel_a_min, self.fuel_a_max, self.p, jump, behind,
+            v,
+            gap,
+            rel,
+            a,
+            self._a_prev,
+            vl_next,
+            self.dt,
+            self._v_floor,
+            self.gap_update,
+            self.fuel_a_min,
+            self.fuel_a_max,
+            self.p,
+            jump,
+            behind,
         )
         if behind_n is not None:
             self._bv, self._bgap = behind_n

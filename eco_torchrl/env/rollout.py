@@ -48,28 +48,62 @@ def idm_trajectories(es: EventSet, p: IDMParams, env_cfg) -> dict[str, torch.Ten
 def metrics_of(traj: dict[str, torch.Tensor], env_cfg) -> dict:
     """Table-1 metrics of recorded trajectories (with the safety filter's counts when recorded)."""
     return trajectory_metrics(
-        traj["v"], traj["gap"], traj["rel"], traj["accel"], traj["length"],
-        dt=env_cfg.dt, fuel_a_min=env_cfg.fuel_a_min, fuel_a_max=env_cfg.fuel_a_max,
-        shield_active=traj.get("shield_active"), emergency_brake=traj.get("emergency_brake"),
-        a_emergency=env_cfg.a_emergency, gap_update=env_cfg.gap_update,
+        traj["v"],
+        traj["gap"],
+        traj["rel"],
+        traj["accel"],
+        traj["length"],
+        dt=env_cfg.dt,
+        fuel_a_min=env_cfg.fuel_a_min,
+        fuel_a_max=env_cfg.fuel_a_max,
+        shield_active=traj.get("shield_active"),
+        emergency_brake=traj.get("emergency_brake"),
+        a_emergency=env_cfg.a_emergency,
+        gap_update=env_cfg.gap_update,
     )
 
 
 def classify(traj: dict[str, torch.Tensor], es: EventSet, env_cfg) -> dict[str, torch.Tensor]:
     """Each event's collision and whether it was avoidable (``physics/avoidability.py``), of trajectories
     driven over ``es``."""
-    return classify_collisions(traj["v"], traj["gap"], traj["rel"], traj["length"], es.length, es.td["v_lead"],
-                               es.td["lead_jump"], float(env_cfg.a_emergency), float(env_cfg.dt),
-                               str(env_cfg.gap_update))
+    return classify_collisions(
+        traj["v"],
+        traj["gap"],
+        traj["rel"],
+        traj["length"],
+        es.length,
+        es.td["v_lead"],
+        es.td["lead_jump"],
+        float(env_cfg.a_emergency),
+        float(env_cfg.dt),
+        str(env_cfg.gap_update),
+    )
 
 
-def eval_env(es: EventSet, env_cfg, reward_cfg=None, shielded: bool = False, members: int = 1,
-             member_rewards: list | None = None, device="cpu"):
+def eval_env(
+    es: EventSet,
+    env_cfg,
+    reward_cfg=None,
+    shielded: bool = False,
+    members: int = 1,
+    member_rewards: list | None = None,
+    device="cpu",
+):
     """An eval-mode env that walks every event of ``es`` once (per member of a population) and records
     the trajectories."""
     B = min(int(env_cfg.eval_batch), len(es))
-    return CarFollowingEnv(es, reward_cfg, env_cfg, batch_size=B, mode="eval", record=True, shielded=shielded,
-                           members=members, member_rewards=member_rewards, device=device)
+    return CarFollowingEnv(
+        es,
+        reward_cfg,
+        env_cfg,
+        batch_size=B,
+        mode="eval",
+        record=True,
+        shielded=shielded,
+        members=members,
+        member_rewards=member_rewards,
+        device=device,
+    )
 
 
 def policy_device(policy) -> torch.device:
@@ -86,16 +120,24 @@ def member_trajectories(traj: dict[str, torch.Tensor], members: int) -> list[dic
 
 
 @torch.no_grad()
-def env_trajectories(es: EventSet, policy, env_cfg, reward_cfg=None, env=None, safety=None,
-                     member_rewards: list | None = None) -> dict[str, torch.Tensor]:
+def env_trajectories(
+    es: EventSet, policy, env_cfg, reward_cfg=None, env=None, safety=None, member_rewards: list | None = None
+) -> dict[str, torch.Tensor]:
     """Drive ``policy`` (a TensorDict module) through the batched env over every event of ``es`` once
     (``env``: an eval-mode env with ``record=True``, possibly transformed; default: built here).
     ``safety`` (SafetyParams or None): put the policy behind the safety filter. A population's policy
     (``policy.members`` P > 1) drives every event once per member, each member under its own reward
     (``member_rewards``): P x N rows, member-major (``member_trajectories`` splits them)."""
     if env is None:  # on the policy's device
-        env = eval_env(es, env_cfg, reward_cfg, shielded=safety is not None, members=getattr(policy, "members", 1),
-                       member_rewards=member_rewards, device=policy_device(policy))
+        env = eval_env(
+            es,
+            env_cfg,
+            reward_cfg,
+            shielded=safety is not None,
+            members=getattr(policy, "members", 1),
+            member_rewards=member_rewards,
+            device=policy_device(policy),
+        )
     policy = shield(policy, safety, env_cfg)
     td = env.reset()
     max_steps = int(es.length.max()) * (len(es) // env.batch_size[0] + 2)
@@ -127,8 +169,16 @@ def replay_env_cfg(env_cfg) -> EnvConfig:
     return dataclasses.replace(EnvConfig.merged(env_cfg), a_min=-100.0, a_max=100.0, v_min=0.0, gap_update="forward")
 
 
-def model_trajectories(name: str, es: EventSet, env_cfg, reward_cfg=None, idm: IDMParams | None = None, safety=None,
-                       policy=None, member_rewards: list | None = None):
+def model_trajectories(
+    name: str,
+    es: EventSet,
+    env_cfg,
+    reward_cfg=None,
+    idm: IDMParams | None = None,
+    safety=None,
+    policy=None,
+    member_rewards: list | None = None,
+):
     """Trajectories of a model driven through the batched env: the ``human`` replay, ``idm``, or any
     other name with ``policy`` (a TensorDict module from raw observation to action, e.g. the policy
     of ``load_policy``, or a population's of ``load_policies`` with its ``member_rewards``; run
@@ -159,5 +209,6 @@ def evaluate_policy(policy, es: EventSet, env_cfg, reward_cfg=None, safety=None,
     behind the safety filter when ``safety`` is given, in an env that observes what it was trained on
     (a population's: every member over every event, ``env_trajectories``)."""
     with set_exploration_type(ExplorationType.DETERMINISTIC):
-        return env_trajectories(es, policy, observed_by(policy, env_cfg), reward_cfg, safety=safety,
-                                member_rewards=member_rewards)
+        return env_trajectories(
+            es, policy, observed_by(policy, env_cfg), reward_cfg, safety=safety, member_rewards=member_rewards
+        )

@@ -22,8 +22,15 @@ class SafetyFilter(TensorDictModuleBase):
     in_keys = ["state", "action"]
     out_keys = ["action", "action_policy", "shield_active", "emergency_brake"]
 
-    def __init__(self, p: SafetyParams, a_min: float, a_max: float, a_emergency: float, dt: float = 0.1,
-                 gap_update: str = "trapezoid"):
+    def __init__(
+        self,
+        p: SafetyParams,
+        a_min: float,
+        a_max: float,
+        a_emergency: float,
+        dt: float = 0.1,
+        gap_update: str = "trapezoid",
+    ):
         super().__init__()
         if not a_emergency <= a_min:
             raise ValueError(f"env.a_emergency ({a_emergency}) must be <= env.a_min ({a_min})")
@@ -34,8 +41,16 @@ class SafetyFilter(TensorDictModuleBase):
         s = td.get("state")
         a_pol = td.get("action")
         a, active, emergency = filter_accel(
-            a_pol[..., 0], s[..., 0], s[..., 1], s[..., 2], self.p, self.a_min, self.a_max, self.a_emergency,
-            self.dt, self.gap_update,
+            a_pol[..., 0],
+            s[..., 0],
+            s[..., 1],
+            s[..., 2],
+            self.p,
+            self.a_min,
+            self.a_max,
+            self.a_emergency,
+            self.dt,
+            self.gap_update,
         )
         td.set("action_policy", a_pol)
         td.set("action", a.unsqueeze(-1).to(a_pol.dtype))

@@ -36,8 +36,13 @@ from ..sumo import have_sumo
 from ..sumo.emissions import fuel_rates, fuel_rates_many
 
 SUMO_DEFAULTS = ["hbefa3", "hbefa4", "phemlight", "phemlight5"]
-LABELS = {"vt_micro": "VT-Micro", "hbefa3": "HBEFA3 PC_G_EU4", "hbefa4": "HBEFA4 PC_petrol_Euro-4",
-          "phemlight": "PHEMlight PC_G_EU4", "phemlight5": "PHEMlight5 PC_EU4_G"}
+LABELS = {
+    "vt_micro": "VT-Micro",
+    "hbefa3": "HBEFA3 PC_G_EU4",
+    "hbefa4": "HBEFA4 PC_petrol_Euro-4",
+    "phemlight": "PHEMlight PC_G_EU4",
+    "phemlight5": "PHEMlight5 PC_EU4_G",
+}
 
 
 def default_fuel_models() -> list[str]:
@@ -107,7 +112,7 @@ def per_event_fuel_g(trajs: dict[str, dict], names: list[str], env_cfg, progress
             for row, (v, _, step_m, _, _) in steps.items():
                 k = int(step_m.sum())
                 full = torch.zeros_like(v)
-                full[step_m] = r_all[i:i + k]
+                full[step_m] = r_all[i : i + k]
                 i += k
                 out[row][name] = full.sum(1) * dt * m.grams
     return out, {row: (s[3], s[4]) for row, s in steps.items()}
@@ -117,8 +122,9 @@ def _saving(a: float, b: float) -> float:
     return 100.0 * (1.0 - a / b) if b > 0 else float("nan")
 
 
-def fuel_model_metrics(trajs: dict[str, dict], names: list[str], env_cfg, ref: str = "human",
-                       progress: bool = True) -> dict[str, dict[str, dict]]:
+def fuel_model_metrics(
+    trajs: dict[str, dict], names: list[str], env_cfg, ref: str = "human", progress: bool = True
+) -> dict[str, dict[str, dict]]:
     """{row: {model: {fuel_total_g, fuel_per_km_g, saving_vs_human_pct, per_km_saving_vs_human_pct,
     events_compared}}} (see the module doc). ``trajs`` must hold ``ref``."""
     fuel, dist = per_event_fuel_g(trajs, names, env_cfg, progress)
@@ -137,7 +143,9 @@ def fuel_model_metrics(trajs: dict[str, dict], names: list[str], env_cfg, ref: s
                 "fuel_total_g": float(f.sum()),
                 "fuel_per_km_g": float(f.sum()) / total_km if total_km > 0 else float("nan"),
                 "saving_vs_human_pct": _saving(F, F_ref),
-                "per_km_saving_vs_human_pct": _saving(F / km, F_ref / km_ref) if km > 0 and km_ref > 0 else float("nan"),
+                "per_km_saving_vs_human_pct": _saving(F / km, F_ref / km_ref)
+                if km > 0 and km_ref > 0
+                else float("nan"),
                 "events_compared": int(ok.sum()),
             }
     return res
@@ -164,15 +172,29 @@ def markdown_fuel_tables(result: dict) -> str:
     rows = {r: m["fuel_models"] for r, m in result["models"].items() if "fuel_models" in m}
     head = "| model | " + " | ".join(LABELS.get(n, n) for n in names) + " |"
     sep = "|" + "---|" * (len(names) + 1)
-    lines = ["", "Fuel saving vs human under each fuel model (total fuel; per km in brackets), over the events "
-             "where neither the model nor the human collided:", "", head, sep]
+    lines = [
+        "",
+        "Fuel saving vs human under each fuel model (total fuel; per km in brackets), over the events "
+        "where neither the model nor the human collided:",
+        "",
+        head,
+        sep,
+    ]
     for r, d in rows.items():
-        lines.append(f"| {r} | " + " | ".join(
-            f"{_f(d[n]['saving_vs_human_pct'], 2)} % ({_f(d[n]['per_km_saving_vs_human_pct'], 2)})" for n in names) + " |")
+        lines.append(
+            f"| {r} | "
+            + " | ".join(
+                f"{_f(d[n]['saving_vs_human_pct'], 2)} % ({_f(d[n]['per_km_saving_vs_human_pct'], 2)})" for n in names
+            )
+            + " |"
+        )
     lines += ["", "Fuel per km (g/km) and total fuel (kg) under each fuel model:", "", head, sep]
     for r, d in rows.items():
-        lines.append(f"| {r} | " + " | ".join(
-            f"{_f(d[n]['fuel_per_km_g'], 1)} g/km, {_f(d[n]['fuel_total_g'] / 1000, 3)} kg" for n in names) + " |")
+        lines.append(
+            f"| {r} | "
+            + " | ".join(f"{_f(d[n]['fuel_per_km_g'], 1)} g/km, {_f(d[n]['fuel_total_g'] / 1000, 3)} kg" for n in names)
+            + " |"
+        )
     return "\n".join(lines) + "\n"
 
 
@@ -196,6 +218,8 @@ def grid_check(models=("phemlight5",)) -> float:
         ref = torch.from_numpy(fuel_rates(V.numpy(), A.numpy(), m.sumo_class))
         err = ((mine - ref).abs() / ref.abs().clamp_min(1e-9)).masked_fill((mine - ref).abs() < 1e-6, 0.0)
         worst = max(worst, float(err.max()))
-        print(f"{n} ({m.sumo_class}): {V.numel()} grid points, {int((ref == 0).sum())} with zero fuel (coasting), "
-              f"max relative difference torch vs SUMO {float(err.max()):.2e}")
+        print(
+            f"{n} ({m.sumo_class}): {V.numel()} grid points, {int((ref == 0).sum())} with zero fuel (coasting), "
+            f"max relative difference torch vs SUMO {float(err.max()):.2e}"
+        )
     return worst

@@ -46,10 +46,18 @@ def following_events(es: EventSet, v_ahead: torch.Tensor, length: torch.Tensor, 
     gap jumps (the recorded cut-ins are the first position's)."""
     N, T = v_ahead.shape
     v0 = v_ahead[:, :1].double().expand(N, T)
-    td = TensorDict({"gap": gap0.double()[:, None].expand(N, T).clone(), "v": v0.clone(),
-                     "rel": (v_ahead.double() - v0).clone(), "v_lead": v_ahead.double().clone(),
-                     "length": length.clone(), "event_id": es.td["event_id"].clone(),
-                     "lead_jump": torch.zeros(N, T, dtype=torch.float64)}, batch_size=[N])
+    td = TensorDict(
+        {
+            "gap": gap0.double()[:, None].expand(N, T).clone(),
+            "v": v0.clone(),
+            "rel": (v_ahead.double() - v0).clone(),
+            "v_lead": v_ahead.double().clone(),
+            "length": length.clone(),
+            "event_id": es.td["event_id"].clone(),
+            "lead_jump": torch.zeros(N, T, dtype=torch.float64),
+        },
+        batch_size=[N],
+    )
     return EventSet(td, list(es.names), f"{es.source} (behind a car of the string)")
 
 
@@ -64,8 +72,15 @@ def _car(v, accel, gap, rel, length) -> dict:
     return {"v": v, "accel": accel, "gap": gap, "rel": rel, "length": length}
 
 
-def drive_string(roles: list[str], es: EventSet, params: PlatoonParams, driver: IDMParams, env_cfg,
-                 drive: Optional[Drive] = None, first: dict | None = None) -> list[dict]:
+def drive_string(
+    roles: list[str],
+    es: EventSet,
+    params: PlatoonParams,
+    driver: IDMParams,
+    env_cfg,
+    drive: Optional[Drive] = None,
+    first: dict | None = None,
+) -> list[dict]:
     """The cars of a string (``roles``, front to back) behind the recorded leader of ``es``: one dict of
     [N, T] ``v, accel, gap, rel`` and [N] ``length`` per position. ``first``: the first position's
     trajectory when a controlled car leads and it is already driven; ``drive``: the controlled model for
@@ -78,8 +93,9 @@ def drive_string(roles: list[str], es: EventSet, params: PlatoonParams, driver: 
         p = len(cars)
         if role == "human":
             start = (es.td["v"][:, 0], es.td["gap"][:, 0]) if p == 0 else None  # the recorded follower's start
-            b = simulate_behind(ahead, length, n, params, driver, dt, upd, start=start,
-                                lead_jump=es.td["lead_jump"] if p == 0 else None)
+            b = simulate_behind(
+                ahead, length, n, params, driver, dt, upd, start=start, lead_jump=es.td["lead_jump"] if p == 0 else None
+            )
             cars += [_car(b["v"][:, i], b["accel"][:, i], b["gap"][:, i], b["rel"][:, i], length) for i in range(n)]
         else:
             for _ in range(n):
@@ -91,7 +107,9 @@ def drive_string(roles: list[str], es: EventSet, params: PlatoonParams, driver: 
                     ev = es if not cars else following_events(es, ahead, length, equilibrium_gap(ahead[:, 0], driver))
                     tr = drive(ev)
                 length = tr["length"]
-                cars.append(_car(tr["v"].double(), tr["accel"].double(), tr["gap"].double(), tr["rel"].double(), length))
+                cars.append(
+                    _car(tr["v"].double(), tr["accel"].double(), tr["gap"].double(), tr["rel"].double(), length)
+                )
         ahead = cars[-1]["v"]
     return cars
 
@@ -102,8 +120,15 @@ def baseline_roles(roles: list[str]) -> list[str]:
     return [r if (i == 0 and r == "av") else "human" for i, r in enumerate(roles)]
 
 
-def string_cars(trajs: dict[str, dict], es: EventSet, params: PlatoonParams, driver: IDMParams, env_cfg,
-                drives: dict[str, Optional[Drive]], ref: str = "human") -> dict[str, list[dict]]:
+def string_cars(
+    trajs: dict[str, dict],
+    es: EventSet,
+    params: PlatoonParams,
+    driver: IDMParams,
+    env_cfg,
+    drives: dict[str, Optional[Drive]],
+    ref: str = "human",
+) -> dict[str, list[dict]]:
     """Every row's string ({row: ``drive_string``'s cars}): ``trajs`` holds each row's car driven over
     ``es`` (the first position), ``drives`` each row's model for the other controlled positions (None:
     a replayed plan, e.g. the oracle's; such a row gets a string only where no other position is
@@ -119,8 +144,15 @@ def string_cars(trajs: dict[str, dict], es: EventSet, params: PlatoonParams, dri
     return out
 
 
-def platoon_blocks(cars: dict[str, list[dict]], es: EventSet, params: PlatoonParams, env_cfg, fuel_names: list[str],
-                   ref: str = "human", progress: bool = False) -> dict[str, dict]:
+def platoon_blocks(
+    cars: dict[str, list[dict]],
+    es: EventSet,
+    params: PlatoonParams,
+    env_cfg,
+    fuel_names: list[str],
+    ref: str = "human",
+    progress: bool = False,
+) -> dict[str, dict]:
     """{row: platoon block} of every row's string (``string_cars``; it must hold ``ref``)."""
     if ref not in cars:
         raise ValueError(f"platoon_blocks: the baseline row '{ref}' is missing (rows: {sorted(cars)})")
@@ -153,25 +185,32 @@ def platoon_blocks(cars: dict[str, list[dict]], es: EventSet, params: PlatoonPar
             """Fuel (g) of row ``r``'s positions ``ps`` under model ``n`` over the compared events."""
             return sum(float(fuel[f"{r}#{p}"][n][ok].sum()) for p in ps)
 
-        positions = [{
-            "position": p, "role": own[p],
-            "distance_km": float(dist[f"{row}#{p}"][0].sum()) / 1000,
-            "fuel_total_g": {n: float(fuel[f"{row}#{p}"][n].sum()) for n in names},
-            "speed_amplification": float(st["speed_std"][p]) / lead_v if lead_v > 0 else float("nan"),
-            "accel_amplification": float(st["accel_std"][p]) / lead_a if lead_a > 0 else float("nan"),
-            "collisions": int(dist[f"{row}#{p}"][1].sum()),  # (per_event_fuel_g's collided flag)
-        } for p in range(P)]
+        positions = [
+            {
+                "position": p,
+                "role": own[p],
+                "distance_km": float(dist[f"{row}#{p}"][0].sum()) / 1000,
+                "fuel_total_g": {n: float(fuel[f"{row}#{p}"][n].sum()) for n in names},
+                "speed_amplification": float(st["speed_std"][p]) / lead_v if lead_v > 0 else float("nan"),
+                "accel_amplification": float(st["accel_std"][p]) / lead_a if lead_a > 0 else float("nan"),
+                "collisions": int(dist[f"{row}#{p}"][1].sum()),  # (per_event_fuel_g's collided flag)
+            }
+            for p in range(P)
+        ]
         humans = [p for p in range(P) if roles[p] == "human"]
         string = {}
         for n in names:
             km = sum(q["distance_km"] for q in positions)
             total = sum(q["fuel_total_g"][n] for q in positions)
             string[n] = {
-                "fuel_total_g": total, "fuel_per_km_g": total / km if km > 0 else float("nan"),
+                "fuel_total_g": total,
+                "fuel_per_km_g": total / km if km > 0 else float("nan"),
                 "saving_vs_baseline_pct": _saving(tot(row, range(P), n), tot(ref, range(P), n)),
-                "behind_saving_vs_baseline_pct": _saving(tot(row, behind_p, n), tot(ref, behind_p, n)) if behind_p
+                "behind_saving_vs_baseline_pct": _saving(tot(row, behind_p, n), tot(ref, behind_p, n))
+                if behind_p
                 else float("nan"),
-                "humans_saving_vs_baseline_pct": _saving(tot(row, humans, n), tot(ref, humans, n)) if humans
+                "humans_saving_vs_baseline_pct": _saving(tot(row, humans, n), tot(ref, humans, n))
+                if humans
                 else float("nan"),
                 "own_saving_vs_baseline_pct": _saving(tot(row, [first_av], n), tot(ref, [first_av], n)),
             }
@@ -179,13 +218,21 @@ def platoon_blocks(cars: dict[str, list[dict]], es: EventSet, params: PlatoonPar
         d_last = float(dist[f"{row}#{last}"][0][ok].sum())
         d_last_ref = float(dist[f"{ref}#{last}"][0][ok].sum())
         out[row] = {
-            "pattern": params.pattern, "driver": params.driver, "cars": P, "controlled": roles.count("av"),
-            "humans_behind": len(behind_p), "events_compared": int(ok.sum()),
-            "string": string, "positions": positions,
-            "last_car_distance_vs_baseline_pct": 100.0 * (d_last / d_last_ref - 1.0) if d_last_ref > 0 else float("nan"),
+            "pattern": params.pattern,
+            "driver": params.driver,
+            "cars": P,
+            "controlled": roles.count("av"),
+            "humans_behind": len(behind_p),
+            "events_compared": int(ok.sum()),
+            "string": string,
+            "positions": positions,
+            "last_car_distance_vs_baseline_pct": 100.0 * (d_last / d_last_ref - 1.0)
+            if d_last_ref > 0
+            else float("nan"),
             "speed_amplification_last": positions[-1]["speed_amplification"],
             "accel_amplification_last": positions[-1]["accel_amplification"],
-            "gap_min_behind": float(st["gap_min"]), "ttc_min_behind": float(st["ttc_min"]),
+            "gap_min_behind": float(st["gap_min"]),
+            "ttc_min_behind": float(st["ttc_min"]),
             "accel_min_behind": float(st["accel_min"]),
             "collisions_behind": int(st["collisions"].sum()),
         }
@@ -197,14 +244,19 @@ def platoon_blocks(cars: dict[str, list[dict]], es: EventSet, params: PlatoonPar
     return out
 
 
-def add_platoon(result: dict, cars: dict[str, list[dict]], es: EventSet, params: PlatoonParams, env_cfg,
-                fuel_names: list[str]) -> dict:
+def add_platoon(
+    result: dict, cars: dict[str, list[dict]], es: EventSet, params: PlatoonParams, env_cfg, fuel_names: list[str]
+) -> dict:
     """Put ``platoon_blocks`` into ``result["models"][row]["platoon"]`` (metrics.json); rows without a
     string (``string_cars``) are named in ``result["platoon"]["rows_without_string"]``."""
     for row, block in platoon_blocks(cars, es, params, env_cfg, fuel_names).items():
         result["models"][row]["platoon"] = block
-    result["platoon"] = {"pattern": params.pattern, "driver": params.driver, "b_max": params.b_max,
-                         "rows_without_string": [r for r in result["models"] if r not in cars]}
+    result["platoon"] = {
+        "pattern": params.pattern,
+        "driver": params.driver,
+        "b_max": params.b_max,
+        "rows_without_string": [r for r in result["models"] if r not in cars],
+    }
     return result
 
 
@@ -226,11 +278,13 @@ def string_entry(cars: list[dict], es: EventSet, env_cfg, first_behind: int = 1)
     lead_v, lead_a = float(st["lead_speed_std"]), float(st["lead_accel_std"])
     return {
         "humans_behind": len(behind),
-        "behind_fuel_per_km_ml": ml / km if km > 0 else float("nan"), "behind_distance_km": km,
+        "behind_fuel_per_km_ml": ml / km if km > 0 else float("nan"),
+        "behind_distance_km": km,
         "behind_hard_brake_frac": hard / max(1, n_steps),
         "speed_amplification_last": float(st["speed_std"][-1]) / lead_v if lead_v > 0 else float("nan"),
         "accel_amplification_last": float(st["accel_std"][-1]) / lead_a if lead_a > 0 else float("nan"),
-        "gap_min_behind": float(st["gap_min"]), "ttc_min_behind": float(st["ttc_min"]),
+        "gap_min_behind": float(st["gap_min"]),
+        "ttc_min_behind": float(st["ttc_min"]),
         "accel_min_behind": float(st["accel_min"]),
         "collisions_behind": int(st["collisions"].sum()),
         "collisions_by_position": [int(c) for c in st["collisions"]],
@@ -249,30 +303,45 @@ def markdown_platoon(result: dict) -> str:
     if not rows:
         return ""
     first = next(iter(rows.values()))
-    lines = [f"\nThe string behind the recorded leader: '{first['pattern']}' (human drivers: IDM {first['driver']}); "
-             "savings against the same string behind the recorded human, VT-Micro.", "",
-             "| model | string saving | share of oracle | cars behind saving | own saving | last car distance vs baseline | "
-             "speed ampl. last | accel ampl. last | min gap behind (m) | min TTC behind (s) | hardest braking behind "
-             "(m/s^2) | collisions behind |",
-             "|" + "---|" * 12]
+    lines = [
+        f"\nThe string behind the recorded leader: '{first['pattern']}' (human drivers: IDM {first['driver']}); "
+        "savings against the same string behind the recorded human, VT-Micro.",
+        "",
+        "| model | string saving | share of oracle | cars behind saving | own saving | last car distance vs baseline | "
+        "speed ampl. last | accel ampl. last | min gap behind (m) | min TTC behind (s) | hardest braking behind "
+        "(m/s^2) | collisions behind |",
+        "|" + "---|" * 12,
+    ]
     for name, b in rows.items():
         s = b["string"]["vt_micro"]
-        lines.append(f"| {name} | {_f(s['saving_vs_baseline_pct'], 2)} % | {_f(b.get('string_saving_share_of_oracle'), 3)} | "
-                     f"{_f(s['behind_saving_vs_baseline_pct'], 2)} % | "
-                     f"{_f(s['own_saving_vs_baseline_pct'], 2)} % | {_f(b['last_car_distance_vs_baseline_pct'], 2)} % | "
-                     f"{_f(b['speed_amplification_last'], 3)} | {_f(b['accel_amplification_last'], 3)} | "
-                     f"{_f(b['gap_min_behind'], 2)} | {_f(b['ttc_min_behind'], 2)} | {_f(b['accel_min_behind'], 2)} | "
-                     f"{b['collisions_behind']} |")
+        lines.append(
+            f"| {name} | {_f(s['saving_vs_baseline_pct'], 2)} % | {_f(b.get('string_saving_share_of_oracle'), 3)} | "
+            f"{_f(s['behind_saving_vs_baseline_pct'], 2)} % | "
+            f"{_f(s['own_saving_vs_baseline_pct'], 2)} % | {_f(b['last_car_distance_vs_baseline_pct'], 2)} % | "
+            f"{_f(b['speed_amplification_last'], 3)} | {_f(b['accel_amplification_last'], 3)} | "
+            f"{_f(b['gap_min_behind'], 2)} | {_f(b['ttc_min_behind'], 2)} | {_f(b['accel_min_behind'], 2)} | "
+            f"{b['collisions_behind']} |"
+        )
     missing = result.get("platoon", {}).get("rows_without_string") or []
     if missing:
-        lines += ["", f"No string for {', '.join(missing)}: a replayed plan cannot drive a car behind another "
-                  "car of the string."]
+        lines += [
+            "",
+            f"No string for {', '.join(missing)}: a replayed plan cannot drive a car behind another car of the string.",
+        ]
     others = [n for n in first["string"] if n != "vt_micro"]
     if others:
-        lines += ["", "String saving vs its baseline under each fuel model (cars behind in brackets):", "",
-                  "| model | " + " | ".join(LABELS.get(n, n) for n in others) + " |", "|" + "---|" * (len(others) + 1)]
+        lines += [
+            "",
+            "String saving vs its baseline under each fuel model (cars behind in brackets):",
+            "",
+            "| model | " + " | ".join(LABELS.get(n, n) for n in others) + " |",
+            "|" + "---|" * (len(others) + 1),
+        ]
         for name, b in rows.items():
-            cells = [f"{_f(b['string'][n]['saving_vs_baseline_pct'], 2)} % "
-                     f"({_f(b['string'][n]['behind_saving_vs_baseline_pct'], 2)} %)" for n in others]
+            cells = [
+                f"{_f(b['string'][n]['saving_vs_baseline_pct'], 2)} % "
+                f"({_f(b['string'][n]['behind_saving_vs_baseline_pct'], 2)} %)"
+                for n in others
+            ]
             lines.append(f"| {name} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"

@@ -26,21 +26,35 @@ PAPER_TABLE1 = {  # Zhong et al., medians on the 403 test events
     "ground truth (paper)": {"ttc_median": 4.625, "jerk_median": 0.676, "headway_median": 1.476, "fuel_median": 0.96},
 }
 
+
 def is_paper_reference(split: str, data: str, subset: str) -> bool:
     """Whether the evaluated events are the paper's 403 test events (``data.split=paper`` on the NGSIM
     data, the test subset): only then does table.md quote the paper's Table 1. The one home of this rule."""
     return split == "paper" and subset == "test" and data.startswith("ngsim")
 
 
-def evaluate_trajectories(trajs: dict[str, dict], env_cfg, es: EventSet, data: str, split: str,
-                          paper_reference: bool = False, safety: bool | None = None) -> dict:
+def evaluate_trajectories(
+    trajs: dict[str, dict],
+    env_cfg,
+    es: EventSet,
+    data: str,
+    split: str,
+    paper_reference: bool = False,
+    safety: bool | None = None,
+) -> dict:
     """``trajs`` maps model name -> trajectories on ``es``; must include ``human``.
     ``paper_reference``: the events are the paper's 403 test events (table.md then quotes the
     paper's rows); ``safety``: whether the controlled models ran behind the safety filter."""
     models = {name: metrics_of(t, env_cfg) for name, t in trajs.items()}
     models = with_oracle_share({k: public(m) for k, m in compare_to_reference(models, "human").items()})
-    out = {"data": data, "split": split, "n_events": len(es), "n_steps": es.n_steps, "models": models,
-           "paper_reference": bool(paper_reference)}
+    out = {
+        "data": data,
+        "split": split,
+        "n_events": len(es),
+        "n_steps": es.n_steps,
+        "models": models,
+        "paper_reference": bool(paper_reference),
+    }
     if safety is not None:
         out["safety"] = bool(safety)
     return out
@@ -52,8 +66,10 @@ def with_oracle_share(models: dict[str, dict]) -> dict[str, dict]:
     if "oracle" not in models:
         return models
     ref = models["oracle"]["fuel_saving_vs_human_pct"]
-    return {k: {**m, "fuel_saving_share_of_oracle": m["fuel_saving_vs_human_pct"] / ref if ref else float("nan")}
-            for k, m in models.items()}
+    return {
+        k: {**m, "fuel_saving_share_of_oracle": m["fuel_saving_vs_human_pct"] / ref if ref else float("nan")}
+        for k, m in models.items()
+    }
 
 
 COLUMNS = [
@@ -108,19 +124,27 @@ def markdown_table(result: dict) -> str:
         if m.get("stalled_events", 0):
             label = f"{label} (STALLED)"
             stalled.append(name)
-        row = {k: (100.0 * m[k] if k in ("shield_active_frac", "stall_frac") and k in m else m.get(k)) for k, _, _ in cols}
+        row = {
+            k: (100.0 * m[k] if k in ("shield_active_frac", "stall_frac") and k in m else m.get(k)) for k, _, _ in cols
+        }
         lines.append(f"| {label} | " + " | ".join(_fmt(row[k], nd) for k, _, nd in cols) + " |")
     if result.get("paper_reference"):
         for name, m in PAPER_TABLE1.items():
             lines.append(f"| {name} | " + " | ".join(_fmt(m.get(k), nd) for k, _, nd in cols) + " |")
     if crashed:
-        lines += ["", f"COLLIDED: {', '.join(crashed)} had collisions. Every saving compares only the events "
-                  "that the model and the human both completed ('events compared'); the raw fuel of the "
-                  "collided events is left out of the savings, never counted as one."]
+        lines += [
+            "",
+            f"COLLIDED: {', '.join(crashed)} had collisions. Every saving compares only the events "
+            "that the model and the human both completed ('events compared'); the raw fuel of the "
+            "collided events is left out of the savings, never counted as one.",
+        ]
     if stalled:
-        lines += ["", f"STALLED: {', '.join(stalled)} stood still in a free lane for at least "
-                  f"{STALL_MIN_S:g} s in some events (below {STALL_SPEED:g} m/s while the leader moved and the gap "
-                  f"exceeded the safety rule's by {STALL_MARGIN:g} m): its fuel saving is partly not driving."]
+        lines += [
+            "",
+            f"STALLED: {', '.join(stalled)} stood still in a free lane for at least "
+            f"{STALL_MIN_S:g} s in some events (below {STALL_SPEED:g} m/s while the leader moved and the gap "
+            f"exceeded the safety rule's by {STALL_MARGIN:g} m): its fuel saving is partly not driving.",
+        ]
     return "\n".join(lines) + "\n" + markdown_fuel_tables(result) + markdown_platoon(result)
 
 

@@ -35,8 +35,11 @@ def trajectory_arrays(trajs: dict[str, dict], es, dt: float, cars: dict | None =
     """The arrays of ``trajectories.npz`` (see the module doc) of ``trajs`` ({row: the trajectory of its car})
     and ``cars`` ({row: its string's cars, ``evaluation.platoon.string_cars``}, or None: each car alone; a
     row without a string: its car alone)."""
-    out = {"names": np.asarray(es.names, dtype=np.str_), "dt": np.float64(dt),
-           "models": np.asarray(list(trajs), dtype=np.str_)}
+    out = {
+        "names": np.asarray(es.names, dtype=np.str_),
+        "dt": np.float64(dt),
+        "models": np.asarray(list(trajs), dtype=np.str_),
+    }
     lead_v = es.td["v_lead"].double()
     lead_x = es.td["gap"].double()[:, :1] + _x(lead_v, dt)  # every row's first car starts at x = 0, as recorded
     for row, tr in trajs.items():

@@ -36,8 +36,9 @@ def last_exogenous_step(lead_jump: torch.Tensor, k: torch.Tensor) -> torch.Tenso
     return torch.where(m, idx.expand_as(lead_jump), torch.zeros_like(idx.expand_as(lead_jump))).max(dim=1).values
 
 
-def emergency_brake_min_gap(v0, gap0, rel0, t0, v_lead, lead_jump, length, a_emergency: float, dt: float = 0.1,
-                            gap_update: str = "trapezoid") -> torch.Tensor:
+def emergency_brake_min_gap(
+    v0, gap0, rel0, t0, v_lead, lead_jump, length, a_emergency: float, dt: float = 0.1, gap_update: str = "trapezoid"
+) -> torch.Tensor:
     """[N]: the smallest gap of a follower that starts at step ``t0`` [N] in state (v0, gap0, rel0)
     and brakes at ``a_emergency`` every step to the end of its event (speed floor 0), against the
     lead speeds ``v_lead`` [N, T] with the gap jumps ``lead_jump`` [N, T] (added at their step)."""
@@ -57,8 +58,18 @@ def emergency_brake_min_gap(v0, gap0, rel0, t0, v_lead, lead_jump, length, a_eme
     return gmin
 
 
-def classify_collisions(v, gap, rel, length, event_length, v_lead, lead_jump, a_emergency: float, dt: float = 0.1,
-                        gap_update: str = "trapezoid") -> dict[str, torch.Tensor]:
+def classify_collisions(
+    v,
+    gap,
+    rel,
+    length,
+    event_length,
+    v_lead,
+    lead_jump,
+    a_emergency: float,
+    dt: float = 0.1,
+    gap_update: str = "trapezoid",
+) -> dict[str, torch.Tensor]:
     """Collisions of recorded trajectories ([N, T] padded ``v``, ``gap``, ``rel``; ``length`` [N], the
     recorded states, which end at a collision) and whether each was avoidable (module docstring): the
     braking follower runs to ``event_length`` [N], the events' own lengths.  Returns [N] tensors
@@ -73,8 +84,8 @@ def classify_collisions(v, gap, rel, length, event_length, v_lead, lead_jump, a_
     if idx.numel():
         t0 = last_exogenous_step(lead_jump[idx], k[idx])
         s = lambda x: x[idx].gather(1, t0[:, None]).squeeze(1)  # noqa: E731
-        brake[idx] = emergency_brake_min_gap(s(v), s(gap), s(rel), t0, v_lead[idx], lead_jump[idx], event_length[idx],
-                                             a_emergency, dt, gap_update)
+        brake[idx] = emergency_brake_min_gap(
+            s(v), s(gap), s(rel), t0, v_lead[idx], lead_jump[idx], event_length[idx], a_emergency, dt, gap_update
+        )
         t0_all[idx] = t0
-    return {"collided": collided, "avoidable": collided & (brake >= 0), "step": k, "t0": t0_all,
-            "brake_gap_min": brake}
+    return {"collided": collided, "avoidable": collided & (brake >= 0), "step": k, "t0": t0_all, "brake_gap_min": brake}

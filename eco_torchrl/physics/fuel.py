@@ -34,6 +34,7 @@ A_MAX = 3.0  # m/s^2
 V_MAX = 40.0  # m/s
 MS_TO_KMH = 3.6
 
+
 def _poly(K, v: torch.Tensor, a: torch.Tensor, a2: torch.Tensor, a3: torch.Tensor) -> torch.Tensor:
     """sum_ij K_ij v^i a^j by Horner in v; in-place on fresh temporaries (this is the env's hottest
     function: ~3x faster than a [B,4] @ [4,8] matmul at B = 65k, see bench env)."""

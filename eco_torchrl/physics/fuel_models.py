@@ -95,8 +95,9 @@ class Phemlight5:
             if not f.is_file():
                 raise FileNotFoundError(f"PHEMlight5 class {emission_class!r}: {f} not found")
         veh = json.loads(veh_file.read_text(encoding="utf-8-sig"))
-        vd, eng, rr, fld, tr = (veh[k] for k in ("VehicleData", "EngineData", "RollingResData", "FLDData",
-                                                 "TransmissionData"))
+        vd, eng, rr, fld, tr = (
+            veh[k] for k in ("VehicleData", "EngineData", "RollingResData", "FLDData", "TransmissionData")
+        )
         if vd.get("CalcType", "Conv") != "Conv":
             raise ValueError(f"PHEMlight5 class {emission_class!r}: only conventional engines (CalcType Conv)")
         self.emission_class, self.fuel_type = emission_class, vd.get("FuelType", "D")
@@ -117,7 +118,7 @@ class Phemlight5:
         rows = [ln.strip().split(",") for ln in fc_file.read_text(encoding="utf-8-sig").splitlines() if ln.strip()]
         fc_col = rows[0].index("FC")  # header: P_norm(rated),FC,FC_el,CO2; units; a comment; idle; the map
         idle = next(r for r in rows if r[0] == "idle")
-        table = [r for r in rows[rows.index(idle) + 1:]]
+        table = [r for r in rows[rows.index(idle) + 1 :]]
         self.fc_idle_g_h = float(idle[fc_col]) * self.p_rated
         self.fc_p = t([float(r[0]) for r in table]) * self.p_rated  # kW
         self.fc_g_h = t([float(r[fc_col]) for r in table]) * self.p_rated  # g/h
@@ -132,8 +133,8 @@ class Phemlight5:
         c = _PHEM5_CONSTANTS
         m = self.mass + self.load
         f0, f1, _, _, f4 = self.f
-        p = m * c["gravity"] * (f0 + f1 * v + f4 * v ** 4) * v
-        p = p + self.cw_a * c["air_density"] / 2 * v ** 3
+        p = m * c["gravity"] * (f0 + f1 * v + f4 * v**4) * v
+        p = p + self.cw_a * c["air_density"] / 2 * v**3
         p = p + (self.mass * self._rot(v) + self.m_rot + self.load) * a * v
         return p / 1000 / c["drive_train_efficiency"] + self.p_aux * self.p_rated
 
@@ -156,7 +157,7 @@ class Phemlight5:
         f0, f1, f2, f3, f4 = self.f
         m = self.mass + self.load
         f_roll = (f0 + f1 * vv + (f2 * vv) ** 2 + (f3 * vv) ** 3 + (f4 * vv) ** 4) * m * c["gravity"]
-        f_air = self.cw_a * c["air_density"] * 0.5 * vv ** 2
+        f_air = self.cw_a * c["air_density"] * 0.5 * vv**2
         dc = -(f_mot + f_roll + f_air) / (m * rot)
         return torch.where(v < vmin, v / vmin * dc, dc)
 
@@ -184,8 +185,9 @@ def phemlight5(emission_class: str = "PC_EU4_G") -> Phemlight5:
     """The PHEMlight5 model of ``emission_class`` from the installed SUMO's data (cached)."""
     home = sumo_home()
     if home is None:
-        raise FuelModelError("phemlight5 reads SUMO's emission data: install it with pip install -e '.[sumo]' "
-                             "(or set SUMO_HOME)")
+        raise FuelModelError(
+            "phemlight5 reads SUMO's emission data: install it with pip install -e '.[sumo]' (or set SUMO_HOME)"
+        )
     return Phemlight5(home / "data" / "emissions" / "PHEMlight5", emission_class)
 
 
@@ -234,13 +236,19 @@ def fuel_model(name: str) -> FuelModel:
     also has the torch implementation)."""
     if name in FUEL_MODELS:
         return FUEL_MODELS[name]
-    if "/" in name and name.split("/", 1)[0] in ("HBEFA3", "HBEFA4", "PHEMlight", "PHEMlight5") and name.split("/", 1)[1]:
+    if (
+        "/" in name
+        and name.split("/", 1)[0] in ("HBEFA3", "HBEFA4", "PHEMlight", "PHEMlight5")
+        and name.split("/", 1)[1]
+    ):
         family, cls = name.split("/", 1)
         if family == "PHEMlight5":
             return FuelModel(name, "g", 1.0, name, lambda v, a, a_min=None, a_max=None: phemlight5(cls)(v, a))
         return FuelModel(name, "mg", 1e-3, name)
-    raise FuelModelError(f"unknown fuel model {name!r} (choose {', '.join(FUEL_MODELS)}, "
-                         "or a SUMO class HBEFA3|HBEFA4|PHEMlight|PHEMlight5/<class>)")
+    raise FuelModelError(
+        f"unknown fuel model {name!r} (choose {', '.join(FUEL_MODELS)}, "
+        "or a SUMO class HBEFA3|HBEFA4|PHEMlight|PHEMlight5/<class>)"
+    )
 
 
 def fuel_rate(name: str, v: torch.Tensor, a: torch.Tensor, a_min: float = A_MIN, a_max: float = A_MAX) -> torch.Tensor:
@@ -248,8 +256,10 @@ def fuel_rate(name: str, v: torch.Tensor, a: torch.Tensor, a_min: float = A_MIN,
     ``a_min``/``a_max``: VT-Micro's validity clip (the other models take any acceleration)."""
     m = fuel_model(name)
     if m.torch_rate is None:
-        raise FuelModelError(f"fuel model {name!r} has no torch implementation (SUMO evaluates it; "
-                             f"torch models: {', '.join(k for k, f in FUEL_MODELS.items() if f.torch_rate)})")
+        raise FuelModelError(
+            f"fuel model {name!r} has no torch implementation (SUMO evaluates it; "
+            f"torch models: {', '.join(k for k, f in FUEL_MODELS.items() if f.torch_rate)})"
+        )
     return m.torch_rate(v, a, a_min, a_max)
 
 
@@ -258,5 +268,7 @@ def reward_scale_factor(name: str) -> float:
     the reward's F_fuel = -rate / (fuel_scale * factor) then has VT-Micro's mean on those humans."""
     m = fuel_model(name)
     if m.human_mean_rate is None or m.torch_rate is None:
-        raise FuelModelError(f"reward.fuel_model: {name!r} cannot drive the reward (choose {', '.join(REWARD_FUEL_MODELS)})")
+        raise FuelModelError(
+            f"reward.fuel_model: {name!r} cannot drive the reward (choose {', '.join(REWARD_FUEL_MODELS)})"
+        )
     return m.human_mean_rate / FUEL_MODELS["vt_micro"].human_mean_rate

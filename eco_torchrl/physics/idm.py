@@ -19,7 +19,10 @@ from .metrics import valid_mask
 
 
 def idm_acceleration(
-    v: torch.Tensor, gap: torch.Tensor, rel: torch.Tensor, p: IDMParams | torch.Tensor = IDMParams(),
+    v: torch.Tensor,
+    gap: torch.Tensor,
+    rel: torch.Tensor,
+    p: IDMParams | torch.Tensor = IDMParams(),
     gap_eps: float = 0.1,
 ) -> torch.Tensor:
     """IDM acceleration (m/s^2). ``rel`` = lead - follower speed; gap floored at ``gap_eps``.

@@ -63,8 +63,15 @@ def run_lengths(mask: torch.Tensor) -> torch.Tensor:
     return c - reset
 
 
-def stall_states(v: torch.Tensor, gap: torch.Tensor, rel: torch.Tensor, a_emergency: float = -8.0, dt: float = 0.1,
-                 gap_update: str = "trapezoid", margin: float = STALL_MARGIN) -> torch.Tensor:
+def stall_states(
+    v: torch.Tensor,
+    gap: torch.Tensor,
+    rel: torch.Tensor,
+    a_emergency: float = -8.0,
+    dt: float = 0.1,
+    gap_update: str = "trapezoid",
+    margin: float = STALL_MARGIN,
+) -> torch.Tensor:
     """Bool, the shape of ``v``: the stall states (see ``STALL_SPEED`` above): near standstill, the leader
     moving, and more than ``margin`` m of gap beyond the safe-distance rule's."""
     v_lead = v + rel
@@ -79,8 +86,16 @@ def event_distance(speed: torch.Tensor, length: torch.Tensor, dt: float = 0.1) -
     return (0.5 * dt * (speed[..., :-1] + speed[..., 1:])).masked_fill(~step_m, 0.0).sum(-1)
 
 
-def stall_metrics(v, gap, rel, length, dt: float = 0.1, a_emergency: float = -8.0, gap_update: str = "trapezoid",
-                  min_s: float = STALL_MIN_S) -> dict:
+def stall_metrics(
+    v,
+    gap,
+    rel,
+    length,
+    dt: float = 0.1,
+    a_emergency: float = -8.0,
+    gap_update: str = "trapezoid",
+    min_s: float = STALL_MIN_S,
+) -> dict:
     """Stalls of N padded trajectories: ``stall_frac`` (share of the recorded states), ``stall_s`` (total
     time, s), ``stall_longest_s`` and ``stalled_events`` (a stall of at least ``min_s``).
     ``_per_event``: ``stalled`` [N] bool."""

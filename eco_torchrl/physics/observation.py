@@ -64,7 +64,7 @@ def observation(names: Sequence[str], past: int, v, gap, rel, a_prev, lead, dt: 
         elif n == "lead_accel":
             cols.append(((lead[..., 0] - lead[..., 1]) / dt).unsqueeze(-1))
         elif n == "lead_speed_past":
-            cols.append(lead[..., 1:int(past) + 1])
+            cols.append(lead[..., 1 : int(past) + 1])
         else:
             raise ValueError(f"env.obs: unknown feature {n!r} (choose from {', '.join(OBS_FEATURES)})")
     return torch.cat([c.to(v.dtype) for c in cols], -1)

@@ -41,7 +41,9 @@ class PatternError(EcoError, ValueError):
 def parse_pattern(pattern: str) -> list[str]:
     """``"av human*5"`` -> ``["av", "human", "human", "human", "human", "human"]``."""
     if not isinstance(pattern, str) or not pattern.strip():
-        raise PatternError(f"must be a non-empty string of {'/'.join(ROLES)} words (e.g. 'av human*5'), got {pattern!r}")
+        raise PatternError(
+            f"must be a non-empty string of {'/'.join(ROLES)} words (e.g. 'av human*5'), got {pattern!r}"
+        )
     roles: list[str] = []
     for tok in pattern.split():
         m = _TOKEN.match(tok)
@@ -59,8 +61,10 @@ def humans_behind(pattern: str) -> int:
     other string raises ``PatternError`` saying so (``evaluate.py`` drives every pattern: ``runs``)."""
     roles = parse_pattern(pattern)
     if roles[0] != "av" or "av" in roles[1:]:
-        raise PatternError(f"{pattern!r}: training and the stress suite take strings led by one controlled car "
-                           "('av', 'av human*<n>'); evaluate.py takes any")
+        raise PatternError(
+            f"{pattern!r}: training and the stress suite take strings led by one controlled car "
+            "('av', 'av human*<n>'); evaluate.py takes any"
+        )
     return len(roles) - 1
 
 
@@ -83,8 +87,16 @@ def equilibrium_gap(v: torch.Tensor, p: IDMParams) -> torch.Tensor:
     return (p.s0 + v.clamp_min(0.0) * p.T) / root
 
 
-def drivers_step(v: torch.Tensor, gap: torch.Tensor, v_ahead: torch.Tensor, v_ahead_next_first: torch.Tensor,
-                 p: IDMParams, b_max: float, dt: float, gap_update: str):
+def drivers_step(
+    v: torch.Tensor,
+    gap: torch.Tensor,
+    v_ahead: torch.Tensor,
+    v_ahead_next_first: torch.Tensor,
+    p: IDMParams,
+    b_max: float,
+    dt: float,
+    gap_update: str,
+):
     """One step of K human drivers [N, K] behind a first car whose speed is ``v_ahead[:, 0]`` now and
     ``v_ahead_next_first`` [N] next; ``v_ahead`` [N, K]: each driver's car ahead now. Returns
     (v', gap', the command, the realised acceleration), all [N, K]."""
@@ -97,9 +109,17 @@ def drivers_step(v: torch.Tensor, gap: torch.Tensor, v_ahead: torch.Tensor, v_ah
 
 
 @torch.no_grad()
-def simulate_behind(v_first: torch.Tensor, length: torch.Tensor, k: int, params: PlatoonParams, driver: IDMParams,
-                    dt: float = 0.1, gap_update: str = "trapezoid", start: tuple | None = None,
-                    lead_jump: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+def simulate_behind(
+    v_first: torch.Tensor,
+    length: torch.Tensor,
+    k: int,
+    params: PlatoonParams,
+    driver: IDMParams,
+    dt: float = 0.1,
+    gap_update: str = "trapezoid",
+    start: tuple | None = None,
+    lead_jump: torch.Tensor | None = None,
+) -> dict[str, torch.Tensor]:
     """``k`` human drivers behind a first car with speeds ``v_first`` [N, T] (its recorded trajectory:
     any model's, the human replay's, or the recorded leader's) over each event's ``length`` [N] states.
     ``start``: (v0 [N], gap0 [N]) of the first driver, and v0 of every other one (default: every driver
@@ -117,10 +137,10 @@ def simulate_behind(v_first: torch.Tensor, length: torch.Tensor, k: int, params:
     V, G, A = [v], [gap], []
     for t in range(T - 1):
         alive = ((t + 1) < length)[:, None]
-        ahead = torch.cat([vf[:, t:t + 1], v[:, :-1]], dim=1)
+        ahead = torch.cat([vf[:, t : t + 1], v[:, :-1]], dim=1)
         vn, gn, _, a_real = drivers_step(v, gap, ahead, vf[:, t + 1], driver, params.b_max, dt, gap_update)
         if jump is not None:
-            gn = torch.cat([gn[:, :1] + jump[:, t + 1:t + 2], gn[:, 1:]], dim=1)
+            gn = torch.cat([gn[:, :1] + jump[:, t + 1 : t + 2], gn[:, 1:]], dim=1)
         A.append(torch.where(alive, a_real, torch.zeros_like(a_real)))
         v, gap = torch.where(alive, vn, v), torch.where(alive, gn, gap)
         V.append(v), G.append(gap)
@@ -139,8 +159,9 @@ def _masked_std(x: torch.Tensor, m: torch.Tensor) -> torch.Tensor:
     return var.sqrt()
 
 
-def string_stats(cars: list[dict], v_lead: torch.Tensor, lead_length: torch.Tensor, first_behind: int,
-                 dt: float = 0.1) -> dict[str, torch.Tensor]:
+def string_stats(
+    cars: list[dict], v_lead: torch.Tensor, lead_length: torch.Tensor, first_behind: int, dt: float = 0.1
+) -> dict[str, torch.Tensor]:
     """The string's oscillations and the safety behind. ``cars``: per position (front to back) a dict of
     [N, T] ``v``, ``accel`` (realised), ``gap``, ``rel`` and [N] ``length``; ``first_behind``: the first
     position counted as "behind" (the one after the first controlled car). Returns the speed and
@@ -164,9 +185,13 @@ def string_stats(cars: list[dict], v_lead: torch.Tensor, lead_length: torch.Tens
     t = ttc(g, r)
     approaching = r < 0
     nan = torch.tensor(float("nan"))
-    return {"speed_std": _masked_std(V, state), "accel_std": _masked_std(A, step),
-            "lead_speed_std": lead[lead_state].std(), "lead_accel_std": lead_a[lead_step].std(),
-            "gap_min": g.min() if g.numel() else nan,
-            "ttc_min": t[approaching].min() if bool(approaching.any()) else torch.tensor(float("inf")),
-            "accel_min": a.min() if a.numel() else nan,
-            "collisions": ((G[b] < 0) & state[b]).any(-1).sum(-1)}
+    return {
+        "speed_std": _masked_std(V, state),
+        "accel_std": _masked_std(A, step),
+        "lead_speed_std": lead[lead_state].std(),
+        "lead_accel_std": lead_a[lead_step].std(),
+        "gap_min": g.min() if g.numel() else nan,
+        "ttc_min": t[approaching].min() if bool(approaching.any()) else torch.tensor(float("inf")),
+        "accel_min": a.min() if a.numel() else nan,
+        "collisions": ((G[b] < 0) & state[b]).any(-1).sum(-1),
+    }

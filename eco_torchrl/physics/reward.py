@@ -64,8 +64,10 @@ class RewardParams:
         if p.headway_max <= 0:
             raise ValueError(f"reward.headway_max must be > 0 (use .inf to disable), got {p.headway_max}")
         if p.w_far and not math.isfinite(p.headway_max):
-            raise ValueError("reward.w_far > 0 needs a finite reward.headway_max (the catch-up term measures the gap "
-                             "beyond it): with headway_max=.inf set reward.w_far=0")
+            raise ValueError(
+                "reward.w_far > 0 needs a finite reward.headway_max (the catch-up term measures the gap "
+                "beyond it): with headway_max=.inf set reward.w_far=0"
+            )
         if p.w_brake < 0:
             raise ValueError(f"reward.w_brake must be >= 0 (a cost on hard braking), got {p.w_brake}")
         if p.w_fuel_behind < 0:
@@ -89,8 +91,9 @@ def _on(w) -> bool:
     return bool((w != 0).any()) if isinstance(w, torch.Tensor) else bool(w)
 
 
-def reward_terms(ttc_s, headway_s, jerk_ms3, fuel_ml_s, p: RewardParams, gap=None, v=None,
-                 accel=None, fuel_behind=None) -> dict[str, torch.Tensor]:
+def reward_terms(
+    ttc_s, headway_s, jerk_ms3, fuel_ml_s, p: RewardParams, gap=None, v=None, accel=None, fuel_behind=None
+) -> dict[str, torch.Tensor]:
     """The reward's terms; ``F_far`` (the catch-up term) needs the new state's ``gap`` and ``v``,
     ``F_brake`` (the comfort term) the realised acceleration ``accel``, ``F_fuel_behind`` (the string
     term) the mean fuel rate of the drivers behind, ``fuel_behind``."""
@@ -113,8 +116,9 @@ def reward_terms(ttc_s, headway_s, jerk_ms3, fuel_ml_s, p: RewardParams, gap=Non
     return t
 
 
-def reward(ttc_s, headway_s, jerk_ms3, fuel_ml_s, collision, p: RewardParams, gap=None, v=None,
-           accel=None, fuel_behind=None) -> torch.Tensor:
+def reward(
+    ttc_s, headway_s, jerk_ms3, fuel_ml_s, collision, p: RewardParams, gap=None, v=None, accel=None, fuel_behind=None
+) -> torch.Tensor:
     """The step reward of the new state (``gap``, ``v``: needed only by the catch-up term, w_far > 0;
     ``accel``, the realised acceleration, only by the comfort term, w_brake > 0; ``fuel_behind``, the
     drivers behind's mean fuel rate, only by the string term, w_fuel_behind > 0)."""

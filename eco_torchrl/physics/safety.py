@@ -65,8 +65,13 @@ def required_gap(v, v_lead, p: SafetyParams, a_emergency: float, dt: float = 0.1
     """The smallest safe gap (m) at follower speed ``v`` and leader speed ``v_lead``, never below 0
     (RSS's [.]_+: behind a much faster leader any non-negative gap is safe)."""
     b = follower_decel(a_emergency, p)
-    d = (p.standstill_gap + p.reaction_time * v + braking_distance(v, b, dt, gap_update)
-         - braking_distance(v_lead, p.leader_decel, dt, gap_update) + _eps(b, p, dt))
+    d = (
+        p.standstill_gap
+        + p.reaction_time * v
+        + braking_distance(v, b, dt, gap_update)
+        - braking_distance(v_lead, p.leader_decel, dt, gap_update)
+        + _eps(b, p, dt)
+    )
     return d.clamp_min(0.0) if hasattr(d, "clamp_min") else d
 
 
@@ -75,22 +80,32 @@ def safety_margin(v, gap, rel, p: SafetyParams, a_emergency: float, dt: float = 
     return gap - required_gap(v, (v + rel).clamp_min(0.0), p, a_emergency, dt, gap_update)
 
 
-def safe_accel_cap(v, gap, rel, p: SafetyParams, a_emergency: float, dt: float = 0.1,
-                   gap_update: str = "trapezoid") -> torch.Tensor:
+def safe_accel_cap(
+    v, gap, rel, p: SafetyParams, a_emergency: float, dt: float = 0.1, gap_update: str = "trapezoid"
+) -> torch.Tensor:
     """The largest acceleration (m/s^2) that keeps the next state safe; -inf when no speed is."""
     b = follower_decel(a_emergency, p)
     w = _w(gap_update)
     v_lead = (v + rel).clamp_min(0.0)
-    c = (gap - p.standstill_gap - _eps(b, p, dt) + braking_distance(v_lead, p.leader_decel, dt, gap_update)
-         - w * dt * v)
+    c = gap - p.standstill_gap - _eps(b, p, dt) + braking_distance(v_lead, p.leader_decel, dt, gap_update) - w * dt * v
     k = p.reaction_time + 0.5 * dt  # v' coefficient: step travel + response + the (w - 1/2) dt term
     v_next = b * (torch.sqrt(k * k + 2.0 * c.clamp_min(0.0) / b) - k)
     cap = (v_next - v) / dt
     return cap.masked_fill(c < 0, -math.inf)
 
 
-def filter_accel(a_policy, v, gap, rel, p: SafetyParams, a_min: float, a_max: float, a_emergency: float,
-                 dt: float = 0.1, gap_update: str = "trapezoid"):
+def filter_accel(
+    a_policy,
+    v,
+    gap,
+    rel,
+    p: SafetyParams,
+    a_min: float,
+    a_max: float,
+    a_emergency: float,
+    dt: float = 0.1,
+    gap_update: str = "trapezoid",
+):
     """The safety filter: (applied acceleration, intervened mask, emergency mask).
 
     The policy's command is held to its comfort bounds [a_min, a_max]; the filter lowers it to the

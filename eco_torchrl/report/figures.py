@@ -84,8 +84,14 @@ def plot_distribution(series: dict[str, dict], key: str, path: Path) -> None:
     fig, ax = plt.subplots(figsize=(7, 4))
     for m, x in samples.items():
         med = np.median(x) if x.size else float("nan")
-        ax.hist(np.clip(x, bins[0], bins[-1]), bins=bins, density=True, histtype="step", lw=1.5,
-                label=f"{m} (median {med:.3f}, n={x.size})")
+        ax.hist(
+            np.clip(x, bins[0], bins[-1]),
+            bins=bins,
+            density=True,
+            histtype="step",
+            lw=1.5,
+            label=f"{m} (median {med:.3f}, n={x.size})",
+        )
     if key in LOG_BINS:
         ax.set_xscale("log")
     ax.set_xlabel(label + (", log scale" if key in LOG_BINS else ""))
@@ -106,7 +112,9 @@ def plot_data(es, event: int, path: Path, dt: float) -> None:
     mv = v >= MOVING_SPEED
     h = time_headway(torch.as_tensor(gap[mv]), torch.as_tensor(v[mv])).numpy()
     fig, axs = plt.subplots(2, 3, figsize=(13, 7))
-    for ax, x, lab in zip(axs[0], (v, gap, rel), ("follower speed (m/s)", "gap (m)", "relative speed v_lead − v (m/s)")):
+    for ax, x, lab in zip(
+        axs[0], (v, gap, rel), ("follower speed (m/s)", "gap (m)", "relative speed v_lead − v (m/s)")
+    ):
         ax.hist(x, bins=60, color="C0")
         ax.set_xlabel(lab)
         ax.set_ylabel("states")
@@ -155,8 +163,10 @@ def training_curve(run: Path, path: Path) -> bool:
     if not f.is_file():
         return False
     with open(f) as fh:
-        rows = [(int(r["episode"]), int(r["frames"]), float(r["reward_per_step"]), int(r["length"]),
-                 int(r["collision"])) for r in csv.DictReader(fh)]
+        rows = [
+            (int(r["episode"]), int(r["frames"]), float(r["reward_per_step"]), int(r["length"]), int(r["collision"]))
+            for r in csv.DictReader(fh)
+        ]
     plot_training_curve(rows, path)
     return path.is_file()
 
@@ -183,8 +193,11 @@ def plot_generalization(block: dict, path: Path) -> None:
     a2.set_ylabel("share of steps braked below a_min")
     a2.set_xticks(x)
     a2.set_xticklabels(sets, rotation=30, ha="right")
-    a1.set_title(f"Generalization: {block['n_per_family']} scenarios per stress family (seed {block['seed']}), "
-                 f"safety {'on' if block['safety'] else 'off'}", fontsize=9)
+    a1.set_title(
+        f"Generalization: {block['n_per_family']} scenarios per stress family (seed {block['seed']}), "
+        f"safety {'on' if block['safety'] else 'off'}",
+        fontsize=9,
+    )
     a1.legend(fontsize=8)
     a2.legend(fontsize=8)
     fig.tight_layout()

@@ -83,8 +83,38 @@ def setting_of(overrides: list[str]) -> str:
 
 
 # Student's t 0.975 quantiles for 1-30 degrees of freedom; beyond, the Cornish-Fisher expansion (within 1e-4)
-_T975 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160, 2.145, 2.131,
-         2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056, 2.052, 2.048, 2.045, 2.042)
+_T975 = (
+    12.706,
+    4.303,
+    3.182,
+    2.776,
+    2.571,
+    2.447,
+    2.365,
+    2.306,
+    2.262,
+    2.228,
+    2.201,
+    2.179,
+    2.160,
+    2.145,
+    2.131,
+    2.120,
+    2.110,
+    2.101,
+    2.093,
+    2.086,
+    2.080,
+    2.074,
+    2.069,
+    2.064,
+    2.060,
+    2.056,
+    2.052,
+    2.048,
+    2.045,
+    2.042,
+)
 
 
 def t975(df: int) -> float:
@@ -94,8 +124,12 @@ def t975(df: int) -> float:
     if df <= len(_T975):
         return _T975[df - 1]
     z = 1.959964
-    return (z + (z ** 3 + z) / (4 * df) + (5 * z ** 5 + 16 * z ** 3 + 3 * z) / (96 * df ** 2)
-            + (3 * z ** 7 + 19 * z ** 5 + 17 * z ** 3 - 15 * z) / (384 * df ** 3))
+    return (
+        z
+        + (z**3 + z) / (4 * df)
+        + (5 * z**5 + 16 * z**3 + 3 * z) / (96 * df**2)
+        + (3 * z**7 + 19 * z**5 + 17 * z**3 - 15 * z) / (384 * df**3)
+    )
 
 
 def ci95(xs: list) -> tuple[float, float]:
@@ -140,10 +174,18 @@ def collect(dirs: list[Path], model: str) -> list[dict]:
             seed = (m.get("training") or {}).get("seed")
             if seed is None:  # an evaluation of a trained run: the seed among its overrides
                 seed = next((int(o.split("=", 1)[1]) for o in ov.split() if o.startswith("seed=")), None)
-            rows.append({"run": str(f.parent), "overrides": ov, "data": m["data"], "seed": seed,
-                         "n_events": m["n_events"], **m["models"][model],
-                         **training_stats(m.get("training"), f.parent / "timing.json"),
-                         **string_columns(m["models"][model].get("platoon"))})
+            rows.append(
+                {
+                    "run": str(f.parent),
+                    "overrides": ov,
+                    "data": m["data"],
+                    "seed": seed,
+                    "n_events": m["n_events"],
+                    **m["models"][model],
+                    **training_stats(m.get("training"), f.parent / "timing.json"),
+                    **string_columns(m["models"][model].get("platoon")),
+                }
+            )
     return rows
 
 
@@ -152,11 +194,17 @@ def string_columns(b: dict | None) -> dict:
     if not b:
         return {}
     s = b["string"]["vt_micro"]
-    return {"string_saving_pct": s["saving_vs_baseline_pct"], "string_behind_saving_pct": s["behind_saving_vs_baseline_pct"],
-            "string_last_distance_pct": b["last_car_distance_vs_baseline_pct"],
-            "string_speed_ampl_last": b["speed_amplification_last"],
-            **({"string_share_of_oracle": b["string_saving_share_of_oracle"]} if "string_saving_share_of_oracle" in b
-               else {})}
+    return {
+        "string_saving_pct": s["saving_vs_baseline_pct"],
+        "string_behind_saving_pct": s["behind_saving_vs_baseline_pct"],
+        "string_last_distance_pct": b["last_car_distance_vs_baseline_pct"],
+        "string_speed_ampl_last": b["speed_amplification_last"],
+        **(
+            {"string_share_of_oracle": b["string_saving_share_of_oracle"]}
+            if "string_saving_share_of_oracle" in b
+            else {}
+        ),
+    }
 
 
 def training_stats(t: dict | None, timing: Path | None = None) -> dict:
@@ -168,10 +216,14 @@ def training_stats(t: dict | None, timing: Path | None = None) -> dict:
     best, final = t.get("best_val_score"), t["validation"][-1]["score"]
     wall = json.loads(timing.read_text()) if timing is not None and timing.is_file() else t.get("wall_s")
     at_best = [v for v in t["validation"] if v.get("episode") == t.get("best_episode")]
-    return {"val_best": best, "val_final": final, "val_decay": None if best is None else final - best,
-            "best_episode": t.get("best_episode"),
-            "train_wall_s": sum(wall.get(k, 0.0) for k in WALL_PARTS) if wall else None,
-            "val_stress_stalled": at_best[0].get("stress_stalled") if at_best else None}
+    return {
+        "val_best": best,
+        "val_final": final,
+        "val_decay": None if best is None else final - best,
+        "best_episode": t.get("best_episode"),
+        "train_wall_s": sum(wall.get(k, 0.0) for k in WALL_PARTS) if wall else None,
+        "val_stress_stalled": at_best[0].get("stress_stalled") if at_best else None,
+    }
 
 
 def reference_points(dirs: list[Path]) -> dict[str, list[dict]]:
@@ -231,8 +283,13 @@ def render(rows: list[dict], model: str) -> str:
     head = "| run | overrides | " + " | ".join(k[1] for k in KEYS) + " |"
     out = [f"{len(rows)} runs, model `{model}`", "", head, "|" + "---|" * (len(KEYS) + 2)]
     for r in rows:
-        out.append(f"| {Path(r['run']).name} | {r['overrides']} | " + " | ".join(f"{_num(r.get(k)):.3f}" for k, _ in KEYS) + " |")
+        out.append(
+            f"| {Path(r['run']).name} | {r['overrides']} | "
+            + " | ".join(f"{_num(r.get(k)):.3f}" for k, _ in KEYS)
+            + " |"
+        )
     if len(rows) > 1:
+
         def stat(fn, k):  # over the runs that have the metric (runs from before it existed lack it)
             xs = [x for x in (_num(r.get(k)) for r in rows) if math.isfinite(x)]
             return fn(xs) if len(xs) > (1 if fn is statistics.stdev else 0) else math.nan
@@ -244,28 +301,61 @@ def render(rows: list[dict], model: str) -> str:
 
 def render_groups(groups: list[dict], refs: dict[str, list[dict]], failed: list[dict], model: str) -> str:
     head = "| setting | n | " + " | ".join(k[1] for k in KEYS) + " |"
-    out = [f"## By setting (model `{model}`; mean ± half-width of its 95 % Student-t confidence interval over "
-           f"seeds, n runs; n = 1: no interval)", "", head, "|" + "---|" * (len(KEYS) + 2)]
+    out = [
+        f"## By setting (model `{model}`; mean ± half-width of its 95 % Student-t confidence interval over "
+        f"seeds, n runs; n = 1: no interval)",
+        "",
+        head,
+        "|" + "---|" * (len(KEYS) + 2),
+    ]
     for i, g in enumerate(groups):
-        out.append(f"| S{i + 1}: {g['setting']} | {g['n']} | "
-                   + " | ".join(_pm(g[k + "_mean"], g[k + "_ci95"]) for k, _ in KEYS) + " |")
+        out.append(
+            f"| S{i + 1}: {g['setting']} | {g['n']} | "
+            + " | ".join(_pm(g[k + "_mean"], g[k + "_ci95"]) for k, _ in KEYS)
+            + " |"
+        )
     if any(math.isfinite(g["val_best_mean"]) for g in groups):
-        out += ["", "## Training, by setting (validation events; mean ± std over seeds)", "",
-                "| setting | n | " + " | ".join(k[1] for k in TRAIN_KEYS) + " |", "|" + "---|" * (len(TRAIN_KEYS) + 2)]
+        out += [
+            "",
+            "## Training, by setting (validation events; mean ± std over seeds)",
+            "",
+            "| setting | n | " + " | ".join(k[1] for k in TRAIN_KEYS) + " |",
+            "|" + "---|" * (len(TRAIN_KEYS) + 2),
+        ]
         for i, g in enumerate(groups):
-            out.append(f"| S{i + 1} | {g['n']} | "
-                       + " | ".join(f"{g[k + '_mean']:.4f} ± {g[k + '_std']:.4f}" if k.startswith("val")
-                                    else f"{g[k + '_mean']:.0f} ± {g[k + '_std']:.0f}" for k, _ in TRAIN_KEYS) + " |")
+            out.append(
+                f"| S{i + 1} | {g['n']} | "
+                + " | ".join(
+                    f"{g[k + '_mean']:.4f} ± {g[k + '_std']:.4f}"
+                    if k.startswith("val")
+                    else f"{g[k + '_mean']:.0f} ± {g[k + '_std']:.0f}"
+                    for k, _ in TRAIN_KEYS
+                )
+                + " |"
+            )
     if refs:
-        out += ["", "## Reference rows (mean ± std over the runs that have them)", "",
-                "| model | n | " + " | ".join(k[1] for k in KEYS) + " |", "|" + "---|" * (len(KEYS) + 2)]
+        out += [
+            "",
+            "## Reference rows (mean ± std over the runs that have them)",
+            "",
+            "| model | n | " + " | ".join(k[1] for k in KEYS) + " |",
+            "|" + "---|" * (len(KEYS) + 2),
+        ]
         for name, ms in refs.items():
             gs = group([{"overrides": "", **m} for m in ms])[0]
-            out.append(f"| {name} | {gs['n']} | "
-                       + " | ".join(f"{gs[k + '_mean']:.3f} ± {gs[k + '_std']:.3f}" for k, _ in KEYS) + " |")
+            out.append(
+                f"| {name} | {gs['n']} | "
+                + " | ".join(f"{gs[k + '_mean']:.3f} ± {gs[k + '_std']:.3f}" for k, _ in KEYS)
+                + " |"
+            )
     if failed:
-        out += ["", f"## FAILED/UNFINISHED jobs ({len(failed)}: no metrics.json)", "", "| run | overrides | note |",
-                "|---|---|---|"]
+        out += [
+            "",
+            f"## FAILED/UNFINISHED jobs ({len(failed)}: no metrics.json)",
+            "",
+            "| run | overrides | note |",
+            "|---|---|---|",
+        ]
         out += [f"| {f['run']} | {f['overrides']} | {f['note']} |" for f in failed]
     return "\n".join(out) + "\n"
 
@@ -291,9 +381,14 @@ def find_setting(groups: list[dict], name: str) -> dict:
 def render_compare(a: dict, b: dict, model: str) -> str:
     """The paired comparison of two settings: per metric, the mean of A - B over the seeds both ran, with
     its 95 % Student-t interval (the interval excludes 0: the difference is resolved at that level)."""
-    out = [f"## Paired comparison (model `{model}`): A = {a['setting']}, B = {b['setting']}", "",
-           "Runs paired by seed; A - B per seed, its mean and the 95 % Student-t confidence interval over the pairs.",
-           "", "| metric | n pairs | A - B | 95 % CI | resolved |", "|---|---|---|---|---|"]
+    out = [
+        f"## Paired comparison (model `{model}`): A = {a['setting']}, B = {b['setting']}",
+        "",
+        "Runs paired by seed; A - B per seed, its mean and the 95 % Student-t confidence interval over the pairs.",
+        "",
+        "| metric | n pairs | A - B | 95 % CI | resolved |",
+        "|---|---|---|---|---|",
+    ]
     for k, label in KEYS:
         d = paired(a["rows"], b["rows"], k)
         ok = "" if not math.isfinite(d["ci95"]) else ("yes" if resolved(d) else "no")
@@ -302,8 +397,14 @@ def render_compare(a: dict, b: dict, model: str) -> str:
     return "\n".join(out) + "\n"
 
 
-AGAINST_KEYS = ["fuel_saving_vs_human_pct", "fuel_per_km_saving_vs_human_pct", "distance_gap_vs_human_pct",
-                "headway_median", "jerk_median", "ttc_median"]
+AGAINST_KEYS = [
+    "fuel_saving_vs_human_pct",
+    "fuel_per_km_saving_vs_human_pct",
+    "distance_gap_vs_human_pct",
+    "headway_median",
+    "jerk_median",
+    "ttc_median",
+]
 
 
 def render_against(groups: list[dict], base: dict, model: str, keys=AGAINST_KEYS) -> str:
@@ -312,10 +413,15 @@ def render_against(groups: list[dict], base: dict, model: str, keys=AGAINST_KEYS
     difference whose interval excludes 0 is marked ``*`` (resolved). ``n pairs``: those of the first metric
     (a metric with fewer finite pairs says its own n)."""
     labels = dict(KEYS + STRING_KEYS)
-    out = [f"## Paired against {base['setting'] or '(no overrides)'} (model `{model}`)", "",
-           "Setting - base per seed, the mean over the seeds both ran and its 95 % Student-t interval; "
-           "`*`: the interval excludes 0.", "",
-           "| setting | n pairs | " + " | ".join(labels[k] for k in keys) + " |", "|" + "---|" * (len(keys) + 2)]
+    out = [
+        f"## Paired against {base['setting'] or '(no overrides)'} (model `{model}`)",
+        "",
+        "Setting - base per seed, the mean over the seeds both ran and its 95 % Student-t interval; "
+        "`*`: the interval excludes 0.",
+        "",
+        "| setting | n pairs | " + " | ".join(labels[k] for k in keys) + " |",
+        "|" + "---|" * (len(keys) + 2),
+    ]
     for i, g in enumerate(groups):
         if g is base:
             continue
@@ -333,19 +439,28 @@ def render_against(groups: list[dict], base: dict, model: str, keys=AGAINST_KEYS
 
 
 def write_csv(path: Path, groups: list[dict], refs: dict[str, list[dict]], failed: list[dict]) -> None:
-    cols = ["setting", "kind", "status", "n", "run"] + [f"{k}_{s}" for k, _ in KEYS + TRAIN_KEYS
-                                                        for s in ("mean", "std", "ci95")]
+    cols = ["setting", "kind", "status", "n", "run"] + [
+        f"{k}_{s}" for k, _ in KEYS + TRAIN_KEYS for s in ("mean", "std", "ci95")
+    ]
     with open(path, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=cols, extrasaction="ignore")
         w.writeheader()
         for g in groups:
             w.writerow({**g, "kind": "setting", "status": "ok"})
         for name, ms in refs.items():
-            w.writerow({**group([{"overrides": "", **m} for m in ms])[0], "setting": name, "kind": "reference",
-                        "status": "ok"})
+            w.writerow(
+                {**group([{"overrides": "", **m} for m in ms])[0], "setting": name, "kind": "reference", "status": "ok"}
+            )
         for fj in failed:
-            w.writerow({"setting": setting_of(fj["overrides"].split()), "kind": "job", "status": fj["status"],
-                        "n": 0, "run": fj["run"]})
+            w.writerow(
+                {
+                    "setting": setting_of(fj["overrides"].split()),
+                    "kind": "job",
+                    "status": fj["status"],
+                    "n": 0,
+                    "run": fj["run"],
+                }
+            )
 
 
 def generalization_groups(dirs: list[Path], model: str = "ecofollower") -> dict[str, dict[str, dict]]:
@@ -375,23 +490,31 @@ def generalization_groups(dirs: list[Path], model: str = "ecofollower") -> dict[
             ratio = [_num(r["fuel_per_km_vs_idm"]) for r in rows]
             eb = [_num(r["emergency_brake_frac"]) for r in rows]
             out[setting][s] = {
-                "n": len(rows), "fuel_vs_idm_mean": statistics.fmean(ratio),
+                "n": len(rows),
+                "fuel_vs_idm_mean": statistics.fmean(ratio),
                 "fuel_vs_idm_std": statistics.stdev(ratio) if len(ratio) > 1 else 0.0,
-                "emergency_mean": statistics.fmean(eb), "emergency_idm": statistics.fmean(_num(r["emergency_brake_frac"]) for r in idm),
+                "emergency_mean": statistics.fmean(eb),
+                "emergency_idm": statistics.fmean(_num(r["emergency_brake_frac"]) for r in idm),
                 "avoidable": sum(int(r["avoidable_collisions"] or 0) for r in rows),
-                "meets_goals": sum(bool(r["meets_goals"]) for r in rows)}
+                "meets_goals": sum(bool(r["meets_goals"]) for r in rows),
+            }
     return out
 
 
 def render_generalization(groups: dict[str, dict[str, dict]]) -> str:
     if not groups:
         return ""
-    lines = ["## Generalization (the policy against IDM behind the same filter, per set; mean +- std over runs)", "",
-             "| setting | set | n | fuel / IDM's | emergency brake | IDM's | avoidable | runs meeting the goals |",
-             "|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "## Generalization (the policy against IDM behind the same filter, per set; mean +- std over runs)",
+        "",
+        "| setting | set | n | fuel / IDM's | emergency brake | IDM's | avoidable | runs meeting the goals |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for setting, sets in groups.items():
         for s, r in sets.items():
-            lines.append(f"| {setting} | {s} | {r['n']} | {r['fuel_vs_idm_mean']:.3f} +- {r['fuel_vs_idm_std']:.3f} | "
-                         f"{r['emergency_mean']:.4f} | {r['emergency_idm']:.4f} | {r['avoidable']} | "
-                         f"{r['meets_goals']}/{r['n']} |")
+            lines.append(
+                f"| {setting} | {s} | {r['n']} | {r['fuel_vs_idm_mean']:.3f} +- {r['fuel_vs_idm_std']:.3f} | "
+                f"{r['emergency_mean']:.4f} | {r['emergency_idm']:.4f} | {r['avoidable']} | "
+                f"{r['meets_goals']}/{r['n']} |"
+            )
     return "\n".join(lines) + "\n"

@@ -12,8 +12,20 @@ from pathlib import Path
 
 import numpy as np
 
-COLUMNS = ("pattern", "cars", "controlled", "penetration", "model", "string_saving_pct", "humans_saving_pct",
-           "own_saving_pct", "last_car_distance_pct", "speed_amplification_last", "collisions_behind", "run")
+COLUMNS = (
+    "pattern",
+    "cars",
+    "controlled",
+    "penetration",
+    "model",
+    "string_saving_pct",
+    "humans_saving_pct",
+    "own_saving_pct",
+    "last_car_distance_pct",
+    "speed_amplification_last",
+    "collisions_behind",
+    "run",
+)
 
 
 def collect_strings(dirs: list[Path]) -> list[dict]:
@@ -27,14 +39,22 @@ def collect_strings(dirs: list[Path]) -> list[dict]:
                 if b is None or model == "human":
                     continue
                 s = b["string"]["vt_micro"]
-                rows.append({"pattern": b["pattern"], "cars": b["cars"], "controlled": b["controlled"],
-                             "penetration": b["controlled"] / b["cars"], "model": model,
-                             "string_saving_pct": s["saving_vs_baseline_pct"],
-                             "humans_saving_pct": s["humans_saving_vs_baseline_pct"],
-                             "own_saving_pct": s["own_saving_vs_baseline_pct"],
-                             "last_car_distance_pct": b["last_car_distance_vs_baseline_pct"],
-                             "speed_amplification_last": b["speed_amplification_last"],
-                             "collisions_behind": b["collisions_behind"], "run": str(m.parent)})
+                rows.append(
+                    {
+                        "pattern": b["pattern"],
+                        "cars": b["cars"],
+                        "controlled": b["controlled"],
+                        "penetration": b["controlled"] / b["cars"],
+                        "model": model,
+                        "string_saving_pct": s["saving_vs_baseline_pct"],
+                        "humans_saving_pct": s["humans_saving_vs_baseline_pct"],
+                        "own_saving_pct": s["own_saving_vs_baseline_pct"],
+                        "last_car_distance_pct": b["last_car_distance_vs_baseline_pct"],
+                        "speed_amplification_last": b["speed_amplification_last"],
+                        "collisions_behind": b["collisions_behind"],
+                        "run": str(m.parent),
+                    }
+                )
     return sorted(rows, key=lambda x: (x["model"], x["penetration"]))
 
 
@@ -43,16 +63,21 @@ def _f(x, nd):
 
 
 def render_strings(rows: list[dict]) -> str:
-    lines = ["String saving against penetration (VT-Micro; savings against the string behind the recorded "
-             "human, whose controlled positions the human drivers' model takes):", "",
-             "| model | pattern | penetration | string saving | human drivers' saving | first controlled car's own "
-             "saving | last car's distance vs baseline | speed ampl. last | collisions behind |",
-             "|" + "---|" * 9]
+    lines = [
+        "String saving against penetration (VT-Micro; savings against the string behind the recorded "
+        "human, whose controlled positions the human drivers' model takes):",
+        "",
+        "| model | pattern | penetration | string saving | human drivers' saving | first controlled car's own "
+        "saving | last car's distance vs baseline | speed ampl. last | collisions behind |",
+        "|" + "---|" * 9,
+    ]
     for r in rows:
-        lines.append(f"| {r['model']} | `{r['pattern']}` | {r['controlled']}/{r['cars']} | {_f(r['string_saving_pct'], 2)} % | "
-                     f"{_f(r['humans_saving_pct'], 2)} % | {_f(r['own_saving_pct'], 2)} % | "
-                     f"{_f(r['last_car_distance_pct'], 2)} % | {_f(r['speed_amplification_last'], 3)} | "
-                     f"{r['collisions_behind']} |")
+        lines.append(
+            f"| {r['model']} | `{r['pattern']}` | {r['controlled']}/{r['cars']} | {_f(r['string_saving_pct'], 2)} % | "
+            f"{_f(r['humans_saving_pct'], 2)} % | {_f(r['own_saving_pct'], 2)} % | "
+            f"{_f(r['last_car_distance_pct'], 2)} % | {_f(r['speed_amplification_last'], 3)} | "
+            f"{r['collisions_behind']} |"
+        )
     return "\n".join(lines) + "\n"
 
 

@@ -24,6 +24,7 @@ MAX_LAG_PCT = 1.0  # a setting more than 1 % of distance behind the humans saves
 
 def pareto_front(points: list[tuple[float, float]], x_smaller_better: bool) -> list[int]:
     """Indices of the non-dominated points (y larger is better; x as given), NaNs never on it."""
+
     def better_eq(a, b):
         xa, xb = (a[0], b[0]) if x_smaller_better else (-a[0], -b[0])
         return xa <= xb and a[1] >= b[1]
@@ -37,6 +38,7 @@ def short_labels(settings: list[str]) -> list[str]:
     (``reward.w_fuel=2`` -> ``w_fuel=2``); ``defaults`` for a setting with none left."""
     tokens = [set(s.split()) for s in settings]
     common = set.intersection(*tokens) if tokens else set()
+
     def short(t: str) -> str:
         key, eq, value = t.partition("=")
         return key.split(".")[-1] + eq + value
@@ -44,7 +46,9 @@ def short_labels(settings: list[str]) -> list[str]:
     return [" ".join(sorted(short(t) for t in ts - common)) or "defaults" for ts in tokens]
 
 
-def plot_tradeoffs(groups: list[dict], refs: dict[str, list[dict]], out_dir: Path) -> tuple[list[Path], dict[str, list[str]]]:
+def plot_tradeoffs(
+    groups: list[dict], refs: dict[str, list[dict]], out_dir: Path
+) -> tuple[list[Path], dict[str, list[str]]]:
     """Writes tradeoff_{jerk,headway,ttc}.png; returns the paths and, per plot, the points on the
     Pareto front (``S<i>`` for the i-th setting, else the reference row's name). A setting whose
     mean distance is more than ``MAX_LAG_PCT`` % behind the humans' is drawn as a red cross and
@@ -53,7 +57,6 @@ def plot_tradeoffs(groups: list[dict], refs: dict[str, list[dict]], out_dir: Pat
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt  # lazy: matplotlib and its Agg backend only when a figure is drawn
-
 
     ref_groups = {name: group([{"overrides": "", **m} for m in ms])[0] for name, ms in refs.items()}
     short = short_labels([g["setting"] for g in groups])
@@ -65,26 +68,49 @@ def plot_tradeoffs(groups: list[dict], refs: dict[str, list[dict]], out_dir: Pat
         for i, g in enumerate(groups):
             x, y = g[f"{key}_mean"], g[f"{Y[0]}_mean"]
             lag = g.get("distance_gap_vs_human_pct_mean", 0.0) < -MAX_LAG_PCT
-            ax.errorbar(x, y, xerr=g[f"{key}_std"], yerr=g[f"{Y[0]}_std"], fmt="x" if lag else "o",
-                        color="C3" if lag else "C0", capsize=3,
-                        label=f"more than {MAX_LAG_PCT:g} % behind the humans (not on the front)"
-                        if lag and not any(lagging) else None)
-            ax.annotate(f"S{i + 1} {short[i]} (n={g['n']})"
-                        + (f", {g['distance_gap_vs_human_pct_mean']:+.0f} % distance" if lag else ""),
-                        (x, y), textcoords="offset points", xytext=(4, 4), fontsize=7)
+            ax.errorbar(
+                x,
+                y,
+                xerr=g[f"{key}_std"],
+                yerr=g[f"{Y[0]}_std"],
+                fmt="x" if lag else "o",
+                color="C3" if lag else "C0",
+                capsize=3,
+                label=f"more than {MAX_LAG_PCT:g} % behind the humans (not on the front)"
+                if lag and not any(lagging)
+                else None,
+            )
+            ax.annotate(
+                f"S{i + 1} {short[i]} (n={g['n']})"
+                + (f", {g['distance_gap_vs_human_pct_mean']:+.0f} % distance" if lag else ""),
+                (x, y),
+                textcoords="offset points",
+                xytext=(4, 4),
+                fontsize=7,
+            )
             pts.append((x, y) if not lag else (float("nan"), float("nan")))  # never on the front
             labels.append(f"S{i + 1}")
             lagging.append(lag)
         for j, (rname, g) in enumerate(ref_groups.items()):
             x, y = g[f"{key}_mean"], g[f"{Y[0]}_mean"]
-            ax.errorbar(x, y, xerr=g[f"{key}_std"], yerr=g[f"{Y[0]}_std"], fmt="s", color=f"C{j + 1}",
-                        capsize=3, label=rname)
+            ax.errorbar(
+                x, y, xerr=g[f"{key}_std"], yerr=g[f"{Y[0]}_std"], fmt="s", color=f"C{j + 1}", capsize=3, label=rname
+            )
             pts.append((x, y))
             labels.append(rname)
         front = sorted(pareto_front(pts, smaller), key=lambda i: pts[i][0])
         if front:
-            ax.plot([pts[i][0] for i in front], [pts[i][1] for i in front], "k--", lw=1, marker="o", ms=13,
-                    mfc="none", label="Pareto front", zorder=0)
+            ax.plot(
+                [pts[i][0] for i in front],
+                [pts[i][1] for i in front],
+                "k--",
+                lw=1,
+                marker="o",
+                ms=13,
+                mfc="none",
+                label="Pareto front",
+                zorder=0,
+            )
         fronts[name] = [labels[i] for i in front]
         ax.set_xlabel(label + (" (smaller is better)" if smaller else " (larger is safer)"))
         ax.set_ylabel(Y[1])

@@ -60,8 +60,13 @@ from .population import (
 )
 
 REPLAY_KEYS = (
-    "observation", "action", ("next", "observation"), ("next", "reward"),
-    ("next", "done"), ("next", "terminated"), ("next", "truncated"),
+    "observation",
+    "action",
+    ("next", "observation"),
+    ("next", "reward"),
+    ("next", "done"),
+    ("next", "terminated"),
+    ("next", "truncated"),
 )
 OBS_KEY = "observation"
 CRITIC_LOSSES = {"ddpg": ("loss_value",), "td3": ("loss_qvalue",), "sac": ("loss_qvalue", "loss_alpha")}
@@ -75,8 +80,9 @@ def record_observation(es: EventSet, env_cfg=None) -> torch.Tensor:
     e = EnvConfig.merged(env_cfg)
     td = es.td
     acc = es.human_accel(e.dt)
-    return trajectory_observation(check_obs(e.obs, e.obs_past), e.obs_past, td["v"], td["gap"], td["rel"], acc,
-                                  acc[:, 0], td["v_lead"], e.dt)
+    return trajectory_observation(
+        check_obs(e.obs, e.obs_past), e.obs_past, td["v"], td["gap"], td["rel"], acc, acc[:, 0], td["v_lead"], e.dt
+    )
 
 
 def obs_stats(es: EventSet, env_cfg=None) -> tuple[torch.Tensor, torch.Tensor]:
@@ -118,18 +124,39 @@ class GapRange(Transform):
 def obs_transforms(gap_max: float = math.inf, loc=None, scale=None) -> list[Transform]:
     """The observation pipeline of the learned policy, in the training env and in the exported policy:
     the gap range (when finite), then the normalisation (when ``loc`` is given)."""
-    return (([GapRange(gap_max)] if gap_max < math.inf else [])
-            + ([obs_norm(loc, scale)] if loc is not None else []))
+    return ([GapRange(gap_max)] if gap_max < math.inf else []) + ([obs_norm(loc, scale)] if loc is not None else [])
 
 
-def make_train_env(es: EventSet, cfg, loc, scale, seed: int, shielded: bool, weights=None, members: int = 1,
-                   member_rewards: list | None = None, device="cpu", behind: tuple | None = None) -> TransformedEnv:
+def make_train_env(
+    es: EventSet,
+    cfg,
+    loc,
+    scale,
+    seed: int,
+    shielded: bool,
+    weights=None,
+    members: int = 1,
+    member_rewards: list | None = None,
+    device="cpu",
+    behind: tuple | None = None,
+) -> TransformedEnv:
     """The training env: ``weights`` [N] the chance of each event at a reset (a mixture; None: uniform);
     ``members``: a population's (``env.num_envs`` slots each, each member under its ``member_rewards``);
     ``behind``: (k, IDMParams, b_max) of human drivers behind every car (``CarFollowingEnv``)."""
-    base = CarFollowingEnv(es, cfg.reward, cfg.env, batch_size=cfg.env.num_envs, mode="train", seed=seed,
-                           shielded=shielded, weights=weights, members=members, member_rewards=member_rewards,
-                           device=device, behind=behind)
+    base = CarFollowingEnv(
+        es,
+        cfg.reward,
+        cfg.env,
+        batch_size=cfg.env.num_envs,
+        mode="train",
+        seed=seed,
+        shielded=shielded,
+        weights=weights,
+        members=members,
+        member_rewards=member_rewards,
+        device=device,
+        behind=behind,
+    )
     norm = (loc, scale) if cfg.agent.obs_norm else (None, None)
     transforms = [InitTracker(), StepCounter(), RewardSum(), *obs_transforms(float(cfg.agent.obs_gap_max), *norm)]
     return TransformedEnv(base, Compose(*transforms))
@@ -162,9 +189,12 @@ def make_sac_actor(agent_cfg, obs_dim: int, action_spec, members: int = 1) -> Pr
     )
     return ProbabilisticActor(
         TensorDictModule(net, in_keys=[OBS_KEY], out_keys=["loc", "scale"]),
-        in_keys=["loc", "scale"], spec=action_spec, distribution_class=TanhNormal,
+        in_keys=["loc", "scale"],
+        spec=action_spec,
+        distribution_class=TanhNormal,
         distribution_kwargs={"low": action_spec.space.low, "high": action_spec.space.high},
-        default_interaction_type=InteractionType.RANDOM, return_log_prob=False,
+        default_interaction_type=InteractionType.RANDOM,
+        return_log_prob=False,
     )
 
 
@@ -205,13 +235,22 @@ def make_exploration(agent_cfg, action_spec, anneal_frames: int, dt: float, stre
         return None
     if a.noise == "ou":
         return MemberOU(
-            spec=action_spec, **ou_process_params(a.sigma_init, a.ou_corr_time, dt), eps_init=1.0,
-            eps_end=a.sigma_end / a.sigma_init, annealing_num_steps=max(1, anneal_frames), safe=True, streams=streams,
+            spec=action_spec,
+            **ou_process_params(a.sigma_init, a.ou_corr_time, dt),
+            eps_init=1.0,
+            eps_end=a.sigma_end / a.sigma_init,
+            annealing_num_steps=max(1, anneal_frames),
+            safe=True,
+            streams=streams,
         )
     if a.noise == "gaussian":
         return MemberGaussian(
-            spec=action_spec, sigma_init=a.sigma_init, sigma_end=a.sigma_end,
-            annealing_num_steps=max(1, anneal_frames), safe=True, streams=streams,
+            spec=action_spec,
+            sigma_init=a.sigma_init,
+            sigma_end=a.sigma_end,
+            annealing_num_steps=max(1, anneal_frames),
+            safe=True,
+            streams=streams,
         )
     raise ValueError(f"agent.noise must be one of {NOISES}, got {a.noise!r}")
 
@@ -311,14 +350,32 @@ def make_loss(agent_cfg, actor, critic, action_spec):
         loss = DDPGLoss(actor, critic, delay_actor=True, delay_value=True, reduction="none")
         groups = {"actor": loss.actor_network_params, "critic": loss.value_network_params}
     elif a.algo == "td3":
-        loss = TD3Loss(actor, critic, action_spec=action_spec, num_qvalue_nets=2, policy_noise=a.policy_noise,
-                       noise_clip=a.noise_clip, loss_function="l2", delay_actor=True, delay_qvalue=True,
-                       reduction="none")
+        loss = TD3Loss(
+            actor,
+            critic,
+            action_spec=action_spec,
+            num_qvalue_nets=2,
+            policy_noise=a.policy_noise,
+            noise_clip=a.noise_clip,
+            loss_function="l2",
+            delay_actor=True,
+            delay_qvalue=True,
+            reduction="none",
+        )
         groups = {"actor": loss.actor_network_params, "critic": loss.qvalue_network_params}
     elif a.algo == "sac":
-        loss = SACLoss(actor, critic, num_qvalue_nets=2, loss_function="l2", alpha_init=a.alpha_init,
-                       target_entropy="auto" if a.target_entropy is None else a.target_entropy,
-                       action_spec=action_spec, delay_qvalue=True, reduction="none", scalar_output_mode="exclude")
+        loss = SACLoss(
+            actor,
+            critic,
+            num_qvalue_nets=2,
+            loss_function="l2",
+            alpha_init=a.alpha_init,
+            target_entropy="auto" if a.target_entropy is None else a.target_entropy,
+            action_spec=action_spec,
+            delay_qvalue=True,
+            reduction="none",
+            scalar_output_mode="exclude",
+        )
         groups = {"actor": loss.actor_network_params, "critic": loss.qvalue_network_params}
     else:
         raise ValueError(f"agent.algo must be one of {ALGOS}, got {a.algo!r}")
@@ -336,8 +393,10 @@ def make_agent(cfg, env, action_spec, frame_budget: int, seeds: list | None = No
     a = cfg.agent
     P = 1 if seeds is None else len(seeds)
     if a.algo not in POPULATION_ALGOS and P > 1:
-        raise ValueError("agent.algo=sac: SAC's temperature (log_alpha) is one parameter of TorchRL's SACLoss, "
-                         "shared by every member: a population of SAC runs would couple them (train SAC runs alone)")
+        raise ValueError(
+            "agent.algo=sac: SAC's temperature (log_alpha) is one parameter of TorchRL's SACLoss, "
+            "shared by every member: a population of SAC runs would couple them (train SAC runs alone)"
+        )
     obs_dim = env.observation_spec[OBS_KEY].shape[-1]
     actor = make_actor(a, obs_dim, action_spec, P).to(device)
     critic = make_critic(a, obs_dim, action_spec.shape[-1], P).to(device)
@@ -361,8 +420,14 @@ def make_agent(cfg, env, action_spec, frame_budget: int, seeds: list | None = No
     loss.to(device)
     lrs = {"actor": a.lr_actor, "critic": a.lr_critic}
     twin = "qvalue_network_params" if a.algo in ("td3", "sac") else None  # TorchRL stacks the twins in front
-    named = {k: [(t, member_axis(twin if k == "critic" and twin else str(key))) for key, t in
-                 p.flatten_keys(".").items() if t.requires_grad] for k, p in groups.items()}
+    named = {
+        k: [
+            (t, member_axis(twin if k == "critic" and twin else str(key)))
+            for key, t in p.flatten_keys(".").items()
+            if t.requires_grad
+        ]
+        for k, p in groups.items()
+    }
     param_groups = [{"params": [t for t, _ in named[k]], "lr": lrs[k]} for k in groups]
     names = list(groups)
     if a.algo == "sac":
@@ -370,14 +435,26 @@ def make_agent(cfg, env, action_spec, frame_budget: int, seeds: list | None = No
         names.append("alpha")
     optimizer = torch.optim.Adam(param_groups, **_adam_kwargs())
     axes = [ax for k in groups for _, ax in named[k]] + ([None] if a.algo == "sac" else [])
-    return Agent(algo=a.algo, actor=actor, critic=critic, explore=explore,
-                 collect_policy=policy, loss=loss,
-                 loss_fn=compile_loss(loss) if a.compile else loss,
-                 target_updater=PolyakUpdate(loss, a.tau), optimizer=optimizer,
-                 base_lrs=[g["lr"] for g in param_groups], groups=names,
-                 actor_delay=int(a.policy_delay) if a.algo == "td3" else 1, export=a.export_actor,
-                 swa=AveragedModel(actor) if a.export_actor == "swa" else None, members=P, streams=streams,
-                 clip_groups=[named[k] for k in groups], member_axes=axes)
+    return Agent(
+        algo=a.algo,
+        actor=actor,
+        critic=critic,
+        explore=explore,
+        collect_policy=policy,
+        loss=loss,
+        loss_fn=compile_loss(loss) if a.compile else loss,
+        target_updater=PolyakUpdate(loss, a.tau),
+        optimizer=optimizer,
+        base_lrs=[g["lr"] for g in param_groups],
+        groups=names,
+        actor_delay=int(a.policy_delay) if a.algo == "td3" else 1,
+        export=a.export_actor,
+        swa=AveragedModel(actor) if a.export_actor == "swa" else None,
+        members=P,
+        streams=streams,
+        clip_groups=[named[k] for k in groups],
+        member_axes=axes,
+    )
 
 
 def _adam_kwargs() -> dict:
@@ -405,7 +482,7 @@ class PolyakUpdate:
         """Re-read the tensors (after loading a state dict that may have replaced them)."""
         src, tgt = [], []
         for name in [n for n in self.loss._modules if n.startswith("target_") and n.endswith("_params")]:
-            source = dict(getattr(self.loss, name[len("target_"):]).flatten_keys().items())
+            source = dict(getattr(self.loss, name[len("target_") :]).flatten_keys().items())
             for key, t in getattr(self.loss, name).flatten_keys().items():
                 if source[key].requires_grad:  # parameters only (buffers such as the action bounds stay)
                     src.append(source[key].data)
@@ -435,8 +512,11 @@ def compile_loss(loss):
                 state["fn"] = compiled
                 return out
             except Exception as e:  # noqa: BLE001 - any compiler failure: run eager
-                warnings.warn(f"torch.compile of the loss failed ({type(e).__name__}); running it eagerly",
-                              RuntimeWarning, stacklevel=2)
+                warnings.warn(
+                    f"torch.compile of the loss failed ({type(e).__name__}); running it eagerly",
+                    RuntimeWarning,
+                    stacklevel=2,
+                )
                 state["fn"] = loss
         return state["fn"](td)
 
@@ -475,8 +555,9 @@ def make_collect_policy(agent: Agent, action_spec, safety, env_cfg):
     return (warm if safety is None else shield(warm, safety, env_cfg)), warm
 
 
-def make_policy(actor, loc=None, scale=None, gap_max: float = math.inf, obs=(OBS_BASE, 0),
-                members: int = 1) -> TensorDictModuleBase:
+def make_policy(
+    actor, loc=None, scale=None, gap_max: float = math.inf, obs=(OBS_BASE, 0), members: int = 1
+) -> TensorDictModuleBase:
     """The exported policy: raw observation -> action (the training env's observation pipeline, the gap
     range and the normalisation, then the actor, of ``members`` stacked members: on a flat batch of
     member-major slots, as a population's env has them). ``obs`` = (``env.obs``, ``env.obs_past``), what

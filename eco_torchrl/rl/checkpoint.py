@@ -26,10 +26,18 @@ def rng_state(env) -> dict:
     """Every RNG state as plain data (tensors, lists, numbers, strings): loadable with weights_only."""
     kind, keys, pos, has_gauss, gauss = np.random.get_state()
     version, internal, gauss_next = random.getstate()
-    return {"torch": torch.get_rng_state(), "env": env.rng_state(),
-            "numpy": {"kind": str(kind), "keys": torch.from_numpy(keys.astype(np.int64)), "pos": int(pos),
-                      "has_gauss": int(has_gauss), "cached_gaussian": float(gauss)},
-            "python": {"version": version, "internal": list(internal), "gauss_next": gauss_next}}
+    return {
+        "torch": torch.get_rng_state(),
+        "env": env.rng_state(),
+        "numpy": {
+            "kind": str(kind),
+            "keys": torch.from_numpy(keys.astype(np.int64)),
+            "pos": int(pos),
+            "has_gauss": int(has_gauss),
+            "cached_gaussian": float(gauss),
+        },
+        "python": {"version": version, "internal": list(internal), "gauss_next": gauss_next},
+    }
 
 
 def set_rng_state(s: dict, env) -> None:
@@ -52,8 +60,13 @@ def atomic_save(obj, path: Path) -> None:
 
 # What rebuilding a numpy array needs (no code of the file runs): checkpoints written before the
 # RNG state became plain data hold numpy's RNG keys as an array.
-_NUMPY_ARRAY_GLOBALS = [getattr(np, "_core", getattr(np, "core", None)).multiarray._reconstruct, np.ndarray, np.dtype,
-                        type(np.dtype(np.uint32))]
+_NUMPY_ARRAY_GLOBALS = [
+    getattr(np, "_core", getattr(np, "core", None)).multiarray._reconstruct,
+    np.ndarray,
+    np.dtype,
+    type(np.dtype(np.uint32)),
+]
+
 
 # Checkpoints hold plain data only (tensors, dict/list/tuple, str, int, float, bool, None) and are
 # read with torch.load(weights_only=True): a checkpoint from elsewhere cannot run code.
@@ -69,10 +82,14 @@ def load_checkpoint(path: str | Path) -> dict:
     except Exception as e:
         if "weights_only" in str(e) or "Unsupported global" in str(e) or "Weights only load failed" in str(e):
             glob = next((ln.strip() for ln in str(e).splitlines() if "Unsupported global" in ln), "")
-            raise TrainingError(f"{path}: refused: the checkpoint holds pickled objects, not just tensors and plain "
-                                f"data, and loading those could run code from the file ({glob or type(e).__name__}). "
-                                f"eco_torchrl checkpoints never hold any: load only checkpoints written by train.py") from None
-        raise TrainingError(f"{path}: unreadable checkpoint ({type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''})") from None
+            raise TrainingError(
+                f"{path}: refused: the checkpoint holds pickled objects, not just tensors and plain "
+                f"data, and loading those could run code from the file ({glob or type(e).__name__}). "
+                f"eco_torchrl checkpoints never hold any: load only checkpoints written by train.py"
+            ) from None
+        raise TrainingError(
+            f"{path}: unreadable checkpoint ({type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''})"
+        ) from None
     if not isinstance(s, dict) or not isinstance(s.get("config"), dict):
         raise TrainingError(f"{path}: not an eco_torchrl checkpoint (no saved config)")
     return s
@@ -89,8 +106,10 @@ def check_buffer_dir(bdir: Path) -> None:
         if f.is_file() and f.suffix not in BUFFER_FILES:
             if f.name == "prefetch.pkl" and _empty_prefetch_state(f):
                 continue  # written by runs before this check: TorchRL's empty prefetch state, plain data
-            raise TrainingError(f"{f}: refused: a replay buffer holds only .json and .memmap files; "
-                                f"this file could run code when loaded (pickle)")
+            raise TrainingError(
+                f"{f}: refused: a replay buffer holds only .json and .memmap files; "
+                f"this file could run code when loaded (pickle)"
+            )
 
 
 def buffer_dir(run_dir: Path) -> Path | None:
@@ -100,8 +119,10 @@ def buffer_dir(run_dir: Path) -> Path | None:
     for d in (run_dir / BUFFER_DIR, run_dir / (BUFFER_DIR + ".old")):
         if d.is_dir():
             if not (d / "buffer_metadata.json").is_file():
-                raise TrainingError(f"{d}: an incomplete replay-buffer dump (no buffer_metadata.json): delete "
-                                    f"it to resume without the buffer")
+                raise TrainingError(
+                    f"{d}: an incomplete replay-buffer dump (no buffer_metadata.json): delete "
+                    f"it to resume without the buffer"
+                )
             return d
     return None
 
@@ -121,8 +142,6 @@ def _empty_prefetch_state(f: Path) -> bool:
     return isinstance(obj, dict) and not obj.get("queue")
 
 
-
-
 class Checkpointer:
     """Saves and restores a training run in ``run_dir``: ``<name>.pt`` (plain data) and, with the
     last checkpoint, the replay buffer in ``replay_buffer/``."""
@@ -135,14 +154,27 @@ class Checkpointer:
         rng = rng_state(self.env)
         if getattr(ag, "members", 1) > 1:  # each member's own stream (a population of one's is the global one)
             rng["streams"] = ag.streams.states()
-        return {"algo": ag.algo, "rollout": rollout or {}, "loss": ag.loss.state_dict(), "actor": ag.export_state(),
-                "explore": ag.explore.state_dict() if ag.explore is not None else {},
-                "swa": ag.swa.state_dict() if ag.swa is not None else {},
-                "optimizer": ag.optimizer.state_dict(), "progress": progress, "rng": rng,
-                **self.extra}
+        return {
+            "algo": ag.algo,
+            "rollout": rollout or {},
+            "loss": ag.loss.state_dict(),
+            "actor": ag.export_state(),
+            "explore": ag.explore.state_dict() if ag.explore is not None else {},
+            "swa": ag.swa.state_dict() if ag.swa is not None else {},
+            "optimizer": ag.optimizer.state_dict(),
+            "progress": progress,
+            "rng": rng,
+            **self.extra,
+        }
 
-    def save(self, name: str, progress: dict, with_buffer: bool = False, rollout: dict | None = None,
-             extra: dict | None = None) -> Path:
+    def save(
+        self,
+        name: str,
+        progress: dict,
+        with_buffer: bool = False,
+        rollout: dict | None = None,
+        extra: dict | None = None,
+    ) -> Path:
         """Write ``<name>.pt`` atomically. With ``with_buffer`` the replay buffer is dumped first, to
         ``replay_buffer.tmp/``, and put in place by renames only: the old dump becomes
         ``replay_buffer.old/`` and the new one ``replay_buffer/`` (each one ``os.replace``), and only
@@ -170,8 +202,10 @@ class Checkpointer:
         s = load_checkpoint(path)
         ag = self.agent
         if s.get("algo", "ddpg") != ag.algo or "optimizer" not in s:
-            raise TrainingError(f"{path}: a checkpoint of agent {s.get('algo', 'ddpg')!r} written by an older "
-                                f"trainer (or another algorithm): cannot resume it as {ag.algo!r}")
+            raise TrainingError(
+                f"{path}: a checkpoint of agent {s.get('algo', 'ddpg')!r} written by an older "
+                f"trainer (or another algorithm): cannot resume it as {ag.algo!r}"
+            )
         ag.loss.load_state_dict(s["loss"])
         if ag.explore is not None:
             ag.explore.load_state_dict(s["explore"])

@@ -44,11 +44,17 @@ def save_pretrained(path: str | Path, out: str | Path, about: dict) -> Path:
     s = load_checkpoint(path / "best.pt" if path.is_dir() else path)
     cfg = s["config"]
     actor = lone_actor_state(s["actor"])
-    doc = {"format": PRETRAINED_FORMAT, "about": about,
-           "config": {"agent": cfg.get("agent"), "env": cfg.get("env")},
-           "obs_loc": s["obs_loc"].tolist(), "obs_scale": s["obs_scale"].tolist(),
-           "actor": {k: {"shape": list(v.shape), "dtype": str(v.dtype).replace("torch.", ""),
-                         "data": v.reshape(-1).tolist()} for k, v in actor.items()}}
+    doc = {
+        "format": PRETRAINED_FORMAT,
+        "about": about,
+        "config": {"agent": cfg.get("agent"), "env": cfg.get("env")},
+        "obs_loc": s["obs_loc"].tolist(),
+        "obs_scale": s["obs_scale"].tolist(),
+        "actor": {
+            k: {"shape": list(v.shape), "dtype": str(v.dtype).replace("torch.", ""), "data": v.reshape(-1).tolist()}
+            for k, v in actor.items()
+        },
+    }
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(doc))
@@ -63,10 +69,17 @@ def _load_json(path: Path) -> dict:
         raise TrainingError(f"{path}: not a readable policy file ({type(e).__name__})") from None
     if not isinstance(doc, dict) or doc.get("format") != PRETRAINED_FORMAT:
         raise TrainingError(f"{path}: not an eco_torchrl policy file (format {PRETRAINED_FORMAT} expected)")
-    actor = {k: torch.tensor(v["data"], dtype=getattr(torch, v["dtype"])).reshape(v["shape"])
-             for k, v in doc["actor"].items()}
-    return {"config": doc["config"], "actor": actor, "obs_loc": torch.tensor(doc["obs_loc"]),
-            "obs_scale": torch.tensor(doc["obs_scale"]), "about": doc.get("about", {})}
+    actor = {
+        k: torch.tensor(v["data"], dtype=getattr(torch, v["dtype"])).reshape(v["shape"])
+        for k, v in doc["actor"].items()
+    }
+    return {
+        "config": doc["config"],
+        "actor": actor,
+        "obs_loc": torch.tensor(doc["obs_loc"]),
+        "obs_scale": torch.tensor(doc["obs_scale"]),
+        "about": doc.get("about", {}),
+    }
 
 
 def _read(path) -> tuple[dict, AgentConfig, EnvConfig, tuple, Path]:
@@ -125,10 +138,13 @@ def load_policies(paths: list) -> tuple[torch.nn.Module, list[TrainedWith]]:
 
     for s, a, e, o, path in read[1:]:
         if shared(a, e, o) != shared(agent, env, obs) or (
-                a.obs_norm and not (torch.equal(s["obs_loc"], s0["obs_loc"])
-                                    and torch.equal(s["obs_scale"], s0["obs_scale"]))):
-            raise TrainingError(f"{path}: cannot drive in one batch with {path0} (another algorithm, network "
-                                "width, observation, observation normalisation or action bounds)")
+            a.obs_norm
+            and not (torch.equal(s["obs_loc"], s0["obs_loc"]) and torch.equal(s["obs_scale"], s0["obs_scale"]))
+        ):
+            raise TrainingError(
+                f"{path}: cannot drive in one batch with {path0} (another algorithm, network "
+                "width, observation, observation normalisation or action bounds)"
+            )
     actor = actors[0] if len(read) == 1 else _actor(agent, obs_width(*obs), env, [s["actor"] for s, *_ in read])
     norm = (s0["obs_loc"], s0["obs_scale"]) if agent.obs_norm else (None, None)
     policy = make_policy(actor, *norm, gap_max=float(agent.obs_gap_max), obs=obs, members=len(read))

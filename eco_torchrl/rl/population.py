@@ -104,21 +104,26 @@ def member_state(state: dict, p: int, members: int) -> dict:
     member axis kept, of size 1), the rest as is."""
     if members == 1:
         return state
-    return {k: (v.narrow(member_axis(k), p, 1).clone() if is_member_tensor(k) and torch.is_tensor(v) else v)
-            for k, v in state.items()}
+    return {
+        k: (v.narrow(member_axis(k), p, 1).clone() if is_member_tensor(k) and torch.is_tensor(v) else v)
+        for k, v in state.items()
+    }
 
 
 def stacked_state(states: list) -> dict:
     """The inverse of ``member_state``: the members' states joined into one (their other entries must agree)."""
     if len(states) == 1:
         return states[0]
-    return {k: (torch.cat([s[k] for s in states], member_axis(k)) if is_member_tensor(k) and torch.is_tensor(v)
-                else v) for k, v in states[0].items()}
+    return {
+        k: (torch.cat([s[k] for s in states], member_axis(k)) if is_member_tensor(k) and torch.is_tensor(v) else v)
+        for k, v in states[0].items()
+    }
 
 
 def lone_actor_state(state: dict) -> dict:
     """An actor state dict in the stacked format of one member ([1, ...]) from one of either format
     (checkpoints from before populations hold the lone ``MLP``'s [out, in] tensors)."""
+
     def lone(k, v):
         return torch.is_tensor(v) and v.ndim == (2 if k.endswith("weight") else 1)
 
@@ -177,10 +182,17 @@ class MemberOU(OrnsteinUhlenbeckProcessModule):
             is_init = is_init.squeeze(-1)
         prev, steps = ou._make_noise_pair(tensordict, tensordict, is_init)
         prev = prev + ou.x0
-        z = torch.cat([torch.randn(c.shape, generator=g, dtype=c.dtype) for c, g in  # (cpu generators)
-                       zip(_chunks(prev, len(self.streams)), self.streams.gens, strict=True)]).to(prev.device)
-        noise = (prev + ou.theta * (ou.mu - prev) * ou.dt
-                 + ou.current_sigma(expand_as_right(steps, prev)) * math.sqrt(ou.dt) * z)
+        z = torch.cat(
+            [
+                torch.randn(c.shape, generator=g, dtype=c.dtype)
+                for c, g in zip(_chunks(prev, len(self.streams)), self.streams.gens, strict=True)  # (cpu generators)
+            ]
+        ).to(prev.device)
+        noise = (
+            prev
+            + ou.theta * (ou.mu - prev) * ou.dt
+            + ou.current_sigma(expand_as_right(steps, prev)) * math.sqrt(ou.dt) * z
+        )
         tensordict.set(ou.noise_key, noise - ou.x0)
         tensordict.set(ou.key, tensordict.get(ou.key) + self.eps * noise)
         tensordict.set(ou.steps_key, steps + 1)
@@ -197,9 +209,14 @@ class MemberGaussian(AdditiveGaussianModule):
     def _add_noise(self, action: torch.Tensor) -> torch.Tensor:
         mean = self.mean.expand(action.shape).to("cpu", action.dtype)
         std = self.std.expand(action.shape).to("cpu", action.dtype)
-        noise = torch.cat([torch.normal(m, s, generator=g) for m, s, g in  # (cpu generators)
-                           zip(_chunks(mean, len(self.streams)), _chunks(std, len(self.streams)), self.streams.gens,
-                               strict=True)]).to(action.device)
+        noise = torch.cat(
+            [
+                torch.normal(m, s, generator=g)
+                for m, s, g in zip(  # (cpu generators)
+                    _chunks(mean, len(self.streams)), _chunks(std, len(self.streams)), self.streams.gens, strict=True
+                )
+            ]
+        ).to(action.device)
         return self.spec[self.action_key].project(action + noise * self.sigma)
 
 
@@ -220,8 +237,10 @@ class MemberWarmup(TensorDictModuleBase):
             return self.policy(td)
         lo, hi = self.bounds.space.low, self.bounds.space.high
         shape = (*td.batch_size, *self.bounds.shape)
-        parts = [torch.zeros((n, *shape[1:]), dtype=self.bounds.dtype).uniform_(generator=g) for n, g in
-                 zip(_sizes(shape[0], len(self.streams)), self.streams.gens, strict=True)]
+        parts = [
+            torch.zeros((n, *shape[1:]), dtype=self.bounds.dtype).uniform_(generator=g)
+            for n, g in zip(_sizes(shape[0], len(self.streams)), self.streams.gens, strict=True)
+        ]
         td.set("action", (torch.cat(parts) * (hi - lo) + lo).clamp(lo, hi).to(td.device or "cpu"))
         return td
 
@@ -294,7 +313,7 @@ def clip_member_grads_(groups: list, max_norm: float, members: int) -> None:
         if not gs:
             continue
         k = len(gs) * members
-        total = torch.linalg.vector_norm(torch.stack(norms[i:i + k]).reshape(len(gs), members), dim=0)  # [P]
+        total = torch.linalg.vector_norm(torch.stack(norms[i : i + k]).reshape(len(gs), members), dim=0)  # [P]
         i += k
         coef = (max_norm / (total + 1e-6)).clamp(max=1.0)
         if members == 1:

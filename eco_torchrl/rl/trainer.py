@@ -99,7 +99,7 @@ def plot_training_curve(episode_log, path: Path, window: int = 50) -> None:
     roll = np.convolve(r, np.ones(k) / k, mode="valid")
     fig, ax = plt.subplots(figsize=(7, 4))
     ax.plot(ep, r, color="0.8", lw=0.5, label="per episode")
-    ax.plot(ep[k - 1:], roll, color="C0", label=f"rolling mean ({k})")
+    ax.plot(ep[k - 1 :], roll, color="C0", label=f"rolling mean ({k})")
     ax.set_xlabel("episode")
     ax.set_ylabel("mean reward per step")
     ax2 = ax.twinx()
@@ -144,15 +144,24 @@ class Trainer:
     validated in one batch. ``run_dir``: the population's own dir (its last.pt and replay buffer, which
     a resume reads); a population of one keeps everything in it."""
 
-    def __init__(self, cfg, splits: Splits, run_dir: Path, logger=None, config: dict | None = None,
-                 members: list | None = None, drivers=None):
+    def __init__(
+        self,
+        cfg,
+        splits: Splits,
+        run_dir: Path,
+        logger=None,
+        config: dict | None = None,
+        members: list | None = None,
+        drivers=None,
+    ):
         """``cfg``: the typed training config (``apps/config.py: TrainConfig``) the members share (apart from
         their seeds and reward weights); ``config``: the same as plain data, saved in every checkpoint
         (default: ``cfg`` as a dict); ``drivers``: the IDMParams of the human drivers behind the car when
         ``cfg.platoon.pattern`` has them (the app resolves ``platoon.driver``)."""
         self.cfg, self.splits, self.run_dir = cfg, splits, Path(run_dir)
-        self.members = members or [Member(cfg.seed, cfg.reward, self.run_dir,
-                                          config if config is not None else asdict(cfg), logger)]
+        self.members = members or [
+            Member(cfg.seed, cfg.reward, self.run_dir, config if config is not None else asdict(cfg), logger)
+        ]
         n = self.n_members = len(self.members)
         a = cfg.agent
         if n > 1 and a.validate_both:
@@ -174,21 +183,38 @@ class Trainer:
         k = humans_behind(cfg.platoon.pattern)
         if k and drivers is None:
             raise ValueError(f"platoon.pattern={cfg.platoon.pattern!r}: the drivers' IDMParams are needed (drivers=)")
-        self.env = make_train_env(train, cfg, self.loc.to(self.device), self.scale.to(self.device),
-                                  seed=self.members[0].seed, device=self.device,
-                                  shielded=self.safety is not None, weights=weights, members=n,
-                                  member_rewards=rewards if n > 1 else None,
-                                  behind=(k, drivers, cfg.platoon.b_max) if k else None)
+        self.env = make_train_env(
+            train,
+            cfg,
+            self.loc.to(self.device),
+            self.scale.to(self.device),
+            seed=self.members[0].seed,
+            device=self.device,
+            shielded=self.safety is not None,
+            weights=weights,
+            members=n,
+            member_rewards=rewards if n > 1 else None,
+            behind=(k, drivers, cfg.platoon.b_max) if k else None,
+        )
         self.base_env = self.env.base_env
         if n > 1:
             self.base_env.set_member_seeds([m.seed for m in self.members])
         self.action_spec = action_spec_of(cfg.env)
         # the expected episode length under the training distribution (uniform, or the mixture's weights)
-        mean_steps = (float(train.length.float().mean()) - 1 if weights is None
-                      else float((weights * (train.length.double() - 1)).sum()))
+        mean_steps = (
+            float(train.length.float().mean()) - 1
+            if weights is None
+            else float((weights * (train.length.double() - 1)).sum())
+        )
         self.frame_budget = int(cfg.episodes * mean_steps)
-        self.agent = make_agent(cfg, self.env, self.action_spec, self.frame_budget,
-                                [m.seed for m in self.members] if n > 1 else None, device=self.device)
+        self.agent = make_agent(
+            cfg,
+            self.env,
+            self.action_spec,
+            self.frame_budget,
+            [m.seed for m in self.members] if n > 1 else None,
+            device=self.device,
+        )
         self.policy, self._warmup = make_collect_policy(self.agent, self.action_spec, self.safety, cfg.env)
         self.buffer = make_buffer(a, self.agent.streams, device=self.device)
         self.progress = [Progress(next_eval=cfg.eval_interval) for _ in range(n)]
@@ -196,8 +222,9 @@ class Trainer:
         self.pending: list[Pending] = []
         self.validator = Validator(splits.val, cfg, self.safety, self.agent, self.loc, self.scale, a.gamma, rewards)
         extra = {"obs_loc": self.loc, "obs_scale": self.scale, "data": splits.data, "split": splits.split}
-        self.checkpointer = Checkpointer(self.run_dir, self.agent, self.buffer, self.base_env, extra={
-            **extra, "config": self.members[0].config})
+        self.checkpointer = Checkpointer(
+            self.run_dir, self.agent, self.buffer, self.base_env, extra={**extra, "config": self.members[0].config}
+        )
         self.writers = [RunWriter(m.run_dir) for m in self.members]
         self.stop_requested = False  # set by a signal handler (apps/train.py): stop at the end of the batch
         self._collector, self._resumed = None, None
@@ -214,19 +241,19 @@ class Trainer:
         collector = self._collector = self._start_collector()
         bar = _Bar(self, progress_bar)
         try:
-            for batch in self.clock.timed(collector, "collect"):              # collect
-                with self.clock("extend_log"):                                 # extend
+            for batch in self.clock.timed(collector, "collect"):  # collect
+                with self.clock("extend_log"):  # extend
                     frames += batch.numel() // self.n_members
                     self._count_frames(frames)
                     self._record_episodes(batch, bar)
                     self.buffer.extend(self.replay_batch(batch))
                     self._warmup.active = frames < self.warmup_end
-                with self.clock("update"):                                     # update
+                with self.clock("update"):  # update
                     losses = self.update_batch(frames)
-                with self.clock("extend_log"):                                 # log
+                with self.clock("extend_log"):  # log
                     anneal_exploration_(self.agent.explore, batch.numel() // self.n_members)
                     self._log_batch(batch, losses, frames, bar)
-                self._ask_validation()                                         # validate
+                self._ask_validation()  # validate
                 if all(self.done) or self._stop_if_requested():
                     break
         finally:
@@ -271,13 +298,23 @@ class Trainer:
         """The batch's training scalars to each member's logger, and the progress bar's figures."""
         fps = bar.fps(frames)
         if any(m.logger is not None for m in self.members):
-            shared = {"train/fps": fps, "train/noise_std": exploration_std(self.agent.explore, batch),
-                      "train/lr_factor": self._lr_factor()}
+            shared = {
+                "train/fps": fps,
+                "train/noise_std": exploration_std(self.agent.explore, batch),
+                "train/lr_factor": self._lr_factor(),
+            }
             for p, m in enumerate(self.members):
                 if m.logger is not None and not self.done[p]:
-                    self._log(p, {**{f"train/{k}": v[p] for k, v in losses.items()}, **shared,
-                                  "train/cumulative_collisions": self.progress[p].collisions,
-                                  "train/episodes": self.progress[p].episodes}, frames)
+                    self._log(
+                        p,
+                        {
+                            **{f"train/{k}": v[p] for k, v in losses.items()},
+                            **shared,
+                            "train/cumulative_collisions": self.progress[p].collisions,
+                            "train/episodes": self.progress[p].episodes,
+                        },
+                        frames,
+                    )
         bar.show(frames, fps)
 
     def _stop_if_requested(self) -> bool:
@@ -299,15 +336,19 @@ class Trainer:
         member [members]."""
         ag, a = self.agent, self.cfg.agent
         updates = max(prog.updates for prog in self.progress)  # (a finished member stopped counting)
-        out = ag.loss_fn(self.buffer.sample(a.batch_size).reshape(self.n_members, a.batch_size) if sample is None else sample)
+        out = ag.loss_fn(
+            self.buffer.sample(a.batch_size).reshape(self.n_members, a.batch_size) if sample is None else sample
+        )
         step_actor = updates % ag.actor_delay == 0
         keys = ag.critic_keys() + (("loss_actor",) if step_actor else ())
         per = member_losses(out, keys)
         total = sum(v.sum() for v in per.values())
         if not torch.isfinite(total):
-            raise TrainingError(f"non-finite loss at update {updates} "
-                                f"({', '.join(f'{k} {per[k].tolist()}' for k in keys)}); "
-                                f"last good checkpoint kept in {self.run_dir}")
+            raise TrainingError(
+                f"non-finite loss at update {updates} "
+                f"({', '.join(f'{k} {per[k].tolist()}' for k in keys)}); "
+                f"last good checkpoint kept in {self.run_dir}"
+            )
         f = self._lr_factor()
         for g, lr in zip(ag.optimizer.param_groups, ag.base_lrs):
             g["lr"] = lr * f
@@ -346,8 +387,15 @@ class Trainer:
                 continue
             if prog.episodes >= prog.next_eval or prog.episodes >= cfg.episodes:
                 with self.clock("checkpoint"):
-                    self.pending.append(Pending(p, self.validator.agent_snapshot(p), self.member_state(p, prog.state()),
-                                                Progress(**copy.deepcopy(prog.state())), prog.episodes >= cfg.episodes))
+                    self.pending.append(
+                        Pending(
+                            p,
+                            self.validator.agent_snapshot(p),
+                            self.member_state(p, prog.state()),
+                            Progress(**copy.deepcopy(prog.state())),
+                            prog.episodes >= cfg.episodes,
+                        )
+                    )
         waiting = {x.member for x in self.pending}
         if self.pending and all(self.done[p] or p in waiting for p in range(self.n_members)):
             self.flush_validation()
@@ -371,14 +419,28 @@ class Trainer:
             p, cfg = x.member, self.cfg
             for k in ("fuel_per_km_ml", "fuel_mean", "collisions"):
                 if not math.isfinite(float(m[k])):
-                    raise TrainingError(f"non-finite validation metric {k}; last good checkpoint kept in "
-                                        f"{self.members[p].run_dir}")
+                    raise TrainingError(
+                        f"non-finite validation metric {k}; last good checkpoint kept in {self.members[p].run_dir}"
+                    )
             live, at_val = self.progress[p], x.progress  # at_val: the member at its validation's batch
-            at_val.val_log.append({"episode": at_val.episodes, "frames": at_val.frames, **{k: m[k] for k in VAL_KEYS},
-                              **{k: m[k] for k in STRESS_VAL_KEYS if k in m},
-                              **{k: v for k, v in m.items() if k.startswith(("target_", "online_"))}})
-            self._log(p, {f"val/{k}": v for k, v in at_val.val_log[-1].items()
-                          if k not in ("episode", "frames") and not isinstance(v, dict)}, at_val.frames)
+            at_val.val_log.append(
+                {
+                    "episode": at_val.episodes,
+                    "frames": at_val.frames,
+                    **{k: m[k] for k in VAL_KEYS},
+                    **{k: m[k] for k in STRESS_VAL_KEYS if k in m},
+                    **{k: v for k, v in m.items() if k.startswith(("target_", "online_"))},
+                }
+            )
+            self._log(
+                p,
+                {
+                    f"val/{k}": v
+                    for k, v in at_val.val_log[-1].items()
+                    if k not in ("episode", "frames") and not isinstance(v, dict)
+                },
+                at_val.frames,
+            )
             improved = m["score"] > at_val.best_score
             if improved:
                 at_val.best_score, at_val.best_episode, at_val.stale_evals = m["score"], at_val.episodes, 0
@@ -386,8 +448,10 @@ class Trainer:
                 at_val.stale_evals += 1
             if cfg.early_stop and at_val.stale_evals >= cfg.early_stop:
                 at_val.stopped_early = True
-                print(f"[eco_torchrl] {self._name(p)}early stop at episode {at_val.episodes}: no better validation score "
-                      f"in {cfg.early_stop} validations (best {at_val.best_score:.4f} at episode {at_val.best_episode})")
+                print(
+                    f"[eco_torchrl] {self._name(p)}early stop at episode {at_val.episodes}: no better validation score "
+                    f"in {cfg.early_stop} validations (best {at_val.best_score:.4f} at episode {at_val.best_episode})"
+                )
             while at_val.next_eval <= at_val.episodes:
                 at_val.next_eval += cfg.eval_interval
             if x.final or at_val.stopped_early:  # the member ends where its validation was asked
@@ -421,11 +485,19 @@ class Trainer:
         """``last.pt`` of the population in its run dir, with the replay buffer and the rollout in flight
         (the env's episodes and the collector's carried step), so that a resumed run continues exactly (at
         a batch boundary, where it is saved); a population's also holds every member's progress."""
-        extra = {} if self.n_members == 1 else {"members": [{"progress": prog.state(), "done": d, "run_dir": str(m.run_dir),
-                                                      "config": m.config}
-                                                     for prog, d, m in zip(self.progress, self.done, self.members)]}
-        return self.checkpointer.save("last", self.progress[0].state(), with_buffer=True,
-                                      rollout=self.rollout_state(), extra=extra)
+        extra = (
+            {}
+            if self.n_members == 1
+            else {
+                "members": [
+                    {"progress": prog.state(), "done": d, "run_dir": str(m.run_dir), "config": m.config}
+                    for prog, d, m in zip(self.progress, self.done, self.members)
+                ]
+            }
+        )
+        return self.checkpointer.save(
+            "last", self.progress[0].state(), with_buffer=True, rollout=self.rollout_state(), extra=extra
+        )
 
     def load(self, path: Path, with_buffer: bool = True) -> None:
         s = self.checkpointer.load(path, with_buffer=with_buffer)
@@ -481,8 +553,11 @@ class Trainer:
                 prog.episode_log.append((prog.episodes, prog.frames, r / max(1, s_), int(s_), int(c)))
                 rps.append(r / max(1, s_))
             # one logger call per batch: the mean over the episodes that ended in it (episodes.csv has each)
-            self._log(p, {"episode/reward_per_step": sum(rps) / len(rps), "episode/length": float(steps.float().mean())},
-                      prog.episodes)
+            self._log(
+                p,
+                {"episode/reward_per_step": sum(rps) / len(rps), "episode/length": float(steps.float().mean())},
+                prog.episodes,
+            )
         bar.update(min(prog.episodes for prog in self.progress))
 
     def replay_batch(self, batch):
@@ -494,8 +569,11 @@ class Trainer:
             return flat.select(*REPLAY_KEYS)
         out = flat.select(*REPLAY_KEYS).clone(False)
         if self.safety.penalty > 0:
-            out.set(("next", "reward"), out.get(("next", "reward"))
-                    - self.safety.penalty * (flat.get("action_policy") - flat.get("action")).abs())
+            out.set(
+                ("next", "reward"),
+                out.get(("next", "reward"))
+                - self.safety.penalty * (flat.get("action_policy") - flat.get("action")).abs(),
+            )
         if self.safety.buffer_action == "policy":
             out.set("action", flat.get("action_policy"))
         elif self.safety.buffer_action != "applied":
@@ -521,8 +599,11 @@ class _Bar:
         self.trainer, self.enabled, self.bar = trainer, enabled, None
         self.t0, self.f0 = time.perf_counter(), max(p.frames for p in trainer.progress)
         if enabled:
-            print("[eco_torchrl] warm-up frames, then the first update (compiling the loss); the progress bar "
-                  "starts after it", flush=True)
+            print(
+                "[eco_torchrl] warm-up frames, then the first update (compiling the loss); the progress bar "
+                "starts after it",
+                flush=True,
+            )
 
     def fps(self, frames: int) -> float:
         return (frames - self.f0) / max(1e-9, time.perf_counter() - self.t0)
@@ -534,11 +615,22 @@ class _Bar:
     def show(self, frames: int, fps: float) -> None:
         tr = self.trainer
         if self.enabled and self.bar is None and "first_update" in tr.timing:
-            self.bar = tqdm(total=tr.cfg.episodes, initial=min(p.episodes for p in tr.progress), desc="episodes",
-                            unit="ep", dynamic_ncols=True, mininterval=1.0 if sys.stderr.isatty() else 15.0)
+            self.bar = tqdm(
+                total=tr.cfg.episodes,
+                initial=min(p.episodes for p in tr.progress),
+                desc="episodes",
+                unit="ep",
+                dynamic_ncols=True,
+                mininterval=1.0 if sys.stderr.isatty() else 15.0,
+            )
         if self.bar is not None:
-            self.bar.set_postfix(frames=frames, upd=tr.progress[0].updates, fps=f"{fps:,.0f}",
-                                 coll=sum(p.collisions for p in tr.progress), refresh=False)
+            self.bar.set_postfix(
+                frames=frames,
+                upd=tr.progress[0].updates,
+                fps=f"{fps:,.0f}",
+                coll=sum(p.collisions for p in tr.progress),
+                refresh=False,
+            )
 
     def close(self) -> None:
         if self.bar is not None:
@@ -550,6 +642,8 @@ def member_optimizer_state(sd: dict, axes: list, p: int, members: int) -> dict:
     state = {}
     for i, st in sd["state"].items():
         ax = axes[int(i)]
-        state[i] = {k: (v.narrow(ax, p, 1).clone() if ax is not None and v.ndim else v.clone())
-                    if torch.is_tensor(v) else v for k, v in st.items()}  # (a copy: the state of this batch)
+        state[i] = {
+            k: (v.narrow(ax, p, 1).clone() if ax is not None and v.ndim else v.clone()) if torch.is_tensor(v) else v
+            for k, v in st.items()
+        }  # (a copy: the state of this batch)
     return {"state": state, "param_groups": sd["param_groups"]}

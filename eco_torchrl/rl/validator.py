@@ -26,10 +26,12 @@ from ..physics.observation import check_obs, obs_width, trajectory_observation
 from .builders import action_spec_of, make_actor, make_critic, make_policy, observe
 from .population import member_state, stacked_state
 
-SCORE_RULE = ("reward per step on the data's validation events - 100 x (collisions + stalled events) - 10 x (% distance "
-              "lag beyond select_max_lag_pct) - val_stress.penalty x (stalled + avoidably collided validation stress "
-              "scenarios); the per-family validation stress rows (fuel per km against IDM's, emergency braking) are "
-              "reported beside it, not scored")
+SCORE_RULE = (
+    "reward per step on the data's validation events - 100 x (collisions + stalled events) - 10 x (% distance "
+    "lag beyond select_max_lag_pct) - val_stress.penalty x (stalled + avoidably collided validation stress "
+    "scenarios); the per-family validation stress rows (fuel per km against IDM's, emergency braking) are "
+    "reported beside it, not scored"
+)
 
 
 def validation_score(m: dict, max_lag_pct: float = 1.0, stress_penalty: float = 100.0) -> float:
@@ -40,17 +42,42 @@ def validation_score(m: dict, max_lag_pct: float = 1.0, stress_penalty: float = 
     collided avoidably (``stress_penalty`` each)."""
     lag = max(0.0, -m["distance_gap_vs_human_pct"] - max_lag_pct)
     stress = m.get("stress_stalled", 0) + m.get("stress_avoidable_collisions", 0)
-    return (m["reward_per_step"] - 100.0 * (m["collisions"] + m.get("stalled_events", 0)) - 10.0 * lag
-            - stress_penalty * stress)
+    return (
+        m["reward_per_step"]
+        - 100.0 * (m["collisions"] + m.get("stalled_events", 0))
+        - 10.0 * lag
+        - stress_penalty * stress
+    )
 
 
 # ---------------------------------------------------------------- validation
-VAL_KEYS = ("score", "reward_per_step", "fuel_mean", "fuel_per_km_ml", "fuel_saving_vs_human_pct", "headway_median",
-            "jerk_median", "collisions", "distance_gap_vs_human_pct", "stall_frac", "stalled_events",
-            "distance_gap_vs_leader_pct", "q_bias", "q_return")
-STRESS_VAL_KEYS = ("stress_stalled", "stress_avoidable_collisions", "stress_collisions", "stress_stall_frac",
-                   "stress_fuel_per_km_ml", "stress_emergency_brake_frac", "stress_distance_gap_vs_leader_pct",
-                   "stress_stalled_by_family", "stress_by_family")
+VAL_KEYS = (
+    "score",
+    "reward_per_step",
+    "fuel_mean",
+    "fuel_per_km_ml",
+    "fuel_saving_vs_human_pct",
+    "headway_median",
+    "jerk_median",
+    "collisions",
+    "distance_gap_vs_human_pct",
+    "stall_frac",
+    "stalled_events",
+    "distance_gap_vs_leader_pct",
+    "q_bias",
+    "q_return",
+)
+STRESS_VAL_KEYS = (
+    "stress_stalled",
+    "stress_avoidable_collisions",
+    "stress_collisions",
+    "stress_stall_frac",
+    "stress_fuel_per_km_ml",
+    "stress_emergency_brake_frac",
+    "stress_distance_gap_vs_leader_pct",
+    "stress_stalled_by_family",
+    "stress_by_family",
+)
 
 
 class StressValidation:
@@ -62,10 +89,19 @@ class StressValidation:
         """``idm`` (IDMParams or None): drive IDM once over the same scenarios, so that each family's row
         also says how the policy compares with it (``fuel_per_km_vs_idm``, ``emergency_brake_idm``)."""
         self.env_cfg, self.reward_cfg, self.safety = env_cfg, reward_cfg, safety
-        self.es, self.family = scenario_set(vcfg.families, vcfg.n_per_family, vcfg.seed, float(env_cfg.dt),
-                                            float(env_cfg.a_emergency), vcfg.max_s, tag="val_stress")
+        self.es, self.family = scenario_set(
+            vcfg.families,
+            vcfg.n_per_family,
+            vcfg.seed,
+            float(env_cfg.dt),
+            float(env_cfg.a_emergency),
+            vcfg.max_s,
+            tag="val_stress",
+        )
         self.env_cfg = one_batch(env_cfg, len(self.es))
-        self.index = {f: torch.tensor([i for i, x in enumerate(self.family) if x == f]) for f in dict.fromkeys(self.family)}
+        self.index = {
+            f: torch.tensor([i for i, x in enumerate(self.family) if x == f]) for f in dict.fromkeys(self.family)
+        }
         self.idm_rows = None
         if idm is not None:
             traj = model_trajectories("idm", self.es, self.env_cfg, reward_cfg, idm, safety=safety)
@@ -76,8 +112,9 @@ class StressValidation:
 
     def __call__(self, policy, member_rewards=None) -> list[dict]:
         """The rows of each member of ``policy`` (a population's: ``policy.members``), in member order."""
-        traj = evaluate_policy(policy, self.es, self.env_cfg, self.reward_cfg, safety=self.safety,
-                               member_rewards=member_rewards)
+        traj = evaluate_policy(
+            policy, self.es, self.env_cfg, self.reward_cfg, safety=self.safety, member_rewards=member_rewards
+        )
         return [self.rows(t) for t in member_trajectories(traj, getattr(policy, "members", 1))]
 
     def rows(self, traj: dict) -> dict:
@@ -89,11 +126,17 @@ class StressValidation:
             by_fam[f] = by_fam.get(f, 0) + int(st)
         _, step_m, _ = step_masks(traj["length"], traj["v"].shape[1])
         eb = float(traj["emergency_brake"][step_m].double().mean()) if "emergency_brake" in traj else None
-        return {"stress_stalled": int(stalled.sum()), "stress_avoidable_collisions": int(cls["avoidable"].sum()),
-                "stress_collisions": int(cls["collided"].sum()), "stress_stall_frac": m["stall_frac"],
-                "stress_fuel_per_km_ml": m["fuel_per_km_ml"], "stress_emergency_brake_frac": eb,
-                "stress_distance_gap_vs_leader_pct": m["distance_gap_vs_leader_pct"],
-                "stress_stalled_by_family": by_fam, "stress_by_family": self.by_family(traj, cls, step_m)}
+        return {
+            "stress_stalled": int(stalled.sum()),
+            "stress_avoidable_collisions": int(cls["avoidable"].sum()),
+            "stress_collisions": int(cls["collided"].sum()),
+            "stress_stall_frac": m["stall_frac"],
+            "stress_fuel_per_km_ml": m["fuel_per_km_ml"],
+            "stress_emergency_brake_frac": eb,
+            "stress_distance_gap_vs_leader_pct": m["distance_gap_vs_leader_pct"],
+            "stress_stalled_by_family": by_fam,
+            "stress_by_family": self.by_family(traj, cls, step_m),
+        }
 
     def by_family(self, traj: dict, cls: dict, step_m: torch.Tensor) -> dict:
         """Each family's validation row: fuel per km, the emergency-brake share, avoidable collisions (and
@@ -103,10 +146,14 @@ class StressValidation:
             sub = {k: v[idx] for k, v in traj.items()}
             m = metrics_of(sub, self.env_cfg)
             steps = step_m[idx]
-            out[f] = {"fuel_per_km_ml": m["fuel_per_km_ml"], "stalled": m["stalled_events"],
-                      "avoidable_collisions": int(cls["avoidable"][idx].sum()),
-                      "emergency_brake_frac": (float(sub["emergency_brake"][steps].double().mean())
-                                               if "emergency_brake" in sub else None)}
+            out[f] = {
+                "fuel_per_km_ml": m["fuel_per_km_ml"],
+                "stalled": m["stalled_events"],
+                "avoidable_collisions": int(cls["avoidable"][idx].sum()),
+                "emergency_brake_frac": (
+                    float(sub["emergency_brake"][steps].double().mean()) if "emergency_brake" in sub else None
+                ),
+            }
             if self.idm_rows is not None:
                 b = self.idm_rows[f]
                 out[f]["fuel_per_km_vs_idm"] = out[f]["fuel_per_km_ml"] / b["fuel_per_km_ml"]
@@ -129,8 +176,11 @@ class Validator:
         self.gap_max = float(cfg.agent.obs_gap_max)
         self.human = metrics_of(model_trajectories("human", es, cfg.env, cfg.reward), cfg.env)
         vs = cfg.val_stress
-        self.stress = (StressValidation(vs, cfg.env, cfg.reward, safety, idm=cfg.idm)
-                       if vs is not None and vs.n_per_family else None)
+        self.stress = (
+            StressValidation(vs, cfg.env, cfg.reward, safety, idm=cfg.idm)
+            if vs is not None and vs.n_per_family
+            else None
+        )
         self.stress_penalty = float(vs.penalty) if vs is not None else 100.0
         self._nets = {}
 
@@ -179,8 +229,9 @@ class Validator:
     def evaluate(self, actor, rewards: list) -> list[dict]:
         e, k = self.cfg.env, len(rewards)
         policy = make_policy(actor, self.loc, self.scale, self.gap_max, obs=(e.obs, e.obs_past), members=k)
-        traj = evaluate_policy(policy, self.es, e, rewards[0], safety=self.safety,
-                               member_rewards=rewards if k > 1 else None)
+        traj = evaluate_policy(
+            policy, self.es, e, rewards[0], safety=self.safety, member_rewards=rewards if k > 1 else None
+        )
         stress = self.stress(policy, rewards if k > 1 else None) if self.stress is not None else [None] * k
         rows = []
         for t, st in zip(member_trajectories(traj, k), stress):
@@ -206,8 +257,12 @@ class Validator:
         L = torch.stack([t["length"] for t in trajs])  # [k, N]
         _, N, T = v.shape
         a0 = es.human_accel(e.dt)[:, 0]
-        raw = torch.stack([trajectory_observation(e.obs, e.obs_past, v[i], gap[i], rel[i], acc[i], a0, es.td["v_lead"],
-                                                  e.dt) for i in range(k)])
+        raw = torch.stack(
+            [
+                trajectory_observation(e.obs, e.obs_past, v[i], gap[i], rel[i], acc[i], a0, es.td["v_lead"], e.dt)
+                for i in range(k)
+            ]
+        )
         obs = observe(raw.float(), self.gap_max)  # what the critic was trained on
         if self.loc is not None:
             obs = (obs - self.loc) / self.scale

@@ -42,8 +42,18 @@ def objective(traj: dict, es, env_cfg) -> tuple[np.ndarray, dict]:
     k = torch.where(collided, k, k_min)
     t0 = last_exogenous_step(es.td["lead_jump"], k)
     s = lambda x: x.gather(1, t0[:, None]).squeeze(1)  # noqa: E731
-    brake = emergency_brake_min_gap(s(traj["v"]), s(gap), s(traj["rel"]), t0, es.td["v_lead"], es.td["lead_jump"],
-                                    es.length, float(env_cfg.a_emergency), float(env_cfg.dt), str(env_cfg.gap_update))
+    brake = emergency_brake_min_gap(
+        s(traj["v"]),
+        s(gap),
+        s(traj["rel"]),
+        t0,
+        es.td["v_lead"],
+        es.td["lead_jump"],
+        es.length,
+        float(env_cfg.a_emergency),
+        float(env_cfg.dt),
+        str(env_cfg.gap_update),
+    )
     g_k = gap.gather(1, k[:, None]).squeeze(1).double()
     score = torch.where(brake >= 0, g_k, torch.full_like(g_k, UNAVOIDABLE))
     return score.numpy(), {"collided": collided.numpy(), "avoidable": (collided & (brake >= 0)).numpy()}
@@ -53,8 +63,13 @@ def _optimizer(method: str, dim: int, popsize: int, sigma: float, seed: int):
     if method == "cmaes":
         from cmaes import CMA  # optional: the calibrate/stress extra (cmaes)
 
-        return CMA(mean=np.full(dim, 0.5), sigma=sigma, bounds=np.tile([0.0, 1.0], (dim, 1)), seed=seed,
-                   population_size=popsize)
+        return CMA(
+            mean=np.full(dim, 0.5),
+            sigma=sigma,
+            bounds=np.tile([0.0, 1.0], (dim, 1)),
+            seed=seed,
+            population_size=popsize,
+        )
     return None  # random search
 
 
@@ -81,10 +96,11 @@ def falsify_family(name: str, cfg, policy: Policy, safety, log=print) -> dict:
         for i in np.argsort(score, kind="stable")[: int(fc.worst)]:
             best.append((float(score[i]), n_eval + int(i), X[i], arrays[i], bool(info["avoidable"][i])))
         best = sorted(best, key=lambda b: (b[0], b[1]))[: int(fc.worst)]
-        log(f"[stress] falsify {name:12s} gen {g + 1:3d}/{fc.generations}: best score {score.min():8.3f} m "
-            f"(overall {best[0][0]:8.3f}), avoidable collisions so far {n_av} of {n_eval}")
-    return {"family": name, "evaluated": n_eval, "collisions": n_col, "avoidable_collisions": n_av,
-            "best": best}
+        log(
+            f"[stress] falsify {name:12s} gen {g + 1:3d}/{fc.generations}: best score {score.min():8.3f} m "
+            f"(overall {best[0][0]:8.3f}), avoidable collisions so far {n_av} of {n_eval}"
+        )
+    return {"family": name, "evaluated": n_eval, "collisions": n_col, "avoidable_collisions": n_av, "best": best}
 
 
 def reproduce(path: Path, cfg, policy: Policy, safety) -> list[bool]:
@@ -98,8 +114,13 @@ def reproduce(path: Path, cfg, policy: Policy, safety) -> list[bool]:
 
 def run_falsify(cfg, policy: Policy, safety, out: Path, log=print) -> dict:
     result = header(cfg, policy, safety)
-    result.update(mode="falsify", method=str(cfg.falsify.method), generations=int(cfg.falsify.generations),
-                  popsize=int(cfg.falsify.popsize), families={})
+    result.update(
+        mode="falsify",
+        method=str(cfg.falsify.method),
+        generations=int(cfg.falsify.generations),
+        popsize=int(cfg.falsify.popsize),
+        families={},
+    )
     all_arrays, all_names = [], []
     t_all = time.perf_counter()
     for name in cfg.falsify.families:
@@ -110,20 +131,32 @@ def run_falsify(cfg, policy: Policy, safety, out: Path, log=print) -> dict:
             cname = f"stress:{name}/worst{rank}"
             arrays.append(ev)
             names.append(cname)
-            cases.append({"name": cname, "score": score, "avoidable_collision": avoidable,
-                          "params": {p.name: float(p.map(np.array(theta[j]))) for j, p in enumerate(fam.params)}})
+            cases.append(
+                {
+                    "name": cname,
+                    "score": score,
+                    "avoidable_collision": avoidable,
+                    "params": {p.name: float(p.map(np.array(theta[j]))) for j, p in enumerate(fam.params)},
+                }
+            )
         path = save_events(out / "worst_cases" / f"{name}.npz", arrays, names)
         again = reproduce(path, cfg, policy, safety)
         for c, a in zip(cases, again):
-            c["reproduced"] = (a == c["avoidable_collision"])
+            c["reproduced"] = a == c["avoidable_collision"]
         all_arrays += arrays
         all_names += names
         result["families"][name] = {
-            "evaluated": r["evaluated"], "collisions": r["collisions"],
+            "evaluated": r["evaluated"],
+            "collisions": r["collisions"],
             "avoidable_collisions": r["avoidable_collisions"],
-            "worst_score": cases[0]["score"] if cases else None, "file": str(path), "worst": cases}
-        result["total"] = {k: sum(f[k] for f in result["families"].values())
-                           for k in ("evaluated", "collisions", "avoidable_collisions")}
+            "worst_score": cases[0]["score"] if cases else None,
+            "file": str(path),
+            "worst": cases,
+        }
+        result["total"] = {
+            k: sum(f[k] for f in result["families"].values())
+            for k in ("evaluated", "collisions", "avoidable_collisions")
+        }
         result["complete"] = False
         write_result(out, result)
     result["complete"] = True
@@ -135,12 +168,17 @@ def run_falsify(cfg, policy: Policy, safety, out: Path, log=print) -> dict:
 
 
 def summary_table(result: dict) -> str:
-    lines = [f"Falsification ({result['method']}, {result['generations']} generations x {result['popsize']}): "
-             f"policy {result['policy']}, safety {'on' if result['safety'] else 'off'}, seed {result['seed']}.", "",
-             "| family | evaluated | collisions | avoidable collisions | worst score (m) | worst case reproduced |",
-             "|---|---|---|---|---|---|"]
+    lines = [
+        f"Falsification ({result['method']}, {result['generations']} generations x {result['popsize']}): "
+        f"policy {result['policy']}, safety {'on' if result['safety'] else 'off'}, seed {result['seed']}.",
+        "",
+        "| family | evaluated | collisions | avoidable collisions | worst score (m) | worst case reproduced |",
+        "|---|---|---|---|---|---|",
+    ]
     for name, f in result["families"].items():
         w = f["worst"][0] if f["worst"] else {}
-        lines.append(f"| {name} | {f['evaluated']} | {f['collisions']} | {f['avoidable_collisions']} | "
-                     f"{f['worst_score']:.2f} | {w.get('reproduced', '-')} |")
+        lines.append(
+            f"| {name} | {f['evaluated']} | {f['collisions']} | {f['avoidable_collisions']} | "
+            f"{f['worst_score']:.2f} | {w.get('reproduced', '-')} |"
+        )
     return "\n".join(lines) + "\n"

@@ -33,20 +33,36 @@ DEFINITIONS = {
     "emergency_brake_vs_idm": "emergency-brake share of the model / IDM's (inf when IDM's is 0 and the model's not)",
     "emergency_brake_frac": "share of steps on which the car braked below env.a_min (only the filter can)",
     "shield_active_frac": "share of steps on which the safety filter lowered the command",
-    "jerk_median": "median |jerk| of the realised accelerations (m/s^3)", "jerk_p95": "95th percentile of |jerk|",
-    "accel_min": "the hardest braking of any step (m/s^2)", "ttc_min": "the smallest TTC of any closing-in state (s)",
+    "jerk_median": "median |jerk| of the realised accelerations (m/s^3)",
+    "jerk_p95": "95th percentile of |jerk|",
+    "accel_min": "the hardest braking of any step (m/s^2)",
+    "ttc_min": "the smallest TTC of any closing-in state (s)",
     "meets_goals": "the set meets every goal of GOALS (IDM's own rows: null)",
     "behind_fuel_per_km_vs_idm": "with platoon.pattern: the cars behind's fuel per km behind the model / behind IDM",
     "behind_hard_brake_frac": "with platoon.pattern: share of the cars behind's steps braking below -3 m/s^2",
     "collisions_behind": "with platoon.pattern: collisions of the cars behind",
 }
-ROW_KEYS = ("scenarios", "fuel_per_km_ml", "fuel_per_km_vs_idm", "emergency_brake_frac", "emergency_brake_vs_idm",
-            "shield_active_frac", "jerk_median", "jerk_p95", "accel_min", "ttc_min", "collisions",
-            "avoidable_collisions", "stalled_scenarios", "distance_gap_vs_leader_pct")
+ROW_KEYS = (
+    "scenarios",
+    "fuel_per_km_ml",
+    "fuel_per_km_vs_idm",
+    "emergency_brake_frac",
+    "emergency_brake_vs_idm",
+    "shield_active_frac",
+    "jerk_median",
+    "jerk_p95",
+    "accel_min",
+    "ttc_min",
+    "collisions",
+    "avoidable_collisions",
+    "stalled_scenarios",
+    "distance_gap_vs_leader_pct",
+)
 
 
-def scenario_sets(g: GeneralizationConfig, env_cfg, extra: dict[str, EventSet] | None = None,
-                  log=print) -> dict[str, EventSet]:
+def scenario_sets(
+    g: GeneralizationConfig, env_cfg, extra: dict[str, EventSet] | None = None, log=print
+) -> dict[str, EventSet]:
     """The stress families of ``g`` (``g.n_per_family`` each at evaluation seed ``g.seed``), then ``extra``
     (e.g. ``synthetic test`` and the data's test events), by name."""
     seed_in("evaluation", g.seed, "generalization_suite.seed")
@@ -74,15 +90,32 @@ def _row(entry: dict) -> dict:
     return row
 
 
-def drive(policy: Policy, sets: dict[str, EventSet], env_cfg, reward_cfg, safety, families=(),
-          log=print, string: tuple | None = None) -> dict[str, dict]:
+def drive(
+    policy: Policy,
+    sets: dict[str, EventSet],
+    env_cfg,
+    reward_cfg,
+    safety,
+    families=(),
+    log=print,
+    string: tuple | None = None,
+) -> dict[str, dict]:
     """The stress-suite entry of ``policy`` on every set, with the pooled ``stress (all)`` row of the
     sets named in ``families``; ``string``: the drivers behind it (``suite.summarise``)."""
     return drive_members(policy, sets, env_cfg, reward_cfg, safety, families, log, string=string)[0]
 
 
-def drive_members(policy: Policy, sets: dict[str, EventSet], env_cfg, reward_cfg, safety, families=(),
-                  log=print, member_rewards: list | None = None, string: tuple | None = None) -> list[dict[str, dict]]:
+def drive_members(
+    policy: Policy,
+    sets: dict[str, EventSet],
+    env_cfg,
+    reward_cfg,
+    safety,
+    families=(),
+    log=print,
+    member_rewards: list | None = None,
+    string: tuple | None = None,
+) -> list[dict[str, dict]]:
     """``drive`` for each member of a population's ``policy`` (``Policy.members``; one for any other),
     all members in one env batch per set, each under its ``member_rewards``: one rows dict per member."""
     P = policy.members
@@ -98,8 +131,10 @@ def drive_members(policy: Policy, sets: dict[str, EventSet], env_cfg, reward_cfg
     for r, f in zip(rows, fams):
         if f:
             r[STRESS_ALL] = _row(totals(f))
-    log(f"[generalization] {policy.name}{f' ({P} members)' if P > 1 else ''}: "
-        f"{sum(len(es) for es in sets.values()) * P} events in {time.perf_counter() - t0:.1f} s")
+    log(
+        f"[generalization] {policy.name}{f' ({P} members)' if P > 1 else ''}: "
+        f"{sum(len(es) for es in sets.values()) * P} events in {time.perf_counter() - t0:.1f} s"
+    )
     return rows
 
 
@@ -129,8 +164,18 @@ def compare(rows: dict[str, dict[str, dict]], baseline: str = BASELINE) -> dict[
     return out
 
 
-def member_reports(name: str, population: Policy, idm: Policy, sets: dict[str, EventSet], env_cfg,
-                   reward_cfgs: list, safety, g: GeneralizationConfig, log=print, string: tuple | None = None) -> list[dict]:
+def member_reports(
+    name: str,
+    population: Policy,
+    idm: Policy,
+    sets: dict[str, EventSet],
+    env_cfg,
+    reward_cfgs: list,
+    safety,
+    g: GeneralizationConfig,
+    log=print,
+    string: tuple | None = None,
+) -> list[dict]:
     """The ``generalization`` block of every member of ``population`` (a trained policy, or a population's:
     ``Policy.members``; each named ``name``, under its reward of ``reward_cfgs``) beside IDM on every set:
     IDM is driven once and the members together, one env batch per set. A member's block is the block of
@@ -138,29 +183,51 @@ def member_reports(name: str, population: Policy, idm: Policy, sets: dict[str, E
     if len(reward_cfgs) != population.members:
         raise ValueError(f"member_reports: {population.members} reward configs expected, got {len(reward_cfgs)}")
     base = drive(idm, sets, env_cfg, reward_cfgs[0], safety, g.families, log, string)  # (its rows: the motion's only)
-    rows = drive_members(population, sets, env_cfg, reward_cfgs[0], safety, g.families, log,
-                         member_rewards=list(reward_cfgs), string=string)
+    rows = drive_members(
+        population,
+        sets,
+        env_cfg,
+        reward_cfgs[0],
+        safety,
+        g.families,
+        log,
+        member_rewards=list(reward_cfgs),
+        string=string,
+    )
     return [block(compare({BASELINE: base, name: r}), g, safety is not None) for r in rows]
 
 
 def from_suites(results: dict[str, dict], idm_result: dict) -> dict:
     """The generalization block of stress-suite results over the same scenarios (``run_suite`` of each
     policy, by name, and of IDM): per family and pooled."""
+
     def rows(r):
         return {**{f: _row(e) for f, e in r["families"].items()}, STRESS_ALL: _row(r["total"])}
 
-    g = GeneralizationConfig(n_per_family=idm_result["n_per_family"], seed=idm_result["seed"],
-                             families=list(idm_result["families"]), synthetic=False)
-    return block(compare({BASELINE: rows(idm_result), **{k: rows(r) for k, r in results.items()}}), g,
-                 idm_result["safety"])
+    g = GeneralizationConfig(
+        n_per_family=idm_result["n_per_family"],
+        seed=idm_result["seed"],
+        families=list(idm_result["families"]),
+        synthetic=False,
+    )
+    return block(
+        compare({BASELINE: rows(idm_result), **{k: rows(r) for k, r in results.items()}}), g, idm_result["safety"]
+    )
 
 
 def block(rows: dict, g: GeneralizationConfig, safety: bool) -> dict:
     models = [m for m in rows if m != BASELINE]
-    return {"seed": int(g.seed), "n_per_family": int(g.n_per_family), "families": list(g.families),
-            "safety": bool(safety), "baseline": BASELINE, "goals": {k: f"{op} {v}" for k, (op, v, _) in GOALS.items()},
-            "definitions": DEFINITIONS, "rows": rows,
-            "meets_goals": {m: all(r["meets_goals"] for r in rows[m].values()) for m in models}}
+    return {
+        "seed": int(g.seed),
+        "n_per_family": int(g.n_per_family),
+        "families": list(g.families),
+        "safety": bool(safety),
+        "baseline": BASELINE,
+        "goals": {k: f"{op} {v}" for k, (op, v, _) in GOALS.items()},
+        "definitions": DEFINITIONS,
+        "rows": rows,
+        "meets_goals": {m: all(r["meets_goals"] for r in rows[m].values()) for m in models},
+    }
 
 
 def _fmt(x, nd):
@@ -173,24 +240,40 @@ def _fmt(x, nd):
     return f"{x:.{nd}f}" if isinstance(x, float) else str(x)
 
 
-TABLE = [("fuel_per_km_ml", "fuel (mL/km)", 1), ("fuel_per_km_vs_idm", "fuel / IDM's", 3),
-         ("emergency_brake_frac", "emergency brake", 4), ("shield_active_frac", "filter active", 3),
-         ("jerk_median", "jerk med", 3), ("jerk_p95", "jerk p95", 2), ("accel_min", "hardest brake (m/s^2)", 2),
-         ("ttc_min", "TTC min (s)", 2), ("collisions", "collisions", 0), ("avoidable_collisions", "avoidable", 0),
-         ("stalled_scenarios", "stalled", 0), ("meets_goals", "meets goals", 0)]
+TABLE = [
+    ("fuel_per_km_ml", "fuel (mL/km)", 1),
+    ("fuel_per_km_vs_idm", "fuel / IDM's", 3),
+    ("emergency_brake_frac", "emergency brake", 4),
+    ("shield_active_frac", "filter active", 3),
+    ("jerk_median", "jerk med", 3),
+    ("jerk_p95", "jerk p95", 2),
+    ("accel_min", "hardest brake (m/s^2)", 2),
+    ("ttc_min", "TTC min (s)", 2),
+    ("collisions", "collisions", 0),
+    ("avoidable_collisions", "avoidable", 0),
+    ("stalled_scenarios", "stalled", 0),
+    ("meets_goals", "meets goals", 0),
+]
 
 
-STRING_TABLE = [("behind_fuel_per_km_vs_idm", "fuel behind / behind IDM", 3),
-                ("behind_hard_brake_frac", "hard braking behind", 4), ("collisions_behind", "collisions behind", 0)]
+STRING_TABLE = [
+    ("behind_fuel_per_km_vs_idm", "fuel behind / behind IDM", 3),
+    ("behind_hard_brake_frac", "hard braking behind", 4),
+    ("collisions_behind", "collisions behind", 0),
+]
 
 
 def markdown(b: dict) -> str:
     first = next(iter(next(iter(b["rows"].values())).values()))
     table = TABLE + (STRING_TABLE if "behind_fuel_per_km_vs_idm" in first or "collisions_behind" in first else [])
-    lines = [f"Generalization: {b['n_per_family']} scenarios per stress family at seed {b['seed']}, "
-             f"safety {'on' if b['safety'] else 'off'}; goals per set: fuel per km <= 1.02x IDM's, emergency-brake "
-             "share <= max(1.5x IDM's, 0.001), 0 avoidable collisions.", "",
-             "| set | model | " + " | ".join(c[1] for c in table) + " |", "|" + "---|" * (len(table) + 2)]
+    lines = [
+        f"Generalization: {b['n_per_family']} scenarios per stress family at seed {b['seed']}, "
+        f"safety {'on' if b['safety'] else 'off'}; goals per set: fuel per km <= 1.02x IDM's, emergency-brake "
+        "share <= max(1.5x IDM's, 0.001), 0 avoidable collisions.",
+        "",
+        "| set | model | " + " | ".join(c[1] for c in table) + " |",
+        "|" + "---|" * (len(table) + 2),
+    ]
     sets = list(next(iter(b["rows"].values())))
     for s in sets:
         for model, by_set in b["rows"].items():

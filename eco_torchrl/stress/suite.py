@@ -33,9 +33,12 @@ DEFINITIONS = {
     "avoidable_collision": (
         "a collision at step k is avoidable when a follower that brakes at env.a_emergency on every step "
         "(speed floor 0), from the model's own state at t0 = the last lead jump (cut-in/out) at or before k, "
-        "else the event start, keeps gap >= 0 to the event's end against the same lead"),
-    "collisions_at_cut_in": ("collisions on the very step of a cut-in: the merging car lands at or behind "
-                             "the follower's front (unavoidable by construction)"),
+        "else the event start, keeps gap >= 0 to the event's end against the same lead"
+    ),
+    "collisions_at_cut_in": (
+        "collisions on the very step of a cut-in: the merging car lands at or behind "
+        "the follower's front (unavoidable by construction)"
+    ),
     "gap_min": "smallest gap over all recorded states (m; negative: a collision)",
     "ttc_min": "smallest TTC = -gap/rel over the closing-in states with gap >= 0 (s)",
     "shield_active_frac": "share of steps on which the safety filter lowered the command (null: no safety layer)",
@@ -44,20 +47,21 @@ DEFINITIONS = {
     "jerk_median": "median |a_t - a_{t-1}| / dt over every step, of the realised accelerations (m/s^3)",
     "jerk_p95": "95th percentile of the same (m/s^3)",
     "accel_min": "the hardest braking: the lowest realised acceleration of any step (m/s^2)",
-    "stall_frac": ("share of the recorded states that are stall states: follower below 0.5 m/s while the leader "
-                   "moves (>= 1 m/s) and the gap exceeds the safety rule's by more than 10 m (physics/metrics.py)"),
-    "stalled_scenarios": ("scenarios with a stall lasting at least 5 s: a car that stops in a free lane; never "
-                          "unavoidable, every one counts against the model like an avoidable collision"),
+    "stall_frac": (
+        "share of the recorded states that are stall states: follower below 0.5 m/s while the leader "
+        "moves (>= 1 m/s) and the gap exceeds the safety rule's by more than 10 m (physics/metrics.py)"
+    ),
+    "stalled_scenarios": (
+        "scenarios with a stall lasting at least 5 s: a car that stops in a free lane; never "
+        "unavoidable, every one counts against the model like an avoidable collision"
+    ),
     "stall_longest_s": "the longest single stall (s)",
     "distance_gap_vs_leader_pct": "100 (follower distance / leader distance - 1): the distance lost to the leader",
-    "pull_away_probe": ("the model's own command (no filter, deterministic) at fixed states behind a leader that "
-                        "drives away (v m/s, gap m, rel m/s): it should accelerate"),
+    "pull_away_probe": (
+        "the model's own command (no filter, deterministic) at fixed states behind a leader that "
+        "drives away (v m/s, gap m, rel m/s): it should accelerate"
+    ),
 }
-
-
-
-
-
 
 
 # ------------------------------------------------------------------ policies
@@ -87,12 +91,21 @@ class Policy:
         """How many policies this one drives at once (a population's, ``rl.policy.load_policies``)."""
         return int(getattr(self.policy, "members", 1))
 
-    def trajectories(self, es: EventSet, env_cfg, reward_cfg, safety,
-                     member_rewards: list | None = None) -> dict[str, torch.Tensor]:
+    def trajectories(
+        self, es: EventSet, env_cfg, reward_cfg, safety, member_rewards: list | None = None
+    ) -> dict[str, torch.Tensor]:
         """Every event of ``es`` once, in one env batch (``safety``: SafetyParams or None); a population's
         policy: once per member, P x N rows member-major, each member under its ``member_rewards``."""
-        return model_trajectories(self.name, es, one_batch(env_cfg, len(es)), reward_cfg, self.idm, safety=safety,
-                                  policy=self.policy, member_rewards=member_rewards)
+        return model_trajectories(
+            self.name,
+            es,
+            one_batch(env_cfg, len(es)),
+            reward_cfg,
+            self.idm,
+            safety=safety,
+            policy=self.policy,
+            member_rewards=member_rewards,
+        )
 
     @torch.no_grad()
     def command(self, states: torch.Tensor) -> torch.Tensor:
@@ -110,8 +123,14 @@ class Policy:
 
 # the pull-away probe: (v, gap, rel) states behind a leader that drives away; a follower that does not
 # accelerate here stalls (a policy trained without the catch-up term braked in the first three: docs/catch_up.md)
-PROBE_STATES = ((0.0, 60.0, 15.0), (10.0, 60.0, 5.0), (20.0, 150.0, 5.0), (0.0, 20.0, 5.0), (0.0, 200.0, 25.0),
-                (5.0, 100.0, 0.0))
+PROBE_STATES = (
+    (0.0, 60.0, 15.0),
+    (10.0, 60.0, 5.0),
+    (20.0, 150.0, 5.0),
+    (0.0, 20.0, 5.0),
+    (0.0, 200.0, 25.0),
+    (5.0, 100.0, 0.0),
+)
 
 
 def probe(policy: Policy) -> list[dict]:
@@ -138,22 +157,39 @@ def summarise(traj: dict, es: EventSet, env_cfg, string: tuple | None = None) ->
     k = cls["step"].clamp_min(0)
     at_jump = cls["collided"] & (es.td["lead_jump"].gather(1, k[:, None]).squeeze(1) < 0)
     entry = {
-        "scenarios": len(es), "steps": m["n_steps"],
-        "collisions": n_col, "avoidable_collisions": n_av, "unavoidable_collisions": n_col - n_av,
+        "scenarios": len(es),
+        "steps": m["n_steps"],
+        "collisions": n_col,
+        "avoidable_collisions": n_av,
+        "unavoidable_collisions": n_col - n_av,
         "collisions_at_cut_in": int(at_jump.sum()),
-        "gap_min": m["gap_min"], "ttc_min": ttc_min,
-        "shield_active_frac": frac("shield_active"), "emergency_brake_frac": frac("emergency_brake"),
-        "fuel_per_km_ml": m["fuel_per_km_ml"], "fuel_mean": m["fuel_mean"], "distance_km": m["distance_km"],
-        "headway_median": m["headway_median"], "jerk_median": m["jerk_median"], "jerk_p95": m["jerk_p95"],
+        "gap_min": m["gap_min"],
+        "ttc_min": ttc_min,
+        "shield_active_frac": frac("shield_active"),
+        "emergency_brake_frac": frac("emergency_brake"),
+        "fuel_per_km_ml": m["fuel_per_km_ml"],
+        "fuel_mean": m["fuel_mean"],
+        "distance_km": m["distance_km"],
+        "headway_median": m["headway_median"],
+        "jerk_median": m["jerk_median"],
+        "jerk_p95": m["jerk_p95"],
         "accel_min": m["accel_min"],
-        "stall_frac": m["stall_frac"], "stalled_scenarios": m["stalled_events"], "stall_longest_s": m["stall_longest_s"],
+        "stall_frac": m["stall_frac"],
+        "stalled_scenarios": m["stalled_events"],
+        "stall_longest_s": m["stall_longest_s"],
         "distance_gap_vs_leader_pct": m["distance_gap_vs_leader_pct"],
         "distance_lead_km": m["distance_lead_km"],
     }
     av = cls["avoidable"].nonzero().squeeze(-1).tolist()
     entry["avoidable_examples"] = [
-        {"scenario": es.names[i], "step": int(cls["step"][i]), "t0": int(cls["t0"][i]),
-         "brake_gap_min": float(cls["brake_gap_min"][i])} for i in av[:5]]
+        {
+            "scenario": es.names[i],
+            "step": int(cls["step"][i]),
+            "t0": int(cls["t0"][i]),
+            "brake_gap_min": float(cls["brake_gap_min"][i]),
+        }
+        for i in av[:5]
+    ]
     stalled = m["_per_event"]["stalled"].nonzero().squeeze(-1).tolist()
     entry["stalled_examples"] = [es.names[i] for i in stalled[:5]]
     cls["stalled"] = m["_per_event"]["stalled"]
@@ -176,42 +212,73 @@ def _fmt(x, nd=2):
     return f"{x:.{nd}f}" if isinstance(x, float) else str(x)
 
 
-TABLE = [("scenarios", "scenarios", 0), ("collisions", "collisions", 0), ("avoidable_collisions", "avoidable", 0),
-         ("collisions_at_cut_in", "at the cut-in step", 0),
-         ("gap_min", "gap min (m)", 2), ("ttc_min", "TTC min (s)", 2), ("shield_active_frac", "shield active", 4),
-         ("emergency_brake_frac", "emergency brake", 4), ("fuel_per_km_ml", "fuel (mL/km)", 1),
-         ("stalled_scenarios", "stalled", 0), ("stall_frac", "stall share", 4),
-         ("distance_gap_vs_leader_pct", "distance vs leader (%)", 2)]
+TABLE = [
+    ("scenarios", "scenarios", 0),
+    ("collisions", "collisions", 0),
+    ("avoidable_collisions", "avoidable", 0),
+    ("collisions_at_cut_in", "at the cut-in step", 0),
+    ("gap_min", "gap min (m)", 2),
+    ("ttc_min", "TTC min (s)", 2),
+    ("shield_active_frac", "shield active", 4),
+    ("emergency_brake_frac", "emergency brake", 4),
+    ("fuel_per_km_ml", "fuel (mL/km)", 1),
+    ("stalled_scenarios", "stalled", 0),
+    ("stall_frac", "stall share", 4),
+    ("distance_gap_vs_leader_pct", "distance vs leader (%)", 2),
+]
 
 
-STRING_TABLE = [("collisions_behind", "collisions behind", 0), ("behind_fuel_per_km_ml", "fuel behind (mL/km)", 1),
-                ("behind_hard_brake_frac", "hard braking behind (< -3 m/s^2)", 4),
-                ("speed_amplification_last", "speed ampl. last", 3), ("accel_amplification_last", "accel ampl. last", 3),
-                ("gap_min_behind", "gap min behind (m)", 2), ("ttc_min_behind", "TTC min behind (s)", 2),
-                ("accel_min_behind", "hardest braking behind (m/s^2)", 2)]
+STRING_TABLE = [
+    ("collisions_behind", "collisions behind", 0),
+    ("behind_fuel_per_km_ml", "fuel behind (mL/km)", 1),
+    ("behind_hard_brake_frac", "hard braking behind (< -3 m/s^2)", 4),
+    ("speed_amplification_last", "speed ampl. last", 3),
+    ("accel_amplification_last", "accel ampl. last", 3),
+    ("gap_min_behind", "gap min behind (m)", 2),
+    ("ttc_min_behind", "TTC min behind (s)", 2),
+    ("accel_min_behind", "hardest braking behind (m/s^2)", 2),
+]
 
 
 def markdown_table(result: dict) -> str:
-    lines = [f"Stress suite: policy {result['policy']}, safety {'on' if result['safety'] else 'off'}, "
-             f"seed {result['seed']}, {result['total']['scenarios']} scenarios.", "",
-             "| family | " + " | ".join(c[1] for c in TABLE) + " |", "|" + "---|" * (len(TABLE) + 1)]
+    lines = [
+        f"Stress suite: policy {result['policy']}, safety {'on' if result['safety'] else 'off'}, "
+        f"seed {result['seed']}, {result['total']['scenarios']} scenarios.",
+        "",
+        "| family | " + " | ".join(c[1] for c in TABLE) + " |",
+        "|" + "---|" * (len(TABLE) + 1),
+    ]
     rows = list(result["families"].items()) + [("**total**", result["total"])]
     for name, m in rows:
         lines.append(f"| {name} | " + " | ".join(_fmt(m.get(k), nd) for k, _, nd in TABLE) + " |")
     strings = [(name, m["platoon"]) for name, m in rows if "platoon" in m]
     if strings:
-        lines += ["", f"The string behind the model: {strings[0][1]['humans_behind']} human drivers "
-                  f"('{result.get('platoon', {}).get('pattern', '')}', IDM {result.get('platoon', {}).get('driver', '')}).",
-                  "", "| family | " + " | ".join(c[1] for c in STRING_TABLE) + " |", "|" + "---|" * (len(STRING_TABLE) + 1)]
+        lines += [
+            "",
+            f"The string behind the model: {strings[0][1]['humans_behind']} human drivers "
+            f"('{result.get('platoon', {}).get('pattern', '')}', IDM {result.get('platoon', {}).get('driver', '')}).",
+            "",
+            "| family | " + " | ".join(c[1] for c in STRING_TABLE) + " |",
+            "|" + "---|" * (len(STRING_TABLE) + 1),
+        ]
         for name, b in strings:
             lines.append(f"| {name} | " + " | ".join(_fmt(b.get(k), nd) for k, _, nd in STRING_TABLE) + " |")
     return "\n".join(lines) + "\n"
 
 
 def totals(fams: dict) -> dict:
-    t = {k: sum(f[k] for f in fams.values()) for k in ("scenarios", "collisions", "avoidable_collisions",
-                                                        "unavoidable_collisions", "collisions_at_cut_in", "steps",
-                                                        "stalled_scenarios")}
+    t = {
+        k: sum(f[k] for f in fams.values())
+        for k in (
+            "scenarios",
+            "collisions",
+            "avoidable_collisions",
+            "unavoidable_collisions",
+            "collisions_at_cut_in",
+            "steps",
+            "stalled_scenarios",
+        )
+    }
     t["stall_frac"] = sum(f["stall_frac"] * f["steps"] for f in fams.values()) / max(1, t["steps"])
     t["stall_longest_s"] = max((f["stall_longest_s"] for f in fams.values()), default=0.0)
     lead = sum(f["distance_lead_km"] for f in fams.values())
@@ -224,26 +291,39 @@ def totals(fams: dict) -> dict:
     t["distance_gap_vs_leader_pct"] = 100.0 * (dist / lead - 1.0) if lead > 0 else math.nan
     for k in ("shield_active_frac", "emergency_brake_frac"):
         vals = [(f[k], f["steps"] - f["scenarios"]) for f in fams.values()]
-        t[k] = (None if any(v is None for v, _ in vals)
-                else sum(v * w for v, w in vals) / max(1, sum(w for _, w in vals)))
+        t[k] = (
+            None if any(v is None for v, _ in vals) else sum(v * w for v, w in vals) / max(1, sum(w for _, w in vals))
+        )
     strings = [f["platoon"] for f in fams.values() if "platoon" in f]
     if strings and len(strings) == len(fams):  # the string behind, pooled over the families
         w = [f["steps"] - f["scenarios"] for f in fams.values()]
         km = sum(x["behind_distance_km"] for x in strings)
-        t["platoon"] = {"humans_behind": strings[0]["humans_behind"], "behind_distance_km": km,
-                        "behind_fuel_per_km_ml": sum(x["behind_fuel_per_km_ml"] * x["behind_distance_km"] for x in strings
-                                                     if x["behind_distance_km"] > 0) / km if km > 0 else math.nan,
-                        "collisions_behind": sum(s["collisions_behind"] for s in strings),
-                        "behind_hard_brake_frac": sum(s["behind_hard_brake_frac"] * x for s, x in zip(strings, w))
-                        / max(1, sum(w)),
-                        **{k: min(s[k] for s in strings) for k in ("gap_min_behind", "ttc_min_behind", "accel_min_behind")}}
+        t["platoon"] = {
+            "humans_behind": strings[0]["humans_behind"],
+            "behind_distance_km": km,
+            "behind_fuel_per_km_ml": sum(
+                x["behind_fuel_per_km_ml"] * x["behind_distance_km"] for x in strings if x["behind_distance_km"] > 0
+            )
+            / km
+            if km > 0
+            else math.nan,
+            "collisions_behind": sum(s["collisions_behind"] for s in strings),
+            "behind_hard_brake_frac": sum(s["behind_hard_brake_frac"] * x for s, x in zip(strings, w)) / max(1, sum(w)),
+            **{k: min(s[k] for s in strings) for k in ("gap_min_behind", "ttc_min_behind", "accel_min_behind")},
+        }
     return t
 
 
 def header(cfg, policy: Policy, safety) -> dict:
-    return {"policy": policy.name, "checkpoint": policy.checkpoint, "safety": safety is not None,
-            "safety_params": dataclasses.asdict(safety) if safety is not None else None,
-            "seed": int(cfg.seed), "n_per_family": int(cfg.n_per_family), "definitions": DEFINITIONS}
+    return {
+        "policy": policy.name,
+        "checkpoint": policy.checkpoint,
+        "safety": safety is not None,
+        "safety_params": dataclasses.asdict(safety) if safety is not None else None,
+        "seed": int(cfg.seed),
+        "n_per_family": int(cfg.n_per_family),
+        "definitions": DEFINITIONS,
+    }
 
 
 def write_result(out: Path, result: dict) -> None:
@@ -270,8 +350,10 @@ def run_suite(cfg, policy: Policy, safety, out: Path, log=print, string: tuple |
     if string is not None and humans_behind(string[0].pattern):
         result["platoon"] = {"pattern": string[0].pattern, "driver": string[0].driver, "b_max": string[0].b_max}
     result["pull_away_probe"] = probe(policy)
-    log("[stress] pull-away probe, command (m/s^2) at (v m/s, gap m, rel m/s): "
-        + ", ".join(f"({p['v']:g}, {p['gap']:g}, {p['rel']:g}) {p['accel']:+.2f}" for p in result["pull_away_probe"]))
+    log(
+        "[stress] pull-away probe, command (m/s^2) at (v m/s, gap m, rel m/s): "
+        + ", ".join(f"({p['v']:g}, {p['gap']:g}, {p['rel']:g}) {p['accel']:+.2f}" for p in result["pull_away_probe"])
+    )
     result["families"] = {}
     coll_arrays, coll_names = [], []
     t_all = time.perf_counter()
@@ -289,12 +371,18 @@ def run_suite(cfg, policy: Policy, safety, out: Path, log=print, string: tuple |
         coll_arrays += [arrays[i] for i in av]
         coll_names += [es.names[i] for i in av]
         dt = time.perf_counter() - t0
-        log(f"[stress] {name:12s} {len(es):6d} scenarios: {entry['collisions']:5d} collisions "
+        log(
+            f"[stress] {name:12s} {len(es):6d} scenarios: {entry['collisions']:5d} collisions "
             f"({entry['avoidable_collisions']} avoidable), {entry['stalled_scenarios']} stalled, "
             f"gap min {entry['gap_min']:.2f} m, "
             f"{entry['fuel_per_km_ml']:.1f} mL/km  [{dt:.1f} s, {entry['steps'] / dt:,.0f} vehicle-steps/s]"
-            + (f"; behind: {entry['platoon']['collisions_behind']} collisions, "
-               f"{entry['platoon']['behind_fuel_per_km_ml']:.1f} mL/km" if "platoon" in entry else ""))
+            + (
+                f"; behind: {entry['platoon']['collisions_behind']} collisions, "
+                f"{entry['platoon']['behind_fuel_per_km_ml']:.1f} mL/km"
+                if "platoon" in entry
+                else ""
+            )
+        )
     result["complete"] = True
     write_result(out, result)
     (out / "table.md").write_text(markdown_table(result))
@@ -302,9 +390,13 @@ def run_suite(cfg, policy: Policy, safety, out: Path, log=print, string: tuple |
         save_events(out / "avoidable_collisions.npz", coll_arrays, coll_names)
     dt = time.perf_counter() - t_all
     t = result["total"]
-    log(f"[stress] total: {t['collisions']} collisions ({t['avoidable_collisions']} avoidable), "
+    log(
+        f"[stress] total: {t['collisions']} collisions ({t['avoidable_collisions']} avoidable), "
         f"{t['stalled_scenarios']} stalled scenarios (stall share {t['stall_frac']:.4f}), "
-        f"{t['fuel_per_km_ml']:.1f} mL/km, distance vs leader {t['distance_gap_vs_leader_pct']:+.2f} %")
-    log(f"[stress] {result['total']['scenarios']} scenarios in {dt:.1f} s "
-        f"({result['total']['scenarios'] / dt:,.0f} scenarios/s)")
+        f"{t['fuel_per_km_ml']:.1f} mL/km, distance vs leader {t['distance_gap_vs_leader_pct']:+.2f} %"
+    )
+    log(
+        f"[stress] {result['total']['scenarios']} scenarios in {dt:.1f} s "
+        f"({result['total']['scenarios'] / dt:,.0f} scenarios/s)"
+    )
     return result

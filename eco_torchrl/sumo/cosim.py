@@ -55,10 +55,6 @@ START_POS = 20.0  # m, follower's initial front-bumper position
 LANE_SPACING = 10.0  # m between the parallel roads (SUMO draws them; no interaction between edges)
 
 
-
-
-
-
 def sumo_backend(use_libsumo: bool = True):
     """The libsumo module (in-process, fast) or traci (a SUMO process over a socket)."""
     if use_libsumo:
@@ -107,8 +103,15 @@ def follower_vtype(p: IDMParams, env_cfg, emergency_decel: Optional[float] = Non
 
 
 LEAD_VTYPE = {  # driven by setSpeed with speedMode 0: its own model and limits never act
-    "accel": "20", "decel": "20", "emergencyDecel": "20", "minGap": "0", "maxSpeed": repr(ROAD_SPEED),
-    "speedFactor": "1", "speedDev": "0", "sigma": "0", "length": repr(VEH_LENGTH),
+    "accel": "20",
+    "decel": "20",
+    "emergencyDecel": "20",
+    "minGap": "0",
+    "maxSpeed": repr(ROAD_SPEED),
+    "speedFactor": "1",
+    "speedDev": "0",
+    "sigma": "0",
+    "length": repr(VEH_LENGTH),
 }
 
 
@@ -116,27 +119,46 @@ def _attrs(d: dict[str, str]) -> str:
     return " ".join(f'{k}="{v}"' for k, v in d.items())
 
 
-def write_scenario(workdir: Path, es: EventSet, follower_type: dict[str, str], road_length: float,
-                   behind: tuple | None = None) -> tuple[Path, Path]:
+def write_scenario(
+    workdir: Path, es: EventSet, follower_type: dict[str, str], road_length: float, behind: tuple | None = None
+) -> tuple[Path, Path]:
     """Network (one straight road per event, via netconvert from plain XML) and routes (one
     leader-follower pair per event, all departing at t=0 at their recorded initial state). ``behind``:
     (k, the drivers' vType, their initial gaps [N]) of k SUMO IDM drivers behind every follower
     (``b{i}_{j}``), at the follower's speed, each that gap behind the car ahead."""
     workdir = Path(workdir)
     N = len(es)
-    nodes = ["<nodes>"] + [
-        f'  <node id="a{i}" x="0" y="{i * LANE_SPACING}"/><node id="b{i}" x="{road_length}" y="{i * LANE_SPACING}"/>'
-        for i in range(N)
-    ] + ["</nodes>"]
-    edges = ["<edges>"] + [
-        f'  <edge id="e{i}" from="a{i}" to="b{i}" numLanes="1" speed="{ROAD_SPEED}"/>' for i in range(N)
-    ] + ["</edges>"]
+    nodes = (
+        ["<nodes>"]
+        + [
+            f'  <node id="a{i}" x="0" y="{i * LANE_SPACING}"/><node id="b{i}" x="{road_length}" y="{i * LANE_SPACING}"/>'
+            for i in range(N)
+        ]
+        + ["</nodes>"]
+    )
+    edges = (
+        ["<edges>"]
+        + [f'  <edge id="e{i}" from="a{i}" to="b{i}" numLanes="1" speed="{ROAD_SPEED}"/>' for i in range(N)]
+        + ["</edges>"]
+    )
     (workdir / "roads.nod.xml").write_text("\n".join(nodes) + "\n")
     (workdir / "roads.edg.xml").write_text("\n".join(edges) + "\n")
     net = workdir / "roads.net.xml"
-    cmd = [str(sumo_tool("netconvert")), "--node-files", str(workdir / "roads.nod.xml"),
-           "--edge-files", str(workdir / "roads.edg.xml"), "--no-internal-links", "true",
-           "--no-turnarounds", "true", "-o", str(net), "--no-warnings", "true"]
+    cmd = [
+        str(sumo_tool("netconvert")),
+        "--node-files",
+        str(workdir / "roads.nod.xml"),
+        "--edge-files",
+        str(workdir / "roads.edg.xml"),
+        "--no-internal-links",
+        "true",
+        "--no-turnarounds",
+        "true",
+        "-o",
+        str(net),
+        "--no-warnings",
+        "true",
+    ]
     r = subprocess.run(cmd, capture_output=True, text=True)
     if r.returncode != 0 or not net.is_file():
         raise SumoError(f"netconvert failed: {r.stderr.strip()[-400:]}")
@@ -144,22 +166,34 @@ def write_scenario(workdir: Path, es: EventSet, follower_type: dict[str, str], r
     gap0, v0, vl0 = td["gap"][:, 0].tolist(), td["v"][:, 0].tolist(), td["v_lead"][:, 0].tolist()
     max_dist = float((td["v_lead"].max(dim=1).values * es.length * 0.1).max())
     if START_POS + max(gap0) + VEH_LENGTH + max_dist * 1.2 + (behind[0] * 100.0 if behind else 0.0) > road_length:
-        raise SumoError(f"sumo.road_length={road_length} m is too short for these events (need > {max_dist * 1.2:.0f} m)")
+        raise SumoError(
+            f"sumo.road_length={road_length} m is too short for these events (need > {max_dist * 1.2:.0f} m)"
+        )
     k, gaps = (0, None) if behind is None else (int(behind[0]), behind[2].tolist())
     start = START_POS + (k * (VEH_LENGTH + max(gaps)) if k else 0.0)  # room for the drivers behind
-    rou = ["<routes>", f'  <vType id="lead" {_attrs(LEAD_VTYPE)}/>', f'  <vType id="follower" {_attrs(follower_type)}/>']
+    rou = [
+        "<routes>",
+        f'  <vType id="lead" {_attrs(LEAD_VTYPE)}/>',
+        f'  <vType id="follower" {_attrs(follower_type)}/>',
+    ]
     if k:
         rou.append(f'  <vType id="driver" {_attrs(behind[1])}/>')
     for i in range(N):
         rou.append(f'  <route id="r{i}" edges="e{i}"/>')
-        rou.append(f'  <vehicle id="l{i}" type="lead" route="r{i}" depart="0" departLane="0" '
-                   f'departPos="{start + gap0[i] + VEH_LENGTH!r}" departSpeed="{vl0[i]!r}" insertionChecks="none"/>')
-        rou.append(f'  <vehicle id="f{i}" type="follower" route="r{i}" depart="0" departLane="0" '
-                   f'departPos="{start!r}" departSpeed="{v0[i]!r}" insertionChecks="none"/>')
+        rou.append(
+            f'  <vehicle id="l{i}" type="lead" route="r{i}" depart="0" departLane="0" '
+            f'departPos="{start + gap0[i] + VEH_LENGTH!r}" departSpeed="{vl0[i]!r}" insertionChecks="none"/>'
+        )
+        rou.append(
+            f'  <vehicle id="f{i}" type="follower" route="r{i}" depart="0" departLane="0" '
+            f'departPos="{start!r}" departSpeed="{v0[i]!r}" insertionChecks="none"/>'
+        )
         for j in range(k):
-            rou.append(f'  <vehicle id="b{i}_{j}" type="driver" route="r{i}" depart="0" departLane="0" '
-                       f'departPos="{start - (j + 1) * (VEH_LENGTH + gaps[i])!r}" departSpeed="{v0[i]!r}" '
-                       'insertionChecks="none"/>')
+            rou.append(
+                f'  <vehicle id="b{i}_{j}" type="driver" route="r{i}" depart="0" departLane="0" '
+                f'departPos="{start - (j + 1) * (VEH_LENGTH + gaps[i])!r}" departSpeed="{v0[i]!r}" '
+                'insertionChecks="none"/>'
+            )
     rou.append("</routes>")
     routes = workdir / "pairs.rou.xml"
     routes.write_text("\n".join(rou) + "\n")
@@ -171,10 +205,31 @@ def sumo_simulation(net: Path, routes: Path, dt: float, step_method: str, use_li
     if step_method not in STEP_METHODS:
         raise SumoError(f"sumo.step_method must be one of {STEP_METHODS}, got {step_method!r}")
     S = sumo_backend(use_libsumo)
-    args = [str(sumo_tool("sumo")), "-n", str(net), "-r", str(routes), "--step-length", repr(float(dt)),
-            "--step-method.ballistic", "true" if step_method == "ballistic" else "false",
-            "--begin", "0", "--seed", "0", "--time-to-teleport", "-1", "--collision.action", "none",
-            "--no-step-log", "true", "--no-warnings", "true", "--duration-log.disable", "true"]
+    args = [
+        str(sumo_tool("sumo")),
+        "-n",
+        str(net),
+        "-r",
+        str(routes),
+        "--step-length",
+        repr(float(dt)),
+        "--step-method.ballistic",
+        "true" if step_method == "ballistic" else "false",
+        "--begin",
+        "0",
+        "--seed",
+        "0",
+        "--time-to-teleport",
+        "-1",
+        "--collision.action",
+        "none",
+        "--no-step-log",
+        "true",
+        "--no-warnings",
+        "true",
+        "--duration-log.disable",
+        "true",
+    ]
     S.start(args)
     try:
         yield S
@@ -191,10 +246,20 @@ FLAGS = ("shield_active", "emergency_brake")
 
 
 @torch.no_grad()
-def cosimulate(es: EventSet, env_cfg, idm: IDMParams, step_method: str = "ballistic",
-               controller: Optional[Controller] = None, v_floor: float = 0.0, road_length: float = 10000.0,
-               use_libsumo: bool = True, progress_every: int = 0, log=print,
-               emergency_decel: Optional[float] = None, behind: tuple | None = None) -> dict[str, torch.Tensor]:
+def cosimulate(
+    es: EventSet,
+    env_cfg,
+    idm: IDMParams,
+    step_method: str = "ballistic",
+    controller: Optional[Controller] = None,
+    v_floor: float = 0.0,
+    road_length: float = 10000.0,
+    use_libsumo: bool = True,
+    progress_every: int = 0,
+    log=print,
+    emergency_decel: Optional[float] = None,
+    behind: tuple | None = None,
+) -> dict[str, torch.Tensor]:
     """Drive every event of ``es`` in one SUMO simulation; returns trajectories in the env's form
     (``v, gap, rel, accel`` [N, T] float64, accel[:, t] applied from t to t+1, ``length`` [N]) and
     ``lead_speed_err`` [N, T] (realised - recorded leader speed).
@@ -213,7 +278,9 @@ def cosimulate(es: EventSet, env_cfg, idm: IDMParams, step_method: str = "ballis
     length = es.length.clone()
     v_lead = es.td["v_lead"].double()
     v_lead_rows = v_lead.tolist()  # python floats: indexing a tensor per vehicle and step is slow
-    out = {k: torch.zeros(N, T, dtype=torch.float64) for k in ("v", "gap", "rel", "accel", "accel_cmd", "lead_speed_err")}
+    out = {
+        k: torch.zeros(N, T, dtype=torch.float64) for k in ("v", "gap", "rel", "accel", "accel_cmd", "lead_speed_err")
+    }
     out_len = torch.ones(N, dtype=torch.long)
     a0 = es.human_accel(dt)[:, 0].double()  # the acceleration before the first step, as in the env
     past = torch.arange(int(getattr(controller, "lead_history", 0)) + 1)
@@ -225,8 +292,9 @@ def cosimulate(es: EventSet, env_cfg, idm: IDMParams, step_method: str = "ballis
         out["behind_gap"] = torch.zeros(N, k, T, dtype=torch.float64)
         scenario_behind = (k, follower_vtype(drv, env_cfg, float(behind[2])), gaps)
     with tempfile.TemporaryDirectory(prefix="eco_sumo_") as tmp:
-        net, routes = write_scenario(Path(tmp), es, follower_vtype(idm, env_cfg, emergency_decel), road_length,
-                                     scenario_behind if k else None)
+        net, routes = write_scenario(
+            Path(tmp), es, follower_vtype(idm, env_cfg, emergency_decel), road_length, scenario_behind if k else None
+        )
         with sumo_simulation(net, routes, dt, step_method, use_libsumo) as S:
             tc = S.constants  # libsumo re-exports traci.constants
 
@@ -247,17 +315,31 @@ def cosimulate(es: EventSet, env_cfg, idm: IDMParams, step_method: str = "ballis
 
             def read_behind(idx: list[int], t: int, xf: torch.Tensor) -> None:
                 res = S.vehicle.getAllSubscriptionResults()
-                st = torch.tensor([[[res[f"b{i}_{j}"][tc.VAR_SPEED], res[f"b{i}_{j}"][tc.VAR_LANEPOSITION]]
-                                    for j in range(k)] for i in idx], dtype=torch.float64).reshape(-1, k, 2)
+                st = torch.tensor(
+                    [
+                        [[res[f"b{i}_{j}"][tc.VAR_SPEED], res[f"b{i}_{j}"][tc.VAR_LANEPOSITION]] for j in range(k)]
+                        for i in idx
+                    ],
+                    dtype=torch.float64,
+                ).reshape(-1, k, 2)
                 x = torch.cat([xf[:, None], st[..., 1]], dim=1)
                 out["behind_v"][idx, :, t] = st[..., 0]
                 out["behind_gap"][idx, :, t] = x[:, :-1] - VEH_LENGTH - x[:, 1:]
 
             def read(idx: list[int]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
                 res = S.vehicle.getAllSubscriptionResults()
-                st = torch.tensor([[res[ids[i][1]][tc.VAR_SPEED], res[ids[i][1]][tc.VAR_LANEPOSITION],
-                                    res[ids[i][0]][tc.VAR_SPEED], res[ids[i][0]][tc.VAR_LANEPOSITION]] for i in idx],
-                                  dtype=torch.float64).reshape(-1, 4)
+                st = torch.tensor(
+                    [
+                        [
+                            res[ids[i][1]][tc.VAR_SPEED],
+                            res[ids[i][1]][tc.VAR_LANEPOSITION],
+                            res[ids[i][0]][tc.VAR_SPEED],
+                            res[ids[i][0]][tc.VAR_LANEPOSITION],
+                        ]
+                        for i in idx
+                    ],
+                    dtype=torch.float64,
+                ).reshape(-1, 4)
                 v, xf, vl, xl = st.unbind(-1)
                 if k:
                     read_behind(idx, step_now[0], xf)
@@ -312,8 +394,10 @@ def cosimulate(es: EventSet, env_cfg, idm: IDMParams, step_method: str = "ballis
                 active = [active[k] for k in keep]
                 v, gap, vl = v_n[keep], gap_n[keep], vl_n[keep]
                 if progress_every and (t + 1) % progress_every == 0:
-                    log(f"[eco_torchrl.sumo] {step_method}: step {t + 1}/{T - 1}, {len(active)} pairs driving, "
-                        f"{time.perf_counter() - t0:.1f} s")
+                    log(
+                        f"[eco_torchrl.sumo] {step_method}: step {t + 1}/{T - 1}, {len(active)} pairs driving, "
+                        f"{time.perf_counter() - t0:.1f} s"
+                    )
     out["length"] = out_len
     return out
 
@@ -358,14 +442,24 @@ def policy_controller(policy, safety, env_cfg) -> Controller:
 
 
 def _fmt(x: float) -> str:
-    return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else (f"{x:.3g}" if abs(x) < 1e-2 else f"{x:.4f}")
+    return (
+        "-" if x is None or (isinstance(x, float) and math.isnan(x)) else (f"{x:.3g}" if abs(x) < 1e-2 else f"{x:.4f}")
+    )
 
 
 def deviation_table(rows: dict[str, dict]) -> str:
-    cols = [("gap_abs_median", "gap med"), ("gap_abs_p99", "gap p99"), ("gap_abs_max", "gap max"),
-            ("speed_abs_median", "speed med"), ("speed_abs_p99", "speed p99"), ("speed_abs_max", "speed max")]
-    lines = ["| comparison | " + " | ".join(f"{c} ({'m' if k.startswith('gap') else 'm/s'})" for k, c in cols) + " |",
-             "|" + "---|" * (len(cols) + 1)]
+    cols = [
+        ("gap_abs_median", "gap med"),
+        ("gap_abs_p99", "gap p99"),
+        ("gap_abs_max", "gap max"),
+        ("speed_abs_median", "speed med"),
+        ("speed_abs_p99", "speed p99"),
+        ("speed_abs_max", "speed max"),
+    ]
+    lines = [
+        "| comparison | " + " | ".join(f"{c} ({'m' if k.startswith('gap') else 'm/s'})" for k, c in cols) + " |",
+        "|" + "---|" * (len(cols) + 1),
+    ]
     for name, d in rows.items():
         lines.append(f"| {name} | " + " | ".join(_fmt(d[k]) for k, _ in cols) + " |")
     return "\n".join(lines) + "\n"

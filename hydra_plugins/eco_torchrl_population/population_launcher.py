@@ -12,7 +12,6 @@ the grouping first. A population keeps its last.pt and replay buffer in ``<sweep
 the same command, run again after a stop (SIGTERM saves every member), resumes each unfinished group
 and skips the finished ones."""
 
-
 import copy
 import json
 import logging
@@ -40,8 +39,9 @@ class PopulationLauncherConf:
     n_jobs: int = 1
 
 
-ConfigStore.instance().store(group="hydra/launcher", name="population", node=PopulationLauncherConf,
-                             provider="eco_torchrl")
+ConfigStore.instance().store(
+    group="hydra/launcher", name="population", node=PopulationLauncherConf, provider="eco_torchrl"
+)
 
 
 def group_jobs(keys: Sequence[str], max_size: int) -> list[list[int]]:
@@ -52,7 +52,7 @@ def group_jobs(keys: Sequence[str], max_size: int) -> list[list[int]]:
     by_key: dict[str, list[int]] = {}
     for i, k in enumerate(keys):
         by_key.setdefault(k, []).append(i)
-    return [g[i:i + max_size] for g in by_key.values() for i in range(0, len(g), max_size)]
+    return [g[i : i + max_size] for g in by_key.values() for i in range(0, len(g), max_size)]
 
 
 class PopulationLauncher(Launcher):
@@ -83,8 +83,7 @@ class PopulationLauncher(Launcher):
             jobs.append((list(overrides), sc))
         task_cfgs = [self._task_cfg(sc) for _, sc in jobs]
         groups = group_jobs([population_key(c) for c in task_cfgs], self.max_size)
-        print(f"[eco_torchrl] population launcher: {len(jobs)} jobs in {len(groups)} groups "
-              f"(max_size {self.max_size})")
+        print(f"[eco_torchrl] population launcher: {len(jobs)} jobs in {len(groups)} groups (max_size {self.max_size})")
         for k, g in enumerate(groups):
             print(f"  group {k}: {len(g)} job(s): " + "; ".join(" ".join(jobs[i][0]) or "(defaults)" for i in g))
         results: list[Any] = [None] * len(jobs)
@@ -92,8 +91,13 @@ class PopulationLauncher(Launcher):
             if len(g) == 1:  # alone: exactly as Hydra's basic launcher runs a job
                 overrides, sc = jobs[g[0]]
                 HydraConfig.instance().set_config(sc)
-                results[g[0]] = run_job(hydra_context=self.hydra_context, task_function=self.task_function,
-                                        config=sc, job_dir_key="hydra.sweep.dir", job_subdir_key="hydra.sweep.subdir")
+                results[g[0]] = run_job(
+                    hydra_context=self.hydra_context,
+                    task_function=self.task_function,
+                    config=sc,
+                    job_dir_key="hydra.sweep.dir",
+                    job_subdir_key="hydra.sweep.subdir",
+                )
                 continue
             dirs = []
             for i in g:
@@ -116,9 +120,15 @@ class PopulationLauncher(Launcher):
             for i, d, out in zip(g, dirs, outs):
                 overrides, sc = jobs[i]
                 score = out.get("training", {}).get("best_val_score")
-                results[i] = JobReturn(overrides=overrides, cfg=task_cfgs[i], hydra_cfg=sc, working_dir=str(d),
-                                       task_name=sc.hydra.job.name, status=JobStatus.COMPLETED,
-                                       _return_value=float("-inf") if score is None else float(score))
+                results[i] = JobReturn(
+                    overrides=overrides,
+                    cfg=task_cfgs[i],
+                    hydra_cfg=sc,
+                    working_dir=str(d),
+                    task_name=sc.hydra.job.name,
+                    status=JobStatus.COMPLETED,
+                    _return_value=float("-inf") if score is None else float(score),
+                )
         return results
 
     @staticmethod

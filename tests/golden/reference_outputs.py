@@ -20,22 +20,46 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
 REFERENCE = Path(__file__).resolve().parent / "reference"
-FAST = ("data.n_events=80 episodes=40 eval_interval=20 agent.warmup_frames=1000 agent.frames_per_batch=320 "
-        "agent.updates_per_batch=8 agent.batch_size=64 env.num_envs=32 logger=none logger.progress=false threads=1 "
-        "agent.compile=false val_stress.n_per_family=4 fuel_models=[vt_micro,phemlight5] "
-        "generalization_suite.n_per_family=2 generalization_suite.families=[stop_and_go,cut_in]").split()
+FAST = (
+    "data.n_events=80 episodes=40 eval_interval=20 agent.warmup_frames=1000 agent.frames_per_batch=320 "
+    "agent.updates_per_batch=8 agent.batch_size=64 env.num_envs=32 logger=none logger.progress=false threads=1 "
+    "agent.compile=false val_stress.n_per_family=4 fuel_models=[vt_micro,phemlight5] "
+    "generalization_suite.n_per_family=2 generalization_suite.families=[stop_and_go,cut_in]"
+).split()
 
 # name -> (argv after the interpreter with {run} and {train} placeholders, the file it writes)
 COMMANDS: dict[str, tuple[list[str], str]] = {
     "train": (["train.py", *FAST, "hydra.run.dir={run}"], "metrics.json"),
-    "evaluate_checkpoint": (["evaluate.py", "policy=checkpoint", "checkpoint={train}", "data.n_events=80",
-                             "fuel_models=[vt_micro,phemlight5]", "hydra.run.dir={run}"], "metrics.json"),
-    "evaluate_baselines": (["evaluate.py", "data.n_events=120", "data.split_seed=3", "fuel_models=[vt_micro]",
-                            "hydra.run.dir={run}"], "metrics.json"),
-    "stress_checkpoint": (["-m", "eco_torchrl.stress", "checkpoint={train}", "n_per_family=12", "hydra.run.dir={run}"],
-                          "stress.json"),
-    "stress_idm": (["-m", "eco_torchrl.stress", "n_per_family=12", "families=[cut_in,pull_away,long]",
-                    "safety=none", "hydra.run.dir={run}"], "stress.json"),
+    "evaluate_checkpoint": (
+        [
+            "evaluate.py",
+            "policy=checkpoint",
+            "checkpoint={train}",
+            "data.n_events=80",
+            "fuel_models=[vt_micro,phemlight5]",
+            "hydra.run.dir={run}",
+        ],
+        "metrics.json",
+    ),
+    "evaluate_baselines": (
+        ["evaluate.py", "data.n_events=120", "data.split_seed=3", "fuel_models=[vt_micro]", "hydra.run.dir={run}"],
+        "metrics.json",
+    ),
+    "stress_checkpoint": (
+        ["-m", "eco_torchrl.stress", "checkpoint={train}", "n_per_family=12", "hydra.run.dir={run}"],
+        "stress.json",
+    ),
+    "stress_idm": (
+        [
+            "-m",
+            "eco_torchrl.stress",
+            "n_per_family=12",
+            "families=[cut_in,pull_away,long]",
+            "safety=none",
+            "hydra.run.dir={run}",
+        ],
+        "stress.json",
+    ),
 }
 
 
@@ -91,8 +115,9 @@ if __name__ == "__main__":
     from numerics import arithmetic
 
     REFERENCE.mkdir(exist_ok=True)
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True,
-                            text=True).stdout.strip()
+    commit = subprocess.run(
+        ["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True
+    ).stdout.strip()
     for name, result in produce().items():
         record = {"commit": commit, "arithmetic": arithmetic(), "output": result}
         (REFERENCE / f"{name}.json").write_text(json.dumps(record, indent=1, allow_nan=True) + "\n")

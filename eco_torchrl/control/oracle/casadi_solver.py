@@ -70,8 +70,11 @@ def solve_event(pb: EventProblem, rules: Rules, a0: np.ndarray | None = None) ->
     opti.set_initial(v, v0)
     opti.set_initial(g, g0)
     opti.set_initial(s, np.maximum(rules.required_gap(v0[1:], pb.v_lead[1:]) - g0[1:], 0.0))
-    opti.solver("ipopt", {"print_time": False},
-                {"print_level": 0, "sb": "yes", "max_iter": int(p.max_iter), "tol": float(p.tol)})
+    opti.solver(
+        "ipopt",
+        {"print_time": False},
+        {"print_level": 0, "sb": "yes", "max_iter": int(p.max_iter), "tol": float(p.tol)},
+    )
     try:
         opti.solve_limited()
     except RuntimeError:  # IPOPT gave up (e.g. infeasible): reported per event, never hidden
@@ -82,11 +85,16 @@ def solve_event(pb: EventProblem, rules: Rules, a0: np.ndarray | None = None) ->
     slack = np.asarray(val(s), dtype=np.float64).reshape(-1)
     vv = np.asarray(val(v), dtype=np.float64).reshape(-1)
     return {
-        "index": pb.index, "name": pb.name, "accel": acc,
-        "converged": bool(st.get("success", False)), "status": str(st.get("return_status", "?")),
+        "index": pb.index,
+        "name": pb.name,
+        "accel": acc,
+        "converged": bool(st.get("success", False)),
+        "status": str(st.get("return_status", "?")),
         "iterations": int(st.get("iter_count", -1)),
-        "objective_fuel_ml": float(val(fuel_ml)), "exact_fuel_ml": exact_fuel_ml(vv, acc, rules),
-        "relaxed_max_m": float(slack.max()), "relaxed_steps": int((slack > 1e-6).sum()),
+        "objective_fuel_ml": float(val(fuel_ml)),
+        "exact_fuel_ml": exact_fuel_ml(vv, acc, rules),
+        "relaxed_max_m": float(slack.max()),
+        "relaxed_steps": int((slack > 1e-6).sum()),
         "solve_s": time.perf_counter() - t0,
     }
 
@@ -95,8 +103,15 @@ def _behind_guess(pb: EventProblem, v_first: np.ndarray, rules: Rules) -> tuple[
     """The drivers' speeds and gaps [k, L] behind a first car with speeds ``v_first`` [L], exactly as
     ``physics.platoon.simulate_behind`` drives them (the string NLP's starting point)."""
     b = rules.behind
-    out = simulate_behind(torch.as_tensor(v_first, dtype=torch.float64)[None], torch.tensor([pb.L]), b.k,
-                          PlatoonParams(b_max=b.b_max), b.driver, rules.dt, rules.gap_update)
+    out = simulate_behind(
+        torch.as_tensor(v_first, dtype=torch.float64)[None],
+        torch.tensor([pb.L]),
+        b.k,
+        PlatoonParams(b_max=b.b_max),
+        b.driver,
+        rules.dt,
+        rules.gap_update,
+    )
     return out["v"][0].numpy(), out["gap"][0].numpy()
 
 
@@ -147,8 +162,8 @@ def solve_string_event(pb: EventProblem, rules: Rules, a0: np.ndarray) -> dict:
         vj, gj = V[j, :], G[j, :]
         r = ahead - vj
         s_star = d.s0 + w * CasadiOps.softplus((vj * d.T - vj * r / (2.0 * (d.a * d.b) ** 0.5)) / w)
-        v_pos = 0.5 * (vj + ca.sqrt(vj ** 2 + w ** 2))  # max(v, 0) and max(gap, gap_eps), smooth and > 0:
-        g_pos = b.gap_eps + 0.5 * (gj - b.gap_eps + ca.sqrt((gj - b.gap_eps) ** 2 + w ** 2))  # (powers, 1/gap)
+        v_pos = 0.5 * (vj + ca.sqrt(vj**2 + w**2))  # max(v, 0) and max(gap, gap_eps), smooth and > 0:
+        g_pos = b.gap_eps + 0.5 * (gj - b.gap_eps + ca.sqrt((gj - b.gap_eps) ** 2 + w**2))  # (powers, 1/gap)
         aj = d.a * (1.0 - (v_pos / d.v0) ** d.delta - (s_star / g_pos) ** 2)[:, :-1]
         opti.subject_to(vj[0] == pb.v0)
         opti.subject_to(gj[0] == float(equilibrium_gap(torch.tensor(pb.v0, dtype=torch.float64), d)))
@@ -167,8 +182,11 @@ def solve_string_event(pb: EventProblem, rules: Rules, a0: np.ndarray) -> dict:
     opti.set_initial(G, G0)
     opti.set_initial(lag, np.maximum(base_dist - (0.5 * dt * (V0[:, :-1] + V0[:, 1:])).sum(1), 0.0))
     opti.set_initial(s, np.maximum(rules.required_gap(v0[1:], pb.v_lead[1:]) - g0[1:], 0.0))
-    opti.solver("ipopt", {"print_time": False},
-                {"print_level": 0, "sb": "yes", "max_iter": int(p.max_iter), "tol": float(p.tol)})
+    opti.solver(
+        "ipopt",
+        {"print_time": False},
+        {"print_level": 0, "sb": "yes", "max_iter": int(p.max_iter), "tol": float(p.tol)},
+    )
     try:
         opti.solve_limited()
     except RuntimeError:  # IPOPT gave up (e.g. infeasible): reported per event, never hidden
@@ -179,13 +197,18 @@ def solve_string_event(pb: EventProblem, rules: Rules, a0: np.ndarray) -> dict:
     slack = np.asarray(val(s), dtype=np.float64).reshape(-1)
     vv = np.asarray(val(v), dtype=np.float64).reshape(-1)
     return {
-        "index": pb.index, "name": pb.name, "accel": acc,
-        "converged": bool(st.get("success", False)), "status": str(st.get("return_status", "?")),
+        "index": pb.index,
+        "name": pb.name,
+        "accel": acc,
+        "converged": bool(st.get("success", False)),
+        "status": str(st.get("return_status", "?")),
         "iterations": int(st.get("iter_count", -1)),
-        "objective_fuel_ml": float(val(fuel_ml + behind_ml)), "exact_fuel_ml": exact_fuel_ml(vv, acc, rules),
+        "objective_fuel_ml": float(val(fuel_ml + behind_ml)),
+        "exact_fuel_ml": exact_fuel_ml(vv, acc, rules),
         "objective_behind_fuel_ml": float(val(behind_ml)),
         "behind_lag_max_m": float(np.asarray(val(lag)).max()),  # the drivers' end-position rule, relaxed by
-        "relaxed_max_m": float(slack.max()), "relaxed_steps": int((slack > 1e-6).sum()),
+        "relaxed_max_m": float(slack.max()),
+        "relaxed_steps": int((slack > 1e-6).sum()),
         "solve_s": time.perf_counter() - t0,
     }
 

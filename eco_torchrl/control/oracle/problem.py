@@ -85,8 +85,9 @@ class Rules:
             safety = SafetyParams(**{k: safety[k] for k in SafetyParams.__dataclass_fields__ if k in safety})
         sp = safety if safety is not None else SafetyParams()
         e = EnvConfig.merged(env_cfg)
-        return cls(e.dt, e.a_min, e.a_max, e.v_min, e.gap_update, e.fuel_a_min, e.fuel_a_max, e.a_emergency, sp, p,
-                   behind)
+        return cls(
+            e.dt, e.a_min, e.a_max, e.v_min, e.gap_update, e.fuel_a_min, e.fuel_a_max, e.a_emergency, sp, p, behind
+        )
 
     def alone(self) -> "Rules":
         """The same rules for the car alone (no drivers behind)."""
@@ -162,8 +163,10 @@ def non_monotone_region(a_lo: float, a_hi: float, v_lo: float = 4.0, v_hi: float
     dec = (f[:, 1:] < f[:, :-1]) & ((a[:, :-1] > 0.01) | (a[:, 1:] < -0.01))
     am = a[:, :-1][dec]
     neg, pos = am[am < 0], am[am > 0]
-    return {"decreasing_up_to_a": float(neg.max() + 0.005) if neg.numel() else None,
-            "decreasing_from_a": float(pos.min()) if pos.numel() else None}
+    return {
+        "decreasing_up_to_a": float(neg.max() + 0.005) if neg.numel() else None,
+        "decreasing_from_a": float(pos.min()) if pos.numel() else None,
+    }
 
 
 @dataclass
@@ -192,11 +195,20 @@ def event_problems(es, dt: float) -> list[EventProblem]:
     out = []
     for i, L in enumerate(es.length.tolist()):
         v = td["v"][i, :L].double().numpy()
-        out.append(EventProblem(
-            i, es.names[i], float(v[0]), float(td["gap"][i, 0]), td["v_lead"][i, :L].double().numpy().copy(),
-            td["lead_jump"][i, :L].double().numpy().copy(), float(acc[i, 0]),
-            float((0.5 * dt * (v[:-1] + v[1:])).sum()), acc[i, : L - 1].double().numpy().copy(), v.copy(),
-        ))
+        out.append(
+            EventProblem(
+                i,
+                es.names[i],
+                float(v[0]),
+                float(td["gap"][i, 0]),
+                td["v_lead"][i, :L].double().numpy().copy(),
+                td["lead_jump"][i, :L].double().numpy().copy(),
+                float(acc[i, 0]),
+                float((0.5 * dt * (v[:-1] + v[1:])).sum()),
+                acc[i, : L - 1].double().numpy().copy(),
+                v.copy(),
+            )
+        )
     return out
 
 

@@ -93,27 +93,37 @@ def solve(es, rules: Rules, solver: str, n_jobs: int, cache: Path | None = None,
     N, T = es.td["v"].shape
     if solver == "ipopt":
         res = solve_ipopt(event_problems(es, rules.dt), rules, n_jobs, cache, log)
-        out = {"accel": _pad(res, N, T), "converged": torch.tensor([r["converged"] for r in res]),
-               "events_reused": sum("key" in r for r in res),  # loaded from events/ (new ones carry no key)
-               "event_solve_s_sum": float(sum(float(r["solve_s"]) for r in res)),
-               "iterations": [r["iterations"] for r in res], "status": [r["status"] for r in res],
-               "relaxed_max_m": torch.tensor([max(r["relaxed_max_m"], 0.0) for r in res]),
-               "relaxed_steps": [r["relaxed_steps"] for r in res]}
+        out = {
+            "accel": _pad(res, N, T),
+            "converged": torch.tensor([r["converged"] for r in res]),
+            "events_reused": sum("key" in r for r in res),  # loaded from events/ (new ones carry no key)
+            "event_solve_s_sum": float(sum(float(r["solve_s"]) for r in res)),
+            "iterations": [r["iterations"] for r in res],
+            "status": [r["status"] for r in res],
+            "relaxed_max_m": torch.tensor([max(r["relaxed_max_m"], 0.0) for r in res]),
+            "relaxed_steps": [r["relaxed_steps"] for r in res],
+        }
         if rules.behind is not None:  # the string's oracle: also the car-alone optimum it started from
             out["accel_alone"] = _pad(res, N, T, "alone_accel")
             out["alone_converged"] = torch.tensor([r["alone_converged"] for r in res])
             out["behind_lag_m"] = torch.tensor([max(r["behind_lag_max_m"], 0.0) for r in res])
     else:
         if rules.behind is not None:
-            raise ValueError("the string's oracle (drivers behind) is solved by IPOPT only: the torch solver "
-                             "drives the car alone")
+            raise ValueError(
+                "the string's oracle (drivers behind) is solved by IPOPT only: the torch solver drives the car alone"
+            )
 
         r = solve_batch(es, rules, log=log)
         conv = r["max_violation"] <= rules.p.check_tol
         iters = rules.p.torch_outer * rules.p.torch_inner * (1 + (rules.p.torch_coarse > 1))  # at most
-        out = {"accel": r["accel"], "converged": conv, "iterations": [iters] * N,
-               "status": ["feasible" if c else "violated" for c in conv.tolist()],
-               "relaxed_max_m": r["relaxed_max_m"], "relaxed_steps": None}
+        out = {
+            "accel": r["accel"],
+            "converged": conv,
+            "iterations": [iters] * N,
+            "status": ["feasible" if c else "violated" for c in conv.tolist()],
+            "relaxed_max_m": r["relaxed_max_m"],
+            "relaxed_steps": None,
+        }
     out["solve_s"] = time.perf_counter() - t0
     return out
 
@@ -138,16 +148,23 @@ def compare_solvers(es, rules: Rules, main: dict, main_solver: str, k: int, env_
         relaxed[name] = float(chk["gap_rule_m"].max())
     d = 100.0 * (fuel["torch"] / fuel["ipopt"] - 1.0)
     res = {
-        "events": k, "other_solver": other, "other_solve_s": round(o["solve_s"], 3),
-        "fuel_torch_vs_ipopt_pct_mean": float(d.mean()), "fuel_torch_vs_ipopt_pct_max": float(d.max()),
+        "events": k,
+        "other_solver": other,
+        "other_solve_s": round(o["solve_s"], 3),
+        "fuel_torch_vs_ipopt_pct_mean": float(d.mean()),
+        "fuel_torch_vs_ipopt_pct_max": float(d.max()),
         "fuel_torch_vs_ipopt_pct_min": float(d.min()),
         "fuel_total_torch_vs_ipopt_pct": float(100.0 * (fuel["torch"].sum() / fuel["ipopt"].sum() - 1.0)),
-        "ipopt_max_hard_violation": hard["ipopt"], "torch_max_hard_violation": hard["torch"],
-        "ipopt_relaxed_max_m": relaxed["ipopt"], "torch_relaxed_max_m": relaxed["torch"],
+        "ipopt_max_hard_violation": hard["ipopt"],
+        "torch_max_hard_violation": hard["torch"],
+        "ipopt_relaxed_max_m": relaxed["ipopt"],
+        "torch_relaxed_max_m": relaxed["torch"],
         "per_event_fuel_torch_vs_ipopt_pct": [round(float(x), 3) for x in d],
     }
-    log(f"[oracle] solver check on {k} events: torch fuel vs IPOPT {res['fuel_torch_vs_ipopt_pct_mean']:+.2f} % "
+    log(
+        f"[oracle] solver check on {k} events: torch fuel vs IPOPT {res['fuel_torch_vs_ipopt_pct_mean']:+.2f} % "
         f"mean (min {res['fuel_torch_vs_ipopt_pct_min']:+.2f}, max {res['fuel_torch_vs_ipopt_pct_max']:+.2f}), "
         f"total {res['fuel_total_torch_vs_ipopt_pct']:+.2f} %; hard violations ipopt "
-        f"{res['ipopt_max_hard_violation']:.1e}, torch {res['torch_max_hard_violation']:.1e}")
+        f"{res['ipopt_max_hard_violation']:.1e}, torch {res['torch_max_hard_violation']:.1e}"
+    )
     return res

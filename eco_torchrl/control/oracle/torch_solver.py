@@ -61,13 +61,21 @@ def solve_batch(es, rules: Rules, a_init: torch.Tensor | None = None, log=None) 
     def terms(a):
         v, gap = _simulate(a, v0, gap0, vl, jump, rules)
         fuel = (smooth_fuel_rate(v[:, :-1], a, rules.fuel_a_min, p.fuel_blend) * step_m).sum(1) * dt
-        relax = ((rules.required_gap(v[:, 1:], vl[:, 1:]) - gap[:, 1:]).clamp_min(0) * state_m)
+        relax = (rules.required_gap(v[:, 1:], vl[:, 1:]) - gap[:, 1:]).clamp_min(0) * state_m
         da = a[:, 1:] - a[:, :-1]
         dist = (0.5 * dt * (v[:, :-1] + v[:, 1:]) * step_m).sum(1)
-        cons = torch.cat([
-            (rules.a_min - a) * step_m, (a - rules.a_max) * step_m, (rules.v_min - v[:, 1:]) * state_m,
-            (da - J) * jerk_m, (-da - J) * jerk_m, -gap[:, 1:] * state_m, (d_req - dist)[:, None],
-        ], 1)
+        cons = torch.cat(
+            [
+                (rules.a_min - a) * step_m,
+                (a - rules.a_max) * step_m,
+                (rules.v_min - v[:, 1:]) * state_m,
+                (da - J) * jerk_m,
+                (-da - J) * jerk_m,
+                -gap[:, 1:] * state_m,
+                (d_req - dist)[:, None],
+            ],
+            1,
+        )
         return fuel, relax, cons
 
     # coarse to fine: first the plan linear between knots every ``torch_coarse`` steps (few, well
@@ -85,8 +93,15 @@ def solve_batch(es, rules: Rules, a_init: torch.Tensor | None = None, log=None) 
         K_prev = K
 
         for k in range(p.torch_outer):
-            opt = torch.optim.LBFGS([z], lr=1.0, max_iter=p.torch_inner, history_size=20,
-                                    tolerance_grad=1e-9, tolerance_change=1e-12, line_search_fn="strong_wolfe")
+            opt = torch.optim.LBFGS(
+                [z],
+                lr=1.0,
+                max_iter=p.torch_inner,
+                history_size=20,
+                tolerance_grad=1e-9,
+                tolerance_change=1e-12,
+                line_search_fn="strong_wolfe",
+            )
 
             def closure(opt=opt, z=z, K=K, rho=rho):
                 nonlocal lam
@@ -106,10 +121,17 @@ def solve_batch(es, rules: Rules, a_init: torch.Tensor | None = None, log=None) 
                 viol = cons.clamp_min(0).amax(1)
                 rho = min(rho * 2.0, 1e4)
             if log:
-                log(f"  torch solver {stage} round {k + 1}/{p.torch_outer}: fuel {float(fuel.sum()) / 1000:.3f} L, "
+                log(
+                    f"  torch solver {stage} round {k + 1}/{p.torch_outer}: fuel {float(fuel.sum()) / 1000:.3f} L, "
                     f"max violation {float(viol.max()):.2e}, relaxed events {int((relax.amax(1) > 1e-6).sum())}, "
-                    f"{time.perf_counter() - t0:.1f} s")
+                    f"{time.perf_counter() - t0:.1f} s"
+                )
     out = torch.zeros(N, T, **f)
     out[:, : T - 1] = (_expand(z, K, T).detach() * step_m).clamp(rules.a_min, rules.a_max)
-    return {"accel": out, "max_violation": viol, "relaxed_max_m": relax.amax(1), "objective_fuel_ml": fuel,
-            "solve_s": time.perf_counter() - t0}
+    return {
+        "accel": out,
+        "max_violation": viol,
+        "relaxed_max_m": relax.amax(1),
+        "objective_fuel_ml": fuel,
+        "solve_s": time.perf_counter() - t0,
+    }

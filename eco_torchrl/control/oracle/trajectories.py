@@ -28,14 +28,37 @@ def env_settings(env_cfg) -> dict:
     return {k: (str(getattr(e, k)) if k == "gap_update" else float(getattr(e, k))) for k in ENV_KEYS}
 
 
-def save(path: Path, *, names, data: str, split: str, accel: torch.Tensor, length: torch.Tensor,
-         converged: torch.Tensor, env_cfg, config_yaml: str, string: dict | None = None) -> Path:
+def save(
+    path: Path,
+    *,
+    names,
+    data: str,
+    split: str,
+    accel: torch.Tensor,
+    length: torch.Tensor,
+    converged: torch.Tensor,
+    env_cfg,
+    config_yaml: str,
+    string: dict | None = None,
+) -> Path:
     """``string``: the string's oracle's drivers ({"pattern", "driver", "b_max"}; None: the car alone)."""
     path = Path(path)
     tmp = path.with_suffix(".tmp")
-    torch.save({"format": "eco_torchrl.oracle/1", "names": list(names), "data": data, "split": split,
-                "accel": accel.double().cpu(), "length": length.cpu(), "converged": converged.cpu(),
-                "env": env_settings(env_cfg), "config": config_yaml, "string": string}, tmp)
+    torch.save(
+        {
+            "format": "eco_torchrl.oracle/1",
+            "names": list(names),
+            "data": data,
+            "split": split,
+            "accel": accel.double().cpu(),
+            "length": length.cpu(),
+            "converged": converged.cpu(),
+            "env": env_settings(env_cfg),
+            "config": config_yaml,
+            "string": string,
+        },
+        tmp,
+    )
     tmp.replace(path)  # atomic: never a half-written file
     return path
 
@@ -45,8 +68,9 @@ def load(path) -> dict:
     if p.is_dir():
         p = p / FILE
     if not p.is_file():
-        raise OracleFileError(f"{path}: no {FILE} there "
-                              "(a run dir written by python -m eco_torchrl.oracle is expected)")
+        raise OracleFileError(
+            f"{path}: no {FILE} there (a run dir written by python -m eco_torchrl.oracle is expected)"
+        )
     try:
         d = torch.load(p, weights_only=True)
     except Exception as e:  # noqa: BLE001 - any unreadable file is the same user error
@@ -64,16 +88,21 @@ def check_matches(d: dict, es, env_cfg, where: str = "", string: dict | None = N
     mine_s = d.get("string")
     if mine_s is not None and mine_s != string:
         have = "no string (platoon.pattern=av)" if string is None else f"the string {string}"
-        raise OracleFileError(f"{where}the string's oracle for {mine_s}, this evaluation has {have}: "
-                              "evaluate with the same platoon settings")
+        raise OracleFileError(
+            f"{where}the string's oracle for {mine_s}, this evaluation has {have}: "
+            "evaluate with the same platoon settings"
+        )
     names = list(d["names"])
     if len(names) != len(es):
-        raise OracleFileError(f"{where}solved for {len(names)} events ({d['data']}, {d['split']}), "
-                              f"this evaluation has {len(es)}")
+        raise OracleFileError(
+            f"{where}solved for {len(names)} events ({d['data']}, {d['split']}), this evaluation has {len(es)}"
+        )
     if names != list(es.names):
         i = next(i for i, (a, b) in enumerate(zip(names, es.names)) if a != b)
-        raise OracleFileError(f"{where}event {i} is {names[i]} in the oracle file but {es.names[i]} here "
-                              f"(solved for {d['data']}, {d['split']})")
+        raise OracleFileError(
+            f"{where}event {i} is {names[i]} in the oracle file but {es.names[i]} here "
+            f"(solved for {d['data']}, {d['split']})"
+        )
     if not torch.equal(d["length"].cpu(), es.length.cpu()):
         raise OracleFileError(f"{where}event lengths differ from this evaluation's events")
     mine = env_settings(env_cfg)
