@@ -267,3 +267,29 @@ def test_evaluations_of_trained_runs_group_by_the_trained_setting_and_pair_by_it
     assert main([str(ev), "--out", str(out), "--against", "reward.w_fuel_behind=0"]) == 0
     line = [ln for ln in out.read_text().splitlines() if ln.startswith("| S2") or ln.startswith("| S1")]
     assert any("| 2 | +2.000" in ln for ln in line)  # two pairs, each +2 points
+
+
+def test_the_string_behind_the_car_gets_its_table_by_setting_with_the_oracle_share(tmp_path):
+    """Evaluations with a string behind the car (a platoon block per row; one with oracle=<dir> also the
+    share of the oracle's string saving): per setting, the mean and 95 % interval of the string's
+    columns, in their own table; runs without a string have none."""
+    for i, (w, share) in enumerate([(0, 0.4), (0, 0.5), (2, 0.6), (2, 0.8)]):
+        _run(tmp_path, str(i), 20.0, [f"seed={i % 2}", f"reward.w_fuel_behind={w}"])
+        f = tmp_path / str(i) / "metrics.json"
+        m = json.loads(f.read_text())
+        m["models"]["ecofollower"]["platoon"] = {
+            "string": {"vt_micro": {"saving_vs_baseline_pct": 10 * share, "behind_saving_vs_baseline_pct": 1.0}},
+            "last_car_distance_vs_baseline_pct": 0.5,
+            "speed_amplification_last": 1.01,
+            "string_saving_share_of_oracle": share,
+        }
+        f.write_text(json.dumps(m))
+    out = tmp_path / "summary.md"
+    assert main([str(tmp_path), "--out", str(out)]) == 0
+    text = out.read_text()
+    assert "## The string behind the car, by setting" in text and "share of the oracle's string saving" in text
+    rows = [ln for ln in text.split("## The string behind the car")[1].splitlines() if ln.startswith("| S")][:2]
+    assert rows[0].endswith("| 0.450 ± 0.635 |") and rows[1].endswith("| 0.700 ± 1.271 |"), rows
+    _run(tmp_path / "plain", "0", 20.0, ["seed=0"])
+    assert main([str(tmp_path / "plain"), "--out", str(tmp_path / "p.md")]) == 0
+    assert "The string behind the car" not in (tmp_path / "p.md").read_text()

@@ -144,7 +144,7 @@ def _unfinished_run(out: Path, cfg) -> bool:
 
 
 def run_training(cfg) -> dict:
-    torch.set_flush_denormal(True)  # denormals slow CPU updates 5-7x (stack notes)
+    torch.set_flush_denormal(True)  # denormal floats (tiny late-training values) slow CPU updates several-fold
     checked(cfg)
     out = run_dir()
     resume = cfg.resume

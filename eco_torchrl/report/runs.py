@@ -314,6 +314,19 @@ def render_groups(groups: list[dict], refs: dict[str, list[dict]], failed: list[
             + " | ".join(_pm(g[k + "_mean"], g[k + "_ci95"]) for k, _ in KEYS)
             + " |"
         )
+    strings = [(k, label) for k, label in STRING_KEYS if any(math.isfinite(g[k + "_mean"]) for g in groups)]
+    if strings:  # evaluations with a string behind the car (platoon.pattern)
+        out += [
+            "",
+            f"## The string behind the car, by setting (model `{model}`; mean ± half-width of the 95 % interval)",
+            "",
+            "| setting | n | " + " | ".join(label for _, label in strings) + " |",
+            "|" + "---|" * (len(strings) + 2),
+        ]
+        for i, g in enumerate(groups):
+            out.append(
+                f"| S{i + 1} | {g['n']} | " + " | ".join(_pm(g[k + "_mean"], g[k + "_ci95"]) for k, _ in strings) + " |"
+            )
     if any(math.isfinite(g["val_best_mean"]) for g in groups):
         out += [
             "",

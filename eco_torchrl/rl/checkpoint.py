@@ -45,7 +45,7 @@ def set_rng_state(s: dict, env) -> None:
     n, p = s["numpy"], s["python"]
     if isinstance(n, dict):
         n = (n["kind"], n["keys"].numpy().astype(np.uint32), n["pos"], n["has_gauss"], n["cached_gaussian"])
-    np.random.set_state(n)  # (a tuple: a checkpoint written before the states became plain data)
+    np.random.set_state(n)  # (a tuple: the older, pickled-tuple format)
     if isinstance(p, dict):
         p = (p["version"], tuple(p["internal"]), p["gauss_next"])
     random.setstate(p)
@@ -58,8 +58,8 @@ def atomic_save(obj, path: Path) -> None:
     os.replace(tmp, path)
 
 
-# What rebuilding a numpy array needs (no code of the file runs): checkpoints written before the
-# RNG state became plain data hold numpy's RNG keys as an array.
+# What rebuilding a numpy array needs (no code of the file runs): the older checkpoint
+# format holds numpy's RNG keys as an array.
 _NUMPY_ARRAY_GLOBALS = [
     getattr(np, "_core", getattr(np, "core", None)).multiarray._reconstruct,
     np.ndarray,

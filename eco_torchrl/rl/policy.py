@@ -152,8 +152,8 @@ def load_policies(paths: list) -> tuple[torch.nn.Module, list[TrainedWith]]:
 
 
 def _actor(agent: AgentConfig, width: int, env: EnvConfig, states: list):
-    """The actor of ``len(states)`` stacked members with the checkpoints' actor ``states`` (checkpoints
-    from before populations hold the lone network's [out, in] tensors)."""
+    """The actor of ``len(states)`` stacked members with the checkpoints' actor ``states`` (the
+    unstacked format holds a lone network's [out, in] tensors)."""
     k = len(states)
     actor = make_actor(agent, width, action_spec_of(env), k)
     with torch.no_grad():

@@ -122,7 +122,7 @@ def stacked_state(states: list) -> dict:
 
 def lone_actor_state(state: dict) -> dict:
     """An actor state dict in the stacked format of one member ([1, ...]) from one of either format
-    (checkpoints from before populations hold the lone ``MLP``'s [out, in] tensors)."""
+    (the unstacked format holds a lone ``MLP``'s [out, in] tensors)."""
 
     def lone(k, v):
         return torch.is_tensor(v) and v.ndim == (2 if k.endswith("weight") else 1)
@@ -133,7 +133,7 @@ def lone_actor_state(state: dict) -> dict:
 # ---------------------------------------------------------------- random streams
 class MemberStreams:
     """One generator per member. A population of one uses the global generator (so a single run draws
-    exactly what it drew before populations); in a larger one, member p's generator starts in the state
+    exactly what an unbatched trainer of its seed draws); in a larger one, member p's generator starts in the state
     the global generator has after ``torch.manual_seed(seed_p)`` and the member's network initialisation
     (what a lone run of that seed would have), see ``Trainer``."""
 

@@ -353,7 +353,7 @@ class Trainer:
         for g, lr in zip(ag.optimizer.param_groups, ag.base_lrs):
             g["lr"] = lr * f
         ag.optimizer.zero_grad(set_to_none=True)  # a group without gradients (TD3's actor) is not stepped
-        total.backward()  # only the losses: DDPGLoss' pred_value is not detached (see the stack notes)
+        total.backward()  # the losses only: DDPGLoss also returns pred_value, which is not detached
         if a.grad_clip > 0:  # each network of each member by its own norm, as torch.nn.utils.clip_grad_norm_
             clip_member_grads_(ag.clip_groups, a.grad_clip, self.n_members)
         ag.optimizer.step()
