@@ -283,7 +283,7 @@ class EnvConfig:
     # Dynamics", ch. 15; SUMO's passenger emergencyDecel is 9). Only the safety filter brakes below
     # a_min; the policy acts within [a_min, a_max].
     a_emergency: float = -8.0
-    v_min: float = 0.01  # m/s, speed floor (0 behind the safety filter: a shielded follower may stop)
+    v_min: float = 0.01  # m/s, speed floor (0 behind the safety filter: a follower behind it may stop)
     # trapezoid (paper): gap' = gap + dt*(rel+rel')/2; forward: gap' = gap + dt*rel' (the data files' convention)
     gap_update: str = "trapezoid"
     fuel_a_min: float = -1.5  # m/s^2, VT-Micro validity clip (its cubic terms explode outside)

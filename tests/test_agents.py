@@ -74,7 +74,7 @@ def _trainer(tmp_path, *extra):
 def _fill(tr, batches=2):
     from eco_torchrl.rl.builders import make_collector
 
-    it = iter(make_collector(tr.env, tr.policy, tr.cfg.agent))
+    it = iter(make_collector(tr.env, tr.collect_policy, tr.cfg.agent))
     for _ in range(batches):
         tr.buffer.extend(tr.replay_batch(next(it)))
 

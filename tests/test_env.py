@@ -337,14 +337,14 @@ def test_observation_width_and_columns_come_from_the_env(small):
 
 
 # ------------------------------------------------------------ the realised acceleration (issue 15)
-def _standing(shielded: bool):
+def _standing(filtered: bool):
     """A follower at rest 30 m behind a stopped leader, told to brake at -2 m/s^2 for 20 steps."""
     T = 21
-    v0 = 0.0 if shielded else 0.01  # at the floor (0 behind the filter, env.v_min without it)
+    v0 = 0.0 if filtered else 0.01  # at the floor (0 behind the filter, env.v_min without it)
     ev = np.stack([np.full(T, 30.0), np.full(T, v0), np.full(T, -v0), np.zeros(T)], 1)
     es = from_arrays([ev], ["standing"], "unit")
     env = CarFollowingEnv(
-        es, CFG.reward, CFG.env, batch_size=1, mode="eval", record=True, dtype=torch.float64, shielded=shielded
+        es, CFG.reward, CFG.env, batch_size=1, mode="eval", record=True, dtype=torch.float64, safety_filter=filtered
     )
     brake = TensorDictModule(
         lambda obs: torch.full_like(obs[..., :1], -2.0), in_keys=["observation"], out_keys=["action"]
@@ -352,12 +352,12 @@ def _standing(shielded: bool):
     return env, env_trajectories(es, brake, CFG.env, env=env)
 
 
-@pytest.mark.parametrize("shielded", [False, True])
-def test_at_the_speed_floor_the_recorded_acceleration_is_zero_and_idle_fuel_counts(shielded):
-    env, rec = _standing(shielded)
+@pytest.mark.parametrize("filtered", [False, True])
+def test_at_the_speed_floor_the_recorded_acceleration_is_zero_and_idle_fuel_counts(filtered):
+    env, rec = _standing(filtered)
     L = int(rec["length"][0])
     assert L == 21
-    floor = 0.0 if shielded else 0.01
+    floor = 0.0 if filtered else 0.01
     assert torch.all(rec["v"][0, :L] <= floor + 1e-12)
     # the car does not move: it realises no acceleration, whatever it is told
     assert torch.all(rec["accel"][0, : L - 1] == 0.0)
@@ -377,7 +377,7 @@ def test_at_the_speed_floor_the_recorded_acceleration_is_zero_and_idle_fuel_coun
     assert f(-2.0) < f(0.0) - 0.02
     assert m["fuel_mean"] == pytest.approx(f(0.0), rel=1e-12)  # float64 VT-Micro at the same point, summed: n x u64
     assert m["jerk_median"] == 0.0 and m["jerk_mean"] == 0.0
-    if shielded:
+    if filtered:
         assert m["emergency_brake_steps"] == 0
 
 

@@ -252,7 +252,7 @@ def test_no_fuel_model_reads_a_command_that_did_not_happen(with_sumo, request):
     from eco_torchrl.apps.config import compose
     from eco_torchrl.data import from_arrays
     from eco_torchrl.env.rollout import env_trajectories
-    from eco_torchrl.env.safety import safety_params
+    from eco_torchrl.env.safety import filter_params
     from eco_torchrl.evaluation.fuel import per_event_fuel_g
 
     if with_sumo:
@@ -268,7 +268,7 @@ def test_no_fuel_model_reads_a_command_that_did_not_happen(with_sumo, request):
             lambda obs: torch.full_like(obs[..., :1], a), in_keys=["observation"], out_keys=["action"]
         )
 
-    safety = safety_params(cfg.safety)
+    safety = filter_params(cfg.safety)
     brake = env_trajectories(es, told(-2.0), cfg.env, cfg.reward, safety=safety)
     hold = env_trajectories(es, told(0.0), cfg.env, cfg.reward, safety=safety)
     assert torch.all(brake["accel_cmd"][0, : T - 1] == -2.0) and torch.all(brake["v"] == 0)

@@ -13,7 +13,7 @@ from eco_torchrl.data.loaders import load_npz as load_events
 from eco_torchrl.data.loaders import save_events
 from eco_torchrl.data.scenarios import A_LEAD_MAX, FAMILIES, V_LEAD_MAX, build_arrays, build_events, sample
 from eco_torchrl.env.rollout import model_trajectories
-from eco_torchrl.env.safety import safety_params
+from eco_torchrl.env.safety import filter_params
 from eco_torchrl.physics import IDMParams
 from eco_torchrl.physics.avoidability import (
     classify_collisions,
@@ -58,7 +58,7 @@ def cfg():
 def run_idm(cfg, arrays, safety):
     es = from_arrays(arrays, [f"e{i}" for i in range(len(arrays))], "test")
     traj = model_trajectories(
-        "idm", es, cfg.env, cfg.reward, IDMParams(**cfg.idm), safety=safety_params(cfg.safety) if safety else None
+        "idm", es, cfg.env, cfg.reward, IDMParams(**cfg.idm), safety=filter_params(cfg.safety) if safety else None
     )
     cls = classify_collisions(
         traj["v"],
@@ -306,7 +306,7 @@ def test_stalls_are_counted_per_family_and_in_the_total():
     cfg = compose("stress")
     fam = FAMILIES["pull_away"]
     es = build_events(fam, sample(fam, 20, [7, 8]), DT, -8.0, [7, 8, 1])
-    safety = safety_params(cfg.safety)
+    safety = filter_params(cfg.safety)
     from omegaconf import OmegaConf
 
     env = OmegaConf.merge(cfg.env, {"eval_batch": len(es)})

@@ -103,9 +103,9 @@ def test_policy_command_is_applied(smooth):
 def test_policy_in_sumo_equals_policy_in_env(smooth):
     """A TensorDict policy (IDM on ``observation``) behind the safety filter, in SUMO (ballistic)
     and in the env (trapezoid): the same trajectories up to the env's float32."""
-    from eco_torchrl.env.safety import safety_params
+    from eco_torchrl.env.safety import filter_params
 
-    safety = safety_params(CFG.safety)
+    safety = filter_params(CFG.safety)
     env_traj = env_trajectories(smooth, idm_policy(P), CFG.env, CFG.reward, safety=safety)
     control = cosim.policy_controller(idm_policy(P), safety, CFG.env)
     tr = cosim.cosimulate(smooth, CFG.env, P, "ballistic", controller=control, v_floor=0.0)
@@ -121,7 +121,7 @@ def test_a_policy_of_a_richer_observation_sees_the_same_features_in_sumo(smooth)
 
     from tensordict.nn import TensorDictModule
 
-    from eco_torchrl.env.safety import safety_params
+    from eco_torchrl.env.safety import filter_params
 
     obs = ("v", "gap", "rel", "accel", "lead_accel", "lead_speed_past")
 
@@ -132,7 +132,7 @@ def test_a_policy_of_a_richer_observation_sees_the_same_features_in_sumo(smooth)
 
     policy = TensorDictModule(Net(), in_keys=["observation"], out_keys=["action"])
     policy.obs_spec = (obs, 2)
-    safety = safety_params(CFG.safety)
+    safety = filter_params(CFG.safety)
     env_cfg = dataclasses.replace(EnvConfig.merged(CFG.env), obs=list(obs), obs_past=2)
     env_traj = env_trajectories(smooth, policy, env_cfg, CFG.reward, safety=safety)
     tr = cosim.cosimulate(
@@ -207,19 +207,19 @@ def test_cli_subprocess_smoke():
     assert p.returncode == 0 and "eco_torchrl.sumo idm" in p.stdout
 
 
-def test_shielded_constant_policy_in_sumo_equals_env(smooth):
+def test_filtered_constant_policy_in_sumo_equals_env(smooth):
     """A policy that always commands +2 m/s^2 needs the safety filter on every event; in SUMO the
     filter acts at the same steps as in the env and the trajectories agree."""
     from tensordict.nn import TensorDictModule
 
-    from eco_torchrl.env.safety import safety_params
+    from eco_torchrl.env.safety import filter_params
 
     class Full(torch.nn.Module):
         def forward(self, obs):
             return torch.full_like(obs[..., :1], 2.0)
 
     policy = TensorDictModule(Full(), in_keys=["observation"], out_keys=["action"])
-    safety = safety_params(CFG.safety)
+    safety = filter_params(CFG.safety)
     env_traj = env_trajectories(smooth, policy, CFG.env, CFG.reward, safety=safety)
     tr = cosim.cosimulate(
         smooth, CFG.env, P, "ballistic", v_floor=0.0, controller=cosim.policy_controller(policy, safety, CFG.env)

@@ -7,7 +7,7 @@ from ..control.mpc import mpc_policy
 from ..control.oracle.trajectories import oracle_trajectories
 from ..data import build_splits, load_all
 from ..env.rollout import env_trajectories, model_trajectories
-from ..env.safety import safety_params
+from ..env.safety import filter_params
 from ..evaluation.fuel import add_fuel_models, config_error, resolve_fuel_models
 from ..evaluation.platoon import add_platoon, string_cars, string_key
 from ..evaluation.results import (
@@ -21,7 +21,7 @@ from ..params import DataConfig, resolve_device
 from ..physics.platoon import humans_behind, parse_pattern
 from ..rl.policy import load_policy
 from ..stress import generalization as gen
-from ..stress.suite import Policy
+from ..stress.suite import Controller
 from .calibrate import load_idm, platoon_driver
 from .common import checked, every_kth, fail, reported, run_dir, typed
 
@@ -45,7 +45,7 @@ def baseline_trajectories(cfg, es, baselines: list[str], idm_extra=()) -> tuple[
     the IDM of each ``idm_extra`` config (a conf/idm name or a .yaml path) over ``es``: what
     ``compare_models`` drives besides the policy (a population's members share them: their rows do not
     depend on the reward weights, only on the motion)."""
-    safety = safety_params(cfg.safety)
+    safety = filter_params(cfg.safety)
     mpc = None
     if "mpc" in baselines:  # built first: a bad mpc config fails before anything runs
         mpc = mpc_policy(cfg.mpc, cfg.env, es)
@@ -84,7 +84,7 @@ def compare_models(
     typed config of train.py or evaluate.py. The human row replays the recorded accelerations. ``driven``:
     ``baseline_trajectories`` of the same baselines, already driven (not driven again). ``trajectories_to``:
     a path for ``trajectories.npz`` (every row's trajectories, and the string's: ``evaluation/trajectories.py``)."""
-    safety = safety_params(cfg.safety)
+    safety = filter_params(cfg.safety)
     trajs, extra = driven if driven is not None else baseline_trajectories(cfg, es, baselines, idm_extra)
     if driven is not None and len(trajs) != len(baselines) + len(idm_extra):
         raise ValueError(
@@ -167,7 +167,7 @@ def member_generalization(cfg, checkpoints: list, rewards: list, data_label: str
         extra["synthetic test"] = build_splits(DataConfig()).test
     extra[data_label] = es
     with reported("checkpoint"):
-        policy = Policy.of_checkpoints(list(checkpoints))
+        policy = Controller.of_checkpoints(list(checkpoints))
     with reported("generalization_suite"):
         sets = gen.scenario_sets(g, cfg.env, extra)
     string = None
@@ -178,11 +178,11 @@ def member_generalization(cfg, checkpoints: list, rewards: list, data_label: str
     return gen.member_reports(
         "ecofollower",
         policy,
-        Policy("idm", idm=cfg.idm),
+        Controller("idm", idm=cfg.idm),
         sets,
         cfg.env,
         list(rewards),
-        safety_params(cfg.safety),
+        filter_params(cfg.safety),
         g,
         string=string,
     )

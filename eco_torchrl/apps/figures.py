@@ -27,7 +27,7 @@ from omegaconf.errors import OmegaConfBaseException
 
 from ..data import build_splits
 from ..env.rollout import model_trajectories
-from ..env.safety import safety_params
+from ..env.safety import filter_params
 from ..evaluation.results import (
     evaluate_trajectories,
     is_paper_reference,
@@ -100,7 +100,7 @@ def main(argv=None) -> int:
     with reported("data"):
         splits = build_splits(cfg.data)
         es = splits.get(split)
-    safety = safety_params(cfg.safety)
+    safety = filter_params(cfg.safety)
     print(f"[eco_torchrl] {splits.describe()}; figures on '{split}' ({len(es)} events) -> {out}")
     trajs = {"human": model_trajectories("human", es, cfg.env, cfg.reward)}
     trajs["idm"] = model_trajectories("idm", es, cfg.env, cfg.reward, cfg.idm, safety=safety)

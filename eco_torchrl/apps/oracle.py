@@ -33,7 +33,7 @@ from ..control.oracle.solve import (
 )
 from ..data import build_splits
 from ..env.rollout import model_trajectories
-from ..env.safety import safety_params
+from ..env.safety import filter_params
 from ..evaluation.platoon import add_platoon, string_cars, string_key
 from ..evaluation.results import evaluate_trajectories, markdown_table, write_outputs
 from ..physics.platoon import humans_behind
@@ -82,7 +82,7 @@ def run(raw: DictConfig, out: Path, log=say) -> dict:
     traj = tj.replay(es, sol["accel"], cfg.env, cfg.reward)
     chk = check_trajectories(traj, sol["accel"], es, rules)
     fuel_ml = event_fuel_ml(traj, rules)
-    safety = safety_params(cfg.safety)
+    safety = filter_params(cfg.safety)
     trajs = {
         name: model_trajectories(name, es, cfg.env, cfg.reward, cfg.idm, safety=safety) for name in ("human", "idm")
     }

@@ -31,12 +31,12 @@ from pathlib import Path
 import torch
 from omegaconf import OmegaConf
 
-from ..env.safety import safety_params
+from ..env.safety import filter_params
 from ..physics.platoon import humans_behind
 from ..report.figures import plot_generalization
 from ..stress import generalization as gen
 from ..stress.falsify import run_falsify, summary_table
-from ..stress.suite import Policy, markdown_table, run_suite, write_result
+from ..stress.suite import Controller, markdown_table, run_suite, write_result
 from .calibrate import platoon_driver
 from .common import EXIT_INTERRUPTED, compose_tool, fail, reported, tool, typed
 
@@ -74,8 +74,10 @@ def main(argv=None) -> int:
     if cfg.threads:
         torch.set_num_threads(int(cfg.threads))
     with reported("checkpoint"):
-        policy = Policy.of_checkpoint(cfg.checkpoint) if cfg.policy == "checkpoint" else Policy("idm", idm=cfg.idm)
-    safety = safety_params(cfg.safety)
+        policy = (
+            Controller.of_checkpoint(cfg.checkpoint) if cfg.policy == "checkpoint" else Controller("idm", idm=cfg.idm)
+        )
+    safety = filter_params(cfg.safety)
     string = None
     with reported("platoon.pattern"):
         k = humans_behind(cfg.platoon.pattern)
@@ -97,12 +99,12 @@ def main(argv=None) -> int:
                 for k, ckpt in enumerate(cfg.compare):  # more policies over the same scenarios
                     print(f"[stress] compare: {ckpt} into {out / 'compare' / str(k)}")
                     with reported("compare"):
-                        other = Policy.of_checkpoint(ckpt)
+                        other = Controller.of_checkpoint(ckpt)
                     name = run_name(ckpt)
                     name = name if name not in results else f"{name} ({k + 1})"  # two runs of one name
                     results[name] = run_suite(cfg, other, safety, out / "compare" / str(k), string=string)
                 print(f"[stress] generalization: IDM over the same scenarios into {out / 'idm'}")
-                baseline = run_suite(cfg, Policy("idm", idm=cfg.idm), safety, out / "idm", string=string)
+                baseline = run_suite(cfg, Controller("idm", idm=cfg.idm), safety, out / "idm", string=string)
                 result["generalization"] = gen.from_suites(results, baseline)
                 write_result(out, result)
                 md = gen.markdown(result["generalization"])

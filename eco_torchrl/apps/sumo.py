@@ -23,7 +23,7 @@ import torch
 
 from ..data import build_splits
 from ..env.rollout import evaluate_policy, human_trajectories, idm_trajectories
-from ..env.safety import safety_params
+from ..env.safety import filter_params
 from ..evaluation.results import (
     evaluate_trajectories,
     is_paper_reference,
@@ -123,13 +123,13 @@ def run_policy_check(cfg, out: Path) -> dict:
             f"[eco_torchrl.sumo] note: the policy was trained with action bounds [{trained.env.a_min}, {trained.env.a_max}]"
         )
     splits, es = _prepare(cfg)
-    safety = safety_params(cfg.safety)
+    safety = filter_params(cfg.safety)
     t0 = time.perf_counter()
     env_traj = evaluate_policy(policy, es, cfg.env, cfg.reward, safety=safety)
     timing = {"policy_env_s": round(time.perf_counter() - t0, 2)}
     trajs = {"human": human_trajectories(es, cfg.env.dt), "ecofollower (env)": env_traj}
     control = policy_controller(policy, safety, cfg.env)
-    v_floor = 0.0 if safety is not None else float(cfg.env.v_min)  # the env's floor, shielded or not
+    v_floor = 0.0 if safety is not None else float(cfg.env.v_min)  # the env's floor, behind the filter or not
     deviation, lead_err = {}, {}
     with reported("platoon.pattern"):
         k = humans_behind(cfg.platoon.pattern)

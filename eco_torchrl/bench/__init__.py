@@ -267,7 +267,7 @@ def bench_train(overrides: list[str]) -> dict:
     )
     with tempfile.TemporaryDirectory() as tmp:
         tr = Trainer(cfg, sp, tmp)
-        col = iter(make_collector(tr.env, tr.policy, a))
+        col = iter(make_collector(tr.env, tr.collect_policy, a))
         for _ in range(max(1, -(-a.batch_size * 4 // a.frames_per_batch))):
             tr.buffer.extend(tr.replay_batch(next(col)))
         t_first = time.perf_counter()

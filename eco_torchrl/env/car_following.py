@@ -113,9 +113,9 @@ class CarFollowingEnv(EnvBase):
     Collision (gap < 0) is ``terminated``; the end of the
     recorded event is ``truncated``.
 
-    ``shielded=True`` pairs the env with a safety filter (``eco_torchrl.env.safety``): the action
+    ``safety_filter=True`` pairs the env with a safety filter (``eco_torchrl.env.safety``): the action
     may then go down to ``env.a_emergency`` (emergency braking) and the speed floor is 0 (a
-    shielded follower can stop and hold), and the filter's flags ``shield_active`` and
+    follower behind the filter can stop and hold), and the filter's flags ``shield_active`` and
     ``emergency_brake`` are recorded.  A recorded gap jump of the event (``lead_jump``: a cut-in
     or cut-out) is added to the simulated gap at its step.
 
@@ -156,7 +156,7 @@ class CarFollowingEnv(EnvBase):
         record: bool = False,
         device="cpu",
         dtype=torch.float32,
-        shielded: bool = False,
+        safety_filter: bool = False,
         weights: torch.Tensor | None = None,
         members: int = 1,
         member_rewards: list | None = None,
@@ -185,7 +185,7 @@ class CarFollowingEnv(EnvBase):
             self.p = member_reward_params(member_rewards, self.member_of, device)
         self.cfg = e
         self.dt, self.a_min, self.a_max, self.a_emergency = e.dt, e.a_min, e.a_max, e.a_emergency
-        self.shielded = bool(shielded)
+        self.safety_filter = bool(safety_filter)
         self.v_min, self.fuel_a_min, self.fuel_a_max, self.gap_update = (
             e.v_min,
             e.fuel_a_min,
@@ -197,8 +197,8 @@ class CarFollowingEnv(EnvBase):
         if not self.a_min < self.a_max:
             raise ValueError(f"env.a_min ({self.a_min}) must be < env.a_max ({self.a_max})")
         # what the env applies: the policy's bounds, or down to the emergency bound behind a filter
-        self._a_lo = min(self.a_emergency, self.a_min) if self.shielded else self.a_min
-        self._v_floor = 0.0 if self.shielded else self.v_min
+        self._a_lo = min(self.a_emergency, self.a_min) if self.safety_filter else self.a_min
+        self._v_floor = 0.0 if self.safety_filter else self.v_min
         self._dtype = dtype
         td = events.td
         self.N, self.T = td["v"].shape
@@ -335,7 +335,7 @@ class CarFollowingEnv(EnvBase):
         shape = (self.N * self.members, self.T)
         f = dict(device=self.device, dtype=self._dtype)
         self.recorded = {k: torch.zeros(shape, **f) for k in ("v", "gap", "rel", "accel", "accel_cmd", "reward")}
-        if self.shielded:
+        if self.safety_filter:
             for k in ("shield_active", "emergency_brake"):
                 self.recorded[k] = torch.zeros(shape, dtype=torch.bool, device=self.device)
         self.recorded["length"] = torch.zeros(self.N * self.members, dtype=torch.long, device=self.device)
@@ -486,7 +486,7 @@ class CarFollowingEnv(EnvBase):
             rec["reward"][e, tt - 1] = r[m]
             rec["v"][e, tt], rec["gap"][e, tt], rec["rel"][e, tt] = v_n[m], gap_n[m], rel_n[m]
             rec["length"][e] = tt + 1
-            if self.shielded:
+            if self.safety_filter:
                 if "shield_active" in tensordict.keys():
                     rec["shield_active"][e, tt - 1] = tensordict.get("shield_active").reshape(-1)[m]
                 # emergency braking is what the car did: realised below a_min (the filter's flag is the command's)

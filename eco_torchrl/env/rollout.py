@@ -18,7 +18,7 @@ from ..physics.avoidability import classify_collisions
 from ..physics.metrics import step_masks, trajectory_metrics
 from .car_following import CarFollowingEnv
 from .policies import human_policy, idm_policy
-from .safety import shield
+from .safety import with_safety_filter
 
 
 def human_trajectories(es: EventSet, dt: float = 0.1) -> dict[str, torch.Tensor]:
@@ -84,7 +84,7 @@ def eval_env(
     es: EventSet,
     env_cfg,
     reward_cfg=None,
-    shielded: bool = False,
+    safety_filter: bool = False,
     members: int = 1,
     member_rewards: list | None = None,
     device="cpu",
@@ -99,7 +99,7 @@ def eval_env(
         batch_size=B,
         mode="eval",
         record=True,
-        shielded=shielded,
+        safety_filter=safety_filter,
         members=members,
         member_rewards=member_rewards,
         device=device,
@@ -133,12 +133,12 @@ def env_trajectories(
             es,
             env_cfg,
             reward_cfg,
-            shielded=safety is not None,
+            safety_filter=safety is not None,
             members=getattr(policy, "members", 1),
             member_rewards=member_rewards,
             device=policy_device(policy),
         )
-    policy = shield(policy, safety, env_cfg)
+    policy = with_safety_filter(policy, safety, env_cfg)
     td = env.reset()
     max_steps = int(es.length.max()) * (len(es) // env.batch_size[0] + 2)
     for _ in range(max_steps):

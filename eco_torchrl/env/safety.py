@@ -1,10 +1,10 @@
 """The safety layer as a TensorDict module that wraps any policy (RL actor, IDM, MPC, a checkpoint).
 
-``shield(policy, safety, env_cfg)`` returns ``TensorDictSequential(policy, SafetyFilter)``: the
+``with_safety_filter(policy, safety, env_cfg)`` returns ``TensorDictSequential(policy, SafetyFilter)``: the
 policy writes ``action``; the filter reads the raw state (``state`` = v, gap, rel, never
 normalised), keeps the policy's command as ``action_policy``, and writes the applied ``action``
 with the flags ``shield_active`` (the filter lowered the command) and ``emergency_brake`` (it
-braked below ``env.a_min``).  The env must be built with ``shielded=True`` so that it accepts
+braked below ``env.a_min``).  The env must be built with ``safety_filter=True`` so that it accepts
 actions down to ``env.a_emergency`` (see ``CarFollowingEnv``).  The rule is
 ``eco_torchrl.physics.safety``.
 """
@@ -37,6 +37,12 @@ class SafetyFilter(TensorDictModuleBase):
         self.p, self.a_min, self.a_max, self.a_emergency = p, a_min, a_max, a_emergency
         self.dt, self.gap_update = dt, gap_update
 
+    @classmethod
+    def of(cls, p: SafetyParams, env_cfg) -> "SafetyFilter":
+        """The filter with ``p``'s rule under ``env_cfg``'s bounds and update (EnvConfig or its fields)."""
+        e = EnvConfig.merged(env_cfg)
+        return cls(p, e.a_min, e.a_max, e.a_emergency, e.dt, e.gap_update)
+
     def forward(self, td: TensorDictBase) -> TensorDictBase:
         s = td.get("state")
         a_pol = td.get("action")
@@ -59,7 +65,7 @@ class SafetyFilter(TensorDictModuleBase):
         return td
 
 
-def safety_params(p) -> SafetyParams | None:
+def filter_params(p) -> SafetyParams | None:
     """The safety settings (``SafetyParams``, or a mapping of its fields) as the filter's parameters, or
     None when the layer is off (``enabled: false``, ``safety=none``) or absent."""
     if p is None:
@@ -69,13 +75,8 @@ def safety_params(p) -> SafetyParams | None:
     return p if p.enabled else None
 
 
-def make_filter(p: SafetyParams, env_cfg) -> SafetyFilter:
-    e = EnvConfig.merged(env_cfg)
-    return SafetyFilter(p, e.a_min, e.a_max, e.a_emergency, e.dt, e.gap_update)
-
-
-def shield(policy, p: SafetyParams | None, env_cfg):
+def with_safety_filter(policy, p: SafetyParams | None, env_cfg):
     """``policy`` behind the safety filter (unchanged when ``p`` is None)."""
     if p is None:
         return policy
-    return TensorDictSequential(policy, make_filter(p, env_cfg))
+    return TensorDictSequential(policy, SafetyFilter.of(p, env_cfg))

@@ -45,7 +45,7 @@ from torchrl.objectives import DDPGLoss, SACLoss, TD3Loss, ValueEstimators
 
 from ..data import EventSet
 from ..env import CarFollowingEnv
-from ..env.safety import shield
+from ..env.safety import with_safety_filter
 from ..params import ALGOS, LR_SCHEDULES, NOISES, OBS_BASE, POPULATION_ALGOS, EnvConfig
 from ..physics.observation import check_obs, trajectory_observation
 from .population import (
@@ -133,7 +133,7 @@ def make_train_env(
     loc,
     scale,
     seed: int,
-    shielded: bool,
+    safety_filter: bool,
     weights=None,
     members: int = 1,
     member_rewards: list | None = None,
@@ -150,7 +150,7 @@ def make_train_env(
         batch_size=cfg.env.num_envs,
         mode="train",
         seed=seed,
-        shielded=shielded,
+        safety_filter=safety_filter,
         weights=weights,
         members=members,
         member_rewards=member_rewards,
@@ -552,7 +552,7 @@ def make_collect_policy(agent: Agent, action_spec, safety, env_cfg):
     collector's ``init_random_frames`` would draw them for the whole batch, and bypass the filter), then
     the agent's own, behind the safety filter when ``safety`` is given; returns (policy, warm-up switch)."""
     warm = MemberWarmup(agent.collect_policy, action_spec, agent.streams)
-    return (warm if safety is None else shield(warm, safety, env_cfg)), warm
+    return (warm if safety is None else with_safety_filter(warm, safety, env_cfg)), warm
 
 
 def make_policy(

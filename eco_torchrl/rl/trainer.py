@@ -21,7 +21,7 @@ from tqdm import tqdm
 
 from ..data import Splits
 from ..data.mixture import build_mixture
-from ..env.safety import safety_params
+from ..env.safety import filter_params
 from ..params import resolve_device
 from ..physics.platoon import humans_behind
 from .builders import (
@@ -170,7 +170,7 @@ class Trainer:
         self.clock = Clock()
         self.timing = self.clock.parts  # (timing.json)
         t0 = time.perf_counter()
-        self.safety = safety_params(cfg.safety)
+        self.safety = filter_params(cfg.safety)
         train, weights, self.mixture = splits.train, None, None
         if cfg.data.mixture:
             self.mixture = build_mixture(cfg.data.mixture, splits.train, float(cfg.env.dt), float(cfg.env.a_emergency))
@@ -190,7 +190,7 @@ class Trainer:
             self.scale.to(self.device),
             seed=self.members[0].seed,
             device=self.device,
-            shielded=self.safety is not None,
+            safety_filter=self.safety is not None,
             weights=weights,
             members=n,
             member_rewards=rewards if n > 1 else None,
@@ -215,7 +215,7 @@ class Trainer:
             [m.seed for m in self.members] if n > 1 else None,
             device=self.device,
         )
-        self.policy, self._warmup = make_collect_policy(self.agent, self.action_spec, self.safety, cfg.env)
+        self.collect_policy, self._warmup = make_collect_policy(self.agent, self.action_spec, self.safety, cfg.env)
         self.buffer = make_buffer(a, self.agent.streams, device=self.device)
         self.progress = [Progress(next_eval=cfg.eval_interval) for _ in range(n)]
         self.done = [False] * n  # trains no more (budget reached or stopped early, validated)
@@ -269,7 +269,7 @@ class Trainer:
         return math.ceil(a.warmup_frames / a.frames_per_batch) * a.frames_per_batch
 
     def _start_collector(self):
-        collector = make_collector(self.env, self.policy, self.cfg.agent)
+        collector = make_collector(self.env, self.collect_policy, self.cfg.agent)
         if self._resumed is not None:  # continue the episodes in flight exactly where the checkpoint left them
             self._restore_rollout(collector, self._resumed)
             self._resumed = None

@@ -26,7 +26,7 @@ from ..physics.avoidability import (
     last_exogenous_step,
 )
 from ..physics.metrics import valid_mask
-from .suite import Policy, family_seed, header, write_result
+from .suite import Controller, family_seed, header, write_result
 
 UNAVOIDABLE = 100.0  # score of a scenario whose critical state full braking cannot save
 
@@ -73,7 +73,7 @@ def _optimizer(method: str, dim: int, popsize: int, sigma: float, seed: int):
     return None  # random search
 
 
-def falsify_family(name: str, cfg, policy: Policy, safety, log=print) -> dict:
+def falsify_family(name: str, cfg, policy: Controller, safety, log=print) -> dict:
     fam = FAMILIES[name]
     fc = cfg.falsify
     seed = family_seed(cfg.seed, name)
@@ -103,7 +103,7 @@ def falsify_family(name: str, cfg, policy: Policy, safety, log=print) -> dict:
     return {"family": name, "evaluated": n_eval, "collisions": n_col, "avoidable_collisions": n_av, "best": best}
 
 
-def reproduce(path: Path, cfg, policy: Policy, safety) -> list[bool]:
+def reproduce(path: Path, cfg, policy: Controller, safety) -> list[bool]:
     """Reload a written case file through ``from_arrays`` and run it again: did each avoidable
     collision happen again (and still count as avoidable)?"""
     arrays, names = load_npz(path)
@@ -112,7 +112,7 @@ def reproduce(path: Path, cfg, policy: Policy, safety) -> list[bool]:
     return classify(traj, es, cfg.env)["avoidable"].tolist()
 
 
-def run_falsify(cfg, policy: Policy, safety, out: Path, log=print) -> dict:
+def run_falsify(cfg, policy: Controller, safety, out: Path, log=print) -> dict:
     result = header(cfg, policy, safety)
     result.update(
         mode="falsify",

@@ -17,7 +17,7 @@ import time
 from ..data import EventSet
 from ..env.rollout import member_trajectories
 from ..params import GeneralizationConfig, seed_in
-from .suite import Policy, family_events, summarise, totals
+from .suite import Controller, family_events, summarise, totals
 
 BASELINE = "idm"
 STRESS_ALL = "stress (all)"
@@ -91,7 +91,7 @@ def _row(entry: dict) -> dict:
 
 
 def drive(
-    policy: Policy,
+    policy: Controller,
     sets: dict[str, EventSet],
     env_cfg,
     reward_cfg,
@@ -106,7 +106,7 @@ def drive(
 
 
 def drive_members(
-    policy: Policy,
+    policy: Controller,
     sets: dict[str, EventSet],
     env_cfg,
     reward_cfg,
@@ -116,7 +116,7 @@ def drive_members(
     member_rewards: list | None = None,
     string: tuple | None = None,
 ) -> list[dict[str, dict]]:
-    """``drive`` for each member of a population's ``policy`` (``Policy.members``; one for any other),
+    """``drive`` for each member of a population's ``policy`` (``Controller.members``; one for any other),
     all members in one env batch per set, each under its ``member_rewards``: one rows dict per member."""
     P = policy.members
     rows, fams = [{} for _ in range(P)], [{} for _ in range(P)]
@@ -166,8 +166,8 @@ def compare(rows: dict[str, dict[str, dict]], baseline: str = BASELINE) -> dict[
 
 def member_reports(
     name: str,
-    population: Policy,
-    idm: Policy,
+    population: Controller,
+    idm: Controller,
     sets: dict[str, EventSet],
     env_cfg,
     reward_cfgs: list,
@@ -177,7 +177,7 @@ def member_reports(
     string: tuple | None = None,
 ) -> list[dict]:
     """The ``generalization`` block of every member of ``population`` (a trained policy, or a population's:
-    ``Policy.members``; each named ``name``, under its reward of ``reward_cfgs``) beside IDM on every set:
+    ``Controller.members``; each named ``name``, under its reward of ``reward_cfgs``) beside IDM on every set:
     IDM is driven once and the members together, one env batch per set. A member's block is the block of
     its policy alone, to float rounding (the stacked networks' batched matmul)."""
     if len(reward_cfgs) != population.members:

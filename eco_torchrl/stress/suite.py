@@ -64,10 +64,11 @@ DEFINITIONS = {
 }
 
 
-# ------------------------------------------------------------------ policies
+# ------------------------------------------------------------------ controllers
 @dataclass
-class Policy:
-    """What drives the follower: ``idm`` or a trained ``checkpoint``."""
+class Controller:
+    """The controller that drives the follower in the stress suite and the generalization report: ``idm``
+    or a trained ``checkpoint`` (its ``policy``: the TensorDict module that maps observations to actions)."""
 
     name: str
     idm: Optional[IDMParams] = None
@@ -75,12 +76,12 @@ class Policy:
     checkpoint: Optional[str] = None
 
     @classmethod
-    def of_checkpoint(cls, path) -> "Policy":
+    def of_checkpoint(cls, path) -> "Controller":
         """The trained policy in ``path`` (a run dir or a .pt file; ``TrainingError`` on a bad one)."""
         return cls.of_checkpoints([path])
 
     @classmethod
-    def of_checkpoints(cls, paths: list) -> "Policy":
+    def of_checkpoints(cls, paths: list) -> "Controller":
         """The trained policies in ``paths`` as one population's (``rl.policy.load_policies``): each
         drives every event, all in one env batch."""
         policy, _ = load_policies(paths)
@@ -133,7 +134,7 @@ PROBE_STATES = (
 )
 
 
-def probe(policy: Policy) -> list[dict]:
+def probe(policy: Controller) -> list[dict]:
     """The model's command at each of ``PROBE_STATES``."""
     a = policy.command(torch.tensor(PROBE_STATES, dtype=torch.float32))
     return [{"v": v, "gap": g, "rel": r, "accel": float(x)} for (v, g, r), x in zip(PROBE_STATES, a.tolist())]
@@ -314,7 +315,7 @@ def totals(fams: dict) -> dict:
     return t
 
 
-def header(cfg, policy: Policy, safety) -> dict:
+def header(cfg, policy: Controller, safety) -> dict:
     return {
         "policy": policy.name,
         "checkpoint": policy.checkpoint,
@@ -342,7 +343,7 @@ def family_events(name: str, n: int, seed: int, env_cfg) -> EventSet:
     return build_events(fam, sample(fam, int(n), s), float(env_cfg.dt), float(env_cfg.a_emergency), s + [1])
 
 
-def run_suite(cfg, policy: Policy, safety, out: Path, log=print, string: tuple | None = None) -> dict:
+def run_suite(cfg, policy: Controller, safety, out: Path, log=print, string: tuple | None = None) -> dict:
     """Every configured family, ``cfg.n_per_family`` random scenarios each, one env batch per family.
     ``stress.json`` is rewritten after each family (``complete`` false until the last). ``string``:
     (PlatoonParams, the drivers' IDMParams): the cars behind the model in every family (``summarise``)."""

@@ -38,7 +38,7 @@ from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from ..data import EventSet
-from ..env.safety import shield
+from ..env.safety import with_safety_filter
 from ..params import OBS_BASE
 from ..params import SUMO_STEP_METHODS as STEP_METHODS
 from ..physics import IDMParams
@@ -424,7 +424,7 @@ def policy_controller(policy, safety, env_cfg) -> Controller:
     observes what it was trained on (its ``obs_spec``, ``physics/observation.py``)."""
     names, past = getattr(policy, "obs_spec", (OBS_BASE, 0))
     dt = float(env_cfg.dt)
-    policy = shield(policy, safety, env_cfg)
+    policy = with_safety_filter(policy, safety, env_cfg)
 
     def control(state: torch.Tensor, a_prev: torch.Tensor, lead: torch.Tensor) -> torch.Tensor:
         s = state.to(torch.float32)
