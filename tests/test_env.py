@@ -172,7 +172,9 @@ def test_reward_by_hand():
 def test_w_fuel_override_changes_reward_by_fuel_term():
     r1 = _one_step()["reward"].item()
     n2 = _one_step(["reward.w_fuel=2"])
-    assert n2["reward"].item() == pytest.approx(r1 - n2["fuel"].item(), rel=1e-12)  # a float64 env: u64-sized roundings
+    assert n2["reward"].item() == pytest.approx(
+        r1 - n2["fuel"].item(), rel=1e-12
+    )  # float64 values of this run: u64-sized roundings
     assert _one_step(["reward.w_fuel=0"])["reward"].item() == pytest.approx(
         r1 + n2["fuel"].item(), rel=1e-12
     )  # (the same)

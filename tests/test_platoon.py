@@ -140,7 +140,7 @@ def test_string_fuel_is_the_sum_of_its_positions_and_the_baseline_saves_nothing(
         s = b[row]["string"]["vt_micro"]
         assert s["fuel_total_g"] == pytest.approx(
             sum(p["fuel_total_g"]["vt_micro"] for p in b[row]["positions"]), rel=1e-12
-        )  # a float64 sum of 4 numbers
+        )  # both from this run: a float64 sum of 4 numbers
         assert len(b[row]["positions"]) == 4 and b[row]["humans_behind"] == 3
     h = b["human"]
     assert h["string"]["vt_micro"]["saving_vs_baseline_pct"] == 0.0 and h["last_car_distance_vs_baseline_pct"] == 0.0

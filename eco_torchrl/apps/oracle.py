@@ -2,7 +2,7 @@
 [platoon.pattern='av human*5'] ...
 
 With drivers behind the controlled car (``platoon.pattern='av human*<k>'``), the string's oracle: the
-controlled car's plan minimising the fuel of the whole string (``casadi_solver.solve_string_event``),
+controlled car's plan minimising the fuel of the whole string (``casadi_solver.solve_event`` with the drivers in its NLP),
 beside the car-alone optimum it starts from (row ``oracle_alone``).
 
 Writes ``hydra.run.dir`` (default outputs/oracle/<time>/): oracle_trajectories.pt (read by

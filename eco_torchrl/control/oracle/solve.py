@@ -24,7 +24,7 @@ def say(msg: str) -> None:
 HARD = ("accel_bounds", "replay_deviation", "speed_floor", "jerk", "collision", "end_position_m")
 # what a per-event result depends on (not n_jobs, compare_events, check_tol): the resume key
 _SOLVER_KEYS = {"ipopt": ("max_iter", "tol"), "torch": ("torch_outer", "torch_inner", "torch_rho", "torch_coarse")}
-STRING_NLP_VERSION = 2  # casadi_solver.solve_string_event: raise it when its formulation changes
+STRING_NLP_VERSION = 2  # casadi_solver._drivers: raise it when its formulation changes
 _PROBLEM_KEYS = ("gap_rule", "s0", "h_min", "jerk_max", "end_margin_m", "slack_penalty", "fuel_blend")
 
 
