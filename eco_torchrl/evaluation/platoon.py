@@ -29,7 +29,9 @@ from ..physics.fuel_models import fuel_model
 from ..physics.platoon import equilibrium_gap, parse_pattern, runs, simulate_behind, string_stats
 from .fuel import LABELS, per_event_fuel_g
 
-ORACLE = "oracle"  # the oracle's row (evaluate.py oracle=<dir>): the string savings' shares are of its
+ORACLE = (
+    "oracle"  # the oracle's row (evaluate.py oracle=<dir>): every share of a saving (the car's, the string's) is of its
+)
 HARD_BRAKE = 3.0  # m/s^2: "hard braking" of a car behind, about 0.3 g (the threshold naturalistic-driving studies use)
 
 Drive = Callable[[EventSet], dict]  # a controlled model: events -> its trajectory (``env.rollout``'s dict)

@@ -18,7 +18,7 @@ from ..physics.metrics import (
     public,
 )
 from .fuel import markdown_fuel_tables
-from .platoon import markdown_platoon
+from .platoon import ORACLE, markdown_platoon
 
 PAPER_TABLE1 = {  # Zhong et al., medians on the 403 test events
     "EcoFollower (paper)": {"ttc_median": 11.399, "jerk_median": 0.377, "headway_median": 1.393, "fuel_median": 0.86},
@@ -63,9 +63,9 @@ def evaluate_trajectories(
 def with_oracle_share(models: dict[str, dict]) -> dict[str, dict]:
     """With an ``oracle`` row: every row's fuel_saving_share_of_oracle = its fuel saving vs the
     humans divided by the oracle's (same events, same steps)."""
-    if "oracle" not in models:
+    if ORACLE not in models:
         return models
-    ref = models["oracle"]["fuel_saving_vs_human_pct"]
+    ref = models[ORACLE]["fuel_saving_vs_human_pct"]
     return {
         k: {**m, "fuel_saving_share_of_oracle": m["fuel_saving_vs_human_pct"] / ref if ref else float("nan")}
         for k, m in models.items()

@@ -168,7 +168,6 @@ class Trainer:
             raise ValueError("agent.validate_both is a diagnostic of a run alone, not of a population member")
         seed_everything(self.members[0].seed)
         self.clock = Clock()
-        self.timing = self.clock.parts  # (timing.json)
         t0 = time.perf_counter()
         self.safety = filter_params(cfg.safety)
         train, weights, self.mixture = splits.train, None, None
@@ -229,6 +228,11 @@ class Trainer:
         self.stop_requested = False  # set by a signal handler (apps/train.py): stop at the end of the batch
         self._collector, self._resumed = None, None
         self.timing["startup"] += time.perf_counter() - t0
+
+    @property
+    def timing(self) -> dict[str, float]:
+        """Wall seconds per part of the run so far (``timing.json``): the clock's."""
+        return self.clock.parts
 
     # the loop ------------------------------------------------------------------
     def train(self, progress_bar: bool = True) -> list[Progress]:
