@@ -130,15 +130,17 @@ def compare_models(
 def model_drives(cfg, trajs: dict, policy, safety) -> dict:
     """Each row's model as a function of the events it drives (a controlled car inside a string drives
     behind the car ahead of it: ``evaluation.platoon.drive_string``); None for a replay (the human row
-    is the baseline's, an oracle's plan is for the recorded leader only)."""
+    is the baseline's, an oracle's plan is for the recorded leader only). ``cfg``: any app's typed config
+    with env, reward and idm (and mpc, where an MPC row can be among ``trajs``)."""
     drives = {}
+    mpc = getattr(cfg, "mpc", None)
     for row in trajs:
         if row == "idm":
             drives[row] = lambda e: model_trajectories("idm", e, cfg.env, cfg.reward, cfg.idm, safety=safety)
         elif row.startswith("idm:"):
             p = load_idm(row[4:])
             drives[row] = lambda e, p=p: model_trajectories("idm", e, cfg.env, cfg.reward, p, safety=safety)
-        elif row == cfg.mpc.name:
+        elif mpc is not None and row == mpc.name:
             drives[row] = lambda e: env_trajectories(
                 e, mpc_policy(cfg.mpc, cfg.env, e), cfg.env, cfg.reward, safety=safety
             )

@@ -40,6 +40,7 @@ from ..physics.platoon import humans_behind
 from .calibrate import platoon_driver
 from .common import EXIT_INTERRUPTED, checked, every_kth, fail, reported, run_dir, typed
 from .config import CONF_DIR
+from .evaluate import model_drives
 
 
 def run(raw: DictConfig, out: Path, log=say) -> dict:
@@ -91,8 +92,7 @@ def run(raw: DictConfig, out: Path, log=say) -> dict:
         trajs["oracle_alone"] = tj.replay(es, sol["accel_alone"], cfg.env, cfg.reward)
     result = evaluate_trajectories(trajs, cfg.env, es, splits.data, f"{splits.split}/{subset}")
     if behind is not None:
-        drives = {"idm": lambda e: model_trajectories("idm", e, cfg.env, cfg.reward, cfg.idm, safety=safety)}
-        cars = string_cars(trajs, es, cfg.platoon, behind.driver, cfg.env, drives)
+        cars = string_cars(trajs, es, cfg.platoon, behind.driver, cfg.env, model_drives(cfg, trajs, None, safety))
         result = add_platoon(result, cars, es, cfg.platoon, cfg.env, [])
     hard_viol = torch.stack([chk[h] for h in HARD]).amax(0)
     relaxed = chk["gap_rule_m"]
