@@ -20,10 +20,10 @@ from omegaconf import OmegaConf
 from torchrl.record.loggers import get_logger
 
 from ..data import build_splits
-from ..env.car_following import MEMBER_WEIGHTS
 from ..evaluation.results import markdown_table, write_outputs
 from ..params import POPULATION_ALGOS
 from ..physics.platoon import humans_behind
+from ..physics.reward import WEIGHTS
 from ..rl.checkpoint import load_checkpoint
 from ..rl.trainer import Member, Trainer
 from ..rl.validator import SCORE_RULE
@@ -265,7 +265,7 @@ def write_timing(out: Path, timing: dict, population: int, final_s: float) -> No
 
 def population_key(cfg) -> str:
     """What a population's members must share: the config without the keys a member may vary (the seed,
-    the reward weights ``MEMBER_WEIGHTS``, the run's name) and without hydra's own node; a run of an
+    the reward weights ``WEIGHTS``, the run's name) and without hydra's own node; a run of an
     algorithm that cannot form populations (SAC) has a key of its own."""
     c = OmegaConf.to_container(cfg, resolve=True)
     c.pop("hydra", None)
@@ -273,7 +273,7 @@ def population_key(cfg) -> str:
         return json.dumps(c, sort_keys=True, default=str)
     for k in POPULATION_KEYS:
         c.pop(k, None)
-    for w in MEMBER_WEIGHTS:
+    for w in WEIGHTS:
         c.get("reward", {}).pop(w, None)
     return json.dumps(c, sort_keys=True, default=str)
 
@@ -290,7 +290,7 @@ def run_population(cfgs: list, dirs: list, group_dir: Path) -> list[dict]:
     if len(keys) > 1:
         fail(
             "a population's runs may differ only in seed and reward weights "
-            f"({', '.join(MEMBER_WEIGHTS)}); these differ in more"
+            f"({', '.join(WEIGHTS)}); these differ in more"
         )
     tcs = [typed(c) for c in cfgs]
     for tc in tcs:

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
-
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
@@ -15,7 +13,7 @@ from ..physics import realised_accel, step_kinematics, time_headway, ttc
 from ..physics.fuel_models import fuel_rate
 from ..physics.observation import check_obs, lead_history, obs_width, observation
 from ..physics.platoon import drivers_step, equilibrium_gap
-from ..physics.reward import RewardParams, reward
+from ..physics.reward import RewardParams, reward, slot_params
 
 INDICATORS = ("fuel", "jerk", "ttc", "headway")
 
@@ -63,39 +61,6 @@ def transition(
     return v_n, gap_n, rel_n, a_real, fuel, jerk, ttc_n, h_n, collision, r, behind_n
 
 
-MEMBER_WEIGHTS = (
-    "w_ttc",
-    "w_headway",
-    "w_fuel",
-    "w_jerk",
-    "w_far",
-    "w_brake",
-    "w_fuel_behind",
-)  # what a population's members may vary
-
-
-def member_reward_params(rewards: list, member_of: torch.Tensor, device) -> RewardParams:
-    """One ``RewardParams`` for a population's slots: each ``w_*`` weight that differs between the members
-    a tensor over the slots (``member_of``: each slot's member), the rest as they are (they must agree)."""
-    ps = [RewardParams.from_cfg(r) for r in rewards]
-    if len(ps) != int(member_of.max()) + 1:
-        raise ValueError(f"member_rewards: one per member ({int(member_of.max()) + 1}), got {len(ps)}")
-    first = ps[0]
-    other = [
-        k
-        for k in RewardParams.__dataclass_fields__
-        if k not in MEMBER_WEIGHTS and any(getattr(p, k) != getattr(first, k) for p in ps)
-    ]
-    if other:
-        raise ValueError(f"member_rewards: members may differ only in {', '.join(MEMBER_WEIGHTS)}; {other[0]} differs")
-    out = dataclasses.replace(first)
-    for k in MEMBER_WEIGHTS:
-        vals = [getattr(p, k) for p in ps]
-        if len(set(vals)) > 1:
-            setattr(out, k, torch.tensor(vals, dtype=torch.float32, device=device)[member_of])
-    return out
-
-
 class CarFollowingEnv(EnvBase):
     """The follower of B car-following events; the lead replays its recorded speed.
 
@@ -133,12 +98,13 @@ class CarFollowingEnv(EnvBase):
     without an event idle (``active`` False) until ``all_done``; with
     ``record=True`` the trajectories are written to ``self.recorded``.
 
-    ``members=P`` (a population, ``rl/population.py``): P members of ``batch_size`` slots each, one env
-    batch of P x batch_size slots, member-major (slot s is member s // batch_size's). Each member has its
-    own reward weights (``member_rewards``: one ``RewardParams`` each; only the ``w_*`` weights may
-    differ), its own event draws (``set_member_seeds``: one generator each, so a member's draws do not
-    depend on the others) and, in eval mode, walks every event itself: ``recorded`` then holds
-    P x N rows, member p's events at rows p*N .. p*N + N - 1.  ``members=1`` is the plain env.
+    ``replicas=R``: R replicas of ``batch_size`` slots in one batch of R x batch_size, replica-major (slot
+    s is replica s // batch_size's). Each replica has its own event draws (``set_replica_seeds``: one
+    generator each, so a replica's draws do not depend on the others), may have its own reward weights
+    (``reward_cfg`` a list, one config per replica: only the weights ``physics.reward.WEIGHTS`` may
+    differ) and, in eval mode, walks every event itself: ``recorded`` then holds R x N rows, replica r's
+    events at rows r*N .. r*N + N - 1 (``rollout.split_replicas``). A population trains its members as
+    replicas (``rl/population.py``); one replica is the plain env.
     """
 
     OBS_KEYS = ("v", "gap", "rel")  # the columns of ``observation`` and ``state``, in order
@@ -158,17 +124,16 @@ class CarFollowingEnv(EnvBase):
         dtype=torch.float32,
         safety_filter: bool = False,
         weights: torch.Tensor | None = None,
-        members: int = 1,
-        member_rewards: list | None = None,
+        replicas: int = 1,
         behind: tuple | None = None,
     ):
         e = EnvConfig.merged(env_cfg)
         batch_size = e.num_envs if batch_size is None else batch_size
-        if int(members) < 1:
-            raise ValueError(f"members must be >= 1, got {members}")
-        self.members, self.per_member = int(members), int(batch_size)
+        if int(replicas) < 1:
+            raise ValueError(f"replicas must be >= 1, got {replicas}")
+        self.replicas, self.per_replica = int(replicas), int(batch_size)
         super().__init__(
-            device=device, batch_size=torch.Size([batch_size * self.members]), allow_done_after_reset=False
+            device=device, batch_size=torch.Size([batch_size * self.replicas]), allow_done_after_reset=False
         )
         if mode not in ("train", "eval"):
             raise ValueError(f"mode must be 'train' or 'eval', got {mode!r}")
@@ -179,10 +144,11 @@ class CarFollowingEnv(EnvBase):
         self.events = events
         self.mode = mode
         self.record = record
-        self.p = RewardParams.from_cfg(reward_cfg) if reward_cfg is not None else RewardParams()
-        self.member_of = torch.arange(batch_size * self.members, device=device) // batch_size  # each slot's member
-        if member_rewards is not None:
-            self.p = member_reward_params(member_rewards, self.member_of, device)
+        self.replica_of = torch.arange(batch_size * self.replicas, device=device) // batch_size  # each slot's
+        if isinstance(reward_cfg, (list, tuple)):  # one per replica
+            self.p = slot_params(list(reward_cfg), self.replica_of, device)
+        else:
+            self.p = RewardParams.from_cfg(reward_cfg) if reward_cfg is not None else RewardParams()
         self.cfg = e
         self.dt, self.a_min, self.a_max, self.a_emergency = e.dt, e.a_min, e.a_max, e.a_emergency
         self.safety_filter = bool(safety_filter)
@@ -215,14 +181,13 @@ class CarFollowingEnv(EnvBase):
         self.obs_past = int(e.obs_past)
         self._obs_width = obs_width(self.obs_names, self.obs_past)
         self._lead_h = torch.arange(lead_history(self.obs_names, self.obs_past) + 1, device=device)  # j of v_lead[t-j]
-        B = batch_size * self.members
+        B = batch_size * self.replicas
         z = lambda dt_=dtype: torch.zeros(B, device=device, dtype=dt_)  # noqa: E731
         self._ev, self._t, self._len = z(torch.long), z(torch.long), z(torch.long)
         self._v, self._gap, self._rel, self._a_prev = z(), z(), z(), z()
         self.active = torch.ones(B, dtype=torch.bool, device=device)
-        self._next = [0] * self.members  # eval mode: each member's next event
-        self._rngs = [torch.Generator(device="cpu") for _ in range(self.members)]
-        self._rng = self._rngs[0]
+        self._next = [0] * self.replicas  # eval mode: each replica's next event
+        self._rngs = [torch.Generator(device="cpu") for _ in range(self.replicas)]
         self._weights = None
         if weights is not None:
             w = torch.as_tensor(weights, dtype=torch.float64).reshape(-1)
@@ -265,13 +230,15 @@ class CarFollowingEnv(EnvBase):
         )
 
     def _set_seed(self, seed: int | None) -> None:
-        self._rng.manual_seed(int(seed) if seed is not None else torch.seed())
+        seed = int(seed) if seed is not None else torch.seed()
+        for g in self._rngs:
+            g.manual_seed(seed)
 
-    def set_member_seeds(self, seeds) -> None:
-        """One seed per member: member p's event draws come from its own generator, seeded ``seeds[p]``
-        (a population of one: the same as ``set_seed(seeds[0])``)."""
-        if len(seeds) != self.members:
-            raise ValueError(f"set_member_seeds: {self.members} seeds expected, got {len(seeds)}")
+    def set_replica_seeds(self, seeds) -> None:
+        """One seed per replica: replica r's event draws come from its own generator, seeded ``seeds[r]``
+        (one replica: the same as ``set_seed(seeds[0])``)."""
+        if len(seeds) != self.replicas:
+            raise ValueError(f"set_replica_seeds: {self.replicas} seeds expected, got {len(seeds)}")
         for g, s in zip(self._rngs, seeds):
             g.manual_seed(int(s))
 
@@ -284,22 +251,23 @@ class CarFollowingEnv(EnvBase):
     def action_dim(self) -> int:
         return self.action_spec.shape[-1]
 
-    def rng_state(self, member: int | None = None):
-        """The state of the generator that draws the train-mode events (a CPU byte tensor; of a population:
-        a list, one per member, or member ``member``'s)."""
-        if member is not None:
-            return self._rngs[member].get_state()
-        return self._rng.get_state() if self.members == 1 else [g.get_state() for g in self._rngs]
+    def rng_state(self, replica: int | None = None):
+        """The state of the generators that draw the train-mode events (CPU byte tensors): a list, one per
+        replica, or replica ``replica``'s."""
+        if replica is not None:
+            return self._rngs[replica].get_state()
+        return [g.get_state() for g in self._rngs]
 
-    def set_rng_state(self, state, member: int | None = None) -> None:
-        """Restore ``rng_state()``: the following resets draw the same events as they did after it."""
-        if member is not None:
-            self._rngs[member].set_state(state)
+    def set_rng_state(self, state, replica: int | None = None) -> None:
+        """Restore ``rng_state()``: the following resets draw the same events as they did after it (a
+        single tensor, as checkpoints of one replica held it before the list, restores replica 0's)."""
+        if replica is not None:
+            self._rngs[replica].set_state(state)
         elif isinstance(state, (list, tuple)):
             for g, st in zip(self._rngs, state, strict=True):
                 g.set_state(st)
         else:
-            self._rng.set_state(state)
+            self._rngs[0].set_state(state)
 
     _DYNAMIC = ("_ev", "_t", "_len", "_v", "_gap", "_rel", "_a_prev", "active")
     _DYNAMIC_BEHIND = ("_bv", "_bgap")  # with drivers behind
@@ -312,7 +280,7 @@ class CarFollowingEnv(EnvBase):
         as plain tensors: with ``rng_state`` what a resumed training run needs to continue exactly."""
         return {
             **{k.lstrip("_"): getattr(self, k).clone() for k in self._dynamic_keys()},
-            "next_event": self._next[0] if self.members == 1 else list(self._next),
+            "next_event": list(self._next),
         }
 
     def set_dynamic_state(self, s: dict) -> None:
@@ -321,9 +289,9 @@ class CarFollowingEnv(EnvBase):
         n = s["next_event"]
         self._next = [int(x) for x in n] if isinstance(n, (list, tuple)) else [int(n)]
 
-    def member_slots(self, p: int) -> slice:
-        """The slots of member ``p``."""
-        return slice(p * self.per_member, (p + 1) * self.per_member)
+    def replica_slots(self, r: int) -> slice:
+        """The slots of replica ``r``."""
+        return slice(r * self.per_replica, (r + 1) * self.per_replica)
 
     # ------------------------------------------------------------------ eval bookkeeping
     @property
@@ -332,14 +300,14 @@ class CarFollowingEnv(EnvBase):
         return min(self._next) >= self.N and not bool(self.active.any())
 
     def reset_recorder(self) -> None:
-        shape = (self.N * self.members, self.T)
+        shape = (self.N * self.replicas, self.T)
         f = dict(device=self.device, dtype=self._dtype)
         self.recorded = {k: torch.zeros(shape, **f) for k in ("v", "gap", "rel", "accel", "accel_cmd", "reward")}
         if self.safety_filter:
             for k in ("shield_active", "emergency_brake"):
                 self.recorded[k] = torch.zeros(shape, dtype=torch.bool, device=self.device)
-        self.recorded["length"] = torch.zeros(self.N * self.members, dtype=torch.long, device=self.device)
-        self._next = [0] * self.members
+        self.recorded["length"] = torch.zeros(self.N * self.replicas, dtype=torch.long, device=self.device)
+        self._next = [0] * self.replicas
 
     # ------------------------------------------------------------------ reset
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
@@ -350,15 +318,15 @@ class CarFollowingEnv(EnvBase):
         idx = torch.arange(B, device=self.device) if mask is None else mask.nonzero().squeeze(-1)
         k = idx.numel()
         if k:
-            # the reset slots of each member (idx is sorted, so member-major): (member, its slot count)
-            counts = [k] if self.members == 1 else torch.bincount(self.member_of[idx], minlength=self.members).tolist()
+            # the reset slots of each replica (idx is sorted, so replica-major)
+            counts = torch.bincount(self.replica_of[idx], minlength=self.replicas).tolist()
             u = None
             if self.mode == "train":
                 ev, u = self._draw(counts)
                 act = torch.ones(k, dtype=torch.bool, device=self.device)
             else:
                 if mask is None:  # a full reset starts a new pass over the events
-                    self._next = [0] * self.members
+                    self._next = [0] * self.replicas
                     if self.record:
                         self.reset_recorder()
                 evs, acts = [], []
@@ -370,7 +338,7 @@ class CarFollowingEnv(EnvBase):
                     evs.append(e)
                     acts.append(torch.arange(c, device=self.device) < n_new)
                     self._next[p] = start + n_new
-                ev, act = (evs[0], acts[0]) if len(evs) == 1 else (torch.cat(evs), torch.cat(acts))
+                ev, act = torch.cat(evs), torch.cat(acts)
             s = self.init_state[ev]
             a0 = self.init_accel[ev]
             if u is not None:
@@ -383,7 +351,7 @@ class CarFollowingEnv(EnvBase):
                 self._bgap[idx] = equilibrium_gap(s[:, :1], self._driver).expand(-1, self._behind).to(self._dtype)
             self.active[idx] = act
             if self.record and self.mode == "eval":
-                e = self._row(ev, self.member_of[idx])[act]
+                e = self._row(ev, self.replica_of[idx])[act]
                 for key, col in (("v", 0), ("gap", 1), ("rel", 2)):
                     self.recorded[key][e, 0] = s[act, col]
                 self.recorded["length"][e] = 1
@@ -411,8 +379,8 @@ class CarFollowingEnv(EnvBase):
         )
 
     def _draw(self, counts: list) -> tuple[torch.Tensor, torch.Tensor | None]:
-        """Train mode: each member's ``counts[p]`` new events (uniform, or a mixture's weights) and, with
-        ``env.far_start_prob``, their far-start draws, from member p's own generator (events first)."""
+        """Train mode: each replica's ``counts[r]`` new events (uniform, or a mixture's weights) and, with
+        ``env.far_start_prob``, their far-start draws, from replica r's own generator (events first)."""
         far = self.cfg.far_start_prob > 0
         evs, us = [], []
         for g, c in zip(self._rngs, counts):
@@ -424,17 +392,17 @@ class CarFollowingEnv(EnvBase):
                 evs.append(torch.multinomial(self._weights, c, replacement=True, generator=g))
             if far:
                 us.append(torch.rand(c, 3, generator=g))
-        ev = (evs[0] if len(evs) == 1 else torch.cat(evs)).to(self.device)
-        u = None if not far else (us[0] if len(us) == 1 else torch.cat(us)).to(self.device, self._dtype)
+        ev = torch.cat(evs).to(self.device)
+        u = None if not far else torch.cat(us).to(self.device, self._dtype)
         return ev, u
 
-    def _row(self, ev: torch.Tensor, member: torch.Tensor) -> torch.Tensor:
-        """The ``recorded`` row of event ``ev`` driven by ``member``: its member's block."""
-        return ev if self.members == 1 else ev + member * self.N
+    def _row(self, ev: torch.Tensor, replica: torch.Tensor) -> torch.Tensor:
+        """The ``recorded`` row of event ``ev`` driven by ``replica``: in its replica's block."""
+        return ev + replica * self.N
 
     def _far_start(self, s: torch.Tensor, a0: torch.Tensor, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``env.far_start_prob`` of the starts moved far behind: gap + U(0, far_start_gap), speed x U(0, 1),
-        previous acceleration 0 (``u``: draws from the member's own generator, so ``rng_state`` covers them)."""
+        previous acceleration 0 (``u``: draws from the replica's own generator, so ``rng_state`` covers them)."""
         far = u[:, 0] < self.cfg.far_start_prob
         v = torch.where(far, s[:, 0] * u[:, 1], s[:, 0])
         gap = torch.where(far, s[:, 1] + self.cfg.far_start_gap * u[:, 2], s[:, 1])
@@ -479,7 +447,7 @@ class CarFollowingEnv(EnvBase):
         truncated = (t1 >= self._len - 1) & ~collision
         if self.record and self.mode == "eval":
             m = self.active
-            e, tt = self._row(ev, self.member_of)[m], t1[m]
+            e, tt = self._row(ev, self.replica_of)[m], t1[m]
             rec = self.recorded
             rec["accel"][e, tt - 1] = a_real[m]
             rec["accel_cmd"][e, tt - 1] = a[m]

@@ -85,12 +85,11 @@ def eval_env(
     env_cfg,
     reward_cfg=None,
     safety_filter: bool = False,
-    members: int = 1,
-    member_rewards: list | None = None,
+    replicas: int = 1,
     device="cpu",
 ):
-    """An eval-mode env that walks every event of ``es`` once (per member of a population) and records
-    the trajectories."""
+    """An eval-mode env that walks every event of ``es`` once (per replica; ``reward_cfg``: one config, or
+    one per replica) and records the trajectories."""
     B = min(int(env_cfg.eval_batch), len(es))
     return CarFollowingEnv(
         es,
@@ -100,8 +99,7 @@ def eval_env(
         mode="eval",
         record=True,
         safety_filter=safety_filter,
-        members=members,
-        member_rewards=member_rewards,
+        replicas=replicas,
         device=device,
     )
 
@@ -112,30 +110,27 @@ def policy_device(policy) -> torch.device:
     return next(iter(params), torch.empty(0)).device
 
 
-def member_trajectories(traj: dict[str, torch.Tensor], members: int) -> list[dict[str, torch.Tensor]]:
-    """A population's trajectories (P x N rows, member-major) as one dict of [N, T] per member."""
-    if members == 1:
-        return [traj]
-    return [{k: v.chunk(members)[p] for k, v in traj.items()} for p in range(members)]
+def split_replicas(traj: dict[str, torch.Tensor], replicas: int) -> list[dict[str, torch.Tensor]]:
+    """Trajectories of R replicas (R x N rows, replica-major) as one dict of [N, T] per replica."""
+    parts = {k: v.chunk(replicas) for k, v in traj.items()}
+    return [{k: c[r] for k, c in parts.items()} for r in range(replicas)]
 
 
 @torch.no_grad()
-def env_trajectories(
-    es: EventSet, policy, env_cfg, reward_cfg=None, env=None, safety=None, member_rewards: list | None = None
-) -> dict[str, torch.Tensor]:
+def env_trajectories(es: EventSet, policy, env_cfg, reward_cfg=None, env=None, safety=None) -> dict[str, torch.Tensor]:
     """Drive ``policy`` (a TensorDict module) through the batched env over every event of ``es`` once
     (``env``: an eval-mode env with ``record=True``, possibly transformed; default: built here).
-    ``safety`` (SafetyParams or None): put the policy behind the safety filter. A population's policy
-    (``policy.members`` P > 1) drives every event once per member, each member under its own reward
-    (``member_rewards``): P x N rows, member-major (``member_trajectories`` splits them)."""
+    ``safety`` (SafetyParams or None): put the policy behind the safety filter. A policy of R stacked
+    networks (``policy.replicas``, a population's) drives every event once per network, in R env
+    replicas (``reward_cfg``: one config, or one per replica): R x N rows, replica-major
+    (``split_replicas`` splits them)."""
     if env is None:  # on the policy's device
         env = eval_env(
             es,
             env_cfg,
             reward_cfg,
             safety_filter=safety is not None,
-            members=getattr(policy, "members", 1),
-            member_rewards=member_rewards,
+            replicas=getattr(policy, "replicas", 1),
             device=policy_device(policy),
         )
     policy = with_safety_filter(policy, safety, env_cfg)
@@ -177,15 +172,14 @@ def model_trajectories(
     idm: IDMParams | None = None,
     safety=None,
     policy=None,
-    member_rewards: list | None = None,
 ):
     """Trajectories of a model driven through the batched env: the ``human`` replay, ``idm``, or any
     other name with ``policy`` (a TensorDict module from raw observation to action, e.g. the policy
-    of ``load_policy``, or a population's of ``load_policies`` with its ``member_rewards``; run
+    of ``load_policy``, or a population's of ``load_policies`` with one ``reward_cfg`` per member; run
     deterministically). ``safety``: the safety layer for controlled models (the human replay is the
     record, never filtered)."""
     if policy is not None:
-        return evaluate_policy(policy, es, env_cfg, reward_cfg, safety=safety, member_rewards=member_rewards)
+        return evaluate_policy(policy, es, env_cfg, reward_cfg, safety=safety)
     if name == "human":
         return env_trajectories(es, human_policy(es, env_cfg.dt), replay_env_cfg(env_cfg), reward_cfg)
     if name == "idm":
@@ -204,11 +198,9 @@ def observed_by(policy, env_cfg) -> EnvConfig:
 
 
 @torch.no_grad()
-def evaluate_policy(policy, es: EventSet, env_cfg, reward_cfg=None, safety=None, member_rewards=None) -> dict:
+def evaluate_policy(policy, es: EventSet, env_cfg, reward_cfg=None, safety=None) -> dict:
     """A policy (raw observation -> action) run deterministically over every event of ``es``,
     behind the safety filter when ``safety`` is given, in an env that observes what it was trained on
     (a population's: every member over every event, ``env_trajectories``)."""
     with set_exploration_type(ExplorationType.DETERMINISTIC):
-        return env_trajectories(
-            es, policy, observed_by(policy, env_cfg), reward_cfg, safety=safety, member_rewards=member_rewards
-        )
+        return env_trajectories(es, policy, observed_by(policy, env_cfg), reward_cfg, safety=safety)

@@ -8,6 +8,7 @@ fuel-model registry its ``fuel_model`` names, so the schema (config.py) needs no
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -85,9 +86,35 @@ class RewardParams:
         return self.fuel_scale * reward_scale_factor(self.fuel_model)
 
 
+WEIGHTS = ("w_ttc", "w_headway", "w_fuel", "w_jerk", "w_far", "w_brake", "w_fuel_behind")  # the terms' weights
+
+
+def slot_params(rewards: list, index: torch.Tensor, device="cpu") -> RewardParams:
+    """One ``RewardParams`` for a batch whose slots take their weights from several: slot s from
+    ``rewards[index[s]]`` (each a config or ``RewardParams``). A weight that differs between them becomes a
+    tensor over the slots; the rest must agree (``ValueError`` naming the first that does not)."""
+    ps = [RewardParams.from_cfg(r) for r in rewards]
+    if len(ps) != int(index.max()) + 1:
+        raise ValueError(f"reward: one reward config per slot group ({int(index.max()) + 1}), got {len(ps)}")
+    first = ps[0]
+    other = [
+        k
+        for k in RewardParams.__dataclass_fields__
+        if k not in WEIGHTS and any(getattr(p, k) != getattr(first, k) for p in ps)
+    ]
+    if other:
+        raise ValueError(f"reward: the slot groups may differ only in {', '.join(WEIGHTS)}; {other[0]} differs")
+    out = dataclasses.replace(first)
+    for k in WEIGHTS:
+        vals = [getattr(p, k) for p in ps]
+        if len(set(vals)) > 1:
+            setattr(out, k, torch.tensor(vals, dtype=torch.float32, device=device)[index])
+    return out
+
+
 def _on(w) -> bool:
-    """Whether an optional term is computed: its weight is not 0 (a population's per-slot weights: for
-    any member; a member whose weight is 0 adds 0 x the term, which leaves its reward bit for bit)."""
+    """Whether an optional term is computed: its weight is not 0 (per-slot weights: for any slot; a slot
+    whose weight is 0 adds 0 x the term, which leaves its reward bit for bit)."""
     return bool((w != 0).any()) if isinstance(w, torch.Tensor) else bool(w)
 
 

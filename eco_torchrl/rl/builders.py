@@ -135,25 +135,24 @@ def make_train_env(
     seed: int,
     safety_filter: bool,
     weights=None,
-    members: int = 1,
-    member_rewards: list | None = None,
+    rewards: list | None = None,
     device="cpu",
     behind: tuple | None = None,
 ) -> TransformedEnv:
     """The training env: ``weights`` [N] the chance of each event at a reset (a mixture; None: uniform);
-    ``members``: a population's (``env.num_envs`` slots each, each member under its ``member_rewards``);
+    ``rewards``: a population's, one reward config per member, each member one env replica of
+    ``env.num_envs`` slots (None: one replica under ``cfg.reward``);
     ``behind``: (k, IDMParams, b_max) of human drivers behind every car (``CarFollowingEnv``)."""
     base = CarFollowingEnv(
         es,
-        cfg.reward,
+        cfg.reward if rewards is None else list(rewards),
         cfg.env,
         batch_size=cfg.env.num_envs,
         mode="train",
         seed=seed,
         safety_filter=safety_filter,
         weights=weights,
-        members=members,
-        member_rewards=member_rewards,
+        replicas=1 if rewards is None else len(rewards),
         device=device,
         behind=behind,
     )
@@ -544,7 +543,7 @@ def make_buffer(agent_cfg, streams: MemberStreams | None = None, device="cpu") -
 
 
 def make_collector(env, policy, agent_cfg) -> Collector:
-    return Collector(env, policy, frames_per_batch=agent_cfg.frames_per_batch * env.members, total_frames=-1)
+    return Collector(env, policy, frames_per_batch=agent_cfg.frames_per_batch * env.replicas, total_frames=-1)
 
 
 def make_collect_policy(agent: Agent, action_spec, safety, env_cfg):
@@ -562,8 +561,8 @@ def make_policy(
     range and the normalisation, then the actor, of ``members`` stacked members: on a flat batch of
     member-major slots, as a population's env has them). ``obs`` = (``env.obs``, ``env.obs_past``), what
     the raw observation holds: kept as ``policy.obs_spec``, so that every evaluation builds its env with it
-    (``env.rollout.observed_by``); ``policy.members`` is the population's size."""
+    (``env.rollout.observed_by``); ``policy.replicas`` is the population's size (the env replicas it drives)."""
     policy = TensorDictSequential(*obs_transforms(gap_max, loc, scale), MembersPolicy(actor, members))
-    policy.members = int(members)
+    policy.replicas = int(members)
     policy.obs_spec = (check_obs(*obs), int(obs[1]))
     return policy

@@ -118,7 +118,7 @@ def load_policy(path: str | Path) -> tuple[torch.nn.Module, TrainedWith]:
 
 def load_policies(paths: list) -> tuple[torch.nn.Module, list[TrainedWith]]:
     """The policies of ``paths`` (each as ``load_policy`` reads it) as one population policy of
-    ``len(paths)`` stacked members (``policy.members``; one path: exactly ``load_policy``'s), which drives
+    ``len(paths)`` stacked members (``policy.replicas``; one path: exactly ``load_policy``'s), which drives
     every event once per member in one env batch (``env.rollout.env_trajectories``). The policies must
     share what the batch shares: the algorithm, the network widths, the observation and its pipeline, the
     action bounds (a population's members do); else a ``TrainingError`` (a bad file: one naming it)."""

@@ -191,13 +191,11 @@ class Trainer:
             device=self.device,
             safety_filter=self.safety is not None,
             weights=weights,
-            members=n,
-            member_rewards=rewards if n > 1 else None,
+            rewards=rewards,
             behind=(k, drivers, cfg.platoon.b_max) if k else None,
         )
         self.base_env = self.env.base_env
-        if n > 1:
-            self.base_env.set_member_seeds([m.seed for m in self.members])
+        self.base_env.set_replica_seeds([m.seed for m in self.members])
         self.action_spec = action_spec_of(cfg.env)
         # the expected episode length under the training distribution (uniform, or the mixture's weights)
         mean_steps = (

@@ -15,11 +15,11 @@ from ..data.scenarios import scenario_set
 from ..env.rollout import (
     classify,
     evaluate_policy,
-    member_trajectories,
     metrics_of,
     model_trajectories,
     one_batch,
     reward_per_step,
+    split_replicas,
 )
 from ..physics.metrics import compare_to_reference, step_masks
 from ..physics.observation import check_obs, obs_width, trajectory_observation
@@ -110,12 +110,11 @@ class StressValidation:
     def classify(self, traj: dict) -> dict:
         return classify(traj, self.es, self.env_cfg)
 
-    def __call__(self, policy, member_rewards=None) -> list[dict]:
-        """The rows of each member of ``policy`` (a population's: ``policy.members``), in member order."""
-        traj = evaluate_policy(
-            policy, self.es, self.env_cfg, self.reward_cfg, safety=self.safety, member_rewards=member_rewards
-        )
-        return [self.rows(t) for t in member_trajectories(traj, getattr(policy, "members", 1))]
+    def __call__(self, policy, rewards=None) -> list[dict]:
+        """The rows of each member of ``policy`` (a population's: ``policy.replicas``), in member order
+        (``rewards``: one reward config per member; None: the validator's)."""
+        traj = evaluate_policy(policy, self.es, self.env_cfg, rewards or self.reward_cfg, safety=self.safety)
+        return [self.rows(t) for t in split_replicas(traj, getattr(policy, "replicas", 1))]
 
     def rows(self, traj: dict) -> dict:
         m = metrics_of(traj, self.env_cfg)
@@ -229,12 +228,10 @@ class Validator:
     def evaluate(self, actor, rewards: list) -> list[dict]:
         e, k = self.cfg.env, len(rewards)
         policy = make_policy(actor, self.loc, self.scale, self.gap_max, obs=(e.obs, e.obs_past), members=k)
-        traj = evaluate_policy(
-            policy, self.es, e, rewards[0], safety=self.safety, member_rewards=rewards if k > 1 else None
-        )
-        stress = self.stress(policy, rewards if k > 1 else None) if self.stress is not None else [None] * k
+        traj = evaluate_policy(policy, self.es, e, list(rewards), safety=self.safety)
+        stress = self.stress(policy, list(rewards)) if self.stress is not None else [None] * k
         rows = []
-        for t, st in zip(member_trajectories(traj, k), stress):
+        for t, st in zip(split_replicas(traj, k), stress):
             m = compare_to_reference({"human": self.human, "policy": metrics_of(t, e)})["policy"]
             m["reward_per_step"] = reward_per_step(t)
             if st is not None:

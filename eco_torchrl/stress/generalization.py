@@ -15,7 +15,7 @@ import math
 import time
 
 from ..data import EventSet
-from ..env.rollout import member_trajectories
+from ..env.rollout import split_replicas
 from ..params import GeneralizationConfig, seed_in
 from .suite import Controller, family_events, summarise, totals
 
@@ -102,10 +102,10 @@ def drive(
 ) -> dict[str, dict]:
     """The stress-suite entry of ``policy`` on every set, with the pooled ``stress (all)`` row of the
     sets named in ``families``; ``string``: the drivers behind it (``suite.summarise``)."""
-    return drive_members(policy, sets, env_cfg, reward_cfg, safety, families, log, string=string)[0]
+    return drive_stacked(policy, sets, env_cfg, reward_cfg, safety, families, log, string=string)[0]
 
 
-def drive_members(
+def drive_stacked(
     policy: Controller,
     sets: dict[str, EventSet],
     env_cfg,
@@ -113,17 +113,17 @@ def drive_members(
     safety,
     families=(),
     log=print,
-    member_rewards: list | None = None,
     string: tuple | None = None,
 ) -> list[dict[str, dict]]:
-    """``drive`` for each member of a population's ``policy`` (``Controller.members``; one for any other),
-    all members in one env batch per set, each under its ``member_rewards``: one rows dict per member."""
-    P = policy.members
+    """``drive`` for each of the stacked networks of ``policy`` (``Controller.replicas``: a population's
+    members; one for any other), all in one env batch per set, each under its reward (``reward_cfg``: one
+    config, or one per network): one rows dict per network."""
+    P = policy.replicas
     rows, fams = [{} for _ in range(P)], [{} for _ in range(P)]
     t0 = time.perf_counter()
     for name, es in sets.items():
-        traj = policy.trajectories(es, env_cfg, reward_cfg, safety, member_rewards=member_rewards)
-        for p, tp in enumerate(member_trajectories(traj, P)):
+        traj = policy.trajectories(es, env_cfg, reward_cfg, safety)
+        for p, tp in enumerate(split_replicas(traj, P)):
             entry, _ = summarise(tp, es, env_cfg, string)
             rows[p][name] = _row(entry)
             if name in families:
@@ -177,23 +177,13 @@ def member_reports(
     string: tuple | None = None,
 ) -> list[dict]:
     """The ``generalization`` block of every member of ``population`` (a trained policy, or a population's:
-    ``Controller.members``; each named ``name``, under its reward of ``reward_cfgs``) beside IDM on every set:
+    ``Controller.replicas``; each named ``name``, under its reward of ``reward_cfgs``) beside IDM on every set:
     IDM is driven once and the members together, one env batch per set. A member's block is the block of
     its policy alone, to float rounding (the stacked networks' batched matmul)."""
-    if len(reward_cfgs) != population.members:
-        raise ValueError(f"member_reports: {population.members} reward configs expected, got {len(reward_cfgs)}")
+    if len(reward_cfgs) != population.replicas:
+        raise ValueError(f"member_reports: {population.replicas} reward configs expected, got {len(reward_cfgs)}")
     base = drive(idm, sets, env_cfg, reward_cfgs[0], safety, g.families, log, string)  # (its rows: the motion's only)
-    rows = drive_members(
-        population,
-        sets,
-        env_cfg,
-        reward_cfgs[0],
-        safety,
-        g.families,
-        log,
-        member_rewards=list(reward_cfgs),
-        string=string,
-    )
+    rows = drive_stacked(population, sets, env_cfg, list(reward_cfgs), safety, g.families, log, string=string)
     return [block(compare({BASELINE: base, name: r}), g, safety is not None) for r in rows]
 
 

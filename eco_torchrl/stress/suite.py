@@ -88,15 +88,14 @@ class Controller:
         return cls("checkpoint", policy=policy, checkpoint=", ".join(map(str, paths)))
 
     @property
-    def members(self) -> int:
-        """How many policies this one drives at once (a population's, ``rl.policy.load_policies``)."""
-        return int(getattr(self.policy, "members", 1))
+    def replicas(self) -> int:
+        """How many stacked networks this one drives at once (a population's, ``rl.policy.load_policies``)."""
+        return int(getattr(self.policy, "replicas", 1))
 
-    def trajectories(
-        self, es: EventSet, env_cfg, reward_cfg, safety, member_rewards: list | None = None
-    ) -> dict[str, torch.Tensor]:
+    def trajectories(self, es: EventSet, env_cfg, reward_cfg, safety) -> dict[str, torch.Tensor]:
         """Every event of ``es`` once, in one env batch (``safety``: SafetyParams or None); a population's
-        policy: once per member, P x N rows member-major, each member under its ``member_rewards``."""
+        policy: once per member, R x N rows replica-major, each under its reward (``reward_cfg``: one
+        config, or one per member)."""
         return model_trajectories(
             self.name,
             es,
@@ -105,7 +104,6 @@ class Controller:
             self.idm,
             safety=safety,
             policy=self.policy,
-            member_rewards=member_rewards,
         )
 
     @torch.no_grad()
