@@ -263,13 +263,15 @@ def test_grad_clipping_equals_torchs_per_network():
             p.grad = g.clone()
         torch.nn.utils.clip_grad_norm_(list(n.parameters()), 1.0)
         ref.append([p.grad.clone() for p in n.parameters()])
-    for n, gs in zip(nets, grads):
-        for p, g in zip(n.parameters(), gs):
-            p.grad = g.clone()
-    clip_member_grads_([[(p, 0) for p in n.parameters()] for n in nets], 1.0, 1)
-    for n, r in zip(nets, ref):
+    # the same networks as a population of one: every parameter with its member axis in front ([1, ...])
+    stacked = [[torch.zeros(1, *g.shape, requires_grad=True) for g in gs] for gs in grads]
+    for ps, gs in zip(stacked, grads):
+        for p, g in zip(ps, gs):
+            p.grad = g.clone().unsqueeze(0)
+    clip_member_grads_([[(p, 0) for p in ps] for ps in stacked], 1.0, 1)
+    for ps, r in zip(stacked, ref):
         assert all(
-            torch.allclose(p.grad, q, rtol=1e-6, atol=1e-7) for p, q in zip(n.parameters(), r)
+            torch.allclose(p.grad[0], q, rtol=1e-6, atol=1e-7) for p, q in zip(ps, r)
         )  # float32 norms of the same grads in another order
     assert not torch.allclose(ref[0][0], grads[0][0]) and torch.allclose(ref[1][0], grads[1][0])  # clipped / not
 

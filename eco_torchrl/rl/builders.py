@@ -382,15 +382,16 @@ def make_loss(agent_cfg, actor, critic, action_spec):
     return loss, groups
 
 
-def make_agent(cfg, env, action_spec, frame_budget: int, seeds: list | None = None, device="cpu") -> Agent:
+def make_agent(cfg, env, action_spec, frame_budget: int, seeds: list, device="cpu") -> Agent:
     """Networks, exploration, TorchRL loss, target updater and optimiser of ``cfg.agent.algo`` for a
-    population of ``len(seeds)`` members (default: one, initialised from the global generator as it
-    stands); ``make_collect_policy`` puts the collection policy behind the safety filter.
+    population of ``len(seeds)`` members (a run alone: one); ``make_collect_policy`` puts the collection
+    policy behind the safety filter.
 
-    Member p's networks are initialised under ``torch.manual_seed(seeds[p])``, actor then critic, as a
-    lone run of that seed initialises its own; its random stream then continues from there."""
+    Member p's networks are initialised under ``torch.manual_seed(seeds[p])``, actor then critic; its
+    own random stream (exploration, warm-up actions, replay draws) then continues from there. The global
+    generator is left as it was."""
     a = cfg.agent
-    P = 1 if seeds is None else len(seeds)
+    P = len(seeds)
     if a.algo not in POPULATION_ALGOS and P > 1:
         raise ValueError(
             "agent.algo=sac: SAC's temperature (log_alpha) is one parameter of TorchRL's SACLoss, "
@@ -400,18 +401,13 @@ def make_agent(cfg, env, action_spec, frame_budget: int, seeds: list | None = No
     actor = make_actor(a, obs_dim, action_spec, P).to(device)
     critic = make_critic(a, obs_dim, action_spec.shape[-1], P).to(device)
     nets = stacked_nets(actor) + stacked_nets(critic)
-    states = None
-    if P == 1:
-        for n in nets:
-            n.init_member_(0)
-    else:
-        states = []
-        with torch.random.fork_rng(devices=[]):
-            for p, seed in enumerate(seeds):
-                torch.manual_seed(int(seed))
-                for n in nets:
-                    n.init_member_(p)
-                states.append(torch.get_rng_state())
+    states = []
+    with torch.random.fork_rng(devices=[]):
+        for p, seed in enumerate(seeds):
+            torch.manual_seed(int(seed))
+            for n in nets:
+                n.init_member_(p)
+            states.append(torch.get_rng_state())
     streams = MemberStreams(states)
     explore = make_exploration(a, action_spec, int(a.anneal_frac * frame_budget), float(cfg.env.dt), streams)
     policy = MembersPolicy(actor, P) if explore is None else TensorDictSequential(MembersPolicy(actor, P), explore)

@@ -151,9 +151,7 @@ class Checkpointer:
 
     def state(self, progress: dict, rollout: dict | None = None) -> dict:
         ag = self.agent
-        rng = rng_state(self.env)
-        if getattr(ag, "members", 1) > 1:  # each member's own stream (a population of one's is the global one)
-            rng["streams"] = ag.streams.states()
+        rng = {**rng_state(self.env), "streams": ag.streams.states()}  # with each member's own stream
         return {
             "algo": ag.algo,
             "rollout": rollout or {},

@@ -125,10 +125,9 @@ def load_policies(paths: list) -> tuple[torch.nn.Module, list[TrainedWith]]:
     if not paths:
         raise ValueError("load_policies needs at least one policy path")
     read = [_read(p) for p in paths]
-    actors = []
     for s, a, e, o, path in read:  # each alone first: a bad file is named
         try:
-            actors.append(_actor(a, obs_width(*o), e, [s["actor"]]))
+            _actor(a, obs_width(*o), e, [s["actor"]])
         except Exception as ex:  # a missing key, networks of another shape
             raise _not_a_policy(path, ex) from None
     s0, agent, env, obs, path0 = read[0]
@@ -145,7 +144,7 @@ def load_policies(paths: list) -> tuple[torch.nn.Module, list[TrainedWith]]:
                 f"{path}: cannot drive in one batch with {path0} (another algorithm, network "
                 "width, observation, observation normalisation or action bounds)"
             )
-    actor = actors[0] if len(read) == 1 else _actor(agent, obs_width(*obs), env, [s["actor"] for s, *_ in read])
+    actor = _actor(agent, obs_width(*obs), env, [s["actor"] for s, *_ in read])
     norm = (s0["obs_loc"], s0["obs_scale"]) if agent.obs_norm else (None, None)
     policy = make_policy(actor, *norm, gap_max=float(agent.obs_gap_max), obs=obs, members=len(read))
     return policy, [TrainedWith(a, e, path) for _, a, e, _, path in read]

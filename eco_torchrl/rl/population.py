@@ -102,8 +102,6 @@ def is_member_tensor(key: str) -> bool:
 def member_state(state: dict, p: int, members: int) -> dict:
     """Member p's part of a module's ``state_dict``: its stacked tensors sliced to one member (the
     member axis kept, of size 1), the rest as is."""
-    if members == 1:
-        return state
     return {
         k: (v.narrow(member_axis(k), p, 1).clone() if is_member_tensor(k) and torch.is_tensor(v) else v)
         for k, v in state.items()
@@ -112,8 +110,6 @@ def member_state(state: dict, p: int, members: int) -> dict:
 
 def stacked_state(states: list) -> dict:
     """The inverse of ``member_state``: the members' states joined into one (their other entries must agree)."""
-    if len(states) == 1:
-        return states[0]
     return {
         k: (torch.cat([s[k] for s in states], member_axis(k)) if is_member_tensor(k) and torch.is_tensor(v) else v)
         for k, v in states[0].items()
@@ -132,10 +128,10 @@ def lone_actor_state(state: dict) -> dict:
 
 # ---------------------------------------------------------------- random streams
 class MemberStreams:
-    """One generator per member. A population of one uses the global generator (so a single run draws
-    exactly what an unbatched trainer of its seed draws); in a larger one, member p's generator starts in the state
-    the global generator has after ``torch.manual_seed(seed_p)`` and the member's network initialisation
-    (what a lone run of that seed would have), see ``Trainer``."""
+    """One generator per member: member p's starts in the state the global generator has after
+    ``torch.manual_seed(seed_p)`` and the member's network initialisation (``make_agent``), so that its draws
+    do not depend on the other members. Without ``states``: one stream, the global generator itself (for
+    the builders used on their own)."""
 
     def __init__(self, states: list | None = None):
         if states is None:
@@ -159,7 +155,7 @@ class MemberStreams:
 
 
 def _chunks(x: torch.Tensor, members: int) -> list:
-    return [x] if members == 1 else list(x.chunk(members))
+    return list(x.chunk(members))
 
 
 class MemberOU(OrnsteinUhlenbeckProcessModule):
@@ -304,7 +300,7 @@ def clip_member_grads_(groups: list, max_norm: float, members: int) -> None:
     by min(1, max_norm / (their norm + 1e-6)), the norm over member m's slices of the network's
     parameters (one ``_foreach_norm`` over all the slices)."""
     grads = [[(p.grad, ax) for p, ax in ps if p.grad is not None] for ps in groups]
-    views = [g.select(ax, m) if members > 1 else g for gs in grads for g, ax in gs for m in range(members)]
+    views = [g.select(ax, m) for gs in grads for g, ax in gs for m in range(members)]
     if not views:
         return
     norms = torch._foreach_norm(views)
@@ -316,13 +312,12 @@ def clip_member_grads_(groups: list, max_norm: float, members: int) -> None:
         total = torch.linalg.vector_norm(torch.stack(norms[i : i + k]).reshape(len(gs), members), dim=0)  # [P]
         i += k
         coef = (max_norm / (total + 1e-6)).clamp(max=1.0)
-        if members == 1:
-            torch._foreach_mul_([g for g, _ in gs], coef[0])
-        else:
-            for g, ax in gs:
-                shape = [1] * g.ndim
-                shape[ax] = members
-                g.mul_(coef.reshape(shape))
+        torch._foreach_mul_([g for g, _ in gs], [coef.reshape(_member_shape(g.ndim, ax, members)) for g, ax in gs])
+
+
+def _member_shape(ndim: int, axis: int, members: int) -> list:
+    """The shape that broadcasts a [P] tensor along a stacked tensor's member axis."""
+    return [members if i == axis else 1 for i in range(ndim)]
 
 
 class MembersPolicy(TensorDictModuleBase):

@@ -209,7 +209,7 @@ class Trainer:
             self.env,
             self.action_spec,
             self.frame_budget,
-            [m.seed for m in self.members] if n > 1 else None,
+            [m.seed for m in self.members],
             device=self.device,
         )
         self.collect_policy, self._warmup = make_collect_policy(self.agent, self.action_spec, self.safety, cfg.env)
@@ -464,15 +464,13 @@ class Trainer:
             state = {**x.state, "progress": at_val.state()}
             if improved:
                 atomic_save(state, self.members[p].run_dir / "best.pt")
-            if self.n_members > 1:  # the member's own last.pt (what evaluate.py and a lone resume read)
+            if self.members[p].run_dir != self.run_dir:  # in its own dir: its own last.pt (evaluate.py reads it)
                 atomic_save({**state, "rollout": {}}, self.members[p].run_dir / "last.pt")
             self.writers[p].write(self.progress[p])
 
     def member_state(self, p: int, progress: dict) -> dict:
         """Member p's checkpoint as a lone run writes it (its slices of the stacked state; no rollout)."""
         st = self.checkpointer.state(progress)
-        if self.n_members == 1:
-            return st
         ag = self.agent
         st["loss"] = member_state(st["loss"], p, self.n_members)
         st["actor"] = member_state(st["actor"], p, self.n_members)
@@ -486,17 +484,13 @@ class Trainer:
     def save_last(self) -> Path:
         """``last.pt`` of the population in its run dir, with the replay buffer and the rollout in flight
         (the env's episodes and the collector's carried step), so that a resumed run continues exactly (at
-        a batch boundary, where it is saved); a population's also holds every member's progress."""
-        extra = (
-            {}
-            if self.n_members == 1
-            else {
-                "members": [
-                    {"progress": prog.state(), "done": d, "run_dir": str(m.run_dir), "config": m.config}
-                    for prog, d, m in zip(self.progress, self.done, self.members)
-                ]
-            }
-        )
+        a batch boundary, where it is saved), with every member's progress."""
+        extra = {
+            "members": [
+                {"progress": prog.state(), "done": d, "run_dir": str(m.run_dir), "config": m.config}
+                for prog, d, m in zip(self.progress, self.done, self.members)
+            ]
+        }
         return self.checkpointer.save(
             "last", self.progress[0].state(), with_buffer=True, rollout=self.rollout_state(), extra=extra
         )
@@ -508,7 +502,11 @@ class Trainer:
             if len(s["members"]) != self.n_members:
                 raise TrainingError(f"{path}: a population of {len(s['members'])} members, not {self.n_members}")
             self.progress = [Progress(**m["progress"]) for m in s["members"]]
-            self.done = [bool(m["done"]) for m in s["members"]]
+            # a member that ended at its budget trains on when resumed with a larger one
+            self.done = [
+                bool(m["done"]) and (prog.stopped_early or prog.episodes >= self.cfg.episodes)
+                for m, prog in zip(s["members"], self.progress)
+            ]
         else:
             self.progress = [Progress(**s["progress"])]
         self.loc, self.scale = s["obs_loc"], s["obs_scale"]
@@ -528,8 +526,9 @@ class Trainer:
             saved = TensorDict(r["carrier"], batch_size=collector._carrier.batch_size)
             collector._carrier.update(saved)
         set_rng_state(s["rng"], self.base_env)  # building the collector reset the env and drew from the RNGs
-        if "streams" in s["rng"]:
-            self.agent.streams.set_states(s["rng"]["streams"])
+        # each member's stream; a run alone's checkpoint without them (a member's own, or an older one)
+        # holds its stream's state as "torch"
+        self.agent.streams.set_states(s["rng"].get("streams", [s["rng"]["torch"]]))
 
     def write_curves(self) -> None:
         for w, prog in zip(self.writers, self.progress):
@@ -583,7 +582,7 @@ class Trainer:
         return out
 
     def _name(self, p: int) -> str:
-        return "" if self.n_members == 1 else f"member {p} ({self.members[p].run_dir}): "
+        return "" if self.members[p].run_dir == self.run_dir else f"member {p} ({self.members[p].run_dir}): "
 
     def _log(self, p: int, values: dict, step: int) -> None:
         logger = self.members[p].logger
