@@ -300,24 +300,21 @@ def clip_member_grads_(groups: list, max_norm: float, members: int) -> None:
     by min(1, max_norm / (their norm + 1e-6)), the norm over member m's slices of the network's
     parameters (one ``_foreach_norm`` over all the slices)."""
     grads = [[(p.grad, ax) for p, ax in ps if p.grad is not None] for ps in groups]
-    views = [g.select(ax, m) for gs in grads for g, ax in gs for m in range(members)]
+    slices = [[g.unbind(ax) for g, ax in gs] for gs in grads]  # per network, per tensor: its P member views
+    views = [v for ss in slices for s in ss for v in s]
     if not views:
         return
     norms = torch._foreach_norm(views)
     i = 0
-    for gs in grads:
-        if not gs:
+    for ss in slices:
+        if not ss:
             continue
-        k = len(gs) * members
-        total = torch.linalg.vector_norm(torch.stack(norms[i : i + k]).reshape(len(gs), members), dim=0)  # [P]
+        k = len(ss) * members
+        total = torch.linalg.vector_norm(torch.stack(norms[i : i + k]).reshape(len(ss), members), dim=0)  # [P]
         i += k
         coef = (max_norm / (total + 1e-6)).clamp(max=1.0)
-        torch._foreach_mul_([g for g, _ in gs], [coef.reshape(_member_shape(g.ndim, ax, members)) for g, ax in gs])
-
-
-def _member_shape(ndim: int, axis: int, members: int) -> list:
-    """The shape that broadcasts a [P] tensor along a stacked tensor's member axis."""
-    return [members if i == axis else 1 for i in range(ndim)]
+        for m in range(members):
+            torch._foreach_mul_([s[m] for s in ss], coef[m])
 
 
 class MembersPolicy(TensorDictModuleBase):
