@@ -11,8 +11,31 @@ need the fuel-model registry and live with it in ``physics/reward.py``.
 
 from __future__ import annotations
 
+import functools
+import typing
 from dataclasses import dataclass, field
-from typing import Dict, List, Optional
+from typing import Annotated, Dict, List, Optional
+
+from annotated_types import Ge, Gt, Interval
+from pydantic import AllowInfNan
+
+# the constraints on a number field live on its type (``Annotated[float, Gt(0)]``), checked by pydantic
+# when a config is validated (apps/config.py: field_checks); a float field is finite unless it says
+# ``MAY_BE_INF``. A bound that names another field (a_min < a_max) is a cross-field rule, in apps/config.py.
+MAY_BE_INF = AllowInfNan(True)
+Seed = Annotated[int, Interval(ge=0, le=2**32 - 1)]  # what numpy and torch accept as a seed
+Positive = Annotated[float, Gt(0)]
+NonNegative = Annotated[float, Ge(0)]
+Fraction = Annotated[float, Interval(ge=0, le=1)]  # a share, 0..1
+Count = Annotated[int, Ge(1)]
+
+
+@functools.cache
+def field_types(cls) -> dict:
+    """Each field of dataclass ``cls`` and its plain type, the constraints stripped (``float``, ``int``,
+    ``list``, ``Optional[float]``, ...)."""
+    return typing.get_type_hints(cls)
+
 
 SOURCES = ("synthetic", "ngsim", "files")  # data.source
 SPLITS = ("paper", "random")  # data.split: how train / val / test are made
@@ -134,7 +157,7 @@ class PlatoonParams:
     driver: str = "ngsim_ga"
     # the hardest a human car brakes (m/s^2, > 0): full braking on dry asphalt, mu*g with mu ~ 0.8, the
     # same physical limit as env.a_emergency (Treiber & Kesting 2013, ch. 15)
-    b_max: float = 8.0
+    b_max: Positive = 8.0
 
     def __post_init__(self):
         if not self.b_max > 0:
@@ -150,19 +173,19 @@ class SafetyParams:
     # Assumed hardest braking of the leader (m/s^2, > 0): a passenger car's full braking on dry
     # asphalt, mu*g with mu ~ 0.8 (Treiber & Kesting 2013, "Traffic Flow Dynamics", ch. 15);
     # the same figure as env.a_emergency: the leader can brake as hard as the follower can.
-    leader_decel: float = 8.0
+    leader_decel: Positive = 8.0
     # Follower response time tau (s): sensing-to-brake latency of an automated controller. RSS
     # leaves rho as a parameter; 0.2-0.5 s is the usual range for automated vehicles. The
     # filter's invariance holds for any tau >= 0; tau adds a margin of tau*v.
-    reaction_time: float = 0.3
+    reaction_time: NonNegative = 0.3
     # Standstill gap s0 (m): the jam distance of the IDM as published (Treiber, Hennecke &
     # Helbing 2000: s0 = 2 m); SUMO's default minGap is 2.5 m.
-    standstill_gap: float = 2.0
+    standstill_gap: NonNegative = 2.0
     # How the filter enters DDPG (see README, "Safety layer"): the replay buffer stores the
     # action the env applied (``applied``) or the policy's own (``policy``)...
     buffer_action: str = "applied"
     # ...and each intervention costs ``penalty`` x (a_policy - a_applied) [m/s^2] of reward.
-    penalty: float = 0.0
+    penalty: NonNegative = 0.0
 
 
 # ---------------------------------------------------------------- MPC (control/mpc.py)
@@ -276,14 +299,14 @@ class EnvConfig:
     filter and the oracle's rules read a (possibly partial) ``env`` node through ``merged``.
     """
 
-    dt: float = 0.1  # s, NGSIM's sampling interval and the simulation step
+    dt: Positive = 0.1  # s, NGSIM's sampling interval and the simulation step
     a_min: float = -2.0  # m/s^2, action bound (Zhu et al. 2020 code; its comments say +-3)
     a_max: float = 2.0
     # m/s^2: full braking on dry asphalt, mu*g with mu ~ 0.8 (Treiber & Kesting 2013, "Traffic Flow
     # Dynamics", ch. 15; SUMO's passenger emergencyDecel is 9). Only the safety filter brakes below
     # a_min; the policy acts within [a_min, a_max].
     a_emergency: float = -8.0
-    v_min: float = 0.01  # m/s, speed floor (0 behind the safety filter: a follower behind it may stop)
+    v_min: NonNegative = 0.01  # m/s, speed floor (0 behind the safety filter: a follower behind it may stop)
     # trapezoid (paper): gap' = gap + dt*(rel+rel')/2; forward: gap' = gap + dt*rel' (the data files' convention)
     gap_update: str = "trapezoid"
     fuel_a_min: float = -1.5  # m/s^2, VT-Micro validity clip (its cubic terms explode outside)
@@ -291,15 +314,15 @@ class EnvConfig:
     # train-mode resets only: this share of the episodes starts the follower far behind, gap +
     # U(0, far_start_gap) m and speed x U(0, 1) (from rest to the recorded speed), so that training
     # sees the states of a leader that pulled away (0: every episode starts at the record's state)
-    far_start_prob: float = 0.0
-    far_start_gap: float = 150.0  # m
+    far_start_prob: Fraction = 0.0
+    far_start_gap: NonNegative = 150.0  # m
     # what the actor observes (physics/observation.py): the base state v, gap, rel, then any of accel (the
     # last applied acceleration), lead_accel (the leader's, over the last step), lead_speed_past (the
     # leader's speeds over the last obs_past steps). Checkpoints carry it; evaluations take it from there.
     obs: list = field(default_factory=lambda: list(OBS_BASE))
-    obs_past: int = 5  # steps of lead_speed_past
-    num_envs: int = 128  # events stepped as one batch in training (chosen on validation: docs/training.md)
-    eval_batch: int = 1024  # batch of an evaluation (walks every event exactly once)
+    obs_past: Annotated[int, Ge(0)] = 5  # steps of lead_speed_past
+    num_envs: Count = 128  # events stepped as one batch in training (chosen on validation: docs/training.md)
+    eval_batch: Count = 1024  # batch of an evaluation (walks every event exactly once)
 
     @classmethod
     def merged(cls, cfg=None) -> "EnvConfig":
@@ -312,8 +335,8 @@ class EnvConfig:
             raise ValueError(
                 f"env.{unknown[0]}: not a setting of the env (choose {', '.join(cls.__dataclass_fields__)})"
             )
-        cast = {"float": float, "int": int, "str": str, "list": lambda x: [str(n) for n in x]}
-        return cls(**{k: cast[f.type](cfg[k]) for k, f in cls.__dataclass_fields__.items() if k in cfg})
+        cast = {float: float, int: int, str: str, list: lambda x: [str(n) for n in x]}
+        return cls(**{k: cast[t](cfg[k]) for k, t in field_types(cls).items() if k in cfg})
 
 
 # ---------------------------------------------------------------- the data, the agent, the logger (config groups)
@@ -388,12 +411,12 @@ class DataConfig:
     dir: Optional[str] = None  # ngsim only; default ${oc.env:ECO_TORCHRL_DATA,...}
     files: list = field(default_factory=list)  # files only: .npz (values + offsets), .npy (pickled) or .mat paths
     split: str = "random"  # paper | random (how train/val/test are made; evaluate's split=all takes every event)
-    train_ratio: float = 0.7
-    split_seed: int = 0
-    val_fraction: float = 0.1  # of the training events, for model selection
-    min_length: int = 20  # steps; shorter events are an error
-    n_events: int = 600  # synthetic only
-    synthetic_seed: int = 0  # synthetic only
+    train_ratio: Annotated[float, Interval(gt=0, lt=1)] = 0.7
+    split_seed: Seed = 0
+    val_fraction: Annotated[float, Interval(gt=0, lt=1)] = 0.1  # of the training events, for model selection
+    min_length: Annotated[int, Ge(2)] = 20  # steps; shorter events are an error
+    n_events: Count = 600  # synthetic only
+    synthetic_seed: Seed = 0  # synthetic only
     # the training distribution: empty = the training events alone (uniform); else each reset draws a
     # component with its weight, then one of its events uniformly (data/mixture.py). Validation and test
     # stay the configured data's.
@@ -409,24 +432,24 @@ class AgentConfig:
     algo: str = "ddpg"  # ddpg (the paper's) | td3 | sac  (conf/agent/<algo>.yaml)
     actor_hidden: list = field(default_factory=lambda: [64, 64])
     critic_hidden: list = field(default_factory=lambda: [64, 64])
-    lr_actor: float = 1e-4
-    lr_critic: float = 1e-3
+    lr_actor: Positive = 1e-4
+    lr_critic: Positive = 1e-3
     lr_schedule: str = "constant"  # constant | linear | cosine: both learning rates, over the frame budget
-    lr_end: float = 0.0  # final learning rate / initial one (linear, cosine)
-    gamma: float = 0.99
-    tau: float = 0.005
-    batch_size: int = 256
-    buffer_size: int = 200_000
-    frames_per_batch: int = 1280  # = env.num_envs (128) x 10 steps
-    updates_per_batch: int = 32  # update-to-data ratio 32/1280 = 0.025 (docs/training.md)
-    warmup_frames: int = 5_120
+    lr_end: Fraction = 0.0  # final learning rate / initial one (linear, cosine)
+    gamma: Annotated[float, Interval(ge=0, lt=1)] = 0.99
+    tau: Annotated[float, Interval(gt=0, le=1)] = 0.005
+    batch_size: Count = 256
+    buffer_size: Count = 200_000
+    frames_per_batch: Count = 1280  # = env.num_envs (128) x 10 steps
+    updates_per_batch: Count = 32  # update-to-data ratio 32/1280 = 0.025 (docs/training.md)
+    warmup_frames: Annotated[int, Ge(0)] = 5_120
     noise: str = "ou"  # ou | gaussian (ddpg, td3; sac explores with its own stochastic actor)
-    sigma_init: float = 1.096  # m/s^2: standard deviation of the noise (ou: of its stationary law)
-    sigma_end: float = 0.0913  # m/s^2, after anneal_frac of the frame budget
+    sigma_init: Positive = 1.096  # m/s^2: standard deviation of the noise (ou: of its stationary law)
+    sigma_end: NonNegative = 0.0913  # m/s^2, after anneal_frac of the frame budget
     # s: correlation time of the OU noise; it starts at 0 each episode, so within a 23 s event it reaches only
     # ~0.5-0.8 of sigma (train/noise_std logs the spread really added)
-    ou_corr_time: float = 66.6
-    anneal_frac: float = 0.6  # of the frame budget
+    ou_corr_time: Positive = 66.6
+    anneal_frac: Fraction = 0.6  # of the frame budget
     obs_norm: bool = True
     # the events the normalisation statistics come from: data (the data's training events) | mixture (every
     # event of data.mixture: speeds and gaps the data never reaches get their own scale)
@@ -434,18 +457,18 @@ class AgentConfig:
     # m: the gap the actor and critic observe is capped here (a range-limited gap sensor, builders.GapRange):
     # beyond it every gap looks the same, so the policy never extrapolates in gap (the training events never
     # exceed 88 m). The safety filter, the reward and every metric keep the true gap. .inf: no cap.
-    obs_gap_max: float = 100.0
-    grad_clip: float = 10.0
+    obs_gap_max: Annotated[float, Gt(0), MAY_BE_INF] = 100.0
+    grad_clip: NonNegative = 10.0
     export_actor: str = "swa"  # online | target | swa: the actor validated, selected and saved as the policy
-    swa_start: float = 0.5  # swa: average the actor from this fraction of the frame budget on
-    swa_every: int = 8  # swa: updates between two additions to the average
+    swa_start: Fraction = 0.5  # swa: average the actor from this fraction of the frame budget on
+    swa_every: Count = 8  # swa: updates between two additions to the average
     validate_both: bool = False  # also validate the online (or target) actor beside the exported one: a diagnostic
     compile: bool = True  # torch.compile the loss (falls back to eager, with a warning, where it fails)
-    policy_delay: int = 2  # td3: critic updates per actor (and target) update
-    policy_noise: float = 0.2  # td3: target policy smoothing noise, in units of the action range
-    noise_clip: float = 0.5  # td3
-    alpha_init: float = 0.1  # sac: initial entropy temperature
-    lr_alpha: float = 3e-3  # sac
+    policy_delay: Count = 2  # td3: critic updates per actor (and target) update
+    policy_noise: NonNegative = 0.2  # td3: target policy smoothing noise, in units of the action range
+    noise_clip: NonNegative = 0.5  # td3
+    alpha_init: Positive = 0.1  # sac: initial entropy temperature
+    lr_alpha: Positive = 3e-3  # sac
     target_entropy: Optional[float] = None  # sac: null = -action dim ("auto")
 
 
@@ -465,13 +488,13 @@ class ValStressConfig:
     costs ``penalty`` in the selection score.  ``n_per_family=0``: off (the NGSIM validation events only).
     ``seed``: never one of the stress suite's evaluation seeds (``python -m eco_torchrl.stress seed=...``)."""
 
-    n_per_family: int = (
+    n_per_family: Annotated[int, Ge(0)] = (
         16  # 9 families x 16 = 144 scenarios (the default, chosen on validation: docs/catch_up.md; 0: off)
     )
-    seed: int = 1000
+    seed: Seed = 1000
     families: list = field(default_factory=lambda: list(STRESS_FAMILIES))
-    penalty: float = 100.0
-    max_s: float = 120.0  # s: each scenario cut to this duration (the 10-minute family costs 5x the others)
+    penalty: NonNegative = 100.0
+    max_s: Positive = 120.0  # s: each scenario cut to this duration (the 10-minute family costs 5x the others)
 
 
 @dataclass
@@ -480,7 +503,7 @@ class GeneralizationConfig:
     scenarios of each stress family at ``seed`` (an evaluation seed: never one training or validation
     scenarios use), on the synthetic set's test split (``synthetic``) and on the data's test events."""
 
-    n_per_family: int = 200  # 8 families x 200 = 1,600 scenarios per model (the stress suite: 1,500 each)
+    n_per_family: Count = 200  # 8 families x 200 = 1,600 scenarios per model (the stress suite: 1,500 each)
     seed: int = 0
     families: list = field(default_factory=lambda: list(SUITE_FAMILIES))
     synthetic: bool = True
@@ -490,10 +513,10 @@ class GeneralizationConfig:
 @dataclass
 class SumoOptions:
     step_method: str = "both"  # euler | ballistic | both (idm); policy: euler | ballistic
-    road_length: float = 10000.0  # m, longer than any event's distance (events <= 50.3 s)
+    road_length: Positive = 10000.0  # m, longer than any event's distance (events <= 50.3 s)
     use_libsumo: bool = True  # False: TraCI over a socket (slower; for debugging)
-    progress_every: int = 100  # steps between progress lines (0: quiet)
-    emergency_decel: Optional[float] = (
+    progress_every: Annotated[int, Ge(0)] = 100  # steps between progress lines (0: quiet)
+    emergency_decel: Optional[Positive] = (
         None  # m/s^2, IDM follower's SUMO emergencyDecel; None: -env.a_min (SUMO's passenger default: 9)
     )
 
@@ -501,11 +524,11 @@ class SumoOptions:
 @dataclass
 class FalsifyConfig:
     method: str = "cmaes"  # cmaes (the cmaes package) | random
-    generations: int = 8
-    popsize: int = 64  # scenarios per generation, run as one env batch
-    sigma: float = 0.3  # CMA-ES initial step size in the unit cube
+    generations: Count = 8
+    popsize: Annotated[int, Ge(2)] = 64  # scenarios per generation, run as one env batch
+    sigma: Positive = 0.3  # CMA-ES initial step size in the unit cube
     families: list = field(default_factory=lambda: list(SUITE_FAMILIES))
-    worst: int = 5  # worst cases written per family
+    worst: Count = 5  # worst cases written per family
 
 
 DEFAULT_BOUNDS = {  # search box, per parameter [lo, hi]
@@ -521,16 +544,16 @@ DEFAULT_BOUNDS = {  # search box, per parameter [lo, hi]
 @dataclass
 class CalibrateOptions(FromConfig):
     method: str = "cmaes"  # cmaes | gradient
-    generations: int = 60  # cmaes
-    population: int = 16  # cmaes candidates per generation (one batch)
-    sigma: float = 0.2  # cmaes initial step, as a share of each bound's width
-    iterations: int = 60  # gradient: Adam steps
-    lr: float = 0.1  # gradient: Adam learning rate on the unconstrained parameters
-    w_speed: float = 1.0
-    collision_penalty: float = 10.0
+    generations: Count = 60  # cmaes
+    population: Count = 16  # cmaes candidates per generation (one batch)
+    sigma: Positive = 0.2  # cmaes initial step, as a share of each bound's width
+    iterations: Count = 60  # gradient: Adam steps
+    lr: Positive = 0.1  # gradient: Adam learning rate on the unconstrained parameters
+    w_speed: NonNegative = 1.0
+    collision_penalty: NonNegative = 10.0
     bounds: Dict[str, List[float]] = field(default_factory=lambda: {k: list(v) for k, v in DEFAULT_BOUNDS.items()})
     out: Optional[str] = None  # default conf/idm/calibrated_<data.source>.yaml
-    threads: int = 1
+    threads: Count = 1
 
     def check(self) -> None:
         """ValueError 'calibrate.<key>: why' for a search box or a population the fit cannot use."""

@@ -238,3 +238,66 @@ def test_each_default_lives_in_its_dataclass_only():
         node = OmegaConf.to_container(OmegaConf.load(f) or OmegaConf.create({}))
         bad += list(repeated(node, OmegaConf.to_container(OmegaConf.structured(cls)), f.name))
     assert not bad, bad
+
+
+STRICT = [
+    ("config", "agent.batch_size=1.5", "agent.batch_size", "must be an integer, got 1.5"),
+    ("config", "agent.batch_size=true", "agent.batch_size", "must be an integer, got True"),
+    ("config", "agent.lr_actor=true", "agent.lr_actor", "must be a number, got True"),
+    ("config", "agent.lr_actor=.inf", "agent.lr_actor", "must be a finite number, got inf"),
+    ("config", "agent.lr_actor=.nan", "agent.lr_actor", "must be a finite number, got nan"),
+    ("config", "agent.compile=1", "agent.compile", "must be true or false, got 1"),
+    ("config", "env.far_start_prob=1.5", "env.far_start_prob", "must be in [0, 1], got 1.5"),
+    ("config", "agent.target_entropy=.inf", "agent.target_entropy", "must be a finite number"),
+]
+
+
+@pytest.mark.parametrize("name,override,key,why", STRICT, ids=[b[1] for b in STRICT])
+def test_field_constraints_are_checked_strictly_by_pydantic(name, override, key, why):
+    """A field's own constraint (params.py, on its type) is checked by pydantic in strict mode: no
+    float for an int, no bool for a number or a number for a bool, no inf or nan unless the field allows it
+    (on a config read back from a file: plain data, which Hydra's own type check never saw)."""
+    k, v = override.split("=", 1)
+    cfg = OmegaConf.create(OmegaConf.to_container(_base(name)))
+    OmegaConf.update(cfg, k, yaml.safe_load(v), merge=False)
+    with pytest.raises(ConfigError) as e:
+        validate(cfg)
+    assert e.value.key == key and why in e.value.why, str(e.value)
+
+
+def test_a_field_that_allows_inf_takes_it_and_an_optional_field_takes_null():
+    for override in (
+        "agent.obs_gap_max=.inf",
+        "reward.headway_max=.inf",
+        "reward.w_far=0",
+        "agent.target_entropy=null",
+    ):
+        cfg = _with("config", override)
+        if override.startswith("reward.headway_max"):
+            OmegaConf.update(cfg, "reward.w_far", 0.0, merge=False)  # (the catch-up term needs a finite band)
+        validate(cfg)
+
+
+def test_every_number_and_flag_field_of_every_group_gets_its_check_from_its_type():
+    """field_checks covers every int, float and bool field of a dataclass (its constraints or none), so a
+    new number field is checked without a line in apps/config.py."""
+    import dataclasses as dc
+    import typing
+
+    from eco_torchrl import params
+    from eco_torchrl.apps.config import field_checks
+    from eco_torchrl.physics.reward import RewardParams
+
+    classes = [RewardParams] + [
+        c
+        for c in vars(params).values()
+        if isinstance(c, type) and dc.is_dataclass(c) and c.__module__ == params.__name__
+    ]
+    for cls in classes:
+        hints = typing.get_type_hints(cls)
+        numbers = {
+            f.name
+            for f in dc.fields(cls)
+            if hints[f.name] in (int, float, bool, typing.Optional[int], typing.Optional[float])
+        }
+        assert {c.key for c in field_checks(cls)} == numbers, cls.__name__

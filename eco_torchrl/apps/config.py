@@ -2,15 +2,18 @@
 
 Hydra checks every YAML file and command-line override against the dataclasses below, so an
 unknown key or a wrong type fails before anything runs. ``validate(cfg)`` then checks the
-*values* (dt > 0, a_min < a_max, a choice among the allowed ones, ...), declared per group with
-``add_checks``; every app and tool calls it first and turns a ``ConfigError`` into the one line
+*values*; every app and tool calls it first and turns a ``ConfigError`` into the one line
 ``error: <key>: <why>`` (exit code 2, ``apps.common.checked``). ``typed(cfg)`` then converts the
 checked config once into its dataclasses (``params.py``), which is all the library below ever sees.
 
-Adding checks for a new group (e.g. ``mpc``), next to its dataclass::
+A number's or a flag's own constraint lives once, on its field's type (``params.py``:
+``lr_actor: Positive``, ``gamma: Annotated[float, Interval(ge=0, lt=1)]``), and pydantic checks it
+(``field_checks``). What is registered here with ``add_checks`` is what a field's type cannot say: a
+choice among the allowed names, a list's items, and the rules across fields (a bound that names a
+sibling key, one setting that needs another). Adding a group (e.g. ``mpc``), next to its dataclass::
 
-    add_checks("mpc", number("horizon", gt=0, integer=True), one_of("solver", "osqp", "ipopt"),
-               number("q_gap", ge=0), number("v_ref", le="v_max"))
+    add_checks("mpc", *field_checks(MPCParams), one_of("solver", "osqp", "ipopt"),
+               number("v_ref", le="v_max"))
 
 A group (or a key) absent from the config is skipped, so train-only or optional groups need no
 special case. A bound given as a string names a sibling key of the same group.
@@ -18,17 +21,21 @@ special case. A bound given as a string names a sibling key of the same group.
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import typing
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Optional
+from typing import Annotated, Any, Callable, Optional
 
+from annotated_types import Ge
 from hydra import compose as _compose
 from hydra import initialize_config_dir
 from hydra.core.config_store import ConfigStore
 from hydra.core.global_hydra import GlobalHydra
 from omegaconf import OmegaConf
 from omegaconf.errors import OmegaConfBaseException
+from pydantic import AllowInfNan, TypeAdapter, ValidationError
 
 from ..params import (
     ALGOS,
@@ -57,6 +64,7 @@ from ..params import (
     SUMO_STEP_METHODS,
     AgentConfig,
     CalibrateOptions,
+    Count,
     DataConfig,
     EcoError,
     EnvConfig,
@@ -66,10 +74,12 @@ from ..params import (
     LoggerConfig,
     MixtureComponent,
     MPCParams,
+    NonNegative,
     OracleParams,
     ParamError,
     PlatoonParams,
     SafetyParams,
+    Seed,
     SumoOptions,
     ValStressConfig,
     seed_in,
@@ -92,7 +102,7 @@ class Simulation:
     idm: IDMParams = field(default_factory=IDMParams)
     safety: SafetyParams = field(default_factory=SafetyParams)
     platoon: PlatoonParams = field(default_factory=PlatoonParams)  # the cars behind the controlled one
-    seed: int = 0
+    seed: Seed = 0
 
 
 @dataclass
@@ -112,13 +122,15 @@ class TrainConfig(_Common):
     generalization_suite: GeneralizationConfig = field(default_factory=GeneralizationConfig)
     agent: AgentConfig = field(default_factory=AgentConfig)
     logger: LoggerConfig = field(default_factory=LoggerConfig)
-    episodes: int = 3000
-    eval_interval: int = 250  # episodes between validation evaluations + checkpoints
-    select_max_lag_pct: float = 1.0  # model selection: at most 1 % less distance than the validation humans
+    episodes: Count = 3000
+    eval_interval: Count = 250  # episodes between validation evaluations + checkpoints
+    select_max_lag_pct: NonNegative = 1.0  # model selection: at most 1 % less distance than the validation humans
     resume: Optional[str] = None
-    threads: int = 0  # torch threads, 0 = torch default
+    threads: Annotated[int, Ge(0)] = 0  # torch threads, 0 = torch default
     device: str = "cpu"  # cpu | cuda | auto: env, replay buffer, networks and losses (validation runs on the cpu)
-    early_stop: int = 0  # stop after this many validations without a better score (0: off, run the budget)
+    early_stop: Annotated[int, Ge(0)] = (
+        0  # stop after this many validations without a better score (0: off, run the budget)
+    )
     name: str = "ecofollower"
 
 
@@ -128,7 +140,7 @@ class EvalConfig(_Common):
     checkpoint: Optional[str] = None
     mpc: MPCParams = field(default_factory=MPCParams)
     split: str = "test"  # train | val | test | all (every event of the data, no split made)
-    every: int = 1  # keep events 0, k, 2k, ... of the split: a sample for a costly model (the string's oracle)
+    every: Count = 1  # keep events 0, k, 2k, ... of the split: a sample for a costly model (the string's oracle)
     oracle: Optional[str] = None  # an oracle run dir (python -m eco_torchrl.oracle): adds its row
     idm_extra: list = field(default_factory=list)  # more IDM rows 'idm:<name>' (conf/idm/<name>.yaml or a .yaml path)
     generalization: bool = False  # also the generalization report of the checkpoint (stress families, synthetic set)
@@ -141,8 +153,8 @@ class EvalConfig(_Common):
 class OracleAppConfig(_Common):
     oracle: OracleParams = field(default_factory=OracleParams)
     split: str = "test"
-    every: int = 1  # keep events 0, k, 2k, ... of the split (evaluate.py every=k reads the same sample)
-    threads: int = 1
+    every: Count = 1  # keep events 0, k, 2k, ... of the split (evaluate.py every=k reads the same sample)
+    threads: Annotated[int, Ge(0)] = 1
 
 
 @dataclass
@@ -150,7 +162,7 @@ class SumoAppConfig(_Common):
     mode: str = "idm"  # idm | policy (also the first positional argument of the command)
     checkpoint: Optional[str] = None  # policy mode: a run dir (best.pt) or a .pt file
     split: str = "test"
-    threads: int = 1
+    threads: Annotated[int, Ge(0)] = 1
     sumo: SumoOptions = field(default_factory=SumoOptions)
 
 
@@ -159,9 +171,9 @@ class StressConfig(Simulation):
     policy: str = "idm"  # idm | checkpoint (implied by checkpoint=)
     checkpoint: Optional[str] = None
     mode: str = "run"  # run | falsify
-    n_per_family: int = 1500
+    n_per_family: Count = 1500
     families: list = field(default_factory=lambda: list(SUITE_FAMILIES))
-    threads: int = 1
+    threads: Annotated[int, Ge(0)] = 1
     # a checkpoint's run also drives IDM (behind the same filter) over the same scenarios into <run dir>/idm and
     # writes the generalization block (the policy against IDM, per family) to stress.json and table.md
     generalization: bool = True
@@ -310,6 +322,73 @@ def rule(key: str, ok: Callable[[Any, Any], bool], why: str) -> Check:
     return Check(key, lambda v, node, group: None if ok(v, node) else why.format(value=v))
 
 
+_BOUND_ERRORS = {"greater_than": "gt", "greater_than_equal": "ge", "less_than": "lt", "less_than_equal": "le"}
+_OPS = {"gt": ">", "ge": ">=", "lt": "<", "le": "<="}
+
+
+def _bounds(meta) -> dict:
+    """The numeric bounds (gt, ge, lt, le) of a field's annotated-types constraints."""
+    return {k: getattr(m, k) for m in meta for k in _OPS if getattr(m, k, None) is not None}
+
+
+def _bound_why(v, bounds: dict, failed: str) -> str:
+    """``number``'s wording: the interval when the field has a lower and an upper bound, else the one it broke."""
+    lo = next(((b, k) for k in ("gt", "ge") if (b := bounds.get(k)) is not None), None)
+    hi = next(((b, k) for k in ("lt", "le") if (b := bounds.get(k)) is not None), None)
+    if lo and hi:
+        return f"must be in {'(' if lo[1] == 'gt' else '['}{lo[0]}, {hi[0]}{')' if hi[1] == 'lt' else ']'}, got {v}"
+    return f"must be {_OPS[failed]} {bounds[failed]}, got {v}"
+
+
+def _field_test(base: type, meta: tuple, optional: bool):
+    """The check of one number or flag field: pydantic validates the value strictly against its type
+    and constraints (1.0 is not an integer, true is not a number, a float is finite unless the field
+    allows ``inf``); the message is ``number``'s (``flag``'s for a bool)."""
+    finite = (AllowInfNan(False),) if base is float else ()
+    adapter = TypeAdapter(Annotated[(base, *finite, *meta)] if finite or meta else base)
+    bounds = _bounds(meta)
+
+    def test(v, node, group):
+        if v is None:
+            return None if optional else "must be set"
+        if isinstance(v, float) and math.isnan(v) and base is not bool:
+            return f"must be a finite number, got {v}"
+        try:
+            adapter.validate_python(v, strict=True)
+        except ValidationError as e:
+            kind = e.errors()[0]["type"]
+            if kind in _BOUND_ERRORS:
+                return _bound_why(v, bounds, _BOUND_ERRORS[kind])
+            if kind == "finite_number":
+                return f"must be a finite number, got {v}"
+            return {bool: f"must be true or false, got {v!r}", int: f"must be an integer, got {v!r}"}.get(
+                base, f"must be a number, got {v!r}"
+            )
+        return None
+
+    return test
+
+
+def field_checks(cls) -> list[Check]:
+    """One check per number or flag field of the dataclass ``cls``, from its type and the constraints
+    declared on it (``params.py``: ``lr_actor: Positive``, ``gamma: Annotated[float, Interval(ge=0, lt=1)]``):
+    the one home of a field's own bounds. Fields of other types (choices, lists, text) keep their checks."""
+    out = []
+    for name, t in typing.get_type_hints(cls, include_extras=True).items():
+        if name not in {f.name for f in dataclasses.fields(cls)}:
+            continue
+        optional = typing.get_origin(t) is typing.Union and type(None) in typing.get_args(t)
+        if optional:
+            rest = [a for a in typing.get_args(t) if a is not type(None)]
+            if len(rest) != 1:
+                continue
+            t = rest[0]
+        base, meta = (typing.get_args(t)[0], typing.get_args(t)[1:]) if typing.get_origin(t) is Annotated else (t, ())
+        if base in (int, float, bool):
+            out.append(Check(name, _field_test(base, meta, optional)))
+    return out
+
+
 def _idm_params(node, _node, group):
     try:
         IDMParams(**{k: node[k] for k in IDMParams.__dataclass_fields__ if k in node})
@@ -340,9 +419,6 @@ def _data_split(v, node, group):
     if node.get("source") != "ngsim" and v != "random":
         return f"{v} needs the real data (data=ngsim); data.source={node.get('source')} only has split=random"
     return None
-
-
-_SEED = dict(ge=0, le=2**32 - 1, integer=True)
 
 
 def _seed_range(use: str):
@@ -403,30 +479,12 @@ add_checks(
         "data.source=files needs data.files=[path, ...] (.npz, .npy or .mat)",
     ),
     text("dir", optional=True),
-    number("train_ratio", gt=0, lt=1),
-    number("val_fraction", gt=0, lt=1),
-    number("split_seed", **_SEED),
-    number("min_length", ge=2, integer=True),
-    number("n_events", ge=1, integer=True),
-    number("synthetic_seed", **_SEED),
+    *field_checks(DataConfig),
     Check("mixture", _mixture),
 )
 add_checks(
     "reward",
-    *(number(k, ge=0) for k in ("w_ttc", "w_headway", "w_fuel", "w_jerk", "collision_penalty")),
-    number("ttc_threshold", gt=0),
-    number("ttc_eps", gt=0),
-    number("headway_mu"),
-    number("headway_sigma", gt=0),
-    number("headway_max", gt=0, finite=False),
-    number("fuel_scale", gt=0),
-    number("jerk_scale", gt=0),
-    number("w_far", ge=0),
-    number("far_gap0", ge=0),
-    number("far_scale", gt=0),
-    number("w_brake", ge=0),
-    number("brake_bound"),
-    number("w_fuel_behind", ge=0),
+    *field_checks(RewardParams),
     rule(
         "w_far",
         lambda v, n: not v or math.isfinite(float(n.get("headway_max"))),
@@ -435,22 +493,14 @@ add_checks(
 )
 add_checks(
     "env",
-    number("dt", gt=0),
-    number("a_max"),
-    number("a_min", lt="a_max"),
+    *field_checks(EnvConfig),
+    number("a_min", lt="a_max"),  # the bounds that name another field
     number("a_emergency", le="a_min"),
-    number("v_min", ge=0),
-    number("fuel_a_max"),
     number("fuel_a_min", lt="fuel_a_max"),
     one_of("gap_update", *GAP_UPDATES),
-    number("num_envs", ge=1, integer=True),
-    number("eval_batch", ge=1, integer=True),
-    number("far_start_prob", ge=0, le=1),
-    number("far_start_gap", ge=0),
-    number("obs_past", ge=0, integer=True),
     Check("obs", _obs),
 )
-add_checks("idm", *(number(k) for k in IDMParams.__dataclass_fields__), Check("", _idm_params))
+add_checks("idm", *field_checks(IDMParams), Check("", _idm_params))
 
 
 def _fuel_model_names(v, node, group):
@@ -501,87 +551,43 @@ def _pattern(v, node, group):
     return None
 
 
-add_checks("platoon", Check("pattern", _pattern), text("driver"), number("b_max", gt=0))
-add_checks(
-    "safety",
-    flag("enabled"),
-    number("leader_decel", gt=0),
-    number("reaction_time", ge=0),
-    number("standstill_gap", ge=0),
-    one_of("buffer_action", *BUFFER_ACTIONS),
-    number("penalty", ge=0),
-)
+add_checks("platoon", Check("pattern", _pattern), text("driver"), *field_checks(PlatoonParams))
+add_checks("safety", *field_checks(SafetyParams), one_of("buffer_action", *BUFFER_ACTIONS))
 add_checks(
     "mpc",
     text("name"),
-    flag("jerk_prev"),
-    flag("polish"),
-    *(
-        number(k, integer=k in ("horizon", "fuel_deg", "max_iter"))
-        for k, f in MPCParams.__dataclass_fields__.items()
-        if f.type in ("int", "float", int, float)
-    ),
+    *field_checks(MPCParams),
     Check("", lambda node, _n, group: _dataclass_check(MPCParams, node, group)),
 )  # types here, bounds with the controller (like idm)
 add_checks(
     "agent",
+    *field_checks(AgentConfig),
+    number("buffer_size", ge="batch_size", integer=True),  # the bounds that name another field
+    number("sigma_end", le="sigma_init"),
     int_list("actor_hidden"),
     int_list("critic_hidden"),
-    number("lr_actor", gt=0),
-    number("lr_critic", gt=0),
-    number("gamma", ge=0, lt=1),
-    number("tau", gt=0, le=1),
-    number("batch_size", ge=1, integer=True),
-    number("buffer_size", ge="batch_size", integer=True),
-    number("frames_per_batch", ge=1, integer=True),
-    number("updates_per_batch", ge=1, integer=True),
-    number("warmup_frames", ge=0, integer=True),
     one_of("noise", *NOISES),
-    number("sigma_init", gt=0),
-    number("sigma_end", ge=0, le="sigma_init"),
-    number("anneal_frac", ge=0, le=1),
-    flag("obs_norm"),
     one_of("obs_norm_on", *OBS_NORM_ON),
-    number("obs_gap_max", gt=0, finite=False),
-    number("grad_clip", ge=0),
     one_of("algo", *ALGOS),
     one_of("lr_schedule", *LR_SCHEDULES),
-    number("lr_end", ge=0, le=1),
-    number("ou_corr_time", gt=0),
-    flag("compile"),
     one_of("export_actor", *EXPORT_ACTORS),
-    number("swa_start", ge=0, le=1),
-    number("swa_every", ge=1, integer=True),
-    flag("validate_both"),
-    number("policy_delay", ge=1, integer=True),
-    number("policy_noise", ge=0),
-    number("noise_clip", ge=0),
-    number("alpha_init", gt=0),
-    number("lr_alpha", gt=0),
-    number("target_entropy", optional=True),
 )
 add_checks(
     "val_stress",
-    number("n_per_family", ge=0, integer=True),
-    number("seed", **_SEED),
+    *field_checks(ValStressConfig),
     Check("seed", _seed_range("validation")),
-    number("penalty", ge=0),
-    number("max_s", gt=0),
     Check("families", lambda v, n, g: _families(v)),
 )
 add_checks(
-    "logger", one_of("backend", *LOGGER_BACKENDS), text("project"), one_of("mode", *LOGGER_MODES), flag("progress")
+    "logger",
+    one_of("backend", *LOGGER_BACKENDS),
+    text("project"),
+    one_of("mode", *LOGGER_MODES),
+    *field_checks(LoggerConfig),
 )
 add_checks(
     "",
-    number("seed", **_SEED),
-    number("episodes", ge=1, integer=True),
-    number("eval_interval", ge=1, integer=True),
-    number("select_max_lag_pct", ge=0),
     text("resume", optional=True),
-    number("threads", ge=0, integer=True),
-    number("early_stop", ge=0, integer=True),
-    number("every", ge=1, integer=True),
     text("name"),
     one_of("split", *EVAL_SPLITS),
     text("checkpoint", optional=True),
@@ -600,11 +606,7 @@ add_checks(
 # the oracle (its own bounds live with its dataclass, like idm's and mpc's)
 add_checks(
     "oracle",
-    *(
-        number(k, integer=f.type in ("int", int))
-        for k, f in OracleParams.__dataclass_fields__.items()
-        if f.type in ("int", "float", int, float)
-    ),
+    *field_checks(OracleParams),
     one_of("gap_rule", *ORACLE_GAP_RULES),
     one_of("solver", *ORACLE_SOLVERS),
     Check("", lambda node, _n, group: _dataclass_check(OracleParams, node, group)),
@@ -624,10 +626,8 @@ add_checks(
     "",
     one_of("policy", *STRESS_POLICIES),
     one_of("mode", *STRESS_MODES),
-    number("n_per_family", ge=1, integer=True),
     Check("families", lambda v, n, g: _families(v)),
     Check("seed", _seed_range("evaluation")),
-    flag("generalization"),
     Check(
         "compare",
         lambda v, n, g: (
@@ -650,20 +650,16 @@ add_checks(
 )
 add_checks(
     "generalization_suite",
-    number("n_per_family", ge=1, integer=True),
+    *field_checks(GeneralizationConfig),
     Check("seed", _seed_range("evaluation")),
     Check("families", lambda v, n, g: _families(v)),
-    flag("synthetic"),
 )
-add_checks("", flag("generalization"), schema=TrainConfig)
-add_checks("", flag("generalization"), flag("save_trajectories"), schema=EvalConfig)
+for _schema in SCHEMAS.values():  # each tool's own top-level numbers and flags
+    add_checks("", *field_checks(_schema), schema=_schema)
 add_checks(
     "falsify",
     one_of("method", *FALSIFY_METHODS),
-    number("generations", ge=1, integer=True),
-    number("popsize", ge=2, integer=True),
-    number("sigma", gt=0),
-    number("worst", ge=1, integer=True),
+    *field_checks(FalsifyConfig),
     Check("families", lambda v, n, g: _families(v)),
     schema=StressConfig,
 )
@@ -681,21 +677,14 @@ add_checks(
 add_checks(
     "sumo",
     one_of("step_method", *SUMO_STEP_METHODS, "both"),
-    number("road_length", gt=0),
-    flag("use_libsumo"),
-    number("progress_every", ge=0, integer=True),
-    number("emergency_decel", gt=0, optional=True),
+    *field_checks(SumoOptions),
     schema=SumoAppConfig,
 )
 # the IDM calibration
 add_checks(
     "calibrate",
     one_of("method", *CALIBRATE_METHODS),
-    *(number(k, ge=1, integer=True) for k in ("generations", "population", "iterations", "threads")),
-    number("sigma", gt=0),
-    number("lr", gt=0),
-    number("w_speed", ge=0),
-    number("collision_penalty", ge=0),
+    *field_checks(CalibrateOptions),
     text("out", optional=True),
     Check(
         "bounds",

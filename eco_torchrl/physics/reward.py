@@ -11,9 +11,12 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
+from typing import Annotated
 
 import torch
+from annotated_types import Gt
 
+from ..params import MAY_BE_INF, NonNegative, Positive
 from .fuel_models import reward_scale_factor
 from .indicators import f_brake, f_far, f_fuel, f_headway, f_jerk, f_ttc
 
@@ -26,34 +29,36 @@ class RewardParams:
     ``conf/reward/paper.yaml`` (mu 0.4226, sigma 0.5436, fuel_scale 1, headway_max inf).
     """
 
-    w_ttc: float = 1.0
-    w_headway: float = 1.0
-    w_fuel: float = 1.0
-    w_jerk: float = 1.0
-    ttc_threshold: float = 4.0  # s: F_ttc = ln(TTC/4) for 0 <= TTC <= 4
-    ttc_eps: float = 0.01  # s: TTC floor inside the log
+    w_ttc: NonNegative = 1.0
+    w_headway: NonNegative = 1.0
+    w_fuel: NonNegative = 1.0
+    w_jerk: NonNegative = 1.0
+    ttc_threshold: Positive = 4.0  # s: F_ttc = ln(TTC/4) for 0 <= TTC <= 4
+    ttc_eps: Positive = 0.01  # s: TTC floor inside the log
     headway_mu: float = 0.4579  # fitted to the paper split's training humans; the paper uses 0.4226
-    headway_sigma: float = 0.43659  # Zhu et al. (2020) code; the paper prints 0.5436
-    headway_max: float = 4.0  # s: F_headway = -1 above it (falling-behind penalty; inf = paper)
-    fuel_scale: float = 5.0  # F_fuel = -fuel_rate[mL/s] / fuel_scale (1 = paper)
-    jerk_scale: float = 3600.0  # F_jerk = -jerk^2 / jerk_scale
-    collision_penalty: float = 100.0
+    headway_sigma: Positive = 0.43659  # Zhu et al. (2020) code; the paper prints 0.5436
+    headway_max: Annotated[float, Gt(0), MAY_BE_INF] = (
+        4.0  # s: F_headway = -1 above it (falling-behind penalty; inf = paper)
+    )
+    fuel_scale: Positive = 5.0  # F_fuel = -fuel_rate[mL/s] / fuel_scale (1 = paper)
+    jerk_scale: Positive = 3600.0  # F_jerk = -jerk^2 / jerk_scale
+    collision_penalty: NonNegative = 100.0
     # the catch-up term (indicators.f_far): w_far x -log(1 + [gap - far_gap0 - headway_max v]_+ / far_scale),
     # a reason to close a gap beyond the headway band (0: off, the flat -1 beyond headway_max only; the
     # default 2 was chosen on the validation events and validation stress scenarios: docs/catch_up.md)
-    w_far: float = 2.0
-    far_gap0: float = 10.0  # m: standstill allowance (a car queued behind a stopped leader pays nothing)
-    far_scale: float = 50.0  # m
+    w_far: NonNegative = 2.0
+    far_gap0: NonNegative = 10.0  # m: standstill allowance (a car queued behind a stopped leader pays nothing)
+    far_scale: Positive = 50.0  # m
     # the comfort term (indicators.f_brake): w_brake x -([brake_bound - a]_+)^2 on the realised acceleration, i.e.
     # on the emergency braking the safety filter adds below the comfort bound (0: off)
-    w_brake: float = 0.0
+    w_brake: NonNegative = 0.0
     brake_bound: float = -2.0  # m/s^2: the comfort bound, env.a_min's default
     # the fuel model of F_fuel (physics/fuel_models.py: vt_micro | phemlight5); its rate is divided
     # by fuel_scale x the model's human-mean ratio to VT-Micro, so F_fuel keeps VT-Micro's mean
     fuel_model: str = "vt_micro"
     # the string term: w_fuel_behind x F_fuel of the mean fuel rate of the human drivers behind the car
     # (platoon.pattern='av human*<n>' in training; on the own fuel term's scale; 0: off)
-    w_fuel_behind: float = 0.0
+    w_fuel_behind: NonNegative = 0.0
 
     @classmethod
     def from_cfg(cls, cfg) -> "RewardParams":
