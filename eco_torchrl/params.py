@@ -11,7 +11,9 @@ need the fuel-model registry and live with it in ``physics/reward.py``.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
+import math
 import typing
 from dataclasses import dataclass, field
 from typing import Annotated, Dict, List, Optional
@@ -28,6 +30,86 @@ Positive = Annotated[float, Gt(0)]
 NonNegative = Annotated[float, Ge(0)]
 Fraction = Annotated[float, Interval(ge=0, le=1)]  # a share, 0..1
 Count = Annotated[int, Ge(1)]
+
+
+_BOUND_ERRORS = {"greater_than": "gt", "greater_than_equal": "ge", "less_than": "lt", "less_than_equal": "le"}
+_OPS = {"gt": ">", "ge": ">=", "lt": "<", "le": "<="}
+
+
+def _bounds(meta) -> dict:
+    """The numeric bounds (gt, ge, lt, le) of a field's annotated-types constraints."""
+    return {k: getattr(m, k) for m in meta for k in _OPS if getattr(m, k, None) is not None}
+
+
+def _bound_why(v, bounds: dict, failed: str) -> str:
+    """The interval when the field has a lower and an upper bound, else the bound it broke."""
+    lo = next(((b, k) for k in ("gt", "ge") if (b := bounds.get(k)) is not None), None)
+    hi = next(((b, k) for k in ("lt", "le") if (b := bounds.get(k)) is not None), None)
+    if lo and hi:
+        return f"must be in {'(' if lo[1] == 'gt' else '['}{lo[0]}, {hi[0]}{')' if hi[1] == 'lt' else ']'}, got {v}"
+    return f"must be {_OPS[failed]} {bounds[failed]}, got {v}"
+
+
+def _field_test(base: type, meta: tuple, optional: bool):
+    """The test of one number or flag field: pydantic validates the value strictly against the field's
+    type and constraints (1.0 is not an integer, true is not a number, a float is finite unless the field
+    says ``MAY_BE_INF``); returns why the value is bad, or None."""
+    from pydantic import TypeAdapter, ValidationError  # lazy: only a check needs pydantic's validators
+
+    finite = (AllowInfNan(False),) if base is float else ()
+    adapter = TypeAdapter(Annotated[(base, *finite, *meta)] if finite or meta else base)
+    bounds = _bounds(meta)
+
+    def test(v) -> Optional[str]:
+        if v is None:
+            return None if optional else "must be set"
+        if isinstance(v, float) and math.isnan(v) and base is not bool:
+            return f"must be a finite number, got {v}"
+        try:
+            adapter.validate_python(v, strict=True)
+        except ValidationError as e:
+            kind = e.errors()[0]["type"]
+            if kind in _BOUND_ERRORS:
+                return _bound_why(v, bounds, _BOUND_ERRORS[kind])
+            if kind == "finite_number":
+                return f"must be a finite number, got {v}"
+            return {bool: f"must be true or false, got {v!r}", int: f"must be an integer, got {v!r}"}.get(
+                base, f"must be a number, got {v!r}"
+            )
+        return None
+
+    return test
+
+
+@functools.cache
+def field_tests(cls) -> dict:
+    """Each number or flag field of the dataclass ``cls`` and its test (value -> why it is bad, or None),
+    from the field's type and the constraints declared on it: the one home of a field's own bounds, read
+    by the config checks (apps/config.py) and by the dataclasses' own (``field_error``)."""
+    names = {f.name for f in dataclasses.fields(cls)}
+    out = {}
+    for name, t in typing.get_type_hints(cls, include_extras=True).items():
+        if name not in names:
+            continue
+        optional = typing.get_origin(t) is typing.Union and type(None) in typing.get_args(t)
+        if optional:
+            rest = [a for a in typing.get_args(t) if a is not type(None)]
+            if len(rest) != 1:
+                continue
+            t = rest[0]
+        base, meta = (typing.get_args(t)[0], typing.get_args(t)[1:]) if typing.get_origin(t) is Annotated else (t, ())
+        if base in (int, float, bool):
+            out[name] = _field_test(base, meta, optional)
+    return out
+
+
+def field_error(obj) -> Optional[tuple[str, str]]:
+    """(key, why) of the first number or flag field of the dataclass ``obj`` its constraints refuse, or None."""
+    for k, test in field_tests(type(obj)).items():
+        why = test(getattr(obj, k))
+        if why is not None:
+            return k, why
+    return None
 
 
 @functools.cache
@@ -119,19 +201,17 @@ PARAM_NAMES = ("v0", "T", "a", "b", "delta", "s0")  # the order of a parameter t
 class IDMParams:
     """IDM parameters; also the typed schema of the ``idm`` config group (validated on construction)."""
 
-    v0: float = 35.8446  # desired speed, m/s
-    T: float = 1.0542  # desired time headway, s
-    a: float = 0.8632  # max acceleration, m/s^2
-    b: float = 0.1965  # comfortable deceleration, m/s^2
-    delta: float = 1.4654  # acceleration exponent
-    s0: float = 1.4038  # jam distance, m
+    v0: Positive = 35.8446  # desired speed, m/s
+    T: Positive = 1.0542  # desired time headway, s
+    a: Positive = 0.8632  # max acceleration, m/s^2
+    b: Positive = 0.1965  # comfortable deceleration, m/s^2
+    delta: Positive = 1.4654  # acceleration exponent
+    s0: NonNegative = 1.4038  # jam distance, m
 
     def __post_init__(self):
-        for name in ("v0", "T", "a", "b", "delta"):
-            if not getattr(self, name) > 0:
-                raise ParamError(name, f"must be > 0, got {getattr(self, name)}")
-        if not self.s0 >= 0:
-            raise ParamError("s0", f"must be >= 0, got {self.s0}")
+        bad = field_error(self)
+        if bad:
+            raise ParamError(*bad)
 
     def tensor(self, **kw):
         """The parameters as a [6] tensor in ``PARAM_NAMES`` order."""
@@ -160,8 +240,9 @@ class PlatoonParams:
     b_max: Positive = 8.0
 
     def __post_init__(self):
-        if not self.b_max > 0:
-            raise ParamError("b_max", f"must be > 0, got {self.b_max}")
+        bad = field_error(self)
+        if bad:
+            raise ParamError(*bad)
 
 
 # ---------------------------------------------------------------- safety layer (physics/safety.py)
@@ -204,47 +285,33 @@ class FromConfig:
 class MPCParams(FromConfig):
     # "theirs": the MPC of Zhu et al. (2020), whose settings these defaults reproduce
     name: str = "mpc"  # the row name in metrics.json / table.md
-    horizon: int = 10  # steps of env.dt (0.1 s): N = 10 (theirs)
-    headway: float = 1.2  # s, desired time gap h: desired spacing = h v + standstill (theirs: hdw = 1.2, d0 = 0)
-    standstill: float = 0.0  # m, d0
-    gap_scale: float = 10.0  # m, normalises the spacing error (theirs: xr_max = 10)
-    rel_scale: float = 8.0  # m/s, normalises the relative speed (theirs: vr_max = 8)
-    jerk_scale: float = 60.0  # m/s^3, normalises the jerk (theirs: jerk_max = 60; a normaliser, not a bound)
-    w_gap: float = 1.0  # weights (theirs: all 1)
-    w_rel: float = 1.0
-    w_jerk: float = 1.0
+    horizon: Annotated[int, Ge(2)] = 10  # steps of env.dt (0.1 s): N = 10 (theirs)
+    headway: Positive = 1.2  # s, desired time gap h: desired spacing = h v + standstill (theirs: hdw = 1.2, d0 = 0)
+    standstill: NonNegative = 0.0  # m, d0
+    gap_scale: Positive = 10.0  # m, normalises the spacing error (theirs: xr_max = 10)
+    rel_scale: Positive = 8.0  # m/s, normalises the relative speed (theirs: vr_max = 8)
+    jerk_scale: Positive = 60.0  # m/s^3, normalises the jerk (theirs: jerk_max = 60; a normaliser, not a bound)
+    w_gap: NonNegative = 1.0  # weights (theirs: all 1)
+    w_rel: NonNegative = 1.0
+    w_jerk: NonNegative = 1.0
     jerk_prev: bool = False  # also penalise u_0 - a_prev, the jump from the last applied acceleration (not theirs)
-    v_max: float = 41.0  # m/s, speed bound over the horizon (theirs)
-    gap_min: float = 0.0  # m, predicted spacing >= gap_min (theirs: xr >= 0), soft here (see slack_*)
-    slack_l1: float = 10.0  # exact-penalty cost of the spacing slack: per m ...
-    slack_l2: float = 1.0  # ... and per m^2
-    w_fuel: float = 0.0  # > 0: the eco variant (conf/mpc/eco.yaml)
-    fuel_v_max: float = 22.0  # m/s, top of the fuel surrogate's fit grid (the training events' top speed: 21.2)
-    fuel_deg: int = 3  # polynomial degree in v of the surrogate's coefficients
+    v_max: Positive = 41.0  # m/s, speed bound over the horizon (theirs)
+    gap_min: NonNegative = 0.0  # m, predicted spacing >= gap_min (theirs: xr >= 0), soft here (see slack_*)
+    slack_l1: NonNegative = 10.0  # exact-penalty cost of the spacing slack: per m ...
+    slack_l2: Positive = 1.0  # ... and per m^2
+    w_fuel: NonNegative = 0.0  # > 0: the eco variant (conf/mpc/eco.yaml)
+    fuel_v_max: Positive = 22.0  # m/s, top of the fuel surrogate's fit grid (the training events' top speed: 21.2)
+    fuel_deg: Annotated[int, Interval(ge=0, le=5)] = 3  # polynomial degree in v of the surrogate's coefficients
     # OSQP tolerances. eps_rel = 0: a relative tolerance scales with |q| (the slack cost) and, over the
     # Hessian's smallest eigenvalue (0.007), left errors of 0.05 m/s^2 in u
-    eps_abs: float = 1e-4
-    eps_rel: float = 0.0
-    max_iter: int = 10000
+    eps_abs: Positive = 1e-4
+    eps_rel: NonNegative = 0.0
+    max_iter: Count = 10000
     polish: bool = True  # OSQP polishing (an active-set refinement): the solution exact to ~1e-6 m/s^2
 
     def check(self) -> None:
-        """ValueError 'mpc.<key>: why' for a value the controller cannot use."""
-        bad = None
-        if self.horizon < 2:
-            bad = ("horizon", f"must be >= 2, got {self.horizon}")
-        for k in ("headway", "gap_scale", "rel_scale", "jerk_scale", "v_max", "fuel_v_max", "eps_abs"):
-            if not getattr(self, k) > 0:
-                bad = (k, f"must be > 0, got {getattr(self, k)}")
-        for k in ("w_gap", "w_rel", "w_jerk", "w_fuel", "slack_l1", "standstill", "gap_min", "eps_rel"):
-            if not getattr(self, k) >= 0:
-                bad = (k, f"must be >= 0, got {getattr(self, k)}")
-        if not self.slack_l2 > 0:
-            bad = ("slack_l2", f"must be > 0, got {self.slack_l2}")
-        if self.max_iter < 1:
-            bad = ("max_iter", f"must be >= 1, got {self.max_iter}")
-        if not 0 <= self.fuel_deg <= 5:
-            bad = ("fuel_deg", f"must be in 0..5, got {self.fuel_deg}")
+        """ValueError 'mpc.<key>: why' for a value the controller cannot use (its fields' own constraints)."""
+        bad = field_error(self)
         if bad:
             raise ValueError(f"mpc.{bad[0]}: {bad[1]}")
 
@@ -255,39 +322,33 @@ class OracleParams(FromConfig):
     """The ``oracle`` config node (conf/oracle.yaml)."""
 
     gap_rule: str = "safety"  # safety (physics.safety.required_gap) | headway (s0 + h_min v)
-    s0: float = 2.0  # m, headway rule only: IDM jam distance (Treiber et al. 2000), as safety.standstill_gap
-    h_min: float = 1.0  # s, headway rule only
-    jerk_max: float = 2.5  # m/s^3: ISO 15622 (ACC) comfort limit on the rate of change of acceleration
-    end_margin_m: float = 0.0  # m the follower may end behind the human
-    slack_penalty: float = 100.0  # mL per m and step of gap-rule relaxation
-    fuel_blend: float = 0.05  # m/s^2, tanh width between VT-Micro's a>=0 and a<0 polynomials (solvers only)
+    s0: NonNegative = 2.0  # m, headway rule only: IDM jam distance (Treiber et al. 2000), as safety.standstill_gap
+    h_min: NonNegative = 1.0  # s, headway rule only
+    jerk_max: Positive = 2.5  # m/s^3: ISO 15622 (ACC) comfort limit on the rate of change of acceleration
+    end_margin_m: NonNegative = 0.0  # m the follower may end behind the human
+    slack_penalty: Positive = 100.0  # mL per m and step of gap-rule relaxation
+    fuel_blend: Positive = 0.05  # m/s^2, tanh width between VT-Micro's a>=0 and a<0 polynomials (solvers only)
     solver: str = "ipopt"  # ipopt | torch
-    n_jobs: int = 2  # IPOPT: joblib processes
-    max_iter: int = 3000  # IPOPT iterations per event
-    tol: float = 1e-8  # IPOPT tolerance
-    compare_events: int = 20  # solve the first k events with the other solver too and report the difference
-    torch_outer: int = 6  # torch solver: augmented-Lagrangian rounds
-    torch_inner: int = 200  # L-BFGS iterations per round
-    torch_rho: float = 100.0  # initial penalty weight
-    torch_coarse: int = 10  # first stage: plan linear between knots this many steps apart (1: no coarse stage)
-    check_tol: float = 1e-3  # constraint tolerance of the replay check (the env runs in float32)
+    n_jobs: Count = 2  # IPOPT: joblib processes
+    max_iter: Count = 3000  # IPOPT iterations per event
+    tol: Positive = 1e-8  # IPOPT tolerance
+    compare_events: Annotated[int, Ge(0)] = (
+        20  # solve the first k events with the other solver too and report the difference
+    )
+    torch_outer: Count = 6  # torch solver: augmented-Lagrangian rounds
+    torch_inner: Count = 200  # L-BFGS iterations per round
+    torch_rho: Positive = 100.0  # initial penalty weight
+    torch_coarse: Count = 10  # first stage: plan linear between knots this many steps apart (1: no coarse stage)
+    check_tol: Positive = 1e-3  # constraint tolerance of the replay check (the env runs in float32)
 
     def check(self) -> None:
         if self.gap_rule not in ORACLE_GAP_RULES:
             raise ValueError(f"gap_rule: must be one of {', '.join(ORACLE_GAP_RULES)}; got {self.gap_rule!r}")
         if self.solver not in ORACLE_SOLVERS:
             raise ValueError(f"solver: must be one of {', '.join(ORACLE_SOLVERS)}; got {self.solver!r}")
-        for k in ("jerk_max", "slack_penalty", "fuel_blend", "tol", "torch_rho", "check_tol"):
-            if not getattr(self, k) > 0:
-                raise ValueError(f"{k}: must be > 0, got {getattr(self, k)}")
-        for k in ("s0", "h_min", "end_margin_m"):
-            if getattr(self, k) < 0:
-                raise ValueError(f"{k}: must be >= 0, got {getattr(self, k)}")
-        for k in ("n_jobs", "max_iter", "torch_outer", "torch_inner", "torch_coarse"):
-            if getattr(self, k) < 1:
-                raise ValueError(f"{k}: must be >= 1, got {getattr(self, k)}")
-        if self.compare_events < 0:
-            raise ValueError(f"compare_events: must be >= 0, got {self.compare_events}")
+        bad = field_error(self)
+        if bad:
+            raise ValueError(f"{bad[0]}: {bad[1]}")
 
 
 # ---------------------------------------------------------------- the simulator (env/car_following.py)

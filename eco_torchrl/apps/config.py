@@ -21,9 +21,7 @@ special case. A bound given as a string names a sibling key of the same group.
 
 from __future__ import annotations
 
-import dataclasses
 import math
-import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Any, Callable, Optional
@@ -35,7 +33,6 @@ from hydra.core.config_store import ConfigStore
 from hydra.core.global_hydra import GlobalHydra
 from omegaconf import OmegaConf
 from omegaconf.errors import OmegaConfBaseException
-from pydantic import AllowInfNan, TypeAdapter, ValidationError
 
 from ..params import (
     ALGOS,
@@ -82,6 +79,7 @@ from ..params import (
     Seed,
     SumoOptions,
     ValStressConfig,
+    field_tests,
     seed_in,
 )
 from ..physics.fuel_models import REWARD_FUEL_MODELS, FuelModelError, fuel_model
@@ -322,71 +320,15 @@ def rule(key: str, ok: Callable[[Any, Any], bool], why: str) -> Check:
     return Check(key, lambda v, node, group: None if ok(v, node) else why.format(value=v))
 
 
-_BOUND_ERRORS = {"greater_than": "gt", "greater_than_equal": "ge", "less_than": "lt", "less_than_equal": "le"}
-_OPS = {"gt": ">", "ge": ">=", "lt": "<", "le": "<="}
-
-
-def _bounds(meta) -> dict:
-    """The numeric bounds (gt, ge, lt, le) of a field's annotated-types constraints."""
-    return {k: getattr(m, k) for m in meta for k in _OPS if getattr(m, k, None) is not None}
-
-
-def _bound_why(v, bounds: dict, failed: str) -> str:
-    """``number``'s wording: the interval when the field has a lower and an upper bound, else the one it broke."""
-    lo = next(((b, k) for k in ("gt", "ge") if (b := bounds.get(k)) is not None), None)
-    hi = next(((b, k) for k in ("lt", "le") if (b := bounds.get(k)) is not None), None)
-    if lo and hi:
-        return f"must be in {'(' if lo[1] == 'gt' else '['}{lo[0]}, {hi[0]}{')' if hi[1] == 'lt' else ']'}, got {v}"
-    return f"must be {_OPS[failed]} {bounds[failed]}, got {v}"
-
-
-def _field_test(base: type, meta: tuple, optional: bool):
-    """The check of one number or flag field: pydantic validates the value strictly against its type
-    and constraints (1.0 is not an integer, true is not a number, a float is finite unless the field
-    allows ``inf``); the message is ``number``'s (``flag``'s for a bool)."""
-    finite = (AllowInfNan(False),) if base is float else ()
-    adapter = TypeAdapter(Annotated[(base, *finite, *meta)] if finite or meta else base)
-    bounds = _bounds(meta)
-
-    def test(v, node, group):
-        if v is None:
-            return None if optional else "must be set"
-        if isinstance(v, float) and math.isnan(v) and base is not bool:
-            return f"must be a finite number, got {v}"
-        try:
-            adapter.validate_python(v, strict=True)
-        except ValidationError as e:
-            kind = e.errors()[0]["type"]
-            if kind in _BOUND_ERRORS:
-                return _bound_why(v, bounds, _BOUND_ERRORS[kind])
-            if kind == "finite_number":
-                return f"must be a finite number, got {v}"
-            return {bool: f"must be true or false, got {v!r}", int: f"must be an integer, got {v!r}"}.get(
-                base, f"must be a number, got {v!r}"
-            )
-        return None
-
-    return test
-
-
 def field_checks(cls) -> list[Check]:
     """One check per number or flag field of the dataclass ``cls``, from its type and the constraints
-    declared on it (``params.py``: ``lr_actor: Positive``, ``gamma: Annotated[float, Interval(ge=0, lt=1)]``):
-    the one home of a field's own bounds. Fields of other types (choices, lists, text) keep their checks."""
-    out = []
-    for name, t in typing.get_type_hints(cls, include_extras=True).items():
-        if name not in {f.name for f in dataclasses.fields(cls)}:
-            continue
-        optional = typing.get_origin(t) is typing.Union and type(None) in typing.get_args(t)
-        if optional:
-            rest = [a for a in typing.get_args(t) if a is not type(None)]
-            if len(rest) != 1:
-                continue
-            t = rest[0]
-        base, meta = (typing.get_args(t)[0], typing.get_args(t)[1:]) if typing.get_origin(t) is Annotated else (t, ())
-        if base in (int, float, bool):
-            out.append(Check(name, _field_test(base, meta, optional)))
-    return out
+    declared on it (``params.field_tests``: the one home of a field's own bounds, checked by pydantic).
+    Fields of other types (choices, lists, text) keep their checks here."""
+    return [Check(k, _value_test(t)) for k, t in field_tests(cls).items()]
+
+
+def _value_test(test: Callable[[Any], Optional[str]]) -> Callable[[Any, Any, str], Optional[str]]:
+    return lambda v, node, group: test(v)
 
 
 def _idm_params(node, _node, group):

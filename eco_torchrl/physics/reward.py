@@ -16,7 +16,7 @@ from typing import Annotated
 import torch
 from annotated_types import Gt
 
-from ..params import MAY_BE_INF, NonNegative, Positive
+from ..params import MAY_BE_INF, NonNegative, Positive, field_error
 from .fuel_models import reward_scale_factor
 from .indicators import f_brake, f_far, f_fuel, f_headway, f_jerk, f_ttc
 
@@ -67,21 +67,14 @@ class RewardParams:
         get = (lambda k, default: getattr(cfg, k)) if isinstance(cfg, cls) else cfg.get
         p = cls(**{k: (str if k == "fuel_model" else float)(get(k, getattr(d, k))) for k in cls.__dataclass_fields__})
         p.fuel_scale_effective  # an unknown or unusable fuel model fails here  # noqa: B018
-        if p.headway_max <= 0:
-            raise ValueError(f"reward.headway_max must be > 0 (use .inf to disable), got {p.headway_max}")
+        bad = field_error(p)  # each field's own constraint (on its type)
+        if bad:
+            raise ValueError(f"reward.{bad[0]}: {bad[1]}")
         if p.w_far and not math.isfinite(p.headway_max):
             raise ValueError(
                 "reward.w_far > 0 needs a finite reward.headway_max (the catch-up term measures the gap "
                 "beyond it): with headway_max=.inf set reward.w_far=0"
             )
-        if p.w_brake < 0:
-            raise ValueError(f"reward.w_brake must be >= 0 (a cost on hard braking), got {p.w_brake}")
-        if p.w_fuel_behind < 0:
-            raise ValueError(f"reward.w_fuel_behind must be >= 0 (a cost on the fuel behind), got {p.w_fuel_behind}")
-        if p.far_scale <= 0 or p.far_gap0 < 0:
-            raise ValueError(f"reward.far_scale must be > 0 and reward.far_gap0 >= 0, got {p.far_scale}, {p.far_gap0}")
-        if p.headway_sigma <= 0 or p.fuel_scale <= 0 or p.jerk_scale <= 0 or p.ttc_threshold <= 0:
-            raise ValueError(f"reward: headway_sigma, fuel_scale, jerk_scale and ttc_threshold must be > 0 ({p})")
         return p
 
     @property
