@@ -332,6 +332,28 @@ def test_sigterm_saves_and_the_same_command_resumes_to_the_uninterrupted_result(
 
 
 @pytest.mark.slow
+def test_a_last_pt_of_a_run_alone_before_populations_of_one_resumes_to_the_uninterrupted_result(run, tmp_path):
+    """A run alone used to draw its exploration, warm-up and replay indices from the global generator and to
+    save it as ``rng["torch"]``, with one env generator state (a tensor), one ``next_event`` and no member
+    list. Such a last.pt (made here from a new one) resumes to the result of the run never stopped."""
+    d, _ = run
+    k = tmp_path / "old"
+    rc, out = _sigterm_mid_run(k)
+    assert rc == 128 + signal.SIGTERM, out[-3000:]
+    s = torch.load(k / "last.pt", weights_only=True)
+    assert len(s["rng"]["streams"]) == 1 and len(s["rng"]["env"]) == 1 and len(s["members"]) == 1
+    s["rng"]["torch"] = s["rng"].pop("streams")[0]  # the run's stream was the global generator
+    s["rng"]["env"] = s["rng"]["env"][0]
+    s["rollout"]["env"]["next_event"] = s["rollout"]["env"]["next_event"][0]
+    del s["members"]
+    torch.save(s, k / "last.pt")
+    p = _train(k)
+    assert "resuming" in p.stdout
+    assert json.loads((k / "metrics.json").read_text()) == json.loads((d / "metrics.json").read_text())
+    assert (k / "episodes.csv").read_text() == (d / "episodes.csv").read_text()
+
+
+@pytest.mark.slow
 def test_a_run_dir_of_another_unfinished_run_is_refused(run, tmp_path):
     import shutil
 
