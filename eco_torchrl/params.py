@@ -14,17 +14,26 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import numbers
 import typing
 from dataclasses import dataclass, field
 from typing import Annotated, Dict, List, Optional
 
 from annotated_types import Ge, Gt, Interval
-from pydantic import AllowInfNan
+
 
 # the constraints on a number field live on its type (``Annotated[float, Gt(0)]``), checked by pydantic
 # when a config is validated (apps/config.py: field_checks); a float field is finite unless it says
 # ``MAY_BE_INF``. A bound that names another field (a_min < a_max) is a cross-field rule, in apps/config.py.
-MAY_BE_INF = AllowInfNan(True)
+class _MayBeInf:
+    """The marker of a float field that takes +-inf (pydantic's ``AllowInfNan(True)`` when it is checked;
+    nan never)."""
+
+    def __repr__(self) -> str:
+        return "MAY_BE_INF"
+
+
+MAY_BE_INF = _MayBeInf()
 Seed = Annotated[int, Interval(ge=0, le=2**32 - 1)]  # what numpy and torch accept as a seed
 Positive = Annotated[float, Gt(0)]
 NonNegative = Annotated[float, Ge(0)]
@@ -54,17 +63,21 @@ def _field_test(base: type, meta: tuple, optional: bool):
     """The test of one number or flag field: pydantic validates the value strictly against the field's
     type and constraints (1.0 is not an integer, true is not a number, a float is finite unless the field
     says ``MAY_BE_INF``); returns why the value is bad, or None."""
-    from pydantic import TypeAdapter, ValidationError  # lazy: only a check needs pydantic's validators
+    from pydantic import AllowInfNan, TypeAdapter, ValidationError  # lazy: the first check builds the validators
 
-    finite = (AllowInfNan(False),) if base is float else ()
+    inf = AllowInfNan(any(m is MAY_BE_INF for m in meta))
+    meta = tuple(m for m in meta if m is not MAY_BE_INF)
+    finite = (inf,) if base is float else ()
     adapter = TypeAdapter(Annotated[(base, *finite, *meta)] if finite or meta else base)
     bounds = _bounds(meta)
 
     def test(v) -> Optional[str]:
         if v is None:
-            return None if optional else "must be set"
-        if isinstance(v, float) and math.isnan(v) and base is not bool:
+            return None if optional else ("must be true or false, got None" if base is bool else "must be set")
+        if base is float and isinstance(v, float) and math.isnan(v):
             return f"must be a finite number, got {v}"
+        if base is int and isinstance(v, numbers.Integral) and not isinstance(v, bool):
+            v = int(v)  # a numpy integer is an integer
         try:
             adapter.validate_python(v, strict=True)
         except ValidationError as e:
@@ -500,7 +513,7 @@ class AgentConfig:
     gamma: Annotated[float, Interval(ge=0, lt=1)] = 0.99
     tau: Annotated[float, Interval(gt=0, le=1)] = 0.005
     batch_size: Count = 256
-    buffer_size: Count = 200_000
+    buffer_size: int = 200_000
     frames_per_batch: Count = 1280  # = env.num_envs (128) x 10 steps
     updates_per_batch: Count = 32  # update-to-data ratio 32/1280 = 0.025 (docs/training.md)
     warmup_frames: Annotated[int, Ge(0)] = 5_120

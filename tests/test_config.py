@@ -249,6 +249,9 @@ STRICT = [
     ("config", "agent.compile=1", "agent.compile", "must be true or false, got 1"),
     ("config", "env.far_start_prob=1.5", "env.far_start_prob", "must be in [0, 1], got 1.5"),
     ("config", "agent.target_entropy=.inf", "agent.target_entropy", "must be a finite number"),
+    ("config", "agent.compile=null", "agent.compile", "must be true or false, got None"),
+    ("config", "agent.batch_size=.nan", "agent.batch_size", "must be an integer, got nan"),
+    ("stress", "seed=-1", "seed", "must be in [0, 4294967295], got -1"),
 ]
 
 
@@ -301,3 +304,13 @@ def test_every_number_and_flag_field_of_every_group_gets_its_check_from_its_type
             if hints[f.name] in (int, float, bool, typing.Optional[int], typing.Optional[float])
         }
         assert {c.key for c in field_checks(cls)} == numbers, cls.__name__
+
+
+def test_a_numpy_integer_is_an_integer_and_a_numpy_float_a_number():
+    import numpy as np
+
+    from eco_torchrl.params import AgentConfig, field_tests
+
+    tests = field_tests(AgentConfig)
+    assert tests["batch_size"](np.int64(256)) is None and tests["lr_actor"](np.float32(1e-4)) is None
+    assert "integer" in tests["batch_size"](np.float64(256.0))

@@ -367,8 +367,10 @@ def _seed_range(use: str):
     """A check that the seed lies in ``params.SEED_RANGES[use]``."""
 
     def test(v, node, group):
+        if not isinstance(v, int) or isinstance(v, bool):
+            return None  # not an integer: the field's own check says so
         try:
-            seed_in(use, int(v), "seed")
+            seed_in(use, v, "seed")
         except ValueError as e:
             return str(e).partition(": ")[2]
         return None
@@ -535,6 +537,8 @@ add_checks(
     text("checkpoint", optional=True),
     one_of("device", *DEVICES),
 )
+for _schema in SCHEMAS.values():  # each tool's own top-level numbers and flags, before its other rules
+    add_checks("", *field_checks(_schema), schema=_schema)
 add_checks(
     "",
     one_of("policy", *EVAL_POLICIES),
@@ -596,8 +600,6 @@ add_checks(
     Check("seed", _seed_range("evaluation")),
     Check("families", lambda v, n, g: _families(v)),
 )
-for _schema in SCHEMAS.values():  # each tool's own top-level numbers and flags
-    add_checks("", *field_checks(_schema), schema=_schema)
 add_checks(
     "falsify",
     one_of("method", *FALSIFY_METHODS),

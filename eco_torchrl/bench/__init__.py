@@ -18,6 +18,7 @@ import dataclasses
 import json
 import math
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -240,13 +241,22 @@ def plain_torch_update(
     return update
 
 
-def _rate(fn, n: int, warm: int = 20) -> float:
+def _paired_rates(fn, ref, rounds: int = 15, n: int = 40, warm: int = 20) -> tuple[float, float, list]:
+    """``fn`` and ``ref`` timed in alternating rounds of ``n`` calls each, so that a machine whose speed
+    drifts slows both alike: (fn's calls per second, ref's, each round's ratio fn/ref), the rates the
+    medians over the rounds."""
     for _ in range(warm):
         fn()
-    t0 = time.perf_counter()
-    for _ in range(n):
-        fn()
-    return n / (time.perf_counter() - t0)
+        ref()
+    t_fn, t_ref = [], []
+    for _ in range(rounds):
+        for f, out in ((fn, t_fn), (ref, t_ref)):
+            t0 = time.perf_counter()
+            for _ in range(n):
+                f()
+            out.append((time.perf_counter() - t0) / n)
+    ratios = [r / f for f, r in zip(t_fn, t_ref)]
+    return 1 / statistics.median(t_fn), 1 / statistics.median(t_ref), ratios
 
 
 def bench_train(overrides: list[str]) -> dict:
@@ -273,8 +283,6 @@ def bench_train(overrides: list[str]) -> dict:
         t_first = time.perf_counter()
         tr.update()  # compiles (once per process)
         t_first = time.perf_counter() - t_first
-        n = 400
-        ups = _rate(tr.update, n)
         obs_dim = tr.env.observation_spec["observation"].shape[-1]
         ref = plain_torch_update(
             obs_dim,
@@ -287,10 +295,14 @@ def bench_train(overrides: list[str]) -> dict:
             a.gamma,
             a.tau,
         )
-        ref_ups = _rate(ref, n)
+        ups, ref_ups, ratios = _paired_rates(tr.update, ref)
         print(f"first update (torch.compile): {t_first:.1f} s")
         print(f"project update: {ups:8.0f} updates/s ({1e3 / ups:.2f} ms)")
         print(f"plain torch:    {ref_ups:8.0f} updates/s ({1e3 / ref_ups:.2f} ms)")
+        print(
+            f"(medians of {len(ratios)} alternating rounds; the rounds' ratios {min(ratios):.2f}-{max(ratios):.2f}, "
+            f"median {statistics.median(ratios):.2f})"
+        )
     # the real command, as a user runs it (imports, data, wandb offline, final test evaluation included)
     root = Path(__file__).resolve().parents[2]
     data = [o for o in overrides if o.startswith("data=")] or (["data=ngsim"] if sp.data.startswith("ngsim") else [])
@@ -325,11 +337,12 @@ def bench_train(overrides: list[str]) -> dict:
     )
     if not rest or all(o.startswith(("threads=", "agent.compile=")) for o in rest):
         print(f"default run wall: {wall:.1f} s (goal <= 150 s)")
-    print(f"update throughput vs plain torch: {ups / ref_ups:.2f}")
+    print(f"update throughput vs plain torch: {statistics.median(ratios):.2f}")
     return {
         "updates_per_s": ups,
         "plain_updates_per_s": ref_ups,
-        "ratio": ups / ref_ups,
+        "ratio": statistics.median(ratios),
+        "round_ratios": ratios,
         "train_wall_s": wall,
         "timing": tm,
     }

@@ -389,7 +389,8 @@ def make_agent(cfg, env, action_spec, frame_budget: int, seeds: list, device="cp
 
     Member p's networks are initialised under ``torch.manual_seed(seeds[p])``, actor then critic; its
     own random stream (exploration, warm-up actions, replay draws) then continues from there. The global
-    generator is left as it was."""
+    generator, which TorchRL's losses draw from themselves (TD3's target smoothing noise, SAC's actions), is
+    then seeded ``seeds[0] + 2**32``: a seed no member has, so it never replays a member's stream."""
     a = cfg.agent
     P = len(seeds)
     if a.algo not in POPULATION_ALGOS and P > 1:
@@ -408,6 +409,7 @@ def make_agent(cfg, env, action_spec, frame_budget: int, seeds: list, device="cp
             for n in nets:
                 n.init_member_(p)
             states.append(torch.get_rng_state())
+    torch.manual_seed(int(seeds[0]) + 2**32)
     streams = MemberStreams(states)
     explore = make_exploration(a, action_spec, int(a.anneal_frac * frame_budget), float(cfg.env.dt), streams)
     policy = MembersPolicy(actor, P) if explore is None else TensorDictSequential(MembersPolicy(actor, P), explore)

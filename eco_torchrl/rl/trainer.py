@@ -464,7 +464,7 @@ class Trainer:
             state = {**x.state, "progress": at_val.state()}
             if improved:
                 atomic_save(state, self.members[p].run_dir / "best.pt")
-            if self.members[p].run_dir != self.run_dir:  # in its own dir: its own last.pt (evaluate.py reads it)
+            if not self._in_group_dir(p):  # in its own dir: its own last.pt (evaluate.py reads it)
                 atomic_save({**state, "rollout": {}}, self.members[p].run_dir / "last.pt")
             self.writers[p].write(self.progress[p])
 
@@ -582,7 +582,11 @@ class Trainer:
         return out
 
     def _name(self, p: int) -> str:
-        return "" if self.members[p].run_dir == self.run_dir else f"member {p} ({self.members[p].run_dir}): "
+        return "" if self._in_group_dir(p) else f"member {p} ({self.members[p].run_dir}): "
+
+    def _in_group_dir(self, p: int) -> bool:
+        """Member p writes into the run's own dir (a run alone), not a dir of its own."""
+        return Path(self.members[p].run_dir).resolve() == self.run_dir.resolve()
 
     def _log(self, p: int, values: dict, step: int) -> None:
         logger = self.members[p].logger
