@@ -144,7 +144,8 @@ class CarFollowingEnv(EnvBase):
         self.events = events
         self.mode = mode
         self.record = record
-        self.replica_of = torch.arange(batch_size * self.replicas, device=device) // batch_size  # each slot's
+        # each slot's replica
+        self.replica_of = torch.arange(batch_size * self.replicas, device=device) // batch_size
         if isinstance(reward_cfg, (list, tuple)):  # one per replica
             self.p = slot_params(list(reward_cfg), self.replica_of, device)
         else:

@@ -154,10 +154,6 @@ class MemberStreams:
             g.set_state(s)
 
 
-def _chunks(x: torch.Tensor, members: int) -> list:
-    return list(x.chunk(members))
-
-
 class MemberOU(OrnsteinUhlenbeckProcessModule):
     """TorchRL's OU exploration with member p's increments drawn from member p's generator: the process
     x' = x + theta (mu - x) dt + sigma sqrt(dt) z (``_OrnsteinUhlenbeckProcess.add_sample``'s arithmetic,
@@ -181,7 +177,7 @@ class MemberOU(OrnsteinUhlenbeckProcessModule):
         z = torch.cat(
             [
                 torch.randn(c.shape, generator=g, dtype=c.dtype)
-                for c, g in zip(_chunks(prev, len(self.streams)), self.streams.gens, strict=True)  # (cpu generators)
+                for c, g in zip(prev.chunk(len(self.streams)), self.streams.gens, strict=True)  # (cpu generators)
             ]
         ).to(prev.device)
         noise = (
@@ -209,7 +205,7 @@ class MemberGaussian(AdditiveGaussianModule):
             [
                 torch.normal(m, s, generator=g)
                 for m, s, g in zip(  # (cpu generators)
-                    _chunks(mean, len(self.streams)), _chunks(std, len(self.streams)), self.streams.gens, strict=True
+                    mean.chunk(len(self.streams)), std.chunk(len(self.streams)), self.streams.gens, strict=True
                 )
             ]
         ).to(action.device)
