@@ -9,7 +9,7 @@ export ECO_TORCHRL_DATA ?= $(abspath ../shared/data/ngsim)
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(VENV)/bin/pip install -q torch==2.13.0
-	$(VENV)/bin/pip install -q -e '.[dev,docs,sumo,oracle,mpc,stress,calibrate,sweeps,ray]'  # every optional part, so every test runs (sumo ~0.5 GB, ray ~0.4 GB)
+	$(VENV)/bin/pip install -q -e '.[dev,docs,sumo,fastsim,oracle,mpc,stress,calibrate,sweeps,ray]'  # every optional part, so every test runs (sumo ~0.5 GB, ray ~0.4 GB)
 	touch $@
 
 install: $(VENV)/.installed

@@ -39,6 +39,7 @@ nav:
       - Honest motion: catch_up.md
       - Beyond I-80: generalization.md
       - The traffic behind: platoon.md
+      - Real vehicles (FASTSim): energy.md
   - Yardsticks:
       - Oracle: oracle.md
       - MPC: mpc.md

@@ -12,4 +12,17 @@ DT = 0.1  # s, NGSIM sampling interval and simulation step
 # (SUMO as a back end), rl (builders, checkpoints, trainer, validation, policy loading), evaluation (result
 # rows, fuel models, tables), stress (the stress suite), report (summaries and figures), apps (one module
 # per tool: config, errors, run dirs), bench (benchmarks)
-LAYERS = ("physics", "data", "env", "control", "sumo", "rl", "evaluation", "stress", "report", "apps", "bench")
+LAYERS = (
+    "physics",
+    "data",
+    "env",
+    "control",
+    "sumo",
+    "vehicles",
+    "rl",
+    "evaluation",
+    "stress",
+    "report",
+    "apps",
+    "bench",
+)

@@ -10,6 +10,13 @@ For each model row (human, IDM, EcoFollower, ...) and each fuel model, from the 
   km), both over the ``events_compared``: the events where neither this row nor the human collided
   (a collided episode ends early and would otherwise count as a saving).
 
+A FASTSim vehicle (``fastsim:<vehicle>``, ``eco_torchrl.vehicles``) simulates its powertrain on
+the row's speeds (the ramp rule and the energy it counts: ``vehicles/fastsim_energy.py``): its block
+has ``energy_total_mj`` and ``energy_per_km_mj`` instead of grams, what the energy stands for
+(``amount_total`` in ``amount_unit``: litres of petrol, or kWh from an electric car's battery, and
+``amount_per_100km``), the battery's net (``battery_total_mj``) and the trace misses
+(``trace_miss_steps``, ``trace_miss_events``: steps where the car could not reach the recorded speed).
+
 VT-Micro is clipped to ``env.fuel_a_min/max`` (its validity range); the SUMO models take the raw
 acceleration.  Torch models (``physics.fuel_models``: vt_micro, phemlight5) are computed in torch;
 HBEFA3, HBEFA4, PHEMlight and any other SUMO class by SUMO's ``emissionsDrivingCycle``
@@ -34,6 +41,7 @@ from ..physics.fuel_models import (
 from ..physics.metrics import event_distance, step_masks
 from ..sumo import have_sumo
 from ..sumo.emissions import fuel_rates, fuel_rates_many
+from ..vehicles import FastsimError, fastsim_energy, have_fastsim
 
 SUMO_DEFAULTS = ["hbefa3", "hbefa4", "phemlight", "phemlight5"]
 LABELS = {
@@ -60,10 +68,29 @@ def resolve_fuel_models(names) -> list[str]:
         raise FuelModelError(f"duplicate names in {names}")
     for n in names:
         m = fuel_model(n)
+        if m.fastsim is not None:
+            if not have_fastsim():
+                raise FuelModelError(f"{n} needs FASTSim: pip install -e '.[fastsim]'")
+            try:
+                fastsim_energy.vehicle_file(m.fastsim)
+            except FastsimError as e:
+                raise FuelModelError(f"{n}: {e}") from None
+            continue
         missing = (not have_sumo()) if m.torch_rate is None else (n != "vt_micro" and sumo_home() is None)
         if missing:
             raise FuelModelError(f"{n} needs SUMO: pip install -e '.[sumo]' (or set SUMO_HOME)")
     return names
+
+
+def label(name: str) -> str:
+    """A model's column title."""
+    m = fuel_model(name)
+    if m.fastsim is not None and have_fastsim():
+        try:
+            return f"FASTSim {fastsim_energy.vehicle_info(m.fastsim)['label']}"
+        except FastsimError:
+            pass
+    return LABELS.get(name, name)
 
 
 def config_error(fuel_models, reward_fuel_model: str = "vt_micro") -> str | None:
@@ -91,10 +118,12 @@ def _steps(traj, dt: float):
 
 
 def per_event_fuel_g(trajs: dict[str, dict], names: list[str], env_cfg, progress: bool = True) -> tuple[dict, dict]:
-    """{row: {model: per-event fuel [N] in grams}} and {row: (distance_m [N], collided [N])}."""
+    """{row: {model: per-event fuel [N] in grams}} and {row: (distance_m [N], collided [N])}, for the
+    models with grams (FASTSim's vehicles are ``per_event_fastsim``'s)."""
     dt = float(env_cfg.dt)
     steps = {row: _steps(t, dt) for row, t in trajs.items()}
     out = {row: {} for row in trajs}
+    names = [n for n in names if fuel_model(n).fastsim is None]
     for name in names:
         m = fuel_model(name)
         if m.torch_rate is not None:
@@ -118,6 +147,20 @@ def per_event_fuel_g(trajs: dict[str, dict], names: list[str], env_cfg, progress
     return out, {row: (s[3], s[4]) for row, s in steps.items()}
 
 
+def per_event_fastsim(trajs: dict[str, dict], name: str, env_cfg, progress: bool = True) -> dict[str, dict]:
+    """{row: {energy_mj, fuel_mj, battery_mj, miss_steps: [N]}} of FASTSim vehicle model ``name`` on each
+    event's speeds v_0..v_{L-1} (the energy of the steps t = 0..L-2, as the other models count)."""
+    vehicle, dt = fuel_model(name).fastsim, float(env_cfg.dt)
+    out = {}
+    for row, t in trajs.items():
+        v, length = t["v"].double(), t["length"]
+        speeds = [v[i, : int(length[i])].numpy() for i in range(v.shape[0])]
+        if progress:
+            print(f"[eco_torchrl] FASTSim {vehicle}: row {row} ({len(speeds)} events)", flush=True)
+        out[row] = {k: torch.from_numpy(x) for k, x in fastsim_energy.energies(vehicle, speeds, dt, progress).items()}
+    return out
+
+
 def _saving(a: float, b: float) -> float:
     return 100.0 * (1.0 - a / b) if b > 0 else float("nan")
 
@@ -128,6 +171,7 @@ def fuel_model_metrics(
     """{row: {model: {fuel_total_g, fuel_per_km_g, saving_vs_human_pct, per_km_saving_vs_human_pct,
     events_compared}}} (see the module doc). ``trajs`` must hold ``ref``."""
     fuel, dist = per_event_fuel_g(trajs, names, env_cfg, progress)
+    fastsim = {n: per_event_fastsim(trajs, n, env_cfg, progress) for n in names if fuel_model(n).fastsim is not None}
     d_ref, c_ref = dist[ref]
     res = {}
     for row in trajs:
@@ -135,6 +179,9 @@ def fuel_model_metrics(
         ok = ~(c | c_ref)
         res[row] = {}
         for name in names:
+            if name in fastsim:
+                res[row][name] = _fastsim_metrics(name, fastsim[name][row], fastsim[name][ref], d, d_ref, ok)
+                continue
             f, f_ref = fuel[row][name], fuel[ref][name]
             km, km_ref = float(d[ok].sum()) / 1000, float(d_ref[ok].sum()) / 1000
             F, F_ref = float(f[ok].sum()), float(f_ref[ok].sum())
@@ -149,6 +196,27 @@ def fuel_model_metrics(
                 "events_compared": int(ok.sum()),
             }
     return res
+
+
+def _fastsim_metrics(name: str, e: dict, e_ref: dict, d, d_ref, ok) -> dict:
+    """One row's block under a FASTSim vehicle (the module doc)."""
+    km, km_ref, total_km = float(d[ok].sum()) / 1000, float(d_ref[ok].sum()) / 1000, float(d.sum()) / 1000
+    E, E_ref = float(e["energy_mj"][ok].sum()), float(e_ref["energy_mj"][ok].sum())
+    total = float(e["energy_mj"].sum())
+    amount, unit = fastsim_energy.amount(fuel_model(name).fastsim, total)
+    return {
+        "energy_total_mj": total,
+        "energy_per_km_mj": total / total_km if total_km > 0 else float("nan"),
+        "amount_total": amount,
+        "amount_unit": unit,
+        "amount_per_100km": 100 * amount / total_km if total_km > 0 else float("nan"),
+        "battery_total_mj": float(e["battery_mj"].sum()),
+        "saving_vs_human_pct": _saving(E, E_ref),
+        "per_km_saving_vs_human_pct": _saving(E / km, E_ref / km_ref) if km > 0 and km_ref > 0 else float("nan"),
+        "events_compared": int(ok.sum()),
+        "trace_miss_steps": int(e["miss_steps"].sum()),
+        "trace_miss_events": int((e["miss_steps"] > 0).sum()),
+    }
 
 
 def add_fuel_models(result: dict, trajs: dict[str, dict], names: list[str], env_cfg) -> dict:
@@ -170,7 +238,7 @@ def markdown_fuel_tables(result: dict) -> str:
     if not names:
         return ""
     rows = {r: m["fuel_models"] for r, m in result["models"].items() if "fuel_models" in m}
-    head = "| model | " + " | ".join(LABELS.get(n, n) for n in names) + " |"
+    head = "| model | " + " | ".join(label(n) for n in names) + " |"
     sep = "|" + "---|" * (len(names) + 1)
     lines = [
         "",
@@ -188,14 +256,38 @@ def markdown_fuel_tables(result: dict) -> str:
             )
             + " |"
         )
-    lines += ["", "Fuel per km (g/km) and total fuel (kg) under each fuel model:", "", head, sep]
+    lines += [
+        "",
+        "Fuel per km (g/km) and total fuel (kg) under each fuel model (a FASTSim vehicle: energy per km in MJ/km "
+        "and what it stands for, litres of petrol or battery kWh per 100 km):",
+        "",
+        head,
+        sep,
+    ]
     for r, d in rows.items():
-        lines.append(
-            f"| {r} | "
-            + " | ".join(f"{_f(d[n]['fuel_per_km_g'], 1)} g/km, {_f(d[n]['fuel_total_g'] / 1000, 3)} kg" for n in names)
-            + " |"
+        lines.append(f"| {r} | " + " | ".join(_amount_cell(d[n]) for n in names) + " |")
+    misses = {
+        label(n): (
+            sum(d[n]["trace_miss_steps"] for d in rows.values()),
+            sum(d[n]["trace_miss_events"] for d in rows.values()),
         )
+        for n in names
+        if "trace_miss_steps" in next(iter(rows.values()))[n]
+    }
+    if misses:
+        lines += [
+            "",
+            "FASTSim trace misses (steps where the car fell short of the row's speed by more than "
+            f"{fastsim_energy.MISS_TOL} m/s), all rows: "
+            + "; ".join(f"{k} {s} steps in {e} events" for k, (s, e) in misses.items()),
+        ]
     return "\n".join(lines) + "\n"
+
+
+def _amount_cell(m: dict) -> str:
+    if "energy_per_km_mj" in m:
+        return f"{_f(m['energy_per_km_mj'], 3)} MJ/km, {_f(m['amount_per_100km'], 2)} {m['amount_unit']}/100 km"
+    return f"{_f(m['fuel_per_km_g'], 1)} g/km, {_f(m['fuel_total_g'] / 1000, 3)} kg"
 
 
 # ---------------------------------------------------------------- the fuel tool's measurements

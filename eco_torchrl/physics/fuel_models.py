@@ -200,7 +200,9 @@ class FuelModel:
     """One fuel model. ``torch_rate(v, a, a_min, a_max)``: the torch implementation (native unit/s) or
     None when only SUMO computes it; ``sumo_class``: its SUMO emission class or None; ``grams``: grams
     per native unit; ``human_mean_rate``: the mean rate of the recorded humans on the paper split's 261
-    training events (native unit/s; None if not measured), which scales the reward's fuel term."""
+    training events (native unit/s; None if not measured), which scales the reward's fuel term;
+    ``fastsim``: the FASTSim vehicle it simulates (``fastsim:<vehicle>``; energy in MJ, no grams:
+    ``eco_torchrl.vehicles``), else None."""
 
     name: str
     unit: str
@@ -208,6 +210,7 @@ class FuelModel:
     sumo_class: str | None = None
     torch_rate: Callable | None = None
     human_mean_rate: float | None = None
+    fastsim: str | None = None
 
 
 def _vt_micro(v, a, a_min=A_MIN, a_max=A_MAX):
@@ -227,15 +230,22 @@ FUEL_MODELS: dict[str, FuelModel] = {
     "phemlight": FuelModel("phemlight", "mg", 1e-3, "PHEMlight/PC_G_EU4"),
     "phemlight5": FuelModel("phemlight5", "g", 1.0, "PHEMlight5/PC_EU4_G", _phem5, 0.6977967),
 }
+FASTSIM_PREFIX = "fastsim:"  # fastsim:<vehicle>: NREL FASTSim's simulation of one of its vehicle files
 REWARD_FUEL_MODELS = tuple(k for k, m in FUEL_MODELS.items() if m.torch_rate is not None and m.human_mean_rate)
 
 
 def fuel_model(name: str) -> FuelModel:
     """The registry entry of ``name``: a short name (``FUEL_MODELS``) or any SUMO emission class
     ``"<model>/<class>"`` (e.g. ``HBEFA4/PC_diesel_Euro-6``, evaluated by SUMO; a ``PHEMlight5/<class>``
-    also has the torch implementation)."""
+    also has the torch implementation), or ``fastsim:<vehicle>`` (a FASTSim vehicle file's name, with
+    or without ``.yaml``; whether FASTSim has it is checked where it runs, ``evaluation.fuel``)."""
     if name in FUEL_MODELS:
         return FUEL_MODELS[name]
+    if name.startswith(FASTSIM_PREFIX):
+        vehicle = name[len(FASTSIM_PREFIX) :].strip()
+        if not vehicle:
+            raise FuelModelError(f"{name!r}: name the vehicle, e.g. fastsim:2012_Ford_Fusion")
+        return FuelModel(name, "MJ", float("nan"), fastsim=vehicle)
     if (
         "/" in name
         and name.split("/", 1)[0] in ("HBEFA3", "HBEFA4", "PHEMlight", "PHEMlight5")
@@ -247,7 +257,7 @@ def fuel_model(name: str) -> FuelModel:
         return FuelModel(name, "mg", 1e-3, name)
     raise FuelModelError(
         f"unknown fuel model {name!r} (choose {', '.join(FUEL_MODELS)}, "
-        "or a SUMO class HBEFA3|HBEFA4|PHEMlight|PHEMlight5/<class>)"
+        "a SUMO class HBEFA3|HBEFA4|PHEMlight|PHEMlight5/<class>, or fastsim:<vehicle>)"
     )
 
 
@@ -257,7 +267,7 @@ def fuel_rate(name: str, v: torch.Tensor, a: torch.Tensor, a_min: float = A_MIN,
     m = fuel_model(name)
     if m.torch_rate is None:
         raise FuelModelError(
-            f"fuel model {name!r} has no torch implementation (SUMO evaluates it; "
+            f"fuel model {name!r} has no torch implementation (SUMO or FASTSim evaluates it; "
             f"torch models: {', '.join(k for k, f in FUEL_MODELS.items() if f.torch_rate)})"
         )
     return m.torch_rate(v, a, a_min, a_max)
