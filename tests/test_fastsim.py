@@ -113,6 +113,7 @@ def test_evaluate_fastsim_table(fs, tmp_path):
         for n in names[1:]:
             d = m["models"][row]["fuel_models"][n]
             assert d["energy_total_mj"] > 0 and d["trace_miss_steps"] >= d["trace_miss_events"] >= 0
+            assert d["failed_events"] >= 0
             assert d["amount_unit"] == ("kWh" if n.endswith("thrml") else "L")
         assert m["models"][row]["fuel_models"]["fastsim:" + BEV]["battery_total_mj"] == pytest.approx(
             m["models"][row]["fuel_models"]["fastsim:" + BEV]["energy_total_mj"]
@@ -120,3 +121,12 @@ def test_evaluate_fastsim_table(fs, tmp_path):
     assert m["models"]["human"]["fuel_models"][f"fastsim:{CONV}"]["saving_vs_human_pct"] == 0.0
     table = (tmp_path / "table.md").read_text()
     assert "FASTSim 2022 Tesla Model 3 RWD" in table and "kWh/100 km" in table and "FASTSim trace misses" in table
+
+
+def test_an_event_fastsim_cannot_simulate_is_counted(fs):
+    """A braking from 30 m/s to rest in 2.5 s asks the Leaf's motor for more charging power than it has
+    (FASTSim stops there): that event is NaN and counted as failed, the next one is simulated."""
+    hard = np.concatenate([np.full(20, 30.0), np.linspace(30.0, 0.0, 26)])
+    out = fs.energies("2016 Nissan Leaf 30 kWh thrml", [hard, np.full(50, 10.0)], 0.1)
+    assert out["failed"].tolist() == [1.0, 0.0]
+    assert np.isnan(out["energy_mj"][0]) and out["energy_mj"][1] > 0

@@ -15,7 +15,8 @@ the row's speeds (the ramp rule and the energy it counts: ``vehicles/fastsim_ene
 has ``energy_total_mj`` and ``energy_per_km_mj`` instead of grams, what the energy stands for
 (``amount_total`` in ``amount_unit``: litres of petrol, or kWh from an electric car's battery, and
 ``amount_per_100km``), the battery's net (``battery_total_mj``) and the trace misses
-(``trace_miss_steps``, ``trace_miss_events``: steps where the car could not reach the recorded speed).
+(``trace_miss_steps``, ``trace_miss_events``: steps where the car could not reach the recorded speed)
+and ``failed_events`` (events FASTSim could not simulate: left out of that vehicle's comparisons).
 
 VT-Micro is clipped to ``env.fuel_a_min/max`` (its validity range); the SUMO models take the raw
 acceleration.  Torch models (``physics.fuel_models``: vt_micro, phemlight5) are computed in torch;
@@ -200,9 +201,11 @@ def fuel_model_metrics(
 
 def _fastsim_metrics(name: str, e: dict, e_ref: dict, d, d_ref, ok) -> dict:
     """One row's block under a FASTSim vehicle (the module doc)."""
-    km, km_ref, total_km = float(d[ok].sum()) / 1000, float(d_ref[ok].sum()) / 1000, float(d.sum()) / 1000
+    ok = ok & (e["failed"] == 0) & (e_ref["failed"] == 0)  # an event FASTSim could not simulate is left out
+    sim = e["failed"] == 0
+    km, km_ref, total_km = float(d[ok].sum()) / 1000, float(d_ref[ok].sum()) / 1000, float(d[sim].sum()) / 1000
     E, E_ref = float(e["energy_mj"][ok].sum()), float(e_ref["energy_mj"][ok].sum())
-    total = float(e["energy_mj"].sum())
+    total = float(e["energy_mj"][sim].sum())
     amount, unit = fastsim_energy.amount(fuel_model(name).fastsim, total)
     return {
         "energy_total_mj": total,
@@ -210,12 +213,13 @@ def _fastsim_metrics(name: str, e: dict, e_ref: dict, d, d_ref, ok) -> dict:
         "amount_total": amount,
         "amount_unit": unit,
         "amount_per_100km": 100 * amount / total_km if total_km > 0 else float("nan"),
-        "battery_total_mj": float(e["battery_mj"].sum()),
+        "battery_total_mj": float(e["battery_mj"][sim].sum()),
         "saving_vs_human_pct": _saving(E, E_ref),
         "per_km_saving_vs_human_pct": _saving(E / km, E_ref / km_ref) if km > 0 and km_ref > 0 else float("nan"),
         "events_compared": int(ok.sum()),
         "trace_miss_steps": int(e["miss_steps"].sum()),
         "trace_miss_events": int((e["miss_steps"] > 0).sum()),
+        "failed_events": int(e["failed"].sum()),
     }
 
 

@@ -18,7 +18,9 @@ engine's and the motor's peak efficiencies (the battery's net, ``battery_mj``, i
 it): a row that drains the battery is not credited with the fuel it saved. Engines start warm (a car in traffic is mid-trip):
 a thermal model's engine at its thermostat's opening temperature. A **trace miss** is a step where the car's achieved speed falls short of the trace by more
 than ``MISS_TOL`` (a recorded acceleration beyond its power); FASTSim is told to allow them (it
-would stop with an error) and they are counted, never silent.
+would stop with an error) and they are counted, never silent. An event FASTSim cannot simulate at
+all (it stops, e.g., when a hard braking asks an electric car's motor for more charging power than
+it has, where a real car's friction brakes take the rest) is counted as failed and left out.
 """
 
 from __future__ import annotations
@@ -180,12 +182,24 @@ def event_energy(name: str, v: np.ndarray, dt: float) -> dict:
 
 
 def energies(name: str, speeds: list, dt: float, progress: bool = False) -> dict[str, np.ndarray]:
-    """``event_energy`` of every event's speeds in ``speeds``: {key: [N]}; a progress line on stderr
-    every few seconds when ``progress``."""
-    out = {k: np.zeros(len(speeds)) for k in ("energy_mj", "fuel_mj", "battery_mj", "miss_steps")}
+    """``event_energy`` of every event's speeds in ``speeds``: {key: [N]}, plus ``failed`` [N]: an event
+    FASTSim could not simulate (it stops on some states, e.g. a braking power beyond an electric car's
+    charge limit) has NaN energies and failed = 1, to be left out of the comparisons and counted. A
+    progress line on stderr every few seconds when ``progress``."""
+    keys = ("energy_mj", "fuel_mj", "battery_mj", "miss_steps")
+    out = {k: np.zeros(len(speeds)) for k in (*keys, "failed")}
     t_last = time.perf_counter()
     for i, v in enumerate(speeds):
-        for key, x in event_energy(name, v, dt).items():
+        try:
+            e = event_energy(name, v, dt)
+        except FastsimError as err:
+            e = dict.fromkeys(keys, float("nan")) | {"miss_steps": 0}
+            out["failed"][i] = 1
+            if progress:
+                print(
+                    f"[eco_torchrl] FASTSim {name}: event {i} not simulated ({err})"[:300], file=sys.stderr, flush=True
+                )
+        for key, x in e.items():
             out[key][i] = x
         if progress and time.perf_counter() - t_last > 5:
             print(f"[eco_torchrl] FASTSim {name}: {i + 1}/{len(speeds)} events", file=sys.stderr, flush=True)
