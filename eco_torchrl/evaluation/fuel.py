@@ -270,11 +270,9 @@ def markdown_fuel_tables(result: dict) -> str:
     ]
     for r, d in rows.items():
         lines.append(f"| {r} | " + " | ".join(_amount_cell(d[n]) for n in names) + " |")
+    keys = ("trace_miss_steps", "trace_miss_events", "failed_events")
     misses = {
-        label(n): (
-            sum(d[n]["trace_miss_steps"] for d in rows.values()),
-            sum(d[n]["trace_miss_events"] for d in rows.values()),
-        )
+        label(n): [sum(d[n].get(k, 0) for d in rows.values()) for k in keys]
         for n in names
         if "trace_miss_steps" in next(iter(rows.values()))[n]
     }
@@ -282,8 +280,9 @@ def markdown_fuel_tables(result: dict) -> str:
         lines += [
             "",
             "FASTSim trace misses (steps where the car fell short of the row's speed by more than "
-            f"{fastsim_energy.MISS_TOL} m/s), all rows: "
-            + "; ".join(f"{k} {s} steps in {e} events" for k, (s, e) in misses.items()),
+            f"{fastsim_energy.MISS_TOL} m/s) and events it could not simulate (left out of that vehicle's "
+            "comparisons), all rows: "
+            + "; ".join(f"{k} {s} steps in {e} events, {f} failed" for k, (s, e, f) in misses.items()),
         ]
     return "\n".join(lines) + "\n"
 
