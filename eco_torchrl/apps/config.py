@@ -82,7 +82,7 @@ from ..params import (
     field_tests,
     seed_in,
 )
-from ..physics.fuel_models import REWARD_FUEL_MODELS, FuelModelError, fuel_model
+from ..physics.fuel_models import POWER_PREFIX, REWARD_FUEL_MODELS, FuelModelError, fuel_model
 from ..physics.observation import check_obs
 from ..physics.platoon import PatternError, parse_pattern
 from ..physics.reward import RewardParams
@@ -461,7 +461,15 @@ def _fuel_model_names(v, node, group):
 
 
 def _reward_fuel_model(v, node, group):
-    return None if v in REWARD_FUEL_MODELS else f"must be one of {', '.join(REWARD_FUEL_MODELS)}, got {v!r}"
+    if isinstance(v, str) and v.startswith(
+        POWER_PREFIX
+    ):  # power:<vehicle>: its recorded human mean is checked at run time
+        return None
+    return (
+        None
+        if v in REWARD_FUEL_MODELS
+        else f"must be one of {', '.join(REWARD_FUEL_MODELS)} or power:<vehicle>, got {v!r}"
+    )
 
 
 add_checks("reward", Check("fuel_model", _reward_fuel_model))

@@ -14,7 +14,9 @@ A FASTSim vehicle (``fastsim:<vehicle>``, ``eco_torchrl.vehicles``) simulates it
 the row's speeds (the ramp rule and the energy it counts: ``vehicles/fastsim_energy.py``): its block
 has ``energy_total_mj`` and ``energy_per_km_mj`` instead of grams, what the energy stands for
 (``amount_total`` in ``amount_unit``: litres of petrol, or kWh from an electric car's battery, and
-``amount_per_100km``), the battery's net (``battery_total_mj``) and the trace misses
+``amount_per_100km``), the battery's net (``battery_total_mj``), the kinetic energy its car holds at
+the events' ends beyond the human's (``end_kinetic_vs_human_mj``: a car that ends slower than the human
+has recovered some of it, a saving of the end state) and the trace misses
 (``trace_miss_steps``, ``trace_miss_events``: steps where the car could not reach the recorded speed)
 and ``failed_events`` (events FASTSim could not simulate: left out of that vehicle's comparisons).
 
@@ -30,6 +32,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
 
 from ..physics.fuel_models import (
@@ -40,6 +43,7 @@ from ..physics.fuel_models import (
     sumo_home,
 )
 from ..physics.metrics import event_distance, step_masks
+from ..physics.vehicle_energy import store_power, vehicle_params
 from ..sumo import have_sumo
 from ..sumo.emissions import fuel_rates, fuel_rates_many
 from ..vehicles import FastsimError, fastsim_energy, have_fastsim
@@ -69,11 +73,11 @@ def resolve_fuel_models(names) -> list[str]:
         raise FuelModelError(f"duplicate names in {names}")
     for n in names:
         m = fuel_model(n)
-        if m.fastsim is not None:
+        if m.is_energy:
             if not have_fastsim():
                 raise FuelModelError(f"{n} needs FASTSim: pip install -e '.[fastsim]'")
             try:
-                fastsim_energy.vehicle_file(m.fastsim)
+                fastsim_energy.vehicle_file(m.fastsim or m.vehicle)
             except FastsimError as e:
                 raise FuelModelError(f"{n}: {e}") from None
             continue
@@ -86,9 +90,10 @@ def resolve_fuel_models(names) -> list[str]:
 def label(name: str) -> str:
     """A model's column title."""
     m = fuel_model(name)
-    if m.fastsim is not None and have_fastsim():
+    if m.is_energy and have_fastsim():
         try:
-            return f"FASTSim {fastsim_energy.vehicle_info(m.fastsim)['label']}"
+            veh = fastsim_energy.vehicle_info(m.fastsim or m.vehicle)["label"]
+            return f"FASTSim {veh}" if m.fastsim else f"power model, {veh}"
         except FastsimError:
             pass
     return LABELS.get(name, name)
@@ -105,7 +110,7 @@ def config_error(fuel_models, reward_fuel_model: str = "vt_micro") -> str | None
     try:
         reward_scale_factor(name)
         fuel_rate(name, torch.tensor([10.0]), torch.tensor([0.0]))  # loads its data (SUMO's files)
-    except (FuelModelError, FileNotFoundError) as e:
+    except (FuelModelError, FileNotFoundError, FastsimError) as e:
         return f"reward.fuel_model: {str(e).removeprefix('reward.fuel_model: ')}"
     return None
 
@@ -124,7 +129,7 @@ def per_event_fuel_g(trajs: dict[str, dict], names: list[str], env_cfg, progress
     dt = float(env_cfg.dt)
     steps = {row: _steps(t, dt) for row, t in trajs.items()}
     out = {row: {} for row in trajs}
-    names = [n for n in names if fuel_model(n).fastsim is None]
+    names = [n for n in names if not fuel_model(n).is_energy]
     for name in names:
         m = fuel_model(name)
         if m.torch_rate is not None:
@@ -162,6 +167,24 @@ def per_event_fastsim(trajs: dict[str, dict], name: str, env_cfg, progress: bool
     return out
 
 
+def per_event_power(trajs: dict[str, dict], name: str, env_cfg) -> dict[str, dict]:
+    """{row: {energy_mj, fuel_mj, battery_mj, miss_steps, failed: [N]}} of the torch power model ``name``
+    (``power:<vehicle>``) over each event's steps t = 0..L-2, from the row's speeds v_t -> v_{t+1}."""
+    p, dt = vehicle_params(fuel_model(name).vehicle), float(env_cfg.dt)
+    out = {}
+    for row, t in trajs.items():
+        v = t["v"].double()
+        _, step_m, _ = step_masks(t["length"], v.shape[1])
+        pw = store_power(v[:, :-1], v[:, 1:], dt, p)
+        m = step_m[:, :-1]
+        e = {
+            k: (pw[key] * m).sum(1) * dt / 1e6
+            for k, key in (("energy_mj", "energy"), ("fuel_mj", "fuel"), ("battery_mj", "battery"))
+        }
+        out[row] = e | {"miss_steps": torch.zeros(v.shape[0]), "failed": torch.zeros(v.shape[0])}
+    return out
+
+
 def _saving(a: float, b: float) -> float:
     return 100.0 * (1.0 - a / b) if b > 0 else float("nan")
 
@@ -173,6 +196,7 @@ def fuel_model_metrics(
     events_compared}}} (see the module doc). ``trajs`` must hold ``ref``."""
     fuel, dist = per_event_fuel_g(trajs, names, env_cfg, progress)
     fastsim = {n: per_event_fastsim(trajs, n, env_cfg, progress) for n in names if fuel_model(n).fastsim is not None}
+    fastsim |= {n: per_event_power(trajs, n, env_cfg) for n in names if fuel_model(n).vehicle is not None}
     d_ref, c_ref = dist[ref]
     res = {}
     for row in trajs:
@@ -181,7 +205,8 @@ def fuel_model_metrics(
         res[row] = {}
         for name in names:
             if name in fastsim:
-                res[row][name] = _fastsim_metrics(name, fastsim[name][row], fastsim[name][ref], d, d_ref, ok)
+                res[row][name] = _energy_metrics(name, fastsim[name][row], fastsim[name][ref], d, d_ref, ok)
+                res[row][name]["end_kinetic_vs_human_mj"] = _end_kinetic_mj(name, trajs[row], trajs[ref], ok)
                 continue
             f, f_ref = fuel[row][name], fuel[ref][name]
             km, km_ref = float(d[ok].sum()) / 1000, float(d_ref[ok].sum()) / 1000
@@ -199,14 +224,29 @@ def fuel_model_metrics(
     return res
 
 
-def _fastsim_metrics(name: str, e: dict, e_ref: dict, d, d_ref, ok) -> dict:
-    """One row's block under a FASTSim vehicle (the module doc)."""
+def _end_kinetic_mj(name: str, traj: dict, ref: dict, ok) -> float:
+    """The kinetic energy the row's car holds at its events' ends more than the human's (MJ, over ``ok``;
+    the vehicle's mass with its wheels' inertia): an electric car or a hybrid that ends slower has
+    recovered part of the difference into its battery, a saving that is the end state's, not the driving's."""
+    p = vehicle_params(fuel_model(name).fastsim or fuel_model(name).vehicle)
+
+    def end_ke(t):
+        v = t["v"].double()
+        v_end = v.gather(1, (t["length"].long() - 1).clamp_min(0)[:, None])[:, 0]
+        return 0.5 * (p.mass_kg + p.wheel_mass_kg) * v_end.square()
+
+    return float((end_ke(traj) - end_ke(ref))[ok].sum()) / 1e6
+
+
+def _energy_metrics(name: str, e: dict, e_ref: dict, d, d_ref, ok) -> dict:
+    """One row's block under a FASTSim vehicle or a power model (the module doc)."""
     ok = ok & (e["failed"] == 0) & (e_ref["failed"] == 0)  # an event FASTSim could not simulate is left out
     sim = e["failed"] == 0
     km, km_ref, total_km = float(d[ok].sum()) / 1000, float(d_ref[ok].sum()) / 1000, float(d[sim].sum()) / 1000
     E, E_ref = float(e["energy_mj"][ok].sum()), float(e_ref["energy_mj"][ok].sum())
     total = float(e["energy_mj"][sim].sum())
-    amount, unit = fastsim_energy.amount(fuel_model(name).fastsim, total)
+    m = fuel_model(name)
+    amount, unit = fastsim_energy.amount(m.fastsim or m.vehicle, total)
     return {
         "energy_total_mj": total,
         "energy_per_km_mj": total / total_km if total_km > 0 else float("nan"),
@@ -274,7 +314,7 @@ def markdown_fuel_tables(result: dict) -> str:
     misses = {
         label(n): [sum(d[n].get(k, 0) for d in rows.values()) for k in keys]
         for n in names
-        if "trace_miss_steps" in next(iter(rows.values()))[n]
+        if fuel_model(n).fastsim is not None
     }
     if misses:
         lines += [
@@ -318,3 +358,30 @@ def grid_check(models=("phemlight5",)) -> float:
             f"max relative difference torch vs SUMO {float(err.max()):.2e}"
         )
     return worst
+
+
+def power_model_errors(es, vehicles, dt: float = 0.1, progress: bool = False) -> dict[str, dict]:
+    """The torch power model (``power:<vehicle>``) against FASTSim itself on the recorded humans of
+    ``es``, per vehicle: {total_pct (torch / FASTSim - 1 over all events, in %), median_pct, p5_pct,
+    p95_pct (per event), events (both simulated), fastsim_mj, torch_mj}."""
+    v, length = es.td["v"].double(), es.length
+    _, step_m, _ = step_masks(length, v.shape[1])
+    speeds = [v[i, : int(length[i])].numpy() for i in range(v.shape[0])]
+    out = {}
+    for veh in vehicles:
+        ref = fastsim_energy.energies(veh, speeds, dt, progress)
+        pw = store_power(v[:, :-1], v[:, 1:], dt, vehicle_params(veh))["energy"]
+        mine = ((pw * step_m[:, :-1]).sum(1) * dt / 1e6).numpy()
+        ok = ref["failed"] == 0
+        e_ref, e_m = ref["energy_mj"][ok], mine[ok]
+        per = 100 * (e_m - e_ref) / np.abs(e_ref)
+        out[veh] = {
+            "total_pct": float(100 * (e_m.sum() / e_ref.sum() - 1)),
+            "median_pct": float(np.median(per)),
+            "p5_pct": float(np.percentile(per, 5)),
+            "p95_pct": float(np.percentile(per, 95)),
+            "events": int(ok.sum()),
+            "fastsim_mj": float(e_ref.sum()),
+            "torch_mj": float(e_m.sum()),
+        }
+    return out

@@ -37,8 +37,10 @@ from typing import Callable
 
 import torch
 
+from .. import DT
 from ..params import EcoError
 from .fuel import A_MAX, A_MIN, vt_micro_fuel_rate
+from .vehicle_energy import energy_rate, vehicle_params
 
 # Average petrol density (g/L): the value SUMO uses to turn PHEMlight's gasoline mass into volume
 # (HelpersPHEMlight5.cpp, "average gasoline density of 742 g/l"). VT-Micro mL -> grams.
@@ -202,7 +204,9 @@ class FuelModel:
     per native unit; ``human_mean_rate``: the mean rate of the recorded humans on the paper split's 261
     training events (native unit/s; None if not measured), which scales the reward's fuel term;
     ``fastsim``: the FASTSim vehicle it simulates (``fastsim:<vehicle>``; energy in MJ, no grams:
-    ``eco_torchrl.vehicles``), else None."""
+    ``eco_torchrl.vehicles``), else None; ``vehicle``: the FASTSim vehicle whose file parameterises
+    the torch power model (``power:<vehicle>``, ``physics/vehicle_energy.py``; its rate in W), else
+    None."""
 
     name: str
     unit: str
@@ -211,6 +215,12 @@ class FuelModel:
     torch_rate: Callable | None = None
     human_mean_rate: float | None = None
     fastsim: str | None = None
+    vehicle: str | None = None
+
+    @property
+    def is_energy(self) -> bool:
+        """An energy model of a real vehicle (MJ, no grams): FASTSim's simulation or the power model."""
+        return self.fastsim is not None or self.vehicle is not None
 
 
 def _vt_micro(v, a, a_min=A_MIN, a_max=A_MAX):
@@ -231,6 +241,23 @@ FUEL_MODELS: dict[str, FuelModel] = {
     "phemlight5": FuelModel("phemlight5", "g", 1.0, "PHEMlight5/PC_EU4_G", _phem5, 0.6977967),
 }
 FASTSIM_PREFIX = "fastsim:"  # fastsim:<vehicle>: NREL FASTSim's simulation of one of its vehicle files
+POWER_PREFIX = (
+    "power:"  # power:<vehicle>: the torch power model (physics/vehicle_energy.py) with that file's parameters
+)
+# The recorded humans' mean power (W) under ``power:<vehicle>`` on the paper split's 261 training events,
+# which scales the reward's F_fuel like the fuel models' human_mean_rate: measured by
+# ``python -m eco_torchrl.fuel_report calibrate data=ngsim`` (tests/test_vehicle_energy.py re-measures them).
+POWER_HUMAN_MEAN_W: dict[str, float] = {
+    "2012_Ford_Fusion": 23597.34,
+    "2016 Nissan Leaf 30 kWh thrml": 3240.888,
+    "2016_TOYOTA_Prius_Two": 7912.015,
+    "2020 Chevrolet Bolt EV thrml": 2761.701,
+    "2021_Hyundai_Sonata_Hybrid_Blue_thrml": 8256.413,
+    "2022 Tesla Model 3 RWD thrml": 3278.154,
+    "2022_Renault_Zoe_ZE50_R135": 3853.363,
+    "2026_Chrysler_Pacifica_Select": 36019.56,
+    "2026_Chrysler_Pacifica_Select_thrml": 36019.56,
+}
 REWARD_FUEL_MODELS = tuple(k for k, m in FUEL_MODELS.items() if m.torch_rate is not None and m.human_mean_rate)
 
 
@@ -246,6 +273,17 @@ def fuel_model(name: str) -> FuelModel:
         if not vehicle:
             raise FuelModelError(f"{name!r}: name the vehicle, e.g. fastsim:2012_Ford_Fusion")
         return FuelModel(name, "MJ", float("nan"), fastsim=vehicle)
+    if name.startswith(POWER_PREFIX):
+        vehicle = name[len(POWER_PREFIX) :].strip().removesuffix(".yaml")
+        if not vehicle:
+            raise FuelModelError(f"{name!r}: name the vehicle, e.g. power:2022 Tesla Model 3 RWD thrml")
+
+        def rate(v, a, a_min=None, a_max=None, _vehicle=vehicle):  # a clip is VT-Micro's; W
+            return energy_rate(v, a, DT, vehicle_params(_vehicle))
+
+        return FuelModel(
+            name, "W", float("nan"), torch_rate=rate, human_mean_rate=POWER_HUMAN_MEAN_W.get(vehicle), vehicle=vehicle
+        )
     if (
         "/" in name
         and name.split("/", 1)[0] in ("HBEFA3", "HBEFA4", "PHEMlight", "PHEMlight5")
@@ -257,7 +295,7 @@ def fuel_model(name: str) -> FuelModel:
         return FuelModel(name, "mg", 1e-3, name)
     raise FuelModelError(
         f"unknown fuel model {name!r} (choose {', '.join(FUEL_MODELS)}, "
-        "a SUMO class HBEFA3|HBEFA4|PHEMlight|PHEMlight5/<class>, or fastsim:<vehicle>)"
+        "a SUMO class HBEFA3|HBEFA4|PHEMlight|PHEMlight5/<class>, fastsim:<vehicle> or power:<vehicle>)"
     )
 
 
@@ -279,6 +317,7 @@ def reward_scale_factor(name: str) -> float:
     m = fuel_model(name)
     if m.human_mean_rate is None or m.torch_rate is None:
         raise FuelModelError(
-            f"reward.fuel_model: {name!r} cannot drive the reward (choose {', '.join(REWARD_FUEL_MODELS)})"
+            f"reward.fuel_model: {name!r} cannot drive the reward (choose {', '.join(REWARD_FUEL_MODELS)}, or "
+            f"power:<vehicle> for a vehicle whose humans' mean is recorded: {', '.join(sorted(POWER_HUMAN_MEAN_W)) or 'none yet'})"
         )
     return m.human_mean_rate / FUEL_MODELS["vt_micro"].human_mean_rate

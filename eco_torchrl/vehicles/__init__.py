@@ -8,18 +8,6 @@ it on the rows' trajectories (``fuel_models=[..., fastsim:<vehicle>]``, ``eco_to
 
 from __future__ import annotations
 
-import importlib.util
+from ..physics.vehicle_energy import FastsimError, have_fastsim
 
-from ..params import EcoError
-
-
-class FastsimError(EcoError, RuntimeError):
-    """FASTSim is missing, a vehicle is unknown, or a simulation failed; the message says which."""
-
-
-def have_fastsim() -> bool:
-    """NREL FASTSim's Python package is installed."""
-    try:
-        return importlib.util.find_spec("fastsim") is not None
-    except (ImportError, ValueError):
-        return False
+__all__ = ["FastsimError", "have_fastsim"]

@@ -33,7 +33,9 @@ import warnings
 
 import numpy as np
 
-from . import FastsimError, have_fastsim
+from ..physics.vehicle_energy import FastsimError, _fastsim, vehicle_dict, vehicle_file, vehicle_files
+
+__all__ = ["vehicle_file", "vehicle_files"]
 
 RAMP_ACCEL = 1.0  # m/s^2: the ramp from rest to an event's first speed (every vehicle, every row)
 MISS_TOL = 0.05  # m/s: a step whose achieved speed is this much below the trace is a trace miss
@@ -41,39 +43,11 @@ PETROL_MJ_PER_L = 43.2 * 0.742  # FASTSim's petrol (43.2 MJ/kg, the Ford Fusion 
 MJ_PER_KWH = 3.6
 
 
-def _fastsim():
-    if not have_fastsim():
-        raise FastsimError("FASTSim is not installed: pip install -e '.[fastsim]'")
-    import fastsim  # optional: the [fastsim] extra
-
-    return fastsim
-
-
-@functools.lru_cache(maxsize=1)
-def vehicle_files() -> tuple[str, ...]:
-    """The vehicle files FASTSim ships, as it lists them (e.g. ``2012_Ford_Fusion.yaml``)."""
-    return tuple(sorted(str(p) for p in _fastsim().Vehicle.list_resources()))
-
-
-def vehicle_file(name: str) -> str:
-    """The vehicle file of ``name`` (its file name, with or without ``.yaml``), or FastsimError
-    listing the choices."""
-    files = vehicle_files()
-    for f in files:
-        if name in (f, f.removesuffix(".yaml")):
-            return f
-    choices = ", ".join(f"'{f.removesuffix('.yaml')}'" for f in files)
-    raise FastsimError(f"unknown FASTSim vehicle {name!r} (choose {choices})")
-
-
 @functools.lru_cache(maxsize=None)
 def vehicle_info(name: str) -> dict:
     """{file, label, powertrain (Conv | HEV | BEV | ...), mass_kg} of a vehicle."""
-    fsim = _fastsim()
     f = vehicle_file(name)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", DeprecationWarning)
-        d = fsim.Vehicle.from_resource(f).to_dict()
+    d = vehicle_dict(name)
     return {
         "file": f,
         "label": str(d.get("name") or f.removesuffix(".yaml")),
@@ -87,10 +61,7 @@ def _vehicle_dict(name: str) -> dict:
     """The vehicle's parameters as FASTSim reads them, made to start as a car in traffic does: a warm
     engine (a thermal model's engine at its thermostat's opening temperature, not a cold start) and a
     hybrid's SOC balancing off (see the module doc)."""
-    fsim = _fastsim()
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", DeprecationWarning)
-        d = fsim.Vehicle.from_resource(vehicle_file(name)).to_dict()
+    d = vehicle_dict(name)
     for pt in d["pt_type"].values():
         if not isinstance(pt, dict):
             continue
