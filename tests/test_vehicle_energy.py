@@ -8,7 +8,7 @@ import pytest
 import torch
 from conftest import needs_data
 
-from eco_torchrl.physics.vehicle_energy import VehicleEnergyParams, energy_rate, store_power, wheel_power
+from eco_torchrl.physics.vehicle_energy import VehicleEnergyParams, energy_rate, recovery, store_power, wheel_power
 
 FASTSIM_MISSING = "FASTSim not installed: pip install -e '.[fastsim]' (NREL FASTSim 3, its vehicle files)"
 TESLA, FUSION = "2022 Tesla Model 3 RWD thrml", "2012_Ford_Fusion"
@@ -55,9 +55,25 @@ def test_electric_car_regenerates_down_to_its_charge_limit():
     assert float(hard) == pytest.approx(floor)
 
 
-def test_energy_rate_is_the_step_to_v_plus_a_dt():
-    v, a = torch.tensor([0.0, 5.0, 15.0]), torch.tensor([-1.0, 0.5, -0.3])
-    assert torch.allclose(energy_rate(v, a, 0.1, EV), store_power(v, (v + a * 0.1).clamp_min(0), 0.1, EV)["energy"])
+def test_energy_rate_counts_the_kinetic_energy_at_what_braking_recovers():
+    """The reward's rate is the stored power minus recovery x dKE/dt (a potential-based term): over a
+    drive that ends at its starting speed it sums to the stored energy itself; braking within the
+    charge limit costs only the losses; a speed given up at the end is not a saving."""
+    v, a = torch.tensor([0.0, 5.0, 15.0], dtype=torch.float64), torch.tensor([-1.0, 0.5, -0.3], dtype=torch.float64)
+    v2 = (v + a * 0.1).clamp_min(0)
+    dke = (EV.mass_kg + EV.wheel_mass_kg) * (v2**2 - v**2) / 0.2
+    assert torch.allclose(energy_rate(v, a, 0.1, EV), store_power(v, v2, 0.1, EV)["energy"] - recovery(EV) * dke)
+    assert recovery(EV) == pytest.approx(0.97 * 0.8 * 0.98)
+    # 15 -> 10 -> 15 m/s: the same total as the stored energy
+    acc = torch.cat([torch.full((50,), -1.0), torch.full((50,), 1.0)]).double()
+    speeds = 15.0 + torch.cat([torch.zeros(1), (acc * 0.1).cumsum(0)]).double()
+    rate = energy_rate(speeds[:-1], acc, 0.1, EV).sum()
+    stored = store_power(speeds[:-1], speeds[1:], 0.1, EV)["energy"].sum()
+    assert float(rate) == pytest.approx(float(stored), rel=1e-9)
+    # ending at 10 m/s instead: the stored energy looks cheaper, the rate does not
+    half = slice(0, 50)
+    assert store_power(speeds[half], speeds[1:51], 0.1, EV)["energy"].sum() < 0  # the braking charged the battery
+    assert energy_rate(speeds[half], acc[half], 0.1, EV).sum() > 0  # but the motion given up was worth more
 
 
 def test_every_fastsim_vehicle_file_gives_parameters(fastsim):
@@ -106,3 +122,14 @@ def test_power_human_means_are_measured(fastsim, data_dir):
     names = [f"power:{v}" for v in (TESLA, FUSION)]
     for n, r in human_mean_rates(sp.train, names).items():
         assert r == pytest.approx(POWER_HUMAN_MEAN_W[n.removeprefix("power:")], rel=1e-5), n
+
+
+def test_an_unrecorded_vehicle_cannot_drive_the_reward(capsys):
+    from eco_torchrl.apps.config import compose
+    from eco_torchrl.apps.evaluate import check_fuel_config
+
+    with pytest.raises(SystemExit) as e:
+        check_fuel_config(compose("config", ["reward.fuel_model=power:Nope"]))
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: reward.fuel_model: 'power:Nope' cannot drive the reward"), err

@@ -244,17 +244,18 @@ FASTSIM_PREFIX = "fastsim:"  # fastsim:<vehicle>: NREL FASTSim's simulation of o
 POWER_PREFIX = (
     "power:"  # power:<vehicle>: the torch power model (physics/vehicle_energy.py) with that file's parameters
 )
-# The recorded humans' mean power (W) under ``power:<vehicle>`` on the paper split's 261 training events,
+# The recorded humans' mean rate (W) of ``power:<vehicle>`` (``energy_rate``: stored energy spent, the
+# kinetic energy at what the car recovers of it) on the paper split's 261 training events,
 # which scales the reward's F_fuel like the fuel models' human_mean_rate: measured by
 # ``python -m eco_torchrl.fuel_report calibrate data=ngsim`` (tests/test_vehicle_energy.py re-measures them).
 POWER_HUMAN_MEAN_W: dict[str, float] = {
     "2012_Ford_Fusion": 23597.34,
-    "2016 Nissan Leaf 30 kWh thrml": 3240.888,
-    "2016_TOYOTA_Prius_Two": 7912.015,
-    "2020 Chevrolet Bolt EV thrml": 2761.701,
-    "2021_Hyundai_Sonata_Hybrid_Blue_thrml": 8256.413,
-    "2022 Tesla Model 3 RWD thrml": 3278.154,
-    "2022_Renault_Zoe_ZE50_R135": 3853.363,
+    "2016 Nissan Leaf 30 kWh thrml": 3173.634,
+    "2016_TOYOTA_Prius_Two": 7721.216,
+    "2020 Chevrolet Bolt EV thrml": 2691.158,
+    "2021_Hyundai_Sonata_Hybrid_Blue_thrml": 8076.231,
+    "2022 Tesla Model 3 RWD thrml": 3206.204,
+    "2022_Renault_Zoe_ZE50_R135": 3791.406,
     "2026_Chrysler_Pacifica_Select": 36019.56,
     "2026_Chrysler_Pacifica_Select_thrml": 36019.56,
 }

@@ -178,10 +178,28 @@ def store_power(v: torch.Tensor, v_next: torch.Tensor, dt: float, p: VehicleEner
     raise ValueError(f"unknown powertrain kind {p.kind!r} (conv | hev | bev)")
 
 
+def recovery(p: VehicleEnergyParams) -> float:
+    """What a joule of the car's kinetic energy is worth in its stores' energy: what regenerative
+    braking returns of it (transmission x the motor's braking efficiency x the battery's; a hybrid's
+    in fuel, x its charge factor); 0 for a conventional car, which brakes it away."""
+    if p.kind == "conv":
+        return 0.0
+    res = p.res_eff if not p.res_eff_c else float(_interp(torch.tensor([0.0]), p.res_eff_c, p.res_eff_map)[0])
+    eta = p.trans_eff * float(p.em_eff[0]) * res
+    return eta * (p.charge_factor if p.kind == "hev" else 1.0)
+
+
 def energy_rate(v: torch.Tensor, a: torch.Tensor, dt: float, p: VehicleEnergyParams) -> torch.Tensor:
-    """The power (W) drawn from the stores over a step at speed ``v`` with acceleration ``a`` (the next
-    speed ``max(v + a dt, 0)``): the reward's and the solvers' form of ``store_power``."""
-    return store_power(v, (v + a * dt).clamp_min(0.0), dt, p)["energy"]
+    """The rate (W) at which a step at speed ``v`` with acceleration ``a`` (the next speed
+    ``max(v + a dt, 0)``) spends the car's stored energy, its kinetic energy counted at what it can
+    recover of it (``recovery``): ``store_power - recovery x dKE/dt``. The reward's and the solvers'
+    form of the model: braking that recovers what it can costs nothing, a speed given up at an
+    episode's end is not a saving (a potential-based term: over a step it only moves energy between
+    the battery and the motion), and the energy lost on the way (road load, drivetrain, friction
+    brakes, auxiliaries) is what remains. Tables count ``store_power`` itself."""
+    v_next = (v + a * dt).clamp_min(0.0)
+    dke = (p.mass_kg + p.wheel_mass_kg) * (v_next.square() - v.square()) / (2.0 * dt)
+    return store_power(v, v_next, dt, p)["energy"] - recovery(p) * dke
 
 
 def _curve(interp: dict) -> tuple[tuple, tuple, bool]:
