@@ -1,4 +1,4 @@
-# python -m eco_torchrl.oracle [data=ngsim] [split=test] [oracle.solver=ipopt|torch] [oracle.gap_rule=headway]
+# python -m eco_torchrl.oracle [data=ngsim] [split=test] [oracle.solver=ipopt|torch] [oracle.gap_rule=headway] [oracle.objective=power:<vehicle>]
 # The fuel-optimal follower with the whole lead trajectory known (eco_torchrl/control/oracle/problem.py).
 # Every default lives in its dataclass (eco_torchrl/params.py and eco_torchrl/apps/config.py: OracleAppConfig); this file sets only what differs from it.
 defaults:

@@ -342,6 +342,9 @@ class OracleParams(FromConfig):
     slack_penalty: Positive = 100.0  # mL per m and step of gap-rule relaxation
     fuel_blend: Positive = 0.05  # m/s^2, tanh width between VT-Micro's a>=0 and a<0 polynomials (solvers only)
     solver: str = "ipopt"  # ipopt | torch
+    # the energy minimised: vt_micro, or power:<vehicle> (a real vehicle's power model, its kinetic energy
+    # counted at what braking recovers: physics/vehicle_energy.py; torch solver only)
+    objective: str = "vt_micro"
     n_jobs: Count = 2  # IPOPT: joblib processes
     max_iter: Count = 3000  # IPOPT iterations per event
     tol: Positive = 1e-8  # IPOPT tolerance
@@ -359,6 +362,13 @@ class OracleParams(FromConfig):
             raise ValueError(f"gap_rule: must be one of {', '.join(ORACLE_GAP_RULES)}; got {self.gap_rule!r}")
         if self.solver not in ORACLE_SOLVERS:
             raise ValueError(f"solver: must be one of {', '.join(ORACLE_SOLVERS)}; got {self.solver!r}")
+        if self.objective != "vt_micro" and not self.objective.startswith("power:"):
+            raise ValueError(f"objective: must be vt_micro or power:<vehicle>; got {self.objective!r}")
+        if self.objective != "vt_micro" and (self.solver != "torch" or self.compare_events):
+            raise ValueError(
+                f"objective: {self.objective!r} is solved by the torch solver only "
+                "(oracle.solver=torch oracle.compare_events=0: IPOPT minimises VT-Micro)"
+            )
         bad = field_error(self)
         if bad:
             raise ValueError(f"{bad[0]}: {bad[1]}")

@@ -344,3 +344,42 @@ def test_string_oracle_app_sample_and_evaluate(tmp_path, capsys):
     with pytest.raises(SystemExit) as ex:
         run(compose("oracle", [*data, "every=0"]), tmp_path / "z")
     assert ex.value.code == 2 and capsys.readouterr().err.strip().startswith("error: every: ")
+
+
+TESLA = "power:2022 Tesla Model 3 RWD thrml"
+
+
+def test_oracle_objective_is_checked():
+    for kw, msg in (
+        ({"objective": "copert"}, "objective: must be vt_micro or power:<vehicle>"),
+        ({"objective": TESLA}, "torch solver only"),  # IPOPT minimises VT-Micro
+        ({"objective": TESLA, "solver": "torch"}, "torch solver only"),  # its solver comparison is IPOPT's
+    ):
+        with pytest.raises(ValueError, match=msg):
+            OracleParams(**kw).check()
+    OracleParams(objective=TESLA, solver="torch", compare_events=0).check()
+
+
+def test_ev_oracle_minimises_the_cars_energy():
+    """The oracle for an electric car (its power model, kinetic energy at what braking recovers) spends
+    no more of that energy than VT-Micro's plan, feasibly; VT-Micro's plan burns no more fuel."""
+    pytest.importorskip("fastsim", reason="FASTSim not installed: pip install -e '.[fastsim]' (its vehicle files)")
+    from eco_torchrl.control.oracle.solve import event_fuel_ml
+    from eco_torchrl.physics.fuel_models import fuel_rate
+    from eco_torchrl.physics.metrics import step_masks
+
+    t = np.arange(120) * 0.1
+    lead = 10 + 2.5 * np.sin(t / 1.5)
+    es = events(event(lead, np.full(120, 10.0), 18.0), event(lead[:90] + 1, np.full(90, 10.5), 25.0))
+    kw = dict(solver="torch", compare_events=0, torch_outer=4, torch_inner=80)
+    r_vt, r_ev = rules(**kw), rules(objective=TESLA, **kw)
+    (_, tr_vt, _), (_, tr_ev, chk_ev) = _replayed(es, r_vt, "torch"), _replayed(es, r_ev, "torch")
+
+    def ev_energy(tr):
+        _, step_m, _ = step_masks(tr["length"], tr["v"].shape[1])
+        return (fuel_rate(TESLA, tr["v"].double(), tr["accel"].double()) * step_m).sum(1)
+
+    assert bool((ev_energy(tr_ev) <= ev_energy(tr_vt) * (1 + 1e-3)).all())
+    assert bool((event_fuel_ml(tr_vt, r_vt) <= event_fuel_ml(tr_ev, r_vt) * (1 + 1e-3)).all())
+    for k in HARD:
+        assert float(chk_ev[k].max()) <= 0.05, (k, chk_ev[k])

@@ -563,6 +563,14 @@ add_checks(
     *field_checks(OracleParams),
     one_of("gap_rule", *ORACLE_GAP_RULES),
     one_of("solver", *ORACLE_SOLVERS),
+    Check(
+        "objective",
+        lambda v, n, g: (
+            None
+            if v == "vt_micro" or (isinstance(v, str) and v.startswith(POWER_PREFIX))
+            else f"must be vt_micro or power:<vehicle>, got {v!r}"
+        ),
+    ),
     Check("", lambda node, _n, group: _dataclass_check(OracleParams, node, group)),
     schema=OracleAppConfig,
 )

@@ -16,7 +16,9 @@ has ``energy_total_mj`` and ``energy_per_km_mj`` instead of grams, what the ener
 (``amount_total`` in ``amount_unit``: litres of petrol, or kWh from an electric car's battery, and
 ``amount_per_100km``), the battery's net (``battery_total_mj``), the kinetic energy its car holds at
 the events' ends beyond the human's (``end_kinetic_vs_human_mj``: a car that ends slower than the human
-has recovered some of it, a saving of the end state) and the trace misses
+has recovered some of it, a saving of the end state; ``saving_vs_human_end_adjusted_pct`` counts
+that kinetic energy at what the car recovers of it, ``physics.vehicle_energy.recovery``, as the power
+model's objective does) and the trace misses
 (``trace_miss_steps``, ``trace_miss_events``: steps where the car could not reach the recorded speed)
 and ``failed_events`` (events FASTSim could not simulate: left out of that vehicle's comparisons).
 
@@ -43,7 +45,7 @@ from ..physics.fuel_models import (
     sumo_home,
 )
 from ..physics.metrics import event_distance, step_masks
-from ..physics.vehicle_energy import store_power, vehicle_params
+from ..physics.vehicle_energy import recovery, store_power, vehicle_params
 from ..sumo import have_sumo
 from ..sumo.emissions import fuel_rates, fuel_rates_many
 from ..vehicles import FastsimError, fastsim_energy, have_fastsim
@@ -205,8 +207,9 @@ def fuel_model_metrics(
         res[row] = {}
         for name in names:
             if name in fastsim:
-                res[row][name] = _energy_metrics(name, fastsim[name][row], fastsim[name][ref], d, d_ref, ok)
-                res[row][name]["end_kinetic_vs_human_mj"] = _end_kinetic_mj(name, trajs[row], trajs[ref], ok)
+                res[row][name] = _energy_metrics(
+                    name, fastsim[name][row], fastsim[name][ref], d, d_ref, ok, trajs[row], trajs[ref]
+                )
                 continue
             f, f_ref = fuel[row][name], fuel[ref][name]
             km, km_ref = float(d[ok].sum()) / 1000, float(d_ref[ok].sum()) / 1000
@@ -224,10 +227,10 @@ def fuel_model_metrics(
     return res
 
 
-def _end_kinetic_mj(name: str, traj: dict, ref: dict, ok) -> float:
-    """The kinetic energy the row's car holds at its events' ends more than the human's (MJ, over ``ok``;
-    the vehicle's mass with its wheels' inertia): an electric car or a hybrid that ends slower has
-    recovered part of the difference into its battery, a saving that is the end state's, not the driving's."""
+def _end_kinetic_mj(name: str, traj: dict, ref: dict) -> torch.Tensor:
+    """[N] the kinetic energy the row's car holds at each event's end more than the human's (MJ; the
+    vehicle's mass with its wheels' inertia): an electric car or a hybrid that ends slower has recovered
+    part of the difference into its battery, a saving that is the end state's, not the driving's."""
     p = vehicle_params(fuel_model(name).fastsim or fuel_model(name).vehicle)
 
     def end_ke(t):
@@ -235,10 +238,10 @@ def _end_kinetic_mj(name: str, traj: dict, ref: dict, ok) -> float:
         v_end = v.gather(1, (t["length"].long() - 1).clamp_min(0)[:, None])[:, 0]
         return 0.5 * (p.mass_kg + p.wheel_mass_kg) * v_end.square()
 
-    return float((end_ke(traj) - end_ke(ref))[ok].sum()) / 1e6
+    return (end_ke(traj) - end_ke(ref)) / 1e6
 
 
-def _energy_metrics(name: str, e: dict, e_ref: dict, d, d_ref, ok) -> dict:
+def _energy_metrics(name: str, e: dict, e_ref: dict, d, d_ref, ok, traj: dict, ref: dict) -> dict:
     """One row's block under a FASTSim vehicle or a power model (the module doc)."""
     ok = ok & (e["failed"] == 0) & (e_ref["failed"] == 0)  # an event FASTSim could not simulate is left out
     sim = e["failed"] == 0
@@ -247,6 +250,8 @@ def _energy_metrics(name: str, e: dict, e_ref: dict, d, d_ref, ok) -> dict:
     total = float(e["energy_mj"][sim].sum())
     m = fuel_model(name)
     amount, unit = fastsim_energy.amount(m.fastsim or m.vehicle, total)
+    params = vehicle_params(m.fastsim or m.vehicle)
+    dke = _end_kinetic_mj(name, traj, ref)
     return {
         "energy_total_mj": total,
         "energy_per_km_mj": total / total_km if total_km > 0 else float("nan"),
@@ -260,6 +265,8 @@ def _energy_metrics(name: str, e: dict, e_ref: dict, d, d_ref, ok) -> dict:
         "trace_miss_steps": int(e["miss_steps"].sum()),
         "trace_miss_events": int((e["miss_steps"] > 0).sum()),
         "failed_events": int(e["failed"].sum()),
+        "end_kinetic_vs_human_mj": float(dke[ok].sum()),
+        "saving_vs_human_end_adjusted_pct": _saving(E - recovery(params) * float(dke[ok].sum()), E_ref),
     }
 
 

@@ -32,6 +32,8 @@ def fingerprint(rules: Rules, solver: str) -> str:
     d = {k: v for k, v in asdict(rules).items() if k != "p"}
     d.update({k: getattr(rules.p, k) for k in _PROBLEM_KEYS + _SOLVER_KEYS[solver]})
     d["solver"] = solver
+    if rules.p.objective != "vt_micro":  # (absent for VT-Micro: the keys of earlier results stay valid)
+        d["objective"] = rules.p.objective
     if rules.behind is not None:  # the string's NLP: its formulation's version (a per-event result of another is stale)
         d["string_nlp"] = STRING_NLP_VERSION
     return json.dumps(d, sort_keys=True, default=str)

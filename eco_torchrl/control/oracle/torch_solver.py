@@ -16,7 +16,9 @@ import time
 
 import torch
 
+from ...physics.fuel_models import fuel_model, reward_scale_factor
 from ...physics.metrics import valid_mask
+from ...physics.vehicle_energy import energy_rate, vehicle_params
 from .problem import Rules, human_distance, smooth_fuel_rate
 
 
@@ -34,6 +36,17 @@ def _expand(z: torch.Tensor, K: int, T: int) -> torch.Tensor:
     if K == T - 1:
         return z
     return torch.nn.functional.interpolate(z[:, None], size=T - 1, mode="linear", align_corners=True)[:, 0]
+
+
+def _objective(name: str, dt: float, rules: Rules, p):
+    """The minimised rate of (v_t, a_t), in VT-Micro's mL/s: VT-Micro made smooth, or a vehicle's power
+    model (``power:<vehicle>``) divided by its humans' ratio to VT-Micro (``reward_scale_factor``), so
+    that the penalties keep their scale."""
+    if name == "vt_micro":
+        return lambda v, a: smooth_fuel_rate(v, a, rules.fuel_a_min, p.fuel_blend)
+    m, scale = fuel_model(name), reward_scale_factor(name)
+    params = vehicle_params(m.vehicle)
+    return lambda v, a: energy_rate(v, a, dt, params) / scale
 
 
 def solve_batch(es, rules: Rules, a_init: torch.Tensor | None = None, log=None) -> dict:
@@ -58,9 +71,11 @@ def solve_batch(es, rules: Rules, a_init: torch.Tensor | None = None, log=None) 
     rho = p.torch_rho
     J = p.jerk_max * dt
 
+    rate = _objective(p.objective, dt, rules, p)
+
     def terms(a):
         v, gap = _simulate(a, v0, gap0, vl, jump, rules)
-        fuel = (smooth_fuel_rate(v[:, :-1], a, rules.fuel_a_min, p.fuel_blend) * step_m).sum(1) * dt
+        fuel = (rate(v[:, :-1], a) * step_m).sum(1) * dt
         relax = (rules.required_gap(v[:, 1:], vl[:, 1:]) - gap[:, 1:]).clamp_min(0) * state_m
         da = a[:, 1:] - a[:, :-1]
         dist = (0.5 * dt * (v[:, :-1] + v[:, 1:]) * step_m).sum(1)
