@@ -162,8 +162,8 @@ def platoon_blocks(
     P = len(roles)
     first_av = roles.index("av")
     behind_p = list(range(first_av + 1, P))
-    # the string's blocks count grams: FASTSim's vehicles (energy, no grams) are in the main table only
-    names = list(dict.fromkeys(["vt_micro", *(n for n in fuel_names if fuel_model(n).fastsim is None)]))
+    # the string's blocks count grams: the real vehicles' energy models (MJ, no grams) are in the main table only
+    names = list(dict.fromkeys(["vt_micro", *(n for n in fuel_names if not fuel_model(n).is_energy)]))
     flat = {f"{row}#{p}": car for row, cs in cars.items() for p, car in enumerate(cs)}
     fuel, dist = per_event_fuel_g(flat, names, env_cfg, progress=progress)  # {row#p: {model: [N] g}}
     dt = float(env_cfg.dt)
