@@ -37,7 +37,7 @@ def main(argv=None) -> int:
         cfg = typed(checked(compose("evaluate", argv[1:])))
         sp = build_splits(cfg.data)
         if argv[0] == "energy":
-            return energy(sp, float(cfg.env.dt))
+            return energy(sp, cfg.env)
         names = [n for n, m in FUEL_MODELS.items() if m.torch_rate is not None]
         print(f"[eco_torchrl] {sp.describe()}; human mean fuel rates on the training events (steps 0..L-2):")
         r = human_mean_rates(sp.train, names, float(cfg.env.dt), float(cfg.env.fuel_a_min), float(cfg.env.fuel_a_max))
@@ -56,13 +56,13 @@ def main(argv=None) -> int:
     return 0
 
 
-def energy(sp, dt: float) -> int:
+def energy(sp, env_cfg) -> int:
     """The torch power model against FASTSim on the test humans, per vehicle (needs FASTSim)."""
     if not have_fastsim():
         raise FastsimError("fuel_report energy compares against FASTSim: pip install -e '.[fastsim]'")
     vehicles = [f.removesuffix(".yaml") for f in vehicle_files()]
     print(f"[eco_torchrl] {sp.describe()}; the torch power model vs FASTSim on the recorded humans of the test events:")
-    for veh, e in power_model_errors(sp.test, vehicles, dt, progress=True).items():
+    for veh, e in power_model_errors(sp.test, vehicles, env_cfg, progress=True).items():
         print(
             f"  {veh!r} ({vehicle_params(veh).kind}): total {e['total_pct']:+.2f} % ({e['torch_mj']:.2f} vs "
             f"{e['fastsim_mj']:.2f} MJ, {e['events']} events); per event median {e['median_pct']:+.2f} %, "

@@ -37,7 +37,10 @@ import math
 import numpy as np
 import torch
 
+from ..params import EnvConfig
 from ..physics.fuel_models import (
+    FASTSIM_PREFIX,
+    POWER_PREFIX,
     FuelModelError,
     fuel_model,
     fuel_rate,
@@ -197,8 +200,8 @@ def fuel_model_metrics(
     """{row: {model: {fuel_total_g, fuel_per_km_g, saving_vs_human_pct, per_km_saving_vs_human_pct,
     events_compared}}} (see the module doc). ``trajs`` must hold ``ref``."""
     fuel, dist = per_event_fuel_g(trajs, names, env_cfg, progress)
-    fastsim = {n: per_event_fastsim(trajs, n, env_cfg, progress) for n in names if fuel_model(n).fastsim is not None}
-    fastsim |= {n: per_event_power(trajs, n, env_cfg) for n in names if fuel_model(n).vehicle is not None}
+    energy = {n: per_event_fastsim(trajs, n, env_cfg, progress) for n in names if fuel_model(n).fastsim is not None}
+    energy |= {n: per_event_power(trajs, n, env_cfg) for n in names if fuel_model(n).vehicle is not None}
     d_ref, c_ref = dist[ref]
     res = {}
     for row in trajs:
@@ -206,9 +209,9 @@ def fuel_model_metrics(
         ok = ~(c | c_ref)
         res[row] = {}
         for name in names:
-            if name in fastsim:
+            if name in energy:
                 res[row][name] = _energy_metrics(
-                    name, fastsim[name][row], fastsim[name][ref], d, d_ref, ok, trajs[row], trajs[ref]
+                    name, energy[name][row], energy[name][ref], d, d_ref, ok, trajs[row], trajs[ref]
                 )
                 continue
             f, f_ref = fuel[row][name], fuel[ref][name]
@@ -367,18 +370,20 @@ def grid_check(models=("phemlight5",)) -> float:
     return worst
 
 
-def power_model_errors(es, vehicles, dt: float = 0.1, progress: bool = False) -> dict[str, dict]:
+def power_model_errors(es, vehicles, env_cfg=None, progress: bool = False) -> dict[str, dict]:
     """The torch power model (``power:<vehicle>``) against FASTSim itself on the recorded humans of
     ``es``, per vehicle: {total_pct (torch / FASTSim - 1 over all events, in %), median_pct, p5_pct,
-    p95_pct (per event), events (both simulated), fastsim_mj, torch_mj}."""
-    v, length = es.td["v"].double(), es.length
-    _, step_m, _ = step_masks(length, v.shape[1])
-    speeds = [v[i, : int(length[i])].numpy() for i in range(v.shape[0])]
+    p95_pct (per event), events (both simulated), fastsim_mj, torch_mj}. ``env_cfg``: its dt (default
+    the env's default)."""
+    env_cfg = EnvConfig() if env_cfg is None else env_cfg
+    humans = {"human": {"v": es.td["v"], "length": es.length}}
     out = {}
     for veh in vehicles:
-        ref = fastsim_energy.energies(veh, speeds, dt, progress)
-        pw = store_power(v[:, :-1], v[:, 1:], dt, vehicle_params(veh))["energy"]
-        mine = ((pw * step_m[:, :-1]).sum(1) * dt / 1e6).numpy()
+        ref = {
+            k: x.numpy()
+            for k, x in per_event_fastsim(humans, f"{FASTSIM_PREFIX}{veh}", env_cfg, progress)["human"].items()
+        }
+        mine = per_event_power(humans, f"{POWER_PREFIX}{veh}", env_cfg)["human"]["energy_mj"].numpy()
         ok = ref["failed"] == 0
         e_ref, e_m = ref["energy_mj"][ok], mine[ok]
         per = 100 * (e_m - e_ref) / np.abs(e_ref)

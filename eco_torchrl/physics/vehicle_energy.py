@@ -122,10 +122,15 @@ class VehicleEnergyParams:
     charge_factor: float = 1.0  # hybrid: fuel joules per battery joule
 
 
+@functools.lru_cache(maxsize=256)
+def _table(values: tuple, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    """A map's points as a tensor, made once per dtype and device (the env's step calls the model)."""
+    return torch.tensor(values, dtype=dtype, device=device)
+
+
 def _interp(x: torch.Tensor, xp: tuple, fp: tuple, step: bool = False) -> torch.Tensor:
     """Piecewise-linear (or step: the lower point's value) interpolation, constant beyond the ends."""
-    xp_t = torch.tensor(xp, dtype=x.dtype, device=x.device)
-    fp_t = torch.tensor(fp, dtype=x.dtype, device=x.device)
+    xp_t, fp_t = _table(xp, x.dtype, x.device), _table(fp, x.dtype, x.device)
     xc = x.clamp(float(xp[0]), float(xp[-1]))
     i = (torch.searchsorted(xp_t, xc.contiguous(), right=True) - 1).clamp(0, len(xp) - 2)
     x0, x1, f0, f1 = xp_t[i], xp_t[i + 1], fp_t[i], fp_t[i + 1]
@@ -178,6 +183,7 @@ def store_power(v: torch.Tensor, v_next: torch.Tensor, dt: float, p: VehicleEner
     raise ValueError(f"unknown powertrain kind {p.kind!r} (conv | hev | bev)")
 
 
+@functools.lru_cache(maxsize=None)
 def recovery(p: VehicleEnergyParams) -> float:
     """What a joule of the car's kinetic energy is worth in its stores' energy: what regenerative
     braking returns of it (transmission x the motor's braking efficiency x the battery's; a hybrid's
