@@ -87,26 +87,12 @@ def test_trace_misses_are_counted(fs):
 
 @pytest.mark.slow
 def test_evaluate_fastsim_table(fs, tmp_path):
-    import subprocess
-    import sys
-
-    from conftest import ROOT
+    from conftest import run_app
 
     names = ["vt_micro", f"fastsim:{CONV}", f"fastsim:{HEV}", f"fastsim:{BEV}"]
-    p = subprocess.run(
-        [
-            sys.executable,
-            "evaluate.py",
-            "data.n_events=20",
-            f"fuel_models=[{','.join(names)}]",
-            f"hydra.run.dir={tmp_path}",
-        ],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=300,
+    assert (
+        run_app("evaluate.py", "data.n_events=20", f"fuel_models=[{','.join(names)}]", f"hydra.run.dir={tmp_path}") == 0
     )
-    assert p.returncode == 0, p.stderr
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert m["fuel_models"] == names
     for row in ("human", "idm"):

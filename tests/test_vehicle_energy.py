@@ -140,16 +140,11 @@ def test_power_model_columns_beside_the_string_behind(fastsim, tmp_path):
     """evaluate.py with a power model and drivers behind: the main table has its energy columns, the
     string's blocks (grams) leave it out instead of failing."""
     import json
-    import subprocess
-    import sys
 
-    from conftest import ROOT
+    from conftest import run_app
 
     args = ["data.n_events=20", "platoon.pattern=av human*2", f"fuel_models=[vt_micro,power:{TESLA}]"]
-    p = subprocess.run(
-        [sys.executable, "evaluate.py", *args, f"hydra.run.dir={tmp_path}"], cwd=ROOT, capture_output=True, text=True
-    )
-    assert p.returncode == 0, p.stderr[-2000:]
+    assert run_app("evaluate.py", *args, f"hydra.run.dir={tmp_path}") == 0
     m = json.loads((tmp_path / "metrics.json").read_text())
     block = m["models"]["idm"]["fuel_models"][f"power:{TESLA}"]
     assert block["energy_total_mj"] > 0 and "saving_vs_human_end_adjusted_pct" in block
