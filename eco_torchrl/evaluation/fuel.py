@@ -310,14 +310,13 @@ def markdown_fuel_tables(result: dict) -> str:
             )
             + " |"
         )
-    lines += [
-        "",
-        "Fuel per km (g/km) and total fuel (kg) under each fuel model (a FASTSim vehicle: energy per km in MJ/km "
-        "and what it stands for, litres of petrol or battery kWh per 100 km):",
-        "",
-        head,
-        sep,
-    ]
+    energy_note = (
+        " (a real vehicle's model: energy per km in MJ/km and what it stands for, litres of petrol or battery kWh "
+        "per 100 km)"
+        if any(fuel_model(n).is_energy for n in names)
+        else ""
+    )
+    lines += ["", f"Fuel per km (g/km) and total fuel (kg) under each fuel model{energy_note}:", "", head, sep]
     for r, d in rows.items():
         lines.append(f"| {r} | " + " | ".join(_amount_cell(d[n]) for n in names) + " |")
     keys = ("trace_miss_steps", "trace_miss_events", "failed_events")
