@@ -313,6 +313,14 @@ class MPCParams(FromConfig):
     slack_l1: NonNegative = 10.0  # exact-penalty cost of the spacing slack: per m ...
     slack_l2: Positive = 1.0  # ... and per m^2
     w_fuel: NonNegative = 0.0  # > 0: the eco variant (conf/mpc/eco.yaml)
+    # s of the leader's future the controller is told (a V2V preview: physics/observation.py's preview rule,
+    # the last recorded speed held past the event's end); 0: the leader is assumed to keep its current speed.
+    # Over a horizon longer than the preview, the last previewed speed is held.
+    preview_s: NonNegative = 0.0
+    # m/s: the preview's forecast error, Gaussian with std preview_noise x sqrt(look-ahead in s) per point,
+    # drawn afresh at every step from a generator seeded preview_seed (0: the true future)
+    preview_noise: NonNegative = 0.0
+    preview_seed: int = 0
     fuel_v_max: Positive = 22.0  # m/s, top of the fuel surrogate's fit grid (the training events' top speed: 21.2)
     fuel_deg: Annotated[int, Interval(ge=0, le=5)] = 3  # polynomial degree in v of the surrogate's coefficients
     # OSQP tolerances. eps_rel = 0: a relative tolerance scales with |q| (the slack cost) and, over the
@@ -591,6 +599,9 @@ class GeneralizationConfig:
     seed: int = 0
     families: list = field(default_factory=lambda: list(SUITE_FAMILIES))
     synthetic: bool = True
+    # fuel and energy models (fuel_models' names: vt_micro, hbefa4, fastsim:<vehicle>, power:<vehicle>) whose
+    # per-km figures, and their ratios to IDM's, every set's rows carry (energy_per_km, energy_per_km_vs_idm)
+    energy_models: list = field(default_factory=list)
 
 
 # ---------------------------------------------------------------- the tools' own groups

@@ -162,3 +162,84 @@ def test_evaluate_generalization_needs_a_checkpoint_before_anything_runs(tmp_pat
     assert run_app("evaluate.py", "generalization=true", f"hydra.run.dir={tmp_path}") == 2
     assert "generalization=true needs checkpoint" in capsys.readouterr().err
     assert not (tmp_path / "metrics.json").exists()
+
+
+def _energy_events(amount, km, ok, unit="MJ"):
+    t = lambda x: torch.tensor(x, dtype=torch.float64)  # noqa: E731
+    return {"amount": t(amount), "km": t(km), "ok": torch.tensor(ok), "unit": unit}
+
+
+def test_the_energy_columns_compare_over_the_events_both_could_simulate():
+    """A row's energy per km is over the events its model simulated; its ratio to IDM's over the events
+    both simulated (an event FASTSim failed for one car is left out of both); the per-event arrays never
+    reach the block."""
+    import json
+
+    from eco_torchrl.params import GeneralizationConfig
+    from eco_torchrl.stress.generalization import ENERGY_EVENTS, block, compare, markdown
+
+    base = {"fuel_per_km_ml": 100.0, "emergency_brake_frac": 0.0, "avoidable_collisions": 0}
+    idm = _energy_events([2.0, 3.0, 40.0], [1.0, 1.0, 1.0], [True, True, True])
+    pol = _energy_events([1.0, 3.0, 0.0], [1.0, 2.0, 1.0], [True, True, False])
+    c = compare(
+        {
+            "idm": {"s": {**base, ENERGY_EVENTS: {"vt_micro": idm}}},
+            "p": {"s": {**base, ENERGY_EVENTS: {"vt_micro": pol}}},
+        }
+    )
+    r = c["p"]["s"]
+    assert ENERGY_EVENTS not in r and ENERGY_EVENTS not in c["idm"]["s"]
+    assert r["energy_per_km"]["vt_micro"] == pytest.approx(4.0 / 3.0)  # its two simulated events
+    assert c["idm"]["s"]["energy_per_km"]["vt_micro"] == pytest.approx(45.0 / 3.0)
+    assert r["energy_per_km_vs_idm"]["vt_micro"] == pytest.approx((4.0 / 3.0) / (5.0 / 2.0))  # the first two events
+    assert r["energy_failed_events"] == {"vt_micro": 1} and r["energy_unit"] == {"vt_micro": "MJ/km"}
+    json.dumps(c)  # (metrics.json)
+    table = markdown(block(c, GeneralizationConfig(energy_models=["vt_micro"]), True))
+    assert "| s | p | 0.533 (1 failed) |" in table
+
+
+def test_per_event_energy_against_the_definitions():
+    """Fuel models: the grams of the steps t = 0..L-2; a power model: its energy net of the kinetic energy
+    gained, valued at what the car recovers (a cruise: the energy itself; a stop from speed: the energy
+    plus the start's kinetic energy at the recovery rate), recomputed here from store_power."""
+    pytest.importorskip("fastsim", reason="FASTSim not installed: pip install -e '.[fastsim]' (its vehicle files)")
+    from eco_torchrl.evaluation.fuel import per_event_energy
+    from eco_torchrl.physics.fuel import vt_micro_fuel_rate
+    from eco_torchrl.physics.fuel_models import PETROL_DENSITY_G_PER_L
+    from eco_torchrl.physics.vehicle_energy import recovery, store_power, vehicle_params
+
+    tesla = "2022 Tesla Model 3 RWD thrml"
+    T, dt = 120, 0.1
+    cruise = torch.full((T,), 15.0, dtype=torch.float64)
+    stop = (15.0 - 1.5 * dt * torch.arange(T, dtype=torch.float64)).clamp_min(0.0)
+    v = torch.stack([cruise, stop])
+    acc = torch.cat([(v[:, 1:] - v[:, :-1]) / dt, torch.zeros(2, 1, dtype=torch.float64)], 1)
+    traj = {"v": v, "accel": acc, "gap": torch.full_like(v, 20.0), "length": torch.tensor([T, T])}
+    out = per_event_energy(traj, ["vt_micro", f"power:{tesla}"], EnvConfig())
+    fuel_ml = vt_micro_fuel_rate(v[:, :-1], acc[:, :-1], -1.5, 3.0).sum(1) * dt
+    assert out["vt_micro"]["amount"].tolist() == pytest.approx((fuel_ml * PETROL_DENSITY_G_PER_L / 1000).tolist())
+    p = vehicle_params(tesla)
+    e = store_power(v[:, :-1], v[:, 1:], dt, p)["energy"].sum(1) * dt / 1e6
+    ke0 = 0.5 * (p.mass_kg + p.wheel_mass_kg) * 15.0**2 / 1e6
+    got = out[f"power:{tesla}"]
+    assert float(e[1]) < float(e[0])  # braking to rest charges the battery
+    assert got["amount"].tolist() == pytest.approx([float(e[0]), float(e[1]) + recovery(p) * ke0])
+    dist = [15.0 * dt * (T - 1), float(((stop[1:] + stop[:-1]) / 2).sum() * dt)]
+    assert (got["km"] * 1000).tolist() == pytest.approx(dist)
+    assert got["ok"].all() and got["unit"] == "MJ" and out["vt_micro"]["unit"] == "g"
+
+
+def test_a_bad_energy_model_is_refused_before_anything_runs(tmp_path, capsys):
+    """An unknown name by the config check; a duplicate (or a model whose tool is missing) by the app's
+    check before the evaluation starts: one line, exit 2, nothing written."""
+    from conftest import ROOT, run_app
+
+    from eco_torchrl.apps.config import ConfigError, compose, validate
+
+    with pytest.raises(ConfigError, match="generalization_suite.energy_models: .*nope"):
+        validate(compose("config", ["generalization_suite.energy_models=[nope]"]))
+    ckpt = ROOT / "eco_torchrl" / "pretrained" / "ecofollower.json"
+    args = ["generalization=true", f"checkpoint={ckpt}", "generalization_suite.energy_models=[vt_micro,vt_micro]"]
+    assert run_app("evaluate.py", *args, f"hydra.run.dir={tmp_path}") == 2
+    assert "generalization_suite.energy_models: duplicate names" in capsys.readouterr().err
+    assert not (tmp_path / "metrics.json").exists()

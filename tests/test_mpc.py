@@ -117,6 +117,75 @@ def test_condensed_qp_matches_authors_formulation():
     np.testing.assert_allclose(a, ref, atol=1e-4)  # OSQP (eps 1e-7) vs Clarabel: two solvers' stopping tolerances
 
 
+def test_preview_qp_matches_the_state_space_formulation():
+    """With a preview the leader's future speeds drive the prediction: the state-space form with the
+    leader's speed changes as a known input (s' = s + dt r - dt^2/2 u + dt/2 dvl, r' = r - dt u + dvl),
+    written here in cvxpy, gives the condensed QP's first action; a leader that keeps its speed is the
+    MPC without a preview, and one about to brake makes it brake earlier."""
+    cp = pytest.importorskip("cvxpy", reason="the cross-check needs cvxpy")
+    N, h = 10, 1.2
+    A = np.array([[1, DT, 0], [0, 1, 0], [0, 0, 1]])
+    Bm = np.array([-0.5 * DT**2, -DT, DT])
+
+    def reference(x0, vl):
+        u, x = cp.Variable(N), cp.Variable((3, N + 1))
+        cost, cons = 0, [x[:, 0] == x0]
+        for k in range(N):
+            cost += cp.square((x[0, k] - h * x[2, k]) / 10) + cp.square(x[1, k] / 8)
+            if k >= 1:
+                cost += cp.square((u[k] - u[k - 1]) / DT / 60)
+            dvl = vl[k + 1] - vl[k]
+            cons += [x[:, k + 1] == A @ x[:, k] + Bm * u[k] + np.array([0.5 * DT * dvl, dvl, 0.0])]
+            cons += [x[0, k] >= 0, x[2, k] >= 0, x[2, k] <= 41, u[k] >= -2, u[k] <= 2]
+        cost += cp.square((x[0, N] - h * x[2, N]) / 10) + cp.square(x[1, N] / 8)
+        cp.Problem(cp.Minimize(cost), cons).solve(solver=cp.CLARABEL)
+        return u.value[0]
+
+    v, g, r = _states(3, seed=2)
+    rng = np.random.default_rng(3)
+    vl = (v + r)[:, None] + np.cumsum(np.concatenate([np.zeros((3, 1)), rng.uniform(-0.3, 0.1, (3, N))], 1), 1)
+    mpc = BatchedMPC(MPCParams(eps_abs=1e-7), -2.0, 2.0, DT)
+    a = mpc.solve(v, g, r, dr=vl - vl[:, :1])[0]
+    ref = np.array([reference(np.array([g[i], r[i], v[i]]), vl[i]) for i in range(3)])
+    np.testing.assert_allclose(a, ref, atol=1e-4)  # two solvers' stopping tolerances, as above
+    flat = BatchedMPC(MPCParams(eps_abs=1e-7), -2.0, 2.0, DT)
+    np.testing.assert_allclose(flat.solve(v, g, r, dr=np.zeros((3, N + 1)))[0], flat.solve(v, g, r)[0], atol=1e-9)
+    v1, g1, r1 = np.array([15.0]), np.array([18.0]), np.array([0.0])  # at the desired gap, unbounded actions
+    slowing = (15.0 - 0.2 * np.arange(N + 1))[None, :]
+    told = flat.solve(v1, g1, r1, dr=slowing - 15.0)[0]
+    assert -2.0 < told[0] < flat.solve(v1, g1, r1)[0][0] - 0.05  # the leader will slow: it slows now
+
+
+def test_the_preview_reads_the_leaders_future_and_holds_its_last_speed():
+    """``lead_preview``: v_lead[t + k] within the record, the last recorded speed past its end (never a
+    padded value); a preview MPC driven on events reads it, and needs the events to run."""
+    from eco_torchrl.physics.observation import lead_preview
+
+    v_lead = torch.tensor([[1.0, 2.0, 3.0, float("nan")], [5.0, 6.0, 7.0, 8.0]], dtype=torch.float64)
+    length = torch.tensor([3, 4])
+    got = lead_preview(v_lead, length, torch.tensor([0, 0, 1]), torch.tensor([0, 2, 1]), [0, 1, 2, 5])
+    assert got.tolist() == [[1.0, 2.0, 3.0, 3.0], [3.0, 3.0, 3.0, 3.0], [6.0, 7.0, 8.0, 8.0]]
+    with pytest.raises(ValueError, match="mpc.preview_s: the preview needs the events"):
+        mpc_policy(MPCParams(preview_s=1.0), compose("evaluate", []).env)
+
+
+def test_a_preview_mpc_follows_a_braking_leader_more_smoothly(env_cfg):
+    """Told the leader's next second, the MPC brakes sooner and less hard than the one that assumes the
+    leader keeps its speed; a noisy preview is reproducible under its seed."""
+    es = from_arrays([braking_event(v0=18.0, v_end=4.0, decel=2.0, gap0=25.0, T=300)], ["brake"], "hand")
+
+    def drive(**kw):
+        return env_trajectories(es, mpc_policy(MPCParams(**kw), env_cfg, es), env_cfg)
+
+    blind, told = drive(), drive(preview_s=1.0)
+    n = int(es.length[0]) - 1
+    assert float(told["accel"][0, :n].min()) > float(blind["accel"][0, :n].min())
+    first = lambda tr: int((tr["accel"][0, :n] < -0.5).nonzero()[0])  # noqa: E731
+    assert first(told) < first(blind)
+    noisy = [drive(preview_s=1.0, preview_noise=0.5, preview_seed=7)["accel"] for _ in range(2)]
+    assert torch.equal(noisy[0], noisy[1]) and not torch.equal(noisy[0], told["accel"])
+
+
 def test_solver_failure_falls_back_and_is_counted():
     v, g, r = np.array([10.0, 10.0]), np.array([5.0, 30.0]), np.array([-3.0, 1.0])
     m = BatchedMPC(MPCParams(max_iter=1, polish=False), -2.0, 2.0, DT)

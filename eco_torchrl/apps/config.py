@@ -615,6 +615,7 @@ add_checks(
     *field_checks(GeneralizationConfig),
     Check("seed", _seed_range("evaluation")),
     Check("families", lambda v, n, g: _families(v)),
+    Check("energy_models", _fuel_model_names),
 )
 add_checks(
     "falsify",

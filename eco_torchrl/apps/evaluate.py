@@ -36,8 +36,12 @@ BASELINES = {
 
 
 def check_fuel_config(cfg) -> None:
+    """The fuel and energy models the run will use, checked before anything runs (one error line)."""
     if (err := config_error(cfg.fuel_models, cfg.reward.fuel_model)) is not None:
         fail(err)
+    if cfg.generalization and cfg.generalization_suite.energy_models:
+        with reported("generalization_suite.energy_models"):
+            resolve_fuel_models(cfg.generalization_suite.energy_models)
 
 
 def baseline_trajectories(cfg, es, baselines: list[str], idm_extra=()) -> tuple[dict, dict]:

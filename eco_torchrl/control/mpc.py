@@ -21,6 +21,13 @@ per-event loop fell back to u = 0 there.  Steps where the slack is used are coun
 (``mpc_gap_slack_steps``).  ``jerk_prev=true`` also penalises u_0 - a_prev (a_prev estimated from
 the last speed change); off by default, as in their code.
 
+Preview (``mpc.preview_s``, a V2V message of the leader's next seconds): the leader's speeds
+vl_k over the horizon replace the constant-speed assumption, as offsets dr_k = vl_k - vl_0 added to
+the relative speed, r_k = r0 + dr_k - dt L_k u, and their trapezoid d_k to the spacing (affine in
+the state, so the QP's matrices stay the same: only q and the gap rows' bounds move). Beyond the
+preview the last previewed speed is held; past the event's end, the last recorded one
+(``physics.observation.lead_preview``). ``mpc.preview_noise`` adds a forecast error.
+
 Eco variant (``mpc=eco``): + w_fuel sum_{k=0..N-1} F(v_k, u_k), F the convex VT-Micro surrogate of
 ``fuel_surrogate`` with its coefficients frozen at the current speed v_0 and c0 linearised there:
 c0(v0) + c0'(v0) (v_k - v0) + c1(v0) u_k + c2(v0) u_k+ + c3(v0) u_k+^2, convex in the decision
@@ -46,6 +53,7 @@ from tensordict.nn import TensorDictModuleBase
 
 from ..params import MPCParams
 from ..physics.metrics import valid_mask
+from ..physics.observation import lead_preview, preview_noise_std
 from .fuel_surrogate import fit_fuel_surrogate
 
 
@@ -76,6 +84,7 @@ class _Blocks:
         we, wr, wj = p.w_gap / p.gap_scale**2, p.w_rel / p.rel_scale**2, p.w_jerk / (Ts * p.jerk_scale) ** 2
         Puu = 2 * (we * Ge.T @ Ge + wr * Hr.T @ Hr + wj * D.T @ D)
         self.Qx = 2 * (we * Ge.T @ Cxe + wr * Hr.T @ Cxr)  # [N, 3]: q_u = Qx (s0, r0, v0) + q_c
+        self.Qd = (2 * we * Ge.T, 2 * wr * Hr.T)  # [N, N + 1] each: q_u += Qd_e d + Qd_r dr (the preview)
         self.q_c = -2 * we * p.standstill * Ge.sum(0)
         self.q_aprev = np.zeros(N)
         if p.jerk_prev:
@@ -105,17 +114,22 @@ class _Blocks:
         self.m = self.A.shape[0]
         self.kTs = np.arange(1, N) * Ts
 
-    def vectors(self, s0, r0, v0, a_prev):
-        """q [B, nz], l and u [B, m], and (eco) the per-event Hessian diagonal 2 w_fuel c3(v0) [B, N]."""
+    def vectors(self, s0, r0, v0, a_prev, dr=None):
+        """q [B, nz], l and u [B, m], and (eco) the per-event Hessian diagonal 2 w_fuel c3(v0) [B, N].
+        ``dr`` [B, N + 1]: the preview's leader speed offsets vl_k - vl_0 (None: the leader keeps its speed)."""
         B, N, ns, p = s0.shape[0], self.N, self.ns, self.p
         X = np.stack([s0, r0, v0], 1)
         q = np.zeros((B, self.nz))
         q[:, :N] = X @ self.Qx.T + self.q_c + a_prev[:, None] * self.q_aprev
+        d = np.zeros((B, N + 1))
+        if dr is not None:  # the spacing the leader's preview adds: trapezoid of dr
+            d[:, 1:] = np.cumsum(0.5 * self.dt * (dr[:, :-1] + dr[:, 1:]), 1)
+            q[:, :N] += d @ self.Qd[0].T + dr @ self.Qd[1].T
         q[:, N : N + ns] = p.slack_l1
         inf = np.inf
         lo = [
             np.full((B, N), self.a_min),
-            p.gap_min - s0[:, None] - self.kTs * r0[:, None],
+            p.gap_min - s0[:, None] - self.kTs * r0[:, None] - d[:, 1:N],
             np.zeros((B, ns)),
             np.broadcast_to(-v0[:, None], (B, N - 1)),
         ]
@@ -196,12 +210,13 @@ class BatchedMPC:
             vals[:, self._pdiag_pos] = pdiag
         return vals.ravel()[self._perm]
 
-    def solve(self, v, gap, rel, a_prev=None):
-        """First actions [B] (float64), failed [B] bool, slack used [B] bool, for states as numpy [B]."""
+    def solve(self, v, gap, rel, a_prev=None, dr=None):
+        """First actions [B] (float64), failed [B] bool, slack used [B] bool, for states as numpy [B];
+        ``dr`` [B, N + 1] the leader's previewed speed offsets (``_Blocks.vectors``)."""
         v, gap, rel = (np.asarray(x, dtype=np.float64) for x in (v, gap, rel))
         B = v.shape[0]
         a_prev = np.zeros(B) if a_prev is None else np.asarray(a_prev, dtype=np.float64)
-        q, lo, hi, pdiag = self.blk.vectors(gap, rel, v, a_prev)
+        q, lo, hi, pdiag = self.blk.vectors(gap, rel, v, a_prev, dr)
         t0 = time.perf_counter()
         if self._B != B:
             self._setup(B, q, lo, hi, pdiag)
@@ -233,7 +248,9 @@ class MPCPolicy(TensorDictModuleBase):
     """The MPC as a TensorDict policy: reads the raw ``state`` = (v, gap, rel) [B, 3] (and ``t``,
     ``event``), writes ``action`` [B, 1].  Runs through the batched env like IDM, behind the safety
     filter like every model.  ``n_events``/``T``: record solver failures and slack use per
-    (event, step), so that counts cover each event's steps once (idle eval slots re-drive event 0)."""
+    (event, step), so that counts cover each event's steps once (idle eval slots re-drive event 0).
+    ``lead`` (v_lead [n_events, T], length [n_events]): the events' leaders, which ``p.preview_s`` > 0
+    needs (the preview is read from them at each slot's event and step)."""
 
     in_keys = ["state", "t", "event"]
     out_keys = ["action"]
@@ -246,10 +263,18 @@ class MPCPolicy(TensorDictModuleBase):
         dt: float = 0.1,
         n_events: int | None = None,
         T: int | None = None,
+        lead: tuple | None = None,
     ):
         super().__init__()
         self.p, self.dt = p, dt
         self.mpc = BatchedMPC(p, a_min, a_max, dt)
+        self.preview_steps = min(int(round(p.preview_s / dt)), p.horizon)  # look-aheads the horizon reads
+        if p.preview_s > 0 and lead is None:
+            raise ValueError(
+                "mpc.preview_s: the preview needs the events' leader trajectories (drive it on an event set)"
+            )
+        self.lead = None if lead is None else (lead[0].to(torch.float64), lead[1])
+        self._noise_rng = np.random.default_rng(p.preview_seed)
         self._v_last = None
         self.progress_every = 0  # > 0: print a progress line every that many env steps
         self._t0 = time.perf_counter()
@@ -268,7 +293,7 @@ class MPCPolicy(TensorDictModuleBase):
             if self._v_last is not None and self._v_last.shape == v.shape:
                 a_prev = np.where(t > 0, (v - self._v_last) / self.dt, 0.0)
             self._v_last = v.copy()
-        a, failed, slack = self.mpc.solve(v, sn[:, 1], sn[:, 2], a_prev)
+        a, failed, slack = self.mpc.solve(v, sn[:, 1], sn[:, 2], a_prev, self._preview(td))
         st = self.mpc.stats
         if self.progress_every and st["steps"] % self.progress_every == 0:
             print(
@@ -283,6 +308,21 @@ class MPCPolicy(TensorDictModuleBase):
             self.flags["slack"][ev, tt] = torch.from_numpy(slack)
         td.set("action", torch.as_tensor(a, dtype=s.dtype, device=s.device).unsqueeze(-1))
         return td
+
+    def _preview(self, td: TensorDictBase):
+        """[B, N + 1] the leader's previewed speed offsets vl_k - vl_0 over the horizon (None without a
+        preview): the true future (``lead_preview``), plus the forecast error, the last point held."""
+        K = self.preview_steps
+        if K == 0:
+            return None
+        ev, t = td.get("event").reshape(-1).cpu(), td.get("t").reshape(-1).cpu()
+        steps = torch.arange(K + 1)
+        vl = lead_preview(self.lead[0], self.lead[1], ev, t, steps).numpy()
+        if self.p.preview_noise > 0:
+            std = preview_noise_std(steps, self.dt, self.p.preview_noise).numpy()
+            vl = vl + self._noise_rng.standard_normal(vl.shape) * std
+        dr = vl - vl[:, :1]
+        return np.concatenate([dr, np.repeat(dr[:, -1:], self.p.horizon - K, 1)], 1)
 
     def summary(self, length: torch.Tensor | None = None) -> dict:
         """Counts for metrics.json: solver failures and gap-slack steps (per event step when
@@ -301,6 +341,8 @@ class MPCPolicy(TensorDictModuleBase):
 
 
 def mpc_policy(p: MPCParams, env_cfg, events=None) -> MPCPolicy:
-    """The controller with the env's action bounds and step; ``events``: record per-event flags."""
+    """The controller with the env's action bounds and step; ``events``: record per-event flags, and
+    the leaders a preview reads."""
     n, T = (len(events), int(events.td["v"].shape[1])) if events is not None else (None, None)
-    return MPCPolicy(p, float(env_cfg.a_min), float(env_cfg.a_max), float(env_cfg.dt), n, T)
+    lead = (events.td["v_lead"], events.length) if events is not None else None
+    return MPCPolicy(p, float(env_cfg.a_min), float(env_cfg.a_max), float(env_cfg.dt), n, T, lead)

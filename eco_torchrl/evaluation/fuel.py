@@ -190,6 +190,38 @@ def per_event_power(trajs: dict[str, dict], name: str, env_cfg) -> dict[str, dic
     return out
 
 
+def per_event_energy(traj: dict, names: list[str], env_cfg, progress: bool = False) -> dict[str, dict]:
+    """One trajectory set (``traj``: v, accel, gap, length [N, T]) under each model of ``names``, per event:
+    {model: {amount [N], km [N], ok [N], unit}}. ``amount`` is the fuel (g) of the steps t = 0..L-2, or,
+    under a FASTSim vehicle or a power model, the energy (MJ) net of the kinetic energy the car gained over
+    the event valued at what it recovers of it (E - recovery x (KE_end - KE_start), the power model's
+    potential term): an electric car that ends slower than it began has recovered energy that its start
+    state, not its driving, held. ``ok``: the events the model could simulate (FASTSim's failures: False).
+    The generalization report's energy columns (``stress/generalization.py``)."""
+    trajs = {"x": traj}
+    fuel, dist = per_event_fuel_g(trajs, names, env_cfg, progress)
+    km = dist["x"][0] / 1000
+    out = {}
+    for name in names:
+        m = fuel_model(name)
+        if m.is_energy:
+            e = (
+                per_event_fastsim(trajs, name, env_cfg, progress)
+                if m.fastsim is not None
+                else per_event_power(trajs, name, env_cfg)
+            )["x"]
+            p = vehicle_params(m.fastsim or m.vehicle)
+            v = traj["v"].double()
+            v_end = v.gather(1, (traj["length"].long() - 1).clamp_min(0)[:, None])[:, 0]
+            dke = 0.5 * (p.mass_kg + p.wheel_mass_kg) * (v_end.square() - v[:, 0].square()) / 1e6
+            amount, ok, unit = e["energy_mj"] - recovery(p) * dke, e["failed"] == 0, "MJ"
+        else:
+            amount, unit = fuel["x"][name], "g"
+            ok = torch.ones(amount.shape[0], dtype=torch.bool)
+        out[name] = {"amount": amount.double(), "km": km.double(), "ok": ok, "unit": unit}
+    return out
+
+
 def _saving(a: float, b: float) -> float:
     return 100.0 * (1.0 - a / b) if b > 0 else float("nan")
 

@@ -84,3 +84,22 @@ def trajectory_observation(names: Sequence[str], past: int, v, gap, rel, accel, 
     record's first), ``v_lead`` [N, T] the leader's speeds; returns [N, T, obs_width]."""
     a_prev = torch.cat([a0.reshape(-1, 1).to(accel.dtype), accel[:, :-1]], 1)
     return observation(names, past, v, gap, rel, a_prev, past_speeds(v_lead, max(1, lead_history(names, past))), dt)
+
+
+def lead_preview(v_lead: torch.Tensor, length: torch.Tensor, ev: torch.Tensor, t: torch.Tensor, steps) -> torch.Tensor:
+    """The preview of the leader (a V2V message of its next seconds): [B, K] its speeds
+    v_lead[ev, t + k] for the look-aheads ``steps`` [K] (steps of dt), its last recorded speed
+    v_lead[ev, L - 1] held past the event's end (the padding rule: a leader whose record ends is
+    assumed to keep its speed). ``v_lead`` [N, T] the events' leader speeds, ``length`` [N] their
+    recorded steps L, ``ev`` and ``t`` [B] each slot's event and step."""
+    steps = torch.as_tensor(steps, device=v_lead.device).long()
+    ev, t = ev.reshape(-1).long().to(v_lead.device), t.reshape(-1).long().to(v_lead.device)
+    last = (length.to(v_lead.device).long()[ev] - 1).clamp_min(0)
+    idx = torch.minimum(t[:, None] + steps[None, :], last[:, None])
+    return v_lead[ev[:, None], idx]
+
+
+def preview_noise_std(steps, dt: float, noise: float) -> torch.Tensor:
+    """[K] std of the preview's forecast error at each look-ahead: ``noise`` x sqrt(look-ahead in s)
+    (m/s; a random walk's growth: a forecast a second ahead is off by ``noise``)."""
+    return float(noise) * (torch.as_tensor(steps, dtype=torch.float64) * float(dt)).sqrt()

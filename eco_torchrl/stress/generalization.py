@@ -14,8 +14,11 @@ from __future__ import annotations
 import math
 import time
 
+import torch
+
 from ..data import EventSet
 from ..env.rollout import split_replicas
+from ..evaluation.fuel import label, per_event_energy
 from ..params import GeneralizationConfig, seed_in
 from .suite import Controller, family_events, summarise, totals
 
@@ -41,6 +44,10 @@ DEFINITIONS = {
     "behind_fuel_per_km_vs_idm": "with platoon.pattern: the cars behind's fuel per km behind the model / behind IDM",
     "behind_hard_brake_frac": "with platoon.pattern: share of the cars behind's steps braking below -3 m/s^2",
     "collisions_behind": "with platoon.pattern: collisions of the cars behind",
+    "energy_per_km": "with generalization_suite.energy_models: per model, the fuel (g/km) or energy (MJ/km) "
+    "per km over the events the model could simulate (evaluation/fuel.py energy_totals)",
+    "energy_per_km_vs_idm": "per model of energy_models: energy_per_km of the model / that of IDM on the same set",
+    "energy_failed_events": "per model of energy_models: events FASTSim could not simulate (left out of its per km)",
 }
 ROW_KEYS = (
     "scenarios",
@@ -87,7 +94,41 @@ def _row(entry: dict) -> dict:
     row = {k: entry.get(k) for k in ROW_KEYS}
     if "platoon" in entry:  # the string behind the model (platoon.pattern): its fuel, hard braking, collisions
         row.update({k: entry["platoon"].get(k) for k in STRING_KEYS})
+    if "energy" in entry:  # generalization_suite.energy_models: per event, until compare() reduces them
+        row[ENERGY_EVENTS] = entry["energy"]
     return row
+
+
+ENERGY_EVENTS = "_energy_events"  # a row's per-event energies (per_event_energy) before compare()
+
+
+def pooled_energy(entries: list[dict]) -> dict:
+    """The per-event energies of several sets as one set's (concatenated)."""
+    cat = lambda m, k: torch.cat([e[m][k] for e in entries])  # noqa: E731
+    return {
+        m: {"amount": cat(m, "amount"), "km": cat(m, "km"), "ok": cat(m, "ok"), "unit": entries[0][m]["unit"]}
+        for m in entries[0]
+    }
+
+
+def _per_km(e: dict, ok) -> float:
+    km = float(e["km"][ok].sum())
+    return float(e["amount"][ok].sum()) / km if km > 0 else math.nan
+
+
+def energy_columns(r: dict, b: dict | None) -> dict:
+    """A row's energy figures from its per-event energies ``r`` and the baseline's ``b`` on the same set:
+    per model its per km over the events it could simulate, and the ratio to the baseline's over the events
+    both could."""
+    out = {"energy_per_km": {}, "energy_unit": {}, "energy_failed_events": {}, "energy_per_km_vs_idm": {}}
+    for m, e in r.items():
+        out["energy_per_km"][m] = _per_km(e, e["ok"])
+        out["energy_unit"][m] = f"{e['unit']}/km"
+        out["energy_failed_events"][m] = int((~e["ok"]).sum())
+        if b is not None and m in b:
+            both = e["ok"] & b[m]["ok"]
+            out["energy_per_km_vs_idm"][m] = _ratio(_per_km(e, both), _per_km(b[m], both))
+    return out
 
 
 def drive(
@@ -99,10 +140,12 @@ def drive(
     families=(),
     log=print,
     string: tuple | None = None,
+    energy_models=(),
 ) -> dict[str, dict]:
     """The stress-suite entry of ``policy`` on every set, with the pooled ``stress (all)`` row of the
-    sets named in ``families``; ``string``: the drivers behind it (``suite.summarise``)."""
-    return drive_stacked(policy, sets, env_cfg, reward_cfg, safety, families, log, string=string)[0]
+    sets named in ``families``; ``string``: the drivers behind it (``suite.summarise``); ``energy_models``:
+    fuel and energy models whose per-km figures each row carries (``energy_per_km``)."""
+    return drive_stacked(policy, sets, env_cfg, reward_cfg, safety, families, log, string, energy_models)[0]
 
 
 def drive_stacked(
@@ -114,6 +157,7 @@ def drive_stacked(
     families=(),
     log=print,
     string: tuple | None = None,
+    energy_models=(),
 ) -> list[dict[str, dict]]:
     """``drive`` for each of the stacked networks of ``policy`` (``Controller.replicas``: a population's
     members; one for any other), all in one env batch per set, each under its reward (``reward_cfg``: one
@@ -125,12 +169,21 @@ def drive_stacked(
         traj = policy.trajectories(es, env_cfg, reward_cfg, safety)
         for p, tp in enumerate(split_replicas(traj, P)):
             entry, _ = summarise(tp, es, env_cfg, string)
+            if energy_models:
+                t1 = time.perf_counter()
+                entry["energy"] = per_event_energy(tp, list(energy_models), env_cfg)
+                log(
+                    f"[generalization] {policy.name}: {name}: {len(energy_models)} energy models, {time.perf_counter() - t1:.1f} s"
+                )
             rows[p][name] = _row(entry)
             if name in families:
                 fams[p][name] = entry
     for r, f in zip(rows, fams):
         if f:
-            r[STRESS_ALL] = _row(totals(f))
+            pooled = totals(f)
+            if energy_models:
+                pooled["energy"] = pooled_energy([e["energy"] for e in f.values()])
+            r[STRESS_ALL] = _row(pooled)
     log(
         f"[generalization] {policy.name}{f' ({P} members)' if P > 1 else ''}: "
         f"{sum(len(es) for es in sets.values()) * P} events in {time.perf_counter() - t0:.1f} s"
@@ -157,6 +210,8 @@ def compare(rows: dict[str, dict[str, dict]], baseline: str = BASELINE) -> dict[
             r = dict(r)
             r["fuel_per_km_vs_idm"] = _ratio(r["fuel_per_km_ml"], b["fuel_per_km_ml"])
             r["emergency_brake_vs_idm"] = _ratio(r["emergency_brake_frac"], b["emergency_brake_frac"])
+            if ENERGY_EVENTS in r:
+                r.update(energy_columns(r.pop(ENERGY_EVENTS), b.get(ENERGY_EVENTS)))
             if "behind_fuel_per_km_ml" in r:
                 r["behind_fuel_per_km_vs_idm"] = _ratio(r["behind_fuel_per_km_ml"], b.get("behind_fuel_per_km_ml"))
             r["meets_goals"] = None if model == baseline else meets(r, b)
@@ -182,8 +237,11 @@ def member_reports(
     its policy alone, to float rounding (the stacked networks' batched matmul)."""
     if len(reward_cfgs) != population.replicas:
         raise ValueError(f"member_reports: {population.replicas} reward configs expected, got {len(reward_cfgs)}")
-    base = drive(idm, sets, env_cfg, reward_cfgs[0], safety, g.families, log, string)  # (its rows: the motion's only)
-    rows = drive_stacked(population, sets, env_cfg, list(reward_cfgs), safety, g.families, log, string=string)
+    em = list(g.energy_models)
+    base = drive(
+        idm, sets, env_cfg, reward_cfgs[0], safety, g.families, log, string, em
+    )  # (its rows: the motion's only)
+    rows = drive_stacked(population, sets, env_cfg, list(reward_cfgs), safety, g.families, log, string, em)
     return [block(compare({BASELINE: base, name: r}), g, safety is not None) for r in rows]
 
 
@@ -211,6 +269,7 @@ def block(rows: dict, g: GeneralizationConfig, safety: bool) -> dict:
         "seed": int(g.seed),
         "n_per_family": int(g.n_per_family),
         "families": list(g.families),
+        "energy_models": list(g.energy_models),
         "safety": bool(safety),
         "baseline": BASELINE,
         "goals": {k: f"{op} {v}" for k, (op, v, _) in GOALS.items()},
@@ -269,4 +328,31 @@ def markdown(b: dict) -> str:
         for model, by_set in b["rows"].items():
             r = by_set[s]
             lines.append(f"| {s} | {model} | " + " | ".join(_fmt(r.get(k), nd) for k, _, nd in table) + " |")
+    if "energy_per_km" in first:
+        lines += ["", *energy_markdown(b)]
     return "\n".join(lines) + "\n"
+
+
+def energy_markdown(b: dict) -> list[str]:
+    """The energy table: per set, each model's energy per km / IDM's (generalization_suite.energy_models)."""
+    first = next(iter(next(iter(b["rows"].values())).values()))
+    names = list(first["energy_per_km"])
+    lines = [
+        "Energy per km / IDM's, per set, under each model of generalization_suite.energy_models (an energy "
+        "model's energy net of the kinetic energy gained, valued at what the car recovers; the events FASTSim "
+        "could not simulate for either car, counted in brackets, left out of that model's ratio):",
+        "",
+        "| set | model | " + " | ".join(label(n) for n in names) + " |",
+        "|" + "---|" * (len(names) + 2),
+    ]
+    for s in next(iter(b["rows"].values())):
+        for model, by_set in b["rows"].items():
+            if model == b["baseline"]:
+                continue
+            r = by_set[s]
+            cells = []
+            for n in names:
+                failed = r["energy_failed_events"][n] + b["rows"][b["baseline"]][s]["energy_failed_events"][n]
+                cells.append(_fmt(r["energy_per_km_vs_idm"].get(n), 3) + (f" ({failed} failed)" if failed else ""))
+            lines.append(f"| {s} | {model} | " + " | ".join(cells) + " |")
+    return lines
