@@ -163,7 +163,7 @@ SUMO_STEP_METHODS = ("euler", "ballistic")  # sumo.step_method (and both)
 CALIBRATE_METHODS = ("cmaes", "gradient")  # calibrate.method
 # env.obs: what the actor sees (physics/observation.py defines each); the base state always first
 OBS_BASE = ("v", "gap", "rel")
-OBS_FEATURES = OBS_BASE + ("accel", "lead_accel", "lead_speed_past")
+OBS_FEATURES = OBS_BASE + ("accel", "lead_accel", "lead_speed_past", "lead_preview")
 
 
 def override_key(o: str) -> str:
@@ -410,9 +410,15 @@ class EnvConfig:
     far_start_gap: NonNegative = 150.0  # m
     # what the actor observes (physics/observation.py): the base state v, gap, rel, then any of accel (the
     # last applied acceleration), lead_accel (the leader's, over the last step), lead_speed_past (the
-    # leader's speeds over the last obs_past steps). Checkpoints carry it; evaluations take it from there.
+    # leader's speeds over the last obs_past steps), lead_preview (its next preview_s seconds). Checkpoints
+    # carry it; evaluations take it from there.
     obs: list = field(default_factory=lambda: list(OBS_BASE))
     obs_past: Annotated[int, Ge(0)] = 5  # steps of lead_speed_past
+    # lead_preview (a V2V preview of the leader): its speeds at preview_points look-aheads evenly spaced over
+    # the next preview_s seconds, as offsets from its speed now (physics/observation.py; past an event's end
+    # the last recorded speed is held)
+    preview_s: NonNegative = 5.0
+    preview_points: Annotated[int, Ge(1)] = 5
     num_envs: Count = 128  # events stepped as one batch in training (chosen on validation: docs/training.md)
     eval_batch: Count = 1024  # batch of an evaluation (walks every event exactly once)
 

@@ -10,28 +10,33 @@ from eco_torchrl.data.mixture import build_mixture, stress_component
 from eco_torchrl.env import CarFollowingEnv, human_policy
 from eco_torchrl.env.rollout import replay_env_cfg
 from eco_torchrl.params import SEED_RANGES, EnvConfig, MixtureComponent, seed_in
-from eco_torchrl.physics.observation import check_obs, obs_width
+from eco_torchrl.physics.observation import ObsSpec, check_obs
 
-ALL_FEATURES = ["v", "gap", "rel", "accel", "lead_accel", "lead_speed_past"]
+ALL_FEATURES = ["v", "gap", "rel", "accel", "lead_accel", "lead_speed_past", "lead_preview"]
 
 
-def _numpy_observation(arr: np.ndarray, t: int, past: int, dt: float) -> list[float]:
-    """The observation at step t of one event array [T, 4] = (gap, v, rel, v_lead), computed here from the
+def _numpy_observation(arr: np.ndarray, t: int, past: int, dt: float, ahead: list) -> list[float]:
+    """The observation at step t of one event array [L, 4] = (gap, v, rel, v_lead), computed here from the
     definitions: the human's last acceleration (the first one at t = 0), the leader's backward difference,
-    its past speeds clamped at the start."""
+    its past speeds clamped at the start, its speeds ``ahead`` steps on less its speed now, the last
+    recorded one held past the event's end."""
     gap, v, rel, vl = (arr[:, k] for k in range(4))
     acc = np.diff(v) / dt
     a_prev = acc[0] if t == 0 else acc[t - 1]
     lead_acc = 0.0 if t == 0 else (vl[t] - vl[t - 1]) / dt
-    return [v[t], gap[t], rel[t], a_prev, lead_acc] + [vl[max(t - j, 0)] for j in range(1, past + 1)]
+    pv = [vl[min(t + k, len(vl) - 1)] - vl[t] for k in ahead]
+    return [v[t], gap[t], rel[t], a_prev, lead_acc] + [vl[max(t - j, 0)] for j in range(1, past + 1)] + pv
 
 
 def test_every_observation_feature_matches_an_independent_computation(synthetic_events):
     es = synthetic_events.subset(range(6))
-    past, dt = 3, 0.1
-    cfg = dataclasses.replace(replay_env_cfg(EnvConfig()), obs=ALL_FEATURES, obs_past=past)
+    past, dt, ahead = 3, 0.1, [5, 10, 15, 20]  # a preview of 2 s at 4 points, 0.5 s apart
+    cfg = dataclasses.replace(
+        replay_env_cfg(EnvConfig()), obs=ALL_FEATURES, obs_past=past, preview_s=2.0, preview_points=4
+    )
     env = CarFollowingEnv(es, None, cfg, batch_size=len(es), mode="eval", record=True)
-    assert env.obs_dim == obs_width(ALL_FEATURES, past) == 5 + past
+    assert env.obs_dim == ObsSpec.of(cfg).width == 5 + past + len(ahead)
+    assert ObsSpec.of(cfg).preview_steps(dt) == ahead
     policy = human_policy(es, dt)
     td = env.reset()
     arrays = es.arrays()
@@ -40,7 +45,7 @@ def test_every_observation_feature_matches_an_independent_computation(synthetic_
         obs, ev, t, active = td["observation"], td["event"], td["t"], env.active.clone()
         for b in range(len(es)):
             if active[b]:
-                want = _numpy_observation(arrays[int(ev[b])], int(t[b]), past, dt)
+                want = _numpy_observation(arrays[int(ev[b])], int(t[b]), past, dt, ahead)
                 assert obs[b].tolist() == pytest.approx(want, abs=2e-3), (
                     int(ev[b]),
                     int(t[b]),
@@ -64,6 +69,7 @@ def test_the_default_observation_is_the_base_state(synthetic_events):
         (["v", "gap", "rel", "brake"], 0, "unknown feature"),
         (["v", "gap", "rel", "accel", "accel"], 0, "twice"),
         (["v", "gap", "rel", "lead_speed_past"], 0, "obs_past"),
+        (["v", "gap", "rel", "lead_preview"], 0, "preview_points"),
     ],
 )
 def test_a_bad_observation_is_refused(obs, past, why):

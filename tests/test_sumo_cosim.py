@@ -9,6 +9,8 @@ import numpy as np
 import pytest
 import torch
 
+from eco_torchrl.physics.observation import ObsSpec
+
 pytest.importorskip("libsumo", reason="SUMO (libsumo) not installed: pip install '.[sumo]'")
 
 from conftest import ROOT  # noqa: E402
@@ -115,25 +117,27 @@ def test_policy_in_sumo_equals_policy_in_env(smooth):
 
 
 def test_a_policy_of_a_richer_observation_sees_the_same_features_in_sumo(smooth):
-    """A policy that reads the last acceleration, the leader's and its past speeds (env.obs): SUMO's
-    co-simulation builds the same observation as the env, so the trajectories agree as for IDM."""
+    """A policy that reads the last acceleration, the leader's past speeds and its preview (env.obs): SUMO's
+    co-simulation builds the same observation as the env (the preview from the leader SUMO replays), so
+    the trajectories agree as for IDM."""
     import dataclasses
 
     from tensordict.nn import TensorDictModule
 
     from eco_torchrl.env.safety import filter_params
 
-    obs = ("v", "gap", "rel", "accel", "lead_accel", "lead_speed_past")
+    obs = ("v", "gap", "rel", "accel", "lead_accel", "lead_speed_past", "lead_preview")
 
     class Net(torch.nn.Module):
-        def forward(self, o):  # IDM, plus a share of the leader's acceleration and of its speed 2 steps ago
+        def forward(self, o):  # IDM, plus shares of the leader's acceleration, its past speed and its preview
             base = idm_policy(P).module(o[..., :3]).squeeze(-1)
-            return (base + 0.3 * o[..., 4] - 0.1 * o[..., 3] + 0.01 * (o[..., 6] - o[..., 0])).unsqueeze(-1)
+            past = 0.01 * (o[..., 6] - o[..., 0])
+            return (base + 0.3 * o[..., 4] - 0.1 * o[..., 3] + past + 0.2 * o[..., 8]).unsqueeze(-1)
 
     policy = TensorDictModule(Net(), in_keys=["observation"], out_keys=["action"])
-    policy.obs_spec = (obs, 2)
+    policy.obs_spec = ObsSpec(obs, 2, 1.0, 2)
     safety = filter_params(CFG.safety)
-    env_cfg = dataclasses.replace(EnvConfig.merged(CFG.env), obs=list(obs), obs_past=2)
+    env_cfg = dataclasses.replace(EnvConfig.merged(CFG.env), obs=list(obs), obs_past=2, preview_s=1.0, preview_points=2)
     env_traj = env_trajectories(smooth, policy, env_cfg, CFG.reward, safety=safety)
     tr = cosim.cosimulate(
         smooth, CFG.env, P, "ballistic", controller=cosim.policy_controller(policy, safety, CFG.env), v_floor=0.0

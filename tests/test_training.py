@@ -484,23 +484,24 @@ def test_every_training_run_reports_its_generalization(run):
 
 @pytest.mark.slow
 def test_a_richer_observation_trains_and_its_checkpoint_carries_it(tmp_path):
-    """env.obs with the last and the leader's acceleration: the checkpoint carries it, load_policy
-    builds the wider actor, and every evaluation (here evaluate.py, whose own env.obs is the default)
-    drives it in an env that observes what it was trained on. A checkpoint from before env.obs (its env
-    config without the key) is the 3-feature policy it always was."""
+    """env.obs with the last and the leader's acceleration and a 2 s preview of the leader: the checkpoint
+    carries it, load_policy builds the wider actor, and every evaluation (here evaluate.py, whose own env.obs
+    is the default) drives it in an env that observes what it was trained on. A checkpoint from before
+    env.obs (its env config without the key) is the 3-feature policy it always was."""
+    from eco_torchrl.physics.observation import ObsSpec
     from eco_torchrl.rl.policy import load_policy
 
     _train(
         tmp_path / "rich",
-        "env.obs=[v,gap,rel,accel,lead_accel]",
+        "env.obs=[v,gap,rel,accel,lead_accel,lead_preview]",
+        "env.preview_s=2",
+        "env.preview_points=4",
         "data.mixture=[{kind: data, weight: 0.5}, "
         "{kind: stress, weight: 0.5, n: 4, families: [stop_and_go, cut_in], max_s: 20, seed: 2000}]",
     )
     policy, trained = load_policy(tmp_path / "rich")
-    assert trained.env.obs == ["v", "gap", "rel", "accel", "lead_accel"] and policy.obs_spec[0][3:] == (
-        "accel",
-        "lead_accel",
-    )
+    assert trained.env.obs == ["v", "gap", "rel", "accel", "lead_accel", "lead_preview"]
+    assert policy.obs_spec == ObsSpec(("v", "gap", "rel", "accel", "lead_accel", "lead_preview"), 5, 2.0, 4)
     m = json.loads((tmp_path / "rich" / "metrics.json").read_text())
     assert "stress(stop_and_go+cut_in" in m["training"]["mixture"]
     assert (
@@ -523,6 +524,7 @@ def test_a_richer_observation_trains_and_its_checkpoint_carries_it(tmp_path):
 def test_a_checkpoint_from_before_the_observation_key_loads_as_the_3_feature_policy(run, tmp_path):
     from eco_torchrl.data import generate_synthetic
     from eco_torchrl.env.rollout import evaluate_policy
+    from eco_torchrl.physics.observation import ObsSpec
     from eco_torchrl.rl.policy import load_policy
 
     d, _ = run
@@ -532,7 +534,7 @@ def test_a_checkpoint_from_before_the_observation_key_loads_as_the_3_feature_pol
     torch.save(s, tmp_path / "old.pt")
     new, _ = load_policy(d)
     old, trained = load_policy(tmp_path / "old.pt")
-    assert old.obs_spec == (("v", "gap", "rel"), 5) and trained.env.obs == ["v", "gap", "rel"]
+    assert old.obs_spec == ObsSpec(("v", "gap", "rel"), 5) and trained.env.obs == ["v", "gap", "rel"]
     es = generate_synthetic(12, 5)
     a, b = (evaluate_policy(p, es, trained.env) for p in (new, old))
     assert all(torch.equal(a[k], b[k]) for k in ("v", "gap", "accel"))

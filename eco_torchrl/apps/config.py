@@ -397,7 +397,14 @@ def _obs(v, node, group):
     if isinstance(v, str) or not hasattr(v, "__len__"):
         return f"must be a list of features, got {v!r}"
     try:
-        check_obs(list(v), int(node.get("obs_past", 0)))
+        dflt = EnvConfig()
+        check_obs(
+            list(v),
+            int(node.get("obs_past", 0)),
+            float(node.get("preview_s", dflt.preview_s)),
+            int(node.get("preview_points", dflt.preview_points)),
+            float(node.get("dt", dflt.dt)),
+        )
     except ValueError as e:
         key, _, why = str(e).removeprefix("env.").partition(": ")
         raise ConfigError(_full(group, key), why) from None

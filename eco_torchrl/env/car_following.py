@@ -11,7 +11,7 @@ from ..data import DataError, EventSet
 from ..params import EnvConfig
 from ..physics import realised_accel, step_kinematics, time_headway, ttc
 from ..physics.fuel_models import fuel_rate
-from ..physics.observation import check_obs, lead_history, obs_width, observation
+from ..physics.observation import ObsSpec, lead_preview, observation
 from ..physics.platoon import drivers_step, equilibrium_gap
 from ..physics.reward import RewardParams, reward, slot_params
 
@@ -177,11 +177,12 @@ class CarFollowingEnv(EnvBase):
         self.length = events.length.to(device)
         self.init_state = torch.stack([td[k][:, 0] for k in self.OBS_KEYS], -1).to(device, dtype)
         self.init_accel = events.human_accel(self.dt)[:, 0].to(device, dtype)
-        self.obs_names = check_obs(e.obs, e.obs_past)
+        self.obs_spec = ObsSpec.of(e)
+        self.obs_names = self.obs_spec.names
         self._base_obs = self.obs_names == self.OBS_KEYS  # the observation is the state itself
-        self.obs_past = int(e.obs_past)
-        self._obs_width = obs_width(self.obs_names, self.obs_past)
-        self._lead_h = torch.arange(lead_history(self.obs_names, self.obs_past) + 1, device=device)  # j of v_lead[t-j]
+        self._obs_width = self.obs_spec.width
+        self._lead_h = torch.arange(self.obs_spec.history + 1, device=device)  # j of v_lead[t-j]
+        self._preview = torch.tensor(self.obs_spec.preview_steps(self.dt), dtype=torch.long, device=device)
         B = batch_size * self.replicas
         z = lambda dt_=dtype: torch.zeros(B, device=device, dtype=dt_)  # noqa: E731
         self._ev, self._t, self._len = z(torch.long), z(torch.long), z(torch.long)
@@ -416,7 +417,8 @@ class CarFollowingEnv(EnvBase):
             return state.clone()
         flat = ev[:, None] * self.T + (t[:, None] - self._lead_h).clamp_min(0)
         lead = self._v_lead_flat[flat]  # [B, H + 1]: v_lead[t - j]
-        return observation(self.obs_names, self.obs_past, state[:, 0], state[:, 1], state[:, 2], a_prev, lead, self.dt)
+        preview = lead_preview(self.v_lead, self.length, ev, t, self._preview) if self._preview.numel() else None
+        return observation(self.obs_spec, state[:, 0], state[:, 1], state[:, 2], a_prev, lead, self.dt, preview)
 
     # ------------------------------------------------------------------ step
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:

@@ -188,13 +188,14 @@ def model_trajectories(
 
 
 def observed_by(policy, env_cfg) -> EnvConfig:
-    """``env_cfg`` with the observation ``policy`` was trained on (its ``obs_spec``: ``env.obs`` and
-    ``env.obs_past``, carried by every checkpoint); unchanged for a module without one (IDM, a replay)."""
+    """``env_cfg`` with the observation ``policy`` was trained on (its ``obs_spec``, a
+    ``physics.observation.ObsSpec`` carried by every checkpoint); unchanged for a module without one (IDM,
+    a replay)."""
     e = EnvConfig.merged(env_cfg)
     spec = getattr(policy, "obs_spec", None)
     if spec is None:
         return e
-    return dataclasses.replace(e, obs=list(spec[0]), obs_past=int(spec[1]))
+    return dataclasses.replace(e, **spec.env_fields())
 
 
 @torch.no_grad()

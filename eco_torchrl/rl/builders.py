@@ -46,8 +46,8 @@ from torchrl.objectives import DDPGLoss, SACLoss, TD3Loss, ValueEstimators
 from ..data import EventSet
 from ..env import CarFollowingEnv
 from ..env.safety import with_safety_filter
-from ..params import ALGOS, LR_SCHEDULES, NOISES, OBS_BASE, POPULATION_ALGOS, EnvConfig
-from ..physics.observation import check_obs, trajectory_observation
+from ..params import ALGOS, LR_SCHEDULES, NOISES, POPULATION_ALGOS, EnvConfig
+from ..physics.observation import ObsSpec, trajectory_observation
 from .population import (
     MemberGaussian,
     MemberOU,
@@ -81,7 +81,7 @@ def record_observation(es: EventSet, env_cfg=None) -> torch.Tensor:
     td = es.td
     acc = es.human_accel(e.dt)
     return trajectory_observation(
-        check_obs(e.obs, e.obs_past), e.obs_past, td["v"], td["gap"], td["rel"], acc, acc[:, 0], td["v_lead"], e.dt
+        ObsSpec.of(e), td["v"], td["gap"], td["rel"], acc, acc[:, 0], td["v_lead"], e.dt, es.length
     )
 
 
@@ -553,14 +553,14 @@ def make_collect_policy(agent: Agent, action_spec, safety, env_cfg):
 
 
 def make_policy(
-    actor, loc=None, scale=None, gap_max: float = math.inf, obs=(OBS_BASE, 0), members: int = 1
+    actor, loc=None, scale=None, gap_max: float = math.inf, obs: ObsSpec = ObsSpec(), members: int = 1
 ) -> TensorDictModuleBase:
     """The exported policy: raw observation -> action (the training env's observation pipeline, the gap
     range and the normalisation, then the actor, of ``members`` stacked members: on a flat batch of
-    member-major slots, as a population's env has them). ``obs`` = (``env.obs``, ``env.obs_past``), what
-    the raw observation holds: kept as ``policy.obs_spec``, so that every evaluation builds its env with it
+    member-major slots, as a population's env has them). ``obs``: the ``ObsSpec`` of what the raw
+    observation holds (``ObsSpec.of(env_cfg)``): kept as ``policy.obs_spec``, so that every evaluation builds its env with it
     (``env.rollout.observed_by``); ``policy.replicas`` is the population's size (the env replicas it drives)."""
     policy = TensorDictSequential(*obs_transforms(gap_max, loc, scale), MembersPolicy(actor, members))
     policy.replicas = int(members)
-    policy.obs_spec = (check_obs(*obs), int(obs[1]))
+    policy.obs_spec = obs
     return policy

@@ -12,7 +12,7 @@ import torch
 from tensordict import TensorDict
 
 from ..params import AgentConfig, EnvConfig
-from ..physics.observation import check_obs, obs_width
+from ..physics.observation import ObsSpec
 from .builders import action_spec_of, make_actor, make_policy
 from .checkpoint import TrainingError, load_checkpoint
 from .population import lone_actor_state, stacked_state
@@ -94,7 +94,7 @@ def _read(path) -> tuple[dict, AgentConfig, EnvConfig, tuple, Path]:
         # checkpoints from before the algorithm choice are DDPG's; from before the gap range: no range
         agent = _typed(AgentConfig, saved.get("agent"), algo="ddpg", obs_gap_max=math.inf)
         env = EnvConfig.merged(saved.get("env") or {})
-        obs = (check_obs(env.obs, env.obs_past), int(env.obs_past))  # checkpoints from before env.obs: (v, gap, rel)
+        obs = ObsSpec.of(env)  # checkpoints from before env.obs: (v, gap, rel); before the preview: none
     except Exception as e:
         raise _not_a_policy(path, e) from None
     return s, agent, env, obs, path
@@ -127,7 +127,7 @@ def load_policies(paths: list) -> tuple[torch.nn.Module, list[TrainedWith]]:
     read = [_read(p) for p in paths]
     for s, a, e, o, path in read:  # each alone first: a bad file is named
         try:
-            _actor(a, obs_width(*o), e, [s["actor"]])
+            _actor(a, o.width, e, [s["actor"]])
         except Exception as ex:  # a missing key, networks of another shape
             raise _not_a_policy(path, ex) from None
     s0, agent, env, obs, path0 = read[0]
@@ -144,7 +144,7 @@ def load_policies(paths: list) -> tuple[torch.nn.Module, list[TrainedWith]]:
                 f"{path}: cannot drive in one batch with {path0} (another algorithm, network "
                 "width, observation, observation normalisation or action bounds)"
             )
-    actor = _actor(agent, obs_width(*obs), env, [s["actor"] for s, *_ in read])
+    actor = _actor(agent, obs.width, env, [s["actor"] for s, *_ in read])
     norm = (s0["obs_loc"], s0["obs_scale"]) if agent.obs_norm else (None, None)
     policy = make_policy(actor, *norm, gap_max=float(agent.obs_gap_max), obs=obs, members=len(read))
     return policy, [TrainedWith(a, e, path) for _, a, e, _, path in read]

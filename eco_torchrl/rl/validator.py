@@ -22,7 +22,7 @@ from ..env.rollout import (
     split_replicas,
 )
 from ..physics.metrics import compare_to_reference, step_masks
-from ..physics.observation import check_obs, obs_width, trajectory_observation
+from ..physics.observation import ObsSpec, trajectory_observation
 from .builders import action_spec_of, make_actor, make_critic, make_policy, observe
 from .population import member_state, stacked_state
 
@@ -218,7 +218,7 @@ class Validator:
         k = len(snapshots)
         if k not in self._nets:  # one pair of k-member networks per population size met
             a, e, spec = self.cfg.agent, self.cfg.env, action_spec_of(self.cfg.env)
-            width = obs_width(check_obs(e.obs, e.obs_past), int(e.obs_past))
+            width = ObsSpec.of(e).width
             self._nets[k] = (make_actor(a, width, spec, k), make_critic(a, width, spec.shape[-1], k))
         actor, critic = self._nets[k]
         actor.load_state_dict(stacked_state([s for _, s, _ in snapshots]))
@@ -227,7 +227,7 @@ class Validator:
 
     def evaluate(self, actor, rewards: list) -> list[dict]:
         e, k = self.cfg.env, len(rewards)
-        policy = make_policy(actor, self.loc, self.scale, self.gap_max, obs=(e.obs, e.obs_past), members=k)
+        policy = make_policy(actor, self.loc, self.scale, self.gap_max, obs=ObsSpec.of(e), members=k)
         traj = evaluate_policy(policy, self.es, e, list(rewards), safety=self.safety)
         stress = self.stress(policy, list(rewards)) if self.stress is not None else [None] * k
         rows = []
@@ -256,7 +256,9 @@ class Validator:
         a0 = es.human_accel(e.dt)[:, 0]
         raw = torch.stack(
             [
-                trajectory_observation(e.obs, e.obs_past, v[i], gap[i], rel[i], acc[i], a0, es.td["v_lead"], e.dt)
+                trajectory_observation(
+                    ObsSpec.of(e), v[i], gap[i], rel[i], acc[i], a0, es.td["v_lead"], e.dt, es.length
+                )
                 for i in range(k)
             ]
         )

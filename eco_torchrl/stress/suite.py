@@ -21,10 +21,10 @@ from ..data.scenarios import FAMILIES, build_events, sample
 from ..env import idm_policy
 from ..env.rollout import classify, metrics_of, model_trajectories, one_batch
 from ..evaluation.platoon import drive_string, string_entry
-from ..params import OBS_BASE, EnvConfig
+from ..params import EnvConfig
 from ..physics import IDMParams, ttc
 from ..physics.metrics import step_masks
-from ..physics.observation import lead_history, observation
+from ..physics.observation import ObsSpec, observation
 from ..physics.platoon import humans_behind, parse_pattern
 from ..rl.policy import load_policies
 
@@ -109,12 +109,13 @@ class Controller:
     @torch.no_grad()
     def command(self, states: torch.Tensor) -> torch.Tensor:
         """The model's own command (no safety filter) at raw states [K, 3] = (v, gap, rel), deterministic,
-        in a steady context: no acceleration over the last step, a leader that held its speed."""
+        in a steady context: no acceleration over the last step, a leader that held its speed (and will)."""
         module = self.policy if self.policy is not None else idm_policy(self.idm or IDMParams())
         s = states.float()
-        names, past = getattr(module, "obs_spec", (OBS_BASE, 0))
-        lead = (s[:, 0] + s[:, 2])[:, None].expand(-1, lead_history(names, past) + 1)
-        obs = observation(names, past, s[:, 0], s[:, 1], s[:, 2], torch.zeros_like(s[:, 0]), lead, EnvConfig.dt)
+        spec = getattr(module, "obs_spec", ObsSpec())
+        lead = (s[:, 0] + s[:, 2])[:, None].expand(-1, spec.history + 1)
+        preview = lead[:, :1].expand(-1, len(spec.preview_steps(EnvConfig.dt)))
+        obs = observation(spec, s[:, 0], s[:, 1], s[:, 2], torch.zeros_like(s[:, 0]), lead, EnvConfig.dt, preview)
         td = TensorDict({"observation": obs, "state": s}, [states.shape[0]])
         with set_exploration_type(ExplorationType.DETERMINISTIC):
             return module(td).get("action").reshape(-1)

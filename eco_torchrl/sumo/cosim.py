@@ -39,11 +39,10 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from ..data import EventSet
 from ..env.safety import with_safety_filter
-from ..params import OBS_BASE
 from ..params import SUMO_STEP_METHODS as STEP_METHODS
 from ..physics import IDMParams
 from ..physics.metrics import valid_mask
-from ..physics.observation import lead_history, observation
+from ..physics.observation import ObsSpec, lead_preview, observation
 from ..physics.platoon import equilibrium_gap
 from . import SumoError, sumo_tool
 
@@ -239,8 +238,9 @@ def sumo_simulation(net: Path, routes: Path, dt: float, step_method: str, use_li
 
 # --------------------------------------------------------------------------- the co-simulation
 # (raw state [B, 3] (v, gap, rel), the last realised acceleration [B], the leader's speeds v_lead[t - j],
-# j = 0..H [B, H + 1]) -> acceleration [B], or (acceleration, {flag: bool [B]}) (the safety filter's flags);
-# H = the controller's ``lead_history`` attribute (0 if it has none)
+# j = 0..H [B, H + 1][, its preview v_lead[t + k] [B, K]]) -> acceleration [B], or (acceleration, {flag:
+# bool [B]}) (the safety filter's flags); H = the controller's ``lead_history`` attribute (0 if it has none),
+# the look-aheads k its ``preview_steps`` (the recorded leader's, which SUMO replays; none if it has none)
 Controller = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
 FLAGS = ("shield_active", "emergency_brake")
 
@@ -284,6 +284,7 @@ def cosimulate(
     out_len = torch.ones(N, dtype=torch.long)
     a0 = es.human_accel(dt)[:, 0].double()  # the acceleration before the first step, as in the env
     past = torch.arange(int(getattr(controller, "lead_history", 0)) + 1)
+    ahead = list(getattr(controller, "preview_steps", []))
     k = 0 if behind is None else int(behind[0])
     if k:
         drv = behind[1]
@@ -358,7 +359,8 @@ def cosimulate(
                     a_prev = a0[idx] if t == 0 else out["accel"][idx, t - 1]
                     steps = (t - past).clamp_min(0)[None]
                     lead = out["v"][idx[:, None], steps] + out["rel"][idx[:, None], steps]  # as SUMO realised it
-                    a_cmd = controller(state, a_prev, lead)
+                    told = [lead_preview(v_lead, length, idx, torch.full_like(idx, t), ahead)] if ahead else []
+                    a_cmd = controller(state, a_prev, lead, *told)
                     if isinstance(a_cmd, tuple):
                         a_cmd, flags = a_cmd
                         for key, f in flags.items():
@@ -422,13 +424,14 @@ def policy_controller(policy, safety, env_cfg) -> Controller:
     """A trained policy (raw observation -> action, ``rl.policy.load_policy``) as a controller of raw
     states, behind the safety filter when ``safety`` is given (the filter reads the raw state); it
     observes what it was trained on (its ``obs_spec``, ``physics/observation.py``)."""
-    names, past = getattr(policy, "obs_spec", (OBS_BASE, 0))
+    spec = getattr(policy, "obs_spec", ObsSpec())
     dt = float(env_cfg.dt)
     policy = with_safety_filter(policy, safety, env_cfg)
 
-    def control(state: torch.Tensor, a_prev: torch.Tensor, lead: torch.Tensor) -> torch.Tensor:
+    def control(state: torch.Tensor, a_prev: torch.Tensor, lead: torch.Tensor, preview=None) -> torch.Tensor:
         s = state.to(torch.float32)
-        obs = observation(names, past, s[:, 0], s[:, 1], s[:, 2], a_prev.to(s.dtype), lead.to(s.dtype), dt)
+        pv = None if preview is None else preview.to(s.dtype)
+        obs = observation(spec, s[:, 0], s[:, 1], s[:, 2], a_prev.to(s.dtype), lead.to(s.dtype), dt, pv)
         td = TensorDict({"observation": obs, "state": s}, batch_size=[s.shape[0]])
         with set_exploration_type(ExplorationType.DETERMINISTIC):
             td = policy(td)
@@ -437,7 +440,8 @@ def policy_controller(policy, safety, env_cfg) -> Controller:
             return a
         return a, {k: td.get(k).reshape(-1) for k in FLAGS}
 
-    control.lead_history = lead_history(names, past)
+    control.lead_history = spec.history
+    control.preview_steps = spec.preview_steps(dt)
     return control
 
 
