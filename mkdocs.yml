@@ -40,6 +40,7 @@ nav:
       - Beyond I-80: generalization.md
       - The traffic behind: platoon.md
       - Real vehicles (FASTSim): energy.md
+      - A preview of the leader: preview.md
   - Yardsticks:
       - Oracle: oracle.md
       - MPC: mpc.md
