@@ -24,7 +24,9 @@ tensors is P of them, bit for bit). Written here, and why:
   lockstep); each member samples its own indices (TorchRL's samplers draw one index set for all).
 - ``clip_member_grads_``: ``clip_grad_norm_`` per member and network (a norm over the population would
   couple the members).
-- ``member_losses``: TorchRL's losses with ``reduction="none"``, each member's mean, summed: member p's
+- ``member_batch`` / ``member_losses``: a batch [P, n] goes to TorchRL's losses member-major and flat
+  ([P x n]: the stacked layers read each member's rows; TorchRL's losses run about 1 ms faster per update
+  on a 1-D batch than on a 2-D one), with ``reduction="none"``; each member's mean, summed: member p's
   gradient is its own loss's (``mean`` over the whole batch would divide it by P).
 """
 
@@ -43,7 +45,8 @@ from torchrl.modules import AdditiveGaussianModule, OrnsteinUhlenbeckProcessModu
 
 # ---------------------------------------------------------------- stacked networks
 class StackedLinear(nn.Module):
-    """P linear layers: ``weight`` [P, out, in], ``bias`` [P, out]; input [P, ..., in] -> [P, ..., out]."""
+    """P linear layers: ``weight`` [P, out, in], ``bias`` [P, out]; input [P, ..., in] -> [P, ..., out], or a
+    member-major flat batch [P x n, in] -> [P x n, out] (what the losses get: ``member_batch``)."""
 
     def __init__(self, members: int, in_features: int, out_features: int):
         super().__init__()
@@ -51,8 +54,8 @@ class StackedLinear(nn.Module):
         self.bias = nn.Parameter(torch.empty(members, out_features))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        P, shape = x.shape[0], x.shape
-        if self.weight.shape[0] == 1:  # one member: nn.Linear's own kernel (addmm), so a lone run is what it was
+        P, shape = self.weight.shape[0], x.shape
+        if P == 1:  # one member: nn.Linear's own kernel (addmm), so a lone run is what it was
             y = nn.functional.linear(x.reshape(-1, shape[-1]), self.weight[0], self.bias[0])
         else:
             y = torch.baddbmm(self.bias.unsqueeze(1), x.reshape(P, -1, shape[-1]), self.weight.transpose(1, 2))
@@ -283,10 +286,15 @@ def member_axis(key: str) -> int:
     return 1 if "qvalue_network_params" in key else 0
 
 
-def member_losses(out: TensorDictBase, keys) -> dict:
-    """Each loss of ``out`` (a TorchRL loss output with ``reduction="none"``: [P, n]) as each member's
-    mean [P]."""
-    return {k: out.get(k).flatten(1).mean(-1) for k in keys}
+def member_batch(sample: TensorDictBase) -> TensorDictBase:
+    """A batch [P, n] (member p's transitions in row p) as the losses take it: [P x n], member-major."""
+    return sample.reshape(-1)
+
+
+def member_losses(out: TensorDictBase, keys, members: int) -> dict:
+    """Each loss of ``out`` (a TorchRL loss output with ``reduction="none"`` on a ``member_batch``: [P x n],
+    or [P, n]) as each member's mean [P]."""
+    return {k: out.get(k).reshape(members, -1).mean(-1) for k in keys}
 
 
 @torch.no_grad()

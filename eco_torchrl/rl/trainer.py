@@ -39,7 +39,7 @@ from .builders import (
 )
 from .checkpoint import Checkpointer, TrainingError, atomic_save, set_rng_state
 from .clock import Clock
-from .population import clip_member_grads_, member_losses, member_state
+from .population import clip_member_grads_, member_batch, member_losses, member_state
 from .validator import STRESS_VAL_KEYS, VAL_KEYS, Validator
 
 
@@ -338,12 +338,12 @@ class Trainer:
         member [members]."""
         ag, a = self.agent, self.cfg.agent
         updates = max(prog.updates for prog in self.progress)  # (a finished member stopped counting)
-        out = ag.loss_fn(
-            self.buffer.sample(a.batch_size).reshape(self.n_members, a.batch_size) if sample is None else sample
-        )
+        if sample is None:
+            sample = self.buffer.sample(a.batch_size)
+        out = ag.loss_fn(member_batch(sample))
         step_actor = updates % ag.actor_delay == 0
         keys = ag.critic_keys() + (("loss_actor",) if step_actor else ())
-        per = member_losses(out, keys)
+        per = member_losses(out, keys, self.n_members)
         total = sum(v.sum() for v in per.values())
         if not torch.isfinite(total):
             raise TrainingError(
