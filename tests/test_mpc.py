@@ -84,69 +84,50 @@ def test_batched_qp_equals_per_event_qps(w_fuel):
     )  # OSQP's stopping tolerance eps_abs = 1e-7 on a 10-step QP, in m/s^2
 
 
-def test_condensed_qp_matches_authors_formulation():
-    """Zhu et al.'s MPC written state-space style in cvxpy (their notebook's form) gives the same
-    first action as the condensed batched QP, where their hard constraints are feasible."""
+def _authors_qp(x0, vl=None, N: int = 10, h: float = 1.2):
+    """Zhu et al.'s MPC written state-space style in cvxpy (their notebook's form): the first action from
+    state x0 = (s, r, v). ``vl`` [N + 1]: the leader's future speeds, their changes a known input
+    (s' = s + dt r - dt^2/2 u + dt/2 dvl, r' = r - dt u + dvl); None: the leader keeps its speed."""
     cp = pytest.importorskip("cvxpy", reason="the cross-check needs cvxpy")
-    N, h = 10, 1.2
     A = np.array([[1, DT, 0], [0, 1, 0], [0, 0, 1]])
     Bm = np.array([-0.5 * DT**2, -DT, DT])
+    u, x = cp.Variable(N), cp.Variable((3, N + 1))
+    cost, cons = 0, [x[:, 0] == x0]
+    for k in range(N):
+        cost += cp.square((x[0, k] - h * x[2, k]) / 10) + cp.square(x[1, k] / 8)
+        if k >= 1:
+            cost += cp.square((u[k] - u[k - 1]) / DT / 60)
+        step = A @ x[:, k] + Bm * u[k]
+        if vl is not None:
+            dvl = vl[k + 1] - vl[k]
+            step = step + np.array([0.5 * DT * dvl, dvl, 0.0])
+        cons += [x[:, k + 1] == step, x[0, k] >= 0, x[2, k] >= 0, x[2, k] <= 41, u[k] >= -2, u[k] <= 2]
+    cost += cp.square((x[0, N] - h * x[2, N]) / 10) + cp.square(x[1, N] / 8)
+    cp.Problem(cp.Minimize(cost), cons).solve(solver=cp.CLARABEL)
+    return u.value[0]
 
-    def reference(x0):
-        u, x = cp.Variable(N), cp.Variable((3, N + 1))
-        cost, cons = 0, [x[:, 0] == x0]
-        for k in range(N):
-            cost += cp.square((x[0, k] - h * x[2, k]) / 10) + cp.square(x[1, k] / 8)
-            if k >= 1:
-                cost += cp.square((u[k] - u[k - 1]) / DT / 60)
-            cons += [
-                x[:, k + 1] == A @ x[:, k] + Bm * u[k],
-                x[0, k] >= 0,
-                x[2, k] >= 0,
-                x[2, k] <= 41,
-                u[k] >= -2,
-                u[k] <= 2,
-            ]
-        cost += cp.square((x[0, N] - h * x[2, N]) / 10) + cp.square(x[1, N] / 8)
-        cp.Problem(cp.Minimize(cost), cons).solve(solver=cp.CLARABEL)
-        return u.value[0]
 
+def test_condensed_qp_matches_authors_formulation():
+    """Zhu et al.'s MPC in their notebook's form (``_authors_qp``) gives the same first action as the
+    condensed batched QP, where their hard constraints are feasible."""
     v, g, r = _states(3, seed=1)
     a = BatchedMPC(MPCParams(eps_abs=1e-7), -2.0, 2.0, DT).solve(v, g, r)[0]
-    ref = np.array([reference(np.array([g[i], r[i], v[i]])) for i in range(3)])
+    ref = np.array([_authors_qp(np.array([g[i], r[i], v[i]])) for i in range(3)])
     np.testing.assert_allclose(a, ref, atol=1e-4)  # OSQP (eps 1e-7) vs Clarabel: two solvers' stopping tolerances
 
 
 def test_preview_qp_matches_the_state_space_formulation():
     """With a preview the leader's future speeds drive the prediction: the state-space form with the
-    leader's speed changes as a known input (s' = s + dt r - dt^2/2 u + dt/2 dvl, r' = r - dt u + dvl),
-    written here in cvxpy, gives the condensed QP's first action; a leader that keeps its speed is the
-    MPC without a preview, and one about to brake makes it brake earlier."""
-    cp = pytest.importorskip("cvxpy", reason="the cross-check needs cvxpy")
-    N, h = 10, 1.2
-    A = np.array([[1, DT, 0], [0, 1, 0], [0, 0, 1]])
-    Bm = np.array([-0.5 * DT**2, -DT, DT])
-
-    def reference(x0, vl):
-        u, x = cp.Variable(N), cp.Variable((3, N + 1))
-        cost, cons = 0, [x[:, 0] == x0]
-        for k in range(N):
-            cost += cp.square((x[0, k] - h * x[2, k]) / 10) + cp.square(x[1, k] / 8)
-            if k >= 1:
-                cost += cp.square((u[k] - u[k - 1]) / DT / 60)
-            dvl = vl[k + 1] - vl[k]
-            cons += [x[:, k + 1] == A @ x[:, k] + Bm * u[k] + np.array([0.5 * DT * dvl, dvl, 0.0])]
-            cons += [x[0, k] >= 0, x[2, k] >= 0, x[2, k] <= 41, u[k] >= -2, u[k] <= 2]
-        cost += cp.square((x[0, N] - h * x[2, N]) / 10) + cp.square(x[1, N] / 8)
-        cp.Problem(cp.Minimize(cost), cons).solve(solver=cp.CLARABEL)
-        return u.value[0]
-
+    leader's speed changes as a known input (``_authors_qp`` with ``vl``) gives the condensed QP's first
+    action; a leader that keeps its speed is the MPC without a preview, and one about to brake makes it
+    brake earlier."""
+    N = 10
     v, g, r = _states(3, seed=2)
     rng = np.random.default_rng(3)
     vl = (v + r)[:, None] + np.cumsum(np.concatenate([np.zeros((3, 1)), rng.uniform(-0.3, 0.1, (3, N))], 1), 1)
     mpc = BatchedMPC(MPCParams(eps_abs=1e-7), -2.0, 2.0, DT)
     a = mpc.solve(v, g, r, dr=vl - vl[:, :1])[0]
-    ref = np.array([reference(np.array([g[i], r[i], v[i]]), vl[i]) for i in range(3)])
+    ref = np.array([_authors_qp(np.array([g[i], r[i], v[i]]), vl[i]) for i in range(3)])
     np.testing.assert_allclose(a, ref, atol=1e-4)  # two solvers' stopping tolerances, as above
     flat = BatchedMPC(MPCParams(eps_abs=1e-7), -2.0, 2.0, DT)
     np.testing.assert_allclose(flat.solve(v, g, r, dr=np.zeros((3, N + 1)))[0], flat.solve(v, g, r)[0], atol=1e-9)

@@ -211,9 +211,7 @@ def per_event_energy(traj: dict, names: list[str], env_cfg, progress: bool = Fal
                 else per_event_power(trajs, name, env_cfg)
             )["x"]
             p = vehicle_params(m.fastsim or m.vehicle)
-            v = traj["v"].double()
-            v_end = v.gather(1, (traj["length"].long() - 1).clamp_min(0)[:, None])[:, 0]
-            dke = 0.5 * (p.mass_kg + p.wheel_mass_kg) * (v_end.square() - v[:, 0].square()) / 1e6
+            dke = _kinetic_mj(p, _end_speed(traj)) - _kinetic_mj(p, traj["v"][:, 0].double())
             amount, ok, unit = e["energy_mj"] - recovery(p) * dke, e["failed"] == 0, "MJ"
         else:
             amount, unit = fuel["x"][name], "g"
@@ -267,13 +265,18 @@ def _end_kinetic_mj(name: str, traj: dict, ref: dict) -> torch.Tensor:
     vehicle's mass with its wheels' inertia): an electric car or a hybrid that ends slower has recovered
     part of the difference into its battery, a saving that is the end state's, not the driving's."""
     p = vehicle_params(fuel_model(name).fastsim or fuel_model(name).vehicle)
+    return _kinetic_mj(p, _end_speed(traj)) - _kinetic_mj(p, _end_speed(ref))
 
-    def end_ke(t):
-        v = t["v"].double()
-        v_end = v.gather(1, (t["length"].long() - 1).clamp_min(0)[:, None])[:, 0]
-        return 0.5 * (p.mass_kg + p.wheel_mass_kg) * v_end.square()
 
-    return (end_ke(traj) - end_ke(ref)) / 1e6
+def _end_speed(traj: dict) -> torch.Tensor:
+    """[N] each event's last recorded speed (float64)."""
+    v = traj["v"].double()
+    return v.gather(1, (traj["length"].long() - 1).clamp_min(0)[:, None])[:, 0]
+
+
+def _kinetic_mj(p, v: torch.Tensor) -> torch.Tensor:
+    """The kinetic energy (MJ) of vehicle ``p`` at speeds ``v``: its mass with its wheels' inertia."""
+    return 0.5 * (p.mass_kg + p.wheel_mass_kg) * v.square() / 1e6
 
 
 def _energy_metrics(name: str, e: dict, e_ref: dict, d, d_ref, ok, traj: dict, ref: dict) -> dict:
