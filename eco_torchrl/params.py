@@ -557,6 +557,10 @@ class AgentConfig:
     # exceed 88 m). The safety filter, the reward and every metric keep the true gap. .inf: no cap.
     obs_gap_max: Annotated[float, Gt(0), MAY_BE_INF] = 100.0
     grad_clip: NonNegative = 10.0
+    # features of env.obs's list (physics/observation.py) the critic sees beside the actor's observation, during
+    # training only (asymmetric actor-critic, e.g. [lead_preview]: the leader's next env.preview_s seconds); the
+    # exported policy reads env.obs alone
+    critic_obs: list = field(default_factory=list)
     export_actor: str = "swa"  # online | target | swa: the actor validated, selected and saved as the policy
     swa_start: Fraction = 0.5  # swa: average the actor from this fraction of the frame budget on
     swa_every: Count = 8  # swa: updates between two additions to the average

@@ -172,7 +172,7 @@ def test_critic_bias_is_zero_for_a_critic_that_predicts_the_return(tmp_path):
     for i in range(N):
         for t in range(T):
             lookup[(round(float(traj["accel"][i, t]), 6))] = float(traj["reward"][i, t])
-    v.q_values = lambda critic, obs, act: torch.tensor(
+    v.q_values = lambda critic, obs, act, extra=None: torch.tensor(
         [lookup.get(round(float(x), 6), 0.0) for x in act.reshape(-1)]
     ).reshape(act.shape[:-1])
     actor, critic = v._stacked([v.agent_snapshot(0)])
@@ -317,3 +317,77 @@ def test_fast_annealing_is_torchrls_step_bit_for_bit():
         ref.step(n)
         assert mine.eps.item() == ref.eps.item(), n
     assert ref.eps.item() == pytest.approx(0.0833)
+
+
+# ------------------------------------------------------------------ critic-only inputs (agent.critic_obs)
+def test_the_critics_own_features_are_the_actor_features_they_would_be(synthetic_events):
+    """``critic_extra`` (agent.critic_obs) holds, step for step, the columns an actor observing the same
+    features would get (whose every feature is checked against a numpy computation in
+    test_generalization.py), and the actor's own observation is unchanged by it."""
+    import dataclasses
+
+    from eco_torchrl.env import CarFollowingEnv, human_policy
+    from eco_torchrl.env.rollout import replay_env_cfg
+    from eco_torchrl.params import EnvConfig
+
+    es = synthetic_events.subset(range(5))
+    base = dataclasses.replace(replay_env_cfg(EnvConfig()), preview_s=2.0, preview_points=4, obs_past=2)
+    wide = dataclasses.replace(base, obs=["v", "gap", "rel", "lead_accel", "lead_speed_past", "lead_preview"])
+    extra = ["lead_accel", "lead_speed_past", "lead_preview"]
+    envs = [
+        CarFollowingEnv(es, None, base, batch_size=len(es), mode="eval", critic_obs=extra),
+        CarFollowingEnv(es, None, wide, batch_size=len(es), mode="eval"),
+    ]
+    assert envs[0].critic_spec.width == 1 + 2 + 4 and envs[0].obs_dim == 3
+    assert envs[0].observation_spec["critic_extra"].shape[-1] == 7
+    policy = human_policy(es, 0.1)
+    tds = [e.reset() for e in envs]
+    steps = 0
+    while not envs[1].all_done:
+        a, b = tds
+        assert torch.equal(a["observation"], b["observation"][:, :3])
+        assert torch.equal(a["critic_extra"], b["observation"][:, 3:])
+        tds = [e.step_and_maybe_reset(policy(td))[1] for e, td in zip(envs, tds)]
+        steps += 1
+    assert steps > 50 and envs[0].all_done
+
+
+def test_critic_only_inputs_train_the_critic_and_never_reach_the_exported_policy(tmp_path):
+    """agent.critic_obs: the critic reads ``critic_extra`` (its first layer is wider), the replay buffer keeps it
+    for both ends of a transition, an update moves the critic's weights on those columns, and the exported
+    policy is the actor's: ``env.obs`` alone (its spec, its in_keys, its input width)."""
+    from eco_torchrl.physics.observation import ObsSpec
+    from eco_torchrl.rl.builders import make_policy
+
+    tr = _trainer(tmp_path, "agent.critic_obs=[lead_accel,lead_preview]", "env.preview_s=3", "env.preview_points=3")
+    critic = tr.agent.critic
+    assert "critic_extra" in critic.in_keys and "critic_extra" not in tr.agent.actor.in_keys
+    w_in = [p for n, p in critic.named_parameters() if p.dim() == 3][0]  # [P, out, in] of the first layer
+    assert w_in.shape[2] == 3 + (1 + 3) + 1
+    _fill(tr)
+    s = tr.buffer.sample(32)
+    assert s["critic_extra"].shape[-1] == 4 and s["next", "critic_extra"].shape[-1] == 4
+    # normalised as the observation is (the training events' statistics)
+    assert tr.critic_norm is not None and tr.critic_norm[0].shape == (4,)
+    before = tr.agent.loss.value_network_params.clone()
+    tr.update()
+    after = tr.agent.loss.value_network_params
+    first = [k for k, v in before.flatten_keys(".").items() if v.dim() == 3][0]
+    assert not torch.equal(before.flatten_keys(".")[first][..., 3:7], after.flatten_keys(".")[first][..., 3:7])
+    policy = make_policy(tr.agent.actor, tr.loc, tr.scale, obs=ObsSpec.of(tr.cfg.env))
+    assert policy.obs_spec.names == ("v", "gap", "rel") and policy.obs_spec.width == 3
+    assert "critic_extra" not in policy.in_keys
+    rows = tr.validator()  # the critic diagnostic reads the critic's features of the validation trajectories
+    assert all(r["q_bias"] == r["q_bias"] for r in rows)
+
+
+def test_a_critic_feature_the_actor_has_is_refused():
+    from eco_torchrl.params import EnvConfig
+    from eco_torchrl.physics.observation import ObsSpec
+
+    e = EnvConfig(obs=["v", "gap", "rel", "accel"])
+    with pytest.raises(ValueError, match="agent.critic_obs: 'accel' is in env.obs already"):
+        ObsSpec.critic_only(e, ["accel"])
+    with pytest.raises(ValueError, match="agent.critic_obs: unknown feature"):
+        ObsSpec.critic_only(e, ["brake"])
+    assert ObsSpec.critic_only(e, []) is None

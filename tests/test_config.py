@@ -83,6 +83,8 @@ BAD = [  # (config, override, key in the message, part of the reason)
     ("config", "logger.backend=tensorboard", "logger.backend", "wandb, csv, none"),
     ("config", "logger.mode=sometimes", "logger.mode", "offline"),
     ("config", "name=''", "name", "non-empty"),
+    ("config", "agent.critic_obs=[v]", "agent.critic_obs", "'v' is in env.obs already"),
+    ("config", "agent.critic_obs=[brake]", "agent.critic_obs", "unknown feature 'brake'"),
 ]
 
 
@@ -116,6 +118,13 @@ def _groups(node, path=""):
     for k in node:
         if OmegaConf.is_dict(node[k]) and k != "hydra" and not (path == "calibrate" and k == "bounds"):
             yield from _groups(node[k], f"{path}.{k}" if path else k)
+
+
+def test_critic_only_inputs_are_refused_with_td3():
+    with pytest.raises(ConfigError) as e:
+        validate(compose("config", ["agent=td3", "agent.critic_obs=[lead_preview]"]))
+    assert e.value.key == "agent.critic_obs" and "TD3Loss" in e.value.why
+    validate(compose("config", ["agent=sac", "agent.critic_obs=[lead_preview]"]))
 
 
 @pytest.mark.parametrize("name", TOOLS)

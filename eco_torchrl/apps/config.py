@@ -83,7 +83,7 @@ from ..params import (
     seed_in,
 )
 from ..physics.fuel_models import POWER_PREFIX, REWARD_FUEL_MODELS, FuelModelError, fuel_model
-from ..physics.observation import check_obs
+from ..physics.observation import ObsSpec, check_obs
 from ..physics.platoon import PatternError, parse_pattern
 from ..physics.reward import RewardParams
 
@@ -351,6 +351,10 @@ def _dataclass_check(cls, node, group):
     return None
 
 
+def _is_str_list(v) -> bool:
+    return not isinstance(v, str) and hasattr(v, "__len__") and all(isinstance(x, str) and x for x in v)
+
+
 def _families(v):
     if isinstance(v, str) or not len(v) or not all(f in STRESS_FAMILIES for f in v):
         return f"must be a non-empty list of {list(STRESS_FAMILIES)}, got {v!r}"
@@ -530,7 +534,42 @@ add_checks(
     one_of("algo", *ALGOS),
     one_of("lr_schedule", *LR_SCHEDULES),
     one_of("export_actor", *EXPORT_ACTORS),
+    Check(
+        "critic_obs",
+        lambda v, n, g: None if _is_str_list(v) else f"must be a list of env.obs features, got {v!r}",
+    ),
 )
+
+
+TD3_CRITIC_OBS = (
+    "not with agent=td3: TorchRL's TD3Loss hands its critics only the actor's inputs in the actor loss "
+    "(DDPGLoss and SACLoss pass the critic's own keys): use agent=ddpg or agent=sac"
+)
+
+
+def _critic_obs(root, _node, _group):
+    """agent.critic_obs against env.obs (a cross-group rule: its features come on top of the actor's)."""
+    agent, env = root.get("agent"), root.get("env")
+    if agent is None or env is None or not agent.get("critic_obs"):
+        return None
+    dflt = EnvConfig()
+    e = EnvConfig(
+        obs=list(env.get("obs", dflt.obs)),
+        obs_past=int(env.get("obs_past", dflt.obs_past)),
+        preview_s=float(env.get("preview_s", dflt.preview_s)),
+        preview_points=int(env.get("preview_points", dflt.preview_points)),
+        dt=float(env.get("dt", dflt.dt)),
+    )
+    if agent.get("algo") == "td3":
+        raise ConfigError("agent.critic_obs", TD3_CRITIC_OBS)
+    try:
+        ObsSpec.critic_only(e, list(agent.critic_obs))
+    except ValueError as err:
+        raise ConfigError("agent.critic_obs", str(err).partition(": ")[2]) from None
+    return None
+
+
+add_checks("", Check("", _critic_obs), schema=TrainConfig)
 add_checks(
     "val_stress",
     *field_checks(ValStressConfig),

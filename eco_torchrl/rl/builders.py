@@ -69,31 +69,36 @@ REPLAY_KEYS = (
     ("next", "truncated"),
 )
 OBS_KEY = "observation"
+CRITIC_KEY = "critic_extra"  # what only the critic reads (``agent.critic_obs``; CarFollowingEnv's critic_obs)
 CRITIC_LOSSES = {"ddpg": ("loss_value",), "td3": ("loss_qvalue",), "sac": ("loss_qvalue", "loss_alpha")}
 
 
 # ---------------------------------------------------------------- env and observation normalisation
-def record_observation(es: EventSet, env_cfg=None) -> torch.Tensor:
-    """The observation of ``env.obs`` at every recorded step of ``es`` [N, T, width]: the human drivers'
-    own states, accelerations and leaders (the env's convention: the first step's previous acceleration
-    is the record's first)."""
+def record_observation(es: EventSet, env_cfg=None, spec: ObsSpec | None = None) -> torch.Tensor:
+    """The observation of ``spec`` (default: ``env.obs``) at every recorded step of ``es`` [N, T, width]:
+    the human drivers' own states, accelerations and leaders (the env's convention: the first step's
+    previous acceleration is the record's first)."""
     e = EnvConfig.merged(env_cfg)
     td = es.td
     acc = es.human_accel(e.dt)
-    return trajectory_observation(
-        ObsSpec.of(e), td["v"], td["gap"], td["rel"], acc, acc[:, 0], td["v_lead"], e.dt, es.length
-    )
+    spec = ObsSpec.of(e) if spec is None else spec
+    return trajectory_observation(spec, td["v"], td["gap"], td["rel"], acc, acc[:, 0], td["v_lead"], e.dt, es.length)
 
 
-def obs_stats(es: EventSet, env_cfg=None) -> tuple[torch.Tensor, torch.Tensor]:
-    """Mean and std of each observation column (``env.obs``, by default v, gap, rel) over every recorded
-    step of ``es`` (the training events)."""
-    x = record_observation(es, env_cfg)[es.valid_mask()].float()
+def obs_stats(es: EventSet, env_cfg=None, spec: ObsSpec | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """Mean and std of each observation column (of ``spec``; default ``env.obs``, by default v, gap, rel)
+    over every recorded step of ``es`` (the training events)."""
+    x = record_observation(es, env_cfg, spec)[es.valid_mask()].float()
     return x.mean(0), x.std(0).clamp_min(1e-3)
 
 
-def obs_norm(loc: torch.Tensor, scale: torch.Tensor) -> ObservationNorm:
-    return ObservationNorm(loc=loc.clone(), scale=scale.clone(), in_keys=[OBS_KEY], standard_normal=True)
+def replay_keys(critic_extra: bool) -> tuple:
+    """What the replay buffer keeps of a transition: ``REPLAY_KEYS``, and the critic's own features."""
+    return REPLAY_KEYS + ((CRITIC_KEY, ("next", CRITIC_KEY)) if critic_extra else ())
+
+
+def obs_norm(loc: torch.Tensor, scale: torch.Tensor, key: str = OBS_KEY) -> ObservationNorm:
+    return ObservationNorm(loc=loc.clone(), scale=scale.clone(), in_keys=[key], standard_normal=True)
 
 
 def observe(obs: torch.Tensor, gap_max: float) -> torch.Tensor:
@@ -138,11 +143,14 @@ def make_train_env(
     rewards: list | None = None,
     device="cpu",
     behind: tuple | None = None,
+    critic_norm: tuple | None = None,
 ) -> TransformedEnv:
     """The training env: ``weights`` [N] the chance of each event at a reset (a mixture; None: uniform);
     ``rewards``: a population's, one reward config per member, each member one env replica of
     ``env.num_envs`` slots (None: one replica under ``cfg.reward``);
-    ``behind``: (k, IDMParams, b_max) of human drivers behind every car (``CarFollowingEnv``)."""
+    ``behind``: (k, IDMParams, b_max) of human drivers behind every car (``CarFollowingEnv``);
+    ``critic_norm``: (loc, scale) of ``agent.critic_obs``'s features (``critic_extra``), normalised as the
+    observation is when ``agent.obs_norm``."""
     base = CarFollowingEnv(
         es,
         cfg.reward if rewards is None else list(rewards),
@@ -155,9 +163,14 @@ def make_train_env(
         replicas=1 if rewards is None else len(rewards),
         device=device,
         behind=behind,
+        critic_obs=cfg.agent.critic_obs,
     )
     norm = (loc, scale) if cfg.agent.obs_norm else (None, None)
     transforms = [InitTracker(), StepCounter(), RewardSum(), *obs_transforms(float(cfg.agent.obs_gap_max), *norm)]
+    if base.critic_spec is not None and cfg.agent.obs_norm:
+        if critic_norm is None:
+            raise ValueError("agent.critic_obs with agent.obs_norm: the critic's features need their (loc, scale)")
+        transforms.append(obs_norm(*critic_norm, key=CRITIC_KEY))
     return TransformedEnv(base, Compose(*transforms))
 
 
@@ -197,9 +210,17 @@ def make_sac_actor(agent_cfg, obs_dim: int, action_spec, members: int = 1) -> Pr
     )
 
 
-def make_critic(agent_cfg, obs_dim: int, action_dim: int, members: int = 1) -> ValueOperator:
-    net = StackedMLP(members, obs_dim + action_dim, 1, list(agent_cfg.critic_hidden))
-    return ValueOperator(net, in_keys=[OBS_KEY, "action"])
+def make_critic(agent_cfg, obs_dim: int, action_dim: int, members: int = 1, extra_dim: int = 0) -> ValueOperator:
+    """Q(observation, [critic_extra,] action): ``extra_dim`` the width of the critic's own features
+    (``agent.critic_obs``; 0: none), read from ``critic_extra``."""
+    net = StackedMLP(members, obs_dim + extra_dim + action_dim, 1, list(agent_cfg.critic_hidden))
+    return ValueOperator(net, in_keys=[OBS_KEY, *([CRITIC_KEY] if extra_dim else []), "action"])
+
+
+def critic_extra_dim(env) -> int:
+    """Width of the env's ``critic_extra`` (0 without ``agent.critic_obs``)."""
+    spec = env.observation_spec
+    return spec[CRITIC_KEY].shape[-1] if CRITIC_KEY in spec.keys() else 0
 
 
 def stacked_nets(module) -> list:
@@ -398,9 +419,14 @@ def make_agent(cfg, env, action_spec, frame_budget: int, seeds: list, device="cp
             "agent.algo=sac: SAC's temperature (log_alpha) is one parameter of TorchRL's SACLoss, "
             "shared by every member: a population of SAC runs would couple them (train SAC runs alone)"
         )
+    if a.algo == "td3" and critic_extra_dim(env):
+        raise ValueError(
+            "agent.critic_obs: not with agent=td3 (TorchRL's TD3Loss hands its critics only the actor's inputs "
+            "in the actor loss): use agent=ddpg or agent=sac"
+        )
     obs_dim = env.observation_spec[OBS_KEY].shape[-1]
     actor = make_actor(a, obs_dim, action_spec, P).to(device)
-    critic = make_critic(a, obs_dim, action_spec.shape[-1], P).to(device)
+    critic = make_critic(a, obs_dim, action_spec.shape[-1], P, critic_extra_dim(env)).to(device)
     nets = stacked_nets(actor) + stacked_nets(critic)
     states = []
     with torch.random.fork_rng(devices=[]):

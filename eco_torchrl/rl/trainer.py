@@ -23,9 +23,9 @@ from ..data import Splits
 from ..data.mixture import build_mixture
 from ..env.safety import filter_params
 from ..params import resolve_device
+from ..physics.observation import ObsSpec
 from ..physics.platoon import humans_behind
 from .builders import (
-    REPLAY_KEYS,
     action_spec_of,
     anneal_exploration_,
     exploration_std,
@@ -36,6 +36,7 @@ from .builders import (
     make_collector,
     make_train_env,
     obs_stats,
+    replay_keys,
 )
 from .checkpoint import Checkpointer, TrainingError, atomic_save, set_rng_state
 from .clock import Clock
@@ -176,7 +177,10 @@ class Trainer:
             train, weights = self.mixture.events, self.mixture.weights
             print(f"[eco_torchrl] training mixture: {self.mixture.describe()}")
         # the normalisation: the data's training events' (default), or every event of the mixture
-        self.loc, self.scale = obs_stats(train if a.obs_norm_on == "mixture" else splits.train, cfg.env)
+        norm_events = train if a.obs_norm_on == "mixture" else splits.train
+        self.loc, self.scale = obs_stats(norm_events, cfg.env)
+        self.critic_spec = ObsSpec.critic_only(cfg.env, a.critic_obs)  # the critic's own features (or None)
+        critic_norm = None if self.critic_spec is None else obs_stats(norm_events, cfg.env, self.critic_spec)
         rewards = [m.reward for m in self.members]
         self.device = resolve_device(cfg.device)  # env, buffer, networks, losses (validation: on the cpu)
         k = humans_behind(cfg.platoon.pattern)
@@ -193,7 +197,10 @@ class Trainer:
             weights=weights,
             rewards=rewards,
             behind=(k, drivers, cfg.platoon.b_max) if k else None,
+            critic_norm=None if critic_norm is None else tuple(x.to(self.device) for x in critic_norm),
         )
+        self.critic_norm = critic_norm
+        self.replay_keys = replay_keys(self.critic_spec is not None)
         self.base_env = self.env.base_env
         self.base_env.set_replica_seeds([m.seed for m in self.members])
         self.action_spec = action_spec_of(cfg.env)
@@ -217,7 +224,9 @@ class Trainer:
         self.progress = [Progress(next_eval=cfg.eval_interval) for _ in range(n)]
         self.done = [False] * n  # trains no more (budget reached or stopped early, validated)
         self.pending: list[Pending] = []
-        self.validator = Validator(splits.val, cfg, self.safety, self.agent, self.loc, self.scale, a.gamma, rewards)
+        self.validator = Validator(
+            splits.val, cfg, self.safety, self.agent, self.loc, self.scale, a.gamma, rewards, self.critic_norm
+        )
         extra = {"obs_loc": self.loc, "obs_scale": self.scale, "data": splits.data, "split": splits.split}
         self.checkpointer = Checkpointer(
             self.run_dir, self.agent, self.buffer, self.base_env, extra={**extra, "config": self.members[0].config}
@@ -567,8 +576,8 @@ class Trainer:
         penalty ``safety.penalty``."""
         flat = batch.reshape(self.n_members, -1)
         if self.safety is None or "action_policy" not in flat.keys():
-            return flat.select(*REPLAY_KEYS)
-        out = flat.select(*REPLAY_KEYS).clone(False)
+            return flat.select(*self.replay_keys)
+        out = flat.select(*self.replay_keys).clone(False)
         if self.safety.penalty > 0:
             out.set(
                 ("next", "reward"),
