@@ -612,6 +612,11 @@ class GeneralizationConfig:
     # fuel and energy models (fuel_models' names: vt_micro, hbefa4, fastsim:<vehicle>, power:<vehicle>) whose
     # per-km figures, and their ratios to IDM's, every set's rows carry (energy_per_km, energy_per_km_vs_idm)
     energy_models: list = field(default_factory=list)
+    # each family's ceiling: the oracle (its end position at least IDM's behind the filter) on the first
+    # oracle_scenarios scenarios of every family, solved by oracle_solver (ipopt | torch); each family row then
+    # carries oracle_share, the block the ceilings (stress/ceiling.py). 0: off
+    oracle_scenarios: Annotated[int, Ge(0)] = 0
+    oracle_solver: str = "ipopt"
 
 
 # ---------------------------------------------------------------- the tools' own groups

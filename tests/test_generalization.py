@@ -249,3 +249,57 @@ def test_a_bad_energy_model_is_refused_before_anything_runs(tmp_path, capsys):
     assert run_app("evaluate.py", *args, f"hydra.run.dir={tmp_path}") == 2
     assert "generalization_suite.energy_models: duplicate names" in capsys.readouterr().err
     assert not (tmp_path / "metrics.json").exists()
+
+
+# ------------------------------------------------------------------ every family's ceiling (stress/ceiling.py)
+def test_the_reference_driver_replaces_the_followers_record_and_its_distance_is_the_oracles_end_rule():
+    from eco_torchrl.control.oracle.problem import human_distance
+    from eco_torchrl.stress.ceiling import leader_trajectories, with_reference_driver
+    from eco_torchrl.stress.suite import Controller, family_events
+
+    e = EnvConfig()
+    es = family_events("stop_and_go", 3, 0, e)
+    ref = Controller("idm").trajectories(es, e, None, None)
+    ref["length"] = ref["length"].clone()
+    ref["length"][0] = 200  # a reference that ended early (a collision): speed 0 after its end
+    out = with_reference_driver(es, ref)
+    L, v = es.length, ref["v"].double().clone()
+    v[0, 200:] = 0.0  # the car at rest from its last state on
+    want = torch.stack([(0.05 * (v[i, : L[i] - 1] + v[i, 1 : L[i]])).sum() for i in range(3)])
+    assert torch.allclose(human_distance(out, e.dt), want)
+    assert torch.equal(out.td["v_lead"], es.td["v_lead"]) and torch.equal(out.length, es.length)
+    lead = leader_trajectories(es, e.dt)
+    assert torch.allclose(lead["accel"][0, 4], (es.td["v_lead"][0, 5] - es.td["v_lead"][0, 4]) / e.dt)
+
+
+def test_a_familys_ceiling_beats_idm_at_idms_distance_and_shares_follow_their_definition():
+    """The oracle on one stop-and-go scenario (IPOPT): within tolerance, no collision, at least IDM's distance
+    (its end rule, to the replay's float32), less fuel per km than IDM; IDM's share is (F_lead - F_idm) /
+    (F_lead - F_oracle); the report's rows get oracle_share by the same formula."""
+    pytest.importorskip("casadi")
+    from eco_torchrl.params import IDMParams, OracleParams, SafetyParams
+    from eco_torchrl.stress import ceiling as ce
+    from eco_torchrl.stress.generalization import CEILING_EVENTS, compare
+    from eco_torchrl.stress.suite import Controller, family_events
+
+    e = EnvConfig()
+    es = family_events("stop_and_go", 1, 0, e)
+    c = ce.family_ceiling(
+        es, Controller("idm", idm=IDMParams()), e, None, SafetyParams(), OracleParams(compare_events=0)
+    )
+    row = ce.ceiling_row(c)
+    assert row["within_tolerance"] == 1 and row["oracle_collisions"] == 0
+    assert row["oracle_distance_vs_idm_pct"] >= -1e-3
+    assert row["oracle_fuel_per_km_vs_idm"] < 1.0
+    f_o, f_l, f_i = row["oracle_fuel_per_km_g"], row["leader_fuel_per_km_g"], row["idm_fuel_per_km_g"]
+    assert row["idm_oracle_share"] == pytest.approx((f_l - f_i) / (f_l - f_o))
+    fake = lambda f: {"amount": torch.tensor([f]), "km": torch.tensor([1.0])}  # noqa: E731
+    base = {"fuel_per_km_ml": 1.0, "emergency_brake_frac": 0.0, "avoidable_collisions": 0}
+    rows = {
+        "idm": {"stop_and_go": {**base, CEILING_EVENTS: fake(f_i)}},
+        "m": {"stop_and_go": {**base, CEILING_EVENTS: fake(f_o + 0.25 * (f_l - f_o))}},
+    }
+    out = compare(rows, ceilings={"stop_and_go": row})
+    assert out["m"]["stop_and_go"]["oracle_share"] == pytest.approx(0.75)
+    assert out["idm"]["stop_and_go"]["oracle_share"] == pytest.approx(row["idm_oracle_share"])
+    assert CEILING_EVENTS not in out["m"]["stop_and_go"]

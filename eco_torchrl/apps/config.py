@@ -662,6 +662,7 @@ add_checks(
     Check("seed", _seed_range("evaluation")),
     Check("families", lambda v, n, g: _families(v)),
     Check("energy_models", _fuel_model_names),
+    one_of("oracle_solver", *ORACLE_SOLVERS),
 )
 add_checks(
     "falsify",

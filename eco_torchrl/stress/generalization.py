@@ -19,7 +19,8 @@ import torch
 from ..data import EventSet
 from ..env.rollout import split_replicas
 from ..evaluation.fuel import label, per_event_energy
-from ..params import GeneralizationConfig, seed_in
+from ..params import GeneralizationConfig, OracleParams, seed_in
+from . import ceiling as ce
 from .suite import Controller, family_events, summarise, totals
 
 BASELINE = "idm"
@@ -48,6 +49,10 @@ DEFINITIONS = {
     "per km over the events the model could simulate (evaluation/fuel.py energy_totals)",
     "energy_per_km_vs_idm": "per model of energy_models: energy_per_km of the model / that of IDM on the same set",
     "energy_failed_events": "per model of energy_models: events FASTSim could not simulate (left out of its per km)",
+    "oracle_share": "with generalization_suite.oracle_scenarios: (F_leader - F_model) / (F_leader - F_oracle), F the "
+    "VT-Micro fuel per km over the family's first oracle_scenarios scenarios (stress/ceiling.py)",
+    "ceilings": "per family: the oracle (end position at least IDM's behind the filter) on its first "
+    "oracle_scenarios scenarios: its fuel per km, the leader's, IDM's, IDM's share (stress/ceiling.py)",
 }
 ROW_KEYS = (
     "scenarios",
@@ -100,6 +105,13 @@ def _row(entry: dict) -> dict:
 
 
 ENERGY_EVENTS = "_energy_events"  # a row's per-event energies (per_event_energy) before compare()
+CEILING_EVENTS = "_ceiling_fuel"  # a row's per-event fuel on the oracle's scenarios (ceiling.fuel_events)
+
+
+def first_events(traj: dict, k: int) -> dict:
+    """``traj`` restricted to its first ``k`` events (every [N, ...] tensor cut to [k, ...])."""
+    N = traj["length"].shape[0]
+    return {key: (x[:k] if torch.is_tensor(x) and x.dim() and x.shape[0] == N else x) for key, x in traj.items()}
 
 
 def pooled_energy(entries: list[dict]) -> dict:
@@ -141,11 +153,13 @@ def drive(
     log=print,
     string: tuple | None = None,
     energy_models=(),
+    ceiling_k: int = 0,
 ) -> dict[str, dict]:
     """The stress-suite entry of ``policy`` on every set, with the pooled ``stress (all)`` row of the
     sets named in ``families``; ``string``: the drivers behind it (``suite.summarise``); ``energy_models``:
-    fuel and energy models whose per-km figures each row carries (``energy_per_km``)."""
-    return drive_stacked(policy, sets, env_cfg, reward_cfg, safety, families, log, string, energy_models)[0]
+    fuel and energy models whose per-km figures each row carries (``energy_per_km``); ``ceiling_k``: the
+    families' rows also keep their per-event fuel on their first ``ceiling_k`` scenarios (``oracle_share``)."""
+    return drive_stacked(policy, sets, env_cfg, reward_cfg, safety, families, log, string, energy_models, ceiling_k)[0]
 
 
 def drive_stacked(
@@ -158,6 +172,7 @@ def drive_stacked(
     log=print,
     string: tuple | None = None,
     energy_models=(),
+    ceiling_k: int = 0,
 ) -> list[dict[str, dict]]:
     """``drive`` for each of the stacked networks of ``policy`` (``Controller.replicas``: a population's
     members; one for any other), all in one env batch per set, each under its reward (``reward_cfg``: one
@@ -176,6 +191,8 @@ def drive_stacked(
                     f"[generalization] {policy.name}: {name}: {len(energy_models)} energy models, {time.perf_counter() - t1:.1f} s"
                 )
             rows[p][name] = _row(entry)
+            if ceiling_k and name in families:
+                rows[p][name][CEILING_EVENTS] = ce.fuel_events(first_events(tp, ceiling_k), env_cfg)
             if name in families:
                 fams[p][name] = entry
     for r, f in zip(rows, fams):
@@ -184,6 +201,9 @@ def drive_stacked(
             if energy_models:
                 pooled["energy"] = pooled_energy([e["energy"] for e in f.values()])
             r[STRESS_ALL] = _row(pooled)
+            if ceiling_k:
+                parts = [r[n][CEILING_EVENTS] for n in f]
+                r[STRESS_ALL][CEILING_EVENTS] = {x: torch.cat([q[x] for q in parts]) for x in ("amount", "km")}
     log(
         f"[generalization] {policy.name}{f' ({P} members)' if P > 1 else ''}: "
         f"{sum(len(es) for es in sets.values()) * P} events in {time.perf_counter() - t0:.1f} s"
@@ -198,9 +218,11 @@ def meets(row: dict, base: dict) -> bool:
     return bool(ok_fuel and ok_eb and row["avoidable_collisions"] == 0)
 
 
-def compare(rows: dict[str, dict[str, dict]], baseline: str = BASELINE) -> dict[str, dict[str, dict]]:
+def compare(
+    rows: dict[str, dict[str, dict]], baseline: str = BASELINE, ceilings: dict | None = None
+) -> dict[str, dict[str, dict]]:
     """``rows`` (model -> set -> row) with each model's ratios to ``baseline`` on the same set and its
-    ``meets_goals``."""
+    ``meets_goals``; with ``ceilings`` (set -> ``ceiling.ceiling_row``), each family row's ``oracle_share``."""
     base = rows[baseline]
     out = {}
     for model, by_set in rows.items():
@@ -212,6 +234,11 @@ def compare(rows: dict[str, dict[str, dict]], baseline: str = BASELINE) -> dict[
             r["emergency_brake_vs_idm"] = _ratio(r["emergency_brake_frac"], b["emergency_brake_frac"])
             if ENERGY_EVENTS in r:
                 r.update(energy_columns(r.pop(ENERGY_EVENTS), b.get(ENERGY_EVENTS)))
+            if CEILING_EVENTS in r:
+                fe = r.pop(CEILING_EVENTS)
+                c = (ceilings or {}).get(name)
+                if c is not None:
+                    r["oracle_share"] = ce.share(ce.per_km(fe), c["oracle_fuel_per_km_g"], c["leader_fuel_per_km_g"])
             if "behind_fuel_per_km_ml" in r:
                 r["behind_fuel_per_km_vs_idm"] = _ratio(r["behind_fuel_per_km_ml"], b.get("behind_fuel_per_km_ml"))
             r["meets_goals"] = None if model == baseline else meets(r, b)
@@ -237,12 +264,30 @@ def member_reports(
     its policy alone, to float rounding (the stacked networks' batched matmul)."""
     if len(reward_cfgs) != population.replicas:
         raise ValueError(f"member_reports: {population.replicas} reward configs expected, got {len(reward_cfgs)}")
-    em = list(g.energy_models)
+    em, k = list(g.energy_models), int(g.oracle_scenarios)
     base = drive(
-        idm, sets, env_cfg, reward_cfgs[0], safety, g.families, log, string, em
+        idm, sets, env_cfg, reward_cfgs[0], safety, g.families, log, string, em, k
     )  # (its rows: the motion's only)
-    rows = drive_stacked(population, sets, env_cfg, list(reward_cfgs), safety, g.families, log, string, em)
-    return [block(compare({BASELINE: base, name: r}), g, safety is not None) for r in rows]
+    rows = drive_stacked(population, sets, env_cfg, list(reward_cfgs), safety, g.families, log, string, em, k)
+    ceilings = family_ceilings(sets, g, idm, env_cfg, reward_cfgs[0], safety, log) if k else None
+    out = [block(compare({BASELINE: base, name: r}, ceilings=ceilings), g, safety is not None) for r in rows]
+    for b in out:
+        if ceilings is not None:
+            b["ceilings"] = ceilings
+    return out
+
+
+def family_ceilings(sets: dict, g: GeneralizationConfig, idm: Controller, env_cfg, reward_cfg, safety, log=print):
+    """``ceiling.ceiling_row`` of each family of ``g`` (the oracle on its first ``g.oracle_scenarios``
+    scenarios, solved by ``g.oracle_solver``) and of them pooled (``stress (all)``)."""
+    p = OracleParams(solver=g.oracle_solver, compare_events=0)
+    raw = {}
+    for f in g.families:
+        es = sets[f].subset(range(min(int(g.oracle_scenarios), len(sets[f]))))
+        raw[f] = ce.family_ceiling(es, idm, env_cfg, reward_cfg, safety, p, log, f)
+    out = {f: ce.ceiling_row(c) for f, c in raw.items()}
+    out[STRESS_ALL] = ce.ceiling_row(ce.pooled(list(raw.values())))
+    return out
 
 
 def from_suites(results: dict[str, dict], idm_result: dict) -> dict:
@@ -330,7 +375,32 @@ def markdown(b: dict) -> str:
             lines.append(f"| {s} | {model} | " + " | ".join(_fmt(r.get(k), nd) for k, _, nd in table) + " |")
     if "energy_per_km" in first:
         lines += ["", *energy_markdown(b)]
+    if b.get("ceilings"):
+        lines += ["", *ceiling_markdown(b)]
     return "\n".join(lines) + "\n"
+
+
+def ceiling_markdown(b: dict) -> list[str]:
+    """The ceilings' table: per family, the oracle's fuel per km over IDM's, its distance gap to the leader,
+    and each model's share of the saving from the leader's fuel to the oracle's (``oracle_share``)."""
+    models = list(b["rows"])
+    lines = [
+        "Each family's ceiling: the oracle on its first scenarios (end position at least IDM's behind the filter), "
+        "and each model's share of the saving from the leader's fuel per km to the oracle's (VT-Micro; "
+        "stress/ceiling.py):",
+        "",
+        "| set | scenarios | within tolerance | oracle fuel / IDM's | oracle distance vs IDM (%) | "
+        + " | ".join(f"{m} share" for m in models)
+        + " |",
+        "|" + "---|" * (len(models) + 5),
+    ]
+    for s, c in b["ceilings"].items():
+        cells = [_fmt(b["rows"][m][s].get("oracle_share"), 3) for m in models]
+        lines.append(
+            f"| {s} | {c['scenarios']} | {c['within_tolerance']} | {_fmt(c['oracle_fuel_per_km_vs_idm'], 3)} | "
+            f"{_fmt(c['oracle_distance_vs_idm_pct'], 2)} | " + " | ".join(cells) + " |"
+        )
+    return lines
 
 
 def energy_markdown(b: dict) -> list[str]:
