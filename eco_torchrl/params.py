@@ -561,6 +561,15 @@ class AgentConfig:
     # training only (asymmetric actor-critic, e.g. [lead_preview]: the leader's next env.preview_s seconds); the
     # exported policy reads env.obs alone
     critic_obs: list = field(default_factory=list)
+    # learning from the oracle (rl/demonstrations.py): an oracle run dir solved on this run's training events
+    # (python -m eco_torchrl.oracle split=train with the run's data settings; any other events are refused)
+    demo_oracle: Optional[str] = None
+    bc_pretrain_steps: Annotated[int, Ge(0)] = 0  # behaviour-cloning steps of the actor on its pairs before RL
+    bc_lr: Positive = 1e-3  # the pretraining's Adam
+    # TD3+BC-style term in the actor loss: bc_weight x mean (pi(s) - a_oracle)^2 on agent.batch_size pairs,
+    # decaying linearly to 0 over bc_anneal_frac of the frame budget
+    bc_weight: NonNegative = 0.0
+    bc_anneal_frac: Fraction = 0.5
     export_actor: str = "swa"  # online | target | swa: the actor validated, selected and saved as the policy
     swa_start: Fraction = 0.5  # swa: average the actor from this fraction of the frame budget on
     swa_every: Count = 8  # swa: updates between two additions to the average

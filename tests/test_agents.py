@@ -391,3 +391,104 @@ def test_a_critic_feature_the_actor_has_is_refused():
     with pytest.raises(ValueError, match="agent.critic_obs: unknown feature"):
         ObsSpec.critic_only(e, ["brake"])
     assert ObsSpec.critic_only(e, []) is None
+
+
+# ------------------------------------------------------------------ learning from the oracle (rl/demonstrations.py)
+def _plan_file(tmp_path, es, accel, env_cfg, name="oracle"):
+    """An oracle run dir holding ``accel`` as the plan of ``es`` (the file python -m eco_torchrl.oracle writes)."""
+    from eco_torchrl.control.oracle import trajectories as tj
+
+    d = tmp_path / name
+    d.mkdir()
+    tj.save(
+        d / tj.FILE,
+        names=es.names,
+        data=es.source,
+        split="train",
+        accel=accel,
+        length=es.length,
+        converged=torch.ones(len(es), dtype=torch.bool),
+        env_cfg=env_cfg,
+        config_yaml="",
+    )
+    return d
+
+
+def test_the_demonstrations_are_the_plans_observations_and_commands(tmp_path):
+    """A plan that is the humans' own accelerations gives, as pairs, the recorded observations (gap range and
+    normalisation applied, as the training env's; the gap the env's) and the recorded accelerations at every step
+    with a command,
+    on every event the replay drives as recorded (no acceleration beyond the bounds, no collision); an event
+    whose replay collides gives its steps up to the collision."""
+    from eco_torchrl.control.oracle.trajectories import replay
+    from eco_torchrl.rl.builders import observe, record_observation
+    from eco_torchrl.rl.demonstrations import oracle_demonstrations
+
+    tr = _trainer(tmp_path, "env.obs=[v,gap,rel,accel,lead_accel]")
+    e, train = tr.cfg.env, tr.splits.train
+    raw = train.human_accel(e.dt)
+    acc = raw.clamp(e.a_min, e.a_max)
+    d = _plan_file(tmp_path, train, acc, e)
+    demos = oracle_demonstrations(d, train, e, lambda x: observe(x, 100.0), tr.loc, tr.scale)
+    traj = replay(train, acc, e)
+    L = traj["length"]
+    N, T = train.td["v"].shape
+    mask = torch.arange(T)[None] < (L - 1)[:, None]
+    assert len(demos) == int((L - 1).sum()) and demos.events == len(train)
+    assert torch.allclose(demos.action.squeeze(-1), acc.float()[:, :T][mask])
+    ev = torch.arange(N)[:, None].expand(N, T)[mask]
+    as_recorded = (L == train.length) & ((raw - acc).abs() < 1e-9).all(1)
+    assert int(as_recorded.sum()) >= 5
+    rows = as_recorded[ev]
+    want = record_observation(train, e)[mask].float()
+    want[:, 1] = traj["gap"].float()[:, :T][mask]  # the gap the env integrates (the record's is measured)
+    want = (observe(want, 100.0) - tr.loc) / tr.scale
+    assert torch.allclose(demos.obs[rows], want[rows], atol=1e-3)
+
+
+def test_demonstrations_come_only_from_the_training_events(tmp_path):
+    from eco_torchrl.rl.demonstrations import DemonstrationError, oracle_demonstrations
+
+    tr = _trainer(tmp_path)
+    e, val = tr.cfg.env, tr.splits.val
+    d = _plan_file(tmp_path, val, val.human_accel(e.dt), e, "val_oracle")
+    with pytest.raises(DemonstrationError, match="training events only"):
+        oracle_demonstrations(d, tr.splits.train, e, lambda x: x)
+    p = subprocess.run(
+        [sys.executable, "train.py", *FAST, "data.n_events=40", f"agent.demo_oracle={d}", "agent.bc_pretrain_steps=5",
+         f"hydra.run.dir={tmp_path / 'run'}"],
+        cwd=ROOT, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert p.returncode == 2 and "error: agent.demo_oracle=" in p.stderr and "Traceback" not in p.stderr, p.stderr[
+        -2000:
+    ]
+
+
+def test_bc_pretraining_clones_the_plan_and_the_bc_term_joins_the_actor_loss(tmp_path):
+    """Pretraining lowers every member's BC loss and sets the target actor to the cloned one; with bc_weight
+    the update carries loss_bc, which decays to 0 at bc_anneal_frac of the budget."""
+    from eco_torchrl.rl.demonstrations import bc_loss
+
+    from eco_torchrl.env.rollout import idm_trajectories
+    from eco_torchrl.params import IDMParams
+
+    tr0 = _trainer(tmp_path / "a")
+    e, train = tr0.cfg.env, tr0.splits.train
+    d = _plan_file(tmp_path, train, idm_trajectories(train, IDMParams(), e)["accel"], e)  # a function of the state
+    tr = _trainer(
+        tmp_path / "b", f"agent.demo_oracle={d}", "agent.bc_pretrain_steps=200", "agent.bc_weight=2.0",
+        "agent.bc_anneal_frac=0.5",
+    )  # fmt: skip
+    ag = tr.agent
+    before = float(bc_loss(ag.actor, tr.demos, [torch.Generator().manual_seed(0)], 4096).mean().detach())
+    tr.pretrain()
+    after = float(bc_loss(ag.actor, tr.demos, [torch.Generator().manual_seed(0)], 4096).mean().detach())
+    assert after < 0.5 * before, (before, after)
+    flat = lambda td: torch.cat([t.flatten() for k, t in td.flatten_keys().items() if "action_" not in k])  # noqa: E731
+    assert torch.equal(flat(ag.loss.target_actor_network_params), flat(ag.loss.actor_network_params))
+    _fill(tr)
+    out = tr.update()
+    assert "loss_bc" in out and float(out["loss_bc"][0]) > 0
+    for prog in tr.progress:
+        prog.frames = tr.frame_budget // 2
+    assert "loss_bc" not in tr.update()

@@ -534,6 +534,17 @@ add_checks(
     one_of("algo", *ALGOS),
     one_of("lr_schedule", *LR_SCHEDULES),
     one_of("export_actor", *EXPORT_ACTORS),
+    text("demo_oracle", optional=True),
+    rule(
+        "bc_pretrain_steps",
+        lambda v, n: not v or bool(n.get("demo_oracle")),
+        "agent.bc_pretrain_steps > 0 needs agent.demo_oracle=<an oracle run dir of the training events>",
+    ),
+    rule(
+        "bc_weight",
+        lambda v, n: not v or bool(n.get("demo_oracle")),
+        "agent.bc_weight > 0 needs agent.demo_oracle=<an oracle run dir of the training events>",
+    ),
     Check(
         "critic_obs",
         lambda v, n, g: None if _is_str_list(v) else f"must be a list of env.obs features, got {v!r}",

@@ -166,7 +166,8 @@ def run_training(cfg) -> dict:
         (out / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
     config = OmegaConf.to_container(cfg, resolve=True)
     logger = make_logger(tc.logger, out, tc.name, config)
-    trainer = Trainer(tc, splits, out, logger, config=config, drivers=drivers_of(tc))
+    with reported():  # (e.g. an agent.demo_oracle that is not the training events')
+        trainer = Trainer(tc, splits, out, logger, config=config, drivers=drivers_of(tc))
     with reported():
         if resume:
             trainer.load(Path(resume) / "last.pt")
@@ -310,7 +311,8 @@ def run_population(cfgs: list, dirs: list, group_dir: Path) -> list[dict]:
         (d / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
         config = OmegaConf.to_container(cfg, resolve=True)
         members.append(Member(tc.seed, tc.reward, d, config, make_logger(tc.logger, d, tc.name, config)))
-    trainer = Trainer(tc0, splits, group_dir, members=members, drivers=drivers_of(tc0))
+    with reported():
+        trainer = Trainer(tc0, splits, group_dir, members=members, drivers=drivers_of(tc0))
     resume = (group_dir / "last.pt").is_file()
     with reported():
         if resume:

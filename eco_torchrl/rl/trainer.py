@@ -36,10 +36,12 @@ from .builders import (
     make_collector,
     make_train_env,
     obs_stats,
+    observe,
     replay_keys,
 )
 from .checkpoint import Checkpointer, TrainingError, atomic_save, set_rng_state
 from .clock import Clock
+from .demonstrations import bc_factor, bc_loss, oracle_demonstrations, pretrain_actor
 from .population import clip_member_grads_, member_batch, member_losses, member_state
 from .validator import STRESS_VAL_KEYS, VAL_KEYS, Validator
 
@@ -221,6 +223,17 @@ class Trainer:
         )
         self.collect_policy, self._warmup = make_collect_policy(self.agent, self.action_spec, self.safety, cfg.env)
         self.buffer = make_buffer(a, self.agent.streams, device=self.device)
+        # the oracle's plans on the training events (agent.demo_oracle): BC pretraining and the BC term
+        self.demos = None
+        if a.demo_oracle:
+            norm = (self.loc, self.scale) if a.obs_norm else (None, None)
+            gap_max = float(a.obs_gap_max)
+            self.demos = oracle_demonstrations(
+                a.demo_oracle, splits.train, cfg.env, lambda x: observe(x, gap_max), *norm
+            ).to(self.device)
+            print(
+                f"[eco_torchrl] demonstrations: {len(self.demos):,} oracle steps of {self.demos.events} training events"
+            )
         self.progress = [Progress(next_eval=cfg.eval_interval) for _ in range(n)]
         self.done = [False] * n  # trains no more (budget reached or stopped early, validated)
         self.pending: list[Pending] = []
@@ -248,6 +261,9 @@ class Trainer:
         if all(self.done) or all(prog.episodes >= self.cfg.episodes or prog.stopped_early for prog in self.progress):
             return self.progress
         frames = max(prog.frames for prog in self.progress)  # (a member that finished stopped counting)
+        if frames == 0 and self.demos is not None and self.cfg.agent.bc_pretrain_steps:
+            with self.clock("update"):
+                self.pretrain()
         self._warmup.active = frames < self.warmup_end
         collector = self._collector = self._start_collector()
         bar = _Bar(self, progress_bar)
@@ -353,6 +369,9 @@ class Trainer:
         step_actor = updates % ag.actor_delay == 0
         keys = ag.critic_keys() + (("loss_actor",) if step_actor else ())
         per = member_losses(out, keys, self.n_members)
+        w_bc = self._bc_weight() if step_actor else 0.0
+        if w_bc > 0:  # the TD3+BC-style term: each member's own demonstrations
+            per["loss_bc"] = w_bc * bc_loss(ag.actor, self.demos, ag.streams.gens, a.batch_size)
         total = sum(v.sum() for v in per.values())
         if not torch.isfinite(total):
             raise TrainingError(
@@ -377,6 +396,23 @@ class Trainer:
             if not self.done[p] and not self._frozen(p):
                 prog.updates += 1
         return {k: v.detach() for k, v in per.items()}
+
+    def _bc_weight(self) -> float:
+        a = self.cfg.agent
+        if self.demos is None or not a.bc_weight:
+            return 0.0
+        frames = max(prog.frames for prog in self.progress)
+        return float(a.bc_weight) * bc_factor(frames / max(1, self.frame_budget), a.bc_anneal_frac)
+
+    def pretrain(self) -> None:
+        """``agent.bc_pretrain_steps`` behaviour-cloning steps of every member's actor on the oracle's
+        demonstrations, then the target actor set to it (the critic learns from the first update on)."""
+        a, ag = self.cfg.agent, self.agent
+        last = pretrain_actor(ag.actor, self.demos, ag.streams.gens, a.bc_pretrain_steps, a.batch_size, a.bc_lr)
+        if ag.has_target_actor():
+            with torch.no_grad():
+                ag.loss.target_actor_network_params.update_(ag.loss.actor_network_params.detach().clone())
+        print(f"[eco_torchrl] BC pretraining: {a.bc_pretrain_steps} steps, last loss per member {last}")
 
     def _lr_factor(self) -> float:
         a = self.cfg.agent
