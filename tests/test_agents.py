@@ -467,10 +467,9 @@ def test_demonstrations_come_only_from_the_training_events(tmp_path):
 def test_bc_pretraining_clones_the_plan_and_the_bc_term_joins_the_actor_loss(tmp_path):
     """Pretraining lowers every member's BC loss and sets the target actor to the cloned one; with bc_weight
     the update carries loss_bc, which decays to 0 at bc_anneal_frac of the budget."""
-    from eco_torchrl.rl.demonstrations import bc_loss
-
     from eco_torchrl.env.rollout import idm_trajectories
     from eco_torchrl.params import IDMParams
+    from eco_torchrl.rl.demonstrations import bc_loss
 
     tr0 = _trainer(tmp_path / "a")
     e, train = tr0.cfg.env, tr0.splits.train
