@@ -419,6 +419,12 @@ class EnvConfig:
     # the last recorded speed is held)
     preview_s: NonNegative = 5.0
     preview_points: Annotated[int, Ge(1)] = 5
+    # m/s: the actor's preview as a V2V forecast rather than the truth: each point off by Gaussian noise of std
+    # preview_noise x sqrt(look-ahead in s) (the MPC's rule), drawn afresh at every step from the env's own
+    # generator (seeded with the env; not in checkpoints: a resumed run draws it anew). 0: the true future.
+    # The critic's own features (agent.critic_obs) stay true. Not part of a checkpoint's observation: an
+    # evaluation's env.preview_noise says what forecast its policy gets.
+    preview_noise: NonNegative = 0.0
     num_envs: Count = 128  # events stepped as one batch in training (chosen on validation: docs/training.md)
     eval_batch: Count = 1024  # batch of an evaluation (walks every event exactly once)
 

@@ -303,3 +303,36 @@ def test_a_familys_ceiling_beats_idm_at_idms_distance_and_shares_follow_their_de
     assert out["m"]["stop_and_go"]["oracle_share"] == pytest.approx(0.75)
     assert out["idm"]["stop_and_go"]["oracle_share"] == pytest.approx(row["idm_oracle_share"])
     assert CEILING_EVENTS not in out["m"]["stop_and_go"]
+
+
+def test_the_preview_noise_is_a_seeded_forecast_error_of_the_documented_size(synthetic_events):
+    """env.preview_noise: the actor's preview is the true one plus Gaussian noise of std noise x sqrt(look-ahead
+    in s) per point (the MPC's rule), the same for the same env seed, other for another; the critic's own
+    preview (agent.critic_obs) and every other column stay true."""
+    from eco_torchrl.physics.observation import preview_noise_std
+
+    es = synthetic_events.subset(range(40))
+    base = dataclasses.replace(
+        replay_env_cfg(EnvConfig()), obs=["v", "gap", "rel", "lead_preview"], preview_s=4.0, preview_points=4
+    )
+    noisy = dataclasses.replace(base, preview_noise=0.5)
+    policy = human_policy(es, 0.1)
+
+    def run(cfg, seed, critic=()):
+        env = CarFollowingEnv(es, None, cfg, batch_size=len(es), mode="eval", seed=seed, critic_obs=critic)
+        td, rows = env.reset(), []
+        while not env.all_done:
+            rows.append(td.select(*(["observation"] + (["critic_extra"] if critic else []))).clone())
+            td = env.step_and_maybe_reset(policy(td))[1]
+        return torch.stack(rows)
+
+    plain_cfg = dataclasses.replace(base, obs=["v", "gap", "rel"])
+    truth, a, b, c = run(base, 3), run(noisy, 3), run(noisy, 3), run(noisy, 4)
+    assert torch.equal(a["observation"], b["observation"]) and not torch.equal(a["observation"], c["observation"])
+    assert torch.equal(a["observation"][..., :3], truth["observation"][..., :3])
+    err = (a["observation"][..., 3:] - truth["observation"][..., 3:]).reshape(-1, 4).double()
+    want = preview_noise_std([10, 20, 30, 40], 0.1, 0.5)
+    assert torch.allclose(err.std(0), want, rtol=0.05) and err.mean(0).abs().max() < 0.05
+    crit = run(dataclasses.replace(noisy, obs=["v", "gap", "rel"]), 3, critic=["lead_preview"])
+    assert torch.equal(crit["critic_extra"], truth["observation"][..., 3:])
+    assert torch.equal(run(plain_cfg, 3)["observation"], truth["observation"][..., :3])

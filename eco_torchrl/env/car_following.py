@@ -11,7 +11,7 @@ from ..data import DataError, EventSet
 from ..params import EnvConfig
 from ..physics import realised_accel, step_kinematics, time_headway, ttc
 from ..physics.fuel_models import fuel_rate
-from ..physics.observation import ObsSpec, lead_preview, observation
+from ..physics.observation import ObsSpec, lead_preview, observation, preview_noise_std
 from ..physics.platoon import drivers_step, equilibrium_gap
 from ..physics.reward import RewardParams, reward, slot_params
 
@@ -59,6 +59,9 @@ def transition(
         behind_n = (bv_n, bgap_n)
     r = reward(ttc_n, h_n, jerk, fuel, collision, p, gap=gap_n, v=v_n, accel=a_real, fuel_behind=fuel_behind)
     return v_n, gap_n, rel_n, a_real, fuel, jerk, ttc_n, h_n, collision, r, behind_n
+
+
+PREVIEW_NOISE_SEED = 7_919  # the preview noise's generator: the env's seed + this (apart from the event draws')
 
 
 class CarFollowingEnv(EnvBase):
@@ -185,6 +188,9 @@ class CarFollowingEnv(EnvBase):
         self._obs_width = self.obs_spec.width
         self._lead_h = torch.arange(self.obs_spec.history + 1, device=device)  # j of v_lead[t-j]
         self._preview = torch.tensor(self.obs_spec.preview_steps(self.dt), dtype=torch.long, device=device)
+        self._preview_std = None  # env.preview_noise: the forecast error's std at each look-ahead
+        if self._preview.numel() and e.preview_noise > 0:
+            self._preview_std = preview_noise_std(self._preview.cpu(), self.dt, e.preview_noise).to(device, dtype)
         # the critic's own features (``agent.critic_obs``: ``critic_extra``, never the actor's input)
         self.critic_spec = ObsSpec.critic_only(e, critic_obs)
         if self.critic_spec is not None:
@@ -247,6 +253,7 @@ class CarFollowingEnv(EnvBase):
         seed = int(seed) if seed is not None else torch.seed()
         for g in self._rngs:
             g.manual_seed(seed)
+        self._noise_rng = torch.Generator(device="cpu").manual_seed(seed + PREVIEW_NOISE_SEED)
 
     def set_replica_seeds(self, seeds) -> None:
         """One seed per replica: replica r's event draws come from its own generator, seeded ``seeds[r]``
@@ -430,16 +437,19 @@ class CarFollowingEnv(EnvBase):
         """``env.obs`` at each slot's step ``t`` (the base state alone: a copy of ``state``)."""
         if self._base_obs:
             return state.clone()
-        return self._features(self.obs_spec, self._preview, state, a_prev, ev, t)
+        return self._features(self.obs_spec, self._preview, state, a_prev, ev, t, self._preview_std)
 
     def _observe_critic(self, state, a_prev, ev, t) -> torch.Tensor:
         """``agent.critic_obs``'s features at each slot's step ``t``."""
         return self._features(self.critic_spec, self._critic_preview, state, a_prev, ev, t)
 
-    def _features(self, spec: ObsSpec, steps: torch.Tensor, state, a_prev, ev, t) -> torch.Tensor:
+    def _features(self, spec: ObsSpec, steps: torch.Tensor, state, a_prev, ev, t, noise_std=None) -> torch.Tensor:
         flat = ev[:, None] * self.T + (t[:, None] - self._lead_h).clamp_min(0)
         lead = self._v_lead_flat[flat]  # [B, H + 1]: v_lead[t - j]
         preview = lead_preview(self.v_lead, self.length, ev, t, steps) if steps.numel() else None
+        if noise_std is not None:  # the forecast error of a V2V message (env.preview_noise)
+            z = torch.randn(preview.shape, generator=self._noise_rng).to(preview.device, preview.dtype)
+            preview = preview + z * noise_std
         return observation(spec, state[:, 0], state[:, 1], state[:, 2], a_prev, lead, self.dt, preview)
 
     # ------------------------------------------------------------------ step
