@@ -293,3 +293,35 @@ def test_the_string_behind_the_car_gets_its_table_by_setting_with_the_oracle_sha
     _run(tmp_path / "plain", "0", 20.0, ["seed=0"])
     assert main([str(tmp_path / "plain"), "--out", str(tmp_path / "p.md")]) == 0
     assert "The string behind the car" not in (tmp_path / "p.md").read_text()
+
+
+def _with_config(d, name, env: dict):
+    (d / name / ".hydra" / "config.yaml").write_text(json.dumps({"env": env}))  # JSON is YAML
+
+
+def test_curve_reads_each_settings_value_the_policy_uses_and_its_share_of_the_oracle(tmp_path):
+    """--curve env.preview_s: x from each run's resolved config, 0 where env.obs has no lead_preview (the
+    default runs, whose config still holds the field's default 5.0), points sorted by x, the share of an
+    oracle row's saving, the figure written; a setting whose runs disagree on x is one error line."""
+    for s, (base, pv2) in enumerate([(20.0, 24.0), (22.0, 25.0)]):
+        _seeded(tmp_path, f"none{s}", base, s, [])
+        _with_config(tmp_path, f"none{s}", {"obs": ["v", "gap", "rel"], "preview_s": 5.0})
+        _seeded(tmp_path, f"pv{s}", pv2, s, ["env.preview_s=2"])
+        _with_config(tmp_path, f"pv{s}", {"obs": ["v", "gap", "rel", "lead_preview"], "preview_s": 2.0})
+    orc = tmp_path / "oracle"
+    (orc / ".hydra").mkdir(parents=True)
+    (orc / "metrics.json").write_text(json.dumps({"data": "x", "n_events": 3, "models": {"oracle": _metrics(40.0)}}))
+    out = tmp_path / "summary.md"
+    assert main([str(tmp_path), "--out", str(out), "--curve", "env.preview_s"]) == 0
+    rows = [
+        ln
+        for ln in (tmp_path / "curve.md").read_text().splitlines()
+        if ln.startswith("| 0 |") or ln.startswith("| 2 |")
+    ]
+    assert [r.split(" | ")[1] for r in rows] == ["(defaults)", "env.preview_s=2"]  # x = 0 first
+    assert "21.00 +- " in rows[0] and "| 0.525 +- " in rows[0]  # mean of 20, 22; 21 / 40
+    assert "24.50 +- " in rows[1] and "| 0.613 +- " in rows[1]
+    assert (tmp_path / "curve.png").stat().st_size > 0
+    _with_config(tmp_path, "pv1", {"obs": ["v", "gap", "rel", "lead_preview"], "preview_s": 5.0})
+    assert main([str(tmp_path), "--out", str(out), "--curve", "env.preview_s"]) == 2
+    assert main([str(tmp_path), "--out", str(out), "--curve", "env.nope"]) == 2

@@ -24,6 +24,7 @@ import json
 import sys
 from pathlib import Path
 
+from ..report.curve import CurveError, curve_points, plot_curve, render_curve
 from ..report.runs import (
     AGAINST_KEYS,
     STRING_KEYS,
@@ -147,6 +148,12 @@ def main(argv=None) -> int:
         metavar="B",
         help="every other setting paired by seed against setting B (an ablation against its default)",
     )
+    ap.add_argument(
+        "--curve",
+        metavar="KEY",
+        help="the settings against one config key's value (e.g. env.preview_s: the value-of-information curve): "
+        "curve.md and curve.png beside summary.md; an oracle run dir among the dirs adds the share of its saving",
+    )
     a = ap.parse_args(argv)
     missing = [d for d in a.dirs if not d.exists()]
     if missing:
@@ -185,6 +192,19 @@ def main(argv=None) -> int:
             + "\n".join(f"![{p.stem}]({p.name})" for p in pngs)
             + "\n"
         )
+    if a.curve:
+        try:
+            points = curve_points(groups, a.curve)
+        except CurveError as e:
+            fail(str(e))
+        savings = {round(m["fuel_saving_vs_human_pct"], 6) for m in refs.get("oracle", [])}
+        if len(savings) > 1:
+            fail(f"curve: the dirs hold oracle rows of different savings {sorted(savings)}: give one oracle run")
+        oracle = savings.pop() if savings else None
+        curve_md = render_curve(points, a.curve, oracle)
+        (out.parent / "curve.md").write_text(curve_md)
+        plot_curve(points, a.curve, out.parent / "curve.png", oracle)
+        text += "\n" + curve_md + "\n![curve](curve.png)\n"
     out.write_text(text)
     print(text)
     print(f"[eco_torchrl] wrote {out}, {out.with_suffix('.csv')}" + (" and the trade-off plots" if groups else ""))
