@@ -19,7 +19,7 @@ import typing
 from dataclasses import dataclass, field
 from typing import Annotated, Dict, List, Optional
 
-from annotated_types import Ge, Gt, Interval
+from annotated_types import Ge, Gt, Interval, Lt
 
 
 # the constraints on a number field live on its type (``Annotated[float, Gt(0)]``), checked by pydantic
@@ -576,6 +576,11 @@ class AgentConfig:
     # decaying linearly to 0 over bc_anneal_frac of the frame budget
     bc_weight: NonNegative = 0.0
     bc_anneal_frac: Fraction = 0.5
+    # DDPGfD-style demonstrations in the replay: this share of every member's replay batch drawn from the oracle's
+    # transitions (its commands with the env's reward for the member's weights), decaying linearly to 0 over
+    # demo_anneal_frac of the frame budget
+    demo_fraction: Annotated[float, Ge(0), Lt(1)] = 0.0
+    demo_anneal_frac: Fraction = 0.5
     export_actor: str = "swa"  # online | target | swa: the actor validated, selected and saved as the policy
     swa_start: Fraction = 0.5  # swa: average the actor from this fraction of the frame budget on
     swa_every: Count = 8  # swa: updates between two additions to the average

@@ -491,3 +491,87 @@ def test_bc_pretraining_clones_the_plan_and_the_bc_term_joins_the_actor_loss(tmp
     for prog in tr.progress:
         prog.frames = tr.frame_budget // 2
     assert "loss_bc" not in tr.update()
+
+
+def test_demonstration_transitions_are_what_the_training_env_gives_the_plan(tmp_path):
+    """oracle_transitions: the training env itself (its transforms: gap range, normalisation, the critic's
+    features) driven by the plan at each slot's event and step gives, transition for transition, the
+    demonstrations' observation, command, reward (each member's own weights), next observation and flags."""
+    from tensordict.nn import TensorDictModule
+
+    from eco_torchrl.rl.builders import observe
+    from eco_torchrl.rl.demonstrations import oracle_transitions
+
+    extra = ("agent.critic_obs=[lead_preview]", "env.preview_s=1", "env.preview_points=2", "safety=none")
+    tr = _trainer(tmp_path / "t", *extra)
+    e, train = tr.cfg.env, tr.splits.train
+    acc = train.human_accel(e.dt).clamp(e.a_min, e.a_max).float()
+    d = _plan_file(tmp_path, train, acc, e)
+    r2 = tr.cfg.reward.__class__(**{**vars(tr.cfg.reward), "w_fuel": 3.0})
+    demos = oracle_transitions(
+        d,
+        train,
+        e,
+        [tr.cfg.reward, r2],
+        lambda x: observe(x, 100.0),
+        tr.loc,
+        tr.scale,
+        (tr.critic_spec, *tr.critic_norm),
+    )
+    assert demos.shape[0] == 2 and not torch.equal(demos[0]["next", "reward"], demos[1]["next", "reward"])
+    # where each event's steps start in the demonstrations (events in order, steps 0..L-2; a replay of the
+    # humans' clamped accelerations may end early at a collision)
+    start = torch.cat(
+        [torch.zeros(1, dtype=torch.long), (demos[0]["next", "done"].squeeze(-1).nonzero()[:, 0] + 1)[:-1]]
+    )
+    plan = acc.clone()
+    pol = TensorDictModule(
+        lambda ev, t: plan[ev.long(), t.long()].unsqueeze(-1), in_keys=["event", "t"], out_keys=["action"]
+    )
+    roll = tr.env.rollout(60, pol, break_when_any_done=False)
+    n = 0
+    for b in (roll["t"][:, 0].squeeze(-1) == 0).nonzero()[:, 0].tolist():  # the slots that start an event
+        k = int(start[int(roll["event"][b, 0])])
+        for t in range(60):
+            got, want = roll[b, t], demos[0, k + t]
+            for key in ("observation", "action", ("next", "observation"), ("next", "reward"), "critic_extra"):
+                assert torch.allclose(got[key], want[key], atol=1e-4), (b, t, key)
+            assert bool(got["next", "done"]) == bool(want["next", "done"])
+            n += 1
+            if bool(got["next", "done"]):
+                break
+    assert n > 100, n
+
+
+def test_demo_fraction_mixes_the_oracles_transitions_into_every_members_batches_and_anneals(tmp_path):
+    """agent.demo_fraction: the last round(f x n) transitions of every member's replay batch are its own draws
+    from the oracle's transitions (the first n - k its own replay data), the share decaying to 0 at
+    demo_anneal_frac of the budget; without demo_oracle the config says so."""
+    from tensordict import TensorDict
+
+    from eco_torchrl.rl.demonstrations import mix_demonstrations
+
+    own = TensorDict({"x": torch.zeros(2, 3, 8, 1)}, [2, 3, 8])
+    demos = TensorDict({"x": torch.stack([torch.arange(1, 6.0), -torch.arange(1, 6.0)]).unsqueeze(-1)}, [2, 5])
+    gens = [torch.Generator().manual_seed(s) for s in (0, 1)]
+    out = mix_demonstrations(own, demos, gens, 0.25)
+    assert out.shape == own.shape and (out["x"][..., :6, :] == 0).all()
+    assert (out["x"][0, :, 6:] >= 1).all() and (out["x"][1, :, 6:] <= -1).all()  # each member its own demos
+    assert mix_demonstrations(own, demos, gens, 0.01) is own  # round(0.08) = 0: nothing replaced
+    tr0 = _trainer(tmp_path / "a")
+    e, train = tr0.cfg.env, tr0.splits.train
+    d = _plan_file(tmp_path, train, train.human_accel(e.dt).clamp(e.a_min, e.a_max), e)
+    tr = _trainer(tmp_path / "b", f"agent.demo_oracle={d}", "agent.demo_fraction=0.5", "agent.demo_anneal_frac=0.5")
+    assert tr.demos is not None and tr.demo_transitions.shape[0] == 1 and tr._demo_fraction() == 0.5
+    _fill(tr)
+    for prog in tr.progress:
+        prog.frames = tr.cfg.agent.warmup_frames
+    assert "loss_actor" in tr.update_batch(tr.cfg.agent.warmup_frames)
+    for prog in tr.progress:
+        prog.frames = tr.frame_budget // 2
+    assert tr._demo_fraction() == 0.0
+    p = subprocess.run(
+        [sys.executable, "train.py", *FAST, "agent.demo_fraction=0.2", f"hydra.run.dir={tmp_path / 'run'}"],
+        cwd=ROOT, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert p.returncode == 2 and "agent.demo_fraction > 0 needs agent.demo_oracle" in p.stderr, p.stderr[-2000:]

@@ -545,6 +545,11 @@ add_checks(
         lambda v, n: not v or bool(n.get("demo_oracle")),
         "agent.bc_weight > 0 needs agent.demo_oracle=<an oracle run dir of the training events>",
     ),
+    rule(
+        "demo_fraction",
+        lambda v, n: not v or bool(n.get("demo_oracle")),
+        "agent.demo_fraction > 0 needs agent.demo_oracle=<an oracle run dir of the training events>",
+    ),
     Check(
         "critic_obs",
         lambda v, n, g: None if _is_str_list(v) else f"must be a list of env.obs features, got {v!r}",

@@ -9,7 +9,13 @@ normalisation of the training env) and the oracle's command: the pairs that
   (behaviour-cloning pretraining), and
 - ``agent.bc_weight`` keeps in the actor's loss as a TD3+BC-style term, bc_weight x the mean squared
   difference between the actor's action and the oracle's on a batch of demonstrations, decaying linearly
-  to 0 over ``agent.bc_anneal_frac`` of the frame budget.
+  to 0 over ``agent.bc_anneal_frac`` of the frame budget;
+
+and, as whole transitions (``oracle_transitions``: observation, command, the env's reward for each member's
+reward weights, next observation, done flags, the critic's own features), the demonstrations that
+``agent.demo_fraction`` mixes into every member's replay batch (DDPGfD-style: that share of each batch drawn
+from the oracle's transitions instead of the member's own, decaying linearly to 0 over
+``agent.demo_anneal_frac`` of the frame budget; ``mix_demonstrations``).
 
 Only the training events' plans are ever read: the oracle file must be for exactly this run's training
 events (their names, count and lengths) and env settings (``check_matches``), else ``DemonstrationError``.
@@ -53,11 +59,9 @@ class Demonstrations:
         return self.obs[idx], self.action[idx]
 
 
-def oracle_demonstrations(path, train: EventSet, env_cfg, observe, loc=None, scale=None) -> Demonstrations:
-    """The pairs of the oracle run ``path`` (a run dir or its ``oracle_trajectories.pt``) on the training
-    events ``train``: its plan replayed through the env (``env_cfg``: the run's), the observation of
-    ``env.obs`` at every step that has a command, through ``observe`` (the gap range) and the normalisation
-    (``loc``, ``scale``; None: none)."""
+def _plan(path, train: EventSet, env_cfg) -> dict:
+    """The oracle file ``path`` (a run dir or its ``oracle_trajectories.pt``), checked to be the car-alone
+    oracle of exactly the training events ``train`` under ``env_cfg``."""
     try:
         d = tj.load(path)
         tj.check_matches(d, train, env_cfg, f"agent.demo_oracle={path}: ")
@@ -68,23 +72,106 @@ def oracle_demonstrations(path, train: EventSet, env_cfg, observe, loc=None, sca
         ) from None
     if d.get("string") is not None:
         raise DemonstrationError(f"agent.demo_oracle={path}: a string's oracle; the car-alone oracle is needed")
+    return d
+
+
+def _observations(spec: ObsSpec, traj: dict, train: EventSet, env_cfg) -> torch.Tensor:
+    """[N, T, width] the raw observation of ``spec`` at every state of the replayed trajectories."""
     dt = float(env_cfg.dt)
-    traj = tj.replay(train, d["accel"], env_cfg)
-    spec = ObsSpec.of(env_cfg)
     a0 = train.human_accel(dt)[:, 0]
-    obs = trajectory_observation(
+    return trajectory_observation(
         spec, traj["v"], traj["gap"], traj["rel"], traj["accel"], a0, train.td["v_lead"], dt, train.length
     ).float()
+
+
+def _command_steps(traj: dict, T: int) -> torch.Tensor:
+    """[N, T] the steps t = 0..L-2 that carry a command."""
+    return torch.arange(T)[None, :] < (traj["length"].long() - 1)[:, None]
+
+
+def _normalised(x: torch.Tensor, loc, scale) -> torch.Tensor:
+    return x if loc is None else (x - loc) / scale
+
+
+def oracle_demonstrations(path, train: EventSet, env_cfg, observe, loc=None, scale=None) -> Demonstrations:
+    """The pairs of the oracle run ``path`` (a run dir or its ``oracle_trajectories.pt``) on the training
+    events ``train``: its plan replayed through the env (``env_cfg``: the run's), the observation of
+    ``env.obs`` at every step that has a command, through ``observe`` (the gap range) and the normalisation
+    (``loc``, ``scale``; None: none)."""
+    d = _plan(path, train, env_cfg)
+    traj = tj.replay(train, d["accel"], env_cfg)
+    obs = _observations(ObsSpec.of(env_cfg), traj, train, env_cfg)
     T = obs.shape[1]
-    L = traj["length"].long()
-    acts = torch.arange(T)[None, :] < (L - 1)[:, None]  # the steps t = 0..L-2 of a command
+    acts = _command_steps(traj, T)
     plan = d["accel"][:, :T].float().clamp(float(env_cfg.a_min), float(env_cfg.a_max))
     if plan.shape[1] < T:
         plan = torch.cat([plan, plan.new_zeros(plan.shape[0], T - plan.shape[1])], 1)
-    x = observe(obs[acts])
-    if loc is not None:
-        x = (x - loc) / scale
+    x = _normalised(observe(obs[acts]), loc, scale)
     return Demonstrations(x, plan[acts].unsqueeze(-1), len(train))
+
+
+def oracle_transitions(
+    path, train: EventSet, env_cfg, rewards: list, observe, loc=None, scale=None, critic=None
+) -> TensorDict:
+    """The oracle's plan on the training events as replay transitions, [P, M] for the P members' reward
+    configs ``rewards`` (each member's rewards are the env's for its own weights; the rest is shared):
+    ``observation`` and ``("next", "observation")`` as the actor sees them (``observe``, ``loc``/``scale``),
+    ``action`` the command the env applied, ``("next", "reward")``, ``done``/``terminated``/``truncated``
+    as the env flags them (an event's last command truncates it; a collision, which the oracle's gap rule
+    excludes, would terminate it), and with ``critic`` = (its ObsSpec, loc, scale) the critic's own
+    features, ``critic_extra`` at both ends."""
+    d = _plan(path, train, env_cfg)
+    by_reward: dict[str, dict] = {}
+    for r in rewards:  # one replay per distinct reward config (the trajectory is the same; the rewards differ)
+        by_reward.setdefault(repr(r), tj.replay(train, d["accel"], env_cfg, r))
+    traj = next(iter(by_reward.values()))
+    obs = _observations(ObsSpec.of(env_cfg), traj, train, env_cfg)
+    T = obs.shape[1]
+    acts = _command_steps(traj, T)
+    nxt = torch.cat([torch.zeros_like(acts[:, :1]), acts[:, :-1]], 1)  # the state after each command: t + 1
+    L = traj["length"].long()
+    last = torch.arange(T)[None, :] == (L - 2)[:, None]
+    collided = torch.cat([traj["gap"][:, 1:] < 0, torch.zeros_like(acts[:, :1])], 1)
+    out = {
+        "observation": _normalised(observe(obs[acts]), loc, scale),
+        "action": traj["accel_cmd"][acts].float().unsqueeze(-1),
+        ("next", "observation"): _normalised(observe(obs[nxt]), loc, scale),
+        ("next", "terminated"): collided[acts].unsqueeze(-1),
+        ("next", "truncated"): (last & ~collided)[acts].unsqueeze(-1),
+    }
+    out[("next", "done")] = out[("next", "terminated")] | out[("next", "truncated")]
+    if critic is not None:
+        spec, cloc, cscale = critic
+        c = _observations(spec, traj, train, env_cfg)
+        out["critic_extra"] = _normalised(c[acts], cloc, cscale)
+        out[("next", "critic_extra")] = _normalised(c[nxt], cloc, cscale)
+    M, P = int(acts.sum()), len(rewards)
+    td = TensorDict({k: v.expand(P, *v.shape) for k, v in out.items()}, [P, M])
+    td.set(
+        ("next", "reward"),
+        torch.stack([by_reward[repr(r)]["reward"][acts].float() for r in rewards]).unsqueeze(-1),
+    )
+    return td
+
+
+def demo_fraction(frac: float, fraction: float, anneal_frac: float) -> float:
+    """The share of a replay batch drawn from the demonstrations at ``frac`` of the frame budget."""
+    return float(fraction) * bc_factor(frac, anneal_frac)
+
+
+def mix_demonstrations(sample: TensorDict, demos: TensorDict, gens: list, fraction: float) -> TensorDict:
+    """A member's replay batch with its last round(``fraction`` x n) transitions replaced by demonstrations
+    of its own draw (``gens[p]``): ``sample`` [P, ..., n] (the replay keys), ``demos`` [P, M]."""
+    n = sample.shape[-1]
+    k = int(round(float(fraction) * n))
+    if k <= 0:
+        return sample
+    lead = sample.shape[1:-1]
+    M = demos.shape[1]
+    idx = torch.stack([torch.randint(0, M, (*lead, k), generator=g) for g in gens]).to(demos.device)
+    p = torch.arange(len(gens), device=demos.device).reshape(-1, *([1] * (idx.dim() - 1))).expand_as(idx)
+    own = sample[..., : n - k].select(*demos.keys(True, True))
+    return torch.cat([own, demos[p, idx]], -1)
 
 
 def bc_loss(actor, demos: Demonstrations, gens: list, n: int) -> torch.Tensor:

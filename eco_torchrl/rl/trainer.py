@@ -41,7 +41,15 @@ from .builders import (
 )
 from .checkpoint import Checkpointer, TrainingError, atomic_save, set_rng_state
 from .clock import Clock
-from .demonstrations import bc_factor, bc_loss, oracle_demonstrations, pretrain_actor
+from .demonstrations import (
+    bc_factor,
+    bc_loss,
+    demo_fraction,
+    mix_demonstrations,
+    oracle_demonstrations,
+    oracle_transitions,
+    pretrain_actor,
+)
 from .population import clip_member_grads_, member_batch, member_losses, member_state
 from .validator import STRESS_VAL_KEYS, VAL_KEYS, Validator
 
@@ -234,6 +242,12 @@ class Trainer:
             print(
                 f"[eco_torchrl] demonstrations: {len(self.demos):,} oracle steps of {self.demos.events} training events"
             )
+        self.demo_transitions = None
+        if a.demo_oracle and a.demo_fraction > 0:  # the same plan as whole transitions, for the replay batches
+            critic = None if critic_norm is None else (self.critic_spec, *critic_norm)
+            self.demo_transitions = oracle_transitions(
+                a.demo_oracle, splits.train, cfg.env, rewards, lambda x: observe(x, gap_max), *norm, critic
+            ).to(self.device)
         self.progress = [Progress(next_eval=cfg.eval_interval) for _ in range(n)]
         self.done = [False] * n  # trains no more (budget reached or stopped early, validated)
         self.pending: list[Pending] = []
@@ -315,6 +329,9 @@ class Trainer:
             return losses
         samples = self.buffer.sample(a.batch_size * a.updates_per_batch)
         samples = samples.reshape(self.n_members, a.updates_per_batch, a.batch_size)
+        f = self._demo_fraction()
+        if f > 0:  # that share of every member's batches drawn from the oracle's transitions
+            samples = mix_demonstrations(samples, self.demo_transitions, self.agent.streams.gens, f)
         for i in range(a.updates_per_batch):
             t = time.perf_counter()
             losses = self.update(samples[:, i])
@@ -396,6 +413,13 @@ class Trainer:
             if not self.done[p] and not self._frozen(p):
                 prog.updates += 1
         return {k: v.detach() for k, v in per.items()}
+
+    def _demo_fraction(self) -> float:
+        a = self.cfg.agent
+        if self.demo_transitions is None:
+            return 0.0
+        frames = max(prog.frames for prog in self.progress)
+        return demo_fraction(frames / max(1, self.frame_budget), a.demo_fraction, a.demo_anneal_frac)
 
     def _bc_weight(self) -> float:
         a = self.cfg.agent
