@@ -305,6 +305,33 @@ def test_a_familys_ceiling_beats_idm_at_idms_distance_and_shares_follow_their_de
     assert CEILING_EVENTS not in out["m"]["stop_and_go"]
 
 
+def test_a_ceiling_counts_only_the_scenarios_the_oracle_solved_and_every_share_is_over_them():
+    """A scenario the solver did not finish within tolerance is no ceiling: the row's figures and every model's
+    share are over the solved ones (a model's fuel on an unsolved scenario changes nothing); pooled, the
+    families' solved indices follow their order."""
+    import math
+
+    from eco_torchrl.stress import ceiling as ce
+    from eco_torchrl.stress.generalization import CEILING_EVENTS, compare
+
+    per = lambda *f: {"amount": torch.tensor(f, dtype=torch.float64), "km": torch.ones(len(f), dtype=torch.float64)}  # noqa: E731
+    entry = {"scenarios": 2, "distance_km": 2.0, "distance_lead_km": 2.0, "distance_gap_vs_leader_pct": 0.0,
+             "emergency_brake_frac": 0.0, "collisions": 0, "avoidable_collisions": 0}  # fmt: skip
+    c = {"entry": entry, "fuel": per(50.0, 70.0), "leader_fuel": per(100.0, 100.0), "idm_fuel": per(90.0, 80.0),
+         "solved": [0, 2], "scenarios": 3, "solve_s": 1.0}  # fmt: skip
+    row = ce.ceiling_row(c)
+    assert row["scenarios"] == 3 and row["within_tolerance"] == 2 and row["solved"] == [0, 2]
+    assert row["oracle_fuel_per_km_g"] == 60.0 and row["idm_oracle_share"] == pytest.approx((100 - 85) / (100 - 60))
+    base = {"fuel_per_km_ml": 1.0, "emergency_brake_frac": 0.0, "avoidable_collisions": 0}
+    for unsolved in (0.0, 1e6):  # the model's fuel on scenario 1 (unsolved) does not count
+        rows = {"idm": {"f": dict(base)}, "m": {"f": {**base, CEILING_EVENTS: per(70.0, unsolved, 70.0)}}}
+        assert compare(rows, ceilings={"f": row})["m"]["f"]["oracle_share"] == pytest.approx(0.75)
+    c2 = {**c, "solved": [1], "scenarios": 2, "fuel": per(60.0), "leader_fuel": per(100.0), "idm_fuel": per(90.0)}
+    assert ce.pooled([c, c2])["solved"] == [0, 2, 4]
+    none = {**c, "solved": [], "fuel": per(), "leader_fuel": per(), "idm_fuel": per()}
+    assert math.isnan(ce.ceiling_row(none)["idm_oracle_share"])
+
+
 def test_the_preview_noise_is_a_seeded_forecast_error_of_the_documented_size(synthetic_events):
     """env.preview_noise: the actor's preview is the true one plus Gaussian noise of std noise x sqrt(look-ahead
     in s) per point (the MPC's rule), the same for the same env seed, other for another; the critic's own

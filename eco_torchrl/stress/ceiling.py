@@ -76,27 +76,46 @@ def family_ceiling(
     es: EventSet, idm: Controller, env_cfg, reward_cfg, safety, p: OracleParams, log=print, name: str = ""
 ) -> dict:
     """The oracle on every scenario of ``es`` (IDM's distance behind the filter ``safety`` as the end rule,
-    the filter's gap rule as its own), its plan replayed: {"entry": its stress-suite entry, "fuel": per-event fuel,
-    "leader_fuel": the leader's, "converged", "solve_s"}."""
+    the filter's gap rule as its own), its plan replayed on the scenarios it solved within tolerance (a plan
+    the solver did not finish may break the end rule or the gap rule: it is no ceiling): {"entry": its
+    stress-suite entry, "fuel": per-event fuel, "leader_fuel" and "idm_fuel": the leader's and IDM's on the
+    same scenarios, "solved": their indices in ``es``, "scenarios", "solve_s"}."""
     t0 = time.perf_counter()
     ref = idm.trajectories(es, env_cfg, reward_cfg, safety)
     rules = Rules.from_cfg(env_cfg, safety, p)
     sol = solve(with_reference_driver(es, ref), rules, p.solver, p.n_jobs, log=lambda m: None)
-    traj = replay(es, sol["accel"], one_batch(env_cfg, len(es)), reward_cfg)  # (as on NGSIM: it keeps the gap rule)
-    entry, _ = summarise(traj, es, env_cfg)
-    conv = int(sol["converged"].sum())
+    solved = sol["converged"].bool().nonzero().flatten()
     log(
-        f"[generalization] oracle ({p.solver}) on {name or 'a set'}: {len(es)} scenarios, {conv} within "
-        f"tolerance, {time.perf_counter() - t0:.1f} s"
+        f"[generalization] oracle ({p.solver}) on {name or 'a set'}: {len(es)} scenarios, {len(solved)} within "
+        f"tolerance (the ceiling's), {time.perf_counter() - t0:.1f} s"
     )
+    pick = lambda f: {x: v[solved] for x, v in f.items()}  # noqa: E731
+    if len(solved):
+        own = es.subset(solved.tolist())
+        # (as on NGSIM: the plan keeps the gap rule itself)
+        traj = replay(own, sol["accel"][solved], one_batch(env_cfg, len(own)), reward_cfg)
+        entry, _ = summarise(traj, own, env_cfg)
+        fuel = fuel_events(traj, env_cfg)
+    else:  # nothing solved: no ceiling for this family (its figures nan, its shares nan)
+        entry = dict.fromkeys(("scenarios", "collisions", "avoidable_collisions", "distance_km", "distance_lead_km"), 0)
+        entry.update(distance_gap_vs_leader_pct=math.nan, emergency_brake_frac=math.nan)
+        fuel = {"amount": torch.zeros(0, dtype=torch.float64), "km": torch.zeros(0, dtype=torch.float64)}
     return {
         "entry": entry,
-        "fuel": fuel_events(traj, env_cfg),
-        "leader_fuel": fuel_events(leader_trajectories(es, float(env_cfg.dt)), env_cfg),
-        "idm_fuel": fuel_events(ref, env_cfg),
-        "converged": conv,
+        "fuel": fuel,
+        "leader_fuel": pick(fuel_events(leader_trajectories(es, float(env_cfg.dt)), env_cfg)),
+        "idm_fuel": pick(fuel_events(ref, env_cfg)),
+        "solved": solved.tolist(),
+        "scenarios": len(es),
         "solve_s": float(sol["solve_s"]),
     }
+
+
+def on_solved(per_event: dict, c: dict) -> dict:
+    """A model's per-event fuel (``fuel_events`` over the first ``c["scenarios"]`` scenarios) on the ceiling
+    ``c``'s solved ones: what its share is measured over."""
+    idx = torch.as_tensor(c["solved"], dtype=torch.long)
+    return {x: v[idx] for x, v in per_event.items()}
 
 
 def share(f_model: float, f_oracle: float, f_leader: float) -> float:
@@ -112,8 +131,9 @@ def ceiling_row(c: dict) -> dict:
     f_o, f_l, f_i = per_km(c["fuel"]), per_km(c["leader_fuel"]), per_km(c["idm_fuel"])
     e, km_i = c["entry"], float(c["idm_fuel"]["km"].sum())
     return {
-        "scenarios": e["scenarios"],
-        "within_tolerance": c["converged"],
+        "scenarios": c["scenarios"],
+        "within_tolerance": len(c["solved"]),
+        "solved": list(c["solved"]),
         "oracle_fuel_per_km_g": f_o,
         "leader_fuel_per_km_g": f_l,
         "idm_fuel_per_km_g": f_i,
@@ -129,7 +149,8 @@ def ceiling_row(c: dict) -> dict:
 
 
 def pooled(ceilings: list[dict]) -> dict:
-    """Several families' ceilings as one (their per-event figures concatenated)."""
+    """Several families' ceilings as one (their per-event figures concatenated; the solved scenarios'
+    indices into the families' first scenarios concatenated in order)."""
     cat = lambda k: {x: torch.cat([c[k][x] for c in ceilings]) for x in ("amount", "km")}  # noqa: E731
     entries = [c["entry"] for c in ceilings]
     lead_km = sum(e["distance_lead_km"] for e in entries)
@@ -146,6 +167,15 @@ def pooled(ceilings: list[dict]) -> dict:
         "fuel": cat("fuel"),
         "leader_fuel": cat("leader_fuel"),
         "idm_fuel": cat("idm_fuel"),
-        "converged": sum(c["converged"] for c in ceilings),
+        "solved": [off + i for off, c in zip(_offsets(ceilings), ceilings) for i in c["solved"]],
+        "scenarios": sum(c["scenarios"] for c in ceilings),
         "solve_s": sum(c["solve_s"] for c in ceilings),
     }
+
+
+def _offsets(ceilings: list[dict]) -> list[int]:
+    out, n = [], 0
+    for c in ceilings:
+        out.append(n)
+        n += c["scenarios"]
+    return out

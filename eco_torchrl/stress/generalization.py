@@ -238,7 +238,8 @@ def compare(
                 fe = r.pop(CEILING_EVENTS)
                 c = (ceilings or {}).get(name)
                 if c is not None:
-                    r["oracle_share"] = ce.share(ce.per_km(fe), c["oracle_fuel_per_km_g"], c["leader_fuel_per_km_g"])
+                    f_model = ce.per_km(ce.on_solved(fe, c))  # over the scenarios the oracle solved
+                    r["oracle_share"] = ce.share(f_model, c["oracle_fuel_per_km_g"], c["leader_fuel_per_km_g"])
             if "behind_fuel_per_km_ml" in r:
                 r["behind_fuel_per_km_vs_idm"] = _ratio(r["behind_fuel_per_km_ml"], b.get("behind_fuel_per_km_ml"))
             r["meets_goals"] = None if model == baseline else meets(r, b)
