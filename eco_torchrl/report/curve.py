@@ -15,6 +15,8 @@ from pathlib import Path
 
 import yaml
 
+from .runs import ci95
+
 ENV_PREVIEW_KEYS = ("env.preview_s", "env.preview_points")  # used only with env.obs's lead_preview
 
 
@@ -57,15 +59,33 @@ def _share(p: dict, oracle_saving: float | None) -> tuple[float, float]:
     return p["fuel_saving_vs_human_pct_mean"] / oracle_saving, p["fuel_saving_vs_human_pct_ci95"] / oracle_saving
 
 
+def energy_models(points: list[dict]) -> list[str]:
+    """The energy models (``fuel_models`` of the runs' rows: HBEFA4, FASTSim's vehicles, ...) that every run
+    of every point was evaluated under, in the order the first run has them."""
+    rows = [r for p in points for r in p["rows"]]
+    if not rows:
+        return []
+    names = list((rows[0].get("fuel_models") or {}).keys())
+    return [n for n in names if all(n in (r.get("fuel_models") or {}) for r in rows)]
+
+
+def energy_saving(p: dict, name: str) -> tuple[float, float]:
+    """A point's saving vs the humans under energy model ``name``: mean and 95 % t-interval over its runs."""
+    return ci95([float(r["fuel_models"][name]["saving_vs_human_pct"]) for r in p["rows"]])
+
+
 def render_curve(points: list[dict], key: str, oracle_saving: float | None = None) -> str:
     """The curve as a markdown table: per point its seeds, the fuel saving (mean +- 95 % t-interval over
-    seeds), its share of the oracle's saving (with an oracle row among the dirs), distance and jerk."""
+    seeds), its share of the oracle's saving (with an oracle row among the dirs), distance and jerk, and the
+    saving under every other energy model all its runs were evaluated under (``energy_models``)."""
     f = lambda m, h, nd=2: f"{m:.{nd}f}" + ("" if not math.isfinite(h) else f" +- {h:.{nd}f}")  # noqa: E731
+    others = energy_models(points)
     lines = [
         f"## Curve: against `{key}`" + (f" (the oracle saves {oracle_saving:.2f} %)" if oracle_saving else ""),
         "",
-        f"| {key} | setting | n | fuel saving vs human % | share of oracle | distance vs human % | jerk med | collisions |",
-        "|---|---|---|---|---|---|---|---|",
+        f"| {key} | setting | n | fuel saving vs human % | share of oracle | distance vs human % | jerk med | collisions |"
+        + "".join(f" {n} saving vs human % |" for n in others),
+        "|---|---|---|---|---|---|---|---|" + "---|" * len(others),
     ]
     for p in points:
         sh, shh = _share(p, oracle_saving)
@@ -75,6 +95,7 @@ def render_curve(points: list[dict], key: str, oracle_saving: float | None = Non
             f"{'-' if not math.isfinite(sh) else f(sh, shh, 3)} | "
             f"{p['distance_gap_vs_human_pct_mean']:+.2f} | {p['jerk_median_mean']:.3f} | "
             f"{sum(int(r.get('collisions') or 0) for r in p['rows'])} |"
+            + "".join(f" {f(*energy_saving(p, n))} |" for n in others)
         )
     return "\n".join(lines) + "\n"
 
