@@ -314,10 +314,10 @@ def test_curve_reads_each_settings_value_the_policy_uses_and_its_share_of_the_or
     for s, (base, pv2) in enumerate([(20.0, 24.0), (22.0, 25.0)]):
         _seeded(tmp_path, f"none{s}", base, s, [])
         _with_config(tmp_path, f"none{s}", {"obs": ["v", "gap", "rel"], "preview_s": 5.0})
-        _with_energy(tmp_path, f"none{s}", {"hbefa4": 4.0 + 2 * s, "fastsim:conv": 9.0})
+        _with_energy(tmp_path, f"none{s}", {"vt_micro": base, "hbefa4": 4.0 + 2 * s, "fastsim:conv": 9.0})
         _seeded(tmp_path, f"pv{s}", pv2, s, ["env.preview_s=2"])
         _with_config(tmp_path, f"pv{s}", {"obs": ["v", "gap", "rel", "lead_preview"], "preview_s": 2.0})
-        _with_energy(tmp_path, f"pv{s}", {"hbefa4": 7.0})
+        _with_energy(tmp_path, f"pv{s}", {"vt_micro": pv2, "hbefa4": 7.0})
     orc = tmp_path / "oracle"
     (orc / ".hydra").mkdir(parents=True)
     (orc / "metrics.json").write_text(json.dumps({"data": "x", "n_events": 3, "models": {"oracle": _metrics(40.0)}}))
@@ -332,7 +332,10 @@ def test_curve_reads_each_settings_value_the_policy_uses_and_its_share_of_the_or
     assert "21.00 +- " in rows[0] and "| 0.525 +- " in rows[0]  # mean of 20, 22; 21 / 40
     assert "24.50 +- " in rows[1] and "| 0.613 +- " in rows[1]
     assert "hbefa4 saving vs human % |" in (tmp_path / "curve.md").read_text()
-    assert "fastsim" not in (tmp_path / "curve.md").read_text()
+    assert (
+        "fastsim" not in (tmp_path / "curve.md").read_text()
+        and "vt_micro saving" not in (tmp_path / "curve.md").read_text()
+    )
     assert rows[0].endswith("| 5.00 +- 12.71 |") and rows[1].endswith("| 7.00 +- 0.00 |")  # mean of 4, 6; t(1) = 12.71
     assert (tmp_path / "curve.png").stat().st_size > 0
     _with_config(tmp_path, "pv1", {"obs": ["v", "gap", "rel", "lead_preview"], "preview_s": 5.0})

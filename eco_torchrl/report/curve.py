@@ -59,14 +59,17 @@ def _share(p: dict, oracle_saving: float | None) -> tuple[float, float]:
     return p["fuel_saving_vs_human_pct_mean"] / oracle_saving, p["fuel_saving_vs_human_pct_ci95"] / oracle_saving
 
 
+MAIN_FUEL_MODEL = "vt_micro"  # the rows' own fuel columns (fuel_saving_vs_human_pct): not repeated
+
+
 def energy_models(points: list[dict]) -> list[str]:
-    """The energy models (``fuel_models`` of the runs' rows: HBEFA4, FASTSim's vehicles, ...) that every run
-    of every point was evaluated under, in the order the first run has them."""
+    """The energy models (``fuel_models`` of the runs' rows: HBEFA4, FASTSim's vehicles, ...) besides
+    VT-Micro that every run of every point was evaluated under, in the order the first run has them."""
     rows = [r for p in points for r in p["rows"]]
     if not rows:
         return []
     names = list((rows[0].get("fuel_models") or {}).keys())
-    return [n for n in names if all(n in (r.get("fuel_models") or {}) for r in rows)]
+    return [n for n in names if n != MAIN_FUEL_MODEL and all(n in (r.get("fuel_models") or {}) for r in rows)]
 
 
 def energy_saving(p: dict, name: str) -> tuple[float, float]:
