@@ -363,3 +363,40 @@ def test_the_preview_noise_is_a_seeded_forecast_error_of_the_documented_size(syn
     crit = run(dataclasses.replace(noisy, obs=["v", "gap", "rel"]), 3, critic=["lead_preview"])
     assert torch.equal(crit["critic_extra"], truth["observation"][..., 3:])
     assert torch.equal(run(plain_cfg, 3)["observation"], truth["observation"][..., :3])
+
+
+def test_a_checkpoints_rng_state_carries_the_preview_noise_so_a_resumed_run_draws_the_same_errors(synthetic_events):
+    """rl.checkpoint.rng_state holds the forecast error's generator: put back with the env's episodes in
+    flight, the next steps see the same noisy previews as without the interruption (a checkpoint without
+    it, as written before, still loads)."""
+    from eco_torchrl.rl.checkpoint import rng_state, set_rng_state
+
+    es = synthetic_events.subset(range(8))
+    cfg = dataclasses.replace(
+        replay_env_cfg(EnvConfig()),
+        obs=["v", "gap", "rel", "lead_preview"],
+        preview_s=2.0,
+        preview_points=4,
+        preview_noise=0.5,
+    )
+    env = CarFollowingEnv(es, None, cfg, batch_size=len(es), mode="eval", seed=0)
+    policy = human_policy(es, 0.1)
+    td = env.reset()
+    for _ in range(3):
+        td = env.step_and_maybe_reset(policy(td))[1]
+    saved, dyn, carried = rng_state(env), env.dynamic_state(), td.clone()
+
+    def next_obs(t):
+        rows = []
+        for _ in range(3):
+            t = env.step_and_maybe_reset(policy(t))[1]
+            rows.append(t["observation"].clone())
+        return torch.stack(rows)
+
+    first = next_obs(td)
+    env.set_dynamic_state(dyn)
+    set_rng_state(saved, env)
+    assert torch.equal(next_obs(carried.clone()), first)
+    env.set_dynamic_state(dyn)
+    set_rng_state({k: v for k, v in saved.items() if k != "preview_noise"}, env)  # an older checkpoint
+    assert not torch.equal(next_obs(carried.clone()), first)  # its run's forecast errors are drawn afresh

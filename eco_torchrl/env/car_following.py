@@ -290,6 +290,14 @@ class CarFollowingEnv(EnvBase):
         else:
             self._rngs[0].set_state(state)
 
+    def preview_noise_state(self) -> torch.Tensor:
+        """The state of the generator of the preview's forecast error (``env.preview_noise``; a CPU byte
+        tensor): with ``rng_state()`` in a checkpoint, so that a resumed run draws the same errors."""
+        return self._noise_rng.get_state()
+
+    def set_preview_noise_state(self, state: torch.Tensor) -> None:
+        self._noise_rng.set_state(state)
+
     _DYNAMIC = ("_ev", "_t", "_len", "_v", "_gap", "_rel", "_a_prev", "active")
     _DYNAMIC_BEHIND = ("_bv", "_bgap")  # with drivers behind
 

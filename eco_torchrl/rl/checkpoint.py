@@ -29,6 +29,7 @@ def rng_state(env) -> dict:
     return {
         "torch": torch.get_rng_state(),
         "env": env.rng_state(),
+        "preview_noise": env.preview_noise_state(),
         "numpy": {
             "kind": str(kind),
             "keys": torch.from_numpy(keys.astype(np.int64)),
@@ -50,6 +51,8 @@ def set_rng_state(s: dict, env) -> None:
         p = (p["version"], tuple(p["internal"]), p["gauss_next"])
     random.setstate(p)
     env.set_rng_state(s["env"])
+    if "preview_noise" in s:  # (absent from checkpoints written before it was kept: their runs restart it)
+        env.set_preview_noise_state(s["preview_noise"])
 
 
 def atomic_save(obj, path: Path) -> None:
