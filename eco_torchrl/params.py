@@ -382,6 +382,20 @@ class OracleParams(FromConfig):
             raise ValueError(f"{bad[0]}: {bad[1]}")
 
 
+@dataclass
+class RelabelParams:
+    """The oracle app's ``relabel`` node: DAgger-style relabelling (control/oracle/relabel.py). With a
+    ``checkpoint``, the oracle is solved not from the training events' recorded starts but from states the
+    policy reached on them: ``per_event`` start steps per event, drawn with ``seed`` at least ``min_steps``
+    before the event's end, each solved to the event's end under the same rules (the end position: the
+    recorded human's)."""
+
+    checkpoint: Optional[str] = None  # a run dir (best.pt), a .pt file, or pretrained
+    per_event: Count = 2
+    min_steps: Count = 30  # the shortest remainder solved (3 s at dt 0.1)
+    seed: Annotated[int, Ge(0)] = 0
+
+
 # ---------------------------------------------------------------- the simulator (env/car_following.py)
 @dataclass
 class EnvConfig:
@@ -570,6 +584,9 @@ class AgentConfig:
     # learning from the oracle (rl/demonstrations.py): an oracle run dir solved on this run's training events
     # (python -m eco_torchrl.oracle split=train with the run's data settings; any other events are refused)
     demo_oracle: Optional[str] = None
+    # DAgger-style: an oracle run dir relabelling a policy's states on the same training events (python -m
+    # eco_torchrl.oracle split=train relabel.checkpoint=<run>), whose pairs join demo_oracle's
+    demo_relabel: Optional[str] = None
     bc_pretrain_steps: Annotated[int, Ge(0)] = 0  # behaviour-cloning steps of the actor on its pairs before RL
     bc_lr: Positive = 1e-3  # the pretraining's Adam
     # TD3+BC-style term in the actor loss: bc_weight x mean (pi(s) - a_oracle)^2 on agent.batch_size pairs,

@@ -575,3 +575,47 @@ def test_demo_fraction_mixes_the_oracles_transitions_into_every_members_batches_
         cwd=ROOT, capture_output=True, text=True, timeout=300,
     )  # fmt: skip
     assert p.returncode == 2 and "agent.demo_fraction > 0 needs agent.demo_oracle" in p.stderr, p.stderr[-2000:]
+
+
+def test_relabelled_states_join_the_demonstrations_and_only_of_training_events(tmp_path):
+    """agent.demo_relabel (DAgger-style): the pairs of an oracle file solved from a driver's states on the
+    training events join demo_oracle's; each sub-event's first pair observes the driver's state there (v, gap,
+    rel from the record); a relabelling of validation events is refused, and so is demo_relabel alone."""
+    from eco_torchrl.control.oracle.relabel import restart_events
+    from eco_torchrl.env.rollout import idm_trajectories
+    from eco_torchrl.params import IDMParams
+    from eco_torchrl.rl.demonstrations import DemonstrationError, oracle_demonstrations
+
+    tr0 = _trainer(tmp_path / "a")
+    e, train, val = tr0.cfg.env, tr0.splits.train, tr0.splits.val
+    own = _plan_file(tmp_path, train, train.human_accel(e.dt).clamp(e.a_min, e.a_max), e)
+
+    def relabelled(es, name):
+        sub, rec = restart_events(es, idm_trajectories(es, IDMParams(T=1.8), e), 2, 20, 0, e.dt)
+        d = _plan_file(tmp_path, sub, sub.human_accel(e.dt).clamp(e.a_min, e.a_max), e, name)
+        from eco_torchrl.control.oracle import trajectories as tj
+
+        f = torch.load(d / tj.FILE, weights_only=True)
+        tj.save(d / tj.FILE, **{k: f[k] for k in ("names", "data", "split", "accel", "length", "converged")},
+                env_cfg=e, config_yaml="", relabel=rec)  # fmt: skip
+        return d, sub, rec
+
+    d, sub, rec = relabelled(train, "relabel")
+    a = oracle_demonstrations(own, train, e, lambda x: x)
+    both = oracle_demonstrations([own, d], train, e, lambda x: x)
+    alone = oracle_demonstrations(d, train, e, lambda x: x)
+    assert len(both) == len(a) + len(alone) and both.events == len(train) + len(sub)
+    assert torch.equal(both.obs[: len(a)], a.obs) and torch.equal(both.obs[len(a) :], alone.obs)
+    firsts = torch.cat([torch.zeros(1, dtype=torch.long), torch.cumsum(sub.length - 1, 0)[:-1]])
+    want = torch.stack([rec["v0"], rec["gap0"], sub.td["v_lead"][:, 0] - rec["v0"]], 1).float()
+    assert torch.allclose(alone.obs[firsts], want, atol=1e-5)
+    dv, _, _ = relabelled(val, "relabel_val")
+    with pytest.raises(DemonstrationError, match="training events only"):
+        oracle_demonstrations([own, dv], train, e, lambda x: x)
+    tr = _trainer(tmp_path / "b", f"agent.demo_oracle={own}", f"agent.demo_relabel={d}", "agent.bc_pretrain_steps=2")
+    assert len(tr.demos) == len(both) and tr.demos.events == both.events
+    p = subprocess.run(
+        [sys.executable, "train.py", *FAST, f"agent.demo_relabel={d}", f"hydra.run.dir={tmp_path / 'run'}"],
+        cwd=ROOT, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert p.returncode == 2 and "agent.demo_relabel joins the oracle's own plans" in p.stderr, p.stderr[-2000:]

@@ -473,3 +473,34 @@ def test_fit_synthetic_moves_a_bad_start_towards_the_real_events(ngsim_pools):
     assert len(hist) == 2 and hist[-1]["best"] < 2.0
     assert all(FIT_BOUNDS[k][0] <= v <= FIT_BOUNDS[k][1] for k, v in vars(fitted).items())
     assert fitted.lead_speed < 13.0
+
+
+# ---------------------------------------------------------------- restarted sub-events (DAgger relabelling)
+def test_restarted_sub_events_are_the_events_tail_from_the_given_state():
+    """Each sub-event is its parent's rows from t0 on (leader speeds, jumps after the start), starting at the
+    given speed and gap (rel from the leader), with its distance target; without a follower trajectory its
+    later follower rows are the recorded ones, with one they are that driver's."""
+    from eco_torchrl.data.events import restarted
+
+    es = generate_synthetic(n_events=4, seed=3, min_s=8.0, max_s=12.0)
+    idx, t0 = torch.tensor([0, 2, 2, 3]), torch.tensor([5, 0, 40, 57])
+    v0, gap0, target = torch.tensor([3.0, 4.0, 5.0, 6.0]), torch.tensor([10.0, 11.0, 12.0, 13.0]), torch.arange(4.0)
+    sub = restarted(es, idx, t0, v0, gap0, target)
+    arrs, parents = sub.arrays(), es.arrays()
+    for k, (i, t) in enumerate(zip(idx.tolist(), t0.tolist())):
+        want = parents[i][t:].copy()
+        assert sub.names[k] == f"{es.names[i]}@{t}" and len(arrs[k]) == len(want)
+        np.testing.assert_array_equal(arrs[k][1:], want[1:])
+        assert arrs[k][0].tolist() == [gap0[k].item(), v0[k].item(), want[0, 3] - v0[k].item(), want[0, 3]]
+        np.testing.assert_array_equal(
+            sub.td["lead_jump"][k, 1 : len(want)], es.td["lead_jump"][i, t + 1 : t + len(want)]
+        )
+        assert float(sub.td["lead_jump"][k, 0]) == 0.0
+    assert torch.equal(sub.td["distance_target"], target.double())
+    drv = {k: es.td[k] + 1.0 for k in ("v", "gap", "rel")}  # another driver's trajectories on es
+    other = restarted(es, idx, t0, v0, gap0, target, follower=drv)
+    L = int(other.length[2])
+    assert torch.equal(other.td["v"][2, 1:L], es.td["v"][2, 41 : 40 + L] + 1.0)
+    assert torch.equal(other.td["v_lead"], sub.td["v_lead"])
+    with pytest.raises(DataError, match=">= 2 steps"):
+        restarted(es, torch.tensor([0]), es.length[:1] - 1, v0[:1], gap0[:1], target[:1])

@@ -75,6 +75,7 @@ from ..params import (
     OracleParams,
     ParamError,
     PlatoonParams,
+    RelabelParams,
     SafetyParams,
     Seed,
     SumoOptions,
@@ -153,6 +154,9 @@ class OracleAppConfig(_Common):
     split: str = "test"
     every: Count = 1  # keep events 0, k, 2k, ... of the split (evaluate.py every=k reads the same sample)
     threads: Annotated[int, Ge(0)] = 1
+    # DAgger-style relabelling (control/oracle/relabel.py): relabel.checkpoint=<run> solves from that policy's
+    # states on the training events (split=train) instead of their recorded starts
+    relabel: RelabelParams = field(default_factory=RelabelParams)
 
 
 @dataclass
@@ -535,6 +539,13 @@ add_checks(
     one_of("lr_schedule", *LR_SCHEDULES),
     one_of("export_actor", *EXPORT_ACTORS),
     text("demo_oracle", optional=True),
+    text("demo_relabel", optional=True),
+    rule(
+        "demo_relabel",
+        lambda v, n: not v or bool(n.get("demo_oracle")),
+        "agent.demo_relabel joins the oracle's own plans: it needs agent.demo_oracle=<an oracle run dir of the "
+        "training events>",
+    ),
     rule(
         "bc_pretrain_steps",
         lambda v, n: not v or bool(n.get("demo_oracle")),
@@ -642,6 +653,26 @@ add_checks(
         "env",
         lambda v, n: not float(v.a_max) > float(v.fuel_a_max),
         "the oracle needs env.a_max <= env.fuel_a_max (VT-Micro's validity range)",
+    ),
+    schema=OracleAppConfig,
+)
+add_checks(
+    "relabel",
+    *field_checks(RelabelParams),
+    text("checkpoint", optional=True),
+    schema=OracleAppConfig,
+)
+add_checks(
+    "",
+    rule(
+        "relabel",
+        lambda v, n: not v.checkpoint or n.get("split") == "train",
+        "a policy's relabelled states are demonstrations, which come from the training events only: use split=train",
+    ),
+    rule(
+        "relabel",
+        lambda v, n: not v.checkpoint or str(n.get("platoon", {}).get("pattern", "av")).split() == ["av"],
+        "relabelling solves the car alone (platoon.pattern=av)",
     ),
     schema=OracleAppConfig,
 )

@@ -144,3 +144,44 @@ def concat(sets: list[EventSet], source: str | None = None) -> EventSet:
         arrays += s.arrays()
         names += s.names
     return from_arrays(arrays, names, source or "+".join(s.source for s in sets))
+
+
+def restarted(
+    es: EventSet,
+    idx: torch.Tensor,
+    t0: torch.Tensor,
+    v0: torch.Tensor,
+    gap0: torch.Tensor,
+    target_m: torch.Tensor,
+    follower: dict | None = None,
+) -> EventSet:
+    """Sub-events of ``es``: for each k, event ``idx[k]`` from its step ``t0[k]`` to its end, the follower
+    starting at speed ``v0[k]`` and gap ``gap0[k]`` instead of the recorded state (the leader's rows, its
+    jumps after the start, are the event's own). ``target_m`` [K] is the distance the follower must cover
+    over the sub-event to end where the recorded follower ended (key ``distance_target``, which the oracle's
+    end-position rule reads in place of the recorded distance). The follower's columns after the first row
+    are the recorded ones, or ``follower``'s (a driver's trajectories on ``es``: ``v``, ``gap``, ``rel``
+    [N, T], e.g. the policy that reached those states); only the first row is a starting state, the rest is
+    the reference a run's tables compare with. Named ``<name>@<t0>``."""
+    idx, t0 = torch.as_tensor(idx, dtype=torch.long), torch.as_tensor(t0, dtype=torch.long)
+    L = es.length[idx] - t0
+    if idx.numel() == 0 or bool((L < 2).any()) or bool((t0 < 0).any()):
+        raise DataError(f"restarted: every start must leave >= 2 steps of its event ({es.source})")
+    T = int(L.max())
+    rows = (t0[:, None] + torch.arange(T)[None, :]).clamp_max((es.length[idx] - 1)[:, None])  # pad: last row
+    src = es.td
+    td = TensorDict({}, batch_size=[len(idx)])
+    for k in ("v_lead", "lead_jump", *(("gap", "v", "rel") if follower is None else ())):
+        td[k] = src[k][idx].gather(1, rows)
+    if follower is not None:
+        for k in ("gap", "v", "rel"):
+            td[k] = follower[k][idx].double().gather(1, rows.clamp_max(follower[k].shape[1] - 1))
+    td["lead_jump"][:, 0] = 0.0  # the starting gap is given
+    td["v"][:, 0] = torch.as_tensor(v0, dtype=torch.float64)
+    td["gap"][:, 0] = torch.as_tensor(gap0, dtype=torch.float64)
+    td["rel"][:, 0] = td["v_lead"][:, 0] - td["v"][:, 0]
+    td["length"] = L
+    td["event_id"] = torch.arange(len(idx))
+    td["distance_target"] = torch.as_tensor(target_m, dtype=torch.float64)
+    names = [f"{es.names[i]}@{t}" for i, t in zip(idx.tolist(), t0.tolist(), strict=True)]
+    return EventSet(td, names, f"{es.source} restarted")

@@ -29,7 +29,9 @@ import torch
 from tensordict import TensorDict
 
 from ..control.oracle import trajectories as tj
+from ..control.oracle.relabel import events_of
 from ..data import EventSet
+from ..data.events import DataError
 from ..params import EcoError
 from ..physics.observation import ObsSpec, trajectory_observation
 
@@ -41,7 +43,7 @@ class DemonstrationError(EcoError, ValueError):
 @dataclass
 class Demonstrations:
     """The oracle's pairs: ``obs`` [M, d] (as the actor sees them: gap range and normalisation applied),
-    ``action`` [M, 1] (its commands), from ``events`` training events."""
+    ``action`` [M, 1] (its commands), from ``events`` training events (or sub-events of them)."""
 
     obs: torch.Tensor
     action: torch.Tensor
@@ -59,20 +61,28 @@ class Demonstrations:
         return self.obs[idx], self.action[idx]
 
 
-def _plan(path, train: EventSet, env_cfg) -> dict:
-    """The oracle file ``path`` (a run dir or its ``oracle_trajectories.pt``), checked to be the car-alone
-    oracle of exactly the training events ``train`` under ``env_cfg``."""
+def _plan(path, train: EventSet, env_cfg) -> tuple[dict, EventSet]:
+    """(the oracle file ``path`` (a run dir or its ``oracle_trajectories.pt``), the events it was solved on),
+    checked to be the car-alone oracle of exactly the training events ``train`` under ``env_cfg``, or of
+    sub-events of them that start from a policy's states (a relabelling run: ``control.oracle.relabel``,
+    rebuilt here from ``train``)."""
+    where = f"agent.demo_oracle={path}: "
     try:
         d = tj.load(path)
-        tj.check_matches(d, train, env_cfg, f"agent.demo_oracle={path}: ")
-    except tj.OracleFileError as e:
+        es = train if d["relabel"] is None else events_of(d["relabel"], train, where)
+        tj.check_matches(d, es, env_cfg, where)
+    except (tj.OracleFileError, DataError) as e:
         raise DemonstrationError(
             f"{e} (demonstrations come from the training events only: solve them with "
             "python -m eco_torchrl.oracle split=train and the run's data settings)"
         ) from None
     if d.get("string") is not None:
-        raise DemonstrationError(f"agent.demo_oracle={path}: a string's oracle; the car-alone oracle is needed")
-    return d
+        raise DemonstrationError(f"{where}a string's oracle; the car-alone oracle is needed")
+    return d, es
+
+
+def _paths(path) -> list:
+    return [path] if isinstance(path, (str, bytes)) or not hasattr(path, "__iter__") else list(path)
 
 
 def _observations(spec: ObsSpec, traj: dict, train: EventSet, env_cfg) -> torch.Tensor:
@@ -94,20 +104,25 @@ def _normalised(x: torch.Tensor, loc, scale) -> torch.Tensor:
 
 
 def oracle_demonstrations(path, train: EventSet, env_cfg, observe, loc=None, scale=None) -> Demonstrations:
-    """The pairs of the oracle run ``path`` (a run dir or its ``oracle_trajectories.pt``) on the training
-    events ``train``: its plan replayed through the env (``env_cfg``: the run's), the observation of
-    ``env.obs`` at every step that has a command, through ``observe`` (the gap range) and the normalisation
-    (``loc``, ``scale``; None: none)."""
-    d = _plan(path, train, env_cfg)
-    traj = tj.replay(train, d["accel"], env_cfg)
-    obs = _observations(ObsSpec.of(env_cfg), traj, train, env_cfg)
-    T = obs.shape[1]
-    acts = _command_steps(traj, T)
-    plan = d["accel"][:, :T].float().clamp(float(env_cfg.a_min), float(env_cfg.a_max))
-    if plan.shape[1] < T:
-        plan = torch.cat([plan, plan.new_zeros(plan.shape[0], T - plan.shape[1])], 1)
-    x = _normalised(observe(obs[acts]), loc, scale)
-    return Demonstrations(x, plan[acts].unsqueeze(-1), len(train))
+    """The pairs of the oracle run ``path`` (a run dir or its ``oracle_trajectories.pt``; a list: all of
+    theirs, e.g. the oracle's plans and a relabelling of a policy's states) on the training events
+    ``train``: its plan replayed through the env (``env_cfg``: the run's), the observation of ``env.obs`` at
+    every step that has a command, through ``observe`` (the gap range) and the normalisation (``loc``,
+    ``scale``; None: none)."""
+    xs, acts_, events = [], [], 0
+    for p in _paths(path):
+        d, es = _plan(p, train, env_cfg)
+        traj = tj.replay(es, d["accel"], env_cfg)
+        obs = _observations(ObsSpec.of(env_cfg), traj, es, env_cfg)
+        T = obs.shape[1]
+        acts = _command_steps(traj, T)
+        plan = d["accel"][:, :T].float().clamp(float(env_cfg.a_min), float(env_cfg.a_max))
+        if plan.shape[1] < T:
+            plan = torch.cat([plan, plan.new_zeros(plan.shape[0], T - plan.shape[1])], 1)
+        xs.append(_normalised(observe(obs[acts]), loc, scale))
+        acts_.append(plan[acts].unsqueeze(-1))
+        events += len(es)
+    return Demonstrations(torch.cat(xs), torch.cat(acts_), events)
 
 
 def oracle_transitions(
@@ -119,8 +134,12 @@ def oracle_transitions(
     ``action`` the command the env applied, ``("next", "reward")``, ``done``/``terminated``/``truncated``
     as the env flags them (an event's last command truncates it; a collision, which the oracle's gap rule
     excludes, would terminate it), and with ``critic`` = (its ObsSpec, loc, scale) the critic's own
-    features, ``critic_extra`` at both ends."""
-    d = _plan(path, train, env_cfg)
+    features, ``critic_extra`` at both ends. ``path``: a list joins every file's transitions."""
+    paths = _paths(path)
+    if len(paths) > 1:
+        parts = [oracle_transitions(p, train, env_cfg, rewards, observe, loc, scale, critic) for p in paths]
+        return torch.cat(parts, 1)
+    d, train = _plan(paths[0], train, env_cfg)
     by_reward: dict[str, dict] = {}
     for r in rewards:  # one replay per distinct reward config (the trajectory is the same; the rewards differ)
         by_reward.setdefault(repr(r), tj.replay(train, d["accel"], env_cfg, r))

@@ -231,22 +231,25 @@ class Trainer:
         )
         self.collect_policy, self._warmup = make_collect_policy(self.agent, self.action_spec, self.safety, cfg.env)
         self.buffer = make_buffer(a, self.agent.streams, device=self.device)
-        # the oracle's plans on the training events (agent.demo_oracle): BC pretraining and the BC term
+        # the oracle's plans on the training events (agent.demo_oracle, and agent.demo_relabel's from a policy's
+        # states on them): BC pretraining, the BC term and the replay's demonstrations
         self.demos = None
+        sources = [a.demo_oracle] + ([a.demo_relabel] if a.demo_relabel else [])
         if a.demo_oracle:
             norm = (self.loc, self.scale) if a.obs_norm else (None, None)
             gap_max = float(a.obs_gap_max)
-            self.demos = oracle_demonstrations(
-                a.demo_oracle, splits.train, cfg.env, lambda x: observe(x, gap_max), *norm
-            ).to(self.device)
+            self.demos = oracle_demonstrations(sources, splits.train, cfg.env, lambda x: observe(x, gap_max), *norm).to(
+                self.device
+            )
             print(
                 f"[eco_torchrl] demonstrations: {len(self.demos):,} oracle steps of {self.demos.events} training events"
+                + (" and relabelled states" if a.demo_relabel else "")
             )
         self.demo_transitions = None
         if a.demo_oracle and a.demo_fraction > 0:  # the same plan as whole transitions, for the replay batches
             critic = None if critic_norm is None else (self.critic_spec, *critic_norm)
             self.demo_transitions = oracle_transitions(
-                a.demo_oracle, splits.train, cfg.env, rewards, lambda x: observe(x, gap_max), *norm, critic
+                sources, splits.train, cfg.env, rewards, lambda x: observe(x, gap_max), *norm, critic
             ).to(self.device)
         self.progress = [Progress(next_eval=cfg.eval_interval) for _ in range(n)]
         self.done = [False] * n  # trains no more (budget reached or stopped early, validated)

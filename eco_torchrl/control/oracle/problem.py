@@ -180,7 +180,7 @@ class EventProblem:
     v_lead: np.ndarray  # [L]
     jump: np.ndarray  # [L], lead jump added to the gap at step t
     a_init: float  # the recorded a_{-1} (the env's a_prev at t = 0; the jerk metric ignores t = 0)
-    human_dist: float  # m, trapezoid of the recorded speeds
+    human_dist: float  # m, trapezoid of the recorded speeds (a restarted event: its distance_target)
     human_accel: np.ndarray  # [L-1], a feasible-ish starting point
     human_v: np.ndarray | None = None  # [L], the recorded speeds (the string's oracle: the baseline string)
 
@@ -192,6 +192,7 @@ class EventProblem:
 def event_problems(es, dt: float) -> list[EventProblem]:
     td = es.td
     acc = es.human_accel(dt)
+    target = td["distance_target"].tolist() if "distance_target" in td.keys() else None  # a restarted event's
     out = []
     for i, L in enumerate(es.length.tolist()):
         v = td["v"][i, :L].double().numpy()
@@ -204,7 +205,7 @@ def event_problems(es, dt: float) -> list[EventProblem]:
                 td["v_lead"][i, :L].double().numpy().copy(),
                 td["lead_jump"][i, :L].double().numpy().copy(),
                 float(acc[i, 0]),
-                float((0.5 * dt * (v[:-1] + v[1:])).sum()),
+                float((0.5 * dt * (v[:-1] + v[1:])).sum()) if target is None else float(target[i]),
                 acc[i, : L - 1].double().numpy().copy(),
                 v.copy(),
             )
@@ -213,7 +214,11 @@ def event_problems(es, dt: float) -> list[EventProblem]:
 
 
 def human_distance(es, dt: float) -> torch.Tensor:
-    """[N] m: the metrics' trapezoid of the recorded speeds."""
+    """[N] m: the distance the end-position rule holds the follower to: the metrics' trapezoid of the
+    recorded speeds, or a restarted event's ``distance_target`` (``data.events.restarted``: to the recorded
+    follower's end position from a state it did not drive)."""
+    if "distance_target" in es.td.keys():
+        return es.td["distance_target"].double()
     v = es.td["v"].double()
     _, step_m, _ = step_masks(es.length, v.shape[1])
     return (0.5 * dt * (v[:, :-1] + v[:, 1:]) * step_m[:, :-1]).sum(1)

@@ -40,8 +40,10 @@ def save(
     env_cfg,
     config_yaml: str,
     string: dict | None = None,
+    relabel: dict | None = None,
 ) -> Path:
-    """``string``: the string's oracle's drivers ({"pattern", "driver", "b_max"}; None: the car alone)."""
+    """``string``: the string's oracle's drivers ({"pattern", "driver", "b_max"}; None: the car alone);
+    ``relabel``: the record of relabelled sub-events (``relabel.restart_events``; None: the events' own starts)."""
     path = Path(path)
     tmp = path.with_suffix(".tmp")
     torch.save(
@@ -56,6 +58,7 @@ def save(
             "env": env_settings(env_cfg),
             "config": config_yaml,
             "string": string,
+            "relabel": relabel,
         },
         tmp,
     )
@@ -78,6 +81,7 @@ def load(path) -> dict:
     if not isinstance(d, dict) or d.get("format") != "eco_torchrl.oracle/1":
         raise OracleFileError(f"{p}: not an oracle trajectory file")
     d.setdefault("string", None)  # (files of the car-alone oracle before strings)
+    d.setdefault("relabel", None)  # (files before relabelling)
     return d
 
 
