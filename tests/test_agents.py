@@ -394,8 +394,9 @@ def test_a_critic_feature_the_actor_has_is_refused():
 
 
 # ------------------------------------------------------------------ learning from the oracle (rl/demonstrations.py)
-def _plan_file(tmp_path, es, accel, env_cfg, name="oracle"):
-    """An oracle run dir holding ``accel`` as the plan of ``es`` (the file python -m eco_torchrl.oracle writes)."""
+def _plan_file(tmp_path, es, accel, env_cfg, name="oracle", origin=None):
+    """An oracle run dir holding ``accel`` as the plan of ``es`` (the file python -m eco_torchrl.oracle writes;
+    ``origin``: the record of events not the data's)."""
     from eco_torchrl.control.oracle import trajectories as tj
 
     d = tmp_path / name
@@ -410,6 +411,7 @@ def _plan_file(tmp_path, es, accel, env_cfg, name="oracle"):
         converged=torch.ones(len(es), dtype=torch.bool),
         env_cfg=env_cfg,
         config_yaml="",
+        origin=origin,
     )
     return d
 
@@ -578,9 +580,9 @@ def test_demo_fraction_mixes_the_oracles_transitions_into_every_members_batches_
 
 
 def test_relabelled_states_join_the_demonstrations_and_only_of_training_events(tmp_path):
-    """agent.demo_relabel (DAgger-style): the pairs of an oracle file solved from a driver's states on the
+    """agent.demo_extra with a relabelling (DAgger-style): the pairs of an oracle file solved from a driver's states on the
     training events join demo_oracle's; each sub-event's first pair observes the driver's state there (v, gap,
-    rel from the record); a relabelling of validation events is refused, and so is demo_relabel alone."""
+    rel from the record); a relabelling of validation events is refused, and so is demo_extra alone."""
     from eco_torchrl.control.oracle.relabel import restart_events
     from eco_torchrl.env.rollout import idm_trajectories
     from eco_torchrl.params import IDMParams
@@ -592,13 +594,7 @@ def test_relabelled_states_join_the_demonstrations_and_only_of_training_events(t
 
     def relabelled(es, name):
         sub, rec = restart_events(es, idm_trajectories(es, IDMParams(T=1.8), e), 2, 20, 0, e.dt)
-        d = _plan_file(tmp_path, sub, sub.human_accel(e.dt).clamp(e.a_min, e.a_max), e, name)
-        from eco_torchrl.control.oracle import trajectories as tj
-
-        f = torch.load(d / tj.FILE, weights_only=True)
-        tj.save(d / tj.FILE, **{k: f[k] for k in ("names", "data", "split", "accel", "length", "converged")},
-                env_cfg=e, config_yaml="", relabel=rec)  # fmt: skip
-        return d, sub, rec
+        return _plan_file(tmp_path, sub, sub.human_accel(e.dt).clamp(e.a_min, e.a_max), e, name, rec), sub, rec
 
     d, sub, rec = relabelled(train, "relabel")
     a = oracle_demonstrations(own, train, e, lambda x: x)
@@ -612,10 +608,45 @@ def test_relabelled_states_join_the_demonstrations_and_only_of_training_events(t
     dv, _, _ = relabelled(val, "relabel_val")
     with pytest.raises(DemonstrationError, match="training events only"):
         oracle_demonstrations([own, dv], train, e, lambda x: x)
-    tr = _trainer(tmp_path / "b", f"agent.demo_oracle={own}", f"agent.demo_relabel={d}", "agent.bc_pretrain_steps=2")
+    tr = _trainer(tmp_path / "b", f"agent.demo_oracle={own}", f"agent.demo_extra=[{d}]", "agent.bc_pretrain_steps=2")
     assert len(tr.demos) == len(both) and tr.demos.events == both.events
     p = subprocess.run(
-        [sys.executable, "train.py", *FAST, f"agent.demo_relabel={d}", f"hydra.run.dir={tmp_path / 'run'}"],
+        [sys.executable, "train.py", *FAST, f"agent.demo_extra=[{d}]", f"hydra.run.dir={tmp_path / 'run'}"],
         cwd=ROOT, capture_output=True, text=True, timeout=300,
     )  # fmt: skip
-    assert p.returncode == 2 and "agent.demo_relabel joins the oracle's own plans" in p.stderr, p.stderr[-2000:]
+    assert p.returncode == 2 and "agent.demo_extra joins the oracle's own plans" in p.stderr, p.stderr[-2000:]
+
+
+def test_stress_scenarios_of_a_training_seed_join_the_demonstrations(tmp_path):
+    """agent.demo_extra with an oracle run on stress scenarios: rebuilt from their record (same names, the
+    same leaders), their pairs join; scenarios of a validation or evaluation seed are refused."""
+    from eco_torchrl.data.scenarios import DEMO_TAG, scenario_record, scenario_set, scenarios_of
+    from eco_torchrl.env.rollout import idm_trajectories
+    from eco_torchrl.params import IDMParams
+    from eco_torchrl.rl.demonstrations import DemonstrationError, oracle_demonstrations
+
+    tr = _trainer(tmp_path / "a")
+    e, train = tr.cfg.env, tr.splits.train
+    own = _plan_file(tmp_path, train, train.human_accel(e.dt).clamp(e.a_min, e.a_max), e)
+
+    def solved(seed, name):
+        rec = scenario_record(["hard_brake", "stop_and_go"], 2, seed, 20.0)
+        es, _ = scenario_set(rec["families"], 2, seed, e.dt, e.a_emergency, 20.0, tag=DEMO_TAG)
+        return _plan_file(tmp_path, es, idm_trajectories(es, IDMParams(), e)["accel"], e, name, rec), es
+
+    d, es = solved(2000, "stress")
+    assert (
+        scenarios_of(scenario_record(["hard_brake", "stop_and_go"], 2, 2000, 20.0), e.dt, e.a_emergency).names
+        == es.names
+    )
+    assert len(es) == 4 and all(n.startswith("demo_stress:") for n in es.names)
+    a = oracle_demonstrations(own, train, e, lambda x: x)
+    both = oracle_demonstrations([own, d], train, e, lambda x: x)
+    assert both.events == len(train) + 4 and len(both) > len(a)
+    first = len(a)  # the first scenario's first pair: its start state
+    td = es.td
+    assert torch.allclose(both.obs[first], torch.stack([td["v"][0, 0], td["gap"][0, 0], td["rel"][0, 0]]).float())
+    for seed in (1000, 7):
+        bad, _ = solved(seed, f"stress{seed}")
+        with pytest.raises(DemonstrationError, match="a training seed must be in"):
+            oracle_demonstrations([own, bad], train, e, lambda x: x)

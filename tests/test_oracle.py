@@ -449,7 +449,7 @@ def test_relabel_app_writes_a_file_the_training_reads(tmp_path, capsys):
     assert "relabelling:" in capsys.readouterr().out
     d = tj.load(od)
     train = build_splits(typed_config("oracle", args).data).train
-    sub = events_of(d["relabel"], train)
+    sub = events_of(d["origin"], train)
     assert d["names"] == sub.names and len(sub) == m["n_events"] == 2 * len(train)
     assert all("@" in n and n.split("@")[0] in train.names for n in d["names"])
     assert m["oracle"]["events_hard_violated"] == 0
@@ -457,3 +457,17 @@ def test_relabel_app_writes_a_file_the_training_reads(tmp_path, capsys):
         run(compose("oracle", [*data, "split=test", "relabel.checkpoint=pretrained"]), tmp_path / "x")
     err = capsys.readouterr().err
     assert ex.value.code == 2 and "error: relabel: a policy's relabelled states are demonstrations" in err, err
+    # stress scenarios at a training seed: the oracle held to IDM's distance (this run's 'human' row)
+    sd = tmp_path / "stress"
+    sargs = [*data, "stress.seed=2000", "stress.n=2", "stress.max_s=8", "stress.families=[hard_brake,cut_in]"]
+    m = run(compose("oracle", sargs), sd)
+    d = tj.load(sd)
+    from eco_torchrl.data.scenarios import scenarios_of
+
+    assert d["names"] == scenarios_of(d["origin"], 0.1, -8.0).names and len(d["names"]) == m["n_events"] == 4
+    assert m["models"]["oracle"]["distance_gap_vs_human_pct"] >= -1e-3
+    assert m["models"]["human"]["fuel_total_l"] == pytest.approx(m["models"]["idm"]["fuel_total_l"], rel=1e-6)
+    with pytest.raises(SystemExit) as ex:  # stress scenarios as demonstrations: a training seed only
+        run(compose("oracle", [*data, "stress.seed=1000"]), tmp_path / "y")
+    err = capsys.readouterr().err
+    assert ex.value.code == 2 and "error: stress.seed: a training seed must be in [2000," in err, err

@@ -78,6 +78,7 @@ from ..params import (
     RelabelParams,
     SafetyParams,
     Seed,
+    StressDemoParams,
     SumoOptions,
     ValStressConfig,
     field_tests,
@@ -157,6 +158,8 @@ class OracleAppConfig(_Common):
     # DAgger-style relabelling (control/oracle/relabel.py): relabel.checkpoint=<run> solves from that policy's
     # states on the training events (split=train) instead of their recorded starts
     relabel: RelabelParams = field(default_factory=RelabelParams)
+    # demonstrations off I-80: stress.seed=<a training seed> solves stress scenarios instead of the data's events
+    stress: StressDemoParams = field(default_factory=StressDemoParams)
 
 
 @dataclass
@@ -539,11 +542,18 @@ add_checks(
     one_of("lr_schedule", *LR_SCHEDULES),
     one_of("export_actor", *EXPORT_ACTORS),
     text("demo_oracle", optional=True),
-    text("demo_relabel", optional=True),
+    Check(
+        "demo_extra",
+        lambda v, n, g: (
+            None
+            if not isinstance(v, str) and all(isinstance(x, str) and x.strip() for x in v)
+            else f"must be a list of oracle run dirs, got {v!r}"
+        ),
+    ),
     rule(
-        "demo_relabel",
+        "demo_extra",
         lambda v, n: not v or bool(n.get("demo_oracle")),
-        "agent.demo_relabel joins the oracle's own plans: it needs agent.demo_oracle=<an oracle run dir of the "
+        "agent.demo_extra joins the oracle's own plans: it needs agent.demo_oracle=<an oracle run dir of the "
         "training events>",
     ),
     rule(
@@ -663,6 +673,13 @@ add_checks(
     schema=OracleAppConfig,
 )
 add_checks(
+    "stress",
+    *field_checks(StressDemoParams),
+    Check("seed", lambda v, n, g: None if v is None else _seed_range("training")(v, n, g)),
+    Check("families", lambda v, n, g: _families(v)),
+    schema=OracleAppConfig,
+)
+add_checks(
     "",
     rule(
         "relabel",
@@ -673,6 +690,16 @@ add_checks(
         "relabel",
         lambda v, n: not v.checkpoint or str(n.get("platoon", {}).get("pattern", "av")).split() == ["av"],
         "relabelling solves the car alone (platoon.pattern=av)",
+    ),
+    rule(
+        "stress",
+        lambda v, n: v.seed is None or not n.get("relabel", {}).get("checkpoint"),
+        "stress.seed solves stress scenarios, relabel.checkpoint a policy's states on the data's events: one at a time",
+    ),
+    rule(
+        "stress",
+        lambda v, n: v.seed is None or str(n.get("platoon", {}).get("pattern", "av")).split() == ["av"],
+        "the stress scenarios' oracle drives the car alone (platoon.pattern=av)",
     ),
     schema=OracleAppConfig,
 )

@@ -19,8 +19,8 @@ from typing import Callable
 
 import numpy as np
 
-from ..params import STRESS_FAMILIES
-from .events import LEAD_JUMP_MIN, EventSet, from_arrays
+from ..params import STRESS_FAMILIES, seed_in
+from .events import LEAD_JUMP_MIN, DataError, EventSet, from_arrays
 
 V_LEAD_MAX = 35.0  # m/s: the issue's speed range, 0-35 m/s (126 km/h)
 A_LEAD_MAX = 3.0  # m/s^2: the issue's bound on the lead's acceleration
@@ -427,3 +427,31 @@ def scenario_set(
         family += [name] * int(n)
     names = [f"{tag}:{f}[{i}]" for i, f in enumerate(family)]
     return from_arrays(arrays, names, f"{tag}(seed={int(seed)})"), family
+
+
+SCENARIOS_FORMAT = "eco_torchrl.scenarios/1"
+DEMO_TAG = "demo_stress"  # the names of the scenarios an oracle file was solved on (demo_stress:<family>[i])
+
+
+def scenario_record(families, n: int, seed: int, max_s: float) -> dict:
+    """What rebuilds a scenario set (``scenarios_of``): an oracle file solved on stress scenarios keeps it."""
+    return {
+        "format": SCENARIOS_FORMAT,
+        "families": list(families),
+        "n": int(n),
+        "seed": int(seed),
+        "max_s": float(max_s),
+    }
+
+
+def scenarios_of(record: dict, dt: float, a_emergency: float, where: str = "") -> EventSet:
+    """The scenarios of a ``scenario_record``, rebuilt (deterministic in its seed, which must be a training
+    seed: ``params.SEED_RANGES``; the scenarios of validation and evaluation seeds are never demonstrations)."""
+    if not isinstance(record, dict) or record.get("format") != SCENARIOS_FORMAT:
+        raise DataError(f"{where}not a scenario record")
+    try:
+        seed = seed_in("training", record["seed"], "seed")
+    except ValueError as e:
+        raise DataError(f"{where}{e}") from None
+    es, _ = scenario_set(record["families"], record["n"], seed, dt, a_emergency, record["max_s"], tag=DEMO_TAG)
+    return es

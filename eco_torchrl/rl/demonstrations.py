@@ -17,8 +17,13 @@ reward weights, next observation, done flags, the critic's own features), the de
 from the oracle's transitions instead of the member's own, decaying linearly to 0 over
 ``agent.demo_anneal_frac`` of the frame budget; ``mix_demonstrations``).
 
-Only the training events' plans are ever read: the oracle file must be for exactly this run's training
-events (their names, count and lengths) and env settings (``check_matches``), else ``DemonstrationError``.
+Beside the oracle's plans on the training events (``agent.demo_oracle``), ``agent.demo_extra`` adds other
+oracle runs' pairs: a DAgger-style relabelling of a policy's states on the same training events
+(``control.oracle.relabel``) or stress scenarios at a training seed (``data.scenarios.scenarios_of``).
+
+Only training data is ever read: an oracle file must be for exactly this run's training events (their names,
+count and lengths), sub-events of them, or the scenarios of a training seed, and for the same env settings
+(``check_matches``), else ``DemonstrationError``.
 """
 
 from __future__ import annotations
@@ -32,7 +37,8 @@ from ..control.oracle import trajectories as tj
 from ..control.oracle.relabel import events_of
 from ..data import EventSet
 from ..data.events import DataError
-from ..params import EcoError
+from ..data.scenarios import SCENARIOS_FORMAT, scenarios_of
+from ..params import EcoError, EnvConfig
 from ..physics.observation import ObsSpec, trajectory_observation
 
 
@@ -63,22 +69,32 @@ class Demonstrations:
 
 def _plan(path, train: EventSet, env_cfg) -> tuple[dict, EventSet]:
     """(the oracle file ``path`` (a run dir or its ``oracle_trajectories.pt``), the events it was solved on),
-    checked to be the car-alone oracle of exactly the training events ``train`` under ``env_cfg``, or of
+    checked to be the car-alone oracle of exactly the training events ``train`` under ``env_cfg``, of
     sub-events of them that start from a policy's states (a relabelling run: ``control.oracle.relabel``,
-    rebuilt here from ``train``)."""
+    rebuilt here from ``train``), or of stress scenarios at a training seed (rebuilt from their seed:
+    ``data.scenarios.scenarios_of``)."""
     where = f"agent.demo_oracle={path}: "
     try:
         d = tj.load(path)
-        es = train if d["relabel"] is None else events_of(d["relabel"], train, where)
+        es = _events(d["origin"], train, env_cfg, where)
         tj.check_matches(d, es, env_cfg, where)
     except (tj.OracleFileError, DataError) as e:
         raise DemonstrationError(
-            f"{e} (demonstrations come from the training events only: solve them with "
-            "python -m eco_torchrl.oracle split=train and the run's data settings)"
+            f"{e} (demonstrations come from the training events only, or stress scenarios at a training seed: "
+            "solve them with python -m eco_torchrl.oracle split=train and the run's data settings)"
         ) from None
     if d.get("string") is not None:
         raise DemonstrationError(f"{where}a string's oracle; the car-alone oracle is needed")
     return d, es
+
+
+def _events(origin, train: EventSet, env_cfg, where: str) -> EventSet:
+    if origin is None:
+        return train
+    if origin.get("format") == SCENARIOS_FORMAT:
+        e = EnvConfig.merged(env_cfg)
+        return scenarios_of(origin, float(e.dt), float(e.a_emergency), where)
+    return events_of(origin, train, where)
 
 
 def _paths(path) -> list:

@@ -231,10 +231,10 @@ class Trainer:
         )
         self.collect_policy, self._warmup = make_collect_policy(self.agent, self.action_spec, self.safety, cfg.env)
         self.buffer = make_buffer(a, self.agent.streams, device=self.device)
-        # the oracle's plans on the training events (agent.demo_oracle, and agent.demo_relabel's from a policy's
-        # states on them): BC pretraining, the BC term and the replay's demonstrations
+        # the oracle's plans on the training events (agent.demo_oracle, and agent.demo_extra's: from a policy's states
+        # on them, or on training-seed stress scenarios): BC pretraining, the BC term and the replay's demonstrations
         self.demos = None
-        sources = [a.demo_oracle] + ([a.demo_relabel] if a.demo_relabel else [])
+        sources = [a.demo_oracle, *a.demo_extra]
         if a.demo_oracle:
             norm = (self.loc, self.scale) if a.obs_norm else (None, None)
             gap_max = float(a.obs_gap_max)
@@ -242,8 +242,8 @@ class Trainer:
                 self.device
             )
             print(
-                f"[eco_torchrl] demonstrations: {len(self.demos):,} oracle steps of {self.demos.events} training events"
-                + (" and relabelled states" if a.demo_relabel else "")
+                f"[eco_torchrl] demonstrations: {len(self.demos):,} oracle steps of {self.demos.events} events "
+                f"({len(sources)} oracle run dirs)"
             )
         self.demo_transitions = None
         if a.demo_oracle and a.demo_fraction > 0:  # the same plan as whole transitions, for the replay batches

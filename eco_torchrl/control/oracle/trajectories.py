@@ -40,10 +40,11 @@ def save(
     env_cfg,
     config_yaml: str,
     string: dict | None = None,
-    relabel: dict | None = None,
+    origin: dict | None = None,
 ) -> Path:
     """``string``: the string's oracle's drivers ({"pattern", "driver", "b_max"}; None: the car alone);
-    ``relabel``: the record of relabelled sub-events (``relabel.restart_events``; None: the events' own starts)."""
+    ``origin``: where the events came from when not from the data (a record with its ``format``: sub-events
+    from a policy's states, ``relabel.restart_events``; stress scenarios, ``relabel.scenario_record``)."""
     path = Path(path)
     tmp = path.with_suffix(".tmp")
     torch.save(
@@ -58,7 +59,7 @@ def save(
             "env": env_settings(env_cfg),
             "config": config_yaml,
             "string": string,
-            "relabel": relabel,
+            "origin": origin,
         },
         tmp,
     )
@@ -81,7 +82,7 @@ def load(path) -> dict:
     if not isinstance(d, dict) or d.get("format") != "eco_torchrl.oracle/1":
         raise OracleFileError(f"{p}: not an oracle trajectory file")
     d.setdefault("string", None)  # (files of the car-alone oracle before strings)
-    d.setdefault("relabel", None)  # (files before relabelling)
+    d.setdefault("origin", None)  # (files before relabelling: the data's events)
     return d
 
 
