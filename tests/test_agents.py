@@ -650,3 +650,21 @@ def test_stress_scenarios_of_a_training_seed_join_the_demonstrations(tmp_path):
         bad, _ = solved(seed, f"stress{seed}")
         with pytest.raises(DemonstrationError, match="a training seed must be in"):
             oracle_demonstrations([own, bad], train, e, lambda x: x)
+
+
+def test_a_plan_that_did_not_converge_is_no_demonstration(tmp_path):
+    from eco_torchrl.control.oracle import trajectories as tj
+    from eco_torchrl.rl.demonstrations import oracle_demonstrations
+
+    tr = _trainer(tmp_path / "a")
+    e, train = tr.cfg.env, tr.splits.train
+    d = _plan_file(tmp_path, train, train.human_accel(e.dt).clamp(e.a_min, e.a_max), e)
+    full = oracle_demonstrations(d, train, e, lambda x: x)
+    f = torch.load(d / tj.FILE, weights_only=True)
+    f["converged"][[0, 3]] = False
+    torch.save(f, d / tj.FILE)
+    part = oracle_demonstrations(d, train, e, lambda x: x)
+    steps = (train.length - 1).tolist()  # pairs per event (the humans' clamped replay: no early end here)
+    assert part.events == len(train) - 2 and part.left_out == 2
+    assert len(part) == len(full) - steps[0] - steps[3]
+    assert torch.equal(part.obs[: steps[1] + steps[2]], full.obs[steps[0] : steps[0] + steps[1] + steps[2]])

@@ -23,7 +23,8 @@ oracle runs' pairs: a DAgger-style relabelling of a policy's states on the same 
 
 Only training data is ever read: an oracle file must be for exactly this run's training events (their names,
 count and lengths), sub-events of them, or the scenarios of a training seed, and for the same env settings
-(``check_matches``), else ``DemonstrationError``.
+(``check_matches``), else ``DemonstrationError``. An event whose plan did not converge gives no
+demonstration (it may break a rule: collide, end behind); the count is reported.
 """
 
 from __future__ import annotations
@@ -54,12 +55,13 @@ class Demonstrations:
     obs: torch.Tensor
     action: torch.Tensor
     events: int
+    left_out: int = 0  # events whose plan did not converge (no demonstration)
 
     def __len__(self) -> int:
         return self.obs.shape[0]
 
     def to(self, device) -> "Demonstrations":
-        return Demonstrations(self.obs.to(device), self.action.to(device), self.events)
+        return Demonstrations(self.obs.to(device), self.action.to(device), self.events, self.left_out)
 
     def sample(self, gens: list, n: int) -> tuple[torch.Tensor, torch.Tensor]:
         """[P, n, d] observations and [P, n, 1] actions, member p's ``n`` drawn from its generator ``gens[p]``."""
@@ -85,6 +87,13 @@ def _plan(path, train: EventSet, env_cfg) -> tuple[dict, EventSet]:
         ) from None
     if d.get("string") is not None:
         raise DemonstrationError(f"{where}a string's oracle; the car-alone oracle is needed")
+    ok = d["converged"].bool()
+    if not bool(ok.all()):  # a plan the solver did not finish may break a rule (collide): no demonstration
+        keep = ok.nonzero().flatten()
+        if keep.numel() == 0:
+            raise DemonstrationError(f"{where}no plan in it converged")
+        d = dict(d, accel=d["accel"][keep], left_out=int((~ok).sum()))
+        es = es.subset(keep.tolist())
     return d, es
 
 
@@ -125,9 +134,10 @@ def oracle_demonstrations(path, train: EventSet, env_cfg, observe, loc=None, sca
     ``train``: its plan replayed through the env (``env_cfg``: the run's), the observation of ``env.obs`` at
     every step that has a command, through ``observe`` (the gap range) and the normalisation (``loc``,
     ``scale``; None: none)."""
-    xs, acts_, events = [], [], 0
+    xs, acts_, events, left_out = [], [], 0, 0
     for p in _paths(path):
         d, es = _plan(p, train, env_cfg)
+        left_out += d.get("left_out", 0)
         traj = tj.replay(es, d["accel"], env_cfg)
         obs = _observations(ObsSpec.of(env_cfg), traj, es, env_cfg)
         T = obs.shape[1]
@@ -138,7 +148,7 @@ def oracle_demonstrations(path, train: EventSet, env_cfg, observe, loc=None, sca
         xs.append(_normalised(observe(obs[acts]), loc, scale))
         acts_.append(plan[acts].unsqueeze(-1))
         events += len(es)
-    return Demonstrations(torch.cat(xs), torch.cat(acts_), events)
+    return Demonstrations(torch.cat(xs), torch.cat(acts_), events, left_out)
 
 
 def oracle_transitions(

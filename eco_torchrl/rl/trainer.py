@@ -243,7 +243,7 @@ class Trainer:
             )
             print(
                 f"[eco_torchrl] demonstrations: {len(self.demos):,} oracle steps of {self.demos.events} events "
-                f"({len(sources)} oracle run dirs)"
+                f"({len(sources)} oracle run dirs; {self.demos.left_out} plans left out: not converged)"
             )
         self.demo_transitions = None
         if a.demo_oracle and a.demo_fraction > 0:  # the same plan as whole transitions, for the replay batches
