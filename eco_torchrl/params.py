@@ -448,11 +448,16 @@ class EnvConfig:
     preview_s: NonNegative = 5.0
     preview_points: Annotated[int, Ge(1)] = 5
     # m/s: the actor's preview as a V2V forecast rather than the truth: each point off by Gaussian noise of std
-    # preview_noise x sqrt(look-ahead in s) (the MPC's rule), drawn afresh at every step from the env's own
-    # generator (seeded with the env; not in checkpoints: a resumed run draws it anew). 0: the true future.
-    # The critic's own features (agent.critic_obs) stay true. Not part of a checkpoint's observation: an
-    # evaluation's env.preview_noise says what forecast its policy gets.
+    # preview_noise x sqrt(look-ahead in s) (the MPC's rule), from each replica's own generator (seeded with
+    # its events' seed; kept in checkpoints). 0: the true future. The critic's own features (agent.critic_obs)
+    # stay true. Not part of a checkpoint's observation: an evaluation's env.preview_noise says what forecast
+    # its policy gets.
     preview_noise: NonNegative = 0.0
+    # s: the forecast error's correlation time: each point's error an AR(1) process from step to step
+    # (coefficient exp(-dt / preview_noise_corr_s), the same std), drawn from its stationary law when an
+    # episode starts, so that a message stays off in the same direction for about this long. 0: drawn afresh
+    # at every step.
+    preview_noise_corr_s: NonNegative = 0.0
     num_envs: Count = 128  # events stepped as one batch in training (chosen on validation: docs/training.md)
     eval_batch: Count = 1024  # batch of an evaluation (walks every event exactly once)
 

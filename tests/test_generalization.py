@@ -1,5 +1,6 @@
 """Beyond I-80: the observation as config, training mixtures, seed ranges, the generalization report."""
 
+import math
 import dataclasses
 
 import numpy as np
@@ -365,7 +366,67 @@ def test_the_preview_noise_is_a_seeded_forecast_error_of_the_documented_size(syn
     assert torch.equal(run(plain_cfg, 3)["observation"], truth["observation"][..., :3])
 
 
-def test_a_checkpoints_rng_state_carries_the_preview_noise_so_a_resumed_run_draws_the_same_errors(synthetic_events):
+def _preview_errors(es, cfg, seed, replicas=1, seeds=None):
+    """[steps, slots, K] the actor's preview minus the true one at every step of an eval pass, and the
+    slots' step counters [steps, slots] (a replica env's slots are replica-major)."""
+    truth_cfg = dataclasses.replace(cfg, preview_noise=0.0)
+    out = []
+    for c in (cfg, truth_cfg):
+        env = CarFollowingEnv(es, None, c, batch_size=len(es), mode="eval", seed=seed, replicas=replicas)
+        if seeds is not None:
+            env.set_replica_seeds(seeds)
+        td, rows, ts = env.reset(), [], []
+        policy = human_policy(es, 0.1)
+        while not env.all_done:
+            rows.append(td["observation"][..., 3:].clone())
+            ts.append(td["t"].reshape(-1).clone())
+            td = env.step_and_maybe_reset(policy(td))[1]
+        out.append((torch.stack(rows), torch.stack(ts)))
+    return (out[0][0] - out[1][0]).double(), out[0][1]
+
+
+@pytest.mark.parametrize("corr_s", [0.0, 2.0])
+def test_the_preview_noise_correlation_time_makes_it_an_ar1_process(synthetic_events, corr_s):
+    """env.preview_noise_corr_s: from one step to the next each point's error keeps exp(-dt/corr_s) of its
+    standardised value (lag-k autocorrelation rho^k, measured over the steps of the same episode), with the
+    documented std at every look-ahead; 0: independent from step to step."""
+    from eco_torchrl.physics.observation import preview_noise_std
+
+    es = synthetic_events.subset(range(60))
+    cfg = dataclasses.replace(
+        replay_env_cfg(EnvConfig()), obs=["v", "gap", "rel", "lead_preview"], preview_s=2.0, preview_points=2,
+        preview_noise=0.5, preview_noise_corr_s=corr_s,
+    )  # fmt: skip
+    err, t = _preview_errors(es, cfg, 5)
+    z = err / preview_noise_std([10, 20], 0.1, 0.5)
+    rho = math.exp(-0.1 / corr_s) if corr_s else 0.0
+    for k in (1, 5):
+        same = (t[k:] == t[:-k] + k).unsqueeze(-1).expand_as(z[k:])  # the same episode k steps apart
+        a, b = z[k:][same], z[:-k][same]
+        r = float(((a - a.mean()) * (b - b.mean())).mean() / (a.std() * b.std()))
+        assert abs(r - rho**k) < 0.03, (k, r, rho**k)
+    assert torch.allclose(z.reshape(-1, 2).std(0), torch.ones(2, dtype=torch.float64), atol=0.05)
+
+
+def test_each_replica_draws_its_own_preview_noise_as_its_lone_run(synthetic_events):
+    """A population's env (replicas, one seed each) gives every replica the forecast errors its lone run with
+    that seed gets: a member's noisy preview is its own run's to the digit."""
+    es = synthetic_events.subset(range(12))
+    cfg = dataclasses.replace(
+        replay_env_cfg(EnvConfig()), obs=["v", "gap", "rel", "lead_preview"], preview_s=2.0, preview_points=2,
+        preview_noise=0.5, preview_noise_corr_s=1.0,
+    )  # fmt: skip
+    both, _ = _preview_errors(es, cfg, 0, replicas=2, seeds=[3, 4])
+    for r, seed in enumerate((3, 4)):
+        alone, _ = _preview_errors(es, cfg, seed)
+        n = min(len(alone), len(both))
+        assert torch.equal(both[:n, r * len(es) : (r + 1) * len(es)], alone[:n])
+
+
+@pytest.mark.parametrize("corr_s", [0.0, 1.5])
+def test_a_checkpoints_rng_state_carries_the_preview_noise_so_a_resumed_run_draws_the_same_errors(
+    synthetic_events, corr_s
+):
     """rl.checkpoint.rng_state holds the forecast error's generator: put back with the env's episodes in
     flight, the next steps see the same noisy previews as without the interruption (a checkpoint without
     it, as written before, still loads)."""
@@ -378,6 +439,7 @@ def test_a_checkpoints_rng_state_carries_the_preview_noise_so_a_resumed_run_draw
         preview_s=2.0,
         preview_points=4,
         preview_noise=0.5,
+        preview_noise_corr_s=corr_s,
     )
     env = CarFollowingEnv(es, None, cfg, batch_size=len(es), mode="eval", seed=0)
     policy = human_policy(es, 0.1)

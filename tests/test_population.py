@@ -91,6 +91,21 @@ def test_a_member_is_the_same_run_as_alone_and_members_are_independent(tmp_path)
     assert not torch.allclose(l0a[key], l0b[key])  # member 0 did change
 
 
+def test_a_member_with_a_noisy_preview_is_the_same_run_as_alone(tmp_path):
+    """With a V2V preview whose forecast error is correlated in time (env.preview_noise, preview_noise_corr_s),
+    a member still ends with its lone run's networks and episodes: each replica draws its own errors."""
+    noisy = ("env.obs=[v,gap,rel,lead_preview]", "env.preview_s=2", "env.preview_points=2",
+             "env.preview_noise=0.5", "env.preview_noise_corr_s=1.5")  # fmt: skip
+    pop = _population(tmp_path, [5, 7], [1.0, 2.0], "a", *noisy)
+    pop.train(progress_bar=False)
+    alone = _alone(tmp_path, 7, 2.0, "alone", *noisy)
+    (la, pa), (lm, pm) = _loss_state(alone), _loss_state(tmp_path / "a" / "1")
+    assert pm["updates"] == pa["updates"] >= 100 and [e[:2] for e in pm["episode_log"]] == [
+        e[:2] for e in pa["episode_log"]
+    ]
+    _close(la, lm)
+
+
 def test_a_stopped_population_resumes_exactly(tmp_path):
     """A stop (what SIGTERM asks) at a batch boundary saves the population's last.pt (every member, the
     buffer, the episodes in flight, every stream); a new trainer resumed from it ends where the run that

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
@@ -191,6 +193,8 @@ class CarFollowingEnv(EnvBase):
         self._preview_std = None  # env.preview_noise: the forecast error's std at each look-ahead
         if self._preview.numel() and e.preview_noise > 0:
             self._preview_std = preview_noise_std(self._preview.cpu(), self.dt, e.preview_noise).to(device, dtype)
+        # the error's AR(1) coefficient from one step to the next (env.preview_noise_corr_s; 0: white)
+        self._noise_rho = math.exp(-self.dt / e.preview_noise_corr_s) if e.preview_noise_corr_s > 0 else 0.0
         # the critic's own features (``agent.critic_obs``: ``critic_extra``, never the actor's input)
         self.critic_spec = ObsSpec.critic_only(e, critic_obs)
         if self.critic_spec is not None:
@@ -206,6 +210,9 @@ class CarFollowingEnv(EnvBase):
         self.active = torch.ones(B, dtype=torch.bool, device=device)
         self._next = [0] * self.replicas  # eval mode: each replica's next event
         self._rngs = [torch.Generator(device="cpu") for _ in range(self.replicas)]
+        # the preview's forecast error: each replica's own generator, and each slot's standardised error now
+        self._noise_rngs = [torch.Generator(device="cpu") for _ in range(self.replicas)]
+        self._noise_z = torch.zeros(B, max(1, self._preview.numel()), device=device, dtype=dtype)
         self._weights = None
         if weights is not None:
             w = torch.as_tensor(weights, dtype=torch.float64).reshape(-1)
@@ -251,17 +258,18 @@ class CarFollowingEnv(EnvBase):
 
     def _set_seed(self, seed: int | None) -> None:
         seed = int(seed) if seed is not None else torch.seed()
-        for g in self._rngs:
+        for g, n in zip(self._rngs, self._noise_rngs, strict=True):
             g.manual_seed(seed)
-        self._noise_rng = torch.Generator(device="cpu").manual_seed(seed + PREVIEW_NOISE_SEED)
+            n.manual_seed(seed + PREVIEW_NOISE_SEED)
 
     def set_replica_seeds(self, seeds) -> None:
         """One seed per replica: replica r's event draws come from its own generator, seeded ``seeds[r]``
         (one replica: the same as ``set_seed(seeds[0])``)."""
         if len(seeds) != self.replicas:
             raise ValueError(f"set_replica_seeds: {self.replicas} seeds expected, got {len(seeds)}")
-        for g, s in zip(self._rngs, seeds):
+        for g, n, s in zip(self._rngs, self._noise_rngs, seeds):
             g.manual_seed(int(s))
+            n.manual_seed(int(s) + PREVIEW_NOISE_SEED)
 
     @property
     def obs_dim(self) -> int:
@@ -290,19 +298,39 @@ class CarFollowingEnv(EnvBase):
         else:
             self._rngs[0].set_state(state)
 
-    def preview_noise_state(self) -> torch.Tensor:
-        """The state of the generator of the preview's forecast error (``env.preview_noise``; a CPU byte
-        tensor): with ``rng_state()`` in a checkpoint, so that a resumed run draws the same errors."""
-        return self._noise_rng.get_state()
+    def preview_noise_state(self, replica: int | None = None):
+        """The state of the generators of the preview's forecast error (``env.preview_noise``; CPU byte
+        tensors): a list, one per replica, or replica ``replica``'s; with ``rng_state()`` in a checkpoint,
+        so that a resumed run draws the same errors."""
+        if replica is not None:
+            return self._noise_rngs[replica].get_state()
+        return [g.get_state() for g in self._noise_rngs]
 
-    def set_preview_noise_state(self, state: torch.Tensor) -> None:
-        self._noise_rng.set_state(state)
+    def set_preview_noise_state(self, state, replica: int | None = None) -> None:
+        """Restore ``preview_noise_state()`` (a single tensor, as checkpoints held it before one generator per
+        replica, restores replica 0's)."""
+        if replica is not None:
+            self._noise_rngs[replica].set_state(state)
+        elif isinstance(state, (list, tuple)):
+            for g, st in zip(self._noise_rngs, state, strict=True):
+                g.set_state(st)
+        else:
+            self._noise_rngs[0].set_state(state)
+
+    def _noise_draw(self, idx: torch.Tensor) -> torch.Tensor:
+        """[len(idx), K] standard normal draws for the slots ``idx`` (sorted), each replica's from its own
+        generator in slot order: a population member draws what its lone run draws."""
+        counts = torch.bincount(self.replica_of[idx], minlength=self.replicas).tolist()
+        K = self._noise_z.shape[1]
+        z = [torch.randn((c, K), generator=g) for g, c in zip(self._noise_rngs, counts) if c]
+        return torch.cat(z).to(self.device, self._dtype)
 
     _DYNAMIC = ("_ev", "_t", "_len", "_v", "_gap", "_rel", "_a_prev", "active")
     _DYNAMIC_BEHIND = ("_bv", "_bgap")  # with drivers behind
 
     def _dynamic_keys(self) -> tuple:
-        return self._DYNAMIC + (self._DYNAMIC_BEHIND if self._behind else ())
+        noise = ("_noise_z",) if self._preview_std is not None else ()
+        return self._DYNAMIC + (self._DYNAMIC_BEHIND if self._behind else ()) + noise
 
     def dynamic_state(self) -> dict:
         """The episodes in flight (each slot's event, step, state and last acceleration; the drivers behind)
@@ -314,6 +342,8 @@ class CarFollowingEnv(EnvBase):
 
     def set_dynamic_state(self, s: dict) -> None:
         for k in self._dynamic_keys():
+            if k == "_noise_z" and "noise_z" not in s:  # (rollouts saved before the error had a state)
+                continue
             getattr(self, k).copy_(s[k.lstrip("_")])
         n = s["next_event"]
         self._next = [int(x) for x in n] if isinstance(n, (list, tuple)) else [int(n)]
@@ -379,6 +409,8 @@ class CarFollowingEnv(EnvBase):
                 self._bv[idx] = s[:, :1].expand(-1, self._behind)
                 self._bgap[idx] = equilibrium_gap(s[:, :1], self._driver).expand(-1, self._behind).to(self._dtype)
             self.active[idx] = act
+            if self._preview_std is not None:  # a new episode's forecast error: from its stationary law
+                self._noise_z[idx] = self._noise_draw(idx)
             if self.record and self.mode == "eval":
                 e = self._row(ev, self.replica_of[idx])[act]
                 for key, col in (("v", 0), ("gap", 1), ("rel", 2)):
@@ -455,9 +487,8 @@ class CarFollowingEnv(EnvBase):
         flat = ev[:, None] * self.T + (t[:, None] - self._lead_h).clamp_min(0)
         lead = self._v_lead_flat[flat]  # [B, H + 1]: v_lead[t - j]
         preview = lead_preview(self.v_lead, self.length, ev, t, steps) if steps.numel() else None
-        if noise_std is not None:  # the forecast error of a V2V message (env.preview_noise)
-            z = torch.randn(preview.shape, generator=self._noise_rng).to(preview.device, preview.dtype)
-            preview = preview + z * noise_std
+        if noise_std is not None:  # the forecast error of a V2V message (env.preview_noise): each slot's own
+            preview = preview + self._noise_z * noise_std
         return observation(spec, state[:, 0], state[:, 1], state[:, 2], a_prev, lead, self.dt, preview)
 
     # ------------------------------------------------------------------ step
@@ -505,6 +536,10 @@ class CarFollowingEnv(EnvBase):
         if self.mode == "eval":
             self.active = self.active & ~(truncated | collision)
         self._v, self._gap, self._rel, self._a_prev, self._t = v_n, gap_n, rel_n, a_real, t1
+        if self._preview_std is not None:  # the forecast error one step on: AR(1), white when rho = 0
+            z = self._noise_draw(torch.arange(self.batch_size[0], device=self.device))
+            rho = self._noise_rho
+            self._noise_z = rho * self._noise_z + math.sqrt(1.0 - rho * rho) * z if rho else z
         state = torch.stack([v_n, gap_n, rel_n], -1)
         out = TensorDict(
             {

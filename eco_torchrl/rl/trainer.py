@@ -548,7 +548,13 @@ class Trainer:
         st["actor"] = member_state(st["actor"], p, self.n_members)
         st["swa"] = member_state(st["swa"], p, self.n_members) if st["swa"] else {}
         st["optimizer"] = member_optimizer_state(st["optimizer"], ag.member_axes, p, self.n_members)
-        st["rng"] = {**st["rng"], "torch": ag.streams.gens[p].get_state(), "env": self.base_env.rng_state(p)}
+        env = self.base_env
+        st["rng"] = {
+            **st["rng"],
+            "torch": ag.streams.gens[p].get_state(),
+            "env": env.rng_state(p),
+            "preview_noise": env.preview_noise_state(p),
+        }
         st["rng"].pop("streams", None)
         st["config"] = self.members[p].config
         return st
