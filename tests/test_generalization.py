@@ -1,7 +1,7 @@
 """Beyond I-80: the observation as config, training mixtures, seed ranges, the generalization report."""
 
-import math
 import dataclasses
+import math
 
 import numpy as np
 import pytest
