@@ -66,6 +66,23 @@ def transition(
 PREVIEW_NOISE_SEED = 7_919  # the preview noise's generator: the env's seed + this (apart from the event draws')
 
 
+def _states(gens: list, replica: int | None):
+    """The states of per-replica generators: a list, or replica ``replica``'s."""
+    return [g.get_state() for g in gens] if replica is None else gens[replica].get_state()
+
+
+def _restore(gens: list, state, replica: int | None) -> None:
+    """Put back ``_states``' result: a list (every replica), one replica's, or a single state of an older
+    checkpoint (replica 0's)."""
+    if replica is not None:
+        gens[replica].set_state(state)
+    elif isinstance(state, (list, tuple)):
+        for g, st in zip(gens, state, strict=True):
+            g.set_state(st)
+    else:
+        gens[0].set_state(state)
+
+
 class CarFollowingEnv(EnvBase):
     """The follower of B car-following events; the lead replays its recorded speed.
 
@@ -283,39 +300,23 @@ class CarFollowingEnv(EnvBase):
     def rng_state(self, replica: int | None = None):
         """The state of the generators that draw the train-mode events (CPU byte tensors): a list, one per
         replica, or replica ``replica``'s."""
-        if replica is not None:
-            return self._rngs[replica].get_state()
-        return [g.get_state() for g in self._rngs]
+        return _states(self._rngs, replica)
 
     def set_rng_state(self, state, replica: int | None = None) -> None:
         """Restore ``rng_state()``: the following resets draw the same events as they did after it (a
         single tensor, as checkpoints of one replica held it before the list, restores replica 0's)."""
-        if replica is not None:
-            self._rngs[replica].set_state(state)
-        elif isinstance(state, (list, tuple)):
-            for g, st in zip(self._rngs, state, strict=True):
-                g.set_state(st)
-        else:
-            self._rngs[0].set_state(state)
+        _restore(self._rngs, state, replica)
 
     def preview_noise_state(self, replica: int | None = None):
         """The state of the generators of the preview's forecast error (``env.preview_noise``; CPU byte
         tensors): a list, one per replica, or replica ``replica``'s; with ``rng_state()`` in a checkpoint,
         so that a resumed run draws the same errors."""
-        if replica is not None:
-            return self._noise_rngs[replica].get_state()
-        return [g.get_state() for g in self._noise_rngs]
+        return _states(self._noise_rngs, replica)
 
     def set_preview_noise_state(self, state, replica: int | None = None) -> None:
         """Restore ``preview_noise_state()`` (a single tensor, as checkpoints held it before one generator per
         replica, restores replica 0's)."""
-        if replica is not None:
-            self._noise_rngs[replica].set_state(state)
-        elif isinstance(state, (list, tuple)):
-            for g, st in zip(self._noise_rngs, state, strict=True):
-                g.set_state(st)
-        else:
-            self._noise_rngs[0].set_state(state)
+        _restore(self._noise_rngs, state, replica)
 
     def _noise_draw(self, idx: torch.Tensor) -> torch.Tensor:
         """[len(idx), K] standard normal draws for the slots ``idx`` (sorted), each replica's from its own
