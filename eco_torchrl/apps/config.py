@@ -86,7 +86,7 @@ from ..params import (
 )
 from ..physics.fuel_models import POWER_PREFIX, REWARD_FUEL_MODELS, FuelModelError, fuel_model
 from ..physics.observation import ObsSpec, check_obs
-from ..physics.platoon import PatternError, parse_pattern
+from ..physics.platoon import PatternError, humans_behind, parse_pattern
 from ..physics.reward import RewardParams
 
 CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")
@@ -513,6 +513,14 @@ add_checks(
 )
 
 
+def _car_alone(node) -> bool:
+    """No driver behind the controlled car in ``node``'s platoon.pattern (a bad pattern: its own check says so)."""
+    try:
+        return humans_behind(node.get("platoon", {}).get("pattern", "av")) == 0
+    except PatternError:
+        return True
+
+
 def _pattern(v, node, group):
     try:
         parse_pattern(v)
@@ -688,7 +696,7 @@ add_checks(
     ),
     rule(
         "relabel",
-        lambda v, n: not v.checkpoint or str(n.get("platoon", {}).get("pattern", "av")).split() == ["av"],
+        lambda v, n: not v.checkpoint or _car_alone(n),
         "relabelling solves the car alone (platoon.pattern=av)",
     ),
     rule(
@@ -698,7 +706,7 @@ add_checks(
     ),
     rule(
         "stress",
-        lambda v, n: v.seed is None or str(n.get("platoon", {}).get("pattern", "av")).split() == ["av"],
+        lambda v, n: v.seed is None or _car_alone(n),
         "the stress scenarios' oracle drives the car alone (platoon.pattern=av)",
     ),
     schema=OracleAppConfig,
