@@ -502,5 +502,18 @@ def test_restarted_sub_events_are_the_events_tail_from_the_given_state():
     L = int(other.length[2])
     assert torch.equal(other.td["v"][2, 1:L], es.td["v"][2, 41 : 40 + L] + 1.0)
     assert torch.equal(other.td["v_lead"], sub.td["v_lead"])
+    # a driver that ended early (a collision): past its last step its last state is held, not the zeros after it
+    short = dict(drv, length=es.length.clone())
+    short["length"][2] = 50
+    for k in ("v", "gap", "rel"):
+        short[k] = short[k].clone()
+        short[k][2, 50:] = 0.0
+    a_init = torch.tensor([0.1, 0.2, 0.3, 0.4], dtype=torch.float64)
+    held = restarted(es, idx, t0, v0, gap0, target, follower=short, a_init=a_init)
+    L2 = int(held.length[2])
+    assert torch.equal(held.td["v"][2, 1:10], drv["v"][2, 41:50])
+    assert bool((held.td["v"][2, 10:L2] == drv["v"][2, 49]).all()) and float(drv["v"][2, 49]) > 0
+    assert torch.equal(held.initial_accel(0.1), a_init)
+    assert torch.equal(sub.initial_accel(0.1), sub.human_accel(0.1)[:, 0])  # no a_init: the recorded difference
     with pytest.raises(DataError, match=">= 2 steps"):
         restarted(es, torch.tensor([0]), es.length[:1] - 1, v0[:1], gap0[:1], target[:1])

@@ -424,11 +424,36 @@ def test_relabelling_solves_from_a_drivers_states_to_the_humans_end_position():
         plan_m = float(np.sum(0.5 * 0.1 * (v_o[:-1] + v_o[1:])))
         assert before_m + plan_m >= human_m - 1e-3, (k, before_m + plan_m, human_m)
         assert float(tr["gap"][k, :Lk].min()) >= 0
+    # the first jerk's a_prev is the driver's acceleration of the step before its start, on both sides
+    want_a0 = torch.stack([drv["accel"].double()[i, t0 - 1] for i, t0 in zip(parents, rec["t0"].tolist())])
+    assert torch.equal(sub.initial_accel(0.1), want_a0)
     again = events_of(rec, es)
+    assert torch.equal(again.initial_accel(0.1), want_a0)
+    from eco_torchrl.env.rollout import eval_env
+
+    assert torch.allclose(eval_env(again, ENV).init_accel.double(), want_a0, atol=1e-6)  # the env's a_prev at t = 0
     assert again.names == sub.names and torch.equal(again.length, sub.length)
     assert torch.equal(again.td["v"][:, 0], sub.td["v"][:, 0]) and torch.equal(again.td["v_lead"], sub.td["v_lead"])
     with pytest.raises(DataError, match="not this run's training events"):
         events_of(rec, es.subset([1]))
+
+
+def test_ipopt_cache_reuses_a_result_only_for_the_same_problem(tmp_path):
+    """The per-event cache of an interrupted run is keyed by the rules and the problem's own data: an event of
+    the same name with another start (a relabelling of another policy's states, another seed's scenarios)
+    is solved again, the unchanged one reused."""
+    n = 40
+    t = np.arange(n) * 0.1
+    a = event(8.0 + np.sin(t), np.full(n, 8.0), 14.0)
+    b = event(np.full(n, 10.0), np.full(n, 10.0), 20.0)
+    cache = tmp_path / "events"
+    first = solve(events(a, b), rules(), "ipopt", 1, cache=cache)
+    assert first["events_reused"] == 0
+    b2 = event(np.full(n, 10.0), np.full(n, 10.0), 25.0)  # the same name, another starting gap
+    again = solve(events(a, b2), rules(), "ipopt", 1, cache=cache)
+    assert again["events_reused"] == 1
+    assert torch.equal(again["accel"][0], first["accel"][0])
+    assert solve(events(a, b2), rules(), "ipopt", 1, cache=cache)["events_reused"] == 2
 
 
 def test_relabel_app_writes_a_file_the_training_reads(tmp_path, capsys):

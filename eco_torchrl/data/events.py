@@ -84,6 +84,14 @@ class EventSet:
         a[:, :-1] = (v[:, 1:] - v[:, :-1]) / dt
         return torch.where(valid_mask(self.length - 1, v.shape[1]), a, torch.zeros_like(a))
 
+    def initial_accel(self, dt: float = 0.1) -> torch.Tensor:
+        """[N] the acceleration before step 0 (the env's a_prev at t = 0, which the first jerk reads): a
+        restarted event's ``a_init`` (the driver's last acceleration before its start), else the recorded
+        follower's first acceleration."""
+        if "a_init" in self.td.keys():
+            return self.td["a_init"]
+        return self.human_accel(dt)[:, 0]
+
 
 def validate_event(arr, where: str, min_length: int = 2) -> np.ndarray:
     """Check one event and return it as a float64 (T, 4) array, or raise DataError naming ``where``."""
@@ -154,6 +162,7 @@ def restarted(
     gap0: torch.Tensor,
     target_m: torch.Tensor,
     follower: dict | None = None,
+    a_init: torch.Tensor | None = None,
 ) -> EventSet:
     """Sub-events of ``es``: for each k, event ``idx[k]`` from its step ``t0[k]`` to its end, the follower
     starting at speed ``v0[k]`` and gap ``gap0[k]`` instead of the recorded state (the leader's rows, its
@@ -161,8 +170,12 @@ def restarted(
     over the sub-event to end where the recorded follower ended (key ``distance_target``, which the oracle's
     end-position rule reads in place of the recorded distance). The follower's columns after the first row
     are the recorded ones, or ``follower``'s (a driver's trajectories on ``es``: ``v``, ``gap``, ``rel``
-    [N, T], e.g. the policy that reached those states); only the first row is a starting state, the rest is
-    the reference a run's tables compare with. Named ``<name>@<t0>``."""
+    [N, T] and optionally ``length``, e.g. the policy that reached those states; past its length, as after a
+    collision, its last state is held); only the first row is a starting state, the rest is the reference
+    a run's tables compare with. ``a_init`` [K] is the driver's acceleration before the start (key
+    ``a_init``, the env's a_prev at the first step: ``EventSet.initial_accel``); without it the first
+    recorded difference stands in. The leader's history before the start (``lead_speed_past``) is padded
+    with its speed at the start, as at any event's first step. Named ``<name>@<t0>``."""
     idx, t0 = torch.as_tensor(idx, dtype=torch.long), torch.as_tensor(t0, dtype=torch.long)
     L = es.length[idx] - t0
     if idx.numel() == 0 or bool((L < 2).any()) or bool((t0 < 0).any()):
@@ -174,8 +187,12 @@ def restarted(
     for k in ("v_lead", "lead_jump", *(("gap", "v", "rel") if follower is None else ())):
         td[k] = src[k][idx].gather(1, rows)
     if follower is not None:
+        last = es.length[idx] - 1
+        if "length" in follower:  # a driver that collided: its last state, not the recorder's zeros
+            last = torch.minimum(last, follower["length"][idx].long() - 1)
+        own = (t0[:, None] + torch.arange(T)[None, :]).clamp_max(last[:, None])
         for k in ("gap", "v", "rel"):
-            td[k] = follower[k][idx].double().gather(1, rows.clamp_max(follower[k].shape[1] - 1))
+            td[k] = follower[k][idx].double().gather(1, own.clamp_max(follower[k].shape[1] - 1))
     td["lead_jump"][:, 0] = 0.0  # the starting gap is given
     td["v"][:, 0] = torch.as_tensor(v0, dtype=torch.float64)
     td["gap"][:, 0] = torch.as_tensor(gap0, dtype=torch.float64)
@@ -183,5 +200,7 @@ def restarted(
     td["length"] = L
     td["event_id"] = torch.arange(len(idx))
     td["distance_target"] = torch.as_tensor(target_m, dtype=torch.float64)
+    if a_init is not None:
+        td["a_init"] = torch.as_tensor(a_init, dtype=torch.float64)
     names = [f"{es.names[i]}@{t}" for i, t in zip(idx.tolist(), t0.tolist(), strict=True)]
     return EventSet(td, names, f"{es.source} restarted")

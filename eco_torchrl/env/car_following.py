@@ -200,7 +200,7 @@ class CarFollowingEnv(EnvBase):
         self._jump_flat = td["lead_jump"].to(device, dtype).reshape(-1) if events.has_lead_jumps else None
         self.length = events.length.to(device)
         self.init_state = torch.stack([td[k][:, 0] for k in self.OBS_KEYS], -1).to(device, dtype)
-        self.init_accel = events.human_accel(self.dt)[:, 0].to(device, dtype)
+        self.init_accel = events.initial_accel(self.dt).to(device, dtype)
         self.obs_spec = ObsSpec.of(e)
         self.obs_names = self.obs_spec.names
         self._base_obs = self.obs_names == self.OBS_KEYS  # the observation is the state itself

@@ -113,7 +113,7 @@ def _paths(path) -> list:
 def _observations(spec: ObsSpec, traj: dict, train: EventSet, env_cfg) -> torch.Tensor:
     """[N, T, width] the raw observation of ``spec`` at every state of the replayed trajectories."""
     dt = float(env_cfg.dt)
-    a0 = train.human_accel(dt)[:, 0]
+    a0 = train.initial_accel(dt)
     return trajectory_observation(
         spec, traj["v"], traj["gap"], traj["rel"], traj["accel"], a0, train.td["v_lead"], dt, train.length
     ).float()

@@ -267,7 +267,7 @@ class Validator:
         a = stack("accel_cmd") if "accel_cmd" in trajs[0] else acc
         L = torch.stack([t["length"] for t in trajs])  # [k, N]
         _, N, T = v.shape
-        a0 = es.human_accel(e.dt)[:, 0]
+        a0 = es.initial_accel(e.dt)
 
         def features(spec):
             return torch.stack(

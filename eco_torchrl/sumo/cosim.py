@@ -282,7 +282,7 @@ def cosimulate(
         k: torch.zeros(N, T, dtype=torch.float64) for k in ("v", "gap", "rel", "accel", "accel_cmd", "lead_speed_err")
     }
     out_len = torch.ones(N, dtype=torch.long)
-    a0 = es.human_accel(dt)[:, 0].double()  # the acceleration before the first step, as in the env
+    a0 = es.initial_accel(dt).double()  # the acceleration before the first step, as in the env
     past = torch.arange(int(getattr(controller, "lead_history", 0)) + 1)
     ahead = list(getattr(controller, "preview_steps", []))
     k = 0 if behind is None else int(behind[0])

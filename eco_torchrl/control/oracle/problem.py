@@ -179,7 +179,7 @@ class EventProblem:
     gap0: float
     v_lead: np.ndarray  # [L]
     jump: np.ndarray  # [L], lead jump added to the gap at step t
-    a_init: float  # the recorded a_{-1} (the env's a_prev at t = 0; the jerk metric ignores t = 0)
+    a_init: float  # a_{-1}: EventSet.initial_accel (the env's a_prev at t = 0; the jerk metric ignores t = 0)
     human_dist: float  # m, trapezoid of the recorded speeds (a restarted event: its distance_target)
     human_accel: np.ndarray  # [L-1], a feasible-ish starting point
     human_v: np.ndarray | None = None  # [L], the recorded speeds (the string's oracle: the baseline string)
@@ -191,7 +191,7 @@ class EventProblem:
 
 def event_problems(es, dt: float) -> list[EventProblem]:
     td = es.td
-    acc = es.human_accel(dt)
+    acc, a_init = es.human_accel(dt), es.initial_accel(dt)
     target = td["distance_target"].tolist() if "distance_target" in td.keys() else None  # a restarted event's
     out = []
     for i, L in enumerate(es.length.tolist()):
@@ -204,7 +204,7 @@ def event_problems(es, dt: float) -> list[EventProblem]:
                 float(td["gap"][i, 0]),
                 td["v_lead"][i, :L].double().numpy().copy(),
                 td["lead_jump"][i, :L].double().numpy().copy(),
-                float(acc[i, 0]),
+                float(a_init[i]),
                 float((0.5 * dt * (v[:-1] + v[1:])).sum()) if target is None else float(target[i]),
                 acc[i, : L - 1].double().numpy().copy(),
                 v.copy(),

@@ -50,9 +50,10 @@ def starts(length: torch.Tensor, per_event: int, min_steps: int, seed: int) -> t
 
 def restart_events(es: EventSet, traj: dict, per_event: int, min_steps: int, seed: int, dt: float):
     """(the sub-events, their record): ``traj`` is the driver's trajectories on ``es`` (``v``, ``gap``,
-    ``rel``, ``length``: the env's ``recorded``); its states at the drawn starts begin the sub-events, and
-    its trajectories after them fill the sub-events' follower columns (the reference of a run's tables and
-    the solver's starting point)."""
+    ``rel``, ``accel``, ``length``: the env's ``recorded``); its states at the drawn starts begin the
+    sub-events, with its acceleration of the step before as the first jerk's a_prev, and its trajectories
+    after them fill the sub-events' follower columns (the reference of a run's tables and the solver's
+    starting point)."""
     L = torch.minimum(es.length, traj["length"].long())  # (a driver that collided ends early)
     idx, t0 = starts(L, per_event, min_steps, seed)
     if idx.numel() == 0:
@@ -63,7 +64,8 @@ def restart_events(es: EventSet, traj: dict, per_event: int, min_steps: int, see
     end = human.gather(1, (es.length - 1)[:, None])[:, 0]
     target = end[idx] - own[idx, t0]  # to the human's end position from where the driver is at t0
     v0, gap0 = v[idx, t0], traj["gap"].double()[idx, t0]
-    sub = restarted(es, idx, t0, v0, gap0, target, follower=traj)
+    a_init = traj["accel"].double()[idx, t0 - 1]  # t0 >= 1
+    sub = restarted(es, idx, t0, v0, gap0, target, follower=traj, a_init=a_init)
     record = {
         "format": FORMAT,
         "parents": [es.names[i] for i in idx.tolist()],
@@ -71,6 +73,7 @@ def restart_events(es: EventSet, traj: dict, per_event: int, min_steps: int, see
         "v0": v0,
         "gap0": gap0,
         "target_m": target,
+        "a_init": a_init,
     }
     return sub, record
 
@@ -91,4 +94,4 @@ def events_of(record: dict, train: EventSet, where: str = "") -> EventSet:
     t0 = record["t0"].long()
     if bool((train.length[idx] - t0 < 2).any()):
         raise DataError(f"{where}a start step lies past its training event's end")
-    return restarted(train, idx, t0, record["v0"], record["gap0"], record["target_m"])
+    return restarted(train, idx, t0, record["v0"], record["gap0"], record["target_m"], a_init=record.get("a_init"))

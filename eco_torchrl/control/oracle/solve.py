@@ -3,11 +3,13 @@ per-event results) or by torch for all at once, checked against its rules, compa
 
 from __future__ import annotations
 
+import hashlib
 import json
 import time
-from dataclasses import asdict
+from dataclasses import asdict, fields
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from ...physics.fuel import vt_micro_fuel_rate
@@ -39,6 +41,20 @@ def fingerprint(rules: Rules, solver: str) -> str:
     return json.dumps(d, sort_keys=True, default=str)
 
 
+def problem_digest(pb) -> str:
+    """A digest of one event's problem data (its start, leader, end target, starting point): a cached
+    result is reused only for the same problem, not for another event that has the same name (a
+    relabelling of another policy's states, the stress scenarios of another seed)."""
+    h = hashlib.sha256()
+    for f in fields(pb):
+        if f.name in ("index", "name"):
+            continue
+        x = getattr(pb, f.name)
+        h.update(f.name.encode())
+        h.update(b"-" if x is None else np.ascontiguousarray(np.asarray(x, dtype=np.float64)).tobytes())
+    return h.hexdigest()
+
+
 def event_fuel_ml(traj: dict, rules: Rules) -> torch.Tensor:
     """[N] exact fuel (mL) of each event of a replayed trajectory, as the metrics count it."""
     _, step_m, _ = step_masks(traj["length"], traj["v"].shape[1])
@@ -66,8 +82,10 @@ def solve_ipopt(problems, rules: Rules, n_jobs: int, cache: Path | None, log=say
         cache.mkdir(parents=True, exist_ok=True)
         for f in cache.glob("*.pt"):
             r = torch.load(f, weights_only=True)
-            if r.get("key") == key and r["index"] < len(problems) and r["name"] == problems[r["index"]].name:
-                done[r["index"]] = r
+            i = r["index"]
+            same = i < len(problems) and r["name"] == problems[i].name
+            if r.get("key") == key and same and r.get("digest") == problem_digest(problems[i]):
+                done[i] = r
         if done:
             log(f"[oracle] resuming: {len(done)} of {len(problems)} events already solved in {cache}")
     todo = [pb for pb in problems if pb.index not in done]
@@ -76,6 +94,7 @@ def solve_ipopt(problems, rules: Rules, n_jobs: int, cache: Path | None, log=say
     def on_result(r):
         if cache is not None:
             rr = dict(r, key=key, **{k: torch.as_tensor(x) for k, x in r.items() if k.endswith("accel")})
+            rr["digest"] = problem_digest(problems[r["index"]])
             tmp = cache / f"{r['index']:05d}.tmp"
             torch.save(rr, tmp)
             tmp.replace(cache / f"{r['index']:05d}.pt")

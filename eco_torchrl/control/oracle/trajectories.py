@@ -44,7 +44,7 @@ def save(
 ) -> Path:
     """``string``: the string's oracle's drivers ({"pattern", "driver", "b_max"}; None: the car alone);
     ``origin``: where the events came from when not from the data (a record with its ``format``: sub-events
-    from a policy's states, ``relabel.restart_events``; stress scenarios, ``relabel.scenario_record``)."""
+    from a policy's states, ``relabel.restart_events``; stress scenarios, ``data.scenarios.scenario_record``)."""
     path = Path(path)
     tmp = path.with_suffix(".tmp")
     torch.save(
