@@ -85,6 +85,7 @@ BAD = [  # (config, override, key in the message, part of the reason)
     ("config", "name=''", "name", "non-empty"),
     ("config", "agent.critic_obs=[v]", "agent.critic_obs", "'v' is in env.obs already"),
     ("config", "agent.critic_obs=[brake]", "agent.critic_obs", "unknown feature 'brake'"),
+    ("config", "env.preview_noise_corr_s=2", "env.preview_noise_corr_s", "needs env.preview_noise > 0"),
 ]
 
 
@@ -118,6 +119,23 @@ def _groups(node, path=""):
     for k in node:
         if OmegaConf.is_dict(node[k]) and k != "hydra" and not (path == "calibrate" and k == "bounds"):
             yield from _groups(node[k], f"{path}.{k}" if path else k)
+
+
+def test_demonstration_runs_listed_once_and_the_oracle_modes_drive_the_car_alone():
+    """An oracle run named twice in agent.demo_oracle and agent.demo_extra would count its pairs twice; the
+    relabel and stress modes of the oracle take the car alone ('av'), not any string that parses."""
+    with pytest.raises(ConfigError) as e:
+        validate(
+            compose("config", ["agent.demo_oracle=outputs/oracle/train", "agent.demo_extra=[outputs/oracle/train/]"])
+        )
+    assert e.value.key == "agent.demo_extra" and "listed twice" in e.value.why
+    validate(compose("config", ["agent.demo_oracle=outputs/oracle/train", "agent.demo_extra=[outputs/oracle/relabel]"]))
+    for mode in ("relabel.checkpoint=pretrained", "stress.seed=2000"):
+        for pattern in ("human av", "av av", "av human"):
+            with pytest.raises(ConfigError) as e:
+                validate(compose("oracle", ["split=train", mode, f"platoon.pattern={pattern}"]))
+            assert e.value.key.split(".")[0] in ("relabel", "stress") and "car alone" in e.value.why, str(e.value)
+        validate(compose("oracle", ["split=train", mode, "platoon.pattern=av*1"]))
 
 
 def test_critic_only_inputs_are_refused_with_td3():

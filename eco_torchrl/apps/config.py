@@ -22,6 +22,7 @@ special case. A bound given as a string names a sibling key of the same group.
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Any, Callable, Optional
@@ -86,7 +87,7 @@ from ..params import (
 )
 from ..physics.fuel_models import POWER_PREFIX, REWARD_FUEL_MODELS, FuelModelError, fuel_model
 from ..physics.observation import ObsSpec, check_obs
-from ..physics.platoon import PatternError, humans_behind, parse_pattern
+from ..physics.platoon import PatternError, parse_pattern
 from ..physics.reward import RewardParams
 
 CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")
@@ -461,6 +462,11 @@ add_checks(
     number("fuel_a_min", lt="fuel_a_max"),
     one_of("gap_update", *GAP_UPDATES),
     Check("obs", _obs),
+    rule(
+        "preview_noise_corr_s",
+        lambda v, n: not v or bool(n.get("preview_noise")),
+        "env.preview_noise_corr_s={value} correlates the preview's forecast error: it needs env.preview_noise > 0",
+    ),
 )
 add_checks("idm", *field_checks(IDMParams), Check("", _idm_params))
 
@@ -514,11 +520,18 @@ add_checks(
 
 
 def _car_alone(node) -> bool:
-    """No driver behind the controlled car in ``node``'s platoon.pattern (a bad pattern: its own check says so)."""
+    """The controlled car alone in ``node``'s platoon.pattern (a pattern that does not parse: its own check
+    says so)."""
     try:
-        return humans_behind(node.get("platoon", {}).get("pattern", "av")) == 0
+        return parse_pattern(node.get("platoon", {}).get("pattern", "av")) == ["av"]
     except PatternError:
         return True
+
+
+def _distinct_paths(paths) -> bool:
+    """No run dir named twice (``None``/empty entries aside), compared as normalised paths."""
+    seen = [os.path.normpath(str(p).strip()) for p in paths if isinstance(p, str) and p.strip()]
+    return len(seen) == len(set(seen))
 
 
 def _pattern(v, node, group):
@@ -557,6 +570,12 @@ add_checks(
             if not isinstance(v, str) and all(isinstance(x, str) and x.strip() for x in v)
             else f"must be a list of oracle run dirs, got {v!r}"
         ),
+    ),
+    rule(
+        "demo_extra",
+        lambda v, n: _distinct_paths([n.get("demo_oracle"), *v]),
+        "{value}: an oracle run is listed twice in agent.demo_oracle and agent.demo_extra (its pairs would count "
+        "twice)",
     ),
     rule(
         "demo_extra",
