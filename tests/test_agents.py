@@ -499,7 +499,6 @@ def test_demonstration_transitions_are_what_the_training_env_gives_the_plan(tmp_
     """oracle_transitions: the training env itself (its transforms: gap range, normalisation, the critic's
     features) driven by the plan at each slot's event and step gives, transition for transition, the
     demonstrations' observation, command, reward (each member's own weights), next observation and flags."""
-    from tensordict.nn import TensorDictModule
 
     from eco_torchrl.rl.builders import observe
     from eco_torchrl.rl.demonstrations import oracle_transitions
@@ -521,28 +520,50 @@ def test_demonstration_transitions_are_what_the_training_env_gives_the_plan(tmp_
         (tr.critic_spec, *tr.critic_norm),
     )
     assert demos.shape[0] == 2 and not torch.equal(demos[0]["next", "reward"], demos[1]["next", "reward"])
+    _assert_env_gives(tr.env, acc, demos[0])
+
+
+def _assert_env_gives(env, plan, demos, keys=("observation", "action", ("next", "observation"), ("next", "reward"))):
+    """The env driven by ``plan`` [N, T] at each slot's event and step gives, transition for transition, the
+    demonstrations ``demos`` [M] (and the critic's features, ``critic_extra``, where the env has them)."""
+    from tensordict.nn import TensorDictModule
+
+    if "critic_extra" in env.observation_spec.keys():
+        keys = (*keys, "critic_extra", ("next", "critic_extra"))
     # where each event's steps start in the demonstrations (events in order, steps 0..L-2; a replay of the
     # humans' clamped accelerations may end early at a collision)
-    start = torch.cat(
-        [torch.zeros(1, dtype=torch.long), (demos[0]["next", "done"].squeeze(-1).nonzero()[:, 0] + 1)[:-1]]
-    )
-    plan = acc.clone()
+    start = torch.cat([torch.zeros(1, dtype=torch.long), (demos["next", "done"].squeeze(-1).nonzero()[:, 0] + 1)[:-1]])
     pol = TensorDictModule(
         lambda ev, t: plan[ev.long(), t.long()].unsqueeze(-1), in_keys=["event", "t"], out_keys=["action"]
     )
-    roll = tr.env.rollout(60, pol, break_when_any_done=False)
+    roll = env.rollout(60, pol, break_when_any_done=False)
     n = 0
     for b in (roll["t"][:, 0].squeeze(-1) == 0).nonzero()[:, 0].tolist():  # the slots that start an event
         k = int(start[int(roll["event"][b, 0])])
         for t in range(60):
-            got, want = roll[b, t], demos[0, k + t]
-            for key in ("observation", "action", ("next", "observation"), ("next", "reward"), "critic_extra"):
+            got, want = roll[b, t], demos[k + t]
+            for key in keys:
                 assert torch.allclose(got[key], want[key], atol=1e-4), (b, t, key)
             assert bool(got["next", "done"]) == bool(want["next", "done"])
             n += 1
             if bool(got["next", "done"]):
                 break
     assert n > 100, n
+
+
+@pytest.mark.parametrize("obs_norm", ["true", "false"])
+def test_the_trainers_demonstration_transitions_match_its_env_with_critic_only_inputs(tmp_path, obs_norm):
+    """With agent.critic_obs and agent.demo_fraction, the transitions the trainer mixes into the replay carry
+    the critic's features as its env gives them: normalised with agent.obs_norm, raw without."""
+    extra = ("agent.critic_obs=[lead_preview]", "env.preview_s=1", "env.preview_points=2", "safety=none")
+    tr0 = _trainer(tmp_path / "a", *extra, f"agent.obs_norm={obs_norm}")
+    e, train = tr0.cfg.env, tr0.splits.train
+    acc = train.human_accel(e.dt).clamp(e.a_min, e.a_max).float()
+    d = _plan_file(tmp_path, train, acc, e)
+    tr = _trainer(
+        tmp_path / "b", *extra, f"agent.obs_norm={obs_norm}", f"agent.demo_oracle={d}", "agent.demo_fraction=0.5"
+    )
+    _assert_env_gives(tr.env, acc, tr.demo_transitions[0])
 
 
 def test_demo_fraction_mixes_the_oracles_transitions_into_every_members_batches_and_anneals(tmp_path):

@@ -247,7 +247,9 @@ class Trainer:
             )
         self.demo_transitions = None
         if a.demo_oracle and a.demo_fraction > 0:  # the same plan as whole transitions, for the replay batches
-            critic = None if critic_norm is None else (self.critic_spec, *critic_norm)
+            # the critic's features as the env gives them: normalised only with agent.obs_norm
+            cnorm = critic_norm if a.obs_norm else (None, None)
+            critic = None if self.critic_spec is None else (self.critic_spec, *cnorm)
             self.demo_transitions = oracle_transitions(
                 sources, splits.train, cfg.env, rewards, lambda x: observe(x, gap_max), *norm, critic
             ).to(self.device)
