@@ -25,6 +25,7 @@ their recorded commands under another ATen kernel set and another thread count
 
 from __future__ import annotations
 
+import hashlib
 import math
 import os
 import platform
@@ -84,10 +85,21 @@ def arithmetic() -> dict:
     import numpy
     import torch
 
-    cpu = platform.processor() or ""
+    cpu, flags = platform.processor() or "", ""
     try:
         with open("/proc/cpuinfo") as f:
-            cpu = next((ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name")), cpu)
+            info = dict(ln.split(":", 1) for ln in f.read().split("\n\n")[0].splitlines() if ":" in ln)
+        info = {k.strip(): v.strip() for k, v in info.items()}
+        cpu = info.get("model name", cpu)
+        # a VM's model name can be generic ("Intel(R) Xeon(R) Processor"), and MKL's and oneDNN's dispatch
+        # read CPUID features beyond ATen's capability: the family, model, stepping (Arm's implementer,
+        # part, variant) and feature set tell the microarchitecture apart
+        ident = " ".join(
+            info.get(k, "")
+            for k in ("vendor_id", "cpu family", "model", "stepping", "CPU implementer", "CPU part", "CPU variant")
+        )
+        feats = " ".join(sorted(set((info.get("flags") or info.get("Features", "")).split())))
+        flags = hashlib.sha256(f"{ident}|{feats}".encode()).hexdigest()[:16] if ident.strip() or feats else ""
     except OSError:
         pass
     overrides = {
@@ -100,6 +112,8 @@ def arithmetic() -> dict:
         "numpy": numpy.__version__,
         "machine": platform.machine(),
         "cpu": cpu,
+        "cpu_id": flags,
+        "libc": "-".join(platform.libc_ver()),  # glibc's libm: numpy's float64 transcendental functions
         "cpu_capability": torch.backends.cpu.get_cpu_capability(),
         "threads": torch.get_num_threads(),
         "overrides": overrides,

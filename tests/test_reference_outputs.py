@@ -74,4 +74,8 @@ def test_another_arithmetic_differs_from_this_one():
     assert int(env["OMP_NUM_THREADS"]) != torch.get_num_threads()
     rec = numerics.arithmetic()
     assert numerics.same_arithmetic(rec) and not numerics.same_arithmetic({**rec, "threads": rec["threads"] + 1})
+    # another microarchitecture behind the same model name, another libm, or a recording that predates either
+    assert not numerics.same_arithmetic({**rec, "cpu_id": rec["cpu_id"] + "0"})
+    assert not numerics.same_arithmetic({**rec, "libc": "other"})
+    assert not numerics.same_arithmetic({k: v for k, v in rec.items() if k not in ("cpu_id", "libc")})
     assert not numerics.same_arithmetic(None)
