@@ -651,15 +651,28 @@ def test_stress_scenarios_of_a_training_seed_join_the_demonstrations(tmp_path):
     own = _plan_file(tmp_path, train, train.human_accel(e.dt).clamp(e.a_min, e.a_max), e)
 
     def solved(seed, name):
-        rec = scenario_record(["hard_brake", "stop_and_go"], 2, seed, 20.0)
+        rec = scenario_record(["hard_brake", "stop_and_go"], 2, seed, 20.0, e.dt, e.a_emergency)
         es, _ = scenario_set(rec["families"], 2, seed, e.dt, e.a_emergency, 20.0, tag=DEMO_TAG)
         return _plan_file(tmp_path, es, idm_trajectories(es, IDMParams(), e)["accel"], e, name, rec), es
 
     d, es = solved(2000, "stress")
     assert (
-        scenarios_of(scenario_record(["hard_brake", "stop_and_go"], 2, 2000, 20.0), e.dt, e.a_emergency).names
+        scenarios_of(
+            scenario_record(["hard_brake", "stop_and_go"], 2, 2000, 20.0, e.dt, e.a_emergency), e.dt, e.a_emergency
+        ).names
         == es.names
     )
+    # the leaders depend on env.a_emergency: a trainer with another one would replay the plans against other
+    # leaders, so the file is refused
+    import dataclasses
+
+    from eco_torchrl.data.events import DataError
+
+    rec = torch.load(d / "oracle_trajectories.pt", weights_only=True)["origin"]
+    with pytest.raises(DataError, match="built with env.a_emergency=-8"):
+        scenarios_of(rec, e.dt, -6.0)
+    with pytest.raises(DemonstrationError, match="built with env.a_emergency"):
+        oracle_demonstrations([own, d], train, dataclasses.replace(e, a_emergency=-6.0), lambda x: x)
     assert len(es) == 4 and all(n.startswith("demo_stress:") for n in es.names)
     a = oracle_demonstrations(own, train, e, lambda x: x)
     both = oracle_demonstrations([own, d], train, e, lambda x: x)

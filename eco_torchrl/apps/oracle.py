@@ -68,8 +68,9 @@ def stress_scenarios(cfg, log=say):
     oracle's end-position rule reads them (``stress.ceiling.with_reference_driver``, every family's ceiling's
     rule), and so do this run's tables ('human' is that IDM)."""
     s = cfg.stress
-    record = scenario_record(s.families, s.n, s.seed, s.max_s)
-    es = scenarios_of(record, float(cfg.env.dt), float(cfg.env.a_emergency))
+    dt, a_emergency = float(cfg.env.dt), float(cfg.env.a_emergency)
+    record = scenario_record(s.families, s.n, s.seed, s.max_s, dt, a_emergency)
+    es = scenarios_of(record, dt, a_emergency)
     ref = model_trajectories("idm", es, cfg.env, cfg.reward, cfg.idm, safety=filter_params(cfg.safety))
     log(
         f"[oracle] {len(es)} stress scenarios ({s.n} of each of {', '.join(s.families)}, training seed {s.seed}, "
