@@ -318,10 +318,9 @@ class CarFollowingEnv(EnvBase):
         replica, restores replica 0's)."""
         _restore(self._noise_rngs, state, replica)
 
-    def _noise_draw(self, idx: torch.Tensor) -> torch.Tensor:
-        """[len(idx), K] standard normal draws for the slots ``idx`` (sorted), each replica's from its own
-        generator in slot order: a population member draws what its lone run draws."""
-        counts = torch.bincount(self.replica_of[idx], minlength=self.replicas).tolist()
+    def _noise_draw(self, counts: list) -> torch.Tensor:
+        """[sum(counts), K] standard normal draws for ``counts[r]`` slots of each replica r (replica-major, in
+        slot order), each replica's from its own generator: a population member draws what its lone run draws."""
         K = self._noise_z.shape[1]
         z = [torch.randn((c, K), generator=g) for g, c in zip(self._noise_rngs, counts) if c]
         return torch.cat(z).to(self.device, self._dtype)
@@ -411,7 +410,7 @@ class CarFollowingEnv(EnvBase):
                 self._bgap[idx] = equilibrium_gap(s[:, :1], self._driver).expand(-1, self._behind).to(self._dtype)
             self.active[idx] = act
             if self._preview_std is not None:  # a new episode's forecast error: from its stationary law
-                self._noise_z[idx] = self._noise_draw(idx)
+                self._noise_z[idx] = self._noise_draw(counts)
             if self.record and self.mode == "eval":
                 e = self._row(ev, self.replica_of[idx])[act]
                 for key, col in (("v", 0), ("gap", 1), ("rel", 2)):
@@ -538,7 +537,7 @@ class CarFollowingEnv(EnvBase):
             self.active = self.active & ~(truncated | collision)
         self._v, self._gap, self._rel, self._a_prev, self._t = v_n, gap_n, rel_n, a_real, t1
         if self._preview_std is not None:  # the forecast error one step on: AR(1), white when rho = 0
-            z = self._noise_draw(torch.arange(self.batch_size[0], device=self.device))
+            z = self._noise_draw([self.per_replica] * self.replicas)  # every slot
             rho = self._noise_rho
             self._noise_z = rho * self._noise_z + math.sqrt(1.0 - rho * rho) * z if rho else z
         state = torch.stack([v_n, gap_n, rel_n], -1)

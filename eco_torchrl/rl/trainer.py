@@ -190,7 +190,9 @@ class Trainer:
         norm_events = train if a.obs_norm_on == "mixture" else splits.train
         self.loc, self.scale = obs_stats(norm_events, cfg.env)
         self.critic_spec = ObsSpec.critic_only(cfg.env, a.critic_obs)  # the critic's own features (or None)
-        critic_norm = None if self.critic_spec is None else obs_stats(norm_events, cfg.env, self.critic_spec)
+        # the critic's features are normalised as the actor's observation is: only with agent.obs_norm
+        with_norm = self.critic_spec is not None and a.obs_norm
+        critic_norm = obs_stats(norm_events, cfg.env, self.critic_spec) if with_norm else None
         rewards = [m.reward for m in self.members]
         self.device = resolve_device(cfg.device)  # env, buffer, networks, losses (validation: on the cpu)
         k = humans_behind(cfg.platoon.pattern)
@@ -247,9 +249,8 @@ class Trainer:
             )
         self.demo_transitions = None
         if a.demo_oracle and a.demo_fraction > 0:  # the same plan as whole transitions, for the replay batches
-            # the critic's features as the env gives them: normalised only with agent.obs_norm
-            cnorm = critic_norm if a.obs_norm else (None, None)
-            critic = None if self.critic_spec is None else (self.critic_spec, *cnorm)
+            # the critic's features as the env gives them
+            critic = None if self.critic_spec is None else (self.critic_spec, *(critic_norm or (None, None)))
             self.demo_transitions = oracle_transitions(
                 sources, splits.train, cfg.env, rewards, lambda x: observe(x, gap_max), *norm, critic
             ).to(self.device)
