@@ -566,9 +566,7 @@ add_checks(
     Check(
         "demo_extra",
         lambda v, n, g: (
-            None
-            if not isinstance(v, str) and all(isinstance(x, str) and x.strip() for x in v)
-            else f"must be a list of oracle run dirs, got {v!r}"
+            None if _is_str_list(v) and all(x.strip() for x in v) else f"must be a list of oracle run dirs, got {v!r}"
         ),
     ),
     rule(
@@ -702,7 +700,7 @@ add_checks(
 add_checks(
     "stress",
     *field_checks(StressDemoParams),
-    Check("seed", lambda v, n, g: None if v is None else _seed_range("training")(v, n, g)),
+    Check("seed", _seed_range("training")),  # (None: not a stress run)
     Check("families", lambda v, n, g: _families(v)),
     schema=OracleAppConfig,
 )

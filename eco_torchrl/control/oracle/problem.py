@@ -40,7 +40,7 @@ import torch
 from ...params import EnvConfig, IDMParams, OracleParams, SafetyParams
 from ...physics.fuel import MS_TO_KMH, VT_MICRO_NEG, VT_MICRO_POS, vt_micro_fuel_rate
 from ...physics.kinematics import step_kinematics
-from ...physics.metrics import step_masks
+from ...physics.metrics import event_distance, step_masks
 from ...physics.safety import required_gap
 
 
@@ -171,7 +171,8 @@ def non_monotone_region(a_lo: float, a_hi: float, v_lo: float = 4.0, v_hi: float
 
 @dataclass
 class EventProblem:
-    """One event's data, numpy float64 (what a joblib worker receives)."""
+    """One event's data, numpy float64 (what a joblib worker receives). No a_prev: the jerk bound leaves the
+    first step free, as the jerk metric does; its replay reads ``EventSet.initial_accel``."""
 
     index: int
     name: str
@@ -179,7 +180,6 @@ class EventProblem:
     gap0: float
     v_lead: np.ndarray  # [L]
     jump: np.ndarray  # [L], lead jump added to the gap at step t
-    a_init: float  # a_{-1}: EventSet.initial_accel (the env's a_prev at t = 0; the jerk metric ignores t = 0)
     human_dist: float  # m, trapezoid of the recorded speeds (a restarted event: its distance_target)
     human_accel: np.ndarray  # [L-1], a feasible-ish starting point
     human_v: np.ndarray | None = None  # [L], the recorded speeds (the string's oracle: the baseline string)
@@ -191,8 +191,7 @@ class EventProblem:
 
 def event_problems(es, dt: float) -> list[EventProblem]:
     td = es.td
-    acc, a_init = es.human_accel(dt), es.initial_accel(dt)
-    target = td["distance_target"].tolist() if "distance_target" in td.keys() else None  # a restarted event's
+    acc, dist = es.human_accel(dt), human_distance(es, dt).tolist()
     out = []
     for i, L in enumerate(es.length.tolist()):
         v = td["v"][i, :L].double().numpy()
@@ -204,8 +203,7 @@ def event_problems(es, dt: float) -> list[EventProblem]:
                 float(td["gap"][i, 0]),
                 td["v_lead"][i, :L].double().numpy().copy(),
                 td["lead_jump"][i, :L].double().numpy().copy(),
-                float(a_init[i]),
-                float((0.5 * dt * (v[:-1] + v[1:])).sum()) if target is None else float(target[i]),
+                dist[i],
                 acc[i, : L - 1].double().numpy().copy(),
                 v.copy(),
             )
@@ -219,9 +217,7 @@ def human_distance(es, dt: float) -> torch.Tensor:
     follower's end position from a state it did not drive)."""
     if "distance_target" in es.td.keys():
         return es.td["distance_target"].double()
-    v = es.td["v"].double()
-    _, step_m, _ = step_masks(es.length, v.shape[1])
-    return (0.5 * dt * (v[:, :-1] + v[:, 1:]) * step_m[:, :-1]).sum(1)
+    return event_distance(es.td["v"].double(), es.length, dt)
 
 
 @torch.no_grad()

@@ -21,16 +21,9 @@ import torch
 
 from ...data import EventSet
 from ...data.events import DataError, restarted
-from ...physics.metrics import step_masks
+from ...physics.metrics import event_distance
 
 FORMAT = "eco_torchrl.relabel/1"
-
-
-def _driven_m(v: torch.Tensor, length: torch.Tensor, dt: float) -> torch.Tensor:
-    """[N, T] the distance covered from step 0 to step t (the metrics' trapezoid of the speeds)."""
-    _, step_m, _ = step_masks(length, v.shape[1])
-    d = 0.5 * dt * (v[:, :-1] + v[:, 1:]) * step_m[:, :-1]
-    return torch.cat([torch.zeros_like(v[:, :1]), torch.cumsum(d, 1)], 1)
 
 
 def starts(length: torch.Tensor, per_event: int, min_steps: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -59,10 +52,9 @@ def restart_events(es: EventSet, traj: dict, per_event: int, min_steps: int, see
     if idx.numel() == 0:
         raise DataError(f"relabel: no event of {es.source} is longer than relabel.min_steps={min_steps} + 1 steps")
     v = traj["v"].double()
-    human = _driven_m(es.td["v"].double(), es.length, dt)
-    own = _driven_m(v, L, dt)
-    end = human.gather(1, (es.length - 1)[:, None])[:, 0]
-    target = end[idx] - own[idx, t0]  # to the human's end position from where the driver is at t0
+    end = event_distance(es.td["v"].double()[idx], es.length[idx], dt)  # where the human ended
+    own = event_distance(v[idx], t0 + 1, dt)  # where the driver is at t0
+    target = end - own
     v0, gap0 = v[idx, t0], traj["gap"].double()[idx, t0]
     a_init = traj["accel"].double()[idx, t0 - 1]  # t0 >= 1
     sub = restarted(es, idx, t0, v0, gap0, target, follower=traj, a_init=a_init)
