@@ -69,8 +69,9 @@ class Demonstrations:
         return self.obs[idx], self.action[idx]
 
 
-def _plan(path, train: EventSet, env_cfg) -> tuple[dict, EventSet]:
-    """(the oracle file ``path`` (a run dir or its ``oracle_trajectories.pt``), the events it was solved on),
+def _plan(path, train: EventSet, env_cfg) -> tuple[torch.Tensor, EventSet, int]:
+    """(the converged plans [n, T] of the oracle file ``path`` (a run dir or its ``oracle_trajectories.pt``),
+    the events they were solved on, the count of plans left out: not converged),
     checked to be the car-alone oracle of exactly the training events ``train`` under ``env_cfg``, of
     sub-events of them that start from a policy's states (a relabelling run: ``control.oracle.relabel``,
     rebuilt here from ``train``), or of stress scenarios at a training seed (rebuilt from their seed:
@@ -88,13 +89,12 @@ def _plan(path, train: EventSet, env_cfg) -> tuple[dict, EventSet]:
     if d.get("string") is not None:
         raise DemonstrationError(f"{where}a string's oracle; the car-alone oracle is needed")
     ok = d["converged"].bool()
-    if not bool(ok.all()):  # a plan the solver did not finish may break a rule (collide): no demonstration
-        keep = ok.nonzero().flatten()
-        if keep.numel() == 0:
-            raise DemonstrationError(f"{where}no plan in it converged")
-        d = dict(d, accel=d["accel"][keep], left_out=int((~ok).sum()))
-        es = es.subset(keep.tolist())
-    return d, es
+    if bool(ok.all()):
+        return d["accel"], es, 0
+    keep = ok.nonzero().flatten()  # a plan the solver did not finish may break a rule (collide): no demonstration
+    if keep.numel() == 0:
+        raise DemonstrationError(f"{where}no plan in it converged")
+    return d["accel"][keep], es.subset(keep.tolist()), int((~ok).sum())
 
 
 def _events(origin, train: EventSet, env_cfg, where: str) -> EventSet:
@@ -136,13 +136,13 @@ def oracle_demonstrations(path, train: EventSet, env_cfg, observe, loc=None, sca
     ``scale``; None: none)."""
     xs, acts_, events, left_out = [], [], 0, 0
     for p in _paths(path):
-        d, es = _plan(p, train, env_cfg)
-        left_out += d.get("left_out", 0)
-        traj = tj.replay(es, d["accel"], env_cfg)
+        accel, es, n_out = _plan(p, train, env_cfg)
+        left_out += n_out
+        traj = tj.replay(es, accel, env_cfg)
         obs = _observations(ObsSpec.of(env_cfg), traj, es, env_cfg)
         T = obs.shape[1]
         acts = _command_steps(traj, T)
-        plan = d["accel"][:, :T].float().clamp(float(env_cfg.a_min), float(env_cfg.a_max))
+        plan = accel[:, :T].float().clamp(float(env_cfg.a_min), float(env_cfg.a_max))
         if plan.shape[1] < T:
             plan = torch.cat([plan, plan.new_zeros(plan.shape[0], T - plan.shape[1])], 1)
         xs.append(_normalised(observe(obs[acts]), loc, scale))
@@ -165,10 +165,10 @@ def oracle_transitions(
     if len(paths) > 1:
         parts = [oracle_transitions(p, train, env_cfg, rewards, observe, loc, scale, critic) for p in paths]
         return torch.cat(parts, 1)
-    d, train = _plan(paths[0], train, env_cfg)
+    accel, train, _ = _plan(paths[0], train, env_cfg)
     by_reward: dict[str, dict] = {}
     for r in rewards:  # one replay per distinct reward config (the trajectory is the same; the rewards differ)
-        by_reward.setdefault(repr(r), tj.replay(train, d["accel"], env_cfg, r))
+        by_reward.setdefault(repr(r), tj.replay(train, accel, env_cfg, r))
     traj = next(iter(by_reward.values()))
     obs = _observations(ObsSpec.of(env_cfg), traj, train, env_cfg)
     T = obs.shape[1]
