@@ -338,6 +338,9 @@ class MPCParams(FromConfig):
 
 
 # ---------------------------------------------------------------- oracle (control/oracle/problem.py)
+ORACLE_FILE = "oracle_trajectories.pt"  # an oracle run dir's plans (control/oracle/trajectories.py writes it)
+
+
 @dataclass
 class OracleParams(FromConfig):
     """The ``oracle`` config node (conf/oracle.yaml)."""

@@ -2,6 +2,7 @@
 
 import copy
 import functools
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -129,6 +130,13 @@ def test_demonstration_runs_listed_once_and_the_oracle_modes_drive_the_car_alone
             compose("config", ["agent.demo_oracle=outputs/oracle/train", "agent.demo_extra=[outputs/oracle/train/]"])
         )
     assert e.value.key == "agent.demo_extra" and "listed twice" in e.value.why
+    for same in (
+        "./outputs/oracle/train",
+        "outputs/oracle/train/oracle_trajectories.pt",
+        os.path.abspath("outputs/oracle/train"),
+    ):
+        with pytest.raises(ConfigError, match="listed twice"):
+            validate(compose("config", ["agent.demo_oracle=outputs/oracle/train", f"agent.demo_extra=[{same}]"]))
     validate(compose("config", ["agent.demo_oracle=outputs/oracle/train", "agent.demo_extra=[outputs/oracle/relabel]"]))
     for mode in ("relabel.checkpoint=pretrained", "stress.seed=2000"):
         for pattern in ("human av", "av av", "av human"):

@@ -50,6 +50,7 @@ from ..params import (
     LR_SCHEDULES,
     NOISES,
     OBS_NORM_ON,
+    ORACLE_FILE,
     ORACLE_GAP_RULES,
     ORACLE_SOLVERS,
     SOURCES,
@@ -529,8 +530,13 @@ def _car_alone(node) -> bool:
 
 
 def _distinct_paths(paths) -> bool:
-    """No run dir named twice (``None``/empty entries aside), compared as normalised paths."""
-    seen = [os.path.normpath(str(p).strip()) for p in paths if isinstance(p, str) and p.strip()]
+    """No oracle run named twice (``None``/empty entries aside), compared as absolute paths, a run dir and
+    its ``oracle_trajectories.pt`` as one."""
+    seen = []
+    for p in paths:
+        if isinstance(p, str) and p.strip():
+            q = os.path.abspath(os.path.expanduser(p.strip()))
+            seen.append(os.path.dirname(q) if os.path.basename(q) == ORACLE_FILE else q)
     return len(seen) == len(set(seen))
 
 

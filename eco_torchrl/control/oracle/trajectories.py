@@ -13,9 +13,9 @@ import torch
 
 from ...env.policies import replay_policy
 from ...env.rollout import env_trajectories
-from ...params import EcoError, EnvConfig
+from ...params import ORACLE_FILE, EcoError, EnvConfig
 
-FILE = "oracle_trajectories.pt"
+FILE = ORACLE_FILE
 ENV_KEYS = ("dt", "a_min", "a_max", "v_min", "gap_update", "fuel_a_min", "fuel_a_max")
 
 
