@@ -137,14 +137,10 @@ SPLITS = ("paper", "random")  # data.split: how train / val / test are made
 EVAL_SPLITS = ("train", "val", "test", "all")  # which events an evaluation walks (all: no split made)
 # the names every choice may take: the one list each, read by the config checks and by the code that branches
 EVAL_POLICIES = ("human", "idm", "all", "checkpoint", "mpc")  # evaluate.py policy=
-# the algorithms whose runs can form a population (SAC's temperature is one parameter of TorchRL's SACLoss,
-# shared by the whole batch: a SAC run trains alone)
-POPULATION_ALGOS = ("ddpg", "td3")
 # the trainer's wall-time parts (timing.json; their sum is a run's training wall): first_update, a part of
 # update, and final_evaluation (the test rows and the generalization report after training) are beside them
 WALL_PARTS = ("startup", "collect", "extend_log", "update", "validate", "checkpoint")
 DEVICES = ("cpu", "cuda", "auto")  # device= of training and evaluation (auto: cuda where there is one)
-ALGOS = ("ddpg", "td3", "sac")  # agent.algo
 NOISES = ("ou", "gaussian")  # agent.noise
 LR_SCHEDULES = ("constant", "linear", "cosine")  # agent.lr_schedule
 EXPORT_ACTORS = ("online", "target", "swa")  # agent.export_actor
@@ -569,7 +565,7 @@ class AgentConfig:
     network and batch sizes chosen with ``python -m eco_torchrl.bench train``, docs/training.md);
     conf/agent/td3.yaml and sac.yaml set what those algorithms change."""
 
-    algo: str = "ddpg"  # ddpg (the paper's) | td3 | sac  (conf/agent/<algo>.yaml)
+    algo: str = "ddpg"  # the paper's; the registry's modules: rl/algorithms/<algo>.py, conf/agent/<algo>.yaml
     actor_hidden: list = field(default_factory=lambda: [64, 64])
     critic_hidden: list = field(default_factory=lambda: [64, 64])
     lr_actor: Positive = 1e-4
@@ -625,21 +621,31 @@ class AgentConfig:
     swa_start: Fraction = 0.5  # swa: average the actor from this fraction of the frame budget on
     swa_every: Count = 8  # swa: updates between two additions to the average
     validate_both: bool = False  # also validate the online (or target) actor beside the exported one: a diagnostic
-    compile: bool = True  # torch.compile the loss (falls back to eager, with a warning, where it fails)
-    policy_delay: Count = 2  # td3: critic updates per actor (and target) update
+    compile: bool = True  # torch.compile the whole update (rl/update.py; falls back to eager, with a warning)
+    cudagraph: bool = False  # on a GPU: the compiled update captured as a CUDA graph (tensordict's CudaGraphModule)
+    policy_delay: Count = 2  # td3, crossq: critic updates per actor (and target) update
+    num_critics: Count = 2  # td3 and the SAC family: critics (TorchRL's num_qvalue_nets; redq 10, tqc 5)
+    critic_subsample: Count = 2  # redq: critics whose minimum is the target
+    quantiles: Count = 25  # tqc: atoms per critic
+    drop_quantiles: Annotated[int, Ge(0)] = 2  # tqc: top atoms dropped per critic from the pooled target
+    renorm_momentum: Annotated[float, Interval(gt=0, le=1)] = 0.01  # crossq: BatchRenorm1d's running statistics
+    renorm_warmup: Annotated[int, Ge(0)] = 10_000  # crossq: updates of plain batch norm before the renorm
     policy_noise: NonNegative = 0.2  # td3: target policy smoothing noise, in units of the action range
     noise_clip: NonNegative = 0.5  # td3
-    alpha_init: Positive = 0.1  # sac: initial entropy temperature
-    lr_alpha: Positive = 3e-3  # sac
-    target_entropy: Optional[float] = None  # sac: null = -action dim ("auto")
+    alpha_init: Positive = 0.1  # the SAC family (sac, crossq, redq, tqc): initial entropy temperature
+    lr_alpha: Positive = 3e-3  # the SAC family
+    target_entropy: Optional[float] = None  # the SAC family: null = -action dim ("auto")
 
 
 @dataclass
 class LoggerConfig:
     backend: str = "wandb"  # wandb | csv | none
     project: str = "eco_torchrl"
-    mode: str = "offline"
+    mode: str = "offline"  # wandb: offline (runs land in <run dir>/wandb/offline-run-*; `wandb sync` uploads) | online
     progress: bool = True
+    # wandb group; null: a sweep's jobs (and a population's members) are grouped by their sweep,
+    # "<config name>@<sweep dir>", each run named by its overrides (hydra.job.override_dirname)
+    group: Optional[str] = None
 
 
 @dataclass

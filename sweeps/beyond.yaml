@@ -12,8 +12,6 @@ data:
   source: ngsim
   dir: ${oc.env:ECO_TORCHRL_DATA,../shared/data/ngsim}
   split: paper
-logger:
-  backend: csv
 threads: 1   # one torch thread per job: n_jobs jobs share the cores
 fuel_models: [vt_micro]
 

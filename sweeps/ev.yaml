@@ -11,8 +11,6 @@ data:
   source: ngsim
   dir: ${oc.env:ECO_TORCHRL_DATA,../shared/data/ngsim}
   split: paper
-logger:
-  backend: csv
 reward:
   fuel_model: "power:2022 Tesla Model 3 RWD thrml"
 fuel_models: [vt_micro, "power:2022 Tesla Model 3 RWD thrml"]

@@ -10,8 +10,6 @@ data:
   source: ngsim
   dir: ${oc.env:ECO_TORCHRL_DATA,../shared/data/ngsim}
   split: paper
-logger:
-  backend: csv
 
 hydra:
   sweeper:

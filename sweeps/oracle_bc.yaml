@@ -13,8 +13,6 @@ data:
   source: ngsim
   dir: ${oc.env:ECO_TORCHRL_DATA,../shared/data/ngsim}
   split: paper
-logger:
-  backend: csv
 agent:
   demo_oracle: outputs/oracle/train
   bc_pretrain_steps: 3000

@@ -12,8 +12,6 @@ data:
   source: ngsim
   dir: ${oc.env:ECO_TORCHRL_DATA,../shared/data/ngsim}
   split: paper
-logger:
-  backend: csv
 env:
   obs: [v, gap, rel, lead_preview]
   preview_s: 5.0

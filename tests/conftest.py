@@ -177,3 +177,44 @@ def pytest_collection_modifyitems(config, items):
     """The slow tests first, each group in its collection order: on pytest-xdist's workers the long runs start
     at once and the short tests fill the gaps at the end, instead of one long run left for the last minute."""
     items.sort(key=lambda item: item.get_closest_marker("slow") is None)
+
+
+# ---------------------------------------------------------------- offline wandb runs, read back
+def wandb_runs(root) -> list[dict]:
+    """Every offline wandb run under ``root`` (``**/wandb/offline-run-*/run-*.wandb``), read back from its
+    transaction log (the LevelDB log format wandb writes: 32 KiB blocks of records, each a 7-byte header
+    of checksum, length and kind, FULL=1 or FIRST=2 / MIDDLE=3 / LAST=4, holding a ``Record`` protobuf):
+    [{"dir", "group", "name", "config": {key: value}, "history": [{key: value}, ...]}]."""
+    import struct
+
+    from wandb.proto import wandb_internal_pb2 as pb
+
+    runs = []
+    for f in sorted(Path(root).glob("**/wandb/offline-run-*/run-*.wandb")):
+        data = f.read_bytes()
+        assert data[:4] == b":W&B", f
+        pos, buf, run = 7, b"", {"dir": f.parent, "config": {}, "history": []}
+        while pos + 7 <= len(data):
+            left = 32768 - pos % 32768
+            _crc, n, kind = struct.unpack("<IHB", data[pos : pos + 7])
+            if left < 7 or (n == 0 and kind == 0):  # a block's padding
+                pos += left
+                continue
+            chunk, pos = data[pos + 7 : pos + 7 + n], pos + 7 + n
+            buf = chunk if kind in (1, 2) else buf + chunk
+            if kind not in (1, 4):
+                continue
+            r = pb.Record()
+            r.ParseFromString(buf)
+            which = r.WhichOneof("record_type")
+            if which == "run":
+                run.update(group=r.run.run_group, name=r.run.display_name)
+                run["config"].update({i.key: json.loads(i.value_json) for i in r.run.config.update})
+            elif which == "config":
+                run["config"].update({i.key: json.loads(i.value_json) for i in r.config.update})
+            elif which == "history":
+                run["history"].append(
+                    {"/".join(i.nested_key) or i.key: json.loads(i.value_json) for i in r.history.item}
+                )
+        runs.append(run)
+    return runs

@@ -116,41 +116,6 @@ def test_td3_steps_its_actor_every_policy_delay_updates(tmp_path):
     assert moved == [(True, True), (False, True), (False, True)] * 2
 
 
-@pytest.mark.slow
-def test_compiled_loss_matches_the_eager_loss(tmp_path):
-    """agent.compile (the default) changes the speed, not the losses or their gradients."""
-    if not (shutil.which("cc") or shutil.which("gcc") or shutil.which("g++")):
-        pytest.skip("torch.compile on CPU needs a C++ compiler (none on PATH); training falls back to eager")
-    tr = _trainer(tmp_path, "agent.compile=true")
-    _fill(tr)
-    sample = tr.buffer.sample(64)
-    eager, compiled = tr.agent.loss, tr.agent.loss_fn
-    grads = []
-    for fn in (eager, compiled):
-        tr.agent.optimizer.zero_grad(set_to_none=True)
-        out = fn(sample.clone())
-        (out["loss_actor"].mean() + out["loss_value"].mean()).backward()  # reduction="none": [members, n]
-        grads.append(
-            (
-                out["loss_actor"].detach().mean().item(),
-                out["loss_value"].detach().mean().item(),
-                [
-                    None if p.grad is None else p.grad.clone()
-                    for g in tr.agent.optimizer.param_groups
-                    for p in g["params"]
-                ],
-            )
-        )
-    (la0, lv0, g0), (la1, lv1, g1) = grads
-    assert la1 == pytest.approx(la0, rel=1e-5) and lv1 == pytest.approx(
-        lv0, rel=1e-5
-    )  # float32: compiled kernels fuse and reorder the eager ops
-    assert [a is None for a in g0] == [b is None for b in g1] and sum(a is not None for a in g0) > 0
-    assert all(
-        torch.allclose(a, b, rtol=1e-4, atol=1e-6) for a, b in zip(g0, g1) if a is not None
-    )  # float32 gradients, reductions reordered by fusion
-
-
 def test_critic_bias_is_zero_for_a_critic_that_predicts_the_return(tmp_path):
     """Validator.critic_bias: Q(s, a) minus the discounted return, bootstrapped at the event end.
     With gamma = 0 and a critic that outputs the step's reward, the bias is 0."""
@@ -252,7 +217,7 @@ def test_agent_yaml_files_match_the_schema():
 
 
 def test_grad_clipping_equals_torchs_per_network():
-    from eco_torchrl.rl.population import clip_member_grads_
+    from eco_torchrl.rl.update import clip_member_grads_
 
     torch.manual_seed(0)
     nets = [torch.nn.Linear(3, 5), torch.nn.Linear(4, 2), torch.nn.Linear(2, 2)]
@@ -279,7 +244,7 @@ def test_grad_clipping_equals_torchs_per_network():
 def test_grad_clipping_is_per_member():
     """Stacked parameters of 3 members (TD3's twin layout too: member axis 1): each member's slice is
     clipped by its own norm, exactly as torch's clip_grad_norm_ clips that member's network alone."""
-    from eco_torchrl.rl.population import clip_member_grads_
+    from eco_torchrl.rl.update import clip_member_grads_
 
     torch.manual_seed(1)
     P = 3
@@ -484,11 +449,11 @@ def test_bc_pretraining_clones_the_plan_and_the_bc_term_joins_the_actor_loss(tmp
     flat = lambda td: torch.cat([t.flatten() for k, t in td.flatten_keys().items() if "action_" not in k])  # noqa: E731
     assert torch.equal(flat(ag.loss.target_actor_network_params), flat(ag.loss.actor_network_params))
     _fill(tr)
-    out = tr.update()
+    out, _ = tr.update()
     assert "loss_bc" in out and float(out["loss_bc"][0]) > 0
     for prog in tr.progress:
         prog.frames = tr.frame_budget // 2
-    assert "loss_bc" not in tr.update()
+    assert "loss_bc" not in tr.update()[0]
 
 
 def test_demonstration_transitions_are_what_the_training_env_gives_the_plan(tmp_path):

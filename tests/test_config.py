@@ -34,6 +34,10 @@ def test_shipped_configs_are_valid(name, overrides):
 
 
 BAD = [  # (config, override, key in the message, part of the reason)
+    ("config", "logger.group=' '", "logger.group", "non-empty string"),
+    ("config", "agent.algo=ppo", "agent.algo", "crossq"),
+    ("config", "agent.quantiles=0", "agent.quantiles", ">= 1"),
+    ("config", "agent.renorm_momentum=0", "agent.renorm_momentum", "(0, 1]"),
     ("evaluate", "env.dt=0", "env.dt", "> 0"),
     ("evaluate", "env.dt=inf", "env.dt", "finite"),
     ("evaluate", "env.dt=nan", "env.dt", "finite"),

@@ -333,11 +333,10 @@ def test_bench_population_prints_its_ratios_last(capsys):
 @pytest.mark.parametrize("members", [1, 3])
 def test_the_losses_member_major_flat_batch_is_each_members_own(members):
     """The losses get a batch [P, n] flat and member-major (``member_batch``): the stacked networks give
-    each member's rows its own parameters, as on the [P, n] batch and as member p's network alone, and
-    ``member_losses`` takes each member's mean over its own rows."""
+    each member's rows its own parameters, as on the [P, n] batch and as member p's network alone."""
     from tensordict import TensorDict
 
-    from eco_torchrl.rl.population import StackedMLP, member_batch, member_losses
+    from eco_torchrl.rl.population import StackedMLP, member_batch
 
     torch.manual_seed(0)
     net = StackedMLP(members, 4, 2, [8, 8])
@@ -351,5 +350,3 @@ def test_the_losses_member_major_flat_batch_is_each_members_own(members):
         alone = StackedMLP(1, 4, 2, [8, 8])
         alone.load_state_dict({k: v[p : p + 1] for k, v in net.state_dict().items()})
         assert torch.allclose(net(flat).reshape(members, 5, 2)[p], alone(x[p]), atol=1e-6)
-    out = TensorDict({"loss": net(flat)[:, 0]}, [members * 5])
-    assert torch.allclose(member_losses(out, ["loss"], members)["loss"], net(x)[..., 0].mean(-1))

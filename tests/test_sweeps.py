@@ -3,6 +3,7 @@
 configs compose without a cluster; eco_torchrl.sweeps picks the best run on validation."""
 
 import json
+import math
 import subprocess
 import sys
 
@@ -208,3 +209,26 @@ def test_sweeps_best_bad_dir(tmp_path, capsys):
         rc = run_app("-m eco_torchrl.sweeps", "best", str(d))
         err = capsys.readouterr().err
         assert rc == 2 and err.startswith("error: dir: ") and len(err.splitlines()) == 1, err
+
+
+@pytest.mark.slow
+def test_a_populations_members_each_write_a_wandb_run_of_the_sweeps_group(tmp_path):
+    """The seeds sweep as one population (hydra/launcher=population) logs as a sweep is logged: one offline
+    wandb run per member, all in the sweep's group, each named by its overrides, with its own config (its
+    seed) and its own curves."""
+    fast = [o for o in FAST if o != "logger=csv"]  # the sweep file's own logger: wandb, offline
+    _sweep(tmp_path, "seeds", "hydra/launcher=population", "seed=0,1", fast=fast)
+    from conftest import wandb_runs
+
+    runs = wandb_runs(tmp_path)
+    assert len(runs) == 2 and {r["dir"].parents[1].name for r in runs} == {"0", "1"}
+    assert len({r["group"] for r in runs}) == 1 and runs[0]["group"] == f"seeds@{tmp_path}"
+    for r in runs:
+        seed = r["config"]["seed"]
+        assert r["dir"].parents[1].name == str(seed) and f"seed={seed}" in r["name"]
+        assert f"seed={seed}" in r["config"]["overrides"]
+        train = [h for h in r["history"] if "train/loss_actor" in h]
+        assert train and all(math.isfinite(h["train/loss_actor"]) for h in train)
+        assert any("val/score" in h for h in r["history"]) and any(
+            "test/fuel_saving_vs_human_pct" in h for h in r["history"]
+        )

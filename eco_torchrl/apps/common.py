@@ -114,6 +114,23 @@ def run_dir() -> Path:
     return Path(HydraConfig.get().runtime.output_dir)
 
 
+def sweep_identity(hc=None) -> dict:
+    """What names a run among its sweep's (Hydra's config of the job, ``hc``; default: this app's): in a
+    multirun, ``group`` "<config name>@<sweep dir>", ``label`` its overrides as Hydra names its job
+    (``hydra.job.override_dirname``) and ``overrides`` the job's own; outside one, nothing."""
+    if hc is None:
+        if not HydraConfig.initialized():
+            return {}
+        hc = HydraConfig.get()
+    if not str(getattr(hc.mode, "name", hc.mode)).endswith("MULTIRUN"):
+        return {}
+    return {
+        "group": f"{hc.job.config_name}@{hc.sweep.dir}",
+        "label": str(hc.job.override_dirname),
+        "overrides": [str(o) for o in hc.overrides.task],
+    }
+
+
 def cli_overrides() -> list[str]:
     """The overrides the user gave on the command line (none outside a Hydra app)."""
     return list(HydraConfig.get().overrides.task) if HydraConfig.initialized() else []

@@ -36,7 +36,6 @@ from omegaconf import OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 from ..params import (
-    ALGOS,
     BUFFER_ACTIONS,
     CALIBRATE_METHODS,
     DEVICES,
@@ -90,6 +89,8 @@ from ..physics.fuel_models import POWER_PREFIX, REWARD_FUEL_MODELS, FuelModelErr
 from ..physics.observation import ObsSpec, check_obs
 from ..physics.platoon import PatternError, parse_pattern
 from ..physics.reward import RewardParams
+from ..rl.algorithms import algorithm_class
+from ..rl.algorithms import names as algorithm_names
 
 CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")
 
@@ -565,7 +566,7 @@ add_checks(
     int_list("critic_hidden"),
     one_of("noise", *NOISES),
     one_of("obs_norm_on", *OBS_NORM_ON),
-    one_of("algo", *ALGOS),
+    one_of("algo", *algorithm_names()),
     one_of("lr_schedule", *LR_SCHEDULES),
     one_of("export_actor", *EXPORT_ACTORS),
     text("demo_oracle", optional=True),
@@ -609,12 +610,6 @@ add_checks(
 )
 
 
-TD3_CRITIC_OBS = (
-    "not with agent=td3: TorchRL's TD3Loss hands its critics only the actor's inputs in the actor loss "
-    "(DDPGLoss and SACLoss pass the critic's own keys): use agent=ddpg or agent=sac"
-)
-
-
 def _critic_obs(root, _node, _group):
     """agent.critic_obs against env.obs (a cross-group rule: its features come on top of the actor's)."""
     agent, env = root.get("agent"), root.get("env")
@@ -628,8 +623,10 @@ def _critic_obs(root, _node, _group):
         preview_points=int(env.get("preview_points", dflt.preview_points)),
         dt=float(env.get("dt", dflt.dt)),
     )
-    if agent.get("algo") == "td3":
-        raise ConfigError("agent.critic_obs", TD3_CRITIC_OBS)
+    try:  # the algorithm's own refusal (a lazy import of its module: only where the critic has inputs of its own)
+        algorithm_class(str(agent.get("algo", "ddpg")))(None).check(1, 1)
+    except ValueError as err:
+        raise ConfigError("agent.critic_obs", str(err).partition(": ")[2]) from None
     try:
         ObsSpec.critic_only(e, list(agent.critic_obs))
     except ValueError as err:
@@ -648,6 +645,7 @@ add_checks(
     "logger",
     one_of("backend", *LOGGER_BACKENDS),
     text("project"),
+    text("group", optional=True),
     one_of("mode", *LOGGER_MODES),
     *field_checks(LoggerConfig),
 )

@@ -21,15 +21,15 @@ from torchrl.record.loggers import get_logger
 
 from ..data import build_splits
 from ..evaluation.results import markdown_table, write_outputs
-from ..params import POPULATION_ALGOS
 from ..physics.platoon import humans_behind
 from ..physics.reward import WEIGHTS
+from ..rl.algorithms import algorithm_class
 from ..rl.checkpoint import load_checkpoint
 from ..rl.trainer import Member, Trainer
 from ..rl.validator import SCORE_RULE
 from ..stress import generalization as gen
 from .calibrate import platoon_driver
-from .common import checked, cli_overrides, fail, override_key, reported, run_dir, typed
+from .common import checked, cli_overrides, fail, override_key, reported, run_dir, sweep_identity, typed
 from .config import TrainConfig
 from .evaluate import baseline_trajectories, check_fuel_config, compare_models, generalization, member_generalization
 
@@ -53,7 +53,12 @@ def drivers_of(tc):
     return platoon_driver(tc.platoon)
 
 
-def make_logger(lcfg, out: Path, name: str, config: dict):
+def make_logger(lcfg, out: Path, name: str, config: dict, sweep: dict | None = None):
+    """The run's logger (``logger.backend``): TorchRL's CSV or wandb logger, or None. ``sweep``: the run's
+    place in its sweep (``common.sweep_identity``): its wandb group (``logger.group`` or the sweep's), its
+    name (the run's name and its overrides) and the overrides in its wandb config. Each wandb run is a run
+    of its own in the process (a population's members: one each)."""
+    sweep = sweep or {}
     if lcfg.backend == "none":
         return None
     if lcfg.backend == "csv":
@@ -64,13 +69,15 @@ def make_logger(lcfg, out: Path, name: str, config: dict):
     return get_logger(
         "wandb",
         logger_name=str(out),
-        experiment_name=name,
+        experiment_name=f"{name}[{sweep['label']}]" if sweep.get("label") else name,
         wandb_kwargs={
             "offline": lcfg.mode == "offline",
             "mode": lcfg.mode,
             "project": lcfg.project,
-            "config": config,
+            "group": lcfg.group or sweep.get("group"),
+            "config": {**config, **({"overrides": sweep["overrides"]} if "overrides" in sweep else {})},
             "log_env_packages": False,
+            "reinit": "create_new",
         },
     )
 
@@ -165,7 +172,7 @@ def run_training(cfg) -> dict:
     if not resume:
         (out / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
     config = OmegaConf.to_container(cfg, resolve=True)
-    logger = make_logger(tc.logger, out, tc.name, config)
+    logger = make_logger(tc.logger, out, tc.name, config, sweep_identity())
     with reported():  # (e.g. an agent.demo_oracle that is not the training events')
         trainer = Trainer(tc, splits, out, logger, config=config, drivers=drivers_of(tc))
     with reported():
@@ -270,7 +277,7 @@ def population_key(cfg) -> str:
     algorithm that cannot form populations (SAC) has a key of its own."""
     c = OmegaConf.to_container(cfg, resolve=True)
     c.pop("hydra", None)
-    if c.get("agent", {}).get("algo") not in POPULATION_ALGOS:  # (SAC's shared temperature): a group of its own
+    if not algorithm_class(c.get("agent", {}).get("algo", "ddpg")).population:  # (a shared temperature): alone
         return json.dumps(c, sort_keys=True, default=str)
     for k in POPULATION_KEYS:
         c.pop(k, None)
@@ -279,12 +286,13 @@ def population_key(cfg) -> str:
     return json.dumps(c, sort_keys=True, default=str)
 
 
-def run_population(cfgs: list, dirs: list, group_dir: Path) -> list[dict]:
+def run_population(cfgs: list, dirs: list, group_dir: Path, sweeps: list | None = None) -> list[dict]:
     """Train the runs of ``cfgs`` (configs that differ only in the seed and the reward weights:
     ``population_key``) as one population, each into its run dir of ``dirs`` exactly as a run alone writes
     it (config.yaml, checkpoints, episodes.csv, validation.json, training_curve.png, metrics.json, table.md,
     timing.json); ``group_dir`` holds the population's last.pt and replay buffer (a started population
-    resumes from it). Returns each run's result."""
+    resumes from it); ``sweeps``: each run's place in its sweep (``common.sweep_identity``: its wandb group and
+    name). Returns each run's result."""
     torch.set_flush_denormal(True)
     cfgs = [checked(c) for c in cfgs]
     keys = {population_key(c) for c in cfgs}
@@ -305,12 +313,12 @@ def run_population(cfgs: list, dirs: list, group_dir: Path) -> list[dict]:
     group_dir = Path(group_dir)
     group_dir.mkdir(parents=True, exist_ok=True)
     members = []
-    for cfg, tc, d in zip(cfgs, tcs, dirs):
+    for cfg, tc, d, sweep in zip(cfgs, tcs, dirs, sweeps or [None] * len(cfgs)):
         d = Path(d)
         d.mkdir(parents=True, exist_ok=True)
         (d / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
         config = OmegaConf.to_container(cfg, resolve=True)
-        members.append(Member(tc.seed, tc.reward, d, config, make_logger(tc.logger, d, tc.name, config)))
+        members.append(Member(tc.seed, tc.reward, d, config, make_logger(tc.logger, d, tc.name, config, sweep)))
     with reported():
         trainer = Trainer(tc0, splits, group_dir, members=members, drivers=drivers_of(tc0))
     resume = (group_dir / "last.pt").is_file()

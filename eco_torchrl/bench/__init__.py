@@ -197,9 +197,12 @@ def plain_torch_update(
     lr_critic: float,
     gamma: float,
     tau: float,
+    compiled: bool = False,
 ):
     """The reference: a plain-torch DDPG update of the same networks and batch (critic step, actor
-    step, Adam, Polyak averaging), on a batch drawn from a plain tensor store like the buffer's."""
+    step, Adam, Polyak averaging), on a batch drawn from a plain tensor store like the buffer's: eager
+    with Adam's defaults, or (``compiled``) the whole of it under one ``torch.compile`` (its Adam with
+    tensor learning rates, as the project's): the limit for this update."""
 
     def mlp(i, o):
         layers, w = [], i
@@ -210,7 +213,10 @@ def plain_torch_update(
 
     actor, critic = mlp(obs_dim, act_dim), mlp(obs_dim + act_dim, 1)
     actor_t, critic_t = copy.deepcopy(actor), copy.deepcopy(critic)
-    opt_a, opt_c = torch.optim.Adam(actor.parameters(), lr_actor), torch.optim.Adam(critic.parameters(), lr_critic)
+    lr = (lambda x: torch.tensor(x)) if compiled else float  # noqa: E731
+    kw = {"foreach": False} if compiled else {}
+    opt_a = torch.optim.Adam(actor.parameters(), lr(lr_actor), **kw)
+    opt_c = torch.optim.Adam(critic.parameters(), lr(lr_critic), **kw)
     n = 100_000
     store = [
         torch.randn(n, obs_dim),
@@ -238,7 +244,10 @@ def plain_torch_update(
                 for p, pt in zip(net.parameters(), tgt.parameters()):
                     pt.lerp_(p, tau)
 
-    return update
+    if not compiled:
+        return update
+    step = torch.compile(update)
+    return lambda: step()  # noqa: PLW0108 - (the compiled function itself, called as the eager one)
 
 
 def _paired_rates(fn, ref, rounds: int = 15, n: int = 40, warm: int = 20) -> tuple[float, float, list]:
@@ -260,8 +269,10 @@ def _paired_rates(fn, ref, rounds: int = 15, n: int = 40, warm: int = 20) -> tup
 
 
 def bench_train(overrides: list[str]) -> dict:
-    """The project's update (TorchRL loss, compiled, fused Adam, target update) against a plain-torch
-    update of the same networks and batch, measured in this run; then the training command itself
+    """The project's update (``rl/update.py``: TorchRL's loss, the backward, the clipping, Adam and the target
+    update compiled whole), as the training loop runs it (a batch's updates on samples drawn at once),
+    against a plain-torch update of the same networks and batch, eager and compiled whole, measured in
+    this run; then the training command itself
     (``python train.py <overrides>``, ``episodes=N`` to shorten it) with the split of its wall time
     from its timing.json."""
     cfg = _cfg("config", ["logger=none", *overrides])
@@ -281,10 +292,11 @@ def bench_train(overrides: list[str]) -> dict:
         for _ in range(max(1, -(-a.batch_size * 4 // a.frames_per_batch))):
             tr.buffer.extend(tr.replay_batch(next(col)))
         t_first = time.perf_counter()
-        tr.update()  # compiles (once per process)
+        tr.update()  # compiles (once per process; an algorithm with delayed actor steps: twice)
+        tr.update()
         t_first = time.perf_counter() - t_first
         obs_dim = tr.env.observation_spec["observation"].shape[-1]
-        ref = plain_torch_update(
+        args = (
             obs_dim,
             tr.action_spec.shape[-1],
             list(a.actor_hidden),
@@ -295,13 +307,33 @@ def bench_train(overrides: list[str]) -> dict:
             a.gamma,
             a.tau,
         )
-        ups, ref_ups, ratios = _paired_rates(tr.update, ref)
-        print(f"first update (torch.compile): {t_first:.1f} s")
+        print(f"first update (torch.compile): {t_first:.1f} s", flush=True)
+        # the loop's own path: a batch's updates_per_batch updates (their samples drawn at once), against as
+        # many reference updates
+        U = a.updates_per_batch
+        project = lambda: tr.update_batch(a.warmup_frames)  # noqa: E731
+
+        def times(ref):
+            return lambda: [ref() for _ in range(U)]
+
+        ups, ref_ups, ratios = _paired_rates(project, times(plain_torch_update(*args)), n=2, warm=2)
+        ups, ref_ups = ups * U, ref_ups * U
         print(f"project update: {ups:8.0f} updates/s ({1e3 / ups:.2f} ms)")
         print(f"plain torch:    {ref_ups:8.0f} updates/s ({1e3 / ref_ups:.2f} ms)")
         print(
             f"(medians of {len(ratios)} alternating rounds; the rounds' ratios {min(ratios):.2f}-{max(ratios):.2f}, "
             f"median {statistics.median(ratios):.2f})"
+        )
+        t_first = time.perf_counter()
+        whole = plain_torch_update(*args, compiled=True)
+        whole()
+        print(f"plain torch compiled whole: first call {time.perf_counter() - t_first:.1f} s", flush=True)
+        _, whole_ups, whole_ratios = _paired_rates(project, times(whole), n=2, warm=2)
+        whole_ups *= U
+        print(f"plain torch, compiled whole: {whole_ups:8.0f} updates/s ({1e3 / whole_ups:.2f} ms)")
+        print(
+            f"(the rounds' ratios {min(whole_ratios):.2f}-{max(whole_ratios):.2f}, "
+            f"median {statistics.median(whole_ratios):.2f})"
         )
     # the real command, as a user runs it (imports, data, wandb offline, final test evaluation included)
     root = Path(__file__).resolve().parents[2]
@@ -337,8 +369,10 @@ def bench_train(overrides: list[str]) -> dict:
     )
     if not rest or all(o.startswith(("threads=", "agent.compile=")) for o in rest):
         print(f"default run wall: {wall:.1f} s (goal <= 150 s)")
-    print(f"update throughput vs plain torch: {statistics.median(ratios):.2f}")
+    print(f"update throughput vs plain torch compiled whole: {statistics.median(whole_ratios):.2f} (goal >= 0.9)")
+    print(f"update throughput vs plain torch: {statistics.median(ratios):.2f} (goal >= 1.5)")
     return {
+        "ratio_vs_compiled": statistics.median(whole_ratios),
         "updates_per_s": ups,
         "plain_updates_per_s": ref_ups,
         "ratio": statistics.median(ratios),

@@ -1,27 +1,19 @@
 """Every builder of a training run, flat, in the style of TorchRL's sota-implementations: the
 training env, the actor and critic networks, the exploration module, the agent (networks + TorchRL
 loss + target updater + optimiser) of each algorithm, the replay buffer, the collector, and the
-exported policy (observation normalisation + actor). ``make_agent`` is the one place that
-changes between DDPG, TD3 and SAC."""
+exported policy (observation normalisation + actor). What changes between algorithms is theirs
+(``algorithms/``: the registry); ``make_agent`` asks it."""
 
 from __future__ import annotations
 
 import contextlib
 import math
-import warnings
 from dataclasses import dataclass
 
 import numpy as np
 import torch
 from tensordict import TensorDict
-from tensordict.nn import (
-    InteractionType,
-    TensorDictModule,
-    TensorDictModuleBase,
-    TensorDictSequential,
-)
-from tensordict.nn.distributions import NormalParamExtractor
-from torch import nn
+from tensordict.nn import TensorDictModuleBase, TensorDictSequential
 from torch.optim.swa_utils import AveragedModel
 from torchrl.collectors import Collector
 from torchrl.data import Bounded
@@ -34,20 +26,15 @@ from torchrl.envs import (
     Transform,
     TransformedEnv,
 )
-from torchrl.modules import (
-    OrnsteinUhlenbeckProcessModule,
-    ProbabilisticActor,
-    TanhModule,
-    TanhNormal,
-    ValueOperator,
-)
-from torchrl.objectives import DDPGLoss, SACLoss, TD3Loss, ValueEstimators
+from torchrl.modules import OrnsteinUhlenbeckProcessModule, ValueOperator
 
 from ..data import EventSet
 from ..env import CarFollowingEnv
 from ..env.safety import with_safety_filter
-from ..params import ALGOS, LR_SCHEDULES, NOISES, POPULATION_ALGOS, EnvConfig
+from ..params import LR_SCHEDULES, NOISES, EnvConfig
 from ..physics.observation import ObsSpec, trajectory_observation
+from .algorithms import algorithm
+from .algorithms.base import CRITIC_KEY, OBS_KEY, Algorithm
 from .population import (
     MemberGaussian,
     MemberOU,
@@ -56,8 +43,8 @@ from .population import (
     MemberStreams,
     MemberWarmup,
     StackedMLP,
-    member_axis,
 )
+from .update import Update, adam
 
 REPLAY_KEYS = (
     "observation",
@@ -68,9 +55,6 @@ REPLAY_KEYS = (
     ("next", "terminated"),
     ("next", "truncated"),
 )
-OBS_KEY = "observation"
-CRITIC_KEY = "critic_extra"  # what only the critic reads (``agent.critic_obs``; CarFollowingEnv's critic_obs)
-CRITIC_LOSSES = {"ddpg": ("loss_value",), "td3": ("loss_qvalue",), "sac": ("loss_qvalue", "loss_alpha")}
 
 
 # ---------------------------------------------------------------- env and observation normalisation
@@ -175,46 +159,23 @@ def make_train_env(
 
 
 def action_spec_of(env_cfg) -> Bounded:
-    """The (unbatched) action spec: one acceleration in [a_min, a_max] m/s^2."""
-    return Bounded(low=float(env_cfg.a_min), high=float(env_cfg.a_max), shape=(1,))
+    """The (unbatched) action spec: one acceleration in [a_min, a_max] m/s^2 (its bounds whole tensors, not
+    expanded scalars, which TorchRL's losses make contiguous on their first call: a compiled update would
+    compile twice)."""
+    return Bounded(low=torch.full((1,), float(env_cfg.a_min)), high=torch.full((1,), float(env_cfg.a_max)))
 
 
 # ---------------------------------------------------------------- networks
-def make_actor(agent_cfg, obs_dim: int, action_spec, members: int = 1) -> TensorDictSequential:
-    """The deterministic actor of ``members`` stacked members (``population.StackedMLP``; input [P, ...]):
-    observation -> tanh-bounded acceleration (DDPG and TD3; SAC's actor is ``make_sac_actor``, whose
-    deterministic mode has the same interface)."""
-    if agent_cfg.algo == "sac":
-        return make_sac_actor(agent_cfg, obs_dim, action_spec, members)
-    net = StackedMLP(members, obs_dim, action_spec.shape[-1], list(agent_cfg.actor_hidden))
-    return TensorDictSequential(
-        TensorDictModule(net, in_keys=[OBS_KEY], out_keys=["param"]),
-        TanhModule(in_keys=["param"], out_keys=["action"], spec=action_spec),
-    )
-
-
-def make_sac_actor(agent_cfg, obs_dim: int, action_spec, members: int = 1) -> ProbabilisticActor:
-    """SAC's tanh-normal actor; its deterministic mode (evaluation) is tanh of the mean."""
-    net = nn.Sequential(
-        StackedMLP(members, obs_dim, 2 * action_spec.shape[-1], list(agent_cfg.actor_hidden)),
-        NormalParamExtractor(scale_mapping="biased_softplus_1.0", scale_lb=1e-4),
-    )
-    return ProbabilisticActor(
-        TensorDictModule(net, in_keys=[OBS_KEY], out_keys=["loc", "scale"]),
-        in_keys=["loc", "scale"],
-        spec=action_spec,
-        distribution_class=TanhNormal,
-        distribution_kwargs={"low": action_spec.space.low, "high": action_spec.space.high},
-        default_interaction_type=InteractionType.RANDOM,
-        return_log_prob=False,
-    )
+def make_actor(agent_cfg, obs_dim: int, action_spec, members: int = 1):
+    """The actor of ``agent.algo`` of ``members`` stacked members (input [P, ...]); its deterministic mode
+    maps an observation to a tanh-bounded acceleration (evaluation, export)."""
+    return algorithm(agent_cfg).make_actor(obs_dim, action_spec, members)
 
 
 def make_critic(agent_cfg, obs_dim: int, action_dim: int, members: int = 1, extra_dim: int = 0) -> ValueOperator:
-    """Q(observation, [critic_extra,] action): ``extra_dim`` the width of the critic's own features
-    (``agent.critic_obs``; 0: none), read from ``critic_extra``."""
-    net = StackedMLP(members, obs_dim + extra_dim + action_dim, 1, list(agent_cfg.critic_hidden))
-    return ValueOperator(net, in_keys=[OBS_KEY, *([CRITIC_KEY] if extra_dim else []), "action"])
+    """Q(observation, [critic_extra,] action) of ``agent.algo``: ``extra_dim`` the width of the critic's own
+    features (``agent.critic_obs``; 0: none), read from ``critic_extra``."""
+    return algorithm(agent_cfg).make_critic(obs_dim, action_dim, members, extra_dim)
 
 
 def critic_extra_dim(env) -> int:
@@ -247,11 +208,11 @@ def ou_spread(std: float, corr_time: float, dt: float, steps: int) -> float:
 def make_exploration(agent_cfg, action_spec, anneal_frames: int, dt: float, streams: MemberStreams | None = None):
     """Exploration noise added to the actor's action, annealed from ``sigma_init`` to ``sigma_end``
     (both m/s^2: the noise's standard deviation) over ``anneal_frames`` frames, each member's from its
-    own stream (``streams``; default: a population of one). SAC explores with its own stochastic actor:
-    None."""
+    own stream (``streams``; default: a population of one). An algorithm whose actor samples (the SAC
+    family) explores by itself: None."""
     a = agent_cfg
     streams = streams or MemberStreams()
-    if a.algo == "sac":
+    if algorithm(a).stochastic:
         return None
     if a.noise == "ou":
         return MemberOU(
@@ -310,30 +271,36 @@ def exploration_std(module, batch=None) -> float:
 @dataclass
 class Agent:
     """What an algorithm is made of. ``actor`` is the deterministic policy (evaluation, export),
-    ``explore`` the exploration noise module (None for SAC), ``collect_policy`` what the collector
-    runs (actor + noise, or SAC's sampling actor), ``loss`` TorchRL's loss module (``loss_fn`` the
-    callable that computes it: compiled or not), ``optimizer`` one Adam over every group
-    (actor / critic / alpha) with one learning rate each, ``actor_delay`` the updates between
-    actor (and target) steps (TD3's delayed policy updates)."""
+    ``explore`` the exploration noise module (None for the SAC family), ``collect_policy`` what the
+    collector runs (actor + noise, or the sampling actor), ``loss`` TorchRL's loss module, ``update`` the
+    compiled step of all of it (``update.Update``), ``optimizer`` one Adam over every group (actor /
+    critic / alpha) with one tensor learning rate each, ``algorithm`` the registry's entry."""
 
-    algo: str
+    algorithm: Algorithm
     actor: TensorDictModuleBase
     critic: TensorDictModuleBase
     explore: TensorDictModuleBase | None
     collect_policy: TensorDictModuleBase
     loss: torch.nn.Module
-    loss_fn: object
-    target_updater: "PolyakUpdate"
+    target_updater: "PolyakUpdate | None"
     optimizer: torch.optim.Optimizer
-    base_lrs: list
     groups: list  # param group names, in optimizer order
-    actor_delay: int = 1
     export: str = "online"  # the actor validated, selected and saved: online | target | swa
     swa: object = None  # torch.optim.swa_utils.AveragedModel of the actor (export=swa)
     members: int = 1  # the population's size P: every network stacked P times (population.py)
     streams: MemberStreams | None = None  # each member's random stream
     clip_groups: list = None  # per network: [(parameter, member axis)] (per-member gradient clipping)
     member_axes: list = None  # the member axis of each optimiser parameter, in the optimiser's order
+    update: Update = None
+
+    @property
+    def algo(self) -> str:
+        return self.algorithm.name
+
+    @property
+    def actor_delay(self) -> int:
+        """Updates between two actor (and target) steps (TD3's, CrossQ's delayed policy updates)."""
+        return self.algorithm.actor_delay()
 
     def has_target_actor(self) -> bool:
         return "target_actor_network_params" in self.loss._modules
@@ -353,80 +320,27 @@ class Agent:
         with self.exported():
             return {k: v.detach().clone() for k, v in self.actor.state_dict().items()}
 
-    def critic_keys(self) -> tuple[str, ...]:
-        """The losses stepped on every update (the actor's joins every ``actor_delay``)."""
-        return CRITIC_LOSSES[self.algo]
-
-
-def _params(td_params) -> list:
-    return [t for t in td_params.flatten_keys().values() if t.requires_grad]  # parameters, not buffers
-
-
-def make_loss(agent_cfg, actor, critic, action_spec):
-    """TorchRL's loss of ``agent.algo`` with ``reduction="none"`` (each member's mean is taken by the
-    trainer, ``population.member_losses``)."""
-    a = agent_cfg
-    if a.algo == "ddpg":
-        loss = DDPGLoss(actor, critic, delay_actor=True, delay_value=True, reduction="none")
-        groups = {"actor": loss.actor_network_params, "critic": loss.value_network_params}
-    elif a.algo == "td3":
-        loss = TD3Loss(
-            actor,
-            critic,
-            action_spec=action_spec,
-            num_qvalue_nets=2,
-            policy_noise=a.policy_noise,
-            noise_clip=a.noise_clip,
-            loss_function="l2",
-            delay_actor=True,
-            delay_qvalue=True,
-            reduction="none",
-        )
-        groups = {"actor": loss.actor_network_params, "critic": loss.qvalue_network_params}
-    elif a.algo == "sac":
-        loss = SACLoss(
-            actor,
-            critic,
-            num_qvalue_nets=2,
-            loss_function="l2",
-            alpha_init=a.alpha_init,
-            target_entropy="auto" if a.target_entropy is None else a.target_entropy,
-            action_spec=action_spec,
-            delay_qvalue=True,
-            reduction="none",
-            scalar_output_mode="exclude",
-        )
-        groups = {"actor": loss.actor_network_params, "critic": loss.qvalue_network_params}
-    else:
-        raise ValueError(f"agent.algo must be one of {ALGOS}, got {a.algo!r}")
-    loss.make_value_estimator(ValueEstimators.TD0, gamma=a.gamma)
-    return loss, groups
+    def critic_state(self) -> dict:
+        """The first critic's state (``make_critic``'s keys)."""
+        return self.algorithm.critic_state(self.loss)
 
 
 def make_agent(cfg, env, action_spec, frame_budget: int, seeds: list, device="cpu") -> Agent:
-    """Networks, exploration, TorchRL loss, target updater and optimiser of ``cfg.agent.algo`` for a
-    population of ``len(seeds)`` members (a run alone: one); ``make_collect_policy`` puts the collection
-    policy behind the safety filter.
+    """Networks, exploration, TorchRL loss, target updater, optimiser and the compiled update of
+    ``cfg.agent.algo`` (the registry's) for a population of ``len(seeds)`` members (a run alone: one);
+    ``make_collect_policy`` puts the collection policy behind the safety filter.
 
     Member p's networks are initialised under ``torch.manual_seed(seeds[p])``, actor then critic; its
     own random stream (exploration, warm-up actions, replay draws) then continues from there. The global
     generator, which TorchRL's losses draw from themselves (TD3's target smoothing noise, SAC's actions), is
     then seeded ``seeds[0] + 2**32``: a seed no member has, so it never replays a member's stream."""
     a = cfg.agent
-    P = len(seeds)
-    if a.algo not in POPULATION_ALGOS and P > 1:
-        raise ValueError(
-            "agent.algo=sac: SAC's temperature (log_alpha) is one parameter of TorchRL's SACLoss, "
-            "shared by every member: a population of SAC runs would couple them (train SAC runs alone)"
-        )
-    if a.algo == "td3" and critic_extra_dim(env):
-        raise ValueError(
-            "agent.critic_obs: not with agent=td3 (TorchRL's TD3Loss hands its critics only the actor's inputs "
-            "in the actor loss): use agent=ddpg or agent=sac"
-        )
+    algo = algorithm(a)
+    P, extra = len(seeds), critic_extra_dim(env)
+    algo.check(P, extra)
     obs_dim = env.observation_spec[OBS_KEY].shape[-1]
-    actor = make_actor(a, obs_dim, action_spec, P).to(device)
-    critic = make_critic(a, obs_dim, action_spec.shape[-1], P, critic_extra_dim(env)).to(device)
+    actor = algo.make_actor(obs_dim, action_spec, P).to(device)
+    critic = algo.make_critic(obs_dim, action_spec.shape[-1], P, extra).to(device)
     nets = stacked_nets(actor) + stacked_nets(critic)
     states = []
     with torch.random.fork_rng(devices=[]):
@@ -439,54 +353,31 @@ def make_agent(cfg, env, action_spec, frame_budget: int, seeds: list, device="cp
     streams = MemberStreams(states)
     explore = make_exploration(a, action_spec, int(a.anneal_frac * frame_budget), float(cfg.env.dt), streams)
     policy = MembersPolicy(actor, P) if explore is None else TensorDictSequential(MembersPolicy(actor, P), explore)
-    loss, groups = make_loss(a, actor, critic, action_spec)
+    loss = algo.loss(actor, critic, action_spec)
     loss.to(device)
-    lrs = {"actor": a.lr_actor, "critic": a.lr_critic}
-    twin = "qvalue_network_params" if a.algo in ("td3", "sac") else None  # TorchRL stacks the twins in front
-    named = {
-        k: [
-            (t, member_axis(twin if k == "critic" and twin else str(key)))
-            for key, t in p.flatten_keys(".").items()
-            if t.requires_grad
-        ]
-        for k, p in groups.items()
-    }
-    param_groups = [{"params": [t for t, _ in named[k]], "lr": lrs[k]} for k in groups]
-    names = list(groups)
-    if a.algo == "sac":
-        param_groups.append({"params": [loss.log_alpha], "lr": a.lr_alpha})
-        names.append("alpha")
-    optimizer = torch.optim.Adam(param_groups, **_adam_kwargs())
-    axes = [ax for k in groups for _, ax in named[k]] + ([None] if a.algo == "sac" else [])
-    return Agent(
-        algo=a.algo,
+    groups = algo.param_groups(loss)
+    compiled = a.compile and algo.compiles
+    optimizer = adam([{"params": [t for t, _ in ps], "lr": lr} for _, ps, lr in groups], compiled=compiled)
+    agent = Agent(
+        algorithm=algo,
         actor=actor,
         critic=critic,
         explore=explore,
         collect_policy=policy,
         loss=loss,
-        loss_fn=compile_loss(loss) if a.compile else loss,
-        target_updater=PolyakUpdate(loss, a.tau),
+        target_updater=PolyakUpdate(loss, a.tau) if algo.targets else None,
         optimizer=optimizer,
-        base_lrs=[g["lr"] for g in param_groups],
-        groups=names,
-        actor_delay=int(a.policy_delay) if a.algo == "td3" else 1,
+        groups=[name for name, _, _ in groups],
         export=a.export_actor,
         swa=AveragedModel(actor) if a.export_actor == "swa" else None,
         members=P,
         streams=streams,
-        clip_groups=[named[k] for k in groups],
-        member_axes=axes,
+        # the shared tensors (the SAC family's temperature) are not clipped
+        clip_groups=[ps for _, ps, _ in groups if all(ax is not None for _, ax in ps)],
+        member_axes=[ax for _, ps, _ in groups for _, ax in ps],
     )
-
-
-def _adam_kwargs() -> dict:
-    """Fused Adam (one kernel over every tensor) where this torch build has it for CPU tensors."""
-    try:
-        torch.optim.Adam([torch.zeros(1, requires_grad=True)], fused=True)
-        return {"fused": True}
-    except (RuntimeError, ValueError, TypeError):
-        return {"foreach": True}
+    agent.update = Update(agent, a.grad_clip, compiled, a.cudagraph)
+    return agent
 
 
 class PolyakUpdate:
@@ -517,33 +408,6 @@ class PolyakUpdate:
     @torch.no_grad()
     def step(self) -> None:
         torch._foreach_lerp_(self.targets, self.sources, self.tau)
-
-
-def compile_loss(loss):
-    """``torch.compile`` of the loss module's forward (TorchRL's tensordict calls become one graph):
-    falls back to the eager module, with a warning, where compilation fails (no C++ compiler)."""
-    _ = loss.in_keys  # resolve the lazily built keys first: else the second call recompiles
-    compiled = torch.compile(loss, dynamic=False)
-    state = {"fn": None}
-
-    def run(td):
-        if state["fn"] is None:
-            try:
-                with warnings.catch_warnings():  # tensordict's own deprecation note on a torch.compile config flag
-                    warnings.filterwarnings("ignore", message=".*inline_inbuilt_nn_modules", category=FutureWarning)
-                    out = compiled(td)
-                state["fn"] = compiled
-                return out
-            except Exception as e:  # noqa: BLE001 - any compiler failure: run eager
-                warnings.warn(
-                    f"torch.compile of the loss failed ({type(e).__name__}); running it eagerly",
-                    RuntimeWarning,
-                    stacklevel=2,
-                )
-                state["fn"] = loss
-        return state["fn"](td)
-
-    return run
 
 
 def lr_factor(schedule: str, frac: float, end: float) -> float:

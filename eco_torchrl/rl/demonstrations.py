@@ -227,6 +227,14 @@ def bc_loss(actor, demos: Demonstrations, gens: list, n: int) -> torch.Tensor:
     return (out - act).pow(2).mean(dim=(-2, -1))
 
 
+def bc_term(agent, obs: torch.Tensor, act: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+    """[P] the TD3+BC-style term of the actor loss (an extra term of the update, ``update.Update``): ``weight``
+    x each member's mean squared difference between its action and the oracle's on demonstrations [P, n, d]
+    drawn from its own stream (``Demonstrations.sample``)."""
+    out = agent.actor(TensorDict({"observation": obs}, list(obs.shape[:-1]))).get("action")
+    return weight * (out - act).pow(2).mean(dim=(-2, -1))
+
+
 def bc_factor(frac: float, anneal_frac: float) -> float:
     """The BC term's weight factor at ``frac`` of the frame budget: 1 - frac / anneal_frac, down to 0."""
     if anneal_frac <= 0:

@@ -22,12 +22,10 @@ tensors is P of them, bit for bit). Written here, and why:
   into the action bounds, is TorchRL's).
 - ``MemberReplay``: TorchRL's ``LazyTensorStorage`` holds items of P transitions (the members extend in
   lockstep); each member samples its own indices (TorchRL's samplers draw one index set for all).
-- ``clip_member_grads_``: ``clip_grad_norm_`` per member and network (a norm over the population would
-  couple the members).
-- ``member_batch`` / ``member_losses``: a batch [P, n] goes to TorchRL's losses member-major and flat
-  ([P x n]: the stacked layers read each member's rows; TorchRL's losses run about 1 ms faster per update
-  on a 1-D batch than on a 2-D one), with ``reduction="none"``; each member's mean, summed: member p's
-  gradient is its own loss's (``mean`` over the whole batch would divide it by P).
+- ``member_batch``: a batch [P, n] goes to TorchRL's losses member-major and flat ([P x n]: the stacked
+  layers read each member's rows; TorchRL's losses run about 1 ms faster per update on a 1-D batch than
+  on a 2-D one), with ``reduction="none"``; the update (``update.py``) takes each member's mean and sums
+  them, so member p's gradient is its own loss's, and clips each member's gradients by its own norm.
 """
 
 from __future__ import annotations
@@ -104,7 +102,10 @@ def is_member_tensor(key: str) -> bool:
 
 def member_state(state: dict, p: int, members: int) -> dict:
     """Member p's part of a module's ``state_dict``: its stacked tensors sliced to one member (the
-    member axis kept, of size 1), the rest as is."""
+    member axis kept, of size 1), the rest as is; a population of one: all of it (its networks may hold
+    tensors of no member axis, such as CrossQ's batch-renorm layers)."""
+    if members == 1:
+        return {k: v.clone() if torch.is_tensor(v) else v for k, v in state.items()}
     return {
         k: (v.narrow(member_axis(k), p, 1).clone() if is_member_tensor(k) and torch.is_tensor(v) else v)
         for k, v in state.items()
@@ -289,36 +290,6 @@ def member_axis(key: str) -> int:
 def member_batch(sample: TensorDictBase) -> TensorDictBase:
     """A batch [P, n] (member p's transitions in row p) as the losses take it: [P x n], member-major."""
     return sample.reshape(-1)
-
-
-def member_losses(out: TensorDictBase, keys, members: int) -> dict:
-    """Each loss of ``out`` (a TorchRL loss output with ``reduction="none"`` on a ``member_batch``: [P x n],
-    or [P, n]) as each member's mean [P]."""
-    return {k: out.get(k).reshape(members, -1).mean(-1) for k in keys}
-
-
-@torch.no_grad()
-def clip_member_grads_(groups: list, max_norm: float, members: int) -> None:
-    """``torch.nn.utils.clip_grad_norm_(params, max_norm)`` per network and per member: ``groups`` a list
-    of networks, each a list of (parameter, member axis); member m's gradients of a network are scaled
-    by min(1, max_norm / (their norm + 1e-6)), the norm over member m's slices of the network's
-    parameters (one ``_foreach_norm`` over all the slices)."""
-    grads = [[(p.grad, ax) for p, ax in ps if p.grad is not None] for ps in groups]
-    slices = [[g.unbind(ax) for g, ax in gs] for gs in grads]  # per network, per tensor: its P member views
-    views = [v for ss in slices for s in ss for v in s]
-    if not views:
-        return
-    norms = torch._foreach_norm(views)
-    i = 0
-    for ss in slices:
-        if not ss:
-            continue
-        k = len(ss) * members
-        total = torch.linalg.vector_norm(torch.stack(norms[i : i + k]).reshape(len(ss), members), dim=0)  # [P]
-        i += k
-        coef = (max_norm / (total + 1e-6)).clamp(max=1.0)
-        for m in range(members):
-            torch._foreach_mul_([s[m] for s in ss], coef[m])
 
 
 class MembersPolicy(TensorDictModuleBase):

@@ -43,14 +43,14 @@ from .checkpoint import Checkpointer, TrainingError, atomic_save, set_rng_state
 from .clock import Clock
 from .demonstrations import (
     bc_factor,
-    bc_loss,
+    bc_term,
     demo_fraction,
     mix_demonstrations,
     oracle_demonstrations,
     oracle_transitions,
     pretrain_actor,
 )
-from .population import clip_member_grads_, member_batch, member_losses, member_state
+from .population import member_batch, member_state
 from .validator import STRESS_VAL_KEYS, VAL_KEYS, Validator
 
 
@@ -329,7 +329,8 @@ class Trainer:
 
     def update_batch(self, frames: int) -> dict:
         """The batch's ``updates_per_batch`` updates once the warm-up frames are in (none before): their
-        samples drawn at once (the same uniform draws, one gather). Returns the last update's losses."""
+        samples drawn at once (the same uniform draws, one gather), the learning rate set once, and the
+        losses' finiteness read once, after the last. Returns the last update's losses."""
         a, losses = self.cfg.agent, {}
         if frames < a.warmup_frames:
             return losses
@@ -338,10 +339,20 @@ class Trainer:
         f = self._demo_fraction()
         if f > 0:  # that share of every member's batches drawn from the oracle's transitions
             samples = mix_demonstrations(samples, self.demo_transitions, self.agent.streams.gens, f)
+        self.agent.update.set_lr_factor(self._lr_factor())
+        flags = []
         for i in range(a.updates_per_batch):
             t = time.perf_counter()
-            losses = self.update(samples[:, i])
+            losses, finite = self.update(samples[:, i])
+            flags.append(finite)
             self.clock.once("first_update", time.perf_counter() - t)  # torch.compile's (part of "update")
+        if not bool(torch.stack(flags).all()):  # the batch's one host sync
+            bad = next(i for i, ok in enumerate(flags) if not ok)
+            raise TrainingError(
+                f"non-finite loss at update {self.progress[0].updates - len(flags) + bad} "
+                f"({', '.join(f'{k} {v.tolist()}' for k, v in losses.items())} at the batch's last update); "
+                f"last good checkpoint kept in {self.run_dir}"
+            )
         return losses
 
     def _log_batch(self, batch, losses: dict, frames: int, bar: "_Bar") -> None:
@@ -377,48 +388,28 @@ class Trainer:
             self.save_last()
         return True
 
-    def update(self, sample=None) -> dict:
-        """One gradient step of every loss of every member on one batch [members, batch] (default: sampled
-        now; the loop draws the batches of all ``updates_per_batch`` steps at once: the same uniform
-        draws, one gather), the actor and the target networks every ``actor_delay`` steps (TD3's delayed
-        policy updates). Each member's loss is its own mean (``population.member_losses``), so the sum
-        gives each member its own gradient; clipping is per member and network. Returns each loss per
-        member [members]."""
+    def update(self, sample=None) -> tuple[dict, torch.Tensor]:
+        """One step of every loss of every member on one batch [members, batch] (default: sampled now),
+        the actor and the target networks every ``actor_delay`` steps (``agent.update``: compiled whole),
+        then the SWA average. Returns (each loss per member [members], the losses' finite flag)."""
         ag, a = self.agent, self.cfg.agent
         updates = max(prog.updates for prog in self.progress)  # (a finished member stopped counting)
         if sample is None:
             sample = self.buffer.sample(a.batch_size)
-        out = ag.loss_fn(member_batch(sample))
         step_actor = updates % ag.actor_delay == 0
-        keys = ag.critic_keys() + (("loss_actor",) if step_actor else ())
-        per = member_losses(out, keys, self.n_members)
         w_bc = self._bc_weight() if step_actor else 0.0
+        terms = ()
         if w_bc > 0:  # the TD3+BC-style term: each member's own demonstrations
-            per["loss_bc"] = w_bc * bc_loss(ag.actor, self.demos, ag.streams.gens, a.batch_size)
-        total = sum(v.sum() for v in per.values())
-        if not torch.isfinite(total):
-            raise TrainingError(
-                f"non-finite loss at update {updates} "
-                f"({', '.join(f'{k} {per[k].tolist()}' for k in keys)}); "
-                f"last good checkpoint kept in {self.run_dir}"
-            )
-        f = self._lr_factor()
-        for g, lr in zip(ag.optimizer.param_groups, ag.base_lrs):
-            g["lr"] = lr * f
-        ag.optimizer.zero_grad(set_to_none=True)  # a group without gradients (TD3's actor) is not stepped
-        total.backward()  # the losses only: DDPGLoss also returns pred_value, which is not detached
-        if a.grad_clip > 0:  # each network of each member by its own norm, as torch.nn.utils.clip_grad_norm_
-            clip_member_grads_(ag.clip_groups, a.grad_clip, self.n_members)
-        ag.optimizer.step()
+            terms = (("loss_bc", bc_term, (*self.demos.sample(ag.streams.gens, a.batch_size), torch.tensor(w_bc))),)
+        losses, finite = ag.update(member_batch(sample), step_actor, terms)
         frames = max(prog.frames for prog in self.progress)
-        if step_actor:
-            ag.target_updater.step()
-            if ag.swa is not None and frames >= a.swa_start * self.frame_budget and updates % a.swa_every == 0:
+        if step_actor and ag.swa is not None and frames >= a.swa_start * self.frame_budget:
+            if updates % a.swa_every == 0:
                 ag.swa.update_parameters(ag.actor)
         for p, prog in enumerate(self.progress):
             if not self.done[p] and not self._frozen(p):
                 prog.updates += 1
-        return {k: v.detach() for k, v in per.items()}
+        return losses, finite
 
     def _demo_fraction(self) -> float:
         a = self.cfg.agent
@@ -578,7 +569,9 @@ class Trainer:
 
     def load(self, path: Path, with_buffer: bool = True) -> None:
         s = self.checkpointer.load(path, with_buffer=with_buffer)
-        self.agent.target_updater.refresh()
+        if self.agent.target_updater is not None:
+            self.agent.target_updater.refresh()
+        self.agent.update.refresh()
         if "members" in s:
             if len(s["members"]) != self.n_members:
                 raise TrainingError(f"{path}: a population of {len(s['members'])} members, not {self.n_members}")
@@ -724,7 +717,10 @@ class _Bar:
 
 
 def member_optimizer_state(sd: dict, axes: list, p: int, members: int) -> dict:
-    """Member p's slice of a stacked optimiser's ``state_dict`` (``axes``: each parameter's member axis)."""
+    """Member p's slice of a stacked optimiser's ``state_dict`` (``axes``: each parameter's member axis; a
+    population of one: all of it)."""
+    if members == 1:
+        axes = [None] * len(axes)
     state = {}
     for i, st in sd["state"].items():
         ax = axes[int(i)]

@@ -226,14 +226,15 @@ class Validator:
     def agent_snapshot(self, p: int) -> tuple:
         """(p, member p's exported actor state, its critic's state) of the agent as it stands."""
         ag = self.agent
-        return (p, member_state(ag.export_state(), p, ag.members), member_state(critic_state(ag), p, ag.members))
+        return (p, member_state(ag.export_state(), p, ag.members), member_state(ag.critic_state(), p, ag.members))
 
     def _stacked(self, snapshots: list):
         k = len(snapshots)
         if k not in self._nets:  # one pair of k-member networks per population size met
             a, e, spec = self.cfg.agent, self.cfg.env, action_spec_of(self.cfg.env)
             width, extra = ObsSpec.of(e).width, 0 if self.critic_spec is None else self.critic_spec.width
-            self._nets[k] = (make_actor(a, width, spec, k), make_critic(a, width, spec.shape[-1], k, extra))
+            critic = make_critic(a, width, spec.shape[-1], k, extra).eval()  # (batch-normalised: the running stats)
+            self._nets[k] = (make_actor(a, width, spec, k), critic)
         actor, critic = self._nets[k]
         actor.load_state_dict(stacked_state([s for _, s, _ in snapshots]))
         critic.load_state_dict(stacked_state([c for _, _, c in snapshots]))
@@ -308,12 +309,4 @@ class Validator:
         td = TensorDict({"observation": obs, "action": act}, list(obs.shape[:-1]))
         if extra is not None:
             td[CRITIC_KEY] = extra
-        return critic(td).get("state_action_value").squeeze(-1)
-
-
-def critic_state(agent) -> dict:
-    """The critic's state (``make_critic``'s keys) as the loss holds it: DDPG's value network, the first
-    of TD3's and SAC's twin critics."""
-    loss = agent.loss
-    params = loss.value_network_params if agent.algo == "ddpg" else loss.qvalue_network_params[0]
-    return {k: v.detach().clone() for k, v in params.flatten_keys(".").items()}
+        return critic(td).get("state_action_value").mean(-1)  # (a distributional critic's atoms: their mean)

@@ -66,6 +66,7 @@ class PopulationLauncher(Launcher):
         self.config, self.hydra_context, self.task_function = config, hydra_context, task_function
 
     def launch(self, job_overrides: Sequence[Sequence[str]], initial_job_idx: int) -> Sequence[JobReturn]:
+        from eco_torchrl.apps.common import sweep_identity
         from eco_torchrl.apps.train import population_key, run_population
         from eco_torchrl.rl.checkpoint import BUFFER_DIR
 
@@ -113,7 +114,8 @@ class PopulationLauncher(Launcher):
                 outs = [json.loads((d / "metrics.json").read_text()) for d in dirs]
             else:
                 HydraConfig.instance().set_config(jobs[g[0]][1])
-                outs = run_population([task_cfgs[i] for i in g], dirs, group_dir)
+                sweeps = [sweep_identity(jobs[i][1].hydra) for i in g]
+                outs = run_population([task_cfgs[i] for i in g], dirs, group_dir, sweeps)
                 (group_dir / "last.pt").unlink(missing_ok=True)  # finished: a rerun skips the group
                 for b in (BUFFER_DIR, BUFFER_DIR + ".old", BUFFER_DIR + ".tmp"):
                     shutil.rmtree(group_dir / b, ignore_errors=True)

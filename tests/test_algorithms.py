@@ -1,0 +1,122 @@
+"""The algorithm registry (rl/algorithms/) and the compiled update (rl/update.py): every algorithm is one
+module and one YAML, trains lone (and, where it can, as a population), and its compiled update gives the
+eager update's parameters."""
+
+import re
+import shutil
+from pathlib import Path
+from unittest.mock import patch
+
+import pytest
+import torch
+from conftest import typed_config
+
+from eco_torchrl.data import build_splits
+from eco_torchrl.rl.algorithms import algorithm_class, names
+from eco_torchrl.rl.builders import make_collector
+from eco_torchrl.rl.trainer import Member, Trainer
+
+ROOT = Path(__file__).resolve().parents[1]
+SMALL = [
+    "data.n_events=40",
+    "env.num_envs=8",
+    "agent.frames_per_batch=80",
+    "agent.updates_per_batch=4",
+    "agent.batch_size=32",
+    "agent.warmup_frames=80",
+    "agent.critic_hidden=[32,32]",
+    "agent.actor_hidden=[32,32]",
+    "logger=none",
+    "logger.progress=false",
+    "val_stress.n_per_family=0",
+    "threads=1",
+]
+PAIRS = [("ddpg", 1), ("ddpg", 2), ("td3", 1), ("td3", 2), ("sac", 1), ("crossq", 1), ("redq", 1), ("tqc", 1)]
+
+
+def _trainer(run_dir, *extra, members: int = 1):
+    cfg = typed_config("config", [*SMALL, *extra])
+    ms = [Member(s, cfg.reward, Path(run_dir), {}) for s in range(members)] if members > 1 else None
+    tr = Trainer(cfg, build_splits(cfg.data), run_dir, members=ms)
+    it = iter(make_collector(tr.env, tr.collect_policy, cfg.agent))
+    for _ in range(2):
+        tr.buffer.extend(tr.replay_batch(next(it)))
+    return tr
+
+
+def _params(tr) -> list:
+    return [p.detach().clone() for g in tr.agent.optimizer.param_groups for p in g["params"]]
+
+
+def test_the_registry_is_the_modules_and_their_yamls():
+    """``agent.algo``'s choices are the registry's modules, each with its conf/agent/<name>.yaml, and each
+    module's class carries its own name."""
+    yamls = {p.stem for p in (ROOT / "conf" / "agent").glob("*.yaml")}
+    assert set(names()) == yamls >= {"ddpg", "td3", "sac", "crossq", "redq", "tqc"}
+    for n in names():
+        assert algorithm_class(n).name == n
+    with pytest.raises(ValueError, match="agent.algo must be one of .*ddpg.*got 'ppo'"):
+        algorithm_class("ppo")
+
+
+def test_nothing_outside_the_registry_branches_on_an_algorithms_name():
+    pattern = re.compile(r"""algo\s*(==|!=|in)\s*[("']|\.algo\s*==""")
+    hits = [
+        f"{p.relative_to(ROOT)}:{i}"
+        for p in (ROOT / "eco_torchrl").rglob("*.py")
+        if "algorithms" not in p.parts
+        for i, line in enumerate(p.read_text().splitlines(), 1)
+        if pattern.search(line)
+    ]
+    assert hits == []
+
+
+@pytest.mark.parametrize("algo,members", PAIRS)
+def test_every_algorithm_updates_every_member(tmp_path, algo, members):
+    """A few eager updates of each algorithm move its actor and critic, with finite losses per member."""
+    tr = _trainer(tmp_path, f"agent={algo}", "agent.compile=false", "agent.policy_delay=2", members=members)
+    before = _params(tr)
+    for _ in range(4):
+        losses, finite = tr.update()
+        assert bool(finite)
+    assert all(v.shape == (members,) for v in losses.values())
+    moved = [not torch.equal(a, b) for a, b in zip(before, _params(tr))]
+    assert sum(moved) >= len(moved) - 1  # (the SAC family's temperature: moved too, or fixed)
+
+
+@pytest.mark.parametrize("algo", [n for n in ("sac", "crossq", "redq", "tqc")])
+def test_an_algorithm_with_a_shared_temperature_refuses_a_population(tmp_path, algo):
+    with pytest.raises(ValueError, match=f"agent.algo={algo}: its entropy temperature"):
+        _trainer(tmp_path, f"agent={algo}", "agent.compile=false", members=2)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("algo,members", [(a, m) for a, m in PAIRS if algorithm_class(a).compiles])
+def test_the_compiled_update_gives_the_eager_updates_parameters(tmp_path, algo, members):
+    """agent.compile (the default: the whole update under one torch.compile) changes the speed, not the
+    parameters: after four updates on the same batches (TD3's and CrossQ's actor steps and the steps
+    between them among them) every parameter of every member is the eager update's, within float32 (the
+    compiled kernels fuse and reorder the eager reductions). Inductor draws its random numbers as eager
+    torch does (``fallback_random``), so the algorithms that sample draw the same noise. (CrossQ runs
+    eagerly: compiled, its batch-renorm statistics drifted by up to 2e-3 here.)"""
+    if not (shutil.which("cc") or shutil.which("gcc") or shutil.which("g++")):
+        pytest.skip("torch.compile on CPU needs a C++ compiler (none on PATH); training falls back to eager")
+    import torch._inductor.config as inductor
+
+    runs = []
+    for compiled in ("false", "true"):
+        tr = _trainer(
+            tmp_path / compiled, f"agent={algo}", f"agent.compile={compiled}", "agent.policy_delay=2", members=members
+        )
+        samples = [tr.buffer.sample(32) for _ in range(4)]
+        before = _params(tr)
+        torch.manual_seed(0)
+        with patch.object(inductor, "fallback_random", True):
+            for s in samples:
+                assert bool(tr.update(s)[1])
+        runs.append((before, _params(tr)))
+    (b0, eager), (b1, compiled) = runs
+    assert all(torch.equal(a, b) for a, b in zip(b0, b1))  # the same start
+    assert any(not torch.equal(a, b) for a, b in zip(b0, eager))  # and the updates moved it
+    for a, b in zip(eager, compiled):
+        assert torch.allclose(a, b, rtol=1e-4, atol=5e-5), (algo, members, float((a - b).abs().max()))
