@@ -49,6 +49,7 @@ nav:
       - SUMO co-simulation: sumo_cosim.md
   - Training:
       - Training engine: training.md
+      - Algorithms: algorithms.md
       - Populations: population.md
       - Sweeps: sweeps.md
       - Reports and figures: report.md

@@ -91,7 +91,9 @@ def test_an_algorithm_with_a_shared_temperature_refuses_a_population(tmp_path, a
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("algo,members", [(a, m) for a, m in PAIRS if algorithm_class(a).compiles])
+@pytest.mark.parametrize(  # (TD3 lone: its two variants are td3-2's, its lone path ddpg-1's)
+    "algo,members", [(a, m) for a, m in PAIRS if algorithm_class(a).compiles and (a, m) != ("td3", 1)]
+)
 def test_the_compiled_update_gives_the_eager_updates_parameters(tmp_path, algo, members):
     """agent.compile (the default: the whole update under one torch.compile) changes the speed, not the
     parameters: after four updates on the same batches (TD3's and CrossQ's actor steps and the steps

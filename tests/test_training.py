@@ -348,11 +348,12 @@ def test_nan_stops_with_clear_error(tmp_path):
     tr.train(progress_bar=False)
     assert (tmp_path / "last.pt").is_file()
     good = (tmp_path / "last.pt").read_bytes()
-    bad = tr.buffer.sample(tr.cfg.agent.batch_size)
+    a = tr.cfg.agent
+    bad = tr.buffer.sample(a.batch_size * a.updates_per_batch)
     bad["next", "reward"] = torch.full_like(bad["next", "reward"], float("nan"))
     tr.buffer.sample = lambda *a, **k: bad
-    with pytest.raises(TrainingError, match="non-finite loss"):
-        tr.update()
+    with pytest.raises(TrainingError, match="non-finite loss at update .*last good checkpoint kept in"):
+        tr.update_batch(tr.progress[0].frames)  # (the finite flag is read once, after the batch's updates)
     assert (tmp_path / "last.pt").read_bytes() == good
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -18,6 +19,24 @@ from ..physics.platoon import drivers_step, equilibrium_gap
 from ..physics.reward import RewardParams, reward, slot_params
 
 INDICATORS = ("fuel", "jerk", "ttc", "headway")
+
+
+class Transition(NamedTuple):
+    """One step of the env's physics (``transition``), every field [B]: the new state, the realised
+    acceleration, the indicators, the collision flag and the reward; ``behind``: the human drivers'
+    new (v [B, K], gap [B, K]) behind the car, or None."""
+
+    v: torch.Tensor
+    gap: torch.Tensor
+    rel: torch.Tensor
+    accel: torch.Tensor
+    fuel: torch.Tensor
+    jerk: torch.Tensor
+    ttc: torch.Tensor
+    headway: torch.Tensor
+    collision: torch.Tensor
+    reward: torch.Tensor
+    behind: tuple | None
 
 
 def transition(
@@ -42,7 +61,7 @@ def transition(
     acceleration) and the reward read ``a_real``.  ``lead_jump``: a gap change the lead's speed does not
     explain (a cut-in or cut-out), or None.  ``behind``: (v [B, K], gap [B, K], the drivers' IDMParams,
     b_max) of human drivers behind the car (``physics/platoon.py``), stepped with it; their mean fuel rate
-    enters the reward's string term. Returns the car's step and the drivers' new (v, gap), or None."""
+    enters the reward's string term. Returns the ``Transition``."""
     v_n, gap_n, rel_n = step_kinematics(v, gap, rel, a, v_lead_next, dt, v_min, gap_update)
     a_real = realised_accel(v, a, v_n, dt)
     if lead_jump is not None:
@@ -60,7 +79,7 @@ def transition(
         fuel_behind = fuel_rate(p.fuel_model, bv, ba, fuel_a_min, fuel_a_max).mean(1)
         behind_n = (bv_n, bgap_n)
     r = reward(ttc_n, h_n, jerk, fuel, collision, p, gap=gap_n, v=v_n, accel=a_real, fuel_behind=fuel_behind)
-    return v_n, gap_n, rel_n, a_real, fuel, jerk, ttc_n, h_n, collision, r, behind_n
+    return Transition(v_n, gap_n, rel_n, a_real, fuel, jerk, ttc_n, h_n, collision, r, behind_n)
 
 
 PREVIEW_NOISE_SEED = 7_919  # the preview noise's generator: the env's seed + this (apart from the event draws')
@@ -500,7 +519,7 @@ class CarFollowingEnv(EnvBase):
         vl_next = self._v_lead_flat.index_select(0, flat)
         jump = None if self._jump_flat is None else self._jump_flat.index_select(0, flat)
         behind = (self._bv, self._bgap, self._driver, self._b_max) if self._behind else None
-        v_n, gap_n, rel_n, a_real, fuel, jerk, ttc_n, h_n, collision, r, behind_n = transition(
+        step = transition(
             v,
             gap,
             rel,
@@ -516,8 +535,9 @@ class CarFollowingEnv(EnvBase):
             jump,
             behind,
         )
-        if behind_n is not None:
-            self._bv, self._bgap = behind_n
+        v_n, gap_n, rel_n, a_real, collision, r = step.v, step.gap, step.rel, step.accel, step.collision, step.reward
+        if step.behind is not None:
+            self._bv, self._bgap = step.behind
         truncated = (t1 >= self._len - 1) & ~collision
         if self.record and self.mode == "eval":
             m = self.active
@@ -548,10 +568,10 @@ class CarFollowingEnv(EnvBase):
                 "event": ev.clone(),
                 "t": t1,
                 "accel": a_real.unsqueeze(-1),
-                "fuel": fuel.unsqueeze(-1),
-                "jerk": jerk.unsqueeze(-1),
-                "ttc": ttc_n.unsqueeze(-1),
-                "headway": h_n.unsqueeze(-1),
+                "fuel": step.fuel.unsqueeze(-1),
+                "jerk": step.jerk.unsqueeze(-1),
+                "ttc": step.ttc.unsqueeze(-1),
+                "headway": step.headway.unsqueeze(-1),
                 "collision": collision.unsqueeze(-1),
                 "reward": r.unsqueeze(-1),
                 "done": (collision | truncated).unsqueeze(-1),
