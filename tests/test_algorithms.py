@@ -2,6 +2,7 @@
 module and one YAML, trains lone (and, where it can, as a population), and its compiled update gives the
 eager update's parameters."""
 
+import math
 import re
 import shutil
 from pathlib import Path
@@ -82,6 +83,8 @@ def test_every_algorithm_updates_every_member(tmp_path, algo, members):
     assert all(v.shape == (members,) for v in losses.values())
     moved = [not torch.equal(a, b) for a, b in zip(before, _params(tr))]
     assert sum(moved) >= len(moved) - 1  # (the SAC family's temperature: moved too, or fixed)
+    rows = tr.validator()  # every member validated: its exported actor driven, its critic's bias read
+    assert len(rows) == members and all(math.isfinite(r["score"]) and math.isfinite(r["q_bias"]) for r in rows)
 
 
 @pytest.mark.parametrize("algo", [n for n in ("sac", "crossq", "redq", "tqc")])

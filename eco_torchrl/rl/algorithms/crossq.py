@@ -2,6 +2,7 @@
 batch-normalised (TorchRL's ``BatchRenorm1d`` after every hidden layer) and evaluated on the current and
 the next states in one joint batch; delayed actor updates (``agent.policy_delay``)."""
 
+import torch
 from torch import nn
 from torchrl.modules import BatchRenorm1d
 from torchrl.objectives import CrossQLoss
@@ -23,6 +24,15 @@ class RenormMLP(StackedMLP):
                 layers += [BatchRenorm1d(b, momentum=momentum, warmup_steps=warmup), nn.ReLU()]
         nn.Sequential.__init__(self, *layers)
         self.members = 1
+
+    def forward(self, *inputs):
+        """As ``StackedMLP``'s, on any leading dims: the batch-renorm layers normalise over all of them."""
+        x = torch.cat(inputs, -1) if len(inputs) > 1 else inputs[0]
+        lead = x.shape[:-1]
+        x = x.reshape(-1, x.shape[-1])
+        for m in self:
+            x = m(x)
+        return x.reshape(*lead, x.shape[-1])
 
 
 class CrossQ(SACFamily):
