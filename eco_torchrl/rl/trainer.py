@@ -270,6 +270,17 @@ class Trainer:
         self.timing["startup"] += time.perf_counter() - t0
 
     @property
+    def frames(self) -> int:
+        """The population's frames so far (a member that finished stopped counting)."""
+        return max(prog.frames for prog in self.progress)
+
+    @property
+    def fraction(self) -> float:
+        """The training fraction, frames / frame budget: the one value every schedule reads (the learning
+        rate, the BC term, the demonstrations' share; SWA's start compares frames with its share of the budget)."""
+        return self.frames / max(1, self.frame_budget)
+
+    @property
     def timing(self) -> dict[str, float]:
         """Wall seconds per part of the run so far (``timing.json``): the clock's."""
         return self.clock.parts
@@ -280,7 +291,7 @@ class Trainer:
         budget (or early stop, or a stop signal at a batch boundary); returns each member's progress."""
         if all(self.done) or all(prog.episodes >= self.cfg.episodes or prog.stopped_early for prog in self.progress):
             return self.progress
-        frames = max(prog.frames for prog in self.progress)  # (a member that finished stopped counting)
+        frames = self.frames
         if frames == 0 and self.demos is not None and self.cfg.agent.bc_pretrain_steps:
             with self.clock("update"):
                 self.pretrain()
@@ -402,8 +413,8 @@ class Trainer:
         if w_bc > 0:  # the TD3+BC-style term: each member's own demonstrations
             terms = (("loss_bc", bc_term, (*self.demos.sample(ag.streams.gens, a.batch_size), torch.tensor(w_bc))),)
         losses, finite = ag.update(member_batch(sample), step_actor, terms)
-        frames = max(prog.frames for prog in self.progress)
-        if step_actor and ag.swa is not None and frames >= a.swa_start * self.frame_budget:
+        # (SWA's start as frames against swa_start x budget: the recorded runs' comparison, exact at its boundary)
+        if step_actor and ag.swa is not None and self.frames >= a.swa_start * self.frame_budget:
             if updates % a.swa_every == 0:
                 ag.swa.update_parameters(ag.actor)
         for p, prog in enumerate(self.progress):
@@ -415,15 +426,13 @@ class Trainer:
         a = self.cfg.agent
         if self.demo_transitions is None:
             return 0.0
-        frames = max(prog.frames for prog in self.progress)
-        return demo_fraction(frames / max(1, self.frame_budget), a.demo_fraction, a.demo_anneal_frac)
+        return demo_fraction(self.fraction, a.demo_fraction, a.demo_anneal_frac)
 
     def _bc_weight(self) -> float:
         a = self.cfg.agent
         if self.demos is None or not a.bc_weight:
             return 0.0
-        frames = max(prog.frames for prog in self.progress)
-        return float(a.bc_weight) * bc_factor(frames / max(1, self.frame_budget), a.bc_anneal_frac)
+        return float(a.bc_weight) * bc_factor(self.fraction, a.bc_anneal_frac)
 
     def pretrain(self) -> None:
         """``agent.bc_pretrain_steps`` behaviour-cloning steps of every member's actor on the oracle's
@@ -437,8 +446,7 @@ class Trainer:
 
     def _lr_factor(self) -> float:
         a = self.cfg.agent
-        frames = max(prog.frames for prog in self.progress)
-        return lr_factor(a.lr_schedule, frames / max(1, self.frame_budget), a.lr_end)
+        return lr_factor(a.lr_schedule, self.fraction, a.lr_end)
 
     # validation, checkpoints ------------------------------------------------------
     def _frozen(self, p: int) -> bool:
@@ -676,7 +684,7 @@ class _Bar:
 
     def __init__(self, trainer: Trainer, enabled: bool):
         self.trainer, self.enabled, self.bar = trainer, enabled, None
-        self.t0, self.f0 = time.perf_counter(), max(p.frames for p in trainer.progress)
+        self.t0, self.f0 = time.perf_counter(), trainer.frames
         if enabled:
             print(
                 "[eco_torchrl] warm-up frames, then the first update (compiling the loss); the progress bar "
