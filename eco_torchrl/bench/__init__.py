@@ -390,7 +390,7 @@ def bench_population(overrides: list[str]) -> dict:
     one of its members alone (seed 0, w_fuel 1), on the same reduced budget (``episodes=300
     eval_interval=100`` unless given), in this run, with the same threads: the wall time of training
     (collection, updates, validation, checkpoints; not the start-up, the first update, which compiles the
-    loss, or the final test evaluation: each run pays those once, whatever its budget). Last line: ``sweep throughput vs separate runs: <P x wall alone / wall of the
+    update, or the final test evaluation: each run pays those once, whatever its budget). Last line: ``sweep throughput vs separate runs: <P x wall alone / wall of the
     population>``. ``--members P``: another population size (its members cycle through those settings).
     Before it, the members' generalization reports (``generalization_suite.n_per_family=50`` unless given)
     made in one batch against one member's alone: ``generalization reports vs one after another: <P x

@@ -687,7 +687,7 @@ class _Bar:
         self.t0, self.f0 = time.perf_counter(), trainer.frames
         if enabled:
             print(
-                "[eco_torchrl] warm-up frames, then the first update (compiling the loss); the progress bar "
+                "[eco_torchrl] warm-up frames, then the first update (compiling it: rl/update.py); the progress bar "
                 "starts after it",
                 flush=True,
             )
