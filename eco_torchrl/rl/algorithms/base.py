@@ -7,7 +7,6 @@ from __future__ import annotations
 
 from typing import ClassVar
 
-import torch
 from tensordict.nn import InteractionType, TensorDictModule, TensorDictSequential
 from tensordict.nn.distributions import NormalParamExtractor
 from torch import nn
@@ -132,10 +131,6 @@ class Algorithm:
         params = getattr(loss, self.critic_params)
         params = params[0] if self.stacked_critics else params
         return {k: v.detach().clone() for k, v in params.flatten_keys(".").items()}
-
-    def q_value(self, value: torch.Tensor) -> torch.Tensor:
-        """Q from the critic's ``state_action_value`` [..., critic_outputs] -> [...]."""
-        return value.mean(-1)
 
 
 def _params(td_params, axis: int) -> list:
