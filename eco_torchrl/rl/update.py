@@ -104,8 +104,7 @@ class Update:
 
     def __call__(self, batch: TensorDictBase, step_actor: bool = True, terms: tuple = ()):
         """``terms``: (name, fn, inputs) of each extra loss term this step (see ``step``)."""
-        for p in self.params:  # (a group without gradients, TD3's actor between its steps, is not stepped)
-            p.grad = None
+        self.agent.optimizer.zero_grad(set_to_none=True)  # (a group without gradients is not stepped)
         key = (bool(step_actor), tuple(name for name, _, _ in terms))
         fn = self._fns.get(key)
         if fn is None:
