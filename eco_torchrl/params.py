@@ -448,8 +448,7 @@ class EnvConfig:
     preview_points: Annotated[int, Ge(1)] = 5
     # m/s: the actor's preview as a V2V forecast rather than the truth: each point off by Gaussian noise of std
     # preview_noise x sqrt(look-ahead in s) (the MPC's rule), from each replica's own generator (seeded with
-    # its events' seed; kept in checkpoints). 0: the true future. The critic's own features (agent.critic_obs)
-    # stay true. Not part of a checkpoint's observation: an evaluation's env.preview_noise says what forecast
+    # its events' seed; kept in checkpoints). 0: the true future. Not part of a checkpoint's observation: an evaluation's env.preview_noise says what forecast
     # its policy gets.
     preview_noise: NonNegative = 0.0
     # s: the forecast error's correlation time: each point's error an AR(1) process from step to step
@@ -595,11 +594,7 @@ class AgentConfig:
     # exceed 88 m). The safety filter, the reward and every metric keep the true gap. .inf: no cap.
     obs_gap_max: Annotated[float, Gt(0), MAY_BE_INF] = 100.0
     grad_clip: NonNegative = 10.0
-    # features of env.obs's list (physics/observation.py) the critic sees beside the actor's observation, during
-    # training only (asymmetric actor-critic, e.g. [lead_preview]: the leader's next env.preview_s seconds); the
-    # exported policy reads env.obs alone
-    critic_obs: list = field(default_factory=list)
-    # learning from the oracle (rl/demonstrations.py): an oracle run dir solved on this run's training events
+    # learning from the oracle (rl/levers/demonstrations.py): an oracle run dir solved on this run's training events
     # (python -m eco_torchrl.oracle split=train with the run's data settings; any other events are refused)
     demo_oracle: Optional[str] = None
     # more oracle run dirs whose pairs join demo_oracle's: a relabelling of a policy's states on the same training

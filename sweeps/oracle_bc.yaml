@@ -1,4 +1,4 @@
-# Learning from the oracle (issue 28, rl/demonstrations.py): the default configuration with the oracle's
+# Learning from the oracle (issue 28, rl/levers/demonstrations.py): the default configuration with the oracle's
 # plans on the training events as demonstrations. First solve them (about a minute with IPOPT):
 #   python -m eco_torchrl.oracle data=ngsim split=train hydra.run.dir=outputs/oracle/train
 # then 5 seeds as one population per setting (behaviour-cloning pretraining, with and without the

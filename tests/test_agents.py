@@ -284,81 +284,7 @@ def test_fast_annealing_is_torchrls_step_bit_for_bit():
     assert ref.eps.item() == pytest.approx(0.0833)
 
 
-# ------------------------------------------------------------------ critic-only inputs (agent.critic_obs)
-def test_the_critics_own_features_are_the_actor_features_they_would_be(synthetic_events):
-    """``critic_extra`` (agent.critic_obs) holds, step for step, the columns an actor observing the same
-    features would get (whose every feature is checked against a numpy computation in
-    test_generalization.py), and the actor's own observation is unchanged by it."""
-    import dataclasses
-
-    from eco_torchrl.env import CarFollowingEnv, human_policy
-    from eco_torchrl.env.rollout import replay_env_cfg
-    from eco_torchrl.params import EnvConfig
-
-    es = synthetic_events.subset(range(5))
-    base = dataclasses.replace(replay_env_cfg(EnvConfig()), preview_s=2.0, preview_points=4, obs_past=2)
-    wide = dataclasses.replace(base, obs=["v", "gap", "rel", "lead_accel", "lead_speed_past", "lead_preview"])
-    extra = ["lead_accel", "lead_speed_past", "lead_preview"]
-    envs = [
-        CarFollowingEnv(es, None, base, batch_size=len(es), mode="eval", critic_obs=extra),
-        CarFollowingEnv(es, None, wide, batch_size=len(es), mode="eval"),
-    ]
-    assert envs[0].critic_spec.width == 1 + 2 + 4 and envs[0].obs_dim == 3
-    assert envs[0].observation_spec["critic_extra"].shape[-1] == 7
-    policy = human_policy(es, 0.1)
-    tds = [e.reset() for e in envs]
-    steps = 0
-    while not envs[1].all_done:
-        a, b = tds
-        assert torch.equal(a["observation"], b["observation"][:, :3])
-        assert torch.equal(a["critic_extra"], b["observation"][:, 3:])
-        tds = [e.step_and_maybe_reset(policy(td))[1] for e, td in zip(envs, tds)]
-        steps += 1
-    assert steps > 50 and envs[0].all_done
-
-
-def test_critic_only_inputs_train_the_critic_and_never_reach_the_exported_policy(tmp_path):
-    """agent.critic_obs: the critic reads ``critic_extra`` (its first layer is wider), the replay buffer keeps it
-    for both ends of a transition, an update moves the critic's weights on those columns, and the exported
-    policy is the actor's: ``env.obs`` alone (its spec, its in_keys, its input width)."""
-    from eco_torchrl.physics.observation import ObsSpec
-    from eco_torchrl.rl.builders import make_policy
-
-    tr = _trainer(tmp_path, "agent.critic_obs=[lead_accel,lead_preview]", "env.preview_s=3", "env.preview_points=3")
-    critic = tr.agent.critic
-    assert "critic_extra" in critic.in_keys and "critic_extra" not in tr.agent.actor.in_keys
-    w_in = [p for n, p in critic.named_parameters() if p.dim() == 3][0]  # [P, out, in] of the first layer
-    assert w_in.shape[2] == 3 + (1 + 3) + 1
-    _fill(tr)
-    s = tr.buffer.sample(32)
-    assert s["critic_extra"].shape[-1] == 4 and s["next", "critic_extra"].shape[-1] == 4
-    # normalised as the observation is (the training events' statistics)
-    assert tr.critic_norm is not None and tr.critic_norm[0].shape == (4,)
-    before = tr.agent.loss.value_network_params.clone()
-    tr.update()
-    after = tr.agent.loss.value_network_params
-    first = [k for k, v in before.flatten_keys(".").items() if v.dim() == 3][0]
-    assert not torch.equal(before.flatten_keys(".")[first][..., 3:7], after.flatten_keys(".")[first][..., 3:7])
-    policy = make_policy(tr.agent.actor, tr.loc, tr.scale, obs=ObsSpec.of(tr.cfg.env))
-    assert policy.obs_spec.names == ("v", "gap", "rel") and policy.obs_spec.width == 3
-    assert "critic_extra" not in policy.in_keys
-    rows = tr.validator()  # the critic diagnostic reads the critic's features of the validation trajectories
-    assert all(r["q_bias"] == r["q_bias"] for r in rows)
-
-
-def test_a_critic_feature_the_actor_has_is_refused():
-    from eco_torchrl.params import EnvConfig
-    from eco_torchrl.physics.observation import ObsSpec
-
-    e = EnvConfig(obs=["v", "gap", "rel", "accel"])
-    with pytest.raises(ValueError, match="agent.critic_obs: 'accel' is in env.obs already"):
-        ObsSpec.critic_only(e, ["accel"])
-    with pytest.raises(ValueError, match="agent.critic_obs: unknown feature"):
-        ObsSpec.critic_only(e, ["brake"])
-    assert ObsSpec.critic_only(e, []) is None
-
-
-# ------------------------------------------------------------------ learning from the oracle (rl/demonstrations.py)
+# ------------------------------------------------------------------ learning from the oracle (rl/levers/demonstrations.py)
 def _plan_file(tmp_path, es, accel, env_cfg, name="oracle", origin=None):
     """An oracle run dir holding ``accel`` as the plan of ``es`` (the file python -m eco_torchrl.oracle writes;
     ``origin``: the record of events not the data's)."""
@@ -389,7 +315,7 @@ def test_the_demonstrations_are_the_plans_observations_and_commands(tmp_path):
     whose replay collides gives its steps up to the collision."""
     from eco_torchrl.control.oracle.trajectories import replay
     from eco_torchrl.rl.builders import observe, record_observation
-    from eco_torchrl.rl.demonstrations import oracle_demonstrations
+    from eco_torchrl.rl.levers.demonstrations import oracle_demonstrations
 
     tr = _trainer(tmp_path, "env.obs=[v,gap,rel,accel,lead_accel]")
     e, train = tr.cfg.env, tr.splits.train
@@ -414,7 +340,7 @@ def test_the_demonstrations_are_the_plans_observations_and_commands(tmp_path):
 
 
 def test_demonstrations_come_only_from_the_training_events(tmp_path, capsys):
-    from eco_torchrl.rl.demonstrations import DemonstrationError, oracle_demonstrations
+    from eco_torchrl.rl.levers.demonstrations import DemonstrationError, oracle_demonstrations
 
     tr = _trainer(tmp_path)
     e, val = tr.cfg.env, tr.splits.val
@@ -432,7 +358,7 @@ def test_bc_pretraining_clones_the_plan_and_the_bc_term_joins_the_actor_loss(tmp
     the update carries loss_bc, which decays to 0 at bc_anneal_frac of the budget."""
     from eco_torchrl.env.rollout import idm_trajectories
     from eco_torchrl.params import IDMParams
-    from eco_torchrl.rl.demonstrations import bc_loss
+    from eco_torchrl.rl.levers.demonstrations import bc_loss
 
     tr0 = _trainer(tmp_path / "a")
     e, train = tr0.cfg.env, tr0.splits.train
@@ -441,10 +367,11 @@ def test_bc_pretraining_clones_the_plan_and_the_bc_term_joins_the_actor_loss(tmp
         tmp_path / "b", f"agent.demo_oracle={d}", "agent.bc_pretrain_steps=200", "agent.bc_weight=2.0",
         "agent.bc_anneal_frac=0.5",
     )  # fmt: skip
-    ag = tr.agent
-    before = float(bc_loss(ag.actor, tr.demos, [torch.Generator().manual_seed(0)], 4096).mean().detach())
-    tr.pretrain()
-    after = float(bc_loss(ag.actor, tr.demos, [torch.Generator().manual_seed(0)], 4096).mean().detach())
+    ag, (lever,) = tr.agent, tr.levers
+    assert lever.name == "demonstrations"
+    before = float(bc_loss(ag.actor, lever.demos, [torch.Generator().manual_seed(0)], 4096).mean().detach())
+    lever.before_training(tr.run)
+    after = float(bc_loss(ag.actor, lever.demos, [torch.Generator().manual_seed(0)], 4096).mean().detach())
     assert after < 0.5 * before, (before, after)
     flat = lambda td: torch.cat([t.flatten() for k, t in td.flatten_keys().items() if "action_" not in k])  # noqa: E731
     assert torch.equal(flat(ag.loss.target_actor_network_params), flat(ag.loss.actor_network_params))
@@ -457,40 +384,28 @@ def test_bc_pretraining_clones_the_plan_and_the_bc_term_joins_the_actor_loss(tmp
 
 
 def test_demonstration_transitions_are_what_the_training_env_gives_the_plan(tmp_path):
-    """oracle_transitions: the training env itself (its transforms: gap range, normalisation, the critic's
-    features) driven by the plan at each slot's event and step gives, transition for transition, the
+    """oracle_transitions: the training env itself (its transforms: gap range, normalisation) driven by the plan at each slot's event and step gives, transition for transition, the
     demonstrations' observation, command, reward (each member's own weights), next observation and flags."""
 
     from eco_torchrl.rl.builders import observe
-    from eco_torchrl.rl.demonstrations import oracle_transitions
+    from eco_torchrl.rl.levers.demonstrations import oracle_transitions
 
-    extra = ("agent.critic_obs=[lead_preview]", "env.preview_s=1", "env.preview_points=2", "safety=none")
+    extra = ("env.obs=[v,gap,rel,lead_preview]", "env.preview_s=1", "env.preview_points=2", "safety=none")
     tr = _trainer(tmp_path / "t", *extra)
     e, train = tr.cfg.env, tr.splits.train
     acc = train.human_accel(e.dt).clamp(e.a_min, e.a_max).float()
     d = _plan_file(tmp_path, train, acc, e)
     r2 = tr.cfg.reward.__class__(**{**vars(tr.cfg.reward), "w_fuel": 3.0})
-    demos = oracle_transitions(
-        d,
-        train,
-        e,
-        [tr.cfg.reward, r2],
-        lambda x: observe(x, 100.0),
-        tr.loc,
-        tr.scale,
-        (tr.critic_spec, *tr.critic_norm),
-    )
+    demos = oracle_transitions(d, train, e, [tr.cfg.reward, r2], lambda x: observe(x, 100.0), tr.loc, tr.scale)
     assert demos.shape[0] == 2 and not torch.equal(demos[0]["next", "reward"], demos[1]["next", "reward"])
     _assert_env_gives(tr.env, acc, demos[0])
 
 
 def _assert_env_gives(env, plan, demos, keys=("observation", "action", ("next", "observation"), ("next", "reward"))):
     """The env driven by ``plan`` [N, T] at each slot's event and step gives, transition for transition, the
-    demonstrations ``demos`` [M] (and the critic's features, ``critic_extra``, where the env has them)."""
+    demonstrations ``demos`` [M]."""
     from tensordict.nn import TensorDictModule
 
-    if "critic_extra" in env.observation_spec.keys():
-        keys = (*keys, "critic_extra", ("next", "critic_extra"))
     # where each event's steps start in the demonstrations (events in order, steps 0..L-2; a replay of the
     # humans' clamped accelerations may end early at a collision)
     start = torch.cat([torch.zeros(1, dtype=torch.long), (demos["next", "done"].squeeze(-1).nonzero()[:, 0] + 1)[:-1]])
@@ -513,10 +428,10 @@ def _assert_env_gives(env, plan, demos, keys=("observation", "action", ("next", 
 
 
 @pytest.mark.parametrize("obs_norm", ["true", "false"])
-def test_the_trainers_demonstration_transitions_match_its_env_with_critic_only_inputs(tmp_path, obs_norm):
-    """With agent.critic_obs and agent.demo_fraction, the transitions the trainer mixes into the replay carry
-    the critic's features as its env gives them: normalised with agent.obs_norm, raw without."""
-    extra = ("agent.critic_obs=[lead_preview]", "env.preview_s=1", "env.preview_points=2", "safety=none")
+def test_the_trainers_demonstration_transitions_match_its_env(tmp_path, obs_norm):
+    """With agent.demo_fraction, the transitions the lever mixes into the replay are what the trainer's env
+    gives the plan (a previewing observation): normalised with agent.obs_norm, raw without."""
+    extra = ("env.obs=[v,gap,rel,lead_preview]", "env.preview_s=1", "env.preview_points=2", "safety=none")
     tr0 = _trainer(tmp_path / "a", *extra, f"agent.obs_norm={obs_norm}")
     e, train = tr0.cfg.env, tr0.splits.train
     acc = train.human_accel(e.dt).clamp(e.a_min, e.a_max).float()
@@ -524,7 +439,7 @@ def test_the_trainers_demonstration_transitions_match_its_env_with_critic_only_i
     tr = _trainer(
         tmp_path / "b", *extra, f"agent.obs_norm={obs_norm}", f"agent.demo_oracle={d}", "agent.demo_fraction=0.5"
     )
-    _assert_env_gives(tr.env, acc, tr.demo_transitions[0])
+    _assert_env_gives(tr.env, acc, tr.levers[0].transitions[0])
 
 
 def test_demo_fraction_mixes_the_oracles_transitions_into_every_members_batches_and_anneals(tmp_path, capsys):
@@ -533,7 +448,7 @@ def test_demo_fraction_mixes_the_oracles_transitions_into_every_members_batches_
     demo_anneal_frac of the budget; without demo_oracle the config says so."""
     from tensordict import TensorDict
 
-    from eco_torchrl.rl.demonstrations import mix_demonstrations
+    from eco_torchrl.rl.levers.demonstrations import mix_demonstrations
 
     own = TensorDict({"x": torch.zeros(2, 3, 8, 1)}, [2, 3, 8])
     demos = TensorDict({"x": torch.stack([torch.arange(1, 6.0), -torch.arange(1, 6.0)]).unsqueeze(-1)}, [2, 5])
@@ -546,14 +461,15 @@ def test_demo_fraction_mixes_the_oracles_transitions_into_every_members_batches_
     e, train = tr0.cfg.env, tr0.splits.train
     d = _plan_file(tmp_path, train, train.human_accel(e.dt).clamp(e.a_min, e.a_max), e)
     tr = _trainer(tmp_path / "b", f"agent.demo_oracle={d}", "agent.demo_fraction=0.5", "agent.demo_anneal_frac=0.5")
-    assert tr.demos is not None and tr.demo_transitions.shape[0] == 1 and tr._demo_fraction() == 0.5
+    (lever,) = tr.levers
+    assert lever.transitions.shape[0] == 1 and lever.share(tr.fraction) == 0.5
     _fill(tr)
     for prog in tr.progress:
         prog.frames = tr.cfg.agent.warmup_frames
     assert "loss_actor" in tr.update_batch(tr.cfg.agent.warmup_frames)
     for prog in tr.progress:
         prog.frames = tr.frame_budget // 2
-    assert tr._demo_fraction() == 0.0
+    assert lever.share(tr.fraction) == 0.0
     capsys.readouterr()
     rc = run_app("train.py", *FAST, "agent.demo_fraction=0.2", f"hydra.run.dir={tmp_path / 'run'}")
     err = capsys.readouterr().err
@@ -567,7 +483,7 @@ def test_relabelled_states_join_the_demonstrations_and_only_of_training_events(t
     from eco_torchrl.control.oracle.relabel import restart_events
     from eco_torchrl.env.rollout import idm_trajectories
     from eco_torchrl.params import IDMParams
-    from eco_torchrl.rl.demonstrations import DemonstrationError, oracle_demonstrations
+    from eco_torchrl.rl.levers.demonstrations import DemonstrationError, oracle_demonstrations
 
     tr0 = _trainer(tmp_path / "a")
     e, train, val = tr0.cfg.env, tr0.splits.train, tr0.splits.val
@@ -590,7 +506,7 @@ def test_relabelled_states_join_the_demonstrations_and_only_of_training_events(t
     with pytest.raises(DemonstrationError, match="training events only"):
         oracle_demonstrations([own, dv], train, e, lambda x: x)
     tr = _trainer(tmp_path / "b", f"agent.demo_oracle={own}", f"agent.demo_extra=[{d}]", "agent.bc_pretrain_steps=2")
-    assert len(tr.demos) == len(both) and tr.demos.events == both.events
+    assert len(tr.levers[0].demos) == len(both) and tr.levers[0].demos.events == both.events
     capsys.readouterr()
     rc = run_app("train.py", *FAST, f"agent.demo_extra=[{d}]", f"hydra.run.dir={tmp_path / 'run'}")
     err = capsys.readouterr().err
@@ -603,7 +519,7 @@ def test_stress_scenarios_of_a_training_seed_join_the_demonstrations(tmp_path):
     from eco_torchrl.data.scenarios import DEMO_TAG, scenario_record, scenario_set, scenarios_of
     from eco_torchrl.env.rollout import idm_trajectories
     from eco_torchrl.params import IDMParams
-    from eco_torchrl.rl.demonstrations import DemonstrationError, oracle_demonstrations
+    from eco_torchrl.rl.levers.demonstrations import DemonstrationError, oracle_demonstrations
 
     tr = _trainer(tmp_path / "a")
     e, train = tr.cfg.env, tr.splits.train
@@ -647,7 +563,7 @@ def test_stress_scenarios_of_a_training_seed_join_the_demonstrations(tmp_path):
 
 def test_a_plan_that_did_not_converge_is_no_demonstration(tmp_path):
     from eco_torchrl.control.oracle import trajectories as tj
-    from eco_torchrl.rl.demonstrations import oracle_demonstrations
+    from eco_torchrl.rl.levers.demonstrations import oracle_demonstrations
 
     tr = _trainer(tmp_path / "a")
     e, train = tr.cfg.env, tr.splits.train

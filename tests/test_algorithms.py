@@ -72,6 +72,63 @@ def test_nothing_outside_the_registry_branches_on_an_algorithms_name():
     assert hits == []
 
 
+def test_the_loop_names_no_lever():
+    """The trainer, the builders, the validator and the env name no lever (its module name or its keys):
+    the levers join through their hooks alone (rl/levers/). The loop fits on one screen."""
+    import ast
+
+    from eco_torchrl.rl import levers
+
+    pattern = re.compile("|".join(["demo", "bc_", "critic_obs", "relabel", *levers.names()]))
+    core = [ROOT / "eco_torchrl/rl" / f for f in ("trainer.py", "builders.py", "validator.py")]
+    core += sorted((ROOT / "eco_torchrl/env").rglob("*.py"))
+    hits = [
+        f"{p.relative_to(ROOT)}:{i}"
+        for p in core
+        for i, line in enumerate(p.read_text().splitlines(), 1)
+        if pattern.search(line)
+    ]
+    assert hits == []
+    tree = ast.parse((ROOT / "eco_torchrl/rl/trainer.py").read_text())
+    train = next(
+        n for c in tree.body if isinstance(c, ast.ClassDef) for n in c.body if getattr(n, "name", "") == "train"
+    )
+    assert train.end_lineno - train.lineno + 1 <= 80
+
+
+def test_a_lever_joins_through_its_hooks(tmp_path):
+    """A lever of one's own, put in a trainer's list: ``on_samples`` sees every member's batch of every
+    update of a batch and what it returns is trained on, ``loss_terms`` adds a term to the compiled update
+    (its loss reported per member), ``before_training`` runs once from frame 0."""
+    from eco_torchrl.rl.levers import Lever
+
+    class Probe(Lever):
+        name = "probe"
+
+        def __init__(self):
+            self.calls = {"before": 0, "samples": [], "terms": 0}
+
+        def before_training(self, run):
+            self.calls["before"] += 1
+
+        def on_samples(self, samples, fraction):
+            self.calls["samples"].append((tuple(samples.shape), fraction))
+            return samples
+
+        def loss_terms(self, fraction, step_actor):
+            self.calls["terms"] += 1
+            return (("loss_probe", lambda agent, w: (0.0 * w).expand(agent.members), (torch.ones(1),)),)
+
+    tr = _trainer(tmp_path, "episodes=3", "agent.compile=false")
+    probe = Probe()
+    tr.levers.append(probe)
+    losses = tr.update_batch(tr.cfg.agent.warmup_frames)
+    assert probe.calls["samples"] == [((1, 4, 32), 0.0)] and probe.calls["terms"] == 4
+    assert "loss_probe" in losses and losses["loss_probe"].shape == (1,)
+    tr.train(progress_bar=False)
+    assert probe.calls["before"] == 1
+
+
 @pytest.mark.parametrize("algo,members", PAIRS)
 def test_every_algorithm_updates_every_member(tmp_path, algo, members):
     """A few eager updates of each algorithm move its actor and critic, with finite losses per member."""

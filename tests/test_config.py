@@ -88,8 +88,6 @@ BAD = [  # (config, override, key in the message, part of the reason)
     ("config", "logger.backend=tensorboard", "logger.backend", "wandb, csv, none"),
     ("config", "logger.mode=sometimes", "logger.mode", "offline"),
     ("config", "name=''", "name", "non-empty"),
-    ("config", "agent.critic_obs=[v]", "agent.critic_obs", "'v' is in env.obs already"),
-    ("config", "agent.critic_obs=[brake]", "agent.critic_obs", "unknown feature 'brake'"),
     ("config", "env.preview_noise_corr_s=2", "env.preview_noise_corr_s", "needs env.preview_noise > 0"),
 ]
 
@@ -148,13 +146,6 @@ def test_demonstration_runs_listed_once_and_the_oracle_modes_drive_the_car_alone
                 validate(compose("oracle", ["split=train", mode, f"platoon.pattern={pattern}"]))
             assert e.value.key.split(".")[0] in ("relabel", "stress") and "car alone" in e.value.why, str(e.value)
         validate(compose("oracle", ["split=train", mode, "platoon.pattern=av*1"]))
-
-
-def test_critic_only_inputs_are_refused_with_td3():
-    with pytest.raises(ConfigError) as e:
-        validate(compose("config", ["agent=td3", "agent.critic_obs=[lead_preview]"]))
-    assert e.value.key == "agent.critic_obs" and "TD3Loss" in e.value.why
-    validate(compose("config", ["agent=sac", "agent.critic_obs=[lead_preview]"]))
 
 
 @pytest.mark.parametrize("name", TOOLS)

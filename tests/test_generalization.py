@@ -335,8 +335,8 @@ def test_a_ceiling_counts_only_the_scenarios_the_oracle_solved_and_every_share_i
 
 def test_the_preview_noise_is_a_seeded_forecast_error_of_the_documented_size(synthetic_events):
     """env.preview_noise: the actor's preview is the true one plus Gaussian noise of std noise x sqrt(look-ahead
-    in s) per point (the MPC's rule), the same for the same env seed, other for another; the critic's own
-    preview (agent.critic_obs) and every other column stay true."""
+    in s) per point (the MPC's rule), the same for the same env seed, other for another; every other column
+    stays true."""
     from eco_torchrl.physics.observation import preview_noise_std
 
     es = synthetic_events.subset(range(40))
@@ -346,11 +346,11 @@ def test_the_preview_noise_is_a_seeded_forecast_error_of_the_documented_size(syn
     noisy = dataclasses.replace(base, preview_noise=0.5)
     policy = human_policy(es, 0.1)
 
-    def run(cfg, seed, critic=()):
-        env = CarFollowingEnv(es, None, cfg, batch_size=len(es), mode="eval", seed=seed, critic_obs=critic)
+    def run(cfg, seed):
+        env = CarFollowingEnv(es, None, cfg, batch_size=len(es), mode="eval", seed=seed)
         td, rows = env.reset(), []
         while not env.all_done:
-            rows.append(td.select(*(["observation"] + (["critic_extra"] if critic else []))).clone())
+            rows.append(td.select("observation").clone())
             td = env.step_and_maybe_reset(policy(td))[1]
         return torch.stack(rows)
 
@@ -361,8 +361,6 @@ def test_the_preview_noise_is_a_seeded_forecast_error_of_the_documented_size(syn
     err = (a["observation"][..., 3:] - truth["observation"][..., 3:]).reshape(-1, 4).double()
     want = preview_noise_std([10, 20, 30, 40], 0.1, 0.5)
     assert torch.allclose(err.std(0), want, rtol=0.05) and err.mean(0).abs().max() < 0.05
-    crit = run(dataclasses.replace(noisy, obs=["v", "gap", "rel"]), 3, critic=["lead_preview"])
-    assert torch.equal(crit["critic_extra"], truth["observation"][..., 3:])
     assert torch.equal(run(plain_cfg, 3)["observation"], truth["observation"][..., :3])
 
 

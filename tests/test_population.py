@@ -9,6 +9,7 @@ import torch
 from conftest import typed_config
 
 from eco_torchrl.data import build_splits
+from eco_torchrl.report.training import write_curves
 from eco_torchrl.rl.checkpoint import load_checkpoint
 from eco_torchrl.rl.trainer import Member, Trainer
 
@@ -43,10 +44,11 @@ def _population(tmp_path, seeds, w_fuel, name, *extra):
         reward = dataclasses.replace(cfg.reward, w_fuel=w)
         config = {**dataclasses.asdict(cfg), "seed": s, "reward": dataclasses.asdict(reward)}  # as run_population's
         members.append(Member(s, reward, d, config))
-    tr = Trainer(cfg, build_splits(cfg.data), tmp_path / name, members=members if len(members) > 1 else None)
+    tr = Trainer(
+        cfg, build_splits(cfg.data), tmp_path / name, members=members if len(members) > 1 else None, curves=write_curves
+    )
     if len(members) == 1:  # a run alone: its own config and run dir
         tr.members[0] = dataclasses.replace(tr.members[0], run_dir=members[0].run_dir)
-        tr.writers[0].run_dir = members[0].run_dir
     return tr
 
 
@@ -59,7 +61,7 @@ def _alone(tmp_path, seed, w, name, *extra):
     cfg = _cfg(f"seed={seed}", f"reward.w_fuel={w}", *extra)
     d = tmp_path / name
     d.mkdir()
-    tr = Trainer(cfg, build_splits(cfg.data), d)
+    tr = Trainer(cfg, build_splits(cfg.data), d, curves=write_curves)
     tr.train(progress_bar=False)
     return d
 
@@ -130,7 +132,6 @@ def test_a_stopped_population_resumes_exactly(tmp_path):
     assert n["batches"] == 12 and (tmp_path / "part" / "last.pt").is_file()
     again = _population(tmp_path, [5, 6], [1.0, 2.0], "part2")
     again.members = [dataclasses.replace(m, run_dir=tmp_path / "part" / str(i)) for i, m in enumerate(again.members)]
-    again.writers = part.writers
     again.run_dir = again.checkpointer.run_dir = tmp_path / "part"
     again.load(tmp_path / "part" / "last.pt")
     again.train(progress_bar=False)

@@ -514,35 +514,3 @@ def test_a_checkpoint_from_before_the_observation_key_loads_as_the_3_feature_pol
     es = generate_synthetic(12, 5)
     a, b = (evaluate_policy(p, es, trained.env) for p in (new, old))
     assert all(torch.equal(a[k], b[k]) for k in ("v", "gap", "accel"))
-
-
-@pytest.mark.slow
-def test_a_run_with_critic_only_inputs_exports_the_actor_alone(tmp_path):
-    """agent.critic_obs: the checkpoint's policy observes env.obs alone (its spec and its actor's input width),
-    and evaluate.py drives it in an env without the critic's features."""
-    from eco_torchrl.rl.policy import load_policy
-
-    _train(
-        tmp_path / "asym",
-        NO_GEN,
-        "agent.critic_obs=[lead_accel,lead_preview]",
-        "env.preview_s=2",
-        "env.preview_points=4",
-    )
-    policy, trained = load_policy(tmp_path / "asym")
-    assert trained.agent.critic_obs == ["lead_accel", "lead_preview"]
-    assert policy.obs_spec.names == ("v", "gap", "rel") and policy.obs_spec.width == 3
-    w = [t for k, t in policy.state_dict().items() if k.endswith("weight")][0]
-    assert w.shape[-1] == 3
-    ev = tmp_path / "ev"
-    assert (
-        run_app(
-            "evaluate.py",
-            "policy=checkpoint",
-            f"checkpoint={tmp_path / 'asym'}",
-            "data.n_events=80",
-            f"hydra.run.dir={ev}",
-        )
-        == 0
-    )
-    assert json.loads((ev / "metrics.json").read_text())["models"]["ecofollower"]["collisions"] == 0

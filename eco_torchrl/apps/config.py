@@ -86,10 +86,9 @@ from ..params import (
     seed_in,
 )
 from ..physics.fuel_models import POWER_PREFIX, REWARD_FUEL_MODELS, FuelModelError, fuel_model
-from ..physics.observation import ObsSpec, check_obs
+from ..physics.observation import check_obs
 from ..physics.platoon import PatternError, parse_pattern
 from ..physics.reward import RewardParams
-from ..rl.algorithms import algorithm_class
 from ..rl.algorithms import names as algorithm_names
 
 CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")
@@ -603,38 +602,9 @@ add_checks(
         lambda v, n: not v or bool(n.get("demo_oracle")),
         "agent.demo_fraction > 0 needs agent.demo_oracle=<an oracle run dir of the training events>",
     ),
-    Check(
-        "critic_obs",
-        lambda v, n, g: None if _is_str_list(v) else f"must be a list of env.obs features, got {v!r}",
-    ),
 )
 
 
-def _critic_obs(root, _node, _group):
-    """agent.critic_obs against env.obs (a cross-group rule: its features come on top of the actor's)."""
-    agent, env = root.get("agent"), root.get("env")
-    if agent is None or env is None or not agent.get("critic_obs"):
-        return None
-    dflt = EnvConfig()
-    e = EnvConfig(
-        obs=list(env.get("obs", dflt.obs)),
-        obs_past=int(env.get("obs_past", dflt.obs_past)),
-        preview_s=float(env.get("preview_s", dflt.preview_s)),
-        preview_points=int(env.get("preview_points", dflt.preview_points)),
-        dt=float(env.get("dt", dflt.dt)),
-    )
-    try:  # the algorithm's own refusal (a lazy import of its module: only where the critic has inputs of its own)
-        algorithm_class(str(agent.get("algo", "ddpg")))(None).check(1, 1)
-    except ValueError as err:
-        raise ConfigError("agent.critic_obs", str(err).partition(": ")[2]) from None
-    try:
-        ObsSpec.critic_only(e, list(agent.critic_obs))
-    except ValueError as err:
-        raise ConfigError("agent.critic_obs", str(err).partition(": ")[2]) from None
-    return None
-
-
-add_checks("", Check("", _critic_obs), schema=TrainConfig)
 add_checks(
     "val_stress",
     *field_checks(ValStressConfig),

@@ -23,6 +23,7 @@ from ..data import build_splits
 from ..evaluation.results import markdown_table, write_outputs
 from ..physics.platoon import humans_behind
 from ..physics.reward import WEIGHTS
+from ..report.training import write_curves
 from ..rl.algorithms import algorithm_class
 from ..rl.checkpoint import load_checkpoint
 from ..rl.trainer import Member, Trainer
@@ -31,7 +32,7 @@ from ..stress import generalization as gen
 from .calibrate import platoon_driver
 from .common import checked, cli_overrides, fail, override_key, reported, run_dir, sweep_identity, typed
 from .config import TrainConfig
-from .evaluate import baseline_trajectories, check_fuel_config, compare_models, generalization, member_generalization
+from .evaluate import baseline_trajectories, check_fuel_config, compare_models, member_generalization
 
 FINAL_BASELINES = ["human", "idm"]  # the rows beside the policy in a run's test table
 POPULATION_KEYS = ("seed", "name")  # besides the reward weights: what a population's members may vary
@@ -151,7 +152,8 @@ def _unfinished_run(out: Path, cfg) -> bool:
 
 
 def run_training(cfg) -> dict:
-    torch.set_flush_denormal(True)  # denormal floats (tiny late-training values) slow CPU updates several-fold
+    """``python train.py``: the run of ``cfg`` into its run dir (``resume=<run dir>``, or a run dir that
+    holds this very run unfinished: continued from its last.pt), a population of one."""
     checked(cfg)
     out = run_dir()
     resume = cfg.resume
@@ -162,46 +164,7 @@ def run_training(cfg) -> dict:
         print(f"[eco_torchrl] {out} holds this run, stopped at its last.pt: resuming it")
     if resume:
         print(f"[eco_torchrl] resuming {Path(resume) / 'last.pt'} (its own config; episodes={cfg.episodes})")
-    tc = typed(cfg)
-    check_fuel_config(tc)
-    if tc.threads:
-        torch.set_num_threads(tc.threads)
-    with reported():
-        splits = build_splits(tc.data)
-    print(f"[eco_torchrl] {splits.describe()}")
-    if not resume:
-        (out / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
-    config = OmegaConf.to_container(cfg, resolve=True)
-    logger = make_logger(tc.logger, out, tc.name, config, sweep_identity())
-    with reported():  # (e.g. an agent.demo_oracle that is not the training events')
-        trainer = Trainer(tc, splits, out, logger, config=config, drivers=drivers_of(tc))
-    with reported():
-        if resume:
-            trainer.load(Path(resume) / "last.pt")
-        with StopOnSignal(trainer) as stop:
-            try:
-                P = trainer.train(progress_bar=tc.logger.progress)[0]
-            except KeyboardInterrupt:  # a second signal: stop now, keep the last validation's last.pt
-                print(
-                    f"\n[eco_torchrl] stopped at episode {trainer.progress[0].episodes} without saving; resume with "
-                    f"resume={out} (from the last validation)"
-                )
-                raise SystemExit(130) from None
-    if stop.signum is not None:  # the trainer saved last.pt at the end of its batch
-        trainer.write_curves()
-        print(
-            f"[eco_torchrl] {signal.Signals(stop.signum).name} at episode {P.episodes}: last.pt saved; continue with "
-            f"resume={out} (or start the same command in the same run dir)",
-            flush=True,
-        )
-        previous = stop.previous.get(stop.signum)
-        if stop.signum != signal.SIGINT and callable(previous):
-            previous(stop.signum, None)  # e.g. submitit's SIGUSR2 handler: requeue the job
-        raise SystemExit(128 + stop.signum)
-    t0 = time.perf_counter()
-    result = finish_run(tc, splits, out, P, trainer.mixture, logger)
-    write_timing(out, trainer.timing, 1, time.perf_counter() - t0)
-    return result
+    return train_members([cfg], [out], out, [sweep_identity()], resume=bool(resume))[0]
 
 
 def selected(out: Path) -> Path:
@@ -240,8 +203,6 @@ def finish_run(
         result["training"]["mixture"] = mixture.describe()
     if generalized is not None:
         result["generalization"] = generalized
-    elif tc.generalization:
-        result["generalization"] = generalization(tc, policy, f"{tc.data.source} test", splits.test)
     write_outputs(out, result, gen.markdown(result["generalization"]) if "generalization" in result else "")
     if logger is not None:
         for k, v in result["models"]["ecofollower"].items():
@@ -289,18 +250,29 @@ def population_key(cfg) -> str:
 def run_population(cfgs: list, dirs: list, group_dir: Path, sweeps: list | None = None) -> list[dict]:
     """Train the runs of ``cfgs`` (configs that differ only in the seed and the reward weights:
     ``population_key``) as one population, each into its run dir of ``dirs`` exactly as a run alone writes
-    it (config.yaml, checkpoints, episodes.csv, validation.json, training_curve.png, metrics.json, table.md,
-    timing.json); ``group_dir`` holds the population's last.pt and replay buffer (a started population
-    resumes from it); ``sweeps``: each run's place in its sweep (``common.sweep_identity``: its wandb group and
-    name). Returns each run's result."""
-    torch.set_flush_denormal(True)
+    it; ``group_dir`` holds the population's last.pt and replay buffer (a started population resumes from
+    it); ``sweeps``: each run's place in its sweep (``common.sweep_identity``: its wandb group and name).
+    Returns each run's result."""
     cfgs = [checked(c) for c in cfgs]
-    keys = {population_key(c) for c in cfgs}
-    if len(keys) > 1:
+    if len({population_key(c) for c in cfgs}) > 1:
         fail(
             "a population's runs may differ only in seed and reward weights "
             f"({', '.join(WEIGHTS)}); these differ in more"
         )
+    group_dir = Path(group_dir)
+    resume = (group_dir / "last.pt").is_file()
+    if resume:
+        print(f"[eco_torchrl] resuming the population in {group_dir} (its last.pt)")
+    return train_members(cfgs, dirs, group_dir, sweeps, resume=resume)
+
+
+def train_members(cfgs: list, dirs: list, group_dir: Path, sweeps: list | None, resume: bool) -> list[dict]:
+    """The one run path: the checked configs ``cfgs`` trained as one population (a run alone: a population of
+    one, whose run dir is ``group_dir``), each member into its run dir of ``dirs`` (config.yaml, checkpoints,
+    episodes.csv, validation.json, training_curve.png, metrics.json, table.md, timing.json); ``group_dir``
+    holds the population's last.pt and replay buffer, read back with ``resume``. A stop signal saves
+    last.pt at the end of the batch and exits 128 + signal (a second one: at once, without saving)."""
+    torch.set_flush_denormal(True)  # denormal floats (tiny late-training values) slow CPU updates several-fold
     tcs = [typed(c) for c in cfgs]
     for tc in tcs:
         check_fuel_config(tc)
@@ -316,31 +288,41 @@ def run_population(cfgs: list, dirs: list, group_dir: Path, sweeps: list | None 
     for cfg, tc, d, sweep in zip(cfgs, tcs, dirs, sweeps or [None] * len(cfgs)):
         d = Path(d)
         d.mkdir(parents=True, exist_ok=True)
-        (d / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
+        if not (resume and (d / "config.yaml").is_file()):
+            (d / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
         config = OmegaConf.to_container(cfg, resolve=True)
         members.append(Member(tc.seed, tc.reward, d, config, make_logger(tc.logger, d, tc.name, config, sweep)))
-    with reported():
-        trainer = Trainer(tc0, splits, group_dir, members=members, drivers=drivers_of(tc0))
-    resume = (group_dir / "last.pt").is_file()
+    with reported():  # (e.g. an agent.demo_oracle that is not the training events')
+        trainer = Trainer(tc0, splits, group_dir, members=members, drivers=drivers_of(tc0), curves=write_curves)
     with reported():
         if resume:
-            print(f"[eco_torchrl] resuming the population in {group_dir} (its last.pt)")
             trainer.load(group_dir / "last.pt")
         with StopOnSignal(trainer) as stop:
-            progress = trainer.train(progress_bar=tc0.logger.progress)
-    if stop.signum is not None:
+            try:
+                progress = trainer.train(progress_bar=tc0.logger.progress)
+            except KeyboardInterrupt:  # a second signal: stop now, keep the last validation's last.pt
+                print(
+                    f"\n[eco_torchrl] stopped at episode {trainer.progress[0].episodes} without saving; run the same "
+                    f"command again to resume from the last validation (resume={group_dir})"
+                )
+                raise SystemExit(130) from None
+    if stop.signum is not None:  # the trainer saved last.pt at the end of its batch
         trainer.write_curves()
         print(
-            f"[eco_torchrl] {signal.Signals(stop.signum).name}: every member saved in {group_dir}/last.pt; "
-            f"run the same command again to resume",
+            f"[eco_torchrl] {signal.Signals(stop.signum).name} at episode {progress[0].episodes}: last.pt saved in "
+            f"{group_dir}; continue with resume={group_dir} (or start the same command in the same run dir)",
             flush=True,
         )
+        previous = stop.previous.get(stop.signum)
+        if stop.signum != signal.SIGINT and callable(previous):
+            previous(stop.signum, None)  # e.g. submitit's SIGUSR2 handler: requeue the job
         raise SystemExit(128 + stop.signum)
     t0 = time.perf_counter()
     driven = baseline_trajectories(tc0, splits.test, FINAL_BASELINES)  # the humans and IDM once for all members
     blocks = [None] * len(members)
     if tc0.generalization:  # every member's report in one batch (IDM driven once)
-        print(f"[eco_torchrl] the generalization reports of the {len(members)} members, in one batch", flush=True)
+        if len(members) > 1:
+            print(f"[eco_torchrl] the generalization reports of the {len(members)} members, in one batch", flush=True)
         blocks = member_generalization(
             tc0,
             [selected(m.run_dir) for m in members],
@@ -355,5 +337,6 @@ def run_population(cfgs: list, dirs: list, group_dir: Path, sweeps: list | None 
     final_s = time.perf_counter() - t0
     for m in members:  # the whole population's final evaluation
         write_timing(m.run_dir, trainer.timing, len(members), final_s)
-    print(f"[eco_torchrl] the final evaluation of the {len(members)} members took {final_s:.0f} s", flush=True)
+    if len(members) > 1:
+        print(f"[eco_torchrl] the final evaluation of the {len(members)} members took {final_s:.0f} s", flush=True)
     return results

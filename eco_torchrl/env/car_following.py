@@ -112,8 +112,7 @@ class CarFollowingEnv(EnvBase):
     and ``t`` (which event and step each slot is at) and the per-step indicators ``fuel`` (of
     ``reward.fuel_model``, in its native unit: VT-Micro mL/s, PHEMlight5 g/s; at (v_t, a_t)),
     ``jerk`` (m/s^3, of the realised accelerations), ``ttc``, ``headway``
-    (s, of the new state) and ``collision``; with ``critic_obs`` (``agent.critic_obs``: features of
-    ``env.obs``'s list beyond the actor's) also ``critic_extra``, what only the critic reads.  Action: acceleration [B, 1], clamped to
+    (s, of the new state) and ``collision``.  Action: acceleration [B, 1], clamped to
     ``[a_min, a_max]``; ``accel`` is the acceleration the car realised over the step (the command
     unless the speed floor bound: 0 for a car held at standstill), and everything the env rewards,
     records (``recorded["accel"]``; the command is ``recorded["accel_cmd"]``) and reports reads it.
@@ -168,7 +167,6 @@ class CarFollowingEnv(EnvBase):
         weights: torch.Tensor | None = None,
         replicas: int = 1,
         behind: tuple | None = None,
-        critic_obs=(),
     ):
         e = EnvConfig.merged(env_cfg)
         batch_size = e.num_envs if batch_size is None else batch_size
@@ -231,14 +229,6 @@ class CarFollowingEnv(EnvBase):
             self._preview_std = preview_noise_std(self._preview.cpu(), self.dt, e.preview_noise).to(device, dtype)
         # the error's AR(1) coefficient from one step to the next (env.preview_noise_corr_s; 0: white)
         self._noise_rho = math.exp(-self.dt / e.preview_noise_corr_s) if e.preview_noise_corr_s > 0 else 0.0
-        # the critic's own features (``agent.critic_obs``: ``critic_extra``, never the actor's input)
-        self.critic_spec = ObsSpec.critic_only(e, critic_obs)
-        if self.critic_spec is not None:
-            h = max(self.obs_spec.history, self.critic_spec.history)
-            self._lead_h = torch.arange(h + 1, device=device)
-            self._critic_preview = torch.tensor(
-                self.critic_spec.preview_steps(self.dt), dtype=torch.long, device=device
-            )
         B = batch_size * self.replicas
         z = lambda dt_=dtype: torch.zeros(B, device=device, dtype=dt_)  # noqa: E731
         self._ev, self._t, self._len = z(torch.long), z(torch.long), z(torch.long)
@@ -281,8 +271,6 @@ class CarFollowingEnv(EnvBase):
             **{k: Unbounded((B, 1), **f) for k in ("accel",) + INDICATORS},
             shape=(B,),
         )
-        if self.critic_spec is not None:
-            self.observation_spec["critic_extra"] = Unbounded((B, self.critic_spec.width), **f)
         self.action_spec = Bounded(low=self.a_min, high=self.a_max, shape=(B, self.ACTION_DIM), **f)
         self.reward_spec = Unbounded((B, 1), **f)
         self.done_spec = Composite(
@@ -457,8 +445,6 @@ class CarFollowingEnv(EnvBase):
             batch_size=self.batch_size,
             device=self.device,
         )
-        if self.critic_spec is not None:
-            out["critic_extra"] = self._observe_critic(state, self._a_prev, self._ev, self._t)
         return out
 
     def _draw(self, counts: list) -> tuple[torch.Tensor, torch.Tensor | None]:
@@ -497,10 +483,6 @@ class CarFollowingEnv(EnvBase):
         if self._base_obs:
             return state.clone()
         return self._features(self.obs_spec, self._preview, state, a_prev, ev, t, self._preview_std)
-
-    def _observe_critic(self, state, a_prev, ev, t) -> torch.Tensor:
-        """``agent.critic_obs``'s features at each slot's step ``t``."""
-        return self._features(self.critic_spec, self._critic_preview, state, a_prev, ev, t)
 
     def _features(self, spec: ObsSpec, steps: torch.Tensor, state, a_prev, ev, t, noise_std=None) -> torch.Tensor:
         flat = ev[:, None] * self.T + (t[:, None] - self._lead_h).clamp_min(0)
@@ -581,6 +563,4 @@ class CarFollowingEnv(EnvBase):
             batch_size=self.batch_size,
             device=self.device,
         )
-        if self.critic_spec is not None:
-            out["critic_extra"] = self._observe_critic(state, a_real, ev, t1)
         return out

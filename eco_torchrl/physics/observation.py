@@ -57,26 +57,6 @@ class ObsSpec:
         pv = "lead_preview" in names
         return cls(names, int(e.obs_past), float(e.preview_s) if pv else 0.0, int(e.preview_points) if pv else 0)
 
-    @classmethod
-    def critic_only(cls, e, extra) -> "ObsSpec | None":
-        """The features only the critic sees (``agent.critic_obs``), on top of the actor's ``env.obs`` of the
-        ``EnvConfig`` ``e``, with ``e``'s parameters (obs_past, preview_s, preview_points): a spec of those
-        columns alone (None when ``extra`` is empty). ValueError ``agent.critic_obs: ...`` for a feature the
-        actor already has or that ``check_obs`` refuses."""
-        extra = tuple(str(n) for n in extra)
-        if not extra:
-            return None
-        actor = cls.of(e)
-        dup = [n for n in extra if n in actor.names]
-        if dup:
-            raise ValueError(f"agent.critic_obs: {dup[0]!r} is in env.obs already (the actor sees it)")
-        try:
-            check_obs(actor.names + extra, e.obs_past, e.preview_s, e.preview_points, e.dt)
-        except ValueError as err:
-            raise ValueError(f"agent.critic_obs: {str(err).partition(': ')[2]}") from None
-        pv = "lead_preview" in extra
-        return cls(extra, int(e.obs_past), float(e.preview_s) if pv else 0.0, int(e.preview_points) if pv else 0)
-
     def env_fields(self) -> dict:
         """The ``EnvConfig`` fields that make this spec (``dataclasses.replace(env_cfg, **...)``)."""
         out = {"obs": list(self.names), "obs_past": int(self.past)}

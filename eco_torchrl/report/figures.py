@@ -13,7 +13,7 @@ import torch
 from ..params import EnvConfig
 from ..physics import time_headway, ttc, vt_micro_fuel_rate
 from ..physics.metrics import MOVING_SPEED, step_masks
-from ..rl.trainer import plot_training_curve
+from .training import plot_training_curve
 
 # indicator -> (axis label with unit, histogram range clip as percentiles of the pooled samples);
 # TTC spans decades: log-spaced bins on a log axis

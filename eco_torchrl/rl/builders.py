@@ -29,12 +29,14 @@ from torchrl.envs import (
 from torchrl.modules import OrnsteinUhlenbeckProcessModule, ValueOperator
 
 from ..data import EventSet
+from ..data.mixture import build_mixture
 from ..env import CarFollowingEnv
-from ..env.safety import with_safety_filter
-from ..params import LR_SCHEDULES, NOISES, EnvConfig
+from ..env.safety import filter_params, with_safety_filter
+from ..params import LR_SCHEDULES, NOISES, EnvConfig, resolve_device
 from ..physics.observation import ObsSpec, trajectory_observation
+from ..physics.platoon import humans_behind
 from .algorithms import algorithm
-from .algorithms.base import CRITIC_KEY, OBS_KEY, Algorithm
+from .algorithms.base import OBS_KEY, Algorithm
 from .population import (
     MemberGaussian,
     MemberOU,
@@ -74,11 +76,6 @@ def obs_stats(es: EventSet, env_cfg=None, spec: ObsSpec | None = None) -> tuple[
     over every recorded step of ``es`` (the training events)."""
     x = record_observation(es, env_cfg, spec)[es.valid_mask()].float()
     return x.mean(0), x.std(0).clamp_min(1e-3)
-
-
-def replay_keys(critic_extra: bool) -> tuple:
-    """What the replay buffer keeps of a transition: ``REPLAY_KEYS``, and the critic's own features."""
-    return REPLAY_KEYS + ((CRITIC_KEY, ("next", CRITIC_KEY)) if critic_extra else ())
 
 
 def obs_norm(loc: torch.Tensor, scale: torch.Tensor, key: str = OBS_KEY) -> ObservationNorm:
@@ -127,14 +124,11 @@ def make_train_env(
     rewards: list | None = None,
     device="cpu",
     behind: tuple | None = None,
-    critic_norm: tuple | None = None,
 ) -> TransformedEnv:
     """The training env: ``weights`` [N] the chance of each event at a reset (a mixture; None: uniform);
     ``rewards``: a population's, one reward config per member, each member one env replica of
     ``env.num_envs`` slots (None: one replica under ``cfg.reward``);
-    ``behind``: (k, IDMParams, b_max) of human drivers behind every car (``CarFollowingEnv``);
-    ``critic_norm``: (loc, scale) of ``agent.critic_obs``'s features (``critic_extra``), normalised as the
-    observation is when ``agent.obs_norm``."""
+    ``behind``: (k, IDMParams, b_max) of human drivers behind every car (``CarFollowingEnv``)."""
     base = CarFollowingEnv(
         es,
         cfg.reward if rewards is None else list(rewards),
@@ -147,14 +141,9 @@ def make_train_env(
         replicas=1 if rewards is None else len(rewards),
         device=device,
         behind=behind,
-        critic_obs=cfg.agent.critic_obs,
     )
     norm = (loc, scale) if cfg.agent.obs_norm else (None, None)
     transforms = [InitTracker(), StepCounter(), RewardSum(), *obs_transforms(float(cfg.agent.obs_gap_max), *norm)]
-    if base.critic_spec is not None and cfg.agent.obs_norm:
-        if critic_norm is None:
-            raise ValueError("agent.critic_obs with agent.obs_norm: the critic's features need their (loc, scale)")
-        transforms.append(obs_norm(*critic_norm, key=CRITIC_KEY))
     return TransformedEnv(base, Compose(*transforms))
 
 
@@ -172,16 +161,9 @@ def make_actor(agent_cfg, obs_dim: int, action_spec, members: int = 1):
     return algorithm(agent_cfg).make_actor(obs_dim, action_spec, members)
 
 
-def make_critic(agent_cfg, obs_dim: int, action_dim: int, members: int = 1, extra_dim: int = 0) -> ValueOperator:
-    """Q(observation, [critic_extra,] action) of ``agent.algo``: ``extra_dim`` the width of the critic's own
-    features (``agent.critic_obs``; 0: none), read from ``critic_extra``."""
-    return algorithm(agent_cfg).make_critic(obs_dim, action_dim, members, extra_dim)
-
-
-def critic_extra_dim(env) -> int:
-    """Width of the env's ``critic_extra`` (0 without ``agent.critic_obs``)."""
-    spec = env.observation_spec
-    return spec[CRITIC_KEY].shape[-1] if CRITIC_KEY in spec.keys() else 0
+def make_critic(agent_cfg, obs_dim: int, action_dim: int, members: int = 1) -> ValueOperator:
+    """Q(observation, action) of ``agent.algo``."""
+    return algorithm(agent_cfg).make_critic(obs_dim, action_dim, members)
 
 
 def stacked_nets(module) -> list:
@@ -336,11 +318,11 @@ def make_agent(cfg, env, action_spec, frame_budget: int, seeds: list, device="cp
     then seeded ``seeds[0] + 2**32``: a seed no member has, so it never replays a member's stream."""
     a = cfg.agent
     algo = algorithm(a)
-    P, extra = len(seeds), critic_extra_dim(env)
-    algo.check(P, extra)
+    P = len(seeds)
+    algo.check(P)
     obs_dim = env.observation_spec[OBS_KEY].shape[-1]
     actor = algo.make_actor(obs_dim, action_spec, P).to(device)
-    critic = algo.make_critic(obs_dim, action_spec.shape[-1], P, extra).to(device)
+    critic = algo.make_critic(obs_dim, action_spec.shape[-1], P).to(device)
     nets = stacked_nets(actor) + stacked_nets(critic)
     states = []
     with torch.random.fork_rng(devices=[]):
@@ -454,3 +436,80 @@ def make_policy(
     policy.replicas = int(members)
     policy.obs_spec = obs
     return policy
+
+
+# ---------------------------------------------------------------- a run's parts
+@dataclass
+class Parts:
+    """Everything a training run is made of, from its typed config (``make_run``)."""
+
+    env: TransformedEnv  # the members' training env (one replica each)
+    agent: Agent
+    collect_policy: TensorDictModuleBase  # warm-up actions, then the agent's, behind the safety filter
+    warmup: MemberWarmup  # the warm-up switch (``.active``)
+    buffer: MemberReplay
+    safety: object  # the safety filter's parameters (None: no filter)
+    mixture: object  # the training mixture (``data.mixture``; None: the data's training events)
+    loc: torch.Tensor  # the observation normalisation
+    scale: torch.Tensor
+    frame_budget: int  # cfg.episodes x the expected episode length
+    device: torch.device
+
+
+def make_run(cfg, splits, seeds: list, rewards: list, drivers=None) -> Parts:
+    """The parts of a run of ``cfg`` (the typed training config) for members with ``seeds`` and ``rewards``:
+    the training events (or the mixture), the normalisation, the env, the agent, the collection policy and
+    the replay buffer. ``drivers``: the IDMParams of the human drivers behind the car (``platoon.pattern``)."""
+    a = cfg.agent
+    safety = filter_params(cfg.safety)
+    train, weights, mixture = splits.train, None, None
+    if cfg.data.mixture:
+        mixture = build_mixture(cfg.data.mixture, splits.train, float(cfg.env.dt), float(cfg.env.a_emergency))
+        train, weights = mixture.events, mixture.weights
+        print(f"[eco_torchrl] training mixture: {mixture.describe()}")
+    # the normalisation: the data's training events' (default), or every event of the mixture
+    loc, scale = obs_stats(train if a.obs_norm_on == "mixture" else splits.train, cfg.env)
+    device = resolve_device(cfg.device)  # env, buffer, networks, losses (validation: on the cpu)
+    k = humans_behind(cfg.platoon.pattern)
+    if k and drivers is None:
+        raise ValueError(f"platoon.pattern={cfg.platoon.pattern!r}: the drivers' IDMParams are needed (drivers=)")
+    env = make_train_env(
+        train,
+        cfg,
+        loc.to(device),
+        scale.to(device),
+        seed=seeds[0],
+        device=device,
+        safety_filter=safety is not None,
+        weights=weights,
+        rewards=rewards,
+        behind=(k, drivers, cfg.platoon.b_max) if k else None,
+    )
+    env.base_env.set_replica_seeds(list(seeds))
+    # the expected episode length under the training distribution (uniform, or the mixture's weights)
+    L = train.length
+    mean_steps = float(L.float().mean()) - 1 if weights is None else float((weights * (L.double() - 1)).sum())
+    frame_budget = int(cfg.episodes * mean_steps)
+    spec = action_spec_of(cfg.env)
+    agent = make_agent(cfg, env, spec, frame_budget, list(seeds), device=device)
+    policy, warmup = make_collect_policy(agent, spec, safety, cfg.env)
+    buffer = make_buffer(a, agent.streams, device=device)
+    return Parts(env, agent, policy, warmup, buffer, safety, mixture, loc, scale, frame_budget, device)
+
+
+def replay_transitions(batch, members: int, safety) -> TensorDict:
+    """What the replay buffer stores of a collected batch, [members, n] (member p's transitions in row p).
+    Behind the safety filter: the applied action (or the actor's own, ``safety.buffer_action=policy``), and
+    the intervention penalty ``safety.penalty``."""
+    flat = batch.reshape(members, -1)
+    if safety is None or "action_policy" not in flat.keys():
+        return flat.select(*REPLAY_KEYS)
+    out = flat.select(*REPLAY_KEYS).clone(False)
+    if safety.penalty > 0:
+        penalty = safety.penalty * (flat.get("action_policy") - flat.get("action")).abs()
+        out.set(("next", "reward"), out.get(("next", "reward")) - penalty)
+    if safety.buffer_action == "policy":
+        out.set("action", flat.get("action_policy"))
+    elif safety.buffer_action != "applied":
+        raise ValueError(f"safety.buffer_action must be 'applied' or 'policy', got {safety.buffer_action!r}")
+    return out

@@ -14,8 +14,10 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from tensordict import TensorDict
 
 from ..params import EcoError
+from .population import member_state
 
 
 class TrainingError(EcoError, RuntimeError):
@@ -219,3 +221,60 @@ class Checkpointer:
             check_buffer_dir(bdir)
             self.buffer.loads(bdir)
         return s
+
+
+# ---------------------------------------------------------------- a population's members and its rollout
+def member_checkpoint(state: dict, agent, env, p: int, config: dict) -> dict:
+    """Member p's checkpoint as a lone run writes it, cut from the population's ``state``
+    (``Checkpointer.state``): its slices of the stacked networks, SWA average and optimiser, its own random
+    stream and env replica's generators, its config; no rollout."""
+    P = agent.members
+    st = dict(state)
+    st["loss"] = member_state(st["loss"], p, P)
+    st["actor"] = member_state(st["actor"], p, P)
+    st["swa"] = member_state(st["swa"], p, P) if st["swa"] else {}
+    st["optimizer"] = member_optimizer_state(st["optimizer"], agent.member_axes, p, P)
+    st["rng"] = {
+        **st["rng"],
+        "torch": agent.streams.gens[p].get_state(),
+        "env": env.rng_state(p),
+        "preview_noise": env.preview_noise_state(p),
+    }
+    st["rng"].pop("streams", None)
+    st["config"] = config
+    return st
+
+
+def member_optimizer_state(sd: dict, axes: list, p: int, members: int) -> dict:
+    """Member p's slice of a stacked optimiser's ``state_dict`` (``axes``: each parameter's member axis; a
+    population of one: all of it)."""
+    if members == 1:
+        axes = [None] * len(axes)
+    state = {}
+    for i, st in sd["state"].items():
+        ax = axes[int(i)]
+        state[i] = {
+            k: (v.narrow(ax, p, 1).clone() if ax is not None and v.ndim else v.clone()) if torch.is_tensor(v) else v
+            for k, v in st.items()
+        }  # (a copy: the state of this batch)
+    return {"state": state, "param_groups": sd["param_groups"]}
+
+
+def rollout_state(collector, env) -> dict | None:
+    """The episodes in flight: the env's per-slot state and the collector's carried tensordict."""
+    if collector is None:
+        return None
+    carrier = collector._carrier  # TorchRL keeps the next step's input here (no public accessor)
+    return {"env": env.dynamic_state(), "carrier": carrier.clone().to_dict()}
+
+
+def restore_rollout(collector, env, streams, s: dict) -> None:
+    """Put back a checkpoint's rollout in flight and its RNG states (after the collector was built: building it
+    reset the env and drew from the RNGs). A run alone's checkpoint without the members' streams (a member's
+    own, or an older one) holds its stream's state as ``torch``."""
+    r = s.get("rollout")
+    if r:
+        env.set_dynamic_state(r["env"])
+        collector._carrier.update(TensorDict(r["carrier"], batch_size=collector._carrier.batch_size))
+    set_rng_state(s["rng"], env)
+    streams.set_states(s["rng"].get("streams", [s["rng"]["torch"]]))

@@ -23,7 +23,7 @@ from ..env.rollout import (
 )
 from ..physics.metrics import compare_to_reference, step_masks
 from ..physics.observation import ObsSpec, trajectory_observation
-from .builders import CRITIC_KEY, action_spec_of, make_actor, make_critic, make_policy, observe
+from .builders import action_spec_of, make_actor, make_critic, make_policy, observe
 from .population import member_state, stacked_state
 
 SCORE_RULE = (
@@ -176,14 +176,10 @@ class Validator:
         scale,
         gamma: float,
         rewards: list | None = None,
-        critic_norm: tuple | None = None,
     ):
         """``cfg``: the typed training config (its ``agent``, ``env``, ``reward``, ``val_stress`` and
-        ``select_max_lag_pct``); ``rewards``: each member's reward (default: ``cfg.reward``, one member);
-        ``critic_norm``: (loc, scale) of the critic's own features (``agent.critic_obs``)."""
+        ``select_max_lag_pct``); ``rewards``: each member's reward (default: ``cfg.reward``, one member)."""
         self.es, self.cfg, self.safety, self.agent, self.gamma = es, cfg, safety, agent, gamma
-        self.critic_spec = ObsSpec.critic_only(cfg.env, cfg.agent.critic_obs)
-        self.critic_norm = critic_norm if cfg.agent.obs_norm else None
         self.rewards = list(rewards) if rewards is not None else [cfg.reward]
         self.loc, self.scale = (loc, scale) if cfg.agent.obs_norm else (None, None)
         self.gap_max = float(cfg.agent.obs_gap_max)
@@ -232,8 +228,8 @@ class Validator:
         k = len(snapshots)
         if k not in self._nets:  # one pair of k-member networks per population size met
             a, e, spec = self.cfg.agent, self.cfg.env, action_spec_of(self.cfg.env)
-            width, extra = ObsSpec.of(e).width, 0 if self.critic_spec is None else self.critic_spec.width
-            critic = make_critic(a, width, spec.shape[-1], k, extra).eval()  # (batch-normalised: the running stats)
+            width = ObsSpec.of(e).width
+            critic = make_critic(a, width, spec.shape[-1], k).eval()  # (batch-normalised: the running stats)
             self._nets[k] = (make_actor(a, width, spec, k), critic)
         actor, critic = self._nets[k]
         actor.load_state_dict(stacked_state([s for _, s, _ in snapshots]))
@@ -270,30 +266,22 @@ class Validator:
         _, N, T = v.shape
         a0 = es.initial_accel(e.dt)
 
-        def features(spec):
-            return torch.stack(
-                [
-                    trajectory_observation(spec, v[i], gap[i], rel[i], acc[i], a0, es.td["v_lead"], e.dt, es.length)
-                    for i in range(k)
-                ]
-            ).float()
-
-        obs = observe(features(ObsSpec.of(e)), self.gap_max)  # what the critic was trained on
+        spec = ObsSpec.of(e)
+        obs = torch.stack(
+            [
+                trajectory_observation(spec, v[i], gap[i], rel[i], acc[i], a0, es.td["v_lead"], e.dt, es.length)
+                for i in range(k)
+            ]
+        ).float()
+        obs = observe(obs, self.gap_max)  # what the critic was trained on
         if self.loc is not None:
             obs = (obs - self.loc) / self.scale
-        extra = None
-        if self.critic_spec is not None:
-            extra = features(self.critic_spec)
-            if self.critic_norm is not None:
-                extra = (extra - self.critic_norm[0]) / self.critic_norm[1]
-        flat = lambda x: None if x is None else x.reshape(k, N * T, -1)  # noqa: E731
-        q = self.q_values(critic, flat(obs), a.reshape(k, N * T, 1).float(), flat(extra)).reshape(k, N, T)
+        q = self.q_values(critic, obs.reshape(k, N * T, -1), a.reshape(k, N * T, 1).float()).reshape(k, N, T)
         last = (L - 1).clamp_min(0)
-        at_end = lambda x: None if x is None else x[torch.arange(k)[:, None], torch.arange(N)[None], last]  # noqa: E731
-        s_end = at_end(obs)  # [k, N, d]
+        s_end = obs[torch.arange(k)[:, None], torch.arange(N)[None], last]  # [k, N, d]
         with set_exploration_type(ExplorationType.DETERMINISTIC):
             a_end = actor(TensorDict({"observation": s_end}, [k, N])).get("action")
-        g = self.q_values(critic, s_end, a_end, at_end(extra))  # bootstrap at the event end (as the training target)
+        g = self.q_values(critic, s_end, a_end)  # bootstrap at the event end (as the training target)
         G = torch.zeros(k, N, T)
         for t in range(T - 2, -1, -1):
             step = t <= L - 2
@@ -303,10 +291,7 @@ class Validator:
         return [(float((q[i] - G[i])[mask[i]].mean()), float(G[i][mask[i]].mean())) for i in range(k)]
 
     @staticmethod
-    def q_values(critic, obs, act, extra=None) -> torch.Tensor:
-        """Q of a stacked critic ([k, M, d] observations and actions, and the critic's own features
-        ``extra`` where it has them -> [k, M])."""
+    def q_values(critic, obs, act) -> torch.Tensor:
+        """Q of a stacked critic ([k, M, d] observations and actions -> [k, M])."""
         td = TensorDict({"observation": obs, "action": act}, list(obs.shape[:-1]))
-        if extra is not None:
-            td[CRITIC_KEY] = extra
         return critic(td).get("state_action_value").mean(-1)  # (a distributional critic's atoms: their mean)

@@ -8,7 +8,7 @@ solves each sub-event under its usual rules; the end-position rule holds the fol
 human's end position (the distance the human drove over the whole event, less what the policy drove
 before the start), so a relabelled command never teaches the policy to fall behind. The plan's commands
 at the policy's own states are what imitation lacked: the oracle's answer where the policy's mistakes
-take it (``rl.demonstrations`` reads the file beside the oracle's plans on the recorded starts).
+take it (``rl.levers.demonstrations`` reads the file beside the oracle's plans on the recorded starts).
 
 The file records the sub-events by their parent event's name, start step and starting state, so that
 they are rebuilt from the training events themselves (``events_of``): a relabelled file of other events

@@ -1,6 +1,6 @@
 """What an off-policy actor-critic algorithm is to the trainer (``Algorithm``), and the networks the
 algorithms share: the deterministic tanh actor (DDPG, TD3), the tanh-normal actor (the SAC family) and
-the critic Q(observation, [critic_extra,] action), each of ``members`` stacked members
+the critic Q(observation, action), each of ``members`` stacked members
 (``population.StackedMLP``)."""
 
 from __future__ import annotations
@@ -16,7 +16,6 @@ from torchrl.objectives import ValueEstimators
 from ..population import StackedMLP
 
 OBS_KEY = "observation"
-CRITIC_KEY = "critic_extra"  # what only the critic reads (``agent.critic_obs``; CarFollowingEnv's critic_obs)
 
 
 def deterministic_actor(hidden: list, obs_dim: int, action_spec, members: int = 1) -> TensorDictSequential:
@@ -57,7 +56,6 @@ class Algorithm:
       ``actor_delay()`` updates);
     - ``critic_params``: the loss's attribute holding the critics' parameters; TorchRL stacks several
       critics in front ([critics, P, ...]: the member axis 1) when ``stacked_critics``;
-    - ``critic_inputs``: the loss hands the critic its own keys (``agent.critic_obs``) everywhere;
     - ``targets``: the loss has target networks (a Polyak update every actor step);
     - ``compiles``: its update may run under ``torch.compile`` (``agent.compile``); False: always eagerly."""
 
@@ -67,25 +65,18 @@ class Algorithm:
     critic_losses: ClassVar[tuple] = ("loss_value",)
     critic_params: ClassVar[str] = "value_network_params"
     stacked_critics: ClassVar[bool] = False
-    critic_inputs: ClassVar[bool] = True
     targets: ClassVar[bool] = True
     compiles: ClassVar[bool] = True
     why_not_population: ClassVar[str] = ""
-    why_no_critic_inputs: ClassVar[str] = ""
 
     def __init__(self, agent_cfg):
         self.cfg = agent_cfg
 
     # ------------------------------------------------------------ what the trainer asks
-    def check(self, members: int, critic_extra: int) -> None:
-        """Refuse what this algorithm cannot train (a population, the critic's own inputs)."""
+    def check(self, members: int) -> None:
+        """Refuse what this algorithm cannot train (a population)."""
         if members > 1 and not self.population:
             raise ValueError(f"agent.algo={self.name}: {self.why_not_population} (train {self.name} runs alone)")
-        if critic_extra and not self.critic_inputs:
-            raise ValueError(
-                f"agent.critic_obs: not with agent={self.name} ({self.why_no_critic_inputs}): use agent=ddpg or "
-                "agent=sac"
-            )
 
     def actor_delay(self) -> int:
         """Updates between two actor (and target) steps."""
@@ -100,11 +91,9 @@ class Algorithm:
     def critic_net(self, in_dim: int, members: int) -> nn.Module:
         return StackedMLP(members, in_dim, self.critic_outputs, list(self.cfg.critic_hidden))
 
-    def make_critic(self, obs_dim: int, action_dim: int, members: int = 1, extra_dim: int = 0) -> ValueOperator:
-        """Q(observation, [critic_extra,] action): ``extra_dim`` the width of the critic's own features
-        (``agent.critic_obs``; 0: none)."""
-        net = self.critic_net(obs_dim + extra_dim + action_dim, members)
-        return ValueOperator(net, in_keys=[OBS_KEY, *([CRITIC_KEY] if extra_dim else []), "action"])
+    def make_critic(self, obs_dim: int, action_dim: int, members: int = 1) -> ValueOperator:
+        """Q(observation, action)."""
+        return ValueOperator(self.critic_net(obs_dim + action_dim, members), in_keys=[OBS_KEY, "action"])
 
     def make_loss(self, actor, critic, action_spec):
         """TorchRL's loss with ``reduction="none"`` (each member's mean is taken by the update)."""

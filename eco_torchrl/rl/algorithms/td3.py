@@ -11,8 +11,6 @@ class TD3(Algorithm):
     critic_losses = ("loss_qvalue",)
     critic_params = "qvalue_network_params"
     stacked_critics = True
-    critic_inputs = False
-    why_no_critic_inputs = "TorchRL's TD3Loss hands its critics only the actor's inputs in the actor loss"
 
     def actor_delay(self) -> int:
         return int(self.cfg.policy_delay)

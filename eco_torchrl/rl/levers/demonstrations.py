@@ -12,7 +12,7 @@ normalisation of the training env) and the oracle's command: the pairs that
   to 0 over ``agent.bc_anneal_frac`` of the frame budget;
 
 and, as whole transitions (``oracle_transitions``: observation, command, the env's reward for each member's
-reward weights, next observation, done flags, the critic's own features), the demonstrations that
+reward weights, next observation, done flags), the demonstrations that
 ``agent.demo_fraction`` mixes into every member's replay batch (DDPGfD-style: that share of each batch drawn
 from the oracle's transitions instead of the member's own, decaying linearly to 0 over
 ``agent.demo_anneal_frac`` of the frame budget; ``mix_demonstrations``).
@@ -34,13 +34,15 @@ from dataclasses import dataclass
 import torch
 from tensordict import TensorDict
 
-from ..control.oracle import trajectories as tj
-from ..control.oracle.relabel import events_of
-from ..data import EventSet
-from ..data.events import DataError
-from ..data.scenarios import SCENARIOS_FORMAT, scenarios_of
-from ..params import EcoError, EnvConfig
-from ..physics.observation import ObsSpec, trajectory_observation
+from ...control.oracle import trajectories as tj
+from ...control.oracle.relabel import events_of
+from ...data import EventSet
+from ...data.events import DataError
+from ...data.scenarios import SCENARIOS_FORMAT, scenarios_of
+from ...params import EcoError, EnvConfig
+from ...physics.observation import ObsSpec, trajectory_observation
+from ..builders import observe
+from . import Lever, Run
 
 
 class DemonstrationError(EcoError, ValueError):
@@ -151,19 +153,16 @@ def oracle_demonstrations(path, train: EventSet, env_cfg, observe, loc=None, sca
     return Demonstrations(torch.cat(xs), torch.cat(acts_), events, left_out)
 
 
-def oracle_transitions(
-    path, train: EventSet, env_cfg, rewards: list, observe, loc=None, scale=None, critic=None
-) -> TensorDict:
+def oracle_transitions(path, train: EventSet, env_cfg, rewards: list, observe, loc=None, scale=None) -> TensorDict:
     """The oracle's plan on the training events as replay transitions, [P, M] for the P members' reward
     configs ``rewards`` (each member's rewards are the env's for its own weights; the rest is shared):
     ``observation`` and ``("next", "observation")`` as the actor sees them (``observe``, ``loc``/``scale``),
     ``action`` the command the env applied, ``("next", "reward")``, ``done``/``terminated``/``truncated``
     as the env flags them (an event's last command truncates it; a collision, which the oracle's gap rule
-    excludes, would terminate it), and with ``critic`` = (its ObsSpec, loc, scale) the critic's own
-    features, ``critic_extra`` at both ends. ``path``: a list joins every file's transitions."""
+    excludes, would terminate it). ``path``: a list joins every file's transitions."""
     paths = _paths(path)
     if len(paths) > 1:
-        parts = [oracle_transitions(p, train, env_cfg, rewards, observe, loc, scale, critic) for p in paths]
+        parts = [oracle_transitions(p, train, env_cfg, rewards, observe, loc, scale) for p in paths]
         return torch.cat(parts, 1)
     accel, train, _ = _plan(paths[0], train, env_cfg)
     by_reward: dict[str, dict] = {}
@@ -185,11 +184,6 @@ def oracle_transitions(
         ("next", "truncated"): (last & ~collided)[acts].unsqueeze(-1),
     }
     out[("next", "done")] = out[("next", "terminated")] | out[("next", "truncated")]
-    if critic is not None:
-        spec, cloc, cscale = critic
-        c = _observations(spec, traj, train, env_cfg)
-        out["critic_extra"] = _normalised(c[acts], cloc, cscale)
-        out[("next", "critic_extra")] = _normalised(c[nxt], cloc, cscale)
     M, P = int(acts.sum()), len(rewards)
     td = TensorDict({k: v.expand(P, *v.shape) for k, v in out.items()}, [P, M])
     td.set(
@@ -256,3 +250,69 @@ def pretrain_actor(actor, demos: Demonstrations, gens: list, steps: int, batch: 
         if log is not None and (i + 1) % max(1, int(steps) // 4) == 0:
             log(f"[eco_torchrl] BC pretraining: step {i + 1}/{steps}, loss {[round(x, 4) for x in loss.tolist()]}")
     return [] if loss is None else loss.detach().tolist()
+
+
+# ---------------------------------------------------------------- the lever
+class DemonstrationsLever(Lever):
+    """Learning from the oracle's plans on the training events (``agent.demo_oracle``, joined by
+    ``agent.demo_extra``'s): BC pretraining before the first batch (``agent.bc_pretrain_steps``), the
+    TD3+BC term of the actor loss (``agent.bc_weight``) and the replay's demonstrations
+    (``agent.demo_fraction``), each annealed over its share of the frame budget."""
+
+    name = "demonstrations"
+
+    def __init__(self, run: Run):
+        a, env_cfg, train = run.cfg.agent, run.cfg.env, run.splits.train
+        self.cfg, self.agent = a, run.agent
+        sources = [a.demo_oracle, *a.demo_extra]
+        norm = (run.loc, run.scale) if a.obs_norm else (None, None)
+        gap_max = float(a.obs_gap_max)
+        self.demos = oracle_demonstrations(sources, train, env_cfg, lambda x: observe(x, gap_max), *norm)
+        self.demos = self.demos.to(run.device)
+        print(
+            f"[eco_torchrl] demonstrations: {len(self.demos):,} oracle steps of {self.demos.events} events "
+            f"({len(sources)} oracle run dirs; {self.demos.left_out} plans left out: not converged)"
+        )
+        self.transitions = None  # the same plans as whole transitions, for the replay batches
+        if a.demo_fraction > 0:
+            self.transitions = oracle_transitions(
+                sources, train, env_cfg, run.rewards, lambda x: observe(x, gap_max), *norm
+            ).to(run.device)
+
+    def share(self, fraction: float) -> float:
+        """The demonstrations' share of a replay batch at ``fraction`` of the frame budget."""
+        if self.transitions is None:
+            return 0.0
+        return demo_fraction(fraction, self.cfg.demo_fraction, self.cfg.demo_anneal_frac)
+
+    def bc_weight(self, fraction: float) -> float:
+        """The BC term's weight at ``fraction`` of the frame budget."""
+        return float(self.cfg.bc_weight) * bc_factor(fraction, self.cfg.bc_anneal_frac)
+
+    def before_training(self, run: Run) -> None:
+        """``agent.bc_pretrain_steps`` behaviour-cloning steps of every member's actor, then the target actor
+        set to it (the critic learns from the first update on)."""
+        a, ag = self.cfg, self.agent
+        if not a.bc_pretrain_steps:
+            return
+        last = pretrain_actor(ag.actor, self.demos, ag.streams.gens, a.bc_pretrain_steps, a.batch_size, a.bc_lr)
+        if ag.has_target_actor():
+            with torch.no_grad():
+                ag.loss.target_actor_network_params.update_(ag.loss.actor_network_params.detach().clone())
+        print(f"[eco_torchrl] BC pretraining: {a.bc_pretrain_steps} steps, last loss per member {last}")
+
+    def on_samples(self, samples, fraction: float):
+        f = self.share(fraction)
+        return mix_demonstrations(samples, self.transitions, self.agent.streams.gens, f) if f > 0 else samples
+
+    def loss_terms(self, fraction: float, step_actor: bool) -> tuple:
+        w = self.bc_weight(fraction) if step_actor else 0.0
+        if w <= 0:
+            return ()
+        obs, act = self.demos.sample(self.agent.streams.gens, self.cfg.batch_size)
+        return (("loss_bc", bc_term, (obs, act, torch.tensor(w))),)
+
+
+def build(run: Run) -> DemonstrationsLever | None:
+    """The lever when ``agent.demo_oracle`` names an oracle run (else None)."""
+    return DemonstrationsLever(run) if run.cfg.agent.demo_oracle else None
