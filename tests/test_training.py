@@ -514,3 +514,33 @@ def test_a_checkpoint_from_before_the_observation_key_loads_as_the_3_feature_pol
     es = generate_synthetic(12, 5)
     a, b = (evaluate_policy(p, es, trained.env) for p in (new, old))
     assert all(torch.equal(a[k], b[k]) for k in ("v", "gap", "accel"))
+
+
+@pytest.mark.slow
+def test_a_checkpoint_of_an_earlier_release_is_migrated_in_one_place(run, tmp_path, capsys):
+    """rl/checkpoint.py: migrate: a 0.3 checkpoint (agent.critic_obs in its config, one replica's event
+    generator as a single state, no members' streams) loads in the current format; one trained with
+    critic-only inputs on still gives its policy, and refuses a resume with one line."""
+    from eco_torchrl.rl.checkpoint import load_checkpoint, migrate
+    from eco_torchrl.rl.policy import load_policy
+
+    d, _ = run
+    s = torch.load(d / "last.pt", weights_only=True)
+    s["config"]["agent"]["critic_obs"] = []
+    s["rng"]["env"] = s["rng"]["env"][0]
+    s["rng"].pop("streams")
+    s.pop("members")
+    m = migrate(s)
+    assert "critic_obs" not in m["config"]["agent"] and "retired" not in m
+    assert isinstance(m["rng"]["env"], list) and torch.equal(m["rng"]["streams"][0], m["rng"]["torch"])
+    old = tmp_path / "old"
+    shutil.copytree(d, old, ignore=shutil.ignore_patterns("wandb", "logs"))
+    s = torch.load(d / "last.pt", weights_only=True)
+    s["config"]["agent"]["critic_obs"] = ["lead_preview"]
+    torch.save(s, old / "last.pt")
+    assert load_checkpoint(old / "last.pt")["retired"] == {"agent.critic_obs": ["lead_preview"]}
+    load_policy(old / "last.pt")  # the actor never saw the critic's features: it evaluates as before
+    capsys.readouterr()
+    assert run_app("train.py", f"resume={old}") == 2
+    err = capsys.readouterr().err
+    assert "trained with agent.critic_obs=['lead_preview'], retired since" in err and "Traceback" not in err

@@ -128,7 +128,14 @@ def _resume_config(cfg, resume: str):
             f"not {' '.join(ignored)}"
         )
     with reported():
-        saved = OmegaConf.merge(OmegaConf.structured(TrainConfig), load_checkpoint(last)["config"])
+        s = load_checkpoint(last)
+    if s.get("retired"):  # (rl/checkpoint.py: migrate)
+        fail(
+            f"resume={resume}: trained with {', '.join(f'{k}={v}' for k, v in s['retired'].items())}, retired since: "
+            "it cannot be resumed (its policy still evaluates: evaluate.py checkpoint=<run dir>)"
+        )
+    with reported():
+        saved = OmegaConf.merge(OmegaConf.structured(TrainConfig), s["config"])
     if any(override_key(o) == "episodes" for o in given):
         saved.episodes = cfg.episodes  # the budget may be extended on resume; else the run's own
     return checked(saved)

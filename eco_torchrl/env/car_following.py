@@ -91,15 +91,12 @@ def _states(gens: list, replica: int | None):
 
 
 def _restore(gens: list, state, replica: int | None) -> None:
-    """Put back ``_states``' result: a list (every replica), one replica's, or a single state of an older
-    checkpoint (replica 0's)."""
+    """Put back ``_states``' result: a list (every replica), or one replica's."""
     if replica is not None:
         gens[replica].set_state(state)
-    elif isinstance(state, (list, tuple)):
-        for g, st in zip(gens, state, strict=True):
-            g.set_state(st)
-    else:
-        gens[0].set_state(state)
+        return
+    for g, st in zip(gens, state, strict=True):
+        g.set_state(st)
 
 
 class CarFollowingEnv(EnvBase):
@@ -310,8 +307,7 @@ class CarFollowingEnv(EnvBase):
         return _states(self._rngs, replica)
 
     def set_rng_state(self, state, replica: int | None = None) -> None:
-        """Restore ``rng_state()``: the following resets draw the same events as they did after it (a
-        single tensor, as checkpoints of one replica held it before the list, restores replica 0's)."""
+        """Restore ``rng_state()``: the following resets draw the same events as they did after it."""
         _restore(self._rngs, state, replica)
 
     def preview_noise_state(self, replica: int | None = None):
@@ -321,8 +317,7 @@ class CarFollowingEnv(EnvBase):
         return _states(self._noise_rngs, replica)
 
     def set_preview_noise_state(self, state, replica: int | None = None) -> None:
-        """Restore ``preview_noise_state()`` (a single tensor, as checkpoints held it before one generator per
-        replica, restores replica 0's)."""
+        """Restore ``preview_noise_state()``."""
         _restore(self._noise_rngs, state, replica)
 
     def _noise_draw(self, counts: list) -> torch.Tensor:

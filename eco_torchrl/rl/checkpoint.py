@@ -46,12 +46,10 @@ def rng_state(env) -> dict:
 def set_rng_state(s: dict, env) -> None:
     torch.set_rng_state(s["torch"])
     n, p = s["numpy"], s["python"]
-    if isinstance(n, dict):
-        n = (n["kind"], n["keys"].numpy().astype(np.uint32), n["pos"], n["has_gauss"], n["cached_gaussian"])
-    np.random.set_state(n)  # (a tuple: the older, pickled-tuple format)
-    if isinstance(p, dict):
-        p = (p["version"], tuple(p["internal"]), p["gauss_next"])
-    random.setstate(p)
+    np.random.set_state(
+        (n["kind"], n["keys"].numpy().astype(np.uint32), n["pos"], n["has_gauss"], n["cached_gaussian"])
+    )
+    random.setstate((p["version"], tuple(p["internal"]), p["gauss_next"]))
     env.set_rng_state(s["env"])
     if "preview_noise" in s:  # (absent from checkpoints written before it was kept: their runs restart it)
         env.set_preview_noise_state(s["preview_noise"])
@@ -97,6 +95,47 @@ def load_checkpoint(path: str | Path) -> dict:
         ) from None
     if not isinstance(s, dict) or not isinstance(s.get("config"), dict):
         raise TrainingError(f"{path}: not an eco_torchrl checkpoint (no saved config)")
+    return migrate(s)
+
+
+# keys of older releases that are gone: (node, key, the value that meant "off"); a checkpoint with the key off
+# loads as if it never had it; one trained with it on keeps it under "retired" (its policy loads, it cannot resume)
+RETIRED_KEYS = (("agent", "critic_obs", []),)  # critic-only inputs, retired in 0.4.0 (docs/preview.md)
+
+
+def migrate(s: dict) -> dict:
+    """A checkpoint of any earlier release in the current format, the one home of every older format: the
+    retired config keys taken out (``RETIRED_KEYS``; a value that was on is kept in ``s["retired"]``), the RNG
+    states of one replica (a single generator state, before one per replica) as one-element lists, a lone
+    run's own random stream (before one stream per member) as ``rng.streams``, numpy's and Python's states as
+    dicts (they were pickled tuples)."""
+    cfg, retired = s["config"], {}
+    for node, key, off in RETIRED_KEYS:
+        value = (cfg.get(node) or {}).pop(key, off) if isinstance(cfg.get(node), dict) else off
+        if value != off:
+            retired[f"{node}.{key}"] = value
+    if retired:
+        s["retired"] = retired
+    rng = s.get("rng")
+    if isinstance(rng, dict):
+        for k in ("env", "preview_noise"):
+            if torch.is_tensor(rng.get(k)):
+                rng[k] = [rng[k]]
+        if "streams" not in rng and torch.is_tensor(rng.get("torch")) and "members" not in s:
+            rng["streams"] = [rng["torch"]]
+        p = rng.get("python")
+        if isinstance(p, tuple):
+            rng["python"] = {"version": p[0], "internal": list(p[1]), "gauss_next": p[2]}
+        n = rng.get("numpy")
+        if isinstance(n, tuple):
+            kind, keys, pos, has_gauss, gauss = n
+            rng["numpy"] = {
+                "kind": str(kind),
+                "keys": torch.from_numpy(np.asarray(keys).astype(np.int64)),
+                "pos": int(pos),
+                "has_gauss": int(has_gauss),
+                "cached_gaussian": float(gauss),
+            }
     return s
 
 
@@ -271,10 +310,10 @@ def rollout_state(collector, env) -> dict | None:
 def restore_rollout(collector, env, streams, s: dict) -> None:
     """Put back a checkpoint's rollout in flight and its RNG states (after the collector was built: building it
     reset the env and drew from the RNGs). A run alone's checkpoint without the members' streams (a member's
-    own, or an older one) holds its stream's state as ``torch``."""
+    own; ``migrate`` gives it ``streams``) holds its stream's state as ``torch``."""
     r = s.get("rollout")
     if r:
         env.set_dynamic_state(r["env"])
         collector._carrier.update(TensorDict(r["carrier"], batch_size=collector._carrier.batch_size))
     set_rng_state(s["rng"], env)
-    streams.set_states(s["rng"].get("streams", [s["rng"]["torch"]]))
+    streams.set_states(s["rng"]["streams"])
