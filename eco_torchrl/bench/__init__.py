@@ -44,6 +44,7 @@ from ..env.rollout import eval_env, idm_trajectories, metrics_of
 from ..params import WALL_PARTS
 from ..physics.fuel import A_MAX, A_MIN, VT_MICRO_NEG, VT_MICRO_POS
 from ..physics.reward import RewardParams
+from ..report.training import write_curves
 from ..rl.builders import make_collector
 from ..rl.trainer import Trainer
 
@@ -427,7 +428,7 @@ def bench_population(overrides: list[str]) -> dict:
                 d.mkdir()
                 members.append(Member(seed, dataclasses.replace(cfg.reward, w_fuel=w), d, {"seed": seed}))
             t0 = time.perf_counter()
-            tr = Trainer(cfg, sp, tmp, members=members)
+            tr = Trainer(cfg, sp, tmp, members=members, curves=write_curves)  # (as train.py writes them)
             startup = time.perf_counter() - t0
             t0 = time.perf_counter()
             progress = tr.train(progress_bar=False)

@@ -1,6 +1,7 @@
 """A training run's curves in its run dir: ``episodes.csv``, ``validation.json`` and ``training_curve.png``
 (the paper's Fig. 3). The training apps hand ``write_curves`` to the trainer (``Trainer(curves=...)``),
-which calls it after every validation of a member and when a run stops."""
+which calls it after every validation of a member (the figure once the member is done: the files hold
+its data at every validation) and when a run stops."""
 
 from __future__ import annotations
 
@@ -11,15 +12,17 @@ from pathlib import Path
 import numpy as np
 
 
-def write_curves(run_dir: Path, progress) -> None:
-    """episodes.csv, validation.json and training_curve.png of a member's ``progress`` (``rl.progress.Progress``)."""
+def write_curves(run_dir: Path, progress, plot: bool = True) -> None:
+    """episodes.csv and validation.json of a member's ``progress`` (``rl.progress.Progress``), and with ``plot``
+    training_curve.png."""
     run_dir = Path(run_dir)
     with open(run_dir / "episodes.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["episode", "frames", "reward_per_step", "length", "collision"])
         w.writerows(progress.episode_log)
     (run_dir / "validation.json").write_text(json.dumps(progress.val_log, indent=2))
-    plot_training_curve(progress.episode_log, run_dir / "training_curve.png")
+    if plot:
+        plot_training_curve(progress.episode_log, run_dir / "training_curve.png")
 
 
 def plot_training_curve(episode_log, path: Path, window: int = 50) -> None:

@@ -59,8 +59,9 @@ class Trainer:
         """``cfg``: the typed training config (``apps/config.py: TrainConfig``) the members share (apart from
         their seeds and reward weights); ``config``: the same as plain data, saved in every checkpoint
         (default: ``cfg`` as a dict); ``drivers``: the IDMParams of the human drivers behind the car when
-        ``cfg.platoon.pattern`` has them (the app resolves ``platoon.driver``); ``curves(run_dir, progress)``:
-        writes a member's curves after each of its validations (``report.training.write_curves``; None: none)."""
+        ``cfg.platoon.pattern`` has them (the app resolves ``platoon.driver``); ``curves(run_dir, progress, plot)``:
+        writes a member's curves after each of its validations, ``plot`` once it is done
+        (``report.training.write_curves``; None: none)."""
         self.cfg, self.splits, self.run_dir, self.curves = cfg, splits, Path(run_dir), curves
         self.members = members or [
             Member(cfg.seed, cfg.reward, self.run_dir, config if config is not None else asdict(cfg), logger)
@@ -316,8 +317,8 @@ class Trainer:
             atomic_save(state, member.run_dir / "best.pt")
         if not self._in_group_dir(p):  # in its own dir: its own last.pt (evaluate.py reads it)
             atomic_save({**state, "rollout": {}}, member.run_dir / "last.pt")
-        if self.curves is not None:
-            self.curves(member.run_dir, self.progress[p])
+        if self.curves is not None:  # (the figure once the member is done)
+            self.curves(member.run_dir, self.progress[p], self.done[p])
 
     def save_last(self) -> Path:
         """``last.pt`` of the population in its run dir, with the replay buffer and the rollout in flight
@@ -354,7 +355,7 @@ class Trainer:
     def write_curves(self) -> None:
         if self.curves is not None:
             for m, prog in zip(self.members, self.progress):
-                self.curves(m.run_dir, prog)
+                self.curves(m.run_dir, prog, True)
 
     def _name(self, p: int) -> str:
         return "" if self._in_group_dir(p) else f"member {p} ({self.members[p].run_dir}): "
