@@ -252,6 +252,44 @@ def test_a_bad_energy_model_is_refused_before_anything_runs(tmp_path, capsys):
     assert not (tmp_path / "metrics.json").exists()
 
 
+# ------------------------------------------------------------------ the sets in batches of similar length
+def test_sets_of_similar_length_share_an_env_batch_and_each_gets_its_own_trajectories(synthetic_events):
+    """stress/generalization.py: drive_sets: the sets are driven in one batch per group of similar length
+    (data.events.stack pads each to its group's longest), and each set's trajectories are what driving it
+    alone gives (its rows, its length; float32 to its last digits: the batch's vector kernels), behind the
+    safety filter too (its flags)."""
+    from eco_torchrl.data.events import stack
+    from eco_torchrl.params import SafetyParams
+    from eco_torchrl.stress.generalization import drive_sets, length_groups
+    from eco_torchrl.stress.suite import Controller, family_events
+
+    e = EnvConfig()
+    sets = {
+        "cut_in": family_events("cut_in", 4, 0, e),
+        "ngsim-like": synthetic_events.subset(range(6)),
+        "stop_and_go": family_events("stop_and_go", 3, 1, e),
+    }
+    T = {n: es.td["v"].shape[1] for n, es in sets.items()}
+    groups = length_groups(sets)
+    assert sorted(n for g in groups for n in g) == sorted(sets)
+    for g in groups:
+        assert max(T[n] for n in g) <= 2 * min(T[n] for n in g)
+    merged, spans = stack(list(sets.values()))
+    assert len(merged) == 13 and spans == [(0, 4), (4, 10), (10, 13)]
+    assert merged.td["v"].shape[1] == max(T.values()) and torch.equal(
+        merged.td["lead_jump"][:4, : T["cut_in"]], sets["cut_in"].td["lead_jump"]
+    )
+    assert merged.names[4:10] == sets["ngsim-like"].names and merged.td["event_id"].tolist() == list(range(13))
+    idm = Controller("idm")
+    for safety in (None, SafetyParams()):
+        for name, es, traj in drive_sets(idm, sets, e, None, safety):
+            alone = idm.trajectories(es, e, None, safety)
+            assert traj.keys() == alone.keys() and torch.equal(traj["length"], alone["length"])
+            for k, v in alone.items():
+                assert v.shape == traj[k].shape, (name, k)
+                assert torch.allclose(traj[k].double(), v.double(), rtol=1e-5, atol=1e-5), (name, k)
+
+
 # ------------------------------------------------------------------ every family's ceiling (stress/ceiling.py)
 def test_the_reference_driver_replaces_the_followers_record_and_its_distance_is_the_oracles_end_rule():
     from eco_torchrl.control.oracle.problem import human_distance

@@ -299,7 +299,7 @@ def bench_train(overrides: list[str]) -> dict:
         obs_dim = tr.env.observation_spec["observation"].shape[-1]
         args = (
             obs_dim,
-            tr.action_spec.shape[-1],
+            tr.env.action_spec.shape[-1],
             list(a.actor_hidden),
             a.batch_size,
             float(cfg.env.a_max),

@@ -154,6 +154,31 @@ def concat(sets: list[EventSet], source: str | None = None) -> EventSet:
     return from_arrays(arrays, names, source or "+".join(s.source for s in sets))
 
 
+def stack(sets: list[EventSet], dt: float = DATA_DT) -> tuple[EventSet, list[tuple[int, int]]]:
+    """The events of ``sets`` as one set, to drive them in one env batch: each set's rows in order, every
+    [N, T] column padded to the longest set's T with each event's last value (``lead_jump`` with 0, as
+    ``EventSet`` pads), ``event_id`` offset into the joined ``names``; and each set's row span (start,
+    stop). A set without ``a_init`` gets its first recorded acceleration (``initial_accel(dt)``) where
+    another has one."""
+    T = max(s.td["v"].shape[1] for s in sets)
+    restarted_ = any("a_init" in s.td.keys() for s in sets)
+    parts, names, spans, n = [], [], [], 0
+    for s in sets:
+        cols = {}
+        for k, x in s.td.items():
+            if x.ndim == 2 and x.shape[1] < T:
+                fill = torch.zeros_like(x[:, :1]) if k == "lead_jump" else x[:, -1:]
+                x = torch.cat([x, fill.expand(-1, T - x.shape[1])], 1)
+            cols[k] = x + len(names) if k == "event_id" else x
+        if restarted_ and "a_init" not in cols:
+            cols["a_init"] = s.initial_accel(dt)
+        parts.append(TensorDict(cols, batch_size=[len(s)]))
+        spans.append((n, n + len(s)))
+        names += s.names
+        n += len(s)
+    return EventSet(torch.cat(parts), names, "+".join(dict.fromkeys(s.source for s in sets))), spans
+
+
 def restarted(
     es: EventSet,
     idx: torch.Tensor,
