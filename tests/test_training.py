@@ -374,8 +374,8 @@ def test_numpy_arrays_load_but_objects_do_not(tmp_path):
     from eco_torchrl.rl.checkpoint import TrainingError, load_checkpoint
 
     torch.save({"config": {"seed": 0}, "rng": {"numpy": np.random.get_state()}}, tmp_path / "old.pt")
-    s = load_checkpoint(tmp_path / "old.pt")
-    assert np.array_equal(s["rng"]["numpy"][1], np.random.get_state()[1])
+    s = load_checkpoint(tmp_path / "old.pt")  # (migrated: numpy's state as the plain dict of rng_state)
+    assert np.array_equal(s["rng"]["numpy"]["keys"].numpy(), np.random.get_state()[1].astype(np.int64))
     torch.save({"config": {"seed": 0}, "x": _Evil(tmp_path / "ran")}, tmp_path / "evil.pt")
     with pytest.raises(TrainingError, match="evil.pt: refused"):
         load_checkpoint(tmp_path / "evil.pt")
