@@ -60,26 +60,27 @@ REPLAY_KEYS = (
 
 
 # ---------------------------------------------------------------- env and observation normalisation
-def record_observation(es: EventSet, env_cfg=None, spec: ObsSpec | None = None) -> torch.Tensor:
-    """The observation of ``spec`` (default: ``env.obs``) at every recorded step of ``es`` [N, T, width]:
+def record_observation(es: EventSet, env_cfg=None) -> torch.Tensor:
+    """The observation of ``env.obs`` at every recorded step of ``es`` [N, T, width]:
     the human drivers' own states, accelerations and leaders (the env's convention: the first step's
     previous acceleration is the record's first)."""
     e = EnvConfig.merged(env_cfg)
     td = es.td
     acc = es.human_accel(e.dt)
-    spec = ObsSpec.of(e) if spec is None else spec
-    return trajectory_observation(spec, td["v"], td["gap"], td["rel"], acc, acc[:, 0], td["v_lead"], e.dt, es.length)
+    return trajectory_observation(
+        ObsSpec.of(e), td["v"], td["gap"], td["rel"], acc, acc[:, 0], td["v_lead"], e.dt, es.length
+    )
 
 
-def obs_stats(es: EventSet, env_cfg=None, spec: ObsSpec | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-    """Mean and std of each observation column (of ``spec``; default ``env.obs``, by default v, gap, rel)
-    over every recorded step of ``es`` (the training events)."""
-    x = record_observation(es, env_cfg, spec)[es.valid_mask()].float()
+def obs_stats(es: EventSet, env_cfg=None) -> tuple[torch.Tensor, torch.Tensor]:
+    """Mean and std of each observation column (of ``env.obs``, by default v, gap, rel) over every recorded
+    step of ``es`` (the training events)."""
+    x = record_observation(es, env_cfg)[es.valid_mask()].float()
     return x.mean(0), x.std(0).clamp_min(1e-3)
 
 
-def obs_norm(loc: torch.Tensor, scale: torch.Tensor, key: str = OBS_KEY) -> ObservationNorm:
-    return ObservationNorm(loc=loc.clone(), scale=scale.clone(), in_keys=[key], standard_normal=True)
+def obs_norm(loc: torch.Tensor, scale: torch.Tensor) -> ObservationNorm:
+    return ObservationNorm(loc=loc.clone(), scale=scale.clone(), in_keys=[OBS_KEY], standard_normal=True)
 
 
 def observe(obs: torch.Tensor, gap_max: float) -> torch.Tensor:
