@@ -280,6 +280,10 @@ def test_sets_of_similar_length_share_an_env_batch_and_each_gets_its_own_traject
         merged.td["lead_jump"][:4, : T["cut_in"]], sets["cut_in"].td["lead_jump"]
     )
     assert merged.names[4:10] == sets["ngsim-like"].names and merged.td["event_id"].tolist() == list(range(13))
+    short = sets["ngsim-like"].td  # padded with each event's last value (what a preview reads past the end)
+    for k in ("v", "gap", "rel", "v_lead"):
+        pad = merged.td[k][4:10, T["ngsim-like"] :]
+        assert torch.equal(pad, short[k][:, -1:].expand_as(pad)), k
     idm = Controller("idm")
     for safety in (None, SafetyParams()):
         for name, es, traj in drive_sets(idm, sets, e, None, safety):
