@@ -1,7 +1,6 @@
 # python -m eco_torchrl.oracle [data=ngsim] [split=test] [oracle.solver=ipopt|torch] [oracle.gap_rule=headway] [oracle.objective=power:<vehicle>]
 # The fuel-optimal follower with the whole lead trajectory known (eco_torchrl/control/oracle/problem.py).
-# Demonstrations (docs/oracle.md): split=train relabel.checkpoint=<run> solves from a policy's states (DAgger-style);
-# stress.seed=<training seed> stress.n=<per family> solves stress scenarios instead of the data's events.
+# Demonstrations for agent.demo_oracle (docs/oracle.md): split=train with the run's data settings.
 # Every default lives in its dataclass (eco_torchrl/params.py and eco_torchrl/apps/config.py: OracleAppConfig); this file sets only what differs from it.
 defaults:
   - oracle_schema

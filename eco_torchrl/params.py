@@ -381,34 +381,6 @@ class OracleParams(FromConfig):
             raise ValueError(f"{bad[0]}: {bad[1]}")
 
 
-@dataclass
-class RelabelParams:
-    """The oracle app's ``relabel`` node: DAgger-style relabelling (control/oracle/relabel.py). With a
-    ``checkpoint``, the oracle is solved not from the training events' recorded starts but from states the
-    policy reached on them: ``per_event`` start steps per event, drawn with ``seed`` at least ``min_steps``
-    before the event's end, each solved to the event's end under the same rules (the end position: the
-    recorded human's)."""
-
-    checkpoint: Optional[str] = None  # a run dir (best.pt), a .pt file, or pretrained
-    per_event: Count = 2
-    min_steps: Count = 30  # the shortest remainder solved (3 s at dt 0.1)
-    seed: Annotated[int, Ge(0)] = 0
-
-
-@dataclass
-class StressDemoParams:
-    """The oracle app's ``stress`` node: with a ``seed`` (a training seed, >= 2000: ``SEED_RANGES``), the
-    oracle is solved on ``n`` stress scenarios of each of ``families`` (``data.scenarios.scenario_set``, each
-    cut to ``max_s``) instead of the data's events: demonstrations off I-80 (``agent.demo_extra``). Where no
-    human drove, the end-position rule is the one of every family's ceiling: at least IDM's distance behind
-    the safety filter (``stress.ceiling``)."""
-
-    seed: Optional[int] = None
-    n: Count = 20  # scenarios per family
-    families: list = field(default_factory=lambda: list(SUITE_FAMILIES))
-    max_s: Positive = 120.0  # s
-
-
 # ---------------------------------------------------------------- the simulator (env/car_following.py)
 @dataclass
 class EnvConfig:
@@ -597,10 +569,6 @@ class AgentConfig:
     # learning from the oracle (rl/levers/demonstrations.py): an oracle run dir solved on this run's training events
     # (python -m eco_torchrl.oracle split=train with the run's data settings; any other events are refused)
     demo_oracle: Optional[str] = None
-    # more oracle run dirs whose pairs join demo_oracle's: a relabelling of a policy's states on the same training
-    # events (DAgger-style: python -m eco_torchrl.oracle split=train relabel.checkpoint=<run>) or stress scenarios
-    # at a training seed (python -m eco_torchrl.oracle stress.seed=<seed >= 2000>)
-    demo_extra: list = field(default_factory=list)
     bc_pretrain_steps: Annotated[int, Ge(0)] = 0  # behaviour-cloning steps of the actor on its pairs before RL
     bc_lr: Positive = 1e-3  # the pretraining's Adam
     # TD3+BC-style term in the actor loss: bc_weight x mean (pi(s) - a_oracle)^2 on agent.batch_size pairs,

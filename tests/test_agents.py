@@ -285,9 +285,8 @@ def test_fast_annealing_is_torchrls_step_bit_for_bit():
 
 
 # ------------------------------------------------------------------ learning from the oracle (rl/levers/demonstrations.py)
-def _plan_file(tmp_path, es, accel, env_cfg, name="oracle", origin=None):
-    """An oracle run dir holding ``accel`` as the plan of ``es`` (the file python -m eco_torchrl.oracle writes;
-    ``origin``: the record of events not the data's)."""
+def _plan_file(tmp_path, es, accel, env_cfg, name="oracle"):
+    """An oracle run dir holding ``accel`` as the plan of ``es`` (the file python -m eco_torchrl.oracle writes)."""
     from eco_torchrl.control.oracle import trajectories as tj
 
     d = tmp_path / name
@@ -302,7 +301,6 @@ def _plan_file(tmp_path, es, accel, env_cfg, name="oracle", origin=None):
         converged=torch.ones(len(es), dtype=torch.bool),
         env_cfg=env_cfg,
         config_yaml="",
-        origin=origin,
     )
     return d
 
@@ -476,89 +474,22 @@ def test_demo_fraction_mixes_the_oracles_transitions_into_every_members_batches_
     assert rc == 2 and "agent.demo_fraction > 0 needs agent.demo_oracle" in err, err[-2000:]
 
 
-def test_relabelled_states_join_the_demonstrations_and_only_of_training_events(tmp_path, capsys):
-    """agent.demo_extra with a relabelling (DAgger-style): the pairs of an oracle file solved from a driver's states on the
-    training events join demo_oracle's; each sub-event's first pair observes the driver's state there (v, gap,
-    rel from the record); a relabelling of validation events is refused, and so is demo_extra alone."""
-    from eco_torchrl.control.oracle.relabel import restart_events
-    from eco_torchrl.env.rollout import idm_trajectories
-    from eco_torchrl.params import IDMParams
-    from eco_torchrl.rl.levers.demonstrations import DemonstrationError, oracle_demonstrations
-
-    tr0 = _trainer(tmp_path / "a")
-    e, train, val = tr0.cfg.env, tr0.splits.train, tr0.splits.val
-    own = _plan_file(tmp_path, train, train.human_accel(e.dt).clamp(e.a_min, e.a_max), e)
-
-    def relabelled(es, name):
-        sub, rec = restart_events(es, idm_trajectories(es, IDMParams(T=1.8), e), 2, 20, 0, e.dt)
-        return _plan_file(tmp_path, sub, sub.human_accel(e.dt).clamp(e.a_min, e.a_max), e, name, rec), sub, rec
-
-    d, sub, rec = relabelled(train, "relabel")
-    a = oracle_demonstrations(own, train, e, lambda x: x)
-    both = oracle_demonstrations([own, d], train, e, lambda x: x)
-    alone = oracle_demonstrations(d, train, e, lambda x: x)
-    assert len(both) == len(a) + len(alone) and both.events == len(train) + len(sub)
-    assert torch.equal(both.obs[: len(a)], a.obs) and torch.equal(both.obs[len(a) :], alone.obs)
-    firsts = torch.cat([torch.zeros(1, dtype=torch.long), torch.cumsum(sub.length - 1, 0)[:-1]])
-    want = torch.stack([rec["v0"], rec["gap0"], sub.td["v_lead"][:, 0] - rec["v0"]], 1).float()
-    assert torch.allclose(alone.obs[firsts], want, atol=1e-5)
-    dv, _, _ = relabelled(val, "relabel_val")
-    with pytest.raises(DemonstrationError, match="training events only"):
-        oracle_demonstrations([own, dv], train, e, lambda x: x)
-    tr = _trainer(tmp_path / "b", f"agent.demo_oracle={own}", f"agent.demo_extra=[{d}]", "agent.bc_pretrain_steps=2")
-    assert len(tr.levers[0].demos) == len(both) and tr.levers[0].demos.events == both.events
-    capsys.readouterr()
-    rc = run_app("train.py", *FAST, f"agent.demo_extra=[{d}]", f"hydra.run.dir={tmp_path / 'run'}")
-    err = capsys.readouterr().err
-    assert rc == 2 and "agent.demo_extra joins the oracle's own plans" in err, err[-2000:]
-
-
-def test_stress_scenarios_of_a_training_seed_join_the_demonstrations(tmp_path):
-    """agent.demo_extra with an oracle run on stress scenarios: rebuilt from their record (same names, the
-    same leaders), their pairs join; scenarios of a validation or evaluation seed are refused."""
-    from eco_torchrl.data.scenarios import DEMO_TAG, scenario_record, scenario_set, scenarios_of
-    from eco_torchrl.env.rollout import idm_trajectories
-    from eco_torchrl.params import IDMParams
+def test_an_oracle_file_of_a_retired_source_is_refused_in_one_line(tmp_path):
+    """Oracle files solved from a policy's states (DAgger-style) or on stress scenarios (until 0.4.0) carry the
+    record of their events (``origin``): demonstrations from them are refused with the reason, not misread."""
+    from eco_torchrl.control.oracle import trajectories as tj
     from eco_torchrl.rl.levers.demonstrations import DemonstrationError, oracle_demonstrations
 
     tr = _trainer(tmp_path / "a")
     e, train = tr.cfg.env, tr.splits.train
-    own = _plan_file(tmp_path, train, train.human_accel(e.dt).clamp(e.a_min, e.a_max), e)
-
-    def solved(seed, name):
-        rec = scenario_record(["hard_brake", "stop_and_go"], 2, seed, 20.0, e.dt, e.a_emergency)
-        es, _ = scenario_set(rec["families"], 2, seed, e.dt, e.a_emergency, 20.0, tag=DEMO_TAG)
-        return _plan_file(tmp_path, es, idm_trajectories(es, IDMParams(), e)["accel"], e, name, rec), es
-
-    d, es = solved(2000, "stress")
-    assert (
-        scenarios_of(
-            scenario_record(["hard_brake", "stop_and_go"], 2, 2000, 20.0, e.dt, e.a_emergency), e.dt, e.a_emergency
-        ).names
-        == es.names
-    )
-    # the leaders depend on env.a_emergency: a trainer with another one would replay the plans against other
-    # leaders, so the file is refused
-    import dataclasses
-
-    from eco_torchrl.data.events import DataError
-
-    rec = torch.load(d / "oracle_trajectories.pt", weights_only=True)["origin"]
-    with pytest.raises(DataError, match="built with env.a_emergency=-8"):
-        scenarios_of(rec, e.dt, -6.0)
-    with pytest.raises(DemonstrationError, match="built with env.a_emergency"):
-        oracle_demonstrations([own, d], train, dataclasses.replace(e, a_emergency=-6.0), lambda x: x)
-    assert len(es) == 4 and all(n.startswith("demo_stress:") for n in es.names)
-    a = oracle_demonstrations(own, train, e, lambda x: x)
-    both = oracle_demonstrations([own, d], train, e, lambda x: x)
-    assert both.events == len(train) + 4 and len(both) > len(a)
-    first = len(a)  # the first scenario's first pair: its start state
-    td = es.td
-    assert torch.allclose(both.obs[first], torch.stack([td["v"][0, 0], td["gap"][0, 0], td["rel"][0, 0]]).float())
-    for seed in (1000, 7):
-        bad, _ = solved(seed, f"stress{seed}")
-        with pytest.raises(DemonstrationError, match="a training seed must be in"):
-            oracle_demonstrations([own, bad], train, e, lambda x: x)
+    d = _plan_file(tmp_path, train, train.human_accel(e.dt).clamp(e.a_min, e.a_max), e)
+    assert len(oracle_demonstrations(d, train, e, lambda x: x)) > 0
+    f = torch.load(d / tj.FILE, weights_only=True)
+    f["origin"] = {"format": "eco_torchrl.relabel/1"}
+    torch.save(f, d / tj.FILE)
+    with pytest.raises(DemonstrationError, match="retired in 0.4.0") as err:
+        oracle_demonstrations(d, train, e, lambda x: x)
+    assert "\n" not in str(err.value)
 
 
 def test_a_plan_that_did_not_converge_is_no_demonstration(tmp_path):

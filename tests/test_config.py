@@ -2,7 +2,6 @@
 
 import copy
 import functools
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -122,30 +121,6 @@ def _groups(node, path=""):
     for k in node:
         if OmegaConf.is_dict(node[k]) and k != "hydra" and not (path == "calibrate" and k == "bounds"):
             yield from _groups(node[k], f"{path}.{k}" if path else k)
-
-
-def test_demonstration_runs_listed_once_and_the_oracle_modes_drive_the_car_alone():
-    """An oracle run named twice in agent.demo_oracle and agent.demo_extra would count its pairs twice; the
-    relabel and stress modes of the oracle take the car alone ('av'), not any string that parses."""
-    with pytest.raises(ConfigError) as e:
-        validate(
-            compose("config", ["agent.demo_oracle=outputs/oracle/train", "agent.demo_extra=[outputs/oracle/train/]"])
-        )
-    assert e.value.key == "agent.demo_extra" and "listed twice" in e.value.why
-    for same in (
-        "./outputs/oracle/train",
-        "outputs/oracle/train/oracle_trajectories.pt",
-        os.path.abspath("outputs/oracle/train"),
-    ):
-        with pytest.raises(ConfigError, match="listed twice"):
-            validate(compose("config", ["agent.demo_oracle=outputs/oracle/train", f"agent.demo_extra=[{same}]"]))
-    validate(compose("config", ["agent.demo_oracle=outputs/oracle/train", "agent.demo_extra=[outputs/oracle/relabel]"]))
-    for mode in ("relabel.checkpoint=pretrained", "stress.seed=2000"):
-        for pattern in ("human av", "av av", "av human"):
-            with pytest.raises(ConfigError) as e:
-                validate(compose("oracle", ["split=train", mode, f"platoon.pattern={pattern}"]))
-            assert e.value.key.split(".")[0] in ("relabel", "stress") and "car alone" in e.value.why, str(e.value)
-        validate(compose("oracle", ["split=train", mode, "platoon.pattern=av*1"]))
 
 
 @pytest.mark.parametrize("name", TOOLS)

@@ -386,63 +386,9 @@ def test_ev_oracle_minimises_the_cars_energy():
         assert float(chk_ev[k].max()) <= 0.05, (k, chk_ev[k])
 
 
-def test_relabelling_solves_from_a_drivers_states_to_the_humans_end_position():
-    """DAgger-style relabelling (control/oracle/relabel.py): starts drawn where the rule says, deterministic in
-    the seed; each sub-event starts at the driver's state there, and its oracle plan ends where the recorded
-    human ended (the driver's distance before the start plus the plan's = the human's whole distance,
-    computed here from the arrays); the record rebuilds the sub-events from the same events only."""
-    from eco_torchrl.control.oracle.relabel import events_of, restart_events, starts
-    from eco_torchrl.data import DataError
-    from eco_torchrl.env.rollout import idm_trajectories
-    from eco_torchrl.params import IDMParams
-
-    n = 70
-    t = np.arange(n) * 0.1
-    es = events(
-        event(8.0 + 2.0 * np.sin(t), 8.0 + 1.5 * np.sin(t - 0.5), 14.0),
-        event(np.r_[np.full(30, 10.0), np.linspace(10.0, 6.0, n - 30)], np.full(n, 10.0), 20.0),
-    )
-    drv = idm_trajectories(es, IDMParams(T=1.6), ENV)  # a driver other than the human
-    sub, rec = restart_events(es, drv, per_event=3, min_steps=20, seed=0, dt=0.1)
-    L = es.length
-    parents = [es.names.index(p) for p in rec["parents"]]
-    assert len(sub) == 6 and parents == [0, 0, 0, 1, 1, 1]
-    for i in (0, 1):
-        t0 = rec["t0"][torch.tensor(parents) == i]
-        assert len(set(t0.tolist())) == 3 and int(t0.min()) >= 1 and int(t0.max()) <= int(L[i]) - 1 - 20
-    assert torch.equal(starts(L, 3, 20, 0)[1], rec["t0"]) and not torch.equal(starts(L, 3, 20, 1)[1], rec["t0"])
-    v_h = es.td["v"].numpy()
-    v_d = drv["v"].double().numpy()
-    plan = solve(sub, rules(), "ipopt", 1)["accel"]
-    tr = tj.replay(sub, plan, ENV)
-    for k, (i, t0) in enumerate(zip(parents, rec["t0"].tolist())):
-        human_m = float(np.sum(0.5 * 0.1 * (v_h[i, : L[i] - 1] + v_h[i, 1 : L[i]])))
-        before_m = float(np.sum(0.5 * 0.1 * (v_d[i, :t0] + v_d[i, 1 : t0 + 1])))
-        assert float(rec["target_m"][k]) == pytest.approx(human_m - before_m, abs=1e-9)
-        assert float(sub.td["v"][k, 0]) == pytest.approx(v_d[i, t0]) and int(sub.length[k]) == int(L[i]) - t0
-        Lk = int(sub.length[k])
-        v_o = tr["v"][k, :Lk].double().numpy()
-        plan_m = float(np.sum(0.5 * 0.1 * (v_o[:-1] + v_o[1:])))
-        assert before_m + plan_m >= human_m - 1e-3, (k, before_m + plan_m, human_m)
-        assert float(tr["gap"][k, :Lk].min()) >= 0
-    # the first jerk's a_prev is the driver's acceleration of the step before its start, on both sides
-    want_a0 = torch.stack([drv["accel"].double()[i, t0 - 1] for i, t0 in zip(parents, rec["t0"].tolist())])
-    assert torch.equal(sub.initial_accel(0.1), want_a0)
-    again = events_of(rec, es)
-    assert torch.equal(again.initial_accel(0.1), want_a0)
-    from eco_torchrl.env.rollout import eval_env
-
-    assert torch.allclose(eval_env(again, ENV).init_accel.double(), want_a0, atol=1e-6)  # the env's a_prev at t = 0
-    assert again.names == sub.names and torch.equal(again.length, sub.length)
-    assert torch.equal(again.td["v"][:, 0], sub.td["v"][:, 0]) and torch.equal(again.td["v_lead"], sub.td["v_lead"])
-    with pytest.raises(DataError, match="not this run's training events"):
-        events_of(rec, es.subset([1]))
-
-
 def test_ipopt_cache_reuses_a_result_only_for_the_same_problem(tmp_path):
     """The per-event cache of an interrupted run is keyed by the rules and the problem's own data: an event of
-    the same name with another start (a relabelling of another policy's states, another seed's scenarios)
-    is solved again, the unchanged one reused."""
+    the same name with another start is solved again, the unchanged one reused."""
     n = 40
     t = np.arange(n) * 0.1
     a = event(8.0 + np.sin(t), np.full(n, 8.0), 14.0)
@@ -455,45 +401,3 @@ def test_ipopt_cache_reuses_a_result_only_for_the_same_problem(tmp_path):
     assert again["events_reused"] == 1
     assert torch.equal(again["accel"][0], first["accel"][0])
     assert solve(events(a, b2), rules(), "ipopt", 1, cache=cache)["events_reused"] == 2
-
-
-def test_relabel_app_writes_a_file_the_training_reads(tmp_path, capsys):
-    """python -m eco_torchrl.oracle split=train relabel.checkpoint=<policy>: the sub-events of the policy's
-    states, solved, saved with their record (names <event>@<t0>, rebuilt from the training events); any
-    other split is refused before anything runs."""
-    from conftest import typed_config
-
-    from eco_torchrl.apps.config import compose
-    from eco_torchrl.apps.oracle import run
-    from eco_torchrl.control.oracle.relabel import events_of
-    from eco_torchrl.data import build_splits
-
-    data = [*_files(tmp_path, n=30), "oracle.n_jobs=1", "oracle.compare_events=0"]
-    od = tmp_path / "relabel"
-    args = [*data, "split=train", "relabel.checkpoint=pretrained", "relabel.per_event=2", "relabel.min_steps=20"]
-    m = run(compose("oracle", args), od)
-    assert "relabelling:" in capsys.readouterr().out
-    d = tj.load(od)
-    train = build_splits(typed_config("oracle", args).data).train
-    sub = events_of(d["origin"], train)
-    assert d["names"] == sub.names and len(sub) == m["n_events"] == 2 * len(train)
-    assert all("@" in n and n.split("@")[0] in train.names for n in d["names"])
-    assert m["oracle"]["events_hard_violated"] == 0
-    with pytest.raises(SystemExit) as ex:
-        run(compose("oracle", [*data, "split=test", "relabel.checkpoint=pretrained"]), tmp_path / "x")
-    err = capsys.readouterr().err
-    assert ex.value.code == 2 and "error: relabel: a policy's relabelled states are demonstrations" in err, err
-    # stress scenarios at a training seed: the oracle held to IDM's distance (this run's 'human' row)
-    sd = tmp_path / "stress"
-    sargs = [*data, "stress.seed=2000", "stress.n=2", "stress.max_s=8", "stress.families=[hard_brake,cut_in]"]
-    m = run(compose("oracle", sargs), sd)
-    d = tj.load(sd)
-    from eco_torchrl.data.scenarios import scenarios_of
-
-    assert d["names"] == scenarios_of(d["origin"], 0.1, -8.0).names and len(d["names"]) == m["n_events"] == 4
-    assert m["models"]["oracle"]["distance_gap_vs_human_pct"] >= -1e-3
-    assert m["models"]["human"]["fuel_total_l"] == pytest.approx(m["models"]["idm"]["fuel_total_l"], rel=1e-6)
-    with pytest.raises(SystemExit) as ex:  # stress scenarios as demonstrations: a training seed only
-        run(compose("oracle", [*data, "stress.seed=1000"]), tmp_path / "y")
-    err = capsys.readouterr().err
-    assert ex.value.code == 2 and "error: stress.seed: a training seed must be in [2000," in err, err

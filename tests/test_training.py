@@ -527,18 +527,22 @@ def test_a_checkpoint_of_an_earlier_release_is_migrated_in_one_place(run, tmp_pa
     d, _ = run
     s = torch.load(d / "last.pt", weights_only=True)
     s["config"]["agent"]["critic_obs"] = []
+    s["config"]["agent"]["demo_extra"] = []  # (0.4: more oracle runs as demonstrations)
     s["rng"]["env"] = s["rng"]["env"][0]
     s["rng"].pop("streams")
     s.pop("members")
     m = migrate(s)
-    assert "critic_obs" not in m["config"]["agent"] and "retired" not in m
+    assert "critic_obs" not in m["config"]["agent"] and "demo_extra" not in m["config"]["agent"]
+    assert "retired" not in m
     assert isinstance(m["rng"]["env"], list) and torch.equal(m["rng"]["streams"][0], m["rng"]["torch"])
     old = tmp_path / "old"
     shutil.copytree(d, old, ignore=shutil.ignore_patterns("wandb", "logs"))
     s = torch.load(d / "last.pt", weights_only=True)
     s["config"]["agent"]["critic_obs"] = ["lead_preview"]
+    s["config"]["agent"]["demo_extra"] = ["outputs/oracle/relabel"]
     torch.save(s, old / "last.pt")
-    assert load_checkpoint(old / "last.pt")["retired"] == {"agent.critic_obs": ["lead_preview"]}
+    want = {"agent.critic_obs": ["lead_preview"], "agent.demo_extra": ["outputs/oracle/relabel"]}
+    assert load_checkpoint(old / "last.pt")["retired"] == want
     load_policy(old / "last.pt")  # the actor never saw the critic's features: it evaluates as before
     capsys.readouterr()
     assert run_app("train.py", f"resume={old}") == 2

@@ -22,7 +22,6 @@ special case. A bound given as a string names a sibling key of the same group.
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Any, Callable, Optional
@@ -49,7 +48,6 @@ from ..params import (
     LR_SCHEDULES,
     NOISES,
     OBS_NORM_ON,
-    ORACLE_FILE,
     ORACLE_GAP_RULES,
     ORACLE_SOLVERS,
     SOURCES,
@@ -76,10 +74,8 @@ from ..params import (
     OracleParams,
     ParamError,
     PlatoonParams,
-    RelabelParams,
     SafetyParams,
     Seed,
-    StressDemoParams,
     SumoOptions,
     ValStressConfig,
     field_tests,
@@ -157,11 +153,6 @@ class OracleAppConfig(_Common):
     split: str = "test"
     every: Count = 1  # keep events 0, k, 2k, ... of the split (evaluate.py every=k reads the same sample)
     threads: Annotated[int, Ge(0)] = 1
-    # DAgger-style relabelling (control/oracle/relabel.py): relabel.checkpoint=<run> solves from that policy's
-    # states on the training events (split=train) instead of their recorded starts
-    relabel: RelabelParams = field(default_factory=RelabelParams)
-    # demonstrations off I-80: stress.seed=<a training seed> solves stress scenarios instead of the data's events
-    stress: StressDemoParams = field(default_factory=StressDemoParams)
 
 
 @dataclass
@@ -360,10 +351,6 @@ def _dataclass_check(cls, node, group):
     return None
 
 
-def _is_str_list(v) -> bool:
-    return not isinstance(v, str) and hasattr(v, "__len__") and all(isinstance(x, str) and x for x in v)
-
-
 def _families(v):
     if isinstance(v, str) or not len(v) or not all(f in STRESS_FAMILIES for f in v):
         return f"must be a non-empty list of {list(STRESS_FAMILIES)}, got {v!r}"
@@ -520,26 +507,6 @@ add_checks(
 )
 
 
-def _car_alone(node) -> bool:
-    """The controlled car alone in ``node``'s platoon.pattern (a pattern that does not parse: its own check
-    says so)."""
-    try:
-        return parse_pattern(node.get("platoon", {}).get("pattern", "av")) == ["av"]
-    except PatternError:
-        return True
-
-
-def _distinct_paths(paths) -> bool:
-    """No oracle run named twice (``None``/empty entries aside), compared as absolute paths, a run dir and
-    its ``oracle_trajectories.pt`` as one."""
-    seen = []
-    for p in paths:
-        if isinstance(p, str) and p.strip():
-            q = os.path.abspath(os.path.expanduser(p.strip()))
-            seen.append(os.path.dirname(q) if os.path.basename(q) == ORACLE_FILE else q)
-    return len(seen) == len(set(seen))
-
-
 def _pattern(v, node, group):
     try:
         parse_pattern(v)
@@ -569,24 +536,6 @@ add_checks(
     one_of("lr_schedule", *LR_SCHEDULES),
     one_of("export_actor", *EXPORT_ACTORS),
     text("demo_oracle", optional=True),
-    Check(
-        "demo_extra",
-        lambda v, n, g: (
-            None if _is_str_list(v) and all(x.strip() for x in v) else f"must be a list of oracle run dirs, got {v!r}"
-        ),
-    ),
-    rule(
-        "demo_extra",
-        lambda v, n: _distinct_paths([n.get("demo_oracle"), *v]),
-        "{value}: an oracle run is listed twice in agent.demo_oracle and agent.demo_extra (its pairs would count "
-        "twice)",
-    ),
-    rule(
-        "demo_extra",
-        lambda v, n: not v or bool(n.get("demo_oracle")),
-        "agent.demo_extra joins the oracle's own plans: it needs agent.demo_oracle=<an oracle run dir of the "
-        "training events>",
-    ),
     rule(
         "bc_pretrain_steps",
         lambda v, n: not v or bool(n.get("demo_oracle")),
@@ -662,43 +611,6 @@ add_checks(
         "env",
         lambda v, n: not float(v.a_max) > float(v.fuel_a_max),
         "the oracle needs env.a_max <= env.fuel_a_max (VT-Micro's validity range)",
-    ),
-    schema=OracleAppConfig,
-)
-add_checks(
-    "relabel",
-    *field_checks(RelabelParams),
-    text("checkpoint", optional=True),
-    schema=OracleAppConfig,
-)
-add_checks(
-    "stress",
-    *field_checks(StressDemoParams),
-    Check("seed", _seed_range("training")),  # (None: not a stress run)
-    Check("families", lambda v, n, g: _families(v)),
-    schema=OracleAppConfig,
-)
-add_checks(
-    "",
-    rule(
-        "relabel",
-        lambda v, n: not v.checkpoint or n.get("split") == "train",
-        "a policy's relabelled states are demonstrations, which come from the training events only: use split=train",
-    ),
-    rule(
-        "relabel",
-        lambda v, n: not v.checkpoint or _car_alone(n),
-        "relabelling solves the car alone (platoon.pattern=av)",
-    ),
-    rule(
-        "stress",
-        lambda v, n: v.seed is None or not n.get("relabel", {}).get("checkpoint"),
-        "stress.seed solves stress scenarios, relabel.checkpoint a policy's states on the data's events: one at a time",
-    ),
-    rule(
-        "stress",
-        lambda v, n: v.seed is None or _car_alone(n),
-        "the stress scenarios' oracle drives the car alone (platoon.pattern=av)",
     ),
     schema=OracleAppConfig,
 )

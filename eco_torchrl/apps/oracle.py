@@ -23,7 +23,6 @@ from omegaconf import DictConfig, OmegaConf
 
 from ..control.oracle import trajectories as tj
 from ..control.oracle.problem import Behind, Rules, check_trajectories, non_monotone_region
-from ..control.oracle.relabel import restart_events
 from ..control.oracle.solve import (
     HARD,
     compare_solvers,
@@ -33,50 +32,15 @@ from ..control.oracle.solve import (
     summarize_checks,
 )
 from ..data import build_splits
-from ..data.scenarios import scenario_record, scenarios_of
 from ..env.rollout import model_trajectories
 from ..env.safety import filter_params
 from ..evaluation.platoon import add_platoon, string_cars, string_key
 from ..evaluation.results import evaluate_trajectories, markdown_table, write_outputs
 from ..physics.platoon import humans_behind
-from ..rl.policy import load_policy
-from ..stress.ceiling import with_reference_driver
 from .calibrate import platoon_driver
 from .common import EXIT_INTERRUPTED, checked, every_kth, fail, reported, run_dir, typed
 from .config import CONF_DIR
 from .evaluate import model_drives
-
-
-def policy_states(cfg, es, log=say):
-    """(the sub-events that start from the states the policy ``cfg.relabel.checkpoint`` reaches on ``es``
-    behind the safety filter, their record): ``control.oracle.relabel``."""
-    r = cfg.relabel
-    policy, _ = load_policy(r.checkpoint)
-    traj = model_trajectories("policy", es, cfg.env, cfg.reward, safety=filter_params(cfg.safety), policy=policy)
-    sub, record = restart_events(es, traj, r.per_event, r.min_steps, r.seed, float(cfg.env.dt))
-    record.update(checkpoint=str(r.checkpoint), seed=int(r.seed), per_event=int(r.per_event))
-    log(
-        f"[oracle] relabelling: {len(sub)} states of {r.checkpoint} on {len(set(record['parents']))} events "
-        f"({r.per_event} per event, seed {r.seed}, >= {r.min_steps} steps before the end); in this run the "
-        "'human' row is that policy from each state, and the oracle ends where the recorded human ended"
-    )
-    return sub, record
-
-
-def stress_scenarios(cfg, log=say):
-    """(``cfg.stress``'s scenarios, their record), the follower's columns IDM's behind the safety filter: the
-    oracle's end-position rule reads them (``stress.ceiling.with_reference_driver``, every family's ceiling's
-    rule), and so do this run's tables ('human' is that IDM)."""
-    s = cfg.stress
-    dt, a_emergency = float(cfg.env.dt), float(cfg.env.a_emergency)
-    record = scenario_record(s.families, s.n, s.seed, s.max_s, dt, a_emergency)
-    es = scenarios_of(record, dt, a_emergency)
-    ref = model_trajectories("idm", es, cfg.env, cfg.reward, cfg.idm, safety=filter_params(cfg.safety))
-    log(
-        f"[oracle] {len(es)} stress scenarios ({s.n} of each of {', '.join(s.families)}, training seed {s.seed}, "
-        f"<= {s.max_s:g} s); the end rule: IDM's distance behind the filter, which is the 'human' row of this run"
-    )
-    return with_reference_driver(es, ref), record
 
 
 def run(raw: DictConfig, out: Path, log=say) -> dict:
@@ -88,15 +52,6 @@ def run(raw: DictConfig, out: Path, log=say) -> dict:
     with reported():
         splits = build_splits(cfg.data)
         es, subset = every_kth(splits.get(cfg.split), cfg.split, cfg.every)
-    origin = None
-    if cfg.relabel.checkpoint:  # DAgger-style: from the policy's own states on the training events
-        with reported("relabel.checkpoint"):
-            es, origin = policy_states(cfg, es, log)
-        subset = f"{subset}/relabel"
-    elif cfg.stress.seed is not None:  # stress scenarios at a training seed, IDM's distance as the end rule
-        with reported("stress"):
-            es, origin = stress_scenarios(cfg, log)
-        subset = f"stress(seed={cfg.stress.seed})"
     with reported("platoon.pattern"):  # the string's oracle: 'av human*<k>'
         k = humans_behind(cfg.platoon.pattern)
     behind = None
@@ -192,7 +147,6 @@ def run(raw: DictConfig, out: Path, log=say) -> dict:
         env_cfg=cfg.env,
         config_yaml=OmegaConf.to_yaml(raw, resolve=True),
         string=string_key(cfg.platoon),
-        origin=origin,
     )
     path = write_outputs(out, result)
     timing = {"solver": p.solver, "n_jobs": p.n_jobs, "events": len(es), "solve_s": round(sol["solve_s"], 3)}

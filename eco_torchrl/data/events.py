@@ -85,11 +85,8 @@ class EventSet:
         return torch.where(valid_mask(self.length - 1, v.shape[1]), a, torch.zeros_like(a))
 
     def initial_accel(self, dt: float = 0.1) -> torch.Tensor:
-        """[N] the acceleration before step 0 (the env's a_prev at t = 0, which the first jerk reads): a
-        restarted event's ``a_init`` (the driver's last acceleration before its start), else the recorded
-        follower's first acceleration."""
-        if "a_init" in self.td.keys():
-            return self.td["a_init"]
+        """[N] the acceleration before step 0 (the env's a_prev at t = 0, which the first jerk reads): the
+        recorded follower's first acceleration."""
         return self.human_accel(dt)[:, 0]
 
 
@@ -154,14 +151,12 @@ def concat(sets: list[EventSet], source: str | None = None) -> EventSet:
     return from_arrays(arrays, names, source or "+".join(s.source for s in sets))
 
 
-def stack(sets: list[EventSet], dt: float = DATA_DT) -> tuple[EventSet, list[tuple[int, int]]]:
+def stack(sets: list[EventSet]) -> tuple[EventSet, list[tuple[int, int]]]:
     """The events of ``sets`` as one set, to drive them in one env batch: each set's rows in order, every
     [N, T] column padded to the longest set's T with each event's last value (``lead_jump`` with 0, as
     ``EventSet`` pads), ``event_id`` offset into the joined ``names``; and each set's row span (start,
-    stop). A set without ``a_init`` gets its first recorded acceleration (``initial_accel(dt)``) where
-    another has one."""
+    stop)."""
     T = max(s.td["v"].shape[1] for s in sets)
-    restarted_ = any("a_init" in s.td.keys() for s in sets)
     parts, names, spans, n = [], [], [], 0
     for s in sets:
         cols = {}
@@ -170,62 +165,8 @@ def stack(sets: list[EventSet], dt: float = DATA_DT) -> tuple[EventSet, list[tup
                 fill = torch.zeros_like(x[:, :1]) if k == "lead_jump" else x[:, -1:]
                 x = torch.cat([x, fill.expand(-1, T - x.shape[1])], 1)
             cols[k] = x + len(names) if k == "event_id" else x
-        if restarted_ and "a_init" not in cols:
-            cols["a_init"] = s.initial_accel(dt)
         parts.append(TensorDict(cols, batch_size=[len(s)]))
         spans.append((n, n + len(s)))
         names += s.names
         n += len(s)
     return EventSet(torch.cat(parts), names, "+".join(dict.fromkeys(s.source for s in sets))), spans
-
-
-def restarted(
-    es: EventSet,
-    idx: torch.Tensor,
-    t0: torch.Tensor,
-    v0: torch.Tensor,
-    gap0: torch.Tensor,
-    target_m: torch.Tensor,
-    follower: dict | None = None,
-    a_init: torch.Tensor | None = None,
-) -> EventSet:
-    """Sub-events of ``es``: for each k, event ``idx[k]`` from its step ``t0[k]`` to its end, the follower
-    starting at speed ``v0[k]`` and gap ``gap0[k]`` instead of the recorded state (the leader's rows, its
-    jumps after the start, are the event's own). ``target_m`` [K] is the distance the follower must cover
-    over the sub-event to end where the recorded follower ended (key ``distance_target``, which the oracle's
-    end-position rule reads in place of the recorded distance). The follower's columns after the first row
-    are the recorded ones, or ``follower``'s (a driver's trajectories on ``es``: ``v``, ``gap``, ``rel``
-    [N, T] and optionally ``length``, e.g. the policy that reached those states; past its length, as after a
-    collision, its last state is held); only the first row is a starting state, the rest is the reference
-    a run's tables compare with. ``a_init`` [K] is the driver's acceleration before the start (key
-    ``a_init``, the env's a_prev at the first step: ``EventSet.initial_accel``); without it the first
-    recorded difference stands in. The leader's history before the start (``lead_speed_past``) is padded
-    with its speed at the start, as at any event's first step. Named ``<name>@<t0>``."""
-    idx, t0 = torch.as_tensor(idx, dtype=torch.long), torch.as_tensor(t0, dtype=torch.long)
-    L = es.length[idx] - t0
-    if idx.numel() == 0 or bool((L < 2).any()) or bool((t0 < 0).any()):
-        raise DataError(f"restarted: every start must leave >= 2 steps of its event ({es.source})")
-    T = int(L.max())
-    rows = (t0[:, None] + torch.arange(T)[None, :]).clamp_max((es.length[idx] - 1)[:, None])  # pad: last row
-    src = es.td
-    td = TensorDict({}, batch_size=[len(idx)])
-    for k in ("v_lead", "lead_jump", *(("gap", "v", "rel") if follower is None else ())):
-        td[k] = src[k][idx].gather(1, rows)
-    if follower is not None:
-        last = es.length[idx] - 1
-        if "length" in follower:  # a driver that collided: its last state, not the recorder's zeros
-            last = torch.minimum(last, follower["length"][idx].long() - 1)
-        own = (t0[:, None] + torch.arange(T)[None, :]).clamp_max(last[:, None])
-        for k in ("gap", "v", "rel"):
-            td[k] = follower[k][idx].double().gather(1, own.clamp_max(follower[k].shape[1] - 1))
-    td["lead_jump"][:, 0] = 0.0  # the starting gap is given
-    td["v"][:, 0] = torch.as_tensor(v0, dtype=torch.float64)
-    td["gap"][:, 0] = torch.as_tensor(gap0, dtype=torch.float64)
-    td["rel"][:, 0] = td["v_lead"][:, 0] - td["v"][:, 0]
-    td["length"] = L
-    td["event_id"] = torch.arange(len(idx))
-    td["distance_target"] = torch.as_tensor(target_m, dtype=torch.float64)
-    if a_init is not None:
-        td["a_init"] = torch.as_tensor(a_init, dtype=torch.float64)
-    names = [f"{es.names[i]}@{t}" for i, t in zip(idx.tolist(), t0.tolist(), strict=True)]
-    return EventSet(td, names, f"{es.source} restarted")

@@ -14,14 +14,13 @@ jumps built here (each at least ``MIN_JUMP`` in size, above ``LEAD_JUMP_MIN``).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
 
-from ..params import STRESS_FAMILIES, seed_in
-from .events import LEAD_JUMP_MIN, DataError, EventSet, from_arrays
+from ..params import STRESS_FAMILIES
+from .events import LEAD_JUMP_MIN, EventSet, from_arrays
 
 V_LEAD_MAX = 35.0  # m/s: the issue's speed range, 0-35 m/s (126 km/h)
 A_LEAD_MAX = 3.0  # m/s^2: the issue's bound on the lead's acceleration
@@ -428,41 +427,3 @@ def scenario_set(
         family += [name] * int(n)
     names = [f"{tag}:{f}[{i}]" for i, f in enumerate(family)]
     return from_arrays(arrays, names, f"{tag}(seed={int(seed)})"), family
-
-
-SCENARIOS_FORMAT = "eco_torchrl.scenarios/1"
-DEMO_TAG = "demo_stress"  # the names of the scenarios an oracle file was solved on (demo_stress:<family>[i])
-
-
-def scenario_record(families, n: int, seed: int, max_s: float, dt: float, a_emergency: float) -> dict:
-    """What rebuilds a scenario set (``scenarios_of``): an oracle file solved on stress scenarios keeps it
-    (the leaders depend on the step and on ``env.a_emergency``, which bounds and scales their braking)."""
-    return {
-        "format": SCENARIOS_FORMAT,
-        "families": list(families),
-        "n": int(n),
-        "seed": int(seed),
-        "max_s": float(max_s),
-        "dt": float(dt),
-        "a_emergency": float(a_emergency),
-    }
-
-
-def scenarios_of(record: dict, dt: float, a_emergency: float, where: str = "") -> EventSet:
-    """The scenarios of a ``scenario_record``, rebuilt (deterministic in its seed, which must be a training
-    seed: ``params.SEED_RANGES``; the scenarios of validation and evaluation seeds are never demonstrations)
-    for an env of step ``dt`` and ``a_emergency``: the record's own, or they are other leaders (refused)."""
-    if not isinstance(record, dict) or record.get("format") != SCENARIOS_FORMAT:
-        raise DataError(f"{where}not a scenario record")
-    try:
-        seed = seed_in("training", record["seed"], "seed")
-    except ValueError as e:
-        raise DataError(f"{where}{e}") from None
-    for key, want in (("dt", dt), ("a_emergency", a_emergency)):
-        if key not in record or not math.isclose(float(record[key]), float(want), rel_tol=1e-9):
-            raise DataError(
-                f"{where}its scenarios were built with env.{key}={record.get(key, 'unrecorded')}, this env has "
-                f"{float(want):g}: other leaders (solve them again with this env)"
-            )
-    es, _ = scenario_set(record["families"], record["n"], seed, dt, a_emergency, record["max_s"], tag=DEMO_TAG)
-    return es

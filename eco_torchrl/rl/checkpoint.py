@@ -100,7 +100,10 @@ def load_checkpoint(path: str | Path) -> dict:
 
 # keys of older releases that are gone: (node, key, the value that meant "off"); a checkpoint with the key off
 # loads as if it never had it; one trained with it on keeps it under "retired" (its policy loads, it cannot resume)
-RETIRED_KEYS = (("agent", "critic_obs", []),)  # critic-only inputs, retired in 0.4.0 (docs/preview.md)
+RETIRED_KEYS = (  # (node, key, its value when off)
+    ("agent", "critic_obs", []),  # critic-only inputs, retired in 0.4.0 (docs/preview.md)
+    ("agent", "demo_extra", []),  # relabelled states and stress scenarios as demonstrations, retired in 0.4.0
+)
 
 
 def migrate(s: dict) -> dict:

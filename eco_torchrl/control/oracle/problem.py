@@ -180,7 +180,7 @@ class EventProblem:
     gap0: float
     v_lead: np.ndarray  # [L]
     jump: np.ndarray  # [L], lead jump added to the gap at step t
-    human_dist: float  # m, trapezoid of the recorded speeds (a restarted event: its distance_target)
+    human_dist: float  # m, trapezoid of the recorded speeds
     human_accel: np.ndarray  # [L-1], a feasible-ish starting point
     human_v: np.ndarray | None = None  # [L], the recorded speeds (the string's oracle: the baseline string)
 
@@ -213,10 +213,7 @@ def event_problems(es, dt: float) -> list[EventProblem]:
 
 def human_distance(es, dt: float) -> torch.Tensor:
     """[N] m: the distance the end-position rule holds the follower to: the metrics' trapezoid of the
-    recorded speeds, or a restarted event's ``distance_target`` (``data.events.restarted``: to the recorded
-    follower's end position from a state it did not drive)."""
-    if "distance_target" in es.td.keys():
-        return es.td["distance_target"].double()
+    recorded speeds."""
     return event_distance(es.td["v"].double(), es.length, dt)
 
 

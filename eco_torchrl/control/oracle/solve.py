@@ -43,8 +43,7 @@ def fingerprint(rules: Rules, solver: str) -> str:
 
 def problem_digest(pb) -> str:
     """A digest of one event's problem data (its start, leader, end target, starting point): a cached
-    result is reused only for the same problem, not for another event that has the same name (a
-    relabelling of another policy's states, the stress scenarios of another seed)."""
+    result is reused only for the same problem, not for another event that has the same name."""
     h = hashlib.sha256()
     for f in fields(pb):
         if f.name in ("index", "name"):

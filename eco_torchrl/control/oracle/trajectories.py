@@ -40,11 +40,8 @@ def save(
     env_cfg,
     config_yaml: str,
     string: dict | None = None,
-    origin: dict | None = None,
 ) -> Path:
-    """``string``: the string's oracle's drivers ({"pattern", "driver", "b_max"}; None: the car alone);
-    ``origin``: where the events came from when not from the data (a record with its ``format``: sub-events
-    from a policy's states, ``relabel.restart_events``; stress scenarios, ``data.scenarios.scenario_record``)."""
+    """``string``: the string's oracle's drivers ({"pattern", "driver", "b_max"}; None: the car alone)."""
     path = Path(path)
     tmp = path.with_suffix(".tmp")
     torch.save(
@@ -59,7 +56,6 @@ def save(
             "env": env_settings(env_cfg),
             "config": config_yaml,
             "string": string,
-            "origin": origin,
         },
         tmp,
     )
@@ -82,7 +78,7 @@ def load(path) -> dict:
     if not isinstance(d, dict) or d.get("format") != "eco_torchrl.oracle/1":
         raise OracleFileError(f"{p}: not an oracle trajectory file")
     d.setdefault("string", None)  # (files of the car-alone oracle before strings)
-    d.setdefault("origin", None)  # (files before relabelling: the data's events)
+    d.setdefault("origin", None)  # (not None: relabelled states or stress scenarios, retired in 0.4.0)
     return d
 
 

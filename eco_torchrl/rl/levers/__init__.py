@@ -14,8 +14,7 @@ leaves it off). Its hooks, all optional (``Lever``'s defaults do nothing):
 
 ``fraction`` is the run's training fraction (frames / frame budget), the one value every schedule reads.
 Adding a lever is one module here (docs/algorithms.md, "Levers"); ``demonstrations`` is the one shipped:
-learning from the oracle's plans (BC pretraining, the TD3+BC term, DDPGfD-style replay demonstrations,
-with DAgger-style relabelled and stress-scenario plans)."""
+learning from the oracle's plans (BC pretraining, the TD3+BC term, DDPGfD-style replay demonstrations)."""
 
 from __future__ import annotations
 

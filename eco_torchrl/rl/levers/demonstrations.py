@@ -17,13 +17,10 @@ reward weights, next observation, done flags), the demonstrations that
 from the oracle's transitions instead of the member's own, decaying linearly to 0 over
 ``agent.demo_anneal_frac`` of the frame budget; ``mix_demonstrations``).
 
-Beside the oracle's plans on the training events (``agent.demo_oracle``), ``agent.demo_extra`` adds other
-oracle runs' pairs: a DAgger-style relabelling of a policy's states on the same training events
-(``control.oracle.relabel``) or stress scenarios at a training seed (``data.scenarios.scenarios_of``).
-
 Only training data is ever read: an oracle file must be for exactly this run's training events (their names,
-count and lengths), sub-events of them, or the scenarios of a training seed, and for the same env settings
-(``check_matches``), else ``DemonstrationError``. An event whose plan did not converge gives no
+count and lengths) and for the same env settings (``check_matches``), else ``DemonstrationError``. (The
+relabelled states of a policy, DAgger-style, and stress scenarios at a training seed were further sources
+until 0.4.0; both lowered or left the test saving, docs/preview.md, and were retired.) An event whose plan did not converge gives no
 demonstration (it may break a rule: collide, end behind); the count is reported.
 """
 
@@ -35,11 +32,8 @@ import torch
 from tensordict import TensorDict
 
 from ...control.oracle import trajectories as tj
-from ...control.oracle.relabel import events_of
 from ...data import EventSet
-from ...data.events import DataError
-from ...data.scenarios import SCENARIOS_FORMAT, scenarios_of
-from ...params import EcoError, EnvConfig
+from ...params import EcoError
 from ...physics.observation import ObsSpec, trajectory_observation
 from ..builders import observe
 from . import Lever, Run
@@ -73,20 +67,21 @@ class Demonstrations:
 
 def _plan(path, train: EventSet, env_cfg) -> tuple[torch.Tensor, EventSet, int]:
     """(the converged plans [n, T] of the oracle file ``path`` (a run dir or its ``oracle_trajectories.pt``),
-    the events they were solved on, the count of plans left out: not converged),
-    checked to be the car-alone oracle of exactly the training events ``train`` under ``env_cfg``, of
-    sub-events of them that start from a policy's states (a relabelling run: ``control.oracle.relabel``,
-    rebuilt here from ``train``), or of stress scenarios at a training seed (rebuilt from their seed:
-    ``data.scenarios.scenarios_of``)."""
+    the events they were solved on, the count of plans left out: not converged), checked to be the
+    car-alone oracle of exactly the training events ``train`` under ``env_cfg``."""
     where = f"agent.demo_oracle={path}: "
     try:
         d = tj.load(path)
-        es = _events(d["origin"], train, env_cfg, where)
-        tj.check_matches(d, es, env_cfg, where)
-    except (tj.OracleFileError, DataError) as e:
+        if d["origin"] is not None:
+            raise tj.OracleFileError(
+                f"{where}solved from a policy's states or on stress scenarios, demonstrations retired in 0.4.0"
+            )
+        tj.check_matches(d, train, env_cfg, where)
+        es = train
+    except tj.OracleFileError as e:
         raise DemonstrationError(
-            f"{e} (demonstrations come from the training events only, or stress scenarios at a training seed: "
-            "solve them with python -m eco_torchrl.oracle split=train and the run's data settings)"
+            f"{e} (demonstrations come from the training events only: solve them with "
+            "python -m eco_torchrl.oracle split=train and the run's data settings)"
         ) from None
     if d.get("string") is not None:
         raise DemonstrationError(f"{where}a string's oracle; the car-alone oracle is needed")
@@ -97,19 +92,6 @@ def _plan(path, train: EventSet, env_cfg) -> tuple[torch.Tensor, EventSet, int]:
     if keep.numel() == 0:
         raise DemonstrationError(f"{where}no plan in it converged")
     return d["accel"][keep], es.subset(keep.tolist()), int((~ok).sum())
-
-
-def _events(origin, train: EventSet, env_cfg, where: str) -> EventSet:
-    if origin is None:
-        return train
-    if origin.get("format") == SCENARIOS_FORMAT:
-        e = EnvConfig.merged(env_cfg)
-        return scenarios_of(origin, float(e.dt), float(e.a_emergency), where)
-    return events_of(origin, train, where)
-
-
-def _paths(path) -> list:
-    return [path] if isinstance(path, (str, bytes)) or not hasattr(path, "__iter__") else list(path)
 
 
 def _observations(spec: ObsSpec, traj: dict, train: EventSet, env_cfg) -> torch.Tensor:
@@ -131,26 +113,20 @@ def _normalised(x: torch.Tensor, loc, scale) -> torch.Tensor:
 
 
 def oracle_demonstrations(path, train: EventSet, env_cfg, observe, loc=None, scale=None) -> Demonstrations:
-    """The pairs of the oracle run ``path`` (a run dir or its ``oracle_trajectories.pt``; a list: all of
-    theirs, e.g. the oracle's plans and a relabelling of a policy's states) on the training events
-    ``train``: its plan replayed through the env (``env_cfg``: the run's), the observation of ``env.obs`` at
-    every step that has a command, through ``observe`` (the gap range) and the normalisation (``loc``,
-    ``scale``; None: none)."""
-    xs, acts_, events, left_out = [], [], 0, 0
-    for p in _paths(path):
-        accel, es, n_out = _plan(p, train, env_cfg)
-        left_out += n_out
-        traj = tj.replay(es, accel, env_cfg)
-        obs = _observations(ObsSpec.of(env_cfg), traj, es, env_cfg)
-        T = obs.shape[1]
-        acts = _command_steps(traj, T)
-        plan = accel[:, :T].float().clamp(float(env_cfg.a_min), float(env_cfg.a_max))
-        if plan.shape[1] < T:
-            plan = torch.cat([plan, plan.new_zeros(plan.shape[0], T - plan.shape[1])], 1)
-        xs.append(_normalised(observe(obs[acts]), loc, scale))
-        acts_.append(plan[acts].unsqueeze(-1))
-        events += len(es)
-    return Demonstrations(torch.cat(xs), torch.cat(acts_), events, left_out)
+    """The pairs of the oracle run ``path`` (a run dir or its ``oracle_trajectories.pt``) on the training
+    events ``train``: its plan replayed through the env (``env_cfg``: the run's), the observation of
+    ``env.obs`` at every step that has a command, through ``observe`` (the gap range) and the normalisation
+    (``loc``, ``scale``; None: none)."""
+    accel, es, left_out = _plan(path, train, env_cfg)
+    traj = tj.replay(es, accel, env_cfg)
+    obs = _observations(ObsSpec.of(env_cfg), traj, es, env_cfg)
+    T = obs.shape[1]
+    acts = _command_steps(traj, T)
+    plan = accel[:, :T].float().clamp(float(env_cfg.a_min), float(env_cfg.a_max))
+    if plan.shape[1] < T:
+        plan = torch.cat([plan, plan.new_zeros(plan.shape[0], T - plan.shape[1])], 1)
+    x = _normalised(observe(obs[acts]), loc, scale)
+    return Demonstrations(x, plan[acts].unsqueeze(-1), len(es), left_out)
 
 
 def oracle_transitions(path, train: EventSet, env_cfg, rewards: list, observe, loc=None, scale=None) -> TensorDict:
@@ -159,12 +135,8 @@ def oracle_transitions(path, train: EventSet, env_cfg, rewards: list, observe, l
     ``observation`` and ``("next", "observation")`` as the actor sees them (``observe``, ``loc``/``scale``),
     ``action`` the command the env applied, ``("next", "reward")``, ``done``/``terminated``/``truncated``
     as the env flags them (an event's last command truncates it; a collision, which the oracle's gap rule
-    excludes, would terminate it). ``path``: a list joins every file's transitions."""
-    paths = _paths(path)
-    if len(paths) > 1:
-        parts = [oracle_transitions(p, train, env_cfg, rewards, observe, loc, scale) for p in paths]
-        return torch.cat(parts, 1)
-    accel, train, _ = _plan(paths[0], train, env_cfg)
+    excludes, would terminate it)."""
+    accel, train, _ = _plan(path, train, env_cfg)
     by_reward: dict[str, dict] = {}
     for r in rewards:  # one replay per distinct reward config (the trajectory is the same; the rewards differ)
         by_reward.setdefault(repr(r), tj.replay(train, accel, env_cfg, r))
@@ -254,8 +226,7 @@ def pretrain_actor(actor, demos: Demonstrations, gens: list, steps: int, batch: 
 
 # ---------------------------------------------------------------- the lever
 class DemonstrationsLever(Lever):
-    """Learning from the oracle's plans on the training events (``agent.demo_oracle``, joined by
-    ``agent.demo_extra``'s): BC pretraining before the first batch (``agent.bc_pretrain_steps``), the
+    """Learning from the oracle's plans on the training events (``agent.demo_oracle``): BC pretraining before the first batch (``agent.bc_pretrain_steps``), the
     TD3+BC term of the actor loss (``agent.bc_weight``) and the replay's demonstrations
     (``agent.demo_fraction``), each annealed over its share of the frame budget."""
 
@@ -264,19 +235,18 @@ class DemonstrationsLever(Lever):
     def __init__(self, run: Run):
         a, env_cfg, train = run.cfg.agent, run.cfg.env, run.splits.train
         self.cfg, self.agent = a, run.agent
-        sources = [a.demo_oracle, *a.demo_extra]
         norm = (run.loc, run.scale) if a.obs_norm else (None, None)
         gap_max = float(a.obs_gap_max)
-        self.demos = oracle_demonstrations(sources, train, env_cfg, lambda x: observe(x, gap_max), *norm)
+        self.demos = oracle_demonstrations(a.demo_oracle, train, env_cfg, lambda x: observe(x, gap_max), *norm)
         self.demos = self.demos.to(run.device)
         print(
             f"[eco_torchrl] demonstrations: {len(self.demos):,} oracle steps of {self.demos.events} events "
-            f"({len(sources)} oracle run dirs; {self.demos.left_out} plans left out: not converged)"
+            f"({self.demos.left_out} plans left out: not converged)"
         )
         self.transitions = None  # the same plans as whole transitions, for the replay batches
         if a.demo_fraction > 0:
             self.transitions = oracle_transitions(
-                sources, train, env_cfg, run.rewards, lambda x: observe(x, gap_max), *norm
+                a.demo_oracle, train, env_cfg, run.rewards, lambda x: observe(x, gap_max), *norm
             ).to(run.device)
 
     def share(self, fraction: float) -> float:
