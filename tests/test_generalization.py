@@ -253,14 +253,16 @@ def test_a_bad_energy_model_is_refused_before_anything_runs(tmp_path, capsys):
 
 
 # ------------------------------------------------------------------ the sets in batches of similar length
-def test_sets_of_similar_length_share_an_env_batch_and_each_gets_its_own_trajectories(synthetic_events):
-    """stress/generalization.py: drive_sets: the sets are driven in one batch per group of similar length
-    (data.events.stack pads each to its group's longest), and each set's trajectories are what driving it
-    alone gives (its rows, its length; float32 to its last digits: the batch's vector kernels), behind the
-    safety filter too (its flags)."""
+def test_sets_share_an_env_batch_where_it_costs_less_and_each_gets_its_own_trajectories(synthetic_events):
+    """env/rollout.py: drive_together (the generalization report's sets, validation's events and stress
+    scenarios): a set joins the batch of shorter ones when the extra steps of their rows cost less than a
+    step's fixed overhead over their own steps (data.events.stack pads each to its group's longest), and each
+    set's trajectories are what driving it alone gives (its rows, its length; float32 to its last digits:
+    the batch's vector kernels), behind the safety filter too (its flags)."""
     from eco_torchrl.data.events import stack
+    from eco_torchrl.env.rollout import length_groups
     from eco_torchrl.params import SafetyParams
-    from eco_torchrl.stress.generalization import drive_sets, length_groups
+    from eco_torchrl.stress.generalization import drive_sets
     from eco_torchrl.stress.suite import Controller, family_events
 
     e = EnvConfig()
@@ -270,10 +272,15 @@ def test_sets_of_similar_length_share_an_env_batch_and_each_gets_its_own_traject
         "stop_and_go": family_events("stop_and_go", 3, 1, e),
     }
     T = {n: es.td["v"].shape[1] for n, es in sets.items()}
-    groups = length_groups(sets)
-    assert sorted(n for g in groups for n in g) == sorted(sets)
-    for g in groups:
-        assert max(T[n] for n in g) <= 2 * min(T[n] for n in g)
+    assert length_groups(sets) == [sorted(sets, key=T.get)]  # a few rows: one batch whatever the lengths
+    short, long_ = min(T, key=T.get), max(T, key=T.get)
+    assert T[long_] > T[short]
+    two = {short: sets[short], long_: sets[long_]}
+    rows = len(sets[short])  # the rule's boundary: rows x (T - T') against overhead x T'
+    edge = rows * (T[long_] - T[short]) / T[short]
+    assert length_groups(two, overhead=edge * 1.01) == [[short, long_]]
+    assert length_groups(two, overhead=edge * 0.99) == [[short], [long_]]
+    assert length_groups(two, replicas=2, overhead=edge * 1.01) == [[short], [long_]]  # a population's rows
     merged, spans = stack(list(sets.values()))
     assert len(merged) == 13 and spans == [(0, 4), (4, 10), (10, 13)]
     assert merged.td["v"].shape[1] == max(T.values()) and torch.equal(

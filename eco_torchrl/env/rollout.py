@@ -12,6 +12,7 @@ import torch
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from ..data import EventSet
+from ..data.events import stack
 from ..params import EnvConfig
 from ..physics import IDMParams, idm_acceleration, simulate
 from ..physics.avoidability import classify_collisions
@@ -144,6 +145,47 @@ def env_trajectories(es: EventSet, policy, env_cfg, reward_cfg=None, env=None, s
     else:
         raise RuntimeError("evaluation did not finish every event")
     return {k: v.cpu() for k, v in env.recorded.items()}
+
+
+# events whose per-step work costs what one env step costs whatever its batch (the TensorDict and Python
+# overhead): ``python -m eco_torchrl.bench env`` on a 2-core CPU gives about 0.85 ms per step at B = 1 and
+# about 1 us more per event; it decides when stepping a short set with a long one beats stepping it alone
+STEP_OVERHEAD_EVENTS = 500
+
+
+def length_groups(sets: dict[str, EventSet], replicas: int = 1, overhead: float = STEP_OVERHEAD_EVENTS) -> list:
+    """The sets' names in the groups that share an env batch, shortest first. A batch steps as long as its
+    longest event and a step costs about (``overhead`` + its rows) units, so a set of T steps joins the
+    group of the shorter ones (B rows, ``replicas`` x their events, over T' steps) when stepping them T - T'
+    more steps costs less than their own T' steps' overhead: B (T - T') < ``overhead`` x T'."""
+    groups: list[list[str]] = []
+    steps = {n: sets[n].td["v"].shape[1] for n in sets}
+    for name in sorted(sets, key=lambda n: steps[n]):
+        if groups:
+            rows = replicas * sum(len(sets[n]) for n in groups[-1])
+            longest = max(steps[n] for n in groups[-1])
+            if rows * (steps[name] - longest) < overhead * longest:
+                groups[-1].append(name)
+                continue
+        groups.append([name])
+    return groups
+
+
+def drive_together(drive, sets: dict[str, EventSet], replicas: int = 1) -> dict[str, dict]:
+    """Each set's trajectories (by name, in the order of ``sets``), ``drive(events) -> trajectories`` called
+    once per group of sets that share an env batch (``length_groups``) on the group's events stacked
+    (``data.events.stack``), each set's rows and steps cut out of its group's. ``drive`` may return
+    ``replicas`` x N rows, replica-major (a population's members), as ``env_trajectories`` does."""
+    out = {}
+    for group in length_groups(sets, replicas):
+        merged, spans = stack([sets[n] for n in group])
+        traj, N = drive(merged), len(merged)
+        R = traj["length"].shape[0] // N
+        for n, (a, b) in zip(group, spans):
+            T = sets[n].td["v"].shape[1]
+            rows = torch.cat([torch.arange(a, b) + r * N for r in range(R)])
+            out[n] = {k: (v[rows, :T] if v.ndim > 1 else v[rows]).contiguous() for k, v in traj.items()}
+    return {n: out[n] for n in sets}
 
 
 def one_batch(env_cfg, n: int) -> EnvConfig:

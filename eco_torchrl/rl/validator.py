@@ -14,6 +14,7 @@ from ..data import EventSet
 from ..data.scenarios import scenario_set
 from ..env.rollout import (
     classify,
+    drive_together,
     evaluate_policy,
     metrics_of,
     model_trajectories,
@@ -83,7 +84,8 @@ STRESS_VAL_KEYS = (
 class StressValidation:
     """The validation scenarios of ``val_stress``: ``n_per_family`` scenarios of each family, seeded
     ``[val_stress.seed, family index]`` (the stress suite evaluates seeds 0, 1, 2, ...: these are never
-    among them), driven as one env batch; stalled scenarios, avoidable collisions, fuel per km."""
+    among them), driven in one env batch with the validation events (``Validator.evaluate``); stalled
+    scenarios, avoidable collisions, fuel per km."""
 
     def __init__(self, vcfg, env_cfg, reward_cfg, safety, idm=None):
         """``idm`` (IDMParams or None): drive IDM once over the same scenarios, so that each family's row
@@ -109,12 +111,6 @@ class StressValidation:
 
     def classify(self, traj: dict) -> dict:
         return classify(traj, self.es, self.env_cfg)
-
-    def __call__(self, policy, rewards=None) -> list[dict]:
-        """The rows of each member of ``policy`` (a population's: ``policy.replicas``), in member order
-        (``rewards``: one reward config per member; None: the validator's)."""
-        traj = evaluate_policy(policy, self.es, self.env_cfg, rewards or self.reward_cfg, safety=self.safety)
-        return [self.rows(t) for t in split_replicas(traj, getattr(policy, "replicas", 1))]
 
     def rows(self, traj: dict) -> dict:
         m = metrics_of(traj, self.env_cfg)
@@ -237,10 +233,16 @@ class Validator:
         return actor, critic
 
     def evaluate(self, actor, rewards: list) -> list[dict]:
+        """Each member's row: the validation events and the validation stress scenarios driven in one env
+        batch (``drive_together``: one where their lengths are alike)."""
         e, k = self.cfg.env, len(rewards)
         policy = make_policy(actor, self.loc, self.scale, self.gap_max, obs=ObsSpec.of(e), members=k)
-        traj = evaluate_policy(policy, self.es, e, list(rewards), safety=self.safety)
-        stress = self.stress(policy, list(rewards)) if self.stress is not None else [None] * k
+        sets = {"val": self.es, **({"stress": self.stress.es} if self.stress is not None else {})}
+        trajs = drive_together(
+            lambda es: evaluate_policy(policy, es, one_batch(e, len(es)), list(rewards), safety=self.safety), sets, k
+        )
+        traj = trajs["val"]
+        stress = [self.stress.rows(t) for t in split_replicas(trajs["stress"], k)] if "stress" in trajs else [None] * k
         rows = []
         for t, st in zip(split_replicas(traj, k), stress):
             m = compare_to_reference({"human": self.human, "policy": metrics_of(t, e)})["policy"]

@@ -17,8 +17,7 @@ import time
 import torch
 
 from ..data import EventSet
-from ..data.events import stack
-from ..env.rollout import split_replicas
+from ..env.rollout import drive_together, split_replicas
 from ..evaluation.fuel import label, per_event_energy
 from ..params import GeneralizationConfig, OracleParams, seed_in
 from . import ceiling as ce
@@ -163,32 +162,11 @@ def drive(
     return drive_stacked(policy, sets, env_cfg, reward_cfg, safety, families, log, string, energy_models, ceiling_k)[0]
 
 
-def length_groups(sets: dict[str, EventSet], ratio: float = 2.0) -> list[list[str]]:
-    """The sets' names in groups of similar length (each group's longest at most ``ratio`` x its shortest):
-    the sets that share an env batch (a batch steps as long as its longest event)."""
-    groups: list[list[str]] = []
-    for name in sorted(sets, key=lambda n: sets[n].td["v"].shape[1]):
-        T = sets[name].td["v"].shape[1]
-        if groups and T <= ratio * sets[groups[-1][0]].td["v"].shape[1]:
-            groups[-1].append(name)
-        else:
-            groups.append([name])
-    return groups
-
-
 def drive_sets(policy: Controller, sets: dict[str, EventSet], env_cfg, reward_cfg, safety):
     """(name, set, its trajectories) of every set, in the order of ``sets``, driven by ``policy`` in one env
-    batch per group of similar length (``length_groups``): each set's rows cut out of its group's."""
-    out = {}
-    for group in length_groups(sets):
-        merged, spans = stack([sets[n] for n in group], float(env_cfg.dt))
-        traj = policy.trajectories(merged, env_cfg, reward_cfg, safety)
-        R = traj["length"].shape[0] // len(merged)  # (a population's members: R blocks of rows)
-        for n, (a, b) in zip(group, spans):
-            T, N = sets[n].td["v"].shape[1], len(merged)
-            rows = torch.cat([torch.arange(a, b) + r * N for r in range(R)])
-            out[n] = {k: (v[rows, :T] if v.ndim > 1 else v[rows]).contiguous() for k, v in traj.items()}
-    return [(n, sets[n], out[n]) for n in sets]
+    batch per group of similar length (``env.rollout.drive_together``)."""
+    trajs = drive_together(lambda es: policy.trajectories(es, env_cfg, reward_cfg, safety), sets, policy.replicas)
+    return [(n, sets[n], trajs[n]) for n in sets]
 
 
 def drive_stacked(
