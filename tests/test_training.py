@@ -547,4 +547,8 @@ def test_a_checkpoint_of_an_earlier_release_is_migrated_in_one_place(run, tmp_pa
     capsys.readouterr()
     assert run_app("train.py", f"resume={old}") == 2
     err = capsys.readouterr().err
-    assert "trained with agent.critic_obs=['lead_preview'], retired since" in err and "Traceback" not in err
+    assert (
+        "trained with agent.critic_obs=['lead_preview'], agent.demo_extra=['outputs/oracle/relabel'], retired since"
+        in err
+    )
+    assert "Traceback" not in err and err.count("\n") == 1
