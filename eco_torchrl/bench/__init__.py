@@ -47,6 +47,7 @@ from ..physics.reward import RewardParams
 from ..report.training import write_curves
 from ..rl.builders import make_collector
 from ..rl.trainer import Trainer
+from ..rl.update import compile_settings
 
 
 def _cfg(name: str, overrides: list[str]):
@@ -248,7 +249,12 @@ def plain_torch_update(
     if not compiled:
         return update
     step = torch.compile(update)
-    return lambda: step()  # noqa: PLW0108 - (the compiled function itself, called as the eager one)
+
+    def whole():
+        with compile_settings():  # the project's compiler settings (rl/update.py): the backward traced too
+            return step()
+
+    return whole
 
 
 def _paired_rates(fn, ref, rounds: int = 15, n: int = 40, warm: int = 20) -> tuple[float, float, list]:

@@ -12,9 +12,11 @@ most twice. On a GPU, ``agent.cudagraph`` captures each variant as a CUDA graph 
 
 from __future__ import annotations
 
+import contextlib
 import warnings
 
 import torch
+import torch._dynamo.config as dynamo
 from tensordict import TensorDictBase
 
 
@@ -124,9 +126,15 @@ TRACING_WARNINGS = (  # (a tracer's warnings, none of which concern the user)
 )
 
 
+def compile_settings():
+    """The compiler settings the update is traced under: the backward traced into the graph
+    (``trace_autograd_ops``, where this torch has it) instead of a graph break at ``backward()``."""
+    return dynamo.patch(trace_autograd_ops=True) if hasattr(dynamo, "trace_autograd_ops") else contextlib.nullcontext()
+
+
 def _compiled(fn, cudagraph: bool, params: list):
-    """``torch.compile(fn)``; with ``cudagraph``, also captured as a CUDA graph. Falls back to ``fn`` itself,
-    with a warning, where compilation fails (no C++ compiler)."""
+    """``torch.compile(fn)`` under ``compile_settings``; with ``cudagraph``, also captured as a CUDA graph.
+    Falls back to ``fn`` itself, with a warning, where compilation fails (no C++ compiler)."""
     compiled = torch.compile(fn, dynamic=False)
     if cudagraph:
         from tensordict.nn import CudaGraphModule  # lazy: only asked for on a GPU
@@ -135,8 +143,8 @@ def _compiled(fn, cudagraph: bool, params: list):
     state = {"fn": None}
 
     def run(*args):
-        with warnings.catch_warnings():  # what the tracing meets in torch's, tensordict's, torchrl's own code
-            for message in TRACING_WARNINGS:
+        with warnings.catch_warnings(), compile_settings():  # (the warnings: what the tracing meets in torch's,
+            for message in TRACING_WARNINGS:  # tensordict's, torchrl's own code)
                 warnings.filterwarnings("ignore", message=message)
             if state["fn"] is not None:
                 return state["fn"](*args)
