@@ -5,6 +5,7 @@
     python -m eco_torchrl.bench train [hydra overrides]   update vs plain torch (ratio, last line), a training run's wall split
     python -m eco_torchrl.bench oracle [--events N] [hydra overrides]   oracle solve time: IPOPT (oracle.n_jobs) and torch
     python -m eco_torchrl.bench mpc   [hydra overrides]   MPC time per env step: one batched QP vs a per-event loop
+    python -m eco_torchrl.bench env --profile    one step's cost per batch size: physics share, aten ops, recompiles
     python -m eco_torchrl.bench population [--members P] [hydra overrides]   a population of 15 vs one member alone
     python -m eco_torchrl.bench all     (idm, env, train, mpc; the oracle and population benches take minutes, run them alone)
 
@@ -129,11 +130,100 @@ class PerEventLoop:
         return np.array([v, gap, rel]), r, done
 
 
+def profile_env_step(es, cfg, sizes=(1, 1024, 65536), steps: int = 30) -> list[dict]:
+    """What one step of the env's step API costs at each batch size B: its wall time, the share spent in
+    the physics (``env.car_following.transition``, the pure tensor function) against the rest (TorchRL's
+    and TensorDict's per-step work, the resets, the recorders), and the aten operators it launches (the
+    top-level ones: each a kernel on CPU), from ``torch.profiler``; then the same step under TorchRL's
+    ``compile`` option, with the graphs torch._dynamo captured during the warm-up and after it (a graph
+    after the warm-up is a recompilation) and its graph-break reasons."""
+    from torch.profiler import ProfilerActivity, profile
+
+    from ..env import car_following as cf
+
+    out = []
+    for B in sizes:
+        row = {"B": B}
+        for comp in (False, True):
+            torch._dynamo.reset()
+            counters = torch._dynamo.utils.counters
+            counters.clear()
+            kw = {"compile": {"warmup": 3}} if comp else {}
+            env = CarFollowingEnv(es, cfg.reward, cfg.env, batch_size=B, mode="train", seed=0, **kw)
+            acts = torch.rand(steps, B, 1) * 4 - 2
+            td = env.reset()
+            for i in range(8):  # warm-up (and the compilation)
+                td["action"] = acts[i]
+                _, td = env.step_and_maybe_reset(td)
+            warm_graphs = int(counters["stats"]["unique_graphs"])
+            inner, spent = cf.transition, [0.0]
+            if not comp:  # (a timer inside the compiled step would break its graph)
+                cf.transition = _timed(inner, spent)
+            try:
+                t0 = time.perf_counter()
+                for i in range(steps):
+                    td["action"] = acts[i]
+                    _, td = env.step_and_maybe_reset(td)
+                wall = (time.perf_counter() - t0) / steps
+            finally:
+                cf.transition = inner
+            key = "compiled" if comp else "eager"
+            row[f"{key}_ms"] = wall * 1e3
+            if comp:
+                row["graphs_in_warmup"] = warm_graphs
+                row["graphs_after_warmup"] = int(counters["stats"]["unique_graphs"]) - warm_graphs
+                row["graph_breaks"] = dict(counters["graph_break"])
+                continue
+            row["physics_share"] = spent[0] / steps / wall
+            with profile(activities=[ProfilerActivity.CPU]) as prof:
+                for i in range(5):
+                    td["action"] = acts[i]
+                    _, td = env.step_and_maybe_reset(td)
+            top = [e for e in prof.events() if e.name.startswith("aten::") and not _aten_parent(e)]
+            row["aten_ops_per_step"] = len(top) / 5
+        out.append(row)
+        print(
+            f"B = {B:6d}: eager {row['eager_ms']:.3f} ms per step ({row['physics_share']:.0%} in the physics), "
+            f"{row['aten_ops_per_step']:.0f} aten ops per step; compiled {row['compiled_ms']:.3f} ms, "
+            f"{row['graphs_in_warmup']} graphs in the warm-up, {row['graphs_after_warmup']} after it (recompiles)",
+            flush=True,
+        )
+        for reason, n in sorted(row["graph_breaks"].items(), key=lambda kv: -kv[1])[:3]:
+            print(f"    graph break x{n}: {reason.splitlines()[0][:160]}")
+    return out
+
+
+def _timed(fn, spent: list):
+    """``fn`` that adds its wall time to ``spent[0]``."""
+
+    def timed(*a, **k):
+        t = time.perf_counter()
+        r = fn(*a, **k)
+        spent[0] += time.perf_counter() - t
+        return r
+
+    return timed
+
+
+def _aten_parent(event) -> bool:
+    p = event.cpu_parent
+    while p is not None:
+        if p.name.startswith("aten::"):
+            return True
+        p = p.cpu_parent
+    return False
+
+
 def bench_env(overrides: list[str]) -> dict:
+    """``--profile``: the cost of one step per batch size instead (``profile_env_step``)."""
+    prof = "--profile" in overrides
+    overrides = [o for o in overrides if o != "--profile"]
     cfg = _cfg("evaluate", overrides)
     es = build_splits(cfg.data).train
     rp = RewardParams.from_cfg(cfg.reward)
     print(f"data: {es.source} (train split, {len(es)} events); torch threads {torch.get_num_threads()}")
+    if prof:
+        return {"profile": profile_env_step(es, cfg)}
 
     # (a) per-event Python loop, random actions
     rng = np.random.default_rng(0)
