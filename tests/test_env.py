@@ -431,3 +431,20 @@ def test_far_starts_move_train_resets_behind_and_only_when_asked(small):
     assert torch.allclose(sb[:, 0] + sb[:, 2], s0[:, 0] + s0[:, 2], atol=1e-5)  # the same leader
     ev = CarFollowingEnv(small, CFG.reward, cfg, batch_size=10, mode="eval")
     assert torch.equal(ev.reset()["observation"], ev.init_state[:10])  # evaluation starts at the record
+
+
+def test_bench_env_profile_measures_the_step_and_counts_recompiles(synthetic_events):
+    """``python -m eco_torchrl.bench env --profile``, shortened: per batch size the eager step's wall, the
+    physics' share of it, the aten ops it launches, and the compiled step's graphs after the warm-up; with
+    no event ending within the window, the compiled step does not recompile."""
+    from conftest import typed_config
+
+    from eco_torchrl.bench import profile_env_step
+
+    cfg = typed_config("evaluate", [])
+    es = synthetic_events.subset(range(2))
+    assert int(es.length.min()) > 8 + 4 + 5 + 1  # the warm-up, the timed and the profiled steps end no event
+    (row,) = profile_env_step(es, cfg, sizes=(2,), steps=4)
+    assert row["B"] == 2 and row["eager_ms"] > 0 and row["compiled_ms"] > 0
+    assert 0 < row["physics_share"] < 1 and row["aten_ops_per_step"] > 20
+    assert row["graphs_in_warmup"] >= 1 and row["graphs_after_warmup"] == 0

@@ -150,7 +150,7 @@ def profile_env_step(es, cfg, sizes=(1, 1024, 65536), steps: int = 30) -> list[d
             counters.clear()
             kw = {"compile": {"warmup": 3}} if comp else {}
             env = CarFollowingEnv(es, cfg.reward, cfg.env, batch_size=B, mode="train", seed=0, **kw)
-            acts = torch.rand(steps, B, 1) * 4 - 2
+            acts = torch.rand(steps + 8, B, 1) * 4 - 2  # (the warm-up's 8, then the timed steps)
             td = env.reset()
             for i in range(8):  # warm-up (and the compilation)
                 td["action"] = acts[i]
@@ -162,7 +162,7 @@ def profile_env_step(es, cfg, sizes=(1, 1024, 65536), steps: int = 30) -> list[d
             try:
                 t0 = time.perf_counter()
                 for i in range(steps):
-                    td["action"] = acts[i]
+                    td["action"] = acts[8 + i]
                     _, td = env.step_and_maybe_reset(td)
                 wall = (time.perf_counter() - t0) / steps
             finally:
