@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 import torch
 from torch import nn
+from torch.profiler import ProfilerActivity, profile
 
 from ..apps.common import checked, reported, subcommand, tool, typed
 from ..apps.config import compose
@@ -41,6 +42,7 @@ from ..control.oracle.trajectories import replay
 from ..data import build_splits
 from ..data.loaders import ENV_VAR
 from ..env import CarFollowingEnv
+from ..env import car_following as cf
 from ..env.rollout import eval_env, idm_trajectories, metrics_of
 from ..params import WALL_PARTS
 from ..physics.fuel import A_MAX, A_MIN, VT_MICRO_NEG, VT_MICRO_POS
@@ -137,10 +139,6 @@ def profile_env_step(es, cfg, sizes=(1, 1024, 65536), steps: int = 30) -> list[d
     top-level ones: each a kernel on CPU), from ``torch.profiler``; then the same step under TorchRL's
     ``compile`` option, with the graphs torch._dynamo captured during the warm-up and after it (a graph
     after the warm-up is a recompilation) and its graph-break reasons."""
-    from torch.profiler import ProfilerActivity, profile
-
-    from ..env import car_following as cf
-
     out = []
     for B in sizes:
         row = {"B": B}
