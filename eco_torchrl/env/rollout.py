@@ -148,8 +148,9 @@ def env_trajectories(es: EventSet, policy, env_cfg, reward_cfg=None, env=None, s
 
 
 # events whose per-step work costs what one env step costs whatever its batch (the TensorDict and Python
-# overhead): ``python -m eco_torchrl.bench env`` on a 2-core CPU gives about 0.85 ms per step at B = 1 and
-# about 1 us more per event; it decides when stepping a short set with a long one beats stepping it alone
+# overhead); it decides when stepping a short set with a long one beats stepping it alone. ``python -m
+# eco_torchrl.bench env --profile`` on a 2-core CPU: 0.30 ms per step at B = 1, 0.54 ms at B = 1,024, so
+# about 1,300 events (about 850 on a slower machine of the same kind); a GPU's would be far more
 STEP_OVERHEAD_EVENTS = 500
 
 
@@ -178,6 +179,9 @@ def drive_together(drive, sets: dict[str, EventSet], replicas: int = 1) -> dict[
     ``replicas`` x N rows, replica-major (a population's members), as ``env_trajectories`` does."""
     out = {}
     for group in length_groups(sets, replicas):
+        if len(group) == 1:  # a set alone: driven as it is
+            out[group[0]] = drive(sets[group[0]])
+            continue
         merged, spans = stack([sets[n] for n in group])
         traj, N = drive(merged), len(merged)
         R = traj["length"].shape[0] // N

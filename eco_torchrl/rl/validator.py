@@ -234,7 +234,7 @@ class Validator:
 
     def evaluate(self, actor, rewards: list) -> list[dict]:
         """Each member's row: the validation events and the validation stress scenarios driven in one env
-        batch (``drive_together``: one where their lengths are alike)."""
+        batch where that costs less than two (``drive_together``)."""
         e, k = self.cfg.env, len(rewards)
         policy = make_policy(actor, self.loc, self.scale, self.gap_max, obs=ObsSpec.of(e), members=k)
         sets = {"val": self.es, **({"stress": self.stress.es} if self.stress is not None else {})}
