@@ -283,3 +283,29 @@ def test_reward_without_far_weight_is_unchanged():
         reward(*args, p1)
     with pytest.raises(ValueError, match="headway_max"):
         RewardParams.from_cfg({"w_far": 1.0, "headway_max": math.inf})
+
+
+def test_quantile_by_selection_is_torchs_to_the_last_bit():
+    """physics/metrics.py: quantile (kthvalue, no full sort) gives torch.quantile's value exactly: its linear
+    interpolation in the input's dtype, ties, infinities (inf - inf in the interpolation: NaN, as torch's),
+    a NaN anywhere, one element, the ends."""
+    from eco_torchrl.physics.metrics import quantile
+
+    g = torch.Generator().manual_seed(1)
+    for n in (1, 2, 3, 4, 11, 20, 1001, 4000):
+        for trial in range(12):
+            x = torch.randn(n, generator=g) * 10
+            if trial % 3 == 0:
+                x[::7] = float("inf")
+            if trial % 4 == 1:
+                x[::2] = float("inf")
+            if trial % 5 == 2:
+                x = x.round()
+            if trial % 2:
+                x = x.double()
+            if trial == 7 and n > 3:
+                x[1] = float("nan")
+            for q in (0.0, 0.25, 0.5, 0.95, 1.0):
+                want, got = float(torch.quantile(x, q)), quantile(x, q)
+                assert got == want or (math.isnan(got) and math.isnan(want)), (n, trial, q, x.dtype, want, got)
+    assert math.isnan(quantile(torch.zeros(0), 0.5))

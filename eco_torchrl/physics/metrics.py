@@ -40,8 +40,22 @@ STALL_MARGIN = 10.0  # m of free road beyond the safe-distance rule's gap
 STALL_MIN_S = 5.0  # s: a stall this long makes the event stalled (a driver's start-up delay is 1-2 s)
 
 
+def quantile(x: torch.Tensor, q: float) -> float:
+    """``torch.quantile(x, q)`` (its linear interpolation in ``x``'s dtype, NaN where ``x`` holds one), to the
+    last bit, by selection (``torch.kthvalue``) instead of a full sort: 3-4x faster on a batch's steps."""
+    x = x.reshape(-1)
+    n = x.numel()
+    if n == 0 or bool(torch.isnan(x).any()):
+        return float("nan")
+    rank = torch.tensor(q, dtype=x.dtype) * (n - 1)  # (torch's own arithmetic: q in the input's dtype)
+    lo, hi = int(rank), int(torch.ceil(rank))
+    a = torch.kthvalue(x, lo + 1).values
+    b = a if hi == lo else torch.kthvalue(x, hi + 1).values
+    return float(torch.lerp(a, b, rank - lo))
+
+
 def _median(x: torch.Tensor) -> float:
-    return float(torch.quantile(x.double(), 0.5)) if x.numel() else float("nan")
+    return quantile(x.double(), 0.5)
 
 
 def valid_mask(length: torch.Tensor, T: int) -> torch.Tensor:
@@ -168,7 +182,7 @@ def trajectory_metrics(
         "headway_mean": float(h.mean()),
         "jerk_median": _median(jerk_abs),
         "jerk_mean": float(jerk_abs.mean()),
-        "jerk_p95": float(torch.quantile(jerk_abs, 0.95)) if jerk_abs.numel() else float("nan"),
+        "jerk_p95": quantile(jerk_abs, 0.95),
         "accel_min": float(accel[step_m].min()) if bool(step_m.any()) else float("nan"),  # the hardest braking
         "fuel_median": _median(fuel),
         "fuel_mean": float(fuel.mean()),
