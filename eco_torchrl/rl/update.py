@@ -12,7 +12,6 @@ most twice. On a GPU, ``agent.cudagraph`` captures each variant as a CUDA graph 
 
 from __future__ import annotations
 
-import contextlib
 import warnings
 
 import torch
@@ -126,10 +125,23 @@ TRACING_WARNINGS = (  # (a tracer's warnings, none of which concern the user)
 )
 
 
-def compile_settings():
-    """The compiler settings the update is traced under: the backward traced into the graph
-    (``trace_autograd_ops``, where this torch has it) instead of a graph break at ``backward()``."""
-    return dynamo.patch(trace_autograd_ops=True) if hasattr(dynamo, "trace_autograd_ops") else contextlib.nullcontext()
+class compile_settings:  # noqa: N801 - used as a context manager, like contextlib's
+    """The compiler settings the update is traced and run under: the backward traced into the graph
+    (``torch._dynamo.config.trace_autograd_ops``, where this torch has it) instead of a graph break at
+    ``backward()``; set on entry, restored on exit (an attribute each way: 3 us, where ``config.patch``
+    costs 17 us of every update)."""
+
+    HAS = hasattr(dynamo, "trace_autograd_ops")
+
+    def __enter__(self):
+        if self.HAS:
+            self.old, dynamo.trace_autograd_ops = dynamo.trace_autograd_ops, True
+        return self
+
+    def __exit__(self, *exc):
+        if self.HAS:
+            dynamo.trace_autograd_ops = self.old
+        return False
 
 
 def _compiled(fn, cudagraph: bool, params: list):
