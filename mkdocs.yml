@@ -53,6 +53,8 @@ nav:
       - Populations: population.md
       - Sweeps: sweeps.md
       - Reports and figures: report.md
+  - Reference:
+      - Config keys: reference/config.md
   - Engineering:
       - Architecture: architecture.md
       - Reliability: reliability.md

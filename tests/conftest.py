@@ -70,10 +70,10 @@ def run_app(script: str, *args: str) -> int:
 
 def typed_config(name: str = "evaluate", overrides=()):
     """A tool's config as the apps pass it down: composed, checked and converted to its dataclasses."""
-    from eco_torchrl.apps.common import checked, typed
+    from eco_torchrl.apps.common import typed
     from eco_torchrl.apps.config import compose
 
-    return typed(checked(compose(name, list(overrides))))
+    return typed(compose(name, list(overrides)))
 
 
 # ---------------------------------------------------------------- the short training command, and its run shared

@@ -57,8 +57,6 @@ def test_lr_schedules():
     assert lr_factor("linear", 0.5, 0.0) == pytest.approx(0.5)
     assert lr_factor("cosine", 0.5, 0.0) == pytest.approx(0.5) and lr_factor("cosine", 1.0, 0.2) == pytest.approx(0.2)
     assert lr_factor("linear", 3.0, 0.0) == 0.0  # past the budget (a resumed, extended run)
-    with pytest.raises(ValueError, match="lr_schedule"):
-        lr_factor("step", 0.5, 0.0)
 
 
 # ------------------------------------------------------------------ the update
@@ -471,7 +469,7 @@ def test_demo_fraction_mixes_the_oracles_transitions_into_every_members_batches_
     capsys.readouterr()
     rc = run_app("train.py", *FAST, "agent.demo_fraction=0.2", f"hydra.run.dir={tmp_path / 'run'}")
     err = capsys.readouterr().err
-    assert rc == 2 and "agent.demo_fraction > 0 needs agent.demo_oracle" in err, err[-2000:]
+    assert rc == 2 and "agent.demo_fraction: > 0 needs agent.demo_oracle" in err, err[-2000:]
 
 
 def test_an_oracle_file_of_a_retired_source_is_refused_in_one_line(tmp_path):

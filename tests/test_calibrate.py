@@ -8,9 +8,9 @@ import torch
 from conftest import typed_config
 
 from eco_torchrl.apps.calibrate import load_idm, main, run
-from eco_torchrl.control.calibration import CalibrationError, event_errors, objective
+from eco_torchrl.control.calibration import CalibrateOptions, event_errors, objective
 from eco_torchrl.data import from_arrays
-from eco_torchrl.params import CalibrateOptions, IDMParams
+from eco_torchrl.params import IDMParams
 from eco_torchrl.physics.idm import idm_acceleration, simulate
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -119,15 +119,14 @@ def test_gradient_recovers_a_known_driver():
 
 def test_bad_config_fails_with_one_line(tmp_path, capsys):
     assert main(["calibrate.method=genetic"]) == 2
-    assert capsys.readouterr().err.strip() == "error: calibrate.method: must be one of cmaes, gradient; got 'genetic'"
+    assert capsys.readouterr().err.strip() == "error: calibrate.method: must be one of cmaes, gradient, got 'genetic'"
     assert main(["calibrate.bounds.s0=[3,1]"]) == 2
     assert capsys.readouterr().err.startswith("error: calibrate.bounds.s0:")
     assert main(["calibrate.nope=1"]) == 2
-    assert capsys.readouterr().err.strip() == "error: calibrate.nope: Key 'nope' not in 'CalibrateOptions'"
-    from eco_torchrl.control.calibration import _bounds
+    assert capsys.readouterr().err.strip() == "error: calibrate.nope: no such key"
 
-    with pytest.raises(CalibrationError, match="calibrate.bounds: needs exactly the keys"):
-        _bounds(CalibrateOptions(bounds={"v0": [1, 2]}))
+    with pytest.raises(ValueError, match="calibrate.bounds: needs exactly the keys"):  # a rule of its class
+        CalibrateOptions(bounds={"v0": [1, 2]}).rules("calibrate.")
 
 
 @pytest.mark.slow

@@ -11,7 +11,7 @@ import yaml
 from conftest import ROOT, run_app
 from omegaconf import OmegaConf
 
-from eco_torchrl.apps.config import CHECKS, ConfigError, add_checks, compose, number, one_of, validate
+from eco_torchrl.apps.config import SCHEMAS, ConfigError, compose, load, validate
 
 
 @pytest.mark.parametrize(
@@ -36,7 +36,7 @@ BAD = [  # (config, override, key in the message, part of the reason)
     ("config", "logger.group=' '", "logger.group", "non-empty string"),
     ("config", "agent.algo=ppo", "agent.algo", "crossq"),
     ("config", "agent.quantiles=0", "agent.quantiles", ">= 1"),
-    ("config", "agent.renorm_momentum=0", "agent.renorm_momentum", "(0, 1]"),
+    ("config", "agent.renorm_momentum=0", "agent.renorm_momentum", "> 0"),
     ("evaluate", "env.dt=0", "env.dt", "> 0"),
     ("evaluate", "env.dt=inf", "env.dt", "finite"),
     ("evaluate", "env.dt=nan", "env.dt", "finite"),
@@ -44,14 +44,14 @@ BAD = [  # (config, override, key in the message, part of the reason)
     ("evaluate", "reward.w_fuel=-1", "reward.w_fuel", ">= 0"),
     ("evaluate", "reward.headway_max=0", "reward.headway_max", "> 0"),
     ("evaluate", "data.train_ratio=1.5", "data.train_ratio", "got 1.5"),
-    ("evaluate", "data.train_ratio=0", "data.train_ratio", "in (0, 1), got 0"),
-    ("evaluate", "data.val_fraction=1", "data.val_fraction", "in (0, 1), got 1"),
+    ("evaluate", "data.train_ratio=0", "data.train_ratio", "must be > 0, got 0.0"),
+    ("evaluate", "data.val_fraction=1", "data.val_fraction", "must be < 1, got 1.0"),
     ("evaluate", "data.source=csv", "data.source", "synthetic, ngsim, files"),
     ("evaluate", "data.split=paper", "data.split", "needs the real data"),
     ("evaluate", "data.min_length=1", "data.min_length", ">= 2"),
     ("evaluate", "data.source=files", "data.files", "needs data.files"),
     ("evaluate", "data.n_events=0", "data.n_events", ">= 1"),
-    ("evaluate", "data.split_seed=-1", "data.split_seed", "in [0, 4294967295], got -1"),
+    ("evaluate", "data.split_seed=-1", "data.split_seed", "must be >= 0, got -1"),
     ("evaluate", "env.a_min=3", "env.a_min", "< env.a_max (2.0)"),
     ("evaluate", "env.a_emergency=-1", "env.a_emergency", "<= env.a_min (-2.0)"),
     ("evaluate", "env.v_min=-0.1", "env.v_min", ">= 0"),
@@ -69,25 +69,39 @@ BAD = [  # (config, override, key in the message, part of the reason)
     ("evaluate", "split=everything", "split", "train, val, test, all"),
     ("evaluate", "policy=lqr", "policy", "human, idm, all, checkpoint"),
     ("evaluate", "policy=checkpoint", "policy", "needs checkpoint="),
-    ("evaluate", "seed=-1", "seed", "in [0, 4294967295], got -1"),
+    ("evaluate", "seed=-1", "seed", "must be >= 0, got -1"),
     ("config", "episodes=0", "episodes", ">= 1"),
     ("config", "eval_interval=0", "eval_interval", ">= 1"),
     ("config", "threads=-1", "threads", ">= 0"),
     ("config", "select_max_lag_pct=-1", "select_max_lag_pct", ">= 0"),
     ("config", "agent.batch_size=0", "agent.batch_size", ">= 1"),
     ("config", "agent.buffer_size=100", "agent.buffer_size", ">= agent.batch_size (256)"),
-    ("config", "agent.gamma=1", "agent.gamma", "in [0, 1), got 1"),
-    ("config", "agent.tau=0", "agent.tau", "in (0, 1], got 0"),
+    ("config", "agent.gamma=1", "agent.gamma", "must be < 1, got 1.0"),
+    ("config", "agent.tau=0", "agent.tau", "must be > 0, got 0.0"),
     ("config", "agent.lr_actor=0", "agent.lr_actor", "> 0"),
     ("config", "agent.noise=brown", "agent.noise", "ou, gaussian"),
     ("config", "agent.sigma_end=2", "agent.sigma_end", "<= agent.sigma_init (1.096)"),
-    ("config", "agent.anneal_frac=2", "agent.anneal_frac", "in [0, 1], got 2"),
+    ("config", "agent.anneal_frac=2", "agent.anneal_frac", "must be <= 1, got 2.0"),
     ("config", "agent.updates_per_batch=0", "agent.updates_per_batch", ">= 1"),
-    ("config", "agent.actor_hidden=[64,0]", "agent.actor_hidden", "integers >= 1"),
+    ("config", "agent.actor_hidden=[64,0]", "agent.actor_hidden[1]", "must be >= 1, got 0"),
     ("config", "logger.backend=tensorboard", "logger.backend", "wandb, csv, none"),
     ("config", "logger.mode=sometimes", "logger.mode", "offline"),
     ("config", "name=''", "name", "non-empty"),
     ("config", "env.preview_noise_corr_s=2", "env.preview_noise_corr_s", "needs env.preview_noise > 0"),
+    ("config", "val_stress.seed=5", "val_stress.seed", "validation seeds, in [1000, 2000)"),
+    ("config", "data.mixture=[{kind: stress, seed: 3}]", "data.mixture[0].seed", "training seeds"),
+    ("config", "data.mixture=[{kind: stress, families: []}]", "data.mixture[0].families", "non-empty"),
+    ("config", "env.obs=[v, gap, radar]", "env.obs[2]", "must be one of v, gap, rel"),
+    ("config", "reward.fuel_model=diesel", "reward.fuel_model", "vt_micro, phemlight5 or power:<vehicle>"),
+    ("config", "agent.bc_weight=1", "agent.bc_weight", "needs agent.demo_oracle"),
+    ("config", "generalization_suite.energy_models=[nope]", "generalization_suite.energy_models", "unknown fuel model"),
+    ("stress", "seed=2500", "seed", "must be one of the evaluation seeds"),
+    ("stress", "compare=[a]", "compare", "needs checkpoint="),
+    ("sumo", "mode=policy", "checkpoint", "needs checkpoint="),
+    ("oracle", "oracle.objective=power:tesla_model3", "oracle.objective", "torch solver only"),
+    ("oracle", "env.a_max=3.5", "env.a_max", "a_max <= env.fuel_a_max"),
+    ("calibrate", "calibrate.population=2", "calibrate.population", ">= 4 candidates"),
+    ("calibrate", "calibrate.bounds.T=[2, 1]", "calibrate.bounds.T", "lo < hi"),
 ]
 
 
@@ -97,7 +111,9 @@ def _base(name):
 
 
 def _with(name, override):
-    """``compose(name, [override])``, faster: the override set on a copy of the composed (typed) config."""
+    """``compose(name, [override])``, faster where it can: the override set on a copy of the composed config."""
+    if "{" in override:  # a list of groups: Hydra's own merge
+        return compose(name, [override])
     k, v = override.split("=", 1)
     cfg = copy.deepcopy(_base(name))
     OmegaConf.update(cfg, k, yaml.safe_load(v), merge=False)
@@ -112,60 +128,117 @@ def test_bad_value_names_its_key(name, override, key, why):
     assert str(e.value).startswith(f"{key}: ") and "\n" not in str(e.value)
 
 
-TOOLS = ("config", "evaluate", "oracle", "stress", "sumo", "calibrate")  # conf/<tool>.yaml: every tool's schema
+ISSUE_CASES = [  # what a new user types, and the one line it gets (issue 39)
+    ("train.py", "reward.w_fule=2", "error: reward.w_fule: no such key (did you mean reward.w_fuel?)"),
+    ("train.py", "agent=ppo", "error: agent: no option 'ppo' (choose crossq, ddpg, redq, sac, td3, tqc)"),
+    ("train.py", "reward.w_fuel=abc", "error: reward.w_fuel: must be a number, got 'abc'"),
+    ("train.py", "env.dt=0", "error: env.dt: must be > 0, got 0.0"),
+    ("train.py", "logger.mode=onine", "error: logger.mode: must be one of offline, online, disabled, got 'onine'"),
+    ("train.py", "agnt=ddpg", "error: agnt: no such key (did you mean agent?)"),
+    ("train.py", "+reward.w_fule=2", "error: reward.w_fule: no such key (did you mean reward.w_fuel?)"),
+    ("train.py", "data.train_ratio=1.5", "error: data.train_ratio: must be < 1, got 1.5"),
+    ("evaluate.py", "reward.headway_sigma=-1", "error: reward.headway_sigma: must be > 0, got -1.0"),
+    ("evaluate.py", "policy=lqr", "error: policy: must be one of human, idm, all, checkpoint, mpc, got 'lqr'"),
+    (
+        "evaluate.py",
+        "data=ngsm",
+        "error: data: no option 'ngsm' (did you mean ngsim?) (choose files, ngsim, synthetic)",
+    ),
+]
 
 
-def _groups(node, path=""):
-    """(group path, its node) of ``node`` and of every group below it."""
-    yield path, node
-    for k in node:
-        if OmegaConf.is_dict(node[k]) and k != "hydra" and not (path == "calibrate" and k == "bounds"):
-            yield from _groups(node[k], f"{path}.{k}" if path else k)
-
-
-@pytest.mark.parametrize("name", TOOLS)
-def test_every_schema_key_of_every_tool_has_a_check(name):
-    """A key of a shipped config without a check (for that tool's schema) would go unvalidated."""
-    cfg = compose(name)
-    schema = OmegaConf.get_type(cfg)
-    for group, node in _groups(cfg):
-        checked = {c.key for s, c in CHECKS.get(group, []) if s is None or s is schema}
-        keys = {k for k in node if not OmegaConf.is_dict(node[k]) or (group == "calibrate" and k == "bounds")}
-        assert keys <= checked, (name, group, keys - checked)
-
-
-def test_new_groups_register_checks_and_absent_groups_are_skipped():
-    try:
-        add_checks(
-            "mpc_test",
-            number("horizon", gt=0, integer=True),
-            one_of("solver", "osqp", "ipopt"),
-            number("q_min", le="q_max"),
-        )
-        validate(OmegaConf.create({"seed": 0}))  # group absent: skipped
-        validate(OmegaConf.create({"mpc_test": {"horizon": 10, "solver": "osqp", "q_min": 0, "q_max": 1}}))
-        for bad, key in (
-            ({"horizon": 0}, "mpc_test.horizon"),
-            ({"horizon": 1.5}, "mpc_test.horizon"),
-            ({"solver": "cplex"}, "mpc_test.solver"),
-            ({"q_min": 2, "q_max": 1}, "mpc_test.q_min"),
-        ):
-            with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
-                validate(OmegaConf.create({"mpc_test": bad}))
-    finally:
-        CHECKS.pop("mpc_test", None)
-
-
-def test_the_issue_cases_give_one_line_and_exit_2(tmp_path, capsys):
-    """The issue's three cases end in a one-line error, not a traceback."""
-    for script, override, line in (
-        ("evaluate.py", "env.dt=0", "error: env.dt: must be > 0, got 0.0"),
-        ("evaluate.py", "reward.headway_sigma=-1", "error: reward.headway_sigma: must be > 0, got -1.0"),
-        ("train.py", "data.train_ratio=1.5", "error: data.train_ratio: must be in (0, 1), got 1.5"),
-    ):
-        assert run_app(script, override, f"hydra.run.dir={tmp_path}") == 2, override
+@pytest.mark.parametrize("script,override,line", ISSUE_CASES, ids=[c[1] for c in ISSUE_CASES])
+def test_a_bad_command_line_gives_one_line_exit_2_and_no_run_dir(script, override, line, tmp_path, capsys):
+    """Hydra's composition errors and the value checks alike, before Hydra makes the run dir (--cfg job too)."""
+    out = tmp_path / "run"
+    for extra in ([], ["--cfg", "job"]):
+        assert run_app(script, override, f"hydra.run.dir={out}", *extra) == 2, override
         assert capsys.readouterr().err.strip().splitlines() == [line]
-    assert not (tmp_path / "metrics.json").exists()
+        assert not out.exists()
+
+
+def test_a_multirun_is_validated_value_by_value(capsys):
+    """Each value of a sweep, on the command line or in a sweep file, is checked before any job starts."""
+    from eco_torchrl.apps.common import precheck
+
+    for argv, line in (
+        (["-m", "seed=0,1", "env.dt=0.1,0"], "error: env.dt: must be > 0, got 0.0"),
+        (["-m", "agent.tau=interval(0.001, 2)"], "error: agent.tau: must be <= 1, got 2.0"),
+        (["-m", "--config-dir", "sweeps", "--config-name", "seeds", "agent.noise=brown"], "error: agent.noise"),
+    ):
+        with pytest.raises(SystemExit) as e:
+            precheck("config", argv)
+        assert e.value.code == 2 and capsys.readouterr().err.strip().startswith(line), argv
+    for f in sorted((ROOT / "sweeps").glob("*.yaml")):  # every shipped sweep passes, each of its values
+        precheck("config", ["-m", "--config-dir", str(ROOT / "sweeps"), "--config-name", f.stem])
+
+
+def _leaves(node, path=""):
+    for k, v in node.items():
+        if isinstance(v, dict) and v and k != "bounds":
+            yield from _leaves(v, f"{path}{k}.")
+        else:
+            yield f"{path}{k}", v
+
+
+def _wrong_type(v):
+    """A value of another type than the default ``v`` (a mapping for an unset optional key)."""
+    if isinstance(v, bool):
+        return "maybe", 1
+    if isinstance(v, (int, float)):
+        return "abc", "abc"
+    if isinstance(v, str):
+        return "[1]", [1]
+    return ("abc", "abc") if v is not None else ("{a: 1}", {"a": 1})
+
+
+@pytest.mark.parametrize("name", list(SCHEMAS))
+def test_every_key_of_every_tool_refuses_a_wrong_value_in_one_line(name, capsys):
+    """Every schema key, each given a value of a wrong type: on the command line (Hydra's type check or
+    pydantic's) one line naming the key and exit 2; in plain data read back from a file (no Hydra), pydantic's."""
+    from eco_torchrl.apps.common import precheck
+
+    base = OmegaConf.to_container(compose(name))
+    schema = SCHEMAS[name]
+    for key, default in _leaves(base):
+        cli, data = _wrong_type(default)
+        with pytest.raises(SystemExit) as e:
+            precheck(name, [f"{key}={cli}"])
+        err = capsys.readouterr().err.strip().splitlines()
+        assert e.value.code == 2 and len(err) == 1 and err[0].startswith(f"error: {key}"), (key, err)
+        bad = copy.deepcopy(base)
+        *groups, last = key.split(".")
+        node = functools.reduce(lambda n, g: n[g], groups, bad)
+        node[last] = data
+        with pytest.raises(ConfigError) as e:
+            load(bad, schema)
+        assert e.value.key.startswith(key), (key, str(e.value))
+
+
+TOOL_CASES = [  # each python -m eco_torchrl.<tool> entry point that takes overrides, with its leading arguments
+    ("-m eco_torchrl.oracle", []),
+    ("-m eco_torchrl.stress", []),
+    ("-m eco_torchrl.sumo", ["idm"]),
+    ("-m eco_torchrl.calibrate", []),
+    ("-m eco_torchrl.data", ["stats"]),
+    ("-m eco_torchrl.fuel_report", ["calibrate"]),
+    ("-m eco_torchrl.bench", ["idm"]),
+    ("evaluate.py", []),
+]
+
+
+@pytest.mark.parametrize("tool,lead", TOOL_CASES, ids=[t[0].split()[-1] for t in TOOL_CASES])
+def test_every_entry_point_gives_one_line_for_a_bad_key_option_and_type(tool, lead, tmp_path, capsys):
+    for override, start in (
+        ("reward.w_fule=2", "error: reward.w_fule: no such key (did you mean reward.w_fuel?)"),
+        ("idm=nope", "error: idm: no option 'nope'"),
+        ("env.dt=abc", "error: env.dt: must be a number, got 'abc'"),
+        ("env.dt=0", "error: env.dt: must be > 0, got 0.0"),
+    ):
+        assert run_app(tool, *lead, override, f"hydra.run.dir={tmp_path / 'run'}") == 2, (tool, override)
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith(start), (tool, override, err)
+        assert not (tmp_path / "run").exists()
 
 
 @pytest.mark.slow
@@ -252,11 +325,13 @@ STRICT = [
     ("config", "agent.lr_actor=.inf", "agent.lr_actor", "must be a finite number, got inf"),
     ("config", "agent.lr_actor=.nan", "agent.lr_actor", "must be a finite number, got nan"),
     ("config", "agent.compile=1", "agent.compile", "must be true or false, got 1"),
-    ("config", "env.far_start_prob=1.5", "env.far_start_prob", "must be in [0, 1], got 1.5"),
+    ("config", "env.far_start_prob=1.5", "env.far_start_prob", "must be <= 1, got 1.5"),
     ("config", "agent.target_entropy=.inf", "agent.target_entropy", "must be a finite number"),
     ("config", "agent.compile=null", "agent.compile", "must be true or false, got None"),
     ("config", "agent.batch_size=.nan", "agent.batch_size", "must be an integer, got nan"),
-    ("stress", "seed=-1", "seed", "must be in [0, 4294967295], got -1"),
+    ("stress", "seed=-1", "seed", "must be one of the evaluation seeds"),
+    ("config", "agent.lr_actor=1e-3x", "agent.lr_actor", "must be a number, got '1e-3x'"),
+    ("config", "agent.nosie=ou", "agent.nosie", "no such key (did you mean agent.noise?)"),
 ]
 
 
@@ -269,7 +344,7 @@ def test_field_constraints_are_checked_strictly_by_pydantic(name, override, key,
     cfg = OmegaConf.create(OmegaConf.to_container(_base(name)))
     OmegaConf.update(cfg, k, yaml.safe_load(v), merge=False)
     with pytest.raises(ConfigError) as e:
-        validate(cfg)
+        load(cfg, SCHEMAS[name])
     assert e.value.key == key and why in e.value.why, str(e.value)
 
 
@@ -286,36 +361,22 @@ def test_a_field_that_allows_inf_takes_it_and_an_optional_field_takes_null():
         validate(cfg)
 
 
-def test_every_number_and_flag_field_of_every_group_gets_its_check_from_its_type():
-    """field_checks covers every int, float and bool field of a dataclass (its constraints or none), so a
-    new number field is checked without a line in apps/config.py."""
-    import dataclasses as dc
-    import typing
+def test_the_key_reference_page_is_up_to_date_and_names_every_key():
+    """docs/reference/config.md is generated from the dataclasses (python -m eco_torchrl.reference): a
+    field added, changed or explained differently without regenerating it fails here; and every key of
+    every tool has a meaning (the comment beside or above its field)."""
+    from eco_torchrl.apps.reference import PAGE, _flat, page
 
-    from eco_torchrl import params
-    from eco_torchrl.apps.config import field_checks
-    from eco_torchrl.physics.reward import RewardParams
-
-    classes = [RewardParams] + [
-        c
-        for c in vars(params).values()
-        if isinstance(c, type) and dc.is_dataclass(c) and c.__module__ == params.__name__
-    ]
-    for cls in classes:
-        hints = typing.get_type_hints(cls)
-        numbers = {
-            f.name
-            for f in dc.fields(cls)
-            if hints[f.name] in (int, float, bool, typing.Optional[int], typing.Optional[float])
-        }
-        assert {c.key for c in field_checks(cls)} == numbers, cls.__name__
+    assert PAGE.read_text() == page() + "\n", "run: python -m eco_torchrl.reference"
+    for name, schema in SCHEMAS.items():
+        keys = {r[0]: r for r in _flat(schema, "")}
+        assert set(keys) == {k for k, _ in _leaves(OmegaConf.to_container(compose(name)))}, name
+        assert not [k for k, r in keys.items() if not r[4]], (name, "keys without a meaning")
+        for key in keys:
+            assert f"`{key}`" in PAGE.read_text() or f"`{key.rpartition('.')[2]}`" in PAGE.read_text()
 
 
-def test_a_numpy_integer_is_an_integer_and_a_numpy_float_a_number():
-    import numpy as np
-
-    from eco_torchrl.params import AgentConfig, field_tests
-
-    tests = field_tests(AgentConfig)
-    assert tests["batch_size"](np.int64(256)) is None and tests["lr_actor"](np.float32(1e-4)) is None
-    assert "integer" in tests["batch_size"](np.float64(256.0))
+def test_help_prints_every_key_of_the_tool(capsys):
+    assert run_app("train.py", "--help") == 0
+    out = capsys.readouterr().out
+    assert "agent.lr_actor=0.0001  (number; > 0)" in out and "reward.w_fuel=1.0" in out and "agent: crossq, ddpg" in out

@@ -10,7 +10,7 @@ import torch
 from eco_torchrl.data.mixture import build_mixture, stress_component
 from eco_torchrl.env import CarFollowingEnv, human_policy
 from eco_torchrl.env.rollout import replay_env_cfg
-from eco_torchrl.params import SEED_RANGES, EnvConfig, MixtureComponent, seed_in
+from eco_torchrl.params import SEED_RANGES, EnvConfig, MixtureComponent
 from eco_torchrl.physics.observation import ObsSpec, check_obs
 
 ALL_FEATURES = ["v", "gap", "rel", "accel", "lead_accel", "lead_speed_past", "lead_preview"]
@@ -103,13 +103,16 @@ def test_the_mixture_draws_each_component_with_its_weight(synthetic_events):
 def test_training_validation_and_evaluation_seeds_never_overlap():
     (e_lo, e_hi), (v_lo, v_hi), (t_lo, _) = (SEED_RANGES[k] for k in ("evaluation", "validation", "training"))
     assert e_hi <= v_lo and v_hi <= t_lo
-    with pytest.raises(ValueError, match="training seed"):
-        MixtureComponent(kind="stress", seed=0).check("data.mixture[0]")
-    with pytest.raises(ValueError, match="training seed"):
-        MixtureComponent(kind="synthetic", seed=1000).check("data.mixture[0]")
-    with pytest.raises(ValueError, match="evaluation seed"):
-        seed_in("evaluation", 2000, "seed")
-    assert seed_in("evaluation", 1000, "seed") == 1000  # a validation-seed suite compares variants
+    from eco_torchrl.apps.config import compose, load
+
+    for override, why in (
+        ("data.mixture=[{kind: stress, seed: 0}]", "training seeds"),
+        ("data.mixture=[{kind: synthetic, seed: 1000}]", "training seeds"),
+        ("generalization_suite.seed=2000", "evaluation seeds"),
+    ):
+        with pytest.raises(ValueError, match=why):
+            load(compose("config", [override]))
+    load(compose("config", ["generalization_suite.seed=1000"]))  # a validation-seed suite compares variants
     # the scenarios themselves: the training component's share none with the suite's or validation's
     from eco_torchrl.data.loaders import event_key
     from eco_torchrl.stress.suite import family_events
@@ -125,7 +128,7 @@ def test_training_validation_and_evaluation_seeds_never_overlap():
     "override,why",
     [
         ("val_stress.seed=3", "validation seed"),
-        ("data.mixture=[{kind: stress, seed: 5}]", "training seed"),
+        ("data.mixture=[{kind: stress, seed: 5}]", "training seeds"),
         ("env.obs=[v,rel,gap]", "must start with"),
         ("reward.w_brake=-1", "w_brake"),
     ],
@@ -327,7 +330,8 @@ def test_a_familys_ceiling_beats_idm_at_idms_distance_and_shares_follow_their_de
     (its end rule, to the replay's float32), less fuel per km than IDM; IDM's share is (F_lead - F_idm) /
     (F_lead - F_oracle); the report's rows get oracle_share by the same formula."""
     pytest.importorskip("casadi", reason="the ceilings need the oracle: pip install -e '.[oracle]' (casadi)")
-    from eco_torchrl.params import IDMParams, OracleParams, SafetyParams
+    from eco_torchrl.control.oracle.problem import OracleParams
+    from eco_torchrl.params import IDMParams, SafetyParams
     from eco_torchrl.stress import ceiling as ce
     from eco_torchrl.stress.generalization import CEILING_EVENTS, compare
     from eco_torchrl.stress.suite import Controller, family_events

@@ -8,7 +8,7 @@ import torch
 
 pytest.importorskip("osqp", reason="the MPC needs osqp (pip install -e '.[mpc]')")
 
-from eco_torchrl.apps.config import compose  # noqa: E402
+from eco_torchrl.apps.config import compose, load  # noqa: E402
 from eco_torchrl.control.fuel_surrogate import fit_fuel_surrogate  # noqa: E402
 from eco_torchrl.control.mpc import BatchedMPC, mpc_policy  # noqa: E402
 from eco_torchrl.data.events import from_arrays  # noqa: E402
@@ -199,7 +199,7 @@ def test_fuel_surrogate_fit_is_convex_and_close():
 
 def test_bad_mpc_config_is_one_line_error():
     with pytest.raises(ValueError, match=r"^mpc\.horizon: must be >= 2"):
-        MPCParams(horizon=1).check()
+        load(compose("evaluate", ["mpc.horizon=1"]))
     cfg = compose("evaluate", ["mpc=eco"])
     assert cfg.mpc.name == "mpc_eco" and cfg.mpc.w_fuel > 0 and cfg.mpc.horizon == 10
 

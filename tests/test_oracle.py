@@ -11,6 +11,7 @@ pytest.importorskip("casadi", reason="the oracle needs casadi (pip install -e '.
 
 from omegaconf import OmegaConf  # noqa: E402
 
+from eco_torchrl.apps.config import compose, load  # noqa: E402
 from eco_torchrl.control.oracle import trajectories as tj  # noqa: E402
 from eco_torchrl.control.oracle.casadi_solver import rollout, solve_event  # noqa: E402
 from eco_torchrl.control.oracle.problem import (  # noqa: E402
@@ -234,7 +235,7 @@ def test_oracle_app_bad_config(tmp_path, capsys):
     with pytest.raises(SystemExit) as ex:
         run(compose("oracle", [*_files(tmp_path, n=4), "oracle.gap_rule=nope"]), tmp_path)
     assert ex.value.code == 2
-    assert capsys.readouterr().err.strip() == "error: oracle.gap_rule: must be one of safety, headway; got 'nope'"
+    assert capsys.readouterr().err.strip() == "error: oracle.gap_rule: must be one of safety, headway, got 'nope'"
 
 
 def _behind(v_first, length, k, driver, dt=0.1):
@@ -357,8 +358,8 @@ def test_oracle_objective_is_checked():
         ({"objective": TESLA, "solver": "torch"}, "torch solver only"),  # its solver comparison is IPOPT's
     ):
         with pytest.raises(ValueError, match=msg):
-            OracleParams(**kw).check()
-    OracleParams(objective=TESLA, solver="torch", compare_events=0).check()
+            load(compose("oracle", [f"oracle.{k}={v!r}" for k, v in kw.items()]))
+    load(compose("oracle", [f"oracle.objective={TESLA!r}", "oracle.solver=torch", "oracle.compare_events=0"]))
 
 
 def test_ev_oracle_minimises_the_cars_energy():

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 import torch
 
+from eco_torchrl.apps.config import compose, load
 from eco_torchrl.physics import (
     IDMParams,
     f_fuel,
@@ -105,8 +106,8 @@ def test_idm_acceleration_by_hand():
     assert idm_acceleration(torch.tensor(0.0), torch.tensor(1e6), torch.tensor(0.0), p).item() == pytest.approx(
         p.a, rel=1e-6
     )  # float32
-    with pytest.raises(ValueError, match="T"):
-        IDMParams(T=0.0)
+    with pytest.raises(ValueError, match="^idm.T: must be > 0"):  # the config's check (apps/config.py: load)
+        load(compose("evaluate", ["idm.T=0"]))
 
 
 def test_idm_simulation_reaches_equilibrium_and_counts_collisions():
@@ -282,7 +283,7 @@ def test_reward_without_far_weight_is_unchanged():
     with pytest.raises(ValueError, match="gap and speed"):
         reward(*args, p1)
     with pytest.raises(ValueError, match="headway_max"):
-        RewardParams.from_cfg({"w_far": 1.0, "headway_max": math.inf})
+        load(compose("evaluate", ["reward.w_far=1", "reward.headway_max=inf"]))
 
 
 def test_quantile_by_selection_is_torchs_to_the_last_bit():

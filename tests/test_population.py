@@ -176,7 +176,7 @@ def test_launcher_groups_jobs_that_differ_in_seed_and_reward_weights_only():
 def test_device_key(tmp_path, capsys):
     """device=cpu|cuda|auto: auto is the cpu on a machine without a GPU (and trains there, the env, buffer
     and networks on it); cuda without one is a clear error; anything else is refused by the config check."""
-    from eco_torchrl.params import DeviceError, resolve_device
+    from eco_torchrl.rl.builders import DeviceError, resolve_device
 
     assert resolve_device("cpu") == "cpu"
     assert resolve_device("auto") == ("cuda" if torch.cuda.is_available() else "cpu")
@@ -185,7 +185,7 @@ def test_device_key(tmp_path, capsys):
             resolve_device("cuda")
     with pytest.raises(SystemExit) as e:  # the apps' one error line and exit 2
         _cfg("device=tpu")
-    assert "device: must be one of cpu, cuda, auto; got 'tpu'" in str(e.value.args) + capsys.readouterr().err
+    assert "device: must be one of cpu, cuda, auto, got 'tpu'" in str(e.value.args) + capsys.readouterr().err
     tr = _population(tmp_path, [5], [1.0], "auto", "device=auto", "episodes=2")
     assert tr.device == resolve_device("auto") and tr.base_env.device.type == tr.device
     assert next(tr.agent.actor.parameters()).device.type == tr.device

@@ -221,7 +221,7 @@ def test_event_file_round_trip(tmp_path):
         (["policy=mpc"], "policy"),
         (["policy=checkpoint"], "checkpoint"),
         (["checkpoint=/nonexistent/run"], "checkpoint"),
-        (["families=[cut_in,nope]"], "families"),
+        (["families=[cut_in,nope]"], "families[1]"),
         (["mode=fly"], "mode"),
         (["n_per_family=0"], "n_per_family"),
         (["falsify.method=bayes"], "falsify.method"),

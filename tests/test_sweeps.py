@@ -103,12 +103,12 @@ def _composed(name, *overrides):
 
 
 def _job(cfg):
-    from omegaconf import OmegaConf, open_dict
+    from omegaconf import open_dict
 
     job = cfg.copy()
     with open_dict(job):
         del job["hydra"]
-    return OmegaConf.create(OmegaConf.to_container(job, resolve=True))
+    return job  # (its schema kept: the tool's)
 
 
 def test_slurm_config_composes():

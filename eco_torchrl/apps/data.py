@@ -50,7 +50,7 @@ from ..data.synthetic import (
     generate,
     params_dict,
 )
-from .common import checked, reported, subcommand, tool, typed
+from .common import reported, subcommand, tool, typed
 from .config import compose
 
 
@@ -101,7 +101,7 @@ def _table(rows: dict[str, dict], ref: dict[str, dict], label: str) -> str:
 
 
 def compare(overrides: list[str]) -> dict:
-    cfg = typed(checked(compose("evaluate", overrides)))
+    cfg = typed(compose("evaluate", overrides))
     sp = build_splits(cfg.data)
     real = _real_splits()
     train = distributions(real.train.arrays())
@@ -175,7 +175,7 @@ def main(argv=None) -> int:
     try:
         with reported():
             if cmd == "stats":
-                cfg = typed(checked(compose("evaluate", rest)))
+                cfg = typed(compose("evaluate", rest))
                 all_events = cfg.split == "all"
                 sp = load_all(cfg.data) if all_events else build_splits(cfg.data)
                 print(f"[eco_torchrl] {sp.describe()}")

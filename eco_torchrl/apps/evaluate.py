@@ -17,13 +17,14 @@ from ..evaluation.results import (
     write_outputs,
 )
 from ..evaluation.trajectories import write_trajectories
-from ..params import DataConfig, resolve_device
+from ..params import DataConfig
 from ..physics.platoon import humans_behind, parse_pattern
+from ..rl.builders import resolve_device
 from ..rl.policy import load_policy
 from ..stress import generalization as gen
 from ..stress.suite import Controller
 from .calibrate import load_idm, platoon_driver
-from .common import checked, every_kth, fail, reported, run_dir, typed
+from .common import every_kth, fail, reported, run_dir, typed
 
 # the rows of each evaluate.py policy= (the human row is always there: every saving is relative to it)
 BASELINES = {
@@ -195,7 +196,7 @@ def member_generalization(cfg, checkpoints: list, rewards: list, data_label: str
 
 
 def run_evaluation(cfg) -> dict:
-    cfg = typed(checked(cfg))
+    cfg = typed(cfg)
     check_fuel_config(cfg)
     if cfg.generalization and not cfg.checkpoint:  # before anything runs
         fail("generalization=true needs checkpoint=<run dir or .pt file> (the policy it reports on)")

@@ -45,14 +45,14 @@ from ..report.figures import (
 )
 from ..rl.policy import load_policy
 from .common import checked, fail, reported, tool
-from .config import SCHEMAS, compose
+from .config import SCHEMAS, compose, load
 
 
 def typed_saved(raw):
     """A config read back from a run dir (train's or evaluate's) as its dataclasses."""
-    schema = SCHEMAS["train_schema"] if "agent" in raw else SCHEMAS["eval_schema"]
+    schema = SCHEMAS["config"] if "agent" in raw else SCHEMAS["evaluate"]
     with reported("target"):
-        return OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(schema), raw))
+        return load(OmegaConf.merge(OmegaConf.structured(schema), raw))
 
 
 def resolve(target: list[str]):

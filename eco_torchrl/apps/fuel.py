@@ -18,7 +18,7 @@ from ..data import build_splits
 from ..evaluation.fuel import grid_check, human_mean_rates, power_model_errors
 from ..physics.fuel_models import FUEL_MODELS, POWER_PREFIX, fuel_model
 from ..physics.vehicle_energy import FastsimError, have_fastsim, vehicle_files, vehicle_params
-from .common import checked, reported, subcommand, tool, typed
+from .common import reported, subcommand, tool, typed
 from .config import compose
 
 
@@ -34,7 +34,7 @@ def main(argv=None) -> int:
             return 0 if grid_check() < 0.01 else 1
         if argv[0] == "surrogate":
             return surrogate()
-        cfg = typed(checked(compose("evaluate", argv[1:])))
+        cfg = typed(compose("evaluate", argv[1:]))
         sp = build_splits(cfg.data)
         if argv[0] == "energy":
             return energy(sp, cfg.env)

@@ -38,14 +38,14 @@ from ..evaluation.platoon import add_platoon, string_cars, string_key
 from ..evaluation.results import evaluate_trajectories, markdown_table, write_outputs
 from ..physics.platoon import humans_behind
 from .calibrate import platoon_driver
-from .common import EXIT_INTERRUPTED, checked, every_kth, fail, reported, run_dir, typed
+from .common import EXIT_INTERRUPTED, every_kth, fail, reported, run_dir, typed
 from .config import CONF_DIR
 from .evaluate import model_drives
 
 
 def run(raw: DictConfig, out: Path, log=say) -> dict:
     """Solve, replay through the env, check, write the run dir ``out``. ``raw``: the composed config."""
-    cfg = typed(checked(raw))
+    cfg = typed(raw)
     if cfg.threads:
         torch.set_num_threads(int(cfg.threads))
     p = cfg.oracle

@@ -31,7 +31,7 @@ import torch
 from torch import nn
 from torch.profiler import ProfilerActivity, profile
 
-from ..apps.common import checked, reported, subcommand, tool, typed
+from ..apps.common import reported, subcommand, tool, typed
 from ..apps.config import compose
 from ..apps.evaluate import member_generalization
 from ..apps.train import selected
@@ -59,7 +59,7 @@ def _cfg(name: str, overrides: list[str]):
         if os.path.isfile(os.path.join(d, "zhu2020_testSet.mat")):
             overrides = ["data=ngsim", *overrides]
     with reported():
-        return typed(checked(compose(name, overrides)))  # a bad value: one error line, exit 2
+        return typed(compose(name, overrides))  # a bad value: one error line, exit 2
 
 
 def bench_idm(overrides: list[str]) -> dict:

@@ -22,16 +22,57 @@ makes any collided event cost far more than the fit gains.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass, field
+from typing import Dict, List, Optional
 
 import numpy as np
 import torch
 
-from ..params import PARAM_NAMES, EcoError
+from ..params import PARAM_NAMES, ConfigError, Count, EcoError, NonNegative, Positive, Text, choice
 from ..physics.idm import idm_acceleration, simulate
 
 
 class CalibrationError(EcoError, ValueError):
     """A bad calibration config; the message starts with the key."""
+
+
+# ------------------------------------------------------------------ the calibrate group (conf/calibrate.yaml)
+DEFAULT_BOUNDS = {  # search box, per parameter [lo, hi]
+    "v0": [10.0, 45.0],
+    "T": [0.3, 3.0],
+    "a": [0.1, 4.0],
+    "b": [0.1, 5.0],
+    "delta": [1.0, 8.0],
+    "s0": [0.1, 6.0],
+}
+
+
+@dataclass
+class CalibrateOptions:
+    method: choice("cmaes", "gradient") = "cmaes"  # CMA-ES over the box, or Adam through the simulation
+    generations: Count = 60  # cmaes
+    population: Count = 16  # cmaes candidates per generation (one batch)
+    sigma: Positive = 0.2  # cmaes initial step, as a share of each bound's width
+    iterations: Count = 60  # gradient: Adam steps
+    lr: Positive = 0.1  # gradient: Adam learning rate on the unconstrained parameters
+    w_speed: NonNegative = 1.0  # weight of the speed NRMSE beside the gap's
+    collision_penalty: NonNegative = 10.0  # objective added per collision
+    # the search box, [lo, hi] per IDM parameter
+    bounds: Dict[str, List[float]] = field(default_factory=lambda: {k: list(v) for k, v in DEFAULT_BOUNDS.items()})
+    out: Optional[Text] = None  # default conf/idm/calibrated_<data.source>.yaml
+    threads: Count = 1  # torch threads
+
+    def rules(self, at: str) -> None:
+        """A search box or a population the fit cannot use."""
+        b = dict(self.bounds)
+        if set(b) != set(PARAM_NAMES):
+            raise ConfigError(f"{at}bounds", f"needs exactly the keys {', '.join(PARAM_NAMES)}, got {', '.join(b)}")
+        for k in PARAM_NAMES:
+            floor = 0.0 if k == "s0" else 1e-6
+            if len(b[k]) != 2 or not floor <= b[k][0] < b[k][1]:
+                raise ConfigError(f"{at}bounds.{k}", f"must be [lo, hi] with {floor} <= lo < hi, got {list(b[k])}")
+        if self.method == "cmaes" and self.population < 4:
+            raise ConfigError(f"{at}population", f"CMA-ES needs >= 4 candidates, got {self.population}")
 
 
 # ------------------------------------------------------------------ objective
@@ -107,11 +148,7 @@ def summary(params: torch.Tensor, es, env_cfg, opts) -> dict:
 
 # ------------------------------------------------------------------ methods
 def _bounds(opts) -> tuple[torch.Tensor, torch.Tensor]:
-    """The search box as (lo, hi) [6] tensors (its checks: ``params.CalibrateOptions.check``)."""
-    try:
-        opts.check()
-    except ValueError as e:
-        raise CalibrationError(str(e)) from None
+    """The search box as (lo, hi) [6] tensors (its checks: ``params.CalibrateOptions.rules``)."""
     b = dict(opts.bounds)
     lo = torch.tensor([float(b[k][0]) for k in PARAM_NAMES], dtype=torch.float64)
     hi = torch.tensor([float(b[k][1]) for k in PARAM_NAMES], dtype=torch.float64)

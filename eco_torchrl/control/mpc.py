@@ -155,7 +155,6 @@ class BatchedMPC:
     """B copies of the QP as one block-diagonal OSQP problem (built on the first call for B)."""
 
     def __init__(self, p: MPCParams, a_min: float, a_max: float, dt: float):
-        p.check()
         try:
             import osqp  # noqa: F401  # optional: the mpc extra (osqp)
         except ImportError:

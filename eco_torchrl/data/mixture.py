@@ -39,11 +39,10 @@ def stress_component(c: MixtureComponent, dt: float, a_emergency: float) -> Even
 
 
 def build_mixture(components, train: EventSet, dt: float, a_emergency: float) -> Mixture:
-    """The mixture of ``components`` (``MixtureComponent``s, checked) around ``train``, the configured
+    """The mixture of ``components`` (``MixtureComponent``s, checked with the config) around ``train``, the configured
     data's training events (what ``kind: data`` stands for)."""
     sets, labels = [], []
-    for i, c in enumerate(components):
-        c.check(f"data.mixture[{i}]")
+    for c in components:
         if c.kind == "data":
             sets.append(train)
             labels.append(f"data({train.source})")

@@ -16,9 +16,11 @@ from typing import Annotated
 import torch
 from annotated_types import Gt
 
-from ..params import MAY_BE_INF, NonNegative, Positive, field_error
-from .fuel_models import reward_scale_factor
+from ..params import MAY_BE_INF, Check, ConfigError, NonNegative, Positive
+from .fuel_models import POWER_PREFIX, REWARD_FUEL_MODELS, reward_scale_factor
 from .indicators import f_brake, f_far, f_fuel, f_headway, f_jerk, f_ttc
+
+_FUEL = f"must be one of {', '.join(REWARD_FUEL_MODELS)} or {POWER_PREFIX}<vehicle>"
 
 
 @dataclass
@@ -29,10 +31,10 @@ class RewardParams:
     ``conf/reward/paper.yaml`` (mu 0.4226, sigma 0.5436, fuel_scale 1, headway_max inf).
     """
 
-    w_ttc: NonNegative = 1.0
-    w_headway: NonNegative = 1.0
-    w_fuel: NonNegative = 1.0
-    w_jerk: NonNegative = 1.0
+    w_ttc: NonNegative = 1.0  # weight of F_ttc, the safety term
+    w_headway: NonNegative = 1.0  # weight of F_headway, the efficiency term
+    w_fuel: NonNegative = 1.0  # weight of F_fuel, the VT-Micro fuel term
+    w_jerk: NonNegative = 1.0  # weight of F_jerk, the comfort term
     ttc_threshold: Positive = 4.0  # s: F_ttc = ln(TTC/4) for 0 <= TTC <= 4
     ttc_eps: Positive = 0.01  # s: TTC floor inside the log
     headway_mu: float = 0.4579  # fitted to the paper split's training humans; the paper uses 0.4226
@@ -42,7 +44,7 @@ class RewardParams:
     )
     fuel_scale: Positive = 5.0  # F_fuel = -fuel_rate[mL/s] / fuel_scale (1 = paper)
     jerk_scale: Positive = 3600.0  # F_jerk = -jerk^2 / jerk_scale
-    collision_penalty: NonNegative = 100.0
+    collision_penalty: NonNegative = 100.0  # reward lost on a collision (gap < 0), which ends the episode
     # the catch-up term (indicators.f_far): w_far x -log(1 + [gap - far_gap0 - headway_max v]_+ / far_scale),
     # a reason to close a gap beyond the headway band (0: off, the flat -1 beyond headway_max only; the
     # default 2 was chosen on the validation events and validation stress scenarios: docs/catch_up.md)
@@ -55,26 +57,31 @@ class RewardParams:
     brake_bound: float = -2.0  # m/s^2: the comfort bound, env.a_min's default
     # the fuel model of F_fuel (physics/fuel_models.py: vt_micro | phemlight5); its rate is divided
     # by fuel_scale x the model's human-mean ratio to VT-Micro, so F_fuel keeps VT-Micro's mean
-    fuel_model: str = "vt_micro"
+    fuel_model: Annotated[str, Check(lambda v: v in REWARD_FUEL_MODELS or v.startswith(POWER_PREFIX), _FUEL)] = (
+        "vt_micro"
+    )
     # the string term: w_fuel_behind x F_fuel of the mean fuel rate of the human drivers behind the car
     # (platoon.pattern='av human*<n>' in training; on the own fuel term's scale; 0: off)
     w_fuel_behind: NonNegative = 0.0
 
+    def rules(self, at: str) -> None:
+        if self.w_far and not math.isfinite(self.headway_max):
+            raise ConfigError(
+                f"{at}w_far",
+                f"> 0 needs a finite {at}headway_max (the catch-up term measures the gap beyond it): with "
+                f"headway_max=.inf set {at}w_far=0",
+            )
+
     @classmethod
     def from_cfg(cls, cfg) -> "RewardParams":
-        """Checked parameters from a ``RewardParams`` or a mapping of (some of) its fields."""
+        """The parameters of a ``RewardParams`` or of a mapping of (some of) its fields (the rest: defaults)."""
+        if isinstance(cfg, cls):
+            return cfg
         d = cls()
-        get = (lambda k, default: getattr(cfg, k)) if isinstance(cfg, cls) else cfg.get
-        p = cls(**{k: (str if k == "fuel_model" else float)(get(k, getattr(d, k))) for k in cls.__dataclass_fields__})
+        p = cls(
+            **{k: (str if k == "fuel_model" else float)(cfg.get(k, getattr(d, k))) for k in cls.__dataclass_fields__}
+        )
         p.fuel_scale_effective  # an unknown or unusable fuel model fails here  # noqa: B018
-        bad = field_error(p)  # each field's own constraint (on its type)
-        if bad:
-            raise ValueError(f"reward.{bad[0]}: {bad[1]}")
-        if p.w_far and not math.isfinite(p.headway_max):
-            raise ValueError(
-                "reward.w_far > 0 needs a finite reward.headway_max (the catch-up term measures the gap "
-                "beyond it): with headway_max=.inf set reward.w_far=0"
-            )
         return p
 
     @property

@@ -32,7 +32,7 @@ from ..data import EventSet
 from ..data.mixture import build_mixture
 from ..env import CarFollowingEnv
 from ..env.safety import filter_params, with_safety_filter
-from ..params import LR_SCHEDULES, NOISES, EnvConfig, resolve_device
+from ..params import EcoError, EnvConfig
 from ..physics.observation import ObsSpec, trajectory_observation
 from ..physics.platoon import humans_behind
 from .algorithms import algorithm
@@ -57,6 +57,22 @@ REPLAY_KEYS = (
     ("next", "terminated"),
     ("next", "truncated"),
 )
+
+
+class DeviceError(EcoError, ValueError):
+    """A device that is not there (device=cuda without a GPU)."""
+
+
+def resolve_device(name: str) -> str:
+    """``device=cpu|cuda|auto`` as a torch device name: auto is cuda where torch sees a GPU, else cpu."""
+    if name == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    if name == "cuda" and not torch.cuda.is_available():
+        raise DeviceError(
+            "device: cuda asked for, but torch sees no GPU here (its build: "
+            f"{torch.__version__}); use device=cpu or device=auto"
+        )
+    return name
 
 
 # ---------------------------------------------------------------- env and observation normalisation
@@ -207,16 +223,14 @@ def make_exploration(agent_cfg, action_spec, anneal_frames: int, dt: float, stre
             safe=True,
             streams=streams,
         )
-    if a.noise == "gaussian":
-        return MemberGaussian(
-            spec=action_spec,
-            sigma_init=a.sigma_init,
-            sigma_end=a.sigma_end,
-            annealing_num_steps=max(1, anneal_frames),
-            safe=True,
-            streams=streams,
-        )
-    raise ValueError(f"agent.noise must be one of {NOISES}, got {a.noise!r}")
+    return MemberGaussian(  # agent.noise: ou | gaussian (checked with the config)
+        spec=action_spec,
+        sigma_init=a.sigma_init,
+        sigma_end=a.sigma_end,
+        annealing_num_steps=max(1, anneal_frames),
+        safe=True,
+        streams=streams,
+    )
 
 
 def anneal_exploration_(module, frames: int) -> None:
@@ -401,9 +415,9 @@ def lr_factor(schedule: str, frac: float, end: float) -> float:
         return 1.0
     if schedule == "linear":
         return 1.0 + (end - 1.0) * frac
-    if schedule == "cosine":
-        return end + (1.0 - end) * 0.5 * (1.0 + math.cos(math.pi * frac))
-    raise ValueError(f"agent.lr_schedule must be one of {LR_SCHEDULES}, got {schedule!r}")
+    return end + (1.0 - end) * 0.5 * (
+        1.0 + math.cos(math.pi * frac)
+    )  # cosine (agent.lr_schedule: checked with the config)
 
 
 # ---------------------------------------------------------------- data flow

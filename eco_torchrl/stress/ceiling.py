@@ -24,13 +24,12 @@ import time
 
 import torch
 
-from ..control.oracle.problem import Rules
+from ..control.oracle.problem import OracleParams, Rules
 from ..control.oracle.solve import solve
 from ..control.oracle.trajectories import replay
 from ..data import EventSet
 from ..env.rollout import one_batch
 from ..evaluation.fuel import per_event_energy
-from ..params import OracleParams
 from .suite import Controller, summarise
 
 FUEL_MODEL = "vt_micro"  # what the oracle minimises, and what every share is measured in

@@ -16,10 +16,11 @@ import time
 
 import torch
 
+from ..control.oracle.problem import OracleParams
 from ..data import EventSet
 from ..env.rollout import drive_together, split_replicas
 from ..evaluation.fuel import label, per_event_energy
-from ..params import GeneralizationConfig, OracleParams, seed_in
+from ..params import GeneralizationConfig
 from . import ceiling as ce
 from .suite import Controller, family_events, summarise, totals
 
@@ -77,7 +78,6 @@ def scenario_sets(
 ) -> dict[str, EventSet]:
     """The stress families of ``g`` (``g.n_per_family`` each at evaluation seed ``g.seed``), then ``extra``
     (e.g. ``synthetic test`` and the data's test events), by name."""
-    seed_in("evaluation", g.seed, "generalization_suite.seed")
     sets = {name: family_events(name, g.n_per_family, g.seed, env_cfg) for name in g.families}
     sets.update(extra or {})
     log(f"[generalization] {len(sets)} sets: " + ", ".join(f"{k} ({len(v)})" for k, v in sets.items()))

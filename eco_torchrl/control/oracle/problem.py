@@ -33,15 +33,54 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+from typing import Annotated
 
 import numpy as np
 import torch
+from annotated_types import Ge
 
-from ...params import EnvConfig, IDMParams, OracleParams, SafetyParams
+from ...params import Check, ConfigError, Count, EnvConfig, IDMParams, NonNegative, Positive, SafetyParams, choice
 from ...physics.fuel import MS_TO_KMH, VT_MICRO_NEG, VT_MICRO_POS, vt_micro_fuel_rate
 from ...physics.kinematics import step_kinematics
 from ...physics.metrics import event_distance, step_masks
 from ...physics.safety import required_gap
+
+
+@dataclass
+class OracleParams:
+    """The ``oracle`` config node (conf/oracle.yaml)."""
+
+    gap_rule: choice("safety", "headway") = "safety"  # safety (physics.safety.required_gap) | headway (s0 + h_min v)
+    s0: NonNegative = 2.0  # m, headway rule only: IDM jam distance (Treiber et al. 2000), as safety.standstill_gap
+    h_min: NonNegative = 1.0  # s, headway rule only
+    jerk_max: Positive = 2.5  # m/s^3: ISO 15622 (ACC) comfort limit on the rate of change of acceleration
+    end_margin_m: NonNegative = 0.0  # m the follower may end behind the human
+    slack_penalty: Positive = 100.0  # mL per m and step of gap-rule relaxation
+    fuel_blend: Positive = 0.05  # m/s^2, tanh width between VT-Micro's a>=0 and a<0 polynomials (solvers only)
+    solver: choice("ipopt", "torch") = "ipopt"  # CasADi/IPOPT per event, or torch for all events at once
+    # the energy minimised: vt_micro, or power:<vehicle> (a real vehicle's power model, its kinetic energy
+    # counted at what braking recovers: physics/vehicle_energy.py; torch solver only)
+    objective: Annotated[
+        str, Check(lambda v: v == "vt_micro" or v.startswith("power:"), "must be vt_micro or power:<vehicle>")
+    ] = "vt_micro"
+    n_jobs: Count = 2  # IPOPT: joblib processes
+    max_iter: Count = 3000  # IPOPT iterations per event
+    tol: Positive = 1e-8  # IPOPT tolerance
+    # solve the first k events with the other solver too and report the difference
+    compare_events: Annotated[int, Ge(0)] = 20
+    torch_outer: Count = 6  # torch solver: augmented-Lagrangian rounds
+    torch_inner: Count = 200  # L-BFGS iterations per round
+    torch_rho: Positive = 100.0  # initial penalty weight
+    torch_coarse: Count = 10  # first stage: plan linear between knots this many steps apart (1: no coarse stage)
+    check_tol: Positive = 1e-3  # constraint tolerance of the replay check (the env runs in float32)
+
+    def rules(self, at: str) -> None:
+        if self.objective != "vt_micro" and (self.solver != "torch" or self.compare_events):
+            raise ConfigError(
+                f"{at}objective",
+                f"{self.objective!r} is solved by the torch solver only "
+                "(oracle.solver=torch oracle.compare_events=0: IPOPT minimises VT-Micro)",
+            )
 
 
 @dataclass
