@@ -5,7 +5,7 @@ import scipy.io
 import torch
 from conftest import needs_data
 
-from eco_torchrl.apps.config import compose
+from eco_torchrl.apps.config import compose, load
 from eco_torchrl.apps.data import stats
 from eco_torchrl.data import DataError, build_splits, from_arrays, generate_synthetic, load_ngsim_dir
 from eco_torchrl.data.extract import extract_csv
@@ -136,8 +136,8 @@ def test_empty_split():
     cfg = compose("evaluate", ["data.n_events=1"])
     with pytest.raises(DataError, match="empty"):
         build_splits(cfg.data)
-    with pytest.raises(DataError, match="needs the real data"):
-        build_splits(compose("evaluate", ["data.split=paper"]).data)
+    with pytest.raises(ValueError, match="needs the real data"):  # the config's rule (DataConfig.rules)
+        load(compose("evaluate", ["data.split=paper"]))
 
 
 def test_config_rejects_unknown_keys_and_types():

@@ -20,7 +20,10 @@ from eco_torchrl.apps.config import compose  # noqa: E402
 from eco_torchrl.data import from_arrays  # noqa: E402
 from eco_torchrl.env import idm_policy  # noqa: E402
 from eco_torchrl.env.rollout import env_trajectories, idm_trajectories, metrics_of  # noqa: E402
-from eco_torchrl.params import EnvConfig  # noqa: E402
+from eco_torchrl.params import (
+    SUMO_STEP_METHODS,  # noqa: E402
+    EnvConfig,  # noqa: E402
+)
 from eco_torchrl.physics import IDMParams  # noqa: E402
 from eco_torchrl.sumo import cosim  # noqa: E402
 
@@ -56,7 +59,7 @@ def smooth():
     return from_arrays(arrs, [f"smooth[{i}]" for i in range(3)], "handmade")
 
 
-@pytest.mark.parametrize("method", cosim.STEP_METHODS)
+@pytest.mark.parametrize("method", SUMO_STEP_METHODS)
 def test_leader_speed_is_imposed_and_lengths_kept(smooth, method):
     tr = cosim.cosimulate(smooth, CFG.env, P, method)
     assert torch.equal(tr["length"], smooth.length)
@@ -68,7 +71,7 @@ def test_leader_speed_is_imposed_and_lengths_kept(smooth, method):
     assert torch.allclose(tr["v"][:, 0], smooth.td["v"][:, 0], atol=1e-12)  # float64 read back from SUMO
 
 
-@pytest.mark.parametrize("method", cosim.STEP_METHODS)
+@pytest.mark.parametrize("method", SUMO_STEP_METHODS)
 def test_sumo_idm_matches_project_idm_with_the_matching_update(smooth, method):
     """SUMO's IDM == the project's IDM to 1e-9 m under the matching gap update (ballistic <->
     trapezoid, Euler <-> forward); under the other update they differ by centimetres."""
@@ -274,7 +277,7 @@ def test_cli_is_deterministic(tmp_path, capsys):
     assert outs[0] == outs[1]
 
 
-@pytest.mark.parametrize("method", cosim.STEP_METHODS)
+@pytest.mark.parametrize("method", SUMO_STEP_METHODS)
 def test_the_drivers_behind_in_sumo_are_the_envs(smooth, method):
     """SUMO's IDM drivers behind the follower (platoon.pattern='av human*3' in SUMO) are the project's
     drivers behind the same follower trajectory (physics/platoon.py) under the matching update: to

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import torch
 
-from ..params import EVAL_SPLITS, SOURCES
+from ..params import EVAL_SPLITS
 from .events import DataError, EventSet, concat
 from .loaders import load_files, load_ngsim_dir
 from .synthetic import generate
@@ -79,43 +79,29 @@ def load_all(cfg) -> AllEvents:
         es = concat([pools["test"], pools["train"]], source=pools["test"].source)
     elif cfg.source == "synthetic":
         es = generate(cfg.n_events, cfg.synthetic_seed)
-    elif cfg.source == "files":
+    else:  # files (data.source: checked with the config)
         es = load_files(list(cfg.files), cfg.min_length)
-    else:
-        raise DataError(f"unknown data.source '{cfg.source}' (choose {', '.join(SOURCES)})")
     return AllEvents(es, es.source)
 
 
 def build_splits(cfg) -> Splits:
-    """``cfg`` is the ``data`` config node (see ``eco_torchrl.params.DataConfig``)."""
-    if not 0.0 < cfg.train_ratio < 1.0:
-        raise DataError(f"data.train_ratio must be in (0, 1), got {cfg.train_ratio}")
+    """``cfg`` is the ``data`` config node (``eco_torchrl.params.DataConfig``, checked with the config)."""
     if cfg.source == "ngsim":
         pools = load_ngsim_dir(cfg.dir, cfg.min_length)
         if cfg.split == "paper":
             test, train_all, split = pools["test"], pools["train"], "paper"
-        elif cfg.split == "random":
+        else:
             everything = concat([pools["test"], pools["train"]], source=pools["test"].source)
             train_all, test = _split_off(everything, 1.0 - cfg.train_ratio, cfg.split_seed, "data.train_ratio")
             split = f"random(ratio={cfg.train_ratio},seed={cfg.split_seed})"
-        else:
-            raise DataError(f"unknown data.split '{cfg.split}' (choose paper or random)")
     elif cfg.source == "synthetic":
-        if cfg.split != "random":
-            raise DataError(
-                f"data.split={cfg.split} needs the real data (data=ngsim); synthetic events only have split=random"
-            )
         everything = generate(cfg.n_events, cfg.synthetic_seed)
         train_all, test = _split_off(everything, 1.0 - cfg.train_ratio, cfg.split_seed, "data.train_ratio")
         split = f"random(ratio={cfg.train_ratio},seed={cfg.split_seed})"
-    elif cfg.source == "files":
-        if cfg.split != "random":
-            raise DataError(f"data.split={cfg.split}: data.source=files only has split=random")
+    else:  # files
         everything = load_files(list(cfg.files), cfg.min_length)
         train_all, test = _split_off(everything, 1.0 - cfg.train_ratio, cfg.split_seed, "data.train_ratio")
         split = f"random(ratio={cfg.train_ratio},seed={cfg.split_seed})"
-    else:
-        raise DataError(f"unknown data.source '{cfg.source}' (choose ngsim, synthetic or files)")
     if test is None or len(test) == 0:
         raise DataError(f"empty test split ({split})")
     train, val = _split_off(train_all, cfg.val_fraction, cfg.split_seed + 1, "data.val_fraction")

@@ -197,10 +197,6 @@ class CarFollowingEnv(EnvBase):
             e.fuel_a_max,
             e.gap_update,
         )
-        if self.gap_update not in ("trapezoid", "forward"):
-            raise ValueError(f"env.gap_update must be 'trapezoid' or 'forward', got {self.gap_update!r}")
-        if not self.a_min < self.a_max:
-            raise ValueError(f"env.a_min ({self.a_min}) must be < env.a_max ({self.a_max})")
         # what the env applies: the policy's bounds, or down to the emergency bound behind a filter
         self._a_lo = min(self.a_emergency, self.a_min) if self.safety_filter else self.a_min
         self._v_floor = 0.0 if self.safety_filter else self.v_min

@@ -39,7 +39,6 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from ..data import EventSet
 from ..env.safety import with_safety_filter
-from ..params import SUMO_STEP_METHODS as STEP_METHODS
 from ..physics import IDMParams
 from ..physics.metrics import valid_mask
 from ..physics.observation import ObsSpec, lead_preview, observation
@@ -201,8 +200,6 @@ def write_scenario(
 
 @contextmanager
 def sumo_simulation(net: Path, routes: Path, dt: float, step_method: str, use_libsumo: bool = True):
-    if step_method not in STEP_METHODS:
-        raise SumoError(f"sumo.step_method must be one of {STEP_METHODS}, got {step_method!r}")
     S = sumo_backend(use_libsumo)
     args = [
         str(sumo_tool("sumo")),
