@@ -223,11 +223,12 @@ TOOL_CASES = [  # each python -m eco_torchrl.<tool> entry point that takes overr
     ("-m eco_torchrl.data", ["stats"]),
     ("-m eco_torchrl.fuel_report", ["calibrate"]),
     ("-m eco_torchrl.bench", ["idm"]),
+    ("-m eco_torchrl.report", ["figures"]),
     ("evaluate.py", []),
 ]
 
 
-@pytest.mark.parametrize("tool,lead", TOOL_CASES, ids=[t[0].split()[-1] for t in TOOL_CASES])
+@pytest.mark.parametrize("tool,lead", TOOL_CASES, ids=[" ".join([t[0].split()[-1], *t[1]]) for t in TOOL_CASES])
 def test_every_entry_point_gives_one_line_for_a_bad_key_option_and_type(tool, lead, tmp_path, capsys):
     for override, start in (
         ("reward.w_fule=2", "error: reward.w_fule: no such key (did you mean reward.w_fuel?)"),

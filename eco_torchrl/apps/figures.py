@@ -21,9 +21,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from hydra.errors import HydraException
 from omegaconf import OmegaConf
-from omegaconf.errors import OmegaConfBaseException
 
 from ..data import build_splits
 from ..env.rollout import model_trajectories
@@ -65,10 +63,8 @@ def resolve(target: list[str]):
         cfg = OmegaConf.load(cf)
         ckpt = run if any((run / n).is_file() for n in ("best.pt", "last.pt")) else cfg.get("checkpoint")
         return cfg, run, ckpt
-    try:
+    with reported():  # an unknown key or option, a wrong type: one line
         cfg = compose("evaluate", target)
-    except (HydraException, OmegaConfBaseException) as e:  # an unknown key or group option
-        fail(f"target: {str(e).splitlines()[0]}")
     cfg = checked(cfg)
     return cfg, None, cfg.get("checkpoint")
 
