@@ -141,7 +141,7 @@ def test_figures_bad_run_dir(tmp_path, capsys):
 
 
 @pytest.mark.parametrize(
-    "bad, key", [(["data=nosuch"], "error: target:"), (["data.n_events=-1"], "error: data.n_events")]
+    "bad, key", [(["data=nosuch"], "error: data: no option 'nosuch'"), (["data.n_events=-1"], "error: data.n_events")]
 )
 def test_figures_bad_overrides(bad, key, capsys):
     assert main(["figures", *bad]) == 2 and capsys.readouterr().err.startswith(key)
