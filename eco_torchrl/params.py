@@ -257,6 +257,7 @@ class EnvConfig:
     preview_noise_corr_s: NonNegative = 0.0
     num_envs: Count = 128  # events stepped as one batch in training (chosen on validation: docs/training.md)
     eval_batch: Count = 1024  # batch of an evaluation (walks every event exactly once)
+    compile: bool = False  # the step's arithmetic under torch.compile (env/car_following.py: _advance)
 
     def rules(self, at: str) -> None:
         for key, ok, why in (
@@ -283,7 +284,7 @@ class EnvConfig:
             raise ValueError(
                 f"env.{unknown[0]}: not a setting of the env (choose {', '.join(cls.__dataclass_fields__)})"
             )
-        cast = {float: float, int: int, str: str}  # and a list: of names
+        cast = {float: float, int: int, str: str, bool: bool}  # and a list: of names
         return cls(
             **{k: cast.get(t, lambda x: [str(n) for n in x])(cfg[k]) for k, t in field_types(cls).items() if k in cfg}
         )

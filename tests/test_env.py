@@ -448,3 +448,32 @@ def test_bench_env_profile_measures_the_step_and_counts_recompiles(synthetic_eve
     assert row["B"] == 2 and row["eager_ms"] > 0 and row["compiled_ms"] > 0
     assert 0 < row["physics_share"] < 1 and row["aten_ops_per_step"] > 20
     assert row["graphs_in_warmup"] >= 1 and row["graphs_after_warmup"] == 0
+
+
+def test_the_compiled_step_matches_eager_and_compiles_no_more_after_its_warm_up():
+    """env.compile: the step's arithmetic under torch.compile gives the eager step's numbers within float32's
+    rounding (inductor fuses and reorders), the same dones, and no graph is compiled after the warm-up."""
+    import torch._dynamo as dynamo
+
+    es = generate_synthetic(24, seed=3)
+    B, steps = 16, 80
+    before = dynamo.utils.counters["stats"]["unique_graphs"]
+    envs = [
+        CarFollowingEnv(es, CFG.reward, {**CFG.env, "compile": c}, batch_size=B, seed=0)
+        for c in (False, True)
+    ]
+    tds = [env.reset() for env in envs]
+    actions = torch.rand(steps, B, 1, generator=torch.Generator().manual_seed(0)) * 3 - 1.5
+    for i in range(steps):
+        if i == 10:
+            graphs = dynamo.utils.counters["stats"]["unique_graphs"]
+        outs = []
+        for j, env in enumerate(envs):
+            tds[j]["action"] = actions[i]
+            out, tds[j] = env.step_and_maybe_reset(tds[j])
+            outs.append(out["next"])
+        for key in ("observation", "reward", "fuel", "ttc", "headway"):
+            torch.testing.assert_close(outs[1][key], outs[0][key], rtol=1e-5, atol=1e-4, msg=f"{key} at step {i}")
+        assert torch.equal(outs[1]["done"], outs[0]["done"]), i
+    assert graphs > before  # the compiled env did compile its step
+    assert dynamo.utils.counters["stats"]["unique_graphs"] == graphs  # once, in the warm-up

@@ -122,8 +122,10 @@ class CarFollowingEnv(EnvBase):
     ``emergency_brake`` are recorded.  A recorded gap jump of the event (``lead_jump``: a cut-in
     or cut-out) is added to the simulated gap at its step.
 
-    TorchRL's ``compile={"warmup": 5}`` constructor argument compiles ``step_and_maybe_reset``
-    (``python -m eco_torchrl.bench env`` measures it: faster only for large batches).
+    ``env.compile=true`` compiles the step's arithmetic (``_advance``: the transition, the dones, the
+    observation) with torch.compile; TorchRL's ``compile={"warmup": 5}`` constructor argument compiles the
+    whole ``step_and_maybe_reset`` (partial resets included: it recompiles, ``python -m eco_torchrl.bench
+    env`` measures both).
 
     ``env_cfg``: the ``env`` config node, maybe partial: what it leaves out is ``EnvConfig``'s
     default (``eco_torchrl/params.py``, the one home of those numbers); ``batch_size`` None takes
@@ -247,6 +249,8 @@ class CarFollowingEnv(EnvBase):
                 torch.zeros(B, k, device=device, dtype=dtype),
             )
             self._behind = k
+        # env.compile: the step's arithmetic under torch.compile (a new batch size: one more graph, then dynamic)
+        self._advance_step = torch.compile(self._advance) if e.compile else self._advance
         self._make_specs(B)
         self.set_seed(seed)
         if record:
@@ -419,7 +423,7 @@ class CarFollowingEnv(EnvBase):
         state = torch.stack([self._v, self._gap, self._rel], -1)
         out = TensorDict(
             {
-                "observation": self._observe(state, self._a_prev, self._ev, self._t),
+                "observation": self._observe(state, self._a_prev, self._ev, self._t, self._noise_z),
                 "state": state,
                 "event": self._ev.clone(),
                 "t": self._t.clone(),
@@ -469,35 +473,36 @@ class CarFollowingEnv(EnvBase):
         rel = s[:, 2] + (s[:, 0] - v)  # the same leader
         return torch.stack([v, gap, rel], -1), torch.where(far, torch.zeros_like(a0), a0)
 
-    def _observe(self, state: torch.Tensor, a_prev: torch.Tensor, ev: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-        """``env.obs`` at each slot's step ``t`` (the base state alone: a copy of ``state``)."""
+    def _observe(self, state, a_prev, ev, t, noise_z) -> torch.Tensor:
+        """``env.obs`` at each slot's step ``t`` (the base state alone: a copy of ``state``); ``noise_z``: each
+        slot's standardised forecast error of the preview (``env.preview_noise``)."""
         if self._base_obs:
             return state.clone()
-        return self._features(self.obs_spec, self._preview, state, a_prev, ev, t, self._preview_std)
+        return self._features(self.obs_spec, self._preview, state, a_prev, ev, t, self._preview_std, noise_z)
 
-    def _features(self, spec: ObsSpec, steps: torch.Tensor, state, a_prev, ev, t, noise_std=None) -> torch.Tensor:
+    def _features(self, spec: ObsSpec, steps, state, a_prev, ev, t, noise_std=None, noise_z=None) -> torch.Tensor:
         flat = ev[:, None] * self.T + (t[:, None] - self._lead_h).clamp_min(0)
         lead = self._v_lead_flat[flat]  # [B, H + 1]: v_lead[t - j]
         preview = lead_preview(self.v_lead, self.length, ev, t, steps) if steps.numel() else None
         if noise_std is not None:  # the forecast error of a V2V message (env.preview_noise): each slot's own
-            preview = preview + self._noise_z * noise_std
+            preview = preview + noise_z * noise_std
         return observation(spec, state[:, 0], state[:, 1], state[:, 2], a_prev, lead, self.dt, preview)
 
-    # ------------------------------------------------------------------ step
-    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        a = tensordict.get("action").reshape(-1).to(self._dtype).clamp(self._a_lo, self.a_max)
-        v, gap, rel, ev = self._v, self._gap, self._rel, self._ev
-        t1 = self._t + 1
+    def _advance(self, a, v, gap, rel, a_prev, ev, t, length, bv, bgap, noise_z):
+        """One step's arithmetic for every slot, a pure function of its inputs and the env's constants (the
+        events, the reward, the drivers behind): ``(transition, t + 1, truncated, state, observation)``. The
+        part ``env.compile`` compiles: no branch on a tensor's value, no Python state."""
+        t1 = t + 1
         flat = ev * self.T + t1
         vl_next = self._v_lead_flat.index_select(0, flat)
         jump = None if self._jump_flat is None else self._jump_flat.index_select(0, flat)
-        behind = (self._bv, self._bgap, self._driver, self._b_max) if self._behind else None
+        behind = (bv, bgap, self._driver, self._b_max) if self._behind else None
         step = transition(
             v,
             gap,
             rel,
             a,
-            self._a_prev,
+            a_prev,
             vl_next,
             self.dt,
             self._v_floor,
@@ -508,10 +513,24 @@ class CarFollowingEnv(EnvBase):
             jump,
             behind,
         )
+        truncated = (t1 >= length - 1) & ~step.collision
+        state = torch.stack([step.v, step.gap, step.rel], -1)
+        return step, t1, truncated, state, self._observe(state, step.accel, ev, t1, noise_z)
+
+    # ------------------------------------------------------------------ step
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        a = tensordict.get("action").reshape(-1).to(self._dtype).clamp(self._a_lo, self.a_max)
+        ev = self._ev
+        if self._preview_std is not None:  # the forecast error one step on: AR(1), white when rho = 0
+            z = self._noise_draw([self.per_replica] * self.replicas)  # every slot
+            rho = self._noise_rho
+            self._noise_z = rho * self._noise_z + math.sqrt(1.0 - rho * rho) * z if rho else z
+        bv, bgap = (self._bv, self._bgap) if self._behind else (None, None)
+        args = (a, self._v, self._gap, self._rel, self._a_prev, ev, self._t, self._len, bv, bgap, self._noise_z)
+        step, t1, truncated, state, obs = self._advance_step(*args)
         v_n, gap_n, rel_n, a_real, collision, r = step.v, step.gap, step.rel, step.accel, step.collision, step.reward
         if step.behind is not None:
             self._bv, self._bgap = step.behind
-        truncated = (t1 >= self._len - 1) & ~collision
         if self.record and self.mode == "eval":
             m = self.active
             e, tt = self._row(ev, self.replica_of)[m], t1[m]
@@ -529,14 +548,9 @@ class CarFollowingEnv(EnvBase):
         if self.mode == "eval":
             self.active = self.active & ~(truncated | collision)
         self._v, self._gap, self._rel, self._a_prev, self._t = v_n, gap_n, rel_n, a_real, t1
-        if self._preview_std is not None:  # the forecast error one step on: AR(1), white when rho = 0
-            z = self._noise_draw([self.per_replica] * self.replicas)  # every slot
-            rho = self._noise_rho
-            self._noise_z = rho * self._noise_z + math.sqrt(1.0 - rho * rho) * z if rho else z
-        state = torch.stack([v_n, gap_n, rel_n], -1)
         out = TensorDict(
             {
-                "observation": self._observe(state, a_real, ev, t1),
+                "observation": obs,
                 "state": state,
                 "event": ev.clone(),
                 "t": t1,
