@@ -239,9 +239,13 @@ def bench_env(overrides: list[str]) -> dict:
     rows = [("per-event Python loop", 1, ref_rate, float("nan"))]
 
     # (b) the batched env through TorchRL's step API (step_and_maybe_reset) and env.rollout
-    for B, comp in ((1, False), (64, False), (1024, False), (8192, False), (65536, False), (65536, True)):
+    # eager; env.compile=true (the step's arithmetic compiled); TorchRL's compile of step_and_maybe_reset
+    runs = [(B, "") for B in (1, 64, 1024, 8192, 65536)] + [(B, "env.compile") for B in (1, 1024, 65536)]
+    for B, how in runs + [(65536, "torchrl")]:
+        comp = how == "torchrl"
         kw = {"compile": {"warmup": 3}} if comp else {}
-        env = CarFollowingEnv(es, cfg.reward, cfg.env, batch_size=B, mode="train", seed=0, **kw)
+        env_cfg = dataclasses.replace(cfg.env, compile=how == "env.compile" or cfg.env.compile)
+        env = CarFollowingEnv(es, cfg.reward, env_cfg, batch_size=B, mode="train", seed=0, **kw)
         steps = max(20, min(2000, int(2e6 // B)))
         actions = torch.rand(steps, B, 1) * 4 - 2
         td = env.reset()
@@ -264,13 +268,24 @@ def bench_env(overrides: list[str]) -> dict:
             t0 = time.perf_counter()
             env.rollout(rsteps, break_when_any_done=False)  # random actions from the action spec
             roll_rate = rsteps * B / (time.perf_counter() - t0)
-        rows.append(("CarFollowingEnv" + (" +compile" if comp else ""), B, step_rate, roll_rate))
+        rows.append(
+            (
+                "CarFollowingEnv" + {"": "", "env.compile": " env.compile", "torchrl": " +TorchRL compile"}[how],
+                B,
+                step_rate,
+                roll_rate,
+            )
+        )
     print(
-        f"{'implementation':24s} {'B':>6s} {'step API veh-steps/s':>22s} {'rollout veh-steps/s':>20s} {'speedup':>8s}"
+        f"{'implementation':32s} {'B':>6s} {'step API veh-steps/s':>22s} {'rollout veh-steps/s':>20s} {'speedup':>8s}"
     )
     for name, B, r1, r2 in rows:
         r2s = f"{r2:20,.0f}" if r2 == r2 else f"{'-':>20s}"
-        print(f"{name:24s} {B:6d} {r1:22,.0f} {r2s} {r1 / ref_rate:7.1f}x")
+        print(f"{name:32s} {B:6d} {r1:22,.0f} {r2s} {r1 / ref_rate:7.1f}x")
+    eager = {B: r1 for name, B, r1, _ in rows if name == "CarFollowingEnv"}
+    for name, B, r1, _ in rows:
+        if name.endswith("env.compile"):
+            print(f"env.compile vs eager at B={B}: {r1 / eager[B]:.2f}x")
     best = max(rows[1:], key=lambda r: r[2])
     ratio = best[2] / ref_rate
     print(f"env speedup vs per-event loop: {ratio:.1f}x")
