@@ -458,10 +458,7 @@ def test_the_compiled_step_matches_eager_and_compiles_no_more_after_its_warm_up(
     es = generate_synthetic(24, seed=3)
     B, steps = 16, 80
     before = dynamo.utils.counters["stats"]["unique_graphs"]
-    envs = [
-        CarFollowingEnv(es, CFG.reward, {**CFG.env, "compile": c}, batch_size=B, seed=0)
-        for c in (False, True)
-    ]
+    envs = [CarFollowingEnv(es, CFG.reward, {**CFG.env, "compile": c}, batch_size=B, seed=0) for c in (False, True)]
     tds = [env.reset() for env in envs]
     actions = torch.rand(steps, B, 1, generator=torch.Generator().manual_seed(0)) * 3 - 1.5
     for i in range(steps):
