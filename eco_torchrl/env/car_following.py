@@ -229,7 +229,7 @@ class CarFollowingEnv(EnvBase):
         self._ev, self._t, self._len = z(torch.long), z(torch.long), z(torch.long)
         self._v, self._gap, self._rel, self._a_prev = z(), z(), z(), z()
         self.active = torch.ones(B, dtype=torch.bool, device=device)
-        self._next = [0] * self.replicas  # eval mode: each replica's next event
+        self._next = torch.zeros(self.replicas, dtype=torch.long, device=device)  # eval mode: each replica's next event
         self._rngs = [torch.Generator(device="cpu") for _ in range(self.replicas)]
         # the preview's forecast error: each replica's own generator, and each slot's standardised error now
         self._noise_rngs = [torch.Generator(device="cpu") for _ in range(self.replicas)]
@@ -339,7 +339,7 @@ class CarFollowingEnv(EnvBase):
         as plain tensors: with ``rng_state`` what a resumed training run needs to continue exactly."""
         return {
             **{k.lstrip("_"): getattr(self, k).clone() for k in self._dynamic_keys()},
-            "next_event": list(self._next),
+            "next_event": self._next.tolist(),
         }
 
     def set_dynamic_state(self, s: dict) -> None:
@@ -348,7 +348,7 @@ class CarFollowingEnv(EnvBase):
                 continue
             getattr(self, k).copy_(s[k.lstrip("_")])
         n = s["next_event"]
-        self._next = [int(x) for x in n] if isinstance(n, (list, tuple)) else [int(n)]
+        self._next = torch.tensor([int(x) for x in n] if isinstance(n, (list, tuple)) else [int(n)], device=self.device)
 
     def replica_slots(self, r: int) -> slice:
         """The slots of replica ``r``."""
@@ -358,7 +358,7 @@ class CarFollowingEnv(EnvBase):
     @property
     def all_done(self) -> bool:
         """Eval mode: every event has been driven to its end (or to a collision)."""
-        return min(self._next) >= self.N and not bool(self.active.any())
+        return bool((self._next >= self.N).all()) and not bool(self.active.any())
 
     def reset_recorder(self) -> None:
         shape = (self.N * self.replicas, self.T)
@@ -368,7 +368,7 @@ class CarFollowingEnv(EnvBase):
             for k in ("shield_active", "emergency_brake"):
                 self.recorded[k] = torch.zeros(shape, dtype=torch.bool, device=self.device)
         self.recorded["length"] = torch.zeros(self.N * self.replicas, dtype=torch.long, device=self.device)
-        self._next = [0] * self.replicas
+        self._next.zero_()
 
     # ------------------------------------------------------------------ reset
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
@@ -379,27 +379,24 @@ class CarFollowingEnv(EnvBase):
         idx = torch.arange(B, device=self.device) if mask is None else mask.nonzero().squeeze(-1)
         k = idx.numel()
         if k:
-            # the reset slots of each replica (idx is sorted, so replica-major)
-            counts = torch.bincount(self.replica_of[idx], minlength=self.replicas).tolist()
+            # the reset slots' replicas (idx is sorted, so replica-major) and, where a generator draws for them,
+            # how many each replica has
+            rep = self.replica_of[idx]
+            counts = lambda: torch.bincount(rep, minlength=self.replicas).tolist()  # noqa: E731
             u = None
             if self.mode == "train":
-                ev, u = self._draw(counts)
+                ev, u = self._draw(counts())
                 act = torch.ones(k, dtype=torch.bool, device=self.device)
             else:
                 if mask is None:  # a full reset starts a new pass over the events
-                    self._next = [0] * self.replicas
+                    self._next.zero_()
                     if self.record:
                         self.reset_recorder()
-                evs, acts = [], []
-                for p, c in enumerate(counts):
-                    start = self._next[p]
-                    n_new = max(0, min(c, self.N - start))
-                    e = torch.zeros(c, dtype=torch.long, device=self.device)
-                    e[:n_new] = torch.arange(start, start + n_new, device=self.device)
-                    evs.append(e)
-                    acts.append(torch.arange(c, device=self.device) < n_new)
-                    self._next[p] = start + n_new
-                ev, act = torch.cat(evs), torch.cat(acts)
+                # each replica's reset slots take its next events in slot order; past its last event a slot idles
+                ev = self._next[rep] + torch.arange(k, device=self.device) - torch.searchsorted(rep, rep)
+                act = ev < self.N
+                ev = torch.where(act, ev, torch.zeros_like(ev))
+                self._next = (self._next + torch.bincount(rep, minlength=self.replicas)).clamp_max(self.N)
             s = self.init_state[ev]
             a0 = self.init_accel[ev]
             if u is not None:
@@ -412,7 +409,7 @@ class CarFollowingEnv(EnvBase):
                 self._bgap[idx] = equilibrium_gap(s[:, :1], self._driver).expand(-1, self._behind).to(self._dtype)
             self.active[idx] = act
             if self._preview_std is not None:  # a new episode's forecast error: from its stationary law
-                self._noise_z[idx] = self._noise_draw(counts)
+                self._noise_z[idx] = self._noise_draw(counts())
             if self.record and self.mode == "eval":
                 e = self._row(ev, self.replica_of[idx])[act]
                 for key, col in (("v", 0), ("gap", 1), ("rel", 2)):
