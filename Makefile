@@ -34,7 +34,7 @@ evaluate: install     ## human + IDM rows (add ARGS="data=ngsim" for the paper's
 test: install         ## the linter, the docs site (strict: no broken page or link), then every test on $(WORKERS) workers (ARGS="-m 'not slow'": the quick ones)
 	$(VENV)/bin/ruff format --check .
 	$(VENV)/bin/ruff check .
-	NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs build --strict --quiet
+	NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs build --strict  # (not --quiet: it hides the warnings that strict counts)
 	$(PY) -m pytest -q $(if $(filter-out 1,$(WORKERS)),-n $(WORKERS) --dist worksteal) $(ARGS)
 
 docs: install         ## the documentation site, served at http://127.0.0.1:8000 (mkdocs serve)

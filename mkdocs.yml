@@ -34,6 +34,7 @@ nav:
       - The reward: reward.md
   - Results:
       - Table 1 and fuel models: results.md
+      - Results at a glance (0.4.0): highlights.md
       - Safety layer: safety.md
       - Stress suite: stress.md
       - Honest motion: catch_up.md
@@ -60,3 +61,4 @@ nav:
       - Reliability: reliability.md
       - Testing: testing.md
       - Benchmarks: benchmarks.md
+      - Changelog: CHANGELOG.md
