@@ -7,6 +7,20 @@ site_dir: site
 theme:
   name: material
   features: [navigation.sections, navigation.top, search.highlight, content.code.copy]
+plugins:
+  - search
+  - mkdocstrings:
+      handlers:
+        python:
+          paths: [.]
+          options:
+            show_source: false
+            show_root_heading: true
+            heading_level: 3
+            members_order: source
+            docstring_style: null
+            show_signature_annotations: false
+            filters: ["!^_"]
 hooks:
   - docs/_hooks/readme_index.py
 exclude_docs: |
@@ -26,39 +40,42 @@ validation:
   anchors: warn
 nav:
   - Home: index.md
-  - Using it:
+  - Get started:
+      - Tutorial: tutorial.md
       - Usage: usage.md
-      - Config and files: config_and_files.md
+  - How-to guides:
+      - Recipes: howto.md
       - Data: data.md
+      - Sweeps: sweeps.md
+      - Populations: population.md
+      - Reports and figures: report.md
+      - SUMO co-simulation: sumo_cosim.md
+  - Reference:
+      - Config keys: reference/config.md
+      - API: reference/api.md
       - Metric definitions: metrics.md
+      - Config and files: config_and_files.md
+      - The pretrained policy: model_card.md
+      - Changelog: CHANGELOG.md
+  - Explanation:
       - The reward: reward.md
-  - Results:
+      - Safety layer: safety.md
+      - Training engine: training.md
+      - Algorithms: algorithms.md
+      - Architecture: architecture.md
+      - Reliability: reliability.md
+      - Testing: testing.md
+  - Studies:
       - Table 1 and fuel models: results.md
       - Results at a glance (0.4.0): highlights.md
-      - Safety layer: safety.md
       - Stress suite: stress.md
       - Honest motion: catch_up.md
       - Beyond I-80: generalization.md
       - The traffic behind: platoon.md
       - Real vehicles (FASTSim): energy.md
       - A preview of the leader: preview.md
-  - Yardsticks:
       - Oracle: oracle.md
       - MPC: mpc.md
       - IDM calibration and synthetic data: calibrate_synthetic.md
       - SUMO fuel models: sumo_fuel.md
-      - SUMO co-simulation: sumo_cosim.md
-  - Training:
-      - Training engine: training.md
-      - Algorithms: algorithms.md
-      - Populations: population.md
-      - Sweeps: sweeps.md
-      - Reports and figures: report.md
-  - Reference:
-      - Config keys: reference/config.md
-  - Engineering:
-      - Architecture: architecture.md
-      - Reliability: reliability.md
-      - Testing: testing.md
       - Benchmarks: benchmarks.md
-      - Changelog: CHANGELOG.md
