@@ -54,3 +54,10 @@ def test_the_readme_is_a_front_page():
     assert len(lines) <= 120, len(lines)
     tables = [i for i, line in enumerate(lines) if line.startswith("|---")]
     assert len(tables) <= 1, "one results table on the front page; the studies live in docs/"
+
+
+def test_every_figure_in_the_docs_is_shown_by_a_page():
+    used = "\n".join(p.read_text() for p in PAGES)
+    figures = [p.relative_to(ROOT / "docs") for p in ROOT.glob("docs/figures/**/*") if p.suffix in (".png", ".md")]
+    unused = [str(f) for f in figures if str(f) not in used]
+    assert not unused, f"figures no page shows: {unused}"

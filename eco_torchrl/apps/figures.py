@@ -10,7 +10,11 @@ Every trajectory is re-run through the project's env (the safety config group as
 and Table 1 is a fresh evaluation of them. Writes <out>/fig1_data.png, fig2_ttc.png,
 fig3_training_curve.png (train runs), fig4_jerk.png, fig4_headway.png, fig5_fuel.png,
 fig6_event.png, fig7_generalization.png (a run whose metrics.json has the generalization block:
-train.py, evaluate.py generalization=true) and report.md (default out: <run dir>/figures, or ./figures).
+train.py, evaluate.py generalization=true), fig8_table1.png (Table 1 as a chart), fig9_fuel_map.png
+(VT-Micro over speed and acceleration, each model's states on it), fig10_string.png (a time-space
+diagram of the policy, or IDM, and five human drivers behind it on the chosen event),
+fig11_scenarios.png (one scenario of each stress family) and report.md (default out: <run dir>/figures,
+or ./figures).
 """
 
 from __future__ import annotations
@@ -31,6 +35,8 @@ from ..evaluation.results import (
     is_paper_reference,
     markdown_table,
 )
+from ..params import SUITE_FAMILIES
+from ..physics.platoon import simulate_behind
 from ..report.figures import (
     FIGS,
     INDICATORS,
@@ -38,10 +44,16 @@ from ..report.figures import (
     plot_data,
     plot_distribution,
     plot_event,
+    plot_fuel_map,
     plot_generalization,
+    plot_scenarios,
+    plot_string,
+    plot_table1,
     training_curve,
 )
 from ..rl.policy import load_policy
+from ..stress.suite import family_events
+from .calibrate import platoon_driver
 from .common import checked, fail, reported, tool
 from .config import SCHEMAS, compose, load
 
@@ -126,6 +138,32 @@ def main(argv=None) -> int:
         written["Fig. 3: training curve"] = "fig3_training_curve.png"
     plot_event(series, trajs, event, es.names[event], out / "fig6_event.png", cfg.env.dt)
     written[f"Fig. 6: the four indicators over time on event {es.names[event]}"] = "fig6_event.png"
+    plot_table1(result, out / "fig8_table1.png")
+    written["Fig. 8: Table 1 as a chart: fuel saving, per km, and distance against the humans"] = "fig8_table1.png"
+    plot_fuel_map(cfg.env, out / "fig9_fuel_map.png", trajs)
+    written["Fig. 9: VT-Micro's fuel rate over speed and acceleration, with the states each model visits"] = (
+        "fig9_fuel_map.png"
+    )
+    lead = "ecofollower" if "ecofollower" in trajs else "idm"  # the string of five human drivers behind it
+    one = {k: v[event] for k, v in trajs[lead].items()}
+    driver = platoon_driver(cfg.platoon)
+    behind = simulate_behind(
+        one["v"][None], one["length"][None], 5, cfg.platoon, driver, cfg.env.dt, cfg.env.gap_update
+    )
+    plot_string(
+        one,
+        {k: behind[k][0] for k in ("v", "gap")},
+        es.names[event],
+        out / "fig10_string.png",
+        cfg.env.dt,
+    )
+    written[f"Fig. 10: time-space diagram of {lead} and five human drivers behind it, event {es.names[event]}"] = (
+        "fig10_string.png"
+    )
+    plot_scenarios(
+        {f: family_events(f, 1, 0, cfg.env) for f in SUITE_FAMILIES}, out / "fig11_scenarios.png", cfg.env.dt
+    )
+    written["Fig. 11: one scenario of each stress family (the leader's speed)"] = "fig11_scenarios.png"
     block = saved_generalization(run)
     if block is not None:
         plot_generalization(block, out / "fig7_generalization.png")
@@ -141,7 +179,7 @@ def main(argv=None) -> int:
     ]
     if "Fig. 3: training curve" not in written:
         lines += ["(Fig. 3 needs a train run dir with episodes.csv; none here.)", ""]
-    for cap, fname in sorted(written.items(), key=lambda kv: kv[1]):
+    for cap, fname in sorted(written.items(), key=lambda kv: int(kv[1][3:].split("_")[0])):
         lines += [f"## {cap}", "", f"![{cap}]({fname})", ""]
     (out / "report.md").write_text("\n".join(lines))
     print(f"[eco_torchrl] wrote {len(written)} figures and {out / 'report.md'}")

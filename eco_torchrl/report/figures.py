@@ -1,6 +1,8 @@
 """The paper's figures from trajectories: the data statistics and one event (Fig. 1), the indicator
-distributions of every model (Fig. 2, 4, 5), the training curve (Fig. 3) and the four indicators over one
-event (Fig. 6). The command is ``python -m eco_torchrl.report figures`` (``apps/figures.py``)."""
+distributions of every model (Fig. 2, 4, 5), the training curve (Fig. 3), the four indicators over one
+event (Fig. 6), the generalization block (Fig. 7), and beyond the paper: Table 1 as a chart (Fig. 8),
+VT-Micro's fuel map (Fig. 9), a time-space diagram of the string behind the car (Fig. 10) and one
+scenario of each stress family (Fig. 11). The command is ``python -m eco_torchrl.report figures`` (``apps/figures.py``)."""
 
 from __future__ import annotations
 
@@ -200,6 +202,104 @@ def plot_generalization(block: dict, path: Path) -> None:
     )
     a1.legend(fontsize=8)
     a2.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_table1(result: dict, path: Path) -> None:
+    """Table 1 as a chart: each model's fuel saving against the recorded humans (total fuel and per km) and
+    its distance against the human's (a saving bought by lagging shows as a negative distance)."""
+    plt = _plt()
+    models = [m for m in result["models"] if m != "human"]
+    rows = [result["models"][m] for m in models]
+    x = np.arange(len(models))
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(max(8, 1.6 * len(models) + 4), 3.8))
+    a1.bar(x - 0.2, [r["fuel_saving_vs_human_pct"] for r in rows], 0.4, label="total fuel")
+    a1.bar(x + 0.2, [r["fuel_per_km_saving_vs_human_pct"] for r in rows], 0.4, label="fuel per km")
+    a1.set_ylabel("saving vs the recorded humans (%)")
+    a1.legend(fontsize=8)
+    a2.bar(x, [r["distance_gap_vs_human_pct"] for r in rows], 0.5, color="tab:gray")
+    a2.axhline(0, color="k", lw=0.8)
+    a2.set_ylabel("distance vs the human's (%)")
+    for ax in (a1, a2):
+        ax.set_xticks(x)
+        ax.set_xticklabels(models, rotation=20, ha="right")
+    fig.suptitle(f"{result['n_events']} events ({result['data'].split(':')[0]}, split {result['split']})", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_fuel_map(env_cfg, path: Path, trajs: dict | None = None) -> None:
+    """VT-Micro's fuel rate (mL/s) over speed and acceleration, within its validity clip, with the
+    speed-acceleration states each model visits (``trajs``: 2 % of their steps) over it."""
+    plt = _plt()
+    e = EnvConfig.merged(env_cfg)
+    v = torch.linspace(0.0, 25.0, 126, dtype=torch.float64)
+    a = torch.linspace(e.fuel_a_min, min(e.fuel_a_max, 2.5), 101, dtype=torch.float64)
+    V, A = torch.meshgrid(v, a, indexing="xy")
+    F = vt_micro_fuel_rate(V, A, e.fuel_a_min, e.fuel_a_max)
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    cs = ax.contourf(V.numpy(), A.numpy(), F.numpy(), levels=20, cmap="viridis")
+    fig.colorbar(cs, ax=ax, label="VT-Micro fuel rate (mL/s)")
+    rng = np.random.default_rng(0)
+    for m, t in (trajs or {}).items():
+        vv, aa = t["v"][:, :-1].reshape(-1).numpy(), t["accel"][:, :-1].reshape(-1).numpy()
+        keep = rng.random(vv.size) < 0.02
+        ax.scatter(vv[keep], aa[keep], s=1.5, alpha=0.5, label=m)
+    if trajs:
+        ax.legend(fontsize=8, markerscale=6, loc="upper right")
+    ax.set_xlabel("speed (m/s)")
+    ax.set_ylabel("acceleration (m/s²)")
+    ax.set_ylim(float(a[0]), float(a[-1]))
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_string(traj: dict, behind: dict, name: str, path: Path, dt: float) -> None:
+    """A time-space diagram of one event: the recorded leader, the controlled car (``traj``: one event's v
+    and gap) and the human drivers behind it (``behind``: ``physics.platoon.simulate_behind``'s v, gap
+    [k, T]), each a position over time (the controlled car's start at 0)."""
+    plt = _plt()
+    L = int(traj["length"])
+    t = np.arange(L) * dt
+    x_car = np.concatenate([[0.0], np.cumsum(traj["v"][: L - 1].numpy() * dt)])
+    x_lead = x_car + traj["gap"][:L].numpy()
+    fig, ax = plt.subplots(figsize=(8, 5))
+    ax.plot(t, x_lead, color="k", lw=1.6, label="leader (recorded)")
+    ax.plot(t, x_car, color="tab:red", lw=1.6, label="controlled car")
+    ahead = x_car
+    for i in range(behind["v"].shape[0]):
+        x_i = ahead - behind["gap"][i, :L].numpy()
+        ax.plot(t, x_i, color="tab:blue", lw=0.9, alpha=0.8, label="human drivers behind" if i == 0 else None)
+        ahead = x_i
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("position (m)")
+    ax.set_title(f"event {name}: the string behind the controlled car", fontsize=9)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_scenarios(sets: dict, path: Path, dt: float) -> None:
+    """One scenario of each stress family: the leader's speed over time (``sets``: family -> EventSet)."""
+    plt = _plt()
+    n = len(sets)
+    cols = 2
+    fig, axs = plt.subplots((n + cols - 1) // cols, cols, figsize=(10, 1.9 * ((n + 1) // cols)), squeeze=False)
+    for ax, (fam, es) in zip(axs.flat, sets.items()):
+        L = int(es.length[0])
+        t = np.arange(L) * dt
+        ax.plot(t, es.td["v_lead"][0, :L].numpy(), color="k", lw=1)
+        ax.set_title(fam, fontsize=9)
+        ax.set_ylabel("leader (m/s)", fontsize=8)
+    for ax in list(axs.flat)[n:]:
+        ax.axis("off")
+    for ax in axs[-1]:
+        ax.set_xlabel("time (s)")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
