@@ -61,3 +61,34 @@ def test_every_figure_in_the_docs_is_shown_by_a_page():
     figures = [p.relative_to(ROOT / "docs") for p in ROOT.glob("docs/figures/**/*") if p.suffix in (".png", ".md")]
     unused = [str(f) for f in figures if str(f) not in used]
     assert not unused, f"figures no page shows: {unused}"
+
+
+def _readme_commands():
+    text = (ROOT / "README.md").read_text()
+    for block in re.findall(r"```bash\n(.*?)```", text, re.S):
+        for line in block.splitlines():
+            cmd = line.split("  #")[0].strip()
+            if cmd:
+                yield cmd
+
+
+@pytest.mark.parametrize("cmd", list(_readme_commands()))
+def test_every_readme_command_exists_and_its_config_is_valid(cmd, capsys):
+    """Each command of the README as written: a make target of the Makefile, a module of the package, or a
+    train.py / evaluate.py command line whose config (placeholders like <run> kept as text) validates."""
+    import importlib.util
+    import shlex
+
+    from eco_torchrl.apps.common import precheck
+
+    words = shlex.split(re.sub(r"<[^>]+>", "PLACEHOLDER", cmd))  # <run>, <time>: what the reader fills in
+    if words[0] == "make":
+        assert re.search(rf"^{re.escape(words[1])}:", (ROOT / "Makefile").read_text(), re.M), cmd
+    elif words[:2] == ["python", "-m"]:
+        assert importlib.util.find_spec(words[2]) is not None, cmd
+    else:
+        assert words[0] == "python" and words[1] in ("train.py", "evaluate.py"), cmd
+        try:
+            precheck({"train.py": "config", "evaluate.py": "evaluate"}[words[1]], words[2:])
+        except SystemExit as e:  # --help answers and exits 0; a bad config exits 2 after its one line
+            assert e.code == 0, (cmd, capsys.readouterr().err)
