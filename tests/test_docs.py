@@ -92,3 +92,14 @@ def test_every_readme_command_exists_and_its_config_is_valid(cmd, capsys):
             precheck({"train.py": "config", "evaluate.py": "evaluate"}[words[1]], words[2:])
         except SystemExit as e:  # --help answers and exits 0; a bad config exits 2 after its one line
             assert e.code == 0, (cmd, capsys.readouterr().err)
+
+
+def test_the_readme_headline_table_quotes_the_results_page():
+    """One home per number: every number of the front page's table is on docs/results.md, which owns it."""
+    lines = (ROOT / "README.md").read_text().splitlines()
+    start = next(i for i, line in enumerate(lines) if line.startswith("|---"))
+    rows = [line for line in lines[start + 1 :] if line.startswith("|")]
+    numbers = {n for row in rows if "(paper)" not in row for n in re.findall(r"[-+]?\d+\.\d+", row)}
+    results = (ROOT / "docs" / "results.md").read_text()
+    missing = sorted(n for n in numbers if n not in results)
+    assert numbers and not missing, f"README numbers not on docs/results.md: {missing}"
