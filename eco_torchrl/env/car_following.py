@@ -205,6 +205,7 @@ class CarFollowingEnv(EnvBase):
         self._dtype = dtype
         td = events.td
         self.N, self.T = td["v"].shape
+        self._T_t = torch.tensor(self.T, device=device)  # (a tensor: a compiled step does not specialise on it)
         if int(events.length.min()) < 2:
             raise DataError("every event needs at least 2 steps")
         self.v_lead = td["v_lead"].to(device, dtype)
@@ -478,7 +479,7 @@ class CarFollowingEnv(EnvBase):
         return self._features(self.obs_spec, self._preview, state, a_prev, ev, t, self._preview_std, noise_z)
 
     def _features(self, spec: ObsSpec, steps, state, a_prev, ev, t, noise_std=None, noise_z=None) -> torch.Tensor:
-        flat = ev[:, None] * self.T + (t[:, None] - self._lead_h).clamp_min(0)
+        flat = ev[:, None] * self._T_t + (t[:, None] - self._lead_h).clamp_min(0)
         lead = self._v_lead_flat[flat]  # [B, H + 1]: v_lead[t - j]
         preview = lead_preview(self.v_lead, self.length, ev, t, steps) if steps.numel() else None
         if noise_std is not None:  # the forecast error of a V2V message (env.preview_noise): each slot's own
@@ -490,7 +491,7 @@ class CarFollowingEnv(EnvBase):
         events, the reward, the drivers behind): ``(transition, t + 1, truncated, state, observation)``. The
         part ``env.compile`` compiles: no branch on a tensor's value, no Python state."""
         t1 = t + 1
-        flat = ev * self.T + t1
+        flat = ev * self._T_t + t1
         vl_next = self._v_lead_flat.index_select(0, flat)
         jump = None if self._jump_flat is None else self._jump_flat.index_select(0, flat)
         behind = (bv, bgap, self._driver, self._b_max) if self._behind else None
