@@ -78,6 +78,13 @@ def _plt():
     return plt
 
 
+def _save(fig, path: Path) -> None:
+    """Lay out, write (110 dpi) and close a figure."""
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    _plt().close(fig)
+
+
 def plot_distribution(series: dict[str, dict], key: str, path: Path) -> None:
     plt = _plt()
     label, clip = INDICATORS[key]
@@ -100,9 +107,7 @@ def plot_distribution(series: dict[str, dict], key: str, path: Path) -> None:
     ax.set_ylabel("density (1/unit of x)")
     ax.set_title(f"{label}: same bins for every model; values beyond the range are in the edge bins", fontsize=9)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(fig, path)
 
 
 def plot_data(es, event: int, path: Path, dt: float) -> None:
@@ -135,9 +140,7 @@ def plot_data(es, event: int, path: Path, dt: float) -> None:
     axs[1, 2].set_xlabel("time (s)")
     axs[1, 2].set_ylabel("gap (m)")
     fig.suptitle(f"{len(es)} events, {es.n_steps} states ({es.source})", fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(fig, path)
 
 
 def plot_event(series: dict[str, dict], trajs: dict[str, dict], event: int, name: str, path: Path, dt: float) -> None:
@@ -155,9 +158,7 @@ def plot_event(series: dict[str, dict], trajs: dict[str, dict], event: int, name
     axs[0].legend(fontsize=8)
     axs[0].set_title(f"event {name} (gaps in TTC/headway: not closing in / standing)", fontsize=9)
     axs[-1].set_xlabel("time (s)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(fig, path)
 
 
 def training_curve(run: Path, path: Path) -> bool:
@@ -202,9 +203,7 @@ def plot_generalization(block: dict, path: Path) -> None:
     )
     a1.legend(fontsize=8)
     a2.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(fig, path)
 
 
 def plot_table1(result: dict, path: Path) -> None:
@@ -226,9 +225,7 @@ def plot_table1(result: dict, path: Path) -> None:
         ax.set_xticks(x)
         ax.set_xticklabels(models, rotation=20, ha="right")
     fig.suptitle(f"{result['n_events']} events ({result['data'].split(':')[0]}, split {result['split']})", fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(fig, path)
 
 
 def plot_fuel_map(env_cfg, path: Path, trajs: dict | None = None) -> None:
@@ -253,9 +250,7 @@ def plot_fuel_map(env_cfg, path: Path, trajs: dict | None = None) -> None:
     ax.set_xlabel("speed (m/s)")
     ax.set_ylabel("acceleration (m/s²)")
     ax.set_ylim(float(a[0]), float(a[-1]))
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(fig, path)
 
 
 def plot_string(traj: dict, behind: dict, name: str, path: Path, dt: float) -> None:
@@ -279,9 +274,7 @@ def plot_string(traj: dict, behind: dict, name: str, path: Path, dt: float) -> N
     ax.set_ylabel("position (m)")
     ax.set_title(f"event {name}: the string behind the controlled car", fontsize=9)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(fig, path)
 
 
 def plot_scenarios(sets: dict, path: Path, dt: float) -> None:
@@ -300,6 +293,4 @@ def plot_scenarios(sets: dict, path: Path, dt: float) -> None:
         ax.axis("off")
     for ax in axs[-1]:
         ax.set_xlabel("time (s)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(fig, path)
