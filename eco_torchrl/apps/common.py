@@ -227,8 +227,8 @@ def precheck(config_name: str, argv: list[str] | None = None) -> None:
         print("(Hydra's own flags: --hydra-help; every key: docs/reference/config.md)\n")
         print(text(config_name))
         sys.exit(0)
-    if args.hydra_help or args.info or args.shell_completion:
-        return
+    if args.hydra_help or args.info or args.shell_completion or args.config_path:
+        return  # Hydra's own flags; a config path of the user's own (Hydra composes and checks it)
     name = args.config_name or config_name
     overrides = [o for o in args.overrides if not override_key(o).startswith("hydra")]
     try:
