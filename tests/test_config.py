@@ -170,7 +170,11 @@ def test_a_multirun_is_validated_value_by_value(capsys):
             precheck("config", argv)
         assert e.value.code == 2 and capsys.readouterr().err.strip().startswith(line), argv
     for f in sorted((ROOT / "sweeps").glob("*.yaml")):  # every shipped sweep passes, each of its values
-        precheck("config", ["-m", "--config-dir", str(ROOT / "sweeps"), "--config-name", f.stem])
+        try:
+            precheck("config", ["-m", "--config-dir", str(ROOT / "sweeps"), "--config-name", f.stem])
+        except SystemExit:
+            err = capsys.readouterr().err
+            assert "a Hydra plugin: pip install" in err, (f.name, err)  # its launcher or sweeper: an absent extra
 
 
 def _leaves(node, path=""):

@@ -56,8 +56,10 @@ def _hydra_error_line(e: Exception) -> str:
         if not options:
             return f"{group or 'config'}: no config {name!r} in {CONF_DIR}"
         near = difflib.get_close_matches(name, options, n=1)
+        plugin = " (a Hydra plugin: pip install -e '.[sweeps]', or '.[ray]')" if group.startswith("hydra/") else ""
         return (
             f"{group}: no option {name!r}{f' (did you mean {near[0]}?)' if near else ''} (choose {', '.join(options)})"
+            + plugin
         )
     keyed = next((x for x in chain if getattr(x, "full_key", None)), None)
     if keyed is None:

@@ -222,11 +222,11 @@ def main(argv: list[str] | None = None) -> int:
     mode, overrides = argv[0], argv[1:]
     if mode not in ("idm", "policy"):
         fail(f"mode: unknown command '{mode}' (choose idm or policy)")
+    raw, out = compose_tool("sumo", overrides + [f"mode={mode}"])  # the config first: a bad input says so
+    cfg = typed(raw)
     with reported("sumo"):
         sumo_backend()
         sumo_tool("netconvert")
-    raw, out = compose_tool("sumo", overrides + [f"mode={mode}"])
-    cfg = typed(raw)
     try:
         with reported("sumo"):
             (run_idm_check if mode == "idm" else run_policy_check)(cfg, out)
