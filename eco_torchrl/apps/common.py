@@ -172,7 +172,7 @@ def cli_overrides() -> list[str]:
 
 
 def compose_tool(tool: str, argv: list[str], config_name: str | None = None):
-    """(checked config, run dir) of a ``python -m eco_torchrl.<tool>`` command that composes its config
+    """(composed config, run dir) of a ``python -m eco_torchrl.<tool>`` command that composes its config
     outside ``@hydra.main``. The run dir is taken as every tool takes it, ``hydra.run.dir=<dir>``
     (default ``outputs/<tool>/<time>``); any other ``hydra.*`` override means nothing to such a tool and
     is an error, never ignored."""
@@ -185,8 +185,7 @@ def compose_tool(tool: str, argv: list[str], config_name: str | None = None):
         out = Path(a.split("=", 1)[1])
     with reported():
         cfg = compose(config_name or tool, rest)
-    checked(cfg)
-    return cfg, out or Path("outputs") / tool / time.strftime("%Y-%m-%d_%H-%M-%S")
+    return cfg, out  # (its values: each caller's typed(), the one validation) or Path("outputs") / tool / time.strftime("%Y-%m-%d_%H-%M-%S")
 
 
 def _sweep_values(overrides: list[str]) -> list[list[str]]:
