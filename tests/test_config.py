@@ -385,3 +385,11 @@ def test_help_prints_every_key_of_the_tool(capsys):
     assert run_app("train.py", "--help") == 0
     out = capsys.readouterr().out
     assert "agent.lr_actor=0.0001  (number; > 0)" in out and "reward.w_fuel=1.0" in out and "agent: crossq, ddpg" in out
+
+
+def test_a_tool_without_hydra_run_dir_gets_its_default_run_dir():
+    from eco_torchrl.apps.common import compose_tool
+
+    cfg, out = compose_tool("stress", ["n_per_family=2"])
+    assert out.parent == Path("outputs") / "stress" and out.name[:4].isdigit() and cfg.n_per_family == 2
+    assert compose_tool("stress", ["hydra.run.dir=somewhere"])[1] == Path("somewhere")

@@ -10,6 +10,7 @@ import difflib
 import functools
 import re
 import sys
+import time
 from pathlib import Path
 
 from hydra._internal.utils import get_args_parser  # Hydra's own parser of its command line
@@ -184,10 +185,8 @@ def compose_tool(tool: str, argv: list[str], config_name: str | None = None):
         out = Path(a.split("=", 1)[1])
     with reported():
         cfg = compose(config_name or tool, rest)
-    return (
-        cfg,
-        out,
-    )  # (its values: each caller's typed(), the one validation) or Path("outputs") / tool / time.strftime("%Y-%m-%d_%H-%M-%S")
+    # its values: each caller's typed(), the one validation
+    return cfg, out or Path("outputs") / tool / time.strftime("%Y-%m-%d_%H-%M-%S")
 
 
 def _sweep_values(overrides: list[str]) -> list[list[str]]:
