@@ -257,7 +257,9 @@ class EnvConfig:
     preview_noise_corr_s: NonNegative = 0.0
     num_envs: Count = 128  # events stepped as one batch in training (chosen on validation: docs/training.md)
     eval_batch: Count = 1024  # batch of an evaluation (walks every event exactly once)
-    compile: bool = False  # the step's arithmetic under torch.compile (env/car_following.py: _advance)
+    # the step and its partial resets under torch.compile (env/car_following.py: _cycle; off: on this 2-core
+    # CPU its compiles cost the default run more than they save, docs/benchmarks.md)
+    compile: bool = False
 
     def rules(self, at: str) -> None:
         for key, ok, why in (

@@ -87,9 +87,107 @@ def small():
 
 # ------------------------------------------------------------ specs
 @pytest.mark.parametrize("mode", ["train", "eval"])
-def test_check_env_specs(small, mode):
-    env = CarFollowingEnv(small, CFG.reward, CFG.env, batch_size=4, mode=mode)
+@pytest.mark.parametrize("B, replicas", [(1, 1), (16, 1), (4, 3)])
+def test_check_env_specs(small, mode, B, replicas):
+    env = CarFollowingEnv(small, CFG.reward, CFG.env, batch_size=B, mode=mode, replicas=replicas)
     check_env_specs(env)
+
+
+def _steps(env, n: int, torchrls: bool) -> list:
+    """n steps of random actions through the env's own ``step_and_maybe_reset`` or TorchRL's (the step, then a
+    partial reset merged by TorchRL): each step's (data, next input)."""
+    from torchrl.envs import EnvBase
+
+    td, g, out = env.reset(), torch.Generator().manual_seed(0), []
+    for _ in range(n):
+        td["action"] = torch.rand(env.batch_size[0], 1, generator=g) * 5 - 3  # (biased to brake: collisions too)
+        data, td = EnvBase._step_and_maybe_reset(env, td) if torchrls else env.step_and_maybe_reset(td)
+        out.append((data.clone(), td.clone()))
+    return out
+
+
+FUSED_CASES = {
+    "train": dict(mode="train"),
+    "far starts": dict(mode="train", env={"far_start_prob": 0.5}),
+    "a mixture": dict(mode="train", weights=torch.linspace(0.1, 1.0, 10)),
+    "replicas": dict(mode="train", replicas=3),
+    "drivers behind": dict(mode="train", behind=(2, IDMParams(), 3.0)),
+    "a noisy preview": dict(
+        mode="train",
+        env={"obs": ["v", "gap", "rel", "lead_preview"], "preview_noise": 0.5, "preview_noise_corr_s": 1.0},
+    ),
+    "eval, a noisy preview": dict(
+        mode="eval", record=True, env={"obs": ["v", "gap", "rel", "lead_preview"], "preview_noise": 0.5}
+    ),
+    "eval": dict(mode="eval", record=True),
+    "eval, replicas": dict(mode="eval", record=True, replicas=2),
+    "eval, the filter": dict(mode="eval", record=True, safety_filter=True),
+}
+
+
+@pytest.mark.parametrize("case", list(FUSED_CASES))
+def test_the_fused_step_and_reset_gives_torchrls_own(small, case):
+    """``step_and_maybe_reset`` (the step and the partial reset in one pure function, masks instead of TorchRL's
+    merge) returns exactly what TorchRL's own step-then-reset returns, every key of both tensordicts, with the
+    same recorded trajectories, over enough steps that events end and slots restart."""
+    kw = dict(FUSED_CASES[case])
+    env_cfg = {**CFG.env, **kw.pop("env", {})}
+    envs = [CarFollowingEnv(small, CFG.reward, env_cfg, batch_size=6, seed=1, **kw) for _ in range(2)]
+    ours, theirs = _steps(envs[0], 400, False), _steps(envs[1], 400, True)
+    assert sum(int(d["next", "done"].sum()) for d, _ in ours) >= 6  # slots did restart
+    for i, (a, b) in enumerate(zip(ours, theirs)):
+        for x, y in zip(a, b):
+            assert set(x.keys(True, True)) == set(y.keys(True, True)), i
+            for key in x.keys(True, True):
+                assert torch.equal(x[key], y[key]), (i, key)
+    if kw["mode"] == "eval":
+        for key, v in envs[0].recorded.items():
+            assert torch.equal(v, envs[1].recorded[key]), key
+
+
+def test_each_replicas_new_episodes_take_its_one_stream_of_draws_in_order(small):
+    """Train mode: replica r's k-th new episode (in the order the slots restart, slot order within a step) is
+    event floor(N u_k), u_k row k of rand(inf, 4) from its generator: one stream, whatever the ring of draws
+    ahead, its refills and its wrap-arounds (short events: many restarts)."""
+    arrays = [a[: 3 + i % 4] for i, a in enumerate(small.arrays())]
+    es = from_arrays(arrays, [f"e{i}" for i in range(len(arrays))], "unit")
+    env = CarFollowingEnv(es, CFG.reward, CFG.env, batch_size=4, mode="train", replicas=2)
+    seeds = [4, 7]
+    env.set_replica_seeds(seeds)
+    starts = [[], []]
+    td = env.reset()
+    for r in range(2):
+        starts[r] += td["event"][env.replica_slots(r)].tolist()
+    for _ in range(300):
+        td["action"] = torch.zeros(8, 1)
+        data, td = env.step_and_maybe_reset(td)
+        done = data["next", "done"].reshape(-1)
+        for r in range(2):
+            sl = env.replica_slots(r)
+            starts[r] += td["event"][sl][done[sl]].tolist()
+    for r, s in enumerate(seeds):
+        u = torch.rand(len(starts[r]), 4, generator=torch.Generator().manual_seed(s), dtype=torch.float64)[:, 0]
+        assert len(starts[r]) > 10 * 4 * 8  # many refills of the ring (8 batches of 4 slots)
+        assert starts[r] == (u * len(es)).long().tolist(), r
+
+
+def test_the_train_draws_do_not_depend_on_when_the_ring_is_refilled(small):
+    """A restored ``rng_state`` (its generator and the rows it drew ahead) continues the same event draws in a
+    fresh env, whatever the ring's refill state; a bare generator state (a checkpoint before the ring) restores
+    the generator alone."""
+    env = CarFollowingEnv(small, CFG.reward, CFG.env, batch_size=8, mode="train", seed=4)
+    _steps(env, 37, False)  # mid-way between two refills
+    state, slots = env.rng_state(), env.dynamic_state()
+    assert state[0]["ahead"].shape[0] > 0
+    later = [d["next", "event"] for d, _ in _steps(env, 300, False)[1:]]
+    fresh = CarFollowingEnv(small, CFG.reward, CFG.env, batch_size=8, mode="train", seed=9)
+    fresh.set_rng_state(state)
+    fresh.set_dynamic_state(slots)
+    again = [d["next", "event"] for d, _ in _steps(fresh, 300, False)[1:]]
+    assert all(torch.equal(x, y) for x, y in zip(later, again))
+    bare = CarFollowingEnv(small, CFG.reward, CFG.env, batch_size=8, mode="train", seed=9)
+    bare.set_rng_state([state[0]["generator"]])
+    assert bare.rng_state()[0]["ahead"].shape[0] == 0
 
 
 # ------------------------------------------------------------ equivalence with the reference loop
@@ -435,32 +533,34 @@ def test_far_starts_move_train_resets_behind_and_only_when_asked(small):
 
 def test_bench_env_profile_measures_the_step_and_counts_recompiles(synthetic_events):
     """``python -m eco_torchrl.bench env --profile``, shortened: per batch size the eager step's wall, the
-    physics' share of it, the aten ops it launches, and the compiled step's graphs after the warm-up; with
-    no event ending within the window, the compiled step does not recompile."""
+    physics' share of it, the aten ops it launches, and the compiled step's graphs after the warm-up: none,
+    though events end and slots restart within the window."""
     from conftest import typed_config
 
     from eco_torchrl.bench import profile_env_step
 
     cfg = typed_config("evaluate", [])
     es = synthetic_events.subset(range(2))
-    assert int(es.length.min()) > 8 + 4 + 5 + 1  # the warm-up, the timed and the profiled steps end no event
-    (row,) = profile_env_step(es, cfg, sizes=(2,), steps=4)
+    steps = int(es.length.max()) + 10
+    (row,) = profile_env_step(es, cfg, sizes=(2,), steps=steps)
     assert row["B"] == 2 and row["eager_ms"] > 0 and row["compiled_ms"] > 0
     assert 0 < row["physics_share"] < 1 and row["aten_ops_per_step"] > 20
     assert row["graphs_in_warmup"] >= 1 and row["graphs_after_warmup"] == 0
 
 
 def test_the_compiled_step_matches_eager_and_compiles_no_more_after_its_warm_up():
-    """env.compile: the step's arithmetic under torch.compile gives the eager step's numbers within float32's
-    rounding (inductor fuses and reorders), the same dones, and no graph is compiled after the warm-up."""
+    """env.compile: the step and its partial resets under torch.compile give the eager step's numbers within
+    float32's rounding (inductor fuses and reorders), the same dones, and no graph is compiled after the warm-up,
+    though slots end their events and restart."""
     import torch._dynamo as dynamo
 
     es = generate_synthetic(24, seed=3)
-    B, steps = 16, 80
+    B, steps = 16, 400  # (events end: the partial resets are in the compiled step)
     before = dynamo.utils.counters["stats"]["unique_graphs"]
     envs = [CarFollowingEnv(es, CFG.reward, {**CFG.env, "compile": c}, batch_size=B, seed=0) for c in (False, True)]
     tds = [env.reset() for env in envs]
     actions = torch.rand(steps, B, 1, generator=torch.Generator().manual_seed(0)) * 3 - 1.5
+    done = 0
     for i in range(steps):
         if i == 10:
             graphs = dynamo.utils.counters["stats"]["unique_graphs"]
@@ -472,5 +572,7 @@ def test_the_compiled_step_matches_eager_and_compiles_no_more_after_its_warm_up(
         for key in ("observation", "reward", "fuel", "ttc", "headway"):
             torch.testing.assert_close(outs[1][key], outs[0][key], rtol=1e-5, atol=1e-4, msg=f"{key} at step {i}")
         assert torch.equal(outs[1]["done"], outs[0]["done"]), i
+        done += int(outs[0]["done"].sum())
+    assert done >= B  # slots restarted
     assert graphs > before  # the compiled env did compile its step
     assert dynamo.utils.counters["stats"]["unique_graphs"] == graphs  # once, in the warm-up

@@ -136,9 +136,9 @@ def profile_env_step(es, cfg, sizes=(1, 1024, 65536), steps: int = 30) -> list[d
     """What one step of the env's step API costs at each batch size B: its wall time, the share spent in
     the physics (``env.car_following.transition``, the pure tensor function) against the rest (TorchRL's
     and TensorDict's per-step work, the resets, the recorders), and the aten operators it launches (the
-    top-level ones: each a kernel on CPU), from ``torch.profiler``; then the same step under TorchRL's
-    ``compile`` option, with the graphs torch._dynamo captured during the warm-up and after it (a graph
-    after the warm-up is a recompilation) and its graph-break reasons."""
+    top-level ones: each a kernel on CPU), from ``torch.profiler``; then the same step under ``env.compile``,
+    with the graphs torch._dynamo captured during the warm-up and after it (a graph after the warm-up is a
+    recompilation) and its graph-break reasons."""
     out = []
     for B in sizes:
         row = {"B": B}
@@ -146,8 +146,8 @@ def profile_env_step(es, cfg, sizes=(1, 1024, 65536), steps: int = 30) -> list[d
             torch._dynamo.reset()
             counters = torch._dynamo.utils.counters
             counters.clear()
-            kw = {"compile": {"warmup": 3}} if comp else {}
-            env = CarFollowingEnv(es, cfg.reward, cfg.env, batch_size=B, mode="train", seed=0, **kw)
+            env_cfg = dataclasses.replace(cfg.env, compile=comp)
+            env = CarFollowingEnv(es, cfg.reward, env_cfg, batch_size=B, mode="train", seed=0)
             acts = torch.rand(steps + 8, B, 1) * 4 - 2  # (the warm-up's 8, then the timed steps)
             td = env.reset()
             for i in range(8):  # warm-up (and the compilation)
@@ -238,44 +238,36 @@ def bench_env(overrides: list[str]) -> dict:
     ref_rate = n / (time.perf_counter() - t0)
     rows = [("per-event Python loop", 1, ref_rate, float("nan"))]
 
-    # (b) the batched env through TorchRL's step API (step_and_maybe_reset) and env.rollout
-    # eager; env.compile=true (the step's arithmetic compiled); TorchRL's compile of step_and_maybe_reset
-    runs = [(B, "") for B in (1, 64, 1024, 8192, 65536)] + [(B, "env.compile") for B in (1, 1024, 65536)]
-    for B, how in runs + [(65536, "torchrl")]:
-        comp = how == "torchrl"
-        kw = {"compile": {"warmup": 3}} if comp else {}
-        env_cfg = dataclasses.replace(cfg.env, compile=how == "env.compile" or cfg.env.compile)
-        env = CarFollowingEnv(es, cfg.reward, env_cfg, batch_size=B, mode="train", seed=0, **kw)
+    # (b) the batched env through TorchRL's step API (step_and_maybe_reset) and env.rollout: eager, and
+    # env.compile=true (the step and its partial resets compiled: the graphs compiled after the warm-up counted)
+    runs = [(B, False) for B in (1, 64, 1024, 8192, 65536)] + [(B, True) for B in (1, 1024, 65536)]
+    recompiles = {}
+    for B, comp in runs:
+        env_cfg = dataclasses.replace(cfg.env, compile=comp)
+        env = CarFollowingEnv(es, cfg.reward, env_cfg, batch_size=B, mode="train", seed=0)
         steps = max(20, min(2000, int(2e6 // B)))
         actions = torch.rand(steps, B, 1) * 4 - 2
         td = env.reset()
         t_warm = time.perf_counter()
-        for i in range(12 if comp else 5):  # compiling (and its recompiles) happen here
+        for i in range(5):  # compiling happens here
             td["action"] = actions[i % steps]
             _, td = env.step_and_maybe_reset(td)
+        env.rollout(2, break_when_any_done=False, auto_reset=False, tensordict=td.clone())  # (its last step: env.step)
+        graphs = int(torch._dynamo.utils.counters["stats"]["unique_graphs"])
         if comp:
-            print(
-                f"  (torch.compile of step_and_maybe_reset at B={B}: {time.perf_counter() - t_warm:.1f} s, not timed)"
-            )
+            print(f"  (env.compile at B={B}: {time.perf_counter() - t_warm:.1f} s of warm-up, not timed)")
         t0 = time.perf_counter()
         for i in range(steps):
             td["action"] = actions[i]
             _, td = env.step_and_maybe_reset(td)
         step_rate = steps * B / (time.perf_counter() - t0)
-        roll_rate = float("nan")
-        if not comp:  # env.rollout does not go through the compiled step_and_maybe_reset
-            rsteps = max(10, steps // 4)
-            t0 = time.perf_counter()
-            env.rollout(rsteps, break_when_any_done=False)  # random actions from the action spec
-            roll_rate = rsteps * B / (time.perf_counter() - t0)
-        rows.append(
-            (
-                "CarFollowingEnv" + {"": "", "env.compile": " env.compile", "torchrl": " +TorchRL compile"}[how],
-                B,
-                step_rate,
-                roll_rate,
-            )
-        )
+        rsteps = max(10, steps // 4)
+        t0 = time.perf_counter()
+        env.rollout(rsteps, break_when_any_done=False)  # random actions from the action spec
+        roll_rate = rsteps * B / (time.perf_counter() - t0)
+        if comp:
+            recompiles[B] = int(torch._dynamo.utils.counters["stats"]["unique_graphs"]) - graphs
+        rows.append(("CarFollowingEnv" + (" env.compile" if comp else ""), B, step_rate, roll_rate))
     print(
         f"{'implementation':32s} {'B':>6s} {'step API veh-steps/s':>22s} {'rollout veh-steps/s':>20s} {'speedup':>8s}"
     )
@@ -283,13 +275,16 @@ def bench_env(overrides: list[str]) -> dict:
         r2s = f"{r2:20,.0f}" if r2 == r2 else f"{'-':>20s}"
         print(f"{name:32s} {B:6d} {r1:22,.0f} {r2s} {r1 / ref_rate:7.1f}x")
     eager = {B: r1 for name, B, r1, _ in rows if name == "CarFollowingEnv"}
-    for name, B, r1, _ in rows:
+    for name, B, r1, r2 in rows:
         if name.endswith("env.compile"):
-            print(f"env.compile vs eager at B={B}: {r1 / eager[B]:.2f}x")
+            print(
+                f"env.compile vs eager at B={B}: {r1 / eager[B]:.2f}x; rollout / step API {r2 / r1:.2f}; "
+                f"{recompiles[B]} graphs compiled after the warm-up"
+            )
     best = max(rows[1:], key=lambda r: r[2])
     ratio = best[2] / ref_rate
     print(f"env speedup vs per-event loop: {ratio:.1f}x")
-    return {"env_speedup": ratio, "best_B": best[1]}
+    return {"env_speedup": ratio, "best_B": best[1], "recompiles": recompiles}
 
 
 def plain_torch_update(

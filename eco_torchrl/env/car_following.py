@@ -83,6 +83,26 @@ def transition(
 
 
 PREVIEW_NOISE_SEED = 7_919  # the preview noise's generator: the env's seed + this (apart from the event draws')
+QUEUE = 8  # train mode: each replica's ring of draws ahead holds this many batches of its slots
+DRAW_WIDTH = 4  # a draw: the event (column 0) and the far start's three uniforms
+
+
+class Slots(NamedTuple):
+    """The episodes in flight, one row per slot ([B]; ``bv``, ``bgap``: [B, K] drivers behind, or None): the
+    event and its step, the event's length, the state, the last realised acceleration, whether the slot drives
+    an event (eval mode: False past the last one) and the preview's standardised forecast error [B, K]."""
+
+    ev: torch.Tensor
+    t: torch.Tensor
+    length: torch.Tensor
+    v: torch.Tensor
+    gap: torch.Tensor
+    rel: torch.Tensor
+    a_prev: torch.Tensor
+    active: torch.Tensor
+    bv: torch.Tensor | None
+    bgap: torch.Tensor | None
+    noise_z: torch.Tensor
 
 
 def _states(gens: list, replica: int | None):
@@ -97,6 +117,14 @@ def _restore(gens: list, state, replica: int | None) -> None:
         return
     for g, st in zip(gens, state, strict=True):
         g.set_state(st)
+
+
+def _zero_at(x, rows: torch.Tensor):
+    """``x`` (a tensor or a TensorDict, batch first) with the ``rows`` [B] zeroed, as TorchRL's partial reset pads
+    an entry its reset does not return."""
+    if isinstance(x, TensorDictBase):
+        return x.apply(lambda y: _zero_at(y, rows))
+    return torch.where(rows.view(-1, *([1] * (x.ndim - 1))), torch.zeros((), dtype=x.dtype, device=x.device), x)
 
 
 class CarFollowingEnv(EnvBase):
@@ -122,10 +150,10 @@ class CarFollowingEnv(EnvBase):
     ``emergency_brake`` are recorded.  A recorded gap jump of the event (``lead_jump``: a cut-in
     or cut-out) is added to the simulated gap at its step.
 
-    ``env.compile=true`` compiles the step's arithmetic (``_advance``: the transition, the dones, the
-    observation) with torch.compile; TorchRL's ``compile={"warmup": 5}`` constructor argument compiles the
-    whole ``step_and_maybe_reset`` (partial resets included: it recompiles, ``python -m eco_torchrl.bench
-    env`` measures both).
+    ``step_and_maybe_reset`` runs the step and the partial reset of the slots it ended as one pure function
+    over fixed shapes (``_cycle``: ``_advance``, then ``_restart`` as masks), with no host sync and no merge
+    of a reset's output: it returns exactly what TorchRL's own step-then-reset returns. ``env.compile=true``
+    compiles those functions with torch.compile (one graph each, however many slots restart).
 
     ``env_cfg``: the ``env`` config node, maybe partial: what it leaves out is ``EnvConfig``'s
     default (``eco_torchrl/params.py``, the one home of those numbers); ``batch_size`` None takes
@@ -226,32 +254,44 @@ class CarFollowingEnv(EnvBase):
         # the error's AR(1) coefficient from one step to the next (env.preview_noise_corr_s; 0: white)
         self._noise_rho = math.exp(-self.dt / e.preview_noise_corr_s) if e.preview_noise_corr_s > 0 else 0.0
         B = batch_size * self.replicas
-        z = lambda dt_=dtype: torch.zeros(B, device=device, dtype=dt_)  # noqa: E731
-        self._ev, self._t, self._len = z(torch.long), z(torch.long), z(torch.long)
-        self._v, self._gap, self._rel, self._a_prev = z(), z(), z(), z()
-        self.active = torch.ones(B, dtype=torch.bool, device=device)
-        self._next = torch.zeros(self.replicas, dtype=torch.long, device=device)  # eval mode: each replica's next event
         self._rngs = [torch.Generator(device="cpu") for _ in range(self.replicas)]
-        # the preview's forecast error: each replica's own generator, and each slot's standardised error now
+        # the preview's forecast error: each replica's own generator
         self._noise_rngs = [torch.Generator(device="cpu") for _ in range(self.replicas)]
-        self._noise_z = torch.zeros(B, max(1, self._preview.numel()), device=device, dtype=dtype)
-        self._weights = None
+        self._cdf = None  # a training mixture's cumulative weights (None: every event equally likely)
         if weights is not None:
             w = torch.as_tensor(weights, dtype=torch.float64).reshape(-1)
             if w.numel() != self.N or not bool((w >= 0).all()) or not float(w.sum()) > 0:
                 raise DataError(f"weights: one non-negative weight per event ({self.N}), not all 0; got {w.numel()}")
-            self._weights = w / w.sum()
+            self._cdf = (w / w.sum()).cumsum(0).to(device)
         # human drivers behind every slot's car (``behind`` = (k, their IDMParams, b_max); physics/platoon.py)
         self._behind = None
         if behind is not None and int(behind[0]) > 0:
-            k, self._driver, self._b_max = int(behind[0]), behind[1], float(behind[2])
-            self._bv, self._bgap = (
-                torch.zeros(B, k, device=device, dtype=dtype),
-                torch.zeros(B, k, device=device, dtype=dtype),
-            )
-            self._behind = k
-        # env.compile: the step's arithmetic under torch.compile (a new batch size: one more graph, then dynamic)
-        self._advance_step = torch.compile(self._advance) if e.compile else self._advance
+            self._behind, self._driver, self._b_max = int(behind[0]), behind[1], float(behind[2])
+        zeros = lambda *shape, dtype=dtype: torch.zeros(*shape, device=device, dtype=dtype)  # noqa: E731
+        K = self._behind or 0
+        self._slots = Slots(
+            *(zeros(B, dtype=torch.long) for _ in range(3)),
+            *(zeros(B) for _ in range(4)),
+            torch.ones(B, dtype=torch.bool, device=device),
+            zeros(B, K) if K else None,
+            zeros(B, K) if K else None,
+            zeros(B, max(1, self._preview.numel())),
+        )
+        self._z_fresh = None  # this step's innovations of the forecast error: a new episode's error (preview noise)
+        self._next = torch.zeros(self.replicas, dtype=torch.long, device=device)  # eval mode: each replica's next event
+        # train mode: each replica's queue of draws (a ring of QUEUE x its slots; ``_draws_of``)
+        Q = QUEUE * self.per_replica
+        width = DRAW_WIDTH if e.far_start_prob > 0 else 1  # (the event's column alone without far starts)
+        self._draws = torch.zeros(self.replicas, Q, width, dtype=torch.float64, device=device)
+        self._ring_base = (torch.arange(self.replicas, device=device) * Q)[:, None]  # each replica's first row
+        self._head = torch.zeros(self.replicas, dtype=torch.long, device=device)  # the next draw to take
+        self._taken = torch.full((self.replicas,), Q, dtype=torch.long, device=device)  # taken since the refill
+        self._room = 0  # draws every replica surely has left (host-side: refilled when below one batch)
+        # env.compile: the step and the restart under torch.compile (a new batch size: one more graph, then dynamic)
+        compiled = torch.compile if e.compile else (lambda f: f)
+        self._advance_step, self._restart_step, self._cycle_step = map(
+            compiled, (self._advance, self._restart, self._cycle)
+        )
         self._make_specs(B)
         self.set_seed(seed)
         if record:
@@ -280,9 +320,7 @@ class CarFollowingEnv(EnvBase):
 
     def _set_seed(self, seed: int | None) -> None:
         seed = int(seed) if seed is not None else torch.seed()
-        for g, n in zip(self._rngs, self._noise_rngs, strict=True):
-            g.manual_seed(seed)
-            n.manual_seed(seed + PREVIEW_NOISE_SEED)
+        self.set_replica_seeds([seed] * self.replicas)
 
     def set_replica_seeds(self, seeds) -> None:
         """One seed per replica: replica r's event draws come from its own generator, seeded ``seeds[r]``
@@ -292,6 +330,7 @@ class CarFollowingEnv(EnvBase):
         for g, n, s in zip(self._rngs, self._noise_rngs, seeds):
             g.manual_seed(int(s))
             n.manual_seed(int(s) + PREVIEW_NOISE_SEED)
+        self._empty_queue()
 
     @property
     def obs_dim(self) -> int:
@@ -302,14 +341,55 @@ class CarFollowingEnv(EnvBase):
     def action_dim(self) -> int:
         return self.action_spec.shape[-1]
 
+    # ------------------------------------------------------------------ the train-mode draws
+    # Replica r's new episodes take the rows of one stream, rand(inf, DRAW_WIDTH) of its generator in order (the
+    # event from column 0, the far start from 1-3); a ring of draws ahead is kept on the device, so a step takes
+    # its draws with tensor ops and no host sync. Every row is drawn by a plain torch.rand, whose values do not
+    # depend on how the stream is cut into calls: when the ring is refilled never changes what a slot gets.
+    def _empty_queue(self) -> None:
+        self._taken.fill_(self._draws.shape[1])
+        self._head.zero_()
+        self._room = 0
+
+    def _refill(self) -> None:
+        """Before a restart: refill each replica's ring where it may run short of one batch (host-side, every
+        ``QUEUE`` - 1 steps at most)."""
+        if self.mode != "train" or self._room >= self.per_replica:
+            return
+        Q = self._draws.shape[1]
+        for r, (g, n) in enumerate(zip(self._rngs, self._taken.tolist())):
+            if n:  # the n rows taken since the last refill come after the ring's rows still ahead
+                pos = (self._head[r] - n + torch.arange(n, device=self.device)) % Q
+                rows = torch.rand(n, DRAW_WIDTH, generator=g, dtype=torch.float64)
+                self._draws[r, pos] = rows[:, : self._draws.shape[2]].to(self.device)
+        self._taken.zero_()
+        self._room = Q
+
     def rng_state(self, replica: int | None = None):
-        """The state of the generators that draw the train-mode events (CPU byte tensors): a list, one per
-        replica, or replica ``replica``'s."""
-        return _states(self._rngs, replica)
+        """The state of the train-mode event draws: per replica, its generator's state and the rows it drew
+        ahead (``{"generator", "ahead"}``, CPU tensors): a list, one per replica, or replica ``replica``'s."""
+        Q = self._draws.shape[1]
+
+        def one(r):
+            n = Q - int(self._taken[r])
+            ahead = self._draws[r, (self._head[r] + torch.arange(n, device=self.device)) % Q]
+            return {"generator": self._rngs[r].get_state(), "ahead": ahead.cpu()}
+
+        return [one(r) for r in range(self.replicas)] if replica is None else one(replica)
 
     def set_rng_state(self, state, replica: int | None = None) -> None:
-        """Restore ``rng_state()``: the following resets draw the same events as they did after it."""
-        _restore(self._rngs, state, replica)
+        """Restore ``rng_state()``: the following resets draw the same events as they did after it (a bare
+        generator state, as checkpoints before the ring hold it, restores the generator alone)."""
+        states = [(replica, state)] if replica is not None else list(enumerate(state))
+        Q = self._draws.shape[1]
+        for r, st in states:
+            gen, ahead = (st["generator"], st["ahead"]) if isinstance(st, dict) else (st, self._draws[r, :0])
+            if ahead.shape[0] > Q:
+                raise ValueError(f"set_rng_state: {ahead.shape[0]} draws ahead, more than this env's ring holds ({Q})")
+            self._rngs[r].set_state(gen)
+            self._draws[r, : ahead.shape[0]] = ahead.to(self.device)
+            self._head[r], self._taken[r] = 0, Q - ahead.shape[0]
+        self._room = Q - int(self._taken.max())
 
     def preview_noise_state(self, replica: int | None = None):
         """The state of the generators of the preview's forecast error (``env.preview_noise``; CPU byte
@@ -321,33 +401,31 @@ class CarFollowingEnv(EnvBase):
         """Restore ``preview_noise_state()``."""
         _restore(self._noise_rngs, state, replica)
 
-    def _noise_draw(self, counts: list) -> torch.Tensor:
-        """[sum(counts), K] standard normal draws for ``counts[r]`` slots of each replica r (replica-major, in
-        slot order), each replica's from its own generator: a population member draws what its lone run draws."""
-        K = self._noise_z.shape[1]
-        z = [torch.randn((c, K), generator=g) for g, c in zip(self._noise_rngs, counts) if c]
+    def _noise_draw(self) -> torch.Tensor | None:
+        """[B, K] standard normal draws, each replica's from its own generator (a population member draws what
+        its lone run draws); None without a preview noise."""
+        if self._preview_std is None:
+            return None
+        K = self._slots.noise_z.shape[1]
+        z = [torch.randn((self.per_replica, K), generator=g) for g in self._noise_rngs]
         return torch.cat(z).to(self.device, self._dtype)
 
-    _DYNAMIC = ("_ev", "_t", "_len", "_v", "_gap", "_rel", "_a_prev", "active")
-    _DYNAMIC_BEHIND = ("_bv", "_bgap")  # with drivers behind
-
-    def _dynamic_keys(self) -> tuple:
-        noise = ("_noise_z",) if self._preview_std is not None else ()
-        return self._DYNAMIC + (self._DYNAMIC_BEHIND if self._behind else ()) + noise
+    _SAVED = {"length": "len"}  # the names the slots' fields were saved under
 
     def dynamic_state(self) -> dict:
         """The episodes in flight (each slot's event, step, state and last acceleration; the drivers behind)
         as plain tensors: with ``rng_state`` what a resumed training run needs to continue exactly."""
         return {
-            **{k.lstrip("_"): getattr(self, k).clone() for k in self._dynamic_keys()},
+            **{self._SAVED.get(k, k): v.clone() for k, v in self._slots._asdict().items() if v is not None},
             "next_event": self._next.tolist(),
         }
 
     def set_dynamic_state(self, s: dict) -> None:
-        for k in self._dynamic_keys():
-            if k == "_noise_z" and "noise_z" not in s:  # (rollouts saved before the error had a state)
-                continue
-            getattr(self, k).copy_(s[k.lstrip("_")])
+        # (noise_z: absent from rollouts saved before the error had a state)
+        keep = {k: v for k, v in self._slots._asdict().items() if v is None or self._SAVED.get(k, k) not in s}
+        self._slots = Slots(
+            **{k: keep[k] if k in keep else s[self._SAVED.get(k, k)].to(v) for k, v in self._slots._asdict().items()}
+        )
         n = s["next_event"]
         self._next = torch.tensor([int(x) for x in n] if isinstance(n, (list, tuple)) else [int(n)], device=self.device)
 
@@ -357,110 +435,64 @@ class CarFollowingEnv(EnvBase):
 
     # ------------------------------------------------------------------ eval bookkeeping
     @property
+    def active(self) -> torch.Tensor:
+        """[B] bool: which slots drive an event (eval mode: False for a slot past the last event)."""
+        return self._slots.active
+
+    @property
     def all_done(self) -> bool:
         """Eval mode: every event has been driven to its end (or to a collision)."""
-        return bool((self._next >= self.N).all()) and not bool(self.active.any())
+        return bool((self._next >= self.N).all()) and not bool(self._slots.active.any())
 
     def reset_recorder(self) -> None:
-        shape = (self.N * self.replicas, self.T)
+        """Empty trajectories; ``recorded`` holds them (a last row takes the writes of idle slots)."""
+        shape = (self.N * self.replicas + 1, self.T)
         f = dict(device=self.device, dtype=self._dtype)
-        self.recorded = {k: torch.zeros(shape, **f) for k in ("v", "gap", "rel", "accel", "accel_cmd", "reward")}
+        keys = ("v", "gap", "rel", "accel", "accel_cmd", "reward")
+        self._rec = {k: torch.zeros(shape, **f) for k in keys}
         if self.safety_filter:
             for k in ("shield_active", "emergency_brake"):
-                self.recorded[k] = torch.zeros(shape, dtype=torch.bool, device=self.device)
-        self.recorded["length"] = torch.zeros(self.N * self.replicas, dtype=torch.long, device=self.device)
+                self._rec[k] = torch.zeros(shape, dtype=torch.bool, device=self.device)
+        self._rec["length"] = torch.zeros(shape[0], dtype=torch.long, device=self.device)
+        self.recorded = {k: v[:-1] for k, v in self._rec.items()}
         self._next.zero_()
 
-    # ------------------------------------------------------------------ reset
-    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
-        B = self.batch_size[0]
-        mask = None
-        if tensordict is not None and "_reset" in tensordict.keys():
-            mask = tensordict.get("_reset").reshape(B)
-        idx = torch.arange(B, device=self.device) if mask is None else mask.nonzero().squeeze(-1)
-        k = idx.numel()
-        if k:
-            # the reset slots' replicas (idx is sorted, so replica-major) and, where a generator draws for them,
-            # how many each replica has
-            rep = self.replica_of[idx]
-            counts = lambda: torch.bincount(rep, minlength=self.replicas).tolist()  # noqa: E731
-            u = None
-            if self.mode == "train":
-                ev, u = self._draw(counts())
-                act = torch.ones(k, dtype=torch.bool, device=self.device)
-            else:
-                if mask is None:  # a full reset starts a new pass over the events
-                    self._next.zero_()
-                    if self.record:
-                        self.reset_recorder()
-                # each replica's reset slots take its next events in slot order; past its last event a slot idles
-                ev = self._next[rep] + torch.arange(k, device=self.device) - torch.searchsorted(rep, rep)
-                act = ev < self.N
-                ev = torch.where(act, ev, torch.zeros_like(ev))
-                self._next = (self._next + torch.bincount(rep, minlength=self.replicas)).clamp_max(self.N)
-            s = self.init_state[ev]
-            a0 = self.init_accel[ev]
-            if u is not None:
-                s, a0 = self._far_start(s, a0, u)
-            self._ev[idx], self._t[idx], self._len[idx] = ev, 0, self.length[ev]
-            self._v[idx], self._gap[idx], self._rel[idx] = s[:, 0], s[:, 1], s[:, 2]
-            self._a_prev[idx] = a0
-            if self._behind:  # every driver at the car's speed and its model's equilibrium gap
-                self._bv[idx] = s[:, :1].expand(-1, self._behind)
-                self._bgap[idx] = equilibrium_gap(s[:, :1], self._driver).expand(-1, self._behind).to(self._dtype)
-            self.active[idx] = act
-            if self._preview_std is not None:  # a new episode's forecast error: from its stationary law
-                self._noise_z[idx] = self._noise_draw(counts())
-            if self.record and self.mode == "eval":
-                e = self._row(ev, self.replica_of[idx])[act]
-                for key, col in (("v", 0), ("gap", 1), ("rel", 2)):
-                    self.recorded[key][e, 0] = s[act, col]
-                self.recorded["length"][e] = 1
-        zeros1 = torch.zeros(B, 1, device=self.device, dtype=self._dtype)
-        false1 = torch.zeros(B, 1, device=self.device, dtype=torch.bool)
-        state = torch.stack([self._v, self._gap, self._rel], -1)
-        out = TensorDict(
-            {
-                "observation": self._observe(state, self._a_prev, self._ev, self._t, self._noise_z),
-                "state": state,
-                "event": self._ev.clone(),
-                "t": self._t.clone(),
-                "accel": zeros1.clone(),
-                "fuel": zeros1,
-                "jerk": zeros1.clone(),
-                "ttc": ttc(self._gap, self._rel).unsqueeze(-1),
-                "headway": time_headway(self._gap, self._v).unsqueeze(-1),
-                "collision": false1,
-                "done": false1.clone(),
-                "terminated": false1.clone(),
-                "truncated": false1.clone(),
-            },
-            batch_size=self.batch_size,
-            device=self.device,
-        )
-        return out
+    def _rows(self, ev: torch.Tensor, where: torch.Tensor) -> torch.Tensor:
+        """The ``recorded`` row of each slot's event (in its replica's block), the idle row where not ``where``."""
+        return torch.where(where, ev + self.replica_of * self.N, self.N * self.replicas)
 
-    def _draw(self, counts: list) -> tuple[torch.Tensor, torch.Tensor | None]:
-        """Train mode: each replica's ``counts[r]`` new events (uniform, or a mixture's weights) and, with
-        ``env.far_start_prob``, their far-start draws, from replica r's own generator (events first)."""
-        far = self.cfg.far_start_prob > 0
-        evs, us = [], []
-        for g, c in zip(self._rngs, counts):
-            if not c:
-                continue
-            if self._weights is None:
-                evs.append(torch.randint(0, self.N, (c,), generator=g))
-            else:  # a mixture: each event with its weight
-                evs.append(torch.multinomial(self._weights, c, replacement=True, generator=g))
-            if far:
-                us.append(torch.rand(c, 3, generator=g))
-        ev = torch.cat(evs).to(self.device)
-        u = None if not far else torch.cat(us).to(self.device, self._dtype)
-        return ev, u
+    def _record_step(self, s: Slots, a, step: Transition, shield) -> None:
+        """Eval mode: write one step of every driving slot (``s``: the slots before the step) at fixed shapes."""
+        rec, e, t1 = self._rec, self._rows(s.ev, s.active), s.t + 1
+        for key, col, val in (
+            ("accel", s.t, step.accel),
+            ("accel_cmd", s.t, a),
+            ("reward", s.t, step.reward),
+            ("v", t1, step.v),
+            ("gap", t1, step.gap),
+            ("rel", t1, step.rel),
+        ):
+            rec[key].index_put_((e, col), val)
+        rec["length"].index_put_((e,), t1 + 1)
+        if self.safety_filter:
+            if shield is not None:
+                rec["shield_active"].index_put_((e, s.t), shield.reshape(-1))
+            # emergency braking is what the car did: realised below a_min (the filter's flag is the command's)
+            rec["emergency_brake"].index_put_((e, s.t), step.accel < self.a_min)
 
-    def _row(self, ev: torch.Tensor, replica: torch.Tensor) -> torch.Tensor:
-        """The ``recorded`` row of event ``ev`` driven by ``replica``: in its replica's block."""
-        return ev + replica * self.N
+    def _record_start(self, s: Slots, started: torch.Tensor) -> None:
+        """Eval mode: the first state of every slot that ``started`` an event."""
+        e, t0 = self._rows(s.ev, started), torch.zeros_like(s.t)
+        for key, val in (("v", s.v), ("gap", s.gap), ("rel", s.rel)):
+            self._rec[key].index_put_((e, t0), val)
+        self._rec["length"].index_put_((e,), torch.ones_like(s.t))
+
+    # ------------------------------------------------------------------ the pure step and restart
+    def _event_of(self, u: torch.Tensor) -> torch.Tensor:
+        """The events of uniform draws ``u`` (float64): uniformly, or by a mixture's weights (inverse CDF)."""
+        if self._cdf is None:
+            return (u * self.N).long().clamp_max(self.N - 1)
+        return torch.searchsorted(self._cdf, u, right=True).clamp_max(self.N - 1)
 
     def _far_start(self, s: torch.Tensor, a0: torch.Tensor, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``env.far_start_prob`` of the starts moved far behind: gap + U(0, far_start_gap), speed x U(0, 1),
@@ -470,6 +502,57 @@ class CarFollowingEnv(EnvBase):
         gap = torch.where(far, s[:, 1] + self.cfg.far_start_gap * u[:, 2], s[:, 1])
         rel = s[:, 2] + (s[:, 0] - v)  # the same leader
         return torch.stack([v, gap, rel], -1), torch.where(far, torch.zeros_like(a0), a0)
+
+    def _restart(self, mask, s: Slots, head, taken, nxt, draws, z_new):
+        """The slots of ``mask`` [B] start their next episode, the others go on: ``(slots, head, taken, nxt,
+        started)``, a pure function with fixed shapes and no branch on a tensor's value (compiled under
+        ``env.compile``). Train mode: replica r's k-th slot in ``mask`` takes the k-th row ahead in its ring of
+        draws (``draws`` [R, Q, DRAW_WIDTH], ``head`` [R] the next row, ``taken`` [R] the rows taken since the
+        refill); eval mode: each replica's next events in slot order (``nxt`` [R]), a slot past the last one
+        idles. ``z_new`` [B, K]: the new episodes' forecast errors (or None). ``started``: the slots that began
+        an event."""
+        R, P = self.replicas, self.per_replica
+        m = mask.view(R, P)
+        rank, count = (m.cumsum(1) - 1).clamp_min(0), m.sum(1)
+        if self.mode == "train":
+            Q = draws.shape[1]
+            pos = head[:, None] + rank  # < 2Q: the ring's row, wrapped once at most
+            pos = torch.where(pos >= Q, pos - Q, pos) + self._ring_base
+            u = draws.reshape(R * Q, -1).index_select(0, pos.reshape(-1))
+            ev, act = self._event_of(u[:, 0]), torch.ones_like(mask)
+            head = head + count
+            head, taken = torch.where(head >= Q, head - Q, head), taken + count
+        else:
+            ev = (nxt[:, None] + rank).reshape(-1)
+            act = ev < self.N
+            ev = torch.where(act, ev, torch.zeros_like(ev))
+            nxt = (nxt + count).clamp_max(self.N)
+        st, a0 = self.init_state.index_select(0, ev), self.init_accel.index_select(0, ev)
+        if self.mode == "train" and self.cfg.far_start_prob > 0:
+            st, a0 = self._far_start(st, a0, u[:, 1:].to(self._dtype))
+
+        def pick(new, old):
+            return torch.where(mask.view(-1, *([1] * (old.ndim - 1))), new, old)
+
+        bv, bgap = s.bv, s.bgap
+        if self._behind:  # every driver at the car's speed and its model's equilibrium gap
+            k = self._behind
+            bv = pick(st[:, :1].expand(-1, k), bv)
+            bgap = pick(equilibrium_gap(st[:, :1], self._driver).expand(-1, k).to(self._dtype), bgap)
+        new = Slots(
+            pick(ev, s.ev),
+            pick(torch.zeros_like(s.t), s.t),
+            pick(self.length.index_select(0, ev), s.length),
+            pick(st[:, 0], s.v),
+            pick(st[:, 1], s.gap),
+            pick(st[:, 2], s.rel),
+            pick(a0, s.a_prev),
+            pick(act, s.active),
+            bv,
+            bgap,
+            s.noise_z if z_new is None else pick(z_new, s.noise_z),
+        )
+        return new, head, taken, nxt, mask & act
 
     def _observe(self, state, a_prev, ev, t, noise_z) -> torch.Tensor:
         """``env.obs`` at each slot's step ``t`` (the base state alone: a copy of ``state``); ``noise_z``: each
@@ -486,21 +569,21 @@ class CarFollowingEnv(EnvBase):
             preview = preview + noise_z * noise_std
         return observation(spec, state[:, 0], state[:, 1], state[:, 2], a_prev, lead, self.dt, preview)
 
-    def _advance(self, a, v, gap, rel, a_prev, ev, t, length, bv, bgap, noise_z):
-        """One step's arithmetic for every slot, a pure function of its inputs and the env's constants (the
-        events, the reward, the drivers behind): ``(transition, t + 1, truncated, state, observation)``. The
-        part ``env.compile`` compiles: no branch on a tensor's value, no Python state."""
-        t1 = t + 1
-        flat = ev * self._T_t + t1
+    def _advance(self, a, s: Slots):
+        """One step's arithmetic for every slot, a pure function of the slots and the env's constants (the
+        events, the reward, the drivers behind): ``(transition, truncated, slots after, state, observation)``.
+        Compiled under ``env.compile``: no branch on a tensor's value, no Python state."""
+        t1 = s.t + 1
+        flat = s.ev * self._T_t + t1
         vl_next = self._v_lead_flat.index_select(0, flat)
         jump = None if self._jump_flat is None else self._jump_flat.index_select(0, flat)
-        behind = (bv, bgap, self._driver, self._b_max) if self._behind else None
+        behind = (s.bv, s.bgap, self._driver, self._b_max) if self._behind else None
         step = transition(
-            v,
-            gap,
-            rel,
+            s.v,
+            s.gap,
+            s.rel,
             a,
-            a_prev,
+            s.a_prev,
             vl_next,
             self.dt,
             self._v_floor,
@@ -511,59 +594,155 @@ class CarFollowingEnv(EnvBase):
             jump,
             behind,
         )
-        truncated = (t1 >= length - 1) & ~step.collision
+        truncated = (t1 >= s.length - 1) & ~step.collision
+        active = s.active & ~(truncated | step.collision) if self.mode == "eval" else s.active
+        bv, bgap = step.behind if step.behind is not None else (s.bv, s.bgap)
+        after = s._replace(
+            t=t1, v=step.v, gap=step.gap, rel=step.rel, a_prev=step.accel, active=active, bv=bv, bgap=bgap
+        )
         state = torch.stack([step.v, step.gap, step.rel], -1)
-        return step, t1, truncated, state, self._observe(state, step.accel, ev, t1, noise_z)
+        return step, truncated, after, state, self._observe(state, step.accel, s.ev, t1, s.noise_z)
 
-    # ------------------------------------------------------------------ step
-    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        a = tensordict.get("action").reshape(-1).to(self._dtype).clamp(self._a_lo, self.a_max)
-        ev = self._ev
-        if self._preview_std is not None:  # the forecast error one step on: AR(1), white when rho = 0
-            z = self._noise_draw([self.per_replica] * self.replicas)  # every slot
-            rho = self._noise_rho
-            self._noise_z = rho * self._noise_z + math.sqrt(1.0 - rho * rho) * z if rho else z
-        bv, bgap = (self._bv, self._bgap) if self._behind else (None, None)
-        args = (a, self._v, self._gap, self._rel, self._a_prev, ev, self._t, self._len, bv, bgap, self._noise_z)
-        step, t1, truncated, state, obs = self._advance_step(*args)
-        v_n, gap_n, rel_n, a_real, collision, r = step.v, step.gap, step.rel, step.accel, step.collision, step.reward
-        if step.behind is not None:
-            self._bv, self._bgap = step.behind
+    def _cycle(self, a, s: Slots, head, taken, nxt, draws, z_new):
+        """A step and the restart of every slot it ended, in one pure function (``_advance`` then ``_restart``;
+        compiled as one graph under ``env.compile``): what ``_advance`` returns, then the restart's, then the
+        values of the next step's input at the restarted slots (TorchRL's reset merged, as masks)."""
+        step, truncated, after, state, obs = self._advance(a, s)
+        done = step.collision | truncated
+        if torch.compiler.is_compiling() or bool(done.any()):
+            new, head, taken, nxt, started = self._restart(done, after, head, taken, nxt, draws, z_new)
+        else:  # (eager, no slot ended: the restart would change nothing; skipping it saves its ops)
+            new, started = after, done
+        root_state = torch.stack([new.v, new.gap, new.rel], -1)
+        zero = torch.zeros_like(step.accel)
+        root = {
+            "observation": self._observe(root_state, new.a_prev, new.ev, new.t, new.noise_z),
+            "state": root_state,
+            "event": new.ev.clone(),
+            "t": new.t.clone(),
+            "accel": torch.where(done, zero, step.accel).unsqueeze(-1),
+            "fuel": torch.where(done, zero, step.fuel).unsqueeze(-1),
+            "jerk": torch.where(done, zero, step.jerk).unsqueeze(-1),
+            "ttc": ttc(new.gap, new.rel).unsqueeze(-1),
+            "headway": time_headway(new.gap, new.v).unsqueeze(-1),
+        }
+        return step, truncated, state, obs, new, head, taken, nxt, started, root
+
+    # ------------------------------------------------------------------ reset
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        B = self.batch_size[0]
+        mask = None
+        if tensordict is not None and "_reset" in tensordict.keys():
+            mask = tensordict.get("_reset").reshape(B)
+        if mask is None:  # a full reset: every slot starts anew (eval mode: a new pass over the events)
+            mask = torch.ones(B, dtype=torch.bool, device=self.device)
+            self._z_fresh = self._noise_draw()
+            if self.mode == "eval":
+                self._next.zero_()
+                if self.record:
+                    self.reset_recorder()
+        started = self._restart_slots(mask, self._z_fresh)
+        s = self._slots
         if self.record and self.mode == "eval":
-            m = self.active
-            e, tt = self._row(ev, self.replica_of)[m], t1[m]
-            rec = self.recorded
-            rec["accel"][e, tt - 1] = a_real[m]
-            rec["accel_cmd"][e, tt - 1] = a[m]
-            rec["reward"][e, tt - 1] = r[m]
-            rec["v"][e, tt], rec["gap"][e, tt], rec["rel"][e, tt] = v_n[m], gap_n[m], rel_n[m]
-            rec["length"][e] = tt + 1
-            if self.safety_filter:
-                if "shield_active" in tensordict.keys():
-                    rec["shield_active"][e, tt - 1] = tensordict.get("shield_active").reshape(-1)[m]
-                # emergency braking is what the car did: realised below a_min (the filter's flag is the command's)
-                rec["emergency_brake"][e, tt - 1] = a_real[m] < self.a_min
-        if self.mode == "eval":
-            self.active = self.active & ~(truncated | collision)
-        self._v, self._gap, self._rel, self._a_prev, self._t = v_n, gap_n, rel_n, a_real, t1
-        out = TensorDict(
+            self._record_start(s, started)
+        zeros1 = torch.zeros(B, 1, device=self.device, dtype=self._dtype)
+        false1 = torch.zeros(B, 1, device=self.device, dtype=torch.bool)
+        state = torch.stack([s.v, s.gap, s.rel], -1)
+        return TensorDict._new_unsafe(
             {
-                "observation": obs,
+                "observation": self._observe(state, s.a_prev, s.ev, s.t, s.noise_z),
                 "state": state,
-                "event": ev.clone(),
-                "t": t1,
-                "accel": a_real.unsqueeze(-1),
-                "fuel": step.fuel.unsqueeze(-1),
-                "jerk": step.jerk.unsqueeze(-1),
-                "ttc": step.ttc.unsqueeze(-1),
-                "headway": step.headway.unsqueeze(-1),
-                "collision": collision.unsqueeze(-1),
-                "reward": r.unsqueeze(-1),
-                "done": (collision | truncated).unsqueeze(-1),
-                "terminated": collision.unsqueeze(-1),
-                "truncated": truncated.unsqueeze(-1),
+                "event": s.ev.clone(),
+                "t": s.t.clone(),
+                "accel": zeros1,
+                "fuel": zeros1.clone(),
+                "jerk": zeros1.clone(),
+                "ttc": ttc(s.gap, s.rel).unsqueeze(-1),
+                "headway": time_headway(s.gap, s.v).unsqueeze(-1),
+                "collision": false1,
+                "done": false1.clone(),
+                "terminated": false1.clone(),
+                "truncated": false1.clone(),
             },
             batch_size=self.batch_size,
             device=self.device,
         )
-        return out
+
+    def _restart_slots(self, mask: torch.Tensor, z_new) -> torch.Tensor:
+        """Restart the slots of ``mask`` (``_restart``), its draws refilled first; the slots that started."""
+        self._refill()
+        self._slots, self._head, self._taken, self._next, started = self._restart_step(
+            mask, self._slots, self._head, self._taken, self._next, self._draws, z_new
+        )
+        self._room -= self.per_replica
+        return started
+
+    def _step_noise(self) -> None:
+        """The forecast error one step on (AR(1), white when rho = 0); this step's innovations are a new
+        episode's error."""
+        z = self._noise_draw()
+        if z is None:
+            return
+        rho = self._noise_rho
+        nz = rho * self._slots.noise_z + math.sqrt(1.0 - rho * rho) * z if rho else z
+        self._slots, self._z_fresh = self._slots._replace(noise_z=nz), z
+
+    def _action(self, tensordict: TensorDictBase) -> torch.Tensor:
+        return tensordict.get("action").reshape(-1).to(self._dtype).clamp(self._a_lo, self.a_max)
+
+    # ------------------------------------------------------------------ step
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        a = self._action(tensordict)
+        self._step_noise()
+        s = self._slots
+        step, truncated, self._slots, state, obs = self._advance_step(a, s)
+        if self.record and self.mode == "eval":
+            self._record_step(s, a, step, tensordict.get("shield_active", None))
+        return TensorDict._new_unsafe(
+            self._next_values(step, truncated, state, obs, s), batch_size=self.batch_size, device=self.device
+        )
+
+    @staticmethod
+    def _next_values(step: Transition, truncated, state, obs, s: Slots) -> dict:
+        """The ``next`` entries of a step from the slots ``s``."""
+        return {
+            "observation": obs,
+            "state": state,
+            "event": s.ev.clone(),
+            "t": s.t + 1,
+            "accel": step.accel.unsqueeze(-1),
+            "fuel": step.fuel.unsqueeze(-1),
+            "jerk": step.jerk.unsqueeze(-1),
+            "ttc": step.ttc.unsqueeze(-1),
+            "headway": step.headway.unsqueeze(-1),
+            "collision": step.collision.unsqueeze(-1),
+            "reward": step.reward.unsqueeze(-1),
+            "done": (step.collision | truncated).unsqueeze(-1),
+            "terminated": step.collision.unsqueeze(-1),
+            "truncated": truncated.unsqueeze(-1),
+        }
+
+    def _step_and_maybe_reset(self, tensordict: TensorDictBase) -> tuple[TensorDictBase, TensorDictBase]:
+        """TorchRL's ``step_and_maybe_reset``, its partial reset as masks in the same pure function as the step
+        (``_cycle``): no host sync, no merge of a reset's output, the same data as TorchRL's own path."""
+        if tensordict.device != self.device:
+            tensordict = tensordict.to(self.device)
+        a = self._action(tensordict)
+        self._step_noise()
+        self._refill()
+        s = self._slots
+        step, truncated, state, obs, new, self._head, self._taken, self._next, started, root = self._cycle_step(
+            a, s, self._head, self._taken, self._next, self._draws, self._z_fresh
+        )
+        self._room -= self.per_replica
+        self._slots = new
+        if self.record and self.mode == "eval":
+            self._record_step(s, a, step, tensordict.get("shield_active", None))
+            self._record_start(new, started)
+        nxt = self._next_values(step, truncated, state, obs, s)
+        tensordict.set("next", TensorDict._new_unsafe(nxt, batch_size=self.batch_size, device=self.device))
+        false1 = torch.zeros_like(nxt["done"])
+        done = nxt["done"].reshape(-1)
+        kept = {k: _zero_at(v, done) for k, v in tensordict.items() if k != "next" and k not in nxt}
+        root.update(collision=false1, done=false1, terminated=false1.clone(), truncated=false1.clone())
+        return tensordict, TensorDict._new_unsafe({**kept, **root}, batch_size=self.batch_size, device=self.device)

@@ -121,8 +121,8 @@ def migrate(s: dict) -> dict:
         s["retired"] = retired
     rng = s.get("rng")
     if isinstance(rng, dict):
-        for k in ("env", "preview_noise"):
-            if torch.is_tensor(rng.get(k)):
+        for k in ("env", "preview_noise"):  # one replica's state (a generator's, or the env's draws) as a list
+            if torch.is_tensor(rng.get(k)) or isinstance(rng.get(k), dict):
                 rng[k] = [rng[k]]
         if "streams" not in rng and torch.is_tensor(rng.get("torch")) and "members" not in s:
             rng["streams"] = [rng["torch"]]
