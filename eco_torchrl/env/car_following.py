@@ -175,6 +175,16 @@ class CarFollowingEnv(EnvBase):
     replicas (``rl/population.py``); one replica is the plain env.
     """
 
+    # the state a step replaces: plain attributes, past nn.Module's and EnvBase's attribute bookkeeping (a few
+    # microseconds each, a step's largest cost after its arithmetic at B = 1)
+    _PER_STEP = frozenset({"_slots", "_head", "_taken", "_next", "_z_fresh", "_room"})
+
+    def __setattr__(self, name, value):
+        if name in CarFollowingEnv._PER_STEP:
+            self.__dict__[name] = value
+        else:
+            super().__setattr__(name, value)
+
     OBS_KEYS = ("v", "gap", "rel")  # the columns of ``observation`` and ``state``, in order
     OBS_DIM = len(OBS_KEYS)
     ACTION_DIM = 1  # the acceleration
@@ -605,8 +615,8 @@ class CarFollowingEnv(EnvBase):
 
     def _cycle(self, a, s: Slots, head, taken, nxt, draws, z_new):
         """A step and the restart of every slot it ended, in one pure function (``_advance`` then ``_restart``;
-        compiled as one graph under ``env.compile``): what ``_advance`` returns, then the restart's, then the
-        values of the next step's input at the restarted slots (TorchRL's reset merged, as masks)."""
+        compiled as one graph under ``env.compile``): the transition, the ``next`` entries, the restart's
+        results, the dones and the next step's input (TorchRL's partial reset merged, as masks)."""
         step, truncated, after, state, obs = self._advance(a, s)
         done = step.collision | truncated
         if torch.compiler.is_compiling() or bool(done.any()):
@@ -626,7 +636,9 @@ class CarFollowingEnv(EnvBase):
             "ttc": ttc(new.gap, new.rel).unsqueeze(-1),
             "headway": time_headway(new.gap, new.v).unsqueeze(-1),
         }
-        return step, truncated, state, obs, new, head, taken, nxt, started, root
+        false1 = torch.zeros_like(done).unsqueeze(-1)
+        root.update(collision=false1, done=false1.clone(), terminated=false1.clone(), truncated=false1.clone())
+        return step, self._next_values(step, truncated, state, obs, s), new, head, taken, nxt, started, done, root
 
     # ------------------------------------------------------------------ reset
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
@@ -731,7 +743,7 @@ class CarFollowingEnv(EnvBase):
         self._step_noise()
         self._refill()
         s = self._slots
-        step, truncated, state, obs, new, self._head, self._taken, self._next, started, root = self._cycle_step(
+        step, nxt, new, self._head, self._taken, self._next, started, done, root = self._cycle_step(
             a, s, self._head, self._taken, self._next, self._draws, self._z_fresh
         )
         self._room -= self.per_replica
@@ -739,10 +751,6 @@ class CarFollowingEnv(EnvBase):
         if self.record and self.mode == "eval":
             self._record_step(s, a, step, tensordict.get("shield_active", None))
             self._record_start(new, started)
-        nxt = self._next_values(step, truncated, state, obs, s)
         tensordict.set("next", TensorDict._new_unsafe(nxt, batch_size=self.batch_size, device=self.device))
-        false1 = torch.zeros_like(nxt["done"])
-        done = nxt["done"].reshape(-1)
         kept = {k: _zero_at(v, done) for k, v in tensordict.items() if k != "next" and k not in nxt}
-        root.update(collision=false1, done=false1, terminated=false1.clone(), truncated=false1.clone())
         return tensordict, TensorDict._new_unsafe({**kept, **root}, batch_size=self.batch_size, device=self.device)
