@@ -83,7 +83,7 @@ def transition(
 
 
 PREVIEW_NOISE_SEED = 7_919  # the preview noise's generator: the env's seed + this (apart from the event draws')
-QUEUE = 8  # train mode: each replica's ring of draws ahead holds this many batches of its slots
+RING = 8  # train mode: each replica's ring of draws ahead holds this many batches of its slots
 DRAW_WIDTH = 4  # a draw: the event (column 0) and the far start's three uniforms
 
 
@@ -289,8 +289,8 @@ class CarFollowingEnv(EnvBase):
         )
         self._z_fresh = None  # this step's innovations of the forecast error: a new episode's error (preview noise)
         self._next = torch.zeros(self.replicas, dtype=torch.long, device=device)  # eval mode: each replica's next event
-        # train mode: each replica's queue of draws (a ring of QUEUE x its slots; ``_draws_of``)
-        Q = QUEUE * self.per_replica
+        # train mode: each replica's ring of draws ahead (RING batches of its slots; ``_refill``, ``_restart``)
+        Q = RING * self.per_replica
         width = DRAW_WIDTH if e.far_start_prob > 0 else 1  # (the event's column alone without far starts)
         self._draws = torch.zeros(self.replicas, Q, width, dtype=torch.float64, device=device)
         self._ring_base = (torch.arange(self.replicas, device=device) * Q)[:, None]  # each replica's first row
@@ -340,7 +340,7 @@ class CarFollowingEnv(EnvBase):
         for g, n, s in zip(self._rngs, self._noise_rngs, seeds):
             g.manual_seed(int(s))
             n.manual_seed(int(s) + PREVIEW_NOISE_SEED)
-        self._empty_queue()
+        self._empty_ring()
 
     @property
     def obs_dim(self) -> int:
@@ -356,14 +356,14 @@ class CarFollowingEnv(EnvBase):
     # event from column 0, the far start from 1-3); a ring of draws ahead is kept on the device, so a step takes
     # its draws with tensor ops and no host sync. Every row is drawn by a plain torch.rand, whose values do not
     # depend on how the stream is cut into calls: when the ring is refilled never changes what a slot gets.
-    def _empty_queue(self) -> None:
+    def _empty_ring(self) -> None:
         self._taken.fill_(self._draws.shape[1])
         self._head.zero_()
         self._room = 0
 
     def _refill(self) -> None:
         """Before a restart: refill each replica's ring where it may run short of one batch (host-side, every
-        ``QUEUE`` - 1 steps at most)."""
+        ``RING`` - 1 steps at most)."""
         if self.mode != "train" or self._room >= self.per_replica:
             return
         Q = self._draws.shape[1]
@@ -431,10 +431,9 @@ class CarFollowingEnv(EnvBase):
         }
 
     def set_dynamic_state(self, s: dict) -> None:
-        # (noise_z: absent from rollouts saved before the error had a state)
-        keep = {k: v for k, v in self._slots._asdict().items() if v is None or self._SAVED.get(k, k) not in s}
+        saved = {k: self._SAVED.get(k, k) for k in Slots._fields}  # (noise_z: absent from rollouts before it)
         self._slots = Slots(
-            **{k: keep[k] if k in keep else s[self._SAVED.get(k, k)].to(v) for k, v in self._slots._asdict().items()}
+            **{k: s[saved[k]].to(v) if v is not None and saved[k] in s else v for k, v in self._slots._asdict().items()}
         )
         n = s["next_event"]
         self._next = torch.tensor([int(x) for x in n] if isinstance(n, (list, tuple)) else [int(n)], device=self.device)
@@ -623,21 +622,10 @@ class CarFollowingEnv(EnvBase):
             new, head, taken, nxt, started = self._restart(done, after, head, taken, nxt, draws, z_new)
         else:  # (eager, no slot ended: the restart would change nothing; skipping it saves its ops)
             new, started = after, done
-        root_state = torch.stack([new.v, new.gap, new.rel], -1)
         zero = torch.zeros_like(step.accel)
-        root = {
-            "observation": self._observe(root_state, new.a_prev, new.ev, new.t, new.noise_z),
-            "state": root_state,
-            "event": new.ev.clone(),
-            "t": new.t.clone(),
-            "accel": torch.where(done, zero, step.accel).unsqueeze(-1),
-            "fuel": torch.where(done, zero, step.fuel).unsqueeze(-1),
-            "jerk": torch.where(done, zero, step.jerk).unsqueeze(-1),
-            "ttc": ttc(new.gap, new.rel).unsqueeze(-1),
-            "headway": time_headway(new.gap, new.v).unsqueeze(-1),
-        }
-        false1 = torch.zeros_like(done).unsqueeze(-1)
-        root.update(collision=false1, done=false1.clone(), terminated=false1.clone(), truncated=false1.clone())
+        root = self._input_values(
+            new, *(torch.where(done, zero, x) for x in (step.accel, step.fuel, step.jerk))
+        )  # (a restarted slot's: as its reset gives them)
         return step, self._next_values(step, truncated, state, obs, s), new, head, taken, nxt, started, done, root
 
     # ------------------------------------------------------------------ reset
@@ -657,28 +645,29 @@ class CarFollowingEnv(EnvBase):
         s = self._slots
         if self.record and self.mode == "eval":
             self._record_start(s, started)
-        zeros1 = torch.zeros(B, 1, device=self.device, dtype=self._dtype)
-        false1 = torch.zeros(B, 1, device=self.device, dtype=torch.bool)
+        zeros = (torch.zeros_like(s.v) for _ in range(3))  # (three tensors: TorchRL's merge writes into them)
+        return TensorDict._new_unsafe(self._input_values(s, *zeros), batch_size=self.batch_size, device=self.device)
+
+    def _input_values(self, s: Slots, accel, fuel, jerk) -> dict:
+        """The entries of a step's input at the slots ``s`` (what a reset returns, and what a step that restarts
+        its ended slots passes on): ``accel``, ``fuel``, ``jerk`` [B] of the last step (0 after a reset)."""
         state = torch.stack([s.v, s.gap, s.rel], -1)
-        return TensorDict._new_unsafe(
-            {
-                "observation": self._observe(state, s.a_prev, s.ev, s.t, s.noise_z),
-                "state": state,
-                "event": s.ev.clone(),
-                "t": s.t.clone(),
-                "accel": zeros1,
-                "fuel": zeros1.clone(),
-                "jerk": zeros1.clone(),
-                "ttc": ttc(s.gap, s.rel).unsqueeze(-1),
-                "headway": time_headway(s.gap, s.v).unsqueeze(-1),
-                "collision": false1,
-                "done": false1.clone(),
-                "terminated": false1.clone(),
-                "truncated": false1.clone(),
-            },
-            batch_size=self.batch_size,
-            device=self.device,
-        )
+        false1 = torch.zeros_like(s.active).unsqueeze(-1)
+        return {
+            "observation": self._observe(state, s.a_prev, s.ev, s.t, s.noise_z),
+            "state": state,
+            "event": s.ev.clone(),
+            "t": s.t.clone(),
+            "accel": accel.unsqueeze(-1),
+            "fuel": fuel.unsqueeze(-1),
+            "jerk": jerk.unsqueeze(-1),
+            "ttc": ttc(s.gap, s.rel).unsqueeze(-1),
+            "headway": time_headway(s.gap, s.v).unsqueeze(-1),
+            "collision": false1,
+            "done": false1.clone(),
+            "terminated": false1.clone(),
+            "truncated": false1.clone(),
+        }
 
     def _restart_slots(self, mask: torch.Tensor, z_new) -> torch.Tensor:
         """Restart the slots of ``mask`` (``_restart``), its draws refilled first; the slots that started."""
