@@ -215,7 +215,7 @@ def test_agent_yaml_files_match_the_schema():
 
 
 def test_grad_clipping_equals_torchs_per_network():
-    from eco_torchrl.rl.update import clip_member_grads_
+    from eco_torchrl.rl.update import clip_member_grads
 
     torch.manual_seed(0)
     nets = [torch.nn.Linear(3, 5), torch.nn.Linear(4, 2), torch.nn.Linear(2, 2)]
@@ -226,15 +226,16 @@ def test_grad_clipping_equals_torchs_per_network():
             p.grad = g.clone()
         torch.nn.utils.clip_grad_norm_(list(n.parameters()), 1.0)
         ref.append([p.grad.clone() for p in n.parameters()])
-    # the same networks as a population of one: every parameter with its member axis in front ([1, ...])
-    stacked = [[torch.zeros(1, *g.shape, requires_grad=True) for g in gs] for gs in grads]
-    for ps, gs in zip(stacked, grads):
-        for p, g in zip(ps, gs):
-            p.grad = g.clone().unsqueeze(0)
-    clip_member_grads_([[(p, 0) for p in ps] for ps in stacked], 1.0, 1)
-    for ps, r in zip(stacked, ref):
+    # the same networks as a population of one: every gradient with its member axis in front ([1, ...]), one
+    # flat list as the update has them, a group of indices per network
+    flat = [g.unsqueeze(0) for gs in grads for g in gs]
+    starts = [0, 2, 4]
+    groups = [[(s, 0), (s + 1, 0)] for s in starts]
+    clipped = clip_member_grads(flat + [None], groups + [[(6, 0)]], 1.0, 1)  # (a network without gradients)
+    assert clipped[6] is None
+    for s, r in zip(starts, ref):
         assert all(
-            torch.allclose(p.grad[0], q, rtol=1e-6, atol=1e-7) for p, q in zip(ps, r)
+            torch.allclose(clipped[s + k][0], q, rtol=1e-6, atol=1e-7) for k, q in enumerate(r)
         )  # float32 norms of the same grads in another order
     assert not torch.allclose(ref[0][0], grads[0][0]) and torch.allclose(ref[1][0], grads[1][0])  # clipped / not
 
@@ -242,27 +243,27 @@ def test_grad_clipping_equals_torchs_per_network():
 def test_grad_clipping_is_per_member():
     """Stacked parameters of 3 members (TD3's twin layout too: member axis 1): each member's slice is
     clipped by its own norm, exactly as torch's clip_grad_norm_ clips that member's network alone."""
-    from eco_torchrl.rl.update import clip_member_grads_
+    from eco_torchrl.rl.update import clip_member_grads
 
     torch.manual_seed(1)
     P = 3
     for ax in (0, 1):
         shape_w, shape_b = ((P, 5, 3), (P, 5)) if ax == 0 else ((2, P, 5, 3), (2, P, 5))
-        w, b = torch.zeros(shape_w, requires_grad=True), torch.zeros(shape_b, requires_grad=True)
         scale = torch.tensor([10.0, 0.01, 3.0]).reshape([P if i == ax else 1 for i in range(len(shape_w))])
-        w.grad = torch.randn(shape_w) * scale
-        b.grad = torch.randn(shape_b) * scale.reshape([P if i == ax else 1 for i in range(len(shape_b))])
-        before = (w.grad.clone(), b.grad.clone())
-        clip_member_grads_([[(w, ax), (b, ax)]], 1.0, P)
+        before = (
+            torch.randn(shape_w) * scale,
+            torch.randn(shape_b) * scale.reshape([P if i == ax else 1 for i in range(len(shape_b))]),
+        )
+        w, b = clip_member_grads(list(before), [[(0, ax), (1, ax)]], 1.0, P)
         for m in range(P):
             gw, gb = before[0].select(ax, m).clone(), before[1].select(ax, m).clone()
             pw, pb = torch.zeros_like(gw, requires_grad=True), torch.zeros_like(gb, requires_grad=True)
             pw.grad, pb.grad = gw, gb
             torch.nn.utils.clip_grad_norm_([pw, pb], 1.0)
-            assert torch.allclose(w.grad.select(ax, m), pw.grad, rtol=1e-6, atol=1e-7)  # float32 norms in another order
-            assert torch.allclose(b.grad.select(ax, m), pb.grad, rtol=1e-6, atol=1e-7)  # (the same)
-        assert not torch.allclose(w.grad.select(ax, 0), before[0].select(ax, 0))  # member 0 clipped
-        assert torch.equal(w.grad.select(ax, 1), before[0].select(ax, 1))  # member 1 (small) untouched
+            assert torch.allclose(w.select(ax, m), pw.grad, rtol=1e-6, atol=1e-7)  # float32 norms in another order
+            assert torch.allclose(b.select(ax, m), pb.grad, rtol=1e-6, atol=1e-7)  # (the same)
+        assert not torch.allclose(w.select(ax, 0), before[0].select(ax, 0))  # member 0 clipped
+        assert torch.equal(w.select(ax, 1), before[0].select(ax, 1))  # member 1 (small) untouched
 
 
 def test_fast_annealing_is_torchrls_step_bit_for_bit():

@@ -157,7 +157,7 @@ def test_an_algorithm_with_a_shared_temperature_refuses_a_population(tmp_path, a
 def test_the_compiled_update_gives_the_eager_updates_parameters(tmp_path, algo, members):
     """agent.compile (the default: the whole update under one torch.compile) changes the speed, not the
     parameters: after four updates on the same batches (TD3's and CrossQ's actor steps and the steps
-    between them among them) every parameter of every member is the eager update's, within float32 (the
+    between them among them, and a batch of another size) every parameter of every member is the eager update's, within float32 (the
     compiled kernels fuse and reorder the eager reductions). Inductor draws its random numbers as eager
     torch does (``fallback_random``), so the algorithms that sample draw the same noise. (CrossQ runs
     eagerly: compiled, its batch-renorm statistics drifted by up to 2e-3 here.)"""
@@ -170,7 +170,9 @@ def test_the_compiled_update_gives_the_eager_updates_parameters(tmp_path, algo, 
         tr = _trainer(
             tmp_path / compiled, f"agent={algo}", f"agent.compile={compiled}", "agent.policy_delay=2", members=members
         )
-        samples = [tr.buffer.sample(32) for _ in range(4)]
+        # (a batch of another size among them: the compiled update, run without its guards once traced,
+        # traces it again)
+        samples = [tr.buffer.sample(n) for n in (32, 32, 16, 32)]
         before = _params(tr)
         torch.manual_seed(0)
         with patch.object(inductor, "fallback_random", True):

@@ -297,10 +297,12 @@ def plain_torch_update(
     lr_critic: float,
     gamma: float,
     tau: float,
+    grad_clip: float = 0.0,
     compiled: bool = False,
 ):
     """The reference: a plain-torch DDPG update of the same networks and batch (critic step, actor
-    step, Adam, Polyak averaging), on a batch drawn from a plain tensor store like the buffer's: eager
+    step, each network's gradients clipped at ``grad_clip`` as the project's, Adam, Polyak averaging), on a
+    batch drawn from a plain tensor store like the buffer's: eager
     with Adam's defaults, or (``compiled``) the whole of it under one ``torch.compile`` (its Adam with
     tensor learning rates, as the project's): the limit for this update."""
 
@@ -334,10 +336,14 @@ def plain_torch_update(
         lq = (critic(torch.cat([o, a], -1)) - y).pow(2).mean()
         opt_c.zero_grad()
         lq.backward()
+        if grad_clip > 0:
+            nn.utils.clip_grad_norm_(critic.parameters(), grad_clip)
         opt_c.step()
         la = -critic(torch.cat([o, a_max * torch.tanh(actor(o))], -1)).mean()
         opt_a.zero_grad()
         la.backward()
+        if grad_clip > 0:
+            nn.utils.clip_grad_norm_(actor.parameters(), grad_clip)
         opt_a.step()
         with torch.no_grad():
             for net, tgt in ((actor, actor_t), (critic, critic_t)):
@@ -411,6 +417,7 @@ def bench_train(overrides: list[str]) -> dict:
             a.lr_critic,
             a.gamma,
             a.tau,
+            a.grad_clip,
         )
         print(f"first update (torch.compile): {t_first:.1f} s", flush=True)
         # the loop's own path: a batch's updates_per_batch updates (their samples drawn at once), against as

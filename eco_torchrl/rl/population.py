@@ -292,6 +292,12 @@ def member_batch(sample: TensorDictBase) -> TensorDictBase:
     return sample.reshape(-1)
 
 
+def member_batches(samples: TensorDictBase) -> tuple:
+    """The ``U`` batches of ``samples`` [P, U, n], each as ``member_batch`` of ``samples[:, i]``, in one
+    reshape: [P x n] member-major."""
+    return samples.transpose(0, 1).reshape(samples.shape[1], -1).unbind(0)
+
+
 class MembersPolicy(TensorDictModuleBase):
     """A stacked module (input [P, B]) run on the env's flat batch of P x B member-major slots: the
     batch viewed as [P, B] and the outputs written back flat."""

@@ -26,7 +26,7 @@ from .checkpoint import (
 )
 from .clock import Clock
 from .levers import Run, make_levers
-from .population import member_batch
+from .population import member_batch, member_batches
 from .progress import Member, Pending, Progress, ProgressBar
 from .validator import STRESS_VAL_KEYS, VAL_KEYS, Validator
 
@@ -193,9 +193,9 @@ class Trainer:
             samples = lever.on_samples(samples, self.fraction)
         self.agent.update.set_lr_factor(self._lr_factor())
         flags = []
-        for i in range(a.updates_per_batch):
+        for batch in member_batches(samples):
             t = time.perf_counter()
-            losses, finite = self.update(samples[:, i])
+            losses, finite = self.update(batch)
             flags.append(finite)
             self.clock.once("first_update", time.perf_counter() - t)  # torch.compile's (part of "update")
         if not bool(torch.stack(flags).all()):  # the batch's one host sync
@@ -208,16 +208,17 @@ class Trainer:
         return losses
 
     def update(self, sample=None) -> tuple[dict, torch.Tensor]:
-        """One step of every loss of every member on one batch [members, batch] (default: sampled now),
-        with the levers' extra terms, the actor and the target networks every ``actor_delay`` steps
+        """One step of every loss of every member on one batch [members, batch] (default: sampled now; one
+        batch dim: already member-major, ``population.member_batch``), with the levers' extra terms, the actor and the target networks every ``actor_delay`` steps
         (``agent.update``: compiled whole), then the SWA average. Returns (each loss per member [members],
         the losses' finite flag)."""
         ag, a = self.agent, self.cfg.agent
         updates = max(prog.updates for prog in self.progress)  # (a finished member stopped counting)
         sample = self.buffer.sample(a.batch_size) if sample is None else sample
+        batch = sample if sample.batch_dims == 1 else member_batch(sample)
         step_actor = updates % ag.actor_delay == 0
         terms = tuple(t for lever in self.levers for t in lever.loss_terms(self.fraction, step_actor))
-        losses, finite = ag.update(member_batch(sample), step_actor, terms)
+        losses, finite = ag.update(batch, step_actor, terms)
         # (SWA's start as frames against swa_start x budget: the recorded runs' comparison, exact at its boundary)
         if step_actor and ag.swa is not None and self.frames >= a.swa_start * self.frame_budget:
             if updates % a.swa_every == 0:

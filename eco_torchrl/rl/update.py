@@ -1,14 +1,17 @@
 """The update: one gradient step of every loss of every member, compiled whole.
 
-In the idiom of TorchRL's sota-implementations and LeanRL: the loss forward, the backward, the per-member
-gradient clipping (tensor operations, no loop over members), the optimiser step (the learning rates held
-as tensors, so a schedule never recompiles) and the target networks' Polyak update are one function
-under one ``torch.compile`` (``agent.compile``; ``agent.compile=false`` runs the same function eagerly,
-with fused Adam). No host sync inside: the step returns, beside each member's losses, a flag of whether
-they were finite, which the trainer reads once per batch. TD3's and CrossQ's delayed actor steps are a
-second variant of the function (the compiler specialises on the flag), so each algorithm compiles at
-most twice. On a GPU, ``agent.cudagraph`` captures each variant as a CUDA graph (tensordict's
-``CudaGraphModule``; not exercised on this project's CPU machines)."""
+In the idiom of TorchRL's sota-implementations and LeanRL: the loss forward, the gradients
+(``torch.autograd.grad``, traced into the graph), the per-member gradient clipping (tensor operations, no
+loop over members), Adam's step (the learning rates held as tensors, so a schedule never recompiles) and
+the target networks' Polyak update are one graph under one ``torch.compile`` (``agent.compile``;
+``agent.compile=false`` runs the same function eagerly, with fused Adam). One graph, because Adam's
+arithmetic runs on the optimiser's own state as torch's functional Adam (``adam_step_``): ``Optimizer.step``
+breaks a graph twice by design. No host sync inside: the step returns, beside each member's losses, a
+flag of whether they were finite, which the trainer reads once per batch. TD3's and CrossQ's delayed actor
+steps are a second variant of the function (the compiler specialises on the flag), so each algorithm
+compiles at most twice; once traced, a variant runs without evaluating its guards again (an input it was
+not traced for is traced again). On a GPU, ``agent.cudagraph`` captures each variant as a CUDA graph
+(tensordict's ``CudaGraphModule``; not exercised on this project's CPU machines)."""
 
 from __future__ import annotations
 
@@ -17,6 +20,7 @@ import warnings
 import torch
 import torch._dynamo.config as dynamo
 from tensordict import TensorDictBase
+from torch.optim.adam import adam as functional_adam
 
 
 def adam(groups: list, compiled: bool) -> torch.optim.Adam:
@@ -32,26 +36,78 @@ def adam(groups: list, compiled: bool) -> torch.optim.Adam:
         return torch.optim.Adam(groups, foreach=False)
 
 
-def member_grad_norms(params: list, members: int) -> torch.Tensor:
-    """[P] the norm of each member's gradients over ``params`` [(parameter, member axis)]: what
+def member_grad_norms(grads: list, members: int) -> torch.Tensor:
+    """[P] the norm of each member's gradients ``grads`` [(gradient, member axis)]: what
     ``torch.nn.utils.clip_grad_norm_`` would compute for the member's network alone."""
-    sq = [p.grad.movedim(ax, 0).reshape(members, -1).pow(2).sum(1) for p, ax in params if p.grad is not None]
+    sq = [g.movedim(ax, 0).reshape(members, -1).pow(2).sum(1) for g, ax in grads]
     return torch.stack(sq).sum(0).sqrt() if sq else torch.zeros(members)
 
 
-@torch.no_grad()
-def clip_member_grads_(groups: list, max_norm: float, members: int) -> None:
-    """``clip_grad_norm_(params, max_norm)`` per network (``groups``: per network, [(parameter, member
-    axis)]) and per member: member m's gradients scaled by min(1, max_norm / (their norm + 1e-6))."""
-    for params in groups:
-        if not any(p.grad is not None for p, _ in params):
+def clip_member_grads(grads: list, groups: list, max_norm: float, members: int) -> list:
+    """``clip_grad_norm_(params, max_norm)`` per network and per member, as a function: ``grads`` one
+    gradient (or None) per parameter, ``groups`` per network [(index in ``grads``, member axis)]; member m's
+    gradients of a network scaled by min(1, max_norm / (their norm + 1e-6)). Returns the clipped list."""
+    grads = list(grads)
+    for group in groups:
+        live = [(i, ax) for i, ax in group if grads[i] is not None]
+        if not live:
             continue
-        coef = (max_norm / (member_grad_norms(params, members) + 1e-6)).clamp(max=1.0)
-        for p, ax in params:
-            if p.grad is not None:
-                shape = [1] * p.grad.ndim
-                shape[ax] = members
-                p.grad.mul_(coef.view(shape))
+        coef = (max_norm / (member_grad_norms([(grads[i], ax) for i, ax in live], members) + 1e-6)).clamp(max=1.0)
+        for i, ax in live:
+            shape = [1] * grads[i].ndim
+            shape[ax] = members
+            grads[i] = grads[i] * coef.view(shape)
+    return grads
+
+
+def init_adam_state(optimizer: torch.optim.Adam) -> list:
+    """Adam's state of every parameter as its first step would create it (zero moments, step 0: the same
+    arithmetic), so that the compiled update finds it; per group (the group, [its parameters' states])."""
+    for g in optimizer.param_groups:
+        for p in g["params"]:
+            st = optimizer.state[p]
+            if not st:
+                on_device = bool(g.get("fused") or g.get("capturable"))
+                st["step"] = torch.zeros((), dtype=torch.float32, device=p.device if on_device else "cpu")
+                st["exp_avg"] = torch.zeros_like(p, memory_format=torch.preserve_format)
+                st["exp_avg_sq"] = torch.zeros_like(p, memory_format=torch.preserve_format)
+                if g["amsgrad"]:
+                    st["max_exp_avg_sq"] = torch.zeros_like(p, memory_format=torch.preserve_format)
+    return [(g, [optimizer.state[p] for p in g["params"]]) for g in optimizer.param_groups]
+
+
+def adam_step_(groups: list, grads: list) -> None:
+    """``optimizer.step()``'s arithmetic (torch's functional Adam, single-tensor form) on the optimiser's own
+    parameters and state (``init_adam_state``), with ``grads`` in the optimiser's parameter order; a
+    parameter without a gradient is not stepped. Inside the compiled update this is what keeps it one graph:
+    ``Optimizer.step`` breaks the graph twice by design, and again after a traced backward."""
+    i = 0
+    for g, states in groups:
+        ps = g["params"]
+        live = [(p, st, grads[i + k]) for k, (p, st) in enumerate(zip(ps, states)) if grads[i + k] is not None]
+        i += len(ps)
+        if not live:
+            continue
+        functional_adam(
+            [p for p, _, _ in live],
+            [gr for _, _, gr in live],
+            [st["exp_avg"] for _, st, _ in live],
+            [st["exp_avg_sq"] for _, st, _ in live],
+            [st["max_exp_avg_sq"] for _, st, _ in live] if g["amsgrad"] else [],
+            [st["step"] for _, st, _ in live],
+            foreach=False,
+            capturable=bool(g.get("capturable", False)),
+            differentiable=False,
+            has_complex=False,
+            decoupled_weight_decay=bool(g.get("decoupled_weight_decay", False)),
+            amsgrad=g["amsgrad"],
+            beta1=g["betas"][0],
+            beta2=g["betas"][1],
+            lr=g["lr"],
+            weight_decay=g["weight_decay"],
+            eps=g["eps"],
+            maximize=g["maximize"],
+        )
 
 
 class Update:
@@ -62,21 +118,24 @@ class Update:
     def __init__(self, agent, grad_clip: float, compile: bool, cudagraph: bool = False):
         self.agent, self.grad_clip = agent, float(grad_clip)
         _ = agent.loss.in_keys  # TorchRL builds its keys lazily: resolved first, else the second step recompiles
-        self.lrs = [g["lr"] for g in agent.optimizer.param_groups]  # tensors: written in place
-        self.base_lrs = [float(lr) for lr in self.lrs]
-        self.params = [p for g in agent.optimizer.param_groups for p in g["params"]]
+        self.base_lrs = [float(g["lr"]) for g in agent.optimizer.param_groups]
         self.compiled = bool(compile)
         self._fns = {}  # (step_actor, extra terms' names) -> the step, compiled or not
         self.cudagraph = bool(cudagraph)
+        self.refresh()
 
     def refresh(self) -> None:
-        """Re-read the optimiser's groups after ``optimizer.load_state_dict`` (which replaces them; an older
-        checkpoint's learning rates are floats)."""
-        for g in self.agent.optimizer.param_groups:
+        """Read the optimiser's groups and state (again after ``optimizer.load_state_dict``, which replaces
+        them; an older checkpoint's learning rates are floats)."""
+        opt = self.agent.optimizer
+        for g in opt.param_groups:
             if not torch.is_tensor(g["lr"]):
                 g["lr"] = torch.tensor(float(g["lr"]))
-        self.lrs = [g["lr"] for g in self.agent.optimizer.param_groups]
-        self.params = [p for g in self.agent.optimizer.param_groups for p in g["params"]]
+        self.lrs = [g["lr"] for g in opt.param_groups]  # tensors: written in place
+        self.params = [p for g in opt.param_groups for p in g["params"]]
+        index = {id(p): i for i, p in enumerate(self.params)}
+        self.clip_index = [[(index[id(p)], ax) for p, ax in net] for net in self.agent.clip_groups or []]
+        self.adam_groups = init_adam_state(opt) if self.compiled else None
 
     def set_lr_factor(self, factor: float) -> None:
         """Every learning rate at ``factor`` x its base (the schedule), in place: no recompilation."""
@@ -95,17 +154,23 @@ class Update:
             per[name] = fn(ag, *args)
         total = sum(v.sum() for v in per.values())
         losses = {k: v.detach() for k, v in per.items()}, torch.isfinite(total.detach())  # (before the backward)
-        total.backward()  # the losses only: DDPGLoss also returns pred_value, which is not detached
+        # the gradients of the losses only (DDPGLoss also returns pred_value, which is not detached)
+        grads = torch.autograd.grad(total, self.params, allow_unused=True)
         if self.grad_clip > 0:  # each network of each member by its own norm
-            clip_member_grads_(ag.clip_groups, self.grad_clip, ag.members)
-        ag.optimizer.step()
-        if step_actor and ag.target_updater is not None:
-            ag.target_updater.step()
+            grads = clip_member_grads(grads, self.clip_index, self.grad_clip, ag.members)
+        with torch.no_grad():
+            if self.adam_groups is not None and torch.compiler.is_compiling():
+                adam_step_(self.adam_groups, grads)  # (one graph: see adam_step_)
+            else:  # eagerly: the optimiser's own step (fused Adam where this build has it)
+                for p, g in zip(self.params, grads):  # (contiguous: as backward() lays them out, which fused
+                    p.grad = None if g is None else g.contiguous()  # Adam reads as it reads the parameter)
+                ag.optimizer.step()
+            if step_actor and ag.target_updater is not None:
+                ag.target_updater.step()
         return losses
 
     def __call__(self, batch: TensorDictBase, step_actor: bool = True, terms: tuple = ()):
         """``terms``: (name, fn, inputs) of each extra loss term this step (see ``step``)."""
-        self.agent.optimizer.zero_grad(set_to_none=True)  # (a group without gradients is not stepped)
         key = (bool(step_actor), tuple(name for name, _, _ in terms))
         fn = self._fns.get(key)
         if fn is None:
@@ -121,7 +186,6 @@ class Update:
 TRACING_WARNINGS = (  # (a tracer's warnings, none of which concern the user)
     ".*inline_inbuilt_nn_modules",  # tensordict's deprecation note on a torch.compile config flag
     ".*should not be instantiated",  # an autograd Function instantiated in TorchRL's distributions
-    "The .grad attribute of a Tensor that is not a leaf",
 )
 
 
@@ -146,7 +210,10 @@ class compile_settings:  # noqa: N801 - used as a context manager, like contextl
 
 def _compiled(fn, cudagraph: bool, params: list):
     """``torch.compile(fn)`` under ``compile_settings``; with ``cudagraph``, also captured as a CUDA graph.
-    Falls back to ``fn`` itself, with a warning, where compilation fails (no C++ compiler)."""
+    After its first call, run with ``skip_guard_eval_unsafe`` (its guards, about 1e3 over TorchRL's loss and
+    the optimiser's state, cost a tenth of an update): what it reads is the same objects every step, and a
+    call that would need another graph raises, which is then traced again with the guards. Falls back to
+    ``fn`` itself, with a warning, where compilation fails (no C++ compiler)."""
     compiled = torch.compile(fn, dynamic=False)
     if cudagraph:
         from tensordict.nn import CudaGraphModule  # lazy: only asked for on a GPU
@@ -155,6 +222,13 @@ def _compiled(fn, cudagraph: bool, params: list):
     state = {"fn": None}
 
     def run(*args):
+        if state["fn"] is compiled:  # traced: its guards not evaluated again
+            try:
+                with compile_settings(), torch.compiler.set_stance(skip_guard_eval_unsafe=True):
+                    return compiled(*args)
+            except RuntimeError as e:  # an input it was not traced for: traced again below, guards and all
+                if "skip_guard_eval_unsafe" not in str(e):
+                    raise
         with warnings.catch_warnings(), compile_settings():  # (the warnings: what the tracing meets in torch's,
             for message in TRACING_WARNINGS:  # tensordict's, torchrl's own code)
                 warnings.filterwarnings("ignore", message=message)
