@@ -7,7 +7,8 @@
     python -m eco_torchrl.bench mpc   [hydra overrides]   MPC time per env step: one batched QP vs a per-event loop
     python -m eco_torchrl.bench env --profile    one step's cost per batch size: physics share, aten ops, recompiles
     python -m eco_torchrl.bench population [--members P] [hydra overrides]   a population of 15 vs one member alone
-    python -m eco_torchrl.bench all     (idm, env, train, mpc; the oracle and population benches take minutes, run them alone)
+    python -m eco_torchrl.bench peers [hydra overrides]   the project's learner vs Stable-Baselines3's TD3 and SAC on one machine
+    python -m eco_torchrl.bench all     (idm, env, train, mpc; the oracle, population and peers benches take minutes, run them alone)
 
 Defaults to data=ngsim when the real data is found, else the synthetic events.
 """
@@ -579,6 +580,67 @@ def bench_population(overrides: list[str]) -> dict:
     return {"members": P, "walls": walls, "rows": rows, "ratio": ratio, "generalization_ratio": P * g1 / gP}
 
 
+PEER_COLUMNS = (  # (metrics.json key, column, digits)
+    ("fuel_saving_vs_human_pct", "saving %", 2),
+    ("fuel_per_km_saving_vs_human_pct", "per km %", 2),
+    ("distance_gap_vs_human_pct", "distance %", 2),
+    ("collisions", "collisions", 0),
+    ("stalled_events", "stalls", 0),
+    ("emergency_brake_steps", "emergency steps", 0),
+)
+
+
+def bench_peers(overrides: list[str]) -> dict:
+    """The project's learner (``python train.py <overrides>``, as a user runs it) against Stable-Baselines3's
+    TD3 and SAC (``rl/peers.py``) on the same training events, frame budget and update-to-data ratio, one
+    after another on this machine (SB3 for as many frames as the project's run took); every policy evaluated by the package's rollout on the test events behind
+    the safety filter (``compare_models``, as train.py's final evaluation). Wall: training alone (the
+    project's without its final evaluation; SB3's ``learn``)."""
+    from ..apps.evaluate import baseline_trajectories, compare_models  # lazy: only this benchmark evaluates policies
+    from ..rl.peers import train_peer  # lazy: needs the peers extra
+
+    cfg = _cfg("config", ["logger=none", *overrides])
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    sp = build_splits(cfg.data)
+    root = Path(__file__).resolve().parents[2]
+    data = [o for o in overrides if o.startswith("data=")] or (["data=ngsim"] if sp.data.startswith("ngsim") else [])
+    rest = [o for o in overrides if not o.startswith("data=")]
+    rows = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        cmd = [sys.executable, "train.py", *data, *rest, "logger.progress=false", f"hydra.run.dir={tmp}/eco"]
+        print(f"data: {sp.data}, {len(sp.train)} training events, {len(sp.test)} test events; seed {cfg.seed}")
+        print(f"eco_torchrl: python {' '.join(cmd[1:-1])} ...", flush=True)
+        p = subprocess.run(cmd, cwd=root, capture_output=True, text=True)
+        if p.returncode != 0:
+            raise RuntimeError(f"the training run failed:\n{p.stderr[-2000:]}")
+        tm = json.loads((Path(tmp) / "eco" / "timing.json").read_text())
+        met = json.loads((Path(tmp) / "eco" / "metrics.json").read_text())
+        info = met["training"]
+        rows[f"eco_torchrl {cfg.agent.algo}"] = {
+            **met["models"]["ecofollower"],
+            "wall_s": sum(tm.get(k, 0.0) for k in WALL_PARTS),
+            "frames": info["frames"],
+            "updates": info["updates"],
+        }
+        for name in ("human", "idm"):
+            rows[name] = met["models"][name]
+        human = baseline_trajectories(cfg, sp.test, ["human"])  # (driven once: every peer's row compares with it)
+        for algo in ("td3", "sac"):
+            out = Path(tmp) / algo
+            got = train_peer(cfg, sp, algo, out, frames=info["frames"])  # (the frames the project's run took)
+            res = compare_models(cfg, sp, sp.test, ["human"], checkpoint=str(out / "policy.json"), driven=human)
+            rows[f"sb3 {algo}"] = {**res["models"]["ecofollower"], **got}
+    print()
+    print("| model | " + " | ".join(c for _, c, _ in PEER_COLUMNS) + " | training wall s | frames | updates |")
+    print("|---" * (len(PEER_COLUMNS) + 4) + "|")
+    for name, r in rows.items():
+        cells = [f"{r[k]:.{d}f}" if isinstance(r.get(k), float) else str(r.get(k, "-")) for k, _, d in PEER_COLUMNS]
+        cells += [f"{r['wall_s']:.1f}", f"{r['frames']:,}", f"{r['updates']:,}"] if "wall_s" in r else ["-"] * 3
+        print(f"| {name} | " + " | ".join(cells) + " |")
+    return rows
+
+
 def bench_oracle(overrides: list[str]) -> dict:
     """Solve time of the oracle on the test split (or its first N events): IPOPT with oracle.n_jobs
     processes, and the batched torch solver, with the torch solver's fuel relative to IPOPT's."""
@@ -665,13 +727,16 @@ def main(argv=None) -> int:
         "mpc": bench_mpc,
         "oracle": bench_oracle,
         "population": bench_population,
+        "peers": bench_peers,
     }
     got = subcommand(argv, __doc__, (*table, "all"), "benchmark")
     if isinstance(got, int):
         return got
     what, rest = got
     torch.set_flush_denormal(True)
-    for k in [k for k in table if k not in ("oracle", "population")] if what == "all" else [what]:  # minutes each
+    for k in (
+        [k for k in table if k not in ("oracle", "population", "peers")] if what == "all" else [what]
+    ):  # minutes each
         if what == "all":
             print(f"=== bench {k}")
         table[k](rest)

@@ -80,3 +80,9 @@ def with_safety_filter(policy, p: SafetyParams | None, env_cfg):
     if p is None:
         return policy
     return TensorDictSequential(policy, SafetyFilter.of(p, env_cfg))
+
+
+def penalised_reward(reward, a_policy, a_applied, penalty: float):
+    """The reward less ``penalty`` x |a_policy - a_applied| (m/s^2 the filter took off the command): what
+    ``safety.penalty`` makes of every transition the filter changed."""
+    return reward - penalty * (a_policy - a_applied).abs()

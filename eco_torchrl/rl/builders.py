@@ -31,7 +31,7 @@ from torchrl.modules import OrnsteinUhlenbeckProcessModule, ValueOperator
 from ..data import EventSet
 from ..data.mixture import build_mixture
 from ..env import CarFollowingEnv
-from ..env.safety import filter_params, with_safety_filter
+from ..env.safety import filter_params, penalised_reward, with_safety_filter
 from ..params import EcoError, EnvConfig
 from ..physics.observation import ObsSpec, trajectory_observation
 from ..physics.platoon import humans_behind
@@ -471,6 +471,14 @@ class Parts:
     device: torch.device
 
 
+def frame_budget(episodes: int, train: EventSet, weights=None) -> int:
+    """A run's frames: ``episodes`` x the expected episode length (steps) under the training distribution
+    (uniform over ``train``, or the mixture's ``weights``)."""
+    L = train.length
+    mean_steps = float(L.float().mean()) - 1 if weights is None else float((weights * (L.double() - 1)).sum())
+    return int(episodes * mean_steps)
+
+
 def make_run(cfg, splits, seeds: list, rewards: list, drivers=None) -> Parts:
     """The parts of a run of ``cfg`` (the typed training config) for members with ``seeds`` and ``rewards``:
     the training events (or the mixture), the normalisation, the env, the agent, the collection policy and
@@ -501,15 +509,12 @@ def make_run(cfg, splits, seeds: list, rewards: list, drivers=None) -> Parts:
         behind=(k, drivers, cfg.platoon.b_max) if k else None,
     )
     env.base_env.set_replica_seeds(list(seeds))
-    # the expected episode length under the training distribution (uniform, or the mixture's weights)
-    L = train.length
-    mean_steps = float(L.float().mean()) - 1 if weights is None else float((weights * (L.double() - 1)).sum())
-    frame_budget = int(cfg.episodes * mean_steps)
+    budget = frame_budget(cfg.episodes, train, weights)
     spec = action_spec_of(cfg.env)
-    agent = make_agent(cfg, env, spec, frame_budget, list(seeds), device=device)
+    agent = make_agent(cfg, env, spec, budget, list(seeds), device=device)
     policy, warmup = make_collect_policy(agent, spec, safety, cfg.env)
     buffer = make_buffer(a, agent.streams, device=device)
-    return Parts(env, agent, policy, warmup, buffer, safety, mixture, loc, scale, frame_budget, device)
+    return Parts(env, agent, policy, warmup, buffer, safety, mixture, loc, scale, budget, device)
 
 
 def replay_transitions(batch, members: int, safety) -> TensorDict:
@@ -521,8 +526,10 @@ def replay_transitions(batch, members: int, safety) -> TensorDict:
         return flat.select(*REPLAY_KEYS)
     out = flat.select(*REPLAY_KEYS).clone(False)
     if safety.penalty > 0:
-        penalty = safety.penalty * (flat.get("action_policy") - flat.get("action")).abs()
-        out.set(("next", "reward"), out.get(("next", "reward")) - penalty)
+        reward = penalised_reward(
+            out.get(("next", "reward")), flat.get("action_policy"), flat.get("action"), safety.penalty
+        )
+        out.set(("next", "reward"), reward)
     if safety.buffer_action == "policy":
         out.set("action", flat.get("action_policy"))
     elif safety.buffer_action != "applied":

@@ -43,13 +43,19 @@ def save_pretrained(path: str | Path, out: str | Path, about: dict) -> Path:
     path = Path(path)
     s = load_checkpoint(path / "best.pt" if path.is_dir() else path)
     cfg = s["config"]
-    actor = lone_actor_state(s["actor"])
+    return write_policy(out, cfg.get("agent"), cfg.get("env"), s["obs_loc"], s["obs_scale"], s["actor"], about)
+
+
+def write_policy(out: str | Path, agent: dict, env: dict, loc, scale, actor: dict, about: dict) -> Path:
+    """A policy file (``PRETRAINED_FORMAT``, what ``load_policy`` reads from a ``.json``): the agent and env
+    settings as plain data, the normalisation, the actor's state dict (``make_actor``'s, either format)."""
+    actor = lone_actor_state(actor)
     doc = {
         "format": PRETRAINED_FORMAT,
         "about": about,
-        "config": {"agent": cfg.get("agent"), "env": cfg.get("env")},
-        "obs_loc": s["obs_loc"].tolist(),
-        "obs_scale": s["obs_scale"].tolist(),
+        "config": {"agent": agent, "env": env},
+        "obs_loc": torch.as_tensor(loc).tolist(),
+        "obs_scale": torch.as_tensor(scale).tolist(),
         "actor": {
             k: {"shape": list(v.shape), "dtype": str(v.dtype).replace("torch.", ""), "data": v.reshape(-1).tolist()}
             for k, v in actor.items()
