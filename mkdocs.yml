@@ -50,6 +50,7 @@ nav:
       - Populations: population.md
       - Reports and figures: report.md
       - SUMO co-simulation: sumo_cosim.md
+      - Other RL libraries: peers.md
   - Reference:
       - Config keys: reference/config.md
       - API: reference/api.md
