@@ -305,6 +305,42 @@ def test_sets_share_an_env_batch_where_it_costs_less_and_each_gets_its_own_traje
 
 
 # ------------------------------------------------------------------ every family's ceiling (stress/ceiling.py)
+def test_idm_and_a_population_in_one_batch_drive_each_as_they_drive_apart(synthetic_events):
+    """``Controller.together`` (the generalization report: IDM beside a population's members, one env batch per
+    set): every replica's trajectories are exactly what its controller drives alone, behind the filter too;
+    IDM reads the raw state, so a policy observing more beside it changes nothing; policies that observe
+    differently are refused."""
+    from eco_torchrl.env.rollout import ReplicaPolicies, split_replicas
+    from eco_torchrl.params import AgentConfig, SafetyParams
+    from eco_torchrl.rl.builders import action_spec_of, make_actor, make_policy
+    from eco_torchrl.stress.generalization import drive_sets
+    from eco_torchrl.stress.suite import Controller, family_events
+
+    e = EnvConfig()
+    torch.manual_seed(0)
+    past = ObsSpec(past=2)  # a policy observing its last two steps too: IDM beside it reads the state
+    for obs in (ObsSpec(), past):
+        actor = make_actor(AgentConfig(actor_hidden=[8, 8]), obs.width, action_spec_of(e), 2)
+        pop = Controller("checkpoint", policy=make_policy(actor, obs=obs, members=2))
+        idm = Controller("idm")
+        sets = {"cut_in": family_events("cut_in", 4, 0, e), "ngsim-like": synthetic_events.subset(range(6))}
+        both = Controller.together(idm, pop)
+        assert both.replicas == 3 and both.policy.obs_spec == obs
+        env_cfg = dataclasses.replace(e, **obs.env_fields())
+        for safety in (None, SafetyParams()):
+            apart = {n: t for n, _, t in drive_sets(idm, sets, e, None, safety)}
+            members = {n: t for n, _, t in drive_sets(pop, sets, env_cfg, None, safety)}
+            for name, _, traj in drive_sets(both, sets, e, None, safety):
+                first, *rest = split_replicas(traj, 3)
+                for got, ref in ((first, apart[name]), *zip(rest, split_replicas(members[name], 2))):
+                    assert got.keys() == ref.keys()
+                    for k in ref:  # (exactly: a collided event's steps after it are NaN in both)
+                        torch.testing.assert_close(got[k], ref[k], rtol=0, atol=0, equal_nan=True, msg=name + k)
+    plain = make_policy(make_actor(AgentConfig(actor_hidden=[8, 8]), 3, action_spec_of(e), 1), obs=ObsSpec())
+    with pytest.raises(ValueError, match="observe different things"):
+        ReplicaPolicies([(pop.policy, 2), (plain, 1)])  # (pop: the one observing its past)
+
+
 def test_the_reference_driver_replaces_the_followers_record_and_its_distance_is_the_oracles_end_rule():
     from eco_torchrl.control.oracle.problem import human_distance
     from eco_torchrl.stress.ceiling import leader_trajectories, with_reference_driver

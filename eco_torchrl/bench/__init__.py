@@ -597,7 +597,7 @@ def bench_peers(overrides: list[str]) -> dict:
     the safety filter (``compare_models``, as train.py's final evaluation). Wall: training alone (the
     project's without its final evaluation; SB3's ``learn``)."""
     from ..apps.evaluate import baseline_trajectories, compare_models  # lazy: only this benchmark evaluates policies
-    from ..rl.peers import train_peer  # lazy: needs the peers extra
+    from ..rl.peers import PEERS, train_peer  # lazy: needs the peers extra
 
     cfg = _cfg("config", ["logger=none", *overrides])
     if cfg.threads:
@@ -626,11 +626,11 @@ def bench_peers(overrides: list[str]) -> dict:
         for name in ("human", "idm"):
             rows[name] = met["models"][name]
         human = baseline_trajectories(cfg, sp.test, ["human"])  # (driven once: every peer's row compares with it)
-        for algo in ("td3", "sac"):
-            out = Path(tmp) / algo
-            got = train_peer(cfg, sp, algo, out, frames=info["frames"])  # (the frames the project's run took)
+        for peer in PEERS:
+            out = Path(tmp) / peer
+            got = train_peer(cfg, sp, peer, out, frames=info["frames"])  # (the frames the project's run took)
             res = compare_models(cfg, sp, sp.test, ["human"], checkpoint=str(out / "policy.json"), driven=human)
-            rows[f"sb3 {algo}"] = {**res["models"]["ecofollower"], **got}
+            rows[f"sb3 {peer}"] = {**res["models"]["ecofollower"], **got}
     print()
     print("| model | " + " | ".join(c for _, c, _ in PEER_COLUMNS) + " | training wall s | frames | updates |")
     print("|---" * (len(PEER_COLUMNS) + 4) + "|")

@@ -29,9 +29,10 @@ class _Replay(nn.Module):
         return self.accel.reshape(-1).index_select(0, event * T + t.clamp_max(T - 1)).unsqueeze(-1)
 
 
-def idm_policy(p: IDMParams = IDMParams()) -> TensorDictModule:
-    """IDM acceleration from ``observation`` = (v, gap, rel)."""
-    return TensorDictModule(_IDM(p), in_keys=["observation"], out_keys=["action"])
+def idm_policy(p: IDMParams = IDMParams(), key: str = "observation") -> TensorDictModule:
+    """IDM acceleration from ``observation`` = (v, gap, rel) (``key="state"``: from the raw state, whatever
+    the env's observation holds: IDM beside a policy that observes more, in one batch)."""
+    return TensorDictModule(_IDM(p), in_keys=[key], out_keys=["action"])
 
 
 def replay_policy(accel: torch.Tensor, dtype=torch.float32) -> TensorDictModule:

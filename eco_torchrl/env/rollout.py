@@ -9,6 +9,9 @@ from __future__ import annotations
 import dataclasses
 
 import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torch import nn
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from ..data import EventSet
@@ -109,6 +112,35 @@ def policy_device(policy) -> torch.device:
     """Where a policy's weights are (the cpu for one without any: IDM, a replay)."""
     params = policy.parameters() if isinstance(policy, torch.nn.Module) else ()
     return next(iter(params), torch.empty(0)).device
+
+
+class ReplicaPolicies(TensorDictModuleBase):
+    """Several policies in one env batch: ``parts`` [(policy, replicas)], each driving the slots of its
+    replicas (contiguous and replica-major, as the env lays out its replicas), so that rows which share a
+    step share one batch (IDM beside a population's members). ``replicas`` is their total; ``obs_spec`` the
+    one of the policies that carry one (they must agree). Each slot's action is its own policy's, as if it
+    had been driven alone."""
+
+    def __init__(self, parts: list):
+        super().__init__()
+        self.policies = nn.ModuleList([p for p, _ in parts])
+        self.counts = [int(r) for _, r in parts]
+        self.replicas = sum(self.counts)
+        specs = [s for s in (getattr(p, "obs_spec", None) for p, _ in parts) if s is not None]
+        if any(s != specs[0] for s in specs):
+            raise ValueError("ReplicaPolicies: the policies observe different things; drive them apart")
+        if specs:
+            self.obs_spec = specs[0]
+        self.in_keys = list(dict.fromkeys(k for p, _ in parts for k in p.in_keys))
+        self.out_keys = ["action"]
+
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        per, start, actions = td.batch_size[0] // self.replicas, 0, []
+        for policy, r in zip(self.policies, self.counts):
+            actions.append(policy(td[start : start + r * per].select(*policy.in_keys)).get("action"))
+            start += r * per
+        td.set("action", torch.cat(actions))
+        return td
 
 
 def split_replicas(traj: dict[str, torch.Tensor], replicas: int) -> list[dict[str, torch.Tensor]]:

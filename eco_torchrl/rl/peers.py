@@ -29,7 +29,30 @@ from .builders import action_spec_of, frame_budget, make_actor, make_train_env, 
 from .policy import write_policy
 from .population import StackedLinear
 
-ALGOS = {"td3": TD3, "sac": SAC}
+
+def _td3_noise(venv) -> dict:
+    """TD3's exploration: Gaussian, 0.1 of the half range (the RL zoo's), one draw per env."""
+    d = venv.action_space.shape[-1]
+    return {"action_noise": VectorizedActionNoise(NormalActionNoise(np.zeros(d), 0.1 * np.ones(d)), venv.num_envs)}
+
+
+def _td3_layers(actor) -> list:
+    """TD3's actor: its ``mu`` MLP (tanh output)."""
+    return [m for m in actor.mu if isinstance(m, nn.Linear)]
+
+
+def _sac_layers(actor) -> list:
+    """SAC's actor: the latent layers, then the mean and log-std heads as one layer of 2 x action outputs
+    (the tanh-normal actor's loc, then its scale's input)."""
+    head = nn.Linear(actor.mu.in_features, 2 * actor.mu.out_features)
+    with torch.no_grad():
+        head.weight.copy_(torch.cat([actor.mu.weight, actor.log_std.weight]))
+        head.bias.copy_(torch.cat([actor.mu.bias, actor.log_std.bias]))
+    return [m for m in actor.latent_pi if isinstance(m, nn.Linear)] + [head]
+
+
+# the peers: SB3's class, its extra settings, its actor's layers in the order of this package's actor
+PEERS = {"td3": (TD3, _td3_noise, _td3_layers), "sac": (SAC, lambda venv: {}, _sac_layers)}
 
 
 class SB3VecEnv(VecEnv):
@@ -86,8 +109,8 @@ def peer_env(cfg, train, loc, scale) -> VecEnv:
 
 def make_model(algo: str, venv: VecEnv, cfg):
     """SB3's ``algo`` with the run's budget-related settings (see the module's doc)."""
-    if algo not in ALGOS:
-        raise ValueError(f"peer algo must be one of {', '.join(ALGOS)}, got {algo!r}")
+    if algo not in PEERS:
+        raise ValueError(f"peer algo must be one of {', '.join(PEERS)}, got {algo!r}")
     a, n = cfg.agent, venv.num_envs
     if a.frames_per_batch % n:
         raise ValueError(f"agent.frames_per_batch ({a.frames_per_batch}) must be a multiple of env.num_envs ({n})")
@@ -104,10 +127,8 @@ def make_model(algo: str, venv: VecEnv, cfg):
         device="cpu",
         verbose=0,
     )
-    if algo == "td3":
-        d = venv.action_space.shape[-1]
-        kw["action_noise"] = VectorizedActionNoise(NormalActionNoise(np.zeros(d), 0.1 * np.ones(d)), n)
-    return ALGOS[algo]("MlpPolicy", venv, **kw)
+    cls, extra, _ = PEERS[algo]
+    return cls("MlpPolicy", venv, **kw, **extra(venv))
 
 
 class _Progress(BaseCallback):
@@ -131,15 +152,7 @@ def export_policy(model, algo: str, cfg, loc, scale, out: Path, about: dict) -> 
     """SB3's actor as this package's policy file: its layers copied into ``make_actor``'s of the same
     widths (TD3: the deterministic tanh actor; SAC: the tanh-normal one, its mean head first, its log-std
     head as the scale's input), the run's normalisation; evaluated deterministically (tanh of the mean)."""
-    actor = model.actor
-    if algo == "td3":
-        linears = [m for m in actor.mu if isinstance(m, nn.Linear)]
-    else:  # SAC: the latent layers, then the mean and log-std heads as one layer of 2 x action outputs
-        head = nn.Linear(actor.mu.in_features, 2 * actor.mu.out_features)
-        with torch.no_grad():
-            head.weight.copy_(torch.cat([actor.mu.weight, actor.log_std.weight]))
-            head.bias.copy_(torch.cat([actor.mu.bias, actor.log_std.bias]))
-        linears = [m for m in actor.latent_pi if isinstance(m, nn.Linear)] + [head]
+    linears = PEERS[algo][2](model.actor)
     a = cfg.agent
     agent = AgentConfig(algo=algo, actor_hidden=list(a.actor_hidden), obs_gap_max=a.obs_gap_max, obs_norm=a.obs_norm)
     mine = make_actor(agent, int(loc.shape[-1]), action_spec_of(cfg.env), 1)

@@ -211,7 +211,7 @@ def drive_stacked(
                 parts = [r[n][CEILING_EVENTS] for n in f]
                 r[STRESS_ALL][CEILING_EVENTS] = {x: torch.cat([q[x] for q in parts]) for x in ("amount", "km")}
     log(
-        f"[generalization] {policy.name}{f' ({P} members)' if P > 1 else ''}: "
+        f"[generalization] {policy.name}{f' ({P} replicas)' if P > 1 else ''}: "
         f"{sum(len(es) for es in sets.values()) * P} events in {time.perf_counter() - t0:.1f} s"
     )
     return rows
@@ -267,15 +267,16 @@ def member_reports(
 ) -> list[dict]:
     """The ``generalization`` block of every member of ``population`` (a trained policy, or a population's:
     ``Controller.replicas``; each named ``name``, under its reward of ``reward_cfgs``) beside IDM on every set:
-    IDM is driven once and the members together, one env batch per set. A member's block is the block of
+    IDM and the members are driven together, one env batch per set (``Controller.together``). A member's block is the block of
     its policy alone, to float rounding (the stacked networks' batched matmul)."""
     if len(reward_cfgs) != population.replicas:
         raise ValueError(f"member_reports: {population.replicas} reward configs expected, got {len(reward_cfgs)}")
     em, k = list(g.energy_models), int(g.oracle_scenarios)
-    base = drive(
-        idm, sets, env_cfg, reward_cfgs[0], safety, g.families, log, string, em, k
-    )  # (its rows: the motion's only)
-    rows = drive_stacked(population, sets, env_cfg, list(reward_cfgs), safety, g.families, log, string, em, k)
+    # IDM and the members in one env batch per set: IDM's rows first (under the first member's reward: its
+    # rows are the motion's only)
+    both = Controller.together(idm, population)
+    rewards = [reward_cfgs[0], *reward_cfgs]
+    base, *rows = drive_stacked(both, sets, env_cfg, rewards, safety, g.families, log, string, em, k)
     ceilings = family_ceilings(sets, g, idm, env_cfg, reward_cfgs[0], safety, log) if k else None
     out = [block(compare({BASELINE: base, name: r}, ceilings=ceilings), g, safety is not None) for r in rows]
     for b in out:

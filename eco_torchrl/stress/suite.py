@@ -19,7 +19,7 @@ from ..data import EventSet
 from ..data.loaders import save_events
 from ..data.scenarios import FAMILIES, build_events, sample
 from ..env import idm_policy
-from ..env.rollout import classify, metrics_of, model_trajectories, one_batch
+from ..env.rollout import ReplicaPolicies, classify, metrics_of, model_trajectories, one_batch
 from ..evaluation.platoon import drive_string, string_entry
 from ..params import EnvConfig
 from ..physics import IDMParams, ttc
@@ -86,6 +86,16 @@ class Controller:
         drives every event, all in one env batch."""
         policy, _ = load_policies(paths)
         return cls("checkpoint", policy=policy, checkpoint=", ".join(map(str, paths)))
+
+    @classmethod
+    def together(cls, *controllers: "Controller") -> "Controller":
+        """``controllers`` in one env batch (``env.rollout.ReplicaPolicies``): each drives its replicas (an
+        IDM one, a population's P), in order, so ``drive_stacked`` of it gives their rows in that order."""
+        parts = [
+            (c.policy if c.policy is not None else idm_policy(c.idm or IDMParams(), key="state"), c.replicas)
+            for c in controllers
+        ]
+        return cls(" + ".join(c.name for c in controllers), policy=ReplicaPolicies(parts))
 
     @property
     def replicas(self) -> int:
