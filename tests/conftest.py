@@ -68,6 +68,23 @@ def run_app(script: str, *args: str) -> int:
     return 0
 
 
+# a training run of a few seconds: small batches and networks, no logger, no validation scenarios
+SMALL = [
+    "data.n_events=40",
+    "env.num_envs=8",
+    "agent.frames_per_batch=80",
+    "agent.updates_per_batch=4",
+    "agent.batch_size=32",
+    "agent.warmup_frames=80",
+    "agent.critic_hidden=[32,32]",
+    "agent.actor_hidden=[32,32]",
+    "logger=none",
+    "logger.progress=false",
+    "val_stress.n_per_family=0",
+    "threads=1",
+]
+
+
 def typed_config(name: str = "evaluate", overrides=()):
     """A tool's config as the apps pass it down: composed, checked and converted to its dataclasses."""
     from eco_torchrl.apps.common import typed

@@ -10,7 +10,7 @@ from unittest.mock import patch
 
 import pytest
 import torch
-from conftest import typed_config
+from conftest import SMALL, typed_config
 
 from eco_torchrl.data import build_splits
 from eco_torchrl.rl.algorithms import algorithm_class, names
@@ -18,20 +18,6 @@ from eco_torchrl.rl.builders import make_collector
 from eco_torchrl.rl.trainer import Member, Trainer
 
 ROOT = Path(__file__).resolve().parents[1]
-SMALL = [
-    "data.n_events=40",
-    "env.num_envs=8",
-    "agent.frames_per_batch=80",
-    "agent.updates_per_batch=4",
-    "agent.batch_size=32",
-    "agent.warmup_frames=80",
-    "agent.critic_hidden=[32,32]",
-    "agent.actor_hidden=[32,32]",
-    "logger=none",
-    "logger.progress=false",
-    "val_stress.n_per_family=0",
-    "threads=1",
-]
 PAIRS = [("ddpg", 1), ("ddpg", 2), ("td3", 1), ("td3", 2), ("sac", 1), ("crossq", 1), ("redq", 1), ("tqc", 1)]
 
 

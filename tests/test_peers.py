@@ -9,7 +9,7 @@ import warnings
 import numpy as np
 import pytest
 import torch
-from conftest import typed_config
+from conftest import SMALL, typed_config
 
 pytest.importorskip("gymnasium", reason="the Gymnasium adapter needs gymnasium: pip install -e '.[peers]'")
 
@@ -20,18 +20,7 @@ from eco_torchrl.env.safety import SafetyFilter  # noqa: E402
 from eco_torchrl.params import EnvConfig, SafetyParams  # noqa: E402
 
 ADVICE = re.compile(r"symmetric and normalized|minimum value is -infinity|maximum value is infinity")
-SMALL = [
-    "data=synthetic",
-    "data.n_events=40",
-    "env.num_envs=8",
-    "agent.frames_per_batch=80",
-    "agent.updates_per_batch=4",
-    "agent.batch_size=32",
-    "agent.warmup_frames=80",
-    "agent.critic_hidden=[32,32]",
-    "agent.actor_hidden=[32,32]",
-    "episodes=12",
-]
+SMALL_RUN = [*SMALL, "data=synthetic", "episodes=12"]
 
 
 def _env(events, batch: int, seed: int = 3):
@@ -109,7 +98,7 @@ def test_an_sb3_policy_trained_through_the_adapter_is_a_policy_of_the_package(tm
     from eco_torchrl.rl.builders import obs_stats
     from eco_torchrl.rl.policy import load_policy
 
-    cfg = typed_config("config", SMALL)
+    cfg = typed_config("config", SMALL_RUN)
     sp = build_splits(cfg.data)
     loc, scale = obs_stats(sp.train, cfg.env)
     model = peers.make_model(algo, peers.peer_env(cfg, sp.train, loc, scale), cfg)
@@ -136,7 +125,7 @@ def test_an_unknown_peer_is_refused():
     from eco_torchrl.rl.peers import make_model
 
     with pytest.raises(ValueError, match="peer algo must be one of td3, sac, got 'ppo'"):
-        make_model("ppo", None, typed_config("config", SMALL))
+        make_model("ppo", None, typed_config("config", SMALL_RUN))
 
 
 if __name__ == "__main__":

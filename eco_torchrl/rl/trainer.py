@@ -209,7 +209,8 @@ class Trainer:
 
     def update(self, sample=None) -> tuple[dict, torch.Tensor]:
         """One step of every loss of every member on one batch [members, batch] (default: sampled now; one
-        batch dim: already member-major, ``population.member_batch``), with the levers' extra terms, the actor and the target networks every ``actor_delay`` steps
+        batch dim: already member-major, ``population.member_batch``), with the levers' extra terms, the
+        actor and the target networks every ``actor_delay`` steps
         (``agent.update``: compiled whole), then the SWA average. Returns (each loss per member [members],
         the losses' finite flag)."""
         ag, a = self.agent, self.cfg.agent

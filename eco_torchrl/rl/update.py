@@ -68,7 +68,8 @@ def init_adam_state(optimizer: torch.optim.Adam) -> list:
             st = optimizer.state[p]
             if not st:
                 on_device = bool(g.get("fused") or g.get("capturable"))
-                st["step"] = torch.zeros((), dtype=torch.float32, device=p.device if on_device else "cpu")
+                dtype = torch.float64 if torch.get_default_dtype() == torch.float64 else torch.float32  # (as Adam's)
+                st["step"] = torch.zeros((), dtype=dtype, device=p.device if on_device else "cpu")
                 st["exp_avg"] = torch.zeros_like(p, memory_format=torch.preserve_format)
                 st["exp_avg_sq"] = torch.zeros_like(p, memory_format=torch.preserve_format)
                 if g["amsgrad"]:
