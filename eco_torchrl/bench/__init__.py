@@ -380,6 +380,23 @@ def _paired_rates(fn, ref, rounds: int = 15, n: int = 40, warm: int = 20) -> tup
     return 1 / statistics.median(t_fn), 1 / statistics.median(t_ref), ratios
 
 
+def run_train(overrides: list[str], data: str, run_dir: Path, label: str = "training run") -> tuple[float, dict, dict]:
+    """``python train.py <overrides>`` as a user runs it (imports, data, wandb offline, final test evaluation
+    included) into ``run_dir`` (``data=ngsim`` added when the bench's own data, ``data``, is the real one):
+    (its wall s, its timing.json, its metrics.json)."""
+    root = Path(__file__).resolve().parents[2]
+    given = [o for o in overrides if o.startswith("data=")] or (["data=ngsim"] if data.startswith("ngsim") else [])
+    rest = [o for o in overrides if not o.startswith("data=")]
+    cmd = [sys.executable, "train.py", *given, *rest, "logger.progress=false", f"hydra.run.dir={run_dir}"]
+    print(f"{label}: python {' '.join(cmd[1:-1])} ...", flush=True)
+    t0 = time.perf_counter()
+    p = subprocess.run(cmd, cwd=root, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    if p.returncode != 0:
+        raise RuntimeError(f"the training run failed:\n{p.stderr[-2000:]}")
+    return wall, json.loads((run_dir / "timing.json").read_text()), json.loads((run_dir / "metrics.json").read_text())
+
+
 def bench_train(overrides: list[str]) -> dict:
     """The project's update (``rl/update.py``: TorchRL's loss, the backward, the clipping, Adam and the target
     update compiled whole), as the training loop runs it (a batch's updates on samples drawn at once),
@@ -448,20 +465,10 @@ def bench_train(overrides: list[str]) -> dict:
             f"(the rounds' ratios {min(whole_ratios):.2f}-{max(whole_ratios):.2f}, "
             f"median {statistics.median(whole_ratios):.2f})"
         )
-    # the real command, as a user runs it (imports, data, wandb offline, final test evaluation included)
-    root = Path(__file__).resolve().parents[2]
-    data = [o for o in overrides if o.startswith("data=")] or (["data=ngsim"] if sp.data.startswith("ngsim") else [])
-    rest = [o for o in overrides if not o.startswith("data=")]
+    # the real command, as a user runs it
     with tempfile.TemporaryDirectory() as tmp:
-        cmd = [sys.executable, "train.py", *data, *rest, "logger.progress=false", f"hydra.run.dir={tmp}"]
-        print(f"training run: python {' '.join(cmd[1:-1])} ...", flush=True)
-        t0 = time.perf_counter()
-        p = subprocess.run(cmd, cwd=root, capture_output=True, text=True)
-        wall = time.perf_counter() - t0
-        if p.returncode != 0:
-            raise RuntimeError(f"the training run failed:\n{p.stderr[-2000:]}")
-        tm = json.loads((Path(tmp) / "timing.json").read_text())
-        tr_info = json.loads((Path(tmp) / "metrics.json").read_text())["training"]
+        wall, tm, met = run_train(overrides, sp.data, Path(tmp))
+        tr_info = met["training"]
     other = wall - sum(tm.get(k, 0.0) for k in (*WALL_PARTS, "final_evaluation"))
     print(
         f"training run wall {wall:.1f} s ({tr_info['episodes']} episodes, {tr_info['frames']:,} frames, "
@@ -480,7 +487,7 @@ def bench_train(overrides: list[str]) -> dict:
             )
         )
     )
-    if not rest or all(o.startswith(("threads=", "agent.compile=")) for o in rest):
+    if all(o.startswith(("data=", "threads=", "agent.compile=")) for o in overrides):
         print(f"default run wall: {wall:.1f} s (goal <= 150 s)")
     print(f"update throughput vs plain torch compiled whole: {statistics.median(whole_ratios):.2f} (goal >= 0.9)")
     print(f"update throughput vs plain torch: {statistics.median(ratios):.2f} (goal >= 1.5)")
@@ -603,19 +610,10 @@ def bench_peers(overrides: list[str]) -> dict:
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     sp = build_splits(cfg.data)
-    root = Path(__file__).resolve().parents[2]
-    data = [o for o in overrides if o.startswith("data=")] or (["data=ngsim"] if sp.data.startswith("ngsim") else [])
-    rest = [o for o in overrides if not o.startswith("data=")]
     rows = {}
+    print(f"data: {sp.data}, {len(sp.train)} training events, {len(sp.test)} test events; seed {cfg.seed}")
     with tempfile.TemporaryDirectory() as tmp:
-        cmd = [sys.executable, "train.py", *data, *rest, "logger.progress=false", f"hydra.run.dir={tmp}/eco"]
-        print(f"data: {sp.data}, {len(sp.train)} training events, {len(sp.test)} test events; seed {cfg.seed}")
-        print(f"eco_torchrl: python {' '.join(cmd[1:-1])} ...", flush=True)
-        p = subprocess.run(cmd, cwd=root, capture_output=True, text=True)
-        if p.returncode != 0:
-            raise RuntimeError(f"the training run failed:\n{p.stderr[-2000:]}")
-        tm = json.loads((Path(tmp) / "eco" / "timing.json").read_text())
-        met = json.loads((Path(tmp) / "eco" / "metrics.json").read_text())
+        _, tm, met = run_train(overrides, sp.data, Path(tmp) / "eco", label="eco_torchrl")
         info = met["training"]
         rows[f"eco_torchrl {cfg.agent.algo}"] = {
             **met["models"]["ecofollower"],

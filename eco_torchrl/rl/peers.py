@@ -11,6 +11,7 @@ accelerations: ``safety.buffer_action=applied``). ``pip install eco_torchrl[peer
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from pathlib import Path
 
@@ -163,7 +164,7 @@ def export_policy(model, algo: str, cfg, loc, scale, out: Path, about: dict) -> 
         for m, lin in zip(layers, linears):
             m.weight.copy_(lin.weight.unsqueeze(0))
             m.bias.copy_(lin.bias.unsqueeze(0))
-    env = {f: getattr(cfg.env, f) for f in cfg.env.__dataclass_fields__}
+    env = dataclasses.asdict(cfg.env)
     agent_doc = {f: getattr(agent, f) for f in ("algo", "actor_hidden", "obs_norm", "obs_gap_max")}
     return write_policy(out, agent_doc, env, loc, scale, mine.state_dict(), about)
 
