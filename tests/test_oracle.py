@@ -71,7 +71,7 @@ def brute_force(pb, r: Rules, grid: np.ndarray):
     dist = (0.5 * dt * (v[:, :-1] + v[:, 1:])).sum(1)
     ok = ((A[:, 1:] - A[:, :-1]).abs() <= r.p.jerk_max * dt + 1e-9).all(1)
     ok &= (v[:, 1:] >= r.v_min).all(1) & (gap[:, 1:] >= r.required_gap(v[:, 1:], vl[1:])).all(1)
-    ok &= dist >= pb.human_dist - r.p.end_margin_m - 1e-9
+    ok &= dist >= pb.end_dist - 1e-9
     fuel = (vt_micro_fuel_rate(v[:, :-1], A, r.fuel_a_min, r.fuel_a_max)).sum(1) * dt
     fuel[~ok] = float("inf")
     i = int(fuel.argmin())
@@ -84,7 +84,7 @@ def test_oracle_matches_brute_force_grid(gap_rule, gap0):
     # slowing lead close ahead, so that the gap rule binds at the end
     es = events(event([10.0, 9.7, 9.4, 9.1], [11.0, 10.85, 10.7, 10.55], gap0))
     r = rules(gap_rule=gap_rule, h_min=0.4, s0=2.0, jerk_max=6.0)
-    pb = event_problems(es, r.dt)[0]
+    pb = event_problems(es, r)[0]
     res = solve_event(pb, r)
     assert res["converged"] and res["relaxed_max_m"] < 1e-6
     best, a_best = brute_force(pb, r, np.round(np.arange(-2.0, 0.4001, 0.02), 10))
@@ -120,7 +120,7 @@ def test_oracle_meets_its_constraints_and_reports_relaxation():
 
 
 def _fuel(es, r):
-    return float(sum(solve_event(pb, r)["objective_fuel_ml"] for pb in event_problems(es, r.dt)))
+    return float(sum(solve_event(pb, r)["objective_fuel_ml"] for pb in event_problems(es, r)))
 
 
 def test_tightening_a_constraint_never_lowers_fuel():
@@ -402,3 +402,78 @@ def test_ipopt_cache_reuses_a_result_only_for_the_same_problem(tmp_path):
     assert again["events_reused"] == 1
     assert torch.equal(again["accel"][0], first["accel"][0])
     assert solve(events(a, b2), rules(), "ipopt", 1, cache=cache)["events_reused"] == 2
+
+
+def _driven(traj, es, dt=0.1):
+    from eco_torchrl.physics.metrics import event_distance
+
+    return event_distance(traj["v"].double(), traj["length"], dt)
+
+
+def test_the_oracle_at_another_rows_end_positions_reaches_each_of_them():
+    """``Rules.end_dist`` (oracle.end_target's row) replaces the human's end position event by event, and
+    ``end_offset_pct`` moves either; the plain oracle ends short of the further target, so the rule acts."""
+    from eco_torchrl.control.oracle.problem import end_distance, human_distance
+    from eco_torchrl.params import EcoError
+
+    t = np.arange(90) * 0.1
+    lead = 9 + 1.5 * np.sin(t / 1.2)
+    human = np.concatenate([np.full(10, lead[0]), lead[:-10]])
+    es = events(event(lead, human, 16.0), event(lead[:70] + 1, human[:70] + 1, 22.0))
+    hd = human_distance(es, 0.1)
+    plain = _driven(_replayed(es, rules())[1], es)
+    target = {"hand[0]": float(hd[0]) * 1.03, "hand[1]": float(hd[1]) * 0.99, "other": 1.0}
+    r = Rules.from_cfg(ENV, SAFETY, OracleParams(n_jobs=1), end_dist=target)
+    sol, traj, chk = _replayed(es, r)
+    got = _driven(traj, es)
+    assert bool(sol["converged"].all()) and float(chk["end_position_m"].max()) <= r.p.check_tol
+    assert float(got[0]) >= target["hand[0]"] - 1e-3 > float(plain[0])  # further than the plain oracle goes
+    assert float(got[1]) >= target["hand[1]"] - 1e-3
+    off = rules(end_offset_pct=2.0)
+    assert torch.allclose(end_distance(es, off), hd * 1.02)
+    assert torch.allclose(
+        end_distance(es, r), torch.tensor([target["hand[0]"], target["hand[1]"]], dtype=torch.float64)
+    )
+    with pytest.raises(EcoError, match="1 of the 2 events"):
+        end_distance(es, Rules.from_cfg(ENV, SAFETY, OracleParams(), end_dist={"hand[0]": 1.0}))
+
+
+def test_oracle_end_target_reads_an_evaluations_trajectories(tmp_path, capsys):
+    """``oracle.end_target=<evaluate run dir>``: the oracle ends where that evaluation's row ended, event by event;
+    a row that is not there, or a dir without trajectories.npz, is one line."""
+    from eco_torchrl.apps.evaluate import compare_models
+    from eco_torchrl.apps.oracle import run
+    from eco_torchrl.data import build_splits
+    from eco_torchrl.evaluation.trajectories import row_distances
+
+    data = _files(tmp_path)
+    ecfg = compose("evaluate", data)
+    splits = build_splits(ecfg.data)
+    ev = tmp_path / "eval"
+    e = compare_models(ecfg, splits, splits.test, ["human", "idm"], trajectories_to=ev / "trajectories.npz")
+    idm_dist = row_distances(ev, "idm")
+    assert set(idm_dist) == set(splits.test.names)
+    od = tmp_path / "oracle"
+    m = run(
+        compose(
+            "oracle",
+            [*data, "oracle.n_jobs=1", "oracle.compare_events=0", f"oracle.end_target={ev}", "oracle.end_row=idm"],
+        ),
+        od,
+    )
+    assert m["oracle"]["end_target"]["row"] == "idm" and m["oracle"]["events_hard_violated"] == 0
+    assert m["models"]["oracle"]["distance_gap_vs_human_pct"] == pytest.approx(
+        e["models"]["idm"]["distance_gap_vs_human_pct"], abs=0.02
+    )
+    assert "end positions: row idm of" in capsys.readouterr().out
+    for bad, says in (
+        ("oracle.end_row=nope", "no row 'nope'"),
+        (f"oracle.end_target={tmp_path}", "no trajectories.npz"),
+    ):
+        over = [*data, "oracle.n_jobs=1", "oracle.compare_events=0", f"oracle.end_target={ev}", bad]
+        with pytest.raises(SystemExit) as ex:
+            run(compose("oracle", over), tmp_path / "bad")
+        err = capsys.readouterr().err.strip().splitlines()
+        assert (
+            ex.value.code == 2 and len(err) == 1 and err[0].startswith("error: oracle.end_target: ") and says in err[0]
+        ), err

@@ -341,3 +341,47 @@ def test_curve_reads_each_settings_value_the_policy_uses_and_its_share_of_the_or
     _with_config(tmp_path, "pv1", {"obs": ["v", "gap", "rel", "lead_preview"], "preview_s": 5.0})
     assert main([str(tmp_path), "--out", str(out), "--curve", "env.preview_s"]) == 2
     assert main([str(tmp_path), "--out", str(out), "--curve", "env.nope"]) == 2
+
+
+def _point(d, name, rows: dict, overrides=(), n_events=3, oracle_block=None):
+    """A run dir whose metrics.json has ``rows`` {model: (distance %, saving %)}."""
+    r = d / name
+    (r / ".hydra").mkdir(parents=True)
+    (r / ".hydra" / "overrides.yaml").write_text("".join(f"- {o}\n" for o in overrides))
+    models = {
+        k: {"distance_gap_vs_human_pct": dist, "fuel_saving_vs_human_pct": s, "collisions": 0}
+        for k, (dist, s) in rows.items()
+    }
+    m = {"data": "synthetic", "n_events": n_events, "models": models}
+    if oracle_block is not None:
+        m["oracle"] = {"end_target": oracle_block}
+    (r / "metrics.json").write_text(json.dumps(m))
+
+
+def test_report_distance_gives_each_row_its_share_of_the_ceiling_at_its_own_distance(tmp_path, capsys):
+    """The oracle's points make the ceiling against distance (linear between them); a row's share is of the
+    ceiling at its distance, none outside the oracle's range, and points of other events never mix."""
+    end = {"row": "human", "offset_pct": 0.0, "margin_m": 0.0}
+    _point(tmp_path, "o0", {"human": (0.0, 0.0), "oracle": (0.0, 30.0)}, ["oracle.end_offset_pct=0"], oracle_block=end)
+    _point(
+        tmp_path, "o2", {"oracle": (2.0, 20.0)}, ["oracle.end_offset_pct=2"], oracle_block={**end, "offset_pct": 2.0}
+    )
+    _point(tmp_path, "rl0", {"ecofollower": (1.0, 20.0), "idm": (5.0, 10.0), "oracle": (0.0, 30.0)}, ["seed=0"])
+    _point(tmp_path, "rl1", {"ecofollower": (1.0, 22.0)}, ["seed=1"])
+    _point(tmp_path, "w", {"ecofollower": (0.5, 21.0)}, ["reward.w_headway=0.6", "seed=0"])
+    _point(tmp_path, "other", {"ecofollower": (1.0, 5.0)}, ["seed=0"], n_events=7)
+    assert main(["distance", str(tmp_path), "--out", str(tmp_path / "rep")]) == 0
+    with open(tmp_path / "rep" / "distance.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    by = {(r["row"], r["setting"], r["run"].endswith("other")): r for r in rows}
+    rl = by[("ecofollower", "(defaults)", False)]
+    assert int(rl["n"]) == 2 and float(rl["saving_pct"]) == pytest.approx(21.0)  # the seeds averaged
+    assert float(rl["ceiling_pct"]) == pytest.approx(25.0) and float(rl["share"]) == pytest.approx(21.0 / 25.0)
+    w = by[("ecofollower", "reward.w_headway=0.6", False)]
+    assert float(w["share"]) == pytest.approx(21.0 / 27.5)
+    assert by[("idm", "(defaults)", False)]["share"] in ("", "nan")  # beyond the ceiling's points: no share
+    assert by[("ecofollower", "(defaults)", True)]["share"] in ("", "nan")  # other events: no oracle there
+    assert {r["setting"] for r in rows if r["row"] == "oracle"} == {"the humans' end", "the humans' end +2 %"}
+    assert not [r for r in rows if r["row"] == "human"]
+    assert (tmp_path / "rep" / "distance.png").stat().st_size > 0
+    assert "share of it" in capsys.readouterr().out

@@ -22,7 +22,14 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from ..control.oracle import trajectories as tj
-from ..control.oracle.problem import Behind, Rules, check_trajectories, non_monotone_region
+from ..control.oracle.problem import (
+    Behind,
+    Rules,
+    check_trajectories,
+    end_distance,
+    human_distance,
+    non_monotone_region,
+)
 from ..control.oracle.solve import (
     HARD,
     compare_solvers,
@@ -36,6 +43,7 @@ from ..env.rollout import model_trajectories
 from ..env.safety import filter_params
 from ..evaluation.platoon import add_platoon, string_cars, string_key
 from ..evaluation.results import evaluate_trajectories, markdown_table, write_outputs
+from ..evaluation.trajectories import row_distances
 from ..physics.platoon import humans_behind
 from .calibrate import platoon_driver
 from .common import EXIT_INTERRUPTED, every_kth, fail, reported, run_dir, typed
@@ -62,10 +70,21 @@ def run(raw: DictConfig, out: Path, log=say) -> dict:
                 "the torch solver drives the car alone"
             )
         behind = Behind(k, platoon_driver(cfg.platoon), float(cfg.platoon.b_max))
-    rules = Rules.from_cfg(cfg.env, cfg.safety, p, behind)
+    end_dist = None
+    if p.end_target:  # the ceiling at equal distance: another run's row's end positions
+        with reported("oracle.end_target"):
+            end_dist = row_distances(p.end_target, p.end_row)
+    rules = Rules.from_cfg(cfg.env, cfg.safety, p, behind, end_dist)
+    with reported("oracle.end_target"):
+        target = end_distance(es, rules)
+    gap = 100.0 * float(target.sum() / human_distance(es, rules.dt).sum() - 1.0)
     log(
         f"[oracle] {splits.describe()}; solving '{subset}' ({len(es)} events, {es.n_steps} steps) with "
         f"{p.solver}, gap rule {p.gap_rule}, jerk <= {p.jerk_max} m/s^3, n_jobs {p.n_jobs}"
+        + f"; end positions: {f'row {p.end_row} of {p.end_target}' if end_dist else 'the humans'}"
+        + (f" {p.end_offset_pct:+g} %" if p.end_offset_pct else "")
+        + (f" -{p.end_margin_m:g} m" if p.end_margin_m else "")
+        + f" (distance vs the humans' {gap:+.2f} %)"
         + (
             f"; the string's oracle: the fuel of the car and of the {k} drivers behind it (IDM {cfg.platoon.driver})"
             if k
@@ -101,6 +120,13 @@ def run(raw: DictConfig, out: Path, log=say) -> dict:
         "params": asdict(p),
         "rules": {k: v for k, v in asdict(rules).items() if k != "p"},
         "n_events": len(es),
+        "end_target": {
+            "run": p.end_target,
+            "row": p.end_row if p.end_target else "human",
+            "offset_pct": p.end_offset_pct,
+            "margin_m": p.end_margin_m,
+            "distance_vs_human_pct": gap,
+        },
         "n_converged": int(sol["converged"].sum()),
         "not_converged": [es.names[i] for i in (~sol["converged"]).nonzero().flatten().tolist()],
         "iterations_median": float(torch.tensor(sol["iterations"], dtype=torch.float64).median()),

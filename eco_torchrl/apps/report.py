@@ -12,6 +12,8 @@ tradeoff_{jerk,headway,ttc}.png (into the first dir, or beside --out).
 
 ``python -m eco_torchrl.report strings <dirs>``: the string's saving against penetration (evaluations with
 ``platoon.pattern``, e.g. ``sweeps/penetration.yaml``).
+``python -m eco_torchrl.report distance <dirs>``: fuel against distance, every controller family, and each
+row's share of the oracle's ceiling at its own distance (``report/distance.py``).
 ``python -m eco_torchrl.report figures <run dir | data overrides>``: the paper's figures
 (see ``eco_torchrl.report.figures``). ``python -m eco_torchrl.report pretrained <run dir>``: the run's
 best.pt as the package's pickle-free policy (``checkpoint=pretrained``).
@@ -25,6 +27,7 @@ import sys
 from pathlib import Path
 
 from ..report.curve import CurveError, curve_points, plot_curve, render_curve
+from ..report.distance import distance_points, group_points, plot_distance, render_distance, with_shares, write_rows
 from ..report.runs import (
     AGAINST_KEYS,
     STRING_KEYS,
@@ -124,9 +127,38 @@ def _setting(groups: list[dict], key: str, name: str) -> dict:
         )
 
 
+def distance_main(argv: list) -> int:
+    """``report distance <dirs> [--out DIR] [--mark SETTING]``: the fuel-distance trade-off of every row of
+    every run under the dirs and each row's share of the ceiling at its own distance (``report/distance.py``)."""
+    ap = argparse.ArgumentParser(prog="python -m eco_torchrl.report distance")
+    ap.add_argument("dirs", nargs="+", type=Path)
+    ap.add_argument(
+        "--out", type=Path, help="where distance.md, distance.csv and distance.png go (default: the first dir)"
+    )
+    ap.add_argument("--mark", default="(defaults)", help="the RL setting marked as the default (default: %(default)s)")
+    a = ap.parse_args(argv)
+    missing = [d for d in a.dirs if not d.exists()]
+    if missing:
+        fail(f"dirs: not found: {', '.join(map(str, missing))}")
+    groups = with_shares(group_points(distance_points(a.dirs)))
+    if not groups:
+        fail(f"dirs: no metrics.json with a distance under {', '.join(map(str, a.dirs))}")
+    out = a.out or a.dirs[0]
+    out.mkdir(parents=True, exist_ok=True)
+    text = render_distance(groups, a.mark) + "\n![fuel against distance](distance.png)\n"
+    (out / "distance.md").write_text(text)
+    write_rows(out / "distance.csv", groups)
+    plot_distance(groups, out / "distance.png", a.mark)
+    print(text)
+    print(f"[eco_torchrl] wrote {out / 'distance.md'}, distance.csv and distance.png")
+    return 0
+
+
 @tool
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] == "distance":
+        return distance_main(argv[1:])
     if argv and argv[0] == "figures":
         return figures_main(argv[1:])
     if argv and argv[0] == "pretrained":

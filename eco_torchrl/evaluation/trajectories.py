@@ -23,6 +23,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ..params import EcoError
+from ..physics.metrics import event_distance
+
 
 def _x(v: torch.Tensor, dt: float) -> torch.Tensor:
     """Trapezoid positions [..., T] from speeds, 0 at t = 0."""
@@ -60,3 +63,24 @@ def write_trajectories(path: str | Path, trajs: dict[str, dict], es, dt: float, 
     path.parent.mkdir(parents=True, exist_ok=True)
     np.savez_compressed(path, **trajectory_arrays(trajs, es, dt, cars))
     return path
+
+
+def row_distances(path: str | Path, row: str) -> dict[str, float]:
+    """Event name -> the distance (m, the metrics' trapezoid of its speeds) the car of ``row`` drove in the
+    ``trajectories.npz`` at ``path`` (the file, or the run dir holding it): the end positions an oracle at
+    equal distance must reach (``oracle.end_target``)."""
+    path = Path(path)
+    f = path / "trajectories.npz" if path.is_dir() else path
+    if not f.is_file():
+        raise EcoError(
+            f"{path}: no trajectories.npz there (an evaluation with save_trajectories=true writes one, "
+            "e.g. python evaluate.py checkpoint=<run> save_trajectories=true)"
+        )
+    with np.load(f, allow_pickle=False) as z:
+        rows = [str(m) for m in z["models"]]
+        if row not in rows:
+            raise EcoError(f"{f}: no row '{row}' (its rows: {', '.join(rows)}): set oracle.end_row")
+        v = torch.from_numpy(z[f"{row}/v"][:, 0]).double()
+        length = torch.from_numpy(z[f"{row}/length"][:, 0])
+        dist = event_distance(v, length, float(z["dt"]))
+        return dict(zip((str(n) for n in z["names"]), dist.tolist()))

@@ -59,7 +59,7 @@ def _car(opti, pb: EventProblem, rules: Rules):
     opti.subject_to(g[1:] >= 0)
     opti.subject_to(s >= 0)
     opti.subject_to(g[1:] + s >= rules.required_gap(v[1:], vl[1:]))
-    opti.subject_to(ca.sum1(0.5 * dt * (v[:-1] + v[1:])) >= pb.human_dist - p.end_margin_m)
+    opti.subject_to(ca.sum1(0.5 * dt * (v[:-1] + v[1:])) >= pb.end_dist)
     fuel_ml = ca.sum1(smooth_fuel_rate(v[:-1], a, rules.fuel_a_min, p.fuel_blend, CasadiOps)) * dt
     return a, s, v, g, fuel_ml
 

@@ -11,7 +11,9 @@ a_0..a_{L-2} minimising  sum_t VT-Micro(v_t, clip(a_t, fuel_a_min, fuel_a_max)) 
   ``gap_rule=safety``: the safety layer's ``physics.safety.required_gap`` (cfg.safety's params);
   ``gap_rule=headway``: s0 + h_min v;
 - the end position: the follower's distance (the metrics' trapezoid of speeds) at least the
-  human's minus ``end_margin_m``, so that falling behind cannot save fuel.
+  human's minus ``end_margin_m``, so that falling behind cannot save fuel; or, at equal distance
+  with another controller, at least that controller's own distance in each event (``end_target``,
+  ``Rules.end_dist``); either scaled by ``1 + end_offset_pct / 100`` (``end_distance``).
 
 Feasibility: a recorded state can already break the gap rule (human gaps go down to 0.07 m,
 cut-ins), and a human who ends closer than the rule allows makes the end position and the rule
@@ -33,13 +35,25 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from typing import Annotated
+from typing import Annotated, Optional
 
 import numpy as np
 import torch
-from annotated_types import Ge
+from annotated_types import Ge, Gt, Lt
 
-from ...params import Check, ConfigError, Count, EnvConfig, IDMParams, NonNegative, Positive, SafetyParams, choice
+from ...params import (
+    Check,
+    ConfigError,
+    Count,
+    EcoError,
+    EnvConfig,
+    IDMParams,
+    NonNegative,
+    Positive,
+    SafetyParams,
+    Text,
+    choice,
+)
 from ...physics.fuel import MS_TO_KMH, VT_MICRO_NEG, VT_MICRO_POS, vt_micro_fuel_rate
 from ...physics.kinematics import step_kinematics
 from ...physics.metrics import event_distance, step_masks
@@ -54,7 +68,13 @@ class OracleParams:
     s0: NonNegative = 2.0  # m, headway rule only: IDM jam distance (Treiber et al. 2000), as safety.standstill_gap
     h_min: NonNegative = 1.0  # s, headway rule only
     jerk_max: Positive = 2.5  # m/s^3: ISO 15622 (ACC) comfort limit on the rate of change of acceleration
-    end_margin_m: NonNegative = 0.0  # m the follower may end behind the human
+    end_margin_m: NonNegative = 0.0  # m the follower may end behind the human (or behind end_target's row)
+    # the ceiling at equal distance: each event's end position is that of another run's row instead of the human's,
+    # read from its trajectories.npz (evaluate.py save_trajectories=true), the file or the run dir holding it
+    end_target: Optional[Text] = None
+    end_row: Text = "ecofollower"  # end_target's row (a model of that evaluation)
+    # the end position's offset from the human's (or end_target's) distance, % of it: the oracle's fuel-distance curve
+    end_offset_pct: Annotated[float, Gt(-50), Lt(50)] = 0.0
     slack_penalty: Positive = 100.0  # mL per m and step of gap-rule relaxation
     fuel_blend: Positive = 0.05  # m/s^2, tanh width between VT-Micro's a>=0 and a<0 polynomials (solvers only)
     solver: choice("ipopt", "torch") = "ipopt"  # CasADi/IPOPT per event, or torch for all events at once
@@ -114,18 +134,39 @@ class Rules:
     safety: SafetyParams
     p: OracleParams
     behind: Behind | None = None
+    # event name -> the distance (m) its end position must reach (``end_target``'s row); None: the human's
+    end_dist: dict[str, float] | None = None
 
     @classmethod
-    def from_cfg(cls, env_cfg, safety: SafetyParams | None, p: OracleParams, behind: Behind | None = None) -> "Rules":
+    def from_cfg(
+        cls,
+        env_cfg,
+        safety: SafetyParams | None,
+        p: OracleParams,
+        behind: Behind | None = None,
+        end_dist: dict[str, float] | None = None,
+    ) -> "Rules":
         """The rules of ``env_cfg`` (EnvConfig or a mapping of its fields); the gap rule's safety
         parameters are ``safety``'s even where the layer is off (default: SafetyParams()); ``behind``:
-        the string's oracle (None: the car alone)."""
+        the string's oracle (None: the car alone); ``end_dist``: each event's end distance to reach
+        (None: the human's)."""
         if safety is not None and not isinstance(safety, SafetyParams):  # a mapping of its fields
             safety = SafetyParams(**{k: safety[k] for k in SafetyParams.__dataclass_fields__ if k in safety})
         sp = safety if safety is not None else SafetyParams()
         e = EnvConfig.merged(env_cfg)
         return cls(
-            e.dt, e.a_min, e.a_max, e.v_min, e.gap_update, e.fuel_a_min, e.fuel_a_max, e.a_emergency, sp, p, behind
+            e.dt,
+            e.a_min,
+            e.a_max,
+            e.v_min,
+            e.gap_update,
+            e.fuel_a_min,
+            e.fuel_a_max,
+            e.a_emergency,
+            sp,
+            p,
+            behind,
+            end_dist,
         )
 
     def alone(self) -> "Rules":
@@ -219,7 +260,7 @@ class EventProblem:
     gap0: float
     v_lead: np.ndarray  # [L]
     jump: np.ndarray  # [L], lead jump added to the gap at step t
-    human_dist: float  # m, trapezoid of the recorded speeds
+    end_dist: float  # m the follower's distance must reach (``end_distance``)
     human_accel: np.ndarray  # [L-1], a feasible-ish starting point
     human_v: np.ndarray | None = None  # [L], the recorded speeds (the string's oracle: the baseline string)
 
@@ -228,9 +269,9 @@ class EventProblem:
         return len(self.v_lead)
 
 
-def event_problems(es, dt: float) -> list[EventProblem]:
-    td = es.td
-    acc, dist = es.human_accel(dt), human_distance(es, dt).tolist()
+def event_problems(es, rules: Rules) -> list[EventProblem]:
+    td, dt = es.td, rules.dt
+    acc, dist = es.human_accel(dt), end_distance(es, rules).tolist()
     out = []
     for i, L in enumerate(es.length.tolist()):
         v = td["v"][i, :L].double().numpy()
@@ -254,6 +295,23 @@ def human_distance(es, dt: float) -> torch.Tensor:
     """[N] m: the distance the end-position rule holds the follower to: the metrics' trapezoid of the
     recorded speeds."""
     return event_distance(es.td["v"].double(), es.length, dt)
+
+
+def end_distance(es, rules: Rules) -> torch.Tensor:
+    """[N] m: the distance each event's plan must reach: the human's (or ``rules.end_dist``'s, by event
+    name) times ``1 + end_offset_pct / 100``, minus ``end_margin_m``."""
+    p = rules.p
+    if rules.end_dist is None:
+        base = human_distance(es, rules.dt)
+    else:
+        missing = [n for n in es.names if n not in rules.end_dist]
+        if missing:
+            raise EcoError(
+                f"oracle.end_target: {len(missing)} of the {len(es)} events have no end position there "
+                f"(first: {', '.join(missing[:3])}): it must be an evaluation of the same events"
+            )
+        base = torch.tensor([rules.end_dist[n] for n in es.names], dtype=torch.float64)
+    return base * (1.0 + p.end_offset_pct / 100.0) - p.end_margin_m
 
 
 @torch.no_grad()
@@ -284,7 +342,7 @@ def check_trajectories(traj: dict, plan_accel: torch.Tensor, es, rules: Rules) -
         "jerk": worst(jerk - rules.p.jerk_max, jerk_m),
         "collision": worst(-gap, later),
         "gap_rule_m": worst(rules.required_gap(v, vl) - gap, later),
-        "end_position_m": (human_distance(es, rules.dt)[: len(dist)] - rules.p.end_margin_m - dist).clamp_min(0),
+        "end_position_m": (end_distance(es, rules)[: len(dist)] - dist).clamp_min(0),
     }
 
 

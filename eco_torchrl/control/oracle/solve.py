@@ -31,7 +31,7 @@ _PROBLEM_KEYS = ("gap_rule", "s0", "h_min", "jerk_max", "end_margin_m", "slack_p
 
 
 def fingerprint(rules: Rules, solver: str) -> str:
-    d = {k: v for k, v in asdict(rules).items() if k != "p"}
+    d = {k: v for k, v in asdict(rules).items() if k not in ("p", "end_dist")}  # (end_dist: in each problem's digest)
     d.update({k: getattr(rules.p, k) for k in _PROBLEM_KEYS + _SOLVER_KEYS[solver]})
     d["solver"] = solver
     if rules.p.objective != "vt_micro":  # (absent for VT-Micro: the keys of earlier results stay valid)
@@ -112,7 +112,7 @@ def solve(es, rules: Rules, solver: str, n_jobs: int, cache: Path | None = None,
     t0 = time.perf_counter()
     N, T = es.td["v"].shape
     if solver == "ipopt":
-        res = solve_ipopt(event_problems(es, rules.dt), rules, n_jobs, cache, log)
+        res = solve_ipopt(event_problems(es, rules), rules, n_jobs, cache, log)
         out = {
             "accel": _pad(res, N, T),
             "converged": torch.tensor([r["converged"] for r in res]),

@@ -19,7 +19,7 @@ import torch
 from ...physics.fuel_models import fuel_model, reward_scale_factor
 from ...physics.metrics import valid_mask
 from ...physics.vehicle_energy import energy_rate, vehicle_params
-from .problem import Rules, human_distance, smooth_fuel_rate
+from .problem import Rules, end_distance, smooth_fuel_rate
 
 
 def _simulate(a, v0, gap0, vl, jump, rules: Rules):
@@ -63,7 +63,7 @@ def solve_batch(es, rules: Rules, a_init: torch.Tensor | None = None, log=None) 
     state_m = step_m  # states 1..L-1 (aligned with v[:, 1:])
     jerk_m = step_m[:, 1:]  # a_t - a_{t-1}, t = 1..L-2
     v0, gap0 = td["v"][:, 0].to(**f), td["gap"][:, 0].to(**f)
-    d_req = human_distance(es, dt) - p.end_margin_m
+    d_req = end_distance(es, rules)
     if a_init is None:  # constant speed: on 20 test events it ends nearer IPOPT than the human's or IDM's plan
         a_init = torch.zeros(N, T - 1)
     a0 = a_init.to(**f).clamp(rules.a_min, rules.a_max) * step_m
