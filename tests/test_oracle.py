@@ -413,7 +413,7 @@ def _driven(traj, es, dt=0.1):
 def test_the_oracle_at_another_rows_end_positions_reaches_each_of_them():
     """``Rules.end_dist`` (oracle.end_target's row) replaces the human's end position event by event, and
     ``end_offset_pct`` moves either; the plain oracle ends short of the further target, so the rule acts."""
-    from eco_torchrl.control.oracle.problem import end_distance, human_distance
+    from eco_torchrl.control.oracle.problem import end_distance, end_reach, human_distance
     from eco_torchrl.params import EcoError
 
     t = np.arange(90) * 0.1
@@ -431,6 +431,10 @@ def test_the_oracle_at_another_rows_end_positions_reaches_each_of_them():
     assert float(got[1]) >= target["hand[1]"] - 1e-3
     off = rules(end_offset_pct=2.0)
     assert torch.allclose(end_distance(es, off), hd * 1.02)
+    far = rules(end_offset_pct=45.0)  # beyond where the gap rule could hold at the end: capped at the reach
+    reach = end_reach(es, far)
+    assert bool((reach < hd * 1.45).all()) and torch.allclose(end_distance(es, far), reach)
+    assert torch.allclose(end_distance(es, far, capped=False), hd * 1.45)
     assert torch.allclose(
         end_distance(es, r), torch.tensor([target["hand[0]"], target["hand[1]"]], dtype=torch.float64)
     )

@@ -78,13 +78,16 @@ def run(raw: DictConfig, out: Path, log=say) -> dict:
     with reported("oracle.end_target"):
         target = end_distance(es, rules)
     gap = 100.0 * float(target.sum() / human_distance(es, rules.dt).sum() - 1.0)
+    capped = int((target < end_distance(es, rules, capped=False) - 1e-9).sum())  # (end_offset_pct > 0)
     log(
         f"[oracle] {splits.describe()}; solving '{subset}' ({len(es)} events, {es.n_steps} steps) with "
         f"{p.solver}, gap rule {p.gap_rule}, jerk <= {p.jerk_max} m/s^3, n_jobs {p.n_jobs}"
         + f"; end positions: {f'row {p.end_row} of {p.end_target}' if end_dist else 'the humans'}"
         + (f" {p.end_offset_pct:+g} %" if p.end_offset_pct else "")
         + (f" -{p.end_margin_m:g} m" if p.end_margin_m else "")
-        + f" (distance vs the humans' {gap:+.2f} %)"
+        + f" (distance vs the humans' {gap:+.2f} %"
+        + (f"; {capped} events capped at their reach" if capped else "")
+        + ")"
         + (
             f"; the string's oracle: the fuel of the car and of the {k} drivers behind it (IDM {cfg.platoon.driver})"
             if k
@@ -126,6 +129,7 @@ def run(raw: DictConfig, out: Path, log=say) -> dict:
             "offset_pct": p.end_offset_pct,
             "margin_m": p.end_margin_m,
             "distance_vs_human_pct": gap,
+            "events_capped": capped,  # end_offset_pct > 0: moved less, at the rule's reach (problem.end_reach)
         },
         "n_converged": int(sol["converged"].sum()),
         "not_converged": [es.names[i] for i in (~sol["converged"]).nonzero().flatten().tolist()],

@@ -13,7 +13,8 @@ a_0..a_{L-2} minimising  sum_t VT-Micro(v_t, clip(a_t, fuel_a_min, fuel_a_max)) 
 - the end position: the follower's distance (the metrics' trapezoid of speeds) at least the
   human's minus ``end_margin_m``, so that falling behind cannot save fuel; or, at equal distance
   with another controller, at least that controller's own distance in each event (``end_target``,
-  ``Rules.end_dist``); either scaled by ``1 + end_offset_pct / 100`` (``end_distance``).
+  ``Rules.end_dist``); either moved by ``end_offset_pct`` % of it, a move forward capped where the
+  gap rule could no longer hold at the end (``end_distance``, ``end_reach``).
 
 Feasibility: a recorded state can already break the gap rule (human gaps go down to 0.07 m,
 cut-ins), and a human who ends closer than the rule allows makes the end position and the rule
@@ -73,7 +74,8 @@ class OracleParams:
     # read from its trajectories.npz (evaluate.py save_trajectories=true), the file or the run dir holding it
     end_target: Optional[Text] = None
     end_row: Text = "ecofollower"  # end_target's row (a model of that evaluation)
-    # the end position's offset from the human's (or end_target's) distance, % of it: the oracle's fuel-distance curve
+    # the end position's offset from the human's (or end_target's) distance, % of it: the oracle's fuel-distance curve;
+    # a move forward is capped, event by event, where the gap rule's gap to the leader's last position would not be left
     end_offset_pct: Annotated[float, Gt(-50), Lt(50)] = 0.0
     slack_penalty: Positive = 100.0  # mL per m and step of gap-rule relaxation
     fuel_blend: Positive = 0.05  # m/s^2, tanh width between VT-Micro's a>=0 and a<0 polynomials (solvers only)
@@ -297,9 +299,10 @@ def human_distance(es, dt: float) -> torch.Tensor:
     return event_distance(es.td["v"].double(), es.length, dt)
 
 
-def end_distance(es, rules: Rules) -> torch.Tensor:
+def end_distance(es, rules: Rules, capped: bool = True) -> torch.Tensor:
     """[N] m: the distance each event's plan must reach: the human's (or ``rules.end_dist``'s, by event
-    name) times ``1 + end_offset_pct / 100``, minus ``end_margin_m``."""
+    name), moved by ``end_offset_pct`` % of it, minus ``end_margin_m``. A move forward is ``capped``, event by
+    event, at ``end_reach``: beyond it the plan could end only inside the gap rule or in the leader."""
     p = rules.p
     if rules.end_dist is None:
         base = human_distance(es, rules.dt)
@@ -311,7 +314,19 @@ def end_distance(es, rules: Rules) -> torch.Tensor:
                 f"(first: {', '.join(missing[:3])}): it must be an evaluation of the same events"
             )
         base = torch.tensor([rules.end_dist[n] for n in es.names], dtype=torch.float64)
-    return base * (1.0 + p.end_offset_pct / 100.0) - p.end_margin_m
+    shift = base * (p.end_offset_pct / 100.0)
+    if capped and p.end_offset_pct > 0:
+        shift = torch.minimum(shift, (end_reach(es, rules) - base).clamp_min(0.0))
+    return base + shift - p.end_margin_m
+
+
+def end_reach(es, rules: Rules) -> torch.Tensor:
+    """[N] m: the furthest end position that leaves the gap rule's gap to the leader's last position (at the
+    recorded last speeds): the human's distance plus the human's last gap beyond the rule's."""
+    i, last = torch.arange(len(es)), es.length - 1
+    td = es.td
+    gap, v, vl = (td[k][i, last].double() for k in ("gap", "v", "v_lead"))
+    return human_distance(es, rules.dt) + gap - rules.required_gap(v, vl)
 
 
 @torch.no_grad()
