@@ -385,3 +385,71 @@ def test_report_distance_gives_each_row_its_share_of_the_ceiling_at_its_own_dist
     assert not [r for r in rows if r["row"] == "human"]
     assert (tmp_path / "rep" / "distance.png").stat().st_size > 0
     assert "share of it" in capsys.readouterr().out
+
+
+def _trained(d, name, families: dict):
+    """A training run dir whose best.pt's validation row has the stress ``families``."""
+    r = d / name
+    r.mkdir(parents=True)
+    t = {"best_episode": 7, "validation": [{"episode": 3}, {"episode": 7, "stress_by_family": families}]}
+    (r / "metrics.json").write_text(json.dumps({"models": {}, "training": t}))
+    return r
+
+
+def _val_eval(d, name, trained, seed, own: dict, idm: dict, string=(10.0, 8.0), split="val", lag=0.5):
+    """A validation evaluation of ``trained``: savings per model of the policy (``own``) and IDM."""
+    r = d / name
+    (r / ".hydra").mkdir(parents=True)
+    (r / ".hydra" / "overrides.yaml").write_text(f"- checkpoint={trained}\n- split={split}\n")
+    (r / ".hydra" / "config.yaml").write_text(f"split: {split}\n")
+    (trained / ".hydra").mkdir(exist_ok=True)
+    (trained / ".hydra" / "overrides.yaml").write_text(
+        f"- seed={seed}\n" + ("- reward.w_headway=0.6\n" if "w" in name else "")
+    )
+
+    def row(sav, s):
+        return {
+            "fuel_models": {k: {"saving_vs_human_pct": v} for k, v in sav.items()},
+            "platoon": {"string": {"vt_micro": {"saving_vs_baseline_pct": s}}},
+            "distance_gap_vs_human_pct": lag,
+            "collisions": 0,
+            "stalled_events": 0,
+        }
+
+    m = {"checkpoint": str(trained), "models": {"ecofollower": row(own, string[0]), "idm": row(idm, string[1])}}
+    (r / "metrics.json").write_text(json.dumps(m))
+
+
+def test_report_select_judges_each_run_by_its_weakest_energy_margin_the_string_and_the_stress_families(
+    tmp_path, capsys
+):
+    from eco_torchrl.report.select import MODELS, judge
+
+    idm = dict.fromkeys(MODELS, 10.0)
+    ok = {"a": {"fuel_per_km_vs_idm": 0.9, "emergency_brake_frac": 0.0005, "emergency_brake_idm": 0.0}}
+    bad = {
+        "a": {"fuel_per_km_vs_idm": 1.1, "emergency_brake_frac": 0.0005, "emergency_brake_idm": 0.0},
+        "b": {"fuel_per_km_vs_idm": 0.9, "emergency_brake_frac": 0.01, "emergency_brake_idm": 0.002},
+    }
+    for s in (0, 1):
+        _val_eval(
+            tmp_path, f"d{s}", _trained(tmp_path, f"t{s}", ok), s, {**idm, "vt_micro": 15.0 + s, "hbefa4": 12.0}, idm
+        )
+        _val_eval(tmp_path, f"w{s}", _trained(tmp_path, f"tw{s}", bad), s, dict.fromkeys(MODELS, 16.0), idm)
+    assert main(["select", str(tmp_path), "--against", "(defaults)"]) == 0
+    runs = {r["run"].rsplit("/", 1)[-1]: r for r in json.loads((tmp_path / "select.json").read_text())["runs"]}
+    d0 = runs["d0"]
+    assert d0["energy"] == pytest.approx(0.0)  # the weakest model (the Ford Fusion at IDM's saving), not the mean
+    assert d0["string"] == pytest.approx(2.0) and d0["score"] == pytest.approx(1.0) and d0["families_failed"] == 0
+    w0 = runs["w0"]
+    assert w0["families_failed"] == 2 and w0["score"] == pytest.approx(0.5 * (6.0 + 2.0) - 20.0)
+    out = capsys.readouterr().out
+    assert "reward.w_headway=0.6" in out and "**(base)**" in out and "-17.00 [" in out  # paired by seed
+    # what the rule cannot judge is one line naming the fix
+    _val_eval(tmp_path / "t", "x", _trained(tmp_path / "t", "tx", ok), 0, idm, idm, split="test")
+    assert main(["select", str(tmp_path / "t")]) == 2
+    assert "validation evaluations (split=val)" in capsys.readouterr().err
+    m = json.loads((tmp_path / "d0" / "metrics.json").read_text())
+    del m["models"]["ecofollower"]["fuel_models"]["hbefa4"]
+    with pytest.raises(ValueError, match="no fuel model hbefa4"):
+        judge(m, {}, tmp_path / "d0")

@@ -14,6 +14,8 @@ tradeoff_{jerk,headway,ttc}.png (into the first dir, or beside --out).
 ``platoon.pattern``, e.g. ``sweeps/penetration.yaml``).
 ``python -m eco_torchrl.report distance <dirs>``: fuel against distance, every controller family, and each
 row's share of the oracle's ceiling at its own distance (``report/distance.py``).
+``python -m eco_torchrl.report select <dirs>``: candidate defaults judged by the selection rule on validation
+data (several energy models, the string behind, the stress families: ``report/select.py``).
 ``python -m eco_torchrl.report figures <run dir | data overrides>``: the paper's figures
 (see ``eco_torchrl.report.figures``). ``python -m eco_torchrl.report pretrained <run dir>``: the run's
 best.pt as the package's pickle-free policy (``checkpoint=pretrained``).
@@ -44,6 +46,7 @@ from ..report.runs import (
     unfinished_jobs,
     write_csv,
 )
+from ..report.select import RULE, SelectError, collect_judged, group_judged, render_judged
 from ..report.strings import collect_strings, plot_amplification, plot_time_space, render_strings, write_strings
 from ..report.tradeoff import plot_tradeoffs
 from ..rl.policy import PRETRAINED, save_pretrained
@@ -154,9 +157,41 @@ def distance_main(argv: list) -> int:
     return 0
 
 
+def select_main(argv: list) -> int:
+    """``report select <dirs> [--against SETTING] [--out F]``: every validation evaluation under the dirs judged
+    by the selection rule, per setting over its seeds (``report/select.py``)."""
+    ap = argparse.ArgumentParser(prog="python -m eco_torchrl.report select")
+    ap.add_argument("dirs", nargs="+", type=Path)
+    ap.add_argument("--against", metavar="SETTING", help="pair every setting's score with this one's, by seed")
+    ap.add_argument("--out", type=Path, help="select.md and select.json (default: in the first dir)")
+    a = ap.parse_args(argv)
+    missing = [d for d in a.dirs if not d.exists()]
+    if missing:
+        fail(f"dirs: not found: {', '.join(map(str, missing))}")
+    try:
+        rows = collect_judged(a.dirs)
+    except SelectError as e:
+        fail(f"dirs: {e}")
+    if not rows:
+        fail(f"dirs: no validation evaluation under {', '.join(map(str, a.dirs))} (sweeps/select.yaml makes them)")
+    groups = group_judged(rows)
+    if a.against and not any(g["setting"] == a.against for g in groups):
+        fail(f"against: no setting {a.against!r} (the settings: {'; '.join(g['setting'] for g in groups)})")
+    text = render_judged(groups, a.against)
+    out = a.out or a.dirs[0] / "select.md"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(text)
+    out.with_suffix(".json").write_text(json.dumps({"rule": RULE, "runs": rows}, indent=2))
+    print(text)
+    print(f"[eco_torchrl] wrote {out} and {out.with_suffix('.json')}")
+    return 0
+
+
 @tool
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] == "select":
+        return select_main(argv[1:])
     if argv and argv[0] == "distance":
         return distance_main(argv[1:])
     if argv and argv[0] == "figures":
