@@ -370,6 +370,9 @@ def test_report_distance_gives_each_row_its_share_of_the_ceiling_at_its_own_dist
     _point(tmp_path, "rl1", {"ecofollower": (1.0, 22.0)}, ["seed=1"])
     _point(tmp_path, "w", {"ecofollower": (0.5, 21.0)}, ["reward.w_headway=0.6", "seed=0"])
     _point(tmp_path, "other", {"ecofollower": (1.0, 5.0)}, ["seed=0"], n_events=7)
+    # an oracle solved to the w_headway=0.6 run's own end positions: that row's exact ceiling
+    own = {**end, "run": str(tmp_path / "w" / "trajectories.npz"), "row": "ecofollower"}
+    _point(tmp_path, "ow", {"oracle": (0.5, 28.0)}, ["oracle.end_target=x"], oracle_block=own)
     assert main(["distance", str(tmp_path), "--out", str(tmp_path / "rep")]) == 0
     with open(tmp_path / "rep" / "distance.csv") as fh:
         rows = list(csv.DictReader(fh))
@@ -378,10 +381,15 @@ def test_report_distance_gives_each_row_its_share_of_the_ceiling_at_its_own_dist
     assert int(rl["n"]) == 2 and float(rl["saving_pct"]) == pytest.approx(21.0)  # the seeds averaged
     assert float(rl["ceiling_pct"]) == pytest.approx(25.0) and float(rl["share"]) == pytest.approx(21.0 / 25.0)
     w = by[("ecofollower", "reward.w_headway=0.6", False)]
-    assert float(w["share"]) == pytest.approx(21.0 / 27.5)
+    assert w["ceiling_kind"] == "exact" and float(w["share"]) == pytest.approx(21.0 / 28.0)  # not the curve's 27.5
+    assert rl["ceiling_kind"] == "curve"
     assert by[("idm", "(defaults)", False)]["share"] in ("", "nan")  # beyond the ceiling's points: no share
     assert by[("ecofollower", "(defaults)", True)]["share"] in ("", "nan")  # other events: no oracle there
-    assert {r["setting"] for r in rows if r["row"] == "oracle"} == {"the humans' end", "the humans' end +2 %"}
+    assert {r["setting"] for r in rows if r["row"] == "oracle"} == {
+        "the humans' end",
+        "the humans' end +2 %",
+        "ecofollower's own end (reward.w_headway=0.6)",
+    }
     assert not [r for r in rows if r["row"] == "human"]
     assert (tmp_path / "rep" / "distance.png").stat().st_size > 0
     assert "share of it" in capsys.readouterr().out

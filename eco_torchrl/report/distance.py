@@ -25,7 +25,9 @@ from .runs import _overrides, setting_of
 
 TOL_PCT = 0.05  # points of distance within which an oracle point counts as at a row's distance
 # overrides that say where a point was evaluated, not which controller it is
-NOT_A_CONTROLLER = ("data", "oracle", "checkpoint", "save_trajectories", "every", "split", "fuel_models")
+NOT_A_CONTROLLER = ("data", "oracle", "save_trajectories", "every", "split", "fuel_models", "policy")
+# what a reference row (IDM, an MPC) depends on among a run's overrides (a checkpoint or a reward does not move it)
+REFERENCE_KEYS = ("idm", "idm_extra", "mpc", "env", "safety")
 FAMILIES = {"ecofollower": "RL", "mpc": "eco MPC", "mpc_eco": "eco MPC", "idm": "IDM", "oracle": "oracle"}
 
 
@@ -33,36 +35,56 @@ def family_of(row: str) -> str:
     return FAMILIES.get(row.split(":")[0], row)
 
 
-def _controller_setting(run: Path, row: str, m: dict) -> str:
-    """A point's setting: an oracle run's end positions, else the run's (or its trained run's) overrides."""
-    if row == "oracle" and "oracle" in m and "end_target" in m["oracle"]:
-        e = m["oracle"]["end_target"]
-        s = "the humans' end" if e["row"] == "human" else f"{e['row']}'s end"
-        return (
-            s
-            + (f" {e['offset_pct']:+g} %" if e["offset_pct"] else "")
-            + (f" -{e['margin_m']:g} m" if e["margin_m"] else "")
-        )
-    # (an evaluation of a trained run: the trained run's overrides, ``runs._overrides``)
-    return setting_of([o for o in _overrides(run).split() if override_key(o).split(".")[0] not in NOT_A_CONTROLLER])
+def _setting(run: Path, family: str = "RL") -> str:
+    """A run's setting of one row's controller: its overrides (an evaluation of a trained run: the trained
+    run's, ``runs._overrides``) without those that only say where it was evaluated; for a reference row
+    (IDM, an MPC) only those that move it (``REFERENCE_KEYS``)."""
+    keys = [(o, override_key(o).split(".")[0]) for o in _overrides(run).split()]
+    if family == "RL":
+        return setting_of([o for o, k in keys if k not in NOT_A_CONTROLLER])
+    return setting_of([o for o, k in keys if k in REFERENCE_KEYS])
+
+
+def _target(m: dict) -> tuple[str, str] | None:
+    """An oracle run solved to another evaluation's end positions: (that run dir, resolved; its row)."""
+    e = (m.get("oracle") or {}).get("end_target") or {}
+    if not e.get("run"):
+        return None
+    t = Path(e["run"])
+    return str((t.parent if t.suffix == ".npz" else t).resolve()), e["row"]
+
+
+def _oracle_setting(m: dict) -> str:
+    e = m["oracle"]["end_target"]
+    t = _target(m)
+    s = "the humans' end" if t is None else f"{e['row']}'s own end ({_setting(Path(t[0]))})"
+    return (
+        s
+        + (f" {e['offset_pct']:+g} %" if e["offset_pct"] else "")
+        + (f" -{e['margin_m']:g} m" if e["margin_m"] else "")
+    )
 
 
 def distance_points(dirs: list[Path]) -> list[dict]:
-    """Every row of every metrics.json under ``dirs``: family, row, setting, run, distance and savings.
-    A point met twice (an oracle row is in its own run and in every evaluation with ``oracle=``) is kept
-    once, the oracle run's label first."""
+    """Every row of every metrics.json under ``dirs``: family, row, setting, runs, distance and savings, and for
+    an oracle run solved to another run's end positions its ``target`` (run, row). A point met twice (an oracle
+    row is in its own run and in every evaluation with ``oracle=``; a trained run's test row in its evaluation)
+    is kept once, with every run it was met in (``runs``) and the oracle run's own label."""
     files = sorted({f for d in dirs for f in Path(d).rglob("metrics.json")})
     pts, seen = [], {}
     for f in files:
         m = json.loads(f.read_text())
+        own_oracle = "end_target" in (m.get("oracle") or {})
         for row, r in m.get("models", {}).items():
             if "fuel_saving_vs_human_pct" not in r or "distance_gap_vs_human_pct" not in r:
                 continue
             p = {
                 "family": family_of(row),
                 "row": row,
-                "setting": _controller_setting(f.parent, row, m),
+                "setting": _oracle_setting(m) if row == "oracle" and own_oracle else _setting(f.parent, family_of(row)),
                 "run": str(f.parent),
+                "runs": {str(f.parent.resolve())},
+                "target": _target(m) if row == "oracle" and own_oracle else None,
                 "data": m.get("data"),
                 "n_events": m.get("n_events"),
                 "distance_pct": float(r["distance_gap_vs_human_pct"]),
@@ -72,16 +94,29 @@ def distance_points(dirs: list[Path]) -> list[dict]:
             }
             key = (row, round(p["distance_pct"], 6), round(p["saving_pct"], 6), p["n_events"])
             if key in seen:
-                if row == "oracle" and "oracle" in m:  # the oracle run's own label
-                    seen[key].update(setting=p["setting"], run=p["run"])
+                q = seen[key]
+                q["runs"] |= p["runs"]
+                if row == "oracle" and own_oracle:  # the oracle run's own label and target
+                    q.update(setting=p["setting"], run=p["run"], target=p["target"])
                 continue
             seen[key] = p
             pts.append(p)
+    _exact_ceilings(pts)
     return pts
 
 
+def _exact_ceilings(pts: list[dict]) -> None:
+    """Each point with an oracle solved to its own end positions gets that oracle's saving (``exact_pct``)."""
+    exact = {(run, p["target"][1], events(p)): p["saving_pct"] for p in pts if p["target"] for run in [p["target"][0]]}
+    for p in pts:
+        if p["family"] != "oracle":
+            hits = [exact[k] for k in ((r, p["row"], events(p)) for r in p["runs"]) if k in exact]
+            p["exact_pct"] = hits[0] if hits else math.nan
+
+
 def group_points(pts: list[dict]) -> list[dict]:
-    """The points of one (family, row, setting) averaged (its seeds), with n and the spread of the saving."""
+    """The points of one (events, family, row, setting) averaged (its seeds), with n and the spread of the
+    saving; an oracle solved to each member's own end positions gives the group its exact ceiling."""
     out: dict[tuple, dict] = {}
     for p in pts:
         if p["row"] == "human":  # the origin of both axes
@@ -95,6 +130,11 @@ def group_points(pts: list[dict]) -> list[dict]:
         g["saving_std"] = float(np.std([x["saving_pct"] for x in ms], ddof=1)) if len(ms) > 1 else 0.0
         g["n"], g["collisions"] = len(ms), sum(x["collisions"] for x in ms)
         g["run"] = ms[0]["run"] if len(ms) == 1 else f"{len(ms)} runs"
+        ex = [x.get("exact_pct", math.nan) for x in ms]
+        g["exact"] = bool(ms) and all(e == e for e in ex)
+        if g["exact"]:  # every member's share of its own ceiling, averaged
+            g["ceiling_pct"] = float(np.mean(ex))
+            g["share"] = float(np.mean([x["saving_pct"] / e for x, e in zip(ms, ex)]))
     return sorted(out.values(), key=lambda g: (events(g), g["family"], g["row"], g["distance_pct"]))
 
 
@@ -104,10 +144,15 @@ def events(p: dict) -> str:
 
 
 def ceiling(groups: list[dict], on: str | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """The oracle's (distance %, saving %) points on the events ``on`` (``events``; None: all) sorted by
-    distance (one per distance)."""
+    """The ceiling as a curve: the points of the oracles at the humans' end positions moved by
+    ``end_offset_pct`` (not those solved to one run's own end positions) on the events ``on`` (``events``;
+    None: all), sorted by distance (one per distance)."""
     o = sorted(
-        {(g["distance_pct"], g["saving_pct"]) for g in groups if g["family"] == "oracle" and on in (None, events(g))}
+        {
+            (g["distance_pct"], g["saving_pct"])
+            for g in groups
+            if g["family"] == "oracle" and not g["target"] and on in (None, events(g))
+        }
     )
     return np.array([d for d, _ in o]), np.array([s for _, s in o])
 
@@ -122,16 +167,29 @@ def ceiling_at(curve: tuple[np.ndarray, np.ndarray], distance_pct: float) -> flo
 
 
 def with_shares(groups: list[dict]) -> list[dict]:
-    """Each group's ``ceiling_pct`` (the oracle's saving at its distance, on its events) and ``share``."""
+    """Each group's ``ceiling_pct`` and ``share``: exact where an oracle was solved to its own end positions
+    (``ceiling`` = "exact"), else the curve's at its distance ("curve")."""
     for g in groups:
+        if g["family"] == "oracle":  # (a ceiling itself)
+            g["ceiling_pct"], g["share"], g["ceiling_kind"] = g["saving_pct"], math.nan, "-"
+            continue
+        if g.get("exact"):
+            g["ceiling_kind"] = "exact"
+            continue
         c = ceiling_at(ceiling(groups, events(g)), g["distance_pct"])
-        g["ceiling_pct"] = c
+        g["ceiling_pct"], g["ceiling_kind"] = c, "curve" if c == c else "-"
         g["share"] = g["saving_pct"] / c if c == c and c > 0 else math.nan
     return groups
 
 
 def _f(x: float, nd: int, sign: bool = False) -> str:
     return "-" if x != x else (f"{x:+.{nd}f}" if sign else f"{x:.{nd}f}")
+
+
+def _ceiling(g: dict) -> str:
+    if g["family"] == "oracle":
+        return _f(g["saving_pct"], 2)
+    return _f(g["ceiling_pct"], 2) + (" *" if g.get("ceiling_kind") == "exact" else "")
 
 
 def render_distance(groups: list[dict], mark: str | None = None) -> str:
@@ -144,10 +202,15 @@ def render_distance(groups: list[dict], mark: str | None = None) -> str:
         star = " **(default)**" if mark is not None and g["setting"] == mark and g["family"] == "RL" else ""
         lines.append(
             f"| {events(g)} | {g['family']} ({g['row']}) | {g['setting']}{star} | {g['n']} | {_f(g['distance_pct'], 2, True)} | "
-            f"{_f(g['saving_pct'], 2)} | {_f(g['per_km_pct'], 2)} | {_f(g['ceiling_pct'], 2)} | {_f(g['share'], 3)} | "
+            f"{_f(g['saving_pct'], 2)} | {_f(g['per_km_pct'], 2)} | {_ceiling(g)} | {_f(g['share'], 3)} | "
             f"{g['collisions']} |"
         )
-    note = "\nThe humans are the origin of both axes. "
+    note = (
+        "\nThe humans are the origin of both axes. The oracle's saving at a row's distance is exact (marked *) where an "
+        "oracle was solved to each of its runs' own end positions (oracle.end_target; the share is then the mean of "
+        "the runs' shares), else read off the curve of the oracles at the humans' end positions moved by "
+        "oracle.end_offset_pct, linear between them. "
+    )
     for on in sorted({events(g) for g in groups}):
         d, _ = ceiling(groups, on)
         note += (
@@ -175,9 +238,23 @@ def plot_distance(groups: list[dict], path: Path, mark: str | None = None) -> Pa
     fams = sorted({g["family"] for g in groups}, key=lambda f: (f == "oracle", f))
     for i, fam in enumerate(fams):
         gs = sorted((g for g in groups if g["family"] == fam), key=lambda g: g["distance_pct"])
+        if fam == "oracle":  # the curve (the humans' end moved), and the oracles at runs' own end positions
+            curve = [g for g in gs if not g["target"]]
+            own = [g for g in gs if g["target"]]
+            ax.plot([g["distance_pct"] for g in curve], [g["saving_pct"] for g in curve], "ks-", label="oracle")
+            if own:
+                ax.errorbar(
+                    [g["distance_pct"] for g in own],
+                    [g["saving_pct"] for g in own],
+                    yerr=[g["saving_std"] for g in own],
+                    fmt="k*",
+                    ms=10,
+                    capsize=3,
+                    label="oracle at a setting's own end positions",
+                )
+            continue
         x, y = [g["distance_pct"] for g in gs], [g["saving_pct"] for g in gs]
-        style = dict(color="k", marker="s", ls="-") if fam == "oracle" else dict(color=f"C{i}", marker="o", ls=":")
-        ax.errorbar(x, y, yerr=[g["saving_std"] for g in gs], capsize=3, label=fam, **style)
+        ax.errorbar(x, y, yerr=[g["saving_std"] for g in gs], capsize=3, label=fam, color=f"C{i}", marker="o", ls=":")
         for g in gs:
             if mark is not None and fam == "RL" and g["setting"] == mark:
                 ax.scatter([g["distance_pct"]], [g["saving_pct"]], s=220, facecolors="none", edgecolors="C3", zorder=5)
@@ -207,6 +284,7 @@ CSV_KEYS = (
     "saving_std",
     "per_km_pct",
     "ceiling_pct",
+    "ceiling_kind",
     "share",
     "collisions",
     "run",
