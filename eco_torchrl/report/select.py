@@ -52,7 +52,10 @@ def _training(m: dict, run: Path) -> dict:
     ck = m.get("checkpoint")
     f = Path(str(ck)) / "metrics.json" if ck else None
     if f is None or not f.is_file():
-        raise SelectError(f"{run}: its checkpoint {ck!r} is not a training run dir with metrics.json")
+        raise SelectError(
+            f"{run}: its checkpoint {ck!r} is not a training run dir with metrics.json (the rule reads the "
+            "run's own validation stress rows: evaluate a trained run, checkpoint=<its run dir>)"
+        )
     return json.loads(f.read_text()).get("training") or {}
 
 
