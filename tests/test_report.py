@@ -438,6 +438,7 @@ def test_report_select_judges_each_run_by_its_weakest_energy_margin_the_string_a
     bad = {
         "a": {"fuel_per_km_vs_idm": 1.1, "emergency_brake_frac": 0.0005, "emergency_brake_idm": 0.0},
         "b": {"fuel_per_km_vs_idm": 0.9, "emergency_brake_frac": 0.01, "emergency_brake_idm": 0.002},
+        "c": {"fuel_per_km_vs_idm": 1.2, "emergency_brake_frac": 0.01, "emergency_brake_idm": 0.0},  # fails twice
     }
     for s in (0, 1):
         _val_eval(
@@ -450,9 +451,10 @@ def test_report_select_judges_each_run_by_its_weakest_energy_margin_the_string_a
     assert d0["energy"] == pytest.approx(0.0)  # the weakest model (the Ford Fusion at IDM's saving), not the mean
     assert d0["string"] == pytest.approx(2.0) and d0["score"] == pytest.approx(1.0) and d0["families_failed"] == 0
     w0 = runs["w0"]
-    assert w0["families_failed"] == 2 and w0["score"] == pytest.approx(0.5 * (6.0 + 2.0) - 20.0)
+    assert w0["families_failed"] == 3 and len(w0["failures"]) == 4  # a family failing twice counts once
+    assert w0["score"] == pytest.approx(0.5 * (6.0 + 2.0) - 30.0)
     out = capsys.readouterr().out
-    assert "reward.w_headway=0.6" in out and "**(base)**" in out and "-17.00 [" in out  # paired by seed
+    assert "reward.w_headway=0.6" in out and "**(base)**" in out and "-27.00 [" in out  # paired by seed
     # what the rule cannot judge is one line naming the fix
     _val_eval(tmp_path / "t", "x", _trained(tmp_path / "t", "tx", ok), 0, idm, idm, split="test")
     assert main(["select", str(tmp_path / "t")]) == 2

@@ -60,8 +60,8 @@ def _training(m: dict, run: Path) -> dict:
 
 
 def stress_failures(training: dict) -> tuple[list[str], dict]:
-    """The stress families best.pt's validation row fails (fuel per km above IDM's, emergency braking above
-    the allowance), and that row's families."""
+    """Why best.pt's validation row fails its stress families (fuel per km above IDM's, emergency braking
+    above the allowance: a family may fail on both), and that row's families."""
     at = [v for v in training.get("validation", []) if v.get("episode") == training.get("best_episode")]
     fams = (at[-1] if at else {}).get("stress_by_family") or {}
     failed = []
@@ -102,6 +102,7 @@ def judge(m: dict, training: dict, run: Path, row: str = "ecofollower") -> dict:
         - b["platoon"]["string"]["vt_micro"]["saving_vs_baseline_pct"]
     )
     failed, fams = stress_failures(training)
+    n_failed = len({f.split(":")[0] for f in failed})  # families, each counted once
     lag = p["distance_gap_vs_human_pct"] < -MAX_LAG_PCT
     hard = p["collisions"] + p.get("stalled_events", 0) + int(lag)
     energy = min(margins.values())
@@ -109,10 +110,10 @@ def judge(m: dict, training: dict, run: Path, row: str = "ecofollower") -> dict:
         "energy": energy,
         "string": string,
         "families": len(fams),
-        "families_failed": len(failed),
+        "families_failed": n_failed,
         "failures": failed,
         "hard": hard,
-        "score": 0.5 * (energy + string) - FAMILY_PENALTY * len(failed) - HARD_PENALTY * hard,
+        "score": 0.5 * (energy + string) - FAMILY_PENALTY * n_failed - HARD_PENALTY * hard,
         **{f"margin:{k}": v for k, v in margins.items()},
         "distance_pct": p["distance_gap_vs_human_pct"],
     }
@@ -156,9 +157,9 @@ def group_judged(rows: list[dict]) -> list[dict]:
     return sorted(out, key=lambda g: -g["score"])
 
 
-def paired_score(a: dict, b: dict) -> tuple[float, float, int]:
-    """Mean and 95 % half-width of a's score minus b's over the seeds both have."""
-    sa, sb = ({r["seed"]: r["score"] for r in g["rows"]} for g in (a, b))
+def paired(a: dict, b: dict, key: str = "score") -> tuple[float, float, int]:
+    """Mean and 95 % half-width of a's ``key`` minus b's over the seeds both have, and their number."""
+    sa, sb = ({r["seed"]: r[key] for r in g["rows"]} for g in (a, b))
     common = sorted(set(sa) & set(sb) - {None})
     if not common:
         return math.nan, math.nan, 0
@@ -172,7 +173,7 @@ def render_judged(groups: list[dict], against: str | None = None) -> str:
         "| setting | n | score | energy (min margin over IDM) | "
         + " | ".join(f"margin {k}" for k in MODELS)
         + " | string margin | stress families failed | hard | distance (%) |"
-        + (" paired score vs base |" if base else "")
+        + (" paired vs base: score, energy, string |" if base else "")
     )
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     for g in groups:
@@ -188,7 +189,12 @@ def render_judged(groups: list[dict], against: str | None = None) -> str:
             f"{g['distance_pct']:+.2f}",
         ]
         if base:
-            d, h, n = paired_score(g, base)
-            cells.append("-" if g is base or not n else f"{d:+.2f} [{d - h:+.2f}, {d + h:+.2f}] (n={n})")
+            ds = [paired(g, base, k) for k in ("score", "energy", "string")]
+            n = ds[0][2]
+            cells.append(
+                "-"
+                if g is base or not n
+                else "; ".join(f"{d:+.2f} [{d - h:+.2f}, {d + h:+.2f}]" for d, h, _ in ds) + f" (n={n})"
+            )
         lines.append("| " + " | ".join(cells) + " |")
     return "## The selection rule (validation data only)\n\n" + RULE + ".\n\n" + "\n".join(lines) + "\n"
