@@ -76,6 +76,7 @@ nav:
       - Real vehicles (FASTSim): energy.md
       - A preview of the leader: preview.md
       - Oracle: oracle.md
+      - Fuel against distance, choosing a default: distance.md
       - MPC: mpc.md
       - IDM calibration and synthetic data: calibrate_synthetic.md
       - SUMO fuel models: sumo_fuel.md

@@ -57,7 +57,7 @@ def _target(m: dict) -> tuple[str, str] | None:
 def _oracle_setting(m: dict) -> str:
     e = m["oracle"]["end_target"]
     t = _target(m)
-    s = "the humans' end" if t is None else f"{e['row']}'s own end ({_setting(Path(t[0]))})"
+    s = "the humans' end" if t is None else f"{e['row']}'s own end ({_setting(Path(t[0]), family_of(e['row']))})"
     return (
         s
         + (f" {e['offset_pct']:+g} %" if e["offset_pct"] else "")
