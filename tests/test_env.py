@@ -353,6 +353,57 @@ def test_eval_walks_every_event_exactly_once(small, B):
     assert torch.equal(rec2["v"], rec["v"])
 
 
+def _stepped(env, policy):
+    """The trajectories of ``policy`` through TorchRL's step API: a reset, then ``policy`` and
+    ``step_and_maybe_reset`` until every event is done (what ``CarFollowingEnv.drive`` must reproduce)."""
+    td = env.reset()
+    while not env.all_done:
+        _, td = env.step_and_maybe_reset(policy(td))
+    return {k: v.clone() for k, v in env.recorded.items()}
+
+
+@pytest.mark.parametrize("B", [3, 16])
+def test_drive_matches_the_step_api_and_a_reused_env_drives_as_a_fresh_one(small, B):
+    from eco_torchrl.env.rollout import ReplicaPolicies
+    from eco_torchrl.env.safety import with_safety_filter
+    from eco_torchrl.params import SafetyParams
+
+    g = torch.Generator().manual_seed(1)
+    table = torch.rand(10, small.td["v"].shape[1], generator=g) * 5 - 1.5  # biased up: the filter steps in
+    safety, env_cfg = SafetyParams(), CFG.env
+    policies = [  # two policies in one batch (replicas), behind the filter; then another pair
+        with_safety_filter(ReplicaPolicies([(idm_policy(key="state"), 1), (_table_policy(table), 1)]), safety, env_cfg),
+        with_safety_filter(
+            ReplicaPolicies([(_table_policy(table.flip(1)), 1), (idm_policy(IDMParams(v0=20.0)), 1)]), safety, env_cfg
+        ),
+    ]
+
+    def make():
+        return CarFollowingEnv(
+            small,
+            [CFG.reward, CFG.reward],
+            CFG.env,
+            batch_size=B,
+            mode="eval",
+            record=True,
+            safety_filter=True,
+            replicas=2,
+        )
+
+    reused = make()
+    for policy in policies:
+        assert set(reused.inputs_of(policy)) <= {"observation", "state", "event", "t"}  # (only what it reads)
+        assert reused.drive(policy, 10_000)
+        want = _stepped(make(), policy)
+        assert want["shield_active"].any()
+        assert set(reused.recorded) == set(want)
+        for k, v in want.items():
+            assert torch.equal(reused.recorded[k], v), k
+    assert not make().drive(policies[0], 3)  # too few steps: not done
+    own = TensorDictModule(lambda a: a, in_keys=["action"], out_keys=["action"])  # reads its own last output
+    assert reused.inputs_of(own) is None  # (env_trajectories then steps it through step_and_maybe_reset)
+
+
 # ------------------------------------------------------------ numerics at the edges
 def test_near_zero_speed_long_and_short_events():
     T = 5000

@@ -648,26 +648,46 @@ class CarFollowingEnv(EnvBase):
         zeros = (torch.zeros_like(s.v) for _ in range(3))  # (three tensors: TorchRL's merge writes into them)
         return TensorDict._new_unsafe(self._input_values(s, *zeros), batch_size=self.batch_size, device=self.device)
 
-    def _input_values(self, s: Slots, accel, fuel, jerk) -> dict:
+    INPUT_KEYS = (
+        "observation",
+        "state",
+        "event",
+        "t",
+        "accel",
+        "fuel",
+        "jerk",
+        "ttc",
+        "headway",
+        "collision",
+        "done",
+        "terminated",
+        "truncated",
+    )  # the entries of a step's input (``_input_values``), in order
+
+    def _input_values(self, s: Slots, accel, fuel, jerk, keys=INPUT_KEYS, state=None, obs=None) -> dict:
         """The entries of a step's input at the slots ``s`` (what a reset returns, and what a step that restarts
-        its ended slots passes on): ``accel``, ``fuel``, ``jerk`` [B] of the last step (0 after a reset)."""
-        state = torch.stack([s.v, s.gap, s.rel], -1)
-        false1 = torch.zeros_like(s.active).unsqueeze(-1)
-        return {
-            "observation": self._observe(state, s.a_prev, s.ev, s.t, s.noise_z),
-            "state": state,
-            "event": s.ev.clone(),
-            "t": s.t.clone(),
-            "accel": accel.unsqueeze(-1),
-            "fuel": fuel.unsqueeze(-1),
-            "jerk": jerk.unsqueeze(-1),
-            "ttc": ttc(s.gap, s.rel).unsqueeze(-1),
-            "headway": time_headway(s.gap, s.v).unsqueeze(-1),
-            "collision": false1,
-            "done": false1.clone(),
-            "terminated": false1.clone(),
-            "truncated": false1.clone(),
+        its ended slots passes on): ``accel``, ``fuel``, ``jerk`` [B] of the last step (0 after a reset).
+        ``keys``: only these entries (of ``INPUT_KEYS``; the others are not computed); ``state``, ``obs``: the
+        slots' state and observation, already computed (as ``_advance`` computes them for slots that go on)."""
+        if state is None and ("state" in keys or "observation" in keys):
+            state = torch.stack([s.v, s.gap, s.rel], -1)
+        false1 = torch.zeros_like(s.active).unsqueeze(-1) if "collision" in keys or "done" in keys else None
+        make = {
+            "observation": lambda: obs if obs is not None else self._observe(state, s.a_prev, s.ev, s.t, s.noise_z),
+            "state": lambda: state,
+            "event": lambda: s.ev.clone(),
+            "t": lambda: s.t.clone(),
+            "accel": lambda: accel.unsqueeze(-1),
+            "fuel": lambda: fuel.unsqueeze(-1),
+            "jerk": lambda: jerk.unsqueeze(-1),
+            "ttc": lambda: ttc(s.gap, s.rel).unsqueeze(-1),
+            "headway": lambda: time_headway(s.gap, s.v).unsqueeze(-1),
+            "collision": lambda: false1,
+            "done": lambda: false1.clone(),
+            "terminated": lambda: torch.zeros_like(s.active).unsqueeze(-1),
+            "truncated": lambda: torch.zeros_like(s.active).unsqueeze(-1),
         }
+        return {k: make[k]() for k in keys}
 
     def _restart_slots(self, mask: torch.Tensor, z_new) -> torch.Tensor:
         """Restart the slots of ``mask`` (``_restart``), its draws refilled first; the slots that started."""
@@ -722,6 +742,61 @@ class CarFollowingEnv(EnvBase):
             "terminated": step.collision.unsqueeze(-1),
             "truncated": truncated.unsqueeze(-1),
         }
+
+    def inputs_of(self, policy) -> tuple | None:
+        """The step's input entries (of ``INPUT_KEYS``) ``policy`` reads (``policy.in_keys``; all without
+        one); None when it reads another one (an entry of its own from the step before): ``drive`` cannot
+        drive it."""
+        wanted = getattr(policy, "in_keys", None)
+        if wanted is None:
+            return self.INPUT_KEYS
+        wanted = set(wanted)
+        keys = tuple(k for k in self.INPUT_KEYS if k in wanted)
+        return keys if len(keys) == len(wanted) else None
+
+    @torch.no_grad()
+    def drive(self, policy, max_steps: int) -> bool:
+        """Eval mode with ``record``: a full reset, then ``policy`` (a TensorDict module from the step's input
+        entries to ``action``, maybe behind the safety filter, which adds ``shield_active``) drives every event
+        to its end in at most ``max_steps`` steps; whether it finished (the trajectories: ``recorded``). The
+        same steps, restarts and records as a loop of ``policy`` and ``step_and_maybe_reset`` (``_cycle``),
+        without what no one reads: the step's ``next`` entries, the input entries the policy does not read
+        (``policy.in_keys``: all of them without one), TorchRL's per-step bookkeeping."""
+        if self.mode != "eval" or not self.record:
+            raise ValueError("CarFollowingEnv.drive: an eval-mode env with record=True")
+        keys = self.inputs_of(policy)
+        if keys is None:
+            raise ValueError(f"CarFollowingEnv.drive: the policy reads more than {self.INPUT_KEYS}")
+        B, dev = self.batch_size, self.device
+        td = self.reset().select(*keys)
+        for _ in range(max_steps):
+            if self.all_done:
+                return True
+            td = policy(td)
+            a = self._action(td)
+            self._step_noise()
+            s = self._slots
+            step, truncated, after, state, obs = self._advance_step(a, s)
+            done = step.collision | truncated
+            self._record_step(s, a, step, td.get("shield_active", None))
+            zero = None
+            if bool(done.any()):  # (as _cycle: the restart of the slots the step ended)
+                after, self._head, self._taken, self._next, started = self._restart_step(
+                    done, after, self._head, self._taken, self._next, self._draws, self._z_fresh
+                )
+                self._record_start(after, started)
+                state = obs = None
+                zero = torch.zeros_like(step.accel)
+            self._slots = after
+            values = (
+                (step.accel, step.fuel, step.jerk)
+                if zero is None
+                else (torch.where(done, zero, x) for x in (step.accel, step.fuel, step.jerk))
+            )
+            td = TensorDict._new_unsafe(
+                self._input_values(after, *values, keys=keys, state=state, obs=obs), batch_size=B, device=dev
+            )
+        return self.all_done
 
     def _step_and_maybe_reset(self, tensordict: TensorDictBase) -> tuple[TensorDictBase, TensorDictBase]:
         """TorchRL's ``step_and_maybe_reset``, its partial reset as masks in the same pure function as the step

@@ -136,8 +136,8 @@ class ReplicaPolicies(TensorDictModuleBase):
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:
         per, start, actions = td.batch_size[0] // self.replicas, 0, []
-        for policy, r in zip(self.policies, self.counts):
-            actions.append(policy(td[start : start + r * per].select(*policy.in_keys)).get("action"))
+        for policy, r in zip(self.policies, self.counts):  # (the entries it reads, then its rows: no other entry cut)
+            actions.append(policy(td.select(*policy.in_keys)[start : start + r * per]).get("action"))
             start += r * per
         td.set("action", torch.cat(actions))
         return td
@@ -167,8 +167,12 @@ def env_trajectories(es: EventSet, policy, env_cfg, reward_cfg=None, env=None, s
             device=policy_device(policy),
         )
     policy = with_safety_filter(policy, safety, env_cfg)
-    td = env.reset()
     max_steps = int(es.length.max()) * (len(es) // env.batch_size[0] + 2)
+    if isinstance(env, CarFollowingEnv) and env.inputs_of(policy) is not None:  # the env's own loop
+        if not env.drive(policy, max_steps):
+            raise RuntimeError("evaluation did not finish every event")
+        return {k: v.cpu() for k, v in env.recorded.items()}
+    td = env.reset()
     for _ in range(max_steps):
         if env.all_done:
             break
