@@ -351,3 +351,44 @@ def test_the_losses_member_major_flat_batch_is_each_members_own(members):
         alone = StackedMLP(1, 4, 2, [8, 8])
         alone.load_state_dict({k: v[p : p + 1] for k, v in net.state_dict().items()})
         assert torch.allclose(net(flat).reshape(members, 5, 2)[p], alone(x[p]), atol=1e-6)
+
+
+def test_a_members_policy_runs_as_its_plan_to_the_bit():
+    """The exported policy of 3 stacked members (the gap range, the normalisation, the stacked MLP, the tanh
+    bound) behind the safety filter, beside IDM in one batch: its ``tensor_plan`` over a dict writes what the
+    TensorDict modules write (``CarFollowingEnv.drive`` steps every evaluation through the plan)."""
+    from tensordict import TensorDict
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    from eco_torchrl.env import idm_policy
+    from eco_torchrl.env.plan import tensor_plan
+    from eco_torchrl.env.rollout import ReplicaPolicies
+    from eco_torchrl.env.safety import with_safety_filter
+    from eco_torchrl.params import SafetyParams
+    from eco_torchrl.rl.builders import action_spec_of, make_actor, make_policy
+
+    cfg = typed_config("config", ["logger=none"])
+    torch.manual_seed(0)
+    actor = make_actor(cfg.agent, 3, action_spec_of(cfg.env), 3)
+    for m in actor.modules():  # (built empty: each member initialised as a lone network)
+        for p in range(3) if hasattr(m, "init_member_") else ():
+            m.init_member_(p)
+    net = make_policy(actor, torch.tensor([10.0, 20.0, 0.0]), torch.tensor([5.0, 15.0, 2.0]), 60.0, members=3)
+    policy = with_safety_filter(ReplicaPolicies([(idm_policy(key="state"), 1), (net, 3)]), SafetyParams(), cfg.env)
+    n = 4 * 7
+    g = torch.Generator().manual_seed(3)
+    state = torch.stack(
+        [torch.rand(n, generator=g) * 30, torch.rand(n, generator=g) * 120 - 2, torch.randn(n, generator=g) * 3], -1
+    )
+    entries = {"observation": state.clone(), "state": state}
+    plan = tensor_plan(policy)
+    assert plan is not None
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        want = policy(TensorDict(dict(entries), [n]))
+        got = dict(entries)
+        plan(got)
+    assert set(got) == set(want.keys())
+    assert want["shield_active"].any()
+    for k in got:
+        assert torch.equal(got[k], want[k]), k
+    assert tensor_plan(torch.nn.Sequential()) is None  # (a module it does not know: no plan, run as it is)

@@ -17,6 +17,7 @@ from ..physics.fuel_models import fuel_rate
 from ..physics.observation import ObsSpec, lead_preview, observation, preview_noise_std
 from ..physics.platoon import drivers_step, equilibrium_gap
 from ..physics.reward import RewardParams, reward, slot_params
+from .plan import tensor_plan
 
 INDICATORS = ("fuel", "jerk", "ttc", "headway")
 
@@ -761,18 +762,24 @@ class CarFollowingEnv(EnvBase):
         to its end in at most ``max_steps`` steps; whether it finished (the trajectories: ``recorded``). The
         same steps, restarts and records as a loop of ``policy`` and ``step_and_maybe_reset`` (``_cycle``),
         without what no one reads: the step's ``next`` entries, the input entries the policy does not read
-        (``policy.in_keys``: all of them without one), TorchRL's per-step bookkeeping."""
+        (``policy.in_keys``: all of them without one), TorchRL's per-step bookkeeping; a policy with a plan
+        (``env.plan.tensor_plan``) runs as its plan, over a dict of those entries."""
         if self.mode != "eval" or not self.record:
             raise ValueError("CarFollowingEnv.drive: an eval-mode env with record=True")
         keys = self.inputs_of(policy)
         if keys is None:
             raise ValueError(f"CarFollowingEnv.drive: the policy reads more than {self.INPUT_KEYS}")
         B, dev = self.batch_size, self.device
+        plan = tensor_plan(policy)  # (None: the policy runs as the TensorDict module it is)
         td = self.reset().select(*keys)
+        td = {k: td.get(k) for k in keys} if plan is not None else td
         for _ in range(max_steps):
             if self.all_done:
                 return True
-            td = policy(td)
+            if plan is not None:
+                plan(td)
+            else:
+                td = policy(td)
             a = self._action(td)
             self._step_noise()
             s = self._slots
@@ -793,9 +800,9 @@ class CarFollowingEnv(EnvBase):
                 if zero is None
                 else (torch.where(done, zero, x) for x in (step.accel, step.fuel, step.jerk))
             )
-            td = TensorDict._new_unsafe(
-                self._input_values(after, *values, keys=keys, state=state, obs=obs), batch_size=B, device=dev
-            )
+            td = self._input_values(after, *values, keys=keys, state=state, obs=obs)
+            if plan is None:
+                td = TensorDict._new_unsafe(td, batch_size=B, device=dev)
         return self.all_done
 
     def _step_and_maybe_reset(self, tensordict: TensorDictBase) -> tuple[TensorDictBase, TensorDictBase]:

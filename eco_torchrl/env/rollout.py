@@ -21,6 +21,7 @@ from ..physics import IDMParams, idm_acceleration, simulate
 from ..physics.avoidability import classify_collisions
 from ..physics.metrics import step_masks, trajectory_metrics
 from .car_following import CarFollowingEnv
+from .plan import tensor_plan
 from .policies import human_policy, idm_policy
 from .safety import with_safety_filter
 
@@ -141,6 +142,24 @@ class ReplicaPolicies(TensorDictModuleBase):
             start += r * per
         td.set("action", torch.cat(actions))
         return td
+
+    def tensor_plan(self):
+        """``forward`` over a dict of tensors (``env.plan``; None when one of the policies has no plan)."""
+        plans = [tensor_plan(p) for p in self.policies]
+        if any(p is None for p in plans):
+            return None
+        parts = list(zip(plans, [list(p.in_keys) for p in self.policies], self.counts))
+
+        def plan(d: dict) -> None:
+            per, start, actions = next(iter(d.values())).shape[0] // self.replicas, 0, []
+            for p, keys, r in parts:
+                sub = {k: d[k][start : start + r * per] for k in keys}
+                p(sub)
+                actions.append(sub["action"])
+                start += r * per
+            d["action"] = torch.cat(actions)
+
+        return plan
 
 
 def split_replicas(traj: dict[str, torch.Tensor], replicas: int) -> list[dict[str, torch.Tensor]]:

@@ -44,8 +44,20 @@ class SafetyFilter(TensorDictModuleBase):
         return cls(p, e.a_min, e.a_max, e.a_emergency, e.dt, e.gap_update)
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:
-        s = td.get("state")
-        a_pol = td.get("action")
+        for k, v in self._filtered(td.get("state"), td.get("action")).items():
+            td.set(k, v)
+        return td
+
+    def tensor_plan(self):
+        """``forward`` over a dict of tensors (``env.plan``)."""
+
+        def plan(d: dict) -> None:
+            d.update(self._filtered(d["state"], d["action"]))
+
+        return plan
+
+    def _filtered(self, s, a_pol) -> dict:
+        """The entries the filter writes, in order: the policy's command, the applied one, the flags."""
         a, active, emergency = filter_accel(
             a_pol[..., 0],
             s[..., 0],
@@ -58,11 +70,12 @@ class SafetyFilter(TensorDictModuleBase):
             self.dt,
             self.gap_update,
         )
-        td.set("action_policy", a_pol)
-        td.set("action", a.unsqueeze(-1).to(a_pol.dtype))
-        td.set("shield_active", active.unsqueeze(-1))
-        td.set("emergency_brake", emergency.unsqueeze(-1))
-        return td
+        return {
+            "action_policy": a_pol,
+            "action": a.unsqueeze(-1).to(a_pol.dtype),
+            "shield_active": active.unsqueeze(-1),
+            "emergency_brake": emergency.unsqueeze(-1),
+        }
 
 
 def filter_params(p) -> SafetyParams | None:

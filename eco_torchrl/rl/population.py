@@ -40,6 +40,8 @@ from torch import nn
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.modules import AdditiveGaussianModule, OrnsteinUhlenbeckProcessModule
 
+from ..env.plan import tensor_plan
+
 
 # ---------------------------------------------------------------- stacked networks
 class StackedLinear(nn.Module):
@@ -314,3 +316,18 @@ class MembersPolicy(TensorDictModuleBase):
         for k in self.out_keys:
             td.set(k, out.get(k).reshape(n, *out.get(k).shape[2:]))
         return td
+
+    def tensor_plan(self):
+        """``forward`` over a dict of tensors (``env.plan``; None when the stacked module has no plan)."""
+        inner, P = tensor_plan(self.module), self.members
+        if inner is None:
+            return None
+
+        def plan(d: dict) -> None:
+            n = d[self.in_keys[0]].shape[0]
+            sub = {k: d[k].reshape(P, n // P, *d[k].shape[1:]) for k in self.in_keys}
+            inner(sub)
+            for k in self.out_keys:
+                d[k] = sub[k].reshape(n, *sub[k].shape[2:])
+
+        return plan
