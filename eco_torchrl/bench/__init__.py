@@ -8,6 +8,7 @@
     python -m eco_torchrl.bench env --profile    one step's cost per batch size: physics share, aten ops, recompiles
     python -m eco_torchrl.bench population [--members P] [hydra overrides]   a population of 15 vs one member alone
     python -m eco_torchrl.bench peers [hydra overrides]   the project's learner vs Stable-Baselines3's TD3 and SAC on one machine
+    python -m eco_torchrl.bench evaluation --run DIR [hydra overrides]   a default run's 12 validations and its final test evaluation, on DIR's best.pt
     python -m eco_torchrl.bench all     (idm, env, train, mpc; the oracle, population and peers benches take minutes, run them alone)
 
 Defaults to data=ngsim when the real data is found, else the synthetic events.
@@ -34,8 +35,8 @@ from torch.profiler import ProfilerActivity, profile
 
 from ..apps.common import reported, subcommand, tool, typed
 from ..apps.config import compose
-from ..apps.evaluate import member_generalization
-from ..apps.train import selected
+from ..apps.evaluate import baseline_trajectories, compare_models, member_generalization
+from ..apps.train import FINAL_BASELINES, selected
 from ..control.mpc import BatchedMPC, mpc_policy
 from ..control.oracle.problem import Rules
 from ..control.oracle.solve import event_fuel_ml, solve
@@ -502,6 +503,38 @@ def bench_train(overrides: list[str]) -> dict:
     }
 
 
+def bench_evaluation(overrides: list[str]) -> dict:
+    """What a training run spends on evaluating, without the training: the validations of a default run (the
+    ``Validator`` of a fresh ``Trainer``, called ``episodes / eval_interval`` times) and its final test
+    evaluation (``apps/train.py``'s: the human and IDM rows, the generalization report, the test rows of
+    ``--run DIR``'s best.pt, a finished run's). The wall times, and the two together (issue 42's goal: <= 30 s)."""
+    if "--run" not in overrides:
+        raise SystemExit("bench evaluation: --run DIR (a finished training run, e.g. of python train.py data=ngsim)")
+    i = overrides.index("--run")
+    run, overrides = Path(overrides[i + 1]), overrides[:i] + overrides[i + 2 :]
+    cfg = _cfg("config", ["logger=none", *overrides])
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    sp = build_splits(cfg.data)
+    n = max(1, cfg.episodes // cfg.eval_interval)
+    with tempfile.TemporaryDirectory() as tmp:
+        validator = Trainer(cfg, sp, tmp).validator
+        t0 = time.perf_counter()
+        for _ in range(n):
+            validator()
+        t_val = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    driven = baseline_trajectories(cfg, sp.test, FINAL_BASELINES)
+    if cfg.generalization:
+        member_generalization(cfg, [selected(run)], [cfg.reward], f"{cfg.data.source} test", sp.test)
+    compare_models(cfg, sp, sp.test, FINAL_BASELINES, selected(run), driven=driven)
+    t_final = time.perf_counter() - t0
+    print(f"data: {sp.data}; torch threads {torch.get_num_threads()}; best.pt of {run}")
+    print(f"validation ({n} calls): {t_val:.1f} s; final test evaluation: {t_final:.1f} s")
+    print(f"validation and final test evaluation: {t_val + t_final:.1f} s (goal <= 30 s)")
+    return {"validation_s": t_val, "final_evaluation_s": t_final}
+
+
 POPULATION_WEIGHTS = (0.0, 0.5, 1.0, 2.0, 4.0)  # sweeps/reward_ablation.yaml's reward.w_fuel (x seeds 0, 1, 2)
 
 
@@ -726,6 +759,7 @@ def main(argv=None) -> int:
         "oracle": bench_oracle,
         "population": bench_population,
         "peers": bench_peers,
+        "evaluation": bench_evaluation,
     }
     got = subcommand(argv, __doc__, (*table, "all"), "benchmark")
     if isinstance(got, int):
@@ -733,7 +767,7 @@ def main(argv=None) -> int:
     what, rest = got
     torch.set_flush_denormal(True)
     for k in (
-        [k for k in table if k not in ("oracle", "population", "peers")] if what == "all" else [what]
+        [k for k in table if k not in ("oracle", "population", "peers", "evaluation")] if what == "all" else [what]
     ):  # minutes each
         if what == "all":
             print(f"=== bench {k}")
