@@ -21,6 +21,7 @@ from ..physics import IDMParams, idm_acceleration, simulate
 from ..physics.avoidability import classify_collisions
 from ..physics.metrics import step_masks, trajectory_metrics
 from .car_following import CarFollowingEnv
+from .plan import tensor_plan
 from .policies import human_policy, idm_policy
 from .safety import with_safety_filter
 
@@ -136,11 +137,29 @@ class ReplicaPolicies(TensorDictModuleBase):
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:
         per, start, actions = td.batch_size[0] // self.replicas, 0, []
-        for policy, r in zip(self.policies, self.counts):
-            actions.append(policy(td[start : start + r * per].select(*policy.in_keys)).get("action"))
+        for policy, r in zip(self.policies, self.counts):  # (the entries it reads, then its rows: no other entry cut)
+            actions.append(policy(td.select(*policy.in_keys)[start : start + r * per]).get("action"))
             start += r * per
         td.set("action", torch.cat(actions))
         return td
+
+    def tensor_plan(self):
+        """``forward`` over a dict of tensors (``env.plan``; None when one of the policies has no plan)."""
+        plans = [tensor_plan(p) for p in self.policies]
+        if any(p is None for p in plans):
+            return None
+        parts = list(zip(plans, [list(p.in_keys) for p in self.policies], self.counts))
+
+        def plan(d: dict) -> None:
+            per, start, actions = next(iter(d.values())).shape[0] // self.replicas, 0, []
+            for p, keys, r in parts:
+                sub = {k: d[k][start : start + r * per] for k in keys}
+                p(sub)
+                actions.append(sub["action"])
+                start += r * per
+            d["action"] = torch.cat(actions)
+
+        return plan
 
 
 def split_replicas(traj: dict[str, torch.Tensor], replicas: int) -> list[dict[str, torch.Tensor]]:
@@ -167,8 +186,12 @@ def env_trajectories(es: EventSet, policy, env_cfg, reward_cfg=None, env=None, s
             device=policy_device(policy),
         )
     policy = with_safety_filter(policy, safety, env_cfg)
-    td = env.reset()
     max_steps = int(es.length.max()) * (len(es) // env.batch_size[0] + 2)
+    if isinstance(env, CarFollowingEnv) and env.inputs_of(policy) is not None:  # the env's own loop
+        if not env.drive(policy, max_steps):
+            raise RuntimeError("evaluation did not finish every event")
+        return {k: v.cpu() for k, v in env.recorded.items()}
+    td = env.reset()
     for _ in range(max_steps):
         if env.all_done:
             break
