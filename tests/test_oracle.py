@@ -466,6 +466,7 @@ def test_oracle_end_target_reads_an_evaluations_trajectories(tmp_path, capsys):
         od,
     )
     assert m["oracle"]["end_target"]["row"] == "idm" and m["oracle"]["events_hard_violated"] == 0
+    assert "end_dist" not in m["oracle"]["rules"]  # (the per-event targets are the evaluation's, not repeated)
     assert m["models"]["oracle"]["distance_gap_vs_human_pct"] == pytest.approx(
         e["models"]["idm"]["distance_gap_vs_human_pct"], abs=0.02
     )

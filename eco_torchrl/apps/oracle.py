@@ -121,7 +121,7 @@ def run(raw: DictConfig, out: Path, log=say) -> dict:
     block = {
         "solver": p.solver,
         "params": asdict(p),
-        "rules": {k: v for k, v in asdict(rules).items() if k != "p"},
+        "rules": {k: v for k, v in asdict(rules).items() if k not in ("p", "end_dist")},  # (end_dist: end_target)
         "n_events": len(es),
         "end_target": {
             "run": p.end_target,
