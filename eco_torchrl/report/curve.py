@@ -13,9 +13,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-import yaml
-
-from .runs import ci95
+from .runs import ci95, run_config
 
 ENV_PREVIEW_KEYS = ("env.preview_s", "env.preview_points")  # used only with env.obs's lead_preview
 
@@ -26,10 +24,9 @@ class CurveError(ValueError):
 
 def config_value(run: Path, key: str) -> float:
     """``key`` (dotted) in the run's resolved config, as a number (the rule above for the preview keys)."""
-    f = Path(run) / ".hydra" / "config.yaml"
-    if not f.is_file():
+    node = run_config(run)
+    if node is None:
         raise CurveError(f"curve: {run} has no .hydra/config.yaml (not a Hydra run dir)")
-    node = yaml.safe_load(f.read_text())
     if key in ENV_PREVIEW_KEYS and "lead_preview" not in ((node.get("env") or {}).get("obs") or []):
         return 0.0
     for part in key.split("."):

@@ -107,7 +107,7 @@ def distance_points(dirs: list[Path]) -> list[dict]:
 
 def _exact_ceilings(pts: list[dict]) -> None:
     """Each point with an oracle solved to its own end positions gets that oracle's saving (``exact_pct``)."""
-    exact = {(run, p["target"][1], events(p)): p["saving_pct"] for p in pts if p["target"] for run in [p["target"][0]]}
+    exact = {(*p["target"], events(p)): p["saving_pct"] for p in pts if p["target"]}  # (run, row, events)
     for p in pts:
         if p["family"] != "oracle":
             hits = [exact[k] for k in ((r, p["row"], events(p)) for r in p["runs"]) if k in exact]

@@ -11,6 +11,8 @@ import math
 import statistics
 from pathlib import Path
 
+import yaml
+
 from ..params import WALL_PARTS, override_key
 
 KEYS = [
@@ -163,6 +165,22 @@ def _num(x) -> float:
     return float(x) if isinstance(x, (int, float)) and x is not None else math.nan
 
 
+def seed_of(overrides: list[str]) -> int | None:
+    """The ``seed=`` among a run's overrides (None without one)."""
+    return next((int(o.split("=", 1)[1]) for o in overrides if o.startswith("seed=")), None)
+
+
+def best_rows(training: dict) -> list[dict]:
+    """The validation rows of a training block at its best.pt's episode."""
+    return [v for v in training.get("validation", []) if v.get("episode") == training.get("best_episode")]
+
+
+def run_config(run: Path) -> dict | None:
+    """A Hydra run's resolved config (``.hydra/config.yaml``) as plain data; None without one."""
+    f = Path(run) / ".hydra" / "config.yaml"
+    return (yaml.safe_load(f.read_text()) or {}) if f.is_file() else None
+
+
 def collect(dirs: list[Path], model: str) -> list[dict]:
     rows = []
     for d in dirs:
@@ -173,7 +191,7 @@ def collect(dirs: list[Path], model: str) -> list[dict]:
             ov = _overrides(f.parent)
             seed = (m.get("training") or {}).get("seed")
             if seed is None:  # an evaluation of a trained run: the seed among its overrides
-                seed = next((int(o.split("=", 1)[1]) for o in ov.split() if o.startswith("seed=")), None)
+                seed = seed_of(ov.split())
             rows.append(
                 {
                     "run": str(f.parent),
@@ -215,7 +233,7 @@ def training_stats(t: dict | None, timing: Path | None = None) -> dict:
         return {}
     best, final = t.get("best_val_score"), t["validation"][-1]["score"]
     wall = json.loads(timing.read_text()) if timing is not None and timing.is_file() else t.get("wall_s")
-    at_best = [v for v in t["validation"] if v.get("episode") == t.get("best_episode")]
+    at_best = best_rows(t)
     return {
         "val_best": best,
         "val_final": final,

@@ -26,9 +26,7 @@ import json
 import math
 from pathlib import Path
 
-import yaml
-
-from .runs import _overrides, ci95, setting_of
+from .runs import _overrides, best_rows, ci95, run_config, seed_of, setting_of
 
 MODELS = ("vt_micro", "hbefa4", "fastsim:2012_Ford_Fusion")  # the energy models the rule reads
 MAX_LAG_PCT = 1.0  # % of the humans' distance (select_max_lag_pct's default)
@@ -62,7 +60,7 @@ def _training(m: dict, run: Path) -> dict:
 def stress_failures(training: dict) -> tuple[list[str], dict]:
     """Why best.pt's validation row fails its stress families (fuel per km above IDM's, emergency braking
     above the allowance: a family may fail on both), and that row's families."""
-    at = [v for v in training.get("validation", []) if v.get("episode") == training.get("best_episode")]
+    at = best_rows(training)
     fams = (at[-1] if at else {}).get("stress_by_family") or {}
     failed = []
     for f, r in fams.items():
@@ -76,8 +74,7 @@ def stress_failures(training: dict) -> tuple[list[str], dict]:
 
 def evaluated_split(run: Path) -> str | None:
     """The events an evaluation run drove (its config's ``split``: test, val, ...), None without its config."""
-    f = run / ".hydra" / "config.yaml"
-    return (yaml.safe_load(f.read_text()) or {}).get("split") if f.is_file() else None
+    return (run_config(run) or {}).get("split")
 
 
 def judge(m: dict, training: dict, run: Path, row: str = "ecofollower") -> dict:
@@ -127,7 +124,7 @@ def collect_judged(dirs: list[Path], row: str = "ecofollower") -> list[dict]:
         if "training" in m:  # a training run itself (its test rows): judged through its validation evaluation
             continue
         ov = _overrides(f.parent).split()
-        seed = next((int(o.split("=", 1)[1]) for o in ov if o.startswith("seed=")), None)
+        seed = seed_of(ov)
         keep = [o for o in ov if not o.startswith(("split=", "fuel_models=", "platoon.pattern=", "data="))]
         out.append(
             {
