@@ -32,7 +32,9 @@ class RewardParams:
     """
 
     w_ttc: NonNegative = 1.0  # weight of F_ttc, the safety term
-    w_headway: NonNegative = 1.0  # weight of F_headway, the efficiency term
+    # weight of F_headway, the efficiency term (0.6 since 0.9.0: chosen on the validation events by
+    # `report select`'s rule over three energy models, the string behind and the stress families, docs/distance.md; the paper: 1)
+    w_headway: NonNegative = 0.6
     w_fuel: NonNegative = 1.0  # weight of F_fuel, the VT-Micro fuel term
     w_jerk: NonNegative = 1.0  # weight of F_jerk, the comfort term
     ttc_threshold: Positive = 4.0  # s: F_ttc = ln(TTC/4) for 0 <= TTC <= 4
