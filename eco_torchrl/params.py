@@ -395,6 +395,11 @@ class AgentConfig:
     # exceed 88 m). The safety filter, the reward and every metric keep the true gap. .inf: no cap.
     obs_gap_max: Annotated[float, Gt(0), MAY_BE_INF] = 100.0
     grad_clip: NonNegative = 10.0  # max gradient norm per network and member (0: off)
+    # n-step returns: each stored transition's reward is the discounted sum of the next n rewards of its episode
+    # within the collected batch (TorchRL's MultiStep; builders.n_step_transitions), bootstrapped at gamma^k
+    # (1: the paper's 1-step TD target)
+    n_step: Count = 1
+    critic_norm: bool = False  # LayerNorm after each hidden layer of the critics (as in SimBa, BRO)
     # learning from the oracle (rl/levers/demonstrations.py): an oracle run dir solved on this run's training events
     # (python -m eco_torchrl.oracle split=train with the run's data settings; any other events are refused)
     demo_oracle: Optional[Text] = None
@@ -435,6 +440,8 @@ class AgentConfig:
             )
         if self.sigma_end > self.sigma_init:
             raise ConfigError(f"{at}sigma_end", f"must be <= {at}sigma_init ({self.sigma_init}), got {self.sigma_end}")
+        if self.n_step > 1 and self.demo_fraction > 0:
+            raise ConfigError(f"{at}n_step", f"> 1 cannot mix with {at}demo_fraction (its transitions are 1-step)")
         for key in ("bc_pretrain_steps", "bc_weight", "demo_fraction"):
             if getattr(self, key) and not self.demo_oracle:
                 raise ConfigError(at + key, f"> 0 needs {at}demo_oracle=<an oracle run dir of the training events>")

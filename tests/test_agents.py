@@ -507,3 +507,39 @@ def test_a_plan_that_did_not_converge_is_no_demonstration(tmp_path):
     assert part.events == len(train) - 2 and part.left_out == 2
     assert len(part) == len(full) - steps[0] - steps[3]
     assert torch.equal(part.obs[: steps[1] + steps[2]], full.obs[steps[0] : steps[0] + steps[1] + steps[2]])
+
+
+# ------------------------------------------------------------------ n-step returns, LayerNorm critics
+def test_n_step_transitions_sum_rewards_within_an_episode_and_take_the_window_ends_flags():
+    """agent.n_step: each reward is the discounted sum of up to n rewards of its episode within the
+    batch, the next observation the one after them, steps_to_next_obs = k; a window that reaches a
+    collision (terminated) carries its terminated flag, so the target never bootstraps past it."""
+    from tensordict import TensorDict
+
+    from eco_torchrl.rl.builders import REPLAY_KEYS, n_step_transitions
+
+    B, T, g = 2, 6, 0.5
+    z = lambda: torch.zeros(B, T, 1, dtype=torch.bool)  # noqa: E731
+    td = TensorDict(
+        {
+            "observation": torch.arange(B * T).float().reshape(B, T, 1),
+            "action": torch.zeros(B, T, 1),
+            "next": {
+                "observation": torch.arange(B * T).float().reshape(B, T, 1) + 1,
+                "reward": torch.arange(1, B * T + 1).float().reshape(B, T, 1),
+                "done": z(),
+                "terminated": z(),
+                "truncated": z(),
+            },
+        },
+        [B, T],
+    )
+    td["next", "done"][0, 3] = td["next", "terminated"][0, 3] = True  # a collision at step 3 of row 0
+    out = n_step_transitions(td, 3, g)
+    assert set(out.keys(True, True)) == {*REPLAY_KEYS, "steps_to_next_obs"}
+    r = td["next", "reward"][..., 0]
+    assert out["steps_to_next_obs"].reshape(B, T).tolist() == [[3, 3, 2, 1, 2, 1], [3, 3, 3, 3, 2, 1]]
+    assert float(out["next", "reward"][0, 0]) == pytest.approx(float(r[0, 0] + g * r[0, 1] + g * g * r[0, 2]))
+    assert float(out["next", "reward"][0, 2]) == pytest.approx(float(r[0, 2] + g * r[0, 3]))  # stops at the end
+    assert out["next", "observation"][..., 0].tolist() == [[3, 4, 4, 4, 6, 6], [9, 10, 11, 12, 12, 12]]
+    assert out["next", "terminated"][..., 0].tolist() == [[False, True, True, True, False, False], [False] * 6]

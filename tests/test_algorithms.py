@@ -170,3 +170,27 @@ def test_the_compiled_update_gives_the_eager_updates_parameters(tmp_path, algo, 
     assert any(not torch.equal(a, b) for a, b in zip(b0, eager))  # and the updates moved it
     for a, b in zip(eager, compiled):
         assert torch.allclose(a, b, rtol=1e-4, atol=5e-5), (algo, members, float((a - b).abs().max()))
+
+
+@pytest.mark.parametrize("algo,members", [("ddpg", 1), ("ddpg", 2), ("sac", 1), ("tqc", 1)])
+def test_n_step_returns_and_layernorm_critics(tmp_path, algo, members):
+    """agent.n_step=3 agent.critic_norm=true: the replay holds each transition's k (<= 3; TorchRL's TD(0)
+    estimator discounts its bootstrap by gamma^k), the critics have a LayerNorm per hidden layer with one
+    (weight, bias) per member, and every member's updates move it, with finite losses. CrossQ's critics,
+    batch-renormalised, refuse the LayerNorm in one line."""
+    from eco_torchrl.rl.population import StackedLayerNorm
+
+    extra = (f"agent={algo}", "agent.compile=false", "agent.n_step=3", "agent.critic_norm=true")
+    tr = _trainer(tmp_path, *extra, members=members)
+    k = tr.buffer.sample(64)["steps_to_next_obs"]
+    assert int(k.min()) >= 1 and int(k.max()) == 3
+    critic = getattr(tr.agent.loss, algorithm_class(algo).critic_params.replace("_params", ""))
+    assert sum(isinstance(m, StackedLayerNorm) for m in critic.modules()) == 2  # [64, 64]: Linear, LN, ReLU x 2
+    ln = [v for k, v in getattr(tr.agent.loss, algorithm_class(algo).critic_params).items(True, True) if k[-2] in "14"]
+    assert len(ln) == 4 and all(v.shape[-2] == members for v in ln)  # (the SAC family: [critics, members, 64])
+    before = _params(tr)
+    for _ in range(3):
+        assert bool(tr.update()[1])
+    assert all(not torch.equal(a, b) for a, b in zip(before, _params(tr)) if a.numel() > 1)
+    with pytest.raises(ValueError, match="agent.critic_norm: crossq's critics are batch-renormalised"):
+        _trainer(tmp_path / "crossq", "agent=crossq", "agent.critic_norm=true")

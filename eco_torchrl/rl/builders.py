@@ -17,6 +17,7 @@ from tensordict.nn import TensorDictModuleBase, TensorDictSequential
 from torch.optim.swa_utils import AveragedModel
 from torchrl.collectors import Collector
 from torchrl.data import Bounded
+from torchrl.data.postprocs import MultiStep
 from torchrl.envs import (
     Compose,
     InitTracker,
@@ -517,21 +518,39 @@ def make_run(cfg, splits, seeds: list, rewards: list, drivers=None) -> Parts:
     return Parts(env, agent, policy, warmup, buffer, safety, mixture, loc, scale, budget, device)
 
 
-def replay_transitions(batch, members: int, safety) -> TensorDict:
-    """What the replay buffer stores of a collected batch, [members, n] (member p's transitions in row p).
-    Behind the safety filter: the applied action (or the actor's own, ``safety.buffer_action=policy``), and
-    the intervention penalty ``safety.penalty``."""
-    flat = batch.reshape(members, -1)
-    if safety is None or "action_policy" not in flat.keys():
-        return flat.select(*REPLAY_KEYS)
-    out = flat.select(*REPLAY_KEYS).clone(False)
-    if safety.penalty > 0:
-        reward = penalised_reward(
-            out.get(("next", "reward")), flat.get("action_policy"), flat.get("action"), safety.penalty
-        )
-        out.set(("next", "reward"), reward)
-    if safety.buffer_action == "policy":
-        out.set("action", flat.get("action_policy"))
-    elif safety.buffer_action != "applied":
-        raise ValueError(f"safety.buffer_action must be 'applied' or 'policy', got {safety.buffer_action!r}")
-    return out
+def replay_transitions(batch, members: int, safety, n_step: int = 1, gamma: float = 0.99) -> TensorDict:
+    """What the replay buffer stores of a collected batch [envs, time], as [members, n] (member p's
+    transitions in row p). Behind the safety filter: the applied action (or the actor's own,
+    ``safety.buffer_action=policy``), and the intervention penalty ``safety.penalty``; then, for
+    ``n_step`` > 1, the n-step transitions (``n_step_transitions``)."""
+    if safety is None or "action_policy" not in batch.keys():
+        out = batch.select(*REPLAY_KEYS)
+    else:
+        out = batch.select(*REPLAY_KEYS).clone(False)
+        if safety.penalty > 0:
+            reward = penalised_reward(
+                out.get(("next", "reward")), batch.get("action_policy"), batch.get("action"), safety.penalty
+            )
+            out.set(("next", "reward"), reward)
+        if safety.buffer_action == "policy":
+            out.set("action", batch.get("action_policy"))
+        elif safety.buffer_action != "applied":
+            raise ValueError(f"safety.buffer_action must be 'applied' or 'policy', got {safety.buffer_action!r}")
+    if n_step > 1:
+        out = n_step_transitions(out, n_step, gamma)
+    return out.reshape(members, -1)
+
+
+def n_step_transitions(batch, n: int, gamma: float) -> TensorDict:
+    """A collected batch [envs, time] as n-step transitions: TorchRL's ``MultiStep`` (each reward the
+    discounted sum of up to ``n`` rewards of its episode within the batch, the next observation the one
+    after them, ``steps_to_next_obs`` = k, which TorchRL's TD(0) estimator discounts by gamma^k). A window
+    stops at its episode's end, so the next flags are those of the window's last step: ``MultiStep``
+    keeps each step's own, which would bootstrap from a state the window reached by a collision."""
+    out = MultiStep(gamma, n)(batch.clone(False))
+    k = out.get("steps_to_next_obs").reshape(batch.shape)
+    last = (torch.arange(batch.shape[-1]).expand_as(k) + k - 1).clamp(max=batch.shape[-1] - 1)
+    for key in (("next", "done"), ("next", "terminated"), ("next", "truncated")):
+        flag = batch.get(key)
+        out.set(key, flag.gather(1, last.view(*last.shape, *([1] * (flag.dim() - 2))).expand_as(flag)))
+    return out.select(*REPLAY_KEYS, "steps_to_next_obs")

@@ -62,16 +62,35 @@ class StackedLinear(nn.Module):
         return y.reshape(*shape[:-1], self.weight.shape[1])
 
 
+class StackedLayerNorm(nn.Module):
+    """P ``nn.LayerNorm``s over the last dim: ``weight``, ``bias`` [P, width]; the inputs of ``StackedLinear``."""
+
+    def __init__(self, members: int, width: int):
+        super().__init__()
+        self.weight = nn.Parameter(torch.ones(members, width))
+        self.bias = nn.Parameter(torch.zeros(members, width))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        P, shape = self.weight.shape[0], x.shape
+        if P == 1:
+            return nn.functional.layer_norm(x, shape[-1:], self.weight[0], self.bias[0])
+        y = nn.functional.layer_norm(x, shape[-1:]).reshape(P, -1, shape[-1])
+        return torch.addcmul(self.bias.unsqueeze(1), y, self.weight.unsqueeze(1)).reshape(shape)
+
+
 class StackedMLP(nn.Sequential):
     """P MLPs of one shape (ReLU between the layers), laid out as TorchRL's ``MLP`` (layer i at index
-    2i), so a member's state dict has the keys of the lone network."""
+    2i), so a member's state dict has the keys of the lone network; ``norm``: a LayerNorm after each
+    hidden layer, before its ReLU (as TorchRL's ``MLP(norm_class=nn.LayerNorm)``, layer i at index 3i)."""
 
-    def __init__(self, members: int, in_features: int, out_features: int, num_cells: list):
+    def __init__(self, members: int, in_features: int, out_features: int, num_cells: list, norm: bool = False):
         sizes = [in_features, *num_cells, out_features]
         layers = []
         for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):
             layers.append(StackedLinear(members, a, b))
             if i < len(sizes) - 2:
+                if norm:
+                    layers.append(StackedLayerNorm(members, b))
                 layers.append(nn.ReLU())
         super().__init__(*layers)
         self.members = members
@@ -95,6 +114,9 @@ class StackedMLP(nn.Sequential):
                 bound = 1 / math.sqrt(w.shape[1]) if w.shape[1] > 0 else 0
                 m.weight[p].copy_(w)
                 m.bias[p].copy_(torch.empty(m.bias.shape[1:]).uniform_(-bound, bound))
+            elif isinstance(m, StackedLayerNorm):
+                m.weight[p].fill_(1.0)
+                m.bias[p].zero_()
 
 
 def is_member_tensor(key: str) -> bool:

@@ -177,7 +177,8 @@ class Trainer:
 
     def replay_batch(self, batch):
         """What the replay buffer stores of a collected batch, [members, n] (``builders.replay_transitions``)."""
-        return replay_transitions(batch, self.n_members, self.safety)
+        a = self.cfg.agent
+        return replay_transitions(batch, self.n_members, self.safety, a.n_step, a.gamma)
 
     def update_batch(self, frames: int) -> dict:
         """The batch's ``updates_per_batch`` updates once the warm-up frames are in (none before): their

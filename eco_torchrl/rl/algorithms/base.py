@@ -89,7 +89,7 @@ class Algorithm:
     critic_outputs: ClassVar[int] = 1  # values per (state, action): 1, or a distribution's atoms (TQC)
 
     def critic_net(self, in_dim: int, members: int) -> nn.Module:
-        return StackedMLP(members, in_dim, self.critic_outputs, list(self.cfg.critic_hidden))
+        return StackedMLP(members, in_dim, self.critic_outputs, list(self.cfg.critic_hidden), self.cfg.critic_norm)
 
     def make_critic(self, obs_dim: int, action_dim: int, members: int = 1) -> ValueOperator:
         """Q(observation, action)."""

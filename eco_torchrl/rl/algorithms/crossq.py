@@ -50,6 +50,8 @@ class CrossQ(SACFamily):
         if members != 1:  # (its joint batch of current and next states is not member-major)
             raise ValueError("agent.algo=crossq: its critics are built for a run alone")
         a = self.cfg
+        if a.critic_norm:
+            raise ValueError("agent.critic_norm: crossq's critics are batch-renormalised already (leave it false)")
         return RenormMLP(in_dim, 1, list(a.critic_hidden), a.renorm_momentum, int(a.renorm_warmup))
 
     def make_loss(self, actor, critic, action_spec):
