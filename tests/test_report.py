@@ -463,3 +463,39 @@ def test_report_select_judges_each_run_by_its_weakest_energy_margin_the_string_a
     del m["models"]["ecofollower"]["fuel_models"]["hbefa4"]
     with pytest.raises(ValueError, match="no fuel model hbefa4"):
         judge(m, {}, tmp_path / "d0")
+
+
+def test_a_trained_runs_setting_is_read_against_todays_defaults(tmp_path):
+    """A run made under an older default (reward.w_headway=1.0 before 0.9.0) is labelled by the value it ran
+    with, never '(defaults)'; an override that set what is now the default is no setting any more; a group
+    whose option was chosen (agent=td3: its YAML's values) is not compared; an evaluation of a trained run
+    takes the trained run's setting. Runs without a resolved config keep their overrides as they are."""
+    from eco_torchrl.physics.reward import RewardParams
+    from eco_torchrl.report.runs import _overrides, setting_of
+
+    now = RewardParams().w_headway
+
+    def trained(name, overrides, reward, agent=None):
+        r = tmp_path / name
+        (r / ".hydra").mkdir(parents=True)
+        (r / ".hydra" / "overrides.yaml").write_text("".join(f"- {o}\n" for o in overrides))
+        cfg = {"reward": reward, "agent": agent or {"algo": "ddpg", "lr_actor": 1e-4}, "seed": 0}
+        (r / ".hydra" / "config.yaml").write_text(json.dumps(cfg))
+        (r / "best.pt").write_bytes(b"")
+        return r
+
+    old = trained("old", ["seed=0"], {"w_headway": now + 0.4, "w_fuel": 1.0, "gone_key": 3})
+    became = trained("became", ["seed=1", f"reward.w_headway={now}"], {"w_headway": now, "w_fuel": 1.0})
+    other = trained("other", ["seed=0", "reward.w_fuel=2"], {"w_headway": now, "w_fuel": 2.0})
+    td3 = trained("td3", ["seed=0", "agent=td3"], {"w_headway": now}, {"algo": "td3", "policy_delay": 5})
+    setting = lambda r: setting_of(_overrides(r).split())  # noqa: E731
+    assert setting(old) == f"reward.w_headway={now + 0.4}"
+    assert setting(became) == "(defaults)" and setting(other) == "reward.w_fuel=2" and setting(td3) == "agent=td3"
+    ev = tmp_path / "eval_old"
+    (ev / ".hydra").mkdir(parents=True)
+    (ev / ".hydra" / "overrides.yaml").write_text(f"- checkpoint={old}\n- data=ngsim\n")
+    assert setting(ev) == f"data=ngsim reward.w_headway={now + 0.4}"
+    bare = tmp_path / "bare"
+    (bare / ".hydra").mkdir(parents=True)
+    (bare / ".hydra" / "overrides.yaml").write_text(f"- reward.w_headway={now}\n")
+    assert setting(bare) == f"reward.w_headway={now}"  # (no config, no best.pt: as given)

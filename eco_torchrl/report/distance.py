@@ -143,6 +143,14 @@ def events(p: dict) -> str:
     return f"{p['data']}, {p['n_events']} events"
 
 
+def shown(on: str) -> str:
+    """``events`` as printed: a data dir by its last part, never a machine's path (``ngsim:/x/y/ngsim`` ->
+    ``ngsim:ngsim``)."""
+    data, _, rest = on.partition(", ")
+    source, sep, where = data.partition(":")
+    return f"{source}{sep}{Path(where).name if where else ''}, {rest}" if sep else on
+
+
 def ceiling(groups: list[dict], on: str | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The ceiling as a curve: the points of the oracles at the humans' end positions moved by
     ``end_offset_pct`` (not those solved to one run's own end positions) on the events ``on`` (``events``;
@@ -201,7 +209,7 @@ def render_distance(groups: list[dict], mark: str | None = None) -> str:
     for g in groups:
         star = " **(default)**" if mark is not None and g["setting"] == mark and g["family"] == "RL" else ""
         lines.append(
-            f"| {events(g)} | {g['family']} ({g['row']}) | {g['setting']}{star} | {g['n']} | {_f(g['distance_pct'], 2, True)} | "
+            f"| {shown(events(g))} | {g['family']} ({g['row']}) | {g['setting']}{star} | {g['n']} | {_f(g['distance_pct'], 2, True)} | "
             f"{_f(g['saving_pct'], 2)} | {_f(g['per_km_pct'], 2)} | {_ceiling(g)} | {_f(g['share'], 3)} | "
             f"{g['collisions']} |"
         )
@@ -214,10 +222,10 @@ def render_distance(groups: list[dict], mark: str | None = None) -> str:
     for on in sorted({events(g) for g in groups}):
         d, _ = ceiling(groups, on)
         note += (
-            f"The ceiling on {on}: {len(d)} oracle point(s), distance {d.min():+.2f} to {d.max():+.2f} % (a share "
+            f"The ceiling on {shown(on)}: {len(d)} oracle point(s), distance {d.min():+.2f} to {d.max():+.2f} % (a share "
             f"is given within that range +- {TOL_PCT} points only). "
             if len(d)
-            else f"On {on} no oracle point: no share (python -m eco_torchrl.oracle oracle.end_offset_pct=...). "
+            else f"On {shown(on)} no oracle point: no share (python -m eco_torchrl.oracle oracle.end_offset_pct=...). "
         )
     note += "\n"
     return "## Fuel against distance\n\n" + head + "\n".join(lines) + "\n" + note
@@ -264,7 +272,7 @@ def plot_distance(groups: list[dict], path: Path, mark: str | None = None) -> Pa
     ax.axvline(0.0, color="0.6", lw=0.8)
     ax.set_xlabel("distance vs human (%)  (right: further)")
     ax.set_ylabel("fuel saving vs human (%)")
-    ax.set_title(f"fuel against distance ({on})", fontsize=10)
+    ax.set_title(f"fuel against distance ({shown(on)})", fontsize=10)
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
     fig.tight_layout()

@@ -6,6 +6,7 @@ summary.csv. The command is ``python -m eco_torchrl.report`` (``apps/report.py``
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import math
 import statistics
@@ -13,7 +14,8 @@ from pathlib import Path
 
 import yaml
 
-from ..params import WALL_PARTS, override_key
+from ..params import WALL_PARTS, AgentConfig, EnvConfig, SafetyParams, override_key
+from ..physics.reward import RewardParams
 
 KEYS = [
     ("fuel_saving_vs_human_pct", "fuel saving %"),
@@ -60,16 +62,62 @@ def _override_list(run: Path) -> list[str]:
 def _overrides(run: Path) -> str:
     """A run's command-line overrides; for an evaluation of a trained run (``checkpoint=<run dir>``), that
     run's own overrides in place of ``checkpoint=`` (so that evaluations group by the trained setting and
-    pair by its seed)."""
+    pair by its seed). A trained run's defaults that have changed since it was made join them
+    (``default_drift``)."""
     out = []
     for o in _override_list(run):
         key, _, val = o.partition("=")
         trained = Path(val)
         if key == "checkpoint" and (trained / ".hydra" / "overrides.yaml").is_file():
-            out += _override_list(trained)
+            out += policy_overrides(trained)
         else:
             out.append(o)
-    return " ".join(out)
+    return " ".join(policy_overrides(run) if (run / "best.pt").is_file() else out)
+
+
+# the config groups that make a trained policy, with their typed defaults (the default option of each,
+# conf/<group>/default.yaml or ddpg.yaml, sets nothing: the dataclass is the default)
+POLICY_GROUPS = {"reward": RewardParams, "agent": AgentConfig, "env": EnvConfig, "safety": SafetyParams}
+
+
+def _defaults(cls) -> dict:
+    fields = dataclasses.fields(cls)
+    out = {f.name: f.default for f in fields if f.default is not dataclasses.MISSING}
+    return out | {f.name: f.default_factory() for f in fields if f.default_factory is not dataclasses.MISSING}
+
+
+def policy_overrides(run: Path) -> list[str]:
+    """A trained run's setting as today's defaults see it: its overrides, less those of a policy group's key
+    (``POLICY_GROUPS``) that set today's default (a setting that has become the default), plus its
+    defaults that have changed since (``default_drift``)."""
+    cfg = run_config(run) or {}
+    keep = []
+    for o in _override_list(run):
+        group, _, k = override_key(o).partition(".")
+        now = _defaults(POLICY_GROUPS[group]) if group in POLICY_GROUPS else {}
+        if k in now and (cfg.get(group) or {}).get(k, object()) == now[k]:
+            continue
+        keep.append(o)
+    return keep + default_drift(run)
+
+
+def default_drift(run: Path) -> list[str]:
+    """``key=value`` for each key of a trained run's policy groups (``POLICY_GROUPS``) that none of its
+    overrides set and whose value is not today's default: a default changed since the run was made (keys
+    added since are absent from its config and ignored). So a run of an older default never groups with
+    today's defaults, nor pairs with them under one setting: it is labelled by what it ran."""
+    cfg = run_config(run) or {}
+    given = {override_key(o) for o in _override_list(run)}
+    out = []
+    for group, cls in POLICY_GROUPS.items():
+        if group in given or not isinstance(cfg.get(group), dict):  # another option of the group, chosen
+            continue
+        now = _defaults(cls)
+        for k, v in cfg[group].items():
+            key = f"{group}.{k}"
+            if k in now and key not in given and not isinstance(v, dict) and v != now[k]:
+                out.append(f"{key}={v}")
+    return out
 
 
 # seeds, and what does not change a run's policy or its test rows (fuel_models adds columns, generalization a block,
