@@ -184,6 +184,30 @@ def test_env_reward_under_phemlight5(sumo, synthetic_events):
     assert env.p.fuel_scale_effective == pytest.approx(5.0 * reward_scale_factor("phemlight5"))
 
 
+def test_a_mix_of_reward_models_is_their_weighted_sum_at_vt_micros_scale():
+    """reward.fuel_model=mix:<w>*<model>+...: each model's rate at VT-Micro's scale on the training humans
+    (divided by its reward_scale_factor), weighted; with weights summing to 1 the human mean is VT-Micro's.
+    A bad mix is one config error line."""
+    from eco_torchrl.apps.config import ConfigError, compose, validate
+    from eco_torchrl.physics.fuel_models import fuel_rate
+
+    v, a = torch.linspace(0.0, 25.0, 51), torch.linspace(-3.0, 3.0, 51)
+    same = "mix:0.3*vt_micro+0.7*vt_micro"
+    assert torch.allclose(fuel_rate(same, v, a), fuel_rate("vt_micro", v, a))
+    assert reward_scale_factor(same) == pytest.approx(1.0)
+    assert reward_scale_factor("mix:1*vt_micro+1*vt_micro") == pytest.approx(2.0)
+    validate(compose("config", [f"reward.fuel_model={same}"]))
+    for bad in ("mix:", "mix:0.5*vt_micro+x*vt_micro", "mix:0.5*hbefa4", "mix:-1*vt_micro", "mix:0.5vt_micro"):
+        with pytest.raises(ConfigError, match="reward.fuel_model: must be one of .*mix:"):
+            validate(compose("config", [f"reward.fuel_model={bad}"]))
+    if sumo_home() is not None:  # PHEMlight5 reads SUMO's data files
+        mix = "mix:0.5*vt_micro+0.5*phemlight5"
+        want = 0.5 * fuel_rate("vt_micro", v, a) + 0.5 * fuel_rate("phemlight5", v, a) / reward_scale_factor(
+            "phemlight5"
+        )
+        assert torch.allclose(fuel_rate(mix, v, a), want)
+
+
 @needs_data
 def test_reward_balance_constants_are_the_training_humans(data_dir):
     """FuelModel.human_mean_rate is what `python -m eco_torchrl.fuel_report calibrate data=ngsim` measures."""

@@ -260,8 +260,30 @@ POWER_HUMAN_MEAN_W: dict[str, float] = {
     "2026_Chrysler_Pacifica_Select_thrml": 36019.56,
 }
 REWARD_FUEL_MODELS = tuple(k for k, m in FUEL_MODELS.items() if m.torch_rate is not None and m.human_mean_rate)
+MIX_PREFIX = "mix:"  # mix:<w>*<model>+<w>*<model>...: a weighted sum of reward models, each at VT-Micro's scale
 
 
+def mix_parts(name: str) -> list[tuple[float, str]]:
+    """The (weight, model) terms of ``mix:<w>*<model>+...``; each model one that can drive the reward."""
+    body = name[len(MIX_PREFIX) :]
+    parts = []
+    for term in body.split("+") if body.strip() else []:
+        w, star, model = term.partition("*")
+        try:
+            weight = float(w)
+        except ValueError:
+            weight = math.nan
+        if not star or not model.strip() or not weight >= 0 or model.startswith(MIX_PREFIX):
+            raise FuelModelError(f"{name!r}: each term is <weight >= 0>*<model>, e.g. mix:0.5*vt_micro+0.5*phemlight5")
+        parts.append((weight, model.strip()))
+    if not parts or sum(w for w, _ in parts) <= 0:
+        raise FuelModelError(
+            f"{name!r}: name at least one model with a weight > 0, e.g. mix:0.5*vt_micro+0.5*phemlight5"
+        )
+    return parts
+
+
+@functools.lru_cache(maxsize=None)  # (a mix or a power model is built once per name)
 def fuel_model(name: str) -> FuelModel:
     """The registry entry of ``name``: a short name (``FUEL_MODELS``) or any SUMO emission class
     ``"<model>/<class>"`` (e.g. ``HBEFA4/PC_diesel_Euro-6``, evaluated by SUMO; a ``PHEMlight5/<class>``
@@ -274,6 +296,14 @@ def fuel_model(name: str) -> FuelModel:
         if not vehicle:
             raise FuelModelError(f"{name!r}: name the vehicle, e.g. fastsim:2012_Ford_Fusion")
         return FuelModel(name, "MJ", float("nan"), fastsim=vehicle)
+    if name.startswith(MIX_PREFIX):
+        parts = [(w, m, reward_scale_factor(m)) for w, m in mix_parts(name)]
+
+        def mixed(v, a, a_min=A_MIN, a_max=A_MAX, _parts=tuple(parts)):  # VT-Micro mL/s-equivalents
+            return sum(w * fuel_rate(m, v, a, a_min, a_max) / k for w, m, k in _parts)
+
+        vt = FUEL_MODELS["vt_micro"].human_mean_rate
+        return FuelModel(name, "mL", float("nan"), torch_rate=mixed, human_mean_rate=vt * sum(w for w, _, _ in parts))
     if name.startswith(POWER_PREFIX):
         vehicle = name[len(POWER_PREFIX) :].strip().removesuffix(".yaml")
         if not vehicle:

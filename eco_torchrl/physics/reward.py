@@ -17,10 +17,26 @@ import torch
 from annotated_types import Gt
 
 from ..params import MAY_BE_INF, Check, ConfigError, NonNegative, Positive
-from .fuel_models import POWER_PREFIX, REWARD_FUEL_MODELS, reward_scale_factor
+from .fuel_models import MIX_PREFIX, POWER_PREFIX, REWARD_FUEL_MODELS, FuelModelError, mix_parts, reward_scale_factor
 from .indicators import f_brake, f_far, f_fuel, f_headway, f_jerk, f_ttc
 
-_FUEL = f"must be one of {', '.join(REWARD_FUEL_MODELS)} or {POWER_PREFIX}<vehicle>"
+_FUEL = (
+    f"must be one of {', '.join(REWARD_FUEL_MODELS)}, {POWER_PREFIX}<vehicle> or {MIX_PREFIX}<w>*<model>+<w>*<model> "
+    "of those (e.g. mix:0.5*vt_micro+0.5*phemlight5)"
+)
+
+
+def _reward_model(v: str) -> bool:
+    """A model that can drive F_fuel: a torch model with its humans' mean (or a power model; its vehicle is
+    checked where it is built), or a mix of such models."""
+    if v in REWARD_FUEL_MODELS or v.startswith(POWER_PREFIX):
+        return True
+    if not v.startswith(MIX_PREFIX):
+        return False
+    try:
+        return all(_reward_model(m) and m != v for _, m in mix_parts(v))
+    except FuelModelError:
+        return False
 
 
 @dataclass
@@ -59,9 +75,7 @@ class RewardParams:
     brake_bound: float = -2.0  # m/s^2: the comfort bound, env.a_min's default
     # the fuel model of F_fuel (physics/fuel_models.py: vt_micro | phemlight5); its rate is divided
     # by fuel_scale x the model's human-mean ratio to VT-Micro, so F_fuel keeps VT-Micro's mean
-    fuel_model: Annotated[str, Check(lambda v: v in REWARD_FUEL_MODELS or v.startswith(POWER_PREFIX), _FUEL)] = (
-        "vt_micro"
-    )
+    fuel_model: Annotated[str, Check(_reward_model, _FUEL)] = "vt_micro"
     # the string term: w_fuel_behind x F_fuel of the mean fuel rate of the human drivers behind the car
     # (platoon.pattern='av human*<n>' in training; on the own fuel term's scale; 0: off)
     w_fuel_behind: NonNegative = 0.0
