@@ -400,6 +400,12 @@ class AgentConfig:
     # (1: the paper's 1-step TD target)
     n_step: Count = 1
     critic_norm: bool = False  # LayerNorm after each hidden layer of the critics (as in SimBa, BRO)
+    # the replay's draws: uniform (the paper's) | prioritized (proportional to |TD error|^per_alpha, with
+    # importance weights^per_beta on the critics' losses, beta annealed to 1 over the budget; population.MemberReplay:
+    # TorchRL's PrioritizedSampler needs its C++ extension, which does not load with this torch)
+    replay: choice("uniform", "prioritized") = "uniform"
+    per_alpha: Annotated[float, Interval(ge=0, le=1)] = 0.6  # prioritized: how much the priorities count (0: uniform)
+    per_beta: Fraction = 0.4  # prioritized: the importance weights' exponent at the start (1 at the end)
     # learning from the oracle (rl/levers/demonstrations.py): an oracle run dir solved on this run's training events
     # (python -m eco_torchrl.oracle split=train with the run's data settings; any other events are refused)
     demo_oracle: Optional[Text] = None
@@ -440,6 +446,10 @@ class AgentConfig:
             )
         if self.sigma_end > self.sigma_init:
             raise ConfigError(f"{at}sigma_end", f"must be <= {at}sigma_init ({self.sigma_init}), got {self.sigma_end}")
+        if self.replay == "prioritized" and self.demo_fraction > 0:
+            raise ConfigError(
+                f"{at}replay", f"=prioritized cannot mix with {at}demo_fraction (its transitions have no priority)"
+            )
         if self.n_step > 1 and self.demo_fraction > 0:
             raise ConfigError(f"{at}n_step", f"> 1 cannot mix with {at}demo_fraction (its transitions are 1-step)")
         for key in ("bc_pretrain_steps", "bc_weight", "demo_fraction"):

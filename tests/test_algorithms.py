@@ -194,3 +194,42 @@ def test_n_step_returns_and_layernorm_critics(tmp_path, algo, members):
     assert all(not torch.equal(a, b) for a, b in zip(before, _params(tr)) if a.numel() > 1)
     with pytest.raises(ValueError, match="agent.critic_norm: crossq's critics are batch-renormalised"):
         _trainer(tmp_path / "crossq", "agent=crossq", "agent.critic_norm=true")
+
+
+def test_prioritized_replay_draws_by_priority_weights_by_importance_and_learns_its_priorities(tmp_path):
+    """agent.replay=prioritized: a new transition enters at the largest priority so far; member p draws
+    index i with probability priority^alpha / sum (its own priorities: another member's do not move its
+    draws); the importance weights are (size x prob)^-beta over their largest; an update writes each drawn
+    transition's |TD error| as its priority; a population of 2 trains with finite losses."""
+    from eco_torchrl.rl.population import MemberReplay, MemberStreams
+
+    torch.manual_seed(0)
+    rb = MemberReplay(100, MemberStreams([torch.Generator().manual_seed(k).get_state() for k in (1, 2)]), alpha=1.0)
+    from tensordict import TensorDict
+
+    rb.extend(TensorDict({"x": torch.arange(8.0).reshape(2, 4)}, [2, 4]))
+    assert torch.equal(rb._priority(), torch.ones(4, 2))
+    rb.set_priority(
+        torch.tensor([[0], [3]]), torch.tensor([[7.0], [2.0]])
+    )  # member 0: item 0 at 7; member 1: item 3 at 2
+    rb.extend(TensorDict({"x": torch.zeros(2, 1)}, [2, 1]))
+    assert rb._priority()[4].tolist() == [7.0, 2.0]  # the newest at each member's largest
+    s = rb.sample(20000, beta=0.5)
+    p0 = torch.tensor([7.0, 1, 1, 1, 7]) / 17
+    freq = torch.bincount(s["index"][0], minlength=5).double() / 20000
+    assert torch.allclose(freq, p0.double(), atol=0.01)  # 20,000 draws: standard error <= 0.0035
+    w = s["weight"][0]
+    assert float(w.max()) == pytest.approx(1.0) and float(w[s["index"][0] == 0][0]) == pytest.approx(
+        float(((5 * p0[0]) / (5 * p0[1])) ** -0.5)
+    )
+    assert torch.equal(s["x"][1], torch.where(s["index"][1] < 4, s["index"][1] + 4.0, 0.0))  # member 1's own data
+
+    for algo, members in (("ddpg", 1), ("ddpg", 2), ("sac", 1)):
+        extra = (f"agent={algo}", "agent.replay=prioritized", "agent.compile=false")
+        tr = _trainer(tmp_path / f"{algo}{members}", *extra, members=members)
+        before = _params(tr)
+        flat = tr.buffer._priority().clone()
+        tr.update_batch(10**9)
+        after = tr.buffer._priority()
+        assert (after != flat).any(0).all()  # every member's drawn transitions got new priorities
+        assert all(not torch.equal(a, b) for a, b in zip(before, _params(tr)) if a.numel() > 1)

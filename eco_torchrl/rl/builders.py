@@ -423,9 +423,10 @@ def lr_factor(schedule: str, frac: float, end: float) -> float:
 
 # ---------------------------------------------------------------- data flow
 def make_buffer(agent_cfg, streams: MemberStreams | None = None, device="cpu") -> MemberReplay:
-    """Uniform replay (with replacement) of each member's own transitions (stored on ``device``); the batch
-    size is given to each ``sample`` call."""
-    return MemberReplay(agent_cfg.buffer_size, streams or MemberStreams(), device=device)
+    """Replay (with replacement) of each member's own transitions (stored on ``device``), uniform or
+    prioritized (``agent.replay``); the batch size is given to each ``sample`` call."""
+    alpha = float(agent_cfg.per_alpha) if agent_cfg.replay == "prioritized" else None
+    return MemberReplay(agent_cfg.buffer_size, streams or MemberStreams(), device=device, alpha=alpha)
 
 
 def make_collector(env, policy, agent_cfg) -> Collector:

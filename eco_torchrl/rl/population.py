@@ -274,28 +274,54 @@ def _sizes(n: int, members: int) -> list:
 # ---------------------------------------------------------------- replay
 class MemberReplay:
     """Each member's replay data in one TorchRL ``LazyTensorStorage`` of items of P transitions (the
-    members add the same number of transitions at every batch); uniform draws with replacement, member
-    p's indices from member p's generator (a population of one: what TorchRL's ``RandomSampler`` draws)."""
+    members add the same number of transitions at every batch); draws with replacement, member p's indices
+    from member p's generator. Uniform (a population of one: what TorchRL's ``RandomSampler`` draws), or
+    prioritized (``alpha`` given: proportional to priority^alpha, each transition's priority stored with it
+    as ``"priority"``, a new one at the largest so far; what TorchRL's ``PrioritizedSampler`` does, whose C++
+    extension does not load with this torch)."""
 
-    def __init__(self, capacity: int, streams: MemberStreams, device="cpu"):
+    def __init__(self, capacity: int, streams: MemberStreams, device="cpu", alpha: float | None = None):
         self.buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(capacity, device=device))
         self.streams, self.members = streams, len(streams)
         self._cols = torch.arange(self.members, device=device)[:, None]
+        self.alpha = alpha
 
     def __len__(self) -> int:
         return len(self.buffer)
 
     def extend(self, td: TensorDictBase) -> None:
         """``td`` [P, n]: member p's n new transitions in row p."""
+        if self.alpha is not None:
+            top = self._priority().amax(0) if len(self.buffer) else torch.ones(self.members)
+            td = td.clone(False).set("priority", top[:, None].expand(td.shape).to(self._cols.device))
         self.buffer.extend(td.transpose(0, 1).contiguous())
 
-    def sample(self, n: int) -> TensorDictBase:
-        """[P, n]: n transitions of each member's own data."""
+    def _priority(self) -> torch.Tensor:
+        """[size, P]: the stored priorities (a view of the storage)."""
+        return self.buffer.storage._storage.get("priority")[: len(self.buffer)]
+
+    def sample(self, n: int, beta: float = 1.0) -> TensorDictBase:
+        """[P, n]: n transitions of each member's own data; prioritized, with their ``"index"`` (for
+        ``set_priority``) and importance weights ``"weight"`` ((size x prob)^-beta over its largest in the
+        member's data, as Schaul et al. 2016)."""
         size = len(self.buffer)
         if size == 0:
             raise RuntimeError("the replay buffer is empty")
-        idx = torch.stack([torch.randint(0, size, (n,), generator=g) for g in self.streams.gens])
-        return self.buffer.storage[(idx.to(self._cols.device), self._cols)]
+        if self.alpha is None:
+            idx = torch.stack([torch.randint(0, size, (n,), generator=g) for g in self.streams.gens])
+            return self.buffer.storage[(idx.to(self._cols.device), self._cols)]
+        prob = self._priority().T.double().pow(self.alpha)  # [P, size]
+        prob = prob / prob.sum(1, keepdim=True)
+        idx = torch.stack([torch.multinomial(prob[p], n, True, generator=g) for p, g in enumerate(self.streams.gens)])
+        w = (size * prob.gather(1, idx)).pow(-beta)
+        w = w / (size * prob.amin(1, keepdim=True)).pow(-beta)
+        out = self.buffer.storage[(idx, self._cols)].exclude("priority")
+        return out.set("index", idx).set("weight", w.float())
+
+    def set_priority(self, index: torch.Tensor, priority: torch.Tensor) -> None:
+        """The transitions ``index`` [P, n] (of ``sample``) get ``priority`` [P, n] (> 0)."""
+        if self.alpha is not None:
+            self.buffer.storage._storage.get("priority")[index, self._cols] = priority.to(torch.float32)
 
     def dumps(self, path) -> None:
         self.buffer.dumps(path)

@@ -188,7 +188,8 @@ class Trainer:
         a, losses = self.cfg.agent, {}
         if frames < a.warmup_frames:
             return losses
-        samples = self.buffer.sample(a.batch_size * a.updates_per_batch)
+        beta = a.per_beta + (1.0 - a.per_beta) * min(1.0, self.fraction)  # (prioritized replay's: annealed to 1)
+        samples = self.buffer.sample(a.batch_size * a.updates_per_batch, beta)
         samples = samples.reshape(self.n_members, a.updates_per_batch, a.batch_size)
         for lever in self.levers:
             samples = lever.on_samples(samples, self.fraction)
@@ -197,6 +198,10 @@ class Trainer:
         for batch in member_batches(samples):
             t = time.perf_counter()
             losses, finite = self.update(batch)
+            if "priority" in losses:  # prioritized replay: the batch's transitions get their new priorities
+                self.buffer.set_priority(
+                    batch["index"].view(self.n_members, -1), losses.pop("priority").view(self.n_members, -1)
+                )
             flags.append(finite)
             self.clock.once("first_update", time.perf_counter() - t)  # torch.compile's (part of "update")
         if not bool(torch.stack(flags).all()):  # the batch's one host sync

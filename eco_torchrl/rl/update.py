@@ -149,12 +149,23 @@ class Update:
         (a term's random draws and schedules stay out of the compiled region)."""
         ag = self.agent
         out = ag.loss(batch)
-        keys = ag.algorithm.critic_losses + (("loss_actor",) if step_actor else ())
-        per = {k: out.get(k).reshape(ag.members, -1).mean(-1) for k in keys}
+        critics = ag.algorithm.critic_losses
+        keys = critics + (("loss_actor",) if step_actor else ())
+        w = batch.get("weight", None)  # prioritized replay's importance weights: on the critics' losses
+        per = {
+            k: (
+                out.get(k).reshape(ag.members, -1) * (1.0 if w is None or k not in critics else w.view(ag.members, -1))
+            ).mean(-1)
+            for k in keys
+        }
         for (name, fn), args in zip(terms, inputs):
             per[name] = fn(ag, *args)
         total = sum(v.sum() for v in per.values())
         losses = {k: v.detach() for k, v in per.items()}, torch.isfinite(total.detach())  # (before the backward)
+        if w is not None:  # each transition's new priority: its |TD error| (the root of its critics' losses)
+            n = batch.numel()
+            err = sum(out.get(k).detach().reshape(-1, n).sum(0) for k in critics)
+            losses[0]["priority"] = err.clamp_min(0).sqrt() + 1e-6
         # the gradients of the losses only (DDPGLoss also returns pred_value, which is not detached)
         grads = torch.autograd.grad(total, self.params, allow_unused=True)
         if self.grad_clip > 0:  # each network of each member by its own norm
