@@ -467,7 +467,7 @@ def test_report_select_judges_each_run_by_its_weakest_energy_margin_the_string_a
 
 def test_a_trained_runs_setting_is_read_against_todays_defaults(tmp_path):
     """A run made under an older default (reward.w_headway=1.0 before 0.9.0) is labelled by the value it ran
-    with, never '(defaults)'; an override that set what is now the default is no setting any more; a group
+    with, never '(defaults)'; an override stays as given (even one that set what is now the default); a group
     whose option was chosen (agent=td3: its YAML's values) is not compared; an evaluation of a trained run
     takes the trained run's setting. Runs without a resolved config keep their overrides as they are."""
     from eco_torchrl.physics.reward import RewardParams
@@ -490,7 +490,7 @@ def test_a_trained_runs_setting_is_read_against_todays_defaults(tmp_path):
     td3 = trained("td3", ["seed=0", "agent=td3"], {"w_headway": now}, {"algo": "td3", "policy_delay": 5})
     setting = lambda r: setting_of(_overrides(r).split())  # noqa: E731
     assert setting(old) == f"reward.w_headway={now + 0.4}"
-    assert setting(became) == "(defaults)" and setting(other) == "reward.w_fuel=2" and setting(td3) == "agent=td3"
+    assert setting(became) == f"reward.w_headway={now}" and setting(other) == "reward.w_fuel=2" and setting(td3) == "agent=td3"
     ev = tmp_path / "eval_old"
     (ev / ".hydra").mkdir(parents=True)
     (ev / ".hydra" / "overrides.yaml").write_text(f"- checkpoint={old}\n- data=ngsim\n")

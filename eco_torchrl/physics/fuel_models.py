@@ -283,7 +283,9 @@ def mix_parts(name: str) -> list[tuple[float, str]]:
     return parts
 
 
-@functools.lru_cache(maxsize=None)  # (a mix or a power model is built once per name)
+_BUILT: dict[str, FuelModel] = {}  # a mix or a power model, built once per name (a dict: torch.compile traces it)
+
+
 def fuel_model(name: str) -> FuelModel:
     """The registry entry of ``name``: a short name (``FUEL_MODELS``) or any SUMO emission class
     ``"<model>/<class>"`` (e.g. ``HBEFA4/PC_diesel_Euro-6``, evaluated by SUMO; a ``PHEMlight5/<class>``
@@ -291,6 +293,8 @@ def fuel_model(name: str) -> FuelModel:
     or without ``.yaml``; whether FASTSim has it is checked where it runs, ``evaluation.fuel``)."""
     if name in FUEL_MODELS:
         return FUEL_MODELS[name]
+    if name in _BUILT:
+        return _BUILT[name]
     if name.startswith(FASTSIM_PREFIX):
         vehicle = name[len(FASTSIM_PREFIX) :].strip()
         if not vehicle:
@@ -303,7 +307,8 @@ def fuel_model(name: str) -> FuelModel:
             return sum(w * fuel_rate(m, v, a, a_min, a_max) / k for w, m, k in _parts)
 
         vt = FUEL_MODELS["vt_micro"].human_mean_rate
-        return FuelModel(name, "mL", float("nan"), torch_rate=mixed, human_mean_rate=vt * sum(w for w, _, _ in parts))
+        m = FuelModel(name, "mL", float("nan"), torch_rate=mixed, human_mean_rate=vt * sum(w for w, _, _ in parts))
+        return _BUILT.setdefault(name, m)
     if name.startswith(POWER_PREFIX):
         vehicle = name[len(POWER_PREFIX) :].strip().removesuffix(".yaml")
         if not vehicle:
@@ -312,9 +317,10 @@ def fuel_model(name: str) -> FuelModel:
         def rate(v, a, a_min=None, a_max=None, _vehicle=vehicle):  # a clip is VT-Micro's; W
             return energy_rate(v, a, DT, vehicle_params(_vehicle))
 
-        return FuelModel(
+        m = FuelModel(
             name, "W", float("nan"), torch_rate=rate, human_mean_rate=POWER_HUMAN_MEAN_W.get(vehicle), vehicle=vehicle
         )
+        return _BUILT.setdefault(name, m)
     if (
         "/" in name
         and name.split("/", 1)[0] in ("HBEFA3", "HBEFA4", "PHEMlight", "PHEMlight5")

@@ -87,18 +87,10 @@ def _defaults(cls) -> dict:
 
 
 def policy_overrides(run: Path) -> list[str]:
-    """A trained run's setting as today's defaults see it: its overrides, less those of a policy group's key
-    (``POLICY_GROUPS``) that set today's default (a setting that has become the default), plus its
-    defaults that have changed since (``default_drift``)."""
-    cfg = run_config(run) or {}
-    keep = []
-    for o in _override_list(run):
-        group, _, k = override_key(o).partition(".")
-        now = _defaults(POLICY_GROUPS[group]) if group in POLICY_GROUPS else {}
-        if k in now and (cfg.get(group) or {}).get(k, object()) == now[k]:
-            continue
-        keep.append(o)
-    return keep + default_drift(run)
+    """A trained run's setting as today's defaults see it: its overrides, plus its defaults that have changed
+    since it was made (``default_drift``). (An override that set what is now the default stays: a sweep's
+    ``reward.w_fuel=0,1`` keeps both labels.)"""
+    return _override_list(run) + default_drift(run)
 
 
 def default_drift(run: Path) -> list[str]:
