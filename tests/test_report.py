@@ -490,7 +490,11 @@ def test_a_trained_runs_setting_is_read_against_todays_defaults(tmp_path):
     td3 = trained("td3", ["seed=0", "agent=td3"], {"w_headway": now}, {"algo": "td3", "policy_delay": 5})
     setting = lambda r: setting_of(_overrides(r).split())  # noqa: E731
     assert setting(old) == f"reward.w_headway={now + 0.4}"
-    assert setting(became) == f"reward.w_headway={now}" and setting(other) == "reward.w_fuel=2" and setting(td3) == "agent=td3"
+    assert (
+        setting(became) == f"reward.w_headway={now}"
+        and setting(other) == "reward.w_fuel=2"
+        and setting(td3) == "agent=td3"
+    )
     ev = tmp_path / "eval_old"
     (ev / ".hydra").mkdir(parents=True)
     (ev / ".hydra" / "overrides.yaml").write_text(f"- checkpoint={old}\n- data=ngsim\n")
