@@ -34,7 +34,7 @@ def _reward_model(v: str) -> bool:
     if not v.startswith(MIX_PREFIX):
         return False
     try:
-        return all(_reward_model(m) and m != v for _, m in mix_parts(v))
+        return all(_reward_model(m) for _, m in mix_parts(v))  # (mix_parts refuses a mix inside a mix)
     except FuelModelError:
         return False
 

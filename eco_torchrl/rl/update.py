@@ -152,12 +152,10 @@ class Update:
         critics = ag.algorithm.critic_losses
         keys = critics + (("loss_actor",) if step_actor else ())
         w = batch.get("weight", None)  # prioritized replay's importance weights: on the critics' losses
-        per = {
-            k: (
-                out.get(k).reshape(ag.members, -1) * (1.0 if w is None or k not in critics else w.view(ag.members, -1))
-            ).mean(-1)
-            for k in keys
-        }
+        per = {}
+        for k in keys:
+            x = out.get(k).reshape(ag.members, -1)
+            per[k] = (x if w is None or k not in critics else x * w.view(ag.members, -1)).mean(-1)
         for (name, fn), args in zip(terms, inputs):
             per[name] = fn(ag, *args)
         total = sum(v.sum() for v in per.values())
