@@ -18,7 +18,10 @@ from eco_torchrl.rl.builders import make_collector
 from eco_torchrl.rl.trainer import Member, Trainer
 
 ROOT = Path(__file__).resolve().parents[1]
-PAIRS = [("ddpg", 1), ("ddpg", 2), ("td3", 1), ("td3", 2), ("sac", 1), ("crossq", 1), ("redq", 1), ("tqc", 1)]
+PAIRS = [
+    ("ddpg", 1), ("ddpg", 2), ("td3", 1), ("td3", 2), ("sac", 1), ("sac", 2), ("crossq", 1), ("redq", 1),
+    ("redq", 2), ("tqc", 1), ("tqc", 2),
+]  # fmt: skip
 
 
 def _trainer(run_dir, *extra, members: int = 1):
@@ -130,10 +133,75 @@ def test_every_algorithm_updates_every_member(tmp_path, algo, members):
     assert len(rows) == members and all(math.isfinite(r["score"]) and math.isfinite(r["q_bias"]) for r in rows)
 
 
-@pytest.mark.parametrize("algo", [n for n in ("sac", "crossq", "redq", "tqc")])
-def test_an_algorithm_with_a_shared_temperature_refuses_a_population(tmp_path, algo):
-    with pytest.raises(ValueError, match=f"agent.algo={algo}: its entropy temperature"):
-        _trainer(tmp_path, f"agent={algo}", "agent.compile=false", members=2)
+def test_crossq_refuses_a_population_in_one_line(tmp_path):
+    with pytest.raises(ValueError, match="agent.algo=crossq: its batch-renormalised critics"):
+        _trainer(tmp_path, "agent=crossq", "agent.compile=false", members=2)
+
+
+@pytest.mark.parametrize("algo", ["sac", "tqc"])
+def test_the_members_temperature_is_torchrls_arithmetic(tmp_path, algo):
+    """A lone SAC-family run's losses (its temperature the actor's, TorchRL's held at 1) are TorchRL's own
+    loss's, built on the same networks with its learned temperature at the member's value, on the same
+    batch and random draws: the actor's, the critics' and the temperature's (the temperature's gradient
+    too)."""
+    from tensordict.nn import TensorDictModule
+    from torchrl.modules import ProbabilisticActor, TanhNormal
+    from torchrl.objectives import SACLoss, TQCLoss
+
+    tr = _trainer(tmp_path, f"agent={algo}", "agent.compile=false")
+    ours = tr.agent.loss
+    temp = next(m for m in tr.agent.actor.modules() if type(m).__name__ == "MemberTemperature")
+    with torch.no_grad():
+        temp.log_alpha.fill_(math.log(0.37))
+    dist_params = next(m for m in tr.agent.actor.modules() if type(m) is TensorDictModule and "loc" in m.out_keys)
+    spec = tr.agent.actor.spec["action"]
+    plain_actor = ProbabilisticActor(
+        dist_params,
+        in_keys=["loc", "scale"],
+        spec=spec,
+        distribution_class=TanhNormal,
+        distribution_kwargs={"low": spec.space.low, "high": spec.space.high},
+        return_log_prob=False,
+    )
+    kwargs = {"num_qvalue_nets": 2 if algo == "sac" else 5, "alpha_init": 0.37, "action_spec": spec}
+    kwargs |= {"reduction": "none", "scalar_output_mode": "exclude", "delay_qvalue": True}
+    plain_cls, extra = (SACLoss, {"loss_function": "l2"}) if algo == "sac" else (TQCLoss, {})
+    plain = plain_cls(plain_actor, tr.agent.critic, **kwargs, **extra)
+    plain.make_value_estimator(gamma=tr.cfg.agent.gamma)
+    with torch.no_grad():
+        for name in ("qvalue_network_params", "target_qvalue_network_params"):
+            getattr(plain, name).update_(getattr(ours, name))
+    batch = tr.buffer.sample(32)
+    torch.manual_seed(3)
+    a = ours(batch.clone())
+    torch.manual_seed(3)
+    b = plain(batch.clone())
+    for k in ("loss_actor", "loss_qvalue", "loss_alpha"):
+        assert torch.allclose(a[k], b[k], rtol=1e-5, atol=1e-6), (k, float((a[k] - b[k]).abs().max()))
+    (g_ours,) = torch.autograd.grad(a["loss_alpha"].mean(), temp.log_alpha)
+    (g_plain,) = torch.autograd.grad(b["loss_alpha"].mean(), plain.log_alpha)
+    assert torch.allclose(g_ours, g_plain.reshape(1), rtol=1e-5), (g_ours, g_plain)
+
+
+@pytest.mark.parametrize("algo", ["ddpg", "td3", "sac", "redq", "tqc"])
+def test_a_members_losses_depend_on_its_own_parameters_only(tmp_path, algo):
+    """In a population of 2, every loss of member 0 has a zero gradient in every parameter slice of member
+    1 (its networks and its temperature) and a nonzero one in its own: the members share a batch, never a
+    parameter or a row (REDQ's losses hold a row per critic in front of the members' rows)."""
+    tr = _trainer(tmp_path, f"agent={algo}", "agent.compile=false", members=2)
+    ag = tr.agent
+    out = ag.loss(tr.buffer.sample(32).reshape(-1))
+    params = [p for g in ag.optimizer.param_groups for p in g["params"]]
+    for k in (*ag.algorithm.critic_losses, "loss_actor"):
+        first = out.get(k).reshape(-1, 2, 32)[:, 0].mean()
+        grads = torch.autograd.grad(first, params, retain_graph=True, allow_unused=True)
+        own = 0.0
+        for p, g, ax in zip(params, grads, ag.member_axes):
+            if g is None:
+                continue
+            assert float(g.narrow(ax, 1, 1).abs().max()) == 0.0, (k, p.shape)
+            own += float(g.narrow(ax, 0, 1).abs().sum())
+        assert own > 0, k
 
 
 @pytest.mark.slow

@@ -370,8 +370,7 @@ def make_agent(cfg, env, action_spec, frame_budget: int, seeds: list, device="cp
         swa=AveragedModel(actor) if a.export_actor == "swa" else None,
         members=P,
         streams=streams,
-        # the shared tensors (the SAC family's temperature) are not clipped
-        clip_groups=[ps for _, ps, _ in groups if all(ax is not None for _, ax in ps)],
+        clip_groups=[ps for name, ps, _ in groups if name not in algo.unclipped],
         member_axes=[ax for _, ps, _ in groups for _, ax in ps],
     )
     agent.update = Update(agent, a.grad_clip, compiled, a.cudagraph)

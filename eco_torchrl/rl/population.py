@@ -120,8 +120,9 @@ class StackedMLP(nn.Sequential):
 
 
 def is_member_tensor(key: str) -> bool:
-    """Whether a state-dict entry is one of the stacked networks' tensors (leading dim: the members)."""
-    return key.endswith((".weight", ".bias")) or key in ("weight", "bias")
+    """Whether a state-dict entry is one of the stacked networks' tensors (leading dim: the members), or the
+    SAC family's temperatures (their actors' ``log_alpha`` [P]; not TorchRL's own, held at 1)."""
+    return key.endswith((".weight", ".bias", ".log_alpha")) or key in ("weight", "bias")
 
 
 def member_state(state: dict, p: int, members: int) -> dict:
@@ -149,7 +150,7 @@ def lone_actor_state(state: dict) -> dict:
     (the unstacked format holds a lone ``MLP``'s [out, in] tensors)."""
 
     def lone(k, v):
-        return torch.is_tensor(v) and v.ndim == (2 if k.endswith("weight") else 1)
+        return torch.is_tensor(v) and k.endswith(("weight", "bias")) and v.ndim == (2 if k.endswith("weight") else 1)
 
     return {k: (v.unsqueeze(0) if is_member_tensor(k) and lone(k, v) else v) for k, v in state.items()}
 

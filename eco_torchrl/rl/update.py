@@ -152,10 +152,12 @@ class Update:
         critics = ag.algorithm.critic_losses
         keys = critics + (("loss_actor",) if step_actor else ())
         w = batch.get("weight", None)  # prioritized replay's importance weights: on the critics' losses
+        P, n = ag.members, batch.numel() // ag.members
         per = {}
-        for k in keys:
-            x = out.get(k).reshape(ag.members, -1)
-            per[k] = (x if w is None or k not in critics else x * w.view(ag.members, -1)).mean(-1)
+        for k in keys:  # a loss [..., P x n] (REDQ's: one row per critic in front): each member's mean
+            x = out.get(k).reshape(-1, P, n).transpose(0, 1)  # [P, rows per transition, n]
+            x = x if w is None or k not in critics else x * w.view(P, 1, n)
+            per[k] = x.reshape(P, -1).mean(-1)
         for (name, fn), args in zip(terms, inputs):
             per[name] = fn(ag, *args)
         total = sum(v.sum() for v in per.values())

@@ -37,6 +37,13 @@ class RenormMLP(StackedMLP):
 
 class CrossQ(SACFamily):
     name = "crossq"
+    loss_class = CrossQLoss
+    alpha_method = "alpha_loss"
+    population = False
+    why_not_population = (
+        "its batch-renormalised critics normalise over the joint batch of every row (current and next "
+        "states), which in a population mixes the members"
+    )
     targets = False
     # CrossQLoss switches its critics between train and eval mode inside the step (the batch-renorm layers'
     # statistics): compiled, the parameters drift from the eager update's by up to 2e-3 in four updates
@@ -54,8 +61,8 @@ class CrossQ(SACFamily):
             raise ValueError("agent.critic_norm: crossq's critics are batch-renormalised already (leave it false)")
         return RenormMLP(in_dim, 1, list(a.critic_hidden), a.renorm_momentum, int(a.renorm_warmup))
 
-    def make_loss(self, actor, critic, action_spec):
-        return CrossQLoss(actor, critic, loss_function="l2", **self.sac_kwargs(action_spec))
+    def loss_kwargs(self) -> dict:
+        return {"loss_function": "l2"}
 
 
 ALGORITHM = CrossQ

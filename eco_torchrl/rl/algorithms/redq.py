@@ -9,16 +9,12 @@ from .base import SACFamily
 
 class REDQ(SACFamily):
     name = "redq"
+    loss_class = REDQLoss
+    alpha_method = "_loss_alpha"
+    alpha_bounds = (0.1, 10.0)  # REDQLoss's own min_alpha, max_alpha
 
-    def make_loss(self, actor, critic, action_spec):
-        return REDQLoss(
-            actor,
-            critic,
-            sub_sample_len=int(self.cfg.critic_subsample),
-            loss_function="l2",
-            delay_qvalue=True,
-            **self.sac_kwargs(action_spec),
-        )
+    def loss_kwargs(self) -> dict:
+        return {"sub_sample_len": int(self.cfg.critic_subsample), "loss_function": "l2", "delay_qvalue": True}
 
 
 ALGORITHM = REDQ

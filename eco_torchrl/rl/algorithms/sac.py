@@ -1,5 +1,5 @@
 """SAC (TorchRL ``SACLoss``): a tanh-normal actor, twin critics with target copies, automatic entropy
-tuning."""
+tuning (one temperature per member: ``base.SACFamily``)."""
 
 from torchrl.objectives import SACLoss
 
@@ -8,9 +8,10 @@ from .base import SACFamily
 
 class SAC(SACFamily):
     name = "sac"
+    loss_class = SACLoss
 
-    def make_loss(self, actor, critic, action_spec):
-        return SACLoss(actor, critic, loss_function="l2", delay_qvalue=True, **self.sac_kwargs(action_spec))
+    def loss_kwargs(self) -> dict:
+        return {"loss_function": "l2", "delay_qvalue": True}
 
 
 ALGORITHM = SAC

@@ -9,20 +9,14 @@ from .base import SACFamily
 
 class TQC(SACFamily):
     name = "tqc"
-    critic_losses = ("loss_qvalue", "loss_alpha")
+    loss_class = TQCLoss
 
     @property
     def critic_outputs(self) -> int:
         return int(self.cfg.quantiles)
 
-    def make_loss(self, actor, critic, action_spec):
-        return TQCLoss(
-            actor,
-            critic,
-            top_quantiles_to_drop_per_net=int(self.cfg.drop_quantiles),
-            delay_qvalue=True,
-            **self.sac_kwargs(action_spec),
-        )
+    def loss_kwargs(self) -> dict:
+        return {"top_quantiles_to_drop_per_net": int(self.cfg.drop_quantiles), "delay_qvalue": True}
 
 
 ALGORITHM = TQC
