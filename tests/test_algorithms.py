@@ -301,3 +301,29 @@ def test_prioritized_replay_draws_by_priority_weights_by_importance_and_learns_i
         after = tr.buffer._priority()
         assert (after != flat).any(0).all()  # every member's drawn transitions got new priorities
         assert all(not torch.equal(a, b) for a, b in zip(before, _params(tr)) if a.numel() > 1)
+
+
+def test_a_sac_policy_saved_before_the_members_temperature_still_evaluates():
+    """A SAC-family actor saved before the temperature was the actor's (0.9.0 and earlier: none in its
+    state) loads, with the temperature at its initial value, and acts as the saved networks do."""
+    from tensordict import TensorDict
+    from tensordict.nn import InteractionType, set_interaction_type
+
+    from eco_torchrl.rl.builders import action_spec_of, make_actor, stacked_nets
+    from eco_torchrl.rl.policy import _actor
+
+    cfg = typed_config("config", ["agent=sac"])
+    torch.manual_seed(0)
+    saved = make_actor(cfg.agent, 3, action_spec_of(cfg.env), 1)
+    for net in stacked_nets(saved):
+        net.init_member_(0)
+    state = saved.state_dict()
+    old = {k: v for k, v in state.items() if not k.endswith("log_alpha")}
+    assert len(old) == len(state) - 1
+    actor = _actor(cfg.agent, 3, cfg.env, [old])
+    temp = next(m for m in actor.modules() if type(m).__name__ == "MemberTemperature")
+    assert float(temp.log_alpha.detach().exp()) == pytest.approx(cfg.agent.alpha_init)
+    obs = TensorDict({"observation": torch.randn(1, 5, 3)}, [1, 5])
+    with set_interaction_type(InteractionType.DETERMINISTIC), torch.no_grad():
+        action = actor(obs.clone())["action"]
+        assert torch.equal(action, saved(obs.clone())["action"]) and bool(torch.isfinite(action).all())

@@ -111,13 +111,15 @@ def test_a_member_with_a_noisy_preview_is_the_same_run_as_alone(tmp_path):
 
 
 @pytest.mark.slow
-def test_a_stopped_population_resumes_exactly(tmp_path):
+@pytest.mark.parametrize("algo", ["ddpg", "sac"])
+def test_a_stopped_population_resumes_exactly(tmp_path, algo):
     """A stop (what SIGTERM asks) at a batch boundary saves the population's last.pt (every member, the
-    buffer, the episodes in flight, every stream); a new trainer resumed from it ends where the run that
-    was never stopped ends."""
-    full = _population(tmp_path, [5, 6], [1.0, 2.0], "full")
+    buffer, the episodes in flight, every stream, the SAC family's temperature of each member); a new
+    trainer resumed from it ends where the run that was never stopped ends."""
+    extra = (f"agent={algo}",)
+    full = _population(tmp_path, [5, 6], [1.0, 2.0], "full", *extra)
     full.train(progress_bar=False)
-    part = _population(tmp_path, [5, 6], [1.0, 2.0], "part")
+    part = _population(tmp_path, [5, 6], [1.0, 2.0], "part", *extra)
     n = {"batches": 0}
     real = part._ask_validation
 
@@ -130,7 +132,7 @@ def test_a_stopped_population_resumes_exactly(tmp_path):
     part._ask_validation = stop_after_a_few
     part.train(progress_bar=False)
     assert n["batches"] == 12 and (tmp_path / "part" / "last.pt").is_file()
-    again = _population(tmp_path, [5, 6], [1.0, 2.0], "part2")
+    again = _population(tmp_path, [5, 6], [1.0, 2.0], "part2", *extra)
     again.members = [dataclasses.replace(m, run_dir=tmp_path / "part" / str(i)) for i, m in enumerate(again.members)]
     again.run_dir = again.checkpointer.run_dir = tmp_path / "part"
     again.load(tmp_path / "part" / "last.pt")
@@ -142,14 +144,15 @@ def test_a_stopped_population_resumes_exactly(tmp_path):
         _close(lf, lp)
 
 
-def test_sac_populations_are_refused(tmp_path):
-    with pytest.raises(ValueError, match="log_alpha"):
-        _population(tmp_path, [5, 6], [1.0, 2.0], "sac", "agent=sac")
+def test_crossq_populations_are_refused(tmp_path):
+    with pytest.raises(ValueError, match="batch-renormalised critics"):
+        _population(tmp_path, [5, 6], [1.0, 2.0], "crossq", "agent=crossq")
 
 
 def test_launcher_groups_jobs_that_differ_in_seed_and_reward_weights_only():
     """The population launcher's grouping: jobs of one config apart from seed and reward weights share a
-    group (split at max_size); another agent or network width is a group of its own."""
+    group (split at max_size); another agent or network width is a group of its own; an algorithm that
+    cannot form populations (CrossQ) runs alone."""
     from eco_torchrl.apps.config import compose
     from eco_torchrl.apps.train import population_key
     from hydra_plugins.eco_torchrl_population.population_launcher import group_jobs
@@ -165,10 +168,12 @@ def test_launcher_groups_jobs_that_differ_in_seed_and_reward_weights_only():
         ["data.split_seed=3"],
         ["agent=sac", "seed=0"],
         ["agent=sac", "seed=1"],
+        ["agent=crossq", "seed=0"],
+        ["agent=crossq", "seed=1"],
     ]
     keys = [population_key(compose("config", j)) for j in jobs]
-    assert group_jobs(keys, 16) == [[0, 1, 2, 6], [3, 4], [5], [7], [8], [9]]  # SAC runs alone
-    assert group_jobs(keys, 3) == [[0, 1, 2], [6], [3, 4], [5], [7], [8], [9]]
+    assert group_jobs(keys, 16) == [[0, 1, 2, 6], [3, 4], [5], [7], [8, 9], [10], [11]]  # CrossQ runs alone
+    assert group_jobs(keys, 3) == [[0, 1, 2], [6], [3, 4], [5], [7], [8, 9], [10], [11]]
     with pytest.raises(ValueError):
         group_jobs(keys, 0)
 

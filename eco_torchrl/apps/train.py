@@ -242,10 +242,10 @@ def write_timing(out: Path, timing: dict, population: int, final_s: float) -> No
 def population_key(cfg) -> str:
     """What a population's members must share: the config without the keys a member may vary (the seed,
     the reward weights ``WEIGHTS``, the run's name) and without hydra's own node; a run of an
-    algorithm that cannot form populations (SAC) has a key of its own."""
+    algorithm that cannot form populations (CrossQ) has a key of its own."""
     c = OmegaConf.to_container(cfg, resolve=True)
     c.pop("hydra", None)
-    if not algorithm_class(c.get("agent", {}).get("algo", "ddpg")).population:  # (a shared temperature): alone
+    if not algorithm_class(c.get("agent", {}).get("algo", "ddpg")).population:  # (CrossQ): alone
         return json.dumps(c, sort_keys=True, default=str)
     for k in POPULATION_KEYS:
         c.pop(k, None)

@@ -251,7 +251,13 @@ class Checkpointer:
                 f"{path}: a checkpoint of agent {s.get('algo', 'ddpg')!r} written by an older "
                 f"trainer (or another algorithm): cannot resume it as {ag.algo!r}"
             )
-        ag.loss.load_state_dict(s["loss"])
+        try:
+            ag.loss.load_state_dict(s["loss"])
+        except RuntimeError as e:  # (e.g. the SAC family's before 0.10.0: one temperature in the loss)
+            raise TrainingError(
+                f"{path}: its {ag.algo} networks are laid out as an older release laid them out, so it cannot "
+                f"resume here (its policy still evaluates): {str(e).splitlines()[0][:200]}"
+            ) from None
         if ag.explore is not None:
             ag.explore.load_state_dict(s["explore"])
         if ag.swa is not None:
