@@ -138,36 +138,41 @@ def test_crossq_refuses_a_population_in_one_line(tmp_path):
         _trainer(tmp_path, "agent=crossq", "agent.compile=false", members=2)
 
 
-@pytest.mark.parametrize("algo", ["sac", "tqc"])
+@pytest.mark.parametrize("algo", ["sac", "tqc", "redq"])
 def test_the_members_temperature_is_torchrls_arithmetic(tmp_path, algo):
     """A lone SAC-family run's losses (its temperature the actor's, TorchRL's held at 1) are TorchRL's own
     loss's, built on the same networks with its learned temperature at the member's value, on the same
     batch and random draws: the actor's, the critics' and the temperature's (the temperature's gradient
-    too)."""
+    too; REDQ's with its clamp to 0.1-10)."""
     from tensordict.nn import TensorDictModule
     from torchrl.modules import ProbabilisticActor, TanhNormal
-    from torchrl.objectives import SACLoss, TQCLoss
+    from torchrl.objectives import REDQLoss, SACLoss, TQCLoss
 
     tr = _trainer(tmp_path, f"agent={algo}", "agent.compile=false")
     ours = tr.agent.loss
     temp = next(m for m in tr.agent.actor.modules() if type(m).__name__ == "MemberTemperature")
     with torch.no_grad():
         temp.log_alpha.fill_(math.log(0.37))
-    dist_params = next(m for m in tr.agent.actor.modules() if type(m) is TensorDictModule and "loc" in m.out_keys)
+    net = next(m for m in tr.agent.actor.modules() if type(m) is TensorDictModule).module
     spec = tr.agent.actor.spec["action"]
     plain_actor = ProbabilisticActor(
-        dist_params,
+        TensorDictModule(torch.nn.Sequential(net[0], net[1]), in_keys=["observation"], out_keys=["loc", "scale"]),
         in_keys=["loc", "scale"],
         spec=spec,
         distribution_class=TanhNormal,
         distribution_kwargs={"low": spec.space.low, "high": spec.space.high},
         return_log_prob=False,
     )
-    kwargs = {"num_qvalue_nets": 2 if algo == "sac" else 5, "alpha_init": 0.37, "action_spec": spec}
+    a = tr.cfg.agent
+    kwargs = {"num_qvalue_nets": int(a.num_critics), "alpha_init": 0.37, "action_spec": spec}
     kwargs |= {"reduction": "none", "scalar_output_mode": "exclude", "delay_qvalue": True}
-    plain_cls, extra = (SACLoss, {"loss_function": "l2"}) if algo == "sac" else (TQCLoss, {})
+    plain_cls, extra = {
+        "sac": (SACLoss, {"loss_function": "l2"}),
+        "tqc": (TQCLoss, {"top_quantiles_to_drop_per_net": int(a.drop_quantiles)}),
+        "redq": (REDQLoss, {"loss_function": "l2", "sub_sample_len": int(a.critic_subsample)}),
+    }[algo]
     plain = plain_cls(plain_actor, tr.agent.critic, **kwargs, **extra)
-    plain.make_value_estimator(gamma=tr.cfg.agent.gamma)
+    plain.make_value_estimator(gamma=a.gamma)
     with torch.no_grad():
         for name in ("qvalue_network_params", "target_qvalue_network_params"):
             getattr(plain, name).update_(getattr(ours, name))
@@ -181,6 +186,35 @@ def test_the_members_temperature_is_torchrls_arithmetic(tmp_path, algo):
     (g_ours,) = torch.autograd.grad(a["loss_alpha"].mean(), temp.log_alpha)
     (g_plain,) = torch.autograd.grad(b["loss_alpha"].mean(), plain.log_alpha)
     assert torch.allclose(g_ours, g_plain.reshape(1), rtol=1e-5), (g_ours, g_plain)
+
+
+@pytest.mark.parametrize("algo", ["sac", "tqc", "redq"])
+def test_each_row_gets_its_own_members_temperature(tmp_path, algo):
+    """In a population of 2 with temperatures 0.2 and 3.0, every distribution the loss builds (the
+    actor's, the targets', REDQ's stacked pair) multiplies member 0's rows by 0.2 and member 1's by 3.0;
+    each member's temperature loss moves its own temperature only."""
+    from eco_torchrl.rl.algorithms import base
+
+    tr = _trainer(tmp_path, f"agent={algo}", "agent.compile=false", members=2)
+    temp = next(m for m in tr.agent.actor.modules() if isinstance(m, base.MemberTemperature))
+    with torch.no_grad():
+        temp.log_alpha.copy_(torch.tensor([0.2, 3.0]).log())
+    seen, init = [], base.TemperedTanhNormal.__init__
+
+    def spy(self, loc, scale, temperature, **kw):
+        seen.append(temperature.detach().clone())
+        init(self, loc, scale, temperature, **kw)
+
+    with patch.object(base.TemperedTanhNormal, "__init__", spy):
+        out = tr.agent.loss(tr.buffer.sample(32).reshape(-1))
+    assert seen
+    for t in seen:
+        rows = t.reshape(-1, 2, 32)
+        assert torch.allclose(rows[:, 0], torch.tensor(0.2)) and torch.allclose(rows[:, 1], torch.tensor(3.0))
+    per = out.get("loss_alpha").reshape(-1, 2, 32)
+    (g0,) = torch.autograd.grad(per[:, 0].mean(), temp.log_alpha, retain_graph=True)
+    (g1,) = torch.autograd.grad(per[:, 1].mean(), temp.log_alpha)
+    assert g0[1] == 0 and g1[0] == 0 and g0[0] != 0 and g1[1] != 0
 
 
 @pytest.mark.parametrize("algo", ["ddpg", "td3", "sac", "redq", "tqc"])
@@ -304,23 +338,32 @@ def test_prioritized_replay_draws_by_priority_weights_by_importance_and_learns_i
 
 
 def test_a_sac_policy_saved_before_the_members_temperature_still_evaluates():
-    """A SAC-family actor saved before the temperature was the actor's (0.9.0 and earlier: none in its
-    state) loads, with the temperature at its initial value, and acts as the saved networks do."""
+    """A SAC-family actor saved by 0.9.0 or earlier (its network without the temperature, which was the
+    loss's) loads, with the temperature at its initial value, and acts as the saved actor does."""
     from tensordict import TensorDict
-    from tensordict.nn import InteractionType, set_interaction_type
+    from tensordict.nn import InteractionType, TensorDictModule, set_interaction_type
+    from tensordict.nn.distributions import NormalParamExtractor
+    from torchrl.modules import ProbabilisticActor, TanhNormal
 
-    from eco_torchrl.rl.builders import action_spec_of, make_actor, stacked_nets
+    from eco_torchrl.rl.builders import action_spec_of
     from eco_torchrl.rl.policy import _actor
+    from eco_torchrl.rl.population import StackedMLP
 
     cfg = typed_config("config", ["agent=sac"])
+    spec = action_spec_of(cfg.env)
     torch.manual_seed(0)
-    saved = make_actor(cfg.agent, 3, action_spec_of(cfg.env), 1)
-    for net in stacked_nets(saved):
-        net.init_member_(0)
-    state = saved.state_dict()
-    old = {k: v for k, v in state.items() if not k.endswith("log_alpha")}
-    assert len(old) == len(state) - 1
-    actor = _actor(cfg.agent, 3, cfg.env, [old])
+    mlp = StackedMLP(1, 3, 2, list(cfg.agent.actor_hidden))
+    mlp.init_member_(0)
+    net = torch.nn.Sequential(mlp, NormalParamExtractor(scale_mapping="biased_softplus_1.0", scale_lb=1e-4))
+    saved = ProbabilisticActor(  # (0.9.0's tanh_normal_actor)
+        TensorDictModule(net, in_keys=["observation"], out_keys=["loc", "scale"]),
+        in_keys=["loc", "scale"],
+        spec=spec,
+        distribution_class=TanhNormal,
+        distribution_kwargs={"low": spec.space.low, "high": spec.space.high},
+        return_log_prob=False,
+    )
+    actor = _actor(cfg.agent, 3, cfg.env, [saved.state_dict()])
     temp = next(m for m in actor.modules() if type(m).__name__ == "MemberTemperature")
     assert float(temp.log_alpha.detach().exp()) == pytest.approx(cfg.agent.alpha_init)
     obs = TensorDict({"observation": torch.randn(1, 5, 3)}, [1, 5])

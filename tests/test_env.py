@@ -599,6 +599,22 @@ def test_bench_env_profile_measures_the_step_and_counts_recompiles(synthetic_eve
     assert row["graphs_in_warmup"] >= 1 and row["graphs_after_warmup"] == 0
 
 
+def test_bench_env_drive_rows_rate_the_evaluation_loop(synthetic_events, capsys):
+    """``python -m eco_torchrl.bench env``'s drive rows: IDM driving every event R times through
+    ``CarFollowingEnv.drive`` (R replicas, as near each size as the events allow), its rate over the events'
+    own steps, and the ratio to the step API's rate at the nearest batch size."""
+    from conftest import typed_config
+
+    from eco_torchrl.bench import bench_drive
+
+    cfg = typed_config("evaluate", [])
+    es = synthetic_events.subset(range(4))
+    out = bench_drive(es, cfg, [("CarFollowingEnv", 8, 1000.0, float("nan"))], sizes=(8,))
+    assert list(out) == [8] and out[8]["rate"] > 0
+    assert out[8]["vs_step_api"] == pytest.approx(out[8]["rate"] / 1000.0)
+    assert "drive (evaluation's loop, IDM), B=8:" in capsys.readouterr().out
+
+
 def test_the_compiled_step_matches_eager_and_compiles_no_more_after_its_warm_up():
     """env.compile: the step and its partial resets under torch.compile give the eager step's numbers within
     float32's rounding (inductor fuses and reorders), the same dones, and no graph is compiled after the warm-up,

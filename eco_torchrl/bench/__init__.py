@@ -283,10 +283,39 @@ def bench_env(overrides: list[str]) -> dict:
                 f"env.compile vs eager at B={B}: {r1 / eager[B]:.2f}x; rollout / step API {r2 / r1:.2f}; "
                 f"{recompiles[B]} graphs compiled after the warm-up"
             )
+    drives = bench_drive(es, cfg, rows)
     best = max(rows[1:], key=lambda r: r[2])
     ratio = best[2] / ref_rate
     print(f"env speedup vs per-event loop: {ratio:.1f}x")
-    return {"env_speedup": ratio, "best_B": best[1], "recompiles": recompiles}
+    return {"env_speedup": ratio, "best_B": best[1], "recompiles": recompiles, "drive": drives}
+
+
+def bench_drive(es, cfg, rows: list, sizes=(1024, 65536)) -> dict:
+    """The project's own rollout, the loop evaluation and validation run (``CarFollowingEnv.drive``): IDM
+    drives every event of ``es`` R times (R env replicas, R x N slots as near each size in ``sizes`` as N
+    allows), eager. Its rate counts the steps of the events (not of the slots left idle once their event
+    ended), over the wall of the whole drive, reset included; the ratio is against the eager step API's at
+    the nearest batch size of ``rows``."""
+    from ..env.policies import idm_policy  # (lazy: the bench's other parts need no policy)
+
+    steps = int(es.length.sum())
+    eager = {B: r1 for name, B, r1, _ in rows if name == "CarFollowingEnv"}
+    out = {}
+    for size in sizes:
+        R = max(1, round(size / len(es)))
+        env = CarFollowingEnv(es, cfg.reward, cfg.env, batch_size=len(es), mode="eval", record=True, replicas=R)
+        policy, max_steps = idm_policy(), int(es.length.max()) + 2
+        env.drive(policy, max_steps)  # (warm-up)
+        t0 = time.perf_counter()
+        assert env.drive(policy, max_steps), "drive did not finish every event"
+        rate = R * steps / (time.perf_counter() - t0)
+        near = min(eager, key=lambda b: abs(b - R * len(es)))
+        print(
+            f"drive (evaluation's loop, IDM), B={R * len(es)}: {rate:,.0f} vehicle-steps/s of the events; "
+            f"vs the step API at B={near}: {rate / eager[near]:.2f}"
+        )
+        out[R * len(es)] = {"rate": rate, "vs_step_api": rate / eager[near]}
+    return out
 
 
 def plain_torch_update(

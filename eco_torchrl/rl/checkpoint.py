@@ -255,8 +255,8 @@ class Checkpointer:
             ag.loss.load_state_dict(s["loss"])
         except RuntimeError as e:  # (e.g. the SAC family's before 0.10.0: one temperature in the loss)
             raise TrainingError(
-                f"{path}: its {ag.algo} networks are laid out as an older release laid them out, so it cannot "
-                f"resume here (its policy still evaluates): {str(e).splitlines()[0][:200]}"
+                f"{path}: its {ag.algo} loss is laid out otherwise than this run's (another network width, "
+                f"or an older release's layout), so it cannot resume here: {str(e).splitlines()[0][:200]}"
             ) from None
         if ag.explore is not None:
             ag.explore.load_state_dict(s["explore"])

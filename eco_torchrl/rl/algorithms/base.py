@@ -32,9 +32,10 @@ def deterministic_actor(hidden: list, obs_dim: int, action_spec, members: int = 
 
 class MemberTemperature(nn.Module):
     """Each member's entropy temperature, a parameter of the SAC family's actor: ``log_alpha`` [P]
-    (``members``), clamped to ``bounds`` (log-space, each None or a float) where the loss clamps it.
-    ``forward(observation)``: the temperature exp(log_alpha) of each row's member, detached, shaped as the
-    rows (``observation.shape[:-1]``, member-major as ``StackedLinear`` reads them)."""
+    (``members``), clamped to ``bounds`` (log-space, each None or a float) where the loss clamps it. The last
+    layer of the actor's network: ``forward((loc, scale))`` -> (loc, scale, the temperature exp(log_alpha)
+    of each row's member, detached, shaped as the rows ``loc.shape[:-1]``, member-major as
+    ``StackedLinear`` reads them)."""
 
     def __init__(self, members: int, alpha_init: float, bounds: tuple = (None, None)):
         super().__init__()
@@ -46,12 +47,14 @@ class MemberTemperature(nn.Module):
         return log_alpha if lo is None and hi is None else log_alpha.clamp(lo, hi)
 
     def rows(self, values: torch.Tensor, shape: torch.Size) -> torch.Tensor:
-        """``values`` [P] (one per member) laid out over rows of ``shape`` (member-major)."""
+        """``values`` [P] (one per member) laid out over rows of ``shape``, member-major: a flat batch [P x n]
+        or [P, ...] in its last dims (REDQ's [2, P x n]: its rows ``shape[-1:]``)."""
         P = values.shape[0]
         return values.view(P, 1).expand(P, shape.numel() // P).reshape(shape)
 
-    def forward(self, observation: torch.Tensor) -> torch.Tensor:
-        return self.rows(self.clamped(self.log_alpha.detach()).exp(), observation.shape[:-1])
+    def forward(self, loc_scale: tuple) -> tuple:
+        loc, scale = loc_scale
+        return loc, scale, self.rows(self.clamped(self.log_alpha.detach()).exp(), loc.shape[:-1])
 
     def _load_from_state_dict(self, state, prefix, local_metadata, strict, missing, unexpected, errors):
         """A policy saved before the temperature was the actor's (it was the loss's until 0.10.0) loads
@@ -91,14 +94,12 @@ def tanh_normal_actor(
     """The SAC family's tanh-normal actor (``TemperedTanhNormal``, each member's ``temperature`` a module
     of it); its deterministic mode (evaluation, export) is tanh of the mean, with the deterministic
     actor's interface."""
-    net = nn.Sequential(
+    net = nn.Sequential(  # (the temperature last: the networks' state-dict keys are those of 0.9.0 and earlier)
         StackedMLP(members, obs_dim, 2 * action_spec.shape[-1], list(hidden)),
         NormalParamExtractor(scale_mapping="biased_softplus_1.0", scale_lb=1e-4),
+        temperature or MemberTemperature(members, 1.0),
     )
-    params = TensorDictSequential(
-        TensorDictModule(net, in_keys=[OBS_KEY], out_keys=["loc", "scale"]),
-        TensorDictModule(temperature or MemberTemperature(members, 1.0), in_keys=[OBS_KEY], out_keys=["temperature"]),
-    )
+    params = TensorDictModule(net, in_keys=[OBS_KEY], out_keys=["loc", "scale", "temperature"])
     return ProbabilisticActor(
         params,
         in_keys=["loc", "scale", "temperature"],
