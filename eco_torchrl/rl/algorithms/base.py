@@ -265,6 +265,8 @@ class MemberTemperatureLoss:
     clamps (``MemberTemperature.bounds``: a straight-through clamp, as TorchRL's REDQ)."""
 
     def member_alpha_loss(self, log_prob: torch.Tensor) -> torch.Tensor:
+        if self.target_entropy is None:  # (as TorchRL's: no temperature loss without a target entropy)
+            return torch.zeros_like(log_prob)
         temp = next(m for m in self.actor_network.modules() if isinstance(m, MemberTemperature))
         rows = log_prob.shape[-1:]
         la = temp.rows(temp.log_alpha, rows)
