@@ -45,6 +45,7 @@ from ..data import build_splits
 from ..data.loaders import ENV_VAR
 from ..env import CarFollowingEnv
 from ..env import car_following as cf
+from ..env.policies import idm_policy
 from ..env.rollout import eval_env, idm_trajectories, metrics_of
 from ..params import WALL_PARTS
 from ..physics.fuel import A_MAX, A_MIN, VT_MICRO_NEG, VT_MICRO_POS
@@ -296,8 +297,6 @@ def bench_drive(es, cfg, rows: list, sizes=(1024, 65536)) -> dict:
     allows), eager. Its rate counts the steps of the events (not of the slots left idle once their event
     ended), over the wall of the whole drive, reset included; the ratio is against the eager step API's at
     the nearest batch size of ``rows``."""
-    from ..env.policies import idm_policy  # (lazy: the bench's other parts need no policy)
-
     steps = int(es.length.sum())
     eager = {B: r1 for name, B, r1, _ in rows if name == "CarFollowingEnv"}
     out = {}
