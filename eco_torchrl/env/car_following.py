@@ -455,16 +455,19 @@ class CarFollowingEnv(EnvBase):
         return bool((self._next >= self.N).all()) and not bool(self._slots.active.any())
 
     def reset_recorder(self) -> None:
-        """Empty trajectories; ``recorded`` holds them (a last row takes the writes of idle slots)."""
-        shape = (self.N * self.replicas + 1, self.T)
+        """Empty trajectories; ``recorded`` holds them ([rows, T]; a last row takes the writes of idle slots).
+        Stored time-major ([T, rows]) and read through a transposed view: the slots of an evaluation step
+        together, so that a step's writes land side by side, not one cache line per slot (a ``recorded``
+        entry is not contiguous: ``env_trajectories`` copies it out)."""
+        shape = (self.T, self.N * self.replicas + 1)
         f = dict(device=self.device, dtype=self._dtype)
         keys = ("v", "gap", "rel", "accel", "accel_cmd", "reward")
         self._rec = {k: torch.zeros(shape, **f) for k in keys}
         if self.safety_filter:
             for k in ("shield_active", "emergency_brake"):
                 self._rec[k] = torch.zeros(shape, dtype=torch.bool, device=self.device)
-        self._rec["length"] = torch.zeros(shape[0], dtype=torch.long, device=self.device)
-        self.recorded = {k: v[:-1] for k, v in self._rec.items()}
+        self._rec["length"] = torch.zeros(shape[1], dtype=torch.long, device=self.device)
+        self.recorded = {k: v[:-1] if v.ndim == 1 else v[:, :-1].T for k, v in self._rec.items()}
         self._next.zero_()
 
     def _rows(self, ev: torch.Tensor, where: torch.Tensor) -> torch.Tensor:
@@ -482,19 +485,19 @@ class CarFollowingEnv(EnvBase):
             ("gap", t1, step.gap),
             ("rel", t1, step.rel),
         ):
-            rec[key].index_put_((e, col), val)
+            rec[key].index_put_((col, e), val)
         rec["length"].index_put_((e,), t1 + 1)
         if self.safety_filter:
             if shield is not None:
-                rec["shield_active"].index_put_((e, s.t), shield.reshape(-1))
+                rec["shield_active"].index_put_((s.t, e), shield.reshape(-1))
             # emergency braking is what the car did: realised below a_min (the filter's flag is the command's)
-            rec["emergency_brake"].index_put_((e, s.t), step.accel < self.a_min)
+            rec["emergency_brake"].index_put_((s.t, e), step.accel < self.a_min)
 
     def _record_start(self, s: Slots, started: torch.Tensor) -> None:
         """Eval mode: the first state of every slot that ``started`` an event."""
         e, t0 = self._rows(s.ev, started), torch.zeros_like(s.t)
         for key, val in (("v", s.v), ("gap", s.gap), ("rel", s.rel)):
-            self._rec[key].index_put_((e, t0), val)
+            self._rec[key].index_put_((t0, e), val)
         self._rec["length"].index_put_((e,), torch.ones_like(s.t))
 
     # ------------------------------------------------------------------ the pure step and restart

@@ -190,7 +190,7 @@ def env_trajectories(es: EventSet, policy, env_cfg, reward_cfg=None, env=None, s
     if isinstance(env, CarFollowingEnv) and env.inputs_of(policy) is not None:  # the env's own loop
         if not env.drive(policy, max_steps):
             raise RuntimeError("evaluation did not finish every event")
-        return {k: v.cpu() for k, v in env.recorded.items()}
+        return {k: v.cpu().contiguous() for k, v in env.recorded.items()}
     td = env.reset()
     for _ in range(max_steps):
         if env.all_done:
@@ -199,7 +199,7 @@ def env_trajectories(es: EventSet, policy, env_cfg, reward_cfg=None, env=None, s
         _, td = env.step_and_maybe_reset(td)
     else:
         raise RuntimeError("evaluation did not finish every event")
-    return {k: v.cpu() for k, v in env.recorded.items()}
+    return {k: v.cpu().contiguous() for k, v in env.recorded.items()}
 
 
 # events whose per-step work costs what one env step costs whatever its batch (the TensorDict and Python
