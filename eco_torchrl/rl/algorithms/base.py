@@ -246,15 +246,11 @@ class SACFamily(Algorithm):
         return [*groups, ("alpha", temperature, self.cfg.lr_alpha)]
 
 
+@cache
 def member_temperature_loss(loss_class: type, alpha_method: str) -> type:
     """``loss_class`` (a TorchRL SAC-family loss) with each member's temperature: its method
     ``alpha_method`` (the temperature's loss from the actor's log-probabilities) replaced by
     ``MemberTemperatureLoss.member_alpha_loss``."""
-    return _member_temperature_loss(loss_class, alpha_method)
-
-
-@cache
-def _member_temperature_loss(loss_class: type, alpha_method: str) -> type:
     return type(f"Member{loss_class.__name__}", (MemberTemperatureLoss, loss_class), {alpha_method: _alpha_loss})
 
 
