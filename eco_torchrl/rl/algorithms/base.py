@@ -263,7 +263,11 @@ class MemberTemperatureLoss:
     def member_alpha_loss(self, log_prob: torch.Tensor) -> torch.Tensor:
         if self.target_entropy is None:  # (as TorchRL's: no temperature loss without a target entropy)
             return torch.zeros_like(log_prob)
-        temp = next(m for m in self.actor_network.modules() if isinstance(m, MemberTemperature))
+        temp = self.__dict__.get("_member_temperature")  # (found once; kept outside nn.Module's registry)
+        if temp is None:
+            temp = self.__dict__["_member_temperature"] = next(
+                m for m in self.actor_network.modules() if isinstance(m, MemberTemperature)
+            )
         rows = log_prob.shape[-1:]
         la = temp.rows(temp.log_alpha, rows)
         clamped = temp.clamped(la.detach())
