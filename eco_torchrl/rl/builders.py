@@ -396,8 +396,8 @@ class PolyakUpdate:
             source = dict(getattr(self.loss, name[len("target_") :]).flatten_keys().items())
             for key, t in getattr(self.loss, name).flatten_keys().items():
                 if source[key].requires_grad:  # parameters only (buffers such as the action bounds stay)
-                    src.append(source[key].data)
-                    tgt.append(t.data)
+                    src.append(source[key])  # (the tensors themselves, not ``.data``: an alias of a parameter
+                    tgt.append(t)  # is another input to the compiled update, which then rebuilds both per call)
         if not tgt:
             raise ValueError("the loss has no target parameters to average")
         self.sources, self.targets = src, tgt
