@@ -334,6 +334,9 @@ def test_bench_population_prints_its_ratios_last(capsys):
     assert lines[-1] == f"sweep throughput vs separate runs: {r['ratio']:.2f}" and r["ratio"] > 0
     assert lines[-2] == f"generalization reports vs one after another: {r['generalization_ratio']:.2f}"
     assert r["rows"][2]["updates"] == r["rows"][1]["updates"] > 0
+    # the updates' bound from their matrix products, measured in the same run (a share of each update's wall)
+    assert any(line.startswith("one update: a member alone") for line in lines) and r["matmul_bound"] > 0
+    assert all(0 < r["rows"][n]["matmul_ms"] < r["rows"][n]["update_ms"] for n in (1, 2))
 
 
 @pytest.mark.parametrize("members", [1, 3])

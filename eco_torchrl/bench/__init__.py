@@ -206,6 +206,26 @@ def _timed(fn, spent: list):
     return timed
 
 
+MATMULS = ("aten::mm", "aten::addmm", "aten::bmm", "aten::baddbmm")
+
+
+def update_matmul_ms(tr, frames: int, batches: int = 3) -> tuple[float, float]:
+    """(wall ms per update, of it ms in matrix products) of ``tr``'s training updates as the loop runs them
+    (``update_batch``): the wall timed plainly, the matrix products' own CPU time (``MATMULS``, the
+    compiled update's extern kernels) from ``torch.profiler`` over as many batches after."""
+    tr.update_batch(frames)
+    n = batches * tr.cfg.agent.updates_per_batch
+    t0 = time.perf_counter()
+    for _ in range(batches):
+        tr.update_batch(frames)
+    wall = (time.perf_counter() - t0) / n
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        for _ in range(batches):
+            tr.update_batch(frames)
+    mm = sum(e.self_cpu_time_total for e in prof.key_averages() if e.key in MATMULS) / 1e6 / n
+    return wall * 1e3, mm * 1e3
+
+
 def _aten_parent(event) -> bool:
     p = event.cpu_parent
     while p is not None:
@@ -620,6 +640,7 @@ def bench_population(overrides: list[str]) -> dict:
                 "updates": progress[0].updates,
                 "frames": progress[0].frames,
             }
+            rows[n]["update_ms"], rows[n]["matmul_ms"] = update_matmul_ms(tr, cfg.agent.warmup_frames)
             t0 = time.perf_counter()  # (one member: exactly evaluate.py's report)
             member_generalization(
                 cfg,
@@ -639,13 +660,26 @@ def bench_population(overrides: list[str]) -> dict:
     ratio = P * walls[1] / walls[P]
     g1, gP = rows[1]["generalization_s"], rows[P]["generalization_s"]
     print(f"per member: {walls[P] / P:.1f} s in the population, {walls[1]:.1f} s alone")
+    (u1, m1), (uP, mP) = ((rows[k]["update_ms"], rows[k]["matmul_ms"]) for k in (1, P))
+    print(  # (threads share a matrix product; the population's is arithmetic, a lone member's mostly overhead)
+        f"one update: a member alone {u1:.2f} ms ({m1:.2f} ms of it in matrix products), the {P} together "
+        f"{uP:.2f} ms ({mP:.2f} ms); their matrix products alone bound the updates' throughput vs separate "
+        f"runs at {P * u1 / mP:.2f} (measured: {P * u1 / uP:.2f})"
+    )
     print(
         f"generalization reports ({cfg.generalization_suite.n_per_family} scenarios per family): one member "
         f"alone {g1:.1f} s, the {P} together {gP:.1f} s"
     )
     print(f"generalization reports vs one after another: {P * g1 / gP:.2f}")
     print(f"sweep throughput vs separate runs: {ratio:.2f}")
-    return {"members": P, "walls": walls, "rows": rows, "ratio": ratio, "generalization_ratio": P * g1 / gP}
+    return {
+        "members": P,
+        "walls": walls,
+        "rows": rows,
+        "ratio": ratio,
+        "generalization_ratio": P * g1 / gP,
+        "matmul_bound": P * u1 / mP,
+    }
 
 
 PEER_COLUMNS = (  # (metrics.json key, column, digits)
