@@ -400,3 +400,17 @@ def test_a_members_policy_runs_as_its_plan_to_the_bit():
     for k in got:
         assert torch.equal(got[k], want[k]), k
     assert tensor_plan(torch.nn.Sequential()) is None  # (a module it does not know: no plan, run as it is)
+
+
+@pytest.mark.slow
+def test_bench_train_update_only_prints_the_two_ratios_last(capsys):
+    """``python -m eco_torchrl.bench train --update-only``: the project's update against plain torch, eager and
+    compiled whole, measured in this run; no training command after it."""
+    from eco_torchrl.bench import bench_train
+
+    r = bench_train(["--update-only", *FAST])
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert lines[-1] == f"update throughput vs plain torch: {r['ratio']:.2f} (goal >= 1.5)"
+    assert lines[-2] == f"update throughput vs plain torch compiled whole: {r['ratio_vs_compiled']:.2f} (goal >= 0.9)"
+    assert "train_wall_s" not in r and not any(line.startswith("training run") for line in lines)
+    assert r["updates_per_s"] > 0 and len(r["round_ratios"]) == 15

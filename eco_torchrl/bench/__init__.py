@@ -2,7 +2,7 @@
 
     python -m eco_torchrl.bench idm   [hydra overrides]   IDM simulation + all metrics on the test split
     python -m eco_torchrl.bench env   [hydra overrides]   env vehicle-steps/s vs a per-event Python loop
-    python -m eco_torchrl.bench train [hydra overrides]   update vs plain torch (ratio, last line), a training run's wall split
+    python -m eco_torchrl.bench train [--update-only] [hydra overrides]   update vs plain torch (ratio, last line), a training run's wall split
     python -m eco_torchrl.bench oracle [--events N] [hydra overrides]   oracle solve time: IPOPT (oracle.n_jobs) and torch
     python -m eco_torchrl.bench mpc   [hydra overrides]   MPC time per env step: one batched QP vs a per-event loop
     python -m eco_torchrl.bench env --profile    one step's cost per batch size: physics share, aten ops, recompiles
@@ -26,6 +26,7 @@ import subprocess
 import sys
 import tempfile
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -452,7 +453,9 @@ def bench_train(overrides: list[str]) -> dict:
     against a plain-torch update of the same networks and batch, eager and compiled whole, measured in
     this run; then the training command itself
     (``python train.py <overrides>``, ``episodes=N`` to shorten it) with the split of its wall time
-    from its timing.json."""
+    from its timing.json. ``--update-only``: the update's ratios alone (a quick A/B of two trees)."""
+    update_only = "--update-only" in overrides
+    overrides = [o for o in overrides if o != "--update-only"]
     cfg = _cfg("config", ["logger=none", *overrides])
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
@@ -505,7 +508,9 @@ def bench_train(overrides: list[str]) -> dict:
         )
         t_first = time.perf_counter()
         whole = plain_torch_update(*args, compiled=True)
-        whole()
+        with warnings.catch_warnings():  # (its tracing reads a non-leaf's .grad in torch's own optimiser code)
+            warnings.filterwarnings("ignore", message=".*grad attribute of a Tensor that is not a leaf")
+            whole()
         print(f"plain torch compiled whole: first call {time.perf_counter() - t_first:.1f} s", flush=True)
         _, whole_ups, whole_ratios = _paired_rates(project, times(whole), n=2, warm=2)
         whole_ups *= U
@@ -514,6 +519,17 @@ def bench_train(overrides: list[str]) -> dict:
             f"(the rounds' ratios {min(whole_ratios):.2f}-{max(whole_ratios):.2f}, "
             f"median {statistics.median(whole_ratios):.2f})"
         )
+    result = {
+        "ratio_vs_compiled": statistics.median(whole_ratios),
+        "updates_per_s": ups,
+        "plain_updates_per_s": ref_ups,
+        "ratio": statistics.median(ratios),
+        "round_ratios": ratios,
+    }
+    if update_only:
+        print(f"update throughput vs plain torch compiled whole: {result['ratio_vs_compiled']:.2f} (goal >= 0.9)")
+        print(f"update throughput vs plain torch: {result['ratio']:.2f} (goal >= 1.5)")
+        return result
     # the real command, as a user runs it
     with tempfile.TemporaryDirectory() as tmp:
         wall, tm, met = run_train(overrides, sp.data, Path(tmp))
@@ -540,15 +556,7 @@ def bench_train(overrides: list[str]) -> dict:
         print(f"default run wall: {wall:.1f} s (goal <= 150 s)")
     print(f"update throughput vs plain torch compiled whole: {statistics.median(whole_ratios):.2f} (goal >= 0.9)")
     print(f"update throughput vs plain torch: {statistics.median(ratios):.2f} (goal >= 1.5)")
-    return {
-        "ratio_vs_compiled": statistics.median(whole_ratios),
-        "updates_per_s": ups,
-        "plain_updates_per_s": ref_ups,
-        "ratio": statistics.median(ratios),
-        "round_ratios": ratios,
-        "train_wall_s": wall,
-        "timing": tm,
-    }
+    return {**result, "train_wall_s": wall, "timing": tm}
 
 
 def bench_evaluation(overrides: list[str]) -> dict:
