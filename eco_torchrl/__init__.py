@@ -4,7 +4,7 @@ Each folder is one layer; a module imports only its own layer and those below (`
 ``docs/architecture.md``). ``params.py`` (the typed settings) is the bottom; the entry points
 (``python -m eco_torchrl.<tool>``) are the top."""
 
-__version__ = "0.10.0"
+__version__ = "0.11.0"
 DT = 0.1  # s, NGSIM sampling interval and simulation step
 
 # the layers, lowest first: physics (pure tensor functions), data (events, loaders, scenario generators),
