@@ -98,6 +98,16 @@ def test_polyak_update_equals_torchrls_soft_update(tmp_path):
             assert (flat(mine[n]) - flat(before[n])).abs().max() > 0, (algo, n)
 
 
+def test_polyak_update_averages_the_losses_own_tensors_not_aliases(tmp_path):
+    """The target update's tensors are the loss's own objects (no ``.data`` views of them): an alias is a
+    second input to the compiled update, which AOTAutograd then rebuilds from a synthetic base every call."""
+    for algo in ("ddpg", "td3", "sac"):
+        tr = _trainer(tmp_path, f"agent={algo}")
+        own = {id(t) for t in (*tr.agent.loss.parameters(), *tr.agent.loss.buffers())}
+        ups = tr.agent.target_updater
+        assert ups.sources and all(id(t) in own for t in (*ups.sources, *ups.targets)), algo
+
+
 def test_td3_steps_its_actor_every_policy_delay_updates(tmp_path):
     tr = _trainer(tmp_path, "agent=td3", "agent.policy_delay=3")
     _fill(tr)
