@@ -270,15 +270,14 @@ class Trainer:
         """Cut a snapshot of each member due for validation (its episodes reached the next validation, or
         its budget); validate them together once every member still training has one (a population of
         one: at once)."""
-        cfg, whole = self.cfg, None  # (the population's state: read once, each due member cut from it)
+        cfg = self.cfg
         for p, prog in enumerate(self.progress):
             if self.done[p] or any(x.member == p for x in self.pending):  # (a frozen member is pending)
                 continue
             if prog.episodes >= prog.next_eval or prog.episodes >= cfg.episodes:
                 with self.clock("checkpoint"):
-                    whole = self.checkpointer.state({}) if whole is None else whole
                     state = member_checkpoint(
-                        {**whole, "progress": prog.state()}, self.agent, self.base_env, p, self.members[p].config
+                        self.checkpointer.state(prog.state()), self.agent, self.base_env, p, self.members[p].config
                     )
                     snapshot = self.validator.agent_snapshot(p)
                     self.pending.append(Pending(p, snapshot, state, prog.copy(), prog.episodes >= cfg.episodes))
