@@ -527,8 +527,7 @@ def bench_train(overrides: list[str]) -> dict:
         "round_ratios": ratios,
     }
     if update_only:
-        print(f"update throughput vs plain torch compiled whole: {result['ratio_vs_compiled']:.2f} (goal >= 0.9)")
-        print(f"update throughput vs plain torch: {result['ratio']:.2f} (goal >= 1.5)")
+        _print_update_ratios(result)
         return result
     # the real command, as a user runs it
     with tempfile.TemporaryDirectory() as tmp:
@@ -554,9 +553,14 @@ def bench_train(overrides: list[str]) -> dict:
     )
     if all(o.startswith(("data=", "threads=", "agent.compile=")) for o in overrides):
         print(f"default run wall: {wall:.1f} s (goal <= 150 s)")
-    print(f"update throughput vs plain torch compiled whole: {statistics.median(whole_ratios):.2f} (goal >= 0.9)")
-    print(f"update throughput vs plain torch: {statistics.median(ratios):.2f} (goal >= 1.5)")
+    _print_update_ratios(result)
     return {**result, "train_wall_s": wall, "timing": tm}
+
+
+def _print_update_ratios(result: dict) -> None:
+    """``bench train``'s last two lines: the update against plain torch compiled whole, and eager."""
+    print(f"update throughput vs plain torch compiled whole: {result['ratio_vs_compiled']:.2f} (goal >= 0.9)")
+    print(f"update throughput vs plain torch: {result['ratio']:.2f} (goal >= 1.5)")
 
 
 def bench_evaluation(overrides: list[str]) -> dict:
